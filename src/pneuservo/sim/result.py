@@ -1,0 +1,199 @@
+"""Simulation results: every signal of a run with names and units, save/load, plots.
+
+A :class:`SimResult` holds the sample times and a table of named signals (references,
+measured and true states, commands, adapted parameters, force errors), each with a
+unit, plus metadata (the scenario and the parameters it ran with). It saves to Parquet
+(readable by pandas and polars) with the metadata as JSON in the file's schema
+metadata, and exports CSV.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from ..files import atomic_path, write_text
+
+__all__ = ["SimResult", "load_result"]
+
+_META_KEY = b"pneuservo"
+_SCHEMA_VERSION = 1
+
+
+@dataclass
+class SimResult:
+    """Time series of one closed-loop (or open-loop) run.
+
+    Attributes
+    ----------
+    t : ndarray, shape (N,)
+        Sample times, s.
+    signals : dict[str, ndarray]
+        Signal name → values, shape (N,).
+    units : dict[str, str]
+        Signal name → unit.
+    metadata : dict
+        JSON-serialisable description of the run (scenario, rig, controller settings,
+        seed, version).
+    """
+
+    t: np.ndarray
+    signals: dict[str, np.ndarray]
+    units: dict[str, str]
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = len(self.t)
+        for name, values in self.signals.items():
+            if len(values) != n:
+                raise ValueError(f"signal {name!r} has {len(values)} samples, time has {n}")
+            if name not in self.units:
+                raise ValueError(f"signal {name!r} has no unit")
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.signals[name]
+        except KeyError:
+            raise KeyError(f"no signal {name!r}; available: {', '.join(self.signals)}") from None
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.signals
+
+    @property
+    def names(self) -> list[str]:
+        """Signal names in recording order."""
+        return list(self.signals)
+
+    def window(self, start: float, stop: float | None = None) -> "SimResult":
+        """The part of the run with ``start <= t < stop`` (s)."""
+        stop = np.inf if stop is None else stop
+        sel = (self.t >= start) & (self.t < stop)
+        return SimResult(self.t[sel], {k: v[sel] for k, v in self.signals.items()}, dict(self.units), dict(self.metadata))
+
+    def to_dataframe(self):
+        """A pandas DataFrame with a ``t`` column and one column per signal (pandas needed)."""
+        import pandas as pd
+
+        df = pd.DataFrame({"t": self.t, **self.signals})
+        df.attrs["units"] = {"t": "s", **self.units}
+        df.attrs["metadata"] = self.metadata
+        return df
+
+    # ---- files ---------------------------------------------------------------
+    def save(self, path: str | Path, overwrite: bool = False) -> Path:
+        """Write a Parquet file; units and metadata are kept in its schema metadata."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        cols = {"t": self.t, **self.signals}
+        table = pa.table({k: np.asarray(v, dtype=np.float64) for k, v in cols.items()})
+        meta = {
+            "schema_version": _SCHEMA_VERSION,
+            "units": {"t": "s", **self.units},
+            "metadata": self.metadata,
+        }
+        table = table.replace_schema_metadata({_META_KEY: json.dumps(meta).encode()})
+        path = Path(path)
+        with atomic_path(path, overwrite) as tmp:
+            pq.write_table(table, tmp)
+        return path
+
+    def to_csv(self, path: str | Path, overwrite: bool = False) -> Path:
+        """Write a CSV with a header row ``name [unit]``."""
+        names = ["t", *self.signals]
+        units = {"t": "s", **self.units}
+        header = ",".join(f"{n} [{units[n]}]" for n in names)
+        data = np.column_stack([self.t, *self.signals.values()]) if self.signals else self.t[:, None]
+        lines = [header]
+        lines.extend(",".join(f"{v:.9g}" for v in row) for row in data)
+        return write_text(path, "\n".join(lines) + "\n", overwrite)
+
+    # ---- plots ---------------------------------------------------------------
+    def plot(self, groups: Iterable[Iterable[str]] | None = None, title: str | None = None):
+        """Stacked plots of signal groups sharing a time axis.
+
+        Parameters
+        ----------
+        groups : iterable of iterable of str, optional
+            One panel per group; default: a layout chosen from the available signals
+            (position or forces, valve commands, chamber forces, adapted parameters).
+
+        Returns
+        -------
+        (fig, axes)
+        """
+        import matplotlib
+
+        matplotlib.use("Agg", force=False)
+        import matplotlib.pyplot as plt
+
+        if groups is None:
+            groups = default_groups(self)
+        groups = [list(g) for g in groups if any(n in self.signals for n in g)]
+        fig, axes = plt.subplots(len(groups), 1, sharex=True, figsize=(8, 2.2 * len(groups) + 0.6), squeeze=False)
+        axes = axes[:, 0]
+        for ax, group in zip(axes, groups):
+            units = sorted({self.units[n] for n in group if n in self.signals})
+            for name in group:
+                if name in self.signals:
+                    y = self.signals[name]
+                    scale, unit = _display_scale(self.units[name])
+                    ax.plot(self.t, y * scale, label=name, lw=1.0)
+            ax.set_ylabel(", ".join(_display_scale(u)[1] for u in units))
+            ax.legend(loc="upper right", fontsize=7, ncol=min(4, len(group)))
+            ax.grid(True, alpha=0.3)
+        axes[-1].set_xlabel("time [s]")
+        if title or self.metadata.get("title"):
+            fig.suptitle(title or self.metadata.get("title"), fontsize=10)
+        fig.tight_layout()
+        return fig, axes
+
+
+def _display_scale(unit: str) -> tuple[float, str]:
+    """Plot positions in mm and pressures in kPa; everything else in SI."""
+    if unit == "m":
+        return 1e3, "mm"
+    if unit == "Pa":
+        return 1e-3, "kPa"
+    return 1.0, unit
+
+
+def default_groups(result: SimResult) -> list[list[str]]:
+    """The paper's figure layout: tracking, valve commands, chamber forces, adaptation."""
+    groups: list[list[str]] = []
+    if "x_d" in result and np.any(np.isfinite(result["x_d"])) and result.metadata.get("mode", "position") == "position":
+        groups.append(["x_d", "x"])
+    groups.append(["u1", "u2"])
+    groups.append(["f1_d", "f1", "f2_d", "f2"])
+    adapt = [n for n in ("d_n1", "d_p1", "b0_1", "d_n2", "d_p2", "b0_2") if n in result]
+    if adapt:
+        groups.append(adapt)
+    return groups
+
+
+def load_result(path: str | Path) -> SimResult:
+    """Read a result written by :meth:`SimResult.save`."""
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such result file")
+    try:
+        table = pq.read_table(path)
+    except Exception as exc:  # pyarrow raises several types for corrupt files
+        raise ValueError(f"{path}: not a readable Parquet result file ({exc})") from None
+    raw = (table.schema.metadata or {}).get(_META_KEY)
+    if raw is None:
+        raise ValueError(f"{path}: Parquet file has no pneuservo metadata (not written by SimResult.save)")
+    meta = json.loads(raw)
+    if meta.get("schema_version") != _SCHEMA_VERSION:
+        raise ValueError(f"{path}: result schema version {meta.get('schema_version')!r}, expected {_SCHEMA_VERSION}")
+    cols = {name: table.column(name).to_numpy() for name in table.column_names}
+    t = cols.pop("t")
+    units = meta["units"]
+    units.pop("t", None)
+    return SimResult(t, cols, units, meta.get("metadata", {}))

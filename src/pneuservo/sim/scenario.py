@@ -1,0 +1,223 @@
+"""Typed scenarios: what one closed-loop run is, loadable from TOML, overridable.
+
+A :class:`Scenario` names the rig (overrides of the default rig), the controller and
+its settings, the reference, the disturbances, the duration and the seed. It loads
+from a TOML file (:func:`load_scenario`), and any field can be overridden with dotted
+``key=value`` pairs (:func:`apply_overrides`, the CLI's ``--set``). Unknown keys, wrong
+types and out-of-range values are errors that name the key.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+from ..params import ParameterError, from_dict, spec, to_dict, validate
+from .disturbances import disturbance_from_dict
+
+__all__ = [
+    "Mode",
+    "ControllerKind",
+    "ReferenceSpec",
+    "Scenario",
+    "load_scenario",
+    "scenario_from_dict",
+    "scenario_to_dict",
+    "apply_overrides",
+    "parse_override",
+]
+
+
+class Mode(str, Enum):
+    """What the controller tracks."""
+
+    POSITION = "position"            #: rod position, compliance set by f0
+    FORCE_CHAMBER = "force_chamber"  #: each chamber's absolute force f_i = p_i a_i
+    FORCE_NET = "force_net"          #: net force F (Eq. 1) with both chambers above f0
+
+
+class ControllerKind(str, Enum):
+    """Which controller runs the rig."""
+
+    APC = "apc"                    #: the paper's adaptive pneumatic controller
+    PID = "pid"                    #: PID position control, no deadband compensation
+    PID_DEADBAND = "pid_deadband"  #: PID with a fixed (nominal) deadband inverse
+    SMC = "smc"                    #: sliding-mode position control
+
+
+class Calibration(str, Enum):
+    """Where the deadband used by the paper's controller comes from."""
+
+    NONE = "none"    #: the controller's initial deadband guess (adaptation as set)
+    LEARN = "learn"  #: run the deadband-learning calibration first, then freeze (paper §4.1)
+    FILE = "file"    #: load ``calibration_file``
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """The reference signal.
+
+    Position mode: the rod position (m). Force modes: the desired chamber force(s) or
+    net force (N). ``kind`` is one of ``sine``, ``square``, ``sawtooth``, ``sequence``
+    (a sine whose frequency steps through ``frequencies``, ``periods`` periods each).
+    """
+
+    kind: str = "sine"
+    amplitude: float = spec(0.019, "m or N", 0.0, 1e5, "half the peak-to-peak swing")
+    offset: float = spec(0.0254, "m or N", -1e5, 1e5, "mean value")
+    frequency: float = spec(1.0, "Hz", 0.0, 200.0, "frequency", lo_open=True)
+    phase: float = spec(0.0, "rad", -10.0, 10.0, "phase at t = 0")
+    frequencies: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0, 5.0, 1.0)
+    periods: float = spec(10.0, "-", 0.5, 1e5, "periods per segment of a sequence")
+    edge_time: float = spec(0.0, "s", 0.0, 1.0, "ramp time of square/sawtooth jumps (0 = ideal jump)")
+    rod_phase: float = spec(0.0, "rad", -10.0, 10.0, "force_chamber mode: phase of the rod-side reference relative to the base side")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        allowed = ("sine", "square", "sawtooth", "sequence")
+        if self.kind not in allowed:
+            raise ParameterError(f"ReferenceSpec.kind = {self.kind!r}: allowed values are {', '.join(allowed)}")
+        for i, f in enumerate(self.frequencies):
+            if not (isinstance(f, (int, float)) and math.isfinite(f) and 0 < f <= 200):
+                raise ParameterError(f"ReferenceSpec.frequencies[{i}] = {f!r} Hz: allowed range is (0, 200]")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One closed-loop run, fully specified.
+
+    ``rig`` holds overrides of :func:`pneuservo.plant.rig.default_rig` as a nested table
+    (for example ``{"mechanics": {"vertical": true}}``); ``apc`` overrides of the paper's
+    controller (``{"gains": {...}, "settings": {...}}``); ``baseline`` overrides of the
+    chosen baseline's gains.
+    """
+
+    name: str = "custom"
+    description: str = ""
+    paper_figure: str = ""
+    mode: Mode = Mode.POSITION
+    controller: ControllerKind = ControllerKind.APC
+    duration: float = spec(10.0, "s", 0.0, 36000.0, "simulated time", lo_open=True)
+    seed: int = spec(0, "-", 0, 2**63 - 1, "seed of the run's random numbers (sensor noise)")
+    reference: ReferenceSpec = field(default_factory=ReferenceSpec)
+    disturbances: tuple = ()
+    rig: dict = field(default_factory=dict)
+    apc: dict = field(default_factory=dict)
+    baseline: dict = field(default_factory=dict)
+    calibration: Calibration = Calibration.NONE
+    calibration_file: str = ""
+    adapt_b0: bool = True
+    adapt_deadband: bool = False
+    adapt_theta: bool = True
+    computation_delay: bool = spec(False, "-", doc="apply each command one sample late, as on a real rig")
+    metrics_start: float = spec(2.0, "s", 0.0, 36000.0, "start of the steady-state window for metrics")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if self.metrics_start >= self.duration:
+            raise ParameterError(
+                f"Scenario.metrics_start = {self.metrics_start!r} s: must be smaller than duration = {self.duration!r} s"
+            )
+        if self.calibration is Calibration.FILE and not self.calibration_file:
+            raise ParameterError("Scenario.calibration_file: required when calibration = 'file'")
+        if self.controller is not ControllerKind.APC and self.mode is not Mode.POSITION:
+            raise ParameterError(
+                f"Scenario.controller = {self.controller.value!r}: the baselines are position controllers; "
+                f"mode must be 'position', not {self.mode.value!r}"
+            )
+
+    def replace(self, **changes: Any) -> "Scenario":
+        """A copy with some fields changed (validated)."""
+        return dataclasses.replace(self, **changes)
+
+
+def scenario_from_dict(data: dict[str, Any], path: str = "scenario") -> Scenario:
+    """Build a :class:`Scenario` from a nested dictionary (TOML form)."""
+    if not isinstance(data, dict):
+        raise ParameterError(f"{path}: expected a table")
+    body = copy.deepcopy(data)
+    dists = body.pop("disturbances", [])
+    if not isinstance(dists, list):
+        raise ParameterError(f"{path}.disturbances: expected an array of tables ([[disturbances]])")
+    built = tuple(disturbance_from_dict(d, path=f"{path}.disturbances[{i}]") for i, d in enumerate(dists))
+    scenario = from_dict(Scenario, body, path=path)
+    return dataclasses.replace(scenario, disturbances=built)
+
+
+def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
+    """The TOML form of a scenario (round-trips through :func:`scenario_from_dict`)."""
+    out = to_dict(scenario)
+    out["disturbances"] = [{"kind": d.kind, **to_dict(d)} for d in scenario.disturbances]
+    return out
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read a scenario TOML file; errors name the file and the key."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ParameterError(f"{path}: no such scenario file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{path}: not valid TOML ({exc})") from None
+    try:
+        return scenario_from_dict(data, path=path.stem)
+    except ParameterError as exc:
+        raise ParameterError(f"{path}: {exc}") from None
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Split ``a.b.c=value`` into the key path and a TOML-parsed value.
+
+    The value is read as a TOML value (numbers, booleans, strings in quotes, arrays);
+    a bare word that is not valid TOML is taken as a string.
+    """
+    if "=" not in text:
+        raise ParameterError(f"--set {text!r}: expected key=value, for example reference.frequency=2")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if not key or any(not part for part in key.split(".")):
+        raise ParameterError(f"--set {text!r}: empty key")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key.split("."), value
+
+
+def apply_overrides(scenario: Scenario, overrides: list[str]) -> Scenario:
+    """Apply ``key=value`` overrides (dotted paths into the TOML form) and re-validate."""
+    data = scenario_to_dict(scenario)
+    for text in overrides:
+        keys, value = parse_override(text)
+        node: Any = data
+        for i, k in enumerate(keys[:-1]):
+            if isinstance(node, list):
+                try:
+                    node = node[int(k)]
+                    continue
+                except (ValueError, IndexError):
+                    raise ParameterError(f"--set {text!r}: {'.'.join(keys[: i + 1])} is not a valid list index") from None
+            if k not in node:
+                if keys[0] in ("rig", "apc", "baseline"):
+                    node[k] = {}  # free-form override tables, validated when the run is built
+                else:
+                    raise ParameterError(f"--set {text!r}: unknown key {'.'.join(keys[: i + 1])!r}")
+            node = node[k]
+            if not isinstance(node, (dict, list)):
+                raise ParameterError(f"--set {text!r}: {'.'.join(keys[: i + 1])} is a value, not a table")
+        last = keys[-1]
+        if isinstance(node, dict) and last not in node and keys[0] not in ("rig", "apc", "baseline"):
+            allowed = ", ".join(node)
+            raise ParameterError(f"--set {text!r}: unknown key {'.'.join(keys)!r}; allowed here: {allowed}")
+        if isinstance(node, list):
+            node[int(last)] = value
+        else:
+            node[last] = value
+    return scenario_from_dict(data)
