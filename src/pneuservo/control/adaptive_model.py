@@ -1,0 +1,90 @@
+"""Position loop and adaptive 2nd-order model (paper Eq. 3-8, 21, 27; DESIGN §4.1, §4.4, §4.8).
+
+Sliding surface and reference velocity (Eq. 3 corrected, Eq. 4)::
+
+    x̃ = x − x_d,   s = (ẋ − ẋ_d) + Λ x̃,   w = ẋ_d − Λ x̃,   ẇ = ẍ_d − Λ (ẋ − ẋ_d)
+
+Regressor and parameters (Eq. 7): ``Y = [ẇ, ẋ, x, 1]``, ``Θ = [m, c, k, η]``.
+Desired net force (Eq. 21): ``F_d = YΘ − K s`` (N), the net force of Eq. 1
+(``F = f1 − f2 − f_atm``). Because the force split adds ``f_atm`` explicitly, ``η`` here
+is the external load only; the paper's Eq. 5 ``η`` equals this ``η`` plus ``f_atm``.
+
+Update (Eq. 27), forward Euler at the control period ``T`` with box projection::
+
+    Θ ← Π( Θ − T · G_Γ · Yᵀ · s )
+
+Sign check (docs/controller.md §5): with ``Θ̃ = Θ̂ − Θ`` the plant gives
+``m ṡ = YΘ̃ − K s + F̃``, so ``s·YΘ̃`` in V̇ is cancelled by ``Θ̃ᵀΓΘ̂̇`` exactly when
+``Θ̂̇ = −Γ⁻¹Yᵀs``: the paper's sign is consistent.
+"""
+
+from __future__ import annotations
+
+import numba
+
+__all__ = ["sliding", "desired_force", "theta_update"]
+
+
+@numba.njit(cache=True)
+def _sliding(x, v, x_d, v_d, a_d, lam):
+    """(s m/s, x̃ m, w m/s, ẇ m/s²) of Eq. 3-4 (Eq. 3 corrected)."""
+    xt = x - x_d
+    vt = v - v_d
+    s = vt + lam * xt
+    w = v_d - lam * xt
+    wdot = a_d - lam * vt
+    return s, xt, w, wdot
+
+
+@numba.njit(cache=True)
+def _desired_force(wdot, v, x, m, c, k, eta, gain_k, s):
+    """F_d = YΘ − K s (Eq. 21), N."""
+    return wdot * m + v * c + x * k + eta - gain_k * s
+
+
+@numba.njit(cache=True)
+def _clip(v, lo, hi):
+    return min(max(v, lo), hi)
+
+
+@numba.njit(cache=True)
+def _theta_update(m, c, k, eta, wdot, v, x, s, g_m, g_c, g_k, g_eta, dt,
+                  m_min, m_max, c_min, c_max, k_min, k_max, eta_max):
+    """Θ ← Π(Θ − T G_Γ Yᵀ s) (Eq. 27, forward Euler) with box projection; returns (m, c, k, η)."""
+    m = _clip(m - dt * g_m * wdot * s, m_min, m_max)
+    c = _clip(c - dt * g_c * v * s, c_min, c_max)
+    k = _clip(k - dt * g_k * x * s, k_min, k_max)
+    eta = _clip(eta - dt * g_eta * s, -eta_max, eta_max)
+    return m, c, k, eta
+
+
+# --------------------------------------------------------------------------- Python API
+
+
+def sliding(x: float, v: float, x_d: float, v_d: float, a_d: float, lam: float):
+    """Sliding surface quantities ``(s, x̃, w, ẇ)`` in SI units (Eq. 3-4)."""
+    return _sliding(float(x), float(v), float(x_d), float(v_d), float(a_d), float(lam))
+
+
+def desired_force(wdot: float, v: float, x: float, theta, gain_k: float, s: float) -> float:
+    """Desired net force ``F_d = YΘ − K s`` (Eq. 21), N; ``theta = (m, c, k, η)``."""
+    m, c, k, eta = theta
+    return _desired_force(float(wdot), float(v), float(x), float(m), float(c), float(k), float(eta),
+                          float(gain_k), float(s))
+
+
+def theta_update(theta, wdot, v, x, s, gains, dt, bounds):
+    """One projected Euler step of Eq. 27.
+
+    Parameters
+    ----------
+    theta : sequence of 4 floats
+        (m kg, c N·s/m, k N/m, η N).
+    gains : sequence of 4 floats
+        Diagonal of G_Γ: (kg·s²/m², kg/m², N/m³, N/m).
+    bounds : sequence of 7 floats
+        (m_min, m_max, c_min, c_max, k_min, k_max, η_max).
+    """
+    m, c, k, eta = theta
+    return _theta_update(float(m), float(c), float(k), float(eta), float(wdot), float(v), float(x), float(s),
+                         *map(float, gains), float(dt), *map(float, bounds))

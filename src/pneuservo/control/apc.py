@@ -1,0 +1,924 @@
+"""The complete adaptive pneumatic controller (paper §2, with DESIGN §4 corrections).
+
+Kernel contract (docs/architecture.md)::
+
+    apc_step(state, params, meas, ref, out) -> None
+
+``state`` (float64[N_STATE], indices :class:`ST`) holds the adapted estimates
+(``b0, d_n, d_p`` per valve, ``Θ``), the run-time flags (mode, adapt_b0, adapt_deadband,
+adapt_theta), filter memories and diagnostics. ``params`` (float64[N_PARAM], indices
+:class:`PA`) is packed from :class:`~pneuservo.plant.cylinder.CylinderParams`,
+:class:`ApcGains` and :class:`ApcSettings` by :func:`pack_params`. ``meas`` uses
+:class:`pneuservo.signals.M`, ``ref`` :class:`pneuservo.signals.R`; ``out`` receives the two
+valve voltages (0-10 V, 5 V = centre).
+
+One sample, all signals at ``t_k`` (forward Euler for every adaptation law):
+
+1. validate the measurement (and the reference entries of the active mode); on failure
+   write the safe command (both valves 5 V: spool centred, chambers hold their air),
+   raise the fault flag, count it, and leave every adapted quantity untouched;
+2. velocity: backward difference of ``x`` through a 2nd-order Butterworth (§3);
+3. position mode: ``s, w`` (Eq. 3-4), ``F_d = YΘ − K s`` (Eq. 21), ``Ḟ_d`` by a filtered
+   backward difference; force split (DESIGN §4.7) and caps;
+4. force loop per chamber (Eq. 24), exact deadband inverse (Eq. 16), ``u = 5 V + u_model``
+   saturated to [0, 10] V;
+5. adaptation (Eq. 27/29), each paused while its conditions fail (see
+   docs/controller.md §6): a valve's ``B`` while that valve saturates; ``Θ`` while either
+   valve saturates or a desired chamber force is capped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numba
+import numpy as np
+
+from ..constants import GAMMA_AIR, P_ATM, R_AIR
+from ..params import ParameterError, spec, to_dict, validate
+from ..plant.cylinder import CylinderParams
+from ..signals import M, N_MEAS, N_REF, R
+from . import adaptive_model as _am
+from . import deadband as _db
+from . import filters as _flt
+from . import force_split as _fs
+
+__all__ = [
+    "ST",
+    "PA",
+    "LT",
+    "MODE_POSITION",
+    "MODE_NET_FORCE",
+    "MODE_CHAMBER_FORCE",
+    "FAULT_MEAS_NONFINITE",
+    "FAULT_X_RANGE",
+    "FAULT_P_RANGE",
+    "FAULT_REF_NONFINITE",
+    "FAULT_INTERNAL",
+    "SAFE_COMMAND",
+    "N_STATE",
+    "N_PARAM",
+    "N_TRUTH",
+    "ApcGains",
+    "ApcSettings",
+    "pack_params",
+    "init_state",
+    "apc_step",
+    "apc_lyapunov",
+    "AdaptiveController",
+]
+
+#: Operating modes (state ``ST.MODE``).
+MODE_POSITION = 0       #: R.X_D, R.V_D, R.A_D given; compliance via f0
+MODE_NET_FORCE = 1      #: R.FN_D, R.DFN_D given; split with f0
+MODE_CHAMBER_FORCE = 2  #: R.F1_D, R.F2_D, R.DF1_D, R.DF2_D given
+
+#: Fault code bits (state ``ST.FAULT_CODE`` of the last faulty sample).
+FAULT_MEAS_NONFINITE = 1
+FAULT_X_RANGE = 2
+FAULT_P_RANGE = 4
+FAULT_REF_NONFINITE = 8
+FAULT_INTERNAL = 16
+
+#: Safe command, V: both spools centred (overlap closes both chambers; only leakage flows).
+SAFE_COMMAND = 5.0
+
+
+class ST(IntEnum):
+    """Controller state vector indices."""
+
+    # adapted estimates (the only quantities the update laws change)
+    B0_1 = 0     #: leakage offset b0 of valve 1, V-equivalent
+    DN_1 = 1     #: negative deadband boundary d_n of valve 1, V
+    DP_1 = 2     #: positive deadband boundary d_p of valve 1, V
+    B0_2 = 3     #: b0 of valve 2
+    DN_2 = 4     #: d_n of valve 2
+    DP_2 = 5     #: d_p of valve 2
+    TH_M = 6     #: θ1 = m, kg
+    TH_C = 7     #: θ2 = c, N·s/m
+    TH_K = 8     #: θ3 = k, N/m
+    TH_ETA = 9   #: θ4 = η (external load, without f_atm), N
+    # run-time flags (0/1 or mode code)
+    MODE = 10
+    ADAPT_B0 = 11
+    ADAPT_DB = 12
+    ADAPT_THETA = 13
+    # filter memories
+    INIT = 14    #: 1 → next valid sample re-initialises the filters
+    X_PREV = 15
+    VF_Z1 = 16
+    VF_Z2 = 17
+    FD_PREV = 18
+    DF_Z1 = 19
+    DF_Z2 = 20
+    # diagnostics of the last sample
+    V_EST = 21   #: velocity estimate, m/s
+    S = 22       #: sliding surface s, m/s
+    XT = 23      #: position error x̃, m
+    V_D = 24     #: desired velocity used, m/s
+    FD = 25      #: desired net force F_d, N
+    DFD = 26     #: Ḟ_d, N/s
+    F1_D = 27
+    F2_D = 28
+    DF1_D = 29
+    DF2_D = 30
+    F1_ERR = 31  #: f̃1 = f1 − f1_d, N
+    F2_ERR = 32
+    MD1 = 33     #: desired flow valve 1, V-equivalent
+    MD2 = 34
+    U1_RAW = 35  #: 5 V + model inverse, before saturation, V
+    U2_RAW = 36
+    REGION1 = 37
+    REGION2 = 38
+    SAT1 = 39
+    SAT2 = 40
+    SAT1_COUNT = 41
+    SAT2_COUNT = 42
+    CAP1 = 43
+    CAP2 = 44
+    CAP1_COUNT = 45
+    CAP2_COUNT = 46
+    FAULT = 47
+    FAULT_COUNT = 48
+    FAULT_CODE = 49
+    STEPS = 50
+    T_LAST = 51
+
+
+N_STATE = len(ST)
+
+
+class PA(IntEnum):
+    """Controller parameter vector indices (packed by :func:`pack_params`)."""
+
+    DT = 0
+    A1 = 1
+    A2 = 2
+    L = 3
+    V01 = 4
+    V02 = 5
+    F_ATM = 6
+    GF = 7
+    GV = 8
+    GFD = 9
+    GS = 10
+    K = 11
+    LAM = 12
+    GPSI_B0 = 13
+    GPSI_DN = 14
+    GPSI_DP = 15
+    GG_M = 16
+    GG_C = 17
+    GG_K = 18
+    GG_ETA = 19
+    POWER = 20
+    REGRESSOR = 21
+    D_MIN = 22
+    D_MAX = 23
+    B0_MAX = 24
+    M_MIN = 25
+    M_MAX = 26
+    C_MAX = 27
+    K_MAX = 28
+    ETA_MAX = 29
+    F0 = 30
+    EPS = 31
+    F1_MAX = 32
+    F2_MAX = 33
+    X_MARGIN = 34
+    P_MIN = 35
+    P_MAX = 36
+    VF_B0 = 37
+    VF_B1 = 38
+    VF_B2 = 39
+    VF_A1 = 40
+    VF_A2 = 41
+    DF_B0 = 42
+    DF_B1 = 43
+    DF_B2 = 44
+    DF_A1 = 45
+    DF_A2 = 46
+    U_MIN = 47
+    U_MAX = 48
+
+
+N_PARAM = len(PA)
+
+
+class LT(IntEnum):
+    """Indices of the ``truth`` vector for :func:`apc_lyapunov` (test and analysis use)."""
+
+    M = 0       #: true mass, kg
+    C = 1       #: true θ2
+    K = 2       #: true θ3
+    ETA = 3     #: true θ4
+    B0_1 = 4
+    DN_1 = 5
+    DP_1 = 6
+    B0_2 = 7
+    DN_2 = 8
+    DP_2 = 9
+    V = 10      #: true velocity, m/s (NaN: use the controller's estimate)
+
+
+N_TRUTH = len(LT)
+
+# --------------------------------------------------------------------------- parameters
+
+_GRT_DEFAULT = GAMMA_AIR * R_AIR * 293.15 * 0.003  # γ R T K_q, N·m/(s·V): defaults below
+
+
+@dataclass(frozen=True)
+class ApcGains:
+    """Controller gains in SI units (paper Eq. 21-24, 27, 31; docs/controller.md §3).
+
+    The force-loop gains absorb the valve flow gain ``K_q`` (kg/(s·V)) because the deadband
+    model works in volt-equivalents: ideally ``G_fd = 1/(γ R T K_q)``, ``G_v = γ·G_fd``,
+    ``G_f = g·G_fd`` (``g`` the force-error decay rate, 1/s) and ``G_s = G_fd/Ω``.
+    Defaults: :meth:`from_physical` with ``K_q = 0.003`` kg/(s·V), ``T = 293.15`` K,
+    ``g = 150`` /s, ``1/Ω = 1400`` N/m, then rounded.
+    """
+
+    g_f: float = spec(0.42, "V/(N·m)", 0.0, 1e3, "force-error gain G_f (Eq. 23-24)")
+    g_v: float = spec(3.96e-3, "V·s/(N·m)", 0.0, 1e3, "volume-rate gain G_v (Eq. 23-24)")
+    g_fd: float = spec(2.83e-3, "V·s/(N·m)", 0.0, 1e3, "desired-force-rate gain G_fd (Eq. 23-24)")
+    g_s: float = spec(3.96, "V·s/m²", 0.0, 1e6, "sliding-surface gain G_s (Eq. 23-24)")
+    k: float = spec(40.0, "N·s/m", 0.0, 1e6, "position-loop gain K (Eq. 21)", lo_open=True)
+    lam: float = spec(300.0, "1/s", 0.0, 1e5, "sliding-surface gain Λ (Eq. 3-4)", lo_open=True)
+    gpsi_b0: float = spec(3.0e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[1,1], leakage b0 rate (Eq. 27)")
+    gpsi_dn: float = spec(1.0e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[2,2], d_n rate (Eq. 27)")
+    gpsi_dp: float = spec(1.0e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[3,3], d_p rate (Eq. 27)")
+    ggamma_m: float = spec(2.0, "kg·s²/m²", 0.0, 1e9, "G_Γ[0,0], mass rate (Eq. 27)")
+    ggamma_c: float = spec(50.0, "kg/m²", 0.0, 1e9, "G_Γ[1,1], damping rate (Eq. 27)")
+    ggamma_k: float = spec(1.0e4, "N/m³", 0.0, 1e12, "G_Γ[2,2], stiffness rate (Eq. 27)")
+    ggamma_eta: float = spec(500.0, "N/m", 0.0, 1e9, "G_Γ[3,3], load rate (Eq. 27)")
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    @classmethod
+    def from_physical(
+        cls,
+        k_q: float = 0.003,
+        temperature: float = 293.15,
+        force_rate: float = 150.0,
+        inv_omega: float = 1400.0,
+        gv_fraction: float = 1.0,
+        gfd_fraction: float = 1.0,
+        **others: float,
+    ) -> "ApcGains":
+        """Force-loop gains from the physics (the ideal values of Eq. 23 in SI).
+
+        Parameters
+        ----------
+        k_q : float
+            Valve flow gain in the linear region, kg/(s·V).
+        temperature : float
+            Air temperature T, K.
+        force_rate : float
+            Desired force-error decay rate g, 1/s.
+        inv_omega : float
+            1/Ω of Eq. 17, N/m (couples the sliding surface into the force loop).
+        gv_fraction, gfd_fraction : float
+            Fractions of the theoretical G_v and G_fd (the paper's §2.8 tunes both below theory).
+        **others
+            Any other :class:`ApcGains` field (K, Λ, G_Ψ, G_Γ entries).
+        """
+        if not (k_q > 0 and temperature > 0 and force_rate >= 0 and inv_omega >= 0):
+            raise ParameterError("ApcGains.from_physical: k_q, temperature > 0 and force_rate, inv_omega >= 0")
+        g_fd = 1.0 / (GAMMA_AIR * R_AIR * temperature * k_q)
+        return cls(g_f=force_rate * g_fd, g_v=gv_fraction * GAMMA_AIR * g_fd, g_fd=gfd_fraction * g_fd,
+                   g_s=inv_omega * g_fd, **others)
+
+
+_REGRESSORS = {"sensitivity": _db.REG_SENSITIVITY, "paper": _db.REG_PAPER}
+
+
+@dataclass(frozen=True)
+class ApcSettings:
+    """Non-gain settings: timing, deadband model, projection bounds, force split, safety limits."""
+
+    dt: float = spec(1e-3, "s", 0.0, 1.0, "control period T", lo_open=True)
+    spline_power: int = spec(5, "-", 3, 9, "odd spline power n of Eq. 9 (3, 5, 7, 9)")
+    regressor: str = dataclasses.field(default="sensitivity", metadata={"doc": "deadband update regressor: 'sensitivity' or 'paper'"})
+    d_n_init: float = spec(0.45, "V", 0.0, 5.0, "initial d_n (both valves)", lo_open=True)
+    d_p_init: float = spec(0.45, "V", 0.0, 5.0, "initial d_p (both valves)", lo_open=True)
+    b0_init: float = spec(0.0, "V", -5.0, 5.0, "initial b0 (both valves)")
+    d_min: float = spec(0.05, "V", 0.0, 5.0, "projection: lower bound of d_n, d_p", lo_open=True)
+    d_max: float = spec(2.0, "V", 0.0, 5.0, "projection: upper bound of d_n, d_p", lo_open=True)
+    b0_max: float = spec(1.0, "V", 0.0, 5.0, "projection: |b0| bound")
+    m_init: float = spec(0.1, "kg", 0.0, 1e4, "initial θ1 = m", lo_open=True)
+    c_init: float = spec(0.0, "N·s/m", -1e6, 1e6, "initial θ2 = c")
+    k_init: float = spec(0.0, "N/m", -1e8, 1e8, "initial θ3 = k")
+    eta_init: float = spec(0.0, "N", -1e6, 1e6, "initial θ4 = η")
+    m_min: float = spec(0.01, "kg", 0.0, 1e4, "projection: m ≥ m_min > 0", lo_open=True)
+    m_max: float = spec(20.0, "kg", 0.0, 1e4, "projection: m ≤ m_max", lo_open=True)
+    c_max: float = spec(1000.0, "N·s/m", 0.0, 1e6, "projection: |c| bound")
+    k_max: float = spec(1e5, "N/m", 0.0, 1e8, "projection: |k| bound")
+    eta_max: float = spec(500.0, "N", 0.0, 1e6, "projection: |η| bound")
+    f0: float = spec(110.0, "N", 0.0, 1e5, "minimum chamber force f0 (sets compliance)")
+    split_eps: float = spec(20.0, "N", 0.0, 1e5, "smoothing width ε of the force split", lo_open=True)
+    supply_pressure: float = spec(620e3, "Pa", 0.0, 5e6, "supply pressure p_s (absolute)", lo_open=True)
+    cap_margin: float = spec(20e3, "Pa", 0.0, 5e6, "desired chamber force capped at a_i·(p_s − margin)")
+    velocity_cutoff: float = spec(100.0, "Hz", 0.0, 1e6, "Butterworth cut-off of the velocity estimate (0: unfiltered)")
+    dfd_cutoff: float = spec(100.0, "Hz", 0.0, 1e6, "Butterworth cut-off of Ḟ_d in position mode (0: unfiltered)")
+    x_margin: float = spec(5e-3, "m", 0.0, 1.0, "valid x is [−margin, L + margin]")
+    p_min: float = spec(0.0, "Pa", 0.0, 1e7, "valid pressure lower bound (absolute)")
+    p_max: float = spec(1e6, "Pa", 0.0, 1e7, "valid pressure upper bound (absolute)", lo_open=True)
+    adapt_b0: bool = dataclasses.field(default=True, metadata={"doc": "initial flag: adapt b0"})
+    adapt_deadband: bool = dataclasses.field(default=True, metadata={"doc": "initial flag: adapt d_n, d_p"})
+    adapt_theta: bool = dataclasses.field(default=True, metadata={"doc": "initial flag: adapt Θ"})
+
+    def __post_init__(self) -> None:
+        validate(self)
+        cls = type(self).__name__
+        if self.spline_power not in _db.POWERS or isinstance(self.spline_power, bool):
+            raise ParameterError(f"{cls}.spline_power = {self.spline_power!r}: must be one of {_db.POWERS}")
+        if self.regressor not in _REGRESSORS:
+            raise ParameterError(f"{cls}.regressor = {self.regressor!r}: allowed values are {', '.join(map(repr, _REGRESSORS))}")
+        if self.d_min >= self.d_max:
+            raise ParameterError(f"{cls}.d_min = {self.d_min!r} V: must be below d_max = {self.d_max!r} V")
+        for name in ("d_n_init", "d_p_init"):
+            v = getattr(self, name)
+            if not self.d_min <= v <= self.d_max:
+                raise ParameterError(f"{cls}.{name} = {v!r} V: must lie in [d_min, d_max] = [{self.d_min}, {self.d_max}]")
+        if abs(self.b0_init) > self.b0_max:
+            raise ParameterError(f"{cls}.b0_init = {self.b0_init!r} V: |b0_init| must not exceed b0_max = {self.b0_max!r}")
+        if not self.m_min <= self.m_init <= self.m_max:
+            raise ParameterError(f"{cls}.m_init = {self.m_init!r} kg: must lie in [m_min, m_max] = [{self.m_min}, {self.m_max}]")
+        for name, bound in (("c_init", "c_max"), ("k_init", "k_max"), ("eta_init", "eta_max")):
+            if abs(getattr(self, name)) > getattr(self, bound):
+                raise ParameterError(f"{cls}.{name} = {getattr(self, name)!r}: |{name}| must not exceed {bound} = {getattr(self, bound)!r}")
+        if self.cap_margin >= self.supply_pressure:
+            raise ParameterError(f"{cls}.cap_margin = {self.cap_margin!r} Pa: must be below supply_pressure")
+        if self.p_min >= self.p_max:
+            raise ParameterError(f"{cls}.p_min = {self.p_min!r} Pa: must be below p_max = {self.p_max!r} Pa")
+        nyq = 0.5 / self.dt
+        for name in ("velocity_cutoff", "dfd_cutoff"):
+            v = getattr(self, name)
+            if v != 0.0 and not v < nyq:
+                raise ParameterError(f"{cls}.{name} = {v!r} Hz: must be 0 (off) or below the Nyquist frequency {nyq:g} Hz")
+
+
+def pack_params(cylinder: CylinderParams, gains: ApcGains, settings: ApcSettings) -> np.ndarray:
+    """Pack geometry, gains and settings into the float64 ``params`` array (indices :class:`PA`).
+
+    Raises
+    ------
+    ParameterError
+        If ``f0`` is not below the force cap of either chamber.
+    """
+    p = np.zeros(N_PARAM)
+    a1, a2 = cylinder.area_base, cylinder.area_rod
+    p[PA.DT] = settings.dt
+    p[PA.A1], p[PA.A2], p[PA.L] = a1, a2, cylinder.stroke
+    p[PA.V01], p[PA.V02] = cylinder.dead_volume_base, cylinder.dead_volume_rod
+    p[PA.F_ATM] = P_ATM * (a1 - a2)
+    p[PA.GF], p[PA.GV], p[PA.GFD], p[PA.GS] = gains.g_f, gains.g_v, gains.g_fd, gains.g_s
+    p[PA.K], p[PA.LAM] = gains.k, gains.lam
+    p[PA.GPSI_B0], p[PA.GPSI_DN], p[PA.GPSI_DP] = gains.gpsi_b0, gains.gpsi_dn, gains.gpsi_dp
+    p[PA.GG_M], p[PA.GG_C], p[PA.GG_K], p[PA.GG_ETA] = gains.ggamma_m, gains.ggamma_c, gains.ggamma_k, gains.ggamma_eta
+    p[PA.POWER] = settings.spline_power
+    p[PA.REGRESSOR] = _REGRESSORS[settings.regressor]
+    p[PA.D_MIN], p[PA.D_MAX], p[PA.B0_MAX] = settings.d_min, settings.d_max, settings.b0_max
+    p[PA.M_MIN], p[PA.M_MAX] = settings.m_min, settings.m_max
+    p[PA.C_MAX], p[PA.K_MAX], p[PA.ETA_MAX] = settings.c_max, settings.k_max, settings.eta_max
+    p[PA.F0], p[PA.EPS] = settings.f0, settings.split_eps
+    p_cap = settings.supply_pressure - settings.cap_margin
+    p[PA.F1_MAX], p[PA.F2_MAX] = a1 * p_cap, a2 * p_cap
+    if settings.f0 >= min(p[PA.F1_MAX], p[PA.F2_MAX]):
+        raise ParameterError(
+            f"ApcSettings.f0 = {settings.f0!r} N: must be below the chamber force caps "
+            f"({p[PA.F1_MAX]:.1f} N, {p[PA.F2_MAX]:.1f} N) set by supply_pressure − cap_margin"
+        )
+    p[PA.X_MARGIN], p[PA.P_MIN], p[PA.P_MAX] = settings.x_margin, settings.p_min, settings.p_max
+    p[PA.VF_B0:PA.VF_A2 + 1] = _flt.butter_lowpass(settings.velocity_cutoff, settings.dt)
+    p[PA.DF_B0:PA.DF_A2 + 1] = _flt.butter_lowpass(settings.dfd_cutoff, settings.dt)
+    p[PA.U_MIN], p[PA.U_MAX] = 0.0, 10.0
+    return p
+
+
+def init_state(settings: ApcSettings) -> np.ndarray:
+    """Fresh controller state: initial estimates and flags from ``settings``, filters to re-initialise."""
+    s = np.zeros(N_STATE)
+    for b0, dn, dp in ((ST.B0_1, ST.DN_1, ST.DP_1), (ST.B0_2, ST.DN_2, ST.DP_2)):
+        s[b0], s[dn], s[dp] = settings.b0_init, settings.d_n_init, settings.d_p_init
+    s[ST.TH_M], s[ST.TH_C], s[ST.TH_K], s[ST.TH_ETA] = settings.m_init, settings.c_init, settings.k_init, settings.eta_init
+    s[ST.MODE] = MODE_POSITION
+    s[ST.ADAPT_B0] = float(settings.adapt_b0)
+    s[ST.ADAPT_DB] = float(settings.adapt_deadband)
+    s[ST.ADAPT_THETA] = float(settings.adapt_theta)
+    s[ST.INIT] = 1.0
+    s[ST.REGION1] = s[ST.REGION2] = -1.0
+    return s
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+@numba.njit(cache=True)
+def _safe(state, out, code):
+    """Safe command and fault bookkeeping; adapted estimates are not touched."""
+    out[0] = SAFE_COMMAND
+    out[1] = SAFE_COMMAND
+    state[ST.FAULT] = 1.0
+    state[ST.FAULT_COUNT] += 1.0
+    state[ST.FAULT_CODE] = code
+    state[ST.INIT] = 1.0  # filters restart from the next valid sample
+    state[ST.SAT1] = 0.0
+    state[ST.SAT2] = 0.0
+
+
+@numba.njit(cache=True)
+def _check(state, params, meas, ref):
+    """Fault code (0 = valid) of this sample's measurement and active reference."""
+    t = meas[M.T]
+    x = meas[M.X]
+    p1 = meas[M.P1]
+    p2 = meas[M.P2]
+    if not (math.isfinite(t) and math.isfinite(x) and math.isfinite(p1) and math.isfinite(p2)):
+        return FAULT_MEAS_NONFINITE
+    code = 0
+    mg = params[PA.X_MARGIN]
+    if x < -mg or x > params[PA.L] + mg:
+        code |= FAULT_X_RANGE
+    if p1 < params[PA.P_MIN] or p1 > params[PA.P_MAX] or p2 < params[PA.P_MIN] or p2 > params[PA.P_MAX]:
+        code |= FAULT_P_RANGE
+    mode = int(state[ST.MODE])
+    if mode == MODE_POSITION:
+        ok = math.isfinite(ref[R.X_D]) and math.isfinite(ref[R.V_D]) and math.isfinite(ref[R.A_D])
+    elif mode == MODE_NET_FORCE:
+        ok = math.isfinite(ref[R.FN_D]) and math.isfinite(ref[R.DFN_D])
+    else:
+        ok = (math.isfinite(ref[R.F1_D]) and math.isfinite(ref[R.F2_D])
+              and math.isfinite(ref[R.DF1_D]) and math.isfinite(ref[R.DF2_D]))
+    if not ok:
+        code |= FAULT_REF_NONFINITE
+    return code
+
+
+@numba.njit(cache=True)
+def apc_step(state, params, meas, ref, out):
+    """One 1 kHz sample of the adaptive pneumatic controller (see module docstring).
+
+    Parameters
+    ----------
+    state : float64[N_STATE]
+        Controller state (indices :class:`ST`), updated in place.
+    params : float64[N_PARAM]
+        Packed parameters (indices :class:`PA`).
+    meas : float64[4]
+        ``M.T`` s, ``M.X`` m, ``M.P1``, ``M.P2`` Pa absolute.
+    ref : float64[N_REF]
+        Reference (indices :class:`pneuservo.signals.R`); entries of the active mode are used.
+    out : float64[2]
+        Receives the valve voltages u1, u2 in [0, 10] V.
+
+    Notes
+    -----
+    Paper Eq. 1-4, 7, 16, 21, 24, 27, 29 with DESIGN §4 corrections; forward-Euler
+    discretisation of the update laws with every signal taken at this sample.
+    """
+    state[ST.STEPS] += 1.0
+    code = _check(state, params, meas, ref)
+    if code != 0:
+        _safe(state, out, code)
+        return
+    dt = params[PA.DT]
+    x = meas[M.X]
+    a1 = params[PA.A1]
+    a2 = params[PA.A2]
+    f1 = meas[M.P1] * a1  # absolute chamber forces (DESIGN §3)
+    f2 = meas[M.P2] * a2
+    mode = int(state[ST.MODE])
+    init = state[ST.INIT] != 0.0
+
+    # velocity estimate: backward difference through the Butterworth biquad
+    if init:
+        state[ST.X_PREV] = x
+        state[ST.VF_Z1] = 0.0
+        state[ST.VF_Z2] = 0.0
+    v, vz1, vz2 = _flt.biquad_step((x - state[ST.X_PREV]) / dt, params[PA.VF_B0], params[PA.VF_B1],
+                                   params[PA.VF_B2], params[PA.VF_A1], params[PA.VF_A2],
+                                   state[ST.VF_Z1], state[ST.VF_Z2])
+
+    # chamber volumes from the measured position (clipped to the stroke), volume rates from v
+    L = params[PA.L]
+    xc = min(max(x, 0.0), L)
+    v1 = params[PA.V01] + a1 * xc
+    v2 = params[PA.V02] + a2 * (L - xc)
+
+    s = 0.0
+    xt = 0.0
+    wdot = 0.0
+    v_d = 0.0
+    dfz1 = state[ST.DF_Z1]
+    dfz2 = state[ST.DF_Z2]
+    if mode == MODE_CHAMBER_FORCE:
+        f1d = ref[R.F1_D]
+        f2d = ref[R.F2_D]
+        df1d = ref[R.DF1_D]
+        df2d = ref[R.DF2_D]
+        fd = f1d - f2d - params[PA.F_ATM]
+        dfd = df1d - df2d
+    else:
+        if mode == MODE_POSITION:
+            v_d = ref[R.V_D]
+            s, xt, w, wdot = _am._sliding(x, v, ref[R.X_D], v_d, ref[R.A_D], params[PA.LAM])
+            fd = _am._desired_force(wdot, v, x, state[ST.TH_M], state[ST.TH_C], state[ST.TH_K],
+                                    state[ST.TH_ETA], params[PA.K], s)
+            if init:
+                dfz1 = 0.0
+                dfz2 = 0.0
+                raw = 0.0
+            else:
+                raw = (fd - state[ST.FD_PREV]) / dt
+            dfd, dfz1, dfz2 = _flt.biquad_step(raw, params[PA.DF_B0], params[PA.DF_B1], params[PA.DF_B2],
+                                               params[PA.DF_A1], params[PA.DF_A2], dfz1, dfz2)
+        else:
+            fd = ref[R.FN_D]
+            dfd = ref[R.DFN_D]
+        f1d, f2d, df1d, df2d = _fs._split(fd, dfd, params[PA.F_ATM], params[PA.F0], params[PA.EPS])
+    f1d, df1d, cap1 = _fs._cap(f1d, df1d, params[PA.F1_MAX])
+    f2d, df2d, cap2 = _fs._cap(f2d, df2d, params[PA.F2_MAX])
+
+    # force loop per chamber (Eq. 24): v̇1 = a1·v, v̇2 = −a2·v, rod side has +G_s·s
+    e1 = f1 - f1d
+    e2 = f2 - f2d
+    gf = params[PA.GF]
+    gv = params[PA.GV]
+    gfd = params[PA.GFD]
+    gs = params[PA.GS]
+    md1 = (v1 / a1) * (-gf * e1 + gv * (a1 * v / v1) * f1 + gfd * df1d - gs * s)
+    md2 = (v2 / a2) * (-gf * e2 + gv * (-a2 * v / v2) * f2 + gfd * df2d + gs * s)
+
+    n = int(params[PA.POWER])
+    u1m, reg1 = _db._inverse(md1, state[ST.B0_1], state[ST.DN_1], state[ST.DP_1], n)
+    u2m, reg2 = _db._inverse(md2, state[ST.B0_2], state[ST.DN_2], state[ST.DP_2], n)
+    c1 = SAFE_COMMAND + u1m
+    c2 = SAFE_COMMAND + u2m
+    if not (math.isfinite(c1) and math.isfinite(c2)):
+        _safe(state, out, FAULT_INTERNAL)
+        return
+    umin = params[PA.U_MIN]
+    umax = params[PA.U_MAX]
+    sat1 = c1 < umin or c1 > umax
+    sat2 = c2 < umin or c2 > umax
+    out[0] = min(max(c1, umin), umax)
+    out[1] = min(max(c2, umin), umax)
+
+    # adaptation (Eq. 27, 29), forward Euler; gains masked by the run-time flags
+    mreg = int(params[PA.REGRESSOR])
+    fb0 = state[ST.ADAPT_B0]
+    fdb = state[ST.ADAPT_DB]
+    if fb0 != 0.0 or fdb != 0.0:
+        gb0 = params[PA.GPSI_B0] * fb0
+        gdn = params[PA.GPSI_DN] * fdb
+        gdp = params[PA.GPSI_DP] * fdb
+        if not sat1:
+            state[ST.B0_1], state[ST.DN_1], state[ST.DP_1] = _db._update(
+                state[ST.B0_1], state[ST.DN_1], state[ST.DP_1], u1m, reg1, e1, a1 / v1, gb0, gdn, gdp, dt, n,
+                mreg, params[PA.B0_MAX], params[PA.D_MIN], params[PA.D_MAX])
+        if not sat2:
+            state[ST.B0_2], state[ST.DN_2], state[ST.DP_2] = _db._update(
+                state[ST.B0_2], state[ST.DN_2], state[ST.DP_2], u2m, reg2, e2, a2 / v2, gb0, gdn, gdp, dt, n,
+                mreg, params[PA.B0_MAX], params[PA.D_MIN], params[PA.D_MAX])
+    if (mode == MODE_POSITION and state[ST.ADAPT_THETA] != 0.0
+            and not (sat1 or sat2) and cap1 == 0 and cap2 == 0):
+        cmax = params[PA.C_MAX]
+        kmax = params[PA.K_MAX]
+        state[ST.TH_M], state[ST.TH_C], state[ST.TH_K], state[ST.TH_ETA] = _am._theta_update(
+            state[ST.TH_M], state[ST.TH_C], state[ST.TH_K], state[ST.TH_ETA], wdot, v, x, s,
+            params[PA.GG_M], params[PA.GG_C], params[PA.GG_K], params[PA.GG_ETA], dt,
+            params[PA.M_MIN], params[PA.M_MAX], -cmax, cmax, -kmax, kmax, params[PA.ETA_MAX])
+
+    # memories and diagnostics
+    state[ST.INIT] = 0.0
+    state[ST.X_PREV] = x
+    state[ST.VF_Z1] = vz1
+    state[ST.VF_Z2] = vz2
+    state[ST.FD_PREV] = fd
+    state[ST.DF_Z1] = dfz1
+    state[ST.DF_Z2] = dfz2
+    state[ST.V_EST] = v
+    state[ST.S] = s
+    state[ST.XT] = xt
+    state[ST.V_D] = v_d
+    state[ST.FD] = fd
+    state[ST.DFD] = dfd
+    state[ST.F1_D] = f1d
+    state[ST.F2_D] = f2d
+    state[ST.DF1_D] = df1d
+    state[ST.DF2_D] = df2d
+    state[ST.F1_ERR] = e1
+    state[ST.F2_ERR] = e2
+    state[ST.MD1] = md1
+    state[ST.MD2] = md2
+    state[ST.U1_RAW] = c1
+    state[ST.U2_RAW] = c2
+    state[ST.REGION1] = reg1
+    state[ST.REGION2] = reg2
+    state[ST.SAT1] = 1.0 if sat1 else 0.0
+    state[ST.SAT2] = 1.0 if sat2 else 0.0
+    if sat1:
+        state[ST.SAT1_COUNT] += 1.0
+    if sat2:
+        state[ST.SAT2_COUNT] += 1.0
+    state[ST.CAP1] = cap1
+    state[ST.CAP2] = cap2
+    state[ST.CAP1_COUNT] += cap1
+    state[ST.CAP2_COUNT] += cap2
+    state[ST.FAULT] = 0.0
+    state[ST.T_LAST] = meas[M.T]
+
+
+@numba.njit(cache=True)
+def apc_lyapunov(state, params, truth):
+    """Lyapunov candidate V of Eq. 17 at the last valid sample, J-equivalent.
+
+    ``V = ½ m s² + Λ K x̃² + ½ Θ̃ᵀΓΘ̃ + ½Ω(f̃1² + f̃2²) + ½ B̃1ᵀΨB̃1 + ½ B̃2ᵀΨB̃2``
+
+    with the weights implied by the gains for an ideal plant (Eq. 23, 27):
+    ``Ω = G_fd/G_s``, ``Γ = G_Γ⁻¹``, ``Ψ = (G_s G_Ψ)⁻¹`` entrywise (the flow in
+    volt-equivalents absorbs ``K_q``, so ``1/G_s = Ω γ R T K_q``). Entries with a zero
+    gain are omitted (their estimate is frozen). Requires ``G_s > 0``.
+
+    Parameters
+    ----------
+    truth : float64[N_TRUTH]
+        True plant values (indices :class:`LT`); ``truth[LT.V]`` the true velocity or NaN.
+    """
+    v = truth[LT.V]
+    if not math.isfinite(v):
+        v = state[ST.V_EST]
+    lam = params[PA.LAM]
+    xt = state[ST.XT]
+    s = (v - state[ST.V_D]) + lam * xt
+    if int(state[ST.MODE]) != MODE_POSITION:
+        s = 0.0
+        xt = 0.0
+    gs = params[PA.GS]
+    omega = params[PA.GFD] / gs
+    val = 0.5 * truth[LT.M] * s * s + lam * params[PA.K] * xt * xt
+    val += 0.5 * omega * (state[ST.F1_ERR] ** 2 + state[ST.F2_ERR] ** 2)
+    for i in range(4):
+        g = params[PA.GG_M + i]
+        if g > 0.0:
+            d = state[ST.TH_M + i] - truth[LT.M + i]
+            val += 0.5 * d * d / g
+    for valve in range(2):
+        for j in range(3):
+            g = params[PA.GPSI_B0 + j]
+            if g > 0.0:
+                d = state[ST.B0_1 + 3 * valve + j] - truth[LT.B0_1 + 3 * valve + j]
+                val += 0.5 * d * d / (gs * g)
+    return val
+
+
+# --------------------------------------------------------------------------- Python API
+
+# plain ints for the hot path (IntEnum attribute access costs ~50 ns each)
+_I_T, _I_X, _I_P1, _I_P2 = int(M.T), int(M.X), int(M.P1), int(M.P2)
+_I_XD, _I_VD, _I_AD = int(R.X_D), int(R.V_D), int(R.A_D)
+_I_F1, _I_F2, _I_DF1, _I_DF2 = int(R.F1_D), int(R.F2_D), int(R.DF1_D), int(R.DF2_D)
+_I_FN, _I_DFN = int(R.FN_D), int(R.DFN_D)
+_I_MODE = int(ST.MODE)
+
+_DIAG_KEYS = (
+    ("v_est", ST.V_EST), ("s", ST.S), ("x_err", ST.XT), ("f_d", ST.FD), ("df_d", ST.DFD),
+    ("f1_d", ST.F1_D), ("f2_d", ST.F2_D), ("df1_d", ST.DF1_D), ("df2_d", ST.DF2_D),
+    ("f1_err", ST.F1_ERR), ("f2_err", ST.F2_ERR), ("mdot1_d", ST.MD1), ("mdot2_d", ST.MD2),
+    ("u1_raw", ST.U1_RAW), ("u2_raw", ST.U2_RAW),
+)
+
+
+class AdaptiveController:
+    """The paper's adaptive pneumatic controller for one cylinder and two valves.
+
+    Parameters
+    ----------
+    cylinder : CylinderParams
+        Rig geometry (areas, stroke, dead volumes).
+    gains : ApcGains
+        Gains in SI units.
+    settings : ApcSettings
+        Timing, deadband model, bounds, force split and safety limits.
+
+    Notes
+    -----
+    Each ``step*`` call fills preallocated ``meas``/``ref`` arrays and makes one call of the
+    compiled :func:`apc_step`; no allocation besides the returned tuple. ``state`` and
+    ``params`` are the arrays the closed-loop kernel passes to :func:`apc_step` directly.
+    """
+
+    def __init__(self, cylinder: CylinderParams | None = None, gains: ApcGains | None = None,
+                 settings: ApcSettings | None = None):
+        self.cylinder = CylinderParams() if cylinder is None else cylinder
+        self.gains = ApcGains() if gains is None else gains
+        self.settings = ApcSettings() if settings is None else settings
+        for name, obj, cls in (("cylinder", self.cylinder, CylinderParams), ("gains", self.gains, ApcGains),
+                               ("settings", self.settings, ApcSettings)):
+            if not isinstance(obj, cls):
+                raise TypeError(f"AdaptiveController: {name} must be a {cls.__name__}, got {type(obj).__name__}")
+        self.params = pack_params(self.cylinder, self.gains, self.settings)
+        self.state = init_state(self.settings)
+        self._meas = np.zeros(N_MEAS)
+        self._ref = np.zeros(N_REF)
+        self._out = np.full(2, SAFE_COMMAND)
+        self._kernel = apc_step
+        # compile (or load from cache) now, not on the first real-time sample
+        self._kernel(init_state(self.settings), self.params, np.array([0.0, 0.5 * self.cylinder.stroke, 3e5, 3e5]),
+                     np.zeros(N_REF), np.zeros(2))
+
+    # ------------------------------------------------------------------ stepping
+    def reset(self, keep_deadband: bool = False) -> None:
+        """Re-initialise state, filters, flags and diagnostics from the settings.
+
+        ``keep_deadband=True`` keeps the current deadband estimates (e.g. a loaded calibration).
+        """
+        db = self.state[ST.B0_1:ST.DP_2 + 1].copy()
+        self.state[:] = init_state(self.settings)
+        if keep_deadband:
+            self.state[ST.B0_1:ST.DP_2 + 1] = db
+
+    def step(self, t: float, x: float, p1: float, p2: float, x_d: float, v_d: float = 0.0,
+             a_d: float = 0.0) -> tuple[float, float]:
+        """Position mode: one sample → valve voltages ``(u1, u2)`` in V.
+
+        Parameters
+        ----------
+        t : float
+            Sample time, s.
+        x : float
+            Rod position, m (0 = fully retracted).
+        p1, p2 : float
+            Base- and rod-chamber pressures, Pa absolute.
+        x_d, v_d, a_d : float
+            Desired position m, velocity m/s, acceleration m/s².
+        """
+        m = self._meas
+        m[0] = t
+        m[1] = x
+        m[2] = p1
+        m[3] = p2
+        r = self._ref
+        r[_I_XD] = x_d
+        r[_I_VD] = v_d
+        r[_I_AD] = a_d
+        self.state[_I_MODE] = 0.0
+        self._kernel(self.state, self.params, m, r, self._out)
+        o = self._out
+        return o[0], o[1]
+
+    def step_force(self, t: float, x: float, p1: float, p2: float, f1_d: float, f2_d: float,
+                   df1_d: float = 0.0, df2_d: float = 0.0) -> tuple[float, float]:
+        """Chamber-force mode: desired absolute chamber forces (N) and rates (N/s) → ``(u1, u2)``."""
+        m = self._meas
+        m[0] = t
+        m[1] = x
+        m[2] = p1
+        m[3] = p2
+        r = self._ref
+        r[_I_F1] = f1_d
+        r[_I_F2] = f2_d
+        r[_I_DF1] = df1_d
+        r[_I_DF2] = df2_d
+        self.state[_I_MODE] = 2.0
+        self._kernel(self.state, self.params, m, r, self._out)
+        o = self._out
+        return o[0], o[1]
+
+    def step_net_force(self, t: float, x: float, p1: float, p2: float, fn_d: float,
+                       dfn_d: float = 0.0) -> tuple[float, float]:
+        """Net-force mode: desired net force F (Eq. 1, N) and rate (N/s), split with f0 → ``(u1, u2)``."""
+        m = self._meas
+        m[0] = t
+        m[1] = x
+        m[2] = p1
+        m[3] = p2
+        r = self._ref
+        r[_I_FN] = fn_d
+        r[_I_DFN] = dfn_d
+        self.state[_I_MODE] = 1.0
+        self._kernel(self.state, self.params, m, r, self._out)
+        o = self._out
+        return o[0], o[1]
+
+    def step_arrays(self, meas: np.ndarray, ref: np.ndarray) -> tuple[float, float]:
+        """Generic path: ``meas`` (float64[4], :class:`M`) and ``ref`` (float64[N_REF], :class:`R`) in the current :attr:`mode`."""
+        self._kernel(self.state, self.params, meas, ref, self._out)
+        o = self._out
+        return o[0], o[1]
+
+    # ------------------------------------------------------------------ modes and flags
+    @property
+    def mode(self) -> int:
+        """Current mode code (``MODE_POSITION``, ``MODE_NET_FORCE``, ``MODE_CHAMBER_FORCE``)."""
+        return int(self.state[ST.MODE])
+
+    @mode.setter
+    def mode(self, value: int) -> None:
+        if value not in (MODE_POSITION, MODE_NET_FORCE, MODE_CHAMBER_FORCE):
+            raise ValueError(f"mode = {value!r}: must be MODE_POSITION, MODE_NET_FORCE or MODE_CHAMBER_FORCE")
+        self.state[ST.MODE] = float(value)
+
+    def set_adaptation(self, *, b0: bool | None = None, deadband: bool | None = None,
+                       theta: bool | None = None) -> None:
+        """Switch adaptations on/off at run time (``None`` leaves a flag unchanged)."""
+        for flag, idx in ((b0, ST.ADAPT_B0), (deadband, ST.ADAPT_DB), (theta, ST.ADAPT_THETA)):
+            if flag is not None:
+                self.state[idx] = 1.0 if flag else 0.0
+
+    @property
+    def adaptation(self) -> dict[str, bool]:
+        """Current adaptation flags ``{'b0', 'deadband', 'theta'}``."""
+        return {"b0": bool(self.state[ST.ADAPT_B0]), "deadband": bool(self.state[ST.ADAPT_DB]),
+                "theta": bool(self.state[ST.ADAPT_THETA])}
+
+    def freeze_deadband(self) -> None:
+        """Stop adapting ``d_n``, ``d_p`` of both valves (``b0`` keeps its own flag)."""
+        self.set_adaptation(deadband=False)
+
+    def unfreeze_deadband(self) -> None:
+        """Resume adapting ``d_n``, ``d_p``."""
+        self.set_adaptation(deadband=True)
+
+    # ------------------------------------------------------------------ estimates
+    @staticmethod
+    def _valve_index(valve: int) -> int:
+        if valve not in (1, 2):
+            raise ValueError(f"valve = {valve!r}: must be 1 (base side) or 2 (rod side)")
+        return 3 * (valve - 1)
+
+    def deadband(self, valve: int) -> tuple[float, float, float]:
+        """Current deadband estimate of ``valve`` (1 or 2): ``(d_n, d_p, b0)`` in volts."""
+        i = self._valve_index(valve)
+        return float(self.state[ST.DN_1 + i]), float(self.state[ST.DP_1 + i]), float(self.state[ST.B0_1 + i])
+
+    def set_deadband(self, valve: int, d_n: float, d_p: float, b0: float = 0.0) -> None:
+        """Set the deadband estimate of ``valve``; values must lie inside the projection box."""
+        st = self.settings
+        for name, val in (("d_n", d_n), ("d_p", d_p)):
+            if not (math.isfinite(val) and st.d_min <= val <= st.d_max):
+                raise ParameterError(f"deadband {name} = {val!r} V: must lie in [d_min, d_max] = [{st.d_min}, {st.d_max}]")
+        if not (math.isfinite(b0) and abs(b0) <= st.b0_max):
+            raise ParameterError(f"deadband b0 = {b0!r} V: |b0| must not exceed b0_max = {st.b0_max}")
+        i = self._valve_index(valve)
+        self.state[ST.DN_1 + i], self.state[ST.DP_1 + i], self.state[ST.B0_1 + i] = d_n, d_p, b0
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Copy of ``Θ = [m kg, c N·s/m, k N/m, η N]``."""
+        return self.state[ST.TH_M:ST.TH_ETA + 1].copy()
+
+    @theta.setter
+    def theta(self, value) -> None:
+        v = np.asarray(value, dtype=float)
+        st = self.settings
+        if v.shape != (4,) or not np.all(np.isfinite(v)):
+            raise ParameterError(f"theta = {value!r}: expected 4 finite numbers (m, c, k, η)")
+        if not (st.m_min <= v[0] <= st.m_max and abs(v[1]) <= st.c_max and abs(v[2]) <= st.k_max
+                and abs(v[3]) <= st.eta_max):
+            raise ParameterError(f"theta = {value!r}: outside the projection box of the settings")
+        self.state[ST.TH_M:ST.TH_ETA + 1] = v
+
+    @property
+    def diagnostics(self) -> dict:
+        """Diagnostics of the last sample: signals, regions, saturation/cap/fault flags and counts."""
+        s = self.state
+        d = {k: float(s[i]) for k, i in _DIAG_KEYS}
+        d.update(
+            region1="ABCD"[int(s[ST.REGION1])] if s[ST.REGION1] >= 0 else "",
+            region2="ABCD"[int(s[ST.REGION2])] if s[ST.REGION2] >= 0 else "",
+            saturated1=bool(s[ST.SAT1]), saturated2=bool(s[ST.SAT2]),
+            saturation_count1=int(s[ST.SAT1_COUNT]), saturation_count2=int(s[ST.SAT2_COUNT]),
+            capped1=bool(s[ST.CAP1]), capped2=bool(s[ST.CAP2]),
+            cap_count1=int(s[ST.CAP1_COUNT]), cap_count2=int(s[ST.CAP2_COUNT]),
+            fault=bool(s[ST.FAULT]), fault_count=int(s[ST.FAULT_COUNT]), fault_code=int(s[ST.FAULT_CODE]),
+            steps=int(s[ST.STEPS]), t_last=float(s[ST.T_LAST]), mode=int(s[ST.MODE]),
+        )
+        return d
+
+    def lyapunov(self, truth: np.ndarray) -> float:
+        """V of Eq. 17 for the given true plant values (see :func:`apc_lyapunov`)."""
+        return float(apc_lyapunov(self.state, self.params, np.asarray(truth, dtype=float)))
+
+    # ------------------------------------------------------------------ calibration
+    def calibration(self, note: str = ""):
+        """The current deadband estimates as a :class:`~pneuservo.control.calibration.DeadbandCalibration`."""
+        from .calibration import calibration_from_controller
+
+        return calibration_from_controller(self, note=note)
+
+    def apply_calibration(self, cal) -> None:
+        """Load a calibration's deadband into both valves (checks rig and spline power)."""
+        from .calibration import apply_calibration
+
+        apply_calibration(self, cal)
+
+    def describe(self) -> dict:
+        """Plain dictionary of cylinder, gains and settings (metadata for results)."""
+        return {"cylinder": to_dict(self.cylinder), "gains": to_dict(self.gains), "settings": to_dict(self.settings)}
