@@ -1,0 +1,782 @@
+"""The assembled rig: parameters, state vector, derivative, RK4 step, default rig.
+
+The kernels here are the only definition of the plant equations (docs/plant.md):
+
+* :func:`rig_deriv` ``(t, x, inp, p, dxdt)`` writes dx/dt;
+* :func:`rig_step` ``(t, x, inp, p, h, n_sub, work)`` advances ``x`` in place by ``n_sub``
+  RK4 substeps of ``h`` s (``work`` is float64[5, N_STATE] scratch);
+* :func:`valve_flows` ``(x, inp, p, out2)`` mass flows into both chambers, kg/s;
+* :func:`rig_advance_sample` one control sample of plant *and* anti-alias filters.
+
+The Python layer (:class:`RigParams`, :class:`Rig`, :func:`simulate_open_loop`,
+:func:`load_rig`, :func:`save_rig`) validates, packs, allocates and wraps them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tomllib
+from dataclasses import dataclass
+from enum import IntEnum
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numba
+import numpy as np
+
+from ..constants import P_ATM, RHO_ANR, T_ANR
+from ..params import ParameterError, from_dict, spec, to_dict, validate
+from ..signals import M, N_MEAS
+from .chamber import GasParams, _chamber_rates
+from .cylinder import CylinderParams
+from .mechanics import MechanicsParams, _end_stop_force, _friction_force
+from .sensors import (
+    N_SENSOR_STATE,
+    SS,
+    SensorParams,
+    dac_quantise,
+    draw_sensor_noise,
+    sensors_init,
+    sensors_sample,
+    sensors_update,
+)
+from .valve import N_VALVE_PARAM, SPOOL_TRAVEL, VP, ValveParams, _spool_accel, _valve_chamber_inflow
+
+if TYPE_CHECKING:  # pragma: no cover
+    from matplotlib.figure import Figure
+
+__all__ = [
+    "S",
+    "I",
+    "P",
+    "N_STATE",
+    "N_INPUT",
+    "N_PARAM",
+    "SupplyParams",
+    "RigParams",
+    "Rig",
+    "default_rig",
+    "load_rig",
+    "save_rig",
+    "rig_deriv",
+    "rig_step",
+    "rig_advance_sample",
+    "valve_flows",
+    "supply_pressure_series",
+    "simulate_open_loop",
+    "OpenLoopResult",
+    "RK4_REAL_AXIS_LIMIT",
+]
+
+#: RK4 is stable for real negative λh down to −2.785 (and |λh| < 2.83 on the imaginary axis).
+RK4_REAL_AXIS_LIMIT = 2.785
+
+
+class S(IntEnum):
+    """Rig state vector indices (docs/architecture.md)."""
+
+    X = 0    #: rod position from fully retracted, m
+    V = 1    #: rod velocity, m/s
+    P1 = 2   #: base-chamber pressure, Pa abs
+    P2 = 3   #: rod-chamber pressure, Pa abs
+    M1 = 4   #: air mass in chamber 1, kg
+    M2 = 5   #: air mass in chamber 2, kg
+    Z1 = 6   #: spool position of valve 1 relative to centre, V-equivalent
+    ZD1 = 7  #: spool velocity of valve 1, V/s
+    Z2 = 8   #: spool position of valve 2, V-equivalent
+    ZD2 = 9  #: spool velocity of valve 2, V/s
+
+
+N_STATE = len(S)
+
+
+class I(IntEnum):  # noqa: E742  (name fixed by the architecture contract)
+    """Rig input vector indices, held constant over one control sample."""
+
+    U1 = 0        #: valve 1 command, V (0–10, 5 = centre)
+    U2 = 1        #: valve 2 command, V
+    F_EXT = 2     #: external force on the rod, N (positive extends)
+    P_SUPPLY = 3  #: supply pressure, Pa abs
+
+
+N_INPUT = len(I)
+
+
+class P(IntEnum):
+    """Packed rig parameter indices (:meth:`RigParams.pack`)."""
+
+    A1 = 0           #: base-side piston area, m²
+    A2 = 1           #: rod-side annular area, m²
+    STROKE = 2       #: stroke L, m
+    V01 = 3          #: dead volume chamber 1, m³
+    V02 = 4          #: dead volume chamber 2, m³
+    N_POLY = 5       #: polytropic exponent, -
+    R_GAS = 6        #: gas constant, J/(kg·K)
+    T_SUPPLY = 7     #: supply temperature, K
+    T_AMBIENT = 8    #: ambient (exhaust) temperature, K
+    P_ATM = 9        #: atmospheric pressure, Pa
+    MASS = 10        #: total moving mass, kg
+    G_X = 11         #: gravity along +x, m/s²
+    F_COULOMB = 12   #: Coulomb friction, N
+    F_STATIC = 13    #: Stribeck peak, N
+    V_STRIBECK = 14  #: Stribeck velocity, m/s
+    B_VISCOUS = 15   #: viscous friction, N·s/m
+    V_REG = 16       #: friction tanh velocity, m/s
+    K_STOP = 17      #: end-stop stiffness, N/m
+    C_STOP = 18      #: end-stop damping, N·s/m
+    F_LOAD = 19      #: constant load force, N
+    K_SPRING = 20    #: load spring stiffness, N/m
+    X_SPRING = 21    #: load spring free position, m
+    BLOCKED = 22     #: 1.0 if the rod is clamped, else 0.0
+    VALVE1 = 23      #: start of valve 1's block (layout valve.VP)
+    VALVE2 = 23 + N_VALVE_PARAM  #: start of valve 2's block
+
+
+N_PARAM = P.VALVE2 + N_VALVE_PARAM
+
+
+@dataclass(frozen=True)
+class SupplyParams:
+    """Compressed-air supply and atmosphere.
+
+    Notes
+    -----
+    620 kPa absolute (paper §3 "approximately 620 kPa"; DESIGN §4.11). The supply
+    pressure is a per-sample input (``I.P_SUPPLY``); :func:`supply_pressure_series`
+    makes a nominal-plus-ripple series from these parameters.
+    """
+
+    pressure: float = spec(620.0e3, "Pa", 0.0, 2.0e6, "supply pressure p_s (absolute)", lo_open=True)
+    atmospheric_pressure: float = spec(P_ATM, "Pa", 5.0e4, 1.2e5, "atmospheric / exhaust pressure p_atm")
+    ripple_amplitude: float = spec(0.0, "Pa", 0.0, 1.0e6, "amplitude of a sinusoidal supply ripple")
+    ripple_frequency: float = spec(0.0, "Hz", 0.0, 1.0e4, "frequency of the supply ripple")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if self.pressure - self.ripple_amplitude <= self.atmospheric_pressure:
+            raise ParameterError(
+                f"SupplyParams.pressure = {self.pressure!r} Pa: must stay above atmospheric_pressure = "
+                f"{self.atmospheric_pressure!r} Pa (minus any ripple_amplitude)"
+            )
+
+
+def _rod_valve() -> ValveParams:
+    # Rod-side valve: its own overlaps (≈ paper Eq. 32 learned values for valve 2).
+    return ValveParams(overlap_negative=0.40, overlap_positive=0.53)
+
+
+@dataclass(frozen=True)
+class RigParams:
+    """The whole rig: cylinder, two valves, gas, mechanics, supply, sensors, integration.
+
+    ``RigParams()`` is the paper's hardware (same as :func:`default_rig`); vary it with
+    :func:`dataclasses.replace`. Valve 1 feeds the base chamber, valve 2 the rod chamber.
+    """
+
+    cylinder: CylinderParams = dataclasses.field(default_factory=CylinderParams, metadata={"doc": "geometry"})
+    valve_base: ValveParams = dataclasses.field(default_factory=ValveParams, metadata={"doc": "valve 1 (base chamber)"})
+    valve_rod: ValveParams = dataclasses.field(default_factory=_rod_valve, metadata={"doc": "valve 2 (rod chamber)"})
+    gas: GasParams = dataclasses.field(default_factory=GasParams, metadata={"doc": "thermodynamics"})
+    mechanics: MechanicsParams = dataclasses.field(default_factory=MechanicsParams, metadata={"doc": "mass, friction, stops, loads"})
+    supply: SupplyParams = dataclasses.field(default_factory=SupplyParams, metadata={"doc": "supply and atmosphere"})
+    sensors: SensorParams = dataclasses.field(default_factory=SensorParams, metadata={"doc": "sensors and converters"})
+    substeps: int = spec(10, "-", 1, 10000, "RK4 substeps per control sample")
+    control_period: float = spec(1.0e-3, "s", 0.0, 1.0, "control sample period (1 kHz, paper §3)", lo_open=True)
+
+    def __post_init__(self) -> None:
+        validate(self)
+        for name, cls in (
+            ("cylinder", CylinderParams),
+            ("valve_base", ValveParams),
+            ("valve_rod", ValveParams),
+            ("gas", GasParams),
+            ("mechanics", MechanicsParams),
+            ("supply", SupplyParams),
+            ("sensors", SensorParams),
+        ):
+            if not isinstance(getattr(self, name), cls):
+                raise ParameterError(f"RigParams.{name}: expected {cls.__name__}, got {getattr(self, name)!r}")
+        if self.mechanics.blocked_position > self.cylinder.stroke:
+            raise ParameterError(
+                f"RigParams.mechanics.blocked_position = {self.mechanics.blocked_position!r} m: must lie in "
+                f"[0, stroke = {self.cylinder.stroke!r}] m"
+            )
+
+    @property
+    def substep(self) -> float:
+        """Plant integration step h = control_period / substeps, s."""
+        return self.control_period / self.substeps
+
+    def chamber_volumes(self, x: float | np.ndarray) -> tuple[float | np.ndarray, float | np.ndarray]:
+        """Chamber volumes (V1, V2) at rod position ``x`` (m), m³: V1 = V01 + a1 x, V2 = V02 + a2 (L − x)."""
+        c = self.cylinder
+        return c.dead_volume_base + c.area_base * x, c.dead_volume_rod + c.area_rod * (c.stroke - x)
+
+    def pack(self) -> np.ndarray:
+        """Parameters as float64[N_PARAM] for the kernels (layout :class:`P`)."""
+        out = np.zeros(N_PARAM)
+        c, g, mech, sup = self.cylinder, self.gas, self.mechanics, self.supply
+        out[P.A1] = c.area_base
+        out[P.A2] = c.area_rod
+        out[P.STROKE] = c.stroke
+        out[P.V01] = c.dead_volume_base
+        out[P.V02] = c.dead_volume_rod
+        out[P.N_POLY] = g.polytropic_exponent
+        out[P.R_GAS] = g.gas_constant
+        out[P.T_SUPPLY] = g.supply_temperature
+        out[P.T_AMBIENT] = g.ambient_temperature
+        out[P.P_ATM] = sup.atmospheric_pressure
+        out[P.MASS] = mech.total_mass
+        out[P.G_X] = mech.gravity_along_x
+        out[P.F_COULOMB] = mech.coulomb_friction
+        out[P.F_STATIC] = mech.static_friction
+        out[P.V_STRIBECK] = mech.stribeck_velocity
+        out[P.B_VISCOUS] = mech.viscous_friction
+        out[P.V_REG] = mech.friction_smoothing_velocity
+        out[P.K_STOP] = mech.end_stop_stiffness
+        out[P.C_STOP] = mech.end_stop_damping
+        out[P.F_LOAD] = mech.load_force
+        out[P.K_SPRING] = mech.spring_stiffness
+        out[P.X_SPRING] = mech.spring_free_position
+        out[P.BLOCKED] = 1.0 if mech.blocked else 0.0
+        self.valve_base.pack_into(out, P.VALVE1)
+        self.valve_rod.pack_into(out, P.VALVE2)
+        return out
+
+    def pack_sensors(self) -> np.ndarray:
+        """Sensor parameters packed for this rig's substep (see :meth:`SensorParams.pack`)."""
+        return self.sensors.pack(self.substep)
+
+    def stiffness_estimates(self) -> dict[str, float]:
+        """|λ|·h of the fastest modes at the plant substep h (RK4 needs each < ≈2.6–2.8).
+
+        Returns
+        -------
+        dict
+            ``pressure_laminar``: a chamber at its dead volume connected to a fully open
+            path inside the laminar band, λ = n R T ρ_ANR C φ(pr_lam) / ((1 − pr_lam) V0);
+            ``end_stop``: contact frequency sqrt(k/m) (plus damping, as |λ|);
+            ``friction``: friction slope at zero velocity over the mass, (F_s/v_reg + b)/m;
+            ``spool``: ωn.
+        """
+        h = self.substep
+        g, mech = self.gas, self.mechanics
+        lam_p = 0.0
+        for valve, v0 in ((self.valve_base, self.cylinder.dead_volume_base), (self.valve_rod, self.cylinder.dead_volume_rod)):
+            vp = valve.pack()
+            lam = (
+                g.polytropic_exponent * g.gas_constant * T_ANR * RHO_ANR * valve.sonic_conductance
+                * vp[VP.PHI_LAM] / ((1.0 - valve.laminar_ratio) * v0)
+            )
+            lam_p = max(lam_p, lam)
+        m = mech.total_mass
+        wn = math.sqrt(mech.end_stop_stiffness / m)
+        zeta = mech.end_stop_damping / (2.0 * math.sqrt(mech.end_stop_stiffness * m))
+        lam_stop = wn * (zeta + math.sqrt(max(zeta * zeta - 1.0, 0.0))) if zeta > 1.0 else wn
+        lam_fric = (max(mech.static_friction, mech.coulomb_friction) / mech.friction_smoothing_velocity + mech.viscous_friction) / m
+        lam_spool = max(self.valve_base.natural_frequency, self.valve_rod.natural_frequency)
+        return {
+            "pressure_laminar": lam_p * h,
+            "end_stop": lam_stop * h,
+            "friction": lam_fric * h,
+            "spool": lam_spool * h,
+        }
+
+    def end_stop_penetration_bound(self, impact_speed: float = 1.0) -> float:
+        """Bound δ on end-stop penetration, m: static part + impact part.
+
+        δ = F_max / k + v_impact · sqrt(m / k), with F_max the largest pneumatic force
+        (full supply on the larger area against atmosphere) plus |load| and weight.
+        """
+        c, mech = self.cylinder, self.mechanics
+        p_s = self.supply.pressure + self.supply.ripple_amplitude
+        f_max = (p_s - self.supply.atmospheric_pressure) * c.area_base + abs(mech.load_force)
+        f_max += mech.total_mass * abs(mech.gravity_along_x)
+        k = mech.end_stop_stiffness
+        return f_max / k + impact_speed * math.sqrt(mech.total_mass / k)
+
+
+def default_rig() -> RigParams:
+    """The paper's hardware (DESIGN §5): Bimba PFC-092-XBL, two Festo MPYE-5-1/8-HF, 620 kPa."""
+    return RigParams()
+
+
+# --------------------------------------------------------------------------- TOML
+
+
+def load_rig(path: str | os.PathLike) -> RigParams:
+    """Load rig parameters from a TOML file; missing keys take the default rig's values.
+
+    Raises
+    ------
+    ParameterError
+        The file is missing or not valid TOML, or a key is unknown, of the wrong type or
+        out of range (the message names the field, the value and the allowed range).
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ParameterError(f"{p}: file not found") from None
+    except OSError as exc:
+        raise ParameterError(f"{p}: cannot read ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{p}: invalid TOML: {exc}") from None
+    try:
+        return from_dict(RigParams, data)
+    except ParameterError as exc:
+        raise ParameterError(f"{p}: {exc}") from None
+
+
+def save_rig(rig: RigParams, path: str | os.PathLike, overwrite: bool = False) -> Path:
+    """Write rig parameters as TOML (atomic; refuses to replace a file unless ``overwrite``)."""
+    import tomli_w
+
+    from ..files import write_text
+
+    header = "# pneuservo rig parameters (SI units; see `pneuservo rig show` for units and ranges)\n"
+    return write_text(path, header + tomli_w.dumps(to_dict(rig)), overwrite=overwrite)
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+@numba.njit(cache=True)
+def rig_deriv(t, x, inp, p, dxdt):
+    """Write the time derivative of the rig state ``x`` into ``dxdt``.
+
+    Parameters
+    ----------
+    t : float
+        Time, s (the model is autonomous given ``inp``; kept for the contract).
+    x : float64[N_STATE]
+        State (layout :class:`S`).
+    inp : float64[N_INPUT]
+        Inputs (layout :class:`I`).
+    p : float64[N_PARAM]
+        Packed parameters (layout :class:`P`).
+    dxdt : float64[N_STATE]
+        Output.
+
+    Notes
+    -----
+    Chambers: energy balance generalising paper Eq. 2; pneumatic force paper Eq. 1;
+    valves ISO 6358 (docs/plant.md).
+    """
+    pos = x[S.X]
+    vel = x[S.V]
+    a1 = p[P.A1]
+    a2 = p[P.A2]
+    vol1 = p[P.V01] + a1 * pos
+    vol2 = p[P.V02] + a2 * (p[P.STROKE] - pos)
+    blocked = p[P.BLOCKED] != 0.0
+    if blocked:
+        vel = 0.0
+    p1 = x[S.P1]
+    p2 = x[S.P2]
+    r_gas = p[P.R_GAS]
+    n = p[P.N_POLY]
+    t_sup = p[P.T_SUPPLY]
+    t_amb = p[P.T_AMBIENT]
+    p_sup = inp[I.P_SUPPLY]
+    p_atm = p[P.P_ATM]
+    temp1 = p1 * vol1 / (x[S.M1] * r_gas)
+    temp2 = p2 * vol2 / (x[S.M2] * r_gas)
+
+    w1, e1 = _valve_chamber_inflow(x[S.Z1], p1, temp1, p_sup, t_sup, p_atm, t_amb, p, P.VALVE1)
+    w2, e2 = _valve_chamber_inflow(x[S.Z2], p2, temp2, p_sup, t_sup, p_atm, t_amb, p, P.VALVE2)
+    dxdt[S.P1], dxdt[S.M1] = _chamber_rates(p1, x[S.M1], vol1, a1 * vel, w1, e1, n, r_gas)
+    dxdt[S.P2], dxdt[S.M2] = _chamber_rates(p2, x[S.M2], vol2, -a2 * vel, w2, e2, n, r_gas)
+
+    dxdt[S.Z1] = x[S.ZD1]
+    dxdt[S.ZD1] = _spool_accel(inp[I.U1], x[S.Z1], x[S.ZD1], p, P.VALVE1)
+    dxdt[S.Z2] = x[S.ZD2]
+    dxdt[S.ZD2] = _spool_accel(inp[I.U2], x[S.Z2], x[S.ZD2], p, P.VALVE2)
+
+    if blocked:
+        dxdt[S.X] = 0.0
+        dxdt[S.V] = 0.0
+        return
+    force = p1 * a1 - p2 * a2 - p_atm * (a1 - a2)  # Eq. 1
+    force -= _friction_force(vel, p[P.F_COULOMB], p[P.F_STATIC], p[P.V_STRIBECK], p[P.B_VISCOUS], p[P.V_REG])
+    force += _end_stop_force(pos, vel, p[P.STROKE], p[P.K_STOP], p[P.C_STOP])
+    force += inp[I.F_EXT] + p[P.F_LOAD] - p[P.K_SPRING] * (pos - p[P.X_SPRING])
+    dxdt[S.X] = vel
+    dxdt[S.V] = force / p[P.MASS] + p[P.G_X]
+
+
+@numba.njit(cache=True, inline="always")
+def _spool_stop(x, iz, izd):
+    # Travel stops: the spool cannot leave ±5 V; an outward velocity is absorbed.
+    if x[iz] > SPOOL_TRAVEL:
+        x[iz] = SPOOL_TRAVEL
+        if x[izd] > 0.0:
+            x[izd] = 0.0
+    elif x[iz] < -SPOOL_TRAVEL:
+        x[iz] = -SPOOL_TRAVEL
+        if x[izd] < 0.0:
+            x[izd] = 0.0
+
+
+@numba.njit(cache=True)
+def rig_step(t, x, inp, p, h, n_sub, work):
+    """Advance ``x`` in place by ``n_sub`` classical RK4 substeps of ``h`` s.
+
+    ``work`` is float64[5, N_STATE] scratch (k1..k4 and the stage state); nothing is
+    allocated. After each substep the spools are held inside their travel stops.
+    """
+    k1 = work[0]
+    k2 = work[1]
+    k3 = work[2]
+    k4 = work[3]
+    xs = work[4]
+    nx = x.shape[0]
+    for step in range(n_sub):
+        ts = t + step * h
+        rig_deriv(ts, x, inp, p, k1)
+        for i in range(nx):
+            xs[i] = x[i] + 0.5 * h * k1[i]
+        rig_deriv(ts + 0.5 * h, xs, inp, p, k2)
+        for i in range(nx):
+            xs[i] = x[i] + 0.5 * h * k2[i]
+        rig_deriv(ts + 0.5 * h, xs, inp, p, k3)
+        for i in range(nx):
+            xs[i] = x[i] + h * k3[i]
+        rig_deriv(ts + h, xs, inp, p, k4)
+        for i in range(nx):
+            x[i] += h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+        _spool_stop(x, S.Z1, S.ZD1)
+        _spool_stop(x, S.Z2, S.ZD2)
+
+
+@numba.njit(cache=True)
+def valve_flows(x, inp, p, out2):
+    """Mass flows into chamber 1 and 2 (kg/s, positive filling) at state ``x``."""
+    pos = x[S.X]
+    vol1 = p[P.V01] + p[P.A1] * pos
+    vol2 = p[P.V02] + p[P.A2] * (p[P.STROKE] - pos)
+    r_gas = p[P.R_GAS]
+    temp1 = x[S.P1] * vol1 / (x[S.M1] * r_gas)
+    temp2 = x[S.P2] * vol2 / (x[S.M2] * r_gas)
+    t_sup = p[P.T_SUPPLY]
+    t_amb = p[P.T_AMBIENT]
+    w1, _ = _valve_chamber_inflow(x[S.Z1], x[S.P1], temp1, inp[I.P_SUPPLY], t_sup, p[P.P_ATM], t_amb, p, P.VALVE1)
+    w2, _ = _valve_chamber_inflow(x[S.Z2], x[S.P2], temp2, inp[I.P_SUPPLY], t_sup, p[P.P_ATM], t_amb, p, P.VALVE2)
+    out2[0] = w1
+    out2[1] = w2
+
+
+@numba.njit(cache=True)
+def rig_advance_sample(t, x, inp, p, sp, h, n_sub, work, sstate):
+    """One control sample: ``n_sub`` RK4 substeps, each followed by the anti-alias filters."""
+    for k in range(n_sub):
+        rig_step(t + k * h, x, inp, p, h, 1, work)
+        sensors_update(x, sp, h, sstate)
+
+
+@numba.njit(cache=True)
+def _open_loop_kernel(x, inputs, p, sp, h, n_sub, noise, states, meas, work, sstate):
+    """Run ``inputs.shape[0]`` samples; record state and measurement at every sample."""
+    n = inputs.shape[0]
+    period = h * n_sub
+    for k in range(n):
+        states[k, :] = x
+        sensors_sample(sstate, sp, noise[k], meas[k])
+        rig_advance_sample(k * period, x, inputs[k], p, sp, h, n_sub, work, sstate)
+    states[n, :] = x
+    sensors_sample(sstate, sp, noise[n], meas[n])
+
+
+@numba.njit(cache=True)
+def _dac_series(u, sp, out):
+    for k in range(u.shape[0]):
+        out[k] = dac_quantise(u[k], sp)
+
+
+# --------------------------------------------------------------------------- Python API
+
+
+def supply_pressure_series(supply: SupplyParams, time: np.ndarray) -> np.ndarray:
+    """Supply pressure at the given sample times, Pa abs: p_s + A sin(2π f t).
+
+    Use it (or any array of your own) for the ``I.P_SUPPLY`` input of each sample.
+    """
+    t = np.asarray(time, dtype=np.float64)
+    return supply.pressure + supply.ripple_amplitude * np.sin(2.0 * np.pi * supply.ripple_frequency * t)
+
+
+class Rig:
+    """A rig ready for the kernels: packed parameters, step size, helpers.
+
+    Parameters
+    ----------
+    params : RigParams
+        The rig (``default_rig()`` for the paper's hardware).
+    """
+
+    def __init__(self, params: RigParams):
+        if not isinstance(params, RigParams):
+            raise ParameterError(f"Rig: expected RigParams, got {params!r}")
+        self.params = params
+        self.p = params.pack()
+        self.sp = params.pack_sensors()
+        self.h = params.substep
+        self.n_sub = params.substeps
+        self.work = np.zeros((5, N_STATE))
+
+    def volumes(self, x: float | np.ndarray) -> tuple[float | np.ndarray, float | np.ndarray]:
+        """Chamber volumes (V1, V2) at rod position ``x``, m³."""
+        return self.params.chamber_volumes(x)
+
+    def initial_state(
+        self,
+        position: float | None = None,
+        p1: float | None = None,
+        p2: float | None = None,
+        velocity: float = 0.0,
+        temperature: float | None = None,
+    ) -> np.ndarray:
+        """A state at rest with the spools centred.
+
+        Parameters
+        ----------
+        position : float, optional
+            Rod position, m; default the blocked position if the rod is blocked, else
+            mid-stroke.
+        p1, p2 : float, optional
+            Chamber pressures, Pa abs; default atmospheric.
+        velocity : float
+            Rod velocity, m/s.
+        temperature : float, optional
+            Gas temperature, K; default ambient. Sets the masses m = p V / (R T).
+        """
+        rp = self.params
+        if position is None:
+            position = rp.mechanics.blocked_position if rp.mechanics.blocked else rp.cylinder.stroke / 2
+        p_atm = rp.supply.atmospheric_pressure
+        p1 = p_atm if p1 is None else p1
+        p2 = p_atm if p2 is None else p2
+        temp = rp.gas.ambient_temperature if temperature is None else temperature
+        for name, value in (("position", position), ("p1", p1), ("p2", p2), ("velocity", velocity), ("temperature", temp)):
+            if not math.isfinite(value):
+                raise ParameterError(f"initial_state: {name} = {value!r} must be finite")
+        if p1 <= 0 or p2 <= 0 or temp <= 0:
+            raise ParameterError("initial_state: pressures and temperature must be positive")
+        v1, v2 = rp.chamber_volumes(position)
+        x = np.zeros(N_STATE)
+        x[S.X] = position
+        x[S.V] = 0.0 if rp.mechanics.blocked else velocity
+        x[S.P1] = p1
+        x[S.P2] = p2
+        x[S.M1] = p1 * v1 / (rp.gas.gas_constant * temp)
+        x[S.M2] = p2 * v2 / (rp.gas.gas_constant * temp)
+        return x
+
+    def inputs(self, u1: float = 5.0, u2: float = 5.0, f_ext: float = 0.0, p_supply: float | None = None) -> np.ndarray:
+        """Input vector (layout :class:`I`); supply defaults to the nominal supply pressure."""
+        inp = np.zeros(N_INPUT)
+        inp[I.U1] = u1
+        inp[I.U2] = u2
+        inp[I.F_EXT] = f_ext
+        inp[I.P_SUPPLY] = self.params.supply.pressure if p_supply is None else p_supply
+        return inp
+
+    def deriv(self, x: np.ndarray, inp: np.ndarray, t: float = 0.0) -> np.ndarray:
+        """dx/dt at ``x`` (a new array)."""
+        out = np.zeros(N_STATE)
+        rig_deriv(t, np.ascontiguousarray(x, dtype=np.float64), inp, self.p, out)
+        return out
+
+    def step(self, x: np.ndarray, inp: np.ndarray, t: float = 0.0) -> None:
+        """Advance ``x`` in place by one control period (``substeps`` RK4 steps)."""
+        rig_step(t, x, inp, self.p, self.h, self.n_sub, self.work)
+
+    def flows(self, x: np.ndarray, inp: np.ndarray) -> tuple[float, float]:
+        """Mass flows into chambers 1 and 2, kg/s."""
+        out = np.zeros(2)
+        valve_flows(x, inp, self.p, out)
+        return float(out[0]), float(out[1])
+
+    def chamber_forces(self, x: np.ndarray) -> tuple[float, float]:
+        """Absolute chamber forces (f1, f2) = (p1 a1, p2 a2), N (paper Eq. 1)."""
+        c = self.params.cylinder
+        return float(x[S.P1] * c.area_base), float(x[S.P2] * c.area_rod)
+
+    def temperatures(self, x: np.ndarray) -> tuple[float, float]:
+        """Chamber gas temperatures T = p V / (m R), K."""
+        v1, v2 = self.volumes(x[S.X])
+        r = self.params.gas.gas_constant
+        return float(x[S.P1] * v1 / (x[S.M1] * r)), float(x[S.P2] * v2 / (x[S.M2] * r))
+
+
+@dataclass(frozen=True)
+class OpenLoopResult:
+    """Time series of an open-loop run (one row per control sample, SI units).
+
+    Attributes
+    ----------
+    time : float64[n + 1]
+        Sample times, s.
+    state : float64[n + 1, N_STATE]
+        True rig state at each sample (layout :class:`S`).
+    meas : float64[n + 1, N_MEAS]
+        Sensor readings (layout :class:`pneuservo.signals.M`).
+    inputs : float64[n + 1, N_INPUT]
+        Inputs applied from each sample on (valve commands after the DAC); the last row
+        repeats the previous one.
+    saturated_position, saturated_pressure : int
+        Number of ADC readings that hit the end of their range.
+    """
+
+    rig: RigParams
+    time: np.ndarray
+    state: np.ndarray
+    meas: np.ndarray
+    inputs: np.ndarray
+    saturated_position: int
+    saturated_pressure: int
+
+    COLUMNS = (
+        ("t", "s"), ("x", "m"), ("v", "m/s"), ("p1", "Pa"), ("p2", "Pa"), ("m1", "kg"), ("m2", "kg"),
+        ("z1", "V"), ("zd1", "V/s"), ("z2", "V"), ("zd2", "V/s"), ("u1", "V"), ("u2", "V"),
+        ("f_ext", "N"), ("p_supply", "Pa"), ("x_meas", "m"), ("p1_meas", "Pa"), ("p2_meas", "Pa"),
+    )
+
+    def table(self) -> np.ndarray:
+        """All series as one float64[n + 1, len(COLUMNS)] array, in :attr:`COLUMNS` order."""
+        return np.column_stack([
+            self.time, self.state, self.inputs, self.meas[:, M.X], self.meas[:, M.P1], self.meas[:, M.P2],
+        ])
+
+    def to_csv(self, path: str | os.PathLike, overwrite: bool = False) -> Path:
+        """Write the time series as CSV with a ``name_unit`` header (atomic, no silent overwrite)."""
+        import io
+
+        from ..files import write_text
+
+        header = ",".join(f"{n}_{u.replace('/', '_per_')}" for n, u in self.COLUMNS)
+        buf = io.StringIO()
+        np.savetxt(buf, self.table(), delimiter=",", header=header, comments="", fmt="%.10g")
+        return write_text(path, buf.getvalue(), overwrite=overwrite)
+
+    def plot(self) -> tuple[Figure, np.ndarray]:
+        """Position, both pressures and spool positions against time; returns ``(fig, axes)``."""
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 8), constrained_layout=True)
+        t = self.time
+        axes[0].plot(t, self.state[:, S.X] * 1e3, label="x (true)")
+        axes[0].plot(t, self.meas[:, M.X] * 1e3, lw=0.8, alpha=0.7, label="x (measured)")
+        axes[0].axhline(self.rig.cylinder.stroke * 1e3, color="0.6", ls=":", lw=0.8)
+        axes[0].axhline(0.0, color="0.6", ls=":", lw=0.8)
+        axes[0].set_ylabel("position / mm")
+        axes[1].plot(t, self.state[:, S.P1] / 1e3, label="p1 (base)")
+        axes[1].plot(t, self.state[:, S.P2] / 1e3, label="p2 (rod)")
+        axes[1].plot(t, self.inputs[:, I.P_SUPPLY] / 1e3, color="0.5", ls="--", lw=0.8, label="supply")
+        axes[1].set_ylabel("pressure / kPa abs")
+        axes[2].plot(t, self.state[:, S.Z1], label="z1 spool")
+        axes[2].plot(t, self.state[:, S.Z2], label="z2 spool")
+        axes[2].plot(t, self.inputs[:, I.U1] - SPOOL_TRAVEL, ls="--", lw=0.8, label="u1 − 5 V")
+        axes[2].plot(t, self.inputs[:, I.U2] - SPOOL_TRAVEL, ls="--", lw=0.8, label="u2 − 5 V")
+        axes[2].set_ylabel("spool / V")
+        axes[2].set_xlabel("time / s")
+        for ax in axes:
+            ax.legend(loc="best", fontsize=8)
+            ax.grid(True, alpha=0.3)
+        return fig, axes
+
+
+def _per_sample(name: str, value: float | np.ndarray, n: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ParameterError(f"simulate_open_loop: {name} must be a number or an array of {n} samples, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ParameterError(f"simulate_open_loop: {name} contains NaN or infinity")
+    return arr
+
+
+def simulate_open_loop(
+    rig: RigParams,
+    u1: float | np.ndarray,
+    u2: float | np.ndarray,
+    duration: float,
+    *,
+    f_ext: float | np.ndarray = 0.0,
+    p_supply: np.ndarray | None = None,
+    x0: np.ndarray | None = None,
+    seed: int = 0,
+    noise: bool = True,
+) -> OpenLoopResult:
+    """Apply valve commands to the rig without feedback and record everything.
+
+    Parameters
+    ----------
+    rig : RigParams
+        The rig.
+    u1, u2 : float or float64[n]
+        Valve commands, V (0–10, 5 = centre), a constant or one value per control sample;
+        quantised by the 12-bit DAC.
+    duration : float
+        Run length, s; n = round(duration / control_period) samples.
+    f_ext : float or float64[n]
+        External force on the rod, N.
+    p_supply : float64[n], optional
+        Supply pressure per sample, Pa abs; default :func:`supply_pressure_series`.
+    x0 : float64[N_STATE], optional
+        Initial state; default :meth:`Rig.initial_state` (at rest, atmospheric).
+    seed : int
+        Seed of the sensor-noise generator.
+    noise : bool
+        Add sensor noise.
+
+    Returns
+    -------
+    OpenLoopResult
+    """
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        raise ParameterError(f"simulate_open_loop: duration = {duration!r} s must be a positive number")
+    plant = Rig(rig)
+    n = max(int(round(duration / rig.control_period)), 1)
+    time = np.arange(n + 1) * rig.control_period
+    inputs = np.zeros((n + 1, N_INPUT))
+    for idx, name, value in ((I.U1, "u1", u1), (I.U2, "u2", u2)):
+        raw = _per_sample(name, value, n)
+        if np.any(raw < 0.0) or np.any(raw > 10.0):
+            raise ParameterError(f"simulate_open_loop: {name} must lie in [0, 10] V")
+        _dac_series(raw, plant.sp, inputs[:n, idx])
+    inputs[:n, I.F_EXT] = _per_sample("f_ext", f_ext, n)
+    if p_supply is None:
+        inputs[:n, I.P_SUPPLY] = supply_pressure_series(rig.supply, time[:n])
+    else:
+        ps = _per_sample("p_supply", p_supply, n)
+        if np.any(ps <= rig.supply.atmospheric_pressure):
+            raise ParameterError("simulate_open_loop: p_supply must stay above atmospheric pressure")
+        inputs[:n, I.P_SUPPLY] = ps
+    inputs[n] = inputs[n - 1]
+    x = plant.initial_state() if x0 is None else np.array(x0, dtype=np.float64)
+    if x.shape != (N_STATE,):
+        raise ParameterError(f"simulate_open_loop: x0 must have {N_STATE} entries")
+    rng = np.random.default_rng(seed)
+    noise_arr = draw_sensor_noise(rng, rig.sensors, n + 1)
+    if not noise:
+        noise_arr[:] = 0.0
+    states = np.zeros((n + 1, N_STATE))
+    meas = np.zeros((n + 1, N_MEAS))
+    sstate = np.zeros(N_SENSOR_STATE)
+    sensors_init(x, plant.sp, 0.0, sstate)
+    _open_loop_kernel(x, np.ascontiguousarray(inputs[:n]), plant.p, plant.sp, plant.h, plant.n_sub, noise_arr, states, meas, plant.work, sstate)
+    return OpenLoopResult(
+        rig=rig,
+        time=time,
+        state=states,
+        meas=meas,
+        inputs=inputs,
+        saturated_position=int(sstate[SS.SAT_X]),
+        saturated_pressure=int(sstate[SS.SAT_P]),
+    )

@@ -1,0 +1,293 @@
+"""Sensors and converters: potentiometer, pressure sensors, anti-alias filter, ADC, DAC.
+
+Signal chain per channel (paper §3): physical value → sensor (the potentiometer with an
+optional linearity error) → anti-alias low-pass (284 Hz Butterworth, run at the plant
+substep rate) → + additive noise sample → 12-bit ADC over the sensor range (saturating)
+→ back to SI. The DAC quantises the two valve commands to 12 bits over 0–10 V.
+
+Kernels: :func:`sensors_init`, :func:`sensors_update` (per plant substep),
+:func:`sensors_sample` (per control sample), :func:`dac_quantise`. Noise samples come
+from a :class:`numpy.random.Generator` outside the kernel (:func:`draw_sensor_noise`),
+so a seed reproduces a run exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numba
+import numpy as np
+
+from ..params import ParameterError, spec, validate
+from ..signals import M
+
+__all__ = [
+    "SensorParams",
+    "SP",
+    "SS",
+    "N_SENSOR_PARAM",
+    "N_SENSOR_STATE",
+    "sensors_init",
+    "sensors_update",
+    "sensors_sample",
+    "dac_quantise",
+    "draw_sensor_noise",
+    "new_sensor_state",
+]
+
+#: Plant substep the filter is designed for unless told otherwise, s (1 ms / 10).
+DEFAULT_SUBSTEP = 1.0e-4
+
+
+class SP(IntEnum):
+    """Packed sensor parameter indices."""
+
+    X_RANGE = 0      #: potentiometer / position ADC full scale, m
+    LIN_ERR = 1      #: potentiometer linearity error amplitude, m
+    P_MIN = 2        #: pressure ADC range low end, Pa abs
+    P_MAX = 3        #: pressure ADC range high end, Pa abs
+    ADC_MAX = 4      #: largest ADC code, 2**bits − 1
+    DAC_MAX = 5      #: largest DAC code, 2**bits − 1
+    DAC_RANGE = 6    #: DAC full scale, V
+    B0 = 7           #: anti-alias biquad numerator b0 (discrete, designed at H)
+    B1 = 8
+    B2 = 9
+    A1 = 10          #: anti-alias biquad denominator a1 (a0 = 1)
+    A2 = 11
+    H = 12           #: substep the filter was designed for, s
+
+
+N_SENSOR_PARAM = len(SP)
+
+
+class SS(IntEnum):
+    """Sensor state indices (filter memories, latest filtered values, time, diagnostics)."""
+
+    X_W1 = 0    #: position filter memory 1 (transposed direct form II)
+    X_W2 = 1
+    P1_W1 = 2
+    P1_W2 = 3
+    P2_W1 = 4
+    P2_W2 = 5
+    X_Y = 6     #: latest filtered position, m
+    P1_Y = 7    #: latest filtered p1, Pa
+    P2_Y = 8    #: latest filtered p2, Pa
+    T = 9       #: time of the latest filtered values, s
+    SAT_X = 10  #: number of saturated position samples
+    SAT_P = 11  #: number of saturated pressure samples (both channels)
+
+
+N_SENSOR_STATE = len(SS)
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """Position and pressure sensors, anti-alias filter, ADC and DAC (paper §3).
+
+    Notes
+    -----
+    * Potentiometer: Bimba LMP, linearity ±1 % of stroke. The error is modelled as a
+      bow ``e(x) = ε·R·sin(π x / R)`` (zero at both calibrated ends, peak ε·R at
+      mid-stroke). Off by default (ε = 0) so that simulated tracking errors are not
+      mixed with a static calibration error; set 0.01 for the datasheet bound.
+    * Pressure: Honeywell ASCX100AN, 0–690 kPa absolute; the ADC spans the sensor range.
+    * Anti-alias: "passive RC, 284 Hz Butterworth" (paper); modelled as a 2nd-order
+      Butterworth (order a parameter, 0 = none), discretised by the bilinear transform
+      with pre-warping at the plant substep rate.
+    * ADC / DAC: Measurement Computing DAS1200, 12-bit; DAC 0–10 V.
+    * Noise standard deviations are assumptions (about half an ADC step).
+    """
+
+    position_range: float = spec(0.0508, "m", 0.0, 5.0, "potentiometer full scale (= stroke); ADC span", lo_open=True)
+    pot_linearity_error: float = spec(0.0, "-", 0.0, 0.05, "potentiometer bow amplitude, fraction of full scale (datasheet ±0.01)")
+    pressure_min: float = spec(0.0, "Pa", 0.0, 1.0e6, "pressure sensor / ADC range low end (absolute)")
+    pressure_max: float = spec(690.0e3, "Pa", 0.0, 1.0e7, "pressure sensor / ADC range high end (absolute)", lo_open=True)
+    adc_bits: int = spec(12, "bit", 1, 24, "ADC resolution")
+    dac_bits: int = spec(12, "bit", 1, 24, "DAC resolution")
+    dac_range: float = spec(10.0, "V", 0.0, 100.0, "DAC full scale (valve command 0–10 V)", lo_open=True)
+    filter_cutoff: float = spec(284.0, "Hz", 0.0, 1.0e5, "anti-alias low-pass cut-off", lo_open=True)
+    filter_order: int = spec(2, "-", 0, 2, "anti-alias Butterworth order (0 = no filter)")
+    noise_position: float = spec(6.0e-6, "m", 0.0, 1.0, "standard deviation of additive position noise")
+    noise_pressure: float = spec(100.0, "Pa", 0.0, 1.0e5, "standard deviation of additive pressure noise")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if self.pressure_max <= self.pressure_min:
+            raise ParameterError(
+                f"SensorParams.pressure_max = {self.pressure_max!r} Pa: must be above pressure_min = {self.pressure_min!r} Pa"
+            )
+
+    @property
+    def position_lsb(self) -> float:
+        """Position ADC step, m."""
+        return self.position_range / (2**self.adc_bits - 1)
+
+    @property
+    def pressure_lsb(self) -> float:
+        """Pressure ADC step, Pa."""
+        return (self.pressure_max - self.pressure_min) / (2**self.adc_bits - 1)
+
+    def filter_sos(self, substep: float = DEFAULT_SUBSTEP) -> np.ndarray:
+        """Anti-alias filter as one second-order section ``[b0, b1, b2, 1, a1, a2]``.
+
+        Designed with :func:`scipy.signal.butter` (bilinear transform, pre-warped at the
+        cut-off) for the sample rate 1/``substep``; an order-0 filter is the identity.
+        """
+        if self.filter_order == 0:
+            return np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+        fs = 1.0 / substep
+        if self.filter_cutoff >= fs / 2:
+            raise ParameterError(
+                f"SensorParams.filter_cutoff = {self.filter_cutoff!r} Hz: must be below the plant Nyquist "
+                f"frequency {fs / 2:g} Hz"
+            )
+        from scipy import signal
+
+        sos = signal.butter(self.filter_order, self.filter_cutoff, btype="low", fs=fs, output="sos")
+        return np.asarray(sos[0], dtype=np.float64)
+
+    def pack(self, substep: float = DEFAULT_SUBSTEP) -> np.ndarray:
+        """Sensor parameters as float64[N_SENSOR_PARAM] (layout :class:`SP`).
+
+        Parameters
+        ----------
+        substep : float
+            Plant substep h, s, at which :func:`sensors_update` will run; the discrete
+            filter is only valid for that step (the kernel checks).
+        """
+        out = np.zeros(N_SENSOR_PARAM)
+        out[SP.X_RANGE] = self.position_range
+        out[SP.LIN_ERR] = self.pot_linearity_error * self.position_range
+        out[SP.P_MIN] = self.pressure_min
+        out[SP.P_MAX] = self.pressure_max
+        out[SP.ADC_MAX] = 2.0**self.adc_bits - 1.0
+        out[SP.DAC_MAX] = 2.0**self.dac_bits - 1.0
+        out[SP.DAC_RANGE] = self.dac_range
+        sos = self.filter_sos(substep)
+        out[SP.B0], out[SP.B1], out[SP.B2] = sos[0], sos[1], sos[2]
+        out[SP.A1], out[SP.A2] = sos[4], sos[5]
+        out[SP.H] = substep
+        return out
+
+    def noise_std(self) -> np.ndarray:
+        """Noise standard deviations ``[position m, p1 Pa, p2 Pa]``."""
+        return np.array([self.noise_position, self.noise_pressure, self.noise_pressure])
+
+
+def new_sensor_state() -> np.ndarray:
+    """Zeroed sensor state float64[N_SENSOR_STATE]; initialise with :func:`sensors_init`."""
+    return np.zeros(N_SENSOR_STATE)
+
+
+def draw_sensor_noise(rng: np.random.Generator, sensors: SensorParams, n_samples: int) -> np.ndarray:
+    """Gaussian noise samples for ``n_samples`` control samples, float64[n, 3] (m, Pa, Pa).
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The only source of randomness (``numpy.random.default_rng(seed)``).
+    sensors : SensorParams
+        Supplies the standard deviations.
+    n_samples : int
+        Number of control samples.
+    """
+    return rng.standard_normal((n_samples, 3)) * sensors.noise_std()
+
+
+# --------------------------------------------------------------------------- kernels
+# The rig state indices are imported lazily by value to avoid a circular import: X, P1,
+# P2 are 0, 2, 3 in rig.S (checked by a test).
+_SX = 0
+_SP1 = 2
+_SP2 = 3
+
+
+@numba.njit(cache=True, inline="always")
+def _pot_reading(x, sp):
+    """Potentiometer output in metres, including the linearity bow."""
+    r = sp[SP.X_RANGE]
+    return x + sp[SP.LIN_ERR] * math.sin(math.pi * x / r)
+
+
+@numba.njit(cache=True, inline="always")
+def _biquad(u, sstate, i1, sp):
+    """One step of the anti-alias biquad (transposed direct form II); returns y."""
+    y = sp[SP.B0] * u + sstate[i1]
+    sstate[i1] = sp[SP.B1] * u - sp[SP.A1] * y + sstate[i1 + 1]
+    sstate[i1 + 1] = sp[SP.B2] * u - sp[SP.A2] * y
+    return y
+
+
+@numba.njit(cache=True)
+def sensors_init(x, sp, t0, sstate):
+    """Set the filters to steady state at the rig state ``x`` and time ``t0`` (s)."""
+    vals = (_pot_reading(x[_SX], sp), x[_SP1], x[_SP2])
+    for k in range(3):
+        u = vals[k]
+        # DC gain 1: y = u, w1 = (1 − b0) u, w2 = (b2 − a2) u
+        sstate[2 * k] = (1.0 - sp[SP.B0]) * u
+        sstate[2 * k + 1] = (sp[SP.B2] - sp[SP.A2]) * u
+        sstate[SS.X_Y + k] = u
+    sstate[SS.T] = t0
+    sstate[SS.SAT_X] = 0.0
+    sstate[SS.SAT_P] = 0.0
+
+
+@numba.njit(cache=True)
+def sensors_update(x, sp, h, sstate):
+    """Advance the anti-alias filters by one plant substep ``h`` (s) with rig state ``x``."""
+    if abs(h - sp[SP.H]) > 1e-9 * sp[SP.H]:
+        raise ValueError("sensors_update: h differs from the substep the filter was designed for")
+    sstate[SS.X_Y] = _biquad(_pot_reading(x[_SX], sp), sstate, SS.X_W1, sp)
+    sstate[SS.P1_Y] = _biquad(x[_SP1], sstate, SS.P1_W1, sp)
+    sstate[SS.P2_Y] = _biquad(x[_SP2], sstate, SS.P2_W1, sp)
+    sstate[SS.T] += h
+
+
+@numba.njit(cache=True, inline="always")
+def _adc(value, lo, hi, n_max):
+    """Quantise to the nearest of n_max + 1 codes over [lo, hi]; returns (value, saturated)."""
+    code = np.floor((value - lo) / (hi - lo) * n_max + 0.5)
+    sat = 0.0
+    if code < 0.0:
+        code = 0.0
+        sat = 1.0
+    elif code > n_max:
+        code = n_max
+        sat = 1.0
+    return lo + code * (hi - lo) / n_max, sat
+
+
+@numba.njit(cache=True)
+def sensors_sample(sstate, sp, noise3, meas4):
+    """Read the sensors at a control sample: filtered value + noise → 12-bit ADC → SI.
+
+    Writes ``meas4`` (layout :class:`pneuservo.signals.M`) and counts saturated readings
+    in ``sstate[SS.SAT_X]`` / ``sstate[SS.SAT_P]``.
+    """
+    n_max = sp[SP.ADC_MAX]
+    meas4[M.T] = sstate[SS.T]
+    v, s = _adc(sstate[SS.X_Y] + noise3[0], 0.0, sp[SP.X_RANGE], n_max)
+    meas4[M.X] = v
+    sstate[SS.SAT_X] += s
+    v, s = _adc(sstate[SS.P1_Y] + noise3[1], sp[SP.P_MIN], sp[SP.P_MAX], n_max)
+    meas4[M.P1] = v
+    sstate[SS.SAT_P] += s
+    v, s = _adc(sstate[SS.P2_Y] + noise3[2], sp[SP.P_MIN], sp[SP.P_MAX], n_max)
+    meas4[M.P2] = v
+    sstate[SS.SAT_P] += s
+
+
+@numba.njit(cache=True)
+def dac_quantise(u, sp):
+    """Valve command as the DAC outputs it: nearest 12-bit level in [0, 10] V.
+
+    Note that 5 V (centre) is not a DAC level: it comes out as 5.0012 V.
+    """
+    n_max = sp[SP.DAC_MAX]
+    full = sp[SP.DAC_RANGE]
+    code = np.floor(u / full * n_max + 0.5)
+    code = min(max(code, 0.0), n_max)
+    return code * full / n_max
