@@ -152,19 +152,27 @@ class SensorNoise:
 
 @dataclass(frozen=True)
 class Weight:
-    """A weight hung on a vertical rod (paper Fig. 12): rig override, gravity on."""
+    """A weight hung on a vertical rod (paper Fig. 12): rig override, gravity on.
+
+    The paper's rod-side chamber forces grow with the weight ("to move the larger weight
+    against gravity"), so the rod-side chamber carries it: the rod points down and
+    gravity pulls it out (``orientation = "rod_down"``, the default here).
+    """
 
     kind: ClassVar[str] = "weight"
     weight: float = spec(16.9, "N", 0.0, 1e4, "weight of the payload (mass · g)")
+    orientation: str = "rod_down"
 
     def __post_init__(self) -> None:
         validate(self)
+        if self.orientation not in ("rod_down", "rod_up"):
+            raise ParameterError(f"Weight.orientation = {self.orientation!r}: allowed values are 'rod_down', 'rod_up'")
 
     def fill(self, t: np.ndarray, table: np.ndarray) -> None:
         return None
 
     def rig_overrides(self) -> dict[str, Any]:
-        return {"mechanics": {"vertical": True, "payload_mass": self.weight / G_STANDARD}}
+        return {"mechanics": {"orientation": self.orientation, "payload_mass": self.weight / G_STANDARD}}
 
 
 @dataclass(frozen=True)

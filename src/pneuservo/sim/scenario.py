@@ -24,7 +24,7 @@ from .disturbances import disturbance_from_dict
 __all__ = [
     "Mode",
     "ControllerKind",
-    "ReferenceSpec",
+    "reference_from_dict",
     "Scenario",
     "load_scenario",
     "scenario_from_dict",
@@ -59,33 +59,28 @@ class Calibration(str, Enum):
     FILE = "file"    #: load ``calibration_file``
 
 
-@dataclass(frozen=True)
-class ReferenceSpec:
-    """The reference signal.
+def _reference_kinds() -> dict[str, type]:
+    from . import references as refs
 
-    Position mode: the rod position (m). Force modes: the desired chamber force(s) or
-    net force (N). ``kind`` is one of ``sine``, ``square``, ``sawtooth``, ``sequence``
-    (a sine whose frequency steps through ``frequencies``, ``periods`` periods each).
-    """
+    return {cls.kind: cls for cls in (refs.SineRef, refs.SquareRef, refs.SawtoothRef, refs.SequenceRef, refs.ConstantRef)}
 
-    kind: str = "sine"
-    amplitude: float = spec(0.019, "m or N", 0.0, 1e5, "half the peak-to-peak swing")
-    offset: float = spec(0.0254, "m or N", -1e5, 1e5, "mean value")
-    frequency: float = spec(1.0, "Hz", 0.0, 200.0, "frequency", lo_open=True)
-    phase: float = spec(0.0, "rad", -10.0, 10.0, "phase at t = 0")
-    frequencies: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0, 5.0, 1.0)
-    periods: float = spec(10.0, "-", 0.5, 1e5, "periods per segment of a sequence")
-    edge_time: float = spec(0.0, "s", 0.0, 1.0, "ramp time of square/sawtooth jumps (0 = ideal jump)")
-    rod_phase: float = spec(0.0, "rad", -10.0, 10.0, "force_chamber mode: phase of the rod-side reference relative to the base side")
 
-    def __post_init__(self) -> None:
-        validate(self)
-        allowed = ("sine", "square", "sawtooth", "sequence")
-        if self.kind not in allowed:
-            raise ParameterError(f"ReferenceSpec.kind = {self.kind!r}: allowed values are {', '.join(allowed)}")
-        for i, f in enumerate(self.frequencies):
-            if not (isinstance(f, (int, float)) and math.isfinite(f) and 0 < f <= 200):
-                raise ParameterError(f"ReferenceSpec.frequencies[{i}] = {f!r} Hz: allowed range is (0, 200]")
+def reference_from_dict(data: dict[str, Any], path: str = "reference") -> Any:
+    """Build a reference (:mod:`pneuservo.sim.references`) from a TOML table with a ``kind``."""
+    kinds = _reference_kinds()
+    if not isinstance(data, dict) or "kind" not in data:
+        raise ParameterError(f"{path}: needs a 'kind'; allowed kinds are {', '.join(kinds)}")
+    body = dict(data)
+    kind = body.pop("kind")
+    if kind not in kinds:
+        raise ParameterError(f"{path}.kind = {kind!r}: allowed kinds are {', '.join(kinds)}")
+    return from_dict(kinds[kind], body, path=f"{path}[{kind}]")
+
+
+def _default_reference() -> Any:
+    from .references import SineRef
+
+    return SineRef(amplitude=0.019, offset=0.0254, frequency=1.0)
 
 
 @dataclass(frozen=True)
@@ -105,7 +100,8 @@ class Scenario:
     controller: ControllerKind = ControllerKind.APC
     duration: float = spec(10.0, "s", 0.0, 36000.0, "simulated time", lo_open=True)
     seed: int = spec(0, "-", 0, 2**63 - 1, "seed of the run's random numbers (sensor noise)")
-    reference: ReferenceSpec = field(default_factory=ReferenceSpec)
+    reference: Any = field(default_factory=_default_reference)
+    rod_reference_phase: float = spec(0.0, "rad", -10.0, 10.0, "force_chamber mode: phase of the rod-side force reference relative to the base side")
     disturbances: tuple = ()
     rig: dict = field(default_factory=dict)
     apc: dict = field(default_factory=dict)
@@ -146,14 +142,16 @@ def scenario_from_dict(data: dict[str, Any], path: str = "scenario") -> Scenario
     if not isinstance(dists, list):
         raise ParameterError(f"{path}.disturbances: expected an array of tables ([[disturbances]])")
     built = tuple(disturbance_from_dict(d, path=f"{path}.disturbances[{i}]") for i, d in enumerate(dists))
+    ref = reference_from_dict(body.pop("reference"), path=f"{path}.reference") if "reference" in body else _default_reference()
     scenario = from_dict(Scenario, body, path=path)
-    return dataclasses.replace(scenario, disturbances=built)
+    return dataclasses.replace(scenario, disturbances=built, reference=ref)
 
 
 def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
     """The TOML form of a scenario (round-trips through :func:`scenario_from_dict`)."""
     out = to_dict(scenario)
     out["disturbances"] = [{"kind": d.kind, **to_dict(d)} for d in scenario.disturbances]
+    out["reference"] = {"kind": scenario.reference.kind, **to_dict(scenario.reference)}
     return out
 
 
