@@ -31,6 +31,9 @@ __all__ = [
     "scenario_to_dict",
     "apply_overrides",
     "parse_override",
+    "builtin_scenario",
+    "builtin_scenario_names",
+    "resolve_scenario",
 ]
 
 
@@ -219,3 +222,29 @@ def apply_overrides(scenario: Scenario, overrides: list[str]) -> Scenario:
         else:
             node[last] = value
     return scenario_from_dict(data)
+
+
+def builtin_scenario_names() -> list[str]:
+    """Names of the built-in scenarios (the paper's experiment catalogue), sorted."""
+    from importlib import resources
+
+    root = resources.files("pneuservo") / "scenarios"
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def builtin_scenario(name: str) -> Scenario:
+    """A built-in scenario by name (see :func:`builtin_scenario_names`)."""
+    from importlib import resources
+
+    names = builtin_scenario_names()
+    if name not in names:
+        raise ParameterError(f"no built-in scenario {name!r}; available: {', '.join(names)}")
+    text = (resources.files("pneuservo") / "scenarios" / f"{name}.toml").read_text(encoding="utf-8")
+    return scenario_from_dict(tomllib.loads(text), path=name)
+
+
+def resolve_scenario(name_or_path: str) -> Scenario:
+    """A built-in scenario name, or the path of a scenario TOML file."""
+    if name_or_path.endswith(".toml") or Path(name_or_path).exists():
+        return load_scenario(name_or_path)
+    return builtin_scenario(name_or_path)

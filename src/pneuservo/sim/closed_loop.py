@@ -1,0 +1,219 @@
+"""Multirate closed loop: controller at 1 kHz, plant in fixed RK4 substeps.
+
+One control sample ``k`` (period ``T``, time ``t_k = k T``):
+
+1. sample the sensors (anti-alias filter state → noise → 12-bit ADC) → ``meas``;
+2. the controller computes two valve voltages from ``meas`` and ``ref[k]``;
+3. the 12-bit DAC quantises them; with ``computation_delay`` the plant receives the
+   previous sample's command (one-sample latency, as on a real rig);
+4. the plant integrates ``n_sub`` RK4 substeps with the command held (zero-order hold),
+   the analog anti-alias filters advancing with it.
+
+The whole loop runs in one compiled kernel (:func:`_closed_loop_kernel`) that calls
+the plant, sensor and controller kernels. A controller written in Python (any object
+with ``reset()`` and ``step_array(meas, ref, out)``) runs through
+:func:`run_python_controller`, which calls the same compiled per-sample plant pieces,
+so both paths produce the same results object (and the same numbers for the same
+controller).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Any, Callable
+
+import numba as nb
+import numpy as np
+
+from ..control.apc import apc_step
+from ..control.baselines import pid_step, smc_step
+from ..plant.rig import I, N_INPUT, N_STATE, S, rig_step
+from ..plant.sensors import dac_quantise, sensors_sample, sensors_update
+from ..signals import N_MEAS, M
+from .disturbances import D
+
+__all__ = ["KernelController", "Col", "N_COL", "PLANT_COLUMNS", "run_kernel_loop", "run_python_controller"]
+
+
+class KernelController(IntEnum):
+    """Controllers the compiled loop can dispatch to (their kernels share one signature)."""
+
+    APC = 0
+    PID = 1
+    SMC = 2
+
+
+class Col(IntEnum):
+    """Fixed columns of the record table (controller-state columns follow)."""
+
+    X = 0        #: true rod position, m
+    V = 1        #: true rod velocity, m/s
+    P1 = 2       #: true base-chamber pressure, Pa
+    P2 = 3       #: true rod-chamber pressure, Pa
+    Z1 = 4       #: spool position valve 1, V from centre
+    Z2 = 5       #: spool position valve 2, V from centre
+    X_MEAS = 6   #: measured position, m
+    P1_MEAS = 7  #: measured base pressure, Pa
+    P2_MEAS = 8  #: measured rod pressure, Pa
+    U1 = 9       #: command to valve 1 after the DAC, V
+    U2 = 10      #: command to valve 2 after the DAC, V
+    F_EXT = 11   #: external force on the rod, N
+    P_S = 12     #: supply pressure, Pa
+
+
+N_COL = len(Col)
+
+#: name, unit of each fixed column
+PLANT_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("x", "m"), ("v", "m/s"), ("p1", "Pa"), ("p2", "Pa"), ("z1", "V"), ("z2", "V"),
+    ("x_meas", "m"), ("p1_meas", "Pa"), ("p2_meas", "Pa"), ("u1", "V"), ("u2", "V"),
+    ("f_ext", "N"), ("p_supply", "Pa"),
+)
+
+
+@nb.njit(cache=True)
+def _sample(k, period, sstate, sensor_p, noise, meas):
+    """Step 1: the sensors' reading at sample k (after anti-alias filter, noise, ADC)."""
+    sensors_sample(sstate, sensor_p, noise[k], meas)
+    meas[M.T] = k * period
+
+
+@nb.njit(cache=True)
+def _actuate(k, period, x, u_cmd, u_applied, delay, plant_p, sensor_p, sstate, dist, drift_idx,
+             drift_base, n_sub, h, work, inp, rec, meas):
+    """Steps 3-4: DAC, optional latency, record sample k, then advance the plant one period."""
+    u1 = dac_quantise(u_cmd[0], sensor_p)
+    u2 = dac_quantise(u_cmd[1], sensor_p)
+    if delay:
+        # the plant still sees the previous command during this period
+        inp[I.U1] = u_applied[0]
+        inp[I.U2] = u_applied[1]
+    else:
+        inp[I.U1] = u1
+        inp[I.U2] = u2
+    u_applied[0] = u1
+    u_applied[1] = u2
+    inp[I.F_EXT] = dist[k, D.F_EXT]
+    inp[I.P_SUPPLY] = dist[k, D.P_SUPPLY]
+    # valve wear: the plant's overlap parameters drift with time
+    for v in range(2):
+        for j in range(2):
+            plant_p[drift_idx[v, j]] = drift_base[v, j] + dist[k, D.OVERLAP_DRIFT_1 + v]
+
+    rec[k, Col.X] = x[S.X]
+    rec[k, Col.V] = x[S.V]
+    rec[k, Col.P1] = x[S.P1]
+    rec[k, Col.P2] = x[S.P2]
+    rec[k, Col.Z1] = x[S.Z1]
+    rec[k, Col.Z2] = x[S.Z2]
+    rec[k, Col.X_MEAS] = meas[M.X]
+    rec[k, Col.P1_MEAS] = meas[M.P1]
+    rec[k, Col.P2_MEAS] = meas[M.P2]
+    rec[k, Col.U1] = inp[I.U1]
+    rec[k, Col.U2] = inp[I.U2]
+    rec[k, Col.F_EXT] = inp[I.F_EXT]
+    rec[k, Col.P_S] = inp[I.P_SUPPLY]
+
+    t0 = k * period
+    for j in range(n_sub):
+        rig_step(t0 + j * h, x, inp, plant_p, h, 1, work)
+        sensors_update(x, sensor_p, h, sstate)
+
+
+@nb.njit(cache=True)
+def _closed_loop_kernel(kind, k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cparams,
+                        ref, dist, noise, drift_idx, drift_base, n_sub, h, delay, u_applied,
+                        rec_state_idx, rec):
+    """Samples ``k_start`` … ``k_stop - 1`` of a closed-loop run, all state in place."""
+    meas = np.empty(N_MEAS)
+    out = np.empty(2)
+    inp = np.empty(N_INPUT)
+    work = np.empty((5, N_STATE))
+    n_rec = rec_state_idx.shape[0]
+    for k in range(k_start, k_stop):
+        _sample(k, period, sstate, sensor_p, noise, meas)
+        if kind == 0:
+            apc_step(cstate, cparams, meas, ref[k], out)
+        elif kind == 1:
+            pid_step(cstate, cparams, meas, ref[k], out)
+        else:
+            smc_step(cstate, cparams, meas, ref[k], out)
+        for j in range(n_rec):
+            rec[k, N_COL + j] = cstate[rec_state_idx[j]]
+        _actuate(k, period, x, out, u_applied, delay, plant_p, sensor_p, sstate, dist, drift_idx,
+                 drift_base, n_sub, h, work, inp, rec, meas)
+
+
+@dataclass
+class LoopArrays:
+    """Everything a run needs, as arrays (the kernel's arguments)."""
+
+    period: float
+    n_sub: int
+    h: float
+    x: np.ndarray
+    plant_p: np.ndarray
+    sensor_p: np.ndarray
+    sstate: np.ndarray
+    ref: np.ndarray
+    dist: np.ndarray
+    noise: np.ndarray
+    drift_idx: np.ndarray
+    drift_base: np.ndarray
+    delay: bool
+
+    @property
+    def n_samples(self) -> int:
+        return self.ref.shape[0]
+
+
+def run_kernel_loop(arrays: LoopArrays, kind: KernelController, cstate: np.ndarray, cparams: np.ndarray,
+                    rec_state_idx: np.ndarray, progress: Callable[[int], Any] | None = None,
+                    chunk: int = 2000) -> np.ndarray:
+    """Run the compiled closed loop; returns the record table (N, N_COL + len(rec_state_idx)).
+
+    ``progress(n)`` is called with the number of samples done after each chunk.
+    """
+    n = arrays.n_samples
+    rec = np.empty((n, N_COL + len(rec_state_idx)))
+    u_applied = np.full(2, 5.0)
+    idx = np.ascontiguousarray(rec_state_idx, dtype=np.int64)
+    for k0 in range(0, n, chunk):
+        k1 = min(n, k0 + chunk)
+        _closed_loop_kernel(int(kind), k0, k1, arrays.period, arrays.x, arrays.plant_p, arrays.sensor_p,
+                            arrays.sstate, cstate, cparams, arrays.ref, arrays.dist, arrays.noise,
+                            arrays.drift_idx, arrays.drift_base, arrays.n_sub, arrays.h, arrays.delay,
+                            u_applied, idx, rec)
+        if progress is not None:
+            progress(k1 - k0)
+    return rec
+
+
+def run_python_controller(arrays: LoopArrays, controller: Any, record: Callable[[], np.ndarray] | None = None,
+                          progress: Callable[[int], Any] | None = None) -> np.ndarray:
+    """The same loop with a controller written in Python (slower, same numbers).
+
+    ``controller`` needs ``step_array(meas, ref, out)`` writing the two valve voltages
+    into ``out``. ``record()`` (optional) returns the controller's own signals to record
+    each sample, as a float array of fixed length.
+    """
+    n = arrays.n_samples
+    extra = 0 if record is None else len(record())
+    rec = np.empty((n, N_COL + extra))
+    meas = np.empty(N_MEAS)
+    out = np.empty(2)
+    inp = np.empty(N_INPUT)
+    work = np.empty((5, N_STATE))
+    u_applied = np.full(2, 5.0)
+    for k in range(n):
+        _sample(k, arrays.period, arrays.sstate, arrays.sensor_p, arrays.noise, meas)
+        controller.step_array(meas, arrays.ref[k], out)
+        if record is not None:
+            rec[k, N_COL:] = record()
+        _actuate(k, arrays.period, arrays.x, out, u_applied, arrays.delay, arrays.plant_p, arrays.sensor_p,
+                 arrays.sstate, arrays.dist, arrays.drift_idx, arrays.drift_base, arrays.n_sub, arrays.h,
+                 work, inp, rec, meas)
+        if progress is not None and (k + 1) % 2000 == 0:
+            progress(2000)
+    return rec

@@ -1,0 +1,314 @@
+"""Run a :class:`~pneuservo.sim.scenario.Scenario`: build rig, references, controller; loop; wrap.
+
+:func:`run_scenario` is the one entry point the CLI, the experiments and the batch
+runner use. It assembles the rig from the default rig plus the scenario's overrides,
+fills the per-sample reference, disturbance and noise tables (noise from the scenario's
+seed), builds the controller (the paper's, with a deadband calibration if given, or a
+baseline), runs the compiled closed loop (or a Python controller through the same
+per-sample plant kernels) and returns a :class:`~pneuservo.sim.result.SimResult`.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from .. import __version__
+from ..params import ParameterError, from_dict, to_dict
+from ..plant.rig import P, Rig, RigParams, default_rig
+from ..plant.sensors import draw_sensor_noise, new_sensor_state, sensors_init
+from ..plant.valve import VP
+from ..signals import R
+from .closed_loop import N_COL, PLANT_COLUMNS, KernelController, LoopArrays, run_kernel_loop, run_python_controller
+from .disturbances import D, SensorNoise, build_disturbance_table
+from .references import build_reference_table
+from .result import SimResult
+from .scenario import Calibration, ControllerKind, Mode, Scenario
+
+__all__ = ["run_scenario", "build_rig", "build_controller", "RunSetup", "prepare_run", "result_from_record"]
+
+
+def deep_merge(base: dict, overrides: dict) -> dict:
+    """``base`` with ``overrides`` merged in, recursively (neither is modified)."""
+    out = copy.deepcopy(base)
+    for k, v in overrides.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def build_rig(scenario: Scenario, base: RigParams | None = None) -> RigParams:
+    """The scenario's rig: ``base`` (default rig) + disturbance rig changes + ``scenario.rig``.
+
+    Force modes clamp the rod (blocked at mid-stroke unless the scenario says otherwise;
+    paper §4.2, DESIGN §4.10).
+    """
+    data = to_dict(base if base is not None else default_rig())
+    if scenario.mode is not Mode.POSITION:
+        data = deep_merge(data, {"mechanics": {"blocked": True}})
+    for d in scenario.disturbances:
+        if hasattr(d, "rig_overrides"):
+            data = deep_merge(data, d.rig_overrides())
+    noise = [d for d in scenario.disturbances if isinstance(d, SensorNoise)]
+    if noise:
+        data = deep_merge(data, {"sensors": {"noise_position": noise[-1].position_std,
+                                             "noise_pressure": noise[-1].pressure_std}})
+    data = deep_merge(data, scenario.rig)
+    return from_dict(RigParams, data, path="rig")
+
+
+def _apc_parts(scenario: Scenario, rig: RigParams):
+    from ..control.apc import ApcGains, ApcSettings, default_gains
+
+    unknown = sorted(set(scenario.apc) - {"gains", "settings"})
+    if unknown:
+        raise ParameterError(f"scenario.apc: unknown key {unknown[0]!r}; allowed keys are gains, settings")
+    gains = from_dict(ApcGains, deep_merge(to_dict(default_gains()), scenario.apc.get("gains", {})), path="apc.gains")
+    base_settings = dataclasses.replace(
+        ApcSettings(), dt=rig.control_period, supply_pressure=rig.supply.pressure,
+        adapt_b0=scenario.adapt_b0, adapt_deadband=scenario.adapt_deadband, adapt_theta=scenario.adapt_theta,
+    )
+    settings = from_dict(ApcSettings, deep_merge(to_dict(base_settings), scenario.apc.get("settings", {})),
+                         path="apc.settings")
+    return gains, settings
+
+
+#: controller-state signals recorded from the paper's controller: (name, unit, state index name)
+_APC_RECORD = (
+    ("b0_1", "V", "B0_1"), ("d_n1", "V", "DN_1"), ("d_p1", "V", "DP_1"),
+    ("b0_2", "V", "B0_2"), ("d_n2", "V", "DN_2"), ("d_p2", "V", "DP_2"),
+    ("theta_m", "kg", "TH_M"), ("theta_c", "N·s/m", "TH_C"), ("theta_k", "N/m", "TH_K"), ("theta_eta", "N", "TH_ETA"),
+    ("F_d", "N", "FD"), ("f1_d", "N", "F1_D"), ("f2_d", "N", "F2_D"),
+    ("mdot_d1", "V", "MD1"), ("mdot_d2", "V", "MD2"), ("v_est", "m/s", "V_EST"), ("s", "m/s", "S"),
+    ("saturated1", "-", "SAT1"), ("saturated2", "-", "SAT2"), ("fault", "-", "FAULT"),
+)
+
+
+@dataclass
+class BuiltController:
+    """A controller ready for the loop: kernel kind, arrays, what to record."""
+
+    kind: KernelController
+    obj: Any
+    state: np.ndarray
+    params: np.ndarray
+    record: tuple[tuple[str, str, int], ...]
+    description: dict
+
+
+def build_controller(scenario: Scenario, rig: RigParams, calibration: Any = None) -> BuiltController:
+    """The scenario's controller for ``rig``.
+
+    Parameters
+    ----------
+    calibration : DeadbandCalibration, optional
+        Learned deadband to load into the paper's controller (ignored by baselines,
+        which do not use one).
+    """
+    if scenario.controller is ControllerKind.APC:
+        from ..control.apc import MODE_CHAMBER_FORCE, MODE_NET_FORCE, MODE_POSITION, ST, AdaptiveController
+
+        gains, settings = _apc_parts(scenario, rig)
+        ctrl = AdaptiveController(rig.cylinder, gains, settings)
+        if calibration is not None:
+            ctrl.apply_calibration(calibration)
+        ctrl.mode = {Mode.POSITION: MODE_POSITION, Mode.FORCE_NET: MODE_NET_FORCE,
+                     Mode.FORCE_CHAMBER: MODE_CHAMBER_FORCE}[scenario.mode]
+        record = tuple((name, unit, int(ST[idx])) for name, unit, idx in _APC_RECORD)
+        desc = ctrl.describe()
+        desc["calibration"] = None if calibration is None else to_dict(calibration)
+        return BuiltController(KernelController.APC, ctrl, ctrl.state, ctrl.params, record, desc)
+    from ..control import baselines as bl
+
+    ctrl = bl.build_baseline(scenario.controller.value, rig, scenario.baseline)
+    record = tuple((name, unit, int(idx)) for name, unit, idx in ctrl.record_signals())
+    kind = KernelController.SMC if scenario.controller is ControllerKind.SMC else KernelController.PID
+    return BuiltController(kind, ctrl, ctrl.state, ctrl.params, record, ctrl.describe())
+
+
+def _references(scenario: Scenario, t: np.ndarray) -> np.ndarray:
+    ref = scenario.reference
+    if scenario.mode is Mode.POSITION:
+        return build_reference_table("position", t, position=ref)
+    if scenario.mode is Mode.FORCE_NET:
+        return build_reference_table("force_net", t, net_force=ref)
+    rod = ref
+    if scenario.rod_reference_phase != 0.0:
+        if not hasattr(ref, "phase"):
+            raise ParameterError("scenario.rod_reference_phase: the reference kind has no phase")
+        rod = dataclasses.replace(ref, phase=ref.phase + scenario.rod_reference_phase)
+    return build_reference_table("force_chamber", t, force1=ref, force2=rod)
+
+
+def _initial_pressures(scenario: Scenario, rig: RigParams, ref0: np.ndarray, settings_f0: float) -> tuple[float, float]:
+    """Start at rest near the controller's own operating point (no start-up transient to blame)."""
+    c, p_atm = rig.cylinder, rig.supply.atmospheric_pressure
+    a1, a2 = c.area_base, c.area_rod
+    if scenario.mode is Mode.FORCE_CHAMBER:
+        return ref0[R.F1_D] / a1, ref0[R.F2_D] / a2
+    fa = p_atm * (a1 - a2) + (ref0[R.FN_D] if scenario.mode is Mode.FORCE_NET else 0.0)
+    # hold the rod against gravity and constant load from the start
+    mech = rig.mechanics
+    fa -= mech.total_mass * mech.gravity_along_x + mech.load_force
+    eps = 20.0
+    root = float(np.sqrt(fa * fa + eps * eps))
+    f1 = settings_f0 + 0.5 * (fa + root)
+    f2 = settings_f0 + 0.5 * (-fa + root)
+    cap = rig.supply.pressure * 0.97
+    return min(f1 / a1, cap), min(f2 / a2, cap)
+
+
+@dataclass
+class RunSetup:
+    """Everything assembled for one run (inspectable before running)."""
+
+    scenario: Scenario
+    rig: RigParams
+    t: np.ndarray
+    arrays: LoopArrays
+    controller: BuiltController
+
+
+def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams | None = None) -> RunSetup:
+    """Assemble rig, tables, initial state and controller for ``scenario``."""
+    rig_params = build_rig(scenario, rig_base)
+    rig = Rig(rig_params)
+    period = rig_params.control_period
+    n = int(round(scenario.duration / period))
+    t = np.arange(n) * period
+    ref = _references(scenario, t)
+    dist = build_disturbance_table(t, scenario.disturbances, rig_params.supply.pressure)
+    if rig_params.supply.ripple_amplitude > 0:
+        from ..plant.rig import supply_pressure_series
+
+        dist[:, D.P_SUPPLY] += supply_pressure_series(rig_params.supply, t) - rig_params.supply.pressure
+    rng = np.random.default_rng(scenario.seed)
+    noise = draw_sensor_noise(rng, rig_params.sensors, n)
+
+    ctrl = build_controller(scenario, rig_params, calibration)
+    f0 = getattr(getattr(ctrl.obj, "settings", None), "f0", 110.0)
+    p1, p2 = _initial_pressures(scenario, rig_params, ref[0], f0)
+    x0_pos = None
+    if scenario.mode is Mode.POSITION and not rig_params.mechanics.blocked:
+        x0_pos = float(np.clip(ref[0, R.X_D], 0.0, rig_params.cylinder.stroke))
+    x = rig.initial_state(position=x0_pos, p1=p1, p2=p2)
+    sp = rig.sp
+    sstate = new_sensor_state()
+    sensors_init(x, sp, 0.0, sstate)
+    drift_idx = np.array([[P.VALVE1 + VP.OVERLAP_NEG, P.VALVE1 + VP.OVERLAP_POS],
+                          [P.VALVE2 + VP.OVERLAP_NEG, P.VALVE2 + VP.OVERLAP_POS]], dtype=np.int64)
+    plant_p = rig.p.copy()
+    drift_base = plant_p[drift_idx]
+    arrays = LoopArrays(period, rig.n_sub, rig.h, x, plant_p, sp, sstate, ref, dist, noise,
+                        drift_idx, drift_base, scenario.computation_delay)
+    return RunSetup(scenario, rig_params, t, arrays, ctrl)
+
+
+def result_from_record(setup: RunSetup, rec: np.ndarray) -> SimResult:
+    """Name and unit every column of a record table; add references and chamber forces."""
+    from .scenario import scenario_to_dict
+
+    sc, rig, ctrl = setup.scenario, setup.rig, setup.controller
+    a1, a2 = rig.cylinder.area_base, rig.cylinder.area_rod
+    signals: dict[str, np.ndarray] = {}
+    units: dict[str, str] = {}
+    for j, (name, unit) in enumerate(PLANT_COLUMNS):
+        signals[name], units[name] = rec[:, j], unit
+    for j, (name, unit, _) in enumerate(ctrl.record):
+        signals[name], units[name] = rec[:, N_COL + j], unit
+    ref = setup.arrays.ref
+    if sc.mode is Mode.POSITION:
+        for name, col, unit in (("x_d", R.X_D, "m"), ("v_d", R.V_D, "m/s"), ("a_d", R.A_D, "m/s²")):
+            signals[name], units[name] = ref[:, col].copy(), unit
+        signals["e_x"], units["e_x"] = signals["x"] - signals["x_d"], "m"
+    elif sc.mode is Mode.FORCE_CHAMBER and "f1_d" not in signals:
+        signals["f1_d"], units["f1_d"] = ref[:, R.F1_D].copy(), "N"
+        signals["f2_d"], units["f2_d"] = ref[:, R.F2_D].copy(), "N"
+    elif sc.mode is Mode.FORCE_NET:
+        signals["FN_ref"], units["FN_ref"] = ref[:, R.FN_D].copy(), "N"
+    signals["f1"], units["f1"] = signals["p1"] * a1, "N"
+    signals["f2"], units["f2"] = signals["p2"] * a2, "N"
+    signals["F"] = signals["f1"] - signals["f2"] - rig.supply.atmospheric_pressure * (a1 - a2)
+    units["F"] = "N"
+    if "f1_d" in signals:
+        signals["f1_err"], units["f1_err"] = signals["f1"] - signals["f1_d"], "N"
+        signals["f2_err"], units["f2_err"] = signals["f2"] - signals["f2_d"], "N"
+    meta = {
+        "pneuservo_version": __version__,
+        "scenario": scenario_to_dict(sc),
+        "rig": to_dict(rig),
+        "controller": ctrl.description,
+        "mode": sc.mode.value,
+        "title": f"{sc.name} — {sc.controller.value}" + (f" (paper {sc.paper_figure})" if sc.paper_figure else ""),
+    }
+    return SimResult(setup.t, signals, units, meta)
+
+
+def run_scenario(scenario: Scenario, calibration: Any = None, progress: Callable[[int], Any] | None = None,
+                 python_controller: Any = None, rig_base: RigParams | None = None) -> SimResult:
+    """Run one scenario and return its result.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        What to run.
+    calibration : DeadbandCalibration, optional
+        Deadband for the paper's controller. If omitted and ``scenario.calibration`` is
+        ``"learn"``, the deadband-learning calibration runs first; ``"file"`` loads
+        ``scenario.calibration_file``.
+    progress : callable, optional
+        Called with the number of control samples completed, after each chunk.
+    python_controller : object, optional
+        A controller written in Python (``step_array(meas, ref, out)``), run instead of
+        the scenario's controller through the same plant kernels (slower).
+    rig_base : RigParams, optional
+        Rig to start from instead of the default rig (the scenario's overrides apply on top).
+    """
+    if calibration is None and scenario.controller is ControllerKind.APC:
+        if scenario.calibration is Calibration.FILE:
+            from ..control.calibration import load_calibration
+
+            calibration = load_calibration(scenario.calibration_file)
+        elif scenario.calibration is Calibration.LEARN:
+            calibration = learn_deadband(rig_base=build_rig(scenario, rig_base))
+    setup = prepare_run(scenario, calibration, rig_base)
+    if python_controller is not None:
+        rec = run_python_controller(setup.arrays, python_controller, progress=progress)
+        setup.controller = dataclasses.replace(setup.controller, record=())
+        return result_from_record(setup, rec[:, :N_COL])
+    ctrl = setup.controller
+    idx = np.array([i for _, _, i in ctrl.record], dtype=np.int64)
+    rec = run_kernel_loop(setup.arrays, ctrl.kind, ctrl.state, ctrl.params, idx, progress=progress)
+    return result_from_record(setup, rec)
+
+
+def learn_deadband(rig_base: RigParams | None = None, scenario: Scenario | None = None,
+                   progress: Callable[[int], Any] | None = None):
+    """Run the deadband-learning calibration (paper §4.1, Fig. 4) and return the learned deadband.
+
+    The calibration is the built-in ``deadband_learning`` scenario unless another is
+    given; the rod is blocked and any position-mode rig details of ``rig_base`` (the
+    rig being calibrated: its valves, supply, sensors) are kept.
+    """
+    from .scenario import builtin_scenario
+
+    sc = builtin_scenario("deadband_learning") if scenario is None else scenario
+    base = rig_base
+    if base is not None:
+        base = dataclasses.replace(base, mechanics=dataclasses.replace(
+            base.mechanics, blocked=True, orientation=type(base.mechanics.orientation)("horizontal"), payload_mass=0.0))
+    result = run_scenario(sc, progress=progress, rig_base=base)
+    return calibration_from_result(result, sc)
+
+
+def calibration_from_result(result: SimResult, scenario: Scenario):
+    """The deadband at the end of a learning run as a calibration object."""
+    from ..control.calibration import DeadbandCalibration
+
+    return DeadbandCalibration.from_run(result, scenario)
