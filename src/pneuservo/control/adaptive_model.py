@@ -43,6 +43,16 @@ def _desired_force(wdot, v, x, m, c, k, eta, gain_k, s):
 
 
 @numba.njit(cache=True)
+def _desired_force_rate(acc, v, a_d, v_d, m, c, k, gain_k, lam):
+    """Ḟ_d = Θ̂·Ẏ − K ṡ (Θ̂̇ and the jerk of x_d neglected), N/s.
+
+    ``Ẏ = [ẅ, ẍ, ẋ, 0]`` with ``ẅ = −Λ(ẍ − ẍ_d)``, ``ṡ = (ẍ − ẍ_d) + Λ(ẋ − ẋ_d)``; ``acc`` is ẍ, m/s².
+    """
+    at = acc - a_d
+    return -m * lam * at + c * acc + k * v - gain_k * (at + lam * (v - v_d))
+
+
+@numba.njit(cache=True)
 def _clip(v, lo, hi):
     return min(max(v, lo), hi)
 

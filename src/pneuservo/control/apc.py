@@ -53,6 +53,8 @@ __all__ = [
     "MODE_POSITION",
     "MODE_NET_FORCE",
     "MODE_CHAMBER_FORCE",
+    "DFD_MODEL",
+    "DFD_DIFFERENCE",
     "FAULT_MEAS_NONFINITE",
     "FAULT_X_RANGE",
     "FAULT_P_RANGE",
@@ -82,6 +84,10 @@ FAULT_X_RANGE = 2
 FAULT_P_RANGE = 4
 FAULT_REF_NONFINITE = 8
 FAULT_INTERNAL = 16
+
+#: Ways of obtaining Ḟ_d in position mode (``ApcSettings.dfd_method``).
+DFD_MODEL = 0       #: analytic Θ̂·Ẏ − K ṡ with ẍ from the adapted model and measured forces
+DFD_DIFFERENCE = 1  #: backward difference of F_d through the Butterworth biquad
 
 #: Safe command, V: both spools centred (overlap closes both chambers; only leakage flows).
 SAFE_COMMAND = 5.0
@@ -203,6 +209,7 @@ class PA(IntEnum):
     DF_A2 = 46
     U_MIN = 47
     U_MAX = 48
+    DFD_METHOD = 49
 
 
 N_PARAM = len(PA)
@@ -248,9 +255,9 @@ class ApcGains:
     g_s: float = spec(3.96, "V·s/m²", 0.0, 1e6, "sliding-surface gain G_s (Eq. 23-24)")
     k: float = spec(40.0, "N·s/m", 0.0, 1e6, "position-loop gain K (Eq. 21)", lo_open=True)
     lam: float = spec(300.0, "1/s", 0.0, 1e5, "sliding-surface gain Λ (Eq. 3-4)", lo_open=True)
-    gpsi_b0: float = spec(3.0e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[1,1], leakage b0 rate (Eq. 27)")
-    gpsi_dn: float = spec(1.0e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[2,2], d_n rate (Eq. 27)")
-    gpsi_dp: float = spec(1.0e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[3,3], d_p rate (Eq. 27)")
+    gpsi_b0: float = spec(1.0e-2, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[1,1], leakage b0 rate (Eq. 27)")
+    gpsi_dn: float = spec(3.0e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[2,2], d_n rate (Eq. 27)")
+    gpsi_dp: float = spec(3.0e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[3,3], d_p rate (Eq. 27)")
     ggamma_m: float = spec(2.0, "kg·s²/m²", 0.0, 1e9, "G_Γ[0,0], mass rate (Eq. 27)")
     ggamma_c: float = spec(50.0, "kg/m²", 0.0, 1e9, "G_Γ[1,1], damping rate (Eq. 27)")
     ggamma_k: float = spec(1.0e4, "N/m³", 0.0, 1e12, "G_Γ[2,2], stiffness rate (Eq. 27)")
@@ -295,6 +302,7 @@ class ApcGains:
 
 
 _REGRESSORS = {"sensitivity": _db.REG_SENSITIVITY, "paper": _db.REG_PAPER}
+_DFD_METHODS = {"model": DFD_MODEL, "difference": DFD_DIFFERENCE}
 
 
 @dataclass(frozen=True)
@@ -324,7 +332,8 @@ class ApcSettings:
     supply_pressure: float = spec(620e3, "Pa", 0.0, 5e6, "supply pressure p_s (absolute)", lo_open=True)
     cap_margin: float = spec(20e3, "Pa", 0.0, 5e6, "desired chamber force capped at a_i·(p_s − margin)")
     velocity_cutoff: float = spec(100.0, "Hz", 0.0, 1e6, "Butterworth cut-off of the velocity estimate (0: unfiltered)")
-    dfd_cutoff: float = spec(100.0, "Hz", 0.0, 1e6, "Butterworth cut-off of Ḟ_d in position mode (0: unfiltered)")
+    dfd_method: str = dataclasses.field(default="model", metadata={"doc": "Ḟ_d in position mode: 'model' (analytic) or 'difference' (filtered)"})
+    dfd_cutoff: float = spec(100.0, "Hz", 0.0, 1e6, "Butterworth cut-off of the 'difference' Ḟ_d (0: unfiltered)")
     x_margin: float = spec(5e-3, "m", 0.0, 1.0, "valid x is [−margin, L + margin]")
     p_min: float = spec(0.0, "Pa", 0.0, 1e7, "valid pressure lower bound (absolute)")
     p_max: float = spec(1e6, "Pa", 0.0, 1e7, "valid pressure upper bound (absolute)", lo_open=True)
@@ -339,6 +348,8 @@ class ApcSettings:
             raise ParameterError(f"{cls}.spline_power = {self.spline_power!r}: must be one of {_db.POWERS}")
         if self.regressor not in _REGRESSORS:
             raise ParameterError(f"{cls}.regressor = {self.regressor!r}: allowed values are {', '.join(map(repr, _REGRESSORS))}")
+        if self.dfd_method not in _DFD_METHODS:
+            raise ParameterError(f"{cls}.dfd_method = {self.dfd_method!r}: allowed values are {', '.join(map(repr, _DFD_METHODS))}")
         if self.d_min >= self.d_max:
             raise ParameterError(f"{cls}.d_min = {self.d_min!r} V: must be below d_max = {self.d_max!r} V")
         for name in ("d_n_init", "d_p_init"):
@@ -398,6 +409,7 @@ def pack_params(cylinder: CylinderParams, gains: ApcGains, settings: ApcSettings
     p[PA.VF_B0:PA.VF_A2 + 1] = _flt.butter_lowpass(settings.velocity_cutoff, settings.dt)
     p[PA.DF_B0:PA.DF_A2 + 1] = _flt.butter_lowpass(settings.dfd_cutoff, settings.dt)
     p[PA.U_MIN], p[PA.U_MAX] = 0.0, 10.0
+    p[PA.DFD_METHOD] = _DFD_METHODS[settings.dfd_method]
     return p
 
 
@@ -530,14 +542,22 @@ def apc_step(state, params, meas, ref, out):
             s, xt, w, wdot = _am._sliding(x, v, ref[R.X_D], v_d, ref[R.A_D], params[PA.LAM])
             fd = _am._desired_force(wdot, v, x, state[ST.TH_M], state[ST.TH_C], state[ST.TH_K],
                                     state[ST.TH_ETA], params[PA.K], s)
-            if init:
-                dfz1 = 0.0
-                dfz2 = 0.0
-                raw = 0.0
+            if params[PA.DFD_METHOD] == DFD_MODEL:
+                # Ḟ_d = Θ̂·Ẏ − K ṡ with ẍ from the adapted model and the measured net force
+                # (no double differentiation of x, no filter lag); Θ̂̇ and the jerk of x_d neglected
+                acc = (f1 - f2 - params[PA.F_ATM] - state[ST.TH_C] * v - state[ST.TH_K] * x
+                       - state[ST.TH_ETA]) / state[ST.TH_M]
+                dfd = _am._desired_force_rate(acc, v, ref[R.A_D], v_d, state[ST.TH_M], state[ST.TH_C],
+                                              state[ST.TH_K], params[PA.K], params[PA.LAM])
             else:
-                raw = (fd - state[ST.FD_PREV]) / dt
-            dfd, dfz1, dfz2 = _flt.biquad_step(raw, params[PA.DF_B0], params[PA.DF_B1], params[PA.DF_B2],
-                                               params[PA.DF_A1], params[PA.DF_A2], dfz1, dfz2)
+                if init:
+                    dfz1 = 0.0
+                    dfz2 = 0.0
+                    raw = 0.0
+                else:
+                    raw = (fd - state[ST.FD_PREV]) / dt
+                dfd, dfz1, dfz2 = _flt.biquad_step(raw, params[PA.DF_B0], params[PA.DF_B1], params[PA.DF_B2],
+                                                   params[PA.DF_A1], params[PA.DF_A2], dfz1, dfz2)
         else:
             fd = ref[R.FN_D]
             dfd = ref[R.DFN_D]
