@@ -66,6 +66,7 @@ __all__ = [
     "valve_flows",
     "supply_pressure_series",
     "simulate_open_loop",
+    "run_open_loop",
     "OpenLoopResult",
     "RK4_REAL_AXIS_LIMIT",
 ]
@@ -665,9 +666,11 @@ class OpenLoopResult:
 
     def plot(self) -> tuple[Figure, np.ndarray]:
         """Position, both pressures and spool positions against time; returns ``(fig, axes)``."""
-        import matplotlib.pyplot as plt
+        from matplotlib.figure import Figure
 
-        fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 8), constrained_layout=True)
+        # A bare Figure (no pyplot): no global state, works without a display.
+        fig = Figure(figsize=(8, 8), layout="constrained")
+        axes = fig.subplots(3, 1, sharex=True)
         t = self.time
         axes[0].plot(t, self.state[:, S.X] * 1e3, label="x (true)")
         axes[0].plot(t, self.meas[:, M.X] * 1e3, lw=0.8, alpha=0.7, label="x (measured)")
@@ -687,7 +690,51 @@ class OpenLoopResult:
         for ax in axes:
             ax.legend(loc="best", fontsize=8)
             ax.grid(True, alpha=0.3)
+        fig.suptitle(f"open loop: u1 = {self.inputs[0, I.U1]:.3f} V, u2 = {self.inputs[0, I.U2]:.3f} V")
         return fig, axes
+
+    def save(self, out_dir: str | os.PathLike, overwrite: bool = False, stem: str = "openloop") -> list[Path]:
+        """Write ``<stem>.csv`` and ``<stem>.png`` into ``out_dir``; nothing is written if either exists.
+
+        Raises
+        ------
+        pneuservo.files.OutputExistsError
+            A target exists and ``overwrite`` is false (checked for both before writing).
+        """
+        from ..files import atomic_path, check_writable
+
+        out = Path(out_dir)
+        csv_path, png_path = out / f"{stem}.csv", out / f"{stem}.png"
+        for target in (csv_path, png_path):
+            check_writable(target, overwrite)
+        self.to_csv(csv_path, overwrite=overwrite)
+        fig, _ = self.plot()
+        with atomic_path(png_path, overwrite) as tmp:
+            fig.savefig(tmp, dpi=120, format="png")
+        return [csv_path, png_path]
+
+
+def run_open_loop(
+    rig: RigParams,
+    u1: float,
+    u2: float,
+    duration: float,
+    out_dir: str | os.PathLike,
+    *,
+    overwrite: bool = False,
+    seed: int = 0,
+) -> tuple[OpenLoopResult, list[Path]]:
+    """Simulate constant valve commands and write the CSV and PNG (the ``openloop`` command).
+
+    The output paths are checked before simulating, so an existing file fails fast.
+    """
+    from ..files import check_writable
+
+    out = Path(out_dir)
+    for name in ("openloop.csv", "openloop.png"):
+        check_writable(out / name, overwrite)
+    result = simulate_open_loop(rig, u1, u2, duration, seed=seed)
+    return result, result.save(out, overwrite=overwrite)
 
 
 def _per_sample(name: str, value: float | np.ndarray, n: int) -> np.ndarray:
