@@ -29,7 +29,7 @@ from .references import build_reference_table
 from .result import SimResult
 from .scenario import Calibration, ControllerKind, Mode, Scenario
 
-__all__ = ["run_scenario", "build_rig", "build_controller", "RunSetup", "prepare_run", "result_from_record"]
+__all__ = ["run_scenario", "run_setup", "learn_deadband", "build_rig", "build_controller", "RunSetup", "prepare_run", "result_from_record"]
 
 
 def deep_merge(base: dict, overrides: dict) -> dict:
@@ -64,12 +64,12 @@ def build_rig(scenario: Scenario, base: RigParams | None = None) -> RigParams:
 
 
 def _apc_parts(scenario: Scenario, rig: RigParams):
-    from ..control.apc import ApcGains, ApcSettings, default_gains
+    from ..control.apc import ApcGains, ApcSettings
 
     unknown = sorted(set(scenario.apc) - {"gains", "settings"})
     if unknown:
         raise ParameterError(f"scenario.apc: unknown key {unknown[0]!r}; allowed keys are gains, settings")
-    gains = from_dict(ApcGains, deep_merge(to_dict(default_gains()), scenario.apc.get("gains", {})), path="apc.gains")
+    gains = from_dict(ApcGains, deep_merge(to_dict(ApcGains()), scenario.apc.get("gains", {})), path="apc.gains")
     base_settings = dataclasses.replace(
         ApcSettings(), dt=rig.control_period, supply_pressure=rig.supply.pressure,
         adapt_b0=scenario.adapt_b0, adapt_deadband=scenario.adapt_deadband, adapt_theta=scenario.adapt_theta,
@@ -201,8 +201,8 @@ def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams
     sp = rig.sp
     sstate = new_sensor_state()
     sensors_init(x, sp, 0.0, sstate)
-    drift_idx = np.array([[P.VALVE1 + VP.OVERLAP_NEG, P.VALVE1 + VP.OVERLAP_POS],
-                          [P.VALVE2 + VP.OVERLAP_NEG, P.VALVE2 + VP.OVERLAP_POS]], dtype=np.int64)
+    drift_idx = np.array([[P.VALVE1 + VP.OVL_NEG, P.VALVE1 + VP.OVL_POS],
+                          [P.VALVE2 + VP.OVL_NEG, P.VALVE2 + VP.OVL_POS]], dtype=np.int64)
     plant_p = rig.p.copy()
     drift_base = plant_p[drift_idx]
     arrays = LoopArrays(period, rig.n_sub, rig.h, x, plant_p, sp, sstate, ref, dist, noise,
@@ -250,6 +250,19 @@ def result_from_record(setup: RunSetup, rec: np.ndarray) -> SimResult:
     return SimResult(setup.t, signals, units, meta)
 
 
+def run_setup(setup: RunSetup, progress: Callable[[int], Any] | None = None,
+              python_controller: Any = None) -> SimResult:
+    """Run an assembled :class:`RunSetup` (its arrays and controller state advance in place)."""
+    if python_controller is not None:
+        rec = run_python_controller(setup.arrays, python_controller, progress=progress)
+        setup.controller = dataclasses.replace(setup.controller, record=())
+        return result_from_record(setup, rec[:, :N_COL])
+    ctrl = setup.controller
+    idx = np.array([i for _, _, i in ctrl.record], dtype=np.int64)
+    rec = run_kernel_loop(setup.arrays, ctrl.kind, ctrl.state, ctrl.params, idx, progress=progress)
+    return result_from_record(setup, rec)
+
+
 def run_scenario(scenario: Scenario, calibration: Any = None, progress: Callable[[int], Any] | None = None,
                  python_controller: Any = None, rig_base: RigParams | None = None) -> SimResult:
     """Run one scenario and return its result.
@@ -276,39 +289,35 @@ def run_scenario(scenario: Scenario, calibration: Any = None, progress: Callable
 
             calibration = load_calibration(scenario.calibration_file)
         elif scenario.calibration is Calibration.LEARN:
-            calibration = learn_deadband(rig_base=build_rig(scenario, rig_base))
+            calibration, _ = learn_deadband(rig_base=build_rig(scenario, rig_base))
     setup = prepare_run(scenario, calibration, rig_base)
-    if python_controller is not None:
-        rec = run_python_controller(setup.arrays, python_controller, progress=progress)
-        setup.controller = dataclasses.replace(setup.controller, record=())
-        return result_from_record(setup, rec[:, :N_COL])
-    ctrl = setup.controller
-    idx = np.array([i for _, _, i in ctrl.record], dtype=np.int64)
-    rec = run_kernel_loop(setup.arrays, ctrl.kind, ctrl.state, ctrl.params, idx, progress=progress)
-    return result_from_record(setup, rec)
+    return run_setup(setup, progress, python_controller)
 
 
 def learn_deadband(rig_base: RigParams | None = None, scenario: Scenario | None = None,
                    progress: Callable[[int], Any] | None = None):
-    """Run the deadband-learning calibration (paper §4.1, Fig. 4) and return the learned deadband.
+    """Run the deadband-learning calibration (paper §4.1, Fig. 4).
 
     The calibration is the built-in ``deadband_learning`` scenario unless another is
-    given; the rod is blocked and any position-mode rig details of ``rig_base`` (the
-    rig being calibrated: its valves, supply, sensors) are kept.
+    given. With ``rig_base`` (the rig to calibrate) its valves, supply and sensors are
+    kept, and the rod is blocked horizontally as in the paper.
+
+    Returns
+    -------
+    (DeadbandCalibration, SimResult)
+        The deadband at the end of the run (the final 1 Hz segment, as the paper
+        chooses) and the learning run itself.
     """
+    from ..control.calibration import calibration_from_controller
+    from ..plant.mechanics import Orientation
     from .scenario import builtin_scenario
 
     sc = builtin_scenario("deadband_learning") if scenario is None else scenario
     base = rig_base
     if base is not None:
         base = dataclasses.replace(base, mechanics=dataclasses.replace(
-            base.mechanics, blocked=True, orientation=type(base.mechanics.orientation)("horizontal"), payload_mass=0.0))
-    result = run_scenario(sc, progress=progress, rig_base=base)
-    return calibration_from_result(result, sc)
-
-
-def calibration_from_result(result: SimResult, scenario: Scenario):
-    """The deadband at the end of a learning run as a calibration object."""
-    from ..control.calibration import DeadbandCalibration
-
-    return DeadbandCalibration.from_run(result, scenario)
+            base.mechanics, blocked=True, orientation=Orientation.HORIZONTAL, payload_mass=0.0))
+    setup = prepare_run(sc, None, base)
+    result = run_setup(setup, progress)
+    cal = calibration_from_controller(setup.controller.obj, note=f"learned by scenario {sc.name!r}")
+    return cal, result

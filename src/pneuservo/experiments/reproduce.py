@@ -1,0 +1,461 @@
+"""The paper's experiment programme, end to end: calibrate, run, measure, compare, report.
+
+:func:`reproduce` runs, as the paper does (§4), the deadband-learning calibration
+first (Fig. 4), freezes the learned deadband, then runs every other experiment of the
+built-in catalogue with it, each position experiment also with the baseline
+controllers. It measures every run (:func:`scenario_metrics`), checks each claim of
+the paper with a number (:func:`check_claims`), and, given an output folder, writes one
+PNG per paper figure, a comparison figure per position experiment, ``report.md`` and
+``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from ..params import ParameterError, to_dict
+from ..sim import metrics as mt
+from ..sim.result import SimResult
+from ..sim.run import learn_deadband, prepare_run, run_setup
+from ..sim.scenario import ControllerKind, Mode, Scenario, builtin_scenario, builtin_scenario_names
+
+__all__ = ["Claim", "Reproduction", "reproduce", "scenario_metrics", "check_claims", "CONTROLLER_LABELS",
+           "run_variant", "plan_runs"]
+
+CALIBRATION = "deadband_learning"
+
+#: the controllers every position experiment is run with: label → scenario changes
+CONTROLLER_LABELS: dict[str, dict[str, Any]] = {
+    "apc": {},
+    "apc_no_model": {"adapt_theta": False},
+    "pid": {"controller": ControllerKind.PID},
+    "pid_deadband": {"controller": ControllerKind.PID_DEADBAND},
+    "smc": {"controller": ControllerKind.SMC},
+}
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One claim of the paper turned into a measured check."""
+
+    id: str
+    text: str
+    measured: str
+    value: float
+    threshold: float
+    passed: bool
+    figure: str = ""
+
+
+@dataclass
+class Reproduction:
+    """Everything :func:`reproduce` measured."""
+
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    claims: list[Claim] = field(default_factory=list)
+    calibration: Any = None
+    deadband: dict[str, Any] = field(default_factory=dict)
+    results: dict[tuple[str, str], SimResult] = field(default_factory=dict)
+    files: list[Path] = field(default_factory=list)
+
+    def row(self, scenario: str, controller: str = "apc") -> dict[str, Any]:
+        for r in self.rows:
+            if r["scenario"] == scenario and r["controller"] == controller:
+                return r
+        raise KeyError(f"no run {scenario!r} with {controller!r}")
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "runs": self.rows,
+            "claims": [dataclasses.asdict(c) for c in self.claims],
+            "deadband": self.deadband,
+            "calibration": None if self.calibration is None else to_dict(self.calibration),
+        }
+
+
+def _periodic_frequency(scenario: Scenario) -> float | None:
+    return getattr(scenario.reference, "frequency", None)
+
+
+def scenario_metrics(result: SimResult, scenario: Scenario) -> dict[str, Any]:
+    """Measured figures of one run over its steady-state window (from ``metrics_start``).
+
+    Position mode: RMS and max position error (m, and normalised by the reference's
+    peak-to-peak), for a sine the amplitude ratio and phase lag of x at the reference
+    frequency, RMS chamber-force errors. Force mode: the same for the base-chamber force
+    f1 (the paper's figures) and the rod-chamber force f2. Step load: recovery time.
+    """
+    t, start = result.t, scenario.metrics_start
+    out: dict[str, Any] = {}
+    freq = _periodic_frequency(scenario)
+    finite = bool(np.all(np.isfinite(result["x"])) and np.all(np.isfinite(result["p1"])))
+    out["finite"] = finite
+    if scenario.mode is Mode.POSITION:
+        tr = mt.tracking_error(t, result["x"], result["x_d"], start, unit="m")
+        out.update(rms_error=tr.rms, max_error=tr.max_abs, rms_norm=tr.rms_norm, unit="m")
+        if scenario.reference.kind == "sine" and freq:
+            fm = mt.amplitude_phase(t, result["x"], result["x_d"], freq, start, unit="m")
+            out.update(amplitude_ratio=fm.amplitude_ratio, phase_lag_deg=fm.phase_lag)
+    else:
+        tr = mt.tracking_error(t, result["f1"], result["f1_d"], start, unit="N")
+        tr2 = mt.tracking_error(t, result["f2"], result["f2_d"], start, unit="N")
+        out.update(rms_error=tr.rms, max_error=tr.max_abs, rms_norm=tr.rms_norm, unit="N",
+                   rms_error_rod=tr2.rms, rms_norm_rod=tr2.rms_norm)
+        if scenario.reference.kind == "sine" and freq:
+            fm = mt.amplitude_phase(t, result["f1"], result["f1_d"], freq, start, unit="N")
+            out.update(amplitude_ratio=fm.amplitude_ratio, phase_lag_deg=fm.phase_lag)
+    if "f1_d" in result and scenario.mode is Mode.POSITION:
+        out["rms_force_error_base"] = mt.tracking_error(t, result["f1"], result["f1_d"], start, unit="N").rms
+        out["rms_force_error_rod"] = mt.tracking_error(t, result["f2"], result["f2_d"], start, unit="N").rms
+    for d in scenario.disturbances:
+        if d.kind == "step_load" and freq:
+            rec = mt.recovery_time(t, result["e_x"], d.time, 1.0 / freq, factor=1.5, baseline_periods=2.0,
+                                   floor=2e-4, unit="m")
+            out.update(recovery_time=rec.recovery_time, periods_to_recover=rec.periods_to_recover,
+                       recovered=rec.recovered, pre_load_rms=rec.baseline_rms)
+        if d.kind == "impacts" and freq:
+            last = max(d.times) + d.width
+            tail = mt.tracking_error(t, result["x"], result["x_d"], last + 1.0 / freq, unit="m")
+            before = mt.tracking_error(t, result["x"], result["x_d"], start, min(d.times), unit="m")
+            out.update(rms_before_impacts=before.rms, rms_after_impacts=tail.rms)
+    if "saturated1" in result:
+        w = t >= start
+        out["saturation_fraction"] = float(np.mean(np.maximum(result["saturated1"][w], result["saturated2"][w])))
+    return out
+
+
+def _deadband_figures(result: SimResult, scenario: Scenario, rig) -> dict[str, Any]:
+    """Per-segment force RMS and boundaries at the end of every segment of the learning run."""
+    ref = scenario.reference
+    segments = ref.segments()
+    t = result.t
+    seg = mt.segment_metrics(t, result["f1"], result["f1_d"], segments, settle_periods=0.0, unit="N")
+    seg2 = mt.segment_metrics(t, result["f2"], result["f2_d"], segments, settle_periods=0.0, unit="N")
+    ends = []
+    for s in segments:
+        k = min(len(t) - 1, int(np.searchsorted(t, s.end)) - 1)
+        ends.append({name: float(result[name][k]) for name in ("d_n1", "d_p1", "b0_1", "d_n2", "d_p2", "b0_2")})
+    pt, prms, _ = mt.per_period_rms(t, result["f1_err"], segments)
+    n = int(result.metadata["controller"]["settings"]["spline_power"])
+    # the model's linear region meets zero flow at ((n-1)/n)·d: compare that with the overlap
+    equiv = (n - 1) / n
+    truth = {"n1": rig.valve_base.overlap_negative, "p1": rig.valve_base.overlap_positive,
+             "n2": rig.valve_rod.overlap_negative, "p2": rig.valve_rod.overlap_positive}
+    final = ends[-1]
+    comparison = {
+        "valve1": dataclasses.asdict(mt.deadband_comparison(equiv * final["d_n1"], equiv * final["d_p1"],
+                                                            truth["n1"], truth["p1"])),
+        "valve2": dataclasses.asdict(mt.deadband_comparison(equiv * final["d_n2"], equiv * final["d_p2"],
+                                                            truth["n2"], truth["p2"])),
+    }
+    return {
+        "segments": [{"frequency": s.frequency, "rms_f1": a.rms, "rms_f2": b.rms, **e}
+                     for s, a, b, e in zip(segments, seg, seg2, ends)],
+        "period_t": pt.tolist(), "period_rms_f1": prms.tolist(),
+        "first_period_rms_f1": float(prms[0]), "last_period_rms_f1": float(prms[-1]),
+        "true_overlap": truth, "model_zero_flow_fraction": equiv, "comparison": comparison,
+    }
+
+
+def plan_runs(only: Iterable[str] | None = None, baselines: bool = True) -> list[tuple[str, str]]:
+    """The (scenario, controller) pairs :func:`reproduce` will run, in order."""
+    names = [n for n in builtin_scenario_names() if n != CALIBRATION]
+    if only:
+        only = list(only)
+        unknown = [o for o in only if o not in names and o != CALIBRATION]
+        if unknown:
+            raise ParameterError(f"--only {unknown[0]!r}: not a catalogue experiment; available: "
+                                 f"{', '.join([CALIBRATION, *names])}")
+        names = [n for n in names if n in only]
+    plan = []
+    for name in names:
+        sc = builtin_scenario(name)
+        plan.append((name, "apc"))
+        if baselines and sc.mode is Mode.POSITION:
+            plan.extend((name, label) for label in CONTROLLER_LABELS if label != "apc" and
+                        not (label == "apc_no_model" and not sc.adapt_theta))
+    return plan
+
+
+def run_variant(name: str, label: str, calibration: Any, progress: Callable[[int], Any] | None = None
+                ) -> tuple[Scenario, SimResult]:
+    """Run catalogue experiment ``name`` with controller ``label`` and the given deadband."""
+    sc = builtin_scenario(name)
+    sc = dataclasses.replace(sc, **CONTROLLER_LABELS[label])
+    setup = prepare_run(sc, calibration if sc.controller is ControllerKind.APC else None)
+    return sc, run_setup(setup, progress)
+
+
+def _claim(id_: str, text: str, measured: str, value: float, threshold: float, passed: bool, fig: str) -> Claim:
+    return Claim(id_, text, measured, float(value), float(threshold), bool(passed and math.isfinite(value)), fig)
+
+
+def check_claims(rep: Reproduction) -> list[Claim]:
+    """Each claim of DESIGN §6 as a number with pass/fail (for the runs that were made)."""
+    claims: list[Claim] = []
+    db = rep.deadband
+    if db:
+        first, last = db["first_period_rms_f1"], db["last_period_rms_f1"]
+        claims.append(_claim("deadband_error_falls", "Force RMS error falls as the deadband is learned",
+                             "last / first period RMS of f̃1 in the learning run", last / first, 0.5,
+                             last / first < 0.5, "Fig. 4"))
+        s0, s5 = db["segments"][0], db["segments"][-1]
+        diff = max(abs(s0[k] - s5[k]) for k in ("d_n1", "d_p1", "d_n2", "d_p2"))
+        claims.append(_claim("deadband_returns", "Boundaries return to similar values when 1 Hz comes back",
+                             "max |d(end of first 1 Hz) − d(end of last 1 Hz)| over d_n, d_p of both valves [V]",
+                             diff, 0.05, diff <= 0.05, "Fig. 4"))
+        worst = max(abs(db["comparison"][v][f"abs_error_{k}"]) for v in ("valve1", "valve2") for k in ("n", "p"))
+        claims.append(_claim("deadband_truth", "Learned deadband close to the simulated valve's true overlap",
+                             "max |((n−1)/n)·d − true overlap| over both boundaries of both valves [V]",
+                             worst, 0.1, worst <= 0.1, "Fig. 4"))
+
+    def get(s: str, c: str = "apc") -> dict | None:
+        try:
+            return rep.row(s, c)
+        except KeyError:
+            return None
+
+    f1, f5 = get("force_sine_1hz"), get("force_sine_5hz")
+    if f1:
+        claims.append(_claim("force_phase_1hz", "Accurate phase at 1 Hz force tracking",
+                             "|phase lag| of f1 at 1 Hz [deg]", abs(f1["phase_lag_deg"]), 10.0,
+                             abs(f1["phase_lag_deg"]) <= 10.0, "Fig. 5"))
+    if f1 and f5:
+        claims.append(_claim("force_degrades_5hz", "Force tracking degrades from 1 to 5 Hz",
+                             "normalised RMS error at 5 Hz / at 1 Hz", f5["rms_norm"] / f1["rms_norm"], 1.0,
+                             f5["rms_norm"] > f1["rms_norm"], "Fig. 7"))
+    pa, pn = get("position_adaptive"), get("position_adaptive", "apc_no_model")
+    pna = get("position_no_adapt")
+    no_model = pn or pna
+    if pa and no_model:
+        ratio = pa["rms_error"] / no_model["rms_error"]
+        claims.append(_claim("model_adaptation_helps", "Model adaptation clearly improves position tracking",
+                             "RMS position error with Θ adapting / without (1 Hz sine)", ratio, 0.8, ratio < 0.8,
+                             "Fig. 10 vs 11"))
+    pl = get("position_loaded")
+    if pa and pl:
+        ratio = pl["rms_error"] / pa["rms_error"]
+        claims.append(_claim("loaded_similar", "Loaded (16.9 N, vertical) tracking is similar to unloaded",
+                             "RMS position error loaded / unloaded", ratio, 1.5, ratio < 1.5, "Fig. 12"))
+    p5 = get("position_sine_5hz")
+    if pa and p5 and "phase_lag_deg" in p5:
+        claims.append(_claim("position_lag_5hz", "Position phase lag increases at 5 Hz",
+                             "phase lag at 5 Hz − at 1 Hz [deg]", p5["phase_lag_deg"] - pa["phase_lag_deg"], 0.0,
+                             p5["phase_lag_deg"] > pa["phase_lag_deg"], "Fig. 13"))
+    ps = get("position_step_load")
+    if ps and "periods_to_recover" in ps:
+        claims.append(_claim("step_load_recovery", "After a step load the error returns to pre-load levels within 3 periods",
+                             "periods until the one-period moving RMS error is back within 1.5× its pre-load value",
+                             ps["periods_to_recover"], 3.0, ps["recovered"] and ps["periods_to_recover"] <= 3.0,
+                             "Fig. 17"))
+    pi = get("position_impacts")
+    if pi and "rms_after_impacts" in pi:
+        ratio = pi["rms_after_impacts"] / pi["rms_before_impacts"]
+        claims.append(_claim("impacts_stable", "No impact causes instability",
+                             "RMS error in the period after the last impact / before the first", ratio, 2.0,
+                             pi["finite"] and ratio < 2.0, "Fig. 16"))
+    if pa:
+        for label in ("pid", "pid_deadband", "smc"):
+            b = get("position_adaptive", label)
+            if b:
+                ratio = pa["rms_error"] / b["rms_error"]
+                claims.append(_claim(f"apc_vs_{label}", f"The paper's controller tracks better than {label}",
+                                     f"RMS position error APC / {label} (1 Hz sine)", ratio, 1.0, ratio < 1.0,
+                                     "Fig. 11"))
+    return claims
+
+
+def reproduce(out: Path | None = None, only: Iterable[str] | None = None, baselines: bool = True,
+              overwrite: bool = False, progress: Callable[[str, int], Any] | None = None,
+              keep_results: bool = False) -> Reproduction:
+    """Run the paper's experiments; write figures and the report to ``out`` if given.
+
+    Parameters
+    ----------
+    out : Path, optional
+        Output folder for PNGs, ``report.md`` and ``metrics.json``. Existing files are
+        not replaced unless ``overwrite``.
+    only : iterable of str, optional
+        Catalogue experiments to run (the calibration always runs first).
+    baselines : bool
+        Also run each position experiment with the baseline controllers.
+    progress : callable, optional
+        ``progress(label, samples_done)`` after each chunk of every run.
+    keep_results : bool
+        Keep every run's full :class:`SimResult` in ``Reproduction.results``.
+    """
+    from ..plant.rig import default_rig
+
+    plan = plan_runs(only, baselines)
+    if out is not None:
+        out = Path(out)
+        _check_outputs(out, plan, overwrite)
+    rep = Reproduction()
+    cb = (lambda label: (lambda n: progress(label, n))) if progress else (lambda label: None)
+    cal_sc = builtin_scenario(CALIBRATION)
+    cal, cal_result = learn_deadband(progress=cb(f"{CALIBRATION} / apc"))
+    rep.calibration = cal
+    rep.deadband = _deadband_figures(cal_result, cal_sc, default_rig())
+    rep.rows.append({"scenario": CALIBRATION, "controller": "apc", "figure": cal_sc.paper_figure,
+                     **scenario_metrics(cal_result, cal_sc)})
+    rep.results[(CALIBRATION, "apc")] = cal_result
+    for name, label in plan:
+        sc, res = run_variant(name, label, cal, cb(f"{name} / {label}"))
+        row = {"scenario": name, "controller": label, "figure": sc.paper_figure, **scenario_metrics(res, sc)}
+        rep.rows.append(row)
+        rep.results[(name, label)] = res
+    rep.claims = check_claims(rep)
+    if out is not None:
+        rep.files = write_outputs(rep, out, overwrite)
+    if not keep_results:
+        rep.results = {}
+    return rep
+
+
+def _figure_names(plan: list[tuple[str, str]]) -> list[str]:
+    names = ["fig04_deadband_learning.png"]
+    for name, label in plan:
+        if label != "apc":
+            continue
+        fig = builtin_scenario(name).paper_figure.replace("Fig. ", "")
+        names.append(f"fig{int(fig):02d}_{name}.png")
+        if builtin_scenario(name).mode is Mode.POSITION:
+            names.append(f"compare_{name}.png")
+    return names + ["report.md", "metrics.json"]
+
+
+def _check_outputs(out: Path, plan, overwrite: bool) -> None:
+    from ..files import OutputExistsError
+
+    if overwrite:
+        return
+    existing = [n for n in _figure_names(plan) if (out / n).exists()]
+    if existing:
+        raise OutputExistsError(f"{out / existing[0]} already exists ({len(existing)} of the outputs do); "
+                                f"choose another --out or pass --force to replace them")
+
+
+def _save(fig, path: Path, overwrite: bool) -> Path:
+    import matplotlib.pyplot as plt
+
+    from ..files import atomic_path
+
+    with atomic_path(path, overwrite) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_outputs(rep: Reproduction, out: Path, overwrite: bool = False) -> list[Path]:
+    """Figures (one per paper figure, one comparison per position experiment), report and JSON."""
+    from ..files import write_text
+    from . import figures as F
+
+    out.mkdir(parents=True, exist_ok=True)
+    files: list[Path] = []
+    db = rep.deadband
+    n_over = db["model_zero_flow_fraction"]
+    truth = {k: v / n_over for k, v in db["true_overlap"].items()}
+    fig, _ = F.plot_deadband_learning(rep.results[(CALIBRATION, "apc")], np.array(db["period_t"]),
+                                      np.array(db["period_rms_f1"]), truth)
+    files.append(_save(fig, out / "fig04_deadband_learning.png", overwrite))
+    by_scenario: dict[str, list[tuple[str, SimResult]]] = {}
+    for (name, label), res in rep.results.items():
+        if name == CALIBRATION:
+            continue
+        by_scenario.setdefault(name, []).append((label, res))
+    for name, runs in by_scenario.items():
+        sc = builtin_scenario(name)
+        num = int(sc.paper_figure.replace("Fig. ", ""))
+        apc = dict(runs)["apc"]
+        fig, _ = F.plot_result(apc)
+        files.append(_save(fig, out / f"fig{num:02d}_{name}.png", overwrite))
+        if sc.mode is Mode.POSITION and len(runs) > 1:
+            fig, _ = F.plot_comparison(runs)
+            files.append(_save(fig, out / f"compare_{name}.png", overwrite))
+    files.append(write_text(out / "report.md", render_report(rep), overwrite))
+    files.append(write_text(out / "metrics.json", json.dumps(_jsonable(rep.to_json()), indent=2), overwrite))
+    return files
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return None if not math.isfinite(float(obj)) else float(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def _fmt(v: Any, scale: float = 1.0, digits: int = 2) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    return f"{v * scale:.{digits}f}"
+
+
+def render_report(rep: Reproduction) -> str:
+    """``report.md``: claims with numbers, deadband learning, metrics tables."""
+    lines = ["# pneuservo — reproduction of the paper's experiments (simulated rig)", ""]
+    passed = sum(c.passed for c in rep.claims)
+    lines += [f"Claims checked: **{passed} of {len(rep.claims)} pass**.", "",
+              "| claim | figure | measured | value | threshold | result |", "|---|---|---|---|---|---|"]
+    for c in rep.claims:
+        lines.append(f"| {c.text} | {c.figure} | {c.measured} | {c.value:.3g} | {c.threshold:.3g} | "
+                     f"{'pass' if c.passed else '**FAIL**'} |")
+    db = rep.deadband
+    if db:
+        lines += ["", "## Deadband learning (Fig. 4)", "",
+                  "Boundaries at the end of each segment (V) and RMS chamber-force error over the segment (N):", "",
+                  "| segment | f [Hz] | d_n1 | d_p1 | b0_1 | d_n2 | d_p2 | b0_2 | RMS f̃1 | RMS f̃2 |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for i, s in enumerate(db["segments"]):
+            lines.append(f"| {i} | {s['frequency']:g} | {s['d_n1']:.3f} | {s['d_p1']:.3f} | {s['b0_1']:.3f} | "
+                         f"{s['d_n2']:.3f} | {s['d_p2']:.3f} | {s['b0_2']:.3f} | {s['rms_f1']:.2f} | {s['rms_f2']:.2f} |")
+        frac = db["model_zero_flow_fraction"]
+        lines += ["", f"Paper Eq. 32 (hardware): d_n,base = 0.515, d_p,base = 0.354, d_n,rod = 0.389, d_p,rod = 0.549 V.",
+                  "", f"Against the simulated valves' true overlaps (the model's linear region meets zero flow at "
+                  f"{frac:.2f}·d):", "", "| valve | boundary | {:.2f}·d [V] | true overlap [V] | error [V] |".format(frac),
+                  "|---|---|---|---|---|"]
+        for v, name in (("valve1", "base"), ("valve2", "rod")):
+            c = db["comparison"][v]
+            for k in ("n", "p"):
+                lines.append(f"| {name} | d_{k} | {c[f'estimate_{k}']:.3f} | {c[f'true_{k}']:.3f} | "
+                             f"{c[f'abs_error_{k}']:+.3f} |")
+    force = [r for r in rep.rows if r["unit"] == "N" and r["scenario"] != CALIBRATION]
+    if force:
+        lines += ["", "## Force tracking (blocked rod, deadband frozen)", "",
+                  "| experiment | figure | RMS f̃1 [N] | max f̃1 [N] | RMS/p-p [%] | amplitude ratio | phase lag [deg] | RMS f̃2 [N] |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for r in force:
+            lines.append(f"| {r['scenario']} | {r['figure']} | {_fmt(r['rms_error'])} | {_fmt(r['max_error'])} | "
+                         f"{_fmt(r['rms_norm'], 100, 1)} | {_fmt(r.get('amplitude_ratio'), 1, 3)} | "
+                         f"{_fmt(r.get('phase_lag_deg'), 1, 1)} | {_fmt(r['rms_error_rod'])} |")
+    pos = [r for r in rep.rows if r["unit"] == "m"]
+    if pos:
+        lines += ["", "## Position tracking: the paper's controller against the baselines", "",
+                  "RMS and max position error over the steady-state window; `apc` is the paper's controller, "
+                  "`apc_no_model` the same without 2nd-order model adaptation (Fig. 10), `pid` PID without "
+                  "deadband compensation, `pid_deadband` PID with a fixed nominal deadband inverse, `smc` sliding mode.",
+                  "", "| experiment | figure | controller | RMS [mm] | max [mm] | RMS/p-p [%] | amplitude ratio | phase lag [deg] |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for r in pos:
+            lines.append(f"| {r['scenario']} | {r['figure']} | {r['controller']} | {_fmt(r['rms_error'], 1e3)} | "
+                         f"{_fmt(r['max_error'], 1e3)} | {_fmt(r['rms_norm'], 100, 1)} | "
+                         f"{_fmt(r.get('amplitude_ratio'), 1, 3)} | {_fmt(r.get('phase_lag_deg'), 1, 1)} |")
+    lines += ["", "All numbers are measured on the simulated default rig by `pneuservo reproduce`; "
+              "the metric definitions are in the README.", ""]
+    return "\n".join(lines)
