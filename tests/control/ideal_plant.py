@@ -5,7 +5,7 @@
 * the rod obeys ``m ẍ + c ẋ + k x + η = f1 − f2 − f_atm`` (Eq. 1, 5), or is blocked;
 * measurements are exact (no noise, no sensor dynamics, no valve spool dynamics).
 
-Integrated by RK4 with ``n_sub`` substeps per control period, the valve command held.
+Not cached (the test package name depends on how pytest is started). Integrated by RK4 with ``n_sub`` substeps per control period, the valve command held.
 """
 
 import numba
@@ -42,7 +42,7 @@ def plant_params(cyl=None, m=0.1, c=10.0, k=0.0, eta=0.0, b_true=(0.02, 0.515, 0
     return p
 
 
-@numba.njit(cache=True)
+@numba.njit
 def _deriv(y, u1, u2, pp, dy):
     x, v, f1, f2 = y[0], y[1], y[2], y[3]
     a1 = pp[PP_A1]
@@ -64,7 +64,7 @@ def _deriv(y, u1, u2, pp, dy):
         dy[1] = (f1 - f2 - pp[PP_FATM] - pp[PP_C] * v - pp[PP_K] * x - pp[PP_ETA]) / pp[PP_M]
 
 
-@numba.njit(cache=True)
+@numba.njit
 def _rk4(y, u1, u2, pp, h, k1, k2, k3, k4, tmp):
     _deriv(y, u1, u2, pp, k1)
     for i in range(4):
@@ -80,7 +80,7 @@ def _rk4(y, u1, u2, pp, h, k1, k2, k3, k4, tmp):
         y[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
-@numba.njit(cache=True)
+@numba.njit
 def run(state, params, y, pp, refs, dt, n_sub, truth, log):
     """Closed loop for ``refs.shape[0]`` samples; ``log[k] = [x, v, f1, f2, u1, u2, V, f1_d, f2_d]``."""
     meas = np.zeros(4)

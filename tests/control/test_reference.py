@@ -1,0 +1,80 @@
+"""The compiled controller step equals a naive pure-Python reference to 1e-12."""
+
+import math
+
+import numpy as np
+import pytest
+
+from pneuservo.control.apc import (MODE_CHAMBER_FORCE, MODE_NET_FORCE, MODE_POSITION, PA, ST,
+                                   AdaptiveController, ApcGains, ApcSettings)
+
+from .naive_apc import NaiveAPC
+
+
+def _naive_from(ctrl):
+    p, s = ctrl.params, ctrl.state
+    c = dict(
+        dt=p[PA.DT], a1=p[PA.A1], a2=p[PA.A2], L=p[PA.L], V01=p[PA.V01], V02=p[PA.V02], fatm=p[PA.F_ATM],
+        gf=p[PA.GF], gv=p[PA.GV], gfd=p[PA.GFD], gs=p[PA.GS], K=p[PA.K], lam=p[PA.LAM],
+        gpsi=[p[PA.GPSI_B0], p[PA.GPSI_DN], p[PA.GPSI_DP]],
+        ggam=[p[PA.GG_M], p[PA.GG_C], p[PA.GG_K], p[PA.GG_ETA]], n=int(p[PA.POWER]),
+        paper=p[PA.REGRESSOR] == 1, dmin=p[PA.D_MIN], dmax=p[PA.D_MAX], b0max=p[PA.B0_MAX],
+        mmin=p[PA.M_MIN], mmax=p[PA.M_MAX], cmax=p[PA.C_MAX], kmax=p[PA.K_MAX], etamax=p[PA.ETA_MAX],
+        f0=p[PA.F0], eps=p[PA.EPS], f1max=p[PA.F1_MAX], f2max=p[PA.F2_MAX], xm=p[PA.X_MARGIN],
+        pmin=p[PA.P_MIN], pmax=p[PA.P_MAX], vf=list(p[PA.VF_B0:PA.VF_A2 + 1]), df=list(p[PA.DF_B0:PA.DF_A2 + 1]),
+        dfd_model=p[PA.DFD_METHOD] == 0,
+    )
+    names = ["b0_1", "dn_1", "dp_1", "b0_2", "dn_2", "dp_2", "m", "cc", "k", "eta"]
+    est = {k: float(s[ST.B0_1 + i]) for i, k in enumerate(names)}
+    flags = {"b0": s[ST.ADAPT_B0], "db": s[ST.ADAPT_DB], "theta": s[ST.ADAPT_THETA]}
+    return NaiveAPC(c, est, flags), names
+
+
+def _est(ctrl):
+    return ctrl.state[ST.B0_1:ST.TH_ETA + 1]
+
+
+@pytest.mark.parametrize("power", [3, 5, 9])
+@pytest.mark.parametrize("regressor", ["sensitivity", "paper"])
+@pytest.mark.parametrize("dfd_method", ["model", "difference"])
+def test_compiled_step_equals_naive_reference(power, regressor, dfd_method):
+    rng = np.random.default_rng(1234 + power)
+    # large adaptation gains so the estimates move visibly within a short run
+    gains = ApcGains(gpsi_b0=0.5, gpsi_dn=0.3, gpsi_dp=0.3, ggamma_m=50.0, ggamma_c=500.0, ggamma_k=1e5, ggamma_eta=5e3)
+    settings = ApcSettings(spline_power=power, regressor=regressor, dfd_method=dfd_method)
+    ctrl = AdaptiveController(gains=gains, settings=settings)
+    naive, names = _naive_from(ctrl)
+    L = ctrl.cylinder.stroke
+    modes = [MODE_POSITION, MODE_NET_FORCE, MODE_CHAMBER_FORCE]
+    seen_regions = set()
+    n_sat = 0
+    for k in range(1500):
+        mode = modes[(k // 100) % 3]
+        t = k * 1e-3
+        x = L / 2 + 0.02 * math.sin(7 * t) + 1e-4 * rng.standard_normal()
+        p1 = 3e5 + 1.5e5 * math.sin(11 * t) + 2e3 * rng.standard_normal()
+        p2 = 3e5 + 1.5e5 * math.cos(5 * t) + 2e3 * rng.standard_normal()
+        if k in (400, 401, 1000):
+            x = float("nan")  # faults and resumption are part of the comparison
+        ref = dict(xd=L / 2 + 0.015 * math.sin(3 * t), vd=0.045 * math.cos(3 * t), ad=-0.135 * math.sin(3 * t),
+                   f1=200 + 180 * math.sin(4 * t), f2=180 + 150 * math.cos(4 * t), df1=720 * math.cos(4 * t),
+                   df2=-600 * math.sin(4 * t), fn=300 * math.sin(2 * t), dfn=600 * math.cos(2 * t))
+        if mode == MODE_POSITION:
+            u = ctrl.step(t, x, p1, p2, ref["xd"], ref["vd"], ref["ad"])
+        elif mode == MODE_NET_FORCE:
+            u = ctrl.step_net_force(t, x, p1, p2, ref["fn"], ref["dfn"])
+        else:
+            u = ctrl.step_force(t, x, p1, p2, ref["f1"], ref["f2"], ref["df1"], ref["df2"])
+        un = naive.step(mode, t, x, p1, p2, ref)
+        assert u[0] == pytest.approx(un[0], rel=1e-12, abs=1e-12), k
+        assert u[1] == pytest.approx(un[1], rel=1e-12, abs=1e-12), k
+        est = _est(ctrl)
+        for i, name in enumerate(names):
+            assert est[i] == pytest.approx(naive.est[name], rel=1e-12, abs=1e-12), (k, name)
+        if not ctrl.diagnostics["fault"]:
+            seen_regions.add(ctrl.diagnostics["region1"])
+            n_sat += ctrl.diagnostics["saturated1"] + ctrl.diagnostics["saturated2"]
+    # the comparison exercised every region and saturation
+    assert seen_regions == set("ABCD")
+    assert n_sat > 0
+    assert ctrl.diagnostics["fault_count"] == 3
