@@ -75,8 +75,11 @@ def test_inverse_of_forward_is_identity(dn, dp, b0, n, u):
     # the spline is flat near 0: invert in flow, compare in command with a conditioning-aware tolerance
     u_back = db.inverse(m, dn, dp, b0, n)
     assert db.forward(u_back, dn, dp, b0, n) == pytest.approx(m, abs=1e-12)
-    if abs(u) > 0.2 * min(dn, dp):
-        assert u_back == pytest.approx(u, abs=1e-7)
+    # back in command, to the flow rounding (1e-15·(1+|b0|)) divided by the local slope (u/d)^(n-1)
+    d = dn if u < 0 else dp
+    slope = min(1.0, abs(u / d)) ** (n - 1)
+    if slope > 1e-6:
+        assert u_back == pytest.approx(u, abs=1e-14 * (1 + abs(b0) + abs(u)) / slope + 1e-12)
 
 
 def test_negative_branch_is_the_real_root():

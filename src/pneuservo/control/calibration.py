@@ -182,11 +182,15 @@ def apply_calibration(ctrl, cal: DeadbandCalibration, check_rig: bool = True) ->
         raise CalibrationError(
             f"calibration spline_power = {cal.spline_power} but the controller uses {ctrl.settings.spline_power}"
         )
+    st = ctrl.settings
+    for i, v in ((1, cal.valve1), (2, cal.valve2)):  # check both before changing either
+        if not (st.d_min <= v.d_n <= st.d_max and st.d_min <= v.d_p <= st.d_max and abs(v.b0) <= st.b0_max):
+            raise CalibrationError(
+                f"valve{i}: d_n = {v.d_n}, d_p = {v.d_p}, b0 = {v.b0} V outside the controller's projection box "
+                f"(d in [{st.d_min}, {st.d_max}] V, |b0| <= {st.b0_max} V)"
+            )
     for i, v in ((1, cal.valve1), (2, cal.valve2)):
-        try:
-            ctrl.set_deadband(i, v.d_n, v.d_p, v.b0)
-        except ParameterError as exc:
-            raise CalibrationError(f"valve{i}: {exc}") from None
+        ctrl.set_deadband(i, v.d_n, v.d_p, v.b0)
 
 
 def save_calibration(cal: DeadbandCalibration, path: str | os.PathLike, overwrite: bool = False) -> Path:
