@@ -1,0 +1,55 @@
+"""Keep Numba's on-disk cache in step with the kernels' source.
+
+``numba.njit(cache=True)`` invalidates a cached function only when *its own* source
+file changes, not when a kernel it calls (in another module) does: after editing the
+plant, the cached closed-loop kernel would keep the old physics. pneuservo therefore
+keys its cache folder by a hash of all of its own source files, so any change to any
+kernel starts a fresh cache. The folder is ``$NUMBA_CACHE_DIR/pneuservo-<hash>`` when
+the user set ``NUMBA_CACHE_DIR``, else ``~/.cache/pneuservo/numba-<hash>``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+
+def _source_hash(root: Path) -> str:
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _prune(base: Path, keep: int) -> None:
+    """Remove all but the ``keep`` most recently used cache folders of older sources."""
+    import shutil
+
+    try:
+        folders = sorted((p for p in base.glob("numba-*") if p.is_dir()), key=lambda p: p.stat().st_mtime)
+    except OSError:
+        return
+    for old in folders[:-keep]:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def configure() -> str:
+    """Point Numba's cache at a folder keyed by the package's source hash; return it."""
+    root = Path(__file__).resolve().parent
+    digest = _source_hash(root)
+    user = os.environ.get("NUMBA_CACHE_DIR")
+    base = Path(user) if user else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "pneuservo"
+    folder = str(base / (f"pneuservo-{digest}" if user else f"numba-{digest}"))
+    os.environ["NUMBA_CACHE_DIR"] = folder
+    if not user:
+        _prune(base, keep=4)
+    try:  # numba already imported: its config was read at import time
+        import sys
+
+        if "numba" in sys.modules:
+            sys.modules["numba"].config.CACHE_DIR = folder
+    except Exception:  # pragma: no cover - best effort only
+        pass
+    return folder
