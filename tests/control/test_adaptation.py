@@ -69,7 +69,8 @@ def test_lyapunov_function_does_not_increase():
     with the unfiltered velocity; stated tolerance: no step increases V by more than 1e-6·V
     (observed: V strictly decreasing) and V falls by at least 10 % over 3 s.
     """
-    gains = ApcGains.from_physical(gpsi_b0=1e-2, gpsi_dn=0.0, gpsi_dp=0.0)
+    gains = ApcGains.from_physical(gpsi_b0=1e-2, gpsi_dn=0.0, gpsi_dp=0.0,
+                                   ggamma_m=2.0, ggamma_c=50.0, ggamma_k=1e4, ggamma_eta=500.0)
     dt = 1e-4
     settings = ApcSettings(dt=dt, velocity_cutoff=0.0, dfd_method="difference", dfd_cutoff=0.0,
                            d_n_init=0.45, d_p_init=0.45)

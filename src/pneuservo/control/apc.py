@@ -258,10 +258,10 @@ class ApcGains:
     gpsi_b0: float = spec(1.0e-2, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[1,1], leakage b0 rate (Eq. 27)")
     gpsi_dn: float = spec(3.0e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[2,2], d_n rate (Eq. 27)")
     gpsi_dp: float = spec(3.0e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[3,3], d_p rate (Eq. 27)")
-    ggamma_m: float = spec(2.0, "kg·s²/m²", 0.0, 1e9, "G_Γ[0,0], mass rate (Eq. 27)")
-    ggamma_c: float = spec(50.0, "kg/m²", 0.0, 1e9, "G_Γ[1,1], damping rate (Eq. 27)")
-    ggamma_k: float = spec(1.0e4, "N/m³", 0.0, 1e12, "G_Γ[2,2], stiffness rate (Eq. 27)")
-    ggamma_eta: float = spec(500.0, "N/m", 0.0, 1e9, "G_Γ[3,3], load rate (Eq. 27)")
+    ggamma_m: float = spec(0.2, "kg·s²/m²", 0.0, 1e9, "G_Γ[0,0], mass rate (Eq. 27)")
+    ggamma_c: float = spec(5.0, "kg/m²", 0.0, 1e9, "G_Γ[1,1], damping rate (Eq. 27)")
+    ggamma_k: float = spec(1.0e3, "N/m³", 0.0, 1e12, "G_Γ[2,2], stiffness rate (Eq. 27)")
+    ggamma_eta: float = spec(50.0, "N/m", 0.0, 1e9, "G_Γ[3,3], load rate (Eq. 27)")
 
     def __post_init__(self) -> None:
         validate(self)
