@@ -1,0 +1,87 @@
+"""The compiled closed loop: Python-controller path agreement, seeds, latency, disturbances."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pneuservo.control.apc import apc_step
+from pneuservo.sim.disturbances import Impacts, SensorNoise, ValveWear
+from pneuservo.sim.run import prepare_run, run_scenario, run_setup
+from pneuservo.sim.scenario import Calibration, builtin_scenario
+
+
+def _short(name="position_adaptive", **changes):
+    base = {"calibration": Calibration.NONE, "duration": 1.5, "metrics_start": 0.5}
+    return dataclasses.replace(builtin_scenario(name), **{**base, **changes})
+
+
+class PythonApc:
+    """The paper's controller called sample by sample from Python (the slow path)."""
+
+    def __init__(self, ctrl):
+        self.ctrl = ctrl
+
+    def step_array(self, meas, ref, out):
+        apc_step(self.ctrl.state, self.ctrl.params, meas, ref, out)
+
+
+def test_python_controller_path_matches_compiled_loop():
+    sc = _short()
+    compiled = run_setup(prepare_run(sc))
+    setup = prepare_run(sc)
+    python = run_setup(setup, python_controller=PythonApc(setup.controller.obj))
+    for name in ("x", "p1", "p2", "u1", "u2", "x_meas"):
+        np.testing.assert_array_equal(python[name], compiled[name], err_msg=name)
+
+
+def test_same_seed_same_run_other_seed_differs():
+    sc = _short(disturbances=(SensorNoise(position_std=2e-5, pressure_std=300.0),))
+    a, b = run_scenario(sc), run_scenario(sc)
+    np.testing.assert_array_equal(a["u1"], b["u1"])
+    c = run_scenario(dataclasses.replace(sc, seed=sc.seed + 1))
+    assert not np.array_equal(a["x_meas"], c["x_meas"])
+
+
+def test_computation_delay_applies_commands_one_sample_late():
+    sc = _short(duration=0.3, metrics_start=0.1)
+    setup = prepare_run(dataclasses.replace(sc, computation_delay=True))
+    ctrl = setup.controller
+    # record what the controller asked for (raw command before saturation/DAC), per sample
+    from pneuservo.control.apc import ST
+
+    ctrl.record = ctrl.record + (("u1_raw", "V", int(ST.U1_RAW)),)
+    res = run_setup(setup)
+    asked = np.clip(res["u1_raw"], 0.0, 10.0)
+    lsb = 10.0 / 4095
+    # the plant's command at sample k is the controller's output of sample k−1 (after the DAC)
+    np.testing.assert_allclose(res["u1"][1:], asked[:-1], atol=lsb)
+    assert res["u1"][0] == 5.0
+
+
+def test_impacts_reach_the_rod():
+    sc = _short(duration=1.0, disturbances=(Impacts(times=(0.6,), amplitude=-40.0, width=0.02),))
+    res = run_scenario(sc)
+    hit = (res.t >= 0.6) & (res.t < 0.62)
+    assert res["f_ext"][hit].min() < -39.0
+    quiet = run_scenario(dataclasses.replace(sc, disturbances=()))
+    assert np.abs(res["x"] - quiet["x"])[res.t > 0.6].max() > 1e-4
+
+
+def test_valve_wear_drifts_the_plant_overlap():
+    sc = _short(duration=1.0, disturbances=(ValveWear(rate=0.2, start=0.0, valve="base"),))
+    setup = prepare_run(sc)
+    before = setup.arrays.plant_p[setup.arrays.drift_idx].copy()
+    run_setup(setup)
+    after = setup.arrays.plant_p[setup.arrays.drift_idx]
+    np.testing.assert_allclose(after[0] - before[0], 0.2 * 0.999, rtol=1e-9)
+    np.testing.assert_array_equal(after[1], before[1])
+
+
+def test_result_metadata_describes_the_run():
+    res = run_scenario(_short(duration=0.2, metrics_start=0.1))
+    meta = res.metadata
+    assert meta["scenario"]["name"] == "position_adaptive"
+    assert meta["rig"]["cylinder"]["stroke"] == pytest.approx(0.0508)
+    assert "gains" in meta["controller"]
+    assert res.units["x"] == "m" and res.units["p1"] == "Pa" and res.units["d_n1"] == "V"

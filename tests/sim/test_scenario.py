@@ -1,0 +1,116 @@
+"""Scenarios: TOML round trip, the built-in catalogue, overrides, errors that name the key."""
+
+import dataclasses
+
+import pytest
+
+from pneuservo.params import ParameterError
+from pneuservo.sim.disturbances import Impacts, StepLoad, build_disturbance_table, D
+from pneuservo.sim.references import SineRef
+from pneuservo.sim.scenario import (
+    ControllerKind,
+    Mode,
+    Scenario,
+    apply_overrides,
+    builtin_scenario,
+    builtin_scenario_names,
+    load_scenario,
+    resolve_scenario,
+    scenario_from_dict,
+    scenario_to_dict,
+)
+from pneuservo.sim.run import build_rig
+
+PAPER_FIGURES = {f"Fig. {n}" for n in range(4, 18)}
+
+
+def test_catalogue_covers_every_paper_figure():
+    figs = {builtin_scenario(n).paper_figure for n in builtin_scenario_names()}
+    assert figs == PAPER_FIGURES
+
+
+@pytest.mark.parametrize("name", builtin_scenario_names())
+def test_builtin_round_trips_through_toml_form(name):
+    sc = builtin_scenario(name)
+    assert scenario_from_dict(scenario_to_dict(sc)) == sc
+
+
+def test_toml_file_round_trip(tmp_path):
+    import tomli_w
+
+    sc = Scenario(name="mine", duration=3.0, metrics_start=1.0, reference=SineRef(amplitude=0.01, offset=0.02),
+                  disturbances=(Impacts(times=(1.5,)), StepLoad(time=2.0, force=-5.0)))
+    path = tmp_path / "mine.toml"
+    path.write_text(tomli_w.dumps(scenario_to_dict(sc)))
+    assert load_scenario(path) == sc
+    assert resolve_scenario(str(path)) == sc
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("reference.freq=2", "reference.freq"),
+        ("duration=-1", "duration"),
+        ("mode=sideways", "mode"),
+        ("reference.frequency='fast'", "frequency"),
+        ("reference.kind='triangle'", "triangle"),
+        ("controller='pi'", "controller"),
+        ("nonsense=1", "nonsense"),
+        ("metrics_start=50", "metrics_start"),
+        ("novalue", "key=value"),
+    ],
+)
+def test_bad_override_names_the_key(override, message):
+    with pytest.raises(ParameterError, match=message):
+        apply_overrides(builtin_scenario("position_adaptive"), [override])
+
+
+def test_overrides_change_the_scenario():
+    sc = apply_overrides(builtin_scenario("position_impacts"),
+                         ["reference.frequency=2", "seed=9", "disturbances.0.amplitude=-10", "rig.mechanics.moving_mass=0.2"])
+    assert sc.reference.frequency == 2.0 and sc.seed == 9
+    assert sc.disturbances[0].amplitude == -10.0
+    assert build_rig(sc).mechanics.moving_mass == 0.2
+
+
+def test_bad_file_names_file_and_key(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text('name = "x"\nduraton = 3\n')
+    with pytest.raises(ParameterError, match=r"bad\.toml.*duraton"):
+        load_scenario(path)
+    path.write_text("name = \n")
+    with pytest.raises(ParameterError, match="not valid TOML"):
+        load_scenario(path)
+    with pytest.raises(ParameterError, match="no such scenario"):
+        load_scenario(tmp_path / "missing.toml")
+
+
+def test_bad_rig_override_is_reported_when_the_rig_is_built():
+    sc = apply_overrides(builtin_scenario("position_adaptive"), ["rig.cylinder.stroke=-1"])
+    with pytest.raises(ParameterError, match="stroke"):
+        build_rig(sc)
+
+
+def test_baselines_only_in_position_mode():
+    with pytest.raises(ParameterError, match="position"):
+        dataclasses.replace(builtin_scenario("force_sine_1hz"), controller=ControllerKind.PID)
+
+
+def test_force_modes_block_the_rod_and_weight_makes_it_vertical():
+    assert build_rig(builtin_scenario("force_sine_1hz")).mechanics.blocked
+    rig = build_rig(builtin_scenario("position_loaded"))
+    assert rig.mechanics.orientation.value == "rod_down"
+    assert rig.mechanics.payload_mass == pytest.approx(16.9 / 9.80665)
+    assert builtin_scenario("position_loaded").mode is Mode.POSITION
+
+
+def test_disturbance_table_columns():
+    import numpy as np
+
+    t = np.arange(0, 4, 1e-3)
+    table = build_disturbance_table(t, (Impacts(times=(1.0,), amplitude=-40.0, width=0.02),
+                                        StepLoad(time=2.0, force=-5.0)), 620e3)
+    assert table[:, D.P_SUPPLY].min() == 620e3
+    assert table[(t >= 1.0) & (t < 1.02), D.F_EXT].min() == pytest.approx(-40.0, rel=1e-3)
+    assert np.all(table[(t > 1.03) & (t < 2.0), D.F_EXT] == 0.0)
+    assert np.all(table[t >= 2.0, D.F_EXT] == -5.0)
