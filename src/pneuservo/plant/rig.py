@@ -34,13 +34,14 @@ from .cylinder import CylinderParams
 from .mechanics import MechanicsParams, _end_stop_force, _friction_force
 from .sensors import (
     N_SENSOR_STATE,
+    SP,
     SS,
     SensorParams,
     dac_quantise,
     draw_sensor_noise,
     sensors_init,
     sensors_sample,
-    sensors_update,
+    _filters_step,
 )
 from .valve import N_VALVE_PARAM, SPOOL_TRAVEL, VP, ValveParams, _spool_accel, _valve_chamber_inflow
 
@@ -133,9 +134,11 @@ class P(IntEnum):
     BLOCKED = 22     #: 1.0 if the rod is clamped, else 0.0
     VALVE1 = 23      #: start of valve 1's block (layout valve.VP)
     VALVE2 = 23 + N_VALVE_PARAM  #: start of valve 2's block
+    S_SUPPLY = 23 + 2 * N_VALVE_PARAM  #: sqrt(T_ANR / T_supply), derived, -
+    S_AMBIENT = 24 + 2 * N_VALVE_PARAM  #: sqrt(T_ANR / T_ambient), derived, -
 
 
-N_PARAM = P.VALVE2 + N_VALVE_PARAM
+N_PARAM = P.S_AMBIENT + 1
 
 
 @dataclass(frozen=True)
@@ -244,6 +247,8 @@ class RigParams:
         out[P.BLOCKED] = 1.0 if mech.blocked else 0.0
         self.valve_base.pack_into(out, P.VALVE1)
         self.valve_rod.pack_into(out, P.VALVE2)
+        out[P.S_SUPPLY] = math.sqrt(T_ANR / g.supply_temperature)
+        out[P.S_AMBIENT] = math.sqrt(T_ANR / g.ambient_temperature)
         return out
 
     def pack_sensors(self) -> np.ndarray:
@@ -346,7 +351,58 @@ def save_rig(rig: RigParams, path: str | os.PathLike, overwrite: bool = False) -
 # --------------------------------------------------------------------------- kernels
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _deriv_core(pos, vel, p1, p2, m1, m2, z1, zd1, z2, zd2, inp, p):
+    """The plant equations on scalars; returns dx/dt as a 10-tuple in :class:`S` order.
+
+    Scalars in and a tuple out keep the RK4 stages in registers (no array views, no
+    allocation); :func:`rig_deriv` and :func:`rig_step` both call this one definition.
+    """
+    a1 = p[P.A1]
+    a2 = p[P.A2]
+    vol1 = p[P.V01] + a1 * pos
+    vol2 = p[P.V02] + a2 * (p[P.STROKE] - pos)
+    blocked = p[P.BLOCKED] != 0.0
+    if blocked:
+        vel = 0.0
+    r_gas = p[P.R_GAS]
+    n = p[P.N_POLY]
+    t_sup = p[P.T_SUPPLY]
+    t_amb = p[P.T_AMBIENT]
+    p_sup = inp[I.P_SUPPLY]
+    p_atm = p[P.P_ATM]
+    temp1 = p1 * vol1 / (m1 * r_gas)
+    temp2 = p2 * vol2 / (m2 * r_gas)
+
+    s_sup = p[P.S_SUPPLY]
+    s_amb = p[P.S_AMBIENT]
+    w1, e1 = _valve_chamber_inflow(z1, p1, temp1, p_sup, t_sup, s_sup, p_atm, t_amb, s_amb, p, P.VALVE1)
+    w2, e2 = _valve_chamber_inflow(z2, p2, temp2, p_sup, t_sup, s_sup, p_atm, t_amb, s_amb, p, P.VALVE2)
+    dp1, dm1 = _chamber_rates(p1, m1, vol1, a1 * vel, w1, e1, n, r_gas)
+    dp2, dm2 = _chamber_rates(p2, m2, vol2, -a2 * vel, w2, e2, n, r_gas)
+    dzd1 = _spool_accel(inp[I.U1], z1, zd1, p, P.VALVE1)
+    dzd2 = _spool_accel(inp[I.U2], z2, zd2, p, P.VALVE2)
+
+    if blocked:
+        return (0.0, 0.0, dp1, dp2, dm1, dm2, zd1, dzd1, zd2, dzd2)
+    force = p1 * a1 - p2 * a2 - p_atm * (a1 - a2)  # Eq. 1
+    force -= _friction_force(vel, p[P.F_COULOMB], p[P.F_STATIC], p[P.V_STRIBECK], p[P.B_VISCOUS], p[P.V_REG])
+    force += _end_stop_force(pos, vel, p[P.STROKE], p[P.K_STOP], p[P.C_STOP])
+    force += inp[I.F_EXT] + p[P.F_LOAD] - p[P.K_SPRING] * (pos - p[P.X_SPRING])
+    return (vel, force / p[P.MASS] + p[P.G_X], dp1, dp2, dm1, dm2, zd1, dzd1, zd2, dzd2)
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _stage(x, k, c, inp, p):
+    """dx/dt at the RK4 stage state x + c·k (x an array, k a 10-tuple)."""
+    return _deriv_core(
+        x[0] + c * k[0], x[1] + c * k[1], x[2] + c * k[2], x[3] + c * k[3], x[4] + c * k[4],
+        x[5] + c * k[5], x[6] + c * k[6], x[7] + c * k[7], x[8] + c * k[8], x[9] + c * k[9],
+        inp, p,
+    )
+
+
+@numba.njit(cache=True, error_model="numpy")
 def rig_deriv(t, x, inp, p, dxdt):
     """Write the time derivative of the rig state ``x`` into ``dxdt``.
 
@@ -368,49 +424,12 @@ def rig_deriv(t, x, inp, p, dxdt):
     Chambers: energy balance generalising paper Eq. 2; pneumatic force paper Eq. 1;
     valves ISO 6358 (docs/plant.md).
     """
-    pos = x[S.X]
-    vel = x[S.V]
-    a1 = p[P.A1]
-    a2 = p[P.A2]
-    vol1 = p[P.V01] + a1 * pos
-    vol2 = p[P.V02] + a2 * (p[P.STROKE] - pos)
-    blocked = p[P.BLOCKED] != 0.0
-    if blocked:
-        vel = 0.0
-    p1 = x[S.P1]
-    p2 = x[S.P2]
-    r_gas = p[P.R_GAS]
-    n = p[P.N_POLY]
-    t_sup = p[P.T_SUPPLY]
-    t_amb = p[P.T_AMBIENT]
-    p_sup = inp[I.P_SUPPLY]
-    p_atm = p[P.P_ATM]
-    temp1 = p1 * vol1 / (x[S.M1] * r_gas)
-    temp2 = p2 * vol2 / (x[S.M2] * r_gas)
-
-    w1, e1 = _valve_chamber_inflow(x[S.Z1], p1, temp1, p_sup, t_sup, p_atm, t_amb, p, P.VALVE1)
-    w2, e2 = _valve_chamber_inflow(x[S.Z2], p2, temp2, p_sup, t_sup, p_atm, t_amb, p, P.VALVE2)
-    dxdt[S.P1], dxdt[S.M1] = _chamber_rates(p1, x[S.M1], vol1, a1 * vel, w1, e1, n, r_gas)
-    dxdt[S.P2], dxdt[S.M2] = _chamber_rates(p2, x[S.M2], vol2, -a2 * vel, w2, e2, n, r_gas)
-
-    dxdt[S.Z1] = x[S.ZD1]
-    dxdt[S.ZD1] = _spool_accel(inp[I.U1], x[S.Z1], x[S.ZD1], p, P.VALVE1)
-    dxdt[S.Z2] = x[S.ZD2]
-    dxdt[S.ZD2] = _spool_accel(inp[I.U2], x[S.Z2], x[S.ZD2], p, P.VALVE2)
-
-    if blocked:
-        dxdt[S.X] = 0.0
-        dxdt[S.V] = 0.0
-        return
-    force = p1 * a1 - p2 * a2 - p_atm * (a1 - a2)  # Eq. 1
-    force -= _friction_force(vel, p[P.F_COULOMB], p[P.F_STATIC], p[P.V_STRIBECK], p[P.B_VISCOUS], p[P.V_REG])
-    force += _end_stop_force(pos, vel, p[P.STROKE], p[P.K_STOP], p[P.C_STOP])
-    force += inp[I.F_EXT] + p[P.F_LOAD] - p[P.K_SPRING] * (pos - p[P.X_SPRING])
-    dxdt[S.X] = vel
-    dxdt[S.V] = force / p[P.MASS] + p[P.G_X]
+    d = _deriv_core(x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], inp, p)
+    for i in range(N_STATE):
+        dxdt[i] = d[i]
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _spool_stop(x, iz, izd):
     # Travel stops: the spool cannot leave ±5 V; an outward velocity is absorbed.
     if x[iz] > SPOOL_TRAVEL:
@@ -423,38 +442,39 @@ def _spool_stop(x, iz, izd):
             x[izd] = 0.0
 
 
-@numba.njit(cache=True)
+_ZERO10 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _rk4_substep(x, inp, p, h):
+    """One classical RK4 step of h s on ``x`` in place, then the spool travel stops."""
+    k1 = _stage(x, _ZERO10, 0.0, inp, p)
+    k2 = _stage(x, k1, 0.5 * h, inp, p)
+    k3 = _stage(x, k2, 0.5 * h, inp, p)
+    k4 = _stage(x, k3, h, inp, p)
+    sixth = h / 6.0
+    for i in range(N_STATE):
+        x[i] += sixth * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+    _spool_stop(x, S.Z1, S.ZD1)
+    _spool_stop(x, S.Z2, S.ZD2)
+
+
+@numba.njit(cache=True, error_model="numpy")
 def rig_step(t, x, inp, p, h, n_sub, work):
     """Advance ``x`` in place by ``n_sub`` classical RK4 substeps of ``h`` s.
 
-    ``work`` is float64[5, N_STATE] scratch (k1..k4 and the stage state); nothing is
+    ``work`` is the float64[5, N_STATE] scratch of the contract; the stages are held in
+    registers, so it is not written (kept so callers need not change). Nothing is
     allocated. After each substep the spools are held inside their travel stops.
+    Prefer one call per control sample (``n_sub`` substeps) or
+    :func:`rig_advance_sample`: each call of a compiled function costs ~50–100 ns of
+    argument passing, comparable to a substep.
     """
-    k1 = work[0]
-    k2 = work[1]
-    k3 = work[2]
-    k4 = work[3]
-    xs = work[4]
-    nx = x.shape[0]
-    for step in range(n_sub):
-        ts = t + step * h
-        rig_deriv(ts, x, inp, p, k1)
-        for i in range(nx):
-            xs[i] = x[i] + 0.5 * h * k1[i]
-        rig_deriv(ts + 0.5 * h, xs, inp, p, k2)
-        for i in range(nx):
-            xs[i] = x[i] + 0.5 * h * k2[i]
-        rig_deriv(ts + 0.5 * h, xs, inp, p, k3)
-        for i in range(nx):
-            xs[i] = x[i] + h * k3[i]
-        rig_deriv(ts + h, xs, inp, p, k4)
-        for i in range(nx):
-            x[i] += h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
-        _spool_stop(x, S.Z1, S.ZD1)
-        _spool_stop(x, S.Z2, S.ZD2)
+    for _ in range(n_sub):
+        _rk4_substep(x, inp, p, h)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def valve_flows(x, inp, p, out2):
     """Mass flows into chamber 1 and 2 (kg/s, positive filling) at state ``x``."""
     pos = x[S.X]
@@ -465,21 +485,29 @@ def valve_flows(x, inp, p, out2):
     temp2 = x[S.P2] * vol2 / (x[S.M2] * r_gas)
     t_sup = p[P.T_SUPPLY]
     t_amb = p[P.T_AMBIENT]
-    w1, _ = _valve_chamber_inflow(x[S.Z1], x[S.P1], temp1, inp[I.P_SUPPLY], t_sup, p[P.P_ATM], t_amb, p, P.VALVE1)
-    w2, _ = _valve_chamber_inflow(x[S.Z2], x[S.P2], temp2, inp[I.P_SUPPLY], t_sup, p[P.P_ATM], t_amb, p, P.VALVE2)
+    s_sup = p[P.S_SUPPLY]
+    s_amb = p[P.S_AMBIENT]
+    w1, _ = _valve_chamber_inflow(x[S.Z1], x[S.P1], temp1, inp[I.P_SUPPLY], t_sup, s_sup, p[P.P_ATM], t_amb, s_amb, p, P.VALVE1)
+    w2, _ = _valve_chamber_inflow(x[S.Z2], x[S.P2], temp2, inp[I.P_SUPPLY], t_sup, s_sup, p[P.P_ATM], t_amb, s_amb, p, P.VALVE2)
     out2[0] = w1
     out2[1] = w2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def rig_advance_sample(t, x, inp, p, sp, h, n_sub, work, sstate):
-    """One control sample: ``n_sub`` RK4 substeps, each followed by the anti-alias filters."""
-    for k in range(n_sub):
-        rig_step(t + k * h, x, inp, p, h, 1, work)
-        sensors_update(x, sp, h, sstate)
+    """One control sample: ``n_sub`` RK4 substeps, each followed by the anti-alias filters.
+
+    Equivalent to alternating ``rig_step(..., 1, work)`` and ``sensors_update``, with the
+    substep and filter code inlined (no per-substep call overhead).
+    """
+    if abs(h - sp[SP.H]) > 1e-9 * sp[SP.H]:
+        raise ValueError("rig_advance_sample: h differs from the substep the filter was designed for")
+    for _ in range(n_sub):
+        _rk4_substep(x, inp, p, h)
+        _filters_step(x, sp, h, sstate)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _open_loop_kernel(x, inputs, p, sp, h, n_sub, noise, states, meas, work, sstate):
     """Run ``inputs.shape[0]`` samples; record state and measurement at every sample."""
     n = inputs.shape[0]
@@ -492,7 +520,7 @@ def _open_loop_kernel(x, inputs, p, sp, h, n_sub, noise, states, meas, work, sst
     sensors_sample(sstate, sp, noise[n], meas[n])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _dac_series(u, sp, out):
     for k in range(u.shape[0]):
         out[k] = dac_quantise(u[k], sp)

@@ -240,6 +240,12 @@ def sensors_update(x, sp, h, sstate):
     """Advance the anti-alias filters by one plant substep ``h`` (s) with rig state ``x``."""
     if abs(h - sp[SP.H]) > 1e-9 * sp[SP.H]:
         raise ValueError("sensors_update: h differs from the substep the filter was designed for")
+    _filters_step(x, sp, h, sstate)
+
+
+@numba.njit(cache=True, inline="always")
+def _filters_step(x, sp, h, sstate):
+    """The filter update of :func:`sensors_update` without the step check (for inlining)."""
     sstate[SS.X_Y] = _biquad(_pot_reading(x[_SX], sp), sstate, SS.X_W1, sp)
     sstate[SS.P1_Y] = _biquad(x[_SP1], sstate, SS.P1_W1, sp)
     sstate[SS.P2_Y] = _biquad(x[_SP2], sstate, SS.P2_W1, sp)

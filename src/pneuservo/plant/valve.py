@@ -232,13 +232,14 @@ def mass_flow(
         Positive when air flows a → b, negative when b → a.
     """
     vp = valve.pack()
-    return _mass_flow(conductance, p_a, t_a, p_b, t_b, vp[VP.B], vp[VP.M], vp[VP.PR_LAM], vp[VP.PHI_LAM])
+    s_a, s_b = math.sqrt(T_ANR / t_a), math.sqrt(T_ANR / t_b)
+    return _mass_flow(conductance, p_a, s_a, p_b, s_b, vp[VP.B], vp[VP.M], vp[VP.PR_LAM], vp[VP.PHI_LAM])
 
 
 # --------------------------------------------------------------------------- kernels
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _flow_function(pr, b, m, pr_lam, phi_lam):
     """φ(pr) of ISO 6358 with a linear band on (pr_lam, 1]; pr ∈ [0, 1]."""
     if pr <= b:
@@ -254,17 +255,21 @@ def _flow_function(pr, b, m, pr_lam, phi_lam):
     return phi_lam * (1.0 - pr) / (1.0 - pr_lam)
 
 
-@numba.njit(cache=True, inline="always")
-def _mass_flow(c, p_a, t_a, p_b, t_b, b, m, pr_lam, phi_lam):
-    """Mass flow a → b (negative for b → a), kg/s; ISO 6358 with the upstream state."""
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _mass_flow(c, p_a, s_a, p_b, s_b, b, m, pr_lam, phi_lam):
+    """Mass flow a → b (negative for b → a), kg/s; ISO 6358 with the upstream state.
+
+    ``s_a``, ``s_b`` are the temperature factors sqrt(T_ANR / T) of the two sides
+    (passed in so that each is computed once per derivative).
+    """
     if p_a >= p_b:
         if p_a <= 0.0:
             return 0.0
-        return c * p_a * RHO_ANR * math.sqrt(T_ANR / t_a) * _flow_function(p_b / p_a, b, m, pr_lam, phi_lam)
-    return -c * p_b * RHO_ANR * math.sqrt(T_ANR / t_b) * _flow_function(p_a / p_b, b, m, pr_lam, phi_lam)
+        return c * p_a * RHO_ANR * s_a * _flow_function(p_b / p_a, b, m, pr_lam, phi_lam)
+    return -c * p_b * RHO_ANR * s_b * _flow_function(p_a / p_b, b, m, pr_lam, phi_lam)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _opening(z, o_n, o_p):
     """Opening fractions (supply, exhaust) in [0, 1] at spool position z (V)."""
     fs = 0.0
@@ -276,14 +281,16 @@ def _opening(z, o_n, o_p):
     return fs, fe
 
 
-@numba.njit(cache=True, inline="always")
-def _valve_chamber_inflow(z, p_ch, t_ch, p_sup, t_sup, p_exh, t_exh, p, base):
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _valve_chamber_inflow(z, p_ch, t_ch, p_sup, t_sup, s_sup, p_exh, t_exh, s_exh, p, base):
     """Mass inflow (kg/s) and enthalpy inflow / c_p (K·kg/s) of one chamber.
 
     Returns ``(w, e)``: w = net mass flow into the chamber through both paths;
     e = Σ q·T_upstream over both paths (inflow at the source temperature, outflow at the
-    chamber temperature), as needed by the chamber energy balance.
+    chamber temperature), as needed by the chamber energy balance. ``s_sup``, ``s_exh``
+    are sqrt(T_ANR / T) of the supply and exhaust air (constants, packed once).
     """
+    s_ch = math.sqrt(T_ANR / t_ch)
     fs, fe = _opening(z, p[base + VP.OVL_NEG], p[base + VP.OVL_POS])
     c_leak = p[base + VP.C_LEAK]
     c_span = p[base + VP.C_MAX] - c_leak
@@ -292,14 +299,14 @@ def _valve_chamber_inflow(z, p_ch, t_ch, p_sup, t_sup, p_exh, t_exh, p, base):
     pr_lam = p[base + VP.PR_LAM]
     phi_lam = p[base + VP.PHI_LAM]
     # supply → chamber (reverse when the chamber is above supply)
-    q_s = _mass_flow(c_leak + c_span * fs, p_sup, t_sup, p_ch, t_ch, b, m, pr_lam, phi_lam)
+    q_s = _mass_flow(c_leak + c_span * fs, p_sup, s_sup, p_ch, s_ch, b, m, pr_lam, phi_lam)
     # exhaust → chamber (normally negative: the chamber empties to atmosphere)
-    q_x = _mass_flow(c_leak + c_span * fe, p_exh, t_exh, p_ch, t_ch, b, m, pr_lam, phi_lam)
+    q_x = _mass_flow(c_leak + c_span * fe, p_exh, s_exh, p_ch, s_ch, b, m, pr_lam, phi_lam)
     e = q_s * (t_sup if q_s > 0.0 else t_ch) + q_x * (t_exh if q_x > 0.0 else t_ch)
     return q_s + q_x, e
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _spool_accel(u, z, zd, p, base):
     """Spool acceleration (V/s²): 2nd-order response to the command u (0–10 V)."""
     wn = p[base + VP.WN]
