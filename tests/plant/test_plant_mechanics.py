@@ -52,7 +52,7 @@ def test_spring_load():
     v_reg=st.floats(1e-5, 1e-1),
 )
 def test_friction_never_adds_energy(v, f_c, f_s, v_s, b, v_reg):
-    assert _friction_force(v, f_c, f_s, v_s, b, v_reg) * v >= 0.0
+    assert _friction_force(v, f_c, f_s, v_s, b, 1.0 / v_reg) * v >= 0.0
 
 
 @settings(max_examples=15, deadline=None)

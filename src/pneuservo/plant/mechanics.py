@@ -94,13 +94,13 @@ class MechanicsParams:
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
-def _friction_force(v, f_c, f_s, v_s, b, v_reg):
-    """Friction force opposing velocity v (N; same sign as v, so F·v ≥ 0)."""
+def _friction_force(v, f_c, f_s, v_s, b, inv_v_reg):
+    """Friction force opposing velocity v (N; same sign as v, so F·v ≥ 0); inv_v_reg = 1/v_reg."""
     level = f_c
     if f_s != f_c:
         r = v / v_s
         level = f_c + (f_s - f_c) * math.exp(-r * r)
-    return level * math.tanh(v / v_reg) + b * v
+    return level * math.tanh(v * inv_v_reg) + b * v
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")

@@ -136,9 +136,11 @@ class P(IntEnum):
     VALVE2 = 23 + N_VALVE_PARAM  #: start of valve 2's block
     S_SUPPLY = 23 + 2 * N_VALVE_PARAM  #: sqrt(T_ANR / T_supply), derived, -
     S_AMBIENT = 24 + 2 * N_VALVE_PARAM  #: sqrt(T_ANR / T_ambient), derived, -
+    INV_MASS = 25 + 2 * N_VALVE_PARAM   #: 1 / MASS, derived, 1/kg
+    INV_V_REG = 26 + 2 * N_VALVE_PARAM  #: 1 / V_REG, derived, s/m
 
 
-N_PARAM = P.S_AMBIENT + 1
+N_PARAM = P.INV_V_REG + 1
 
 
 @dataclass(frozen=True)
@@ -249,6 +251,8 @@ class RigParams:
         self.valve_rod.pack_into(out, P.VALVE2)
         out[P.S_SUPPLY] = math.sqrt(T_ANR / g.supply_temperature)
         out[P.S_AMBIENT] = math.sqrt(T_ANR / g.ambient_temperature)
+        out[P.INV_MASS] = 1.0 / mech.total_mass
+        out[P.INV_V_REG] = 1.0 / mech.friction_smoothing_velocity
         return out
 
     def pack_sensors(self) -> np.ndarray:
@@ -386,10 +390,10 @@ def _deriv_core(pos, vel, p1, p2, m1, m2, z1, zd1, z2, zd2, inp, p):
     if blocked:
         return (0.0, 0.0, dp1, dp2, dm1, dm2, zd1, dzd1, zd2, dzd2)
     force = p1 * a1 - p2 * a2 - p_atm * (a1 - a2)  # Eq. 1
-    force -= _friction_force(vel, p[P.F_COULOMB], p[P.F_STATIC], p[P.V_STRIBECK], p[P.B_VISCOUS], p[P.V_REG])
+    force -= _friction_force(vel, p[P.F_COULOMB], p[P.F_STATIC], p[P.V_STRIBECK], p[P.B_VISCOUS], p[P.INV_V_REG])
     force += _end_stop_force(pos, vel, p[P.STROKE], p[P.K_STOP], p[P.C_STOP])
     force += inp[I.F_EXT] + p[P.F_LOAD] - p[P.K_SPRING] * (pos - p[P.X_SPRING])
-    return (vel, force / p[P.MASS] + p[P.G_X], dp1, dp2, dm1, dm2, zd1, dzd1, zd2, dzd2)
+    return (vel, force * p[P.INV_MASS] + p[P.G_X], dp1, dp2, dm1, dm2, zd1, dzd1, zd2, dzd2)
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
@@ -445,9 +449,14 @@ def _spool_stop(x, iz, izd):
 _ZERO10 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, error_model="numpy")
 def _rk4_substep(x, inp, p, h):
-    """One classical RK4 step of h s on ``x`` in place, then the spool travel stops."""
+    """One classical RK4 step of h s on ``x`` in place, then the spool travel stops.
+
+    The four stages inline the derivative (IR-level inlining): ~200 ns per substep
+    instead of ~240 ns with four calls. Only this function and :func:`rig_deriv` hold a
+    copy of the equations, which keeps the first (uncached) compilation at ~25 s.
+    """
     k1 = _stage(x, _ZERO10, 0.0, inp, p)
     k2 = _stage(x, k1, 0.5 * h, inp, p)
     k3 = _stage(x, k2, 0.5 * h, inp, p)
@@ -466,9 +475,8 @@ def rig_step(t, x, inp, p, h, n_sub, work):
     ``work`` is the float64[5, N_STATE] scratch of the contract; the stages are held in
     registers, so it is not written (kept so callers need not change). Nothing is
     allocated. After each substep the spools are held inside their travel stops.
-    Prefer one call per control sample (``n_sub`` substeps) or
-    :func:`rig_advance_sample`: each call of a compiled function costs ~50–100 ns of
-    argument passing, comparable to a substep.
+    One call per control sample (``n_sub`` substeps) is ~10 % faster than ``n_sub``
+    calls of one substep (bench/bench_plant.py).
     """
     for _ in range(n_sub):
         _rk4_substep(x, inp, p, h)
@@ -497,8 +505,8 @@ def valve_flows(x, inp, p, out2):
 def rig_advance_sample(t, x, inp, p, sp, h, n_sub, work, sstate):
     """One control sample: ``n_sub`` RK4 substeps, each followed by the anti-alias filters.
 
-    Equivalent to alternating ``rig_step(..., 1, work)`` and ``sensors_update``, with the
-    substep and filter code inlined (no per-substep call overhead).
+    Equivalent to alternating ``rig_step(..., 1, work)`` and ``sensors_update``; the
+    filter step check is done once per sample.
     """
     if abs(h - sp[SP.H]) > 1e-9 * sp[SP.H]:
         raise ValueError("rig_advance_sample: h differs from the substep the filter was designed for")

@@ -204,14 +204,14 @@ _SP1 = 2
 _SP2 = 3
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _pot_reading(x, sp):
     """Potentiometer output in metres, including the linearity bow."""
     r = sp[SP.X_RANGE]
     return x + sp[SP.LIN_ERR] * math.sin(math.pi * x / r)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _biquad(u, sstate, i1, sp):
     """One step of the anti-alias biquad (transposed direct form II); returns y."""
     y = sp[SP.B0] * u + sstate[i1]
@@ -243,7 +243,7 @@ def sensors_update(x, sp, h, sstate):
     _filters_step(x, sp, h, sstate)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _filters_step(x, sp, h, sstate):
     """The filter update of :func:`sensors_update` without the step check (for inlining)."""
     sstate[SS.X_Y] = _biquad(_pot_reading(x[_SX], sp), sstate, SS.X_W1, sp)
@@ -252,7 +252,7 @@ def _filters_step(x, sp, h, sstate):
     sstate[SS.T] += h
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _adc(value, lo, hi, n_max):
     """Quantise to the nearest of n_max + 1 codes over [lo, hi]; returns (value, saturated)."""
     code = np.floor((value - lo) / (hi - lo) * n_max + 0.5)

@@ -71,7 +71,7 @@ def flow_function(pr: float, b: float, m: float, pr_lam: float) -> float:
         φ ∈ [0, 1]: 1 when choked (pr ≤ b), the ISO 6358 curve for b < pr ≤ pr_lam, and a
         straight line from φ(pr_lam) down to 0 at pr = 1.
     """
-    return _flow_function(pr, b, m, pr_lam, _phi_at(pr_lam, b, m))
+    return _flow_function(pr, b, m, pr_lam, 1.0 / (1.0 - b), _phi_at(pr_lam, b, m) / (1.0 - pr_lam))
 
 
 def _phi_at(pr: float, b: float, m: float) -> float:
@@ -131,6 +131,8 @@ class VP(IntEnum):
     M = 7           #: subsonic index, -
     PR_LAM = 8      #: start of the laminar band, -
     PHI_LAM = 9     #: φ(pr_lam), derived, -
+    INV_1MB = 10    #: 1 / (1 − b), derived (saves a division per flow), -
+    LAM_SLOPE = 11  #: φ(pr_lam) / (1 − pr_lam), derived slope of the laminar band, -
 
 
 N_VALVE_PARAM = len(VP)
@@ -187,6 +189,8 @@ class ValveParams:
         out[base + VP.M] = self.subsonic_index
         out[base + VP.PR_LAM] = self.laminar_ratio
         out[base + VP.PHI_LAM] = _phi_at(self.laminar_ratio, self.critical_ratio, self.subsonic_index)
+        out[base + VP.INV_1MB] = 1.0 / (1.0 - self.critical_ratio)
+        out[base + VP.LAM_SLOPE] = out[base + VP.PHI_LAM] / (1.0 - self.laminar_ratio)
 
     def pack(self) -> np.ndarray:
         """This valve alone as float64[N_VALVE_PARAM] (layout :class:`VP`)."""
@@ -233,30 +237,34 @@ def mass_flow(
     """
     vp = valve.pack()
     s_a, s_b = math.sqrt(T_ANR / t_a), math.sqrt(T_ANR / t_b)
-    return _mass_flow(conductance, p_a, s_a, p_b, s_b, vp[VP.B], vp[VP.M], vp[VP.PR_LAM], vp[VP.PHI_LAM])
+    return _mass_flow(conductance, p_a, s_a, p_b, s_b, vp[VP.B], vp[VP.M], vp[VP.PR_LAM], vp[VP.INV_1MB], vp[VP.LAM_SLOPE])
 
 
 # --------------------------------------------------------------------------- kernels
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
-def _flow_function(pr, b, m, pr_lam, phi_lam):
-    """φ(pr) of ISO 6358 with a linear band on (pr_lam, 1]; pr ∈ [0, 1]."""
+def _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope):
+    """φ(pr) of ISO 6358 with a linear band on (pr_lam, 1]; pr ∈ [0, 1].
+
+    ``inv_1mb`` = 1/(1 − b) and ``lam_slope`` = φ(pr_lam)/(1 − pr_lam) are packed
+    constants (no divisions in the hot path).
+    """
     if pr <= b:
         return 1.0
     if pr <= pr_lam:
-        r = (pr - b) / (1.0 - b)
+        r = (pr - b) * inv_1mb
         s = 1.0 - r * r
         if m == 0.5:
             return math.sqrt(s)  # the common case without a pow()
         return s**m
     # Linear (laminar) band: continuous at pr_lam, zero at pr = 1, finite slope, so the
     # flow is smooth through zero pressure difference and the ODE stays non-stiff.
-    return phi_lam * (1.0 - pr) / (1.0 - pr_lam)
+    return lam_slope * (1.0 - pr)
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
-def _mass_flow(c, p_a, s_a, p_b, s_b, b, m, pr_lam, phi_lam):
+def _mass_flow(c, p_a, s_a, p_b, s_b, b, m, pr_lam, inv_1mb, lam_slope):
     """Mass flow a → b (negative for b → a), kg/s; ISO 6358 with the upstream state.
 
     ``s_a``, ``s_b`` are the temperature factors sqrt(T_ANR / T) of the two sides
@@ -265,8 +273,8 @@ def _mass_flow(c, p_a, s_a, p_b, s_b, b, m, pr_lam, phi_lam):
     if p_a >= p_b:
         if p_a <= 0.0:
             return 0.0
-        return c * p_a * RHO_ANR * s_a * _flow_function(p_b / p_a, b, m, pr_lam, phi_lam)
-    return -c * p_b * RHO_ANR * s_b * _flow_function(p_a / p_b, b, m, pr_lam, phi_lam)
+        return c * p_a * RHO_ANR * s_a * _flow_function(p_b / p_a, b, m, pr_lam, inv_1mb, lam_slope)
+    return -c * p_b * RHO_ANR * s_b * _flow_function(p_a / p_b, b, m, pr_lam, inv_1mb, lam_slope)
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
@@ -297,11 +305,12 @@ def _valve_chamber_inflow(z, p_ch, t_ch, p_sup, t_sup, s_sup, p_exh, t_exh, s_ex
     b = p[base + VP.B]
     m = p[base + VP.M]
     pr_lam = p[base + VP.PR_LAM]
-    phi_lam = p[base + VP.PHI_LAM]
+    inv_1mb = p[base + VP.INV_1MB]
+    lam_slope = p[base + VP.LAM_SLOPE]
     # supply → chamber (reverse when the chamber is above supply)
-    q_s = _mass_flow(c_leak + c_span * fs, p_sup, s_sup, p_ch, s_ch, b, m, pr_lam, phi_lam)
+    q_s = _mass_flow(c_leak + c_span * fs, p_sup, s_sup, p_ch, s_ch, b, m, pr_lam, inv_1mb, lam_slope)
     # exhaust → chamber (normally negative: the chamber empties to atmosphere)
-    q_x = _mass_flow(c_leak + c_span * fe, p_exh, s_exh, p_ch, s_ch, b, m, pr_lam, phi_lam)
+    q_x = _mass_flow(c_leak + c_span * fe, p_exh, s_exh, p_ch, s_ch, b, m, pr_lam, inv_1mb, lam_slope)
     e = q_s * (t_sup if q_s > 0.0 else t_ch) + q_x * (t_exh if q_x > 0.0 else t_ch)
     return q_s + q_x, e
 
