@@ -129,14 +129,22 @@ class NaiveAPC:
         gb0 = c["gpsi"][0] * self.flags["b0"]
         gdn = c["gpsi"][1] * self.flags["db"]
         gdp = c["gpsi"][2] * self.flags["db"]
-        for i, (u, reg, err, sat, av) in enumerate(((u1, r1, e1, sat1, a1 / v1), (u2, r2, e2, sat2, a2 / v2)), 1):
+        if c.get("ff"):  # regressor at the feed-forward flow (no force-error feedback)
+            mf1 = v1 / a1 * (c["gv"] * (a1 * v / v1) * f1 + c["gfd"] * df1d)
+            mf2 = v2 / a2 * (c["gv"] * (-a2 * v / v2) * f2 + c["gfd"] * df2d)
+            ra1 = inverse(mf1, e["b0_1"], e["dn_1"], e["dp_1"], n)
+            ra2 = inverse(mf2, e["b0_2"], e["dn_2"], e["dp_2"], n)
+        else:
+            ra1, ra2 = (u1, r1), (u2, r2)
+        for i, ((u, reg), err, sat, av) in enumerate(((ra1, e1, sat1, a1 / v1), (ra2, e2, sat2, a2 / v2)), 1):
             if sat or not (self.flags["b0"] or self.flags["db"]):
                 continue
             phi = regressor(u, reg, e[f"dn_{i}"], e[f"dp_{i}"], n, c["paper"])
             k = dt * av * err
+            on = 0.0 if abs(err) < c.get("dz", 0.0) else 1.0  # robust dead zone on d_n, d_p
             e[f"b0_{i}"] = clip(e[f"b0_{i}"] + k * gb0 * phi[1], -c["b0max"], c["b0max"])
-            e[f"dn_{i}"] = clip(e[f"dn_{i}"] + k * gdn * phi[2], c["dmin"], c["dmax"])
-            e[f"dp_{i}"] = clip(e[f"dp_{i}"] + k * gdp * phi[3], c["dmin"], c["dmax"])
+            e[f"dn_{i}"] = clip(e[f"dn_{i}"] + k * gdn * on * phi[2], c["dmin"], c["dmax"])
+            e[f"dp_{i}"] = clip(e[f"dp_{i}"] + k * gdp * on * phi[3], c["dmin"], c["dmax"])
         if mode == 0 and self.flags["theta"] and not (sat1 or sat2 or cap1 or cap2):
             g = c["ggam"]
             e["m"] = clip(e["m"] - dt * g[0] * wdot * s, c["mmin"], c["mmax"])

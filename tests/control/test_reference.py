@@ -22,7 +22,7 @@ def _naive_from(ctrl):
         mmin=p[PA.M_MIN], mmax=p[PA.M_MAX], cmax=p[PA.C_MAX], kmax=p[PA.K_MAX], etamax=p[PA.ETA_MAX],
         f0=p[PA.F0], eps=p[PA.EPS], f1max=p[PA.F1_MAX], f2max=p[PA.F2_MAX], xm=p[PA.X_MARGIN],
         pmin=p[PA.P_MIN], pmax=p[PA.P_MAX], vf=list(p[PA.VF_B0:PA.VF_A2 + 1]), df=list(p[PA.DF_B0:PA.DF_A2 + 1]),
-        dfd_model=p[PA.DFD_METHOD] == 0,
+        dfd_model=p[PA.DFD_METHOD] == 0, dz=p[PA.DB_DEADZONE], ff=p[PA.DB_REG_AT] == 1,
     )
     names = ["b0_1", "dn_1", "dp_1", "b0_2", "dn_2", "dp_2", "m", "cc", "k", "eta"]
     est = {k: float(s[ST.B0_1 + i]) for i, k in enumerate(names)}
@@ -37,11 +37,13 @@ def _est(ctrl):
 @pytest.mark.parametrize("power", [3, 5, 9])
 @pytest.mark.parametrize("regressor", ["sensitivity", "paper"])
 @pytest.mark.parametrize("dfd_method", ["model", "difference"])
-def test_compiled_step_equals_naive_reference(power, regressor, dfd_method):
+@pytest.mark.parametrize("regressor_at, deadzone", [("command", 1.5), ("feedforward", 0.0)])
+def test_compiled_step_equals_naive_reference(power, regressor, dfd_method, regressor_at, deadzone):
     rng = np.random.default_rng(1234 + power)
     # large adaptation gains so the estimates move visibly within a short run
     gains = ApcGains(gpsi_b0=0.5, gpsi_dn=0.3, gpsi_dp=0.3, ggamma_m=50.0, ggamma_c=500.0, ggamma_k=1e5, ggamma_eta=5e3)
-    settings = ApcSettings(spline_power=power, regressor=regressor, dfd_method=dfd_method)
+    settings = ApcSettings(spline_power=power, regressor=regressor, dfd_method=dfd_method,
+                           regressor_at=regressor_at, deadband_deadzone=deadzone)
     ctrl = AdaptiveController(gains=gains, settings=settings)
     naive, names = _naive_from(ctrl)
     L = ctrl.cylinder.stroke

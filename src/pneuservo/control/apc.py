@@ -210,6 +210,8 @@ class PA(IntEnum):
     U_MIN = 47
     U_MAX = 48
     DFD_METHOD = 49
+    DB_REG_AT = 50   #: 0: deadband regressor at the command (Eq. 29 literally); 1: at the feed-forward flow
+    DB_DEADZONE = 51  #: no d_n, d_p adaptation while |f̃| is below this, N
 
 
 N_PARAM = len(PA)
@@ -303,6 +305,7 @@ class ApcGains:
 
 _REGRESSORS = {"sensitivity": _db.REG_SENSITIVITY, "paper": _db.REG_PAPER}
 _DFD_METHODS = {"model": DFD_MODEL, "difference": DFD_DIFFERENCE}
+_DB_REG_AT = {"command": 0, "feedforward": 1}
 
 
 @dataclass(frozen=True)
@@ -312,6 +315,8 @@ class ApcSettings:
     dt: float = spec(1e-3, "s", 0.0, 1.0, "control period T", lo_open=True)
     spline_power: int = spec(5, "-", 3, 9, "odd spline power n of Eq. 9 (3, 5, 7, 9)")
     regressor: str = dataclasses.field(default="sensitivity", metadata={"doc": "deadband update regressor: 'sensitivity' or 'paper'"})
+    regressor_at: str = dataclasses.field(default="command", metadata={"doc": "deadband regressor and region evaluated at the 'command' (default, Eq. 29) or at the 'feedforward' flow (no force-error feedback; docs/controller.md §5)"})
+    deadband_deadzone: float = spec(1.5, "N", 0.0, 1e4, "no d_n, d_p adaptation while |f̃| is below this (robust dead zone; 0 = off)")
     d_n_init: float = spec(0.45, "V", 0.0, 5.0, "initial d_n (both valves)", lo_open=True)
     d_p_init: float = spec(0.45, "V", 0.0, 5.0, "initial d_p (both valves)", lo_open=True)
     b0_init: float = spec(0.0, "V", -5.0, 5.0, "initial b0 (both valves)")
@@ -348,6 +353,8 @@ class ApcSettings:
             raise ParameterError(f"{cls}.spline_power = {self.spline_power!r}: must be one of {_db.POWERS}")
         if self.regressor not in _REGRESSORS:
             raise ParameterError(f"{cls}.regressor = {self.regressor!r}: allowed values are {', '.join(map(repr, _REGRESSORS))}")
+        if self.regressor_at not in _DB_REG_AT:
+            raise ParameterError(f"{cls}.regressor_at = {self.regressor_at!r}: allowed values are {', '.join(map(repr, _DB_REG_AT))}")
         if self.dfd_method not in _DFD_METHODS:
             raise ParameterError(f"{cls}.dfd_method = {self.dfd_method!r}: allowed values are {', '.join(map(repr, _DFD_METHODS))}")
         if self.d_min >= self.d_max:
@@ -410,6 +417,8 @@ def pack_params(cylinder: CylinderParams, gains: ApcGains, settings: ApcSettings
     p[PA.DF_B0:PA.DF_A2 + 1] = _flt.butter_lowpass(settings.dfd_cutoff, settings.dt)
     p[PA.U_MIN], p[PA.U_MAX] = 0.0, 10.0
     p[PA.DFD_METHOD] = _DFD_METHODS[settings.dfd_method]
+    p[PA.DB_REG_AT] = _DB_REG_AT[settings.regressor_at]
+    p[PA.DB_DEADZONE] = settings.deadband_deadzone
     return p
 
 
@@ -598,14 +607,27 @@ def apc_step(state, params, meas, ref, out):
         gb0 = params[PA.GPSI_B0] * fb0
         gdn = params[PA.GPSI_DN] * fdb
         gdp = params[PA.GPSI_DP] * fdb
+        # where the regressor is evaluated: at the command (Eq. 29 literally) or at the
+        # feed-forward part of the desired flow (no force-error feedback): a regressor that
+        # depends on the noisy f̃ through the command correlates with f̃ and makes d drift
+        # up in proportion to the variance of f̃ (docs/controller.md §5)
+        ua1, ra1, ua2, ra2 = u1m, reg1, u2m, reg2
+        if params[PA.DB_REG_AT] == 1.0:
+            mf1 = (v1 / a1) * (gv * (a1 * v / v1) * f1 + gfd * df1d)
+            mf2 = (v2 / a2) * (gv * (-a2 * v / v2) * f2 + gfd * df2d)
+            ua1, ra1 = _db._inverse(mf1, state[ST.B0_1], state[ST.DN_1], state[ST.DP_1], n)
+            ua2, ra2 = _db._inverse(mf2, state[ST.B0_2], state[ST.DN_2], state[ST.DP_2], n)
+        dz = params[PA.DB_DEADZONE]
         if not sat1:
+            g1 = 0.0 if abs(e1) < dz else 1.0
             state[ST.B0_1], state[ST.DN_1], state[ST.DP_1] = _db._update(
-                state[ST.B0_1], state[ST.DN_1], state[ST.DP_1], u1m, reg1, e1, a1 / v1, gb0, gdn, gdp, dt, n,
-                mreg, params[PA.B0_MAX], params[PA.D_MIN], params[PA.D_MAX])
+                state[ST.B0_1], state[ST.DN_1], state[ST.DP_1], ua1, ra1, e1, a1 / v1, gb0, gdn * g1, gdp * g1,
+                dt, n, mreg, params[PA.B0_MAX], params[PA.D_MIN], params[PA.D_MAX])
         if not sat2:
+            g2 = 0.0 if abs(e2) < dz else 1.0
             state[ST.B0_2], state[ST.DN_2], state[ST.DP_2] = _db._update(
-                state[ST.B0_2], state[ST.DN_2], state[ST.DP_2], u2m, reg2, e2, a2 / v2, gb0, gdn, gdp, dt, n,
-                mreg, params[PA.B0_MAX], params[PA.D_MIN], params[PA.D_MAX])
+                state[ST.B0_2], state[ST.DN_2], state[ST.DP_2], ua2, ra2, e2, a2 / v2, gb0, gdn * g2, gdp * g2,
+                dt, n, mreg, params[PA.B0_MAX], params[PA.D_MIN], params[PA.D_MAX])
     if (mode == MODE_POSITION and state[ST.ADAPT_THETA] != 0.0
             and not (sat1 or sat2) and cap1 == 0 and cap2 == 0):
         cmax = params[PA.C_MAX]
