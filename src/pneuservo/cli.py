@@ -130,6 +130,197 @@ def openloop(
             typer.echo(f"wrote {p}")
 
 
+# --------------------------------------------------------------------------- experiments
+
+
+@contextlib.contextmanager
+def _progress(total: int, label: str) -> Iterator:
+    """A Rich progress bar over control samples; yields ``advance(label, n)``."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                  TimeElapsedColumn(), transient=False) as bar:
+        task = bar.add_task(label, total=total)
+
+        def advance(what: str, n: int) -> None:
+            bar.update(task, advance=n, description=what)
+
+        yield advance
+
+
+def _sim_seconds_to_samples(seconds: float) -> int:
+    return int(round(seconds / 1e-3))
+
+
+@app.command("scenarios")
+def scenarios() -> None:
+    """List the built-in scenarios (the paper's experiment catalogue)."""
+    with _user_errors():
+        from rich.console import Console
+        from rich.table import Table
+
+        from .sim.scenario import builtin_scenario, builtin_scenario_names
+
+        table = Table(title="built-in scenarios (pneuservo simulate NAME)")
+        for col in ("name", "figure", "mode", "duration [s]", "description"):
+            table.add_column(col, overflow="fold")
+        for name in builtin_scenario_names():
+            sc = builtin_scenario(name)
+            table.add_row(name, sc.paper_figure, sc.mode.value, f"{sc.duration:g}", sc.description)
+        Console().print(table)
+
+
+@app.command("simulate")
+def simulate(
+    scenario: Annotated[str, typer.Argument(help="Built-in scenario name (see `pneuservo scenarios`) or a scenario TOML file.")],
+    overrides: Annotated[Optional[list[str]], typer.Option("--set", help="Override a scenario field: key=value (dotted keys, TOML values), repeatable.")] = None,
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/simulate"),
+    calibration: Annotated[Optional[Path], typer.Option("--calibration", help="Deadband calibration file from `pneuservo calibrate` (paper's controller).")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace existing output files.")] = False,
+) -> None:
+    """Run one scenario; write result.parquet, result.csv, a paper-layout PNG and metrics.json."""
+    with _user_errors():
+        import json
+
+        from .sim.run import run_scenario
+        from .sim.scenario import apply_overrides, resolve_scenario
+
+        sc = apply_overrides(resolve_scenario(scenario), overrides or [])
+        cal = None
+        if calibration is not None:
+            from .control.calibration import load_calibration
+
+            cal = load_calibration(calibration)
+        stem = sc.name
+        targets = [out / f"{stem}.parquet", out / f"{stem}.csv", out / f"{stem}.png", out / f"{stem}.metrics.json"]
+        if not force:
+            from .files import check_writable
+
+            for t in targets:
+                check_writable(t)
+        extra = 0
+        if cal is None and sc.calibration.value == "learn" and sc.controller.value == "apc":
+            from .sim.scenario import builtin_scenario
+
+            extra = _sim_seconds_to_samples(builtin_scenario("deadband_learning").duration)
+        with _progress(_sim_seconds_to_samples(sc.duration) + extra, sc.name) as advance:
+            result = run_scenario(sc, calibration=cal, progress=lambda n: advance(sc.name, n))
+        from .experiments.figures import plot_result
+        from .experiments.reproduce import _jsonable, _save, scenario_metrics
+        from .files import write_text
+
+        metrics = scenario_metrics(result, sc)
+        result.save(targets[0], overwrite=force)
+        result.to_csv(targets[1], overwrite=force)
+        fig, _ = plot_result(result)
+        _save(fig, targets[2], force)
+        write_text(targets[3], json.dumps(_jsonable(metrics), indent=2), overwrite=force)
+        _print_metrics(metrics)
+        for t in targets:
+            typer.echo(f"wrote {t}")
+
+
+def _print_metrics(metrics: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    unit = metrics.get("unit", "")
+    scale, shown = (1e3, "mm") if unit == "m" else (1.0, unit)
+    table = Table(title="metrics (steady-state window)")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for key, value in metrics.items():
+        if key == "unit" or value is None:
+            continue
+        if isinstance(value, bool):
+            text = "yes" if value else "no"
+        elif key in ("rms_error", "max_error", "pre_load_rms", "rms_before_impacts", "rms_after_impacts"):
+            text = f"{value * scale:.3f} {shown}"
+        elif isinstance(value, float):
+            text = f"{value:.4g}"
+        else:
+            text = str(value)
+        table.add_row(key, text)
+    Console().print(table)
+
+
+@app.command("calibrate")
+def calibrate(
+    out: Annotated[Path, typer.Option("--out", help="Calibration file to write (TOML).")] = Path("deadband.toml"),
+    rig_file: Annotated[Optional[Path], typer.Option("--rig", help="Rig TOML file to calibrate (default: the paper's rig).")] = None,
+    plot: Annotated[Optional[Path], typer.Option("--plot", help="Also write the learning figure (Fig. 4 layout) here.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing calibration file.")] = False,
+) -> None:
+    """Learn the valves' deadband in force control (paper §4.1) and save it for later runs."""
+    with _user_errors():
+        from .control.calibration import save_calibration
+        from .files import check_writable
+        from .sim.run import learn_deadband
+        from .sim.scenario import builtin_scenario
+
+        check_writable(out, force)
+        if plot is not None:
+            check_writable(plot, force)
+        rig = _load(rig_file)
+        sc = builtin_scenario("deadband_learning")
+        with _progress(_sim_seconds_to_samples(sc.duration), "deadband learning") as advance:
+            cal, result = learn_deadband(rig_base=rig, progress=lambda n: advance("deadband learning", n))
+        save_calibration(cal, out, overwrite=force)
+        from rich.console import Console
+        from rich.table import Table
+
+        n = cal.spline_power
+        table = Table(title=f"learned deadband (spline power {n}); the model's zero-flow point is {(n - 1) / n:.2f}·d")
+        for col in ("valve", "d_n [V]", "d_p [V]", "b0 [V]", "true overlap n/p [V] (simulated rig)"):
+            table.add_column(col)
+        for name, v, valve in (("base", cal.valve1, rig.valve_base), ("rod", cal.valve2, rig.valve_rod)):
+            table.add_row(name, f"{v.d_n:.3f}", f"{v.d_p:.3f}", f"{v.b0:+.3f}",
+                          f"{valve.overlap_negative:.3f} / {valve.overlap_positive:.3f}")
+        Console().print(table)
+        typer.echo(f"wrote {out}")
+        if plot is not None:
+            from .experiments.figures import plot_deadband_learning
+            from .experiments.reproduce import _save
+            from .sim import metrics as mt
+
+            pt, prms, _ = mt.per_period_rms(result.t, result["f1_err"], sc.reference.segments())
+            fig, _ = plot_deadband_learning(result, pt, prms)
+            _save(fig, plot, force)
+            typer.echo(f"wrote {plot}")
+
+
+@app.command("reproduce")
+def reproduce(
+    out: Annotated[Path, typer.Option("--out", help="Output folder for figures, report.md and metrics.json.")] = Path("out/reproduce"),
+    only: Annotated[Optional[list[str]], typer.Option("--only", help="Run only these catalogue experiments (repeatable); the calibration always runs.")] = None,
+    baselines: Annotated[bool, typer.Option("--baselines/--no-baselines", help="Also run the position experiments with the baseline controllers.")] = True,
+    force: Annotated[bool, typer.Option("--force", help="Replace existing output files.")] = False,
+) -> None:
+    """Reproduce the paper's experiments: calibrate, run, compare with baselines, report."""
+    with _user_errors():
+        from .experiments.reproduce import CALIBRATION, plan_runs, reproduce as run_all
+        from .sim.scenario import builtin_scenario
+
+        plan = plan_runs(only, baselines)
+        total = _sim_seconds_to_samples(builtin_scenario(CALIBRATION).duration)
+        for name, label in plan:
+            sc = builtin_scenario(name)
+            total += _sim_seconds_to_samples(sc.duration)
+        with _progress(total, "reproduce") as advance:
+            rep = run_all(out, only=only, baselines=baselines, overwrite=force, progress=advance)
+        from rich.console import Console
+        from rich.table import Table
+
+        table = Table(title=f"claims of the paper, measured ({sum(c.passed for c in rep.claims)}/{len(rep.claims)} pass)")
+        for col in ("claim", "figure", "value", "threshold", "result"):
+            table.add_column(col, overflow="fold")
+        for c in rep.claims:
+            table.add_row(c.text, c.figure, f"{c.value:.3g}", f"{c.threshold:.3g}",
+                          "[green]pass[/]" if c.passed else "[bold red]FAIL[/]")
+        Console().print(table)
+        typer.echo(f"wrote {len(rep.files)} files to {out} (report: {out / 'report.md'})")
+
+
 def main() -> None:
     """Console-script entry point."""
     app()

@@ -289,7 +289,7 @@ def run_scenario(scenario: Scenario, calibration: Any = None, progress: Callable
 
             calibration = load_calibration(scenario.calibration_file)
         elif scenario.calibration is Calibration.LEARN:
-            calibration, _ = learn_deadband(rig_base=build_rig(scenario, rig_base))
+            calibration, _ = learn_deadband(rig_base=build_rig(scenario, rig_base), progress=progress)
     setup = prepare_run(scenario, calibration, rig_base)
     return run_setup(setup, progress, python_controller)
 
