@@ -178,9 +178,9 @@ def plan_runs(only: Iterable[str] | None = None, baselines: bool = True) -> list
     for name in names:
         sc = builtin_scenario(name)
         plan.append((name, "apc"))
-        if baselines and sc.mode is Mode.POSITION:
-            plan.extend((name, label) for label in CONTROLLER_LABELS if label != "apc" and
-                        not (label == "apc_no_model" and not sc.adapt_theta))
+        # the no-adaptation experiment (Fig. 10) is itself the paper's own baseline
+        if baselines and sc.mode is Mode.POSITION and sc.adapt_theta:
+            plan.extend((name, label) for label in CONTROLLER_LABELS if label != "apc")
     return plan
 
 
