@@ -25,7 +25,8 @@ def _multisine(t, mean, amp, freqs, phase0):
 
 def _deadband_run(regressor, t_end=30.0):
     gains = ApcGains.from_physical(gpsi_b0=1e-2, gpsi_dn=3e-3, gpsi_dp=3e-3)
-    ctrl = AdaptiveController(gains=gains, settings=ApcSettings(regressor=regressor))
+    # pure Eq. 29 law on the noise-free ideal plant: no robust dead zone (it would stop convergence short)
+    ctrl = AdaptiveController(gains=gains, settings=ApcSettings(regressor=regressor, deadband_deadzone=0.0))
     ctrl.mode = MODE_CHAMBER_FORCE
     t = np.arange(0.0, t_end, ctrl.settings.dt)
     freqs = (1.0, 2.3, 3.7, 5.0)  # persistently exciting: the flow sweeps all four regions

@@ -247,23 +247,24 @@ class ApcGains:
     The force-loop gains absorb the valve flow gain ``K_q`` (kg/(s·V)) because the deadband
     model works in volt-equivalents: ideally ``G_fd = 1/(γ R T K_q)``, ``G_v = γ·G_fd``,
     ``G_f = g·G_fd`` (``g`` the force-error decay rate, 1/s) and ``G_s = G_fd/Ω``.
-    Defaults: :meth:`from_physical` with ``K_q = 0.003`` kg/(s·V), ``T = 293.15`` K,
-    ``g = 150`` /s, ``1/Ω = 1400`` N/m, then rounded.
+    Defaults: the result of :func:`pneuservo.control.tuning.tune_apc` (paper §2.8 order) on the
+    simulated default rig, started from :meth:`from_physical` (``K_q = 0.003`` kg/(s·V),
+    ``T = 293.15`` K, ``g = 150`` /s, ``1/Ω = 1400`` N/m); see docs/tuning.md.
     """
 
     g_f: float = spec(0.42, "V/(N·m)", 0.0, 1e3, "force-error gain G_f (Eq. 23-24)")
     g_v: float = spec(3.96e-3, "V·s/(N·m)", 0.0, 1e3, "volume-rate gain G_v (Eq. 23-24)")
-    g_fd: float = spec(2.83e-3, "V·s/(N·m)", 0.0, 1e3, "desired-force-rate gain G_fd (Eq. 23-24)")
-    g_s: float = spec(3.96, "V·s/m²", 0.0, 1e6, "sliding-surface gain G_s (Eq. 23-24)")
-    k: float = spec(40.0, "N·s/m", 0.0, 1e6, "position-loop gain K (Eq. 21)", lo_open=True)
-    lam: float = spec(300.0, "1/s", 0.0, 1e5, "sliding-surface gain Λ (Eq. 3-4)", lo_open=True)
-    gpsi_b0: float = spec(1.0e-2, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[1,1], leakage b0 rate (Eq. 27)")
-    gpsi_dn: float = spec(3.0e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[2,2], d_n rate (Eq. 27)")
+    g_fd: float = spec(4.76e-3, "V·s/(N·m)", 0.0, 1e3, "desired-force-rate gain G_fd (Eq. 23-24)")
+    g_s: float = spec(15.84, "V·s/m²", 0.0, 1e6, "sliding-surface gain G_s (Eq. 23-24)")
+    k: float = spec(5.0, "N·s/m", 0.0, 1e6, "position-loop gain K (Eq. 21)", lo_open=True)
+    lam: float = spec(200.0, "1/s", 0.0, 1e5, "sliding-surface gain Λ (Eq. 3-4)", lo_open=True)
+    gpsi_b0: float = spec(5.95e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[1,1], leakage b0 rate (Eq. 27)")
+    gpsi_dn: float = spec(4.24e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[2,2], d_n rate (Eq. 27)")
     gpsi_dp: float = spec(3.0e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[3,3], d_p rate (Eq. 27)")
     ggamma_m: float = spec(0.2, "kg·s²/m²", 0.0, 1e9, "G_Γ[0,0], mass rate (Eq. 27)")
-    ggamma_c: float = spec(5.0, "kg/m²", 0.0, 1e9, "G_Γ[1,1], damping rate (Eq. 27)")
+    ggamma_c: float = spec(2.5, "kg/m²", 0.0, 1e9, "G_Γ[1,1], damping rate (Eq. 27)")
     ggamma_k: float = spec(1.0e3, "N/m³", 0.0, 1e12, "G_Γ[2,2], stiffness rate (Eq. 27)")
-    ggamma_eta: float = spec(50.0, "N/m", 0.0, 1e9, "G_Γ[3,3], load rate (Eq. 27)")
+    ggamma_eta: float = spec(100.0, "N/m", 0.0, 1e9, "G_Γ[3,3], load rate (Eq. 27)")
 
     def __post_init__(self) -> None:
         validate(self)

@@ -255,9 +255,9 @@ class PIDGains:
     Defaults from the linearised default rig (module docstring), before tuning.
     """
 
-    kp: float = spec(40.0, "V/m", 0.0, 1e5, "proportional gain")
-    ki: float = spec(400.0, "V/(m·s)", 0.0, 1e7, "integral gain (Ti = kp/ki = 0.1 s)")
-    kd: float = spec(0.01, "V·s/m", 0.0, 1e3, "derivative gain on the measured velocity")
+    kp: float = spec(160.0, "V/m", 0.0, 1e5, "proportional gain (tuned, docs/tuning.md)")
+    ki: float = spec(1.81e4, "V/(m·s)", 0.0, 1e7, "integral gain (tuned)")
+    kd: float = spec(0.0283, "V·s/m", 0.0, 1e3, "derivative gain on the measured velocity (tuned)")
     tracking_time: float = spec(0.03, "s", 0.0, 100.0, "back-calculation anti-windup time constant T_t (≈ √(Ti·Td)·3)", lo_open=True)
     velocity_cutoff: float = spec(100.0, "Hz", 0.0, 499.0, "velocity-estimate Butterworth cut-off (paper §3); 0 = unfiltered")
     deadband_negative: float = spec(0.0, "V", 0.0, 4.5, "fixed jump for commands below centre (0 = none)")
@@ -276,6 +276,9 @@ class PIDDeadbandGains(PIDGains):
     valve's true one; the PID gains start from the same linearised values.
     """
 
+    kp: float = spec(146.7, "V/m", 0.0, 1e5, "proportional gain (tuned with the 0.45 V inverse, docs/tuning.md)")
+    ki: float = spec(1.66e4, "V/(m·s)", 0.0, 1e7, "integral gain (tuned)")
+    kd: float = spec(1e-4, "V·s/m", 0.0, 1e3, "derivative gain (tuned: the search drove it to its lower bound)")
     deadband_negative: float = spec(0.45, "V", 0.0, 4.5, "nominal negative overlap: jump for commands below centre")
     deadband_positive: float = spec(0.45, "V", 0.0, 4.5, "nominal positive overlap: jump for commands above centre")
 
@@ -284,9 +287,9 @@ class PIDDeadbandGains(PIDGains):
 class SMCGains:
     """Sliding-mode position controller gains and nominal model (module docstring)."""
 
-    lam: float = spec(130.0, "1/s", 0.0, 1e4, "bandwidth λ of the sliding surface", lo_open=True)
-    switching_gain: float = spec(3.0, "V", 0.0, 5.0, "switching gain K of −K·sat(s/φ)")
-    boundary_layer: float = spec(800.0, "m/s²", 0.0, 1e7, "boundary-layer width φ", lo_open=True)
+    lam: float = spec(367.7, "1/s", 0.0, 1e4, "bandwidth λ of the sliding surface", lo_open=True)
+    switching_gain: float = spec(1.5, "V", 0.0, 5.0, "switching gain K of −K·sat(s/φ)")
+    boundary_layer: float = spec(1131.0, "m/s²", 0.0, 1e7, "boundary-layer width φ", lo_open=True)
     integral_action: bool = spec(True, "-", doc="add λ³∫e to s (removes the bias of load and friction)")
     integral_limit: float = spec(0.01, "m·s", 0.0, 10.0, "clamp of ∫e")
     mass: float = spec(0.1, "kg", 0.0, 1e3, "nominal moving mass", lo_open=True)
