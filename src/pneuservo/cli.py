@@ -162,8 +162,10 @@ def scenarios() -> None:
         from .sim.scenario import builtin_scenario, builtin_scenario_names
 
         table = Table(title="built-in scenarios (pneuservo simulate NAME)")
-        for col in ("name", "figure", "mode", "duration [s]", "description"):
-            table.add_column(col, overflow="fold")
+        table.add_column("name", no_wrap=True, style="cyan")
+        for col in ("figure", "mode", "duration [s]"):
+            table.add_column(col, no_wrap=True)
+        table.add_column("description", overflow="fold", ratio=1)
         for name in builtin_scenario_names():
             sc = builtin_scenario(name)
             table.add_row(name, sc.paper_figure, sc.mode.value, f"{sc.duration:g}", sc.description)

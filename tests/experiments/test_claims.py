@@ -1,0 +1,65 @@
+"""Every claim of the paper (DESIGN §6) as a test on the simulated rig.
+
+One run of the whole programme (:func:`pneuservo.experiments.reproduce.reproduce`) per
+test session; each claim's number and threshold is defined in ``check_claims`` and
+reported in ``report.md``. The thresholds were set from measurement, with margin, and
+are justified there.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from pneuservo.experiments.reproduce import check_claims, reproduce, scenario_metrics
+
+CLAIMS = [
+    "deadband_error_falls",
+    "deadband_returns",
+    "deadband_truth",
+    "force_phase_1hz",
+    "force_degrades_5hz",
+    "model_adaptation_helps",
+    "loaded_similar",
+    "position_lag_5hz",
+    "step_load_recovery",
+    "impacts_stable",
+]
+
+
+@pytest.fixture(scope="module")
+def programme():
+    return reproduce(out=None, baselines=True, keep_results=True)
+
+
+@pytest.mark.parametrize("claim_id", CLAIMS)
+def test_claim_holds_on_the_simulated_rig(programme, claim_id):
+    claims = {c.id: c for c in programme.claims}
+    assert claim_id in claims, f"claim {claim_id} was not checked"
+    c = claims[claim_id]
+    assert c.passed, f"{c.text}: measured {c.measured} = {c.value:.4g}, threshold {c.threshold:.4g}"
+
+
+def test_every_run_stays_finite_and_inside_the_stroke(programme):
+    for (name, label), res in programme.results.items():
+        assert np.all(np.isfinite(res["x"])), (name, label)
+        # end-stop penetration bound of the plant (docs/plant.md): well under 1 mm
+        assert res["x"].min() > -1e-3 and res["x"].max() < 0.0508 + 1e-3, (name, label)
+
+
+def test_claims_are_recomputed_from_the_rows(programme):
+    # the report's claims follow from the measured rows, not from stored numbers
+    again = {c.id: c.value for c in check_claims(programme)}
+    for c in programme.claims:
+        assert math.isclose(again[c.id], c.value, rel_tol=1e-12)
+
+
+def test_metrics_respond_to_a_worse_controller(programme):
+    # a metric that cannot tell a bad run from a good one would make every claim vacuous
+    res = programme.results[("position_adaptive", "apc")]
+    from pneuservo.sim.scenario import builtin_scenario
+
+    sc = builtin_scenario("position_adaptive")
+    good = scenario_metrics(res, sc)["rms_error"]
+    res.signals["x"] = res["x_d"] + 3 * (res["x"] - res["x_d"])
+    assert scenario_metrics(res, sc)["rms_error"] == pytest.approx(3 * good, rel=1e-9)

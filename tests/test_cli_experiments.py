@@ -1,0 +1,76 @@
+"""CLI end to end: scenarios, simulate, calibrate, reproduce --only; no silent overwrite."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from pneuservo.cli import app
+from pneuservo.control.calibration import load_calibration
+from pneuservo.sim.result import load_result
+
+runner = CliRunner()
+
+
+def test_scenarios_lists_the_catalogue():
+    res = runner.invoke(app, ["scenarios"])
+    assert res.exit_code == 0
+    assert "deadband_learning" in res.output and "position_step_load" in res.output
+
+
+def test_simulate_writes_its_files_and_refuses_to_overwrite(tmp_path):
+    args = ["simulate", "position_adaptive", "--set", "calibration='none'", "--set", "duration=1.5",
+            "--set", "metrics_start=0.5", "--out", str(tmp_path)]
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    for suffix in ("parquet", "csv", "png", "metrics.json"):
+        assert (tmp_path / f"position_adaptive.{suffix}").exists()
+    result = load_result(tmp_path / "position_adaptive.parquet")
+    assert result.metadata["scenario"]["duration"] == 1.5
+    metrics = json.loads((tmp_path / "position_adaptive.metrics.json").read_text())
+    assert metrics["rms_error"] > 0
+    before = (tmp_path / "position_adaptive.csv").read_bytes()
+    again = runner.invoke(app, args)
+    assert again.exit_code == 2 and "already exists" in again.output
+    assert (tmp_path / "position_adaptive.csv").read_bytes() == before
+
+
+@pytest.mark.parametrize("args, message", [
+    (["simulate", "no_such_scenario"], "no built-in scenario"),
+    (["simulate", "position_adaptive", "--set", "reference.freq=2"], "reference.freq"),
+    (["simulate", "position_adaptive", "--set", "duration=-3"], "duration"),
+    (["reproduce", "--only", "fig99"], "fig99"),
+])
+def test_user_errors_are_one_line_and_exit_2(args, message, tmp_path):
+    res = runner.invoke(app, [*args, "--out", str(tmp_path)] if args[0] != "simulate" or len(args) > 2 else args)
+    assert res.exit_code == 2, res.output
+    assert message in res.output
+    assert "Traceback" not in res.output
+
+
+def test_calibrate_writes_a_loadable_file(tmp_path):
+    out = tmp_path / "deadband.toml"
+    res = runner.invoke(app, ["calibrate", "--out", str(out), "--plot", str(tmp_path / "fig4.png")])
+    assert res.exit_code == 0, res.output
+    cal = load_calibration(out)
+    assert cal.valve1.d_n > 0 and cal.valve2.d_p > 0
+    assert (tmp_path / "fig4.png").exists()
+    res = runner.invoke(app, ["calibrate", "--out", str(out)])
+    assert res.exit_code == 2 and "already exists" in res.output
+    # the calibration file is what `simulate --calibration` loads
+    res = runner.invoke(app, ["simulate", "force_sine_1hz", "--calibration", str(out), "--set", "duration=3.5",
+                              "--out", str(tmp_path / "sim")])
+    assert res.exit_code == 0, res.output
+
+
+def test_reproduce_only_one_experiment(tmp_path):
+    res = runner.invoke(app, ["reproduce", "--only", "force_sine_1hz", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    for name in ("fig04_deadband_learning.png", "fig05_force_sine_1hz.png", "report.md", "metrics.json"):
+        assert (tmp_path / name).exists(), name
+    report = (tmp_path / "report.md").read_text()
+    assert "Accurate phase at 1 Hz" in report
+    data = json.loads((tmp_path / "metrics.json").read_text())
+    assert {r["scenario"] for r in data["runs"]} == {"deadband_learning", "force_sine_1hz"}
+    again = runner.invoke(app, ["reproduce", "--only", "force_sine_1hz", "--out", str(tmp_path)])
+    assert again.exit_code == 2 and "already exists" in again.output
