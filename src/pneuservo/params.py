@@ -24,6 +24,7 @@ __all__ = [
     "to_dict",
     "from_dict",
     "describe",
+    "tagged_from_dict",
 ]
 
 T = TypeVar("T")
@@ -185,6 +186,21 @@ def from_dict(cls: type[T], data: dict[str, Any], path: str = "") -> T:
         if path:
             raise ParameterError(f"{path}: {exc}") from None
         raise
+
+
+def tagged_from_dict(kinds: dict[str, type], data: Any, path: str) -> Any:
+    """Build one of several parameter dataclasses from a TOML table with a ``kind`` key.
+
+    ``kinds`` maps each allowed ``kind`` value to its dataclass; the other keys of the
+    table are that dataclass's fields (see :func:`from_dict`).
+    """
+    if not isinstance(data, dict) or "kind" not in data:
+        raise ParameterError(f"{path}: needs a 'kind'; allowed kinds are {', '.join(kinds)}")
+    body = dict(data)
+    kind = body.pop("kind")
+    if kind not in kinds:
+        raise ParameterError(f"{path}.kind = {kind!r}: allowed kinds are {', '.join(kinds)}")
+    return from_dict(kinds[kind], body, path=f"{path}[{kind}]")
 
 
 def describe(obj: Any, prefix: str = "") -> list[tuple[str, Any, str, str, str]]:

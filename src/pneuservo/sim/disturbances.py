@@ -200,15 +200,9 @@ DISTURBANCE_KINDS: dict[str, type] = {
 
 def disturbance_from_dict(data: dict[str, Any], path: str = "disturbances") -> Any:
     """Build a disturbance from a TOML table with a ``kind`` key."""
-    from ..params import from_dict
+    from ..params import tagged_from_dict
 
-    if not isinstance(data, dict) or "kind" not in data:
-        raise ParameterError(f"{path}: each disturbance needs a 'kind'; allowed kinds are {', '.join(DISTURBANCE_KINDS)}")
-    body = dict(data)
-    kind = body.pop("kind")
-    if kind not in DISTURBANCE_KINDS:
-        raise ParameterError(f"{path}.kind = {kind!r}: allowed kinds are {', '.join(DISTURBANCE_KINDS)}")
-    return from_dict(DISTURBANCE_KINDS[kind], body, path=f"{path}[{kind}]")
+    return tagged_from_dict(DISTURBANCE_KINDS, data, path)
 
 
 def build_disturbance_table(t: np.ndarray, disturbances: tuple, supply_pressure: float) -> np.ndarray:

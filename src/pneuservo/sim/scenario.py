@@ -18,7 +18,7 @@ from enum import Enum
 from pathlib import Path
 from typing import Any
 
-from ..params import ParameterError, from_dict, spec, to_dict, validate
+from ..params import ParameterError, from_dict, spec, tagged_from_dict, to_dict, validate
 from .disturbances import disturbance_from_dict
 
 __all__ = [
@@ -70,14 +70,7 @@ def _reference_kinds() -> dict[str, type]:
 
 def reference_from_dict(data: dict[str, Any], path: str = "reference") -> Any:
     """Build a reference (:mod:`pneuservo.sim.references`) from a TOML table with a ``kind``."""
-    kinds = _reference_kinds()
-    if not isinstance(data, dict) or "kind" not in data:
-        raise ParameterError(f"{path}: needs a 'kind'; allowed kinds are {', '.join(kinds)}")
-    body = dict(data)
-    kind = body.pop("kind")
-    if kind not in kinds:
-        raise ParameterError(f"{path}.kind = {kind!r}: allowed kinds are {', '.join(kinds)}")
-    return from_dict(kinds[kind], body, path=f"{path}[{kind}]")
+    return tagged_from_dict(_reference_kinds(), data, path)
 
 
 def _default_reference() -> Any:
