@@ -41,10 +41,15 @@ def test_claim_holds_on_the_simulated_rig(programme, claim_id):
 
 
 def test_every_run_stays_finite_and_inside_the_stroke(programme):
+    from pneuservo.params import from_dict
+    from pneuservo.plant.rig import RigParams
+
     for (name, label), res in programme.results.items():
         assert np.all(np.isfinite(res["x"])), (name, label)
-        # end-stop penetration bound of the plant (docs/plant.md): well under 1 mm
-        assert res["x"].min() > -1e-3 and res["x"].max() < 0.0508 + 1e-3, (name, label)
+        # the plant's stated end-stop penetration bound δ (docs/plant.md) at the run's top speed
+        rig = from_dict(RigParams, res.metadata["rig"])
+        delta = rig.end_stop_penetration_bound(impact_speed=float(np.abs(res["v"]).max()))
+        assert res["x"].min() >= -delta and res["x"].max() <= rig.cylinder.stroke + delta, (name, label, delta)
 
 
 def test_claims_are_recomputed_from_the_rows(programme):
