@@ -56,7 +56,9 @@ def test_bad_force_reference_is_a_fault():
 
 
 def test_saturation_is_counted_and_pauses_that_valves_adaptation():
-    ctrl = AdaptiveController(gains=ApcGains(gpsi_b0=1.0, gpsi_dn=1.0, gpsi_dp=1.0))
+    # G_f pinned (not the shipped default): the test needs a command beyond 0 V for this error,
+    # whatever force-error gain the tuning currently ships
+    ctrl = AdaptiveController(gains=ApcGains(g_f=0.42, gpsi_b0=1.0, gpsi_dn=1.0, gpsi_dp=1.0))
     ctrl.mode = MODE_CHAMBER_FORCE
     ctrl.step_force(0.0, L / 2, 3e5, 3e5, 3e5 * ctrl.cylinder.area_base, 3e5 * ctrl.cylinder.area_rod)
     before = ctrl.deadband(1)

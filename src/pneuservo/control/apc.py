@@ -252,11 +252,11 @@ class ApcGains:
     ``T = 293.15`` K, ``g = 150`` /s, ``1/Ω = 1400`` N/m); see docs/tuning.md.
     """
 
-    g_f: float = spec(0.42, "V/(N·m)", 0.0, 1e3, "force-error gain G_f (Eq. 23-24)")
-    g_v: float = spec(3.96e-3, "V·s/(N·m)", 0.0, 1e3, "volume-rate gain G_v (Eq. 23-24)")
+    g_f: float = spec(0.15, "V/(N·m)", 0.0, 1e3, "force-error gain G_f (Eq. 23-24)")
+    g_v: float = spec(5.14e-3, "V·s/(N·m)", 0.0, 1e3, "volume-rate gain G_v (Eq. 23-24)")
     g_fd: float = spec(4.76e-3, "V·s/(N·m)", 0.0, 1e3, "desired-force-rate gain G_fd (Eq. 23-24)")
-    g_s: float = spec(15.84, "V·s/m²", 0.0, 1e6, "sliding-surface gain G_s (Eq. 23-24)")
-    k: float = spec(5.0, "N·s/m", 0.0, 1e6, "position-loop gain K (Eq. 21)", lo_open=True)
+    g_s: float = spec(22.4, "V·s/m²", 0.0, 1e6, "sliding-surface gain G_s (Eq. 23-24)")
+    k: float = spec(3.24, "N·s/m", 0.0, 1e6, "position-loop gain K (Eq. 21)", lo_open=True)
     lam: float = spec(200.0, "1/s", 0.0, 1e5, "sliding-surface gain Λ (Eq. 3-4)", lo_open=True)
     gpsi_b0: float = spec(5.95e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[1,1], leakage b0 rate (Eq. 27)")
     gpsi_dn: float = spec(4.24e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[2,2], d_n rate (Eq. 27)")
@@ -317,7 +317,7 @@ class ApcSettings:
     spline_power: int = spec(5, "-", 3, 9, "odd spline power n of Eq. 9 (3, 5, 7, 9)")
     regressor: str = dataclasses.field(default="sensitivity", metadata={"doc": "deadband update regressor: 'sensitivity' or 'paper'"})
     regressor_at: str = dataclasses.field(default="command", metadata={"doc": "deadband regressor and region evaluated at the 'command' (default, Eq. 29) or at the 'feedforward' flow (no force-error feedback; docs/controller.md §5)"})
-    deadband_deadzone: float = spec(1.5, "N", 0.0, 1e4, "no d_n, d_p adaptation while |f̃| is below this (robust dead zone; 0 = off)")
+    deadband_deadzone: float = spec(3.0, "N", 0.0, 1e4, "no d_n, d_p adaptation while |f̃| is below this (robust dead zone; 0 = off)")
     d_n_init: float = spec(0.45, "V", 0.0, 5.0, "initial d_n (both valves)", lo_open=True)
     d_p_init: float = spec(0.45, "V", 0.0, 5.0, "initial d_p (both valves)", lo_open=True)
     b0_init: float = spec(0.0, "V", -5.0, 5.0, "initial b0 (both valves)")

@@ -50,37 +50,17 @@ are left as they were.
 The paper's controller without model adaptation (the 4th baseline of issue 4) is
 :class:`pneuservo.control.apc.AdaptiveController` with ``adapt_theta`` off.
 
-Default gains (linearised analysis of the default rig, before tuning)
---------------------------------------------------------------------
-At mid-stroke with both chambers near 350 kPa, beyond the overlap, the rig linearises
-to ``x/u = K_v / (s (s²/ω_n² + 2ζ s/ω_n + 1))`` with ``K_v ≈ 1.4 m/s per V`` (ISO 6358
-flow of the 700 l/min valve, supply path subsonic, exhaust choked, averaged),
-``ω_n ≈ 417 rad/s`` (66 Hz: pneumatic stiffness ``k_p ≈ 17 kN/m`` on 0.1 kg) and
-``ζ ≈ 0.12`` (10 N·s/m viscous friction). With the 100 Hz spool, the 100 Hz velocity
-filter and half a sample of hold delay, ``Kp = 40 V/m``, ``Ti = Kp/Ki = 0.1 s``,
-``Kd = 0.01 V·s/m`` give a crossover of ≈ 58 rad/s with ≈ 70° phase margin and
-≈ 6.8 dB gain margin; larger ``Kd`` *lowers* the gain margin (the filter and spool lags
-turn velocity feedback destabilising at the 66 Hz resonance). The SMC's linearised design (``λ = 30 rad/s``, ``β = bK/(mφ) ≈ 60 rad/s`` with
-``b ≈ 2.5e4 N/(s·V)`` at mid-stroke, i.e. ``K = 1 V``, ``φ = 4000 m/s²``) does not
-survive the simulated rig: the pressure-based acceleration carries the unmodelled
-friction, end-stop and overlap errors (1 N is 10 m/s² on 0.1 kg), and the slow
-surface lets the rod drift onto an end stop (31 mm RMS on the 1 Hz sine). A coarse
-preliminary grid on that scenario (λ ∈ {40…130}, φ ∈ {50…3200}, K ∈ {0.3, 1, 3},
-integral on/off; 5 s runs, RMS over the last 3 s) gave the shipped defaults
-``λ = 130 rad/s``, ``K = 3 V``, ``φ = 800 m/s²``, integral on (≈ 5.7 mm RMS,
-amplitude ratio 1.06, phase lead 10°; the best was at the edge of the grid, so this is
-not yet a tuned optimum). ``K_q = 3.2e-3 kg/(s·V)`` is the same flow estimate.
-
-Intended tuning (to be run once the closed loop exists; not implemented here)
----------------------------------------------------------------------------
-Same budget for every controller: minimise the position RMS error of the 1 Hz,
-3.8 cm p-p sine (DESIGN §6) over the last 3 of 5 s, by a coarse log-spaced grid over
-each controller's 2–3 main gains (PID: Kp, Ki, Kd; SMC: λ, K/φ) followed by a
-Nelder–Mead polish (``scipy.optimize.minimize``), with the same number of closed-loop
-evaluations for each; reject any candidate that is unstable or limit-cycles at 2× its
-loop gain (a 6 dB margin check) or whose error on the 5 Hz sine exceeds twice the
-best candidate's. ``tune_gains`` is deliberately not provided yet: it needs the closed
-loop, and a stub would be dishonest.
+Gains
+-----
+The shipped defaults are the result of the equal-budget closed-loop tuning in
+:mod:`pneuservo.control.tuning` (:func:`~pneuservo.control.tuning.baseline_stage`: PID
+``Kp, Ki, Kd``; SMC ``λ, K, φ``; same cost and scenarios as the paper's controller's position
+stage). The values, the procedure and the measured table are in docs/tuning.md. The start
+points of that search (``BASELINE_PARAMS`` in ``tuning.py``) came from a linearisation of the
+default rig at mid-stroke (``x/u ≈ K_v/(s(s²/ω_n² + 2ζs/ω_n + 1))``, ``K_v ≈ 1.4 m/s per V``,
+``ω_n ≈ 417 rad/s``, ``ζ ≈ 0.12``): PID ``Kp = 40 V/m``, ``Ki = 400 V/(m·s)``,
+``Kd = 0.01 V·s/m``; SMC ``λ = 130 rad/s``, ``K = 3 V``, ``φ = 800 m/s²``. ``K_q = 3.2e-3
+kg/(s·V)`` is the SMC's nominal flow estimate.
 """
 
 from __future__ import annotations
@@ -252,7 +232,7 @@ SMC_SIGNALS: tuple[tuple[str, str, int], ...] = (
 class PIDGains:
     """PID position controller gains (no deadband compensation by default).
 
-    Defaults from the linearised default rig (module docstring), before tuning.
+    Defaults: tuned in closed loop (docs/tuning.md).
     """
 
     kp: float = spec(160.0, "V/m", 0.0, 1e5, "proportional gain (tuned, docs/tuning.md)")
@@ -273,7 +253,7 @@ class PIDDeadbandGains(PIDGains):
     """PID with the fixed nominal deadband inverse (the usual industrial fix).
 
     The 0.45 V per side is a datasheet-style nominal overlap, not the simulated
-    valve's true one; the PID gains start from the same linearised values.
+    valve's true one; gains tuned in closed loop with that inverse (docs/tuning.md).
     """
 
     kp: float = spec(146.7, "V/m", 0.0, 1e5, "proportional gain (tuned with the 0.45 V inverse, docs/tuning.md)")
