@@ -207,8 +207,12 @@ _SP2 = 3
 @numba.njit(cache=True)
 def _pot_reading(x, sp):
     """Potentiometer output in metres, including the linearity bow."""
+    eps = sp[SP.LIN_ERR]
+    if eps == 0.0:
+        # no bow (the default): skip a sine per substep, ~40 % of the filter cost
+        return x
     r = sp[SP.X_RANGE]
-    return x + sp[SP.LIN_ERR] * math.sin(math.pi * x / r)
+    return x + eps * math.sin(math.pi * x / r)
 
 
 @numba.njit(cache=True)

@@ -270,11 +270,22 @@ def _mass_flow(c, p_a, s_a, p_b, s_b, b, m, pr_lam, inv_1mb, lam_slope):
     ``s_a``, ``s_b`` are the temperature factors sqrt(T_ANR / T) of the two sides
     (passed in so that each is computed once per derivative).
     """
+    # One inlined copy of the flow function serves both directions: a quarter fewer
+    # inlined bodies in the RK4 step (compile time), and sign·(c p_up ρ s_up φ) is
+    # bit-identical to (−c)·p_up·ρ·s_up·φ (IEEE products are symmetric under negation).
     if p_a >= p_b:
         if p_a <= 0.0:
             return 0.0
-        return c * p_a * RHO_ANR * s_a * _flow_function(p_b / p_a, b, m, pr_lam, inv_1mb, lam_slope)
-    return -c * p_b * RHO_ANR * s_b * _flow_function(p_a / p_b, b, m, pr_lam, inv_1mb, lam_slope)
+        sign = 1.0
+        p_up = p_a
+        s_up = s_a
+        pr = p_b / p_a
+    else:
+        sign = -1.0
+        p_up = p_b
+        s_up = s_b
+        pr = p_a / p_b
+    return sign * (c * p_up * RHO_ANR * s_up * _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope))
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")

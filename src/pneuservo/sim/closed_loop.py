@@ -9,8 +9,10 @@ One control sample ``k`` (period ``T``, time ``t_k = k T``):
 4. the plant integrates ``n_sub`` RK4 substeps with the command held (zero-order hold),
    the analog anti-alias filters advancing with it.
 
-The whole loop runs in one compiled kernel (:func:`_closed_loop_kernel`) that calls
-the plant, sensor and controller kernels. A controller written in Python (any object
+The whole loop runs in one compiled kernel per controller (:data:`_LOOP_KERNELS`:
+:func:`_loop_apc`, :func:`_loop_pid`, :func:`_loop_smc`) that calls the plant, sensor
+and controller kernels; one kernel per controller means a first run compiles only the
+controller it uses (each controller kernel is 1–3 s of compilation). A controller written in Python (any object
 with ``reset()`` and ``step_array(meas, ref, out)``) runs through
 :func:`run_python_controller`, which calls the same compiled per-sample plant pieces,
 so both paths produce the same results object (and the same numbers for the same
@@ -28,8 +30,8 @@ import numpy as np
 
 from ..control.apc import apc_step
 from ..control.baselines import pid_step, smc_step
-from ..plant.rig import I, N_INPUT, N_STATE, S, rig_step
-from ..plant.sensors import dac_quantise, sensors_sample, sensors_update
+from ..plant.rig import I, N_INPUT, N_STATE, S, rig_advance_sample
+from ..plant.sensors import dac_quantise, sensors_sample
 from ..signals import N_MEAS, M
 from .disturbances import D
 
@@ -115,34 +117,71 @@ def _actuate(k, period, x, u_cmd, u_applied, delay, plant_p, sensor_p, sstate, d
     rec[k, Col.F_EXT] = inp[I.F_EXT]
     rec[k, Col.P_S] = inp[I.P_SUPPLY]
 
-    t0 = k * period
-    for j in range(n_sub):
-        rig_step(t0 + j * h, x, inp, plant_p, h, 1, work)
-        sensors_update(x, sensor_p, h, sstate)
+    # n_sub RK4 substeps, the anti-alias filters after each (one step-size check per sample)
+    rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, work, sstate)
 
 
 @nb.njit(cache=True)
-def _closed_loop_kernel(kind, k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cparams,
-                        ref, dist, noise, drift_idx, drift_base, n_sub, h, delay, u_applied,
-                        rec_state_idx, rec):
-    """Samples ``k_start`` … ``k_stop - 1`` of a closed-loop run, all state in place."""
+def _record_controller(k, cstate, rec_state_idx, rec):
+    for j in range(rec_state_idx.shape[0]):
+        rec[k, N_COL + j] = cstate[rec_state_idx[j]]
+
+
+# One loop kernel per controller: same body, only the controller call differs. (A single
+# kernel dispatching on the kind compiles all three controllers on a first run; passing
+# the controller as a first-class function would stop Numba from inlining it.)
+
+
+@nb.njit(cache=True)
+def _loop_apc(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise,
+              drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec):
+    """Samples ``k_start`` … ``k_stop - 1`` with the paper's controller, all state in place."""
     meas = np.empty(N_MEAS)
     out = np.empty(2)
     inp = np.empty(N_INPUT)
     work = np.empty((5, N_STATE))
-    n_rec = rec_state_idx.shape[0]
     for k in range(k_start, k_stop):
         _sample(k, period, sstate, sensor_p, noise, meas)
-        if kind == 0:
-            apc_step(cstate, cparams, meas, ref[k], out)
-        elif kind == 1:
-            pid_step(cstate, cparams, meas, ref[k], out)
-        else:
-            smc_step(cstate, cparams, meas, ref[k], out)
-        for j in range(n_rec):
-            rec[k, N_COL + j] = cstate[rec_state_idx[j]]
+        apc_step(cstate, cparams, meas, ref[k], out)
+        _record_controller(k, cstate, rec_state_idx, rec)
         _actuate(k, period, x, out, u_applied, delay, plant_p, sensor_p, sstate, dist, drift_idx,
                  drift_base, n_sub, h, work, inp, rec, meas)
+
+
+@nb.njit(cache=True)
+def _loop_pid(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise,
+              drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec):
+    """As :func:`_loop_apc` with the PID baselines (with or without the deadband inverse)."""
+    meas = np.empty(N_MEAS)
+    out = np.empty(2)
+    inp = np.empty(N_INPUT)
+    work = np.empty((5, N_STATE))
+    for k in range(k_start, k_stop):
+        _sample(k, period, sstate, sensor_p, noise, meas)
+        pid_step(cstate, cparams, meas, ref[k], out)
+        _record_controller(k, cstate, rec_state_idx, rec)
+        _actuate(k, period, x, out, u_applied, delay, plant_p, sensor_p, sstate, dist, drift_idx,
+                 drift_base, n_sub, h, work, inp, rec, meas)
+
+
+@nb.njit(cache=True)
+def _loop_smc(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise,
+              drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec):
+    """As :func:`_loop_apc` with the sliding-mode baseline."""
+    meas = np.empty(N_MEAS)
+    out = np.empty(2)
+    inp = np.empty(N_INPUT)
+    work = np.empty((5, N_STATE))
+    for k in range(k_start, k_stop):
+        _sample(k, period, sstate, sensor_p, noise, meas)
+        smc_step(cstate, cparams, meas, ref[k], out)
+        _record_controller(k, cstate, rec_state_idx, rec)
+        _actuate(k, period, x, out, u_applied, delay, plant_p, sensor_p, sstate, dist, drift_idx,
+                 drift_base, n_sub, h, work, inp, rec, meas)
+
+
+#: the loop kernel of each :class:`KernelController`
+_LOOP_KERNELS = {0: _loop_apc, 1: _loop_pid, 2: _loop_smc}
 
 
 @dataclass
@@ -179,12 +218,13 @@ def run_kernel_loop(arrays: LoopArrays, kind: KernelController, cstate: np.ndarr
     rec = np.empty((n, N_COL + len(rec_state_idx)))
     u_applied = np.full(2, 5.0)
     idx = np.ascontiguousarray(rec_state_idx, dtype=np.int64)
-    for k0 in range(0, n, chunk):
-        k1 = min(n, k0 + chunk)
-        _closed_loop_kernel(int(kind), k0, k1, arrays.period, arrays.x, arrays.plant_p, arrays.sensor_p,
-                            arrays.sstate, cstate, cparams, arrays.ref, arrays.dist, arrays.noise,
-                            arrays.drift_idx, arrays.drift_base, arrays.n_sub, arrays.h, arrays.delay,
-                            u_applied, idx, rec)
+    kernel = _LOOP_KERNELS[int(kind)]
+    step = n if progress is None else chunk  # no progress: one call for the whole run
+    for k0 in range(0, n, step):
+        k1 = min(n, k0 + step)
+        kernel(k0, k1, arrays.period, arrays.x, arrays.plant_p, arrays.sensor_p, arrays.sstate, cstate, cparams,
+               arrays.ref, arrays.dist, arrays.noise, arrays.drift_idx, arrays.drift_base, arrays.n_sub, arrays.h,
+               arrays.delay, u_applied, idx, rec)
         if progress is not None:
             progress(k1 - k0)
     return rec
