@@ -108,6 +108,8 @@ def to_dict(obj: Any) -> dict[str, Any]:
             out[f.name] = to_dict(value)
         elif isinstance(value, tuple):
             out[f.name] = [to_dict(v) if dataclasses.is_dataclass(v) else v for v in value]
+        elif hasattr(value, "tolist") and hasattr(value, "ndim"):
+            out[f.name] = value.tolist()  # numpy array (user reference samples)
         elif hasattr(value, "value") and hasattr(value, "name") and not isinstance(value, (int, float)):
             out[f.name] = value.value  # enum
         else:

@@ -114,3 +114,20 @@ def test_disturbance_table_columns():
     assert table[(t >= 1.0) & (t < 1.02), D.F_EXT].min() == pytest.approx(-40.0, rel=1e-3)
     assert np.all(table[(t > 1.03) & (t < 2.0), D.F_EXT] == 0.0)
     assert np.all(table[t >= 2.0, D.F_EXT] == -5.0)
+
+
+def test_user_array_reference_from_toml_runs(tmp_path):
+    import numpy as np
+
+    from pneuservo.sim.run import run_scenario
+
+    path = tmp_path / "arr.toml"
+    path.write_text(
+        'name = "arr"\nduration = 1.0\nmetrics_start = 0.2\ncalibration = "none"\n'
+        '[reference]\nkind = "array"\ntime = [0.0, 0.25, 0.5, 0.75, 1.0]\n'
+        'value = [0.02, 0.025, 0.03, 0.025, 0.02]\n'
+    )
+    sc = load_scenario(path)
+    res = run_scenario(sc)
+    assert np.isclose(res["x_d"][0], 0.02) and np.isclose(res["x_d"][500], 0.03)
+    assert res.metadata["scenario"]["reference"]["value"][2] == 0.03

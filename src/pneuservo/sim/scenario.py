@@ -65,7 +65,7 @@ class Calibration(str, Enum):
 def _reference_kinds() -> dict[str, type]:
     from . import references as refs
 
-    return {cls.kind: cls for cls in (refs.SineRef, refs.SquareRef, refs.SawtoothRef, refs.SequenceRef, refs.ConstantRef)}
+    return {cls.kind: cls for cls in (refs.SineRef, refs.SquareRef, refs.SawtoothRef, refs.SequenceRef, refs.ConstantRef, refs.ArrayRef)}
 
 
 def reference_from_dict(data: dict[str, Any], path: str = "reference") -> Any:
