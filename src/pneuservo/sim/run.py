@@ -146,21 +146,28 @@ def _references(scenario: Scenario, t: np.ndarray) -> np.ndarray:
     return build_reference_table("force_chamber", t, force1=ref, force2=rod)
 
 
-def _initial_pressures(scenario: Scenario, rig: RigParams, ref0: np.ndarray, settings_f0: float) -> tuple[float, float]:
-    """Start at rest near the controller's own operating point (no start-up transient to blame)."""
+def _initial_pressures(scenario: Scenario, rig: RigParams, ref0: np.ndarray, settings: Any) -> tuple[float, float]:
+    """Start at rest at the controller's own operating point (no start-up transient to blame).
+
+    Chamber-force mode starts at the first desired forces; the other modes at the
+    controller's force split (:func:`pneuservo.control.force_split.split`) of the net
+    force that holds the rod against gravity and any constant load, with the minimum
+    chamber force of the paper's controller (110 N for the baselines, which have none).
+    """
+    from ..control.force_split import split
+
     c, p_atm = rig.cylinder, rig.supply.atmospheric_pressure
     a1, a2 = c.area_base, c.area_rod
     if scenario.mode is Mode.FORCE_CHAMBER:
         return ref0[R.F1_D] / a1, ref0[R.F2_D] / a2
-    fa = p_atm * (a1 - a2) + (ref0[R.FN_D] if scenario.mode is Mode.FORCE_NET else 0.0)
-    # hold the rod against gravity and constant load from the start
     mech = rig.mechanics
-    fa -= mech.total_mass * mech.gravity_along_x + mech.load_force
-    eps = 20.0
-    root = float(np.sqrt(fa * fa + eps * eps))
-    f1 = settings_f0 + 0.5 * (fa + root)
-    f2 = settings_f0 + 0.5 * (-fa + root)
-    cap = rig.supply.pressure * 0.97
+    f_net = -(mech.total_mass * mech.gravity_along_x + mech.load_force)
+    if scenario.mode is Mode.FORCE_NET:
+        f_net += ref0[R.FN_D]
+    f0 = getattr(settings, "f0", 110.0)
+    eps = getattr(settings, "split_eps", 20.0)
+    f1, f2, _, _ = split(f_net, 0.0, p_atm * (a1 - a2), f0, eps)
+    cap = 0.97 * rig.supply.pressure
     return min(f1 / a1, cap), min(f2 / a2, cap)
 
 
@@ -192,8 +199,7 @@ def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams
     noise = draw_sensor_noise(rng, rig_params.sensors, n)
 
     ctrl = build_controller(scenario, rig_params, calibration)
-    f0 = getattr(getattr(ctrl.obj, "settings", None), "f0", 110.0)
-    p1, p2 = _initial_pressures(scenario, rig_params, ref[0], f0)
+    p1, p2 = _initial_pressures(scenario, rig_params, ref[0], getattr(ctrl.obj, "settings", None))
     x0_pos = None
     if scenario.mode is Mode.POSITION and not rig_params.mechanics.blocked:
         x0_pos = float(np.clip(ref[0, R.X_D], 0.0, rig_params.cylinder.stroke))
