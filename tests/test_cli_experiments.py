@@ -74,3 +74,10 @@ def test_reproduce_only_one_experiment(tmp_path):
     assert {r["scenario"] for r in data["runs"]} == {"deadband_learning", "force_sine_1hz"}
     again = runner.invoke(app, ["reproduce", "--only", "force_sine_1hz", "--out", str(tmp_path)])
     assert again.exit_code == 2 and "already exists" in again.output
+
+
+def test_missing_input_file_is_a_user_error(tmp_path):
+    res = runner.invoke(app, ["simulate", "force_sine_1hz", "--calibration", str(tmp_path / "none.toml"),
+                              "--out", str(tmp_path)])
+    assert res.exit_code == 2
+    assert "No such file" in res.output and "Traceback" not in res.output

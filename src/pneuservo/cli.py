@@ -51,13 +51,19 @@ def _user_errors() -> Iterator[None]:
     from .files import OutputExistsError
     from .params import ParameterError
 
+    def fail(message: str) -> None:
+        from rich.console import Console
+        from rich.markup import escape
+
+        Console(stderr=True, highlight=False).print(f"[bold red]error:[/] {escape(message)}", markup=True, soft_wrap=True)
+        raise typer.Exit(EXIT_USER_ERROR) from None
+
     try:
         yield
     except (ParameterError, OutputExistsError) as exc:
-        from rich.console import Console
-
-        Console(stderr=True, highlight=False).print(f"[bold red]error:[/] {exc}", markup=True, soft_wrap=True)
-        raise typer.Exit(EXIT_USER_ERROR) from None
+        fail(str(exc))
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
+        fail(f"{exc.filename}: {exc.strerror}" if exc.filename else str(exc))
 
 
 def _load(file: Optional[Path]):
