@@ -15,9 +15,21 @@ import os
 from pathlib import Path
 
 
+#: modules (paths relative to the package) that define no kernel and no constant a kernel
+#: reads: editing them must not recompile everything (tests/test_numba_cache.py checks
+#: that none of them imports numba)
+KERNEL_FREE = ("cli.py", "bench.py", "sim/batch.py", "experiments/")
+
+
+def _kernel_free(rel: str) -> bool:
+    return any(rel == k or (k.endswith("/") and rel.startswith(k)) for k in KERNEL_FREE)
+
+
 def _source_hash(root: Path) -> str:
     h = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
+        if _kernel_free(path.relative_to(root).as_posix()):
+            continue
         h.update(str(path.relative_to(root)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:16]

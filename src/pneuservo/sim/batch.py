@@ -1,0 +1,349 @@
+"""Run many variants of a scenario in parallel and collect one row of metrics per run.
+
+A *variant* is one closed-loop run: a :class:`~pneuservo.sim.scenario.Scenario` (which
+carries its seed, rig overrides, controller and reference), optionally a base rig and a
+deadband calibration, and a flat ``description`` (what makes this variant different:
+``{"seed": 3, "supply_kPa": 580}``) that becomes the first columns of its row.
+
+:func:`run_batch` runs every variant through :func:`~pneuservo.sim.run.run_scenario`
+(the same code path as a single run, so a batch row equals the metrics of the same
+run done alone, bit for bit) and returns a :class:`BatchResult` whose ``table`` is a
+pandas DataFrame when pandas is installed, else a list of dicts, in variant order.
+Traces are dropped as soon as a run is measured unless ``keep_traces=True``, so memory
+stays bounded by the runs in flight, not by the batch size.
+
+Backends
+--------
+``"local"`` (default, nothing extra to install)
+    ``workers=1`` runs in this process; ``workers > 1`` uses a pool of worker
+    processes (one compiled closed loop per core; the runs are independent, so this
+    scales with cores). On Linux, when this process runs no other threads, workers are
+    forked (they inherit the compiled kernels); otherwise they are spawned (then a
+    script needs the usual ``if __name__ == "__main__":`` guard) and load the kernels
+    from Numba's on-disk cache.
+``"dask"``
+    Dispatches chunks of variants to an existing Dask ``distributed`` cluster: pass a
+    ``distributed.Client`` as ``client`` or a scheduler address as ``scheduler``
+    (``pip install pneuservo[distributed]``). Each worker needs pneuservo installed.
+
+Reproducibility: a run's only randomness is its scenario's ``seed`` (sensor noise), so
+the same variants give the same table on any backend, worker count or scheduling
+order (rows are returned in variant order).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Sequence
+
+from ..params import ParameterError
+
+__all__ = ["Variant", "BatchResult", "BatchError", "run_batch", "default_metrics", "BACKENDS"]
+
+#: accepted values of ``run_batch(backend=...)``
+BACKENDS = ("local", "dask")
+
+
+class BatchError(RuntimeError):
+    """A variant failed while running (the message names the variant)."""
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One run of a batch.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The run (seed, rig overrides, controller, reference, duration).
+    rig_base : RigParams, optional
+        Rig to start from instead of the default rig (the scenario's overrides apply on
+        top), as in :func:`~pneuservo.sim.run.run_scenario`.
+    calibration : DeadbandCalibration, optional
+        Deadband for the paper's controller (ignored by the baselines). Without one, a
+        scenario with ``calibration = "learn"`` runs its own learning run first.
+    description : dict
+        Flat ``name → value`` columns identifying the variant in the table (numbers,
+        strings, booleans).
+    """
+
+    scenario: Any
+    rig_base: Any = None
+    calibration: Any = None
+    description: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from .scenario import Scenario
+
+        if not isinstance(self.scenario, Scenario):
+            raise ParameterError(f"Variant.scenario: expected a Scenario, got {type(self.scenario).__name__}")
+        if self.rig_base is not None:
+            from ..plant.rig import RigParams
+
+            if not isinstance(self.rig_base, RigParams):
+                raise ParameterError(f"Variant.rig_base: expected RigParams or None, got {type(self.rig_base).__name__}")
+        if not isinstance(self.description, dict):
+            raise ParameterError(f"Variant.description: expected a dict, got {type(self.description).__name__}")
+        for key, value in self.description.items():
+            if not isinstance(key, str):
+                raise ParameterError(f"Variant.description: keys must be strings, got {key!r}")
+            if not (value is None or isinstance(value, (bool, int, float, str))):
+                raise ParameterError(
+                    f"Variant.description[{key!r}] = {value!r}: must be a number, string, boolean or None")
+
+
+@dataclass
+class BatchResult:
+    """What :func:`run_batch` measured.
+
+    Attributes
+    ----------
+    rows : list of dict
+        One row per variant, in variant order: ``variant`` (index), the variant's
+        description, then the metrics.
+    traces : list of SimResult, or None
+        The runs themselves, only with ``keep_traces=True``.
+    wall_time : float
+        Seconds from start to the last row, s.
+    simulated_time : float
+        Sum of the variants' scenario durations, s (learning runs not counted).
+    backend : str
+    workers : int
+    """
+
+    rows: list[dict[str, Any]]
+    traces: list[Any] | None
+    wall_time: float
+    simulated_time: float
+    backend: str
+    workers: int
+
+    @property
+    def table(self):
+        """The rows as a pandas DataFrame if pandas is installed, else the list of dicts."""
+        try:
+            import pandas as pd
+        except ImportError:  # pragma: no cover - pandas is a test dependency
+            return [dict(r) for r in self.rows]
+        return pd.DataFrame(self.rows)
+
+    @property
+    def throughput(self) -> float:
+        """Simulated seconds per wall-clock second."""
+        return self.simulated_time / self.wall_time if self.wall_time > 0 else math.inf
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+
+def default_metrics(result: Any, scenario: Any) -> dict[str, Any]:
+    """The figures :func:`pneuservo.experiments.reproduce.scenario_metrics` computes."""
+    from ..experiments.reproduce import scenario_metrics
+
+    return scenario_metrics(result, scenario)
+
+
+def _run_one(index: int, variant: Variant, keep_traces: bool, metrics: Callable) -> tuple[dict, Any]:
+    from .run import run_scenario
+
+    try:
+        result = run_scenario(variant.scenario, calibration=variant.calibration, rig_base=variant.rig_base)
+        measured = metrics(result, variant.scenario)
+    except Exception as exc:  # noqa: BLE001 - re-raised with the variant named
+        raise BatchError(f"variant {index} {variant.description or variant.scenario.name!r} failed: "
+                         f"{type(exc).__name__}: {exc}") from exc
+    row: dict[str, Any] = {"variant": index}
+    row.update(variant.description)
+    for key, value in measured.items():
+        if key in row:
+            key = f"metric_{key}"
+        row[key] = value
+    return row, (result if keep_traces else None)
+
+
+def _run_chunk(items: list[tuple[int, Variant]], keep_traces: bool, metrics: Callable) -> list[tuple[int, dict, Any]]:
+    """Worker entry point (a process of the local pool or a Dask worker)."""
+    out = []
+    for index, variant in items:
+        row, trace = _run_one(index, variant, keep_traces, metrics)
+        out.append((index, row, trace))
+    return out
+
+
+def _chunks(items: list, n_chunks: int) -> list[list]:
+    size = max(1, math.ceil(len(items) / max(n_chunks, 1)))
+    return [items[i:i + size] for i in range(0, len(items), size)]
+
+
+def _mp_context():
+    """``fork`` on Linux when this process runs no other threads (workers inherit the
+    compiled kernels; works from scripts without a ``__main__`` guard), else ``spawn``."""
+    import multiprocessing as mp
+    import sys
+    import threading
+
+    if sys.platform.startswith("linux") and threading.active_count() == 1:
+        return mp.get_context("fork")
+    return mp.get_context("spawn")
+
+
+def _check_variants(variants: Iterable[Any]) -> list[Variant]:
+    from .scenario import Scenario
+
+    if isinstance(variants, (Variant, Scenario)):
+        variants = [variants]
+    try:
+        items = list(variants)
+    except TypeError:
+        raise ParameterError(f"run_batch: variants must be a sequence of Variant or Scenario, got "
+                             f"{type(variants).__name__}") from None
+    if not items:
+        raise ParameterError("run_batch: no variants to run")
+    out = []
+    for i, v in enumerate(items):
+        if isinstance(v, Scenario):
+            v = Variant(v, description={"scenario": v.name, "seed": v.seed})
+        elif not isinstance(v, Variant):
+            raise ParameterError(f"run_batch: variants[{i}] is a {type(v).__name__}; expected a Variant or a Scenario")
+        out.append(v)
+    return out
+
+
+def _dask_client(client: Any, scheduler: str | None):
+    try:
+        import distributed
+    except ImportError:
+        raise ParameterError("backend 'dask' needs Dask distributed: pip install 'pneuservo[distributed]'") from None
+    if client is not None:
+        if not isinstance(client, distributed.Client):
+            raise ParameterError(f"run_batch: client must be a distributed.Client, got {type(client).__name__}")
+        return client, False
+    if not scheduler:
+        raise ParameterError("backend 'dask': pass client=<distributed.Client> or scheduler=<address>")
+    try:
+        return distributed.Client(scheduler, timeout="10s"), True
+    except (OSError, TimeoutError) as exc:
+        raise ParameterError(f"backend 'dask': cannot reach the scheduler at {scheduler!r} ({exc})") from None
+
+
+def run_batch(
+    variants: Sequence[Variant] | Iterable[Any],
+    *,
+    workers: int | None = None,
+    backend: str = "local",
+    client: Any = None,
+    scheduler: str | None = None,
+    keep_traces: bool = False,
+    metrics: Callable[[Any, Any], dict[str, Any]] | None = None,
+    progress: Callable[[int, int], Any] | None = None,
+    chunks_per_worker: int = 4,
+) -> BatchResult:
+    """Run every variant and return one row of metrics per variant.
+
+    Parameters
+    ----------
+    variants : sequence of Variant (or Scenario)
+        The runs. A bare Scenario becomes a Variant described by its name and seed.
+    workers : int, optional
+        Local backend: number of processes (default: the number of CPUs, at most the
+        number of variants); 1 runs in this process. Dask: ignored (the cluster decides).
+    backend : {"local", "dask"}
+    client : distributed.Client, optional
+        Dask backend: the client to submit to.
+    scheduler : str, optional
+        Dask backend: scheduler address (``"tcp://host:8786"``) to connect to instead.
+    keep_traces : bool
+        Keep each run's :class:`~pneuservo.sim.result.SimResult` (memory grows with the
+        batch: about 3 MB per 10 s run); by default only the metrics are kept.
+    metrics : callable, optional
+        ``metrics(result, scenario) -> dict``; default :func:`default_metrics`. Must be a
+        module-level function for the process and Dask backends (it is pickled).
+    progress : callable, optional
+        ``progress(done, total)`` after each finished chunk of variants.
+    chunks_per_worker : int
+        Parallel backends split the variants into about ``workers × chunks_per_worker``
+        chunks (fewer, larger chunks cost less overhead; more give smoother progress).
+
+    Returns
+    -------
+    BatchResult
+        ``.table`` (DataFrame or list of dicts), ``.rows``, ``.traces``, ``.throughput``.
+
+    Raises
+    ------
+    ParameterError
+        Bad input (no variants, a wrong type, an unknown backend, bad worker count,
+        Dask not installed or unreachable).
+    BatchError
+        A run failed; the message names the variant.
+    """
+    items = _check_variants(variants)
+    if backend not in BACKENDS:
+        raise ParameterError(f"run_batch: backend = {backend!r}; allowed: {', '.join(BACKENDS)}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ParameterError(f"run_batch: workers = {workers!r}: must be an integer >= 1")
+    if not isinstance(chunks_per_worker, int) or chunks_per_worker < 1:
+        raise ParameterError(f"run_batch: chunks_per_worker = {chunks_per_worker!r}: must be an integer >= 1")
+    if backend == "local" and (client is not None or scheduler is not None):
+        raise ParameterError("run_batch: client / scheduler are for backend='dask'")
+    metrics = default_metrics if metrics is None else metrics
+    if not callable(metrics):
+        raise ParameterError("run_batch: metrics must be callable(result, scenario) -> dict")
+    total = len(items)
+    indexed = list(enumerate(items))
+    rows: list[dict | None] = [None] * total
+    traces: list[Any] = [None] * total
+    done = 0
+    t0 = time.perf_counter()
+
+    def collect(part: list[tuple[int, dict, Any]]) -> None:
+        nonlocal done
+        for index, row, trace in part:
+            rows[index] = row
+            traces[index] = trace
+        done += len(part)
+        if progress is not None:
+            progress(done, total)
+
+    if backend == "dask":
+        dask_client, owned = _dask_client(client, scheduler)
+        try:
+            from distributed import as_completed
+
+            n_workers = max(1, len(dask_client.scheduler_info().get("workers", {})))
+            futures = dask_client.map(_run_chunk, _chunks(indexed, n_workers * chunks_per_worker),
+                                      keep_traces=keep_traces, metrics=metrics, pure=False)
+            for fut in as_completed(futures):
+                collect(fut.result())
+        finally:
+            if owned:
+                dask_client.close()
+        used = n_workers
+    else:
+        used = min(workers if workers is not None else (os.cpu_count() or 1), total)
+        if used == 1:
+            for index, variant in indexed:
+                row, trace = _run_one(index, variant, keep_traces, metrics)
+                collect([(index, row, trace)])
+        else:
+            from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+            with ProcessPoolExecutor(max_workers=used, mp_context=_mp_context()) as pool:
+                pending = {pool.submit(_run_chunk, chunk, keep_traces, metrics)
+                           for chunk in _chunks(indexed, used * chunks_per_worker)}
+                try:
+                    while pending:
+                        finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                        for fut in finished:
+                            collect(fut.result())
+                except BaseException:
+                    for fut in pending:
+                        fut.cancel()
+                    raise
+    wall = time.perf_counter() - t0
+    simulated = float(sum(v.scenario.duration for v in items))
+    return BatchResult([r for r in rows if r is not None], traces if keep_traces else None, wall, simulated,
+                       backend, used)
