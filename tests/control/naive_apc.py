@@ -147,10 +147,20 @@ class NaiveAPC:
             e[f"dp_{i}"] = clip(e[f"dp_{i}"] + k * gdp * on * phi[3], c["dmin"], c["dmax"])
         if mode == 0 and self.flags["theta"] and not (sat1 or sat2 or cap1 or cap2):
             g = c["ggam"]
-            e["m"] = clip(e["m"] - dt * g[0] * wdot * s, c["mmin"], c["mmax"])
-            e["cc"] = clip(e["cc"] - dt * g[1] * v * s, -c["cmax"], c["cmax"])
-            e["k"] = clip(e["k"] - dt * g[2] * x * s, -c["kmax"], c["kmax"])
-            e["eta"] = clip(e["eta"] - dt * g[3] * s, -c["etamax"], c["etamax"])
+            # update regressor: Y = [ẇ, ẋ, x, 1] (Eq. 27) or the desired Y_d = [ẍ_d, ẋ_d, x_d, 1]
+            if c.get("th_desired"):
+                y = [ref["ad"], ref["vd"], ref["xd"], 1.0]
+            else:
+                y = [wdot, v, x, 1.0]
+            s0 = c.get("th_dz", 0.0)  # continuous dead zone on s
+            sd = s - s0 if s > s0 else (s + s0 if s < -s0 else 0.0)
+            sig = c.get("th_leak", 0.0)  # σ-modification towards the a-priori Θ0
+            th0 = c.get("th0", [0.0, 0.0, 0.0, 0.0])
+            e["m"] = clip(e["m"] - dt * g[0] * y[0] * sd - dt * sig * (e["m"] - th0[0]), c["mmin"], c["mmax"])
+            e["cc"] = clip(e["cc"] - dt * g[1] * y[1] * sd - dt * sig * (e["cc"] - th0[1]), -c["cmax"], c["cmax"])
+            e["k"] = clip(e["k"] - dt * g[2] * y[2] * sd - dt * sig * (e["k"] - th0[2]), -c["kmax"], c["kmax"])
+            e["eta"] = clip(e["eta"] - dt * g[3] * y[3] * sd - dt * sig * (e["eta"] - th0[3]),
+                            -c["etamax"], c["etamax"])
         self.init = False
         self.x_prev = x
         self.fd_prev = fd

@@ -116,6 +116,9 @@ def test_b0_only_adaptation_keeps_boundaries():
     (ApcSettings, dict(m_min=0.0), "ApcSettings.m_min"),
     (ApcSettings, dict(velocity_cutoff=700.0), "ApcSettings.velocity_cutoff"),
     (ApcSettings, dict(dt=0.0), "ApcSettings.dt"),
+    (ApcSettings, dict(theta_regressor="measured"), "ApcSettings.theta_regressor"),
+    (ApcSettings, dict(theta_deadzone=-1e-3), "ApcSettings.theta_deadzone"),
+    (ApcSettings, dict(theta_leakage=float("nan")), "ApcSettings.theta_leakage"),
 ])
 def test_bad_gains_or_settings_are_rejected_naming_the_field(cls, kwargs, field):
     with pytest.raises(ParameterError, match=field.replace(".", r"\.")):

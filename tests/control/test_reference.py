@@ -23,6 +23,8 @@ def _naive_from(ctrl):
         f0=p[PA.F0], eps=p[PA.EPS], f1max=p[PA.F1_MAX], f2max=p[PA.F2_MAX], xm=p[PA.X_MARGIN],
         pmin=p[PA.P_MIN], pmax=p[PA.P_MAX], vf=list(p[PA.VF_B0:PA.VF_A2 + 1]), df=list(p[PA.DF_B0:PA.DF_A2 + 1]),
         dfd_model=p[PA.DFD_METHOD] == 0, dz=p[PA.DB_DEADZONE], ff=p[PA.DB_REG_AT] == 1,
+        th_desired=p[PA.TH_REG] == 1, th_dz=p[PA.TH_DEADZONE], th_leak=p[PA.TH_LEAK],
+        th0=[p[PA.TH0_M], p[PA.TH0_C], p[PA.TH0_K], p[PA.TH0_ETA]],
     )
     names = ["b0_1", "dn_1", "dp_1", "b0_2", "dn_2", "dp_2", "m", "cc", "k", "eta"]
     est = {k: float(s[ST.B0_1 + i]) for i, k in enumerate(names)}
@@ -38,12 +40,17 @@ def _est(ctrl):
 @pytest.mark.parametrize("regressor", ["sensitivity", "paper"])
 @pytest.mark.parametrize("dfd_method", ["model", "difference"])
 @pytest.mark.parametrize("regressor_at, deadzone", [("command", 1.5), ("feedforward", 0.0)])
-def test_compiled_step_equals_naive_reference(power, regressor, dfd_method, regressor_at, deadzone):
+@pytest.mark.parametrize("theta_robust", [
+    dict(theta_regressor="actual", theta_deadzone=0.0, theta_leakage=0.0),  # Eq. 27 as printed
+    dict(theta_regressor="desired", theta_deadzone=2e-3, theta_leakage=0.5, m_init=0.3, c_init=2.0,
+         k_init=-5.0, eta_init=1.0),  # every robust modification on, non-zero a-priori Θ0
+])
+def test_compiled_step_equals_naive_reference(power, regressor, dfd_method, regressor_at, deadzone, theta_robust):
     rng = np.random.default_rng(1234 + power)
     # large adaptation gains so the estimates move visibly within a short run
     gains = ApcGains(gpsi_b0=0.5, gpsi_dn=0.3, gpsi_dp=0.3, ggamma_m=50.0, ggamma_c=500.0, ggamma_k=1e5, ggamma_eta=5e3)
     settings = ApcSettings(spline_power=power, regressor=regressor, dfd_method=dfd_method,
-                           regressor_at=regressor_at, deadband_deadzone=deadzone)
+                           regressor_at=regressor_at, deadband_deadzone=deadzone, **theta_robust)
     ctrl = AdaptiveController(gains=gains, settings=settings)
     naive, names = _naive_from(ctrl)
     L = ctrl.cylinder.stroke

@@ -13,6 +13,13 @@ Update (Eq. 27), forward Euler at the control period ``T`` with box projection::
 
     Θ ← Π( Θ − T · G_Γ · Yᵀ · s )
 
+Robust modifications (DESIGN §4.8, docs/controller.md §10; each off by default is *not*
+implied — see ``ApcSettings``): the update may use the desired regressor
+``Y_d = [ẍ_d, ẋ_d, x_d, 1]`` (Sadegh & Horowitz) instead of ``Y``, a continuous dead zone on
+``s`` and σ-modification (leakage towards the a-priori ``Θ0``)::
+
+    Θ ← Π( Θ − T · G_Γ · Y_uᵀ · s_Δ − T · σ · (Θ − Θ0) )
+
 Sign check (docs/controller.md §5): with ``Θ̃ = Θ̂ − Θ`` the plant gives
 ``m ṡ = YΘ̃ − K s + F̃``, so ``s·YΘ̃`` in V̇ is cancelled by ``Θ̃ᵀΓΘ̂̇`` exactly when
 ``Θ̂̇ = −Γ⁻¹Yᵀs``: the paper's sign is consistent.
@@ -65,6 +72,33 @@ def _theta_update(m, c, k, eta, wdot, v, x, s, g_m, g_c, g_k, g_eta, dt,
     c = _clip(c - dt * g_c * v * s, c_min, c_max)
     k = _clip(k - dt * g_k * x * s, k_min, k_max)
     eta = _clip(eta - dt * g_eta * s, -eta_max, eta_max)
+    return m, c, k, eta
+
+
+@numba.njit(cache=True)
+def _deadzone(s, s0):
+    """Continuous dead zone ``s_Δ = s − s0·sat(s/s0)`` (Slotine & Li §8.5); ``s0 = 0``: ``s``."""
+    if s > s0:
+        return s - s0
+    if s < -s0:
+        return s + s0
+    return 0.0
+
+
+@numba.njit(cache=True)
+def _theta_update_robust(m, c, k, eta, y1, y2, y3, s, g_m, g_c, g_k, g_eta, dt,
+                         m_min, m_max, c_min, c_max, k_min, k_max, eta_max,
+                         sigma, m0, c0, k0, eta0):
+    """Θ ← Π(Θ − T G_Γ Yᵀ s − T σ (Θ − Θ0)): Eq. 27 plus σ-modification, then the box.
+
+    ``(y1, y2, y3, 1)`` is the update regressor (``Y`` of Eq. 7 or the desired ``Y_d``),
+    ``s`` the (possibly dead-zoned) sliding surface, ``σ`` the leakage rate (1/s) towards the
+    a-priori ``Θ0``. With ``σ = 0`` this is exactly :func:`_theta_update`.
+    """
+    m = _clip(m - dt * g_m * y1 * s - dt * sigma * (m - m0), m_min, m_max)
+    c = _clip(c - dt * g_c * y2 * s - dt * sigma * (c - c0), c_min, c_max)
+    k = _clip(k - dt * g_k * y3 * s - dt * sigma * (k - k0), k_min, k_max)
+    eta = _clip(eta - dt * g_eta * s - dt * sigma * (eta - eta0), -eta_max, eta_max)
     return m, c, k, eta
 
 

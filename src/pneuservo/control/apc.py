@@ -212,6 +212,13 @@ class PA(IntEnum):
     DFD_METHOD = 49
     DB_REG_AT = 50   #: 0: deadband regressor at the command (Eq. 29 literally); 1: at the feed-forward flow
     DB_DEADZONE = 51  #: no d_n, d_p adaptation while |f̃| is below this, N
+    TH_REG = 52      #: Θ update regressor: 0 Y = [ẇ, ẋ, x, 1] (Eq. 27); 1 Y_d = [ẍ_d, ẋ_d, x_d, 1]
+    TH_DEADZONE = 53  #: continuous dead zone on s in the Θ update, m/s
+    TH_LEAK = 54     #: σ-modification leakage rate of Θ towards Θ0, 1/s
+    TH0_M = 55       #: a-priori Θ0 (the initial values): m, kg
+    TH0_C = 56
+    TH0_K = 57
+    TH0_ETA = 58
 
 
 N_PARAM = len(PA)
@@ -307,6 +314,7 @@ class ApcGains:
 _REGRESSORS = {"sensitivity": _db.REG_SENSITIVITY, "paper": _db.REG_PAPER}
 _DFD_METHODS = {"model": DFD_MODEL, "difference": DFD_DIFFERENCE}
 _DB_REG_AT = {"command": 0, "feedforward": 1}
+_THETA_REGRESSORS = {"actual": 0, "desired": 1}
 
 
 @dataclass(frozen=True)
@@ -318,6 +326,9 @@ class ApcSettings:
     regressor: str = dataclasses.field(default="sensitivity", metadata={"doc": "deadband update regressor: 'sensitivity' or 'paper'"})
     regressor_at: str = dataclasses.field(default="command", metadata={"doc": "deadband regressor and region evaluated at the 'command' (default, Eq. 29) or at the 'feedforward' flow (no force-error feedback; docs/controller.md §5)"})
     deadband_deadzone: float = spec(3.0, "N", 0.0, 1e4, "no d_n, d_p adaptation while |f̃| is below this (robust dead zone; 0 = off)")
+    theta_regressor: str = dataclasses.field(default="actual", metadata={"doc": "Θ update regressor: 'actual' Y = [ẇ, ẋ, x, 1] (Eq. 27) or 'desired' Y_d = [ẍ_d, ẋ_d, x_d, 1] (Sadegh–Horowitz; no velocity-error term, docs/controller.md §10); F_d always uses Y (Eq. 21)"})
+    theta_deadzone: float = spec(0.0, "m/s", 0.0, 1e3, "continuous dead zone on s in the Θ update: s_Δ = s − s0·sat(s/s0) (0 = off)")
+    theta_leakage: float = spec(0.0, "1/s", 0.0, 1e3, "σ-modification: Θ̇ ⊃ −σ (Θ − Θ0), Θ0 = the initial values m_init … eta_init (0 = off)")
     d_n_init: float = spec(0.45, "V", 0.0, 5.0, "initial d_n (both valves)", lo_open=True)
     d_p_init: float = spec(0.45, "V", 0.0, 5.0, "initial d_p (both valves)", lo_open=True)
     b0_init: float = spec(0.0, "V", -5.0, 5.0, "initial b0 (both valves)")
@@ -356,6 +367,8 @@ class ApcSettings:
             raise ParameterError(f"{cls}.regressor = {self.regressor!r}: allowed values are {', '.join(map(repr, _REGRESSORS))}")
         if self.regressor_at not in _DB_REG_AT:
             raise ParameterError(f"{cls}.regressor_at = {self.regressor_at!r}: allowed values are {', '.join(map(repr, _DB_REG_AT))}")
+        if self.theta_regressor not in _THETA_REGRESSORS:
+            raise ParameterError(f"{cls}.theta_regressor = {self.theta_regressor!r}: allowed values are {', '.join(map(repr, _THETA_REGRESSORS))}")
         if self.dfd_method not in _DFD_METHODS:
             raise ParameterError(f"{cls}.dfd_method = {self.dfd_method!r}: allowed values are {', '.join(map(repr, _DFD_METHODS))}")
         if self.d_min >= self.d_max:
@@ -420,6 +433,11 @@ def pack_params(cylinder: CylinderParams, gains: ApcGains, settings: ApcSettings
     p[PA.DFD_METHOD] = _DFD_METHODS[settings.dfd_method]
     p[PA.DB_REG_AT] = _DB_REG_AT[settings.regressor_at]
     p[PA.DB_DEADZONE] = settings.deadband_deadzone
+    p[PA.TH_REG] = _THETA_REGRESSORS[settings.theta_regressor]
+    p[PA.TH_DEADZONE] = settings.theta_deadzone
+    p[PA.TH_LEAK] = settings.theta_leakage
+    p[PA.TH0_M], p[PA.TH0_C] = settings.m_init, settings.c_init
+    p[PA.TH0_K], p[PA.TH0_ETA] = settings.k_init, settings.eta_init
     return p
 
 
@@ -633,10 +651,18 @@ def apc_step(state, params, meas, ref, out):
             and not (sat1 or sat2) and cap1 == 0 and cap2 == 0):
         cmax = params[PA.C_MAX]
         kmax = params[PA.K_MAX]
-        state[ST.TH_M], state[ST.TH_C], state[ST.TH_K], state[ST.TH_ETA] = _am._theta_update(
-            state[ST.TH_M], state[ST.TH_C], state[ST.TH_K], state[ST.TH_ETA], wdot, v, x, s,
+        # update regressor: Y = [ẇ, ẋ, x] (Eq. 27) or Y_d = [ẍ_d, ẋ_d, x_d] (no −Λ(ẋ − ẋ_d)·s term,
+        # whose square drives m̂ up under any velocity error); robust dead zone on s; σ-leakage
+        if params[PA.TH_REG] == 1.0:
+            y1, y2, y3 = ref[R.A_D], v_d, ref[R.X_D]
+        else:
+            y1, y2, y3 = wdot, v, x
+        sa = _am._deadzone(s, params[PA.TH_DEADZONE])
+        state[ST.TH_M], state[ST.TH_C], state[ST.TH_K], state[ST.TH_ETA] = _am._theta_update_robust(
+            state[ST.TH_M], state[ST.TH_C], state[ST.TH_K], state[ST.TH_ETA], y1, y2, y3, sa,
             params[PA.GG_M], params[PA.GG_C], params[PA.GG_K], params[PA.GG_ETA], dt,
-            params[PA.M_MIN], params[PA.M_MAX], -cmax, cmax, -kmax, kmax, params[PA.ETA_MAX])
+            params[PA.M_MIN], params[PA.M_MAX], -cmax, cmax, -kmax, kmax, params[PA.ETA_MAX],
+            params[PA.TH_LEAK], params[PA.TH0_M], params[PA.TH0_C], params[PA.TH0_K], params[PA.TH0_ETA])
 
     # memories and diagnostics
     state[ST.INIT] = 0.0
