@@ -52,6 +52,9 @@ def configure() -> str:
     root = Path(__file__).resolve().parent
     digest = _source_hash(root)
     user = os.environ.get("NUMBA_CACHE_DIR")
+    if user and Path(user).name in (f"pneuservo-{digest}", f"numba-{digest}"):
+        # already configured: a child process (worker pool, subprocess) inherited our setting
+        user = str(Path(user).parent) if Path(user).name.startswith("pneuservo-") else None
     base = Path(user) if user else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "pneuservo"
     folder = str(base / (f"pneuservo-{digest}" if user else f"numba-{digest}"))
     os.environ["NUMBA_CACHE_DIR"] = folder

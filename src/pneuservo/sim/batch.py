@@ -41,7 +41,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 from ..params import ParameterError
 
-__all__ = ["Variant", "BatchResult", "BatchError", "run_batch", "default_metrics", "BACKENDS"]
+__all__ = ["Variant", "BatchResult", "BatchError", "run_batch", "parallel_map", "default_metrics", "BACKENDS"]
 
 #: accepted values of ``run_batch(backend=...)``
 BACKENDS = ("local", "dask")
@@ -164,18 +164,20 @@ def _run_one(index: int, variant: Variant, keep_traces: bool, metrics: Callable)
     return row, (result if keep_traces else None)
 
 
-def _run_chunk(items: list[tuple[int, Variant]], keep_traces: bool, metrics: Callable) -> list[tuple[int, dict, Any]]:
+def _variant_task(item: tuple[int, Variant], keep_traces: bool, metrics: Callable) -> tuple[dict, Any]:
+    return _run_one(item[0], item[1], keep_traces, metrics)
+
+
+def _apply_chunk(fn: Callable, chunk: list, kwargs: dict) -> list:
     """Worker entry point (a process of the local pool or a Dask worker)."""
-    out = []
-    for index, variant in items:
-        row, trace = _run_one(index, variant, keep_traces, metrics)
-        out.append((index, row, trace))
-    return out
+    return [fn(item, **kwargs) for item in chunk]
 
 
-def _chunks(items: list, n_chunks: int) -> list[list]:
+def _chunks(items: list, n_chunks: int) -> tuple[list[int], list[list]]:
+    """Contiguous chunks of about ``len(items) / n_chunks`` items and their start indices."""
     size = max(1, math.ceil(len(items) / max(n_chunks, 1)))
-    return [items[i:i + size] for i in range(0, len(items), size)]
+    starts = list(range(0, len(items), size))
+    return starts, [items[i:i + size] for i in starts]
 
 
 def _mp_context():
@@ -281,69 +283,84 @@ def run_batch(
         A run failed; the message names the variant.
     """
     items = _check_variants(variants)
-    if backend not in BACKENDS:
-        raise ParameterError(f"run_batch: backend = {backend!r}; allowed: {', '.join(BACKENDS)}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise ParameterError(f"run_batch: workers = {workers!r}: must be an integer >= 1")
-    if not isinstance(chunks_per_worker, int) or chunks_per_worker < 1:
-        raise ParameterError(f"run_batch: chunks_per_worker = {chunks_per_worker!r}: must be an integer >= 1")
-    if backend == "local" and (client is not None or scheduler is not None):
-        raise ParameterError("run_batch: client / scheduler are for backend='dask'")
+    t0 = time.perf_counter()
     metrics = default_metrics if metrics is None else metrics
     if not callable(metrics):
         raise ParameterError("run_batch: metrics must be callable(result, scenario) -> dict")
-    total = len(items)
-    indexed = list(enumerate(items))
-    rows: list[dict | None] = [None] * total
-    traces: list[Any] = [None] * total
-    done = 0
-    t0 = time.perf_counter()
+    out, used = parallel_map(_variant_task, list(enumerate(items)), workers=workers, backend=backend,
+                             client=client, scheduler=scheduler, progress=progress,
+                             chunks_per_worker=chunks_per_worker, keep_traces=keep_traces, metrics=metrics)
+    wall = time.perf_counter() - t0
+    simulated = float(sum(v.scenario.duration for v in items))
+    rows = [row for row, _ in out]
+    traces = [trace for _, trace in out] if keep_traces else None
+    return BatchResult(rows, traces, wall, simulated, backend, used)
 
-    def collect(part: list[tuple[int, dict, Any]]) -> None:
+
+def parallel_map(fn: Callable, items: Sequence[Any], *, workers: int | None = None, backend: str = "local",
+                 client: Any = None, scheduler: str | None = None, progress: Callable[[int, int], Any] | None = None,
+                 chunks_per_worker: int = 4, **kwargs: Any) -> tuple[list, int]:
+    """``[fn(item, **kwargs) for item in items]`` on the chosen backend, in item order.
+
+    The machinery behind :func:`run_batch` (same backends and arguments), for other
+    per-item work such as one calibration run per sampled rig. ``fn`` must be a
+    module-level function for the process and Dask backends. Returns ``(results,
+    number of workers used)``.
+    """
+    if backend not in BACKENDS:
+        raise ParameterError(f"backend = {backend!r}; allowed: {', '.join(BACKENDS)}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ParameterError(f"workers = {workers!r}: must be an integer >= 1")
+    if isinstance(chunks_per_worker, bool) or not isinstance(chunks_per_worker, int) or chunks_per_worker < 1:
+        raise ParameterError(f"chunks_per_worker = {chunks_per_worker!r}: must be an integer >= 1")
+    if backend == "local" and (client is not None or scheduler is not None):
+        raise ParameterError("client / scheduler are for backend='dask'")
+    items = list(items)
+    total = len(items)
+    results: list[Any] = [None] * total
+    done = 0
+
+    def collect(start: int, part: list) -> None:
         nonlocal done
-        for index, row, trace in part:
-            rows[index] = row
-            traces[index] = trace
+        results[start:start + len(part)] = part
         done += len(part)
         if progress is not None:
             progress(done, total)
 
+    if total == 0:
+        return results, 0
     if backend == "dask":
         dask_client, owned = _dask_client(client, scheduler)
         try:
             from distributed import as_completed
 
-            n_workers = max(1, len(dask_client.scheduler_info().get("workers", {})))
-            futures = dask_client.map(_run_chunk, _chunks(indexed, n_workers * chunks_per_worker),
-                                      keep_traces=keep_traces, metrics=metrics, pure=False)
+            used = max(1, len(dask_client.scheduler_info().get("workers", {})))
+            starts, chunks = _chunks(items, used * chunks_per_worker)
+            futures = dask_client.map(_apply_chunk, [fn] * len(chunks), chunks, [kwargs] * len(chunks), pure=False)
+            where = {f.key: st for f, st in zip(futures, starts)}
             for fut in as_completed(futures):
-                collect(fut.result())
+                collect(where[fut.key], fut.result())
         finally:
             if owned:
                 dask_client.close()
-        used = n_workers
-    else:
-        used = min(workers if workers is not None else (os.cpu_count() or 1), total)
-        if used == 1:
-            for index, variant in indexed:
-                row, trace = _run_one(index, variant, keep_traces, metrics)
-                collect([(index, row, trace)])
-        else:
-            from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        return results, used
+    used = min(workers if workers is not None else (os.cpu_count() or 1), total)
+    if used == 1:
+        for i, item in enumerate(items):
+            collect(i, [fn(item, **kwargs)])
+        return results, 1
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-            with ProcessPoolExecutor(max_workers=used, mp_context=_mp_context()) as pool:
-                pending = {pool.submit(_run_chunk, chunk, keep_traces, metrics)
-                           for chunk in _chunks(indexed, used * chunks_per_worker)}
-                try:
-                    while pending:
-                        finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                        for fut in finished:
-                            collect(fut.result())
-                except BaseException:
-                    for fut in pending:
-                        fut.cancel()
-                    raise
-    wall = time.perf_counter() - t0
-    simulated = float(sum(v.scenario.duration for v in items))
-    return BatchResult([r for r in rows if r is not None], traces if keep_traces else None, wall, simulated,
-                       backend, used)
+    starts, chunks = _chunks(items, used * chunks_per_worker)
+    with ProcessPoolExecutor(max_workers=used, mp_context=_mp_context()) as pool:
+        pending = {pool.submit(_apply_chunk, fn, chunk, kwargs): st for st, chunk in zip(starts, chunks)}
+        try:
+            while pending:
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    collect(pending.pop(fut), fut.result())
+        except BaseException:
+            for fut in pending:
+                fut.cancel()
+            raise
+    return results, used

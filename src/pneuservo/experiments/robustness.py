@@ -1,0 +1,426 @@
+"""Monte Carlo robustness study: the paper's controller and the baselines on sampled rigs.
+
+The paper's argument for an *adaptive* deadband compensator is that real valves differ
+from one another and change with wear and supply. This study makes that concrete:
+
+1. :func:`sample_rigs` draws ``n`` rigs from the default rig, each with its own valve
+   overlaps (four values: both sides of both valves), leakage of each valve, supply
+   pressure, payload mass, Coulomb and viscous friction and a constant load
+   (:class:`RobustnessRanges`; uniform, seeded, reproducible);
+2. every sampled rig gets **its own deadband calibration run** (the built-in
+   ``deadband_learning`` scenario on that rig, rod blocked), frozen afterwards — the
+   paper's calibrate-then-freeze workflow (§4.1): a controller that is calibrated on
+   the nominal rig and then run on a different valve would test the calibration, not
+   the controller. The baselines need no calibration (``pid_deadband`` uses its fixed
+   nominal deadband inverse, which is the point of that baseline);
+3. each rig runs the position scenario (default ``position_adaptive``: 1 Hz sine,
+   38 mm p-p) with every controller of
+   :data:`~pneuservo.experiments.reproduce.CONTROLLER_LABELS`, with the same sensor-noise
+   seed for all controllers of a rig (paired comparison);
+4. the RMS position errors over the steady-state window are summarised per controller
+   (:meth:`RobustnessStudy.summary`, box plots by :meth:`RobustnessStudy.plot`).
+
+Runs go through :func:`pneuservo.sim.batch.run_batch` (local processes or Dask).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from ..params import ParameterError
+
+__all__ = ["RobustnessRanges", "RobustnessStudy", "sample_rigs", "rig_from_sample", "robustness_study",
+           "SAMPLE_KEYS"]
+
+#: the sampled quantities, in draw order: (name, unit)
+SAMPLE_KEYS: tuple[tuple[str, str], ...] = (
+    ("overlap_neg_1", "V"), ("overlap_pos_1", "V"), ("overlap_neg_2", "V"), ("overlap_pos_2", "V"),
+    ("leakage_1", "-"), ("leakage_2", "-"),
+    ("supply_pressure", "Pa"), ("payload_mass", "kg"),
+    ("coulomb_friction", "N"), ("viscous_friction", "N·s/m"), ("load_force", "N"),
+)
+
+
+def _range(lo: float, hi: float) -> tuple[float, float]:
+    return dataclasses.field(default=(lo, hi))
+
+
+@dataclass(frozen=True)
+class RobustnessRanges:
+    """Uniform sampling ranges ``(low, high)`` of the study.
+
+    Attributes
+    ----------
+    overlap : (float, float)
+        Each of the four spool overlaps, V (default rig 0.36–0.53 V; paper Eq. 32's
+        learned values 0.35–0.55 V; the range adds valve-to-valve spread and wear).
+    leakage : (float, float)
+        Leakage conductance at centre of each valve, fraction of full conductance
+        (default rig 0.015; "a few %", DESIGN §5; wear raises it).
+    supply_pressure : (float, float)
+        Supply, Pa absolute (nominal 620 kPa; kept below the 690 kPa sensor range).
+    payload_mass : (float, float)
+        Extra moving mass, kg (unloaded moving mass 0.1 kg).
+    coulomb_friction : (float, float)
+        N (the static level follows it: no Stribeck peak). DESIGN §5: 0.5–2 N.
+    viscous_friction : (float, float)
+        N·s/m. DESIGN §5: 5–20 N·s/m.
+    load_force : (float, float)
+        Constant external load along +x, N.
+    """
+
+    overlap: tuple[float, float] = _range(0.25, 0.70)
+    leakage: tuple[float, float] = _range(0.005, 0.04)
+    supply_pressure: tuple[float, float] = _range(540.0e3, 680.0e3)
+    payload_mass: tuple[float, float] = _range(0.0, 0.5)
+    coulomb_friction: tuple[float, float] = _range(0.5, 3.0)
+    viscous_friction: tuple[float, float] = _range(5.0, 25.0)
+    load_force: tuple[float, float] = _range(-20.0, 20.0)
+
+    def __post_init__(self) -> None:
+        limits = {"overlap": (0.0, 4.5), "leakage": (0.0, 0.5), "supply_pressure": (2.0e5, 2.0e6),
+                  "payload_mass": (0.0, 1000.0), "coulomb_friction": (0.0, 1000.0),
+                  "viscous_friction": (0.0, 1.0e5), "load_force": (-1.0e5, 1.0e5)}
+        for name, (lo_lim, hi_lim) in limits.items():
+            value = getattr(self, name)
+            ok = (isinstance(value, (tuple, list)) and len(value) == 2
+                  and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value))
+            if not ok:
+                raise ParameterError(f"RobustnessRanges.{name} = {value!r}: expected (low, high), two finite numbers")
+            lo, hi = float(value[0]), float(value[1])
+            if lo > hi:
+                raise ParameterError(f"RobustnessRanges.{name} = {value!r}: low must not exceed high")
+            if lo < lo_lim or hi > hi_lim:
+                raise ParameterError(f"RobustnessRanges.{name} = {value!r}: must lie within [{lo_lim:g}, {hi_lim:g}]")
+
+    def bounds(self) -> list[tuple[float, float]]:
+        """(low, high) of each entry of :data:`SAMPLE_KEYS`, in order."""
+        o, lk = self.overlap, self.leakage
+        return [tuple(map(float, r)) for r in (o, o, o, o, lk, lk, self.supply_pressure, self.payload_mass,
+                                                 self.coulomb_friction, self.viscous_friction, self.load_force)]
+
+
+def sample_rigs(n: int, seed: int = 0, ranges: RobustnessRanges | None = None) -> list[dict[str, float]]:
+    """Draw ``n`` rig samples (dicts keyed by :data:`SAMPLE_KEYS`, plus ``noise_seed``).
+
+    Uniform in each range, independent; from ``numpy.random.default_rng`` streams
+    spawned off ``seed``, so the same seed gives the same samples, and the first ``k``
+    samples do not depend on ``n``.
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ParameterError(f"sample_rigs: n = {n!r}: must be an integer >= 1")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ParameterError(f"sample_rigs: seed = {seed!r}: must be an integer >= 0")
+    ranges = RobustnessRanges() if ranges is None else ranges
+    if not isinstance(ranges, RobustnessRanges):
+        raise ParameterError(f"sample_rigs: ranges must be RobustnessRanges, got {type(ranges).__name__}")
+    param_ss, noise_ss = np.random.SeedSequence(int(seed)).spawn(2)
+    u = np.random.default_rng(param_ss).random((int(n), len(SAMPLE_KEYS)))
+    noise_seeds = np.random.default_rng(noise_ss).integers(0, 2**31 - 1, size=int(n))
+    bounds = np.array(ranges.bounds())
+    values = bounds[:, 0] + u * (bounds[:, 1] - bounds[:, 0])
+    out = []
+    for i in range(int(n)):
+        row = {"rig": i, **{k: float(v) for (k, _), v in zip(SAMPLE_KEYS, values[i])}}
+        row["noise_seed"] = int(noise_seeds[i])
+        out.append(row)
+    return out
+
+
+def rig_from_sample(sample: dict[str, float], base: Any = None):
+    """The :class:`~pneuservo.plant.rig.RigParams` of one sample (``base``: default rig)."""
+    from ..plant.rig import default_rig
+
+    rig = default_rig() if base is None else base
+    r = dataclasses.replace
+    return r(
+        rig,
+        valve_base=r(rig.valve_base, overlap_negative=sample["overlap_neg_1"], overlap_positive=sample["overlap_pos_1"],
+                     leakage_fraction=sample["leakage_1"]),
+        valve_rod=r(rig.valve_rod, overlap_negative=sample["overlap_neg_2"], overlap_positive=sample["overlap_pos_2"],
+                    leakage_fraction=sample["leakage_2"]),
+        supply=r(rig.supply, pressure=sample["supply_pressure"]),
+        mechanics=r(rig.mechanics, payload_mass=sample["payload_mass"], coulomb_friction=sample["coulomb_friction"],
+                    static_friction=sample["coulomb_friction"], viscous_friction=sample["viscous_friction"],
+                    load_force=sample["load_force"]),
+    )
+
+
+def _calibrate(sample: dict[str, float]):
+    """Worker task: the deadband-learning run on one sampled rig; returns the calibration."""
+    from ..sim.run import learn_deadband
+
+    cal, _ = learn_deadband(rig_base=rig_from_sample(sample))
+    return cal
+
+
+#: metric columns carried into the study's rows
+_METRICS = ("rms_error", "max_error", "rms_norm", "amplitude_ratio", "phase_lag_deg", "saturation_fraction", "finite")
+
+
+def _study_metrics(result: Any, scenario: Any) -> dict[str, Any]:
+    from .reproduce import scenario_metrics
+
+    m = scenario_metrics(result, scenario)
+    return {k: m.get(k, math.nan) for k in _METRICS}
+
+
+@dataclass
+class RobustnessStudy:
+    """Samples, one row per (rig, controller) run, and the summary per controller."""
+
+    samples: list[dict[str, Any]]
+    rows: list[dict[str, Any]]
+    controllers: tuple[str, ...]
+    seed: int
+    scenario: str
+    calibrated: bool
+    wall_time: float = 0.0
+    simulated_time: float = 0.0
+    ranges: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def table(self):
+        """The per-run rows as a pandas DataFrame (list of dicts without pandas)."""
+        try:
+            import pandas as pd
+        except ImportError:  # pragma: no cover
+            return [dict(r) for r in self.rows]
+        return pd.DataFrame(self.rows)
+
+    def errors_mm(self, controller: str) -> np.ndarray:
+        """RMS position errors of one controller over all rigs, mm (NaN for a diverged run)."""
+        return np.array([r["rms_error"] * 1e3 if r["finite"] else math.nan
+                         for r in self.rows if r["controller"] == controller])
+
+    def summary(self) -> list[dict[str, Any]]:
+        """Per controller: median, quartiles, 90th percentile, max of the RMS error (mm), and
+        how often it beats every other controller on the same rig."""
+        by_rig: dict[int, dict[str, float]] = {}
+        for r in self.rows:
+            by_rig.setdefault(r["rig"], {})[r["controller"]] = r["rms_error"] if r["finite"] else math.inf
+        out = []
+        for c in self.controllers:
+            e = self.errors_mm(c)
+            ok = e[np.isfinite(e)]
+            wins = sum(1 for d in by_rig.values() if c in d and d[c] <= min(d.values()))
+            q = np.percentile(ok, [25, 50, 75, 90]) if ok.size else [math.nan] * 4
+            out.append({
+                "controller": c, "runs": int(e.size), "finite": int(ok.size),
+                "median_mm": float(q[1]), "p25_mm": float(q[0]), "p75_mm": float(q[2]), "p90_mm": float(q[3]),
+                "max_mm": float(ok.max()) if ok.size else math.nan,
+                "mean_mm": float(ok.mean()) if ok.size else math.nan,
+                "best_on_rig_fraction": wins / max(len(by_rig), 1),
+                "calibration_at_bound": int(sum(1 for r in self.rows if r["controller"] == c and r["cal_at_bound"])),
+            })
+        return out
+
+    def summary_markdown(self) -> str:
+        """The summary as a Markdown table."""
+        lines = [
+            f"Robustness study: {len(self.samples)} sampled rigs × {len(self.controllers)} controllers, "
+            f"scenario `{self.scenario}`, seed {self.seed}, "
+            + ("each rig with its own deadband calibration run." if self.calibrated else "nominal deadband (no per-rig calibration)."),
+            "",
+            "| controller | runs | finite | median RMS / mm | IQR / mm | p90 / mm | max / mm | best on rig "
+            "| deadband learning at bound |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        ]
+        for s in self.summary():
+            lines.append(f"| {s['controller']} | {s['runs']} | {s['finite']} | {s['median_mm']:.3f} | "
+                         f"{s['p25_mm']:.3f}–{s['p75_mm']:.3f} | {s['p90_mm']:.3f} | {s['max_mm']:.3f} | "
+                         f"{100 * s['best_on_rig_fraction']:.0f} % | {s['calibration_at_bound']} |")
+        return "\n".join(lines) + "\n"
+
+    def plot(self):
+        """Box plots of the RMS position error per controller; returns ``(fig, axes)``."""
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(8, 4.5), layout="constrained")
+        ax = fig.subplots(1, 1)
+        data = [self.errors_mm(c) for c in self.controllers]
+        data = [d[np.isfinite(d)] for d in data]
+        ax.boxplot(data, tick_labels=list(self.controllers), showfliers=True, whis=(5, 95))
+        ax.set_yscale("log")
+        ax.set_ylabel("RMS position error / mm (log)")
+        ax.set_title(f"{len(self.samples)} sampled rigs (overlap, leakage, supply, mass, friction, load); "
+                     "whiskers 5–95 %", fontsize=9)
+        ax.grid(True, axis="y", alpha=0.3, which="both")
+        return fig, np.array([ax])
+
+    def to_json(self) -> dict[str, Any]:
+        return {"seed": self.seed, "scenario": self.scenario, "calibrated": self.calibrated,
+                "controllers": list(self.controllers), "ranges": self.ranges, "samples": self.samples,
+                "summary": self.summary(), "runs": self.rows,
+                "wall_time_s": self.wall_time, "simulated_time_s": self.simulated_time}
+
+    def save(self, out_dir: str | os.PathLike, overwrite: bool = False) -> list[Path]:
+        """Write ``robustness_runs.csv``, ``robustness_summary.csv``, ``robustness.json``,
+        ``robustness.md`` and ``robustness_boxplot.png`` (nothing if any exists, unless
+        ``overwrite``)."""
+        import csv
+        import io
+
+        from ..files import atomic_path, check_writable, write_text
+
+        out = Path(out_dir)
+        names = ("robustness_runs.csv", "robustness_summary.csv", "robustness.json", "robustness.md",
+                 "robustness_boxplot.png")
+        for name in names:
+            check_writable(out / name, overwrite)
+
+        def csv_text(rows: list[dict[str, Any]]) -> str:
+            buf = io.StringIO()
+            w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+            w.writeheader()
+            w.writerows(rows)
+            return buf.getvalue()
+
+        paths = [write_text(out / names[0], csv_text(self.rows), overwrite),
+                 write_text(out / names[1], csv_text(self.summary()), overwrite),
+                 write_text(out / names[2], json.dumps(_jsonable(self.to_json()), indent=1), overwrite),
+                 write_text(out / names[3], self.summary_markdown(), overwrite)]
+        fig, _ = self.plot()
+        with atomic_path(out / names[4], overwrite) as tmp:
+            fig.savefig(tmp, dpi=120, format="png")
+        paths.append(out / names[4])
+        return paths
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, np.generic):
+        return _jsonable(obj.item())
+    return obj
+
+
+def robustness_study(
+    n: int = 500,
+    seed: int = 0,
+    *,
+    controllers: Sequence[str] | None = None,
+    scenario: str = "position_adaptive",
+    duration: float | None = None,
+    ranges: RobustnessRanges | None = None,
+    calibrate: bool = True,
+    workers: int | None = None,
+    backend: str = "local",
+    client: Any = None,
+    scheduler: str | None = None,
+    progress: Callable[[int, int], Any] | None = None,
+) -> RobustnessStudy:
+    """Sample ``n`` rigs and run every controller on each (see the module docstring).
+
+    Parameters
+    ----------
+    n, seed : int
+        Number of sampled rigs and the seed of the sampler (noise seeds derive from it).
+    controllers : sequence of str, optional
+        Labels of :data:`~pneuservo.experiments.reproduce.CONTROLLER_LABELS`; default all.
+    scenario : str
+        Built-in position scenario (or TOML path) every run uses.
+    duration : float, optional
+        Shorter or longer runs than the scenario's, s (the metrics window keeps its
+        start, or starts at half the run if that is later than the end).
+    ranges : RobustnessRanges, optional
+    calibrate : bool
+        Give each sampled rig its own deadband-learning run (the paper's workflow); if
+        false the paper's controller starts from its nominal initial deadband.
+    workers, backend, client, scheduler :
+        As :func:`pneuservo.sim.batch.run_batch`.
+    progress : callable, optional
+        ``progress(done, total)`` over all runs (calibrations included).
+    """
+    import time
+
+    from ..sim.batch import Variant, parallel_map, run_batch
+    from ..sim.scenario import Calibration, Mode, resolve_scenario
+    from .reproduce import CONTROLLER_LABELS
+
+    labels = tuple(CONTROLLER_LABELS) if controllers is None else tuple(controllers)
+    if not labels:
+        raise ParameterError("robustness_study: controllers is empty")
+    unknown = [c for c in labels if c not in CONTROLLER_LABELS]
+    if unknown:
+        raise ParameterError(f"robustness_study: unknown controller {unknown[0]!r}; "
+                             f"allowed: {', '.join(CONTROLLER_LABELS)}")
+    base = resolve_scenario(scenario)
+    if base.mode is not Mode.POSITION:
+        raise ParameterError(f"robustness_study: scenario {scenario!r} is a {base.mode.value} scenario; "
+                             "the study compares position controllers")
+    base = base.replace(calibration=Calibration.NONE)
+    if duration is not None:
+        if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not duration > 0:
+            raise ParameterError(f"robustness_study: duration = {duration!r} s: must be positive")
+        start = base.metrics_start if base.metrics_start < duration else 0.5 * duration
+        base = base.replace(duration=float(duration), metrics_start=start)
+    samples = sample_rigs(n, seed, ranges)
+    ranges = RobustnessRanges() if ranges is None else ranges
+    needs_cal = calibrate and any(CONTROLLER_LABELS[c].get("controller") is None for c in labels)
+    n_cal = len(samples) if needs_cal else 0
+    total = n_cal + len(samples) * len(labels)
+    t0 = time.perf_counter()
+    common = dict(workers=workers, backend=backend, client=client, scheduler=scheduler)
+
+    cals: list[Any] = [None] * len(samples)
+    if needs_cal:
+        cals, _ = parallel_map(_calibrate, samples, progress=None if progress is None else (lambda d, _t: progress(d, total)),
+                               **common)
+    variants = []
+    for s, cal in zip(samples, cals):
+        rig = rig_from_sample(s)
+        for label in labels:
+            changes = dict(CONTROLLER_LABELS[label])
+            is_apc = changes.get("controller") is None
+            sc = base.replace(seed=s["noise_seed"], **changes)
+            desc = {"rig": s["rig"], "controller": label}
+            variants.append(Variant(sc, rig_base=rig, calibration=cal if is_apc else None, description=desc))
+    batch = run_batch(variants, metrics=_study_metrics,
+                      progress=None if progress is None else (lambda d, _t: progress(n_cal + d, total)), **common)
+    rows = []
+    for row in batch.rows:
+        s = samples[row["rig"]]
+        full = {"rig": row["rig"], "controller": row["controller"]}
+        full.update({k: row[k] for k in _METRICS})
+        full.update({k: s[k] for k, _ in SAMPLE_KEYS})
+        full["noise_seed"] = s["noise_seed"]
+        cal = cals[row["rig"]]
+        if cal is None or CONTROLLER_LABELS[row["controller"]].get("controller") is not None:
+            full.update(cal_d_n1=math.nan, cal_d_p1=math.nan, cal_d_n2=math.nan, cal_d_p2=math.nan)
+        else:  # the learned deadband this run used, and whether learning ran into its upper bound
+            full.update(cal_d_n1=cal.valve1.d_n, cal_d_p1=cal.valve1.d_p, cal_d_n2=cal.valve2.d_n,
+                        cal_d_p2=cal.valve2.d_p)
+        full["cal_at_bound"] = _at_bound(cal) if CONTROLLER_LABELS[row["controller"]].get("controller") is None else False
+        rows.append(full)
+    wall = time.perf_counter() - t0
+    simulated = batch.simulated_time + n_cal * _calibration_duration()
+    return RobustnessStudy(samples, rows, labels, int(seed), base.name, bool(needs_cal), wall, simulated,
+                           {k: list(v) for k, v in dataclasses.asdict(ranges).items()})
+
+
+def _at_bound(cal: Any) -> bool:
+    """True if a learned boundary sits at the controller's projection bound ``d_max``."""
+    if cal is None:
+        return False
+    d_max = float(cal.settings.get("d_max", math.inf))
+    ds = (cal.valve1.d_n, cal.valve1.d_p, cal.valve2.d_n, cal.valve2.d_p)
+    return bool(any(d >= d_max * (1.0 - 1e-4) for d in ds))
+
+
+def _calibration_duration() -> float:
+    from ..sim.scenario import builtin_scenario
+
+    return builtin_scenario("deadband_learning").duration
