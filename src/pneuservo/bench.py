@@ -180,15 +180,19 @@ def _nominal_calibration():
     return cal
 
 
-def bench_closed_loop(duration: float = 10.0, repeats: int = 3, calibration: Any = None) -> list[Measurement]:
-    """Real-time factor of the 1 Hz position scenario: compiled loop alone, whole run_scenario."""
+def bench_closed_loop(duration: float = 10.0, repeats: int = 3, calibration: Any = "learn") -> list[Measurement]:
+    """Real-time factor of the 1 Hz position scenario: compiled loop alone, whole run_scenario.
+
+    ``calibration``: a DeadbandCalibration, ``"learn"`` (learn one on the nominal rig first)
+    or None (the controller's initial deadband guess).
+    """
     import numpy as np
 
     from .sim.closed_loop import run_kernel_loop
     from .sim.run import prepare_run, run_scenario
     from .sim.scenario import Calibration, builtin_scenario
 
-    cal = _nominal_calibration() if calibration is None else calibration
+    cal = _nominal_calibration() if isinstance(calibration, str) else calibration
     sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=duration,
                                                        metrics_start=min(5.0, duration / 2))
     run_scenario(sc, calibration=cal)  # compile / load
@@ -220,12 +224,13 @@ def _batch_variants(n_runs: int, duration: float, calibration: Any):
     return [Variant(sc.replace(seed=i), calibration=calibration, description={"seed": i}) for i in range(n_runs)]
 
 
-def bench_batch(n_runs: int = 60, duration: float = 10.0, calibration: Any = None,
+def bench_batch(n_runs: int = 60, duration: float = 10.0, calibration: Any = "learn",
                 workers: tuple[int, ...] = (1, 2)) -> list[Measurement]:
-    """Simulated seconds per wall second of run_batch (metrics included) per worker count."""
+    """Simulated seconds per wall second of run_batch (metrics included) per worker count
+    (``calibration`` as in :func:`bench_closed_loop`)."""
     from .sim.batch import run_batch
 
-    cal = _nominal_calibration() if calibration is None else calibration
+    cal = _nominal_calibration() if isinstance(calibration, str) else calibration
     variants = _batch_variants(n_runs, duration, cal)
     run_batch(variants[:2], workers=1)  # compile / load in this process (forked workers inherit)
     out = []
@@ -289,10 +294,12 @@ def bench_start(duration: float = 10.0, warm_repeats: int = 3) -> list[Measureme
     ]
 
 
-def bench_warm_start(duration: float = 10.0, repeats: int = 3) -> Measurement:
-    """Warm start with this process's own kernel cache (fresh process; filled by this run if needed)."""
+def bench_warm_start(duration: float = 10.0, repeats: int = 3, prefill: bool = True) -> Measurement:
+    """Warm start with this process's own kernel cache (fresh process; ``prefill`` runs one
+    process first so the cache surely holds every kernel the run needs)."""
     code = _START_SCRIPT.format(duration=duration, start=min(5.0, duration / 2))
-    _python(code)  # make sure the cache holds every kernel the run needs
+    if prefill:
+        _python(code)
     best, parts = math.inf, ("nan", "nan")
     for _ in range(repeats):
         w, out = _python(code)
@@ -417,8 +424,12 @@ def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = 
     out.append(bench_plant_substep(2_000 if quick else 20_000, 2 if quick else 5))
     say("controller step")
     out.extend(bench_controller(2_000 if quick else 50_000, 20_000 if quick else 500_000, 2 if quick else 5))
-    say("deadband calibration for the closed-loop runs")
-    cal = _nominal_calibration()
+    if quick:  # the paper's controller with its initial deadband guess: no 80 s learning run
+        cal = None
+        from .sim.scenario import builtin_scenario  # noqa: F401  (import time outside the timings)
+    else:
+        say("deadband calibration for the closed-loop runs")
+        cal = _nominal_calibration()
     say("closed loop")
     out.extend(bench_closed_loop(3.0 if quick else 10.0, 1 if quick else 3, cal))
     say("batch throughput")
@@ -429,7 +440,7 @@ def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = 
     out.append(bench_memory(20 if quick else 1000, 3.0 if quick else 10.0))
     if quick:  # compiling everything from scratch takes tens of seconds: warm start only
         say("warm start")
-        out.append(bench_warm_start(3.0, 1))
+        out.append(bench_warm_start(3.0, 1, prefill=False))
     else:
         say("cold and warm start")
         out.extend(bench_start())

@@ -329,6 +329,73 @@ def reproduce(
         typer.echo(f"wrote {len(rep.files)} files to {out} (report: {out / 'report.md'})")
 
 
+@app.command("bench")
+def bench(
+    out: Annotated[Path, typer.Option("--out", help="JSON file for the measurements.")] = Path("out/bench.json"),
+    quick: Annotated[bool, typer.Option("--quick", help="Tiny sizes: a smoke run in seconds (no cold start); not figures to quote.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing JSON file.")] = False,
+) -> None:
+    """Measure speed, start-up time and memory against the project's targets (table + JSON)."""
+    with _user_errors():
+        from rich.console import Console
+
+        from .bench import run_benchmarks
+        from .files import check_writable
+
+        check_writable(out, force)
+        console = Console(width=max(Console().width, 120))
+        with console.status("benchmarking") as status:
+            report = run_benchmarks(quick=quick, progress=lambda name: status.update(f"benchmarking: {name}"))
+        console.print(report.table())
+        typer.echo(f"wrote {report.save_json(out, overwrite=force)}")
+
+
+@app.command("robustness")
+def robustness(
+    n: Annotated[int, typer.Option("--n", help="Number of sampled rigs.", min=1)] = 500,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the rig sampler (noise seeds derive from it).", min=0)] = 0,
+    out: Annotated[Path, typer.Option("--out", help="Output folder (runs/summary CSV, JSON, Markdown, box plot PNG).")] = Path("out/robustness"),
+    workers: Annotated[Optional[int], typer.Option("--workers", help="Local worker processes (default: all CPUs).", min=1)] = None,
+    backend: Annotated[str, typer.Option("--backend", help="local (process pool) or dask (needs --scheduler).")] = "local",
+    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address, e.g. tcp://host:8786.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace existing output files.")] = False,
+) -> None:
+    """Monte Carlo study: the paper's controller vs the baselines on sampled rigs (valves, supply, mass, friction, load)."""
+    with _user_errors():
+        from .experiments.robustness import OUTPUT_FILES, robustness_study
+        from .files import check_writable
+        from .params import ParameterError
+
+        if backend not in ("local", "dask"):
+            raise ParameterError(f"--backend {backend!r}: allowed values are local, dask")
+        if backend == "local" and scheduler:
+            raise ParameterError("--scheduler is for --backend dask")
+        if backend == "dask" and not scheduler:
+            raise ParameterError("--backend dask needs --scheduler ADDRESS (a running Dask scheduler)")
+        for name in OUTPUT_FILES:
+            check_writable(out / name, force)
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        with Progress(TextColumn("[bold]robustness runs"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()) as bar:
+            task = bar.add_task("runs", total=None)
+            study = robustness_study(n, seed, workers=workers, backend=backend, scheduler=scheduler,
+                                     progress=lambda done, total: bar.update(task, completed=done, total=total))
+        paths = study.save(out, overwrite=force)
+        from rich.console import Console
+        from rich.table import Table
+
+        table = Table(title=f"RMS position error over {n} sampled rigs (mm), {study.wall_time:.0f} s wall")
+        for col in ("controller", "median", "p25–p75", "p90", "max", "best on rig", "learning at bound"):
+            table.add_column(col, justify="left" if col == "controller" else "right")
+        for s in study.summary():
+            table.add_row(s["controller"], f"{s['median_mm']:.3f}", f"{s['p25_mm']:.3f}–{s['p75_mm']:.3f}",
+                          f"{s['p90_mm']:.3f}", f"{s['max_mm']:.3f}", f"{100 * s['best_on_rig_fraction']:.0f} %",
+                          str(s["calibration_at_bound"]))
+        Console().print(table)
+        for p in paths:
+            typer.echo(f"wrote {p}")
+
+
 def main() -> None:
     """Console-script entry point."""
     app()

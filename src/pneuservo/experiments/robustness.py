@@ -38,7 +38,11 @@ import numpy as np
 from ..params import ParameterError
 
 __all__ = ["RobustnessRanges", "RobustnessStudy", "sample_rigs", "rig_from_sample", "robustness_study",
-           "SAMPLE_KEYS"]
+           "SAMPLE_KEYS", "OUTPUT_FILES"]
+
+#: files :meth:`RobustnessStudy.save` writes into its folder
+OUTPUT_FILES = ("robustness_runs.csv", "robustness_summary.csv", "robustness.json", "robustness.md",
+                "robustness_boxplot.png")
 
 #: the sampled quantities, in draw order: (name, unit)
 SAMPLE_KEYS: tuple[tuple[str, str], ...] = (
@@ -272,8 +276,7 @@ class RobustnessStudy:
         from ..files import atomic_path, check_writable, write_text
 
         out = Path(out_dir)
-        names = ("robustness_runs.csv", "robustness_summary.csv", "robustness.json", "robustness.md",
-                 "robustness_boxplot.png")
+        names = OUTPUT_FILES
         for name in names:
             check_writable(out / name, overwrite)
 
