@@ -159,7 +159,8 @@ class NaiveAPC:
             e["m"] = clip(e["m"] - dt * g[0] * y[0] * sd - dt * sig * (e["m"] - th0[0]), c["mmin"], c["mmax"])
             e["cc"] = clip(e["cc"] - dt * g[1] * y[1] * sd - dt * sig * (e["cc"] - th0[1]), -c["cmax"], c["cmax"])
             e["k"] = clip(e["k"] - dt * g[2] * y[2] * sd - dt * sig * (e["k"] - th0[2]), -c["kmax"], c["kmax"])
-            e["eta"] = clip(e["eta"] - dt * g[3] * y[3] * sd - dt * sig * (e["eta"] - th0[3]),
+            sig_eta = c.get("th_leak_eta", 0.0)
+            e["eta"] = clip(e["eta"] - dt * g[3] * y[3] * sd - dt * sig_eta * (e["eta"] - th0[3]),
                             -c["etamax"], c["etamax"])
         self.init = False
         self.x_prev = x

@@ -73,8 +73,10 @@ def test_lyapunov_function_does_not_increase():
     gains = ApcGains.from_physical(gpsi_b0=1e-2, gpsi_dn=0.0, gpsi_dp=0.0,
                                    ggamma_m=2.0, ggamma_c=50.0, ggamma_k=1e4, ggamma_eta=500.0)
     dt = 1e-4
+    # the paper's Eq. 27 exactly (Y in the update, no leakage): the proof's cancellation of
+    # s·YΘ̃ needs Y itself; the shipped robust modifications (Y_d, σ) trade it for robustness
     settings = ApcSettings(dt=dt, velocity_cutoff=0.0, dfd_method="difference", dfd_cutoff=0.0,
-                           d_n_init=0.45, d_p_init=0.45)
+                           d_n_init=0.45, d_p_init=0.45, theta_regressor="actual", theta_leakage=0.0)
     ctrl = AdaptiveController(gains=gains, settings=settings)
     L = ctrl.cylinder.stroke
     t = np.arange(0.0, 3.0, dt)
@@ -94,7 +96,7 @@ def test_lyapunov_function_does_not_increase():
 
 
 @numba.njit
-def _theta_loop(m, c, k, eta, lam, K, g, t_end, th0):
+def _theta_loop(m, c, k, eta, lam, K, g, t_end, th0, desired=False, s0=0.0, sigma=0.0):
     dt, n_sub = 1e-3, 10
     h = dt / n_sub
     th = th0
@@ -109,8 +111,14 @@ def _theta_loop(m, c, k, eta, lam, K, g, t_end, th0):
         ad = -a1 * w1 * w1 * np.sin(w1 * tk) - a2 * w2 * w2 * np.sin(w2 * tk + 1)
         s, xt, w, wdot = am._sliding(x, v, xd, vd, ad, lam)
         F = am._desired_force(wdot, v, x, th[0], th[1], th[2], th[3], K, s)
-        th = am._theta_update(th[0], th[1], th[2], th[3], wdot, v, x, s, g[0], g[1], g[2], g[3], dt,
-                              0.01, 20.0, -1e3, 1e3, -1e5, 1e5, 500.0)
+        if desired or s0 > 0.0 or sigma > 0.0:  # the robust law (ApcSettings.theta_*)
+            y = (ad, vd, xd) if desired else (wdot, v, x)
+            th = am._theta_update_robust(th[0], th[1], th[2], th[3], y[0], y[1], y[2], am._deadzone(s, s0),
+                                         g[0], g[1], g[2], g[3], dt, 0.01, 20.0, -1e3, 1e3, -1e5, 1e5, 500.0,
+                                         sigma, sigma, th0[0], th0[1], th0[2], th0[3])
+        else:
+            th = am._theta_update(th[0], th[1], th[2], th[3], wdot, v, x, s, g[0], g[1], g[2], g[3], dt,
+                                  0.01, 20.0, -1e3, 1e3, -1e5, 1e5, 500.0)
         for _ in range(n_sub):  # ideal force actuator: F held over the sample, semi-implicit Euler
             v += h * (F - c * v - k * x - eta) / m
             x += h * v
@@ -123,6 +131,26 @@ def test_theta_converges_on_ideal_second_order_plant():
     # G_Γ balanced to the regressor magnitudes (ẇ ~ 1 m/s², ẋ ~ 0.1 m/s, x ~ 0.03 m, 1)
     th = _theta_loop(*true, 30.0, 20.0, (100.0, 1e4, 2e5, 100.0), 100.0, (0.2, 0.0, 0.0, 0.0))
     np.testing.assert_allclose(th, true, rtol=0.02)
+
+
+def test_theta_converges_with_the_desired_regressor():
+    """The shipped update regressor Y_d = [ẍ_d, ẋ_d, x_d, 1] (Sadegh–Horowitz) also identifies Θ.
+
+    σ-leakage and the dead zone are off here: on a noise-free ideal plant both only bias the
+    estimates (leakage pulls towards Θ0, the dead zone stops adaptation short) — they exist
+    for noise and unmodelled dynamics (docs/controller.md §10), which this plant has none of.
+    """
+    true = (0.8, 12.0, 400.0, 7.0)
+    th = _theta_loop(*true, 30.0, 20.0, (100.0, 1e4, 2e5, 100.0), 100.0, (0.2, 0.0, 0.0, 0.0), True)
+    np.testing.assert_allclose(th, true, rtol=0.02)
+
+
+def test_theta_leakage_and_dead_zone_bound_the_bias():
+    """σ-modification pulls towards Θ0 and the dead zone stops short, but only by a bounded amount."""
+    true = (0.8, 12.0, 400.0, 7.0)
+    th = _theta_loop(*true, 30.0, 20.0, (100.0, 1e4, 2e5, 100.0), 100.0, (0.2, 0.0, 0.0, 0.0), True, 1e-4, 0.01)
+    assert np.all(np.isfinite(th))
+    np.testing.assert_allclose(th, true, rtol=0.3)
 
 
 def test_theta_projection_keeps_mass_positive_under_adversarial_noise():

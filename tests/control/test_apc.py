@@ -92,7 +92,8 @@ def test_flags_freeze_and_unfreeze_at_run_time():
     ctrl.set_adaptation(b0=True, theta=True)
     _warm(ctrl, 200)
     after = _adapted(ctrl)
-    assert after[1] != before[1] and after[0] != before[0] and after[6] != before[6]
+    # Θ: η (regressor 1) moves; m need not (its default update regressor ẍ_d is 0 in this warm-up)
+    assert after[1] != before[1] and after[0] != before[0] and after[9] != before[9]
 
 
 def test_b0_only_adaptation_keeps_boundaries():

@@ -23,7 +23,7 @@ def _naive_from(ctrl):
         f0=p[PA.F0], eps=p[PA.EPS], f1max=p[PA.F1_MAX], f2max=p[PA.F2_MAX], xm=p[PA.X_MARGIN],
         pmin=p[PA.P_MIN], pmax=p[PA.P_MAX], vf=list(p[PA.VF_B0:PA.VF_A2 + 1]), df=list(p[PA.DF_B0:PA.DF_A2 + 1]),
         dfd_model=p[PA.DFD_METHOD] == 0, dz=p[PA.DB_DEADZONE], ff=p[PA.DB_REG_AT] == 1,
-        th_desired=p[PA.TH_REG] == 1, th_dz=p[PA.TH_DEADZONE], th_leak=p[PA.TH_LEAK],
+        th_desired=p[PA.TH_REG] == 1, th_dz=p[PA.TH_DEADZONE], th_leak=p[PA.TH_LEAK], th_leak_eta=p[PA.TH_LEAK_ETA],
         th0=[p[PA.TH0_M], p[PA.TH0_C], p[PA.TH0_K], p[PA.TH0_ETA]],
     )
     names = ["b0_1", "dn_1", "dp_1", "b0_2", "dn_2", "dp_2", "m", "cc", "k", "eta"]
@@ -42,7 +42,7 @@ def _est(ctrl):
 @pytest.mark.parametrize("regressor_at, deadzone", [("command", 1.5), ("feedforward", 0.0)])
 @pytest.mark.parametrize("theta_robust", [
     dict(theta_regressor="actual", theta_deadzone=0.0, theta_leakage=0.0),  # Eq. 27 as printed
-    dict(theta_regressor="desired", theta_deadzone=2e-3, theta_leakage=0.5, m_init=0.3, c_init=2.0,
+    dict(theta_regressor="desired", theta_deadzone=2e-3, theta_leakage=0.5, theta_leakage_eta=0.3, m_init=0.3, c_init=2.0,
          k_init=-5.0, eta_init=1.0),  # every robust modification on, non-zero a-priori Θ0
 ])
 def test_compiled_step_equals_naive_reference(power, regressor, dfd_method, regressor_at, deadzone, theta_robust):

@@ -13,8 +13,8 @@ Update (Eq. 27), forward Euler at the control period ``T`` with box projection::
 
     Θ ← Π( Θ − T · G_Γ · Yᵀ · s )
 
-Robust modifications (DESIGN §4.8, docs/controller.md §10; each off by default is *not*
-implied — see ``ApcSettings``): the update may use the desired regressor
+Robust modifications (DESIGN §4.8, docs/controller.md §10; switched by ``ApcSettings.theta_*``,
+shipped on: desired regressor and σ-leakage): the update may use the desired regressor
 ``Y_d = [ẍ_d, ẋ_d, x_d, 1]`` (Sadegh & Horowitz) instead of ``Y``, a continuous dead zone on
 ``s`` and σ-modification (leakage towards the a-priori ``Θ0``)::
 
@@ -88,17 +88,18 @@ def _deadzone(s, s0):
 @numba.njit(cache=True)
 def _theta_update_robust(m, c, k, eta, y1, y2, y3, s, g_m, g_c, g_k, g_eta, dt,
                          m_min, m_max, c_min, c_max, k_min, k_max, eta_max,
-                         sigma, m0, c0, k0, eta0):
+                         sigma, sigma_eta, m0, c0, k0, eta0):
     """Θ ← Π(Θ − T G_Γ Yᵀ s − T σ (Θ − Θ0)): Eq. 27 plus σ-modification, then the box.
 
     ``(y1, y2, y3, 1)`` is the update regressor (``Y`` of Eq. 7 or the desired ``Y_d``),
     ``s`` the (possibly dead-zoned) sliding surface, ``σ`` the leakage rate (1/s) towards the
-    a-priori ``Θ0``. With ``σ = 0`` this is exactly :func:`_theta_update`.
+    a-priori ``Θ0`` for m, c, k and ``σ_η`` for η. With ``σ = σ_η = 0`` this is exactly
+    :func:`_theta_update`.
     """
     m = _clip(m - dt * g_m * y1 * s - dt * sigma * (m - m0), m_min, m_max)
     c = _clip(c - dt * g_c * y2 * s - dt * sigma * (c - c0), c_min, c_max)
     k = _clip(k - dt * g_k * y3 * s - dt * sigma * (k - k0), k_min, k_max)
-    eta = _clip(eta - dt * g_eta * s - dt * sigma * (eta - eta0), -eta_max, eta_max)
+    eta = _clip(eta - dt * g_eta * s - dt * sigma_eta * (eta - eta0), -eta_max, eta_max)
     return m, c, k, eta
 
 

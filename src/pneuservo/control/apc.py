@@ -214,11 +214,12 @@ class PA(IntEnum):
     DB_DEADZONE = 51  #: no d_n, d_p adaptation while |f̃| is below this, N
     TH_REG = 52      #: Θ update regressor: 0 Y = [ẇ, ẋ, x, 1] (Eq. 27); 1 Y_d = [ẍ_d, ẋ_d, x_d, 1]
     TH_DEADZONE = 53  #: continuous dead zone on s in the Θ update, m/s
-    TH_LEAK = 54     #: σ-modification leakage rate of Θ towards Θ0, 1/s
+    TH_LEAK = 54     #: σ-modification leakage rate of m, c, k towards Θ0, 1/s
     TH0_M = 55       #: a-priori Θ0 (the initial values): m, kg
     TH0_C = 56
     TH0_K = 57
     TH0_ETA = 58
+    TH_LEAK_ETA = 59  #: σ-modification leakage rate of η towards η0, 1/s
 
 
 N_PARAM = len(PA)
@@ -256,7 +257,9 @@ class ApcGains:
     ``G_f = g·G_fd`` (``g`` the force-error decay rate, 1/s) and ``G_s = G_fd/Ω``.
     Defaults: the result of :func:`pneuservo.control.tuning.tune_apc` (paper §2.8 order) on the
     simulated default rig, started from :meth:`from_physical` (``K_q = 0.003`` kg/(s·V),
-    ``T = 293.15`` K, ``g = 150`` /s, ``1/Ω = 1400`` N/m); see docs/tuning.md.
+    ``T = 293.15`` K, ``g = 150`` /s, ``1/Ω = 1400`` N/m); see docs/tuning.md. The G_Γ defaults
+    belong to the robust Θ law shipped in :class:`ApcSettings` (``theta_regressor="desired"``,
+    ``theta_leakage=0.2``; docs/controller.md §10); with the paper's plain Eq. 27 they drift.
     """
 
     g_f: float = spec(0.15, "V/(N·m)", 0.0, 1e3, "force-error gain G_f (Eq. 23-24)")
@@ -268,10 +271,10 @@ class ApcGains:
     gpsi_b0: float = spec(5.95e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[1,1], leakage b0 rate (Eq. 27)")
     gpsi_dn: float = spec(4.24e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[2,2], d_n rate (Eq. 27)")
     gpsi_dp: float = spec(3.0e-3, "V·m/(N·s)", 0.0, 1e3, "G_Ψ[3,3], d_p rate (Eq. 27)")
-    ggamma_m: float = spec(0.2, "kg·s²/m²", 0.0, 1e9, "G_Γ[0,0], mass rate (Eq. 27)")
-    ggamma_c: float = spec(2.5, "kg/m²", 0.0, 1e9, "G_Γ[1,1], damping rate (Eq. 27)")
+    ggamma_m: float = spec(4.0, "kg·s²/m²", 0.0, 1e9, "G_Γ[0,0], mass rate (Eq. 27)")
+    ggamma_c: float = spec(25.0, "kg/m²", 0.0, 1e9, "G_Γ[1,1], damping rate (Eq. 27)")
     ggamma_k: float = spec(1.0e3, "N/m³", 0.0, 1e12, "G_Γ[2,2], stiffness rate (Eq. 27)")
-    ggamma_eta: float = spec(100.0, "N/m", 0.0, 1e9, "G_Γ[3,3], load rate (Eq. 27)")
+    ggamma_eta: float = spec(300.0, "N/m", 0.0, 1e9, "G_Γ[3,3], load rate (Eq. 27)")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -326,9 +329,10 @@ class ApcSettings:
     regressor: str = dataclasses.field(default="sensitivity", metadata={"doc": "deadband update regressor: 'sensitivity' or 'paper'"})
     regressor_at: str = dataclasses.field(default="command", metadata={"doc": "deadband regressor and region evaluated at the 'command' (default, Eq. 29) or at the 'feedforward' flow (no force-error feedback; docs/controller.md §5)"})
     deadband_deadzone: float = spec(3.0, "N", 0.0, 1e4, "no d_n, d_p adaptation while |f̃| is below this (robust dead zone; 0 = off)")
-    theta_regressor: str = dataclasses.field(default="actual", metadata={"doc": "Θ update regressor: 'actual' Y = [ẇ, ẋ, x, 1] (Eq. 27) or 'desired' Y_d = [ẍ_d, ẋ_d, x_d, 1] (Sadegh–Horowitz; no velocity-error term, docs/controller.md §10); F_d always uses Y (Eq. 21)"})
+    theta_regressor: str = dataclasses.field(default="desired", metadata={"doc": "Θ update regressor: 'actual' Y = [ẇ, ẋ, x, 1] (Eq. 27) or 'desired' Y_d = [ẍ_d, ẋ_d, x_d, 1] (Sadegh–Horowitz; no velocity-error term, docs/controller.md §10); F_d always uses Y (Eq. 21)"})
     theta_deadzone: float = spec(0.0, "m/s", 0.0, 1e3, "continuous dead zone on s in the Θ update: s_Δ = s − s0·sat(s/s0) (0 = off)")
-    theta_leakage: float = spec(0.0, "1/s", 0.0, 1e3, "σ-modification: Θ̇ ⊃ −σ (Θ − Θ0), Θ0 = the initial values m_init … eta_init (0 = off)")
+    theta_leakage: float = spec(0.2, "1/s", 0.0, 1e3, "σ-modification of m, c, k: θ̇ ⊃ −σ (θ − θ0), θ0 = m_init, c_init, k_init (0 = off)")
+    theta_leakage_eta: float = spec(0.0, "1/s", 0.0, 1e3, "σ-modification of the load η: η̇ ⊃ −σ_η (η − eta_init) (0 = off)")
     d_n_init: float = spec(0.45, "V", 0.0, 5.0, "initial d_n (both valves)", lo_open=True)
     d_p_init: float = spec(0.45, "V", 0.0, 5.0, "initial d_p (both valves)", lo_open=True)
     b0_init: float = spec(0.0, "V", -5.0, 5.0, "initial b0 (both valves)")
@@ -436,6 +440,7 @@ def pack_params(cylinder: CylinderParams, gains: ApcGains, settings: ApcSettings
     p[PA.TH_REG] = _THETA_REGRESSORS[settings.theta_regressor]
     p[PA.TH_DEADZONE] = settings.theta_deadzone
     p[PA.TH_LEAK] = settings.theta_leakage
+    p[PA.TH_LEAK_ETA] = settings.theta_leakage_eta
     p[PA.TH0_M], p[PA.TH0_C] = settings.m_init, settings.c_init
     p[PA.TH0_K], p[PA.TH0_ETA] = settings.k_init, settings.eta_init
     return p
@@ -662,7 +667,7 @@ def apc_step(state, params, meas, ref, out):
             state[ST.TH_M], state[ST.TH_C], state[ST.TH_K], state[ST.TH_ETA], y1, y2, y3, sa,
             params[PA.GG_M], params[PA.GG_C], params[PA.GG_K], params[PA.GG_ETA], dt,
             params[PA.M_MIN], params[PA.M_MAX], -cmax, cmax, -kmax, kmax, params[PA.ETA_MAX],
-            params[PA.TH_LEAK], params[PA.TH0_M], params[PA.TH0_C], params[PA.TH0_K], params[PA.TH0_ETA])
+            params[PA.TH_LEAK], params[PA.TH_LEAK_ETA], params[PA.TH0_M], params[PA.TH0_C], params[PA.TH0_K], params[PA.TH0_ETA])
 
     # memories and diagnostics
     state[ST.INIT] = 0.0
