@@ -337,7 +337,7 @@ def robustness_study(
         Built-in position scenario (or TOML path) every run uses.
     duration : float, optional
         Shorter or longer runs than the scenario's, s (the metrics window keeps its
-        start, or starts at half the run if that is later than the end).
+        start, or starts one reference period before the end if that is earlier).
     ranges : RobustnessRanges, optional
     calibrate : bool
         Give each sampled rig its own deadband-learning run (the paper's workflow); if
@@ -368,7 +368,8 @@ def robustness_study(
     if duration is not None:
         if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not duration > 0:
             raise ParameterError(f"robustness_study: duration = {duration!r} s: must be positive")
-        start = base.metrics_start if base.metrics_start < duration else 0.5 * duration
+        period = 1.0 / getattr(base.reference, "frequency", 1.0)
+        start = min(base.metrics_start, max(0.0, duration - period))  # keep one reference period
         base = base.replace(duration=float(duration), metrics_start=start)
     samples = sample_rigs(n, seed, ranges)
     ranges = RobustnessRanges() if ranges is None else ranges
