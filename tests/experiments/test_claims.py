@@ -21,7 +21,6 @@ CLAIMS = [
     "force_degrades_5hz",
     "model_adaptation_helps",
     "loaded_similar",
-    "position_lag_5hz",
     "step_load_recovery",
     "impacts_stable",
 ]
@@ -38,6 +37,15 @@ def test_claim_holds_on_the_simulated_rig(programme, claim_id):
     assert claim_id in claims, f"claim {claim_id} was not checked"
     c = claims[claim_id]
     assert c.passed, f"{c.text}: measured {c.measured} = {c.value:.4g}, threshold {c.threshold:.4g}"
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "not reproduced on the simulated rig: the position phase lag at 5 Hz is not larger than at 1 Hz "
+    "(measured −0.6° vs +0.4°; with Θ frozen +0.2° vs +0.8°); the RMS error does grow 5× (0.89 vs 0.19 mm). "
+    "Reported as FAIL in report.md; strict, so this test fails if the claim starts to hold."))
+def test_position_phase_lag_grows_at_5hz(programme):
+    claims = {c.id: c for c in programme.claims}
+    assert claims["position_lag_5hz"].passed
 
 
 def test_every_run_stays_finite_and_inside_the_stroke(programme):
