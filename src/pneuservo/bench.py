@@ -280,7 +280,7 @@ def bench_start(duration: float = 10.0, warm_repeats: int = 3) -> list[Measureme
     with tempfile.TemporaryDirectory(prefix="pneuservo-bench-cache-") as cache:
         env = {"NUMBA_CACHE_DIR": cache}
         cold, out = _python(code, env)
-        _, imp_c, run_c = out.split("BENCH")[1].split()
+        imp_c, run_c = out.split("BENCH")[1].split()
         warm = math.inf
         for _ in range(warm_repeats):
             w, out_w = _python(code, env)
