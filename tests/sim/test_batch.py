@@ -141,6 +141,9 @@ def test_errors_are_clear():
         Variant("position_adaptive")
     with pytest.raises(BatchError, match=r"variant 0 .*metric exploded"):
         run_batch(v, workers=1, metrics=_broken_metrics)
+    bad_rig = Variant(BASE.replace(rig={"supply": {"presure": 5e5}}), description={"case": "typo"})
+    with pytest.raises(ParameterError, match=r"variant 0 \{'case': 'typo'\}.*presure"):
+        run_batch([bad_rig], workers=1)
 
 
 def _square(x, offset=0):

@@ -152,6 +152,8 @@ def _run_one(index: int, variant: Variant, keep_traces: bool, metrics: Callable)
     try:
         result = run_scenario(variant.scenario, calibration=variant.calibration, rig_base=variant.rig_base)
         measured = metrics(result, variant.scenario)
+    except ParameterError as exc:  # the variant is badly specified: still the user's error
+        raise ParameterError(f"variant {index} {variant.description or variant.scenario.name!r}: {exc}") from None
     except Exception as exc:  # noqa: BLE001 - re-raised with the variant named
         raise BatchError(f"variant {index} {variant.description or variant.scenario.name!r} failed: "
                          f"{type(exc).__name__}: {exc}") from exc
@@ -173,9 +175,14 @@ def _apply_chunk(fn: Callable, chunk: list, kwargs: dict) -> list:
     return [fn(item, **kwargs) for item in chunk]
 
 
+#: largest chunk the parallel backends send to one worker (keeps progress reports frequent)
+MAX_CHUNK = 25
+
+
 def _chunks(items: list, n_chunks: int) -> tuple[list[int], list[list]]:
-    """Contiguous chunks of about ``len(items) / n_chunks`` items and their start indices."""
-    size = max(1, math.ceil(len(items) / max(n_chunks, 1)))
+    """Contiguous chunks of about ``len(items) / n_chunks`` items (at most :data:`MAX_CHUNK`)
+    and their start indices."""
+    size = min(MAX_CHUNK, max(1, math.ceil(len(items) / max(n_chunks, 1))))
     starts = list(range(0, len(items), size))
     return starts, [items[i:i + size] for i in starts]
 
