@@ -344,8 +344,9 @@ def bench(
 
         check_writable(out, force)
         console = Console(width=max(Console().width, 120))
-        with console.status("benchmarking") as status:
-            report = run_benchmarks(quick=quick, progress=lambda name: status.update(f"benchmarking: {name}"))
+        # plain progress lines, no spinner: a spinner's refresh thread would make the batch
+        # benchmark spawn (not fork) its workers and time their start-up instead
+        report = run_benchmarks(quick=quick, progress=lambda name: console.print(f"[dim]… {name}[/]"))
         console.print(report.table())
         typer.echo(f"wrote {report.save_json(out, overwrite=force)}")
 
@@ -376,10 +377,17 @@ def robustness(
             check_writable(out / name, force)
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-        with Progress(TextColumn("[bold]robustness runs"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()) as bar:
+        # auto_refresh off: no refresh thread, so the local pool can fork its workers (they
+        # inherit the compiled kernels instead of loading them again)
+        with Progress(TextColumn("[bold]robustness runs"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                      auto_refresh=False) as bar:
             task = bar.add_task("runs", total=None)
-            study = robustness_study(n, seed, workers=workers, backend=backend, scheduler=scheduler,
-                                     progress=lambda done, total: bar.update(task, completed=done, total=total))
+
+            def advance(done: int, total: int) -> None:
+                bar.update(task, completed=done, total=total)
+                bar.refresh()
+
+            study = robustness_study(n, seed, workers=workers, backend=backend, scheduler=scheduler, progress=advance)
         paths = study.save(out, overwrite=force)
         from rich.console import Console
         from rich.table import Table
