@@ -1,0 +1,48 @@
+"""A hand-written 1 kHz loop: the paper's controller driving the simulated rig sample by sample.
+
+This is the shape of a real-time loop on hardware: read the sensors, call
+``AdaptiveController.step`` once, write the two valve voltages. Here the "hardware" is
+pneuservo's own plant model (``Rig.step`` advances it by one control period), so the
+example runs anywhere. Run: ``python examples/own_loop.py``.
+"""
+
+import math
+
+import numpy as np
+
+from pneuservo.control import AdaptiveController
+from pneuservo.plant.rig import Rig, S, default_rig
+from pneuservo.sim.run import learn_deadband
+
+
+def main(duration: float = 3.0) -> float:
+    rig_params = default_rig()
+    rig = Rig(rig_params)
+    # calibrate first (paper §4.1): learn the deadband in force control, then freeze it
+    calibration, _ = learn_deadband(rig_base=rig_params)
+    ctrl = AdaptiveController(cylinder=rig_params.cylinder)
+    ctrl.apply_calibration(calibration)
+    ctrl.freeze_deadband()
+
+    x = rig.initial_state(position=0.0254, p1=2.1e5, p2=2.1e5)
+    period = rig_params.control_period
+    errors = []
+    for k in range(int(duration / period)):
+        t = k * period
+        x_d = 0.0254 + 0.019 * math.sin(2 * math.pi * t)          # 1 Hz, 3.8 cm peak-to-peak
+        v_d = 0.019 * 2 * math.pi * math.cos(2 * math.pi * t)
+        a_d = -0.019 * (2 * math.pi) ** 2 * math.sin(2 * math.pi * t)
+        u1, u2 = ctrl.step(t, x[S.X], x[S.P1], x[S.P2], x_d, v_d, a_d)   # sensors → valves
+        rig.step(x, rig.inputs(u1, u2), t)                                # the "hardware"
+        if t >= 1.0:
+            errors.append(x[S.X] - x_d)
+    rms = float(np.sqrt(np.mean(np.square(errors))))
+    d_n, d_p, b0 = ctrl.deadband(1)
+    print(f"RMS position error over the last {duration - 1:.0f} s: {rms * 1e3:.3f} mm")
+    print(f"valve 1 deadband: d_n = {d_n:.3f} V, d_p = {d_p:.3f} V, b0 = {b0:+.3f} V; Θ = {np.round(ctrl.theta, 3)}")
+    print(f"faults: {ctrl.diagnostics['fault_count']}, saturated samples valve 1: {ctrl.diagnostics['saturation_count1']}")
+    return rms
+
+
+if __name__ == "__main__":
+    main()
