@@ -48,6 +48,15 @@ def test_position_phase_lag_grows_at_5hz(programme):
     assert claims["position_lag_5hz"].passed
 
 
+@pytest.mark.xfail(strict=True, reason=(
+    "not reproduced on the simulated rig: the chamber force loops track their (different) desired forces "
+    "about equally well with and without model adaptation (sum of RMS errors 2.1 N vs 2.0 N at 1 Hz); the "
+    "paper's Fig. 10 shows poor force tracking without it. Reported as FAIL in report.md."))
+def test_model_adaptation_improves_force_tracking(programme):
+    claims = {c.id: c for c in programme.claims}
+    assert claims["model_adaptation_helps_forces"].passed
+
+
 def test_every_run_stays_finite_and_inside_the_stroke(programme):
     from pneuservo.params import from_dict
     from pneuservo.plant.rig import RigParams

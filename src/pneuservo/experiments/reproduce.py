@@ -239,6 +239,13 @@ def check_claims(rep: Reproduction) -> list[Claim]:
         claims.append(_claim("model_adaptation_helps", "Model adaptation clearly improves position tracking",
                              "RMS position error with Θ adapting / without (1 Hz sine)", ratio, 0.8, ratio < 0.8,
                              "Fig. 10 vs 11"))
+    if pa and no_model and "rms_force_error_base" in pa:
+        with_theta = pa["rms_force_error_base"] + pa["rms_force_error_rod"]
+        without = no_model["rms_force_error_base"] + no_model["rms_force_error_rod"]
+        claims.append(_claim("model_adaptation_helps_forces",
+                             "Model adaptation clearly improves chamber force tracking too",
+                             "sum of base and rod chamber-force RMS errors with Θ adapting / without (1 Hz sine)",
+                             with_theta / without, 0.8, with_theta / without < 0.8, "Fig. 10 vs 11"))
     pl = get("position_loaded")
     if pa and pl:
         ratio = pl["rms_error"] / pa["rms_error"]
