@@ -220,6 +220,9 @@ class PA(IntEnum):
     TH0_K = 57
     TH0_ETA = 58
     TH_LEAK_ETA = 59  #: σ-modification leakage rate of η towards η0, 1/s
+    LEAK_MODEL = 60  #: valve leakage b0: 0 constant (Eq. 9); 1 b0·ℓ(p) with the pressure shape ℓ (docs/controller.md §11)
+    LEAK_B = 61      #: critical pressure ratio of the leakage shape ℓ(p), -
+    P_SUPPLY = 62    #: supply pressure of the leakage shape, Pa absolute
 
 
 N_PARAM = len(PA)
@@ -318,6 +321,7 @@ _REGRESSORS = {"sensitivity": _db.REG_SENSITIVITY, "paper": _db.REG_PAPER}
 _DFD_METHODS = {"model": DFD_MODEL, "difference": DFD_DIFFERENCE}
 _DB_REG_AT = {"command": 0, "feedforward": 1}
 _THETA_REGRESSORS = {"actual": 0, "desired": 1}
+_LEAKAGE_MODELS = {"constant": 0, "pressure": 1}
 
 
 @dataclass(frozen=True)
@@ -333,6 +337,8 @@ class ApcSettings:
     theta_deadzone: float = spec(0.0, "m/s", 0.0, 1e3, "continuous dead zone on s in the Θ update: s_Δ = s − s0·sat(s/s0) (0 = off)")
     theta_leakage: float = spec(0.2, "1/s", 0.0, 1e3, "σ-modification of m, c, k: θ̇ ⊃ −σ (θ − θ0), θ0 = m_init, c_init, k_init (0 = off)")
     theta_leakage_eta: float = spec(0.0, "1/s", 0.0, 1e3, "σ-modification of the load η: η̇ ⊃ −σ_η (η − eta_init) (0 = off)")
+    leakage_model: str = dataclasses.field(default="constant", metadata={"doc": "valve leakage term: 'constant' b0 (Eq. 9 literally) or 'pressure' b0·ℓ(p1|p2; p_s, p_atm), the ISO 6358 shape of a centre leak through both paths (paper §2.5; docs/controller.md §11)"})
+    leakage_critical_ratio: float = spec(0.35, "-", 0.0, 1.0, "critical pressure ratio b of the leakage shape ℓ(p) (valve datasheet)", lo_open=True, hi_open=True)
     d_n_init: float = spec(0.45, "V", 0.0, 5.0, "initial d_n (both valves)", lo_open=True)
     d_p_init: float = spec(0.45, "V", 0.0, 5.0, "initial d_p (both valves)", lo_open=True)
     b0_init: float = spec(0.0, "V", -5.0, 5.0, "initial b0 (both valves)")
@@ -373,6 +379,8 @@ class ApcSettings:
             raise ParameterError(f"{cls}.regressor_at = {self.regressor_at!r}: allowed values are {', '.join(map(repr, _DB_REG_AT))}")
         if self.theta_regressor not in _THETA_REGRESSORS:
             raise ParameterError(f"{cls}.theta_regressor = {self.theta_regressor!r}: allowed values are {', '.join(map(repr, _THETA_REGRESSORS))}")
+        if self.leakage_model not in _LEAKAGE_MODELS:
+            raise ParameterError(f"{cls}.leakage_model = {self.leakage_model!r}: allowed values are {', '.join(map(repr, _LEAKAGE_MODELS))}")
         if self.dfd_method not in _DFD_METHODS:
             raise ParameterError(f"{cls}.dfd_method = {self.dfd_method!r}: allowed values are {', '.join(map(repr, _DFD_METHODS))}")
         if self.d_min >= self.d_max:
@@ -443,6 +451,9 @@ def pack_params(cylinder: CylinderParams, gains: ApcGains, settings: ApcSettings
     p[PA.TH_LEAK_ETA] = settings.theta_leakage_eta
     p[PA.TH0_M], p[PA.TH0_C] = settings.m_init, settings.c_init
     p[PA.TH0_K], p[PA.TH0_ETA] = settings.k_init, settings.eta_init
+    p[PA.LEAK_MODEL] = _LEAKAGE_MODELS[settings.leakage_model]
+    p[PA.LEAK_B] = settings.leakage_critical_ratio
+    p[PA.P_SUPPLY] = settings.supply_pressure
     return p
 
 
@@ -609,8 +620,16 @@ def apc_step(state, params, meas, ref, out):
     md2 = (v2 / a2) * (-gf * e2 + gv * (-a2 * v / v2) * f2 + gfd * df2d + gs * s)
 
     n = int(params[PA.POWER])
-    u1m, reg1 = _db._inverse(md1, state[ST.B0_1], state[ST.DN_1], state[ST.DP_1], n)
-    u2m, reg2 = _db._inverse(md2, state[ST.B0_2], state[ST.DN_2], state[ST.DP_2], n)
+    # leakage term: b0 (Eq. 9) or b0·ℓ(p) with the pressure shape of a centre leak (§2.5)
+    l1 = 1.0
+    l2 = 1.0
+    if params[PA.LEAK_MODEL] == 1.0:
+        l1 = _db._leak_shape(meas[M.P1], params[PA.P_SUPPLY], P_ATM, params[PA.LEAK_B])
+        l2 = _db._leak_shape(meas[M.P2], params[PA.P_SUPPLY], P_ATM, params[PA.LEAK_B])
+    b01 = state[ST.B0_1] * l1
+    b02 = state[ST.B0_2] * l2
+    u1m, reg1 = _db._inverse(md1, b01, state[ST.DN_1], state[ST.DP_1], n)
+    u2m, reg2 = _db._inverse(md2, b02, state[ST.DN_2], state[ST.DP_2], n)
     c1 = SAFE_COMMAND + u1m
     c2 = SAFE_COMMAND + u2m
     if not (math.isfinite(c1) and math.isfinite(c2)):
@@ -639,19 +658,19 @@ def apc_step(state, params, meas, ref, out):
         if params[PA.DB_REG_AT] == 1.0:
             mf1 = (v1 / a1) * (gv * (a1 * v / v1) * f1 + gfd * df1d)
             mf2 = (v2 / a2) * (gv * (-a2 * v / v2) * f2 + gfd * df2d)
-            ua1, ra1 = _db._inverse(mf1, state[ST.B0_1], state[ST.DN_1], state[ST.DP_1], n)
-            ua2, ra2 = _db._inverse(mf2, state[ST.B0_2], state[ST.DN_2], state[ST.DP_2], n)
+            ua1, ra1 = _db._inverse(mf1, b01, state[ST.DN_1], state[ST.DP_1], n)
+            ua2, ra2 = _db._inverse(mf2, b02, state[ST.DN_2], state[ST.DP_2], n)
         dz = params[PA.DB_DEADZONE]
         if not sat1:
             g1 = 0.0 if abs(e1) < dz else 1.0
-            state[ST.B0_1], state[ST.DN_1], state[ST.DP_1] = _db._update(
+            state[ST.B0_1], state[ST.DN_1], state[ST.DP_1] = _db._update_shaped(
                 state[ST.B0_1], state[ST.DN_1], state[ST.DP_1], ua1, ra1, e1, a1 / v1, gb0, gdn * g1, gdp * g1,
-                dt, n, mreg, params[PA.B0_MAX], params[PA.D_MIN], params[PA.D_MAX])
+                dt, n, mreg, params[PA.B0_MAX], params[PA.D_MIN], params[PA.D_MAX], l1)
         if not sat2:
             g2 = 0.0 if abs(e2) < dz else 1.0
-            state[ST.B0_2], state[ST.DN_2], state[ST.DP_2] = _db._update(
+            state[ST.B0_2], state[ST.DN_2], state[ST.DP_2] = _db._update_shaped(
                 state[ST.B0_2], state[ST.DN_2], state[ST.DP_2], ua2, ra2, e2, a2 / v2, gb0, gdn * g2, gdp * g2,
-                dt, n, mreg, params[PA.B0_MAX], params[PA.D_MIN], params[PA.D_MAX])
+                dt, n, mreg, params[PA.B0_MAX], params[PA.D_MIN], params[PA.D_MAX], l2)
     if (mode == MODE_POSITION and state[ST.ADAPT_THETA] != 0.0
             and not (sat1 or sat2) and cap1 == 0 and cap2 == 0):
         cmax = params[PA.C_MAX]

@@ -156,15 +156,52 @@ def _project(b0, dn, dp, b0_max, d_min, d_max):
 
 
 @numba.njit(cache=True)
+def _update_shaped(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n, mode, b0_max, d_min, d_max, shape):
+    """:func:`_update` for the pressure-shaped leakage ``b0·ℓ(p)``: the b0 regressor is ``ℓ``."""
+    _, p_b0, p_dn, p_dp = _regressor(u, reg, dn, dp, n, mode)
+    k = dt * a_over_v * f_err
+    return _project(b0 + k * g_b0 * p_b0 * shape, dn + k * g_dn * p_dn, dp + k * g_dp * p_dp, b0_max, d_min, d_max)
+
+
+@numba.njit(cache=True)
 def _update(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n, mode, b0_max, d_min, d_max):
     """One forward-Euler step of Eq. 27/29 followed by projection; returns (b0, d_n, d_p).
 
     ``Ḃ = G_Ψ (a/v) φᵀ f̃`` with ``f̃ = f − f_d`` (N), ``a/v`` in 1/m; gains in V·m/(N·s).
     Zero gains freeze the corresponding entry.
     """
-    _, p_b0, p_dn, p_dp = _regressor(u, reg, dn, dp, n, mode)
-    k = dt * a_over_v * f_err
-    return _project(b0 + k * g_b0 * p_b0, dn + k * g_dn * p_dn, dp + k * g_dp * p_dp, b0_max, d_min, d_max)
+    return _update_shaped(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n, mode, b0_max, d_min, d_max, 1.0)
+
+
+@numba.njit(cache=True)
+def _iso_phi(pr, b):
+    """ISO 6358 flow function φ(pr) with subsonic index ½ (pr = downstream/upstream ∈ [0, 1])."""
+    if pr <= b:
+        return 1.0
+    if pr >= 1.0:
+        return 0.0
+    r = (pr - b) / (1.0 - b)
+    return math.sqrt(1.0 - r * r)
+
+
+@numba.njit(cache=True)
+def _path(pu, pd, b):
+    """Signed flow function of one path from ``pu`` to ``pd``: pu·φ(pd/pu), reversed if pd > pu (Pa)."""
+    if pu >= pd:
+        return pu * _iso_phi(pd / pu, b)
+    return -pd * _iso_phi(pu / pd, b)
+
+
+@numba.njit(cache=True)
+def _leak_shape(p, p_s, p_atm, b):
+    """Pressure shape ℓ(p) of the centre leakage (paper §2.5: depends on supply, chamber, atmosphere).
+
+    Equal leak paths supply→chamber and chamber→atmosphere, ISO 6358 flow function with critical
+    ratio ``b``: ``ℓ = [p_s φ(p/p_s) − p φ(p_atm/p)] / p_s`` ∈ [−1, 1]; 1 at p = p_atm, −1 at
+    p = p_s, 0 at the centre equilibrium pressure.
+    """
+    pc = max(p, 1.0)
+    return (_path(p_s, pc, b) - _path(pc, p_atm, b)) / p_s
 
 
 # --------------------------------------------------------------------------- Python API
