@@ -40,6 +40,29 @@ def regressor(u, region, dn, dp, n, paper):
     return [0.0, 1.0, 0.0, q if paper else -(n - 1) * q]
 
 
+def iso_phi(pr, b):
+    # ISO 6358 flow function, subsonic index 1/2 (docs/controller.md §11)
+    if pr <= b:
+        return 1.0
+    if pr >= 1:
+        return 0.0
+    r = (pr - b) / (1 - b)
+    return math.sqrt(1 - r * r)
+
+
+def leak_path(pu, pd, b):
+    # signed flow function of one path pu -> pd; reversed when pd > pu
+    if pu >= pd:
+        return pu * iso_phi(pd / pu, b)
+    return -pd * iso_phi(pu / pd, b)
+
+
+def leak_shape(p, ps, patm, b):
+    # ℓ(p) = [path(p_s → p) − path(p → p_atm)] / p_s, p floored at 1 Pa
+    p = max(p, 1.0)
+    return (leak_path(ps, p, b) - leak_path(p, patm, b)) / ps
+
+
 def clip(v, lo, hi):
     return min(max(v, lo), hi)
 
@@ -121,8 +144,14 @@ class NaiveAPC:
         md1 = v1 / a1 * (-c["gf"] * e1 + c["gv"] * (a1 * v / v1) * f1 + c["gfd"] * df1d - c["gs"] * s)
         md2 = v2 / a2 * (-c["gf"] * e2 + c["gv"] * (-a2 * v / v2) * f2 + c["gfd"] * df2d + c["gs"] * s)
         n = c["n"]
-        u1, r1 = inverse(md1, e["b0_1"], e["dn_1"], e["dp_1"], n)
-        u2, r2 = inverse(md2, e["b0_2"], e["dn_2"], e["dp_2"], n)
+        # leakage: constant b0 (Eq. 9, ℓ = 1) or b0·ℓ(p_i) (docs/controller.md §11)
+        if c.get("leak") == "pressure":
+            ell = [leak_shape(p1, c["ps"], c["patm"], c["leak_b"]), leak_shape(p2, c["ps"], c["patm"], c["leak_b"])]
+        else:
+            ell = [1.0, 1.0]
+        bl1, bl2 = e["b0_1"] * ell[0], e["b0_2"] * ell[1]
+        u1, r1 = inverse(md1, bl1, e["dn_1"], e["dp_1"], n)
+        u2, r2 = inverse(md2, bl2, e["dn_2"], e["dp_2"], n)
         c1, c2 = 5 + u1, 5 + u2
         sat1, sat2 = not 0 <= c1 <= 10, not 0 <= c2 <= 10
         out = (clip(c1, 0, 10), clip(c2, 0, 10))
@@ -132,8 +161,8 @@ class NaiveAPC:
         if c.get("ff"):  # regressor at the feed-forward flow (no force-error feedback)
             mf1 = v1 / a1 * (c["gv"] * (a1 * v / v1) * f1 + c["gfd"] * df1d)
             mf2 = v2 / a2 * (c["gv"] * (-a2 * v / v2) * f2 + c["gfd"] * df2d)
-            ra1 = inverse(mf1, e["b0_1"], e["dn_1"], e["dp_1"], n)
-            ra2 = inverse(mf2, e["b0_2"], e["dn_2"], e["dp_2"], n)
+            ra1 = inverse(mf1, bl1, e["dn_1"], e["dp_1"], n)
+            ra2 = inverse(mf2, bl2, e["dn_2"], e["dp_2"], n)
         else:
             ra1, ra2 = (u1, r1), (u2, r2)
         for i, ((u, reg), err, sat, av) in enumerate(((ra1, e1, sat1, a1 / v1), (ra2, e2, sat2, a2 / v2)), 1):
@@ -142,7 +171,8 @@ class NaiveAPC:
             phi = regressor(u, reg, e[f"dn_{i}"], e[f"dp_{i}"], n, c["paper"])
             k = dt * av * err
             on = 0.0 if abs(err) < c.get("dz", 0.0) else 1.0  # robust dead zone on d_n, d_p
-            e[f"b0_{i}"] = clip(e[f"b0_{i}"] + k * gb0 * phi[1], -c["b0max"], c["b0max"])
+            # b0 regressor: ∂ṁ/∂b0 = ℓ(p_i) (1 for the constant law)
+            e[f"b0_{i}"] = clip(e[f"b0_{i}"] + k * gb0 * phi[1] * ell[i - 1], -c["b0max"], c["b0max"])
             e[f"dn_{i}"] = clip(e[f"dn_{i}"] + k * gdn * on * phi[2], c["dmin"], c["dmax"])
             e[f"dp_{i}"] = clip(e[f"dp_{i}"] + k * gdp * on * phi[3], c["dmin"], c["dmax"])
         if mode == 0 and self.flags["theta"] and not (sat1 or sat2 or cap1 or cap2):

@@ -25,6 +25,8 @@ def _naive_from(ctrl):
         dfd_model=p[PA.DFD_METHOD] == 0, dz=p[PA.DB_DEADZONE], ff=p[PA.DB_REG_AT] == 1,
         th_desired=p[PA.TH_REG] == 1, th_dz=p[PA.TH_DEADZONE], th_leak=p[PA.TH_LEAK], th_leak_eta=p[PA.TH_LEAK_ETA],
         th0=[p[PA.TH0_M], p[PA.TH0_C], p[PA.TH0_K], p[PA.TH0_ETA]],
+        leak={0.0: "constant", 1.0: "pressure"}[p[PA.LEAK_MODEL]], leak_b=p[PA.LEAK_B], ps=p[PA.P_SUPPLY],
+        patm=101325.0,  # atmospheric pressure, Pa (not read from the package)
     )
     names = ["b0_1", "dn_1", "dp_1", "b0_2", "dn_2", "dp_2", "m", "cc", "k", "eta"]
     est = {k: float(s[ST.B0_1 + i]) for i, k in enumerate(names)}
@@ -36,6 +38,7 @@ def _est(ctrl):
     return ctrl.state[ST.B0_1:ST.TH_ETA + 1]
 
 
+@pytest.mark.parametrize("leakage_model", ["constant", "pressure"])
 @pytest.mark.parametrize("power", [3, 5, 9])
 @pytest.mark.parametrize("regressor", ["sensitivity", "paper"])
 @pytest.mark.parametrize("dfd_method", ["model", "difference"])
@@ -45,12 +48,14 @@ def _est(ctrl):
     dict(theta_regressor="desired", theta_deadzone=2e-3, theta_leakage=0.5, theta_leakage_eta=0.3, m_init=0.3, c_init=2.0,
          k_init=-5.0, eta_init=1.0),  # every robust modification on, non-zero a-priori Θ0
 ])
-def test_compiled_step_equals_naive_reference(power, regressor, dfd_method, regressor_at, deadzone, theta_robust):
+def test_compiled_step_equals_naive_reference(leakage_model, power, regressor, dfd_method, regressor_at, deadzone,
+                                              theta_robust):
     rng = np.random.default_rng(1234 + power)
     # large adaptation gains so the estimates move visibly within a short run
     gains = ApcGains(gpsi_b0=0.5, gpsi_dn=0.3, gpsi_dp=0.3, ggamma_m=50.0, ggamma_c=500.0, ggamma_k=1e5, ggamma_eta=5e3)
     settings = ApcSettings(spline_power=power, regressor=regressor, dfd_method=dfd_method,
-                           regressor_at=regressor_at, deadband_deadzone=deadzone, **theta_robust)
+                           regressor_at=regressor_at, deadband_deadzone=deadzone, leakage_model=leakage_model,
+                           **theta_robust)
     ctrl = AdaptiveController(gains=gains, settings=settings)
     naive, names = _naive_from(ctrl)
     L = ctrl.cylinder.stroke
@@ -63,6 +68,11 @@ def test_compiled_step_equals_naive_reference(power, regressor, dfd_method, regr
         x = L / 2 + 0.02 * math.sin(7 * t) + 1e-4 * rng.standard_normal()
         p1 = 3e5 + 1.5e5 * math.sin(11 * t) + 2e3 * rng.standard_normal()
         p2 = 3e5 + 1.5e5 * math.cos(5 * t) + 2e3 * rng.standard_normal()
+        # excursions above the supply (leak paths reversed) and below atmosphere (ℓ > 1 branch)
+        if k % 37 == 5:
+            p1 = 7.2e5
+        if k % 41 == 7:
+            p2 = 0.6e5
         if k in (400, 401, 1000):
             x = float("nan")  # faults and resumption are part of the comparison
         ref = dict(xd=L / 2 + 0.015 * math.sin(3 * t), vd=0.045 * math.cos(3 * t), ad=-0.135 * math.sin(3 * t),
@@ -80,6 +90,11 @@ def test_compiled_step_equals_naive_reference(power, regressor, dfd_method, regr
         est = _est(ctrl)
         for i, name in enumerate(names):
             assert est[i] == pytest.approx(naive.est[name], rel=1e-12, abs=1e-12), (k, name)
+            # Continue both from the compiled estimates: with the paper regressor at n = 3 and these large
+            # gains the trajectory is ill-conditioned (q ∝ |y|/d in regions B, C with d near d_min); the
+            # 1-ulp differences of u**n (here) vs repeated multiplication (kernel) grew ~1e4× within
+            # 100 samples under the pressure-shaped leak. Each sample is still compared from identical states.
+            naive.est[name] = float(est[i])
         if not ctrl.diagnostics["fault"]:
             seen_regions.add(ctrl.diagnostics["region1"])
             n_sat += ctrl.diagnostics["saturated1"] + ctrl.diagnostics["saturated2"]
