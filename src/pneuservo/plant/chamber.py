@@ -44,7 +44,7 @@ class GasParams:
         validate(self)
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, forceinline=True, error_model="numpy")
 def _chamber_rates(p, m, vol, dvol, w, e, n, r_gas):
     """(dp/dt, dm/dt) of one chamber.
 
@@ -55,7 +55,7 @@ def _chamber_rates(p, m, vol, dvol, w, e, n, r_gas):
     return dp, w
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, forceinline=True, error_model="numpy")
 def _chamber_temperature(p, m, vol, r_gas):
     """Chamber gas temperature T = p V / (m R), K."""
     return p * vol / (m * r_gas)

@@ -93,7 +93,7 @@ class MechanicsParams:
         return self.orientation.gravity_sign * self.gravity
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, forceinline=True, error_model="numpy")
 def _friction_force(v, f_c, f_s, v_s, b, inv_v_reg):
     """Friction force opposing velocity v (N; same sign as v, so F·v ≥ 0); inv_v_reg = 1/v_reg."""
     level = f_c
@@ -103,7 +103,7 @@ def _friction_force(v, f_c, f_s, v_s, b, inv_v_reg):
     return level * math.tanh(v * inv_v_reg) + b * v
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, forceinline=True, error_model="numpy")
 def _end_stop_force(x, v, stroke, k, c):
     """Penalty contact force along +x at the end stops (only pushes, never pulls), N."""
     if x < 0.0:

@@ -353,9 +353,16 @@ def save_rig(rig: RigParams, path: str | os.PathLike, overwrite: bool = False) -
 
 
 # --------------------------------------------------------------------------- kernels
+# Inlining (docs/performance.md, "Compile time"): the pieces of the derivative and the RK4
+# stage are ``forceinline=True`` (LLVM's alwaysinline: Numba types and compiles each once,
+# LLVM inlines the machine-level copies), not ``inline="always"`` (Numba-IR inlining, which
+# typed ~100 copies: 12–14 s of compilation). The inlined pieces that take arrays are
+# compiled with ``_nrt=False``: they never allocate, and without it each inlined copy
+# brackets its body with NRT_incref/NRT_decref calls on ``inp`` and ``p``, opaque calls
+# after which LLVM must reload every parameter (≈ 50 ns per substep).
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
 def _deriv_core(pos, vel, p1, p2, m1, m2, z1, zd1, z2, zd2, inp, p):
     """The plant equations on scalars; returns dx/dt as a 10-tuple in :class:`S` order.
 
@@ -396,9 +403,9 @@ def _deriv_core(pos, vel, p1, p2, m1, m2, z1, zd1, z2, zd2, inp, p):
     return (vel, force * p[P.INV_MASS] + p[P.G_X], dp1, dp2, dm1, dm2, zd1, dzd1, zd2, dzd2)
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
 def _stage(x, k, c, inp, p):
-    """dx/dt at the RK4 stage state x + c·k (x an array, k a 10-tuple)."""
+    """dx/dt at the RK4 stage state x + c·k (x and k 10-tuples)."""
     return _deriv_core(
         x[0] + c * k[0], x[1] + c * k[1], x[2] + c * k[2], x[3] + c * k[3], x[4] + c * k[4],
         x[5] + c * k[5], x[6] + c * k[6], x[7] + c * k[7], x[8] + c * k[8], x[9] + c * k[9],
@@ -433,7 +440,7 @@ def rig_deriv(t, x, inp, p, dxdt):
         dxdt[i] = d[i]
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
 def _spool_stop(x, iz, izd):
     # Travel stops: the spool cannot leave ±5 V; an outward velocity is absorbed.
     if x[iz] > SPOOL_TRAVEL:
@@ -453,14 +460,14 @@ _ZERO10 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 def _rk4_substep(x, inp, p, h):
     """One classical RK4 step of h s on ``x`` in place, then the spool travel stops.
 
-    The four stages inline the derivative (IR-level inlining): ~200 ns per substep
-    instead of ~240 ns with four calls. Only this function and :func:`rig_deriv` hold a
-    copy of the equations, which keeps the first (uncached) compilation at ~25 s.
+    The four stages are inlined by LLVM (``forceinline``), without reference counting
+    (``_nrt=False``): ~145 ns per substep, ~2 s to compile (see the note above the kernels).
     """
-    k1 = _stage(x, _ZERO10, 0.0, inp, p)
-    k2 = _stage(x, k1, 0.5 * h, inp, p)
-    k3 = _stage(x, k2, 0.5 * h, inp, p)
-    k4 = _stage(x, k3, h, inp, p)
+    xt = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9])
+    k1 = _stage(xt, _ZERO10, 0.0, inp, p)
+    k2 = _stage(xt, k1, 0.5 * h, inp, p)
+    k3 = _stage(xt, k2, 0.5 * h, inp, p)
+    k4 = _stage(xt, k3, h, inp, p)
     sixth = h / 6.0
     for i in range(N_STATE):
         x[i] += sixth * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])

@@ -243,7 +243,7 @@ def mass_flow(
 # --------------------------------------------------------------------------- kernels
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, forceinline=True, error_model="numpy")
 def _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope):
     """φ(pr) of ISO 6358 with a linear band on (pr_lam, 1]; pr ∈ [0, 1].
 
@@ -263,7 +263,7 @@ def _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope):
     return lam_slope * (1.0 - pr)
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, forceinline=True, error_model="numpy")
 def _mass_flow(c, p_a, s_a, p_b, s_b, b, m, pr_lam, inv_1mb, lam_slope):
     """Mass flow a → b (negative for b → a), kg/s; ISO 6358 with the upstream state.
 
@@ -288,7 +288,7 @@ def _mass_flow(c, p_a, s_a, p_b, s_b, b, m, pr_lam, inv_1mb, lam_slope):
     return sign * (c * p_up * RHO_ANR * s_up * _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope))
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, forceinline=True, error_model="numpy")
 def _opening(z, o_n, o_p):
     """Opening fractions (supply, exhaust) in [0, 1] at spool position z (V)."""
     fs = 0.0
@@ -300,7 +300,7 @@ def _opening(z, o_n, o_p):
     return fs, fe
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
 def _valve_chamber_inflow(z, p_ch, t_ch, p_sup, t_sup, s_sup, p_exh, t_exh, s_exh, p, base):
     """Mass inflow (kg/s) and enthalpy inflow / c_p (K·kg/s) of one chamber.
 
@@ -326,7 +326,7 @@ def _valve_chamber_inflow(z, p_ch, t_ch, p_sup, t_sup, s_sup, p_exh, t_exh, s_ex
     return q_s + q_x, e
 
 
-@numba.njit(cache=True, inline="always", error_model="numpy")
+@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
 def _spool_accel(u, z, zd, p, base):
     """Spool acceleration (V/s²): 2nd-order response to the command u (0–10 V)."""
     wn = p[base + VP.WN]
