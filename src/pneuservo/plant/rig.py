@@ -456,7 +456,7 @@ def _spool_stop(x, iz, izd):
 _ZERO10 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
 def _rk4_substep(x, inp, p, h):
     """One classical RK4 step of h s on ``x`` in place, then the spool travel stops.
 
@@ -475,7 +475,7 @@ def _rk4_substep(x, inp, p, h):
     _spool_stop(x, S.Z2, S.ZD2)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
 def rig_step(t, x, inp, p, h, n_sub, work):
     """Advance ``x`` in place by ``n_sub`` classical RK4 substeps of ``h`` s.
 
@@ -508,7 +508,7 @@ def valve_flows(x, inp, p, out2):
     out2[1] = w2
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
 def rig_advance_sample(t, x, inp, p, sp, h, n_sub, work, sstate):
     """One control sample: ``n_sub`` RK4 substeps, each followed by the anti-alias filters.
 
