@@ -25,8 +25,11 @@ def _multisine(t, mean, amp, freqs, phase0):
 
 def _deadband_run(regressor, t_end=30.0):
     gains = ApcGains.from_physical(gpsi_b0=1e-2, gpsi_dn=3e-3, gpsi_dp=3e-3)
-    # pure Eq. 29 law on the noise-free ideal plant: no robust dead zone (it would stop convergence short)
-    ctrl = AdaptiveController(gains=gains, settings=ApcSettings(regressor=regressor, deadband_deadzone=0.0))
+    # pure Eq. 29 law on the noise-free ideal plant: no robust dead zone (it would stop convergence short).
+    # leakage_model="constant": the ideal plant's flow is K_q·forward(u; B_true) with a constant b0 (Eq. 9),
+    # so this is specifically a test of the constant law converging on its own exact model structure
+    ctrl = AdaptiveController(gains=gains, settings=ApcSettings(regressor=regressor, deadband_deadzone=0.0,
+                                                                leakage_model="constant"))
     ctrl.mode = MODE_CHAMBER_FORCE
     t = np.arange(0.0, t_end, ctrl.settings.dt)
     freqs = (1.0, 2.3, 3.7, 5.0)  # persistently exciting: the flow sweeps all four regions
@@ -76,7 +79,8 @@ def test_lyapunov_function_does_not_increase():
     # the paper's Eq. 27 exactly (Y in the update, no leakage): the proof's cancellation of
     # s·YΘ̃ needs Y itself; the shipped robust modifications (Y_d, σ) trade it for robustness
     settings = ApcSettings(dt=dt, velocity_cutoff=0.0, dfd_method="difference", dfd_cutoff=0.0,
-                           d_n_init=0.45, d_p_init=0.45, theta_regressor="actual", theta_leakage=0.0)
+                           d_n_init=0.45, d_p_init=0.45, theta_regressor="actual", theta_leakage=0.0,
+                           leakage_model="constant")  # the proof's exact model structure: constant b0 (Eq. 9) as in the plant
     ctrl = AdaptiveController(gains=gains, settings=settings)
     L = ctrl.cylinder.stroke
     t = np.arange(0.0, 3.0, dt)

@@ -337,7 +337,7 @@ class ApcSettings:
     theta_deadzone: float = spec(0.0, "m/s", 0.0, 1e3, "continuous dead zone on s in the Θ update: s_Δ = s − s0·sat(s/s0) (0 = off)")
     theta_leakage: float = spec(0.2, "1/s", 0.0, 1e3, "σ-modification of m, c, k: θ̇ ⊃ −σ (θ − θ0), θ0 = m_init, c_init, k_init (0 = off)")
     theta_leakage_eta: float = spec(0.0, "1/s", 0.0, 1e3, "σ-modification of the load η: η̇ ⊃ −σ_η (η − eta_init) (0 = off)")
-    leakage_model: str = dataclasses.field(default="constant", metadata={"doc": "valve leakage term: 'constant' b0 (Eq. 9 literally) or 'pressure' b0·ℓ(p1|p2; p_s, p_atm), the ISO 6358 shape of a centre leak through both paths (paper §2.5; docs/controller.md §11)"})
+    leakage_model: str = dataclasses.field(default="pressure", metadata={"doc": "valve leakage term: 'pressure' (default) b0·ℓ(p1|p2; p_s, p_atm), the ISO 6358 shape of a centre leak through both paths (paper §2.5 text; keeps a leaky valve's learned deadband off the 2 V bound), or 'constant' b0 (Eq. 9 literally, the paper-literal option); docs/controller.md §11. b0 means a different thing in each, so a calibration is only applied under the model it was learned with"})
     leakage_critical_ratio: float = spec(0.35, "-", 0.0, 1.0, "critical pressure ratio b of the leakage shape ℓ(p) (valve datasheet)", lo_open=True, hi_open=True)
     d_n_init: float = spec(0.45, "V", 0.0, 5.0, "initial d_n (both valves)", lo_open=True)
     d_p_init: float = spec(0.45, "V", 0.0, 5.0, "initial d_p (both valves)", lo_open=True)
@@ -1007,7 +1007,7 @@ class AdaptiveController:
         return calibration_from_controller(self, note=note)
 
     def apply_calibration(self, cal) -> None:
-        """Load a calibration's deadband into both valves (checks rig and spline power)."""
+        """Load a calibration's deadband into both valves (checks rig, leakage model and spline power)."""
         from .calibration import apply_calibration
 
         apply_calibration(self, cal)
