@@ -84,3 +84,42 @@ def test_rig_id_depends_on_geometry():
     assert rig_id(CylinderParams()) == rig_id(CylinderParams())
     assert rig_id(CylinderParams()) != rig_id(CylinderParams(dead_volume_rod=4e-6))
     assert isinstance(DeadbandCalibration.from_toml(_learned().calibration().to_toml()), DeadbandCalibration)
+
+
+def test_calibration_records_the_leakage_model(tmp_path):
+    p = save_calibration(_learned().calibration(), tmp_path / "db.toml")
+    assert ApcSettings().leakage_model == "pressure"  # the default (docs/controller.md §11)
+    assert load_calibration(p).settings["leakage_model"] == "pressure"
+    const = AdaptiveController(settings=ApcSettings(leakage_model="constant"))
+    const.set_deadband(1, 0.6, 0.5, 0.05)
+    assert const.calibration().settings["leakage_model"] == "constant"
+
+
+@pytest.mark.parametrize("learned, used", [("pressure", "constant"), ("constant", "pressure")])
+def test_calibration_from_the_other_leakage_model_is_refused(learned, used):
+    # b0 is an offset flow under "constant" and a leak conductance under "pressure": never mixed
+    src = AdaptiveController(settings=ApcSettings(leakage_model=learned))
+    src.set_deadband(1, 0.6, 0.5, 0.3)
+    cal = src.calibration()
+    dst = AdaptiveController(settings=ApcSettings(leakage_model=used))
+    with pytest.raises(CalibrationError, match=f"learned with leakage_model = '{learned}'.*uses '{used}'"):
+        dst.apply_calibration(cal)
+    assert dst.deadband(1) == (0.45, 0.45, 0.0)  # nothing applied
+    same = AdaptiveController(settings=ApcSettings(leakage_model=learned))
+    same.apply_calibration(cal)
+    assert same.deadband(1) == (0.6, 0.5, 0.3)
+
+
+def test_calibration_without_a_recorded_leakage_model(tmp_path):
+    # a file written before the option existed: settings without leakage_model were learned with the constant law
+    p = save_calibration(_learned().calibration(), tmp_path / "db.toml")
+    old = p.read_text().replace('leakage_model = "pressure"\n', "")
+    assert "leakage_model" not in old
+    cal = DeadbandCalibration.from_toml(old)
+    with pytest.raises(CalibrationError, match="leakage_model = 'constant'"):
+        AdaptiveController().apply_calibration(cal)
+    AdaptiveController(settings=ApcSettings(leakage_model="constant")).apply_calibration(cal)
+    # no settings at all: the meaning of b0 is unknown
+    bare = DeadbandCalibration(rig_id=cal.rig_id, spline_power=5, valve1=cal.valve1, valve2=cal.valve2)
+    with pytest.raises(CalibrationError, match="unknown"):
+        AdaptiveController().apply_calibration(bare)

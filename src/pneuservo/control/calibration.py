@@ -14,7 +14,8 @@ File layout (schema version 1)::
 
 Loading checks the schema, version, types and ranges and raises
 :class:`CalibrationError` (a :class:`~pneuservo.params.ParameterError`) naming the
-problem; applying it to a controller checks the rig identifier and the spline power.
+problem; applying it to a controller checks the rig identifier, the leakage model
+(``settings.leakage_model``: b0 means a different thing under each) and the spline power.
 Saving is atomic and never replaces an existing file unless ``overwrite=True``
 (:mod:`pneuservo.files`).
 """
@@ -171,12 +172,29 @@ def apply_calibration(ctrl, cal: DeadbandCalibration, check_rig: bool = True) ->
     Raises
     ------
     CalibrationError
-        If the rig identifier or the spline power differ from the controller's, or a value
-        lies outside the controller's projection box.
+        If the rig identifier, the leakage model (``cal.settings["leakage_model"]``; missing in a
+        file from before the option: ``"constant"``; no settings at all: refused) or the spline power
+        differ from the controller's, or a value lies outside the controller's projection box.
     """
     if check_rig and cal.rig_id != rig_id(ctrl.cylinder):
         raise CalibrationError(
             f"calibration rig_id {cal.rig_id!r} does not match this controller's cylinder {rig_id(ctrl.cylinder)!r}"
+        )
+    # b0 is an offset flow under "constant" and a leak conductance scaling ℓ(p) under "pressure"
+    # (docs/controller.md §11): a value learned under one law is wrong under the other. Files written
+    # before the option existed record settings without it and were learned with the constant law.
+    learned = cal.settings.get("leakage_model", "constant" if cal.settings else None)
+    used = ctrl.settings.leakage_model
+    if learned is None:
+        raise CalibrationError(
+            "calibration records no settings, so its leakage_model (the meaning of b0) is unknown; "
+            f"the controller uses leakage_model = {used!r}"
+        )
+    if learned != used:
+        raise CalibrationError(
+            f"calibration was learned with leakage_model = {learned!r} but the controller uses {used!r}: "
+            "b0 means a different thing under each law (docs/controller.md §11); re-learn the deadband, "
+            f"or build the controller with ApcSettings(leakage_model={learned!r})"
         )
     if cal.spline_power != ctrl.settings.spline_power:
         raise CalibrationError(
