@@ -21,6 +21,7 @@ CLAIMS = [
     "force_degrades_5hz",
     "model_adaptation_helps",
     "loaded_similar",
+    "position_lag_5hz",
     "step_load_recovery",
     "impacts_stable",
 ]
@@ -40,17 +41,8 @@ def test_claim_holds_on_the_simulated_rig(programme, claim_id):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "not reproduced on the simulated rig: the position phase lag at 5 Hz is not larger than at 1 Hz "
-    "(measured −0.6° vs +0.4°; with Θ frozen +0.2° vs +0.8°); the RMS error does grow 5× (0.89 vs 0.19 mm). "
-    "Reported as FAIL in report.md; strict, so this test fails if the claim starts to hold."))
-def test_position_phase_lag_grows_at_5hz(programme):
-    claims = {c.id: c for c in programme.claims}
-    assert claims["position_lag_5hz"].passed
-
-
-@pytest.mark.xfail(strict=True, reason=(
     "not reproduced on the simulated rig: the chamber force loops track their (different) desired forces "
-    "about equally well with and without model adaptation (sum of RMS errors 2.1 N vs 2.0 N at 1 Hz); the "
+    "about equally well with and without model adaptation (sum of RMS errors with / without Θ: 1.07 at 1 Hz); the "
     "paper's Fig. 10 shows poor force tracking without it. Reported as FAIL in report.md."))
 def test_model_adaptation_improves_force_tracking(programme):
     claims = {c.id: c for c in programme.claims}
