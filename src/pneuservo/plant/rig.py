@@ -456,7 +456,7 @@ def _spool_stop(x, iz, izd):
 _ZERO10 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
 def _rk4_substep(x, inp, p, h):
     """One classical RK4 step of h s on ``x`` in place, then the spool travel stops.
 

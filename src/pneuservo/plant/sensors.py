@@ -132,8 +132,9 @@ class SensorParams:
     def filter_sos(self, substep: float = DEFAULT_SUBSTEP) -> np.ndarray:
         """Anti-alias filter as one second-order section ``[b0, b1, b2, 1, a1, a2]``.
 
-        Designed with :func:`scipy.signal.butter` (bilinear transform, pre-warped at the
-        cut-off) for the sample rate 1/``substep``; an order-0 filter is the identity.
+        The coefficients of :func:`scipy.signal.butter` (bilinear transform, pre-warped at
+        the cut-off) for the sample rate 1/``substep``, computed without importing SciPy
+        for the 2nd order (:func:`_butter2_lowpass_sos`); an order-0 filter is the identity.
         """
         if self.filter_order == 0:
             return np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0])
@@ -143,7 +144,9 @@ class SensorParams:
                 f"SensorParams.filter_cutoff = {self.filter_cutoff!r} Hz: must be below the plant Nyquist "
                 f"frequency {fs / 2:g} Hz"
             )
-        from scipy import signal
+        if self.filter_order == 2:
+            return _butter2_lowpass_sos(self.filter_cutoff, fs)
+        from scipy import signal  # first order only (importing scipy.signal costs ~0.6 s)
 
         sos = signal.butter(self.filter_order, self.filter_cutoff, btype="low", fs=fs, output="sos")
         return np.asarray(sos[0], dtype=np.float64)
@@ -174,6 +177,27 @@ class SensorParams:
     def noise_std(self) -> np.ndarray:
         """Noise standard deviations ``[position m, p1 Pa, p2 Pa]``."""
         return np.array([self.noise_position, self.noise_pressure, self.noise_pressure])
+
+
+def _butter2_lowpass_sos(cutoff: float, fs: float) -> np.ndarray:
+    """``scipy.signal.butter(2, cutoff, btype="low", fs=fs, output="sos")[0]`` without scipy.
+
+    The same steps as SciPy (analog prototype poles, pre-warping, ``lp2lp_zpk``,
+    ``bilinear_zpk``, ``zpk2sos``) in the same operation order, so the coefficients are
+    bit-identical (tests/plant/test_sensors_butter.py compares them over many cut-offs);
+    importing ``scipy.signal`` would cost ~0.6 s of every fresh process.
+    """
+    fs_n = 2.0  # scipy normalises the cut-off to half-cycles per sample and designs at fs = 2
+    wn = 2.0 * cutoff / fs
+    warped = 2 * fs_n * np.tan(np.pi * np.asarray(wn, dtype=np.float64) / fs_n)
+    poles = warped * -np.exp(1j * np.pi * np.arange(-1, 2, 2) / 4)  # buttap(2), lp2lp_zpk
+    gain = 1.0 * warped**2
+    fs2 = 2.0 * fs_n
+    poles_z = (fs2 + poles) / (fs2 - poles)  # bilinear_zpk; both zeros at z = -1
+    gain_z = gain * np.real(1.0 / np.prod(fs2 - poles))
+    a = np.poly(poles_z).real
+    b = gain_z * np.array([1.0, 2.0, 1.0])
+    return np.array([b[0], b[1], b[2], a[0], a[1], a[2]], dtype=np.float64)
 
 
 def new_sensor_state() -> np.ndarray:
