@@ -19,6 +19,8 @@ What is measured
   loop, result, no metrics);
 * batch: simulated seconds per wall second of :func:`pneuservo.sim.batch.run_batch`
   (metrics included) with 1 and 2 worker processes;
+* plant compile: a fresh process with an empty cache compiling ``rig_advance_sample``, then
+  its time per 1 ms sample (full runs only; the figure to compare kernel layouts with);
 * cold start: a fresh process with an empty ``NUMBA_CACHE_DIR`` running the scenario
   once (all compilation included); warm start: the same process command once the cache
   is filled; ``pneuservo --help``: a fresh process;
@@ -44,7 +46,7 @@ from typing import Any, Callable
 
 __all__ = ["Measurement", "BenchReport", "TARGETS", "run_benchmarks", "bench_plant_substep",
            "bench_controller", "bench_closed_loop", "bench_batch", "bench_start", "bench_warm_start", "bench_help",
-           "bench_memory"]
+           "bench_memory", "bench_plant_compile"]
 
 #: issue 5's targets: name → (target, unit, ">=" or "<=")
 TARGETS: dict[str, tuple[float, str, str]] = {
@@ -309,6 +311,53 @@ def bench_warm_start(duration: float = 10.0, repeats: int = 3, prefill: bool = T
               import_s=float(parts[0]), first_run_s=float(parts[1]))
 
 
+_COMPILE_SCRIPT = """
+import time
+t0 = time.perf_counter()
+import numba, numpy as np
+from pneuservo.plant.rig import Rig, S, default_rig, rig_advance_sample
+from pneuservo.plant.sensors import N_SENSOR_STATE, sensors_init
+rig = Rig(default_rig())
+inp = rig.inputs(6.2, 3.9)
+x0 = rig.initial_state(p1=300e3, p2=250e3)
+x0[S.Z1], x0[S.Z2] = 1.2, -1.1
+ss = np.zeros(N_SENSOR_STATE)
+sensors_init(x0, rig.sp, 0.0, ss)
+x = x0.copy()
+t1 = time.perf_counter()
+rig_advance_sample(0.0, x, inp, rig.p, rig.sp, rig.h, rig.n_sub, rig.work, ss)
+t2 = time.perf_counter()
+
+@numba.njit
+def drive(x, inp, p, sp, h, n_sub, n, work, ss):
+    for k in range(n):
+        rig_advance_sample(k * h * n_sub, x, inp, p, sp, h, n_sub, work, ss)
+
+drive(x, inp, rig.p, rig.sp, rig.h, rig.n_sub, 2, rig.work, ss)
+best = 1e9
+for _ in range(7):
+    x[:] = x0
+    a = time.perf_counter()
+    drive(x, inp, rig.p, rig.sp, rig.h, rig.n_sub, {n!r}, rig.work, ss)
+    best = min(best, time.perf_counter() - a)
+print("BENCH", t2 - t1, best / {n!r})
+"""
+
+
+def bench_plant_compile(n_samples: int = 20_000) -> list[Measurement]:
+    """Compile time of the plant (``rig_advance_sample`` with everything it calls) in a fresh
+    process with an empty Numba cache, and its time per 1 ms control sample afterwards.
+
+    The figure to compare kernel layouts (inlining, ``_nrt``) with: both numbers come from
+    the same process, so a layout that compiles faster but runs slower shows it.
+    """
+    with tempfile.TemporaryDirectory(prefix="pneuservo-bench-cache-") as cache:
+        _, out = _python(_COMPILE_SCRIPT.format(n=n_samples), {"NUMBA_CACHE_DIR": cache})
+    compile_s, per_sample = (float(v) for v in out.split("BENCH")[1].split())
+    return [_m("plant_compile", compile_s, "s", "fresh process, empty cache: compile rig_advance_sample"),
+            _m("plant_sample", per_sample * 1e6, "µs", "rig_advance_sample (10 RK4 substeps + filters) per 1 ms sample")]
+
+
 def bench_help(repeats: int = 3) -> Measurement:
     """Wall time of ``pneuservo --help`` in a fresh process (best of ``repeats``)."""
     best = math.inf
@@ -444,6 +493,8 @@ def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = 
     else:
         say("cold and warm start")
         out.extend(bench_start())
+        say("plant compile time")
+        out.extend(bench_plant_compile())
     if hasattr(os, "getloadavg"):
         machine["load_after"] = list(os.getloadavg())
     return BenchReport(out, machine, quick)
