@@ -228,7 +228,7 @@ _SP1 = 2
 _SP2 = 3
 
 
-@numba.njit(cache=True, forceinline=True, _nrt=False)
+@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
 def _pot_reading(x, sp):
     """Potentiometer output in metres, including the linearity bow."""
     eps = sp[SP.LIN_ERR]
@@ -239,7 +239,7 @@ def _pot_reading(x, sp):
     return x + eps * math.sin(math.pi * x / r)
 
 
-@numba.njit(cache=True, forceinline=True, _nrt=False)
+@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
 def _biquad(u, sstate, i1, sp):
     """One step of the anti-alias biquad (transposed direct form II); returns y."""
     y = sp[SP.B0] * u + sstate[i1]
@@ -248,7 +248,7 @@ def _biquad(u, sstate, i1, sp):
     return y
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
 def sensors_init(x, sp, t0, sstate):
     """Set the filters to steady state at the rig state ``x`` and time ``t0`` (s)."""
     vals = (_pot_reading(x[_SX], sp), x[_SP1], x[_SP2])
@@ -263,7 +263,7 @@ def sensors_init(x, sp, t0, sstate):
     sstate[SS.SAT_P] = 0.0
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
 def sensors_update(x, sp, h, sstate):
     """Advance the anti-alias filters by one plant substep ``h`` (s) with rig state ``x``."""
     if abs(h - sp[SP.H]) > 1e-9 * sp[SP.H]:
@@ -271,7 +271,7 @@ def sensors_update(x, sp, h, sstate):
     _filters_step(x, sp, h, sstate)
 
 
-@numba.njit(cache=True, forceinline=True, _nrt=False)
+@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
 def _filters_step(x, sp, h, sstate):
     """The filter update of :func:`sensors_update` without the step check (for inlining)."""
     sstate[SS.X_Y] = _biquad(_pot_reading(x[_SX], sp), sstate, SS.X_W1, sp)
@@ -280,7 +280,7 @@ def _filters_step(x, sp, h, sstate):
     sstate[SS.T] += h
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
 def _adc(value, lo, hi, n_max):
     """Quantise to the nearest of n_max + 1 codes over [lo, hi]; returns (value, saturated)."""
     code = np.floor((value - lo) / (hi - lo) * n_max + 0.5)
@@ -294,7 +294,7 @@ def _adc(value, lo, hi, n_max):
     return lo + code * (hi - lo) / n_max, sat
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
 def sensors_sample(sstate, sp, noise3, meas4):
     """Read the sensors at a control sample: filtered value + noise → 12-bit ADC → SI.
 
@@ -314,7 +314,7 @@ def sensors_sample(sstate, sp, noise3, meas4):
     sstate[SS.SAT_P] += s
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
 def dac_quantise(u, sp):
     """Valve command as the DAC outputs it: nearest 12-bit level in [0, 10] V.
 

@@ -74,14 +74,14 @@ PLANT_COLUMNS: tuple[tuple[str, str], ...] = (
 )
 
 
-@nb.njit(cache=True, _nrt=False)
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _sample(k, period, sstate, sensor_p, noise, meas):
     """Step 1: the sensors' reading at sample k (after anti-alias filter, noise, ADC)."""
     sensors_sample(sstate, sensor_p, noise[k], meas)
     meas[M.T] = k * period
 
 
-@nb.njit(cache=True, _nrt=False)
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _actuate(k, period, x, u_cmd, u_applied, delay, plant_p, sensor_p, sstate, dist, drift_idx,
              drift_base, n_sub, h, work, inp, rec, meas):
     """Steps 3-4: DAC, optional latency, record sample k, then advance the plant one period."""
@@ -121,7 +121,7 @@ def _actuate(k, period, x, u_cmd, u_applied, delay, plant_p, sensor_p, sstate, d
     rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, work, sstate)
 
 
-@nb.njit(cache=True, _nrt=False)
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _record_controller(k, cstate, rec_state_idx, rec):
     for j in range(rec_state_idx.shape[0]):
         rec[k, N_COL + j] = cstate[rec_state_idx[j]]
