@@ -65,3 +65,19 @@ def test_cutoff_zero_is_identity_and_bad_cutoff_rejected():
     assert list(flt.butter_lowpass(0.0, 1e-3)) == [1.0, 0, 0, 0, 0]
     with pytest.raises(ValueError):
         flt.butter_lowpass(600.0, 1e-3)
+
+
+def test_butter_lowpass_equals_scipy_bit_for_bit():
+    # the controller's filters are designed without importing scipy.signal (start-up time);
+    # scipy stays the reference
+    import numpy as np
+    from scipy.signal import butter
+
+    from pneuservo.control.filters import butter_lowpass
+
+    for dt in (1e-3, 1e-4, 2e-3):
+        fs = 1.0 / dt
+        for cutoff in np.geomspace(0.5, 0.49 * fs, 200):
+            b, a = butter(2, cutoff, btype="low", fs=fs)
+            expected = np.array([b[0] / a[0], b[1] / a[0], b[2] / a[0], a[1] / a[0], a[2] / a[0]])
+            np.testing.assert_array_equal(butter_lowpass(cutoff, dt), expected)

@@ -28,13 +28,15 @@ def butter_lowpass(cutoff_hz: float, dt: float) -> np.ndarray:
     """
     if cutoff_hz == 0.0:
         return np.array([1.0, 0.0, 0.0, 0.0, 0.0])
-    from scipy.signal import butter
+    # scipy.signal.butter's own steps without importing scipy.signal (~0.6 s at start-up);
+    # tests check it equals scipy.signal.butter(2, ...) bit for bit
+    from ..plant.sensors import _butter2_lowpass_sos
 
     fs = 1.0 / dt
     if not 0.0 < cutoff_hz < 0.5 * fs:
         raise ValueError(f"cutoff {cutoff_hz!r} Hz must be in (0, {0.5 * fs:g}) Hz for dt = {dt!r} s")
-    b, a = butter(2, cutoff_hz, btype="low", fs=fs)
-    return np.array([b[0] / a[0], b[1] / a[0], b[2] / a[0], a[1] / a[0], a[2] / a[0]])
+    sos = _butter2_lowpass_sos(cutoff_hz, fs)
+    return np.array([sos[0], sos[1], sos[2], sos[4], sos[5]])
 
 
 @numba.njit(cache=True)
