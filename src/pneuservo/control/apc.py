@@ -473,9 +473,18 @@ def init_state(settings: ApcSettings) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- kernels
+# Compile options (docs/performance.md): the helpers here and in adaptive_model, deadband,
+# filters and force_split are ``forceinline=True`` (LLVM alwaysinline; each typed and compiled
+# once) and every kernel apc_step reaches is compiled with ``_nrt=False``: none allocates (scalars
+# in, scalars or tuples of scalars out, writes only into the caller's arrays), and without it
+# apc_step brackets its array uses and calls with NRT_incref/decref (≈ 80 ns of ≈ 170 ns per
+# step). ``_nrt`` is a private Numba option, checked on numba 0.68.1: re-check on upgrades; a
+# kernel that allocates (np.empty, array-returning) cannot take it. ``error_model="numpy"`` on
+# apc_step only: its divisors (dt, a1, a2, chamber volumes V0i + ai·x, m̂ ≥ m_min) are validated
+# positive; the helpers keep Python's zero-division checks (their public wrappers take raw floats).
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, forceinline=True, _nrt=False)
 def _safe(state, out, code):
     """Safe command and fault bookkeeping; adapted estimates are not touched."""
     out[0] = SAFE_COMMAND
@@ -488,7 +497,7 @@ def _safe(state, out, code):
     state[ST.SAT2] = 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, forceinline=True, _nrt=False)
 def _check(state, params, meas, ref):
     """Fault code (0 = valid) of this sample's measurement and active reference."""
     t = meas[M.T]
@@ -516,7 +525,7 @@ def _check(state, params, meas, ref):
     return code
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy", _nrt=False)
 def apc_step(state, params, meas, ref, out):
     """One 1 kHz sample of the adaptive pneumatic controller (see module docstring).
 

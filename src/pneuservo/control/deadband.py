@@ -72,7 +72,11 @@ REG_PAPER = 1
 POWERS = (3, 5, 7, 9)
 
 
-@numba.njit(cache=True)
+# Kernels: forceinline=True, _nrt=False (no allocation; ``_nrt`` is a private Numba option,
+# checked on numba 0.68.1): see the note above the kernels in apc.py.
+
+
+@numba.njit(cache=True, forceinline=True, _nrt=False)
 def _ipow(x, n):
     # integer power by repeated multiplication: exact-order result, no pow() edge cases
     r = 1.0
@@ -81,7 +85,7 @@ def _ipow(x, n):
     return r
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, forceinline=True, _nrt=False)
 def _forward(u, b0, dn, dp, n):
     """Model flow ṁ (V-equivalent) for command ``u`` (V from centre); Eq. 12-15 for power n."""
     c = 1.0 - 1.0 / n
@@ -94,7 +98,7 @@ def _forward(u, b0, dn, dp, n):
     return b0 + u - c * dp
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, forceinline=True, _nrt=False)
 def _region_of_flow(mdot, b0, dn, dp, n):
     """Region (A-D) in which the desired flow lies; Eq. 16 tests on ``ṁ_d − b0`` (DESIGN §4.3)."""
     y = mdot - b0
@@ -107,7 +111,7 @@ def _region_of_flow(mdot, b0, dn, dp, n):
     return REGION_D
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, forceinline=True, _nrt=False)
 def _inverse(mdot, b0, dn, dp, n):
     """Exact inverse of :func:`_forward` (Eq. 16 corrected); returns (u V, region)."""
     y = mdot - b0
@@ -123,7 +127,7 @@ def _inverse(mdot, b0, dn, dp, n):
     return y + c * dp, reg
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, forceinline=True, _nrt=False)
 def _regressor(u, reg, dn, dp, n, mode):
     """Regressor row φ = [φ_1, φ_b0, φ_dn, φ_dp] for region ``reg`` at command ``u``.
 
@@ -146,7 +150,7 @@ def _regressor(u, reg, dn, dp, n, mode):
     return 0.0, 1.0, 0.0, -(n - 1) * q
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, forceinline=True, _nrt=False)
 def _project(b0, dn, dp, b0_max, d_min, d_max):
     """Projection onto the box |b0| ≤ b0_max, d_min ≤ d_n, d_p ≤ d_max (DESIGN §4.8)."""
     b0 = min(max(b0, -b0_max), b0_max)
@@ -155,7 +159,7 @@ def _project(b0, dn, dp, b0_max, d_min, d_max):
     return b0, dn, dp
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, forceinline=True, _nrt=False)
 def _update_shaped(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n, mode, b0_max, d_min, d_max, shape):
     """:func:`_update` for the pressure-shaped leakage ``b0·ℓ(p)``: the b0 regressor is ``ℓ``."""
     _, p_b0, p_dn, p_dp = _regressor(u, reg, dn, dp, n, mode)
@@ -163,7 +167,7 @@ def _update_shaped(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n,
     return _project(b0 + k * g_b0 * p_b0 * shape, dn + k * g_dn * p_dn, dp + k * g_dp * p_dp, b0_max, d_min, d_max)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, forceinline=True, _nrt=False)
 def _update(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n, mode, b0_max, d_min, d_max):
     """One forward-Euler step of Eq. 27/29 followed by projection; returns (b0, d_n, d_p).
 
@@ -173,7 +177,7 @@ def _update(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n, mode, 
     return _update_shaped(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n, mode, b0_max, d_min, d_max, 1.0)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, forceinline=True, _nrt=False)
 def _iso_phi(pr, b):
     """ISO 6358 flow function φ(pr) with subsonic index ½ (pr = downstream/upstream ∈ [0, 1])."""
     if pr <= b:
@@ -184,7 +188,7 @@ def _iso_phi(pr, b):
     return math.sqrt(1.0 - r * r)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, forceinline=True, _nrt=False)
 def _path(pu, pd, b):
     """Signed flow function of one path from ``pu`` to ``pd``: pu·φ(pd/pu), reversed if pd > pu (Pa)."""
     if pu >= pd:
@@ -192,7 +196,7 @@ def _path(pu, pd, b):
     return -pd * _iso_phi(pu / pd, b)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, forceinline=True, _nrt=False)
 def _leak_shape(p, p_s, p_atm, b):
     """Pressure shape ℓ(p) of the centre leakage (paper §2.5: depends on supply, chamber, atmosphere).
 

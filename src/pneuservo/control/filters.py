@@ -39,7 +39,9 @@ def butter_lowpass(cutoff_hz: float, dt: float) -> np.ndarray:
     return np.array([sos[0], sos[1], sos[2], sos[4], sos[5]])
 
 
-@numba.njit(cache=True)
+# Kernels: forceinline=True, _nrt=False (no allocation; ``_nrt`` is a private Numba option,
+# checked on numba 0.68.1): see the note above the kernels in apc.py.
+@numba.njit(cache=True, forceinline=True, _nrt=False)
 def biquad_step(x, b0, b1, b2, a1, a2, z1, z2):
     """One sample of a transposed direct-form-II biquad; returns (y, z1, z2)."""
     y = b0 * x + z1
