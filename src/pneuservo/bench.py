@@ -107,7 +107,6 @@ def _best(fn: Callable[[], Any], repeats: int) -> float:
 def bench_plant_substep(n_samples: int = 20_000, repeats: int = 5) -> Measurement:
     """ns per RK4 substep (``rig_step`` with the rig's substeps per call, both valves open)."""
     import numba
-    import numpy as np
 
     from .plant.rig import Rig, S, default_rig, rig_step
 

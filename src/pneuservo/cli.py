@@ -142,7 +142,7 @@ def openloop(
 @contextlib.contextmanager
 def _progress(total: int, label: str) -> Iterator:
     """A Rich progress bar over control samples; yields ``advance(label, n)``."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                   TimeElapsedColumn(), transient=False) as bar:
@@ -188,7 +188,6 @@ def simulate(
 ) -> None:
     """Run one scenario; write result.parquet, result.csv, a paper-layout PNG and metrics.json."""
     with _user_errors():
-        import json
 
         from .sim.run import run_scenario
         from .sim.scenario import apply_overrides, resolve_scenario
@@ -214,15 +213,15 @@ def simulate(
         with _progress(_sim_seconds_to_samples(sc.duration) + extra, sc.name) as advance:
             result = run_scenario(sc, calibration=cal, progress=lambda n: advance(sc.name, n))
         from .experiments.figures import plot_result
-        from .experiments.reproduce import _jsonable, _save, scenario_metrics
-        from .files import write_text
+        from .experiments.reproduce import scenario_metrics
+        from .files import save_figure, write_json
 
         metrics = scenario_metrics(result, sc)
         result.save(targets[0], overwrite=force)
         result.to_csv(targets[1], overwrite=force)
         fig, _ = plot_result(result)
-        _save(fig, targets[2], force)
-        write_text(targets[3], json.dumps(_jsonable(metrics), indent=2), overwrite=force)
+        save_figure(fig, targets[2], force)
+        write_json(targets[3], metrics, overwrite=force)
         _print_metrics(metrics)
         for t in targets:
             typer.echo(f"wrote {t}")
@@ -288,12 +287,12 @@ def calibrate(
         typer.echo(f"wrote {out}")
         if plot is not None:
             from .experiments.figures import plot_deadband_learning
-            from .experiments.reproduce import _save
+            from .files import save_figure
             from .sim import metrics as mt
 
             pt, prms, _ = mt.per_period_rms(result.t, result["f1_err"], sc.reference.segments())
             fig, _ = plot_deadband_learning(result, pt, prms)
-            _save(fig, plot, force)
+            save_figure(fig, plot, force)
             typer.echo(f"wrote {plot}")
 
 

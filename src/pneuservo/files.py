@@ -12,7 +12,8 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["OutputExistsError", "write_bytes", "write_text", "check_writable", "atomic_path"]
+__all__ = ["OutputExistsError", "write_bytes", "write_text", "write_json", "save_figure", "check_writable", "atomic_path",
+           "jsonable"]
 
 
 class OutputExistsError(FileExistsError):
@@ -106,3 +107,35 @@ class atomic_path:
         finally:
             if self.tmp.exists():
                 self.tmp.unlink()
+
+
+def jsonable(obj):
+    """``obj`` with NumPy scalars made plain and non-finite floats made ``None`` (strict JSON)."""
+    import math
+
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if hasattr(obj, "item") and hasattr(obj, "dtype"):  # numpy scalar
+        return jsonable(obj.item())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def write_json(path: str | os.PathLike, obj, overwrite: bool = False, indent: int = 2) -> Path:
+    """Atomically write ``obj`` as strict JSON (see :func:`jsonable`); no silent overwrite."""
+    import json
+
+    return write_text(path, json.dumps(jsonable(obj), indent=indent), overwrite)
+
+
+def save_figure(fig, path: str | os.PathLike, overwrite: bool = False, dpi: int = 110) -> Path:
+    """Atomically save a Matplotlib figure as PNG and close it; no silent overwrite."""
+    import matplotlib.pyplot as plt
+
+    with atomic_path(path, overwrite) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+    plt.close(fig)
+    return Path(path)

@@ -115,7 +115,7 @@ class StageResult:
 
 
 def _scenario(obj: Any):
-    from ..sim.scenario import Calibration, Scenario, builtin_scenario
+    from ..sim.scenario import Scenario, builtin_scenario
 
     sc = builtin_scenario(obj) if isinstance(obj, str) else obj
     if not isinstance(sc, Scenario):

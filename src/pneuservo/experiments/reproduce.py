@@ -12,7 +12,6 @@ PNG per paper figure, a comparison figure per position experiment, ``report.md``
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -349,20 +348,9 @@ def _check_outputs(out: Path, plan, overwrite: bool) -> None:
                                 f"choose another --out or pass --force to replace them")
 
 
-def _save(fig, path: Path, overwrite: bool) -> Path:
-    import matplotlib.pyplot as plt
-
-    from ..files import atomic_path
-
-    with atomic_path(path, overwrite) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    return path
-
-
 def write_outputs(rep: Reproduction, out: Path, overwrite: bool = False) -> list[Path]:
     """Figures (one per paper figure, one comparison per position experiment), report and JSON."""
-    from ..files import write_text
+    from ..files import save_figure, write_json, write_text
     from . import figures as F
 
     out.mkdir(parents=True, exist_ok=True)
@@ -372,7 +360,7 @@ def write_outputs(rep: Reproduction, out: Path, overwrite: bool = False) -> list
     truth = {k: v / n_over for k, v in db["true_overlap"].items()}
     fig, _ = F.plot_deadband_learning(rep.results[(CALIBRATION, "apc")], np.array(db["period_t"]),
                                       np.array(db["period_rms_f1"]), truth)
-    files.append(_save(fig, out / "fig04_deadband_learning.png", overwrite))
+    files.append(save_figure(fig, out / "fig04_deadband_learning.png", overwrite))
     by_scenario: dict[str, list[tuple[str, SimResult]]] = {}
     for (name, label), res in rep.results.items():
         if name == CALIBRATION:
@@ -383,27 +371,13 @@ def write_outputs(rep: Reproduction, out: Path, overwrite: bool = False) -> list
         num = int(sc.paper_figure.replace("Fig. ", ""))
         apc = dict(runs)["apc"]
         fig, _ = F.plot_result(apc)
-        files.append(_save(fig, out / f"fig{num:02d}_{name}.png", overwrite))
+        files.append(save_figure(fig, out / f"fig{num:02d}_{name}.png", overwrite))
         if sc.mode is Mode.POSITION and len(runs) > 1:
             fig, _ = F.plot_comparison(runs)
-            files.append(_save(fig, out / f"compare_{name}.png", overwrite))
+            files.append(save_figure(fig, out / f"compare_{name}.png", overwrite))
     files.append(write_text(out / "report.md", render_report(rep), overwrite))
-    files.append(write_text(out / "metrics.json", json.dumps(_jsonable(rep.to_json()), indent=2), overwrite))
+    files.append(write_json(out / "metrics.json", rep.to_json(), overwrite))
     return files
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (np.floating, float)):
-        return None if not math.isfinite(float(obj)) else float(obj)
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
 
 
 def _fmt(v: Any, scale: float = 1.0, digits: int = 2) -> str:
@@ -433,7 +407,7 @@ def render_report(rep: Reproduction) -> str:
             lines.append(f"| {i} | {s['frequency']:g} | {s['d_n1']:.3f} | {s['d_p1']:.3f} | {s['b0_1']:.3f} | "
                          f"{s['d_n2']:.3f} | {s['d_p2']:.3f} | {s['b0_2']:.3f} | {s['rms_f1']:.2f} | {s['rms_f2']:.2f} |")
         frac = db["model_zero_flow_fraction"]
-        lines += ["", f"Paper Eq. 32 (hardware): d_n,base = 0.515, d_p,base = 0.354, d_n,rod = 0.389, d_p,rod = 0.549 V.",
+        lines += ["", "Paper Eq. 32 (hardware): d_n,base = 0.515, d_p,base = 0.354, d_n,rod = 0.389, d_p,rod = 0.549 V.",
                   "", f"Against the simulated valves' true overlaps (the model's linear region meets zero flow at "
                   f"{frac:.2f}·d):", "", "| valve | boundary | {:.2f}·d [V] | true overlap [V] | error [V] |".format(frac),
                   "|---|---|---|---|---|"]

@@ -26,7 +26,6 @@ Runs go through :func:`pneuservo.sim.batch.run_batch` (local processes or Dask).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 from dataclasses import dataclass, field
@@ -273,7 +272,7 @@ class RobustnessStudy:
         import csv
         import io
 
-        from ..files import atomic_path, check_writable, write_text
+        from ..files import check_writable, save_figure, write_json, write_text
 
         out = Path(out_dir)
         names = OUTPUT_FILES
@@ -289,25 +288,11 @@ class RobustnessStudy:
 
         paths = [write_text(out / names[0], csv_text(self.rows), overwrite),
                  write_text(out / names[1], csv_text(self.summary()), overwrite),
-                 write_text(out / names[2], json.dumps(_jsonable(self.to_json()), indent=1), overwrite),
+                 write_json(out / names[2], self.to_json(), overwrite, indent=1),
                  write_text(out / names[3], self.summary_markdown(), overwrite)]
         fig, _ = self.plot()
-        with atomic_path(out / names[4], overwrite) as tmp:
-            fig.savefig(tmp, dpi=120, format="png")
-        paths.append(out / names[4])
+        paths.append(save_figure(fig, out / names[4], overwrite, dpi=120))
         return paths
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, np.generic):
-        return _jsonable(obj.item())
-    return obj
 
 
 def robustness_study(

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 import tomllib
 from dataclasses import dataclass, field
 from enum import Enum
