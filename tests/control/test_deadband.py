@@ -111,7 +111,13 @@ def test_sensitivity_regressor_is_the_gradient(dn, dp, b0, n, u):
 def test_paper_regressor_reproduces_the_flow(dn, dp, b0, n, u):
     """Eq. 14-15: U·B = ṁ with the d in the denominator at its (here exact) estimate."""
     m = db.forward(u, dn, dp, b0, n)
-    reg = db.region_of_flow(m, dn, dp, b0, n)
+    # the region of the command (forward's own branch); the region of the flow must agree
+    # except where the flow is within rounding of a region boundary (e.g. u⁹ vanishing next
+    # to b0: ṁ − b0 rounds to 0, the B/C boundary)
+    reg = db.REGION_A if u <= -dn else db.REGION_B if u <= 0 else db.REGION_C if u <= dp else db.REGION_D
+    y = m - b0
+    if min(abs(y), abs(y + dn / n), abs(y - dp / n)) > 1e-9:
+        assert db.region_of_flow(m, dn, dp, b0, n) == reg
     U = db.regressor(u, reg, dn, dp, n, db.REG_PAPER)
     B = np.array([1.0, b0, dn, dp])
     assert U @ B == pytest.approx(m, abs=1e-12)
