@@ -81,3 +81,12 @@ def test_missing_input_file_is_a_user_error(tmp_path):
                               "--out", str(tmp_path)])
     assert res.exit_code == 2
     assert "No such file" in res.output and "Traceback" not in res.output
+
+
+def test_simulate_keeps_the_run_when_a_metric_cannot_be_computed(tmp_path):
+    # 0.5 s after metrics_start is shorter than one 1 Hz period: no phase fit possible
+    res = runner.invoke(app, ["simulate", "position_adaptive", "--set", "calibration='none'", "--set", "duration=1.5",
+                              "--set", "metrics_start=1.0", "--out", str(tmp_path)])
+    assert res.exit_code == 2 and "shorter than one period" in res.output
+    assert (tmp_path / "position_adaptive.parquet").exists()
+    assert (tmp_path / "position_adaptive.png").exists()

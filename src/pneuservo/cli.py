@@ -216,15 +216,18 @@ def simulate(
         from .experiments.reproduce import scenario_metrics
         from .files import save_figure, write_json
 
-        metrics = scenario_metrics(result, sc)
+        # the run is saved before it is measured: a metric that cannot be computed (too
+        # short a window, say) must not throw the run away
         result.save(targets[0], overwrite=force)
         result.to_csv(targets[1], overwrite=force)
         fig, _ = plot_result(result)
         save_figure(fig, targets[2], force)
+        for t in targets[:3]:
+            typer.echo(f"wrote {t}")
+        metrics = scenario_metrics(result, sc)
         write_json(targets[3], metrics, overwrite=force)
         _print_metrics(metrics)
-        for t in targets:
-            typer.echo(f"wrote {t}")
+        typer.echo(f"wrote {targets[3]}")
 
 
 def _print_metrics(metrics: dict) -> None:

@@ -77,3 +77,36 @@ def test_metrics_respond_to_a_worse_controller(programme):
     good = scenario_metrics(res, sc)["rms_error"]
     res.signals["x"] = res["x_d"] + 3 * (res["x"] - res["x_d"])
     assert scenario_metrics(res, sc)["rms_error"] == pytest.approx(3 * good, rel=1e-9)
+
+
+def test_impact_windows_span_all_impact_blocks(programme):
+    # position_impacts has two impact blocks; the 'before' window is the period just before
+    # the earliest impact of either, the 'after' window the last period of the run
+    from pneuservo.sim import metrics as mt
+    from pneuservo.sim.scenario import builtin_scenario
+
+    sc = builtin_scenario("position_impacts")
+    res = programme.results[("position_impacts", "apc")]
+    row = programme.row("position_impacts")
+    first = min(min(d.times) for d in sc.disturbances)
+    period = 1.0 / sc.reference.frequency
+    before = mt.tracking_error(res.t, res["x"], res["x_d"], first - period, first).rms
+    after = mt.tracking_error(res.t, res["x"], res["x_d"], sc.duration - period).rms
+    assert row["rms_before_impacts"] == pytest.approx(before, rel=1e-12)
+    assert row["rms_after_impacts"] == pytest.approx(after, rel=1e-12)
+
+
+def test_net_force_mode_is_measured_on_the_net_force():
+    import dataclasses
+
+    from pneuservo.sim import metrics as mt
+    from pneuservo.sim.references import SineRef
+    from pneuservo.sim.run import run_scenario
+    from pneuservo.sim.scenario import Calibration, Mode, builtin_scenario
+
+    sc = dataclasses.replace(builtin_scenario("force_sine_1hz"), mode=Mode.FORCE_NET, calibration=Calibration.NONE,
+                             reference=SineRef(amplitude=20.0, offset=10.0, frequency=1.0), duration=3.0,
+                             metrics_start=1.0)
+    res = run_scenario(sc)
+    m = scenario_metrics(res, sc)
+    assert m["rms_error"] == pytest.approx(mt.tracking_error(res.t, res["F"], res["FN_ref"], 1.0).rms, rel=1e-12)

@@ -131,3 +131,17 @@ def test_user_array_reference_from_toml_runs(tmp_path):
     res = run_scenario(sc)
     assert np.isclose(res["x_d"][0], 0.02) and np.isclose(res["x_d"][500], 0.03)
     assert res.metadata["scenario"]["reference"]["value"][2] == 0.03
+
+
+@pytest.mark.parametrize("override", ["disturbances.0=1", "reference.frequencies.9=2", "reference.frequencies.x=2"])
+def test_bad_list_index_in_override_is_a_clear_error(override):
+    with pytest.raises(ParameterError, match="not a valid list index"):
+        apply_overrides(builtin_scenario("deadband_learning"), [override])
+
+
+def test_too_short_a_run_is_a_clear_error():
+    from pneuservo.sim.run import prepare_run
+
+    sc = dataclasses.replace(builtin_scenario("position_adaptive"), duration=0.0004, metrics_start=0.0)
+    with pytest.raises(ParameterError, match="at least two control samples"):
+        prepare_run(sc)

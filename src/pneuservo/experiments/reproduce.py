@@ -102,6 +102,13 @@ def scenario_metrics(result: SimResult, scenario: Scenario) -> dict[str, Any]:
         if scenario.reference.kind == "sine" and freq:
             fm = mt.amplitude_phase(t, result["x"], result["x_d"], freq, start, unit="m")
             out.update(amplitude_ratio=fm.amplitude_ratio, phase_lag_deg=fm.phase_lag)
+    elif scenario.mode is Mode.FORCE_NET:
+        # the tracked quantity is the net force F (Eq. 1), not the split's chamber targets
+        tr = mt.tracking_error(t, result["F"], result["FN_ref"], start, unit="N")
+        out.update(rms_error=tr.rms, max_error=tr.max_abs, rms_norm=tr.rms_norm, unit="N")
+        if scenario.reference.kind == "sine" and freq:
+            fm = mt.amplitude_phase(t, result["F"], result["FN_ref"], freq, start, unit="N")
+            out.update(amplitude_ratio=fm.amplitude_ratio, phase_lag_deg=fm.phase_lag)
     else:
         tr = mt.tracking_error(t, result["f1"], result["f1_d"], start, unit="N")
         tr2 = mt.tracking_error(t, result["f2"], result["f2_d"], start, unit="N")
@@ -119,10 +126,17 @@ def scenario_metrics(result: SimResult, scenario: Scenario) -> dict[str, Any]:
                                    floor=2e-4, unit="m")
             out.update(recovery_time=rec.recovery_time, periods_to_recover=rec.periods_to_recover,
                        recovered=rec.recovered, pre_load_rms=rec.baseline_rms)
-        if d.kind == "impacts" and freq:
-            last = max(d.times) + d.width
-            tail = mt.tracking_error(t, result["x"], result["x_d"], last + 1.0 / freq, unit="m")
-            before = mt.tracking_error(t, result["x"], result["x_d"], start, min(d.times), unit="m")
+    impacts = [d for d in scenario.disturbances if d.kind == "impacts"]
+    if impacts and freq and scenario.mode is Mode.POSITION:
+        # all impact blocks together: one whole period just before the first impact, and
+        # the last whole period of the run (after every impact has ended)
+        period = 1.0 / freq
+        first = min(min(d.times) for d in impacts)
+        last_end = max(max(d.times) + d.width for d in impacts)
+        t_end = t[-1] + (t[1] - t[0])
+        if first - period >= t[0] and t_end - period >= last_end:
+            before = mt.tracking_error(t, result["x"], result["x_d"], first - period, first, unit="m")
+            tail = mt.tracking_error(t, result["x"], result["x_d"], t_end - period, unit="m")
             out.update(rms_before_impacts=before.rms, rms_after_impacts=tail.rms)
     if "saturated1" in result:
         w = t >= start
@@ -265,7 +279,8 @@ def check_claims(rep: Reproduction) -> list[Claim]:
     if pi and "rms_after_impacts" in pi:
         ratio = pi["rms_after_impacts"] / pi["rms_before_impacts"]
         claims.append(_claim("impacts_stable", "No impact causes instability",
-                             "RMS error in the period after the last impact / before the first", ratio, 2.0,
+                             "RMS error over the last period of the run (after all impacts) / over the period just before the first",
+                             ratio, 2.0,
                              pi["finite"] and ratio < 2.0, "Fig. 16"))
     if pa:
         for label in ("pid", "pid_deadband", "smc"):

@@ -188,6 +188,9 @@ def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams
     rig = Rig(rig_params)
     period = rig_params.control_period
     n = int(round(scenario.duration / period))
+    if n < 2:
+        raise ParameterError(f"Scenario.duration = {scenario.duration!r} s: must cover at least two control "
+                             f"samples ({2 * period:g} s at control_period = {period:g} s)")
     t = np.arange(n) * period
     ref = _references(scenario, t)
     dist = build_disturbance_table(t, scenario.disturbances, rig_params.supply.pressure)

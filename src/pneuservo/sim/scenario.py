@@ -210,7 +210,11 @@ def apply_overrides(scenario: Scenario, overrides: list[str]) -> Scenario:
             allowed = ", ".join(node)
             raise ParameterError(f"--set {text!r}: unknown key {'.'.join(keys)!r}; allowed here: {allowed}")
         if isinstance(node, list):
-            node[int(last)] = value
+            try:
+                node[int(last)] = value
+            except (ValueError, IndexError):
+                raise ParameterError(f"--set {text!r}: {'.'.join(keys)} is not a valid list index "
+                                     f"(the list has {len(node)} entries)") from None
         else:
             node[last] = value
     return scenario_from_dict(data)
