@@ -236,8 +236,8 @@ class PIDGains:
     """
 
     kp: float = spec(160.0, "V/m", 0.0, 1e5, "proportional gain (tuned, docs/tuning.md)")
-    ki: float = spec(1.81e4, "V/(m·s)", 0.0, 1e7, "integral gain (tuned)")
-    kd: float = spec(0.0283, "V·s/m", 0.0, 1e3, "derivative gain on the measured velocity (tuned)")
+    ki: float = spec(2.11e4, "V/(m·s)", 0.0, 1e7, "integral gain (tuned)")
+    kd: float = spec(0.185, "V·s/m", 0.0, 1e3, "derivative gain on the measured velocity (tuned)")
     tracking_time: float = spec(0.03, "s", 0.0, 100.0, "back-calculation anti-windup time constant T_t (≈ √(Ti·Td)·3)", lo_open=True)
     velocity_cutoff: float = spec(100.0, "Hz", 0.0, 499.0, "velocity-estimate Butterworth cut-off (paper §3); 0 = unfiltered")
     deadband_negative: float = spec(0.0, "V", 0.0, 4.5, "fixed jump for commands below centre (0 = none)")
@@ -256,9 +256,9 @@ class PIDDeadbandGains(PIDGains):
     valve's true one; gains tuned in closed loop with that inverse (docs/tuning.md).
     """
 
-    kp: float = spec(146.7, "V/m", 0.0, 1e5, "proportional gain (tuned with the 0.45 V inverse, docs/tuning.md)")
+    kp: float = spec(139.5, "V/m", 0.0, 1e5, "proportional gain (tuned with the 0.45 V inverse, docs/tuning.md)")
     ki: float = spec(1.66e4, "V/(m·s)", 0.0, 1e7, "integral gain (tuned)")
-    kd: float = spec(1e-4, "V·s/m", 0.0, 1e3, "derivative gain (tuned: the search drove it to its lower bound)")
+    kd: float = spec(1.4e-4, "V·s/m", 0.0, 1e3, "derivative gain (tuned: the search drove it to its lower bound)")
     deadband_negative: float = spec(0.45, "V", 0.0, 4.5, "nominal negative overlap: jump for commands below centre")
     deadband_positive: float = spec(0.45, "V", 0.0, 4.5, "nominal positive overlap: jump for commands above centre")
 
