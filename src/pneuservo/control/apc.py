@@ -846,6 +846,15 @@ class AdaptiveController:
         if keep_deadband:
             self.state[ST.B0_1:ST.DP_2 + 1] = db
 
+    def _measure(self, t: float, x: float, p1: float, p2: float) -> np.ndarray:
+        """Fill the preallocated measurement vector (layout :class:`M`)."""
+        m = self._meas
+        m[0] = t
+        m[1] = x
+        m[2] = p1
+        m[3] = p2
+        return m
+
     def step(self, t: float, x: float, p1: float, p2: float, x_d: float, v_d: float = 0.0,
              a_d: float = 0.0) -> tuple[float, float]:
         """Position mode: one sample → valve voltages ``(u1, u2)`` in V.
@@ -861,11 +870,7 @@ class AdaptiveController:
         x_d, v_d, a_d : float
             Desired position m, velocity m/s, acceleration m/s².
         """
-        m = self._meas
-        m[0] = t
-        m[1] = x
-        m[2] = p1
-        m[3] = p2
+        m = self._measure(t, x, p1, p2)
         r = self._ref
         r[_I_XD] = x_d
         r[_I_VD] = v_d
@@ -878,11 +883,7 @@ class AdaptiveController:
     def step_force(self, t: float, x: float, p1: float, p2: float, f1_d: float, f2_d: float,
                    df1_d: float = 0.0, df2_d: float = 0.0) -> tuple[float, float]:
         """Chamber-force mode: desired absolute chamber forces (N) and rates (N/s) → ``(u1, u2)``."""
-        m = self._meas
-        m[0] = t
-        m[1] = x
-        m[2] = p1
-        m[3] = p2
+        m = self._measure(t, x, p1, p2)
         r = self._ref
         r[_I_F1] = f1_d
         r[_I_F2] = f2_d
@@ -896,11 +897,7 @@ class AdaptiveController:
     def step_net_force(self, t: float, x: float, p1: float, p2: float, fn_d: float,
                        dfn_d: float = 0.0) -> tuple[float, float]:
         """Net-force mode: desired net force F (Eq. 1, N) and rate (N/s), split with f0 → ``(u1, u2)``."""
-        m = self._meas
-        m[0] = t
-        m[1] = x
-        m[2] = p1
-        m[3] = p2
+        m = self._measure(t, x, p1, p2)
         r = self._ref
         r[_I_FN] = fn_d
         r[_I_DFN] = dfn_d
@@ -908,6 +905,10 @@ class AdaptiveController:
         self._kernel(self.state, self.params, m, r, self._out)
         o = self._out
         return o[0], o[1]
+
+    def step_array(self, meas: np.ndarray, ref: np.ndarray, out: np.ndarray) -> None:
+        """The closed loop's Python-controller protocol (as the baselines): writes ``(u1, u2)`` V into ``out``."""
+        self._kernel(self.state, self.params, meas, ref, out)
 
     def step_arrays(self, meas: np.ndarray, ref: np.ndarray) -> tuple[float, float]:
         """Generic path: ``meas`` (float64[4], :class:`M`) and ``ref`` (float64[N_REF], :class:`R`) in the current :attr:`mode`."""
