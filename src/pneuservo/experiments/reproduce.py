@@ -96,27 +96,18 @@ def scenario_metrics(result: SimResult, scenario: Scenario) -> dict[str, Any]:
     freq = _periodic_frequency(scenario)
     finite = bool(np.all(np.isfinite(result["x"])) and np.all(np.isfinite(result["p1"])))
     out["finite"] = finite
-    if scenario.mode is Mode.POSITION:
-        tr = mt.tracking_error(t, result["x"], result["x_d"], start, unit="m")
-        out.update(rms_error=tr.rms, max_error=tr.max_abs, rms_norm=tr.rms_norm, unit="m")
-        if scenario.reference.kind == "sine" and freq:
-            fm = mt.amplitude_phase(t, result["x"], result["x_d"], freq, start, unit="m")
-            out.update(amplitude_ratio=fm.amplitude_ratio, phase_lag_deg=fm.phase_lag)
-    elif scenario.mode is Mode.FORCE_NET:
-        # the tracked quantity is the net force F (Eq. 1), not the split's chamber targets
-        tr = mt.tracking_error(t, result["F"], result["FN_ref"], start, unit="N")
-        out.update(rms_error=tr.rms, max_error=tr.max_abs, rms_norm=tr.rms_norm, unit="N")
-        if scenario.reference.kind == "sine" and freq:
-            fm = mt.amplitude_phase(t, result["F"], result["FN_ref"], freq, start, unit="N")
-            out.update(amplitude_ratio=fm.amplitude_ratio, phase_lag_deg=fm.phase_lag)
-    else:
-        tr = mt.tracking_error(t, result["f1"], result["f1_d"], start, unit="N")
+    # the tracked quantity of each mode: position, net force F (Eq. 1, not the split's
+    # chamber targets), or the base-chamber force (the paper's figures; rod side extra)
+    y, y_ref, unit = {Mode.POSITION: ("x", "x_d", "m"), Mode.FORCE_NET: ("F", "FN_ref", "N"),
+                      Mode.FORCE_CHAMBER: ("f1", "f1_d", "N")}[scenario.mode]
+    tr = mt.tracking_error(t, result[y], result[y_ref], start, unit=unit)
+    out.update(rms_error=tr.rms, max_error=tr.max_abs, rms_norm=tr.rms_norm, unit=unit)
+    if scenario.mode is Mode.FORCE_CHAMBER:
         tr2 = mt.tracking_error(t, result["f2"], result["f2_d"], start, unit="N")
-        out.update(rms_error=tr.rms, max_error=tr.max_abs, rms_norm=tr.rms_norm, unit="N",
-                   rms_error_rod=tr2.rms, rms_norm_rod=tr2.rms_norm)
-        if scenario.reference.kind == "sine" and freq:
-            fm = mt.amplitude_phase(t, result["f1"], result["f1_d"], freq, start, unit="N")
-            out.update(amplitude_ratio=fm.amplitude_ratio, phase_lag_deg=fm.phase_lag)
+        out.update(rms_error_rod=tr2.rms, rms_norm_rod=tr2.rms_norm)
+    if scenario.reference.kind == "sine" and freq:
+        fm = mt.amplitude_phase(t, result[y], result[y_ref], freq, start, unit=unit)
+        out.update(amplitude_ratio=fm.amplitude_ratio, phase_lag_deg=fm.phase_lag)
     if "f1_d" in result and scenario.mode is Mode.POSITION:
         out["rms_force_error_base"] = mt.tracking_error(t, result["f1"], result["f1_d"], start, unit="N").rms
         out["rms_force_error_rod"] = mt.tracking_error(t, result["f2"], result["f2_d"], start, unit="N").rms
