@@ -15,6 +15,7 @@ With the valves closed and no leakage, m is conserved exactly and p·Vⁿ is con
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba
@@ -45,17 +46,25 @@ class GasParams:
 
 
 @numba.njit(cache=True, forceinline=True, error_model="numpy")
-def _chamber_rates(p, m, vol, dvol, w, e, n, r_gas):
-    """(dp/dt, dm/dt) of one chamber.
+def _chamber_gas(p, m, vol, r_gas):
+    """Derived gas state of one chamber: (1/p, 1/V, T, sqrt(T_ANR/T)) in 1/Pa, 1/m³, K, -.
 
-    Parameters are SI: pressure Pa, mass kg, volume m³, volume rate m³/s, mass inflow
-    kg/s, enthalpy inflow / c_p K·kg/s, polytropic exponent, gas constant J/(kg·K).
+    T = p V / (m R). All four come from one division and one square root: the divider
+    (shared by division and sqrt) is what limits the RK4 substep, so the plant avoids
+    every division it can.
     """
-    dp = n * (r_gas * e - p * dvol) / vol
-    return dp, w
+    pv = p * vol
+    mr = m * r_gas
+    g = 1.0 / (pv * mr)
+    return vol * mr * g, p * mr * g, pv * pv * g, mr * math.sqrt(T_ANR * g)
 
 
 @numba.njit(cache=True, forceinline=True, error_model="numpy")
-def _chamber_temperature(p, m, vol, r_gas):
-    """Chamber gas temperature T = p V / (m R), K."""
-    return p * vol / (m * r_gas)
+def _chamber_rates(p, inv_vol, dvol, w, e, n, r_gas):
+    """(dp/dt, dm/dt) of one chamber (the module docstring's energy balance).
+
+    Parameters are SI: pressure Pa, 1/volume 1/m³, volume rate m³/s, mass inflow
+    kg/s, enthalpy inflow / c_p K·kg/s, polytropic exponent, gas constant J/(kg·K).
+    """
+    dp = n * (r_gas * e - p * dvol) * inv_vol
+    return dp, w

@@ -29,7 +29,7 @@ import numpy as np
 from ..constants import P_ATM, RHO_ANR, T_ANR
 from ..params import ParameterError, from_dict, spec, to_dict, validate
 from ..signals import M, N_MEAS
-from .chamber import GasParams, _chamber_rates
+from .chamber import GasParams, _chamber_gas, _chamber_rates
 from .cylinder import CylinderParams
 from .mechanics import MechanicsParams, _end_stop_force, _friction_force
 from .sensors import (
@@ -363,11 +363,13 @@ def save_rig(rig: RigParams, path: str | os.PathLike, overwrite: bool = False) -
 
 
 @numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
-def _deriv_core(pos, vel, p1, p2, m1, m2, z1, zd1, z2, zd2, inp, p):
+def _deriv_core(pos, vel, p1, p2, m1, m2, z1, zd1, z2, zd2, inp, p, inv_p_sup, inv_p_atm):
     """The plant equations on scalars; returns dx/dt as a 10-tuple in :class:`S` order.
 
     Scalars in and a tuple out keep the RK4 stages in registers (no array views, no
     allocation); :func:`rig_deriv` and :func:`rig_step` both call this one definition.
+    ``inv_p_sup``, ``inv_p_atm`` are 1/p_supply and 1/p_atm (1/Pa), constant over a
+    substep and so computed once per substep, not per stage.
     """
     a1 = p[P.A1]
     a2 = p[P.A2]
@@ -382,15 +384,17 @@ def _deriv_core(pos, vel, p1, p2, m1, m2, z1, zd1, z2, zd2, inp, p):
     t_amb = p[P.T_AMBIENT]
     p_sup = inp[I.P_SUPPLY]
     p_atm = p[P.P_ATM]
-    temp1 = p1 * vol1 / (m1 * r_gas)
-    temp2 = p2 * vol2 / (m2 * r_gas)
+    inv_p1, inv_vol1, temp1, s_ch1 = _chamber_gas(p1, m1, vol1, r_gas)
+    inv_p2, inv_vol2, temp2, s_ch2 = _chamber_gas(p2, m2, vol2, r_gas)
 
     s_sup = p[P.S_SUPPLY]
     s_amb = p[P.S_AMBIENT]
-    w1, e1 = _valve_chamber_inflow(z1, p1, temp1, p_sup, t_sup, s_sup, p_atm, t_amb, s_amb, p, P.VALVE1)
-    w2, e2 = _valve_chamber_inflow(z2, p2, temp2, p_sup, t_sup, s_sup, p_atm, t_amb, s_amb, p, P.VALVE2)
-    dp1, dm1 = _chamber_rates(p1, m1, vol1, a1 * vel, w1, e1, n, r_gas)
-    dp2, dm2 = _chamber_rates(p2, m2, vol2, -a2 * vel, w2, e2, n, r_gas)
+    w1, e1 = _valve_chamber_inflow(z1, p1, inv_p1, temp1, s_ch1, p_sup, inv_p_sup, t_sup, s_sup, p_atm, inv_p_atm,
+                                   t_amb, s_amb, p, P.VALVE1)
+    w2, e2 = _valve_chamber_inflow(z2, p2, inv_p2, temp2, s_ch2, p_sup, inv_p_sup, t_sup, s_sup, p_atm, inv_p_atm,
+                                   t_amb, s_amb, p, P.VALVE2)
+    dp1, dm1 = _chamber_rates(p1, inv_vol1, a1 * vel, w1, e1, n, r_gas)
+    dp2, dm2 = _chamber_rates(p2, inv_vol2, -a2 * vel, w2, e2, n, r_gas)
     dzd1 = _spool_accel(inp[I.U1], z1, zd1, p, P.VALVE1)
     dzd2 = _spool_accel(inp[I.U2], z2, zd2, p, P.VALVE2)
 
@@ -404,12 +408,12 @@ def _deriv_core(pos, vel, p1, p2, m1, m2, z1, zd1, z2, zd2, inp, p):
 
 
 @numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
-def _stage(x, k, c, inp, p):
+def _stage(x, k, c, inp, p, inv_p_sup, inv_p_atm):
     """dx/dt at the RK4 stage state x + c·k (x and k 10-tuples)."""
     return _deriv_core(
         x[0] + c * k[0], x[1] + c * k[1], x[2] + c * k[2], x[3] + c * k[3], x[4] + c * k[4],
         x[5] + c * k[5], x[6] + c * k[6], x[7] + c * k[7], x[8] + c * k[8], x[9] + c * k[9],
-        inp, p,
+        inp, p, inv_p_sup, inv_p_atm,
     )
 
 
@@ -435,7 +439,8 @@ def rig_deriv(t, x, inp, p, dxdt):
     Chambers: energy balance generalising paper Eq. 2; pneumatic force paper Eq. 1;
     valves ISO 6358 (docs/plant.md).
     """
-    d = _deriv_core(x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], inp, p)
+    d = _deriv_core(x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], inp, p,
+                    1.0 / inp[I.P_SUPPLY], 1.0 / p[P.P_ATM])
     for i in range(N_STATE):
         dxdt[i] = d[i]
 
@@ -464,10 +469,12 @@ def _rk4_substep(x, inp, p, h):
     (``_nrt=False``): ~145 ns per substep, ~2 s to compile (see the note above the kernels).
     """
     xt = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9])
-    k1 = _stage(xt, _ZERO10, 0.0, inp, p)
-    k2 = _stage(xt, k1, 0.5 * h, inp, p)
-    k3 = _stage(xt, k2, 0.5 * h, inp, p)
-    k4 = _stage(xt, k3, h, inp, p)
+    inv_ps = 1.0 / inp[I.P_SUPPLY]
+    inv_pa = 1.0 / p[P.P_ATM]
+    k1 = _stage(xt, _ZERO10, 0.0, inp, p, inv_ps, inv_pa)
+    k2 = _stage(xt, k1, 0.5 * h, inp, p, inv_ps, inv_pa)
+    k3 = _stage(xt, k2, 0.5 * h, inp, p, inv_ps, inv_pa)
+    k4 = _stage(xt, k3, h, inp, p, inv_ps, inv_pa)
     sixth = h / 6.0
     for i in range(N_STATE):
         x[i] += sixth * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
@@ -496,14 +503,18 @@ def valve_flows(x, inp, p, out2):
     vol1 = p[P.V01] + p[P.A1] * pos
     vol2 = p[P.V02] + p[P.A2] * (p[P.STROKE] - pos)
     r_gas = p[P.R_GAS]
-    temp1 = x[S.P1] * vol1 / (x[S.M1] * r_gas)
-    temp2 = x[S.P2] * vol2 / (x[S.M2] * r_gas)
+    inv_p1, _, temp1, s_ch1 = _chamber_gas(x[S.P1], x[S.M1], vol1, r_gas)
+    inv_p2, _, temp2, s_ch2 = _chamber_gas(x[S.P2], x[S.M2], vol2, r_gas)
+    p_sup = inp[I.P_SUPPLY]
+    p_atm = p[P.P_ATM]
     t_sup = p[P.T_SUPPLY]
     t_amb = p[P.T_AMBIENT]
     s_sup = p[P.S_SUPPLY]
     s_amb = p[P.S_AMBIENT]
-    w1, _ = _valve_chamber_inflow(x[S.Z1], x[S.P1], temp1, inp[I.P_SUPPLY], t_sup, s_sup, p[P.P_ATM], t_amb, s_amb, p, P.VALVE1)
-    w2, _ = _valve_chamber_inflow(x[S.Z2], x[S.P2], temp2, inp[I.P_SUPPLY], t_sup, s_sup, p[P.P_ATM], t_amb, s_amb, p, P.VALVE2)
+    w1, _ = _valve_chamber_inflow(x[S.Z1], x[S.P1], inv_p1, temp1, s_ch1, p_sup, 1.0 / p_sup, t_sup, s_sup, p_atm,
+                                  1.0 / p_atm, t_amb, s_amb, p, P.VALVE1)
+    w2, _ = _valve_chamber_inflow(x[S.Z2], x[S.P2], inv_p2, temp2, s_ch2, p_sup, 1.0 / p_sup, t_sup, s_sup, p_atm,
+                                  1.0 / p_atm, t_amb, s_amb, p, P.VALVE2)
     out2[0] = w1
     out2[1] = w2
 

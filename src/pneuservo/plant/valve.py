@@ -237,7 +237,10 @@ def mass_flow(
     """
     vp = valve.pack()
     s_a, s_b = math.sqrt(T_ANR / t_a), math.sqrt(T_ANR / t_b)
-    return _mass_flow(conductance, p_a, s_a, p_b, s_b, vp[VP.B], vp[VP.M], vp[VP.PR_LAM], vp[VP.INV_1MB], vp[VP.LAM_SLOPE])
+    inv_a = 1.0 / p_a if p_a != 0.0 else math.inf
+    inv_b = 1.0 / p_b if p_b != 0.0 else math.inf
+    return _mass_flow(conductance, p_a, inv_a, s_a, p_b, inv_b, s_b,
+                      vp[VP.B], vp[VP.M], vp[VP.PR_LAM], vp[VP.INV_1MB], vp[VP.LAM_SLOPE])
 
 
 # --------------------------------------------------------------------------- kernels
@@ -264,11 +267,12 @@ def _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope):
 
 
 @numba.njit(cache=True, forceinline=True, error_model="numpy")
-def _mass_flow(c, p_a, s_a, p_b, s_b, b, m, pr_lam, inv_1mb, lam_slope):
+def _mass_flow(c, p_a, inv_p_a, s_a, p_b, inv_p_b, s_b, b, m, pr_lam, inv_1mb, lam_slope):
     """Mass flow a → b (negative for b → a), kg/s; ISO 6358 with the upstream state.
 
-    ``s_a``, ``s_b`` are the temperature factors sqrt(T_ANR / T) of the two sides
-    (passed in so that each is computed once per derivative).
+    ``inv_p_a``, ``inv_p_b`` are 1/p of the two sides (1/Pa) and ``s_a``, ``s_b`` their
+    temperature factors sqrt(T_ANR / T), passed in so that each is computed once per
+    derivative: the pressure ratio costs a product, not a division.
     """
     # One inlined copy of the flow function serves both directions: a quarter fewer
     # inlined bodies in the RK4 step (compile time), and sign·(c p_up ρ s_up φ) is
@@ -279,12 +283,12 @@ def _mass_flow(c, p_a, s_a, p_b, s_b, b, m, pr_lam, inv_1mb, lam_slope):
         sign = 1.0
         p_up = p_a
         s_up = s_a
-        pr = p_b / p_a
+        pr = p_b * inv_p_a
     else:
         sign = -1.0
         p_up = p_b
         s_up = s_b
-        pr = p_a / p_b
+        pr = p_a * inv_p_b
     return sign * (c * p_up * RHO_ANR * s_up * _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope))
 
 
@@ -301,15 +305,16 @@ def _opening(z, o_n, o_p):
 
 
 @numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
-def _valve_chamber_inflow(z, p_ch, t_ch, p_sup, t_sup, s_sup, p_exh, t_exh, s_exh, p, base):
+def _valve_chamber_inflow(z, p_ch, inv_p_ch, t_ch, s_ch, p_sup, inv_p_sup, t_sup, s_sup, p_exh, inv_p_exh, t_exh,
+                          s_exh, p, base):
     """Mass inflow (kg/s) and enthalpy inflow / c_p (K·kg/s) of one chamber.
 
     Returns ``(w, e)``: w = net mass flow into the chamber through both paths;
     e = Σ q·T_upstream over both paths (inflow at the source temperature, outflow at the
-    chamber temperature), as needed by the chamber energy balance. ``s_sup``, ``s_exh``
-    are sqrt(T_ANR / T) of the supply and exhaust air (constants, packed once).
+    chamber temperature), as needed by the chamber energy balance. ``s_ch``, ``s_sup``,
+    ``s_exh`` are sqrt(T_ANR / T) of the chamber, supply and exhaust air, ``inv_p_*`` the
+    reciprocal pressures (1/Pa).
     """
-    s_ch = math.sqrt(T_ANR / t_ch)
     fs, fe = _opening(z, p[base + VP.OVL_NEG], p[base + VP.OVL_POS])
     c_leak = p[base + VP.C_LEAK]
     c_span = p[base + VP.C_MAX] - c_leak
@@ -319,9 +324,9 @@ def _valve_chamber_inflow(z, p_ch, t_ch, p_sup, t_sup, s_sup, p_exh, t_exh, s_ex
     inv_1mb = p[base + VP.INV_1MB]
     lam_slope = p[base + VP.LAM_SLOPE]
     # supply → chamber (reverse when the chamber is above supply)
-    q_s = _mass_flow(c_leak + c_span * fs, p_sup, s_sup, p_ch, s_ch, b, m, pr_lam, inv_1mb, lam_slope)
+    q_s = _mass_flow(c_leak + c_span * fs, p_sup, inv_p_sup, s_sup, p_ch, inv_p_ch, s_ch, b, m, pr_lam, inv_1mb, lam_slope)
     # exhaust → chamber (normally negative: the chamber empties to atmosphere)
-    q_x = _mass_flow(c_leak + c_span * fe, p_exh, s_exh, p_ch, s_ch, b, m, pr_lam, inv_1mb, lam_slope)
+    q_x = _mass_flow(c_leak + c_span * fe, p_exh, inv_p_exh, s_exh, p_ch, inv_p_ch, s_ch, b, m, pr_lam, inv_1mb, lam_slope)
     e = q_s * (t_sup if q_s > 0.0 else t_ch) + q_x * (t_exh if q_x > 0.0 else t_ch)
     return q_s + q_x, e
 
