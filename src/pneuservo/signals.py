@@ -5,9 +5,23 @@ the reference vector ``ref`` goes from a reference generator to a controller. Bo
 plain float64 arrays so that compiled kernels can pass them without allocation.
 """
 
+from collections import namedtuple
 from enum import IntEnum
+from typing import Any
 
-__all__ = ["M", "N_MEAS", "R", "N_REF"]
+__all__ = ["M", "N_MEAS", "R", "N_REF", "index_constants"]
+
+
+def index_constants(layout: type[IntEnum]) -> Any:
+    """The members of an index enum as a namedtuple of plain ints (same names and values).
+
+    Compiled kernels index with these: Numba indexes an array with an IntEnum member but
+    not a tuple, and the vectorised batch kernel hands each run's parameters to the plant
+    equations as a tuple (docs/performance.md). The enum stays the documented layout.
+    """
+    cls = namedtuple(layout.__name__, [m.name for m in layout])
+    cls.__doc__ = layout.__doc__
+    return cls(*[int(m) for m in layout])
 
 
 class M(IntEnum):

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..constants import P_ATM, RHO_ANR, T_ANR
 from ..params import ParameterError, from_dict, spec, to_dict, validate
-from ..signals import M, N_MEAS
+from ..signals import M, N_MEAS, index_constants
 from .chamber import GasParams, _chamber_gas, _chamber_rates
 from .cylinder import CylinderParams
 from .mechanics import MechanicsParams, _end_stop_force, _friction_force
@@ -52,6 +52,8 @@ __all__ = [
     "S",
     "I",
     "P",
+    "InputIndex",
+    "ParamIndex",
     "N_STATE",
     "N_INPUT",
     "N_PARAM",
@@ -94,8 +96,8 @@ class S(IntEnum):
 N_STATE = len(S)
 
 
-class I(IntEnum):  # noqa: E742  (name fixed by the architecture contract)
-    """Rig input vector indices, held constant over one control sample."""
+class InputIndex(IntEnum):
+    """Rig input vector indices, held constant over one control sample (as ints: :data:`I`)."""
 
     U1 = 0        #: valve 1 command, V (0–10, 5 = centre)
     U2 = 1        #: valve 2 command, V
@@ -103,11 +105,13 @@ class I(IntEnum):  # noqa: E742  (name fixed by the architecture contract)
     P_SUPPLY = 3  #: supply pressure, Pa abs
 
 
+#: :class:`InputIndex` as plain ints, for the kernels (name fixed by the architecture contract)
+I = index_constants(InputIndex)  # noqa: E741
 N_INPUT = len(I)
 
 
-class P(IntEnum):
-    """Packed rig parameter indices (:meth:`RigParams.pack`)."""
+class ParamIndex(IntEnum):
+    """Packed rig parameter indices (:meth:`RigParams.pack`; as ints: :data:`P`)."""
 
     A1 = 0           #: base-side piston area, m²
     A2 = 1           #: rod-side annular area, m²
@@ -125,7 +129,7 @@ class P(IntEnum):
     F_STATIC = 13    #: Stribeck peak, N
     V_STRIBECK = 14  #: Stribeck velocity, m/s
     B_VISCOUS = 15   #: viscous friction, N·s/m
-    V_REG = 16       #: friction tanh velocity, m/s
+    V_REG = 16       #: friction regularisation velocity v_reg, m/s
     K_STOP = 17      #: end-stop stiffness, N/m
     C_STOP = 18      #: end-stop damping, N·s/m
     F_LOAD = 19      #: constant load force, N
@@ -140,6 +144,8 @@ class P(IntEnum):
     INV_V_REG = 26 + 2 * N_VALVE_PARAM  #: 1 / V_REG, derived, s/m
 
 
+#: :class:`ParamIndex` as plain ints, for the kernels
+P = index_constants(ParamIndex)
 N_PARAM = P.INV_V_REG + 1
 
 

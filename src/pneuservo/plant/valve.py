@@ -26,6 +26,7 @@ import numpy as np
 
 from ..constants import P_ATM, RHO_ANR, T_ANR
 from ..params import ParameterError, spec, validate
+from ..signals import index_constants
 
 __all__ = [
     "ValveParams",
@@ -118,8 +119,8 @@ def conductance_from_rated_flow(
 C_MAX_MPYE_HF = conductance_from_rated_flow()
 
 
-class VP(IntEnum):
-    """Offsets of one valve's block inside the packed rig parameters (see ``rig.P``)."""
+class ValveParamIndex(IntEnum):
+    """Offsets of one valve's block inside the packed rig parameters (see ``rig.P``; as ints: :data:`VP`)."""
 
     WN = 0          #: spool natural frequency, rad/s
     ZETA = 1        #: spool damping ratio, -
@@ -135,6 +136,8 @@ class VP(IntEnum):
     LAM_SLOPE = 11  #: φ(pr_lam) / (1 − pr_lam), derived slope of the laminar band, -
 
 
+#: :class:`ValveParamIndex` as plain ints, for the kernels
+VP = index_constants(ValveParamIndex)
 N_VALVE_PARAM = len(VP)
 
 
