@@ -31,7 +31,7 @@ def smooth_case():
     """Spools held part open, subsonic flow (b < pr < pr_lam), rod moving, no contact."""
     rp = default_rig()
     rig = Rig(dataclasses.replace(rp, mechanics=dataclasses.replace(rp.mechanics, payload_mass=0.9)))
-    x0 = rig.initial_state(p1=300e3, p2=250e3, velocity=0.05)  # moving: tanh(v/v_reg) is flat
+    x0 = rig.initial_state(p1=300e3, p2=250e3, velocity=0.05)  # moving: σ(v/v_reg) is nearly flat
     x0[S.Z1], x0[S.Z2] = 1.5, -1.5
     inp = rig.inputs(6.5, 3.5)
     t_end = 0.01

@@ -5,12 +5,16 @@ Force balance along +x (rod extending), paper Eq. 1 for the pneumatic force:
     m_tot ẍ = F_pneu − F_fric(ẋ) + F_stop(x, ẋ) + F_ext + F_load − k_s (x − x_s) + m_tot g_x
     F_pneu = p1 a1 − p2 a2 − p_atm (a1 − a2)
 
-Friction is Coulomb + viscous with an optional Stribeck peak, regularised with tanh:
+Friction is Coulomb + viscous with an optional Stribeck peak, regularised near zero
+velocity by the algebraic sigmoid σ(u) = u / sqrt(1 + u²):
 
-    F_fric = [F_c + (F_s − F_c) exp(−(ẋ/v_s)²)] tanh(ẋ / v_reg) + b ẋ
+    F_fric = [F_c + (F_s − F_c) exp(−(ẋ/v_s)²)] σ(ẋ / v_reg) + b ẋ
 
 so F_fric·ẋ ≥ 0 always (friction never adds energy) and the derivative stays bounded
-(slope (F_s/v_reg + b) at ẋ = 0, which sets an RK4 step limit, docs/plant.md).
+(slope (F_s/v_reg + b) at ẋ = 0, which sets an RK4 step limit, docs/plant.md). σ has the
+slope of tanh at 0 and the same limits ±1 (within 0.5 % from |ẋ| = 10 v_reg); unlike tanh
+it needs only a square root, which compilers vectorise: the batch kernel runs several
+rigs per SIMD instruction (docs/performance.md).
 End stops at 0 and L are penalty contacts (spring k, damper c) that only push.
 """
 
@@ -64,7 +68,7 @@ class MechanicsParams:
     static_friction: float = spec(1.0, "N", 0.0, 1000.0, "Stribeck peak F_s at zero velocity (= F_c: no Stribeck effect)")
     stribeck_velocity: float = spec(0.01, "m/s", 0.0, 10.0, "Stribeck velocity v_s", lo_open=True)
     viscous_friction: float = spec(10.0, "N·s/m", 0.0, 1.0e5, "viscous friction coefficient b")
-    friction_smoothing_velocity: float = spec(1.0e-3, "m/s", 0.0, 1.0, "v_reg of tanh(ẋ/v_reg) regularising the Coulomb term", lo_open=True)
+    friction_smoothing_velocity: float = spec(1.0e-3, "m/s", 0.0, 1.0, "v_reg of σ(ẋ/v_reg) = (ẋ/v_reg)/sqrt(1 + (ẋ/v_reg)²) regularising the Coulomb term", lo_open=True)
     end_stop_stiffness: float = spec(1.0e7, "N/m", 0.0, 1.0e10, "penalty stiffness of the end stops at 0 and L", lo_open=True)
     end_stop_damping: float = spec(1.0e3, "N·s/m", 0.0, 1.0e7, "end-stop damping (≈ ζ 0.5 at 0.1 kg)")
     load_force: float = spec(0.0, "N", -1.0e5, 1.0e5, "constant external load force along +x")
@@ -100,7 +104,8 @@ def _friction_force(v, f_c, f_s, v_s, b, inv_v_reg):
     if f_s != f_c:
         r = v / v_s
         level = f_c + (f_s - f_c) * math.exp(-r * r)
-    return level * math.tanh(v * inv_v_reg) + b * v
+    u = v * inv_v_reg
+    return level * (u / math.sqrt(1.0 + u * u)) + b * v
 
 
 @numba.njit(cache=True, forceinline=True, error_model="numpy")
