@@ -452,40 +452,60 @@ def rig_deriv(t, x, inp, p, dxdt):
 
 
 @numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
-def _spool_stop(x, iz, izd):
-    # Travel stops: the spool cannot leave ±5 V; an outward velocity is absorbed.
-    if x[iz] > SPOOL_TRAVEL:
-        x[iz] = SPOOL_TRAVEL
-        if x[izd] > 0.0:
-            x[izd] = 0.0
-    elif x[iz] < -SPOOL_TRAVEL:
-        x[iz] = -SPOOL_TRAVEL
-        if x[izd] < 0.0:
-            x[izd] = 0.0
+def _spool_stop(z, zd):
+    """Travel stops: the spool cannot leave ±5 V; an outward velocity is absorbed. (V, V/s)."""
+    if z > SPOOL_TRAVEL:
+        z = SPOOL_TRAVEL
+        if zd > 0.0:
+            zd = 0.0
+    elif z < -SPOOL_TRAVEL:
+        z = -SPOOL_TRAVEL
+        if zd < 0.0:
+            zd = 0.0
+    return z, zd
 
 
 _ZERO10 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
-def _rk4_substep(x, inp, p, h):
-    """One classical RK4 step of h s on ``x`` in place, then the spool travel stops.
+def _rk4_tuple(xt, inp, p, h):
+    """One classical RK4 step of h s on the state 10-tuple ``xt``, then the spool travel
+    stops; returns the new state tuple.
 
-    The four stages are inlined by LLVM (``forceinline``), without reference counting
-    (``_nrt=False``): ~145 ns per substep, ~2 s to compile (see the note above the kernels).
+    ``inp`` and ``p`` are the input and parameter vectors, as arrays (one run,
+    :func:`_rk4_substep`) or as tuples (one lane of the vectorised batch kernel,
+    :mod:`pneuservo.plant.block`): this is the one RK4 step of both.
     """
-    xt = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9])
     inv_ps = 1.0 / inp[I.P_SUPPLY]
     inv_pa = 1.0 / p[P.P_ATM]
     k1 = _stage(xt, _ZERO10, 0.0, inp, p, inv_ps, inv_pa)
     k2 = _stage(xt, k1, 0.5 * h, inp, p, inv_ps, inv_pa)
     k3 = _stage(xt, k2, 0.5 * h, inp, p, inv_ps, inv_pa)
     k4 = _stage(xt, k3, h, inp, p, inv_ps, inv_pa)
-    sixth = h / 6.0
-    for i in range(N_STATE):
-        x[i] += sixth * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
-    _spool_stop(x, S.Z1, S.ZD1)
-    _spool_stop(x, S.Z2, S.ZD2)
+    s = h / 6.0
+    z1, zd1 = _spool_stop(xt[6] + s * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
+                          xt[7] + s * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]))
+    z2, zd2 = _spool_stop(xt[8] + s * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
+                          xt[9] + s * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]))
+    return (xt[0] + s * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+            xt[1] + s * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+            xt[2] + s * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+            xt[3] + s * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+            xt[4] + s * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
+            xt[5] + s * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
+            z1, zd1, z2, zd2)
+
+
+@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
+def _rk4_substep(x, inp, p, h):
+    """One classical RK4 step of h s on the state array ``x`` in place (:func:`_rk4_tuple`).
+
+    The four stages are inlined by LLVM (``forceinline``), without reference counting
+    (``_nrt=False``): ~140 ns per substep, ~2 s to compile (see the note above the kernels).
+    """
+    xn = _rk4_tuple((x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9]), inp, p, h)
+    x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9] = xn
 
 
 @numba.njit(cache=True, error_model="numpy", _nrt=False)
