@@ -101,7 +101,7 @@ class MechanicsParams:
 def _friction_force(v, f_c, f_s, v_s, b, inv_v_reg):
     """Friction force opposing velocity v (N; same sign as v, so F·v ≥ 0); inv_v_reg = 1/v_reg."""
     level = f_c
-    if f_s != f_c:
+    if f_s > f_c or f_s < f_c:  # not "!=": LLVM can prove this false when f_s is f_c (batch blocks)
         r = v / v_s
         level = f_c + (f_s - f_c) * math.exp(-r * r)
     u = v * inv_v_reg

@@ -82,9 +82,9 @@ def _sample(k, period, sstate, sensor_p, noise, meas):
 
 
 @nb.njit(cache=True, error_model="numpy", _nrt=False)
-def _actuate(k, period, x, u_cmd, u_applied, delay, plant_p, sensor_p, sstate, dist, drift_idx,
-             drift_base, n_sub, h, work, inp, rec, meas):
-    """Steps 3-4: DAC, optional latency, record sample k, then advance the plant one period."""
+def _command(k, x, u_cmd, u_applied, delay, plant_p, sensor_p, dist, drift_idx, drift_base, inp, rec, meas):
+    """Step 3: DAC, optional latency, disturbances and valve wear into ``inp`` and
+    ``plant_p``; record sample k (state ``x`` before the period)."""
     u1 = dac_quantise(u_cmd[0], sensor_p)
     u2 = dac_quantise(u_cmd[1], sensor_p)
     if delay:
@@ -117,6 +117,12 @@ def _actuate(k, period, x, u_cmd, u_applied, delay, plant_p, sensor_p, sstate, d
     rec[k, Col.F_EXT] = inp[I.F_EXT]
     rec[k, Col.P_S] = inp[I.P_SUPPLY]
 
+
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
+def _actuate(k, period, x, u_cmd, u_applied, delay, plant_p, sensor_p, sstate, dist, drift_idx,
+             drift_base, n_sub, h, work, inp, rec, meas):
+    """Steps 3-4: :func:`_command`, then advance the plant one period."""
+    _command(k, x, u_cmd, u_applied, delay, plant_p, sensor_p, dist, drift_idx, drift_base, inp, rec, meas)
     # n_sub RK4 substeps, the anti-alias filters after each (one step-size check per sample)
     rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, work, sstate)
 

@@ -1,0 +1,216 @@
+"""The closed loop for a block of runs at once, the plant vectorised across runs.
+
+A batch of similar runs (same controller, duration and step sizes; different rigs,
+seeds, references or gains) spends nearly all its time in the plant's RK4 substeps.
+Here :data:`~pneuservo.plant.block.LANES` runs advance together: per control sample,
+each run's sensors, controller, DAC and recording run exactly as in
+:mod:`~pneuservo.sim.closed_loop` (the same compiled functions, one lane after the
+other), then :func:`~pneuservo.plant.block.block_substep` advances all plants at once
+with SIMD instructions. Results equal single runs bit for bit (tested).
+
+:func:`run_setups` is the entry point: it groups :class:`~pneuservo.sim.run.RunSetup`
+objects into blocks (:func:`block_key`), pads a short block with copies of its last run,
+runs blocks through the block kernel and anything else through the single-run kernel.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Sequence
+
+import numba as nb
+import numpy as np
+
+from ..control.apc import apc_step
+from ..control.baselines import pid_step, smc_step
+from ..plant.block import BLOCK_SIZE, LANES, ROW_INPUT, ROW_PARAM, ROW_STATE, block_incompatibility, block_substep
+from ..plant.rig import N_INPUT, N_PARAM, N_STATE
+from ..plant.sensors import SP, _filters_step
+from ..signals import N_MEAS
+from .closed_loop import N_COL, _command, _record_controller, _sample, run_kernel_loop
+
+__all__ = ["block_key", "run_block", "run_setups"]
+
+
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
+def _lane_to_block(W, j, inp, plant_p):
+    """Write lane j's inputs and parameters (after :func:`_command`) into the block."""
+    for i in range(N_INPUT):
+        W[(ROW_INPUT + i) * LANES + j] = inp[i]
+    for i in range(N_PARAM):
+        W[(ROW_PARAM + i) * LANES + j] = plant_p[i]
+
+
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
+def _lane_state(W, j, x):
+    """Copy lane j's plant state out of the block into ``x``."""
+    for i in range(N_STATE):
+        x[i] = W[(ROW_STATE + i) * LANES + j]
+
+
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
+def _advance_block(W, sensor_p, sstate, h, n_sub, x):
+    """Step 4 for every lane: n_sub vectorised RK4 substeps, each followed by the lanes'
+    anti-alias filters (scalar)."""
+    for _ in range(n_sub):
+        block_substep(W, h)
+        for j in range(LANES):
+            _lane_state(W, j, x)
+            _filters_step(x, sensor_p[j], h, sstate[j])
+
+
+# One block kernel per controller, as in closed_loop (a first batch compiles only the
+# controller it uses). Per-lane arrays are stacked along a first axis of length LANES.
+# Without reference counting (_nrt=False, scratch arrays passed in): the kernels take
+# ~15 per-lane views per sample, and counted views cost more than the controller step.
+
+
+@nb.njit(cache=True, _nrt=False)
+def _block_apc(n, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise, drift_idx,
+               drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp, x):
+    """n samples of LANES runs with the paper's controller, all state in place."""
+    for k in range(n):
+        for j in range(LANES):
+            _lane_state(W, j, x)
+            _sample(k, period, sstate[j], sensor_p[j], noise[j], meas)
+            apc_step(cstate[j], cparams[j], meas, ref[j, k], out)
+            _record_controller(k, cstate[j], rec_state_idx, rec[j])
+            _command(k, x, out, u_applied[j], delay, plant_p[j], sensor_p[j], dist[j], drift_idx[j],
+                     drift_base[j], inp, rec[j], meas)
+            _lane_to_block(W, j, inp, plant_p[j])
+        _advance_block(W, sensor_p, sstate, h, n_sub, x)
+
+
+@nb.njit(cache=True, _nrt=False)
+def _block_pid(n, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise, drift_idx,
+               drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp, x):
+    """As :func:`_block_apc` with the PID baselines."""
+    for k in range(n):
+        for j in range(LANES):
+            _lane_state(W, j, x)
+            _sample(k, period, sstate[j], sensor_p[j], noise[j], meas)
+            pid_step(cstate[j], cparams[j], meas, ref[j, k], out)
+            _record_controller(k, cstate[j], rec_state_idx, rec[j])
+            _command(k, x, out, u_applied[j], delay, plant_p[j], sensor_p[j], dist[j], drift_idx[j],
+                     drift_base[j], inp, rec[j], meas)
+            _lane_to_block(W, j, inp, plant_p[j])
+        _advance_block(W, sensor_p, sstate, h, n_sub, x)
+
+
+@nb.njit(cache=True, _nrt=False)
+def _block_smc(n, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise, drift_idx,
+               drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp, x):
+    """As :func:`_block_apc` with the sliding-mode baseline."""
+    for k in range(n):
+        for j in range(LANES):
+            _lane_state(W, j, x)
+            _sample(k, period, sstate[j], sensor_p[j], noise[j], meas)
+            smc_step(cstate[j], cparams[j], meas, ref[j, k], out)
+            _record_controller(k, cstate[j], rec_state_idx, rec[j])
+            _command(k, x, out, u_applied[j], delay, plant_p[j], sensor_p[j], dist[j], drift_idx[j],
+                     drift_base[j], inp, rec[j], meas)
+            _lane_to_block(W, j, inp, plant_p[j])
+        _advance_block(W, sensor_p, sstate, h, n_sub, x)
+
+
+_BLOCK_KERNELS = {0: _block_apc, 1: _block_pid, 2: _block_smc}
+
+
+def _record_index(setup: Any) -> np.ndarray:
+    return np.array([i for _, _, i in setup.controller.record], dtype=np.int64)
+
+
+def block_key(setup: Any) -> tuple | None:
+    """What runs must share to run in one block, or None if this run must run alone.
+
+    Equal: controller kernel, number of samples, control period, substeps, step size,
+    computation delay, recorded controller columns and the controller's array sizes.
+    A rig with a subsonic index other than 0.5 or a Stribeck peak runs alone
+    (:func:`~pneuservo.plant.block.block_incompatibility`).
+    """
+    a, c = setup.arrays, setup.controller
+    if block_incompatibility(a.plant_p) is not None:
+        return None
+    if abs(a.h - a.sensor_p[SP.H]) > 1e-9 * a.sensor_p[SP.H]:
+        return None  # the single-run kernel raises the clear error
+    return (int(c.kind), a.n_samples, a.period, a.n_sub, a.h, bool(a.delay), tuple(_record_index(setup)),
+            c.state.shape, c.params.shape, a.noise.shape[1], a.dist.shape[1])
+
+
+def run_block(setups: Sequence[Any]) -> list[np.ndarray]:
+    """Run up to :data:`LANES` setups with equal :func:`block_key` together.
+
+    Returns each one's record table (as :func:`~pneuservo.sim.closed_loop.run_kernel_loop`)
+    and leaves each setup's plant, sensor and controller state where a single run
+    would (so, e.g., a learned deadband can be read from the controller afterwards).
+    """
+    setups = list(setups)
+    if not 1 <= len(setups) <= LANES:
+        raise ValueError(f"run_block: {len(setups)} setups; a block holds 1 to {LANES}")
+    keys = {block_key(s) for s in setups}
+    if None in keys or len(keys) != 1:
+        raise ValueError("run_block: the setups do not share one block_key")
+    lanes = setups + [setups[-1]] * (LANES - len(setups))  # padding lanes repeat the last run
+    a0, c0 = lanes[0].arrays, lanes[0].controller
+    n = a0.n_samples
+
+    def stack(get: Callable[[Any], np.ndarray]) -> np.ndarray:
+        return np.ascontiguousarray(np.stack([np.asarray(get(s), dtype=np.float64) for s in lanes]))
+
+    plant_p = stack(lambda s: s.arrays.plant_p)
+    sensor_p = stack(lambda s: s.arrays.sensor_p)
+    sstate = stack(lambda s: s.arrays.sstate)
+    cstate = stack(lambda s: s.controller.state)
+    cparams = stack(lambda s: s.controller.params)
+    ref = stack(lambda s: s.arrays.ref)
+    dist = stack(lambda s: s.arrays.dist)
+    noise = stack(lambda s: s.arrays.noise)
+    drift_idx = np.ascontiguousarray(np.stack([s.arrays.drift_idx for s in lanes]).astype(np.int64))
+    drift_base = stack(lambda s: s.arrays.drift_base)
+    W = np.empty(BLOCK_SIZE)
+    for j, s in enumerate(lanes):
+        W[ROW_STATE * LANES + j:(ROW_STATE + N_STATE) * LANES:LANES] = s.arrays.x
+        W[ROW_PARAM * LANES + j:(ROW_PARAM + N_PARAM) * LANES:LANES] = s.arrays.plant_p
+        W[ROW_INPUT * LANES + j:(ROW_INPUT + N_INPUT) * LANES:LANES] = 0.0
+    idx = _record_index(lanes[0])
+    rec = np.empty((LANES, n, N_COL + len(idx)))
+    u_applied = np.full((LANES, 2), 5.0)
+    kernel = _BLOCK_KERNELS[int(c0.kind)]
+    kernel(n, a0.period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise, drift_idx, drift_base,
+           a0.n_sub, a0.h, bool(a0.delay), u_applied, idx, rec,
+           np.empty(N_MEAS), np.empty(2), np.empty(N_INPUT), np.empty(N_STATE))
+    out = []
+    for j, s in enumerate(setups):  # padding lanes are dropped
+        s.arrays.x[:] = W[ROW_STATE * LANES + j:(ROW_STATE + N_STATE) * LANES:LANES]
+        s.arrays.plant_p[:] = plant_p[j]
+        s.arrays.sstate[:] = sstate[j]
+        s.controller.state[:] = cstate[j]
+        out.append(rec[j])
+    return out
+
+
+def run_setups(setups: Sequence[Any], vectorise: bool = True) -> list[np.ndarray]:
+    """Record tables of many setups: blocks of equal :func:`block_key`, the rest alone.
+
+    With ``vectorise=False`` every setup runs through the single-run kernel (same numbers).
+    """
+    setups = list(setups)
+    recs: list[np.ndarray | None] = [None] * len(setups)
+    groups: dict[tuple, list[int]] = {}
+    for i, s in enumerate(setups):
+        key = block_key(s) if vectorise else None
+        if key is None:
+            c = s.controller
+            recs[i] = run_kernel_loop(s.arrays, c.kind, c.state, c.params, _record_index(s))
+        else:
+            groups.setdefault(key, []).append(i)
+    for members in groups.values():
+        if len(members) == 1:  # a block of one is slower than the single-run kernel
+            s = setups[members[0]]
+            recs[members[0]] = run_kernel_loop(s.arrays, s.controller.kind, s.controller.state,
+                                               s.controller.params, _record_index(s))
+            continue
+        for b in range(0, len(members), LANES):
+            part = members[b:b + LANES]
+            for i, rec in zip(part, run_block([setups[i] for i in part])):
+                recs[i] = rec
+    return recs  # type: ignore[return-value]

@@ -1,0 +1,95 @@
+"""Vectorised blocks of runs: every lane equals its single run bit for bit."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pneuservo.plant.block import BLOCK_SIZE, LANES, N_ROWS, ROW_INPUT, ROW_PARAM, block_incompatibility, block_substep
+from pneuservo.plant.rig import N_STATE, Rig, S, default_rig, rig_step
+from pneuservo.sim.block import block_key, run_block, run_setups
+from pneuservo.sim.closed_loop import run_kernel_loop
+from pneuservo.sim.disturbances import ValveWear
+from pneuservo.sim.run import prepare_run
+from pneuservo.sim.scenario import Calibration, ControllerKind, builtin_scenario
+
+BASE = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=0.4, metrics_start=0.1)
+
+
+def _single(setup) -> np.ndarray:
+    c = setup.controller
+    idx = np.array([i for _, _, i in c.record], dtype=np.int64)
+    return run_kernel_loop(setup.arrays, c.kind, c.state, c.params, idx)
+
+
+def test_block_substep_equals_the_single_rig_step_in_every_lane():
+    rig = Rig(default_rig())
+    W = np.empty(BLOCK_SIZE)
+    lanes = []
+    for j in range(LANES):
+        # spools in different flow regimes per lane (closed, part open, reverse flow), rod moving
+        x = rig.initial_state(p1=250e3 + 3e4 * j, p2=400e3 - 2e4 * j, velocity=0.02 * (j - 4))
+        x[S.Z1], x[S.Z2] = -2.0 + 0.6 * j, 1.5 - 0.5 * j
+        inp = rig.inputs(2.0 + j, 8.0 - 0.7 * j)
+        lanes.append((x, inp))
+        W[j::LANES] = np.concatenate([x, inp, rig.p])
+    for _ in range(200):
+        block_substep(W, rig.h)
+    for j, (x, inp) in enumerate(lanes):
+        rig_step(0.0, x, inp, rig.p, rig.h, 200, rig.work)
+        assert np.array_equal(W[j:N_STATE * LANES:LANES], x), f"lane {j}"
+    assert N_ROWS * LANES == BLOCK_SIZE and ROW_INPUT == N_STATE and ROW_PARAM > ROW_INPUT
+
+
+def test_block_incompatibility_names_the_parameter():
+    rig = default_rig()
+    assert block_incompatibility(rig.pack()) is None
+    pow_valve = dataclasses.replace(rig, valve_rod=dataclasses.replace(rig.valve_rod, subsonic_index=0.6))
+    assert "valve_rod.subsonic_index = 0.6" in block_incompatibility(pow_valve.pack())
+    stribeck = dataclasses.replace(rig, mechanics=dataclasses.replace(rig.mechanics, static_friction=2.0))
+    assert "static_friction" in block_incompatibility(stribeck.pack())
+
+
+def _mixed_setups():
+    """Blocks of the three controller kernels, a partial block, and runs that must run alone."""
+    out = []
+    for seed in range(LANES + 2):  # one full block plus a padded one
+        out.append(prepare_run(BASE.replace(seed=seed, rig={"supply": {"pressure": 560e3 + 7e3 * seed}})))
+    for seed, kind in ((0, ControllerKind.PID), (1, ControllerKind.PID), (0, ControllerKind.SMC),
+                       (1, ControllerKind.SMC), (2, ControllerKind.PID_DEADBAND)):
+        out.append(prepare_run(BASE.replace(seed=seed, controller=kind)))
+    out.append(prepare_run(BASE.replace(seed=3, rig={"valve_base": {"subsonic_index": 0.55}})))
+    out.append(prepare_run(BASE.replace(seed=4, rig={"mechanics": {"static_friction": 1.6}})))
+    out.append(prepare_run(BASE.replace(seed=5, duration=0.3)))  # a key of its own
+    return out
+
+
+def test_run_setups_equals_single_runs_bit_for_bit():
+    blocked = _mixed_setups()
+    alone = _mixed_setups()
+    assert block_key(blocked[-3]) is None and block_key(blocked[-2]) is None
+    recs = run_setups(blocked)
+    for i, (a, b) in enumerate(zip(blocked, alone)):
+        rec = _single(b)
+        assert np.array_equal(recs[i], rec, equal_nan=True), f"setup {i}"
+        # and the state a run leaves behind (a learned deadband is read from it)
+        assert np.array_equal(a.controller.state, b.controller.state), f"controller state {i}"
+        assert np.array_equal(a.arrays.x, b.arrays.x) and np.array_equal(a.arrays.sstate, b.arrays.sstate)
+
+
+def test_valve_wear_drift_reaches_the_block():
+    sc = BASE.replace(disturbances=(ValveWear(rate=0.5, start=0.1),))
+    blocked = [prepare_run(sc.replace(seed=s)) for s in range(3)]
+    alone = [prepare_run(sc.replace(seed=s)) for s in range(3)]
+    for rec, b in zip(run_setups(blocked), alone):
+        assert np.array_equal(rec, _single(b), equal_nan=True)
+    assert not np.array_equal(blocked[0].arrays.plant_p, prepare_run(sc).arrays.plant_p)  # it drifted
+
+
+def test_run_block_rejects_mixed_or_too_many_setups():
+    a = prepare_run(BASE)
+    b = prepare_run(BASE.replace(controller=ControllerKind.PID))
+    with pytest.raises(ValueError, match="block_key"):
+        run_block([a, b])
+    with pytest.raises(ValueError, match="1 to"):
+        run_block([a] * (LANES + 1))
