@@ -12,6 +12,7 @@ are converted to and from plain dictionaries for TOML with :func:`to_dict` and
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -85,17 +86,19 @@ def validate(obj: Any) -> None:
             continue
         if not isinstance(value, (int, float)):
             raise ParameterError(f"{cls}.{f.name} = {value!r}: expected a number in {meta['unit']}")
-        rng = _range_text(meta)
         if not math.isfinite(value):
-            raise ParameterError(f"{cls}.{f.name} = {value!r} {meta['unit']}: must be a finite number in {rng}")
+            raise ParameterError(f"{cls}.{f.name} = {value!r} {meta['unit']}: must be a finite number in "
+                                 f"{_range_text(meta)}")
         lo, hi = meta["lo"], meta["hi"]
         below = value <= lo if meta["lo_open"] else value < lo
         above = value >= hi if meta["hi_open"] else value > hi
         if below or above:
-            raise ParameterError(f"{cls}.{f.name} = {value!r} {meta['unit']}: allowed range is {rng}")
+            raise ParameterError(f"{cls}.{f.name} = {value!r} {meta['unit']}: allowed range is {_range_text(meta)}")
 
 
+@functools.lru_cache(maxsize=None)
 def _resolved_hints(cls: type) -> dict[str, Any]:
+    # resolving string annotations is the slowest part of from_dict (3 ms per run setup)
     return typing.get_type_hints(cls)
 
 

@@ -157,3 +157,17 @@ def test_parallel_map_keeps_order_on_every_backend():
     pooled, used2 = parallel_map(_square, items, workers=2, offset=1, progress=lambda d, n: seen.append(d))
     assert serial == pooled == [x * x + 1 for x in items]
     assert (used1, used2) == (1, 2) and seen[-1] == 7
+
+
+def test_vectorised_blocks_give_the_table_of_single_runs():
+    """Blocks (default) and one-by-one runs: the same rows bit for bit, incl. learning."""
+    variants = _variants(seeds=(0, 1, 2), controllers=(ControllerKind.APC, ControllerKind.SMC))
+    # two APC variants that learn their own deadband first (learning runs go in a block too)
+    variants += [Variant(BASE.replace(seed=s, calibration=Calibration.LEARN), description={"seed": s, "learn": True})
+                 for s in (5, 6)]
+    blocks = run_batch(variants, workers=1)
+    alone = run_batch(variants, workers=1, vectorise=False)
+    assert all(_same(a, b) for a, b in zip(blocks.rows, alone.rows))
+    assert [r["variant"] for r in blocks.rows] == list(range(len(variants)))
+    with pytest.raises(ParameterError, match="vectorise"):
+        run_batch(variants[:1], vectorise="yes")

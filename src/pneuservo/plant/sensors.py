@@ -13,6 +13,7 @@ so a seed reproduces a run exactly.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from enum import IntEnum
@@ -180,6 +181,12 @@ class SensorParams:
 
 
 def _butter2_lowpass_sos(cutoff: float, fs: float) -> np.ndarray:
+    """The second-order section of :func:`_butter2_design` (a fresh array)."""
+    return np.array(_butter2_design(float(cutoff), float(fs)), dtype=np.float64)
+
+
+@functools.lru_cache(maxsize=64)
+def _butter2_design(cutoff: float, fs: float) -> tuple[float, ...]:
     """``scipy.signal.butter(2, cutoff, btype="low", fs=fs, output="sos")[0]`` without scipy.
 
     The same steps as SciPy (analog prototype poles, pre-warping, ``lp2lp_zpk``,
@@ -197,7 +204,7 @@ def _butter2_lowpass_sos(cutoff: float, fs: float) -> np.ndarray:
     gain_z = gain * np.real(1.0 / np.prod(fs2 - poles))
     a = np.poly(poles_z).real
     b = gain_z * np.array([1.0, 2.0, 1.0])
-    return np.array([b[0], b[1], b[2], a[0], a[1], a[2]], dtype=np.float64)
+    return (float(b[0]), float(b[1]), float(b[2]), float(a[0]), float(a[1]), float(a[2]))
 
 
 def new_sensor_state() -> np.ndarray:

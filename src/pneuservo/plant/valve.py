@@ -134,11 +134,16 @@ class ValveParamIndex(IntEnum):
     PHI_LAM = 9     #: φ(pr_lam), derived, -
     INV_1MB = 10    #: 1 / (1 − b), derived (saves a division per flow), -
     LAM_SLOPE = 11  #: φ(pr_lam) / (1 − pr_lam), derived slope of the laminar band, -
+    INV_SPAN_NEG = 12  #: 1 / (5 − o_n), derived (opening fraction without a division), 1/V
+    INV_SPAN_POS = 13  #: 1 / (5 − o_p), derived, 1/V
 
 
 #: :class:`ValveParamIndex` as plain ints, for the kernels
 VP = index_constants(ValveParamIndex)
 N_VALVE_PARAM = len(VP)
+#: an overlap's derived 1/span sits this far after it (:func:`_set_overlap`)
+INV_SPAN_OFFSET = VP.INV_SPAN_NEG - VP.OVL_NEG
+assert VP.INV_SPAN_POS - VP.OVL_POS == INV_SPAN_OFFSET
 
 
 @dataclass(frozen=True)
@@ -184,8 +189,8 @@ class ValveParams:
         """Write this valve's block (layout :class:`VP`) into ``out[base:base + N_VALVE_PARAM]``."""
         out[base + VP.WN] = self.natural_frequency
         out[base + VP.ZETA] = self.damping_ratio
-        out[base + VP.OVL_NEG] = self.overlap_negative
-        out[base + VP.OVL_POS] = self.overlap_positive
+        _set_overlap(out, base + VP.OVL_NEG, self.overlap_negative)
+        _set_overlap(out, base + VP.OVL_POS, self.overlap_positive)
         out[base + VP.C_MAX] = self.sonic_conductance
         out[base + VP.C_LEAK] = self.leakage_conductance
         out[base + VP.B] = self.critical_ratio
@@ -203,7 +208,8 @@ class ValveParams:
 
     def opening(self, z: float) -> tuple[float, float]:
         """Opening fractions (supply path, exhaust path) at spool position ``z`` (V)."""
-        return _opening(z, self.overlap_negative, self.overlap_positive)
+        vp = self.pack()
+        return _opening(z, vp[VP.OVL_NEG], vp[VP.OVL_POS], vp[VP.INV_SPAN_NEG], vp[VP.INV_SPAN_POS])
 
     def conductances(self, z: float) -> tuple[float, float]:
         """Conductances (supply path, exhaust path) at spool position ``z``, m³/(s·Pa)."""
@@ -296,15 +302,27 @@ def _mass_flow(c, p_a, inv_p_a, s_a, p_b, inv_p_b, s_b, b, m, pr_lam, inv_1mb, l
 
 
 @numba.njit(cache=True, forceinline=True, error_model="numpy")
-def _opening(z, o_n, o_p):
-    """Opening fractions (supply, exhaust) in [0, 1] at spool position z (V)."""
+def _opening(z, o_n, o_p, inv_span_n, inv_span_p):
+    """Opening fractions (supply, exhaust) in [0, 1] at spool position z (V).
+
+    ``inv_span_*`` = 1/(5 − o_*) (packed by :func:`_set_overlap`): a vectorised batch
+    evaluates both branches for every lane, and two divisions per valve per stage were
+    a sixth of its divider time.
+    """
     fs = 0.0
     fe = 0.0
     if z > o_p:
-        fs = min((z - o_p) / (SPOOL_TRAVEL - o_p), 1.0)
+        fs = min((z - o_p) * inv_span_p, 1.0)
     elif z < -o_n:
-        fe = min((-z - o_n) / (SPOOL_TRAVEL - o_n), 1.0)
+        fe = min((-z - o_n) * inv_span_n, 1.0)
     return fs, fe
+
+
+@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
+def _set_overlap(p, idx, value):
+    """Write an overlap (V) at ``p[idx]`` (a VP.OVL_* slot) and its derived 1/span."""
+    p[idx] = value
+    p[idx + INV_SPAN_OFFSET] = 1.0 / (SPOOL_TRAVEL - value)
 
 
 @numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
@@ -318,7 +336,8 @@ def _valve_chamber_inflow(z, p_ch, inv_p_ch, t_ch, s_ch, p_sup, inv_p_sup, t_sup
     ``s_exh`` are sqrt(T_ANR / T) of the chamber, supply and exhaust air, ``inv_p_*`` the
     reciprocal pressures (1/Pa).
     """
-    fs, fe = _opening(z, p[base + VP.OVL_NEG], p[base + VP.OVL_POS])
+    fs, fe = _opening(z, p[base + VP.OVL_NEG], p[base + VP.OVL_POS], p[base + VP.INV_SPAN_NEG],
+                      p[base + VP.INV_SPAN_POS])
     c_leak = p[base + VP.C_LEAK]
     c_span = p[base + VP.C_MAX] - c_leak
     b = p[base + VP.B]

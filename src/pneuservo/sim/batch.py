@@ -146,28 +146,99 @@ def default_metrics(result: Any, scenario: Any) -> dict[str, Any]:
     return scenario_metrics(result, scenario)
 
 
-def _run_one(index: int, variant: Variant, keep_traces: bool, metrics: Callable) -> tuple[dict, Any]:
-    from .run import run_scenario
+def _named(index: int, variant: Variant, exc: Exception) -> Exception:
+    """The exception to raise for a failed variant, naming it."""
+    what = variant.description or variant.scenario.name
+    if isinstance(exc, ParameterError):  # the variant is badly specified: still the user's error
+        return ParameterError(f"variant {index} {what!r}: {exc}")
+    return BatchError(f"variant {index} {what!r} failed: {type(exc).__name__}: {exc}")
 
-    try:
-        result = run_scenario(variant.scenario, calibration=variant.calibration, rig_base=variant.rig_base)
-        measured = metrics(result, variant.scenario)
-    except ParameterError as exc:  # the variant is badly specified: still the user's error
-        raise ParameterError(f"variant {index} {variant.description or variant.scenario.name!r}: {exc}") from None
-    except Exception as exc:  # noqa: BLE001 - re-raised with the variant named
-        raise BatchError(f"variant {index} {variant.description or variant.scenario.name!r} failed: "
-                         f"{type(exc).__name__}: {exc}") from exc
+
+def _row(index: int, variant: Variant, measured: dict) -> dict:
     row: dict[str, Any] = {"variant": index}
     row.update(variant.description)
     for key, value in measured.items():
         if key in row:
             key = f"metric_{key}"
         row[key] = value
-    return row, (result if keep_traces else None)
+    return row
 
 
-def _variant_task(item: tuple[int, Variant], keep_traces: bool, metrics: Callable) -> tuple[dict, Any]:
-    return _run_one(item[0], item[1], keep_traces, metrics)
+def _needs_learning(variant: Variant) -> bool:
+    from .scenario import Calibration, ControllerKind
+
+    sc = variant.scenario
+    return (variant.calibration is None and sc.controller is ControllerKind.APC
+            and sc.calibration is Calibration.LEARN)
+
+
+def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Callable,
+                vectorise: bool) -> list[tuple[dict, Any]]:
+    """Worker task: a chunk of variants, prepared one by one, run in vectorised blocks
+    (:func:`~pneuservo.sim.block.run_setups`), then measured one by one."""
+    from ..control.calibration import load_calibration
+    from .block import run_setups
+    from .run import build_rig, learned_calibration, prepare_learning, prepare_run, result_from_record
+    from .scenario import Calibration, ControllerKind
+
+    calibrations: list[Any] = []
+    learning: list[int] = []
+    for pos, (index, v) in enumerate(chunk):
+        cal = v.calibration
+        try:
+            if cal is None and v.scenario.controller is ControllerKind.APC and v.scenario.calibration is Calibration.FILE:
+                cal = load_calibration(v.scenario.calibration_file)
+            if _needs_learning(v):
+                learning.append(pos)
+        except Exception as exc:  # noqa: BLE001 - re-raised with the variant named
+            raise _named(index, v, exc) from exc
+        calibrations.append(cal)
+    if learning:  # the variants' own deadband-learning runs first, in blocks too
+        setups = []
+        for pos in learning:
+            index, v = chunk[pos]
+            try:
+                setups.append(prepare_learning(build_rig(v.scenario, v.rig_base)))
+            except Exception as exc:  # noqa: BLE001
+                raise _named(index, v, exc) from exc
+        run_setups(setups, vectorise=vectorise)
+        for pos, setup in zip(learning, setups):
+            calibrations[pos] = learned_calibration(setup)
+    setups = []
+    for (index, v), cal in zip(chunk, calibrations):
+        try:
+            setups.append(prepare_run(v.scenario, cal, v.rig_base))
+        except Exception as exc:  # noqa: BLE001
+            raise _named(index, v, exc) from exc
+    try:
+        recs = run_setups(setups, vectorise=vectorise)
+    except Exception as exc:  # noqa: BLE001
+        index, v = chunk[0]
+        raise BatchError(f"variants {index}–{chunk[-1][0]} failed while running: {type(exc).__name__}: {exc}") from exc
+    out = []
+    for (index, v), setup, rec in zip(chunk, setups, recs):
+        try:
+            result = result_from_record(setup, rec)
+            measured = metrics(result, v.scenario)
+        except Exception as exc:  # noqa: BLE001
+            raise _named(index, v, exc) from exc
+        out.append((_row(index, v, measured), result if keep_traces else None))
+    return out
+
+
+def _block_chunks(items: list[tuple[int, Variant]], n_chunks: int) -> list[list[tuple[int, Variant]]]:
+    """Chunks for the workers: variants that can share a vectorised block (same
+    controller, duration and calibration mode) kept together, in multiples of the block
+    size where the batch allows, about ``n_chunks`` of them."""
+    from ..plant.block import LANES
+
+    groups: dict[tuple, list] = {}
+    for item in items:
+        sc = item[1].scenario
+        groups.setdefault((sc.controller.value, sc.duration, _needs_learning(item[1])), []).append(item)
+    size = max(LANES, LANES * (len(items) // max(1, n_chunks) // LANES))
+    size = min(size, LANES * max(1, MAX_CHUNK // LANES))
+    return [g[i:i + size] for g in groups.values() for i in range(0, len(g), size)]
 
 
 def _apply_chunk(fn: Callable, chunk: list, kwargs: dict) -> list:
@@ -185,6 +256,10 @@ def _chunks(items: list, n_chunks: int) -> tuple[list[int], list[list]]:
     size = min(MAX_CHUNK, max(1, math.ceil(len(items) / max(n_chunks, 1))))
     starts = list(range(0, len(items), size))
     return starts, [items[i:i + size] for i in starts]
+
+
+def _worker_count(workers: int | None, n_items: int) -> int:
+    return max(1, min(workers if workers is not None else (os.cpu_count() or 1), n_items))
 
 
 def _mp_context():
@@ -249,6 +324,7 @@ def run_batch(
     metrics: Callable[[Any, Any], dict[str, Any]] | None = None,
     progress: Callable[[int, int], Any] | None = None,
     chunks_per_worker: int = 4,
+    vectorise: bool = True,
 ) -> BatchResult:
     """Run every variant and return one row of metrics per variant.
 
@@ -275,6 +351,10 @@ def run_batch(
     chunks_per_worker : int
         Parallel backends split the variants into about ``workers × chunks_per_worker``
         chunks (fewer, larger chunks cost less overhead; more give smoother progress).
+    vectorise : bool
+        Run variants that share controller, duration and step sizes in vectorised
+        blocks of :data:`~pneuservo.plant.block.LANES` (the default; the same numbers,
+        bit for bit, about twice as fast per core). ``False`` runs each variant alone.
 
     Returns
     -------
@@ -294,11 +374,19 @@ def run_batch(
     metrics = default_metrics if metrics is None else metrics
     if not callable(metrics):
         raise ParameterError("run_batch: metrics must be callable(result, scenario) -> dict")
-    out, used = parallel_map(_variant_task, list(enumerate(items)), workers=workers, backend=backend,
-                             client=client, scheduler=scheduler, progress=progress,
-                             chunks_per_worker=chunks_per_worker, keep_traces=keep_traces, metrics=metrics)
+    if not isinstance(vectorise, bool):
+        raise ParameterError(f"run_batch: vectorise = {vectorise!r}; expected True or False")
+    valid = isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1
+    n_workers = _worker_count(workers if valid else None, len(items)) if backend == "local" else 2
+    chunks = _block_chunks(list(enumerate(items)), n_workers * chunks_per_worker)
+    parts, used = parallel_map(_chunk_task, chunks, workers=workers, backend=backend, client=client,
+                               scheduler=scheduler, progress=progress, chunks_per_worker=chunks_per_worker,
+                               weights=[len(c) for c in chunks], keep_traces=keep_traces, metrics=metrics,
+                               vectorise=vectorise)
     wall = time.perf_counter() - t0
     simulated = float(sum(v.scenario.duration for v in items))
+    by_index = {row["variant"]: (row, trace) for part in parts for row, trace in part}
+    out = [by_index[i] for i in range(len(items))]
     rows = [row for row, _ in out]
     traces = [trace for _, trace in out] if keep_traces else None
     return BatchResult(rows, traces, wall, simulated, backend, used)
@@ -306,13 +394,15 @@ def run_batch(
 
 def parallel_map(fn: Callable, items: Sequence[Any], *, workers: int | None = None, backend: str = "local",
                  client: Any = None, scheduler: str | None = None, progress: Callable[[int, int], Any] | None = None,
-                 chunks_per_worker: int = 4, **kwargs: Any) -> tuple[list, int]:
+                 chunks_per_worker: int = 4, weights: Sequence[int] | None = None,
+                 **kwargs: Any) -> tuple[list, int]:
     """``[fn(item, **kwargs) for item in items]`` on the chosen backend, in item order.
 
     The machinery behind :func:`run_batch` (same backends and arguments), for other
     per-item work such as one calibration run per sampled rig. ``fn`` must be a
-    module-level function for the process and Dask backends. Returns ``(results,
-    number of workers used)``.
+    module-level function for the process and Dask backends. ``weights`` (one per item)
+    are what ``progress(done, total)`` counts (default 1 per item). Returns
+    ``(results, number of workers used)``.
     """
     if backend not in BACKENDS:
         raise ParameterError(f"backend = {backend!r}; allowed: {', '.join(BACKENDS)}")
@@ -323,18 +413,21 @@ def parallel_map(fn: Callable, items: Sequence[Any], *, workers: int | None = No
     if backend == "local" and (client is not None or scheduler is not None):
         raise ParameterError("client / scheduler are for backend='dask'")
     items = list(items)
-    total = len(items)
-    results: list[Any] = [None] * total
+    count = [1] * len(items) if weights is None else [int(w) for w in weights]
+    if len(count) != len(items):
+        raise ParameterError(f"parallel_map: {len(count)} weights for {len(items)} items")
+    total = sum(count)
+    results: list[Any] = [None] * len(items)
     done = 0
 
     def collect(start: int, part: list) -> None:
         nonlocal done
         results[start:start + len(part)] = part
-        done += len(part)
+        done += sum(count[start:start + len(part)])
         if progress is not None:
             progress(done, total)
 
-    if total == 0:
+    if not items:
         return results, 0
     if backend == "dask":
         dask_client, owned = _dask_client(client, scheduler)
@@ -351,7 +444,7 @@ def parallel_map(fn: Callable, items: Sequence[Any], *, workers: int | None = No
             if owned:
                 dask_client.close()
         return results, used
-    used = min(workers if workers is not None else (os.cpu_count() or 1), total)
+    used = _worker_count(workers, len(items))
     if used == 1:
         for i, item in enumerate(items):
             collect(i, [fn(item, **kwargs)])

@@ -184,7 +184,8 @@ def run_block(setups: Sequence[Any]) -> list[np.ndarray]:
         s.arrays.plant_p[:] = plant_p[j]
         s.arrays.sstate[:] = sstate[j]
         s.controller.state[:] = cstate[j]
-        out.append(rec[j])
+        # views into one block table; copies when padding lanes would be kept alive with it
+        out.append(rec[j] if len(setups) == LANES else rec[j].copy())
     return out
 
 

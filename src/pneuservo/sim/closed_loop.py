@@ -32,6 +32,7 @@ from ..control.apc import apc_step
 from ..control.baselines import pid_step, smc_step
 from ..plant.rig import I, N_INPUT, N_STATE, S, rig_advance_sample
 from ..plant.sensors import dac_quantise, sensors_sample
+from ..plant.valve import _set_overlap
 from ..signals import N_MEAS, M
 from .disturbances import D
 
@@ -100,8 +101,10 @@ def _command(k, x, u_cmd, u_applied, delay, plant_p, sensor_p, dist, drift_idx, 
     inp[I.P_SUPPLY] = dist[k, D.P_SUPPLY]
     # valve wear: the plant's overlap parameters drift with time
     for v in range(2):
-        for j in range(2):
-            plant_p[drift_idx[v, j]] = drift_base[v, j] + dist[k, D.OVERLAP_DRIFT_1 + v]
+        drift = dist[k, D.OVERLAP_DRIFT_1 + v]
+        if drift != 0.0 or plant_p[drift_idx[v, 0]] != drift_base[v, 0]:
+            for j in range(2):
+                _set_overlap(plant_p, drift_idx[v, j], drift_base[v, j] + drift)
 
     rec[k, Col.X] = x[S.X]
     rec[k, Col.V] = x[S.V]

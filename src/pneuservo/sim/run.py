@@ -11,6 +11,7 @@ per-sample plant kernels) and returns a :class:`~pneuservo.sim.result.SimResult`
 from __future__ import annotations
 
 import copy
+import json
 import dataclasses
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -29,7 +30,7 @@ from .references import build_reference_table
 from .result import SimResult
 from .scenario import Calibration, ControllerKind, Mode, Scenario
 
-__all__ = ["run_scenario", "run_setup", "learn_deadband", "build_rig", "build_controller", "RunSetup", "prepare_run", "result_from_record"]
+__all__ = ["run_scenario", "run_setup", "learn_deadband", "prepare_learning", "learned_calibration", "build_rig", "build_controller", "RunSetup", "prepare_run", "result_from_record"]
 
 
 def deep_merge(base: dict, overrides: dict) -> dict:
@@ -49,18 +50,33 @@ def build_rig(scenario: Scenario, base: RigParams | None = None) -> RigParams:
     Force modes clamp the rod (blocked at mid-stroke unless the scenario says otherwise;
     paper §4.2, DESIGN §4.10).
     """
-    data = to_dict(base if base is not None else default_rig())
+    changes: list[dict] = []
     if scenario.mode is not Mode.POSITION:
-        data = deep_merge(data, {"mechanics": {"blocked": True}})
+        changes.append({"mechanics": {"blocked": True}})
     for d in scenario.disturbances:
         if hasattr(d, "rig_overrides"):
-            data = deep_merge(data, d.rig_overrides())
+            changes.append(d.rig_overrides())
     noise = [d for d in scenario.disturbances if isinstance(d, SensorNoise)]
     if noise:
-        data = deep_merge(data, {"sensors": {"noise_position": noise[-1].position_std,
-                                             "noise_pressure": noise[-1].pressure_std}})
-    data = deep_merge(data, scenario.rig)
-    return from_dict(RigParams, data, path="rig")
+        changes.append({"sensors": {"noise_position": noise[-1].position_std,
+                                    "noise_pressure": noise[-1].pressure_std}})
+    changes.append(scenario.rig)
+    base = base if base is not None else default_rig()
+    # a batch builds the same rig for many seeds: memoised on the (hashable) base and the changes
+    key = (base, json.dumps(changes, sort_keys=True, default=repr))
+    rig = _RIG_MEMO.get(key)
+    if rig is None:
+        data = to_dict(base)
+        for change in changes:
+            data = deep_merge(data, change)
+        rig = from_dict(RigParams, data, path="rig")
+        if len(_RIG_MEMO) >= 256:
+            _RIG_MEMO.clear()
+        _RIG_MEMO[key] = rig
+    return rig
+
+
+_RIG_MEMO: dict[tuple, RigParams] = {}
 
 
 def _apc_parts(scenario: Scenario, rig: RigParams):
@@ -317,7 +333,13 @@ def learn_deadband(rig_base: RigParams | None = None, scenario: Scenario | None 
         The deadband at the end of the run (the final 1 Hz segment, as the paper
         chooses) and the learning run itself.
     """
-    from ..control.calibration import calibration_from_controller
+    setup = prepare_learning(rig_base, scenario)
+    result = run_setup(setup, progress)
+    return learned_calibration(setup), result
+
+
+def prepare_learning(rig_base: RigParams | None = None, scenario: Scenario | None = None) -> RunSetup:
+    """The :class:`RunSetup` of :func:`learn_deadband` (run it, then :func:`learned_calibration`)."""
     from ..plant.mechanics import Orientation
     from .scenario import builtin_scenario
 
@@ -326,7 +348,11 @@ def learn_deadband(rig_base: RigParams | None = None, scenario: Scenario | None 
     if base is not None:
         base = dataclasses.replace(base, mechanics=dataclasses.replace(
             base.mechanics, blocked=True, orientation=Orientation.HORIZONTAL, payload_mass=0.0))
-    setup = prepare_run(sc, None, base)
-    result = run_setup(setup, progress)
-    cal = calibration_from_controller(setup.controller.obj, note=f"learned by scenario {sc.name!r}")
-    return cal, result
+    return prepare_run(sc, None, base)
+
+
+def learned_calibration(setup: RunSetup):
+    """The deadband a finished learning run (:func:`prepare_learning`) ends with."""
+    from ..control.calibration import calibration_from_controller
+
+    return calibration_from_controller(setup.controller.obj, note=f"learned by scenario {setup.scenario.name!r}")
