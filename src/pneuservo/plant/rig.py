@@ -474,7 +474,7 @@ def _rk4_tuple(xt, inp, p, h):
     stops; returns the new state tuple.
 
     ``inp`` and ``p`` are the input and parameter vectors, as arrays (one run,
-    :func:`_rk4_substep`) or as tuples (one lane of the vectorised batch kernel,
+    :func:`rig_step`, :func:`rig_advance_sample`) or as tuples (one lane of the vectorised batch kernel,
     :mod:`pneuservo.plant.block`): this is the one RK4 step of both.
     """
     inv_ps = 1.0 / inp[I.P_SUPPLY]
@@ -497,17 +497,6 @@ def _rk4_tuple(xt, inp, p, h):
             z1, zd1, z2, zd2)
 
 
-@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
-def _rk4_substep(x, inp, p, h):
-    """One classical RK4 step of h s on the state array ``x`` in place (:func:`_rk4_tuple`).
-
-    The four stages are inlined by LLVM (``forceinline``), without reference counting
-    (``_nrt=False``): ~140 ns per substep, ~2 s to compile (see the note above the kernels).
-    """
-    xn = _rk4_tuple((x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9]), inp, p, h)
-    x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9] = xn
-
-
 @numba.njit(cache=True, error_model="numpy", _nrt=False)
 def rig_step(t, x, inp, p, h, n_sub, work):
     """Advance ``x`` in place by ``n_sub`` classical RK4 substeps of ``h`` s.
@@ -518,8 +507,11 @@ def rig_step(t, x, inp, p, h, n_sub, work):
     One call per control sample (``n_sub`` substeps) is ~10 % faster than ``n_sub``
     calls of one substep (bench/bench_plant.py).
     """
+    # the state stays in registers across substeps (a tuple), stored once at the end
+    xt = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9])
     for _ in range(n_sub):
-        _rk4_substep(x, inp, p, h)
+        xt = _rk4_tuple(xt, inp, p, h)
+    x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9] = xt
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -554,9 +546,11 @@ def rig_advance_sample(t, x, inp, p, sp, h, n_sub, work, sstate):
     """
     if abs(h - sp[SP.H]) > 1e-9 * sp[SP.H]:
         raise ValueError("rig_advance_sample: h differs from the substep the filter was designed for")
+    xt = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9])
     for _ in range(n_sub):
-        _rk4_substep(x, inp, p, h)
-        _filters_step(x, sp, h, sstate)
+        xt = _rk4_tuple(xt, inp, p, h)
+        _filters_step(xt, sp, h, sstate)
+    x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9] = xt
 
 
 @numba.njit(cache=True, error_model="numpy")

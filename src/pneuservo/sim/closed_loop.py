@@ -122,15 +122,6 @@ def _command(k, x, u_cmd, u_applied, delay, plant_p, sensor_p, dist, drift_idx, 
 
 
 @nb.njit(cache=True, error_model="numpy", _nrt=False)
-def _actuate(k, period, x, u_cmd, u_applied, delay, plant_p, sensor_p, sstate, dist, drift_idx,
-             drift_base, n_sub, h, work, inp, rec, meas):
-    """Steps 3-4: :func:`_command`, then advance the plant one period."""
-    _command(k, x, u_cmd, u_applied, delay, plant_p, sensor_p, dist, drift_idx, drift_base, inp, rec, meas)
-    # n_sub RK4 substeps, the anti-alias filters after each (one step-size check per sample)
-    rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, work, sstate)
-
-
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _record_controller(k, cstate, rec_state_idx, rec):
     for j in range(rec_state_idx.shape[0]):
         rec[k, N_COL + j] = cstate[rec_state_idx[j]]
@@ -153,8 +144,8 @@ def _loop_apc(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cpa
         _sample(k, period, sstate, sensor_p, noise, meas)
         apc_step(cstate, cparams, meas, ref[k], out)
         _record_controller(k, cstate, rec_state_idx, rec)
-        _actuate(k, period, x, out, u_applied, delay, plant_p, sensor_p, sstate, dist, drift_idx,
-                 drift_base, n_sub, h, work, inp, rec, meas)
+        _command(k, x, out, u_applied, delay, plant_p, sensor_p, dist, drift_idx, drift_base, inp, rec, meas)
+        rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, work, sstate)
 
 
 @nb.njit(cache=True)
@@ -169,8 +160,8 @@ def _loop_pid(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cpa
         _sample(k, period, sstate, sensor_p, noise, meas)
         pid_step(cstate, cparams, meas, ref[k], out)
         _record_controller(k, cstate, rec_state_idx, rec)
-        _actuate(k, period, x, out, u_applied, delay, plant_p, sensor_p, sstate, dist, drift_idx,
-                 drift_base, n_sub, h, work, inp, rec, meas)
+        _command(k, x, out, u_applied, delay, plant_p, sensor_p, dist, drift_idx, drift_base, inp, rec, meas)
+        rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, work, sstate)
 
 
 @nb.njit(cache=True)
@@ -185,8 +176,8 @@ def _loop_smc(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cpa
         _sample(k, period, sstate, sensor_p, noise, meas)
         smc_step(cstate, cparams, meas, ref[k], out)
         _record_controller(k, cstate, rec_state_idx, rec)
-        _actuate(k, period, x, out, u_applied, delay, plant_p, sensor_p, sstate, dist, drift_idx,
-                 drift_base, n_sub, h, work, inp, rec, meas)
+        _command(k, x, out, u_applied, delay, plant_p, sensor_p, dist, drift_idx, drift_base, inp, rec, meas)
+        rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, work, sstate)
 
 
 #: the loop kernel of each :class:`KernelController`
@@ -260,9 +251,10 @@ def run_python_controller(arrays: LoopArrays, controller: Any, record: Callable[
         controller.step_array(meas, arrays.ref[k], out)
         if record is not None:
             rec[k, N_COL:] = record()
-        _actuate(k, arrays.period, arrays.x, out, u_applied, arrays.delay, arrays.plant_p, arrays.sensor_p,
-                 arrays.sstate, arrays.dist, arrays.drift_idx, arrays.drift_base, arrays.n_sub, arrays.h,
-                 work, inp, rec, meas)
+        _command(k, arrays.x, out, u_applied, arrays.delay, arrays.plant_p, arrays.sensor_p, arrays.dist,
+                 arrays.drift_idx, arrays.drift_base, inp, rec, meas)
+        rig_advance_sample(k * arrays.period, arrays.x, inp, arrays.plant_p, arrays.sensor_p, arrays.h,
+                           arrays.n_sub, work, arrays.sstate)
         if progress is not None and (k + 1) % 2000 == 0:
             progress(2000)
     return rec
