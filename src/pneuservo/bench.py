@@ -17,8 +17,10 @@ What is measured
   (``position_adaptive`` with a learned deadband passed in; plant 10 kHz, control
   1 kHz), for the compiled loop alone and for the whole ``run_scenario`` (assembly,
   loop, result, no metrics);
-* batch: simulated seconds per wall second of :func:`pneuservo.sim.batch.run_batch`
-  (metrics included) with 1 and 2 worker processes;
+* batch: simulated seconds per wall second, of the compiled loops alone on one core
+  (vectorised blocks of 8 runs and one run at a time) and of
+  :func:`pneuservo.sim.batch.run_batch` (set-up and metrics included) with 1 and 2
+  worker processes, vectorised (the default) and not;
 * plant compile: a fresh process with an empty cache compiling ``rig_advance_sample``, then
   its time per 1 ms sample (full runs only; the figure to compare kernel layouts with);
 * cold start: a fresh process with an empty ``NUMBA_CACHE_DIR`` running the scenario
@@ -225,22 +227,42 @@ def _batch_variants(n_runs: int, duration: float, calibration: Any):
     return [Variant(sc.replace(seed=i), calibration=calibration, description={"seed": i}) for i in range(n_runs)]
 
 
-def bench_batch(n_runs: int = 60, duration: float = 10.0, calibration: Any = "learn",
+def bench_batch(n_runs: int = 64, duration: float = 10.0, calibration: Any = "learn",
                 workers: tuple[int, ...] = (1, 2)) -> list[Measurement]:
-    """Simulated seconds per wall second of run_batch (metrics included) per worker count
-    (``calibration`` as in :func:`bench_closed_loop`)."""
+    """Simulated seconds per wall second: the compiled kernels alone on one core (vectorised
+    blocks and one run at a time, :func:`pneuservo.sim.block.run_setups`), then
+    :func:`~pneuservo.sim.batch.run_batch` (set-up and metrics included) per worker count,
+    vectorised and not; best of two each (``calibration`` as in :func:`bench_closed_loop`)."""
     from .sim.batch import run_batch
+    from .sim.block import run_setups
+    from .sim.run import prepare_run
 
     cal = _nominal_calibration() if isinstance(calibration, str) else calibration
     variants = _batch_variants(n_runs, duration, cal)
-    run_batch(variants[:2], workers=1)  # compile / load in this process (forked workers inherit)
+    run_batch(variants[:8], workers=1)  # compile / load in this process (forked workers inherit)
+    run_batch(variants[:2], workers=1, vectorise=False)
     out = []
+    for vectorise, name in ((True, "batch_kernel_blocks_1_core"), (False, "batch_kernel_single_1_core")):
+        def run(vectorise=vectorise):
+            setups = [prepare_run(v.scenario, v.calibration) for v in variants]
+            t0 = time.perf_counter()
+            run_setups(setups, vectorise=vectorise)
+            return time.perf_counter() - t0
+        best = min(run() for _ in range(2))
+        out.append(_m(name, n_runs * duration / best, "sim s / wall s",
+                      f"compiled loops only, {n_runs} × {duration:g} s runs, "
+                      + ("vectorised blocks of 8" if vectorise else "one run at a time"), wall_s=best, runs=n_runs))
     for w in workers:
-        res = run_batch(variants, workers=w)
+        res = max((run_batch(variants, workers=w) for _ in range(2)), key=lambda r: r.throughput)
         name = f"batch_{w}_core" + ("s" if w > 1 else "")
         out.append(_m(name, res.throughput, "sim s / wall s",
-                      f"run_batch, {n_runs} × {duration:g} s runs, {w} worker process{'es' if w > 1 else ''}",
-                      wall_s=res.wall_time, runs=n_runs))
+                      f"run_batch, {n_runs} × {duration:g} s runs, {w} worker process{'es' if w > 1 else ''}, "
+                      "set-up and metrics included", wall_s=res.wall_time, runs=n_runs))
+    w = max(workers)
+    res = max((run_batch(variants, workers=w, vectorise=False) for _ in range(2)), key=lambda r: r.throughput)
+    out.append(_m(f"batch_{w}_cores_unvectorised" if w > 1 else "batch_1_core_unvectorised", res.throughput,
+                  "sim s / wall s", f"as above, {w} worker(s), vectorise=False (one run at a time)",
+                  wall_s=res.wall_time, runs=n_runs))
     return out
 
 
@@ -481,7 +503,7 @@ def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = 
     say("closed loop")
     out.extend(bench_closed_loop(3.0 if quick else 10.0, 1 if quick else 3, cal))
     say("batch throughput")
-    out.extend(bench_batch(4 if quick else 60, 3.0 if quick else 10.0, cal))
+    out.extend(bench_batch(8 if quick else 64, 3.0 if quick else 10.0, cal))
     say("--help")
     out.append(bench_help(1 if quick else 3))
     say("memory of a batch")

@@ -210,19 +210,24 @@ def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Ca
             setups.append(prepare_run(v.scenario, cal, v.rig_base))
         except Exception as exc:  # noqa: BLE001
             raise _named(index, v, exc) from exc
-    try:
-        recs = run_setups(setups, vectorise=vectorise)
-    except Exception as exc:  # noqa: BLE001
-        index, v = chunk[0]
-        raise BatchError(f"variants {index}–{chunk[-1][0]} failed while running: {type(exc).__name__}: {exc}") from exc
-    out = []
-    for (index, v), setup, rec in zip(chunk, setups, recs):
+    out: list[Any] = [None] * len(chunk)
+
+    def measure(pos: int, rec: Any) -> None:  # as each run finishes: its table's memory is reused
+        index, v = chunk[pos]
         try:
-            result = result_from_record(setup, rec)
+            result = result_from_record(setups[pos], rec.copy() if keep_traces else rec)
             measured = metrics(result, v.scenario)
         except Exception as exc:  # noqa: BLE001
             raise _named(index, v, exc) from exc
-        out.append((_row(index, v, measured), result if keep_traces else None))
+        out[pos] = (_row(index, v, measured), result if keep_traces else None)
+
+    try:
+        run_setups(setups, vectorise=vectorise, on_result=measure)
+    except (ParameterError, BatchError):
+        raise  # a variant's own error, already named by measure()
+    except Exception as exc:  # noqa: BLE001 - a kernel failed: name the chunk
+        raise BatchError(f"variants {chunk[0][0]}–{chunk[-1][0]} failed while running: "
+                         f"{type(exc).__name__}: {exc}") from exc
     return out
 
 
@@ -345,7 +350,9 @@ def run_batch(
         batch: about 3 MB per 10 s run); by default only the metrics are kept.
     metrics : callable, optional
         ``metrics(result, scenario) -> dict``; default :func:`default_metrics`. Must be a
-        module-level function for the process and Dask backends (it is pickled).
+        module-level function for the process and Dask backends (it is pickled). Without
+        ``keep_traces`` the result's arrays are reused for the next run once ``metrics``
+        returns: return numbers, do not keep the result.
     progress : callable, optional
         ``progress(done, total)`` after each finished chunk of variants.
     chunks_per_worker : int

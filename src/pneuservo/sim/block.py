@@ -136,12 +136,27 @@ def block_key(setup: Any) -> tuple | None:
             c.state.shape, c.params.shape, a.noise.shape[1], a.dist.shape[1])
 
 
-def run_block(setups: Sequence[Any]) -> list[np.ndarray]:
+class Workspace:
+    """Arrays reused from block to block (fresh memory costs a page fault per 4 kB, which
+    on a virtual machine is a third of a block's run time)."""
+
+    def __init__(self) -> None:
+        self._arrays: dict[str, np.ndarray] = {}
+
+    def get(self, name: str, shape: tuple[int, ...], dtype: Any = np.float64) -> np.ndarray:
+        a = self._arrays.get(name)
+        if a is None or a.shape != shape or a.dtype != dtype:
+            a = self._arrays[name] = np.empty(shape, dtype=dtype)
+        return a
+
+
+def run_block(setups: Sequence[Any], workspace: Workspace | None = None) -> list[np.ndarray]:
     """Run up to :data:`LANES` setups with equal :func:`block_key` together.
 
     Returns each one's record table (as :func:`~pneuservo.sim.closed_loop.run_kernel_loop`)
     and leaves each setup's plant, sensor and controller state where a single run
     would (so, e.g., a learned deadband can be read from the controller afterwards).
+    With a ``workspace`` the tables are views into its arrays, valid until its next use.
     """
     setups = list(setups)
     if not 1 <= len(setups) <= LANES:
@@ -149,31 +164,37 @@ def run_block(setups: Sequence[Any]) -> list[np.ndarray]:
     keys = {block_key(s) for s in setups}
     if None in keys or len(keys) != 1:
         raise ValueError("run_block: the setups do not share one block_key")
+    ws = Workspace() if workspace is None else workspace
     lanes = setups + [setups[-1]] * (LANES - len(setups))  # padding lanes repeat the last run
     a0, c0 = lanes[0].arrays, lanes[0].controller
     n = a0.n_samples
 
-    def stack(get: Callable[[Any], np.ndarray]) -> np.ndarray:
-        return np.ascontiguousarray(np.stack([np.asarray(get(s), dtype=np.float64) for s in lanes]))
+    def stack(name: str, get: Callable[[Any], np.ndarray], dtype: Any = np.float64) -> np.ndarray:
+        first = np.asarray(get(lanes[0]))
+        out = ws.get(name, (LANES, *first.shape), dtype)
+        for j, s in enumerate(lanes):
+            out[j] = get(s)
+        return out
 
-    plant_p = stack(lambda s: s.arrays.plant_p)
-    sensor_p = stack(lambda s: s.arrays.sensor_p)
-    sstate = stack(lambda s: s.arrays.sstate)
-    cstate = stack(lambda s: s.controller.state)
-    cparams = stack(lambda s: s.controller.params)
-    ref = stack(lambda s: s.arrays.ref)
-    dist = stack(lambda s: s.arrays.dist)
-    noise = stack(lambda s: s.arrays.noise)
-    drift_idx = np.ascontiguousarray(np.stack([s.arrays.drift_idx for s in lanes]).astype(np.int64))
-    drift_base = stack(lambda s: s.arrays.drift_base)
-    W = np.empty(BLOCK_SIZE)
+    plant_p = stack("plant_p", lambda s: s.arrays.plant_p)
+    sensor_p = stack("sensor_p", lambda s: s.arrays.sensor_p)
+    sstate = stack("sstate", lambda s: s.arrays.sstate)
+    cstate = stack("cstate", lambda s: s.controller.state)
+    cparams = stack("cparams", lambda s: s.controller.params)
+    ref = stack("ref", lambda s: s.arrays.ref)
+    dist = stack("dist", lambda s: s.arrays.dist)
+    noise = stack("noise", lambda s: s.arrays.noise)
+    drift_idx = stack("drift_idx", lambda s: s.arrays.drift_idx, np.int64)
+    drift_base = stack("drift_base", lambda s: s.arrays.drift_base)
+    W = ws.get("W", (BLOCK_SIZE,))
     for j, s in enumerate(lanes):
         W[ROW_STATE * LANES + j:(ROW_STATE + N_STATE) * LANES:LANES] = s.arrays.x
         W[ROW_PARAM * LANES + j:(ROW_PARAM + N_PARAM) * LANES:LANES] = s.arrays.plant_p
         W[ROW_INPUT * LANES + j:(ROW_INPUT + N_INPUT) * LANES:LANES] = 0.0
     idx = _record_index(lanes[0])
-    rec = np.empty((LANES, n, N_COL + len(idx)))
-    u_applied = np.full((LANES, 2), 5.0)
+    rec = ws.get("rec", (LANES, n, N_COL + len(idx)))
+    u_applied = ws.get("u_applied", (LANES, 2))
+    u_applied[:] = 5.0
     kernel = _BLOCK_KERNELS[int(c0.kind)]
     kernel(n, a0.period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise, drift_idx, drift_base,
            a0.n_sub, a0.h, bool(a0.delay), u_applied, idx, rec,
@@ -184,34 +205,50 @@ def run_block(setups: Sequence[Any]) -> list[np.ndarray]:
         s.arrays.plant_p[:] = plant_p[j]
         s.arrays.sstate[:] = sstate[j]
         s.controller.state[:] = cstate[j]
-        # views into one block table; copies when padding lanes would be kept alive with it
-        out.append(rec[j] if len(setups) == LANES else rec[j].copy())
+        # own copies without a workspace, so that padding lanes are not kept alive
+        out.append(rec[j] if workspace is not None else rec[j].copy())
     return out
 
 
-def run_setups(setups: Sequence[Any], vectorise: bool = True) -> list[np.ndarray]:
+def run_setups(setups: Sequence[Any], vectorise: bool = True,
+               on_result: Callable[[int, np.ndarray], Any] | None = None) -> list[np.ndarray] | None:
     """Record tables of many setups: blocks of equal :func:`block_key`, the rest alone.
 
     With ``vectorise=False`` every setup runs through the single-run kernel (same numbers).
+    Without ``on_result`` the tables are returned, in setup order. With it,
+    ``on_result(i, table)`` is called as each run finishes and the memory is reused for
+    the next block (``table`` is valid only during the call; copy what you keep), and
+    None is returned.
     """
     setups = list(setups)
     recs: list[np.ndarray | None] = [None] * len(setups)
+    ws = Workspace() if on_result is not None else None
+
+    def done(i: int, rec: np.ndarray) -> None:
+        if on_result is None:
+            recs[i] = rec
+        else:
+            on_result(i, rec)
+
+    def alone(i: int) -> None:
+        s = setups[i]
+        buf = None if ws is None else ws.get("rec_single", (s.arrays.n_samples, N_COL + len(s.controller.record)))
+        done(i, run_kernel_loop(s.arrays, s.controller.kind, s.controller.state, s.controller.params,
+                                _record_index(s), rec=buf))
+
     groups: dict[tuple, list[int]] = {}
     for i, s in enumerate(setups):
         key = block_key(s) if vectorise else None
         if key is None:
-            c = s.controller
-            recs[i] = run_kernel_loop(s.arrays, c.kind, c.state, c.params, _record_index(s))
+            alone(i)
         else:
             groups.setdefault(key, []).append(i)
     for members in groups.values():
         if len(members) == 1:  # a block of one is slower than the single-run kernel
-            s = setups[members[0]]
-            recs[members[0]] = run_kernel_loop(s.arrays, s.controller.kind, s.controller.state,
-                                               s.controller.params, _record_index(s))
+            alone(members[0])
             continue
         for b in range(0, len(members), LANES):
             part = members[b:b + LANES]
-            for i, rec in zip(part, run_block([setups[i] for i in part])):
-                recs[i] = rec
-    return recs  # type: ignore[return-value]
+            for i, rec in zip(part, run_block([setups[i] for i in part], ws)):
+                done(i, rec)
+    return recs if on_result is None else None  # type: ignore[return-value]

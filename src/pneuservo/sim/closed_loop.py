@@ -209,13 +209,18 @@ class LoopArrays:
 
 def run_kernel_loop(arrays: LoopArrays, kind: KernelController, cstate: np.ndarray, cparams: np.ndarray,
                     rec_state_idx: np.ndarray, progress: Callable[[int], Any] | None = None,
-                    chunk: int = 2000) -> np.ndarray:
+                    chunk: int = 2000, rec: np.ndarray | None = None) -> np.ndarray:
     """Run the compiled closed loop; returns the record table (N, N_COL + len(rec_state_idx)).
 
-    ``progress(n)`` is called with the number of samples done after each chunk.
+    ``progress(n)`` is called with the number of samples done after each chunk. ``rec``
+    (optional) is an array of that shape to write the table into.
     """
     n = arrays.n_samples
-    rec = np.empty((n, N_COL + len(rec_state_idx)))
+    shape = (n, N_COL + len(rec_state_idx))
+    if rec is None:
+        rec = np.empty(shape)
+    elif rec.shape != shape or rec.dtype != np.float64 or not rec.flags.c_contiguous:
+        raise ValueError(f"run_kernel_loop: rec must be a C-contiguous float64 array of shape {shape}")
     u_applied = np.full(2, 5.0)
     idx = np.ascontiguousarray(rec_state_idx, dtype=np.int64)
     kernel = _LOOP_KERNELS[int(kind)]

@@ -80,6 +80,22 @@ _RIG_MEMO: dict[tuple, RigParams] = {}
 
 
 def _apc_parts(scenario: Scenario, rig: RigParams):
+    # memoised: a batch builds the same (frozen) gains and settings for every seed
+    key = (json.dumps(scenario.apc, sort_keys=True, default=repr), rig.control_period, rig.supply.pressure,
+           scenario.adapt_b0, scenario.adapt_deadband, scenario.adapt_theta)
+    parts = _APC_MEMO.get(key)
+    if parts is None:
+        parts = _build_apc_parts(scenario, rig)
+        if len(_APC_MEMO) >= 256:
+            _APC_MEMO.clear()
+        _APC_MEMO[key] = parts
+    return parts
+
+
+_APC_MEMO: dict[tuple, tuple] = {}
+
+
+def _build_apc_parts(scenario: Scenario, rig: RigParams):
     from ..control.apc import ApcGains, ApcSettings
 
     unknown = sorted(set(scenario.apc) - {"gains", "settings"})
@@ -235,6 +251,19 @@ def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams
     return RunSetup(scenario, rig_params, t, arrays, ctrl)
 
 
+def _rig_dict(rig: RigParams) -> dict:
+    """``to_dict(rig)`` for result metadata: memoised per rig, a fresh copy each time."""
+    data = _RIG_DICT_MEMO.get(rig)
+    if data is None:
+        if len(_RIG_DICT_MEMO) >= 256:
+            _RIG_DICT_MEMO.clear()
+        data = _RIG_DICT_MEMO[rig] = to_dict(rig)
+    return copy.deepcopy(data)
+
+
+_RIG_DICT_MEMO: dict[RigParams, dict] = {}
+
+
 def result_from_record(setup: RunSetup, rec: np.ndarray) -> SimResult:
     """Name and unit every column of a record table; add references and chamber forces."""
     from .scenario import scenario_to_dict
@@ -267,7 +296,7 @@ def result_from_record(setup: RunSetup, rec: np.ndarray) -> SimResult:
     meta = {
         "pneuservo_version": __version__,
         "scenario": scenario_to_dict(sc),
-        "rig": to_dict(rig),
+        "rig": _rig_dict(rig),
         "controller": ctrl.description,
         "mode": sc.mode.value,
         "title": f"{sc.name} — {sc.controller.value}" + (f" (paper {sc.paper_figure})" if sc.paper_figure else ""),
