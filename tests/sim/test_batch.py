@@ -171,3 +171,22 @@ def test_vectorised_blocks_give_the_table_of_single_runs():
     assert [r["variant"] for r in blocks.rows] == list(range(len(variants)))
     with pytest.raises(ParameterError, match="vectorise"):
         run_batch(variants[:1], vectorise="yes")
+
+
+def test_learn_deadbands_equals_learn_deadband_per_rig():
+    import dataclasses
+
+    from pneuservo.plant.rig import default_rig
+    from pneuservo.sim.batch import learn_deadbands
+    from pneuservo.sim.run import learn_deadband
+
+    base = default_rig()
+    rigs = [dataclasses.replace(base, valve_rod=dataclasses.replace(base.valve_rod, overlap_positive=0.40 + 0.05 * i))
+            for i in range(3)]
+    got = learn_deadbands(rigs, workers=1)
+    for rig, cal in zip(rigs, got):
+        want, _ = learn_deadband(rig_base=rig)
+        assert (cal.valve1, cal.valve2) == (want.valve1, want.valve2)
+    assert got[0].valve2.d_p != got[2].valve2.d_p  # the rigs differ, so do their deadbands
+    with pytest.raises(ParameterError, match="rigs\\[0\\]"):
+        learn_deadbands(["not a rig"])

@@ -157,14 +157,6 @@ def rig_from_sample(sample: dict[str, float], base: Any = None):
     )
 
 
-def _calibrate(sample: dict[str, float]):
-    """Worker task: the deadband-learning run on one sampled rig; returns the calibration."""
-    from ..sim.run import learn_deadband
-
-    cal, _ = learn_deadband(rig_base=rig_from_sample(sample))
-    return cal
-
-
 #: metric columns carried into the study's rows
 _METRICS = ("rms_error", "max_error", "rms_norm", "amplitude_ratio", "phase_lag_deg", "saturation_fraction", "finite")
 
@@ -334,7 +326,7 @@ def robustness_study(
     """
     import time
 
-    from ..sim.batch import Variant, parallel_map, run_batch
+    from ..sim.batch import Variant, learn_deadbands, run_batch
     from ..sim.scenario import Calibration, Mode, resolve_scenario
     from .reproduce import CONTROLLER_LABELS
 
@@ -366,8 +358,8 @@ def robustness_study(
 
     cals: list[Any] = [None] * len(samples)
     if needs_cal:
-        cals, _ = parallel_map(_calibrate, samples, progress=None if progress is None else (lambda d, _t: progress(d, total)),
-                               **common)
+        cals = learn_deadbands([rig_from_sample(s) for s in samples],
+                               progress=None if progress is None else (lambda d, _t: progress(d, total)), **common)
     variants = []
     for s, cal in zip(samples, cals):
         rig = rig_from_sample(s)

@@ -41,7 +41,8 @@ from typing import Any, Callable, Iterable, Sequence
 
 from ..params import ParameterError
 
-__all__ = ["Variant", "BatchResult", "BatchError", "run_batch", "parallel_map", "default_metrics", "BACKENDS"]
+__all__ = ["Variant", "BatchResult", "BatchError", "run_batch", "learn_deadbands", "parallel_map", "default_metrics",
+           "BACKENDS"]
 
 #: accepted values of ``run_batch(backend=...)``
 BACKENDS = ("local", "dask")
@@ -229,6 +230,45 @@ def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Ca
         raise BatchError(f"variants {chunk[0][0]}–{chunk[-1][0]} failed while running: "
                          f"{type(exc).__name__}: {exc}") from exc
     return out
+
+
+def _learn_chunk_task(chunk: list[Any], vectorise: bool) -> list[Any]:
+    """Worker task: deadband-learning runs on a chunk of rigs, in vectorised blocks."""
+    from .block import run_setups
+    from .run import learned_calibration, prepare_learning
+
+    setups = [prepare_learning(rig) for rig in chunk]
+    run_setups(setups, vectorise=vectorise, on_result=lambda i, rec: None)
+    return [learned_calibration(s) for s in setups]
+
+
+def learn_deadbands(rigs: Sequence[Any], *, workers: int | None = None, backend: str = "local",
+                    client: Any = None, scheduler: str | None = None,
+                    progress: Callable[[int, int], Any] | None = None, vectorise: bool = True) -> list[Any]:
+    """The deadband-learning calibration (:func:`~pneuservo.sim.run.learn_deadband`) of
+    every rig, in vectorised blocks on the chosen backend; calibrations in rig order.
+
+    Same arguments as :func:`run_batch`; ``progress(done, total)`` counts rigs.
+    """
+    from ..plant.block import LANES
+    from ..plant.rig import RigParams
+
+    rigs = list(rigs)
+    for i, rig in enumerate(rigs):
+        if not isinstance(rig, RigParams):
+            raise ParameterError(f"learn_deadbands: rigs[{i}] is a {type(rig).__name__}; expected RigParams")
+    if not isinstance(vectorise, bool):
+        raise ParameterError(f"learn_deadbands: vectorise = {vectorise!r}; expected True or False")
+    if not rigs:
+        return []
+    valid = isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1
+    n_chunks = 4 * (_worker_count(workers if valid else None, len(rigs)) if backend == "local" else 2)
+    size = max(LANES, LANES * (len(rigs) // n_chunks // LANES))
+    chunks = [rigs[i:i + size] for i in range(0, len(rigs), size)]
+    parts, _ = parallel_map(_learn_chunk_task, chunks, workers=workers, backend=backend, client=client,
+                            scheduler=scheduler, progress=progress, weights=[len(c) for c in chunks],
+                            vectorise=vectorise)
+    return [cal for part in parts for cal in part]
 
 
 def _block_chunks(items: list[tuple[int, Variant]], n_chunks: int) -> list[list[tuple[int, Variant]]]:
