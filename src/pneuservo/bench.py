@@ -501,7 +501,7 @@ def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = 
         say("deadband calibration for the closed-loop runs")
         cal = _nominal_calibration()
     say("closed loop")
-    out.extend(bench_closed_loop(3.0 if quick else 10.0, 1 if quick else 3, cal))
+    out.extend(bench_closed_loop(3.0 if quick else 10.0, 1 if quick else 5, cal))
     say("batch throughput")
     out.extend(bench_batch(8 if quick else 64, 3.0 if quick else 10.0, cal))
     say("--help")

@@ -173,6 +173,24 @@ def _needs_learning(variant: Variant) -> bool:
             and sc.calibration is Calibration.LEARN)
 
 
+_WORKSPACE: list[Any] = []
+
+
+def _worker_workspace() -> Any:
+    """This process's block memory, kept from chunk to chunk (a worker lives for the
+    whole batch; :func:`run_batch` releases it when it ran in the caller's process)."""
+    if not _WORKSPACE:
+        from .block import Workspace
+
+        _WORKSPACE.append(Workspace())
+    return _WORKSPACE[0]
+
+
+def _release_workspace() -> None:
+    if _WORKSPACE:
+        _WORKSPACE[0].clear()
+
+
 def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Callable,
                 vectorise: bool) -> list[tuple[dict, Any]]:
     """Worker task: a chunk of variants, prepared one by one, run in vectorised blocks
@@ -223,7 +241,7 @@ def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Ca
         out[pos] = (_row(index, v, measured), result if keep_traces else None)
 
     try:
-        run_setups(setups, vectorise=vectorise, on_result=measure)
+        run_setups(setups, vectorise=vectorise, on_result=measure, workspace=_worker_workspace())
     except (ParameterError, BatchError):
         raise  # a variant's own error, already named by measure()
     except Exception as exc:  # noqa: BLE001 - a kernel failed: name the chunk
@@ -238,7 +256,7 @@ def _learn_chunk_task(chunk: list[Any], vectorise: bool) -> list[Any]:
     from .run import learned_calibration, prepare_learning
 
     setups = [prepare_learning(rig) for rig in chunk]
-    run_setups(setups, vectorise=vectorise, on_result=lambda i, rec: None)
+    run_setups(setups, vectorise=vectorise, on_result=lambda i, rec: None, workspace=_worker_workspace())
     return [learned_calibration(s) for s in setups]
 
 
@@ -265,9 +283,12 @@ def learn_deadbands(rigs: Sequence[Any], *, workers: int | None = None, backend:
     n_chunks = 4 * (_worker_count(workers if valid else None, len(rigs)) if backend == "local" else 2)
     size = max(LANES, LANES * (len(rigs) // n_chunks // LANES))
     chunks = [rigs[i:i + size] for i in range(0, len(rigs), size)]
-    parts, _ = parallel_map(_learn_chunk_task, chunks, workers=workers, backend=backend, client=client,
-                            scheduler=scheduler, progress=progress, weights=[len(c) for c in chunks],
-                            vectorise=vectorise)
+    try:
+        parts, _ = parallel_map(_learn_chunk_task, chunks, workers=workers, backend=backend, client=client,
+                                scheduler=scheduler, progress=progress, weights=[len(c) for c in chunks],
+                                vectorise=vectorise)
+    finally:
+        _release_workspace()
     return [cal for part in parts for cal in part]
 
 
@@ -426,10 +447,13 @@ def run_batch(
     valid = isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1
     n_workers = _worker_count(workers if valid else None, len(items)) if backend == "local" else 2
     chunks = _block_chunks(list(enumerate(items)), n_workers * chunks_per_worker)
-    parts, used = parallel_map(_chunk_task, chunks, workers=workers, backend=backend, client=client,
-                               scheduler=scheduler, progress=progress, chunks_per_worker=chunks_per_worker,
-                               weights=[len(c) for c in chunks], keep_traces=keep_traces, metrics=metrics,
-                               vectorise=vectorise)
+    try:
+        parts, used = parallel_map(_chunk_task, chunks, workers=workers, backend=backend, client=client,
+                                   scheduler=scheduler, progress=progress, chunks_per_worker=chunks_per_worker,
+                                   weights=[len(c) for c in chunks], keep_traces=keep_traces, metrics=metrics,
+                                   vectorise=vectorise)
+    finally:
+        _release_workspace()
     wall = time.perf_counter() - t0
     simulated = float(sum(v.scenario.duration for v in items))
     by_index = {row["variant"]: (row, trace) for part in parts for row, trace in part}

@@ -143,6 +143,10 @@ class Workspace:
     def __init__(self) -> None:
         self._arrays: dict[str, np.ndarray] = {}
 
+    def clear(self) -> None:
+        """Release the arrays."""
+        self._arrays.clear()
+
     def get(self, name: str, shape: tuple[int, ...], dtype: Any = np.float64) -> np.ndarray:
         a = self._arrays.get(name)
         if a is None or a.shape != shape or a.dtype != dtype:
@@ -211,18 +215,19 @@ def run_block(setups: Sequence[Any], workspace: Workspace | None = None) -> list
 
 
 def run_setups(setups: Sequence[Any], vectorise: bool = True,
-               on_result: Callable[[int, np.ndarray], Any] | None = None) -> list[np.ndarray] | None:
+               on_result: Callable[[int, np.ndarray], Any] | None = None,
+               workspace: Workspace | None = None) -> list[np.ndarray] | None:
     """Record tables of many setups: blocks of equal :func:`block_key`, the rest alone.
 
     With ``vectorise=False`` every setup runs through the single-run kernel (same numbers).
     Without ``on_result`` the tables are returned, in setup order. With it,
     ``on_result(i, table)`` is called as each run finishes and the memory is reused for
     the next block (``table`` is valid only during the call; copy what you keep), and
-    None is returned.
+    None is returned; pass a ``workspace`` to reuse its memory across calls too.
     """
     setups = list(setups)
     recs: list[np.ndarray | None] = [None] * len(setups)
-    ws = Workspace() if on_result is not None else None
+    ws = None if on_result is None else (Workspace() if workspace is None else workspace)
 
     def done(i: int, rec: np.ndarray) -> None:
         if on_result is None:
