@@ -227,14 +227,14 @@ def _batch_variants(n_runs: int, duration: float, calibration: Any):
     return [Variant(sc.replace(seed=i), calibration=calibration, description={"seed": i}) for i in range(n_runs)]
 
 
-def bench_batch(n_runs: int = 64, duration: float = 10.0, calibration: Any = "learn",
+def bench_batch(n_runs: int = 256, duration: float = 10.0, calibration: Any = "learn",
                 workers: tuple[int, ...] = (1, 2)) -> list[Measurement]:
     """Simulated seconds per wall second: the compiled kernels alone on one core (vectorised
     blocks and one run at a time, :func:`pneuservo.sim.block.run_setups`), then
     :func:`~pneuservo.sim.batch.run_batch` (set-up and metrics included) per worker count,
     vectorised and not; best of two each (``calibration`` as in :func:`bench_closed_loop`)."""
     from .sim.batch import run_batch
-    from .sim.block import run_setups
+    from .sim.block import Workspace, run_setups
     from .sim.run import prepare_run
 
     cal = _nominal_calibration() if isinstance(calibration, str) else calibration
@@ -242,13 +242,14 @@ def bench_batch(n_runs: int = 64, duration: float = 10.0, calibration: Any = "le
     run_batch(variants[:8], workers=1)  # compile / load in this process (forked workers inherit)
     run_batch(variants[:2], workers=1, vectorise=False)
     out = []
+    ws = Workspace()  # as a batch worker does: memory reused from block to block
     for vectorise, name in ((True, "batch_kernel_blocks_1_core"), (False, "batch_kernel_single_1_core")):
         def run(vectorise=vectorise):
             setups = [prepare_run(v.scenario, v.calibration) for v in variants]
             t0 = time.perf_counter()
-            run_setups(setups, vectorise=vectorise)
+            run_setups(setups, vectorise=vectorise, on_result=lambda i, rec: None, workspace=ws)
             return time.perf_counter() - t0
-        best = min(run() for _ in range(2))
+        best = min(run() for _ in range(3))
         out.append(_m(name, n_runs * duration / best, "sim s / wall s",
                       f"compiled loops only, {n_runs} × {duration:g} s runs, "
                       + ("vectorised blocks of 8" if vectorise else "one run at a time"), wall_s=best, runs=n_runs))
@@ -503,7 +504,7 @@ def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = 
     say("closed loop")
     out.extend(bench_closed_loop(3.0 if quick else 10.0, 1 if quick else 5, cal))
     say("batch throughput")
-    out.extend(bench_batch(8 if quick else 64, 3.0 if quick else 10.0, cal))
+    out.extend(bench_batch(8 if quick else 256, 3.0 if quick else 10.0, cal))
     say("--help")
     out.append(bench_help(1 if quick else 3))
     say("memory of a batch")

@@ -224,7 +224,9 @@ def draw_sensor_noise(rng: np.random.Generator, sensors: SensorParams, n_samples
     n_samples : int
         Number of control samples.
     """
-    return rng.standard_normal((n_samples, 3)) * sensors.noise_std()
+    noise = rng.standard_normal((n_samples, 3))
+    noise *= sensors.noise_std()  # in place: one 24 B-per-sample array, not two
+    return noise
 
 
 # --------------------------------------------------------------------------- kernels

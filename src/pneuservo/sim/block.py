@@ -22,7 +22,9 @@ import numpy as np
 
 from ..control.apc import apc_step
 from ..control.baselines import pid_step, smc_step
-from ..plant.block import BLOCK_SIZE, LANES, ROW_INPUT, ROW_PARAM, ROW_STATE, block_incompatibility, block_substep
+from ..plant.block import (BLOCK_SIZE, LANES, ROW_INPUT, ROW_PARAM, ROW_STATE, _load_state, block_incompatibility,
+                           block_substep)
+from ..plant.valve import INV_SPAN_OFFSET
 from ..plant.rig import N_INPUT, N_PARAM, N_STATE
 from ..plant.sensors import SP, _filters_step
 from ..signals import N_MEAS
@@ -32,12 +34,16 @@ __all__ = ["block_key", "run_block", "run_setups"]
 
 
 @nb.njit(cache=True, error_model="numpy", _nrt=False)
-def _lane_to_block(W, j, inp, plant_p):
-    """Write lane j's inputs and parameters (after :func:`_command`) into the block."""
+def _lane_to_block(W, j, inp, plant_p, drift_idx):
+    """Write lane j's inputs and the parameters :func:`_command` may change (the valve
+    overlaps under wear, with their derived 1/span) into the block."""
     for i in range(N_INPUT):
         W[(ROW_INPUT + i) * LANES + j] = inp[i]
-    for i in range(N_PARAM):
-        W[(ROW_PARAM + i) * LANES + j] = plant_p[i]
+    for v in range(2):
+        for q in range(2):
+            i = drift_idx[v, q]
+            W[(ROW_PARAM + i) * LANES + j] = plant_p[i]
+            W[(ROW_PARAM + i + INV_SPAN_OFFSET) * LANES + j] = plant_p[i + INV_SPAN_OFFSET]
 
 
 @nb.njit(cache=True, error_model="numpy", _nrt=False)
@@ -54,8 +60,7 @@ def _advance_block(W, sensor_p, sstate, h, n_sub, x):
     for _ in range(n_sub):
         block_substep(W, h)
         for j in range(LANES):
-            _lane_state(W, j, x)
-            _filters_step(x, sensor_p[j], h, sstate[j])
+            _filters_step(_load_state(W, j), sensor_p[j], h, sstate[j])
 
 
 # One block kernel per controller, as in closed_loop (a first batch compiles only the
@@ -76,7 +81,7 @@ def _block_apc(n, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, di
             _record_controller(k, cstate[j], rec_state_idx, rec[j])
             _command(k, x, out, u_applied[j], delay, plant_p[j], sensor_p[j], dist[j], drift_idx[j],
                      drift_base[j], inp, rec[j], meas)
-            _lane_to_block(W, j, inp, plant_p[j])
+            _lane_to_block(W, j, inp, plant_p[j], drift_idx[j])
         _advance_block(W, sensor_p, sstate, h, n_sub, x)
 
 
@@ -92,7 +97,7 @@ def _block_pid(n, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, di
             _record_controller(k, cstate[j], rec_state_idx, rec[j])
             _command(k, x, out, u_applied[j], delay, plant_p[j], sensor_p[j], dist[j], drift_idx[j],
                      drift_base[j], inp, rec[j], meas)
-            _lane_to_block(W, j, inp, plant_p[j])
+            _lane_to_block(W, j, inp, plant_p[j], drift_idx[j])
         _advance_block(W, sensor_p, sstate, h, n_sub, x)
 
 
@@ -108,7 +113,7 @@ def _block_smc(n, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, di
             _record_controller(k, cstate[j], rec_state_idx, rec[j])
             _command(k, x, out, u_applied[j], delay, plant_p[j], sensor_p[j], dist[j], drift_idx[j],
                      drift_base[j], inp, rec[j], meas)
-            _lane_to_block(W, j, inp, plant_p[j])
+            _lane_to_block(W, j, inp, plant_p[j], drift_idx[j])
         _advance_block(W, sensor_p, sstate, h, n_sub, x)
 
 

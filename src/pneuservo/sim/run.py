@@ -252,16 +252,16 @@ def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams
 
 
 def _rig_dict(rig: RigParams) -> dict:
-    """``to_dict(rig)`` for result metadata: memoised per rig, a fresh copy each time."""
-    data = _RIG_DICT_MEMO.get(rig)
-    if data is None:
+    """``to_dict(rig)`` for result metadata: memoised per rig (as JSON), a fresh copy each time."""
+    text = _RIG_DICT_MEMO.get(rig)
+    if text is None:
         if len(_RIG_DICT_MEMO) >= 256:
             _RIG_DICT_MEMO.clear()
-        data = _RIG_DICT_MEMO[rig] = to_dict(rig)
-    return copy.deepcopy(data)
+        text = _RIG_DICT_MEMO[rig] = json.dumps(to_dict(rig))
+    return json.loads(text)
 
 
-_RIG_DICT_MEMO: dict[RigParams, dict] = {}
+_RIG_DICT_MEMO: dict[RigParams, str] = {}
 
 
 def result_from_record(setup: RunSetup, rec: np.ndarray) -> SimResult:
