@@ -93,3 +93,26 @@ def test_run_block_rejects_mixed_or_too_many_setups():
         run_block([a, b])
     with pytest.raises(ValueError, match="1 to"):
         run_block([a] * (LANES + 1))
+
+
+def test_block_substep_compiles_to_packed_simd_instructions():
+    """Regression guard: a libm call (tanh, pow, exp) or an IntEnum index in the plant
+    equations stops LLVM from vectorising the lane loop; the results stay right, only
+    the speed falls back to scalar. A fresh, uncached compile of the same source."""
+    import numba
+    import llvmlite.binding as ll
+
+    if "+avx2" not in ll.get_host_cpu_features().flatten().split(","):
+        pytest.skip("no AVX2 on this CPU: LLVM would not vectorise the 4-double lanes")
+    fresh = numba.njit(error_model="numpy", _nrt=False, boundscheck=False)(block_substep.py_func)
+    W = np.zeros(BLOCK_SIZE)
+    fresh(W, 1e-4)
+    asm = fresh.inspect_asm(fresh.signatures[0])
+    packed = sum(asm.count(op) for op in ("vmulpd", "vaddpd", "vsubpd", "vdivpd", "vsqrtpd"))
+    scalar = sum(asm.count(op) for op in ("vmulsd", "vaddsd", "vsubsd", "vdivsd", "vsqrtsd"))
+    assert packed > 300 and packed > 5 * scalar, (packed, scalar)
+    # and no libm call left in the loop (LLVM would vectorise around it, scalarised: 2× slower)
+    import re
+
+    called = set(re.findall(r"movabsq\s+\$(\w+)", asm))
+    assert not called & {"tanh", "exp", "pow", "log", "sin", "cos", "atan2"}, called
