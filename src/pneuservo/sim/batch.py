@@ -5,19 +5,23 @@ carries its seed, rig overrides, controller and reference), optionally a base ri
 deadband calibration, and a flat ``description`` (what makes this variant different:
 ``{"seed": 3, "supply_kPa": 580}``) that becomes the first columns of its row.
 
-:func:`run_batch` runs every variant through :func:`~pneuservo.sim.run.run_scenario`
-(the same code path as a single run, so a batch row equals the metrics of the same
-run done alone, bit for bit) and returns a :class:`BatchResult` whose ``table`` is a
-pandas DataFrame when pandas is installed, else a list of dicts, in variant order.
-Traces are dropped as soon as a run is measured unless ``keep_traces=True``, so memory
-stays bounded by the runs in flight, not by the batch size.
+:func:`run_batch` prepares every variant as :func:`~pneuservo.sim.run.run_scenario`
+does, runs variants that share controller, duration and step sizes together in
+vectorised blocks (:mod:`pneuservo.sim.block`: 8 runs per block, the plant of all 8 in
+SIMD lanes; each lane computes exactly what the single run computes, so a batch row
+equals the metrics of the same run done alone, bit for bit), the others one by one, and
+returns a :class:`BatchResult` whose ``table`` is a pandas DataFrame when pandas is
+installed, else a list of dicts, in variant order. Each run is measured as soon as it
+finishes and its memory is reused for the next block unless ``keep_traces=True``, so
+memory stays bounded by the runs in flight, not by the batch size.
+:func:`learn_deadbands` runs the deadband-learning calibration of many rigs the same way.
 
 Backends
 --------
 ``"local"`` (default, nothing extra to install)
     ``workers=1`` runs in this process; ``workers > 1`` uses a pool of worker
-    processes (one compiled closed loop per core; the runs are independent, so this
-    scales with cores). On Linux, when this process runs no other threads, workers are
+    processes (one block loop per core; the chunks are independent, so this scales
+    with cores). On Linux, when this process runs no other threads, workers are
     forked (they inherit the compiled kernels); otherwise they are spawned (then a
     script needs the usual ``if __name__ == "__main__":`` guard) and load the kernels
     from Numba's on-disk cache.
