@@ -165,9 +165,14 @@ def test_vectorised_blocks_give_the_table_of_single_runs():
     # two APC variants that learn their own deadband first (learning runs go in a block too)
     variants += [Variant(BASE.replace(seed=s, calibration=Calibration.LEARN), description={"seed": s, "learn": True})
                  for s in (5, 6)]
-    blocks = run_batch(variants, workers=1)
+    blocks = run_batch(variants, workers=1, keep_traces=True)
     alone = run_batch(variants, workers=1, vectorise=False)
     assert all(_same(a, b) for a, b in zip(blocks.rows, alone.rows))
+    # kept traces are whole, independent copies: every signal equals the single run's
+    single = run_scenario(variants[0].scenario)
+    kept = blocks.traces[0]
+    for name in ("x", "x_d", "p1", "p2", "u1", "u2", "b0_1", "theta_m"):
+        assert np.array_equal(kept[name], single[name]), name
     assert [r["variant"] for r in blocks.rows] == list(range(len(variants)))
     with pytest.raises(ParameterError, match="vectorise"):
         run_batch(variants[:1], vectorise="yes")
