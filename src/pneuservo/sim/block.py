@@ -24,9 +24,9 @@ from ..control.apc import apc_step
 from ..control.baselines import pid_step, smc_step
 from ..plant.block import (BLOCK_SIZE, LANES, ROW_INPUT, ROW_PARAM, ROW_STATE, _load_state, block_incompatibility,
                            block_substep)
-from ..plant.valve import INV_SPAN_OFFSET
 from ..plant.rig import N_INPUT, N_PARAM, N_STATE
 from ..plant.sensors import SP, _filters_step
+from ..plant.valve import INV_SPAN_OFFSET
 from ..signals import N_MEAS
 from .closed_loop import N_COL, _command, _record_controller, _sample, run_kernel_loop
 
@@ -54,7 +54,7 @@ def _lane_state(W, j, x):
 
 
 @nb.njit(cache=True, error_model="numpy", _nrt=False)
-def _advance_block(W, sensor_p, sstate, h, n_sub, x):
+def _advance_block(W, sensor_p, sstate, h, n_sub):
     """Step 4 for every lane: n_sub vectorised RK4 substeps, each followed by the lanes'
     anti-alias filters (scalar)."""
     for _ in range(n_sub):
@@ -65,8 +65,8 @@ def _advance_block(W, sensor_p, sstate, h, n_sub, x):
 
 # One block kernel per controller, as in closed_loop (a first batch compiles only the
 # controller it uses). Per-lane arrays are stacked along a first axis of length LANES.
-# Without reference counting (_nrt=False, scratch arrays passed in): the kernels take
-# ~15 per-lane views per sample, and counted views cost more than the controller step.
+# Without reference counting (_nrt=False, scratch arrays passed in), like the single-run
+# loop's pieces: the kernels take ~15 per-lane views per sample, none of which needs it.
 
 
 @nb.njit(cache=True, _nrt=False)
@@ -82,7 +82,7 @@ def _block_apc(n, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, di
             _command(k, x, out, u_applied[j], delay, plant_p[j], sensor_p[j], dist[j], drift_idx[j],
                      drift_base[j], inp, rec[j], meas)
             _lane_to_block(W, j, inp, plant_p[j], drift_idx[j])
-        _advance_block(W, sensor_p, sstate, h, n_sub, x)
+        _advance_block(W, sensor_p, sstate, h, n_sub)
 
 
 @nb.njit(cache=True, _nrt=False)
@@ -98,7 +98,7 @@ def _block_pid(n, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, di
             _command(k, x, out, u_applied[j], delay, plant_p[j], sensor_p[j], dist[j], drift_idx[j],
                      drift_base[j], inp, rec[j], meas)
             _lane_to_block(W, j, inp, plant_p[j], drift_idx[j])
-        _advance_block(W, sensor_p, sstate, h, n_sub, x)
+        _advance_block(W, sensor_p, sstate, h, n_sub)
 
 
 @nb.njit(cache=True, _nrt=False)
@@ -114,7 +114,7 @@ def _block_smc(n, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, di
             _command(k, x, out, u_applied[j], delay, plant_p[j], sensor_p[j], dist[j], drift_idx[j],
                      drift_base[j], inp, rec[j], meas)
             _lane_to_block(W, j, inp, plant_p[j], drift_idx[j])
-        _advance_block(W, sensor_p, sstate, h, n_sub, x)
+        _advance_block(W, sensor_p, sstate, h, n_sub)
 
 
 _BLOCK_KERNELS = {0: _block_apc, 1: _block_pid, 2: _block_smc}
