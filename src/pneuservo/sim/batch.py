@@ -181,8 +181,9 @@ _WORKSPACE: list[Any] = []
 
 
 def _worker_workspace() -> Any:
-    """This process's block memory, kept from chunk to chunk (a worker lives for the
-    whole batch; :func:`run_batch` releases it when it ran in the caller's process)."""
+    """This process's block memory (≈ 30 MB for 8 × 10 s runs), kept from chunk to chunk: a
+    local worker lives for the whole batch, a Dask worker keeps it until its next batch;
+    :func:`run_batch` releases it when the batch ran in the caller's process."""
     if not _WORKSPACE:
         from .block import Workspace
 
