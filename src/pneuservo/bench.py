@@ -189,8 +189,6 @@ def bench_closed_loop(duration: float = 10.0, repeats: int = 3, calibration: Any
     ``calibration``: a DeadbandCalibration, ``"learn"`` (learn one on the nominal rig first)
     or None (the controller's initial deadband guess).
     """
-    import numpy as np
-
     from .sim.closed_loop import run_kernel_loop
     from .sim.run import prepare_run, run_scenario
     from .sim.scenario import Calibration, builtin_scenario
@@ -203,9 +201,8 @@ def bench_closed_loop(duration: float = 10.0, repeats: int = 3, calibration: Any
     for _ in range(repeats):
         setup = prepare_run(sc, cal)
         c = setup.controller
-        idx = np.array([i for _, _, i in c.record], dtype=np.int64)
         t0 = time.perf_counter()
-        run_kernel_loop(setup.arrays, c.kind, c.state, c.params, idx)
+        run_kernel_loop(setup.arrays, c.kind, c.state, c.params, c.record_index)
         best_k = min(best_k, time.perf_counter() - t0)
     best_r = _best(lambda: run_scenario(sc, calibration=cal), repeats)
     n = int(round(duration / 1e-3))

@@ -120,10 +120,6 @@ def _block_smc(n, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, di
 _BLOCK_KERNELS = {0: _block_apc, 1: _block_pid, 2: _block_smc}
 
 
-def _record_index(setup: Any) -> np.ndarray:
-    return np.array([i for _, _, i in setup.controller.record], dtype=np.int64)
-
-
 def block_key(setup: Any) -> tuple | None:
     """What runs must share to run in one block, or None if this run must run alone.
 
@@ -137,7 +133,7 @@ def block_key(setup: Any) -> tuple | None:
         return None
     if abs(a.h - a.sensor_p[SP.H]) > 1e-9 * a.sensor_p[SP.H]:
         return None  # the single-run kernel raises the clear error
-    return (int(c.kind), a.n_samples, a.period, a.n_sub, a.h, bool(a.delay), tuple(_record_index(setup)),
+    return (int(c.kind), a.n_samples, a.period, a.n_sub, a.h, bool(a.delay), tuple(c.record_index),
             c.state.shape, c.params.shape, a.noise.shape[1], a.dist.shape[1])
 
 
@@ -200,7 +196,7 @@ def run_block(setups: Sequence[Any], workspace: Workspace | None = None) -> list
         W[ROW_STATE * LANES + j:(ROW_STATE + N_STATE) * LANES:LANES] = s.arrays.x
         W[ROW_PARAM * LANES + j:(ROW_PARAM + N_PARAM) * LANES:LANES] = s.arrays.plant_p
         W[ROW_INPUT * LANES + j:(ROW_INPUT + N_INPUT) * LANES:LANES] = 0.0
-    idx = _record_index(lanes[0])
+    idx = c0.record_index
     rec = ws.get("rec", (LANES, n, N_COL + len(idx)))
     u_applied = ws.get("u_applied", (LANES, 2))
     u_applied[:] = 5.0
@@ -244,7 +240,7 @@ def run_setups(setups: Sequence[Any], vectorise: bool = True,
         s = setups[i]
         buf = None if ws is None else ws.get("rec_single", (s.arrays.n_samples, N_COL + len(s.controller.record)))
         done(i, run_kernel_loop(s.arrays, s.controller.kind, s.controller.state, s.controller.params,
-                                _record_index(s), rec=buf))
+                                s.controller.record_index, rec=buf))
 
     groups: dict[tuple, list[int]] = {}
     for i, s in enumerate(setups):

@@ -62,37 +62,39 @@ def build_rig(scenario: Scenario, base: RigParams | None = None) -> RigParams:
                                     "noise_pressure": noise[-1].pressure_std}})
     changes.append(scenario.rig)
     base = base if base is not None else default_rig()
-    # a batch builds the same rig for many seeds: memoised on the (hashable) base and the changes
-    key = (base, json.dumps(changes, sort_keys=True, default=repr))
-    rig = _RIG_MEMO.get(key)
-    if rig is None:
+
+    def merged() -> RigParams:
         data = to_dict(base)
         for change in changes:
             data = deep_merge(data, change)
-        rig = from_dict(RigParams, data, path="rig")
-        if len(_RIG_MEMO) >= 256:
-            _RIG_MEMO.clear()
-        _RIG_MEMO[key] = rig
-    return rig
+        return from_dict(RigParams, data, path="rig")
+
+    # a batch builds the same rig for many seeds: memoised on the (hashable) base and the changes
+    return _memoised(_RIG_MEMO, (base, json.dumps(changes, sort_keys=True, default=repr)), merged)
+
+
+def _memoised(memo: dict, key: Any, make: Callable[[], Any]) -> Any:
+    """``memo[key]``, made by ``make()`` on a miss; the memo is emptied at 256 entries.
+
+    For the frozen, immutable values a batch builds identically for every seed.
+    """
+    value = memo.get(key)
+    if value is None:
+        if len(memo) >= 256:
+            memo.clear()
+        value = memo[key] = make()
+    return value
 
 
 _RIG_MEMO: dict[tuple, RigParams] = {}
+_APC_MEMO: dict[tuple, tuple] = {}
+_RIG_DICT_MEMO: dict[RigParams, str] = {}
 
 
 def _apc_parts(scenario: Scenario, rig: RigParams):
-    # memoised: a batch builds the same (frozen) gains and settings for every seed
     key = (json.dumps(scenario.apc, sort_keys=True, default=repr), rig.control_period, rig.supply.pressure,
            scenario.adapt_b0, scenario.adapt_deadband, scenario.adapt_theta)
-    parts = _APC_MEMO.get(key)
-    if parts is None:
-        parts = _build_apc_parts(scenario, rig)
-        if len(_APC_MEMO) >= 256:
-            _APC_MEMO.clear()
-        _APC_MEMO[key] = parts
-    return parts
-
-
-_APC_MEMO: dict[tuple, tuple] = {}
+    return _memoised(_APC_MEMO, key, lambda: _build_apc_parts(scenario, rig))
 
 
 def _build_apc_parts(scenario: Scenario, rig: RigParams):
@@ -132,6 +134,11 @@ class BuiltController:
     params: np.ndarray
     record: tuple[tuple[str, str, int], ...]
     description: dict
+
+    @property
+    def record_index(self) -> np.ndarray:
+        """The controller-state indices the loop records, int64 (the kernels' argument)."""
+        return np.array([i for _, _, i in self.record], dtype=np.int64)
 
 
 def build_controller(scenario: Scenario, rig: RigParams, calibration: Any = None) -> BuiltController:
@@ -253,15 +260,7 @@ def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams
 
 def _rig_dict(rig: RigParams) -> dict:
     """``to_dict(rig)`` for result metadata: memoised per rig (as JSON), a fresh copy each time."""
-    text = _RIG_DICT_MEMO.get(rig)
-    if text is None:
-        if len(_RIG_DICT_MEMO) >= 256:
-            _RIG_DICT_MEMO.clear()
-        text = _RIG_DICT_MEMO[rig] = json.dumps(to_dict(rig))
-    return json.loads(text)
-
-
-_RIG_DICT_MEMO: dict[RigParams, str] = {}
+    return json.loads(_memoised(_RIG_DICT_MEMO, rig, lambda: json.dumps(to_dict(rig))))
 
 
 def result_from_record(setup: RunSetup, rec: np.ndarray) -> SimResult:
@@ -312,8 +311,7 @@ def run_setup(setup: RunSetup, progress: Callable[[int], Any] | None = None,
         setup.controller = dataclasses.replace(setup.controller, record=())
         return result_from_record(setup, rec[:, :N_COL])
     ctrl = setup.controller
-    idx = np.array([i for _, _, i in ctrl.record], dtype=np.int64)
-    rec = run_kernel_loop(setup.arrays, ctrl.kind, ctrl.state, ctrl.params, idx, progress=progress)
+    rec = run_kernel_loop(setup.arrays, ctrl.kind, ctrl.state, ctrl.params, ctrl.record_index, progress=progress)
     return result_from_record(setup, rec)
 
 
