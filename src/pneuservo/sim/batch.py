@@ -170,11 +170,9 @@ def _row(index: int, variant: Variant, measured: dict) -> dict:
 
 
 def _needs_learning(variant: Variant) -> bool:
-    from .scenario import Calibration, ControllerKind
+    from .run import needs_own_learning
 
-    sc = variant.scenario
-    return (variant.calibration is None and sc.controller is ControllerKind.APC
-            and sc.calibration is Calibration.LEARN)
+    return needs_own_learning(variant.scenario, variant.calibration)
 
 
 _WORKSPACE: list[Any] = []
@@ -200,23 +198,18 @@ def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Ca
                 vectorise: bool) -> list[tuple[dict, Any]]:
     """Worker task: a chunk of variants, prepared one by one, run in vectorised blocks
     (:func:`~pneuservo.sim.block.run_setups`), then measured one by one."""
-    from ..control.calibration import load_calibration
     from .block import run_setups
-    from .run import build_rig, learned_calibration, prepare_learning, prepare_run, result_from_record
-    from .scenario import Calibration, ControllerKind
+    from .run import build_rig, learned_calibration, prepare_learning, prepare_run, resolve_calibration, result_from_record
 
     calibrations: list[Any] = []
     learning: list[int] = []
     for pos, (index, v) in enumerate(chunk):
-        cal = v.calibration
         try:
-            if cal is None and v.scenario.controller is ControllerKind.APC and v.scenario.calibration is Calibration.FILE:
-                cal = load_calibration(v.scenario.calibration_file)
-            if _needs_learning(v):
-                learning.append(pos)
+            calibrations.append(resolve_calibration(v.scenario, v.calibration))
         except Exception as exc:  # noqa: BLE001 - re-raised with the variant named
             raise _named(index, v, exc) from exc
-        calibrations.append(cal)
+        if _needs_learning(v):
+            learning.append(pos)
     if learning:  # the variants' own deadband-learning runs first, in blocks too
         setups = []
         for pos in learning:
@@ -273,7 +266,6 @@ def learn_deadbands(rigs: Sequence[Any], *, workers: int | None = None, backend:
 
     Same arguments as :func:`run_batch`; ``progress(done, total)`` counts rigs.
     """
-    from ..plant.block import LANES
     from ..plant.rig import RigParams
 
     rigs = list(rigs)
@@ -284,10 +276,7 @@ def learn_deadbands(rigs: Sequence[Any], *, workers: int | None = None, backend:
         raise ParameterError(f"learn_deadbands: vectorise = {vectorise!r}; expected True or False")
     if not rigs:
         return []
-    valid = isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1
-    n_chunks = 4 * (_worker_count(workers if valid else None, len(rigs)) if backend == "local" else 2)
-    size = max(LANES, LANES * (len(rigs) // n_chunks // LANES))
-    chunks = [rigs[i:i + size] for i in range(0, len(rigs), size)]
+    chunks = _block_chunks(rigs, lambda rig: None, 4 * _planned_workers(workers, backend, len(rigs)))
     try:
         parts, _ = parallel_map(_learn_chunk_task, chunks, workers=workers, backend=backend, client=client,
                                 scheduler=scheduler, progress=progress, weights=[len(c) for c in chunks],
@@ -297,19 +286,30 @@ def learn_deadbands(rigs: Sequence[Any], *, workers: int | None = None, backend:
     return [cal for part in parts for cal in part]
 
 
-def _block_chunks(items: list[tuple[int, Variant]], n_chunks: int) -> list[list[tuple[int, Variant]]]:
-    """Chunks for the workers: variants that can share a vectorised block (same
-    controller, duration and calibration mode) kept together, in multiples of the block
-    size where the batch allows, about ``n_chunks`` of them."""
+def _block_chunks(items: list, key: Callable[[Any], Any], n_chunks: int) -> list[list]:
+    """Chunks for the workers, about ``n_chunks`` of them: items with equal ``key`` (those
+    that can share a vectorised block) kept together, in whole blocks where the batch
+    allows, at most :data:`MAX_CHUNK` rounded down to whole blocks, in item order per key."""
     from ..plant.block import LANES
 
-    groups: dict[tuple, list] = {}
+    groups: dict[Any, list] = {}
     for item in items:
-        sc = item[1].scenario
-        groups.setdefault((sc.controller.value, sc.duration, _needs_learning(item[1])), []).append(item)
+        groups.setdefault(key(item), []).append(item)
     size = max(LANES, LANES * (len(items) // max(1, n_chunks) // LANES))
     size = min(size, LANES * max(1, MAX_CHUNK // LANES))
     return [g[i:i + size] for g in groups.values() for i in range(0, len(g), size)]
+
+
+def _planned_workers(workers: Any, backend: str, n_items: int) -> int:
+    """Workers to plan chunks for (before :func:`parallel_map` validates ``workers``; a
+    Dask cluster's size is not known yet)."""
+    valid = isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1
+    return _worker_count(workers if valid else None, n_items) if backend == "local" else 2
+
+
+def _variant_block_key(item: tuple[int, Variant]) -> tuple:
+    sc = item[1].scenario
+    return sc.controller.value, sc.duration, _needs_learning(item[1])
 
 
 def _apply_chunk(fn: Callable, chunk: list, kwargs: dict) -> list:
@@ -449,9 +449,8 @@ def run_batch(
         raise ParameterError("run_batch: metrics must be callable(result, scenario) -> dict")
     if not isinstance(vectorise, bool):
         raise ParameterError(f"run_batch: vectorise = {vectorise!r}; expected True or False")
-    valid = isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1
-    n_workers = _worker_count(workers if valid else None, len(items)) if backend == "local" else 2
-    chunks = _block_chunks(list(enumerate(items)), n_workers * chunks_per_worker)
+    chunks = _block_chunks(list(enumerate(items)), _variant_block_key,
+                           _planned_workers(workers, backend, len(items)) * chunks_per_worker)
     try:
         parts, used = parallel_map(_chunk_task, chunks, workers=workers, backend=backend, client=client,
                                    scheduler=scheduler, progress=progress, chunks_per_worker=chunks_per_worker,

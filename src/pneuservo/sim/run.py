@@ -30,7 +30,8 @@ from .references import build_reference_table
 from .result import SimResult
 from .scenario import Calibration, ControllerKind, Mode, Scenario
 
-__all__ = ["run_scenario", "run_setup", "learn_deadband", "prepare_learning", "learned_calibration", "build_rig", "build_controller", "RunSetup", "prepare_run", "result_from_record"]
+__all__ = ["run_scenario", "run_setup", "learn_deadband", "prepare_learning", "learned_calibration",
+           "needs_own_learning", "resolve_calibration", "build_rig", "build_controller", "RunSetup", "prepare_run", "result_from_record"]
 
 
 def deep_merge(base: dict, overrides: dict) -> dict:
@@ -335,15 +336,28 @@ def run_scenario(scenario: Scenario, calibration: Any = None, progress: Callable
     rig_base : RigParams, optional
         Rig to start from instead of the default rig (the scenario's overrides apply on top).
     """
-    if calibration is None and scenario.controller is ControllerKind.APC:
-        if scenario.calibration is Calibration.FILE:
-            from ..control.calibration import load_calibration
-
-            calibration = load_calibration(scenario.calibration_file)
-        elif scenario.calibration is Calibration.LEARN:
-            calibration, _ = learn_deadband(rig_base=build_rig(scenario, rig_base), progress=progress)
+    calibration = resolve_calibration(scenario, calibration)
+    if needs_own_learning(scenario, calibration):
+        calibration, _ = learn_deadband(rig_base=build_rig(scenario, rig_base), progress=progress)
     setup = prepare_run(scenario, calibration, rig_base)
     return run_setup(setup, progress, python_controller)
+
+
+def needs_own_learning(scenario: Scenario, calibration: Any = None) -> bool:
+    """Whether a run of ``scenario`` given ``calibration`` first learns its own deadband
+    (the paper's controller with ``calibration = "learn"`` and none given)."""
+    return (calibration is None and scenario.controller is ControllerKind.APC
+            and scenario.calibration is Calibration.LEARN)
+
+
+def resolve_calibration(scenario: Scenario, calibration: Any = None) -> Any:
+    """The given calibration, else the scenario's calibration file (``calibration =
+    "file"``, paper's controller), else None (see :func:`needs_own_learning`)."""
+    if calibration is None and scenario.controller is ControllerKind.APC and scenario.calibration is Calibration.FILE:
+        from ..control.calibration import load_calibration
+
+        return load_calibration(scenario.calibration_file)
+    return calibration
 
 
 def learn_deadband(rig_base: RigParams | None = None, scenario: Scenario | None = None,
