@@ -195,7 +195,6 @@ def run_block(setups: Sequence[Any], workspace: Workspace | None = None) -> list
     for j, s in enumerate(lanes):
         W[ROW_STATE * LANES + j:(ROW_STATE + N_STATE) * LANES:LANES] = s.arrays.x
         W[ROW_PARAM * LANES + j:(ROW_PARAM + N_PARAM) * LANES:LANES] = s.arrays.plant_p
-        W[ROW_INPUT * LANES + j:(ROW_INPUT + N_INPUT) * LANES:LANES] = 0.0
     idx = c0.record_index
     rec = ws.get("rec", (LANES, n, N_COL + len(idx)))
     u_applied = ws.get("u_applied", (LANES, 2))
