@@ -3,7 +3,7 @@
 :data:`LANES` rigs — one per closed-loop run of a batch — keep their state, inputs and
 parameters in one flat float64 array in *structure-of-arrays* order: row ``r`` holds
 quantity ``r`` of every rig, so lane ``j``'s value is at ``r * LANES + j``
-(:func:`row_index`). :func:`block_substep` advances every lane by one RK4 substep with
+(:func:`lane_rows`). :func:`block_substep` advances every lane by one RK4 substep with
 the single-rig step :func:`~pneuservo.plant.rig._rk4_tuple` (the same plant equations,
 written once); because every row sits at a constant offset, LLVM turns the loop over
 lanes into SIMD instructions (4 lanes per AVX2 instruction). Each lane's arithmetic is
@@ -25,7 +25,7 @@ import numpy as np
 from .rig import N_INPUT, N_PARAM, N_STATE, P, _rk4_tuple
 from .valve import VP
 
-__all__ = ["LANES", "ROW_STATE", "ROW_INPUT", "ROW_PARAM", "N_ROWS", "BLOCK_SIZE", "row_index",
+__all__ = ["LANES", "ROW_STATE", "ROW_INPUT", "ROW_PARAM", "N_ROWS", "BLOCK_SIZE", "lane_rows",
            "block_incompatibility", "block_substep"]
 
 #: rigs per block: two AVX2 vectors of 4 doubles (more lanes only add register spills)
@@ -43,9 +43,9 @@ _M2 = P.VALVE2 + VP.M
 _FIXED_PARAMS = {_M1: "0.5", _M2: "0.5", P.F_STATIC: f"W[j + {(ROW_PARAM + P.F_COULOMB) * LANES}]"}
 
 
-def row_index(row: int, lane: int) -> int:
-    """Index in a block of quantity ``row`` of lane ``lane``."""
-    return row * LANES + lane
+def lane_rows(row0: int, n: int, lane: int) -> slice:
+    """The slice of a block holding rows ``row0`` … ``row0 + n - 1`` of lane ``lane``."""
+    return slice(row0 * LANES + lane, (row0 + n) * LANES, LANES)
 
 
 def block_incompatibility(plant_p: np.ndarray) -> str | None:

@@ -23,7 +23,7 @@ import numpy as np
 from ..control.apc import apc_step
 from ..control.baselines import pid_step, smc_step
 from ..plant.block import (BLOCK_SIZE, LANES, ROW_INPUT, ROW_PARAM, ROW_STATE, _load_state, block_incompatibility,
-                           block_substep)
+                           block_substep, lane_rows)
 from ..plant.rig import N_INPUT, N_PARAM, N_STATE
 from ..plant.sensors import SP, _filters_step
 from ..plant.valve import INV_SPAN_OFFSET
@@ -193,8 +193,8 @@ def run_block(setups: Sequence[Any], workspace: Workspace | None = None) -> list
     drift_base = stack("drift_base", lambda s: s.arrays.drift_base)
     W = ws.get("W", (BLOCK_SIZE,))
     for j, s in enumerate(lanes):
-        W[ROW_STATE * LANES + j:(ROW_STATE + N_STATE) * LANES:LANES] = s.arrays.x
-        W[ROW_PARAM * LANES + j:(ROW_PARAM + N_PARAM) * LANES:LANES] = s.arrays.plant_p
+        W[lane_rows(ROW_STATE, N_STATE, j)] = s.arrays.x
+        W[lane_rows(ROW_PARAM, N_PARAM, j)] = s.arrays.plant_p
     idx = c0.record_index
     rec = ws.get("rec", (LANES, n, N_COL + len(idx)))
     u_applied = ws.get("u_applied", (LANES, 2))
@@ -205,7 +205,7 @@ def run_block(setups: Sequence[Any], workspace: Workspace | None = None) -> list
            np.empty(N_MEAS), np.empty(2), np.empty(N_INPUT), np.empty(N_STATE))
     out = []
     for j, s in enumerate(setups):  # padding lanes are dropped
-        s.arrays.x[:] = W[ROW_STATE * LANES + j:(ROW_STATE + N_STATE) * LANES:LANES]
+        s.arrays.x[:] = W[lane_rows(ROW_STATE, N_STATE, j)]
         s.arrays.plant_p[:] = plant_p[j]
         s.arrays.sstate[:] = sstate[j]
         s.controller.state[:] = cstate[j]
