@@ -64,7 +64,8 @@ def _advance_block(W, sensor_p, sstate, h, n_sub):
 
 
 # One block kernel per controller, as in closed_loop (a first batch compiles only the
-# controller it uses). Per-lane arrays are stacked along a first axis of length LANES.
+# controller it uses; a factory closing over the step function would give the three one
+# shared cache entry, which Numba then overwrites in turn: tried, recompiled every run). Per-lane arrays are stacked along a first axis of length LANES.
 # Without reference counting (_nrt=False, scratch arrays passed in), like the single-run
 # loop's pieces: the kernels take ~15 per-lane views per sample, none of which needs it.
 
