@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from pneuservo.control import AdaptiveController
-from pneuservo.plant.rig import Rig, S, default_rig
+from pneuservo.plant.rig import Rig, RigState, default_rig
 from pneuservo.sim.run import learn_deadband
 
 
@@ -32,10 +32,10 @@ def main(duration: float = 3.0) -> float:
         x_d = 0.0254 + 0.019 * math.sin(2 * math.pi * t)          # 1 Hz, 3.8 cm peak-to-peak
         v_d = 0.019 * 2 * math.pi * math.cos(2 * math.pi * t)
         a_d = -0.019 * (2 * math.pi) ** 2 * math.sin(2 * math.pi * t)
-        u1, u2 = ctrl.step(t, x[S.X], x[S.P1], x[S.P2], x_d, v_d, a_d)   # sensors → valves
+        u1, u2 = ctrl.step(t, x[RigState.X], x[RigState.P1], x[RigState.P2], x_d, v_d, a_d)   # sensors → valves
         rig.step(x, rig.inputs(u1, u2), t)                                # the "hardware"
         if t >= 1.0:
-            errors.append(x[S.X] - x_d)
+            errors.append(x[RigState.X] - x_d)
     rms = float(np.sqrt(np.mean(np.square(errors))))
     d_n, d_p, b0 = ctrl.deadband(1)
     print(f"RMS position error over the last {duration - 1:.0f} s: {rms * 1e3:.3f} mm")

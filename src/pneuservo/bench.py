@@ -110,7 +110,7 @@ def bench_plant_substep(n_samples: int = 20_000, repeats: int = 5) -> Measuremen
     """ns per RK4 substep (``rig_step`` with the rig's substeps per call, both valves open)."""
     import numba
 
-    from .plant.rig import Rig, S, default_rig, rig_step
+    from .plant.rig import Rig, RigState, default_rig, rig_step
 
     @numba.njit
     def drive(x, inp, p, h, n_sub, n, work):
@@ -120,7 +120,7 @@ def bench_plant_substep(n_samples: int = 20_000, repeats: int = 5) -> Measuremen
     rig = Rig(default_rig())
     inp = rig.inputs(6.2, 3.9)
     x0 = rig.initial_state(p1=300e3, p2=250e3)
-    x0[S.Z1], x0[S.Z2] = 1.2, -1.1
+    x0[RigState.Z1], x0[RigState.Z2] = 1.2, -1.1
     x = x0.copy()
     drive(x, inp, rig.p, rig.h, rig.n_sub, 2, rig.work)
 
@@ -138,7 +138,7 @@ def bench_controller(n_python: int = 50_000, n_compiled: int = 500_000, repeats:
     import numpy as np
 
     from .control import AdaptiveController, apc_step
-    from .signals import N_REF, R
+    from .signals import N_REF, Ref
 
     @numba.njit
     def drive(state, params, n, stroke):
@@ -152,7 +152,7 @@ def bench_controller(n_python: int = 50_000, n_compiled: int = 500_000, repeats:
             meas[1] = 0.5 * stroke + 0.01 * math.sin(6.283 * t)
             meas[2] = 3.0e5 + 2.0e4 * math.sin(12.0 * t)
             meas[3] = 2.8e5
-            ref[R.X_D] = 0.5 * stroke
+            ref[Ref.X_D] = 0.5 * stroke
             apc_step(state, params, meas, ref, out)
             acc += out[0]
         return acc

@@ -123,12 +123,12 @@ def openloop(
         from .plant.rig import run_open_loop
 
         result, paths = run_open_loop(_load(rig_file), u1, u2, duration, out, overwrite=force, seed=seed)
-        from .plant.rig import S
+        from .plant.rig import RigState
 
-        x_end = result.state[-1, S.X]
+        x_end = result.state[-1, RigState.X]
         typer.echo(
             f"{len(result.time) - 1} samples; final x = {x_end * 1e3:.2f} mm, "
-            f"p1 = {result.state[-1, S.P1] / 1e3:.1f} kPa, p2 = {result.state[-1, S.P2] / 1e3:.1f} kPa"
+            f"p1 = {result.state[-1, RigState.P1] / 1e3:.1f} kPa, p2 = {result.state[-1, RigState.P2] / 1e3:.1f} kPa"
         )
         if result.saturated_position or result.saturated_pressure:
             typer.echo(f"ADC saturated: position {result.saturated_position}, pressure {result.saturated_pressure} samples")

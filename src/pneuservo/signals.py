@@ -24,7 +24,7 @@ def index_constants(layout: type[IntEnum]) -> Any:
     return cls(*[int(m) for m in layout])
 
 
-class M(IntEnum):
+class Meas(IntEnum):
     """Measurement vector indices (one control sample)."""
 
     T = 0   #: sample time, s
@@ -33,10 +33,10 @@ class M(IntEnum):
     P2 = 3  #: rod-side chamber pressure, Pa absolute
 
 
-N_MEAS = len(M)
+N_MEAS = len(Meas)
 
 
-class R(IntEnum):
+class Ref(IntEnum):
     """Reference vector indices (one control sample)."""
 
     X_D = 0    #: desired position x_d, m
@@ -50,4 +50,4 @@ class R(IntEnum):
     DFN_D = 8  #: rate of F_d, N/s
 
 
-N_REF = len(R)
+N_REF = len(Ref)

@@ -12,7 +12,7 @@ import numba
 import numpy as np
 
 from pneuservo.constants import GAMMA_AIR, P_ATM, R_AIR
-from pneuservo.control.apc import LT, N_TRUTH, ST, apc_lyapunov, apc_step
+from pneuservo.control.apc import LyapunovTruth, N_TRUTH, ApcState, apc_lyapunov, apc_step
 from pneuservo.control.deadband import _forward
 from pneuservo.plant.cylinder import CylinderParams
 from pneuservo.signals import N_REF
@@ -97,7 +97,7 @@ def run(state, params, y, pp, refs, dt, n_sub, truth, log):
         meas[2] = y[2] / pp[PP_A1]
         meas[3] = y[3] / pp[PP_A2]
         apc_step(state, params, meas, refs[k], out)
-        truth[LT.V] = y[1]
+        truth[LyapunovTruth.V] = y[1]
         log[k, 0] = y[0]
         log[k, 1] = y[1]
         log[k, 2] = y[2]
@@ -105,17 +105,17 @@ def run(state, params, y, pp, refs, dt, n_sub, truth, log):
         log[k, 4] = out[0]
         log[k, 5] = out[1]
         log[k, 6] = apc_lyapunov(state, params, truth)
-        log[k, 7] = state[ST.F1_D]
-        log[k, 8] = state[ST.F2_D]
+        log[k, 7] = state[ApcState.F1_D]
+        log[k, 8] = state[ApcState.F2_D]
         for _ in range(n_sub):
             _rk4(y, out[0], out[1], pp, h, k1, k2, k3, k4, tmp)
 
 
 def truth_vector(pp):
     t = np.zeros(N_TRUTH)
-    t[LT.M], t[LT.C], t[LT.K], t[LT.ETA] = pp[PP_M], pp[PP_C], pp[PP_K], pp[PP_ETA]
-    t[LT.B0_1:LT.DP_2 + 1] = pp[PP_B:PP_B + 6]
-    t[LT.V] = np.nan
+    t[LyapunovTruth.M], t[LyapunovTruth.C], t[LyapunovTruth.K], t[LyapunovTruth.ETA] = pp[PP_M], pp[PP_C], pp[PP_K], pp[PP_ETA]
+    t[LyapunovTruth.B0_1:LyapunovTruth.DP_2 + 1] = pp[PP_B:PP_B + 6]
+    t[LyapunovTruth.V] = np.nan
     return t
 
 
@@ -129,6 +129,6 @@ def simulate(ctrl, pp, refs, y0, n_sub=4):
 
 def chamber_force_refs(t, f1, f2, df1, df2):
     r = np.zeros((len(t), N_REF))
-    from pneuservo.signals import R
-    r[:, R.F1_D], r[:, R.F2_D], r[:, R.DF1_D], r[:, R.DF2_D] = f1, f2, df1, df2
+    from pneuservo.signals import Ref
+    r[:, Ref.F1_D], r[:, Ref.F2_D], r[:, Ref.DF1_D], r[:, Ref.DF2_D] = f1, f2, df1, df2
     return r

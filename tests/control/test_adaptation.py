@@ -6,7 +6,7 @@ import pytest
 
 from pneuservo.control import adaptive_model as am
 from pneuservo.control.apc import (MODE_CHAMBER_FORCE, AdaptiveController, ApcGains, ApcSettings)
-from pneuservo.signals import N_REF, R
+from pneuservo.signals import N_REF, Ref
 
 from . import ideal_plant as ip
 
@@ -86,9 +86,9 @@ def test_lyapunov_function_does_not_increase():
     t = np.arange(0.0, 3.0, dt)
     A, w = 0.019, 2 * np.pi
     refs = np.zeros((len(t), N_REF))
-    refs[:, R.X_D] = L / 2 + A * np.sin(w * t)
-    refs[:, R.V_D] = A * w * np.cos(w * t)
-    refs[:, R.A_D] = -A * w * w * np.sin(w * t)
+    refs[:, Ref.X_D] = L / 2 + A * np.sin(w * t)
+    refs[:, Ref.V_D] = A * w * np.cos(w * t)
+    refs[:, Ref.A_D] = -A * w * w * np.sin(w * t)
     pp = ip.plant_params(m=0.3, c=15.0, k=0.0, eta=5.0, b_true=(0.02, 0.45, 0.45, -0.01, 0.45, 0.45))
     log = ip.simulate(ctrl, pp, refs, [L / 2, 0.0, 170.0, 110.0], n_sub=1)
     d = ctrl.diagnostics

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from pneuservo.control import (MODE_CHAMBER_FORCE, SAFE_COMMAND, ST, AdaptiveController, ApcGains,
+from pneuservo.control import (MODE_CHAMBER_FORCE, SAFE_COMMAND, ApcState, AdaptiveController, ApcGains,
                                ApcSettings)
 from pneuservo.params import ParameterError
 from pneuservo.plant.cylinder import CylinderParams
@@ -20,7 +20,7 @@ def _warm(ctrl, n=50):
 
 
 def _adapted(ctrl):
-    return ctrl.state[ST.B0_1:ST.TH_ETA + 1].copy()
+    return ctrl.state[ApcState.B0_1:ApcState.TH_ETA + 1].copy()
 
 
 @pytest.mark.parametrize("bad", [
@@ -152,7 +152,7 @@ def test_setters_validate_and_accessors_report():
 
 def test_kernel_path_equals_object_path():
     from pneuservo.control import apc_step
-    from pneuservo.signals import N_REF, R
+    from pneuservo.signals import N_REF, Ref
 
     a, b = AdaptiveController(), AdaptiveController()
     meas, ref, out = np.zeros(4), np.zeros(N_REF), np.zeros(2)
@@ -161,6 +161,6 @@ def test_kernel_path_equals_object_path():
         x = L / 2 + 0.01 * math.sin(10 * t)
         ua = a.step(t, x, 3e5, 2.9e5, L / 2, 0.0, 0.0)
         meas[:] = (t, x, 3e5, 2.9e5)
-        ref[R.X_D] = L / 2
+        ref[Ref.X_D] = L / 2
         apc_step(b.state, b.params, meas, ref, out)
         assert ua == (out[0], out[1])

@@ -7,8 +7,8 @@ import pytest
 
 from pneuservo.control import filters
 from pneuservo.control.baselines import (
-    PS,
-    SS,
+    PidState,
+    SmcState,
     PIDController,
     PIDDeadbandGains,
     PIDGains,
@@ -31,7 +31,7 @@ def test_antiwindup_bounds_the_integrator_under_sustained_saturation():
     for k in range(5000):
         u1, u2 = c.step(k * 1e-3, MID - e, P_EQ, P_EQ, MID)
         assert (u1 == 10.0 and u2 == 0.0) or k < 1000  # I ramps into saturation first
-    integ = c.state[PS.INTEG]
+    integ = c.state[PidState.INTEG]
     # back-calculation steady state: Ki e + (u_sat − u_cmd)/T_t = 0 with u_cmd = Kp e + I
     i_ss = 5.0 + g.ki * e * g.tracking_time - g.kp * e
     assert integ == pytest.approx(i_ss, rel=1e-3)
@@ -47,7 +47,7 @@ def test_antiwindup_is_not_active_without_saturation():
     c = PIDController(PIDGains(kp=1.0, ki=10.0, kd=0.0))
     for k in range(100):
         c.step(k * 1e-3, MID - 0.001, P_EQ, P_EQ, MID)
-    assert c.state[PS.INTEG] == pytest.approx(10.0 * 0.001 * 0.1, rel=1e-9)  # plain ∫ Ki e dt
+    assert c.state[PidState.INTEG] == pytest.approx(10.0 * 0.001 * 0.1, rel=1e-9)  # plain ∫ Ki e dt
 
 
 @pytest.mark.parametrize("d_n, d_p, band", [(0.3, 0.5, 0.05), (0.45, 0.45, 0.0), (0.2, 0.6, 0.1)])
@@ -86,7 +86,7 @@ def _smc_sample(ctrl, x, x_d):
     a1, a2 = cyl.area_base, cyl.area_rod
     p2 = (P_EQ * a1 - 101325.0 * (a1 - a2)) / a2  # zero net force: â = 0
     ctrl.step(0.0, x, P_EQ, p2, x_d)
-    return ctrl.state[SS.S], ctrl.state[SS.U], ctrl.state[SS.U_EQ]
+    return ctrl.state[SmcState.S], ctrl.state[SmcState.U], ctrl.state[SmcState.U_EQ]
 
 
 def test_smc_boundary_layer_is_continuous_and_saturates():
@@ -123,7 +123,7 @@ def test_commands_saturate_to_0_10_volts(make):
     assert c.step(0.0, 0.05, P_EQ, P_EQ, -10.0) == (0.0, 10.0)
 
 
-@pytest.mark.parametrize("make, integ", [(lambda: PIDController(), PS.INTEG), (lambda: SMCController(), SS.INTEG)])
+@pytest.mark.parametrize("make, integ", [(lambda: PIDController(), PidState.INTEG), (lambda: SMCController(), SmcState.INTEG)])
 @pytest.mark.parametrize("bad", ["x", "p1", "x_d", "a_d"])
 def test_nan_input_gives_the_safe_command(make, integ, bad):
     c = make()
@@ -133,8 +133,8 @@ def test_nan_input_gives_the_safe_command(make, integ, bad):
     args = dict(t=0.05, x=MID, p1=P_EQ, p2=P_EQ, x_d=MID, v_d=0.0, a_d=0.0)
     args[bad] = math.nan
     assert c.step(**args) == (5.0, 5.0)
-    fault = PS.FAULT if integ is PS.INTEG else SS.FAULT
-    count = PS.FAULT_COUNT if integ is PS.INTEG else SS.FAULT_COUNT
+    fault = PidState.FAULT if integ is PidState.INTEG else SmcState.FAULT
+    count = PidState.FAULT_COUNT if integ is PidState.INTEG else SmcState.FAULT_COUNT
     assert c.state[fault] == 1.0 and c.state[count] == 1.0
     assert c.state[integ] == before[integ]  # integrator untouched
     u1, u2 = c.step(0.051, MID - 0.001, P_EQ, P_EQ, MID)  # next valid sample recovers
@@ -150,7 +150,7 @@ def test_velocity_estimate_is_the_filters_kernel():
     for k in range(300):
         c.step(k * 1e-3, x[k], P_EQ, P_EQ, MID)
         want = ref((x[k] - x[k - 1]) / 1e-3 if k else 0.0)
-        assert c.state[PS.V_EST] == pytest.approx(want, abs=1e-12)
+        assert c.state[PidState.V_EST] == pytest.approx(want, abs=1e-12)
 
 
 def test_gains_validation_and_builder():

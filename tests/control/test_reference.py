@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from pneuservo.control.apc import (MODE_CHAMBER_FORCE, MODE_NET_FORCE, MODE_POSITION, PA, ST,
+from pneuservo.control.apc import (MODE_CHAMBER_FORCE, MODE_NET_FORCE, MODE_POSITION, ApcParam, ApcState,
                                    AdaptiveController, ApcGains, ApcSettings)
 
 from .naive_apc import NaiveAPC
@@ -14,28 +14,28 @@ from .naive_apc import NaiveAPC
 def _naive_from(ctrl):
     p, s = ctrl.params, ctrl.state
     c = dict(
-        dt=p[PA.DT], a1=p[PA.A1], a2=p[PA.A2], L=p[PA.L], V01=p[PA.V01], V02=p[PA.V02], fatm=p[PA.F_ATM],
-        gf=p[PA.GF], gv=p[PA.GV], gfd=p[PA.GFD], gs=p[PA.GS], K=p[PA.K], lam=p[PA.LAM],
-        gpsi=[p[PA.GPSI_B0], p[PA.GPSI_DN], p[PA.GPSI_DP]],
-        ggam=[p[PA.GG_M], p[PA.GG_C], p[PA.GG_K], p[PA.GG_ETA]], n=int(p[PA.POWER]),
-        paper=p[PA.REGRESSOR] == 1, dmin=p[PA.D_MIN], dmax=p[PA.D_MAX], b0max=p[PA.B0_MAX],
-        mmin=p[PA.M_MIN], mmax=p[PA.M_MAX], cmax=p[PA.C_MAX], kmax=p[PA.K_MAX], etamax=p[PA.ETA_MAX],
-        f0=p[PA.F0], eps=p[PA.EPS], f1max=p[PA.F1_MAX], f2max=p[PA.F2_MAX], xm=p[PA.X_MARGIN],
-        pmin=p[PA.P_MIN], pmax=p[PA.P_MAX], vf=list(p[PA.VF_B0:PA.VF_A2 + 1]), df=list(p[PA.DF_B0:PA.DF_A2 + 1]),
-        dfd_model=p[PA.DFD_METHOD] == 0, dz=p[PA.DB_DEADZONE], ff=p[PA.DB_REG_AT] == 1,
-        th_desired=p[PA.TH_REG] == 1, th_dz=p[PA.TH_DEADZONE], th_leak=p[PA.TH_LEAK], th_leak_eta=p[PA.TH_LEAK_ETA],
-        th0=[p[PA.TH0_M], p[PA.TH0_C], p[PA.TH0_K], p[PA.TH0_ETA]],
-        leak={0.0: "constant", 1.0: "pressure"}[p[PA.LEAK_MODEL]], leak_b=p[PA.LEAK_B], ps=p[PA.P_SUPPLY],
+        dt=p[ApcParam.DT], a1=p[ApcParam.A1], a2=p[ApcParam.A2], L=p[ApcParam.L], V01=p[ApcParam.V01], V02=p[ApcParam.V02], fatm=p[ApcParam.F_ATM],
+        gf=p[ApcParam.GF], gv=p[ApcParam.GV], gfd=p[ApcParam.GFD], gs=p[ApcParam.GS], K=p[ApcParam.K], lam=p[ApcParam.LAM],
+        gpsi=[p[ApcParam.GPSI_B0], p[ApcParam.GPSI_DN], p[ApcParam.GPSI_DP]],
+        ggam=[p[ApcParam.GG_M], p[ApcParam.GG_C], p[ApcParam.GG_K], p[ApcParam.GG_ETA]], n=int(p[ApcParam.POWER]),
+        paper=p[ApcParam.REGRESSOR] == 1, dmin=p[ApcParam.D_MIN], dmax=p[ApcParam.D_MAX], b0max=p[ApcParam.B0_MAX],
+        mmin=p[ApcParam.M_MIN], mmax=p[ApcParam.M_MAX], cmax=p[ApcParam.C_MAX], kmax=p[ApcParam.K_MAX], etamax=p[ApcParam.ETA_MAX],
+        f0=p[ApcParam.F0], eps=p[ApcParam.EPS], f1max=p[ApcParam.F1_MAX], f2max=p[ApcParam.F2_MAX], xm=p[ApcParam.X_MARGIN],
+        pmin=p[ApcParam.P_MIN], pmax=p[ApcParam.P_MAX], vf=list(p[ApcParam.VF_B0:ApcParam.VF_A2 + 1]), df=list(p[ApcParam.DF_B0:ApcParam.DF_A2 + 1]),
+        dfd_model=p[ApcParam.DFD_METHOD] == 0, dz=p[ApcParam.DB_DEADZONE], ff=p[ApcParam.DB_REG_AT] == 1,
+        th_desired=p[ApcParam.TH_REG] == 1, th_dz=p[ApcParam.TH_DEADZONE], th_leak=p[ApcParam.TH_LEAK], th_leak_eta=p[ApcParam.TH_LEAK_ETA],
+        th0=[p[ApcParam.TH0_M], p[ApcParam.TH0_C], p[ApcParam.TH0_K], p[ApcParam.TH0_ETA]],
+        leak={0.0: "constant", 1.0: "pressure"}[p[ApcParam.LEAK_MODEL]], leak_b=p[ApcParam.LEAK_B], ps=p[ApcParam.P_SUPPLY],
         patm=101325.0,  # atmospheric pressure, Pa (not read from the package)
     )
     names = ["b0_1", "dn_1", "dp_1", "b0_2", "dn_2", "dp_2", "m", "cc", "k", "eta"]
-    est = {k: float(s[ST.B0_1 + i]) for i, k in enumerate(names)}
-    flags = {"b0": s[ST.ADAPT_B0], "db": s[ST.ADAPT_DB], "theta": s[ST.ADAPT_THETA]}
+    est = {k: float(s[ApcState.B0_1 + i]) for i, k in enumerate(names)}
+    flags = {"b0": s[ApcState.ADAPT_B0], "db": s[ApcState.ADAPT_DB], "theta": s[ApcState.ADAPT_THETA]}
     return NaiveAPC(c, est, flags), names
 
 
 def _est(ctrl):
-    return ctrl.state[ST.B0_1:ST.TH_ETA + 1]
+    return ctrl.state[ApcState.B0_1:ApcState.TH_ETA + 1]
 
 
 @pytest.mark.parametrize("leakage_model", ["constant", "pressure"])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from pneuservo.plant import Rig, S, default_rig, rig_step
+from pneuservo.plant import Rig, RigState, default_rig, rig_step
 
 SCALE_FLOOR = np.array([1e-3, 1e-2, 0, 0, 0, 0, 1, 1, 1, 1])
 
@@ -32,7 +32,7 @@ def smooth_case():
     rp = default_rig()
     rig = Rig(dataclasses.replace(rp, mechanics=dataclasses.replace(rp.mechanics, payload_mass=0.9)))
     x0 = rig.initial_state(p1=300e3, p2=250e3, velocity=0.05)  # moving: σ(v/v_reg) is nearly flat
-    x0[S.Z1], x0[S.Z2] = 1.5, -1.5
+    x0[RigState.Z1], x0[RigState.Z2] = 1.5, -1.5
     inp = rig.inputs(6.5, 3.5)
     t_end = 0.01
     ref = _reference(rig, x0, inp, t_end)
@@ -42,26 +42,26 @@ def smooth_case():
 def test_smooth_case_is_smooth(smooth_case):
     rig, x0, inp, t_end, ref = smooth_case
     # the chosen case stays inside one branch of every law (that is what makes it smooth)
-    assert 0.35 < 300e3 / 620e3 and ref[S.P1] / 620e3 < 0.99
-    assert 101325 / 250e3 > 0.35 and 101325 / ref[S.P2] < 0.99
-    assert 0.0 < ref[S.X] < rig.params.cylinder.stroke and ref[S.V] > 0
+    assert 0.35 < 300e3 / 620e3 and ref[RigState.P1] / 620e3 < 0.99
+    assert 101325 / 250e3 > 0.35 and 101325 / ref[RigState.P2] < 0.99
+    assert 0.0 < ref[RigState.X] < rig.params.cylinder.stroke and ref[RigState.V] > 0
 
 
 def test_rk4_error_falls_16x_per_halved_step(smooth_case):
     rig, x0, inp, t_end, ref = smooth_case
     errs = [np.abs(_rk4(rig, x0, inp, h, t_end) - ref) for h in (4e-4, 2e-4, 1e-4)]
-    for idx in (S.X, S.P1, S.P2):
+    for idx in (RigState.X, RigState.P1, RigState.P2):
         r1 = errs[0][idx] / errs[1][idx]
         r2 = errs[1][idx] / errs[2][idx]
-        assert 13.0 < r1 < 19.0 and 13.0 < r2 < 19.0, (S(idx).name, r1, r2)
+        assert 13.0 < r1 < 19.0 and 13.0 < r2 < 19.0, (RigState(idx).name, r1, r2)
 
 
 def test_default_substep_accuracy_smooth(smooth_case):
     rig, x0, inp, t_end, ref = smooth_case
     assert rig.h == 1e-4
     err = np.abs(_rk4(rig, x0, inp, rig.h, t_end) - ref)
-    assert err[S.X] < 1e-10       # m
-    assert err[S.P1] < 1e-3 and err[S.P2] < 1e-3  # Pa
+    assert err[RigState.X] < 1e-10       # m
+    assert err[RigState.P1] < 1e-3 and err[RigState.P2] < 1e-3  # Pa
 
 
 @pytest.mark.parametrize("blocked,t_end", [(True, 0.03), (False, 0.008)])
@@ -76,8 +76,8 @@ def test_default_substep_accuracy_full_step(blocked, t_end):
     inp = rig.inputs(9.5, 0.5)  # spool overshoot stays below the travel stop
     ref = _reference(rig, x0, inp, t_end)
     err = np.abs(_rk4(rig, x0, inp, rig.h, t_end) - ref)
-    assert err[S.P1] < 1.0 and err[S.P2] < 1.0
-    assert err[S.X] < 5e-7
+    assert err[RigState.P1] < 1.0 and err[RigState.P2] < 1.0
+    assert err[RigState.X] < 5e-7
 
 
 @pytest.mark.parametrize("pr_lam,stable", [(0.99, True), (0.999, False)])
@@ -90,29 +90,29 @@ def test_laminar_band_stability_at_10_khz(pr_lam, stable):
     rp = dataclasses.replace(rp, valve_base=vb, mechanics=mech)
     rig = Rig(rp)
     x = rig.initial_state(p1=619e3)
-    x[S.Z1] = 5.0
+    x[RigState.Z1] = 5.0
     inp = rig.inputs(10.0, 5.0)
     rig_step(0.0, x, inp, rig.p, 1e-5, 20000, rig.work)  # settle with small steps
-    eq = x[S.P1]
+    eq = x[RigState.P1]
     # measured eigenvalue (finite-difference Jacobian of the (p1, m1) block)
     f0 = rig.deriv(x, inp)
     jac = np.zeros((2, 2))
-    for col, j in enumerate((S.P1, S.M1)):
+    for col, j in enumerate((RigState.P1, RigState.M1)):
         d = x.copy()
         eps = 1e-7 * abs(x[j])
         d[j] += eps
-        jac[:, col] = (rig.deriv(d, inp) - f0)[[S.P1, S.M1]] / eps
+        jac[:, col] = (rig.deriv(d, inp) - f0)[[RigState.P1, RigState.M1]] / eps
     lam_h = np.max(np.abs(np.linalg.eigvals(jac))) * rig.h
     assert lam_h == pytest.approx(rp.stiffness_estimates()["pressure_laminar"], rel=0.02)
     y = x.copy()
-    y[S.P1] -= 2000.0
+    y[RigState.P1] -= 2000.0
     rig_step(0.0, y, inp, rig.p, rig.h, 2000, rig.work)
     if stable:
         assert lam_h < 2.785
-        assert abs(y[S.P1] - eq) < 1.0
+        assert abs(y[RigState.P1] - eq) < 1.0
     else:
         assert lam_h > 2.785
-        assert not abs(y[S.P1] - eq) < 1.0
+        assert not abs(y[RigState.P1] - eq) < 1.0
 
 
 def test_default_rig_modes_inside_rk4_region():

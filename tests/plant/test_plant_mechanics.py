@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pneuservo.constants import G_STANDARD, P_ATM
-from pneuservo.plant import GasParams, MechanicsParams, Orientation, Rig, S, default_rig, rig_step
+from pneuservo.plant import GasParams, MechanicsParams, Orientation, Rig, RigState, default_rig, rig_step
 from pneuservo.plant.mechanics import _friction_force
 
 
@@ -28,18 +28,18 @@ def test_newton_frictionless_free_rod(orientation):
     inp = rig.inputs(5.0, 5.0, f_ext=7.5)
     d = rig.deriv(x, inp)
     c = rig.params.cylinder
-    f_pneu = x[S.P1] * c.area_base - x[S.P2] * c.area_rod - P_ATM * (c.area_base - c.area_rod)  # Eq. 1
+    f_pneu = x[RigState.P1] * c.area_base - x[RigState.P2] * c.area_rod - P_ATM * (c.area_base - c.area_rod)  # Eq. 1
     g = {"horizontal": 0.0, "rod_up": -G_STANDARD, "rod_down": G_STANDARD}[orientation.value]
     expected = (f_pneu + 7.5 - 3.0) / 0.5 + g
-    assert d[S.V] == pytest.approx(expected, rel=1e-12)
-    assert d[S.X] == 0.2
+    assert d[RigState.V] == pytest.approx(expected, rel=1e-12)
+    assert d[RigState.X] == 0.2
 
 
 def test_spring_load():
     rig = _frictionless(spring_stiffness=1000.0, spring_free_position=0.02)
     x = rig.initial_state(position=0.03)
     d = rig.deriv(x, rig.inputs())
-    assert d[S.V] == pytest.approx(-1000.0 * 0.01 / 0.1, rel=1e-12)
+    assert d[RigState.V] == pytest.approx(-1000.0 * 0.01 / 0.1, rel=1e-12)
 
 
 @settings(max_examples=200)
@@ -68,13 +68,13 @@ def test_total_energy_never_increases_with_friction(v0, p1, p2):
     x = rig.initial_state(p1=p1, p2=p2, velocity=v0)
 
     def energy(s):
-        v1, v2 = rig.volumes(s[S.X])
-        return 0.5 * 0.1 * s[S.V] ** 2 + (s[S.P1] * v1 + s[S.P2] * v2) / 0.4 + P_ATM * (c.area_base - c.area_rod) * s[S.X]
+        v1, v2 = rig.volumes(s[RigState.X])
+        return 0.5 * 0.1 * s[RigState.V] ** 2 + (s[RigState.P1] * v1 + s[RigState.P2] * v2) / 0.4 + P_ATM * (c.area_base - c.area_rod) * s[RigState.X]
 
     e_prev = energy(x)
     for _ in range(30):
         rig.step(x, rig.inputs())
-        if not (0.0 < x[S.X] < c.stroke):
+        if not (0.0 < x[RigState.X] < c.stroke):
             break  # the end stops are not part of this balance
         e = energy(x)
         assert e <= e_prev + 1e-7 * abs(e_prev)
@@ -88,19 +88,19 @@ def test_end_stop_penetration_bound():
     for u1, u2 in ((10.0, 0.0), (0.0, 10.0)):
         x = rig.initial_state()
         inp = rig.inputs(u1, u2)
-        lo, hi, vmax = x[S.X], x[S.X], 0.0
+        lo, hi, vmax = x[RigState.X], x[RigState.X], 0.0
         for _ in range(3000):
             rig_step(0.0, x, inp, rig.p, rig.h, 1, rig.work)
-            lo, hi, vmax = min(lo, x[S.X]), max(hi, x[S.X]), max(vmax, abs(x[S.V]))
+            lo, hi, vmax = min(lo, x[RigState.X]), max(hi, x[RigState.X]), max(vmax, abs(x[RigState.V]))
         delta = rig.params.end_stop_penetration_bound(impact_speed=vmax)
         # stated bound for the default rig: δ ≤ 0.8 mm even for this ≈ 7 m/s slam
         assert delta < 0.8e-3
         assert -delta <= lo and hi <= stroke + delta
         # at rest against the stop: static penetration F/k ≈ 30–36 µm
         assert (hi - stroke if u1 > 5 else -lo) > 1e-4
-        end = x[S.X] - stroke if u1 > 5 else -x[S.X]
+        end = x[RigState.X] - stroke if u1 > 5 else -x[RigState.X]
         assert 0.0 < end < 40e-6
-        assert abs(x[S.V]) < 1e-3
+        assert abs(x[RigState.V]) < 1e-3
 
 
 def test_end_stop_only_pushes():
@@ -117,11 +117,11 @@ def test_blocked_rod_is_frozen():
     rp = default_rig()
     rig = Rig(dataclasses.replace(rp, mechanics=dataclasses.replace(rp.mechanics, blocked=True, blocked_position=0.03)))
     x = rig.initial_state()
-    assert x[S.X] == 0.03
+    assert x[RigState.X] == 0.03
     for _ in range(50):
         rig.step(x, rig.inputs(9.0, 1.0, f_ext=100.0))
-    assert x[S.X] == 0.03 and x[S.V] == 0.0
-    assert x[S.P1] > 500e3 and x[S.P2] < 110e3  # valves still work
+    assert x[RigState.X] == 0.03 and x[RigState.V] == 0.0
+    assert x[RigState.P1] > 500e3 and x[RigState.P2] < 110e3  # valves still work
 
 
 def test_isothermal_option():

@@ -11,7 +11,7 @@ from pneuservo.params import ParameterError
 from pneuservo.plant import (
     N_PARAM,
     CylinderParams,
-    P,
+    RigParam,
     RigParams,
     SupplyParams,
     ValveParams,
@@ -20,7 +20,7 @@ from pneuservo.plant import (
     save_rig,
     supply_pressure_series,
 )
-from pneuservo.plant.valve import N_VALVE_PARAM, VP
+from pneuservo.plant.valve import N_VALVE_PARAM, ValveParam
 
 
 def test_default_rig_is_the_papers_hardware():
@@ -37,9 +37,9 @@ def test_pack_layout():
     rp = default_rig()
     p = rp.pack()
     assert p.shape == (N_PARAM,) and np.all(np.isfinite(p))
-    assert P.VALVE2 == P.VALVE1 + N_VALVE_PARAM
-    assert p[P.VALVE2 + VP.OVL_POS] == 0.53 and p[P.VALVE1 + VP.OVL_POS] == 0.36
-    assert p[P.A1] == rp.cylinder.area_base and p[P.MASS] == 0.1
+    assert RigParam.VALVE2 == RigParam.VALVE1 + N_VALVE_PARAM
+    assert p[RigParam.VALVE2 + ValveParam.OVL_POS] == 0.53 and p[RigParam.VALVE1 + ValveParam.OVL_POS] == 0.36
+    assert p[RigParam.A1] == rp.cylinder.area_base and p[RigParam.MASS] == 0.1
 
 
 @pytest.mark.parametrize(

@@ -8,8 +8,8 @@ from scipy import signal
 
 from pneuservo.plant import (
     N_SENSOR_STATE,
-    SS,
-    S,
+    SensorState,
+    RigState,
     SensorParams,
     dac_quantise,
     default_rig,
@@ -21,15 +21,15 @@ from pneuservo.plant import (
 )
 from pneuservo.plant import rig as rig_module
 from pneuservo.plant import sensors as sensors_module
-from pneuservo.signals import M
+from pneuservo.signals import Meas
 
 SENS = SensorParams()
 SP = SENS.pack(1e-4)
 
 
 def test_sensor_kernel_state_indices_match_rig():
-    assert (sensors_module._SX, sensors_module._SP1, sensors_module._SP2) == (S.X, S.P1, S.P2)
-    assert rig_module.N_STATE == len(S)
+    assert (sensors_module._SX, sensors_module._SP1, sensors_module._SP2) == (RigState.X, RigState.P1, RigState.P2)
+    assert rig_module.N_STATE == len(RigState)
 
 
 def test_anti_alias_is_284_hz_butterworth():
@@ -43,21 +43,21 @@ def test_filter_kernel_matches_scipy_sosfilt():
     rng = np.random.default_rng(3)
     u = 300e3 + 50e3 * rng.standard_normal(500)
     x = np.zeros(10)
-    x[S.X] = 0.0254
-    x[S.P1] = u[0]
-    x[S.P2] = 200e3
+    x[RigState.X] = 0.0254
+    x[RigState.P1] = u[0]
+    x[RigState.P2] = 200e3
     ss = np.zeros(N_SENSOR_STATE)
     sensors_init(x, SP, 0.0, ss)
     out = np.empty_like(u)
     for k, uk in enumerate(u):
-        x[S.P1] = uk
+        x[RigState.P1] = uk
         sensors_update(x, SP, 1e-4, ss)
-        out[k] = ss[SS.P1_Y]
+        out[k] = ss[SensorState.P1_Y]
     sos = SENS.filter_sos(1e-4)[None, :]
     ref, _ = signal.sosfilt(sos, u, zi=signal.sosfilt_zi(sos) * u[0])
     np.testing.assert_allclose(out, ref, rtol=1e-12)
-    assert ss[SS.T] == pytest.approx(0.05)
-    assert ss[SS.P2_Y] == pytest.approx(200e3)  # steady-state initialisation: no transient
+    assert ss[SensorState.T] == pytest.approx(0.05)
+    assert ss[SensorState.P2_Y] == pytest.approx(200e3)  # steady-state initialisation: no transient
 
 
 def test_filter_rejects_other_substep():
@@ -69,16 +69,16 @@ def test_filter_rejects_other_substep():
 def test_adc_quantisation_and_saturation():
     ss = np.zeros(N_SENSOR_STATE)
     x = np.zeros(10)
-    x[S.X], x[S.P1], x[S.P2] = 0.0254, 300e3, 700e3  # p2 above the 690 kPa sensor range
+    x[RigState.X], x[RigState.P1], x[RigState.P2] = 0.0254, 300e3, 700e3  # p2 above the 690 kPa sensor range
     sensors_init(x, SP, 0.0, ss)
     meas = np.zeros(4)
     sensors_sample(ss, SP, np.zeros(3), meas)
-    assert abs(meas[M.X] - 0.0254) <= SENS.position_lsb / 2
-    assert abs(meas[M.P1] - 300e3) <= SENS.pressure_lsb / 2
-    assert meas[M.P2] == 690e3
-    assert ss[SS.SAT_P] == 1 and ss[SS.SAT_X] == 0
+    assert abs(meas[Meas.X] - 0.0254) <= SENS.position_lsb / 2
+    assert abs(meas[Meas.P1] - 300e3) <= SENS.pressure_lsb / 2
+    assert meas[Meas.P2] == 690e3
+    assert ss[SensorState.SAT_P] == 1 and ss[SensorState.SAT_X] == 0
     # readings are on the 12-bit grid
-    assert (meas[M.P1] / SENS.pressure_lsb) == pytest.approx(round(meas[M.P1] / SENS.pressure_lsb), abs=1e-6)
+    assert (meas[Meas.P1] / SENS.pressure_lsb) == pytest.approx(round(meas[Meas.P1] / SENS.pressure_lsb), abs=1e-6)
     assert SENS.pressure_lsb == pytest.approx(690e3 / 4095)
 
 
@@ -86,12 +86,12 @@ def test_potentiometer_linearity_bow():
     bowed = SensorParams(pot_linearity_error=0.01).pack(1e-4)
     ss = np.zeros(N_SENSOR_STATE)
     x = np.zeros(10)
-    x[S.X], x[S.P1], x[S.P2] = 0.0254, 2e5, 2e5
+    x[RigState.X], x[RigState.P1], x[RigState.P2] = 0.0254, 2e5, 2e5
     sensors_init(x, bowed, 0.0, ss)
-    assert ss[SS.X_Y] - 0.0254 == pytest.approx(0.01 * 0.0508)  # peak at mid-stroke
-    x[S.X] = 0.0
+    assert ss[SensorState.X_Y] - 0.0254 == pytest.approx(0.01 * 0.0508)  # peak at mid-stroke
+    x[RigState.X] = 0.0
     sensors_init(x, bowed, 0.0, ss)
-    assert ss[SS.X_Y] == pytest.approx(0.0, abs=1e-15)  # calibrated ends
+    assert ss[SensorState.X_Y] == pytest.approx(0.0, abs=1e-15)  # calibrated ends
 
 
 def test_dac_12_bit():
@@ -123,8 +123,8 @@ def test_no_filter_option():
     sp = dataclasses.replace(SENS, filter_order=0).pack(1e-4)
     ss = np.zeros(N_SENSOR_STATE)
     x = np.zeros(10)
-    x[S.P1] = 1e5
+    x[RigState.P1] = 1e5
     sensors_init(x, sp, 0.0, ss)
-    x[S.P1] = 3e5
+    x[RigState.P1] = 3e5
     sensors_update(x, sp, 1e-4, ss)
-    assert ss[SS.P1_Y] == 3e5
+    assert ss[SensorState.P1_Y] == 3e5

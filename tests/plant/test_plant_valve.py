@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pneuservo.constants import P_ATM, RHO_ANR, T_ANR
-from pneuservo.plant import S, ValveParams, conductance_from_rated_flow, flow_function, mass_flow
+from pneuservo.plant import RigState, ValveParams, conductance_from_rated_flow, flow_function, mass_flow
 from pneuservo.plant.valve import RATED_FLOW_MPYE_HF, RATED_P_DOWN, RATED_P_UP
 
 VALVE = ValveParams()
@@ -95,8 +95,8 @@ def test_conductance_monotone_in_spool(z_a, z_b):
 def test_chamber_flow_through_rig_kernel(rig):
     # fully open supply path of valve 1 into a chamber at atmosphere: choked, C p_s ρ
     x = rig.initial_state()
-    x[S.Z1] = 5.0
-    x[S.Z2] = 0.0
+    x[RigState.Z1] = 5.0
+    x[RigState.Z2] = 0.0
     inp = rig.inputs(10.0, 5.0)
     w1, w2 = rig.flows(x, inp)
     c = rig.params.valve_base
@@ -115,8 +115,8 @@ def test_spool_step_response_100hz_and_stops(rig):
     zs = []
     for _ in range(20):
         rig.step(x, inp)
-        zs.append(x[S.Z1])
-        assert -5.0 <= x[S.Z1] <= 5.0 and -5.0 <= x[S.Z2] <= 5.0
+        zs.append(x[RigState.Z1])
+        assert -5.0 <= x[RigState.Z1] <= 5.0 and -5.0 <= x[RigState.Z2] <= 5.0
     zs = np.array(zs)
     # analytic 2nd-order step response (ωn = 2π·100 Hz, ζ = 0.7) until it meets the stop
     wn, zeta = 2 * math.pi * 100.0, 0.7
@@ -128,4 +128,4 @@ def test_spool_step_response_100hz_and_stops(rig):
     assert free[:2].all()
     np.testing.assert_allclose(zs[free], y[free], rtol=1e-6)
     assert zs[-1] == pytest.approx(5.0, abs=1e-3)  # overshoot clipped by the travel stop
-    assert x[S.Z2] == pytest.approx(-5.0, abs=1e-3)
+    assert x[RigState.Z2] == pytest.approx(-5.0, abs=1e-3)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pneuservo.plant.block import BLOCK_SIZE, LANES, N_ROWS, ROW_INPUT, ROW_PARAM, block_incompatibility, block_substep
-from pneuservo.plant.rig import N_STATE, Rig, S, default_rig, rig_step
+from pneuservo.plant.rig import N_STATE, Rig, RigState, default_rig, rig_step
 from pneuservo.sim.block import block_key, run_block, run_setups
 from pneuservo.sim.closed_loop import run_kernel_loop
 from pneuservo.sim.disturbances import ValveWear
@@ -29,7 +29,7 @@ def test_block_substep_equals_the_single_rig_step_in_every_lane():
     for j in range(LANES):
         # spools in different flow regimes per lane (closed, part open, reverse flow), rod moving
         x = rig.initial_state(p1=250e3 + 3e4 * j, p2=400e3 - 2e4 * j, velocity=0.02 * (j - 4))
-        x[S.Z1], x[S.Z2] = -2.0 + 0.6 * j, 1.5 - 0.5 * j
+        x[RigState.Z1], x[RigState.Z2] = -2.0 + 0.6 * j, 1.5 - 0.5 * j
         inp = rig.inputs(2.0 + j, 8.0 - 0.7 * j)
         lanes.append((x, inp))
         W[j::LANES] = np.concatenate([x, inp, rig.p])

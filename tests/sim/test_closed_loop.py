@@ -48,9 +48,9 @@ def test_computation_delay_applies_commands_one_sample_late():
     setup = prepare_run(dataclasses.replace(sc, computation_delay=True))
     ctrl = setup.controller
     # record what the controller asked for (raw command before saturation/DAC), per sample
-    from pneuservo.control.apc import ST
+    from pneuservo.control.apc import ApcState
 
-    ctrl.record = ctrl.record + (("u1_raw", "V", int(ST.U1_RAW)),)
+    ctrl.record = ctrl.record + (("u1_raw", "V", int(ApcState.U1_RAW)),)
     res = run_setup(setup)
     asked = np.clip(res["u1_raw"], 0.0, 10.0)
     lsb = 10.0 / 4095

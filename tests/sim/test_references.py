@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pneuservo.params import ParameterError, from_dict
-from pneuservo.signals import N_REF, R
+from pneuservo.signals import N_REF, Ref
 from pneuservo.sim.references import (
     ArrayRef,
     ConstantRef,
@@ -198,21 +198,21 @@ def test_reference_table_layout():
     tab = build_reference_table("position", t, position=pos)
     v, d1, d2 = pos.sample(t)
     assert tab.shape == (11, N_REF)
-    np.testing.assert_array_equal(tab[:, R.X_D], v)
-    np.testing.assert_array_equal(tab[:, R.V_D], d1)
-    np.testing.assert_array_equal(tab[:, R.A_D], d2)
-    assert not tab[:, R.F1_D:].any()
+    np.testing.assert_array_equal(tab[:, Ref.X_D], v)
+    np.testing.assert_array_equal(tab[:, Ref.V_D], d1)
+    np.testing.assert_array_equal(tab[:, Ref.A_D], d2)
+    assert not tab[:, Ref.F1_D:].any()
 
     f1, f2 = SineRef(amplitude=67.5, offset=245.0), ConstantRef(value=150.0)
     tab = build_reference_table("force_chamber", t, force1=f1, force2=f2)
-    np.testing.assert_array_equal(tab[:, R.F1_D], f1.sample(t)[0])
-    np.testing.assert_array_equal(tab[:, R.DF1_D], f1.sample(t)[1])
-    np.testing.assert_array_equal(tab[:, R.F2_D], 150.0)
-    assert not tab[:, R.DF2_D].any() and not tab[:, R.X_D].any()
+    np.testing.assert_array_equal(tab[:, Ref.F1_D], f1.sample(t)[0])
+    np.testing.assert_array_equal(tab[:, Ref.DF1_D], f1.sample(t)[1])
+    np.testing.assert_array_equal(tab[:, Ref.F2_D], 150.0)
+    assert not tab[:, Ref.DF2_D].any() and not tab[:, Ref.X_D].any()
 
     tab = build_reference_table("force_net", t, net_force=f1)
-    np.testing.assert_array_equal(tab[:, R.FN_D], f1.sample(t)[0])
-    np.testing.assert_array_equal(tab[:, R.DFN_D], f1.sample(t)[1])
+    np.testing.assert_array_equal(tab[:, Ref.FN_D], f1.sample(t)[0])
+    np.testing.assert_array_equal(tab[:, Ref.DFN_D], f1.sample(t)[1])
 
 
 def test_reference_table_errors():

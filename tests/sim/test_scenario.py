@@ -5,7 +5,7 @@ import dataclasses
 import pytest
 
 from pneuservo.params import ParameterError
-from pneuservo.sim.disturbances import Impacts, StepLoad, build_disturbance_table, D
+from pneuservo.sim.disturbances import Impacts, StepLoad, build_disturbance_table, DistColumn
 from pneuservo.sim.references import SineRef
 from pneuservo.sim.scenario import (
     ControllerKind,
@@ -110,10 +110,10 @@ def test_disturbance_table_columns():
     t = np.arange(0, 4, 1e-3)
     table = build_disturbance_table(t, (Impacts(times=(1.0,), amplitude=-40.0, width=0.02),
                                         StepLoad(time=2.0, force=-5.0)), 620e3)
-    assert table[:, D.P_SUPPLY].min() == 620e3
-    assert table[(t >= 1.0) & (t < 1.02), D.F_EXT].min() == pytest.approx(-40.0, rel=1e-3)
-    assert np.all(table[(t > 1.03) & (t < 2.0), D.F_EXT] == 0.0)
-    assert np.all(table[t >= 2.0, D.F_EXT] == -5.0)
+    assert table[:, DistColumn.P_SUPPLY].min() == 620e3
+    assert table[(t >= 1.0) & (t < 1.02), DistColumn.F_EXT].min() == pytest.approx(-40.0, rel=1e-3)
+    assert np.all(table[(t > 1.03) & (t < 2.0), DistColumn.F_EXT] == 0.0)
+    assert np.all(table[t >= 2.0, DistColumn.F_EXT] == -5.0)
 
 
 def test_user_array_reference_from_toml_runs(tmp_path):

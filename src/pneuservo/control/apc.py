@@ -40,7 +40,7 @@ import numpy as np
 from ..constants import GAMMA_AIR, P_ATM, R_AIR
 from ..params import ParameterError, spec, to_dict, validate
 from ..plant.cylinder import CylinderParams
-from ..signals import M, N_MEAS, N_REF, R
+from ..signals import Meas, N_MEAS, N_REF, Ref
 from . import adaptive_model as _am
 from . import deadband as _db
 from . import filters as _flt
@@ -93,7 +93,7 @@ DFD_DIFFERENCE = 1  #: backward difference of F_d through the Butterworth biquad
 SAFE_COMMAND = 5.0
 
 
-class ST(IntEnum):
+class ApcState(IntEnum):
     """Controller state vector indices."""
 
     # adapted estimates (the only quantities the update laws change)
@@ -154,10 +154,10 @@ class ST(IntEnum):
     T_LAST = 51
 
 
-N_STATE = len(ST)
+N_STATE = len(ApcState)
 
 
-class PA(IntEnum):
+class ApcParam(IntEnum):
     """Controller parameter vector indices (packed by :func:`pack_params`)."""
 
     DT = 0
@@ -225,10 +225,10 @@ class PA(IntEnum):
     P_SUPPLY = 62    #: supply pressure of the leakage shape, Pa absolute
 
 
-N_PARAM = len(PA)
+N_PARAM = len(ApcParam)
 
 
-class LT(IntEnum):
+class LyapunovTruth(IntEnum):
     """Indices of the ``truth`` vector for :func:`apc_lyapunov` (test and analysis use)."""
 
     M = 0       #: true mass, kg
@@ -244,7 +244,7 @@ class LT(IntEnum):
     V = 10      #: true velocity, m/s (NaN: use the controller's estimate)
 
 
-N_TRUTH = len(LT)
+N_TRUTH = len(LyapunovTruth)
 
 # --------------------------------------------------------------------------- parameters
 
@@ -417,58 +417,58 @@ def pack_params(cylinder: CylinderParams, gains: ApcGains, settings: ApcSettings
     """
     p = np.zeros(N_PARAM)
     a1, a2 = cylinder.area_base, cylinder.area_rod
-    p[PA.DT] = settings.dt
-    p[PA.A1], p[PA.A2], p[PA.L] = a1, a2, cylinder.stroke
-    p[PA.V01], p[PA.V02] = cylinder.dead_volume_base, cylinder.dead_volume_rod
-    p[PA.F_ATM] = P_ATM * (a1 - a2)
-    p[PA.GF], p[PA.GV], p[PA.GFD], p[PA.GS] = gains.g_f, gains.g_v, gains.g_fd, gains.g_s
-    p[PA.K], p[PA.LAM] = gains.k, gains.lam
-    p[PA.GPSI_B0], p[PA.GPSI_DN], p[PA.GPSI_DP] = gains.gpsi_b0, gains.gpsi_dn, gains.gpsi_dp
-    p[PA.GG_M], p[PA.GG_C], p[PA.GG_K], p[PA.GG_ETA] = gains.ggamma_m, gains.ggamma_c, gains.ggamma_k, gains.ggamma_eta
-    p[PA.POWER] = settings.spline_power
-    p[PA.REGRESSOR] = _REGRESSORS[settings.regressor]
-    p[PA.D_MIN], p[PA.D_MAX], p[PA.B0_MAX] = settings.d_min, settings.d_max, settings.b0_max
-    p[PA.M_MIN], p[PA.M_MAX] = settings.m_min, settings.m_max
-    p[PA.C_MAX], p[PA.K_MAX], p[PA.ETA_MAX] = settings.c_max, settings.k_max, settings.eta_max
-    p[PA.F0], p[PA.EPS] = settings.f0, settings.split_eps
+    p[ApcParam.DT] = settings.dt
+    p[ApcParam.A1], p[ApcParam.A2], p[ApcParam.L] = a1, a2, cylinder.stroke
+    p[ApcParam.V01], p[ApcParam.V02] = cylinder.dead_volume_base, cylinder.dead_volume_rod
+    p[ApcParam.F_ATM] = P_ATM * (a1 - a2)
+    p[ApcParam.GF], p[ApcParam.GV], p[ApcParam.GFD], p[ApcParam.GS] = gains.g_f, gains.g_v, gains.g_fd, gains.g_s
+    p[ApcParam.K], p[ApcParam.LAM] = gains.k, gains.lam
+    p[ApcParam.GPSI_B0], p[ApcParam.GPSI_DN], p[ApcParam.GPSI_DP] = gains.gpsi_b0, gains.gpsi_dn, gains.gpsi_dp
+    p[ApcParam.GG_M], p[ApcParam.GG_C], p[ApcParam.GG_K], p[ApcParam.GG_ETA] = gains.ggamma_m, gains.ggamma_c, gains.ggamma_k, gains.ggamma_eta
+    p[ApcParam.POWER] = settings.spline_power
+    p[ApcParam.REGRESSOR] = _REGRESSORS[settings.regressor]
+    p[ApcParam.D_MIN], p[ApcParam.D_MAX], p[ApcParam.B0_MAX] = settings.d_min, settings.d_max, settings.b0_max
+    p[ApcParam.M_MIN], p[ApcParam.M_MAX] = settings.m_min, settings.m_max
+    p[ApcParam.C_MAX], p[ApcParam.K_MAX], p[ApcParam.ETA_MAX] = settings.c_max, settings.k_max, settings.eta_max
+    p[ApcParam.F0], p[ApcParam.EPS] = settings.f0, settings.split_eps
     p_cap = settings.supply_pressure - settings.cap_margin
-    p[PA.F1_MAX], p[PA.F2_MAX] = a1 * p_cap, a2 * p_cap
-    if settings.f0 >= min(p[PA.F1_MAX], p[PA.F2_MAX]):
+    p[ApcParam.F1_MAX], p[ApcParam.F2_MAX] = a1 * p_cap, a2 * p_cap
+    if settings.f0 >= min(p[ApcParam.F1_MAX], p[ApcParam.F2_MAX]):
         raise ParameterError(
             f"ApcSettings.f0 = {settings.f0!r} N: must be below the chamber force caps "
-            f"({p[PA.F1_MAX]:.1f} N, {p[PA.F2_MAX]:.1f} N) set by supply_pressure − cap_margin"
+            f"({p[ApcParam.F1_MAX]:.1f} N, {p[ApcParam.F2_MAX]:.1f} N) set by supply_pressure − cap_margin"
         )
-    p[PA.X_MARGIN], p[PA.P_MIN], p[PA.P_MAX] = settings.x_margin, settings.p_min, settings.p_max
-    p[PA.VF_B0:PA.VF_A2 + 1] = _flt.butter_lowpass(settings.velocity_cutoff, settings.dt)
-    p[PA.DF_B0:PA.DF_A2 + 1] = _flt.butter_lowpass(settings.dfd_cutoff, settings.dt)
-    p[PA.U_MIN], p[PA.U_MAX] = 0.0, 10.0
-    p[PA.DFD_METHOD] = _DFD_METHODS[settings.dfd_method]
-    p[PA.DB_REG_AT] = _DB_REG_AT[settings.regressor_at]
-    p[PA.DB_DEADZONE] = settings.deadband_deadzone
-    p[PA.TH_REG] = _THETA_REGRESSORS[settings.theta_regressor]
-    p[PA.TH_DEADZONE] = settings.theta_deadzone
-    p[PA.TH_LEAK] = settings.theta_leakage
-    p[PA.TH_LEAK_ETA] = settings.theta_leakage_eta
-    p[PA.TH0_M], p[PA.TH0_C] = settings.m_init, settings.c_init
-    p[PA.TH0_K], p[PA.TH0_ETA] = settings.k_init, settings.eta_init
-    p[PA.LEAK_MODEL] = _LEAKAGE_MODELS[settings.leakage_model]
-    p[PA.LEAK_B] = settings.leakage_critical_ratio
-    p[PA.P_SUPPLY] = settings.supply_pressure
+    p[ApcParam.X_MARGIN], p[ApcParam.P_MIN], p[ApcParam.P_MAX] = settings.x_margin, settings.p_min, settings.p_max
+    p[ApcParam.VF_B0:ApcParam.VF_A2 + 1] = _flt.butter_lowpass(settings.velocity_cutoff, settings.dt)
+    p[ApcParam.DF_B0:ApcParam.DF_A2 + 1] = _flt.butter_lowpass(settings.dfd_cutoff, settings.dt)
+    p[ApcParam.U_MIN], p[ApcParam.U_MAX] = 0.0, 10.0
+    p[ApcParam.DFD_METHOD] = _DFD_METHODS[settings.dfd_method]
+    p[ApcParam.DB_REG_AT] = _DB_REG_AT[settings.regressor_at]
+    p[ApcParam.DB_DEADZONE] = settings.deadband_deadzone
+    p[ApcParam.TH_REG] = _THETA_REGRESSORS[settings.theta_regressor]
+    p[ApcParam.TH_DEADZONE] = settings.theta_deadzone
+    p[ApcParam.TH_LEAK] = settings.theta_leakage
+    p[ApcParam.TH_LEAK_ETA] = settings.theta_leakage_eta
+    p[ApcParam.TH0_M], p[ApcParam.TH0_C] = settings.m_init, settings.c_init
+    p[ApcParam.TH0_K], p[ApcParam.TH0_ETA] = settings.k_init, settings.eta_init
+    p[ApcParam.LEAK_MODEL] = _LEAKAGE_MODELS[settings.leakage_model]
+    p[ApcParam.LEAK_B] = settings.leakage_critical_ratio
+    p[ApcParam.P_SUPPLY] = settings.supply_pressure
     return p
 
 
 def init_state(settings: ApcSettings) -> np.ndarray:
     """Fresh controller state: initial estimates and flags from ``settings``, filters to re-initialise."""
     s = np.zeros(N_STATE)
-    for b0, dn, dp in ((ST.B0_1, ST.DN_1, ST.DP_1), (ST.B0_2, ST.DN_2, ST.DP_2)):
+    for b0, dn, dp in ((ApcState.B0_1, ApcState.DN_1, ApcState.DP_1), (ApcState.B0_2, ApcState.DN_2, ApcState.DP_2)):
         s[b0], s[dn], s[dp] = settings.b0_init, settings.d_n_init, settings.d_p_init
-    s[ST.TH_M], s[ST.TH_C], s[ST.TH_K], s[ST.TH_ETA] = settings.m_init, settings.c_init, settings.k_init, settings.eta_init
-    s[ST.MODE] = MODE_POSITION
-    s[ST.ADAPT_B0] = float(settings.adapt_b0)
-    s[ST.ADAPT_DB] = float(settings.adapt_deadband)
-    s[ST.ADAPT_THETA] = float(settings.adapt_theta)
-    s[ST.INIT] = 1.0
-    s[ST.REGION1] = s[ST.REGION2] = -1.0
+    s[ApcState.TH_M], s[ApcState.TH_C], s[ApcState.TH_K], s[ApcState.TH_ETA] = settings.m_init, settings.c_init, settings.k_init, settings.eta_init
+    s[ApcState.MODE] = MODE_POSITION
+    s[ApcState.ADAPT_B0] = float(settings.adapt_b0)
+    s[ApcState.ADAPT_DB] = float(settings.adapt_deadband)
+    s[ApcState.ADAPT_THETA] = float(settings.adapt_theta)
+    s[ApcState.INIT] = 1.0
+    s[ApcState.REGION1] = s[ApcState.REGION2] = -1.0
     return s
 
 
@@ -489,37 +489,37 @@ def _safe(state, out, code):
     """Safe command and fault bookkeeping; adapted estimates are not touched."""
     out[0] = SAFE_COMMAND
     out[1] = SAFE_COMMAND
-    state[ST.FAULT] = 1.0
-    state[ST.FAULT_COUNT] += 1.0
-    state[ST.FAULT_CODE] = code
-    state[ST.INIT] = 1.0  # filters restart from the next valid sample
-    state[ST.SAT1] = 0.0
-    state[ST.SAT2] = 0.0
+    state[ApcState.FAULT] = 1.0
+    state[ApcState.FAULT_COUNT] += 1.0
+    state[ApcState.FAULT_CODE] = code
+    state[ApcState.INIT] = 1.0  # filters restart from the next valid sample
+    state[ApcState.SAT1] = 0.0
+    state[ApcState.SAT2] = 0.0
 
 
 @numba.njit(cache=True, forceinline=True, _nrt=False)
 def _check(state, params, meas, ref):
     """Fault code (0 = valid) of this sample's measurement and active reference."""
-    t = meas[M.T]
-    x = meas[M.X]
-    p1 = meas[M.P1]
-    p2 = meas[M.P2]
+    t = meas[Meas.T]
+    x = meas[Meas.X]
+    p1 = meas[Meas.P1]
+    p2 = meas[Meas.P2]
     if not (math.isfinite(t) and math.isfinite(x) and math.isfinite(p1) and math.isfinite(p2)):
         return FAULT_MEAS_NONFINITE
     code = 0
-    mg = params[PA.X_MARGIN]
-    if x < -mg or x > params[PA.L] + mg:
+    mg = params[ApcParam.X_MARGIN]
+    if x < -mg or x > params[ApcParam.L] + mg:
         code |= FAULT_X_RANGE
-    if p1 < params[PA.P_MIN] or p1 > params[PA.P_MAX] or p2 < params[PA.P_MIN] or p2 > params[PA.P_MAX]:
+    if p1 < params[ApcParam.P_MIN] or p1 > params[ApcParam.P_MAX] or p2 < params[ApcParam.P_MIN] or p2 > params[ApcParam.P_MAX]:
         code |= FAULT_P_RANGE
-    mode = int(state[ST.MODE])
+    mode = int(state[ApcState.MODE])
     if mode == MODE_POSITION:
-        ok = math.isfinite(ref[R.X_D]) and math.isfinite(ref[R.V_D]) and math.isfinite(ref[R.A_D])
+        ok = math.isfinite(ref[Ref.X_D]) and math.isfinite(ref[Ref.V_D]) and math.isfinite(ref[Ref.A_D])
     elif mode == MODE_NET_FORCE:
-        ok = math.isfinite(ref[R.FN_D]) and math.isfinite(ref[R.DFN_D])
+        ok = math.isfinite(ref[Ref.FN_D]) and math.isfinite(ref[Ref.DFN_D])
     else:
-        ok = (math.isfinite(ref[R.F1_D]) and math.isfinite(ref[R.F2_D])
-              and math.isfinite(ref[R.DF1_D]) and math.isfinite(ref[R.DF2_D]))
+        ok = (math.isfinite(ref[Ref.F1_D]) and math.isfinite(ref[Ref.F2_D])
+              and math.isfinite(ref[Ref.DF1_D]) and math.isfinite(ref[Ref.DF2_D]))
     if not ok:
         code |= FAULT_REF_NONFINITE
     return code
@@ -547,194 +547,194 @@ def apc_step(state, params, meas, ref, out):
     Paper Eq. 1-4, 7, 16, 21, 24, 27, 29 with DESIGN §4 corrections; forward-Euler
     discretisation of the update laws with every signal taken at this sample.
     """
-    state[ST.STEPS] += 1.0
+    state[ApcState.STEPS] += 1.0
     code = _check(state, params, meas, ref)
     if code != 0:
         _safe(state, out, code)
         return
-    dt = params[PA.DT]
-    x = meas[M.X]
-    a1 = params[PA.A1]
-    a2 = params[PA.A2]
-    f1 = meas[M.P1] * a1  # absolute chamber forces (DESIGN §3)
-    f2 = meas[M.P2] * a2
-    mode = int(state[ST.MODE])
-    init = state[ST.INIT] != 0.0
+    dt = params[ApcParam.DT]
+    x = meas[Meas.X]
+    a1 = params[ApcParam.A1]
+    a2 = params[ApcParam.A2]
+    f1 = meas[Meas.P1] * a1  # absolute chamber forces (DESIGN §3)
+    f2 = meas[Meas.P2] * a2
+    mode = int(state[ApcState.MODE])
+    init = state[ApcState.INIT] != 0.0
 
     # velocity estimate: backward difference through the Butterworth biquad
     if init:
-        state[ST.X_PREV] = x
-        state[ST.VF_Z1] = 0.0
-        state[ST.VF_Z2] = 0.0
-    v, vz1, vz2 = _flt.biquad_step((x - state[ST.X_PREV]) / dt, params[PA.VF_B0], params[PA.VF_B1],
-                                   params[PA.VF_B2], params[PA.VF_A1], params[PA.VF_A2],
-                                   state[ST.VF_Z1], state[ST.VF_Z2])
+        state[ApcState.X_PREV] = x
+        state[ApcState.VF_Z1] = 0.0
+        state[ApcState.VF_Z2] = 0.0
+    v, vz1, vz2 = _flt.biquad_step((x - state[ApcState.X_PREV]) / dt, params[ApcParam.VF_B0], params[ApcParam.VF_B1],
+                                   params[ApcParam.VF_B2], params[ApcParam.VF_A1], params[ApcParam.VF_A2],
+                                   state[ApcState.VF_Z1], state[ApcState.VF_Z2])
 
     # chamber volumes from the measured position (clipped to the stroke), volume rates from v
-    L = params[PA.L]
+    L = params[ApcParam.L]
     xc = min(max(x, 0.0), L)
-    v1 = params[PA.V01] + a1 * xc
-    v2 = params[PA.V02] + a2 * (L - xc)
+    v1 = params[ApcParam.V01] + a1 * xc
+    v2 = params[ApcParam.V02] + a2 * (L - xc)
 
     s = 0.0
     xt = 0.0
     wdot = 0.0
     v_d = 0.0
-    dfz1 = state[ST.DF_Z1]
-    dfz2 = state[ST.DF_Z2]
+    dfz1 = state[ApcState.DF_Z1]
+    dfz2 = state[ApcState.DF_Z2]
     if mode == MODE_CHAMBER_FORCE:
-        f1d = ref[R.F1_D]
-        f2d = ref[R.F2_D]
-        df1d = ref[R.DF1_D]
-        df2d = ref[R.DF2_D]
-        fd = f1d - f2d - params[PA.F_ATM]
+        f1d = ref[Ref.F1_D]
+        f2d = ref[Ref.F2_D]
+        df1d = ref[Ref.DF1_D]
+        df2d = ref[Ref.DF2_D]
+        fd = f1d - f2d - params[ApcParam.F_ATM]
         dfd = df1d - df2d
     else:
         if mode == MODE_POSITION:
-            v_d = ref[R.V_D]
-            s, xt, w, wdot = _am._sliding(x, v, ref[R.X_D], v_d, ref[R.A_D], params[PA.LAM])
-            fd = _am._desired_force(wdot, v, x, state[ST.TH_M], state[ST.TH_C], state[ST.TH_K],
-                                    state[ST.TH_ETA], params[PA.K], s)
-            if params[PA.DFD_METHOD] == DFD_MODEL:
+            v_d = ref[Ref.V_D]
+            s, xt, w, wdot = _am._sliding(x, v, ref[Ref.X_D], v_d, ref[Ref.A_D], params[ApcParam.LAM])
+            fd = _am._desired_force(wdot, v, x, state[ApcState.TH_M], state[ApcState.TH_C], state[ApcState.TH_K],
+                                    state[ApcState.TH_ETA], params[ApcParam.K], s)
+            if params[ApcParam.DFD_METHOD] == DFD_MODEL:
                 # Ḟ_d = Θ̂·Ẏ − K ṡ with ẍ from the adapted model and the measured net force
                 # (no double differentiation of x, no filter lag); Θ̂̇ and the jerk of x_d neglected
-                acc = (f1 - f2 - params[PA.F_ATM] - state[ST.TH_C] * v - state[ST.TH_K] * x
-                       - state[ST.TH_ETA]) / state[ST.TH_M]
-                dfd = _am._desired_force_rate(acc, v, ref[R.A_D], v_d, state[ST.TH_M], state[ST.TH_C],
-                                              state[ST.TH_K], params[PA.K], params[PA.LAM])
+                acc = (f1 - f2 - params[ApcParam.F_ATM] - state[ApcState.TH_C] * v - state[ApcState.TH_K] * x
+                       - state[ApcState.TH_ETA]) / state[ApcState.TH_M]
+                dfd = _am._desired_force_rate(acc, v, ref[Ref.A_D], v_d, state[ApcState.TH_M], state[ApcState.TH_C],
+                                              state[ApcState.TH_K], params[ApcParam.K], params[ApcParam.LAM])
             else:
                 if init:
                     dfz1 = 0.0
                     dfz2 = 0.0
                     raw = 0.0
                 else:
-                    raw = (fd - state[ST.FD_PREV]) / dt
-                dfd, dfz1, dfz2 = _flt.biquad_step(raw, params[PA.DF_B0], params[PA.DF_B1], params[PA.DF_B2],
-                                                   params[PA.DF_A1], params[PA.DF_A2], dfz1, dfz2)
+                    raw = (fd - state[ApcState.FD_PREV]) / dt
+                dfd, dfz1, dfz2 = _flt.biquad_step(raw, params[ApcParam.DF_B0], params[ApcParam.DF_B1], params[ApcParam.DF_B2],
+                                                   params[ApcParam.DF_A1], params[ApcParam.DF_A2], dfz1, dfz2)
         else:
-            fd = ref[R.FN_D]
-            dfd = ref[R.DFN_D]
-        f1d, f2d, df1d, df2d = _fs._split(fd, dfd, params[PA.F_ATM], params[PA.F0], params[PA.EPS])
-    f1d, df1d, cap1 = _fs._cap(f1d, df1d, params[PA.F1_MAX])
-    f2d, df2d, cap2 = _fs._cap(f2d, df2d, params[PA.F2_MAX])
+            fd = ref[Ref.FN_D]
+            dfd = ref[Ref.DFN_D]
+        f1d, f2d, df1d, df2d = _fs._split(fd, dfd, params[ApcParam.F_ATM], params[ApcParam.F0], params[ApcParam.EPS])
+    f1d, df1d, cap1 = _fs._cap(f1d, df1d, params[ApcParam.F1_MAX])
+    f2d, df2d, cap2 = _fs._cap(f2d, df2d, params[ApcParam.F2_MAX])
 
     # force loop per chamber (Eq. 24): v̇1 = a1·v, v̇2 = −a2·v, rod side has +G_s·s
     e1 = f1 - f1d
     e2 = f2 - f2d
-    gf = params[PA.GF]
-    gv = params[PA.GV]
-    gfd = params[PA.GFD]
-    gs = params[PA.GS]
+    gf = params[ApcParam.GF]
+    gv = params[ApcParam.GV]
+    gfd = params[ApcParam.GFD]
+    gs = params[ApcParam.GS]
     md1 = (v1 / a1) * (-gf * e1 + gv * (a1 * v / v1) * f1 + gfd * df1d - gs * s)
     md2 = (v2 / a2) * (-gf * e2 + gv * (-a2 * v / v2) * f2 + gfd * df2d + gs * s)
 
-    n = int(params[PA.POWER])
+    n = int(params[ApcParam.POWER])
     # leakage term: b0 (Eq. 9) or b0·ℓ(p) with the pressure shape of a centre leak (§2.5)
     l1 = 1.0
     l2 = 1.0
-    if params[PA.LEAK_MODEL] == 1.0:
-        l1 = _db._leak_shape(meas[M.P1], params[PA.P_SUPPLY], P_ATM, params[PA.LEAK_B])
-        l2 = _db._leak_shape(meas[M.P2], params[PA.P_SUPPLY], P_ATM, params[PA.LEAK_B])
-    b01 = state[ST.B0_1] * l1
-    b02 = state[ST.B0_2] * l2
-    u1m, reg1 = _db._inverse(md1, b01, state[ST.DN_1], state[ST.DP_1], n)
-    u2m, reg2 = _db._inverse(md2, b02, state[ST.DN_2], state[ST.DP_2], n)
+    if params[ApcParam.LEAK_MODEL] == 1.0:
+        l1 = _db._leak_shape(meas[Meas.P1], params[ApcParam.P_SUPPLY], P_ATM, params[ApcParam.LEAK_B])
+        l2 = _db._leak_shape(meas[Meas.P2], params[ApcParam.P_SUPPLY], P_ATM, params[ApcParam.LEAK_B])
+    b01 = state[ApcState.B0_1] * l1
+    b02 = state[ApcState.B0_2] * l2
+    u1m, reg1 = _db._inverse(md1, b01, state[ApcState.DN_1], state[ApcState.DP_1], n)
+    u2m, reg2 = _db._inverse(md2, b02, state[ApcState.DN_2], state[ApcState.DP_2], n)
     c1 = SAFE_COMMAND + u1m
     c2 = SAFE_COMMAND + u2m
     if not (math.isfinite(c1) and math.isfinite(c2)):
         _safe(state, out, FAULT_INTERNAL)
         return
-    umin = params[PA.U_MIN]
-    umax = params[PA.U_MAX]
+    umin = params[ApcParam.U_MIN]
+    umax = params[ApcParam.U_MAX]
     sat1 = c1 < umin or c1 > umax
     sat2 = c2 < umin or c2 > umax
     out[0] = min(max(c1, umin), umax)
     out[1] = min(max(c2, umin), umax)
 
     # adaptation (Eq. 27, 29), forward Euler; gains masked by the run-time flags
-    mreg = int(params[PA.REGRESSOR])
-    fb0 = state[ST.ADAPT_B0]
-    fdb = state[ST.ADAPT_DB]
+    mreg = int(params[ApcParam.REGRESSOR])
+    fb0 = state[ApcState.ADAPT_B0]
+    fdb = state[ApcState.ADAPT_DB]
     if fb0 != 0.0 or fdb != 0.0:
-        gb0 = params[PA.GPSI_B0] * fb0
-        gdn = params[PA.GPSI_DN] * fdb
-        gdp = params[PA.GPSI_DP] * fdb
+        gb0 = params[ApcParam.GPSI_B0] * fb0
+        gdn = params[ApcParam.GPSI_DN] * fdb
+        gdp = params[ApcParam.GPSI_DP] * fdb
         # where the regressor is evaluated: at the command (Eq. 29 literally) or at the
         # feed-forward part of the desired flow (no force-error feedback): a regressor that
         # depends on the noisy f̃ through the command correlates with f̃ and makes d drift
         # up in proportion to the variance of f̃ (docs/controller.md §5)
         ua1, ra1, ua2, ra2 = u1m, reg1, u2m, reg2
-        if params[PA.DB_REG_AT] == 1.0:
+        if params[ApcParam.DB_REG_AT] == 1.0:
             mf1 = (v1 / a1) * (gv * (a1 * v / v1) * f1 + gfd * df1d)
             mf2 = (v2 / a2) * (gv * (-a2 * v / v2) * f2 + gfd * df2d)
-            ua1, ra1 = _db._inverse(mf1, b01, state[ST.DN_1], state[ST.DP_1], n)
-            ua2, ra2 = _db._inverse(mf2, b02, state[ST.DN_2], state[ST.DP_2], n)
-        dz = params[PA.DB_DEADZONE]
+            ua1, ra1 = _db._inverse(mf1, b01, state[ApcState.DN_1], state[ApcState.DP_1], n)
+            ua2, ra2 = _db._inverse(mf2, b02, state[ApcState.DN_2], state[ApcState.DP_2], n)
+        dz = params[ApcParam.DB_DEADZONE]
         if not sat1:
             g1 = 0.0 if abs(e1) < dz else 1.0
-            state[ST.B0_1], state[ST.DN_1], state[ST.DP_1] = _db._update_shaped(
-                state[ST.B0_1], state[ST.DN_1], state[ST.DP_1], ua1, ra1, e1, a1 / v1, gb0, gdn * g1, gdp * g1,
-                dt, n, mreg, params[PA.B0_MAX], params[PA.D_MIN], params[PA.D_MAX], l1)
+            state[ApcState.B0_1], state[ApcState.DN_1], state[ApcState.DP_1] = _db._update_shaped(
+                state[ApcState.B0_1], state[ApcState.DN_1], state[ApcState.DP_1], ua1, ra1, e1, a1 / v1, gb0, gdn * g1, gdp * g1,
+                dt, n, mreg, params[ApcParam.B0_MAX], params[ApcParam.D_MIN], params[ApcParam.D_MAX], l1)
         if not sat2:
             g2 = 0.0 if abs(e2) < dz else 1.0
-            state[ST.B0_2], state[ST.DN_2], state[ST.DP_2] = _db._update_shaped(
-                state[ST.B0_2], state[ST.DN_2], state[ST.DP_2], ua2, ra2, e2, a2 / v2, gb0, gdn * g2, gdp * g2,
-                dt, n, mreg, params[PA.B0_MAX], params[PA.D_MIN], params[PA.D_MAX], l2)
-    if (mode == MODE_POSITION and state[ST.ADAPT_THETA] != 0.0
+            state[ApcState.B0_2], state[ApcState.DN_2], state[ApcState.DP_2] = _db._update_shaped(
+                state[ApcState.B0_2], state[ApcState.DN_2], state[ApcState.DP_2], ua2, ra2, e2, a2 / v2, gb0, gdn * g2, gdp * g2,
+                dt, n, mreg, params[ApcParam.B0_MAX], params[ApcParam.D_MIN], params[ApcParam.D_MAX], l2)
+    if (mode == MODE_POSITION and state[ApcState.ADAPT_THETA] != 0.0
             and not (sat1 or sat2) and cap1 == 0 and cap2 == 0):
-        cmax = params[PA.C_MAX]
-        kmax = params[PA.K_MAX]
+        cmax = params[ApcParam.C_MAX]
+        kmax = params[ApcParam.K_MAX]
         # update regressor: Y = [ẇ, ẋ, x] (Eq. 27) or Y_d = [ẍ_d, ẋ_d, x_d] (no −Λ(ẋ − ẋ_d)·s term,
         # whose square drives m̂ up under any velocity error); robust dead zone on s; σ-leakage
-        if params[PA.TH_REG] == 1.0:
-            y1, y2, y3 = ref[R.A_D], v_d, ref[R.X_D]
+        if params[ApcParam.TH_REG] == 1.0:
+            y1, y2, y3 = ref[Ref.A_D], v_d, ref[Ref.X_D]
         else:
             y1, y2, y3 = wdot, v, x
-        sa = _am._deadzone(s, params[PA.TH_DEADZONE])
-        state[ST.TH_M], state[ST.TH_C], state[ST.TH_K], state[ST.TH_ETA] = _am._theta_update_robust(
-            state[ST.TH_M], state[ST.TH_C], state[ST.TH_K], state[ST.TH_ETA], y1, y2, y3, sa,
-            params[PA.GG_M], params[PA.GG_C], params[PA.GG_K], params[PA.GG_ETA], dt,
-            params[PA.M_MIN], params[PA.M_MAX], -cmax, cmax, -kmax, kmax, params[PA.ETA_MAX],
-            params[PA.TH_LEAK], params[PA.TH_LEAK_ETA], params[PA.TH0_M], params[PA.TH0_C], params[PA.TH0_K], params[PA.TH0_ETA])
+        sa = _am._deadzone(s, params[ApcParam.TH_DEADZONE])
+        state[ApcState.TH_M], state[ApcState.TH_C], state[ApcState.TH_K], state[ApcState.TH_ETA] = _am._theta_update_robust(
+            state[ApcState.TH_M], state[ApcState.TH_C], state[ApcState.TH_K], state[ApcState.TH_ETA], y1, y2, y3, sa,
+            params[ApcParam.GG_M], params[ApcParam.GG_C], params[ApcParam.GG_K], params[ApcParam.GG_ETA], dt,
+            params[ApcParam.M_MIN], params[ApcParam.M_MAX], -cmax, cmax, -kmax, kmax, params[ApcParam.ETA_MAX],
+            params[ApcParam.TH_LEAK], params[ApcParam.TH_LEAK_ETA], params[ApcParam.TH0_M], params[ApcParam.TH0_C], params[ApcParam.TH0_K], params[ApcParam.TH0_ETA])
 
     # memories and diagnostics
-    state[ST.INIT] = 0.0
-    state[ST.X_PREV] = x
-    state[ST.VF_Z1] = vz1
-    state[ST.VF_Z2] = vz2
-    state[ST.FD_PREV] = fd
-    state[ST.DF_Z1] = dfz1
-    state[ST.DF_Z2] = dfz2
-    state[ST.V_EST] = v
-    state[ST.S] = s
-    state[ST.XT] = xt
-    state[ST.V_D] = v_d
-    state[ST.FD] = fd
-    state[ST.DFD] = dfd
-    state[ST.F1_D] = f1d
-    state[ST.F2_D] = f2d
-    state[ST.DF1_D] = df1d
-    state[ST.DF2_D] = df2d
-    state[ST.F1_ERR] = e1
-    state[ST.F2_ERR] = e2
-    state[ST.MD1] = md1
-    state[ST.MD2] = md2
-    state[ST.U1_RAW] = c1
-    state[ST.U2_RAW] = c2
-    state[ST.REGION1] = reg1
-    state[ST.REGION2] = reg2
-    state[ST.SAT1] = 1.0 if sat1 else 0.0
-    state[ST.SAT2] = 1.0 if sat2 else 0.0
+    state[ApcState.INIT] = 0.0
+    state[ApcState.X_PREV] = x
+    state[ApcState.VF_Z1] = vz1
+    state[ApcState.VF_Z2] = vz2
+    state[ApcState.FD_PREV] = fd
+    state[ApcState.DF_Z1] = dfz1
+    state[ApcState.DF_Z2] = dfz2
+    state[ApcState.V_EST] = v
+    state[ApcState.S] = s
+    state[ApcState.XT] = xt
+    state[ApcState.V_D] = v_d
+    state[ApcState.FD] = fd
+    state[ApcState.DFD] = dfd
+    state[ApcState.F1_D] = f1d
+    state[ApcState.F2_D] = f2d
+    state[ApcState.DF1_D] = df1d
+    state[ApcState.DF2_D] = df2d
+    state[ApcState.F1_ERR] = e1
+    state[ApcState.F2_ERR] = e2
+    state[ApcState.MD1] = md1
+    state[ApcState.MD2] = md2
+    state[ApcState.U1_RAW] = c1
+    state[ApcState.U2_RAW] = c2
+    state[ApcState.REGION1] = reg1
+    state[ApcState.REGION2] = reg2
+    state[ApcState.SAT1] = 1.0 if sat1 else 0.0
+    state[ApcState.SAT2] = 1.0 if sat2 else 0.0
     if sat1:
-        state[ST.SAT1_COUNT] += 1.0
+        state[ApcState.SAT1_COUNT] += 1.0
     if sat2:
-        state[ST.SAT2_COUNT] += 1.0
-    state[ST.CAP1] = cap1
-    state[ST.CAP2] = cap2
-    state[ST.CAP1_COUNT] += cap1
-    state[ST.CAP2_COUNT] += cap2
-    state[ST.FAULT] = 0.0
-    state[ST.T_LAST] = meas[M.T]
+        state[ApcState.SAT2_COUNT] += 1.0
+    state[ApcState.CAP1] = cap1
+    state[ApcState.CAP2] = cap2
+    state[ApcState.CAP1_COUNT] += cap1
+    state[ApcState.CAP2_COUNT] += cap2
+    state[ApcState.FAULT] = 0.0
+    state[ApcState.T_LAST] = meas[Meas.T]
 
 
 @numba.njit(cache=True)
@@ -753,29 +753,29 @@ def apc_lyapunov(state, params, truth):
     truth : float64[N_TRUTH]
         True plant values (indices :class:`LT`); ``truth[LT.V]`` the true velocity or NaN.
     """
-    v = truth[LT.V]
+    v = truth[LyapunovTruth.V]
     if not math.isfinite(v):
-        v = state[ST.V_EST]
-    lam = params[PA.LAM]
-    xt = state[ST.XT]
-    s = (v - state[ST.V_D]) + lam * xt
-    if int(state[ST.MODE]) != MODE_POSITION:
+        v = state[ApcState.V_EST]
+    lam = params[ApcParam.LAM]
+    xt = state[ApcState.XT]
+    s = (v - state[ApcState.V_D]) + lam * xt
+    if int(state[ApcState.MODE]) != MODE_POSITION:
         s = 0.0
         xt = 0.0
-    gs = params[PA.GS]
-    omega = params[PA.GFD] / gs
-    val = 0.5 * truth[LT.M] * s * s + lam * params[PA.K] * xt * xt
-    val += 0.5 * omega * (state[ST.F1_ERR] ** 2 + state[ST.F2_ERR] ** 2)
+    gs = params[ApcParam.GS]
+    omega = params[ApcParam.GFD] / gs
+    val = 0.5 * truth[LyapunovTruth.M] * s * s + lam * params[ApcParam.K] * xt * xt
+    val += 0.5 * omega * (state[ApcState.F1_ERR] ** 2 + state[ApcState.F2_ERR] ** 2)
     for i in range(4):
-        g = params[PA.GG_M + i]
+        g = params[ApcParam.GG_M + i]
         if g > 0.0:
-            d = state[ST.TH_M + i] - truth[LT.M + i]
+            d = state[ApcState.TH_M + i] - truth[LyapunovTruth.M + i]
             val += 0.5 * d * d / g
     for valve in range(2):
         for j in range(3):
-            g = params[PA.GPSI_B0 + j]
+            g = params[ApcParam.GPSI_B0 + j]
             if g > 0.0:
-                d = state[ST.B0_1 + 3 * valve + j] - truth[LT.B0_1 + 3 * valve + j]
+                d = state[ApcState.B0_1 + 3 * valve + j] - truth[LyapunovTruth.B0_1 + 3 * valve + j]
                 val += 0.5 * d * d / (gs * g)
     return val
 
@@ -783,17 +783,17 @@ def apc_lyapunov(state, params, truth):
 # --------------------------------------------------------------------------- Python API
 
 # plain ints for the hot path (IntEnum attribute access costs ~50 ns each)
-_I_T, _I_X, _I_P1, _I_P2 = int(M.T), int(M.X), int(M.P1), int(M.P2)
-_I_XD, _I_VD, _I_AD = int(R.X_D), int(R.V_D), int(R.A_D)
-_I_F1, _I_F2, _I_DF1, _I_DF2 = int(R.F1_D), int(R.F2_D), int(R.DF1_D), int(R.DF2_D)
-_I_FN, _I_DFN = int(R.FN_D), int(R.DFN_D)
-_I_MODE = int(ST.MODE)
+_I_T, _I_X, _I_P1, _I_P2 = int(Meas.T), int(Meas.X), int(Meas.P1), int(Meas.P2)
+_I_XD, _I_VD, _I_AD = int(Ref.X_D), int(Ref.V_D), int(Ref.A_D)
+_I_F1, _I_F2, _I_DF1, _I_DF2 = int(Ref.F1_D), int(Ref.F2_D), int(Ref.DF1_D), int(Ref.DF2_D)
+_I_FN, _I_DFN = int(Ref.FN_D), int(Ref.DFN_D)
+_I_MODE = int(ApcState.MODE)
 
 _DIAG_KEYS = (
-    ("v_est", ST.V_EST), ("s", ST.S), ("x_err", ST.XT), ("f_d", ST.FD), ("df_d", ST.DFD),
-    ("f1_d", ST.F1_D), ("f2_d", ST.F2_D), ("df1_d", ST.DF1_D), ("df2_d", ST.DF2_D),
-    ("f1_err", ST.F1_ERR), ("f2_err", ST.F2_ERR), ("mdot1_d", ST.MD1), ("mdot2_d", ST.MD2),
-    ("u1_raw", ST.U1_RAW), ("u2_raw", ST.U2_RAW),
+    ("v_est", ApcState.V_EST), ("s", ApcState.S), ("x_err", ApcState.XT), ("f_d", ApcState.FD), ("df_d", ApcState.DFD),
+    ("f1_d", ApcState.F1_D), ("f2_d", ApcState.F2_D), ("df1_d", ApcState.DF1_D), ("df2_d", ApcState.DF2_D),
+    ("f1_err", ApcState.F1_ERR), ("f2_err", ApcState.F2_ERR), ("mdot1_d", ApcState.MD1), ("mdot2_d", ApcState.MD2),
+    ("u1_raw", ApcState.U1_RAW), ("u2_raw", ApcState.U2_RAW),
 )
 
 
@@ -841,10 +841,10 @@ class AdaptiveController:
 
         ``keep_deadband=True`` keeps the current deadband estimates (e.g. a loaded calibration).
         """
-        db = self.state[ST.B0_1:ST.DP_2 + 1].copy()
+        db = self.state[ApcState.B0_1:ApcState.DP_2 + 1].copy()
         self.state[:] = init_state(self.settings)
         if keep_deadband:
-            self.state[ST.B0_1:ST.DP_2 + 1] = db
+            self.state[ApcState.B0_1:ApcState.DP_2 + 1] = db
 
     def _measure(self, t: float, x: float, p1: float, p2: float) -> np.ndarray:
         """Fill the preallocated measurement vector (layout :class:`M`)."""
@@ -920,26 +920,26 @@ class AdaptiveController:
     @property
     def mode(self) -> int:
         """Current mode code (``MODE_POSITION``, ``MODE_NET_FORCE``, ``MODE_CHAMBER_FORCE``)."""
-        return int(self.state[ST.MODE])
+        return int(self.state[ApcState.MODE])
 
     @mode.setter
     def mode(self, value: int) -> None:
         if value not in (MODE_POSITION, MODE_NET_FORCE, MODE_CHAMBER_FORCE):
             raise ValueError(f"mode = {value!r}: must be MODE_POSITION, MODE_NET_FORCE or MODE_CHAMBER_FORCE")
-        self.state[ST.MODE] = float(value)
+        self.state[ApcState.MODE] = float(value)
 
     def set_adaptation(self, *, b0: bool | None = None, deadband: bool | None = None,
                        theta: bool | None = None) -> None:
         """Switch adaptations on/off at run time (``None`` leaves a flag unchanged)."""
-        for flag, idx in ((b0, ST.ADAPT_B0), (deadband, ST.ADAPT_DB), (theta, ST.ADAPT_THETA)):
+        for flag, idx in ((b0, ApcState.ADAPT_B0), (deadband, ApcState.ADAPT_DB), (theta, ApcState.ADAPT_THETA)):
             if flag is not None:
                 self.state[idx] = 1.0 if flag else 0.0
 
     @property
     def adaptation(self) -> dict[str, bool]:
         """Current adaptation flags ``{'b0', 'deadband', 'theta'}``."""
-        return {"b0": bool(self.state[ST.ADAPT_B0]), "deadband": bool(self.state[ST.ADAPT_DB]),
-                "theta": bool(self.state[ST.ADAPT_THETA])}
+        return {"b0": bool(self.state[ApcState.ADAPT_B0]), "deadband": bool(self.state[ApcState.ADAPT_DB]),
+                "theta": bool(self.state[ApcState.ADAPT_THETA])}
 
     def freeze_deadband(self) -> None:
         """Stop adapting ``d_n``, ``d_p`` of both valves (``b0`` keeps its own flag)."""
@@ -959,7 +959,7 @@ class AdaptiveController:
     def deadband(self, valve: int) -> tuple[float, float, float]:
         """Current deadband estimate of ``valve`` (1 or 2): ``(d_n, d_p, b0)`` in volts."""
         i = self._valve_index(valve)
-        return float(self.state[ST.DN_1 + i]), float(self.state[ST.DP_1 + i]), float(self.state[ST.B0_1 + i])
+        return float(self.state[ApcState.DN_1 + i]), float(self.state[ApcState.DP_1 + i]), float(self.state[ApcState.B0_1 + i])
 
     def set_deadband(self, valve: int, d_n: float, d_p: float, b0: float = 0.0) -> None:
         """Set the deadband estimate of ``valve``; values must lie inside the projection box."""
@@ -970,12 +970,12 @@ class AdaptiveController:
         if not (math.isfinite(b0) and abs(b0) <= st.b0_max):
             raise ParameterError(f"deadband b0 = {b0!r} V: |b0| must not exceed b0_max = {st.b0_max}")
         i = self._valve_index(valve)
-        self.state[ST.DN_1 + i], self.state[ST.DP_1 + i], self.state[ST.B0_1 + i] = d_n, d_p, b0
+        self.state[ApcState.DN_1 + i], self.state[ApcState.DP_1 + i], self.state[ApcState.B0_1 + i] = d_n, d_p, b0
 
     @property
     def theta(self) -> np.ndarray:
         """Copy of ``Θ = [m kg, c N·s/m, k N/m, η N]``."""
-        return self.state[ST.TH_M:ST.TH_ETA + 1].copy()
+        return self.state[ApcState.TH_M:ApcState.TH_ETA + 1].copy()
 
     @theta.setter
     def theta(self, value) -> None:
@@ -986,7 +986,7 @@ class AdaptiveController:
         if not (st.m_min <= v[0] <= st.m_max and abs(v[1]) <= st.c_max and abs(v[2]) <= st.k_max
                 and abs(v[3]) <= st.eta_max):
             raise ParameterError(f"theta = {value!r}: outside the projection box of the settings")
-        self.state[ST.TH_M:ST.TH_ETA + 1] = v
+        self.state[ApcState.TH_M:ApcState.TH_ETA + 1] = v
 
     @property
     def diagnostics(self) -> dict:
@@ -994,14 +994,14 @@ class AdaptiveController:
         s = self.state
         d = {k: float(s[i]) for k, i in _DIAG_KEYS}
         d.update(
-            region1="ABCD"[int(s[ST.REGION1])] if s[ST.REGION1] >= 0 else "",
-            region2="ABCD"[int(s[ST.REGION2])] if s[ST.REGION2] >= 0 else "",
-            saturated1=bool(s[ST.SAT1]), saturated2=bool(s[ST.SAT2]),
-            saturation_count1=int(s[ST.SAT1_COUNT]), saturation_count2=int(s[ST.SAT2_COUNT]),
-            capped1=bool(s[ST.CAP1]), capped2=bool(s[ST.CAP2]),
-            cap_count1=int(s[ST.CAP1_COUNT]), cap_count2=int(s[ST.CAP2_COUNT]),
-            fault=bool(s[ST.FAULT]), fault_count=int(s[ST.FAULT_COUNT]), fault_code=int(s[ST.FAULT_CODE]),
-            steps=int(s[ST.STEPS]), t_last=float(s[ST.T_LAST]), mode=int(s[ST.MODE]),
+            region1="ABCD"[int(s[ApcState.REGION1])] if s[ApcState.REGION1] >= 0 else "",
+            region2="ABCD"[int(s[ApcState.REGION2])] if s[ApcState.REGION2] >= 0 else "",
+            saturated1=bool(s[ApcState.SAT1]), saturated2=bool(s[ApcState.SAT2]),
+            saturation_count1=int(s[ApcState.SAT1_COUNT]), saturation_count2=int(s[ApcState.SAT2_COUNT]),
+            capped1=bool(s[ApcState.CAP1]), capped2=bool(s[ApcState.CAP2]),
+            cap_count1=int(s[ApcState.CAP1_COUNT]), cap_count2=int(s[ApcState.CAP2_COUNT]),
+            fault=bool(s[ApcState.FAULT]), fault_count=int(s[ApcState.FAULT_COUNT]), fault_code=int(s[ApcState.FAULT_CODE]),
+            steps=int(s[ApcState.STEPS]), t_last=float(s[ApcState.T_LAST]), mode=int(s[ApcState.MODE]),
         )
         return d
 

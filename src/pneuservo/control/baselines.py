@@ -76,7 +76,7 @@ import numpy as np
 from ..constants import GAMMA_AIR, P_ATM, R_AIR, T_ANR
 from ..params import ParameterError, from_dict, spec, to_dict, validate
 from ..plant.cylinder import CylinderParams
-from ..signals import M, N_MEAS, N_REF, R
+from ..signals import Meas, N_MEAS, N_REF, Ref
 from . import filters as _flt
 
 __all__ = [
@@ -111,7 +111,7 @@ SAFE_COMMAND = 5.0
 _U_HALF = 5.0
 
 
-class PP(IntEnum):
+class PidParam(IntEnum):
     """PID parameter vector indices."""
 
     DT = 0         #: control period, s
@@ -129,10 +129,10 @@ class PP(IntEnum):
     VF_A2 = 12
 
 
-N_PID_PARAM = len(PP)
+N_PID_PARAM = len(PidParam)
 
 
-class PS(IntEnum):
+class PidState(IntEnum):
     """PID state vector indices."""
 
     INIT = 0         #: 1 = (re)initialise the velocity filter on the next sample
@@ -150,10 +150,10 @@ class PS(IntEnum):
     STEPS = 12       #: samples processed
 
 
-N_PID_STATE = len(PS)
+N_PID_STATE = len(PidState)
 
 
-class SP(IntEnum):
+class SmcParam(IntEnum):
     """Sliding-mode parameter vector indices."""
 
     DT = 0          #: control period, s
@@ -186,10 +186,10 @@ class SP(IntEnum):
     VF_A2 = 27
 
 
-N_SMC_PARAM = len(SP)
+N_SMC_PARAM = len(SmcParam)
 
 
-class SS(IntEnum):
+class SmcState(IntEnum):
     """Sliding-mode state vector indices."""
 
     INIT = 0        #: 1 = (re)initialise filters and differences on the next sample
@@ -210,18 +210,18 @@ class SS(IntEnum):
     STEPS = 15      #: samples processed
 
 
-N_SMC_STATE = len(SS)
+N_SMC_STATE = len(SmcState)
 
 #: (name, unit, state index) of the PID signals worth recording.
 PID_SIGNALS: tuple[tuple[str, str, int], ...] = (
-    ("v_est", "m/s", PS.V_EST), ("x_err", "m", PS.ERR), ("integral", "V", PS.INTEG),
-    ("u_pid", "V", PS.U_PID), ("saturated", "-", PS.SAT), ("fault", "-", PS.FAULT),
+    ("v_est", "m/s", PidState.V_EST), ("x_err", "m", PidState.ERR), ("integral", "V", PidState.INTEG),
+    ("u_pid", "V", PidState.U_PID), ("saturated", "-", PidState.SAT), ("fault", "-", PidState.FAULT),
 )
 #: (name, unit, state index) of the SMC signals worth recording.
 SMC_SIGNALS: tuple[tuple[str, str, int], ...] = (
-    ("v_est", "m/s", SS.V_EST), ("a_est", "m/s²", SS.A_EST), ("x_err", "m", SS.ERR),
-    ("s", "m/s²", SS.S), ("u_eq", "V", SS.U_EQ), ("u_smc", "V", SS.U), ("saturated", "-", SS.SAT),
-    ("fault", "-", SS.FAULT),
+    ("v_est", "m/s", SmcState.V_EST), ("a_est", "m/s²", SmcState.A_EST), ("x_err", "m", SmcState.ERR),
+    ("s", "m/s²", SmcState.S), ("u_eq", "V", SmcState.U_EQ), ("u_smc", "V", SmcState.U), ("saturated", "-", SmcState.SAT),
+    ("fault", "-", SmcState.FAULT),
 )
 
 
@@ -294,11 +294,11 @@ def _filter_coeffs(cutoff: float, dt: float) -> np.ndarray:
 def pack_pid(gains: PIDGains, dt: float = 1e-3) -> np.ndarray:
     """Parameter vector (indices :class:`PP`) of :func:`pid_step`; ``dt`` control period, s."""
     p = np.zeros(N_PID_PARAM)
-    p[PP.DT] = dt
-    p[PP.KP], p[PP.KI], p[PP.KD] = gains.kp, gains.ki, gains.kd
-    p[PP.T_TRACK] = gains.tracking_time
-    p[PP.DB_N], p[PP.DB_P], p[PP.DB_BAND] = gains.deadband_negative, gains.deadband_positive, gains.deadband_band
-    p[PP.VF_B0:PP.VF_A2 + 1] = _filter_coeffs(gains.velocity_cutoff, dt)
+    p[PidParam.DT] = dt
+    p[PidParam.KP], p[PidParam.KI], p[PidParam.KD] = gains.kp, gains.ki, gains.kd
+    p[PidParam.T_TRACK] = gains.tracking_time
+    p[PidParam.DB_N], p[PidParam.DB_P], p[PidParam.DB_BAND] = gains.deadband_negative, gains.deadband_positive, gains.deadband_band
+    p[PidParam.VF_B0:PidParam.VF_A2 + 1] = _filter_coeffs(gains.velocity_cutoff, dt)
     return p
 
 
@@ -306,20 +306,20 @@ def pack_smc(cylinder: CylinderParams, gains: SMCGains, dt: float = 1e-3, p_atm:
     """Parameter vector (indices :class:`SP`) of :func:`smc_step`."""
     p = np.zeros(N_SMC_PARAM)
     lam = gains.lam
-    p[SP.DT] = dt
+    p[SmcParam.DT] = dt
     if gains.integral_action:
-        p[SP.K2], p[SP.K1], p[SP.K0] = 3.0 * lam, 3.0 * lam**2, lam**3
+        p[SmcParam.K2], p[SmcParam.K1], p[SmcParam.K0] = 3.0 * lam, 3.0 * lam**2, lam**3
     else:
-        p[SP.K2], p[SP.K1], p[SP.K0] = 2.0 * lam, lam**2, 0.0
-    p[SP.K_SW], p[SP.PHI], p[SP.INT_LIM] = gains.switching_gain, gains.boundary_layer, gains.integral_limit
-    p[SP.MASS], p[SP.VISC] = gains.mass, gains.viscous_friction
-    p[SP.COUL], p[SP.V_COUL] = gains.coulomb_friction, gains.coulomb_velocity
-    p[SP.KQ] = gains.flow_gain
-    p[SP.A1], p[SP.A2] = cylinder.area_base, cylinder.area_rod
-    p[SP.V01], p[SP.V02], p[SP.L] = cylinder.dead_volume_base, cylinder.dead_volume_rod, cylinder.stroke
-    p[SP.P_ATM], p[SP.GAMMA], p[SP.RT] = p_atm, GAMMA_AIR, R_AIR * gains.temperature
-    p[SP.DB_N], p[SP.DB_P], p[SP.DB_BAND] = gains.deadband_negative, gains.deadband_positive, gains.deadband_band
-    p[SP.VF_B0:SP.VF_A2 + 1] = _filter_coeffs(gains.velocity_cutoff, dt)
+        p[SmcParam.K2], p[SmcParam.K1], p[SmcParam.K0] = 2.0 * lam, lam**2, 0.0
+    p[SmcParam.K_SW], p[SmcParam.PHI], p[SmcParam.INT_LIM] = gains.switching_gain, gains.boundary_layer, gains.integral_limit
+    p[SmcParam.MASS], p[SmcParam.VISC] = gains.mass, gains.viscous_friction
+    p[SmcParam.COUL], p[SmcParam.V_COUL] = gains.coulomb_friction, gains.coulomb_velocity
+    p[SmcParam.KQ] = gains.flow_gain
+    p[SmcParam.A1], p[SmcParam.A2] = cylinder.area_base, cylinder.area_rod
+    p[SmcParam.V01], p[SmcParam.V02], p[SmcParam.L] = cylinder.dead_volume_base, cylinder.dead_volume_rod, cylinder.stroke
+    p[SmcParam.P_ATM], p[SmcParam.GAMMA], p[SmcParam.RT] = p_atm, GAMMA_AIR, R_AIR * gains.temperature
+    p[SmcParam.DB_N], p[SmcParam.DB_P], p[SmcParam.DB_BAND] = gains.deadband_negative, gains.deadband_positive, gains.deadband_band
+    p[SmcParam.VF_B0:SmcParam.VF_A2 + 1] = _filter_coeffs(gains.velocity_cutoff, dt)
     return p
 
 
@@ -390,9 +390,9 @@ def _valves(u, d_n, d_p, band, out):
 
 @numba.njit(cache=True)
 def _finite_meas_ref(meas, ref):
-    return (math.isfinite(meas[M.T]) and math.isfinite(meas[M.X]) and math.isfinite(meas[M.P1])
-            and math.isfinite(meas[M.P2]) and math.isfinite(ref[R.X_D]) and math.isfinite(ref[R.V_D])
-            and math.isfinite(ref[R.A_D]))
+    return (math.isfinite(meas[Meas.T]) and math.isfinite(meas[Meas.X]) and math.isfinite(meas[Meas.P1])
+            and math.isfinite(meas[Meas.P2]) and math.isfinite(ref[Ref.X_D]) and math.isfinite(ref[Ref.V_D])
+            and math.isfinite(ref[Ref.A_D]))
 
 
 @numba.njit(cache=True)
@@ -412,30 +412,30 @@ def pid_step(state, params, meas, ref, out):
     out : float64[2]
         Receives ``5 + u`` and ``5 − u`` after the deadband inverse, each in [0, 10] V.
     """
-    state[PS.STEPS] += 1.0
+    state[PidState.STEPS] += 1.0
     if not _finite_meas_ref(meas, ref):
         out[0] = SAFE_COMMAND
         out[1] = SAFE_COMMAND
-        state[PS.FAULT] = 1.0
-        state[PS.FAULT_COUNT] += 1.0
-        state[PS.INIT] = 1.0
-        state[PS.SAT] = 0.0
+        state[PidState.FAULT] = 1.0
+        state[PidState.FAULT_COUNT] += 1.0
+        state[PidState.INIT] = 1.0
+        state[PidState.SAT] = 0.0
         return
-    state[PS.FAULT] = 0.0
-    dt = params[PP.DT]
-    x = meas[M.X]
-    v = _velocity(state, params, x, PS.INIT, PS.X_PREV, PS.VF_Z1, PS.VF_Z2, PP.VF_B0, dt)
-    state[PS.INIT] = 0.0
-    e = ref[R.X_D] - x
-    u = params[PP.KP] * e + state[PS.INTEG] - params[PP.KD] * v
-    c1, deficit, sat = _valves(u, params[PP.DB_N], params[PP.DB_P], params[PP.DB_BAND], out)
+    state[PidState.FAULT] = 0.0
+    dt = params[PidParam.DT]
+    x = meas[Meas.X]
+    v = _velocity(state, params, x, PidState.INIT, PidState.X_PREV, PidState.VF_Z1, PidState.VF_Z2, PidParam.VF_B0, dt)
+    state[PidState.INIT] = 0.0
+    e = ref[Ref.X_D] - x
+    u = params[PidParam.KP] * e + state[PidState.INTEG] - params[PidParam.KD] * v
+    c1, deficit, sat = _valves(u, params[PidParam.DB_N], params[PidParam.DB_P], params[PidParam.DB_BAND], out)
     # back-calculation: bleed the integrator by what the valves could not take
-    state[PS.INTEG] += dt * (params[PP.KI] * e + deficit / params[PP.T_TRACK])
-    state[PS.V_EST] = v
-    state[PS.ERR] = e
-    state[PS.U_PID] = u
-    state[PS.U_CMD] = c1
-    state[PS.SAT] = 1.0 if sat else 0.0
+    state[PidState.INTEG] += dt * (params[PidParam.KI] * e + deficit / params[PidParam.T_TRACK])
+    state[PidState.V_EST] = v
+    state[PidState.ERR] = e
+    state[PidState.U_PID] = u
+    state[PidState.U_CMD] = c1
+    state[PidState.SAT] = 1.0 if sat else 0.0
 
 
 @numba.njit(cache=True)
@@ -455,64 +455,64 @@ def smc_step(state, params, meas, ref, out):
     out : float64[2]
         Receives ``5 + u`` and ``5 − u`` after the deadband inverse, each in [0, 10] V.
     """
-    state[SS.STEPS] += 1.0
+    state[SmcState.STEPS] += 1.0
     if not _finite_meas_ref(meas, ref):
         out[0] = SAFE_COMMAND
         out[1] = SAFE_COMMAND
-        state[SS.FAULT] = 1.0
-        state[SS.FAULT_COUNT] += 1.0
-        state[SS.INIT] = 1.0
-        state[SS.SAT] = 0.0
+        state[SmcState.FAULT] = 1.0
+        state[SmcState.FAULT_COUNT] += 1.0
+        state[SmcState.INIT] = 1.0
+        state[SmcState.SAT] = 0.0
         return
-    state[SS.FAULT] = 0.0
-    dt = params[SP.DT]
-    x = meas[M.X]
-    p1 = meas[M.P1]
-    p2 = meas[M.P2]
-    a_d = ref[R.A_D]
-    init = state[SS.INIT] != 0.0
-    v = _velocity(state, params, x, SS.INIT, SS.X_PREV, SS.VF_Z1, SS.VF_Z2, SP.VF_B0, dt)
-    j_d = 0.0 if init else (a_d - state[SS.AD_PREV]) / dt
-    state[SS.AD_PREV] = a_d
-    state[SS.INIT] = 0.0
+    state[SmcState.FAULT] = 0.0
+    dt = params[SmcParam.DT]
+    x = meas[Meas.X]
+    p1 = meas[Meas.P1]
+    p2 = meas[Meas.P2]
+    a_d = ref[Ref.A_D]
+    init = state[SmcState.INIT] != 0.0
+    v = _velocity(state, params, x, SmcState.INIT, SmcState.X_PREV, SmcState.VF_Z1, SmcState.VF_Z2, SmcParam.VF_B0, dt)
+    j_d = 0.0 if init else (a_d - state[SmcState.AD_PREV]) / dt
+    state[SmcState.AD_PREV] = a_d
+    state[SmcState.INIT] = 0.0
 
-    a1 = params[SP.A1]
-    a2 = params[SP.A2]
-    m = params[SP.MASS]
-    c = params[SP.VISC]
-    force = p1 * a1 - p2 * a2 - params[SP.P_ATM] * (a1 - a2)  # Eq. 1
-    acc = (force - c * v - params[SP.COUL] * math.tanh(v / params[SP.V_COUL])) / m
+    a1 = params[SmcParam.A1]
+    a2 = params[SmcParam.A2]
+    m = params[SmcParam.MASS]
+    c = params[SmcParam.VISC]
+    force = p1 * a1 - p2 * a2 - params[SmcParam.P_ATM] * (a1 - a2)  # Eq. 1
+    acc = (force - c * v - params[SmcParam.COUL] * math.tanh(v / params[SmcParam.V_COUL])) / m
 
-    e = x - ref[R.X_D]
-    de = v - ref[R.V_D]
+    e = x - ref[Ref.X_D]
+    de = v - ref[Ref.V_D]
     dde = acc - a_d
-    k2 = params[SP.K2]
-    k1 = params[SP.K1]
-    k0 = params[SP.K0]
-    s = dde + k2 * de + k1 * e + k0 * state[SS.INTEG]
+    k2 = params[SmcParam.K2]
+    k1 = params[SmcParam.K1]
+    k0 = params[SmcParam.K0]
+    s = dde + k2 * de + k1 * e + k0 * state[SmcState.INTEG]
 
-    L = params[SP.L]
+    L = params[SmcParam.L]
     xc = min(max(x, 0.0), L)
-    v1 = params[SP.V01] + a1 * xc
-    v2 = params[SP.V02] + a2 * (L - xc)
-    g = params[SP.GAMMA]
-    b = g * params[SP.RT] * params[SP.KQ] * (a1 / v1 + a2 / v2)   # N/s per V
+    v1 = params[SmcParam.V01] + a1 * xc
+    v2 = params[SmcParam.V02] + a2 * (L - xc)
+    g = params[SmcParam.GAMMA]
+    b = g * params[SmcParam.RT] * params[SmcParam.KQ] * (a1 / v1 + a2 / v2)   # N/s per V
     kp = g * (p1 * a1 * a1 / v1 + p2 * a2 * a2 / v2)                # N/m
     u_eq = (m * (j_d - k2 * dde - k1 * de - k0 * e) + kp * v + c * acc) / b
-    phi = params[SP.PHI]
+    phi = params[SmcParam.PHI]
     sat_s = min(max(s / phi, -1.0), 1.0)  # boundary layer: continuous in s
-    u = u_eq - params[SP.K_SW] * sat_s
-    _, _, sat = _valves(u, params[SP.DB_N], params[SP.DB_P], params[SP.DB_BAND], out)
+    u = u_eq - params[SmcParam.K_SW] * sat_s
+    _, _, sat = _valves(u, params[SmcParam.DB_N], params[SmcParam.DB_P], params[SmcParam.DB_BAND], out)
     if not sat:  # conditional integration: freeze ∫e while a valve is clipped
-        lim = params[SP.INT_LIM]
-        state[SS.INTEG] = min(max(state[SS.INTEG] + dt * e, -lim), lim)
-    state[SS.V_EST] = v
-    state[SS.A_EST] = acc
-    state[SS.ERR] = e
-    state[SS.S] = s
-    state[SS.U_EQ] = u_eq
-    state[SS.U] = u
-    state[SS.SAT] = 1.0 if sat else 0.0
+        lim = params[SmcParam.INT_LIM]
+        state[SmcState.INTEG] = min(max(state[SmcState.INTEG] + dt * e, -lim), lim)
+    state[SmcState.V_EST] = v
+    state[SmcState.A_EST] = acc
+    state[SmcState.ERR] = e
+    state[SmcState.S] = s
+    state[SmcState.U_EQ] = u_eq
+    state[SmcState.U] = u
+    state[SmcState.SAT] = 1.0 if sat else 0.0
 
 
 # --------------------------------------------------------------------------- wrappers
@@ -523,7 +523,7 @@ class _Baseline:
 
     _kernel = staticmethod(pid_step)
     _n_state = N_PID_STATE
-    _init_index = PS.INIT
+    _init_index = PidState.INIT
 
     def _setup(self) -> None:
         self.state = _init_state(self._n_state, self._init_index)
@@ -554,9 +554,9 @@ class _Baseline:
             Desired position m, velocity m/s, acceleration m/s².
         """
         m = self._meas
-        m[M.T], m[M.X], m[M.P1], m[M.P2] = t, x, p1, p2
+        m[Meas.T], m[Meas.X], m[Meas.P1], m[Meas.P2] = t, x, p1, p2
         r = self._ref
-        r[R.X_D], r[R.V_D], r[R.A_D] = x_d, v_d, a_d
+        r[Ref.X_D], r[Ref.V_D], r[Ref.A_D] = x_d, v_d, a_d
         self._kernel(self.state, self.params, m, r, self._out)
         return float(self._out[0]), float(self._out[1])
 
@@ -583,7 +583,7 @@ class PIDController(_Baseline):
 
     _kernel = staticmethod(pid_step)
     _n_state = N_PID_STATE
-    _init_index = PS.INIT
+    _init_index = PidState.INIT
     signals = PID_SIGNALS
 
     def __init__(self, gains: PIDGains | None = None, dt: float = 1e-3):
@@ -602,7 +602,7 @@ class SMCController(_Baseline):
 
     _kernel = staticmethod(smc_step)
     _n_state = N_SMC_STATE
-    _init_index = SS.INIT
+    _init_index = SmcState.INIT
     signals = SMC_SIGNALS
 
     def __init__(self, cylinder: CylinderParams | None = None, gains: SMCGains | None = None, dt: float = 1e-3,

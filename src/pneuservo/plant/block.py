@@ -22,8 +22,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .rig import N_INPUT, N_PARAM, N_STATE, P, _rk4_tuple
-from .valve import VP
+from .rig import N_INPUT, N_PARAM, N_STATE, RigParam, _rk4_tuple
+from .valve import ValveParam
 
 __all__ = ["LANES", "ROW_STATE", "ROW_INPUT", "ROW_PARAM", "N_ROWS", "BLOCK_SIZE", "lane_rows",
            "block_incompatibility", "block_substep"]
@@ -38,9 +38,9 @@ N_ROWS = ROW_PARAM + N_PARAM
 BLOCK_SIZE = N_ROWS * LANES
 
 # parameters a block holds at fixed values (row in the parameter vector → expression)
-_M1 = P.VALVE1 + VP.M
-_M2 = P.VALVE2 + VP.M
-_FIXED_PARAMS = {_M1: "0.5", _M2: "0.5", P.F_STATIC: f"W[j + {(ROW_PARAM + P.F_COULOMB) * LANES}]"}
+_M1 = RigParam.VALVE1 + ValveParam.M
+_M2 = RigParam.VALVE2 + ValveParam.M
+_FIXED_PARAMS = {_M1: "0.5", _M2: "0.5", RigParam.F_STATIC: f"W[j + {(ROW_PARAM + RigParam.F_COULOMB) * LANES}]"}
 
 
 def lane_rows(row0: int, n: int, lane: int) -> slice:
@@ -53,7 +53,7 @@ def block_incompatibility(plant_p: np.ndarray) -> str | None:
     for name, row in (("valve_base", _M1), ("valve_rod", _M2)):
         if plant_p[row] != 0.5:
             return f"{name}.subsonic_index = {plant_p[row]:g} (blocks need 0.5)"
-    if plant_p[P.F_STATIC] != plant_p[P.F_COULOMB]:
+    if plant_p[RigParam.F_STATIC] != plant_p[RigParam.F_COULOMB]:
         return "mechanics.static_friction != coulomb_friction (blocks have no Stribeck peak)"
     return None
 

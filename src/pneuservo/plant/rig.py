@@ -28,14 +28,14 @@ import numpy as np
 
 from ..constants import P_ATM, RHO_ANR, T_ANR
 from ..params import ParameterError, from_dict, spec, to_dict, validate
-from ..signals import M, N_MEAS, index_constants
+from ..signals import Meas, N_MEAS, index_constants
 from .chamber import GasParams, _chamber_gas, _chamber_rates
 from .cylinder import CylinderParams
 from .mechanics import MechanicsParams, _end_stop_force, _friction_force
 from .sensors import (
     N_SENSOR_STATE,
-    SP,
-    SS,
+    SensorParam,
+    SensorState,
     SensorParams,
     dac_quantise,
     draw_sensor_noise,
@@ -43,7 +43,7 @@ from .sensors import (
     sensors_sample,
     _filters_step,
 )
-from .valve import N_VALVE_PARAM, SPOOL_TRAVEL, VP, ValveParams, _spool_accel, _valve_chamber_inflow
+from .valve import N_VALVE_PARAM, SPOOL_TRAVEL, ValveParam, ValveParams, _spool_accel, _valve_chamber_inflow
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
@@ -78,7 +78,7 @@ __all__ = [
 RK4_REAL_AXIS_LIMIT = 2.785
 
 
-class S(IntEnum):
+class RigState(IntEnum):
     """Rig state vector indices (docs/architecture.md)."""
 
     X = 0    #: rod position from fully retracted, m
@@ -93,10 +93,10 @@ class S(IntEnum):
     ZD2 = 9  #: spool velocity of valve 2, V/s
 
 
-N_STATE = len(S)
+N_STATE = len(RigState)
 
 
-class InputIndex(IntEnum):
+class RigInputIndex(IntEnum):
     """Rig input vector indices, held constant over one control sample (as ints: :data:`I`)."""
 
     U1 = 0        #: valve 1 command, V (0–10, 5 = centre)
@@ -106,11 +106,11 @@ class InputIndex(IntEnum):
 
 
 #: :class:`InputIndex` as plain ints, for the kernels (name fixed by the architecture contract)
-I = index_constants(InputIndex)  # noqa: E741
-N_INPUT = len(I)
+RigInput = index_constants(RigInputIndex)  # noqa: E741
+N_INPUT = len(RigInput)
 
 
-class ParamIndex(IntEnum):
+class RigParamIndex(IntEnum):
     """Packed rig parameter indices (:meth:`RigParams.pack`; as ints: :data:`P`)."""
 
     A1 = 0           #: base-side piston area, m²
@@ -145,8 +145,8 @@ class ParamIndex(IntEnum):
 
 
 #: :class:`ParamIndex` as plain ints, for the kernels
-P = index_constants(ParamIndex)
-N_PARAM = P.INV_V_REG + 1
+RigParam = index_constants(RigParamIndex)
+N_PARAM = RigParam.INV_V_REG + 1
 
 
 @dataclass(frozen=True)
@@ -230,35 +230,35 @@ class RigParams:
         """Parameters as float64[N_PARAM] for the kernels (layout :class:`P`)."""
         out = np.zeros(N_PARAM)
         c, g, mech, sup = self.cylinder, self.gas, self.mechanics, self.supply
-        out[P.A1] = c.area_base
-        out[P.A2] = c.area_rod
-        out[P.STROKE] = c.stroke
-        out[P.V01] = c.dead_volume_base
-        out[P.V02] = c.dead_volume_rod
-        out[P.N_POLY] = g.polytropic_exponent
-        out[P.R_GAS] = g.gas_constant
-        out[P.T_SUPPLY] = g.supply_temperature
-        out[P.T_AMBIENT] = g.ambient_temperature
-        out[P.P_ATM] = sup.atmospheric_pressure
-        out[P.MASS] = mech.total_mass
-        out[P.G_X] = mech.gravity_along_x
-        out[P.F_COULOMB] = mech.coulomb_friction
-        out[P.F_STATIC] = mech.static_friction
-        out[P.V_STRIBECK] = mech.stribeck_velocity
-        out[P.B_VISCOUS] = mech.viscous_friction
-        out[P.V_REG] = mech.friction_smoothing_velocity
-        out[P.K_STOP] = mech.end_stop_stiffness
-        out[P.C_STOP] = mech.end_stop_damping
-        out[P.F_LOAD] = mech.load_force
-        out[P.K_SPRING] = mech.spring_stiffness
-        out[P.X_SPRING] = mech.spring_free_position
-        out[P.BLOCKED] = 1.0 if mech.blocked else 0.0
-        self.valve_base.pack_into(out, P.VALVE1)
-        self.valve_rod.pack_into(out, P.VALVE2)
-        out[P.S_SUPPLY] = math.sqrt(T_ANR / g.supply_temperature)
-        out[P.S_AMBIENT] = math.sqrt(T_ANR / g.ambient_temperature)
-        out[P.INV_MASS] = 1.0 / mech.total_mass
-        out[P.INV_V_REG] = 1.0 / mech.friction_smoothing_velocity
+        out[RigParam.A1] = c.area_base
+        out[RigParam.A2] = c.area_rod
+        out[RigParam.STROKE] = c.stroke
+        out[RigParam.V01] = c.dead_volume_base
+        out[RigParam.V02] = c.dead_volume_rod
+        out[RigParam.N_POLY] = g.polytropic_exponent
+        out[RigParam.R_GAS] = g.gas_constant
+        out[RigParam.T_SUPPLY] = g.supply_temperature
+        out[RigParam.T_AMBIENT] = g.ambient_temperature
+        out[RigParam.P_ATM] = sup.atmospheric_pressure
+        out[RigParam.MASS] = mech.total_mass
+        out[RigParam.G_X] = mech.gravity_along_x
+        out[RigParam.F_COULOMB] = mech.coulomb_friction
+        out[RigParam.F_STATIC] = mech.static_friction
+        out[RigParam.V_STRIBECK] = mech.stribeck_velocity
+        out[RigParam.B_VISCOUS] = mech.viscous_friction
+        out[RigParam.V_REG] = mech.friction_smoothing_velocity
+        out[RigParam.K_STOP] = mech.end_stop_stiffness
+        out[RigParam.C_STOP] = mech.end_stop_damping
+        out[RigParam.F_LOAD] = mech.load_force
+        out[RigParam.K_SPRING] = mech.spring_stiffness
+        out[RigParam.X_SPRING] = mech.spring_free_position
+        out[RigParam.BLOCKED] = 1.0 if mech.blocked else 0.0
+        self.valve_base.pack_into(out, RigParam.VALVE1)
+        self.valve_rod.pack_into(out, RigParam.VALVE2)
+        out[RigParam.S_SUPPLY] = math.sqrt(T_ANR / g.supply_temperature)
+        out[RigParam.S_AMBIENT] = math.sqrt(T_ANR / g.ambient_temperature)
+        out[RigParam.INV_MASS] = 1.0 / mech.total_mass
+        out[RigParam.INV_V_REG] = 1.0 / mech.friction_smoothing_velocity
         return out
 
     def pack_sensors(self) -> np.ndarray:
@@ -284,7 +284,7 @@ class RigParams:
             vp = valve.pack()
             lam = (
                 g.polytropic_exponent * g.gas_constant * T_ANR * RHO_ANR * valve.sonic_conductance
-                * vp[VP.PHI_LAM] / ((1.0 - valve.laminar_ratio) * v0)
+                * vp[ValveParam.PHI_LAM] / ((1.0 - valve.laminar_ratio) * v0)
             )
             lam_p = max(lam_p, lam)
         m = mech.total_mass
@@ -377,40 +377,40 @@ def _deriv_core(pos, vel, p1, p2, m1, m2, z1, zd1, z2, zd2, inp, p, inv_p_sup, i
     ``inv_p_sup``, ``inv_p_atm`` are 1/p_supply and 1/p_atm (1/Pa), constant over a
     substep and so computed once per substep, not per stage.
     """
-    a1 = p[P.A1]
-    a2 = p[P.A2]
-    vol1 = p[P.V01] + a1 * pos
-    vol2 = p[P.V02] + a2 * (p[P.STROKE] - pos)
-    blocked = p[P.BLOCKED] != 0.0
+    a1 = p[RigParam.A1]
+    a2 = p[RigParam.A2]
+    vol1 = p[RigParam.V01] + a1 * pos
+    vol2 = p[RigParam.V02] + a2 * (p[RigParam.STROKE] - pos)
+    blocked = p[RigParam.BLOCKED] != 0.0
     if blocked:
         vel = 0.0
-    r_gas = p[P.R_GAS]
-    n = p[P.N_POLY]
-    t_sup = p[P.T_SUPPLY]
-    t_amb = p[P.T_AMBIENT]
-    p_sup = inp[I.P_SUPPLY]
-    p_atm = p[P.P_ATM]
+    r_gas = p[RigParam.R_GAS]
+    n = p[RigParam.N_POLY]
+    t_sup = p[RigParam.T_SUPPLY]
+    t_amb = p[RigParam.T_AMBIENT]
+    p_sup = inp[RigInput.P_SUPPLY]
+    p_atm = p[RigParam.P_ATM]
     inv_p1, inv_vol1, temp1, s_ch1 = _chamber_gas(p1, m1, vol1, r_gas)
     inv_p2, inv_vol2, temp2, s_ch2 = _chamber_gas(p2, m2, vol2, r_gas)
 
-    s_sup = p[P.S_SUPPLY]
-    s_amb = p[P.S_AMBIENT]
+    s_sup = p[RigParam.S_SUPPLY]
+    s_amb = p[RigParam.S_AMBIENT]
     w1, e1 = _valve_chamber_inflow(z1, p1, inv_p1, temp1, s_ch1, p_sup, inv_p_sup, t_sup, s_sup, p_atm, inv_p_atm,
-                                   t_amb, s_amb, p, P.VALVE1)
+                                   t_amb, s_amb, p, RigParam.VALVE1)
     w2, e2 = _valve_chamber_inflow(z2, p2, inv_p2, temp2, s_ch2, p_sup, inv_p_sup, t_sup, s_sup, p_atm, inv_p_atm,
-                                   t_amb, s_amb, p, P.VALVE2)
+                                   t_amb, s_amb, p, RigParam.VALVE2)
     dp1, dm1 = _chamber_rates(p1, inv_vol1, a1 * vel, w1, e1, n, r_gas)
     dp2, dm2 = _chamber_rates(p2, inv_vol2, -a2 * vel, w2, e2, n, r_gas)
-    dzd1 = _spool_accel(inp[I.U1], z1, zd1, p, P.VALVE1)
-    dzd2 = _spool_accel(inp[I.U2], z2, zd2, p, P.VALVE2)
+    dzd1 = _spool_accel(inp[RigInput.U1], z1, zd1, p, RigParam.VALVE1)
+    dzd2 = _spool_accel(inp[RigInput.U2], z2, zd2, p, RigParam.VALVE2)
 
     if blocked:
         return (0.0, 0.0, dp1, dp2, dm1, dm2, zd1, dzd1, zd2, dzd2)
     force = p1 * a1 - p2 * a2 - p_atm * (a1 - a2)  # Eq. 1
-    force -= _friction_force(vel, p[P.F_COULOMB], p[P.F_STATIC], p[P.V_STRIBECK], p[P.B_VISCOUS], p[P.INV_V_REG])
-    force += _end_stop_force(pos, vel, p[P.STROKE], p[P.K_STOP], p[P.C_STOP])
-    force += inp[I.F_EXT] + p[P.F_LOAD] - p[P.K_SPRING] * (pos - p[P.X_SPRING])
-    return (vel, force * p[P.INV_MASS] + p[P.G_X], dp1, dp2, dm1, dm2, zd1, dzd1, zd2, dzd2)
+    force -= _friction_force(vel, p[RigParam.F_COULOMB], p[RigParam.F_STATIC], p[RigParam.V_STRIBECK], p[RigParam.B_VISCOUS], p[RigParam.INV_V_REG])
+    force += _end_stop_force(pos, vel, p[RigParam.STROKE], p[RigParam.K_STOP], p[RigParam.C_STOP])
+    force += inp[RigInput.F_EXT] + p[RigParam.F_LOAD] - p[RigParam.K_SPRING] * (pos - p[RigParam.X_SPRING])
+    return (vel, force * p[RigParam.INV_MASS] + p[RigParam.G_X], dp1, dp2, dm1, dm2, zd1, dzd1, zd2, dzd2)
 
 
 @numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
@@ -446,7 +446,7 @@ def rig_deriv(t, x, inp, p, dxdt):
     valves ISO 6358 (docs/plant.md).
     """
     d = _deriv_core(x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9], inp, p,
-                    1.0 / inp[I.P_SUPPLY], 1.0 / p[P.P_ATM])
+                    1.0 / inp[RigInput.P_SUPPLY], 1.0 / p[RigParam.P_ATM])
     for i in range(N_STATE):
         dxdt[i] = d[i]
 
@@ -477,8 +477,8 @@ def _rk4_tuple(xt, inp, p, h):
     :func:`rig_step`, :func:`rig_advance_sample`) or as tuples (one lane of the vectorised batch kernel,
     :mod:`pneuservo.plant.block`): this is the one RK4 step of both.
     """
-    inv_ps = 1.0 / inp[I.P_SUPPLY]
-    inv_pa = 1.0 / p[P.P_ATM]
+    inv_ps = 1.0 / inp[RigInput.P_SUPPLY]
+    inv_pa = 1.0 / p[RigParam.P_ATM]
     k1 = _stage(xt, _ZERO10, 0.0, inp, p, inv_ps, inv_pa)
     k2 = _stage(xt, k1, 0.5 * h, inp, p, inv_ps, inv_pa)
     k3 = _stage(xt, k2, 0.5 * h, inp, p, inv_ps, inv_pa)
@@ -517,22 +517,22 @@ def rig_step(t, x, inp, p, h, n_sub, work):
 @numba.njit(cache=True, error_model="numpy")
 def valve_flows(x, inp, p, out2):
     """Mass flows into chamber 1 and 2 (kg/s, positive filling) at state ``x``."""
-    pos = x[S.X]
-    vol1 = p[P.V01] + p[P.A1] * pos
-    vol2 = p[P.V02] + p[P.A2] * (p[P.STROKE] - pos)
-    r_gas = p[P.R_GAS]
-    inv_p1, _, temp1, s_ch1 = _chamber_gas(x[S.P1], x[S.M1], vol1, r_gas)
-    inv_p2, _, temp2, s_ch2 = _chamber_gas(x[S.P2], x[S.M2], vol2, r_gas)
-    p_sup = inp[I.P_SUPPLY]
-    p_atm = p[P.P_ATM]
-    t_sup = p[P.T_SUPPLY]
-    t_amb = p[P.T_AMBIENT]
-    s_sup = p[P.S_SUPPLY]
-    s_amb = p[P.S_AMBIENT]
-    w1, _ = _valve_chamber_inflow(x[S.Z1], x[S.P1], inv_p1, temp1, s_ch1, p_sup, 1.0 / p_sup, t_sup, s_sup, p_atm,
-                                  1.0 / p_atm, t_amb, s_amb, p, P.VALVE1)
-    w2, _ = _valve_chamber_inflow(x[S.Z2], x[S.P2], inv_p2, temp2, s_ch2, p_sup, 1.0 / p_sup, t_sup, s_sup, p_atm,
-                                  1.0 / p_atm, t_amb, s_amb, p, P.VALVE2)
+    pos = x[RigState.X]
+    vol1 = p[RigParam.V01] + p[RigParam.A1] * pos
+    vol2 = p[RigParam.V02] + p[RigParam.A2] * (p[RigParam.STROKE] - pos)
+    r_gas = p[RigParam.R_GAS]
+    inv_p1, _, temp1, s_ch1 = _chamber_gas(x[RigState.P1], x[RigState.M1], vol1, r_gas)
+    inv_p2, _, temp2, s_ch2 = _chamber_gas(x[RigState.P2], x[RigState.M2], vol2, r_gas)
+    p_sup = inp[RigInput.P_SUPPLY]
+    p_atm = p[RigParam.P_ATM]
+    t_sup = p[RigParam.T_SUPPLY]
+    t_amb = p[RigParam.T_AMBIENT]
+    s_sup = p[RigParam.S_SUPPLY]
+    s_amb = p[RigParam.S_AMBIENT]
+    w1, _ = _valve_chamber_inflow(x[RigState.Z1], x[RigState.P1], inv_p1, temp1, s_ch1, p_sup, 1.0 / p_sup, t_sup, s_sup, p_atm,
+                                  1.0 / p_atm, t_amb, s_amb, p, RigParam.VALVE1)
+    w2, _ = _valve_chamber_inflow(x[RigState.Z2], x[RigState.P2], inv_p2, temp2, s_ch2, p_sup, 1.0 / p_sup, t_sup, s_sup, p_atm,
+                                  1.0 / p_atm, t_amb, s_amb, p, RigParam.VALVE2)
     out2[0] = w1
     out2[1] = w2
 
@@ -544,7 +544,7 @@ def rig_advance_sample(t, x, inp, p, sp, h, n_sub, work, sstate):
     Equivalent to alternating ``rig_step(..., 1, work)`` and ``sensors_update``; the
     filter step check is done once per sample.
     """
-    if abs(h - sp[SP.H]) > 1e-9 * sp[SP.H]:
+    if abs(h - sp[SensorParam.H]) > 1e-9 * sp[SensorParam.H]:
         raise ValueError("rig_advance_sample: h differs from the substep the filter was designed for")
     xt = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9])
     for _ in range(n_sub):
@@ -643,21 +643,21 @@ class Rig:
             raise ParameterError("initial_state: pressures and temperature must be positive")
         v1, v2 = rp.chamber_volumes(position)
         x = np.zeros(N_STATE)
-        x[S.X] = position
-        x[S.V] = 0.0 if rp.mechanics.blocked else velocity
-        x[S.P1] = p1
-        x[S.P2] = p2
-        x[S.M1] = p1 * v1 / (rp.gas.gas_constant * temp)
-        x[S.M2] = p2 * v2 / (rp.gas.gas_constant * temp)
+        x[RigState.X] = position
+        x[RigState.V] = 0.0 if rp.mechanics.blocked else velocity
+        x[RigState.P1] = p1
+        x[RigState.P2] = p2
+        x[RigState.M1] = p1 * v1 / (rp.gas.gas_constant * temp)
+        x[RigState.M2] = p2 * v2 / (rp.gas.gas_constant * temp)
         return x
 
     def inputs(self, u1: float = 5.0, u2: float = 5.0, f_ext: float = 0.0, p_supply: float | None = None) -> np.ndarray:
         """Input vector (layout :class:`I`); supply defaults to the nominal supply pressure."""
         inp = np.zeros(N_INPUT)
-        inp[I.U1] = u1
-        inp[I.U2] = u2
-        inp[I.F_EXT] = f_ext
-        inp[I.P_SUPPLY] = self.params.supply.pressure if p_supply is None else p_supply
+        inp[RigInput.U1] = u1
+        inp[RigInput.U2] = u2
+        inp[RigInput.F_EXT] = f_ext
+        inp[RigInput.P_SUPPLY] = self.params.supply.pressure if p_supply is None else p_supply
         return inp
 
     def deriv(self, x: np.ndarray, inp: np.ndarray, t: float = 0.0) -> np.ndarray:
@@ -679,13 +679,13 @@ class Rig:
     def chamber_forces(self, x: np.ndarray) -> tuple[float, float]:
         """Absolute chamber forces (f1, f2) = (p1 a1, p2 a2), N (paper Eq. 1)."""
         c = self.params.cylinder
-        return float(x[S.P1] * c.area_base), float(x[S.P2] * c.area_rod)
+        return float(x[RigState.P1] * c.area_base), float(x[RigState.P2] * c.area_rod)
 
     def temperatures(self, x: np.ndarray) -> tuple[float, float]:
         """Chamber gas temperatures T = p V / (m R), K."""
-        v1, v2 = self.volumes(x[S.X])
+        v1, v2 = self.volumes(x[RigState.X])
         r = self.params.gas.gas_constant
-        return float(x[S.P1] * v1 / (x[S.M1] * r)), float(x[S.P2] * v2 / (x[S.M2] * r))
+        return float(x[RigState.P1] * v1 / (x[RigState.M1] * r)), float(x[RigState.P2] * v2 / (x[RigState.M2] * r))
 
 
 @dataclass(frozen=True)
@@ -724,7 +724,7 @@ class OpenLoopResult:
     def table(self) -> np.ndarray:
         """All series as one float64[n + 1, len(COLUMNS)] array, in :attr:`COLUMNS` order."""
         return np.column_stack([
-            self.time, self.state, self.inputs, self.meas[:, M.X], self.meas[:, M.P1], self.meas[:, M.P2],
+            self.time, self.state, self.inputs, self.meas[:, Meas.X], self.meas[:, Meas.P1], self.meas[:, Meas.P2],
         ])
 
     def to_csv(self, path: str | os.PathLike, overwrite: bool = False) -> Path:
@@ -746,25 +746,25 @@ class OpenLoopResult:
         fig = Figure(figsize=(8, 8), layout="constrained")
         axes = fig.subplots(3, 1, sharex=True)
         t = self.time
-        axes[0].plot(t, self.state[:, S.X] * 1e3, label="x (true)")
-        axes[0].plot(t, self.meas[:, M.X] * 1e3, lw=0.8, alpha=0.7, label="x (measured)")
+        axes[0].plot(t, self.state[:, RigState.X] * 1e3, label="x (true)")
+        axes[0].plot(t, self.meas[:, Meas.X] * 1e3, lw=0.8, alpha=0.7, label="x (measured)")
         axes[0].axhline(self.rig.cylinder.stroke * 1e3, color="0.6", ls=":", lw=0.8)
         axes[0].axhline(0.0, color="0.6", ls=":", lw=0.8)
         axes[0].set_ylabel("position / mm")
-        axes[1].plot(t, self.state[:, S.P1] / 1e3, label="p1 (base)")
-        axes[1].plot(t, self.state[:, S.P2] / 1e3, label="p2 (rod)")
-        axes[1].plot(t, self.inputs[:, I.P_SUPPLY] / 1e3, color="0.5", ls="--", lw=0.8, label="supply")
+        axes[1].plot(t, self.state[:, RigState.P1] / 1e3, label="p1 (base)")
+        axes[1].plot(t, self.state[:, RigState.P2] / 1e3, label="p2 (rod)")
+        axes[1].plot(t, self.inputs[:, RigInput.P_SUPPLY] / 1e3, color="0.5", ls="--", lw=0.8, label="supply")
         axes[1].set_ylabel("pressure / kPa abs")
-        axes[2].plot(t, self.state[:, S.Z1], label="z1 spool")
-        axes[2].plot(t, self.state[:, S.Z2], label="z2 spool")
-        axes[2].plot(t, self.inputs[:, I.U1] - SPOOL_TRAVEL, ls="--", lw=0.8, label="u1 − 5 V")
-        axes[2].plot(t, self.inputs[:, I.U2] - SPOOL_TRAVEL, ls="--", lw=0.8, label="u2 − 5 V")
+        axes[2].plot(t, self.state[:, RigState.Z1], label="z1 spool")
+        axes[2].plot(t, self.state[:, RigState.Z2], label="z2 spool")
+        axes[2].plot(t, self.inputs[:, RigInput.U1] - SPOOL_TRAVEL, ls="--", lw=0.8, label="u1 − 5 V")
+        axes[2].plot(t, self.inputs[:, RigInput.U2] - SPOOL_TRAVEL, ls="--", lw=0.8, label="u2 − 5 V")
         axes[2].set_ylabel("spool / V")
         axes[2].set_xlabel("time / s")
         for ax in axes:
             ax.legend(loc="best", fontsize=8)
             ax.grid(True, alpha=0.3)
-        fig.suptitle(f"open loop: u1 = {self.inputs[0, I.U1]:.3f} V, u2 = {self.inputs[0, I.U2]:.3f} V")
+        fig.suptitle(f"open loop: u1 = {self.inputs[0, RigInput.U1]:.3f} V, u2 = {self.inputs[0, RigInput.U2]:.3f} V")
         return fig, axes
 
     def save(self, out_dir: str | os.PathLike, overwrite: bool = False, stem: str = "openloop") -> list[Path]:
@@ -866,19 +866,19 @@ def simulate_open_loop(
     n = max(int(round(duration / rig.control_period)), 1)
     time = np.arange(n + 1) * rig.control_period
     inputs = np.zeros((n + 1, N_INPUT))
-    for idx, name, value in ((I.U1, "u1", u1), (I.U2, "u2", u2)):
+    for idx, name, value in ((RigInput.U1, "u1", u1), (RigInput.U2, "u2", u2)):
         raw = _per_sample(name, value, n)
         if np.any(raw < 0.0) or np.any(raw > 10.0):
             raise ParameterError(f"simulate_open_loop: {name} must lie in [0, 10] V")
         _dac_series(raw, plant.sp, inputs[:n, idx])
-    inputs[:n, I.F_EXT] = _per_sample("f_ext", f_ext, n)
+    inputs[:n, RigInput.F_EXT] = _per_sample("f_ext", f_ext, n)
     if p_supply is None:
-        inputs[:n, I.P_SUPPLY] = supply_pressure_series(rig.supply, time[:n])
+        inputs[:n, RigInput.P_SUPPLY] = supply_pressure_series(rig.supply, time[:n])
     else:
         ps = _per_sample("p_supply", p_supply, n)
         if np.any(ps <= rig.supply.atmospheric_pressure):
             raise ParameterError("simulate_open_loop: p_supply must stay above atmospheric pressure")
-        inputs[:n, I.P_SUPPLY] = ps
+        inputs[:n, RigInput.P_SUPPLY] = ps
     inputs[n] = inputs[n - 1]
     x = plant.initial_state() if x0 is None else np.array(x0, dtype=np.float64)
     if x.shape != (N_STATE,):
@@ -898,6 +898,6 @@ def simulate_open_loop(
         state=states,
         meas=meas,
         inputs=inputs,
-        saturated_position=int(sstate[SS.SAT_X]),
-        saturated_pressure=int(sstate[SS.SAT_P]),
+        saturated_position=int(sstate[SensorState.SAT_X]),
+        saturated_pressure=int(sstate[SensorState.SAT_P]),
     )

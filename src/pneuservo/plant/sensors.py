@@ -22,7 +22,7 @@ import numba
 import numpy as np
 
 from ..params import ParameterError, spec, validate
-from ..signals import M
+from ..signals import Meas
 
 __all__ = [
     "SensorParams",
@@ -42,7 +42,7 @@ __all__ = [
 DEFAULT_SUBSTEP = 1.0e-4
 
 
-class SP(IntEnum):
+class SensorParam(IntEnum):
     """Packed sensor parameter indices."""
 
     X_RANGE = 0      #: potentiometer / position ADC full scale, m
@@ -60,10 +60,10 @@ class SP(IntEnum):
     H = 12           #: substep the filter was designed for, s
 
 
-N_SENSOR_PARAM = len(SP)
+N_SENSOR_PARAM = len(SensorParam)
 
 
-class SS(IntEnum):
+class SensorState(IntEnum):
     """Sensor state indices (filter memories, latest filtered values, time, diagnostics)."""
 
     X_W1 = 0    #: position filter memory 1 (transposed direct form II)
@@ -80,7 +80,7 @@ class SS(IntEnum):
     SAT_P = 11  #: number of saturated pressure samples (both channels)
 
 
-N_SENSOR_STATE = len(SS)
+N_SENSOR_STATE = len(SensorState)
 
 
 @dataclass(frozen=True)
@@ -162,17 +162,17 @@ class SensorParams:
             filter is only valid for that step (the kernel checks).
         """
         out = np.zeros(N_SENSOR_PARAM)
-        out[SP.X_RANGE] = self.position_range
-        out[SP.LIN_ERR] = self.pot_linearity_error * self.position_range
-        out[SP.P_MIN] = self.pressure_min
-        out[SP.P_MAX] = self.pressure_max
-        out[SP.ADC_MAX] = 2.0**self.adc_bits - 1.0
-        out[SP.DAC_MAX] = 2.0**self.dac_bits - 1.0
-        out[SP.DAC_RANGE] = self.dac_range
+        out[SensorParam.X_RANGE] = self.position_range
+        out[SensorParam.LIN_ERR] = self.pot_linearity_error * self.position_range
+        out[SensorParam.P_MIN] = self.pressure_min
+        out[SensorParam.P_MAX] = self.pressure_max
+        out[SensorParam.ADC_MAX] = 2.0**self.adc_bits - 1.0
+        out[SensorParam.DAC_MAX] = 2.0**self.dac_bits - 1.0
+        out[SensorParam.DAC_RANGE] = self.dac_range
         sos = self.filter_sos(substep)
-        out[SP.B0], out[SP.B1], out[SP.B2] = sos[0], sos[1], sos[2]
-        out[SP.A1], out[SP.A2] = sos[4], sos[5]
-        out[SP.H] = substep
+        out[SensorParam.B0], out[SensorParam.B1], out[SensorParam.B2] = sos[0], sos[1], sos[2]
+        out[SensorParam.A1], out[SensorParam.A2] = sos[4], sos[5]
+        out[SensorParam.H] = substep
         return out
 
     def noise_std(self) -> np.ndarray:
@@ -240,20 +240,20 @@ _SP2 = 3
 @numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
 def _pot_reading(x, sp):
     """Potentiometer output in metres, including the linearity bow."""
-    eps = sp[SP.LIN_ERR]
+    eps = sp[SensorParam.LIN_ERR]
     if eps == 0.0:
         # no bow (the default): skip a sine per substep, ~40 % of the filter cost
         return x
-    r = sp[SP.X_RANGE]
+    r = sp[SensorParam.X_RANGE]
     return x + eps * math.sin(math.pi * x / r)
 
 
 @numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
 def _biquad(u, sstate, i1, sp):
     """One step of the anti-alias biquad (transposed direct form II); returns y."""
-    y = sp[SP.B0] * u + sstate[i1]
-    sstate[i1] = sp[SP.B1] * u - sp[SP.A1] * y + sstate[i1 + 1]
-    sstate[i1 + 1] = sp[SP.B2] * u - sp[SP.A2] * y
+    y = sp[SensorParam.B0] * u + sstate[i1]
+    sstate[i1] = sp[SensorParam.B1] * u - sp[SensorParam.A1] * y + sstate[i1 + 1]
+    sstate[i1 + 1] = sp[SensorParam.B2] * u - sp[SensorParam.A2] * y
     return y
 
 
@@ -264,18 +264,18 @@ def sensors_init(x, sp, t0, sstate):
     for k in range(3):
         u = vals[k]
         # DC gain 1: y = u, w1 = (1 − b0) u, w2 = (b2 − a2) u
-        sstate[2 * k] = (1.0 - sp[SP.B0]) * u
-        sstate[2 * k + 1] = (sp[SP.B2] - sp[SP.A2]) * u
-        sstate[SS.X_Y + k] = u
-    sstate[SS.T] = t0
-    sstate[SS.SAT_X] = 0.0
-    sstate[SS.SAT_P] = 0.0
+        sstate[2 * k] = (1.0 - sp[SensorParam.B0]) * u
+        sstate[2 * k + 1] = (sp[SensorParam.B2] - sp[SensorParam.A2]) * u
+        sstate[SensorState.X_Y + k] = u
+    sstate[SensorState.T] = t0
+    sstate[SensorState.SAT_X] = 0.0
+    sstate[SensorState.SAT_P] = 0.0
 
 
 @numba.njit(cache=True, error_model="numpy", _nrt=False)
 def sensors_update(x, sp, h, sstate):
     """Advance the anti-alias filters by one plant substep ``h`` (s) with rig state ``x``."""
-    if abs(h - sp[SP.H]) > 1e-9 * sp[SP.H]:
+    if abs(h - sp[SensorParam.H]) > 1e-9 * sp[SensorParam.H]:
         raise ValueError("sensors_update: h differs from the substep the filter was designed for")
     _filters_step(x, sp, h, sstate)
 
@@ -283,10 +283,10 @@ def sensors_update(x, sp, h, sstate):
 @numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
 def _filters_step(x, sp, h, sstate):
     """The filter update of :func:`sensors_update` without the step check (for inlining)."""
-    sstate[SS.X_Y] = _biquad(_pot_reading(x[_SX], sp), sstate, SS.X_W1, sp)
-    sstate[SS.P1_Y] = _biquad(x[_SP1], sstate, SS.P1_W1, sp)
-    sstate[SS.P2_Y] = _biquad(x[_SP2], sstate, SS.P2_W1, sp)
-    sstate[SS.T] += h
+    sstate[SensorState.X_Y] = _biquad(_pot_reading(x[_SX], sp), sstate, SensorState.X_W1, sp)
+    sstate[SensorState.P1_Y] = _biquad(x[_SP1], sstate, SensorState.P1_W1, sp)
+    sstate[SensorState.P2_Y] = _biquad(x[_SP2], sstate, SensorState.P2_W1, sp)
+    sstate[SensorState.T] += h
 
 
 @numba.njit(cache=True, error_model="numpy", _nrt=False)
@@ -310,17 +310,17 @@ def sensors_sample(sstate, sp, noise3, meas4):
     Writes ``meas4`` (layout :class:`pneuservo.signals.M`) and counts saturated readings
     in ``sstate[SS.SAT_X]`` / ``sstate[SS.SAT_P]``.
     """
-    n_max = sp[SP.ADC_MAX]
-    meas4[M.T] = sstate[SS.T]
-    v, s = _adc(sstate[SS.X_Y] + noise3[0], 0.0, sp[SP.X_RANGE], n_max)
-    meas4[M.X] = v
-    sstate[SS.SAT_X] += s
-    v, s = _adc(sstate[SS.P1_Y] + noise3[1], sp[SP.P_MIN], sp[SP.P_MAX], n_max)
-    meas4[M.P1] = v
-    sstate[SS.SAT_P] += s
-    v, s = _adc(sstate[SS.P2_Y] + noise3[2], sp[SP.P_MIN], sp[SP.P_MAX], n_max)
-    meas4[M.P2] = v
-    sstate[SS.SAT_P] += s
+    n_max = sp[SensorParam.ADC_MAX]
+    meas4[Meas.T] = sstate[SensorState.T]
+    v, s = _adc(sstate[SensorState.X_Y] + noise3[0], 0.0, sp[SensorParam.X_RANGE], n_max)
+    meas4[Meas.X] = v
+    sstate[SensorState.SAT_X] += s
+    v, s = _adc(sstate[SensorState.P1_Y] + noise3[1], sp[SensorParam.P_MIN], sp[SensorParam.P_MAX], n_max)
+    meas4[Meas.P1] = v
+    sstate[SensorState.SAT_P] += s
+    v, s = _adc(sstate[SensorState.P2_Y] + noise3[2], sp[SensorParam.P_MIN], sp[SensorParam.P_MAX], n_max)
+    meas4[Meas.P2] = v
+    sstate[SensorState.SAT_P] += s
 
 
 @numba.njit(cache=True, error_model="numpy", _nrt=False)
@@ -329,8 +329,8 @@ def dac_quantise(u, sp):
 
     Note that 5 V (centre) is not a DAC level: it comes out as 5.0012 V.
     """
-    n_max = sp[SP.DAC_MAX]
-    full = sp[SP.DAC_RANGE]
+    n_max = sp[SensorParam.DAC_MAX]
+    full = sp[SensorParam.DAC_RANGE]
     code = np.floor(u / full * n_max + 0.5)
     code = min(max(code, 0.0), n_max)
     return code * full / n_max

@@ -139,11 +139,11 @@ class ValveParamIndex(IntEnum):
 
 
 #: :class:`ValveParamIndex` as plain ints, for the kernels
-VP = index_constants(ValveParamIndex)
-N_VALVE_PARAM = len(VP)
+ValveParam = index_constants(ValveParamIndex)
+N_VALVE_PARAM = len(ValveParam)
 #: an overlap's derived 1/span sits this far after it (:func:`_set_overlap`)
-INV_SPAN_OFFSET = VP.INV_SPAN_NEG - VP.OVL_NEG
-assert VP.INV_SPAN_POS - VP.OVL_POS == INV_SPAN_OFFSET
+INV_SPAN_OFFSET = ValveParam.INV_SPAN_NEG - ValveParam.OVL_NEG
+assert ValveParam.INV_SPAN_POS - ValveParam.OVL_POS == INV_SPAN_OFFSET
 
 
 @dataclass(frozen=True)
@@ -187,18 +187,18 @@ class ValveParams:
 
     def pack_into(self, out: np.ndarray, base: int) -> None:
         """Write this valve's block (layout :class:`VP`) into ``out[base:base + N_VALVE_PARAM]``."""
-        out[base + VP.WN] = self.natural_frequency
-        out[base + VP.ZETA] = self.damping_ratio
-        _set_overlap(out, base + VP.OVL_NEG, self.overlap_negative)
-        _set_overlap(out, base + VP.OVL_POS, self.overlap_positive)
-        out[base + VP.C_MAX] = self.sonic_conductance
-        out[base + VP.C_LEAK] = self.leakage_conductance
-        out[base + VP.B] = self.critical_ratio
-        out[base + VP.M] = self.subsonic_index
-        out[base + VP.PR_LAM] = self.laminar_ratio
-        out[base + VP.PHI_LAM] = _phi_at(self.laminar_ratio, self.critical_ratio, self.subsonic_index)
-        out[base + VP.INV_1MB] = 1.0 / (1.0 - self.critical_ratio)
-        out[base + VP.LAM_SLOPE] = out[base + VP.PHI_LAM] / (1.0 - self.laminar_ratio)
+        out[base + ValveParam.WN] = self.natural_frequency
+        out[base + ValveParam.ZETA] = self.damping_ratio
+        _set_overlap(out, base + ValveParam.OVL_NEG, self.overlap_negative)
+        _set_overlap(out, base + ValveParam.OVL_POS, self.overlap_positive)
+        out[base + ValveParam.C_MAX] = self.sonic_conductance
+        out[base + ValveParam.C_LEAK] = self.leakage_conductance
+        out[base + ValveParam.B] = self.critical_ratio
+        out[base + ValveParam.M] = self.subsonic_index
+        out[base + ValveParam.PR_LAM] = self.laminar_ratio
+        out[base + ValveParam.PHI_LAM] = _phi_at(self.laminar_ratio, self.critical_ratio, self.subsonic_index)
+        out[base + ValveParam.INV_1MB] = 1.0 / (1.0 - self.critical_ratio)
+        out[base + ValveParam.LAM_SLOPE] = out[base + ValveParam.PHI_LAM] / (1.0 - self.laminar_ratio)
 
     def pack(self) -> np.ndarray:
         """This valve alone as float64[N_VALVE_PARAM] (layout :class:`VP`)."""
@@ -209,7 +209,7 @@ class ValveParams:
     def opening(self, z: float) -> tuple[float, float]:
         """Opening fractions (supply path, exhaust path) at spool position ``z`` (V)."""
         vp = self.pack()
-        return _opening(z, vp[VP.OVL_NEG], vp[VP.OVL_POS], vp[VP.INV_SPAN_NEG], vp[VP.INV_SPAN_POS])
+        return _opening(z, vp[ValveParam.OVL_NEG], vp[ValveParam.OVL_POS], vp[ValveParam.INV_SPAN_NEG], vp[ValveParam.INV_SPAN_POS])
 
     def conductances(self, z: float) -> tuple[float, float]:
         """Conductances (supply path, exhaust path) at spool position ``z``, m³/(s·Pa)."""
@@ -249,7 +249,7 @@ def mass_flow(
     inv_a = 1.0 / p_a if p_a != 0.0 else math.inf
     inv_b = 1.0 / p_b if p_b != 0.0 else math.inf
     return _mass_flow(conductance, p_a, inv_a, s_a, p_b, inv_b, s_b,
-                      vp[VP.B], vp[VP.M], vp[VP.PR_LAM], vp[VP.INV_1MB], vp[VP.LAM_SLOPE])
+                      vp[ValveParam.B], vp[ValveParam.M], vp[ValveParam.PR_LAM], vp[ValveParam.INV_1MB], vp[ValveParam.LAM_SLOPE])
 
 
 # --------------------------------------------------------------------------- kernels
@@ -336,15 +336,15 @@ def _valve_chamber_inflow(z, p_ch, inv_p_ch, t_ch, s_ch, p_sup, inv_p_sup, t_sup
     ``s_exh`` are sqrt(T_ANR / T) of the chamber, supply and exhaust air, ``inv_p_*`` the
     reciprocal pressures (1/Pa).
     """
-    fs, fe = _opening(z, p[base + VP.OVL_NEG], p[base + VP.OVL_POS], p[base + VP.INV_SPAN_NEG],
-                      p[base + VP.INV_SPAN_POS])
-    c_leak = p[base + VP.C_LEAK]
-    c_span = p[base + VP.C_MAX] - c_leak
-    b = p[base + VP.B]
-    m = p[base + VP.M]
-    pr_lam = p[base + VP.PR_LAM]
-    inv_1mb = p[base + VP.INV_1MB]
-    lam_slope = p[base + VP.LAM_SLOPE]
+    fs, fe = _opening(z, p[base + ValveParam.OVL_NEG], p[base + ValveParam.OVL_POS], p[base + ValveParam.INV_SPAN_NEG],
+                      p[base + ValveParam.INV_SPAN_POS])
+    c_leak = p[base + ValveParam.C_LEAK]
+    c_span = p[base + ValveParam.C_MAX] - c_leak
+    b = p[base + ValveParam.B]
+    m = p[base + ValveParam.M]
+    pr_lam = p[base + ValveParam.PR_LAM]
+    inv_1mb = p[base + ValveParam.INV_1MB]
+    lam_slope = p[base + ValveParam.LAM_SLOPE]
     # supply → chamber (reverse when the chamber is above supply)
     q_s = _mass_flow(c_leak + c_span * fs, p_sup, inv_p_sup, s_sup, p_ch, inv_p_ch, s_ch, b, m, pr_lam, inv_1mb, lam_slope)
     # exhaust → chamber (normally negative: the chamber empties to atmosphere)
@@ -356,7 +356,7 @@ def _valve_chamber_inflow(z, p_ch, inv_p_ch, t_ch, s_ch, p_sup, inv_p_sup, t_sup
 @numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
 def _spool_accel(u, z, zd, p, base):
     """Spool acceleration (V/s²): 2nd-order response to the command u (0–10 V)."""
-    wn = p[base + VP.WN]
+    wn = p[base + ValveParam.WN]
     u = min(max(u, 0.0), 2.0 * SPOOL_TRAVEL)  # the valve driver accepts 0–10 V only
-    return wn * wn * (u - SPOOL_TRAVEL - z) - 2.0 * p[base + VP.ZETA] * wn * zd
+    return wn * wn * (u - SPOOL_TRAVEL - z) - 2.0 * p[base + ValveParam.ZETA] * wn * zd
 

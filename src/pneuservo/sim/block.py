@@ -25,7 +25,7 @@ from ..control.baselines import pid_step, smc_step
 from ..plant.block import (BLOCK_SIZE, LANES, ROW_INPUT, ROW_PARAM, ROW_STATE, _load_state, block_incompatibility,
                            block_substep, lane_rows)
 from ..plant.rig import N_INPUT, N_PARAM, N_STATE
-from ..plant.sensors import SP, _filters_step
+from ..plant.sensors import SensorParam, _filters_step
 from ..plant.valve import INV_SPAN_OFFSET
 from ..signals import N_MEAS
 from .closed_loop import N_COL, _command, _record_controller, _sample, run_kernel_loop
@@ -132,7 +132,7 @@ def block_key(setup: Any) -> tuple | None:
     a, c = setup.arrays, setup.controller
     if block_incompatibility(a.plant_p) is not None:
         return None
-    if abs(a.h - a.sensor_p[SP.H]) > 1e-9 * a.sensor_p[SP.H]:
+    if abs(a.h - a.sensor_p[SensorParam.H]) > 1e-9 * a.sensor_p[SensorParam.H]:
         return None  # the single-run kernel raises the clear error
     return (int(c.kind), a.n_samples, a.period, a.n_sub, a.h, bool(a.delay), tuple(c.record_index),
             c.state.shape, c.params.shape, a.noise.shape[1], a.dist.shape[1])

@@ -30,11 +30,11 @@ import numpy as np
 
 from ..control.apc import apc_step
 from ..control.baselines import pid_step, smc_step
-from ..plant.rig import I, N_INPUT, N_STATE, S, rig_advance_sample
+from ..plant.rig import RigInput, N_INPUT, N_STATE, RigState, rig_advance_sample
 from ..plant.sensors import dac_quantise, sensors_sample
 from ..plant.valve import _set_overlap
-from ..signals import N_MEAS, M
-from .disturbances import D
+from ..signals import N_MEAS, Meas
+from .disturbances import DistColumn
 
 __all__ = ["KernelController", "Col", "N_COL", "PLANT_COLUMNS", "run_kernel_loop", "run_python_controller"]
 
@@ -47,7 +47,7 @@ class KernelController(IntEnum):
     SMC = 2
 
 
-class Col(IntEnum):
+class RecordColumn(IntEnum):
     """Fixed columns of the record table (controller-state columns follow)."""
 
     X = 0        #: true rod position, m
@@ -65,7 +65,7 @@ class Col(IntEnum):
     P_S = 12     #: supply pressure, Pa
 
 
-N_COL = len(Col)
+N_COL = len(RecordColumn)
 
 #: name, unit of each fixed column
 PLANT_COLUMNS: tuple[tuple[str, str], ...] = (
@@ -79,7 +79,7 @@ PLANT_COLUMNS: tuple[tuple[str, str], ...] = (
 def _sample(k, period, sstate, sensor_p, noise, meas):
     """Step 1: the sensors' reading at sample k (after anti-alias filter, noise, ADC)."""
     sensors_sample(sstate, sensor_p, noise[k], meas)
-    meas[M.T] = k * period
+    meas[Meas.T] = k * period
 
 
 @nb.njit(cache=True, error_model="numpy", _nrt=False)
@@ -90,35 +90,35 @@ def _command(k, x, u_cmd, u_applied, delay, plant_p, sensor_p, dist, drift_idx, 
     u2 = dac_quantise(u_cmd[1], sensor_p)
     if delay:
         # the plant still sees the previous command during this period
-        inp[I.U1] = u_applied[0]
-        inp[I.U2] = u_applied[1]
+        inp[RigInput.U1] = u_applied[0]
+        inp[RigInput.U2] = u_applied[1]
     else:
-        inp[I.U1] = u1
-        inp[I.U2] = u2
+        inp[RigInput.U1] = u1
+        inp[RigInput.U2] = u2
     u_applied[0] = u1
     u_applied[1] = u2
-    inp[I.F_EXT] = dist[k, D.F_EXT]
-    inp[I.P_SUPPLY] = dist[k, D.P_SUPPLY]
+    inp[RigInput.F_EXT] = dist[k, DistColumn.F_EXT]
+    inp[RigInput.P_SUPPLY] = dist[k, DistColumn.P_SUPPLY]
     # valve wear: the plant's overlap parameters drift with time
     for v in range(2):
-        drift = dist[k, D.OVERLAP_DRIFT_1 + v]
+        drift = dist[k, DistColumn.OVERLAP_DRIFT_1 + v]
         if drift != 0.0 or plant_p[drift_idx[v, 0]] != drift_base[v, 0]:
             for j in range(2):
                 _set_overlap(plant_p, drift_idx[v, j], drift_base[v, j] + drift)
 
-    rec[k, Col.X] = x[S.X]
-    rec[k, Col.V] = x[S.V]
-    rec[k, Col.P1] = x[S.P1]
-    rec[k, Col.P2] = x[S.P2]
-    rec[k, Col.Z1] = x[S.Z1]
-    rec[k, Col.Z2] = x[S.Z2]
-    rec[k, Col.X_MEAS] = meas[M.X]
-    rec[k, Col.P1_MEAS] = meas[M.P1]
-    rec[k, Col.P2_MEAS] = meas[M.P2]
-    rec[k, Col.U1] = inp[I.U1]
-    rec[k, Col.U2] = inp[I.U2]
-    rec[k, Col.F_EXT] = inp[I.F_EXT]
-    rec[k, Col.P_S] = inp[I.P_SUPPLY]
+    rec[k, RecordColumn.X] = x[RigState.X]
+    rec[k, RecordColumn.V] = x[RigState.V]
+    rec[k, RecordColumn.P1] = x[RigState.P1]
+    rec[k, RecordColumn.P2] = x[RigState.P2]
+    rec[k, RecordColumn.Z1] = x[RigState.Z1]
+    rec[k, RecordColumn.Z2] = x[RigState.Z2]
+    rec[k, RecordColumn.X_MEAS] = meas[Meas.X]
+    rec[k, RecordColumn.P1_MEAS] = meas[Meas.P1]
+    rec[k, RecordColumn.P2_MEAS] = meas[Meas.P2]
+    rec[k, RecordColumn.U1] = inp[RigInput.U1]
+    rec[k, RecordColumn.U2] = inp[RigInput.U2]
+    rec[k, RecordColumn.F_EXT] = inp[RigInput.F_EXT]
+    rec[k, RecordColumn.P_S] = inp[RigInput.P_SUPPLY]
 
 
 @nb.njit(cache=True, error_model="numpy", _nrt=False)

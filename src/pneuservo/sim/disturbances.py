@@ -35,7 +35,7 @@ __all__ = [
 ]
 
 
-class D(IntEnum):
+class DistColumn(IntEnum):
     """Columns of the per-sample disturbance table."""
 
     F_EXT = 0            #: external force on the rod, N (positive extends)
@@ -44,7 +44,7 @@ class D(IntEnum):
     OVERLAP_DRIFT_2 = 3  #: added to both overlaps of the rod valve, V (wear)
 
 
-N_DIST = len(D)
+N_DIST = len(DistColumn)
 
 
 @dataclass(frozen=True)
@@ -69,7 +69,7 @@ class Impacts:
     def fill(self, t: np.ndarray, table: np.ndarray) -> None:
         for t0 in self.times:
             sel = (t >= t0) & (t < t0 + self.width)
-            table[sel, D.F_EXT] += self.amplitude * np.sin(np.pi * (t[sel] - t0) / self.width)
+            table[sel, DistColumn.F_EXT] += self.amplitude * np.sin(np.pi * (t[sel] - t0) / self.width)
 
 
 @dataclass(frozen=True)
@@ -89,7 +89,7 @@ class StepLoad:
             frac = np.clip((t - self.time) / self.ramp, 0.0, 1.0)
         else:
             frac = (t >= self.time).astype(float)
-        table[:, D.F_EXT] += self.force * frac
+        table[:, DistColumn.F_EXT] += self.force * frac
 
 
 @dataclass(frozen=True)
@@ -105,9 +105,9 @@ class SupplyChange:
         validate(self)
 
     def fill(self, t: np.ndarray, table: np.ndarray) -> None:
-        start = table[:, D.P_SUPPLY].copy()
+        start = table[:, DistColumn.P_SUPPLY].copy()
         frac = np.clip((t - self.time) / self.ramp, 0.0, 1.0) if self.ramp > 0 else (t >= self.time).astype(float)
-        table[:, D.P_SUPPLY] = start + (self.pressure - start) * frac
+        table[:, DistColumn.P_SUPPLY] = start + (self.pressure - start) * frac
 
 
 @dataclass(frozen=True)
@@ -130,9 +130,9 @@ class ValveWear:
     def fill(self, t: np.ndarray, table: np.ndarray) -> None:
         drift = self.rate * np.clip(t - self.start, 0.0, None)
         if self.valve in ("both", "base"):
-            table[:, D.OVERLAP_DRIFT_1] += drift
+            table[:, DistColumn.OVERLAP_DRIFT_1] += drift
         if self.valve in ("both", "rod"):
-            table[:, D.OVERLAP_DRIFT_2] += drift
+            table[:, DistColumn.OVERLAP_DRIFT_2] += drift
 
 
 @dataclass(frozen=True)
@@ -218,7 +218,7 @@ def build_disturbance_table(t: np.ndarray, disturbances: tuple, supply_pressure:
         Nominal supply pressure of the rig, Pa absolute.
     """
     table = np.zeros((len(t), N_DIST))
-    table[:, D.P_SUPPLY] = supply_pressure
+    table[:, DistColumn.P_SUPPLY] = supply_pressure
     for d in disturbances:
         d.fill(t, table)
     return table

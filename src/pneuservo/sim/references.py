@@ -40,7 +40,7 @@ import numba as nb
 import numpy as np
 
 from ..params import ParameterError, spec, validate
-from ..signals import N_REF, R
+from ..signals import N_REF, Ref
 
 __all__ = [
     "Waveform",
@@ -558,13 +558,13 @@ def build_reference_table(
     table = np.zeros((tt.shape[0], N_REF))
     if mode is RefMode.POSITION:
         v, d1, d2 = position.sample(tt)  # type: ignore[union-attr]
-        table[:, R.X_D], table[:, R.V_D], table[:, R.A_D] = v, d1, d2
+        table[:, Ref.X_D], table[:, Ref.V_D], table[:, Ref.A_D] = v, d1, d2
     elif mode is RefMode.FORCE_CHAMBER:
         v, d1, _ = force1.sample(tt)  # type: ignore[union-attr]
-        table[:, R.F1_D], table[:, R.DF1_D] = v, d1
+        table[:, Ref.F1_D], table[:, Ref.DF1_D] = v, d1
         v, d1, _ = force2.sample(tt)  # type: ignore[union-attr]
-        table[:, R.F2_D], table[:, R.DF2_D] = v, d1
+        table[:, Ref.F2_D], table[:, Ref.DF2_D] = v, d1
     else:
         v, d1, _ = net_force.sample(tt)  # type: ignore[union-attr]
-        table[:, R.FN_D], table[:, R.DFN_D] = v, d1
+        table[:, Ref.FN_D], table[:, Ref.DFN_D] = v, d1
     return table

@@ -20,12 +20,12 @@ import numpy as np
 
 from .. import __version__
 from ..params import ParameterError, from_dict, to_dict
-from ..plant.rig import P, Rig, RigParams, default_rig
+from ..plant.rig import RigParam, Rig, RigParams, default_rig
 from ..plant.sensors import draw_sensor_noise, new_sensor_state, sensors_init
-from ..plant.valve import VP
-from ..signals import R
+from ..plant.valve import ValveParam
+from ..signals import Ref
 from .closed_loop import N_COL, PLANT_COLUMNS, KernelController, LoopArrays, run_kernel_loop, run_python_controller
-from .disturbances import D, SensorNoise, build_disturbance_table
+from .disturbances import DistColumn, SensorNoise, build_disturbance_table
 from .references import build_reference_table
 from .result import SimResult
 from .scenario import Calibration, ControllerKind, Mode, Scenario
@@ -152,7 +152,7 @@ def build_controller(scenario: Scenario, rig: RigParams, calibration: Any = None
         which do not use one).
     """
     if scenario.controller is ControllerKind.APC:
-        from ..control.apc import MODE_CHAMBER_FORCE, MODE_NET_FORCE, MODE_POSITION, ST, AdaptiveController
+        from ..control.apc import MODE_CHAMBER_FORCE, MODE_NET_FORCE, MODE_POSITION, ApcState, AdaptiveController
 
         gains, settings = _apc_parts(scenario, rig)
         ctrl = AdaptiveController(rig.cylinder, gains, settings)
@@ -160,7 +160,7 @@ def build_controller(scenario: Scenario, rig: RigParams, calibration: Any = None
             ctrl.apply_calibration(calibration)
         ctrl.mode = {Mode.POSITION: MODE_POSITION, Mode.FORCE_NET: MODE_NET_FORCE,
                      Mode.FORCE_CHAMBER: MODE_CHAMBER_FORCE}[scenario.mode]
-        record = tuple((name, unit, int(ST[idx])) for name, unit, idx in _APC_RECORD)
+        record = tuple((name, unit, int(ApcState[idx])) for name, unit, idx in _APC_RECORD)
         desc = ctrl.describe()
         desc["calibration"] = None if calibration is None else to_dict(calibration)
         return BuiltController(KernelController.APC, ctrl, ctrl.state, ctrl.params, record, desc)
@@ -199,11 +199,11 @@ def _initial_pressures(scenario: Scenario, rig: RigParams, ref0: np.ndarray, set
     c, p_atm = rig.cylinder, rig.supply.atmospheric_pressure
     a1, a2 = c.area_base, c.area_rod
     if scenario.mode is Mode.FORCE_CHAMBER:
-        return ref0[R.F1_D] / a1, ref0[R.F2_D] / a2
+        return ref0[Ref.F1_D] / a1, ref0[Ref.F2_D] / a2
     mech = rig.mechanics
     f_net = -(mech.total_mass * mech.gravity_along_x + mech.load_force)
     if scenario.mode is Mode.FORCE_NET:
-        f_net += ref0[R.FN_D]
+        f_net += ref0[Ref.FN_D]
     f0 = getattr(settings, "f0", 110.0)
     eps = getattr(settings, "split_eps", 20.0)
     f1, f2, _, _ = split(f_net, 0.0, p_atm * (a1 - a2), f0, eps)
@@ -237,7 +237,7 @@ def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams
     if rig_params.supply.ripple_amplitude > 0:
         from ..plant.rig import supply_pressure_series
 
-        dist[:, D.P_SUPPLY] += supply_pressure_series(rig_params.supply, t) - rig_params.supply.pressure
+        dist[:, DistColumn.P_SUPPLY] += supply_pressure_series(rig_params.supply, t) - rig_params.supply.pressure
     rng = np.random.default_rng(scenario.seed)
     noise = draw_sensor_noise(rng, rig_params.sensors, n)
 
@@ -245,13 +245,13 @@ def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams
     p1, p2 = _initial_pressures(scenario, rig_params, ref[0], getattr(ctrl.obj, "settings", None))
     x0_pos = None
     if scenario.mode is Mode.POSITION and not rig_params.mechanics.blocked:
-        x0_pos = float(np.clip(ref[0, R.X_D], 0.0, rig_params.cylinder.stroke))
+        x0_pos = float(np.clip(ref[0, Ref.X_D], 0.0, rig_params.cylinder.stroke))
     x = rig.initial_state(position=x0_pos, p1=p1, p2=p2)
     sp = rig.sp
     sstate = new_sensor_state()
     sensors_init(x, sp, 0.0, sstate)
-    drift_idx = np.array([[P.VALVE1 + VP.OVL_NEG, P.VALVE1 + VP.OVL_POS],
-                          [P.VALVE2 + VP.OVL_NEG, P.VALVE2 + VP.OVL_POS]], dtype=np.int64)
+    drift_idx = np.array([[RigParam.VALVE1 + ValveParam.OVL_NEG, RigParam.VALVE1 + ValveParam.OVL_POS],
+                          [RigParam.VALVE2 + ValveParam.OVL_NEG, RigParam.VALVE2 + ValveParam.OVL_POS]], dtype=np.int64)
     plant_p = rig.p.copy()
     drift_base = plant_p[drift_idx]
     arrays = LoopArrays(period, rig.n_sub, rig.h, x, plant_p, sp, sstate, ref, dist, noise,
@@ -278,14 +278,14 @@ def result_from_record(setup: RunSetup, rec: np.ndarray) -> SimResult:
         signals[name], units[name] = rec[:, N_COL + j], unit
     ref = setup.arrays.ref
     if sc.mode is Mode.POSITION:
-        for name, col, unit in (("x_d", R.X_D, "m"), ("v_d", R.V_D, "m/s"), ("a_d", R.A_D, "m/s²")):
+        for name, col, unit in (("x_d", Ref.X_D, "m"), ("v_d", Ref.V_D, "m/s"), ("a_d", Ref.A_D, "m/s²")):
             signals[name], units[name] = ref[:, col].copy(), unit
         signals["e_x"], units["e_x"] = signals["x"] - signals["x_d"], "m"
     elif sc.mode is Mode.FORCE_CHAMBER and "f1_d" not in signals:
-        signals["f1_d"], units["f1_d"] = ref[:, R.F1_D].copy(), "N"
-        signals["f2_d"], units["f2_d"] = ref[:, R.F2_D].copy(), "N"
+        signals["f1_d"], units["f1_d"] = ref[:, Ref.F1_D].copy(), "N"
+        signals["f2_d"], units["f2_d"] = ref[:, Ref.F2_D].copy(), "N"
     elif sc.mode is Mode.FORCE_NET:
-        signals["FN_ref"], units["FN_ref"] = ref[:, R.FN_D].copy(), "N"
+        signals["FN_ref"], units["FN_ref"] = ref[:, Ref.FN_D].copy(), "N"
     signals["f1"], units["f1"] = signals["p1"] * a1, "N"
     signals["f2"], units["f2"] = signals["p2"] * a2, "N"
     signals["F"] = signals["f1"] - signals["f2"] - rig.supply.atmospheric_pressure * (a1 - a2)
