@@ -10,7 +10,7 @@ Run: ``python examples/batch_sweep.py``.
 
 import dataclasses
 
-from pneuservo.plant.rig import default_rig
+from pneuservo.plant import default_rig
 from pneuservo.sim.batch import Variant, learn_deadbands, run_batch
 from pneuservo.sim.scenario import Calibration, ControllerKind, builtin_scenario
 

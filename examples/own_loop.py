@@ -11,7 +11,8 @@ import math
 import numpy as np
 
 from pneuservo.control import AdaptiveController
-from pneuservo.plant.rig import Rig, RigState, default_rig
+from pneuservo.layouts import RigState
+from pneuservo.plant import Rig, default_rig
 from pneuservo.sim.run import learn_deadband
 
 

@@ -8,7 +8,6 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 import pneuservo
-from pneuservo import _numba_cache
 from pneuservo.cli import app
 
 runner = CliRunner()
@@ -44,11 +43,3 @@ def test_robustness_user_errors_exit_2(tmp_path):
         res = runner.invoke(app, ["robustness", "--n", "1", "--out", str(tmp_path), *args])
         assert res.exit_code == 2, (args, res.output)
         assert "error:" in res.output
-
-
-def test_kernel_free_modules_define_no_cached_kernel():
-    root = Path(pneuservo.__file__).parent
-    for path in sorted(root.rglob("*.py")):
-        rel = path.relative_to(root).as_posix()
-        if _numba_cache._kernel_free(rel):
-            assert not re.search(r"cache\s*=\s*True", path.read_text(encoding="utf-8")), rel

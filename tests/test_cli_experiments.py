@@ -80,7 +80,7 @@ def test_missing_input_file_is_a_user_error(tmp_path):
     res = runner.invoke(app, ["simulate", "force_sine_1hz", "--calibration", str(tmp_path / "none.toml"),
                               "--out", str(tmp_path)])
     assert res.exit_code == 2
-    assert "No such file" in res.output and "Traceback" not in res.output
+    assert "none.toml: no such calibration file" in res.output and "Traceback" not in res.output
 
 
 def test_simulate_keeps_the_run_when_a_metric_cannot_be_computed(tmp_path):

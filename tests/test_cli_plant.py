@@ -57,9 +57,15 @@ def test_openloop_writes_files_and_never_silently_overwrites(tmp_path):
     assert r.exit_code == 0, r.output
     csv, png = out / "openloop.csv", out / "openloop.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    header = csv.read_text().splitlines()[0].split(",")
+    assert header[:3] == ["t [s]", "x [m]", "v [m/s]"]  # the closed loop's CSV convention: name [unit]
     data = np.loadtxt(csv, delimiter=",", skiprows=1)
-    assert data.shape == (51, 18)
+    assert data.shape == (51, len(header))
     assert data[-1, 1] > data[0, 1]  # u1 > 5, u2 < 5: the rod extends
+    from pneuservo.sim.result import load_result
+
+    res = load_result(out / "openloop.parquet")
+    np.testing.assert_allclose(res["x"], data[:, 1], rtol=1e-8)  # CSV keeps 9 significant digits
     stamp = csv.read_bytes()
     r = runner.invoke(app, args[:-2] + ["--u1", "9", "--out", str(out)])
     assert r.exit_code == 2 and "already exists" in r.output

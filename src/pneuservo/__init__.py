@@ -1,14 +1,20 @@
 """pneuservo: adaptive control of pneumatic servo actuators.
 
-Layers: :mod:`pneuservo.plant` (rig physics), :mod:`pneuservo.control` (the paper's
-adaptive controller and baselines), :mod:`pneuservo.sim` (closed loop, scenarios,
-results, metrics, batch), :mod:`pneuservo.experiments` (the paper's experiment
-catalogue), :mod:`pneuservo.cli` (the ``pneuservo`` command).
+Layers (docs/architecture.md; import-linter contracts in pyproject.toml keep them):
+leaf modules (:mod:`~pneuservo.params`, :mod:`~pneuservo.constants`, :mod:`~pneuservo.layouts`,
+:mod:`~pneuservo.dsp`) → :mod:`pneuservo.plant` (rig physics) and :mod:`pneuservo.control`
+(the paper's controller and baselines) → :mod:`pneuservo.sim` (closed loop, scenarios,
+results, metrics, batch) → :mod:`pneuservo.tuning` and :mod:`pneuservo.experiments` →
+:mod:`pneuservo.cli` (the ``pneuservo`` command).
+
+Importing the package changes no process-wide setting (and imports no NumPy or Numba:
+the command line starts fast). The first kernel module imported removes compiled kernels
+of pneuservo's own that an edit of its sources made stale (:mod:`pneuservo._numba_cache`).
 """
 
-from . import _numba_cache
+from importlib.metadata import PackageNotFoundError, version
 
-__version__ = "0.1.0"
-
-#: where compiled kernels are cached (keyed by the source, see :mod:`pneuservo._numba_cache`)
-NUMBA_CACHE_DIR = _numba_cache.configure()
+try:
+    __version__ = version("pneuservo")
+except PackageNotFoundError:  # pragma: no cover - running from a source tree that is not installed
+    __version__ = "0+unknown"

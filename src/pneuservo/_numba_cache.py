@@ -1,11 +1,13 @@
-"""Keep Numba's on-disk cache in step with the kernels' source.
+"""Keep Numba's on-disk cache of pneuservo's kernels in step with their source.
 
-``numba.njit(cache=True)`` invalidates a cached function only when *its own* source
-file changes, not when a kernel it calls (in another module) does: after editing the
-plant, the cached closed-loop kernel would keep the old physics. pneuservo therefore
-keys its cache folder by a hash of all of its own source files, so any change to any
-kernel starts a fresh cache. The folder is ``$NUMBA_CACHE_DIR/pneuservo-<hash>`` when
-the user set ``NUMBA_CACHE_DIR``, else ``~/.cache/pneuservo/numba-<hash>``.
+``numba.njit(cache=True)`` invalidates a cached function only when *its own* source file
+changes, not when a kernel it calls (in another module) does: after an edit of the plant,
+the cached closed-loop kernel would keep the old physics. :func:`remove_stale` therefore
+keeps, beside each folder's cache files, a stamp with a hash of all of pneuservo's kernel
+sources; when the hash changes it deletes that folder's ``*.nbi`` / ``*.nbc`` files of
+pneuservo's own modules, and nothing else. Where the cache lives is Numba's decision
+(``__pycache__`` beside each module, or ``NUMBA_CACHE_DIR``, or the user cache folder);
+this module asks Numba's own locators, and never changes Numba's configuration.
 """
 
 from __future__ import annotations
@@ -14,57 +16,89 @@ import hashlib
 import os
 from pathlib import Path
 
+__all__ = ["remove_stale", "cache_folders", "source_hash", "KERNEL_FREE", "STAMP_NAME"]
 
 #: modules (paths relative to the package) that define no kernel and no constant a kernel
-#: reads: editing them must not recompile everything (tests/test_numba_cache.py checks
-#: that none of them imports numba)
-KERNEL_FREE = ("cli.py", "bench.py", "sim/batch.py", "experiments/")
+#: reads: editing them must not recompile everything (tests/test_numba_cache.py checks that
+#: none of them imports numba or pneuservo._jit)
+KERNEL_FREE = ("__init__.py", "_numba_cache.py", "cli.py", "bench.py", "files.py", "sim/batch.py", "sim/guards.py",
+               "sim/scenario.py", "sim/metrics.py", "sim/signal_metrics.py", "sim/result.py", "experiments/",
+               "tuning/")
+#: name of the stamp file written into each cache folder
+STAMP_NAME = "pneuservo-source.sha256"
+
+_ROOT = Path(__file__).resolve().parent
 
 
 def _kernel_free(rel: str) -> bool:
     return any(rel == k or (k.endswith("/") and rel.startswith(k)) for k in KERNEL_FREE)
 
 
-def _source_hash(root: Path) -> str:
+def _kernel_sources() -> list[Path]:
+    return [p for p in sorted(_ROOT.rglob("*.py")) if not _kernel_free(p.relative_to(_ROOT).as_posix())]
+
+
+def source_hash() -> str:
+    """SHA-256 (16 hex digits) of every kernel source file of the package, in path order."""
     h = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        if _kernel_free(path.relative_to(root).as_posix()):
-            continue
-        h.update(str(path.relative_to(root)).encode())
+    for path in _kernel_sources():
+        h.update(str(path.relative_to(_ROOT)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:16]
 
 
-def _prune(base: Path, keep: int) -> None:
-    """Remove all but the ``keep`` most recently used cache folders of older sources."""
-    import shutil
+def cache_folders() -> dict[Path, list[str]]:
+    """The folders Numba caches pneuservo's kernels in → the module stems cached there.
 
+    Found with Numba's own cache locators (``numba.core.caching``), in Numba's order, for
+    each kernel source file; a folder that cannot be used is skipped, as Numba skips it.
+    """
+    from numba.core import caching
+
+    class _Func:  # the locators read only the first line number of a function
+        __code__ = (lambda: None).__code__
+
+    folders: dict[Path, list[str]] = {}
+    for path in _kernel_sources():
+        for locator_cls in caching.CacheImpl._locator_classes:
+            try:
+                locator = locator_cls.from_function(_Func, str(path))
+            except Exception:  # noqa: BLE001 - a locator that does not apply
+                locator = None
+            if locator is not None:
+                folders.setdefault(Path(locator.get_cache_path()), []).append(path.stem)
+                break
+    return folders
+
+
+def remove_stale() -> list[Path]:
+    """Delete pneuservo's cached kernels that an edit of its sources made stale; return what was deleted.
+
+    Called at import. Cheap when nothing changed: one hash of the sources and one stamp
+    read per cache folder. Errors (a read-only folder) are ignored: Numba then compiles
+    into memory, which is always correct.
+    """
+    removed: list[Path] = []
     try:
-        folders = sorted((p for p in base.glob("numba-*") if p.is_dir()), key=lambda p: p.stat().st_mtime)
-    except OSError:
-        return
-    for old in folders[:-keep]:
-        shutil.rmtree(old, ignore_errors=True)
-
-
-def configure() -> str:
-    """Point Numba's cache at a folder keyed by the package's source hash; return it."""
-    root = Path(__file__).resolve().parent
-    digest = _source_hash(root)
-    user = os.environ.get("NUMBA_CACHE_DIR")
-    if user and Path(user).name in (f"pneuservo-{digest}", f"numba-{digest}"):
-        # already configured: a child process (worker pool, subprocess) inherited our setting
-        user = str(Path(user).parent) if Path(user).name.startswith("pneuservo-") else None
-    base = Path(user) if user else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "pneuservo"
-    folder = str(base / (f"pneuservo-{digest}" if user else f"numba-{digest}"))
-    os.environ["NUMBA_CACHE_DIR"] = folder
-    if not user:
-        _prune(base, keep=4)
-    try:  # numba already imported: its config was read at import time
-        import sys
-
-        if "numba" in sys.modules:
-            sys.modules["numba"].config.CACHE_DIR = folder
-    except Exception:  # pragma: no cover - best effort only
-        pass
-    return folder
+        digest = source_hash()
+        folders = cache_folders()
+    except Exception:  # noqa: BLE001 - caching is an optimisation; never fail an import over it
+        return removed
+    for folder, stems in folders.items():
+        stamp = folder / STAMP_NAME
+        try:
+            if stamp.read_text().strip() == digest:
+                continue
+        except OSError:
+            pass
+        try:
+            for f in folder.iterdir():
+                if f.suffix in (".nbi", ".nbc") and f.name.split(".", 1)[0] in stems:
+                    f.unlink()
+                    removed.append(f)
+            tmp = stamp.with_name(f".{STAMP_NAME}.{os.getpid()}")
+            tmp.write_text(digest + "\n")
+            os.replace(tmp, stamp)
+        except OSError:
+            pass
+    return removed

@@ -110,23 +110,24 @@ def bench_plant_substep(n_samples: int = 20_000, repeats: int = 5) -> Measuremen
     """ns per RK4 substep (``rig_step`` with the rig's substeps per call, both valves open)."""
     import numba
 
-    from .plant.rig import Rig, RigState, default_rig, rig_step
+    from .layouts import RigState
+    from .plant import Rig, default_rig, rig_step
 
     @numba.njit
-    def drive(x, inp, p, h, n_sub, n, work):
+    def drive(x, inp, p, h, n_sub, n):
         for k in range(n):
-            rig_step(k * h * n_sub, x, inp, p, h, n_sub, work)
+            rig_step(k * h * n_sub, x, inp, p, h, n_sub)
 
     rig = Rig(default_rig())
     inp = rig.inputs(6.2, 3.9)
     x0 = rig.initial_state(p1=300e3, p2=250e3)
     x0[RigState.Z1], x0[RigState.Z2] = 1.2, -1.1
     x = x0.copy()
-    drive(x, inp, rig.p, rig.h, rig.n_sub, 2, rig.work)
+    drive(x, inp, rig.p, rig.h, rig.n_sub, 2)
 
     def run():
         x[:] = x0
-        drive(x, inp, rig.p, rig.h, rig.n_sub, n_samples, rig.work)
+        drive(x, inp, rig.p, rig.h, rig.n_sub, n_samples)
 
     t = _best(run, repeats)
     return _m("plant_substep", t / (n_samples * rig.n_sub) * 1e9, "ns", "one RK4 substep of the rig (10 per 1 ms sample)")
@@ -138,7 +139,7 @@ def bench_controller(n_python: int = 50_000, n_compiled: int = 500_000, repeats:
     import numpy as np
 
     from .control import AdaptiveController, apc_step
-    from .signals import N_REF, Ref
+    from .layouts import N_REF, Ref
 
     @numba.njit
     def drive(state, params, n, stroke):
@@ -244,7 +245,7 @@ def bench_batch(n_runs: int = 256, duration: float = 10.0, calibration: Any = "l
         def run(vectorise=vectorise):
             setups = [prepare_run(v.scenario, v.calibration) for v in variants]
             t0 = time.perf_counter()
-            run_setups(setups, vectorise=vectorise, on_result=lambda i, rec: None, workspace=ws)
+            run_setups(setups, vectorise=vectorise, on_result=lambda i, rec, failed: None, workspace=ws)
             return time.perf_counter() - t0
         best = min(run() for _ in range(3))
         out.append(_m(name, n_runs * duration / best, "sim s / wall s",
@@ -334,8 +335,8 @@ _COMPILE_SCRIPT = """
 import time
 t0 = time.perf_counter()
 import numba, numpy as np
-from pneuservo.plant.rig import Rig, S, default_rig, rig_advance_sample
-from pneuservo.plant.sensors import N_SENSOR_STATE, sensors_init
+from pneuservo.layouts import RigState as S
+from pneuservo.plant import N_SENSOR_STATE, Rig, default_rig, rig_advance_sample, sensors_init
 rig = Rig(default_rig())
 inp = rig.inputs(6.2, 3.9)
 x0 = rig.initial_state(p1=300e3, p2=250e3)
@@ -344,20 +345,20 @@ ss = np.zeros(N_SENSOR_STATE)
 sensors_init(x0, rig.sp, 0.0, ss)
 x = x0.copy()
 t1 = time.perf_counter()
-rig_advance_sample(0.0, x, inp, rig.p, rig.sp, rig.h, rig.n_sub, rig.work, ss)
+rig_advance_sample(0.0, x, inp, rig.p, rig.sp, rig.h, rig.n_sub, ss)
 t2 = time.perf_counter()
 
 @numba.njit
-def drive(x, inp, p, sp, h, n_sub, n, work, ss):
+def drive(x, inp, p, sp, h, n_sub, n, ss):
     for k in range(n):
-        rig_advance_sample(k * h * n_sub, x, inp, p, sp, h, n_sub, work, ss)
+        rig_advance_sample(k * h * n_sub, x, inp, p, sp, h, n_sub, ss)
 
-drive(x, inp, rig.p, rig.sp, rig.h, rig.n_sub, 2, rig.work, ss)
+drive(x, inp, rig.p, rig.sp, rig.h, rig.n_sub, 2, ss)
 best = 1e9
 for _ in range(7):
     x[:] = x0
     a = time.perf_counter()
-    drive(x, inp, rig.p, rig.sp, rig.h, rig.n_sub, {n!r}, rig.work, ss)
+    drive(x, inp, rig.p, rig.sp, rig.h, rig.n_sub, {n!r}, ss)
     best = min(best, time.perf_counter() - a)
 print("BENCH", t2 - t1, best / {n!r})
 """

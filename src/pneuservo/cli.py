@@ -67,7 +67,7 @@ def _user_errors() -> Iterator[None]:
 
 
 def _load(file: Optional[Path]):
-    from .plant.rig import default_rig, load_rig
+    from .plant.rig_params import default_rig, load_rig
 
     return default_rig() if file is None else load_rig(file)
 
@@ -101,8 +101,10 @@ def rig_show(file: RigFile = None) -> None:
         derived.add_row("piston area a1", f"{c.area_base:.6g}", "m²")
         derived.add_row("annular area a2", f"{c.area_rod:.6g}", "m²")
         derived.add_row("plant substep h", f"{rig.substep:.3g}", "s")
+        from .plant.rig_params import RK4_REAL_AXIS_LIMIT
+
         for mode, lam_h in rig.stiffness_estimates().items():
-            derived.add_row(f"|λ|·h {mode} (RK4 < 2.78)", f"{lam_h:.3g}", "-")
+            derived.add_row(f"|λ|·h {mode} (RK4 < {RK4_REAL_AXIS_LIMIT:g})", f"{lam_h:.3g}", "-")
         console = Console()
         console.print(table)
         console.print(derived)
@@ -120,18 +122,16 @@ def openloop(
 ) -> None:
     """Step both valve commands from centre and record position, pressures and spools."""
     with _user_errors():
-        from .plant.rig import run_open_loop
+        from .sim.open_loop import run_open_loop
 
         result, paths = run_open_loop(_load(rig_file), u1, u2, duration, out, overwrite=force, seed=seed)
-        from .plant.rig import RigState
-
-        x_end = result.state[-1, RigState.X]
         typer.echo(
-            f"{len(result.time) - 1} samples; final x = {x_end * 1e3:.2f} mm, "
-            f"p1 = {result.state[-1, RigState.P1] / 1e3:.1f} kPa, p2 = {result.state[-1, RigState.P2] / 1e3:.1f} kPa"
+            f"{len(result.t) - 1} samples; final x = {result['x'][-1] * 1e3:.2f} mm, "
+            f"p1 = {result['p1'][-1] / 1e3:.1f} kPa, p2 = {result['p2'][-1] / 1e3:.1f} kPa"
         )
-        if result.saturated_position or result.saturated_pressure:
-            typer.echo(f"ADC saturated: position {result.saturated_position}, pressure {result.saturated_pressure} samples")
+        sat_x, sat_p = result.metadata["saturated_position"], result.metadata["saturated_pressure"]
+        if sat_x or sat_p:
+            typer.echo(f"ADC saturated: position {sat_x}, pressure {sat_p} samples")
         for p in paths:
             typer.echo(f"wrote {p}")
 
@@ -213,7 +213,7 @@ def simulate(
         with _progress(_sim_seconds_to_samples(sc.duration) + extra, sc.name) as advance:
             result = run_scenario(sc, calibration=cal, progress=lambda n: advance(sc.name, n))
         from .experiments.figures import plot_result
-        from .experiments.reproduce import scenario_metrics
+        from .sim.metrics import scenario_metrics
         from .files import save_figure, write_json
 
         # the run is saved before it is measured: a metric that cannot be computed (too
@@ -291,7 +291,7 @@ def calibrate(
         if plot is not None:
             from .experiments.figures import plot_deadband_learning
             from .files import save_figure
-            from .sim import metrics as mt
+            from .sim import signal_metrics as mt
 
             pt, prms, _ = mt.per_period_rms(result.t, result["f1_err"], sc.reference.segments())
             fig, _ = plot_deadband_learning(result, pt, prms)

@@ -18,3 +18,6 @@ T_ANR = 293.15
 RHO_ANR = 1.185
 #: Standard gravity, m/s².
 G_STANDARD = 9.80665
+#: Valve command with the spool centred, V (the safe state: the overlap closes both chambers,
+#: only leakage flows); commands run 0–10 V about it.
+SAFE_COMMAND = 5.0

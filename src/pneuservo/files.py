@@ -1,9 +1,14 @@
 """Safe output files: never overwrite or lose a file the user already has.
 
-Every file pneuservo writes goes through :func:`write_bytes` / :func:`write_text`
-(or :func:`claim_path` for writers that need a path, such as Matplotlib). Writes are
-atomic (a temporary file in the same folder, then :func:`os.replace`), and an existing
-file is only replaced when the caller passes ``overwrite=True``.
+Every file pneuservo writes goes through :func:`write_bytes` / :func:`write_text` /
+:func:`write_json` / :func:`save_figure`, or :class:`atomic_path` for writers that need a
+path (pyarrow, Matplotlib). Writes are atomic (a temporary file in the same folder, then a
+hard link or :func:`os.replace`), and an existing file is only replaced when the caller
+passes ``overwrite=True``.
+
+Temporary files are named ``.<target>.<pid>.<random>.pneuservo-tmp``: a process killed
+mid-write (``kill -9``) leaves one behind, and the next write of the same target removes
+every such file whose process no longer runs (:func:`remove_stale_temporaries`).
 """
 
 from __future__ import annotations
@@ -12,12 +17,15 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["OutputExistsError", "write_bytes", "write_text", "write_json", "save_figure", "check_writable", "atomic_path",
-           "jsonable"]
+__all__ = ["OutputExistsError", "write_bytes", "write_text", "write_json", "save_figure", "check_writable",
+           "check_output_dir", "atomic_path", "jsonable", "remove_stale_temporaries", "TEMP_SUFFIX"]
+
+#: suffix of pneuservo's temporary files
+TEMP_SUFFIX = ".pneuservo-tmp"
 
 
 class OutputExistsError(FileExistsError):
-    """The output file exists and overwriting was not asked for."""
+    """The output file exists and overwriting was not asked for, or a path is not what it must be."""
 
 
 def check_writable(path: str | os.PathLike, overwrite: bool = False) -> Path:
@@ -26,21 +34,106 @@ def check_writable(path: str | os.PathLike, overwrite: bool = False) -> Path:
     Raises
     ------
     OutputExistsError
-        If the file exists and ``overwrite`` is false.
+        If the file exists and ``overwrite`` is false, if it is a folder, or if its parent
+        exists and is not a folder.
     """
     p = Path(path)
+    if p.is_dir():
+        raise OutputExistsError(f"{p} is a folder, not a file")
     if p.exists() and not overwrite:
         raise OutputExistsError(f"{p} already exists; pass overwrite (CLI: --force) to replace it")
-    if p.exists() and p.is_dir():
-        raise OutputExistsError(f"{p} is a directory, not a file")
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise OutputExistsError(f"{parent} is a file, not a folder: cannot write {p} inside it")
+            break
     return p
+
+
+def check_output_dir(path: str | os.PathLike) -> Path:
+    """``path`` as a Path after checking it is a folder or does not exist yet (``--out``).
+
+    Raises
+    ------
+    OutputExistsError
+        If ``path`` (or a parent of it) exists and is not a folder.
+    """
+    p = Path(path)
+    for q in (p, *p.parents):
+        if q.exists():
+            if not q.is_dir():
+                raise OutputExistsError(f"--out {p}: {q} is a file, not a folder")
+            break
+    return p
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
+
+
+def remove_stale_temporaries(path: str | os.PathLike) -> list[Path]:
+    """Remove the temporary files of ``path`` left by pneuservo processes that no longer run.
+
+    Only files named ``.<name>.<pid>.<random>.pneuservo-tmp`` beside ``path`` whose ``pid``
+    is not a running process are removed (never a file of a live writer, never anything
+    else). Returns the removed paths.
+    """
+    p = Path(path)
+    removed = []
+    try:
+        candidates = list(p.parent.glob(f".{p.name}.*{TEMP_SUFFIX}"))
+    except OSError:
+        return removed
+    for tmp in candidates:
+        middle = tmp.name[len(p.name) + 2: -len(TEMP_SUFFIX)]
+        pid_text = middle.split(".", 1)[0]
+        if not pid_text.isdigit() or _pid_alive(int(pid_text)):
+            continue
+        try:
+            tmp.unlink()
+            removed.append(tmp)
+        except OSError:
+            pass
+    return removed
+
+
+def _temporary(p: Path) -> tuple[int, str]:
+    remove_stale_temporaries(p)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    return tempfile.mkstemp(prefix=f".{p.name}.{os.getpid()}.", suffix=TEMP_SUFFIX, dir=p.parent)
+
+
+def _publish(tmp: str, p: Path, overwrite: bool) -> None:
+    """Move the finished temporary file into place (atomically; never replacing unless asked)."""
+    if overwrite:
+        os.replace(tmp, p)
+        return
+    # link() fails if the target appeared meanwhile: no race can clobber a file
+    try:
+        os.link(tmp, p)
+    except FileExistsError:
+        raise OutputExistsError(f"{p} already exists; pass overwrite (CLI: --force) to replace it") from None
+    except OSError:
+        if p.exists():
+            raise OutputExistsError(f"{p} already exists; pass overwrite (CLI: --force) to replace it") from None
+        os.replace(tmp, p)  # filesystem without hard links
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
 
 
 def write_bytes(path: str | os.PathLike, data: bytes, overwrite: bool = False) -> Path:
     """Atomically write ``data`` to ``path``; refuse to replace an existing file unless asked."""
     p = check_writable(path, overwrite)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    fd, tmp = _temporary(p)
     try:
         # mkstemp makes 0600 files; an output file gets the usual permissions (umask)
         os.fchmod(fd, 0o666 & ~_umask())
@@ -48,19 +141,7 @@ def write_bytes(path: str | os.PathLike, data: bytes, overwrite: bool = False) -
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        if not overwrite:
-            # link() fails if the target appeared meanwhile: no race can clobber a file
-            try:
-                os.link(tmp, p)
-            except FileExistsError:
-                raise OutputExistsError(f"{p} already exists; pass overwrite (CLI: --force) to replace it") from None
-            except OSError:
-                os.replace(tmp, p)  # filesystem without hard links
-            finally:
-                if os.path.exists(tmp):
-                    os.unlink(tmp)
-        else:
-            os.replace(tmp, p)
+        _publish(tmp, p, overwrite)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -91,9 +172,8 @@ class atomic_path:
     def __init__(self, path: str | os.PathLike, overwrite: bool = False):
         self.path = check_writable(path, overwrite)
         self.overwrite = overwrite
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        suffix = self.path.suffix
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=f".tmp{suffix}", dir=self.path.parent)
+        fd, tmp = _temporary(self.path)
+        os.fchmod(fd, 0o666 & ~_umask())
         os.close(fd)
         self.tmp = Path(tmp)
 
@@ -103,7 +183,9 @@ class atomic_path:
     def __exit__(self, exc_type, exc, tb) -> None:
         try:
             if exc_type is None:
-                write_bytes(self.path, self.tmp.read_bytes(), self.overwrite)
+                with open(self.tmp, "rb") as fh:
+                    os.fsync(fh.fileno())
+                _publish(str(self.tmp), self.path, self.overwrite)
         finally:
             if self.tmp.exists():
                 self.tmp.unlink()
@@ -132,10 +214,11 @@ def write_json(path: str | os.PathLike, obj, overwrite: bool = False, indent: in
 
 
 def save_figure(fig, path: str | os.PathLike, overwrite: bool = False, dpi: int = 110) -> Path:
-    """Atomically save a Matplotlib figure as PNG and close it; no silent overwrite."""
-    import matplotlib.pyplot as plt
+    """Atomically save a Matplotlib figure as PNG; no silent overwrite.
 
+    ``fig`` is a bare :class:`matplotlib.figure.Figure` (pneuservo never uses pyplot, so no
+    figure is registered anywhere and nothing needs closing).
+    """
     with atomic_path(path, overwrite) as tmp:
         fig.savefig(tmp, dpi=dpi, format="png")
-    plt.close(fig)
     return Path(path)

@@ -7,15 +7,22 @@ rejected at construction with an error naming the class, the field, the value an
 allowed range. Nested parameter dataclasses (a rig holds a cylinder, two valves, ...)
 are converted to and from plain dictionaries for TOML with :func:`to_dict` and
 :func:`from_dict`; unknown keys and wrong types are errors, never silently ignored.
+Choices are ``str`` Enums (the TOML value is the member's value). :func:`load_toml` is the
+one reader of the TOML files a user gives (rig, scenario, calibration, I/O configuration).
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import math
+import os
+import tomllib
 import types
 import typing
+from enum import Enum
+from pathlib import Path
 from typing import Any, TypeVar
 
 __all__ = [
@@ -26,7 +33,17 @@ __all__ = [
     "from_dict",
     "describe",
     "tagged_from_dict",
+    "load_toml",
+    "deep_merge",
+    "MAX_FILE_BYTES",
+    "MAX_NESTING",
 ]
+
+#: largest TOML file pneuservo reads, bytes (a parameter file is a few kB; this stops
+#: ``/dev/zero`` or a misnamed data file from being read without limit)
+MAX_FILE_BYTES = 1_000_000
+#: deepest nesting of tables and arrays accepted in a TOML file
+MAX_NESTING = 32
 
 T = TypeVar("T")
 
@@ -124,7 +141,7 @@ def _coerce(cls_name: str, key: str, hint: Any, value: Any, path: str) -> Any:
     origin = typing.get_origin(hint)
     if dataclasses.is_dataclass(hint):
         if not isinstance(value, dict):
-            raise ParameterError(f"{path}: expected a table of {hint.__name__} fields, got {value!r}")
+            raise ParameterError(f"{path}: expected a table of {hint.__name__} fields, got {_short(value)}")
         return from_dict(hint, value, path=path)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(hint) if a is not type(None)]
@@ -140,32 +157,46 @@ def _coerce(cls_name: str, key: str, hint: Any, value: Any, path: str) -> Any:
     if origin is tuple:
         args = typing.get_args(hint)
         if not isinstance(value, (list, tuple)):
-            raise ParameterError(f"{path} = {value!r}: expected a list")
+            raise ParameterError(f"{path} = {_short(value)}: expected a list")
         inner = args[0] if args else Any
         return tuple(_coerce(cls_name, key, inner, v, f"{path}[{i}]") for i, v in enumerate(value))
     if hint is bool:
         if not isinstance(value, bool):
-            raise ParameterError(f"{path} = {value!r}: expected true or false")
+            raise ParameterError(f"{path} = {_short(value)}: expected true or false")
         return value
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParameterError(f"{path} = {value!r}: expected a number")
+            raise ParameterError(f"{path} = {_short(value)}: expected a number")
         return float(value)
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ParameterError(f"{path} = {value!r}: expected a whole number")
+            raise ParameterError(f"{path} = {_short(value)}: expected a whole number")
         return value
     if hint is str:
         if not isinstance(value, str):
-            raise ParameterError(f"{path} = {value!r}: expected a string")
+            raise ParameterError(f"{path} = {_short(value)}: expected a string")
         return value
-    if isinstance(hint, type) and hasattr(hint, "__members__"):  # Enum
+    if hint is dict or origin is dict:
+        if not isinstance(value, dict):
+            raise ParameterError(f"{path} = {_short(value)}: expected a table")
+        return value
+    if isinstance(hint, type) and issubclass(hint, Enum):
+        allowed = ", ".join(repr(m.value) for m in hint)
+        if isinstance(value, hint):
+            return value
+        if not isinstance(value, str):
+            raise ParameterError(f"{path} = {_short(value)}: expected a string; allowed values are {allowed}")
         try:
             return hint(value)
         except ValueError:
-            allowed = ", ".join(repr(m.value) for m in hint)  # type: ignore[attr-defined]
-            raise ParameterError(f"{path} = {value!r}: allowed values are {allowed}") from None
+            raise ParameterError(f"{path} = {_short(value)}: allowed values are {allowed}") from None
     return value
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters (error messages stay one line)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
 def from_dict(cls: type[T], data: dict[str, Any], path: str = "") -> T:
@@ -176,21 +207,29 @@ def from_dict(cls: type[T], data: dict[str, Any], path: str = "") -> T:
     """
     prefix = path or cls.__name__
     if not isinstance(data, dict):
-        raise ParameterError(f"{prefix}: expected a table, got {data!r}")
+        raise ParameterError(f"{prefix}: expected a table, got {_short(data)}")
     hints = _resolved_hints(cls)
     names = [f.name for f in dataclasses.fields(cls) if f.init]
     unknown = sorted(set(data) - set(names))
     if unknown:
         raise ParameterError(
-            f"{prefix}: unknown key {unknown[0]!r}; allowed keys are {', '.join(names)}"
+            f"{prefix}: unknown key {_short(unknown[0])}; allowed keys are {', '.join(names)}"
         )
+    for f in dataclasses.fields(cls):
+        if (f.init and f.name not in data and f.default is dataclasses.MISSING
+                and f.default_factory is dataclasses.MISSING):
+            raise ParameterError(f"{prefix}: missing key {f.name!r}")
     kwargs = {k: _coerce(cls.__name__, k, hints[k], v, f"{prefix}.{k}") for k, v in data.items()}
     try:
         return cls(**kwargs)
     except ParameterError as exc:
-        if path:
-            raise ParameterError(f"{path}: {exc}") from None
-        raise
+        if not path:
+            raise
+        # "ValveParams.critical_ratio = …" from the class's own check → "rig.valve_base.critical_ratio = …"
+        text = str(exc)
+        own = f"{cls.__name__}."
+        text = path + "." + text[len(own):] if text.startswith(own) else f"{path}: {text}"
+        raise type(exc)(text) from None
 
 
 def tagged_from_dict(kinds: dict[str, type], data: Any, path: str) -> Any:
@@ -200,11 +239,11 @@ def tagged_from_dict(kinds: dict[str, type], data: Any, path: str) -> Any:
     table are that dataclass's fields (see :func:`from_dict`).
     """
     if not isinstance(data, dict) or "kind" not in data:
-        raise ParameterError(f"{path}: needs a 'kind'; allowed kinds are {', '.join(kinds)}")
+        raise ParameterError(f"{path}: needs a table with a 'kind'; allowed kinds are {', '.join(kinds)}")
     body = dict(data)
     kind = body.pop("kind")
-    if kind not in kinds:
-        raise ParameterError(f"{path}.kind = {kind!r}: allowed kinds are {', '.join(kinds)}")
+    if not isinstance(kind, str) or kind not in kinds:
+        raise ParameterError(f"{path}.kind = {_short(kind)}: allowed kinds are {', '.join(kinds)}")
     return from_dict(kinds[kind], body, path=f"{path}[{kind}]")
 
 
@@ -223,3 +262,83 @@ def describe(obj: Any, prefix: str = "") -> list[tuple[str, Any, str, str, str]]
         else:
             rows.append((name, getattr(value, "value", value), "", "", meta.get("doc", "")))
     return rows
+
+
+def _depth(value: Any, limit: int) -> int:
+    """Nesting depth of tables and arrays in ``value``, counting no further than ``limit + 1``."""
+    stack = [(value, 0)]
+    deepest = 0
+    while stack:
+        v, d = stack.pop()
+        if isinstance(v, dict):
+            items = v.values()
+        elif isinstance(v, list):
+            items = v
+        else:
+            continue
+        deepest = max(deepest, d + 1)
+        if deepest > limit:
+            return deepest
+        stack.extend((x, d + 1) for x in items)
+    return deepest
+
+
+def load_toml(path: str | os.PathLike, what: str = "file") -> dict[str, Any]:
+    """Read a TOML file a user names; every failure is a :class:`ParameterError` naming the file.
+
+    The path must be a regular file of at most :data:`MAX_FILE_BYTES` bytes of UTF-8
+    text, valid TOML, with tables and arrays nested at most :data:`MAX_NESTING` deep.
+
+    Parameters
+    ----------
+    path : str or PathLike
+        The file.
+    what : str
+        What the file is, for the messages ("rig file", "scenario file", ...).
+    """
+    p = Path(path)
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        raise ParameterError(f"{p}: no such {what}") from None
+    except OSError as exc:
+        raise ParameterError(f"{p}: cannot read the {what} ({exc.strerror})") from None
+    import stat
+
+    if stat.S_ISDIR(st.st_mode):
+        raise ParameterError(f"{p}: is a folder, not a {what}")
+    if not stat.S_ISREG(st.st_mode):
+        raise ParameterError(f"{p}: not a regular file (a device or pipe cannot be a {what})")
+    if st.st_size > MAX_FILE_BYTES:
+        raise ParameterError(f"{p}: {st.st_size} bytes; a {what} is at most {MAX_FILE_BYTES} bytes")
+    try:
+        with open(p, "rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ParameterError(f"{p}: cannot read the {what} ({exc.strerror})") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ParameterError(f"{p}: larger than {MAX_FILE_BYTES} bytes; a {what} is at most that")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"{p}: not UTF-8 text (byte {exc.start}); a {what} must be a UTF-8 TOML file") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{p}: invalid TOML: {exc}") from None
+    except RecursionError:
+        raise ParameterError(f"{p}: tables or arrays nested too deeply (at most {MAX_NESTING} levels)") from None
+    if _depth(data, MAX_NESTING) > MAX_NESTING:
+        raise ParameterError(f"{p}: tables or arrays nested deeper than {MAX_NESTING} levels")
+    return data
+
+
+def deep_merge(base: dict, overrides: dict) -> dict:
+    """``base`` with ``overrides`` merged in, recursively (neither is modified): nested TOML tables."""
+    out = copy.deepcopy(base)
+    for k, v in overrides.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out

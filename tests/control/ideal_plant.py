@@ -12,10 +12,11 @@ import numba
 import numpy as np
 
 from pneuservo.constants import GAMMA_AIR, P_ATM, R_AIR
-from pneuservo.control.apc import LyapunovTruth, N_TRUTH, ApcState, apc_lyapunov, apc_step
+from pneuservo.control import ApcState, LyapunovTruth, apc_lyapunov, apc_step
+from pneuservo.control.apc_layout import N_TRUTH
 from pneuservo.control.deadband import _forward
 from pneuservo.plant.cylinder import CylinderParams
-from pneuservo.signals import N_REF
+from pneuservo.layouts import N_REF
 
 K_Q = 0.003  # kg/(s·V): matches ApcGains.from_physical's default
 T_AIR = 293.15
@@ -129,6 +130,6 @@ def simulate(ctrl, pp, refs, y0, n_sub=4):
 
 def chamber_force_refs(t, f1, f2, df1, df2):
     r = np.zeros((len(t), N_REF))
-    from pneuservo.signals import Ref
+    from pneuservo.layouts import Ref
     r[:, Ref.F1_D], r[:, Ref.F2_D], r[:, Ref.DF1_D], r[:, Ref.DF2_D] = f1, f2, df1, df2
     return r

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from pneuservo.control import adaptive_model as am
-from pneuservo.control.apc import (MODE_CHAMBER_FORCE, AdaptiveController, ApcGains, ApcSettings)
-from pneuservo.signals import N_REF, Ref
+from pneuservo.control import (MODE_CHAMBER_FORCE, AdaptiveController, ApcGains, ApcSettings)
+from pneuservo.layouts import N_REF, Ref
 
 from . import ideal_plant as ip
 

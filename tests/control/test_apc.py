@@ -152,7 +152,7 @@ def test_setters_validate_and_accessors_report():
 
 def test_kernel_path_equals_object_path():
     from pneuservo.control import apc_step
-    from pneuservo.signals import N_REF, Ref
+    from pneuservo.layouts import N_REF, Ref
 
     a, b = AdaptiveController(), AdaptiveController()
     meas, ref, out = np.zeros(4), np.zeros(N_REF), np.zeros(2)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from pneuservo.control import filters
+from pneuservo import dsp
 from pneuservo.control.baselines import (
     PidState,
     SmcState,
@@ -18,7 +18,7 @@ from pneuservo.control.baselines import (
     deadband_inverse,
 )
 from pneuservo.params import ParameterError
-from pneuservo.plant.rig import RigParams
+from pneuservo.plant import RigParams
 
 MID = 0.0254
 P_EQ = 3.5e5
@@ -143,8 +143,8 @@ def test_nan_input_gives_the_safe_command(make, integ, bad):
 
 def test_velocity_estimate_is_the_filters_kernel():
     c = PIDController(PIDGains(kp=0.0, ki=0.0, kd=0.0, velocity_cutoff=100.0))
-    coeffs = filters.butter_lowpass(100.0, 1e-3)
-    ref = filters.BiquadFilter(coeffs)
+    coeffs = dsp.butter2_lowpass(100.0, 1e3)
+    ref = dsp.BiquadFilter(coeffs)
     rng = np.random.default_rng(5)
     x = MID + np.cumsum(rng.normal(0, 1e-4, 300))
     for k in range(300):

@@ -43,12 +43,12 @@ def test_no_silent_overwrite(tmp_path):
 
 
 @pytest.mark.parametrize("mutate, match", [
-    (lambda s: s[: len(s) // 2] + "\x00[[[", "not a valid TOML"),
+    (lambda s: s[: len(s) // 2] + "\x00[[[", "invalid TOML"),
     (lambda s: s.replace('schema_version = 1', 'schema_version = 7'), "schema_version"),
     (lambda s: s.replace('schema = "pneuservo.deadband-calibration"', 'schema = "other"'), "schema"),
     (lambda s: s.replace("[valve2]", "[valveX]"), "valve2"),
-    (lambda s: s.replace("d_n = 0.515", "d_n = -0.515"), "positive"),
-    (lambda s: s.replace("d_n = 0.515", 'd_n = "wide"'), "finite number"),
+    (lambda s: s.replace("d_n = 0.515", "d_n = -0.515"), r"valve1\.d_n = -0\.515 V: allowed range is \(0, 5\]"),
+    (lambda s: s.replace("d_n = 0.515", 'd_n = "wide"'), r"valve1\.d_n = 'wide': expected a number"),
     (lambda s: s.replace("spline_power = 5", "spline_power = 4"), "spline_power"),
 ])
 def test_corrupt_file_gives_clear_error(tmp_path, mutate, match):

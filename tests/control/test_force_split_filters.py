@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.signal import lfilter
 
-from pneuservo.control import filters as flt
+from pneuservo import dsp
 from pneuservo.control import force_split as fs
 
 
@@ -37,18 +37,18 @@ def test_cap():
 
 
 def test_biquad_matches_scipy_lfilter():
-    c = flt.butter_lowpass(100.0, 1e-3)
+    c = dsp.butter2_lowpass(100.0, 1e3)
     rng = np.random.default_rng(0)
     x = rng.standard_normal(500)
-    f = flt.BiquadFilter(c)
+    f = dsp.BiquadFilter(c)
     y = np.array([f(v) for v in x])
     ref = lfilter(c[:3], np.r_[1.0, c[3:]], x)
     np.testing.assert_allclose(y, ref, rtol=1e-12, atol=1e-12)
 
 
 def test_velocity_estimate_of_a_ramp_settles_on_the_slope():
-    c = flt.butter_lowpass(100.0, 1e-3)
-    f = flt.BiquadFilter(c)
+    c = dsp.butter2_lowpass(100.0, 1e3)
+    f = dsp.BiquadFilter(c)
     dt, slope = 1e-3, 0.2
     xs = slope * dt * np.arange(200)
     v = [f((xs[k] - xs[k - 1]) / dt) for k in range(1, 200)]
@@ -62,9 +62,9 @@ def test_velocity_estimate_of_a_ramp_settles_on_the_slope():
 
 
 def test_cutoff_zero_is_identity_and_bad_cutoff_rejected():
-    assert list(flt.butter_lowpass(0.0, 1e-3)) == [1.0, 0, 0, 0, 0]
+    assert list(dsp.butter2_lowpass(0.0, 1e3)) == [1.0, 0, 0, 0, 0]
     with pytest.raises(ValueError):
-        flt.butter_lowpass(600.0, 1e-3)
+        dsp.butter2_lowpass(600.0, 1e3)
 
 
 def test_butter_lowpass_equals_scipy_bit_for_bit():
@@ -73,11 +73,11 @@ def test_butter_lowpass_equals_scipy_bit_for_bit():
     import numpy as np
     from scipy.signal import butter
 
-    from pneuservo.control.filters import butter_lowpass
+    from pneuservo.dsp import butter2_lowpass
 
     for dt in (1e-3, 1e-4, 2e-3):
         fs = 1.0 / dt
         for cutoff in np.geomspace(0.5, 0.49 * fs, 200):
             b, a = butter(2, cutoff, btype="low", fs=fs)
             expected = np.array([b[0] / a[0], b[1] / a[0], b[2] / a[0], a[1] / a[0], a[2] / a[0]])
-            np.testing.assert_array_equal(butter_lowpass(cutoff, dt), expected)
+            np.testing.assert_array_equal(butter2_lowpass(cutoff, fs), expected)

@@ -5,7 +5,7 @@ import dataclasses
 import pytest
 
 from pneuservo.control import deadband as db
-from pneuservo.plant.rig import default_rig
+from pneuservo.plant import default_rig
 from pneuservo.sim.run import learn_deadband
 from pneuservo.sim.scenario import builtin_scenario
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from pneuservo.control.apc import (MODE_CHAMBER_FORCE, MODE_NET_FORCE, MODE_POSITION, ApcParam, ApcState,
+from pneuservo.control import (MODE_CHAMBER_FORCE, MODE_NET_FORCE, MODE_POSITION, ApcParam, ApcState,
                                    AdaptiveController, ApcGains, ApcSettings)
 
 from .naive_apc import NaiveAPC

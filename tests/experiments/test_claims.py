@@ -11,7 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from pneuservo.experiments.reproduce import check_claims, reproduce, scenario_metrics
+from pneuservo.experiments.reproduce import check_claims, reproduce
+from pneuservo.sim.metrics import scenario_metrics
 
 CLAIMS = [
     "deadband_error_falls",
@@ -51,7 +52,7 @@ def test_model_adaptation_improves_force_tracking(programme):
 
 def test_every_run_stays_finite_and_inside_the_stroke(programme):
     from pneuservo.params import from_dict
-    from pneuservo.plant.rig import RigParams
+    from pneuservo.plant import RigParams
 
     for (name, label), res in programme.results.items():
         assert np.all(np.isfinite(res["x"])), (name, label)
@@ -82,7 +83,7 @@ def test_metrics_respond_to_a_worse_controller(programme):
 def test_impact_windows_span_all_impact_blocks(programme):
     # position_impacts has two impact blocks; the 'before' window is the period just before
     # the earliest impact of either, the 'after' window the last period of the run
-    from pneuservo.sim import metrics as mt
+    from pneuservo.sim import signal_metrics as mt
     from pneuservo.sim.scenario import builtin_scenario
 
     sc = builtin_scenario("position_impacts")
@@ -99,7 +100,7 @@ def test_impact_windows_span_all_impact_blocks(programme):
 def test_net_force_mode_is_measured_on_the_net_force():
     import dataclasses
 
-    from pneuservo.sim import metrics as mt
+    from pneuservo.sim import signal_metrics as mt
     from pneuservo.sim.references import SineRef
     from pneuservo.sim.run import run_scenario
     from pneuservo.sim.scenario import Calibration, Mode, builtin_scenario

@@ -65,15 +65,13 @@ def test_pressure_rate_matches_naive_energy_balance():
     rp = rig.params
     v1, v2 = rig.volumes(x[RigState.X])
     t1, t2 = rig.temperatures(x)
-    from pneuservo.plant import mass_flow
-
     vb, vr = rp.valve_base, rp.valve_rod
     cs1, ce1 = vb.conductances(2.0)
     cs2, ce2 = vr.conductances(-2.0)
-    q_s1 = mass_flow(cs1, 620e3, x[RigState.P1], vb, t_b=t1)
-    q_e1 = mass_flow(ce1, x[RigState.P1], 101325.0, vb, t_a=t1)
-    q_s2 = mass_flow(cs2, 620e3, x[RigState.P2], vr, t_b=t2)
-    q_e2 = mass_flow(ce2, x[RigState.P2], 101325.0, vr, t_a=t2)
+    q_s1 = vb.mass_flow(cs1, 620e3, x[RigState.P1], t_b=t1)
+    q_e1 = vb.mass_flow(ce1, x[RigState.P1], 101325.0, t_a=t1)
+    q_s2 = vr.mass_flow(cs2, 620e3, x[RigState.P2], t_b=t2)
+    q_e2 = vr.mass_flow(ce2, x[RigState.P2], 101325.0, t_a=t2)
     assert d[RigState.M1] == pytest.approx(q_s1 - q_e1, rel=1e-12)
     assert d[RigState.M2] == pytest.approx(q_s2 - q_e2, rel=1e-12)
     a1, a2 = rp.cylinder.area_base, rp.cylinder.area_rod

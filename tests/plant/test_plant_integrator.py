@@ -22,7 +22,7 @@ def _reference(rig, x0, inp, t_end):
 
 def _rk4(rig, x0, inp, h, t_end):
     x = x0.copy()
-    rig_step(0.0, x, inp, rig.p, h, int(round(t_end / h)), rig.work)
+    rig_step(0.0, x, inp, rig.p, h, int(round(t_end / h)))
     return x
 
 
@@ -92,7 +92,7 @@ def test_laminar_band_stability_at_10_khz(pr_lam, stable):
     x = rig.initial_state(p1=619e3)
     x[RigState.Z1] = 5.0
     inp = rig.inputs(10.0, 5.0)
-    rig_step(0.0, x, inp, rig.p, 1e-5, 20000, rig.work)  # settle with small steps
+    rig_step(0.0, x, inp, rig.p, 1e-5, 20000)  # settle with small steps
     eq = x[RigState.P1]
     # measured eigenvalue (finite-difference Jacobian of the (p1, m1) block)
     f0 = rig.deriv(x, inp)
@@ -106,7 +106,7 @@ def test_laminar_band_stability_at_10_khz(pr_lam, stable):
     assert lam_h == pytest.approx(rp.stiffness_estimates()["pressure_laminar"], rel=0.02)
     y = x.copy()
     y[RigState.P1] -= 2000.0
-    rig_step(0.0, y, inp, rig.p, rig.h, 2000, rig.work)
+    rig_step(0.0, y, inp, rig.p, rig.h, 2000)
     if stable:
         assert lam_h < 2.785
         assert abs(y[RigState.P1] - eq) < 1.0

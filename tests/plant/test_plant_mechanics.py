@@ -90,7 +90,7 @@ def test_end_stop_penetration_bound():
         inp = rig.inputs(u1, u2)
         lo, hi, vmax = x[RigState.X], x[RigState.X], 0.0
         for _ in range(3000):
-            rig_step(0.0, x, inp, rig.p, rig.h, 1, rig.work)
+            rig_step(0.0, x, inp, rig.p, rig.h, 1)
             lo, hi, vmax = min(lo, x[RigState.X]), max(hi, x[RigState.X]), max(vmax, abs(x[RigState.V]))
         delta = rig.params.end_stop_penetration_bound(impact_speed=vmax)
         # stated bound for the default rig: δ ≤ 0.8 mm even for this ≈ 7 m/s slam

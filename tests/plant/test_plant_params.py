@@ -116,7 +116,7 @@ def test_bad_toml_message_has_value_and_range(tmp_path):
 
 
 def test_missing_file():
-    with pytest.raises(ParameterError, match="not found"):
+    with pytest.raises(ParameterError, match="no such rig file"):
         load_rig("/nonexistent/rig.toml")
 
 

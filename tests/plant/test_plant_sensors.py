@@ -17,19 +17,17 @@ from pneuservo.plant import (
     sensors_init,
     sensors_sample,
     sensors_update,
-    simulate_open_loop,
 )
-from pneuservo.plant import rig as rig_module
 from pneuservo.plant import sensors as sensors_module
-from pneuservo.signals import Meas
+from pneuservo.layouts import Meas
+from pneuservo.sim.open_loop import simulate_open_loop
 
 SENS = SensorParams()
 SP = SENS.pack(1e-4)
 
 
 def test_sensor_kernel_state_indices_match_rig():
-    assert (sensors_module._SX, sensors_module._SP1, sensors_module._SP2) == (RigState.X, RigState.P1, RigState.P2)
-    assert rig_module.N_STATE == len(RigState)
+    assert (sensors_module._X, sensors_module._P1, sensors_module._P2) == (RigState.X, RigState.P1, RigState.P2)
 
 
 def test_anti_alias_is_284_hz_butterworth():
@@ -114,9 +112,10 @@ def test_same_seed_same_noise_different_seed_different():
     r1 = simulate_open_loop(rp, 6.0, 4.0, 0.05, seed=1)
     r2 = simulate_open_loop(rp, 6.0, 4.0, 0.05, seed=1)
     r3 = simulate_open_loop(rp, 6.0, 4.0, 0.05, seed=2)
-    np.testing.assert_array_equal(r1.meas, r2.meas)
-    assert not np.array_equal(r1.meas, r3.meas)
-    np.testing.assert_array_equal(r1.state, r3.state)  # noise never touches the plant
+    np.testing.assert_array_equal(r1["p1_meas"], r2["p1_meas"])
+    assert not np.array_equal(r1["p1_meas"], r3["p1_meas"])
+    for name in ("x", "v", "p1", "p2", "m1", "m2", "z1", "z2"):
+        np.testing.assert_array_equal(r1[name], r3[name])  # noise never touches the plant
 
 
 def test_no_filter_option():

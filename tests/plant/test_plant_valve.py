@@ -9,7 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pneuservo.constants import P_ATM, RHO_ANR, T_ANR
-from pneuservo.plant import RigState, ValveParams, conductance_from_rated_flow, flow_function, mass_flow
+from pneuservo.layouts import RigState
+from pneuservo.plant import ValveParams, conductance_from_rated_flow, flow_function
 from pneuservo.plant.valve import RATED_FLOW_MPYE_HF, RATED_P_DOWN, RATED_P_UP
 
 VALVE = ValveParams()
@@ -18,11 +19,11 @@ VALVE = ValveParams()
 def test_datasheet_700_lpm_within_3_percent():
     # Festo MPYE-5-1/8-HF-010-B: 700 l/min ANR fully open at 6 → 5 bar gauge (paper §3).
     c_supply, _ = VALVE.conductances(5.0)
-    q = mass_flow(c_supply, RATED_P_UP, RATED_P_DOWN, VALVE)
+    q = VALVE.mass_flow(c_supply, RATED_P_UP, RATED_P_DOWN)
     q_lpm = q / RHO_ANR * 60e3
     assert q_lpm == pytest.approx(700.0, rel=0.03)
     _, c_exhaust = VALVE.conductances(-5.0)
-    q_lpm_exh = mass_flow(c_exhaust, RATED_P_UP, RATED_P_DOWN, VALVE) / RHO_ANR * 60e3
+    q_lpm_exh = VALVE.mass_flow(c_exhaust, RATED_P_UP, RATED_P_DOWN) / RHO_ANR * 60e3
     assert q_lpm_exh == pytest.approx(700.0, rel=0.03)
 
 
@@ -38,7 +39,7 @@ def test_default_conductance_is_the_derived_value():
 def test_choked_flow_independent_of_downstream(pr):
     c = VALVE.sonic_conductance
     p_up = 620e3
-    q = mass_flow(c, p_up, pr * p_up, VALVE)
+    q = VALVE.mass_flow(c, p_up, pr * p_up)
     q_choked = c * p_up * RHO_ANR
     assert q == pytest.approx(q_choked, rel=1e-12)
 
@@ -55,7 +56,7 @@ def test_continuous_through_zero_pressure_difference_and_reverses():
     c = VALVE.sonic_conductance
     p = 400e3
     dps = np.array([-10.0, -1.0, -1e-3, 0.0, 1e-3, 1.0, 10.0])
-    q = np.array([mass_flow(c, p + dp, p, VALVE) for dp in dps])
+    q = np.array([VALVE.mass_flow(c, p + dp, p) for dp in dps])
     assert q[3] == 0.0
     assert np.all(np.sign(q) == np.sign(dps))  # reverse flow when downstream is higher
     # finite slope through zero: laminar band is linear in Δp

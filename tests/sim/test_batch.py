@@ -6,7 +6,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from pneuservo.experiments.reproduce import scenario_metrics
+from pneuservo.sim.metrics import scenario_metrics
 from pneuservo.params import ParameterError
 from pneuservo.sim.batch import BatchError, Variant, parallel_map, run_batch
 from pneuservo.sim.result import SimResult
@@ -181,7 +181,7 @@ def test_vectorised_blocks_give_the_table_of_single_runs():
 def test_learn_deadbands_equals_learn_deadband_per_rig():
     import dataclasses
 
-    from pneuservo.plant.rig import default_rig
+    from pneuservo.plant import default_rig
     from pneuservo.sim.batch import learn_deadbands
     from pneuservo.sim.run import learn_deadband
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from pneuservo.plant.block import BLOCK_SIZE, LANES, N_ROWS, ROW_INPUT, ROW_PARAM, block_incompatibility, block_substep
-from pneuservo.plant.rig import N_STATE, Rig, RigState, default_rig, rig_step
+from pneuservo.layouts import N_STATE, RigState
+from pneuservo.plant import Rig, default_rig, rig_step
 from pneuservo.sim.block import block_key, run_block, run_setups
 from pneuservo.sim.closed_loop import run_kernel_loop
 from pneuservo.sim.disturbances import ValveWear
@@ -19,7 +20,9 @@ BASE = builtin_scenario("position_adaptive").replace(calibration=Calibration.NON
 def _single(setup) -> np.ndarray:
     c = setup.controller
     idx = np.array([i for _, _, i in c.record], dtype=np.int64)
-    return run_kernel_loop(setup.arrays, c.kind, c.state, c.params, idx)
+    rec, failed = run_kernel_loop(setup.arrays, c.kind, c.state, c.params, idx)
+    assert failed == -1
+    return rec
 
 
 def test_block_substep_equals_the_single_rig_step_in_every_lane():
@@ -36,7 +39,7 @@ def test_block_substep_equals_the_single_rig_step_in_every_lane():
     for _ in range(200):
         block_substep(W, rig.h)
     for j, (x, inp) in enumerate(lanes):
-        rig_step(0.0, x, inp, rig.p, rig.h, 200, rig.work)
+        rig_step(0.0, x, inp, rig.p, rig.h, 200)
         assert np.array_equal(W[j:N_STATE * LANES:LANES], x), f"lane {j}"
     assert N_ROWS * LANES == BLOCK_SIZE and ROW_INPUT == N_STATE and ROW_PARAM > ROW_INPUT
 
@@ -71,7 +74,8 @@ def test_run_setups_equals_single_runs_bit_for_bit():
     recs = run_setups(blocked)
     for i, (a, b) in enumerate(zip(blocked, alone)):
         rec = _single(b)
-        assert np.array_equal(recs[i], rec, equal_nan=True), f"setup {i}"
+        assert recs[i][1] == -1
+        assert np.array_equal(recs[i][0], rec, equal_nan=True), f"setup {i}"
         # and the state a run leaves behind (a learned deadband is read from it)
         assert np.array_equal(a.controller.state, b.controller.state), f"controller state {i}"
         assert np.array_equal(a.arrays.x, b.arrays.x) and np.array_equal(a.arrays.sstate, b.arrays.sstate)
@@ -81,8 +85,8 @@ def test_valve_wear_drift_reaches_the_block():
     sc = BASE.replace(disturbances=(ValveWear(rate=0.5, start=0.1),))
     blocked = [prepare_run(sc.replace(seed=s)) for s in range(3)]
     alone = [prepare_run(sc.replace(seed=s)) for s in range(3)]
-    for rec, b in zip(run_setups(blocked), alone):
-        assert np.array_equal(rec, _single(b), equal_nan=True)
+    for (rec, failed), b in zip(run_setups(blocked), alone):
+        assert failed == -1 and np.array_equal(rec, _single(b), equal_nan=True)
     assert not np.array_equal(blocked[0].arrays.plant_p, prepare_run(sc).arrays.plant_p)  # it drifted
 
 

@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pneuservo.control.apc import apc_step
+from pneuservo.control import apc_step
 from pneuservo.sim.disturbances import Impacts, SensorNoise, ValveWear
 from pneuservo.sim.run import prepare_run, run_scenario, run_setup
 from pneuservo.sim.scenario import Calibration, builtin_scenario
@@ -48,7 +48,7 @@ def test_computation_delay_applies_commands_one_sample_late():
     setup = prepare_run(dataclasses.replace(sc, computation_delay=True))
     ctrl = setup.controller
     # record what the controller asked for (raw command before saturation/DAC), per sample
-    from pneuservo.control.apc import ApcState
+    from pneuservo.control import ApcState
 
     ctrl.record = ctrl.record + (("u1_raw", "V", int(ApcState.U1_RAW)),)
     res = run_setup(setup)

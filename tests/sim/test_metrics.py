@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import brentq
 
 from pneuservo.params import ParameterError
-from pneuservo.sim.metrics import (
+from pneuservo.sim.signal_metrics import (
     amplitude_phase,
     deadband_comparison,
     last_periods,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pneuservo.params import ParameterError, from_dict
-from pneuservo.signals import N_REF, Ref
+from pneuservo.layouts import N_REF, Ref
 from pneuservo.sim.references import (
     ArrayRef,
     ConstantRef,

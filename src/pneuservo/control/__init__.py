@@ -1,12 +1,33 @@
-"""The paper's adaptive pneumatic controller (and, elsewhere in this package, the baselines).
+"""The paper's adaptive pneumatic controller and the baselines (:mod:`pneuservo.control.baselines`).
 
 Main entry point: :class:`AdaptiveController` (built from
 :class:`~pneuservo.plant.cylinder.CylinderParams`, :class:`ApcGains`, :class:`ApcSettings`).
 The compiled kernel :func:`apc_step` follows the controller contract of
-``docs/architecture.md``. See ``docs/controller.md`` for notation, units and design choices.
+``docs/architecture.md``; its layouts are in :mod:`~pneuservo.control.apc_layout`. See
+``docs/controller.md`` for notation, units and design choices.
+
+Files: ``deadband.py`` (Eq. 9–16, 29), ``adaptive_model.py`` (Eq. 3–8, 21, 27),
+``force_split.py`` (desired chamber forces), ``force_loop.py`` (Eq. 22–24),
+``controller.py`` (what every controller shares), ``apc_layout.py``, ``apc_config.py``,
+``apc_kernel.py`` and ``apc.py`` (the paper's controller), ``calibration.py`` (the
+deadband file), ``baselines/`` (PID, PID + fixed deadband inverse, sliding mode).
 """
 
-from .apc import (
+from ..constants import SAFE_COMMAND
+from .apc import AdaptiveController
+from .apc_config import (
+    ApcGains,
+    ApcSettings,
+    DeadbandRegressor,
+    ForceRateMethod,
+    LeakageModel,
+    RegressorPoint,
+    ThetaRegressor,
+    init_state,
+    pack_params,
+)
+from .apc_kernel import apc_lyapunov, apc_step
+from .apc_layout import (
     DFD_DIFFERENCE,
     DFD_MODEL,
     MODE_CHAMBER_FORCE,
@@ -15,15 +36,8 @@ from .apc import (
     N_PARAM,
     N_STATE,
     ApcParam,
-    SAFE_COMMAND,
     ApcState,
-    AdaptiveController,
-    ApcGains,
-    ApcSettings,
-    apc_lyapunov,
-    apc_step,
-    init_state,
-    pack_params,
+    LyapunovTruth,
 )
 from .calibration import (
     CalibrationError,
@@ -38,12 +52,18 @@ __all__ = [
     "AdaptiveController",
     "ApcGains",
     "ApcSettings",
+    "DeadbandRegressor",
+    "RegressorPoint",
+    "ThetaRegressor",
+    "LeakageModel",
+    "ForceRateMethod",
     "apc_step",
     "apc_lyapunov",
     "pack_params",
     "init_state",
-    "ST",
-    "PA",
+    "ApcState",
+    "ApcParam",
+    "LyapunovTruth",
     "N_STATE",
     "N_PARAM",
     "MODE_POSITION",

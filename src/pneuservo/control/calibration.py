@@ -25,7 +25,6 @@ from __future__ import annotations
 import datetime as _dt
 import hashlib
 import json
-import math
 import os
 import tomllib
 from dataclasses import dataclass, field
@@ -35,7 +34,7 @@ from typing import Any
 import tomli_w
 
 from ..files import write_text
-from ..params import ParameterError, to_dict
+from ..params import ParameterError, from_dict, load_toml, spec, to_dict, validate
 from ..plant.cylinder import CylinderParams
 from . import deadband as _db
 
@@ -70,22 +69,17 @@ def rig_id(cylinder: CylinderParams) -> str:
 class ValveDeadband:
     """Deadband estimate of one valve, volts: boundaries ``d_n``, ``d_p`` (> 0) and leakage ``b0``."""
 
-    d_n: float
-    d_p: float
-    b0: float
+    d_n: float = spec(0.45, "V", 0.0, 5.0, "negative boundary magnitude d_n", lo_open=True)
+    d_p: float = spec(0.45, "V", 0.0, 5.0, "positive boundary d_p", lo_open=True)
+    b0: float = spec(0.0, "V", -5.0, 5.0, "leakage offset b0")
 
     def __post_init__(self) -> None:
-        for name in ("d_n", "d_p", "b0"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise CalibrationError(f"ValveDeadband.{name} = {v!r}: expected a finite number of volts")
-        if self.d_n <= 0 or self.d_p <= 0:
-            raise CalibrationError(f"ValveDeadband: d_n = {self.d_n!r}, d_p = {self.d_p!r} V must be positive")
+        validate(self)
 
 
 @dataclass(frozen=True)
 class DeadbandCalibration:
-    """A learned deadband for both valves with its provenance."""
+    """A learned deadband for both valves with its provenance (the file's TOML form, schema version 1)."""
 
     rig_id: str
     spline_power: int
@@ -96,69 +90,52 @@ class DeadbandCalibration:
     cylinder: dict = field(default_factory=dict)
     gains: dict = field(default_factory=dict)
     settings: dict = field(default_factory=dict)
+    schema: str = SCHEMA
+    schema_version: int = SCHEMA_VERSION
 
     def __post_init__(self) -> None:
-        if self.spline_power not in _db.POWERS:
+        if self.schema != SCHEMA:
+            raise CalibrationError(f"schema = {self.schema!r}, expected {SCHEMA!r}")
+        if isinstance(self.schema_version, bool) or self.schema_version != SCHEMA_VERSION \
+                or not isinstance(self.schema_version, int):
+            raise CalibrationError(f"schema_version = {self.schema_version!r}; this pneuservo reads version "
+                                   f"{SCHEMA_VERSION}")
+        if isinstance(self.spline_power, bool) or self.spline_power not in _db.POWERS:
             raise CalibrationError(f"spline_power = {self.spline_power!r}: must be one of {_db.POWERS}")
 
     def to_toml(self) -> str:
         """TOML text of this calibration (schema version :data:`SCHEMA_VERSION`)."""
-        doc: dict[str, Any] = {
-            "schema": SCHEMA,
-            "schema_version": SCHEMA_VERSION,
-            "rig_id": self.rig_id,
-            "created": self.created,
-            "spline_power": self.spline_power,
-            "note": self.note,
-            "valve1": {"d_n": float(self.valve1.d_n), "d_p": float(self.valve1.d_p), "b0": float(self.valve1.b0)},
-            "valve2": {"d_n": float(self.valve2.d_n), "d_p": float(self.valve2.d_p), "b0": float(self.valve2.b0)},
-            "cylinder": self.cylinder,
-            "gains": self.gains,
-            "settings": self.settings,
-        }
+        doc: dict[str, Any] = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION}
+        doc.update({k: v for k, v in to_dict(self).items() if k not in doc})
         return tomli_w.dumps(doc)
 
     @classmethod
+    def from_dict(cls, data: Any, source: str = "calibration") -> "DeadbandCalibration":
+        """Build and check a calibration from its TOML form; raise :class:`CalibrationError` naming the field."""
+        if not isinstance(data, dict):
+            raise CalibrationError(f"{source}: expected a table")
+        for key in ("schema", "schema_version"):  # the schema first: a file of another kind gets that message
+            if key not in data:
+                raise CalibrationError(f"{source}: missing key {key!r}; not a pneuservo deadband calibration file")
+        try:
+            return from_dict(cls, data, path="calibration")
+        except ParameterError as exc:
+            raise CalibrationError(f"{source}: {exc}") from None
+
+    @classmethod
     def from_toml(cls, text: str, source: str = "<string>") -> "DeadbandCalibration":
-        """Parse and check calibration TOML; raise :class:`CalibrationError` naming the problem."""
+        """Parse and check calibration TOML text (see :meth:`from_dict`)."""
         try:
             doc = tomllib.loads(text)
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        except (tomllib.TOMLDecodeError, RecursionError) as exc:
             raise CalibrationError(f"{source}: not a valid TOML calibration file ({exc})") from None
-        if doc.get("schema") != SCHEMA:
-            raise CalibrationError(f"{source}: schema = {doc.get('schema')!r}, expected {SCHEMA!r}")
-        ver = doc.get("schema_version")
-        if ver != SCHEMA_VERSION:
-            raise CalibrationError(f"{source}: schema_version = {ver!r}; this pneuservo reads version {SCHEMA_VERSION}")
-        for key, typ in (("rig_id", str), ("spline_power", int), ("valve1", dict), ("valve2", dict)):
-            if key not in doc:
-                raise CalibrationError(f"{source}: missing key {key!r}")
-            if not isinstance(doc[key], typ) or isinstance(doc[key], bool):
-                raise CalibrationError(f"{source}: {key} = {doc[key]!r}: expected {typ.__name__}")
-        valves = []
-        for key in ("valve1", "valve2"):
-            tab = doc[key]
-            extra = sorted(set(tab) - {"d_n", "d_p", "b0"})
-            missing = sorted({"d_n", "d_p", "b0"} - set(tab))
-            if extra or missing:
-                raise CalibrationError(f"{source}: [{key}] needs exactly d_n, d_p, b0 (missing {missing}, unknown {extra})")
-            try:
-                valves.append(ValveDeadband(**tab))
-            except CalibrationError as exc:
-                raise CalibrationError(f"{source}: [{key}] {exc}") from None
-        try:
-            return cls(rig_id=doc["rig_id"], spline_power=doc["spline_power"], valve1=valves[0], valve2=valves[1],
-                       created=str(doc.get("created", "")), note=str(doc.get("note", "")),
-                       cylinder=dict(doc.get("cylinder", {})), gains=dict(doc.get("gains", {})),
-                       settings=dict(doc.get("settings", {})))
-        except CalibrationError as exc:
-            raise CalibrationError(f"{source}: {exc}") from None
+        return cls.from_dict(doc, source)
 
 
 def calibration_from_controller(ctrl, note: str = "") -> DeadbandCalibration:
     """Snapshot the deadband estimates of an :class:`~pneuservo.control.apc.AdaptiveController`."""
     v1 = ValveDeadband(*ctrl.deadband(1))
-    v2 = ValveDeadband(*ctrl.deadband(2))
+    v2 = ValveDeadband(*ctrl.deadband(2))  # deadband() returns (d_n, d_p, b0), the field order
     return DeadbandCalibration(
         rig_id=rig_id(ctrl.cylinder), spline_power=ctrl.settings.spline_power, valve1=v1, valve2=v2,
         created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), note=note,
@@ -184,7 +161,7 @@ def apply_calibration(ctrl, cal: DeadbandCalibration, check_rig: bool = True) ->
     # (docs/controller.md §11): a value learned under one law is wrong under the other. Files written
     # before the option existed record settings without it and were learned with the constant law.
     learned = cal.settings.get("leakage_model", "constant" if cal.settings else None)
-    used = ctrl.settings.leakage_model
+    used = ctrl.settings.leakage_model.value
     if learned is None:
         raise CalibrationError(
             "calibration records no settings, so its leakage_model (the meaning of b0) is unknown; "
@@ -217,10 +194,9 @@ def save_calibration(cal: DeadbandCalibration, path: str | os.PathLike, overwrit
 
 
 def load_calibration(path: str | os.PathLike) -> DeadbandCalibration:
-    """Read and check a calibration file (see :meth:`DeadbandCalibration.from_toml`)."""
-    p = Path(path)
+    """Read and check a calibration file (:func:`pneuservo.params.load_toml`, then :meth:`DeadbandCalibration.from_dict`)."""
     try:
-        text = p.read_bytes().decode("utf-8")
-    except UnicodeDecodeError:
-        raise CalibrationError(f"{p}: not a UTF-8 text file") from None
-    return DeadbandCalibration.from_toml(text, source=str(p))
+        data = load_toml(path, "calibration file")
+    except ParameterError as exc:
+        raise CalibrationError(str(exc)) from None
+    return DeadbandCalibration.from_dict(data, source=str(path))

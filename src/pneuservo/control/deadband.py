@@ -1,4 +1,4 @@
-"""Adaptive spool-valve deadband model (paper Eq. 9-16, 29; DESIGN §4.2-4.4).
+"""Adaptive spool-valve deadband model (paper Eq. 9-16, 29; docs/controller.md §5).
 
 One model per valve. It maps the valve command relative to centre, ``u = command − 5 V``,
 to a "mass flow" in volt-equivalents (the outer regions have slope 1; the force-loop
@@ -27,7 +27,7 @@ The update law (Eq. 27/29), discretised by forward Euler at the control period `
 is a gradient law: it is Lyapunov-consistent when ``φ`` is the sensitivity ``∂ṁ/∂B`` of
 the model (then an excess force ``f̃ > 0`` raises the predicted flow, so the inverse asks
 for less command next time). In regions A and D the paper's regressor (Eq. 15 with the
-DESIGN §4.2 corrections) *is* that sensitivity. In the spline regions B and C it is not:
+corrections of docs/controller.md §5) *is* that sensitivity. In the spline regions B and C it is not:
 the paper's entry ``u^n/(n d̂^n)`` (times ``d``) has the opposite sign of the true
 sensitivity ``∂ṁ/∂d = −(n−1)·u^n/(n d^n)``, so it pushes ``d`` the wrong way whenever the
 desired flow lies inside the deadband. The default regressor (``REG_SENSITIVITY``) uses the
@@ -37,10 +37,10 @@ literally for comparison.
 
 from __future__ import annotations
 
-import math
-
-import numba
 import numpy as np
+
+from .._jit import inline
+from ..plant.flow import _flow_function
 
 __all__ = [
     "REGION_A",
@@ -55,7 +55,7 @@ __all__ = [
     "region_of_flow",
     "regressor",
     "update",
-    "project",
+    "leak_shape",
 ]
 
 #: Region codes (Fig. 3): A linear negative, B spline negative, C spline positive, D linear positive.
@@ -72,11 +72,7 @@ REG_PAPER = 1
 POWERS = (3, 5, 7, 9)
 
 
-# Kernels: forceinline=True, _nrt=False (no allocation; ``_nrt`` is a private Numba option,
-# checked on numba 0.68.1): see the note above the kernels in apc.py.
-
-
-@numba.njit(cache=True, forceinline=True, _nrt=False)
+@inline
 def _ipow(x, n):
     # integer power by repeated multiplication: exact-order result, no pow() edge cases
     r = 1.0
@@ -85,7 +81,7 @@ def _ipow(x, n):
     return r
 
 
-@numba.njit(cache=True, forceinline=True, _nrt=False)
+@inline
 def _forward(u, b0, dn, dp, n):
     """Model flow ṁ (V-equivalent) for command ``u`` (V from centre); Eq. 12-15 for power n."""
     c = 1.0 - 1.0 / n
@@ -98,9 +94,9 @@ def _forward(u, b0, dn, dp, n):
     return b0 + u - c * dp
 
 
-@numba.njit(cache=True, forceinline=True, _nrt=False)
+@inline
 def _region_of_flow(mdot, b0, dn, dp, n):
-    """Region (A-D) in which the desired flow lies; Eq. 16 tests on ``ṁ_d − b0`` (DESIGN §4.3)."""
+    """Region (A-D) in which the desired flow lies; Eq. 16 tests on ``ṁ_d − b0`` (docs/controller.md §5)."""
     y = mdot - b0
     if y <= -dn / n:
         return REGION_A
@@ -111,7 +107,7 @@ def _region_of_flow(mdot, b0, dn, dp, n):
     return REGION_D
 
 
-@numba.njit(cache=True, forceinline=True, _nrt=False)
+@inline
 def _inverse(mdot, b0, dn, dp, n):
     """Exact inverse of :func:`_forward` (Eq. 16 corrected); returns (u V, region)."""
     y = mdot - b0
@@ -127,7 +123,7 @@ def _inverse(mdot, b0, dn, dp, n):
     return y + c * dp, reg
 
 
-@numba.njit(cache=True, forceinline=True, _nrt=False)
+@inline
 def _regressor(u, reg, dn, dp, n, mode):
     """Regressor row φ = [φ_1, φ_b0, φ_dn, φ_dp] for region ``reg`` at command ``u``.
 
@@ -150,16 +146,16 @@ def _regressor(u, reg, dn, dp, n, mode):
     return 0.0, 1.0, 0.0, -(n - 1) * q
 
 
-@numba.njit(cache=True, forceinline=True, _nrt=False)
+@inline
 def _project(b0, dn, dp, b0_max, d_min, d_max):
-    """Projection onto the box |b0| ≤ b0_max, d_min ≤ d_n, d_p ≤ d_max (DESIGN §4.8)."""
+    """Projection onto the box |b0| ≤ b0_max, d_min ≤ d_n, d_p ≤ d_max (docs/controller.md §9)."""
     b0 = min(max(b0, -b0_max), b0_max)
     dn = min(max(dn, d_min), d_max)
     dp = min(max(dp, d_min), d_max)
     return b0, dn, dp
 
 
-@numba.njit(cache=True, forceinline=True, _nrt=False)
+@inline
 def _update_shaped(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n, mode, b0_max, d_min, d_max, shape):
     """:func:`_update` for the pressure-shaped leakage ``b0·ℓ(p)``: the b0 regressor is ``ℓ``."""
     _, p_b0, p_dn, p_dp = _regressor(u, reg, dn, dp, n, mode)
@@ -167,7 +163,7 @@ def _update_shaped(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n,
     return _project(b0 + k * g_b0 * p_b0 * shape, dn + k * g_dn * p_dn, dp + k * g_dp * p_dp, b0_max, d_min, d_max)
 
 
-@numba.njit(cache=True, forceinline=True, _nrt=False)
+@inline
 def _update(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n, mode, b0_max, d_min, d_max):
     """One forward-Euler step of Eq. 27/29 followed by projection; returns (b0, d_n, d_p).
 
@@ -177,26 +173,19 @@ def _update(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n, mode, 
     return _update_shaped(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n, mode, b0_max, d_min, d_max, 1.0)
 
 
-@numba.njit(cache=True, forceinline=True, _nrt=False)
-def _iso_phi(pr, b):
-    """ISO 6358 flow function φ(pr) with subsonic index ½ (pr = downstream/upstream ∈ [0, 1])."""
-    if pr <= b:
-        return 1.0
-    if pr >= 1.0:
-        return 0.0
-    r = (pr - b) / (1.0 - b)
-    return math.sqrt(1.0 - r * r)
+@inline
+def _path(pu, pd, b, inv_1mb):
+    """Signed flow function of one path from ``pu`` to ``pd`` (Pa): pu·φ(pd/pu), reversed if pd > pu.
 
-
-@numba.njit(cache=True, forceinline=True, _nrt=False)
-def _path(pu, pd, b):
-    """Signed flow function of one path from ``pu`` to ``pd``: pu·φ(pd/pu), reversed if pd > pu (Pa)."""
+    φ is the ISO 6358 curve of :func:`pneuservo.plant.flow._flow_function` with subsonic
+    index ½ and no laminar band; ``inv_1mb`` = 1/(1 − b).
+    """
     if pu >= pd:
-        return pu * _iso_phi(pd / pu, b)
-    return -pd * _iso_phi(pu / pd, b)
+        return pu * _flow_function(pd / pu, b, 0.5, 1.0, inv_1mb, 0.0)
+    return -pd * _flow_function(pu / pd, b, 0.5, 1.0, inv_1mb, 0.0)
 
 
-@numba.njit(cache=True, forceinline=True, _nrt=False)
+@inline
 def _leak_shape(p, p_s, p_atm, b):
     """Pressure shape ℓ(p) of the centre leakage (paper §2.5: depends on supply, chamber, atmosphere).
 
@@ -205,7 +194,8 @@ def _leak_shape(p, p_s, p_atm, b):
     p = p_s, 0 at the centre equilibrium pressure.
     """
     pc = max(p, 1.0)
-    return (_path(p_s, pc, b) - _path(pc, p_atm, b)) / p_s
+    inv_1mb = 1.0 / (1.0 - b)
+    return (_path(p_s, pc, b, inv_1mb) - _path(pc, p_atm, b, inv_1mb)) / p_s
 
 
 # --------------------------------------------------------------------------- Python API
@@ -271,6 +261,8 @@ def update(b0, d_n, d_p, u, region, f_err, a_over_v, gains, dt, power=5, mode=RE
                    float(b0_max), float(d_min), float(d_max))
 
 
-def project(b0: float, d_n: float, d_p: float, b0_max: float, d_min: float, d_max: float):
-    """Box projection of the deadband estimates; returns (b0, d_n, d_p)."""
-    return _project(float(b0), float(d_n), float(d_p), float(b0_max), float(d_min), float(d_max))
+def leak_shape(p: float, p_s: float, p_atm: float, b: float = 0.35) -> float:
+    """Pressure shape ℓ(p) of the centre leakage (:func:`_leak_shape`); pressures in Pa abs, 0 < b < 1."""
+    if not (0.0 < b < 1.0 and p_s > 0.0 and p_atm > 0.0):
+        raise ValueError(f"leak_shape: need 0 < b < 1 and positive p_s, p_atm; got b = {b!r}, p_s = {p_s!r}, p_atm = {p_atm!r}")
+    return _leak_shape(float(p), float(p_s), float(p_atm), float(b))

@@ -19,16 +19,12 @@ from __future__ import annotations
 
 import math
 
-import numba
+from .._jit import inline
 
 __all__ = ["split", "cap"]
 
 
-# Kernels: forceinline=True, _nrt=False (no allocation; ``_nrt`` is a private Numba option,
-# checked on numba 0.68.1): see the note above the kernels in apc.py.
-
-
-@numba.njit(cache=True, forceinline=True, _nrt=False)
+@inline
 def _split(fd, dfd, f_atm, f0, eps):
     """(f1_d, f2_d, ḟ1_d, ḟ2_d) in N and N/s from F_d (N), Ḟ_d (N/s)."""
     fa = fd + f_atm
@@ -37,7 +33,7 @@ def _split(fd, dfd, f_atm, f0, eps):
     return f0 + 0.5 * (fa + r), f0 + 0.5 * (-fa + r), 0.5 * (1.0 + q) * dfd, 0.5 * (q - 1.0) * dfd
 
 
-@numba.njit(cache=True, forceinline=True, _nrt=False)
+@inline
 def _cap(f, df, fmax):
     """Hard cap at ``fmax`` with zeroed rate; returns (f, ḟ, capped 0/1)."""
     if f > fmax:

@@ -3,7 +3,7 @@
 :func:`reproduce` runs, as the paper does (§4), the deadband-learning calibration
 first (Fig. 4), freezes the learned deadband, then runs every other experiment of the
 built-in catalogue with it, each position experiment also with the baseline
-controllers. It measures every run (:func:`scenario_metrics`), checks each claim of
+controllers. It measures every run (:func:`~pneuservo.sim.metrics.scenario_metrics`), checks each claim of
 the paper with a number (:func:`check_claims`), and, given an output folder, writes one
 PNG per paper figure, a comparison figure per position experiment, ``report.md`` and
 ``metrics.json``.
@@ -20,13 +20,13 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from ..params import ParameterError, to_dict
-from ..sim import metrics as mt
+from ..sim import signal_metrics as mt
+from ..sim.metrics import deadband_learning_metrics, scenario_metrics
 from ..sim.result import SimResult
 from ..sim.run import learn_deadband, prepare_run, run_setup
 from ..sim.scenario import ControllerKind, Mode, Scenario, builtin_scenario, builtin_scenario_names
 
-__all__ = ["Claim", "Reproduction", "reproduce", "scenario_metrics", "check_claims", "CONTROLLER_LABELS",
-           "run_variant", "plan_runs"]
+__all__ = ["Claim", "Reproduction", "reproduce", "check_claims", "CONTROLLER_LABELS", "run_variant", "plan_runs"]
 
 CALIBRATION = "deadband_learning"
 
@@ -77,95 +77,6 @@ class Reproduction:
             "deadband": self.deadband,
             "calibration": None if self.calibration is None else to_dict(self.calibration),
         }
-
-
-def _periodic_frequency(scenario: Scenario) -> float | None:
-    return getattr(scenario.reference, "frequency", None)
-
-
-def scenario_metrics(result: SimResult, scenario: Scenario) -> dict[str, Any]:
-    """Measured figures of one run over its steady-state window (from ``metrics_start``).
-
-    Position mode: RMS and max position error (m, and normalised by the reference's
-    peak-to-peak), for a sine the amplitude ratio and phase lag of x at the reference
-    frequency, RMS chamber-force errors. Force mode: the same for the base-chamber force
-    f1 (the paper's figures) and the rod-chamber force f2. Step load: recovery time.
-    """
-    t, start = result.t, scenario.metrics_start
-    out: dict[str, Any] = {}
-    freq = _periodic_frequency(scenario)
-    finite = bool(np.all(np.isfinite(result["x"])) and np.all(np.isfinite(result["p1"])))
-    out["finite"] = finite
-    # the tracked quantity of each mode: position, net force F (Eq. 1, not the split's
-    # chamber targets), or the base-chamber force (the paper's figures; rod side extra)
-    y, y_ref, unit = {Mode.POSITION: ("x", "x_d", "m"), Mode.FORCE_NET: ("F", "FN_ref", "N"),
-                      Mode.FORCE_CHAMBER: ("f1", "f1_d", "N")}[scenario.mode]
-    tr = mt.tracking_error(t, result[y], result[y_ref], start, unit=unit)
-    out.update(rms_error=tr.rms, max_error=tr.max_abs, rms_norm=tr.rms_norm, unit=unit)
-    if scenario.mode is Mode.FORCE_CHAMBER:
-        tr2 = mt.tracking_error(t, result["f2"], result["f2_d"], start, unit="N")
-        out.update(rms_error_rod=tr2.rms, rms_norm_rod=tr2.rms_norm)
-    if scenario.reference.kind == "sine" and freq:
-        fm = mt.amplitude_phase(t, result[y], result[y_ref], freq, start, unit=unit)
-        out.update(amplitude_ratio=fm.amplitude_ratio, phase_lag_deg=fm.phase_lag)
-    if "f1_d" in result and scenario.mode is Mode.POSITION:
-        out["rms_force_error_base"] = mt.tracking_error(t, result["f1"], result["f1_d"], start, unit="N").rms
-        out["rms_force_error_rod"] = mt.tracking_error(t, result["f2"], result["f2_d"], start, unit="N").rms
-    for d in scenario.disturbances:
-        if d.kind == "step_load" and freq:
-            rec = mt.recovery_time(t, result["e_x"], d.time, 1.0 / freq, factor=1.5, baseline_periods=2.0,
-                                   floor=2e-4, unit="m")
-            out.update(recovery_time=rec.recovery_time, periods_to_recover=rec.periods_to_recover,
-                       recovered=rec.recovered, pre_load_rms=rec.baseline_rms)
-    impacts = [d for d in scenario.disturbances if d.kind == "impacts"]
-    if impacts and freq and scenario.mode is Mode.POSITION:
-        # all impact blocks together: one whole period just before the first impact, and
-        # the last whole period of the run (after every impact has ended)
-        period = 1.0 / freq
-        first = min(min(d.times) for d in impacts)
-        last_end = max(max(d.times) + d.width for d in impacts)
-        t_end = t[-1] + (t[1] - t[0])
-        if first - period >= t[0] and t_end - period >= last_end:
-            before = mt.tracking_error(t, result["x"], result["x_d"], first - period, first, unit="m")
-            tail = mt.tracking_error(t, result["x"], result["x_d"], t_end - period, unit="m")
-            out.update(rms_before_impacts=before.rms, rms_after_impacts=tail.rms)
-    if "saturated1" in result:
-        w = t >= start
-        out["saturation_fraction"] = float(np.mean(np.maximum(result["saturated1"][w], result["saturated2"][w])))
-    return out
-
-
-def _deadband_figures(result: SimResult, scenario: Scenario, rig) -> dict[str, Any]:
-    """Per-segment force RMS and boundaries at the end of every segment of the learning run."""
-    ref = scenario.reference
-    segments = ref.segments()
-    t = result.t
-    seg = mt.segment_metrics(t, result["f1"], result["f1_d"], segments, settle_periods=0.0, unit="N")
-    seg2 = mt.segment_metrics(t, result["f2"], result["f2_d"], segments, settle_periods=0.0, unit="N")
-    ends = []
-    for s in segments:
-        k = min(len(t) - 1, int(np.searchsorted(t, s.end)) - 1)
-        ends.append({name: float(result[name][k]) for name in ("d_n1", "d_p1", "b0_1", "d_n2", "d_p2", "b0_2")})
-    pt, prms, _ = mt.per_period_rms(t, result["f1_err"], segments)
-    n = int(result.metadata["controller"]["settings"]["spline_power"])
-    # the model's linear region meets zero flow at ((n-1)/n)·d: compare that with the overlap
-    equiv = (n - 1) / n
-    truth = {"n1": rig.valve_base.overlap_negative, "p1": rig.valve_base.overlap_positive,
-             "n2": rig.valve_rod.overlap_negative, "p2": rig.valve_rod.overlap_positive}
-    final = ends[-1]
-    comparison = {
-        "valve1": dataclasses.asdict(mt.deadband_comparison(equiv * final["d_n1"], equiv * final["d_p1"],
-                                                            truth["n1"], truth["p1"])),
-        "valve2": dataclasses.asdict(mt.deadband_comparison(equiv * final["d_n2"], equiv * final["d_p2"],
-                                                            truth["n2"], truth["p2"])),
-    }
-    return {
-        "segments": [{"frequency": s.frequency, "rms_f1": a.rms, "rms_f2": b.rms, **e}
-                     for s, a, b, e in zip(segments, seg, seg2, ends)],
-        "period_t": pt.tolist(), "period_rms_f1": prms.tolist(),
-        "first_period_rms_f1": float(prms[0]), "last_period_rms_f1": float(prms[-1]),
-        "true_overlap": truth, "model_zero_flow_fraction": equiv, "comparison": comparison,
-    }
 
 
 def plan_runs(only: Iterable[str] | None = None, baselines: bool = True) -> list[tuple[str, str]]:
@@ -303,7 +214,7 @@ def reproduce(out: Path | None = None, only: Iterable[str] | None = None, baseli
     keep_results : bool
         Keep every run's full :class:`SimResult` in ``Reproduction.results``.
     """
-    from ..plant.rig import default_rig
+    from ..plant.rig_params import default_rig
 
     plan = plan_runs(only, baselines)
     if out is not None:
@@ -314,7 +225,7 @@ def reproduce(out: Path | None = None, only: Iterable[str] | None = None, baseli
     cal_sc = builtin_scenario(CALIBRATION)
     cal, cal_result = learn_deadband(progress=cb(f"{CALIBRATION} / apc"))
     rep.calibration = cal
-    rep.deadband = _deadband_figures(cal_result, cal_sc, default_rig())
+    rep.deadband = deadband_learning_metrics(cal_result, cal_sc, default_rig())
     rep.rows.append({"scenario": CALIBRATION, "controller": "apc", "figure": cal_sc.paper_figure,
                      **scenario_metrics(cal_result, cal_sc)})
     rep.results[(CALIBRATION, "apc")] = cal_result

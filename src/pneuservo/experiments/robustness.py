@@ -140,7 +140,7 @@ def sample_rigs(n: int, seed: int = 0, ranges: RobustnessRanges | None = None) -
 
 def rig_from_sample(sample: dict[str, float], base: Any = None):
     """The :class:`~pneuservo.plant.rig.RigParams` of one sample (``base``: default rig)."""
-    from ..plant.rig import default_rig
+    from ..plant.rig_params import default_rig
 
     rig = default_rig() if base is None else base
     r = dataclasses.replace
@@ -162,7 +162,7 @@ _METRICS = ("rms_error", "max_error", "rms_norm", "amplitude_ratio", "phase_lag_
 
 
 def _study_metrics(result: Any, scenario: Any) -> dict[str, Any]:
-    from .reproduce import scenario_metrics
+    from ..sim.metrics import scenario_metrics
 
     m = scenario_metrics(result, scenario)
     return {k: m.get(k, math.nan) for k in _METRICS}
@@ -375,7 +375,7 @@ def robustness_study(
     for row in batch.rows:
         s = samples[row["rig"]]
         full = {"rig": row["rig"], "controller": row["controller"]}
-        full.update({k: row[k] for k in _METRICS})
+        full.update({k: row.get(k, math.nan) for k in _METRICS})
         full.update({k: s[k] for k, _ in SAMPLE_KEYS})
         full["noise_seed"] = s["noise_seed"]
         cal = cals[row["rig"]]

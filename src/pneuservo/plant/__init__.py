@@ -1,41 +1,35 @@
-"""Physics of the rig: valves, chambers, mechanics, sensors, the assembled plant.
+"""Physics of the rig: cylinder, valves, chambers, mechanics, sensors, the assembled plant.
 
-Public API: :class:`RigParams` and its parts, :func:`default_rig`, :class:`Rig`,
-:func:`simulate_open_loop`, :func:`load_rig` / :func:`save_rig`, the index enums
-:class:`S` (state), :class:`I` (inputs), :class:`P` (packed parameters) and the kernels
-:func:`rig_deriv`, :func:`rig_step`, :func:`valve_flows`, :func:`rig_advance_sample`,
-:func:`sensors_init`, :func:`sensors_update`, :func:`sensors_sample`, :func:`dac_quantise`.
+Public API: :class:`RigParams` and its parts, :func:`default_rig`, :func:`load_rig` /
+:func:`save_rig`, :class:`Rig`, and the kernels :func:`rig_deriv`, :func:`rig_step`,
+:func:`valve_flows`, :func:`rig_advance_sample`, :func:`sensors_init`,
+:func:`sensors_update`, :func:`sensors_sample`, :func:`dac_quantise`. The state and input
+layouts (:class:`~pneuservo.layouts.RigState`, :data:`~pneuservo.layouts.RigInput`) live in
+:mod:`pneuservo.layouts`. The open loop is :func:`pneuservo.sim.open_loop.simulate_open_loop`.
 See docs/plant.md for the equations and docs/architecture.md for the contracts.
 """
 
+from ..layouts import N_INPUT, N_STATE, RigInput, RigInputIndex, RigState
 from .chamber import GasParams
-from .cylinder import CylinderParams
+from .cylinder import CylinderParams, chamber_volumes, net_force
+from .flow import flow_function, mass_flow
 from .mechanics import MechanicsParams, Orientation
-from .rig import (
-    N_INPUT,
+from .rig import Rig, rig_advance_sample, rig_deriv, rig_step, valve_flows
+from .rig_params import (
     N_PARAM,
-    N_STATE,
-    RigInput,
-    OpenLoopResult,
     RigParam,
-    Rig,
+    RigParamIndex,
     RigParams,
-    RigState,
     SupplyParams,
     default_rig,
     load_rig,
-    rig_advance_sample,
-    rig_deriv,
-    rig_step,
     save_rig,
-    simulate_open_loop,
     supply_pressure_series,
-    valve_flows,
 )
 from .sensors import (
     N_SENSOR_STATE,
-    SensorState,
     SensorParams,
+    SensorState,
     dac_quantise,
     draw_sensor_noise,
     new_sensor_state,
@@ -43,7 +37,7 @@ from .sensors import (
     sensors_sample,
     sensors_update,
 )
-from .valve import ValveParams, conductance_from_rated_flow, flow_function, mass_flow
+from .valve import ValveParams, conductance_from_rated_flow
 
 __all__ = [
     "CylinderParams",
@@ -55,16 +49,16 @@ __all__ = [
     "SensorParams",
     "RigParams",
     "Rig",
-    "OpenLoopResult",
     "default_rig",
     "load_rig",
     "save_rig",
-    "simulate_open_loop",
     "supply_pressure_series",
-    "S",
-    "I",
-    "P",
-    "SS",
+    "RigState",
+    "RigInput",
+    "RigInputIndex",
+    "RigParam",
+    "RigParamIndex",
+    "SensorState",
     "N_STATE",
     "N_INPUT",
     "N_PARAM",
@@ -80,6 +74,8 @@ __all__ = [
     "draw_sensor_noise",
     "new_sensor_state",
     "conductance_from_rated_flow",
+    "chamber_volumes",
+    "net_force",
     "flow_function",
     "mass_flow",
 ]

@@ -19,10 +19,12 @@ it alone). Measured speed: docs/performance.md.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
-from .rig import N_INPUT, N_PARAM, N_STATE, RigParam, _rk4_tuple
+from .._jit import simd_inline, simd_kernel
+from ..layouts import N_INPUT, N_STATE
+from .rig import _rk4_tuple
+from .rig_params import N_PARAM, RigParam
 from .valve import ValveParam
 
 __all__ = ["LANES", "ROW_STATE", "ROW_INPUT", "ROW_PARAM", "N_ROWS", "BLOCK_SIZE", "lane_rows",
@@ -30,9 +32,9 @@ __all__ = ["LANES", "ROW_STATE", "ROW_INPUT", "ROW_PARAM", "N_ROWS", "BLOCK_SIZE
 
 #: rigs per block: two AVX2 vectors of 4 doubles (more lanes only add register spills)
 LANES = 8
-ROW_STATE = 0  #: first row of the state (layout rig.S)
-ROW_INPUT = N_STATE  #: first row of the inputs (layout rig.I)
-ROW_PARAM = N_STATE + N_INPUT  #: first row of the packed parameters (layout rig.P)
+ROW_STATE = 0  #: first row of the state (layout layouts.RigState)
+ROW_INPUT = N_STATE  #: first row of the inputs (layout layouts.RigInputIndex)
+ROW_PARAM = N_STATE + N_INPUT  #: first row of the packed parameters (layout rig_params.RigParamIndex)
 N_ROWS = ROW_PARAM + N_PARAM
 #: floats in one block
 BLOCK_SIZE = N_ROWS * LANES
@@ -62,14 +64,16 @@ def _tuple_loader(name: str, row0: int, n: int, fixed: dict[int, str] | None = N
     """A compiled ``f(W, j)`` returning rows row0 … row0+n-1 of lane j as a tuple.
 
     Written out element by element (generated source) so that every load is at a
-    constant offset from ``W + j``: the form LLVM's loop vectoriser needs.
+    constant offset from ``W + j``: the form LLVM's loop vectoriser needs. A strided view
+    (``W[row0 * LANES + j::LANES]``) or Numba's ``to_fixed_tuple`` would load through a
+    computed index and leave the lane loop scalar.
     """
     fixed = fixed or {}
     items = ", ".join(fixed.get(i, f"W[j + {(row0 + i) * LANES}]") for i in range(n))
     source = f"def {name}(W, j):\n    return ({items},)\n"
     namespace: dict = {}
     exec(compile(source, f"<pneuservo.plant.block.{name}>", "exec"), namespace)  # noqa: S102 - our own template
-    return numba.njit(cache=False, forceinline=True, error_model="numpy", _nrt=False, boundscheck=False)(namespace[name])
+    return simd_inline(namespace[name])
 
 
 _load_state = _tuple_loader("_load_state", ROW_STATE, N_STATE)
@@ -77,7 +81,7 @@ _load_inputs = _tuple_loader("_load_inputs", ROW_INPUT, N_INPUT)
 _load_params = _tuple_loader("_load_params", ROW_PARAM, N_PARAM, _FIXED_PARAMS)
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False, boundscheck=False)
+@simd_kernel
 def block_substep(W, h):
     """Advance every lane of the block ``W`` (float64[BLOCK_SIZE]) by one RK4 substep of h s."""
     for j in range(LANES):

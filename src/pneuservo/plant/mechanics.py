@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
-import numba
+from .._jit import inline
 
 from ..constants import G_STANDARD
 from ..params import ParameterError, spec, validate
@@ -97,7 +97,7 @@ class MechanicsParams:
         return self.orientation.gravity_sign * self.gravity
 
 
-@numba.njit(cache=True, forceinline=True, error_model="numpy")
+@inline
 def _friction_force(v, f_c, f_s, v_s, b, inv_v_reg):
     """Friction force opposing velocity v (N; same sign as v, so F·v ≥ 0); inv_v_reg = 1/v_reg."""
     level = f_c
@@ -108,7 +108,7 @@ def _friction_force(v, f_c, f_s, v_s, b, inv_v_reg):
     return level * (u / math.sqrt(1.0 + u * u)) + b * v
 
 
-@numba.njit(cache=True, forceinline=True, error_model="numpy")
+@inline
 def _end_stop_force(x, v, stroke, k, c):
     """Penalty contact force along +x at the end stops (only pushes, never pulls), N."""
     if x < 0.0:

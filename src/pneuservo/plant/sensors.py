@@ -13,16 +13,16 @@ so a seed reproduces a run exactly.
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 from enum import IntEnum
 
-import numba
 import numpy as np
 
+from .._jit import inline, kernel
+from ..dsp import biquad_step, butter2_lowpass
+from ..layouts import Meas, RigState
 from ..params import ParameterError, spec, validate
-from ..signals import Meas
 
 __all__ = [
     "SensorParams",
@@ -134,8 +134,9 @@ class SensorParams:
         """Anti-alias filter as one second-order section ``[b0, b1, b2, 1, a1, a2]``.
 
         The coefficients of :func:`scipy.signal.butter` (bilinear transform, pre-warped at
-        the cut-off) for the sample rate 1/``substep``, computed without importing SciPy
-        for the 2nd order (:func:`_butter2_lowpass_sos`); an order-0 filter is the identity.
+        the cut-off) for the sample rate 1/``substep``: the 2nd order by
+        :func:`pneuservo.dsp.butter2_lowpass` (no SciPy import), the 1st by SciPy; an
+        order-0 filter is the identity.
         """
         if self.filter_order == 0:
             return np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0])
@@ -146,7 +147,8 @@ class SensorParams:
                 f"frequency {fs / 2:g} Hz"
             )
         if self.filter_order == 2:
-            return _butter2_lowpass_sos(self.filter_cutoff, fs)
+            b0, b1, b2, a1, a2 = butter2_lowpass(self.filter_cutoff, fs)
+            return np.array([b0, b1, b2, 1.0, a1, a2])
         from scipy import signal  # first order only (importing scipy.signal costs ~0.6 s)
 
         sos = signal.butter(self.filter_order, self.filter_cutoff, btype="low", fs=fs, output="sos")
@@ -180,33 +182,6 @@ class SensorParams:
         return np.array([self.noise_position, self.noise_pressure, self.noise_pressure])
 
 
-def _butter2_lowpass_sos(cutoff: float, fs: float) -> np.ndarray:
-    """The second-order section of :func:`_butter2_design` (a fresh array)."""
-    return np.array(_butter2_design(float(cutoff), float(fs)), dtype=np.float64)
-
-
-@functools.lru_cache(maxsize=64)
-def _butter2_design(cutoff: float, fs: float) -> tuple[float, ...]:
-    """``scipy.signal.butter(2, cutoff, btype="low", fs=fs, output="sos")[0]`` without scipy.
-
-    The same steps as SciPy (analog prototype poles, pre-warping, ``lp2lp_zpk``,
-    ``bilinear_zpk``, ``zpk2sos``) in the same operation order, so the coefficients are
-    bit-identical (tests/plant/test_sensors_butter.py compares them over many cut-offs);
-    importing ``scipy.signal`` would cost ~0.6 s of every fresh process.
-    """
-    fs_n = 2.0  # scipy normalises the cut-off to half-cycles per sample and designs at fs = 2
-    wn = 2.0 * cutoff / fs
-    warped = 2 * fs_n * np.tan(np.pi * np.asarray(wn, dtype=np.float64) / fs_n)
-    poles = warped * -np.exp(1j * np.pi * np.arange(-1, 2, 2) / 4)  # buttap(2), lp2lp_zpk
-    gain = 1.0 * warped**2
-    fs2 = 2.0 * fs_n
-    poles_z = (fs2 + poles) / (fs2 - poles)  # bilinear_zpk; both zeros at z = -1
-    gain_z = gain * np.real(1.0 / np.prod(fs2 - poles))
-    a = np.poly(poles_z).real
-    b = gain_z * np.array([1.0, 2.0, 1.0])
-    return (float(b[0]), float(b[1]), float(b[2]), float(a[0]), float(a[1]), float(a[2]))
-
-
 def new_sensor_state() -> np.ndarray:
     """Zeroed sensor state float64[N_SENSOR_STATE]; initialise with :func:`sensors_init`."""
     return np.zeros(N_SENSOR_STATE)
@@ -230,14 +205,12 @@ def draw_sensor_noise(rng: np.random.Generator, sensors: SensorParams, n_samples
 
 
 # --------------------------------------------------------------------------- kernels
-# The rig state indices are imported lazily by value to avoid a circular import: X, P1,
-# P2 are 0, 2, 3 in rig.S (checked by a test).
-_SX = 0
-_SP1 = 2
-_SP2 = 3
+# plain ints: the rig state may arrive as a tuple (the RK4 step keeps it in one), and
+# Numba indexes tuples with ints only
+_X, _P1, _P2 = int(RigState.X), int(RigState.P1), int(RigState.P2)
 
 
-@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
+@inline
 def _pot_reading(x, sp):
     """Potentiometer output in metres, including the linearity bow."""
     eps = sp[SensorParam.LIN_ERR]
@@ -248,19 +221,18 @@ def _pot_reading(x, sp):
     return x + eps * math.sin(math.pi * x / r)
 
 
-@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
-def _biquad(u, sstate, i1, sp):
-    """One step of the anti-alias biquad (transposed direct form II); returns y."""
-    y = sp[SensorParam.B0] * u + sstate[i1]
-    sstate[i1] = sp[SensorParam.B1] * u - sp[SensorParam.A1] * y + sstate[i1 + 1]
-    sstate[i1 + 1] = sp[SensorParam.B2] * u - sp[SensorParam.A2] * y
+@inline
+def _anti_alias(u, sstate, i1, sp):
+    """One step of the anti-alias biquad with its memory at ``sstate[i1]``, ``sstate[i1 + 1]``; returns y."""
+    y, sstate[i1], sstate[i1 + 1] = biquad_step(u, sp[SensorParam.B0], sp[SensorParam.B1], sp[SensorParam.B2],
+                                                sp[SensorParam.A1], sp[SensorParam.A2], sstate[i1], sstate[i1 + 1])
     return y
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def sensors_init(x, sp, t0, sstate):
     """Set the filters to steady state at the rig state ``x`` and time ``t0`` (s)."""
-    vals = (_pot_reading(x[_SX], sp), x[_SP1], x[_SP2])
+    vals = (_pot_reading(x[_X], sp), x[_P1], x[_P2])
     for k in range(3):
         u = vals[k]
         # DC gain 1: y = u, w1 = (1 − b0) u, w2 = (b2 − a2) u
@@ -272,7 +244,7 @@ def sensors_init(x, sp, t0, sstate):
     sstate[SensorState.SAT_P] = 0.0
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def sensors_update(x, sp, h, sstate):
     """Advance the anti-alias filters by one plant substep ``h`` (s) with rig state ``x``."""
     if abs(h - sp[SensorParam.H]) > 1e-9 * sp[SensorParam.H]:
@@ -280,16 +252,16 @@ def sensors_update(x, sp, h, sstate):
     _filters_step(x, sp, h, sstate)
 
 
-@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
+@inline
 def _filters_step(x, sp, h, sstate):
     """The filter update of :func:`sensors_update` without the step check (for inlining)."""
-    sstate[SensorState.X_Y] = _biquad(_pot_reading(x[_SX], sp), sstate, SensorState.X_W1, sp)
-    sstate[SensorState.P1_Y] = _biquad(x[_SP1], sstate, SensorState.P1_W1, sp)
-    sstate[SensorState.P2_Y] = _biquad(x[_SP2], sstate, SensorState.P2_W1, sp)
+    sstate[SensorState.X_Y] = _anti_alias(_pot_reading(x[_X], sp), sstate, SensorState.X_W1, sp)
+    sstate[SensorState.P1_Y] = _anti_alias(x[_P1], sstate, SensorState.P1_W1, sp)
+    sstate[SensorState.P2_Y] = _anti_alias(x[_P2], sstate, SensorState.P2_W1, sp)
     sstate[SensorState.T] += h
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _adc(value, lo, hi, n_max):
     """Quantise to the nearest of n_max + 1 codes over [lo, hi]; returns (value, saturated)."""
     code = np.floor((value - lo) / (hi - lo) * n_max + 0.5)
@@ -303,11 +275,11 @@ def _adc(value, lo, hi, n_max):
     return lo + code * (hi - lo) / n_max, sat
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def sensors_sample(sstate, sp, noise3, meas4):
     """Read the sensors at a control sample: filtered value + noise → 12-bit ADC → SI.
 
-    Writes ``meas4`` (layout :class:`pneuservo.signals.M`) and counts saturated readings
+    Writes ``meas4`` (layout :class:`pneuservo.layouts.M`) and counts saturated readings
     in ``sstate[SS.SAT_X]`` / ``sstate[SS.SAT_P]``.
     """
     n_max = sp[SensorParam.ADC_MAX]
@@ -323,7 +295,7 @@ def sensors_sample(sstate, sp, noise3, meas4):
     sstate[SensorState.SAT_P] += s
 
 
-@numba.njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def dac_quantise(u, sp):
     """Valve command as the DAC outputs it: nearest 12-bit level in [0, 10] V.
 

@@ -1,18 +1,17 @@
-"""Proportional spool valve: spool dynamics, overlap deadband, ISO 6358 mass flow.
+"""Proportional spool valve: spool dynamics, overlap deadband, flow through its two paths.
 
 One valve per chamber (a Festo MPYE-5-1/8-HF-010-B 5/3 valve used as a 3/3 valve,
 paper §3): the command ``u`` (0–10 V, 5 V = centre) drives a spool whose position ``z``
 (volts-equivalent, −5…+5, 0 = centre) opens the supply→chamber path for
 ``z > overlap_positive`` and the chamber→exhaust path for ``z < −overlap_negative``.
-Each path is an ISO 6358 orifice with sonic conductance ``C``, critical pressure ratio
-``b`` and subsonic index ``m``, plus a linear (laminar) band near pressure ratio 1 so
-that the flow is smooth through zero pressure difference. Leakage at centre flows
-through both paths.
+Each path is an ISO 6358 orifice (:mod:`pneuservo.plant.flow`) with sonic conductance
+``C``, critical pressure ratio ``b`` and subsonic index ``m``, plus a linear (laminar)
+band near pressure ratio 1 so that the flow is smooth through zero pressure difference.
+Leakage at centre flows through both paths.
 
-Kernels (private, SI units, no allocation): :func:`_flow_function`, :func:`_mass_flow`,
-:func:`_valve_chamber_inflow`, :func:`_spool_accel`. The public part is
-:class:`ValveParams` and the helpers :func:`mass_flow`, :func:`flow_function` and
-:func:`conductance_from_rated_flow`.
+Kernels (private, SI units, no allocation): :func:`_opening`, :func:`_valve_chamber_inflow`,
+:func:`_spool_accel`, and :func:`set_overlap` (public: the valve-wear contract of the
+closed loop). The Python part is :class:`ValveParams` and :func:`conductance_from_rated_flow`.
 """
 
 from __future__ import annotations
@@ -21,21 +20,23 @@ import math
 from dataclasses import dataclass
 from enum import IntEnum
 
-import numba
 import numpy as np
 
-from ..constants import P_ATM, RHO_ANR, T_ANR
+from .._jit import inline
+from ..constants import P_ATM, T_ANR
+from ..layouts import index_constants
 from ..params import ParameterError, spec, validate
-from ..signals import index_constants
+from .flow import _flow_function, _mass_flow, flow_constants
 
 __all__ = [
     "ValveParams",
-    "VP",
+    "ValveParamIndex",
+    "ValveParam",
     "N_VALVE_PARAM",
     "SPOOL_TRAVEL",
+    "INV_SPAN_OFFSET",
     "conductance_from_rated_flow",
-    "flow_function",
-    "mass_flow",
+    "set_overlap",
     "RATED_FLOW_MPYE_HF",
     "RATED_P_UP",
     "RATED_P_DOWN",
@@ -50,34 +51,6 @@ RATED_FLOW_MPYE_HF = 700.0e-3 / 60.0
 #: in Pa absolute with the standard atmosphere.
 RATED_P_UP = 6.0e5 + P_ATM
 RATED_P_DOWN = 5.0e5 + P_ATM
-
-
-def flow_function(pr: float, b: float, m: float, pr_lam: float) -> float:
-    """ISO 6358 flow function φ(pr) with a linear laminar band (Python reference).
-
-    Parameters
-    ----------
-    pr : float
-        Pressure ratio downstream/upstream, 0 ≤ pr ≤ 1.
-    b : float
-        Critical pressure ratio, 0 < b < 1.
-    m : float
-        Subsonic index (0.5 for the classic elliptic curve).
-    pr_lam : float
-        Start of the laminar band, b < pr_lam < 1.
-
-    Returns
-    -------
-    float
-        φ ∈ [0, 1]: 1 when choked (pr ≤ b), the ISO 6358 curve for b < pr ≤ pr_lam, and a
-        straight line from φ(pr_lam) down to 0 at pr = 1.
-    """
-    return _flow_function(pr, b, m, pr_lam, 1.0 / (1.0 - b), _phi_at(pr_lam, b, m) / (1.0 - pr_lam))
-
-
-def _phi_at(pr: float, b: float, m: float) -> float:
-    r = (pr - b) / (1.0 - b)
-    return (1.0 - r * r) ** m
 
 
 def conductance_from_rated_flow(
@@ -110,7 +83,8 @@ def conductance_from_rated_flow(
     T_up = T_ANR. The laminar band does not reach pr = 0.857, so it does not enter.
     """
     pr = p_down / p_up
-    phi = 1.0 if pr <= b else _phi_at(pr, b, m)
+    _, inv_1mb, _, _ = flow_constants(b, m)
+    phi = _flow_function.py_func(pr, b, m, 1.0, inv_1mb, 0.0)
     return q_anr / (p_up * phi)
 
 
@@ -141,7 +115,7 @@ class ValveParamIndex(IntEnum):
 #: :class:`ValveParamIndex` as plain ints, for the kernels
 ValveParam = index_constants(ValveParamIndex)
 N_VALVE_PARAM = len(ValveParam)
-#: an overlap's derived 1/span sits this far after it (:func:`_set_overlap`)
+#: an overlap's derived 1/span sits this far after it (:func:`set_overlap`)
 INV_SPAN_OFFSET = ValveParam.INV_SPAN_NEG - ValveParam.OVL_NEG
 assert ValveParam.INV_SPAN_POS - ValveParam.OVL_POS == INV_SPAN_OFFSET
 
@@ -189,16 +163,17 @@ class ValveParams:
         """Write this valve's block (layout :class:`VP`) into ``out[base:base + N_VALVE_PARAM]``."""
         out[base + ValveParam.WN] = self.natural_frequency
         out[base + ValveParam.ZETA] = self.damping_ratio
-        _set_overlap(out, base + ValveParam.OVL_NEG, self.overlap_negative)
-        _set_overlap(out, base + ValveParam.OVL_POS, self.overlap_positive)
+        set_overlap(out, base + ValveParam.OVL_NEG, self.overlap_negative)
+        set_overlap(out, base + ValveParam.OVL_POS, self.overlap_positive)
         out[base + ValveParam.C_MAX] = self.sonic_conductance
         out[base + ValveParam.C_LEAK] = self.leakage_conductance
         out[base + ValveParam.B] = self.critical_ratio
         out[base + ValveParam.M] = self.subsonic_index
         out[base + ValveParam.PR_LAM] = self.laminar_ratio
-        out[base + ValveParam.PHI_LAM] = _phi_at(self.laminar_ratio, self.critical_ratio, self.subsonic_index)
-        out[base + ValveParam.INV_1MB] = 1.0 / (1.0 - self.critical_ratio)
-        out[base + ValveParam.LAM_SLOPE] = out[base + ValveParam.PHI_LAM] / (1.0 - self.laminar_ratio)
+        _, inv_1mb, phi_lam, lam_slope = flow_constants(self.critical_ratio, self.subsonic_index, self.laminar_ratio)
+        out[base + ValveParam.PHI_LAM] = phi_lam
+        out[base + ValveParam.INV_1MB] = inv_1mb
+        out[base + ValveParam.LAM_SLOPE] = lam_slope
 
     def pack(self) -> np.ndarray:
         """This valve alone as float64[N_VALVE_PARAM] (layout :class:`VP`)."""
@@ -211,6 +186,13 @@ class ValveParams:
         vp = self.pack()
         return _opening(z, vp[ValveParam.OVL_NEG], vp[ValveParam.OVL_POS], vp[ValveParam.INV_SPAN_NEG], vp[ValveParam.INV_SPAN_POS])
 
+    def mass_flow(self, conductance: float, p_a: float, p_b: float, t_a: float = T_ANR, t_b: float = T_ANR) -> float:
+        """Mass flow a → b (kg/s) through one of this valve's paths with conductance ``conductance``
+        (m³/(s·Pa)) between pressures ``p_a``, ``p_b`` (Pa abs) at temperatures ``t_a``, ``t_b`` (K)."""
+        from .flow import mass_flow
+
+        return mass_flow(conductance, p_a, p_b, self.critical_ratio, self.subsonic_index, self.laminar_ratio, t_a, t_b)
+
     def conductances(self, z: float) -> tuple[float, float]:
         """Conductances (supply path, exhaust path) at spool position ``z``, m³/(s·Pa)."""
         fs, fe = self.opening(z)
@@ -218,94 +200,14 @@ class ValveParams:
         return cl + (cm - cl) * fs, cl + (cm - cl) * fe
 
 
-def mass_flow(
-    conductance: float,
-    p_a: float,
-    p_b: float,
-    valve: ValveParams,
-    t_a: float = T_ANR,
-    t_b: float = T_ANR,
-) -> float:
-    """ISO 6358 mass flow from side a to side b through one path, kg/s.
-
-    Parameters
-    ----------
-    conductance : float
-        Sonic conductance C of the path, m³/(s·Pa).
-    p_a, p_b : float
-        Absolute pressures on the two sides, Pa.
-    valve : ValveParams
-        Supplies b, m and the laminar band.
-    t_a, t_b : float
-        Gas temperatures on the two sides, K (the upstream one enters).
-
-    Returns
-    -------
-    float
-        Positive when air flows a → b, negative when b → a.
-    """
-    vp = valve.pack()
-    s_a, s_b = math.sqrt(T_ANR / t_a), math.sqrt(T_ANR / t_b)
-    inv_a = 1.0 / p_a if p_a != 0.0 else math.inf
-    inv_b = 1.0 / p_b if p_b != 0.0 else math.inf
-    return _mass_flow(conductance, p_a, inv_a, s_a, p_b, inv_b, s_b,
-                      vp[ValveParam.B], vp[ValveParam.M], vp[ValveParam.PR_LAM], vp[ValveParam.INV_1MB], vp[ValveParam.LAM_SLOPE])
-
-
 # --------------------------------------------------------------------------- kernels
 
 
-@numba.njit(cache=True, forceinline=True, error_model="numpy")
-def _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope):
-    """φ(pr) of ISO 6358 with a linear band on (pr_lam, 1]; pr ∈ [0, 1].
-
-    ``inv_1mb`` = 1/(1 − b) and ``lam_slope`` = φ(pr_lam)/(1 − pr_lam) are packed
-    constants (no divisions in the hot path).
-    """
-    if pr <= b:
-        return 1.0
-    if pr <= pr_lam:
-        r = (pr - b) * inv_1mb
-        s = 1.0 - r * r
-        if m == 0.5:
-            return math.sqrt(s)  # the common case without a pow()
-        return s**m
-    # Linear (laminar) band: continuous at pr_lam, zero at pr = 1, finite slope, so the
-    # flow is smooth through zero pressure difference and the ODE stays non-stiff.
-    return lam_slope * (1.0 - pr)
-
-
-@numba.njit(cache=True, forceinline=True, error_model="numpy")
-def _mass_flow(c, p_a, inv_p_a, s_a, p_b, inv_p_b, s_b, b, m, pr_lam, inv_1mb, lam_slope):
-    """Mass flow a → b (negative for b → a), kg/s; ISO 6358 with the upstream state.
-
-    ``inv_p_a``, ``inv_p_b`` are 1/p of the two sides (1/Pa) and ``s_a``, ``s_b`` their
-    temperature factors sqrt(T_ANR / T), passed in so that each is computed once per
-    derivative: the pressure ratio costs a product, not a division.
-    """
-    # One inlined copy of the flow function serves both directions: a quarter fewer
-    # inlined bodies in the RK4 step (compile time), and sign·(c p_up ρ s_up φ) is
-    # bit-identical to (−c)·p_up·ρ·s_up·φ (IEEE products are symmetric under negation).
-    if p_a >= p_b:
-        if p_a <= 0.0:
-            return 0.0
-        sign = 1.0
-        p_up = p_a
-        s_up = s_a
-        pr = p_b * inv_p_a
-    else:
-        sign = -1.0
-        p_up = p_b
-        s_up = s_b
-        pr = p_a * inv_p_b
-    return sign * (c * p_up * RHO_ANR * s_up * _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope))
-
-
-@numba.njit(cache=True, forceinline=True, error_model="numpy")
+@inline
 def _opening(z, o_n, o_p, inv_span_n, inv_span_p):
     """Opening fractions (supply, exhaust) in [0, 1] at spool position z (V).
 
-    ``inv_span_*`` = 1/(5 − o_*) (packed by :func:`_set_overlap`): a vectorised batch
+    ``inv_span_*`` = 1/(5 − o_*) (packed by :func:`set_overlap`): a vectorised batch
     evaluates both branches for every lane, and two divisions per valve per stage were
     a sixth of its divider time.
     """
@@ -318,14 +220,15 @@ def _opening(z, o_n, o_p, inv_span_n, inv_span_p):
     return fs, fe
 
 
-@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
-def _set_overlap(p, idx, value):
-    """Write an overlap (V) at ``p[idx]`` (a VP.OVL_* slot) and its derived 1/span."""
+@inline
+def set_overlap(p, idx, value):
+    """Write an overlap (V) at ``p[idx]`` (a ``ValveParam.OVL_*`` slot of packed rig parameters) and its
+    derived 1/span; the closed loops call it for valve wear (a drifting overlap)."""
     p[idx] = value
     p[idx + INV_SPAN_OFFSET] = 1.0 / (SPOOL_TRAVEL - value)
 
 
-@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
+@inline
 def _valve_chamber_inflow(z, p_ch, inv_p_ch, t_ch, s_ch, p_sup, inv_p_sup, t_sup, s_sup, p_exh, inv_p_exh, t_exh,
                           s_exh, p, base):
     """Mass inflow (kg/s) and enthalpy inflow / c_p (K·kg/s) of one chamber.
@@ -353,7 +256,7 @@ def _valve_chamber_inflow(z, p_ch, inv_p_ch, t_ch, s_ch, p_sup, inv_p_sup, t_sup
     return q_s + q_x, e
 
 
-@numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
+@inline
 def _spool_accel(u, z, zd, p, base):
     """Spool acceleration (V/s²): 2nd-order response to the command u (0–10 V)."""
     wn = p[base + ValveParam.WN]

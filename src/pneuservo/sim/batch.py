@@ -86,7 +86,7 @@ class Variant:
         if not isinstance(self.scenario, Scenario):
             raise ParameterError(f"Variant.scenario: expected a Scenario, got {type(self.scenario).__name__}")
         if self.rig_base is not None:
-            from ..plant.rig import RigParams
+            from ..plant.rig_params import RigParams
 
             if not isinstance(self.rig_base, RigParams):
                 raise ParameterError(f"Variant.rig_base: expected RigParams or None, got {type(self.rig_base).__name__}")
@@ -145,8 +145,8 @@ class BatchResult:
 
 
 def default_metrics(result: Any, scenario: Any) -> dict[str, Any]:
-    """The figures :func:`pneuservo.experiments.reproduce.scenario_metrics` computes."""
-    from ..experiments.reproduce import scenario_metrics
+    """The figures :func:`pneuservo.sim.metrics.scenario_metrics` computes."""
+    from .metrics import scenario_metrics
 
     return scenario_metrics(result, scenario)
 
@@ -199,7 +199,8 @@ def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Ca
     """Worker task: a chunk of variants, prepared one by one, run in vectorised blocks
     (:func:`~pneuservo.sim.block.run_setups`), then measured one by one."""
     from .block import run_setups
-    from .run import build_rig, learned_calibration, prepare_learning, prepare_run, resolve_calibration, result_from_record
+    from .run import (build_rig, learned_calibration, prepare_learning, prepare_run, raise_divergence,
+                      resolve_calibration, result_from_record)
 
     calibrations: list[Any] = []
     learning: list[int] = []
@@ -218,8 +219,13 @@ def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Ca
                 setups.append(prepare_learning(build_rig(v.scenario, v.rig_base)))
             except Exception as exc:  # noqa: BLE001
                 raise _named(index, v, exc) from exc
-        run_setups(setups, vectorise=vectorise)
-        for pos, setup in zip(learning, setups):
+        for pos, setup, (rec, failed) in zip(learning, setups, run_setups(setups, vectorise=vectorise)):
+            if failed >= 0:
+                index, v = chunk[pos]
+                try:
+                    raise_divergence(setup, rec, failed)
+                except ParameterError as exc:
+                    raise _named(index, v, ParameterError(f"its deadband-learning run: {exc}")) from exc
             calibrations[pos] = learned_calibration(setup)
     setups = []
     for (index, v), cal in zip(chunk, calibrations):
@@ -229,8 +235,12 @@ def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Ca
             raise _named(index, v, exc) from exc
     out: list[Any] = [None] * len(chunk)
 
-    def measure(pos: int, rec: Any) -> None:  # as each run finishes: its table's memory is reused
+    def measure(pos: int, rec: Any, failed: int) -> None:  # as each run finishes: its memory is reused
         index, v = chunk[pos]
+        if failed >= 0:  # the plant state became non-finite: a row that says so, no metrics, no trace
+            t = failed * setups[pos].arrays.period
+            out[pos] = (_row(index, v, {"finite": False, "diverged_at": t}), None)
+            return
         try:
             result = result_from_record(setups[pos], rec.copy() if keep_traces else rec)
             measured = metrics(result, v.scenario)
@@ -251,10 +261,18 @@ def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Ca
 def _learn_chunk_task(chunk: list[Any], vectorise: bool) -> list[Any]:
     """Worker task: deadband-learning runs on a chunk of rigs, in vectorised blocks."""
     from .block import run_setups
-    from .run import learned_calibration, prepare_learning
+    from .run import learned_calibration, prepare_learning, raise_divergence
 
     setups = [prepare_learning(rig) for rig in chunk]
-    run_setups(setups, vectorise=vectorise, on_result=lambda i, rec: None, workspace=_worker_workspace())
+    failures: dict[int, tuple[Any, int]] = {}
+
+    def check(i: int, rec: Any, failed: int) -> None:
+        if failed >= 0:
+            failures[i] = (rec.copy(), failed)
+
+    run_setups(setups, vectorise=vectorise, on_result=check, workspace=_worker_workspace())
+    for i, (rec, failed) in failures.items():
+        raise_divergence(setups[i], rec, failed)
     return [learned_calibration(s) for s in setups]
 
 
@@ -266,7 +284,7 @@ def learn_deadbands(rigs: Sequence[Any], *, workers: int | None = None, backend:
 
     Same arguments as :func:`run_batch`; ``progress(done, total)`` counts rigs.
     """
-    from ..plant.rig import RigParams
+    from ..plant.rig_params import RigParams
 
     rigs = list(rigs)
     for i, rig in enumerate(rigs):

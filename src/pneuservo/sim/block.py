@@ -17,23 +17,26 @@ from __future__ import annotations
 
 from typing import Any, Callable, Sequence
 
-import numba as nb
+import math
+
 import numpy as np
 
-from ..control.apc import apc_step
+from ..control.apc_kernel import apc_step
 from ..control.baselines import pid_step, smc_step
 from ..plant.block import (BLOCK_SIZE, LANES, ROW_INPUT, ROW_PARAM, ROW_STATE, _load_state, block_incompatibility,
                            block_substep, lane_rows)
-from ..plant.rig import N_INPUT, N_PARAM, N_STATE
+from ..layouts import N_INPUT, N_STATE
+from ..plant.rig_params import N_PARAM
 from ..plant.sensors import SensorParam, _filters_step
 from ..plant.valve import INV_SPAN_OFFSET
-from ..signals import N_MEAS
+from ..layouts import N_MEAS
+from .._jit import kernel
 from .closed_loop import N_COL, _command, _record_controller, _sample, run_kernel_loop
 
 __all__ = ["block_key", "run_block", "run_setups"]
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _lane_to_block(W, j, inp, plant_p, drift_idx):
     """Write lane j's inputs and the parameters :func:`_command` may change (the valve
     overlaps under wear, with their derived 1/span) into the block."""
@@ -46,14 +49,26 @@ def _lane_to_block(W, j, inp, plant_p, drift_idx):
             W[(ROW_PARAM + i + INV_SPAN_OFFSET) * LANES + j] = plant_p[i + INV_SPAN_OFFSET]
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _lane_state(W, j, x):
     """Copy lane j's plant state out of the block into ``x``."""
     for i in range(N_STATE):
         x[i] = W[(ROW_STATE + i) * LANES + j]
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
+def _check_lanes(W, k, diverged):
+    """Mark in ``diverged`` (int64[LANES], -1 = finite so far) the lanes whose plant state is no longer
+    finite after sample k (their first non-finite sample is k + 1)."""
+    for j in range(LANES):
+        if diverged[j] < 0:
+            for i in range(N_STATE):
+                if not math.isfinite(W[(ROW_STATE + i) * LANES + j]):
+                    diverged[j] = k + 1
+                    break
+
+
+@kernel
 def _advance_block(W, sensor_p, sstate, h, n_sub):
     """Step 4 for every lane: n_sub vectorised RK4 substeps, each followed by the lanes'
     anti-alias filters (scalar)."""
@@ -70,9 +85,9 @@ def _advance_block(W, sensor_p, sstate, h, n_sub):
 # loop's pieces: the kernels take ~15 per-lane views per sample, none of which needs it.
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel
 def _block_apc(n, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise, drift_idx,
-               drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp, x):
+               drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp, x, diverged):
     """n samples of LANES runs with the paper's controller, all state in place."""
     for k in range(n):
         for j in range(LANES):
@@ -84,11 +99,12 @@ def _block_apc(n, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, di
                      drift_base[j], inp, rec[j], meas)
             _lane_to_block(W, j, inp, plant_p[j], drift_idx[j])
         _advance_block(W, sensor_p, sstate, h, n_sub)
+        _check_lanes(W, k, diverged)
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel
 def _block_pid(n, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise, drift_idx,
-               drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp, x):
+               drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp, x, diverged):
     """As :func:`_block_apc` with the PID baselines."""
     for k in range(n):
         for j in range(LANES):
@@ -100,11 +116,12 @@ def _block_pid(n, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, di
                      drift_base[j], inp, rec[j], meas)
             _lane_to_block(W, j, inp, plant_p[j], drift_idx[j])
         _advance_block(W, sensor_p, sstate, h, n_sub)
+        _check_lanes(W, k, diverged)
 
 
-@nb.njit(cache=True, _nrt=False)
+@kernel
 def _block_smc(n, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise, drift_idx,
-               drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp, x):
+               drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp, x, diverged):
     """As :func:`_block_apc` with the sliding-mode baseline."""
     for k in range(n):
         for j in range(LANES):
@@ -116,6 +133,7 @@ def _block_smc(n, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, di
                      drift_base[j], inp, rec[j], meas)
             _lane_to_block(W, j, inp, plant_p[j], drift_idx[j])
         _advance_block(W, sensor_p, sstate, h, n_sub)
+        _check_lanes(W, k, diverged)
 
 
 _BLOCK_KERNELS = {0: _block_apc, 1: _block_pid, 2: _block_smc}
@@ -156,11 +174,12 @@ class Workspace:
         return a
 
 
-def run_block(setups: Sequence[Any], workspace: Workspace | None = None) -> list[np.ndarray]:
+def run_block(setups: Sequence[Any], workspace: Workspace | None = None) -> list[tuple[np.ndarray, int]]:
     """Run up to :data:`LANES` setups with equal :func:`block_key` together.
 
-    Returns each one's record table (as :func:`~pneuservo.sim.closed_loop.run_kernel_loop`)
-    and leaves each setup's plant, sensor and controller state where a single run
+    Returns each one's record table and first non-finite sample (-1: none), as
+    :func:`~pneuservo.sim.closed_loop.run_kernel_loop` does (a lane whose state turns
+    non-finite keeps running on NaN; its table is not valid from that sample on), and leaves each setup's plant, sensor and controller state where a single run
     would (so, e.g., a learned deadband can be read from the controller afterwards).
     With a ``workspace`` the tables are views into its arrays, valid until its next use.
     """
@@ -201,9 +220,10 @@ def run_block(setups: Sequence[Any], workspace: Workspace | None = None) -> list
     u_applied = ws.get("u_applied", (LANES, 2))
     u_applied[:] = 5.0
     kernel = _BLOCK_KERNELS[int(c0.kind)]
+    diverged = np.full(LANES, -1, dtype=np.int64)
     kernel(n, a0.period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise, drift_idx, drift_base,
            a0.n_sub, a0.h, bool(a0.delay), u_applied, idx, rec,
-           np.empty(N_MEAS), np.empty(2), np.empty(N_INPUT), np.empty(N_STATE))
+           np.empty(N_MEAS), np.empty(2), np.empty(N_INPUT), np.empty(N_STATE), diverged)
     out = []
     for j, s in enumerate(setups):  # padding lanes are dropped
         s.arrays.x[:] = W[lane_rows(ROW_STATE, N_STATE, j)]
@@ -211,36 +231,37 @@ def run_block(setups: Sequence[Any], workspace: Workspace | None = None) -> list
         s.arrays.sstate[:] = sstate[j]
         s.controller.state[:] = cstate[j]
         # own copies without a workspace, so that padding lanes are not kept alive
-        out.append(rec[j] if workspace is not None else rec[j].copy())
+        out.append((rec[j] if workspace is not None else rec[j].copy(), int(diverged[j])))
     return out
 
 
 def run_setups(setups: Sequence[Any], vectorise: bool = True,
-               on_result: Callable[[int, np.ndarray], Any] | None = None,
-               workspace: Workspace | None = None) -> list[np.ndarray] | None:
+               on_result: Callable[[int, np.ndarray, int], Any] | None = None,
+               workspace: Workspace | None = None) -> list[tuple[np.ndarray, int]] | None:
     """Record tables of many setups: blocks of equal :func:`block_key`, the rest alone.
 
     With ``vectorise=False`` every setup runs through the single-run kernel (same numbers).
-    Without ``on_result`` the tables are returned, in setup order. With it,
-    ``on_result(i, table)`` is called as each run finishes and the memory is reused for
-    the next block (``table`` is valid only during the call; copy what you keep), and
-    None is returned; pass a ``workspace`` to reuse its memory across calls too.
+    Without ``on_result`` the ``(table, first non-finite sample)`` pairs are returned, in
+    setup order. With it, ``on_result(i, table, failed)`` is called as each run finishes
+    and the memory is reused for the next block (``table`` is valid only during the call;
+    copy what you keep), and None is returned; pass a ``workspace`` to reuse its memory
+    across calls too.
     """
     setups = list(setups)
-    recs: list[np.ndarray | None] = [None] * len(setups)
+    recs: list[tuple[np.ndarray, int] | None] = [None] * len(setups)
     ws = None if on_result is None else (Workspace() if workspace is None else workspace)
 
-    def done(i: int, rec: np.ndarray) -> None:
+    def done(i: int, rec: np.ndarray, failed: int) -> None:
         if on_result is None:
-            recs[i] = rec
+            recs[i] = (rec, failed)
         else:
-            on_result(i, rec)
+            on_result(i, rec, failed)
 
     def alone(i: int) -> None:
         s = setups[i]
         buf = None if ws is None else ws.get("rec_single", (s.arrays.n_samples, N_COL + len(s.controller.record)))
-        done(i, run_kernel_loop(s.arrays, s.controller.kind, s.controller.state, s.controller.params,
-                                s.controller.record_index, rec=buf))
+        done(i, *run_kernel_loop(s.arrays, s.controller.kind, s.controller.state, s.controller.params,
+                                 s.controller.record_index, rec=buf))
 
     groups: dict[tuple, list[int]] = {}
     for i, s in enumerate(setups):
@@ -255,6 +276,6 @@ def run_setups(setups: Sequence[Any], vectorise: bool = True,
             continue
         for b in range(0, len(members), LANES):
             part = members[b:b + LANES]
-            for i, rec in zip(part, run_block([setups[i] for i in part], ws)):
-                done(i, rec)
+            for i, (rec, failed) in zip(part, run_block([setups[i] for i in part], ws)):
+                done(i, rec, failed)
     return recs if on_result is None else None  # type: ignore[return-value]

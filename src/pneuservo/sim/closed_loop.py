@@ -21,22 +21,24 @@ controller).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any, Callable
 
-import numba as nb
 import numpy as np
 
-from ..control.apc import apc_step
+from .._jit import allocating, kernel
+from ..control.apc_kernel import apc_step
 from ..control.baselines import pid_step, smc_step
-from ..plant.rig import RigInput, N_INPUT, N_STATE, RigState, rig_advance_sample
+from ..layouts import N_INPUT, N_MEAS, Meas, RigInput, RigState
+from ..plant.rig import rig_advance_sample
 from ..plant.sensors import dac_quantise, sensors_sample
-from ..plant.valve import _set_overlap
-from ..signals import N_MEAS, Meas
+from ..plant.valve import set_overlap
 from .disturbances import DistColumn
 
-__all__ = ["KernelController", "Col", "N_COL", "PLANT_COLUMNS", "run_kernel_loop", "run_python_controller"]
+__all__ = ["KernelController", "RecordColumn", "N_COL", "PLANT_COLUMNS", "LoopArrays", "run_kernel_loop",
+           "run_python_controller", "state_is_finite"]
 
 
 class KernelController(IntEnum):
@@ -75,14 +77,14 @@ PLANT_COLUMNS: tuple[tuple[str, str], ...] = (
 )
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _sample(k, period, sstate, sensor_p, noise, meas):
     """Step 1: the sensors' reading at sample k (after anti-alias filter, noise, ADC)."""
     sensors_sample(sstate, sensor_p, noise[k], meas)
     meas[Meas.T] = k * period
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _command(k, x, u_cmd, u_applied, delay, plant_p, sensor_p, dist, drift_idx, drift_base, inp, rec, meas):
     """Step 3: DAC, optional latency, disturbances and valve wear into ``inp`` and
     ``plant_p``; record sample k (state ``x`` before the period)."""
@@ -104,7 +106,7 @@ def _command(k, x, u_cmd, u_applied, delay, plant_p, sensor_p, dist, drift_idx, 
         drift = dist[k, DistColumn.OVERLAP_DRIFT_1 + v]
         if drift != 0.0 or plant_p[drift_idx[v, 0]] != drift_base[v, 0]:
             for j in range(2):
-                _set_overlap(plant_p, drift_idx[v, j], drift_base[v, j] + drift)
+                set_overlap(plant_p, drift_idx[v, j], drift_base[v, j] + drift)
 
     rec[k, RecordColumn.X] = x[RigState.X]
     rec[k, RecordColumn.V] = x[RigState.V]
@@ -121,63 +123,79 @@ def _command(k, x, u_cmd, u_applied, delay, plant_p, sensor_p, dist, drift_idx, 
     rec[k, RecordColumn.P_S] = inp[RigInput.P_SUPPLY]
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@kernel
 def _record_controller(k, cstate, rec_state_idx, rec):
     for j in range(rec_state_idx.shape[0]):
         rec[k, N_COL + j] = cstate[rec_state_idx[j]]
 
 
+@kernel
+def state_is_finite(x):
+    """True if every entry of the rig state ``x`` is finite (the loops stop at the first that is not)."""
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            return False
+    return True
+
+
 # One loop kernel per controller: same body, only the controller call differs. (A single
 # kernel dispatching on the kind compiles all three controllers on a first run; passing
-# the controller as a first-class function would stop Numba from inlining it.)
+# the controller as a first-class function would stop Numba from inlining it.) Each
+# returns the index of the first sample whose plant state is non-finite, or -1.
 
 
-@nb.njit(cache=True)
+@allocating
 def _loop_apc(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise,
               drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec):
     """Samples ``k_start`` … ``k_stop - 1`` with the paper's controller, all state in place."""
     meas = np.empty(N_MEAS)
     out = np.empty(2)
     inp = np.empty(N_INPUT)
-    work = np.empty((5, N_STATE))
     for k in range(k_start, k_stop):
         _sample(k, period, sstate, sensor_p, noise, meas)
         apc_step(cstate, cparams, meas, ref[k], out)
         _record_controller(k, cstate, rec_state_idx, rec)
         _command(k, x, out, u_applied, delay, plant_p, sensor_p, dist, drift_idx, drift_base, inp, rec, meas)
-        rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, work, sstate)
+        rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, sstate)
+        if not state_is_finite(x):
+            return k + 1
+    return -1
 
 
-@nb.njit(cache=True)
+@allocating
 def _loop_pid(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise,
               drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec):
     """As :func:`_loop_apc` with the PID baselines (with or without the deadband inverse)."""
     meas = np.empty(N_MEAS)
     out = np.empty(2)
     inp = np.empty(N_INPUT)
-    work = np.empty((5, N_STATE))
     for k in range(k_start, k_stop):
         _sample(k, period, sstate, sensor_p, noise, meas)
         pid_step(cstate, cparams, meas, ref[k], out)
         _record_controller(k, cstate, rec_state_idx, rec)
         _command(k, x, out, u_applied, delay, plant_p, sensor_p, dist, drift_idx, drift_base, inp, rec, meas)
-        rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, work, sstate)
+        rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, sstate)
+        if not state_is_finite(x):
+            return k + 1
+    return -1
 
 
-@nb.njit(cache=True)
+@allocating
 def _loop_smc(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise,
               drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec):
     """As :func:`_loop_apc` with the sliding-mode baseline."""
     meas = np.empty(N_MEAS)
     out = np.empty(2)
     inp = np.empty(N_INPUT)
-    work = np.empty((5, N_STATE))
     for k in range(k_start, k_stop):
         _sample(k, period, sstate, sensor_p, noise, meas)
         smc_step(cstate, cparams, meas, ref[k], out)
         _record_controller(k, cstate, rec_state_idx, rec)
         _command(k, x, out, u_applied, delay, plant_p, sensor_p, dist, drift_idx, drift_base, inp, rec, meas)
-        rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, work, sstate)
+        rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, sstate)
+        if not state_is_finite(x):
+            return k + 1
+    return -1
 
 
 #: the loop kernel of each :class:`KernelController`
@@ -209,11 +227,13 @@ class LoopArrays:
 
 def run_kernel_loop(arrays: LoopArrays, kind: KernelController, cstate: np.ndarray, cparams: np.ndarray,
                     rec_state_idx: np.ndarray, progress: Callable[[int], Any] | None = None,
-                    chunk: int = 2000, rec: np.ndarray | None = None) -> np.ndarray:
-    """Run the compiled closed loop; returns the record table (N, N_COL + len(rec_state_idx)).
+                    chunk: int = 2000, rec: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+    """Run the compiled closed loop; returns the record table (N, N_COL + len(rec_state_idx)) and
+    the index of the first sample whose plant state is non-finite (-1 if none: the run ended).
 
-    ``progress(n)`` is called with the number of samples done after each chunk. ``rec``
-    (optional) is an array of that shape to write the table into.
+    A run stops at that sample (the table's later rows are not written). ``progress(n)``
+    is called with the number of samples done after each chunk. ``rec`` (optional) is
+    an array of that shape to write the table into.
     """
     n = arrays.n_samples
     shape = (n, N_COL + len(rec_state_idx))
@@ -227,39 +247,39 @@ def run_kernel_loop(arrays: LoopArrays, kind: KernelController, cstate: np.ndarr
     step = n if progress is None else chunk  # no progress: one call for the whole run
     for k0 in range(0, n, step):
         k1 = min(n, k0 + step)
-        kernel(k0, k1, arrays.period, arrays.x, arrays.plant_p, arrays.sensor_p, arrays.sstate, cstate, cparams,
-               arrays.ref, arrays.dist, arrays.noise, arrays.drift_idx, arrays.drift_base, arrays.n_sub, arrays.h,
-               arrays.delay, u_applied, idx, rec)
+        failed = kernel(k0, k1, arrays.period, arrays.x, arrays.plant_p, arrays.sensor_p, arrays.sstate, cstate,
+                        cparams, arrays.ref, arrays.dist, arrays.noise, arrays.drift_idx, arrays.drift_base,
+                        arrays.n_sub, arrays.h, arrays.delay, u_applied, idx, rec)
         if progress is not None:
             progress(k1 - k0)
-    return rec
+        if failed >= 0:
+            return rec, int(failed)
+    return rec, -1
 
 
-def run_python_controller(arrays: LoopArrays, controller: Any, record: Callable[[], np.ndarray] | None = None,
-                          progress: Callable[[int], Any] | None = None) -> np.ndarray:
+def run_python_controller(arrays: LoopArrays, controller: Any,
+                          progress: Callable[[int], Any] | None = None) -> tuple[np.ndarray, int]:
     """The same loop with a controller written in Python (slower, same numbers).
 
     ``controller`` needs ``step_array(meas, ref, out)`` writing the two valve voltages
-    into ``out``. ``record()`` (optional) returns the controller's own signals to record
-    each sample, as a float array of fixed length.
+    into ``out``. Returns the plant columns of the record table and the first non-finite
+    sample (as :func:`run_kernel_loop`).
     """
     n = arrays.n_samples
-    extra = 0 if record is None else len(record())
-    rec = np.empty((n, N_COL + extra))
+    rec = np.empty((n, N_COL))
     meas = np.empty(N_MEAS)
     out = np.empty(2)
     inp = np.empty(N_INPUT)
-    work = np.empty((5, N_STATE))
     u_applied = np.full(2, 5.0)
     for k in range(n):
         _sample(k, arrays.period, arrays.sstate, arrays.sensor_p, arrays.noise, meas)
         controller.step_array(meas, arrays.ref[k], out)
-        if record is not None:
-            rec[k, N_COL:] = record()
         _command(k, arrays.x, out, u_applied, arrays.delay, arrays.plant_p, arrays.sensor_p, arrays.dist,
                  arrays.drift_idx, arrays.drift_base, inp, rec, meas)
         rig_advance_sample(k * arrays.period, arrays.x, inp, arrays.plant_p, arrays.sensor_p, arrays.h,
-                           arrays.n_sub, work, arrays.sstate)
+                           arrays.n_sub, arrays.sstate)
+        if not state_is_finite(arrays.x):
+            return rec, k + 1
         if progress is not None and (k + 1) % 2000 == 0:
             progress(2000)
-    return rec
+    return rec, -1

@@ -4,7 +4,7 @@ Every reference is a frozen, validated dataclass with ``.sample(t) -> (value, d1
 (the value and its first and second time derivatives at the times ``t``, s). Units
 follow the use: metres for a position reference, newtons for a force reference.
 :func:`build_reference_table` fills the float64 table of shape ``(N, N_REF)`` laid out
-by :class:`pneuservo.signals.R` that the closed loop reads one row per control sample.
+by :class:`pneuservo.layouts.R` that the closed loop reads one row per control sample.
 
 Conventions shared by the periodic waveforms (``A`` amplitude, ``f`` frequency, ``φ``
 phase, cycle count ``u(t) = f t + φ / 2π``):
@@ -36,11 +36,11 @@ from dataclasses import dataclass
 from enum import Enum, IntEnum
 from typing import ClassVar, Union
 
-import numba as nb
+from .._jit import allocating
 import numpy as np
 
 from ..params import ParameterError, spec, validate
-from ..signals import N_REF, Ref
+from ..layouts import N_REF, Ref
 
 __all__ = [
     "Waveform",
@@ -97,7 +97,7 @@ class RefMode(str, Enum):
 # --------------------------------------------------------------------------- kernels
 
 
-@nb.njit(cache=True)
+@allocating
 def _smoothstep(tau):
     """Quintic smooth step S(τ) on [0, 1] and its first two derivatives dS/dτ, d²S/dτ²."""
     if tau <= 0.0:
@@ -112,7 +112,7 @@ def _smoothstep(tau):
     return s, ds, dds
 
 
-@nb.njit(cache=True)
+@allocating
 def _step(dt, edge):
     """Unit step at dt = 0 (dt = time since the jump, s), ramped over ``edge`` seconds.
 
@@ -125,7 +125,7 @@ def _step(dt, edge):
     return s, ds / edge, dds / (edge * edge)
 
 
-@nb.njit(cache=True)
+@allocating
 def _wave(kind, cycles, freq, amp, offset, edge):
     """One waveform sample at cycle count ``cycles`` (phase included) and frequency ``freq``.
 
@@ -157,7 +157,7 @@ def _wave(kind, cycles, freq, amp, offset, edge):
     return value, 2.0 * amp * freq - 2.0 * amp * dh, -2.0 * amp * ddh
 
 
-@nb.njit(cache=True)
+@allocating
 def _periodic_fill(kind, t, amp, offset, freq, phase, edge, val, d1, d2):
     """Fill ``val``, ``d1``, ``d2`` with a fixed-frequency waveform at times ``t``."""
     c0 = phase / _TWO_PI
@@ -165,7 +165,7 @@ def _periodic_fill(kind, t, amp, offset, freq, phase, edge, val, d1, d2):
         val[i], d1[i], d2[i] = _wave(kind, freq * t[i] + c0, freq, amp, offset, edge)
 
 
-@nb.njit(cache=True)
+@allocating
 def _sequence_fill(kind, t, amp, offset, phase, edge, seg_start, seg_cycles, seg_freq, val, d1, d2):
     """Fill a phase-continuous frequency sequence.
 

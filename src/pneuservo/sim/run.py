@@ -10,39 +10,38 @@ per-sample plant kernels) and returns a :class:`~pneuservo.sim.result.SimResult`
 
 from __future__ import annotations
 
-import copy
-import json
 import dataclasses
+import json
 from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 
 from .. import __version__
-from ..params import ParameterError, from_dict, to_dict
-from ..plant.rig import RigParam, Rig, RigParams, default_rig
+from ..layouts import Ref, RigState
+from ..params import ParameterError, deep_merge, from_dict, to_dict
+from ..plant.cylinder import atmospheric_force, net_force
+from ..plant.rig import Rig
+from ..plant.rig_params import RigParam, RigParams, default_rig
 from ..plant.sensors import draw_sensor_noise, new_sensor_state, sensors_init
 from ..plant.valve import ValveParam
-from ..signals import Ref
-from .closed_loop import N_COL, PLANT_COLUMNS, KernelController, LoopArrays, run_kernel_loop, run_python_controller
+from .closed_loop import (
+    N_COL,
+    PLANT_COLUMNS,
+    KernelController,
+    LoopArrays,
+    RecordColumn,
+    run_kernel_loop,
+    run_python_controller,
+)
 from .disturbances import DistColumn, SensorNoise, build_disturbance_table
 from .references import build_reference_table
 from .result import SimResult
 from .scenario import Calibration, ControllerKind, Mode, Scenario
 
 __all__ = ["run_scenario", "run_setup", "learn_deadband", "prepare_learning", "learned_calibration",
-           "needs_own_learning", "resolve_calibration", "build_rig", "build_controller", "RunSetup", "prepare_run", "result_from_record"]
-
-
-def deep_merge(base: dict, overrides: dict) -> dict:
-    """``base`` with ``overrides`` merged in, recursively (neither is modified)."""
-    out = copy.deepcopy(base)
-    for k, v in overrides.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = deep_merge(out[k], v)
-        else:
-            out[k] = copy.deepcopy(v)
-    return out
+           "needs_own_learning", "resolve_calibration", "build_rig", "build_controller", "RunSetup", "prepare_run",
+           "result_from_record", "raise_divergence"]
 
 
 def build_rig(scenario: Scenario, base: RigParams | None = None) -> RigParams:
@@ -99,7 +98,7 @@ def _apc_parts(scenario: Scenario, rig: RigParams):
 
 
 def _build_apc_parts(scenario: Scenario, rig: RigParams):
-    from ..control.apc import ApcGains, ApcSettings
+    from ..control import ApcGains, ApcSettings
 
     unknown = sorted(set(scenario.apc) - {"gains", "settings"})
     if unknown:
@@ -152,7 +151,7 @@ def build_controller(scenario: Scenario, rig: RigParams, calibration: Any = None
         which do not use one).
     """
     if scenario.controller is ControllerKind.APC:
-        from ..control.apc import MODE_CHAMBER_FORCE, MODE_NET_FORCE, MODE_POSITION, ApcState, AdaptiveController
+        from ..control import MODE_CHAMBER_FORCE, MODE_NET_FORCE, MODE_POSITION, AdaptiveController, ApcState
 
         gains, settings = _apc_parts(scenario, rig)
         ctrl = AdaptiveController(rig.cylinder, gains, settings)
@@ -235,7 +234,7 @@ def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams
     ref = _references(scenario, t)
     dist = build_disturbance_table(t, scenario.disturbances, rig_params.supply.pressure)
     if rig_params.supply.ripple_amplitude > 0:
-        from ..plant.rig import supply_pressure_series
+        from ..plant.rig_params import supply_pressure_series
 
         dist[:, DistColumn.P_SUPPLY] += supply_pressure_series(rig_params.supply, t) - rig_params.supply.pressure
     rng = np.random.default_rng(scenario.seed)
@@ -288,7 +287,7 @@ def result_from_record(setup: RunSetup, rec: np.ndarray) -> SimResult:
         signals["FN_ref"], units["FN_ref"] = ref[:, Ref.FN_D].copy(), "N"
     signals["f1"], units["f1"] = signals["p1"] * a1, "N"
     signals["f2"], units["f2"] = signals["p2"] * a2, "N"
-    signals["F"] = signals["f1"] - signals["f2"] - rig.supply.atmospheric_pressure * (a1 - a2)
+    signals["F"] = net_force(signals["f1"], signals["f2"], atmospheric_force(a1, a2, rig.supply.atmospheric_pressure))
     units["F"] = "N"
     if "f1_d" in signals:
         signals["f1_err"], units["f1_err"] = signals["f1"] - signals["f1_d"], "N"
@@ -306,14 +305,40 @@ def result_from_record(setup: RunSetup, rec: np.ndarray) -> SimResult:
 
 def run_setup(setup: RunSetup, progress: Callable[[int], Any] | None = None,
               python_controller: Any = None) -> SimResult:
-    """Run an assembled :class:`RunSetup` (its arrays and controller state advance in place)."""
+    """Run an assembled :class:`RunSetup` (its arrays and controller state advance in place).
+
+    Raises
+    ------
+    SimulationError
+        The plant state became non-finite (the run stops there; the message names the
+        time and the likely cause).
+    """
     if python_controller is not None:
-        rec = run_python_controller(setup.arrays, python_controller, progress=progress)
+        rec, failed = run_python_controller(setup.arrays, python_controller, progress=progress)
         setup.controller = dataclasses.replace(setup.controller, record=())
-        return result_from_record(setup, rec[:, :N_COL])
-    ctrl = setup.controller
-    rec = run_kernel_loop(setup.arrays, ctrl.kind, ctrl.state, ctrl.params, ctrl.record_index, progress=progress)
+    else:
+        ctrl = setup.controller
+        rec, failed = run_kernel_loop(setup.arrays, ctrl.kind, ctrl.state, ctrl.params, ctrl.record_index,
+                                      progress=progress)
+    if failed >= 0:
+        raise_divergence(setup, rec, failed)
     return result_from_record(setup, rec)
+
+
+def raise_divergence(setup: RunSetup, rec: np.ndarray, failed: int) -> None:
+    """Raise the :class:`~pneuservo.sim.guards.SimulationError` of a run whose plant state is
+    non-finite from sample ``failed`` on (``rec``: its record table, valid before that sample)."""
+    from .guards import SimulationError, divergence_message
+
+    last = None
+    if failed > 0:
+        row = rec[failed - 1]
+        last = np.zeros(len(setup.arrays.x))
+        for col, state in ((RecordColumn.X, RigState.X), (RecordColumn.V, RigState.V), (RecordColumn.P1, RigState.P1),
+                           (RecordColumn.P2, RigState.P2)):
+            last[state] = row[col]
+    where = f"scenario {setup.scenario.name!r}: "
+    raise SimulationError(where + divergence_message(setup.rig, failed * setup.arrays.period, last, setup.arrays.x))
 
 
 def run_scenario(scenario: Scenario, calibration: Any = None, progress: Callable[[int], Any] | None = None,

@@ -1,4 +1,4 @@
-"""Gain tuning on a simulated rig: the paper's §2.8 procedure as a reusable library.
+"""Gain tuning on a simulated rig: the paper's §2.8 procedure as budgeted coordinate searches.
 
 The paper tunes by hand, in order: ``G_f, G_v, G_fd`` (force), ``K, Λ, G_s`` (position),
 ``G_Ψ`` (force tracking with the deadband learning), ``G_Γ`` (position with Θ adapting),
@@ -32,7 +32,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from ..params import ParameterError
+from ..params import ParameterError, deep_merge
 
 __all__ = ["Param", "Stage", "Evaluation", "StageResult", "stage_cost", "run_cost", "tune_stage",
            "apc_stages", "baseline_stage", "tune_apc", "apply_values", "BASELINE_PARAMS", "CHATTER_WEIGHT", "SATURATION_WEIGHT",
@@ -123,32 +123,22 @@ def _scenario(obj: Any):
     return sc
 
 
-def _merge(a: dict, b: dict) -> dict:
-    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in a.items()}
-    for k, v in b.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = v
-    return out
-
-
 def apply_values(scenario, values: dict, params: Sequence[Param], fixed: dict | None = None):
     """``scenario`` with the tuned ``values`` (and ``fixed`` overrides) written into its apc/baseline tables."""
-    apc = _merge(scenario.apc, (fixed or {}).get("apc", {}))
-    base = _merge(scenario.baseline, (fixed or {}).get("baseline", {}))
+    apc = deep_merge(scenario.apc, (fixed or {}).get("apc", {}))
+    base = deep_merge(scenario.baseline, (fixed or {}).get("baseline", {}))
     for p in params:
         v = float(values[p.name])
         if p.section == "baseline":
             base[p.name] = v
         else:
-            apc = _merge(apc, {p.section: {p.name: v}})
+            apc = deep_merge(apc, {p.section: {p.name: v}})
     return scenario.replace(apc=apc, baseline=base)
 
 
 def run_cost(result, scenario) -> tuple[float, dict]:
     """Cost of one finished run (module docstring) and its parts."""
-    from ..experiments.reproduce import scenario_metrics
+    from ..sim.metrics import scenario_metrics
 
     m = scenario_metrics(result, scenario)
     w = result.t >= scenario.metrics_start
@@ -164,9 +154,9 @@ def run_cost(result, scenario) -> tuple[float, dict]:
 def _deadband_cost(result, scenario, rig) -> tuple[float, dict]:
     """Deadband stage: force RMS of the last segment, plus how far the boundaries moved
     between the end of the first and of the last segment (they should settle), plus chatter."""
-    from ..experiments.reproduce import _deadband_figures
+    from ..sim.metrics import deadband_learning_metrics
 
-    d = _deadband_figures(result, scenario, rig)
+    d = deadband_learning_metrics(result, scenario, rig)
     segs = d["segments"]
     p2p = 2.0 * abs(getattr(scenario.reference, "amplitude", 1.0)) or 1.0
     last = 0.5 * (segs[-1]["rms_f1"] + segs[-1]["rms_f2"]) / p2p
@@ -201,7 +191,7 @@ def stage_cost(stage: Stage, values: dict, rig_base=None, calibration=None) -> t
 
 
 def _start_values(stage: Stage, start: dict | None) -> dict:
-    from ..control.apc import ApcGains, ApcSettings
+    from ..control import ApcGains, ApcSettings
 
     vals = {}
     for p in stage.params:
@@ -373,11 +363,11 @@ def tune_apc(budget: int = 40, stages: Sequence[Stage] | None = None, rig_base=N
                 and not st.deadband_stage:
             learn = apply_values(builtin_scenario("deadband_learning"), {}, (), fixed)
             calibration, _ = _run.learn_deadband(rig_base=rig_base, scenario=learn)
-        st = dataclasses.replace(st, fixed=_merge(fixed, st.fixed))
+        st = dataclasses.replace(st, fixed=deep_merge(fixed, st.fixed))
         cb = None if progress is None else (lambda ev, name=st.name: progress(name, ev))
         res = tune_stage(st, budget=budget, rig_base=rig_base, calibration=calibration, progress=cb)
         results.append(res)
         for p in st.params:
             if p.section != "baseline":
-                fixed = _merge(fixed, {"apc": {p.section: {p.name: res.best[p.name]}}})
+                fixed = deep_merge(fixed, {"apc": {p.section: {p.name: res.best[p.name]}}})
     return results

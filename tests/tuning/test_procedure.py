@@ -1,8 +1,8 @@
-"""control.tuning: a short coordinate search improves the cost; bad arguments are clear errors."""
+"""tuning.procedure: a short coordinate search improves the cost; bad arguments are clear errors."""
 
 import pytest
 
-from pneuservo.control import tuning as tn
+from pneuservo.tuning import procedure as tn
 from pneuservo.params import ParameterError
 from pneuservo.sim.scenario import ControllerKind, builtin_scenario
 

@@ -1,0 +1,138 @@
+"""ISO 6358 flow through one orifice: the flow function φ and the mass flow (no dynamics, no state).
+
+The one definition of the ISO 6358 law in pneuservo, used by the valve model
+(:mod:`pneuservo.plant.valve`) and by the controller's leakage shape
+(:mod:`pneuservo.control.deadband`)::
+
+    q = C · p_up · ρ_ANR · sqrt(T_ANR / T_up) · φ(p_down / p_up)
+    φ(pr) = 1                                   for pr ≤ b       (choked)
+          = (1 − ((pr − b)/(1 − b))²)^m         for b < pr ≤ pr_lam
+          = φ(pr_lam) · (1 − pr)/(1 − pr_lam)   for pr_lam < pr ≤ 1 (linear laminar band)
+
+``C`` sonic conductance (m³/(s·Pa)), ``b`` critical pressure ratio, ``m`` subsonic index.
+The laminar band makes the flow smooth through zero pressure difference (docs/plant.md:
+it keeps the plant's ODE non-stiff); ``pr_lam = 1`` gives the plain ISO curve.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .._jit import inline
+from ..constants import RHO_ANR, T_ANR
+
+__all__ = ["flow_function", "flow_constants", "mass_flow"]
+
+
+@inline
+def _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope):
+    """φ(pr) of ISO 6358 with a linear band on (pr_lam, 1]; pr ∈ [0, 1], result ∈ [0, 1].
+
+    ``inv_1mb`` = 1/(1 − b) and ``lam_slope`` = φ(pr_lam)/(1 − pr_lam) are precomputed
+    (:func:`flow_constants`): no division in the plant's hot path.
+    """
+    if pr <= b:
+        return 1.0
+    if pr <= pr_lam:
+        r = (pr - b) * inv_1mb
+        s = max(1.0 - r * r, 0.0)  # r may round to just above 1 at pr = 1 (plain ISO curve)
+        if m == 0.5:
+            return math.sqrt(s)  # the common case without a pow()
+        return s**m
+    # Linear (laminar) band: continuous at pr_lam, zero at pr = 1, finite slope.
+    return lam_slope * (1.0 - pr)
+
+
+@inline
+def _mass_flow(c, p_a, inv_p_a, s_a, p_b, inv_p_b, s_b, b, m, pr_lam, inv_1mb, lam_slope):
+    """Mass flow a → b (negative for b → a), kg/s; ISO 6358 with the upstream state.
+
+    ``c`` conductance m³/(s·Pa); ``p_a``, ``p_b`` pressures Pa with ``inv_p_a``, ``inv_p_b``
+    their reciprocals (1/Pa) and ``s_a``, ``s_b`` the temperature factors sqrt(T_ANR / T),
+    passed in so that each is computed once per derivative: the pressure ratio costs a
+    product, not a division.
+    """
+    # One inlined copy of the flow function serves both directions: a quarter fewer
+    # inlined bodies in the RK4 step (compile time), and sign·(c p_up ρ s_up φ) is
+    # bit-identical to (−c)·p_up·ρ·s_up·φ (IEEE products are symmetric under negation).
+    if p_a >= p_b:
+        if p_a <= 0.0:
+            return 0.0
+        sign = 1.0
+        p_up = p_a
+        s_up = s_a
+        pr = p_b * inv_p_a
+    else:
+        sign = -1.0
+        p_up = p_b
+        s_up = s_b
+        pr = p_a * inv_p_b
+    return sign * (c * p_up * RHO_ANR * s_up * _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope))
+
+
+def flow_constants(b: float, m: float, pr_lam: float = 1.0) -> tuple[float, float, float, float]:
+    """``(pr_lam, inv_1mb, phi_lam, lam_slope)`` of :func:`_flow_function` for ``b``, ``m`` and a laminar band
+    starting at ``pr_lam`` (1: none).
+
+    Raises
+    ------
+    ValueError
+        ``b`` not in (0, 1), ``m`` not positive, or ``pr_lam`` not in (b, 1].
+    """
+    if not (0.0 < b < 1.0 and m > 0.0 and b < pr_lam <= 1.0):
+        raise ValueError(f"ISO 6358 constants: need 0 < b < 1, m > 0, b < pr_lam <= 1; got b = {b!r}, m = {m!r}, "
+                         f"pr_lam = {pr_lam!r}")
+    inv_1mb = 1.0 / (1.0 - b)
+    phi_lam = _flow_function.py_func(pr_lam, b, m, 1.0, inv_1mb, 0.0)
+    lam_slope = phi_lam / (1.0 - pr_lam) if pr_lam < 1.0 else 0.0
+    return pr_lam, inv_1mb, phi_lam, lam_slope
+
+
+def flow_function(pr: float, b: float, m: float = 0.5, pr_lam: float = 1.0) -> float:
+    """ISO 6358 φ(pr) (:func:`_flow_function`), with a laminar band from ``pr_lam`` (1: none).
+
+    Parameters
+    ----------
+    pr : float
+        Pressure ratio downstream/upstream, 0 ≤ pr ≤ 1.
+    b : float
+        Critical pressure ratio, 0 < b < 1.
+    m : float
+        Subsonic index (0.5 for the classic elliptic curve).
+    pr_lam : float
+        Start of the laminar band, b < pr_lam ≤ 1.
+    """
+    if not 0.0 <= pr <= 1.0:
+        raise ValueError(f"pressure ratio pr = {pr!r}: must lie in [0, 1]")
+    lam, inv_1mb, _, slope = flow_constants(b, m, pr_lam)
+    return _flow_function.py_func(float(pr), b, m, lam, inv_1mb, slope)
+
+
+def mass_flow(conductance: float, p_a: float, p_b: float, b: float, m: float = 0.5, pr_lam: float = 1.0,
+              t_a: float = T_ANR, t_b: float = T_ANR) -> float:
+    """ISO 6358 mass flow from side a to side b through one path, kg/s (:func:`_mass_flow`).
+
+    Parameters
+    ----------
+    conductance : float
+        Sonic conductance C of the path, m³/(s·Pa).
+    p_a, p_b : float
+        Absolute pressures on the two sides, Pa (≥ 0).
+    b, m, pr_lam : float
+        Critical ratio, subsonic index, start of the laminar band (see :func:`flow_function`).
+    t_a, t_b : float
+        Gas temperatures on the two sides, K (the upstream one enters).
+
+    Returns
+    -------
+    float
+        Positive when air flows a → b, negative when b → a.
+    """
+    if not (p_a >= 0.0 and p_b >= 0.0 and t_a > 0.0 and t_b > 0.0):
+        raise ValueError(f"mass_flow: pressures must be >= 0 Pa and temperatures > 0 K; got p_a = {p_a!r}, "
+                         f"p_b = {p_b!r}, t_a = {t_a!r}, t_b = {t_b!r}")
+    lam, inv_1mb, _, slope = flow_constants(b, m, pr_lam)
+    s_a, s_b = math.sqrt(T_ANR / t_a), math.sqrt(T_ANR / t_b)
+    inv_a = 1.0 / p_a if p_a != 0.0 else math.inf
+    inv_b = 1.0 / p_b if p_b != 0.0 else math.inf
+    return _mass_flow.py_func(conductance, p_a, inv_a, s_a, p_b, inv_b, s_b, b, m, lam, inv_1mb, slope)
