@@ -2,44 +2,37 @@
 Also: modules left out of the Numba cache key hold no cached kernel."""
 
 import json
-import re
-from pathlib import Path
 
-from typer.testing import CliRunner
-
-import pneuservo
-from pneuservo.cli import app
-
-runner = CliRunner()
+from cli_runner import run_cli
 
 
 def test_bench_quick_writes_json_and_refuses_to_overwrite(tmp_path):
     out = tmp_path / "bench.json"
-    res = runner.invoke(app, ["bench", "--quick", "--out", str(out)])
+    res = run_cli(["bench", "--quick", "--out", str(out)])
     assert res.exit_code == 0, res.output
     data = json.loads(out.read_text())
     names = {m["name"] for m in data["measurements"]}
     assert {"plant_substep", "closed_loop_rtf_kernel", "batch_2_cores", "help", "warm_start"} <= names
     assert all(m["value"] > 0 for m in data["measurements"])
     assert data["machine"]["load_before"] is not None
-    res = runner.invoke(app, ["bench", "--quick", "--out", str(out)])
+    res = run_cli(["bench", "--quick", "--out", str(out)])
     assert res.exit_code == 2 and "already exists" in res.output
 
 
 def test_robustness_tiny_n(tmp_path):
-    res = runner.invoke(app, ["robustness", "--n", "1", "--seed", "2", "--workers", "1", "--out", str(tmp_path)])
+    res = run_cli(["robustness", "--n", "1", "--seed", "2", "--workers", "1", "--out", str(tmp_path)])
     assert res.exit_code == 0, res.output
     for name in ("robustness_runs.csv", "robustness_summary.csv", "robustness.json", "robustness.md",
                  "robustness_boxplot.png"):
         assert (tmp_path / name).exists()
     data = json.loads((tmp_path / "robustness.json").read_text())
     assert len(data["runs"]) == 5 and data["calibrated"] is True  # every controller label once
-    res = runner.invoke(app, ["robustness", "--n", "1", "--out", str(tmp_path)])
+    res = run_cli(["robustness", "--n", "1", "--out", str(tmp_path)])
     assert res.exit_code == 2 and "already exists" in res.output
 
 
 def test_robustness_user_errors_exit_2(tmp_path):
     for args in (["--backend", "spark"], ["--backend", "dask"], ["--scheduler", "tcp://x:1"]):
-        res = runner.invoke(app, ["robustness", "--n", "1", "--out", str(tmp_path), *args])
+        res = run_cli(["robustness", "--n", "1", "--out", str(tmp_path), *args])
         assert res.exit_code == 2, (args, res.output)
         assert "error:" in res.output

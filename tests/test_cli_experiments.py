@@ -3,17 +3,14 @@
 import json
 
 import pytest
-from typer.testing import CliRunner
 
-from pneuservo.cli import app
+from cli_runner import run_cli
 from pneuservo.control.calibration import load_calibration
 from pneuservo.sim.result import load_result
 
-runner = CliRunner()
-
 
 def test_scenarios_lists_the_catalogue():
-    res = runner.invoke(app, ["scenarios"])
+    res = run_cli(["scenarios"])
     assert res.exit_code == 0
     assert "deadband_learning" in res.output and "position_step_load" in res.output
 
@@ -21,7 +18,7 @@ def test_scenarios_lists_the_catalogue():
 def test_simulate_writes_its_files_and_refuses_to_overwrite(tmp_path):
     args = ["simulate", "position_adaptive", "--set", "calibration='none'", "--set", "duration=1.5",
             "--set", "metrics_start=0.5", "--out", str(tmp_path)]
-    res = runner.invoke(app, args)
+    res = run_cli(args)
     assert res.exit_code == 0, res.output
     for suffix in ("parquet", "csv", "png", "metrics.json"):
         assert (tmp_path / f"position_adaptive.{suffix}").exists()
@@ -30,7 +27,7 @@ def test_simulate_writes_its_files_and_refuses_to_overwrite(tmp_path):
     metrics = json.loads((tmp_path / "position_adaptive.metrics.json").read_text())
     assert metrics["rms_error"] > 0
     before = (tmp_path / "position_adaptive.csv").read_bytes()
-    again = runner.invoke(app, args)
+    again = run_cli(args)
     assert again.exit_code == 2 and "already exists" in again.output
     assert (tmp_path / "position_adaptive.csv").read_bytes() == before
 
@@ -42,7 +39,7 @@ def test_simulate_writes_its_files_and_refuses_to_overwrite(tmp_path):
     (["reproduce", "--only", "fig99"], "fig99"),
 ])
 def test_user_errors_are_one_line_and_exit_2(args, message, tmp_path):
-    res = runner.invoke(app, [*args, "--out", str(tmp_path)] if args[0] != "simulate" or len(args) > 2 else args)
+    res = run_cli([*args, "--out", str(tmp_path)] if args[0] != "simulate" or len(args) > 2 else args)
     assert res.exit_code == 2, res.output
     assert message in res.output
     assert "Traceback" not in res.output
@@ -50,21 +47,21 @@ def test_user_errors_are_one_line_and_exit_2(args, message, tmp_path):
 
 def test_calibrate_writes_a_loadable_file(tmp_path):
     out = tmp_path / "deadband.toml"
-    res = runner.invoke(app, ["calibrate", "--out", str(out), "--plot", str(tmp_path / "fig4.png")])
+    res = run_cli(["calibrate", "--out", str(out), "--plot", str(tmp_path / "fig4.png")])
     assert res.exit_code == 0, res.output
     cal = load_calibration(out)
     assert cal.valve1.d_n > 0 and cal.valve2.d_p > 0
     assert (tmp_path / "fig4.png").exists()
-    res = runner.invoke(app, ["calibrate", "--out", str(out)])
+    res = run_cli(["calibrate", "--out", str(out)])
     assert res.exit_code == 2 and "already exists" in res.output
     # the calibration file is what `simulate --calibration` loads
-    res = runner.invoke(app, ["simulate", "force_sine_1hz", "--calibration", str(out), "--set", "duration=3.5",
+    res = run_cli(["simulate", "force_sine_1hz", "--calibration", str(out), "--set", "duration=3.5",
                               "--out", str(tmp_path / "sim")])
     assert res.exit_code == 0, res.output
 
 
 def test_reproduce_only_one_experiment(tmp_path):
-    res = runner.invoke(app, ["reproduce", "--only", "force_sine_1hz", "--out", str(tmp_path)])
+    res = run_cli(["reproduce", "--only", "force_sine_1hz", "--out", str(tmp_path)])
     assert res.exit_code == 0, res.output
     for name in ("fig04_deadband_learning.png", "fig05_force_sine_1hz.png", "report.md", "metrics.json"):
         assert (tmp_path / name).exists(), name
@@ -72,21 +69,25 @@ def test_reproduce_only_one_experiment(tmp_path):
     assert "Accurate phase at 1 Hz" in report
     data = json.loads((tmp_path / "metrics.json").read_text())
     assert {r["scenario"] for r in data["runs"]} == {"deadband_learning", "force_sine_1hz"}
-    again = runner.invoke(app, ["reproduce", "--only", "force_sine_1hz", "--out", str(tmp_path)])
+    again = run_cli(["reproduce", "--only", "force_sine_1hz", "--out", str(tmp_path)])
     assert again.exit_code == 2 and "already exists" in again.output
 
 
 def test_missing_input_file_is_a_user_error(tmp_path):
-    res = runner.invoke(app, ["simulate", "force_sine_1hz", "--calibration", str(tmp_path / "none.toml"),
+    res = run_cli(["simulate", "force_sine_1hz", "--calibration", str(tmp_path / "none.toml"),
                               "--out", str(tmp_path)])
     assert res.exit_code == 2
     assert "none.toml: no such calibration file" in res.output and "Traceback" not in res.output
 
 
-def test_simulate_keeps_the_run_when_a_metric_cannot_be_computed(tmp_path):
+def test_simulate_measures_what_it_can_and_says_what_it_could_not(tmp_path):
     # 0.5 s after metrics_start is shorter than one 1 Hz period: no phase fit possible
-    res = runner.invoke(app, ["simulate", "position_adaptive", "--set", "calibration='none'", "--set", "duration=1.5",
-                              "--set", "metrics_start=1.0", "--out", str(tmp_path)])
-    assert res.exit_code == 2 and "shorter than one period" in res.output
+    res = run_cli(["simulate", "position_adaptive", "--set", "calibration='none'", "--set", "duration=1.5",
+                   "--set", "metrics_start=1.0", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    assert "shorter than one period" in res.output
+    metrics = json.loads((tmp_path / "position_adaptive.metrics.json").read_text())
+    assert "phase_lag_deg" not in metrics and metrics["rms_error"] > 0
+    assert "shorter than one period" in metrics["notes"]
     assert (tmp_path / "position_adaptive.parquet").exists()
     assert (tmp_path / "position_adaptive.png").exists()

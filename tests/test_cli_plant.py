@@ -5,19 +5,16 @@ import sys
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
+from cli_runner import run_cli
 from pneuservo import __version__
-from pneuservo.cli import app
 from pneuservo.plant import default_rig, load_rig, save_rig
-
-runner = CliRunner()
 
 
 def test_version_and_help():
-    r = runner.invoke(app, ["--version"])
+    r = run_cli(["--version"])
     assert r.exit_code == 0 and __version__ in r.output
-    r = runner.invoke(app, ["--help"])
+    r = run_cli(["--help"])
     assert r.exit_code == 0 and "openloop" in r.output and "rig" in r.output
 
 
@@ -28,12 +25,12 @@ def test_help_does_not_import_heavy_modules():
 
 
 def test_rig_show_default_and_file(tmp_path):
-    r = runner.invoke(app, ["rig", "show"], env={"COLUMNS": "160"})
+    r = run_cli(["rig", "show"], env={"COLUMNS": "160"})
     assert r.exit_code == 0, r.output
     assert "valve_rod.overlap_positive" in r.output and "m³/(s·Pa)" in r.output and "620000" in r.output
     f = tmp_path / "rig.toml"
     f.write_text("[supply]\npressure = 550e3\n")
-    r = runner.invoke(app, ["rig", "show", str(f)], env={"COLUMNS": "160"})
+    r = run_cli(["rig", "show", str(f)], env={"COLUMNS": "160"})
     assert r.exit_code == 0 and "550000" in r.output
 
 
@@ -44,16 +41,16 @@ def test_rig_show_default_and_file(tmp_path):
 def test_rig_show_bad_file_is_one_red_line(tmp_path, text, needle):
     f = tmp_path / "bad.toml"
     f.write_text(text)
-    r = runner.invoke(app, ["rig", "show", str(f)])
+    r = run_cli(["rig", "show", str(f)])
     assert r.exit_code == 2
     assert needle in r.output and "Traceback" not in r.output
-    assert r.exception is None or isinstance(r.exception, SystemExit)
+    assert r.stdout == "" and r.stderr.count("\n") == 1  # one red line
 
 
 def test_openloop_writes_files_and_never_silently_overwrites(tmp_path):
     out = tmp_path / "ol"
     args = ["openloop", "--u1", "7", "--u2", "3", "--duration", "0.05", "--out", str(out)]
-    r = runner.invoke(app, args)
+    r = run_cli(args)
     assert r.exit_code == 0, r.output
     csv, png = out / "openloop.csv", out / "openloop.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -67,20 +64,20 @@ def test_openloop_writes_files_and_never_silently_overwrites(tmp_path):
     res = load_result(out / "openloop.parquet")
     np.testing.assert_allclose(res["x"], data[:, 1], rtol=1e-8)  # CSV keeps 9 significant digits
     stamp = csv.read_bytes()
-    r = runner.invoke(app, args[:-2] + ["--u1", "9", "--out", str(out)])
+    r = run_cli(args[:-2] + ["--u1", "9", "--out", str(out)])
     assert r.exit_code == 2 and "already exists" in r.output
     assert csv.read_bytes() == stamp
-    r = runner.invoke(app, args + ["--force"])
+    r = run_cli(args + ["--force"])
     assert r.exit_code == 0
 
 
 def test_openloop_with_rig_file(tmp_path):
     rig_file = save_rig(default_rig(), tmp_path / "rig.toml")
     assert load_rig(rig_file) == default_rig()
-    r = runner.invoke(app, ["openloop", "--duration", "0.01", "--rig", str(rig_file), "--out", str(tmp_path / "o")])
+    r = run_cli(["openloop", "--duration", "0.01", "--rig", str(rig_file), "--out", str(tmp_path / "o")])
     assert r.exit_code == 0, r.output
 
 
 def test_openloop_rejects_out_of_range_command(tmp_path):
-    r = runner.invoke(app, ["openloop", "--u1", "11", "--out", str(tmp_path)])
+    r = run_cli(["openloop", "--u1", "11", "--out", str(tmp_path)])
     assert r.exit_code == 2

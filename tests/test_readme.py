@@ -3,9 +3,7 @@
 import re
 from pathlib import Path
 
-from typer.testing import CliRunner
-
-from pneuservo.cli import app
+from cli_runner import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,7 +30,6 @@ def test_every_command_in_the_readme_table_exists():
     text = (ROOT / "README.md").read_text()
     names = set(re.findall(r"^\| `pneuservo ([a-z]+)", text, flags=re.M))
     assert {"reproduce", "simulate", "calibrate", "scenarios", "rig", "openloop"} <= names
-    runner = CliRunner()
     for name in names:
-        res = runner.invoke(app, [name, "--help"])
+        res = run_cli([name, "--help"])
         assert res.exit_code == 0, (name, res.output)

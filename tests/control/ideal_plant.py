@@ -15,8 +15,8 @@ from pneuservo.constants import GAMMA_AIR, P_ATM, R_AIR
 from pneuservo.control import ApcState, LyapunovTruth, apc_lyapunov, apc_step
 from pneuservo.control.apc_layout import N_TRUTH
 from pneuservo.control.deadband import _forward
-from pneuservo.plant.cylinder import CylinderParams
 from pneuservo.layouts import N_REF
+from pneuservo.plant.cylinder import CylinderParams
 
 K_Q = 0.003  # kg/(s·V): matches ApcGains.from_physical's default
 T_AIR = 293.15

@@ -2,10 +2,9 @@
 
 import numba
 import numpy as np
-import pytest
 
+from pneuservo.control import MODE_CHAMBER_FORCE, AdaptiveController, ApcGains, ApcSettings
 from pneuservo.control import adaptive_model as am
-from pneuservo.control import (MODE_CHAMBER_FORCE, AdaptiveController, ApcGains, ApcSettings)
 from pneuservo.layouts import N_REF, Ref
 
 from . import ideal_plant as ip

@@ -5,8 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from pneuservo.control import (MODE_CHAMBER_FORCE, SAFE_COMMAND, ApcState, AdaptiveController, ApcGains,
-                               ApcSettings)
+from pneuservo.control import MODE_CHAMBER_FORCE, SAFE_COMMAND, AdaptiveController, ApcGains, ApcSettings, ApcState
 from pneuservo.params import ParameterError
 from pneuservo.plant.cylinder import CylinderParams
 

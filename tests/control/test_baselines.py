@@ -7,13 +7,13 @@ import pytest
 
 from pneuservo import dsp
 from pneuservo.control.baselines import (
-    PidState,
-    SmcState,
     PIDController,
     PIDDeadbandGains,
     PIDGains,
+    PidState,
     SMCController,
     SMCGains,
+    SmcState,
     build_baseline,
     deadband_inverse,
 )

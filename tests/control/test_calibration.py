@@ -3,8 +3,13 @@
 import pytest
 
 from pneuservo.control import AdaptiveController, ApcSettings
-from pneuservo.control.calibration import (CalibrationError, DeadbandCalibration, load_calibration, rig_id,
-                                           save_calibration)
+from pneuservo.control.calibration import (
+    CalibrationError,
+    DeadbandCalibration,
+    load_calibration,
+    rig_id,
+    save_calibration,
+)
 from pneuservo.files import OutputExistsError
 from pneuservo.plant.cylinder import CylinderParams
 

@@ -5,8 +5,16 @@ import math
 import numpy as np
 import pytest
 
-from pneuservo.control import (MODE_CHAMBER_FORCE, MODE_NET_FORCE, MODE_POSITION, ApcParam, ApcState,
-                                   AdaptiveController, ApcGains, ApcSettings)
+from pneuservo.control import (
+    MODE_CHAMBER_FORCE,
+    MODE_NET_FORCE,
+    MODE_POSITION,
+    AdaptiveController,
+    ApcGains,
+    ApcParam,
+    ApcSettings,
+    ApcState,
+)
 
 from .naive_apc import NaiveAPC
 

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 from scipy import signal
 
+from pneuservo.layouts import Meas
 from pneuservo.plant import (
     N_SENSOR_STATE,
-    SensorState,
     RigState,
     SensorParams,
+    SensorState,
     dac_quantise,
     default_rig,
     draw_sensor_noise,
@@ -19,7 +20,6 @@ from pneuservo.plant import (
     sensors_update,
 )
 from pneuservo.plant import sensors as sensors_module
-from pneuservo.layouts import Meas
 from pneuservo.sim.open_loop import simulate_open_loop
 
 SENS = SensorParams()

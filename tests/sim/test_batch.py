@@ -6,9 +6,9 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from pneuservo.sim.metrics import scenario_metrics
 from pneuservo.params import ParameterError
 from pneuservo.sim.batch import BatchError, Variant, parallel_map, run_batch
+from pneuservo.sim.metrics import scenario_metrics
 from pneuservo.sim.result import SimResult
 from pneuservo.sim.run import run_scenario
 from pneuservo.sim.scenario import Calibration, ControllerKind, builtin_scenario

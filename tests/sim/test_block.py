@@ -5,9 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pneuservo.plant.block import BLOCK_SIZE, LANES, N_ROWS, ROW_INPUT, ROW_PARAM, block_incompatibility, block_substep
 from pneuservo.layouts import N_STATE, RigState
 from pneuservo.plant import Rig, default_rig, rig_step
+from pneuservo.plant.block import BLOCK_SIZE, LANES, N_ROWS, ROW_INPUT, ROW_PARAM, block_incompatibility, block_substep
 from pneuservo.sim.block import block_key, run_block, run_setups
 from pneuservo.sim.closed_loop import run_kernel_loop
 from pneuservo.sim.disturbances import ValveWear
@@ -103,8 +103,8 @@ def test_block_substep_compiles_to_packed_simd_instructions():
     """Regression guard: a libm call (tanh, pow, exp) or an IntEnum index in the plant
     equations stops LLVM from vectorising the lane loop; the results stay right, only
     the speed falls back to scalar. A fresh, uncached compile of the same source."""
-    import numba
     import llvmlite.binding as ll
+    import numba
 
     if "+avx2" not in ll.get_host_cpu_features().flatten().split(","):
         pytest.skip("no AVX2 on this CPU: LLVM would not vectorise the 4-double lanes")

@@ -7,6 +7,7 @@ import pytest
 from scipy.optimize import brentq
 
 from pneuservo.params import ParameterError
+from pneuservo.sim.references import SequenceRef
 from pneuservo.sim.signal_metrics import (
     amplitude_phase,
     deadband_comparison,
@@ -17,7 +18,6 @@ from pneuservo.sim.signal_metrics import (
     segment_metrics,
     tracking_error,
 )
-from pneuservo.sim.references import SequenceRef
 
 DT = 1e-3
 

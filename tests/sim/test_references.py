@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from pneuservo.params import ParameterError, from_dict
 from pneuservo.layouts import N_REF, Ref
+from pneuservo.params import ParameterError, from_dict
 from pneuservo.sim.references import (
     ArrayRef,
     ConstantRef,

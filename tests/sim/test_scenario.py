@@ -5,8 +5,9 @@ import dataclasses
 import pytest
 
 from pneuservo.params import ParameterError
-from pneuservo.sim.disturbances import Impacts, StepLoad, build_disturbance_table, DistColumn
+from pneuservo.sim.disturbances import DistColumn, Impacts, StepLoad, build_disturbance_table
 from pneuservo.sim.references import SineRef
+from pneuservo.sim.run import build_rig
 from pneuservo.sim.scenario import (
     ControllerKind,
     Mode,
@@ -19,7 +20,6 @@ from pneuservo.sim.scenario import (
     scenario_from_dict,
     scenario_to_dict,
 )
-from pneuservo.sim.run import build_rig
 
 PAPER_FIGURES = {f"Fig. {n}" for n in range(4, 18)}
 
@@ -79,7 +79,7 @@ def test_bad_file_names_file_and_key(tmp_path):
     with pytest.raises(ParameterError, match=r"bad\.toml.*duraton"):
         load_scenario(path)
     path.write_text("name = \n")
-    with pytest.raises(ParameterError, match="not valid TOML"):
+    with pytest.raises(ParameterError, match="invalid TOML"):
         load_scenario(path)
     with pytest.raises(ParameterError, match="no such scenario"):
         load_scenario(tmp_path / "missing.toml")

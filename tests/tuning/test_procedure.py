@@ -2,9 +2,9 @@
 
 import pytest
 
-from pneuservo.tuning import procedure as tn
 from pneuservo.params import ParameterError
 from pneuservo.sim.scenario import ControllerKind, builtin_scenario
+from pneuservo.tuning import procedure as tn
 
 
 def _short_pid_stage():

@@ -19,13 +19,12 @@ __all__ = ["plot_deadband_learning", "plot_force_tracking", "plot_position_track
            "plot_result"]
 
 
-def _plt():
-    import matplotlib
+def _figure(rows: int, figsize: tuple[float, float], **grid):
+    """A bare Figure (no pyplot: no backend switch, nothing registered globally) and its axes column."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
+    fig = Figure(figsize=figsize, layout="constrained")
+    return fig, fig.subplots(rows, 1, sharex=True, squeeze=False, **grid)[:, 0]
 
 
 def _title(fig, result: SimResult, extra: str = "") -> None:
@@ -42,8 +41,7 @@ def plot_deadband_learning(result: SimResult, period_t: np.ndarray, period_rms: 
     model's boundary ((n/(n−1)) · overlap, the boundary whose linear region meets zero
     flow at the overlap).
     """
-    plt = _plt()
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 7))
+    fig, axes = _figure(3, (8, 7))
     t = result.t
     for ax, valve, name in ((axes[0], 1, "base"), (axes[1], 2, "rod")):
         ax.plot(t, result[f"d_n{valve}"], label=f"d_n ({name})")
@@ -63,14 +61,12 @@ def plot_deadband_learning(result: SimResult, period_t: np.ndarray, period_rms: 
     axes[2].legend(fontsize=7)
     axes[2].grid(True, which="both", alpha=0.3)
     _title(fig, result, "deadband learning")
-    fig.tight_layout()
     return fig, axes
 
 
 def plot_force_tracking(result: SimResult, chamber: int = 1):
     """Fig. 5-9: desired vs actual chamber force, and that chamber's valve command."""
-    plt = _plt()
-    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5), gridspec_kw={"height_ratios": [2, 1]})
+    fig, axes = _figure(2, (8, 5), gridspec_kw={"height_ratios": [2, 1]})
     t = result.t
     axes[0].plot(t, result[f"f{chamber}_d"], "k--", lw=1.0, label=f"f{chamber} desired")
     axes[0].plot(t, result[f"f{chamber}"], lw=1.0, label=f"f{chamber} actual")
@@ -84,16 +80,14 @@ def plot_force_tracking(result: SimResult, chamber: int = 1):
     for ax in axes:
         ax.grid(True, alpha=0.3)
     _title(fig, result, "base-chamber force tracking" if chamber == 1 else "rod-chamber force tracking")
-    fig.tight_layout()
     return fig, axes
 
 
 def plot_position_tracking(result: SimResult):
     """Fig. 10-17: position, valve commands, chamber forces (desired/actual), adapted Θ."""
-    plt = _plt()
     has_theta = "theta_m" in result
     n = 4 if has_theta else 3
-    fig, axes = plt.subplots(n, 1, sharex=True, figsize=(8, 2.1 * n + 0.5))
+    fig, axes = _figure(n, (8, 2.1 * n + 0.5))
     t = result.t
     axes[0].plot(t, 1e3 * result["x_d"], "k--", lw=1.0, label="x desired")
     axes[0].plot(t, 1e3 * result["x"], lw=1.0, label="x actual")
@@ -127,14 +121,12 @@ def plot_position_tracking(result: SimResult):
     for ax in axes:
         ax.grid(True, alpha=0.3)
     _title(fig, result)
-    fig.tight_layout()
     return fig, axes
 
 
 def plot_comparison(results: Sequence[tuple[str, SimResult]], last_seconds: float = 3.0):
     """Position tracking of several controllers on one scenario: x and error, last seconds."""
-    plt = _plt()
-    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
+    fig, axes = _figure(2, (8, 5))
     first = results[0][1]
     sel = first.t >= first.t[-1] - last_seconds
     axes[0].plot(first.t[sel], 1e3 * first["x_d"][sel], "k--", lw=1.2, label="desired")
@@ -149,7 +141,6 @@ def plot_comparison(results: Sequence[tuple[str, SimResult]], last_seconds: floa
     for ax in axes:
         ax.grid(True, alpha=0.3)
     _title(fig, first, "controllers compared")
-    fig.tight_layout()
     return fig, axes
 
 

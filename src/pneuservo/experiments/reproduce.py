@@ -20,7 +20,6 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from ..params import ParameterError, to_dict
-from ..sim import signal_metrics as mt
 from ..sim.metrics import deadband_learning_metrics, scenario_metrics
 from ..sim.result import SimResult
 from ..sim.run import learn_deadband, prepare_run, run_setup

@@ -19,7 +19,6 @@ import math
 from dataclasses import dataclass
 
 from .._jit import inline
-
 from ..constants import GAMMA_AIR, R_AIR, T_ANR
 from ..params import spec, validate
 

@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from enum import Enum
 
 from .._jit import inline
-
 from ..constants import G_STANDARD
 from ..params import ParameterError, spec, validate
 

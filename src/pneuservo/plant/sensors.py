@@ -26,8 +26,8 @@ from ..params import ParameterError, spec, validate
 
 __all__ = [
     "SensorParams",
-    "SP",
-    "SS",
+    "SensorParam",
+    "SensorState",
     "N_SENSOR_PARAM",
     "N_SENSOR_STATE",
     "sensors_init",

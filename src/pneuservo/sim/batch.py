@@ -199,8 +199,15 @@ def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Ca
     """Worker task: a chunk of variants, prepared one by one, run in vectorised blocks
     (:func:`~pneuservo.sim.block.run_setups`), then measured one by one."""
     from .block import run_setups
-    from .run import (build_rig, learned_calibration, prepare_learning, prepare_run, raise_divergence,
-                      resolve_calibration, result_from_record)
+    from .run import (
+        build_rig,
+        learned_calibration,
+        prepare_learning,
+        prepare_run,
+        raise_divergence,
+        resolve_calibration,
+        result_from_record,
+    )
 
     calibrations: list[Any] = []
     learning: list[int] = []

@@ -15,22 +15,29 @@ runs blocks through the block kernel and anything else through the single-run ke
 
 from __future__ import annotations
 
-from typing import Any, Callable, Sequence
-
 import math
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from .._jit import kernel
 from ..control.apc_kernel import apc_step
 from ..control.baselines import pid_step, smc_step
-from ..plant.block import (BLOCK_SIZE, LANES, ROW_INPUT, ROW_PARAM, ROW_STATE, _load_state, block_incompatibility,
-                           block_substep, lane_rows)
-from ..layouts import N_INPUT, N_STATE
+from ..layouts import N_INPUT, N_MEAS, N_STATE
+from ..plant.block import (
+    BLOCK_SIZE,
+    LANES,
+    ROW_INPUT,
+    ROW_PARAM,
+    ROW_STATE,
+    _load_state,
+    block_incompatibility,
+    block_substep,
+    lane_rows,
+)
 from ..plant.rig_params import N_PARAM
 from ..plant.sensors import SensorParam, _filters_step
 from ..plant.valve import INV_SPAN_OFFSET
-from ..layouts import N_MEAS
-from .._jit import kernel
 from .closed_loop import N_COL, _command, _record_controller, _sample, run_kernel_loop
 
 __all__ = ["block_key", "run_block", "run_setups"]

@@ -20,7 +20,7 @@ from ..constants import G_STANDARD
 from ..params import ParameterError, spec, validate
 
 __all__ = [
-    "D",
+    "DistColumn",
     "N_DIST",
     "Impacts",
     "StepLoad",

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from ..params import ParameterError
 from . import signal_metrics as mt
 from .result import SimResult
 from .scenario import Mode, Scenario
@@ -37,8 +38,8 @@ def scenario_metrics(result: SimResult, scenario: Scenario) -> dict[str, Any]:
     t, start = result.t, scenario.metrics_start
     out: dict[str, Any] = {}
     freq = _periodic_frequency(scenario)
-    finite = bool(np.all(np.isfinite(result["x"])) and np.all(np.isfinite(result["p1"])))
-    out["finite"] = finite
+    # every signal, not only x and p1: a run is finite only if nothing in it is NaN or infinite
+    out["finite"] = bool(all(np.all(np.isfinite(v)) for v in result.signals.values()))
     # the tracked quantity of each mode: position, net force F (Eq. 1, not the split's
     # chamber targets), or the base-chamber force (the paper's figures; rod side extra)
     y, y_ref, unit = {Mode.POSITION: ("x", "x_d", "m"), Mode.FORCE_NET: ("F", "FN_ref", "N"),
@@ -48,16 +49,24 @@ def scenario_metrics(result: SimResult, scenario: Scenario) -> dict[str, Any]:
     if scenario.mode is Mode.FORCE_CHAMBER:
         tr2 = mt.tracking_error(t, result["f2"], result["f2_d"], start, unit="N")
         out.update(rms_error_rod=tr2.rms, rms_norm_rod=tr2.rms_norm)
+    notes: list[str] = []
     if scenario.reference.kind == "sine" and freq:
-        fm = mt.amplitude_phase(t, result[y], result[y_ref], freq, start, unit=unit)
-        out.update(amplitude_ratio=fm.amplitude_ratio, phase_lag_deg=fm.phase_lag)
+        try:
+            fm = mt.amplitude_phase(t, result[y], result[y_ref], freq, start, unit=unit)
+            out.update(amplitude_ratio=fm.amplitude_ratio, phase_lag_deg=fm.phase_lag)
+        except ParameterError as exc:  # a window too short for a whole period: no phase, said so
+            notes.append(f"amplitude ratio and phase lag not computed: {exc}")
     if "f1_d" in result and scenario.mode is Mode.POSITION:
         out["rms_force_error_base"] = mt.tracking_error(t, result["f1"], result["f1_d"], start, unit="N").rms
         out["rms_force_error_rod"] = mt.tracking_error(t, result["f2"], result["f2_d"], start, unit="N").rms
     for d in scenario.disturbances:
-        if d.kind == "step_load" and freq:
-            rec = mt.recovery_time(t, result["e_x"], d.time, 1.0 / freq, factor=1.5, baseline_periods=2.0,
-                                   floor=2e-4, unit="m")
+        if d.kind == "step_load" and freq and "e_x" in result:
+            try:
+                rec = mt.recovery_time(t, result["e_x"], d.time, 1.0 / freq, factor=1.5, baseline_periods=2.0,
+                                       floor=2e-4, unit="m")
+            except ParameterError as exc:  # the load comes too early for two periods of baseline
+                notes.append(f"recovery after the step load not computed: {exc}")
+                continue
             out.update(recovery_time=rec.recovery_time, periods_to_recover=rec.periods_to_recover,
                        recovered=rec.recovered, pre_load_rms=rec.baseline_rms)
     impacts = [d for d in scenario.disturbances if d.kind == "impacts"]
@@ -75,6 +84,8 @@ def scenario_metrics(result: SimResult, scenario: Scenario) -> dict[str, Any]:
     if "saturated1" in result:
         w = t >= start
         out["saturation_fraction"] = float(np.mean(np.maximum(result["saturated1"][w], result["saturated2"][w])))
+    if notes:
+        out["notes"] = "; ".join(notes)
     return out
 
 

@@ -36,11 +36,11 @@ from dataclasses import dataclass
 from enum import Enum, IntEnum
 from typing import ClassVar, Union
 
-from .._jit import allocating
 import numpy as np
 
-from ..params import ParameterError, spec, validate
+from .._jit import allocating
 from ..layouts import N_REF, Ref
+from ..params import ParameterError, spec, validate
 
 __all__ = [
     "Waveform",
@@ -207,6 +207,29 @@ def _fill_periodic(kind: int, t: np.ndarray, amp: float, offset: float, freq: fl
     return val, d1, d2
 
 
+def _choice(cls: str, name: str, enum: type[Enum], value: object) -> Enum:
+    """``value`` as a member of ``enum``, or a ParameterError naming the field and the allowed values."""
+    try:
+        return enum(value)
+    except (ValueError, TypeError):
+        allowed = ", ".join(repr(m.value) for m in enum)
+        raise ParameterError(f"{cls}.{name} = {value!r}: allowed values are {allowed}") from None
+
+
+def _samples(cls: str, name: str, values: object) -> np.ndarray:
+    """A flat float64 copy of a list or array of numbers; a ParameterError names the first entry that is not one."""
+    if isinstance(values, np.ndarray):
+        if values.dtype.kind not in "iuf":
+            raise ParameterError(f"{cls}.{name}: expected numbers, got an array of {values.dtype}")
+        return np.array(values, dtype=np.float64).ravel()
+    if not isinstance(values, (list, tuple)):
+        raise ParameterError(f"{cls}.{name} = {values!r}: expected a list of numbers")
+    for i, v in enumerate(values):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ParameterError(f"{cls}.{name}[{i}] = {v!r}: expected a number")
+    return np.array(values, dtype=np.float64)
+
+
 def _check_edge(obj: object, edge: float, freq: float, limit: float, what: str) -> None:
     # a ramp as long as the plateau (square) or the period (sawtooth) is no longer a jump
     if edge * freq >= limit:
@@ -370,8 +393,8 @@ class SequenceRef:
     def __post_init__(self) -> None:
         validate(self)
         cls = type(self).__name__
-        object.__setattr__(self, "waveform", Waveform(self.waveform))
-        object.__setattr__(self, "unit", SegmentUnit(self.unit))
+        object.__setattr__(self, "waveform", _choice(cls, "waveform", Waveform, self.waveform))
+        object.__setattr__(self, "unit", _choice(cls, "unit", SegmentUnit, self.unit))
         freqs = tuple(self.frequencies)
         lengths = tuple(self.lengths)
         if not freqs:
@@ -459,8 +482,8 @@ class ArrayRef:
     def __post_init__(self) -> None:
         validate(self)
         cls = type(self).__name__
-        t = np.array(self.time, dtype=np.float64).ravel()
-        y = np.array(self.value, dtype=np.float64).ravel()
+        t = _samples(cls, "time", self.time)
+        y = _samples(cls, "value", self.value)
         if t.shape != y.shape:
             raise ParameterError(f"{cls}.value: {y.size} samples for {t.size} times; they must match")
         if t.size < 4:

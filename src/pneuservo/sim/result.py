@@ -126,16 +126,14 @@ class SimResult:
         -------
         (fig, axes)
         """
-        import matplotlib
-
-        matplotlib.use("Agg", force=False)
-        import matplotlib.pyplot as plt
+        from matplotlib.figure import Figure
 
         if groups is None:
             groups = default_groups(self)
         groups = [list(g) for g in groups if any(n in self.signals for n in g)]
-        fig, axes = plt.subplots(len(groups), 1, sharex=True, figsize=(8, 2.2 * len(groups) + 0.6), squeeze=False)
-        axes = axes[:, 0]
+        # a bare Figure: no pyplot, no backend switch, nothing registered globally
+        fig = Figure(figsize=(8, 2.2 * len(groups) + 0.6), layout="constrained")
+        axes = fig.subplots(len(groups), 1, sharex=True, squeeze=False)[:, 0]
         for ax, group in zip(axes, groups):
             units = sorted({self.units[n] for n in group if n in self.signals})
             for name in group:
@@ -149,7 +147,6 @@ class SimResult:
         axes[-1].set_xlabel("time [s]")
         if title or self.metadata.get("title"):
             fig.suptitle(title or self.metadata.get("title"), fontsize=10)
-        fig.tight_layout()
         return fig, axes
 
 

@@ -35,6 +35,7 @@ from .closed_loop import (
     run_python_controller,
 )
 from .disturbances import DistColumn, SensorNoise, build_disturbance_table
+from .guards import check_run_memory
 from .references import build_reference_table
 from .result import SimResult
 from .scenario import Calibration, ControllerKind, Mode, Scenario
@@ -103,6 +104,9 @@ def _build_apc_parts(scenario: Scenario, rig: RigParams):
     unknown = sorted(set(scenario.apc) - {"gains", "settings"})
     if unknown:
         raise ParameterError(f"scenario.apc: unknown key {unknown[0]!r}; allowed keys are gains, settings")
+    for key in ("gains", "settings"):
+        if not isinstance(scenario.apc.get(key, {}), dict):
+            raise ParameterError(f"scenario.apc.{key} = {scenario.apc[key]!r}: expected a table")
     gains = from_dict(ApcGains, deep_merge(to_dict(ApcGains()), scenario.apc.get("gains", {})), path="apc.gains")
     base_settings = dataclasses.replace(
         ApcSettings(), dt=rig.control_period, supply_pressure=rig.supply.pressure,
@@ -230,6 +234,7 @@ def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams
     if n < 2:
         raise ParameterError(f"Scenario.duration = {scenario.duration!r} s: must cover at least two control "
                              f"samples ({2 * period:g} s at control_period = {period:g} s)")
+    check_run_memory(n, f"scenario {scenario.name!r} ({scenario.duration:g} s at {period:g} s per sample)")
     t = np.arange(n) * period
     ref = _references(scenario, t)
     dist = build_disturbance_table(t, scenario.disturbances, rig_params.supply.pressure)

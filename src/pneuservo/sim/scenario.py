@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import re
 import tomllib
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
 from typing import Any
 
-from ..params import ParameterError, from_dict, spec, tagged_from_dict, to_dict, validate
+from ..params import ParameterError, from_dict, load_toml, spec, tagged_from_dict, to_dict, validate
 from .disturbances import disturbance_from_dict
 
 __all__ = [
@@ -111,6 +112,22 @@ class Scenario:
 
     def __post_init__(self) -> None:
         validate(self)
+        for name in ("name", "description", "paper_figure", "calibration_file"):
+            if not isinstance(getattr(self, name), str):
+                raise ParameterError(f"Scenario.{name} = {getattr(self, name)!r}: expected a string")
+        if not _NAME.fullmatch(self.name):
+            # the name is the stem of every output file: it must never reach outside the --out folder
+            raise ParameterError(
+                f"Scenario.name = {self.name!r}: must be 1-100 letters, digits, '_', '-' or '.', starting with a letter "
+                "or digit (it names the output files; no folders, no path separators)"
+            )
+        for i, d in enumerate(self.disturbances):
+            for attr, value in _disturbance_times(d):
+                if not 0.0 <= value < self.duration:
+                    raise ParameterError(
+                        f"Scenario.disturbances[{i}] ({d.kind}).{attr} = {value!r} s: must lie inside the run "
+                        f"[0, {self.duration:g}) s"
+                    )
         if self.metrics_start >= self.duration:
             raise ParameterError(
                 f"Scenario.metrics_start = {self.metrics_start!r} s: must be smaller than duration = {self.duration!r} s"
@@ -126,6 +143,21 @@ class Scenario:
     def replace(self, **changes: Any) -> "Scenario":
         """A copy with some fields changed (validated)."""
         return dataclasses.replace(self, **changes)
+
+
+#: an allowed scenario name (it is the stem of the output files)
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,99}")
+
+
+def _disturbance_times(d: Any) -> list[tuple[str, float]]:
+    """The times (s) at which a disturbance acts: ``(field, value)`` pairs."""
+    out: list[tuple[str, float]] = []
+    for attr in ("time", "start"):
+        if hasattr(d, attr):
+            out.append((attr, float(getattr(d, attr))))
+    for i, t in enumerate(getattr(d, "times", ())):
+        out.append((f"times[{i}]", float(t)))
+    return out
 
 
 def scenario_from_dict(data: dict[str, Any], path: str = "scenario") -> Scenario:
@@ -151,16 +183,10 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read a scenario TOML file; errors name the file and the key."""
-    path = Path(path)
+    """Read a scenario TOML file (:func:`pneuservo.params.load_toml`); errors name the file and the key."""
+    data = load_toml(path, "scenario file")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ParameterError(f"{path}: no such scenario file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: not valid TOML ({exc})") from None
-    try:
-        return scenario_from_dict(data, path=path.stem)
+        return scenario_from_dict(data, path="scenario")
     except ParameterError as exc:
         raise ParameterError(f"{path}: {exc}") from None
 

@@ -69,7 +69,18 @@ from typing import Any
 
 from ...params import ParameterError, from_dict
 from .common import BaselineController, deadband_inverse
-from .pid import N_PID_PARAM, N_PID_STATE, PID_SIGNALS, PIDController, PIDDeadbandGains, PIDGains, PidParam, PidState, pack_pid, pid_step
+from .pid import (
+    N_PID_PARAM,
+    N_PID_STATE,
+    PID_SIGNALS,
+    PIDController,
+    PIDDeadbandGains,
+    PIDGains,
+    PidParam,
+    PidState,
+    pack_pid,
+    pid_step,
+)
 from .smc import N_SMC_PARAM, N_SMC_STATE, SMC_SIGNALS, SMCController, SMCGains, SmcParam, SmcState, pack_smc, smc_step
 
 __all__ = [

@@ -1,0 +1,5 @@
+"""``python -m pneuservo.cli``: the ``pneuservo`` command."""
+
+from . import main
+
+main()

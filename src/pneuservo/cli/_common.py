@@ -1,0 +1,96 @@
+"""What the commands share: one-line user errors, checked numbers, progress bars, the rig option."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import typer
+
+__all__ = ["EXIT_USER_ERROR", "print_error", "user_errors", "number", "whole_number", "progress", "load_rig_option",
+           "RigOption", "ForceOption"]
+
+#: Exit code of a user error (bad input), as opposed to 1 for a failure.
+EXIT_USER_ERROR = 2
+
+RigOption = Annotated[Optional[Path], typer.Option("--rig", help="Rig TOML file (partial files override the default rig). Default: the paper's rig.")]
+ForceOption = Annotated[bool, typer.Option("--force", help="Replace existing output files.")]
+
+
+def print_error(message: str) -> None:
+    """``error: <message>`` in red on stderr, on one line (the message's own newlines are joined)."""
+    from rich.console import Console
+    from rich.markup import escape
+
+    one_line = " ".join(str(message).split())
+    Console(stderr=True, highlight=False, soft_wrap=True).print(f"[bold red]error:[/] {escape(one_line)}", markup=True)
+
+
+@contextlib.contextmanager
+def user_errors() -> Iterator[None]:
+    """Turn the user's mistakes into one red line and exit code 2 (no traceback).
+
+    Parameter and file errors (:class:`~pneuservo.params.ParameterError`, which includes a
+    run whose simulated state became non-finite, :class:`~pneuservo.files.OutputExistsError`,
+    a missing or unreadable file) are the user's to fix.
+    """
+    from ..files import OutputExistsError
+    from ..params import ParameterError
+
+    try:
+        yield
+    except (ParameterError, OutputExistsError) as exc:
+        print_error(str(exc))
+        raise typer.Exit(EXIT_USER_ERROR) from None
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
+        print_error(f"{exc.filename}: {exc.strerror}" if exc.filename else str(exc))
+        raise typer.Exit(EXIT_USER_ERROR) from None
+
+
+def number(option: str, value: float, lo: float, hi: float, unit: str, *, lo_open: bool = False) -> float:
+    """``value`` if it is a finite number in [lo, hi] (``(lo, hi]`` with ``lo_open``), else a ParameterError.
+
+    Typer's own range checks would print a usage box and say nothing of NaN.
+    """
+    from ..params import ParameterError
+
+    left = "(" if lo_open else "["
+    ok = math.isfinite(value) and (value > lo if lo_open else value >= lo) and value <= hi
+    if not ok:
+        raise ParameterError(f"{option} = {value!r} {unit}: must be a finite number in {left}{lo:g}, {hi:g}]")
+    return float(value)
+
+
+def whole_number(option: str, value: int, lo: int, hi: int | None = None) -> int:
+    """``value`` if ``lo <= value <= hi``, else a ParameterError naming the option and the range."""
+    from ..params import ParameterError
+
+    if value < lo or (hi is not None and value > hi):
+        upper = "" if hi is None else f", at most {hi}"
+        raise ParameterError(f"{option} = {value!r}: must be a whole number of at least {lo}{upper}")
+    return int(value)
+
+
+@contextlib.contextmanager
+def progress(total: int, label: str) -> Iterator[Any]:
+    """A Rich progress bar over control samples; yields ``advance(label, n)``."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                  TimeElapsedColumn(), transient=False) as bar:
+        task = bar.add_task(label, total=total)
+
+        def advance(what: str, n: int) -> None:
+            bar.update(task, advance=n, description=what)
+
+        yield advance
+
+
+def load_rig_option(file: Optional[Path]):
+    """The rig of a ``--rig FILE`` option (the default rig without one)."""
+    from ..plant.rig_params import default_rig, load_rig
+
+    return default_rig() if file is None else load_rig(file)

@@ -1,0 +1,256 @@
+"""``scenarios``, ``simulate``, ``calibrate``, ``reproduce``, ``robustness``: closed-loop runs on the simulated rig."""
+
+from __future__ import annotations
+
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from . import app
+from ._common import ForceOption, RigOption, load_rig_option, progress, user_errors, whole_number
+
+
+def _samples(scenario, rig_base=None) -> int:
+    """Control samples of a run of ``scenario`` (its rig's control period, not an assumed 1 ms)."""
+    from ..sim.run import build_rig
+
+    return int(round(scenario.duration / build_rig(scenario, rig_base).control_period))
+
+
+@app.command("scenarios")
+def scenarios() -> None:
+    """List the built-in scenarios (the paper's experiment catalogue)."""
+    with user_errors():
+        from rich.console import Console
+        from rich.table import Table
+
+        from ..sim.scenario import builtin_scenario, builtin_scenario_names
+
+        table = Table(title="built-in scenarios (pneuservo simulate NAME)")
+        table.add_column("name", no_wrap=True, style="cyan")
+        for col in ("figure", "mode", "duration [s]"):
+            table.add_column(col, no_wrap=True)
+        table.add_column("description", overflow="fold", ratio=1)
+        for name in builtin_scenario_names():
+            sc = builtin_scenario(name)
+            table.add_row(name, sc.paper_figure, sc.mode.value, f"{sc.duration:g}", sc.description)
+        Console().print(table)
+
+
+@app.command("simulate")
+def simulate(
+    scenario: Annotated[str, typer.Argument(help="Built-in scenario name (see `pneuservo scenarios`) or a scenario TOML file.")],
+    overrides: Annotated[Optional[list[str]], typer.Option("--set", help="Override a scenario field: key=value (dotted keys, TOML values), repeatable.")] = None,
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/simulate"),
+    calibration: Annotated[Optional[Path], typer.Option("--calibration", help="Deadband calibration file from `pneuservo calibrate` (paper's controller).")] = None,
+    force: ForceOption = False,
+) -> None:
+    """Run one scenario; write NAME.parquet, NAME.csv, a paper-layout PNG and NAME.metrics.json."""
+    with user_errors():
+        from ..files import check_output_dir, check_writable, save_figure, write_json
+        from ..sim.run import needs_own_learning, resolve_calibration, run_scenario
+        from ..sim.scenario import apply_overrides, builtin_scenario, resolve_scenario
+
+        sc = apply_overrides(resolve_scenario(scenario), overrides or [])
+        cal = None
+        if calibration is not None:
+            from ..control.calibration import load_calibration
+
+            cal = load_calibration(calibration)
+        cal = resolve_calibration(sc, cal)
+        out = check_output_dir(out)
+        stem = sc.name
+        targets = [out / f"{stem}.parquet", out / f"{stem}.csv", out / f"{stem}.png", out / f"{stem}.metrics.json"]
+        for t in targets:
+            check_writable(t, force)
+        total = _samples(sc)
+        if needs_own_learning(sc, cal):
+            total += _samples(builtin_scenario("deadband_learning"))
+        with progress(total, sc.name) as advance:
+            result = run_scenario(sc, calibration=cal, progress=lambda n: advance(sc.name, n))
+        from ..experiments.figures import plot_result
+        from ..sim.metrics import scenario_metrics
+
+        metrics = scenario_metrics(result, sc)
+        result.save(targets[0], overwrite=force)
+        result.to_csv(targets[1], overwrite=force)
+        fig, _ = plot_result(result)
+        save_figure(fig, targets[2], force)
+        write_json(targets[3], metrics, overwrite=force)
+        _print_metrics(metrics)
+        for t in targets:
+            typer.echo(f"wrote {t}")
+
+
+def _print_metrics(metrics: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    unit = metrics.get("unit", "")
+    scale, shown = (1e3, "mm") if unit == "m" else (1.0, unit)
+    table = Table(title="metrics (steady-state window)")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for key, value in metrics.items():
+        if key in ("unit", "notes") or value is None:
+            continue
+        if isinstance(value, bool):
+            text = "yes" if value else "no"
+        elif key in ("rms_error", "max_error", "pre_load_rms", "rms_before_impacts", "rms_after_impacts"):
+            text = f"{value * scale:.3f} {shown}"
+        elif isinstance(value, float):
+            text = f"{value:.4g}"
+        else:
+            text = str(value)
+        table.add_row(key, text)
+    console = Console()
+    console.print(table)
+    if metrics.get("notes"):
+        console.print(f"[yellow]note:[/] {metrics['notes']}", markup=True, highlight=False, soft_wrap=True)
+
+
+@app.command("calibrate")
+def calibrate(
+    out: Annotated[Path, typer.Option("--out", help="Calibration file to write (TOML).")] = Path("deadband.toml"),
+    rig_file: RigOption = None,
+    plot: Annotated[Optional[Path], typer.Option("--plot", help="Also write the learning figure (Fig. 4 layout) here.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing calibration file.")] = False,
+) -> None:
+    """Learn the valves' deadband in force control (paper §4.1) and save it for later runs."""
+    with user_errors():
+        from ..control.calibration import save_calibration
+        from ..files import check_writable
+        from ..sim.run import learn_deadband
+        from ..sim.scenario import builtin_scenario
+
+        check_writable(out, force)
+        if plot is not None:
+            check_writable(plot, force)
+        rig = load_rig_option(rig_file)
+        sc = builtin_scenario("deadband_learning")
+        with progress(_samples(sc, rig), "deadband learning") as advance:
+            cal, result = learn_deadband(rig_base=rig, progress=lambda n: advance("deadband learning", n))
+        save_calibration(cal, out, overwrite=force)
+        from rich.console import Console
+        from rich.table import Table
+
+        n = cal.spline_power
+        table = Table(title=f"learned deadband (spline power {n}); the model's zero-flow point is {(n - 1) / n:.2f}·d")
+        for col in ("valve", "d_n [V]", "d_p [V]", "b0 [V]", "true overlap n/p [V] (simulated rig)"):
+            table.add_column(col)
+        for name, v, valve in (("base", cal.valve1, rig.valve_base), ("rod", cal.valve2, rig.valve_rod)):
+            table.add_row(name, f"{v.d_n:.3f}", f"{v.d_p:.3f}", f"{v.b0:+.3f}",
+                          f"{valve.overlap_negative:.3f} / {valve.overlap_positive:.3f}")
+        Console().print(table)
+        typer.echo(f"wrote {out}")
+        if plot is not None:
+            from ..experiments.figures import plot_deadband_learning
+            from ..files import save_figure
+            from ..sim import signal_metrics as mt
+
+            pt, prms, _ = mt.per_period_rms(result.t, result["f1_err"], sc.reference.segments())
+            fig, _ = plot_deadband_learning(result, pt, prms)
+            save_figure(fig, plot, force)
+            typer.echo(f"wrote {plot}")
+
+
+@app.command("reproduce")
+def reproduce(
+    out: Annotated[Path, typer.Option("--out", help="Output folder for figures, report.md and metrics.json.")] = Path("out/reproduce"),
+    only: Annotated[Optional[list[str]], typer.Option("--only", help="Run only these catalogue experiments (repeatable); the calibration always runs.")] = None,
+    baselines: Annotated[bool, typer.Option("--baselines/--no-baselines", help="Also run the position experiments with the baseline controllers.")] = True,
+    force: ForceOption = False,
+) -> None:
+    """Reproduce the paper's experiments: calibrate, run, compare with baselines, report."""
+    with user_errors():
+        from ..experiments.reproduce import CALIBRATION, plan_runs
+        from ..experiments.reproduce import reproduce as run_all
+        from ..files import check_output_dir
+        from ..sim.scenario import builtin_scenario
+
+        out = check_output_dir(out)
+        plan = plan_runs(only, baselines)
+        total = _samples(builtin_scenario(CALIBRATION)) + sum(_samples(builtin_scenario(name)) for name, _ in plan)
+        with progress(total, "reproduce") as advance:
+            rep = run_all(out, only=only, baselines=baselines, overwrite=force, progress=advance)
+        from rich.console import Console
+        from rich.table import Table
+
+        table = Table(title=f"claims of the paper, measured ({sum(c.passed for c in rep.claims)}/{len(rep.claims)} pass)")
+        for col in ("claim", "figure", "value", "threshold", "result"):
+            table.add_column(col, overflow="fold")
+        for c in rep.claims:
+            table.add_row(c.text, c.figure, f"{c.value:.3g}", f"{c.threshold:.3g}",
+                          "[green]pass[/]" if c.passed else "[bold red]FAIL[/]")
+        Console().print(table)
+        typer.echo(f"wrote {len(rep.files)} files to {out} (report: {out / 'report.md'})")
+
+
+class Backend(str, Enum):
+    """Where batch runs go (:data:`pneuservo.sim.batch.BACKENDS`)."""
+
+    LOCAL = "local"
+    DASK = "dask"
+
+
+#: most rigs one robustness study samples (each is six closed-loop runs)
+MAX_RIGS = 100_000
+
+
+@app.command("robustness")
+def robustness(
+    n: Annotated[int, typer.Option("--n", "-n", help=f"Number of sampled rigs (1–{MAX_RIGS}).")] = 500,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the rig sampler (≥ 0; noise seeds derive from it).")] = 0,
+    out: Annotated[Path, typer.Option("--out", help="Output folder (runs/summary CSV, JSON, Markdown, box plot PNG).")] = Path("out/robustness"),
+    workers: Annotated[Optional[int], typer.Option("--workers", help="Local worker processes (default: all CPUs).")] = None,
+    backend: Annotated[Backend, typer.Option("--backend", help="local (process pool) or dask (needs --scheduler).")] = Backend.LOCAL,
+    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address, e.g. tcp://host:8786.")] = None,
+    force: ForceOption = False,
+) -> None:
+    """Monte Carlo study: the paper's controller vs the baselines on sampled rigs (valves, supply, mass, friction, load)."""
+    with user_errors():
+        from ..experiments.robustness import OUTPUT_FILES, robustness_study
+        from ..files import check_output_dir, check_writable
+        from ..params import ParameterError
+
+        n = whole_number("--n", n, 1, MAX_RIGS)
+        seed = whole_number("--seed", seed, 0)
+        if workers is not None:
+            workers = whole_number("--workers", workers, 1, 1024)
+        if backend is Backend.LOCAL and scheduler:
+            raise ParameterError("--scheduler is for --backend dask")
+        if backend is Backend.DASK and not scheduler:
+            raise ParameterError("--backend dask needs --scheduler ADDRESS (a running Dask scheduler)")
+        out = check_output_dir(out)
+        for name in OUTPUT_FILES:
+            check_writable(out / name, force)
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        # auto_refresh off: no refresh thread, so the local pool can fork its workers (they
+        # inherit the compiled kernels instead of loading them again)
+        with Progress(TextColumn("[bold]robustness runs"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                      auto_refresh=False) as bar:
+            task = bar.add_task("runs", total=None)
+
+            def advance(done: int, total: int) -> None:
+                bar.update(task, completed=done, total=total)
+                bar.refresh()
+
+            study = robustness_study(n, seed, workers=workers, backend=backend.value, scheduler=scheduler,
+                                     progress=advance)
+        paths = study.save(out, overwrite=force)
+        from rich.console import Console
+        from rich.table import Table
+
+        table = Table(title=f"RMS position error over {n} sampled rigs (mm), {study.wall_time:.0f} s wall")
+        for col in ("controller", "median", "p25–p75", "p90", "max", "best on rig", "learning at bound"):
+            table.add_column(col, justify="left" if col == "controller" else "right")
+        for s in study.summary():
+            table.add_row(s["controller"], f"{s['median_mm']:.3f}", f"{s['p25_mm']:.3f}–{s['p75_mm']:.3f}",
+                          f"{s['p90_mm']:.3f}", f"{s['max_mm']:.3f}", f"{100 * s['best_on_rig_fraction']:.0f} %",
+                          str(s["calibration_at_bound"]))
+        Console().print(table)
+        for p in paths:
+            typer.echo(f"wrote {p}")
