@@ -1,4 +1,4 @@
-"""All benchmarks of issue 5: a Rich table and a JSON file (same as ``pneuservo bench``).
+"""All benchmarks: a Rich table and a JSON file (same as ``pneuservo bench``).
 
 Run: ``/tmp/venv/bin/python bench/bench_all.py [--quick] [--out bench/results.json]``.
 Run the figures you quote on a quiet machine: the table records the load average.

@@ -1,4 +1,4 @@
-"""Controller speed: ``AdaptiveController.step`` from Python (issue 3 target ≤ 5 µs) and
+"""Controller speed: ``AdaptiveController.step`` from Python (target ≤ 5 µs) and
 ``apc_step`` inside a compiled loop.
 
 Run: ``python bench/bench_controller.py``. Same measurements as ``pneuservo bench``.

@@ -1,4 +1,4 @@
-"""Plant kernel speed: one compiled RK4 substep and one 1 ms sample (issue 2 target ≤ 250 ns).
+"""Plant kernel speed: one compiled RK4 substep and one 1 ms sample (target ≤ 250 ns).
 
 Run: ``python bench/bench_plant.py``. The measurements are those of ``pneuservo bench``
 (:mod:`pneuservo.bench`), run alone; quote them with the machine's load.

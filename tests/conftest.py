@@ -6,8 +6,13 @@ locally every run explores new examples.
 """
 
 import os
+import sys
+from pathlib import Path
 
 from hypothesis import settings
+
+# helpers shared by the test folders (cli_runner.py) are importable from every test file
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)
 if os.environ.get("CI"):

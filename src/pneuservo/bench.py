@@ -1,4 +1,4 @@
-"""Benchmarks against the targets of issue 5 (``pneuservo bench``, ``bench/bench_all.py``).
+"""Benchmarks against the project's targets (``pneuservo bench``, ``bench/bench_all.py``; README "Speed").
 
 Each ``bench_*`` function measures one figure and returns it as a :class:`Measurement`
 (value, unit, target, direction); :func:`run_benchmarks` runs them all and returns a
@@ -50,7 +50,7 @@ __all__ = ["Measurement", "BenchReport", "TARGETS", "run_benchmarks", "bench_pla
            "bench_controller", "bench_closed_loop", "bench_batch", "bench_start", "bench_warm_start", "bench_help",
            "bench_memory", "bench_plant_compile"]
 
-#: issue 5's targets: name → (target, unit, ">=" or "<=")
+#: the targets (README, docs/performance.md): name → (target, unit, ">=" or "<=")
 TARGETS: dict[str, tuple[float, str, str]] = {
     "closed_loop_rtf_kernel": (600.0, "× real time", ">="),
     "closed_loop_rtf_run_scenario": (600.0, "× real time", ">="),

@@ -35,6 +35,7 @@ __all__ = [
     "tagged_from_dict",
     "load_toml",
     "deep_merge",
+    "rename_error",
     "MAX_FILE_BYTES",
     "MAX_NESTING",
 ]
@@ -99,18 +100,26 @@ def validate(obj: Any) -> None:
         if "unit" not in meta:
             continue
         value = getattr(obj, f.name)
+        unit = "" if meta["unit"] in ("-", "") else f" {meta['unit']}"
         if isinstance(value, bool):
             continue
         if not isinstance(value, (int, float)):
-            raise ParameterError(f"{cls}.{f.name} = {value!r}: expected a number in {meta['unit']}")
+            raise ParameterError(f"{cls}.{f.name} = {_short(value)}: expected a number{' in' + unit if unit else ''}")
         if not math.isfinite(value):
-            raise ParameterError(f"{cls}.{f.name} = {value!r} {meta['unit']}: must be a finite number in "
-                                 f"{_range_text(meta)}")
+            raise ParameterError(f"{cls}.{f.name} = {value!r}{unit}: must be a finite number in {_range_text(meta)}")
         lo, hi = meta["lo"], meta["hi"]
         below = value <= lo if meta["lo_open"] else value < lo
         above = value >= hi if meta["hi_open"] else value > hi
         if below or above:
-            raise ParameterError(f"{cls}.{f.name} = {value!r} {meta['unit']}: allowed range is {_range_text(meta)}")
+            raise ParameterError(f"{cls}.{f.name} = {value!r}{unit}: allowed range is {_range_text(meta)}")
+
+
+def rename_error(exc: ParameterError, cls_name: str, path: str) -> ParameterError:
+    """``exc`` raised by a dataclass's own check ("Cls.field = …") restated at its place in a file ("path.field = …")."""
+    text = str(exc)
+    own = f"{cls_name}."
+    text = path + "." + text[len(own):] if text.startswith(own) else f"{path}: {text}"
+    return type(exc)(text)
 
 
 @functools.lru_cache(maxsize=None)
@@ -226,10 +235,7 @@ def from_dict(cls: type[T], data: dict[str, Any], path: str = "") -> T:
         if not path:
             raise
         # "ValveParams.critical_ratio = …" from the class's own check → "rig.valve_base.critical_ratio = …"
-        text = str(exc)
-        own = f"{cls.__name__}."
-        text = path + "." + text[len(own):] if text.startswith(own) else f"{path}: {text}"
-        raise type(exc)(text) from None
+        raise rename_error(exc, cls.__name__, path) from None
 
 
 def tagged_from_dict(kinds: dict[str, type], data: Any, path: str) -> Any:

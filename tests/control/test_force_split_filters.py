@@ -1,4 +1,4 @@
-"""Force split (DESIGN §4.7) and the velocity filter (paper §3)."""
+"""Force split (docs/controller.md §12.7) and the velocity filter (paper §3)."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Every claim of the paper (DESIGN §6) as a test on the simulated rig.
+"""Every claim of the paper (README, "What pneuservo reproduce measures") as a test on the simulated rig.
 
 One run of the whole programme (:func:`pneuservo.experiments.reproduce.reproduce`) per
 test session; each claim's number and threshold is defined in ``check_claims`` and

@@ -1,4 +1,4 @@
-"""Position loop and adaptive 2nd-order model (paper Eq. 3-8, 21, 27; DESIGN §4.1, §4.4, §4.8).
+"""Position loop and adaptive 2nd-order model (paper Eq. 3-8, 21, 27; docs/controller.md §12.1, §12.4, §12.8).
 
 Sliding surface and reference velocity (Eq. 3 corrected, Eq. 4)::
 
@@ -13,7 +13,7 @@ Update (Eq. 27), forward Euler at the control period ``T`` with box projection::
 
     Θ ← Π( Θ − T · G_Γ · Yᵀ · s )
 
-Robust modifications (DESIGN §4.8, docs/controller.md §10; switched by ``ApcSettings.theta_*``,
+Robust modifications (docs/controller.md §10 and §12.8; switched by ``ApcSettings.theta_*``,
 shipped on: desired regressor and σ-leakage): the update may use the desired regressor
 ``Y_d = [ẍ_d, ẋ_d, x_d, 1]`` (Sadegh & Horowitz) instead of ``Y``, a continuous dead zone on
 ``s`` and σ-modification (leakage towards the a-priori ``Θ0``)::

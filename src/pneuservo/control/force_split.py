@@ -1,4 +1,4 @@
-"""Desired chamber forces from the desired net force (DESIGN §4.7).
+"""Desired chamber forces from the desired net force (docs/controller.md §12.7).
 
 The paper attributes its split to Wolbrecht (2009) without giving it. We use a smooth,
 exactly consistent split with minimum chamber force ``f0`` (sets compliance) and width ``ε``::

@@ -112,7 +112,7 @@ def _claim(id_: str, text: str, measured: str, value: float, threshold: float, p
 
 
 def check_claims(rep: Reproduction) -> list[Claim]:
-    """Each claim of DESIGN §6 as a number with pass/fail (for the runs that were made)."""
+    """Each claim of the paper (README, "What pneuservo reproduce measures") as a number with pass/fail (for the runs that were made)."""
     claims: list[Claim] = []
     db = rep.deadband
     if db:

@@ -67,15 +67,15 @@ class RobustnessRanges:
         learned values 0.35–0.55 V; the range adds valve-to-valve spread and wear).
     leakage : (float, float)
         Leakage conductance at centre of each valve, fraction of full conductance
-        (default rig 0.015; "a few %", DESIGN §5; wear raises it).
+        (default rig 0.015; "a few %", docs/plant.md; wear raises it).
     supply_pressure : (float, float)
         Supply, Pa absolute (nominal 620 kPa; kept below the 690 kPa sensor range).
     payload_mass : (float, float)
         Extra moving mass, kg (unloaded moving mass 0.1 kg).
     coulomb_friction : (float, float)
-        N (the static level follows it: no Stribeck peak). DESIGN §5: 0.5–2 N.
+        N (the static level follows it: no Stribeck peak). docs/plant.md: 0.5–2 N.
     viscous_friction : (float, float)
-        N·s/m. DESIGN §5: 5–20 N·s/m.
+        N·s/m. docs/plant.md: 5–20 N·s/m.
     load_force : (float, float)
         Constant external load along +x, N.
     """

@@ -51,7 +51,7 @@ class MechanicsParams:
 
     Notes
     -----
-    Friction defaults sit inside DESIGN §5's range for a low-friction cylinder (Richer &
+    Friction defaults sit inside the range of docs/plant.md for a low-friction cylinder (Richer &
     Hurmuzlu's: 0.49 N, 4.5 N·s/m). End-stop stiffness 1e7 N/m keeps a 355 N push (full
     supply on the base side) to 36 µm static penetration while the contact frequency
     (sqrt(k/m) = 1e4 rad/s at 0.1 kg) stays inside RK4's stability limit at h = 1e-4 s.
@@ -74,7 +74,7 @@ class MechanicsParams:
     spring_stiffness: float = spec(0.0, "N/m", 0.0, 1.0e8, "load spring k_s, force −k_s (x − x_s)")
     spring_free_position: float = spec(0.0254, "m", -10.0, 10.0, "load spring free position x_s")
     gravity: float = spec(G_STANDARD, "m/s²", 0.0, 100.0, "gravitational acceleration (used when vertical)")
-    blocked: bool = spec(False, "-", doc="clamp the rod at blocked_position (force experiments, DESIGN §4.10)")
+    blocked: bool = spec(False, "-", doc="clamp the rod at blocked_position (force experiments, docs/controller.md §12.10)")
     blocked_position: float = spec(0.0254, "m", 0.0, 5.0, "rod position when blocked (default mid-stroke)")
 
     def __post_init__(self) -> None:

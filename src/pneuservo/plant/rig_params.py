@@ -207,8 +207,13 @@ class RigParams:
             ``pressure_laminar``: a chamber at its dead volume connected to a fully open
             path inside the laminar band, λ = n R T ρ_ANR C φ(pr_lam) / ((1 − pr_lam) V0);
             ``end_stop``: contact frequency sqrt(k/m) (plus damping, as |λ|);
+            ``spring``: the load spring's frequency sqrt(k_s/m);
             ``friction``: friction slope at zero velocity over the mass, (F_s/v_reg + b)/m;
             ``spool``: ωn.
+
+        These are estimates of single modes, not a guarantee: coupled modes (a heavy load
+        driving the rod into an end stop, say) can be unstable with every estimate below
+        RK4's limit.
         """
         h = self.substep
         g, mech = self.gas, self.mechanics
@@ -226,9 +231,11 @@ class RigParams:
         lam_stop = wn * (zeta + math.sqrt(max(zeta * zeta - 1.0, 0.0))) if zeta > 1.0 else wn
         lam_fric = (max(mech.static_friction, mech.coulomb_friction) / mech.friction_smoothing_velocity + mech.viscous_friction) / m
         lam_spool = max(self.valve_base.natural_frequency, self.valve_rod.natural_frequency)
+        lam_spring = math.sqrt(mech.spring_stiffness / m)
         return {
             "pressure_laminar": lam_p * h,
             "end_stop": lam_stop * h,
+            "spring": lam_spring * h,
             "friction": lam_fric * h,
             "spool": lam_spool * h,
         }

@@ -67,6 +67,28 @@ def check_run_memory(n_samples: int, what: str, runs: int = 1, bytes_per_sample:
         )
 
 
+def _unusual_values(rig) -> list[str]:
+    """The rig's numeric values furthest from the paper's rig (factor ≥ 100, or non-zero where the paper's is 0)."""
+    from ..params import describe
+    from ..plant.rig_params import default_rig
+
+    defaults = {name: value for name, value, *_ in describe(default_rig())}
+    scored = []
+    for name, value, unit, _, _ in describe(rig):
+        ref = defaults.get(name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not isinstance(ref, (int, float)):
+            continue
+        if value == ref:
+            continue
+        if ref == 0.0 or value == 0.0:
+            score = 2.0 if abs(value - ref) > 0 else 0.0
+        else:
+            score = abs(math.log10(abs(value / ref)))
+        if score >= 2.0:
+            scored.append((score, f"{name} = {value:g} {unit} (the paper's rig: {ref:g})"))
+    return [text for _, text in sorted(scored, reverse=True)[:3]]
+
+
 def divergence_message(rig, t: float, state_before: np.ndarray | None, state_after: np.ndarray) -> str:
     """Why a run stopped: the time, the first non-finite state entry and the likely cause."""
     from ..plant.rig_params import RK4_REAL_AXIS_LIMIT
@@ -75,14 +97,16 @@ def divergence_message(rig, t: float, state_before: np.ndarray | None, state_aft
     what = ", ".join(bad[:3]) + (" …" if len(bad) > 3 else "")
     stiff = rig.stiffness_estimates()
     worst, lam_h = max(stiff.items(), key=lambda kv: kv[1])
-    if lam_h > 0.5 * RK4_REAL_AXIS_LIMIT:
+    unusual = _unusual_values(rig)
+    if lam_h > RK4_REAL_AXIS_LIMIT:
         cause = (f"the plant is too stiff for RK4 at h = {rig.substep:.3g} s: |λ|·h of the {worst.replace('_', ' ')} "
                  f"mode is {lam_h:.3g} (RK4 is stable below {RK4_REAL_AXIS_LIMIT}); raise rig.substeps or "
                  "soften the rig values behind that mode")
     else:
-        cause = (f"the stiffness estimates are below RK4's limit (largest: {worst.replace('_', ' ')} {lam_h:.3g}), "
-                 "so suspect an extreme rig value (a tiny moving mass or valve conductance, a huge load, friction "
-                 "or spring) and check it against `pneuservo rig show`")
+        cause = (f"every single-mode stiffness estimate is below RK4's limit {RK4_REAL_AXIS_LIMIT} (largest: "
+                 f"{worst.replace('_', ' ')} {lam_h:.3g}), which does not rule out coupled modes")
+    if unusual:
+        cause += "; values far from the paper's rig: " + ", ".join(unusual)
     last = ""
     if state_before is not None and np.all(np.isfinite(state_before)):
         sb = state_before

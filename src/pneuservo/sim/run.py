@@ -42,14 +42,14 @@ from .scenario import Calibration, ControllerKind, Mode, Scenario
 
 __all__ = ["run_scenario", "run_setup", "learn_deadband", "prepare_learning", "learned_calibration",
            "needs_own_learning", "resolve_calibration", "build_rig", "build_controller", "RunSetup", "prepare_run",
-           "result_from_record", "raise_divergence"]
+           "result_from_record", "raise_divergence", "check_scenario"]
 
 
 def build_rig(scenario: Scenario, base: RigParams | None = None) -> RigParams:
     """The scenario's rig: ``base`` (default rig) + disturbance rig changes + ``scenario.rig``.
 
     Force modes clamp the rod (blocked at mid-stroke unless the scenario says otherwise;
-    paper §4.2, DESIGN §4.10).
+    paper §4.2, docs/controller.md §12.10).
     """
     changes: list[dict] = []
     if scenario.mode is not Mode.POSITION:
@@ -366,11 +366,36 @@ def run_scenario(scenario: Scenario, calibration: Any = None, progress: Callable
     rig_base : RigParams, optional
         Rig to start from instead of the default rig (the scenario's overrides apply on top).
     """
+    check_scenario(scenario, rig_base)
     calibration = resolve_calibration(scenario, calibration)
     if needs_own_learning(scenario, calibration):
         calibration, _ = learn_deadband(rig_base=build_rig(scenario, rig_base), progress=progress)
     setup = prepare_run(scenario, calibration, rig_base)
     return run_setup(setup, progress, python_controller)
+
+
+def check_scenario(scenario: Scenario, rig_base: RigParams | None = None) -> RigParams:
+    """Everything about ``scenario`` that can be checked without running it, checked now (before
+    a deadband-learning run or any output): its rig, its controller's gains and settings, its
+    reference. Returns the rig.
+
+    Raises
+    ------
+    ParameterError
+        Naming the field and the allowed range.
+    """
+    rig = build_rig(scenario, rig_base)
+    if scenario.controller is ControllerKind.APC:
+        from ..control import pack_params
+
+        gains, settings = _apc_parts(scenario, rig)
+        pack_params(rig.cylinder, gains, settings)
+    else:
+        from ..control.baselines import BASELINE_GAINS
+
+        from_dict(BASELINE_GAINS[scenario.controller.value], dict(scenario.baseline), path="baseline")
+    _references(scenario, np.arange(2) * rig.control_period)
+    return rig
 
 
 def needs_own_learning(scenario: Scenario, calibration: Any = None) -> bool:

@@ -18,7 +18,7 @@ from enum import Enum
 from pathlib import Path
 from typing import Any
 
-from ..params import ParameterError, from_dict, load_toml, spec, tagged_from_dict, to_dict, validate
+from ..params import ParameterError, from_dict, load_toml, rename_error, spec, tagged_from_dict, to_dict, validate
 from .disturbances import disturbance_from_dict
 
 __all__ = [
@@ -171,7 +171,10 @@ def scenario_from_dict(data: dict[str, Any], path: str = "scenario") -> Scenario
     built = tuple(disturbance_from_dict(d, path=f"{path}.disturbances[{i}]") for i, d in enumerate(dists))
     ref = reference_from_dict(body.pop("reference"), path=f"{path}.reference") if "reference" in body else _default_reference()
     scenario = from_dict(Scenario, body, path=path)
-    return dataclasses.replace(scenario, disturbances=built, reference=ref)
+    try:
+        return dataclasses.replace(scenario, disturbances=built, reference=ref)
+    except ParameterError as exc:  # a check across fields (a disturbance time against the duration)
+        raise rename_error(exc, "Scenario", path) from None
 
 
 def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:

@@ -1,0 +1,490 @@
+"""Fuzzing what a user hands pneuservo: scenario files, ``--set``, rig files, calibration files, CLI numbers.
+
+Every input is either accepted or refused with one :class:`~pneuservo.params.ParameterError`
+line (at the CLI: one red line, exit code 2, no file written); never a traceback. Inputs
+that are bad by construction (a number outside its declared range, NaN, a wrong type, an
+unknown key) are always refused, and the message names the field. Rigs drawn from the
+allowed ranges either run to a finite result or stop with a message naming the time; a
+non-finite run is never returned.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+
+import numpy as np
+import pytest
+import tomli_w
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from cli_runner import run_cli
+from pneuservo.control import ApcGains, ApcSettings, CalibrationError, load_calibration
+from pneuservo.params import ParameterError
+from pneuservo.plant import RigParams, default_rig, load_rig
+from pneuservo.sim.run import check_scenario, run_scenario
+from pneuservo.sim.scenario import (
+    apply_overrides,
+    builtin_scenario,
+    builtin_scenario_names,
+    load_scenario,
+    scenario_to_dict,
+)
+
+
+def fuzz(max_examples: int) -> settings:
+    """Hypothesis settings of these tests: no deadline (first calls compile kernels), fixtures allowed."""
+    return settings(max_examples=max_examples, deadline=None,
+                    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+SCENARIOS = builtin_scenario_names()
+
+
+# --------------------------------------------------------------------------- the declared fields
+
+
+def _spec_fields(cls: type, prefix: str) -> list[tuple[str, dict, type]]:
+    """(dotted key, spec metadata, type) of every numeric field with a declared range, nested dataclasses included."""
+    hints = typing.get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        hint = hints[f.name]
+        if dataclasses.is_dataclass(hint):
+            out += _spec_fields(hint, f"{prefix}{f.name}.")
+        elif "unit" in f.metadata and hint in (int, float):
+            out.append((f"{prefix}{f.name}", dict(f.metadata), hint))
+    return out
+
+
+RIG_FIELDS = _spec_fields(RigParams, "")
+APC_FIELDS = _spec_fields(ApcGains, "apc.gains.") + _spec_fields(ApcSettings, "apc.settings.")
+
+
+def _bad_values(meta: dict, kind: type) -> list:
+    """Values that the declared range and type rule out."""
+    lo, hi = meta["lo"], meta["hi"]
+    bad: list = [math.nan, math.inf, -math.inf, "3", [1.0], {"a": 1.0}, True]
+    if math.isfinite(lo):
+        bad.append(lo - max(1.0, abs(lo)))
+        if meta["lo_open"]:
+            bad.append(lo)
+    if math.isfinite(hi):
+        bad.append(hi + max(1.0, abs(hi)))
+        if meta["hi_open"]:
+            bad.append(hi)
+    if kind is int:
+        bad.append(1.5)
+    return [v for v in bad if not (kind is int and isinstance(v, float) and not math.isfinite(v))] + (
+        [math.nan] if kind is float else [])
+
+
+def _cases(fields):
+    return [(key, value) for key, meta, kind in fields for value in _bad_values(meta, kind)]
+
+
+RIG_CASES = _cases(RIG_FIELDS)
+APC_CASES = _cases(APC_FIELDS)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc)
+    assert "\n" not in text and "Traceback" not in text, text
+    return text
+
+
+def _nested(key: str, value) -> dict:
+    out: dict = {}
+    node = out
+    parts = key.split(".")
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+    node[parts[-1]] = value
+    return out
+
+
+# --------------------------------------------------------------------------- random TOML documents
+
+_scalars = st.one_of(
+    st.integers(min_value=-(2**63), max_value=2**63 - 1),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.booleans(),
+    st.text(max_size=12),
+)
+_keys = st.one_of(st.sampled_from(["kind", "name", "time", "value", "duration", "rig", "apc", "gains", "reference",
+                                   "frequency", "mechanics", "moving_mass", "d_n", "schema_version", "valve1"]),
+                  st.text(min_size=1, max_size=8))
+toml_values = st.recursive(_scalars, lambda inner: st.lists(inner, max_size=4) | st.dictionaries(_keys, inner, max_size=3),
+                           max_leaves=8)
+
+
+def _paths(doc, prefix=()):
+    yield prefix
+    if isinstance(doc, dict):
+        for k, v in doc.items():
+            yield from _paths(v, prefix + (k,))
+    elif isinstance(doc, list):
+        for i, v in enumerate(doc):
+            yield from _paths(v, prefix + (i,))
+
+
+@st.composite
+def mutated(draw, doc: dict):
+    """``doc`` with one to three random edits: a value replaced, a key removed or added, a table made a value."""
+    import copy
+
+    doc = copy.deepcopy(doc)
+    for _ in range(draw(st.integers(1, 3))):
+        paths = [p for p in _paths(doc) if p]
+        if not paths:
+            break
+        path = draw(st.sampled_from(paths))
+        parent = doc
+        for k in path[:-1]:
+            parent = parent[k]
+        action = draw(st.sampled_from(["replace", "delete", "add", "wrap"]))
+        last = path[-1]
+        if action == "replace":
+            parent[last] = draw(toml_values)
+        elif action == "delete" and isinstance(parent, dict):
+            del parent[last]
+        elif action == "add" and isinstance(parent, dict):
+            parent[draw(_keys)] = draw(toml_values)
+        elif action == "wrap":
+            parent[last] = [parent[last]]
+    return doc
+
+
+def _toml(doc: dict) -> str | None:
+    try:
+        return tomli_w.dumps(doc)
+    except (TypeError, ValueError):  # a document TOML cannot hold (a top-level array of mixed types, say)
+        return None
+
+
+# --------------------------------------------------------------------------- scenario files
+
+
+@fuzz(600)
+@given(data=st.data(), name=st.sampled_from(SCENARIOS))
+def test_mutated_scenario_files_are_loaded_or_refused_in_one_line(tmp_path_factory, data, name):
+    doc = data.draw(mutated(scenario_to_dict(builtin_scenario(name))))
+    text = _toml(doc)
+    assume(text is not None)
+    path = tmp_path_factory.mktemp("sc") / "s.toml"
+    path.write_text(text)
+    try:
+        sc = load_scenario(path)
+    except ParameterError as exc:
+        assert str(path) in _one_line(exc)
+        return
+    check_scenario_or_refuse(sc)
+
+
+def check_scenario_or_refuse(sc) -> None:
+    try:
+        check_scenario(sc)
+    except ParameterError as exc:
+        _one_line(exc)
+
+
+SCENARIO_FIELD_CASES = [
+    ("duration", v) for v in (0.0, -1.0, 4e4, math.nan, math.inf, "10", True)
+] + [("seed", v) for v in (-1, 2**64, 1.5, "4")] + [
+    ("metrics_start", v) for v in (-1.0, 1e9, math.nan)
+] + [("reference.frequency", v) for v in (0.0, -2.0, math.nan, "1")] + [
+    ("name", v) for v in ("../x", "/abs/path", "a/b", "", ".hidden", "x" * 101, 5, ["a"])
+] + [("mode", v) for v in ("speed", 3, ["position"])] + [("controller", v) for v in ("lqr", 1)] + [
+    ("reference.kind", v) for v in ("triangle", ["sine"], 7)
+] + [("calibration", v) for v in ("maybe", 0)]
+
+
+@pytest.mark.parametrize("key, value", SCENARIO_FIELD_CASES)
+def test_bad_scenario_fields_are_refused_naming_the_field(tmp_path, key, value):
+    doc = scenario_to_dict(builtin_scenario("position_adaptive"))
+    node = doc
+    parts = key.split(".")
+    for p in parts[:-1]:
+        node = node[p]
+    node[parts[-1]] = value
+    path = tmp_path / "s.toml"
+    path.write_text(tomli_w.dumps(doc))
+    with pytest.raises(ParameterError) as info:
+        load_scenario(path)
+    assert parts[-1] in _one_line(info.value)
+
+
+# --------------------------------------------------------------------------- --set
+
+
+_set_keys = st.one_of(
+    st.sampled_from(["rig", "apc", "apc.gains", "apc.settings", "baseline", "reference", "reference.kind",
+                     "reference.frequency", "disturbances", "disturbances.0", "disturbances.0.time",
+                     "disturbances.-1.time", "disturbances.99.time", "disturbances.x.time", "duration", "seed",
+                     "name", "rig.mechanics", "rig.mechanics.moving_mass", "rig.valve_base.overlap_negative",
+                     "apc.gains.k", "apc.settings.leakage_model", "baseline.kp", "rig.nosuch.field", "nosuch",
+                     "reference.time", "mode", "controller", "calibration_file", ".", "a..b", "=", ""]),
+    st.lists(_keys, min_size=1, max_size=4).map(".".join),
+)
+_set_values = st.one_of(
+    st.sampled_from(["5", "-1", "nan", "inf", "1e308", "true", "'text'", "[1, 2]", "[1, 'a']", "{a = 1}",
+                     "{kind = 'sine'}", "[[[1]]]", "", "'../../x'", "0", "1.5", "'sine'", "[]"]),
+    st.text(max_size=15),
+)
+
+
+@fuzz(800)
+@given(pairs=st.lists(st.tuples(_set_keys, _set_values), min_size=1, max_size=3),
+       name=st.sampled_from(["position_step_load", "position_impacts", "force_sine_1hz", "deadband_learning"]))
+def test_set_overrides_are_applied_or_refused_in_one_line(pairs, name):
+    try:
+        sc = apply_overrides(builtin_scenario(name), [f"{k}={v}" for k, v in pairs])
+    except ParameterError as exc:
+        _one_line(exc)
+        return
+    check_scenario_or_refuse(sc)
+
+
+@pytest.mark.parametrize("key, value", APC_CASES)
+def test_out_of_range_controller_settings_are_refused_naming_the_field(key, value):
+    text = tomli_w.dumps({"v": value})[4:].strip()
+    with pytest.raises(ParameterError) as info:
+        sc = apply_overrides(builtin_scenario("position_adaptive"), [f"{key}={text}"])
+        check_scenario(sc)
+    assert key.split(".")[-1] in _one_line(info.value)
+
+
+# --------------------------------------------------------------------------- rig files
+
+
+@pytest.mark.parametrize("key, value", RIG_CASES)
+def test_out_of_range_rig_values_are_refused_naming_the_field(tmp_path, key, value):
+    path = tmp_path / "rig.toml"
+    path.write_text(tomli_w.dumps(_nested(key, value)))
+    with pytest.raises(ParameterError) as info:
+        load_rig(path)
+    message = _one_line(info.value)
+    assert key.split(".")[-1] in message and "rig.toml" in message
+
+
+@fuzz(500)
+@given(data=st.data())
+def test_mutated_rig_files_are_loaded_or_refused_in_one_line(tmp_path_factory, data):
+    from pneuservo.params import to_dict
+
+    doc = data.draw(mutated(to_dict(default_rig())))
+    text = _toml(doc)
+    assume(text is not None)
+    path = tmp_path_factory.mktemp("rig") / "r.toml"
+    path.write_text(text)
+    try:
+        load_rig(path)
+    except ParameterError as exc:
+        assert str(path) in _one_line(exc)
+
+
+# --------------------------------------------------------------------------- calibration files
+
+
+@pytest.fixture(scope="module")
+def calibration_doc():
+    import tomllib
+
+    from pneuservo.control import AdaptiveController
+
+    ctrl = AdaptiveController()
+    ctrl.set_deadband(1, 0.515, 0.354, 0.012)
+    ctrl.set_deadband(2, 0.389, 0.549, -0.02)
+    return tomllib.loads(ctrl.calibration().to_toml())
+
+
+@fuzz(500)
+@given(data=st.data())
+def test_mutated_calibration_files_are_loaded_or_refused_in_one_line(tmp_path_factory, calibration_doc, data):
+    doc = data.draw(mutated(calibration_doc))
+    text = _toml(doc)
+    assume(text is not None)
+    path = tmp_path_factory.mktemp("cal") / "c.toml"
+    path.write_text(text)
+    try:
+        load_calibration(path)
+    except CalibrationError as exc:
+        assert str(path) in _one_line(exc)
+
+
+@pytest.mark.parametrize("key, value", [
+    ("schema_version", v) for v in (1.0, True, "1", 2, [1])
+] + [("schema", v) for v in ("other", 1)] + [
+    (f"valve{i}.{f}", v) for i in (1, 2) for f in ("d_n", "d_p") for v in (0.0, -0.5, 9.0, math.nan, "x", True)
+] + [("spline_power", v) for v in (4, 5.0, True, "5", 11)] + [
+    (t, v) for t in ("cylinder", "gains", "settings", "valve1") for v in (5, "x", [1, 2])
+] + [("rig_id", v) for v in (5, ["a"])])
+def test_bad_calibration_fields_are_refused_naming_the_field(tmp_path, calibration_doc, key, value):
+    import copy
+
+    doc = copy.deepcopy(calibration_doc)
+    node = doc
+    parts = key.split(".")
+    for p in parts[:-1]:
+        node = node[p]
+    node[parts[-1]] = value
+    path = tmp_path / "c.toml"
+    path.write_text(tomli_w.dumps(doc))
+    with pytest.raises(CalibrationError) as info:
+        load_calibration(path)
+    assert parts[-1] in _one_line(info.value)
+
+
+# --------------------------------------------------------------------------- files that are not TOML at all
+
+
+@fuzz(300)
+@given(raw=st.one_of(
+    st.binary(max_size=200),
+    st.integers(33, 400).map(lambda n: ("a = " + "[" * n + "]" * n).encode()),
+    st.integers(33, 400).map(lambda n: ("a = " + "{b = " * n + "1" + "}" * n).encode()),
+    st.text(max_size=100).map(lambda s: s.encode("utf-16")),
+))
+def test_files_that_are_not_toml_are_refused_by_every_loader(tmp_path_factory, raw):
+    path = tmp_path_factory.mktemp("raw") / "f.toml"
+    path.write_bytes(raw)
+    for load in (load_scenario, load_rig, load_calibration):
+        try:
+            load(path)
+        except ParameterError as exc:
+            assert str(path) in _one_line(exc)
+
+
+def test_devices_folders_and_huge_files_are_refused(tmp_path):
+    huge = tmp_path / "huge.toml"
+    huge.write_bytes(b"# " + b"x" * 2_000_000 + b"\n")
+    for path in ("/dev/zero", "/dev/null", str(tmp_path), str(huge), str(tmp_path / "missing.toml")):
+        for load in (load_scenario, load_rig, load_calibration):
+            with pytest.raises(ParameterError) as info:
+                load(path)
+            assert path in _one_line(info.value)
+
+
+# --------------------------------------------------------------------------- the command line
+
+
+def _no_files(folder) -> bool:
+    return not folder.exists() or not any(folder.rglob("*"))
+
+
+@fuzz(150)
+@given(data=st.data(), name=st.sampled_from(SCENARIOS))
+def test_cli_refuses_bad_scenario_files_in_one_line_and_writes_nothing(tmp_path_factory, data, name):
+    tmp = tmp_path_factory.mktemp("cli")
+    doc = scenario_to_dict(builtin_scenario(name))
+    if data.draw(st.booleans()):
+        key, value = data.draw(st.sampled_from(SCENARIO_FIELD_CASES))
+    else:
+        key, value = data.draw(st.sampled_from([k for k, *_ in RIG_FIELDS])), None
+        meta = dict((k, m) for k, m, _ in RIG_FIELDS)[key]
+        value = data.draw(st.sampled_from(_bad_values(meta, float)))
+        key = "rig." + key
+    node = doc
+    parts = key.split(".")
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+    node[parts[-1]] = value
+    path = tmp / "s.toml"
+    path.write_text(tomli_w.dumps(doc))
+    out = tmp / "out"
+    res = run_cli(["simulate", str(path), "--out", str(out)])
+    assert res.exit_code == 2, res.output
+    assert res.stderr.startswith("error:") and res.stderr.count("\n") == 1, res.stderr
+    assert parts[-1] in res.stderr and "Traceback" not in res.output
+    assert _no_files(out)
+
+
+BAD_NUMBERS = ["nan", "inf", "-inf", "-1", "1e308", "abc", "", "0x10", "1,5", "--", "11", "-0.5"]
+
+
+@fuzz(200)
+@given(option=st.sampled_from(["--u1", "--u2", "--duration", "--seed"]), value=st.sampled_from(BAD_NUMBERS))
+def test_cli_refuses_bad_openloop_numbers_in_one_line_and_writes_nothing(tmp_path_factory, option, value):
+    assume((option, value) not in {("--duration", "11"), ("--seed", "11")})  # the two valid pairs
+    tmp = tmp_path_factory.mktemp("ol")
+    other = ["--duration", "0.01"] if option != "--duration" else ["--seed", "0"]
+    res = run_cli(["openloop", option, value, *other, "--out", str(tmp / "o")])
+    assert res.exit_code == 2, (option, value, res.output)
+    assert res.stderr.startswith("error:") and res.stderr.count("\n") == 1, res.stderr
+    assert "Traceback" not in res.output and _no_files(tmp / "o")
+
+
+@fuzz(150)
+@given(args=st.sampled_from([["--n", v] for v in ("0", "-3", "1e3", "x", "200000")]
+                            + [["--seed", v] for v in ("-1", "nan", "1.5")]
+                            + [["--workers", v] for v in ("0", "-2", "many")]
+                            + [["--backend", v] for v in ("spark", "", "LOCAL")]
+                            + [["--scheduler", "tcp://nowhere:1"]]))
+def test_cli_refuses_bad_robustness_options_in_one_line_and_writes_nothing(tmp_path_factory, args):
+    tmp = tmp_path_factory.mktemp("rb")
+    res = run_cli(["robustness", *args, "--out", str(tmp / "o")])
+    assert res.exit_code == 2, (args, res.output)
+    assert res.stderr.startswith("error:") and res.stderr.count("\n") == 1, res.stderr
+    assert _no_files(tmp / "o")
+
+
+def test_cli_never_writes_outside_the_out_folder(tmp_path):
+    for name in ("../escape", "/tmp/escape", "a/b"):
+        path = tmp_path / "s.toml"
+        doc = scenario_to_dict(builtin_scenario("position_adaptive"))
+        doc["name"] = name
+        path.write_text(tomli_w.dumps(doc))
+        res = run_cli(["simulate", str(path), "--out", str(tmp_path / "out")])
+        assert res.exit_code == 2 and "name" in res.stderr
+    assert _no_files(tmp_path / "out") and not (tmp_path / "escape.parquet").exists()
+
+
+def test_cli_out_that_is_a_file_is_refused(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("keep me")
+    for args in (["openloop", "--duration", "0.01"], ["reproduce", "--only", "force_sine_1hz"],
+                 ["simulate", "position_adaptive"], ["robustness", "--n", "1"]):
+        res = run_cli([*args, "--out", str(f)])
+        assert res.exit_code == 2 and "is a file, not a folder" in res.stderr, (args, res.output)
+    assert f.read_text() == "keep me"
+
+
+# --------------------------------------------------------------------------- physics from allowed values
+
+
+def _log_uniform(lo: float, hi: float):
+    lo_pos = max(lo, 1e-12) if lo <= 0 else lo
+    hi = min(hi, 1e12)
+    return st.floats(math.log10(lo_pos), math.log10(hi)).map(lambda e: 10.0 ** e)
+
+
+#: rig values the issue names as making the plant non-finite, drawn over their whole allowed range
+EXTREME_FIELDS = {
+    "mechanics.moving_mass": (1e-6, 1000.0),
+    "mechanics.load_force": (1.0, 1e5),
+    "mechanics.viscous_friction": (1e-3, 1e5),
+    "mechanics.coulomb_friction": (1e-3, 1000.0),
+    "mechanics.spring_stiffness": (1.0, 1e8),
+    "valve_base.sonic_conductance": (1e-15, 1e-5),
+    "cylinder.dead_volume_base": (1e-9, 1e-2),
+}
+
+
+@fuzz(120)
+@given(data=st.data())
+def test_allowed_rigs_run_to_a_finite_result_or_stop_with_the_time(data):
+    changes = {}
+    for key in data.draw(st.lists(st.sampled_from(sorted(EXTREME_FIELDS)), min_size=1, max_size=3, unique=True)):
+        lo, hi = EXTREME_FIELDS[key]
+        changes[key] = data.draw(_log_uniform(lo, hi))
+    overrides = [f"rig.{k}={v!r}" for k, v in changes.items()] + ["calibration='none'", "duration=0.05",
+                                                                   "metrics_start=0.01"]
+    try:
+        sc = apply_overrides(builtin_scenario("position_adaptive"), overrides)
+        result = run_scenario(sc)
+    except ParameterError as exc:
+        message = _one_line(exc)
+        assert "non-finite" not in message or " at t = " in message
+        return
+    for name, values in result.signals.items():
+        assert np.all(np.isfinite(values)), f"{name} is not finite for {changes}"
