@@ -87,4 +87,4 @@ def test_tiny_study_calibrates_each_rig_and_writes_its_files(tmp_path):
     with pytest.raises(OutputExistsError):
         st.save(tmp_path)
     again = robustness_study(2, seed=5, controllers=["apc", "pid"], duration=1.5, workers=2)
-    assert again.table.equals(st.table)  # same seed, another worker count: the same table
+    assert again.to_pandas().equals(st.to_pandas())  # same seed, another worker count: the same table

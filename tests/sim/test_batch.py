@@ -64,8 +64,8 @@ def test_local_pool_equals_in_process_and_table_is_a_dataframe():
     variants = _variants(seeds=(0,))
     a = run_batch(variants, workers=1)
     b = run_batch(variants, workers=2, chunks_per_worker=1)
-    assert isinstance(a.table, pd.DataFrame) and len(a.table) == len(variants)
-    assert a.table.equals(b.table)
+    assert isinstance(a.to_pandas(), pd.DataFrame) and len(a.to_pandas()) == len(variants)
+    assert a.to_pandas().equals(b.to_pandas())
 
 
 def test_dask_backend_gives_the_local_table():
@@ -79,7 +79,7 @@ def test_dask_backend_gives_the_local_table():
         seen = []
         remote = run_batch(variants, backend="dask", client=client, progress=lambda d, n: seen.append((d, n)))
         by_address = run_batch(variants[:1], backend="dask", scheduler=cluster.scheduler_address)
-    assert remote.table.equals(local.table)
+    assert remote.to_pandas().equals(local.to_pandas())
     assert _same(by_address.rows[0], local.rows[0])
     assert seen[-1] == (len(variants), len(variants))
 

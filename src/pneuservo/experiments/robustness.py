@@ -182,13 +182,12 @@ class RobustnessStudy:
     simulated_time: float = 0.0
     ranges: dict[str, Any] = field(default_factory=dict)
 
-    @property
-    def table(self):
-        """The per-run rows as a pandas DataFrame (list of dicts without pandas)."""
+    def to_pandas(self):
+        """The rows as a pandas DataFrame (pandas is not a dependency of pneuservo: install it to use this)."""
         try:
             import pandas as pd
-        except ImportError:  # pragma: no cover
-            return [dict(r) for r in self.rows]
+        except ImportError:  # pragma: no cover - pandas is a test dependency
+            raise ImportError("RobustnessStudy.to_pandas needs pandas (pip install pandas); the rows are in .rows") from None
         return pd.DataFrame(self.rows)
 
     def errors_mm(self, controller: str) -> np.ndarray:

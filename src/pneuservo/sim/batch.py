@@ -126,13 +126,12 @@ class BatchResult:
     backend: str
     workers: int
 
-    @property
-    def table(self):
-        """The rows as a pandas DataFrame if pandas is installed, else the list of dicts."""
+    def to_pandas(self):
+        """The rows as a pandas DataFrame (pandas is not a dependency of pneuservo: install it to use this)."""
         try:
             import pandas as pd
         except ImportError:  # pragma: no cover - pandas is a test dependency
-            return [dict(r) for r in self.rows]
+            raise ImportError("BatchResult.to_pandas needs pandas (pip install pandas); the rows are in .rows") from None
         return pd.DataFrame(self.rows)
 
     @property
@@ -457,7 +456,7 @@ def run_batch(
     Returns
     -------
     BatchResult
-        ``.table`` (DataFrame or list of dicts), ``.rows``, ``.traces``, ``.throughput``.
+        ``.rows`` (a list of dicts), ``.to_pandas()``, ``.traces``, ``.throughput``.
 
     Raises
     ------

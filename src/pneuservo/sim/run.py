@@ -11,6 +11,7 @@ per-sample plant kernels) and returns a :class:`~pneuservo.sim.result.SimResult`
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -63,56 +64,42 @@ def build_rig(scenario: Scenario, base: RigParams | None = None) -> RigParams:
                                     "noise_pressure": noise[-1].pressure_std}})
     changes.append(scenario.rig)
     base = base if base is not None else default_rig()
-
-    def merged() -> RigParams:
-        data = to_dict(base)
-        for change in changes:
-            data = deep_merge(data, change)
-        return from_dict(RigParams, data, path="rig")
-
-    # a batch builds the same rig for many seeds: memoised on the (hashable) base and the changes
-    return _memoised(_RIG_MEMO, (base, json.dumps(changes, sort_keys=True, default=repr)), merged)
+    return _merged_rig(base, json.dumps(changes, sort_keys=True, default=repr))
 
 
-def _memoised(memo: dict, key: Any, make: Callable[[], Any]) -> Any:
-    """``memo[key]``, made by ``make()`` on a miss; the memo is emptied at 256 entries.
-
-    For the frozen, immutable values a batch builds identically for every seed.
-    """
-    value = memo.get(key)
-    if value is None:
-        if len(memo) >= 256:
-            memo.clear()
-        value = memo[key] = make()
-    return value
-
-
-_RIG_MEMO: dict[tuple, RigParams] = {}
-_APC_MEMO: dict[tuple, tuple] = {}
-_RIG_DICT_MEMO: dict[RigParams, str] = {}
+# A batch builds the same rig and controller parts for many seeds: the frozen, immutable
+# results are memoised on hashable keys (the changes as JSON text).
+@functools.lru_cache(maxsize=256)
+def _merged_rig(base: RigParams, changes_json: str) -> RigParams:
+    data = to_dict(base)
+    for change in json.loads(changes_json):
+        data = deep_merge(data, change)
+    return from_dict(RigParams, data, path="rig")
 
 
 def _apc_parts(scenario: Scenario, rig: RigParams):
-    key = (json.dumps(scenario.apc, sort_keys=True, default=repr), rig.control_period, rig.supply.pressure,
-           scenario.adapt_b0, scenario.adapt_deadband, scenario.adapt_theta)
-    return _memoised(_APC_MEMO, key, lambda: _build_apc_parts(scenario, rig))
+    return _apc_parts_cached(json.dumps(scenario.apc, sort_keys=True, default=repr), rig.control_period,
+                             rig.supply.pressure, scenario.adapt_b0, scenario.adapt_deadband, scenario.adapt_theta)
 
 
-def _build_apc_parts(scenario: Scenario, rig: RigParams):
+@functools.lru_cache(maxsize=256)
+def _apc_parts_cached(apc_json: str, control_period: float, supply_pressure: float, adapt_b0: bool,
+                      adapt_deadband: bool, adapt_theta: bool):
     from ..control import ApcGains, ApcSettings
 
-    unknown = sorted(set(scenario.apc) - {"gains", "settings"})
+    apc = json.loads(apc_json)
+    unknown = sorted(set(apc) - {"gains", "settings"})
     if unknown:
         raise ParameterError(f"scenario.apc: unknown key {unknown[0]!r}; allowed keys are gains, settings")
     for key in ("gains", "settings"):
-        if not isinstance(scenario.apc.get(key, {}), dict):
-            raise ParameterError(f"scenario.apc.{key} = {scenario.apc[key]!r}: expected a table")
-    gains = from_dict(ApcGains, deep_merge(to_dict(ApcGains()), scenario.apc.get("gains", {})), path="apc.gains")
+        if not isinstance(apc.get(key, {}), dict):
+            raise ParameterError(f"scenario.apc.{key} = {apc[key]!r}: expected a table")
+    gains = from_dict(ApcGains, deep_merge(to_dict(ApcGains()), apc.get("gains", {})), path="apc.gains")
     base_settings = dataclasses.replace(
-        ApcSettings(), dt=rig.control_period, supply_pressure=rig.supply.pressure,
-        adapt_b0=scenario.adapt_b0, adapt_deadband=scenario.adapt_deadband, adapt_theta=scenario.adapt_theta,
+        ApcSettings(), dt=control_period, supply_pressure=supply_pressure,
+        adapt_b0=adapt_b0, adapt_deadband=adapt_deadband, adapt_theta=adapt_theta,
     )
-    settings = from_dict(ApcSettings, deep_merge(to_dict(base_settings), scenario.apc.get("settings", {})),
+    settings = from_dict(ApcSettings, deep_merge(to_dict(base_settings), apc.get("settings", {})),
                          path="apc.settings")
     return gains, settings
 
@@ -265,7 +252,12 @@ def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams
 
 def _rig_dict(rig: RigParams) -> dict:
     """``to_dict(rig)`` for result metadata: memoised per rig (as JSON), a fresh copy each time."""
-    return json.loads(_memoised(_RIG_DICT_MEMO, rig, lambda: json.dumps(to_dict(rig))))
+    return json.loads(_rig_json(rig))
+
+
+@functools.lru_cache(maxsize=256)
+def _rig_json(rig: RigParams) -> str:
+    return json.dumps(to_dict(rig))
 
 
 def result_from_record(setup: RunSetup, rec: np.ndarray) -> SimResult:
