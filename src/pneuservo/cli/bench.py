@@ -30,4 +30,6 @@ def bench(
         # benchmark spawn (not fork) its workers and time their start-up instead
         report = run_benchmarks(quick=quick, progress=lambda name: console.print(f"[dim]… {name}[/]"))
         console.print(report.table())
+        for note in report.machine.get("notes", []):
+            console.print(f"[yellow]note:[/] {note}", highlight=False, soft_wrap=True)
         typer.echo(f"wrote {report.save_json(out, overwrite=force)}")

@@ -1,0 +1,109 @@
+"""Benchmarks against the project's targets (``pneuservo bench``, ``bench/bench_all.py``; README "Speed").
+
+Each ``bench_*`` function measures one figure and returns it as a :class:`Measurement`
+(value, unit, target, direction); :func:`run_benchmarks` runs them all and returns a
+:class:`BenchReport` (a Rich table via :meth:`BenchReport.table`, JSON via
+:meth:`BenchReport.to_json`). Timings are the best of a few repeats (the least disturbed
+by other load); the machine load (``os.getloadavg``) is recorded before and after, since
+on a shared machine it changes the figures.
+
+What is measured
+----------------
+* plant substep: one RK4 substep of the rig (``rig_step`` with 10 substeps per call,
+  both valves open), ns;
+* controller step: ``AdaptiveController.step`` from Python (µs) and ``apc_step`` inside
+  a compiled loop (ns);
+* closed loop: real-time factor of the 10 s, 1 Hz position scenario
+  (``position_adaptive`` with a learned deadband passed in; plant 10 kHz, control
+  1 kHz), for the compiled loop alone and for the whole ``run_scenario`` (assembly,
+  loop, result, no metrics);
+* batch: simulated seconds per wall second, of the compiled loops alone on one core
+  (vectorised blocks of 8 runs and one run at a time) and of
+  :func:`pneuservo.sim.batch.run_batch` (set-up and metrics included) with 1 and 2
+  worker processes, vectorised (the default) and not;
+* plant compile: a fresh process with an empty cache compiling ``rig_advance_sample``, then
+  its time per 1 ms sample (full runs only; the figure to compare kernel layouts with);
+* cold start: a fresh process with an empty ``NUMBA_CACHE_DIR`` running the scenario
+  once (all compilation included); warm start: the same process command once the cache
+  is filled; ``pneuservo --help``: a fresh process;
+* memory: peak resident memory of a fresh process running a 1000-run batch without
+  traces (the parent plus its largest worker), and the traced Python peak;
+* C references: the two C programs of ``reference_c/`` (a comparable 10-state pneumatic
+  closed loop, single and SIMD batch), built with the system compiler and timed in the same
+  run, and the ratios of pneuservo's figures to them (:mod:`~pneuservo.bench.c_reference`).
+
+The compiled driver loops here are compiled on each call (``njit`` without ``cache``),
+so a benchmark can never run against a stale cached caller.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Callable
+
+from .c_reference import bench_c_references, ratio_measurements
+from .loops import bench_batch, bench_closed_loop, bench_controller, bench_plant_substep, nominal_calibration
+from .report import TARGETS, BenchReport, Measurement, machine_info
+from .startup import bench_help, bench_memory, bench_plant_compile, bench_start, bench_warm_start
+
+__all__ = ["Measurement", "BenchReport", "TARGETS", "run_benchmarks", "bench_plant_substep", "bench_controller",
+           "bench_closed_loop", "bench_batch", "bench_start", "bench_warm_start", "bench_help", "bench_memory",
+           "bench_plant_compile", "bench_c_references"]
+
+
+def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = None) -> BenchReport:
+    """Run every benchmark; ``quick`` uses tiny sizes (a smoke run, not figures to quote).
+
+    ``progress(name)`` is called before each benchmark starts. The C references are timed
+    right before the pneuservo figures they are compared with, so that each ratio's two
+    numbers see the same machine load.
+    """
+    from .c_reference import CReferences
+
+    machine = machine_info()
+    say = progress or (lambda name: None)
+    out: list[Measurement] = []
+    notes: list[str] = []
+    say("building the C references")
+    refs = CReferences()
+    notes.extend(refs.notes)
+    try:
+        say("plant substep")
+        out.append(bench_plant_substep(2_000 if quick else 20_000, 2 if quick else 5))
+        say("controller step")
+        out.extend(bench_controller(2_000 if quick else 50_000, 20_000 if quick else 500_000, 2 if quick else 5))
+        if quick:  # the paper's controller with its initial deadband guess: no 80 s learning run
+            cal = None
+            from ..sim.scenario import builtin_scenario  # noqa: F401  (import time outside the timings)
+        else:
+            say("deadband calibration for the closed-loop runs")
+            cal = nominal_calibration()
+        say("C reference, single run")
+        c_single = refs.single(3.0 if quick else 10.0, 3 if quick else 21)
+        out.extend([c_single] if c_single else [])
+        say("closed loop")
+        out.extend(bench_closed_loop(3.0 if quick else 10.0, 1 if quick else 5, cal))
+        say("C reference, SIMD batch on 2 threads")
+        c_simd = refs.simd(64 if quick else 1000, 3.0 if quick else 10.0, 1 if quick else 3)
+        out.extend([c_simd] if c_simd else [])
+        say("batch throughput")
+        out.extend(bench_batch(8 if quick else 256, 3.0 if quick else 10.0, cal))
+    finally:
+        refs.close()
+    out.extend(ratio_measurements(out))
+    say("--help")
+    out.append(bench_help(1 if quick else 3))
+    say("memory of a batch")
+    out.append(bench_memory(20 if quick else 1000, 3.0 if quick else 10.0))
+    if quick:  # compiling everything from scratch takes tens of seconds: warm start only
+        say("warm start")
+        out.append(bench_warm_start(3.0, 1, prefill=False))
+    else:
+        say("cold and warm start")
+        out.extend(bench_start())
+        say("plant compile time")
+        out.extend(bench_plant_compile())
+    if hasattr(os, "getloadavg"):
+        machine["load_after"] = list(os.getloadavg())
+    machine["notes"] = notes
+    return BenchReport(out, machine, quick)

@@ -1,0 +1,172 @@
+"""In-process speed figures: plant substep, controller step, closed loop, batch throughput."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+from .report import Measurement, best_time, measurement
+
+__all__ = ["bench_plant_substep", "bench_controller", "bench_closed_loop", "bench_batch", "nominal_calibration"]
+
+
+def bench_plant_substep(n_samples: int = 20_000, repeats: int = 5) -> Measurement:
+    """ns per RK4 substep (``rig_step`` with the rig's substeps per call, both valves open)."""
+    import numba
+
+    from ..layouts import RigState
+    from ..plant import Rig, default_rig, rig_step
+
+    @numba.njit
+    def drive(x, inp, p, h, n_sub, n):
+        for k in range(n):
+            rig_step(k * h * n_sub, x, inp, p, h, n_sub)
+
+    rig = Rig(default_rig())
+    inp = rig.inputs(6.2, 3.9)
+    x0 = rig.initial_state(p1=300e3, p2=250e3)
+    x0[RigState.Z1], x0[RigState.Z2] = 1.2, -1.1
+    x = x0.copy()
+    drive(x, inp, rig.p, rig.h, rig.n_sub, 2)
+
+    def run():
+        x[:] = x0
+        drive(x, inp, rig.p, rig.h, rig.n_sub, n_samples)
+
+    t = best_time(run, repeats)
+    return measurement("plant_substep", t / (n_samples * rig.n_sub) * 1e9, "ns", "one RK4 substep of the rig (10 per 1 ms sample)")
+
+
+def bench_controller(n_python: int = 50_000, n_compiled: int = 500_000, repeats: int = 5) -> list[Measurement]:
+    """The paper's controller step from Python (µs) and inside a compiled loop (ns)."""
+    import numba
+    import numpy as np
+
+    from ..control import AdaptiveController, apc_step
+    from ..layouts import N_REF, Ref
+
+    @numba.njit
+    def drive(state, params, n, stroke):
+        meas = np.zeros(4)
+        ref = np.zeros(N_REF)
+        out = np.zeros(2)
+        acc = 0.0
+        for k in range(n):
+            t = k * 1e-3
+            meas[0] = t
+            meas[1] = 0.5 * stroke + 0.01 * math.sin(6.283 * t)
+            meas[2] = 3.0e5 + 2.0e4 * math.sin(12.0 * t)
+            meas[3] = 2.8e5
+            ref[Ref.X_D] = 0.5 * stroke
+            apc_step(state, params, meas, ref, out)
+            acc += out[0]
+        return acc
+
+    ctrl = AdaptiveController()
+    L = ctrl.cylinder.stroke
+    xs = [0.5 * L + 0.01 * math.sin(6.283 * k * 1e-3) for k in range(1000)]
+    step = ctrl.step
+    for k in range(1000):
+        step(k * 1e-3, xs[k], 3e5, 2.8e5, 0.5 * L)
+
+    def py():
+        for k in range(n_python):
+            step(k * 1e-3, xs[k % 1000], 3e5, 2.8e5, 0.5 * L)
+
+    t_py = best_time(py, repeats) / n_python
+    ctrl.reset()
+    drive(ctrl.state, ctrl.params, 10, L)
+    t_c = best_time(lambda: drive(ctrl.state, ctrl.params, n_compiled, L), repeats) / n_compiled
+    return [measurement("controller_step_python", t_py * 1e6, "µs", "AdaptiveController.step() called from Python"),
+            measurement("controller_step_compiled", t_c * 1e9, "ns", "apc_step inside a compiled loop")]
+
+
+def nominal_calibration():
+    from ..sim.run import learn_deadband
+
+    cal, _ = learn_deadband()
+    return cal
+
+
+def bench_closed_loop(duration: float = 10.0, repeats: int = 3, calibration: Any = "learn") -> list[Measurement]:
+    """Real-time factor of the 1 Hz position scenario: compiled loop alone, whole run_scenario.
+
+    ``calibration``: a DeadbandCalibration, ``"learn"`` (learn one on the nominal rig first)
+    or None (the controller's initial deadband guess).
+    """
+    from ..sim.closed_loop import run_kernel_loop
+    from ..sim.run import prepare_run, run_scenario
+    from ..sim.scenario import Calibration, builtin_scenario
+
+    cal = nominal_calibration() if isinstance(calibration, str) else calibration
+    sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=duration,
+                                                       metrics_start=min(5.0, duration / 2))
+    run_scenario(sc, calibration=cal)  # compile / load
+    best_k = math.inf
+    for _ in range(repeats):
+        setup = prepare_run(sc, cal)
+        c = setup.controller
+        t0 = time.perf_counter()
+        run_kernel_loop(setup.arrays, c.kind, c.state, c.params, c.record_index)
+        best_k = min(best_k, time.perf_counter() - t0)
+    best_r = best_time(lambda: run_scenario(sc, calibration=cal), repeats)
+    n = int(round(duration / 1e-3))
+    return [
+        measurement("closed_loop_rtf_kernel", duration / best_k, "× real time",
+           f"compiled loop, {duration:g} s 1 Hz position scenario, plant 10 kHz, control 1 kHz",
+           us_per_sample=best_k / n * 1e6),
+        measurement("closed_loop_rtf_run_scenario", duration / best_r, "× real time",
+           "whole run_scenario (assembly + loop + result)", us_per_sample=best_r / n * 1e6),
+    ]
+
+
+def _batch_variants(n_runs: int, duration: float, calibration: Any):
+    from ..sim.batch import Variant
+    from ..sim.scenario import Calibration, builtin_scenario
+
+    sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=duration,
+                                                       metrics_start=min(5.0, duration / 2))
+    return [Variant(sc.replace(seed=i), calibration=calibration, description={"seed": i}) for i in range(n_runs)]
+
+
+def bench_batch(n_runs: int = 256, duration: float = 10.0, calibration: Any = "learn",
+                workers: tuple[int, ...] = (1, 2)) -> list[Measurement]:
+    """Simulated seconds per wall second: the compiled kernels alone on one core (vectorised
+    blocks and one run at a time, :func:`pneuservo.sim.block.run_setups`), then
+    :func:`~pneuservo.sim.batch.run_batch` (set-up and metrics included) per worker count,
+    vectorised and not; best of two each (``calibration`` as in :func:`bench_closed_loop`)."""
+    from ..sim.batch import run_batch
+    from ..sim.block import Workspace, run_setups
+    from ..sim.run import prepare_run
+
+    cal = nominal_calibration() if isinstance(calibration, str) else calibration
+    variants = _batch_variants(n_runs, duration, cal)
+    run_batch(variants[:8], workers=1)  # compile / load in this process (forked workers inherit)
+    run_batch(variants[:2], workers=1, vectorise=False)
+    out = []
+    ws = Workspace()  # as a batch worker does: memory reused from block to block
+    for vectorise, name in ((True, "batch_kernel_blocks_1_core"), (False, "batch_kernel_single_1_core")):
+        def run(vectorise=vectorise):
+            setups = [prepare_run(v.scenario, v.calibration) for v in variants]
+            t0 = time.perf_counter()
+            run_setups(setups, vectorise=vectorise, on_result=lambda i, rec, failed: None, workspace=ws)
+            return time.perf_counter() - t0
+        best = min(run() for _ in range(3))
+        out.append(measurement(name, n_runs * duration / best, "sim s / wall s",
+                      f"compiled loops only, {n_runs} × {duration:g} s runs, "
+                      + ("vectorised blocks of 8" if vectorise else "one run at a time"), wall_s=best, runs=n_runs))
+    for w in workers:
+        res = max((run_batch(variants, workers=w) for _ in range(2)), key=lambda r: r.throughput)
+        name = f"batch_{w}_core" + ("s" if w > 1 else "")
+        out.append(measurement(name, res.throughput, "sim s / wall s",
+                      f"run_batch, {n_runs} × {duration:g} s runs, {w} worker process{'es' if w > 1 else ''}, "
+                      "set-up and metrics included", wall_s=res.wall_time, runs=n_runs))
+    w = max(workers)
+    res = max((run_batch(variants, workers=w, vectorise=False) for _ in range(2)), key=lambda r: r.throughput)
+    out.append(measurement(f"batch_{w}_cores_unvectorised" if w > 1 else "batch_1_core_unvectorised", res.throughput,
+                  "sim s / wall s", f"as above, {w} worker(s), vectorise=False (one run at a time)",
+                  wall_s=res.wall_time, runs=n_runs))
+    return out
+
+
