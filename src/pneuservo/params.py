@@ -92,10 +92,24 @@ def _range_text(meta: dict) -> str:
 def validate(obj: Any) -> None:
     """Check every :func:`spec` field of a dataclass instance; raise :class:`ParameterError`.
 
-    Numbers must be finite (no NaN, no infinity) and inside the declared range.
+    Numbers must be finite (no NaN, no infinity) and inside the declared range. Choices
+    (fields typed as an :class:`~enum.Enum`) given as their string value are converted to
+    the member, so ``Scenario(controller="pid")`` and ``replace(..., mode="force_net")`` work
+    and an unknown value names the allowed ones.
     """
     cls = type(obj).__name__
+    hints = _resolved_hints(type(obj))
     for f in dataclasses.fields(obj):
+        hint = hints.get(f.name)
+        if isinstance(hint, type) and issubclass(hint, Enum):
+            value = getattr(obj, f.name)
+            if not isinstance(value, hint):
+                allowed = ", ".join(repr(m.value) for m in hint)
+                try:
+                    object.__setattr__(obj, f.name, hint(value))
+                except (ValueError, TypeError):
+                    raise ParameterError(f"{cls}.{f.name} = {_short(value)}: allowed values are {allowed}") from None
+            continue
         meta = f.metadata
         if "unit" not in meta:
             continue

@@ -187,15 +187,6 @@ class ApcSettings:
         cls = type(self).__name__
         if isinstance(self.spline_power, bool) or self.spline_power not in _db.POWERS:
             raise ParameterError(f"{cls}.spline_power = {self.spline_power!r}: must be one of {_db.POWERS}")
-        for f in dataclasses.fields(self):  # the str Enum options: a plain string is converted, checked
-            enum = _ENUM_FIELDS.get(f.name)
-            if enum is not None:
-                value = getattr(self, f.name)
-                try:
-                    object.__setattr__(self, f.name, enum(value))
-                except ValueError:
-                    allowed = ", ".join(repr(m.value) for m in enum)
-                    raise ParameterError(f"{cls}.{f.name} = {value!r}: allowed values are {allowed}") from None
         if self.d_min >= self.d_max:
             raise ParameterError(f"{cls}.d_min = {self.d_min!r} V: must be below d_max = {self.d_max!r} V")
         for name in ("d_n_init", "d_p_init"):
@@ -218,11 +209,6 @@ class ApcSettings:
             v = getattr(self, name)
             if v != 0.0 and not v < nyq:
                 raise ParameterError(f"{cls}.{name} = {v!r} Hz: must be 0 (off) or below the Nyquist frequency {nyq:g} Hz")
-
-
-#: the ApcSettings fields that are choices, and their Enums
-_ENUM_FIELDS = {"regressor": DeadbandRegressor, "regressor_at": RegressorPoint, "theta_regressor": ThetaRegressor,
-                "leakage_model": LeakageModel, "dfd_method": ForceRateMethod}
 
 
 def pack_params(cylinder: CylinderParams, gains: ApcGains, settings: ApcSettings) -> np.ndarray:

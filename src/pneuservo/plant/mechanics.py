@@ -27,7 +27,7 @@ from enum import Enum
 
 from .._jit import inline
 from ..constants import G_STANDARD
-from ..params import ParameterError, spec, validate
+from ..params import spec, validate
 
 __all__ = ["MechanicsParams", "Orientation"]
 
@@ -79,11 +79,6 @@ class MechanicsParams:
 
     def __post_init__(self) -> None:
         validate(self)
-        if not isinstance(self.orientation, Orientation):
-            raise ParameterError(
-                f"MechanicsParams.orientation = {self.orientation!r}: allowed values are "
-                + ", ".join(repr(o.value) for o in Orientation)
-            )
 
     @property
     def total_mass(self) -> float:

@@ -42,6 +42,32 @@ __all__ = ["Rig", "rig_deriv", "rig_step", "rig_advance_sample", "valve_flows"]
 
 
 @inline
+def _chamber_inflows(pos, p1, p2, m1, m2, z1, z2, inp, p, inv_p_sup, inv_p_atm):
+    """Both chambers' gas state and inflows through their valves at rod position ``pos`` (m).
+
+    Returns ``(1/V1, 1/V2, w1, e1, w2, e2)``: reciprocal volumes (1/m³), mass inflows w (kg/s)
+    and enthalpy inflows / c_p e (K·kg/s) of chambers 1 and 2, from the pressures (Pa), air
+    masses (kg) and spool positions (V); the prelude of the derivative and of :func:`valve_flows`.
+    """
+    vol1, vol2 = _chamber_volumes(pos, p[RigParam.A1], p[RigParam.A2], p[RigParam.STROKE], p[RigParam.V01],
+                                  p[RigParam.V02])
+    r_gas = p[RigParam.R_GAS]
+    t_sup = p[RigParam.T_SUPPLY]
+    t_amb = p[RigParam.T_AMBIENT]
+    p_sup = inp[RigInput.P_SUPPLY]
+    p_atm = p[RigParam.P_ATM]
+    inv_p1, inv_vol1, temp1, s_ch1 = _chamber_gas(p1, m1, vol1, r_gas)
+    inv_p2, inv_vol2, temp2, s_ch2 = _chamber_gas(p2, m2, vol2, r_gas)
+    s_sup = p[RigParam.S_SUPPLY]
+    s_amb = p[RigParam.S_AMBIENT]
+    w1, e1 = _valve_chamber_inflow(z1, p1, inv_p1, temp1, s_ch1, p_sup, inv_p_sup, t_sup, s_sup, p_atm, inv_p_atm,
+                                   t_amb, s_amb, p, RigParam.VALVE1)
+    w2, e2 = _valve_chamber_inflow(z2, p2, inv_p2, temp2, s_ch2, p_sup, inv_p_sup, t_sup, s_sup, p_atm, inv_p_atm,
+                                   t_amb, s_amb, p, RigParam.VALVE2)
+    return inv_vol1, inv_vol2, w1, e1, w2, e2
+
+
+@inline
 def _deriv_core(pos, vel, p1, p2, m1, m2, z1, zd1, z2, zd2, inp, p, inv_p_sup, inv_p_atm):
     """The plant equations on scalars; returns dx/dt as a 10-tuple in :class:`S` order.
 
@@ -52,25 +78,13 @@ def _deriv_core(pos, vel, p1, p2, m1, m2, z1, zd1, z2, zd2, inp, p, inv_p_sup, i
     """
     a1 = p[RigParam.A1]
     a2 = p[RigParam.A2]
-    vol1, vol2 = _chamber_volumes(pos, a1, a2, p[RigParam.STROKE], p[RigParam.V01], p[RigParam.V02])
     blocked = p[RigParam.BLOCKED] != 0.0
     if blocked:
         vel = 0.0
     r_gas = p[RigParam.R_GAS]
     n = p[RigParam.N_POLY]
-    t_sup = p[RigParam.T_SUPPLY]
-    t_amb = p[RigParam.T_AMBIENT]
-    p_sup = inp[RigInput.P_SUPPLY]
     p_atm = p[RigParam.P_ATM]
-    inv_p1, inv_vol1, temp1, s_ch1 = _chamber_gas(p1, m1, vol1, r_gas)
-    inv_p2, inv_vol2, temp2, s_ch2 = _chamber_gas(p2, m2, vol2, r_gas)
-
-    s_sup = p[RigParam.S_SUPPLY]
-    s_amb = p[RigParam.S_AMBIENT]
-    w1, e1 = _valve_chamber_inflow(z1, p1, inv_p1, temp1, s_ch1, p_sup, inv_p_sup, t_sup, s_sup, p_atm, inv_p_atm,
-                                   t_amb, s_amb, p, RigParam.VALVE1)
-    w2, e2 = _valve_chamber_inflow(z2, p2, inv_p2, temp2, s_ch2, p_sup, inv_p_sup, t_sup, s_sup, p_atm, inv_p_atm,
-                                   t_amb, s_amb, p, RigParam.VALVE2)
+    inv_vol1, inv_vol2, w1, e1, w2, e2 = _chamber_inflows(pos, p1, p2, m1, m2, z1, z2, inp, p, inv_p_sup, inv_p_atm)
     dp1, dm1 = _chamber_rates(p1, inv_vol1, a1 * vel, w1, e1, n, r_gas)
     dp2, dm2 = _chamber_rates(p2, inv_vol2, -a2 * vel, w2, e2, n, r_gas)
     dzd1 = _spool_accel(inp[RigInput.U1], z1, zd1, p, RigParam.VALVE1)
@@ -188,21 +202,9 @@ def rig_step(t, x, inp, p, h, n_sub):
 @kernel
 def valve_flows(x, inp, p, out2):
     """Mass flows into chamber 1 and 2 (kg/s, positive filling) at state ``x``."""
-    vol1, vol2 = _chamber_volumes(x[RigState.X], p[RigParam.A1], p[RigParam.A2], p[RigParam.STROKE],
-                                  p[RigParam.V01], p[RigParam.V02])
-    r_gas = p[RigParam.R_GAS]
-    inv_p1, _, temp1, s_ch1 = _chamber_gas(x[RigState.P1], x[RigState.M1], vol1, r_gas)
-    inv_p2, _, temp2, s_ch2 = _chamber_gas(x[RigState.P2], x[RigState.M2], vol2, r_gas)
-    p_sup = inp[RigInput.P_SUPPLY]
-    p_atm = p[RigParam.P_ATM]
-    t_sup = p[RigParam.T_SUPPLY]
-    t_amb = p[RigParam.T_AMBIENT]
-    s_sup = p[RigParam.S_SUPPLY]
-    s_amb = p[RigParam.S_AMBIENT]
-    w1, _ = _valve_chamber_inflow(x[RigState.Z1], x[RigState.P1], inv_p1, temp1, s_ch1, p_sup, 1.0 / p_sup, t_sup, s_sup, p_atm,
-                                  1.0 / p_atm, t_amb, s_amb, p, RigParam.VALVE1)
-    w2, _ = _valve_chamber_inflow(x[RigState.Z2], x[RigState.P2], inv_p2, temp2, s_ch2, p_sup, 1.0 / p_sup, t_sup, s_sup, p_atm,
-                                  1.0 / p_atm, t_amb, s_amb, p, RigParam.VALVE2)
+    _, _, w1, _, w2, _ = _chamber_inflows(x[RigState.X], x[RigState.P1], x[RigState.P2], x[RigState.M1], x[RigState.M2],
+                                          x[RigState.Z1], x[RigState.Z2], inp, p, 1.0 / inp[RigInput.P_SUPPLY],
+                                          1.0 / p[RigParam.P_ATM])
     out2[0] = w1
     out2[1] = w2
 
