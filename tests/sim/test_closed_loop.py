@@ -85,3 +85,21 @@ def test_result_metadata_describes_the_run():
     assert meta["rig"]["cylinder"]["stroke"] == pytest.approx(0.0508)
     assert "gains" in meta["controller"]
     assert res.units["x"] == "m" and res.units["p1"] == "Pa" and res.units["d_n1"] == "V"
+
+
+def test_the_loop_kernels_differ_only_in_their_controller_call():
+    # the three loops (and the three block loops) are written out on purpose (one cached
+    # kernel each); this keeps the copies honest: same body but for the controller's step
+    import inspect
+    import re
+
+    from pneuservo.sim import block, closed_loop
+
+    for module, names in ((closed_loop, ("_loop_apc", "_loop_pid", "_loop_smc")),
+                          (block, ("_block_apc", "_block_pid", "_block_smc"))):
+        bodies = []
+        for name in names:
+            src = inspect.getsource(getattr(module, name).py_func)
+            body = src.split('"""', 2)[2]  # after the docstring
+            bodies.append(re.sub(r"\b(apc|pid|smc)_step\(", "STEP(", body))
+        assert bodies[0] == bodies[1] == bodies[2], names

@@ -1,5 +1,8 @@
 """Run many variants of a scenario in parallel and collect one row of metrics per run.
 
+(About 560 lines: the batch API, its chunking for vectorised blocks and its two parallel
+backends, which share the chunk tasks below; one job, kept in one place.)
+
 A *variant* is one closed-loop run: a :class:`~pneuservo.sim.scenario.Scenario` (which
 carries its seed, rig overrides, controller and reference), optionally a base rig and a
 deadband calibration, and a flat ``description`` (what makes this variant different:

@@ -1,5 +1,8 @@
 """Reference generators for the closed loop: sine, square, sawtooth, sequences, arrays.
 
+(One file of about 600 lines on purpose: every kind shares the waveform kernels, the edge
+smoothing and the table builder below, and a kind is one small dataclass.)
+
 Every reference is a frozen, validated dataclass with ``.sample(t) -> (value, d1, d2)``
 (the value and its first and second time derivatives at the times ``t``, s). Units
 follow the use: metres for a position reference, newtons for a force reference.
