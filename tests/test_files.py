@@ -34,3 +34,38 @@ def test_atomic_path_leaves_nothing_on_error(tmp_path):
             tmp.write_bytes(b"partial")
             raise RuntimeError("writer failed")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_temporaries_of_a_killed_writer_are_removed_by_the_next_write(tmp_path):
+    import subprocess
+    import sys
+
+    from pneuservo.files import TEMP_SUFFIX, write_text
+
+    # a writer killed with SIGKILL between creating its temporary file and publishing it
+    code = ("import os, signal, tempfile, sys; from pathlib import Path; p = Path(sys.argv[1]);"
+            f"tempfile.mkstemp(prefix=f'.{{p.name}}.{{os.getpid()}}.', suffix='{TEMP_SUFFIX}', dir=p.parent);"
+            "os.kill(os.getpid(), signal.SIGKILL)")
+    target = tmp_path / "report.md"
+    subprocess.run([sys.executable, "-c", code, str(target)])
+    left = list(tmp_path.glob(f".report.md.*{TEMP_SUFFIX}"))
+    assert len(left) == 1
+    other = tmp_path / f".other.md.1.x{TEMP_SUFFIX}"  # another target's temporary: not touched
+    other.write_text("")
+    mine = tmp_path / f".report.md.{__import__('os').getpid()}.live{TEMP_SUFFIX}"  # a live writer's: kept
+    mine.write_text("")
+    write_text(target, "hello", overwrite=True)
+    assert target.read_text() == "hello"
+    assert not left[0].exists() and other.exists() and mine.exists()
+
+
+def test_library_plots_leave_matplotlib_alone():
+    import subprocess
+    import sys
+
+    code = ("import matplotlib; matplotlib.use('svg'); from pneuservo.sim.open_loop import simulate_open_loop;"
+            "from pneuservo.experiments.figures import plot_result; from pneuservo.plant import default_rig;"
+            "r = simulate_open_loop(default_rig(), 6.0, 4.0, 0.02); r.plot(); import sys;"
+            "print(matplotlib.get_backend(), 'matplotlib.pyplot' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["svg", "False"]
