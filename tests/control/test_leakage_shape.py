@@ -12,10 +12,10 @@ from pneuservo.sim.scenario import builtin_scenario
 
 def test_leak_shape_limits():
     ps, pa = 620e3, 101325.0
-    assert db._leak_shape(pa, ps, pa, 0.35) == pytest.approx(1.0, abs=1e-3)
-    assert db._leak_shape(ps, ps, pa, 0.35) == pytest.approx(-ps * 1.0 / ps, abs=1e-3)
+    assert db.leak_shape(pa, ps, pa, 0.35) == pytest.approx(1.0, abs=1e-3)
+    assert db.leak_shape(ps, ps, pa, 0.35) == pytest.approx(-ps * 1.0 / ps, abs=1e-3)
     # monotone decreasing in the chamber pressure, one zero (the centre equilibrium)
-    vals = [db._leak_shape(p, ps, pa, 0.35) for p in range(110_000, 620_000, 10_000)]
+    vals = [db.leak_shape(p, ps, pa, 0.35) for p in range(110_000, 620_000, 10_000)]
     assert all(a > b for a, b in zip(vals, vals[1:]))
 
 

@@ -101,7 +101,9 @@ class AdaptiveController(CompiledController):
         r[_I_VD] = v_d
         r[_I_AD] = a_d
         self.state[_I_MODE] = 0.0
-        return self._call()
+        self._kernel(self.state, self.params, self._meas, self._ref, self._out)  # inline: the per-sample hot path
+        o = self._out
+        return o[0], o[1]
 
     def step_force(self, t: float, x: float, p1: float, p2: float, f1_d: float, f2_d: float,
                    df1_d: float = 0.0, df2_d: float = 0.0) -> tuple[float, float]:
@@ -113,7 +115,9 @@ class AdaptiveController(CompiledController):
         r[_I_DF1] = df1_d
         r[_I_DF2] = df2_d
         self.state[_I_MODE] = float(MODE_CHAMBER_FORCE)
-        return self._call()
+        self._kernel(self.state, self.params, self._meas, self._ref, self._out)  # inline: the per-sample hot path
+        o = self._out
+        return o[0], o[1]
 
     def step_net_force(self, t: float, x: float, p1: float, p2: float, fn_d: float,
                        dfn_d: float = 0.0) -> tuple[float, float]:
@@ -123,7 +127,9 @@ class AdaptiveController(CompiledController):
         r[_I_FN] = fn_d
         r[_I_DFN] = dfn_d
         self.state[_I_MODE] = float(MODE_NET_FORCE)
-        return self._call()
+        self._kernel(self.state, self.params, self._meas, self._ref, self._out)  # inline: the per-sample hot path
+        o = self._out
+        return o[0], o[1]
 
     # ------------------------------------------------------------------ modes and flags
     @property

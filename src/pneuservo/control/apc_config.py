@@ -20,6 +20,7 @@ from ..constants import GAMMA_AIR, P_ATM, R_AIR
 from ..dsp import butter2_lowpass
 from ..params import ParameterError, spec, validate
 from ..plant.cylinder import CylinderParams, atmospheric_force
+from ..plant.flow import flow_constants
 from . import deadband as _db
 from .apc_layout import DFD_DIFFERENCE, DFD_MODEL, MODE_POSITION, N_PARAM, N_STATE, ApcParam, ApcState
 
@@ -257,6 +258,8 @@ def pack_params(cylinder: CylinderParams, gains: ApcGains, settings: ApcSettings
     p[ApcParam.TH0_K], p[ApcParam.TH0_ETA] = settings.k_init, settings.eta_init
     p[ApcParam.LEAK_MODEL] = _CODES[settings.leakage_model]
     p[ApcParam.LEAK_B] = settings.leakage_critical_ratio
+    p[ApcParam.LEAK_PR_LAM], p[ApcParam.LEAK_INV_1MB], _, p[ApcParam.LEAK_LAM_SLOPE] = flow_constants(
+        settings.leakage_critical_ratio, 0.5)
     p[ApcParam.P_SUPPLY] = settings.supply_pressure
     return p
 

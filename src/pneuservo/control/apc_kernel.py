@@ -201,8 +201,10 @@ def apc_step(state, params, meas, ref, out):
     l1 = 1.0
     l2 = 1.0
     if params[ApcParam.LEAK_MODEL] == 1.0:
-        l1 = _db._leak_shape(meas[Meas.P1], params[ApcParam.P_SUPPLY], P_ATM, params[ApcParam.LEAK_B])
-        l2 = _db._leak_shape(meas[Meas.P2], params[ApcParam.P_SUPPLY], P_ATM, params[ApcParam.LEAK_B])
+        l1 = _db._leak_shape(meas[Meas.P1], params[ApcParam.P_SUPPLY], P_ATM, params[ApcParam.LEAK_B],
+                             params[ApcParam.LEAK_INV_1MB], params[ApcParam.LEAK_PR_LAM], params[ApcParam.LEAK_LAM_SLOPE])
+        l2 = _db._leak_shape(meas[Meas.P2], params[ApcParam.P_SUPPLY], P_ATM, params[ApcParam.LEAK_B],
+                             params[ApcParam.LEAK_INV_1MB], params[ApcParam.LEAK_PR_LAM], params[ApcParam.LEAK_LAM_SLOPE])
     b01 = state[ApcState.B0_1] * l1
     b02 = state[ApcState.B0_2] * l2
     u1m, reg1 = _db._inverse(md1, b01, state[ApcState.DN_1], state[ApcState.DP_1], n)

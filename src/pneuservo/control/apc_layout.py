@@ -162,6 +162,9 @@ class ApcParam(IntEnum):
     LEAK_MODEL = 60  #: valve leakage b0: 0 constant (Eq. 9); 1 b0·ℓ(p) with the pressure shape ℓ (docs/controller.md §11)
     LEAK_B = 61      #: critical pressure ratio of the leakage shape ℓ(p), -
     P_SUPPLY = 62    #: supply pressure of the leakage shape, Pa absolute
+    LEAK_INV_1MB = 63   #: 1/(1 − b) of the leakage shape, derived, -
+    LEAK_PR_LAM = 64    #: start of the (vanishing) laminar band of the leakage shape's φ, derived, -
+    LEAK_LAM_SLOPE = 65  #: φ(pr_lam)/(1 − pr_lam) of the leakage shape, derived, -
 
 
 N_PARAM = len(ApcParam)

@@ -40,7 +40,7 @@ from __future__ import annotations
 import numpy as np
 
 from .._jit import inline
-from ..plant.flow import _flow_function
+from ..plant.flow import _flow_function, flow_constants
 
 __all__ = [
     "REGION_A",
@@ -174,28 +174,29 @@ def _update(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n, mode, 
 
 
 @inline
-def _path(pu, pd, b, inv_1mb):
+def _path(pu, pd, b, inv_1mb, pr_lam, lam_slope):
     """Signed flow function of one path from ``pu`` to ``pd`` (Pa): pu·φ(pd/pu), reversed if pd > pu.
 
     φ is the ISO 6358 curve of :func:`pneuservo.plant.flow._flow_function` with subsonic
-    index ½ and no laminar band; ``inv_1mb`` = 1/(1 − b).
+    index ½ and its constants ``inv_1mb``, ``pr_lam``, ``lam_slope``
+    (:func:`~pneuservo.plant.flow.flow_constants`: the plain ISO curve).
     """
     if pu >= pd:
-        return pu * _flow_function(pd / pu, b, 0.5, 1.0, inv_1mb, 0.0)
-    return -pd * _flow_function(pu / pd, b, 0.5, 1.0, inv_1mb, 0.0)
+        return pu * _flow_function(pd / pu, b, 0.5, pr_lam, inv_1mb, lam_slope)
+    return -pd * _flow_function(pu / pd, b, 0.5, pr_lam, inv_1mb, lam_slope)
 
 
 @inline
-def _leak_shape(p, p_s, p_atm, b):
+def _leak_shape(p, p_s, p_atm, b, inv_1mb, pr_lam, lam_slope):
     """Pressure shape ℓ(p) of the centre leakage (paper §2.5: depends on supply, chamber, atmosphere).
 
     Equal leak paths supply→chamber and chamber→atmosphere, ISO 6358 flow function with critical
-    ratio ``b``: ``ℓ = [p_s φ(p/p_s) − p φ(p_atm/p)] / p_s`` ∈ [−1, 1]; 1 at p = p_atm, −1 at
-    p = p_s, 0 at the centre equilibrium pressure.
+    ratio ``b`` (and its constants, :func:`~pneuservo.plant.flow.flow_constants`):
+    ``ℓ = [p_s φ(p/p_s) − p φ(p_atm/p)] / p_s`` ∈ [−1, 1]; 1 at p = p_atm, −1 at p = p_s, 0 at the
+    centre equilibrium pressure.
     """
     pc = max(p, 1.0)
-    inv_1mb = 1.0 / (1.0 - b)
-    return (_path(p_s, pc, b, inv_1mb) - _path(pc, p_atm, b, inv_1mb)) / p_s
+    return (_path(p_s, pc, b, inv_1mb, pr_lam, lam_slope) - _path(pc, p_atm, b, inv_1mb, pr_lam, lam_slope)) / p_s
 
 
 # --------------------------------------------------------------------------- Python API
@@ -265,4 +266,5 @@ def leak_shape(p: float, p_s: float, p_atm: float, b: float = 0.35) -> float:
     """Pressure shape ℓ(p) of the centre leakage (:func:`_leak_shape`); pressures in Pa abs, 0 < b < 1."""
     if not (0.0 < b < 1.0 and p_s > 0.0 and p_atm > 0.0):
         raise ValueError(f"leak_shape: need 0 < b < 1 and positive p_s, p_atm; got b = {b!r}, p_s = {p_s!r}, p_atm = {p_atm!r}")
-    return _leak_shape(float(p), float(p_s), float(p_atm), float(b))
+    pr_lam, inv_1mb, _, lam_slope = flow_constants(float(b), 0.5)
+    return _leak_shape(float(p), float(p_s), float(p_atm), float(b), inv_1mb, pr_lam, lam_slope)

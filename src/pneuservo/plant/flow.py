@@ -11,7 +11,8 @@ The one definition of the ISO 6358 law in pneuservo, used by the valve model
 
 ``C`` sonic conductance (m³/(s·Pa)), ``b`` critical pressure ratio, ``m`` subsonic index.
 The laminar band makes the flow smooth through zero pressure difference (docs/plant.md:
-it keeps the plant's ODE non-stiff); ``pr_lam = 1`` gives the plain ISO curve.
+it keeps the plant's ODE non-stiff); ``pr_lam =`` :data:`PLAIN_ISO` (a band 1e-9 wide) gives
+the plain ISO curve, the band only keeping ``(pr − b)/(1 − b)`` below 1 under rounding.
 """
 
 from __future__ import annotations
@@ -21,7 +22,12 @@ import math
 from .._jit import inline
 from ..constants import RHO_ANR, T_ANR
 
-__all__ = ["flow_function", "flow_constants", "mass_flow"]
+__all__ = ["flow_function", "flow_constants", "mass_flow", "PLAIN_ISO"]
+
+#: start of a laminar band so narrow that φ is the plain ISO 6358 curve: a band of 1e-9
+#: keeps r = (pr − b)/(1 − b) below 1 even when pr rounds to 1, so 1 − r² never goes
+#: negative and the kernel needs no clamp (a clamp in the plant's RK4 step cost 3 % of a run)
+PLAIN_ISO = 1.0 - 1e-9
 
 
 @inline
@@ -35,7 +41,7 @@ def _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope):
         return 1.0
     if pr <= pr_lam:
         r = (pr - b) * inv_1mb
-        s = max(1.0 - r * r, 0.0)  # r may round to just above 1 at pr = 1 (plain ISO curve)
+        s = 1.0 - r * r  # > 0: pr_lam < 1 keeps r < 1
         if m == 0.5:
             return math.sqrt(s)  # the common case without a pow()
         return s**m
@@ -70,25 +76,25 @@ def _mass_flow(c, p_a, inv_p_a, s_a, p_b, inv_p_b, s_b, b, m, pr_lam, inv_1mb, l
     return sign * (c * p_up * RHO_ANR * s_up * _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope))
 
 
-def flow_constants(b: float, m: float, pr_lam: float = 1.0) -> tuple[float, float, float, float]:
+def flow_constants(b: float, m: float, pr_lam: float = PLAIN_ISO) -> tuple[float, float, float, float]:
     """``(pr_lam, inv_1mb, phi_lam, lam_slope)`` of :func:`_flow_function` for ``b``, ``m`` and a laminar band
-    starting at ``pr_lam`` (1: none).
+    starting at ``pr_lam`` (:data:`PLAIN_ISO`: the plain ISO curve).
 
     Raises
     ------
     ValueError
-        ``b`` not in (0, 1), ``m`` not positive, or ``pr_lam`` not in (b, 1].
+        ``b`` not in (0, 1), ``m`` not positive, or ``pr_lam`` not in (b, 1).
     """
-    if not (0.0 < b < 1.0 and m > 0.0 and b < pr_lam <= 1.0):
-        raise ValueError(f"ISO 6358 constants: need 0 < b < 1, m > 0, b < pr_lam <= 1; got b = {b!r}, m = {m!r}, "
+    if not (0.0 < b < 1.0 and m > 0.0 and b < pr_lam < 1.0):
+        raise ValueError(f"ISO 6358 constants: need 0 < b < 1, m > 0, b < pr_lam < 1; got b = {b!r}, m = {m!r}, "
                          f"pr_lam = {pr_lam!r}")
     inv_1mb = 1.0 / (1.0 - b)
-    phi_lam = _flow_function.py_func(pr_lam, b, m, 1.0, inv_1mb, 0.0)
-    lam_slope = phi_lam / (1.0 - pr_lam) if pr_lam < 1.0 else 0.0
+    phi_lam = _flow_function.py_func(pr_lam, b, m, pr_lam, inv_1mb, 0.0)
+    lam_slope = phi_lam / (1.0 - pr_lam)
     return pr_lam, inv_1mb, phi_lam, lam_slope
 
 
-def flow_function(pr: float, b: float, m: float = 0.5, pr_lam: float = 1.0) -> float:
+def flow_function(pr: float, b: float, m: float = 0.5, pr_lam: float = PLAIN_ISO) -> float:
     """ISO 6358 φ(pr) (:func:`_flow_function`), with a laminar band from ``pr_lam`` (1: none).
 
     Parameters
@@ -100,7 +106,7 @@ def flow_function(pr: float, b: float, m: float = 0.5, pr_lam: float = 1.0) -> f
     m : float
         Subsonic index (0.5 for the classic elliptic curve).
     pr_lam : float
-        Start of the laminar band, b < pr_lam ≤ 1.
+        Start of the laminar band, b < pr_lam < 1 (default: the plain ISO curve).
     """
     if not 0.0 <= pr <= 1.0:
         raise ValueError(f"pressure ratio pr = {pr!r}: must lie in [0, 1]")
@@ -108,7 +114,7 @@ def flow_function(pr: float, b: float, m: float = 0.5, pr_lam: float = 1.0) -> f
     return _flow_function.py_func(float(pr), b, m, lam, inv_1mb, slope)
 
 
-def mass_flow(conductance: float, p_a: float, p_b: float, b: float, m: float = 0.5, pr_lam: float = 1.0,
+def mass_flow(conductance: float, p_a: float, p_b: float, b: float, m: float = 0.5, pr_lam: float = PLAIN_ISO,
               t_a: float = T_ANR, t_b: float = T_ANR) -> float:
     """ISO 6358 mass flow from side a to side b through one path, kg/s (:func:`_mass_flow`).
 

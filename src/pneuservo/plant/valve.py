@@ -83,8 +83,8 @@ def conductance_from_rated_flow(
     T_up = T_ANR. The laminar band does not reach pr = 0.857, so it does not enter.
     """
     pr = p_down / p_up
-    _, inv_1mb, _, _ = flow_constants(b, m)
-    phi = _flow_function.py_func(pr, b, m, 1.0, inv_1mb, 0.0)
+    lam, inv_1mb, _, slope = flow_constants(b, m)
+    phi = _flow_function.py_func(pr, b, m, lam, inv_1mb, slope)
     return q_anr / (p_up * phi)
 
 
