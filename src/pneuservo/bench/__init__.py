@@ -95,6 +95,9 @@ def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = 
     out.append(bench_help(1 if quick else 3))
     say("memory of a batch")
     out.append(bench_memory(20 if quick else 1000, 3.0 if quick else 10.0))
+    from ..rt.bench import bench_realtime
+
+    out.extend(Measurement(**d) for d in bench_realtime(quick, say))
     if quick:  # compiling everything from scratch takes tens of seconds: warm start only
         say("warm start")
         out.append(bench_warm_start(3.0, 1, prefill=False))

@@ -115,11 +115,20 @@ def _print_metrics(metrics: dict) -> None:
 def calibrate(
     out: Annotated[Path, typer.Option("--out", help="Calibration file to write (TOML).")] = Path("deadband.toml"),
     rig_file: RigOption = None,
+    io: Annotated[Optional[Path], typer.Option("--io", help="Learn on a real rig (or HIL) through this I/O configuration (examples/io_*.toml) instead of the simulated rig.")] = None,
     plot: Annotated[Optional[Path], typer.Option("--plot", help="Also write the learning figure (Fig. 4 layout) here.")] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace an existing calibration file.")] = False,
 ) -> None:
     """Learn the valves' deadband in force control (paper §4.1) and save it for later runs."""
     with user_errors():
+        if io is not None:
+            from ..params import ParameterError
+            from ..rt import commands as rt
+
+            if rig_file is not None or plot is not None:
+                raise ParameterError("--io learns on the rig the I/O file names: --rig and --plot are for the simulated rig")
+            rt.calibrate(io=io, out=out, force=force, status=True, realtime=None)
+            return
         from ..control.calibration import save_calibration
         from ..files import check_writable
         from ..sim.run import learn_deadband

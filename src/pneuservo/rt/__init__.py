@@ -1,0 +1,33 @@
+"""The real-time runtime: the paper's controller on a rig at 1 kHz, hardware I/O backends, HIL over UDP.
+
+Layers: ``rt`` sits above :mod:`pneuservo.control`, :mod:`pneuservo.plant` and
+:mod:`pneuservo.sim` and below the command line; nothing below imports it. Importing this
+package imports nothing heavy (the log writer's process imports it too).
+
+* :mod:`~pneuservo.rt.config` — the ``[io]`` table (:func:`load_io_config`);
+* :mod:`~pneuservo.rt.io` — the backend interface and registry; :mod:`~pneuservo.rt.backends`;
+* :mod:`~pneuservo.rt.timing`, :mod:`~pneuservo.rt.realtime` — deadlines, pacers, real-time settings;
+* :mod:`~pneuservo.rt.safety` — the safe-state rules and the stop signals;
+* :mod:`~pneuservo.rt.loop` — the loop (:class:`Runtime`);
+* :mod:`~pneuservo.rt.recorder`, :mod:`~pneuservo.rt.drain`, :mod:`~pneuservo.rt.results`,
+  :mod:`~pneuservo.rt.status` — logging without stalls, the log as a ``SimResult``, what the user sees;
+* :mod:`~pneuservo.rt.protocol`, :mod:`~pneuservo.rt.hil`, :mod:`~pneuservo.rt.faults` — HIL;
+* :mod:`~pneuservo.rt.session` — one run (:func:`run_on_rig`, :func:`calibrate_on_rig`);
+* :mod:`~pneuservo.rt.commands` — the command-line entry points; :mod:`~pneuservo.rt.bench` — figures.
+
+docs/realtime.md is the user's guide.
+"""
+
+from importlib import import_module
+from typing import Any
+
+__all__ = ["load_io_config", "IoConfig", "run_on_rig", "calibrate_on_rig", "Runtime", "HilServer", "bench_realtime"]
+
+_LAZY = {"load_io_config": "config", "IoConfig": "config", "run_on_rig": "session", "calibrate_on_rig": "session",
+         "Runtime": "loop", "HilServer": "hil", "bench_realtime": "bench"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(import_module(f"{__name__}.{_LAZY[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,191 @@
+"""Command-line entry points of the runtime, as Typer command functions (the ``pneuservo`` app wires them).
+
+* :func:`run` — ``pneuservo run SCENARIO|FILE.toml --io io.toml [--calibration F] [--out DIR] [--force]``;
+* :func:`calibrate` — ``pneuservo calibrate --io io.toml [--out FILE]`` (the deadband learning on the rig);
+* :func:`hil_serve` — ``pneuservo hil serve [--rig rig.toml] [--port P] [--mode lockstep|free]``
+  (:data:`hil_app` is a Typer group with it as ``serve``).
+
+User errors raise :class:`~pneuservo.params.ParameterError` (the app prints one red line and
+exits with 2). A run that ended in the safe state prints why and exits non-zero:
+:data:`~pneuservo.rt.safety.EXIT_SAFE_STATE` (3) for a safety rule, 1 for a device or link
+failure, 130 / 143 for SIGINT / SIGTERM.
+"""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from .safety import EXIT_SAFE_STATE
+
+__all__ = ["run", "calibrate", "hil_serve", "hil_app", "EXIT_SAFE_STATE"]
+
+IoOption = Annotated[Path, typer.Option("--io", help="I/O configuration file (an [io] table: backend, channels, "
+                                                     "scaling, limits; see examples/io_*.toml).")]
+ForceOption = Annotated[bool, typer.Option("--force", help="Replace existing output files.")]
+StatusOption = Annotated[bool, typer.Option("--status/--no-status", help="Live one-line status while running.")]
+RtOption = Annotated[Optional[bool], typer.Option("--rt/--no-rt", help="Apply the real-time settings (SCHED_FIFO, "
+                                                  "mlockall, CPU pinning, timer slack, frozen GC); default: the file's.")]
+
+
+def _console(stderr: bool = False):
+    from rich.console import Console
+
+    return Console(stderr=stderr, highlight=False, soft_wrap=True)
+
+
+def _finish(report, what: str) -> None:
+    """Print a run's summary and files; a run that did not complete ends the command with its exit code."""
+    from rich.markup import escape
+
+    from .status import summary_lines
+
+    out = _console()
+    for line in summary_lines(report.summary):
+        out.print(escape(line))
+    for p in report.files:
+        out.print(f"wrote {escape(str(p))}")
+    if report.exit_code != 0:
+        err = _console(stderr=True)
+        err.print(f"[bold red]{escape(what)} stopped:[/] {escape(report.message)}")
+        if report.outcome.traceback:
+            err.print(escape(report.outcome.traceback.rstrip()))
+        raise typer.Exit(report.exit_code)
+
+
+def _clamp_notice(cfg) -> None:
+    if not cfg.simulated:
+        _console().print(f"deadband learning on the {cfg.backend.value} rig: the rod must be clamped at mid-stroke "
+                         "(paper §4.1); Ctrl-C stops with both valves at 5 V")
+
+
+def _io(path: Path, realtime: Optional[bool]):
+    from .config import load_io_config
+    from .session import replace_timing
+
+    cfg = load_io_config(path)
+    return cfg if realtime is None else replace_timing(cfg, realtime=realtime)
+
+
+def run(
+    scenario: Annotated[str, typer.Argument(help="Built-in scenario name or a scenario TOML file.")],
+    io: IoOption,
+    calibration: Annotated[Optional[Path], typer.Option("--calibration", help="Deadband calibration file (from "
+                                                        "`pneuservo calibrate --io`).")] = None,
+    out: Annotated[Path, typer.Option("--out", help="Output folder: the log stream, the result (Parquet), the "
+                                      "lateness histogram and a summary.")] = Path("out/rt"),
+    force: ForceOption = False,
+    overrides: Annotated[Optional[list[str]], typer.Option("--set", help="Override a scenario field, key=value "
+                                                           "(repeatable).")] = None,
+    status: StatusOption = True,
+    realtime: RtOption = None,
+) -> None:
+    """Run a scenario on the rig of an I/O configuration at its control rate (position, force or calibration)."""
+    from ..control import load_calibration
+    from ..files import check_output_dir
+    from ..params import ParameterError
+    from ..sim.run import needs_own_learning, resolve_calibration
+    from ..sim.scenario import apply_overrides, builtin_scenario, resolve_scenario
+    from .session import calibrate_on_rig, run_on_rig
+
+    cfg = _io(io, realtime)
+    sc = resolve_scenario(scenario)
+    if overrides:
+        sc = apply_overrides(sc, list(overrides))
+    out = check_output_dir(out)
+    cal = load_calibration(calibration) if calibration is not None else resolve_calibration(sc)
+    if sc.name == "deadband_learning":
+        _clamp_notice(cfg)
+        report = calibrate_on_rig(cfg, out, stem=sc.name, overwrite=force, status=status, scenario=sc)
+        _finish(report, "calibration")
+        from ..control import save_calibration
+
+        path = save_calibration(report.calibration, out / f"{sc.name}_calibration.toml", overwrite=force)
+        _console().print(f"wrote {path}")
+        return
+    if needs_own_learning(sc, cal):
+        if not cfg.simulated:
+            raise ParameterError(f"scenario {sc.name!r} has calibration = 'learn': on a real rig run `pneuservo "
+                                 f"calibrate --io {io}` first (rod clamped at mid-stroke) and pass --calibration FILE")
+        _console().print(f"{sc.name}: learning the deadband first ({cfg.backend.value} backend)")
+        learn = calibrate_on_rig(cfg, out, stem=f"{sc.name}_learning", overwrite=force, status=status,
+                                 scenario=builtin_scenario("deadband_learning"), rig_scenario=sc)
+        _finish(learn, "calibration")
+        cal = learn.calibration
+    report = run_on_rig(sc, cfg, cal, out, overwrite=force, status=status)
+    _finish(report, "run")
+
+
+def calibrate(
+    io: IoOption,
+    out: Annotated[Path, typer.Option("--out", help="Calibration file to write (TOML); the learning run's log "
+                                      "goes beside it.")] = Path("deadband.toml"),
+    force: ForceOption = False,
+    status: StatusOption = True,
+    realtime: RtOption = None,
+) -> None:
+    """Learn the valves' deadband on the rig (paper §4.1): clamp the rod at mid-stroke first."""
+    from ..control import save_calibration
+    from ..files import check_writable
+    from .session import calibrate_on_rig
+
+    cfg = _io(io, realtime)
+    out = check_writable(out, force)
+    _clamp_notice(cfg)
+    report = calibrate_on_rig(cfg, out.parent, stem=f"{out.stem}_learning", overwrite=force, status=status)
+    _finish(report, "calibration")
+    path = save_calibration(report.calibration, out, overwrite=force)
+    _console().print(f"wrote {path}")
+
+
+def hil_serve(
+    rig: Annotated[Optional[Path], typer.Option("--rig", help="Rig TOML file the plant starts from (default: "
+                                                "the paper's rig).")] = None,
+    port: Annotated[int, typer.Option("--port", help="UDP port (0: any free port, printed).")] = 47800,
+    host: Annotated[str, typer.Option("--host", help="Address to listen on.")] = "127.0.0.1",
+    mode: Annotated[str, typer.Option("--mode", help="lockstep (one period per command: deterministic) or "
+                                      "free (the plant runs on its own clock).")] = "lockstep",
+    watchdog: Annotated[Optional[int], typer.Option("--watchdog", help="Silent periods before the plant goes to "
+                                                    "5 V (default 5 free-running, 200 lockstep).")] = None,
+    fault: Annotated[Optional[list[str]], typer.Option("--fault", help="Fault rule kind@start[:count[:value]] "
+                                                       "for every session (repeatable).")] = None,
+    test_hooks: Annotated[bool, typer.Option("--test-hooks", help="Accept fault rules from clients (tests only).")] = False,
+    once: Annotated[bool, typer.Option("--once", help="Exit after one session.")] = False,
+    log_dir: Annotated[Optional[Path], typer.Option("--log-dir", help="Write a JSON summary of each session "
+                                                    "there.")] = None,
+    realtime: Annotated[bool, typer.Option("--rt", help="Free-running mode: apply the real-time settings.")] = False,
+) -> None:
+    """Serve pneuservo's simulated rig over UDP: the plant side of hardware-in-the-loop runs."""
+    from ..params import ParameterError
+    from ..plant import load_rig
+    from .config import TimingConfig
+    from .hil import HilServer
+
+    if not 0 <= port <= 65535:
+        raise ParameterError(f"--port {port}: allowed range is [0, 65535]")
+    rig_base = load_rig(rig) if rig is not None else None
+    timing = TimingConfig(realtime=realtime) if realtime else None
+    server = HilServer(rig_base, host, port, mode, watchdog, fault or (), test_hooks, log_dir=log_dir, timing=timing)
+
+    def stop(signum, frame) -> None:
+        server.stop_requested = True
+
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        server.warm_up()
+        print(f"pneuservo HIL plant server listening on udp://{server.host}:{server.port} "
+              f"({server.mode}, watchdog {server.watchdog_periods} periods)", flush=True)
+        sessions = server.serve(max_sessions=1 if once else None)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        server.close()
+    for s in sessions:
+        print(f"session {s['session']}: {s['scenario']}, {s['samples']} samples, ended: {s['end']}", flush=True)
+
+
+hil_app = typer.Typer(help="Hardware in the loop: pneuservo's simulated rig behind UDP.", no_args_is_help=True)
+hil_app.command("serve")(hil_serve)

@@ -1,0 +1,370 @@
+"""The ``[io]`` table: which backend drives the rig, its channels, sensor scaling, limits and timing.
+
+Every field is a :func:`pneuservo.params.spec` field with a unit and a range, in frozen
+dataclasses read through :func:`pneuservo.params.from_dict`, so a bad value gives one
+:class:`~pneuservo.params.ParameterError` line naming the field (``io.safety.p_max``) and the
+allowed range. :func:`load_io_config` reads a file with :func:`pneuservo.params.load_toml`.
+
+Sensor scaling is affine per channel: ``x = offset + gain · V`` (m, Pa); the valve outputs
+are the inverse, ``V_device = (u − offset) / gain`` with ``u`` the valve command 0–10 V
+(``gain = 2`` for a ×2 amplifier behind a 0–5 V DAC). The defaults describe the paper's
+rig (§3): a potentiometer giving 5 V over the 50.8 mm stroke, pressure sensors giving
+0–5 V over 0–690 kPa absolute, and a 0–10 V DAC wired straight to the valves.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+
+from ..params import ParameterError, from_dict, load_toml, spec, validate
+
+__all__ = ["BackendName", "TimingStrategy", "UdpMode", "ComediReference", "NiTerminal", "PositionScale",
+           "PressureScale", "ValveScale", "IoScaling", "IoChannels", "SafetyConfig", "TimingConfig", "SimIo",
+           "UdpIo", "NidaqmxIo", "ComediIo", "LabjackIo", "IoConfig", "load_io_config", "io_config_from_dict"]
+
+
+class BackendName(str, Enum):
+    """The I/O backends (:mod:`pneuservo.rt.io` registers them by these names)."""
+
+    SIM = "sim"          #: pneuservo's own simulated rig, in process
+    UDP = "udp"          #: hardware in the loop: a plant server over UDP (:mod:`pneuservo.rt.hil`)
+    NIDAQMX = "nidaqmx"  #: National Instruments DAQ (NI-DAQmx driver + the nidaqmx package)
+    COMEDI = "comedi"    #: Linux comedi cards, such as the paper's PCI-DAS1200 (python3-comedilib)
+    LABJACK = "labjack"  #: LabJack T4/T7/T8 (LJM library + the labjack-ljm package)
+
+
+class TimingStrategy(str, Enum):
+    """How the loop waits for each period's deadline (docs/realtime.md, "Timing")."""
+
+    AUTO = "auto"              #: device if the backend paces, free for the unpaced sim, else sleep_spin
+    DEVICE = "device"          #: no waiting: the backend's read blocks on the device clock
+    SLEEP_SPIN = "sleep_spin"  #: absolute clock_nanosleep to ``spin`` before the deadline, then spin
+    SLEEP = "sleep"            #: absolute clock_nanosleep to the deadline
+    SPIN = "spin"              #: spin the whole period (never with realtime = true: RT throttling)
+    FREE = "free"              #: no waiting at all: as fast as the backend answers (simulation, tests)
+
+
+class UdpMode(str, Enum):
+    """How the HIL plant server advances (:mod:`pneuservo.rt.hil`)."""
+
+    LOCKSTEP = "lockstep"  #: one control period per command: deterministic
+    FREE = "free"          #: on the server's own 1 kHz clock: the controller is paced by it
+
+
+class ComediReference(str, Enum):
+    """Analog reference of the comedi input channels (comedi's AREF_*)."""
+
+    GROUND = "ground"
+    COMMON = "common"
+    DIFF = "diff"
+    OTHER = "other"
+
+
+class NiTerminal(str, Enum):
+    """NI-DAQmx input terminal configuration (nidaqmx.constants.TerminalConfiguration)."""
+
+    DEFAULT = "default"
+    RSE = "rse"
+    NRSE = "nrse"
+    DIFF = "diff"
+    PSEUDO_DIFF = "pseudo_diff"
+
+
+def _nonzero_gain(obj) -> None:
+    validate(obj)
+    if obj.gain == 0.0:
+        raise ParameterError(f"{type(obj).__name__}.gain = 0: must not be zero (the scaling must be invertible)")
+
+
+@dataclass(frozen=True)
+class PositionScale:
+    """Position sensor: ``x = offset + gain · V``."""
+
+    gain: float = spec(0.0508 / 5.0, "m/V", -10.0, 10.0, "metres per volt (paper: 5 V over the 50.8 mm stroke)")
+    offset: float = spec(0.0, "m", -10.0, 10.0, "position at 0 V")
+
+    def __post_init__(self) -> None:
+        _nonzero_gain(self)
+
+
+@dataclass(frozen=True)
+class PressureScale:
+    """Pressure sensor: ``p = offset + gain · V`` (absolute pressure)."""
+
+    gain: float = spec(690e3 / 5.0, "Pa/V", -1e8, 1e8, "pascals per volt (paper: 0-690 kPa abs over 0-5 V)")
+    offset: float = spec(0.0, "Pa", -1e8, 1e8, "absolute pressure at 0 V")
+
+    def __post_init__(self) -> None:
+        _nonzero_gain(self)
+
+
+@dataclass(frozen=True)
+class ValveScale:
+    """Valve output: the valve sees ``u = offset + gain · V_device``."""
+
+    gain: float = spec(1.0, "V/V", -100.0, 100.0, "valve volts per device volt (2 for a x2 amplifier)")
+    offset: float = spec(0.0, "V", -100.0, 100.0, "valve volts at 0 V from the device")
+
+    def __post_init__(self) -> None:
+        _nonzero_gain(self)
+
+    def device_volts(self, u: float) -> float:
+        """Device output (V) that gives the valve command ``u`` (V)."""
+        return (u - self.offset) / self.gain
+
+    def valve_volts(self, v: float) -> float:
+        """Valve command (V) that the device output ``v`` (V) gives."""
+        return self.offset + self.gain * v
+
+
+@dataclass(frozen=True)
+class IoScaling:
+    """Scaling of the three sensors and the two valve outputs."""
+
+    position: PositionScale = field(default_factory=PositionScale)
+    p1: PressureScale = field(default_factory=PressureScale)
+    p2: PressureScale = field(default_factory=PressureScale)
+    valve1: ValveScale = field(default_factory=ValveScale)
+    valve2: ValveScale = field(default_factory=ValveScale)
+
+
+@dataclass(frozen=True)
+class IoChannels:
+    """Physical channels: comedi channel numbers, NI names (``Dev1/ai0``) or LabJack names (``AIN0``, ``DAC0``)."""
+
+    position: str | int = "0"
+    p1: str | int = "1"
+    p2: str | int = "2"
+    valve1: str | int = "0"
+    valve2: str | int = "1"
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (str, int)):
+                raise ParameterError(f"IoChannels.{f.name} = {value!r}: expected a channel name or number")
+            object.__setattr__(self, f.name, str(value).strip())
+            if not getattr(self, f.name):
+                raise ParameterError(f"IoChannels.{f.name}: empty channel name")
+
+    @property
+    def inputs(self) -> tuple[str, str, str]:
+        """``(position, p1, p2)``."""
+        return self.position, self.p1, self.p2  # type: ignore[return-value]
+
+    @property
+    def outputs(self) -> tuple[str, str]:
+        """``(valve1, valve2)``."""
+        return self.valve1, self.valve2  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """When the runtime sends both valves to 5 V (the safe state, latched for the rest of the run)."""
+
+    x_min: float = spec(-0.002, "m", -1.0, 1.0, "lowest allowed measured position")
+    x_max: float = spec(0.0528, "m", -1.0, 1.0, "highest allowed measured position (stroke + 2 mm)")
+    p_min: float = spec(50e3, "Pa", 0.0, 1e8, "lowest allowed measured absolute pressure (a dead sensor reads ~0)")
+    p_max: float = spec(680e3, "Pa", 0.0, 1e8, "highest allowed measured absolute pressure (sensor full scale 690 kPa)")
+    max_consecutive_misses: int = spec(3, "-", 1, 1_000_000, "missed periods in a row that trip")
+    max_miss_fraction: float = spec(0.01, "-", 0.0, 1.0, "trip when more than this fraction of the periods in any miss_window is missed")
+    miss_window: float = spec(1.0, "s", 0.001, 3600.0, "length of the sliding window of the miss-rate and link-fault rules")
+    link_fault_limit: int = spec(3, "-", 1, 1_000_000, "duplicate, out-of-order or malformed packets within miss_window that trip")
+    controller_fault_samples: int = spec(3, "-", 1, 1_000_000, "consecutive samples with the controller's fault flag that trip")
+    post_fault_time: float = spec(0.05, "s", 0.0, 60.0, "time the loop keeps reading and logging (valves at 5 V) after a trip")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if not self.x_min < self.x_max:
+            raise ParameterError(f"SafetyConfig.x_min = {self.x_min!r} m: must be below x_max = {self.x_max!r} m")
+        if not self.p_min < self.p_max:
+            raise ParameterError(f"SafetyConfig.p_min = {self.p_min!r} Pa: must be below p_max = {self.p_max!r} Pa")
+
+
+@dataclass(frozen=True)
+class TimingConfig:
+    """Waiting for deadlines and the optional real-time process settings."""
+
+    strategy: TimingStrategy = TimingStrategy.AUTO
+    spin: float = spec(200e-6, "s", 0.0, 0.1, "sleep_spin: stop sleeping this long before the deadline and spin")
+    late_limit: float = spec(0.5, "-", 0.0, 100.0, "periods a wake-up may be late before its deadline counts as missed")
+    realtime: bool = spec(False, "-", doc="apply the real-time settings below (each reported as applied or not)")
+    priority: int = spec(80, "-", 1, 99, "SCHED_FIFO priority")
+    cpu: int = spec(-1, "-", -1, 4095, "CPU to pin the loop to (-1: do not pin)")
+    lock_memory: bool = spec(True, "-", doc="mlockall(MCL_CURRENT | MCL_FUTURE)")
+    timer_slack: float = spec(1e-9, "s", 1e-9, 0.1, "PR_SET_TIMERSLACK: how late the kernel may wake a sleep")
+    freeze_gc: bool = spec(True, "-", doc="gc.collect(), gc.freeze(), gc.disable() for the run")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if self.realtime and self.strategy is TimingStrategy.SPIN:
+            # SCHED_FIFO + a whole-period spin: RT throttling stalls the loop ~50 ms each second
+            raise ParameterError("TimingConfig.strategy = 'spin': not allowed with realtime = true "
+                                 "(a SCHED_FIFO busy-wait is throttled by the kernel); use 'sleep_spin'")
+
+
+@dataclass(frozen=True)
+class SimIo:
+    """``sim`` backend: pneuservo's rig in process."""
+
+    realtime: bool = spec(False, "-", doc="pace the loop at the control period (false: as fast as possible)")
+
+
+@dataclass(frozen=True)
+class UdpIo:
+    """``udp`` backend: the HIL plant server."""
+
+    host: str = "127.0.0.1"
+    port: int = spec(47800, "-", 1, 65535, "server UDP port")
+    local_port: int = spec(0, "-", 0, 65535, "client UDP port (0: any free port)")
+    mode: UdpMode = UdpMode.LOCKSTEP
+    timeout: float = spec(1e-3, "s", 1e-5, 60.0, "how long a read waits for the period's measurement")
+    connect_timeout: float = spec(30.0, "s", 0.01, 600.0, "how long to wait for the server to accept the session "
+                                  "(its first one may compile kernels)")
+    faults: tuple[str, ...] = ()  #: fault-injection rules sent to a server started with test hooks (pneuservo.rt.faults)
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if not self.host or not isinstance(self.host, str):
+            raise ParameterError(f"UdpIo.host = {self.host!r}: expected a host name or address")
+
+
+@dataclass(frozen=True)
+class NidaqmxIo:
+    """``nidaqmx`` backend: hardware-timed single point, AO clocked from the AI sample clock."""
+
+    device: str = "Dev1"
+    terminal: NiTerminal = NiTerminal.RSE
+    ai_min: float = spec(0.0, "V", -100.0, 100.0, "lowest input voltage expected")
+    ai_max: float = spec(10.0, "V", -100.0, 100.0, "highest input voltage expected")
+    ao_min: float = spec(0.0, "V", -100.0, 100.0, "lowest output voltage")
+    ao_max: float = spec(10.0, "V", -100.0, 100.0, "highest output voltage")
+    watchdog_timeout: float = spec(0.01, "s", 0.0, 100.0, "device watchdog expiring the outputs to 5 V (0: none)")
+    read_timeout: float = spec(0.01, "s", 1e-4, 10.0, "how long a read waits for its sample clock")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if not re.fullmatch(r"[A-Za-z0-9_\-]+", self.device):
+            raise ParameterError(f"NidaqmxIo.device = {self.device!r}: expected a device name such as 'Dev1'")
+        for lo, hi in (("ai_min", "ai_max"), ("ao_min", "ao_max")):
+            if not getattr(self, lo) < getattr(self, hi):
+                raise ParameterError(f"NidaqmxIo.{lo} = {getattr(self, lo)!r} V: must be below {hi} = {getattr(self, hi)!r} V")
+
+
+@dataclass(frozen=True)
+class ComediIo:
+    """``comedi`` backend: one instruction list per read and per write."""
+
+    device: str = "/dev/comedi0"
+    ai_subdevice: int = spec(-1, "-", -1, 255, "analog input subdevice (-1: the first AI subdevice)")
+    ao_subdevice: int = spec(-1, "-", -1, 255, "analog output subdevice (-1: the first AO subdevice)")
+    ai_range: int = spec(0, "-", 0, 255, "input range index (comedi_get_range)")
+    ao_range: int = spec(0, "-", 0, 255, "output range index (the PCI-DAS1200's 0-10 V range on most set-ups)")
+    aref: ComediReference = ComediReference.GROUND
+    combined: bool = spec(False, "-", doc="one ioctl per period: the command goes out with the next period's reads")
+
+
+@dataclass(frozen=True)
+class LabjackIo:
+    """``labjack`` backend: LJM command-response paced by startInterval / waitForNextInterval."""
+
+    device_type: str = "T7"
+    connection: str = "USB"
+    identifier: str = "ANY"
+    ai_range: float = spec(10.0, "V", 0.01, 10.0, "AIN range, +/- V")
+    resolution_index: int = spec(0, "-", 0, 12, "AIN resolution index (0: device default; higher is slower)")
+    settling: float = spec(0.0, "s", 0.0, 0.05, "AIN settling time (0: automatic)")
+    watchdog_timeout: float = spec(0.0, "s", 0.0, 3600.0, "device watchdog setting DAC0/DAC1 to 5 V (0: leave unchanged)")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        for name in ("device_type", "connection", "identifier"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name):
+                raise ParameterError(f"LabjackIo.{name} = {getattr(self, name)!r}: expected a non-empty string")
+
+
+_COMEDI_CHANNEL = re.compile(r"\d{1,3}")
+_LJM_INPUT = re.compile(r"AIN\d{1,3}")
+_LJM_OUTPUT = re.compile(r"T?DAC\d{1,2}")
+_NI_INPUT = re.compile(r"[A-Za-z0-9_\-]+/ai\d+")
+_NI_OUTPUT = re.compile(r"[A-Za-z0-9_\-]+/ao\d+")
+
+
+@dataclass(frozen=True)
+class IoConfig:
+    """The whole ``[io]`` table."""
+
+    backend: BackendName = BackendName.SIM
+    #: rig TOML the controller (and the sim plant) is built for, relative to the io file ("": the paper's rig);
+    #: its control_period is the loop's period (the controller integrates with it)
+    rig: str = ""
+    channels: IoChannels = field(default_factory=IoChannels)
+    scaling: IoScaling = field(default_factory=IoScaling)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    timing: TimingConfig = field(default_factory=TimingConfig)
+    sim: SimIo = field(default_factory=SimIo)
+    udp: UdpIo = field(default_factory=UdpIo)
+    nidaqmx: NidaqmxIo = field(default_factory=NidaqmxIo)
+    comedi: ComediIo = field(default_factory=ComediIo)
+    labjack: LabjackIo = field(default_factory=LabjackIo)
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if not isinstance(self.rig, str):
+            raise ParameterError(f"IoConfig.rig = {self.rig!r}: expected the path of a rig TOML file")
+        checks = {
+            BackendName.COMEDI: (_COMEDI_CHANNEL, _COMEDI_CHANNEL, "comedi channels are numbers (0, 1, ...)"),
+            BackendName.LABJACK: (_LJM_INPUT, _LJM_OUTPUT, "LabJack channels are AIN0, AIN1, ... in and DAC0, DAC1 or TDACn out"),
+            BackendName.NIDAQMX: (_NI_INPUT, _NI_OUTPUT, "NI channels are 'Dev1/ai0', ... in and 'Dev1/ao0', ... out"),
+        }
+        if self.backend in checks:
+            inp, out, hint = checks[self.backend]
+            names = ("position", "p1", "p2", "valve1", "valve2")
+            for name, value, pattern in zip(names, (*self.channels.inputs, *self.channels.outputs), (inp,) * 3 + (out,) * 2):
+                if not pattern.fullmatch(value):
+                    raise ParameterError(f"IoConfig.channels.{name} = {value!r}: {hint}")
+            if len(set(self.channels.inputs)) != 3 or len(set(self.channels.outputs)) != 2:
+                raise ParameterError(f"IoConfig.channels: every input and every output needs its own channel "
+                                     f"(inputs {list(self.channels.inputs)}, outputs {list(self.channels.outputs)})")
+
+    @property
+    def simulated(self) -> bool:
+        """True for the backends whose plant is a simulation (sim, udp): they can learn a deadband on their own."""
+        return self.backend in (BackendName.SIM, BackendName.UDP)
+
+
+def io_config_from_dict(data: dict, source: str = "io") -> IoConfig:
+    """An :class:`IoConfig` from the contents of an ``[io]`` table (errors name ``io.<field>``)."""
+    try:
+        return from_dict(IoConfig, data, path="io")
+    except ParameterError as exc:
+        raise ParameterError(f"{source}: {exc}" if source != "io" else str(exc)) from None
+
+
+def load_io_config(path: str | Path) -> IoConfig:
+    """Read an I/O configuration file: a TOML file with one ``[io]`` table.
+
+    A relative ``rig`` path is taken relative to the file's folder.
+
+    Raises
+    ------
+    ParameterError
+        The file is missing or unreadable, has no ``[io]`` table, or a field is unknown, of the
+        wrong type or out of range (one line naming the file, the field and the allowed range).
+    """
+    p = Path(path)
+    data = load_toml(p, "I/O configuration file")
+    extra = sorted(set(data) - {"io"})
+    if extra:
+        raise ParameterError(f"{p}: unknown table {extra[0]!r}; an I/O configuration file has one [io] table")
+    if "io" not in data:
+        raise ParameterError(f"{p}: no [io] table (an I/O configuration file starts with [io] and backend = ...)")
+    cfg = io_config_from_dict(data["io"], source=str(p))
+    if cfg.rig:
+        rig = Path(cfg.rig)
+        cfg = dataclasses.replace(cfg, rig=str(rig if rig.is_absolute() else (p.parent / rig)))
+    return cfg

@@ -1,0 +1,185 @@
+"""The log writer's own process: drains the shared-memory ring into an Arrow IPC stream; reads such a stream back.
+
+The research notes (``../shared/research/realtime.md`` §4) measured that a thread formatting
+text in the loop's process makes every period miss (it holds the GIL), so the loop only
+copies one row per period into a preallocated ring in shared memory
+(:mod:`pneuservo.rt.recorder`) and this process, started before the run, does the rest:
+every ``interval`` seconds it takes the rows written since the last time, appends them to
+the stream file as one record batch and flushes it, and (optionally) redraws the live
+status line. It ignores SIGINT (a Ctrl-C on the terminal reaches the whole process group:
+the loop handles it and tells this process when to finish), finishes on its own when the
+loop's process dies, and always closes the stream properly, so the file is complete and
+readable however the run ended. It imports only NumPy and pyarrow (and Rich for the status).
+
+Shared-memory layout: an int64 header (:data:`HEADER` slots) then a float64 ring
+``[capacity, n_columns]``. The loop writes row ``head % capacity``, then ``head += 1``;
+this process publishes ``tail`` (rows written to the file).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from typing import Any
+
+__all__ = ["HEAD", "TAIL", "DONE", "READY", "LOST", "CLOSED", "HEADER", "HEADER_BYTES", "META_KEY", "drain_main",
+           "read_log_stream", "main"]
+
+HEAD, TAIL, DONE, READY, LOST, CLOSED, MAX_WRITE_NS, BATCHES = range(8)
+HEADER = 8
+HEADER_BYTES = HEADER * 8
+#: schema-metadata key of the stream (units and run metadata as JSON)
+META_KEY = b"pneuservo_rt"
+
+
+def drain_main(shm_name: str, capacity: int, names: list[str], units: dict[str, str], path: str, metadata: str,
+               overwrite: bool, parent_pid: int, interval: float, status: dict[str, Any] | None) -> None:
+    """Entry point of the writer process (arguments as :class:`pneuservo.rt.recorder.StreamRecorder` passes them)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    stop = {"term": False}
+    signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("term", True))
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.ipc as ipc
+
+    buf, release = _attach(shm_name, HEADER_BYTES + capacity * len(names) * 8)
+    ncols = len(names)
+    header = np.ndarray((HEADER,), dtype=np.int64, buffer=buf, offset=0)
+    ring = np.ndarray((capacity, ncols), dtype=np.float64, buffer=buf, offset=HEADER_BYTES)
+    flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if overwrite else os.O_EXCL)
+    fd = os.open(path, flags, 0o666)
+    sink = os.fdopen(fd, "wb")
+    meta = {META_KEY: json.dumps({"units": units, "metadata": json.loads(metadata)}).encode()}
+    schema = pa.schema([pa.field(n, pa.float64()) for n in names], metadata=meta)
+    writer = ipc.new_stream(sink, schema)
+    sink.flush()
+    live = None
+    if status is not None:
+        from .status import LiveStatus
+
+        live = LiveStatus(status)
+    header[READY] = 1
+    tail = 0
+    try:
+        while True:
+            done = bool(header[DONE]) or stop["term"] or os.getppid() != parent_pid
+            head = int(header[HEAD])
+            if head > tail:
+                if head - tail > capacity:  # the loop lapped the ring: those rows are gone
+                    header[LOST] += head - tail - capacity
+                    tail = head - capacity
+                t0 = time.monotonic_ns()
+                idx = np.arange(tail, head) % capacity
+                cols = np.ascontiguousarray(ring[idx].T)
+                writer.write_batch(pa.record_batch([pa.array(c) for c in cols], schema=schema))
+                sink.flush()
+                header[MAX_WRITE_NS] = max(int(header[MAX_WRITE_NS]), time.monotonic_ns() - t0)
+                header[BATCHES] += 1
+                tail = head
+                header[TAIL] = tail
+                if live is not None:
+                    live.update(cols[:, -1])
+            if done and int(header[HEAD]) == tail:
+                break
+            time.sleep(interval)
+    finally:
+        writer.close()
+        sink.flush()
+        os.fsync(sink.fileno())
+        sink.close()
+        if live is not None:
+            live.stop()
+        header[CLOSED] = 1
+        del header, ring
+        release()
+
+
+def _attach(name: str, size: int):
+    """Map the loop's shared-memory segment; returns ``(buffer, release)``.
+
+    On Linux the segment is the file ``/dev/shm/<name>``: mapping it directly keeps this
+    process's ``multiprocessing`` resource tracker out of it (the tracker would unlink a
+    segment it thinks this process leaked; the loop's process owns it).
+    """
+    import mmap
+
+    path = os.path.join("/dev/shm", name.lstrip("/"))
+    if os.path.exists(path):
+        fd = os.open(path, os.O_RDWR)
+        try:
+            mm = mmap.mmap(fd, size)
+        finally:
+            os.close(fd)
+        return mm, mm.close
+    from multiprocessing import resource_tracker, shared_memory  # pragma: no cover - not Linux
+
+    shm = shared_memory.SharedMemory(name=name)
+    try:
+        resource_tracker.unregister(shm._name, "shared_memory")  # type: ignore[attr-defined]
+    except Exception:
+        pass
+    return shm.buf, shm.close
+
+
+def read_log_stream(path: str | os.PathLike):
+    """Read a runtime log stream, as much of it as is complete.
+
+    Returns
+    -------
+    (names, units, metadata, table, complete)
+        Column names, their units, the run metadata, a float64 array ``[rows, columns]``, and
+        whether the stream ended properly (False after a crash of the writer: the table then
+        holds every whole batch before the damage).
+
+    Raises
+    ------
+    ValueError
+        The file is not a runtime log stream (not even its schema is readable).
+    """
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.ipc as ipc
+
+    with open(path, "rb") as fh:
+        try:
+            reader = ipc.open_stream(fh)
+        except (pa.ArrowInvalid, OSError) as exc:
+            raise ValueError(f"{path}: not a readable runtime log stream ({exc})") from None
+        schema = reader.schema
+        raw = (schema.metadata or {}).get(META_KEY)
+        if raw is None:
+            raise ValueError(f"{path}: Arrow stream without pneuservo runtime metadata")
+        meta = json.loads(raw)
+        batches, complete = [], True
+        while True:
+            try:
+                batches.append(reader.read_next_batch())
+            except StopIteration:
+                break
+            except (pa.ArrowInvalid, OSError):
+                complete = False
+                break
+    names = list(schema.names)
+    if batches:
+        table = np.column_stack([np.concatenate([b.column(j).to_numpy() for b in batches]) for j in range(len(names))])
+    else:
+        table = np.empty((0, len(names)))
+    return names, meta["units"], meta["metadata"], table, complete
+
+
+def main() -> None:
+    """``python -m pneuservo.rt.drain``: the arguments of :func:`drain_main` as one JSON object on stdin.
+
+    A plain subprocess rather than ``multiprocessing``: a spawned ``multiprocessing`` child
+    re-imports the parent's main script, which would run a user's script a second time.
+    """
+    import sys
+
+    args = json.loads(sys.stdin.readline())
+    drain_main(**args)
+
+
+if __name__ == "__main__":
+    main()

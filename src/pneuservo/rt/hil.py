@@ -1,0 +1,480 @@
+"""The hardware-in-the-loop plant server: pneuservo's simulated rig behind UDP (``pneuservo hil serve``).
+
+A client (the ``udp`` backend) opens a session with a RESET packet naming the scenario the
+plant emulates (its rig changes, initial state, disturbances and noise seed, exactly as
+:func:`pneuservo.sim.run.prepare_run` builds them); the server answers ACK and the first
+measurement, then (:mod:`pneuservo.rt.protocol` has the packets):
+
+* **lockstep**: each command advances the plant by exactly one control period and is
+  answered by the next measurement. Deterministic: a lockstep run equals the in-process
+  run bit for bit. A repeated command (the client timed out) is answered by the last
+  measurement again.
+* **free-running**: the plant runs on the server's own clock (absolute deadlines,
+  :mod:`pneuservo.rt.timing`); at each tick it applies the newest command received,
+  advances one period and sends the measurement; the client is paced by these packets.
+
+Either way the server goes to 5 V by itself after ``watchdog_periods`` periods without a
+command (latched for the session, flagged in every later measurement), as a device
+watchdog would. Fault-injection rules (:mod:`pneuservo.rt.faults`) make it drop, delay,
+duplicate or reorder packets, go silent, corrupt sensor values or crash, for the tests.
+A JSON summary of each session (commands, retransmissions, watchdog, the last applied
+voltages, the time from an injected sensor fault to the client's 5 V command) is returned
+and, with ``log_dir``, written there.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import socket
+import time
+from pathlib import Path
+from typing import Any
+
+from ..constants import SAFE_COMMAND
+from ..params import ParameterError
+from . import protocol as pr
+from .faults import FaultPlan
+from .io import StatusFlag
+from .simplant import PlantDiverged, SimPlant
+from .timing import MonotonicClock, SleepSpinPacer
+
+__all__ = ["HilServer", "DEFAULT_PORT", "DEFAULT_WATCHDOG_PERIODS"]
+
+DEFAULT_PORT = 47800
+#: silent periods before the plant goes to 5 V: free-running / lockstep (in lockstep the plant's time stands
+#: still while it waits, so the wall-clock periods counted there tolerate a client pausing for a moment)
+DEFAULT_WATCHDOG_PERIODS = {"free": 5, "lockstep": 200}
+
+
+class _Session:
+    """One client session's plant, faults and counters."""
+
+    def __init__(self, server: "HilServer", peer, session_id: int, nonce: int, setup, faults: FaultPlan,
+                 scenario_name: str):
+        self.server = server
+        self.peer = peer
+        self.id = session_id
+        self.nonce = nonce
+        self.ack = b""
+        self.plant = SimPlant(setup)
+        self.faults = faults
+        self.buf = bytearray(pr.MEAS_STRUCT.size)
+        self.last_packet = b""
+        self.previous_packet = b""
+        self.held_packet = b""
+        self.delayed: list[tuple[int, bytes]] = []
+        self.t_echo = 0
+        self.watchdog_index = -1
+        self.safe_latched = False  # the client asked for 5 V: held for the rest of the session
+        self.first_safe_index = -1
+        self.fault_sent_ns = 0
+        self.fault_to_safe_ns = -1
+        self.end_reason = ""
+        self.counts = {"commands": 0, "retransmitted": 0, "ignored": 0, "late_commands": 0, "sent": 0,
+                       "repeated_resets": 0}
+        self.scenario_name = scenario_name
+        self.diverged = False
+
+    # ------------------------------------------------------------------ measurement packets
+    def measurement(self, flags: int) -> bytes:
+        """The MEAS packet of the plant's current sample (faults on sensor values applied)."""
+        plant, j = self.plant, self.plant.k
+        meas, tr, last = plant.meas, plant.truth, plant.last_inputs
+        x, p1, p2 = meas[1], meas[2], meas[3]
+        if self.faults:
+            if self.faults.active("nan", j):
+                x = math.nan
+                self._fault_started()
+            rule = self.faults.active("out_of_range", j)
+            if rule:
+                p1 = rule.value
+                self._fault_started()
+        if self.watchdog_index >= 0:
+            flags |= StatusFlag.PLANT_WATCHDOG
+        if plant.past_end:
+            flags |= StatusFlag.PLANT_END
+        if self.diverged:
+            flags |= StatusFlag.PLANT_FAULT
+        pr.MEAS_STRUCT.pack_into(self.buf, 0, pr.MAGIC, pr.VERSION, pr.MEAS, j & 0xFFFFFFFF, flags, self.t_echo,
+                                 time.monotonic_ns(), x, p1, p2, *tr, *last)
+        return bytes(self.buf)
+
+    def _fault_started(self) -> None:
+        if not self.fault_sent_ns:
+            self.fault_sent_ns = time.monotonic_ns()
+
+    def send(self, packet: bytes, j: int, free: bool) -> None:
+        """Send the measurement of sample ``j`` through the fault rules."""
+        f = self.faults
+        if f:
+            if f.active("crash", j):
+                os._exit(3)  # a crash: no clean-up, no goodbye (what the test of a killed plant needs)
+            if f.active("silent", j) or f.active("drop", j):
+                return
+            rule = f.active("delay", j)
+            if rule:
+                self.delayed.append((time.monotonic_ns() + int(rule.value * 1e9), packet))
+                return
+            if f.active("reorder", j):
+                if free:  # j is held back and goes out after j + 1
+                    if not self.held_packet:
+                        self.held_packet = packet
+                        return
+                else:  # one packet in flight: an older one arrives after the newest
+                    self._out(packet)
+                    if self.previous_packet:
+                        self._out(self.previous_packet)
+                    return
+            if f.active("duplicate", j):
+                self._out(packet)
+        self._out(packet)
+        if self.held_packet:
+            self._out(self.held_packet)
+            self.held_packet = b""
+
+    def _out(self, packet: bytes) -> None:
+        try:
+            self.server.sock.sendto(packet, self.peer)
+            self.counts["sent"] += 1
+        except OSError:  # the client is gone: its watchdog and ours handle it
+            pass
+
+    def flush_delayed(self) -> int | None:
+        """Send the delayed packets that are due; returns the next due time (ns) or None."""
+        if not self.delayed:
+            return None
+        now = time.monotonic_ns()
+        keep = []
+        for due, pkt in self.delayed:
+            if due <= now:
+                self._out(pkt)
+            else:
+                keep.append((due, pkt))
+        self.delayed = keep
+        return min((d for d, _ in keep), default=None)
+
+    def advance(self, u1: float, u2: float) -> None:
+        """One period with the command (5 V once the watchdog fired); the plant then samples."""
+        if self.watchdog_index >= 0 or self.safe_latched:
+            u1 = u2 = SAFE_COMMAND
+        try:
+            self.plant.apply(u1, u2)
+        except PlantDiverged:
+            self.diverged = True
+        self.plant.sample()
+
+    def command_seen(self, flags: int, u1: float, u2: float, t_send: int, seq: int) -> None:
+        self.counts["commands"] += 1
+        self.t_echo = t_send
+        if flags & pr.CMD_SAFE:
+            self.safe_latched = True
+        if flags & pr.CMD_SAFE or (u1 == SAFE_COMMAND and u2 == SAFE_COMMAND):
+            if self.first_safe_index < 0:
+                self.first_safe_index = seq
+            if self.fault_sent_ns and self.fault_to_safe_ns < 0:  # the first 5 V command after a sensor fault
+                self.fault_to_safe_ns = time.monotonic_ns() - self.fault_sent_ns
+
+    def summary(self) -> dict[str, Any]:
+        p = self.plant
+        return {"session": self.id, "mode": self.server.mode, "scenario": self.scenario_name, "samples": p.k,
+                "period": p.period, "watchdog_periods": self.server.watchdog_periods,
+                "watchdog_index": self.watchdog_index, "first_safe_command_index": self.first_safe_index,
+                "last_applied": [float(p.last_inputs[0]), float(p.last_inputs[1])],
+                "valves_held_at_5V": self.safe_latched or self.watchdog_index >= 0,
+                "fault_to_safe_s": self.fault_to_safe_ns * 1e-9 if self.fault_to_safe_ns >= 0 else None,
+                "faults": self.faults.texts(), "faults_applied": dict(self.faults.applied), "diverged": self.diverged,
+                "end": self.end_reason, **self.counts}
+
+
+class HilServer:
+    """The plant server (see the module docstring).
+
+    Parameters
+    ----------
+    rig_base : RigParams, optional
+        The rig the plant starts from (default: the paper's rig); each session's scenario
+        applies its rig changes on top.
+    host : str
+        Address to listen on.
+    port : int
+        UDP port (0: any free port; :attr:`port` tells which).
+    mode : str
+        ``"lockstep"`` or ``"free"``.
+    watchdog_periods : int, optional
+        Silent periods before the plant goes to 5 V (default :data:`DEFAULT_WATCHDOG_PERIODS`).
+    faults : iterable of str
+        Fault rules for every session (:func:`pneuservo.rt.faults.parse_fault`).
+    allow_remote_faults : bool
+        Accept fault rules from the client's RESET (test hooks; never on a shared network).
+    session_timeout : float
+        A session ends after this long without any command, s.
+    log_dir : path, optional
+        Write each session's JSON summary there (never over an existing file).
+    timing : TimingConfig, optional
+        Free-running mode: spin time, late limit and the real-time settings of the server.
+    """
+
+    def __init__(self, rig_base=None, host: str = "127.0.0.1", port: int = DEFAULT_PORT, mode: str = "lockstep",
+                 watchdog_periods: int | None = None, faults=(), allow_remote_faults: bool = False,
+                 session_timeout: float = 5.0, log_dir: str | os.PathLike | None = None, timing=None):
+        mode = getattr(mode, "value", mode)
+        if mode not in ("lockstep", "free"):
+            raise ParameterError(f"hil serve --mode {mode!r}: allowed values are 'lockstep', 'free'")
+        if watchdog_periods is not None and not (isinstance(watchdog_periods, int) and watchdog_periods >= 1):
+            raise ParameterError(f"hil serve --watchdog {watchdog_periods!r}: must be a whole number of periods >= 1")
+        self.rig_base = rig_base
+        self.mode = mode
+        self.watchdog_periods = watchdog_periods or DEFAULT_WATCHDOG_PERIODS[mode]
+        self.faults = FaultPlan.from_texts(faults)
+        self.allow_remote_faults = allow_remote_faults
+        self.session_timeout = session_timeout
+        self.log_dir = Path(log_dir) if log_dir else None
+        self.timing = timing
+        self.sessions: list[dict[str, Any]] = []
+        self.stop_requested = False
+        self._session_count = 0
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((host, port))
+        except OSError as exc:
+            self.sock.close()
+            raise ParameterError(f"hil serve: cannot listen on {host}:{port} ({exc.strerror})") from None
+        self.host, self.port = self.sock.getsockname()[:2]
+        self._rx = bytearray(pr.MAX_DATAGRAM)
+        self._rx_view = memoryview(self._rx)
+        self._pending = None  # a RESET that ended the previous session: the next session's start
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def warm_up(self) -> None:
+        """Build one plant now: its kernels load (or compile, after an edit of pneuservo's sources) before the
+        first client waits for its session."""
+        from ..sim.run import prepare_run
+        from ..sim.scenario import Calibration, builtin_scenario
+
+        sc = builtin_scenario("position_adaptive").replace(duration=0.01, metrics_start=0.0,
+                                                           calibration=Calibration.NONE)
+        SimPlant(prepare_run(sc, None, self.rig_base))
+
+    # ------------------------------------------------------------------ serving
+    def serve(self, max_sessions: int | None = None) -> list[dict[str, Any]]:
+        """Serve sessions until :attr:`stop_requested` (or ``max_sessions`` sessions); returns their summaries."""
+        while not self.stop_requested and (max_sessions is None or len(self.sessions) < max_sessions):
+            got, self._pending = self._pending or self._receive(0.2), None
+            if got is None:
+                continue
+            kind, size, peer = got
+            if kind == pr.RESET:
+                self._session(self._rx_view, size, peer)
+        return self.sessions
+
+    def _receive(self, timeout: float):
+        """One datagram within ``timeout`` s: ``(kind, size, peer)`` (kind 0: malformed) or None."""
+        r, _, _ = select.select([self.sock], [], [], max(timeout, 0.0))
+        if not r:
+            return None
+        try:
+            size, peer = self.sock.recvfrom_into(self._rx)
+        except (ConnectionError, OSError):
+            return None
+        return pr.packet_type(self._rx_view, size), size, peer
+
+    def _session(self, data, size: int, peer) -> None:
+        nonce = 0
+        try:
+            _, nonce, body = pr.unpack_control(data, size)
+            setup, faults, name = self._build(body)
+        except (ParameterError, ValueError, KeyError, TypeError) as exc:
+            self.sock.sendto(pr.pack_control(pr.ACK, nonce, {"ok": False, "error": str(exc)}), peer)
+            return
+        self._session_count += 1
+        s = _Session(self, peer, self._session_count, nonce, setup, faults, name)
+        s.ack = pr.pack_control(pr.ACK, nonce, {
+            "ok": True, "session": s.id, "mode": self.mode, "period": s.plant.period, "samples": s.plant.n,
+            "watchdog_periods": self.watchdog_periods})
+        self.sock.sendto(s.ack, peer)
+        s.plant.sample()
+        try:
+            (self._lockstep if self.mode == "lockstep" else self._free)(s)
+        finally:
+            summary = s.summary()
+            self.sessions.append(summary)
+            self._write_summary(summary)
+
+    def _build(self, body: dict[str, Any]):
+        from ..sim.run import build_rig, prepare_learning, prepare_run
+        from ..sim.scenario import scenario_from_dict
+
+        scenario = scenario_from_dict(body["scenario"])
+        base = self.rig_base
+        if body.get("rig_scenario"):
+            base = build_rig(scenario_from_dict(body["rig_scenario"]), base)
+        setup = prepare_learning(base, scenario) if body.get("learning") else prepare_run(scenario, None, base)
+        rules = list(self.faults.texts())
+        if body.get("faults"):
+            if not self.allow_remote_faults:
+                raise ParameterError("this server was started without test hooks: it takes no fault rules from clients")
+            rules.extend(body["faults"])
+        return setup, FaultPlan.from_texts(rules), scenario.name
+
+    def _write_summary(self, summary: dict[str, Any]) -> None:
+        if self.log_dir is None:
+            return
+        from ..files import OutputExistsError, write_json
+
+        for n in range(summary["session"], summary["session"] + 10_000):
+            try:
+                write_json(self.log_dir / f"session-{os.getpid()}-{n:04d}.json", summary)
+                return
+            except OutputExistsError:
+                continue
+
+    def _same_session(self, s: _Session, size: int) -> bool:
+        """A RESET the client sent again before our ACK reached it: answer it again, keep the session."""
+        try:
+            _, nonce, _ = pr.unpack_control(self._rx_view, size)
+        except ValueError:
+            return False
+        if nonce != s.nonce:
+            return False
+        s.counts["repeated_resets"] += 1
+        s._out(s.ack)
+        return True
+
+    # ------------------------------------------------------------------ lockstep
+    def _lockstep(self, s: _Session) -> None:
+        period_ns = int(round(s.plant.period * 1e9))
+        watchdog_ns = self.watchdog_periods * period_ns
+        timeout_ns = int(self.session_timeout * 1e9)
+        cmd = pr.CMD_STRUCT
+        rx = self._rx_view
+        s.last_packet = s.measurement(0)
+        s.send(s.last_packet, 0, free=False)
+        last_cmd = time.monotonic_ns()
+        while not self.stop_requested:
+            due = s.flush_delayed()
+            now = time.monotonic_ns()
+            wake = last_cmd + (timeout_ns if s.watchdog_index >= 0 else watchdog_ns)
+            if due is not None:
+                wake = min(wake, due)
+            got = self._receive((wake - now) * 1e-9)
+            now = time.monotonic_ns()
+            if got is None:
+                if s.watchdog_index < 0 and now - last_cmd >= watchdog_ns:
+                    s.watchdog_index = s.plant.k  # silent: the valves go to 5 V, latched
+                if now - last_cmd >= timeout_ns:
+                    s.end_reason = "client silent"
+                    return
+                continue
+            kind, size, peer = got
+            if peer != s.peer or kind == 0:
+                s.counts["ignored"] += 1
+                continue
+            if kind == pr.RESET and self._same_session(s, size):
+                continue
+            if kind in (pr.BYE, pr.RESET):
+                s.end_reason = "bye" if kind == pr.BYE else "new session"
+                if kind == pr.RESET:
+                    self._pending = got
+                return
+            if kind != pr.CMD:
+                s.counts["ignored"] += 1
+                continue
+            _, _, _, seq, flags, t_send, u1, u2 = cmd.unpack_from(rx)
+            j = s.plant.k
+            if s.faults and s.faults.active("silent", j):
+                continue  # gone silent: commands are not even heard
+            last_cmd = now
+            s.command_seen(flags, u1, u2, t_send, seq)
+            if seq == j:
+                s.advance(u1, u2)
+                s.previous_packet = s.last_packet
+                s.last_packet = s.measurement(0)
+                s.send(s.last_packet, s.plant.k, free=False)
+                if flags & pr.CMD_STOP:
+                    s.end_reason = "stop"
+                    return
+            elif seq < j:  # the client missed our answer: the same measurement again
+                s.counts["retransmitted"] += 1
+                retry = bytearray(s.last_packet)  # bytes 12-15: the flags word, after seq
+                flags_now = int.from_bytes(retry[12:16], "little") | StatusFlag.RETRANSMITTED
+                retry[12:16] = flags_now.to_bytes(4, "little")
+                s.send(bytes(retry), j, free=False)
+            else:
+                s.counts["ignored"] += 1
+
+    # ------------------------------------------------------------------ free-running
+    def _free(self, s: _Session) -> None:
+        from .realtime import RealtimeSettings
+
+        period_ns = int(round(s.plant.period * 1e9))
+        timing = self.timing
+        spin_ns = int((timing.spin if timing else 200e-6) * 1e9)
+        pacer = SleepSpinPacer(period_ns, MonotonicClock(), timing.late_limit if timing else 0.5, spin_ns)
+        rt = RealtimeSettings()
+        if timing is not None and timing.realtime:
+            rt.apply(timing)
+        cmd = pr.CMD_STRUCT
+        rx = self._rx_view
+        sock = self.sock
+        latest_seq, u1, u2 = -1, SAFE_COMMAND, SAFE_COMMAND
+        silent = 0
+        limit = max(1, int(self.session_timeout * 1e9 / period_ns))
+        sock.setblocking(False)
+        try:
+            pacer.start(time.monotonic_ns() + period_ns)
+            j = pacer.wait(0)
+            s.send(s.measurement(0), 0, free=True)
+            j = 1
+            while not self.stop_requested:
+                j = pacer.wait(j)
+                got_cmd = False
+                while True:  # every datagram that arrived during the period
+                    try:
+                        size, peer = sock.recvfrom_into(self._rx)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    except OSError:
+                        break
+                    kind = pr.packet_type(rx, size)
+                    if peer != s.peer or kind == 0:
+                        s.counts["ignored"] += 1
+                        continue
+                    if kind == pr.RESET and self._same_session(s, size):
+                        continue
+                    if kind in (pr.BYE, pr.RESET):
+                        s.end_reason = "bye" if kind == pr.BYE else "new session"
+                        if kind == pr.RESET:
+                            self._pending = (kind, size, peer)
+                        return
+                    if kind != pr.CMD:
+                        continue
+                    _, _, _, seq, flags, t_send, c1, c2 = cmd.unpack_from(rx)
+                    if s.faults and s.faults.active("silent", s.plant.k):
+                        continue
+                    got_cmd = True
+                    s.command_seen(flags, c1, c2, t_send, seq)
+                    if seq < s.plant.k - 1:
+                        s.counts["late_commands"] += 1
+                    if seq > latest_seq:
+                        latest_seq, u1, u2 = seq, c1, c2
+                        if flags & pr.CMD_STOP:
+                            s.end_reason = "stop"
+                            return
+                silent = 0 if got_cmd else silent + 1 + pacer.missed
+                if silent >= self.watchdog_periods and s.watchdog_index < 0:
+                    s.watchdog_index = s.plant.k
+                if silent >= limit:
+                    s.end_reason = "client silent"
+                    return
+                while s.plant.k < j:  # periods the server itself missed are lived through too
+                    s.advance(u1, u2)
+                s.flush_delayed()
+                s.send(s.measurement(0), j, free=True)
+                j += 1
+        finally:
+            sock.setblocking(True)
+            rt.restore()

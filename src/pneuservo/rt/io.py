@@ -1,0 +1,283 @@
+"""One I/O interface for every backend, and the registry that finds a backend by name.
+
+The lifecycle follows ros2_control's hardware interface: :meth:`IOBackend.open` (connect,
+configure channels, arm a device watchdog, both valves to 5 V), :meth:`~IOBackend.start`
+(start the sample clock or the session), then once per period :meth:`~IOBackend.read` →
+controller → :meth:`~IOBackend.write`, and :meth:`~IOBackend.stop` / :meth:`~IOBackend.close`.
+:meth:`~IOBackend.safe` sets both valves to :data:`~pneuservo.constants.SAFE_COMMAND` (5 V:
+spools centred, the overlap holds the air); it is idempotent, never raises, and every
+failure path calls it.
+
+Backends are registered by name as ``"module:Class"`` strings and imported only when
+asked for (:func:`backend_class`), so a vendor package (``nidaqmx``, ``labjack-ljm``,
+comedilib) is needed only by the user of that backend: each is an optional extra. Third
+parties add backends through the ``pneuservo.io_backends`` entry-point group.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..constants import SAFE_COMMAND
+from ..params import ParameterError
+
+__all__ = ["Sample", "Capabilities", "BackendError", "SampleMissed", "IOBackend", "StatusFlag", "N_TRUTH",
+           "TRUTH_NAMES", "register_backend", "backend_class", "backend_names", "create_backend", "import_vendor",
+           "clip_valve", "RunContext"]
+
+#: plant-truth signals a simulated backend can report with each sample, in this order (SimResult names, units)
+TRUTH_NAMES: tuple[tuple[str, str], ...] = (("x", "m"), ("v", "m/s"), ("p1", "Pa"), ("p2", "Pa"), ("z1", "V"),
+                                            ("z2", "V"), ("f_ext", "N"), ("p_supply", "Pa"))
+N_TRUTH = len(TRUTH_NAMES)
+
+
+class StatusFlag:
+    """Bits of :attr:`Sample.status` (a backend's report on the sample it returns)."""
+
+    OK = 0
+    PLANT_WATCHDOG = 1  #: the plant side's own watchdog fired (it holds 5 V after silent periods)
+    PLANT_FAULT = 2     #: the plant side reports a fault (simulated plant diverged, device error)
+    PLANT_END = 4       #: the simulated plant ran past the end of its scenario tables
+    RETRANSMITTED = 8   #: the sample was sent again after a lost or late command
+
+
+class Sample:
+    """One sample as a backend returns it; the object is reused, valid until the next read.
+
+    Attributes
+    ----------
+    index : int
+        Sample index k (time ``k · T`` of the device or plant clock).
+    t : float
+        Sample time, s (``index · period``: never the host's wall time).
+    x : float
+        Rod position, m.
+    p1, p2 : float
+        Chamber pressures, Pa absolute.
+    status : int
+        :class:`StatusFlag` bits.
+    anomalies : int
+        Packets discarded since the previous read (duplicate, out of order, malformed, foreign).
+    truth : ndarray or None
+        Plant truth (:data:`TRUTH_NAMES`) for simulated backends, else None.
+    """
+
+    __slots__ = ("index", "t", "x", "p1", "p2", "status", "anomalies", "truth")
+
+    def __init__(self, with_truth: bool = False):
+        self.index = -1
+        self.t = math.nan
+        self.x = self.p1 = self.p2 = math.nan
+        self.status = 0
+        self.anomalies = 0
+        self.truth = np.full(N_TRUTH, np.nan) if with_truth else None
+
+    def __repr__(self) -> str:
+        return (f"Sample(index={self.index}, t={self.t!r}, x={self.x!r}, p1={self.p1!r}, p2={self.p2!r}, "
+                f"status={self.status})")
+
+
+@dataclass(frozen=True)
+class Capabilities:
+    """What a backend can do.
+
+    Attributes
+    ----------
+    paces : bool
+        Its read blocks on a device or plant clock: the loop must not sleep as well.
+    hw_watchdog : bool
+        The device itself sets 5 V when the host stops talking (covers a killed process).
+    truth : bool
+        Samples carry the plant's true state (simulated plants).
+    simulated : bool
+        The plant is a simulation.
+    deferred_write : bool
+        A write reaches the valves with the next period's read (one period of latency).
+    applied_later : bool
+        What the plant applied during a period arrives with the next sample
+        (``previous_inputs``: u1, u2 V, f_ext N, p_supply Pa).
+    """
+
+    paces: bool = False
+    hw_watchdog: bool = False
+    truth: bool = False
+    simulated: bool = False
+    deferred_write: bool = False
+    applied_later: bool = False
+
+
+class BackendError(RuntimeError):
+    """The device or link failed: the runtime goes to the safe state and stops."""
+
+
+class SampleMissed(Exception):
+    """No sample this period (a timeout or a late read the device reports): counted as a miss."""
+
+
+@dataclass
+class RunContext:
+    """What a simulated backend needs to build its plant for one run.
+
+    Attributes
+    ----------
+    setup : RunSetup
+        The run as :func:`pneuservo.sim.run.prepare_run` (or ``prepare_learning``) assembled it.
+    learning : bool
+        The run is the deadband-learning calibration (paper §4.1; the rod is blocked).
+    rig_scenario : Scenario or None
+        For a learning run done before another scenario: that scenario, whose rig changes the
+        plant keeps (as :func:`pneuservo.sim.run.run_scenario` learns on the scenario's rig).
+    rig_file : str
+        The rig TOML the run's rig starts from ("" for the paper's rig).
+    """
+
+    setup: Any
+    learning: bool = False
+    rig_scenario: Any = None
+    rig_file: str = ""
+
+
+def clip_valve(u: float) -> float:
+    """A valve command clipped to 0-10 V; NaN becomes the safe 5 V (never send NaN to a DAC)."""
+    if not u >= 0.0:  # also catches NaN
+        return 0.0 if u < 0.0 else SAFE_COMMAND
+    return 10.0 if u > 10.0 else u
+
+
+class IOBackend(ABC):
+    """The interface every backend implements (see the module docstring for the lifecycle).
+
+    Parameters
+    ----------
+    config : IoConfig
+        The ``[io]`` table.
+    context : RunContext, optional
+        The run, for simulated backends (hardware backends ignore it).
+    """
+
+    #: registry name
+    name: str = ""
+    caps: Capabilities = Capabilities()
+
+    def __init__(self, config: Any, context: RunContext | None = None):
+        self.config = config
+        self.context = context
+        self.period = 0.0
+
+    @abstractmethod
+    def open(self) -> None:
+        """Connect, configure the channels, arm the device watchdog; both valves to 5 V."""
+
+    @abstractmethod
+    def start(self, period: float) -> None:
+        """Start the sample clock or the session; ``period`` s is the control period."""
+
+    @abstractmethod
+    def read(self, k: int) -> Sample:
+        """The sample of this period.
+
+        Parameters
+        ----------
+        k : int
+            Index of the deadline the loop woke for; backends with their own sample clock
+            ignore it and report their own index.
+
+        Raises
+        ------
+        SampleMissed
+            No sample this period (counted as a miss; the loop goes on).
+        BackendError
+            The device or link failed (the loop goes to the safe state and stops).
+        """
+
+    @abstractmethod
+    def write(self, u1: float, u2: float) -> tuple[float, float]:
+        """Send the two valve commands (V, 0-10); returns the voltages the valves get as far as
+        the backend knows them (after DAC conversion), or NaN when it learns them later."""
+
+    @abstractmethod
+    def safe(self) -> None:
+        """Both valves to 5 V now. Idempotent; never raises; callable from any failure path."""
+
+    def stop(self) -> None:
+        """Stop the sample clock or the session (valves to 5 V first)."""
+        self.safe()
+
+    def close(self) -> None:
+        """Release the device (valves to 5 V first). Idempotent."""
+        self.safe()
+
+    def stats(self) -> dict[str, Any]:
+        """Counters for the run's summary (packets, retransmissions, device errors)."""
+        return {}
+
+    def describe(self) -> dict[str, Any]:
+        """The backend's settings for the log's metadata."""
+        return {"backend": self.name}
+
+
+#: name → "module:Class" (imported on first use)
+_REGISTRY: dict[str, str] = {
+    "sim": "pneuservo.rt.backends.sim:SimBackend",
+    "udp": "pneuservo.rt.backends.udp:UdpBackend",
+    "nidaqmx": "pneuservo.rt.backends.ni:NidaqmxBackend",
+    "comedi": "pneuservo.rt.backends.comedi_card:ComediBackend",
+    "labjack": "pneuservo.rt.backends.ljm:LabjackBackend",
+}
+
+def register_backend(name: str, target: str) -> None:
+    """Register a backend class under ``name``; ``target`` is ``"module:Class"`` (imported on first use)."""
+    if ":" not in target:
+        raise ValueError(f"register_backend: target {target!r} must be 'module:Class'")
+    _REGISTRY[name] = target
+
+
+def _entry_points() -> dict[str, str]:
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep.value for ep in entry_points(group="pneuservo.io_backends")}
+
+
+def backend_names() -> list[str]:
+    """Every registered backend name (built-in and plug-ins)."""
+    return sorted({*_REGISTRY, *_entry_points()})
+
+
+def backend_class(name: str) -> type[IOBackend]:
+    """The backend class registered as ``name`` (its module is imported now)."""
+    target = _REGISTRY.get(name) or _entry_points().get(name)
+    if target is None:
+        raise ParameterError(f"io.backend = {name!r}: allowed values are {', '.join(map(repr, backend_names()))}")
+    module, _, cls = target.partition(":")
+    return getattr(importlib.import_module(module), cls)
+
+
+def create_backend(config: Any, context: RunContext | None = None) -> IOBackend:
+    """The backend ``config.backend`` names, constructed (nothing is opened yet)."""
+    name = getattr(config.backend, "value", config.backend)
+    return backend_class(name)(config, context)
+
+
+def import_vendor(module: str, backend: str, install: str) -> Any:
+    """Import a vendor module for ``backend``; a missing one is a :class:`ParameterError` saying what to install.
+
+    Parameters
+    ----------
+    module : str
+        Module to import (``"nidaqmx"``, ``"labjack.ljm"``, ``"comedi.comedi"``).
+    backend : str
+        Backend name, for the message.
+    install : str
+        What the user must install, for the message.
+    """
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise ParameterError(f"io.backend = {backend!r}: cannot import {module} ({exc}); {install} "
+                             "(docs/realtime.md)") from None

@@ -1,0 +1,239 @@
+"""One run of a scenario on a rig through the runtime: assemble, run, write the files, report.
+
+:func:`run_on_rig` is what ``pneuservo run SCENARIO --io io.toml`` does; :func:`calibrate_on_rig`
+is ``pneuservo calibrate --io io.toml`` (the paper's deadband learning, §4.1, on the rig the
+I/O configuration names). The controller, the reference table and (for the simulated
+backends) the plant come from :func:`pneuservo.sim.run.prepare_run` /
+:func:`~pneuservo.sim.run.prepare_learning`, so a run on the ``sim`` backend is the simulated
+run of :func:`~pneuservo.sim.run.run_scenario`, sample for sample.
+
+Files (in the folder the user chose, never over an existing file unless asked):
+``<stem>.arrows`` (the Arrow IPC stream written while running), ``<stem>.parquet`` (the
+:class:`~pneuservo.sim.result.SimResult`), ``<stem>_lateness.png`` and ``<stem>_summary.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..layouts import Ref
+from ..params import ParameterError, to_dict
+from .config import IoConfig, TimingStrategy
+from .io import RunContext, create_backend
+from .loop import LoopOutcome, Runtime
+from .recorder import MemoryRecorder, StreamRecorder, log_columns
+from .timing import Clock, MonotonicClock, make_pacer
+
+__all__ = ["RunReport", "run_on_rig", "calibrate_on_rig", "resolve_strategy", "output_paths", "replace_timing"]
+
+
+@dataclass
+class RunReport:
+    """What a run produced: the result, how the loop went, the files, a summary."""
+
+    result: Any
+    outcome: LoopOutcome
+    files: list[Path] = field(default_factory=list)
+    summary: dict[str, Any] = field(default_factory=dict)
+    calibration: Any = None
+    setup: Any = None
+
+    @property
+    def exit_code(self) -> int:
+        return self.outcome.exit_code
+
+    @property
+    def message(self) -> str:
+        return self.outcome.message
+
+
+def resolve_strategy(io: IoConfig, backend) -> str:
+    """The timing strategy ``auto`` stands for with this backend (``device``, ``free`` or ``sleep_spin``)."""
+    strategy = io.timing.strategy
+    if strategy is not TimingStrategy.AUTO:
+        if strategy is TimingStrategy.DEVICE and not backend.caps.paces:
+            raise ParameterError(f"io.timing.strategy = 'device': the {backend.name} backend has no clock of its "
+                                 "own to pace the loop; use 'sleep_spin'")
+        if backend.caps.paces and strategy is not TimingStrategy.DEVICE:
+            raise ParameterError(f"io.timing.strategy = {strategy.value!r}: the {backend.name} backend's reads are "
+                                 "paced by its own clock; sleeping as well would lose periods (use 'device' or 'auto')")
+        return strategy.value
+    if backend.caps.paces:
+        return "device"
+    if backend.caps.simulated and backend.name == "sim" and not io.sim.realtime:
+        return "free"
+    return "sleep_spin"
+
+
+def output_paths(out_dir: Path, stem: str) -> dict[str, Path]:
+    """The files of one run in ``out_dir``."""
+    return {"stream": out_dir / f"{stem}.arrows", "result": out_dir / f"{stem}.parquet",
+            "lateness": out_dir / f"{stem}_lateness.png", "summary": out_dir / f"{stem}_summary.json"}
+
+
+def _tracked_reference(mode) -> int:
+    return {"position": Ref.X_D, "force_chamber": Ref.F1_D, "force_net": Ref.FN_D}[mode.value]
+
+
+def _fault_indices(ctrl) -> tuple[int, int]:
+    """The controller-state indices of the fault flag and the fault code (−1: none)."""
+    fault = next((idx for name, _, idx in ctrl.record if name == "fault"), -1)
+    code = -1
+    if ctrl.kind.name == "APC":
+        from ..control import ApcState
+
+        code = int(ApcState.FAULT_CODE)
+    return fault, code
+
+
+def run_on_rig(scenario, io: IoConfig, calibration=None, out_dir: str | Path | None = None, overwrite: bool = False,
+               status: bool = False, learning: bool = False, rig_scenario=None, stem: str | None = None,
+               clock: Clock | None = None, install_signals: bool = True, log_interval: float = 0.1) -> RunReport:
+    """Run ``scenario`` on the rig of ``io``; the valves end at 5 V however the run ends.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        What to run (position, force or learning scenario).
+    io : IoConfig
+        The ``[io]`` table.
+    calibration : DeadbandCalibration, optional
+        Deadband for the paper's controller.
+    out_dir : path, optional
+        Folder for the files (None: nothing is written; the log stays in memory).
+    overwrite : bool
+        Replace existing files.
+    status : bool
+        Draw the live status line (from the log writer's process; needs ``out_dir``).
+    learning : bool
+        ``scenario`` is the deadband-learning calibration (:func:`pneuservo.sim.run.prepare_learning`).
+    rig_scenario : Scenario, optional
+        With ``learning``: the scenario whose rig the calibration learns on.
+    stem : str, optional
+        File name stem (default: the scenario's name).
+    clock : Clock, optional
+        Injected clock (tests).
+    install_signals : bool
+        Handle SIGINT/SIGTERM (main thread only).
+    log_interval : float
+        How often the log writer drains the ring, s.
+    """
+    from ..files import check_output_dir, check_writable, save_figure, write_json
+    from ..plant import load_rig
+    from ..sim.run import build_rig, learned_calibration, prepare_learning, prepare_run
+    from ..sim.scenario import scenario_to_dict
+    from .realtime import kernel_description
+    from .results import result_from_log
+    from .status import lateness_figure, timing_statistics
+
+    rig_base = load_rig(io.rig) if io.rig else None
+    if learning:
+        base = build_rig(rig_scenario, rig_base) if rig_scenario is not None else rig_base
+        setup = prepare_learning(base, scenario)
+    else:
+        setup = prepare_run(scenario, calibration, rig_base)
+    period = setup.rig.control_period
+    stem = stem or scenario.name
+    paths = None
+    if out_dir is not None:
+        out_dir = check_output_dir(out_dir)
+        paths = output_paths(out_dir, stem)
+        for p in paths.values():  # all of them now: never stop a rig run because a file exists at the end
+            check_writable(p, overwrite)
+    context = RunContext(setup, learning, rig_scenario, io.rig)
+    backend = create_backend(io, context)
+    strategy = resolve_strategy(io, backend)
+    clock = clock if clock is not None else MonotonicClock()
+    pacer = make_pacer(strategy, period, clock, io.timing.late_limit, io.timing.spin)
+    ctrl = setup.controller
+    columns = log_columns(ctrl.record)
+    n = setup.arrays.n_samples
+    meta = {"scenario": scenario_to_dict(scenario), "io": to_dict(io), "backend": backend.describe(),
+            "kernel": kernel_description(), "period": period, "learning": learning, "strategy": strategy}
+    if paths is not None:
+        names = [c for c, _ in columns]
+        live = None
+        if status:
+            c = setup.rig.cylinder
+            live = {"period": period, "mode": scenario.mode.value, "a1": c.area_base, "a2": c.area_rod,
+                    "f_atm": setup.rig.supply.atmospheric_pressure * (c.area_base - c.area_rod),
+                    "columns": {name: names.index(name) for name in ("k", "ref", "x_meas", "p1_meas", "p2_meas",
+                                                                     "missed", "safe")},
+                    "title": f"{scenario.name} on {backend.name}", "duration": n * period}
+        recorder = StreamRecorder(columns, ctrl.record_index, paths["stream"], meta, overwrite,
+                                  capacity=min(1 << 16, max(1 << 12, n + 64)), interval=log_interval, status=live)
+    else:
+        recorder = MemoryRecorder(columns, ctrl.record_index, n + int(io.safety.post_fault_time / period) + 8)
+    fault_index, code_index = _fault_indices(ctrl)
+    runtime = Runtime(backend, ctrl.obj.step_array, ctrl.state, setup.arrays.ref, period, io.safety, io.timing,
+                      pacer, recorder, clock, fault_index, code_index, _tracked_reference(scenario.mode),
+                      install_signals)
+    try:
+        outcome = runtime.run()
+    finally:
+        log_info = recorder.close()
+    table = recorder.rows()
+    timing = timing_statistics({name: table[:, recorder.names.index(name)] for name in
+                                ("late", "read_time", "step_time", "write_time")}, outcome.periods, outcome.misses)
+    summary = {"title": f"{scenario.name} on {backend.name}", "scenario": scenario.name, "backend": backend.name,
+               "strategy": strategy, "samples": outcome.samples, "periods": outcome.periods,
+               "duration_s": outcome.duration_s, "completed": outcome.completed, "exit_code": outcome.exit_code,
+               "message": outcome.message, "trip": outcome.trip.to_dict() if outcome.trip else None,
+               "timeouts": outcome.timeouts, "link_faults": outcome.link_faults, "safe_calls": outcome.safe_calls,
+               "timing": timing, "rt_settings": [r.line() for r in outcome.rt_settings], "log": log_info,
+               "backend_stats": outcome.backend_stats, "metrics_start": scenario.metrics_start}
+    if outcome.error:
+        summary["error"] = outcome.error
+    result = None
+    if len(table):
+        rt_meta = {**meta, **{k: summary[k] for k in ("trip", "timing", "rt_settings", "log", "backend_stats",
+                                                       "completed", "samples", "periods", "message")}}
+        result = result_from_log(setup, recorder.names, table, rt_meta, truth=backend.caps.truth)
+        if outcome.completed and not learning:
+            summary["metrics"] = _metrics(result, scenario)
+    report = RunReport(result, outcome, [], summary, setup=setup)
+    if learning and outcome.completed and outcome.trip is None:
+        report.calibration = learned_calibration(setup)
+    if paths is not None:
+        report.files.append(paths["stream"])
+        if result is not None:
+            report.files.append(result.save(paths["result"], overwrite=overwrite))
+            fig, _ = lateness_figure(result["late"], period, f"{summary['title']}: wake-up lateness ({strategy})")
+            report.files.append(save_figure(fig, paths["lateness"], overwrite=overwrite))
+        report.files.append(write_json(paths["summary"], summary, overwrite=overwrite))
+    return report
+
+
+def _metrics(result, scenario) -> dict[str, Any] | None:
+    from ..sim.metrics import scenario_metrics
+
+    try:
+        return scenario_metrics(result, scenario)
+    except (ValueError, KeyError, IndexError):  # a run too short or too gappy for a window
+        return None
+
+
+def calibrate_on_rig(io: IoConfig, out_dir: str | Path | None = None, stem: str = "deadband_learning",
+                     overwrite: bool = False, status: bool = False, scenario=None, rig_scenario=None,
+                     clock: Clock | None = None, install_signals: bool = True) -> RunReport:
+    """The paper's deadband learning (§4.1, the built-in ``deadband_learning`` scenario) through the runtime.
+
+    On a real rig the rod must be clamped at mid-stroke first (the calibration is a force
+    experiment on a blocked rod). ``report.calibration`` holds the learned deadband when the
+    run completed without a trip.
+    """
+    from ..sim.scenario import builtin_scenario
+
+    sc = scenario if scenario is not None else builtin_scenario("deadband_learning")
+    if sc.mode.value == "position":
+        raise ParameterError(f"scenario {sc.name!r}: the deadband calibration is a force scenario on a blocked rod")
+    return run_on_rig(sc, io, None, out_dir, overwrite, status, learning=True, rig_scenario=rig_scenario, stem=stem,
+                      clock=clock, install_signals=install_signals)
+
+
+def replace_timing(io: IoConfig, **changes: Any) -> IoConfig:
+    """``io`` with some ``[io.timing]`` fields changed (validated)."""
+    return dataclasses.replace(io, timing=dataclasses.replace(io.timing, **changes))

@@ -1,0 +1,77 @@
+"""Helpers of the runtime tests: short scenarios, a HIL plant server in another process, log checks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from pneuservo.rt.config import BackendName, IoConfig, SafetyConfig, TimingConfig, TimingStrategy, UdpIo
+from pneuservo.sim.scenario import Calibration, builtin_scenario
+
+
+def short_position(duration: float = 1.0):
+    """The paper's 1 Hz adaptive position run, cut short, with the controller's initial deadband."""
+    return builtin_scenario("position_adaptive").replace(duration=duration, metrics_start=duration / 2,
+                                                         calibration=Calibration.NONE)
+
+
+def start_server(*args: str, log_dir: Path | None = None) -> tuple[subprocess.Popen, int]:
+    """``python -m pneuservo.rt hil serve --port 0 ARGS`` in another process; returns it and its port."""
+    extra = ["--log-dir", str(log_dir)] if log_dir is not None else []
+    proc = subprocess.Popen([sys.executable, "-m", "pneuservo.rt", "hil", "serve", "--port", "0", *args, *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    if "udp://" not in line:
+        proc.kill()
+        raise RuntimeError(f"HIL server did not start: {line!r} {proc.stderr.read()}")
+    return proc, int(line.split("udp://", 1)[1].split()[0].rsplit(":", 1)[1])
+
+
+def stop_server(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    for stream in (proc.stdout, proc.stderr):
+        if stream:
+            stream.close()
+
+
+def udp_io(port: int, faults: tuple[str, ...] = (), timeout: float = 0.05, **safety) -> IoConfig:
+    """A udp-backend configuration, as fast as the server answers (no pacing: the tests are about logic)."""
+    return IoConfig(backend=BackendName.UDP, udp=UdpIo(port=port, timeout=timeout, faults=faults),
+                    timing=TimingConfig(strategy=TimingStrategy.FREE), safety=SafetyConfig(**safety))
+
+
+def last_session(log_dir: Path) -> dict:
+    """The JSON summary of the server's most recent session."""
+    files = sorted(log_dir.glob("session-*.json"), key=lambda p: p.stat().st_mtime)
+    assert files, "the server wrote no session summary"
+    return json.loads(files[-1].read_text())
+
+
+def check_log(report, safe_after: int | None = None) -> None:
+    """The run's files are complete and readable, and every row from ``safe_after`` on commands 5 V."""
+    from pneuservo.rt.drain import read_log_stream
+    from pneuservo.sim.result import load_result
+
+    paths = {p.suffix: p for p in report.files}
+    result = load_result(paths[".parquet"])
+    names, units, meta, table, complete = read_log_stream(paths[".arrows"])
+    assert complete
+    assert len(result.t) == table.shape[0] == report.outcome.samples
+    assert units["x_meas"] == "m" and result.units["p1"] == "Pa"
+    assert result.metadata["rt"]["trip"] == (report.outcome.trip.to_dict() if report.outcome.trip else None)
+    if safe_after is not None:
+        k = np.round(result.t / result.metadata["rt"]["period"])
+        after = k >= safe_after
+        assert after.any(), "no row after the trip: the log does not show the valves at 5 V"
+        assert np.all(result["u1_cmd"][after] == 5.0) and np.all(result["u2_cmd"][after] == 5.0)
+        assert np.all(result["safe"][after] == 1.0)

@@ -1,0 +1,93 @@
+"""The command-line entry points (through ``python -m pneuservo.rt``'s app, in process): files, messages, exit codes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from pneuservo.control import load_calibration
+from pneuservo.rt.__main__ import main
+from pneuservo.sim.result import load_result
+from pneuservo.sim.run import learn_deadband, run_scenario
+from pneuservo.sim.scenario import builtin_scenario
+
+from .test_sim_backend import assert_same_signals
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+SHORT = ["--set", "duration=1", "--set", "metrics_start=0.5"]
+
+
+def test_run_writes_the_result_and_refuses_to_overwrite(tmp_path, capsys):
+    out = tmp_path / "out"
+    args = ["run", "position_adaptive", "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(out),
+            "--set", "calibration=none", *SHORT]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "position_adaptive on sim: 1000 samples" in printed and "RMS error" in printed
+    for suffix in (".arrows", ".parquet", "_lateness.png", "_summary.json"):
+        assert (out / f"position_adaptive{suffix}").exists()
+    import json
+
+    summary = json.loads((out / "position_adaptive_summary.json").read_text())
+    assert summary["log"]["writer_exit_code"] == 0 and summary["log"]["complete"]  # it drew the live status too
+    assert main(args) == 2  # the files exist: a one-line user error, nothing overwritten
+    err = capsys.readouterr().err
+    assert "already exists" in err and "--force" in err and len(err.strip().splitlines()) == 1
+    assert main([*args, "--force"]) == 0
+
+
+def test_run_with_learn_calibrates_through_the_runtime_first(tmp_path, capsys):
+    """calibration = 'learn' on a simulated backend: the learning run goes through the runtime, then the run;
+    both equal run_scenario's own learning and run."""
+    out = tmp_path / "out"
+    assert main(["run", "position_adaptive", "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(out),
+                 "--no-status", *SHORT]) == 0
+    sc = builtin_scenario("position_adaptive").replace(duration=1.0, metrics_start=0.5)
+    assert_same_signals(run_scenario(sc), load_result(out / "position_adaptive.parquet"))
+    assert (out / "position_adaptive_learning.parquet").exists()
+    assert "learning the deadband first" in capsys.readouterr().out
+
+
+def test_learn_on_real_hardware_needs_a_calibration_file(tmp_path, capsys):
+    code = main(["run", "position_adaptive", "--io", str(EXAMPLES / "io_nidaqmx_usb6211.toml"), "--out",
+                 str(tmp_path)])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "pneuservo calibrate --io" in err and "--calibration FILE" in err
+
+
+def test_calibrate_writes_the_learned_deadband(tmp_path, capsys):
+    target = tmp_path / "cal" / "deadband.toml"
+    assert main(["calibrate", "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(target), "--no-status"]) == 0
+    cal = load_calibration(target)
+    expected, _ = learn_deadband()
+    assert cal.valve1 == expected.valve1 and cal.valve2 == expected.valve2
+    assert (tmp_path / "cal" / "deadband_learning.parquet").exists()
+    assert f"wrote {target}" in capsys.readouterr().out
+
+
+def test_a_trip_ends_with_its_exit_code_and_message(tmp_path, capsys):
+    io = tmp_path / "io.toml"
+    io.write_text('[io]\nbackend = "sim"\n[io.safety]\nx_max = 0.035\n')
+    code = main(["run", "position_adaptive", "--io", str(io), "--out", str(tmp_path / "out"), "--no-status",
+                 "--set", "calibration=none", *SHORT])
+    assert code == 3
+    err = capsys.readouterr().err
+    assert "run stopped: safe state (both valves at 5 V)" in err and "outside the limits" in err
+    result = load_result(tmp_path / "out" / "position_adaptive.parquet")
+    assert result["u1_cmd"][-1] == 5.0 and result.metadata["rt"]["trip"]["reason"] == "position_limit"
+
+
+@pytest.mark.parametrize("args, words", [
+    (["run", "position_adaptive", "--io", "missing.toml"], "no such I/O configuration file"),
+    (["run", "no_such_scenario", "--io", str(EXAMPLES / "io_sim.toml")], "no built-in scenario"),
+    (["hil", "serve", "--mode", "sometimes", "--port", "0"], "allowed values are 'lockstep', 'free'"),
+    (["hil", "serve", "--fault", "explode@3", "--port", "0"], "fault rule 'explode@3'"),
+])
+def test_user_errors_are_one_red_line(tmp_path, capsys, args, words, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert words in err and len(err.strip().splitlines()) == 1
+    assert not list(Path(tmp_path).glob("out"))  # nothing written

@@ -1,0 +1,100 @@
+"""The [io] table: examples load, bad values give one line naming the field, the registry imports lazily."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from pneuservo.params import ParameterError
+from pneuservo.rt.config import BackendName, IoChannels, IoConfig, load_io_config
+from pneuservo.rt.io import backend_class, backend_names, clip_valve
+
+EXAMPLES = sorted((Path(__file__).resolve().parents[2] / "examples").glob("io_*.toml"))
+
+
+def test_the_issue_names_both_example_files():
+    names = {p.name for p in EXAMPLES}
+    assert {"io_comedi_pci_das1200.toml", "io_nidaqmx_usb6211.toml"} <= names
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=[p.stem for p in EXAMPLES])
+def test_every_example_loads(path):
+    cfg = load_io_config(path)
+    assert isinstance(cfg, IoConfig)
+    assert cfg.backend.value == path.stem.split("_")[1]
+
+
+def test_paper_rig_example_describes_the_paper_hardware():
+    cfg = load_io_config(next(p for p in EXAMPLES if "comedi" in p.name))
+    assert cfg.scaling.position.gain == pytest.approx(0.0508 / 5)  # 5 V over the 50.8 mm stroke
+    assert cfg.scaling.p1.gain * 5 == pytest.approx(690e3)  # 0-690 kPa abs over 0-5 V
+    assert cfg.channels.inputs == ("0", "1", "2") and cfg.channels.outputs == ("0", "1")
+
+
+def write(tmp_path, text: str) -> Path:
+    p = tmp_path / "io.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("text, words", [
+    ('[io]\nbackend = "ethercat"', "io.backend = 'ethercat': allowed values are"),
+    ('[io]\n[io.safety]\nmax_consecutive_misses = 0', "io.safety.max_consecutive_misses = 0: allowed range is [1,"),
+    ('[io]\n[io.safety]\np_max = 1e3', "io.safety.p_min = 50000.0 Pa: must be below p_max = 1000.0 Pa"),
+    ('[io]\n[io.scaling.position]\ngain = 0.0', "gain = 0: must not be zero"),
+    ('[io]\n[io.timing]\nstrategy = "spin"\nrealtime = true', "not allowed with realtime = true"),
+    ('[io]\n[io.udp]\nport = 70000', "io.udp.port = 70000: allowed range is [1, 65535]"),
+    ('[io]\nbackend = "comedi"\n[io.channels]\nposition = "Dev1/ai0"', "io.channels.position = 'Dev1/ai0': comedi channels"),
+    ('[io]\nbackend = "labjack"\n[io.channels]\nposition = "AIN0"\np1 = "AIN1"\np2 = "AIN2"\nvalve1 = "AIN3"\n'
+     'valve2 = "DAC1"', "io.channels.valve1 = 'AIN3': LabJack channels"),
+    ('[io]\nbackend = "comedi"\n[io.channels]\np1 = 0', "every input and every output needs its own channel"),
+    ('[io]\nbogus = 1', "io: unknown key 'bogus'"),
+    ('[rig]\nx = 1', "unknown table 'rig'"),
+    ('backend = "sim"', "unknown table 'backend'"),
+    ('', "no [io] table"),
+    ('[io\n', "invalid TOML"),
+])
+def test_bad_values_are_one_line_naming_the_field(tmp_path, text, words):
+    path = write(tmp_path, text)
+    with pytest.raises(ParameterError) as info:
+        load_io_config(path)
+    message = str(info.value)
+    assert words in message, message
+    assert "\n" not in message and message.startswith(str(path))
+
+
+def test_missing_file_is_a_parameter_error(tmp_path):
+    with pytest.raises(ParameterError, match="no such I/O configuration file"):
+        load_io_config(tmp_path / "nope.toml")
+
+
+def test_rig_path_is_relative_to_the_io_file(tmp_path):
+    cfg = load_io_config(write(tmp_path, '[io]\nrig = "rigs/mine.toml"'))
+    assert Path(cfg.rig) == tmp_path / "rigs" / "mine.toml"
+
+
+def test_registry_imports_vendor_backends_only_when_asked():
+    # importing a vendor backend's module needs no vendor package (it imports nidaqmx etc. in open())
+    for name in ("nidaqmx", "labjack", "comedi"):
+        cls = backend_class(name)
+        assert cls.name == name
+    assert "labjack.ljm" not in sys.modules and "comedi.comedi" not in sys.modules
+    assert set(backend_names()) >= {"sim", "udp", "nidaqmx", "comedi", "labjack"}
+
+
+def test_missing_vendor_package_says_what_to_install(monkeypatch):
+    from pneuservo.rt.io import RunContext, create_backend
+
+    monkeypatch.setitem(sys.modules, "nidaqmx", None)  # an import of it fails
+    cfg = IoConfig(backend=BackendName.NIDAQMX, channels=IoChannels(position="Dev1/ai0", p1="Dev1/ai1", p2="Dev1/ai2",
+                                                                    valve1="Dev1/ao0", valve2="Dev1/ao1"))
+    backend = create_backend(cfg, RunContext(None))
+    with pytest.raises(ParameterError, match=r"pip install 'pneuservo\[nidaqmx\]'"):
+        backend.open()
+
+
+def test_clip_valve_never_passes_nan():
+    assert clip_valve(float("nan")) == 5.0 and clip_valve(-1.0) == 0.0 and clip_valve(11.0) == 10.0
+    assert clip_valve(6.5) == 6.5
