@@ -89,6 +89,20 @@ def _range_text(meta: dict) -> str:
     return f"{left}{lo:g}, {hi:g}{right}"
 
 
+@functools.lru_cache(maxsize=None)
+def _validation_plan(cls: type) -> tuple[tuple[str, Any, dict], ...]:
+    """``(field name, Enum class or None, spec metadata)`` of the fields :func:`validate` checks (once per class)."""
+    hints = _resolved_hints(cls)
+    plan = []
+    for f in dataclasses.fields(cls):
+        hint = hints.get(f.name)
+        if isinstance(hint, type) and issubclass(hint, Enum):
+            plan.append((f.name, hint, {}))
+        elif "unit" in f.metadata:
+            plan.append((f.name, None, dict(f.metadata)))
+    return tuple(plan)
+
+
 def validate(obj: Any) -> None:
     """Check every :func:`spec` field of a dataclass instance; raise :class:`ParameterError`.
 
@@ -98,34 +112,28 @@ def validate(obj: Any) -> None:
     and an unknown value names the allowed ones.
     """
     cls = type(obj).__name__
-    hints = _resolved_hints(type(obj))
-    for f in dataclasses.fields(obj):
-        hint = hints.get(f.name)
-        if isinstance(hint, type) and issubclass(hint, Enum):
-            value = getattr(obj, f.name)
-            if not isinstance(value, hint):
-                allowed = ", ".join(repr(m.value) for m in hint)
+    for name, enum, meta in _validation_plan(type(obj)):
+        value = getattr(obj, name)
+        if enum is not None:
+            if not isinstance(value, enum):
+                allowed = ", ".join(repr(m.value) for m in enum)
                 try:
-                    object.__setattr__(obj, f.name, hint(value))
+                    object.__setattr__(obj, name, enum(value))
                 except (ValueError, TypeError):
-                    raise ParameterError(f"{cls}.{f.name} = {_short(value)}: allowed values are {allowed}") from None
+                    raise ParameterError(f"{cls}.{name} = {_short(value)}: allowed values are {allowed}") from None
             continue
-        meta = f.metadata
-        if "unit" not in meta:
-            continue
-        value = getattr(obj, f.name)
         unit = "" if meta["unit"] in ("-", "") else f" {meta['unit']}"
         if isinstance(value, bool):
             continue
         if not isinstance(value, (int, float)):
-            raise ParameterError(f"{cls}.{f.name} = {_short(value)}: expected a number{' in' + unit if unit else ''}")
+            raise ParameterError(f"{cls}.{name} = {_short(value)}: expected a number{' in' + unit if unit else ''}")
         if not math.isfinite(value):
-            raise ParameterError(f"{cls}.{f.name} = {value!r}{unit}: must be a finite number in {_range_text(meta)}")
+            raise ParameterError(f"{cls}.{name} = {value!r}{unit}: must be a finite number in {_range_text(meta)}")
         lo, hi = meta["lo"], meta["hi"]
         below = value <= lo if meta["lo_open"] else value < lo
         above = value >= hi if meta["hi_open"] else value > hi
         if below or above:
-            raise ParameterError(f"{cls}.{f.name} = {value!r}{unit}: allowed range is {_range_text(meta)}")
+            raise ParameterError(f"{cls}.{name} = {value!r}{unit}: allowed range is {_range_text(meta)}")
 
 
 def rename_error(exc: ParameterError, cls_name: str, path: str) -> ParameterError:

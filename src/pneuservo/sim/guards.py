@@ -28,6 +28,10 @@ __all__ = ["SimulationError", "check_run_memory", "available_memory", "divergenc
 BYTES_PER_SAMPLE = 8 * (9 + 4 + 3 + 33 + 12)
 
 
+#: memory a run may take without asking the system, bytes
+_ALWAYS_AVAILABLE = 256e6
+
+
 class SimulationError(ParameterError):
     """A run cannot be done or did not end well because of its inputs (too long for the
     memory, a rig whose simulated state became non-finite); the message says why."""
@@ -58,6 +62,8 @@ def check_run_memory(n_samples: int, what: str, runs: int = 1, bytes_per_sample:
         :func:`available_memory`.
     """
     need = float(n_samples) * bytes_per_sample * runs
+    if need < _ALWAYS_AVAILABLE:  # the usual run: no need to read /proc/meminfo every time
+        return
     have = available_memory()
     if need > 0.8 * have:
         raise SimulationError(

@@ -11,6 +11,7 @@ whose definitions (``e = y − y_ref``, half-open windows) the README repeats.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import numpy as np
@@ -21,6 +22,9 @@ from .result import SimResult
 from .scenario import Mode, Scenario
 
 __all__ = ["scenario_metrics", "deadband_learning_metrics"]
+
+#: signals whose finiteness a run's ``finite`` flag states (besides the tracked pair)
+_FINITE_SIGNALS = ("x", "v", "p1", "p2", "x_meas", "p1_meas", "p2_meas", "u1", "u2")
 
 
 def _periodic_frequency(scenario: Scenario) -> float | None:
@@ -38,12 +42,15 @@ def scenario_metrics(result: SimResult, scenario: Scenario) -> dict[str, Any]:
     t, start = result.t, scenario.metrics_start
     out: dict[str, Any] = {}
     freq = _periodic_frequency(scenario)
-    # every signal, not only x and p1: a run is finite only if nothing in it is NaN or infinite
-    out["finite"] = bool(all(np.all(np.isfinite(v)) for v in result.signals.values()))
+
     # the tracked quantity of each mode: position, net force F (Eq. 1, not the split's
     # chamber targets), or the base-chamber force (the paper's figures; rod side extra)
     y, y_ref, unit = {Mode.POSITION: ("x", "x_d", "m"), Mode.FORCE_NET: ("F", "FN_ref", "N"),
                       Mode.FORCE_CHAMBER: ("f1", "f1_d", "N")}[scenario.mode]
+    # finite: the plant's state, its measurements, the commands and the tracked signals (one sum each:
+    # NaN and infinities propagate through it, and physical values cannot overflow it)
+    checked = [n for n in (*_FINITE_SIGNALS, y, y_ref) if n in result]
+    out["finite"] = math.isfinite(float(sum(np.add.reduce(result[n]) for n in checked)))
     tr = mt.tracking_error(t, result[y], result[y_ref], start, unit=unit)
     out.update(rms_error=tr.rms, max_error=tr.max_abs, rms_norm=tr.rms_norm, unit=unit)
     if scenario.mode is Mode.FORCE_CHAMBER:
