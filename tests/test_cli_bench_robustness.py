@@ -1,5 +1,4 @@
-"""CLI smoke: bench --quick and robustness with a tiny N; no silent overwrite; user errors exit 2.
-Also: modules left out of the Numba cache key hold no cached kernel."""
+"""CLI smoke: bench --quick and robustness with a tiny N; no silent overwrite; user errors exit 2."""
 
 import json
 
@@ -13,7 +12,14 @@ def test_bench_quick_writes_json_and_refuses_to_overwrite(tmp_path):
     data = json.loads(out.read_text())
     names = {m["name"] for m in data["measurements"]}
     assert {"plant_substep", "closed_loop_rtf_kernel", "batch_2_cores", "help", "warm_start"} <= names
-    assert all(m["value"] > 0 for m in data["measurements"])
+    import math
+    import shutil
+
+    # speeds and times are positive; counts (missed periods, lost packets) may be 0
+    assert all(m["value"] is not None and math.isfinite(m["value"]) and m["value"] >= 0 for m in data["measurements"])
+    assert all(m["value"] > 0 for m in data["measurements"] if m["unit"] in ("ns", "µs", "s", "× real time"))
+    if shutil.which("gcc"):  # the C references and the ratios to them, measured in the same run
+        assert {"c_single_rtf", "ratio_closed_loop_kernel_to_c_single", "ratio_batch_2_cores_to_c_simd"} <= names
     assert data["machine"]["load_before"] is not None
     res = run_cli(["bench", "--quick", "--out", str(out)])
     assert res.exit_code == 2 and "already exists" in res.output
