@@ -35,6 +35,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from ..params import ParameterError
+from ..sim.rig_sampling import SAMPLE_KEYS, RobustnessRanges, rig_from_sample, sample_rigs
 
 __all__ = ["RobustnessRanges", "RobustnessStudy", "sample_rigs", "rig_from_sample", "robustness_study",
            "SAMPLE_KEYS", "OUTPUT_FILES"]
@@ -42,120 +43,6 @@ __all__ = ["RobustnessRanges", "RobustnessStudy", "sample_rigs", "rig_from_sampl
 #: files :meth:`RobustnessStudy.save` writes into its folder
 OUTPUT_FILES = ("robustness_runs.csv", "robustness_summary.csv", "robustness.json", "robustness.md",
                 "robustness_boxplot.png")
-
-#: the sampled quantities, in draw order: (name, unit)
-SAMPLE_KEYS: tuple[tuple[str, str], ...] = (
-    ("overlap_neg_1", "V"), ("overlap_pos_1", "V"), ("overlap_neg_2", "V"), ("overlap_pos_2", "V"),
-    ("leakage_1", "-"), ("leakage_2", "-"),
-    ("supply_pressure", "Pa"), ("payload_mass", "kg"),
-    ("coulomb_friction", "N"), ("viscous_friction", "N·s/m"), ("load_force", "N"),
-)
-
-
-def _range(lo: float, hi: float) -> tuple[float, float]:
-    return dataclasses.field(default=(lo, hi))
-
-
-@dataclass(frozen=True)
-class RobustnessRanges:
-    """Uniform sampling ranges ``(low, high)`` of the study.
-
-    Attributes
-    ----------
-    overlap : (float, float)
-        Each of the four spool overlaps, V (default rig 0.36–0.53 V; paper Eq. 32's
-        learned values 0.35–0.55 V; the range adds valve-to-valve spread and wear).
-    leakage : (float, float)
-        Leakage conductance at centre of each valve, fraction of full conductance
-        (default rig 0.015; "a few %", docs/plant.md; wear raises it).
-    supply_pressure : (float, float)
-        Supply, Pa absolute (nominal 620 kPa; kept below the 690 kPa sensor range).
-    payload_mass : (float, float)
-        Extra moving mass, kg (unloaded moving mass 0.1 kg).
-    coulomb_friction : (float, float)
-        N (the static level follows it: no Stribeck peak). docs/plant.md: 0.5–2 N.
-    viscous_friction : (float, float)
-        N·s/m. docs/plant.md: 5–20 N·s/m.
-    load_force : (float, float)
-        Constant external load along +x, N.
-    """
-
-    overlap: tuple[float, float] = _range(0.25, 0.70)
-    leakage: tuple[float, float] = _range(0.005, 0.04)
-    supply_pressure: tuple[float, float] = _range(540.0e3, 680.0e3)
-    payload_mass: tuple[float, float] = _range(0.0, 0.5)
-    coulomb_friction: tuple[float, float] = _range(0.5, 3.0)
-    viscous_friction: tuple[float, float] = _range(5.0, 25.0)
-    load_force: tuple[float, float] = _range(-20.0, 20.0)
-
-    def __post_init__(self) -> None:
-        limits = {"overlap": (0.0, 4.5), "leakage": (0.0, 0.5), "supply_pressure": (2.0e5, 2.0e6),
-                  "payload_mass": (0.0, 1000.0), "coulomb_friction": (0.0, 1000.0),
-                  "viscous_friction": (0.0, 1.0e5), "load_force": (-1.0e5, 1.0e5)}
-        for name, (lo_lim, hi_lim) in limits.items():
-            value = getattr(self, name)
-            ok = (isinstance(value, (tuple, list)) and len(value) == 2
-                  and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value))
-            if not ok:
-                raise ParameterError(f"RobustnessRanges.{name} = {value!r}: expected (low, high), two finite numbers")
-            lo, hi = float(value[0]), float(value[1])
-            if lo > hi:
-                raise ParameterError(f"RobustnessRanges.{name} = {value!r}: low must not exceed high")
-            if lo < lo_lim or hi > hi_lim:
-                raise ParameterError(f"RobustnessRanges.{name} = {value!r}: must lie within [{lo_lim:g}, {hi_lim:g}]")
-
-    def bounds(self) -> list[tuple[float, float]]:
-        """(low, high) of each entry of :data:`SAMPLE_KEYS`, in order."""
-        o, lk = self.overlap, self.leakage
-        return [tuple(map(float, r)) for r in (o, o, o, o, lk, lk, self.supply_pressure, self.payload_mass,
-                                                 self.coulomb_friction, self.viscous_friction, self.load_force)]
-
-
-def sample_rigs(n: int, seed: int = 0, ranges: RobustnessRanges | None = None) -> list[dict[str, float]]:
-    """Draw ``n`` rig samples (dicts keyed by :data:`SAMPLE_KEYS`, plus ``noise_seed``).
-
-    Uniform in each range, independent; from ``numpy.random.default_rng`` streams
-    spawned off ``seed``, so the same seed gives the same samples, and the first ``k``
-    samples do not depend on ``n``.
-    """
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-        raise ParameterError(f"sample_rigs: n = {n!r}: must be an integer >= 1")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ParameterError(f"sample_rigs: seed = {seed!r}: must be an integer >= 0")
-    ranges = RobustnessRanges() if ranges is None else ranges
-    if not isinstance(ranges, RobustnessRanges):
-        raise ParameterError(f"sample_rigs: ranges must be RobustnessRanges, got {type(ranges).__name__}")
-    param_ss, noise_ss = np.random.SeedSequence(int(seed)).spawn(2)
-    u = np.random.default_rng(param_ss).random((int(n), len(SAMPLE_KEYS)))
-    noise_seeds = np.random.default_rng(noise_ss).integers(0, 2**31 - 1, size=int(n))
-    bounds = np.array(ranges.bounds())
-    values = bounds[:, 0] + u * (bounds[:, 1] - bounds[:, 0])
-    out = []
-    for i in range(int(n)):
-        row = {"rig": i, **{k: float(v) for (k, _), v in zip(SAMPLE_KEYS, values[i])}}
-        row["noise_seed"] = int(noise_seeds[i])
-        out.append(row)
-    return out
-
-
-def rig_from_sample(sample: dict[str, float], base: Any = None):
-    """The :class:`~pneuservo.plant.rig.RigParams` of one sample (``base``: default rig)."""
-    from ..plant.rig_params import default_rig
-
-    rig = default_rig() if base is None else base
-    r = dataclasses.replace
-    return r(
-        rig,
-        valve_base=r(rig.valve_base, overlap_negative=sample["overlap_neg_1"], overlap_positive=sample["overlap_pos_1"],
-                     leakage_fraction=sample["leakage_1"]),
-        valve_rod=r(rig.valve_rod, overlap_negative=sample["overlap_neg_2"], overlap_positive=sample["overlap_pos_2"],
-                    leakage_fraction=sample["leakage_2"]),
-        supply=r(rig.supply, pressure=sample["supply_pressure"]),
-        mechanics=r(rig.mechanics, payload_mass=sample["payload_mass"], coulomb_friction=sample["coulomb_friction"],
-                    static_friction=sample["coulomb_friction"], viscous_friction=sample["viscous_friction"],
-                    load_force=sample["load_force"]),
-    )
-
 
 #: metric columns carried into the study's rows
 _METRICS = ("rms_error", "max_error", "rms_norm", "amplitude_ratio", "phase_lag_deg", "saturation_fraction", "finite")
@@ -300,6 +187,7 @@ def robustness_study(
     client: Any = None,
     scheduler: str | None = None,
     progress: Callable[[int, int], Any] | None = None,
+    gains: Any = None,
 ) -> RobustnessStudy:
     """Sample ``n`` rigs and run every controller on each (see the module docstring).
 
@@ -322,11 +210,14 @@ def robustness_study(
         As :func:`pneuservo.sim.batch.run_batch`.
     progress : callable, optional
         ``progress(done, total)`` over all runs (calibrations included).
+    gains : GainsFile, optional
+        Gains from ``pneuservo tune`` for the runs of its controller (the calibrations keep
+        the shipped gains).
     """
     import time
 
     from ..sim.batch import Variant, learn_deadbands, run_batch
-    from ..sim.scenario import Calibration, Mode, resolve_scenario
+    from ..sim.scenario import Calibration, Mode, resolve_scenario, with_gains
     from .reproduce import CONTROLLER_LABELS
 
     labels = tuple(CONTROLLER_LABELS) if controllers is None else tuple(controllers)
@@ -366,6 +257,8 @@ def robustness_study(
             changes = dict(CONTROLLER_LABELS[label])
             is_apc = changes.get("controller") is None
             sc = base.replace(seed=s["noise_seed"], **changes)
+            if gains is not None and gains.controller == sc.controller.value:
+                sc = with_gains(sc, gains)
             desc = {"rig": s["rig"], "controller": label}
             variants.append(Variant(sc, rig_base=rig, calibration=cal if is_apc else None, description=desc))
     batch = run_batch(variants, metrics=_study_metrics,
