@@ -8,7 +8,8 @@ and the allowed range and exits with code 2 (:func:`main`); a failure exits with
 Commands live in one module per group: :mod:`~pneuservo.cli.plant` (``rig show``,
 ``openloop``), :mod:`~pneuservo.cli.experiments` (``scenarios``, ``simulate``,
 ``calibrate``, ``reproduce``, ``robustness``), :mod:`~pneuservo.cli.bench` (``bench``),
-:mod:`~pneuservo.cli.rt` (``run``, ``hil serve``: the real-time runtime).
+:mod:`~pneuservo.cli.rt` (``run``, ``hil serve``: the real-time runtime), :mod:`~pneuservo.cli.tune`
+(``tune``: gains for the user's rig).
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ from . import bench as _bench  # noqa: E402,F401 - registers its commands on app
 from . import experiments as _experiments  # noqa: E402,F401
 from . import plant as _plant  # noqa: E402,F401
 from . import rt as _rt  # noqa: E402,F401
+from . import tune as _tune  # noqa: E402,F401
 
 
 def _click_exception_types() -> tuple[type, type, type]:

@@ -11,13 +11,14 @@ from typing import Annotated, Any, Optional
 import typer
 
 __all__ = ["EXIT_USER_ERROR", "print_error", "user_errors", "number", "whole_number", "progress", "load_rig_option",
-           "RigOption", "ForceOption"]
+           "RigOption", "ForceOption", "GainsOption", "load_gains_option"]
 
 #: Exit code of a user error (bad input), as opposed to 1 for a failure.
 EXIT_USER_ERROR = 2
 
 RigOption = Annotated[Optional[Path], typer.Option("--rig", help="Rig TOML file (partial files override the default rig). Default: the paper's rig.")]
 ForceOption = Annotated[bool, typer.Option("--force", help="Replace existing output files.")]
+GainsOption = Annotated[Optional[Path], typer.Option("--gains", help="Gains file from `pneuservo tune` (gains.toml): the runs of its controller use those gains.")]
 
 
 def print_error(message: str) -> None:
@@ -94,3 +95,10 @@ def load_rig_option(file: Optional[Path]):
     from ..plant.rig_params import default_rig, load_rig
 
     return default_rig() if file is None else load_rig(file)
+
+
+def load_gains_option(file: Optional[Path]):
+    """The :class:`~pneuservo.control.gains_file.GainsFile` of a ``--gains FILE`` option (None without one)."""
+    from ..control.gains_file import load_gains
+
+    return None if file is None else load_gains(file)

@@ -9,7 +9,16 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
-from ._common import ForceOption, RigOption, load_rig_option, progress, user_errors, whole_number
+from ._common import (
+    ForceOption,
+    GainsOption,
+    RigOption,
+    load_gains_option,
+    load_rig_option,
+    progress,
+    user_errors,
+    whole_number,
+)
 
 
 def _samples(scenario, rig_base=None) -> int:
@@ -45,15 +54,32 @@ def simulate(
     overrides: Annotated[Optional[list[str]], typer.Option("--set", help="Override a scenario field: key=value (dotted keys, TOML values), repeatable.")] = None,
     out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out/simulate"),
     calibration: Annotated[Optional[Path], typer.Option("--calibration", help="Deadband calibration file from `pneuservo calibrate` (paper's controller).")] = None,
+    rig_file: Annotated[Optional[Path], typer.Option("--rig", help="Rig TOML file to run on (partial files override the paper's rig). A catalogue scenario is moved to it: reference and loads as shares of stroke and force, the rig's starting gains and settings (docs/tuning.md).")] = None,
+    gains: GainsOption = None,
     force: ForceOption = False,
 ) -> None:
     """Run one scenario; write NAME.parquet, NAME.csv, a paper-layout PNG and NAME.metrics.json."""
     with user_errors():
         from ..files import check_output_dir, check_writable, save_figure, write_json
         from ..sim.run import needs_own_learning, resolve_calibration, run_scenario
-        from ..sim.scenario import apply_overrides, builtin_scenario, resolve_scenario
+        from ..sim.scenario import (
+            apply_overrides,
+            builtin_scenario,
+            builtin_scenario_names,
+            resolve_scenario,
+            with_gains,
+        )
 
         sc = apply_overrides(resolve_scenario(scenario), overrides or [])
+        gains_file = load_gains_option(gains)
+        rig = None
+        if rig_file is not None:
+            from ..sim.rig_defaults import calibration_scenario, rig_scenario
+
+            rig = load_rig_option(rig_file)
+            sc = rig_scenario(sc, rig, move=scenario in builtin_scenario_names())
+        if gains_file is not None:
+            sc = with_gains(sc, gains_file)
         cal = None
         if calibration is not None:
             from ..control.calibration import load_calibration
@@ -65,11 +91,15 @@ def simulate(
         targets = [out / f"{stem}.parquet", out / f"{stem}.csv", out / f"{stem}.png", out / f"{stem}.metrics.json"]
         for t in targets:
             check_writable(t, force)
-        total = _samples(sc)
-        if needs_own_learning(sc, cal):
-            total += _samples(builtin_scenario("deadband_learning"))
+        learn = needs_own_learning(sc, cal)
+        learning = calibration_scenario(rig) if rig is not None else builtin_scenario("deadband_learning")
+        total = _samples(sc, rig) + (_samples(learning, rig) if learn else 0)
         with progress(total, sc.name) as advance:
-            result = run_scenario(sc, calibration=cal, progress=lambda n: advance(sc.name, n))
+            if learn and rig is not None:  # the rig-aware calibration programme
+                from ..sim.run import learn_deadband
+
+                cal, _ = learn_deadband(rig, learning, progress=lambda n: advance("deadband learning", n))
+            result = run_scenario(sc, calibration=cal, progress=lambda n: advance(sc.name, n), rig_base=rig)
         from ..experiments.figures import plot_result
         from ..sim.metrics import scenario_metrics
 
@@ -131,16 +161,16 @@ def calibrate(
             return
         from ..control.calibration import save_calibration
         from ..files import check_writable
+        from ..sim.rig_defaults import calibration_scenario
         from ..sim.run import learn_deadband
-        from ..sim.scenario import builtin_scenario
 
         check_writable(out, force)
         if plot is not None:
             check_writable(plot, force)
         rig = load_rig_option(rig_file)
-        sc = builtin_scenario("deadband_learning")
+        sc = calibration_scenario(rig)  # the paper's programme, its forces scaled to the rig (docs/tuning.md)
         with progress(_samples(sc, rig), "deadband learning") as advance:
-            cal, result = learn_deadband(rig_base=rig, progress=lambda n: advance("deadband learning", n))
+            cal, result = learn_deadband(rig_base=rig, scenario=sc, progress=lambda n: advance("deadband learning", n))
         save_calibration(cal, out, overwrite=force)
         from rich.console import Console
         from rich.table import Table
@@ -170,6 +200,7 @@ def reproduce(
     out: Annotated[Path, typer.Option("--out", help="Output folder for figures, report.md and metrics.json.")] = Path("out/reproduce"),
     only: Annotated[Optional[list[str]], typer.Option("--only", help="Run only these catalogue experiments (repeatable); the calibration always runs.")] = None,
     baselines: Annotated[bool, typer.Option("--baselines/--no-baselines", help="Also run the position experiments with the baseline controllers.")] = True,
+    gains: GainsOption = None,
     force: ForceOption = False,
 ) -> None:
     """Reproduce the paper's experiments: calibrate, run, compare with baselines, report."""
@@ -179,11 +210,12 @@ def reproduce(
         from ..files import check_output_dir
         from ..sim.scenario import builtin_scenario
 
+        gains_file = load_gains_option(gains)
         out = check_output_dir(out)
         plan = plan_runs(only, baselines)
         total = _samples(builtin_scenario(CALIBRATION)) + sum(_samples(builtin_scenario(name)) for name, _ in plan)
         with progress(total, "reproduce") as advance:
-            rep = run_all(out, only=only, baselines=baselines, overwrite=force, progress=advance)
+            rep = run_all(out, only=only, baselines=baselines, overwrite=force, progress=advance, gains=gains_file)
         from rich.console import Console
         from rich.table import Table
 
@@ -216,6 +248,7 @@ def robustness(
     workers: Annotated[Optional[int], typer.Option("--workers", help="Local worker processes (default: all CPUs).")] = None,
     backend: Annotated[Backend, typer.Option("--backend", help="local (process pool) or dask (needs --scheduler).")] = Backend.LOCAL,
     scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address, e.g. tcp://host:8786.")] = None,
+    gains: GainsOption = None,
     force: ForceOption = False,
 ) -> None:
     """Monte Carlo study: the paper's controller vs the baselines on sampled rigs (valves, supply, mass, friction, load)."""
@@ -232,6 +265,7 @@ def robustness(
             raise ParameterError("--scheduler is for --backend dask")
         if backend is Backend.DASK and not scheduler:
             raise ParameterError("--backend dask needs --scheduler ADDRESS (a running Dask scheduler)")
+        gains_file = load_gains_option(gains)
         out = check_output_dir(out)
         for name in OUTPUT_FILES:
             check_writable(out / name, force)
@@ -248,7 +282,7 @@ def robustness(
                 bar.refresh()
 
             study = robustness_study(n, seed, workers=workers, backend=backend.value, scheduler=scheduler,
-                                     progress=advance)
+                                     progress=advance, gains=gains_file)
         paths = study.save(out, overwrite=force)
         from rich.console import Console
         from rich.table import Table

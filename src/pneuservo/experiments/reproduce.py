@@ -23,7 +23,7 @@ from ..params import ParameterError, to_dict
 from ..sim.metrics import deadband_learning_metrics, scenario_metrics
 from ..sim.result import SimResult
 from ..sim.run import learn_deadband, prepare_run, run_setup
-from ..sim.scenario import ControllerKind, Mode, Scenario, builtin_scenario, builtin_scenario_names
+from ..sim.scenario import ControllerKind, Mode, Scenario, builtin_scenario, builtin_scenario_names, with_gains
 
 __all__ = ["Claim", "Reproduction", "reproduce", "check_claims", "CONTROLLER_LABELS", "run_variant", "plan_runs"]
 
@@ -98,11 +98,14 @@ def plan_runs(only: Iterable[str] | None = None, baselines: bool = True) -> list
     return plan
 
 
-def run_variant(name: str, label: str, calibration: Any, progress: Callable[[int], Any] | None = None
-                ) -> tuple[Scenario, SimResult]:
-    """Run catalogue experiment ``name`` with controller ``label`` and the given deadband."""
+def run_variant(name: str, label: str, calibration: Any, progress: Callable[[int], Any] | None = None,
+                gains: Any = None) -> tuple[Scenario, SimResult]:
+    """Run catalogue experiment ``name`` with controller ``label`` and the given deadband; a gains file
+    (:class:`~pneuservo.control.gains_file.GainsFile`) replaces the gains of its controller's runs."""
     sc = builtin_scenario(name)
     sc = dataclasses.replace(sc, **CONTROLLER_LABELS[label])
+    if gains is not None and gains.controller == sc.controller.value:
+        sc = with_gains(sc, gains)
     setup = prepare_run(sc, calibration if sc.controller is ControllerKind.APC else None)
     return sc, run_setup(setup, progress)
 
@@ -196,7 +199,7 @@ def check_claims(rep: Reproduction) -> list[Claim]:
 
 def reproduce(out: Path | None = None, only: Iterable[str] | None = None, baselines: bool = True,
               overwrite: bool = False, progress: Callable[[str, int], Any] | None = None,
-              keep_results: bool = False) -> Reproduction:
+              keep_results: bool = False, gains: Any = None) -> Reproduction:
     """Run the paper's experiments; write figures and the report to ``out`` if given.
 
     Parameters
@@ -212,6 +215,9 @@ def reproduce(out: Path | None = None, only: Iterable[str] | None = None, baseli
         ``progress(label, samples_done)`` after each chunk of every run.
     keep_results : bool
         Keep every run's full :class:`SimResult` in ``Reproduction.results``.
+    gains : GainsFile, optional
+        Gains from ``pneuservo tune`` for the runs of its controller (the calibration keeps
+        the shipped gains, as the study's own calibration did).
     """
     from ..plant.rig_params import default_rig
 
@@ -229,7 +235,7 @@ def reproduce(out: Path | None = None, only: Iterable[str] | None = None, baseli
                      **scenario_metrics(cal_result, cal_sc)})
     rep.results[(CALIBRATION, "apc")] = cal_result
     for name, label in plan:
-        sc, res = run_variant(name, label, cal, cb(f"{name} / {label}"))
+        sc, res = run_variant(name, label, cal, cb(f"{name} / {label}"), gains)
         row = {"scenario": name, "controller": label, "figure": sc.paper_figure, **scenario_metrics(res, sc)}
         rep.rows.append(row)
         rep.results[(name, label)] = res

@@ -34,6 +34,7 @@ __all__ = [
     "builtin_scenario",
     "builtin_scenario_names",
     "resolve_scenario",
+    "with_gains",
 ]
 
 
@@ -273,3 +274,22 @@ def resolve_scenario(name_or_path: str) -> Scenario:
     if name_or_path.endswith(".toml") or Path(name_or_path).exists():
         return load_scenario(name_or_path)
     return builtin_scenario(name_or_path)
+
+
+def with_gains(scenario: Scenario, gains: Any) -> Scenario:
+    """``scenario`` with the gains of a gains file (:class:`~pneuservo.control.gains_file.GainsFile`).
+
+    Raises
+    ------
+    ParameterError
+        The file is for another controller than the scenario runs.
+    """
+    from ..params import deep_merge
+
+    if gains.controller != scenario.controller.value:
+        raise ParameterError(f"the gains file is for controller {gains.controller!r} but scenario {scenario.name!r} "
+                             f"runs {scenario.controller.value!r}")
+    over = gains.overrides()
+    if "apc" in over:
+        return scenario.replace(apc=deep_merge(scenario.apc, over["apc"]))
+    return scenario.replace(baseline=deep_merge(scenario.baseline, over["baseline"]))

@@ -1,0 +1,203 @@
+"""``tune``: gains for the user's rig with Optuna, on a simulated rig or on the real one (docs/tuning.md)."""
+
+from __future__ import annotations
+
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from . import app
+from ._common import ForceOption, RigOption, load_rig_option, number, user_errors, whole_number
+
+
+class Controller(str, Enum):
+    """Controllers a study tunes (:data:`pneuservo.tuning.space.CONTROLLERS`)."""
+
+    APC = "apc"
+    PID = "pid"
+    PID_DEADBAND = "pid_deadband"
+    SMC = "smc"
+
+
+class Backend(str, Enum):
+    """Where the batches go (:data:`pneuservo.sim.batch.BACKENDS`)."""
+
+    LOCAL = "local"
+    DASK = "dask"
+
+
+class Sampler(str, Enum):
+    TPE = "tpe"
+    CMAES = "cmaes"
+
+
+class Aggregate(str, Enum):
+    MEAN = "mean"
+    PERCENTILE = "percentile"
+
+
+#: the largest budget one command accepts
+MAX_TRIALS = 1_000_000
+
+
+@app.command("tune")
+def tune(
+    rig_file: RigOption = None,
+    io: Annotated[Optional[Path], typer.Option("--io", help="Tune on a real rig (or HIL) through this I/O configuration: each trial one bounded experiment per scenario, made safe at the first limit breach.")] = None,
+    controller: Annotated[Controller, typer.Option("--controller", help="The paper's controller (apc) or a baseline.")] = Controller.APC,
+    scenario: Annotated[Optional[list[str]], typer.Option("--scenario", help="Position scenario of the set (repeatable; catalogue name or TOML). Default: position_adaptive, position_sine_5hz, position_loaded, position_step_load (with --io: position_adaptive).")] = None,
+    weight: Annotated[Optional[list[float]], typer.Option("--weight", help="Weight of each --scenario, in order (repeatable; default 1 each).")] = None,
+    as_written: Annotated[bool, typer.Option("--as-written", help="Run the scenarios' references and loads as written instead of moving them to the rig (share of stroke and force).")] = False,
+    trials: Annotated[int, typer.Option("--trials", help="Budget: trials that finish, over all runs of this study (a resumed study counts its earlier ones).")] = 400,
+    population: Annotated[int, typer.Option("--population", help="Trials asked and evaluated together as one batch.")] = 16,
+    sampler: Annotated[Sampler, typer.Option("--sampler", help="Optuna sampler: tpe (multivariate TPE) or cmaes.")] = Sampler.TPE,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the sampler.")] = 0,
+    robust: Annotated[int, typer.Option("--robust", help="Judge each trial on this many rigs sampled around the rig (0: the rig alone).")] = 0,
+    robust_seed: Annotated[int, typer.Option("--robust-seed", help="Seed of the rig sampler of --robust.")] = 0,
+    aggregate: Annotated[Aggregate, typer.Option("--aggregate", help="How the sampled rigs' costs combine: mean, or percentile.")] = Aggregate.MEAN,
+    percentile: Annotated[float, typer.Option("--percentile", help="Percentile of --aggregate percentile, in (0, 100].")] = 90.0,
+    param: Annotated[Optional[list[str]], typer.Option("--param", help="Search box of a gain or setting: name=lo:hi (log-uniform) or name=lo:hi:linear; replaces or adds a dimension (repeatable).")] = None,
+    study: Annotated[Optional[str], typer.Option("--study", help="Study name (default: pneuservo-CONTROLLER). The same name and storage resume a study.")] = None,
+    storage: Annotated[Optional[str], typer.Option("--storage", help="Journal file (default OUT/study.log) or a database URL, e.g. postgresql://user:pw@host/db, shared by several processes.")] = None,
+    workers: Annotated[Optional[int], typer.Option("--workers", help="Local worker processes (default: all CPUs).")] = None,
+    backend: Annotated[Backend, typer.Option("--backend", help="Where each batch of trials runs: local (process pool) or dask (needs --scheduler).")] = Backend.LOCAL,
+    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address, e.g. tcp://host:8786.")] = None,
+    calibration: Annotated[Optional[Path], typer.Option("--calibration", help="With --io: the rig's deadband calibration (pneuservo calibrate --io).")] = None,
+    rest: Annotated[float, typer.Option("--rest", help="With --io: seconds between experiments (valves at 5 V).")] = 2.0,
+    compare: Annotated[bool, typer.Option("--compare/--no-compare", help="Run the shipped, starting and tuned gains once more on every scenario for the report's table.")] = True,
+    out: Annotated[Path, typer.Option("--out", help="Output folder: gains.toml, history and importance PNGs, summary (Markdown, JSON), the study journal.")] = Path("out/tune"),
+    force: ForceOption = False,
+) -> None:
+    """Tune a controller's gains for your rig (Optuna, batched ask/tell); write gains.toml and a report."""
+    with user_errors():
+        from ..files import check_output_dir, check_writable
+        from ..params import ParameterError
+        from ..tuning.report import OUTPUT_FILES, write_outputs
+        from ..tuning.space import parse_dimension
+        from ..tuning.study import StudyConfig
+
+        if io is not None and rig_file is not None:
+            raise ParameterError("--io tunes on the rig its file names; --rig is for a simulated rig (give one)")
+        if io is None and (calibration is not None):
+            raise ParameterError("--calibration is for --io (on a simulated rig each rig's deadband is learned first)")
+        trials = whole_number("--trials", trials, 1, MAX_TRIALS)
+        population = whole_number("--population", population, 1, 1024)
+        seed = whole_number("--seed", seed, 0)
+        robust_seed = whole_number("--robust-seed", robust_seed, 0)
+        percentile = number("--percentile", percentile, 0.0, 100.0, "", lo_open=True)
+        if workers is not None:
+            workers = whole_number("--workers", workers, 1, 1024)
+        if backend is Backend.LOCAL and scheduler:
+            raise ParameterError("--scheduler is for --backend dask")
+        if backend is Backend.DASK and not scheduler:
+            raise ParameterError("--backend dask needs --scheduler ADDRESS (a running Dask scheduler)")
+        weights = None if not weight else [number("--weight", w, 0.0, 1e6, "") for w in weight]
+        dims = [parse_dimension(p, controller.value) for p in (param or [])]
+        names = list(scenario) if scenario else None
+        if weights is not None and len(weights) != len(names or []):
+            raise ParameterError(f"--weight: {len(weights)} weights for {len(names or [])} --scenario options; give one "
+                                 "weight per --scenario, in order")
+        rig = load_rig_option(rig_file) if io is None else None
+        out = check_output_dir(out)
+        for name in OUTPUT_FILES:
+            check_writable(out / name, force)
+        store = storage if storage is not None else str(out / "study.log")
+        if storage is not None:  # an unreachable database or a bad journal path fails here, before anything is written
+            from ..tuning.study import check_storage
+
+            check_storage(store)
+        cfg = StudyConfig(name=study or f"pneuservo-{controller.value}", storage=store, trials=trials,
+                          population=population, sampler=sampler.value, seed=seed, workers=workers,
+                          backend=backend.value, scheduler=scheduler)
+        if io is not None:
+            from ..control import load_calibration
+            from ..tuning.tune import tune_on_rig
+
+            if robust:
+                raise ParameterError("--robust samples simulated rigs; with --io each trial runs on the real rig")
+            if controller is Controller.APC and calibration is None:
+                raise ParameterError("tune --io: the paper's controller needs --calibration FILE (learn it on the rig "
+                                     f"first: `pneuservo calibrate --io {io}`, rod clamped at mid-stroke)")
+            from ..rt.config import load_io_config
+
+            load_io_config(io)  # a bad [io] table fails before anything is written
+            cal = load_calibration(calibration) if calibration is not None else None
+            out.mkdir(parents=True, exist_ok=True)
+            with _bar(cfg.trials) as report:
+                result = tune_on_rig(io, cal, controller.value, cfg, scenarios=names or ("position_adaptive",),
+                                     params=dims, move=not as_written, rest=number("--rest", rest, 0.0, 600.0, "s"),
+                                     progress=report)
+        else:
+            from ..tuning.objective import DEFAULT_SCENARIOS
+            from ..tuning.tune import MAX_ROBUST_RIGS, tuning_scenarios
+            from ..tuning.tune import tune as run_tune
+
+            robust = whole_number("--robust", robust, 0, MAX_ROBUST_RIGS)
+            tuning_scenarios(controller.value, rig, names or DEFAULT_SCENARIOS, not as_written)  # checked before writing
+            out.mkdir(parents=True, exist_ok=True)
+            with _bar(cfg.trials) as report:
+                result = run_tune(controller.value, rig, cfg, scenarios=names or DEFAULT_SCENARIOS, weights=weights,
+                                  robust=robust, robust_seed=robust_seed, aggregate=aggregate.value,
+                                  percentile=percentile, params=dims, move=not as_written, compare=compare,
+                                  progress=report)
+            result.rig_note = f"Rig: {rig_file}." if rig_file is not None else "Rig: the paper's (built-in default)."
+        files = write_outputs(result, out, overwrite=force)
+        _print_table(result)
+        for f in files:
+            typer.echo(f"wrote {f}")
+        typer.echo(f"study journal: {store}" if "://" not in store else "study stored in the database")
+
+
+class _bar:
+    """A Rich progress bar over the trials with the best cost so far (calibrations shown first)."""
+
+    def __init__(self, trials: int) -> None:
+        self.trials = trials
+
+    def __enter__(self):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        # auto_refresh off: no refresh thread, so the local pool can fork its workers
+        self.bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                            TextColumn("best cost {task.fields[best]}"), TimeElapsedColumn(), auto_refresh=False)
+        self.bar.__enter__()
+        self.task = None
+        return self.report
+
+    def report(self, stage: str, done: int, total: int, best: float) -> None:
+        import math
+
+        label = "calibrating rigs" if stage == "calibration" else "trials"
+        text = "–" if not math.isfinite(best) else f"{best:.5g}"
+        if self.task is None or self.bar.tasks[self.task].description != label:
+            if self.task is not None:
+                self.bar.update(self.task, visible=stage != "trials")
+            self.task = self.bar.add_task(label, total=total, best=text)
+        self.bar.update(self.task, completed=done, total=total, best=text)
+        self.bar.refresh()
+
+    def __exit__(self, *exc) -> None:
+        self.bar.__exit__(*exc)
+
+
+def _print_table(result) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    c = result.comparison
+    if not c:
+        o = result.outcome
+        Console().print(f"best trial {o.best_trial}: cost {o.best_cost:.5g} ({o.trials_done} trials)")
+        return
+    labels = [k for k in ("shipped", "start", "tuned") if k in c]
+    table = Table(title=f"{result.controller}: RMS error, % of peak-to-peak ({result.outcome.trials_done} trials, "
+                        f"best trial {result.outcome.best_trial})")
+    table.add_column("scenario")
+    for k in labels:
+        table.add_column({"start": "start (rig)"}.get(k, k), justify="right")
+    for i, name in enumerate(result.scenario_names):
+        table.add_row(name, *(f"{100 * c[k]['per_scenario'][i]['rms_norm']:.3f}" for k in labels))
+    table.add_row("[bold]cost[/]", *(f"[bold]{c[k]['cost']:.5g}[/]" for k in labels))
+    Console().print(table)

@@ -1,0 +1,147 @@
+"""What a tuning study minimises: a weighted cost over a set of scenarios, on one rig or many.
+
+Each trial's gains run every scenario of the set (default: the 1 Hz and 5 Hz sines, the loaded
+vertical case and the step load, moved to the user's rig by
+:func:`pneuservo.sim.rig_defaults.rig_scenario`) on each rig of the objective, with the deadband
+calibration of that rig (learned once, before the study, with the rig-aware programme). The
+cost of one run is
+
+    rms_norm + CHATTER_WEIGHT · chatter + SATURATION_WEIGHT · saturation
+
+(``rms_norm``: RMS tracking error over the steady-state window / the reference's peak-to-peak;
+``chatter``: mean |Δu| per sample of both valve commands in the window, V — a limit cycle or a
+chattering valve shows there; ``saturation``: fraction of samples with a valve at 0 or 10 V),
+and a run that diverged, stopped, or whose error exceeds the reference's peak-to-peak costs
+:data:`FAIL_COST` (instability). A rig's cost is the weighted mean over the scenarios; the
+trial's cost is the mean over the rigs or, in robust mode, a high percentile of them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..params import ParameterError
+from ..sim.batch import Variant
+
+__all__ = ["Objective", "tuning_metrics", "run_cost", "DEFAULT_SCENARIOS", "FAIL_COST", "CHATTER_WEIGHT",
+           "SATURATION_WEIGHT", "AGGREGATES"]
+
+#: the default scenario set (catalogue names, moved to the user's rig)
+DEFAULT_SCENARIOS = ("position_adaptive", "position_sine_5hz", "position_loaded", "position_step_load")
+#: cost weight of the mean |Δu| per sample (V): 1 V/sample of chatter costs as much as 5 % RMS error
+CHATTER_WEIGHT = 0.05
+#: cost weight of the fraction of samples with a saturated valve
+SATURATION_WEIGHT = 0.2
+#: cost of a run that diverged or whose error exceeds the reference's peak-to-peak
+FAIL_COST = 10.0
+#: how the rigs' costs combine
+AGGREGATES = ("mean", "percentile")
+
+
+def tuning_metrics(result: Any, scenario: Any) -> dict[str, Any]:
+    """The figures of one run a tuning cost needs (a ``metrics`` function of :func:`~pneuservo.sim.batch.run_batch`)."""
+    from ..sim.metrics import scenario_metrics
+
+    m = scenario_metrics(result, scenario)
+    w = result.t >= scenario.metrics_start
+    du = 0.5 * (np.mean(np.abs(np.diff(result["u1"][w]))) + np.mean(np.abs(np.diff(result["u2"][w]))))
+    return {"finite": m["finite"], "rms_norm": float(m["rms_norm"]), "rms_error": float(m["rms_error"]),
+            "chatter": float(du), "saturation": float(m.get("saturation_fraction", 0.0))}
+
+
+def run_cost(row: dict[str, Any]) -> float:
+    """Cost of one run from its :func:`tuning_metrics` row (module docstring)."""
+    rms = row.get("rms_norm", math.nan)
+    ok = bool(row.get("finite", False)) and math.isfinite(rms) and rms < 1.0 and math.isfinite(row.get("chatter", math.nan))
+    if not ok:
+        return FAIL_COST
+    return float(rms + CHATTER_WEIGHT * row["chatter"] + SATURATION_WEIGHT * row["saturation"])
+
+
+@dataclass(frozen=True)
+class Objective:
+    """The scenarios, weights and rigs a trial is judged on.
+
+    Attributes
+    ----------
+    controller : str
+        ``apc`` (the paper's controller) or a baseline (``pid``, ``pid_deadband``, ``smc``).
+    scenarios : tuple of Scenario
+        Already moved to the rig(s) (:func:`~pneuservo.sim.rig_defaults.rig_scenario`).
+    weights : tuple of float
+        One per scenario, ≥ 0, not all 0.
+    rigs : tuple of RigParams
+        The rig, or rigs sampled around it (robust mode).
+    calibrations : tuple
+        One deadband calibration per rig (None for the baselines).
+    aggregate : str
+        ``mean`` or ``percentile`` over the rigs.
+    percentile : float
+        The percentile of ``aggregate = "percentile"``, in (0, 100].
+    """
+
+    controller: str
+    scenarios: tuple
+    weights: tuple
+    rigs: tuple
+    calibrations: tuple
+    aggregate: str = "mean"
+    percentile: float = 90.0
+    names: tuple = field(default=())
+
+    def __post_init__(self) -> None:
+        if not self.scenarios:
+            raise ParameterError("tuning objective: no scenarios")
+        if len(self.weights) != len(self.scenarios):
+            raise ParameterError(f"tuning objective: {len(self.weights)} weights for {len(self.scenarios)} scenarios")
+        if any(not (math.isfinite(w) and w >= 0) for w in self.weights) or sum(self.weights) <= 0:
+            raise ParameterError(f"tuning objective: weights = {list(self.weights)}: each ≥ 0, not all 0")
+        if not self.rigs or len(self.calibrations) != len(self.rigs):
+            raise ParameterError("tuning objective: one calibration per rig")
+        if self.aggregate not in AGGREGATES:
+            raise ParameterError(f"--aggregate {self.aggregate!r}: allowed values are {', '.join(AGGREGATES)}")
+        if not (math.isfinite(self.percentile) and 0 < self.percentile <= 100):
+            raise ParameterError(f"--percentile {self.percentile!r}: must lie in (0, 100]")
+
+    @property
+    def runs_per_trial(self) -> int:
+        return len(self.scenarios) * len(self.rigs)
+
+    @property
+    def simulated_seconds_per_trial(self) -> float:
+        return len(self.rigs) * sum(sc.duration for sc in self.scenarios)
+
+    def variants(self, trial: int, overrides: dict[str, dict]) -> list[Variant]:
+        """The runs of one trial: every scenario on every rig, with the trial's gains."""
+        from ..params import deep_merge
+
+        out = []
+        for r, (rig, cal) in enumerate(zip(self.rigs, self.calibrations)):
+            for s, sc in enumerate(self.scenarios):
+                changes: dict[str, Any] = {}
+                if self.controller == "apc":
+                    changes["apc"] = deep_merge(sc.apc, overrides["apc"])
+                else:
+                    changes["baseline"] = deep_merge(sc.baseline, overrides["baseline"])
+                out.append(Variant(sc.replace(**changes), rig_base=rig, calibration=cal,
+                                   description={"trial": trial, "rig": r, "scenario": s}))
+        return out
+
+    def trial_costs(self, rows: Sequence[dict[str, Any]]) -> dict[int, tuple[float, list[list[float]]]]:
+        """Each trial's cost and its per-rig, per-scenario run costs, from the batch's rows."""
+        by_trial: dict[int, np.ndarray] = {}
+        for row in rows:
+            grid = by_trial.setdefault(row["trial"], np.full((len(self.rigs), len(self.scenarios)), np.nan))
+            grid[row["rig"], row["scenario"]] = run_cost(row)
+        w = np.asarray(self.weights, dtype=float)
+        out = {}
+        for trial, grid in by_trial.items():
+            grid = np.where(np.isfinite(grid), grid, FAIL_COST)
+            per_rig = grid @ w / w.sum()
+            cost = float(per_rig.mean() if self.aggregate == "mean" else np.percentile(per_rig, self.percentile))
+            out[trial] = (cost, grid.tolist())
+        return out

@@ -1,0 +1,183 @@
+"""What ``pneuservo tune`` writes: the gains file, the study's figures and the comparison table.
+
+* ``gains.toml`` — the tuned gains (:mod:`pneuservo.control.gains_file`), complete: the rig's
+  starting gains and settings with the tuned values in them, so that ``--gains gains.toml``
+  on the same rig runs exactly what the study judged;
+* ``tune_history.png`` — every trial's cost and the best so far;
+* ``tune_importance.png`` — Optuna's parameter importances (fANOVA), when the study has them;
+* ``tune_summary.md`` / ``tune_summary.json`` — shipped, starting and tuned gains, and the cost and
+  RMS error per scenario of each.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+from ..control.gains_file import GainsFile
+
+__all__ = ["OUTPUT_FILES", "tuned_gains_file", "history_figure", "importance_figure", "summary", "render_summary",
+           "write_outputs"]
+
+OUTPUT_FILES = ("gains.toml", "tune_history.png", "tune_importance.png", "tune_summary.md", "tune_summary.json")
+
+
+def tuned_gains_file(result: Any) -> GainsFile:
+    """The tuned gains of ``result`` as a complete gains file for its rig (module docstring)."""
+    from ..params import to_dict
+    from ..sim.rig_defaults import rig_gains, rig_settings
+
+    tuned = result.values["tuned"]
+    cfg = result.config
+    note = (f"pneuservo tune: study {cfg.name!r}, trial {result.outcome.best_trial}, cost {result.outcome.best_cost:.6g} "
+            f"over {', '.join(result.scenario_names)}" if cfg is not None else "pneuservo tune")
+    if result.controller == "apc":
+        gains = to_dict(rig_gains(result.rig))
+        settings = dict(rig_settings(result.rig))
+        for d in result.space:
+            (gains if d.section == "gains" else settings)[d.name] = float(tuned[d.name])
+        return GainsFile("apc", gains=gains, settings=settings, note=note)
+    from ..control.baselines import BASELINE_GAINS
+
+    table = to_dict(BASELINE_GAINS[result.controller]())
+    table.update({d.name: float(tuned[d.name]) for d in result.space})
+    return GainsFile(result.controller, baseline=table, note=note)
+
+
+def history_figure(result: Any):
+    """Cost of every finished trial (dots) and the best so far (line), log scale."""
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    from .objective import FAIL_COST
+
+    h = np.array(result.outcome.history, dtype=float).reshape(-1, 2)
+    fig = Figure(figsize=(8, 4.2), layout="constrained")
+    ax = fig.add_subplot()
+    if len(h):
+        ok = h[:, 1] < FAIL_COST
+        ax.scatter(h[ok, 0], h[ok, 1], s=9, alpha=0.5, label="trial")
+        if (~ok).any():
+            ax.scatter(h[~ok, 0], np.full((~ok).sum(), FAIL_COST), s=12, marker="x", color="tab:red",
+                       label=f"failed (cost {FAIL_COST:g})")
+        ax.step(h[:, 0], np.minimum.accumulate(h[:, 1]), where="post", color="k", lw=1.5, label="best so far")
+    shipped = result.comparison.get("shipped", {}).get("cost")
+    if shipped is not None and math.isfinite(shipped):
+        ax.axhline(shipped, color="tab:orange", ls="--", lw=1, label=f"shipped gains ({shipped:.4g})")
+    ax.set_yscale("log")
+    ax.set_xlabel("trial")
+    ax.set_ylabel("cost (RMS error / p-p + penalties)")
+    ax.set_title(f"{result.controller}: optimisation history ({result.outcome.trials_done} trials)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8)
+    return fig
+
+
+def importance_figure(result: Any):
+    """Optuna's parameter importances as horizontal bars (None if the study has none)."""
+    from matplotlib.figure import Figure
+
+    imp = result.outcome.importances
+    if not imp:
+        return None
+    names = sorted(imp, key=imp.get)
+    fig = Figure(figsize=(7, 0.35 * len(names) + 1.4), layout="constrained")
+    ax = fig.add_subplot()
+    ax.barh(names, [imp[n] for n in names], color="tab:blue")
+    ax.set_xlabel("importance (fANOVA, share of the cost's variance)")
+    ax.set_title(f"{result.controller}: parameter importance")
+    ax.grid(True, axis="x", alpha=0.3)
+    return fig
+
+
+def _unit(controller: str, name: str, section: str) -> str:
+    import dataclasses
+
+    from ..control import ApcGains, ApcSettings
+    from ..control.baselines import BASELINE_GAINS
+
+    cls = (ApcGains if section == "gains" else ApcSettings) if controller == "apc" else BASELINE_GAINS[controller]
+    for f in dataclasses.fields(cls):
+        if f.name == name:
+            return f.metadata.get("unit", "")
+    return ""
+
+
+def summary(result: Any) -> dict[str, Any]:
+    """Everything the report shows, as plain data (the JSON file)."""
+    o = result.outcome
+    cfg = result.config
+    return {
+        "controller": result.controller, "rig": result.rig_note,
+        "study": None if cfg is None else {"name": cfg.name, "storage": cfg.storage, "sampler": cfg.sampler,
+                                           "seed": cfg.seed, "population": cfg.population, "trials": cfg.trials},
+        "scenarios": list(result.scenario_names), "weights": list(result.objective.weights),
+        "rigs": len(result.objective.rigs), "aggregate": result.objective.aggregate,
+        "percentile": result.objective.percentile,
+        "best": {"trial": o.best_trial, "cost": o.best_cost},
+        "trials_done": o.trials_done, "trials_this_run": o.trials_this_run,
+        "wall_time_s": o.wall_time, "calibration_s": result.calibration_seconds, "simulated_s": o.simulated_time,
+        "optuna_s": o.optuna_seconds, "evaluation_s": o.simulation_seconds,
+        "trials_per_minute": 60.0 * o.trials_this_run / o.wall_time if o.wall_time > 0 and o.trials_this_run else None,
+        "space": [{"name": d.name, "section": d.section, "lo": d.lo, "hi": d.hi, "log": d.log,
+                   "unit": _unit(result.controller, d.name, d.section)} for d in result.space],
+        "values": result.values, "comparison": result.comparison, "importances": o.importances,
+    }
+
+
+def render_summary(result: Any) -> str:
+    """The Markdown report: gains shipped / start / tuned, and the cost and RMS per scenario."""
+    s = summary(result)
+    lines = [f"# Tuning: {s['controller']}", ""]
+    st = s["study"]
+    if st:
+        lines.append(f"Study `{st['name']}` ({st['sampler']}, seed {st['seed']}, population {st['population']}), "
+                     f"{s['trials_done']} trials finished ({s['trials_this_run']} in this run, "
+                     f"{s['wall_time_s']:.1f} s wall; Optuna {s['optuna_s']:.2f} s, evaluation "
+                     f"{s['evaluation_s']:.1f} s). Best: trial {s['best']['trial']}, cost {s['best']['cost']:.5g}.")
+    where = f"{s['rigs']} rigs sampled around the rig ({s['aggregate']}" + (
+        f", p{s['percentile']:g})" if s["aggregate"] == "percentile" else ")") if s["rigs"] > 1 else "the rig"
+    lines += ["", f"Scenarios: {', '.join(s['scenarios'])}, on {where}. {s['rig']}".rstrip(), ""]
+    lines += ["## Gains", "", "| gain | unit | box | shipped | start (rig) | tuned |", "|---|---|---|---|---|---|"]
+    v = s["values"]
+    for d in s["space"]:
+        lines.append(f"| {d['name']} | {d['unit']} | {d['lo']:.3g} – {d['hi']:.3g}{'' if d['log'] else ' (linear)'} | "
+                     f"{v['shipped'][d['name']]:.4g} | {v['start'][d['name']]:.4g} | {v['tuned'][d['name']]:.4g} |")
+    c = s["comparison"]
+    if c:
+        labels = [k for k in ("shipped", "start", "tuned") if k in c]
+        lines += ["", "## Cost and RMS error per scenario", "",
+                  "RMS error over the steady-state window as % of the reference's peak-to-peak (mm in brackets); "
+                  "cost = that share + chatter and saturation penalties (docs/tuning.md).", "",
+                  "| scenario | " + " | ".join(labels) + " |", "|---" * (len(labels) + 1) + "|"]
+        for i, name in enumerate(s["scenarios"]):
+            cells = []
+            for k in labels:
+                p = c[k]["per_scenario"][i]
+                cells.append(f"{100 * p['rms_norm']:.3f} % ({p['rms_error_mm']:.3f} mm)")
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines.append("| **cost** | " + " | ".join(f"**{c[k]['cost']:.5g}**" for k in labels) + " |")
+    if s["importances"]:
+        lines += ["", "## Parameter importance", ""]
+        lines += [f"- {k}: {val:.3f}" for k, val in sorted(s["importances"].items(), key=lambda kv: -kv[1])]
+    lines += ["", "Files: gains.toml (pass it as `--gains` to simulate, reproduce, robustness, run), "
+              "tune_history.png, tune_importance.png, tune_summary.json.", ""]
+    return "\n".join(lines)
+
+
+def write_outputs(result: Any, out: Path, overwrite: bool = False) -> list[Path]:
+    """Write the files of the module docstring into ``out`` (checked by the caller beforehand)."""
+    from ..control.gains_file import save_gains
+    from ..files import save_figure, write_json, write_text
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = [save_gains(tuned_gains_file(result), out / "gains.toml", overwrite=overwrite),
+             save_figure(history_figure(result), out / "tune_history.png", overwrite)]
+    fig = importance_figure(result)
+    if fig is not None:
+        files.append(save_figure(fig, out / "tune_importance.png", overwrite))
+    files.append(write_text(out / "tune_summary.md", render_summary(result), overwrite))
+    files.append(write_json(out / "tune_summary.json", summary(result), overwrite))
+    return files

@@ -1,0 +1,385 @@
+"""Running a tuning study with Optuna: batched ask/tell, storages, resuming, the trial budget.
+
+Each round asks a population of trials (TPE by default, CMA-ES as an option; seeded), runs all
+their runs as one vectorised :func:`~pneuservo.sim.batch.run_batch`, and tells every trial its
+cost before the next round. Studies live in a storage:
+
+* a journal file (``--storage study.log``, the default in the output folder): append-only, so a
+  study killed at any moment (Ctrl-C, SIGKILL, a crash) resumes with every finished trial;
+* an RDB URL (``postgresql://user@host/db``): one study shared by several ``pneuservo tune``
+  processes, on one machine or many;
+* memory (tests, benchmarks).
+
+A trial asked but not finished by a process that no longer runs (same host, dead PID) is marked
+failed with ``requeued`` and its values are asked again first, so an interruption loses no trial
+and costs no budget. The budget counts trials that finished (complete, or failed for a reason of
+their own); a study never runs more.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+from ..params import ParameterError
+from .objective import Objective, tuning_metrics
+from .space import Dimension, values_to_overrides
+
+__all__ = ["StudyConfig", "StudyOutcome", "open_storage", "check_storage", "make_sampler", "run_study", "SAMPLERS"]
+
+SAMPLERS = ("tpe", "cmaes")
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """How a study runs: its name and storage, the budget, the population, the sampler and its seed, and
+    where the batches go (``backend``, ``scheduler``, ``workers`` as :func:`~pneuservo.sim.batch.run_batch`)."""
+
+    name: str = "pneuservo"
+    storage: str | None = None
+    trials: int = 400
+    population: int = 16
+    sampler: str = "tpe"
+    seed: int = 0
+    workers: int | None = None
+    backend: str = "local"
+    scheduler: str | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise ParameterError(f"--study {self.name!r}: a study needs a name")
+        if isinstance(self.trials, bool) or not isinstance(self.trials, int) or self.trials < 1:
+            raise ParameterError(f"--trials {self.trials!r}: must be a whole number ≥ 1")
+        if isinstance(self.population, bool) or not isinstance(self.population, int) or not 1 <= self.population <= 1024:
+            raise ParameterError(f"--population {self.population!r}: must be a whole number in [1, 1024]")
+        if self.sampler not in SAMPLERS:
+            raise ParameterError(f"--sampler {self.sampler!r}: allowed values are {', '.join(SAMPLERS)}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ParameterError(f"--seed {self.seed!r}: must be a whole number ≥ 0")
+
+
+@dataclass
+class StudyOutcome:
+    """The best trial of a study and what it took."""
+
+    best_values: dict[str, float]
+    best_cost: float
+    best_trial: int
+    best_parts: list
+    trials_done: int
+    trials_this_run: int
+    wall_time: float
+    simulated_time: float
+    history: list[tuple[int, float]] = field(default_factory=list)
+    importances: dict[str, float] = field(default_factory=dict)
+    optuna_seconds: float = 0.0
+    simulation_seconds: float = 0.0
+
+
+def open_storage(spec: str | None) -> Any:
+    """An Optuna storage for ``spec``: None (memory), an RDB URL, or a journal file path.
+
+    Raises
+    ------
+    ParameterError
+        The URL's server cannot be reached, the database driver is missing, or the file
+        cannot be written (the message names it).
+    """
+    import optuna
+
+    if spec is None:
+        return optuna.storages.InMemoryStorage()
+    if "://" in spec:
+        scheme, rest = spec.split("://", 1)
+        url = spec
+        if scheme in ("postgresql", "postgres"):  # the driver that is installed (SQLAlchemy's default differs by version)
+            url = f"postgresql+{_postgres_driver()}://{rest}"
+        kwargs = {"pool_pre_ping": True, "connect_args": {"connect_timeout": 5} if scheme.startswith("postgres") else {}}
+        try:
+            for attempt in range(4):
+                try:
+                    return optuna.storages.RDBStorage(url, engine_kwargs=kwargs)
+                except Exception as exc:  # noqa: BLE001 - two processes creating the tables at once: one wins, retry
+                    if attempt == 3 or not any(w in str(exc) for w in ("UniqueViolation", "already exists",
+                                                                        "duplicate key")):
+                        raise
+                    time.sleep(0.2 * (attempt + 1))
+        except ModuleNotFoundError as exc:
+            raise ParameterError(f"--storage {_redacted(spec)}: the database driver {exc.name!r} is not installed "
+                                 "(for PostgreSQL: pip install 'pneuservo[postgresql]')") from None
+        except Exception as exc:  # noqa: BLE001 - SQLAlchemy raises many types; the user needs one line
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ParameterError(f"--storage {_redacted(spec)}: cannot use the database ({first})") from None
+    from optuna.storages.journal import JournalFileBackend, JournalStorage
+
+    path = os.path.abspath(spec)
+    folder = os.path.dirname(path)
+    if os.path.isdir(path):
+        raise ParameterError(f"--storage {spec}: is a folder; give a journal file name (e.g. {spec}/study.log)")
+    if not os.path.isdir(folder):
+        raise ParameterError(f"--storage {spec}: the folder {folder} does not exist")
+    try:
+        return JournalStorage(JournalFileBackend(path))
+    except OSError as exc:
+        raise ParameterError(f"--storage {spec}: cannot write the journal ({exc.strerror})") from None
+
+
+def check_storage(spec: str) -> None:
+    """Fail now, writing nothing, if ``spec`` cannot hold a study: the database is reachable (it is
+    opened), or the journal's folder exists and the path is not a folder."""
+    if "://" in spec:
+        open_storage(spec)
+        return
+    path = os.path.abspath(spec)
+    if os.path.isdir(path):
+        raise ParameterError(f"--storage {spec}: is a folder; give a journal file name (e.g. {spec}/study.log)")
+    if not os.path.isdir(os.path.dirname(path)):
+        raise ParameterError(f"--storage {spec}: the folder {os.path.dirname(path)} does not exist")
+
+
+def _postgres_driver() -> str:
+    """``psycopg`` (3) if installed, else ``psycopg2``, else an error saying what to install."""
+    import importlib.util
+
+    for name in ("psycopg", "psycopg2"):
+        if importlib.util.find_spec(name) is not None:
+            return name
+    raise ParameterError("--storage postgresql://…: no PostgreSQL driver is installed "
+                         "(pip install 'pneuservo[postgresql]')")
+
+
+def _redacted(url: str) -> str:
+    """The URL without its password (messages are printed and logged)."""
+    if "@" in url and "://" in url:
+        scheme, rest = url.split("://", 1)
+        creds, host = rest.rsplit("@", 1)
+        user = creds.split(":", 1)[0]
+        return f"{scheme}://{user}:***@{host}" if ":" in creds else url
+    return url
+
+
+def make_sampler(name: str, seed: int, population: int) -> Any:
+    """The seeded Optuna sampler of ``name`` (``tpe`` or ``cmaes``)."""
+    import optuna
+
+    if name == "tpe":
+        return optuna.samplers.TPESampler(seed=seed, multivariate=True, n_startup_trials=max(10, population))
+    try:
+        import cmaes  # noqa: F401 - Optuna's CMA-ES sampler needs it
+    except ModuleNotFoundError:
+        raise ParameterError("--sampler cmaes needs the package cmaes (pip install cmaes)") from None
+    return optuna.samplers.CmaEsSampler(seed=seed, popsize=max(population, 4), warn_independent_sampling=False)
+
+
+def _distributions(space: Sequence[Dimension]) -> dict[str, Any]:
+    from optuna.distributions import FloatDistribution
+
+    return {d.name: FloatDistribution(d.lo, d.hi, log=d.log) for d in space}
+
+
+def _space_key(space: Sequence[Dimension]) -> list:
+    return [[d.name, d.section, d.lo, d.hi, d.log] for d in space]
+
+
+_OWNER = "pneuservo_owner"
+
+
+def _owner() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def _alive(owner: str) -> bool:
+    host, _, pid = owner.rpartition(":")
+    if host != socket.gethostname() or not pid.isdigit():
+        return True  # another machine's trial: its owner decides
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _requeue_stale(study: Any, storage: Any) -> int:
+    """Fail (``requeued``) the running trials of dead processes on this host and ask their values again."""
+    import optuna
+
+    n = 0
+    for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+        owner = t.user_attrs.get(_OWNER, "")
+        if owner and not _alive(owner):
+            storage.set_trial_user_attr(t._trial_id, "requeued", True)
+            storage.set_trial_state_values(t._trial_id, optuna.trial.TrialState.FAIL)
+            if t.params:
+                study.enqueue_trial(t.params, skip_if_exists=False)
+            n += 1
+    return n
+
+
+def _budget_used(study: Any) -> tuple[int, int]:
+    """(finished trials that count against the budget, trials running in other processes)."""
+    import optuna
+
+    done = running = 0
+    for t in study.get_trials(deepcopy=False):
+        if t.state == optuna.trial.TrialState.COMPLETE or (t.state == optuna.trial.TrialState.FAIL and _counts(t)):
+            done += 1
+        elif t.state == optuna.trial.TrialState.RUNNING:
+            running += 1
+    return done, running
+
+
+def _counts(t: Any) -> bool:
+    """A failed trial counts against the budget unless it was requeued or asked beyond the budget."""
+    return not (t.user_attrs.get("requeued") or t.user_attrs.get("over_budget"))
+
+
+def _beyond_budget(study: Any, asked: list, budget: int) -> list:
+    """The trials of ``asked`` that another process's trials leave no budget for.
+
+    Several processes on one study count and ask at the same time; the storage numbers the
+    trials atomically, so the first ``budget`` counted trials in number order are the ones that
+    run, whoever asked them.
+    """
+    import optuna
+
+    counted = sorted(t.number for t in study.get_trials(deepcopy=False)
+                     if t.state in (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.RUNNING)
+                     or (t.state == optuna.trial.TrialState.FAIL and _counts(t)))
+    allowed = set(counted[:budget])
+    return [t for t in asked if t.number not in allowed]
+
+
+def run_study(objective: Objective, space: Sequence[Dimension], config: StudyConfig,
+              start: dict[str, float] | None = None,
+              progress: Callable[[int, int, float], Any] | None = None,
+              evaluate: Callable[[list[tuple[int, dict]]], dict[int, tuple[float, list]]] | None = None,
+              requeue_interrupted: bool = True) -> StudyOutcome:
+    """Run (or resume) the study until its budget of trials has finished; return the best trial.
+
+    Parameters
+    ----------
+    objective : Objective
+        The scenarios, rigs and calibrations each trial runs.
+    space : sequence of Dimension
+        The searched values.
+    config : StudyConfig
+    start : dict, optional
+        Values asked first (the rig's starting gains), when the study is new.
+    progress : callable, optional
+        ``progress(done, budget, best_cost)`` after each round.
+    evaluate : callable, optional
+        Instead of the simulated batch: ``evaluate([(trial, overrides), ...]) -> {trial: (cost, parts)}``
+        (a study on a real rig runs its trials this way, one at a time).
+    requeue_interrupted : bool
+        An interrupted round's trials are asked again by the next run and cost no budget
+        (simulated trials); False: they fail and count (experiments on a real rig).
+    """
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    t0 = time.perf_counter()
+    storage = open_storage(config.storage)
+    sampler = make_sampler(config.sampler, config.seed, config.population)
+    try:
+        study = optuna.create_study(study_name=config.name, storage=storage, sampler=sampler, direction="minimize",
+                                    load_if_exists=True)
+    except Exception as exc:  # noqa: BLE001 - a storage that cannot hold the study
+        raise ParameterError(f"--study {config.name!r}: cannot open it in the storage ({str(exc).splitlines()[0]})") from None
+    key = {"space": _space_key(space), "controller": objective.controller}
+    stored = study.user_attrs.get("definition")
+    if stored is None:
+        study.set_user_attr("definition", key)
+        if start is not None:
+            study.enqueue_trial({d.name: min(max(float(start[d.name]), d.lo), d.hi) for d in space})
+    elif stored != key:
+        raise ParameterError(f"--study {config.name!r}: the study in this storage was made for other parameters or "
+                             "another controller; choose another --study name or --storage")
+    _requeue_stale(study, storage)
+    dists = _distributions(space)
+    optuna_s = sim_s = simulated = 0.0
+    ran = 0
+    run = evaluate or (lambda pairs: _evaluate_batch(objective, pairs, config))
+    while True:
+        done, running = _budget_used(study)
+        k = min(config.population, config.trials - done - running)
+        if k <= 0:
+            break
+        a = time.perf_counter()
+        asked = []
+        for _ in range(k):
+            trial = study.ask(dists)
+            trial.set_user_attr(_OWNER, _owner())
+            asked.append(trial)
+        if config.storage is not None:  # a stored study may have other processes asking at the same moment
+            for t in _beyond_budget(study, asked, config.trials):
+                t.set_user_attr("over_budget", True)
+                study.tell(t, state=optuna.trial.TrialState.FAIL)
+                asked.remove(t)
+            if not asked:
+                optuna_s += time.perf_counter() - a
+                break
+        optuna_s += time.perf_counter() - a
+        pairs = [(t.number, values_to_overrides(space, t.params)) for t in asked]
+        b = time.perf_counter()
+        try:
+            costs = run(pairs)
+        except BaseException:
+            for t in asked:  # interrupted: the next run asks these values again (no trial lost, no budget spent)
+                if requeue_interrupted:
+                    t.set_user_attr("requeued", True)
+                study.tell(t, state=optuna.trial.TrialState.FAIL)
+                if requeue_interrupted:
+                    study.enqueue_trial(t.params, skip_if_exists=False)
+            raise
+        sim_s += time.perf_counter() - b
+        simulated += len(asked) * objective.simulated_seconds_per_trial
+        a = time.perf_counter()
+        for t in asked:
+            cost, parts = costs[t.number]
+            t.set_user_attr("parts", parts)
+            study.tell(t, cost)
+        optuna_s += time.perf_counter() - a
+        ran += len(asked)
+        if progress is not None:
+            progress(done + len(asked), config.trials, _best_value(study))
+    return _outcome(study, ran, time.perf_counter() - t0, simulated, optuna_s, sim_s)
+
+
+def _evaluate_batch(objective: Objective, pairs: list[tuple[int, dict]], config: StudyConfig):
+    from ..sim.batch import run_batch
+
+    variants = [v for trial, over in pairs for v in objective.variants(trial, over)]
+    batch = run_batch(variants, metrics=tuning_metrics, workers=config.workers, backend=config.backend,
+                      scheduler=config.scheduler)
+    return objective.trial_costs(batch.rows)
+
+
+def _best_value(study: Any) -> float:
+    try:
+        return float(study.best_value)
+    except ValueError:
+        return math.nan
+
+
+def _outcome(study: Any, ran: int, wall: float, simulated: float, optuna_s: float, sim_s: float) -> StudyOutcome:
+    import optuna
+
+    complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+    if not complete:
+        raise ParameterError(f"study {study.study_name!r}: no trial finished")
+    best = min(complete, key=lambda t: (t.value, t.number))
+    history = [(t.number, float(t.value)) for t in sorted(complete, key=lambda t: t.number)]
+    importances: dict[str, float] = {}
+    if len(complete) >= 8:
+        try:
+            importances = {k: float(v) for k, v in optuna.importance.get_param_importances(study).items()}
+        except Exception:  # noqa: BLE001 - importance needs varied trials; a study without them has none
+            importances = {}
+    return StudyOutcome(dict(best.params), float(best.value), best.number, best.user_attrs.get("parts", []),
+                        len(complete), ran, wall, simulated, history, importances, optuna_s, sim_s)

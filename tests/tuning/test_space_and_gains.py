@@ -1,0 +1,134 @@
+"""The search space (boxes, ``name=lo:hi``) and the gains file (what tune writes, --gains reads)."""
+
+import math
+from pathlib import Path
+
+import pytest
+
+from pneuservo.control import ApcGains
+from pneuservo.control.gains_file import GainsFile, load_gains, save_gains
+from pneuservo.files import OutputExistsError
+from pneuservo.params import ParameterError
+from pneuservo.plant.rig_params import default_rig, load_rig
+from pneuservo.sim.scenario import builtin_scenario, with_gains
+from pneuservo.tuning.space import (
+    CONTROLLERS,
+    Dimension,
+    apply_dimensions,
+    default_space,
+    parse_dimension,
+    values_to_overrides,
+)
+from pneuservo.tuning.tune import shipped_values, start_values
+
+ROOT = Path(__file__).resolve().parents[2]
+RIGS = [default_rig(), *(load_rig(p) for p in sorted((ROOT / "examples" / "rigs").glob("*.toml")))]
+
+
+@pytest.mark.parametrize("controller", list(CONTROLLERS))
+@pytest.mark.parametrize("rig", RIGS, ids=lambda r: f"bore{r.cylinder.bore * 1e3:.0f}mm")
+def test_start_lies_inside_every_box(controller, rig):
+    space = default_space(controller, rig)
+    start = start_values(controller, rig, space)
+    for d in space:
+        assert d.lo < d.hi and (d.lo > 0 or not d.log)
+        assert d.lo <= start[d.name] <= d.hi, d
+
+
+def test_on_the_paper_rig_the_start_is_the_shipped_gains():
+    rig = default_rig()
+    space = default_space("apc", rig)
+    assert start_values("apc", rig, space) == shipped_values("apc", space)
+    g = ApcGains()
+    assert shipped_values("apc", space) == {d.name: getattr(g, d.name) for d in space}
+
+
+def test_force_loop_boxes_keep_the_structure_of_eq_23():
+    """G_v/G_fd spans γ·[0.2, 5], G_f/G_fd the decay rates [10, 500] /s (ApcGains.from_physical)."""
+    box = {d.name: d for d in default_space("apc", default_rig())}
+    assert box["g_v"].lo / box["g_fd"].lo == pytest.approx(1.4) and box["g_v"].hi / box["g_fd"].hi == pytest.approx(1.4)
+    assert box["g_f"].lo / box["g_fd"].lo * 0.2 == pytest.approx(10.0)
+    assert box["g_f"].hi / box["g_fd"].hi * 5.0 == pytest.approx(500.0)
+
+
+@pytest.mark.parametrize("text, words", [
+    ("nope=1:2", ["'nope'", "not a tunable", "allowed", "k"]),
+    ("k=5:1", ["low bound must be below"]),
+    ("k=1:1", ["low bound must be below"]),
+    ("k=a:2", ["must be numbers"]),
+    ("k=1", ["expected name=lo:hi"]),
+    ("k", ["expected name=lo:hi"]),
+    ("k=1:2:cubic", ["expected name=lo:hi"]),
+    ("k=-1:2", ["outside the allowed range of k"]),
+    ("k=0:2", ["outside the allowed range of k (0, 1e+06]"]),
+    ("k=nan:2", ["must be finite numbers"]),
+])
+def test_bad_dimensions_name_the_field(text, words):
+    with pytest.raises(ParameterError) as exc:
+        parse_dimension(text, "apc")
+    msg = str(exc.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg, msg
+
+
+def test_a_log_box_needs_a_positive_low_bound():
+    with pytest.raises(ParameterError, match=r"log-uniform box needs lo > 0 \(write x=0:1:linear"):
+        Dimension("x", "gains", 0, 1)
+
+
+def test_dimensions_replace_or_extend_the_space():
+    space = default_space("apc", default_rig())
+    k = parse_dimension("k=1:20", "apc")
+    theta = parse_dimension("theta_leakage=0.01:1:linear", "apc")
+    out = apply_dimensions(space, [k, theta])
+    names = [d.name for d in out]
+    assert names.count("k") == 1 and "theta_leakage" in names and len(out) == len(space) + 1
+    assert next(d for d in out if d.name == "k") == Dimension("k", "gains", 1.0, 20.0)
+    over = values_to_overrides(out, {d.name: d.lo for d in out})
+    assert over["apc"]["gains"]["k"] == 1.0 and over["apc"]["settings"]["theta_leakage"] == 0.01
+    pid = values_to_overrides([parse_dimension("kp=10:100", "pid")], {"kp": 50.0})
+    assert pid == {"apc": {}, "baseline": {"kp": 50.0}}
+    with pytest.raises(ParameterError, match="--controller 'lqr'"):
+        parse_dimension("k=1:2", "lqr")
+
+
+def test_gains_file_round_trip_and_use(tmp_path):
+    g = GainsFile.from_gains("apc", ApcGains(k=4.5), settings={"f0": 120.0}, note="test")
+    path = save_gains(g, tmp_path / "gains.toml")
+    back = load_gains(path)
+    assert back == g
+    sc = with_gains(builtin_scenario("position_adaptive"), back)
+    assert sc.apc["gains"]["k"] == 4.5 and sc.apc["settings"]["f0"] == 120.0
+    with pytest.raises(OutputExistsError):  # never replaced without overwrite
+        save_gains(g, path)
+    with pytest.raises(ParameterError, match="controller 'apc' but scenario 'position_adaptive' runs 'pid'"):
+        with_gains(builtin_scenario("position_adaptive").replace(controller="pid"), back)
+
+
+@pytest.mark.parametrize("body, words", [
+    ('schema = "pneuservo.gains"\nschema_version = 1\ncontroller = "apc"\n[gains]\nkk = 1.0\n', ["kk"]),
+    ('schema = "pneuservo.gains"\nschema_version = 1\ncontroller = "apc"\n[gains]\nk = -1.0\n', ["k", "-1"]),
+    ('schema = "pneuservo.gains"\nschema_version = 1\ncontroller = "apc"\n[gains]\nk = "x"\n', ["k"]),
+    ('schema = "pneuservo.gains"\nschema_version = 2\ncontroller = "apc"\n', ["schema_version"]),
+    ('schema = "pneuservo.gains"\nschema_version = 1\ncontroller = "lqr"\n', ["controller", "'lqr'"]),
+    ('schema = "pneuservo.gains"\nschema_version = 1\ncontroller = "pid"\n[gains]\nk = 1.0\n', ["[baseline]"]),
+    ('controller = "apc"\n', ["not a pneuservo gains file"]),
+    ('this is = = not toml', ["invalid TOML"]),
+])
+def test_bad_gains_files_name_the_file_and_field(tmp_path, body, words):
+    p = tmp_path / "bad.toml"
+    p.write_text(body)
+    with pytest.raises(ParameterError) as exc:
+        load_gains(p)
+    msg = str(exc.value)
+    assert str(p) in msg or "gains file" in msg
+    for w in words:
+        assert w in msg, msg
+
+
+def test_start_values_of_a_box_that_excludes_them_are_clipped_into_it():
+    rig = default_rig()
+    space = apply_dimensions(default_space("apc", rig), [parse_dimension("k=10:20", "apc")])
+    assert start_values("apc", rig, space)["k"] == 10.0
+    assert math.isclose(shipped_values("apc", space)["k"], ApcGains().k)
