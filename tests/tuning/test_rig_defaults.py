@@ -77,8 +77,10 @@ def test_scales_follow_the_rig_geometry_and_mass(name):
     assert s.mass == pytest.approx(rig.mechanics.moving_mass / paper.mechanics.moving_mass, rel=1e-12)
     assert s.omega == pytest.approx(_omega(rig) / _omega(paper), rel=1e-9)
     g, g0 = rig_gains(rig), ApcGains()
-    assert g.k == pytest.approx(g0.k * s.mass * s.omega) and g.lam == pytest.approx(g0.lam * s.omega)
-    assert (g.g_f, g.g_v, g.g_fd) == (g0.g_f, g0.g_v, g0.g_fd)  # not scaled with the valve (rig_defaults docstring)
+    assert g.g_s == pytest.approx(g0.g_s * s.force / s.length)
+    assert g.gpsi_b0 == pytest.approx(g0.gpsi_b0 * s.volume_per_area / s.force)
+    for name in ("g_f", "g_v", "g_fd", "k", "lam", "ggamma_m", "ggamma_c", "ggamma_k", "ggamma_eta"):
+        assert getattr(g, name) == getattr(g0, name), name  # kept: measured better (rig_defaults docstring)
     st = rig_settings(rig)
     assert st["f0"] == pytest.approx(ApcSettings().f0 * s.force) and st["m_init"] == pytest.approx(rig.mechanics.moving_mass)
 

@@ -4,8 +4,8 @@ import json
 from pathlib import Path
 
 import pytest
-from cli_runner import run_cli
 
+from cli_runner import run_cli
 from pneuservo.control.gains_file import load_gains
 from pneuservo.sim.scenario import scenario_to_dict
 

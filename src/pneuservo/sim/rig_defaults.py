@@ -18,16 +18,14 @@ default is the shipped one:
 ``volume_per_area``       ``V/a`` of the chambers at mid-stroke (m)
 ========================  ======================================================================
 
-and the gains follow from the units of each law (docs/controller.md §3, Eq. 22–24, 27, 29):
-``G_s`` goes as force/length, ``K`` as ``m·ω``, ``Λ`` as ``ω``, ``G_Ψ`` as ``(V/a)/force``,
-``G_Γ`` as ``m/L²``, ``m·ω/L²``, ``m·ω²/L²``, ``force/L``. The force-loop gains ``G_f``, ``G_v``,
-``G_fd`` (and the ``1/K_q`` in ``G_s``) stay at the shipped values: Eq. 23 puts the valve's flow
-gain ``K_q`` in them, but on the three rigs whose valve's flow gain differs from the paper's
-(40 and 16 mm bores with their own valves, the paper's cylinder with a half-size valve), the 1 Hz
-RMS error with the ``1/K_q`` scaling was 4.46, 28.1 and 0.60 % of peak-to-peak, without it 1.50,
-1.37 and 1.35 % (docs/tuning.md, "Rig-aware defaults"): the loop is
-limited by how exactly the deadband inverse places the spool and by sensor noise, not by the
-valve's gain. These are starting points for tuning (docs/tuning.md), not tuned values.
+and the starting gains keep the shipped ones except two whose units carry the rig's size:
+``G_s`` (V·s/m², the coupling of the force loop to the sliding surface) goes as force/length
+and ``G_Ψ`` (the deadband learning rates) as ``(V/a)/force``. The other gains were tried scaled
+too and left alone, measured on 13 rigs (docs/tuning.md, "Rig-aware defaults": the 4-scenario
+cost's geometric mean was 0.0209 this way, 0.0311 with every gain shipped, 0.0245 with the
+force-loop gains ``G_f, G_v, G_fd`` also scaled by the valve's ``1/K_q`` of Eq. 23; on 11 of them
+0.039 against 0.020 with ``K`` ∝ m·ω, ``Λ`` ∝ ω and ``G_Γ`` by the units of Eq. 27 as well). These are
+starting points for tuning (docs/tuning.md), not tuned values.
 """
 
 from __future__ import annotations
@@ -83,20 +81,15 @@ def rig_scales(rig: RigParams) -> RigScales:
 
 
 def rig_gains(rig: RigParams, gains: Any = None) -> Any:
-    """The shipped :class:`~pneuservo.control.ApcGains` (or ``gains``) scaled to ``rig`` (module docstring)."""
+    """The shipped :class:`~pneuservo.control.ApcGains` (or ``gains``) with ``G_s`` and ``G_Ψ`` scaled to
+    ``rig`` (module docstring)."""
     from ..control import ApcGains
 
     g = ApcGains() if gains is None else gains
     s = rig_scales(rig)
-    return dataclasses.replace(
-        g,
-        g_s=g.g_s * s.force / s.length,
-        k=g.k * s.mass * s.omega, lam=g.lam * s.omega,
-        gpsi_b0=g.gpsi_b0 * s.volume_per_area / s.force, gpsi_dn=g.gpsi_dn * s.volume_per_area / s.force,
-        gpsi_dp=g.gpsi_dp * s.volume_per_area / s.force,
-        ggamma_m=g.ggamma_m * s.mass / s.length**2, ggamma_c=g.ggamma_c * s.mass * s.omega / s.length**2,
-        ggamma_k=g.ggamma_k * s.mass * s.omega**2 / s.length**2, ggamma_eta=g.ggamma_eta * s.force / s.length,
-    )
+    psi = s.volume_per_area / s.force
+    return dataclasses.replace(g, g_s=g.g_s * s.force / s.length, gpsi_b0=g.gpsi_b0 * psi, gpsi_dn=g.gpsi_dn * psi,
+                               gpsi_dp=g.gpsi_dp * psi)
 
 
 def rig_settings(rig: RigParams) -> dict[str, float]:

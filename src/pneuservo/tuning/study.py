@@ -256,7 +256,7 @@ def _beyond_budget(study: Any, asked: list, budget: int) -> list:
 
 
 def run_study(objective: Objective, space: Sequence[Dimension], config: StudyConfig,
-              start: dict[str, float] | None = None,
+              start: dict[str, float] | Sequence[dict[str, float]] | None = None,
               progress: Callable[[int, int, float], Any] | None = None,
               evaluate: Callable[[list[tuple[int, dict]]], dict[int, tuple[float, list]]] | None = None,
               requeue_interrupted: bool = True) -> StudyOutcome:
@@ -269,8 +269,9 @@ def run_study(objective: Objective, space: Sequence[Dimension], config: StudyCon
     space : sequence of Dimension
         The searched values.
     config : StudyConfig
-    start : dict, optional
-        Values asked first (the rig's starting gains), when the study is new.
+    start : dict or sequence of dict, optional
+        Values asked first (the rig's starting gains, the shipped gains), when the study is new;
+        each is moved into the boxes, and a repeated one is asked once.
     progress : callable, optional
         ``progress(done, budget, best_cost)`` after each round.
     evaluate : callable, optional
@@ -295,8 +296,13 @@ def run_study(objective: Objective, space: Sequence[Dimension], config: StudyCon
     stored = study.user_attrs.get("definition")
     if stored is None:
         study.set_user_attr("definition", key)
-        if start is not None:
-            study.enqueue_trial({d.name: min(max(float(start[d.name]), d.lo), d.hi) for d in space})
+        starts = [] if start is None else [start] if isinstance(start, dict) else list(start)
+        seen: list[dict] = []
+        for values in starts:
+            clipped = {d.name: min(max(float(values[d.name]), d.lo), d.hi) for d in space}
+            if clipped not in seen:
+                seen.append(clipped)
+                study.enqueue_trial(clipped)
     elif stored != key:
         raise ParameterError(f"--study {config.name!r}: the study in this storage was made for other parameters or "
                              "another controller; choose another --study name or --storage")

@@ -6,7 +6,8 @@
    (:func:`~pneuservo.sim.rig_defaults.calibration_scenario`; the paper's controller only);
 3. the scenario set moved to the rig (:func:`~pneuservo.sim.rig_defaults.rig_scenario`) and the
    cost of :mod:`~pneuservo.tuning.objective`;
-4. the study (:func:`~pneuservo.tuning.study.run_study`) from the rig's starting gains;
+4. the study (:func:`~pneuservo.tuning.study.run_study`), whose first trials are the rig's
+   starting gains and the shipped gains;
 5. the shipped, starting and tuned gains run once more on every scenario for the report.
 
 A study on a real rig (``--io``) runs each trial as one bounded experiment through the
@@ -217,7 +218,9 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
     cal_s = time.perf_counter() - t0
     start = start_values(controller, rig, space)
     trial_progress = None if progress is None else (lambda d, n, best: progress("trials", d, n, best))
-    outcome = run_study(objective, space, config, start=start, progress=trial_progress)
+    # the rig's starting gains first, then the shipped ones (a rig close to the paper's may prefer them)
+    outcome = run_study(objective, space, config, start=[start, shipped_values(controller, space)],
+                        progress=trial_progress)
     result = TuneResult(controller, outcome, tuple(space), objective, objective.names, calibration_seconds=cal_s,
                         config=config, rig=rig)
     result.values = {"shipped": shipped_values(controller, space), "start": start, "tuned": dict(outcome.best_values)}
