@@ -9,7 +9,7 @@ Commands live in one module per group: :mod:`~pneuservo.cli.plant` (``rig show``
 ``openloop``), :mod:`~pneuservo.cli.experiments` (``scenarios``, ``simulate``,
 ``calibrate``, ``reproduce``, ``robustness``), :mod:`~pneuservo.cli.bench` (``bench``),
 :mod:`~pneuservo.cli.rt` (``run``, ``hil serve``: the real-time runtime), :mod:`~pneuservo.cli.tune`
-(``tune``: gains for the user's rig).
+(``tune``: gains for the user's rig), :mod:`~pneuservo.cli.view` (``view``: the live browser view).
 """
 
 from __future__ import annotations
@@ -54,6 +54,7 @@ from . import experiments as _experiments  # noqa: E402,F401
 from . import plant as _plant  # noqa: E402,F401
 from . import rt as _rt  # noqa: E402,F401
 from . import tune as _tune  # noqa: E402,F401
+from . import view as _view  # noqa: E402,F401
 
 
 def _click_exception_types() -> tuple[type, type, type]:

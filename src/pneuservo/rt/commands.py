@@ -62,6 +62,20 @@ def _clamp_notice(cfg) -> None:
                          "(paper §4.1); Ctrl-C stops with both valves at 5 V")
 
 
+def _rig_of(cfg):
+    """The rig the ``[io]`` table describes (its ``rig`` file), or None."""
+    from ..plant import load_rig
+
+    return load_rig(cfg.rig) if cfg.rig else None
+
+
+def _learning_scenario(rig):
+    """The deadband-learning programme for ``rig`` (scaled to its force capacity; the paper's without one)."""
+    from ..sim.rig_defaults import calibration_scenario
+
+    return calibration_scenario(rig)
+
+
 def _io(path: Path, realtime: Optional[bool]):
     from .config import load_io_config
     from .session import replace_timing
@@ -82,19 +96,30 @@ def run(
                                                            "(repeatable).")] = None,
     status: StatusOption = True,
     realtime: RtOption = None,
+    gains: Annotated[Optional[Path], typer.Option("--gains", help="Gains file from `pneuservo tune` (gains.toml) for "
+                                                  "the scenario's controller.")] = None,
 ) -> None:
     """Run a scenario on the rig of an I/O configuration at its control rate (position, force or calibration)."""
     from ..control import load_calibration
+    from ..control.gains_file import load_gains
     from ..files import check_output_dir
     from ..params import ParameterError
     from ..sim.run import needs_own_learning, resolve_calibration
-    from ..sim.scenario import apply_overrides, builtin_scenario, resolve_scenario
+    from ..sim.scenario import apply_overrides, builtin_scenario_names, resolve_scenario, with_gains
     from .session import calibrate_on_rig, run_on_rig
 
     cfg = _io(io, realtime)
     sc = resolve_scenario(scenario)
     if overrides:
         sc = apply_overrides(sc, list(overrides))
+    rig = _rig_of(cfg)
+    if rig is not None and sc.name != "deadband_learning":
+        from ..sim.rig_defaults import rig_scenario
+
+        # a catalogue scenario moves to the rig the [io] table names (docs/tuning.md, "Rig-aware defaults")
+        sc = rig_scenario(sc, rig, move=scenario in builtin_scenario_names())
+    if gains is not None:
+        sc = with_gains(sc, load_gains(gains))
     out = check_output_dir(out)
     cal = load_calibration(calibration) if calibration is not None else resolve_calibration(sc)
     if sc.name == "deadband_learning":
@@ -112,7 +137,7 @@ def run(
                                  f"calibrate --io {io}` first (rod clamped at mid-stroke) and pass --calibration FILE")
         _console().print(f"{sc.name}: learning the deadband first ({cfg.backend.value} backend)")
         learn = calibrate_on_rig(cfg, out, stem=f"{sc.name}_learning", overwrite=force, status=status,
-                                 scenario=builtin_scenario("deadband_learning"), rig_scenario=sc)
+                                 scenario=_learning_scenario(rig), rig_scenario=sc)
         _finish(learn, "calibration")
         cal = learn.calibration
     report = run_on_rig(sc, cfg, cal, out, overwrite=force, status=status)
@@ -135,7 +160,8 @@ def calibrate(
     cfg = _io(io, realtime)
     out = check_writable(out, force)
     _clamp_notice(cfg)
-    report = calibrate_on_rig(cfg, out.parent, stem=f"{out.stem}_learning", overwrite=force, status=status)
+    report = calibrate_on_rig(cfg, out.parent, stem=f"{out.stem}_learning", overwrite=force, status=status,
+                              scenario=_learning_scenario(_rig_of(cfg)))
     _finish(report, "calibration")
     path = save_calibration(report.calibration, out, overwrite=force)
     _console().print(f"wrote {path}")
@@ -157,6 +183,9 @@ def hil_serve(
     log_dir: Annotated[Optional[Path], typer.Option("--log-dir", help="Write a JSON summary of each session "
                                                     "there.")] = None,
     realtime: Annotated[bool, typer.Option("--rt", help="Free-running mode: apply the real-time settings.")] = False,
+    feed: Annotated[bool, typer.Option("--feed/--no-feed", help="Send each session's plant side to pneuservo view "
+                                       "(UDP on this machine, never waited for).")] = True,
+    feed_port: Annotated[int, typer.Option("--feed-port", help="UDP port of pneuservo view's live feed.")] = 47801,
 ) -> None:
     """Serve pneuservo's simulated rig over UDP: the plant side of hardware-in-the-loop runs."""
     from ..params import ParameterError
@@ -166,9 +195,12 @@ def hil_serve(
 
     if not 0 <= port <= 65535:
         raise ParameterError(f"--port {port}: allowed range is [0, 65535]")
+    if not 1 <= feed_port <= 65535:
+        raise ParameterError(f"--feed-port {feed_port}: allowed range is [1, 65535]")
     rig_base = load_rig(rig) if rig is not None else None
     timing = TimingConfig(realtime=realtime) if realtime else None
-    server = HilServer(rig_base, host, port, mode, watchdog, fault or (), test_hooks, log_dir=log_dir, timing=timing)
+    server = HilServer(rig_base, host, port, mode, watchdog, fault or (), test_hooks, log_dir=log_dir, timing=timing,
+                       feed=("127.0.0.1", feed_port, 100.0) if feed else None)
 
     def stop(signum, frame) -> None:
         server.stop_requested = True

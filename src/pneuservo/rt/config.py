@@ -24,7 +24,7 @@ from ..params import ParameterError, from_dict, load_toml, spec, validate
 
 __all__ = ["BackendName", "TimingStrategy", "UdpMode", "ComediReference", "NiTerminal", "PositionScale",
            "PressureScale", "ValveScale", "IoScaling", "IoChannels", "SafetyConfig", "TimingConfig", "SimIo",
-           "UdpIo", "NidaqmxIo", "ComediIo", "LabjackIo", "IoConfig", "load_io_config", "io_config_from_dict"]
+           "UdpIo", "FeedIo", "NidaqmxIo", "ComediIo", "LabjackIo", "IoConfig", "load_io_config", "io_config_from_dict"]
 
 
 class BackendName(str, Enum):
@@ -234,6 +234,25 @@ class UdpIo:
 
 
 @dataclass(frozen=True)
+class FeedIo:
+    """``[io.feed]``: the live feed ``pneuservo view`` shows (:mod:`pneuservo.rt.feed`).
+
+    Sent by the log writer's process, never by the loop, to one UDP address; nothing waits
+    for it and nothing fails without it (nobody listening: the datagrams are dropped).
+    """
+
+    enabled: bool = spec(True, "-", doc="send the feed of runs that write a log (needs --out)")
+    host: str = "127.0.0.1"
+    port: int = spec(47801, "-", 1, 65535, "UDP port the view listens on (pneuservo view --feed-port)")
+    rate: float = spec(100.0, "Hz", 1.0, 1000.0, "rows per second in the feed (the log keeps every period)")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if not self.host or not isinstance(self.host, str):
+            raise ParameterError(f"FeedIo.host = {self.host!r}: expected a host name or address")
+
+
+@dataclass(frozen=True)
 class NidaqmxIo:
     """``nidaqmx`` backend: hardware-timed single point, AO clocked from the AI sample clock."""
 
@@ -311,6 +330,7 @@ class IoConfig:
     nidaqmx: NidaqmxIo = field(default_factory=NidaqmxIo)
     comedi: ComediIo = field(default_factory=ComediIo)
     labjack: LabjackIo = field(default_factory=LabjackIo)
+    feed: FeedIo = field(default_factory=FeedIo)
 
     def __post_init__(self) -> None:
         validate(self)

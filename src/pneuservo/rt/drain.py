@@ -11,9 +11,13 @@ the loop handles it and tells this process when to finish), finishes on its own 
 loop's process dies, and always closes the stream properly, so the file is complete and
 readable however the run ended. It imports only NumPy and pyarrow (and Rich for the status).
 
+It also sends the live feed (:mod:`pneuservo.rt.feed`): after each drain, the decimated
+rows to ``pneuservo view``; between drains it waits on the feed's socket instead of
+sleeping, so a Stop request from the view sets the header's ``STOP`` word at once.
+
 Shared-memory layout: an int64 header (:data:`HEADER` slots) then a float64 ring
 ``[capacity, n_columns]``. The loop writes row ``head % capacity``, then ``head += 1``;
-this process publishes ``tail`` (rows written to the file).
+this process publishes ``tail`` (rows written to the file) and ``STOP`` (a view asked for a stop).
 """
 
 from __future__ import annotations
@@ -24,19 +28,24 @@ import signal
 import time
 from typing import Any
 
-__all__ = ["HEAD", "TAIL", "DONE", "READY", "LOST", "CLOSED", "HEADER", "HEADER_BYTES", "META_KEY", "drain_main",
+__all__ = ["HEAD", "TAIL", "DONE", "READY", "LOST", "CLOSED", "STOP", "HEADER", "HEADER_BYTES", "META_KEY", "drain_main",
            "read_log_stream", "main"]
 
-HEAD, TAIL, DONE, READY, LOST, CLOSED, MAX_WRITE_NS, BATCHES = range(8)
-HEADER = 8
+HEAD, TAIL, DONE, READY, LOST, CLOSED, MAX_WRITE_NS, BATCHES, STOP = range(9)
+HEADER = 16
 HEADER_BYTES = HEADER * 8
 #: schema-metadata key of the stream (units and run metadata as JSON)
 META_KEY = b"pneuservo_rt"
 
 
 def drain_main(shm_name: str, capacity: int, names: list[str], units: dict[str, str], path: str, metadata: str,
-               overwrite: bool, parent_pid: int, interval: float, status: dict[str, Any] | None) -> None:
-    """Entry point of the writer process (arguments as :class:`pneuservo.rt.recorder.StreamRecorder` passes them)."""
+               overwrite: bool, parent_pid: int, interval: float, status: dict[str, Any] | None,
+               feed: dict[str, Any] | None = None) -> None:
+    """Entry point of the writer process (arguments as :class:`pneuservo.rt.recorder.StreamRecorder` passes them).
+
+    ``feed`` (optional): ``host``, ``port``, ``nonce``, ``decimation`` and ``hello`` of the
+    live feed (:class:`pneuservo.rt.feed.FeedPublisher`).
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     stop = {"term": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__("term", True))
@@ -60,11 +69,15 @@ def drain_main(shm_name: str, capacity: int, names: list[str], units: dict[str, 
         from .status import LiveStatus
 
         live = LiveStatus(status)
+    publisher = _feed_publisher(feed, names, path)
     header[READY] = 1
     tail = 0
+    ending = "completed"
     try:
         while True:
             done = bool(header[DONE]) or stop["term"] or os.getppid() != parent_pid
+            if done and not header[DONE]:
+                ending = "the run's process is gone" if os.getppid() != parent_pid else "writer terminated"
             head = int(header[HEAD])
             if head > tail:
                 if head - tail > capacity:  # the loop lapped the ring: those rows are gone
@@ -81,9 +94,15 @@ def drain_main(shm_name: str, capacity: int, names: list[str], units: dict[str, 
                 header[TAIL] = tail
                 if live is not None:
                     live.update(cols[:, -1])
+                if publisher is not None:
+                    publisher.rows(cols, final=done and int(header[HEAD]) == tail)
             if done and int(header[HEAD]) == tail:
                 break
-            time.sleep(interval)
+            if publisher is None:
+                time.sleep(interval)
+            else:
+                publisher.hello()
+                _wait_for_stop(publisher, header, interval)
     finally:
         writer.close()
         sink.flush()
@@ -91,9 +110,47 @@ def drain_main(shm_name: str, capacity: int, names: list[str], units: dict[str, 
         sink.close()
         if live is not None:
             live.stop()
+        if publisher is not None:
+            publisher.end({"rows": tail, "lost": int(header[LOST]), "ending": ending,
+                           "stop_requests": publisher.stop_requests})
+            publisher.close()
         header[CLOSED] = 1
         del header, ring
         release()
+
+
+def _feed_publisher(feed: dict[str, Any] | None, names: list[str], path: str):
+    """The live feed's sender, or None (no feed asked for, or no socket to be had: the log matters more)."""
+    if not feed:
+        return None
+    from .feed import FeedPublisher
+
+    try:
+        publisher = FeedPublisher(feed["host"], feed["port"], feed["nonce"],
+                                  {**feed.get("hello", {}), "stream": os.path.abspath(path), "writer_pid": os.getpid(),
+                                   "started": time.time()}, names, feed["decimation"])
+    except OSError:
+        return None
+    publisher.hello(force=True)
+    return publisher
+
+
+def _wait_for_stop(publisher, header, interval: float) -> None:
+    """Wait ``interval`` s for the next drain, answering a view's stop request at once (sets ``STOP``)."""
+    import select
+
+    end = time.monotonic() + interval
+    while True:
+        left = end - time.monotonic()
+        if left <= 0:
+            return
+        try:
+            ready, _, _ = select.select([publisher.sock], [], [], left)
+        except (OSError, ValueError):  # pragma: no cover - the socket is ours and open
+            time.sleep(left)
+            return
+        if ready and publisher.poll_stop() is not None:
+            header[STOP] = 1
 
 
 def _attach(name: str, size: int):

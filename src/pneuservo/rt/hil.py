@@ -20,6 +20,15 @@ duplicate or reorder packets, go silent, corrupt sensor values or crash, for the
 A JSON summary of each session (commands, retransmissions, watchdog, the last applied
 voltages, the time from an injected sensor fault to the client's 5 V command) is returned
 and, with ``log_dir``, written there.
+
+With ``feed`` the server sends the plant's side to ``pneuservo view`` (:mod:`pneuservo.rt.feed`):
+every ``decimation``-th sample's true state and applied voltages
+(:class:`pneuservo.rt.feed.PlantFeed`), one datagram per 100 ms, non-blocking (a few µs every 100 ms). A Stop from the view latches
+the session's valves at 5 V, as the watchdog does, and flags every later measurement
+``PLANT_STOPPED``, which makes the client trip too.
+
+(Somewhat over 500 lines: the lockstep and free-running loops share the session's packets,
+faults and watchdog, which read best next to them.)
 """
 
 from __future__ import annotations
@@ -46,8 +55,7 @@ DEFAULT_PORT = 47800
 #: silent periods before the plant goes to 5 V: free-running / lockstep (in lockstep the plant's time stands
 #: still while it waits, so the wall-clock periods counted there tolerate a client pausing for a moment)
 DEFAULT_WATCHDOG_PERIODS = {"free": 5, "lockstep": 200}
-
-
+_PLANT_STOPPED = StatusFlag.PLANT_STOPPED
 class _Session:
     """One client session's plant, faults and counters."""
 
@@ -76,6 +84,8 @@ class _Session:
                        "repeated_resets": 0}
         self.scenario_name = scenario_name
         self.diverged = False
+        self.view_stop = False  # a Stop from pneuservo view: valves latched at 5 V, measurements flagged
+        self.feed = None  # PlantFeed: this session's plant side sent to pneuservo view
 
     # ------------------------------------------------------------------ measurement packets
     def measurement(self, flags: int) -> bytes:
@@ -97,6 +107,8 @@ class _Session:
             flags |= StatusFlag.PLANT_END
         if self.diverged:
             flags |= StatusFlag.PLANT_FAULT
+        if self.view_stop:
+            flags |= _PLANT_STOPPED
         pr.MEAS_STRUCT.pack_into(self.buf, 0, pr.MAGIC, pr.VERSION, pr.MEAS, j & 0xFFFFFFFF, flags, self.t_echo,
                                  time.monotonic_ns(), x, p1, p2, *tr, *last)
         return bytes(self.buf)
@@ -164,6 +176,13 @@ class _Session:
         except PlantDiverged:
             self.diverged = True
         self.plant.sample()
+        if self.feed is not None:
+            plant = self.plant
+            status = (StatusFlag.PLANT_WATCHDOG if self.watchdog_index >= 0 else 0) | (_PLANT_STOPPED if self.view_stop else 0)
+            if self.feed.tick(plant.k, plant.truth, plant.last_inputs, self.safe_latched or self.watchdog_index >= 0,
+                              status) and not self.view_stop:
+                self.view_stop = True
+                self.safe_latched = True  # the valves at 5 V for the rest of the session, as the watchdog holds them
 
     def command_seen(self, flags: int, u1: float, u2: float, t_send: int, seq: int) -> None:
         self.counts["commands"] += 1
@@ -185,7 +204,7 @@ class _Session:
                 "valves_held_at_5V": self.safe_latched or self.watchdog_index >= 0,
                 "fault_to_safe_s": self.fault_to_safe_ns * 1e-9 if self.fault_to_safe_ns >= 0 else None,
                 "faults": self.faults.texts(), "faults_applied": dict(self.faults.applied), "diverged": self.diverged,
-                "end": self.end_reason, **self.counts}
+                "stopped_from_view": self.view_stop, "end": self.end_reason, **self.counts}
 
 
 class HilServer:
@@ -214,11 +233,14 @@ class HilServer:
         Write each session's JSON summary there (never over an existing file).
     timing : TimingConfig, optional
         Free-running mode: spin time, late limit and the real-time settings of the server.
+    feed : (host, port, rate), optional
+        Send each session's plant side to ``pneuservo view`` there at ``rate`` rows/s.
     """
 
     def __init__(self, rig_base=None, host: str = "127.0.0.1", port: int = DEFAULT_PORT, mode: str = "lockstep",
                  watchdog_periods: int | None = None, faults=(), allow_remote_faults: bool = False,
-                 session_timeout: float = 5.0, log_dir: str | os.PathLike | None = None, timing=None):
+                 session_timeout: float = 5.0, log_dir: str | os.PathLike | None = None, timing=None,
+                 feed: tuple[str, int, float] | None = None):
         mode = getattr(mode, "value", mode)
         if mode not in ("lockstep", "free"):
             raise ParameterError(f"hil serve --mode {mode!r}: allowed values are 'lockstep', 'free'")
@@ -232,6 +254,7 @@ class HilServer:
         self.session_timeout = session_timeout
         self.log_dir = Path(log_dir) if log_dir else None
         self.timing = timing
+        self.feed = feed
         self.sessions: list[dict[str, Any]] = []
         self.stop_requested = False
         self._session_count = 0
@@ -297,12 +320,32 @@ class HilServer:
             "watchdog_periods": self.watchdog_periods})
         self.sock.sendto(s.ack, peer)
         s.plant.sample()
+        if self.feed is not None:
+            s.feed = self._plant_feed(s, setup)
         try:
             (self._lockstep if self.mode == "lockstep" else self._free)(s)
         finally:
+            if s.feed is not None:
+                s.feed.end({"rows": s.plant.k, "lost": 0, "ending": s.end_reason or "ended"})
             summary = s.summary()
             self.sessions.append(summary)
             self._write_summary(summary)
+
+    def _plant_feed(self, s: _Session, setup):
+        """The session's feed to pneuservo view (None without a socket for it: the session runs without)."""
+        from .feed import PlantFeed
+
+        host, port, rate = self.feed
+        c = setup.rig.cylinder
+        hello = {"source": "hil serve", "title": f"HIL plant: {s.scenario_name} (session {s.id}, {self.mode})",
+                 "scenario": s.scenario_name, "mode": setup.scenario.mode.value, "controller": "",
+                 "backend": f"hil {self.mode}", "truth": True, "period": s.plant.period, "samples": s.plant.n,
+                 "duration": s.plant.n * s.plant.period, "a1": c.area_base, "a2": c.area_rod,
+                 "f_atm": setup.rig.supply.atmospheric_pressure * (c.area_base - c.area_rod)}
+        try:
+            return PlantFeed(host, port, rate, s.plant.period, hello)
+        except OSError:
+            return None
 
     def _build(self, body: dict[str, Any]):
         from ..sim.run import build_rig, prepare_learning, prepare_run

@@ -45,6 +45,7 @@ class StatusFlag:
     PLANT_FAULT = 2     #: the plant side reports a fault (simulated plant diverged, device error)
     PLANT_END = 4       #: the simulated plant ran past the end of its scenario tables
     RETRANSMITTED = 8   #: the sample was sent again after a lost or late command
+    PLANT_STOPPED = 16  #: Stop was pressed in pneuservo view on the plant side (HIL): it holds 5 V
 
 
 class Sample:

@@ -9,6 +9,7 @@ Per period (the order of ``sim/closed_loop.py``'s loop, with the rig outside):
 3. the safety rules (:class:`~pneuservo.rt.safety.SafetyMonitor`): limits, NaN, misses,
    link faults, the plant's watchdog, a stop signal; then the controller's
    ``step_array(meas, ref[index], out)`` and its fault flag;
+   the stop word of the recorder (a Stop pressed in ``pneuservo view``) trips like a signal;
 4. ``write(u1, u2)``: the controller's command, or 5 V once the safe state latched;
 5. the row of the *previous* period goes to the recorder, completed with what this sample
    told about it (the voltages a remote plant applied), and this period's row is kept.
@@ -45,7 +46,7 @@ __all__ = ["Runtime", "LoopOutcome"]
 (_K, _T_HOST, _LATE, _READ, _STEP, _WRITE, _MISSED, _SAFE, _TRIP, _STATUS, _ANOM, _XM, _P1M, _P2M, _REF, _U1C, _U2C,
  _U1, _U2) = range(N_FIXED)
 _F_EXT, _P_SUPPLY = 6, 7  # in the truth block
-_WATCHDOG, _PLANT_FAULT = StatusFlag.PLANT_WATCHDOG, StatusFlag.PLANT_FAULT
+_WATCHDOG, _PLANT_FAULT, _PLANT_STOPPED = StatusFlag.PLANT_WATCHDOG, StatusFlag.PLANT_FAULT, StatusFlag.PLANT_STOPPED
 
 
 @dataclass
@@ -216,6 +217,8 @@ class Runtime:
         row, truth = self._row, self._truth
         meas = np.zeros(N_MEAS)
         cmd = np.full(2, SAFE_COMMAND)
+        # one int in shared memory: a view's Stop, set by the writer process (a recorder without one: never set)
+        stop_word = getattr(self.recorder, "stop_word", None) or memoryview(bytearray(8)).cast("q")
         device = pacer.device
         free = pacer.strategy == "free"
         reports_previous = backend.caps.applied_later
@@ -281,14 +284,22 @@ class Runtime:
                 if s.anomalies:
                     anomalies += s.anomalies
                     mon.link_faults(idx, s.anomalies, getattr(backend, "last_anomaly", ""))
-                if s.status & _WATCHDOG:
+                status = s.status
+                if not status:
+                    pass
+                elif status & _WATCHDOG:
                     mon.fire(TripReason.PLANT_WATCHDOG, idx, "the plant's own watchdog fired (it went to 5 V after "
                              "silent periods)")
-                elif s.status & _PLANT_FAULT:
+                elif status & _PLANT_FAULT:
                     mon.fire(TripReason.BACKEND_ERROR, idx, "the plant reports a fault (simulated plant diverged)")
+                elif status & _PLANT_STOPPED:
+                    mon.fire(TripReason.OPERATOR_STOP, idx, "Stop pressed in pneuservo view on the HIL plant server "
+                             "(it holds both valves at 5 V)")
                 if guard.requested:
                     sig = guard.requested
                     mon.fire(StopSignals.reason(sig), idx, f"{StopSignals.reason(sig).name} received")
+                elif stop_word[0]:
+                    mon.fire(TripReason.OPERATOR_STOP, idx, "Stop pressed in pneuservo view")
             if not mon.safe:
                 meas[0] = idx * T
                 meas[1] = x

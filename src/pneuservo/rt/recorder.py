@@ -9,6 +9,11 @@ values from Python costs several µs) and one counter update.
 * :class:`StreamRecorder`: the ring lives in shared memory and the writer process of
   :mod:`pneuservo.rt.drain` streams it to an Arrow IPC file while the run goes on;
 * :class:`MemoryRecorder`: an in-process array (tests, benchmarks, runs without files).
+
+Every recorder has a :attr:`Recorder.stop_word`, a one-integer memoryview the loop reads
+once per period (≈ 30 ns): non-zero asks for the safe state. The stream recorder's lives in
+the shared-memory header, where the writer process sets it when ``pneuservo view`` asks
+for a stop (:mod:`pneuservo.rt.feed`).
 """
 
 from __future__ import annotations
@@ -92,6 +97,7 @@ class Recorder:
         self.rec_idx = np.ascontiguousarray(rec_idx, dtype=np.int64)
         self.n_columns = len(columns)
         self.committed = 0
+        self.stop_word = memoryview(bytearray(8)).cast("q")
         # compile (or load) the row kernel now, not on the first period of the run
         scratch = np.empty((1, self.n_columns))
         n_fixed = N_FIXED
@@ -100,6 +106,10 @@ class Recorder:
 
     def start(self) -> None:
         """Get ready (idempotent)."""
+
+    def request_stop(self) -> None:
+        """Ask the loop for the safe state (what a view's Stop does through the writer process)."""
+        self.stop_word[0] = 1
 
     def commit(self, row: np.ndarray, truth: np.ndarray, cstate: np.ndarray) -> None:  # pragma: no cover
         raise NotImplementedError
@@ -154,10 +164,14 @@ class StreamRecorder(Recorder):
         How often the writer drains the ring, s.
     status : dict, optional
         Live status-line settings for the writer process (:class:`pneuservo.rt.status.LiveStatus`).
+    feed : dict, optional
+        The live feed the writer process sends (``host``, ``port``, ``nonce``, ``decimation``,
+        ``hello``: :class:`pneuservo.rt.feed.FeedPublisher`).
     """
 
     def __init__(self, columns, rec_idx, path, metadata: dict[str, Any], overwrite: bool = False,
-                 capacity: int = 1 << 14, interval: float = 0.1, status: dict[str, Any] | None = None):
+                 capacity: int = 1 << 14, interval: float = 0.1, status: dict[str, Any] | None = None,
+                 feed: dict[str, Any] | None = None):
         super().__init__(columns, rec_idx)
         self.path = Path(path)
         self.metadata = metadata
@@ -166,7 +180,9 @@ class StreamRecorder(Recorder):
         self._mask = self.capacity - 1
         self.interval = interval
         self.status = status
+        self.feed = feed
         self._proc = None
+        self._stop_view = None
         self._shm = None
         self._closed_info: dict[str, Any] | None = None
         self._leftover = np.empty((0, self.n_columns))
@@ -189,9 +205,12 @@ class StreamRecorder(Recorder):
         self._header[:] = 0
         self._ring = np.ndarray((self.capacity, self.n_columns), dtype=np.float64, buffer=self._shm.buf,
                                 offset=drain.HEADER_BYTES)
+        self._stop_view = self._shm.buf[drain.STOP * 8:(drain.STOP + 1) * 8]
+        self.stop_word = self._stop_view.cast("q")
         args = {"shm_name": self._shm.name, "capacity": self.capacity, "names": self.names, "units": self.units,
                 "path": str(self.path), "metadata": json.dumps(self.metadata, default=_json_default),
-                "overwrite": self.overwrite, "parent_pid": os.getpid(), "interval": self.interval, "status": self.status}
+                "overwrite": self.overwrite, "parent_pid": os.getpid(), "interval": self.interval, "status": self.status,
+                "feed": self.feed}
         # a fresh interpreter started now, before any real-time setting: it inherits no SCHED_FIFO, no pinning,
         # no locks of this process; in its own session a terminal's Ctrl-C reaches only the loop, which handles it
         self._proc = subprocess.Popen([sys.executable, "-m", "pneuservo.rt.drain"], stdin=subprocess.PIPE,
@@ -250,6 +269,13 @@ class StreamRecorder(Recorder):
     def _release(self) -> None:
         if self._shm is not None:
             self._header = self._ring = None
+            if self._stop_view is not None:  # exported views of the segment must go before it closes
+                stopped = self.stop_word[0]
+                self.stop_word.release()
+                self._stop_view.release()
+                self._stop_view = None
+                self.stop_word = memoryview(bytearray(8)).cast("q")
+                self.stop_word[0] = stopped
             self._shm.close()
             try:
                 self._shm.unlink()

@@ -3,7 +3,8 @@
 :class:`SafetyMonitor` holds the rules of ``[io.safety]``: 3 missed periods in a row, more
 than 1 % of the periods of any 1 s window missed, a measurement outside the position or
 pressure limits (or not a number), the controller's fault flag held for a few samples,
-duplicate / out-of-order / malformed packets, the plant side's own watchdog. A rule that
+duplicate / out-of-order / malformed packets, the plant side's own watchdog, and the
+operator's Stop in ``pneuservo view`` (exit code :data:`EXIT_SAFE_STATE`). A rule that
 fires is a :class:`Trip` (reason, sample, time, message); the safe state latches: nothing
 but an explicit :meth:`SafetyMonitor.reset` between runs leaves it.
 
@@ -50,6 +51,7 @@ class TripReason(IntEnum):
     SIGINT = 10
     SIGTERM = 11
     EXCEPTION = 12
+    OPERATOR_STOP = 13  #: Stop pressed in ``pneuservo view`` (the recorder's stop word, :mod:`pneuservo.rt.feed`)
 
 
 def exit_code_for(reason: TripReason) -> int:

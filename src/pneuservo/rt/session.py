@@ -10,11 +10,16 @@ run of :func:`~pneuservo.sim.run.run_scenario`, sample for sample.
 Files (in the folder the user chose, never over an existing file unless asked):
 ``<stem>.arrows`` (the Arrow IPC stream written while running), ``<stem>.parquet`` (the
 :class:`~pneuservo.sim.result.SimResult`), ``<stem>_lateness.png`` and ``<stem>_summary.json``.
+
+A run that writes files also sends the live feed ``pneuservo view`` shows (``[io.feed]``,
+:mod:`pneuservo.rt.feed`): the log writer's process sends it; this process only describes
+the run at the start and sends how it ended, after the loop.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -153,6 +158,7 @@ def run_on_rig(scenario, io: IoConfig, calibration=None, out_dir: str | Path | N
     n = setup.arrays.n_samples
     meta = {"scenario": scenario_to_dict(scenario), "io": to_dict(io), "backend": backend.describe(),
             "kernel": kernel_description(), "period": period, "learning": learning, "strategy": strategy}
+    feed = None
     if paths is not None:
         names = [c for c, _ in columns]
         live = None
@@ -163,8 +169,10 @@ def run_on_rig(scenario, io: IoConfig, calibration=None, out_dir: str | Path | N
                     "columns": {name: names.index(name) for name in ("k", "ref", "x_meas", "p1_meas", "p2_meas",
                                                                      "missed", "safe")},
                     "title": f"{scenario.name} on {backend.name}", "duration": n * period}
+        feed = _feed_settings(io, scenario, setup, backend, n, period, learning) if io.feed.enabled else None
         recorder = StreamRecorder(columns, ctrl.record_index, paths["stream"], meta, overwrite,
-                                  capacity=min(1 << 16, max(1 << 12, n + 64)), interval=log_interval, status=live)
+                                  capacity=min(1 << 16, max(1 << 12, n + 64)), interval=log_interval, status=live,
+                                  feed=feed)
     else:
         recorder = MemoryRecorder(columns, ctrl.record_index, n + int(io.safety.post_fault_time / period) + 8)
     fault_index, code_index = _fault_indices(ctrl)
@@ -204,7 +212,28 @@ def run_on_rig(scenario, io: IoConfig, calibration=None, out_dir: str | Path | N
             fig, _ = lateness_figure(result["late"], period, f"{summary['title']}: wake-up lateness ({strategy})")
             report.files.append(save_figure(fig, paths["lateness"], overwrite=overwrite))
         report.files.append(write_json(paths["summary"], summary, overwrite=overwrite))
+    if feed is not None:
+        from .feed import send_outcome
+
+        send_outcome(io.feed.host, io.feed.port, feed["nonce"], {
+            "message": report.message, "exit_code": report.exit_code, "completed": outcome.completed,
+            "trip": summary["trip"], "samples": outcome.samples, "files": [str(p.resolve()) for p in report.files],
+            "timing": timing, "error": summary.get("error", "")})
     return report
+
+
+def _feed_settings(io: IoConfig, scenario, setup, backend, n: int, period: float, learning: bool) -> dict[str, Any]:
+    """What the log writer needs to send the live feed: where, how often, and the run's description."""
+    from .feed import decimation_for, new_nonce
+
+    c = setup.rig.cylinder
+    hello = {"source": "calibrate" if learning else "run", "pid": os.getpid(), "title": f"{scenario.name} on {backend.name}",
+             "scenario": scenario.name, "mode": scenario.mode.value, "controller": scenario.controller.value,
+             "backend": backend.name, "truth": bool(backend.caps.truth), "period": period, "samples": n,
+             "duration": n * period, "a1": c.area_base, "a2": c.area_rod,
+             "f_atm": setup.rig.supply.atmospheric_pressure * (c.area_base - c.area_rod)}
+    return {"host": io.feed.host, "port": io.feed.port, "nonce": new_nonce(),
+            "decimation": decimation_for(io.feed.rate, period), "hello": hello}
 
 
 def _metrics(result, scenario) -> dict[str, Any] | None:

@@ -1,0 +1,568 @@
+// pneuservo view: the live feed of a running loop and the replay of finished logs, on uPlot charts.
+// The server (pneuservo/view/server.py) sends the series in SI units with the chart layout
+// (pneuservo/view/signals.py); this page scales them for display and never changes the values
+// it shows in the "values at the cursor" table (data-raw holds each value as the file has it).
+// One file of ~570 lines on purpose: the page loads no modules and needs no build step (the rig may have no internet,
+// the package ships exactly what the browser runs).
+"use strict";
+
+(function () {
+  const $ = (id) => document.getElementById(id);
+  const V = {
+    mode: "live",
+    info: null,
+    charts: [],          // [{spec, u, el}]
+    layout: [],
+    live: { session: null, data: null, status: null, windowS: 30, paused: false, dirty: false, chosen: false, hello: null },
+    replay: { a: null, b: null, joined: null },
+    ws: null,
+    syncing: false,
+    cursorT: null,
+  };
+  window.pneuservoView = V; // for the browser tests and for a curious user's console
+
+  // ------------------------------------------------------------------ small helpers
+  function fmt(v) {
+    if (v === null || v === undefined || !Number.isFinite(v)) return "—";
+    const a = Math.abs(v);
+    if (a !== 0 && (a >= 1e5 || a < 1e-3)) return v.toExponential(3);
+    return String(Number(v.toPrecision(5)));
+  }
+  function notice(text, level) {
+    const n = $("notice");
+    n.className = "banner " + (level || "info");
+    $("notice-text").textContent = text;
+    n.hidden = !text;
+  }
+  async function api(path, options) {
+    const r = await fetch(path, options);
+    const type = r.headers.get("content-type") || "";
+    const body = type.includes("json") ? await r.json() : await r.arrayBuffer();
+    if (!r.ok) throw new Error(body && body.error ? body.error : (body && body.message) || `${path}: HTTP ${r.status}`);
+    return body;
+  }
+  function bisect(t, x) { // index of the sample nearest to x in the sorted array t
+    let lo = 0, hi = t.length - 1;
+    if (hi < 0) return -1;
+    while (hi - lo > 1) { const mid = (lo + hi) >> 1; if (t[mid] <= x) lo = mid; else hi = mid; }
+    return Math.abs(t[hi] - x) < Math.abs(x - t[lo]) ? hi : lo;
+  }
+
+  // ------------------------------------------------------------------ charts
+  // live charts off screen are not redrawn (a page on the rig PC must cost it as little as it can); they catch up
+  // when scrolled into view
+  const visibility = new IntersectionObserver((entries) => {
+    for (const e of entries) {
+      const c = V.charts.find((x) => x.el === e.target);
+      if (!c) continue;
+      c.visible = e.isIntersecting;
+      if (c.visible && c.stale) { V.live.dirty = true; redrawLive(); }
+    }
+  });
+
+  function destroyCharts() {
+    visibility.disconnect();
+    for (const c of V.charts) c.u.destroy();
+    V.charts = [];
+    $("charts").innerHTML = "";
+  }
+
+  function chartWidth(el) { return Math.max(200, el.clientWidth - 10); }
+
+  // sets: [{label, dash}] one per overlaid log ("" label for a single source)
+  function buildCharts(layout, sets) {
+    destroyCharts();
+    V.layout = layout;
+    if (!layout.length) {
+      $("charts").innerHTML = '<p class="placeholder">Nothing to chart in this source.</p>';
+      return;
+    }
+    for (const spec of layout) {
+      const el = document.createElement("div");
+      el.className = "chart" + (spec.small ? " small" : "");
+      el.dataset.chart = spec.id;
+      const h = document.createElement("h3");
+      h.textContent = `${spec.title} [${spec.unit}]`;
+      el.appendChild(h);
+      $("charts").appendChild(el);
+      const series = [{ label: "t [s]", value: (u, v) => fmt(v) }];
+      sets.forEach((set, j) => {
+        for (const s of spec.series) {
+          const dash = j === 0 ? s.dash : (s.dash && s.dash.length ? [2, 3] : [8, 4]);
+          series.push({
+            label: (set.label ? set.label + ": " : "") + s.label,
+            stroke: s.color, width: j === 0 ? 1.5 : 1.2, dash: dash && dash.length ? dash : undefined,
+            spanGaps: true, value: (u, v) => fmt(v),
+            alpha: j === 0 ? 1 : 0.85,
+          });
+        }
+      });
+      const opts = {
+        width: chartWidth(el), height: spec.small ? 130 : 170,
+        scales: { x: { time: false } },
+        series,
+        axes: [{ size: 30 }, { size: 56 }],
+        legend: { live: true },
+        cursor: { sync: { key: "pneuservo", setSeries: false }, drag: { x: true, y: false } },
+        hooks: {
+          setScale: [(u, key) => { if (key === "x") syncScale(u); }],
+          setCursor: [(u) => onCursor(u)],
+        },
+      };
+      const u = new uPlot(opts, emptyData(series.length), el);
+      const chart = { spec, u, el, sets: sets.length, visible: true, stale: false };
+      V.charts.push(chart);
+      visibility.observe(el);
+    }
+    resizeCharts(); // every chart in its place now: each canvas as wide as its box
+  }
+
+  function emptyData(n) { return Array.from({ length: n }, () => []); }
+
+  function syncScale(src) {
+    if (V.syncing) return;
+    V.syncing = true;
+    const { min, max } = src.scales.x;
+    for (const c of V.charts) if (c.u !== src) c.u.setScale("x", { min, max });
+    V.syncing = false;
+  }
+
+  function resizeCharts() {
+    for (const c of V.charts) c.u.setSize({ width: chartWidth(c.el), height: c.spec.small ? 130 : 170 });
+  }
+  window.addEventListener("resize", resizeCharts);
+
+  const scaled = (arr, k) => Array.from(arr, (v) => (v === null || !Number.isFinite(v) ? null : v * k));
+
+  // ------------------------------------------------------------------ values at the cursor
+  function onCursor(u) {
+    if (V.syncing) return;
+    const idx = u.cursor.idx;
+    if (idx === null || idx === undefined) return;
+    const t = u.data[0][idx];
+    if (t === undefined || t === null) return;
+    showValuesAt(t);
+  }
+
+  function valueRows() { // [{key, label, unit, scale}] of the current layout
+    const rows = [{ key: "t", label: "t", unit: "s", scale: 1 }];
+    for (const spec of V.layout) for (const s of spec.series) rows.push({ key: s.key, label: s.label, unit: spec.unit, scale: spec.scale });
+    return rows;
+  }
+
+  const layoutKey = (rows, b) => rows.map((r) => r.key).join(",") + (b ? "|2" : "|1");
+
+  function valueCell(tr, src, key, scale, t) {
+    const td = document.createElement("td");
+    td.className = "num";
+    setValue(td, src, key, scale, t);
+    tr.appendChild(td);
+  }
+
+  function setValue(td, src, key, scale, t) {
+    if (src && src.cols[key]) {
+      const i = bisect(src.cols.t, t);
+      const raw = i >= 0 ? src.cols[key][i] : NaN;
+      td.dataset.raw = raw === null ? "NaN" : String(raw);
+      td.dataset.index = String(i);
+      td.textContent = raw === null || !Number.isFinite(raw) ? "—" : fmt(raw * scale);
+    } else {
+      td.textContent = "";
+      delete td.dataset.raw;
+    }
+  }
+
+  function showValuesAt(t) {
+    V.cursorT = t;
+    const body = document.querySelector("#values tbody");
+    const a = V.mode === "replay" ? V.replay.a : liveSource();
+    const b = V.mode === "replay" ? V.replay.b : null;
+    $("values-b").hidden = !b;
+    const rows = valueRows();
+    if (body.rows.length === rows.length && body.dataset.layout === layoutKey(rows, b)) { // same rows: numbers only
+      rows.forEach((r, j) => {
+        const cells = body.rows[j].cells;
+        setValue(cells[2], a, r.key, r.key === "t" ? 1 : r.scale, t);
+        if (b) setValue(cells[3], b, r.key, r.key === "t" ? 1 : r.scale, t);
+      });
+      return;
+    }
+    body.innerHTML = "";
+    body.dataset.layout = layoutKey(rows, b);
+    for (const r of rows) {
+      const tr = document.createElement("tr");
+      tr.dataset.key = r.key;
+      const name = document.createElement("td"); name.textContent = r.label; tr.appendChild(name);
+      const unit = document.createElement("td"); unit.textContent = r.key === "t" ? "s" : r.unit; tr.appendChild(unit);
+      valueCell(tr, a, r.key, r.key === "t" ? 1 : r.scale, t);
+      if (b) valueCell(tr, b, r.key, r.key === "t" ? 1 : r.scale, t);
+      body.appendChild(tr);
+    }
+  }
+
+  // ------------------------------------------------------------------ live
+  function liveSource() { return V.live.data ? { cols: V.live.data } : null; }
+
+  function connect() {
+    const proto = location.protocol === "https:" ? "wss" : "ws";
+    const ws = new WebSocket(`${proto}://${location.host}/ws`);
+    V.ws = ws;
+    ws.onopen = () => {
+      $("connection").textContent = "connected";
+      $("connection").className = "connection";
+      if (V.live.session) subscribe(V.live.session);
+    };
+    ws.onclose = () => {
+      $("connection").textContent = "connection to the view lost: retrying…";
+      $("connection").className = "connection bad";
+      setTimeout(connect, 2000);
+    };
+    ws.onerror = () => {}; // onclose follows and says it
+    ws.onmessage = (ev) => {
+      let msg;
+      try { msg = JSON.parse(ev.data); } catch (e) { return; }
+      handle(msg);
+    };
+  }
+
+  function handle(msg) {
+    if (msg.type === "sessions") return onSessions(msg);
+    if (msg.session !== V.live.session) return;
+    if (msg.type === "history") return onHistory(msg);
+    if (msg.type === "rows") return onRows(msg);
+    if (msg.type === "status") return showStatus(msg.status);
+  }
+
+  function onSessions(msg) {
+    const sel = $("session");
+    const current = V.live.session;
+    sel.innerHTML = "";
+    if (!msg.sessions.length) sel.innerHTML = '<option value="">(waiting for a run)</option>';
+    for (const s of msg.sessions) {
+      const o = document.createElement("option");
+      o.value = s.id;
+      o.textContent = `${s.title} — ${s.state}`;
+      sel.appendChild(o);
+    }
+    // runs first: a HIL run's plant server has a session of its own, the run is what the operator watches
+    const live = msg.sessions.filter((s) => s.state === "live")
+      .sort((a, b) => (a.source === "hil serve") - (b.source === "hil serve"));
+    const cur = msg.sessions.find((s) => s.id === current);
+    // follow the newest live run, unless the user chose a session: then only when theirs is over and a new one starts
+    let next = cur ? current : (msg.sessions[0] || {}).id;
+    if (live.length && (!V.live.chosen || !cur || (cur.state !== "live" && msg.new))) next = live[0].id;
+    if (next) sel.value = next;
+    if (next && next !== current) subscribe(next);
+  }
+
+  function subscribe(id) {
+    V.live.session = id;
+    V.live.data = null;
+    if (V.ws && V.ws.readyState === WebSocket.OPEN) V.ws.send(JSON.stringify({ type: "subscribe", session: id, seconds: V.live.windowS }));
+  }
+
+  function onHistory(msg) {
+    V.live.hello = msg.hello;
+    V.live.data = msg.data || {};
+    if (V.mode === "live") {
+      $("placeholder") && $("placeholder").remove();
+      buildCharts(msg.charts || [], [{ label: "" }]);
+      V.live.dirty = true;
+      redrawLive();
+    }
+    const dl = $("download-live");
+    dl.hidden = false;
+    dl.href = `/api/download/${msg.session}`;
+    showStatus(msg.status);
+  }
+
+  function onRows(msg) {
+    const d = V.live.data;
+    if (!d) return;
+    for (const k in msg.data) {
+      if (!d[k]) d[k] = [];
+      const src = msg.data[k];
+      for (let i = 0; i < src.length; i++) d[k].push(src[i]);
+    }
+    trimLive();
+    V.live.dirty = true;
+    showStatus(msg.status);
+    scheduleRedraw();
+  }
+
+  // drawn when rows arrive (the view sends them twice a second), in the browser's next frame: a hidden tab draws nothing
+  let frameAsked = false;
+  function scheduleRedraw() {
+    if (frameAsked) return;
+    frameAsked = true;
+    requestAnimationFrame(() => { frameAsked = false; redrawLive(); });
+  }
+
+  function trimLive() {
+    const d = V.live.data;
+    const t = d.t || [];
+    if (!t.length) return;
+    const from = t[t.length - 1] - V.live.windowS;
+    let cut = 0;
+    while (cut < t.length && t[cut] < from) cut++;
+    if (cut > 0) for (const k in d) d[k].splice(0, cut);
+  }
+
+  function redrawLive() {
+    if (V.mode !== "live" || !V.live.data || !V.live.dirty || V.live.paused) return;
+    V.live.dirty = false;
+    const d = V.live.data;
+    for (const c of V.charts) {
+      if (!c.visible) { c.stale = true; continue; }
+      c.stale = false;
+      const cols = [(d.t || []).slice()]; // a copy: uPlot keeps the arrays it is given, d.t keeps growing
+      for (const s of c.spec.series) cols.push(scaled(d[s.key] || [], c.spec.scale));
+      c.u.setData(cols);
+    }
+    const t = d.t || [];
+    if (t.length) showValuesAt(t[t.length - 1]);
+    if (V.live.pendingStatus) { renderStatus(V.live.pendingStatus); V.live.pendingStatus = null; }
+  }
+
+  function statusRow(body, label, value, cls) {
+    const tr = document.createElement("tr");
+    const th = document.createElement("th"); th.textContent = label; tr.appendChild(th);
+    const td = document.createElement("td");
+    if (value instanceof Node) td.appendChild(value); else td.textContent = value === null || value === undefined ? "—" : String(value);
+    if (cls) td.className = cls;
+    td.dataset.field = label;
+    tr.appendChild(td);
+    body.appendChild(tr);
+  }
+
+  function showStatus(s) {
+    if (!s || V.mode !== "live") return;
+    const before = V.live.status;
+    V.live.status = s;
+    // drawn with the charts (twice a second) unless something the operator must see at once changed
+    const urgent = (x) => JSON.stringify([x.state, x.safe, x.can_stop, x.message, x.notice, x.stop, x.trip, x.session]);
+    if (before && urgent(before) === urgent(s) && !V.live.paused) { V.live.pendingStatus = s; return; }
+    renderStatus(s);
+  }
+
+  function renderStatus(s) {
+    const body = document.querySelector("#status tbody");
+    body.innerHTML = "";
+    const state = { live: "running (live feed)", ended: "ended", lost: "feed lost" }[s.state] || s.state;
+    statusRow(body, "feed", state, "state-" + s.state);
+    statusRow(body, "run", s.title);
+    statusRow(body, "source", [s.source, s.backend].filter(Boolean).join(", "));
+    statusRow(body, "mode", [s.mode, s.controller].filter(Boolean).join(", "));
+    statusRow(body, "time", s.t === null ? "—" : `${s.t.toFixed(2)} / ${s.duration ? s.duration.toFixed(2) : "?"} s`);
+    statusRow(body, "missed periods", s.missed);
+    statusRow(body, "link anomalies", s.anomalies);
+    statusRow(body, "plant flags", s.io_flags && s.io_flags.length ? s.io_flags.join(", ") : "none");
+    statusRow(body, "controller fault", s.controller_fault ? "yes" : "no");
+    const safe = document.createElement("span");
+    safe.className = s.safe ? "safe-yes" : "safe-no";
+    safe.textContent = s.safe ? "SAFE STATE: both valves at 5 V" : (s.state === "ended" ? "off" : "not tripped");
+    statusRow(body, "safe state", safe);
+    statusRow(body, "trip", s.trip || "none");
+    statusRow(body, "lateness (last row)", s.late_us === null ? "—" : `${s.late_us} µs`);
+    if (s.stop) statusRow(body, "stop", `requested via ${s.stop.via} (${s.stop.by})`);
+    if (s.message) statusRow(body, "outcome", s.message + (s.exit_code !== null && s.exit_code !== undefined ? ` (exit code ${s.exit_code})` : ""));
+    if (s.notice) statusRow(body, "notice", s.notice, s.state === "lost" ? "state-lost" : "");
+    $("stop").disabled = !s.can_stop;
+    if (s.state === "lost") notice(s.notice, "error");
+    else if (s.state === "ended" && s.stop && s.message) notice(`${s.title} stopped: ${s.message}`, "warning");
+  }
+
+  $("session").addEventListener("change", (e) => { V.live.chosen = true; subscribe(e.target.value); });
+  $("window").addEventListener("change", (e) => {
+    V.live.windowS = Number(e.target.value);
+    if (V.live.session) subscribe(V.live.session);
+  });
+  $("pause").addEventListener("change", (e) => { V.live.paused = e.target.checked; V.live.dirty = true; redrawLive(); });
+  $("stop").addEventListener("click", async () => {
+    const id = V.live.session;
+    if (!id) return;
+    $("stop").disabled = true;
+    notice("Stop: asking the run for the safe state…", "warning");
+    try {
+      const r = await api("/api/stop", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify({ session: id }) });
+      notice(r.message, "warning");
+    } catch (e) {
+      notice(`Stop failed: ${e.message}`, "error");
+      $("stop").disabled = false;
+    }
+  });
+
+  // ------------------------------------------------------------------ replay
+  async function listLogs() {
+    try {
+      const r = await api("/api/logs");
+      for (const [id, none] of [["log-a", false], ["log-b", true]]) {
+        const sel = $(id);
+        const keep = sel.value;
+        sel.innerHTML = none ? '<option value="">(none)</option>' : '<option value="">(choose a log)</option>';
+        for (const f of r.logs) {
+          const o = document.createElement("option");
+          o.value = f.path;
+          o.textContent = f.path;
+          sel.appendChild(o);
+        }
+        if (keep) sel.value = keep;
+      }
+    } catch (e) {
+      notice(`listing the logs folder failed: ${e.message}`, "error");
+    }
+  }
+
+  async function fetchLog(selectId, uploadId) {
+    const file = $(uploadId).files[0];
+    let meta;
+    if (file) {
+      meta = await api(`/api/upload?name=${encodeURIComponent(file.name)}`, { method: "POST", body: file });
+    } else if ($(selectId).value) {
+      meta = await api("/api/open", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify({ path: $(selectId).value }) });
+    } else {
+      return null;
+    }
+    return loadData(meta);
+  }
+
+  async function loadData(meta) {
+    const buf = await api(`/api/data/${meta.id}`);
+    const all = new Float64Array(buf);
+    const cols = {};
+    meta.keys.forEach((k, j) => { cols[k] = all.subarray(j * meta.n, (j + 1) * meta.n); });
+    return { meta, cols };
+  }
+
+  function mergeLayouts(a, b) {
+    const out = a.meta.charts.map((c) => ({ ...c, series: c.series.slice() }));
+    if (!b) return out;
+    for (const c of b.meta.charts) {
+      const mine = out.find((x) => x.id === c.id);
+      if (!mine) out.push({ ...c, series: c.series.slice() });
+      else for (const s of c.series) if (!mine.series.some((x) => x.key === s.key)) mine.series.push(s);
+    }
+    return out;
+  }
+
+  function showReplay(a, b) {
+    V.replay.a = a;
+    V.replay.b = b;
+    const layout = mergeLayouts(a, b);
+    const sets = b ? [{ label: "A" }, { label: "B" }] : [{ label: "" }];
+    $("placeholder") && $("placeholder").remove();
+    buildCharts(layout, sets);
+    for (const c of V.charts) {
+      const table = (src) => [src.cols.t, ...c.spec.series.map((s) => (src.cols[s.key] ? scaled(src.cols[s.key], c.spec.scale) : new Array(src.cols.t.length).fill(null)))];
+      const data = b ? uPlot.join([table(a), table(b)]) : table(a);
+      c.u.setData(data);
+    }
+    const t0 = Math.min(a.cols.t[0], b ? b.cols.t[0] : Infinity);
+    const t1 = Math.max(a.cols.t[a.cols.t.length - 1], b ? b.cols.t[b.cols.t.length - 1] : -Infinity);
+    const scrub = $("scrub");
+    scrub.min = String(t0);
+    scrub.max = String(t1);
+    scrub.step = String(a.meta.info.period ? a.meta.info.period * a.meta.stride : "any");
+    scrub.value = String(t0);
+    scrub.disabled = false;
+    scrubTo(t0);
+    const links = $("downloads");
+    links.innerHTML = "";
+    for (const [label, src] of [["A", a], ["B", b]]) {
+      if (!src || src.meta.path.startsWith("/proc/")) continue;
+      const l = document.createElement("a");
+      l.className = "link";
+      l.href = `/api/file/${src.meta.id}`;
+      l.textContent = `download ${label}`;
+      links.appendChild(l);
+      links.appendChild(document.createTextNode(" "));
+    }
+    replayStatus();
+  }
+
+  function replayStatus() {
+    const body = document.querySelector("#status tbody");
+    body.innerHTML = "";
+    for (const [label, src] of [["A", V.replay.a], ["B", V.replay.b]]) {
+      if (!src) continue;
+      const i = src.meta.info;
+      statusRow(body, `log ${label}`, src.meta.name);
+      statusRow(body, `${label}: run`, i.title);
+      statusRow(body, `${label}: source`, [i.source, i.backend].filter(Boolean).join(", "));
+      statusRow(body, `${label}: mode`, i.mode);
+      statusRow(body, `${label}: samples`, src.meta.stride > 1 ? `${i.samples} (shown: every ${src.meta.stride}th)` : i.samples);
+      if (i.message) statusRow(body, `${label}: outcome`, i.message);
+    }
+  }
+
+  function scrubTo(t) {
+    $("scrub-time").textContent = `${Number(t).toFixed(3)} s`;
+    for (const c of V.charts) {
+      const left = c.u.valToPos(t, "x");
+      if (Number.isFinite(left)) {
+        V.syncing = true;
+        c.u.setCursor({ left, top: 10 });
+        V.syncing = false;
+      }
+    }
+    showValuesAt(Number(t));
+  }
+
+  $("scrub").addEventListener("input", (e) => scrubTo(Number(e.target.value)));
+  $("refresh").addEventListener("click", listLogs);
+  $("open").addEventListener("click", async () => {
+    notice("", "info");
+    try {
+      const a = await fetchLog("log-a", "upload-a");
+      if (!a) { notice("choose log A (from the list or a file of this computer)", "warning"); return; }
+      const b = await fetchLog("log-b", "upload-b");
+      showReplay(a, b);
+    } catch (e) {
+      notice(e.message, "error");
+    }
+  });
+
+  // ------------------------------------------------------------------ tabs, start
+  function setMode(mode) {
+    V.mode = mode;
+    $("tab-live").classList.toggle("active", mode === "live");
+    $("tab-replay").classList.toggle("active", mode === "replay");
+    $("live-controls").hidden = mode !== "live";
+    $("replay-controls").hidden = mode !== "replay";
+    destroyCharts();
+    document.querySelector("#status tbody").innerHTML = "";
+    document.querySelector("#values tbody").innerHTML = "";
+    if (mode === "live") {
+      if (V.live.session) subscribe(V.live.session);
+      else $("charts").innerHTML = '<p id="placeholder" class="placeholder">No run yet: start <code>pneuservo run … --io …</code> and it appears here.</p>';
+    } else {
+      listLogs();
+      if (V.replay.a) showReplay(V.replay.a, V.replay.b);
+    }
+  }
+  $("tab-live").addEventListener("click", () => setMode("live"));
+  $("tab-replay").addEventListener("click", () => setMode("replay"));
+  $("notice-close").addEventListener("click", () => { $("notice").hidden = true; });
+
+  async function start() {
+    try {
+      V.info = await api("/api/info");
+    } catch (e) {
+      notice(`the view does not answer: ${e.message}`, "error");
+      return;
+    }
+    if (V.info.warning) { $("warning").textContent = "⚠ " + V.info.warning; $("warning").hidden = false; }
+    if (V.info.feed_error) { $("feed-error").textContent = V.info.feed_error; $("feed-error").hidden = false; }
+    connect();
+    if (V.info.preload && V.info.preload.length) {
+      setMode("replay");
+      try {
+        const [a, b] = await Promise.all(V.info.preload.map(loadData));
+        showReplay(a, b || null);
+      } catch (e) {
+        notice(e.message, "error");
+      }
+    }
+  }
+  start();
+})();

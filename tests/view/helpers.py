@@ -1,0 +1,135 @@
+"""Helpers of the view's tests: the view, a HIL server and runs in other processes; Chromium through Playwright."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+#: Debian's Chromium (``apt-get install -y chromium``); Playwright never downloads a browser of its own here
+CHROMIUM_CANDIDATES = ("/usr/bin/chromium", "/usr/bin/chromium-browser")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+#: safety rules that a pause of this shared VM does not trip: the tests are about the view, not the timing
+TOLERANT_SAFETY = """[io.safety]
+max_consecutive_misses = 1000000
+max_miss_fraction = 1.0
+link_fault_limit = 1000000
+"""
+
+
+def chromium_or_skip() -> str:
+    """The Chromium executable, or skip the test saying how to get one."""
+    for path in (os.environ.get("PNEUSERVO_CHROMIUM", ""), *CHROMIUM_CANDIDATES, shutil.which("chromium") or ""):
+        if path and os.access(path, os.X_OK):
+            return path
+    pytest.skip("no Chromium found (apt-get install -y chromium, or PNEUSERVO_CHROMIUM=/path/to/chromium)")
+
+
+def playwright_or_skip():
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        pytest.skip("the playwright package is not installed (pip install -e '.[test]')")
+    return sync_playwright
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "400", "NO_COLOR": "1"}
+
+
+class Proc:
+    """A process of the test with its stdout/stderr in files; :meth:`stop` ends it (SIGTERM, then SIGKILL)."""
+
+    def __init__(self, args: list[str], folder: Path, name: str, cwd: Path | None = None):
+        self.out_path, self.err_path = folder / f"{name}.out", folder / f"{name}.err"
+        self._out, self._err = open(self.out_path, "w"), open(self.err_path, "w")
+        self.proc = subprocess.Popen(args, stdout=self._out, stderr=self._err, env=_env(), cwd=cwd)
+
+    @property
+    def stdout(self) -> str:
+        return self.out_path.read_text()
+
+    @property
+    def stderr(self) -> str:
+        return self.err_path.read_text()
+
+    def wait_for(self, text: str, timeout: float = 60.0, stream: str = "stdout") -> str:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            content = self.stdout if stream == "stdout" else self.stderr
+            if text in content:
+                return content
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        raise AssertionError(f"{text!r} not seen (exit {self.proc.poll()}); stdout: {self.stdout!r} stderr: {self.stderr!r}")
+
+    def wait(self, timeout: float = 60.0) -> int:
+        return self.proc.wait(timeout)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._out.close()
+        self._err.close()
+
+
+def start_view(folder: Path, *args: str, logs: Path | None = None) -> tuple[Proc, str, int]:
+    """``python -m pneuservo.view --port 0 --feed-port 0``; returns it, the page's URL and the feed port."""
+    view = Proc([sys.executable, "-m", "pneuservo.view", "--port", "0", "--feed-port", "0",
+                 "--logs", str(logs or folder), *args], folder, "view")
+    line = view.wait_for("pneuservo view on ")
+    url = line.split("pneuservo view on ", 1)[1].split()[0]
+    feed = line.split("live feed: udp 127.0.0.1:", 1)[1].split(";")[0] if "live feed: udp" in line else "0"
+    return view, url, int(feed)
+
+
+def start_hil_server(folder: Path, feed_port: int, *args: str) -> tuple[Proc, int]:
+    """``python -m pneuservo.rt hil serve --port 0`` with its feed to ``feed_port``; returns it and its UDP port."""
+    server = Proc([sys.executable, "-m", "pneuservo.rt", "hil", "serve", "--port", "0", "--feed-port", str(feed_port),
+                   "--log-dir", str(folder / "hil_sessions"), *args], folder, "hil")
+    (folder / "hil_sessions").mkdir(exist_ok=True)
+    line = server.wait_for("udp://")
+    return server, int(line.split("udp://", 1)[1].split()[0].rsplit(":", 1)[1])
+
+
+def write_io(folder: Path, name: str, body: str, feed_port: int) -> Path:
+    path = folder / name
+    path.write_text(f"[io]\n{body}\n[io.feed]\nport = {feed_port}\n{TOLERANT_SAFETY}")
+    return path
+
+
+def start_run(folder: Path, io: Path, out: Path, duration: float, name: str = "run", *extra: str) -> Proc:
+    """``python -m pneuservo.rt run position_adaptive`` (own deadband, as the HIL tests do), ``duration`` s."""
+    return Proc([sys.executable, "-m", "pneuservo.rt", "run", "position_adaptive", "--io", str(io), "--out", str(out),
+                 "--set", "calibration=none", "--set", f"duration={duration}", "--set",
+                 f"metrics_start={duration / 2}", "--no-status", *extra], folder, name)
+
+
+def get_json(url: str, timeout: float = 10.0) -> dict:
+    with urllib.request.urlopen(url, timeout=timeout) as r:
+        return json.loads(r.read())
+
+
+def wait_until(predicate, timeout: float, what: str, interval: float = 0.05):
+    """Poll ``predicate`` until it returns something true (returned), or fail saying ``what`` did not happen."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        got = predicate()
+        if got:
+            return got
+        time.sleep(interval)
+    raise AssertionError(f"within {timeout:g} s: {what}")

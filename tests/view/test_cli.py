@@ -1,0 +1,109 @@
+"""``pneuservo view``: bad options, a port in use and a bad log are one red line and exit code 2; the HTTP API's errors."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+
+import pytest
+
+import pneuservo.cli.view  # noqa: F401 - registers `view` on the app (cli/__init__ imports it too)
+from pneuservo.cli import main
+
+
+def _view(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pneuservo.view", *args], capture_output=True, text=True,
+                          timeout=timeout, env={"COLUMNS": "400", "PATH": "/usr/bin:/bin"})
+
+
+def _one_error_line(stderr: str) -> str:
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), stderr
+    assert "Traceback" not in stderr
+    return lines[0]
+
+
+def test_a_port_in_use_is_one_line_naming_it(tmp_path):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        port = taken.getsockname()[1]
+        r = _view("--port", str(port), "--logs", str(tmp_path))
+    assert r.returncode == 2
+    line = _one_error_line(r.stderr)
+    assert f"port {port} on 127.0.0.1 is in use" in line and "--port" in line
+
+
+@pytest.mark.parametrize("args, why", [
+    (["--port", "70000"], "--port 70000: allowed range is [0, 65535]"),
+    (["--feed-port", "-1"], "--feed-port -1: allowed range"),
+    (["--bind", "192.0.2.1"], "--bind 192.0.2.1: not an address of this machine"),
+])
+def test_bad_options_are_one_line(tmp_path, args, why):
+    r = _view("--port", "0", "--logs", str(tmp_path), *args)
+    assert r.returncode == 2 and why in _one_error_line(r.stderr)
+
+
+def test_a_log_named_on_the_command_line_that_is_not_a_pneuservo_log_is_refused(tmp_path):
+    bad = tmp_path / "run.parquet"
+    bad.write_text("not a log")
+    r = _view("--port", "0", "--logs", str(tmp_path), str(bad))
+    assert r.returncode == 2 and f"{bad}: not a pneuservo log" in _one_error_line(r.stderr)
+    r = _view("--port", "0", "--logs", str(bad))
+    assert r.returncode == 2 and "not a folder" in _one_error_line(r.stderr)
+
+
+def test_the_pneuservo_app_gives_the_same_one_line_errors(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["view", "--port", "0", "--logs", str(tmp_path), str(tmp_path / "missing.parquet")])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "missing.parquet: no such file" in err and "Traceback" not in err
+    with pytest.raises(SystemExit) as exit_:
+        main(["view", "a", "b", "c"])
+    assert exit_.value.code == 2 and "at most two" in capsys.readouterr().err
+
+
+def _request(url: str, body: bytes | None = None, json_body=None) -> tuple[int, bytes]:
+    import json
+    import urllib.error
+    import urllib.request
+
+    data = json.dumps(json_body).encode() if json_body is not None else body
+    req = urllib.request.Request(url, data=data, method="POST" if data is not None else "GET",
+                                 headers={"content-type": "application/json"} if json_body is not None else {})
+    try:
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as exc:
+        return exc.code, exc.read()
+
+
+def test_the_http_api_refuses_what_it_must_with_a_message(logs, tmp_path):
+    import json
+
+    from .helpers import start_view
+
+    proc, url, _ = start_view(tmp_path, logs=logs / "sim")
+    try:
+        assert _request(url)[0] == 200
+        assert _request(url + "static/vendor/uPlot.iife.min.js")[0] == 200
+        assert _request(url + "static/vendor/uPlot.LICENSE")[1].startswith(b"The MIT License")
+        code, body = _request(url + "api/open", json_body={"path": "../rt/position_short.parquet"})
+        assert code == 400 and "outside the logs folder" in json.loads(body)["error"]
+        code, body = _request(url + "api/open", json_body={"path": "position_short.parquet"})
+        meta = json.loads(body)
+        assert code == 200 and meta["n"] > 0
+        assert len(_request(url + f"api/data/{meta['id']}")[1]) == 8 * meta["n"] * len(meta["keys"])
+        assert _request(url + f"api/file/{meta['id']}")[1] == (logs / "sim" / "position_short.parquet").read_bytes()
+        code, body = _request(url + "api/upload?name=x.parquet", body=b"PAR1 not really")
+        assert code == 400 and json.loads(body)["error"].startswith("x.parquet: not a pneuservo log")
+        code, body = _request(url + "api/stop", json_body={"session": "0123"})
+        assert code == 409 and "no run" in json.loads(body)["message"]
+        assert _request(url + "api/stop", body=b"{")[0] == 400
+        assert _request(url + "api/download/nothing")[0] == 404
+        assert json.loads(_request(url + "api/info")[1])["warning"] == ""
+        proc.wait_for("outside the logs folder", stream="stderr", timeout=30)
+    finally:
+        proc.stop()
