@@ -260,3 +260,17 @@ def test_robust_objective_aggregates_over_sampled_rigs(short_scenario):
     assert obj.trial_costs(rows)[0][0] == pytest.approx(0.03)  # p100 = the worst rig
     mean = build_objective("pid", rig, scenarios=[short_scenario], robust=3)
     assert mean.trial_costs(rows)[0][0] == pytest.approx(0.02)
+
+
+def test_dask_workers_evaluate_the_batches_with_the_same_result(short_scenario):
+    """A study whose batches go to a Dask cluster tells the same costs as one on local processes."""
+    from distributed import LocalCluster
+
+    rig = default_rig()
+    obj = build_objective("pid", rig, scenarios=[short_scenario])
+    space = default_space("pid", rig)
+    local = run_study(obj, space, StudyConfig(trials=6, population=3, seed=2, workers=1))
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        dask = run_study(obj, space, StudyConfig(trials=6, population=3, seed=2, backend="dask",
+                                                 scheduler=cluster.scheduler_address))
+    assert dask.history == local.history and dask.best_values == local.best_values

@@ -157,3 +157,18 @@ def test_tune_on_a_rig_needs_a_calibration_for_the_paper_s_controller(tmp_path):
     res = run_cli(["tune", "--io", str(_io_file(tmp_path)), "--out", str(tmp_path / "out")])
     assert res.exit_code == 2 and "--calibration FILE" in res.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_a_baseline_is_tuned_by_the_same_machinery(tmp_path):
+    """``--controller pid``: the same study, a [baseline] gains file that simulate accepts for a PID run."""
+    out = tmp_path / "out"
+    res = run_cli(["tune", "--controller", "pid", "--scenario", "position_adaptive", "--trials", "6", "--population",
+                   "3", "--workers", "1", "--no-compare", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    g = load_gains(out / "gains.toml")
+    assert g.controller == "pid" and set(g.baseline) >= {"kp", "ki", "kd"}
+    sim = run_cli(["simulate", "position_adaptive", "--set", "controller=pid", "--gains", str(out / "gains.toml"),
+                   "--out", str(tmp_path / "sim")])
+    assert sim.exit_code == 0, sim.output
+    wrong = run_cli(["simulate", "position_adaptive", "--gains", str(out / "gains.toml"), "--out", str(tmp_path / "w")])
+    assert wrong.exit_code == 2 and "for controller 'pid'" in wrong.stderr
