@@ -199,5 +199,9 @@ def _print_table(result) -> None:
         table.add_column({"start": "start (rig)"}.get(k, k), justify="right")
     for i, name in enumerate(result.scenario_names):
         table.add_row(name, *(f"{100 * c[k]['per_scenario'][i]['rms_norm']:.3f}" for k in labels))
+    table.add_row("mean chatter |Δu| (V/sample)",
+                  *(f"{sum(p['chatter'] for p in c[k]['per_scenario']) / len(c[k]['per_scenario']):.3f}" for k in labels))
     table.add_row("[bold]cost[/]", *(f"[bold]{c[k]['cost']:.5g}[/]" for k in labels))
     Console().print(table)
+    Console().print("cost = RMS error / p-p + 0.05 · chatter + 0.2 · saturated share, mean over the scenarios "
+                    "(docs/tuning.md)", highlight=False)

@@ -148,14 +148,16 @@ def render_summary(result: Any) -> str:
     if c:
         labels = [k for k in ("shipped", "start", "tuned") if k in c]
         lines += ["", "## Cost and RMS error per scenario", "",
-                  "RMS error over the steady-state window as % of the reference's peak-to-peak (mm in brackets); "
-                  "cost = that share + chatter and saturation penalties (docs/tuning.md).", "",
+                  "RMS error over the steady-state window as % of the reference's peak-to-peak (mm in brackets) and "
+                  "the mean |Δu| per sample of both valves (chatter); cost = that share + 0.05 · chatter + 0.2 · "
+                  "saturated share (docs/tuning.md).", "",
                   "| scenario | " + " | ".join(labels) + " |", "|---" * (len(labels) + 1) + "|"]
         for i, name in enumerate(s["scenarios"]):
             cells = []
             for k in labels:
                 p = c[k]["per_scenario"][i]
-                cells.append(f"{100 * p['rms_norm']:.3f} % ({p['rms_error_mm']:.3f} mm)")
+                cells.append(f"{100 * p['rms_norm']:.3f} % ({p['rms_error_mm']:.3f} mm), chatter "
+                             f"{p.get('chatter', math.nan):.3f} V")
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("| **cost** | " + " | ".join(f"**{c[k]['cost']:.5g}**" for k in labels) + " |")
     if s["importances"]:

@@ -171,7 +171,8 @@ def evaluate_sets(objective: Objective, space: Sequence[Dimension], sets: dict[s
                   ) -> dict[str, dict[str, Any]]:
     """Run each named set of values (None: the scenarios as they are) on the objective.
 
-    Returns ``{label: {"cost", "per_scenario": [{"scenario", "cost", "rms_norm", "rms_error_mm"}, ...]}}``,
+    Returns ``{label: {"cost", "per_scenario": [{"scenario", "cost", "rms_norm", "rms_error_mm", "chatter",
+    "saturation"}, ...]}}``,
     the per-scenario figures averaged over the objective's rigs.
     """
     from ..sim.batch import run_batch
@@ -191,7 +192,9 @@ def evaluate_sets(objective: Objective, space: Sequence[Dimension], sets: dict[s
             rms = [r["rms_norm"] if r.get("finite") else math.inf for r in rows]
             err = [r["rms_error"] * 1e3 if r.get("finite") else math.inf for r in rows]
             per.append({"scenario": name, "cost": sum(run_cost(r) for r in rows) / len(rows),
-                        "rms_norm": sum(rms) / len(rms), "rms_error_mm": sum(err) / len(err)})
+                        "rms_norm": sum(rms) / len(rms), "rms_error_mm": sum(err) / len(err),
+                        "chatter": sum(r.get("chatter", math.nan) for r in rows) / len(rows),
+                        "saturation": sum(r.get("saturation", math.nan) for r in rows) / len(rows)})
         out[label] = {"cost": costs[i][0], "per_scenario": per}
     return out
 
