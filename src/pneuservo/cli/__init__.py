@@ -9,7 +9,8 @@ Commands live in one module per group: :mod:`~pneuservo.cli.plant` (``rig show``
 ``openloop``), :mod:`~pneuservo.cli.experiments` (``scenarios``, ``simulate``,
 ``calibrate``, ``reproduce``, ``robustness``), :mod:`~pneuservo.cli.bench` (``bench``),
 :mod:`~pneuservo.cli.rt` (``run``, ``hil serve``: the real-time runtime), :mod:`~pneuservo.cli.tune`
-(``tune``: gains for the user's rig), :mod:`~pneuservo.cli.view` (``view``: the live browser view).
+(``tune``: gains for the user's rig), :mod:`~pneuservo.cli.view` (``view``: the live browser view), :mod:`~pneuservo.cli.identify` (``identify``,
+``excitation``: a rig model fitted to the user's logs).
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ def _root(
 
 from . import bench as _bench  # noqa: E402,F401 - registers its commands on app
 from . import experiments as _experiments  # noqa: E402,F401
+from . import identify as _identify  # noqa: E402,F401
 from . import plant as _plant  # noqa: E402,F401
 from . import rt as _rt  # noqa: E402,F401
 from . import tune as _tune  # noqa: E402,F401

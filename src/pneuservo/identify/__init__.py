@@ -1,0 +1,33 @@
+"""A model of the user's rig from their own measurements: ``pneuservo identify``.
+
+Fit :class:`~pneuservo.plant.rig_params.RigParams` fields (by default each valve's flow
+capacity, overlaps and leakage, Coulomb and viscous friction, the dead volumes, the moving
+mass) so that pneuservo's simulated rig, driven by the logged valve commands, reproduces
+the logged position and chamber pressures (simulation-error minimisation). docs/identify.md
+is the user's guide.
+
+* :mod:`~pneuservo.identify.logs` — reading and checking Parquet and CSV logs;
+* :mod:`~pneuservo.identify.excitation` — the recommended blocked-rod and free-rod programmes;
+* :mod:`~pneuservo.identify.replay` — the logged commands replayed on many candidate rigs at once;
+* :mod:`~pneuservo.identify.fields` — the fitted fields, their search coordinates and bounds;
+* :mod:`~pneuservo.identify.fit` — the optimiser (:func:`identify`);
+* :mod:`~pneuservo.identify.report` — errors, confidence intervals, undetermined fields, overlays, files;
+* :mod:`~pneuservo.identify.bench` — the speed and recovery benchmark.
+
+Quick use::
+
+    from pneuservo.identify import identify, read_log, write_outputs
+    logs = [read_log(p, rig.control_period, rig.sensors.position_range, rig.supply.pressure) for p in paths]
+    result = identify(logs, rig)
+    write_outputs(result, "fit/rig.toml")
+"""
+
+from .excitation import Programme, blocked_programme, free_programme, load_programme, recommended_programmes
+from .fields import DEFAULT_FIELDS, fittable_names
+from .fit import FitSettings, Identification, identify
+from .logs import ColumnMap, MeasuredLog, load_column_map, read_log
+from .report import fit_report, report_markdown, write_outputs
+
+__all__ = ["identify", "Identification", "FitSettings", "read_log", "load_column_map", "ColumnMap", "MeasuredLog",
+           "DEFAULT_FIELDS", "fittable_names", "fit_report", "report_markdown", "write_outputs", "Programme",
+           "blocked_programme", "free_programme", "recommended_programmes", "load_programme"]

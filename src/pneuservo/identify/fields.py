@@ -1,0 +1,215 @@
+"""The rig fields a fit may change: names, search coordinates, bounds, and how a candidate becomes a rig.
+
+A field is a dotted :class:`~pneuservo.plant.rig_params.RigParams` name as ``pneuservo rig
+show`` prints it (``valve_base.sonic_conductance``). The optimiser works in scaled
+coordinates φ, one per field, 0 at the starting rig:
+
+* quantities that scale (conductance, volumes, mass, …) in log space, value = start·e^φ,
+  so a step means the same relative change at any magnitude;
+* quantities that may be zero (overlaps, leakage, friction, loads) linearly, value =
+  start + scale·φ, with a scale typical of the quantity.
+
+Bounds are the field's allowed range (its :func:`~pneuservo.params.spec`); the
+multi-start box (:attr:`FitField.box`) is a narrower region around the start where first
+guesses are drawn. A candidate becomes a rig through :func:`apply_values`, which validates
+it like any rig (so the packed parameters and everything derived from them come from
+:meth:`RigParams.pack`, the one definition).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..params import ParameterError
+from ..plant.rig_params import RigParams
+
+__all__ = ["FitField", "DEFAULT_FIELDS", "FITTABLE_SECTIONS", "NOT_FITTABLE", "fittable_names", "make_fields",
+           "apply_values"]
+
+#: the fields fitted unless told otherwise: each valve's flow capacity, overlaps and
+#: leakage; Coulomb and viscous friction; the dead volumes; the moving mass
+DEFAULT_FIELDS = (
+    "valve_base.sonic_conductance", "valve_base.overlap_negative", "valve_base.overlap_positive",
+    "valve_base.leakage_fraction",
+    "valve_rod.sonic_conductance", "valve_rod.overlap_negative", "valve_rod.overlap_positive",
+    "valve_rod.leakage_fraction",
+    "mechanics.coulomb_friction", "mechanics.viscous_friction",
+    "cylinder.dead_volume_base", "cylinder.dead_volume_rod",
+    "mechanics.moving_mass",
+)
+
+#: sections of RigParams whose numeric fields may be fitted
+FITTABLE_SECTIONS = ("cylinder", "valve_base", "valve_rod", "gas", "mechanics", "supply")
+
+#: numeric fields that are not fitted, and why (numerical choices, or set by each log)
+NOT_FITTABLE = {
+    "mechanics.blocked_position": "set from each blocked-rod log's measured position",
+    "mechanics.friction_smoothing_velocity": "a numerical regularisation (docs/plant.md)",
+    "mechanics.end_stop_stiffness": "a numerical penalty contact (docs/plant.md)",
+    "mechanics.end_stop_damping": "a numerical penalty contact (docs/plant.md)",
+    "valve_base.laminar_ratio": "a numerical choice for RK4 stability (docs/plant.md)",
+    "valve_rod.laminar_ratio": "a numerical choice for RK4 stability (docs/plant.md)",
+    "supply.ripple_amplitude": "the replay uses the logged or constant supply",
+    "supply.ripple_frequency": "the replay uses the logged or constant supply",
+}
+
+# linear fields: (scale of one φ unit, multi-start half-width in scales); by field, then by unit
+_LINEAR_BY_FIELD = {
+    "overlap_negative": (0.1, 3.0), "overlap_positive": (0.1, 3.0),
+    "leakage_fraction": (0.005, 4.0),
+    "coulomb_friction": (0.5, 4.0),
+    "viscous_friction": (5.0, 4.0),
+}
+_LINEAR_BY_UNIT = {"V": 0.1, "N": 1.0, "N·s/m": 5.0, "kg": 0.05, "N/m": 100.0, "m": 0.005, "Pa": 1.0e4, "-": 0.01,
+                   "m/s": 0.01, "m/s²": 1.0, "K": 10.0}
+# log fields: multi-start half-width, as a factor either side of the start
+_LOG_BOX_FACTOR = {"sonic_conductance": 2.5, "dead_volume_base": 3.0, "dead_volume_rod": 3.0, "moving_mass": 3.0}
+_LOG_BOX_DEFAULT = 2.0
+# a log-space field may fall to this fraction of its start value (its range starts at 0, open)
+_LOG_FLOOR = 1.0e-3
+
+
+@dataclass(frozen=True)
+class FitField:
+    """One fitted field and its search coordinate.
+
+    Attributes
+    ----------
+    name : str
+        Dotted field name (``section.field``).
+    unit : str
+        The field's unit.
+    start : float
+        Its value in the starting rig.
+    log : bool
+        Searched in log space (value = start·e^φ); else linearly (value = start + scale·φ).
+    scale : float
+        Field units per φ unit of a linear field (unused in log space).
+    bounds : (float, float)
+        φ bounds: the field's allowed range.
+    box : (float, float)
+        φ region where multi-start first guesses are drawn.
+    """
+
+    name: str
+    unit: str
+    start: float
+    log: bool
+    scale: float
+    bounds: tuple[float, float]
+    box: tuple[float, float]
+
+    def value(self, phi: float) -> float:
+        """Field value (field units) at coordinate ``phi``."""
+        return self.start * math.exp(phi) if self.log else self.start + self.scale * phi
+
+    def phi(self, value: float) -> float:
+        """Coordinate of a field value."""
+        return math.log(value / self.start) if self.log else (value - self.start) / self.scale
+
+    def dvalue_dphi(self, phi: float) -> float:
+        """d value / d φ at ``phi`` (field units per φ unit), for the confidence intervals."""
+        return self.value(phi) if self.log else self.scale
+
+    @property
+    def section(self) -> str:
+        return self.name.split(".", 1)[0]
+
+    @property
+    def key(self) -> str:
+        return self.name.split(".", 1)[1]
+
+
+def _numeric_rows(rig: RigParams) -> dict[str, tuple[float, str, dict]]:
+    """Every float field of the fittable sections: name → (value, unit, spec metadata)."""
+    rows = {}
+    for section in FITTABLE_SECTIONS:
+        part = getattr(rig, section)
+        for f in dataclasses.fields(part):
+            value = getattr(part, f.name)
+            if "unit" in f.metadata and isinstance(value, float):
+                rows[f"{section}.{f.name}"] = (value, f.metadata["unit"], dict(f.metadata))
+    return rows
+
+
+def fittable_names(rig: RigParams | None = None) -> list[str]:
+    """Names of the fields :func:`make_fields` accepts."""
+    rig = RigParams() if rig is None else rig
+    return [name for name in _numeric_rows(rig) if name not in NOT_FITTABLE]
+
+
+def make_fields(names: tuple[str, ...] | list[str], start: RigParams) -> list[FitField]:
+    """The :class:`FitField` of each name, searched from ``start``.
+
+    Raises
+    ------
+    ParameterError
+        An unknown, repeated or not-fittable name (the message lists the allowed ones).
+    """
+    rows = _numeric_rows(start)
+    if not names:
+        raise ParameterError("--fit: name at least one rig field to fit")
+    out = []
+    seen = set()
+    for name in names:
+        if name in NOT_FITTABLE:
+            raise ParameterError(f"--fit {name}: not fitted ({NOT_FITTABLE[name]})")
+        if name not in rows:
+            allowed = ", ".join(fittable_names(start))
+            raise ParameterError(f"--fit {name}: not a numeric rig field; allowed: {allowed}")
+        if name in seen:
+            raise ParameterError(f"--fit {name}: named twice")
+        seen.add(name)
+        value, unit, meta = rows[name]
+        out.append(_field(name, value, unit, meta))
+    return out
+
+
+def _field(name: str, start: float, unit: str, meta: dict) -> FitField:
+    key = name.split(".", 1)[1]
+    lo, hi = float(meta["lo"]), float(meta["hi"])
+    # open ends of a range are kept off by a relative hair (the dataclass rejects the end itself)
+    lo_eff = lo + (abs(lo) * 1e-9 + 1e-300 if meta["lo_open"] else 0.0)
+    hi_eff = hi - (abs(hi) * 1e-9 if meta["hi_open"] else 0.0)
+    use_log = key not in _LINEAR_BY_FIELD and start > 0.0 and lo >= 0.0
+    if use_log:
+        floor = max(lo_eff, start * _LOG_FLOOR)
+        top = min(hi_eff, start / _LOG_FLOOR)
+        bounds = (math.log(floor / start), math.log(top / start))
+        half = math.log(_LOG_BOX_FACTOR.get(key, _LOG_BOX_DEFAULT))
+        box = (max(-half, bounds[0]), min(half, bounds[1]))
+        return FitField(name, unit, start, True, 1.0, bounds, box)
+    scale, width = _LINEAR_BY_FIELD.get(key, (_LINEAR_BY_UNIT.get(unit, 1.0), 3.0))
+    scale = max(scale, 0.2 * abs(start))
+    lo_phi = (lo_eff - start) / scale if math.isfinite(lo_eff) else -1e6
+    hi_phi = (hi_eff - start) / scale if math.isfinite(hi_eff) else 1e6
+    bounds = (lo_phi, hi_phi)
+    box = (max(-width, lo_phi), min(width, hi_phi))
+    return FitField(name, unit, start, False, scale, bounds, box)
+
+
+def apply_values(rig: RigParams, fields: list[FitField], values: np.ndarray | list[float]) -> RigParams:
+    """``rig`` with each field set to its value (validated like any rig).
+
+    Coulomb friction carries the static friction with it when the two are equal in
+    ``rig`` and static friction is not fitted itself (no Stribeck peak: the rig stays a
+    rig the vectorised block can run, ``plant/block.py``).
+
+    Raises
+    ------
+    ParameterError
+        The values make an invalid rig (e.g. a rod as wide as the bore).
+    """
+    by_section: dict[str, dict[str, float]] = {}
+    for f, v in zip(fields, values):
+        by_section.setdefault(f.section, {})[f.key] = float(v)
+    mech = by_section.get("mechanics")
+    if mech is not None and "coulomb_friction" in mech and "static_friction" not in mech \
+            and rig.mechanics.static_friction == rig.mechanics.coulomb_friction:
+        mech["static_friction"] = mech["coulomb_friction"]
+    changes = {section: dataclasses.replace(getattr(rig, section), **kv) for section, kv in by_section.items()}
+    return dataclasses.replace(rig, **changes)

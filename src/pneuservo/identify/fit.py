@@ -1,0 +1,505 @@
+"""The simulation-error fit: rig fields that make the replayed logs match the measured ones.
+
+Each candidate rig is driven by the logged valve commands (and external force and supply,
+where logged) from the logged initial state, through pneuservo's own compiled plant
+(``identify/replay.py``); the residual is the difference between its sensor readings and
+the measured position and chamber pressures, each signal divided by its measured range
+in that log (so millimetres and hundreds of kilopascals weigh alike). The rod position of
+a blocked-rod log carries no information and is left out.
+
+The optimiser (:func:`identify`) searches in one or two stages; each is
+
+1. **first guess** — the stage's start and ``starts`` scrambled Sobol points in the
+   multi-start box (:attr:`~pneuservo.identify.fields.FitField.box`), all simulated in
+   vectorised blocks; the ``refine`` best are each improved by a few iterations of
+   :func:`scipy.optimize.least_squares`, in order, until one comes within 2.5 times the
+   cost that the measurement noise alone would leave (estimated from the data,
+   :meth:`FitProblem.noise_floor`; a model that matches leaves about twice it);
+2. **fit** — ``least_squares`` (trust-region reflective, bounds = the fields' allowed
+   ranges, ``x_scale="jac"``) from the best, until its tolerances or ``max_evaluations``;
+   restarted from where it stopped (a fresh trust region) while the cost stays above 2.5
+   times the noise floor and each restart lowers it by 1 % or more.
+
+With both clamped-rod and free-rod logs, the first stage fits the clamped-rod logs alone
+(every field they move: valves and dead volumes) from the starting rig — a smooth problem,
+with no motion and no impacts — and the second fits all logs from there, drawing first
+guesses only for the fields the clamped rod did not move (mass, friction). A free rod's
+replay depends on when the rod reaches each end stop, which makes its cost far from convex
+when the valves are far off.
+
+The Jacobian is by forward differences, one column per field, every column a lane of the
+same vectorised batch as the base point. Fields the logs do not move at all (a zero
+Jacobian column: the moving mass in a blocked-rod log) are held at the start and named.
+
+Held-back data: every log is cut into blocks of ``holdout_block`` seconds and every
+``round(1/holdout)``-th block is not fitted; the replay runs through it and its error is
+reported separately (:mod:`pneuservo.identify.report`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from ..params import ParameterError, spec, validate
+from ..plant.rig_params import RigParams
+from .fields import FitField, apply_values, make_fields
+from .logs import MeasuredLog, describe_commands, valve_exercised
+from .replay import READINGS, LogReplay
+
+__all__ = ["FitSettings", "FitProblem", "Identification", "identify", "PENALTY"]
+
+#: residual of every sample of a replay that diverged or of a candidate that is not a valid
+#: rig (a normalised residual; a replay that stays finite is below ≈ 1)
+PENALTY = 3.0
+# a Jacobian column this small (relative to the largest) means the logs do not move the field
+_INSENSITIVE = 1e-9
+# a fit this close to the measurement-noise floor needs no rival and no restart (a matching
+# model leaves about twice the floor, FitProblem.noise_floor)
+_AT_FLOOR = 2.5
+# a restarted local fit is kept if it lowers the cost by at least this fraction
+_RESTART_GAIN = 0.01
+# floors of the normalising range: a log whose pressure hardly changes is not weighted up without bound
+_MIN_RANGE = (1.0e-3, 1.0e4, 1.0e4)
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """How the fit searches (the defaults fit 60 s of logs in under a minute on this 2-core machine, docs/identify.md).
+
+    Attributes
+    ----------
+    holdout : float
+        Fraction of every log held back from the fit (0: none).
+    holdout_block : float
+        Length of the blocks the held-back data is made of, s.
+    starts : int
+        Sobol first guesses besides the starting rig.
+    refine : int
+        Best first guesses improved by a short local fit before the final one.
+    refine_evaluations : int
+        Function evaluations of each short local fit.
+    max_evaluations : int
+        Function evaluations of the final local fit.
+    restarts : int
+        Fresh local fits started from the final one while its cost stays above 2.5 times the
+        noise floor and each lowers it by at least 1 %.
+    seed : int
+        Seed of the Sobol scrambling.
+    step : float
+        Forward-difference step of the Jacobian, in search coordinates (relative change in
+        log space; field scales for linear fields).
+    ftol, xtol : float
+        Stopping tolerances of ``least_squares`` (relative cost change, relative step).
+        At the noise floor a step changes the cost by far less than 1e-6; the defaults
+        stop there instead of spending evaluations on digits the noise does not carry.
+    """
+
+    holdout: float = spec(0.25, "-", 0.0, 0.5, "fraction of every log held back from the fit")
+    holdout_block: float = spec(2.0, "s", 0.05, 1000.0, "length of the held-back blocks")
+    starts: int = spec(16, "-", 0, 4096, "multi-start first guesses besides the starting rig")
+    refine: int = spec(3, "-", 1, 64, "first guesses refined by a short local fit")
+    refine_evaluations: int = spec(6, "-", 1, 1000, "function evaluations of each short local fit")
+    max_evaluations: int = spec(60, "-", 1, 10000, "function evaluations of the final local fit")
+    restarts: int = spec(3, "-", 0, 100, "fresh local fits from the final one while it stays above the noise floor")
+    seed: int = spec(0, "-", 0, 2**32 - 1, "seed of the Sobol scrambling")
+    step: float = spec(1e-3, "-", 1e-8, 0.1, "forward-difference step of the Jacobian (search coordinates)")
+    ftol: float = spec(1e-6, "-", 1e-15, 0.1, "stop when a step lowers the cost by less than this fraction")
+    xtol: float = spec(1e-5, "-", 1e-15, 0.1, "stop when a step moves the search coordinates by less than this (relative)")
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+def _holdout_mask(log: MeasuredLog, settings: FitSettings) -> np.ndarray:
+    """True at the samples held back from the fit."""
+    if settings.holdout <= 0.0:
+        return np.zeros(log.n, dtype=bool)
+    every = max(int(round(1.0 / settings.holdout)), 2)
+    block = np.floor((log.t - log.t[0]) / settings.holdout_block).astype(np.int64)
+    return block % every == every - 1
+
+
+class FitProblem:
+    """The logs, the fields and the residuals of a candidate.
+
+    Parameters
+    ----------
+    logs : list of MeasuredLog
+        The measurements.
+    start : RigParams
+        The starting rig (its unfitted fields are taken as known).
+    fields : list of FitField
+        What is fitted.
+    settings : FitSettings
+        Held-back data (the rest is used by :func:`identify`).
+    """
+
+    def __init__(self, logs: list[MeasuredLog], start: RigParams, fields: list[FitField], settings: FitSettings):
+        self.logs = logs
+        self.start = start
+        self.fields = fields
+        self.settings = settings
+        self.replays = [LogReplay(log, start) for log in logs]
+        self.measured = [log.measured() for log in logs]
+        self.scales = []
+        self.fit_index = []
+        self.held_index = []
+        for log, meas, rep in zip(logs, self.measured, self.replays):
+            span = np.nanmax(meas, axis=0) - np.nanmin(meas, axis=0)
+            self.scales.append(np.maximum(span, _MIN_RANGE))
+            use = np.isfinite(meas) & ~rep.excluded()[:, None]
+            if log.blocked:
+                use[:, 0] = False  # a clamped rod's position says nothing
+            held = _holdout_mask(log, settings)[:, None] & use
+            self.fit_index.append(np.flatnonzero((use & ~held).ravel()))
+            self.held_index.append(np.flatnonzero(held.ravel()))
+        self.n_residuals = int(sum(len(i) for i in self.fit_index))
+        self.lane_runs = 0
+        self.simulated_seconds = 0.0
+
+    def noise_floor(self) -> float:
+        """The cost the sensors' noise alone leaves: ½ Σ (σ/range)² over the fitted values, with each
+        signal's noise σ estimated from its third differences (white noise: var(Δ³e) = 20 σ²; the
+        measured motion, smooth at 1 kHz behind the anti-alias filter, hardly enters them), and at
+        least the ADC's quantisation, LSB²/12 (a reading that holds still has constant differences).
+        A model that matches leaves about twice this: the synchronisations start from noisy
+        measurements."""
+        sensors = self.start.sensors
+        quantisation = np.array([sensors.position_lsb, sensors.pressure_lsb, sensors.pressure_lsb]) ** 2 / 12.0
+        total = 0.0
+        for i, meas in enumerate(self.measured):
+            idx = self.fit_index[i]
+            for s in range(3):
+                count = np.count_nonzero(idx % 3 == s)
+                if count == 0:
+                    continue
+                d3 = np.diff(meas[:, s], 3)
+                d3 = np.sort(np.abs(d3[np.isfinite(d3)]))
+                # the smallest 95 % leave out steps and impacts; a normal distribution cut at its 95 %
+                # quantile keeps 0.79 of its variance (a MAD would see the ADC's steps as zeros)
+                kept = d3[: int(0.95 * d3.size)]
+                var = float(np.mean(kept**2)) / 0.79 / 20.0 if kept.size else 0.0
+                total += 0.5 * count * max(var, quantisation[s]) / self.scales[i][s] ** 2
+        return total
+
+    def rig_at(self, phi: np.ndarray) -> RigParams | None:
+        """The rig at search coordinates ``phi``, or None if the values make no valid rig."""
+        values = [f.value(p) for f, p in zip(self.fields, phi)]
+        try:
+            return apply_values(self.start, self.fields, values)
+        except ParameterError:
+            return None
+
+    def readings(self, phis: list[np.ndarray]) -> tuple[list[np.ndarray], np.ndarray]:
+        """Replayed readings of every candidate: per log an array (len(phis), n, 3), and which candidates are valid rigs."""
+        rigs = [self.rig_at(phi) for phi in phis]
+        valid = np.array([r is not None for r in rigs])
+        usable = [r if r is not None else self.start for r in rigs]
+        out = []
+        for rep in self.replays:
+            out.append(rep.run([rep.rig_for(r) for r in usable]))
+            self.lane_runs += len(usable)
+            self.simulated_seconds += len(usable) * rep.log.duration
+        return out, valid
+
+    def normalised(self, i: int, readings: np.ndarray) -> np.ndarray:
+        """(readings − measured) / range of log ``i``, shape (..., n, 3)."""
+        return (readings - self.measured[i]) / self.scales[i]
+
+    def residual_vectors(self, phis: list[np.ndarray], which: str = "fit") -> np.ndarray:
+        """Residual vector of every candidate, shape (len(phis), n_residuals): the fitted (or held-back) samples of all logs."""
+        readings, valid = self.readings(phis)
+        parts = []
+        for i, r in enumerate(readings):
+            idx = self.fit_index[i] if which == "fit" else self.held_index[i]
+            flat = self.normalised(i, r).reshape(len(phis), -1)[:, idx]
+            bad = ~np.all(np.isfinite(flat), axis=1) | ~valid
+            flat[bad] = PENALTY
+            parts.append(flat)
+        return np.concatenate(parts, axis=1)
+
+    def cost(self, phis: list[np.ndarray]) -> np.ndarray:
+        """½ Σ r² of every candidate (the least-squares cost)."""
+        r = self.residual_vectors(phis)
+        return 0.5 * np.einsum("ij,ij->i", r, r)
+
+    def jacobian(self, phi: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Residuals at ``phi`` and their forward-difference Jacobian over the ``active`` fields (one batch)."""
+        step = self.settings.step
+        lanes = [phi.copy()]
+        steps = []
+        for j in np.flatnonzero(active):
+            lo, hi = self.fields[j].bounds
+            h = step if phi[j] + step <= hi else -step  # step away from a bound
+            q = phi.copy()
+            q[j] += h
+            lanes.append(q)
+            steps.append(h)
+        r = self.residual_vectors(lanes)
+        jac = (r[1:] - r[0]).T / np.asarray(steps)
+        return r[0], jac
+
+
+@dataclass
+class Identification:
+    """The outcome of :func:`identify`.
+
+    Attributes
+    ----------
+    rig : RigParams
+        The fitted rig (the starting rig with the fitted fields replaced).
+    start : RigParams
+        The starting rig.
+    fields : list of FitField
+        The fitted fields.
+    phi : ndarray
+        Their search coordinates at the solution.
+    active : ndarray of bool
+        Fields the optimiser moved (False: the logs do not move it; held at the start).
+    jacobian : ndarray, shape (n_residuals, n_fields)
+        Jacobian of the fitted residuals at the solution (zero columns for inactive fields).
+    residuals : ndarray
+        Fitted residuals at the solution (normalised).
+    readings : list of ndarray
+        Each log's replay on the fitted rig, shape (n, 3): x (m), p1, p2 (Pa).
+    problem : FitProblem
+        The logs, masks and scales.
+    start_cost, cost : float
+        ½ Σ r² at the starting rig and at the solution.
+    stages : list of str
+        What each stage of the search did, for the report.
+    wall_time : float
+        Seconds from the first replay to the last.
+    message : str
+        The final least-squares status.
+    noise_floor : float
+        The cost measurement noise alone would leave (:meth:`FitProblem.noise_floor`).
+    """
+
+    rig: RigParams
+    start: RigParams
+    fields: list[FitField]
+    phi: np.ndarray
+    active: np.ndarray
+    jacobian: np.ndarray
+    residuals: np.ndarray
+    readings: list[np.ndarray]
+    problem: FitProblem
+    start_cost: float
+    cost: float
+    stages: list[str] = field(default_factory=list)
+    wall_time: float = 0.0
+    message: str = ""
+    noise_floor: float = math.nan
+
+    @property
+    def values(self) -> dict[str, float]:
+        """Fitted value of every field, in its unit."""
+        return {f.name: f.value(p) for f, p in zip(self.fields, self.phi)}
+
+    def nrmse(self) -> dict[str, dict[str, dict[str, float]]]:
+        """Normalised RMS error (RMS error / measured range) per log and signal, on the fitted and the held-back samples.
+
+        Returns ``{log name: {signal: {"fit": …, "held": …}}}``; NaN where a log has no
+        such samples (a clamped rod's position; no held-back data).
+        """
+        out: dict[str, dict[str, dict[str, float]]] = {}
+        pb = self.problem
+        for i, log in enumerate(pb.logs):
+            err = pb.normalised(i, self.readings[i]).ravel()
+            n3 = np.arange(err.size) % 3
+            row = {}
+            for s, name in enumerate(READINGS):
+                row[name] = {}
+                for which, idx in (("fit", pb.fit_index[i]), ("held", pb.held_index[i])):
+                    sel = idx[n3[idx] == s]
+                    row[name][which] = float(np.sqrt(np.mean(err[sel] ** 2))) if sel.size else math.nan
+            out[log.name] = row
+        return out
+
+
+def _check_excitation(logs: list[MeasuredLog], fields: list[FitField]) -> None:
+    """A valve whose fields are fitted must act in at least one log; a logged supply cannot be fitted."""
+    for valve, section in ((1, "valve_base"), (2, "valve_rod")):
+        fitted = [f.name for f in fields if f.section == section]
+        if fitted and not any(valve_exercised(log, valve) for log in logs):
+            ranges = "; ".join(f"{log.name}: {describe_commands(log, valve)}" for log in logs)
+            raise ParameterError(
+                f"u{valve} never moves the rod or changes p{valve} in any log ({ranges}): {section}'s fields "
+                f"({', '.join(fitted)}) cannot be fitted; excite valve {valve} or leave them out of --fit")
+    logged = [log.p_supply is not None for log in logs]
+    if any(f.name == "supply.pressure" for f in fields) and all(logged):
+        raise ParameterError("--fit supply.pressure: every log has its supply pressure logged (p_supply), which the "
+                             "replay uses; there is nothing to fit")
+
+
+def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple[str, ...] | list[str] | None = None,
+             settings: FitSettings | None = None,
+             progress: Callable[[str], Any] | None = None) -> Identification:
+    """Fit rig fields to measured logs by simulation-error minimisation.
+
+    Parameters
+    ----------
+    logs : list of MeasuredLog
+        The measurements (:func:`pneuservo.identify.logs.read_log`).
+    start : RigParams, optional
+        The starting rig; its other fields are taken as known (geometry, supply, payload,
+        loads, sensors). Default: the paper's rig.
+    fit : sequence of str, optional
+        Dotted field names (default :data:`~pneuservo.identify.fields.DEFAULT_FIELDS`).
+    settings : FitSettings, optional
+        Search settings.
+    progress : callable, optional
+        Called with one line of text after each stage.
+
+    Returns
+    -------
+    Identification
+
+    Raises
+    ------
+    ParameterError
+        No logs, an unknown field, a valve whose fields are fitted but that never acts.
+    """
+    from .fields import DEFAULT_FIELDS
+
+    if not logs:
+        raise ParameterError("identify: give at least one log")
+    start = RigParams() if start is None else start
+    if not isinstance(start, RigParams):
+        raise ParameterError(f"identify: start must be RigParams, got {type(start).__name__}")
+    settings = FitSettings() if settings is None else settings
+    for log in logs:
+        if abs(log.period - start.control_period) > 1e-9 * start.control_period:
+            raise ParameterError(f"{log.source}: read with a {log.period:g} s period, the rig's is {start.control_period:g} s")
+    fields = make_fields(tuple(DEFAULT_FIELDS if fit is None else fit), start)
+    _check_excitation(logs, fields)
+    say = progress or (lambda text: None)
+    t0 = time.perf_counter()
+    pb = FitProblem(logs, start, fields, settings)
+    n = len(fields)
+    stages: list[str] = []
+
+    def note(text: str) -> None:
+        stages.append(text)
+        say(text)
+
+    start_cost = float(pb.cost([np.zeros(n)])[0])
+    active = _sensitive(pb, np.zeros(n), np.ones(n, dtype=bool))
+    if not np.any(active):
+        raise ParameterError("identify: none of the fitted fields changes the replayed signals; the logs do not "
+                             "excite what is being fitted")
+    held = [f.name for f, a in zip(fields, active) if not a]
+    if held:
+        note(f"not moved by the logs, held at the start: {', '.join(held)}")
+    phi = np.zeros(n)
+    blocked = [log for log in logs if log.blocked]
+    if blocked and len(blocked) < len(logs):
+        # the clamped rod first: a smooth problem (no motion, no impacts) that settles the valves
+        # and the flow-to-volume ratio; the moving rod then only adds what it alone shows
+        clamped = FitProblem(blocked, start, fields, settings)
+        seen = _sensitive(clamped, phi, active)
+        if np.any(seen):
+            phi, cost, _ = _search(clamped, phi, seen, seen, settings, note, "clamped-rod logs")
+            pb.lane_runs += clamped.lane_runs
+            pb.simulated_seconds += clamped.simulated_seconds
+        draw = active & ~seen
+    else:
+        draw = active
+    phi, cost, res = _search(pb, phi, active, draw, settings, note, "all logs")
+    # the solution: Jacobian for the confidence intervals, readings for the report
+    residuals, jac_active = pb.jacobian(phi, active)
+    jacobian = np.zeros((len(residuals), n))
+    jacobian[:, active] = jac_active
+    readings, _ = pb.readings([phi])
+    rig = pb.rig_at(phi)
+    if rig is None:  # inside the bounds every field is in its range; a relation between fields was broken
+        raise ParameterError("identify: the fit ended on values that make no valid rig (e.g. a rod as wide as the "
+                             "bore); leave one of the related fields out of --fit")
+    return Identification(
+        rig=rig, start=start, fields=fields, phi=phi, active=active, jacobian=jacobian, residuals=residuals,
+        readings=[r[0] for r in readings], problem=pb, start_cost=start_cost, cost=cost, stages=stages,
+        wall_time=time.perf_counter() - t0, message=str(res.message), noise_floor=pb.noise_floor(),
+    )
+
+
+def _sensitive(pb: FitProblem, phi: np.ndarray, among: np.ndarray) -> np.ndarray:
+    """Which of the ``among`` fields move ``pb``'s replayed signals at all (a non-zero Jacobian column)."""
+    _, jac = pb.jacobian(phi, among)
+    norms = np.linalg.norm(jac, axis=0)
+    out = np.zeros(len(among), dtype=bool)
+    out[np.flatnonzero(among)] = norms > _INSENSITIVE * max(norms.max(initial=0.0), 1e-300)
+    return out
+
+
+def _search(pb: FitProblem, phi0: np.ndarray, active: np.ndarray, draw: np.ndarray, settings: FitSettings,
+            note: Callable[[str], None], what: str):
+    """Multi-start, short local fits, final local fit of the ``active`` fields of ``pb`` from ``phi0``.
+
+    First guesses: ``phi0`` and ``settings.starts`` Sobol points that differ from it in the
+    ``draw`` fields only (within their multi-start boxes). Returns ``(phi, cost, result)``.
+    """
+    from scipy.optimize import least_squares
+    from scipy.stats import qmc
+
+    fields = pb.fields
+    lb = np.array([f.bounds[0] for f in fields])
+    ub = np.array([f.bounds[1] for f in fields])
+    candidates = [phi0.copy()]
+    drawn = np.flatnonzero(draw)
+    if settings.starts > 0 and drawn.size:
+        u = qmc.Sobol(drawn.size, scramble=True, seed=settings.seed).random(settings.starts)
+        lo = np.array([fields[j].box[0] for j in drawn])
+        hi = np.array([fields[j].box[1] for j in drawn])
+        for row in lo + u * (hi - lo):
+            c = phi0.copy()
+            c[drawn] = row
+            candidates.append(c)
+    costs = pb.cost(candidates)
+    order = np.argsort(costs)
+    note(f"{what}: first guesses: the start (cost {costs[0]:.4g}) and {len(candidates) - 1} Sobol points; "
+         f"best cost {costs[order[0]]:.4g}")
+    idx = np.flatnonzero(active)
+
+    def local(start: np.ndarray, evaluations: int):
+        def expand(p):
+            q = start.copy()
+            q[idx] = p
+            return q
+
+        res = least_squares(lambda p: pb.residual_vectors([expand(p)])[0], np.clip(start[idx], lb[idx], ub[idx]),
+                            jac=lambda p: pb.jacobian(expand(p), active)[1], bounds=(lb[idx], ub[idx]),
+                            method="trf", x_scale="jac", max_nfev=evaluations, ftol=settings.ftol,
+                            xtol=settings.xtol, gtol=1e-10)
+        return expand(res.x), float(res.cost), res
+
+    # refine the best first guesses briefly (until one comes near the noise floor), then fit from the best
+    floor = pb.noise_floor()
+    refined = []
+    for k in order[: settings.refine]:
+        phi, cost, _ = local(candidates[k], settings.refine_evaluations)
+        refined.append((cost, phi))
+        if cost < _AT_FLOOR * floor:
+            break
+    refined.sort(key=lambda c: c[0])
+    note(f"{what}: short fits of the {len(refined)} best: costs " + ", ".join(f"{c:.4g}" for c, _ in refined)
+         + f" (measurement noise alone: ≈ {floor:.4g})")
+    phi, cost, res = local(refined[0][1], settings.max_evaluations)
+    evaluations = res.nfev
+    for _ in range(settings.restarts):
+        # above the noise floor a collapsed trust region (a slightly rough valley: the friction
+        # terms trade off) often ends the search early; a fresh one goes on from there
+        if cost < _AT_FLOOR * floor:
+            break
+        phi2, cost2, res2 = local(phi, settings.max_evaluations)
+        evaluations += res2.nfev
+        if cost2 > (1.0 - _RESTART_GAIN) * cost:
+            break
+        phi, cost, res = phi2, cost2, res2
+    note(f"{what}: final fit: cost {cost:.4g} after {evaluations} evaluations ({res.message})")
+    return phi, cost, res
