@@ -224,15 +224,15 @@ def apply_overrides(scenario: Scenario, overrides: list[str]) -> Scenario:
             if isinstance(node, list):
                 try:
                     node = node[int(k)]
-                    continue
                 except (ValueError, IndexError):
                     raise ParameterError(f"--set {text!r}: {'.'.join(keys[: i + 1])} is not a valid list index") from None
-            if k not in node:
-                if keys[0] in ("rig", "apc", "baseline"):
-                    node[k] = {}  # free-form override tables, validated when the run is built
-                else:
-                    raise ParameterError(f"--set {text!r}: unknown key {'.'.join(keys[: i + 1])!r}")
-            node = node[k]
+            else:
+                if k not in node:
+                    if keys[0] in ("rig", "apc", "baseline"):
+                        node[k] = {}  # free-form override tables, validated when the run is built
+                    else:
+                        raise ParameterError(f"--set {text!r}: unknown key {'.'.join(keys[: i + 1])!r}")
+                node = node[k]
             if not isinstance(node, (dict, list)):
                 raise ParameterError(f"--set {text!r}: {'.'.join(keys[: i + 1])} is a value, not a table")
         last = keys[-1]
