@@ -13,6 +13,7 @@ package imports nothing heavy (the log writer's process imports it too).
   :mod:`~pneuservo.rt.status` — logging without stalls, the log as a ``SimResult``, what the user sees;
 * :mod:`~pneuservo.rt.protocol`, :mod:`~pneuservo.rt.hil`, :mod:`~pneuservo.rt.faults` — HIL;
 * :mod:`~pneuservo.rt.session` — one run (:func:`run_on_rig`, :func:`calibrate_on_rig`);
+* :mod:`~pneuservo.rt.programme` — a valve-command programme played open loop (:func:`play_programme`);
 * :mod:`~pneuservo.rt.commands` — the command-line entry points; :mod:`~pneuservo.rt.bench` — figures.
 
 docs/realtime.md is the user's guide.
@@ -21,10 +22,11 @@ docs/realtime.md is the user's guide.
 from importlib import import_module
 from typing import Any
 
-__all__ = ["load_io_config", "IoConfig", "run_on_rig", "calibrate_on_rig", "Runtime", "HilServer", "bench_realtime"]
+__all__ = ["load_io_config", "IoConfig", "run_on_rig", "calibrate_on_rig", "play_programme", "Runtime", "HilServer",
+           "bench_realtime"]
 
 _LAZY = {"load_io_config": "config", "IoConfig": "config", "run_on_rig": "session", "calibrate_on_rig": "session",
-         "Runtime": "loop", "HilServer": "hil", "bench_realtime": "bench"}
+         "play_programme": "programme", "Runtime": "loop", "HilServer": "hil", "bench_realtime": "bench"}
 
 
 def __getattr__(name: str) -> Any:

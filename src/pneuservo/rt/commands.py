@@ -1,6 +1,8 @@
 """Command-line entry points of the runtime, as Typer command functions (the ``pneuservo`` app wires them).
 
 * :func:`run` — ``pneuservo run SCENARIO|FILE.toml --io io.toml [--calibration F] [--out DIR] [--force]``;
+  a valve-command programme file (``kind = "valve_programme"``) is played open loop
+  (:mod:`pneuservo.rt.programme`; ``--rod-clamped`` confirms the clamp of a blocked-rod one);
 * :func:`calibrate` — ``pneuservo calibrate --io io.toml [--out FILE]`` (the deadband learning on the rig);
 * :func:`hil_serve` — ``pneuservo hil serve [--rig rig.toml] [--port P] [--mode lockstep|free]``
   (:data:`hil_app` is a Typer group with it as ``serve``).
@@ -85,7 +87,9 @@ def _io(path: Path, realtime: Optional[bool]):
 
 
 def run(
-    scenario: Annotated[str, typer.Argument(help="Built-in scenario name or a scenario TOML file.")],
+    scenario: Annotated[str, typer.Argument(help="Built-in scenario name, a scenario TOML file, or a valve-command "
+                                            "programme file (kind = \"valve_programme\", from `pneuservo "
+                                            "excitation`).")],
     io: IoOption,
     calibration: Annotated[Optional[Path], typer.Option("--calibration", help="Deadband calibration file (from "
                                                         "`pneuservo calibrate --io`).")] = None,
@@ -98,17 +102,32 @@ def run(
     realtime: RtOption = None,
     gains: Annotated[Optional[Path], typer.Option("--gains", help="Gains file from `pneuservo tune` (gains.toml) for "
                                                   "the scenario's controller.")] = None,
+    rod_clamped: Annotated[bool, typer.Option("--rod-clamped", help="Valve programme for a clamped rod (blocked = "
+                                              "true) on a real rig: confirm the rod is clamped at mid-stroke.")] = False,
 ) -> None:
-    """Run a scenario on the rig of an I/O configuration at its control rate (position, force or calibration)."""
+    """Run a scenario on the rig of an I/O configuration at its control rate (position, force or calibration),
+    or play a valve-command programme open loop (identification excitation: docs/identify.md)."""
     from ..control import load_calibration
     from ..control.gains_file import load_gains
     from ..files import check_output_dir
     from ..params import ParameterError
+    from ..sim.programme import is_programme_file
     from ..sim.run import needs_own_learning, resolve_calibration
     from ..sim.scenario import apply_overrides, builtin_scenario_names, resolve_scenario, with_gains
     from .session import calibrate_on_rig, run_on_rig
 
     cfg = _io(io, realtime)
+    if is_programme_file(scenario):
+        unused = [flag for flag, value in (("--calibration", calibration), ("--set", overrides), ("--gains", gains))
+                  if value]
+        if unused:
+            raise ParameterError(f"{unused[0]}: {scenario} is a valve-command programme (open loop, no controller); "
+                                 f"{unused[0]} applies to scenarios")
+        _play_programme(Path(scenario), cfg, out, force, status, rod_clamped)
+        return
+    if rod_clamped:
+        raise ParameterError(f"--rod-clamped applies to valve-command programme files (kind = \"valve_programme\"); "
+                             f"{scenario!r} is a scenario")
     sc = resolve_scenario(scenario)
     if overrides:
         sc = apply_overrides(sc, list(overrides))
@@ -142,6 +161,43 @@ def run(
         cal = learn.calibration
     report = run_on_rig(sc, cfg, cal, out, overwrite=force, status=status)
     _finish(report, "run")
+
+
+def _play_programme(path: Path, cfg, out: Path, force: bool, status: bool, rod_clamped: bool) -> None:
+    """``pneuservo run PROGRAMME.toml --io io.toml``: the programme open loop on the rig (:mod:`pneuservo.rt.programme`)."""
+    import sys
+
+    from ..files import check_output_dir, check_writable
+    from ..params import ParameterError
+    from ..plant import default_rig
+    from ..sim.programme import load_programme
+    from .programme import clamp_problem, play_programme, programme_problem
+    from .session import output_paths
+
+    programme = load_programme(path)
+    rig = _rig_of(cfg) or default_rig()
+    # every other problem before the question (a blocked programme's clamp is taken as confirmed here)
+    problem = programme_problem(programme, cfg, rig, rod_clamped or programme.blocked)
+    if problem:
+        raise ParameterError(problem)
+    out = check_output_dir(out)
+    for p in output_paths(out, programme.name).values():
+        check_writable(p, force)
+    backend = cfg.backend.value
+    if programme.blocked and not cfg.simulated and not rod_clamped:  # a real rig: the operator confirms the clamp
+        if not sys.stdin.isatty():
+            raise ParameterError(clamp_problem(programme, cfg, False))
+        if not typer.confirm(f"programme {programme.name!r} is for a clamped rod: is the rod of the {backend} rig "
+                             "clamped at mid-stroke?", default=False):
+            raise ParameterError(f"the programme {programme.name!r} needs the rod clamped; not confirmed, nothing "
+                                 "was played")
+        rod_clamped = True
+    rod = "rod clamped at mid-stroke" if programme.blocked else "rod free: it is driven into both end stops"
+    where = f"the simulated rig ({backend})" if cfg.simulated else f"the {backend} rig"
+    _console().print(f"valve programme {programme.name}: {programme.duration:.1f} s open loop on {where}, {rod}; "
+                     "Ctrl-C stops with both valves at 5 V")
+    report = play_programme(programme, cfg, out, overwrite=force, status=status, rod_clamped=rod_clamped)
+    _finish(report, "programme")
 
 
 def calibrate(

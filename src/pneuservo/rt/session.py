@@ -7,6 +7,11 @@ backends) the plant come from :func:`pneuservo.sim.run.prepare_run` /
 :func:`~pneuservo.sim.run.prepare_learning`, so a run on the ``sim`` backend is the simulated
 run of :func:`~pneuservo.sim.run.run_scenario`, sample for sample.
 
+Both go through :func:`play_on_rig`, the part every run shares (files checked first, the
+backend, the pacer, the recorder, the loop, the result, the files, the feed), with a
+:class:`StepSource` saying what computes the commands: the controller here, a valve-command
+programme's table in :mod:`pneuservo.rt.programme` (``pneuservo run PROGRAMME.toml``).
+
 Files (in the folder the user chose, never over an existing file unless asked):
 ``<stem>.arrows`` (the Arrow IPC stream written while running), ``<stem>.parquet`` (the
 :class:`~pneuservo.sim.result.SimResult`), ``<stem>_lateness.png`` and ``<stem>_summary.json``.
@@ -22,7 +27,9 @@ import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
+
+import numpy as np
 
 from ..layouts import Ref
 from ..params import ParameterError, to_dict
@@ -30,9 +37,11 @@ from .config import IoConfig, TimingStrategy
 from .io import RunContext, create_backend
 from .loop import LoopOutcome, Runtime
 from .recorder import MemoryRecorder, StreamRecorder, log_columns
+from .safety import Trip
 from .timing import Clock, MonotonicClock, make_pacer
 
-__all__ = ["RunReport", "run_on_rig", "calibrate_on_rig", "resolve_strategy", "output_paths", "replace_timing"]
+__all__ = ["RunReport", "StepSource", "RunDescription", "run_on_rig", "play_on_rig", "calibrate_on_rig",
+           "resolve_strategy", "output_paths", "replace_timing"]
 
 
 @dataclass
@@ -94,6 +103,76 @@ def _fault_indices(ctrl) -> tuple[int, int]:
     return fault, code
 
 
+@dataclass
+class StepSource:
+    """What the loop runs each period, besides reading, checking, writing and logging.
+
+    A closed-loop run's source is its controller (:func:`run_on_rig`); a valve-command
+    programme's is its table of commands (:mod:`pneuservo.rt.programme`).
+
+    Attributes
+    ----------
+    step : callable
+        ``step(meas, ref_row, out)``: writes the period's ``u1``, ``u2`` (V) into ``out``.
+    state : ndarray
+        Its state array (recorded signals and the fault flag are read from it).
+    ref : ndarray, shape (n, ...)
+        One row per sample, handed to ``step``; the run ends after sample ``n − 1``.
+    record : tuple of (name, unit, index)
+        The state signals logged each period.
+    fault_index, code_index : int
+        State indices of the fault flag and the fault code (−1: none).
+    tracked_ref : int
+        Column of ``ref`` logged as the ``ref`` column.
+    """
+
+    step: Callable[..., Any]
+    state: np.ndarray
+    ref: np.ndarray
+    record: tuple = ()
+    fault_index: int = -1
+    code_index: int = -1
+    tracked_ref: int = 0
+
+    @property
+    def record_index(self) -> np.ndarray:
+        """The state indices of :attr:`record`, int64."""
+        return np.array([i for _, _, i in self.record], dtype=np.int64)
+
+    @property
+    def n(self) -> int:
+        """Samples of the run."""
+        return int(self.ref.shape[0])
+
+
+@dataclass
+class RunDescription:
+    """How a run names itself in its files, its summary, the live status line and the feed.
+
+    Attributes
+    ----------
+    name : str
+        The scenario's or programme's name (the default file stem).
+    mode : str
+        ``position``, ``force_chamber``, ``force_net`` or ``open_loop``.
+    controller : str
+        What computes the commands (``apc``, ``pid``, ``smc``, ``programme``).
+    source : str
+        ``run``, ``calibrate`` or ``programme`` (the feed's ``source``).
+    meta : dict
+        First entries of the log's metadata (``scenario`` or ``programme``, ``learning``).
+    summary : dict
+        Extra entries of the summary.
+    """
+
+    name: str
+    mode: str
+    controller: str
+    source: str = "run"
+    meta: dict[str, Any] = field(default_factory=dict)
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
 def run_on_rig(scenario, io: IoConfig, calibration=None, out_dir: str | Path | None = None, overwrite: bool = False,
                status: bool = False, learning: bool = False, rig_scenario=None, stem: str | None = None,
                clock: Clock | None = None, install_signals: bool = True, log_interval: float = 0.1) -> RunReport:
@@ -126,13 +205,10 @@ def run_on_rig(scenario, io: IoConfig, calibration=None, out_dir: str | Path | N
     log_interval : float
         How often the log writer drains the ring, s.
     """
-    from ..files import check_output_dir, check_writable, save_figure, write_json
     from ..plant import load_rig
     from ..sim.run import build_rig, learned_calibration, prepare_learning, prepare_run
     from ..sim.scenario import scenario_to_dict
-    from .realtime import kernel_description
     from .results import result_from_log
-    from .status import lateness_figure, timing_statistics
 
     rig_base = load_rig(io.rig) if io.rig else None
     if learning:
@@ -140,71 +216,131 @@ def run_on_rig(scenario, io: IoConfig, calibration=None, out_dir: str | Path | N
         setup = prepare_learning(base, scenario)
     else:
         setup = prepare_run(scenario, calibration, rig_base)
+    ctrl = setup.controller
+    fault_index, code_index = _fault_indices(ctrl)
+    source = StepSource(ctrl.obj.step_array, ctrl.state, setup.arrays.ref, ctrl.record, fault_index, code_index,
+                        _tracked_reference(scenario.mode))
+    desc = RunDescription(scenario.name, scenario.mode.value, scenario.controller.value,
+                          "calibrate" if learning else "run",
+                          meta={"scenario": scenario_to_dict(scenario), "learning": learning},
+                          summary={"metrics_start": scenario.metrics_start})
+
+    def make_result(names, table, rt_meta, truth):
+        return result_from_log(setup, names, table, rt_meta, truth=truth)
+
+    def metrics(result, outcome) -> dict[str, Any]:
+        return {"metrics": _metrics(result, scenario)} if outcome.completed and not learning else {}
+
+    report = play_on_rig(setup, source, desc, io, RunContext(setup, learning, rig_scenario, io.rig), make_result,
+                         out_dir, overwrite, status, stem, clock, install_signals, log_interval, summarise=metrics)
+    if learning and report.outcome.completed and report.outcome.trip is None:
+        report.calibration = learned_calibration(setup)
+    return report
+
+
+def play_on_rig(setup, source: StepSource, desc: RunDescription, io: IoConfig, context: RunContext,
+                make_result: Callable[..., Any], out_dir: str | Path | None = None, overwrite: bool = False,
+                status: bool = False, stem: str | None = None, clock: Clock | None = None,
+                install_signals: bool = True, log_interval: float = 0.1,
+                summarise: Callable[[Any, LoopOutcome], dict[str, Any]] | None = None,
+                explain_trip: Callable[[Trip], Trip] | None = None) -> RunReport:
+    """Run ``source`` through the runtime on the backend of ``io``: the part every run shares.
+
+    Checks every output file first (nothing stops a rig run at its end because a file
+    exists), builds the backend for ``context``, the pacer and the recorder, runs the
+    :class:`~pneuservo.rt.loop.Runtime` (the valves end at 5 V however it ends), then
+    writes the files and sends the feed's outcome.
+
+    Parameters
+    ----------
+    setup : RunSetup
+        The run's set-up (rig, control period; a simulated backend's plant via ``context``).
+    source : StepSource
+        What computes the commands.
+    desc : RunDescription
+        Names, mode and metadata of the run.
+    io : IoConfig
+        The ``[io]`` table.
+    context : RunContext
+        What a simulated backend builds its plant from.
+    make_result : callable
+        ``make_result(names, table, rt_metadata, truth)``: the log as a
+        :class:`~pneuservo.sim.result.SimResult`.
+    summarise : callable, optional
+        ``summarise(result, outcome)``: extra summary entries (metrics).
+    explain_trip : callable, optional
+        ``explain_trip(trip)``: the trip as the run's own words say it (the step source's fault).
+
+    The other parameters are those of :func:`run_on_rig`.
+    """
+    from ..files import check_output_dir, check_writable, save_figure, write_json
+    from .realtime import kernel_description
+    from .status import lateness_figure, timing_statistics
+
     period = setup.rig.control_period
-    stem = stem or scenario.name
+    stem = stem or desc.name
     paths = None
     if out_dir is not None:
         out_dir = check_output_dir(out_dir)
         paths = output_paths(out_dir, stem)
         for p in paths.values():  # all of them now: never stop a rig run because a file exists at the end
             check_writable(p, overwrite)
-    context = RunContext(setup, learning, rig_scenario, io.rig)
     backend = create_backend(io, context)
     strategy = resolve_strategy(io, backend)
     clock = clock if clock is not None else MonotonicClock()
     pacer = make_pacer(strategy, period, clock, io.timing.late_limit, io.timing.spin)
-    ctrl = setup.controller
-    columns = log_columns(ctrl.record)
-    n = setup.arrays.n_samples
-    meta = {"scenario": scenario_to_dict(scenario), "io": to_dict(io), "backend": backend.describe(),
-            "kernel": kernel_description(), "period": period, "learning": learning, "strategy": strategy}
+    columns = log_columns(source.record)
+    n = source.n
+    title = f"{desc.name} on {backend.name}"
+    meta = {**desc.meta, "io": to_dict(io), "backend": backend.describe(), "kernel": kernel_description(),
+            "period": period, "strategy": strategy}
+    meta.setdefault("learning", False)
     feed = None
     if paths is not None:
         names = [c for c, _ in columns]
         live = None
         if status:
             c = setup.rig.cylinder
-            live = {"period": period, "mode": scenario.mode.value, "a1": c.area_base, "a2": c.area_rod,
+            live = {"period": period, "mode": desc.mode, "a1": c.area_base, "a2": c.area_rod,
                     "f_atm": setup.rig.supply.atmospheric_pressure * (c.area_base - c.area_rod),
                     "columns": {name: names.index(name) for name in ("k", "ref", "x_meas", "p1_meas", "p2_meas",
-                                                                     "missed", "safe")},
-                    "title": f"{scenario.name} on {backend.name}", "duration": n * period}
-        feed = _feed_settings(io, scenario, setup, backend, n, period, learning) if io.feed.enabled else None
-        recorder = StreamRecorder(columns, ctrl.record_index, paths["stream"], meta, overwrite,
+                                                                     "u1_cmd", "u2_cmd", "missed", "safe")},
+                    "title": title, "duration": n * period}
+        feed = _feed_settings(io, desc, setup, backend, n, period) if io.feed.enabled else None
+        recorder = StreamRecorder(columns, source.record_index, paths["stream"], meta, overwrite,
                                   capacity=min(1 << 16, max(1 << 12, n + 64)), interval=log_interval, status=live,
                                   feed=feed)
     else:
-        recorder = MemoryRecorder(columns, ctrl.record_index, n + int(io.safety.post_fault_time / period) + 8)
-    fault_index, code_index = _fault_indices(ctrl)
-    runtime = Runtime(backend, ctrl.obj.step_array, ctrl.state, setup.arrays.ref, period, io.safety, io.timing,
-                      pacer, recorder, clock, fault_index, code_index, _tracked_reference(scenario.mode),
+        recorder = MemoryRecorder(columns, source.record_index, n + int(io.safety.post_fault_time / period) + 8)
+    runtime = Runtime(backend, source.step, source.state, source.ref, period, io.safety, io.timing,
+                      pacer, recorder, clock, source.fault_index, source.code_index, source.tracked_ref,
                       install_signals)
     try:
         outcome = runtime.run()
     finally:
         log_info = recorder.close()
+    if outcome.trip is not None and explain_trip is not None:
+        outcome.trip = explain_trip(outcome.trip)
     table = recorder.rows()
     timing = timing_statistics({name: table[:, recorder.names.index(name)] for name in
                                 ("late", "read_time", "step_time", "write_time")}, outcome.periods, outcome.misses)
-    summary = {"title": f"{scenario.name} on {backend.name}", "scenario": scenario.name, "backend": backend.name,
+    summary = {"title": title, "scenario": desc.name, "backend": backend.name,
                "strategy": strategy, "samples": outcome.samples, "periods": outcome.periods,
                "duration_s": outcome.duration_s, "completed": outcome.completed, "exit_code": outcome.exit_code,
                "message": outcome.message, "trip": outcome.trip.to_dict() if outcome.trip else None,
                "timeouts": outcome.timeouts, "link_faults": outcome.link_faults, "safe_calls": outcome.safe_calls,
                "timing": timing, "rt_settings": [r.line() for r in outcome.rt_settings], "log": log_info,
-               "backend_stats": outcome.backend_stats, "metrics_start": scenario.metrics_start}
+               "backend_stats": outcome.backend_stats, **desc.summary}
     if outcome.error:
         summary["error"] = outcome.error
     result = None
     if len(table):
         rt_meta = {**meta, **{k: summary[k] for k in ("trip", "timing", "rt_settings", "log", "backend_stats",
                                                        "completed", "samples", "periods", "message")}}
-        result = result_from_log(setup, recorder.names, table, rt_meta, truth=backend.caps.truth)
-        if outcome.completed and not learning:
-            summary["metrics"] = _metrics(result, scenario)
+        result = make_result(recorder.names, table, rt_meta, backend.caps.truth)
+        if summarise is not None:
+            summary.update(summarise(result, outcome))
     report = RunReport(result, outcome, [], summary, setup=setup)
-    if learning and outcome.completed and outcome.trip is None:
-        report.calibration = learned_calibration(setup)
     if paths is not None:
         report.files.append(paths["stream"])
         if result is not None:
@@ -222,13 +358,13 @@ def run_on_rig(scenario, io: IoConfig, calibration=None, out_dir: str | Path | N
     return report
 
 
-def _feed_settings(io: IoConfig, scenario, setup, backend, n: int, period: float, learning: bool) -> dict[str, Any]:
+def _feed_settings(io: IoConfig, desc: RunDescription, setup, backend, n: int, period: float) -> dict[str, Any]:
     """What the log writer needs to send the live feed: where, how often, and the run's description."""
     from .feed import decimation_for, new_nonce
 
     c = setup.rig.cylinder
-    hello = {"source": "calibrate" if learning else "run", "pid": os.getpid(), "title": f"{scenario.name} on {backend.name}",
-             "scenario": scenario.name, "mode": scenario.mode.value, "controller": scenario.controller.value,
+    hello = {"source": desc.source, "pid": os.getpid(), "title": f"{desc.name} on {backend.name}",
+             "scenario": desc.name, "mode": desc.mode, "controller": desc.controller,
              "backend": backend.name, "truth": bool(backend.caps.truth), "period": period, "samples": n,
              "duration": n * period, "a1": c.area_base, "a2": c.area_rod,
              "f_atm": setup.rig.supply.atmospheric_pressure * (c.area_base - c.area_rod)}

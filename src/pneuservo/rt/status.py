@@ -20,7 +20,8 @@ class LiveStatus:
     Parameters
     ----------
     spec : dict
-        ``period`` (s), ``mode`` (``position``, ``force_chamber``, ``force_net``), ``a1``, ``a2``
+        ``period`` (s), ``mode`` (``position``, ``force_chamber``, ``force_net``; ``open_loop``: the
+        commands are shown instead of an error), ``a1``, ``a2``
         (m²), ``f_atm`` (N), ``columns`` (log column name → index), ``title``, ``duration`` (s).
     """
 
@@ -50,11 +51,15 @@ class LiveStatus:
     def update(self, row) -> None:
         c = self.spec["columns"]
         t = row[c["k"]] * self.spec["period"]
-        e, unit = self.error(row)
+        if self.spec["mode"] == "open_loop":  # a valve-command programme (rt/programme.py): no reference to track
+            shown = f"u1 = {row[c['u1_cmd']]:6.3f} V  u2 = {row[c['u2_cmd']]:6.3f} V"
+        else:
+            e, unit = self.error(row)
+            shown = f"error = {e:+8.3f} {unit}"
         safe = row[c["safe"]] > 0
         state = "[bold red]SAFE (5 V)[/]" if safe else "[green]running[/]"
         line = (f"{self.spec.get('title', '')}  t = {t:7.2f} / {self.spec.get('duration', math.nan):.2f} s  "
-                f"error = {e:+8.3f} {unit}  missed = {int(row[c['missed']])}  {state}")
+                f"{shown}  missed = {int(row[c['missed']])}  {state}")
         self.live.update(self._text.from_markup(line))
 
     def stop(self) -> None:
