@@ -4,6 +4,12 @@
   caller's arrays and returns scalars or tuples of scalars;
 * :data:`inline` — a helper of such kernels, inlined by LLVM (``forceinline``: typed and
   compiled once, its machine code inlined into each caller);
+* :data:`inline_ir` — a small helper copied into its callers before they are typed (Numba-IR
+  inlining, ``inline="always"``): no compilation of its own. Each Numba compilation costs
+  ≈ 35 ms beyond its body (typing set-up, lowering, wrappers, LLVM passes, machine code,
+  cache entry); a small helper retyped in a caller costs a few ms, a large one called from
+  several places more than that, so those stay :data:`inline` (docs/performance.md,
+  "Compile time");
 * :data:`allocating` — a kernel that allocates (scratch arrays, array results): it needs
   Numba's reference counting;
 * :data:`simd_kernel` / :data:`simd_inline` — as :data:`kernel` / :data:`inline` without
@@ -23,10 +29,13 @@ module also removes cached kernels of pneuservo's own that are stale (:mod:`pneu
 from __future__ import annotations
 
 import numba
+from numba import types
+from numba.extending import intrinsic
 
 from . import _numba_cache
 
-__all__ = ["kernel", "inline", "allocating", "simd_kernel", "simd_inline", "check_private_options"]
+__all__ = ["kernel", "inline", "inline_ir", "allocating", "simd_kernel", "simd_inline", "wide_vectors",
+           "check_private_options"]
 
 
 def check_private_options() -> None:
@@ -43,8 +52,25 @@ def check_private_options() -> None:
 check_private_options()
 _numba_cache.remove_stale()  # before the first cached kernel of the package loads
 
+@intrinsic
+def wide_vectors(typingctx):
+    """Called first in a kernel: LLVM may vectorise that function with the widest registers the
+    CPU has (on AVX-512, 8 doubles instead of the 4 it prefers by default). A code-generation
+    hint only: each lane computes the same IEEE operations (the vectorised batch block,
+    docs/performance.md)."""
+
+    def codegen(context, builder, signature, args):
+        # string attributes (llvmlite checks only the names it knows; LLVM reads these)
+        for attribute in ('"prefer-vector-width"="512"', '"min-legal-vector-width"="512"'):
+            set.add(builder.function.attributes, attribute)
+        return context.get_dummy_value()
+
+    return types.none(), codegen
+
+
 kernel = numba.njit(cache=True, error_model="numpy", _nrt=False)
 inline = numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
+inline_ir = numba.njit(cache=True, inline="always", error_model="numpy", _nrt=False)
 allocating = numba.njit(cache=True, error_model="numpy")
 simd_kernel = numba.njit(cache=True, error_model="numpy", _nrt=False, boundscheck=False)
 simd_inline = numba.njit(cache=False, forceinline=True, error_model="numpy", _nrt=False, boundscheck=False)

@@ -127,3 +127,20 @@ def test_no_filter_option():
     x[RigState.P1] = 3e5
     sensors_update(x, sp, 1e-4, ss)
     assert ss[SensorState.P1_Y] == 3e5
+
+
+def test_noise_drawn_into_given_memory_is_the_same_noise():
+    import numpy as np
+
+    from pneuservo.plant import default_rig
+    from pneuservo.plant.sensors import draw_sensor_noise
+
+    sensors = default_rig().sensors
+    fresh = draw_sensor_noise(np.random.default_rng(11), sensors, 500)
+    out = np.full((500, 3), np.nan)
+    given = draw_sensor_noise(np.random.default_rng(11), sensors, 500, out=out)
+    assert given is out and np.array_equal(fresh, given)
+    import pytest
+
+    with pytest.raises(ValueError, match="C-contiguous"):
+        draw_sensor_noise(np.random.default_rng(11), sensors, 500, out=np.empty((3, 500)).T)

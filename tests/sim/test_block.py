@@ -6,8 +6,21 @@ import numpy as np
 import pytest
 
 from pneuservo.layouts import N_STATE, RigState
-from pneuservo.plant import Rig, default_rig, rig_step
-from pneuservo.plant.block import BLOCK_SIZE, LANES, N_ROWS, ROW_INPUT, ROW_PARAM, block_incompatibility, block_substep
+from pneuservo.plant import Rig, default_rig, rig_advance_sample, rig_step
+from pneuservo.plant.block import (
+    BLOCK_SIZE,
+    FILTER_COEFS,
+    LANES,
+    N_FILTER,
+    N_ROWS,
+    ROW_FILTER,
+    ROW_INPUT,
+    ROW_PARAM,
+    block_advance,
+    block_incompatibility,
+    block_substep,
+)
+from pneuservo.plant.sensors import new_sensor_state, sensors_init
 from pneuservo.sim.block import block_key, run_block, run_setups
 from pneuservo.sim.closed_loop import run_kernel_loop
 from pneuservo.sim.disturbances import ValveWear
@@ -25,23 +38,45 @@ def _single(setup) -> np.ndarray:
     return rec
 
 
-def test_block_substep_equals_the_single_rig_step_in_every_lane():
-    rig = Rig(default_rig())
+def _lanes_block(rig):
+    """A block of LANES different rig states (spools in different flow regimes per lane: closed,
+    part open, reverse flow; rod moving), their filters at rest, and the lanes' (x, inp, sstate)."""
     W = np.empty(BLOCK_SIZE)
     lanes = []
     for j in range(LANES):
-        # spools in different flow regimes per lane (closed, part open, reverse flow), rod moving
         x = rig.initial_state(p1=250e3 + 3e4 * j, p2=400e3 - 2e4 * j, velocity=0.02 * (j - 4))
         x[RigState.Z1], x[RigState.Z2] = -2.0 + 0.6 * j, 1.5 - 0.5 * j
         inp = rig.inputs(2.0 + j, 8.0 - 0.7 * j)
-        lanes.append((x, inp))
-        W[j::LANES] = np.concatenate([x, inp, rig.p])
+        sstate = new_sensor_state()
+        sensors_init(x, rig.sp, 0.0, sstate)
+        lanes.append((x, inp, sstate))
+        W[j::LANES] = np.concatenate([x, inp, rig.p, sstate[:N_FILTER], rig.sp[list(FILTER_COEFS)]])
+    return W, lanes
+
+
+def test_block_substep_equals_the_single_rig_step_in_every_lane():
+    rig = Rig(default_rig())
+    W, lanes = _lanes_block(rig)
     for _ in range(200):
         block_substep(W, rig.h)
-    for j, (x, inp) in enumerate(lanes):
+    for j, (x, inp, _) in enumerate(lanes):
         rig_step(0.0, x, inp, rig.p, rig.h, 200)
         assert np.array_equal(W[j:N_STATE * LANES:LANES], x), f"lane {j}"
     assert N_ROWS * LANES == BLOCK_SIZE and ROW_INPUT == N_STATE and ROW_PARAM > ROW_INPUT
+
+
+def test_block_advance_equals_the_single_rig_sample_with_its_filters():
+    """The plant and the anti-alias filters of every lane, after 20 samples of 10 substeps."""
+    rig = Rig(default_rig())
+    W, lanes = _lanes_block(rig)
+    for _ in range(20):
+        block_advance(W, rig.h, rig.n_sub)
+    for j, (x, inp, sstate) in enumerate(lanes):
+        for k in range(20):
+            rig_advance_sample(k * 1e-3, x, inp, rig.p, rig.sp, rig.h, rig.n_sub, sstate)
+        assert np.array_equal(W[j:N_STATE * LANES:LANES], x), f"lane {j}"
+        assert np.array_equal(W[j + ROW_FILTER * LANES:(ROW_FILTER + N_FILTER) * LANES:LANES], sstate[:N_FILTER])
+    assert not np.array_equal(lanes[0][2][:N_FILTER], lanes[1][2][:N_FILTER])  # the lanes' filters differ
 
 
 def test_block_incompatibility_names_the_parameter():
@@ -51,6 +86,9 @@ def test_block_incompatibility_names_the_parameter():
     assert "valve_rod.subsonic_index = 0.6" in block_incompatibility(pow_valve.pack())
     stribeck = dataclasses.replace(rig, mechanics=dataclasses.replace(rig.mechanics, static_friction=2.0))
     assert "static_friction" in block_incompatibility(stribeck.pack())
+    bow = dataclasses.replace(rig, sensors=dataclasses.replace(rig.sensors, pot_linearity_error=0.01))
+    assert block_incompatibility(bow.pack(), rig.pack_sensors()) is None
+    assert "pot_linearity_error" in block_incompatibility(bow.pack(), bow.pack_sensors())
 
 
 def _mixed_setups():
@@ -63,6 +101,7 @@ def _mixed_setups():
         out.append(prepare_run(BASE.replace(seed=seed, controller=kind)))
     out.append(prepare_run(BASE.replace(seed=3, rig={"valve_base": {"subsonic_index": 0.55}})))
     out.append(prepare_run(BASE.replace(seed=4, rig={"mechanics": {"static_friction": 1.6}})))
+    out.append(prepare_run(BASE.replace(seed=6, rig={"sensors": {"pot_linearity_error": 0.01}})))
     out.append(prepare_run(BASE.replace(seed=5, duration=0.3)))  # a key of its own
     return out
 
@@ -70,7 +109,7 @@ def _mixed_setups():
 def test_run_setups_equals_single_runs_bit_for_bit():
     blocked = _mixed_setups()
     alone = _mixed_setups()
-    assert block_key(blocked[-3]) is None and block_key(blocked[-2]) is None
+    assert block_key(blocked[-4]) is None and block_key(blocked[-3]) is None and block_key(blocked[-2]) is None
     recs = run_setups(blocked)
     for i, (a, b) in enumerate(zip(blocked, alone)):
         rec = _single(b)

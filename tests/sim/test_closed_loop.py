@@ -103,3 +103,49 @@ def test_the_loop_kernels_differ_only_in_their_controller_call():
             body = src.split('"""', 2)[2]  # after the docstring
             bodies.append(re.sub(r"\b(apc|pid|smc)_step\(", "STEP(", body))
         assert bodies[0] == bodies[1] == bodies[2], names
+
+
+def test_prepared_runs_share_nothing_a_user_can_write():
+    """prepare_run builds a scenario's tables once (a batch prepares many seeds of it), but every
+    setup it returns owns its arrays: writing one changes no other run."""
+    from pneuservo.sim.run import prepare_batch_run
+
+    sc = _short(duration=0.3, metrics_start=0.1)
+    a, b = prepare_run(sc), prepare_run(sc.replace(seed=sc.seed + 1))
+    for name in ("x", "plant_p", "sstate", "ref", "dist", "noise", "sensor_p", "drift_base"):
+        assert not np.shares_memory(getattr(a.arrays, name), getattr(b.arrays, name)), name
+    assert not np.shares_memory(a.t, b.t) and not np.shares_memory(a.controller.state, b.controller.state)
+    assert a.controller.obj.state is a.controller.state  # the controller object runs on the setup's state
+    a.arrays.dist[:, 0] = 40.0  # a user's own disturbance, in one setup only
+    c = prepare_run(sc)
+    assert np.array_equal(c.arrays.dist, b.arrays.dist) and not np.array_equal(c.arrays.dist, a.arrays.dist)
+    # a batch's setup shares the scenario's tables and draws its noise into the block later: same run
+    shared = prepare_batch_run(sc)
+    assert shared.arrays.noise is None
+    assert np.array_equal(run_setup(shared)["x"], run_setup(prepare_run(sc))["x"])
+
+
+def test_the_plant_side_helper_compiles_what_the_loops_call():
+    """start_plant_compile's helper compiles the plant-side kernels for the argument types the
+    loops use; if a loop passed other types, the helper's work would be wasted (a second compile).
+    A fresh process: the helper's signatures first, then what two runs add (nothing)."""
+    import subprocess
+    import sys
+
+    code = """
+from pneuservo.plant.rig import rig_advance_sample
+from pneuservo.sim import closed_loop as cl
+from pneuservo.sim.run import run_scenario
+from pneuservo.sim.scenario import Calibration, builtin_scenario
+kernels = (rig_advance_sample, cl._sample, cl._command, cl._record_controller, cl.state_is_finite)
+cl._compile_plant_side()
+before = [set(k.signatures) for k in kernels]
+sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=0.2, metrics_start=0.1)
+run_scenario(sc)
+run_scenario(sc.replace(controller="smc"))
+added = [k.py_func.__name__ for k, b in zip(kernels, before) if set(k.signatures) != b or not b]
+print("ADDED", added)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "ADDED []" in out.stdout, out.stdout

@@ -20,7 +20,9 @@ What is measured
 * batch: simulated seconds per wall second, of the compiled loops alone on one core
   (vectorised blocks of 8 runs and one run at a time) and of
   :func:`pneuservo.sim.batch.run_batch` (set-up and metrics included) with 1 and 2
-  worker processes, vectorised (the default) and not;
+  worker processes (kept alive from batch to batch; the first batch, which starts them,
+  apart), vectorised (the default) and not, and the 2-worker / 1-worker ratio;
+* robustness study: wall time of ``pneuservo robustness --n 1000`` (full runs only);
 * plant compile: a fresh process with an empty cache compiling ``rig_advance_sample``, then
   its time per 1 ms sample (full runs only; the figure to compare kernel layouts with);
 * cold start: a fresh process with an empty ``NUMBA_CACHE_DIR`` running the scenario
@@ -42,13 +44,20 @@ import os
 from typing import Any, Callable
 
 from .c_reference import bench_c_references, ratio_measurements
-from .loops import bench_batch, bench_closed_loop, bench_controller, bench_plant_substep, nominal_calibration
+from .loops import (
+    bench_batch,
+    bench_closed_loop,
+    bench_controller,
+    bench_plant_substep,
+    bench_robustness,
+    nominal_calibration,
+)
 from .report import TARGETS, BenchReport, Measurement, machine_info
 from .startup import bench_help, bench_memory, bench_plant_compile, bench_start, bench_warm_start
 
 __all__ = ["Measurement", "BenchReport", "TARGETS", "run_benchmarks", "bench_plant_substep", "bench_controller",
            "bench_closed_loop", "bench_batch", "bench_start", "bench_warm_start", "bench_help", "bench_memory",
-           "bench_plant_compile", "bench_c_references"]
+           "bench_plant_compile", "bench_c_references", "bench_robustness"]
 
 
 def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = None) -> BenchReport:
@@ -83,14 +92,18 @@ def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = 
         out.extend([c_single] if c_single else [])
         say("closed loop")
         out.extend(bench_closed_loop(3.0 if quick else 10.0, 1 if quick else 5, cal))
-        say("C reference, SIMD batch on 2 threads")
-        c_simd = refs.simd(64 if quick else 1000, 3.0 if quick else 10.0, 1 if quick else 3)
-        out.extend([c_simd] if c_simd else [])
-        say("batch throughput")
-        out.extend(bench_batch(8 if quick else 256, 3.0 if quick else 10.0, cal))
+        say("batch throughput: compiled loops")
+        out.extend(bench_batch(8 if quick else 256, 3.0 if quick else 10.0, cal, pooled=False))
+        say("batch throughput: run_batch, and the C SIMD batch on 2 threads between the 2-worker batches")
+        out.extend(bench_batch(8 if quick else 256, 3.0 if quick else 10.0, cal, kernels=False,
+                               c_reference=lambda: refs.simd(64 if quick else 1000, 3.0 if quick else 10.0,
+                                                             1 if quick else 3)))
     finally:
         refs.close()
     out.extend(ratio_measurements(out))
+    if not quick:
+        say("robustness study, 1000 rigs")
+        out.append(bench_robustness(1000))
     say("--help")
     out.append(bench_help(1 if quick else 3))
     say("memory of a batch")

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import Any, Callable
 
 from .report import Measurement, best_time, measurement
 
-__all__ = ["bench_plant_substep", "bench_controller", "bench_closed_loop", "bench_batch", "nominal_calibration"]
+__all__ = ["bench_plant_substep", "bench_controller", "bench_closed_loop", "bench_batch", "bench_robustness",
+           "nominal_calibration"]
 
 
 def bench_plant_substep(n_samples: int = 20_000, repeats: int = 5) -> Measurement:
@@ -131,12 +132,20 @@ def _batch_variants(n_runs: int, duration: float, calibration: Any):
 
 
 def bench_batch(n_runs: int = 256, duration: float = 10.0, calibration: Any = "learn",
-                workers: tuple[int, ...] = (1, 2)) -> list[Measurement]:
+                workers: tuple[int, ...] = (1, 2), kernels: bool = True, pooled: bool = True,
+                c_reference: Callable[[], Measurement | None] | None = None) -> list[Measurement]:
     """Simulated seconds per wall second: the compiled kernels alone on one core (vectorised
-    blocks and one run at a time, :func:`pneuservo.sim.block.run_setups`), then
+    blocks and one run at a time, :func:`pneuservo.sim.block.run_setups`; ``kernels``), then
     :func:`~pneuservo.sim.batch.run_batch` (set-up and metrics included) per worker count,
-    vectorised and not; best of two each (``calibration`` as in :func:`bench_closed_loop`)."""
-    from ..sim.batch import run_batch
+    vectorised and not (``pooled``); best of several each (``calibration`` as in
+    :func:`bench_closed_loop`).
+
+    The worker processes persist from batch to batch (as in a tuning loop): the first
+    multi-worker batch starts them and is timed apart (``batch_2_cores_first``). With
+    ``c_reference`` (a function timing the C SIMD batch) the C reference and the 2-worker
+    batch are timed in turn, twice, so that their ratio sees the same machine load.
+    """
+    from ..sim.batch import run_batch, shutdown_workers
     from ..sim.block import Workspace, run_setups
     from ..sim.run import prepare_run
 
@@ -145,23 +154,47 @@ def bench_batch(n_runs: int = 256, duration: float = 10.0, calibration: Any = "l
     run_batch(variants[:8], workers=1)  # compile / load in this process (forked workers inherit)
     run_batch(variants[:2], workers=1, vectorise=False)
     out = []
-    ws = Workspace()  # as a batch worker does: memory reused from block to block
-    for vectorise, name in ((True, "batch_kernel_blocks_1_core"), (False, "batch_kernel_single_1_core")):
-        def run(vectorise=vectorise):
-            setups = [prepare_run(v.scenario, v.calibration) for v in variants]
-            t0 = time.perf_counter()
-            run_setups(setups, vectorise=vectorise, on_result=lambda i, rec, failed: None, workspace=ws)
-            return time.perf_counter() - t0
-        best = min(run() for _ in range(3))
-        out.append(measurement(name, n_runs * duration / best, "sim s / wall s",
-                      f"compiled loops only, {n_runs} × {duration:g} s runs, "
-                      + ("vectorised blocks of 8" if vectorise else "one run at a time"), wall_s=best, runs=n_runs))
+    if kernels:
+        ws = Workspace()  # as a batch worker does: memory reused from block to block
+        for vectorise, name in ((True, "batch_kernel_blocks_1_core"), (False, "batch_kernel_single_1_core")):
+            def run(vectorise=vectorise):
+                setups = [prepare_run(v.scenario, v.calibration) for v in variants]
+                t0 = time.perf_counter()
+                run_setups(setups, vectorise=vectorise, on_result=lambda i, rec, failed: None, workspace=ws)
+                return time.perf_counter() - t0
+            best = min(run() for _ in range(3))
+            out.append(measurement(name, n_runs * duration / best, "sim s / wall s",
+                          f"compiled loops only, {n_runs} × {duration:g} s runs, "
+                          + ("vectorised blocks of 8" if vectorise else "one run at a time"), wall_s=best, runs=n_runs))
+    if not pooled:
+        return out
+    shutdown_workers()  # the first multi-worker batch below starts the pool
+    by_workers = {}
+    c_figures: list[Measurement] = []
     for w in workers:
-        res = max((run_batch(variants, workers=w) for _ in range(2)), key=lambda r: r.throughput)
         name = f"batch_{w}_core" + ("s" if w > 1 else "")
+        first = run_batch(variants, workers=w)
+        results = []
+        for _ in range(2):
+            if c_reference is not None and w == max(workers):
+                c = c_reference()
+                c_figures.extend([c] if c is not None else [])
+            results.append(run_batch(variants, workers=w))
+        res = max(results, key=lambda r: r.throughput)
+        by_workers[w] = res.throughput
         out.append(measurement(name, res.throughput, "sim s / wall s",
-                      f"run_batch, {n_runs} × {duration:g} s runs, {w} worker process{'es' if w > 1 else ''}, "
-                      "set-up and metrics included", wall_s=res.wall_time, runs=n_runs))
+                      f"run_batch, {n_runs} × {duration:g} s runs, {w} worker process{'es' if w > 1 else ''} "
+                      "(kept from batch to batch), set-up and metrics included", wall_s=res.wall_time, runs=n_runs,
+                      all=[r.throughput for r in results]))
+        if w > 1:
+            out.append(measurement(f"{name}_first", first.throughput, "sim s / wall s",
+                          f"as {name}, the first batch (starts the {w} worker processes)", wall_s=first.wall_time))
+    if c_figures:  # the best C figure of the ones timed between the 2-worker batches
+        out.append(max(c_figures, key=lambda m: m.value))
+    if 1 in by_workers and len(by_workers) > 1:
+        w = max(by_workers)
+        out.append(measurement(f"batch_scaling_{w}_vs_1", by_workers[w] / by_workers[1], "×",
+                      f"run_batch throughput on {w} workers / on 1 (ideal: {w})"))
     w = max(workers)
     res = max((run_batch(variants, workers=w, vectorise=False) for _ in range(2)), key=lambda r: r.throughput)
     out.append(measurement(f"batch_{w}_cores_unvectorised" if w > 1 else "batch_1_core_unvectorised", res.throughput,
@@ -170,3 +203,12 @@ def bench_batch(n_runs: int = 256, duration: float = 10.0, calibration: Any = "l
     return out
 
 
+def bench_robustness(n: int = 1000, workers: int = 2) -> Measurement:
+    """Wall time of the robustness study on ``n`` sampled rigs (each calibrated, then every
+    controller: ``pneuservo robustness --n n``), s."""
+    from ..experiments.robustness import robustness_study
+
+    study = robustness_study(n, seed=0, workers=workers)
+    return measurement(f"robustness_{n}_rigs", study.wall_time, "s",
+                       f"robustness study, {n} rigs × (deadband learning + 5 controllers × 10 s), {workers} workers",
+                       simulated_s=study.simulated_time, sim_s_per_wall_s=study.simulated_time / study.wall_time)

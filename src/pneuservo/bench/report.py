@@ -20,6 +20,8 @@ TARGETS: dict[str, tuple[float, str, str]] = {
     "warm_start": (0.7, "s", "<="),
     "help": (1.0, "s", "<="),
     "memory_1000_runs": (1024.0, "MB", "<="),
+    # twice as fast as the 500 rigs in 46 s of docs/performance.md (before the persistent pool)
+    "robustness_1000_rigs": (46.0, "s", "<="),
     # ratios to the C references timed in the same run (c_reference.py)
     "ratio_closed_loop_kernel_to_c_single": (1.0, "×", ">="),
     "ratio_run_scenario_to_c_single": (0.9, "×", ">="),

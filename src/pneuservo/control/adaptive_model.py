@@ -27,12 +27,12 @@ Sign check (docs/controller.md §5): with ``Θ̃ = Θ̂ − Θ`` the plant gives
 
 from __future__ import annotations
 
-from .._jit import inline
+from .._jit import inline_ir
 
 __all__ = ["sliding", "desired_force", "theta_update"]
 
 
-@inline
+@inline_ir
 def _sliding(x, v, x_d, v_d, a_d, lam):
     """(s m/s, x̃ m, w m/s, ẇ m/s²) of Eq. 3-4 (Eq. 3 corrected)."""
     xt = x - x_d
@@ -43,13 +43,13 @@ def _sliding(x, v, x_d, v_d, a_d, lam):
     return s, xt, w, wdot
 
 
-@inline
+@inline_ir
 def _desired_force(wdot, v, x, m, c, k, eta, gain_k, s):
     """F_d = YΘ − K s (Eq. 21), N."""
     return wdot * m + v * c + x * k + eta - gain_k * s
 
 
-@inline
+@inline_ir
 def _desired_force_rate(acc, v, a_d, v_d, m, c, k, gain_k, lam):
     """Ḟ_d = Θ̂·Ẏ − K ṡ (Θ̂̇ and the jerk of x_d neglected), N/s.
 
@@ -59,12 +59,12 @@ def _desired_force_rate(acc, v, a_d, v_d, m, c, k, gain_k, lam):
     return -m * lam * at + c * acc + k * v - gain_k * (at + lam * (v - v_d))
 
 
-@inline
+@inline_ir
 def _clip(v, lo, hi):
     return min(max(v, lo), hi)
 
 
-@inline
+@inline_ir
 def _theta_update(m, c, k, eta, wdot, v, x, s, g_m, g_c, g_k, g_eta, dt,
                   m_min, m_max, c_min, c_max, k_min, k_max, eta_max):
     """Θ ← Π(Θ − T G_Γ Yᵀ s) (Eq. 27, forward Euler) with box projection; returns (m, c, k, η)."""
@@ -75,7 +75,7 @@ def _theta_update(m, c, k, eta, wdot, v, x, s, g_m, g_c, g_k, g_eta, dt,
     return m, c, k, eta
 
 
-@inline
+@inline_ir
 def _deadzone(s, s0):
     """Continuous dead zone ``s_Δ = s − s0·sat(s/s0)`` (Slotine & Li §8.5); ``s0 = 0``: ``s``."""
     if s > s0:
@@ -85,7 +85,7 @@ def _deadzone(s, s0):
     return 0.0
 
 
-@inline
+@inline_ir
 def _theta_update_robust(m, c, k, eta, y1, y2, y3, s, g_m, g_c, g_k, g_eta, dt,
                          m_min, m_max, c_min, c_max, k_min, k_max, eta_max,
                          sigma, sigma_eta, m0, c0, k0, eta0):

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 
-from .._jit import inline, kernel
+from .._jit import inline_ir, kernel
 from ..constants import P_ATM, SAFE_COMMAND
 from ..dsp import biquad_step
 from ..layouts import Meas, Ref
@@ -61,7 +61,7 @@ from .force_loop import _desired_flow, _feedforward_flow
 __all__ = ["apc_step", "apc_lyapunov"]
 
 
-@inline
+@inline_ir
 def _fault(state, out, code):
     """Safe command and fault bookkeeping; adapted estimates are not touched."""
     _safe_command(state, out, ApcState.FAULT, ApcState.FAULT_COUNT, ApcState.INIT)
@@ -70,7 +70,7 @@ def _fault(state, out, code):
     state[ApcState.SAT2] = 0.0
 
 
-@inline
+@inline_ir
 def _check(state, params, meas, ref):
     """Fault code (0 = valid) of this sample's measurement and active reference."""
     t = meas[Meas.T]

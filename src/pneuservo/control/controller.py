@@ -17,11 +17,12 @@ one kernel call per sample, the closed loop's ``step_array(meas, ref, out)`` pro
 
 from __future__ import annotations
 
+import copy
 from typing import Any, Callable
 
 import numpy as np
 
-from .._jit import inline
+from .._jit import inline_ir
 from ..constants import SAFE_COMMAND
 from ..dsp import biquad_step
 from ..layouts import N_MEAS, N_REF, Meas
@@ -32,7 +33,7 @@ __all__ = ["CompiledController"]
 _T, _X, _P1, _P2 = int(Meas.T), int(Meas.X), int(Meas.P1), int(Meas.P2)
 
 
-@inline
+@inline_ir
 def _velocity_estimate(x, x_prev, z1, z2, init, dt, b0, b1, b2, a1, a2):
     """``(v, z1, z2)``: backward difference ``(x − x_prev)/dt`` (m/s) through the biquad ``b0…a2``
     with memories ``z1, z2`` (paper §3). ``init`` restarts it: difference 0, memories 0."""
@@ -43,7 +44,7 @@ def _velocity_estimate(x, x_prev, z1, z2, init, dt, b0, b1, b2, a1, a2):
     return biquad_step((x - x_prev) / dt, b0, b1, b2, a1, a2, z1, z2)
 
 
-@inline
+@inline_ir
 def _safe_command(state, out, i_fault, i_count, i_init):
     """Both valves to the safe command; raise the fault flag ``state[i_fault]``, count it in
     ``state[i_count]`` and make the filters restart (``state[i_init] = 1``) on the next valid sample."""
@@ -88,6 +89,21 @@ class CompiledController:
         self._kernel(self.state, self.params, self._meas, self._ref, self._out)
         o = self._out
         return o[0], o[1]
+
+    def clone(self, state: np.ndarray) -> "CompiledController":
+        """A copy of this controller running on ``state`` (its own array, same layout) with its own
+        per-sample arrays; the packed parameters (never written after construction) are shared.
+
+        What a batch of runs of one controller uses instead of constructing (and setting up) it again.
+        """
+        if state.shape != self.state.shape or state.dtype != np.float64:
+            raise ValueError(f"clone: state must be float64 of shape {self.state.shape}, got {state.dtype} {state.shape}")
+        new = copy.copy(self)
+        new.state = state
+        new._meas = np.zeros(N_MEAS)
+        new._ref = np.zeros(N_REF)
+        new._out = np.full(2, SAFE_COMMAND)
+        return new
 
     def step_array(self, meas: np.ndarray, ref: np.ndarray, out: np.ndarray) -> None:
         """The closed loop's protocol: ``meas`` (:class:`~pneuservo.layouts.Meas`) and ``ref``

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._jit import inline
+from .._jit import inline, inline_ir
 from ..plant.flow import _flow_function, flow_constants
 
 __all__ = [
@@ -72,7 +72,7 @@ REG_PAPER = 1
 POWERS = (3, 5, 7, 9)
 
 
-@inline
+@inline_ir
 def _ipow(x, n):
     # integer power by repeated multiplication: exact-order result, no pow() edge cases
     r = 1.0
@@ -81,7 +81,7 @@ def _ipow(x, n):
     return r
 
 
-@inline
+@inline_ir
 def _forward(u, b0, dn, dp, n):
     """Model flow ṁ (V-equivalent) for command ``u`` (V from centre); Eq. 12-15 for power n."""
     c = 1.0 - 1.0 / n
@@ -94,7 +94,7 @@ def _forward(u, b0, dn, dp, n):
     return b0 + u - c * dp
 
 
-@inline
+@inline_ir
 def _region_of_flow(mdot, b0, dn, dp, n):
     """Region (A-D) in which the desired flow lies; Eq. 16 tests on ``ṁ_d − b0`` (docs/controller.md §5)."""
     y = mdot - b0
@@ -123,7 +123,7 @@ def _inverse(mdot, b0, dn, dp, n):
     return y + c * dp, reg
 
 
-@inline
+@inline_ir
 def _regressor(u, reg, dn, dp, n, mode):
     """Regressor row φ = [φ_1, φ_b0, φ_dn, φ_dp] for region ``reg`` at command ``u``.
 
@@ -146,7 +146,7 @@ def _regressor(u, reg, dn, dp, n, mode):
     return 0.0, 1.0, 0.0, -(n - 1) * q
 
 
-@inline
+@inline_ir
 def _project(b0, dn, dp, b0_max, d_min, d_max):
     """Projection onto the box |b0| ≤ b0_max, d_min ≤ d_n, d_p ≤ d_max (docs/controller.md §9)."""
     b0 = min(max(b0, -b0_max), b0_max)
@@ -163,7 +163,7 @@ def _update_shaped(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n,
     return _project(b0 + k * g_b0 * p_b0 * shape, dn + k * g_dn * p_dn, dp + k * g_dp * p_dp, b0_max, d_min, d_max)
 
 
-@inline
+@inline_ir
 def _update(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n, mode, b0_max, d_min, d_max):
     """One forward-Euler step of Eq. 27/29 followed by projection; returns (b0, d_n, d_p).
 

@@ -13,12 +13,12 @@ and ``G_s`` zero; the deadband regressor may be evaluated there (docs/controller
 
 from __future__ import annotations
 
-from .._jit import inline
+from .._jit import inline_ir
 
 __all__ = ["desired_flow"]
 
 
-@inline
+@inline_ir
 def _desired_flow(vol, area, vol_rate, force, force_err, dforce_d, s_i, g_f, g_v, g_fd, g_s):
     """Desired flow ṁ_i,d of one chamber, V-equivalent (Eq. 24).
 
@@ -30,7 +30,7 @@ def _desired_flow(vol, area, vol_rate, force, force_err, dforce_d, s_i, g_f, g_v
     return (vol / area) * (-g_f * force_err + g_v * (vol_rate / vol) * force + g_fd * dforce_d - g_s * s_i)
 
 
-@inline
+@inline_ir
 def _feedforward_flow(vol, area, vol_rate, force, dforce_d, g_v, g_fd):
     """The feed-forward part of Eq. 24 (``G_f = G_s = 0``), V-equivalent."""
     return _desired_flow(vol, area, vol_rate, force, 0.0, dforce_d, 0.0, 0.0, g_v, g_fd, 0.0)

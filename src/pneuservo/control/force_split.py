@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import math
 
-from .._jit import inline
+from .._jit import inline_ir
 
 __all__ = ["split", "cap"]
 
 
-@inline
+@inline_ir
 def _split(fd, dfd, f_atm, f0, eps):
     """(f1_d, f2_d, ḟ1_d, ḟ2_d) in N and N/s from F_d (N), Ḟ_d (N/s)."""
     fa = fd + f_atm
@@ -33,7 +33,7 @@ def _split(fd, dfd, f_atm, f0, eps):
     return f0 + 0.5 * (fa + r), f0 + 0.5 * (-fa + r), 0.5 * (1.0 + q) * dfd, 0.5 * (q - 1.0) * dfd
 
 
-@inline
+@inline_ir
 def _cap(f, df, fmax):
     """Hard cap at ``fmax`` with zeroed rate; returns (f, ḟ, capped 0/1)."""
     if f > fmax:

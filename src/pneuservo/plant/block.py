@@ -9,10 +9,14 @@ written once); because every row sits at a constant offset, LLVM turns the loop 
 lanes into SIMD instructions (4 lanes per AVX2 instruction). Each lane's arithmetic is
 the scalar one, operation for operation, so a block reproduces single runs bit for bit.
 
-Two plant options would put a libm call in the lane loop and stop the vectoriser:
-a subsonic index m ≠ 0.5 (``pow`` instead of ``sqrt``) and a Stribeck peak
-(``exp``). The loaders substitute the constants those parameters equal in a block
-(m = 0.5, F_s = F_c), so LLVM deletes the two branches at compile time;
+:func:`block_advance` does the same for a whole control sample and runs each lane's
+anti-alias filters (the sensors' biquads, :func:`pneuservo.dsp.biquad_step`) after every
+substep in the same vectorised loop, their memories and coefficients held as rows too.
+
+Three options would put a libm call in the lane loop and stop the vectoriser: a
+subsonic index m ≠ 0.5 (``pow`` instead of ``sqrt``), a Stribeck peak (``exp``) and a
+potentiometer bow (``sin``). The loaders substitute the constants those parameters equal
+in a block (m = 0.5, F_s = F_c, no bow), so LLVM deletes the branches at compile time;
 :func:`block_incompatibility` says when a rig cannot join a block (the batch then runs
 it alone). Measured speed: docs/performance.md.
 """
@@ -21,21 +25,31 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._jit import simd_inline, simd_kernel
+from .._jit import simd_inline, simd_kernel, wide_vectors
+from ..dsp import biquad_step
 from ..layouts import N_INPUT, N_STATE
 from .rig import _rk4_tuple
 from .rig_params import N_PARAM, RigParam
+from .sensors import SensorParam, SensorState
 from .valve import ValveParam
 
-__all__ = ["LANES", "ROW_STATE", "ROW_INPUT", "ROW_PARAM", "N_ROWS", "BLOCK_SIZE", "lane_rows",
-           "block_incompatibility", "block_substep"]
+__all__ = ["LANES", "ROW_STATE", "ROW_INPUT", "ROW_PARAM", "ROW_FILTER", "N_FILTER", "ROW_FILTER_COEF", "N_FILTER_COEF",
+           "FILTER_COEFS", "N_ROWS", "BLOCK_SIZE", "lane_rows", "block_incompatibility", "block_substep",
+           "block_advance"]
 
-#: rigs per block: two AVX2 vectors of 4 doubles (more lanes only add register spills)
+#: rigs per block: one AVX-512 vector (two AVX2 vectors) of 8 doubles
 LANES = 8
 ROW_STATE = 0  #: first row of the state (layout layouts.RigState)
 ROW_INPUT = N_STATE  #: first row of the inputs (layout layouts.RigInputIndex)
 ROW_PARAM = N_STATE + N_INPUT  #: first row of the packed parameters (layout rig_params.RigParamIndex)
-N_ROWS = ROW_PARAM + N_PARAM
+#: first row of the anti-alias filters' memories and outputs: sensor state X_W1 … P2_Y
+ROW_FILTER = ROW_PARAM + N_PARAM
+N_FILTER = SensorState.P2_Y + 1
+#: first row of the anti-alias biquad's coefficients (the sensor parameters FILTER_COEFS)
+ROW_FILTER_COEF = ROW_FILTER + N_FILTER
+FILTER_COEFS = (SensorParam.B0, SensorParam.B1, SensorParam.B2, SensorParam.A1, SensorParam.A2)
+N_FILTER_COEF = len(FILTER_COEFS)
+N_ROWS = ROW_FILTER_COEF + N_FILTER_COEF
 #: floats in one block
 BLOCK_SIZE = N_ROWS * LANES
 
@@ -50,13 +64,16 @@ def lane_rows(row0: int, n: int, lane: int) -> slice:
     return slice(row0 * LANES + lane, (row0 + n) * LANES, LANES)
 
 
-def block_incompatibility(plant_p: np.ndarray) -> str | None:
-    """Why a rig (packed parameters) cannot run in a block, or None if it can."""
+def block_incompatibility(plant_p: np.ndarray, sensor_p: np.ndarray | None = None) -> str | None:
+    """Why a rig (packed parameters; its packed sensor parameters too, if given) cannot run in a
+    block, or None if it can."""
     for name, row in (("valve_base", _M1), ("valve_rod", _M2)):
         if plant_p[row] != 0.5:
             return f"{name}.subsonic_index = {plant_p[row]:g} (blocks need 0.5)"
     if plant_p[RigParam.F_STATIC] != plant_p[RigParam.F_COULOMB]:
         return "mechanics.static_friction != coulomb_friction (blocks have no Stribeck peak)"
+    if sensor_p is not None and sensor_p[SensorParam.LIN_ERR] != 0.0:
+        return "sensors.pot_linearity_error != 0 (blocks have no potentiometer bow)"
     return None
 
 
@@ -79,11 +96,14 @@ def _tuple_loader(name: str, row0: int, n: int, fixed: dict[int, str] | None = N
 _load_state = _tuple_loader("_load_state", ROW_STATE, N_STATE)
 _load_inputs = _tuple_loader("_load_inputs", ROW_INPUT, N_INPUT)
 _load_params = _tuple_loader("_load_params", ROW_PARAM, N_PARAM, _FIXED_PARAMS)
+_load_filter = _tuple_loader("_load_filter", ROW_FILTER, N_FILTER)
+_load_filter_coefs = _tuple_loader("_load_filter_coefs", ROW_FILTER_COEF, N_FILTER_COEF)
 
 
 @simd_kernel
 def block_substep(W, h):
     """Advance every lane of the block ``W`` (float64[BLOCK_SIZE]) by one RK4 substep of h s."""
+    wide_vectors()  # AVX-512: all 8 lanes per instruction
     for j in range(LANES):
         xn = _rk4_tuple(_load_state(W, j), _load_inputs(W, j), _load_params(W, j), h)
         W[j] = xn[0]
@@ -96,3 +116,43 @@ def block_substep(W, h):
         W[j + 7 * LANES] = xn[7]
         W[j + 8 * LANES] = xn[8]
         W[j + 9 * LANES] = xn[9]
+
+
+# the sensor-state rows a filter step writes (memories 1 and 2, output) for x, p1, p2
+_X1, _P11, _P21 = ROW_FILTER + SensorState.X_W1, ROW_FILTER + SensorState.P1_W1, ROW_FILTER + SensorState.P2_W1
+_XY, _P1Y, _P2Y = ROW_FILTER + SensorState.X_Y, ROW_FILTER + SensorState.P1_Y, ROW_FILTER + SensorState.P2_Y
+
+
+@simd_kernel
+def block_advance(W, h, n_sub):
+    """One control sample of every lane: ``n_sub`` RK4 substeps of h s, each followed by the
+    anti-alias filters of position, p1 and p2 (:func:`pneuservo.plant.sensors._filters_step`
+    without a potentiometer bow: the same biquad operations, here on the filter rows)."""
+    wide_vectors()  # AVX-512: all 8 lanes per instruction
+    for _ in range(n_sub):
+        for j in range(LANES):
+            xn = _rk4_tuple(_load_state(W, j), _load_inputs(W, j), _load_params(W, j), h)
+            W[j] = xn[0]
+            W[j + LANES] = xn[1]
+            W[j + 2 * LANES] = xn[2]
+            W[j + 3 * LANES] = xn[3]
+            W[j + 4 * LANES] = xn[4]
+            W[j + 5 * LANES] = xn[5]
+            W[j + 6 * LANES] = xn[6]
+            W[j + 7 * LANES] = xn[7]
+            W[j + 8 * LANES] = xn[8]
+            W[j + 9 * LANES] = xn[9]
+            f = _load_filter(W, j)
+            b0, b1, b2, a1, a2 = _load_filter_coefs(W, j)
+            y, w1, w2 = biquad_step(xn[0], b0, b1, b2, a1, a2, f[0], f[1])
+            W[j + _X1 * LANES] = w1
+            W[j + (_X1 + 1) * LANES] = w2
+            W[j + _XY * LANES] = y
+            y, w1, w2 = biquad_step(xn[2], b0, b1, b2, a1, a2, f[2], f[3])
+            W[j + _P11 * LANES] = w1
+            W[j + (_P11 + 1) * LANES] = w2
+            W[j + _P1Y * LANES] = y
+            y, w1, w2 = biquad_step(xn[3], b0, b1, b2, a1, a2, f[4], f[5])
+            W[j + _P21 * LANES] = w1
+            W[j + (_P21 + 1) * LANES] = w2
+            W[j + _P2Y * LANES] = y

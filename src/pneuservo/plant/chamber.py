@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .._jit import inline
+from .._jit import inline_ir
 from ..constants import GAMMA_AIR, R_AIR, T_ANR
 from ..params import spec, validate
 
@@ -44,7 +44,7 @@ class GasParams:
         validate(self)
 
 
-@inline
+@inline_ir
 def _chamber_gas(p, m, vol, r_gas):
     """Derived gas state of one chamber: (1/p, 1/V, T, sqrt(T_ANR/T)) in 1/Pa, 1/m³, K, -.
 
@@ -58,7 +58,7 @@ def _chamber_gas(p, m, vol, r_gas):
     return vol * mr * g, p * mr * g, pv * pv * g, mr * math.sqrt(T_ANR * g)
 
 
-@inline
+@inline_ir
 def _chamber_rates(p, inv_vol, dvol, w, e, n, r_gas):
     """(dp/dt, dm/dt) of one chamber (the module docstring's energy balance).
 

@@ -11,13 +11,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .._jit import inline
+from .._jit import inline_ir
 from ..params import ParameterError, spec, validate
 
 __all__ = ["CylinderParams", "chamber_volumes", "net_force", "atmospheric_force"]
 
 
-@inline
+@inline_ir
 def _chamber_volumes(x, a1, a2, stroke, v01, v02):
     """Chamber volumes ``(V1, V2)`` in m³ at rod position ``x`` (m): ``V01 + a1 x``, ``V02 + a2 (L − x)``.
 
@@ -26,7 +26,7 @@ def _chamber_volumes(x, a1, a2, stroke, v01, v02):
     return v01 + a1 * x, v02 + a2 * (stroke - x)
 
 
-@inline
+@inline_ir
 def _net_force(f1, f2, f_atm):
     """Net pneumatic force on the rod along +x, N (paper Eq. 1): ``F = f1 − f2 − f_atm``.
 
@@ -36,7 +36,7 @@ def _net_force(f1, f2, f_atm):
     return f1 - f2 - f_atm
 
 
-@inline
+@inline_ir
 def _atmospheric_force(a1, a2, p_atm):
     """``f_atm = p_atm (a1 − a2)``, N (Eq. 1): areas m², atmospheric pressure Pa."""
     return p_atm * (a1 - a2)

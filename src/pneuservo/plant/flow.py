@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 
-from .._jit import inline
+from .._jit import inline, inline_ir
 from ..constants import RHO_ANR, T_ANR
 
 __all__ = ["flow_function", "flow_constants", "mass_flow", "PLAIN_ISO"]
@@ -30,7 +30,7 @@ __all__ = ["flow_function", "flow_constants", "mass_flow", "PLAIN_ISO"]
 PLAIN_ISO = 1.0 - 1e-9
 
 
-@inline
+@inline_ir
 def _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope):
     """φ(pr) of ISO 6358 with a linear band on (pr_lam, 1]; pr ∈ [0, 1], result ∈ [0, 1].
 

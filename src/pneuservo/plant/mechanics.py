@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
-from .._jit import inline
+from .._jit import inline_ir
 from ..constants import G_STANDARD
 from ..params import spec, validate
 
@@ -91,7 +91,7 @@ class MechanicsParams:
         return self.orientation.gravity_sign * self.gravity
 
 
-@inline
+@inline_ir
 def _friction_force(v, f_c, f_s, v_s, b, inv_v_reg):
     """Friction force opposing velocity v (N; same sign as v, so F·v ≥ 0); inv_v_reg = 1/v_reg."""
     level = f_c
@@ -102,7 +102,7 @@ def _friction_force(v, f_c, f_s, v_s, b, inv_v_reg):
     return level * (u / math.sqrt(1.0 + u * u)) + b * v
 
 
-@inline
+@inline_ir
 def _end_stop_force(x, v, stroke, k, c):
     """Penalty contact force along +x at the end stops (only pushes, never pulls), N."""
     if x < 0.0:

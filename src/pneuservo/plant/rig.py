@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from .._jit import inline, kernel
+from .._jit import inline, inline_ir, kernel
 from ..layouts import N_INPUT, N_STATE, RigInput, RigState
 from ..params import ParameterError
 from .chamber import _chamber_gas, _chamber_rates
@@ -41,7 +41,7 @@ __all__ = ["Rig", "rig_deriv", "rig_step", "rig_advance_sample", "valve_flows"]
 # after which LLVM must reload every parameter (≈ 50 ns per substep).
 
 
-@inline
+@inline_ir
 def _chamber_inflows(pos, p1, p2, m1, m2, z1, z2, inp, p, inv_p_sup, inv_p_atm):
     """Both chambers' gas state and inflows through their valves at rod position ``pos`` (m).
 
@@ -67,7 +67,7 @@ def _chamber_inflows(pos, p1, p2, m1, m2, z1, z2, inp, p, inv_p_sup, inv_p_atm):
     return inv_vol1, inv_vol2, w1, e1, w2, e2
 
 
-@inline
+@inline_ir
 def _deriv_core(pos, vel, p1, p2, m1, m2, z1, zd1, z2, zd2, inp, p, inv_p_sup, inv_p_atm):
     """The plant equations on scalars; returns dx/dt as a 10-tuple in :class:`S` order.
 
@@ -137,7 +137,7 @@ def rig_deriv(t, x, inp, p, dxdt):
         dxdt[i] = d[i]
 
 
-@inline
+@inline_ir
 def _spool_stop(z, zd):
     """Travel stops: the spool cannot leave ±5 V; an outward velocity is absorbed. (V, V/s)."""
     if z > SPOOL_TRAVEL:

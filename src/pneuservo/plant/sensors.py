@@ -19,7 +19,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from .._jit import inline, kernel
+from .._jit import inline_ir, kernel
 from ..dsp import biquad_step, butter2_lowpass
 from ..layouts import Meas, RigState
 from ..params import ParameterError, spec, validate
@@ -187,7 +187,8 @@ def new_sensor_state() -> np.ndarray:
     return np.zeros(N_SENSOR_STATE)
 
 
-def draw_sensor_noise(rng: np.random.Generator, sensors: SensorParams, n_samples: int) -> np.ndarray:
+def draw_sensor_noise(rng: np.random.Generator, sensors: SensorParams, n_samples: int,
+                      out: np.ndarray | None = None) -> np.ndarray:
     """Gaussian noise samples for ``n_samples`` control samples, float64[n, 3] (m, Pa, Pa).
 
     Parameters
@@ -198,8 +199,16 @@ def draw_sensor_noise(rng: np.random.Generator, sensors: SensorParams, n_samples
         Supplies the standard deviations.
     n_samples : int
         Number of control samples.
+    out : ndarray, optional
+        A C-contiguous float64 array of shape ``(n_samples, 3)`` to fill (a batch's block
+        memory) instead of a new one; the same numbers either way.
     """
-    noise = rng.standard_normal((n_samples, 3))
+    if out is None:
+        noise = rng.standard_normal((n_samples, 3))
+    else:
+        if out.shape != (n_samples, 3) or out.dtype != np.float64 or not out.flags.c_contiguous:
+            raise ValueError(f"draw_sensor_noise: out must be a C-contiguous float64 array of shape ({n_samples}, 3)")
+        noise = rng.standard_normal(out=out)
     noise *= sensors.noise_std()  # in place: one 24 B-per-sample array, not two
     return noise
 
@@ -210,7 +219,7 @@ def draw_sensor_noise(rng: np.random.Generator, sensors: SensorParams, n_samples
 _X, _P1, _P2 = int(RigState.X), int(RigState.P1), int(RigState.P2)
 
 
-@inline
+@inline_ir
 def _pot_reading(x, sp):
     """Potentiometer output in metres, including the linearity bow."""
     eps = sp[SensorParam.LIN_ERR]
@@ -221,7 +230,7 @@ def _pot_reading(x, sp):
     return x + eps * math.sin(math.pi * x / r)
 
 
-@inline
+@inline_ir
 def _anti_alias(u, sstate, i1, sp):
     """One step of the anti-alias biquad with its memory at ``sstate[i1]``, ``sstate[i1 + 1]``; returns y."""
     y, sstate[i1], sstate[i1 + 1] = biquad_step(u, sp[SensorParam.B0], sp[SensorParam.B1], sp[SensorParam.B2],
@@ -252,7 +261,7 @@ def sensors_update(x, sp, h, sstate):
     _filters_step(x, sp, h, sstate)
 
 
-@inline
+@inline_ir
 def _filters_step(x, sp, h, sstate):
     """The filter update of :func:`sensors_update` without the step check (for inlining)."""
     sstate[SensorState.X_Y] = _anti_alias(_pot_reading(x[_X], sp), sstate, SensorState.X_W1, sp)

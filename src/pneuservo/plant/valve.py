@@ -22,7 +22,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from .._jit import inline
+from .._jit import inline, inline_ir
 from ..constants import P_ATM, T_ANR
 from ..layouts import index_constants
 from ..params import ParameterError, spec, validate
@@ -203,7 +203,7 @@ class ValveParams:
 # --------------------------------------------------------------------------- kernels
 
 
-@inline
+@inline_ir
 def _opening(z, o_n, o_p, inv_span_n, inv_span_p):
     """Opening fractions (supply, exhaust) in [0, 1] at spool position z (V).
 
@@ -256,7 +256,7 @@ def _valve_chamber_inflow(z, p_ch, inv_p_ch, t_ch, s_ch, p_sup, inv_p_sup, t_sup
     return q_s + q_x, e
 
 
-@inline
+@inline_ir
 def _spool_accel(u, z, zd, p, base):
     """Spool acceleration (V/s²): 2nd-order response to the command u (0–10 V)."""
     wn = p[base + ValveParam.WN]

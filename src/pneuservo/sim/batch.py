@@ -1,7 +1,8 @@
 """Run many variants of a scenario in parallel and collect one row of metrics per run.
 
-(About 560 lines: the batch API, its chunking for vectorised blocks and its two parallel
-backends, which share the chunk tasks below; one job, kept in one place.)
+(About 750 lines: the batch API, its chunking for vectorised blocks, its two parallel
+backends and the local backend's persistent worker processes, which the chunk tasks below
+run on; one job, kept in one place.)
 
 A *variant* is one closed-loop run: a :class:`~pneuservo.sim.scenario.Scenario` (which
 carries its seed, rig overrides, controller and reference), optionally a base rig and a
@@ -9,25 +10,32 @@ deadband calibration, and a flat ``description`` (what makes this variant differ
 ``{"seed": 3, "supply_kPa": 580}``) that becomes the first columns of its row.
 
 :func:`run_batch` prepares every variant as :func:`~pneuservo.sim.run.run_scenario`
-does, runs variants that share controller, duration and step sizes together in
-vectorised blocks (:mod:`pneuservo.sim.block`: 8 runs per block, the plant of all 8 in
-SIMD lanes; each lane computes exactly what the single run computes, so a batch row
-equals the metrics of the same run done alone, bit for bit), the others one by one, and
-returns a :class:`BatchResult` whose ``table`` is a pandas DataFrame when pandas is
-installed, else a list of dicts, in variant order. Each run is measured as soon as it
-finishes and its memory is reused for the next block unless ``keep_traces=True``, so
-memory stays bounded by the runs in flight, not by the batch size.
-:func:`learn_deadbands` runs the deadband-learning calibration of many rigs the same way.
+does (the tables of one scenario built once and shared, each run's noise drawn straight
+into its block's memory: :func:`~pneuservo.sim.run.prepare_batch_run`), runs variants
+that share controller, duration and step sizes together in vectorised blocks
+(:mod:`pneuservo.sim.block`: 8 runs per block, the plant and the anti-alias filters of
+all 8 in SIMD lanes; each lane computes exactly what the single run computes, so a batch
+row equals the metrics of the same run done alone, bit for bit), the others one by one,
+and returns a :class:`BatchResult`: ``rows`` (one dict per variant, in variant order),
+``to_pandas()``, and with ``keep_traces=True`` the record tables, each run's
+:class:`~pneuservo.sim.result.SimResult` built when first read. Each run is measured as
+its block finishes (from a result whose signals are computed as the metrics read them)
+and its memory is reused for the next block unless ``keep_traces=True``, so memory stays
+bounded by the runs in flight, not by the batch size. :func:`learn_deadbands` runs the
+deadband-learning calibration of many rigs the same way.
 
 Backends
 --------
 ``"local"`` (default, nothing extra to install)
-    ``workers=1`` runs in this process; ``workers > 1`` uses a pool of worker
-    processes (one block loop per core; the chunks are independent, so this scales
-    with cores). On Linux, when this process runs no other threads, workers are
-    forked (they inherit the compiled kernels); otherwise they are spawned (then a
-    script needs the usual ``if __name__ == "__main__":`` guard) and load the kernels
-    from Numba's on-disk cache.
+    ``workers=1`` runs in this process; ``workers > 1`` uses worker processes (one
+    block loop per core) that stay alive from batch to batch — a tuning loop calls
+    :func:`run_batch` hundreds of times — with their compiled kernels, memoised tables
+    and block memory; :func:`shutdown_workers` stops them (at exit at the latest). The
+    chunks shrink towards one block at the end of a batch (guided scheduling), so no
+    worker idles while another finishes a large chunk. On Linux, when this process runs
+    no other threads, workers are forked (they inherit the compiled kernels); otherwise
+    they are spawned (then a script needs the usual ``if __name__ == "__main__":``
+    guard) and load the kernels from Numba's on-disk cache.
 ``"dask"``
     Dispatches chunks of variants to an existing Dask ``distributed`` cluster: pass a
     ``distributed.Client`` as ``client`` or a scheduler address as ``scheduler``
@@ -43,13 +51,14 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable
 
 from ..params import ParameterError
 
-__all__ = ["Variant", "BatchResult", "BatchError", "run_batch", "learn_deadbands", "parallel_map", "default_metrics",
-           "BACKENDS"]
+__all__ = ["Variant", "BatchResult", "BatchError", "LazyTraces", "run_batch", "learn_deadbands", "parallel_map",
+           "default_metrics", "shutdown_workers", "BACKENDS"]
 
 #: accepted values of ``run_batch(backend=...)``
 BACKENDS = ("local", "dask")
@@ -103,6 +112,47 @@ class Variant:
                     f"Variant.description[{key!r}] = {value!r}: must be a number, string, boolean or None")
 
 
+class _Trace:
+    """What a kept run's :class:`~pneuservo.sim.result.SimResult` is built from (its record
+    table and the parts of its setup that name and derive the signals), and builds it."""
+
+    __slots__ = ("scenario", "rig", "t", "ref", "record", "description", "rec")
+
+    def __init__(self, setup: Any, rec: Any) -> None:
+        self.scenario, self.rig, self.t, self.ref = setup.scenario, setup.rig, setup.t, setup.arrays.ref
+        self.record, self.description, self.rec = setup.controller.record, setup.controller.description, rec
+
+    def __getstate__(self) -> tuple:
+        return tuple(getattr(self, name) for name in self.__slots__)
+
+    def __setstate__(self, state: tuple) -> None:
+        for name, value in zip(self.__slots__, state):
+            setattr(self, name, value)
+
+    def result(self) -> Any:
+        from .run import result_from_parts
+
+        return result_from_parts(self.scenario, self.rig, self.t, self.ref, self.record, self.description, self.rec)
+
+
+class LazyTraces(Sequence):
+    """The kept runs of a batch, each a :class:`~pneuservo.sim.result.SimResult` built when first read."""
+
+    def __init__(self, traces: list[Any]) -> None:
+        self._traces = traces
+
+    def __len__(self) -> int:
+        return len(self._traces)
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        item = self._traces[i]
+        if isinstance(item, _Trace):
+            item = self._traces[i] = item.result()
+        return item
+
+
 @dataclass
 class BatchResult:
     """What :func:`run_batch` measured.
@@ -112,8 +162,9 @@ class BatchResult:
     rows : list of dict
         One row per variant, in variant order: ``variant`` (index), the variant's
         description, then the metrics.
-    traces : list of SimResult, or None
-        The runs themselves, only with ``keep_traces=True``.
+    traces : sequence of SimResult, or None
+        The runs themselves, only with ``keep_traces=True``: the record tables are kept and
+        each run's :class:`~pneuservo.sim.result.SimResult` is built when first read.
     wall_time : float
         Seconds from start to the last row, s.
     simulated_time : float
@@ -123,7 +174,7 @@ class BatchResult:
     """
 
     rows: list[dict[str, Any]]
-    traces: list[Any] | None
+    traces: LazyTraces | None
     wall_time: float
     simulated_time: float
     backend: str
@@ -178,12 +229,15 @@ def _needs_learning(variant: Variant) -> bool:
 
 
 _WORKSPACE: list[Any] = []
+#: block memory a caller's process keeps after an in-process batch (a worker keeps all of it)
+_KEEP_IN_CALLER = 64e6
 
 
 def _worker_workspace() -> Any:
-    """This process's block memory (≈ 30 MB for 8 × 10 s runs), kept from chunk to chunk: a
-    local worker lives for the whole batch, a Dask worker keeps it until its next batch;
-    :func:`run_batch` releases it when the batch ran in the caller's process."""
+    """This process's block memory (≈ 30 MB for 8 × 10 s runs), kept from chunk to chunk and
+    from batch to batch: a pool worker keeps it while it lives (:func:`shutdown_workers`), a
+    Dask worker until its next batch; in the caller's process :func:`run_batch` keeps at most
+    :data:`_KEEP_IN_CALLER` of it."""
     if not _WORKSPACE:
         from .block import Workspace
 
@@ -191,26 +245,28 @@ def _worker_workspace() -> Any:
     return _WORKSPACE[0]
 
 
-def _release_workspace() -> None:
-    if _WORKSPACE:
+def _release_workspace(keep: float = 0.0) -> None:
+    if _WORKSPACE and _WORKSPACE[0].nbytes > keep:
         _WORKSPACE[0].clear()
 
 
 def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Callable,
                 vectorise: bool) -> list[tuple[dict, Any]]:
-    """Worker task: a chunk of variants, prepared one by one, run in vectorised blocks
-    (:func:`~pneuservo.sim.block.run_setups`), then measured one by one."""
+    """Worker task: a chunk of variants, prepared (tables shared between runs of one
+    scenario, noise drawn into the block's memory), run in vectorised blocks
+    (:func:`~pneuservo.sim.block.run_setups`) and measured as each block finishes."""
     from .block import run_setups
     from .run import (
         build_rig,
         learned_calibration,
-        prepare_learning,
-        prepare_run,
+        prepare_batch_learning,
+        prepare_batch_run,
         raise_divergence,
         resolve_calibration,
         result_from_record,
     )
 
+    ws = _worker_workspace()
     calibrations: list[Any] = []
     learning: list[int] = []
     for pos, (index, v) in enumerate(chunk):
@@ -225,21 +281,28 @@ def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Ca
         for pos in learning:
             index, v = chunk[pos]
             try:
-                setups.append(prepare_learning(build_rig(v.scenario, v.rig_base)))
+                setups.append(prepare_batch_learning(build_rig(v.scenario, v.rig_base)))
             except Exception as exc:  # noqa: BLE001
                 raise _named(index, v, exc) from exc
-        for pos, setup, (rec, failed) in zip(learning, setups, run_setups(setups, vectorise=vectorise)):
+        failures: dict[int, tuple[Any, int]] = {}
+
+        def learned(i: int, rec: Any, failed: int) -> None:
             if failed >= 0:
+                failures[i] = (rec.copy(), failed)
+
+        run_setups(setups, vectorise=vectorise, on_result=learned, workspace=ws)
+        for i, (pos, setup) in enumerate(zip(learning, setups)):
+            if i in failures:
                 index, v = chunk[pos]
                 try:
-                    raise_divergence(setup, rec, failed)
+                    raise_divergence(setup, *failures[i])
                 except ParameterError as exc:
                     raise _named(index, v, ParameterError(f"its deadband-learning run: {exc}")) from exc
             calibrations[pos] = learned_calibration(setup)
     setups = []
     for (index, v), cal in zip(chunk, calibrations):
         try:
-            setups.append(prepare_run(v.scenario, cal, v.rig_base))
+            setups.append(prepare_batch_run(v.scenario, cal, v.rig_base))
         except Exception as exc:  # noqa: BLE001
             raise _named(index, v, exc) from exc
     out: list[Any] = [None] * len(chunk)
@@ -251,14 +314,15 @@ def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Ca
             out[pos] = (_row(index, v, {"finite": False, "diverged_at": t}), None)
             return
         try:
-            result = result_from_record(setups[pos], rec.copy() if keep_traces else rec)
-            measured = metrics(result, v.scenario)
+            if keep_traces:
+                rec = rec.copy(order="K")  # a block's table is column-major: kept so
+            measured = metrics(result_from_record(setups[pos], rec), v.scenario)
         except Exception as exc:  # noqa: BLE001
             raise _named(index, v, exc) from exc
-        out[pos] = (_row(index, v, measured), result if keep_traces else None)
+        out[pos] = (_row(index, v, measured), _Trace(setups[pos], rec) if keep_traces else None)
 
     try:
-        run_setups(setups, vectorise=vectorise, on_result=measure, workspace=_worker_workspace())
+        run_setups(setups, vectorise=vectorise, on_result=measure, workspace=ws)
     except (ParameterError, BatchError):
         raise  # a variant's own error, already named by measure()
     except Exception as exc:  # noqa: BLE001 - a kernel failed: name the chunk
@@ -270,9 +334,9 @@ def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Ca
 def _learn_chunk_task(chunk: list[Any], vectorise: bool) -> list[Any]:
     """Worker task: deadband-learning runs on a chunk of rigs, in vectorised blocks."""
     from .block import run_setups
-    from .run import learned_calibration, prepare_learning, raise_divergence
+    from .run import learned_calibration, prepare_batch_learning, raise_divergence
 
-    setups = [prepare_learning(rig) for rig in chunk]
+    setups = [prepare_batch_learning(rig) for rig in chunk]
     failures: dict[int, tuple[Any, int]] = {}
 
     def check(i: int, rec: Any, failed: int) -> None:
@@ -303,28 +367,54 @@ def learn_deadbands(rigs: Sequence[Any], *, workers: int | None = None, backend:
         raise ParameterError(f"learn_deadbands: vectorise = {vectorise!r}; expected True or False")
     if not rigs:
         return []
-    chunks = _block_chunks(rigs, lambda rig: None, 4 * _planned_workers(workers, backend, len(rigs)))
+    _check_parallel_args(workers, backend, client, scheduler, 1)
+    chunks = _block_chunks(rigs, lambda rig: None, _planned_workers(workers, backend, len(rigs)))
     try:
-        parts, _ = parallel_map(_learn_chunk_task, chunks, workers=workers, backend=backend, client=client,
-                                scheduler=scheduler, progress=progress, weights=[len(c) for c in chunks],
-                                vectorise=vectorise)
+        parts, _ = _run_tasks(_learn_chunk_task, chunks, workers=workers, backend=backend, client=client,
+                              scheduler=scheduler, progress=progress, weights=[len(c) for c in chunks],
+                              kwargs={"vectorise": vectorise})
     finally:
-        _release_workspace()
+        _release_workspace(_KEEP_IN_CALLER)
     return [cal for part in parts for cal in part]
 
 
-def _block_chunks(items: list, key: Callable[[Any], Any], n_chunks: int) -> list[list]:
-    """Chunks for the workers, about ``n_chunks`` of them: items with equal ``key`` (those
-    that can share a vectorised block) kept together, in whole blocks where the batch
-    allows, at most :data:`MAX_CHUNK` rounded down to whole blocks, in item order per key."""
+def _block_chunks(items: list, key: Callable[[Any], Any], workers: int,
+                  cost: Callable[[Any], float] | None = None, chunks_per_worker: int = 4) -> list[list]:
+    """Chunks for the workers, largest first and shrinking towards one block (guided
+    scheduling: each worker takes the next chunk as it finishes one, and the last chunks
+    are small, so no worker idles at the end while another finishes a large one).
+
+    Items with equal ``key`` (those that can share a vectorised block) are kept together,
+    in whole blocks of :data:`~pneuservo.plant.block.LANES` where the batch allows, in item
+    order per key. A chunk takes about ``remaining cost / (workers · chunks_per_worker / 2)``
+    (``cost`` per item, default 1), at most :data:`MAX_CHUNK` items (rounded down to whole
+    blocks).
+    """
     from ..plant.block import LANES
 
+    cost = cost or (lambda item: 1.0)
     groups: dict[Any, list] = {}
     for item in items:
         groups.setdefault(key(item), []).append(item)
-    size = max(LANES, LANES * (len(items) // max(1, n_chunks) // LANES))
-    size = min(size, LANES * max(1, MAX_CHUNK // LANES))
-    return [g[i:i + size] for g in groups.values() for i in range(0, len(g), size)]
+    blocks = [g[i:i + LANES] for g in groups.values() for i in range(0, len(g), LANES)]
+    block_cost = [sum(cost(item) for item in b) for b in blocks]
+    remaining = sum(block_cost)
+    limit = max(1, MAX_CHUNK // LANES)
+    chunks: list[list] = []
+    b = 0
+    while b < len(blocks):
+        target = remaining / (max(1, workers) * max(1.0, chunks_per_worker / 2))
+        chunk, chunk_cost, n_blocks = [], 0.0, 0
+        first_key = key(blocks[b][0])
+        while b < len(blocks) and n_blocks < limit and key(blocks[b][0]) == first_key and (
+                n_blocks == 0 or chunk_cost + block_cost[b] <= target):
+            chunk.extend(blocks[b])
+            chunk_cost += block_cost[b]
+            remaining -= block_cost[b]
+            n_blocks += 1
+            b += 1
+        chunks.append(chunk)
+    return chunks
 
 
 def _planned_workers(workers: Any, backend: str, n_items: int) -> int:
@@ -334,14 +424,26 @@ def _planned_workers(workers: Any, backend: str, n_items: int) -> int:
     return _worker_count(workers if valid else None, n_items) if backend == "local" else 2
 
 
+def _variant_cost(item: tuple[int, Variant]) -> float:
+    """What a variant costs a worker, in simulated seconds (its own learning run included)."""
+    v = item[1]
+    return v.scenario.duration + (_learning_duration() if _needs_learning(v) else 0.0)
+
+
+def _learning_duration() -> float:
+    if not _LEARNING_DURATION:
+        from .scenario import builtin_scenario
+
+        _LEARNING_DURATION.append(builtin_scenario("deadband_learning").duration)
+    return _LEARNING_DURATION[0]
+
+
+_LEARNING_DURATION: list[float] = []
+
+
 def _variant_block_key(item: tuple[int, Variant]) -> tuple:
     sc = item[1].scenario
     return sc.controller.value, sc.duration, _needs_learning(item[1])
-
-
-def _apply_chunk(fn: Callable, chunk: list, kwargs: dict) -> list:
-    """Worker entry point (a process of the local pool or a Dask worker)."""
-    return [fn(item, **kwargs) for item in chunk]
 
 
 #: largest chunk the parallel backends send to one worker (keeps progress reports frequent)
@@ -476,21 +578,21 @@ def run_batch(
         raise ParameterError("run_batch: metrics must be callable(result, scenario) -> dict")
     if not isinstance(vectorise, bool):
         raise ParameterError(f"run_batch: vectorise = {vectorise!r}; expected True or False")
-    chunks = _block_chunks(list(enumerate(items)), _variant_block_key,
-                           _planned_workers(workers, backend, len(items)) * chunks_per_worker)
+    _check_parallel_args(workers, backend, client, scheduler, chunks_per_worker)
+    chunks = _block_chunks(list(enumerate(items)), _variant_block_key, _planned_workers(workers, backend, len(items)),
+                           _variant_cost, chunks_per_worker)
     try:
-        parts, used = parallel_map(_chunk_task, chunks, workers=workers, backend=backend, client=client,
-                                   scheduler=scheduler, progress=progress, chunks_per_worker=chunks_per_worker,
-                                   weights=[len(c) for c in chunks], keep_traces=keep_traces, metrics=metrics,
-                                   vectorise=vectorise)
+        parts, used = _run_tasks(_chunk_task, chunks, workers=workers, backend=backend, client=client,
+                                 scheduler=scheduler, progress=progress, weights=[len(c) for c in chunks],
+                                 kwargs={"keep_traces": keep_traces, "metrics": metrics, "vectorise": vectorise})
     finally:
-        _release_workspace()
+        _release_workspace(_KEEP_IN_CALLER)
     wall = time.perf_counter() - t0
     simulated = float(sum(v.scenario.duration for v in items))
     by_index = {row["variant"]: (row, trace) for part in parts for row, trace in part}
     out = [by_index[i] for i in range(len(items))]
     rows = [row for row, _ in out]
-    traces = [trace for _, trace in out] if keep_traces else None
+    traces = LazyTraces([trace for _, trace in out]) if keep_traces else None
     return BatchResult(rows, traces, wall, simulated, backend, used)
 
 
@@ -500,12 +602,34 @@ def parallel_map(fn: Callable, items: Sequence[Any], *, workers: int | None = No
                  **kwargs: Any) -> tuple[list, int]:
     """``[fn(item, **kwargs) for item in items]`` on the chosen backend, in item order.
 
-    The machinery behind :func:`run_batch` (same backends and arguments), for other
-    per-item work such as one calibration run per sampled rig. ``fn`` must be a
-    module-level function for the process and Dask backends. ``weights`` (one per item)
-    are what ``progress(done, total)`` counts (default 1 per item). Returns
-    ``(results, number of workers used)``.
+    The machinery behind :func:`run_batch` (same backends and arguments, the same
+    persistent local worker processes), for other per-item work such as one calibration
+    run per sampled rig. ``fn`` must be a module-level function for the process and Dask
+    backends. ``weights`` (one per item) are what ``progress(done, total)`` counts (default
+    1 per item). Returns ``(results, number of workers used)``.
     """
+    _check_parallel_args(workers, backend, client, scheduler, chunks_per_worker)
+    items = list(items)
+    count = [1] * len(items) if weights is None else [int(w) for w in weights]
+    if len(count) != len(items):
+        raise ParameterError(f"parallel_map: {len(count)} weights for {len(items)} items")
+    if not items:
+        return [], 0
+    n_workers = _planned_workers(workers, backend, len(items))
+    starts, chunks = _chunks(items, n_workers * chunks_per_worker)
+    parts, used = _run_tasks(_apply_chunk, [(fn, c) for c in chunks], workers=workers, backend=backend, client=client,
+                             scheduler=scheduler, progress=progress,
+                             weights=[sum(count[st:st + len(c)]) for st, c in zip(starts, chunks)], kwargs=kwargs)
+    return [r for part in parts for r in part], used
+
+
+def _apply_chunk(task: tuple[Callable, list], **kwargs: Any) -> list:
+    """Worker task of :func:`parallel_map`: ``fn`` over one chunk of its items."""
+    fn, chunk = task
+    return [fn(item, **kwargs) for item in chunk]
+
+
+def _check_parallel_args(workers: Any, backend: Any, client: Any, scheduler: Any, chunks_per_worker: Any) -> None:
     if backend not in BACKENDS:
         raise ParameterError(f"backend = {backend!r}; allowed: {', '.join(BACKENDS)}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
@@ -514,22 +638,24 @@ def parallel_map(fn: Callable, items: Sequence[Any], *, workers: int | None = No
         raise ParameterError(f"chunks_per_worker = {chunks_per_worker!r}: must be an integer >= 1")
     if backend == "local" and (client is not None or scheduler is not None):
         raise ParameterError("client / scheduler are for backend='dask'")
-    items = list(items)
-    count = [1] * len(items) if weights is None else [int(w) for w in weights]
-    if len(count) != len(items):
-        raise ParameterError(f"parallel_map: {len(count)} weights for {len(items)} items")
-    total = sum(count)
-    results: list[Any] = [None] * len(items)
+
+
+def _run_tasks(fn: Callable, tasks: list, *, workers: int | None, backend: str, client: Any, scheduler: str | None,
+               progress: Callable[[int, int], Any] | None, weights: Sequence[int], kwargs: dict) -> tuple[list, int]:
+    """``[fn(task, **kwargs) for task in tasks]``, one task per worker call, in task order;
+    ``progress(done, total)`` counts ``weights`` as tasks finish. Returns (results, workers used)."""
+    total = sum(weights)
+    results: list[Any] = [None] * len(tasks)
     done = 0
 
-    def collect(start: int, part: list) -> None:
+    def collect(i: int, part: Any) -> None:
         nonlocal done
-        results[start:start + len(part)] = part
-        done += sum(count[start:start + len(part)])
+        results[i] = part
+        done += weights[i]
         if progress is not None:
             progress(done, total)
 
-    if not items:
+    if not tasks:
         return results, 0
     if backend == "dask":
         dask_client, owned = _dask_client(client, scheduler)
@@ -537,32 +663,100 @@ def parallel_map(fn: Callable, items: Sequence[Any], *, workers: int | None = No
             from distributed import as_completed
 
             used = max(1, len(dask_client.scheduler_info().get("workers", {})))
-            starts, chunks = _chunks(items, used * chunks_per_worker)
-            futures = dask_client.map(_apply_chunk, [fn] * len(chunks), chunks, [kwargs] * len(chunks), pure=False)
-            where = {f.key: st for f, st in zip(futures, starts)}
+            futures = dask_client.map(_call, [fn] * len(tasks), tasks, [kwargs] * len(tasks), pure=False)
+            where = {f.key: i for i, f in enumerate(futures)}
             for fut in as_completed(futures):
                 collect(where[fut.key], fut.result())
         finally:
             if owned:
                 dask_client.close()
         return results, used
-    used = _worker_count(workers, len(items))
+    used = _worker_count(workers, len(tasks))
     if used == 1:
-        for i, item in enumerate(items):
-            collect(i, [fn(item, **kwargs)])
+        for i, task in enumerate(tasks):
+            collect(i, fn(task, **kwargs))
         return results, 1
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures import FIRST_COMPLETED, wait
 
-    starts, chunks = _chunks(items, used * chunks_per_worker)
-    with ProcessPoolExecutor(max_workers=used, mp_context=_mp_context()) as pool:
-        pending = {pool.submit(_apply_chunk, fn, chunk, kwargs): st for st, chunk in zip(starts, chunks)}
-        try:
-            while pending:
-                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    collect(pending.pop(fut), fut.result())
-        except BaseException:
-            for fut in pending:
-                fut.cancel()
-            raise
+    pool = _local_pool(used, (fn, *kwargs.values()))
+    pending = {pool.submit(_call, fn, task, kwargs): i for i, task in enumerate(tasks)}
+    try:
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                collect(pending.pop(fut), fut.result())
+    except BaseException:
+        for fut in pending:
+            fut.cancel()
+        if _broken(pool):
+            shutdown_workers()
+        raise
     return results, used
+
+
+def _call(fn: Callable, task: Any, kwargs: dict) -> Any:
+    """Worker entry point (a process of the local pool or a Dask worker)."""
+    return fn(task, **kwargs)
+
+
+#: the local backend's worker processes, kept for the next batch: the pool, its size, its start method
+#: and the names of ``__main__`` when its workers were forked
+_POOL: dict[str, Any] = {}
+
+
+def _local_pool(workers: int, sent: tuple) -> Any:
+    """The persistent pool of ``workers`` processes, started on first use and reused by later
+    batches (each worker keeps its compiled kernels, its memoised run tables and its block
+    memory). A new one is started when the worker count or start method changes, when the
+    old one broke, or when a function sent along (``sent``) is defined in ``__main__`` after
+    the workers were forked (they could not find it)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    pool = _POOL.get("pool")
+    if pool is not None and (_POOL["workers"] != workers or _broken(pool)
+                             or (_POOL["method"] == "fork" and not _forked_with(_POOL["main"], sent))):
+        shutdown_workers()
+        pool = None
+    if pool is None:
+        import __main__
+
+        ctx = _mp_context()  # after the old pool's threads have ended
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        _POOL.update(pool=pool, workers=workers, method=ctx.get_start_method(), main=dict(vars(__main__)))
+        _register_exit()
+    return pool
+
+
+def _forked_with(main_at_fork: dict, sent: tuple) -> bool:
+    """Whether every ``__main__`` function among ``sent`` existed, as is, when the workers were forked."""
+    for obj in sent:
+        if callable(obj) and getattr(obj, "__module__", None) == "__main__":
+            if main_at_fork.get(getattr(obj, "__qualname__", "")) is not obj:
+                return False
+    return True
+
+
+def _broken(pool: Any) -> bool:
+    return bool(getattr(pool, "_broken", False))
+
+
+_EXIT_REGISTERED: list[bool] = []
+
+
+def _register_exit() -> None:
+    if not _EXIT_REGISTERED:
+        import atexit
+
+        atexit.register(shutdown_workers)
+        _EXIT_REGISTERED.append(True)
+
+
+def shutdown_workers() -> None:
+    """Stop the local backend's worker processes (the next parallel batch starts new ones) and
+    release this process's block memory. Called at exit; call it to free the workers' memory
+    sooner, or after changing module state a batch's workers should see."""
+    pool = _POOL.pop("pool", None)
+    _POOL.clear()
+    if pool is not None:
+        pool.shutdown(wait=True, cancel_futures=True)
+    _release_workspace()

@@ -22,13 +22,16 @@ controller).
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any, Callable
 
 import numpy as np
 
-from .._jit import allocating, kernel
+from .._jit import kernel
 from ..control.apc_kernel import apc_step
 from ..control.baselines import pid_step, smc_step
 from ..layouts import N_INPUT, N_MEAS, Meas, RigInput, RigState
@@ -141,16 +144,15 @@ def state_is_finite(x):
 # One loop kernel per controller: same body, only the controller call differs. (A single
 # kernel dispatching on the kind compiles all three controllers on a first run; passing
 # the controller as a first-class function would stop Numba from inlining it.) Each
-# returns the index of the first sample whose plant state is non-finite, or -1.
+# returns the index of the first sample whose plant state is non-finite, or -1. The
+# caller passes the per-sample scratch arrays ``meas``, ``out``, ``inp``: a kernel that
+# allocates nothing needs no reference counting (and compiles no allocator).
 
 
-@allocating
+@kernel
 def _loop_apc(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise,
-              drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec):
+              drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp):
     """Samples ``k_start`` … ``k_stop - 1`` with the paper's controller, all state in place."""
-    meas = np.empty(N_MEAS)
-    out = np.empty(2)
-    inp = np.empty(N_INPUT)
     for k in range(k_start, k_stop):
         _sample(k, period, sstate, sensor_p, noise, meas)
         apc_step(cstate, cparams, meas, ref[k], out)
@@ -162,13 +164,10 @@ def _loop_apc(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cpa
     return -1
 
 
-@allocating
+@kernel
 def _loop_pid(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise,
-              drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec):
+              drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp):
     """As :func:`_loop_apc` with the PID baselines (with or without the deadband inverse)."""
-    meas = np.empty(N_MEAS)
-    out = np.empty(2)
-    inp = np.empty(N_INPUT)
     for k in range(k_start, k_stop):
         _sample(k, period, sstate, sensor_p, noise, meas)
         pid_step(cstate, cparams, meas, ref[k], out)
@@ -180,13 +179,10 @@ def _loop_pid(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cpa
     return -1
 
 
-@allocating
+@kernel
 def _loop_smc(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise,
-              drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec):
+              drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp):
     """As :func:`_loop_apc` with the sliding-mode baseline."""
-    meas = np.empty(N_MEAS)
-    out = np.empty(2)
-    inp = np.empty(N_INPUT)
     for k in range(k_start, k_stop):
         _sample(k, period, sstate, sensor_p, noise, meas)
         smc_step(cstate, cparams, meas, ref[k], out)
@@ -235,6 +231,7 @@ def run_kernel_loop(arrays: LoopArrays, kind: KernelController, cstate: np.ndarr
     is called with the number of samples done after each chunk. ``rec`` (optional) is
     an array of that shape to write the table into.
     """
+    await_plant_compile()
     n = arrays.n_samples
     shape = (n, N_COL + len(rec_state_idx))
     if rec is None:
@@ -242,6 +239,7 @@ def run_kernel_loop(arrays: LoopArrays, kind: KernelController, cstate: np.ndarr
     elif rec.shape != shape or rec.dtype != np.float64 or not rec.flags.c_contiguous:
         raise ValueError(f"run_kernel_loop: rec must be a C-contiguous float64 array of shape {shape}")
     u_applied = np.full(2, 5.0)
+    meas, out, inp = np.empty(N_MEAS), np.empty(2), np.empty(N_INPUT)
     idx = np.ascontiguousarray(rec_state_idx, dtype=np.int64)
     kernel = _LOOP_KERNELS[int(kind)]
     step = n if progress is None else chunk  # no progress: one call for the whole run
@@ -249,7 +247,7 @@ def run_kernel_loop(arrays: LoopArrays, kind: KernelController, cstate: np.ndarr
         k1 = min(n, k0 + step)
         failed = kernel(k0, k1, arrays.period, arrays.x, arrays.plant_p, arrays.sensor_p, arrays.sstate, cstate,
                         cparams, arrays.ref, arrays.dist, arrays.noise, arrays.drift_idx, arrays.drift_base,
-                        arrays.n_sub, arrays.h, arrays.delay, u_applied, idx, rec)
+                        arrays.n_sub, arrays.h, arrays.delay, u_applied, idx, rec, meas, out, inp)
         if progress is not None:
             progress(k1 - k0)
         if failed >= 0:
@@ -265,6 +263,7 @@ def run_python_controller(arrays: LoopArrays, controller: Any,
     into ``out``. Returns the plant columns of the record table and the first non-finite
     sample (as :func:`run_kernel_loop`).
     """
+    await_plant_compile()
     n = arrays.n_samples
     rec = np.empty((n, N_COL))
     meas = np.empty(N_MEAS)
@@ -283,3 +282,99 @@ def run_python_controller(arrays: LoopArrays, controller: Any,
         if progress is not None and (k + 1) % 2000 == 0:
             progress(2000)
     return rec, -1
+
+
+# ---- a first run's compilation on two CPUs
+# A first run in a fresh environment compiles the controller (≈ 2.5 s) and the plant side
+# of the loop (the RK4 plant, sensors, DAC, recording: ≈ 3.5 s) before the loop kernel
+# itself links them (≈ 0.6 s). Numba compiles one function at a time per process, so on a
+# machine with a second CPU, start_plant_compile() has a helper process compile the plant
+# side into Numba's on-disk cache while this process compiles the controller; the loop
+# kernel then loads the plant side from the cache (the same compiled code: the cache
+# holds what this process would have built). docs/performance.md, "Compile time".
+
+_HELPER: list[subprocess.Popen] = []
+_HELPER_CODE = "from pneuservo.sim.closed_loop import _compile_plant_side; _compile_plant_side()"
+
+
+def _plant_side_compiled() -> bool:
+    """Whether the plant side of the loops is compiled in this process or in the on-disk cache
+    (or there is no cache to share it through)."""
+    if rig_advance_sample.signatures:
+        return True
+    try:
+        index = rig_advance_sample._cache._cache_file._index_path
+        folder = rig_advance_sample._cache.cache_path
+    except AttributeError:  # a Numba without this cache layout: nothing to share
+        return True
+    if os.path.exists(index):
+        return True
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError:
+        return True
+    return not os.access(folder, os.W_OK)
+
+
+def start_plant_compile() -> None:
+    """Start compiling the plant side of the closed loop in a helper process, if this is a
+    first run (nothing compiled or cached yet) on a machine with more than one CPU.
+
+    Idempotent and cheap otherwise (one file check). :func:`await_plant_compile`, called
+    by the loops before their first kernel call, waits for the helper.
+    """
+    if _HELPER or (os.cpu_count() or 1) < 2 or os.environ.get("NUMBA_DISABLE_JIT") == "1" or _plant_side_compiled():
+        return
+    import atexit
+
+    package_parent = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (package_parent, env.get("PYTHONPATH", "")) if p)
+    try:
+        proc = subprocess.Popen([sys.executable, "-c", _HELPER_CODE], env=env, stdin=subprocess.DEVNULL,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    except OSError:
+        return
+    _HELPER.append(proc)
+    atexit.register(_stop_helper, proc)
+
+
+def await_plant_compile(timeout: float = 300.0) -> None:
+    """Wait for a helper started by :func:`start_plant_compile` (if any) to finish."""
+    while _HELPER:
+        proc = _HELPER.pop()
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:  # compile here instead
+            _stop_helper(proc)
+
+
+def _stop_helper(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+def _compile_plant_side() -> None:
+    """The helper's job: compile (into the cache) the plant-side kernels the loops call, for
+    the argument types the loops call them with."""
+    from ..plant.rig import Rig
+    from ..plant.rig_params import default_rig
+    from ..plant.sensors import new_sensor_state, sensors_init
+    from .disturbances import N_DIST
+
+    rig = Rig(default_rig())
+    x = rig.initial_state()
+    sstate = new_sensor_state()
+    sensors_init(x, rig.sp, 0.0, sstate)
+    inp = rig.inputs()
+    p = rig.p.copy()
+    rig_advance_sample(0.0, x, inp, p, rig.sp, rig.h, rig.n_sub, sstate)
+    meas = np.empty(N_MEAS)
+    _sample(0, 1e-3, sstate, rig.sp, np.zeros((2, 3)), meas)
+    rec = np.zeros((2, N_COL + 1))
+    drift_idx = np.zeros((2, 2), dtype=np.int64)
+    _command(0, x, np.full(2, 5.0), np.full(2, 5.0), False, p, rig.sp, np.zeros((2, N_DIST)), drift_idx,
+             p[drift_idx], inp, rec, meas)
+    _record_controller(0, np.zeros(4), np.zeros(1, dtype=np.int64), rec)
+    state_is_finite(x)

@@ -51,21 +51,33 @@ def scenario_metrics(result: SimResult, scenario: Scenario) -> dict[str, Any]:
     # NaN and infinities propagate through it, and physical values cannot overflow it)
     checked = [n for n in (*_FINITE_SIGNALS, y, y_ref) if n in result]
     out["finite"] = math.isfinite(float(sum(np.add.reduce(result[n]) for n in checked)))
-    tr = mt.tracking_error(t, result[y], result[y_ref], start, unit=unit)
+    # the sample times are checked once, the steady-state window found once (the metric
+    # functions of signal_metrics do both per call)
+    tt = t if getattr(result, "valid_times", None) is t else mt._times(t)
+    window = mt._window_slice(tt, start, math.inf)
+
+    def signal(name: str) -> np.ndarray:
+        return mt._signal(tt, name, result[name])
+
+    def tracking(a: str, b: str, unit: str) -> mt.TrackingMetrics:
+        return mt._tracking(tt, signal(a), signal(b), window, unit)
+
+    tr = tracking(y, y_ref, unit)
     out.update(rms_error=tr.rms, max_error=tr.max_abs, rms_norm=tr.rms_norm, unit=unit)
     if scenario.mode is Mode.FORCE_CHAMBER:
-        tr2 = mt.tracking_error(t, result["f2"], result["f2_d"], start, unit="N")
+        tr2 = tracking("f2", "f2_d", "N")
         out.update(rms_error_rod=tr2.rms, rms_norm_rod=tr2.rms_norm)
     notes: list[str] = []
     if scenario.reference.kind == "sine" and freq:
         try:
-            fm = mt.amplitude_phase(t, result[y], result[y_ref], freq, start, unit=unit)
+            mt._positive("frequency", freq)
+            fm = mt._amplitude_phase(tt, signal(y), signal(y_ref), freq, start, math.inf, unit)
             out.update(amplitude_ratio=fm.amplitude_ratio, phase_lag_deg=fm.phase_lag)
         except ParameterError as exc:  # a window too short for a whole period: no phase, said so
             notes.append(f"amplitude ratio and phase lag not computed: {exc}")
     if "f1_d" in result and scenario.mode is Mode.POSITION:
-        out["rms_force_error_base"] = mt.tracking_error(t, result["f1"], result["f1_d"], start, unit="N").rms
-        out["rms_force_error_rod"] = mt.tracking_error(t, result["f2"], result["f2_d"], start, unit="N").rms
+        out["rms_force_error_base"] = tracking("f1", "f1_d", "N").rms
+        out["rms_force_error_rod"] = tracking("f2", "f2_d", "N").rms
     for d in scenario.disturbances:
         if d.kind == "step_load" and freq and "e_x" in result:
             try:
@@ -89,8 +101,7 @@ def scenario_metrics(result: SimResult, scenario: Scenario) -> dict[str, Any]:
             tail = mt.tracking_error(t, result["x"], result["x_d"], t_end - period, unit="m")
             out.update(rms_before_impacts=before.rms, rms_after_impacts=tail.rms)
     if "saturated1" in result:
-        w = t >= start
-        out["saturation_fraction"] = float(np.mean(np.maximum(result["saturated1"][w], result["saturated2"][w])))
+        out["saturation_fraction"] = float(np.mean(np.maximum(result["saturated1"][window], result["saturated2"][window])))
     if notes:
         out["notes"] = "; ".join(notes)
     return out

@@ -10,21 +10,86 @@ metadata, and exports CSV.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from collections.abc import MutableMapping
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 
 from ..files import atomic_path, write_text
 
-__all__ = ["SimResult", "load_result"]
+__all__ = ["SimResult", "LazySignals", "load_result"]
 
 _META_KEY = b"pneuservo"
 _SCHEMA_VERSION = 1
 
 
-@dataclass
+class LazySignals(MutableMapping):
+    """Named signals computed when first read: what a result built from a record table holds.
+
+    A batch measures each run from a few of its ~40 signals (and most derived signals are
+    one array operation on recorded columns); building all of them for every run cost more
+    than the metrics. ``makers`` maps each name, in recording order, to a function of no
+    arguments returning that signal (float64, ``n`` samples); a value is computed once and
+    kept. Assigning a name stores the value as is. Pickled (and :meth:`dict`) as a plain
+    dict of every signal.
+    """
+
+    def __init__(self, n: int, makers: dict[str, Callable[[], np.ndarray]]) -> None:
+        self.n = int(n)
+        self._order = list(makers)
+        self._makers = dict(makers)
+        self._values: dict[str, np.ndarray] = {}
+
+    def add(self, name: str, make: Callable[[], np.ndarray]) -> None:
+        """Append a signal computed by ``make()`` when first read (it may read other signals)."""
+        if name in self:
+            raise KeyError(f"signal {name!r} exists")
+        self._order.append(name)
+        self._makers[name] = make
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self._values[name]
+        except KeyError:
+            pass
+        make = self._makers.pop(name)  # KeyError: no such signal
+        value = self._values[name] = make()
+        return value
+
+    def __setitem__(self, name: str, value: np.ndarray) -> None:
+        if name not in self._values and name not in self._makers:
+            self._order.append(name)
+        self._makers.pop(name, None)
+        self._values[name] = value
+
+    def __delitem__(self, name: str) -> None:
+        if name not in self._values and name not in self._makers:
+            raise KeyError(name)
+        self._values.pop(name, None)
+        self._makers.pop(name, None)
+        self._order.remove(name)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._values or name in self._makers
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(list(self._order))
+
+    def __len__(self) -> int:
+        return len(self._order)
+
+    def dict(self) -> dict[str, np.ndarray]:
+        """Every signal, computed, as a plain dict in recording order."""
+        return {name: self[name] for name in self._order}
+
+    def __reduce__(self):
+        return dict, (self.dict(),)
+
+    def __repr__(self) -> str:
+        return f"LazySignals({', '.join(self._order)})"
+
+
 class SimResult:
     """Time series of one closed-loop (or open-loop) run.
 
@@ -32,8 +97,8 @@ class SimResult:
     ----------
     t : ndarray, shape (N,)
         Sample times, s.
-    signals : dict[str, ndarray]
-        Signal name → values, shape (N,).
+    signals : mapping of str to ndarray
+        Signal name → values, shape (N,) (a dict, or the :class:`LazySignals` of a run).
     units : dict[str, str]
         Signal name → unit.
     metadata : dict
@@ -41,18 +106,69 @@ class SimResult:
         seed, version).
     """
 
-    t: np.ndarray
-    signals: dict[str, np.ndarray]
-    units: dict[str, str]
-    metadata: dict[str, Any] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
+    def __init__(self, t: np.ndarray, signals: MutableMapping, units: dict[str, str],
+                 metadata: dict[str, Any] | None = None) -> None:
+        self.t = t
+        self.signals = signals
+        self.units = units
+        self._metadata: dict[str, Any] | None = {} if metadata is None else metadata
+        self._metadata_factory: Callable[[], dict[str, Any]] | None = None
         n = len(self.t)
-        for name, values in self.signals.items():
-            if len(values) != n:
-                raise ValueError(f"signal {name!r} has {len(values)} samples, time has {n}")
+        if isinstance(signals, LazySignals):  # every maker returns n samples (result_from_record)
+            if signals.n != n:
+                raise ValueError(f"signals have {signals.n} samples, time has {n}")
+            names: Iterable[str] = signals
+        else:
+            for name, values in signals.items():
+                if len(values) != n:
+                    raise ValueError(f"signal {name!r} has {len(values)} samples, time has {n}")
+            names = signals
+        for name in names:
             if name not in self.units:
                 raise ValueError(f"signal {name!r} has no unit")
+
+    @classmethod
+    def lazy(cls, t: np.ndarray, signals: LazySignals, units: dict[str, str],
+             metadata: Callable[[], dict[str, Any]]) -> "SimResult":
+        """A result whose signals and metadata are built when first read (``metadata()`` once).
+
+        ``t`` must be finite and strictly increasing (a run's ``k · period``): :attr:`valid_times`
+        says so, and the metrics do not check it again.
+        """
+        out = cls(t, signals, units)
+        out._metadata = None
+        out._metadata_factory = metadata
+        out.valid_times = t
+        return out
+
+    #: the time array this result was built with when it is known to be finite and strictly
+    #: increasing (metrics skip the check while ``t`` is this array)
+    valid_times: np.ndarray | None = None
+
+    @property
+    def metadata(self) -> dict[str, Any]:
+        """JSON-serialisable description of the run (scenario, rig, controller settings, seed, version)."""
+        if self._metadata is None:
+            self._metadata = self._metadata_factory()  # type: ignore[misc]
+            self._metadata_factory = None
+        return self._metadata
+
+    @metadata.setter
+    def metadata(self, value: dict[str, Any]) -> None:
+        self._metadata = value
+        self._metadata_factory = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        signals = self.signals.dict() if isinstance(self.signals, LazySignals) else self.signals
+        return {"t": self.t, "signals": signals, "units": self.units, "metadata": self.metadata}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.t, self.signals, self.units = state["t"], state["signals"], state["units"]
+        self._metadata, self._metadata_factory = state["metadata"], None
+        self.valid_times = None
+
+    def __repr__(self) -> str:
+        return f"SimResult({len(self.t)} samples; {', '.join(self.signals)})"
 
     def __getitem__(self, name: str) -> np.ndarray:
         try:

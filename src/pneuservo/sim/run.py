@@ -1,5 +1,9 @@
 """Run a :class:`~pneuservo.sim.scenario.Scenario`: build rig, references, controller; loop; wrap.
 
+(About 650 lines: a run's assembly — including the memoised tables and templates a batch
+prepares its runs from — its loop call and its result; one path from scenario to result,
+which run_scenario, the batch and the real-time runtime share.)
+
 :func:`run_scenario` is the one entry point the CLI, the experiments and the batch
 runner use. It assembles the rig from the default rig plus the scenario's overrides,
 fills the per-sample reference, disturbance and noise tables (noise from the scenario's
@@ -10,9 +14,11 @@ per-sample plant kernels) and returns a :class:`~pneuservo.sim.result.SimResult`
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import json
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -38,12 +44,12 @@ from .closed_loop import (
 from .disturbances import DistColumn, SensorNoise, build_disturbance_table
 from .guards import check_run_memory
 from .references import build_reference_table
-from .result import SimResult
+from .result import LazySignals, SimResult
 from .scenario import Calibration, ControllerKind, Mode, Scenario
 
 __all__ = ["run_scenario", "run_setup", "learn_deadband", "prepare_learning", "learned_calibration",
            "needs_own_learning", "resolve_calibration", "build_rig", "build_controller", "RunSetup", "prepare_run",
-           "result_from_record", "raise_divergence", "check_scenario"]
+           "prepare_batch_run", "prepare_batch_learning", "draw_noise", "result_from_record", "result_from_parts", "raise_divergence", "check_scenario"]
 
 
 def build_rig(scenario: Scenario, base: RigParams | None = None) -> RigParams:
@@ -212,8 +218,96 @@ class RunSetup:
     controller: BuiltController
 
 
-def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams | None = None) -> RunSetup:
-    """Assemble rig, tables, initial state and controller for ``scenario``."""
+@dataclass
+class _RunTemplate:
+    """What every run of one scenario (bar its seed), calibration and base rig starts from.
+
+    A batch prepares many runs that differ only in their noise seed (or share a rig and
+    a reference): :func:`_template` builds this once, and each run copies what it
+    changes (plant and sensor state, valve parameters under wear, controller state) and
+    draws its own noise (:func:`_instantiate`). The arrays here are never written.
+    """
+
+    rig: RigParams
+    t: np.ndarray
+    arrays: LoopArrays  # noise: None
+    controller: BuiltController
+    noise_std: np.ndarray
+
+
+class _BoundedMemo:
+    """A least-recently-used memo holding at most ``max_bytes`` of array data."""
+
+    def __init__(self, max_bytes: float) -> None:
+        self.max_bytes = max_bytes
+        self._items: OrderedDict[Any, tuple[Any, int]] = OrderedDict()
+        self._bytes = 0
+
+    def get(self, key: Any) -> Any:
+        hit = self._items.get(key)
+        if hit is None:
+            return None
+        self._items.move_to_end(key)
+        return hit[0]
+
+    def put(self, key: Any, value: Any, nbytes: int) -> None:
+        if nbytes > self.max_bytes:
+            return
+        old = self._items.pop(key, None)
+        if old is not None:
+            self._bytes -= old[1]
+        self._items[key] = (value, nbytes)
+        self._bytes += nbytes
+        while self._bytes > self.max_bytes:
+            _, (_, dropped) = self._items.popitem(last=False)
+            self._bytes -= dropped
+
+    def clear(self) -> None:
+        self._items.clear()
+        self._bytes = 0
+
+
+#: memoised run templates (a batch of one scenario over many seeds builds it once; the tables
+#: they hold are memoised, and counted, in _TABLES)
+_TEMPLATES = _BoundedMemo(16e6)
+#: scenario fields that do not change what a run computes (the seed is drawn per run)
+_NOT_IN_TEMPLATE = ("seed", "name", "description", "paper_figure", "metrics_start")
+
+
+def _scenario_key(scenario: Scenario) -> str:
+    """What of ``scenario`` a run's template depends on, as text (every field but those of
+    :data:`_NOT_IN_TEMPLATE`)."""
+    from .scenario import scenario_to_dict
+
+    sc = scenario_to_dict(scenario)
+    for name in _NOT_IN_TEMPLATE:
+        sc.pop(name, None)
+    return json.dumps(sc, sort_keys=True, default=repr)
+
+
+def _template_key(scenario: Scenario, calibration: Any, rig_base: RigParams | None,
+                  scenario_key: str | None = None) -> tuple:
+    cal = None if calibration is None else json.dumps(to_dict(calibration), sort_keys=True, default=repr)
+    return scenario_key or _scenario_key(scenario), cal, rig_base
+
+
+def _template(scenario: Scenario, calibration: Any = None, rig_base: RigParams | None = None,
+              scenario_key: str | None = None) -> _RunTemplate:
+    """The memoised :class:`_RunTemplate` of ``scenario`` (every check of :func:`prepare_run` runs
+    the first time; a run's memory is checked every time)."""
+    key = _template_key(scenario, calibration, rig_base, scenario_key)
+    tpl = _TEMPLATES.get(key)
+    if tpl is None:
+        tpl = _build_template(scenario, calibration, rig_base)
+        a = tpl.arrays
+        _TEMPLATES.put(key, tpl, 16384 + a.plant_p.nbytes + tpl.controller.params.nbytes)
+    else:
+        period = tpl.arrays.period
+        check_run_memory(tpl.arrays.n_samples, f"scenario {scenario.name!r} ({scenario.duration:g} s at {period:g} s per sample)")
+    return tpl
+
+
+def _build_template(scenario: Scenario, calibration: Any, rig_base: RigParams | None) -> _RunTemplate:
     rig_params = build_rig(scenario, rig_base)
     rig = Rig(rig_params)
     period = rig_params.control_period
@@ -222,16 +316,7 @@ def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams
         raise ParameterError(f"Scenario.duration = {scenario.duration!r} s: must cover at least two control "
                              f"samples ({2 * period:g} s at control_period = {period:g} s)")
     check_run_memory(n, f"scenario {scenario.name!r} ({scenario.duration:g} s at {period:g} s per sample)")
-    t = np.arange(n) * period
-    ref = _references(scenario, t)
-    dist = build_disturbance_table(t, scenario.disturbances, rig_params.supply.pressure)
-    if rig_params.supply.ripple_amplitude > 0:
-        from ..plant.rig_params import supply_pressure_series
-
-        dist[:, DistColumn.P_SUPPLY] += supply_pressure_series(rig_params.supply, t) - rig_params.supply.pressure
-    rng = np.random.default_rng(scenario.seed)
-    noise = draw_sensor_noise(rng, rig_params.sensors, n)
-
+    t, ref, dist = _tables(scenario, rig_params, n, period)
     ctrl = build_controller(scenario, rig_params, calibration)
     p1, p2 = _initial_pressures(scenario, rig_params, ref[0], getattr(ctrl.obj, "settings", None))
     x0_pos = None
@@ -245,9 +330,81 @@ def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams
                           [RigParam.VALVE2 + ValveParam.OVL_NEG, RigParam.VALVE2 + ValveParam.OVL_POS]], dtype=np.int64)
     plant_p = rig.p.copy()
     drift_base = plant_p[drift_idx]
-    arrays = LoopArrays(period, rig.n_sub, rig.h, x, plant_p, sp, sstate, ref, dist, noise,
+    arrays = LoopArrays(period, rig.n_sub, rig.h, x, plant_p, sp, sstate, ref, dist, None,  # type: ignore[arg-type]
                         drift_idx, drift_base, scenario.computation_delay)
-    return RunSetup(scenario, rig_params, t, arrays, ctrl)
+    return _RunTemplate(rig_params, t, arrays, ctrl, rig_params.sensors.noise_std())
+
+
+#: memoised time, reference and disturbance tables (shared by the templates of runs that differ
+#: in their controller or rig but not in their reference, or not in their disturbances and supply)
+_TABLES = _BoundedMemo(64e6)
+
+
+def _tables(scenario: Scenario, rig: RigParams, n: int, period: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The sample times (s), reference table and disturbance table of ``scenario`` on ``rig``
+    for ``n`` samples of ``period`` s, each built once (never to be written)."""
+    t_key = ("t", n, period)
+    t = _TABLES.get(t_key)
+    if t is None:
+        t = np.arange(n) * period
+        _TABLES.put(t_key, t, t.nbytes)
+    ref_dict = {"kind": scenario.reference.kind, **to_dict(scenario.reference)}
+    ref_key = ("ref", t_key, scenario.mode.value, scenario.rod_reference_phase,
+               json.dumps(ref_dict, sort_keys=True, default=repr))
+    ref = _TABLES.get(ref_key)
+    if ref is None:
+        ref = _references(scenario, t)
+        _TABLES.put(ref_key, ref, ref.nbytes)
+    dists = [{"kind": d.kind, **to_dict(d)} for d in scenario.disturbances]
+    dist_key = ("dist", t_key, json.dumps([dists, to_dict(rig.supply)], sort_keys=True, default=repr))
+    dist = _TABLES.get(dist_key)
+    if dist is None:
+        dist = build_disturbance_table(t, scenario.disturbances, rig.supply.pressure)
+        if rig.supply.ripple_amplitude > 0:
+            from ..plant.rig_params import supply_pressure_series
+
+            dist[:, DistColumn.P_SUPPLY] += supply_pressure_series(rig.supply, t) - rig.supply.pressure
+        _TABLES.put(dist_key, dist, dist.nbytes)
+    return t, ref, dist
+
+
+def _instantiate(tpl: _RunTemplate, scenario: Scenario, own_tables: bool, draw: bool = True) -> RunSetup:
+    """A :class:`RunSetup` of ``tpl``: its own copies of what a run writes, its own noise
+    (``draw=False``: drawn later, :func:`draw_noise`); ``own_tables`` copies the time,
+    reference and disturbance tables too (else they are the template's, not to be written)."""
+    a, c = tpl.arrays, tpl.controller
+    state = c.state.copy()
+    ctrl = BuiltController(c.kind, c.obj.clone(state), state, c.params, c.record,
+                           copy.deepcopy(c.description) if own_tables else c.description)
+    arrays = dataclasses.replace(
+        a, x=a.x.copy(), plant_p=a.plant_p.copy(), sstate=a.sstate.copy(),
+        ref=a.ref.copy() if own_tables else a.ref, dist=a.dist.copy() if own_tables else a.dist,
+        sensor_p=a.sensor_p.copy() if own_tables else a.sensor_p, drift_base=a.drift_base.copy(),
+        drift_idx=a.drift_idx.copy() if own_tables else a.drift_idx)
+    setup = RunSetup(scenario, tpl.rig, tpl.t.copy() if own_tables else tpl.t, arrays, ctrl)
+    if draw:
+        draw_noise(setup)
+    return setup
+
+
+def draw_noise(setup: RunSetup, out: np.ndarray | None = None) -> np.ndarray:
+    """Draw a setup's sensor noise (from its scenario's seed) into ``out`` (or a new array) and
+    make it the setup's noise table."""
+    rng = np.random.default_rng(setup.scenario.seed)
+    setup.arrays.noise = draw_sensor_noise(rng, setup.rig.sensors, setup.arrays.n_samples, out)
+    return setup.arrays.noise
+
+
+def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams | None = None) -> RunSetup:
+    """Assemble rig, tables, initial state and controller for ``scenario``."""
+    return _instantiate(_template(scenario, calibration, rig_base), scenario, own_tables=True)
+
+
+def prepare_batch_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams | None = None) -> RunSetup:
+    """:func:`prepare_run` for a batch: the time, reference and disturbance tables are shared
+    with the other runs of the same scenario (read-only), and the noise is not drawn yet
+    (:func:`draw_noise`, into the block's memory)."""
+    return _instantiate(_template(scenario, calibration, rig_base), scenario, own_tables=False, draw=False)
 
 
 def _rig_dict(rig: RigParams) -> dict:
@@ -261,43 +418,83 @@ def _rig_json(rig: RigParams) -> str:
 
 
 def result_from_record(setup: RunSetup, rec: np.ndarray) -> SimResult:
-    """Name and unit every column of a record table; add references and chamber forces."""
-    from .scenario import scenario_to_dict
+    """Name and unit every column of a record table; add references and chamber forces.
 
-    sc, rig, ctrl = setup.scenario, setup.rig, setup.controller
+    The signals are computed when first read (:class:`~pneuservo.sim.result.LazySignals`:
+    a batch's metrics read a few of them), as is the metadata; ``rec`` must stay unchanged
+    while the result is in use.
+    """
+    c = setup.controller
+    return result_from_parts(setup.scenario, setup.rig, setup.t, setup.arrays.ref, c.record, c.description, rec)
+
+
+def result_from_parts(sc: Scenario, rig: RigParams, t: np.ndarray, ref: np.ndarray, record: tuple, description: dict,
+                      rec: np.ndarray) -> SimResult:
+    """:func:`result_from_record` from the parts of a setup it reads: scenario, rig, sample
+    times (s), reference table, the controller's recorded ``(name, unit, index)`` and its
+    description."""
     a1, a2 = rig.cylinder.area_base, rig.cylinder.area_rod
-    signals: dict[str, np.ndarray] = {}
+    signals = LazySignals(rec.shape[0], {})
     units: dict[str, str] = {}
+
+    def add(name: str, unit: str, make: Callable[..., np.ndarray], *args: Any) -> None:
+        signals.add(name, functools.partial(make, *args))
+        units[name] = unit
+
     for j, (name, unit) in enumerate(PLANT_COLUMNS):
-        signals[name], units[name] = rec[:, j], unit
-    for j, (name, unit, _) in enumerate(ctrl.record):
-        signals[name], units[name] = rec[:, N_COL + j], unit
-    ref = setup.arrays.ref
+        add(name, unit, _column, rec, j)
+    for j, (name, unit, _) in enumerate(record):
+        add(name, unit, _column, rec, N_COL + j)
     if sc.mode is Mode.POSITION:
         for name, col, unit in (("x_d", Ref.X_D, "m"), ("v_d", Ref.V_D, "m/s"), ("a_d", Ref.A_D, "m/s²")):
-            signals[name], units[name] = ref[:, col].copy(), unit
-        signals["e_x"], units["e_x"] = signals["x"] - signals["x_d"], "m"
+            add(name, unit, _column_copy, ref, col)
+        add("e_x", "m", _difference, signals, "x", "x_d")
     elif sc.mode is Mode.FORCE_CHAMBER and "f1_d" not in signals:
-        signals["f1_d"], units["f1_d"] = ref[:, Ref.F1_D].copy(), "N"
-        signals["f2_d"], units["f2_d"] = ref[:, Ref.F2_D].copy(), "N"
+        add("f1_d", "N", _column_copy, ref, Ref.F1_D)
+        add("f2_d", "N", _column_copy, ref, Ref.F2_D)
     elif sc.mode is Mode.FORCE_NET:
-        signals["FN_ref"], units["FN_ref"] = ref[:, Ref.FN_D].copy(), "N"
-    signals["f1"], units["f1"] = signals["p1"] * a1, "N"
-    signals["f2"], units["f2"] = signals["p2"] * a2, "N"
-    signals["F"] = net_force(signals["f1"], signals["f2"], atmospheric_force(a1, a2, rig.supply.atmospheric_pressure))
-    units["F"] = "N"
+        add("FN_ref", "N", _column_copy, ref, Ref.FN_D)
+    add("f1", "N", _scaled, signals, "p1", a1)
+    add("f2", "N", _scaled, signals, "p2", a2)
+    add("F", "N", _net, signals, atmospheric_force(a1, a2, rig.supply.atmospheric_pressure))
     if "f1_d" in signals:
-        signals["f1_err"], units["f1_err"] = signals["f1"] - signals["f1_d"], "N"
-        signals["f2_err"], units["f2_err"] = signals["f2"] - signals["f2_d"], "N"
-    meta = {
+        add("f1_err", "N", _difference, signals, "f1", "f1_d")
+        add("f2_err", "N", _difference, signals, "f2", "f2_d")
+    return SimResult.lazy(t, signals, units, functools.partial(_result_metadata, sc, rig, description))
+
+
+# the signals of result_from_record, each what the table held or one array operation on them
+def _column(rec: np.ndarray, j: int) -> np.ndarray:
+    return rec[:, j]
+
+
+def _column_copy(table: np.ndarray, j: int) -> np.ndarray:
+    return table[:, j].copy()
+
+
+def _difference(signals: Any, a: str, b: str) -> np.ndarray:
+    return signals[a] - signals[b]
+
+
+def _scaled(signals: Any, name: str, factor: float) -> np.ndarray:
+    return signals[name] * factor
+
+
+def _net(signals: Any, f_atm: float) -> np.ndarray:
+    return net_force(signals["f1"], signals["f2"], f_atm)
+
+
+def _result_metadata(sc: Scenario, rig: RigParams, description: dict) -> dict:
+    from .scenario import scenario_to_dict
+
+    return {
         "pneuservo_version": __version__,
         "scenario": scenario_to_dict(sc),
         "rig": _rig_dict(rig),
-        "controller": ctrl.description,
+        "controller": copy.deepcopy(description),
         "mode": sc.mode.value,
         "title": f"{sc.name} — {sc.controller.value}" + (f" (paper {sc.paper_figure})" if sc.paper_figure else ""),
     }
-    return SimResult(setup.t, signals, units, meta)
 
 
 def run_setup(setup: RunSetup, progress: Callable[[int], Any] | None = None,
@@ -310,6 +507,8 @@ def run_setup(setup: RunSetup, progress: Callable[[int], Any] | None = None,
         The plant state became non-finite (the run stops there; the message names the
         time and the likely cause).
     """
+    if setup.arrays.noise is None:  # a batch's setup (prepare_batch_run) run alone
+        draw_noise(setup)
     if python_controller is not None:
         rec, failed = run_python_controller(setup.arrays, python_controller, progress=progress)
         setup.controller = dataclasses.replace(setup.controller, record=())
@@ -358,12 +557,26 @@ def run_scenario(scenario: Scenario, calibration: Any = None, progress: Callable
     rig_base : RigParams, optional
         Rig to start from instead of the default rig (the scenario's overrides apply on top).
     """
-    check_scenario(scenario, rig_base)
+    from .closed_loop import start_plant_compile
+
+    start_plant_compile()  # a first run: the plant side compiles on a second CPU meanwhile
+    key = _scenario_key(scenario)
+    _check_scenario(scenario, rig_base, key)
     calibration = resolve_calibration(scenario, calibration)
     if needs_own_learning(scenario, calibration):
         calibration, _ = learn_deadband(rig_base=build_rig(scenario, rig_base), progress=progress)
-    setup = prepare_run(scenario, calibration, rig_base)
-    return run_setup(setup, progress, python_controller)
+    return run_setup(_private_setup(scenario, calibration, rig_base, key), progress, python_controller)
+
+
+def _private_setup(scenario: Scenario, calibration: Any, rig_base: RigParams | None,
+                   scenario_key: str | None = None) -> RunSetup:
+    """The setup of a run whose setup the caller never sees (run_scenario, learn_deadband): the
+    scenario's tables are shared, not copied; only the time array reaches the result, so it
+    is the run's own."""
+    setup = _instantiate(_template(scenario, calibration, rig_base, scenario_key), scenario, own_tables=False,
+                         draw=False)
+    setup.t = setup.t.copy()
+    return setup
 
 
 def check_scenario(scenario: Scenario, rig_base: RigParams | None = None) -> RigParams:
@@ -376,6 +589,23 @@ def check_scenario(scenario: Scenario, rig_base: RigParams | None = None) -> Rig
     ParameterError
         Naming the field and the allowed range.
     """
+    return _check_scenario(scenario, rig_base)
+
+
+#: (scenario key, base rig) → rig of the scenarios checked (a repeated run checks nothing new)
+_CHECKED = _BoundedMemo(4e6)
+
+
+def _check_scenario(scenario: Scenario, rig_base: RigParams | None, scenario_key: str | None = None) -> RigParams:
+    key = (scenario_key or _scenario_key(scenario), rig_base)
+    rig = _CHECKED.get(key)
+    if rig is None:
+        rig = _checked_rig(scenario, rig_base)
+        _CHECKED.put(key, rig, 4096)
+    return rig
+
+
+def _checked_rig(scenario: Scenario, rig_base: RigParams | None) -> RigParams:
     rig = build_rig(scenario, rig_base)
     if scenario.controller is ControllerKind.APC:
         from ..control import pack_params
@@ -421,13 +651,26 @@ def learn_deadband(rig_base: RigParams | None = None, scenario: Scenario | None 
         The deadband at the end of the run (the final 1 Hz segment, as the paper
         chooses) and the learning run itself.
     """
-    setup = prepare_learning(rig_base, scenario)
+    from .closed_loop import start_plant_compile
+
+    start_plant_compile()  # a first run: the plant side compiles on a second CPU meanwhile
+    setup = _private_setup(*_learning_run(rig_base, scenario))
     result = run_setup(setup, progress)
     return learned_calibration(setup), result
 
 
 def prepare_learning(rig_base: RigParams | None = None, scenario: Scenario | None = None) -> RunSetup:
     """The :class:`RunSetup` of :func:`learn_deadband` (run it, then :func:`learned_calibration`)."""
+    return prepare_run(*_learning_run(rig_base, scenario))
+
+
+def prepare_batch_learning(rig_base: RigParams | None = None, scenario: Scenario | None = None) -> RunSetup:
+    """:func:`prepare_learning` for a batch (tables shared, noise drawn later: :func:`prepare_batch_run`)."""
+    return prepare_batch_run(*_learning_run(rig_base, scenario))
+
+
+def _learning_run(rig_base: RigParams | None, scenario: Scenario | None) -> tuple[Scenario, None, RigParams | None]:
+    """The scenario, calibration and base rig of a deadband-learning run on ``rig_base``."""
     from ..plant.mechanics import Orientation
     from .scenario import builtin_scenario
 
@@ -436,7 +679,7 @@ def prepare_learning(rig_base: RigParams | None = None, scenario: Scenario | Non
     if base is not None:
         base = dataclasses.replace(base, mechanics=dataclasses.replace(
             base.mechanics, blocked=True, orientation=Orientation.HORIZONTAL, payload_mass=0.0))
-    return prepare_run(sc, None, base)
+    return sc, None, base
 
 
 def learned_calibration(setup: RunSetup):

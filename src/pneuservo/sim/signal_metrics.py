@@ -1,5 +1,8 @@
 """Tracking metrics over sampled signals (numpy arrays, uniformly or not).
 
+(About 540 lines: every metric with its dataclass and its checks, and the checked
+internal forms :func:`~pneuservo.sim.metrics.scenario_metrics` calls once per run.)
+
 Definitions (``e = y − y_ref``, actual minus desired; all windows half-open
 ``[start, end)`` in seconds):
 
@@ -170,23 +173,40 @@ class _SegmentLike(Protocol):
 # --------------------------------------------------------------------------- helpers
 
 
-def _arrays(t: Any, *signals: tuple[str, Any]) -> tuple[np.ndarray, ...]:
+def _times(t: Any) -> np.ndarray:
+    """``t`` as float64 sample times, checked: 1-D, at least 2, finite, strictly increasing."""
     tt = np.asarray(t, dtype=np.float64)
     if tt.ndim != 1 or tt.size < 2:
         raise ParameterError(f"t: expected a 1-D array of at least 2 sample times (s), got shape {tt.shape}")
     if not np.all(np.isfinite(tt)) or np.any(np.diff(tt) <= 0):
         raise ParameterError("t: sample times must be finite and strictly increasing")
-    out = [tt]
-    for name, s in signals:
-        a = np.asarray(s, dtype=np.float64)
-        if a.shape != tt.shape:
-            raise ParameterError(f"{name}: shape {a.shape} does not match t {tt.shape}")
-        out.append(a)
-    return tuple(out)
+    return tt
+
+
+def _signal(tt: np.ndarray, name: str, s: Any) -> np.ndarray:
+    """Signal ``name`` as float64, shaped as the sample times ``tt``."""
+    a = np.asarray(s, dtype=np.float64)
+    if a.shape != tt.shape:
+        raise ParameterError(f"{name}: shape {a.shape} does not match t {tt.shape}")
+    return a
+
+
+def _arrays(t: Any, *signals: tuple[str, Any]) -> tuple[np.ndarray, ...]:
+    tt = _times(t)
+    return (tt, *(_signal(tt, name, s) for name, s in signals))
 
 
 def _window(t: np.ndarray, start: float, end: float, min_samples: int = 2) -> np.ndarray:
     """Boolean mask of ``start <= t < end``; ``end = inf`` runs to the last sample, inclusive."""
+    sel = _window_slice(t, start, end, min_samples)
+    mask = np.zeros(t.shape, dtype=bool)
+    mask[sel] = True
+    return mask
+
+
+def _window_slice(t: np.ndarray, start: float, end: float, min_samples: int = 2) -> slice:
+    """The samples with ``start <= t < end`` of checked sample times ``t`` (:func:`_times`: strictly
+    increasing, so a contiguous run of them), as a slice; ``end = inf`` runs to the last sample."""
     t0, t1 = float(t[0]), float(t[-1])
     t_after = t1 + float(t[-1] - t[-2])  # the last sample covers one more sample period
     if not (math.isfinite(start) and t0 <= start < t1):
@@ -195,13 +215,12 @@ def _window(t: np.ndarray, start: float, end: float, min_samples: int = 2) -> np
         raise ParameterError(
             f"end = {end!r} s: allowed range is ({start:g}, {t_after:g}] s, or inf for the end of the data"
         )
-    mask = t >= start
-    if math.isfinite(end):
-        mask &= t < end
-    n = int(mask.sum())
+    i0 = int(np.searchsorted(t, start, side="left"))
+    i1 = int(np.searchsorted(t, end, side="left")) if math.isfinite(end) else t.size
+    n = max(0, i1 - i0)
     if n < min_samples:
         raise ParameterError(f"window [{start:g}, {end:g}) s holds {n} samples; needs at least {min_samples}")
-    return mask
+    return slice(i0, i1)
 
 
 def _uniform_dt(t: np.ndarray) -> float:
@@ -249,21 +268,68 @@ def tracking_error(t: Any, y: Any, y_ref: Any, start: float, end: float = math.i
         window (``nan`` when that is 0: a constant reference has no swing).
     """
     t, y, y_ref = _arrays(t, ("y", y), ("y_ref", y_ref))
-    mask = _window(t, start, end)
-    e = y[mask] - y_ref[mask]
+    return _tracking(t, y, y_ref, _window_slice(t, start, end), unit)
+
+
+def _tracking(t: np.ndarray, y: np.ndarray, y_ref: np.ndarray, sel: slice, unit: str) -> TrackingMetrics:
+    """:func:`tracking_error` of checked arrays over the samples ``sel`` (:func:`_window_slice`)."""
+    e = y[sel] - y_ref[sel]
     rms = float(np.sqrt(np.mean(e * e)))
     mx = float(np.max(np.abs(e)))
-    ptp = float(np.ptp(y_ref[mask]))
+    ptp = float(np.ptp(y_ref[sel]))
     norm = ptp if ptp > 0 else math.nan
-    tw = t[mask]
-    return TrackingMetrics(rms, mx, rms / norm, mx / norm, ptp, float(tw[0]), float(tw[-1]), int(mask.sum()), unit)
+    return TrackingMetrics(rms, mx, rms / norm, mx / norm, ptp, float(t[sel.start]), float(t[sel.stop - 1]),
+                           sel.stop - sel.start, unit)
+
+
+class _ExactMemo:
+    """The last few results of a pure function of arrays, reused only for bit-equal arguments
+    (a batch fits the same reference over the same window in every run)."""
+
+    def __init__(self, size: int = 4) -> None:
+        self.size = size
+        self._items: list[tuple[tuple, Any]] = []
+
+    def get(self, args: tuple, compute: Any) -> Any:
+        for i, (key, value) in enumerate(self._items):
+            if all(_same_argument(a, b) for a, b in zip(key, args)):
+                if i:
+                    self._items.insert(0, self._items.pop(i))
+                return value
+        value = compute(*args)
+        self._items.insert(0, (tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args), value))
+        del self._items[self.size:]
+        return value
+
+
+def _same_argument(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return (isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.shape == b.shape
+                and a.dtype == b.dtype and bool(np.array_equal(a, b)))
+    return type(a) is type(b) and a == b
+
+
+def _phasor_basis(tw: np.ndarray, w: float) -> np.ndarray:
+    return np.column_stack((np.ones_like(tw), np.sin(w * tw), np.cos(w * tw)))
+
+
+def _fit_basis(basis: np.ndarray, yw: np.ndarray) -> tuple[float, float]:
+    (_, b, c), *_ = np.linalg.lstsq(basis, yw, rcond=None)
+    return math.hypot(b, c), math.atan2(c, b)
+
+
+def _reference_fit(tw: np.ndarray, w: float, yw: np.ndarray) -> tuple[np.ndarray, tuple[float, float]]:
+    basis = _phasor_basis(tw, w)
+    return basis, _fit_basis(basis, yw)
+
+
+#: the basis and the reference's fit of the last windows (each run of a batch fits the same)
+_REFERENCE_FITS = _ExactMemo()
 
 
 def _fit_phasor(tw: np.ndarray, yw: np.ndarray, w: float) -> tuple[float, float]:
     """Least-squares ``c0 + b sin(wt) + c cos(wt)``; returns amplitude R and phase ψ (rad)."""
-    basis = np.column_stack((np.ones_like(tw), np.sin(w * tw), np.cos(w * tw)))
-    (_, b, c), *_ = np.linalg.lstsq(basis, yw, rcond=None)
-    return math.hypot(b, c), math.atan2(c, b)
+    return _fit_basis(_phasor_basis(tw, w), yw)
 
 
 def amplitude_phase(t: Any, y: Any, y_ref: Any, frequency: float, start: float, end: float = math.inf,
@@ -288,8 +354,15 @@ def amplitude_phase(t: Any, y: Any, y_ref: Any, frequency: float, start: float, 
     """
     _positive("frequency", frequency)
     t, y, y_ref = _arrays(t, ("y", y), ("y_ref", y_ref))
-    mask = _window(t, start, end)
-    t_last = float(t[mask][-1])
+    return _amplitude_phase(t, y, y_ref, frequency, start, end, unit)
+
+
+def _amplitude_phase(t: np.ndarray, y: np.ndarray, y_ref: np.ndarray, frequency: float, start: float, end: float,
+                     unit: str) -> FrequencyMetrics:
+    """:func:`amplitude_phase` of checked arrays (``frequency`` checked too). The basis and the
+    reference's fit are memoised (:class:`_ExactMemo`): the same numbers, computed once per batch."""
+    sel = _window_slice(t, start, end)
+    t_last = float(t[sel.stop - 1])
     dt_last = float(t[-1] - t[-2])
     span = t_last + dt_last - start  # the last sample represents one more sample period
     n_per = int(math.floor(span * frequency + 1e-9))
@@ -298,11 +371,10 @@ def amplitude_phase(t: Any, y: Any, y_ref: Any, frequency: float, start: float, 
             f"window [{start:g}, {end:g}) s: shorter than one period of {frequency:g} Hz ({1 / frequency:g} s)"
         )
     stop = start + n_per / frequency
-    use = mask & (t < stop - 1e-12 * max(1.0, abs(stop)))
-    tw = t[use]
+    use = slice(sel.start, min(sel.stop, int(np.searchsorted(t, stop - 1e-12 * max(1.0, abs(stop)), side="left"))))
     w = 2.0 * math.pi * frequency
-    r_y, psi_y = _fit_phasor(tw, y[use], w)
-    r_r, psi_r = _fit_phasor(tw, y_ref[use], w)
+    basis, (r_r, psi_r) = _REFERENCE_FITS.get((t[use], w, np.ascontiguousarray(y_ref[use])), _reference_fit)
+    r_y, psi_y = _fit_basis(basis, np.ascontiguousarray(y[use]))
     if r_r == 0.0:
         raise ParameterError(f"y_ref: no component at {frequency:g} Hz in the window; amplitude ratio undefined")
     lag = math.degrees(psi_r - psi_y)

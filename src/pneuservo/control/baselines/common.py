@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from ..._jit import kernel
+from ..._jit import inline_ir
 from ...constants import SAFE_COMMAND
 from ...layouts import Meas, Ref
 from ...params import to_dict
@@ -21,7 +21,7 @@ _U_HALF = 5.0
 _XD, _VD, _AD = int(Ref.X_D), int(Ref.V_D), int(Ref.A_D)
 
 
-@kernel
+@inline_ir
 def deadband_inverse(w, d_n, d_p, band):
     """Fixed deadband inverse of one valve: command relative to centre ``w`` (V) → V.
 
@@ -40,12 +40,12 @@ def deadband_inverse(w, d_n, d_p, band):
     return w + d_n * w / band
 
 
-@kernel
+@inline_ir
 def _clip(u):
     return min(max(u, -_U_HALF), _U_HALF)
 
 
-@kernel
+@inline_ir
 def _valves(u, d_n, d_p, band, out):
     """Antisymmetric drive with per-valve deadband inverse and [0, 10] V saturation.
 
@@ -62,7 +62,7 @@ def _valves(u, d_n, d_p, band, out):
     return c1, deficit, (s1 != c1) or (s2 != c2)
 
 
-@kernel
+@inline_ir
 def _finite_meas_ref(meas, ref):
     return (math.isfinite(meas[Meas.T]) and math.isfinite(meas[Meas.X]) and math.isfinite(meas[Meas.P1])
             and math.isfinite(meas[Meas.P2]) and math.isfinite(ref[Ref.X_D]) and math.isfinite(ref[Ref.V_D])
