@@ -11,7 +11,8 @@ def test_bench_quick_writes_json_and_refuses_to_overwrite(tmp_path):
     assert res.exit_code == 0, res.output
     data = json.loads(out.read_text())
     names = {m["name"] for m in data["measurements"]}
-    assert {"plant_substep", "closed_loop_rtf_kernel", "batch_2_cores", "help", "warm_start"} <= names
+    assert {"plant_substep", "closed_loop_rtf_kernel", "batch_2_cores", "help", "warm_start", "rt_loop_overhead",
+            "tuning_trials_per_minute", "tuning_overhead_journal"} <= names
     import math
     import shutil
 
@@ -23,6 +24,15 @@ def test_bench_quick_writes_json_and_refuses_to_overwrite(tmp_path):
     assert data["machine"]["load_before"] is not None
     res = run_cli(["bench", "--quick", "--out", str(out)])
     assert res.exit_code == 2 and "already exists" in res.output
+
+
+def test_a_measured_zero_meets_an_upper_target_and_misses_a_lower_one():
+    from pneuservo.bench.report import Measurement
+
+    assert Measurement("lost", 0.0, "per 10k", "", 1.0, "<=").met is True
+    assert Measurement("speed", 0.0, "×", "", 1.0, ">=").met is False
+    assert Measurement("speed", 2.0, "×", "", 1.0, ">=").margin == 2.0
+    assert Measurement("time", -1.0, "s", "", 1.0, "<=").margin is None  # not a measurement
 
 
 def test_robustness_tiny_n(tmp_path):

@@ -30,6 +30,14 @@ What is measured
   is filled; ``pneuservo --help``: a fresh process;
 * memory: peak resident memory of a fresh process running a 1000-run batch without
   traces (the parent plus its largest worker), and the traced Python peak;
+* real-time runtime: loop overhead, wake-up lateness per pacing strategy, UDP round trip,
+  fault to 5 V, log writer rate (:mod:`pneuservo.rt.bench`);
+* live view: the loop's lateness with a browser page attached / without (full runs only,
+  :mod:`pneuservo.view.bench`);
+* identification: wall time, recovery error and held-back NRMSE of a fit to 60 s of
+  simulated logs (full runs only, :mod:`pneuservo.identify.bench`);
+* tuning: trials per minute and the storages' cost per trial; with ``--tuning`` what
+  tuning buys on several rigs (:mod:`pneuservo.bench.tuning`);
 * C references: the two C programs of ``reference_c/`` (a comparable 10-state pneumatic
   closed loop, single and SIMD batch), built with the system compiler and timed in the same
   run, and the ratios of pneuservo's figures to them (:mod:`~pneuservo.bench.c_reference`).
@@ -60,9 +68,12 @@ __all__ = ["Measurement", "BenchReport", "TARGETS", "run_benchmarks", "bench_pla
            "bench_plant_compile", "bench_c_references", "bench_robustness"]
 
 
-def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = None) -> BenchReport:
+def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = None,
+                   tuning: bool = False) -> BenchReport:
     """Run every benchmark; ``quick`` uses tiny sizes (a smoke run, not figures to quote).
 
+    ``tuning`` adds what tuning buys (:func:`pneuservo.bench.tuning.bench_tuning_quality`:
+    hundreds of trials on several rigs, about 10 minutes; a few dozen with ``quick``).
     ``progress(name)`` is called before each benchmark starts. The C references are timed
     right before the pneuservo figures they are compared with, so that each ratio's two
     numbers see the same machine load.
@@ -108,9 +119,19 @@ def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = 
     out.append(bench_help(1 if quick else 3))
     say("memory of a batch")
     out.append(bench_memory(20 if quick else 1000, 3.0 if quick else 10.0))
+    from ..identify.bench import bench_identify
     from ..rt.bench import bench_realtime
+    from ..view.bench import bench_view
+    from .tuning import bench_tuning_quality, bench_tuning_throughput
 
     out.extend(Measurement(**d) for d in bench_realtime(quick, say))
+    if not quick:  # tens of seconds each (alone: python -m pneuservo.view.bench --quick, bench_identify(True))
+        out.extend(Measurement(**d) for d in bench_view(quick, say))
+        say("identification from 60 s of simulated logs")
+        out.extend(Measurement(**d) for d in bench_identify(quick))
+    out.extend(bench_tuning_throughput(quick, say))
+    if tuning:
+        out.extend(bench_tuning_quality(quick, say))
     if quick:  # compiling everything from scratch takes tens of seconds: warm start only
         say("warm start")
         out.append(bench_warm_start(3.0, 1, prefill=False))

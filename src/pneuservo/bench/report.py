@@ -44,8 +44,10 @@ class Measurement:
     @property
     def margin(self) -> float | None:
         """measured / target for a "≥" target, target / measured for a "≤" one."""
-        if self.target is None or not math.isfinite(self.value) or self.value <= 0:
+        if self.target is None or not math.isfinite(self.value) or self.value < 0:
             return None
+        if self.value == 0:  # nothing at all: meets any "≤" target, misses any "≥" one
+            return math.inf if self.direction == "<=" else 0.0
         return self.value / self.target if self.direction == ">=" else self.target / self.value
 
     @property

@@ -16,6 +16,9 @@ def bench(
     out: Annotated[Path, typer.Option("--out", help="JSON file for the measurements.")] = Path("out/bench.json"),
     quick: Annotated[bool, typer.Option("--quick", help="Tiny sizes: a smoke run in seconds (no cold start); not figures to quote.")] = False,
     force: Annotated[bool, typer.Option("--force", help="Replace an existing JSON file.")] = False,
+    tuning: Annotated[bool, typer.Option("--tuning", help="Also measure what tuning buys: 400-trial studies on the "
+                                         "paper's rig and on sampled rigs, robust mode, other rig sizes "
+                                         "(about 10 minutes more).")] = False,
 ) -> None:
     """Measure speed, start-up time and memory against the project's targets (table + JSON)."""
     with user_errors():
@@ -28,7 +31,7 @@ def bench(
         console = Console(width=max(Console().width, 120))
         # plain progress lines, no spinner: a spinner's refresh thread would make the batch
         # benchmark spawn (not fork) its workers and time their start-up instead
-        report = run_benchmarks(quick=quick, progress=lambda name: console.print(f"[dim]… {name}[/]"))
+        report = run_benchmarks(quick=quick, tuning=tuning, progress=lambda name: console.print(f"[dim]… {name}[/]"))
         console.print(report.table())
         for note in report.machine.get("notes", []):
             console.print(f"[yellow]note:[/] {note}", highlight=False, soft_wrap=True)
