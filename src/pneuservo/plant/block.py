@@ -93,7 +93,18 @@ def _tuple_loader(name: str, row0: int, n: int, fixed: dict[int, str] | None = N
     return simd_inline(namespace[name])
 
 
+def _tuple_storer(name: str, row0: int, n: int):
+    """A compiled ``f(W, j, values)`` writing the n-tuple ``values`` to rows row0 … row0+n-1 of
+    lane j, element by element at constant offsets (as :func:`_tuple_loader`, for stores)."""
+    lines = "".join(f"    W[j + {(row0 + i) * LANES}] = values[{i}]\n" for i in range(n))
+    source = f"def {name}(W, j, values):\n{lines}"
+    namespace: dict = {}
+    exec(compile(source, f"<pneuservo.plant.block.{name}>", "exec"), namespace)  # noqa: S102 - our own template
+    return simd_inline(namespace[name])
+
+
 _load_state = _tuple_loader("_load_state", ROW_STATE, N_STATE)
+_store_state = _tuple_storer("_store_state", ROW_STATE, N_STATE)
 _load_inputs = _tuple_loader("_load_inputs", ROW_INPUT, N_INPUT)
 _load_params = _tuple_loader("_load_params", ROW_PARAM, N_PARAM, _FIXED_PARAMS)
 _load_filter = _tuple_loader("_load_filter", ROW_FILTER, N_FILTER)
@@ -106,16 +117,7 @@ def block_substep(W, h):
     wide_vectors()  # AVX-512: all 8 lanes per instruction
     for j in range(LANES):
         xn = _rk4_tuple(_load_state(W, j), _load_inputs(W, j), _load_params(W, j), h)
-        W[j] = xn[0]
-        W[j + LANES] = xn[1]
-        W[j + 2 * LANES] = xn[2]
-        W[j + 3 * LANES] = xn[3]
-        W[j + 4 * LANES] = xn[4]
-        W[j + 5 * LANES] = xn[5]
-        W[j + 6 * LANES] = xn[6]
-        W[j + 7 * LANES] = xn[7]
-        W[j + 8 * LANES] = xn[8]
-        W[j + 9 * LANES] = xn[9]
+        _store_state(W, j, xn)
 
 
 # the sensor-state rows a filter step writes (memories 1 and 2, output) for x, p1, p2
@@ -132,16 +134,7 @@ def block_advance(W, h, n_sub):
     for _ in range(n_sub):
         for j in range(LANES):
             xn = _rk4_tuple(_load_state(W, j), _load_inputs(W, j), _load_params(W, j), h)
-            W[j] = xn[0]
-            W[j + LANES] = xn[1]
-            W[j + 2 * LANES] = xn[2]
-            W[j + 3 * LANES] = xn[3]
-            W[j + 4 * LANES] = xn[4]
-            W[j + 5 * LANES] = xn[5]
-            W[j + 6 * LANES] = xn[6]
-            W[j + 7 * LANES] = xn[7]
-            W[j + 8 * LANES] = xn[8]
-            W[j + 9 * LANES] = xn[9]
+            _store_state(W, j, xn)
             f = _load_filter(W, j)
             b0, b1, b2, a1, a2 = _load_filter_coefs(W, j)
             y, w1, w2 = biquad_step(xn[0], b0, b1, b2, a1, a2, f[0], f[1])
