@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pneuservo.plant.block import LANES
-from pneuservo.sim import batch
+from pneuservo.sim import batch, parallel
 from pneuservo.sim.batch import Variant, parallel_map, run_batch, shutdown_workers
 from pneuservo.sim.result import LazySignals, SimResult
 from pneuservo.sim.run import run_scenario
@@ -38,9 +38,9 @@ def test_a_main_function_newer_than_the_workers_gets_new_workers():
         return None
 
     made_later.__module__, made_later.__qualname__ = "__main__", "made_later"
-    assert not batch._forked_with({}, (made_later,))
-    assert batch._forked_with({"made_later": made_later}, (made_later,))
-    assert batch._forked_with({}, (_pid, 3, "x"))  # importable functions and plain values need nothing
+    assert not parallel._forked_with({}, (made_later,))
+    assert parallel._forked_with({"made_later": made_later}, (made_later,))
+    assert parallel._forked_with({}, (_pid, 3, "x"))  # importable functions and plain values need nothing
 
 
 def _items(n_apc, n_pid):
