@@ -127,7 +127,7 @@ class _Trace:
             setattr(self, name, value)
 
     def result(self) -> Any:
-        from .run import result_from_parts
+        from .record import result_from_parts
 
         return result_from_parts(self.scenario, self.rig, self.t, self.ref, self.record, self.description, self.rec)
 

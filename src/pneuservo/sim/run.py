@@ -1,8 +1,9 @@
 """Run a :class:`~pneuservo.sim.scenario.Scenario`: build rig, references, controller; loop; wrap.
 
-(About 650 lines: a run's assembly — including the memoised tables and templates a batch
-prepares its runs from — its loop call and its result; one path from scenario to result,
-which run_scenario, the batch and the real-time runtime share.)
+(About 600 lines: a run's assembly — including the memoised tables and templates a batch
+prepares its runs from — and its loop call; one path from scenario to result, which
+run_scenario, the batch and the real-time runtime share. The record table becomes a
+SimResult in sim/record.py.)
 
 :func:`run_scenario` is the one entry point the CLI, the experiments and the batch
 runner use. It assembles the rig from the default rig plus the scenario's overrides,
@@ -24,17 +25,13 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .. import __version__
 from ..layouts import Ref, RigState
 from ..params import ParameterError, deep_merge, from_dict, to_dict
-from ..plant.cylinder import atmospheric_force, net_force
 from ..plant.rig import Rig
 from ..plant.rig_params import RigParam, RigParams, default_rig
 from ..plant.sensors import draw_sensor_noise, new_sensor_state, sensors_init
 from ..plant.valve import ValveParam
 from .closed_loop import (
-    N_COL,
-    PLANT_COLUMNS,
     KernelController,
     LoopArrays,
     RecordColumn,
@@ -43,13 +40,14 @@ from .closed_loop import (
 )
 from .disturbances import DistColumn, SensorNoise, build_disturbance_table
 from .guards import check_run_memory
+from .record import result_from_parts
 from .references import build_reference_table
-from .result import LazySignals, SimResult
+from .result import SimResult
 from .scenario import Calibration, ControllerKind, Mode, Scenario
 
 __all__ = ["run_scenario", "run_setup", "learn_deadband", "prepare_learning", "learned_calibration",
            "needs_own_learning", "resolve_calibration", "build_rig", "build_controller", "RunSetup", "prepare_run",
-           "prepare_batch_run", "prepare_batch_learning", "draw_noise", "result_from_record", "result_from_parts", "raise_divergence", "check_scenario"]
+           "prepare_batch_run", "prepare_batch_learning", "draw_noise", "result_from_record", "raise_divergence", "check_scenario"]
 
 
 def build_rig(scenario: Scenario, base: RigParams | None = None) -> RigParams:
@@ -407,16 +405,6 @@ def prepare_batch_run(scenario: Scenario, calibration: Any = None, rig_base: Rig
     return _instantiate(_template(scenario, calibration, rig_base), scenario, own_tables=False, draw=False)
 
 
-def _rig_dict(rig: RigParams) -> dict:
-    """``to_dict(rig)`` for result metadata: memoised per rig (as JSON), a fresh copy each time."""
-    return json.loads(_rig_json(rig))
-
-
-@functools.lru_cache(maxsize=256)
-def _rig_json(rig: RigParams) -> str:
-    return json.dumps(to_dict(rig))
-
-
 def result_from_record(setup: RunSetup, rec: np.ndarray) -> SimResult:
     """Name and unit every column of a record table; add references and chamber forces.
 
@@ -426,75 +414,6 @@ def result_from_record(setup: RunSetup, rec: np.ndarray) -> SimResult:
     """
     c = setup.controller
     return result_from_parts(setup.scenario, setup.rig, setup.t, setup.arrays.ref, c.record, c.description, rec)
-
-
-def result_from_parts(sc: Scenario, rig: RigParams, t: np.ndarray, ref: np.ndarray, record: tuple, description: dict,
-                      rec: np.ndarray) -> SimResult:
-    """:func:`result_from_record` from the parts of a setup it reads: scenario, rig, sample
-    times (s), reference table, the controller's recorded ``(name, unit, index)`` and its
-    description."""
-    a1, a2 = rig.cylinder.area_base, rig.cylinder.area_rod
-    signals = LazySignals(rec.shape[0], {})
-    units: dict[str, str] = {}
-
-    def add(name: str, unit: str, make: Callable[..., np.ndarray], *args: Any) -> None:
-        signals.add(name, functools.partial(make, *args))
-        units[name] = unit
-
-    for j, (name, unit) in enumerate(PLANT_COLUMNS):
-        add(name, unit, _column, rec, j)
-    for j, (name, unit, _) in enumerate(record):
-        add(name, unit, _column, rec, N_COL + j)
-    if sc.mode is Mode.POSITION:
-        for name, col, unit in (("x_d", Ref.X_D, "m"), ("v_d", Ref.V_D, "m/s"), ("a_d", Ref.A_D, "m/s²")):
-            add(name, unit, _column_copy, ref, col)
-        add("e_x", "m", _difference, signals, "x", "x_d")
-    elif sc.mode is Mode.FORCE_CHAMBER and "f1_d" not in signals:
-        add("f1_d", "N", _column_copy, ref, Ref.F1_D)
-        add("f2_d", "N", _column_copy, ref, Ref.F2_D)
-    elif sc.mode is Mode.FORCE_NET:
-        add("FN_ref", "N", _column_copy, ref, Ref.FN_D)
-    add("f1", "N", _scaled, signals, "p1", a1)
-    add("f2", "N", _scaled, signals, "p2", a2)
-    add("F", "N", _net, signals, atmospheric_force(a1, a2, rig.supply.atmospheric_pressure))
-    if "f1_d" in signals:
-        add("f1_err", "N", _difference, signals, "f1", "f1_d")
-        add("f2_err", "N", _difference, signals, "f2", "f2_d")
-    return SimResult.lazy(t, signals, units, functools.partial(_result_metadata, sc, rig, description))
-
-
-# the signals of result_from_record, each what the table held or one array operation on them
-def _column(rec: np.ndarray, j: int) -> np.ndarray:
-    return rec[:, j]
-
-
-def _column_copy(table: np.ndarray, j: int) -> np.ndarray:
-    return table[:, j].copy()
-
-
-def _difference(signals: Any, a: str, b: str) -> np.ndarray:
-    return signals[a] - signals[b]
-
-
-def _scaled(signals: Any, name: str, factor: float) -> np.ndarray:
-    return signals[name] * factor
-
-
-def _net(signals: Any, f_atm: float) -> np.ndarray:
-    return net_force(signals["f1"], signals["f2"], f_atm)
-
-
-def _result_metadata(sc: Scenario, rig: RigParams, description: dict) -> dict:
-    from .scenario import scenario_to_dict
-
-    return {
-        "pneuservo_version": __version__,
-        "scenario": scenario_to_dict(sc),
-        "rig": _rig_dict(rig),
-        "controller": copy.deepcopy(description),
-        "mode": sc.mode.value,
-        "title": f"{sc.name} — {sc.controller.value}" + (f" (paper {sc.paper_figure})" if sc.paper_figure else ""),
-    }
 
 
 def run_setup(setup: RunSetup, progress: Callable[[int], Any] | None = None,
