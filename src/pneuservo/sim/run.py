@@ -19,7 +19,6 @@ import copy
 import dataclasses
 import functools
 import json
-from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -40,6 +39,7 @@ from .closed_loop import (
 )
 from .disturbances import DistColumn, SensorNoise, build_disturbance_table
 from .guards import check_run_memory
+from .memo import BoundedMemo
 from .record import result_from_parts
 from .references import build_reference_table
 from .result import SimResult
@@ -233,41 +233,9 @@ class _RunTemplate:
     noise_std: np.ndarray
 
 
-class _BoundedMemo:
-    """A least-recently-used memo holding at most ``max_bytes`` of array data."""
-
-    def __init__(self, max_bytes: float) -> None:
-        self.max_bytes = max_bytes
-        self._items: OrderedDict[Any, tuple[Any, int]] = OrderedDict()
-        self._bytes = 0
-
-    def get(self, key: Any) -> Any:
-        hit = self._items.get(key)
-        if hit is None:
-            return None
-        self._items.move_to_end(key)
-        return hit[0]
-
-    def put(self, key: Any, value: Any, nbytes: int) -> None:
-        if nbytes > self.max_bytes:
-            return
-        old = self._items.pop(key, None)
-        if old is not None:
-            self._bytes -= old[1]
-        self._items[key] = (value, nbytes)
-        self._bytes += nbytes
-        while self._bytes > self.max_bytes:
-            _, (_, dropped) = self._items.popitem(last=False)
-            self._bytes -= dropped
-
-    def clear(self) -> None:
-        self._items.clear()
-        self._bytes = 0
-
-
 #: memoised run templates (a batch of one scenario over many seeds builds it once; the tables
 #: they hold are memoised, and counted, in _TABLES)
-_TEMPLATES = _BoundedMemo(16e6)
+_TEMPLATES = BoundedMemo(16e6)
 #: scenario fields that do not change what a run computes (the seed is drawn per run)
 _NOT_IN_TEMPLATE = ("seed", "name", "description", "paper_figure", "metrics_start")
 
@@ -335,7 +303,7 @@ def _build_template(scenario: Scenario, calibration: Any, rig_base: RigParams | 
 
 #: memoised time, reference and disturbance tables (shared by the templates of runs that differ
 #: in their controller or rig but not in their reference, or not in their disturbances and supply)
-_TABLES = _BoundedMemo(64e6)
+_TABLES = BoundedMemo(64e6)
 
 
 def _tables(scenario: Scenario, rig: RigParams, n: int, period: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -512,7 +480,7 @@ def check_scenario(scenario: Scenario, rig_base: RigParams | None = None) -> Rig
 
 
 #: (scenario key, base rig) → rig of the scenarios checked (a repeated run checks nothing new)
-_CHECKED = _BoundedMemo(4e6)
+_CHECKED = BoundedMemo(4e6)
 
 
 def _check_scenario(scenario: Scenario, rig_base: RigParams | None, scenario_key: str | None = None) -> RigParams:
