@@ -31,7 +31,7 @@ import time
 from typing import Any
 
 __all__ = ["MAGIC", "VERSION", "HEADER", "ROWS_HEAD", "HELLO", "ROWS", "END", "OUTCOME", "STOP", "STOP_ACK",
-           "MAX_PAYLOAD", "new_nonce", "json_safe", "pack_json", "unpack", "decimation_for", "FeedPublisher", "send_outcome",
+           "MAX_PAYLOAD", "new_nonce", "loop_cpus", "json_safe", "pack_json", "unpack", "decimation_for", "FeedPublisher", "send_outcome",
            "PlantFeed", "PLANT_COLUMNS"]
 
 MAGIC = b"PSVF"
@@ -45,6 +45,20 @@ HELLO, ROWS, END, OUTCOME, STOP, STOP_ACK = 1, 2, 3, 4, 5, 6
 MAX_PAYLOAD = 60_000
 #: how often the run's description is sent again, s (a view started mid-run learns of the run within it)
 HELLO_INTERVAL = 1.0
+
+
+def loop_cpus(pid: Any) -> list[int] | None:
+    """The CPUs process ``pid`` (the loop's) may run on now, or None (not this machine's, no such call).
+
+    Read again at every HELLO: the loop pins itself (``[io.timing] cpu``) after its log writer
+    started; a view on this machine keeps off those CPUs (docs/view.md).
+    """
+    if not isinstance(pid, int) or not hasattr(os, "sched_getaffinity"):
+        return None
+    try:
+        return sorted(os.sched_getaffinity(pid))
+    except OSError:
+        return None
 
 
 def new_nonce() -> int:
@@ -174,6 +188,9 @@ class FeedPublisher:
         now = time.monotonic()
         if force or now >= self._hello_due:
             self._hello_due = now + HELLO_INTERVAL
+            cpus = loop_cpus(self.hello_body.get("pid"))
+            if cpus is not None:
+                self.hello_body["loop_cpus"] = cpus
             self._send(pack_json(HELLO, self.nonce, self.hello_body))
 
     def rows(self, cols, final: bool = False) -> None:

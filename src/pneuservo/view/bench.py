@@ -7,9 +7,13 @@ to a ``pneuservo view`` in another. Runs alternate between no page open ("withou
 headless Chromium page showing the run's live charts ("with"), in pairs whose order
 alternates, so that a change of this shared machine's load falls on both. Each figure is a
 dict with the fields of :class:`pneuservo.bench.report.Measurement`; the full run repeats it with the loop's real-time
-settings (SCHED_FIFO, mlockall, frozen GC: ``_rt`` figures). The details hold every
-run's lateness percentiles, missed periods, the load average before and after each run and
-the machine. They are figures, never test assertions.
+settings (SCHED_FIFO, mlockall, frozen GC: ``_rt`` figures), and with them and the
+recommended placement (``_rt_pinned``, docs/view.md): the loop pinned to one CPU
+(``[io.timing] cpu``, the last CPU by default), the view moving itself off it on its own
+(:mod:`pneuservo.view.cpus`, learnt from the run's feed) and the browser started off it
+(``sched_setaffinity`` around its launch, as ``taskset -c 0 chromium`` would). The details hold every
+run's lateness percentiles, missed periods, the load average before and after each run, the
+hypervisor's steal time during it and the machine. They are figures, never test assertions.
 """
 
 from __future__ import annotations
@@ -29,10 +33,14 @@ from typing import Any, Callable
 
 from .server import PAGE_INTERVAL
 
-__all__ = ["bench_view", "TARGETS", "CHROMIUM_ARGS"]
+__all__ = ["bench_view", "TARGETS", "CONFIGS", "CHROMIUM_ARGS"]
 
 #: issue 14: the loop's lateness with a browser attached within 10 % of without (ratio of the p99s)
-TARGETS = {"view_lateness_p99_ratio": (1.10, "-", "<="), "view_lateness_p99_ratio_rt": (1.10, "-", "<=")}
+TARGETS = {"view_lateness_p99_ratio": (1.10, "-", "<="), "view_lateness_p99_ratio_rt": (1.10, "-", "<="),
+           "view_lateness_p99_ratio_rt_pinned": (1.10, "-", "<=")}
+#: the configurations measured: figure suffix, the loop's real-time settings, the loop pinned to a CPU (the
+#: recommended one, docs/view.md: ``[io.timing] cpu``, the view off it on its own, the browser started off it)
+CONFIGS = (("", False, False), ("_rt", True, False), ("_rt_pinned", True, True))
 #: Debian's Chromium, headless, never reaching the network
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
@@ -43,6 +51,7 @@ realtime = true
 [io.timing]
 strategy = "sleep_spin"
 realtime = {realtime}
+cpu = {cpu}
 [io.feed]
 port = {port}
 [io.safety]
@@ -98,10 +107,21 @@ def _start_view(folder: Path):
     raise RuntimeError(f"the view did not start: {(folder / 'view.out').read_text()}")
 
 
+def _steal_s() -> float:
+    """CPU time the hypervisor gave to others while this VM wanted it (``steal`` of ``/proc/stat``, all CPUs), s."""
+    try:
+        with open("/proc/stat", encoding="ascii") as fh:
+            fields = fh.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return math.nan
+
+
 def _run(folder: Path, io: Path, duration: float, label: str) -> dict[str, Any]:
-    """One ``pneuservo run`` in its own process; its timing summary and the load around it."""
+    """One ``pneuservo run`` in its own process; its timing summary, the load and the steal time around it."""
     out = folder / label
     load_before = list(os.getloadavg())
+    steal = _steal_s()
     subprocess.run([sys.executable, "-m", "pneuservo.rt", "run", "position_adaptive", "--io", str(io), "--out",
                     str(out), "--set", "calibration=none", "--set", f"duration={duration}", "--set",
                     f"metrics_start={duration / 2}", "--no-status"], capture_output=True, timeout=duration * 10 + 120)
@@ -109,11 +129,41 @@ def _run(folder: Path, io: Path, duration: float, label: str) -> dict[str, Any]:
     t = summary["timing"]
     return {"label": label, "lateness_us": t["lateness_us"], "misses_per_10k": t["misses_per_10k"],
             "periods": t["periods"], "load_before": load_before, "load_after": list(os.getloadavg()),
+            "steal_s": _steal_s() - steal,
             "message": summary["message"]}
 
 
-def bench_view(quick: bool = False, progress: Callable[[str], Any] | None = None) -> list[dict[str, Any]]:
-    """The figures (see the module docstring); ``quick``: one pair of 2 s runs, else three pairs of 10 s runs."""
+def _cpus_of(pid: int) -> str:
+    """``Cpus_allowed_list`` of process ``pid`` (the details say where the view and the browser ran)."""
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as fh:
+            return next((line.split(":", 1)[1].strip() for line in fh if line.startswith("Cpus_allowed_list")), "?")
+    except OSError:
+        return "?"
+
+
+def _children(pid: int) -> list[int]:
+    """Every descendant of ``pid`` (the browser's processes under Playwright's driver)."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            with open(f"/proc/{p}/task/{p}/children", encoding="ascii") as fh:
+                kids = [int(x) for x in fh.read().split()]
+        except OSError:
+            kids = []
+        out.extend(kids)
+        todo.extend(kids)
+    return out
+
+
+def bench_view(quick: bool = False, progress: Callable[[str], Any] | None = None, only: tuple[str, ...] = (),
+               loop_cpu: int | None = None) -> list[dict[str, Any]]:
+    """The figures (see the module docstring); ``quick``: one pair of 2 s runs, else three pairs of 10 s runs.
+
+    ``only``: the suffixes of :data:`CONFIGS` to measure (default: ``""`` when quick, all otherwise);
+    ``loop_cpu``: the CPU the pinned configuration's loop runs on (default: the last one).
+    """
     say = progress or (lambda name: None)
     machine = _machine()
     duration, pairs = (2.0, 1) if quick else (10.0, 3)
@@ -128,31 +178,48 @@ def bench_view(quick: bool = False, progress: Callable[[str], Any] | None = None
     except ImportError:
         return [_figure("view_lateness_p99_ratio", math.nan, "-", description,
                         {"skipped": "the playwright package is not installed", "machine": machine})]
+    allowed = sorted(os.sched_getaffinity(0))
+    cpu = allowed[-1] if loop_cpu is None else int(loop_cpu)
+    wanted = only or (("",) if quick else tuple(c[0] for c in CONFIGS))
+    configs = [c for c in CONFIGS if c[0] in wanted and (not c[2] or len(allowed) > 1)]
     folder = Path(tempfile.mkdtemp(prefix="pneuservo-bench-view-"))
-    configs = (("", False),) if quick else (("", False), ("_rt", True))
-    runs: dict[str, list[dict[str, Any]]] = {suffix: [] for suffix, _ in configs}
+    runs: dict[str, list[dict[str, Any]]] = {suffix: [] for suffix, _, _ in configs}
+    where: dict[str, dict[str, Any]] = {}
     view = log = None
     version = "?"
     try:
         view, log, url, feed_port = _start_view(folder)
-        for suffix, realtime in configs:
+        for suffix, realtime, pinned in configs:
             io = folder / f"io{suffix}.toml"
-            io.write_text(_IO.format(port=feed_port, realtime=str(realtime).lower()))
-        _run(folder, folder / "io.toml", 0.5, "warm_up")  # kernels loaded, files cached before the first measured run
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
+            io.write_text(_IO.format(port=feed_port, realtime=str(realtime).lower(), cpu=cpu if pinned else -1))
+        _run(folder, folder / f"io{configs[0][0]}.toml", 0.5, "warm_up")  # kernels loaded, files cached before the first measured run
+        # the unpinned configurations first: the view moves off a pinned loop's CPU (view/cpus.py) and stays there
+        for suffix, _, pinned in configs:
+            io = folder / f"io{suffix}.toml"
+            if pinned:  # the view learns the loop's CPU from the run's feed (its second HELLO, 1 s in)
+                _run(folder, io, 1.5, f"warm_up{suffix}")
+            off = [c for c in allowed if c != cpu] if pinned else allowed
+            os.sched_setaffinity(0, off)  # Playwright's driver, and the browser it starts, inherit it
+            try:
+                pw = sync_playwright().start()
+                browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
+            finally:
+                os.sched_setaffinity(0, allowed)
             version = browser.version
             try:
-                for suffix, _ in configs:
-                    for pair in range(pairs):
-                        order = ("without", "with") if pair % 2 == 0 else ("with", "without")
-                        for kind in order:
-                            say(f"view: lateness {kind} a browser{' (real-time settings)' if suffix else ''} "
-                                f"({pair + 1}/{pairs})")
-                            runs[suffix].append({"kind": kind, **_measure(browser, url, folder, folder / f"io{suffix}.toml",
-                                                                         duration, f"{kind}{suffix}_{pair}", kind)})
+                kids = _children(os.getpid())
+                where[suffix] = {"loop_cpu": cpu if pinned else None, "view_cpus": _cpus_of(view.pid),
+                                 "browser_cpus": sorted({_cpus_of(k) for k in kids if k != view.pid})}
+                for pair in range(pairs):
+                    order = ("without", "with") if pair % 2 == 0 else ("with", "without")
+                    for kind in order:
+                        say(f"view: lateness {kind} a browser{' (real-time settings)' if suffix else ''}"
+                            f"{f' (loop on CPU {cpu})' if pinned else ''} ({pair + 1}/{pairs})")
+                        runs[suffix].append({"kind": kind, **_measure(browser, url, folder, io, duration,
+                                                                     f"{kind}{suffix}_{pair}", kind)})
             finally:
                 browser.close()
+                pw.stop()
     finally:
         if view is not None:
             view.terminate()
@@ -165,8 +232,9 @@ def bench_view(quick: bool = False, progress: Callable[[str], Any] | None = None
             log.close()
         shutil.rmtree(folder, ignore_errors=True)
     out: list[dict[str, Any]] = []
-    for suffix, realtime in configs:
-        out.extend(_figures(runs[suffix], suffix, realtime, duration, pairs, version, machine))
+    for suffix, realtime, pinned in configs:
+        out.extend(_figures(runs[suffix], suffix, realtime, duration, pairs, version, machine, where.get(suffix, {}),
+                            cpu if pinned else None))
     return out
 
 
@@ -192,7 +260,7 @@ def _measure(browser, url: str, folder: Path, io: Path, duration: float, label: 
 
 
 def _figures(runs: list[dict[str, Any]], suffix: str, realtime: bool, duration: float, pairs: int, version: str,
-             machine: dict[str, Any]) -> list[dict[str, Any]]:
+             machine: dict[str, Any], where: dict[str, Any], cpu: int | None) -> list[dict[str, Any]]:
     def med(kind: str, q: str) -> float:
         return statistics.median(r["lateness_us"][q] for r in runs if r["kind"] == kind)
 
@@ -200,7 +268,9 @@ def _figures(runs: list[dict[str, Any]], suffix: str, realtime: bool, duration: 
         return statistics.median(r["misses_per_10k"] for r in runs if r["kind"] == kind)
 
     setting = "with the real-time settings" if realtime else "no real-time settings"
-    details = {"runs": runs, "pairs": pairs, "duration_s": duration, "browser": f"Chromium {version} (headless)",
+    if cpu is not None:
+        setting += f", the loop pinned to CPU {cpu}, the view and the browser off it"
+    details = {"runs": runs, "cpus": where, "pairs": pairs, "duration_s": duration, "browser": f"Chromium {version} (headless)",
                "feed_rate_hz": 100.0, "page_interval_s": PAGE_INTERVAL, "realtime_settings": realtime, "machine": machine,
                "without": {q: med("without", q) for q in ("p50", "p99", "p99.9", "max")},
                "with": {q: med("with", q) for q in ("p50", "p99", "p99.9", "max")},
@@ -221,8 +291,17 @@ def _figures(runs: list[dict[str, Any]], suffix: str, realtime: bool, duration: 
 
 
 if __name__ == "__main__":  # pragma: no cover - `python -m pneuservo.view.bench [--quick]`
-    quick = "--quick" in sys.argv
-    figures = bench_view(quick, progress=lambda name: print(f"... {name}", file=sys.stderr, flush=True))
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m pneuservo.view.bench")
+    parser.add_argument("--quick", action="store_true", help="one pair of 2 s runs, no real-time settings")
+    parser.add_argument("--only", default=None, help="configurations, comma-separated: none, rt, rt_pinned")
+    parser.add_argument("--loop-cpu", type=int, default=None, help="the pinned loop's CPU (default: the last one)")
+    args = parser.parse_args()
+    names = {"none": "", "rt": "_rt", "rt_pinned": "_rt_pinned"}
+    only = tuple(names[n.strip()] for n in args.only.split(",")) if args.only else ()
+    figures = bench_view(args.quick, progress=lambda name: print(f"... {name}", file=sys.stderr, flush=True),
+                         only=only, loop_cpu=args.loop_cpu)
     for f in figures:
         print(f"{f['name']:32s} {f['value']:12.4g} {f['unit']:4s} {f['description']}")
     print(json.dumps(figures, indent=1, default=float))

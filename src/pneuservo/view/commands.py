@@ -1,4 +1,4 @@
-"""``pneuservo view [--port P] [--bind ADDR] [--feed-port P] [--logs DIR] [LOG ...]``, as a Typer command function.
+"""``pneuservo view [--port P] [--bind ADDR] [--feed-port P] [--logs DIR] [--avoid-cpus auto|none|N,..] [LOG ...]``, as a Typer command function.
 
 User errors raise :class:`~pneuservo.params.ParameterError` (the app prints one red line and
 exits with 2): a port in use, an address that is not this machine's, a log named on the
@@ -40,6 +40,9 @@ def view(
     = DEFAULT_FEED_PORT,
     logs: Annotated[Optional[Path], typer.Option("--logs", help="Folder whose logs the page lists for replay "
                                                  "(default: the current folder).")] = None,
+    avoid_cpus: Annotated[str, typer.Option("--avoid-cpus", help="CPUs the view keeps off: auto (those a run's loop "
+                                            "is pinned to by its io.timing cpu setting, learnt from its feed), none, or CPU "
+                                            "numbers such as 1 or 2,3.")] = "auto",
 ) -> None:
     """Watch running loops and replay finished logs in a browser (live charts, status, Stop)."""
     from ..params import ParameterError
@@ -50,6 +53,7 @@ def view(
         import websockets  # noqa: F401
     except ImportError as exc:
         raise ParameterError(f"pneuservo view needs {exc.name}: pip install 'pneuservo[view]'") from None
+    from .cpus import parse_avoid
     from .server import ViewOptions, ViewServer, is_loopback
 
     for name, value in (("--port", port), ("--feed-port", feed_port)):
@@ -61,7 +65,9 @@ def view(
     preload = tuple(logs_to_open or ())
     if len(preload) > 2:
         raise ParameterError(f"{len(preload)} logs given: a view overlays at most two")
-    server = ViewServer(ViewOptions(bind=bind, port=port, feed_port=feed_port, logs=root, preload=preload), _say)
+    avoid = parse_avoid(avoid_cpus)
+    server = ViewServer(ViewOptions(bind=bind, port=port, feed_port=feed_port, logs=root, preload=preload,
+                                    avoid_cpus=avoid), _say)
     def ready(url: str) -> None:
         if not is_loopback(bind):
             _say("warning", f"serving on {bind}, not only on this machine: anyone who can reach it on the network can "

@@ -216,6 +216,8 @@ class FeedHub:
         self.error = ""
         self._acks: dict[int, asyncio.Event] = {}
         self._watch: asyncio.Task | None = None
+        #: called with every HELLO's body (the view keeps off the loop's CPUs: :mod:`pneuservo.view.cpus`)
+        self.on_hello: Callable[[dict[str, Any]], None] | None = None
 
     # ------------------------------------------------------------------ listening
     async def start(self, sock: socket.socket | None) -> None:
@@ -239,6 +241,8 @@ class FeedHub:
             return
         s = self.by_nonce.get(nonce)
         if kind == proto.HELLO:
+            if self.on_hello is not None and isinstance(body, dict):
+                self.on_hello(body)
             if s is None:
                 s = self._new_session(nonce, body, addr)
             else:

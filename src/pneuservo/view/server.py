@@ -31,6 +31,7 @@ from typing import Any, Callable
 from ..params import ParameterError
 from ..rt.feed import json_safe
 from . import DEFAULT_FEED_PORT, DEFAULT_PORT
+from .cpus import CpuKeeper
 from .feed import FeedHub
 from .replay import LogData, LogError, list_logs, load_log, load_log_bytes, resolve_in
 
@@ -115,6 +116,8 @@ class ViewOptions:
     feed_port: int = DEFAULT_FEED_PORT
     logs: Path = field(default_factory=Path.cwd)
     preload: tuple[Path, ...] = ()
+    #: ``--avoid-cpus``: "auto" (off the CPUs the runs' loops are pinned to), "none", or those CPUs
+    avoid_cpus: str | frozenset[int] = "auto"
 
 
 def _log_id(key: str) -> str:
@@ -135,6 +138,8 @@ class ViewServer:
         self.options = options
         self.say = say
         self.hub = FeedHub(say)
+        self.cpus = CpuKeeper(options.avoid_cpus, say)
+        self.hub.on_hello = self.cpus.hello
         self.logs: collections.OrderedDict[str, LogData] = collections.OrderedDict()
         self.preloaded: list[str] = []
         self.feed_sock: socket.socket | None = None
@@ -328,6 +333,7 @@ class ViewServer:
             os.nice(10)
         except OSError:  # pragma: no cover - lowering one's own priority is always allowed on Linux
             pass
+        self.cpus.start()
         http = bind_http(self.options.bind, self.options.port)
         self.port = http.getsockname()[1]
         self.feed_sock, self.hub.error = bind_feed(self.options.feed_port)

@@ -1,0 +1,64 @@
+"""The view keeps off the loop's CPU: ``--avoid-cpus`` parsing, and the move on a run's HELLO (view/cpus.py)."""
+
+from __future__ import annotations
+
+import os
+import socket
+
+import pytest
+
+from pneuservo.params import ParameterError
+from pneuservo.rt.feed import loop_cpus
+from pneuservo.view.cpus import CpuKeeper, parse_avoid
+
+ALLOWED = sorted(os.sched_getaffinity(0))
+needs_two = pytest.mark.skipif(len(ALLOWED) < 2, reason="needs two CPUs")
+
+
+def test_parse_avoid_words_and_lists():
+    assert parse_avoid("auto") == "auto" and parse_avoid(" None ") == "none"
+    if len(ALLOWED) > 1:
+        assert parse_avoid(str(ALLOWED[-1])) == frozenset({ALLOWED[-1]})
+
+
+@pytest.mark.parametrize("text", ["", "x", "1;2", "99999", ",".join(str(c) for c in ALLOWED)])
+def test_parse_avoid_refuses_in_one_line(text):
+    with pytest.raises(ParameterError) as info:
+        parse_avoid(text)
+    assert "--avoid-cpus" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_loop_cpus_of_this_process():
+    assert loop_cpus(os.getpid()) == ALLOWED
+    assert loop_cpus("not a pid") is None
+
+
+@needs_two
+def test_hello_of_a_pinned_loop_moves_every_thread_off_its_cpu():
+    said = []
+    keeper = CpuKeeper("auto", lambda level, text: said.append(text))
+    loop = ALLOWED[-1]
+    try:
+        keeper.hello({"host": socket.gethostname(), "title": "t", "loop_cpus": ALLOWED})  # not pinned: no move
+        assert os.sched_getaffinity(0) == set(ALLOWED) and not said
+        keeper.hello({"host": "another-machine", "loop_cpus": [loop]})  # another machine's loop: no move
+        assert os.sched_getaffinity(0) == set(ALLOWED)
+        keeper.hello({"host": socket.gethostname(), "title": "t", "loop_cpus": [loop]})
+        for tid in os.listdir("/proc/self/task"):
+            assert loop not in os.sched_getaffinity(int(tid))
+        assert keeper.avoided == {loop} and f"keeping off CPU {loop}" in said[0]
+        keeper.hello({"host": socket.gethostname(), "title": "t", "loop_cpus": ALLOWED})  # sticky
+        assert loop not in os.sched_getaffinity(0)
+    finally:
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                os.sched_setaffinity(int(tid), ALLOWED)
+            except OSError:
+                pass
+
+
+@needs_two
+def test_none_never_moves():
+    keeper = CpuKeeper("none", lambda level, text: None)
+    keeper.hello({"host": socket.gethostname(), "loop_cpus": [ALLOWED[-1]]})
+    assert os.sched_getaffinity(0) == set(ALLOWED)
