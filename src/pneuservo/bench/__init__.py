@@ -4,8 +4,10 @@ Each ``bench_*`` function measures one figure and returns it as a :class:`Measur
 (value, unit, target, direction); :func:`run_benchmarks` runs them all and returns a
 :class:`BenchReport` (a Rich table via :meth:`BenchReport.table`, JSON via
 :meth:`BenchReport.to_json`). Timings are the best of a few repeats (the least disturbed
-by other load); the machine load (``os.getloadavg``) is recorded before and after, since
-on a shared machine it changes the figures.
+by other load), except the figures compared with the C references: those and the C
+programs are timed in turn, in rounds, and each is the median of its rounds (the ratios
+then compare like with like). The machine load (``os.getloadavg``) is recorded before and
+after, since on a shared machine it changes the figures.
 
 What is measured
 ----------------
@@ -98,15 +100,14 @@ def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = 
         else:
             say("deadband calibration for the closed-loop runs")
             cal = nominal_calibration()
-        say("C reference, single run")
-        c_single = refs.single(3.0 if quick else 10.0, 3 if quick else 21)
-        out.extend([c_single] if c_single else [])
-        say("closed loop")
-        out.extend(bench_closed_loop(3.0 if quick else 10.0, 1 if quick else 5, cal))
+        say("closed loop, and the C single run between its rounds")
+        duration = 3.0 if quick else 10.0
+        out.extend(bench_closed_loop(duration, 1 if quick else 5, cal, rounds=1 if quick else 9,
+                                     c_reference=lambda: refs.single(duration, 3 if quick else 5)))
         say("batch throughput: compiled loops")
         out.extend(bench_batch(8 if quick else 256, 3.0 if quick else 10.0, cal, pooled=False))
         say("batch throughput: run_batch, and the C SIMD batch on 2 threads between the 2-worker batches")
-        out.extend(bench_batch(8 if quick else 256, 3.0 if quick else 10.0, cal, kernels=False,
+        out.extend(bench_batch(8 if quick else 256, 3.0 if quick else 10.0, cal, kernels=False, rounds=1 if quick else 3,
                                c_reference=lambda: refs.simd(64 if quick else 1000, 3.0 if quick else 10.0,
                                                              1 if quick else 3)))
     finally:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import statistics
 import time
 from typing import Any, Callable
 
@@ -90,11 +91,17 @@ def nominal_calibration():
     return cal
 
 
-def bench_closed_loop(duration: float = 10.0, repeats: int = 3, calibration: Any = "learn") -> list[Measurement]:
+def bench_closed_loop(duration: float = 10.0, repeats: int = 3, calibration: Any = "learn",
+                      c_reference: Callable[[], Measurement | None] | None = None,
+                      rounds: int = 1) -> list[Measurement]:
     """Real-time factor of the 1 Hz position scenario: compiled loop alone, whole run_scenario.
 
     ``calibration``: a DeadbandCalibration, ``"learn"`` (learn one on the nominal rig first)
-    or None (the controller's initial deadband guess).
+    or None (the controller's initial deadband guess). Each of ``rounds`` rounds times
+    ``c_reference()`` (the C single run, if given) and then ``repeats`` runs of each, and
+    takes the median of the repeats; the figures are the medians over the rounds (the C
+    reference's too), so that a ratio of two of them compares like with like under the same
+    machine load: this VM's speed moves by ±20 % from one second to the next.
     """
     from ..sim.closed_loop import run_kernel_loop
     from ..sim.run import prepare_run, run_scenario
@@ -104,22 +111,46 @@ def bench_closed_loop(duration: float = 10.0, repeats: int = 3, calibration: Any
     sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=duration,
                                                        metrics_start=min(5.0, duration / 2))
     run_scenario(sc, calibration=cal)  # compile / load
-    best_k = math.inf
-    for _ in range(repeats):
+
+    def kernel_time() -> float:
         setup = prepare_run(sc, cal)
         c = setup.controller
         t0 = time.perf_counter()
         run_kernel_loop(setup.arrays, c.kind, c.state, c.params, c.record_index)
-        best_k = min(best_k, time.perf_counter() - t0)
-    best_r = best_time(lambda: run_scenario(sc, calibration=cal), repeats)
+        return time.perf_counter() - t0
+
+    def scenario_time() -> float:
+        t0 = time.perf_counter()
+        run_scenario(sc, calibration=cal)
+        return time.perf_counter() - t0
+
+    kernel, whole, c_runs = [], [], []
+    for _ in range(max(1, rounds)):
+        c = c_reference() if c_reference is not None else None
+        if c is not None:
+            c_runs.append(c)
+        kernel.append(duration / statistics.median(kernel_time() for _ in range(repeats)))
+        whole.append(duration / statistics.median(scenario_time() for _ in range(repeats)))
     n = int(round(duration / 1e-3))
-    return [
-        measurement("closed_loop_rtf_kernel", duration / best_k, "× real time",
-           f"compiled loop, {duration:g} s 1 Hz position scenario, plant 10 kHz, control 1 kHz",
-           us_per_sample=best_k / n * 1e6),
-        measurement("closed_loop_rtf_run_scenario", duration / best_r, "× real time",
-           "whole run_scenario (assembly + loop + result)", us_per_sample=best_r / n * 1e6),
+    rk, rw = statistics.median(kernel), statistics.median(whole)
+    out = [
+        measurement("closed_loop_rtf_kernel", rk, "× real time",
+           f"compiled loop, {duration:g} s 1 Hz position scenario, plant 10 kHz, control 1 kHz "
+           f"(median of {len(kernel)} rounds of {repeats})", us_per_sample=duration / rk / n * 1e6, rounds=kernel),
+        measurement("closed_loop_rtf_run_scenario", rw, "× real time",
+           f"whole run_scenario (assembly + loop + result; median of {len(whole)} rounds of {repeats})",
+           us_per_sample=duration / rw / n * 1e6, rounds=whole),
     ]
+    if c_runs:
+        values = [m.value for m in c_runs]
+        median = sorted(c_runs, key=lambda m: m.value)[len(c_runs) // 2]
+        out.insert(0, Measurement(median.name, statistics.median(values), median.unit,
+                                  f"{median.description}; median of {len(values)} rounds timed between the pneuservo "
+                                  "closed-loop timings", median.target, median.direction,
+                                  {**median.details, "rounds": values,
+                                   "ratio_kernel_per_round": [k / v for k, v in zip(kernel, values)],
+                                   "ratio_run_scenario_per_round": [w / v for w, v in zip(whole, values)]}))
+    return out
 
 
 def _batch_variants(n_runs: int, duration: float, calibration: Any):
@@ -133,7 +164,7 @@ def _batch_variants(n_runs: int, duration: float, calibration: Any):
 
 def bench_batch(n_runs: int = 256, duration: float = 10.0, calibration: Any = "learn",
                 workers: tuple[int, ...] = (1, 2), kernels: bool = True, pooled: bool = True,
-                c_reference: Callable[[], Measurement | None] | None = None) -> list[Measurement]:
+                c_reference: Callable[[], Measurement | None] | None = None, rounds: int = 3) -> list[Measurement]:
     """Simulated seconds per wall second: the compiled kernels alone on one core (vectorised
     blocks and one run at a time, :func:`pneuservo.sim.block.run_setups`; ``kernels``), then
     :func:`~pneuservo.sim.batch.run_batch` (set-up and metrics included) per worker count,
@@ -143,7 +174,8 @@ def bench_batch(n_runs: int = 256, duration: float = 10.0, calibration: Any = "l
     The worker processes persist from batch to batch (as in a tuning loop): the first
     multi-worker batch starts them and is timed apart (``batch_2_cores_first``). With
     ``c_reference`` (a function timing the C SIMD batch) the C reference and the 2-worker
-    batch are timed in turn, twice, so that their ratio sees the same machine load.
+    batch are timed in turn, ``rounds`` times, and each figure is the median of its rounds,
+    so that their ratio sees the same machine load.
     """
     from ..sim.batch import run_batch, shutdown_workers
     from ..sim.block import Workspace, run_setups
@@ -175,22 +207,27 @@ def bench_batch(n_runs: int = 256, duration: float = 10.0, calibration: Any = "l
         name = f"batch_{w}_core" + ("s" if w > 1 else "")
         first = run_batch(variants, workers=w)
         results = []
-        for _ in range(2):
+        for _ in range(rounds):
             if c_reference is not None and w == max(workers):
                 c = c_reference()
                 c_figures.extend([c] if c is not None else [])
             results.append(run_batch(variants, workers=w))
-        res = max(results, key=lambda r: r.throughput)
-        by_workers[w] = res.throughput
-        out.append(measurement(name, res.throughput, "sim s / wall s",
+        throughput = statistics.median(r.throughput for r in results)
+        by_workers[w] = throughput
+        out.append(measurement(name, throughput, "sim s / wall s",
                       f"run_batch, {n_runs} × {duration:g} s runs, {w} worker process{'es' if w > 1 else ''} "
-                      "(kept from batch to batch), set-up and metrics included", wall_s=res.wall_time, runs=n_runs,
+                      f"(kept from batch to batch), set-up and metrics included; median of {rounds}",
+                      wall_s=statistics.median(r.wall_time for r in results), runs=n_runs,
                       all=[r.throughput for r in results]))
         if w > 1:
             out.append(measurement(f"{name}_first", first.throughput, "sim s / wall s",
                           f"as {name}, the first batch (starts the {w} worker processes)", wall_s=first.wall_time))
-    if c_figures:  # the best C figure of the ones timed between the 2-worker batches
-        out.append(max(c_figures, key=lambda m: m.value))
+    if c_figures:  # the median of the C figures timed between the 2-worker batches
+        values = [m.value for m in c_figures]
+        m0 = c_figures[0]
+        out.append(Measurement(m0.name, statistics.median(values), m0.unit,
+                               f"{m0.description}; median of {len(values)} rounds timed between the {max(workers)}-worker "
+                               "batches", m0.target, m0.direction, {**m0.details, "rounds": values}))
     if 1 in by_workers and len(by_workers) > 1:
         w = max(by_workers)
         out.append(measurement(f"batch_scaling_{w}_vs_1", by_workers[w] / by_workers[1], "×",
