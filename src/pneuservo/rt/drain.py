@@ -1,15 +1,15 @@
 """The log writer's own process: drains the shared-memory ring into an Arrow IPC stream; reads such a stream back.
 
-The research notes (``../shared/research/realtime.md`` §4) measured that a thread formatting
-text in the loop's process makes every period miss (it holds the GIL), so the loop only
-copies one row per period into a preallocated ring in shared memory
-(:mod:`pneuservo.rt.recorder`) and this process, started before the run, does the rest:
-every ``interval`` seconds it takes the rows written since the last time, appends them to
-the stream file as one record batch and flushes it, and (optionally) redraws the live
-status line. It ignores SIGINT (a Ctrl-C on the terminal reaches the whole process group:
-the loop handles it and tells this process when to finish), finishes on its own when the
-loop's process dies, and always closes the stream properly, so the file is complete and
-readable however the run ended. It imports only NumPy and pyarrow (and Rich for the status).
+A thread formatting text in the loop's process was measured to make every period miss (it
+holds the GIL; docs/realtime.md, "Timing"), so the loop only copies one row per period into
+a preallocated ring in shared memory (:mod:`pneuservo.rt.recorder`) and this process,
+started before the run, does the rest: every ``interval`` seconds it takes the rows written
+since the last time, appends them to the stream file as one record batch and flushes it, and
+(optionally) redraws the live status line. It ignores SIGINT (a Ctrl-C on the terminal
+reaches the whole process group: the loop handles it and tells this process when to finish),
+finishes on its own when the loop's process dies, and always closes the stream properly, so
+the file is complete and readable however the run ended. It imports only NumPy and pyarrow
+(and Rich for the status).
 
 It also sends the live feed (:mod:`pneuservo.rt.feed`): after each drain, the decimated
 rows to ``pneuservo view``; between drains it waits on the feed's socket instead of

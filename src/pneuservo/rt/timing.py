@@ -1,11 +1,11 @@
 """Clocks and pacers: absolute deadlines ``t0 + k·T`` on CLOCK_MONOTONIC.
 
-The measurements in ``../shared/research/realtime.md`` §4 on this kind of machine chose the
-default: sleep with an *absolute* ``clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`` (a
-relative sleep accumulates its own latency; the standard library has no absolute sleep, so
-it is called through ctypes) until ``spin`` (200 µs) before the deadline, then busy-wait on
-the clock. A whole-period spin is kept as an option but refused with SCHED_FIFO (RT
-throttling stalls it for ~50 ms every second).
+The measurements on this kind of machine (docs/realtime.md, "Timing") chose the default:
+sleep with an *absolute* ``clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`` (a relative
+sleep accumulates its own latency; the standard library has no absolute sleep, so it is
+called through ctypes) until ``spin`` (200 µs) before the deadline, then busy-wait on the
+clock. A whole-period spin is kept as an option but refused with SCHED_FIFO (RT throttling
+stalls it for ~50 ms every second).
 
 A pacer never catches up: when a wake-up is more than ``late_limit`` periods late, every
 deadline already past counts as missed and the pacer waits for the next one still ahead
