@@ -125,3 +125,70 @@ def test_batch_rows_do_not_depend_on_the_chunking():
                                              and math.isnan(z[k]))
             assert same, k
     shutdown_workers()
+
+
+_SCRIPT = """
+from pneuservo.sim.parallel import parallel_map, _mp_context
+def tag(x):
+    return ("old", x)
+first, _ = parallel_map(tag, [1, 2, 3, 4], workers=2)
+def tag(x):  # redefined in the script after the workers were forked
+    return ("new", x)
+second, _ = parallel_map(tag, [1, 2, 3, 4], workers=2)
+def later(x):  # defined after the fork
+    return ("later", x)
+third, _ = parallel_map(later, [1, 2, 3, 4], workers=2)
+print(_mp_context().get_start_method(), [r[0] for r in first + second + third])
+"""
+
+
+def test_a_script_function_redefined_or_defined_after_the_workers_forked_runs_as_it_is_now():
+    """parallel_map's function travels inside its tasks: forked workers that predate its
+    current definition are replaced, not left to run the old one (or fail to find it)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _SCRIPT], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    method, tags = out.stdout.split(" ", 1)
+    assert tags.strip() == str(["old"] * 4 + ["new"] * 4 + ["later"] * 4), (method, tags)
+
+
+def test_a_call_with_fewer_tasks_than_workers_keeps_the_pool():
+    shutdown_workers()
+    try:
+        big, _ = parallel_map(_pid, range(8), workers=2)
+        small, used = parallel_map(_pid, range(1), workers=2, chunks_per_worker=1)
+        assert used == 1 or set(small) <= set(big)  # one task: in process, or on a worker of the same pool
+        again, _ = parallel_map(_pid, range(8), workers=2)
+        assert set(again) <= set(big)  # not restarted by the small call
+    finally:
+        shutdown_workers()
+
+
+def test_a_kept_trace_owns_its_times_and_parameters_of_a_prepared_run_are_its_own():
+    from pneuservo.sim.run import prepare_batch_run, prepare_run
+
+    res = run_batch([Variant(BASE.replace(seed=5))], workers=1, keep_traces=True)
+    t_before = prepare_batch_run(BASE.replace(seed=6)).t.copy()
+    res.traces[0].t += 5.0  # the user's copy: the memoised times of the scenario are not touched
+    assert np.array_equal(prepare_batch_run(BASE.replace(seed=6)).t, t_before)
+    a, b = prepare_run(BASE.replace(seed=7)), prepare_run(BASE.replace(seed=8))
+    a.controller.params[0] += 1.0
+    assert a.controller.obj.params is a.controller.params and b.controller.params[0] != a.controller.params[0]
+
+
+def test_the_template_memo_counts_the_tables_it_keeps_alive(monkeypatch):
+    from pneuservo.sim import run as run_module
+
+    monkeypatch.setattr(run_module._TEMPLATES, "max_bytes", 200e3)
+    run_module._TEMPLATES.clear()
+    try:
+        for kpa in range(540, 700, 4):  # 40 rigs that differ only in supply: each its own disturbance table
+            run_module.prepare_batch_run(BASE.replace(rig={"supply": {"pressure": kpa * 1e3}}))
+        held = {id(a): a.nbytes for tpl, _ in run_module._TEMPLATES._items.values()
+                for a in (tpl.t, tpl.arrays.ref, tpl.arrays.dist)}
+        assert len(run_module._TEMPLATES._items) >= 1
+        assert sum(held.values()) <= run_module._TEMPLATES.max_bytes  # what the kept templates keep alive
+    finally:
+        run_module._TEMPLATES.clear()

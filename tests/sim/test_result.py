@@ -74,3 +74,19 @@ def test_plot_returns_figure():
     import matplotlib.pyplot as plt
 
     plt.close(fig)
+
+
+def test_a_lazy_signal_whose_maker_failed_stays_readable_once_its_input_is_back():
+    import numpy as np
+
+    from pneuservo.sim.result import LazySignals
+
+    signals = LazySignals(3, {"p1": lambda: np.ones(3)})
+    signals.add("f1", lambda: signals["p1"] * 2.0)
+    del signals["p1"]
+    try:
+        signals["f1"]
+    except KeyError:
+        pass
+    signals["p1"] = np.full(3, 2.0)
+    assert np.array_equal(signals["f1"], np.full(3, 4.0)) and list(signals) == ["f1", "p1"]

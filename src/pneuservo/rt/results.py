@@ -82,6 +82,8 @@ def result_from_log(setup: Any, names: list[str], table: np.ndarray, rt_metadata
     view = dataclasses.replace(setup, t=k * period,
                                arrays=dataclasses.replace(setup.arrays, ref=setup.arrays.ref[np.clip(k, 0, n_ref - 1)]))
     result = result_from_record(view, rec)
+    if k.size > 1 and not np.all(np.diff(k) > 0):  # a device that repeated a sample index
+        result.valid_times = None  # the metrics then check the times (and refuse them)
     for name, unit in RUNTIME_SIGNALS.items():
         result.signals[name] = table[:, col[name]].copy()
         result.units[name] = unit

@@ -312,7 +312,7 @@ def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Ca
             return
         try:
             if keep_traces:
-                rec = rec.copy(order="K")  # a block's table is column-major: kept so
+                rec = rec.copy()  # the block's memory is reused by the next block
             measured = metrics(result_from_record(setups[pos], rec), v.scenario)
         except Exception as exc:  # noqa: BLE001
             raise _named(index, v, exc) from exc

@@ -108,7 +108,7 @@ def _lane_filters(W, j, sstate):
 # disturbance tables are shared (``ref[ref_lane[j]]``: runs of one scenario read one table).
 # Only the first ``n_active`` lanes are runs: the others (padding of a short block) keep
 # their initial inputs and are neither sampled, controlled nor recorded. Each lane's record
-# table is stored column by column (``rec[j].T`` is its (n, columns) table).
+# table is ``rec[j]``, (n, columns) in row order.
 # Without reference counting (_nrt=False, scratch arrays passed in), like the single-run
 # loop's pieces: the kernels take ~15 per-lane views per sample, none of which needs it.
 
@@ -285,8 +285,6 @@ def run_block(setups: Sequence[Any], workspace: Workspace | None = None) -> list
         W[lane_rows(ROW_INPUT, N_INPUT, j)] = (SAFE_COMMAND, SAFE_COMMAND, first[DistColumn.F_EXT],
                                                first[DistColumn.P_SUPPLY])
     idx = c0.record_index
-    # each lane's table column by column (its transpose is the (n, columns) table): a batch's
-    # metrics read whole columns, which then are contiguous
     rec = ws.get("rec", (LANES, n, N_COL + len(idx)))
     u_applied = ws.get("u_applied", (LANES, 2))
     u_applied[:] = 5.0

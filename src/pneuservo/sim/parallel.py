@@ -103,8 +103,9 @@ def parallel_map(fn: Callable, items: Sequence[Any], *, workers: int | None = No
     n_workers = planned_workers(workers, backend, len(items))
     starts, chunks = _chunks(items, n_workers * chunks_per_worker)
     parts, used = run_tasks(_apply_chunk, [(fn, c) for c in chunks], workers=workers, backend=backend, client=client,
-                             scheduler=scheduler, progress=progress,
-                             weights=[sum(count[st:st + len(c)]) for st, c in zip(starts, chunks)], kwargs=kwargs)
+                            scheduler=scheduler, progress=progress,
+                            weights=[sum(count[st:st + len(c)]) for st, c in zip(starts, chunks)], kwargs=kwargs,
+                            sent=(fn,))
     return [r for part in parts for r in part], used
 
 
@@ -126,9 +127,12 @@ def check_parallel_args(workers: Any, backend: Any, client: Any, scheduler: Any,
 
 
 def run_tasks(fn: Callable, tasks: list, *, workers: int | None, backend: str, client: Any, scheduler: str | None,
-               progress: Callable[[int, int], Any] | None, weights: Sequence[int], kwargs: dict) -> tuple[list, int]:
+               progress: Callable[[int, int], Any] | None, weights: Sequence[int], kwargs: dict,
+               sent: tuple = ()) -> tuple[list, int]:
     """``[fn(task, **kwargs) for task in tasks]``, one task per worker call, in task order;
-    ``progress(done, total)`` counts ``weights`` as tasks finish. Returns (results, workers used)."""
+    ``progress(done, total)`` counts ``weights`` as tasks finish. ``sent``: functions the tasks
+    carry (beyond ``fn`` and ``kwargs``), checked as those are against forked workers that
+    predate them. Returns (results, workers used)."""
     total = sum(weights)
     results: list[Any] = [None] * len(tasks)
     done = 0
@@ -163,7 +167,9 @@ def run_tasks(fn: Callable, tasks: list, *, workers: int | None, backend: str, c
         return results, 1
     from concurrent.futures import FIRST_COMPLETED, wait
 
-    pool = _local_pool(used, (fn, *kwargs.values()))
+    # the pool has as many processes as asked for, whatever this call's task count (a
+    # call with fewer tasks uses fewer of them, and does not restart the pool)
+    pool = _local_pool(_worker_count(workers, 1 << 30), (fn, *kwargs.values(), *sent))
     pending = {pool.submit(_call, fn, task, kwargs): i for i, task in enumerate(tasks)}
     try:
         while pending:
@@ -207,7 +213,10 @@ def _local_pool(workers: int, sent: tuple) -> Any:
 
         ctx = _mp_context()  # after the old pool's threads have ended
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
-        _POOL.update(pool=pool, workers=workers, method=ctx.get_start_method(), main=dict(vars(__main__)))
+        # the __main__ functions the workers inherit (not every object of __main__: that would
+        # keep the caller's deleted arrays alive while the pool lives)
+        main = {name: obj for name, obj in vars(__main__).items() if callable(obj)}
+        _POOL.update(pool=pool, workers=workers, method=ctx.get_start_method(), main=main)
         _register_exit()
     return pool
 

@@ -43,7 +43,8 @@ def result_from_parts(sc: Scenario, rig: RigParams, t: np.ndarray, ref: np.ndarr
                       rec: np.ndarray) -> SimResult:
     """:func:`result_from_record` from the parts of a setup it reads: scenario, rig, sample
     times (s), reference table, the controller's recorded ``(name, unit, index)`` and its
-    description."""
+    description. The result has its own copy of ``t`` (a batch's runs share theirs)."""
+    t = t.copy()
     a1, a2 = rig.cylinder.area_base, rig.cylinder.area_rod
     signals = LazySignals(rec.shape[0], {})
     units: dict[str, str] = {}

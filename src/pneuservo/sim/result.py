@@ -53,8 +53,8 @@ class LazySignals(MutableMapping):
             return self._values[name]
         except KeyError:
             pass
-        make = self._makers.pop(name)  # KeyError: no such signal
-        value = self._values[name] = make()
+        value = self._values[name] = self._makers[name]()  # KeyError: no such signal
+        del self._makers[name]  # only once made: a maker that raised can be read again
         return value
 
     def __setitem__(self, name: str, value: np.ndarray) -> None:

@@ -233,9 +233,10 @@ class _RunTemplate:
     noise_std: np.ndarray
 
 
-#: memoised run templates (a batch of one scenario over many seeds builds it once; the tables
-#: they hold are memoised, and counted, in _TABLES)
-_TEMPLATES = BoundedMemo(16e6)
+#: memoised run templates (a batch of one scenario over many seeds builds it once); each is
+#: counted with the tables it holds (shared with _TABLES and other templates, so the bound is
+#: conservative), so that the two memos together keep at most 128 MB alive
+_TEMPLATES = BoundedMemo(64e6)
 #: scenario fields that do not change what a run computes (the seed is drawn per run)
 _NOT_IN_TEMPLATE = ("seed", "name", "description", "paper_figure", "metrics_start")
 
@@ -266,7 +267,8 @@ def _template(scenario: Scenario, calibration: Any = None, rig_base: RigParams |
     if tpl is None:
         tpl = _build_template(scenario, calibration, rig_base)
         a = tpl.arrays
-        _TEMPLATES.put(key, tpl, 16384 + a.plant_p.nbytes + tpl.controller.params.nbytes)
+        _TEMPLATES.put(key, tpl, 16384 + a.plant_p.nbytes + tpl.controller.params.nbytes + tpl.t.nbytes
+                       + a.ref.nbytes + a.dist.nbytes)
     else:
         period = tpl.arrays.period
         check_run_memory(tpl.arrays.n_samples, f"scenario {scenario.name!r} ({scenario.duration:g} s at {period:g} s per sample)")
@@ -337,10 +339,15 @@ def _tables(scenario: Scenario, rig: RigParams, n: int, period: float) -> tuple[
 def _instantiate(tpl: _RunTemplate, scenario: Scenario, own_tables: bool, draw: bool = True) -> RunSetup:
     """A :class:`RunSetup` of ``tpl``: its own copies of what a run writes, its own noise
     (``draw=False``: drawn later, :func:`draw_noise`); ``own_tables`` copies the time,
-    reference and disturbance tables too (else they are the template's, not to be written)."""
+    reference and disturbance tables and the controller's packed parameters too (else they are
+    the template's, not to be written: a batch's runs never write them)."""
     a, c = tpl.arrays, tpl.controller
     state = c.state.copy()
-    ctrl = BuiltController(c.kind, c.obj.clone(state), state, c.params, c.record,
+    obj = c.obj.clone(state)
+    params = c.params
+    if own_tables and hasattr(obj, "params"):  # a caller may change its setup's parameters before running
+        params = obj.params = c.params.copy()
+    ctrl = BuiltController(c.kind, obj, state, params, c.record,
                            copy.deepcopy(c.description) if own_tables else c.description)
     arrays = dataclasses.replace(
         a, x=a.x.copy(), plant_p=a.plant_p.copy(), sstate=a.sstate.copy(),
