@@ -136,7 +136,8 @@ def programme_scenario(programme: Programme, rig, n: int, seed: int = 0):
 
 
 def limit_problem(programme: Programme, io: IoConfig, rig) -> str | None:
-    """Why ``[io.safety]`` does not suit ``programme`` on ``rig`` (one line), or None.
+    """Why ``[io.safety]`` does not suit ``programme`` on ``rig`` (the base rig, before the
+    programme's clamp) (one line), or None.
 
     Both kinds fill the chambers to supply and exhaust them to atmosphere: ``p_max`` must
     lie above the supply pressure (with its ripple), ``p_min`` below atmospheric. A free
@@ -215,7 +216,7 @@ def programme_problem(programme: Programme, io: IoConfig, rig, rod_clamped: bool
         return (f"programme {programme.name!r}: {n} control sample at control_period = {rig.control_period:g} s; "
                 "a programme needs at least 2")
     return clamp_problem(programme, io, rod_clamped) or (
-        limit_problem(programme, io, programme.played_rig(rig)) if check_limits else None)
+        limit_problem(programme, io, rig) if check_limits else None)
 
 
 def play_programme(programme: Programme, io: IoConfig, out_dir: str | Path | None = None, overwrite: bool = False,
@@ -257,6 +258,7 @@ def play_programme(programme: Programme, io: IoConfig, out_dir: str | Path | Non
     """
     from ..plant import default_rig, load_rig
     from ..sim.run import prepare_run
+    from ..sim.scenario import scenario_to_dict
     from .results import result_from_log
 
     if not isinstance(programme, Programme):
@@ -276,7 +278,7 @@ def play_programme(programme: Programme, io: IoConfig, out_dir: str | Path | Non
                    "clamp_tolerance": CLAMP_TOLERANCE if programme.blocked else None}
     pdict = programme.to_dict()
     desc = RunDescription(programme.name, MODE, "programme", "programme",
-                          meta={"mode": MODE, "programme": pdict, "scenario": _scenario_dict(setup.scenario)},
+                          meta={"mode": MODE, "programme": pdict, "scenario": scenario_to_dict(setup.scenario)},
                           summary={"programme": programme.name, "blocked": programme.blocked,
                                    "rod_clamped_confirmed": bool(rod_clamped) if programme.blocked else None})
     state = source.state
@@ -306,12 +308,6 @@ def play_programme(programme: Programme, io: IoConfig, out_dir: str | Path | Non
 
     return play_on_rig(setup, source, desc, io, RunContext(setup, False, None, io.rig), make_result, out_dir,
                        overwrite, status, stem, clock, install_signals, log_interval, explain_trip=explain_trip)
-
-
-def _scenario_dict(scenario) -> dict[str, Any]:
-    from ..sim.scenario import scenario_to_dict
-
-    return scenario_to_dict(scenario)
 
 
 def _start_at_rest(setup) -> None:
