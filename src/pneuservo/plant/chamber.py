@@ -15,7 +15,6 @@ With the valves closed and no leakage, m is conserved exactly and p·Vⁿ is con
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from .._jit import inline_ir
@@ -46,16 +45,17 @@ class GasParams:
 
 @inline_ir
 def _chamber_gas(p, m, vol, r_gas):
-    """Derived gas state of one chamber: (1/p, 1/V, T, sqrt(T_ANR/T)) in 1/Pa, 1/m³, K, -.
+    """Derived gas state of one chamber: (1/p, 1/V, T, T_ANR/T) in 1/Pa, 1/m³, K, -.
 
-    T = p V / (m R). All four come from one division and one square root: the divider
-    (shared by division and sqrt) is what limits the RK4 substep, so the plant avoids
-    every division it can.
+    T = p V / (m R). All four come from one division: the divider (shared by division and
+    square root) is what limits the RK4 substep, so the plant avoids every division and
+    square root it can (the flows take T_ANR/T, squared temperature factor, and need no
+    root of it: :func:`pneuservo.plant.flow._mass_flow`).
     """
     pv = p * vol
     mr = m * r_gas
     g = 1.0 / (pv * mr)
-    return vol * mr * g, p * mr * g, pv * pv * g, mr * math.sqrt(T_ANR * g)
+    return vol * mr * g, p * mr * g, pv * pv * g, T_ANR * (mr * mr * g)
 
 
 @inline_ir

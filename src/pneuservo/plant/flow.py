@@ -31,11 +31,13 @@ PLAIN_ISO = 1.0 - 1e-9
 
 
 @inline_ir
-def _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope):
-    """φ(pr) of ISO 6358 with a linear band on (pr_lam, 1]; pr ∈ [0, 1], result ∈ [0, 1].
+def _flow_function_squared(pr, b, m, pr_lam, inv_1mb, lam_slope):
+    """φ(pr)² of ISO 6358 with a linear band on (pr_lam, 1]; pr ∈ [0, 1], result ∈ [0, 1].
 
-    ``inv_1mb`` = 1/(1 − b) and ``lam_slope`` = φ(pr_lam)/(1 − pr_lam) are precomputed
-    (:func:`flow_constants`): no division in the plant's hot path.
+    The square is what the plant needs: the mass flow's temperature factor enters squared
+    too (:func:`_mass_flow`), so one square root serves both. ``inv_1mb`` = 1/(1 − b) and
+    ``lam_slope`` = φ(pr_lam)/(1 − pr_lam) are precomputed (:func:`flow_constants`): no
+    division in the plant's hot path.
     """
     if pr <= b:
         return 1.0
@@ -43,20 +45,29 @@ def _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope):
         r = (pr - b) * inv_1mb
         s = 1.0 - r * r  # > 0: pr_lam < 1 keeps r < 1
         if m == 0.5:
-            return math.sqrt(s)  # the common case without a pow()
-        return s**m
+            return s  # the common case without a pow()
+        return s**(2.0 * m)
     # Linear (laminar) band: continuous at pr_lam, zero at pr = 1, finite slope.
-    return lam_slope * (1.0 - pr)
+    lin = lam_slope * (1.0 - pr)
+    return lin * lin
+
+
+@inline_ir
+def _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope):
+    """φ(pr) of ISO 6358 (the square root of :func:`_flow_function_squared`); pr ∈ [0, 1], result ∈ [0, 1]."""
+    return math.sqrt(_flow_function_squared(pr, b, m, pr_lam, inv_1mb, lam_slope))
 
 
 @inline
-def _mass_flow(c, p_a, inv_p_a, s_a, p_b, inv_p_b, s_b, b, m, pr_lam, inv_1mb, lam_slope):
+def _mass_flow(c, p_a, inv_p_a, s2_a, p_b, inv_p_b, s2_b, b, m, pr_lam, inv_1mb, lam_slope):
     """Mass flow a → b (negative for b → a), kg/s; ISO 6358 with the upstream state.
 
     ``c`` conductance m³/(s·Pa); ``p_a``, ``p_b`` pressures Pa with ``inv_p_a``, ``inv_p_b``
-    their reciprocals (1/Pa) and ``s_a``, ``s_b`` the temperature factors sqrt(T_ANR / T),
-    passed in so that each is computed once per derivative: the pressure ratio costs a
-    product, not a division.
+    their reciprocals (1/Pa) and ``s2_a``, ``s2_b`` the squared temperature factors T_ANR / T
+    (-), passed in so that each is computed once per derivative: the pressure ratio costs a
+    product, not a division, and sqrt(T_ANR / T_up)·φ costs one square root,
+    sqrt(s2_up·φ²) (the divide/square-root unit is what limits the plant's RK4 substep,
+    docs/performance.md).
     """
     # One inlined copy of the flow function serves both directions: a quarter fewer
     # inlined bodies in the RK4 step (compile time), and sign·(c p_up ρ s_up φ) is
@@ -66,14 +77,20 @@ def _mass_flow(c, p_a, inv_p_a, s_a, p_b, inv_p_b, s_b, b, m, pr_lam, inv_1mb, l
             return 0.0
         sign = 1.0
         p_up = p_a
-        s_up = s_a
+        s2_up = s2_a
         pr = p_b * inv_p_a
     else:
         sign = -1.0
         p_up = p_b
-        s_up = s_b
+        s2_up = s2_b
         pr = p_a * inv_p_b
-    return sign * (c * p_up * RHO_ANR * s_up * _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope))
+    phi2 = _flow_function_squared(pr, b, m, pr_lam, inv_1mb, lam_slope)
+    return sign * (c * p_up * RHO_ANR * math.sqrt(s2_up * phi2))
+
+
+def _flow_function_py(pr: float, b: float, m: float, pr_lam: float, inv_1mb: float, lam_slope: float) -> float:
+    """:func:`_flow_function` run as Python (no compilation for the callers that pack parameters)."""
+    return math.sqrt(_flow_function_squared.py_func(pr, b, m, pr_lam, inv_1mb, lam_slope))
 
 
 def flow_constants(b: float, m: float, pr_lam: float = PLAIN_ISO) -> tuple[float, float, float, float]:
@@ -89,7 +106,7 @@ def flow_constants(b: float, m: float, pr_lam: float = PLAIN_ISO) -> tuple[float
         raise ValueError(f"ISO 6358 constants: need 0 < b < 1, m > 0, b < pr_lam < 1; got b = {b!r}, m = {m!r}, "
                          f"pr_lam = {pr_lam!r}")
     inv_1mb = 1.0 / (1.0 - b)
-    phi_lam = _flow_function.py_func(pr_lam, b, m, pr_lam, inv_1mb, 0.0)
+    phi_lam = _flow_function_py(pr_lam, b, m, pr_lam, inv_1mb, 0.0)
     lam_slope = phi_lam / (1.0 - pr_lam)
     return pr_lam, inv_1mb, phi_lam, lam_slope
 
@@ -111,7 +128,7 @@ def flow_function(pr: float, b: float, m: float = 0.5, pr_lam: float = PLAIN_ISO
     if not 0.0 <= pr <= 1.0:
         raise ValueError(f"pressure ratio pr = {pr!r}: must lie in [0, 1]")
     lam, inv_1mb, _, slope = flow_constants(b, m, pr_lam)
-    return _flow_function.py_func(float(pr), b, m, lam, inv_1mb, slope)
+    return _flow_function_py(float(pr), b, m, lam, inv_1mb, slope)
 
 
 def mass_flow(conductance: float, p_a: float, p_b: float, b: float, m: float = 0.5, pr_lam: float = PLAIN_ISO,
@@ -138,7 +155,7 @@ def mass_flow(conductance: float, p_a: float, p_b: float, b: float, m: float = 0
         raise ValueError(f"mass_flow: pressures must be >= 0 Pa and temperatures > 0 K; got p_a = {p_a!r}, "
                          f"p_b = {p_b!r}, t_a = {t_a!r}, t_b = {t_b!r}")
     lam, inv_1mb, _, slope = flow_constants(b, m, pr_lam)
-    s_a, s_b = math.sqrt(T_ANR / t_a), math.sqrt(T_ANR / t_b)
+    s2_a, s2_b = T_ANR / t_a, T_ANR / t_b
     inv_a = 1.0 / p_a if p_a != 0.0 else math.inf
     inv_b = 1.0 / p_b if p_b != 0.0 else math.inf
-    return _mass_flow.py_func(conductance, p_a, inv_a, s_a, p_b, inv_b, s_b, b, m, lam, inv_1mb, slope)
+    return _mass_flow.py_func(conductance, p_a, inv_a, s2_a, p_b, inv_b, s2_b, b, m, lam, inv_1mb, slope)

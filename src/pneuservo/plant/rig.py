@@ -56,14 +56,14 @@ def _chamber_inflows(pos, p1, p2, m1, m2, z1, z2, inp, p, inv_p_sup, inv_p_atm):
     t_amb = p[RigParam.T_AMBIENT]
     p_sup = inp[RigInput.P_SUPPLY]
     p_atm = p[RigParam.P_ATM]
-    inv_p1, inv_vol1, temp1, s_ch1 = _chamber_gas(p1, m1, vol1, r_gas)
-    inv_p2, inv_vol2, temp2, s_ch2 = _chamber_gas(p2, m2, vol2, r_gas)
-    s_sup = p[RigParam.S_SUPPLY]
-    s_amb = p[RigParam.S_AMBIENT]
-    w1, e1 = _valve_chamber_inflow(z1, p1, inv_p1, temp1, s_ch1, p_sup, inv_p_sup, t_sup, s_sup, p_atm, inv_p_atm,
-                                   t_amb, s_amb, p, RigParam.VALVE1)
-    w2, e2 = _valve_chamber_inflow(z2, p2, inv_p2, temp2, s_ch2, p_sup, inv_p_sup, t_sup, s_sup, p_atm, inv_p_atm,
-                                   t_amb, s_amb, p, RigParam.VALVE2)
+    inv_p1, inv_vol1, temp1, s2_ch1 = _chamber_gas(p1, m1, vol1, r_gas)
+    inv_p2, inv_vol2, temp2, s2_ch2 = _chamber_gas(p2, m2, vol2, r_gas)
+    s2_sup = p[RigParam.S2_SUPPLY]
+    s2_amb = p[RigParam.S2_AMBIENT]
+    w1, e1 = _valve_chamber_inflow(z1, p1, inv_p1, temp1, s2_ch1, p_sup, inv_p_sup, t_sup, s2_sup, p_atm, inv_p_atm,
+                                   t_amb, s2_amb, p, RigParam.VALVE1)
+    w2, e2 = _valve_chamber_inflow(z2, p2, inv_p2, temp2, s2_ch2, p_sup, inv_p_sup, t_sup, s2_sup, p_atm, inv_p_atm,
+                                   t_amb, s2_amb, p, RigParam.VALVE2)
     return inv_vol1, inv_vol2, w1, e1, w2, e2
 
 

@@ -72,8 +72,8 @@ class RigParamIndex(IntEnum):
     BLOCKED = 22     #: 1.0 if the rod is clamped, else 0.0
     VALVE1 = 23      #: start of valve 1's block (layout valve.ValveParamIndex)
     VALVE2 = 23 + N_VALVE_PARAM  #: start of valve 2's block
-    S_SUPPLY = 23 + 2 * N_VALVE_PARAM  #: sqrt(T_ANR / T_supply), derived, -
-    S_AMBIENT = 24 + 2 * N_VALVE_PARAM  #: sqrt(T_ANR / T_ambient), derived, -
+    S2_SUPPLY = 23 + 2 * N_VALVE_PARAM  #: T_ANR / T_supply (squared temperature factor), derived, -
+    S2_AMBIENT = 24 + 2 * N_VALVE_PARAM  #: T_ANR / T_ambient, derived, -
     INV_MASS = 25 + 2 * N_VALVE_PARAM   #: 1 / MASS, derived, 1/kg
     INV_V_REG = 26 + 2 * N_VALVE_PARAM  #: 1 / V_REG, derived, s/m
 
@@ -188,8 +188,8 @@ class RigParams:
         out[RigParam.BLOCKED] = 1.0 if mech.blocked else 0.0
         self.valve_base.pack_into(out, RigParam.VALVE1)
         self.valve_rod.pack_into(out, RigParam.VALVE2)
-        out[RigParam.S_SUPPLY] = math.sqrt(T_ANR / g.supply_temperature)
-        out[RigParam.S_AMBIENT] = math.sqrt(T_ANR / g.ambient_temperature)
+        out[RigParam.S2_SUPPLY] = T_ANR / g.supply_temperature
+        out[RigParam.S2_AMBIENT] = T_ANR / g.ambient_temperature
         out[RigParam.INV_MASS] = 1.0 / mech.total_mass
         out[RigParam.INV_V_REG] = 1.0 / mech.friction_smoothing_velocity
         return out

@@ -26,7 +26,7 @@ from .._jit import inline, inline_ir
 from ..constants import P_ATM, T_ANR
 from ..layouts import index_constants
 from ..params import ParameterError, spec, validate
-from .flow import _flow_function, _mass_flow, flow_constants
+from .flow import _flow_function_py, _mass_flow, flow_constants
 
 __all__ = [
     "ValveParams",
@@ -84,7 +84,7 @@ def conductance_from_rated_flow(
     """
     pr = p_down / p_up
     lam, inv_1mb, _, slope = flow_constants(b, m)
-    phi = _flow_function.py_func(pr, b, m, lam, inv_1mb, slope)
+    phi = _flow_function_py(pr, b, m, lam, inv_1mb, slope)
     return q_anr / (p_up * phi)
 
 
@@ -229,15 +229,15 @@ def set_overlap(p, idx, value):
 
 
 @inline
-def _valve_chamber_inflow(z, p_ch, inv_p_ch, t_ch, s_ch, p_sup, inv_p_sup, t_sup, s_sup, p_exh, inv_p_exh, t_exh,
-                          s_exh, p, base):
+def _valve_chamber_inflow(z, p_ch, inv_p_ch, t_ch, s2_ch, p_sup, inv_p_sup, t_sup, s2_sup, p_exh, inv_p_exh, t_exh,
+                          s2_exh, p, base):
     """Mass inflow (kg/s) and enthalpy inflow / c_p (K·kg/s) of one chamber.
 
     Returns ``(w, e)``: w = net mass flow into the chamber through both paths;
     e = Σ q·T_upstream over both paths (inflow at the source temperature, outflow at the
-    chamber temperature), as needed by the chamber energy balance. ``s_ch``, ``s_sup``,
-    ``s_exh`` are sqrt(T_ANR / T) of the chamber, supply and exhaust air, ``inv_p_*`` the
-    reciprocal pressures (1/Pa).
+    chamber temperature), as needed by the chamber energy balance. ``s2_ch``, ``s2_sup``,
+    ``s2_exh`` are T_ANR / T of the chamber, supply and exhaust air (the squared
+    temperature factors of ISO 6358), ``inv_p_*`` the reciprocal pressures (1/Pa).
     """
     fs, fe = _opening(z, p[base + ValveParam.OVL_NEG], p[base + ValveParam.OVL_POS], p[base + ValveParam.INV_SPAN_NEG],
                       p[base + ValveParam.INV_SPAN_POS])
@@ -249,9 +249,9 @@ def _valve_chamber_inflow(z, p_ch, inv_p_ch, t_ch, s_ch, p_sup, inv_p_sup, t_sup
     inv_1mb = p[base + ValveParam.INV_1MB]
     lam_slope = p[base + ValveParam.LAM_SLOPE]
     # supply → chamber (reverse when the chamber is above supply)
-    q_s = _mass_flow(c_leak + c_span * fs, p_sup, inv_p_sup, s_sup, p_ch, inv_p_ch, s_ch, b, m, pr_lam, inv_1mb, lam_slope)
+    q_s = _mass_flow(c_leak + c_span * fs, p_sup, inv_p_sup, s2_sup, p_ch, inv_p_ch, s2_ch, b, m, pr_lam, inv_1mb, lam_slope)
     # exhaust → chamber (normally negative: the chamber empties to atmosphere)
-    q_x = _mass_flow(c_leak + c_span * fe, p_exh, inv_p_exh, s_exh, p_ch, inv_p_ch, s_ch, b, m, pr_lam, inv_1mb, lam_slope)
+    q_x = _mass_flow(c_leak + c_span * fe, p_exh, inv_p_exh, s2_exh, p_ch, inv_p_ch, s2_ch, b, m, pr_lam, inv_1mb, lam_slope)
     e = q_s * (t_sup if q_s > 0.0 else t_ch) + q_x * (t_exh if q_x > 0.0 else t_ch)
     return q_s + q_x, e
 
