@@ -16,6 +16,12 @@
   bounds checks, for the vectorised batch kernel (a bounds check stops LLVM's vectoriser);
   ``simd_inline`` is for generated source, which cannot be cached.
 
+:func:`fma` is the fused multiply-add ``a·b + c`` rounded once, written where the plant's
+RK4 substep waits on a product and a sum in a row (docs/performance.md). It is explicit
+rather than a compiler option (``fastmath={"contract"}``): the compiler fuses only inside
+one basic block, so a branchy scalar run and the if-converted vectorised block would fuse
+differently and stop being bit-identical; an explicit ``fma`` is the same operation in both.
+
 Every set uses ``error_model="numpy"`` (a zero divisor gives inf or NaN instead of raising;
 callers validate their divisors, and the runs check for non-finite states) and all but
 :data:`allocating` the private Numba option ``_nrt=False``: without it each inlined helper
@@ -28,13 +34,16 @@ module also removes cached kernels of pneuservo's own that are stale (:mod:`pneu
 
 from __future__ import annotations
 
+import math
+from fractions import Fraction
+
 import numba
 from numba import types
-from numba.extending import intrinsic
+from numba.extending import intrinsic, overload
 
 from . import _numba_cache
 
-__all__ = ["kernel", "inline", "inline_ir", "allocating", "simd_kernel", "simd_inline", "wide_vectors",
+__all__ = ["kernel", "inline", "inline_ir", "allocating", "simd_kernel", "simd_inline", "wide_vectors", "fma",
            "check_private_options"]
 
 
@@ -66,6 +75,37 @@ def wide_vectors(typingctx):
         return context.get_dummy_value()
 
     return types.none(), codegen
+
+
+def fma(a: float, b: float, c: float) -> float:
+    """``a·b + c`` with one rounding (IEEE 754 fusedMultiplyAdd); compiled kernels get the
+    CPU's instruction (LLVM ``llvm.fma``), Python callers the same value computed exactly."""
+    a, b, c = float(a), float(b), float(c)
+    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
+        return a * b + c  # inf / nan: no rounding to speak of
+    return float(Fraction(a) * Fraction(b) + Fraction(c))  # exact, then rounded once
+
+
+@intrinsic
+def _fma_f64(typingctx, a, b, c):
+    if not all(isinstance(t, types.Float) for t in (a, b, c)):
+        return None
+    sig = types.float64(a, b, c)
+
+    def codegen(context, builder, signature, args):
+        x, y, z = (context.cast(builder, v, t, types.float64) for v, t in zip(args, signature.args))
+        return builder.fma(x, y, z)
+
+    return sig, codegen
+
+
+@overload(fma, inline="always")
+def _fma_overload(a, b, c):
+    if all(isinstance(t, types.Float) for t in (a, b, c)):
+        return lambda a, b, c: _fma_f64(a, b, c)
+    if all(isinstance(t, (types.Float, types.Integer)) for t in (a, b, c)):
+        return lambda a, b, c: _fma_f64(float(a), float(b), float(c))
+    return None
 
 
 kernel = numba.njit(cache=True, error_model="numpy", _nrt=False)

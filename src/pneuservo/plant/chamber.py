@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .._jit import inline_ir
+from .._jit import fma, inline_ir
 from ..constants import GAMMA_AIR, R_AIR, T_ANR
 from ..params import spec, validate
 
@@ -65,5 +65,5 @@ def _chamber_rates(p, inv_vol, dvol, w, e, n, r_gas):
     Parameters are SI: pressure Pa, 1/volume 1/m³, volume rate m³/s, mass inflow
     kg/s, enthalpy inflow / c_p K·kg/s, polytropic exponent, gas constant J/(kg·K).
     """
-    dp = n * (r_gas * e - p * dvol) * inv_vol
+    dp = n * fma(r_gas, e, -(p * dvol)) * inv_vol
     return dp, w

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 
-from .._jit import inline, inline_ir
+from .._jit import fma, inline, inline_ir
 from ..constants import RHO_ANR, T_ANR
 
 __all__ = ["flow_function", "flow_constants", "mass_flow", "PLAIN_ISO"]
@@ -43,7 +43,7 @@ def _flow_function_squared(pr, b, m, pr_lam, inv_1mb, lam_slope):
         return 1.0
     if pr <= pr_lam:
         r = (pr - b) * inv_1mb
-        s = 1.0 - r * r  # > 0: pr_lam < 1 keeps r < 1
+        s = fma(-r, r, 1.0)  # 1 − r² > 0: pr_lam < 1 keeps r < 1
         if m == 0.5:
             return s  # the common case without a pow()
         return s**(2.0 * m)

@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
-from .._jit import inline_ir
+from .._jit import fma, inline_ir
 from ..constants import G_STANDARD
 from ..params import spec, validate
 
@@ -99,7 +99,7 @@ def _friction_force(v, f_c, f_s, v_s, b, inv_v_reg):
         r = v / v_s
         level = f_c + (f_s - f_c) * math.exp(-r * r)
     u = v * inv_v_reg
-    return level * (u / math.sqrt(1.0 + u * u)) + b * v
+    return fma(level, u / math.sqrt(fma(u, u, 1.0)), b * v)
 
 
 @inline_ir

@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from .._jit import inline, inline_ir, kernel
+from .._jit import fma, inline, inline_ir, kernel
 from ..layouts import N_INPUT, N_STATE, RigInput, RigState
 from ..params import ParameterError
 from .chamber import _chamber_gas, _chamber_rates
@@ -96,15 +96,15 @@ def _deriv_core(pos, vel, p1, p2, m1, m2, z1, zd1, z2, zd2, inp, p, inv_p_sup, i
     force -= _friction_force(vel, p[RigParam.F_COULOMB], p[RigParam.F_STATIC], p[RigParam.V_STRIBECK], p[RigParam.B_VISCOUS], p[RigParam.INV_V_REG])
     force += _end_stop_force(pos, vel, p[RigParam.STROKE], p[RigParam.K_STOP], p[RigParam.C_STOP])
     force += inp[RigInput.F_EXT] + p[RigParam.F_LOAD] - p[RigParam.K_SPRING] * (pos - p[RigParam.X_SPRING])
-    return (vel, force * p[RigParam.INV_MASS] + p[RigParam.G_X], dp1, dp2, dm1, dm2, zd1, dzd1, zd2, dzd2)
+    return (vel, fma(force, p[RigParam.INV_MASS], p[RigParam.G_X]), dp1, dp2, dm1, dm2, zd1, dzd1, zd2, dzd2)
 
 
 @inline
 def _stage(x, k, c, inp, p, inv_p_sup, inv_p_atm):
-    """dx/dt at the RK4 stage state x + c·k (x and k 10-tuples)."""
+    """dx/dt at the RK4 stage state x + c·k (x and k 10-tuples; fused: each stage waits on it)."""
     return _deriv_core(
-        x[0] + c * k[0], x[1] + c * k[1], x[2] + c * k[2], x[3] + c * k[3], x[4] + c * k[4],
-        x[5] + c * k[5], x[6] + c * k[6], x[7] + c * k[7], x[8] + c * k[8], x[9] + c * k[9],
+        fma(c, k[0], x[0]), fma(c, k[1], x[1]), fma(c, k[2], x[2]), fma(c, k[3], x[3]), fma(c, k[4], x[4]),
+        fma(c, k[5], x[5]), fma(c, k[6], x[6]), fma(c, k[7], x[7]), fma(c, k[8], x[8]), fma(c, k[9], x[9]),
         inp, p, inv_p_sup, inv_p_atm,
     )
 
@@ -154,6 +154,12 @@ def _spool_stop(z, zd):
 _ZERO10 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
+@inline_ir
+def _rk4_combine(x, s, k1, k2, k3, k4):
+    """x + s·(k1 + 2 (k2 + k3) + k4): one state's classical RK4 update (s = h/6), fused products."""
+    return fma(s, fma(2.0, k2 + k3, k1) + k4, x)
+
+
 @inline
 def _rk4_tuple(xt, inp, p, h):
     """One classical RK4 step of h s on the state 10-tuple ``xt``, then the spool travel
@@ -170,16 +176,16 @@ def _rk4_tuple(xt, inp, p, h):
     k3 = _stage(xt, k2, 0.5 * h, inp, p, inv_ps, inv_pa)
     k4 = _stage(xt, k3, h, inp, p, inv_ps, inv_pa)
     s = h / 6.0
-    z1, zd1 = _spool_stop(xt[6] + s * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
-                          xt[7] + s * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]))
-    z2, zd2 = _spool_stop(xt[8] + s * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
-                          xt[9] + s * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]))
-    return (xt[0] + s * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
-            xt[1] + s * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
-            xt[2] + s * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
-            xt[3] + s * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
-            xt[4] + s * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
-            xt[5] + s * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
+    z1, zd1 = _spool_stop(_rk4_combine(xt[6], s, k1[6], k2[6], k3[6], k4[6]),
+                          _rk4_combine(xt[7], s, k1[7], k2[7], k3[7], k4[7]))
+    z2, zd2 = _spool_stop(_rk4_combine(xt[8], s, k1[8], k2[8], k3[8], k4[8]),
+                          _rk4_combine(xt[9], s, k1[9], k2[9], k3[9], k4[9]))
+    return (_rk4_combine(xt[0], s, k1[0], k2[0], k3[0], k4[0]),
+            _rk4_combine(xt[1], s, k1[1], k2[1], k3[1], k4[1]),
+            _rk4_combine(xt[2], s, k1[2], k2[2], k3[2], k4[2]),
+            _rk4_combine(xt[3], s, k1[3], k2[3], k3[3], k4[3]),
+            _rk4_combine(xt[4], s, k1[4], k2[4], k3[4], k4[4]),
+            _rk4_combine(xt[5], s, k1[5], k2[5], k3[5], k4[5]),
             z1, zd1, z2, zd2)
 
 

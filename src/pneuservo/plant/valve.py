@@ -22,7 +22,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from .._jit import inline, inline_ir
+from .._jit import fma, inline, inline_ir
 from ..constants import P_ATM, T_ANR
 from ..layouts import index_constants
 from ..params import ParameterError, spec, validate
@@ -249,10 +249,10 @@ def _valve_chamber_inflow(z, p_ch, inv_p_ch, t_ch, s2_ch, p_sup, inv_p_sup, t_su
     inv_1mb = p[base + ValveParam.INV_1MB]
     lam_slope = p[base + ValveParam.LAM_SLOPE]
     # supply → chamber (reverse when the chamber is above supply)
-    q_s = _mass_flow(c_leak + c_span * fs, p_sup, inv_p_sup, s2_sup, p_ch, inv_p_ch, s2_ch, b, m, pr_lam, inv_1mb, lam_slope)
+    q_s = _mass_flow(fma(c_span, fs, c_leak), p_sup, inv_p_sup, s2_sup, p_ch, inv_p_ch, s2_ch, b, m, pr_lam, inv_1mb, lam_slope)
     # exhaust → chamber (normally negative: the chamber empties to atmosphere)
-    q_x = _mass_flow(c_leak + c_span * fe, p_exh, inv_p_exh, s2_exh, p_ch, inv_p_ch, s2_ch, b, m, pr_lam, inv_1mb, lam_slope)
-    e = q_s * (t_sup if q_s > 0.0 else t_ch) + q_x * (t_exh if q_x > 0.0 else t_ch)
+    q_x = _mass_flow(fma(c_span, fe, c_leak), p_exh, inv_p_exh, s2_exh, p_ch, inv_p_ch, s2_ch, b, m, pr_lam, inv_1mb, lam_slope)
+    e = fma(q_s, t_sup if q_s > 0.0 else t_ch, q_x * (t_exh if q_x > 0.0 else t_ch))
     return q_s + q_x, e
 
 
