@@ -26,7 +26,7 @@ from .chamber import _chamber_gas, _chamber_rates
 from .cylinder import _atmospheric_force, _chamber_volumes, _net_force
 from .mechanics import _end_stop_force, _friction_force
 from .rig_params import RigParam, RigParams
-from .sensors import SensorParam, _filters_step
+from .sensors import SensorParam, SensorState, _filters_load, _filters_next, _filters_store
 from .valve import SPOOL_TRAVEL, _spool_accel, _valve_chamber_inflow
 
 __all__ = ["Rig", "rig_deriv", "rig_step", "rig_advance_sample", "valve_flows"]
@@ -224,11 +224,18 @@ def rig_advance_sample(t, x, inp, p, sp, h, n_sub, sstate):
     """
     if abs(h - sp[SensorParam.H]) > 1e-9 * sp[SensorParam.H]:
         raise ValueError("rig_advance_sample: h differs from the substep the filter was designed for")
+    # plant state, filter memories and the sensors' clock stay in registers across the
+    # substeps and are stored once (a store per substep made every parameter load wait)
     xt = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9])
+    f = _filters_load(sstate)
+    t_s = sstate[SensorState.T]
     for _ in range(n_sub):
         xt = _rk4_tuple(xt, inp, p, h)
-        _filters_step(xt, sp, h, sstate)
+        f = _filters_next(xt, sp, f)
+        t_s += h
     x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9] = xt
+    _filters_store(f, sstate)
+    sstate[SensorState.T] = t_s
 
 
 class Rig:

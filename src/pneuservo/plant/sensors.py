@@ -230,14 +230,6 @@ def _pot_reading(x, sp):
     return x + eps * math.sin(math.pi * x / r)
 
 
-@inline_ir
-def _anti_alias(u, sstate, i1, sp):
-    """One step of the anti-alias biquad with its memory at ``sstate[i1]``, ``sstate[i1 + 1]``; returns y."""
-    y, sstate[i1], sstate[i1 + 1] = biquad_step(u, sp[SensorParam.B0], sp[SensorParam.B1], sp[SensorParam.B2],
-                                                sp[SensorParam.A1], sp[SensorParam.A2], sstate[i1], sstate[i1 + 1])
-    return y
-
-
 @kernel
 def sensors_init(x, sp, t0, sstate):
     """Set the filters to steady state at the rig state ``x`` and time ``t0`` (s)."""
@@ -262,11 +254,38 @@ def sensors_update(x, sp, h, sstate):
 
 
 @inline_ir
+def _filters_next(x, sp, f):
+    """The anti-alias filters one substep on, at rig state ``x``: ``f`` and the result are the
+    filters' memories and outputs, ``sstate[X_W1 … P2_Y]`` as a 9-tuple (the RK4 sample keeps
+    them in registers across its substeps, :func:`pneuservo.plant.rig.rig_advance_sample`)."""
+    b0, b1, b2 = sp[SensorParam.B0], sp[SensorParam.B1], sp[SensorParam.B2]
+    a1, a2 = sp[SensorParam.A1], sp[SensorParam.A2]
+    y_x, w1_x, w2_x = biquad_step(_pot_reading(x[_X], sp), b0, b1, b2, a1, a2, f[0], f[1])
+    y_1, w1_1, w2_1 = biquad_step(x[_P1], b0, b1, b2, a1, a2, f[2], f[3])
+    y_2, w1_2, w2_2 = biquad_step(x[_P2], b0, b1, b2, a1, a2, f[4], f[5])
+    return (w1_x, w2_x, w1_1, w2_1, w1_2, w2_2, y_x, y_1, y_2)
+
+
+@inline_ir
+def _filters_load(sstate):
+    """``sstate[X_W1 … P2_Y]`` as the 9-tuple of :func:`_filters_next`."""
+    return (sstate[0], sstate[1], sstate[2], sstate[3], sstate[4], sstate[5], sstate[6], sstate[7], sstate[8])
+
+
+@inline_ir
+def _filters_store(f, sstate):
+    """Write the 9-tuple of :func:`_filters_next` back to ``sstate[X_W1 … P2_Y]``."""
+    sstate[0], sstate[1], sstate[2], sstate[3], sstate[4], sstate[5], sstate[6], sstate[7], sstate[8] = f
+
+
+assert (SensorState.X_W1, SensorState.X_W2, SensorState.P1_W1, SensorState.P1_W2, SensorState.P2_W1,
+        SensorState.P2_W2, SensorState.X_Y, SensorState.P1_Y, SensorState.P2_Y) == tuple(range(9))
+
+
+@inline_ir
 def _filters_step(x, sp, h, sstate):
     """The filter update of :func:`sensors_update` without the step check (for inlining)."""
-    sstate[SensorState.X_Y] = _anti_alias(_pot_reading(x[_X], sp), sstate, SensorState.X_W1, sp)
-    sstate[SensorState.P1_Y] = _anti_alias(x[_P1], sstate, SensorState.P1_W1, sp)
-    sstate[SensorState.P2_Y] = _anti_alias(x[_P2], sstate, SensorState.P2_W1, sp)
+    _filters_store(_filters_next(x, sp, _filters_load(sstate)), sstate)
     sstate[SensorState.T] += h
 
 
