@@ -187,8 +187,8 @@ def new_sensor_state() -> np.ndarray:
     return np.zeros(N_SENSOR_STATE)
 
 
-def draw_sensor_noise(rng: np.random.Generator, sensors: SensorParams, n_samples: int,
-                      out: np.ndarray | None = None) -> np.ndarray:
+def draw_sensor_noise(rng: np.random.Generator | None, sensors: SensorParams, n_samples: int,
+                      out: np.ndarray | None = None, check_only: bool = False) -> np.ndarray:
     """Gaussian noise samples for ``n_samples`` control samples, float64[n, 3] (m, Pa, Pa).
 
     Parameters
@@ -202,12 +202,16 @@ def draw_sensor_noise(rng: np.random.Generator, sensors: SensorParams, n_samples
     out : ndarray, optional
         A C-contiguous float64 array of shape ``(n_samples, 3)`` to fill (a batch's block
         memory) instead of a new one; the same numbers either way.
+    check_only : bool
+        Only check ``out`` (raise ValueError if it does not fit) and return it unfilled.
     """
     if out is None:
         noise = rng.standard_normal((n_samples, 3))
     else:
         if out.shape != (n_samples, 3) or out.dtype != np.float64 or not out.flags.c_contiguous:
             raise ValueError(f"draw_sensor_noise: out must be a C-contiguous float64 array of shape ({n_samples}, 3)")
+        if check_only:
+            return out
         noise = rng.standard_normal(out=out)
     noise *= sensors.noise_std()  # in place: one 24 B-per-sample array, not two
     return noise

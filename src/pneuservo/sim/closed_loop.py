@@ -294,6 +294,8 @@ def run_python_controller(arrays: LoopArrays, controller: Any,
 # holds what this process would have built). docs/performance.md, "Compile time".
 
 _HELPER: list[subprocess.Popen] = []
+#: non-empty once this process knows the plant side is compiled or cached (or shared no other way)
+_PLANT_READY: list[bool] = []
 _HELPER_CODE = "from pneuservo.sim.closed_loop import _compile_plant_side; _compile_plant_side()"
 
 
@@ -323,7 +325,10 @@ def start_plant_compile() -> None:
     Idempotent and cheap otherwise (one file check). :func:`await_plant_compile`, called
     by the loops before their first kernel call, waits for the helper.
     """
-    if _HELPER or (os.cpu_count() or 1) < 2 or os.environ.get("NUMBA_DISABLE_JIT") == "1" or _plant_side_compiled():
+    if _HELPER or _PLANT_READY:
+        return
+    if (os.cpu_count() or 1) < 2 or os.environ.get("NUMBA_DISABLE_JIT") == "1" or _plant_side_compiled():
+        _PLANT_READY.append(True)  # settled for this process: later runs skip the file checks
         return
     import atexit
 
