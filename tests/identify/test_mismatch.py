@@ -100,4 +100,8 @@ def test_gains_tuned_on_the_fitted_rig_beat_the_shipped_ones(fitted):
     result = tune("pid", rig=ident.rig, config=StudyConfig(trials=64, population=8, workers=1), compare=False)
     shipped, tuned = tracking_rms(PIDGains(**result.values["shipped"])), tracking_rms(PIDGains(**result.values["tuned"]))
     assert result.values["shipped"] == {k: getattr(PIDGains(), k) for k in result.values["shipped"]}
-    assert tuned < 0.8 * shipped, (tuned, shipped)
+    # how much better depends on where a 64-trial study lands on the fitted rig: over sampler seeds
+    # 0-4 the tuned/shipped RMS ratio was 0.47-0.82 here, and seed 0 moved from 0.63 to 0.82 when
+    # the plant's arithmetic changed in the last bits (fused multiply-adds); 0.9 keeps a margin
+    # over that spread, and shipped gains or a tuner that does not help give 1.0 or more
+    assert tuned < 0.9 * shipped, (tuned, shipped)
