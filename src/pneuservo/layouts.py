@@ -9,24 +9,28 @@ All are plain float64 arrays so that compiled kernels pass them without allocati
 docs/architecture.md documents each layout.
 """
 
-from collections import namedtuple
 from enum import IntEnum
-from typing import Any
+from types import ModuleType
 
 __all__ = ["Meas", "N_MEAS", "Ref", "N_REF", "RigState", "N_STATE", "RigInputIndex", "RigInput", "N_INPUT",
            "index_constants"]
 
 
-def index_constants(layout: type[IntEnum]) -> Any:
-    """The members of an index enum as a namedtuple of plain ints (same names and values).
+def index_constants(layout: type[IntEnum]) -> ModuleType:
+    """The members of an index enum as plain ints (same names and values), attributes of a
+    namespace module.
 
     Compiled kernels index with these: Numba indexes an array with an IntEnum member but
     not a tuple, and the vectorised batch kernel hands each run's parameters to the plant
-    equations as a tuple (docs/performance.md). The enum stays the documented layout.
+    equations as a tuple (docs/performance.md). A module, not a namedtuple: Numba reads a
+    module's int attribute as a constant at once, while each index through a namedtuple
+    constant cost ≈ 5 ms of typing (docs/performance.md, "Compile time"). The enum stays
+    the documented layout.
     """
-    cls = namedtuple(layout.__name__, [m.name for m in layout])
-    cls.__doc__ = layout.__doc__
-    return cls(*[int(m) for m in layout])
+    namespace = ModuleType(f"{layout.__module__}.{layout.__name__}", layout.__doc__)
+    for member in layout:
+        setattr(namespace, member.name, int(member))
+    return namespace
 
 
 class Meas(IntEnum):
@@ -87,4 +91,4 @@ class RigInputIndex(IntEnum):
 
 #: :class:`RigInputIndex` as plain ints, for the kernels (the plant step also takes the inputs as a tuple)
 RigInput = index_constants(RigInputIndex)
-N_INPUT = len(RigInput)
+N_INPUT = len(RigInputIndex)

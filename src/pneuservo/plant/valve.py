@@ -114,7 +114,7 @@ class ValveParamIndex(IntEnum):
 
 #: :class:`ValveParamIndex` as plain ints, for the kernels
 ValveParam = index_constants(ValveParamIndex)
-N_VALVE_PARAM = len(ValveParam)
+N_VALVE_PARAM = len(ValveParamIndex)
 #: an overlap's derived 1/span sits this far after it (:func:`set_overlap`)
 INV_SPAN_OFFSET = ValveParam.INV_SPAN_NEG - ValveParam.OVL_NEG
 assert ValveParam.INV_SPAN_POS - ValveParam.OVL_POS == INV_SPAN_OFFSET
