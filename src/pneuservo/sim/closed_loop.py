@@ -291,12 +291,14 @@ def run_python_controller(arrays: LoopArrays, controller: Any,
 # machine with a second CPU, start_plant_compile() has a helper process compile the plant
 # side into Numba's on-disk cache while this process compiles the controller; the loop
 # kernel then loads the plant side from the cache (the same compiled code: the cache
-# holds what this process would have built). docs/performance.md, "Compile time".
+# holds what this process would have built). The loop's glue (command, recording) this
+# process compiles itself while it waits, so that the two CPUs finish about together.
+# docs/performance.md, "Compile time".
 
 _HELPER: list[subprocess.Popen] = []
 #: non-empty once this process knows the plant side is compiled or cached (or shared no other way)
 _PLANT_READY: list[bool] = []
-_HELPER_CODE = "from pneuservo.sim.closed_loop import _compile_plant_side; _compile_plant_side()"
+_HELPER_CODE = "from pneuservo.sim.closed_loop import _compile_plant_side; _compile_plant_side(glue=False)"
 
 
 def _plant_side_compiled() -> bool:
@@ -345,7 +347,10 @@ def start_plant_compile() -> None:
 
 
 def await_plant_compile(timeout: float = 300.0) -> None:
-    """Wait for a helper started by :func:`start_plant_compile` (if any) to finish."""
+    """Wait for a helper started by :func:`start_plant_compile` (if any) to finish, compiling
+    the loop's glue kernels here meanwhile (the helper leaves them to this process)."""
+    if _HELPER:
+        _compile_loop_glue()
     while _HELPER:
         proc = _HELPER.pop()
         try:
@@ -360,13 +365,13 @@ def _stop_helper(proc: subprocess.Popen) -> None:
         proc.wait()
 
 
-def _compile_plant_side() -> None:
+def _compile_plant_side(glue: bool = True) -> None:
     """The helper's job: compile (into the cache) the plant-side kernels the loops call, for
-    the argument types the loops call them with."""
+    the argument types the loops call them with; ``glue=False`` leaves the loop's command and
+    recording kernels to :func:`_compile_loop_glue` in the run's own process."""
     from ..plant.rig import Rig
     from ..plant.rig_params import default_rig
     from ..plant.sensors import new_sensor_state, sensors_init
-    from .disturbances import N_DIST
 
     rig = Rig(default_rig())
     x = rig.initial_state()
@@ -377,6 +382,24 @@ def _compile_plant_side() -> None:
     rig_advance_sample(0.0, x, inp, p, rig.sp, rig.h, rig.n_sub, sstate)
     meas = np.empty(N_MEAS)
     _sample(0, 1e-3, sstate, rig.sp, np.zeros((2, 3)), meas)
+    if glue:
+        _compile_loop_glue()
+
+
+def _compile_loop_glue() -> None:
+    """Compile the loop's command, recording and finiteness kernels (DAC, disturbances, valve
+    wear, record rows) for the argument types the loops call them with. A first run does this
+    itself while the helper compiles the plant: the two CPUs then finish about together
+    (docs/performance.md, "Compile time")."""
+    from ..plant.rig import Rig
+    from ..plant.rig_params import default_rig
+    from .disturbances import N_DIST
+
+    rig = Rig(default_rig())
+    x = rig.initial_state()
+    inp = rig.inputs()
+    p = rig.p.copy()
+    meas = np.zeros(N_MEAS)
     rec = np.zeros((2, N_COL + 1))
     drift_idx = np.zeros((2, 2), dtype=np.int64)
     _command(0, x, np.full(2, 5.0), np.full(2, 5.0), False, p, rig.sp, np.zeros((2, N_DIST)), drift_idx,
