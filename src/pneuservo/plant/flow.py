@@ -70,8 +70,8 @@ def _mass_flow(c, p_a, inv_p_a, s2_a, p_b, inv_p_b, s2_b, b, m, pr_lam, inv_1mb,
     docs/performance.md).
     """
     # One inlined copy of the flow function serves both directions: a quarter fewer
-    # inlined bodies in the RK4 step (compile time), and sign·(c p_up ρ s_up φ) is
-    # bit-identical to (−c)·p_up·ρ·s_up·φ (IEEE products are symmetric under negation).
+    # inlined bodies in the RK4 step (compile time), and sign·(c p_up ρ sqrt(s2_up φ²)) is
+    # bit-identical to (−c)·p_up·ρ·sqrt(s2_up φ²) (IEEE products are symmetric under negation).
     if p_a >= p_b:
         if p_a <= 0.0:
             return 0.0
