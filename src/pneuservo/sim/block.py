@@ -237,7 +237,7 @@ def run_block(setups: Sequence[Any], workspace: Workspace | None = None) -> list
     gets it drawn into the block's memory. With a ``workspace`` the tables (and such
     noise) are views into its arrays, valid until its next use.
     """
-    from .run import draw_noise
+    from .noise import draw_noise
 
     setups = list(setups)
     n_active = len(setups)
@@ -327,7 +327,7 @@ def run_setups(setups: Sequence[Any], vectorise: bool = True,
             on_result(i, rec, failed)
 
     def alone(i: int) -> None:
-        from .run import draw_noise
+        from .noise import draw_noise
 
         s = setups[i]
         if s.arrays.noise is None:

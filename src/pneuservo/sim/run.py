@@ -28,7 +28,7 @@ from ..layouts import Ref, RigState
 from ..params import ParameterError, deep_merge, from_dict, to_dict
 from ..plant.rig import Rig
 from ..plant.rig_params import RigParam, RigParams, default_rig
-from ..plant.sensors import draw_sensor_noise, new_sensor_state, sensors_init
+from ..plant.sensors import new_sensor_state, sensors_init
 from ..plant.valve import ValveParam
 from .closed_loop import (
     KernelController,
@@ -40,6 +40,7 @@ from .closed_loop import (
 from .disturbances import DistColumn, SensorNoise, build_disturbance_table
 from .guards import check_run_memory
 from .memo import BoundedMemo
+from .noise import draw_noise
 from .record import result_from_parts
 from .references import build_reference_table
 from .result import SimResult
@@ -358,39 +359,6 @@ def _instantiate(tpl: _RunTemplate, scenario: Scenario, own_tables: bool, draw: 
     if draw:
         draw_noise(setup)
     return setup
-
-
-#: sensor noise tables by (seed, samples, standard deviations), kept from the second draw of a
-#: key on: a tuning study re-runs its scenarios' seeds in every trial (drawing 10 s of noise
-#: takes ≈ 0.5 ms, a copy ≈ 0.03 ms), while a batch over fresh seeds never repeats one and so
-#: copies nothing. Never handed out: each run gets its own copy.
-_NOISE = BoundedMemo(32e6)
-#: keys drawn once (a key's second draw stores its table in _NOISE)
-_NOISE_SEEN = BoundedMemo(4096)
-
-
-def draw_noise(setup: RunSetup, out: np.ndarray | None = None) -> np.ndarray:
-    """Draw a setup's sensor noise (from its scenario's seed) into ``out`` (or a new array) and
-    make it the setup's noise table (the same numbers for the same seed, rig sensors and
-    duration every time)."""
-    sensors, n = setup.rig.sensors, setup.arrays.n_samples
-    key = (setup.scenario.seed, n, tuple(sensors.noise_std().tolist()))
-    kept = _NOISE.get(key)
-    if kept is not None:
-        if out is None:
-            noise = kept.copy()
-        else:
-            draw_sensor_noise(None, sensors, n, out, check_only=True)
-            np.copyto(out, kept)
-            noise = out
-    else:
-        noise = draw_sensor_noise(np.random.default_rng(setup.scenario.seed), sensors, n, out)
-        if _NOISE_SEEN.get(key) is None:
-            _NOISE_SEEN.put(key, True, 1)
-        else:
-            _NOISE.put(key, noise.copy(), noise.nbytes)
-    setup.arrays.noise = noise
-    return noise
 
 
 def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams | None = None) -> RunSetup:
