@@ -35,6 +35,7 @@ __all__ = [
     "sensors_sample",
     "dac_quantise",
     "draw_sensor_noise",
+    "check_noise_table",
     "new_sensor_state",
 ]
 
@@ -187,8 +188,15 @@ def new_sensor_state() -> np.ndarray:
     return np.zeros(N_SENSOR_STATE)
 
 
-def draw_sensor_noise(rng: np.random.Generator | None, sensors: SensorParams, n_samples: int,
-                      out: np.ndarray | None = None, check_only: bool = False) -> np.ndarray:
+def check_noise_table(out: np.ndarray, n_samples: int) -> None:
+    """Raise ValueError unless ``out`` can hold the noise of ``n_samples`` control samples: a
+    C-contiguous float64 array of shape ``(n_samples, 3)``."""
+    if out.shape != (n_samples, 3) or out.dtype != np.float64 or not out.flags.c_contiguous:
+        raise ValueError(f"draw_sensor_noise: out must be a C-contiguous float64 array of shape ({n_samples}, 3)")
+
+
+def draw_sensor_noise(rng: np.random.Generator, sensors: SensorParams, n_samples: int,
+                      out: np.ndarray | None = None) -> np.ndarray:
     """Gaussian noise samples for ``n_samples`` control samples, float64[n, 3] (m, Pa, Pa).
 
     Parameters
@@ -202,16 +210,11 @@ def draw_sensor_noise(rng: np.random.Generator | None, sensors: SensorParams, n_
     out : ndarray, optional
         A C-contiguous float64 array of shape ``(n_samples, 3)`` to fill (a batch's block
         memory) instead of a new one; the same numbers either way.
-    check_only : bool
-        Only check ``out`` (raise ValueError if it does not fit) and return it unfilled.
     """
     if out is None:
         noise = rng.standard_normal((n_samples, 3))
     else:
-        if out.shape != (n_samples, 3) or out.dtype != np.float64 or not out.flags.c_contiguous:
-            raise ValueError(f"draw_sensor_noise: out must be a C-contiguous float64 array of shape ({n_samples}, 3)")
-        if check_only:
-            return out
+        check_noise_table(out, n_samples)
         noise = rng.standard_normal(out=out)
     noise *= sensors.noise_std()  # in place: one 24 B-per-sample array, not two
     return noise

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ..plant.sensors import draw_sensor_noise
+from ..plant.sensors import check_noise_table, draw_sensor_noise
 from .memo import BoundedMemo
 
 __all__ = ["draw_noise"]
@@ -42,7 +42,7 @@ def draw_noise(setup: Any, out: np.ndarray | None = None) -> np.ndarray:
         if out is None:
             noise = kept.copy()
         else:
-            draw_sensor_noise(None, sensors, n, out, check_only=True)
+            check_noise_table(out, n)
             np.copyto(out, kept)
             noise = out
     else:
