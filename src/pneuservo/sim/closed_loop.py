@@ -365,20 +365,25 @@ def _stop_helper(proc: subprocess.Popen) -> None:
         proc.wait()
 
 
+def _default_rig_arguments() -> tuple[Any, np.ndarray, np.ndarray, np.ndarray]:
+    """The default rig with a state, inputs and parameters of the types the loops pass (for
+    compiling their kernels ahead of a first run)."""
+    from ..plant.rig import Rig
+    from ..plant.rig_params import default_rig
+
+    rig = Rig(default_rig())
+    return rig, rig.initial_state(), rig.inputs(), rig.p.copy()
+
+
 def _compile_plant_side(glue: bool = True) -> None:
     """The helper's job: compile (into the cache) the plant-side kernels the loops call, for
     the argument types the loops call them with; ``glue=False`` leaves the loop's command and
     recording kernels to :func:`_compile_loop_glue` in the run's own process."""
-    from ..plant.rig import Rig
-    from ..plant.rig_params import default_rig
     from ..plant.sensors import new_sensor_state, sensors_init
 
-    rig = Rig(default_rig())
-    x = rig.initial_state()
+    rig, x, inp, p = _default_rig_arguments()
     sstate = new_sensor_state()
     sensors_init(x, rig.sp, 0.0, sstate)
-    inp = rig.inputs()
-    p = rig.p.copy()
     rig_advance_sample(0.0, x, inp, p, rig.sp, rig.h, rig.n_sub, sstate)
     meas = np.empty(N_MEAS)
     _sample(0, 1e-3, sstate, rig.sp, np.zeros((2, 3)), meas)
@@ -391,14 +396,9 @@ def _compile_loop_glue() -> None:
     wear, record rows) for the argument types the loops call them with. A first run does this
     itself while the helper compiles the plant: the two CPUs then finish about together
     (docs/performance.md, "Compile time")."""
-    from ..plant.rig import Rig
-    from ..plant.rig_params import default_rig
     from .disturbances import N_DIST
 
-    rig = Rig(default_rig())
-    x = rig.initial_state()
-    inp = rig.inputs()
-    p = rig.p.copy()
+    rig, x, inp, p = _default_rig_arguments()
     meas = np.zeros(N_MEAS)
     rec = np.zeros((2, N_COL + 1))
     drift_idx = np.zeros((2, 2), dtype=np.int64)
