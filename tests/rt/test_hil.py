@@ -116,14 +116,21 @@ def test_server_killed_during_a_real_time_run(tmp_path):
     check_log(report)
 
 
+WATCHDOG = 25  #: periods without a command before the plant server holds 5 V (test below)
+
+
 def test_free_running_server_goes_to_5V_when_the_client_falls_silent(tmp_path):
-    """The plant's own watchdog: no command for 5 periods and it holds 5 V (latched, flagged in every packet)."""
+    """The plant's own watchdog: no command for k periods and it holds 5 V (latched, flagged in every packet).
+
+    k = 25 here (the free-running server's default is 5): the client below is Python on a shared machine, and a
+    pause of 5 ms before it answered sample 16 once tripped the watchdog early (correctly, but
+    before the silence this test stages); 25 ms pauses of the client are far rarer."""
     import socket
 
     from pneuservo.rt import protocol as pr
     from pneuservo.sim.scenario import scenario_to_dict
 
-    proc, port = start_server("--mode", "free", "--watchdog", "5", log_dir=tmp_path)
+    proc, port = start_server("--mode", "free", "--watchdog", str(WATCHDOG), log_dir=tmp_path)
     try:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.connect(("127.0.0.1", port))
@@ -150,9 +157,9 @@ def test_free_running_server_goes_to_5V_when_the_client_falls_silent(tmp_path):
     finally:
         stop_server(proc)
     server = last_session(tmp_path)
-    # the last command answered sample 49; the 5th period without a command (period 54) is at 5 V
-    # (later if the server itself missed ticks)
-    assert 49 + 5 <= server["watchdog_index"] <= 49 + 5 + 20
+    # the last command answered sample 49; the k-th period without a command (period 49 + k) is
+    # at 5 V (later if the server itself missed ticks)
+    assert 49 + WATCHDOG <= server["watchdog_index"] <= 49 + WATCHDOG + 20
     assert server["valves_held_at_5V"]
     flagged = [seq for seq, flags in flags_seen if flags & 1]
     assert flagged and flagged[0] >= server["watchdog_index"]
