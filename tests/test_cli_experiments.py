@@ -91,3 +91,26 @@ def test_simulate_measures_what_it_can_and_says_what_it_could_not(tmp_path):
     assert "shorter than one period" in metrics["notes"]
     assert (tmp_path / "position_adaptive.parquet").exists()
     assert (tmp_path / "position_adaptive.png").exists()
+
+
+@pytest.mark.parametrize("batch", [False, True])
+def test_a_bar_says_that_a_first_run_compiles(monkeypatch, batch):
+    # the bars stand still while a first run compiles: their label says so until they move
+    from pneuservo.cli._common import COMPILING, starting_label
+    from pneuservo.sim import block, closed_loop
+
+    module = block if batch else closed_loop
+    monkeypatch.setattr(module, "kernels_compiled", lambda: False)
+    assert starting_label("runs", batch=batch) == f"runs · {COMPILING}"
+    monkeypatch.setattr(module, "kernels_compiled", lambda: True)
+    assert starting_label("runs", batch=batch) == "runs"
+
+
+def test_the_compile_check_sees_the_kernels_this_process_loaded():
+    from pneuservo.sim import closed_loop
+    from pneuservo.sim.run import run_scenario
+    from pneuservo.sim.scenario import Calibration, builtin_scenario
+
+    sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=0.2, metrics_start=0.1)
+    run_scenario(sc)  # the single-run kernels are now compiled or loaded in this process
+    assert closed_loop.kernels_compiled()

@@ -57,3 +57,19 @@ def test_stale_kernels_of_pneuservo_are_removed_and_nothing_else(tmp_path):
     assert not [f for d in folders for f in d.glob("*.nbi") if f != foreign], "stale kernels were kept"
     assert foreign.exists(), "a file that is not pneuservo's was removed"
     assert all(s.read_text().strip() == _numba_cache.source_hash() for s in stamps)
+
+
+def test_is_cached_tells_a_first_run_from_a_cached_one(tmp_path):
+    # a kernel of a throw-away module: not cached before its first call in a fresh cache
+    # folder, compiled in the calling process after it, cached for the next process, and
+    # not cached again once its cache files are gone
+    (tmp_path / "toy_kernel.py").write_text("import numba\n\n@numba.njit(cache=True)\ndef f(x):\n    return x + 1.0\n")
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(tmp_path)}
+    first = ("from pneuservo._numba_cache import is_cached\nimport toy_kernel\n"
+             "print(is_cached(toy_kernel.f)); toy_kernel.f(1.0); print(is_cached(toy_kernel.f))\n")
+    assert _python(first, env).split() == ["False", "True"]
+    again = "from pneuservo._numba_cache import is_cached\nimport toy_kernel\nprint(is_cached(toy_kernel.f))\n"
+    assert _python(again, env).split() == ["True"]
+    for f in (tmp_path / "cache").rglob("toy_kernel*"):
+        f.unlink()
+    assert _python(again, env).split() == ["False"]

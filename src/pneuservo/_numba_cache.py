@@ -16,7 +16,7 @@ import hashlib
 import os
 from pathlib import Path
 
-__all__ = ["remove_stale", "cache_folders", "source_hash", "KERNEL_FREE", "STAMP_NAME"]
+__all__ = ["remove_stale", "cache_folders", "source_hash", "is_cached", "KERNEL_FREE", "STAMP_NAME"]
 
 #: modules (paths relative to the package) that define no kernel and no constant a kernel
 #: reads: editing them must not recompile everything (tests/test_numba_cache.py checks that
@@ -102,3 +102,18 @@ def remove_stale() -> list[Path]:
         except OSError:
             pass
     return removed
+
+
+def is_cached(dispatcher) -> bool:
+    """Whether the compiled kernel ``dispatcher`` (a ``numba.njit(cache=True)`` function) is
+    ready without compiling: compiled in this process, or with an index file in its cache
+    folder (Numba's own record of what it cached there). False on a first run on a machine,
+    and after an edit of pneuservo's sources (:func:`remove_stale` deleted the stale files).
+    """
+    if dispatcher.signatures:
+        return True
+    try:
+        index = dispatcher._cache._cache_file._index_path
+    except AttributeError:  # a Numba without this cache layout: cannot tell, assume it is
+        return True
+    return os.path.exists(index)

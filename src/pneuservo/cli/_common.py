@@ -11,7 +11,7 @@ from typing import Annotated, Any, Optional
 import typer
 
 __all__ = ["EXIT_USER_ERROR", "print_error", "user_errors", "number", "whole_number", "progress", "load_rig_option",
-           "RigOption", "ForceOption", "GainsOption", "load_gains_option"]
+           "RigOption", "ForceOption", "GainsOption", "load_gains_option", "starting_label", "COMPILING"]
 
 #: Exit code of a user error (bad input), as opposed to 1 for a failure.
 EXIT_USER_ERROR = 2
@@ -75,14 +75,30 @@ def whole_number(option: str, value: int, lo: int, hi: int | None = None) -> int
     return int(value)
 
 
+#: what a progress bar's label says while a first run compiles the kernels
+COMPILING = "compiling kernels (first run only)"
+
+
+def starting_label(label: str, batch: bool = False) -> str:
+    """``label`` for a progress bar that has not moved yet: on a first run on this machine it
+    says that the kernels compile (several seconds before the bar moves; ``batch``: the
+    vectorised batch kernels, which a first batch compiles even after single runs)."""
+    if batch:
+        from ..sim.block import kernels_compiled
+    else:
+        from ..sim.closed_loop import kernels_compiled
+    return label if kernels_compiled() else f"{label} · {COMPILING}"
+
+
 @contextlib.contextmanager
 def progress(total: int, label: str) -> Iterator[Any]:
-    """A Rich progress bar over control samples; yields ``advance(label, n)``."""
+    """A Rich progress bar over control samples; yields ``advance(label, n)``. Until the first
+    advance the label says whether the kernels compile first (:func:`starting_label`)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                   TimeElapsedColumn(), transient=False) as bar:
-        task = bar.add_task(label, total=total)
+        task = bar.add_task(starting_label(label), total=total)
 
         def advance(what: str, n: int) -> None:
             bar.update(task, advance=n, description=what)

@@ -16,6 +16,7 @@ from ._common import (
     load_gains_option,
     load_rig_option,
     progress,
+    starting_label,
     user_errors,
     whole_number,
 )
@@ -273,12 +274,13 @@ def robustness(
 
         # auto_refresh off: no refresh thread, so the local pool can fork its workers (they
         # inherit the compiled kernels instead of loading them again)
-        with Progress(TextColumn("[bold]robustness runs"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                       auto_refresh=False) as bar:
-            task = bar.add_task("runs", total=None)
+            task = bar.add_task(starting_label("robustness runs", batch=True), total=None)
+            bar.refresh()
 
             def advance(done: int, total: int) -> None:
-                bar.update(task, completed=done, total=total)
+                bar.update(task, completed=done, total=total, description="robustness runs")
                 bar.refresh()
 
             study = robustness_study(n, seed, workers=workers, backend=backend.value, scheduler=scheduler,

@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
-from ._common import ForceOption, RigOption, load_rig_option, number, user_errors, whole_number
+from ._common import ForceOption, RigOption, load_rig_option, number, starting_label, user_errors, whole_number
 
 
 class Controller(str, Enum):
@@ -163,7 +163,10 @@ class _bar:
         self.bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                             TextColumn("best cost {task.fields[best]}"), TimeElapsedColumn(), auto_refresh=False)
         self.bar.__enter__()
-        self.task = None
+        # until the first report: what happens first (on a first run, the kernels compile)
+        self.starting = self.bar.add_task(starting_label("starting", batch=True), total=None, best="–")
+        self.bar.refresh()
+        self.task, self.label = None, ""
         return self.report
 
     def report(self, stage: str, done: int, total: int, best: float) -> None:
@@ -171,10 +174,13 @@ class _bar:
 
         label = "calibrating rigs" if stage == "calibration" else "trials"
         text = "–" if not math.isfinite(best) else f"{best:.5g}"
-        if self.task is None or self.bar.tasks[self.task].description != label:
+        if self.starting is not None:
+            self.bar.remove_task(self.starting)
+            self.starting = None
+        if self.task is None or self.label != label:
             if self.task is not None:
                 self.bar.update(self.task, visible=stage != "trials")
-            self.task = self.bar.add_task(label, total=total, best=text)
+            self.task, self.label = self.bar.add_task(label, total=total, best=text), label
         self.bar.update(self.task, completed=done, total=total, best=text)
         self.bar.refresh()
 

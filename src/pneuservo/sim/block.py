@@ -22,6 +22,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .._jit import kernel
+from .._numba_cache import is_cached
 from ..constants import SAFE_COMMAND
 from ..control.apc_kernel import apc_step
 from ..control.baselines import pid_step, smc_step
@@ -47,7 +48,7 @@ from ..plant.valve import INV_SPAN_OFFSET
 from .closed_loop import N_COL, _command, _record_controller, _sample, run_kernel_loop
 from .disturbances import DistColumn
 
-__all__ = ["block_key", "run_block", "run_setups"]
+__all__ = ["block_key", "run_block", "run_setups", "kernels_compiled"]
 
 
 @kernel
@@ -168,6 +169,13 @@ def _block_smc(n, n_active, period, W, plant_p, sensor_p, sstate, cstate, cparam
 
 
 _BLOCK_KERNELS = {0: _block_apc, 1: _block_pid, 2: _block_smc}
+
+
+def kernels_compiled() -> bool:
+    """Whether the block kernel of the paper's controller is ready without compiling (in this
+    process or this machine's kernel cache): False before a first batch, which compiles the
+    vectorised kernels for several seconds."""
+    return is_cached(_block_apc)
 
 
 def block_key(setup: Any) -> tuple | None:

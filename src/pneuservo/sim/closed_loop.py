@@ -32,6 +32,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .._jit import kernel
+from .._numba_cache import is_cached
 from ..control.apc_kernel import apc_step
 from ..control.baselines import pid_step, smc_step
 from ..layouts import N_INPUT, N_MEAS, Meas, RigInput, RigState
@@ -41,7 +42,7 @@ from ..plant.valve import set_overlap
 from .disturbances import DistColumn
 
 __all__ = ["KernelController", "RecordColumn", "N_COL", "PLANT_COLUMNS", "LoopArrays", "run_kernel_loop",
-           "run_python_controller", "state_is_finite"]
+           "run_python_controller", "state_is_finite", "kernels_compiled"]
 
 
 class KernelController(IntEnum):
@@ -301,17 +302,21 @@ _PLANT_READY: list[bool] = []
 _HELPER_CODE = "from pneuservo.sim.closed_loop import _compile_plant_side; _compile_plant_side(glue=False)"
 
 
+def kernels_compiled() -> bool:
+    """Whether the loops' plant kernels are ready without compiling (compiled in this process
+    or in this machine's kernel cache). False on a first run, which compiles pneuservo's
+    kernels for several seconds before the loop starts (docs/performance.md, "Compile time")."""
+    return is_cached(rig_advance_sample)
+
+
 def _plant_side_compiled() -> bool:
     """Whether the plant side of the loops is compiled in this process or in the on-disk cache
     (or there is no cache to share it through)."""
-    if rig_advance_sample.signatures:
+    if is_cached(rig_advance_sample):
         return True
     try:
-        index = rig_advance_sample._cache._cache_file._index_path
         folder = rig_advance_sample._cache.cache_path
     except AttributeError:  # a Numba without this cache layout: nothing to share
-        return True
-    if os.path.exists(index):
         return True
     try:
         os.makedirs(folder, exist_ok=True)
