@@ -38,6 +38,28 @@ def test_compiled_equals_the_exact_python_value(a, b, c):
     assert _compiled(a, b, c) == fma(a, b, c)
 
 
+def _same(x, y):
+    """Equal as IEEE values, signed zeros told apart, any NaN equal to any NaN."""
+    return (math.isnan(x) and math.isnan(y)) or (x == y and math.copysign(1.0, x) == math.copysign(1.0, y))
+
+
+@settings(max_examples=1500, deadline=None)
+@given(st.floats(), st.floats(), st.floats())
+def test_compiled_equals_python_for_any_doubles(a, b, c):
+    # every double: signed zeros, subnormals, overflow to ±inf, infinities, NaN
+    assert _same(_compiled(a, b, c), fma(a, b, c)), (a, b, c)
+
+
+def test_signed_zeros_an_infinite_addend_and_overflow():
+    # an exact zero keeps the sign only when both addends are −0; c = ±inf wins over a finite
+    # product that overflows in floating point; an exact result beyond the doubles is ±inf
+    cases = [((-0.0, 1.0, -0.0), -0.0), ((-0.0, -1.0, -0.0), 0.0), ((1.0, -1.0, 1.0), 0.0),
+             ((1e300, 1e300, -math.inf), -math.inf), ((-1e300, 1e300, math.inf), math.inf),
+             ((1e308, 10.0, 0.0), math.inf), ((-1e308, 10.0, 0.0), -math.inf)]
+    for args, expected in cases:
+        assert _same(fma(*args), expected) and _same(_compiled(*args), expected), args
+
+
 def test_vectorised_lanes_equal_scalar_calls():
     rng = np.random.default_rng(3)
     a, b, c = (rng.standard_normal(1003) * 10.0 ** rng.integers(-8, 8, 1003) for _ in range(3))

@@ -81,9 +81,21 @@ def fma(a: float, b: float, c: float) -> float:
     """``a·b + c`` with one rounding (IEEE 754 fusedMultiplyAdd); compiled kernels get the
     CPU's instruction (LLVM ``llvm.fma``), Python callers the same value computed exactly."""
     a, b, c = float(a), float(b), float(c)
-    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
-        return a * b + c  # inf / nan: no rounding to speak of
-    return float(Fraction(a) * Fraction(b) + Fraction(c))  # exact, then rounded once
+    if not (math.isfinite(a) and math.isfinite(b)):
+        return a * b + c  # an infinite or NaN product: IEEE's inf/NaN rules, nothing to round
+    if not math.isfinite(c):
+        return c  # a finite exact product does not change an infinite or NaN c (a·b may overflow)
+    exact = Fraction(a) * Fraction(b) + Fraction(c)
+    if exact == 0:
+        # IEEE 754 §6.3: an exact zero sum is −0 only if both addends are −0 (a·b is a signed
+        # zero only if a or b is zero); otherwise +0 (round to nearest)
+        negative = (a == 0.0 or b == 0.0) and c == 0.0 and (math.copysign(1.0, a) * math.copysign(1.0, b) < 0.0
+                                                             and math.copysign(1.0, c) < 0.0)
+        return -0.0 if negative else 0.0
+    try:
+        return float(exact)  # rounded once, to nearest
+    except OverflowError:  # beyond the largest double after rounding: ±inf, as the instruction gives
+        return math.inf if exact > 0 else -math.inf
 
 
 @intrinsic
