@@ -98,12 +98,42 @@ def test_a_bar_says_that_a_first_run_compiles(monkeypatch, batch):
     # the bars stand still while a first run compiles: their label says so until they move
     from pneuservo.cli._common import COMPILING, starting_label
     from pneuservo.sim import block, closed_loop
+    from pneuservo.sim.closed_loop import KernelController
 
     module = block if batch else closed_loop
-    monkeypatch.setattr(module, "kernels_compiled", lambda: False)
-    assert starting_label("runs", batch=batch) == f"runs · {COMPILING}"
-    monkeypatch.setattr(module, "kernels_compiled", lambda: True)
+    asked = []
+    monkeypatch.setattr(module, "kernels_compiled", lambda kinds=None: asked.append(kinds) or False)
+    assert starting_label("runs", {"pid_deadband", "smc"}, batch=batch) == f"runs · {COMPILING}"
+    assert asked == [{KernelController.PID, KernelController.SMC}]  # the kernels of the controllers named
+    monkeypatch.setattr(module, "kernels_compiled", lambda kinds=None: True)
     assert starting_label("runs", batch=batch) == "runs"
+
+
+def test_the_compile_check_tells_one_controller_s_kernels_from_another_s(tmp_path):
+    # after a first run with a PID, the paper's controller still compiles (its own loop
+    # kernel): the check must say so, while the PID's kernels are ready
+    import os
+    import subprocess
+    import sys
+
+    code = """
+from pneuservo.cli._common import COMPILING, starting_label
+from pneuservo.sim import block, closed_loop
+from pneuservo.sim.closed_loop import KernelController as K
+from pneuservo.sim.run import run_scenario
+from pneuservo.sim.scenario import Calibration, builtin_scenario
+before = closed_loop.kernels_compiled([K.PID])
+sc = builtin_scenario("position_adaptive").replace(controller="pid", calibration=Calibration.NONE, duration=0.05,
+                                                   metrics_start=0.01)
+run_scenario(sc)
+print("RESULT", before, closed_loop.kernels_compiled([K.PID]), closed_loop.kernels_compiled([K.APC]),
+      closed_loop.kernels_compiled(), block.kernels_compiled([K.PID]), COMPILING in starting_label("x", ["apc"]),
+      COMPILING in starting_label("x", ["pid"]))
+"""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split("RESULT")[1].split() == ["False", "True", "False", "False", "False", "True", "False"]
 
 
 def test_the_compile_check_sees_the_kernels_this_process_loaded():
@@ -112,5 +142,5 @@ def test_the_compile_check_sees_the_kernels_this_process_loaded():
     from pneuservo.sim.scenario import Calibration, builtin_scenario
 
     sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=0.2, metrics_start=0.1)
-    run_scenario(sc)  # the single-run kernels are now compiled or loaded in this process
-    assert closed_loop.kernels_compiled()
+    run_scenario(sc)  # the paper's controller's kernels are now compiled or loaded in this process
+    assert closed_loop.kernels_compiled([closed_loop.KernelController.APC])

@@ -79,26 +79,31 @@ def whole_number(option: str, value: int, lo: int, hi: int | None = None) -> int
 COMPILING = "compiling kernels (first run only)"
 
 
-def starting_label(label: str, batch: bool = False) -> str:
-    """``label`` for a progress bar that has not moved yet: on a first run on this machine it
-    says that the kernels compile (several seconds before the bar moves; ``batch``: the
-    vectorised batch kernels, which a first batch compiles even after single runs)."""
+def starting_label(label: str, controllers: Any = None, batch: bool = False) -> str:
+    """``label`` for a progress bar that has not moved yet: when the kernels of ``controllers``
+    (controller names; None: all) must compile first, it says so (several seconds before the
+    bar moves; ``batch``: the vectorised batch kernels, which a first batch compiles even after
+    single runs)."""
+    from ..sim.run import kernel_kind
+
     if batch:
         from ..sim.block import kernels_compiled
     else:
         from ..sim.closed_loop import kernels_compiled
-    return label if kernels_compiled() else f"{label} · {COMPILING}"
+    kinds = None if controllers is None else {kernel_kind(c) for c in controllers}
+    return label if kernels_compiled(kinds) else f"{label} · {COMPILING}"
 
 
 @contextlib.contextmanager
-def progress(total: int, label: str) -> Iterator[Any]:
+def progress(total: int, label: str, controllers: Any = None) -> Iterator[Any]:
     """A Rich progress bar over control samples; yields ``advance(label, n)``. Until the first
-    advance the label says whether the kernels compile first (:func:`starting_label`)."""
+    advance the label says whether the kernels of ``controllers`` (names; None: all) compile
+    first (:func:`starting_label`)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                   TimeElapsedColumn(), transient=False) as bar:
-        task = bar.add_task(starting_label(label), total=total)
+        task = bar.add_task(starting_label(label, controllers), total=total)
 
         def advance(what: str, n: int) -> None:
             bar.update(task, advance=n, description=what)

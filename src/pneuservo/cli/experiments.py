@@ -95,7 +95,7 @@ def simulate(
         learn = needs_own_learning(sc, cal)
         learning = calibration_scenario(rig) if rig is not None else builtin_scenario("deadband_learning")
         total = _samples(sc, rig) + (_samples(learning, rig) if learn else 0)
-        with progress(total, sc.name) as advance:
+        with progress(total, sc.name, {sc.controller.value, "apc"} if learn else {sc.controller.value}) as advance:
             if learn and rig is not None:  # the rig-aware calibration programme
                 from ..sim.run import learn_deadband
 
@@ -170,7 +170,7 @@ def calibrate(
             check_writable(plot, force)
         rig = load_rig_option(rig_file)
         sc = calibration_scenario(rig)  # the paper's programme, its forces scaled to the rig (docs/tuning.md)
-        with progress(_samples(sc, rig), "deadband learning") as advance:
+        with progress(_samples(sc, rig), "deadband learning", {"apc"}) as advance:
             cal, result = learn_deadband(rig_base=rig, scenario=sc, progress=lambda n: advance("deadband learning", n))
         save_calibration(cal, out, overwrite=force)
         from rich.console import Console

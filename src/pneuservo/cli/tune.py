@@ -125,7 +125,7 @@ def tune(
             load_io_config(io)  # a bad [io] table fails before anything is written
             cal = load_calibration(calibration) if calibration is not None else None
             out.mkdir(parents=True, exist_ok=True)
-            with _bar(cfg.trials) as report:
+            with _bar(cfg.trials, controller.value, simulated=False) as report:
                 result = tune_on_rig(io, cal, controller.value, cfg, scenarios=names or ("position_adaptive",),
                                      params=dims, move=not as_written, rest=number("--rest", rest, 0.0, 600.0, "s"),
                                      progress=report)
@@ -137,7 +137,7 @@ def tune(
             robust = whole_number("--robust", robust, 0, MAX_ROBUST_RIGS)
             tuning_scenarios(controller.value, rig, names or DEFAULT_SCENARIOS, not as_written)  # checked before writing
             out.mkdir(parents=True, exist_ok=True)
-            with _bar(cfg.trials) as report:
+            with _bar(cfg.trials, controller.value) as report:
                 result = run_tune(controller.value, rig, cfg, scenarios=names or DEFAULT_SCENARIOS, weights=weights,
                                   robust=robust, robust_seed=robust_seed, aggregate=aggregate.value,
                                   percentile=percentile, params=dims, move=not as_written, compare=compare,
@@ -153,8 +153,11 @@ def tune(
 class _bar:
     """A Rich progress bar over the trials with the best cost so far (calibrations shown first)."""
 
-    def __init__(self, trials: int) -> None:
+    def __init__(self, trials: int, controller: str, simulated: bool = True) -> None:
         self.trials = trials
+        # the batch kernels a simulated study compiles first (its calibration runs the paper's
+        # controller); a study on the rig (--io) runs none of them
+        self.controllers = {controller, "apc"} if simulated else None
 
     def __enter__(self):
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -164,7 +167,8 @@ class _bar:
                             TextColumn("best cost {task.fields[best]}"), TimeElapsedColumn(), auto_refresh=False)
         self.bar.__enter__()
         # until the first report: what happens first (on a first run, the kernels compile)
-        self.starting = self.bar.add_task(starting_label("starting", batch=True), total=None, best="–")
+        label = "starting" if self.controllers is None else starting_label("starting", self.controllers, batch=True)
+        self.starting = self.bar.add_task(label, total=None, best="–")
         self.bar.refresh()
         self.task, self.label = None, ""
         return self.report

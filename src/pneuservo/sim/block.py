@@ -171,11 +171,13 @@ def _block_smc(n, n_active, period, W, plant_p, sensor_p, sstate, cstate, cparam
 _BLOCK_KERNELS = {0: _block_apc, 1: _block_pid, 2: _block_smc}
 
 
-def kernels_compiled() -> bool:
-    """Whether the block kernel of the paper's controller is ready without compiling (in this
-    process or this machine's kernel cache): False before a first batch, which compiles the
-    vectorised kernels for several seconds."""
-    return is_cached(_block_apc)
+def kernels_compiled(kinds: Any = None) -> bool:
+    """Whether the block kernels of the controllers ``kinds`` (an iterable of
+    :class:`~pneuservo.sim.closed_loop.KernelController`; None: all three) are ready without
+    compiling (in this process or this machine's kernel cache): False before a first batch
+    with them, which compiles the vectorised kernels for several seconds."""
+    blocks = _BLOCK_KERNELS.values() if kinds is None else [_BLOCK_KERNELS[int(k)] for k in kinds]
+    return all(is_cached(k) for k in blocks)
 
 
 def block_key(setup: Any) -> tuple | None:

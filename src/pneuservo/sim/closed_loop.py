@@ -302,11 +302,13 @@ _PLANT_READY: list[bool] = []
 _HELPER_CODE = "from pneuservo.sim.closed_loop import _compile_plant_side; _compile_plant_side(glue=False)"
 
 
-def kernels_compiled() -> bool:
-    """Whether the loops' plant kernels are ready without compiling (compiled in this process
-    or in this machine's kernel cache). False on a first run, which compiles pneuservo's
-    kernels for several seconds before the loop starts (docs/performance.md, "Compile time")."""
-    return is_cached(rig_advance_sample)
+def kernels_compiled(kinds: Any = None) -> bool:
+    """Whether the plant kernel and the loop kernels of the controllers ``kinds`` (an iterable
+    of :class:`KernelController`; None: all three) are ready without compiling (compiled in
+    this process or in this machine's kernel cache). False before a first run, which compiles
+    for several seconds before the loop starts (docs/performance.md, "Compile time")."""
+    loops = _LOOP_KERNELS.values() if kinds is None else [_LOOP_KERNELS[int(k)] for k in kinds]
+    return is_cached(rig_advance_sample) and all(is_cached(k) for k in loops)
 
 
 def _plant_side_compiled() -> bool:

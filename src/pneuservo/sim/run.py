@@ -47,7 +47,8 @@ from .result import SimResult
 from .scenario import Calibration, ControllerKind, Mode, Scenario
 
 __all__ = ["run_scenario", "run_setup", "learn_deadband", "prepare_learning", "learned_calibration",
-           "needs_own_learning", "resolve_calibration", "build_rig", "build_controller", "RunSetup", "prepare_run",
+           "needs_own_learning", "resolve_calibration", "build_rig", "build_controller", "kernel_kind", "RunSetup",
+           "prepare_run",
            "prepare_batch_run", "prepare_batch_learning", "draw_noise", "result_from_record", "raise_divergence", "check_scenario"]
 
 
@@ -137,6 +138,12 @@ class BuiltController:
         return np.array([i for _, _, i in self.record], dtype=np.int64)
 
 
+def kernel_kind(controller: ControllerKind | str) -> KernelController:
+    """The compiled loop kernel that runs ``controller`` (both PIDs share one)."""
+    c = ControllerKind(controller)
+    return {ControllerKind.APC: KernelController.APC, ControllerKind.SMC: KernelController.SMC}.get(c, KernelController.PID)
+
+
 def build_controller(scenario: Scenario, rig: RigParams, calibration: Any = None) -> BuiltController:
     """The scenario's controller for ``rig``.
 
@@ -163,8 +170,7 @@ def build_controller(scenario: Scenario, rig: RigParams, calibration: Any = None
 
     ctrl = bl.build_baseline(scenario.controller.value, rig, scenario.baseline)
     record = tuple((name, unit, int(idx)) for name, unit, idx in ctrl.record_signals())
-    kind = KernelController.SMC if scenario.controller is ControllerKind.SMC else KernelController.PID
-    return BuiltController(kind, ctrl, ctrl.state, ctrl.params, record, ctrl.describe())
+    return BuiltController(kernel_kind(scenario.controller), ctrl, ctrl.state, ctrl.params, record, ctrl.describe())
 
 
 def _references(scenario: Scenario, t: np.ndarray) -> np.ndarray:
