@@ -44,7 +44,7 @@ from numba.extending import intrinsic, overload
 from . import _numba_cache
 
 __all__ = ["kernel", "inline", "inline_ir", "allocating", "simd_kernel", "simd_inline", "wide_vectors", "fma",
-           "check_private_options"]
+           "check_private_options", "python_function"]
 
 
 def check_private_options() -> None:
@@ -75,6 +75,12 @@ def wide_vectors(typingctx):
         return context.get_dummy_value()
 
     return types.none(), codegen
+
+
+def python_function(compiled):
+    """The Python function a compiled kernel was made from (the kernel itself when Numba's JIT
+    is off, ``NUMBA_DISABLE_JIT=1``): for callers that want Python's numbers and arrays."""
+    return getattr(compiled, "py_func", compiled)
 
 
 def fma(a: float, b: float, c: float) -> float:

@@ -150,3 +150,41 @@ print("ADDED", added)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "ADDED []" in out.stdout, out.stdout
+
+
+def test_the_compiled_loop_equals_its_source_run_as_python():
+    # the same source executed by the interpreter (Numba's JIT off) is an independent check
+    # of the compiler's work: explicit fma keeps one rounding in both, so every recorded
+    # value agrees to the bit
+    import os
+    import subprocess
+    import sys
+
+    code = """
+import sys, numpy as np
+from pneuservo.sim.run import run_scenario
+from pneuservo.sim.scenario import Calibration, builtin_scenario
+sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=0.04, metrics_start=0.02)
+rows = []
+for controller in ("apc", "pid_deadband", "smc"):
+    r = run_scenario(sc.replace(controller=controller))
+    rows += [r[name] for name in ("x", "v", "p1", "p2", "x_meas", "u1", "u2")]
+np.save(sys.argv[1], np.stack(rows))
+"""
+    import tempfile
+
+    import numpy as np
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = {}
+        for jit in ("on", "off"):
+            env = dict(os.environ)
+            env.pop("NUMBA_DISABLE_JIT", None)
+            if jit == "off":
+                env["NUMBA_DISABLE_JIT"] = "1"
+            path = os.path.join(tmp, f"{jit}.npy")
+            proc = subprocess.run([sys.executable, "-c", code, path], capture_output=True, text=True, timeout=600, env=env)
+            assert proc.returncode == 0, proc.stderr[-2000:]
+            out[jit] = np.load(path)
+    assert out["on"].shape == out["off"].shape and np.isfinite(out["on"]).all()
+    assert np.array_equal(out["on"], out["off"])

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .._jit import inline_ir
+from .._jit import inline_ir, python_function
 from ..params import ParameterError, spec, validate
 
 __all__ = ["CylinderParams", "chamber_volumes", "net_force", "atmospheric_force"]
@@ -44,17 +44,17 @@ def _atmospheric_force(a1, a2, p_atm):
 
 def chamber_volumes(x, a1: float, a2: float, stroke: float, v01: float, v02: float):
     """:func:`_chamber_volumes` for a number or a NumPy array of positions (m); returns ``(V1, V2)`` m³."""
-    return _chamber_volumes.py_func(x, a1, a2, stroke, v01, v02)
+    return python_function(_chamber_volumes)(x, a1, a2, stroke, v01, v02)
 
 
 def net_force(f1, f2, f_atm):
     """Eq. 1 (:func:`_net_force`) for numbers or NumPy arrays of chamber forces, N."""
-    return _net_force.py_func(f1, f2, f_atm)
+    return python_function(_net_force)(f1, f2, f_atm)
 
 
 def atmospheric_force(a1: float, a2: float, p_atm: float) -> float:
     """``p_atm (a1 − a2)``, N (:func:`_atmospheric_force`)."""
-    return _atmospheric_force.py_func(a1, a2, p_atm)
+    return python_function(_atmospheric_force)(a1, a2, p_atm)
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 
-from .._jit import fma, inline, inline_ir
+from .._jit import fma, inline, inline_ir, python_function
 from ..constants import RHO_ANR, T_ANR
 
 __all__ = ["flow_function", "flow_constants", "mass_flow", "PLAIN_ISO"]
@@ -90,7 +90,7 @@ def _mass_flow(c, p_a, inv_p_a, s2_a, p_b, inv_p_b, s2_b, b, m, pr_lam, inv_1mb,
 
 def _flow_function_py(pr: float, b: float, m: float, pr_lam: float, inv_1mb: float, lam_slope: float) -> float:
     """:func:`_flow_function` run as Python (no compilation for the callers that pack parameters)."""
-    return math.sqrt(_flow_function_squared.py_func(pr, b, m, pr_lam, inv_1mb, lam_slope))
+    return math.sqrt(python_function(_flow_function_squared)(pr, b, m, pr_lam, inv_1mb, lam_slope))
 
 
 def flow_constants(b: float, m: float, pr_lam: float = PLAIN_ISO) -> tuple[float, float, float, float]:
@@ -158,4 +158,4 @@ def mass_flow(conductance: float, p_a: float, p_b: float, b: float, m: float = 0
     s2_a, s2_b = T_ANR / t_a, T_ANR / t_b
     inv_a = 1.0 / p_a if p_a != 0.0 else math.inf
     inv_b = 1.0 / p_b if p_b != 0.0 else math.inf
-    return _mass_flow.py_func(conductance, p_a, inv_a, s2_a, p_b, inv_b, s2_b, b, m, lam, inv_1mb, slope)
+    return python_function(_mass_flow)(conductance, p_a, inv_a, s2_a, p_b, inv_b, s2_b, b, m, lam, inv_1mb, slope)
