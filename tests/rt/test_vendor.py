@@ -94,6 +94,16 @@ def test_nidaqmx_late_reads_are_misses(monkeypatch):
     assert [c[2] for c in calls if c[1] == "write_one_sample"][-1] == [5.0, 5.0]
 
 
+@pytest.mark.parametrize("late", [{100}, {100, 101}])
+def test_a_late_read_is_one_miss_not_two(monkeypatch, late):
+    # the timed-out read is counted once: the device index that skips it next is not a second miss,
+    # so two late reads stay below the limit of three in a row
+    modules, _ = fakes.fake_nidaqmx(fakes.sensor_volts(N), late_at=late)
+    install(monkeypatch, modules)
+    report = run(ni_io())
+    assert report.outcome.misses == len(late) and report.outcome.trip is None and report.exit_code == 0
+
+
 def test_nidaqmx_output_range_is_checked_before_opening(monkeypatch):
     modules, calls = fakes.fake_nidaqmx(fakes.sensor_volts(N))
     install(monkeypatch, modules)

@@ -230,6 +230,7 @@ class Runtime:
         pacer.start(t0 + (0 if device or free else period_ns))
         k = 0
         last_index = -1
+        timed_out = 0  # reads that timed out since the last sample: already counted as missed
         while True:
             k = pacer.wait(k)
             t_wake = now()
@@ -241,6 +242,7 @@ class Runtime:
                 s = read(k)
             except SampleMissed as exc:
                 out.timeouts += 1
+                timed_out += 1
                 was_safe = mon.safe
                 mon.missed(k, 1, str(exc))
                 if was_safe:
@@ -256,8 +258,9 @@ class Runtime:
             t_read = now()
             idx = s.index
             if device:
-                gap = idx - last_index - 1
-                if gap > 0 and last_index >= 0:
+                # samples the device clock skipped, less those whose reads timed out (counted then)
+                gap = idx - last_index - 1 - timed_out if last_index >= 0 else 0
+                if gap > 0:
                     out.periods += gap
                     mon.missed(idx, gap, f"{gap} samples skipped by the device clock")
                 else:
@@ -353,6 +356,7 @@ class Runtime:
             self._pending = True
             out.samples += 1
             last_index = self._last_index = idx
+            timed_out = 0
             if mon.safe:
                 if safe_left <= 0:
                     break
