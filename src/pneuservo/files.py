@@ -18,7 +18,8 @@ import tempfile
 from pathlib import Path
 
 __all__ = ["OutputExistsError", "write_bytes", "write_text", "write_json", "save_figure", "check_writable",
-           "check_output_dir", "atomic_path", "jsonable", "remove_stale_temporaries", "TEMP_SUFFIX"]
+           "check_output_dir", "check_folder_writable", "atomic_path", "jsonable", "remove_stale_temporaries",
+           "TEMP_SUFFIX"]
 
 #: suffix of pneuservo's temporary files
 TEMP_SUFFIX = ".pneuservo-tmp"
@@ -65,6 +66,35 @@ def check_output_dir(path: str | os.PathLike) -> Path:
                 raise OutputExistsError(f"--out {p}: {q} is a file, not a folder")
             break
     return p
+
+
+def check_folder_writable(path: str | os.PathLike, option: str = "--out") -> Path:
+    """``path`` as a Path after checking that files can be created in it (before a run on a rig,
+    whose results would otherwise be lost at its end): an existing folder gets a probe file,
+    created and removed at once; a folder still to be made needs its nearest existing parent
+    writable (nothing is created outside the folder the user chose).
+
+    Raises
+    ------
+    OutputExistsError
+        ``path`` or a parent of it is a file, or the folder cannot be written (one line,
+        naming ``option`` and the folder).
+    """
+    p = check_output_dir(path)
+    target = next((q for q in (p, *p.parents) if q.exists()), Path("."))
+    if target == p:
+        try:
+            fd, probe = tempfile.mkstemp(dir=p, prefix=".pneuservo-probe-", suffix=TEMP_SUFFIX)
+            os.close(fd)
+            os.unlink(probe)
+            return p
+        except OSError as exc:
+            why = exc.strerror or type(exc).__name__
+    elif os.access(target, os.W_OK | os.X_OK):
+        return p
+    else:
+        why = f"{target} is not writable"
+    raise OutputExistsError(f"{option} {p}: cannot write files there ({why})")
 
 
 def _pid_alive(pid: int) -> bool:

@@ -49,6 +49,36 @@ def test_run_with_learn_calibrates_through_the_runtime_first(tmp_path, capsys):
     assert "learning the deadband first" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("args, in_the_way", [
+    (["deadband_learning"], "deadband_learning_calibration.toml"),  # written after the 82 s calibration
+    (["position_adaptive", *SHORT], "position_adaptive_summary.json"),  # written after the learning run
+])
+def test_a_file_in_the_way_of_a_later_stage_is_refused_before_anything_runs(tmp_path, capsys, args, in_the_way):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / in_the_way).write_text("keep")
+    assert main(["run", *args, "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(out), "--no-status"]) == 2
+    err = capsys.readouterr().err
+    assert in_the_way in err and "--force" in err and len(err.strip().splitlines()) == 1
+    assert sorted(f.name for f in out.iterdir()) == [in_the_way] and (out / in_the_way).read_text() == "keep"
+
+
+def test_a_folder_that_cannot_be_written_is_refused_before_anything_runs(tmp_path, capsys, monkeypatch):
+    import tempfile
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)  # the folder's write probe fails, as in a read-only folder
+    out = tmp_path / "out"
+    out.mkdir()
+    assert main(["run", "position_adaptive", "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(out),
+                 "--set", "calibration=none", "--no-status", *SHORT]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {out}: cannot write files there (Operation not permitted)" in err
+    assert len(err.strip().splitlines()) == 1 and not any(out.iterdir())
+
+
 def test_learn_on_real_hardware_needs_a_calibration_file(tmp_path, capsys):
     code = main(["run", "position_adaptive", "--io", str(EXAMPLES / "io_nidaqmx_usb6211.toml"), "--out",
                  str(tmp_path)])

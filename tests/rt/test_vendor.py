@@ -104,6 +104,15 @@ def test_a_late_read_is_one_miss_not_two(monkeypatch, late):
     assert report.outcome.misses == len(late) and report.outcome.trip is None and report.exit_code == 0
 
 
+def test_a_missing_vendor_package_leaves_no_log_behind(monkeypatch, tmp_path):
+    # the backend fails at open (nidaqmx not installed): one clear error, and no empty log in
+    # the way of the corrected command
+    monkeypatch.setitem(sys.modules, "nidaqmx", None)  # "import nidaqmx" raises ImportError
+    with pytest.raises(ParameterError, match="nidaqmx"):
+        run_on_rig(short_position(N * 1e-3), ni_io(), out_dir=tmp_path, install_signals=False)
+    assert not any(tmp_path.iterdir())
+
+
 def test_nidaqmx_output_range_is_checked_before_opening(monkeypatch):
     modules, calls = fakes.fake_nidaqmx(fakes.sensor_volts(N))
     install(monkeypatch, modules)

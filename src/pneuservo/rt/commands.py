@@ -141,6 +141,13 @@ def run(
         sc = with_gains(sc, load_gains(gains))
     out = check_output_dir(out)
     cal = load_calibration(calibration) if calibration is not None else resolve_calibration(sc)
+    learn_first = sc.name != "deadband_learning" and needs_own_learning(sc, cal)
+    if learn_first and not cfg.simulated:
+        raise ParameterError(f"scenario {sc.name!r} has calibration = 'learn': on a real rig run `pneuservo "
+                             f"calibrate --io {io}` first (rod clamped at mid-stroke) and pass --calibration FILE")
+    # every file of every stage now: a rig run must not be lost at its end to a file in the way
+    _check_outputs(out, force, [f"{sc.name}_learning", sc.name] if learn_first else [sc.name],
+                   [out / f"{sc.name}_calibration.toml"] if sc.name == "deadband_learning" else [])
     if sc.name == "deadband_learning":
         _clamp_notice(cfg)
         report = calibrate_on_rig(cfg, out, stem=sc.name, overwrite=force, status=status, scenario=sc)
@@ -150,10 +157,7 @@ def run(
         path = save_calibration(report.calibration, out / f"{sc.name}_calibration.toml", overwrite=force)
         _console().print(f"wrote {path}")
         return
-    if needs_own_learning(sc, cal):
-        if not cfg.simulated:
-            raise ParameterError(f"scenario {sc.name!r} has calibration = 'learn': on a real rig run `pneuservo "
-                                 f"calibrate --io {io}` first (rod clamped at mid-stroke) and pass --calibration FILE")
+    if learn_first:
         _console().print(f"{sc.name}: learning the deadband first ({cfg.backend.value} backend)")
         learn = calibrate_on_rig(cfg, out, stem=f"{sc.name}_learning", overwrite=force, status=status,
                                  scenario=_learning_scenario(rig), rig_scenario=sc)
@@ -163,16 +167,29 @@ def run(
     _finish(report, "run")
 
 
+def _check_outputs(out: Path, force: bool, stems: list[str], extra: list[Path]) -> None:
+    """Check, before anything runs, that the folder ``out`` can be written and that no file the
+    stages ``stems`` (and the ``extra`` files) will write is in the way (without ``force``)."""
+    from ..files import check_folder_writable, check_writable
+    from .session import output_paths
+
+    check_folder_writable(out)
+    for stem in stems:
+        for p in output_paths(out, stem).values():
+            check_writable(p, force)
+    for p in extra:
+        check_writable(p, force)
+
+
 def _play_programme(path: Path, cfg, out: Path, force: bool, status: bool, rod_clamped: bool) -> None:
     """``pneuservo run PROGRAMME.toml --io io.toml``: the programme open loop on the rig (:mod:`pneuservo.rt.programme`)."""
     import sys
 
-    from ..files import check_output_dir, check_writable
+    from ..files import check_output_dir
     from ..params import ParameterError
     from ..plant import default_rig
     from ..sim.programme import load_programme
     from .programme import clamp_problem, play_programme, programme_problem
-    from .session import output_paths
 
     programme = load_programme(path)
     rig = _rig_of(cfg) or default_rig()
@@ -181,8 +198,7 @@ def _play_programme(path: Path, cfg, out: Path, force: bool, status: bool, rod_c
     if problem:
         raise ParameterError(problem)
     out = check_output_dir(out)
-    for p in output_paths(out, programme.name).values():
-        check_writable(p, force)
+    _check_outputs(out, force, [programme.name], [])
     backend = cfg.backend.value
     if programme.blocked and not cfg.simulated and not rod_clamped:  # a real rig: the operator confirms the clamp
         if not sys.stdin.isatty():

@@ -317,6 +317,13 @@ def play_on_rig(setup, source: StepSource, desc: RunDescription, io: IoConfig, c
                       install_signals)
     try:
         outcome = runtime.run()
+    except ParameterError:
+        # the rig never ran (a missing vendor package, a channel the device refused): the log
+        # the writer had opened holds no row; removed, so that the corrected command is not
+        # refused for it ("already exists")
+        if paths is not None and not recorder.close().get("rows"):
+            paths["stream"].unlink(missing_ok=True)
+        raise
     finally:
         log_info = recorder.close()
     if outcome.trip is not None and explain_trip is not None:
