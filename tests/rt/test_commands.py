@@ -121,3 +121,13 @@ def test_user_errors_are_one_red_line(tmp_path, capsys, args, words, monkeypatch
     err = capsys.readouterr().err
     assert words in err and len(err.strip().splitlines()) == 1
     assert not list(Path(tmp_path).glob("out"))  # nothing written
+
+
+def test_hil_serve_refuses_a_log_folder_it_cannot_write_at_start(tmp_path, capsys):
+    # before serving: not silently, when the first session's summary cannot be written
+    blocker = tmp_path / "a_file"
+    blocker.write_text("keep")
+    assert main(["hil", "serve", "--port", "0", "--log-dir", str(blocker / "sub")]) == 2
+    err = capsys.readouterr().err
+    assert "is a file, not a folder" in err and len(err.strip().splitlines()) == 1
+    assert blocker.read_text() == "keep"

@@ -270,6 +270,10 @@ def hil_serve(
     if not 1 <= feed_port <= 65535:
         raise ParameterError(f"--feed-port {feed_port}: allowed range is [1, 65535]")
     rig_base = load_rig(rig) if rig is not None else None
+    if log_dir is not None:  # now, not when the first session ends
+        from ..files import check_folder_writable
+
+        check_folder_writable(log_dir, "--log-dir")
     timing = TimingConfig(realtime=realtime) if realtime else None
     server = HilServer(rig_base, host, port, mode, watchdog, fault or (), test_hooks, log_dir=log_dir, timing=timing,
                        feed=("127.0.0.1", feed_port, 100.0) if feed else None)
