@@ -112,3 +112,29 @@ def test_sigterm_then_a_second_signal_stops_at_once(signalled):
     assert trip["reason"] == "sigterm"
     assert 0 < after.sum() < 5000  # it did not wait for the 5 s of post-fault logging
     assert np.all(result["u1_cmd"][after] == 5.0) and np.all(result["u2_cmd"][after] == 5.0)
+
+
+def test_sigint_while_waiting_for_a_hil_server_stops_at_once(tmp_path):
+    # before the loop runs there is nothing to wind down: the client stops waiting for its
+    # server (up to connect_timeout) at the first Ctrl-C, with SIGINT's exit code
+    import socket
+
+    silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # bound, never answers
+    silent.bind(("127.0.0.1", 0))
+    try:
+        io = tmp_path / "io.toml"
+        io.write_text(f'[io]\nbackend = "udp"\n[io.udp]\nhost = "127.0.0.1"\nport = {silent.getsockname()[1]}\n'
+                      'mode = "lockstep"\nconnect_timeout = 60\n')
+        proc = subprocess.Popen([sys.executable, "-m", "pneuservo.rt", "run", "position_adaptive", "--io", str(io),
+                                 "--out", str(tmp_path / "out"), "--no-status", "--set", "calibration=none"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        silent.settimeout(60)
+        silent.recv(4096)  # the client's first RESET: it waits for an answer now
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 130, (out, err)
+        assert time.monotonic() - sent < 10  # not the 60 s connect_timeout
+        assert "Traceback" not in err
+    finally:
+        silent.close()

@@ -164,6 +164,7 @@ class Runtime:
         atexit.register(self._safe_now)
         t_start = self.clock.now_ns()
         try:
+            guard.immediate = True  # until the loop runs (a HIL client may wait for its server)
             if self.install_signals:
                 guard.install()
             self.recorder.start()
@@ -171,6 +172,7 @@ class Runtime:
             if self.timing.realtime:
                 out.rt_settings = rts.apply(self.timing)
             self.backend.start(self.period)
+            guard.immediate = False
             t_start = self.clock.now_ns()
             self._loop(out, guard)
         except ImmediateStop as exc:

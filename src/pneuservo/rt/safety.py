@@ -215,6 +215,9 @@ class StopSignals:
     def __init__(self, on_second: Callable[[], None]):
         self.on_second = on_second
         self.requested = 0
+        #: before the loop runs (opening the backend, connecting to a HIL server) there is no
+        #: control to wind down: the first signal stops at once, as a second one does later
+        self.immediate = False
         self._previous: dict[int, Any] = {}
 
     @property
@@ -235,7 +238,7 @@ class StopSignals:
         self._previous.clear()
 
     def _handle(self, signum: int, frame: Any) -> None:
-        if self.requested:
+        if self.requested or self.immediate:
             try:
                 self.on_second()
             finally:
