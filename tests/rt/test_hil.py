@@ -189,3 +189,37 @@ def test_no_server_is_a_clear_backend_error():
     assert report.outcome.trip.reason is TripReason.BACKEND_ERROR
     assert "no HIL plant server at" in report.message and "connection refused" in report.message
     assert np.isnan(report.summary["timing"]["lateness_us"]["p50"])
+
+
+@pytest.mark.parametrize("reply", [b"{not json", b'{"ok": true, "mode": "lockstep", "period": "abc"}', b"[1, 2]"])
+def test_a_malformed_ack_is_dropped_and_named(reply):
+    # a server that answers RESET with a valid header and a broken body: the client drops the
+    # packet (as any malformed one), keeps waiting, and its error at the end names what it dropped
+    import socket
+    import threading
+
+    from pneuservo.rt import protocol as pr
+
+    server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    server.bind(("127.0.0.1", 0))
+    server.settimeout(120.0)  # the client may compile its kernels before it sends RESET
+
+    def answer() -> None:
+        try:
+            data, addr = server.recvfrom(pr.MAX_DATAGRAM)
+            _, session, _ = pr.unpack_control(data, len(data))
+            server.sendto(pr.CONTROL_HEADER.pack(pr.MAGIC, pr.VERSION, pr.ACK, session) + reply, addr)
+        except OSError:
+            pass
+
+    thread = threading.Thread(target=answer, daemon=True)
+    thread.start()
+    try:
+        io = udp_io(server.getsockname()[1])
+        io = dataclasses.replace(io, udp=dataclasses.replace(io.udp, connect_timeout=1.0))
+        report = run_on_rig(short_position(0.05), io, install_signals=False)
+        assert report.exit_code == EXIT_FAILURE and report.outcome.trip.reason is TripReason.BACKEND_ERROR
+        assert "malformed ACK dropped" in report.message and not report.outcome.traceback
+    finally:
+        server.close()
+        thread.join(5.0)

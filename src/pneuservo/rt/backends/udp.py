@@ -102,8 +102,10 @@ class UdpBackend(IOBackend):
             if time.monotonic() >= deadline:
                 sock.close()
                 self.sock = None
+                dropped = f"; {self.last_anomaly}" if self.last_anomaly else ""
                 raise BackendError(f"udp: no HIL plant server answered at {host}:{self.server[1]} within "
-                                   f"{self.config.udp.connect_timeout:g} s (start one with `pneuservo hil serve`)")
+                                   f"{self.config.udp.connect_timeout:g} s (start one with `pneuservo hil serve`)"
+                                   f"{dropped}")
         if not ack.get("ok"):
             raise BackendError(f"udp: the HIL plant server refused the session: {ack.get('error', '?')}")
         server_mode = ack.get("mode")
@@ -124,9 +126,16 @@ class UdpBackend(IOBackend):
                 raise BackendError(f"udp: no HIL plant server at {self.server[0]}:{self.server[1]} (connection "
                                    "refused: nothing listens there; start one with `pneuservo hil serve`)") from None
             if pr.packet_type(self._rx_view, size) == pr.ACK:
-                _, nonce, body = pr.unpack_control(self._rx_view, size)
-                if nonce == self._nonce:
+                try:  # a malformed ACK is dropped, like any malformed packet (docs/realtime.md)
+                    _, nonce, body = pr.unpack_control(self._rx_view, size)
+                    problem = _ack_problem(body) if nonce == self._nonce else None
+                except ValueError as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+                    nonce, problem = self._nonce, f"not a JSON object ({exc})"
+                if nonce != self._nonce:
+                    continue
+                if problem is None:
                     return body
+                self.last_anomaly = f"malformed ACK dropped: {problem}"
 
     def start(self, period: float) -> None:
         server_period = float(self.ack.get("period", period))
@@ -278,3 +287,17 @@ class UdpBackend(IOBackend):
     def describe(self) -> dict[str, Any]:
         return {"backend": self.name, "server": f"{self.server[0]}:{self.server[1]}",
                 "mode": "free" if self.free else "lockstep", "timeout_s": self.timeout, "session": self.ack}
+
+
+def _ack_problem(body: dict[str, Any]) -> str | None:
+    """What is wrong with an ACK's body (None: nothing): the fields the client reads, of their types."""
+    if not isinstance(body.get("ok"), bool):
+        return f"ok = {body.get('ok')!r} is not true or false"
+    if not body["ok"]:
+        return None  # a refusal: only its error text is read
+    if not isinstance(body.get("mode"), str):
+        return f"mode = {body.get('mode')!r} is not a text"
+    period = body.get("period", 1.0)
+    if isinstance(period, bool) or not isinstance(period, (int, float)) or not math.isfinite(period) or period <= 0:
+        return f"period = {period!r} is not a positive number of seconds"
+    return None
