@@ -144,3 +144,21 @@ def test_the_compile_check_sees_the_kernels_this_process_loaded():
     sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=0.2, metrics_start=0.1)
     run_scenario(sc)  # the paper's controller's kernels are now compiled or loaded in this process
     assert closed_loop.kernels_compiled([closed_loop.KernelController.APC])
+
+
+def test_a_full_disk_is_one_line_not_a_traceback(capsys):
+    import errno
+
+    import typer
+
+    from pneuservo.cli._common import EXIT_FAILURE, user_errors
+
+    with pytest.raises(typer.Exit) as stop:
+        with user_errors():
+            raise OSError(errno.ENOSPC, "No space left on device", "out/run.parquet")
+    assert stop.value.exit_code == EXIT_FAILURE
+    err = capsys.readouterr().err
+    assert err.strip() == "error: out/run.parquet: No space left on device"
+    with pytest.raises(OSError):  # other OS errors are not dressed up as this one
+        with user_errors():
+            raise OSError(errno.EBADF, "Bad file descriptor")

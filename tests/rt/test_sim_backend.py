@@ -99,3 +99,24 @@ def test_paced_sim_catches_up_after_a_stall(realtime):
     assert s.index == (5 if realtime else 1)
     assert backend.catch_up_periods == (4 if realtime else 0)
     assert s.t == s.index * setup.rig.control_period
+
+
+def test_a_log_writer_that_cannot_write_stops_the_run_at_5V(monkeypatch):
+    # the writer process sets STOP_WRITE_FAILED when its file cannot take more rows (a full
+    # disk): the loop must not go on controlling the rig unlogged
+    from pneuservo.rt.drain import STOP_WRITE_FAILED
+    from pneuservo.rt.recorder import MemoryRecorder
+
+    commit = MemoryRecorder.commit
+
+    def failing_after_200(self, row, truth, cstate):
+        commit(self, row, truth, cstate)
+        if self.committed == 200:
+            self.stop_word[0] = STOP_WRITE_FAILED  # what the writer does on ENOSPC
+
+    monkeypatch.setattr(MemoryRecorder, "commit", failing_after_200)
+    report = run_on_rig(short_position(1.0), IoConfig(safety=SafetyConfig(post_fault_time=0.01)), install_signals=False)
+    trip = report.outcome.trip
+    assert trip.reason.name == "EXCEPTION" and "could not write the log" in report.message
+    assert report.exit_code == 1 and 200 <= trip.index <= 202
+    assert np.all(report.result["u1_cmd"][trip.index:] == 5.0) and np.all(report.result["u2_cmd"][trip.index:] == 5.0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import math
 from collections.abc import Iterator
 from pathlib import Path
@@ -10,11 +11,15 @@ from typing import Annotated, Any, Optional
 
 import typer
 
-__all__ = ["EXIT_USER_ERROR", "print_error", "user_errors", "number", "whole_number", "progress", "load_rig_option",
+__all__ = ["EXIT_USER_ERROR", "EXIT_FAILURE", "print_error", "user_errors", "number", "whole_number", "progress", "load_rig_option",
            "RigOption", "ForceOption", "GainsOption", "load_gains_option", "starting_label", "COMPILING"]
 
 #: Exit code of a user error (bad input), as opposed to 1 for a failure.
 EXIT_USER_ERROR = 2
+#: Exit code of a failure of the machine (a full disk) reported in one line.
+EXIT_FAILURE = 1
+#: the errors of a disk that cannot take a file: no space, over quota, read-only, I/O error
+_DISK_ERRORS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO)
 
 RigOption = Annotated[Optional[Path], typer.Option("--rig", help="Rig TOML file (partial files override the default rig). Default: the paper's rig.")]
 ForceOption = Annotated[bool, typer.Option("--force", help="Replace existing output files.")]
@@ -49,6 +54,12 @@ def user_errors() -> Iterator[None]:
     except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
         print_error(f"{exc.filename}: {exc.strerror}" if exc.filename else str(exc))
         raise typer.Exit(EXIT_USER_ERROR) from None
+    except OSError as exc:
+        if exc.errno not in _DISK_ERRORS:
+            raise
+        # a full or read-only disk: not the user's input, but one line, not a traceback
+        print_error(f"{exc.filename}: {exc.strerror}" if exc.filename else str(exc))
+        raise typer.Exit(EXIT_FAILURE) from None
 
 
 def number(option: str, value: float, lo: float, hi: float, unit: str, *, lo_open: bool = False) -> float:

@@ -17,7 +17,9 @@ sleeping, so a Stop request from the view sets the header's ``STOP`` word at onc
 
 Shared-memory layout: an int64 header (:data:`HEADER` slots) then a float64 ring
 ``[capacity, n_columns]``. The loop writes row ``head % capacity``, then ``head += 1``;
-this process publishes ``tail`` (rows written to the file) and ``STOP`` (a view asked for a stop).
+this process publishes ``tail`` (rows written to the file) and ``STOP``: :data:`STOP_VIEW` (a
+view asked for a stop) or :data:`STOP_WRITE_FAILED` (the file cannot be written: a full disk,
+a removed folder), on which the loop goes to the safe state and ends the run.
 """
 
 from __future__ import annotations
@@ -25,14 +27,17 @@ from __future__ import annotations
 import json
 import os
 import signal
+import sys
 import time
 from typing import Any
 
-__all__ = ["HEAD", "TAIL", "DONE", "READY", "LOST", "CLOSED", "STOP", "HEADER", "HEADER_BYTES", "META_KEY", "drain_main",
-           "read_log_stream", "main"]
+__all__ = ["HEAD", "TAIL", "DONE", "READY", "LOST", "CLOSED", "STOP", "STOP_VIEW", "STOP_WRITE_FAILED", "HEADER",
+           "HEADER_BYTES", "META_KEY", "drain_main", "read_log_stream", "main"]
 
 HEAD, TAIL, DONE, READY, LOST, CLOSED, MAX_WRITE_NS, BATCHES, STOP = range(9)
 HEADER = 16
+#: values of the STOP word: a view's Stop; the log file could not be written
+STOP_VIEW, STOP_WRITE_FAILED = 1, 2
 HEADER_BYTES = HEADER * 8
 #: schema-metadata key of the stream (units and run metadata as JSON)
 META_KEY = b"pneuservo_rt"
@@ -86,8 +91,15 @@ def drain_main(shm_name: str, capacity: int, names: list[str], units: dict[str, 
                 t0 = time.monotonic_ns()
                 idx = np.arange(tail, head) % capacity
                 cols = np.ascontiguousarray(ring[idx].T)
-                writer.write_batch(pa.record_batch([pa.array(c) for c in cols], schema=schema))
-                sink.flush()
+                try:
+                    writer.write_batch(pa.record_batch([pa.array(c) for c in cols], schema=schema))
+                    sink.flush()
+                except OSError as exc:  # a full disk, a removed folder: the loop stops the run at 5 V
+                    header[STOP] = STOP_WRITE_FAILED
+                    ending = f"the log could not be written: {exc.strerror or exc}"
+                    print(f"error: {path}: {exc.strerror or exc}; the run stops at 5 V (its rows after "
+                          f"{tail} are kept in memory for the result file)", file=sys.stderr, flush=True)
+                    break
                 header[MAX_WRITE_NS] = max(int(header[MAX_WRITE_NS]), time.monotonic_ns() - t0)
                 header[BATCHES] += 1
                 tail = head
@@ -104,10 +116,16 @@ def drain_main(shm_name: str, capacity: int, names: list[str], units: dict[str, 
                 publisher.hello()
                 _wait_for_stop(publisher, header, interval)
     finally:
-        writer.close()
-        sink.flush()
-        os.fsync(sink.fileno())
-        sink.close()
+        try:
+            writer.close()
+            sink.flush()
+            os.fsync(sink.fileno())
+        except OSError:  # the disk that failed a write: the stream ends where it could
+            pass
+        try:
+            sink.close()
+        except OSError:
+            pass
         if live is not None:
             live.stop()
         if publisher is not None:
@@ -150,7 +168,7 @@ def _wait_for_stop(publisher, header, interval: float) -> None:
             time.sleep(left)
             return
         if ready and publisher.poll_stop() is not None:
-            header[STOP] = 1
+            header[STOP] = STOP_VIEW
 
 
 def _attach(name: str, size: int):

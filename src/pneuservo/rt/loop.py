@@ -34,6 +34,7 @@ import numpy as np
 from ..constants import SAFE_COMMAND
 from ..layouts import N_MEAS
 from ..params import ParameterError
+from .drain import STOP_WRITE_FAILED
 from .io import N_TRUTH, BackendError, IOBackend, SampleMissed, StatusFlag
 from .realtime import RealtimeSettings, SettingResult
 from .recorder import N_FIXED, Recorder
@@ -303,6 +304,8 @@ class Runtime:
                 if guard.requested:
                     sig = guard.requested
                     mon.fire(StopSignals.reason(sig), idx, f"{StopSignals.reason(sig).name} received")
+                elif stop_word[0] == STOP_WRITE_FAILED:
+                    mon.fire(TripReason.EXCEPTION, idx, "the log writer could not write the log (its error above)")
                 elif stop_word[0]:
                     mon.fire(TripReason.OPERATOR_STOP, idx, "Stop pressed in pneuservo view")
             if not mon.safe:
