@@ -132,3 +132,28 @@ def test_start_values_of_a_box_that_excludes_them_are_clipped_into_it():
     space = apply_dimensions(default_space("apc", rig), [parse_dimension("k=10:20", "apc")])
     assert start_values("apc", rig, space)["k"] == 10.0
     assert math.isclose(shipped_values("apc", space)["k"], ApcGains().k)
+
+
+def test_the_tuned_gains_file_holds_what_every_run_of_the_study_used():
+    """Settings the scenarios set alike are written; set differently, each scenario keeps its own."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from pneuservo.params import deep_merge
+    from pneuservo.sim.rig_defaults import rig_scenario
+    from pneuservo.tuning.report import tuned_gains_file
+
+    rig = load_rig(ROOT / "examples" / "rigs" / "bore40_stroke100.toml")
+    base = builtin_scenario("position_adaptive")
+    own = {"settings": {"f0": 30.0, "m_max": 5.0, "theta_leakage": 0.3}}
+    a = rig_scenario(dataclasses.replace(base, apc=own), rig, move=False)
+    b = rig_scenario(dataclasses.replace(base, apc=deep_merge(own, {"settings": {"f0": 40.0}})), rig, move=False)
+    space = (Dimension("k", "gains", 0.1, 100.0),)
+    result = SimpleNamespace(controller="apc", rig=rig, space=space, values={"tuned": {"k": 7.0}}, config=None,
+                             objective=SimpleNamespace(scenarios=(a, b)), scenario_names=("a", "b"))
+    g = tuned_gains_file(result)
+    assert g.gains["k"] == 7.0 and g.settings["m_max"] == 5.0 and g.settings["theta_leakage"] == 0.3
+    assert "f0" not in g.settings and "settings.f0" in g.note  # 30 in one run, 40 in the other
+    for sc in (a, b):  # the file on each scenario: the gains and settings of the study's runs
+        run = deep_merge(sc.apc, {"gains": {"k": 7.0}})
+        assert with_gains(sc, g).apc == run

@@ -274,3 +274,52 @@ def test_dask_workers_evaluate_the_batches_with_the_same_result(short_scenario):
         dask = run_study(obj, space, StudyConfig(trials=6, population=3, seed=2, backend="dask",
                                                  scheduler=cluster.scheduler_address))
     assert dask.history == local.history and dask.best_values == local.best_values
+
+
+def _objective(scenario, rig=None, weights=(1.0,), rigs=None, aggregate="mean", percentile=90.0, controller="apc"):
+    """A real Objective without calibrations (none is run: ``_bowl`` judges the trials)."""
+    rigs = (rig or default_rig(),) if rigs is None else rigs
+    return Objective(controller, (scenario,), weights, rigs, (None,) * len(rigs), aggregate, percentile)
+
+
+def test_a_study_is_refused_for_another_objective_and_resumed_for_the_same(tmp_path, short_scenario):
+    """Resuming checks everything a trial's cost depends on, not only the space and the controller."""
+    import dataclasses
+
+    from pneuservo.plant.rig_params import load_rig
+
+    store = str(tmp_path / "study.log")
+    base = _objective(short_scenario)
+    run_study(base, SPACE, StudyConfig(name="s", storage=store, trials=4, population=2), evaluate=_bowl)
+    big = load_rig(os.path.join(os.path.dirname(__file__), "..", "..", "examples", "rigs", "bore40_stroke100.toml"))
+    two = (default_rig(), big)
+    others = {
+        "the rig": _objective(short_scenario, rig=big),
+        "the scenarios": _objective(dataclasses.replace(short_scenario, duration=4.0)),
+        "the weights": _objective(short_scenario, weights=(2.0,)),
+        "the controller": _objective(short_scenario, controller="pid"),
+    }
+    for words, obj in others.items():
+        with pytest.raises(ParameterError, match="made for other parameters") as exc:
+            run_study(obj, SPACE, StudyConfig(name="s", storage=store, trials=8, population=2), evaluate=_bowl)
+        assert words in str(exc.value) and "--storage" in str(exc.value) and "\n" not in str(exc.value)
+    # robust mode: the aggregate over the same sampled rigs is part of the objective too
+    rstore = str(tmp_path / "robust.log")
+    run_study(_objective(short_scenario, rigs=two), SPACE, StudyConfig(name="s", storage=rstore, trials=2,
+                                                                       population=2), evaluate=_bowl)
+    with pytest.raises(ParameterError, match="robust mode's aggregate"):
+        run_study(_objective(short_scenario, rigs=two, aggregate="percentile"), SPACE,
+                  StudyConfig(name="s", storage=rstore, trials=4, population=2), evaluate=_bowl)
+    # the same inputs (a new but equal objective) resume the study, every trial kept
+    again = run_study(_objective(short_scenario), SPACE, StudyConfig(name="s", storage=store, trials=8, population=2),
+                      evaluate=_bowl)
+    assert again.trials_this_run == 4 and again.trials_done == 8
+
+
+def test_a_study_without_a_fingerprint_is_refused(tmp_path):
+    """A study made before fingerprints were recorded: what it was judged on is unknown."""
+    store = str(tmp_path / "study.log")
+    old = optuna.create_study(study_name="s", storage=open_storage(store), direction="minimize")
+    old.set_user_attr("definition", {"space": [], "controller": "apc"})
+    with pytest.raises(ParameterError, match="older pneuservo"):
+        run_study(_Obj(), SPACE, StudyConfig(name="s", storage=store, trials=2, population=2), evaluate=_bowl)

@@ -172,3 +172,41 @@ def test_a_baseline_is_tuned_by_the_same_machinery(tmp_path):
     assert sim.exit_code == 0, sim.output
     wrong = run_cli(["simulate", "position_adaptive", "--gains", str(out / "gains.toml"), "--out", str(tmp_path / "w")])
     assert wrong.exit_code == 2 and "for controller 'pid'" in wrong.stderr
+
+
+def test_a_study_of_another_rig_is_not_resumed(tmp_path, short_file):
+    """``--storage`` of a study tuned on the paper's rig, now with another rig: refused, nothing written."""
+    first = tmp_path / "first"
+    res = run_cli(["tune", "--controller", "pid", "--scenario", str(short_file), "--trials", "4", "--population", "4",
+                   "--workers", "1", "--no-compare", "--out", str(first)])
+    assert res.exit_code == 0, res.output
+    other = tmp_path / "other"
+    res = run_cli(["tune", "--controller", "pid", "--rig", str(ROOT / "examples" / "rigs" / "bore40_stroke100.toml"),
+                   "--scenario", str(short_file), "--trials", "8", "--population", "4", "--workers", "1",
+                   "--storage", str(first / "study.log"), "--out", str(other)])
+    assert res.exit_code == 2, res.output
+    assert res.stderr.count("\n") == 1 and "Traceback" not in res.output
+    assert "made for other parameters" in res.stderr and "the rig" in res.stderr and "--storage" in res.stderr
+    assert not other.exists()
+
+
+def test_the_gains_file_keeps_a_scenario_file_s_own_settings(tmp_path, short_scenario):
+    """A scenario file's [apc.settings] win over the rig's in the study; the gains file must not undo them."""
+    import dataclasses
+
+    import tomli_w
+
+    own = dataclasses.replace(short_scenario, name="own_settings", apc={"settings": {"f0": 30.0, "m_max": 0.5}})
+    sc = tmp_path / "own_settings.toml"
+    sc.write_text(tomli_w.dumps(scenario_to_dict(own)))
+    out = tmp_path / "out"
+    res = run_cli(["tune", "--scenario", str(sc), "--trials", "8", "--population", "4", "--workers", "1",
+                   "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    g = load_gains(out / "gains.toml")
+    assert g.settings["f0"] == 30.0 and g.settings["m_max"] == 0.5
+    sim = run_cli(["simulate", str(sc), "--gains", str(out / "gains.toml"), "--out", str(tmp_path / "sim")])
+    assert sim.exit_code == 0, sim.output
+    metrics = json.loads((tmp_path / "sim" / "own_settings.metrics.json").read_text())
+    best = json.loads((out / "tune_summary.json").read_text())["comparison"]["tuned"]["per_scenario"][0]
+    assert metrics["rms_norm"] == pytest.approx(best["rms_norm"], rel=1e-9)

@@ -101,6 +101,7 @@ def tune(
                                  "weight per --scenario, in order")
         rig = load_rig_option(rig_file) if io is None else None
         out = check_output_dir(out)
+        made_out = not out.exists()
         for name in OUTPUT_FILES:
             check_writable(out / name, force)
         store = storage if storage is not None else str(out / "study.log")
@@ -111,43 +112,58 @@ def tune(
         cfg = StudyConfig(name=study or f"pneuservo-{controller.value}", storage=store, trials=trials,
                           population=population, sampler=sampler.value, seed=seed, workers=workers,
                           backend=backend.value, scheduler=scheduler)
-        if io is not None:
-            from ..control import load_calibration
-            from ..tuning.tune import tune_on_rig
-
-            if robust:
-                raise ParameterError("--robust samples simulated rigs; with --io each trial runs on the real rig")
-            if controller is Controller.APC and calibration is None:
-                raise ParameterError("tune --io: the paper's controller needs --calibration FILE (learn it on the rig "
-                                     f"first: `pneuservo calibrate --io {io}`, rod clamped at mid-stroke)")
-            from ..rt.config import load_io_config
-
-            load_io_config(io)  # a bad [io] table fails before anything is written
-            cal = load_calibration(calibration) if calibration is not None else None
-            out.mkdir(parents=True, exist_ok=True)
-            with _bar(cfg.trials, controller.value, simulated=False) as report:
-                result = tune_on_rig(io, cal, controller.value, cfg, scenarios=names or ("position_adaptive",),
-                                     params=dims, move=not as_written, rest=number("--rest", rest, 0.0, 600.0, "s"),
-                                     progress=report)
-        else:
-            from ..tuning.objective import DEFAULT_SCENARIOS
-            from ..tuning.tune import MAX_ROBUST_RIGS, tuning_scenarios
-            from ..tuning.tune import tune as run_tune
-
-            robust = whole_number("--robust", robust, 0, MAX_ROBUST_RIGS)
-            tuning_scenarios(controller.value, rig, names or DEFAULT_SCENARIOS, not as_written)  # checked before writing
-            out.mkdir(parents=True, exist_ok=True)
-            with _bar(cfg.trials, controller.value) as report:
-                result = run_tune(controller.value, rig, cfg, scenarios=names or DEFAULT_SCENARIOS, weights=weights,
-                                  robust=robust, robust_seed=robust_seed, aggregate=aggregate.value,
-                                  percentile=percentile, params=dims, move=not as_written, compare=compare,
-                                  progress=report)
-            result.rig_note = f"Rig: {rig_file}." if rig_file is not None else "Rig: the paper's (built-in default)."
+        try:
+            result = _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robust_seed, aggregate,
+                          percentile, as_written, compare, calibration, rest, out)
+        except ParameterError:
+            if made_out and out.is_dir() and not any(out.iterdir()):
+                out.rmdir()  # a refused study (e.g. another objective's in --storage) leaves nothing behind
+            raise
         files = write_outputs(result, out, overwrite=force)
         _print_table(result)
         for f in files:
             typer.echo(f"wrote {f}")
         typer.echo(f"study journal: {store}" if "://" not in store else "study stored in the database")
+
+
+def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robust_seed, aggregate, percentile,
+         as_written, compare, calibration, rest, out):
+    """The study of ``tune`` (simulated, or on the rig of ``--io``): its TuneResult."""
+    from ..params import ParameterError
+
+    if io is not None:
+        from ..control import load_calibration
+        from ..tuning.tune import tune_on_rig
+
+        if robust:
+            raise ParameterError("--robust samples simulated rigs; with --io each trial runs on the real rig")
+        if controller is Controller.APC and calibration is None:
+            raise ParameterError("tune --io: the paper's controller needs --calibration FILE (learn it on the rig "
+                                 f"first: `pneuservo calibrate --io {io}`, rod clamped at mid-stroke)")
+        from ..rt.config import load_io_config
+
+        load_io_config(io)  # a bad [io] table fails before anything is written
+        cal = load_calibration(calibration) if calibration is not None else None
+        out.mkdir(parents=True, exist_ok=True)
+        with _bar(cfg.trials, controller.value, simulated=False) as report:
+            result = tune_on_rig(io, cal, controller.value, cfg, scenarios=names or ("position_adaptive",),
+                                 params=dims, move=not as_written, rest=number("--rest", rest, 0.0, 600.0, "s"),
+                                 progress=report)
+    else:
+        from ..tuning.objective import DEFAULT_SCENARIOS
+        from ..tuning.tune import MAX_ROBUST_RIGS, tuning_scenarios
+        from ..tuning.tune import tune as run_tune
+
+        robust = whole_number("--robust", robust, 0, MAX_ROBUST_RIGS)
+        tuning_scenarios(controller.value, rig, names or DEFAULT_SCENARIOS, not as_written)  # checked before writing
+        out.mkdir(parents=True, exist_ok=True)
+        with _bar(cfg.trials, controller.value) as report:
+            result = run_tune(controller.value, rig, cfg, scenarios=names or DEFAULT_SCENARIOS, weights=weights,
+                              robust=robust, robust_seed=robust_seed, aggregate=aggregate.value,
+                              percentile=percentile, params=dims, move=not as_written, compare=compare,
+                              progress=report)
+        result.rig_note = f"Rig: {rig_file}." if rig_file is not None else "Rig: the paper's (built-in default)."
+    return result
 
 
 class _bar:

@@ -1,8 +1,10 @@
 """What ``pneuservo tune`` writes: the gains file, the study's figures and the comparison table.
 
-* ``gains.toml`` — the tuned gains (:mod:`pneuservo.control.gains_file`), complete: the rig's
-  starting gains and settings with the tuned values in them, so that ``--gains gains.toml``
-  on the same rig runs exactly what the study judged;
+* ``gains.toml`` — the tuned gains (:mod:`pneuservo.control.gains_file`): the gains and settings
+  the study's runs used (the rig's starting ones, or a scenario file's own ``[apc]`` values where
+  they won over those) with the tuned values in them, so that ``--gains gains.toml`` with the same
+  rig and scenario runs exactly what the study judged; a value the scenarios of the set used
+  differently is left out (each keeps its own, as in the study);
 * ``tune_history.png`` — every trial's cost and the best so far;
 * ``tune_importance.png`` — Optuna's parameter importances (fANOVA), when the study has them;
 * ``tune_summary.md`` / ``tune_summary.json`` — shipped, starting and tuned gains, and the cost and
@@ -25,24 +27,44 @@ OUTPUT_FILES = ("gains.toml", "tune_history.png", "tune_importance.png", "tune_s
 
 def tuned_gains_file(result: Any) -> GainsFile:
     """The tuned gains of ``result`` as a complete gains file for its rig (module docstring)."""
-    from ..params import to_dict
+    from ..params import deep_merge, to_dict
     from ..sim.rig_defaults import rig_gains, rig_settings
 
     tuned = result.values["tuned"]
     cfg = result.config
     note = (f"pneuservo tune: study {cfg.name!r}, trial {result.outcome.best_trial}, cost {result.outcome.best_cost:.6g} "
             f"over {', '.join(result.scenario_names)}" if cfg is not None else "pneuservo tune")
+    scenarios = result.objective.scenarios
     if result.controller == "apc":
-        gains = to_dict(rig_gains(result.rig))
-        settings = dict(rig_settings(result.rig))
+        # a trial's run: the rig's defaults, under the scenario's own [apc] tables, under the trial's values
+        base = {"gains": to_dict(rig_gains(result.rig)), "settings": dict(rig_settings(result.rig))}
+        tables = _common_values([deep_merge(base, sc.apc) for sc in scenarios], ("gains", "settings"))
         for d in result.space:
-            (gains if d.section == "gains" else settings)[d.name] = float(tuned[d.name])
-        return GainsFile("apc", gains=gains, settings=settings, note=note)
+            tables[d.section][d.name] = float(tuned[d.name])
+        return GainsFile("apc", gains=tables["gains"], settings=tables["settings"], note=note + _left(tables, base))
     from ..control.baselines import BASELINE_GAINS
 
-    table = to_dict(BASELINE_GAINS[result.controller]())
-    table.update({d.name: float(tuned[d.name]) for d in result.space})
-    return GainsFile(result.controller, baseline=table, note=note)
+    base = {"baseline": to_dict(BASELINE_GAINS[result.controller]())}
+    tables = _common_values([deep_merge(base, {"baseline": sc.baseline}) for sc in scenarios], ("baseline",))
+    tables["baseline"].update({d.name: float(tuned[d.name]) for d in result.space})
+    return GainsFile(result.controller, baseline=tables["baseline"], note=note + _left(tables, base))
+
+
+def _common_values(runs: list[dict], sections: tuple[str, ...]) -> dict[str, dict]:
+    """Per section, the values every scenario's runs used alike. A value the scenarios set differently
+    is left out, so that each scenario keeps its own when the file is loaded on it (as in the study);
+    a value written would override the scenario's and change what the study measured."""
+    out: dict[str, dict] = {}
+    for sec in sections:
+        first = runs[0].get(sec, {}) if runs else {}
+        out[sec] = {k: v for k, v in first.items() if all(k in r.get(sec, {}) and r[sec][k] == v for r in runs[1:])}
+    return out
+
+
+def _left(tables: dict[str, dict], base: dict[str, dict]) -> str:
+    """The note's words on the defaults left to each scenario (they differ between the scenarios)."""
+    left = [f"{sec}.{k}" for sec, table in base.items() for k in table if k not in tables[sec]]
+    return f"; left to each scenario: {', '.join(left)}" if left else ""
 
 
 def history_figure(result: Any):

@@ -14,6 +14,10 @@ A trial asked but not finished by a process that no longer runs (same host, dead
 failed with ``requeued`` and its values are asked again first, so an interruption loses no trial
 and costs no budget. The budget counts trials that finished (complete, or failed for a reason of
 their own); a study never runs more.
+
+A new study records a fingerprint of everything its trials' costs depend on (rigs, calibrations,
+scenarios, weights, aggregate, controller, search space: :func:`objective_fingerprint`); a study
+whose fingerprint differs from the run's is refused, never resumed with another objective's costs.
 """
 
 from __future__ import annotations
@@ -29,7 +33,8 @@ from ..params import ParameterError
 from .objective import Objective, tuning_metrics
 from .space import Dimension, values_to_overrides
 
-__all__ = ["StudyConfig", "StudyOutcome", "open_storage", "check_storage", "make_sampler", "run_study", "SAMPLERS"]
+__all__ = ["StudyConfig", "StudyOutcome", "open_storage", "check_storage", "make_sampler", "run_study", "SAMPLERS",
+           "objective_fingerprint"]
 
 SAMPLERS = ("tpe", "cmaes")
 
@@ -185,6 +190,89 @@ def _space_key(space: Sequence[Dimension]) -> list:
     return [[d.name, d.section, d.lo, d.hi, d.log] for d in space]
 
 
+#: study user attribute: what its trials' costs depend on (:func:`objective_fingerprint`)
+_FINGERPRINT = "pneuservo_objective"
+#: how the refusal to resume names each part of the fingerprint (in this order)
+_FINGERPRINT_LABELS = {
+    "controller": "the controller: --controller",
+    "space": "the search space: --param",
+    "rigs": "the rig: --rig, --robust, --robust-seed",
+    "calibrations": "the deadband calibrations",
+    "scenarios": "the scenarios: --scenario, --as-written, or the rig they are moved to",
+    "weights": "the weights: --weight",
+    "aggregate": "robust mode's aggregate: --aggregate, --percentile",
+    "cost": "the cost function of another pneuservo version",
+    "io": "the I/O configuration: --io",
+}
+
+
+def _label_order(key: str) -> tuple[int, str]:
+    keys = list(_FINGERPRINT_LABELS)
+    return (keys.index(key) if key in keys else len(keys), key)
+
+
+def _json_default(obj: Any) -> Any:
+    import dataclasses
+    import enum
+
+    from ..params import to_dict
+
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return to_dict(obj)
+    if isinstance(obj, enum.Enum):
+        return obj.value
+    if hasattr(obj, "tolist"):  # numpy arrays and scalars
+        return obj.tolist()
+    raise TypeError(f"cannot fingerprint a {type(obj).__name__}")
+
+
+def _digest(value: Any) -> str:
+    import hashlib
+    import json
+
+    text = json.dumps(value, sort_keys=True, separators=(",", ":"), default=_json_default)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _without(obj: Any, keys: tuple[str, ...]) -> Any:
+    """``obj`` as a plain table without ``keys`` (provenance that does not change a run: a calibration
+    learned again on the same rig differs only in its time stamp)."""
+    import dataclasses
+
+    from ..params import to_dict
+
+    if not dataclasses.is_dataclass(obj):
+        return obj
+    return {k: v for k, v in to_dict(obj).items() if k not in keys}
+
+
+def objective_fingerprint(objective: Any, space: Sequence[Dimension], context: dict[str, Any] | None = None
+                          ) -> dict[str, str]:
+    """A hash per part of what a trial's cost depends on: controller, search space, rigs, calibrations,
+    scenarios (as run: moved to the rig, with its starting gains), weights, aggregate and the cost's
+    constants (and ``context``). A resumed study must match all of them, else its stored costs would
+    be another objective's. Parts an objective lacks (test stand-ins) are left out."""
+    from .objective import CHATTER_WEIGHT, FAIL_COST, SATURATION_WEIGHT
+
+    parts: dict[str, Any] = {"controller": objective.controller, "space": _space_key(space),
+                             "cost": [CHATTER_WEIGHT, SATURATION_WEIGHT, FAIL_COST]}
+    rigs = getattr(objective, "rigs", None)
+    if rigs is not None:
+        parts["rigs"] = list(rigs)
+        parts["calibrations"] = [_without(c, ("created", "note")) for c in getattr(objective, "calibrations", ())]
+        # with one rig, mean and any percentile are the same cost
+        agg = getattr(objective, "aggregate", "mean")
+        parts["aggregate"] = ("one rig" if len(rigs) == 1 else
+                              [agg, float(objective.percentile)] if agg == "percentile" else agg)
+    scenarios = getattr(objective, "scenarios", None)
+    if scenarios is not None:
+        # the names and descriptions do not change a run
+        parts["scenarios"] = [_without(sc, ("name", "description", "paper_figure")) for sc in scenarios]
+        parts["weights"] = [float(w) for w in objective.weights]
+    parts.update(context or {})
+    return {k: _digest(v) for k, v in parts.items()}
+
+
 _OWNER = "pneuservo_owner"
 
 
@@ -259,7 +347,7 @@ def run_study(objective: Objective, space: Sequence[Dimension], config: StudyCon
               start: dict[str, float] | Sequence[dict[str, float]] | None = None,
               progress: Callable[[int, int, float], Any] | None = None,
               evaluate: Callable[[list[tuple[int, dict]]], dict[int, tuple[float, list]]] | None = None,
-              requeue_interrupted: bool = True) -> StudyOutcome:
+              requeue_interrupted: bool = True, context: dict[str, Any] | None = None) -> StudyOutcome:
     """Run (or resume) the study until its budget of trials has finished; return the best trial.
 
     Parameters
@@ -280,6 +368,9 @@ def run_study(objective: Objective, space: Sequence[Dimension], config: StudyCon
     requeue_interrupted : bool
         An interrupted round's trials are asked again by the next run and cost no budget
         (simulated trials); False: they fail and count (experiments on a real rig).
+    context : dict, optional
+        Anything else a trial's cost depends on (``{"io": ...}``: the I/O configuration of a study on
+        a real rig); part of the study's fingerprint (:func:`objective_fingerprint`).
     """
     import optuna
 
@@ -292,10 +383,15 @@ def run_study(objective: Objective, space: Sequence[Dimension], config: StudyCon
                                     load_if_exists=True)
     except Exception as exc:  # noqa: BLE001 - a storage that cannot hold the study
         raise ParameterError(f"--study {config.name!r}: cannot open it in the storage ({str(exc).splitlines()[0]})") from None
-    key = {"space": _space_key(space), "controller": objective.controller}
-    stored = study.user_attrs.get("definition")
+    fingerprint = objective_fingerprint(objective, space, context)
+    stored = study.user_attrs.get(_FINGERPRINT)
+    if stored is None and study.user_attrs.get("definition") is not None:
+        # made before fingerprints: what its trials were judged on is unknown, so its costs may not hold here
+        raise ParameterError(f"--study {config.name!r}: the study in this storage was made by an older pneuservo that "
+                             "did not record its rig, scenarios and weights; give a new --storage or --out, or "
+                             "another --study name")
     if stored is None:
-        study.set_user_attr("definition", key)
+        study.set_user_attr(_FINGERPRINT, fingerprint)
         starts = [] if start is None else [start] if isinstance(start, dict) else list(start)
         seen: list[dict] = []
         for values in starts:
@@ -303,9 +399,12 @@ def run_study(objective: Objective, space: Sequence[Dimension], config: StudyCon
             if clipped not in seen:
                 seen.append(clipped)
                 study.enqueue_trial(clipped)
-    elif stored != key:
-        raise ParameterError(f"--study {config.name!r}: the study in this storage was made for other parameters or "
-                             "another controller; choose another --study name or --storage")
+    elif stored != fingerprint:
+        differ = [_FINGERPRINT_LABELS.get(k, k) for k in sorted(set(stored) | set(fingerprint), key=_label_order)
+                  if stored.get(k) != fingerprint.get(k)]
+        raise ParameterError(f"--study {config.name!r}: the study in this storage was made for other parameters "
+                             f"({'; '.join(differ)} differ) and its trials' costs do not hold for this run; give a "
+                             "new --storage or --out, or another --study name")
     _requeue_stale(study, storage)
     dists = _distributions(space)
     optuna_s = sim_s = simulated = 0.0

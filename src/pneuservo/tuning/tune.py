@@ -283,7 +283,8 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
 
     trial_progress = None if progress is None else (lambda d, n, best: progress("trials", d, n, best))
     outcome = run_study(objective, space, config, start=start_values(controller, rig, space),
-                        progress=trial_progress, evaluate=evaluate, requeue_interrupted=False)
+                        progress=trial_progress, evaluate=evaluate, requeue_interrupted=False,
+                        context={"io": cfg})  # its safety limits decide which trials trip
     result = TuneResult(controller, outcome, tuple(space), objective, objective.names, config=config,
                         rig_note=f"On the rig of {io_path}, one experiment per trial and scenario.", rig=rig)
     result.values = {"shipped": shipped_values(controller, space), "start": start_values(controller, rig, space),
