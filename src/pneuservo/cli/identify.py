@@ -27,6 +27,20 @@ def _log_names(paths: list[Path]) -> list[str]:
     return names
 
 
+def _check_distinct(paths: list[Path]) -> None:
+    """A ParameterError if one file is given twice (by any spelling): its data would count twice in the fit."""
+    from ..params import ParameterError
+
+    seen: dict[Path, Path] = {}
+    for p in paths:
+        key = p.resolve()
+        if key in seen:
+            also = "" if str(seen[key]) == str(p) else f" (as {seen[key]} and {p})"
+            raise ParameterError(f"{p}: log given twice{also}; each log may be given once (its data would "
+                                 "count twice and narrow the intervals)")
+        seen[key] = p
+
+
 @app.command("identify")
 def identify_command(
     logs: Annotated[list[Path], typer.Argument(help="Logs: Parquet results (`pneuservo run`, `simulate`, `openloop`) "
@@ -63,6 +77,7 @@ def identify_command(
         seed = whole_number("--seed", seed, 0, 2**32 - 1)
         if out.suffix.lower() != ".toml":
             raise ParameterError(f"--out {out}: the fitted rig is a TOML file (name it *.toml)")
+        _check_distinct(logs)
         check_output_dir(out.parent)
         names = _log_names(logs)
         for p in output_paths(out, names).values():  # fail before the fit, not after it

@@ -16,9 +16,10 @@ Sources (:func:`read_log`):
   each signal, its unit and whether the rod was clamped.
 
 Every problem is a :class:`~pneuservo.params.ParameterError` of one line naming the file, the
-signal and what is wrong: a missing column, a unit that is not the signal's (or values that
-cannot be in the declared unit: positions beyond the stroke, pressures that are not
-absolute, commands outside 0–10 V), NaN or infinite commands, a time base that is not a
+signal and what is wrong: a missing column, a CSV that is not UTF-8, a column that is
+ambiguous (a header twice, one signal under two headers) or read for two signals, a unit
+that is not the signal's (or values that cannot be in the declared unit: positions beyond
+the stroke, pressures that are not absolute, commands outside 0–10 V), NaN or infinite commands, a time base that is not a
 whole multiple of the control period, a log too short, a rod that never moves. Missing
 periods (a real-time loop's skipped samples) are filled with the held command and no
 measurement; NaN stretches in the measurements are excluded from the fit; both are
@@ -165,6 +166,12 @@ class ColumnMap:
                     raise ParameterError(f"column map [{table}].{key} = {value!r}: expected a non-empty string")
         for key, unit in self.units.items():
             _factor(key, unit, "column map")
+        named: dict[str, str] = {}
+        for key, header in self.columns.items():
+            if header in named:
+                raise ParameterError(f"column map [columns]: {named[header]} and {key} both name column {header!r}; "
+                                     "each signal needs its own column")
+            named[header] = key
         if self.blocked is not None and not isinstance(self.blocked, bool):
             raise ParameterError(f"column map [log].blocked = {self.blocked!r}: expected true or false")
 
@@ -286,14 +293,20 @@ def _read_csv(p: Path, cmap: ColumnMap) -> tuple[dict[str, np.ndarray], dict[str
 
     try:
         table = pacsv.read_csv(p, convert_options=pacsv.ConvertOptions(strings_can_be_null=True))
-    except (pa.ArrowInvalid, OSError, UnicodeDecodeError) as exc:
+        headers = table.column_names  # pyarrow decodes the header only here, not in read_csv
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"{p}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} in the header); a CSV log "
+                             "must be UTF-8 (save it as UTF-8)") from None
+    except (pa.ArrowInvalid, OSError) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if "invalid UTF8" in first:
+            raise ParameterError(f"{p}: not UTF-8 text ({first}); a CSV log must be UTF-8 (save it as UTF-8)") from None
         raise ParameterError(f"{p}: not a readable CSV file ({first})") from None
-    headers = table.column_names
-    by_name = {}
+    by_name: dict[str, list[tuple[str, str | None]]] = {}
     for h in headers:
         base, unit = _header_name(h)
-        by_name.setdefault(base, (h, unit))
+        by_name.setdefault(base, []).append((h, unit))
+    read_by: dict[str, str] = {}  # header → the signal read from it
     raw: dict[str, np.ndarray] = {}
     units: dict[str, str] = {}
     for sig in REQUIRED_SIGNALS + OPTIONAL_SIGNALS:
@@ -304,12 +317,26 @@ def _read_csv(p: Path, cmap: ColumnMap) -> tuple[dict[str, np.ndarray], dict[str
                                      f"column; its columns are {', '.join(headers[:12])}")
             unit = _header_name(header)[1]
         elif sig in by_name:
-            header, unit = by_name[sig]
+            candidates = dict(by_name[sig])  # header → unit; exact repeats collapse, caught below
+            if len(candidates) > 1:
+                # e.g. "x_meas [m]" and "x_meas [mm]": which one is meant is not ours to guess
+                raise ParameterError(f"{p}: {len(candidates)} columns could be {sig} "
+                                     f"({', '.join(repr(h) for h in candidates)}); keep one or choose it in a column "
+                                     "map, --columns FILE")
+            header, unit = next(iter(candidates.items()))
         elif sig in REQUIRED_SIGNALS:
             raise ParameterError(f"{p}: no column for {sig!r} (a log needs {', '.join(REQUIRED_SIGNALS)}; name the "
                                  f"CSV's columns in a column map, --columns FILE); its columns are {', '.join(headers[:12])}")
         else:
             continue
+        copies = headers.count(header)
+        if copies > 1:
+            raise ParameterError(f"{p}: column {header!r} ({sig}) appears {copies} times in the header; every column "
+                                 "read must have a unique header")
+        if header in read_by:
+            raise ParameterError(f"{p}: {read_by[header]} and {sig} would both be read from column {header!r}; each "
+                                 "signal needs its own column (check the column map)")
+        read_by[header] = sig
         col = table.column(header)
         if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_null(col.type)):
             raise ParameterError(f"{p}: column {header!r} ({sig}) holds text, not numbers")

@@ -40,6 +40,7 @@ import numpy as np
 
 from .._jit import allocating
 from ..layouts import N_INPUT, N_STATE, RigInput, RigState
+from ..params import ParameterError
 from ..plant.block import (
     BLOCK_SIZE,
     LANES,
@@ -235,9 +236,22 @@ class LogReplay:
     start : RigParams
         The starting rig: its control period, substeps and sensors are those of every
         candidate (they are not fitted).
+
+    Raises
+    ------
+    ParameterError
+        The start rig's supply has a ripple (``supply.ripple_amplitude``, Pa) but the log has
+        no supply pressure to take it from.
     """
 
     def __init__(self, log: MeasuredLog, start: RigParams):
+        # the replay's supply is the logged one or a constant: a ripple it cannot reproduce
+        # is refused here, before the fit, rather than ignored (the ripple is not fitted, so
+        # every candidate has the start's)
+        if log.p_supply is None and start.supply.ripple_amplitude != 0.0:
+            raise ParameterError(f"{log.source}: no supply pressure logged (p_supply), but the start rig's supply has a "
+                                 f"ripple (supply.ripple_amplitude = {start.supply.ripple_amplitude:g} Pa); log p_supply "
+                                 "or set ripple_amplitude = 0 in the --start rig")
         self.log = log
         self.n = log.n
         inputs = np.zeros((log.n - 1, N_INPUT))
@@ -335,6 +349,7 @@ class LogReplay:
         out = np.empty((len(rigs), self.n, 3))
         packed = [r.pack() for r in rigs]
         if not self.supply_logged and any(r.supply.ripple_amplitude != 0.0 for r in rigs):
+            # the start rig's ripple is refused in __init__; this is a caller's rig with a ripple of its own
             raise ValueError("LogReplay.run: a supply ripple needs the logged supply pressure")
         together = [i for i, p in enumerate(packed) if block_incompatibility(p) is None]
         if len(together) <= 2:  # a block costs about three single runs: not worth it for one or two

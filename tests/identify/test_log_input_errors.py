@@ -1,0 +1,129 @@
+"""Logs that would be read wrongly or count twice: refused with one line naming the file, exit code 2, before any fit."""
+
+import csv
+import dataclasses
+
+import numpy as np
+import pytest
+
+import pneuservo.cli.identify  # noqa: F401 - registers the command
+from cli_runner import run_cli
+from pneuservo.identify.logs import load_column_map, read_log
+from pneuservo.identify.replay import LogReplay
+from pneuservo.params import ParameterError
+from pneuservo.plant import default_rig, save_rig
+from pneuservo.sim.open_loop import simulate_open_loop
+
+RIG = default_rig()
+
+
+def read(path, cmap=None):
+    return read_log(path, RIG.control_period, RIG.sensors.position_range, RIG.supply.pressure, cmap)
+
+
+@pytest.fixture(scope="module")
+def result():
+    n = 1500
+    u1 = np.full(n, 5.0)
+    u1[200:600], u1[900:1300] = 6.0, 4.0
+    return simulate_open_loop(RIG, u1, 10.0 - u1, 1.5, seed=3)
+
+
+def csv_rows(result, tmp_path):
+    """pneuservo's own CSV of ``result`` as rows (header first)."""
+    with open(result.to_csv(tmp_path / "own.csv"), newline="", encoding="utf-8") as f:
+        return list(csv.reader(f))
+
+
+def write_rows(path, rows, encoding="utf-8"):
+    with open(path, "w", newline="", encoding=encoding) as f:
+        csv.writer(f).writerows(rows)
+    return path
+
+
+def with_column(rows, header, values):
+    return [rows[0] + [header]] + [row + [v] for row, v in zip(rows[1:], values)]
+
+
+def assert_one_line_exit_2(r, *needles):
+    assert r.exit_code == 2, r.output
+    assert "Traceback" not in r.output and r.stderr.count("\n") == 1, r.output
+    for needle in needles:
+        assert needle in r.stderr, r.stderr
+
+
+def test_a_header_that_is_not_utf8_names_the_file(result, tmp_path):
+    rows = with_column(csv_rows(result, tmp_path), "Kraft [N] ä", ["0"] * (len(result.t)))
+    path = write_rows(tmp_path / "latin.csv", rows, encoding="latin-1")
+    with pytest.raises(ParameterError, match=r"latin\.csv: not UTF-8 .*must be UTF-8"):
+        read(path)
+    out = tmp_path / "o" / "rig.toml"
+    assert_one_line_exit_2(run_cli(["identify", path, "--out", out]), "latin.csv", "UTF-8")
+    assert not out.parent.exists()
+
+
+def test_the_same_header_twice_is_refused(result, tmp_path):
+    rows = csv_rows(result, tmp_path)
+    i = rows[0].index("x_meas [m]")
+    path = write_rows(tmp_path / "twice.csv", with_column(rows, "x_meas [m]", [r[i] for r in rows[1:]]))
+    with pytest.raises(ParameterError, match=r"twice\.csv: column 'x_meas \[m\]' \(x_meas\) appears 2 times"):
+        read(path)
+    assert_one_line_exit_2(run_cli(["identify", path, "--out", tmp_path / "o" / "rig.toml"]), "appears 2 times")
+
+
+def test_one_signal_in_two_units_is_not_guessed(result, tmp_path):
+    rows = csv_rows(result, tmp_path)
+    i = rows[0].index("x_meas [m]")
+    path = write_rows(tmp_path / "mm.csv", with_column(rows, "x_meas [mm]", [repr(1e3 * float(r[i])) for r in rows[1:]]))
+    with pytest.raises(ParameterError, match=r"mm\.csv: 2 columns could be x_meas \('x_meas \[m\]', 'x_meas \[mm\]'\)"):
+        read(path)
+    # choosing one in a column map settles it
+    map_file = tmp_path / "map.toml"
+    map_file.write_text('[columns]\nx_meas = "x_meas [mm]"\n')
+    np.testing.assert_allclose(read(path, load_column_map(map_file)).x, result["x_meas"], rtol=1e-7)
+
+
+def test_two_signals_from_one_column_are_refused(result, tmp_path):
+    path = result.to_csv(tmp_path / "log.csv")
+    map_file = tmp_path / "map.toml"
+    map_file.write_text('[columns]\np2_meas = "p1_meas [Pa]"\n')
+    with pytest.raises(ParameterError, match=r"p1_meas and p2_meas would both be read from column 'p1_meas \[Pa\]'"):
+        read(path, load_column_map(map_file))
+    r = run_cli(["identify", path, "--columns", map_file, "--out", tmp_path / "o" / "rig.toml"])
+    assert_one_line_exit_2(r, "log.csv", "own column")
+    map_file.write_text('[columns]\np1_meas = "p"\np2_meas = "p"\n')
+    with pytest.raises(ParameterError, match=r"map\.toml: .*p1_meas and p2_meas both name column 'p'"):
+        load_column_map(map_file)
+
+
+def test_a_supply_ripple_without_a_logged_supply_is_refused_before_the_fit(result, tmp_path):
+    rippled = dataclasses.replace(RIG, supply=dataclasses.replace(RIG.supply, ripple_amplitude=1000.0,
+                                                                  ripple_frequency=5.0))
+    rows = csv_rows(result, tmp_path)
+    j = rows[0].index("p_supply [Pa]")
+    path = write_rows(tmp_path / "nosupply.csv", [row[:j] + row[j + 1:] for row in rows])
+    log = read(path)
+    assert log.p_supply is None
+    with pytest.raises(ParameterError, match=r"nosupply\.csv: no supply pressure logged .*ripple_amplitude = 1000 Pa"):
+        LogReplay(log, rippled)
+    LogReplay(read(result.to_csv(tmp_path / "with_supply.csv")), rippled)  # a logged supply carries its own ripple
+    start = save_rig(rippled, tmp_path / "start.toml")
+    out = tmp_path / "o" / "rig.toml"
+    r = run_cli(["identify", path, "--start", start, "--out", out, "--starts", "0"])
+    assert_one_line_exit_2(r, "nosupply.csv", "ripple")
+    assert "all logs:" not in r.stdout and not out.exists()  # no fit stage ran
+
+
+def test_the_same_log_given_twice_is_refused(result, tmp_path):
+    log = result.save(tmp_path / "run.parquet")
+    (tmp_path / "sub").mkdir()
+    out = tmp_path / "o" / "rig.toml"
+    for again in (log, tmp_path / "sub" / ".." / "run.parquet"):
+        r = run_cli(["identify", log, again, "--out", out])
+        assert_one_line_exit_2(r, "given twice", "run.parquet")
+    assert not out.parent.exists()
+    # two different files with the same stem are still two logs (named run, run_2)
+    other = tmp_path / "sub" / "run.parquet"
+    result.save(other)
+    assert pneuservo.cli.identify._log_names([log, other]) == ["run", "run_2"]
+    pneuservo.cli.identify._check_distinct([log, other])
