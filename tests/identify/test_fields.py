@@ -73,3 +73,18 @@ def test_a_blocked_rod_does_not_determine_the_moving_mass():
     assert ident.values["mechanics.moving_mass"] == rig.mechanics.moving_mass  # held at the start
     assert rows["valve_base.overlap_positive"]["status"] == "determined"
     assert "mechanics.moving_mass" in report["undetermined"]
+
+
+def test_the_report_says_what_the_holdout_actually_held_back():
+    # holdout = 0.25 holds back every 4th block of 2 s: a 3 s log keeps none, and the report says so
+    from pneuservo.identify.report import fit_report
+
+    rig = default_rig()
+    n = 3000
+    u1 = np.full(n, 5.0)
+    u1[300:1200], u1[1600:2500] = 6.5, 3.5
+    log = log_of(simulate_open_loop(rig, u1, 10.0 - u1, 3.0, seed=5), "short", blocked=False)
+    report = fit_report(identify([log], rig, ["mechanics.moving_mass"], FitSettings(starts=0, max_evaluations=4)))
+    entry = report["logs"][0]
+    assert entry["held_back_samples"] == 0 and entry["held_back_fraction"] == 0.0
+    assert any("nothing held back" in note and "every 4th block" in note for note in entry["notes"])

@@ -134,11 +134,20 @@ def fit_report(ident: Identification) -> dict[str, Any]:
     logs = []
     for i, log in enumerate(pb.logs):
         rep = pb.replays[i]
+        fitted, held = int(len(pb.fit_index[i])), int(len(pb.held_index[i]))
+        notes = list(log.notes)
+        if pb.settings.holdout > 0.0 and held == 0:
+            # every round(1/holdout)-th block is held back: a log shorter than that many blocks keeps none
+            every = max(int(round(1.0 / pb.settings.holdout)), 2)
+            notes.append(f"nothing held back: {log.duration:.1f} s is not more than {every - 1} blocks of "
+                         f"{pb.settings.holdout_block:g} s (holdout {pb.settings.holdout:g} holds back every {every}th "
+                         "block); its fit is not checked on unfitted data")
         logs.append({
             "name": log.name, "source": log.source, "blocked": log.blocked, "duration_s": log.duration,
-            "samples": log.n, "fitted_samples": int(len(pb.fit_index[i])), "held_back_samples": int(len(pb.held_index[i])),
+            "samples": log.n, "fitted_samples": fitted, "held_back_samples": held,
+            "held_back_fraction": held / max(fitted + held, 1),
             "synchronisations": len(rep.rests), "excluded_samples_at_standstills": int(np.count_nonzero(rep.excluded())),
-            "nrmse": nrmse[log.name], "notes": list(log.notes),
+            "nrmse": nrmse[log.name], "notes": notes,
         })
     worst = {}
     for which in ("fit", "held"):
@@ -229,7 +238,8 @@ def report_markdown(report: dict[str, Any], rig_file: str = "") -> str:
     for log in report["logs"]:
         lines.append(f"- **{log['name']}** ({log['source']}): {log['duration_s']:.1f} s, rod "
                      f"{'clamped' if log['blocked'] else 'free'}; {log['fitted_samples']} fitted and "
-                     f"{log['held_back_samples']} held-back values; {log['synchronisations']} synchronisations at "
+                     f"{log['held_back_samples']} held-back values ({100 * log['held_back_fraction']:.0f} % held "
+                     f"back); {log['synchronisations']} synchronisations at "
                      f"standstills, {log['excluded_samples_at_standstills']} samples around them excluded.")
         for note in log["notes"]:
             lines.append(f"  - {note}")
