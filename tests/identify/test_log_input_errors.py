@@ -127,3 +127,24 @@ def test_the_same_log_given_twice_is_refused(result, tmp_path):
     result.save(other)
     assert pneuservo.cli.identify._log_names([log, other]) == ["run", "run_2"]
     pneuservo.cli.identify._check_distinct([log, other])
+
+
+def test_damaged_parquet_metadata_or_columns_are_one_line(result, tmp_path):
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    good = result.save(tmp_path / "good.parquet")
+    table = pq.read_table(good)
+    meta = dict(table.schema.metadata)
+    key = next(k for k in meta if b"pneuservo" in k)
+    doc = json.loads(meta[key])
+    doc["metadata"]["rig"] = "abc"  # not a table: whether the rod was clamped is then not known
+    pq.write_table(table.replace_schema_metadata({**meta, key: json.dumps(doc).encode()}), tmp_path / "rig.parquet")
+    assert read(tmp_path / "rig.parquet").blocked is False  # read as for a CSV: the rod moves, so free
+    listed = table.set_column(table.column_names.index("p1_meas"), "p1_meas",
+                              pa.array([[v] for v in table.column("p1_meas").to_pylist()]))
+    pq.write_table(listed.replace_schema_metadata(meta), tmp_path / "list.parquet")
+    with pytest.raises(ParameterError, match=r"list.parquet: column 'p1_meas' does not hold one number per sample"):
+        read(tmp_path / "list.parquet")

@@ -259,7 +259,8 @@ def _read_parquet(p: Path) -> tuple[dict[str, np.ndarray], dict[str, str], bool 
     try:
         res = load_result(p)
     except (ValueError, OSError) as exc:
-        raise ParameterError(str(exc)) from None
+        text = str(exc)
+        raise ParameterError(text if str(p) in text else f"{p}: {text}") from None
     except Exception as exc:  # noqa: BLE001 - pyarrow raises many types for a damaged file
         raise ParameterError(f"{p}: not a readable pneuservo result ({type(exc).__name__})") from None
     raw: dict[str, np.ndarray] = {"t": np.asarray(res.t, dtype=np.float64)}
@@ -270,12 +271,18 @@ def _read_parquet(p: Path) -> tuple[dict[str, np.ndarray], dict[str, str], bool 
                 raise ParameterError(f"{p}: no column {sig!r} (a log needs {', '.join(REQUIRED_SIGNALS)}); "
                                      f"it has {', '.join(res.names[:12])}{' …' if len(res.names) > 12 else ''}")
             continue
-        raw[sig] = np.asarray(res[sig], dtype=np.float64)
+        try:
+            raw[sig] = np.asarray(res[sig], dtype=np.float64)
+        except (TypeError, ValueError):  # a column of lists or text in a damaged file
+            raise ParameterError(f"{p}: column {sig!r} does not hold one number per sample") from None
+        if raw[sig].ndim != 1:
+            raise ParameterError(f"{p}: column {sig!r} does not hold one number per sample")
         unit = res.units.get(sig, "")
         if unit != SIGNAL_UNITS[sig]:
             raise ParameterError(f"{p}: column {sig!r} is in {unit!r}; pneuservo logs are in SI ({SIGNAL_UNITS[sig]!r})")
     blocked = None
-    mech = (res.metadata.get("rig") or {}).get("mechanics") if isinstance(res.metadata, dict) else None
+    rig = res.metadata.get("rig") if isinstance(res.metadata, dict) else None
+    mech = rig.get("mechanics") if isinstance(rig, dict) else None  # damaged metadata: not known, as for a CSV
     if isinstance(mech, dict) and isinstance(mech.get("blocked"), bool):
         blocked = mech["blocked"]
     return raw, units, blocked
