@@ -80,6 +80,7 @@ def test_resuming_a_finished_study_with_a_bigger_budget_runs_only_the_rest(tuned
     (["--io", "examples/io_sim.toml", "--rig", "x.toml"], ["--io tunes on the rig"]),
     (["--calibration", "deadband.toml"], ["--calibration is for --io"]),
     (["--backend", "dask"], ["needs --scheduler"]),
+    (["--scenario", "position_adaptive", "--weight", "0"], ["--weight 0: every weight is 0"]),
 ])
 def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, args, words):
     out = tmp_path / "out"

@@ -99,6 +99,9 @@ def tune(
         if weights is not None and len(weights) != len(names or []):
             raise ParameterError(f"--weight: {len(weights)} weights for {len(names or [])} --scenario options; give one "
                                  "weight per --scenario, in order")
+        if weights is not None and not any(weights):
+            raise ParameterError(f"--weight {' '.join(f'{w:g}' for w in weights)}: every weight is 0; at least one "
+                                 "scenario needs a positive weight")
         rig = load_rig_option(rig_file) if io is None else None
         out = check_output_dir(out)
         made_out = not out.exists()
