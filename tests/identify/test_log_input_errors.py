@@ -148,3 +148,15 @@ def test_damaged_parquet_metadata_or_columns_are_one_line(result, tmp_path):
     pq.write_table(listed.replace_schema_metadata(meta), tmp_path / "list.parquet")
     with pytest.raises(ParameterError, match=r"list.parquet: column 'p1_meas' does not hold one number per sample"):
         read(tmp_path / "list.parquet")
+
+
+def test_a_stuck_pressure_sensor_is_refused(result, tmp_path):
+    # the rod sweeps millimetres, p1 never changes: a stuck sensor the fit would explain away
+    rows = csv_rows(result, tmp_path)
+    col = next(i for i, h in enumerate(rows[0]) if h.startswith("p1_meas"))
+    for r in rows[1:]:
+        r[col] = rows[1][col]
+    write_rows(tmp_path / "stuck.csv", rows)
+    with pytest.raises(ParameterError, match=r"stuck.csv: p1_meas stays within 0 kPa while the rod moves .* stuck"):
+        read(tmp_path / "stuck.csv")
+    read(result.to_csv(tmp_path / "fine.csv"))  # the same log as measured is accepted

@@ -68,6 +68,8 @@ _MIN_TRAVEL = 2.5e-4
 _MAX_CLAMPED_TRAVEL = 5e-4
 # a command channel varies if it spans more than this, V
 _MIN_COMMAND_SPAN = 0.05
+# rod travel, m, over which both chamber pressures must change (their volumes do)
+_SWEEP = 5e-3
 # a chamber pressure responds if it spans more than this, Pa
 _MIN_PRESSURE_SPAN = 3.0e3
 # a measured signal with more NaN than this fraction is unusable
@@ -495,6 +497,12 @@ def _checked(p: Path, label: str, raw: dict[str, np.ndarray], blocked: bool | No
         raise ParameterError(f"{p}: the command channels never move the rod (x_meas spans {1e3 * x_span:.3f} mm; {moving}): "
                              "the commands stay inside the valves' deadband or the supply is off; if the rod was clamped, "
                              "mark the log blocked")
+    for psig in ("p1_meas", "p2_meas"):
+        # a rod that sweeps millimetres changes both chambers' volumes: a pressure reading that
+        # does not follow is a stuck or disconnected sensor, which the fit would explain away
+        if not blocked and x_span > _SWEEP and _span(meas[psig]) < _MIN_PRESSURE_SPAN:
+            raise ParameterError(f"{p}: {psig} stays within {_span(meas[psig]) / 1e3:.3g} kPa while the rod moves "
+                                 f"{1e3 * x_span:.1f} mm: a stuck or disconnected pressure sensor?")
     for sig, psig in (("u1", "p1_meas"), ("u2", "p2_meas")):
         if spans[sig] < _MIN_COMMAND_SPAN:
             notes.append(f"{sig} never changes ({cmds[sig].min():.3f} V)")
