@@ -104,6 +104,33 @@ def test_the_http_api_refuses_what_it_must_with_a_message(logs, tmp_path):
         assert _request(url + "api/stop", body=b"{")[0] == 400
         assert _request(url + "api/download/nothing")[0] == 404
         assert json.loads(_request(url + "api/info")[1])["warning"] == ""
+        # a log deleted after it was opened: its download is a 404 that says so, not a server error
+        import shutil
+
+        gone = logs / "sim" / "gone.parquet"
+        shutil.copy(logs / "sim" / "position_short.parquet", gone)
+        code, body = _request(url + "api/open", json_body={"path": "gone.parquet"})
+        gone.unlink()
+        code, body = _request(url + f"api/file/{json.loads(body)['id']}")
+        assert code == 404 and "no longer on the disk" in json.loads(body)["error"]
+        # a page's subscribe with a session that is not an id: no session, and the socket stays open
+        import asyncio
+
+        import websockets
+
+        async def subscribe_twice():
+            async with websockets.connect(url.replace("http", "ws") + "ws") as ws:
+                replies = []
+                for session in (["x"], None):
+                    await ws.send(json.dumps({"type": "subscribe", "session": session}))
+                    while True:
+                        msg = json.loads(await asyncio.wait_for(ws.recv(), 30))
+                        if msg.get("type") == "history":
+                            replies.append(msg)
+                            break
+                return replies
+
+        assert [m["session"] for m in asyncio.run(subscribe_twice())] == [None, None]
         proc.wait_for("outside the logs folder", stream="stderr", timeout=30)
     finally:
         proc.stop()

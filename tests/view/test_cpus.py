@@ -62,3 +62,32 @@ def test_none_never_moves():
     keeper = CpuKeeper("none", lambda level, text: None)
     keeper.hello({"host": socket.gethostname(), "loop_cpus": [ALLOWED[-1]]})
     assert os.sched_getaffinity(0) == set(ALLOWED)
+
+
+@needs_two
+def test_two_pinned_loops_keep_the_view_off_both():
+    # each loop's HELLO once a second must not move the view onto the other loop's CPU
+    said = []
+    keeper = CpuKeeper("auto", lambda level, text: said.append(text))
+    here = socket.gethostname()
+    try:
+        if len(ALLOWED) >= 3:
+            a, b = ALLOWED[-1], ALLOWED[-2]
+            for _ in range(3):
+                keeper.hello({"host": here, "title": "A", "loop_cpus": [a]}, nonce=1)
+                keeper.hello({"host": here, "title": "B", "loop_cpus": [b]}, nonce=2)
+            assert keeper.avoided == {a, b} and a not in os.sched_getaffinity(0) and b not in os.sched_getaffinity(0)
+        else:  # two CPUs, loops on both: the view keeps off the first and is not moved to and fro
+            a, b = ALLOWED
+            keeper.hello({"host": here, "title": "A", "loop_cpus": [a]}, nonce=1)
+            first = keeper.avoided
+            for _ in range(3):
+                keeper.hello({"host": here, "title": "B", "loop_cpus": [b]}, nonce=2)
+                keeper.hello({"host": here, "title": "A", "loop_cpus": [a]}, nonce=1)
+            assert len(said) <= 2 and keeper.avoided in (first, frozenset({b}))
+    finally:
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                os.sched_setaffinity(int(tid), ALLOWED)
+            except OSError:
+                pass

@@ -96,3 +96,28 @@ def test_layout_keeps_only_the_charts_a_source_has():
     force = {c["id"]: c for c in layout_for({"t", "f1", "f2", "f1_ref", "error"}, "force_chamber")}
     assert force["error"]["unit"] == "N" and math.isclose(force["error"]["scale"], 1.0)
     assert len(CHARTS) == len({c.id for c in CHARTS})
+
+
+@pytest.mark.parametrize("damage", ["[1]", '{"units": {}, "metadata": "x"}'])
+@pytest.mark.parametrize("relative", ["sim/position_short.parquet", "rt/position_short.arrows"])
+def test_metadata_that_is_json_but_not_pneuservo_s_is_one_line(logs, tmp_path, damage, relative):
+    # valid JSON of the wrong shape in the file's own metadata: refused like any other damage
+    import pyarrow.ipc as ipc
+
+    source = logs / relative
+    if source.suffix == ".parquet":
+        table = pq.read_table(source)
+    else:
+        with open(source, "rb") as f:
+            table = ipc.open_stream(f).read_all()
+    key = next(k for k in table.schema.metadata if b"pneuservo" in k)
+    table = table.replace_schema_metadata({**table.schema.metadata, key: damage.encode()})
+    path = tmp_path / f"damaged{source.suffix}"
+    if source.suffix == ".parquet":
+        pq.write_table(table, path)
+    else:
+        with open(path, "wb") as f, ipc.new_stream(f, table.schema) as writer:
+            writer.write_table(table)
+    with pytest.raises(LogError) as err:
+        load_log(path)
+    assert str(err.value).startswith(f"{path.name}: not a pneuservo log") and "\n" not in str(err.value)

@@ -9,7 +9,8 @@ is in its way (measured in docs/view.md, "The loop's lateness with a browser att
 ``auto`` (the default): the view follows the runs' live feed, whose HELLO carries the CPUs
 the loop's process may run on (:func:`pneuservo.rt.feed.loop_cpus`); once a run on this
 machine pinned its loop to some of the view's CPUs, the view moves itself (every thread) to
-the others, and stays there until a later run pins a different CPU. A run that does not pin
+the others, and stays there until a later run pins a different CPU; with several pinned runs
+at once it keeps off all their CPUs (or, when they cover every CPU, stays where it is). A run that does not pin
 its loop leaves the view where it is. ``none``: never move. A list (``1``, ``2,3``): those
 CPUs from the start.
 """
@@ -18,11 +19,15 @@ from __future__ import annotations
 
 import os
 import socket
+import time
 from typing import Any, Callable
 
 from ..params import ParameterError
 
 __all__ = ["CpuKeeper", "parse_avoid"]
+
+#: a loop whose HELLO (sent once a second) has not come for this long has ended, s
+_LIVE_S = 5.0
 
 
 def _allowed() -> set[int]:
@@ -70,22 +75,41 @@ class CpuKeeper:
         self.say = say
         self.allowed = _allowed()
         self.avoided: frozenset[int] = frozenset()
+        #: feed session → (CPUs its loop is pinned to, time of its last HELLO)
+        self._pinned: dict[Any, tuple[frozenset[int], float]] = {}
 
     def start(self) -> None:
         """Apply an explicit list (``--avoid-cpus 1``)."""
         if isinstance(self.mode, frozenset):
             self.avoid(self.mode, "--avoid-cpus")
 
-    def hello(self, body: dict[str, Any]) -> None:
-        """A run's HELLO: in ``auto`` mode, keep off the CPUs its loop is pinned to (if it is, on this machine)."""
+    def hello(self, body: dict[str, Any], nonce: Any = None) -> None:
+        """A run's HELLO (``nonce``: its feed session): in ``auto`` mode, keep off the CPUs its loop is
+        pinned to (if it is, on this machine), and off those of every other loop still sending
+        HELLOs (once a second): two pinned runs at once must not move the view onto each other's CPU."""
         if self.mode != "auto" or body.get("host") not in ("", socket.gethostname()):
             return
         cpus = body.get("loop_cpus")
         if not isinstance(cpus, list) or not all(isinstance(c, int) for c in cpus):
             return
         loop = frozenset(cpus) & self.allowed
-        if loop and loop != self.allowed and loop != self.avoided:
-            self.avoid(loop, f"the loop of {body.get('title', 'a run')} is pinned there")
+        if not loop or loop == self.allowed:
+            return  # not pinned: the view stays where it is
+        now = time.monotonic()
+        self._pinned[nonce] = (loop, now)
+        for key in [k for k, (_, seen) in self._pinned.items() if now - seen > _LIVE_S]:
+            del self._pinned[key]
+        pinned = frozenset().union(*(c for c, _ in self._pinned.values()))
+        if pinned == self.allowed:
+            # the live loops cover every CPU: no place is off them all, so the view stays where it
+            # is (moving each second would put it on each loop's CPU in turn), or keeps off this one
+            if self.avoided:
+                return
+            pinned = loop
+        if pinned != self.avoided:
+            many = len(self._pinned) > 1
+            self.avoid(pinned, f"{len(self._pinned)} pinned loops run there" if many
+                       else f"the loop of {body.get('title', 'a run')} is pinned there")
 
     def avoid(self, cpus: frozenset[int], why: str) -> bool:
         """Every thread of this process to the allowed CPUs but ``cpus``; False if that is not possible."""

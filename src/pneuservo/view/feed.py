@@ -217,7 +217,7 @@ class FeedHub:
         self._acks: dict[int, asyncio.Event] = {}
         self._watch: asyncio.Task | None = None
         #: called with every HELLO's body (the view keeps off the loop's CPUs: :mod:`pneuservo.view.cpus`)
-        self.on_hello: Callable[[dict[str, Any]], None] | None = None
+        self.on_hello: Callable[[dict[str, Any], int], None] | None = None
 
     # ------------------------------------------------------------------ listening
     async def start(self, sock: socket.socket | None) -> None:
@@ -242,7 +242,7 @@ class FeedHub:
         s = self.by_nonce.get(nonce)
         if kind == proto.HELLO:
             if self.on_hello is not None and isinstance(body, dict):
-                self.on_hello(body)
+                self.on_hello(body, nonce)
             if s is None:
                 s = self._new_session(nonce, body, addr)
             else:

@@ -71,14 +71,16 @@ def _from_result(path: str, name: str) -> LogData:
 
     try:
         result = load_result(path)
+        meta = result.metadata
+        rt = meta.get("rt", {})
+        info = {"title": meta.get("title", name), "mode": _mode_of(meta), "controller": meta.get("controller", {}),
+                "backend": (rt.get("backend") or {}).get("backend", "simulation") if rt else "simulation",
+                "period": rt.get("period") or _period(result.t), "message": rt.get("message", ""),
+                "samples": len(result.t), "source": "rt log" if rt else "simulated result"}
     except (ValueError, OSError, KeyError) as exc:
         raise LogError(f"{name}: not a pneuservo log ({_reason(exc, path)})") from None
-    meta = result.metadata
-    rt = meta.get("rt", {})
-    info = {"title": meta.get("title", name), "mode": _mode_of(meta), "controller": meta.get("controller", {}),
-            "backend": (rt.get("backend") or {}).get("backend", "simulation") if rt else "simulation",
-            "period": rt.get("period") or _period(result.t), "message": rt.get("message", ""),
-            "samples": len(result.t), "source": "rt log" if rt else "simulated result"}
+    except (AttributeError, TypeError):  # metadata that is JSON but not the tables pneuservo writes
+        raise LogError(f"{name}: not a pneuservo log (its metadata is damaged)") from None
     return LogData(name, path, "parquet", series_from_result(result), _plain(info))
 
 
@@ -89,17 +91,25 @@ def _from_stream(path: str, name: str) -> LogData:
         names, units, meta, table, complete = read_log_stream(path)
     except (ValueError, OSError, KeyError) as exc:
         raise LogError(f"{name}: not a pneuservo log ({_reason(exc, path)})") from None
+    except (AttributeError, TypeError):  # metadata that is JSON but not the tables pneuservo writes
+        raise LogError(f"{name}: not a pneuservo log (its metadata is damaged)") from None
+    if not isinstance(meta, dict):
+        raise LogError(f"{name}: not a pneuservo log (its metadata is damaged)")
     if "k" not in names:
         raise LogError(f"{name}: a log stream without the sample index column 'k' (not a pneuservo runtime log)")
     columns = {n: table[:, j] for j, n in enumerate(names)}
-    mode = _mode_of(meta)
-    a1, a2, f_atm = _areas(meta)
-    period = float(meta.get("period", 1e-3))
-    info = {"title": f"{meta.get('scenario', {}).get('name', name)} on {meta.get('backend', {}).get('backend', '?')}",
-            "mode": mode, "period": period, "truth": bool(meta.get("backend", {}).get("truth", _has_truth(columns))),
-            "a1": a1, "a2": a2, "f_atm": f_atm, "samples": int(table.shape[0]), "complete": complete,
-            "backend": meta.get("backend", {}).get("backend", "?"), "source": "rt log stream",
-            "message": "" if complete else "the stream ends early (the writer stopped): every whole batch is shown"}
+    try:
+        mode = _mode_of(meta)
+        a1, a2, f_atm = _areas(meta)
+        period = float(meta.get("period", 1e-3))
+        backend = meta.get("backend", {})
+        info = {"title": f"{meta.get('scenario', {}).get('name', name)} on {backend.get('backend', '?')}",
+                "mode": mode, "period": period, "truth": bool(backend.get("truth", _has_truth(columns))),
+                "a1": a1, "a2": a2, "f_atm": f_atm, "samples": int(table.shape[0]), "complete": complete,
+                "backend": backend.get("backend", "?"), "source": "rt log stream",
+                "message": "" if complete else "the stream ends early (the writer stopped): every whole batch is shown"}
+    except (AttributeError, TypeError, ValueError):  # metadata fields of other types than pneuservo writes
+        raise LogError(f"{name}: not a pneuservo log (its metadata is damaged)") from None
     return LogData(name, path, "arrows", series_from_log_columns(columns, info), _plain(info))
 
 

@@ -255,6 +255,9 @@ class ViewServer:
             log = server.logs.get(request.path_params["lid"])
             if log is None or log.path.startswith("/proc/"):
                 return error("no file to download for that log (an upload is the browser's own file)", 404)
+            if not Path(log.path).is_file():
+                return error(f"{Path(log.path).name} is no longer on the disk (moved or deleted since it was opened)",
+                             404)
             return FileResponse(log.path, filename=Path(log.path).name)
 
         async def stop(request):
@@ -301,7 +304,9 @@ class ViewServer:
                     if isinstance(msg, dict) and msg.get("type") == "subscribe":
                         seconds = msg.get("seconds", 30)
                         seconds = float(seconds) if isinstance(seconds, (int, float)) and 0 < seconds <= 600 else 30.0
-                        server.hub.put(q, server.hub.subscribe(q, msg.get("session"), seconds))
+                        session = msg.get("session")  # a page's own message: anything but an id is no session
+                        server.hub.put(q, server.hub.subscribe(q, session if isinstance(session, str) else None,
+                                                               seconds))
             except (WebSocketDisconnect, RuntimeError, ValueError):
                 pass
             finally:
