@@ -39,6 +39,8 @@ def check_writable(path: str | os.PathLike, overwrite: bool = False) -> Path:
         exists and is not a folder.
     """
     p = Path(path)
+    if not isinstance(overwrite, bool):  # a truthy "no" must not replace a user's file
+        raise OutputExistsError(f"{p}: overwrite = {overwrite!r}: expected True or False")
     if p.is_dir():
         raise OutputExistsError(f"{p} is a folder, not a file")
     if p.exists() and not overwrite:

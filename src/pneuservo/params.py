@@ -25,6 +25,8 @@ from enum import Enum
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numpy as np
+
 __all__ = [
     "ParameterError",
     "spec",
@@ -99,7 +101,9 @@ def _validation_plan(cls: type) -> tuple[tuple[str, Any, dict], ...]:
         if isinstance(hint, type) and issubclass(hint, Enum):
             plan.append((f.name, hint, {}))
         elif "unit" in f.metadata:
-            plan.append((f.name, None, dict(f.metadata)))
+            # the declared type of a number field: bool (a flag), int (a count) or float
+            kind = hint if hint in (bool, int) else float
+            plan.append((f.name, None, {**f.metadata, "kind": kind}))
     return tuple(plan)
 
 
@@ -123,10 +127,18 @@ def validate(obj: Any) -> None:
                     raise ParameterError(f"{cls}.{name} = {_short(value)}: allowed values are {allowed}") from None
             continue
         unit = "" if meta["unit"] in ("-", "") else f" {meta['unit']}"
-        if isinstance(value, bool):
+        kind = meta["kind"]
+        if kind is bool:
+            if not isinstance(value, (bool, np.bool_)):
+                raise ParameterError(f"{cls}.{name} = {_short(value)}: expected true or false")
             continue
-        if not isinstance(value, (int, float)):
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
             raise ParameterError(f"{cls}.{name} = {_short(value)}: expected a number{' in' + unit if unit else ''}")
+        if kind is int:
+            if not (isinstance(value, (int, np.integer)) or (math.isfinite(value) and float(value).is_integer())):
+                raise ParameterError(f"{cls}.{name} = {value!r}: expected a whole number in {_range_text(meta)}")
+            value = int(value)
+            object.__setattr__(obj, name, value)  # 10.0 substeps is 10: the kernels count with it
         if not math.isfinite(value):
             raise ParameterError(f"{cls}.{name} = {value!r}{unit}: must be a finite number in {_range_text(meta)}")
         lo, hi = meta["lo"], meta["hi"]
@@ -163,6 +175,8 @@ def to_dict(obj: Any) -> dict[str, Any]:
             out[f.name] = value.tolist()  # numpy array (user reference samples)
         elif hasattr(value, "value") and hasattr(value, "name") and not isinstance(value, (int, float)):
             out[f.name] = value.value  # enum
+        elif isinstance(value, (dict, list)):
+            out[f.name] = copy.deepcopy(value)  # the caller's to change: not the frozen object's own table
         else:
             out[f.name] = value
     return out

@@ -16,6 +16,7 @@ Layouts: state :class:`~pneuservo.layouts.RigState`, inputs
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -238,6 +239,14 @@ def rig_advance_sample(t, x, inp, p, sp, h, n_sub, sstate):
     sstate[SensorState.T] = t_s
 
 
+def _vector(name: str, value: Any, n: int) -> np.ndarray:
+    """``value`` as a C-contiguous float64 vector of ``n`` entries (the kernels read exactly that many)."""
+    a = np.ascontiguousarray(value, dtype=np.float64)
+    if a.shape != (n,):
+        raise ParameterError(f"Rig: {name} has shape {a.shape}; expected ({n},) (layouts.RigState / RigInput)")
+    return a
+
+
 class Rig:
     """A rig ready for the kernels: packed parameters, step size, helpers.
 
@@ -294,6 +303,9 @@ class Rig:
                 raise ParameterError(f"initial_state: {name} = {value!r} must be finite")
         if p1 <= 0 or p2 <= 0 or temp <= 0:
             raise ParameterError("initial_state: pressures and temperature must be positive")
+        if not 0.0 <= position <= rp.cylinder.stroke:  # outside, a chamber's volume and air mass go negative
+            raise ParameterError(f"initial_state: position = {position!r} m: allowed range is "
+                                 f"[0, {rp.cylinder.stroke:g}] (the stroke)")
         v1, v2 = rp.chamber_volumes(position)
         x = np.zeros(N_STATE)
         x[RigState.X] = position
@@ -305,28 +317,39 @@ class Rig:
         return x
 
     def inputs(self, u1: float = 5.0, u2: float = 5.0, f_ext: float = 0.0, p_supply: float | None = None) -> np.ndarray:
-        """Input vector (layout :class:`I`); supply defaults to the nominal supply pressure."""
+        """Input vector (layout :class:`I`): valve commands u1, u2 in [0, 10] V, external force N, supply
+        pressure Pa abs (default the nominal one)."""
+        p_supply = self.params.supply.pressure if p_supply is None else p_supply
+        for name, value in (("u1", u1), ("u2", u2)):
+            if not 0.0 <= value <= 10.0:  # also refuses NaN
+                raise ParameterError(f"inputs: {name} = {value!r} V: allowed range is [0, 10] (the valve driver's)")
+        if not math.isfinite(f_ext):
+            raise ParameterError(f"inputs: f_ext = {f_ext!r} N: must be finite")
+        if not (math.isfinite(p_supply) and p_supply > 0.0):
+            raise ParameterError(f"inputs: p_supply = {p_supply!r} Pa: must be a positive absolute pressure")
         inp = np.zeros(N_INPUT)
         inp[RigInput.U1] = u1
         inp[RigInput.U2] = u2
         inp[RigInput.F_EXT] = f_ext
-        inp[RigInput.P_SUPPLY] = self.params.supply.pressure if p_supply is None else p_supply
+        inp[RigInput.P_SUPPLY] = p_supply
         return inp
 
     def deriv(self, x: np.ndarray, inp: np.ndarray, t: float = 0.0) -> np.ndarray:
         """dx/dt at ``x`` (a new array)."""
         out = np.zeros(N_STATE)
-        rig_deriv(t, np.ascontiguousarray(x, dtype=np.float64), inp, self.p, out)
+        rig_deriv(t, _vector("x", x, N_STATE), _vector("inp", inp, N_INPUT), self.p, out)
         return out
 
     def step(self, x: np.ndarray, inp: np.ndarray, t: float = 0.0) -> None:
         """Advance ``x`` in place by one control period (``substeps`` RK4 steps)."""
-        rig_step(t, x, inp, self.p, self.h, self.n_sub)
+        if not (isinstance(x, np.ndarray) and x.dtype == np.float64 and x.flags.c_contiguous):
+            raise ParameterError("Rig.step: x must be a float64 array (advanced in place), e.g. from initial_state()")
+        rig_step(t, _vector("x", x, N_STATE), _vector("inp", inp, N_INPUT), self.p, self.h, self.n_sub)
 
     def flows(self, x: np.ndarray, inp: np.ndarray) -> tuple[float, float]:
         """Mass flows into chambers 1 and 2, kg/s."""
         out = np.zeros(2)
-        valve_flows(x, inp, self.p, out)
+        valve_flows(_vector("x", x, N_STATE), _vector("inp", inp, N_INPUT), self.p, out)
         return float(out[0]), float(out[1])
 
     def chamber_forces(self, x: np.ndarray) -> tuple[float, float]:

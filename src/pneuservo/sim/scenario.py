@@ -113,6 +113,12 @@ class Scenario:
 
     def __post_init__(self) -> None:
         validate(self)
+        for name in ("rig", "apc", "baseline"):
+            table = getattr(self, name)
+            if not isinstance(table, dict):
+                raise ParameterError(f"Scenario.{name} = {table!r}: expected a table (dict)")
+            # its own copy: a frozen scenario must not change when the caller's dict does
+            object.__setattr__(self, name, copy.deepcopy(table))
         for name in ("name", "description", "paper_figure", "calibration_file"):
             if not isinstance(getattr(self, name), str):
                 raise ParameterError(f"Scenario.{name} = {getattr(self, name)!r}: expected a string")
@@ -143,6 +149,10 @@ class Scenario:
 
     def replace(self, **changes: Any) -> "Scenario":
         """A copy with some fields changed (validated)."""
+        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            raise ParameterError(f"Scenario.replace: no field {unknown[0]!r}; the fields are "
+                                 f"{', '.join(f.name for f in dataclasses.fields(self))}")
         return dataclasses.replace(self, **changes)
 
 
