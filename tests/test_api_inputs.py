@@ -63,3 +63,25 @@ def test_the_rig_refuses_states_and_inputs_its_kernels_cannot_take(call, words):
     with pytest.raises(ParameterError) as err:
         call(Rig(default_rig()))
     assert words in str(err.value)
+
+
+def test_flags_take_true_or_false_only():
+    from pneuservo.control import AdaptiveController
+    from pneuservo.experiments.robustness import robustness_study
+    from pneuservo.sim.batch import Variant, run_batch
+
+    ctrl = AdaptiveController(default_rig().cylinder)
+    with pytest.raises(ParameterError, match="set_adaptation: b0 = 'no'"):
+        ctrl.set_adaptation(b0="no")
+    assert ctrl.adaptation["b0"]  # unchanged
+    with pytest.raises(ParameterError, match="valve = True"):
+        ctrl.set_deadband(True, 0.4, 0.4)
+    with pytest.raises(ParameterError, match="deadband d_n = '0.4': expected a number"):
+        ctrl.set_deadband(1, "0.4", 0.4)
+    sc = builtin_scenario("position_adaptive")
+    with pytest.raises(ParameterError, match="keep_traces = 'no'"):
+        run_batch([Variant(sc)], keep_traces="no")
+    with pytest.raises(ParameterError, match="progress = 5"):
+        run_batch([Variant(sc)], progress=5)
+    with pytest.raises(ParameterError, match="calibrate = 'no'"):
+        robustness_study(2, calibrate="no")

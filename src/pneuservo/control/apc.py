@@ -146,7 +146,12 @@ class AdaptiveController(CompiledController):
     def set_adaptation(self, *, b0: bool | None = None, deadband: bool | None = None,
                        theta: bool | None = None) -> None:
         """Switch adaptations on/off at run time (``None`` leaves a flag unchanged)."""
-        for flag, idx in ((b0, ApcState.ADAPT_B0), (deadband, ApcState.ADAPT_DB), (theta, ApcState.ADAPT_THETA)):
+        flags = (("b0", b0, ApcState.ADAPT_B0), ("deadband", deadband, ApcState.ADAPT_DB),
+                 ("theta", theta, ApcState.ADAPT_THETA))
+        for name, flag, _ in flags:
+            if flag is not None and not isinstance(flag, bool):  # a truthy "no" would switch it on
+                raise ParameterError(f"set_adaptation: {name} = {flag!r}; expected True, False or None")
+        for _, flag, idx in flags:
             if flag is not None:
                 self.state[idx] = 1.0 if flag else 0.0
 
@@ -167,8 +172,8 @@ class AdaptiveController(CompiledController):
     # ------------------------------------------------------------------ estimates
     @staticmethod
     def _valve_index(valve: int) -> int:
-        if valve not in (1, 2):
-            raise ValueError(f"valve = {valve!r}: must be 1 (base side) or 2 (rod side)")
+        if isinstance(valve, bool) or valve not in (1, 2):  # True == 1: not a valve number
+            raise ParameterError(f"valve = {valve!r}: must be 1 (base side) or 2 (rod side)")
         return 3 * (valve - 1)
 
     def deadband(self, valve: int) -> tuple[float, float, float]:
@@ -179,6 +184,9 @@ class AdaptiveController(CompiledController):
     def set_deadband(self, valve: int, d_n: float, d_p: float, b0: float = 0.0) -> None:
         """Set the deadband estimate of ``valve``; values must lie inside the projection box."""
         st = self.settings
+        for name, val in (("d_n", d_n), ("d_p", d_p), ("b0", b0)):
+            if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)):
+                raise ParameterError(f"deadband {name} = {val!r}: expected a number of volts")
         for name, val in (("d_n", d_n), ("d_p", d_p)):
             if not (math.isfinite(val) and st.d_min <= val <= st.d_max):
                 raise ParameterError(f"deadband {name} = {val!r} V: must lie in [d_min, d_max] = [{st.d_min}, {st.d_max}]")

@@ -233,11 +233,14 @@ def robustness_study(
                              "the study compares position controllers")
     base = base.replace(calibration=Calibration.NONE)
     if duration is not None:
-        if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not duration > 0:
-            raise ParameterError(f"robustness_study: duration = {duration!r} s: must be positive")
+        if (isinstance(duration, bool) or not isinstance(duration, (int, float, np.integer, np.floating))
+                or not (math.isfinite(duration) and duration > 0)):
+            raise ParameterError(f"robustness_study: duration = {duration!r} s: must be a positive number")
         period = 1.0 / getattr(base.reference, "frequency", 1.0)
         start = min(base.metrics_start, max(0.0, duration - period))  # keep one reference period
         base = base.replace(duration=float(duration), metrics_start=start)
+    if not isinstance(calibrate, bool):  # a truthy "no" would calibrate
+        raise ParameterError(f"robustness_study: calibrate = {calibrate!r}; expected True or False")
     samples = sample_rigs(n, seed, ranges)
     ranges = RobustnessRanges() if ranges is None else ranges
     needs_cal = calibrate and any(CONTROLLER_LABELS[c].get("controller") is None for c in labels)

@@ -521,8 +521,11 @@ def run_batch(
     metrics = default_metrics if metrics is None else metrics
     if not callable(metrics):
         raise ParameterError("run_batch: metrics must be callable(result, scenario) -> dict")
-    if not isinstance(vectorise, bool):
-        raise ParameterError(f"run_batch: vectorise = {vectorise!r}; expected True or False")
+    for name, flag in (("vectorise", vectorise), ("keep_traces", keep_traces)):
+        if not isinstance(flag, bool):
+            raise ParameterError(f"run_batch: {name} = {flag!r}; expected True or False")
+    if progress is not None and not callable(progress):
+        raise ParameterError(f"run_batch: progress = {progress!r}; expected a function progress(done, total) or None")
     check_parallel_args(workers, backend, client, scheduler, chunks_per_worker)
     chunks = _block_chunks(list(enumerate(items)), _variant_block_key, planned_workers(workers, backend, len(items)),
                            _variant_cost, chunks_per_worker)
