@@ -33,6 +33,15 @@ def test_loop_cpus_of_this_process():
     assert loop_cpus("not a pid") is None
 
 
+def _restore_affinity() -> None:
+    """Every thread of this process back on all its CPUs (a test moved them)."""
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), ALLOWED)
+        except OSError:
+            pass
+
+
 @needs_two
 def test_hello_of_a_pinned_loop_moves_every_thread_off_its_cpu():
     said = []
@@ -50,11 +59,7 @@ def test_hello_of_a_pinned_loop_moves_every_thread_off_its_cpu():
         keeper.hello({"host": socket.gethostname(), "title": "t", "loop_cpus": ALLOWED})  # sticky
         assert loop not in os.sched_getaffinity(0)
     finally:
-        for tid in os.listdir("/proc/self/task"):
-            try:
-                os.sched_setaffinity(int(tid), ALLOWED)
-            except OSError:
-                pass
+        _restore_affinity()
 
 
 @needs_two
@@ -86,8 +91,4 @@ def test_two_pinned_loops_keep_the_view_off_both():
                 keeper.hello({"host": here, "title": "A", "loop_cpus": [a]}, nonce=1)
             assert len(said) <= 2 and keeper.avoided in (first, frozenset({b}))
     finally:
-        for tid in os.listdir("/proc/self/task"):
-            try:
-                os.sched_setaffinity(int(tid), ALLOWED)
-            except OSError:
-                pass
+        _restore_affinity()
