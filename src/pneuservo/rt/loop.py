@@ -304,10 +304,11 @@ class Runtime:
                 if guard.requested:
                     sig = guard.requested
                     mon.fire(StopSignals.reason(sig), idx, f"{StopSignals.reason(sig).name} received")
-                elif stop_word[0] == STOP_WRITE_FAILED:
-                    mon.fire(TripReason.EXCEPTION, idx, "the log writer could not write the log (its error above)")
-                elif stop_word[0]:
-                    mon.fire(TripReason.OPERATOR_STOP, idx, "Stop pressed in pneuservo view")
+                elif stop_word[0]:  # one read per period in the common case (nothing set)
+                    if stop_word[0] == STOP_WRITE_FAILED:
+                        mon.fire(TripReason.EXCEPTION, idx, "the log writer could not write the log (its error above)")
+                    else:
+                        mon.fire(TripReason.OPERATOR_STOP, idx, "Stop pressed in pneuservo view")
             if not mon.safe:
                 meas[0] = idx * T
                 meas[1] = x
