@@ -85,3 +85,11 @@ def test_flags_take_true_or_false_only():
         run_batch([Variant(sc)], progress=5)
     with pytest.raises(ParameterError, match="calibrate = 'no'"):
         robustness_study(2, calibrate="no")
+
+
+def test_a_baseline_run_still_checks_the_scenario_s_apc_table():
+    from pneuservo.sim.run import run_scenario
+
+    sc = builtin_scenario("position_adaptive").replace(controller="pid", apc={"foo": 3}, duration=0.1, metrics_start=0.05)
+    with pytest.raises(ParameterError, match="scenario.apc: unknown key 'foo'"):
+        run_scenario(sc)

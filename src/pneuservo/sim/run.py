@@ -509,6 +509,8 @@ def _checked_rig(scenario: Scenario, rig_base: RigParams | None) -> RigParams:
         from ..control.baselines import BASELINE_GAINS
 
         from_dict(BASELINE_GAINS[scenario.controller.value], dict(scenario.baseline), path="baseline")
+        if scenario.apc:  # unused by a baseline's run, but a typo or a bad value in it is still the user's to see
+            _apc_parts(scenario, rig)
     _references(scenario, np.arange(2) * rig.control_period)
     return rig
 
