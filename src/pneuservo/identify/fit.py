@@ -51,7 +51,7 @@ from .fields import FitField, apply_values, make_fields
 from .logs import MeasuredLog, describe_commands, valve_exercised
 from .replay import READINGS, LogReplay
 
-__all__ = ["FitSettings", "FitProblem", "Identification", "identify", "PENALTY"]
+__all__ = ["FitSettings", "FitProblem", "Identification", "identify", "holdout_every", "PENALTY"]
 
 #: residual of every sample of a replay that diverged or of a candidate that is not a valid
 #: rig (a normalised residual; a replay that stays finite is below ≈ 1)
@@ -115,11 +115,16 @@ class FitSettings:
         validate(self)
 
 
+def holdout_every(settings: FitSettings) -> int:
+    """Every how many blocks one is held back (``holdout`` rounded to a whole period of blocks)."""
+    return max(int(round(1.0 / settings.holdout)), 2)
+
+
 def _holdout_mask(log: MeasuredLog, settings: FitSettings) -> np.ndarray:
     """True at the samples held back from the fit."""
     if settings.holdout <= 0.0:
         return np.zeros(log.n, dtype=bool)
-    every = max(int(round(1.0 / settings.holdout)), 2)
+    every = holdout_every(settings)
     block = np.floor((log.t - log.t[0]) / settings.holdout_block).astype(np.int64)
     return block % every == every - 1
 

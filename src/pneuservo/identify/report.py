@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from .fit import Identification
+from .fit import Identification, holdout_every
 from .replay import READINGS
 
 __all__ = ["fit_report", "report_markdown", "overlay_figure", "output_paths", "write_outputs", "parameter_table",
@@ -138,7 +138,7 @@ def fit_report(ident: Identification) -> dict[str, Any]:
         notes = list(log.notes)
         if pb.settings.holdout > 0.0 and held == 0:
             # every round(1/holdout)-th block is held back: a log shorter than that many blocks keeps none
-            every = max(int(round(1.0 / pb.settings.holdout)), 2)
+            every = holdout_every(pb.settings)
             notes.append(f"nothing held back: {log.duration:.1f} s is not more than {every - 1} blocks of "
                          f"{pb.settings.holdout_block:g} s (holdout {pb.settings.holdout:g} holds back every {every}th "
                          "block); its fit is not checked on unfitted data")
