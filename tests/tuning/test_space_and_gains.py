@@ -44,11 +44,12 @@ def test_on_the_paper_rig_the_start_is_the_shipped_gains():
 
 
 def test_force_loop_boxes_keep_the_structure_of_eq_23():
-    """G_v/G_fd spans γ·[0.2, 5], G_f/G_fd the decay rates [10, 500] /s (ApcGains.from_physical)."""
+    """G_v/G_fd spans γ·[0.2, 5], G_f/G_fd the decay rates [10, 36] /s (ApcGains.from_physical; the upper end
+    below the force loop's cliff, docs/tuning.md)."""
     box = {d.name: d for d in default_space("apc", default_rig())}
     assert box["g_v"].lo / box["g_fd"].lo == pytest.approx(1.4) and box["g_v"].hi / box["g_fd"].hi == pytest.approx(1.4)
     assert box["g_f"].lo / box["g_fd"].lo * 0.2 == pytest.approx(10.0)
-    assert box["g_f"].hi / box["g_fd"].hi * 5.0 == pytest.approx(500.0)
+    assert box["g_f"].hi / box["g_fd"].hi * 5.0 == pytest.approx(36.0)
 
 
 @pytest.mark.parametrize("text, words", [

@@ -54,8 +54,12 @@ def tune(
     population: Annotated[int, typer.Option("--population", help="Trials asked and evaluated together as one batch.")] = 16,
     sampler: Annotated[Sampler, typer.Option("--sampler", help="Optuna sampler: tpe (multivariate TPE) or cmaes.")] = Sampler.TPE,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the sampler.")] = 0,
-    robust: Annotated[int, typer.Option("--robust", help="Judge each trial on this many rigs sampled around the rig (0: the rig alone).")] = 0,
+    robust: Annotated[Optional[int], typer.Option("--robust", help="Judge each trial on this many rigs in all, the rig itself first (0 or 1: the rig alone). Default: 4 when a fit's report with a plausible set lies beside the rig (RIG.report.json, or --plausible), else the rig alone.", show_default=False)] = None,
     robust_seed: Annotated[int, typer.Option("--robust-seed", help="Seed of the rig sampler of --robust.")] = 0,
+    plausible: Annotated[Optional[Path], typer.Option("--plausible", help="The fit's report (pneuservo identify) whose plausible set the rigs are drawn from (default: RIG.report.json beside --rig, when it exists).")] = None,
+    no_plausible: Annotated[bool, typer.Option("--no-plausible", help="Ignore a fit's report beside the rig: the rig alone, or --robust N rigs drawn around it.")] = False,
+    amplitude: Annotated[Optional[float], typer.Option("--amplitude", help="Reference amplitude (half the peak-to-peak), m, of the catalogue scenarios moved to the rig (default: the paper's share of the stroke).", show_default=False)] = None,
+    offset: Annotated[Optional[float], typer.Option("--offset", help="Reference offset (mean position), m, of the catalogue scenarios moved to the rig (default: mid-stroke).", show_default=False)] = None,
     aggregate: Annotated[Aggregate, typer.Option("--aggregate", help="How the sampled rigs' costs combine: mean, or percentile.")] = Aggregate.MEAN,
     percentile: Annotated[float, typer.Option("--percentile", help="Percentile of --aggregate percentile, in (0, 100].")] = 90.0,
     param: Annotated[Optional[list[str]], typer.Option("--param", help="Search box of a gain or setting: name=lo:hi (log-uniform) or name=lo:hi:linear; replaces or adds a dimension (repeatable).")] = None,
@@ -82,6 +86,10 @@ def tune(
             raise ParameterError("--io tunes on the rig its file names; --rig is for a simulated rig (give one)")
         if io is None and (calibration is not None):
             raise ParameterError("--calibration is for --io (on a simulated rig each rig's deadband is learned first)")
+        if plausible is not None and no_plausible:
+            raise ParameterError("--plausible FILE and --no-plausible: give one of them")
+        if io is not None and plausible is not None:
+            raise ParameterError("--plausible draws simulated rigs from a fit; with --io each trial runs on the real rig")
         trials = whole_number("--trials", trials, 1, MAX_TRIALS)
         population = whole_number("--population", population, 1, 1024)
         seed = whole_number("--seed", seed, 0)
@@ -117,7 +125,8 @@ def tune(
                           backend=backend.value, scheduler=scheduler)
         try:
             result = _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robust_seed, aggregate,
-                          percentile, as_written, compare, calibration, rest, out)
+                          percentile, as_written, compare, calibration, rest, out,
+                          plausible=plausible, no_plausible=no_plausible, amplitude=amplitude, offset=offset)
         except ParameterError:
             if made_out and out.is_dir() and not any(out.iterdir()):
                 out.rmdir()  # a refused study (e.g. another objective's in --storage) leaves nothing behind
@@ -129,8 +138,31 @@ def tune(
         typer.echo(f"study journal: {store}" if "://" not in store else "study stored in the database")
 
 
+def _plausible_set(rig_file, plausible, no_plausible):
+    """The fit's plausible table and its file: ``--plausible``, else the report beside ``--rig`` (None, None: none)."""
+    from ..params import ParameterError
+    from ..tuning.tune import load_plausible, report_beside
+
+    if plausible is not None:
+        table = load_plausible(plausible)
+        if table is None:
+            raise ParameterError(f"--plausible {plausible}: the report has no 'plausible' set (fit the rig again with "
+                                 "`pneuservo identify` to write one)")
+        return table, plausible
+    if no_plausible or rig_file is None:
+        return None, None
+    beside = report_beside(rig_file)
+    if not beside.is_file():
+        return None, None
+    table = load_plausible(beside)
+    if table is None:
+        typer.echo(f"{beside} has no plausible set: tuning without one (--robust N draws rigs around the rig)")
+        return None, None
+    return table, beside
+
+
 def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robust_seed, aggregate, percentile,
-         as_written, compare, calibration, rest, out):
+         as_written, compare, calibration, rest, out, plausible=None, no_plausible=False, amplitude=None, offset=None):
     """The study of ``tune`` (simulated, or on the rig of ``--io``): its TuneResult."""
     from ..params import ParameterError
 
@@ -151,19 +183,26 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
         with _bar(cfg.trials, controller.value, simulated=False) as report:
             result = tune_on_rig(io, cal, controller.value, cfg, scenarios=names or ("position_adaptive",),
                                  params=dims, move=not as_written, rest=number("--rest", rest, 0.0, 600.0, "s"),
-                                 progress=report)
+                                 amplitude=amplitude, offset=offset, progress=report)
     else:
         from ..tuning.objective import DEFAULT_SCENARIOS
-        from ..tuning.tune import MAX_ROBUST_RIGS, tuning_scenarios
+        from ..tuning.tune import DEFAULT_PLAUSIBLE_RIGS, MAX_ROBUST_RIGS, rig_set_note, tuning_rigs, tuning_scenarios
         from ..tuning.tune import tune as run_tune
 
+        table, source = _plausible_set(rig_file, plausible, no_plausible)
+        if robust is None:
+            robust = DEFAULT_PLAUSIBLE_RIGS if table is not None else 0
         robust = whole_number("--robust", robust, 0, MAX_ROBUST_RIGS)
-        tuning_scenarios(controller.value, rig, names or DEFAULT_SCENARIOS, not as_written)  # checked before writing
+        # checked before writing: the scenarios (with --amplitude/--offset) and the rig set
+        tuning_scenarios(controller.value, rig, names or DEFAULT_SCENARIOS, not as_written, amplitude, offset)
+        rigs = tuning_rigs(rig, robust, robust_seed, table)
+        typer.echo(f"rig set: {rig_set_note(rigs, table is not None, source)}")
         out.mkdir(parents=True, exist_ok=True)
         with _bar(cfg.trials, controller.value) as report:
             result = run_tune(controller.value, rig, cfg, scenarios=names or DEFAULT_SCENARIOS, weights=weights,
                               robust=robust, robust_seed=robust_seed, aggregate=aggregate.value,
                               percentile=percentile, params=dims, move=not as_written, compare=compare,
+                              plausible=table, plausible_source=source, amplitude=amplitude, offset=offset,
                               progress=report)
         result.rig_note = f"Rig: {rig_file}." if rig_file is not None else "Rig: the paper's (built-in default)."
     return result
@@ -231,6 +270,19 @@ def _print_table(result) -> None:
     table.add_row("mean chatter |Δu| (V/sample)",
                   *(f"{sum(p['chatter'] for p in c[k]['per_scenario']) / len(c[k]['per_scenario']):.3f}" for k in labels))
     table.add_row("[bold]cost[/]", *(f"[bold]{c[k]['cost']:.5g}[/]" for k in labels))
+    rigs = len(result.objective.rigs)
+    if rigs > 1:
+        table.add_row("worst rig (cost)", *(f"{c[k]['worst_rig']['label']} ({c[k]['worst_rig']['cost']:.4g})"
+                                             for k in labels))
     Console().print(table)
     Console().print("cost = RMS error / p-p + 0.05 · chatter + 0.2 · saturated share, mean over the scenarios "
                     "(docs/tuning.md)", highlight=False)
+    for k in labels:
+        if c[k].get("rejected"):
+            Console().print(f"{k} gains rejected: {'; '.join(c[k]['rejected'])}", highlight=False)
+    if rigs > 1 and "tuned" in c:
+        first = result.objective.rig_label(0)
+        for p in c["tuned"]["per_scenario"]:
+            lo, hi = p["range"]["rms_error_mm"]
+            Console().print(f"predicted RMS of the tuned gains, {p['scenario']}: {p['per_rig'][0]['rms_error_mm']:.3f} mm "
+                            f"on the {first} rig, {lo:.3f}–{hi:.3f} mm over the {rigs} rigs", highlight=False)

@@ -1,10 +1,15 @@
-"""The robustness study's rig sampler: rigs drawn uniformly around a base rig, seeded.
+"""Rig samplers, seeded: the robustness study's uniform ranges, and the rigs a fit leaves plausible.
 
-Used by the robustness study (:mod:`pneuservo.experiments.robustness`) and by robust tuning
-(:mod:`pneuservo.tuning`, docs/tuning.md). :class:`RobustnessRanges` holds the default ranges
-about the paper's rig; :meth:`RobustnessRanges.around` moves them to another rig (same spread
-of overlaps and leakage, supply and payload as shares of the rig's own, friction and load with
-its force scale).
+* :func:`sample_rigs` draws rigs uniformly from :class:`RobustnessRanges` (the robustness study,
+  :mod:`pneuservo.experiments.robustness`); :meth:`RobustnessRanges.around` moves the default
+  ranges to another rig (same spread of overlaps and leakage, supply and payload as shares of the
+  rig's own, friction and load with its force scale).
+* :func:`rigs_around` is robust tuning's set for a rig without a fit (docs/tuning.md): the rig
+  itself first, then rigs drawn from those ranges with each spool overlap perturbed about its own
+  value (a rig's asymmetric overlaps stay asymmetric).
+* :func:`plausible_rigs` is the set for a rig fitted by ``pneuservo identify``: the fitted rig
+  first, then rigs drawn from the fit's (inflated) covariance, the ``plausible`` table of the
+  fit's ``<rig>.report.json`` (:func:`check_plausible` describes it).
 """
 
 from __future__ import annotations
@@ -18,7 +23,8 @@ import numpy as np
 
 from ..params import ParameterError
 
-__all__ = ["RobustnessRanges", "sample_rigs", "rig_from_sample", "SAMPLE_KEYS"]
+__all__ = ["RobustnessRanges", "sample_rigs", "rig_from_sample", "SAMPLE_KEYS", "rigs_around", "plausible_rigs",
+           "check_plausible", "OVERLAP_KEYS", "MAX_REDRAWS"]
 
 #: the sampled quantities, in draw order: (name, unit)
 SAMPLE_KEYS: tuple[tuple[str, str], ...] = (
@@ -181,3 +187,219 @@ def rig_from_sample(sample: dict[str, float], base: Any = None):
                     static_friction=sample["coulomb_friction"] * _stiction_ratio(rig.mechanics), viscous_friction=sample["viscous_friction"],
                     load_force=sample["load_force"]),
     )
+
+
+#: the four spool overlaps of a sample and where each sits in a rig: (sample key, valve section, field)
+OVERLAP_KEYS: tuple[tuple[str, str, str], ...] = (
+    ("overlap_neg_1", "valve_base", "overlap_negative"), ("overlap_pos_1", "valve_base", "overlap_positive"),
+    ("overlap_neg_2", "valve_rod", "overlap_negative"), ("overlap_pos_2", "valve_rod", "overlap_positive"),
+)
+
+#: draws tried per plausible rig before a covariance that keeps making invalid rigs is refused
+MAX_REDRAWS = 50
+
+
+def _mean_overlap(rig: Any) -> float:
+    return 0.25 * sum(getattr(getattr(rig, sec), name) for _, sec, name in OVERLAP_KEYS)
+
+
+def rigs_around(rig: Any, n: int, seed: int = 0) -> tuple:
+    """``n`` rigs for robust tuning without a fit: ``rig`` itself first, then ``n − 1`` drawn around it.
+
+    The draws are :func:`sample_rigs` from :meth:`RobustnessRanges.around` (leakage, supply,
+    payload, friction and load), except the four spool overlaps: each is perturbed about the rig's
+    own value by the ranges' spread (−0.195 … +0.255 V on the paper's rig), clipped at 0 V below and
+    4.5 V above, so a rig whose valves have unequal overlaps keeps them unequal. Same seed, same
+    rigs; the first rigs do not depend on ``n``.
+
+    Parameters
+    ----------
+    rig : RigParams
+        The rig (kept as rig 0).
+    n : int
+        How many rigs in all, ≥ 1 (1: the rig alone).
+    seed : int
+        Seed of the draws, ≥ 0.
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ParameterError(f"rigs_around: n = {n!r}: must be an integer >= 1 (the rig itself counts)")
+    if n == 1:
+        return (rig,)
+    mean = _mean_overlap(rig)
+    out = [rig]
+    for s in sample_rigs(int(n) - 1, seed, RobustnessRanges.around(rig)):
+        s = dict(s)
+        for key, sec, name in OVERLAP_KEYS:
+            # the sample's offset from the rig's mean overlap, applied to this overlap's own value
+            s[key] = float(min(max(getattr(getattr(rig, sec), name) + s[key] - mean, 0.0), 4.5))
+        out.append(rig_from_sample(s, base=rig))
+    return tuple(out)
+
+
+def _field_meta(rig: Any, dotted: str) -> tuple[str, str, dict]:
+    """(section, field, spec metadata) of a dotted RigParams field name; ParameterError if it is none."""
+    parts = dotted.split(".") if isinstance(dotted, str) else []
+    sections = {f.name for f in dataclasses.fields(rig)}
+    if len(parts) != 2 or parts[0] not in sections:
+        raise ParameterError(f"plausible.fields: {dotted!r} is not a rig field (section.field, as `pneuservo rig show` "
+                             "prints them)")
+    section = getattr(rig, parts[0])
+    metas = {f.name: f.metadata for f in dataclasses.fields(section) if "unit" in f.metadata}
+    if parts[1] not in metas or isinstance(getattr(section, parts[1]), (bool, np.bool_)) \
+            or not isinstance(getattr(section, parts[1]), (int, float)):
+        raise ParameterError(f"plausible.fields: {dotted!r} is not a numeric rig field (section.field, as "
+                             "`pneuservo rig show` prints them)")
+    return parts[0], parts[1], metas[parts[1]]
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def check_plausible(plausible: Any, rig: Any) -> tuple[list[dict], np.ndarray]:
+    """Check a fit's ``plausible`` table against ``rig``; return its fields and covariance.
+
+    The table (written by ``pneuservo identify`` into ``<rig>.report.json``)::
+
+        {"fields": [{"name": "valve_base.sonic_conductance", "value": 2.6e-8, "log": true,
+                     "lo": 0.0, "hi": 1e-5, "determined": true}, ...],
+         "covariance": [[...], ...],   # n × n
+         "inflation": 3.2, "note": "..."}
+
+    ``name`` a dotted :class:`~pneuservo.plant.rig_params.RigParams` field, ``value`` its fitted
+    value (the rig's own, within 1e-6 relative: a report of another fit is refused), ``log`` whether
+    its coordinate is ``ln(value)`` (else ``value``), ``lo``/``hi`` its allowed range. The
+    covariance is of those coordinates (already inflated by ``inflation``), symmetric, positive
+    semi-definite, finite. ``determined`` and ``note`` are information only.
+
+    Raises
+    ------
+    ParameterError
+        One line naming what is wrong.
+    """
+    if not isinstance(plausible, dict):
+        raise ParameterError(f"plausible: expected a table with 'fields' and 'covariance', got {type(plausible).__name__}")
+    fields, cov = plausible.get("fields"), plausible.get("covariance")
+    if not isinstance(fields, list) or not fields:
+        raise ParameterError("plausible.fields: expected a non-empty list of fields")
+    out, seen = [], set()
+    for i, f in enumerate(fields):
+        if not isinstance(f, dict):
+            raise ParameterError(f"plausible.fields[{i}]: expected a table with name, value, log, lo, hi")
+        name = f.get("name")
+        sec, key, meta = _field_meta(rig, name)
+        if name in seen:
+            raise ParameterError(f"plausible.fields: {name} is listed twice")
+        seen.add(name)
+        for k in ("value", "lo", "hi"):
+            if not _number(f.get(k)):
+                raise ParameterError(f"plausible.fields[{i}] ({name}).{k} = {f.get(k)!r}: expected a finite number")
+        if not isinstance(f.get("log"), bool):
+            raise ParameterError(f"plausible.fields[{i}] ({name}).log = {f.get('log')!r}: expected true or false")
+        value, lo, hi = float(f["value"]), float(f["lo"]), float(f["hi"])
+        if lo > hi or not lo <= value <= hi:
+            raise ParameterError(f"plausible.fields[{i}] ({name}): value {value:g} must lie in lo..hi = "
+                                 f"{lo:g}..{hi:g}")
+        if f["log"] and value <= 0.0:
+            raise ParameterError(f"plausible.fields[{i}] ({name}): a log field needs value > 0, got {value:g}")
+        own = float(getattr(getattr(rig, sec), key))
+        if not math.isclose(own, value, rel_tol=1e-6, abs_tol=1e-12 * max(abs(own), 1e-300)):
+            raise ParameterError(f"plausible.fields[{i}] ({name}) = {value:g} but the rig has {own:g}: the report "
+                                 "belongs to another fit of the rig (fit it again, or leave the report out)")
+        out.append({"name": name, "section": sec, "key": key, "value": own, "log": f["log"],
+                    "lo": max(lo, float(meta["lo"])), "hi": min(hi, float(meta["hi"])),
+                    "lo_open": bool(meta["lo_open"]) and max(lo, float(meta["lo"])) == float(meta["lo"]),
+                    "hi_open": bool(meta["hi_open"]) and min(hi, float(meta["hi"])) == float(meta["hi"])})
+    n = len(out)
+    ok = (isinstance(cov, list) and len(cov) == n
+          and all(isinstance(r, list) and len(r) == n and all(_number(x) for x in r) for r in cov))
+    if not ok:
+        raise ParameterError(f"plausible.covariance: expected a {n} x {n} table of finite numbers (one row and column "
+                             "per field)")
+    c = np.asarray(cov, dtype=float)
+    scale = max(float(np.max(np.abs(c))), 1e-300)
+    if not np.allclose(c, c.T, rtol=1e-6, atol=1e-9 * scale):
+        raise ParameterError("plausible.covariance: must be symmetric")
+    if float(np.linalg.eigvalsh(0.5 * (c + c.T)).min()) < -1e-8 * scale:
+        raise ParameterError("plausible.covariance: must be positive semi-definite (a variance cannot be negative)")
+    return out, c
+
+
+def _inside(value: float, f: dict) -> float:
+    """``value`` clipped into the field's range (an open end: the nearest float inside it)."""
+    lo, hi = f["lo"], f["hi"]
+    v = min(max(value, lo), hi)
+    if f["lo_open"] and v <= lo:
+        v = float(np.nextafter(lo, math.inf))
+    if f["hi_open"] and v >= hi:
+        v = float(np.nextafter(hi, -math.inf))
+    return float(v)
+
+
+def _with_values(rig: Any, fields: list[dict], values: np.ndarray) -> Any:
+    """``rig`` with each field set (per section); Coulomb friction carries an equal static friction with it."""
+    by_section: dict[str, dict[str, float]] = {}
+    for f, v in zip(fields, values):
+        by_section.setdefault(f["section"], {})[f["key"]] = float(v)
+    mech = by_section.get("mechanics")
+    if mech is not None and "coulomb_friction" in mech and "static_friction" not in mech \
+            and rig.mechanics.static_friction == rig.mechanics.coulomb_friction:
+        mech["static_friction"] = mech["coulomb_friction"]
+    changes = {sec: dataclasses.replace(getattr(rig, sec), **kv) for sec, kv in by_section.items()}
+    return dataclasses.replace(rig, **changes)
+
+
+def plausible_rigs(rig: Any, plausible: dict, n: int, seed: int = 0) -> tuple:
+    """``n`` rigs a fit leaves plausible: the fitted ``rig`` first, then ``n − 1`` drawn from the fit.
+
+    Each draw is multivariate normal about the fitted values in the fit's coordinates
+    (``ln(value)`` for a log field, ``value`` for a linear one) with the table's covariance
+    (:func:`check_plausible`), mapped back to values and each value clipped into its field's
+    allowed range (the table's ``lo``..``hi`` within the field's own range; an open end: the nearest
+    value inside). Fields not in the table keep the fitted rig's values; static friction follows a
+    changed Coulomb friction where the rig has them equal. A draw that still makes an invalid rig
+    (a :class:`~pneuservo.params.ParameterError` of the rig's own checks, e.g. dead volumes that
+    leave no chamber) is drawn again, up to :data:`MAX_REDRAWS` times per rig. Each rig draws from
+    its own stream spawned off ``seed``: same seed, same rigs, and the first rigs do not depend on ``n``.
+
+    Parameters
+    ----------
+    rig : RigParams
+        The fitted rig (rig 0; its values are the table's ``value``).
+    plausible : dict
+        The ``plausible`` table of the fit's report.
+    n : int
+        How many rigs in all, ≥ 1 (1: the fitted rig alone).
+    seed : int
+        Seed of the draws, ≥ 0.
+
+    Raises
+    ------
+    ParameterError
+        A malformed table (one line naming it), or a covariance that keeps making invalid rigs.
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ParameterError(f"plausible_rigs: n = {n!r}: must be an integer >= 1 (the fitted rig counts)")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ParameterError(f"plausible_rigs: seed = {seed!r}: must be an integer >= 0")
+    fields, cov = check_plausible(plausible, rig)
+    centre = np.array([math.log(f["value"]) if f["log"] else f["value"] for f in fields])
+    # a square root of the covariance that tolerates a singular one (a field the data do not move)
+    w, v = np.linalg.eigh(0.5 * (cov + cov.T))
+    root = v * np.sqrt(np.clip(w, 0.0, None))
+    out = [rig]
+    for stream in np.random.SeedSequence(int(seed)).spawn(int(n) - 1):
+        gen = np.random.default_rng(stream)
+        last = ""
+        for _ in range(MAX_REDRAWS):
+            c = centre + root @ gen.standard_normal(len(fields))
+            values = [_inside(math.exp(min(ci, 700.0)) if f["log"] else ci, f) for ci, f in zip(c, fields)]
+            try:
+                out.append(_with_values(rig, fields, np.asarray(values)))
+                break
+            except ParameterError as exc:
+                last = str(exc)
+        else:
+            raise ParameterError(f"plausible rigs: {MAX_REDRAWS} draws in a row made an invalid rig (last: {last}); "
+                                 "the report's covariance is too wide for this rig")
+    return tuple(out)

@@ -14,6 +14,11 @@ chattering valve shows there; ``saturation``: fraction of samples with a valve a
 and a run that diverged, stopped, or whose error exceeds the reference's peak-to-peak costs
 :data:`FAIL_COST` (instability). A rig's cost is the weighted mean over the scenarios; the
 trial's cost is the mean over the rigs or, in robust mode, a high percentile of them.
+
+Rejection: a trial with one failed run, or one run whose chatter exceeds that run's limit
+(:attr:`Objective.chatter_limits`, :func:`chatter_limit` of the starting gains' chatter on the same
+rig and scenario), costs :data:`FAIL_COST` as a whole: gains that fail on any rig of the set are
+not averaged into an acceptable mean.
 """
 
 from __future__ import annotations
@@ -27,8 +32,8 @@ import numpy as np
 from ..params import ParameterError
 from ..sim.batch import Variant
 
-__all__ = ["Objective", "tuning_metrics", "run_cost", "DEFAULT_SCENARIOS", "FAIL_COST", "CHATTER_WEIGHT",
-           "SATURATION_WEIGHT", "AGGREGATES"]
+__all__ = ["Objective", "tuning_metrics", "run_cost", "run_failed", "chatter_limit", "DEFAULT_SCENARIOS", "FAIL_COST",
+           "CHATTER_WEIGHT", "SATURATION_WEIGHT", "AGGREGATES", "CHATTER_LIMIT_FACTOR", "CHATTER_LIMIT_MARGIN"]
 
 #: the default scenario set (catalogue names, moved to the user's rig)
 DEFAULT_SCENARIOS = ("position_adaptive", "position_sine_5hz", "position_loaded", "position_step_load")
@@ -40,6 +45,11 @@ SATURATION_WEIGHT = 0.2
 FAIL_COST = 10.0
 #: how the rigs' costs combine
 AGGREGATES = ("mean", "percentile")
+#: a run's chatter limit: this factor times the starting gains' chatter on the same rig and scenario …
+CHATTER_LIMIT_FACTOR = 1.5
+#: … or that chatter plus this margin, V per sample, whichever is larger (docs/tuning.md: a smooth run
+#: chatters 0.002–0.03 V per sample, the force loop's limit cycle 0.09–1.4 V)
+CHATTER_LIMIT_MARGIN = 0.02
 
 
 def tuning_metrics(result: Any, scenario: Any) -> dict[str, Any]:
@@ -53,13 +63,28 @@ def tuning_metrics(result: Any, scenario: Any) -> dict[str, Any]:
             "chatter": float(du), "saturation": float(m.get("saturation_fraction", 0.0))}
 
 
-def run_cost(row: dict[str, Any]) -> float:
-    """Cost of one run from its :func:`tuning_metrics` row (module docstring)."""
+def run_failed(row: dict[str, Any]) -> bool:
+    """True when a run diverged, stopped, or its RMS error reached the reference's peak-to-peak."""
     rms = row.get("rms_norm", math.nan)
     ok = bool(row.get("finite", False)) and math.isfinite(rms) and rms < 1.0 and math.isfinite(row.get("chatter", math.nan))
-    if not ok:
+    return not ok
+
+
+def run_cost(row: dict[str, Any]) -> float:
+    """Cost of one run from its :func:`tuning_metrics` row (module docstring)."""
+    if run_failed(row):
         return FAIL_COST
-    return float(rms + CHATTER_WEIGHT * row["chatter"] + SATURATION_WEIGHT * row["saturation"])
+    return float(row["rms_norm"] + CHATTER_WEIGHT * row["chatter"] + SATURATION_WEIGHT * row["saturation"])
+
+
+def chatter_limit(reference: float) -> float:
+    """The chatter a run may reach, V per sample, given the starting gains' chatter ``reference`` (V per
+    sample) on the same rig and scenario: ``max(1.5·reference, reference + 0.02 V)``; no limit (inf)
+    where the reference run failed (its figure is no reference; such a run is rejected anyway when it
+    fails again)."""
+    if not math.isfinite(reference) or reference < 0.0:
+        return math.inf
+    return float(max(CHATTER_LIMIT_FACTOR * reference, reference + CHATTER_LIMIT_MARGIN))
 
 
 @dataclass(frozen=True)
@@ -82,6 +107,13 @@ class Objective:
         ``mean`` or ``percentile`` over the rigs.
     percentile : float
         The percentile of ``aggregate = "percentile"``, in (0, 100].
+    names : tuple of str
+        The scenarios' names (reports).
+    chatter_limits : tuple of tuple of float, optional
+        Per rig, per scenario: the chatter (V per sample) above which a run rejects its trial
+        (:func:`chatter_limit`); None: no chatter rejection (failed runs still reject).
+    rig_labels : tuple of str
+        A label per rig for the reports (``fitted``, ``plausible 1``, …); default ``rig 0``, ``rig 1``, ….
     """
 
     controller: str
@@ -92,6 +124,8 @@ class Objective:
     aggregate: str = "mean"
     percentile: float = 90.0
     names: tuple = field(default=())
+    chatter_limits: tuple | None = None
+    rig_labels: tuple = field(default=())
 
     def __post_init__(self) -> None:
         if not self.scenarios:
@@ -106,6 +140,28 @@ class Objective:
             raise ParameterError(f"--aggregate {self.aggregate!r}: allowed values are {', '.join(AGGREGATES)}")
         if not (math.isfinite(self.percentile) and 0 < self.percentile <= 100):
             raise ParameterError(f"--percentile {self.percentile!r}: must lie in (0, 100]")
+        if self.chatter_limits is not None:
+            shape_ok = len(self.chatter_limits) == len(self.rigs) and all(
+                len(row) == len(self.scenarios) for row in self.chatter_limits)
+            if not shape_ok or any(not (x > 0) for row in self.chatter_limits for x in row):
+                raise ParameterError("tuning objective: chatter_limits needs one positive limit (V per sample) per rig "
+                                     "and scenario")
+        if self.rig_labels and len(self.rig_labels) != len(self.rigs):
+            raise ParameterError("tuning objective: one label per rig")
+
+    def rig_label(self, r: int) -> str:
+        """The report's name of rig ``r``."""
+        return self.rig_labels[r] if self.rig_labels else f"rig {r}"
+
+    def rejection(self, row: dict[str, Any]) -> str | None:
+        """Why one run (a batch row with ``rig`` and ``scenario``) rejects its trial, or None."""
+        if run_failed(row):
+            return "failed"
+        if self.chatter_limits is not None:
+            limit = self.chatter_limits[row["rig"]][row["scenario"]]
+            if row["chatter"] > limit:
+                return f"chatter {row['chatter']:.3g} V > limit {limit:.3g} V"
+        return None
 
     @property
     def runs_per_trial(self) -> int:
@@ -132,16 +188,24 @@ class Objective:
         return out
 
     def trial_costs(self, rows: Sequence[dict[str, Any]]) -> dict[int, tuple[float, list[list[float]]]]:
-        """Each trial's cost and its per-rig, per-scenario run costs, from the batch's rows."""
+        """Each trial's cost and its per-rig, per-scenario run costs, from the batch's rows.
+
+        A trial with a run that rejects it (:meth:`rejection`; a missing run counts as failed) costs
+        :data:`FAIL_COST`; else the aggregate over the rigs of each rig's weighted mean."""
         by_trial: dict[int, np.ndarray] = {}
+        rejected: set[int] = set()
         for row in rows:
             grid = by_trial.setdefault(row["trial"], np.full((len(self.rigs), len(self.scenarios)), np.nan))
             grid[row["rig"], row["scenario"]] = run_cost(row)
+            if self.rejection(row) is not None:
+                rejected.add(row["trial"])
         w = np.asarray(self.weights, dtype=float)
         out = {}
         for trial, grid in by_trial.items():
+            if not np.isfinite(grid).all():
+                rejected.add(trial)
             grid = np.where(np.isfinite(grid), grid, FAIL_COST)
             per_rig = grid @ w / w.sum()
             cost = float(per_rig.mean() if self.aggregate == "mean" else np.percentile(per_rig, self.percentile))
-            out[trial] = (cost, grid.tolist())
+            out[trial] = (FAIL_COST if trial in rejected else cost, grid.tolist())
         return out

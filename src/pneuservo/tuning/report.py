@@ -7,8 +7,13 @@
   differently is left out (each keeps its own, as in the study);
 * ``tune_history.png`` — every trial's cost and the best so far;
 * ``tune_importance.png`` — Optuna's parameter importances (fANOVA), when the study has them;
-* ``tune_summary.md`` / ``tune_summary.json`` — shipped, starting and tuned gains, and the cost and
-  RMS error per scenario of each.
+* ``tune_summary.md`` / ``tune_summary.json`` — shipped, starting and tuned gains; per scenario the
+  cost and RMS error of each (means over the rig set), a row per rig of the set (RMS in mm, chatter,
+  saturation, the rig labelled ``fitted`` for a fit's set), the tuned gains' predicted range (min–max
+  RMS over the set, and the fitted rig's), the worst rig and any rejected run;
+* ``prediction.json`` — the predicted RMS error, chatter and saturation on the real rig per scenario
+  (the fitted rig's figure and the set's range; :func:`~pneuservo.tuning.tune.prediction`), for the
+  tuned gains and the shipped ones, written when the comparison ran.
 """
 
 from __future__ import annotations
@@ -22,7 +27,8 @@ from ..control.gains_file import GainsFile
 __all__ = ["OUTPUT_FILES", "tuned_gains_file", "history_figure", "importance_figure", "summary", "render_summary",
            "write_outputs"]
 
-OUTPUT_FILES = ("gains.toml", "tune_history.png", "tune_importance.png", "tune_summary.md", "tune_summary.json")
+OUTPUT_FILES = ("gains.toml", "tune_history.png", "tune_importance.png", "tune_summary.md", "tune_summary.json",
+                "prediction.json")
 
 
 def tuned_gains_file(result: Any) -> GainsFile:
@@ -135,7 +141,11 @@ def summary(result: Any) -> dict[str, Any]:
         "study": None if cfg is None else {"name": cfg.name, "storage": cfg.storage, "sampler": cfg.sampler,
                                            "seed": cfg.seed, "population": cfg.population, "trials": cfg.trials},
         "scenarios": list(result.scenario_names), "weights": list(result.objective.weights),
-        "rigs": len(result.objective.rigs), "aggregate": result.objective.aggregate,
+        "rigs": len(result.objective.rigs), "rig_set": getattr(result, "rig_set", "") or "the rig alone",
+        "rig_labels": [result.objective.rig_label(r) for r in range(len(result.objective.rigs))],
+        "chatter_limits": (None if result.objective.chatter_limits is None else
+                           [list(row) for row in result.objective.chatter_limits]),
+        "aggregate": result.objective.aggregate,
         "percentile": result.objective.percentile,
         "best": {"trial": o.best_trial, "cost": o.best_cost},
         "trials_done": o.trials_done, "trials_this_run": o.trials_this_run,
@@ -158,8 +168,8 @@ def render_summary(result: Any) -> str:
                      f"{s['trials_done']} trials finished ({s['trials_this_run']} in this run, "
                      f"{s['wall_time_s']:.1f} s wall; Optuna {s['optuna_s']:.2f} s, evaluation "
                      f"{s['evaluation_s']:.1f} s). Best: trial {s['best']['trial']}, cost {s['best']['cost']:.5g}.")
-    where = f"{s['rigs']} rigs sampled around the rig ({s['aggregate']}" + (
-        f", p{s['percentile']:g})" if s["aggregate"] == "percentile" else ")") if s["rigs"] > 1 else "the rig"
+    agg = f" (trial cost: {s['aggregate']}" + (f", p{s['percentile']:g})" if s["aggregate"] == "percentile" else ")")
+    where = s["rig_set"] + (agg if s["rigs"] > 1 else "")
     lines += ["", f"Scenarios: {', '.join(s['scenarios'])}, on {where}. {s['rig']}".rstrip(), ""]
     lines += ["## Gains", "", "| gain | unit | box | shipped | start (rig) | tuned |", "|---|---|---|---|---|---|"]
     v = s["values"]
@@ -182,12 +192,71 @@ def render_summary(result: Any) -> str:
                              f"{p.get('chatter', math.nan):.3f} V")
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("| **cost** | " + " | ".join(f"**{c[k]['cost']:.5g}**" for k in labels) + " |")
+        lines.append("| worst rig | " + " | ".join(f"{c[k]['worst_rig']['label']} ({c[k]['worst_rig']['cost']:.4g})"
+                                                 for k in labels) + " |")
+        lines += _rejections(c, labels)
+        lines += _per_rig(s, c, labels)
+        if "tuned" in c:
+            lines += _predicted(s, c["tuned"], c.get("shipped"))
     if s["importances"]:
         lines += ["", "## Parameter importance", ""]
         lines += [f"- {k}: {val:.3f}" for k, val in sorted(s["importances"].items(), key=lambda kv: -kv[1])]
     lines += ["", "Files: gains.toml (pass it as `--gains` to simulate, reproduce, robustness, run), "
-              "tune_history.png, tune_importance.png, tune_summary.json.", ""]
+              "tune_history.png, tune_importance.png, tune_summary.json, prediction.json.", ""]
     return "\n".join(lines)
+
+
+def _num(x: Any, fmt: str) -> str:
+    return "failed" if x is None or not math.isfinite(x) else format(x, fmt)
+
+
+def _rejections(c: dict, labels: list[str]) -> list[str]:
+    lines = []
+    for k in labels:
+        rej = c[k].get("rejected") or []
+        if rej:
+            lines.append(f"- **{k} rejected** (cost {c[k]['cost']:g}): " + "; ".join(rej))
+    if lines:
+        lines = ["", "A trial with a failed run or a run over its chatter limit on any rig costs 10 as a whole "
+                 "(docs/tuning.md):", ""] + lines
+    return lines
+
+
+def _per_rig(s: dict, c: dict, labels: list[str]) -> list[str]:
+    """A row per rig of the set and scenario: RMS (mm), chatter and saturation of each gain set."""
+    lines = ["", "## Per rig", "", "RMS error (mm) / chatter (V per sample) / saturated share, on each rig of the set"
+             + (" (rig 0 is the one fitted; the others are drawn from the fit's plausible set)."
+                if s["rig_labels"] and s["rig_labels"][0] == "fitted" else "."), "",
+             "| scenario | rig | " + " | ".join(labels) + " |", "|---|---" + "|---" * len(labels) + "|"]
+    for i, name in enumerate(s["scenarios"]):
+        for r, rig_label in enumerate(s["rig_labels"]):
+            cells = []
+            for k in labels:
+                p = c[k]["per_scenario"][i]["per_rig"][r]
+                mark = " **rejected**" if p.get("rejected") else ""
+                cells.append(f"{_num(p['rms_error_mm'], '.3f')} / {_num(p['chatter'], '.3f')} / "
+                             f"{_num(p['saturation'], '.3f')}{mark}")
+            lines.append(f"| {name} | {rig_label} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _predicted(s: dict, tuned: dict, shipped: dict | None) -> list[str]:
+    first = s["rig_labels"][0] if s["rig_labels"] else "rig 0"
+    lines = ["", "## Predicted range on the real rig", "",
+             f"RMS error (mm) of the tuned gains: {first} rig and min – max over the {s['rigs']} rigs of the set "
+             "(prediction.json; a real rig outside the range is one the set did not cover).", "",
+             f"| scenario | tuned, {first} | tuned, range | shipped, {first} | shipped, range |", "|---|---|---|---|---|"]
+    for i, name in enumerate(s["scenarios"]):
+        cells = []
+        for src in (tuned, shipped):
+            if src is None:
+                cells += ["–", "–"]
+                continue
+            p = src["per_scenario"][i]
+            lo, hi = p["range"]["rms_error_mm"]
+            cells += [_num(p["per_rig"][0]["rms_error_mm"], ".3f"), f"{_num(lo, '.3f')} – {_num(hi, '.3f')}"]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def write_outputs(result: Any, out: Path, overwrite: bool = False) -> list[Path]:
@@ -204,4 +273,8 @@ def write_outputs(result: Any, out: Path, overwrite: bool = False) -> list[Path]
         files.append(save_figure(fig, out / "tune_importance.png", overwrite))
     files.append(write_text(out / "tune_summary.md", render_summary(result), overwrite))
     files.append(write_json(out / "tune_summary.json", summary(result), overwrite))
+    if result.comparison and "tuned" in result.comparison:
+        from .tune import prediction
+
+        files.append(write_json(out / "prediction.json", prediction(result), overwrite))
     return files

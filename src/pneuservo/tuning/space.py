@@ -6,7 +6,8 @@ position run, log-uniform in boxes about the rig's starting gains
 :meth:`~pneuservo.control.ApcGains.from_physical` (Eq. 23, docs/controller.md §3) about the
 starting ``G_fd,0``: ``G_fd = c·G_fd,0``, ``G_v = c·γ·G_fd,0``, ``G_f = g·G_fd,0``,
 ``G_s = (1/Ω)·G_fd,0`` with a fraction ``c`` in [0.2, 5], a force-error decay rate ``g`` in
-[10, 500] /s and a coupling ``1/Ω`` in [10³, 10⁵] N/m times the rig's force/length scale;
+[10, 36] /s (:data:`G_F_RATE_BOX`: the force loop limit-cycles above ≈ 45 /s on some rigs, so the box
+ends with a margin below it; docs/tuning.md) and a coupling ``1/Ω`` in [10³, 10⁵] N/m times the rig's force/length scale;
 ``K``, ``G_Ψ[b0]`` and the ``G_Γ`` within a factor 10 of the rig's starting gains, ``Λ``
 within a factor 5. (Wider boxes were tried: with factors of 100 on ``G_Γ`` and ``1/Ω`` from
 10² N/m, 400 TPE trials on the paper's rig found nothing better than the shipped gains;
@@ -31,7 +32,13 @@ from ..params import ParameterError
 from ..plant.rig_params import RigParams
 from ..sim.rig_defaults import rig_gains, rig_scales
 
-__all__ = ["Dimension", "default_space", "parse_dimension", "apply_dimensions", "CONTROLLERS", "values_to_overrides"]
+__all__ = ["Dimension", "default_space", "parse_dimension", "apply_dimensions", "CONTROLLERS", "values_to_overrides",
+           "G_F_RATE_BOX"]
+
+#: the box of G_f / G_fd,0, 1/s: the shipped G_f = 0.15 is ≈ 31.5 /s; with a learned calibration the force
+#: loop falls off its cliff (a limit cycle near zero flow, docs/tuning.md) from ≈ 45 /s on the 40 mm example
+#: rig and ≈ 56 /s on the paper's, so the box ends at 36 /s (a margin of 1.25 below the lower cliff)
+G_F_RATE_BOX = (10.0, 36.0)
 
 #: controllers a study can tune, and the section of the scenario their values go to
 CONTROLLERS = {"apc": "apc", "pid": "baseline", "pid_deadband": "baseline", "smc": "baseline"}
@@ -99,7 +106,7 @@ def default_space(controller: str, rig: RigParams) -> tuple[Dimension, ...]:
     dims = [
         Dimension("g_fd", "gains", 0.2 * theory, 5.0 * theory),
         Dimension("g_v", "gains", 0.2 * GAMMA_AIR * theory, 5.0 * GAMMA_AIR * theory),
-        Dimension("g_f", "gains", 10.0 * theory, 500.0 * theory),
+        Dimension("g_f", "gains", G_F_RATE_BOX[0] * theory, G_F_RATE_BOX[1] * theory),
         Dimension("g_s", "gains", 1e3 * coupling * theory, 1e5 * coupling * theory),
         Dimension("k", "gains", start.k / 10, start.k * 10),
         Dimension("lam", "gains", start.lam / 5, start.lam * 5),

@@ -201,6 +201,7 @@ _FINGERPRINT_LABELS = {
     "scenarios": "the scenarios: --scenario, --as-written, or the rig they are moved to",
     "weights": "the weights: --weight",
     "aggregate": "robust mode's aggregate: --aggregate, --percentile",
+    "rejection": "the chatter limits (the starting gains' chatter on each rig and scenario)",
     "cost": "the cost function of another pneuservo version",
     "io": "the I/O configuration: --io",
 }
@@ -251,7 +252,8 @@ def objective_fingerprint(objective: Any, space: Sequence[Dimension], context: d
     """A hash per part of what a trial's cost depends on: controller, search space, rigs, calibrations,
     scenarios (as run: moved to the rig, with its starting gains), weights, aggregate and the cost's
     constants (and ``context``). A resumed study must match all of them, else its stored costs would
-    be another objective's. Parts an objective lacks (test stand-ins) are left out."""
+    be another objective's. Parts an objective lacks (test stand-ins) are left out; so are the chatter
+limits of an objective without them."""
     from .objective import CHATTER_WEIGHT, FAIL_COST, SATURATION_WEIGHT
 
     parts: dict[str, Any] = {"controller": objective.controller, "space": _space_key(space),
@@ -264,6 +266,9 @@ def objective_fingerprint(objective: Any, space: Sequence[Dimension], context: d
         agg = getattr(objective, "aggregate", "mean")
         parts["aggregate"] = ("one rig" if len(rigs) == 1 else
                               [agg, float(objective.percentile)] if agg == "percentile" else agg)
+        limits = getattr(objective, "chatter_limits", None)
+        if limits is not None:
+            parts["rejection"] = [[float(x) for x in row] for row in limits]
     scenarios = getattr(objective, "scenarios", None)
     if scenarios is not None:
         # the names and descriptions do not change a run

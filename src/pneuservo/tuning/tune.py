@@ -1,14 +1,20 @@
 """``pneuservo tune``: gains for the user's rig, end to end.
 
 1. the rig (the user's ``rig.toml``, or one fitted from their logs by ``pneuservo identify``)
-   and, in robust mode, rigs sampled around it (:meth:`~pneuservo.sim.rig_sampling.RobustnessRanges.around`);
+   and, in robust mode, the rigs of its set (:func:`tuning_rigs`): the rig itself first, then rigs
+   the fit leaves plausible (:func:`~pneuservo.sim.rig_sampling.plausible_rigs`, from the
+   ``plausible`` table of the fit's ``<rig>.report.json``: :func:`load_plausible`) or, without a
+   fit, rigs drawn around it (:func:`~pneuservo.sim.rig_sampling.rigs_around`);
 2. each rig's deadband calibration with the rig-aware programme
    (:func:`~pneuservo.sim.rig_defaults.calibration_scenario`; the paper's controller only);
-3. the scenario set moved to the rig (:func:`~pneuservo.sim.rig_defaults.rig_scenario`) and the
-   cost of :mod:`~pneuservo.tuning.objective`;
+3. the scenario set moved to the rig (:func:`~pneuservo.sim.rig_defaults.rig_scenario`, with an
+   optional reference amplitude and offset: :func:`tuning_scenarios`), the cost of
+   :mod:`~pneuservo.tuning.objective`, and each run's chatter limit, measured with the starting
+   gains on every rig and scenario (:func:`measure_chatter_limits`);
 4. the study (:func:`~pneuservo.tuning.study.run_study`), whose first trials are the rig's
    starting gains and the shipped gains;
-5. the shipped, starting and tuned gains run once more on every scenario for the report.
+5. the shipped, starting and tuned gains run once more on every rig and scenario for the report
+   and the prediction (:func:`evaluate_sets`, :func:`prediction`).
 
 A study on a real rig (``--io``) runs each trial as one bounded experiment through the
 real-time runtime (:func:`tune_on_rig`).
@@ -20,6 +26,7 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from ..params import ParameterError
@@ -29,10 +36,13 @@ from .space import CONTROLLERS, Dimension, apply_dimensions, default_space, valu
 from .study import StudyConfig, StudyOutcome, run_study
 
 __all__ = ["TuneResult", "tuning_scenarios", "tuning_rigs", "calibrate_rigs", "build_objective", "start_values",
-           "shipped_values", "evaluate_sets", "tune", "tune_on_rig", "MAX_ROBUST_RIGS"]
+           "shipped_values", "evaluate_sets", "tune", "tune_on_rig", "MAX_ROBUST_RIGS", "DEFAULT_PLAUSIBLE_RIGS",
+           "report_beside", "load_plausible", "measure_chatter_limits", "prediction", "rig_set_note"]
 
 #: most rigs one robust study samples (each runs every scenario in every trial)
 MAX_ROBUST_RIGS = 256
+#: rigs of the plausible set when the rig has a fit's report and ``robust`` is not given (the fitted one counts)
+DEFAULT_PLAUSIBLE_RIGS = 4
 
 
 @dataclass
@@ -50,6 +60,7 @@ class TuneResult:
     config: StudyConfig | None = None
     rig_note: str = ""
     rig: RigParams | None = None
+    rig_set: str = ""
 
     @property
     def improved(self) -> bool:
@@ -68,14 +79,46 @@ def _scenario_for(controller: str, name_or_scenario: Any) -> Any:
     return sc.replace(controller=ControllerKind(controller), calibration=Calibration.NONE)
 
 
+def _move_reference(sc: Any, rig: RigParams, amplitude: float | None, offset: float | None) -> Any:
+    """``sc`` with its position reference's amplitude and/or offset replaced (m), checked inside the stroke."""
+    ref = sc.reference
+    if not (hasattr(ref, "amplitude") and hasattr(ref, "offset")):
+        raise ParameterError(f"--amplitude/--offset: scenario {sc.name!r} has a {type(ref).__name__} reference "
+                             "without an amplitude and offset")
+    stroke = rig.cylinder.stroke
+    for option, value in (("--amplitude", amplitude), ("--offset", offset)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
+                                  or not math.isfinite(value)):
+            raise ParameterError(f"{option} {value!r}: expected a finite number in m")
+    a = float(ref.amplitude if amplitude is None else amplitude)
+    o = float(ref.offset if offset is None else offset)
+    if amplitude is not None and not 0.0 < a <= 0.5 * stroke:
+        raise ParameterError(f"--amplitude {a:g} m: must lie in (0, {0.5 * stroke:g}] m (half the rig's "
+                             f"{stroke:g} m stroke)")
+    if offset is not None and not 0.0 <= o <= stroke:
+        raise ParameterError(f"--offset {o:g} m: must lie in [0, {stroke:g}] m (the rig's stroke)")
+    if o - a < 0.0 or o + a > stroke:
+        if amplitude is not None:  # the amplitude is what the user chose to fit about this offset
+            raise ParameterError(f"--amplitude {a:g} m: about the offset {o:g} m the reference leaves the rig's stroke "
+                                 f"[0, {stroke:g}] m; allowed: (0, {min(o, stroke - o):g}] m")
+        raise ParameterError(f"--offset {o:g} m: with the amplitude {a:g} m the reference leaves the rig's stroke "
+                             f"[0, {stroke:g}] m; allowed: [{a:g}, {stroke - a:g}] m")
+    return sc.replace(reference=dataclasses.replace(ref, amplitude=a, offset=o))
+
+
 def tuning_scenarios(controller: str, rig: RigParams, names: Sequence[Any] = DEFAULT_SCENARIOS,
-                     move: bool = True) -> tuple:
+                     move: bool = True, amplitude: float | None = None, offset: float | None = None) -> tuple:
     """The scenario set for ``controller`` on ``rig``.
 
     Catalogue scenarios given by name are moved to the rig (references and loads as shares of
     its stroke and force: :func:`~pneuservo.sim.rig_defaults.rig_scenario`) unless ``move`` is
     false; scenario files and :class:`~pneuservo.sim.scenario.Scenario` objects run as written
     (their author wrote them for the rig). The rig's starting gains and settings apply to all.
+
+    ``amplitude`` (m, half the peak-to-peak) and ``offset`` (m, the reference's mean position)
+    replace those of the moved catalogue scenarios' position references (default: the paper's
+    share of the stroke); the reference must stay within ``[0, stroke]``. They apply to moved
+    catalogue scenarios only: with a scenario file or ``move=False`` in the set they are refused.
     """
     from ..sim.rig_defaults import rig_scenario
     from ..sim.scenario import builtin_scenario_names
@@ -87,21 +130,85 @@ def tuning_scenarios(controller: str, rig: RigParams, names: Sequence[Any] = DEF
     out = []
     for n in names:
         sc = _scenario_for(controller, n)
-        sc = rig_scenario(sc, rig, move and isinstance(n, str) and n in builtin_scenario_names())
+        moved = move and isinstance(n, str) and n in builtin_scenario_names()
+        sc = rig_scenario(sc, rig, moved)
+        if amplitude is not None or offset is not None:
+            if not moved:
+                option = "--amplitude" if amplitude is not None else "--offset"
+                raise ParameterError(f"{option}: sets the reference of catalogue scenarios moved to the rig; "
+                                     f"{sc.name!r} runs as written (a scenario file, or --as-written)")
+            sc = _move_reference(sc, rig, amplitude, offset)
         out.append(sc)
     return tuple(out)
 
 
-def tuning_rigs(rig: RigParams, robust: int = 0, seed: int = 0) -> tuple[RigParams, ...]:
-    """``rig`` alone (``robust = 0``), or ``robust`` rigs sampled around it with the robustness study's sampler."""
-    from ..sim.rig_sampling import RobustnessRanges, rig_from_sample, sample_rigs
+def report_beside(rig_path: Any) -> Path:
+    """Where ``pneuservo identify`` writes the report of a fitted rig: ``<rig stem>.report.json`` beside it."""
+    p = Path(rig_path)
+    return p.with_name(p.stem + ".report.json")
+
+
+def load_plausible(path: Any) -> dict | None:
+    """The ``plausible`` table of a fit's report (JSON), or None when the report has none.
+
+    Raises
+    ------
+    ParameterError
+        The file cannot be read or is not a JSON table (one line naming it).
+    """
+    import json
+
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"--plausible {p}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParameterError(f"--plausible {p}: cannot read it ({exc})") from None
+    except json.JSONDecodeError as exc:
+        raise ParameterError(f"--plausible {p}: not a JSON report ({exc.msg}, line {exc.lineno})") from None
+    if not isinstance(data, dict):
+        raise ParameterError(f"--plausible {p}: expected a JSON table (a pneuservo identify report)")
+    plausible = data.get("plausible")
+    if plausible is None:
+        return None
+    if not isinstance(plausible, dict):
+        raise ParameterError(f"--plausible {p}: its 'plausible' entry is not a table")
+    return plausible
+
+
+def tuning_rigs(rig: RigParams, robust: int = 0, seed: int = 0, plausible: dict | None = None
+                ) -> tuple[RigParams, ...]:
+    """The rigs a trial runs on: ``robust`` rigs in all, ``rig`` itself first (``robust`` 0 or 1: the rig alone).
+
+    With ``plausible`` (a fit's table, :func:`load_plausible`) the others are drawn from the fit
+    (:func:`~pneuservo.sim.rig_sampling.plausible_rigs`); without, around the rig with the
+    robustness study's ranges, each overlap about its own value
+    (:func:`~pneuservo.sim.rig_sampling.rigs_around`).
+    """
+    from ..sim.rig_sampling import check_plausible, plausible_rigs, rigs_around
 
     if isinstance(robust, bool) or not isinstance(robust, int) or not 0 <= robust <= MAX_ROBUST_RIGS:
-        raise ParameterError(f"--robust {robust!r}: must be a whole number in [0, {MAX_ROBUST_RIGS}] (0: the rig alone)")
-    if robust == 0:
+        raise ParameterError(f"--robust {robust!r}: must be a whole number in [0, {MAX_ROBUST_RIGS}] (rigs in all, "
+                             "the rig itself included; 0: the rig alone)")
+    if plausible is not None:
+        check_plausible(plausible, rig)  # a bad table fails whatever the count
+    if robust <= 1:
         return (rig,)
-    ranges = RobustnessRanges.around(rig)
-    return tuple(rig_from_sample(s, base=rig) for s in sample_rigs(robust, seed, ranges))
+    if plausible is not None:
+        return plausible_rigs(rig, plausible, robust, seed)
+    return rigs_around(rig, robust, seed)
+
+
+def rig_set_note(rigs: Sequence[RigParams], plausible: bool, source: Any = None) -> str:
+    """One sentence saying which rigs a study judges its trials on."""
+    n = len(rigs)
+    if n == 1:
+        return "the rig alone"
+    if plausible:
+        where = f" ({source})" if source is not None else ""
+        return f"{n} rigs: the fitted rig and {n - 1} drawn from the fit's plausible set{where}"
+    return f"{n} rigs: the rig and {n - 1} drawn around it (robustness ranges, each overlap about its own value)"
 
 
 def calibrate_rigs(rigs: Sequence[RigParams], progress: Callable[[int, int], Any] | None = None) -> tuple:
@@ -118,19 +225,54 @@ def calibrate_rigs(rigs: Sequence[RigParams], progress: Callable[[int, int], Any
     return tuple(cals)
 
 
+def _rig_labels(n: int, plausible: bool) -> tuple[str, ...]:
+    first = "fitted" if plausible else "rig"
+    other = "plausible" if plausible else "sampled"
+    return (first, *(f"{other} {i}" for i in range(1, n)))
+
+
+def measure_chatter_limits(objective: Objective, workers: int | None = None, backend: str = "local",
+                           scheduler: str | None = None) -> tuple[tuple[float, ...], ...]:
+    """Per rig and scenario, the chatter limit of :func:`~pneuservo.tuning.objective.chatter_limit`, from one
+    run of the scenarios as they are (the rig's starting gains: :func:`~pneuservo.sim.rig_defaults.rig_scenario`
+    puts them in; a baseline's shipped gains)."""
+    from ..sim.batch import run_batch
+    from .objective import chatter_limit
+
+    rows = run_batch(objective.variants(0, {"apc": {}, "baseline": {}}), metrics=tuning_metrics, workers=workers,
+                     backend=backend, scheduler=scheduler).rows
+    grid = [[math.inf] * len(objective.scenarios) for _ in objective.rigs]
+    for r in rows:
+        ref = r.get("chatter", math.nan) if r.get("finite") else math.nan
+        grid[r["rig"]][r["scenario"]] = chatter_limit(ref)
+    return tuple(tuple(row) for row in grid)
+
+
 def build_objective(controller: str, rig: RigParams, scenarios: Sequence[Any] = DEFAULT_SCENARIOS,
                     weights: Sequence[float] | None = None, robust: int = 0, robust_seed: int = 0,
                     aggregate: str = "mean", percentile: float = 90.0, move: bool = True,
                     calibrations: Sequence[Any] | None = None,
-                    progress: Callable[[int, int], Any] | None = None) -> Objective:
-    """The objective of a study on ``rig`` (module docstring, steps 1–3)."""
-    scs = tuning_scenarios(controller, rig, scenarios, move)
-    rigs = tuning_rigs(rig, robust, robust_seed)
+                    progress: Callable[[int, int], Any] | None = None, *, plausible: dict | None = None,
+                    amplitude: float | None = None, offset: float | None = None, reject: bool = True,
+                    workers: int | None = None, backend: str = "local", scheduler: str | None = None) -> Objective:
+    """The objective of a study on ``rig`` (module docstring, steps 1–3).
+
+    ``plausible``: a fit's table (the rig set of :func:`tuning_rigs`); ``amplitude``, ``offset``:
+    :func:`tuning_scenarios`; ``reject``: measure the chatter limits with the starting gains
+    (:func:`measure_chatter_limits`; one run per rig and scenario, on ``workers``/``backend``), else
+    only failed runs reject a trial.
+    """
+    scs = tuning_scenarios(controller, rig, scenarios, move, amplitude, offset)
+    rigs = tuning_rigs(rig, robust, robust_seed, plausible)
     if calibrations is None:
         calibrations = calibrate_rigs(rigs, progress) if controller == "apc" else (None,) * len(rigs)
     w = tuple(1.0 for _ in scs) if weights is None else tuple(float(x) for x in weights)
-    return Objective(controller, scs, w, rigs, tuple(calibrations), aggregate, float(percentile),
-                     names=tuple(sc.name for sc in scs))
+    objective = Objective(controller, scs, w, rigs, tuple(calibrations), aggregate, float(percentile),
+                          names=tuple(sc.name for sc in scs), rig_labels=_rig_labels(len(rigs), plausible is not None))
+    if reject:
+        objective = dataclasses.replace(objective, chatter_limits=measure_chatter_limits(objective, workers, backend,
+                                                                                         scheduler))
+    return objective
 
 
 def _gain_values(controller: str, gains: Any, space: Sequence[Dimension], settings: Any = None) -> dict[str, float]:
@@ -166,14 +308,24 @@ def shipped_values(controller: str, space: Sequence[Dimension]) -> dict[str, flo
     return _gain_values(controller, BASELINE_GAINS[controller](), space)
 
 
+def _finite_or_inf(row: dict[str, Any], key: str, scale: float = 1.0) -> float:
+    v = row.get(key, math.nan)
+    return float(v) * scale if row.get("finite") and math.isfinite(v) else math.inf
+
+
 def evaluate_sets(objective: Objective, space: Sequence[Dimension], sets: dict[str, dict[str, float] | None],
                   workers: int | None = None, backend: str = "local", scheduler: str | None = None
                   ) -> dict[str, dict[str, Any]]:
-    """Run each named set of values (None: the scenarios as they are) on the objective.
+    """Run each named set of values (None: the scenarios as they are) on every rig and scenario of the objective.
 
-    Returns ``{label: {"cost", "per_scenario": [{"scenario", "cost", "rms_norm", "rms_error_mm", "chatter",
-    "saturation"}, ...]}}``,
-    the per-scenario figures averaged over the objective's rigs.
+    Returns ``{label: {"cost", "rejected", "worst_rig", "per_scenario": [...]}}``: ``cost`` the
+    objective's trial cost (:data:`~pneuservo.tuning.objective.FAIL_COST` when rejected),
+    ``rejected`` a list of ``"<rig label> / <scenario>: <reason>"`` (empty: accepted),
+    ``worst_rig`` ``{"rig", "label", "cost"}`` (the rig with the highest weighted cost), and per
+    scenario ``{"scenario", "cost", "rms_norm", "rms_error_mm", "chatter", "saturation"}`` (means
+    over the rigs; a failed run counts as inf), ``"per_rig"`` (those figures per rig, with
+    ``"rig"``, ``"label"`` and ``"rejected"``: the reason or None) and ``"range"``: min and max over
+    the rigs of ``rms_error_mm`` and ``chatter``.
     """
     from ..sim.batch import run_batch
 
@@ -184,40 +336,103 @@ def evaluate_sets(objective: Objective, space: Sequence[Dimension], sets: dict[s
         variants.extend(objective.variants(i, over))
     batch = run_batch(variants, metrics=tuning_metrics, workers=workers, backend=backend, scheduler=scheduler)
     costs = objective.trial_costs(batch.rows)
+    w = [float(x) for x in objective.weights]
     out: dict[str, dict[str, Any]] = {}
     for i, label in enumerate(labels):
-        per = []
+        per, rejected = [], []
         for s, name in enumerate(objective.names):
-            rows = [r for r in batch.rows if r["trial"] == i and r["scenario"] == s]
-            rms = [r["rms_norm"] if r.get("finite") else math.inf for r in rows]
-            err = [r["rms_error"] * 1e3 if r.get("finite") else math.inf for r in rows]
-            per.append({"scenario": name, "cost": sum(run_cost(r) for r in rows) / len(rows),
-                        "rms_norm": sum(rms) / len(rms), "rms_error_mm": sum(err) / len(err),
-                        "chatter": sum(r.get("chatter", math.nan) for r in rows) / len(rows),
-                        "saturation": sum(r.get("saturation", math.nan) for r in rows) / len(rows)})
-        out[label] = {"cost": costs[i][0], "per_scenario": per}
+            rows = sorted((r for r in batch.rows if r["trial"] == i and r["scenario"] == s), key=lambda r: r["rig"])
+            per_rig = []
+            for r in rows:
+                why = objective.rejection(r)
+                if why is not None:
+                    rejected.append(f"{objective.rig_label(r['rig'])} / {name}: {why}")
+                per_rig.append({"rig": r["rig"], "label": objective.rig_label(r["rig"]), "cost": run_cost(r),
+                                "rms_norm": _finite_or_inf(r, "rms_norm"),
+                                "rms_error_mm": _finite_or_inf(r, "rms_error", 1e3),
+                                "chatter": float(r.get("chatter", math.nan)),
+                                "saturation": float(r.get("saturation", math.nan)), "rejected": why})
+            n = len(per_rig)
+            mean = {k: sum(p[k] for p in per_rig) / n for k in ("cost", "rms_norm", "rms_error_mm", "chatter",
+                                                                  "saturation")}
+            per.append({"scenario": name, **mean, "per_rig": per_rig,
+                        "range": {k: [min(p[k] for p in per_rig), max(p[k] for p in per_rig)]
+                                  for k in ("rms_error_mm", "chatter")}})
+        grid = costs[i][1]
+        rig_cost = [sum(c * wk for c, wk in zip(row, w)) / sum(w) for row in grid]
+        worst = max(range(len(rig_cost)), key=lambda r: rig_cost[r])
+        out[label] = {"cost": costs[i][0], "rejected": rejected,
+                      "worst_rig": {"rig": worst, "label": objective.rig_label(worst), "cost": rig_cost[worst]},
+                      "per_scenario": per}
     return out
 
 
+def prediction(result: "TuneResult") -> dict[str, Any]:
+    """What the tuned gains (and the shipped ones) are predicted to do on the real rig, from the comparison.
+
+    ``{"schema": "pneuservo.prediction", "schema_version": 1, "controller", "rigs": <count>,
+    "scenarios": {name: {"rms_error_mm": {"fitted", "low", "high"}, "chatter_v": {...},
+    "saturation": {...}, "amplitude_m", "offset_m"}}, "shipped_scenarios": {... the same for the
+    shipped gains}}``: ``fitted`` the figure on rig 0 (the fitted rig, or the rig itself), ``low`` and
+    ``high`` the min and max over the rig set (mm, V per sample, share of samples); a failed run's
+    figure is None (JSON null). Also ``"rig_set"`` (which rigs), ``"scenario_files"`` (None) and
+    ``"rejected"`` per gain set.
+    """
+    c = result.comparison
+    if not c:
+        raise ParameterError("prediction: the study ran without --compare (the prediction needs the comparison runs)")
+
+    def table(label: str) -> dict[str, Any]:
+        out = {}
+        for sc, p in zip(result.objective.scenarios, c[label]["per_scenario"]):
+            entry: dict[str, Any] = {}
+            for key, src in (("rms_error_mm", "rms_error_mm"), ("chatter_v", "chatter"), ("saturation", "saturation")):
+                vals = [q[src] for q in p["per_rig"]]
+                fitted = vals[0]
+                entry[key] = {"fitted": fitted, "low": min(vals), "high": max(vals)}
+            ref = sc.reference
+            entry["amplitude_m"] = float(getattr(ref, "amplitude", math.nan))
+            entry["offset_m"] = float(getattr(ref, "offset", math.nan))
+            out[p["scenario"]] = entry
+        return out
+
+    return {"schema": "pneuservo.prediction", "schema_version": 1, "controller": result.controller,
+            "rigs": len(result.objective.rigs), "rig_set": result.rig_set or "the rig alone",
+            "rig_labels": [result.objective.rig_label(r) for r in range(len(result.objective.rigs))],
+            "scenarios": table("tuned"), "shipped_scenarios": table("shipped") if "shipped" in c else None,
+            "rejected": {k: list(v.get("rejected", [])) for k, v in c.items()}}
+
+
 def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyConfig | None = None, *,
-         scenarios: Sequence[Any] = DEFAULT_SCENARIOS, weights: Sequence[float] | None = None, robust: int = 0,
-         robust_seed: int = 0, aggregate: str = "mean", percentile: float = 90.0,
+         scenarios: Sequence[Any] = DEFAULT_SCENARIOS, weights: Sequence[float] | None = None,
+         robust: int | None = None, robust_seed: int = 0, aggregate: str = "mean", percentile: float = 90.0,
          params: Sequence[Dimension] = (), move: bool = True, compare: bool = True,
+         plausible: dict | None = None, plausible_source: Any = None, amplitude: float | None = None,
+         offset: float | None = None, reject: bool = True,
          progress: Callable[[str, int, int, float], Any] | None = None) -> TuneResult:
     """Tune ``controller`` on ``rig`` (default: the paper's rig); the module docstring lists the steps.
 
-    ``progress(stage, done, total, best_cost)`` reports the calibrations (``"calibration"``) and the
-    trials (``"trials"``).
+    ``plausible``: the ``plausible`` table of the rig's fit (:func:`load_plausible`; its file
+    ``plausible_source`` is only named in the report); ``robust``: rigs in all, the rig itself
+    included (default: :data:`DEFAULT_PLAUSIBLE_RIGS` with ``plausible``, else the rig alone;
+    :func:`tuning_rigs`). ``amplitude``, ``offset`` (m): the moved catalogue scenarios' references
+    (:func:`tuning_scenarios`). ``reject``: chatter limits from the starting gains
+    (:func:`measure_chatter_limits`). ``progress(stage, done, total, best_cost)`` reports the
+    calibrations (``"calibration"``) and the trials (``"trials"``).
     """
     from ..plant.rig_params import default_rig
 
     rig = default_rig() if rig is None else rig
     config = StudyConfig() if config is None else config
+    if robust is None:
+        robust = DEFAULT_PLAUSIBLE_RIGS if plausible is not None else 0
     space = apply_dimensions(default_space(controller, rig), params)
     t0 = time.perf_counter()
     cal_progress = None if progress is None else (lambda d, n: progress("calibration", d, n, math.nan))
     objective = build_objective(controller, rig, scenarios, weights, robust, robust_seed, aggregate, percentile,
-                                move, progress=cal_progress)
+                                move, progress=cal_progress, plausible=plausible, amplitude=amplitude, offset=offset,
+                                reject=reject, workers=config.workers, backend=config.backend,
+                                scheduler=config.scheduler)
     cal_s = time.perf_counter() - t0
     start = start_values(controller, rig, space)
     trial_progress = None if progress is None else (lambda d, n, best: progress("trials", d, n, best))
@@ -225,7 +440,8 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
     outcome = run_study(objective, space, config, start=[start, shipped_values(controller, space)],
                         progress=trial_progress)
     result = TuneResult(controller, outcome, tuple(space), objective, objective.names, calibration_seconds=cal_s,
-                        config=config, rig=rig)
+                        config=config, rig=rig,
+                        rig_set=rig_set_note(objective.rigs, plausible is not None, plausible_source))
     result.values = {"shipped": shipped_values(controller, space), "start": start, "tuned": dict(outcome.best_values)}
     if compare:
         # the rig's settings (f0, …) stay in all three: they belong to the rig, not to the gains
@@ -236,7 +452,7 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
 
 def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config: StudyConfig | None = None, *,
                 scenarios: Sequence[Any] = ("position_adaptive",), params: Sequence[Dimension] = (),
-                move: bool = True, rest: float = 2.0,
+                move: bool = True, rest: float = 2.0, amplitude: float | None = None, offset: float | None = None,
                 progress: Callable[[str, int, int, float], Any] | None = None,
                 run: Callable[..., Any] | None = None) -> TuneResult:
     """Tune on the rig of an I/O file: each trial one bounded experiment per scenario through the runtime.
@@ -245,8 +461,8 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     the first breach, which costs the trial :data:`~pneuservo.tuning.objective.FAIL_COST`); the
     study never runs more trials than its budget, and an interrupted trial counts against it
     (a real rig's experiment is not repeated behind the user's back). ``rest`` s separates
-    experiments (both valves at 5 V). ``run`` replaces :func:`pneuservo.rt.session.run_on_rig`
-    (tests).
+    experiments (both valves at 5 V). ``amplitude``, ``offset``: :func:`tuning_scenarios`. ``run``
+    replaces :func:`pneuservo.rt.session.run_on_rig` (tests).
     """
     from ..plant.rig_params import default_rig, load_rig
     from ..rt.config import load_io_config
@@ -261,7 +477,7 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         raise ParameterError(f"--rest {rest!r} s: must lie in [0, 600]")
     config = StudyConfig(trials=20, population=1) if config is None else dataclasses.replace(config, population=1)
     space = apply_dimensions(default_space(controller, rig), params)
-    scs = tuning_scenarios(controller, rig, scenarios, move)
+    scs = tuning_scenarios(controller, rig, scenarios, move, amplitude, offset)
     objective = Objective(controller, scs, tuple(1.0 for _ in scs), (rig,), (calibration,),
                           names=tuple(sc.name for sc in scs))
     runner = run_on_rig if run is None else run
