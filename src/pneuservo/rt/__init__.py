@@ -5,7 +5,8 @@ Layers: ``rt`` sits above :mod:`pneuservo.control`, :mod:`pneuservo.plant` and
 package imports nothing heavy (the log writer's process imports it too).
 
 * :mod:`~pneuservo.rt.config` — the ``[io]`` table (:func:`load_io_config`);
-* :mod:`~pneuservo.rt.io` — the backend interface and registry; :mod:`~pneuservo.rt.backends`;
+* :mod:`~pneuservo.rt.io` — the backend interface and registry; :mod:`~pneuservo.rt.backends` (the
+  user's own plant in Python: :class:`UserPlant`, :mod:`~pneuservo.rt.backends.plant`);
 * :mod:`~pneuservo.rt.timing`, :mod:`~pneuservo.rt.realtime` — deadlines, pacers, real-time settings;
 * :mod:`~pneuservo.rt.safety` — the safe-state rules and the stop signals;
 * :mod:`~pneuservo.rt.loop` — the loop (:class:`Runtime`);
@@ -14,7 +15,8 @@ package imports nothing heavy (the log writer's process imports it too).
 * :mod:`~pneuservo.rt.protocol`, :mod:`~pneuservo.rt.hil`, :mod:`~pneuservo.rt.faults` — HIL;
 * :mod:`~pneuservo.rt.session` — one run (:func:`run_on_rig`, :func:`calibrate_on_rig`);
 * :mod:`~pneuservo.rt.programme` — a valve-command programme played open loop (:func:`play_programme`);
-* :mod:`~pneuservo.rt.commands` — the command-line entry points; :mod:`~pneuservo.rt.bench` — figures.
+* :mod:`~pneuservo.rt.commands` — the command-line entry points; :mod:`~pneuservo.rt.bench` — figures;
+* :func:`controller_from_files` (from :mod:`pneuservo.sim.own_loop`) — a run's controller for one's own loop.
 
 docs/realtime.md is the user's guide.
 """
@@ -23,13 +25,16 @@ from importlib import import_module
 from typing import Any
 
 __all__ = ["load_io_config", "IoConfig", "run_on_rig", "calibrate_on_rig", "play_programme", "Runtime", "HilServer",
-           "bench_realtime"]
+           "bench_realtime", "UserPlant", "controller_from_files"]
 
 _LAZY = {"load_io_config": "config", "IoConfig": "config", "run_on_rig": "session", "calibrate_on_rig": "session",
-         "play_programme": "programme", "Runtime": "loop", "HilServer": "hil", "bench_realtime": "bench"}
+         "play_programme": "programme", "Runtime": "loop", "HilServer": "hil", "bench_realtime": "bench",
+         "UserPlant": "backends.plant", "controller_from_files": "..sim.own_loop"}
 
 
 def __getattr__(name: str) -> Any:
     if name in _LAZY:
-        return getattr(import_module(f"{__name__}.{_LAZY[name]}"), name)
+        where = _LAZY[name]
+        module = import_module(where, __name__) if where.startswith(".") else import_module(f"{__name__}.{where}")
+        return getattr(module, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

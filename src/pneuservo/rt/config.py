@@ -24,13 +24,15 @@ from ..params import ParameterError, from_dict, load_toml, spec, validate
 
 __all__ = ["BackendName", "TimingStrategy", "UdpMode", "ComediReference", "NiTerminal", "PositionScale",
            "PressureScale", "ValveScale", "IoScaling", "IoChannels", "SafetyConfig", "TimingConfig", "SimIo",
-           "UdpIo", "FeedIo", "NidaqmxIo", "ComediIo", "LabjackIo", "IoConfig", "load_io_config", "io_config_from_dict"]
+           "PlantIo", "UdpIo", "FeedIo", "NidaqmxIo", "ComediIo", "LabjackIo", "IoConfig", "load_io_config", "io_config_from_dict",
+           "plant_target_parts"]
 
 
 class BackendName(str, Enum):
     """The I/O backends (:mod:`pneuservo.rt.io` registers them by these names)."""
 
     SIM = "sim"          #: pneuservo's own simulated rig, in process
+    PLANT = "plant"      #: the user's plant written in Python, in process (:mod:`pneuservo.rt.backends.plant`)
     UDP = "udp"          #: hardware in the loop: a plant server over UDP (:mod:`pneuservo.rt.hil`)
     NIDAQMX = "nidaqmx"  #: National Instruments DAQ (NI-DAQmx driver + the nidaqmx package)
     COMEDI = "comedi"    #: Linux comedi cards, such as the paper's PCI-DAS1200 (python3-comedilib)
@@ -214,6 +216,54 @@ class SimIo:
     realtime: bool = spec(False, "-", doc="pace the loop at the control period (false: as fast as possible)")
 
 
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_MODULE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
+
+
+def plant_target_parts(target: str) -> tuple[str, str, bool]:
+    """``(where, callable name, is_file)`` of an ``[io.plant] target``: ``"my_plant.py:make_plant"``
+    (a Python file) or ``"package.module:make_plant"`` (an importable module).
+
+    Raises
+    ------
+    ParameterError
+        The target has no ``:callable`` part, or names neither a ``.py`` file nor a module.
+    """
+    where, sep, name = target.rpartition(":")
+    if not sep or not where or not _IDENTIFIER.fullmatch(name):
+        raise ParameterError(f"io.plant.target = {target!r}: expected 'FILE.py:callable' (a file relative to the "
+                             "I/O file's folder) or 'package.module:callable'")
+    is_file = where.endswith(".py") or "/" in where or "\\" in where
+    if not is_file and not _MODULE.fullmatch(where):
+        raise ParameterError(f"io.plant.target = {target!r}: {where!r} is neither a .py file nor a module name "
+                             "('package.module')")
+    return where, name, is_file
+
+
+@dataclass(frozen=True)
+class PlantIo:
+    """``plant`` backend: the user's plant in Python (:mod:`pneuservo.rt.backends.plant`), free-running."""
+
+    #: ``"FILE.py:callable"`` (relative to the I/O file's folder) or ``"package.module:callable"``: called with
+    #: ``options`` as keyword arguments, it returns the plant (:class:`pneuservo.rt.backends.plant.UserPlant`)
+    target: str = ""
+    #: keyword arguments of the target callable
+    options: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if not isinstance(self.target, str):
+            raise ParameterError(f"io.plant.target = {self.target!r}: expected a string 'FILE.py:callable' or "
+                                 "'package.module:callable'")
+        if self.target:
+            plant_target_parts(self.target)
+        if not isinstance(self.options, dict):
+            raise ParameterError(f"io.plant.options = {self.options!r}: expected a table of keyword arguments")
+        for key in self.options:
+            if not _IDENTIFIER.fullmatch(str(key)):
+                raise ParameterError(f"io.plant.options: key {key!r} is not a Python keyword-argument name")
+
+
 @dataclass(frozen=True)
 class UdpIo:
     """``udp`` backend: the HIL plant server."""
@@ -326,6 +376,7 @@ class IoConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
     sim: SimIo = field(default_factory=SimIo)
+    plant: PlantIo = field(default_factory=PlantIo)
     udp: UdpIo = field(default_factory=UdpIo)
     nidaqmx: NidaqmxIo = field(default_factory=NidaqmxIo)
     comedi: ComediIo = field(default_factory=ComediIo)
@@ -336,6 +387,9 @@ class IoConfig:
         validate(self)
         if not isinstance(self.rig, str):
             raise ParameterError(f"IoConfig.rig = {self.rig!r}: expected the path of a rig TOML file")
+        if self.backend is BackendName.PLANT and not self.plant.target:
+            raise ParameterError("io.plant.target: required with backend = 'plant' ('my_plant.py:make_plant', a "
+                                 "file relative to the I/O file's folder, or 'package.module:make_plant')")
         checks = {
             BackendName.COMEDI: (_COMEDI_CHANNEL, _COMEDI_CHANNEL, "comedi channels are numbers (0, 1, ...)"),
             BackendName.LABJACK: (_LJM_INPUT, _LJM_OUTPUT, "LabJack channels are AIN0, AIN1, ... in and DAC0, DAC1 or TDACn out"),
@@ -353,8 +407,9 @@ class IoConfig:
 
     @property
     def simulated(self) -> bool:
-        """True for the backends whose plant is a simulation (sim, udp): they can learn a deadband on their own."""
-        return self.backend in (BackendName.SIM, BackendName.UDP)
+        """True for the backends whose plant is a simulation (sim, udp, plant): they can learn a deadband on their
+        own (the plant clamps its own rod when told to)."""
+        return self.backend in (BackendName.SIM, BackendName.UDP, BackendName.PLANT)
 
 
 def io_config_from_dict(data: dict, source: str = "io") -> IoConfig:
@@ -368,7 +423,7 @@ def io_config_from_dict(data: dict, source: str = "io") -> IoConfig:
 def load_io_config(path: str | Path) -> IoConfig:
     """Read an I/O configuration file: a TOML file with one ``[io]`` table.
 
-    A relative ``rig`` path is taken relative to the file's folder.
+    A relative ``rig`` path, and a relative file in ``[io.plant] target``, are taken relative to the file's folder.
 
     Raises
     ------
@@ -387,4 +442,8 @@ def load_io_config(path: str | Path) -> IoConfig:
     if cfg.rig:
         rig = Path(cfg.rig)
         cfg = dataclasses.replace(cfg, rig=str(rig if rig.is_absolute() else (p.parent / rig)))
+    if cfg.plant.target:
+        where, name, is_file = plant_target_parts(cfg.plant.target)
+        if is_file and not Path(where).is_absolute():
+            cfg = dataclasses.replace(cfg, plant=dataclasses.replace(cfg.plant, target=f"{p.parent / where}:{name}"))
     return cfg

@@ -226,6 +226,7 @@ class IOBackend(ABC):
 #: name → "module:Class" (imported on first use)
 _REGISTRY: dict[str, str] = {
     "sim": "pneuservo.rt.backends.sim:SimBackend",
+    "plant": "pneuservo.rt.backends.plant:PlantBackend",
     "udp": "pneuservo.rt.backends.udp:UdpBackend",
     "nidaqmx": "pneuservo.rt.backends.ni:NidaqmxBackend",
     "comedi": "pneuservo.rt.backends.comedi_card:ComediBackend",
