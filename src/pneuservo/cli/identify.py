@@ -41,6 +41,32 @@ def _check_distinct(paths: list[Path]) -> None:
         seen[key] = p
 
 
+def _names(items: list[str] | None) -> list[str] | None:
+    """Field names of a repeatable, comma-separated option."""
+    if not items:
+        return None
+    return [f.strip() for item in items for f in item.split(",") if f.strip()]
+
+
+def _clamp_flags(paths: list[Path], blocked: list[Path], free: list[Path]) -> dict[Path, bool]:
+    """Resolved log path → clamped (True) or free (False), from --blocked and --free; a path that is not
+    one of the logs, or one given as both, is a ParameterError."""
+    from ..params import ParameterError
+
+    logs = {p.resolve(): p for p in paths}
+    out: dict[Path, bool] = {}
+    for option, items, value in (("--blocked", blocked, True), ("--free", free, False)):
+        for item in items:
+            key = item.resolve()
+            if key not in logs:
+                raise ParameterError(f"{option} {item}: not one of the logs given ({', '.join(str(p) for p in paths)})")
+            if key in out and out[key] != value:
+                raise ParameterError(f"{option} {item}: also given as {'--blocked' if out[key] else '--free'}; a log "
+                                     "is either clamped or free")
+            out[key] = value
+    return out
+
+
 @app.command("identify")
 def identify_command(
     logs: Annotated[list[Path], typer.Argument(help="Logs: Parquet results (`pneuservo run`, `simulate`, `openloop`) "
@@ -50,11 +76,26 @@ def identify_command(
     start: Annotated[Optional[Path], typer.Option("--start", help="Starting rig (TOML): what you know of your rig "
                                                   "(geometry, supply, payload, loads, sensors). Default: the paper's rig.")] = None,
     fit: Annotated[Optional[list[str]], typer.Option("--fit", help="Rig field to fit, as `rig show` names it "
-                                                     "(repeatable, or comma-separated). Default: each valve's "
-                                                     "sonic_conductance, overlaps and leakage_fraction; coulomb and "
-                                                     "viscous friction; dead volumes; moving_mass.")] = None,
+                                                     "(repeatable, or comma-separated); fitted even if --start gives it. "
+                                                     "Default: each valve's sonic_conductance, overlaps and "
+                                                     "leakage_fraction; coulomb and viscous friction; dead volumes; "
+                                                     "moving_mass; less those the --start file sets and --fix names.")] = None,
+    fix: Annotated[Optional[list[str]], typer.Option("--fix", help="Rig field to hold at its --start value (repeatable, "
+                                                     "or comma-separated; names as `rig show` prints them).")] = None,
+    structure: Annotated[str, typer.Option("--structure", help="Model structure: basic (the fitted fields only), "
+                                                               "extended (also each valve's critical_ratio, "
+                                                               "subsonic_index and natural_frequency), auto (extended "
+                                                               "tried when basic leaves > 10x the noise, kept if its "
+                                                               "held-back error is >= 10 % lower).")] = "auto",
+    blocked_logs: Annotated[Optional[list[Path]], typer.Option("--blocked", help="A LOG (one of the logs given) recorded "
+                                                               "with the rod clamped (repeatable); overrides the column "
+                                                               "map's [log] blocked for it.")] = None,
+    free_logs: Annotated[Optional[list[Path]], typer.Option("--free", help="A LOG (one of the logs given) recorded with "
+                                                            "the rod free (repeatable); overrides the column map's "
+                                                            "[log] blocked for it.")] = None,
     columns: Annotated[Optional[Path], typer.Option("--columns", help="Column map (TOML) for CSV logs: tables columns, "
-                                                    "units and log (blocked = true|false); docs/identify.md.")] = None,
+                                                    "units and log (blocked = true|false, for every CSV log without "
+                                                    "--blocked/--free); docs/identify.md.")] = None,
     holdout: Annotated[float, typer.Option("--holdout", help="Fraction of every log held back from the fit "
                                                             "(0–0.5).")] = 0.25,
     starts: Annotated[int, typer.Option("--starts", help="Multi-start first guesses besides the starting rig.")] = 16,
@@ -65,16 +106,18 @@ def identify_command(
     the logged position and pressures."""
     with user_errors():
         from ..files import check_output_dir, check_writable
-        from ..identify.fields import DEFAULT_FIELDS
-        from ..identify.fit import FitSettings, identify
+        from ..identify.fields import fit_fields, rig_file_keys
+        from ..identify.fit import STRUCTURES, FitSettings, identify
         from ..identify.logs import load_column_map, read_log
         from ..identify.report import fit_report, output_paths, write_outputs
-        from ..params import ParameterError
+        from ..params import ParameterError, load_toml
         from ..plant.rig_params import load_rig
 
         holdout = number("--holdout", holdout, 0.0, 0.5, "")
         starts = whole_number("--starts", starts, 0, 4096)
         seed = whole_number("--seed", seed, 0, 2**32 - 1)
+        if structure not in STRUCTURES:
+            raise ParameterError(f"--structure {structure}: allowed: {', '.join(STRUCTURES)}")
         if out.suffix.lower() != ".toml":
             raise ParameterError(f"--out {out}: the fitted rig is a TOML file (name it *.toml)")
         _check_distinct(logs)
@@ -82,16 +125,21 @@ def identify_command(
         names = _log_names(logs)
         for p in output_paths(out, names).values():  # fail before the fit, not after it
             check_writable(p, force)
+        clamp = _clamp_flags(logs, blocked_logs or [], free_logs or [])
         rig = load_rig(start) if start is not None else load_rig_option(None)
+        start_keys = rig_file_keys(load_toml(start, "rig file")) if start is not None else set()
         cmap = load_column_map(columns) if columns is not None else None
-        fields = DEFAULT_FIELDS if not fit else tuple(f.strip() for item in fit for f in item.split(",") if f.strip())
-        measured = [read_log(p, rig.control_period, rig.sensors.position_range, rig.supply.pressure, cmap, name)
+        choice = fit_fields(start_keys, _names(fit), _names(fix))
+        measured = [read_log(p, rig.control_period, rig.sensors.position_range, rig.supply.pressure, cmap, name,
+                             blocked=clamp.get(p.resolve()))
                     for p, name in zip(logs, names)]
         for log in measured:
             typer.echo(f"{log.name}: {log.duration:.1f} s, rod {'clamped' if log.blocked else 'free'}"
                        + "".join(f"; {note}" for note in log.notes))
-        ident = identify(measured, rig, fields, FitSettings(holdout=holdout, starts=starts, seed=seed),
-                         progress=typer.echo)
+        if choice.held:
+            typer.echo("held fixed: " + ", ".join(f"{name} ({why})" for name, why in choice.held.items()))
+        ident = identify(measured, rig, choice.fit, FitSettings(holdout=holdout, starts=starts, seed=seed),
+                         progress=typer.echo, structure=structure, extension=choice.extension, held=choice.held)
         paths = write_outputs(ident, out, overwrite=force)
         report = fit_report(ident)
         _print_summary(report)
@@ -104,6 +152,13 @@ def _print_summary(report: dict) -> None:
     from rich.table import Table
 
     console = Console()
+    st = report["structure"]
+    for row in st["tried"]:
+        if "cost" in row:
+            console.print(f"structure {row['name']}: {row['unexplained']:.1f}× the noise fitted, worst NRMSE "
+                          f"{100 * row['nrmse_worst']['fit']:.2f} % fitted, {100 * row['nrmse_worst']['held']:.2f} % "
+                          "held back" + (" (chosen)" if row["chosen"] else ""))
+    console.print(f"structure: {st['chosen']} ({st['reason']})")
     errors = Table(title="normalised RMS error (RMS / measured range)")
     for col in ("log", "signal", "fitted", "held back"):
         errors.add_column(col)
@@ -126,6 +181,12 @@ def _print_summary(report: dict) -> None:
     console.print(fields)
     if report["undetermined"]:
         console.print("not determined well by these logs: " + ", ".join(report["undetermined"]))
+    if report["held_fixed"]:
+        console.print("held fixed: " + ", ".join(f"{r['field']} ({r['reason']})" for r in report["held_fixed"]))
+    v = report["verdict"]
+    headline = {"good": "GOOD to tune on", "usable": "USABLE, with care",
+                "not good enough": "NOT GOOD ENOUGH to tune on"}[v["level"]]
+    console.print(f"verdict: {headline}: {v['reason']}", markup=False, highlight=False)
 
 
 @app.command("excitation")

@@ -27,8 +27,8 @@ import numpy as np
 from ..params import ParameterError
 from ..plant.rig_params import RigParams
 
-__all__ = ["FitField", "DEFAULT_FIELDS", "FITTABLE_SECTIONS", "NOT_FITTABLE", "fittable_names", "make_fields",
-           "apply_values"]
+__all__ = ["FitField", "DEFAULT_FIELDS", "EXTENDED_FIELDS", "FITTABLE_SECTIONS", "NOT_FITTABLE", "FieldChoice",
+           "fittable_names", "rig_field_names", "rig_file_keys", "fit_fields", "make_fields", "apply_values"]
 
 #: the fields fitted unless told otherwise: each valve's flow capacity, overlaps and
 #: leakage; Coulomb and viscous friction; the dead volumes; the moving mass
@@ -40,6 +40,15 @@ DEFAULT_FIELDS = (
     "mechanics.coulomb_friction", "mechanics.viscous_friction",
     "cylinder.dead_volume_base", "cylinder.dead_volume_rod",
     "mechanics.moving_mass",
+)
+
+#: what the extended model structure frees besides the requested fields: each valve's flow-law
+#: shape (ISO 6358 critical ratio b and subsonic index m, docs/plant.md), which the basic
+#: structure keeps at its start, and its spool bandwidth (a slower spool stands in for the
+#: delay of the lines between valve and cylinder, which the plant does not model)
+EXTENDED_FIELDS = (
+    "valve_base.critical_ratio", "valve_base.subsonic_index", "valve_base.natural_frequency",
+    "valve_rod.critical_ratio", "valve_rod.subsonic_index", "valve_rod.natural_frequency",
 )
 
 #: sections of RigParams whose numeric fields may be fitted
@@ -93,6 +102,8 @@ class FitField:
         φ bounds: the field's allowed range.
     box : (float, float)
         φ region where multi-start first guesses are drawn.
+    allowed : (float, float)
+        The field's allowed range in its unit (its :func:`~pneuservo.params.spec` lo, hi).
     """
 
     name: str
@@ -102,6 +113,7 @@ class FitField:
     scale: float
     bounds: tuple[float, float]
     box: tuple[float, float]
+    allowed: tuple[float, float] = (-math.inf, math.inf)
 
     def value(self, phi: float) -> float:
         """Field value (field units) at coordinate ``phi``."""
@@ -140,6 +152,118 @@ def fittable_names(rig: RigParams | None = None) -> list[str]:
     """Names of the fields :func:`make_fields` accepts."""
     rig = RigParams() if rig is None else rig
     return [name for name in _numeric_rows(rig) if name not in NOT_FITTABLE]
+
+
+def rig_field_names() -> list[str]:
+    """Every rig field as ``pneuservo rig show`` names it (``section.field``, or a top-level key)."""
+    from ..params import describe
+
+    return [row[0] for row in describe(RigParams())]
+
+
+def rig_file_keys(data: dict, prefix: str = "") -> set[str]:
+    """The dotted keys a rig TOML file sets (its tables flattened): ``{"mechanics.moving_mass", …}``.
+
+    ``data`` is the file as :func:`pneuservo.params.load_toml` reads it.
+    """
+    keys: set[str] = set()
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            keys |= rig_file_keys(value, f"{name}.")
+        else:
+            keys.add(name)
+    return keys
+
+
+@dataclass(frozen=True)
+class FieldChoice:
+    """Which fields a fit changes, which it holds and why (:func:`fit_fields`).
+
+    Attributes
+    ----------
+    fit : tuple of str
+        The fields fitted (in the basic model structure).
+    held : dict
+        Field → why it is held at its start value (``"given in --start"``, ``"--fix"``,
+        ``"not named in --fit"``): the default and extended-structure fields not fitted, and
+        every field named by ``--fix``.
+    extension : tuple of str
+        The :data:`EXTENDED_FIELDS` the extended structure may free (not fitted already, not held).
+    """
+
+    fit: tuple[str, ...]
+    held: dict[str, str]
+    extension: tuple[str, ...]
+
+
+def fit_fields(start_keys: set[str] | list[str] | tuple[str, ...] = (), fit: list[str] | tuple[str, ...] | None = None,
+               fix: list[str] | tuple[str, ...] | None = None) -> FieldChoice:
+    """The fields to fit from what the user said: the keys of the ``--start`` file, ``--fit`` and ``--fix``.
+
+    * without ``fit``: :data:`DEFAULT_FIELDS` less those the start file sets (the user knows
+      them) and those in ``fix``;
+    * with ``fit``: exactly those (explicit beats implicit: a field the start file sets is
+      fitted when named here);
+    * the extended structure (:data:`EXTENDED_FIELDS`) never frees a field that is in
+      ``fix`` or set by the start file unless ``fit`` names it.
+
+    Parameters
+    ----------
+    start_keys : collection of str
+        Dotted keys the start rig file sets (:func:`rig_file_keys`); empty without a file.
+    fit, fix : sequence of str, optional
+        Field names (``section.field``) of ``--fit`` and ``--fix``.
+
+    Raises
+    ------
+    ParameterError
+        A ``fix`` name that is not a rig field, a field both in ``fit`` and ``fix``, or nothing
+        left to fit. (``fit`` names are checked by :func:`make_fields`.)
+    """
+    start_keys = set(start_keys)
+    fix = list(dict.fromkeys(fix or ()))
+    known = rig_field_names()
+    for name in fix:
+        if name not in known:
+            raise ParameterError(f"--fix {name}: not a rig field; the fields a fit may change: "
+                                 f"{', '.join(fittable_names())}")
+    both = [name for name in fix if name in (fit or ())]
+    if both:
+        raise ParameterError(f"--fix {both[0]}: also named by --fit; a field is either fitted or held")
+    held: dict[str, str] = {}
+    if fit:
+        names = tuple(dict.fromkeys(fit))
+        for name in DEFAULT_FIELDS:
+            if name not in names:
+                held[name] = "--fix" if name in fix else "not named in --fit"
+    else:
+        names = []
+        for name in DEFAULT_FIELDS:
+            if name in fix:
+                held[name] = "--fix"
+            elif name in start_keys:
+                held[name] = "given in --start"
+            else:
+                names.append(name)
+        names = tuple(names)
+        if not names:
+            raise ParameterError("nothing left to fit: the --start file sets (a complete rig file?) or --fix names every "
+                                 "default field (" + ", ".join(DEFAULT_FIELDS) + "); name the fields to fit with "
+                                 "--fit FIELD")
+    extension = []
+    for name in EXTENDED_FIELDS:
+        if name in names:
+            continue
+        if name in fix:
+            held[name] = "--fix"
+        elif name in start_keys:
+            held[name] = "given in --start"
+        else:
+            extension.append(name)
+    for name in fix:
+        held.setdefault(name, "--fix")
+    return FieldChoice(names, held, tuple(extension))
 
 
 def make_fields(names: tuple[str, ...] | list[str], start: RigParams) -> list[FitField]:
@@ -182,14 +306,14 @@ def _field(name: str, start: float, unit: str, meta: dict) -> FitField:
         bounds = (math.log(floor / start), math.log(top / start))
         half = math.log(_LOG_BOX_FACTOR.get(key, _LOG_BOX_DEFAULT))
         box = (max(-half, bounds[0]), min(half, bounds[1]))
-        return FitField(name, unit, start, True, 1.0, bounds, box)
+        return FitField(name, unit, start, True, 1.0, bounds, box, (lo, hi))
     scale, width = _LINEAR_BY_FIELD.get(key, (_LINEAR_BY_UNIT.get(unit, 1.0), 3.0))
     scale = max(scale, 0.2 * abs(start))
     lo_phi = (lo_eff - start) / scale if math.isfinite(lo_eff) else -1e6
     hi_phi = (hi_eff - start) / scale if math.isfinite(hi_eff) else 1e6
     bounds = (lo_phi, hi_phi)
     box = (max(-width, lo_phi), min(width, hi_phi))
-    return FitField(name, unit, start, False, scale, bounds, box)
+    return FitField(name, unit, start, False, scale, bounds, box, (lo, hi))
 
 
 def apply_values(rig: RigParams, fields: list[FitField], values: np.ndarray | list[float]) -> RigParams:

@@ -38,6 +38,7 @@ reported separately (:mod:`pneuservo.identify.report`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -51,7 +52,8 @@ from .fields import FitField, apply_values, make_fields
 from .logs import MeasuredLog, describe_commands, valve_exercised
 from .replay import READINGS, LogReplay
 
-__all__ = ["FitSettings", "FitProblem", "Identification", "identify", "holdout_every", "PENALTY"]
+__all__ = ["FitSettings", "FitProblem", "Identification", "identify", "holdout_every", "PENALTY", "STRUCTURES",
+           "STRUCTURE_TRIGGER", "STRUCTURE_MARGIN"]
 
 #: residual of every sample of a replay that diverged or of a candidate that is not a valid
 #: rig (a normalised residual; a replay that stays finite is below ≈ 1)
@@ -63,6 +65,16 @@ _INSENSITIVE = 1e-9
 _AT_FLOOR = 2.5
 # a restarted local fit is kept if it lowers the cost by at least this fraction
 _RESTART_GAIN = 0.01
+#: model structures (:func:`identify`)
+STRUCTURES = ("auto", "basic", "extended")
+#: ``auto`` tries the extended structure when the basic one leaves more than this multiple of the
+#: noise floor: below it the report calls the model matching well enough (report.UNEXPLAINED),
+#: and on pneuservo's own plant the basic fit leaves 1-2×
+STRUCTURE_TRIGGER = 10.0
+#: ... and keeps it only when its held-back cost (data never fitted) is lower by at least this
+#: fraction: six more fields always lower the fitted cost; on unfitted data a gain smaller than
+#: this is within what the choice of the held-back blocks changes
+STRUCTURE_MARGIN = 0.10
 # floors of the normalising range: a log whose pressure hardly changes is not weighted up without bound
 _MIN_RANGE = (1.0e-3, 1.0e4, 1.0e4)
 
@@ -85,6 +97,9 @@ class FitSettings:
         Function evaluations of each short local fit.
     max_evaluations : int
         Function evaluations of the final local fit.
+    extended_evaluations : int
+        Function evaluations of the extended structure's fit (from the basic solution, no
+        first-guess draws, at most one restart).
     restarts : int
         Fresh local fits started from the final one while its cost stays above 2.5 times the
         noise floor and each lowers it by at least 1 %.
@@ -105,6 +120,7 @@ class FitSettings:
     refine: int = spec(3, "-", 1, 64, "first guesses refined by a short local fit")
     refine_evaluations: int = spec(6, "-", 1, 1000, "function evaluations of each short local fit")
     max_evaluations: int = spec(60, "-", 1, 10000, "function evaluations of the final local fit")
+    extended_evaluations: int = spec(30, "-", 1, 10000, "function evaluations of the extended structure's fit")
     restarts: int = spec(3, "-", 0, 100, "fresh local fits from the final one while it stays above the noise floor")
     seed: int = spec(0, "-", 0, 2**32 - 1, "seed of the Sobol scrambling")
     step: float = spec(1e-3, "-", 1e-8, 0.1, "forward-difference step of the Jacobian (search coordinates)")
@@ -164,6 +180,7 @@ class FitProblem:
             self.fit_index.append(np.flatnonzero((use & ~held).ravel()))
             self.held_index.append(np.flatnonzero(held.ravel()))
         self.n_residuals = int(sum(len(i) for i in self.fit_index))
+        self.n_held = int(sum(len(i) for i in self.held_index))
         self.lane_runs = 0
         self.simulated_seconds = 0.0
 
@@ -190,7 +207,7 @@ class FitProblem:
                 kept = d3[: int(0.95 * d3.size)]
                 var = float(np.mean(kept**2)) / 0.79 / 20.0 if kept.size else 0.0
                 total += 0.5 * count * max(var, quantisation[s]) / self.scales[i][s] ** 2
-        return total
+        return float(total)
 
     def rig_at(self, phi: np.ndarray) -> RigParams | None:
         """The rig at search coordinates ``phi``, or None if the values make no valid rig."""
@@ -284,6 +301,17 @@ class Identification:
         The final least-squares status.
     noise_floor : float
         The cost measurement noise alone would leave (:meth:`FitProblem.noise_floor`).
+    held_cost : float
+        ½ Σ r² over the held-back samples at the solution (NaN: nothing held back).
+    structure : str
+        The model structure of this fit (``basic`` or ``extended``).
+    structures : list of dict
+        Every structure tried: name, chosen, fields added, fitted and held-back cost,
+        unexplained ratio, worst NRMSE (fitted and held back).
+    structure_reason : str
+        Why this structure was chosen.
+    held : dict
+        Field → why it was held at its start value (given in --start, --fix, …).
     """
 
     rig: RigParams
@@ -301,6 +329,11 @@ class Identification:
     wall_time: float = 0.0
     message: str = ""
     noise_floor: float = math.nan
+    held_cost: float = math.nan
+    structure: str = "basic"
+    structures: list[dict] = field(default_factory=list)
+    structure_reason: str = ""
+    held: dict[str, str] = field(default_factory=dict)
 
     @property
     def values(self) -> dict[str, float]:
@@ -345,7 +378,9 @@ def _check_excitation(logs: list[MeasuredLog], fields: list[FitField]) -> None:
 
 def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple[str, ...] | list[str] | None = None,
              settings: FitSettings | None = None,
-             progress: Callable[[str], Any] | None = None) -> Identification:
+             progress: Callable[[str], Any] | None = None, *, structure: str = "auto",
+             extension: tuple[str, ...] | list[str] | None = None,
+             held: dict[str, str] | None = None) -> Identification:
     """Fit rig fields to measured logs by simulation-error minimisation.
 
     Parameters
@@ -356,25 +391,40 @@ def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple
         The starting rig; its other fields are taken as known (geometry, supply, payload,
         loads, sensors). Default: the paper's rig.
     fit : sequence of str, optional
-        Dotted field names (default :data:`~pneuservo.identify.fields.DEFAULT_FIELDS`).
+        Dotted field names (default :data:`~pneuservo.identify.fields.DEFAULT_FIELDS`;
+        :func:`~pneuservo.identify.fields.fit_fields` derives them from what a user said).
     settings : FitSettings, optional
         Search settings.
     progress : callable, optional
         Called with one line of text after each stage.
+    structure : {"auto", "basic", "extended"}
+        Model structure. ``basic``: the ``fit`` fields only. ``extended``: then also the
+        ``extension`` fields (each valve's flow-law shape and spool bandwidth), from the basic
+        solution. ``auto``: the extended structure is tried when the basic one leaves more than
+        :data:`STRUCTURE_TRIGGER` times the noise floor, and kept only when its held-back cost is
+        lower by :data:`STRUCTURE_MARGIN` or more.
+    extension : sequence of str, optional
+        Fields the extended structure adds (default: the
+        :data:`~pneuservo.identify.fields.EXTENDED_FIELDS` not in ``fit``).
+    held : dict, optional
+        Field → why it is held at its start (for the report; :attr:`FieldChoice.held`).
 
     Returns
     -------
     Identification
+        Of the chosen structure (:attr:`Identification.structures` lists those tried).
 
     Raises
     ------
     ParameterError
         No logs, an unknown field, a valve whose fields are fitted but that never acts.
     """
-    from .fields import DEFAULT_FIELDS
+    from .fields import DEFAULT_FIELDS, EXTENDED_FIELDS
 
     if not logs:
         raise ParameterError("identify: give at least one log")
+    if structure not in STRUCTURES:
+        raise ParameterError(f"--structure {structure}: allowed: {', '.join(STRUCTURES)}")
     start = RigParams() if start is None else start
     if not isinstance(start, RigParams):
         raise ParameterError(f"identify: start must be RigParams, got {type(start).__name__}")
@@ -382,29 +432,101 @@ def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple
     for log in logs:
         if abs(log.period - start.control_period) > 1e-9 * start.control_period:
             raise ParameterError(f"{log.source}: read with a {log.period:g} s period, the rig's is {start.control_period:g} s")
-    fields = make_fields(tuple(DEFAULT_FIELDS if fit is None else fit), start)
+    names = tuple(DEFAULT_FIELDS if fit is None else fit)
+    fields = make_fields(names, start)
+    extra = tuple(n for n in (EXTENDED_FIELDS if extension is None else extension) if n not in names)
     _check_excitation(logs, fields)
     say = progress or (lambda text: None)
     t0 = time.perf_counter()
-    pb = FitProblem(logs, start, fields, settings)
-    n = len(fields)
     stages: list[str] = []
 
     def note(text: str) -> None:
         stages.append(text)
         say(text)
 
+    basic = _fit_structure(logs, start, fields, settings, note, None)
+    basic.structure = "basic"
+    tried = [basic]
+    basic_ratio = basic.cost / basic.noise_floor if basic.noise_floor > 0 else math.inf
+    chosen, reason = basic, ""
+    if structure == "basic":
+        reason = "--structure basic"
+    elif not extra:
+        reason = "the extended structure's fields are all fitted already or held fixed"
+    elif structure == "auto" and basic_ratio <= STRUCTURE_TRIGGER:
+        reason = (f"the basic structure leaves {basic_ratio:.1f}× the noise floor (at most {STRUCTURE_TRIGGER:g}×): "
+                  "nothing for the extended one to explain")
+    else:
+        note(f"extended structure: also fitting {', '.join(extra)}, from the basic solution")
+        fields_ext = make_fields(names + extra, start)
+        phi0 = np.zeros(len(fields_ext))
+        phi0[: len(fields)] = basic.phi
+        ext_settings = dataclasses.replace(settings, starts=0, refine=1, max_evaluations=settings.extended_evaluations,
+                                           restarts=min(settings.restarts, 1))
+        extended = _fit_structure(logs, start, fields_ext, ext_settings, note, phi0, label="extended structure")
+        extended.structure = "extended"
+        tried.append(extended)
+        if structure == "extended":
+            chosen, reason = extended, "--structure extended"
+        elif not math.isfinite(basic.held_cost) or basic.problem.n_held == 0:
+            reason = "no held-back data to compare the structures on (--holdout 0 or short logs): the simpler one is kept"
+        else:
+            gain = 1.0 - extended.held_cost / basic.held_cost if basic.held_cost > 0 else 0.0
+            if gain >= STRUCTURE_MARGIN:
+                chosen, reason = extended, (f"its held-back cost is {100 * gain:.0f} % lower than the basic "
+                                            f"structure's (at least {100 * STRUCTURE_MARGIN:.0f} % needed)")
+            else:
+                reason = (f"the extended structure's held-back cost is {abs(100 * gain):.0f} % "
+                          f"{'lower' if gain >= 0 else 'higher'} than the basic one's (at least "
+                          f"{100 * STRUCTURE_MARGIN:.0f} % lower needed to keep it): the simpler one is kept")
+    note(f"structure: {chosen.structure} ({reason})")
+    chosen.structures = [_structure_summary(s, s is chosen, names) for s in tried]
+    chosen.structure_reason = reason
+    chosen.stages = stages
+    chosen.held = dict(held or {})
+    chosen.wall_time = time.perf_counter() - t0
+    others = [s for s in tried if s is not chosen]
+    chosen.problem.lane_runs += sum(s.problem.lane_runs for s in others)
+    chosen.problem.simulated_seconds += sum(s.problem.simulated_seconds for s in others)
+    return chosen
+
+
+def _structure_summary(ident: Identification, chosen: bool, basic_names: tuple[str, ...]) -> dict[str, Any]:
+    """What the report says of one structure tried: fields added, fitted and held-back errors."""
+    worst = {}
+    nrmse = ident.nrmse()
+    for which in ("fit", "held"):
+        values = [v[which] for row in nrmse.values() for v in row.values() if math.isfinite(v[which])]
+        worst[which] = max(values) if values else math.nan
+    floor = ident.noise_floor
+    return {
+        "name": ident.structure, "chosen": chosen,
+        "fields_added": [f.name for f in ident.fields if f.name not in basic_names],
+        "cost": ident.cost, "held_back_cost": ident.held_cost,
+        "unexplained": ident.cost / floor if floor > 0 else math.nan,
+        "nrmse_worst": worst,
+    }
+
+
+def _fit_structure(logs: list[MeasuredLog], start: RigParams, fields: list, settings: FitSettings,
+                   note: Callable[[str], None], phi0: np.ndarray | None, label: str = "") -> Identification:
+    """One model structure fitted: the search of the module docstring (from the start rig, or from ``phi0``
+    with no first-guess draws and no clamped-rod stage), then the Jacobian and readings at the solution."""
+    t0 = time.perf_counter()
+    pb = FitProblem(logs, start, fields, settings)
+    n = len(fields)
+    prefix = f"{label}: " if label else ""
     start_cost = float(pb.cost([np.zeros(n)])[0])
-    active = _sensitive(pb, np.zeros(n), np.ones(n, dtype=bool))
+    phi = np.zeros(n) if phi0 is None else np.asarray(phi0, dtype=float).copy()
+    active = _sensitive(pb, phi, np.ones(n, dtype=bool))
     if not np.any(active):
         raise ParameterError("identify: none of the fitted fields changes the replayed signals; the logs do not "
                              "excite what is being fitted")
-    held = [f.name for f, a in zip(fields, active) if not a]
-    if held:
-        note(f"not moved by the logs, held at the start: {', '.join(held)}")
-    phi = np.zeros(n)
+    not_moved = [f.name for f, a in zip(fields, active) if not a]
+    if not_moved:
+        note(f"{prefix}not moved by the logs, held at the start: {', '.join(not_moved)}")
     blocked = [log for log in logs if log.blocked]
-    if blocked and len(blocked) < len(logs):
+    if phi0 is None and blocked and len(blocked) < len(logs):
         # the clamped rod first: a smooth problem (no motion, no impacts) that settles the valves
         # and the flow-to-volume ratio; the moving rod then only adds what it alone shows
         clamped = FitProblem(blocked, start, fields, settings)
@@ -415,21 +537,23 @@ def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple
             pb.simulated_seconds += clamped.simulated_seconds
         draw = active & ~seen
     else:
-        draw = active
-    phi, cost, res = _search(pb, phi, active, draw, settings, note, "all logs")
+        draw = active if phi0 is None else np.zeros(n, dtype=bool)
+    phi, cost, res = _search(pb, phi, active, draw, settings, note, f"{label or 'all logs'}")
     # the solution: Jacobian for the confidence intervals, readings for the report
     residuals, jac_active = pb.jacobian(phi, active)
     jacobian = np.zeros((len(residuals), n))
     jacobian[:, active] = jac_active
     readings, _ = pb.readings([phi])
+    held_r = pb.residual_vectors([phi], "held")[0]
     rig = pb.rig_at(phi)
     if rig is None:  # inside the bounds every field is in its range; a relation between fields was broken
         raise ParameterError("identify: the fit ended on values that make no valid rig (e.g. a rod as wide as the "
                              "bore); leave one of the related fields out of --fit")
     return Identification(
         rig=rig, start=start, fields=fields, phi=phi, active=active, jacobian=jacobian, residuals=residuals,
-        readings=[r[0] for r in readings], problem=pb, start_cost=start_cost, cost=cost, stages=stages,
+        readings=[r[0] for r in readings], problem=pb, start_cost=start_cost, cost=cost,
         wall_time=time.perf_counter() - t0, message=str(res.message), noise_floor=pb.noise_floor(),
+        held_cost=0.5 * float(held_r @ held_r) if held_r.size else math.nan,
     )
 
 

@@ -214,7 +214,7 @@ def _factor(signal: str, unit: str, where: str) -> float:
 
 
 def read_log(path: str | os.PathLike, period: float, position_range: float, supply_pressure: float,
-             columns: ColumnMap | None = None, name: str | None = None) -> MeasuredLog:
+             columns: ColumnMap | None = None, name: str | None = None, blocked: bool | None = None) -> MeasuredLog:
     """Read and check one log.
 
     Parameters
@@ -231,6 +231,10 @@ def read_log(path: str | os.PathLike, period: float, position_range: float, supp
         How to read a CSV (ignored for Parquet, whose columns and units are pneuservo's).
     name : str, optional
         Label in reports (default: the file's stem).
+    blocked : bool, optional
+        Whether the rod was clamped in this log (``--blocked`` / ``--free``), overriding the
+        column map's ``[log] blocked``; None: from the log (a Parquet result's rig metadata,
+        else the column map, else free). A Parquet log whose metadata says otherwise is refused.
 
     Raises
     ------
@@ -245,11 +249,16 @@ def read_log(path: str | os.PathLike, period: float, position_range: float, supp
         raise ParameterError(f"{p}: is a folder, not a log file")
     suffix = p.suffix.lower()
     if suffix == ".parquet":
-        raw, units, blocked = _read_parquet(p)
+        raw, units, own = _read_parquet(p)
+        if blocked is not None and own is not None and own != blocked:
+            raise ParameterError(f"{p}: the log's own metadata says the rod was {'clamped' if own else 'free'} "
+                                 f"(mechanics.blocked = {str(own).lower()}), but it is given as "
+                                 f"{'clamped (--blocked)' if blocked else 'free (--free)'}; drop that option")
     elif suffix == ".csv":
-        raw, units, blocked = _read_csv(p, columns or ColumnMap())
+        raw, units, own = _read_csv(p, columns or ColumnMap())
     else:
         raise ParameterError(f"{p}: a log must be a .parquet result or a .csv file, not {p.suffix or 'a file without suffix'!r}")
+    blocked = own if blocked is None else blocked
     for sig, unit in units.items():
         raw[sig] = raw[sig] * _factor(sig, unit, str(p))
     return _checked(p, label, raw, blocked, period, position_range, supply_pressure)

@@ -39,7 +39,9 @@ from .fit import Identification, holdout_every
 from .replay import READINGS
 
 __all__ = ["fit_report", "report_markdown", "overlay_figure", "output_paths", "write_outputs", "parameter_table",
-           "DETERMINED", "POORLY_DETERMINED", "CONFOUNDED", "UNEXPLAINED", "MATCHED", "BLOCK_SAMPLES", "Z95"]
+           "phi_covariance", "field_interval", "plausible_inflation", "plausible_set", "verdict", "DETERMINED",
+           "POORLY_DETERMINED", "CONFOUNDED", "UNEXPLAINED", "MATCHED", "BLOCK_SAMPLES", "Z95", "GOOD_UNEXPLAINED",
+           "GOOD_HELD_RATIO", "NOT_GOOD_NRMSE", "NOT_GOOD_UNEXPLAINED", "INFLATION_MAX"]
 
 #: a field is determined when its 95 % interval's half-width is at most this fraction of its value
 #: (an error of twice that is then a four-sigma event)
@@ -52,6 +54,23 @@ CONFOUNDED = 0.95
 UNEXPLAINED = 10.0
 #: ... and one leaving at most this multiple matches the logs to within their noise
 MATCHED = 3.0
+#: verdict "good": the fit leaves at most this multiple of the noise floor (a matching model leaves
+#: about 2×, MATCHED) ...
+GOOD_UNEXPLAINED = MATCHED
+#: ... and its worst held-back NRMSE is at most this multiple of its worst fitted one (on pneuservo's
+#: own plant the six seeded draws of docs/identify.md held back 0.7-1.8× the fitted NRMSE)
+GOOD_HELD_RATIO = 2.0
+#: verdict "not good enough to tune on": a worst held-back NRMSE above this fraction of a signal's
+#: range. Fits of pneuservo's own plant that bring every field back within 10 % hold back well
+#: under it (tests/identify/test_recovery.py asserts < 2 %); the structure mismatch of
+#: docs/identify.md held back 5.7-6.6 %, where tuned gains were not reliable ...
+NOT_GOOD_NRMSE = 0.02
+#: ... or a fit leaving more than this multiple of the noise floor (an RMS model error about 30
+#: times the sensors' noise): the intervals, and rigs drawn from them, then mean little
+NOT_GOOD_UNEXPLAINED = 1000.0
+#: the plausible-rig set is at most this many times wider than the fit's own covariance
+#: (:func:`plausible_inflation`), so that draws stay near physical rigs
+INFLATION_MAX = 10.0
 #: residuals are grouped into blocks of this many samples (0.25 s at 1 kHz) for the covariance
 BLOCK_SAMPLES = 250
 #: two-sided 95 % quantile of the normal distribution
@@ -97,34 +116,215 @@ def _covariance(ident: Identification, active: np.ndarray) -> np.ndarray:
     return cov
 
 
-def parameter_table(ident: Identification) -> list[dict[str, Any]]:
-    """One row per fitted field: start, value, 95 % interval, relative half-width, status, confounded partners."""
+def phi_covariance(ident: Identification) -> np.ndarray:
+    """Covariance of every field's search coordinate φ, shape (n, n): the sandwich of :func:`_covariance` for
+    the active fields, NaN in the rows and columns of fields the logs did not move, an infinite variance for
+    a field in a direction the Jacobian does not see."""
     active = np.flatnonzero(ident.active)
     cov = np.full((len(ident.fields), len(ident.fields)), np.nan)
     if active.size:
         cov[np.ix_(active, active)] = _covariance(ident, active)
+    return cov
+
+
+def field_interval(f, phi: float, sd_phi: float) -> tuple[float, float, str, list[str]]:
+    """Approximate 95 % interval of field ``f`` at coordinate ``phi`` with standard deviation ``sd_phi`` of φ,
+    inside the field's allowed range: ``(low, high, how, truncated ends)``.
+
+    * a field searched in log space: value·e^(±1.96 σφ) (``how = "log"``);
+    * a linear field whose range starts at 0 and whose value is positive (overlaps, leakage,
+      friction): on log(value) by the delta method, σ_log = σ_value / value, so
+      value·e^(±1.96 σ_log) (``"log (delta method)"``);
+    * any other: value ± 1.96 σ_value (``"linear"``).
+
+    An end beyond the allowed range is put at the range's end and named in ``truncated``
+    (``"low"``, ``"high"``).
+    """
+    value = f.value(phi)
+    lo_allowed, hi_allowed = f.allowed
+    with np.errstate(over="ignore"):
+        if f.log:
+            low, high = value * float(np.exp(-Z95 * sd_phi)), value * float(np.exp(Z95 * sd_phi))
+            how = "log"
+        elif lo_allowed == 0.0 and value > 0.0:
+            sd_log = f.scale * sd_phi / value
+            low, high = value * float(np.exp(-Z95 * sd_log)), value * float(np.exp(Z95 * sd_log))
+            how = "log (delta method)"
+        else:
+            low, high = value - Z95 * f.scale * sd_phi, value + Z95 * f.scale * sd_phi
+            how = "linear"
+    truncated = []
+    if low < lo_allowed:
+        low = lo_allowed
+        truncated.append("low")
+    if high > hi_allowed:
+        high = hi_allowed
+        truncated.append("high")
+    return low, high, how, truncated
+
+
+def parameter_table(ident: Identification) -> list[dict[str, Any]]:
+    """One row per fitted field: start, value, 95 % interval (inside the allowed range, :func:`field_interval`),
+    relative half-width, status, confounded partners."""
+    active = np.flatnonzero(ident.active)
+    cov = phi_covariance(ident)
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    corr = cov / np.outer(sd, sd)
+    with np.errstate(invalid="ignore"):
+        corr = cov / np.outer(sd, sd)
     rows = []
     for j, f in enumerate(ident.fields):
         value = f.value(ident.phi[j])
-        row: dict[str, Any] = {"field": f.name, "unit": f.unit, "start": f.start, "value": value}
+        row: dict[str, Any] = {"field": f.name, "unit": f.unit, "start": f.start, "value": value,
+                               "allowed": [f.allowed[0], f.allowed[1]]}
         if not ident.active[j] or not math.isfinite(sd[j]):
             row.update(low=math.nan, high=math.nan, relative_half_width=math.inf, status="not determined",
                        reason="the logs do not move it (held at the start)" if not ident.active[j]
                        else "its direction in the Jacobian is null")
             rows.append(row)
             continue
-        lo, hi = f.value(ident.phi[j] - Z95 * sd[j]), f.value(ident.phi[j] + Z95 * sd[j])
-        ref = abs(value) if f.log else max(abs(value), f.scale)
-        rel = 0.5 * (hi - lo) / ref
+        lo, hi, how, truncated = field_interval(f, ident.phi[j], sd[j])
+        # the status compares the untruncated half-width with the value (with the field's scale near 0)
+        if f.log:
+            with np.errstate(over="ignore"):
+                rel = float(np.sinh(Z95 * sd[j]))
+        else:
+            rel = Z95 * f.scale * sd[j] / max(abs(value), f.scale)
         status = "determined" if rel <= DETERMINED else "poorly determined" if rel <= POORLY_DETERMINED else "not determined"
         partners = [ident.fields[k].name for k in active if k != j and abs(corr[j, k]) > CONFOUNDED]
-        row.update(low=lo, high=hi, relative_half_width=rel, status=status)
+        row.update(low=lo, high=hi, interval=how, relative_half_width=rel, status=status)
+        if truncated:
+            row["truncated"] = truncated
         if partners:
             row["confounded_with"] = partners
         rows.append(row)
     return rows
+
+
+def plausible_inflation(unexplained: float, fit_rate: float, held_rate: float) -> float:
+    """How much wider than the fit's own covariance the plausible-rig set is (a factor on standard deviations, ≥ 1).
+
+    ``fit_rate``, ``held_rate``: mean squared normalised residual on the fitted and the
+    held-back samples. The rule (one place, to be calibrated against closed-loop outcomes):
+
+    * ``sqrt(held_rate / fit_rate)`` when above 1: a fit that does worse on data it never saw
+      is less certain than its own residuals say;
+    * times ``(unexplained / MATCHED) ** 0.25`` when above 1: the sandwich covariance already
+      grows with the residuals' size, but not with the bias of a model that cannot follow the
+      rig (fields then take effective values that trade off against the unmodelled physics);
+      a fourth root keeps a matching model (≈ 2×) at 1 and gives about 10 at 30 000×;
+    * at most :data:`INFLATION_MAX`, so that draws stay near physical rigs.
+    """
+    factor = 1.0
+    if math.isfinite(fit_rate) and math.isfinite(held_rate) and fit_rate > 0.0:
+        factor *= max(1.0, math.sqrt(held_rate / fit_rate))
+    if math.isfinite(unexplained):
+        factor *= max(1.0, (unexplained / MATCHED) ** 0.25)
+    return float(min(max(factor, 1.0), INFLATION_MAX))
+
+
+def plausible_set(ident: Identification, rows: list[dict[str, Any]], inflation: float) -> dict[str, Any]:
+    """The plausible rigs around the fit: a normal distribution over the fitted fields' coordinates c.
+
+    c = ln(value) for a field searched in log space, c = value for a linear one. The covariance is the
+    sandwich covariance of φ (:func:`phi_covariance`) mapped to c (dc = dφ in log space, dc = scale·dφ
+    linearly) times ``inflation²`` (:func:`plausible_inflation`), each standard deviation at most the
+    field's multi-start box sigma (half-width / 2; its correlations kept). A field without a variance
+    from the fit (not moved by the logs, or a null direction) gets the box sigma and no correlation,
+    ``determined = false``. Every entry is finite; the matrix is symmetric positive semi-definite.
+    """
+    fields = ident.fields
+    n = len(fields)
+    cov_phi = phi_covariance(ident)
+    dc = np.array([1.0 if f.log else f.scale for f in fields])
+    box_sd = np.array([(f.box[1] - f.box[0]) / 4.0 for f in fields]) * dc
+    known = np.array([bool(ident.active[j]) and bool(np.all(np.isfinite(cov_phi[j, ident.active])))
+                      and math.isfinite(cov_phi[j, j]) for j in range(n)])
+    cov = np.zeros((n, n))
+    k = np.flatnonzero(known)
+    if k.size:
+        sub = cov_phi[np.ix_(k, k)] * np.outer(dc[k], dc[k]) * inflation**2
+        sd = np.sqrt(np.clip(np.diag(sub), 0.0, None))
+        shrink = np.where(sd > box_sd[k], box_sd[k] / np.where(sd > 0, sd, 1.0), 1.0)
+        cov[np.ix_(k, k)] = sub * np.outer(shrink, shrink)
+    for j in np.flatnonzero(~known):
+        cov[j, j] = box_sd[j] ** 2
+    cov = 0.5 * (cov + cov.T)
+    w, v = np.linalg.eigh(cov)
+    cov = (v * np.clip(w, 0.0, None)) @ v.T  # rounding can leave a tiny negative eigenvalue
+    cov = 0.5 * (cov + cov.T)
+    status = {r["field"]: r["status"] for r in rows}
+    return {
+        "fields": [{"name": f.name, "value": f.value(ident.phi[j]), "log": bool(f.log), "lo": f.allowed[0],
+                    "hi": f.allowed[1], "determined": bool(known[j]), "status": status[f.name]}
+                   for j, f in enumerate(fields)],
+        "covariance": cov.tolist(),
+        "inflation": inflation,
+        "note": ("normal in c = ln(value) for log fields, c = value for the others; covariance = the fit's sandwich "
+                 f"covariance mapped to c, times inflation² ({inflation:.3g}²: max(1, sqrt(held-back / fitted mean "
+                 f"squared residual)) × max(1, (unexplained / {MATCHED:g})^0.25), at most {INFLATION_MAX:g}), each "
+                 "standard deviation at most the field's multi-start box half-width / 2; fields with determined = "
+                 "false have that box sigma and no correlation. Clip draws to [lo, hi] (values outside the allowed "
+                 "range make no rig)."),
+    }
+
+
+def verdict(unexplained: float, nrmse_worst: dict[str, float]) -> dict[str, Any]:
+    """Whether the fitted rig is good enough to tune on: ``{"tunable", "level", "reason"}``.
+
+    ``level``: ``"good"`` when the fit leaves at most :data:`GOOD_UNEXPLAINED` times the
+    noise floor and its worst held-back NRMSE is at most :data:`GOOD_HELD_RATIO` times the
+    worst fitted one; ``"not good enough"`` when the worst held-back NRMSE (the fitted one if
+    nothing was held back) exceeds :data:`NOT_GOOD_NRMSE` on any signal or the fit leaves more
+    than :data:`NOT_GOOD_UNEXPLAINED` times the noise floor; ``"usable"`` between.
+    """
+    fitted, held = nrmse_worst.get("fit", math.nan), nrmse_worst.get("held", math.nan)
+    judged = held if math.isfinite(held) else fitted
+    which = "held-back" if math.isfinite(held) else "fitted (nothing was held back)"
+    bad = []
+    if math.isfinite(judged) and judged > NOT_GOOD_NRMSE:
+        bad.append(f"it misses the {which} data by up to {100 * judged:.1f} % of a signal's range (more than "
+                   f"{100 * NOT_GOOD_NRMSE:g} %)")
+    if math.isfinite(unexplained) and unexplained > NOT_GOOD_UNEXPLAINED:
+        bad.append(f"it leaves {unexplained:.0f}× the squared error the sensors' noise explains (more than "
+                   f"{NOT_GOOD_UNEXPLAINED:g}×)")
+    commission = "commission the gains on the rig itself (`pneuservo tune --io`, docs/tuning.md)"
+    if bad:
+        return {"tunable": False, "level": "not good enough",
+                "reason": " and ".join(bad) + "; gains tuned on it may fail on "
+                          "the rig. Look at the overlays, record more or other logs (or try --structure extended), "
+                          f"or {commission}."}
+    close = math.isfinite(held) and math.isfinite(fitted) and held <= GOOD_HELD_RATIO * fitted
+    if math.isfinite(unexplained) and unexplained <= GOOD_UNEXPLAINED and close:
+        return {"tunable": True, "level": "good",
+                "reason": f"the fitted rig matches the logs to within their noise ({unexplained:.1f}× the noise "
+                          f"floor, at most {GOOD_UNEXPLAINED:g}×) and does as well on the held-back data (worst NRMSE "
+                          f"{100 * fitted:.2f} % fitted, {100 * held:.2f} % held back); tune on it."}
+    why = []
+    if not math.isfinite(unexplained):
+        why.append("the logs carry no measurable noise to compare the error with")
+    elif unexplained > GOOD_UNEXPLAINED:
+        why.append(f"it leaves {unexplained:.0f}× the noise floor (more than {GOOD_UNEXPLAINED:g}×)")
+    if not math.isfinite(held):
+        why.append("nothing was held back to check it on")
+    elif not close:
+        why.append(f"its worst held-back NRMSE ({100 * held:.2f} %) is more than {GOOD_HELD_RATIO:g}× the fitted one "
+                   f"({100 * fitted:.2f} %)")
+    return {"tunable": True, "level": "usable",
+            "reason": f"the worst {'held-back' if math.isfinite(held) else 'fitted'} NRMSE is {100 * judged:.2f} % (at most "
+                      f"{100 * NOT_GOOD_NRMSE:g} %), but "
+                      + "; ".join(why) + f". Tune on it, then {commission}."}
+
+
+def _held_fixed(ident: Identification) -> list[dict[str, Any]]:
+    """The fields held at their start value, with their value and why (:attr:`Identification.held`)."""
+    out = []
+    for name, reason in ident.held.items():
+        obj: Any = ident.start
+        for part in name.split("."):
+            obj = getattr(obj, part, None)
+        value = obj if isinstance(obj, (int, float)) and not isinstance(obj, bool) else None
+        out.append({"field": name, "value": value, "reason": reason})
+    return out
 
 
 def fit_report(ident: Identification) -> dict[str, Any]:
@@ -155,13 +355,22 @@ def fit_report(ident: Identification) -> dict[str, Any]:
         worst[which] = max(values) if values else math.nan
     rows = parameter_table(ident)
     floor = ident.noise_floor
+    unexplained = ident.cost / floor if floor > 0 else math.nan  # NaN: logs without measurable noise
+    fit_rate = 2.0 * ident.cost / max(pb.n_residuals, 1)
+    held_rate = 2.0 * ident.held_cost / pb.n_held if pb.n_held else math.nan
+    inflation = plausible_inflation(unexplained, fit_rate, held_rate)
     return {
+        "verdict": verdict(unexplained, worst),
         "fields": rows,
-        "unexplained": ident.cost / floor if floor > 0 else math.nan,  # NaN: logs without measurable noise
+        "held_fixed": _held_fixed(ident),
+        "structure": {"chosen": ident.structure, "reason": ident.structure_reason,
+                      "tried": list(ident.structures) or [{"name": ident.structure, "chosen": True}]},
+        "unexplained": unexplained,
         "undetermined": [r["field"] for r in rows if r["status"] != "determined"],
         "logs": logs,
         "nrmse_worst": worst,
-        "cost": {"start": ident.start_cost, "fitted": ident.cost},
+        "cost": {"start": ident.start_cost, "fitted": ident.cost, "held_back": ident.held_cost},
+        "plausible": plausible_set(ident, rows, inflation),
         "residuals": int(ident.residuals.size),
         "stages": list(ident.stages),
         "optimiser": ident.message,
@@ -169,7 +378,8 @@ def fit_report(ident: Identification) -> dict[str, Any]:
         "replayed_lane_runs": pb.lane_runs,
         "replayed_seconds": pb.simulated_seconds,
         "settings": {k: getattr(pb.settings, k) for k in ("holdout", "holdout_block", "starts", "refine",
-                                                          "refine_evaluations", "max_evaluations", "seed")},
+                                                          "refine_evaluations", "max_evaluations",
+                                                          "extended_evaluations", "seed")},
     }
 
 
@@ -185,9 +395,25 @@ def _fmt(value: float, unit: str) -> str:
 
 def report_markdown(report: dict[str, Any], rig_file: str = "") -> str:
     """The report as Markdown."""
-    lines = ["# Identification report", ""]
+    v = report["verdict"]
+    headline = {"good": "good enough to tune on", "usable": "usable, with care",
+                "not good enough": "NOT good enough to tune on"}[v["level"]]
+    lines = ["# Identification report", "", f"**Verdict: {headline}.** {v['reason'][0].upper()}{v['reason'][1:]}", ""]
     if rig_file:
         lines += [f"Fitted rig: `{rig_file}` (load it with `--rig {rig_file}` in any command).", ""]
+    st = report["structure"]
+    lines += ["## Model structure", "",
+              f"Chosen: **{st['chosen']}** ({st['reason']}).", "",
+              "| structure | fields added | cost fitted | × noise | cost held back | worst NRMSE fitted | held back |",
+              "|---|---|---:|---:|---:|---:|---:|"]
+    for row in st["tried"]:
+        if "cost" not in row:
+            continue
+        added = ", ".join(f"`{f}`" for f in row["fields_added"]) or "–"
+        lines.append(f"| {row['name']}{' (chosen)' if row['chosen'] else ''} | {added} | {row['cost']:.4g} | "
+                     f"{row['unexplained']:.1f} | {_fmt(row['held_back_cost'], '')} | {_percent(row['nrmse_worst']['fit'])} | "
+                     f"{_percent(row['nrmse_worst']['held'])} |")
+    lines += [""]
     lines += ["## Errors per signal", "",
               "Normalised RMS error: RMS of (replayed − measured) / measured range, on the fitted samples and on the "
               "held-back ones (every held-back block replayed through, never fitted).", "",
@@ -227,6 +453,9 @@ def report_markdown(report: dict[str, Any], rig_file: str = "") -> str:
             status += " (confounded with " + ", ".join(row["confounded_with"]) + ")"
         if row.get("reason"):
             status += f": {row['reason']}"
+        if row.get("truncated"):
+            ends = " and ".join({"low": "its lower", "high": "its upper"}[e] for e in row["truncated"])
+            status += f"; interval truncated at {ends} allowed end"
         lines.append(f"| `{row['field']}` | {_fmt(row['start'], row['unit'])} | {_fmt(row['value'], row['unit'])} | "
                      f"{interval} | {pm} | {status} |")
     und = report["undetermined"]
@@ -234,6 +463,18 @@ def report_markdown(report: dict[str, Any], rig_file: str = "") -> str:
                    "are what the optimiser left; treat them as guesses, or add logs that excite them.")
               if und else "Every fitted field is determined to within "
               f"{100 * DETERMINED:.0f} % by these logs.", ""]
+    if report["held_fixed"]:
+        lines += ["## Held fixed", "", "Not fitted, kept at the starting rig's value:", "",
+                  "| field | value | why |", "|---|---:|---|"]
+        for row in report["held_fixed"]:
+            value = "–" if row["value"] is None else f"{row['value']:.4g}"
+            lines.append(f"| `{row['field']}` | {value} | {row['reason']} |")
+        lines += [""]
+    pl = report["plausible"]
+    lines += ["## Plausible rigs", "",
+              f"`plausible` in the JSON report: the fitted fields with a covariance (log fields in ln(value)) "
+              f"{pl['inflation']:.3g}× wider than the fit's own, from which robust tuning draws rigs "
+              "(docs/identify.md).", ""]
     lines += ["## Logs", ""]
     for log in report["logs"]:
         lines.append(f"- **{log['name']}** ({log['source']}): {log['duration_s']:.1f} s, rod "
