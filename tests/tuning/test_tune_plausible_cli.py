@@ -1,0 +1,134 @@
+"""``pneuservo tune --rig fit/rig.toml`` with a fit's report beside it: robust over the plausible set,
+the per-rig summary and prediction.json; --plausible, --no-plausible, --amplitude, --offset."""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cli_runner import run_cli
+from pneuservo.plant.rig_params import load_rig
+
+ROOT = Path(__file__).resolve().parents[2]
+SMALL = ROOT / "examples" / "rigs" / "bore16_stroke30.toml"
+
+
+def _fit(folder: Path, with_plausible: bool = True) -> Path:
+    """A fitted rig (the 16 mm example) and a hand-made report beside it, as ``pneuservo identify`` writes them."""
+    folder.mkdir(parents=True, exist_ok=True)
+    rig_path = folder / "rig.toml"
+    shutil.copy(SMALL, rig_path)
+    rig = load_rig(rig_path)
+    fields = [("valve_base.sonic_conductance", True, 0.1), ("valve_rod.overlap_negative", False, 0.03),
+              ("mechanics.coulomb_friction", False, 0.1)]
+    table = {"fields": [{"name": n, "value": getattr(getattr(rig, n.split(".")[0]), n.split(".")[1]), "log": log,
+                         "lo": 0.0, "hi": 1e-5 if log else 4.5, "determined": True} for n, log, _ in fields],
+             "covariance": np.diag([sd ** 2 for *_, sd in fields]).tolist(), "inflation": 3.0, "note": "by hand"}
+    report = {"fit": {"cost": 0.01}, **({"plausible": table} if with_plausible else {})}
+    (folder / "rig.report.json").write_text(json.dumps(report))
+    return rig_path
+
+
+@pytest.fixture(scope="module")
+def robust_default(tmp_path_factory):
+    """A study on a fitted rig with its report beside it, --robust left at its default, 4 trials."""
+    base = tmp_path_factory.mktemp("fit")
+    rig = _fit(base / "fit")
+    out = base / "out"
+    res = run_cli(["tune", "--rig", str(rig), "--scenario", "position_adaptive", "--amplitude", "0.008",
+                   "--trials", "4", "--population", "4", "--workers", "1", "--out", str(out)])
+    return res, out
+
+
+def test_the_report_beside_the_rig_makes_the_study_robust_over_the_plausible_set(robust_default):
+    res, out = robust_default
+    assert res.exit_code == 0, res.output
+    assert "rig set: 4 rigs: the fitted rig and 3 drawn from the fit's plausible set" in res.stdout
+    s = json.loads((out / "tune_summary.json").read_text())
+    assert s["rigs"] == 4 and s["rig_labels"] == ["fitted", "plausible 1", "plausible 2", "plausible 3"]
+    assert len(s["chatter_limits"]) == 4
+    per_rig = s["comparison"]["tuned"]["per_scenario"][0]["per_rig"]
+    assert [p["label"] for p in per_rig] == s["rig_labels"]
+    md = (out / "tune_summary.md").read_text()
+    assert "| position_adaptive | fitted |" in md and "| position_adaptive | plausible 3 |" in md
+    assert "Predicted range on the real rig" in md and "worst rig" in md
+
+
+def test_prediction_json_matches_the_summary(robust_default):
+    _, out = robust_default
+    s = json.loads((out / "tune_summary.json").read_text())
+    p = json.loads((out / "prediction.json").read_text())
+    assert p["schema"] == "pneuservo.prediction" and p["schema_version"] == 1 and p["controller"] == "apc"
+    assert p["rigs"] == 4
+    for key, label in (("scenarios", "tuned"), ("shipped_scenarios", "shipped")):
+        entry = p[key]["position_adaptive"]
+        rms = [q["rms_error_mm"] for q in s["comparison"][label]["per_scenario"][0]["per_rig"]]
+        chatter = [q["chatter"] for q in s["comparison"][label]["per_scenario"][0]["per_rig"]]
+        assert entry["rms_error_mm"] == {"fitted": rms[0], "low": min(rms), "high": max(rms)}
+        assert entry["chatter_v"] == {"fitted": chatter[0], "low": min(chatter), "high": max(chatter)}
+        assert entry["amplitude_m"] == 0.008 and entry["offset_m"] == pytest.approx(0.015)  # 30 mm stroke: mid
+
+
+def test_the_amplitude_reaches_the_runs(robust_default):
+    """--amplitude 8 mm on the 30 mm stroke: the RMS share is of a 16 mm peak-to-peak."""
+    _, out = robust_default
+    p = json.loads((out / "tune_summary.json").read_text())["comparison"]["start"]["per_scenario"][0]["per_rig"][0]
+    assert p["rms_error_mm"] == pytest.approx(1e3 * p["rms_norm"] * 0.016, rel=1e-6)
+
+
+def test_no_plausible_and_robust_0_tune_on_the_rig_alone(tmp_path, short_scenario):
+    import tomli_w
+
+    from pneuservo.sim.scenario import scenario_to_dict
+
+    rig = _fit(tmp_path / "fit")
+    sc = tmp_path / "short.toml"
+    sc.write_text(tomli_w.dumps(scenario_to_dict(short_scenario)))
+    for extra in (["--no-plausible"], ["--robust", "0"]):
+        out = tmp_path / f"out{len(extra)}"
+        res = run_cli(["tune", "--rig", str(rig), "--scenario", str(sc), *extra, "--trials", "2", "--population", "2",
+                       "--workers", "1", "--no-compare", "--out", str(out)])
+        assert res.exit_code == 0, res.output
+        assert "rig set: the rig alone" in res.stdout
+        assert json.loads((out / "tune_summary.json").read_text())["rigs"] == 1
+
+
+def test_a_report_without_a_plausible_set_is_said_and_left_out(tmp_path, short_scenario):
+    import tomli_w
+
+    from pneuservo.sim.scenario import scenario_to_dict
+
+    rig = _fit(tmp_path / "fit", with_plausible=False)
+    sc = tmp_path / "short.toml"
+    sc.write_text(tomli_w.dumps(scenario_to_dict(short_scenario)))
+    res = run_cli(["tune", "--rig", str(rig), "--scenario", str(sc), "--robust", "2", "--trials", "2",
+                   "--population", "2", "--workers", "1", "--no-compare", "--out", str(tmp_path / "out")])
+    assert res.exit_code == 0, res.output
+    assert "has no plausible set" in res.stdout and "2 rigs: the rig and 1 drawn around it" in res.stdout
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--amplitude", "0.02"], ["--amplitude 0.02 m: must lie in (0, 0.015] m"]),
+    (["--offset", "0.002"], ["--offset 0.002 m: with the amplitude"]),
+    (["--plausible", "PLAIN", "--no-plausible"], ["give one of them"]),
+    (["--plausible", "PLAIN"], ["has no 'plausible' set"]),
+    (["--plausible", "MISSING"], ["no such file"]),
+    (["--plausible", "STALE"], ["belongs to another fit"]),
+])
+def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, args, words):
+    rig = _fit(tmp_path / "fit")
+    plain = _fit(tmp_path / "plain", with_plausible=False).with_name("rig.report.json")
+    stale = tmp_path / "stale.report.json"
+    report = json.loads((tmp_path / "fit" / "rig.report.json").read_text())
+    report["plausible"]["fields"][1]["value"] = 0.9
+    stale.write_text(json.dumps(report))
+    files = {"PLAIN": str(plain), "MISSING": str(tmp_path / "missing.json"), "STALE": str(stale)}
+    out = tmp_path / "out"
+    res = run_cli(["tune", "--rig", str(rig), *(files.get(a, a) for a in args), "--out", str(out)])
+    assert res.exit_code == 2, res.output
+    assert res.stderr.count("\n") == 1 and "Traceback" not in res.output
+    for w in words:
+        assert w in res.stderr, res.stderr
+    assert not out.exists()
