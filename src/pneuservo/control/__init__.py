@@ -10,7 +10,8 @@ Files: ``deadband.py`` (Eq. 9–16, 29), ``adaptive_model.py`` (Eq. 3–8, 21, 2
 ``force_split.py`` (desired chamber forces), ``force_loop.py`` (Eq. 22–24),
 ``controller.py`` (what every controller shares), ``apc_layout.py``, ``apc_config.py``,
 ``apc_kernel.py`` and ``apc.py`` (the paper's controller), ``calibration.py`` (the
-deadband file), ``baselines/`` (PID, PID + fixed deadband inverse, sliding mode).
+deadband file), ``gains_file.py`` (the gains file of ``pneuservo tune``: :func:`load_gains`,
+:func:`save_gains`), ``baselines/`` (PID, PID + fixed deadband inverse, sliding mode).
 """
 
 from ..constants import SAFE_COMMAND
@@ -47,6 +48,7 @@ from .calibration import (
     rig_id,
     save_calibration,
 )
+from .gains_file import GainsFile, load_gains, save_gains
 
 __all__ = [
     "AdaptiveController",
@@ -78,4 +80,7 @@ __all__ = [
     "load_calibration",
     "save_calibration",
     "rig_id",
+    "GainsFile",
+    "load_gains",
+    "save_gains",
 ]

@@ -39,14 +39,15 @@ def _console(stderr: bool = False):
     return Console(stderr=stderr, highlight=False, soft_wrap=True)
 
 
-def _finish(report, what: str) -> None:
-    """Print a run's summary and files; a run that did not complete ends the command with its exit code."""
+def _finish(report, what: str, extra: list[str] = ()) -> None:
+    """Print a run's summary (then the ``extra`` lines) and files; a run that did not complete ends the command
+    with its exit code."""
     from rich.markup import escape
 
     from .status import summary_lines
 
     out = _console()
-    for line in summary_lines(report.summary):
+    for line in [*summary_lines(report.summary), *extra]:
         out.print(escape(line))
     for p in report.files:
         out.print(f"wrote {escape(str(p))}")
@@ -104,22 +105,25 @@ def run(
                                                   "the scenario's controller.")] = None,
     rod_clamped: Annotated[bool, typer.Option("--rod-clamped", help="Valve programme for a clamped rod (blocked = "
                                               "true) on a real rig: confirm the rod is clamped at mid-stroke.")] = False,
+    prediction: Annotated[Optional[Path], typer.Option("--prediction", help="Prediction file of `pneuservo tune` "
+                                                       "(prediction.json; default: the one beside --gains): compare "
+                                                       "the measured RMS error with it after the run.")] = None,
 ) -> None:
     """Run a scenario on the rig of an I/O configuration at its control rate (position, force or calibration),
     or play a valve-command programme open loop (identification excitation: docs/identify.md)."""
-    from ..control import load_calibration
-    from ..control.gains_file import load_gains
+    from ..control import load_calibration, load_gains
     from ..files import check_output_dir
     from ..params import ParameterError
+    from ..sim.own_loop import scenario_on_rig
     from ..sim.programme import is_programme_file
     from ..sim.run import needs_own_learning, resolve_calibration
-    from ..sim.scenario import apply_overrides, builtin_scenario_names, resolve_scenario, with_gains
+    from ..sim.scenario import apply_overrides, builtin_scenario_names, resolve_scenario
     from .session import calibrate_on_rig, run_on_rig
 
     cfg = _io(io, realtime)
     if is_programme_file(scenario):
-        unused = [flag for flag, value in (("--calibration", calibration), ("--set", overrides), ("--gains", gains))
-                  if value]
+        unused = [flag for flag, value in (("--calibration", calibration), ("--set", overrides), ("--gains", gains),
+                                           ("--prediction", prediction)) if value]
         if unused:
             raise ParameterError(f"{unused[0]}: {scenario} is a valve-command programme (open loop, no controller); "
                                  f"{unused[0]} applies to scenarios")
@@ -132,13 +136,11 @@ def run(
     if overrides:
         sc = apply_overrides(sc, list(overrides))
     rig = _rig_of(cfg)
-    if rig is not None and sc.name != "deadband_learning":
-        from ..sim.rig_defaults import rig_scenario
-
-        # a catalogue scenario moves to the rig the [io] table names (docs/tuning.md, "Rig-aware defaults")
-        sc = rig_scenario(sc, rig, move=scenario in builtin_scenario_names())
-    if gains is not None:
-        sc = with_gains(sc, load_gains(gains))
+    gains_file = load_gains(gains) if gains is not None else None
+    # a catalogue scenario moves to the rig the [io] table names (docs/tuning.md, "Rig-aware defaults"), the
+    # gains file on top: the same scenario controller_from_files builds its controller from
+    sc = scenario_on_rig(sc, rig, gains_file, move=scenario in builtin_scenario_names())
+    pred = _prediction(prediction, gains, gains_file, sc)
     out = check_output_dir(out)
     cal = load_calibration(calibration) if calibration is not None else resolve_calibration(sc)
     learn_first = sc.name != "deadband_learning" and needs_own_learning(sc, cal)
@@ -163,8 +165,38 @@ def run(
                                  scenario=_learning_scenario(rig), rig_scenario=sc)
         _finish(learn, "calibration")
         cal = learn.calibration
-    report = run_on_rig(sc, cfg, cal, out, overwrite=force, status=status)
-    _finish(report, "run")
+    report = run_on_rig(sc, cfg, cal, out, overwrite=force, status=status, prediction=pred)
+    compared = report.summary.get("prediction")
+    _finish(report, "run", [compared["line"]] if compared else [])
+
+
+def _prediction(path: Optional[Path], gains: Optional[Path], gains_file, sc):
+    """The prediction the run is compared with (``--prediction``, else ``prediction.json`` beside ``--gains``), read
+    and checked now (a malformed one stops before the run), or None; warns when the scenario's reference differs."""
+    from ..params import ParameterError
+    from .session import load_prediction, prediction_reference_warning
+
+    if path is not None:
+        if gains_file is None:
+            raise ParameterError(f"--prediction {path}: a prediction of `pneuservo tune` is for its gains; give them "
+                                 "with --gains FILE (gains.toml)")
+        if sc.name == "deadband_learning":
+            raise ParameterError("--prediction: the deadband learning has no predicted tracking error")
+    elif gains is not None and sc.name != "deadband_learning" and (gains.parent / "prediction.json").is_file():
+        path = gains.parent / "prediction.json"
+    else:
+        return None
+    pred = load_prediction(path, gains_file.controller)
+    warning = prediction_reference_warning(pred, sc)
+    if warning:
+        _console(stderr=True).print(f"[yellow]{_escape(warning)}[/]")
+    return pred
+
+
+def _escape(text: str) -> str:
+    from rich.markup import escape
+
+    return escape(text)
 
 
 def _check_outputs(out: Path, force: bool, stems: list[str], extra: list[Path]) -> None:
@@ -209,7 +241,8 @@ def _play_programme(path: Path, cfg, out: Path, force: bool, status: bool, rod_c
                                  "was played")
         rod_clamped = True
     rod = "rod clamped at mid-stroke" if programme.blocked else "rod free: it is driven into both end stops"
-    where = f"the simulated rig ({backend})" if cfg.simulated else f"the {backend} rig"
+    where = ("your plant (plant backend)" if backend == "plant" else f"the simulated rig ({backend})"
+             if cfg.simulated else f"the {backend} rig")
     _console().print(f"valve programme {programme.name}: {programme.duration:.1f} s open loop on {where}, {rod}; "
                      "Ctrl-C stops with both valves at 5 V")
     report = play_programme(programme, cfg, out, overwrite=force, status=status, rod_clamped=rod_clamped)

@@ -418,24 +418,29 @@ def calibrate_on_rig(io: IoConfig, out_dir: str | Path | None = None, stem: str 
 
 #: the ``schema`` of the prediction file ``pneuservo tune`` writes beside its gains (``prediction.json``)
 PREDICTION_SCHEMA = "pneuservo.prediction"
-_RANGES = ("rms_error_mm", "chatter_v")  # predicted figures: {"fitted", "low", "high"} each
+_RANGES = ("rms_error_mm", "chatter_v", "saturation")  # predicted figures: {"fitted", "low", "high"} each
 
 
-def _prediction_range(value: Any, where: str) -> dict[str, float]:
+def _prediction_range(value: Any, where: str) -> dict[str, float | None]:
+    """``{"fitted", "low", "high"}``: numbers >= 0, or None where the predicting runs failed (JSON null)."""
     if not isinstance(value, dict):
         raise ParameterError(f"{where}: expected an object with fitted, low, high")
-    out = {}
+    out: dict[str, float | None] = {}
     for key in ("fitted", "low", "high"):
-        v = value.get(key)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
-            raise ParameterError(f"{where}.{key} = {v!r}: expected a finite number >= 0")
-        out[key] = float(v)
-    if not out["low"] <= out["high"]:
+        if key not in value:
+            raise ParameterError(f"{where}: missing key {key!r}")
+        v = value[key]
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0):
+            raise ParameterError(f"{where}.{key} = {v!r}: expected a finite number >= 0 (or null: a failed run)")
+        out[key] = None if v is None else float(v)
+    if out["low"] is not None and out["high"] is not None and not out["low"] <= out["high"]:
         raise ParameterError(f"{where}: low = {out['low']!r} lies above high = {out['high']!r}")
     return out
 
 
 def _prediction_scenarios(value: Any, where: str) -> dict[str, dict[str, Any]]:
+    if value is None and where == "shipped_scenarios":  # a study without the shipped gains' runs
+        return {}
     if not isinstance(value, dict):
         raise ParameterError(f"{where}: expected an object of scenario name -> predicted figures")
     out = {}
@@ -446,10 +451,10 @@ def _prediction_scenarios(value: Any, where: str) -> dict[str, dict[str, Any]]:
         if "rms_error_mm" not in entry:
             raise ParameterError(f"{w}: missing key 'rms_error_mm'")
         e: dict[str, Any] = {k: _prediction_range(entry[k], f"{w}.{k}") for k in _RANGES if k in entry}
-        for key in ("amplitude_m", "offset_m"):
+        for key in ("amplitude_m", "offset_m"):  # null: a reference without one
             v = entry.get(key)
             if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v)):
-                raise ParameterError(f"{w}.{key} = {v!r}: expected a finite number of metres")
+                raise ParameterError(f"{w}.{key} = {v!r}: expected a finite number of metres (or null)")
             e[key] = None if v is None else float(v)
         out[str(name)] = e
     return out
@@ -466,8 +471,9 @@ def load_prediction(path: str | Path, controller: str | None = None) -> dict[str
          "shipped_scenarios": {... the same, for the shipped gains ...}}
 
     ``scenarios`` holds the tuned gains' predicted figures on the fitted rig and their range
-    over the ``rigs`` rigs sampled around it; ``chatter_v``, ``amplitude_m``, ``offset_m`` and
-    ``shipped_scenarios`` may be missing. ``controller`` (the gains file's) must match the
+    over the ``rigs`` rigs of the study (``saturation`` as well); a figure is null where its
+    runs failed; ``chatter_v``, ``saturation``, ``amplitude_m``, ``offset_m`` and
+    ``shipped_scenarios`` may be missing or null, other keys are ignored. ``controller`` (the gains file's) must match the
     prediction's.
 
     Raises
@@ -560,8 +566,16 @@ def prediction_comparison(prediction: dict[str, Any], scenario, metrics: dict[st
     r = entry["rms_error_mm"]
     out.update(found=True, predicted=entry, shipped=prediction["shipped_scenarios"].get(name),
                rigs=prediction["rigs"], warning=prediction_reference_warning(prediction, scenario))
-    rng = f"{_fmt(r['low'])}-{_fmt(r['high'])} mm (fitted rig {_fmt(r['fitted'])} mm)"
+    low, high, fitted = r["low"], r["high"], r["fitted"]
+    fit = f"fitted rig {_fmt(fitted)} mm" if fitted is not None else "the fitted rig's run failed"
     rms = None if not metrics or metrics.get("unit") != "m" else metrics.get("rms_error")
+    if low is None:
+        out.update(measured_rms_error_mm=None if rms is None else float(rms) * 1e3, verdict=None,
+                   line=f"prediction {prediction['path']}: every predicting run of scenario {name!r} failed; no "
+                        "predicted range to compare with")
+        return out
+    # high null: a rig of the set failed (an unbounded error), so the range is open above
+    rng = f"{_fmt(low)}-{_fmt(high)} mm ({fit})" if high is not None else f"{_fmt(low)} mm or more ({fit})"
     if rms is None or not np.isfinite(rms):
         out.update(measured_rms_error_mm=None, verdict=None,
                    line=f"no measured RMS error (the run is too short for its metrics window): no comparison with "
@@ -570,11 +584,11 @@ def prediction_comparison(prediction: dict[str, Any], scenario, metrics: dict[st
     mm = float(rms) * 1e3
     out["measured_rms_error_mm"] = mm
     head = f"measured {_fmt(mm)} mm RMS"
-    if mm > r["high"]:
+    if high is not None and mm > high:
         out["verdict"] = "above"
         out["line"] = (f"{head}: ABOVE the predicted {rng}: the model of the rig misses something; tune on the rig "
                        "(tune --io, docs/tuning.md)")
-    elif mm < r["low"]:
+    elif mm < low:
         out["verdict"] = "below"
         out["line"] = f"{head}: below the predicted {rng}: the rig tracks better than its model predicts"
     else:

@@ -50,6 +50,8 @@ def scenario_metrics(result: SimResult, scenario: Scenario) -> dict[str, Any]:
     # finite: the plant's state, its measurements, the commands and the tracked signals (one sum each:
     # NaN and infinities propagate through it, and physical values cannot overflow it)
     checked = [n for n in (*_FINITE_SIGNALS, y, y_ref) if n in result]
+    if "io_status" in result and not result.metadata["rt"].get("truth", "").startswith("simulated"):
+        checked.remove("v")  # a rig's log: the velocity is unknown, NaN by design (rt/results.py)
     out["finite"] = math.isfinite(float(sum(np.add.reduce(result[n]) for n in checked)))
     # the sample times are checked once, the steady-state window found once (the metric
     # functions of signal_metrics do both per call)
