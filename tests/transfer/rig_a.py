@@ -338,6 +338,10 @@ class RigA:
         p[K_STOP], p[ALPHA_STOP] = 5e9, 0.5
         p[T_LOAD], p[F_LOAD] = step_load_time, step_load_force
         self.params = p
+        #: what a user knows of the rig (SI): for a ``known.toml``
+        self.geometry = {"bore": bore, "rod": rod, "stroke": stroke, "dead_volume_base": dead_volume_base,
+                         "dead_volume_rod": dead_volume_rod, "moving_mass": moving_mass,
+                         "payload_mass": payload_mass, "supply_pressure": supply_pressure}
         self.substeps = int(substeps)
         self.pressure_lag = pressure_lag
         self.noise = (position_noise, pressure_noise) if noise else (0.0, 0.0)

@@ -314,6 +314,10 @@ class RigB:
         p[K1], p[K3], p[C_STOP] = 2e6, 5e13, 2e6
         p[T_LOAD], p[F_LOAD] = step_load_time, step_load_force
         self.params = p
+        #: what a user knows of the rig (SI): for a ``known.toml``
+        self.geometry = {"bore": bore, "rod": rod, "stroke": stroke, "dead_volume_base": dead_volume_base,
+                         "dead_volume_rod": dead_volume_rod, "moving_mass": moving_mass,
+                         "payload_mass": payload_mass, "supply_pressure": supply_pressure}
         self.substeps = int(substeps)
         self.delay_substeps = max(1, round(line_length / SOUND / (self.period / self.substeps)))
         self.delay = self.delay_substeps * self.period / self.substeps

@@ -249,6 +249,10 @@ class RigC:
         p[F0_STOP], p[D0_STOP], p[C_STOP] = 200.0, 1e-4, 500.0
         p[T_LOAD], p[F_LOAD] = step_load_time, step_load_force
         self.params = p
+        #: what a user knows of the rig (SI): for a ``known.toml``
+        self.geometry = {"bore": bore, "rod": rod, "stroke": stroke, "dead_volume_base": dead_volume_base,
+                         "dead_volume_rod": dead_volume_rod, "moving_mass": moving_mass,
+                         "payload_mass": payload_mass, "supply_pressure": supply_pressure}
         self.substeps = int(substeps)
         self.tau_filter = 1.0 / (2 * math.pi * filter_hz)
         self.noise = (position_noise, pressure_noise) if noise else (0.0, 0.0)
