@@ -4,6 +4,10 @@ The fit cannot reproduce them exactly; the report must say how far off it is (th
 NRMSE it states is what the fitted rig really does), and a controller tuned on the fitted rig
 must still do better on the mismatched rig than the shipped gains.
 
+With ``--structure auto`` (the default) the basic fit leaves far more than 10× the noise
+floor, so the extended structure (each valve's flow-law shape and spool bandwidth) is tried
+from its solution, and kept because its held-back error is clearly lower.
+
 The tuner is what ``pneuservo tune --controller pid --rig fitted.toml`` runs
 (:func:`pneuservo.tuning.tune.tune`), with a small budget of trials and one worker.
 """
@@ -65,7 +69,7 @@ def fitted():
     logs = other_logs()
     # a short search: a model that cannot match never reaches the noise floor, so no restarts
     ident = identify(logs, START, settings=FitSettings(starts=4, refine=1, refine_evaluations=4, max_evaluations=8,
-                                                        restarts=0))
+                                                        restarts=0, extended_evaluations=12))
     return logs, ident, fit_report(ident)
 
 
@@ -105,3 +109,31 @@ def test_gains_tuned_on_the_fitted_rig_beat_the_shipped_ones(fitted):
     # the plant's arithmetic changed in the last bits (fused multiply-adds); 0.9 keeps a margin
     # over that spread, and shipped gains or a tuner that does not help give 1.0 or more
     assert tuned < 0.9 * shipped, (tuned, shipped)
+
+
+@pytest.mark.slow
+def test_the_extended_structure_is_chosen_for_other_flow_physics(fitted):
+    _, ident, report = fitted
+    basic, extended = report["structure"]["tried"]
+    assert report["structure"]["chosen"] == ident.structure == "extended" and extended["chosen"]
+    assert basic["unexplained"] > 10  # why it was tried
+    assert extended["held_back_cost"] < 0.9 * basic["held_back_cost"]
+    assert extended["nrmse_worst"]["held"] < basic["nrmse_worst"]["held"]
+    rows = {r["field"]: r for r in report["fields"]}
+    # the isentropic nozzle chokes at 0.528; the fitted ISO 6358 b moves from 0.35 towards it
+    for valve in ("valve_base", "valve_rod"):
+        assert rows[f"{valve}.critical_ratio"]["value"] > 0.4
+    # the verdict is plain about it: the held-back error is still above what gains can be tuned on
+    assert report["verdict"]["level"] == "not good enough" and not report["verdict"]["tunable"]
+
+
+@pytest.mark.slow
+def test_intervals_of_a_poor_fit_stay_in_each_fields_range(fitted):
+    _, ident, report = fitted
+    rows = {r["field"]: r for r in report["fields"]}
+    for f in ident.fields:
+        section, key = f.name.split(".")
+        meta = {g.name: g.metadata for g in dataclasses.fields(getattr(START, section))}[key]
+        row = rows[f.name]
+        if math.isfinite(row["low"]):
+            assert meta["lo"] <= row["low"] <= row["value"] <= row["high"] <= meta["hi"], row
