@@ -132,3 +132,21 @@ def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, args, words):
     for w in words:
         assert w in res.stderr, res.stderr
     assert not out.exists()
+
+
+def test_simulate_with_a_fit_s_report_prints_the_predicted_range(tmp_path):
+    """``simulate NAME --rig fit/rig.toml``: the RMS range over the plausible set, the fitted rig's being the run's."""
+    import re
+
+    rig = _fit(tmp_path / "fit")
+    out = tmp_path / "sim"
+    res = run_cli(["simulate", "position_adaptive", "--rig", str(rig), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    m = re.search(r"plausible set \(4 rigs, .*\): ([0-9.]+) mm on the fitted rig, ([0-9.]+)–([0-9.]+) mm", res.stdout)
+    assert m, res.stdout
+    fitted, low, high = (float(x) for x in m.groups())
+    metrics = json.loads((out / "position_adaptive.metrics.json").read_text())
+    assert fitted == pytest.approx(1e3 * metrics["rms_error"], abs=6e-4) and low <= fitted <= high and low < high
+    plain = _fit(tmp_path / "plain", with_plausible=False)
+    res = run_cli(["simulate", "position_adaptive", "--rig", str(plain), "--out", str(tmp_path / "sim2")])
+    assert res.exit_code == 0 and "plausible set" not in res.stdout

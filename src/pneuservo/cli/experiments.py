@@ -113,6 +113,24 @@ def simulate(
         _print_metrics(metrics)
         for t in targets:
             typer.echo(f"wrote {t}")
+        if rig_file is not None:
+            _print_plausible_range(sc, rig, rig_file, cal if not learn else None)
+
+
+def _print_plausible_range(sc, rig, rig_file, calibration) -> None:
+    """With a fit's report beside the rig: the scenario's RMS over the fit's plausible rigs (docs/tuning.md)."""
+    from ..sim.scenario import Mode
+    from ..tuning.tune import load_plausible, plausible_range, report_beside
+
+    beside = report_beside(rig_file)
+    if sc.mode is not Mode.POSITION or not beside.is_file():
+        return
+    table = load_plausible(beside)
+    if table is None:
+        return
+    r = plausible_range(sc, rig, table, calibration)
+    typer.echo(f"predicted RMS error over the fit's plausible set ({len(r['labels'])} rigs, {beside}): "
+               f"{r['fitted']:.3f} mm on the fitted rig, {r['low']:.3f}–{r['high']:.3f} mm over the set")
 
 
 def _print_metrics(metrics: dict) -> None:

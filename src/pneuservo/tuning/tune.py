@@ -37,7 +37,7 @@ from .study import StudyConfig, StudyOutcome, run_study
 
 __all__ = ["TuneResult", "tuning_scenarios", "tuning_rigs", "calibrate_rigs", "build_objective", "start_values",
            "shipped_values", "evaluate_sets", "tune", "tune_on_rig", "MAX_ROBUST_RIGS", "DEFAULT_PLAUSIBLE_RIGS",
-           "report_beside", "load_plausible", "measure_chatter_limits", "prediction", "rig_set_note"]
+           "report_beside", "load_plausible", "measure_chatter_limits", "prediction", "rig_set_note", "plausible_range"]
 
 #: most rigs one robust study samples (each runs every scenario in every trial)
 MAX_ROBUST_RIGS = 256
@@ -198,6 +198,33 @@ def tuning_rigs(rig: RigParams, robust: int = 0, seed: int = 0, plausible: dict 
     if plausible is not None:
         return plausible_rigs(rig, plausible, robust, seed)
     return rigs_around(rig, robust, seed)
+
+
+def plausible_range(scenario: Any, rig: RigParams, plausible: dict, calibration: Any = None,
+                    n: int = DEFAULT_PLAUSIBLE_RIGS, seed: int = 0, workers: int | None = None) -> dict[str, Any]:
+    """A position scenario (as run: moved to ``rig``, with its gains) on each rig of the fit's plausible set.
+
+    Each rig runs with ``calibration`` (the one the real rig runs with) or, where the scenario
+    learns its own deadband, with its own learned by the rig-aware programme. Returns
+    ``{"labels": [...], "rms_error_mm": [...], "chatter_v": [...], "low", "high", "fitted"}`` (RMS in
+    mm over the steady-state window; a failed run's figure is inf).
+    """
+    from ..sim.batch import Variant, run_batch
+    from ..sim.run import needs_own_learning
+    from ..sim.scenario import Mode
+
+    if scenario.mode is not Mode.POSITION:
+        raise ParameterError(f"plausible range: {scenario.name!r} is a {scenario.mode.value} scenario; the range is of "
+                             "position tracking")
+    rigs = tuning_rigs(rig, n, seed, plausible)
+    cals = calibrate_rigs(rigs) if needs_own_learning(scenario, calibration) else (calibration,) * len(rigs)
+    variants = [Variant(scenario, rig_base=r, calibration=c, description={"rig": i})
+                for i, (r, c) in enumerate(zip(rigs, cals))]
+    rows = sorted(run_batch(variants, metrics=tuning_metrics, workers=workers).rows, key=lambda r: r["rig"])
+    rms = [_finite_or_inf(r, "rms_error", 1e3) for r in rows]
+    return {"labels": list(_rig_labels(len(rigs), True)), "rms_error_mm": rms,
+            "chatter_v": [float(r.get("chatter", math.nan)) for r in rows],
+            "fitted": rms[0], "low": min(rms), "high": max(rms)}
 
 
 def rig_set_note(rigs: Sequence[RigParams], plausible: bool, source: Any = None) -> str:
