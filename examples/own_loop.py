@@ -1,29 +1,36 @@
-"""A hand-written 1 kHz loop: the paper's controller driving the simulated rig sample by sample.
+"""A hand-written 1 kHz loop: the paper's controller, built from the workflow's files, driving a rig sample by sample.
 
 This is the shape of a real-time loop on hardware: read the sensors, call
-``AdaptiveController.step`` once, write the two valve voltages. Here the "hardware" is
-pneuservo's own plant model (``Rig.step`` advances it by one control period), so the
-example runs anywhere. Run: ``python examples/own_loop.py``.
+``ctrl.step`` once, write the two valve voltages. The controller comes from the files
+the workflow writes (``controller_from_files``: the rig, the gains of ``pneuservo tune``,
+the calibration of ``pneuservo calibrate``), so it is the controller ``pneuservo run``
+would use. Here the "hardware" is pneuservo's own plant model (``Rig.step`` advances it by
+one control period), so the example runs anywhere. Run: ``python examples/own_loop.py``.
 """
 
 import math
+import tempfile
+from pathlib import Path
 
 import numpy as np
 
-from pneuservo.control import AdaptiveController
+from pneuservo.control import save_calibration
 from pneuservo.layouts import RigState
 from pneuservo.plant import Rig, default_rig
-from pneuservo.sim.run import learn_deadband
+from pneuservo.rt import IoConfig, calibrate_on_rig, controller_from_files
 
 
 def main(duration: float = 3.0) -> float:
     rig_params = default_rig()
     rig = Rig(rig_params)
-    # calibrate first (paper §4.1): learn the deadband in force control, then freeze it
-    calibration, _ = learn_deadband(rig_base=rig_params)
-    ctrl = AdaptiveController(cylinder=rig_params.cylinder)
-    ctrl.apply_calibration(calibration)
-    ctrl.freeze_deadband()
+    with tempfile.TemporaryDirectory() as folder:
+        # 1. calibrate (paper §4.1): the deadband learning on the rod clamped at mid-stroke, here on the simulated
+        #    rig; on hardware: `pneuservo calibrate --io io.toml --out deadband.toml`
+        report = calibrate_on_rig(IoConfig(), install_signals=False)
+        calibration = save_calibration(report.calibration, Path(folder) / "deadband.toml")
+        # 2. the controller of `pneuservo run --calibration deadband.toml`: deadband applied and frozen, b0 and
+        #    Θ adapting; with your rig and tuned gains: controller_from_files("rig.toml", "gains.toml", ...)
+        ctrl = controller_from_files(rig=None, gains=None, calibration=calibration)
 
     x = rig.initial_state(position=0.0254, p1=2.1e5, p2=2.1e5)
     period = rig_params.control_period

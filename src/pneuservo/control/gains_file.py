@@ -1,5 +1,9 @@
 """Tuned gains as a file: what ``pneuservo tune`` writes and ``--gains FILE`` reads.
 
+:func:`load_gains`, :func:`save_gains` and :class:`GainsFile` are exported by
+:mod:`pneuservo.control`; ``pneuservo.sim.own_loop.controller_from_files`` builds a run's
+controller from a gains file (with the rig and the calibration) for one's own loop.
+
 Layout (TOML)::
 
     schema = "pneuservo.gains"
