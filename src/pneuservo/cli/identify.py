@@ -141,10 +141,9 @@ def identify_command(
         ident = identify(measured, rig, choice.fit, FitSettings(holdout=holdout, starts=starts, seed=seed),
                          progress=typer.echo, structure=structure, extension=choice.extension, held=choice.held)
         paths = write_outputs(ident, out, overwrite=force)
-        report = fit_report(ident)
-        _print_summary(report)
         for p in paths.values():
             typer.echo(f"wrote {p}")
+        _print_summary(fit_report(ident))  # the verdict last, where it is seen
 
 
 def _print_summary(report: dict) -> None:
@@ -157,8 +156,8 @@ def _print_summary(report: dict) -> None:
         if "cost" in row:
             console.print(f"structure {row['name']}: {row['unexplained']:.1f}× the noise fitted, worst NRMSE "
                           f"{100 * row['nrmse_worst']['fit']:.2f} % fitted, {100 * row['nrmse_worst']['held']:.2f} % "
-                          "held back" + (" (chosen)" if row["chosen"] else ""))
-    console.print(f"structure: {st['chosen']} ({st['reason']})")
+                          "held back", markup=False, highlight=False)
+    console.print(f"chosen structure: {st['chosen']} ({st['reason']})", markup=False, highlight=False)
     errors = Table(title="normalised RMS error (RMS / measured range)")
     for col in ("log", "signal", "fitted", "held back"):
         errors.add_column(col)

@@ -9,9 +9,9 @@ is the user's guide.
 * :mod:`~pneuservo.identify.logs` — reading and checking Parquet and CSV logs;
 * :mod:`~pneuservo.identify.excitation` — the recommended blocked-rod and free-rod programmes;
 * :mod:`~pneuservo.identify.replay` — the logged commands replayed on many candidate rigs at once;
-* :mod:`~pneuservo.identify.fields` — the fitted fields, their search coordinates and bounds;
-* :mod:`~pneuservo.identify.fit` — the optimiser (:func:`identify`);
-* :mod:`~pneuservo.identify.report` — errors, confidence intervals, undetermined fields, overlays, files;
+* :mod:`~pneuservo.identify.fields` — the fitted fields (which ones: :func:`fit_fields`), their search coordinates and bounds;
+* :mod:`~pneuservo.identify.fit` — the optimiser and the model structure (:func:`identify`);
+* :mod:`~pneuservo.identify.report` — errors, confidence intervals, undetermined fields, verdict, plausible rigs, overlays, files;
 * :mod:`~pneuservo.identify.bench` — the speed and recovery benchmark.
 
 Quick use::
@@ -23,11 +23,11 @@ Quick use::
 """
 
 from .excitation import Programme, blocked_programme, free_programme, load_programme, recommended_programmes
-from .fields import DEFAULT_FIELDS, fittable_names
+from .fields import DEFAULT_FIELDS, EXTENDED_FIELDS, FieldChoice, fit_fields, fittable_names
 from .fit import FitSettings, Identification, identify
 from .logs import ColumnMap, MeasuredLog, load_column_map, read_log
 from .report import fit_report, report_markdown, write_outputs
 
 __all__ = ["identify", "Identification", "FitSettings", "read_log", "load_column_map", "ColumnMap", "MeasuredLog",
-           "DEFAULT_FIELDS", "fittable_names", "fit_report", "report_markdown", "write_outputs", "Programme",
+           "DEFAULT_FIELDS", "EXTENDED_FIELDS", "FieldChoice", "fit_fields", "fittable_names", "fit_report", "report_markdown", "write_outputs", "Programme",
            "blocked_programme", "free_programme", "recommended_programmes", "load_programme"]

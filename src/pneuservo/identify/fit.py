@@ -31,6 +31,16 @@ The Jacobian is by forward differences, one column per field, every column a lan
 same vectorised batch as the base point. Fields the logs do not move at all (a zero
 Jacobian column: the moving mass in a blocked-rod log) are held at the start and named.
 
+Model structure (``structure`` of :func:`identify`): the *basic* structure fits the fields
+asked for, with each valve's ISO 6358 flow-law shape (critical ratio b, subsonic index m)
+and spool bandwidth at their start values. A rig whose valves follow another law cannot be
+followed by it; when the basic fit leaves more than :data:`STRUCTURE_TRIGGER` times the noise
+floor, ``auto`` fits the *extended* structure, which also frees those fields
+(:data:`~pneuservo.identify.fields.EXTENDED_FIELDS`, less any the user holds), from the basic
+solution with no new first guesses and a budget of ``extended_evaluations``, and keeps it only
+when its held-back cost is lower by :data:`STRUCTURE_MARGIN` or more (more fields always lower
+the fitted cost; the held-back data were never fitted).
+
 Held-back data: every log is cut into blocks of ``holdout_block`` seconds and every
 ``round(1/holdout)``-th block is not fitted; the replay runs through it and its error is
 reported separately (:mod:`pneuservo.identify.report`).

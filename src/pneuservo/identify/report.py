@@ -12,7 +12,7 @@
   approximate: the linearisation holds near the solution, and a model error makes the
   residuals neither white nor AR(1).
 * **Unexplained error**: the fitted cost over the cost the sensors' noise alone would leave
-  (``identify/fit.py``, from the logs' second differences); above :data:`UNEXPLAINED` the
+  (``identify/fit.py``, from the logs' third differences); above :data:`UNEXPLAINED` the
   report says the model does not match (or the search stopped in a local minimum), and that
   the intervals then understate the uncertainty.
 * **Determination** of each field: ``determined`` when the interval's half-width is at
@@ -20,6 +20,13 @@
   ``poorly determined`` up to :data:`POORLY_DETERMINED`, else ``not determined``; a field
   the logs did not move at all is ``not determined`` too, and a pair correlated beyond
   :data:`CONFOUNDED` is named.
+
+* **Verdict** (:func:`verdict`): ``good`` / ``usable`` / ``not good enough`` to tune on, from
+  the unexplained error and the worst held-back NRMSE (:data:`GOOD_UNEXPLAINED`,
+  :data:`GOOD_HELD_RATIO`, :data:`NOT_GOOD_NRMSE`, :data:`NOT_GOOD_UNEXPLAINED`).
+* **Plausible rigs** (:func:`plausible_set`): the fitted fields and a covariance in
+  c = ln(value) (log fields) or c = value, the fit's own widened by
+  :func:`plausible_inflation`, from which robust tuning draws rigs.
 
 :func:`fit_report` collects it all as a dict (the JSON file); :func:`report_markdown`
 renders it; :func:`overlay_figure` draws measured, starting-rig and fitted signals of one
@@ -58,7 +65,7 @@ MATCHED = 3.0
 #: about 2×, MATCHED) ...
 GOOD_UNEXPLAINED = MATCHED
 #: ... and its worst held-back NRMSE is at most this multiple of its worst fitted one (on pneuservo's
-#: own plant the six seeded draws of docs/identify.md held back 0.7-1.8× the fitted NRMSE)
+#: own plant the six seeded draws of docs/identify.md held back 0.6-1.8× the fitted NRMSE)
 GOOD_HELD_RATIO = 2.0
 #: verdict "not good enough to tune on": a worst held-back NRMSE above this fraction of a signal's
 #: range. Fits of pneuservo's own plant that bring every field back within 10 % hold back well
@@ -291,8 +298,7 @@ def verdict(unexplained: float, nrmse_worst: dict[str, float]) -> dict[str, Any]
     if bad:
         return {"tunable": False, "level": "not good enough",
                 "reason": " and ".join(bad) + "; gains tuned on it may fail on "
-                          "the rig. Look at the overlays, record more or other logs (or try --structure extended), "
-                          f"or {commission}."}
+                          f"the rig. Look at the overlays, record more or other logs, or {commission}."}
     close = math.isfinite(held) and math.isfinite(fitted) and held <= GOOD_HELD_RATIO * fitted
     if math.isfinite(unexplained) and unexplained <= GOOD_UNEXPLAINED and close:
         return {"tunable": True, "level": "good",
