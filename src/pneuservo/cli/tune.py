@@ -69,6 +69,7 @@ def tune(
     backend: Annotated[Backend, typer.Option("--backend", help="Where each batch of trials runs: local (process pool) or dask (needs --scheduler).")] = Backend.LOCAL,
     scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address, e.g. tcp://host:8786.")] = None,
     calibration: Annotated[Optional[Path], typer.Option("--calibration", help="With --io: the rig's deadband calibration (pneuservo calibrate --io).")] = None,
+    gains: Annotated[Optional[Path], typer.Option("--gains", help="With --io: refine these gains (gains.toml of a simulated study) on the rig, each box ×/÷ 1.5 about them; the file written is the best measured of the trials and the shipped gains.")] = None,
     rest: Annotated[float, typer.Option("--rest", help="With --io: seconds between experiments (valves at 5 V).")] = 2.0,
     compare: Annotated[bool, typer.Option("--compare/--no-compare", help="Run the shipped, starting and tuned gains once more on every scenario for the report's table.")] = True,
     out: Annotated[Path, typer.Option("--out", help="Output folder: gains.toml, history and importance PNGs, summary (Markdown, JSON), the study journal.")] = Path("out/tune"),
@@ -86,6 +87,9 @@ def tune(
             raise ParameterError("--io tunes on the rig its file names; --rig is for a simulated rig (give one)")
         if io is None and (calibration is not None):
             raise ParameterError("--calibration is for --io (on a simulated rig each rig's deadband is learned first)")
+        if io is None and gains is not None:
+            raise ParameterError("--gains is for --io (a refinement on the real rig); a simulated study starts from "
+                                 "the rig's starting and the shipped gains")
         if plausible is not None and no_plausible:
             raise ParameterError("--plausible FILE and --no-plausible: give one of them")
         if io is not None and plausible is not None:
@@ -126,7 +130,8 @@ def tune(
         try:
             result = _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robust_seed, aggregate,
                           percentile, as_written, compare, calibration, rest, out,
-                          plausible=plausible, no_plausible=no_plausible, amplitude=amplitude, offset=offset)
+                          plausible=plausible, no_plausible=no_plausible, amplitude=amplitude, offset=offset,
+                          gains=gains)
         except ParameterError:
             if made_out and out.is_dir() and not any(out.iterdir()):
                 out.rmdir()  # a refused study (e.g. another objective's in --storage) leaves nothing behind
@@ -162,7 +167,8 @@ def _plausible_set(rig_file, plausible, no_plausible):
 
 
 def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robust_seed, aggregate, percentile,
-         as_written, compare, calibration, rest, out, plausible=None, no_plausible=False, amplitude=None, offset=None):
+         as_written, compare, calibration, rest, out, plausible=None, no_plausible=False, amplitude=None, offset=None,
+         gains=None):
     """The study of ``tune`` (simulated, or on the rig of ``--io``): its TuneResult."""
     from ..params import ParameterError
 
@@ -179,11 +185,19 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
 
         load_io_config(io)  # a bad [io] table fails before anything is written
         cal = load_calibration(calibration) if calibration is not None else None
+        given = None
+        if gains is not None:
+            from ..control.gains_file import load_gains
+
+            given = load_gains(gains)
+            if given.controller != controller.value:
+                raise ParameterError(f"--gains {gains}: the file is for controller {given.controller!r}; give "
+                                     f"--controller {given.controller} or a file for {controller.value!r}")
         out.mkdir(parents=True, exist_ok=True)
         with _bar(cfg.trials, controller.value, simulated=False) as report:
             result = tune_on_rig(io, cal, controller.value, cfg, scenarios=names or ("position_adaptive",),
                                  params=dims, move=not as_written, rest=number("--rest", rest, 0.0, 600.0, "s"),
-                                 amplitude=amplitude, offset=offset, progress=report)
+                                 amplitude=amplitude, offset=offset, gains=given, progress=report)
     else:
         from ..tuning.objective import DEFAULT_SCENARIOS
         from ..tuning.tune import DEFAULT_PLAUSIBLE_RIGS, MAX_ROBUST_RIGS, rig_set_note, tuning_rigs, tuning_scenarios
@@ -258,6 +272,10 @@ def _print_table(result) -> None:
     if not c:
         o = result.outcome
         Console().print(f"best trial {o.best_trial}: cost {o.best_cost:.5g} ({o.trials_done} trials)")
+        m = getattr(result, "measured", None)
+        if m:
+            Console().print(f"shipped gains measured on the rig: cost {m['shipped_cost']:.5g}; gains.toml holds the "
+                            f"{m['written']} gains", highlight=False)
         return
     labels = [k for k in ("shipped", "start", "tuned") if k in c]
     table = Table(title=f"{result.controller}: RMS error, % of peak-to-peak ({result.outcome.trials_done} trials, "

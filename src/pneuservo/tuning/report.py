@@ -155,6 +155,7 @@ def summary(result: Any) -> dict[str, Any]:
         "space": [{"name": d.name, "section": d.section, "lo": d.lo, "hi": d.hi, "log": d.log,
                    "unit": _unit(result.controller, d.name, d.section)} for d in result.space],
         "values": result.values, "comparison": result.comparison, "importances": o.importances,
+        "measured_on_rig": getattr(result, "measured", {}) or None,
     }
 
 
@@ -171,6 +172,11 @@ def render_summary(result: Any) -> str:
     agg = f" (trial cost: {s['aggregate']}" + (f", p{s['percentile']:g})" if s["aggregate"] == "percentile" else ")")
     where = s["rig_set"] + (agg if s["rigs"] > 1 else "")
     lines += ["", f"Scenarios: {', '.join(s['scenarios'])}, on {where}. {s['rig']}".rstrip(), ""]
+    m = s.get("measured_on_rig")
+    if m:
+        lines += [f"Refined on the rig: best trial measured {m['best_trial_cost']:.5g}, shipped gains measured "
+                  f"{m['shipped_cost']:.5g}; gains.toml holds the {m['written']} gains (boxes ×/÷ "
+                  f"{m['trust_factor']:g} about the given ones).", ""]
     lines += ["## Gains", "", "| gain | unit | box | shipped | start (rig) | tuned |", "|---|---|---|---|---|---|"]
     v = s["values"]
     for d in s["space"]:

@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+import numpy as np
+
 from ..params import ParameterError
 from ..plant.rig_params import RigParams
 from .objective import DEFAULT_SCENARIOS, FAIL_COST, Objective, run_cost, tuning_metrics
@@ -37,12 +39,15 @@ from .study import StudyConfig, StudyOutcome, run_study
 
 __all__ = ["TuneResult", "tuning_scenarios", "tuning_rigs", "calibrate_rigs", "build_objective", "start_values",
            "shipped_values", "evaluate_sets", "tune", "tune_on_rig", "MAX_ROBUST_RIGS", "DEFAULT_PLAUSIBLE_RIGS",
-           "report_beside", "load_plausible", "measure_chatter_limits", "prediction", "rig_set_note", "plausible_range"]
+           "report_beside", "load_plausible", "measure_chatter_limits", "prediction", "rig_set_note", "plausible_range",
+           "trust_space", "gains_values", "TRUST_FACTOR"]
 
 #: most rigs one robust study samples (each runs every scenario in every trial)
 MAX_ROBUST_RIGS = 256
 #: rigs of the plausible set when the rig has a fit's report and ``robust`` is not given (the fitted one counts)
 DEFAULT_PLAUSIBLE_RIGS = 4
+#: a refinement on the real rig searches each value within this factor either side of the given gains
+TRUST_FACTOR = 1.5
 
 
 @dataclass
@@ -61,6 +66,7 @@ class TuneResult:
     rig_note: str = ""
     rig: RigParams | None = None
     rig_set: str = ""
+    measured: dict[str, Any] = field(default_factory=dict)
 
     @property
     def improved(self) -> bool:
@@ -477,9 +483,46 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
     return result
 
 
+def gains_values(controller: str, rig: RigParams, gains: Any, space: Sequence[Dimension]) -> dict[str, float]:
+    """The values of a gains file (:class:`~pneuservo.control.gains_file.GainsFile`) for each dimension of
+    ``space``; a value the file leaves out is the rig's starting one."""
+    if gains.controller != controller:
+        raise ParameterError(f"--gains: the file is for controller {gains.controller!r}, the study tunes {controller!r}")
+    start = start_values(controller, rig, space)
+    out = {}
+    for d in space:
+        table = gains.baseline if controller != "apc" else gains.settings if d.section == "settings" else gains.gains
+        out[d.name] = float(table.get(d.name, start[d.name]))
+    return out
+
+
+def trust_space(controller: str, space: Sequence[Dimension], values: dict[str, float],
+                factor: float = TRUST_FACTOR) -> tuple[Dimension, ...]:
+    """Each dimension of ``space`` narrowed to ``values`` ×/÷ ``factor`` (log-uniform), within the field's allowed
+    range: the trust region of a refinement on the real rig."""
+    from .space import _fields
+
+    if not (math.isfinite(factor) and factor > 1.0):
+        raise ParameterError(f"trust region factor {factor!r}: must be a number > 1")
+    fields = _fields(controller)
+    out = []
+    for d in space:
+        v = float(values[d.name])
+        if not v > 0.0:  # a value of 0 has no ×/÷ neighbourhood: keep the default box
+            out.append(d)
+            continue
+        meta = fields[d.name][1].metadata
+        lo, hi = v / factor, v * factor
+        lo = max(lo, float(np.nextafter(meta["lo"], math.inf)) if meta["lo_open"] else meta["lo"])
+        hi = min(hi, float(np.nextafter(meta["hi"], -math.inf)) if meta["hi_open"] else meta["hi"])
+        out.append(Dimension(d.name, d.section, lo, hi, log=True))
+    return tuple(out)
+
+
 def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config: StudyConfig | None = None, *,
                 scenarios: Sequence[Any] = ("position_adaptive",), params: Sequence[Dimension] = (),
                 move: bool = True, rest: float = 2.0, amplitude: float | None = None, offset: float | None = None,
+                gains: Any = None, trust: float = TRUST_FACTOR,
                 progress: Callable[[str, int, int, float], Any] | None = None,
                 run: Callable[..., Any] | None = None) -> TuneResult:
     """Tune on the rig of an I/O file: each trial one bounded experiment per scenario through the runtime.
@@ -490,6 +533,14 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     (a real rig's experiment is not repeated behind the user's back). ``rest`` s separates
     experiments (both valves at 5 V). ``amplitude``, ``offset``: :func:`tuning_scenarios`. ``run``
     replaces :func:`pneuservo.rt.session.run_on_rig` (tests).
+
+    With ``gains`` (a :class:`~pneuservo.control.gains_file.GainsFile`, e.g. tuned on a model of the
+    rig) the study refines them: the scenarios run with the file's gains and settings, every box is
+    ``trust`` ×/÷ about the file's value (:func:`trust_space`; ``params`` still replace boxes), the
+    first trial is the file's gains, and the shipped gains are measured once before the study (every
+    run of the command; not a trial of the budget). ``result.values["tuned"]`` is then the best
+    *measured* of the study's trials and the shipped gains (``result.measured`` says which), so the
+    gains file written is never worse on the rig than the shipped gains as measured.
     """
     from ..plant.rig_params import default_rig, load_rig
     from ..rt.config import load_io_config
@@ -503,8 +554,16 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     if not (math.isfinite(rest) and 0.0 <= rest <= 600.0):
         raise ParameterError(f"--rest {rest!r} s: must lie in [0, 600]")
     config = StudyConfig(trials=20, population=1) if config is None else dataclasses.replace(config, population=1)
-    space = apply_dimensions(default_space(controller, rig), params)
+    space = default_space(controller, rig)
     scs = tuning_scenarios(controller, rig, scenarios, move, amplitude, offset)
+    given = None
+    if gains is not None:
+        from ..sim.scenario import with_gains
+
+        given = gains_values(controller, rig, gains, space)
+        space = trust_space(controller, space, given, trust)
+        scs = tuple(with_gains(sc, gains) for sc in scs)
+    space = apply_dimensions(space, params)
     objective = Objective(controller, scs, tuple(1.0 for _ in scs), (rig,), (calibration,),
                           names=tuple(sc.name for sc in scs))
     runner = run_on_rig if run is None else run
@@ -524,14 +583,25 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
             out[trial] = (sum(costs) / len(costs), [costs])
         return out
 
+    shipped = shipped_values(controller, space)
+    measured: dict[str, Any] = {}
+    if given is not None:  # the reference the written gains must not be worse than, measured on this rig
+        measured["shipped_cost"] = evaluate([(-1, values_to_overrides(space, shipped))])[-1][0]
+    start = given if given is not None else start_values(controller, rig, space)
     trial_progress = None if progress is None else (lambda d, n, best: progress("trials", d, n, best))
-    outcome = run_study(objective, space, config, start=start_values(controller, rig, space),
-                        progress=trial_progress, evaluate=evaluate, requeue_interrupted=False,
-                        context={"io": cfg})  # its safety limits decide which trials trip
+    outcome = run_study(objective, space, config, start=start, progress=trial_progress, evaluate=evaluate,
+                        requeue_interrupted=False, context={"io": cfg})  # its safety limits decide which trials trip
     result = TuneResult(controller, outcome, tuple(space), objective, objective.names, config=config,
                         rig_note=f"On the rig of {io_path}, one experiment per trial and scenario.", rig=rig)
-    result.values = {"shipped": shipped_values(controller, space), "start": start_values(controller, rig, space),
-                     "tuned": dict(outcome.best_values)}
+    tuned = dict(outcome.best_values)
+    if given is not None:
+        measured["best_trial_cost"] = outcome.best_cost
+        if not outcome.best_cost <= measured["shipped_cost"]:
+            tuned = dict(shipped)
+        measured["written"] = "tuned" if tuned == dict(outcome.best_values) else "shipped"
+        measured["trust_factor"] = float(trust)
+    result.values = {"shipped": shipped, "start": dict(start), "tuned": tuned}
+    result.measured = measured
     return result
 
 

@@ -1,0 +1,89 @@
+"""``tune --io --gains``: a refinement on the rig (the ``sim`` backend here) in a trust region about given gains."""
+
+import json
+
+import pytest
+
+from cli_runner import run_cli
+from pneuservo.control import ApcGains
+from pneuservo.control.gains_file import GainsFile, load_gains, save_gains
+from pneuservo.params import ParameterError, to_dict
+from pneuservo.plant.rig_params import default_rig
+from pneuservo.sim.scenario import scenario_to_dict
+from pneuservo.tuning.space import default_space
+from pneuservo.tuning.tune import TRUST_FACTOR, shipped_values, trust_space
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory, short_scenario):
+    import tomli_w
+
+    d = tmp_path_factory.mktemp("refine")
+    sc = d / "short_sine.toml"
+    sc.write_text(tomli_w.dumps(scenario_to_dict(short_scenario)))
+    io = d / "io.toml"
+    io.write_text('[io]\nbackend = "sim"\n[io.sim]\nrealtime = false\n')
+    cal = d / "deadband.toml"
+    assert run_cli(["calibrate", "--out", str(cal)]).exit_code == 0
+    return d, sc, io, cal
+
+
+def _gains_file(path, **changes):
+    g = to_dict(ApcGains())
+    g.update(changes)
+    return save_gains(GainsFile("apc", gains=g, note="given"), path)
+
+
+def _refine(setup, gains, out, trials=3):
+    d, sc, io, cal = setup
+    return run_cli(["tune", "--io", str(io), "--calibration", str(cal), "--gains", str(gains), "--scenario", str(sc),
+                    "--trials", str(trials), "--rest", "0", "--out", str(out)])
+
+
+def test_the_boxes_are_a_trust_region_about_the_given_gains():
+    space = default_space("apc", default_rig())
+    given = {d.name: 2.0 * (d.lo * d.hi) ** 0.5 for d in space}
+    for d in trust_space("apc", space, given):
+        assert d.lo == pytest.approx(given[d.name] / TRUST_FACTOR) and d.hi == pytest.approx(given[d.name] * TRUST_FACTOR)
+    with pytest.raises(ParameterError, match="must be a number > 1"):
+        trust_space("apc", space, given, 1.0)
+
+
+def test_refining_starts_from_the_given_gains_and_writes_the_best_measured(setup, tmp_path):
+    given = _gains_file(tmp_path / "given.toml", k=4.0, lam=180.0)
+    out = tmp_path / "out"
+    res = _refine(setup, given, out)
+    assert res.exit_code == 0, res.output
+    s = json.loads((out / "tune_summary.json").read_text())
+    box = {d["name"]: d for d in s["space"]}
+    assert box["k"]["lo"] == pytest.approx(4.0 / 1.5) and box["k"]["hi"] == pytest.approx(4.0 * 1.5)
+    assert s["values"]["start"]["k"] == 4.0 and s["values"]["start"]["lam"] == 180.0
+    m = s["measured_on_rig"]
+    assert m["written"] in ("tuned", "shipped") and min(m["best_trial_cost"], m["shipped_cost"]) < 0.1
+    written = load_gains(out / "gains.toml").gains
+    if m["written"] == "tuned":
+        assert m["best_trial_cost"] <= m["shipped_cost"]
+        assert written["k"] == pytest.approx(s["values"]["tuned"]["k"])
+    assert "shipped gains measured on the rig" in res.stdout
+
+
+def test_given_gains_worse_than_the_shipped_ones_leave_the_shipped_ones_written(setup, tmp_path):
+    """Given gains whose whole trust region limit-cycles (G_f 10 × the shipped): the shipped gains are written."""
+    given = _gains_file(tmp_path / "bad.toml", g_f=1.5)
+    out = tmp_path / "out"
+    res = _refine(setup, given, out, trials=2)
+    assert res.exit_code == 0, res.output
+    m = json.loads((out / "tune_summary.json").read_text())["measured_on_rig"]
+    assert m["shipped_cost"] < m["best_trial_cost"] and m["written"] == "shipped"
+    written = load_gains(out / "gains.toml").gains
+    shipped = shipped_values("apc", default_space("apc", default_rig()))
+    assert all(written[k] == pytest.approx(v) for k, v in shipped.items())
+
+
+def test_gains_without_io_and_for_another_controller_are_refused(setup, tmp_path):
+    d, sc, io, cal = setup
+    given = _gains_file(tmp_path / "g.toml")
+    res = run_cli(["tune", "--gains", str(given), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "--gains is for --io" in res.stderr and not (tmp_path / "o").exists()
+    res = run_cli(["tune", "--io", str(io), "--controller", "pid", "--gains", str(given), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "the file is for controller 'apc'" in res.stderr and not (tmp_path / "o").exists()
