@@ -352,3 +352,35 @@ def test_controller_from_files_refuses_what_does_not_fit(tmp_path):
     from pneuservo.control import MODE_NET_FORCE
 
     assert controller_from_files(mode="force_net").mode == MODE_NET_FORCE
+
+
+def test_a_prediction_of_one_rig_has_no_range_and_equal_up_to_rounding_is_inside():
+    from pneuservo.rt.session import prediction_comparison
+
+    doc = prediction_doc(rms_error_mm={"fitted": 0.33, "low": 0.33, "high": 0.33})
+    pred = {"path": "p.json", "controller": "apc", "rigs": 1, "scenarios": doc["scenarios"], "shipped_scenarios": {}}
+    sc = short_position()
+    out = prediction_comparison(pred, sc.replace(name="position_adaptive"), {"unit": "m", "rms_error": 0.33e-3})
+    assert out["verdict"] == "inside" and "the predicted 0.33 mm (one rig, no range" in out["line"]
+    out = prediction_comparison(pred, sc.replace(name="position_adaptive"), {"unit": "m", "rms_error": 0.34e-3})
+    assert out["verdict"] == "above"
+
+
+@pytest.mark.slow
+def test_tune_writes_the_prediction_run_reads(tmp_path):
+    """The two sides of prediction.json: a simulated study's file, read by `run --gains` beside it; the run on the
+    sim backend is the study's comparison run of the tuned gains, so it lies inside."""
+    short = tmp_path / "short.toml"
+    short.write_text('name = "short_sine"\nmode = "position"\nduration = 1.0\nmetrics_start = 0.5\n'
+                     'calibration = "learn"\n[reference]\nkind = "sine"\namplitude = 0.01\noffset = 0.0254\n'
+                     'frequency = 2.0\n')
+    res = run_cli(["tune", "--scenario", short, "--trials", "2", "--population", "2", "--workers", "1",
+                   "--out", tmp_path / "tune"])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "tune" / "prediction.json").exists()
+    res = run_cli(["run", short, "--io", EXAMPLES / "io_sim.toml", "--gains", tmp_path / "tune" / "gains.toml",
+                   "--out", tmp_path / "out", "--no-status"])
+    assert res.exit_code == 0, res.output
+    summary = json.loads((tmp_path / "out" / "short_sine_summary.json").read_text())
+    assert summary["prediction"]["found"] and summary["prediction"]["verdict"] == "inside", summary["prediction"]
+    assert summary["prediction"]["line"] in res.stdout

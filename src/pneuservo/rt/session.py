@@ -575,7 +575,12 @@ def prediction_comparison(prediction: dict[str, Any], scenario, metrics: dict[st
                         "predicted range to compare with")
         return out
     # high null: a rig of the set failed (an unbounded error), so the range is open above
-    rng = f"{_fmt(low)}-{_fmt(high)} mm ({fit})" if high is not None else f"{_fmt(low)} mm or more ({fit})"
+    if high is None:
+        rng = f"{_fmt(low)} mm or more ({fit})"
+    elif high == low:  # a prediction on one rig: no range
+        rng = f"{_fmt(low)} mm (one rig, no range: tune --robust gives one)"
+    else:
+        rng = f"{_fmt(low)}-{_fmt(high)} mm ({fit})"
     if rms is None or not np.isfinite(rms):
         out.update(measured_rms_error_mm=None, verdict=None,
                    line=f"no measured RMS error (the run is too short for its metrics window): no comparison with "
@@ -584,11 +589,12 @@ def prediction_comparison(prediction: dict[str, Any], scenario, metrics: dict[st
     mm = float(rms) * 1e3
     out["measured_rms_error_mm"] = mm
     head = f"measured {_fmt(mm)} mm RMS"
-    if high is not None and mm > high:
+    slack = 1e-9 * mm  # the same run repeated: equal up to rounding, not outside
+    if high is not None and mm > high + slack:
         out["verdict"] = "above"
         out["line"] = (f"{head}: ABOVE the predicted {rng}: the model of the rig misses something; tune on the rig "
                        "(tune --io, docs/tuning.md)")
-    elif mm < low:
+    elif mm < low - slack:
         out["verdict"] = "below"
         out["line"] = f"{head}: below the predicted {rng}: the rig tracks better than its model predicts"
     else:
