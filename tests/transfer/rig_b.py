@@ -72,9 +72,16 @@ p_s (supply node).
 """
 
 import math
+import sys
 
 import numba
 import numpy as np
+
+# Numba's cache rebuilds a compiled function's environment by importing its module by name. The
+# tests import this file as ``transfer.rig_b``, pneuservo's plant backend under a name of its
+# own: the kernels get one name that every process which has loaded the file can import.
+sys.modules["pneuservo_transfer_rig_b"] = sys.modules[__name__]
+__name__ = "pneuservo_transfer_rig_b"  # noqa: A001
 
 GAMMA = 1.4
 R_GAS = 287.0

@@ -53,9 +53,16 @@ State (``RigC.state``): x, v, m1, m2 (kg), z1, ż1, z2, ż2, M1, M2 (integrated 
 """
 
 import math
+import sys
 
 import numba
 import numpy as np
+
+# Numba's cache rebuilds a compiled function's environment by importing its module by name. The
+# tests import this file as ``transfer.rig_c``, pneuservo's plant backend under a name of its
+# own: the kernels get one name that every process which has loaded the file can import.
+sys.modules["pneuservo_transfer_rig_c"] = sys.modules[__name__]
+__name__ = "pneuservo_transfer_rig_c"  # noqa: A001
 
 P_ATM = 101325.0
 T_AMB = 293.15
