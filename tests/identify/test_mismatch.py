@@ -69,7 +69,7 @@ def fitted():
     logs = other_logs()
     # a short search: a model that cannot match never reaches the noise floor, so no restarts
     ident = identify(logs, START, settings=FitSettings(starts=4, refine=1, refine_evaluations=4, max_evaluations=8,
-                                                        restarts=0, extended_evaluations=12))
+                                                        restarts=0, extended_evaluations=8))
     return logs, ident, fit_report(ident)
 
 

@@ -473,10 +473,19 @@ def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple
         phi0[: len(fields)] = basic.phi
         ext_settings = dataclasses.replace(settings, starts=0, refine=1, max_evaluations=settings.extended_evaluations,
                                            restarts=min(settings.restarts, 1))
-        extended = _fit_structure(logs, start, fields_ext, ext_settings, note, phi0, label="extended structure")
-        extended.structure = "extended"
-        tried.append(extended)
-        if structure == "extended":
+        try:
+            extended = _fit_structure(logs, start, fields_ext, ext_settings, note, phi0, label="extended structure")
+        except ParameterError as exc:
+            if structure == "extended":
+                raise
+            extended = None  # e.g. it ended on a critical ratio above the laminar band's start: no rig
+            reason = f"the extended structure's fit failed ({exc}): the basic one is kept"
+        if extended is not None:
+            extended.structure = "extended"
+            tried.append(extended)
+        if extended is None:
+            pass
+        elif structure == "extended":
             chosen, reason = extended, "--structure extended"
         elif not math.isfinite(basic.held_cost) or basic.problem.n_held == 0:
             reason = "no held-back data to compare the structures on (--holdout 0 or short logs): the simpler one is kept"
