@@ -137,3 +137,18 @@ def test_intervals_of_a_poor_fit_stay_in_each_fields_range(fitted):
         row = rows[f.name]
         if math.isfinite(row["low"]):
             assert meta["lo"] <= row["low"] <= row["value"] <= row["high"] <= meta["hi"], row
+
+
+@pytest.mark.slow
+def test_the_plausible_set_of_a_poor_fit_is_wider_and_still_a_covariance(fitted):
+    import json
+
+    from pneuservo.identify.report import INFLATION_MAX
+
+    _, ident, report = fitted
+    plausible = json.loads(json.dumps(report["plausible"], allow_nan=False))
+    cov = np.array(plausible["covariance"])
+    assert cov.shape == (len(ident.fields),) * 2 and np.array_equal(cov, cov.T)
+    assert np.linalg.eigvalsh(cov).min() >= -1e-12 * np.abs(cov).max()
+    # a fit leaving hundreds of times the noise floor is widened beyond its own covariance
+    assert 1.0 < plausible["inflation"] <= INFLATION_MAX
