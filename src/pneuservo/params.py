@@ -244,10 +244,12 @@ def _short(value: Any, limit: int = 60) -> str:
     return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
-def from_dict(cls: type[T], data: dict[str, Any], path: str = "") -> T:
+def from_dict(cls: type[T], data: dict[str, Any], path: str = "", base: T | None = None) -> T:
     """Build a parameter dataclass from a (possibly partial) nested dictionary.
 
-    Missing keys take the dataclass defaults; unknown keys raise
+    Missing keys take their values from ``base`` when given, else the dataclass defaults; a
+    nested table missing keys takes them from the field's own default (``RigParams.valve_rod``
+    is the rod-side valve, not a default ``ValveParams``). Unknown keys raise
     :class:`ParameterError` naming the key and listing the allowed ones.
     """
     prefix = path or cls.__name__
@@ -264,14 +266,30 @@ def from_dict(cls: type[T], data: dict[str, Any], path: str = "") -> T:
         if (f.init and f.name not in data and f.default is dataclasses.MISSING
                 and f.default_factory is dataclasses.MISSING):
             raise ParameterError(f"{prefix}: missing key {f.name!r}")
-    kwargs = {k: _coerce(cls.__name__, k, hints[k], v, f"{prefix}.{k}") for k, v in data.items()}
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for k, v in data.items():
+        hint = hints[k]
+        if dataclasses.is_dataclass(hint) and isinstance(v, dict):
+            kwargs[k] = from_dict(hint, v, path=f"{prefix}.{k}", base=_field_default(fields[k], base))
+        else:
+            kwargs[k] = _coerce(cls.__name__, k, hint, v, f"{prefix}.{k}")
     try:
-        return cls(**kwargs)
+        return cls(**kwargs) if base is None else dataclasses.replace(base, **kwargs)
     except ParameterError as exc:
         if not path:
             raise
         # "ValveParams.critical_ratio = …" from the class's own check → "rig.valve_base.critical_ratio = …"
         raise rename_error(exc, cls.__name__, path) from None
+
+
+def _field_default(f: dataclasses.Field, owner: Any) -> Any:
+    """The value a nested dataclass field has when its table is left out: the owner's, else its default."""
+    if owner is not None:
+        return getattr(owner, f.name)
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None if f.default is dataclasses.MISSING else f.default
 
 
 def tagged_from_dict(kinds: dict[str, type], data: Any, path: str) -> Any:

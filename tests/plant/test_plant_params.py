@@ -88,6 +88,18 @@ def test_partial_toml_takes_defaults(tmp_path):
     assert rp.cylinder == CylinderParams()
 
 
+def test_partial_valve_table_keeps_that_valves_own_defaults(tmp_path):
+    # the rod-side valve has its own overlaps (rig_params._rod_valve); a file that sets only its
+    # flow capacity must not reset them to the base valve's
+    f = tmp_path / "r.toml"
+    f.write_text("[valve_rod]\nsonic_conductance = 2e-8\n")
+    rp = load_rig(f)
+    assert rp.valve_rod.sonic_conductance == 2e-8
+    assert (rp.valve_rod.overlap_negative, rp.valve_rod.overlap_positive) == (
+        default_rig().valve_rod.overlap_negative, default_rig().valve_rod.overlap_positive)
+    assert rp.valve_rod.overlap_negative != rp.valve_base.overlap_negative
+
+
 @pytest.mark.parametrize(
     "text,needle",
     [
