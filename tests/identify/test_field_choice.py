@@ -46,3 +46,11 @@ def test_bad_choices_are_one_line_errors():
         fit_fields(set(), fit=["mechanics.moving_mass"], fix=["mechanics.moving_mass"])
     with pytest.raises(ParameterError, match="nothing left to fit.*--fit FIELD"):
         fit_fields(set(DEFAULT_FIELDS[:5]), fix=list(DEFAULT_FIELDS[5:]))
+
+
+def test_a_complete_rig_file_is_a_starting_point_that_holds_nothing():
+    # a saved or fitted rig sets every field: it says where to start, not what was measured
+    everything = set(DEFAULT_FIELDS) | {"cylinder.bore", "mechanics.payload_mass"}
+    choice = fit_fields(everything)
+    assert choice.fit == DEFAULT_FIELDS and not any(why == "given in --start" for why in choice.held.values())
+    assert fit_fields(everything, fix=["mechanics.moving_mass"]).held["mechanics.moving_mass"] == "--fix"

@@ -109,7 +109,7 @@ def test_a_supply_ripple_without_a_logged_supply_is_refused_before_the_fit(resul
     LogReplay(read(result.to_csv(tmp_path / "with_supply.csv")), rippled)  # a logged supply carries its own ripple
     start = save_rig(rippled, tmp_path / "start.toml")
     out = tmp_path / "o" / "rig.toml"
-    # a complete rig file as --start sets every default field: the fields to fit are named
+    # a complete rig file as --start is a starting point; one field keeps the test's fit small
     r = run_cli(["identify", path, "--start", start, "--out", out, "--starts", "0", "--fit", "valve_base.overlap_positive"])
     assert_one_line_exit_2(r, "nosupply.csv", "ripple")
     assert "all logs:" not in r.stdout and not out.exists()  # no fit stage ran

@@ -202,7 +202,8 @@ def fit_fields(start_keys: set[str] | list[str] | tuple[str, ...] = (), fit: lis
     """The fields to fit from what the user said: the keys of the ``--start`` file, ``--fit`` and ``--fix``.
 
     * without ``fit``: :data:`DEFAULT_FIELDS` less those the start file sets (the user knows
-      them) and those in ``fix``;
+      them) and those in ``fix``; a start file that sets every default field is a complete
+      rig file (a saved or fitted rig): it is only where the fit starts and holds nothing;
     * with ``fit``: exactly those (explicit beats implicit: a field the start file sets is
       fitted when named here);
     * the extended structure (:data:`EXTENDED_FIELDS`) never frees a field that is in
@@ -222,6 +223,10 @@ def fit_fields(start_keys: set[str] | list[str] | tuple[str, ...] = (), fit: lis
         left to fit. (``fit`` names are checked by :func:`make_fields`.)
     """
     start_keys = set(start_keys)
+    if start_keys.issuperset(DEFAULT_FIELDS):
+        # a file that sets every default field is a complete rig (one `rig show`, `identify` or
+        # `save_rig` wrote): where the fit starts, not what the user measured; --fix holds fields
+        start_keys = set()
     fix = list(dict.fromkeys(fix or ()))
     known = rig_field_names()
     for name in fix:
@@ -248,7 +253,7 @@ def fit_fields(start_keys: set[str] | list[str] | tuple[str, ...] = (), fit: lis
                 names.append(name)
         names = tuple(names)
         if not names:
-            raise ParameterError("nothing left to fit: the --start file sets (a complete rig file?) or --fix names every "
+            raise ParameterError("nothing left to fit: the --start file and --fix together hold every "
                                  "default field (" + ", ".join(DEFAULT_FIELDS) + "); name the fields to fit with "
                                  "--fit FIELD")
     extension = []
