@@ -92,8 +92,9 @@ def test_negative_branch_is_the_real_root():
 @given(dn=dvals, dp=dvals, b0=b0s, n=powers, u=st.floats(-4, 4))
 def test_sensitivity_regressor_is_the_gradient(dn, dp, b0, n, u):
     """φ = ∂ṁ/∂[b0, d_n, d_p]: the sign convention that makes Eq. 27 a descent law."""
-    m = db.forward(u, dn, dp, b0, n)
-    reg = db.region_of_flow(m, dn, dp, b0, n)
+    # the region of the flow without b0 (forward(u, b0 = 0)): with b0 added, a flow of 1e-17 V
+    # (u⁹ near centre) rounds away against b0 = 1 and lands in the neighbouring region
+    reg = db.region_of_flow(db.forward(u, dn, dp, 0.0, n), dn, dp, 0.0, n)
     phi = db.regressor(u, reg, dn, dp, n, db.REG_SENSITIVITY)
     h = 1e-6
     g_b0 = (db.forward(u, dn, dp, b0 + h, n) - db.forward(u, dn, dp, b0 - h, n)) / (2 * h)
