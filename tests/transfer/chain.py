@@ -87,7 +87,8 @@ def log_figures(parquet: Path, metrics_start: float) -> dict[str, float]:
 
 def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, short: bool = True,
               tune_trials: int = 32, scenarios: tuple[str, ...] = SCENARIOS, tune_args: tuple[str, ...] = (),
-              identify_args: tuple[str, ...] = (), workers: int | None = None, stop_on_failure: bool = True) -> dict:
+              identify_args: tuple[str, ...] = (), workers: int | None = None, stop_on_failure: bool = True,
+              rig_tune_trials: int = 0) -> dict:
     """Run the documented chain on the plant ``plant_target`` ("FILE.py:make_plant") with ``options``.
 
     Parameters
@@ -113,13 +114,17 @@ def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, 
         ``tune --workers``.
     stop_on_failure : bool
         Stop at the first failing step (its record in ``failures``) instead of going on.
+    rig_tune_trials : int
+        If > 0, also ``tune --io io.toml --calibration cal.toml --trials N`` (tuning on the plant itself,
+        what identify's verdict recommends when the fit is not good enough) and run every scenario with
+        those gains too (label ``tuned_on_rig``).
 
     Returns
     -------
     dict
         ``steps`` (command, exit code, seconds, output tail), ``failures``, ``identify`` (verdict,
         unexplained error, worst NRMSE, fitted fields), ``tune`` (summary, prediction), ``runs``
-        (per scenario: ``default`` and ``tuned`` figures, see the module docstring).
+        (per scenario: ``default``, ``tuned`` and ``tuned_on_rig`` figures, see the module docstring).
     """
     from cli_runner import run_cli
 
@@ -172,11 +177,15 @@ def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, 
         out["tune"] = {"summary": json.loads(summary.read_text()) if summary.exists() else None,
                        "prediction": json.loads(prediction.read_text()) if prediction.exists() else None}
         cli("calibrate", "--io", io, "--out", "cal.toml", "--force")
+        labels = [("default", ()), ("tuned", ("--gains", "tune/gains.toml"))]
+        if rig_tune_trials > 0 and cli("tune", "--io", io, "--calibration", "cal.toml", "--trials", rig_tune_trials,
+                                       "--out", "tune_io", "--force"):
+            labels.append(("tuned_on_rig", ("--gains", "tune_io/gains.toml")))
         for scenario in scenarios:
             extra = load_options(scenario, known)
             io_s = io if not extra else io_file(f"io_{scenario}.toml", extra)
             row: dict[str, Any] = {"plant_options": extra}
-            for label, gains in (("default", ()), ("tuned", ("--gains", "tune/gains.toml"))):
+            for label, gains in labels:
                 folder = f"runs/{scenario}_{label}"
                 ok = cli("run", scenario, "--io", io_s, "--calibration", "cal.toml", *gains, "--out", folder,
                          "--no-status", "--force")
@@ -222,21 +231,25 @@ def main(argv=None) -> int:
     parser.add_argument("--full", action="store_true", help="the full excitation programmes (default: --short)")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument("--rig-trials", type=int, default=0, help="also tune --io on the plant with this budget")
     args = parser.parse_args(argv)
     module = importlib.import_module(f"transfer.rig_{args.rig.lower()}")
     options = {"seed": args.seed}
     target = f"{Path(module.__file__).resolve()}:make_plant"
     res = run_chain(target, options, known_rig(module.make_plant(**options)), args.workdir, short=not args.full,
-                    tune_trials=args.trials, workers=args.workers, stop_on_failure=False)
+                    tune_trials=args.trials, workers=args.workers, stop_on_failure=False,
+                    rig_tune_trials=args.rig_trials)
     (args.workdir / "chain.json").write_text(json.dumps(res, indent=1, default=str), encoding="utf-8")
     for s in res["steps"]:
         print(s["exit_code"], f"{s['seconds']:7.2f} s", " ".join(s["command"]))
     if res["identify"]:
         print("identify:", res["identify"]["verdict"], "unexplained", res["identify"]["unexplained"])
     for name, row in res["runs"].items():
-        for label in ("default", "tuned"):
-            r = row.get(label)
-            print(f"{name:20s} {label:8s}", "failed" if r is None else
+        for label in ("default", "tuned", "tuned_on_rig"):
+            if label not in row:
+                continue
+            r = row[label]
+            print(f"{name:20s} {label:12s}", "failed" if r is None else
                   f"rms {r['rms_mm']:.3f} mm  chatter {r['chatter']:.4f} V  saturation {r['saturation']:.3f}  "
                   f"prediction {r['prediction_verdict']}")
     for f in res["failures"]:
