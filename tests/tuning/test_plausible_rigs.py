@@ -59,6 +59,16 @@ def test_the_fitted_rig_comes_first_then_draws_inside_the_ranges():
     assert all(r.valve_rod == rig.valve_rod and r.supply == rig.supply for r in rigs)
 
 
+def test_a_null_bound_is_no_bound():
+    """Strict JSON writes an infinite bound as null: no bound on that side."""
+    rig = _rig()
+    t = _table(rig, sd_scale=5.0)
+    t["fields"][3].update(lo=None, hi=None)  # Coulomb friction: only the field's own range [0, …) remains
+    rigs = plausible_rigs(rig, t, 60, seed=3)
+    friction = [r.mechanics.coulomb_friction for r in rigs]
+    assert min(friction) == 0.0 and max(friction) > 5.0
+
+
 def test_same_seed_same_rigs_and_the_first_do_not_depend_on_n():
     rig = _rig()
     t = _table(rig)
@@ -119,6 +129,7 @@ def test_an_invalid_draw_is_drawn_again_and_a_hopeless_table_is_refused(monkeypa
     (lambda t: t["fields"][1].update(value=0.9), "belongs to another fit"),
     (lambda t: t["fields"][1].update(log="yes"), ".log = 'yes'"),
     (lambda t: t["fields"][2].update(lo=1.0), "must lie in lo..hi"),
+    (lambda t: t["fields"][2].update(hi="big"), ".hi = 'big': expected a finite number, or null"),
     (lambda t: t["covariance"][0].__setitem__(1, 1.0), "symmetric"),
     (lambda t: t["covariance"][0].__setitem__(0, -1.0), "positive semi-definite"),
     (lambda t: t["covariance"].pop(), "5 x 5"),

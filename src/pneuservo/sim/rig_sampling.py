@@ -268,9 +268,10 @@ def check_plausible(plausible: Any, rig: Any) -> tuple[list[dict], np.ndarray]:
 
     ``name`` a dotted :class:`~pneuservo.plant.rig_params.RigParams` field, ``value`` its fitted
     value (the rig's own, within 1e-6 relative: a report of another fit is refused), ``log`` whether
-    its coordinate is ``ln(value)`` (else ``value``), ``lo``/``hi`` its allowed range. The
+    its coordinate is ``ln(value)`` (else ``value``), ``lo``/``hi`` its allowed range (null: no bound
+    on that side). Other keys of a field (``determined``, ``status``) are information only. The
     covariance is of those coordinates (already inflated by ``inflation``), symmetric, positive
-    semi-definite, finite. ``determined`` and ``note`` are information only.
+    semi-definite, finite. ``inflation`` and ``note`` are information only.
 
     Raises
     ------
@@ -291,12 +292,17 @@ def check_plausible(plausible: Any, rig: Any) -> tuple[list[dict], np.ndarray]:
         if name in seen:
             raise ParameterError(f"plausible.fields: {name} is listed twice")
         seen.add(name)
-        for k in ("value", "lo", "hi"):
-            if not _number(f.get(k)):
-                raise ParameterError(f"plausible.fields[{i}] ({name}).{k} = {f.get(k)!r}: expected a finite number")
+        if not _number(f.get("value")):
+            raise ParameterError(f"plausible.fields[{i}] ({name}).value = {f.get('value')!r}: expected a finite number")
+        for k in ("lo", "hi"):  # null: unbounded on that side (strict JSON has no infinity)
+            if k not in f or not (f[k] is None or _number(f[k])):
+                raise ParameterError(f"plausible.fields[{i}] ({name}).{k} = {f.get(k)!r}: expected a finite number, "
+                                     "or null for no bound")
         if not isinstance(f.get("log"), bool):
             raise ParameterError(f"plausible.fields[{i}] ({name}).log = {f.get('log')!r}: expected true or false")
-        value, lo, hi = float(f["value"]), float(f["lo"]), float(f["hi"])
+        value = float(f["value"])
+        lo = -math.inf if f["lo"] is None else float(f["lo"])
+        hi = math.inf if f["hi"] is None else float(f["hi"])
         if lo > hi or not lo <= value <= hi:
             raise ParameterError(f"plausible.fields[{i}] ({name}): value {value:g} must lie in lo..hi = "
                                  f"{lo:g}..{hi:g}")
