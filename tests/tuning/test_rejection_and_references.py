@@ -8,7 +8,13 @@ import pytest
 from pneuservo.params import ParameterError
 from pneuservo.plant.rig_params import default_rig, load_rig
 from pneuservo.sim.rig_defaults import rig_gains
-from pneuservo.tuning.objective import FAIL_COST, Objective, chatter_limit
+from pneuservo.tuning.objective import (
+    CHATTER_LIMIT_FLOOR,
+    FAIL_COST,
+    REFERENCE_SATURATION_MAX,
+    Objective,
+    chatter_limit,
+)
 from pneuservo.tuning.space import default_space
 from pneuservo.tuning.tune import build_objective, tuning_scenarios
 
@@ -28,9 +34,19 @@ def _two_rigs(short_scenario, limits=((0.05,), (0.05,))):
 
 
 def test_chatter_limit_rule():
-    assert chatter_limit(0.002) == pytest.approx(0.022)  # small chatter: + 0.02 V
+    assert chatter_limit(0.03) == pytest.approx(0.05)  # small chatter: + 0.02 V
     assert chatter_limit(1.0) == pytest.approx(1.5)  # large: 1.5 times
     assert chatter_limit(math.nan) == math.inf and chatter_limit(math.inf) == math.inf
+
+
+def test_a_reference_that_hardly_moves_its_valves_sets_no_near_zero_limit():
+    """A reference run pinned at a stop (valves resting, chatter 0) or saturating sets the floor or no limit."""
+    assert chatter_limit(0.0) == pytest.approx(CHATTER_LIMIT_FLOOR) and chatter_limit(0.002) == CHATTER_LIMIT_FLOOR
+    assert CHATTER_LIMIT_FLOOR > 0.03  # above what a smooth run chatters (docs/tuning.md)
+    assert chatter_limit(0.0, saturation=1.0) == math.inf  # the rod sat at a stop with a valve at a rail
+    assert chatter_limit(0.6, saturation=REFERENCE_SATURATION_MAX + 0.01) == math.inf
+    assert chatter_limit(0.6, saturation=REFERENCE_SATURATION_MAX) == pytest.approx(0.9)
+    assert chatter_limit(0.01, saturation=math.nan) == math.inf
 
 
 def test_a_trial_chattering_on_one_rig_costs_fail_cost_not_a_mean(short_scenario):
@@ -75,7 +91,7 @@ def test_the_limits_are_measured_with_the_starting_gains_on_each_rig(short_scena
     assert obj.rig_labels == ("rig", "sampled 1")
     rows = run_batch(obj.variants(0, {"apc": {}, "baseline": {}}), metrics=tuning_metrics, workers=1).rows
     for r in rows:
-        assert obj.chatter_limits[r["rig"]][r["scenario"]] == pytest.approx(chatter_limit(r["chatter"]))
+        assert obj.chatter_limits[r["rig"]][r["scenario"]] == pytest.approx(chatter_limit(r["chatter"], r["saturation"]))
     assert obj.trial_costs(rows)[0][0] < 1.0
     wild = run_batch(obj.variants(1, {"apc": {}, "baseline": {"kp": 3000.0, "kd": 1.0}}), metrics=tuning_metrics,
                      workers=1).rows

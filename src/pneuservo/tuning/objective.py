@@ -16,8 +16,8 @@ and a run that diverged, stopped, or whose error exceeds the reference's peak-to
 trial's cost is the mean over the rigs or, in robust mode, a high percentile of them.
 
 Rejection: a trial with one failed run, or one run whose chatter exceeds that run's limit
-(:attr:`Objective.chatter_limits`, :func:`chatter_limit` of the starting gains' chatter on the same
-rig and scenario), costs :data:`FAIL_COST` as a whole: gains that fail on any rig of the set are
+(:attr:`Objective.chatter_limits`, :func:`chatter_limit` of the starting gains' chatter and saturation
+on the same rig and scenario), costs :data:`FAIL_COST` as a whole: gains that fail on any rig of the set are
 not averaged into an acceptable mean.
 """
 
@@ -33,7 +33,8 @@ from ..params import ParameterError
 from ..sim.batch import Variant
 
 __all__ = ["Objective", "tuning_metrics", "run_cost", "run_failed", "chatter_limit", "DEFAULT_SCENARIOS", "FAIL_COST",
-           "CHATTER_WEIGHT", "SATURATION_WEIGHT", "AGGREGATES", "CHATTER_LIMIT_FACTOR", "CHATTER_LIMIT_MARGIN"]
+           "CHATTER_WEIGHT", "SATURATION_WEIGHT", "AGGREGATES", "CHATTER_LIMIT_FACTOR", "CHATTER_LIMIT_MARGIN",
+           "CHATTER_LIMIT_FLOOR", "REFERENCE_SATURATION_MAX"]
 
 #: the default scenario set (catalogue names, moved to the user's rig)
 DEFAULT_SCENARIOS = ("position_adaptive", "position_sine_5hz", "position_loaded", "position_step_load")
@@ -50,6 +51,13 @@ CHATTER_LIMIT_FACTOR = 1.5
 #: … or that chatter plus this margin, V per sample, whichever is larger (docs/tuning.md: a smooth run
 #: chatters 0.002–0.03 V per sample, the force loop's limit cycle 0.09–1.4 V)
 CHATTER_LIMIT_MARGIN = 0.02
+#: … and never below this, V per sample: a reference run that hardly moves its valves (pinned at a stop,
+#: or resting) would otherwise reject every smooth trial (a smooth run chatters up to ≈ 0.03 V)
+CHATTER_LIMIT_FLOOR = 0.04
+#: a reference run with a valve saturated in more than this share of its samples sets no chatter limit:
+#: its valves could not follow the reference (or the rod sat pinned at a stop), so its chatter is no
+#: measure of a smooth run
+REFERENCE_SATURATION_MAX = 0.2
 
 
 def tuning_metrics(result: Any, scenario: Any) -> dict[str, Any]:
@@ -77,14 +85,18 @@ def run_cost(row: dict[str, Any]) -> float:
     return float(row["rms_norm"] + CHATTER_WEIGHT * row["chatter"] + SATURATION_WEIGHT * row["saturation"])
 
 
-def chatter_limit(reference: float) -> float:
+def chatter_limit(reference: float, saturation: float = 0.0) -> float:
     """The chatter a run may reach, V per sample, given the starting gains' chatter ``reference`` (V per
-    sample) on the same rig and scenario: ``max(1.5·reference, reference + 0.02 V)``; no limit (inf)
-    where the reference run failed (its figure is no reference; such a run is rejected anyway when it
-    fails again)."""
+    sample) and saturated share ``saturation`` on the same rig and scenario:
+    ``max(1.5·reference, reference + 0.02 V, 0.04 V)``. No limit (inf) where the reference run failed
+    (its figure is no reference; such a run is rejected anyway when it fails again) or had a valve
+    saturated in more than :data:`REFERENCE_SATURATION_MAX` of its samples (the valves could not follow,
+    or the rod sat at a stop with the valves at a rail: its chatter says nothing of a smooth run's)."""
     if not math.isfinite(reference) or reference < 0.0:
         return math.inf
-    return float(max(CHATTER_LIMIT_FACTOR * reference, reference + CHATTER_LIMIT_MARGIN))
+    if not math.isfinite(saturation) or saturation > REFERENCE_SATURATION_MAX:
+        return math.inf
+    return float(max(CHATTER_LIMIT_FACTOR * reference, reference + CHATTER_LIMIT_MARGIN, CHATTER_LIMIT_FLOOR))
 
 
 @dataclass(frozen=True)

@@ -277,7 +277,7 @@ def measure_chatter_limits(objective: Objective, workers: int | None = None, bac
     grid = [[math.inf] * len(objective.scenarios) for _ in objective.rigs]
     for r in rows:
         ref = r.get("chatter", math.nan) if r.get("finite") else math.nan
-        grid[r["rig"]][r["scenario"]] = chatter_limit(ref)
+        grid[r["rig"]][r["scenario"]] = chatter_limit(ref, float(r.get("saturation", math.nan)))
     return tuple(tuple(row) for row in grid)
 
 
