@@ -40,6 +40,8 @@ What is measured
   simulated logs (full runs only, :mod:`pneuservo.identify.bench`);
 * tuning: trials per minute and the storages' cost per trial; with ``--tuning`` what
   tuning buys on several rigs (:mod:`pneuservo.bench.tuning`);
+* transfer (``--transfer DIR``, alone): the documented chain on plants written independently of
+  pneuservo (``tests/transfer`` of a source checkout), full length (:mod:`pneuservo.bench.transfer`);
 * C references: the two C programs of ``reference_c/`` (a comparable 10-state pneumatic
   closed loop, single and SIMD batch), built with the system compiler and timed in the same
   run, and the ratios of pneuservo's figures to them (:mod:`~pneuservo.bench.c_reference`).
@@ -67,7 +69,22 @@ from .startup import bench_help, bench_memory, bench_plant_compile, bench_start,
 
 __all__ = ["Measurement", "BenchReport", "TARGETS", "run_benchmarks", "bench_plant_substep", "bench_controller",
            "bench_closed_loop", "bench_batch", "bench_start", "bench_warm_start", "bench_help", "bench_memory",
-           "bench_plant_compile", "bench_c_references", "bench_robustness"]
+           "bench_plant_compile", "bench_c_references", "bench_robustness", "run_transfer_benchmarks"]
+
+
+def run_transfer_benchmarks(folder: str | os.PathLike, quick: bool = False,
+                            progress: Callable[[str], Any] | None = None, out_dir: str | os.PathLike | None = None,
+                            trials: int | None = None) -> BenchReport:
+    """Only the transfer benchmark (:func:`pneuservo.bench.transfer.bench_transfer`): the chain of
+    ``folder/chain.py`` on each of its ``rig_*.py`` plants; ``quick``: one plant, short, few trials."""
+    from .transfer import bench_transfer
+
+    machine = machine_info()
+    out = bench_transfer(folder, quick, progress or (lambda name: None), out_dir, trials)
+    if hasattr(os, "getloadavg"):
+        machine["load_after"] = list(os.getloadavg())
+    machine["notes"] = []
+    return BenchReport(out, machine, quick)
 
 
 def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = None,

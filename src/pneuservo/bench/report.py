@@ -10,7 +10,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable
 
-__all__ = ["Measurement", "BenchReport", "TARGETS", "measurement", "best_time", "machine_info"]
+__all__ = ["Measurement", "BenchReport", "TARGETS", "TRANSFER_TARGETS", "measurement", "best_time", "machine_info"]
 
 #: the targets (README, docs/performance.md): name → (target, unit, ">=" or "<=")
 TARGETS: dict[str, tuple[float, str, str]] = {
@@ -26,6 +26,16 @@ TARGETS: dict[str, tuple[float, str, str]] = {
     "ratio_closed_loop_kernel_to_c_single": (1.0, "×", ">="),
     "ratio_run_scenario_to_c_single": (0.9, "×", ">="),
     "ratio_batch_2_cores_to_c_simd": (0.6, "×", ">="),
+}
+
+#: targets of the chain on plants that are not pneuservo's (transfer.py, ``bench --transfer``), by figure:
+#: ``transfer_<rig>_<figure>[_<gains>]`` → (target, unit, ">=" or "<="); the chatter ratio's target is
+#: "< 1" (below the tuning's chatter limit), written as ≤ 1: a margin has no strict form
+TRANSFER_TARGETS: dict[str, tuple[float, str, str]] = {
+    "1hz_rms_pct": (0.5, "% p-p", "<="),
+    "rms_ratio": (1.10, "×", "<="),
+    "chatter_ratio": (1.0, "×", "<="),
+    "prediction_width_ratio": (3.0, "×", "<="),
 }
 
 

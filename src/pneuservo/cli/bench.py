@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Optional
 
 import typer
 
@@ -19,19 +19,55 @@ def bench(
     tuning: Annotated[bool, typer.Option("--tuning", help="Also measure what tuning buys: 400-trial studies on the "
                                          "paper's rig and on sampled rigs, robust mode, other rig sizes "
                                          "(about 10 minutes more).")] = False,
+    transfer: Annotated[Optional[Path], typer.Option("--transfer", help="Only the transfer benchmark: the documented "
+                                                     "chain on each plant of this folder (chain.py and rig_*.py, e.g. "
+                                                     "tests/transfer of a source checkout), full length (--quick: one "
+                                                     "plant, short).")] = None,
+    transfer_out: Annotated[Optional[Path], typer.Option("--transfer-out", help="With --transfer: keep each plant's "
+                                                         "files in this folder (rig_<x>/; default: a temporary "
+                                                         "folder, removed).")] = None,
+    transfer_trials: Annotated[Optional[int], typer.Option("--transfer-trials", help="With --transfer: tune --trials "
+                                                           "(default 400, tune's own; 16 with --quick).")] = None,
 ) -> None:
     """Measure speed, start-up time and memory against the project's targets (table + JSON)."""
     with user_errors():
         from rich.console import Console
+        from rich.markup import escape
 
-        from ..bench import run_benchmarks
-        from ..files import check_writable
+        from ..bench import run_benchmarks, run_transfer_benchmarks
+        from ..files import check_folder_writable, check_writable
+        from ..params import ParameterError
+        from ._common import whole_number
 
         check_writable(out, force)
+        if transfer is None:
+            for name, value in (("--transfer-out", transfer_out), ("--transfer-trials", transfer_trials)):
+                if value is not None:
+                    raise ParameterError(f"{name}: only with --transfer DIR")
+        else:
+            from ..bench.transfer import check_transfer_dir
+
+            _, rigs = check_transfer_dir(transfer)
+            if tuning:
+                raise ParameterError("--tuning: not with --transfer (which runs the transfer benchmark alone)")
+            if transfer_trials is not None:
+                whole_number("--transfer-trials", transfer_trials, 1)
+            if transfer_out is not None:
+                check_folder_writable(transfer_out, "--transfer-out")
+                taken = [transfer_out / r.stem for r in rigs[: 1 if quick else None] if (transfer_out / r.stem).exists()]
+                if taken and not force:
+                    raise ParameterError(f"--transfer-out {transfer_out}: {taken[0]} already exists; pass --force to "
+                                         "replace its files")
         console = Console(width=max(Console().width, 120))
         # plain progress lines, no spinner: a spinner's refresh thread would make the batch
         # benchmark spawn (not fork) its workers and time their start-up instead
-        report = run_benchmarks(quick=quick, tuning=tuning, progress=lambda name: console.print(f"[dim]… {name}[/]"))
+        def say(name: str) -> None:
+            console.print(f"[dim]… {escape(name)}[/]", highlight=False)
+
+        if transfer is not None:
+            report = run_transfer_benchmarks(transfer, quick, say, transfer_out, transfer_trials)
+        else:
+            report = run_benchmarks(quick=quick, tuning=tuning, progress=say)
         console.print(report.table())
         for note in report.machine.get("notes", []):
             console.print(f"[yellow]note:[/] {note}", highlight=False, soft_wrap=True)
