@@ -233,15 +233,16 @@ def transfer_measurements(rig: str, result: dict, wall_s: float, known_toml: Pat
                           f"rig_{rig}.py, {sc}: RMS error with the {label} gains / with the shipped ones"
                           + ("" if b and r else ": a run failed"), suffix=label, target_kind="rms_ratio",
                           rms_mm=(r or {}).get("rms_mm"), shipped_rms_mm=(b or {}).get("rms_mm")))
-            if b and r:
-                chatter[sc] = _number(r.get("chatter")) / chatter_limit(_number(b.get("chatter")))
+            if b and r:  # no limit (the shipped run failed or saturated): no ratio, rather than a met 0
+                limit = chatter_limit(_number(b.get("chatter")), _number(b.get("saturation", 0.0)))
+                chatter[sc] = _number(r.get("chatter")) / limit if math.isfinite(limit) else math.nan
             if r and r.get("prediction_verdict") is not None:
                 verdicts[sc] = r["prediction_verdict"]
         if chatter:
-            worst = max(chatter, key=lambda s: chatter[s] if not math.isnan(chatter[s]) else math.inf)
+            worst = max(chatter, key=lambda s: chatter[s] if not math.isnan(chatter[s]) else -1.0)
             out.append(_m(rig, "chatter_ratio", chatter[worst], "×",
-                          f"rig_{rig}.py, {label} gains: chatter / the tuning's chatter limit from the shipped gains "
-                          f"(max(1.5×, +0.02 V)), worst scenario {worst}", suffix=label, per_scenario=chatter))
+                          f"rig_{rig}.py, {label} gains: chatter / the tuning's chatter limit from the shipped gains' "
+                          f"chatter, worst scenario {worst}", suffix=label, per_scenario=chatter))
         if verdicts:
             inside = sum(v == "inside" for v in verdicts.values())
             out.append(Measurement(f"transfer_{rig}_prediction_inside_{label}", float(inside), "scenarios",
@@ -297,6 +298,12 @@ def bench_transfer(folder: str | Path, quick: bool = False, say: Callable[[str],
                                            0.0, "<=", {"exception": type(exc).__name__, "message": str(exc)[-2000:]}))
                     continue
                 wall = time.perf_counter() - t0
+                if out_dir is not None:  # the figures beside the files they came from
+                    import json
+
+                    from ..files import jsonable, write_text
+
+                    write_text(workdir / "chain.json", json.dumps(jsonable(result), indent=1, default=str) + "\n", True)
                 out.extend(transfer_measurements(rig, result, wall, workdir / "known.toml", config))
     finally:
         if tmp is not None:
