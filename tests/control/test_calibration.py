@@ -1,14 +1,20 @@
-"""Calibration file: round trip, corrupt or mismatched files, no silent overwrite."""
+"""Calibration file: round trip, corrupt or mismatched files, no silent overwrite; the convergence check."""
 
 import pytest
 
 from pneuservo.control import AdaptiveController, ApcSettings
 from pneuservo.control.calibration import (
+    BOUND_TOLERANCE,
+    RUNAWAY_FORCE_ERROR_SHARE,
     CalibrationError,
     DeadbandCalibration,
+    ValveDeadband,
+    calibration_problems,
     load_calibration,
+    rejected_path,
     rig_id,
     save_calibration,
+    unconverged_message,
 )
 from pneuservo.files import OutputExistsError
 from pneuservo.plant.cylinder import CylinderParams
@@ -128,3 +134,67 @@ def test_calibration_without_a_recorded_leakage_model(tmp_path):
     bare = DeadbandCalibration(rig_id=cal.rig_id, spline_power=5, valve1=cal.valve1, valve2=cal.valve2)
     with pytest.raises(CalibrationError, match="unknown"):
         AdaptiveController().apply_calibration(bare)
+
+
+# ------------------------------------------------------------------ did the learning converge?
+def _with(valve: int, **values):
+    """The learned calibration of :func:`_learned` with some values of one valve changed."""
+    cal = _learned().calibration()
+    name = f"valve{valve}"
+    old = getattr(cal, name)
+    new = ValveDeadband(**{"d_n": old.d_n, "d_p": old.d_p, "b0": old.b0, **values})
+    return DeadbandCalibration(**{**{f: getattr(cal, f) for f in ("rig_id", "spline_power", "valve1", "valve2",
+                                                                  "cylinder", "gains", "settings")}, name: new})
+
+
+def test_a_calibration_inside_the_box_has_no_problem():
+    assert calibration_problems(_learned().calibration()) == []
+    assert calibration_problems(_learned().calibration(), ApcSettings(), (3.0, 2.9), 67.5) == []
+
+
+@pytest.mark.parametrize("valve, values, expected", [
+    (1, {"d_n": 2.0}, "valve1 (base chamber) d_n = 2.000 V at the projection bound d_max = 2 V"),
+    (2, {"d_p": 2.0 - 0.5 * BOUND_TOLERANCE}, "valve2 (rod chamber) d_p = 1.995 V at the projection bound d_max"),
+    (1, {"d_p": 0.05}, "valve1 (base chamber) d_p = 0.050 V at the projection bound d_min = 0.05 V"),
+    (2, {"b0": -1.0}, "valve2 (rod chamber) b0 = -1.000 V at the projection bound ±b0_max = ±1 V"),
+    (1, {"b0": 1.0}, "valve1 (base chamber) b0 = +1.000 V"),
+])
+def test_a_value_at_a_projection_bound_is_flagged(valve, values, expected):
+    problems = calibration_problems(_with(valve, **values))
+    assert len(problems) == 1 and problems[0].startswith(expected)
+
+
+def test_a_value_just_off_the_bound_is_not_flagged():
+    assert calibration_problems(_with(1, d_n=2.0 - 2 * BOUND_TOLERANCE, b0=-1.0 + 2 * BOUND_TOLERANCE)) == []
+
+
+def test_the_bounds_are_those_the_calibration_was_learned_under():
+    # a calibration records its settings: d_max = 1.5 there makes 1.5 V the bound, not the default 2 V
+    ctrl = AdaptiveController(settings=ApcSettings(d_max=1.5))
+    ctrl.set_deadband(1, 1.5, 0.4, 0.0)
+    cal = ctrl.calibration()
+    assert "d_max = 1.5 V" in calibration_problems(cal)[0]
+    assert calibration_problems(cal, ApcSettings(d_max=1.8)) == []  # explicit settings win
+
+
+def test_a_limit_cycling_final_force_error_is_flagged():
+    cal = _learned().calibration()
+    limit = RUNAWAY_FORCE_ERROR_SHARE * 67.5
+    assert calibration_problems(cal, None, (0.9 * limit, 0.9 * limit), 67.5) == []
+    problems = calibration_problems(cal, None, (0.9 * limit, 1.1 * limit), 67.5)
+    assert len(problems) == 1 and problems[0].startswith("valve2 (rod chamber): RMS force error")
+    assert calibration_problems(cal, None, (float("nan"), float("nan")), 67.5) == []  # no samples: no verdict
+    assert calibration_problems(cal, None, (1e3, 1e3), None) == []  # no amplitude: no verdict
+
+
+def test_the_message_names_the_value_the_causes_and_the_remedy():
+    problems = calibration_problems(_with(1, d_n=2.0, d_p=2.0))
+    msg = unconverged_message(problems)
+    assert "\n" not in msg and "valve1 (base chamber) d_n = 2.000 V" in msg and "(and 1 more)" in msg
+    for words in ("long lines", "slow spool", "leaky valve", "g_f", "--gains", "pneuservo tune", "docs/tuning.md"):
+        assert words in msg
+
+
+def test_rejected_values_go_beside_the_file_under_a_name_that_says_so(tmp_path):
+    assert rejected_path(tmp_path / "rig" / "deadband.toml") == tmp_path / "rig" / "deadband.rejected.toml"
+    assert rejected_path("cal") == rejected_path("cal").with_name("cal.rejected.toml")

@@ -18,6 +18,11 @@ problem; applying it to a controller checks the rig identifier, the leakage mode
 (``settings.leakage_model``: b0 means a different thing under each) and the spline power.
 Saving is atomic and never replaces an existing file unless ``overwrite=True``
 (:mod:`pneuservo.files`).
+
+:func:`calibration_problems` says whether a learned calibration converged: a boundary held at
+a projection bound, a leakage offset at ±b0_max, or a final force error of limit-cycle size
+mean the learning ran away (docs/controller.md §9); ``pneuservo calibrate`` then refuses to
+write the file (:data:`EXIT_UNCONVERGED`).
 """
 
 from __future__ import annotations
@@ -49,6 +54,12 @@ __all__ = [
     "apply_calibration",
     "save_calibration",
     "load_calibration",
+    "calibration_problems",
+    "unconverged_message",
+    "rejected_path",
+    "BOUND_TOLERANCE",
+    "RUNAWAY_FORCE_ERROR_SHARE",
+    "EXIT_UNCONVERGED",
 ]
 
 SCHEMA = "pneuservo.deadband-calibration"
@@ -200,3 +211,93 @@ def load_calibration(path: str | os.PathLike) -> DeadbandCalibration:
     except ParameterError as exc:
         raise CalibrationError(str(exc)) from None
     return DeadbandCalibration.from_dict(data, source=str(path))
+
+
+#: How close to a projection bound (V) a learned d_n, d_p or |b0| counts as held there. The
+#: projection (docs/controller.md §6) stops a runaway estimate exactly at the bound (measured:
+#: 2.000 V, b0 = −1.000 V), while a converged boundary still moves by 0.03–0.4 V over the final
+#: 1 Hz segment; 10 mV is being held by the projection, not a coincidence.
+BOUND_TOLERANCE = 0.01
+#: A final-segment RMS force error above this share of the reference amplitude is a limit cycle,
+#: not tracking: runaways on the simulated rig measured 1.0–1.5 × the amplitude, converged
+#: calibrations at most 0.08 × (the default rig, examples/rigs/*.toml, the plants of
+#: tests/transfer; docs/controller.md §9), a factor of about 3 on both sides. A slow runaway
+#: (the long-line plant: 0.17 ×) is caught by its boundaries at d_max instead.
+RUNAWAY_FORCE_ERROR_SHARE = 0.25
+#: Exit code of ``pneuservo calibrate`` whose learning run completed but did not converge: no
+#: usable calibration (2 is bad input, 3 a safety stop, 1 a failure).
+EXIT_UNCONVERGED = 4
+
+_VALVE_NAMES = {1: "valve1 (base chamber)", 2: "valve2 (rod chamber)"}
+
+
+def _bounds(cal: DeadbandCalibration, settings: Any) -> tuple[float, float, float]:
+    """(d_min, d_max, b0_max) in V: of ``settings`` (an ApcSettings), else those the calibration
+    records, else the defaults."""
+    from .apc_config import ApcSettings
+
+    if settings is None:
+        default = ApcSettings()
+        rec = cal.settings or {}
+        return (float(rec.get("d_min", default.d_min)), float(rec.get("d_max", default.d_max)),
+                float(rec.get("b0_max", default.b0_max)))
+    return float(settings.d_min), float(settings.d_max), float(settings.b0_max)
+
+
+def calibration_problems(cal: DeadbandCalibration, settings: Any = None,
+                         final_force_error: tuple[float, float] | None = None,
+                         force_amplitude: float | None = None) -> list[str]:
+    """What is wrong with a learned calibration: one sentence per problem, empty if none.
+
+    Rules (docs/controller.md §9): a boundary ``d_n`` or ``d_p`` within :data:`BOUND_TOLERANCE`
+    of the projection bound ``d_max`` or ``d_min``; ``|b0|`` within it of ``b0_max``; with the
+    learning run's figures, a final-segment RMS force error of a chamber above
+    :data:`RUNAWAY_FORCE_ERROR_SHARE` × the reference amplitude. Each means the learning ran
+    away (a limit-cycling force loop), not that it converged.
+
+    Parameters
+    ----------
+    cal : DeadbandCalibration
+        The learned deadband, V.
+    settings : ApcSettings, optional
+        The controller settings it was learned under (default: those ``cal`` records).
+    final_force_error : (float, float), optional
+        RMS force error of chamber 1 (base, valve1) and chamber 2 (rod, valve2) over the
+        learning run's final segment, N.
+    force_amplitude : float, optional
+        Amplitude of the learning run's force reference, N (needed with ``final_force_error``).
+    """
+    d_min, d_max, b0_max = _bounds(cal, settings)
+    problems: list[str] = []
+    for i, v in ((1, cal.valve1), (2, cal.valve2)):
+        name = _VALVE_NAMES[i]
+        for field_name, d in (("d_n", v.d_n), ("d_p", v.d_p)):
+            if d >= d_max - BOUND_TOLERANCE:
+                problems.append(f"{name} {field_name} = {d:.3f} V at the projection bound d_max = {d_max:g} V")
+            elif d <= d_min + BOUND_TOLERANCE:
+                problems.append(f"{name} {field_name} = {d:.3f} V at the projection bound d_min = {d_min:g} V")
+        if abs(v.b0) >= b0_max - BOUND_TOLERANCE:
+            problems.append(f"{name} b0 = {v.b0:+.3f} V at the projection bound ±b0_max = ±{b0_max:g} V")
+    if final_force_error is not None and force_amplitude is not None and force_amplitude > 0:
+        limit = RUNAWAY_FORCE_ERROR_SHARE * force_amplitude
+        for i, e in zip((1, 2), final_force_error):
+            if e > limit:  # NaN (no samples) compares False: no judgement without data
+                problems.append(f"{_VALVE_NAMES[i]}: RMS force error {e:.1f} N over the final segment, above "
+                                f"{RUNAWAY_FORCE_ERROR_SHARE:g} × the {force_amplitude:g} N amplitude (a limit cycle)")
+    return problems
+
+
+def unconverged_message(problems: list[str]) -> str:
+    """One line for a user: what did not converge, the likely causes, what to do."""
+    more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+    return (f"the deadband learning did not converge: {problems[0]}{more}. Likely causes: too much force-loop "
+            "gain for the rig (a delay between valve and cylinder such as long lines, a slow spool) or a leaky "
+            "valve. Lower the force-loop gain g_f and calibrate again with --gains FILE (e.g. gains.toml of "
+            "`pneuservo tune`; docs/tuning.md, the force loop's cliff)")
+
+
+def rejected_path(path: str | os.PathLike) -> Path:
+    """Where the learned values of a calibration that did not converge go, beside ``path``:
+    ``deadband.toml`` → ``deadband.rejected.toml``."""
+    p = Path(path)
+    return p.with_name(f"{p.stem}.rejected{p.suffix or '.toml'}")
