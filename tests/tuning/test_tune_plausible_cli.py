@@ -150,3 +150,27 @@ def test_simulate_with_a_fit_s_report_prints_the_predicted_range(tmp_path):
     plain = _fit(tmp_path / "plain", with_plausible=False)
     res = run_cli(["simulate", "position_adaptive", "--rig", str(plain), "--out", str(tmp_path / "sim2")])
     assert res.exit_code == 0 and "plausible set" not in res.stdout
+
+
+@pytest.mark.parametrize("tunable", [False, True])
+def test_a_fit_not_good_enough_to_tune_on_is_one_warning_recorded_in_the_summary(tmp_path, tunable):
+    """The report beside the rig says the model is not good enough: one yellow warning naming commissioning on the
+    rig (``tune --io … --gains``), and the same words in tune_summary; a tunable verdict gives none."""
+    rig = _fit(tmp_path / "fit", with_plausible=False)
+    report = json.loads((tmp_path / "fit" / "rig.report.json").read_text())
+    report["verdict"] = {"tunable": tunable, "level": "not good enough" if not tunable else "good",
+                         "reason": "it misses the held-back data by up to 9 % of a signal's range (more than 2 %); "
+                                   "gains tuned on it may fail on the rig."}
+    (tmp_path / "fit" / "rig.report.json").write_text(json.dumps(report))
+    out = tmp_path / "out"
+    res = run_cli(["tune", "--rig", str(rig), "--scenario", "position_adaptive", "--amplitude", "0.008",
+                   "--trials", "2", "--population", "2", "--workers", "1", "--no-compare", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    s = json.loads((out / "tune_summary.json").read_text())
+    if tunable:
+        assert "warning" not in res.stderr and s["warnings"] == []
+        return
+    assert res.stderr.count("warning:") == 1 and "not good enough to tune on" in res.stderr
+    assert "tune --io" in res.stderr and "--gains" in res.stderr and "docs/tuning.md" in res.stderr
+    assert len(s["warnings"]) == 1 and "misses the held-back data by up to 9 %" in s["warnings"][0]
+    assert "not good enough to tune on" in (out / "tune_summary.md").read_text()

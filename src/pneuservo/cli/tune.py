@@ -47,7 +47,7 @@ def tune(
     rig_file: RigOption = None,
     io: Annotated[Optional[Path], typer.Option("--io", help="Tune on a real rig (or HIL) through this I/O configuration: each trial one bounded experiment per scenario, made safe at the first limit breach.")] = None,
     controller: Annotated[Controller, typer.Option("--controller", help="The paper's controller (apc) or a baseline.")] = Controller.APC,
-    scenario: Annotated[Optional[list[str]], typer.Option("--scenario", help="Position scenario of the set (repeatable; catalogue name or TOML). Default: position_adaptive, position_sine_5hz, position_loaded, position_step_load (with --io: position_adaptive).")] = None,
+    scenario: Annotated[Optional[list[str]], typer.Option("--scenario", help="Position scenario of the set (repeatable; catalogue name or TOML). Default: position_adaptive, position_sine_5hz, position_loaded, position_step_load (with --io: position_adaptive, position_sine_5hz, the scenarios a rig runs as set up).")] = None,
     weight: Annotated[Optional[list[float]], typer.Option("--weight", help="Weight of each --scenario, in order (repeatable; default 1 each).")] = None,
     as_written: Annotated[bool, typer.Option("--as-written", help="Run the scenarios' references and loads as written instead of moving them to the rig (share of stroke and force).")] = False,
     trials: Annotated[int, typer.Option("--trials", help="Budget: trials that finish, over all runs of this study (a resumed study counts its earlier ones).")] = 400,
@@ -69,7 +69,7 @@ def tune(
     backend: Annotated[Backend, typer.Option("--backend", help="Where each batch of trials runs: local (process pool) or dask (needs --scheduler).")] = Backend.LOCAL,
     scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address, e.g. tcp://host:8786.")] = None,
     calibration: Annotated[Optional[Path], typer.Option("--calibration", help="With --io: the rig's deadband calibration (pneuservo calibrate --io).")] = None,
-    gains: Annotated[Optional[Path], typer.Option("--gains", help="With --io: refine these gains (gains.toml of a simulated study) on the rig, each box ×/÷ 1.5 about them; the file written is the best measured of the trials and the shipped gains.")] = None,
+    gains: Annotated[Optional[Path], typer.Option("--gains", help="With --io: commission these gains (gains.toml of a simulated study) on the rig, each box ×/÷ 1.5 about them; the file written is the best measured of the trials not worse than the shipped gains (measured in the same study) by more than 10 % RMS on any scenario nor chattering more, or the shipped gains.")] = None,
     rest: Annotated[float, typer.Option("--rest", help="With --io: seconds between experiments (valves at 5 V).")] = 2.0,
     compare: Annotated[bool, typer.Option("--compare/--no-compare", help="Run the shipped, starting and tuned gains once more on every scenario for the report's table.")] = True,
     out: Annotated[Path, typer.Option("--out", help="Output folder: gains.toml, history and importance PNGs, summary (Markdown, JSON), the study journal.")] = Path("out/tune"),
@@ -174,7 +174,7 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
 
     if io is not None:
         from ..control import load_calibration
-        from ..tuning.tune import tune_on_rig
+        from ..tuning.tune import IO_SCENARIOS, tune_on_rig
 
         if robust:
             raise ParameterError("--robust samples simulated rigs; with --io each trial runs on the real rig")
@@ -195,7 +195,7 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
                                      f"--controller {given.controller} or a file for {controller.value!r}")
         out.mkdir(parents=True, exist_ok=True)
         with _bar(cfg.trials, controller.value, simulated=False) as report:
-            result = tune_on_rig(io, cal, controller.value, cfg, scenarios=names or ("position_adaptive",),
+            result = tune_on_rig(io, cal, controller.value, cfg, scenarios=names or IO_SCENARIOS,
                                  params=dims, move=not as_written, rest=number("--rest", rest, 0.0, 600.0, "s"),
                                  amplitude=amplitude, offset=offset, gains=given, progress=report)
     else:
@@ -204,6 +204,16 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
         from ..tuning.tune import tune as run_tune
 
         table, source = _plausible_set(rig_file, plausible, no_plausible)
+        from ..tuning.tune import report_beside
+
+        judged = plausible if plausible is not None else report_beside(rig_file) if rig_file is not None else None
+        warning = _fit_warning(judged, out) if judged is not None else None
+        if warning is not None:
+            from rich.console import Console
+            from rich.markup import escape
+
+            Console(stderr=True).print(f"[bold yellow]warning:[/] [yellow]{escape(warning)}[/]", highlight=False,
+                                       markup=True, soft_wrap=True)
         if robust is None:
             robust = DEFAULT_PLAUSIBLE_RIGS if table is not None else 0
         robust = whole_number("--robust", robust, 0, MAX_ROBUST_RIGS)
@@ -219,6 +229,8 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
                               plausible=table, plausible_source=source, amplitude=amplitude, offset=offset,
                               progress=report)
         result.rig_note = f"Rig: {rig_file}." if rig_file is not None else "Rig: the paper's (built-in default)."
+        if warning is not None:
+            result.warnings.append(warning)
     return result
 
 
@@ -274,8 +286,7 @@ def _print_table(result) -> None:
         Console().print(f"best trial {o.best_trial}: cost {o.best_cost:.5g} ({o.trials_done} trials)")
         m = getattr(result, "measured", None)
         if m:
-            Console().print(f"shipped gains measured on the rig: cost {m['shipped_cost']:.5g}; gains.toml holds the "
-                            f"{m['written']} gains", highlight=False)
+            _print_commission(m)
         return
     labels = [k for k in ("shipped", "start", "tuned") if k in c]
     table = Table(title=f"{result.controller}: RMS error, % of peak-to-peak ({result.outcome.trials_done} trials, "
@@ -304,3 +315,43 @@ def _print_table(result) -> None:
             lo, hi = p["range"]["rms_error_mm"]
             Console().print(f"predicted RMS of the tuned gains, {p['scenario']}: {p['per_rig'][0]['rms_error_mm']:.3f} mm "
                             f"on the {first} rig, {lo:.3f}–{hi:.3f} mm over the {rigs} rigs", highlight=False)
+
+
+def _print_commission(m: dict) -> None:
+    """The commissioning result: shipped vs kept gains per scenario, as measured on the rig."""
+    from rich.console import Console
+    from rich.table import Table
+
+    def fig(run: dict, key: str, fmt: str) -> str:
+        return "failed" if run.get("failed") else format(run[key], fmt)
+
+    table = Table(title=f"measured on the rig: shipped gains vs kept ({m['kept']})")
+    for col in ("scenario", "shipped RMS (mm)", "kept RMS (mm)", "shipped chatter (V)", "kept chatter (V)"):
+        table.add_column(col, justify="left" if col == "scenario" else "right")
+    for r in m.get("per_scenario", []):
+        a, b = r["shipped"], r["kept"]
+        table.add_row(r["scenario"], fig(a, "rms_error_mm", ".3f"), fig(b, "rms_error_mm", ".3f"),
+                      fig(a, "chatter", ".4f"), fig(b, "chatter", ".4f"))
+    table.add_row("[bold]cost[/]", f"[bold]{m['shipped_cost']:.5g}[/]", f"[bold]{m['kept_cost']:.5g}[/]", "", "")
+    Console().print(table)
+    Console().print(f"shipped gains measured on the rig: cost {m['shipped_cost']:.5g}; {m['qualified']} of "
+                    f"{len(m['candidates'])} trials qualified (no scenario more than "
+                    f"{100 * (m['rms_factor'] - 1):.0f} % worse in RMS than the shipped gains, no failure they did not "
+                    f"have, no more chatter); gains.toml holds the {m['written']} gains ({m['kept']})", highlight=False)
+
+
+def _fit_warning(report_path, out) -> str | None:
+    """The warning for a fit whose report says it is not good enough to tune on (None: no such report or verdict)."""
+    import json
+
+    try:
+        data = json.loads(Path(report_path).read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    v = data.get("verdict") if isinstance(data, dict) else None
+    if not isinstance(v, dict) or v.get("tunable") is not False:
+        return None
+    why = str(v.get("reason", "")).split("; gains tuned on it")[0]
+    return (f"{report_path}: the fitted model is not good enough to tune on ({why}). The gains tuned on it may "
+            f"fail on the rig: commission them there, `pneuservo tune --io IO.toml --calibration CAL.toml --gains "
+            f"{Path(out) / 'gains.toml'}` (docs/tuning.md, \"From a fitted model to gains on your rig\").")

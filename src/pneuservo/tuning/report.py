@@ -24,7 +24,7 @@ from typing import Any
 
 from ..control.gains_file import GainsFile
 
-__all__ = ["OUTPUT_FILES", "tuned_gains_file", "history_figure", "importance_figure", "summary", "render_summary",
+__all__ = ["OUTPUT_FILES", "tuned_gains_file", "commission_lines", "history_figure", "importance_figure", "summary", "render_summary",
            "write_outputs"]
 
 OUTPUT_FILES = ("gains.toml", "tune_history.png", "tune_importance.png", "tune_summary.md", "tune_summary.json",
@@ -40,6 +40,10 @@ def tuned_gains_file(result: Any) -> GainsFile:
     cfg = result.config
     note = (f"pneuservo tune: study {cfg.name!r}, trial {result.outcome.best_trial}, cost {result.outcome.best_cost:.6g} "
             f"over {', '.join(result.scenario_names)}" if cfg is not None else "pneuservo tune")
+    m = getattr(result, "measured", None) or {}
+    if "kept" in m:
+        note = (f"pneuservo tune --io: kept {m['kept']} (measured cost {m['kept_cost']:.6g}; shipped gains measured "
+                f"{m['shipped_cost']:.6g}) over {', '.join(result.scenario_names)}")
     scenarios = result.objective.scenarios
     if result.controller == "apc":
         # a trial's run: the rig's defaults, under the scenario's own [apc] tables, under the trial's values
@@ -156,6 +160,7 @@ def summary(result: Any) -> dict[str, Any]:
                    "unit": _unit(result.controller, d.name, d.section)} for d in result.space],
         "values": result.values, "comparison": result.comparison, "importances": o.importances,
         "measured_on_rig": getattr(result, "measured", {}) or None,
+        "warnings": list(getattr(result, "warnings", []) or []),
     }
 
 
@@ -172,11 +177,11 @@ def render_summary(result: Any) -> str:
     agg = f" (trial cost: {s['aggregate']}" + (f", p{s['percentile']:g})" if s["aggregate"] == "percentile" else ")")
     where = s["rig_set"] + (agg if s["rigs"] > 1 else "")
     lines += ["", f"Scenarios: {', '.join(s['scenarios'])}, on {where}. {s['rig']}".rstrip(), ""]
+    for w in s.get("warnings") or []:
+        lines += [f"**Warning:** {w}", ""]
     m = s.get("measured_on_rig")
     if m:
-        lines += [f"Refined on the rig: best trial measured {m['best_trial_cost']:.5g}, shipped gains measured "
-                  f"{m['shipped_cost']:.5g}; gains.toml holds the {m['written']} gains (boxes ×/÷ "
-                  f"{m['trust_factor']:g} about the given ones).", ""]
+        lines += commission_lines(m) + [""]
     lines += ["## Gains", "", "| gain | unit | box | shipped | start (rig) | tuned |", "|---|---|---|---|---|---|"]
     v = s["values"]
     for d in s["space"]:
@@ -210,6 +215,32 @@ def render_summary(result: Any) -> str:
     lines += ["", "Files: gains.toml (pass it as `--gains` to simulate, reproduce, robustness, run), "
               "tune_history.png, tune_importance.png, tune_summary.json, prediction.json.", ""]
     return "\n".join(lines)
+
+
+def commission_lines(m: dict[str, Any]) -> list[str]:
+    """The commissioning result on the rig (``result.measured`` of :func:`~pneuservo.tuning.tune.tune_on_rig`) as
+    Markdown: which gains were kept and, per scenario, the shipped gains' figures beside the kept ones'."""
+    trust = m.get("trust_factor")
+    where = f" (boxes ×/÷ {trust:g} about the given gains)" if trust else ""
+    lines = [f"Commissioned on the rig{where}: the shipped gains (as a plain `pneuservo run` uses them) measured "
+             f"cost {m['shipped_cost']:.5g}, the best trial {m['best_trial_cost']:.5g}; {m.get('qualified', 0)} of "
+             f"{len(m.get('candidates', []))} trials qualified (no scenario worse than the shipped gains by more than "
+             f"{100 * (m.get('rms_factor', 1.1) - 1):.0f} % RMS, no failure they did not have, no more chatter); "
+             f"gains.toml holds the {m['written']} gains ({m.get('kept', m['written'])}, cost "
+             f"{m.get('kept_cost', math.nan):.5g}).", ""]
+    rows = m.get("per_scenario") or []
+    if rows:
+        lines += ["| scenario | shipped RMS (mm) | kept RMS (mm) | shipped chatter (V) | kept chatter (V) |",
+                  "|---|---|---|---|---|"]
+        for r in rows:
+            a, b = r["shipped"], r["kept"]
+            lines.append(f"| {r['scenario']} | {_fig(a, 'rms_error_mm', '.3f')} | {_fig(b, 'rms_error_mm', '.3f')} | "
+                         f"{_fig(a, 'chatter', '.4f')} | {_fig(b, 'chatter', '.4f')} |")
+    return lines
+
+
+def _fig(run: dict[str, Any], key: str, fmt: str) -> str:
+    return "failed" if run.get("failed") else format(run[key], fmt)
 
 
 def _num(x: Any, fmt: str) -> str:

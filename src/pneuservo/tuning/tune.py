@@ -40,7 +40,8 @@ from .study import StudyConfig, StudyOutcome, run_study
 __all__ = ["TuneResult", "tuning_scenarios", "tuning_rigs", "calibrate_rigs", "build_objective", "start_values",
            "shipped_values", "evaluate_sets", "tune", "tune_on_rig", "MAX_ROBUST_RIGS", "DEFAULT_PLAUSIBLE_RIGS",
            "report_beside", "load_plausible", "measure_chatter_limits", "prediction", "rig_set_note", "plausible_range",
-           "trust_space", "gains_values", "TRUST_FACTOR"]
+           "trust_space", "gains_values", "TRUST_FACTOR", "IO_SCENARIOS", "COMMISSION_RMS_FACTOR",
+           "commission_objections", "measured_figures"]
 
 #: most rigs one robust study samples (each runs every scenario in every trial)
 MAX_ROBUST_RIGS = 256
@@ -48,6 +49,11 @@ MAX_ROBUST_RIGS = 256
 DEFAULT_PLAUSIBLE_RIGS = 4
 #: a refinement on the real rig searches each value within this factor either side of the given gains
 TRUST_FACTOR = 1.5
+#: the scenarios a study on the rig (``--io``) judges by default: those a rig runs as set up (a load needs the
+#: user's own set-up)
+IO_SCENARIOS = ("position_adaptive", "position_sine_5hz")
+#: commissioning: a candidate whose RMS error exceeds this factor × the shipped gains' on any scenario is not kept
+COMMISSION_RMS_FACTOR = 1.10
 
 
 @dataclass
@@ -67,6 +73,7 @@ class TuneResult:
     rig: RigParams | None = None
     rig_set: str = ""
     measured: dict[str, Any] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def improved(self) -> bool:
@@ -316,9 +323,9 @@ def _gain_values(controller: str, gains: Any, space: Sequence[Dimension], settin
     return out
 
 
-def start_values(controller: str, rig: RigParams, space: Sequence[Dimension]) -> dict[str, float]:
+def start_values(controller: str, rig: RigParams, space: Sequence[Dimension], clip: bool = True) -> dict[str, float]:
     """Where a study starts: the rig's starting gains (:func:`~pneuservo.sim.rig_defaults.rig_gains`;
-    the baselines' shipped gains), moved into the box of each dimension."""
+    the baselines' shipped gains), moved into the box of each dimension unless ``clip`` is false."""
     from ..control import ApcSettings
     from ..control.baselines import BASELINE_GAINS
     from ..sim.rig_defaults import rig_gains, rig_settings
@@ -328,7 +335,7 @@ def start_values(controller: str, rig: RigParams, space: Sequence[Dimension]) ->
         v = _gain_values(controller, rig_gains(rig), space, settings)
     else:
         v = _gain_values(controller, BASELINE_GAINS[controller](), space)
-    return {d.name: min(max(v[d.name], d.lo), d.hi) for d in space}
+    return {d.name: min(max(v[d.name], d.lo), d.hi) if clip else v[d.name] for d in space}
 
 
 def shipped_values(controller: str, space: Sequence[Dimension]) -> dict[str, float]:
@@ -519,8 +526,54 @@ def trust_space(controller: str, space: Sequence[Dimension], values: dict[str, f
     return tuple(out)
 
 
+def measured_figures(report: Any, scenario: Any) -> dict[str, Any]:
+    """One experiment's figures for commissioning: ``cost`` (:func:`~pneuservo.tuning.objective.run_cost`, or
+    :data:`~pneuservo.tuning.objective.FAIL_COST`), ``failed``, ``rms_norm``, ``rms_error_mm``, ``chatter`` (V per
+    sample), ``saturation`` (share of samples); a run that tripped, stopped or diverged is ``failed`` with NaN figures."""
+    from .objective import run_failed
+
+    ok = report.outcome.completed and report.outcome.trip is None and report.result is not None
+    if not ok:
+        return {"failed": True, "cost": FAIL_COST, "rms_norm": math.nan, "rms_error_mm": math.nan,
+                "chatter": math.nan, "saturation": math.nan}
+    m = tuning_metrics(report.result, scenario)
+    failed = run_failed(m)
+    return {"failed": failed, "cost": FAIL_COST if failed else run_cost(m), "rms_norm": float(m["rms_norm"]),
+            "rms_error_mm": 1e3 * float(m["rms_error"]), "chatter": float(m["chatter"]),
+            "saturation": float(m["saturation"])}
+
+
+def commission_objections(candidate: Sequence[dict], reference: Sequence[dict], names: Sequence[str],
+                          rms_factor: float = COMMISSION_RMS_FACTOR) -> list[str]:
+    """Why a candidate's measured runs do not qualify against the reference gains' (the shipped ones, as
+    ``pneuservo run`` uses them) on the same rig; an empty list: it qualifies.
+
+    Per scenario (``candidate[i]``, ``reference[i]``: :func:`measured_figures`): the candidate must not fail
+    where the reference did not, its RMS error must be at most ``rms_factor`` × the reference's, and its
+    chatter at most the reference's (no more limit cycling than the shipped gains) unless the reference
+    failed or had a valve saturated in more than :data:`~pneuservo.tuning.objective.REFERENCE_SATURATION_MAX`
+    of its samples (its chatter is then no measure of a smooth run). The reference gains themselves always
+    qualify.
+    """
+    from .objective import REFERENCE_SATURATION_MAX
+
+    out = []
+    for name, c, r in zip(names, candidate, reference):
+        if r["failed"]:
+            continue  # nothing to be worse than: any run that completes is better, one that fails no worse
+        if c["failed"]:
+            out.append(f"{name}: failed (the shipped gains did not)")
+            continue
+        if c["rms_norm"] > rms_factor * r["rms_norm"]:
+            out.append(f"{name}: RMS {c['rms_error_mm']:.3f} mm > {rms_factor:g} × the shipped gains' "
+                       f"{r['rms_error_mm']:.3f} mm")
+        if r["saturation"] <= REFERENCE_SATURATION_MAX and c["chatter"] > r["chatter"]:
+            out.append(f"{name}: chatter {c['chatter']:.4f} V > the shipped gains' {r['chatter']:.4f} V")
+    return out
+
+
 def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config: StudyConfig | None = None, *,
-                scenarios: Sequence[Any] = ("position_adaptive",), params: Sequence[Dimension] = (),
+                scenarios: Sequence[Any] = IO_SCENARIOS, params: Sequence[Dimension] = (),
                 move: bool = True, rest: float = 2.0, amplitude: float | None = None, offset: float | None = None,
                 gains: Any = None, trust: float = TRUST_FACTOR,
                 progress: Callable[[str, int, int, float], Any] | None = None,
@@ -536,11 +589,17 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
 
     With ``gains`` (a :class:`~pneuservo.control.gains_file.GainsFile`, e.g. tuned on a model of the
     rig) the study refines them: the scenarios run with the file's gains and settings, every box is
-    ``trust`` ×/÷ about the file's value (:func:`trust_space`; ``params`` still replace boxes), the
-    first trial is the file's gains, and the shipped gains are measured once before the study (every
-    run of the command; not a trial of the budget). ``result.values["tuned"]`` is then the best
-    *measured* of the study's trials and the shipped gains (``result.measured`` says which), so the
-    gains file written is never worse on the rig than the shipped gains as measured.
+    ``trust`` ×/÷ about the file's value (:func:`trust_space`; ``params`` still replace boxes) and the
+    first trial is the file's gains.
+
+    The guarantee (commissioning): before the study the **shipped gains** — the scenarios exactly as a
+    plain ``pneuservo run`` runs them on this rig (the rig's starting gains) — are measured once on
+    every scenario (not a trial of the budget). The gains kept (``result.values["tuned"]``, the gains
+    file written) are the lowest mean measured cost among the candidates that qualify against them
+    (:func:`commission_objections`: on no scenario worse by more than 10 % RMS, failing where they did
+    not, or chattering more), the shipped gains included: so the file is never worse on the rig than
+    the shipped gains as measured in the same study. ``result.measured`` records the per-scenario
+    figures of both, which was kept, and why each other candidate did not qualify.
     """
     from ..plant.rig_params import default_rig, load_rig
     from ..rt.config import load_io_config
@@ -555,7 +614,8 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         raise ParameterError(f"--rest {rest!r} s: must lie in [0, 600]")
     config = StudyConfig(trials=20, population=1) if config is None else dataclasses.replace(config, population=1)
     space = default_space(controller, rig)
-    scs = tuning_scenarios(controller, rig, scenarios, move, amplitude, offset)
+    reference_scs = tuning_scenarios(controller, rig, scenarios, move, amplitude, offset)
+    scs = reference_scs
     given = None
     if gains is not None:
         from ..sim.scenario import with_gains
@@ -564,45 +624,70 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         space = trust_space(controller, space, given, trust)
         scs = tuple(with_gains(sc, gains) for sc in scs)
     space = apply_dimensions(space, params)
-    objective = Objective(controller, scs, tuple(1.0 for _ in scs), (rig,), (calibration,),
-                          names=tuple(sc.name for sc in scs))
+    names = tuple(sc.name for sc in scs)
+    objective = Objective(controller, scs, tuple(1.0 for _ in scs), (rig,), (calibration,), names=names)
     runner = run_on_rig if run is None else run
+
+    def experiment(sc: Any) -> dict[str, Any]:
+        report = runner(sc, cfg, calibration, None, install_signals=True)
+        if rest > 0:
+            time.sleep(rest)
+        return measured_figures(report, sc)
+
+    measured_trials: dict[int, tuple[dict[str, float], list[dict]]] = {}
 
     def evaluate(pairs: list[tuple[int, dict]]) -> dict[int, tuple[float, list]]:
         out = {}
         for trial, over in pairs:
-            costs = []
+            figs = []
             for sc in scs:
                 changes = ({"apc": _merge(sc.apc, over["apc"])} if controller == "apc"
                            else {"baseline": _merge(sc.baseline, over["baseline"])})
-                report = runner(sc.replace(**changes), cfg, calibration, None, install_signals=True)
-                ok = report.outcome.completed and report.outcome.trip is None and report.result is not None
-                costs.append(run_cost(tuning_metrics(report.result, sc)) if ok else FAIL_COST)
-                if rest > 0:
-                    time.sleep(rest)
+                figs.append(experiment(sc.replace(**changes)))
+            costs = [f["cost"] for f in figs]
+            measured_trials[trial] = (_overrides_to_values(space, over), figs)
             out[trial] = (sum(costs) / len(costs), [costs])
         return out
 
-    shipped = shipped_values(controller, space)
-    measured: dict[str, Any] = {}
-    if given is not None:  # the reference the written gains must not be worse than, measured on this rig
-        measured["shipped_cost"] = evaluate([(-1, values_to_overrides(space, shipped))])[-1][0]
+    # the reference the kept gains must not be worse than: the scenarios as `pneuservo run` runs them
+    reference = [experiment(sc) for sc in reference_scs]
+    reference_cost = sum(f["cost"] for f in reference) / len(reference)
     start = given if given is not None else start_values(controller, rig, space)
     trial_progress = None if progress is None else (lambda d, n, best: progress("trials", d, n, best))
     outcome = run_study(objective, space, config, start=start, progress=trial_progress, evaluate=evaluate,
                         requeue_interrupted=False, context={"io": cfg})  # its safety limits decide which trials trip
     result = TuneResult(controller, outcome, tuple(space), objective, objective.names, config=config,
                         rig_note=f"On the rig of {io_path}, one experiment per trial and scenario.", rig=rig)
-    tuned = dict(outcome.best_values)
-    if given is not None:
-        measured["best_trial_cost"] = outcome.best_cost
-        if not outcome.best_cost <= measured["shipped_cost"]:
-            tuned = dict(shipped)
-        measured["written"] = "tuned" if tuned == dict(outcome.best_values) else "shipped"
-        measured["trust_factor"] = float(trust)
-    result.values = {"shipped": shipped, "start": dict(start), "tuned": tuned}
-    result.measured = measured
+    # the shipped gains' values as run: the rig's starting gains and settings (unclipped: they need not lie in a box)
+    shipped = start_values(controller, rig, space, clip=False)
+    kept_label, kept_values, kept_cost, kept_figs = "shipped", dict(shipped), reference_cost, reference
+    candidates = []
+    for trial in sorted(measured_trials):
+        values, figs = measured_trials[trial]
+        cost = sum(f["cost"] for f in figs) / len(figs)
+        why = commission_objections(figs, reference, names)
+        candidates.append({"trial": trial, "cost": cost, "qualifies": not why, "objections": why})
+        if not why and cost < kept_cost:
+            kept_label, kept_values, kept_cost, kept_figs = f"trial {trial}", values, cost, figs
+    if kept_label == "shipped":
+        # the file written must be what `pneuservo run` ran: the scenarios without the given file's values
+        result.objective = dataclasses.replace(objective, scenarios=reference_scs)
+    result.values = {"shipped": shipped, "start": dict(start), "tuned": kept_values}
+    result.measured = {
+        "shipped_cost": reference_cost, "best_trial_cost": outcome.best_cost, "kept_cost": kept_cost,
+        "written": "shipped" if kept_label == "shipped" else "tuned", "kept": kept_label,
+        "rms_factor": COMMISSION_RMS_FACTOR, "trust_factor": float(trust) if given is not None else None,
+        "per_scenario": [{"scenario": n, "shipped": r, "kept": k} for n, r, k in zip(names, reference, kept_figs)],
+        "candidates": candidates,
+        "qualified": sum(c["qualifies"] for c in candidates),
+    }
     return result
+
+
+def _overrides_to_values(space: Sequence[Dimension], over: dict[str, dict]) -> dict[str, float]:
+    """The inverse of :func:`~pneuservo.tuning.space.values_to_overrides`."""
+    return {d.name: float(over["baseline"][d.name] if d.section == "baseline" else over["apc"][d.section][d.name])
+            for d in space}
 
 
 def _merge(base: dict, over: dict) -> dict:

@@ -1,0 +1,137 @@
+"""Commissioning on the rig (``tune --io``): the gains kept are never worse than the shipped gains as measured.
+
+A fake rig stands in for the runtime (``run=`` of :func:`tune_on_rig`): each experiment's figures are a
+function of the gains it ran with, so which candidate qualifies is known without simulating.
+"""
+
+import math
+from types import SimpleNamespace
+
+import pytest
+
+from pneuservo.control import ApcGains
+from pneuservo.control.gains_file import GainsFile, load_gains
+from pneuservo.params import to_dict
+from pneuservo.tuning import tune as tune_module
+from pneuservo.tuning.report import write_outputs
+from pneuservo.tuning.study import StudyConfig
+from pneuservo.tuning.tune import COMMISSION_RMS_FACTOR, commission_objections, tune_on_rig
+
+K0 = ApcGains().k  # the shipped (and, on the paper's rig, starting) K
+
+
+def _run(rms=0.01, chatter=0.01, saturation=0.0, failed=False):
+    return {"failed": failed, "cost": 10.0 if failed else rms + 0.05 * chatter + 0.2 * saturation, "rms_norm": rms,
+            "rms_error_mm": 38.0 * rms, "chatter": chatter, "saturation": saturation}
+
+
+NAMES = ("position_adaptive", "position_sine_5hz")
+
+
+def test_a_candidate_worse_by_more_than_the_tolerance_on_one_scenario_does_not_qualify():
+    ref = [_run(0.01), _run(0.02)]
+    assert commission_objections([_run(0.005), _run(0.02 * COMMISSION_RMS_FACTOR * 0.999)], ref, NAMES) == []
+    why = commission_objections([_run(0.001), _run(0.02 * COMMISSION_RMS_FACTOR * 1.01)], ref, NAMES)
+    assert len(why) == 1 and why[0].startswith("position_sine_5hz: RMS")
+
+
+def test_more_chatter_or_a_new_failure_does_not_qualify_but_a_failed_or_saturated_reference_sets_no_bar():
+    ref = [_run(0.01, chatter=0.02), _run(0.02, chatter=0.02)]
+    assert "chatter" in commission_objections([_run(0.005, chatter=0.021), _run(0.02)], ref, NAMES)[0]
+    assert "failed" in commission_objections([_run(failed=True), _run(0.02)], ref, NAMES)[0]
+    pinned = [_run(0.01, chatter=0.02), _run(0.5, chatter=0.0, saturation=1.0)]  # rod at a stop, valves at a rail
+    assert commission_objections([_run(0.01, chatter=0.02), _run(0.05, chatter=0.3)], pinned, NAMES) == []
+    failed = [_run(0.01, chatter=0.02), _run(failed=True)]
+    assert commission_objections([_run(0.01, chatter=0.02), _run(failed=True)], failed, NAMES) == []
+    assert commission_objections(ref, ref, NAMES) == []  # the shipped gains always qualify
+
+
+def _fake_rig(monkeypatch, law):
+    """A runner whose runs' figures are ``law(scenario name, gains table)``; tuning_metrics passes them through."""
+    calls = []
+
+    def run(sc, cfg, calibration, out_dir, install_signals=True):
+        gains = {**to_dict(ApcGains()), **sc.apc.get("gains", {})}
+        calls.append((sc.name, dict(gains)))
+        figs = law(sc.name, gains)
+        ok = figs is not None
+        return SimpleNamespace(outcome=SimpleNamespace(completed=ok, trip=None), result=figs)
+
+    def metrics(result, scenario):
+        return {"finite": True, "rms_norm": result["rms"], "rms_error": 0.038 * result["rms"],
+                "chatter": result["chatter"], "saturation": 0.0}
+
+    monkeypatch.setattr(tune_module, "tuning_metrics", metrics)
+    return run, calls
+
+
+@pytest.fixture
+def io_file(tmp_path):
+    p = tmp_path / "io.toml"
+    p.write_text('[io]\nbackend = "sim"\n[io.sim]\nrealtime = false\n')
+    return p
+
+
+def _commission(io_file, run, trials=8, gains=None):
+    cfg = StudyConfig(name="commission", storage=None, trials=trials, population=1, seed=0)
+    return tune_on_rig(io_file, "fake calibration", "apc", cfg, rest=0.0, gains=gains, run=run)
+
+
+def test_the_kept_gains_are_the_best_measured_that_are_nowhere_worse_than_the_shipped(monkeypatch, io_file, tmp_path):
+    """Higher K helps the 1 Hz sine and hurts the 5 Hz one: the best mean cost (the given K = 1.5 K0) is 22 %
+    worse at 5 Hz, so it must not be kept; what is kept qualifies and has the lowest cost of those that do."""
+
+    def law(name, g):
+        r = g["k"] / K0
+        return {"rms": 0.01 / r if name == "position_adaptive" else 0.01 * math.sqrt(r), "chatter": 0.01}
+
+    run, calls = _fake_rig(monkeypatch, law)
+    given = GainsFile("apc", gains={**to_dict(ApcGains()), "k": 1.5 * K0}, note="tuned on a model")
+    res = _commission(io_file, run, gains=given)
+    m = res.measured
+    assert [c[0] for c in calls[:2]] == list(NAMES) and calls[0][1]["k"] == K0  # the shipped gains measured first
+    assert len(calls) == 2 * (1 + 8)  # the reference and the budget's trials, both scenarios each
+    given_trial = m["candidates"][0]
+    assert given_trial["cost"] < m["shipped_cost"] and not given_trial["qualifies"]  # better on the mean, not kept
+    qualified = [c for c in m["candidates"] if c["qualifies"]]
+    assert m["kept_cost"] == min([m["shipped_cost"], *(c["cost"] for c in qualified)])
+    for row in m["per_scenario"]:
+        assert row["kept"]["rms_norm"] <= COMMISSION_RMS_FACTOR * row["shipped"]["rms_norm"]
+    assert m["kept"] != "trial 0"
+    written = load_gains(write_outputs(res, tmp_path / "out")[0]).gains
+    assert written["k"] == pytest.approx(res.values["tuned"]["k"])
+    if m["written"] == "tuned":
+        assert written["k"] <= 1.21 * K0  # sqrt(r) <= 1.1
+
+
+def test_when_every_trial_chatters_more_the_shipped_gains_are_written(monkeypatch, io_file, tmp_path):
+    """Every given-gains trial tracks better but chatters more than the shipped gains: the file is the shipped one,
+    the rig's starting gains and settings, not the given file's."""
+
+    def law(name, g):
+        return {"rms": 0.01 * (K0 / g["k"]), "chatter": 0.01 * g["k"] / K0}
+
+    run, _ = _fake_rig(monkeypatch, law)
+    given = GainsFile("apc", gains={**to_dict(ApcGains()), "k": 2.0 * K0, "lam": 150.0}, note="tuned on a model")
+    res = _commission(io_file, run, trials=4, gains=given)
+    m = res.measured
+    assert m["written"] == "shipped" and m["qualified"] == 0
+    assert all(c["cost"] < m["shipped_cost"] for c in m["candidates"])  # all better on cost, all chatter more
+    written = load_gains(write_outputs(res, tmp_path / "out")[0]).gains
+    assert written["k"] == pytest.approx(K0) and written["lam"] == pytest.approx(ApcGains().lam)
+
+
+def test_a_shipped_run_that_fails_lets_a_candidate_that_completes_be_kept(monkeypatch, io_file):
+    """Plain ``tune --io`` (no given gains): the shipped gains fail the 5 Hz sine (a pressure trip); a trial
+    that completes it is kept over them."""
+
+    def law(name, g):
+        if name == "position_sine_5hz" and g["k"] == K0:
+            return None  # the run stopped
+        return {"rms": 0.01, "chatter": 0.01}
+
+    run, _ = _fake_rig(monkeypatch, law)
+    res = _commission(io_file, run, trials=3)
+    m = res.measured
+    assert m["per_scenario"][1]["shipped"]["failed"] and m["shipped_cost"] > 5.0
+    assert m["written"] == "tuned" and not m["per_scenario"][1]["kept"]["failed"]
