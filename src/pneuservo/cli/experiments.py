@@ -166,31 +166,39 @@ def calibrate(
     rig_file: RigOption = None,
     io: Annotated[Optional[Path], typer.Option("--io", help="Learn on a real rig (or HIL) through this I/O configuration (examples/io_*.toml) instead of the simulated rig.")] = None,
     plot: Annotated[Optional[Path], typer.Option("--plot", help="Also write the learning figure (Fig. 4 layout) here.")] = None,
+    gains: Annotated[Optional[Path], typer.Option("--gains", help="Gains file from `pneuservo tune` (gains.toml, controller apc): the learning runs with its force-loop gain g_f, G_Ψ … (a rig that needs a lower g_f).")] = None,
+    accept_unconverged: Annotated[bool, typer.Option("--accept-unconverged", help="Write the calibration file even if the learning did not converge (a boundary or b0 at its projection bound, a limit-cycling force error), with a warning; for experts.")] = False,
     force: Annotated[bool, typer.Option("--force", help="Replace an existing calibration file.")] = False,
 ) -> None:
-    """Learn the valves' deadband in force control (paper §4.1) and save it for later runs."""
+    """Learn the valves' deadband in force control (paper §4.1) and save it for later runs.
+
+    A learning that did not converge (a boundary or b0 at its projection bound, a limit-cycling
+    force error; docs/controller.md §9) writes no calibration file but its values as
+    ``<stem>.rejected.toml`` and exits with code 4, unless ``--accept-unconverged``."""
     with user_errors():
+        from ..rt import commands as rt
+
         if io is not None:
             from ..params import ParameterError
-            from ..rt import commands as rt
 
             if rig_file is not None or plot is not None:
                 raise ParameterError("--io learns on the rig the I/O file names: --rig and --plot are for the simulated rig")
-            rt.calibrate(io=io, out=out, force=force, status=True, realtime=None)
+            rt.calibrate(io=io, out=out, force=force, status=True, realtime=None, gains=gains,
+                         accept_unconverged=accept_unconverged)
             return
-        from ..control.calibration import save_calibration
         from ..files import check_writable
         from ..sim.rig_defaults import calibration_scenario
-        from ..sim.run import learn_deadband
+        from ..sim.run import learn_deadband, learning_problems, learning_with_gains
 
-        check_writable(out, force)
+        rig = load_rig_option(rig_file)
+        # the paper's programme, its forces scaled to the rig (docs/tuning.md), with the gains file's gains
+        sc = learning_with_gains(calibration_scenario(rig), load_gains_option(gains))
+        for target in rt.calibration_targets(out, accept_unconverged):
+            check_writable(target, force)
         if plot is not None:
             check_writable(plot, force)
-        rig = load_rig_option(rig_file)
-        sc = calibration_scenario(rig)  # the paper's programme, its forces scaled to the rig (docs/tuning.md)
         with progress(_samples(sc, rig), "deadband learning", {"apc"}) as advance:
             cal, result = learn_deadband(rig_base=rig, scenario=sc, progress=lambda n: advance("deadband learning", n))
-        save_calibration(cal, out, overwrite=force)
         from rich.console import Console
         from rich.table import Table
 
@@ -202,8 +210,7 @@ def calibrate(
             table.add_row(name, f"{v.d_n:.3f}", f"{v.d_p:.3f}", f"{v.b0:+.3f}",
                           f"{valve.overlap_negative:.3f} / {valve.overlap_positive:.3f}")
         Console().print(table)
-        typer.echo(f"wrote {out}")
-        if plot is not None:
+        if plot is not None:  # also for a calibration that did not converge: the figure shows how it ran away
             from ..experiments.figures import plot_deadband_learning
             from ..files import save_figure
             from ..sim import signal_metrics as mt
@@ -212,6 +219,7 @@ def calibrate(
             fig, _ = plot_deadband_learning(result, pt, prms)
             save_figure(fig, plot, force)
             typer.echo(f"wrote {plot}")
+        rt.save_learned_calibration(cal, learning_problems(cal, result, sc), out, force, accept_unconverged)
 
 
 @app.command("reproduce")

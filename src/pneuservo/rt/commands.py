@@ -3,14 +3,16 @@
 * :func:`run` — ``pneuservo run SCENARIO|FILE.toml --io io.toml [--calibration F] [--out DIR] [--force]``;
   a valve-command programme file (``kind = "valve_programme"``) is played open loop
   (:mod:`pneuservo.rt.programme`; ``--rod-clamped`` confirms the clamp of a blocked-rod one);
-* :func:`calibrate` — ``pneuservo calibrate --io io.toml [--out FILE]`` (the deadband learning on the rig);
+* :func:`calibrate` — ``pneuservo calibrate --io io.toml [--out FILE] [--gains FILE] [--accept-unconverged]``
+  (the deadband learning on the rig; one that did not converge exits with 4 and writes ``<stem>.rejected.toml``);
 * :func:`hil_serve` — ``pneuservo hil serve [--rig rig.toml] [--port P] [--mode lockstep|free]``
   (:data:`hil_app` is a Typer group with it as ``serve``).
 
 User errors raise :class:`~pneuservo.params.ParameterError` (the app prints one red line and
 exits with 2). A run that ended in the safe state prints why and exits non-zero:
 :data:`~pneuservo.rt.safety.EXIT_SAFE_STATE` (3) for a safety rule, 1 for a device or link
-failure, 130 / 143 for SIGINT / SIGTERM.
+failure, 130 / 143 for SIGINT / SIGTERM. A calibration whose learning completed but did not converge
+exits with :data:`~pneuservo.control.calibration.EXIT_UNCONVERGED` (4).
 """
 
 from __future__ import annotations
@@ -23,7 +25,8 @@ import typer
 
 from .safety import EXIT_SAFE_STATE
 
-__all__ = ["run", "calibrate", "hil_serve", "hil_app", "EXIT_SAFE_STATE"]
+__all__ = ["run", "calibrate", "hil_serve", "hil_app", "EXIT_SAFE_STATE", "save_learned_calibration",
+           "calibration_targets"]
 
 IoOption = Annotated[Path, typer.Option("--io", help="I/O configuration file (an [io] table: backend, channels, "
                                                      "scaling, limits; see examples/io_*.toml).")]
@@ -149,22 +152,29 @@ def run(
                              f"calibrate --io {io}` first (rod clamped at mid-stroke) and pass --calibration FILE")
     # every file of every stage now: a rig run must not be lost at its end to a file in the way
     _check_outputs(out, force, [f"{sc.name}_learning", sc.name] if learn_first else [sc.name],
-                   [out / f"{sc.name}_calibration.toml"] if sc.name == "deadband_learning" else [])
+                   calibration_targets(out / f"{sc.name}_calibration.toml", False)
+                   if sc.name == "deadband_learning" else [])
+    from ..sim.run import learning_problems
+
     if sc.name == "deadband_learning":
         _clamp_notice(cfg)
         report = calibrate_on_rig(cfg, out, stem=sc.name, overwrite=force, status=status, scenario=sc)
         _finish(report, "calibration")
-        from ..control import save_calibration
-
-        path = save_calibration(report.calibration, out / f"{sc.name}_calibration.toml", overwrite=force)
-        _console().print(f"wrote {path}")
+        save_learned_calibration(report.calibration, learning_problems(report.calibration, report.result, sc),
+                                 out / f"{sc.name}_calibration.toml", force, False)
         return
     if learn_first:
         _console().print(f"{sc.name}: learning the deadband first ({cfg.backend.value} backend)")
+        learning = _learning_scenario(rig)
         learn = calibrate_on_rig(cfg, out, stem=f"{sc.name}_learning", overwrite=force, status=status,
-                                 scenario=_learning_scenario(rig), rig_scenario=sc)
+                                 scenario=learning, rig_scenario=sc)
         _finish(learn, "calibration")
         cal = learn.calibration
+        problems = learning_problems(cal, learn.result, learning)
+        if problems:  # a simulated rig: the run goes on, so that its figures show the effect
+            from ..control.calibration import unconverged_message
+
+            _console(stderr=True).print(f"[bold yellow]warning:[/] {_escape(unconverged_message(problems))}")
     report = run_on_rig(sc, cfg, cal, out, overwrite=force, status=status, prediction=pred)
     compared = report.summary.get("prediction")
     _finish(report, "run", [compared["line"]] if compared else [])
@@ -249,6 +259,51 @@ def _play_programme(path: Path, cfg, out: Path, force: bool, status: bool, rod_c
     _finish(report, "programme")
 
 
+GainsOption = Annotated[Optional[Path], typer.Option("--gains", help="Gains file from `pneuservo tune` (gains.toml, "
+                                                     "controller apc): the learning runs with its force-loop gain "
+                                                     "g_f, G_Ψ … (a rig that needs a lower g_f).")]
+AcceptOption = Annotated[bool, typer.Option("--accept-unconverged", help="Write the calibration file even if the "
+                                            "learning did not converge (a boundary or b0 at its projection bound, "
+                                            "a limit-cycling force error), with a warning; for experts.")]
+
+
+def calibration_targets(out: Path, accept_unconverged: bool) -> list[Path]:
+    """The calibration files a ``calibrate --out out`` may write: ``out``, and without ``accept_unconverged``
+    :func:`~pneuservo.control.calibration.rejected_path` too (checked before the learning runs)."""
+    from ..control.calibration import rejected_path
+
+    return [out] if accept_unconverged else [out, rejected_path(out)]
+
+
+def save_learned_calibration(cal, problems: list[str], out: Path, force: bool, accept_unconverged: bool) -> None:
+    """Write a learned calibration: to ``out`` if it converged (``problems`` empty, from
+    :func:`~pneuservo.sim.run.learning_problems`) or ``accept_unconverged``; otherwise its values go to
+    ``<stem>.rejected.toml`` beside ``out`` (note saying why), one red line says what did not converge and what
+    to do, and the command ends with :data:`~pneuservo.control.calibration.EXIT_UNCONVERGED`."""
+    import dataclasses
+
+    from ..control import save_calibration
+    from ..control.calibration import EXIT_UNCONVERGED, rejected_path, unconverged_message
+
+    if not problems:
+        _console().print(f"wrote {_escape(str(save_calibration(cal, out, overwrite=force)))}")
+        return
+    message = unconverged_message(problems)
+    why = f"did not converge: {'; '.join(problems)}"
+    if accept_unconverged:
+        cal = dataclasses.replace(cal, note=f"{cal.note}; written with --accept-unconverged, {why}".lstrip("; "))
+        path = save_calibration(cal, out, overwrite=force)
+        _console().print(f"wrote {_escape(str(path))}")
+        _console(stderr=True).print(f"[bold yellow]warning:[/] {_escape(message)}; written anyway "
+                                    "(--accept-unconverged)")
+        return
+    cal = dataclasses.replace(cal, note=f"{cal.note}; REJECTED, {why}".lstrip("; "))
+    path = save_calibration(cal, rejected_path(out), overwrite=force)
+    _console().print(f"wrote {_escape(str(path))} (the learned values, not for use)")
+    _console(stderr=True).print(f"[bold red]error:[/] {_escape(message)}; {_escape(str(out))} was not written")
+    raise typer.Exit(EXIT_UNCONVERGED)
+
+
 def calibrate(
     io: IoOption,
     out: Annotated[Path, typer.Option("--out", help="Calibration file to write (TOML); the learning run's log "
@@ -256,20 +311,28 @@ def calibrate(
     force: ForceOption = False,
     status: StatusOption = True,
     realtime: RtOption = None,
+    gains: GainsOption = None,
+    accept_unconverged: AcceptOption = False,
 ) -> None:
-    """Learn the valves' deadband on the rig (paper §4.1): clamp the rod at mid-stroke first."""
-    from ..control import save_calibration
+    """Learn the valves' deadband on the rig (paper §4.1): clamp the rod at mid-stroke first.
+
+    A learning that did not converge (docs/controller.md §9) writes no ``out`` but its values as
+    ``<stem>.rejected.toml`` and exits with code 4 (:data:`~pneuservo.control.calibration.EXIT_UNCONVERGED`)."""
+    from ..control import load_gains
     from ..files import check_writable
+    from ..sim.run import learning_problems, learning_with_gains
     from .session import calibrate_on_rig
 
     cfg = _io(io, realtime)
-    out = check_writable(out, force)
+    sc = learning_with_gains(_learning_scenario(_rig_of(cfg)), load_gains(gains) if gains is not None else None)
+    for target in calibration_targets(out, accept_unconverged):
+        check_writable(target, force)
     _clamp_notice(cfg)
     report = calibrate_on_rig(cfg, out.parent, stem=f"{out.stem}_learning", overwrite=force, status=status,
-                              scenario=_learning_scenario(_rig_of(cfg)))
+                              scenario=sc)
     _finish(report, "calibration")
-    path = save_calibration(report.calibration, out, overwrite=force)
-    _console().print(f"wrote {path}")
+    save_learned_calibration(report.calibration, learning_problems(report.calibration, report.result, sc), out,
+                             force, accept_unconverged)
 
 
 def hil_serve(

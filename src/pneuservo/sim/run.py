@@ -47,7 +47,7 @@ from .result import SimResult
 from .scenario import Calibration, ControllerKind, Mode, Scenario
 
 __all__ = ["run_scenario", "run_setup", "learn_deadband", "prepare_learning", "learned_calibration",
-           "needs_own_learning", "resolve_calibration", "build_rig", "build_controller", "kernel_kind", "RunSetup",
+           "needs_own_learning", "resolve_calibration", "learning_problems", "learning_with_gains", "build_rig", "build_controller", "kernel_kind", "RunSetup",
            "prepare_run",
            "prepare_batch_run", "prepare_batch_learning", "draw_noise", "result_from_record", "raise_divergence", "check_scenario"]
 
@@ -582,3 +582,46 @@ def learned_calibration(setup: RunSetup):
     from ..control.calibration import calibration_from_controller
 
     return calibration_from_controller(setup.controller.obj, note=f"learned by scenario {setup.scenario.name!r}")
+
+
+def learning_problems(cal: Any, result: SimResult, scenario: Scenario) -> list[str]:
+    """What is wrong with the calibration ``cal`` a learning run ``result`` of ``scenario`` ended with
+    (:func:`pneuservo.control.calibration.calibration_problems`; empty if it converged).
+
+    Besides the projection bounds, the RMS chamber force errors ``f1_err``, ``f2_err`` (N) over the
+    reference's final segment (the final 1 Hz segment of the paper's programme; the whole run for a
+    reference without segments) are judged against its amplitude (N); samples a runtime log lacks
+    (NaN) are left out.
+    """
+    from ..control.calibration import calibration_problems
+
+    ref = scenario.reference
+    start = ref.segments()[-1].start if hasattr(ref, "segments") else 0.0
+    window = np.asarray(result.t) >= start
+    errors = []
+    for name in ("f1_err", "f2_err"):
+        e = np.asarray(result[name], dtype=float)[window]
+        e = e[np.isfinite(e)]
+        errors.append(float(np.sqrt(np.mean(e * e))) if e.size else float("nan"))
+    amplitude = getattr(ref, "amplitude", None)
+    return calibration_problems(cal, None, (errors[0], errors[1]), None if amplitude is None else float(amplitude))
+
+
+def learning_with_gains(scenario: Scenario, gains: Any) -> Scenario:
+    """The learning ``scenario`` run with the gains file ``gains`` (a
+    :class:`~pneuservo.control.gains_file.GainsFile` of the paper's controller; None: unchanged),
+    merged as ``run --gains`` merges them (:func:`~pneuservo.sim.scenario.with_gains`).
+
+    Raises
+    ------
+    ParameterError
+        The file is for a baseline controller (which has no deadband to learn).
+    """
+    from .scenario import with_gains
+
+    if gains is None:
+        return scenario
+    if gains.controller != ControllerKind.APC.value:
+        raise ParameterError(f"--gains: the file is for controller {gains.controller!r}; the deadband learning runs "
+                             "the paper's controller and needs a gains file of controller = 'apc'")
+    return with_gains(scenario, gains)
