@@ -215,7 +215,7 @@ def load_calibration(path: str | os.PathLike) -> DeadbandCalibration:
 
 #: How close to a projection bound (V) a learned d_n, d_p or |b0| counts as held there. The
 #: projection (docs/controller.md §6) stops a runaway estimate exactly at the bound (measured:
-#: 2.000 V, b0 = −1.000 V), while a converged boundary still moves by 0.03–0.4 V over the final
+#: 2.000 V, b0 = −1.000 V), while a converged boundary still moves by 0.03–0.45 V over the final
 #: 1 Hz segment; 10 mV is being held by the projection, not a coincidence.
 BOUND_TOLERANCE = 0.01
 #: A final-segment RMS force error above this share of the reference amplitude is a limit cycle,

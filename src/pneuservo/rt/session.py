@@ -405,7 +405,9 @@ def calibrate_on_rig(io: IoConfig, out_dir: str | Path | None = None, stem: str 
 
     On a real rig the rod must be clamped at mid-stroke first (the calibration is a force
     experiment on a blocked rod). ``report.calibration`` holds the learned deadband when the
-    run completed without a trip.
+    run completed without a trip, whether or not it converged: judge it with
+    :func:`pneuservo.sim.run.learning_problems` (``report.result``, ``scenario``) before saving it,
+    as ``pneuservo calibrate --io`` does (docs/realtime.md).
     """
     from ..sim.scenario import builtin_scenario
 
