@@ -170,11 +170,7 @@ def calibrate(
     accept_unconverged: Annotated[bool, typer.Option("--accept-unconverged", help="Write the calibration file even if the learning did not converge (a boundary or b0 at its projection bound, a limit-cycling force error), with a warning; for experts.")] = False,
     force: Annotated[bool, typer.Option("--force", help="Replace an existing calibration file.")] = False,
 ) -> None:
-    """Learn the valves' deadband in force control (paper §4.1) and save it for later runs.
-
-    A learning that did not converge (a boundary or b0 at its projection bound, a limit-cycling
-    force error; docs/controller.md §9) writes no calibration file but its values as
-    ``<stem>.rejected.toml`` and exits with code 4, unless ``--accept-unconverged``."""
+    """Learn the valves' deadband in force control (paper §4.1) and save it for later runs. A learning that did not converge (a boundary or b0 at its projection bound, a limit-cycling force error; docs/controller.md §9) writes its values as STEM.rejected.toml instead and exits with code 4, unless --accept-unconverged."""
     with user_errors():
         from ..rt import commands as rt
 

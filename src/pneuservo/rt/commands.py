@@ -314,10 +314,7 @@ def calibrate(
     gains: GainsOption = None,
     accept_unconverged: AcceptOption = False,
 ) -> None:
-    """Learn the valves' deadband on the rig (paper §4.1): clamp the rod at mid-stroke first.
-
-    A learning that did not converge (docs/controller.md §9) writes no ``out`` but its values as
-    ``<stem>.rejected.toml`` and exits with code 4 (:data:`~pneuservo.control.calibration.EXIT_UNCONVERGED`)."""
+    """Learn the valves' deadband on the rig (paper §4.1): clamp the rod at mid-stroke first. A learning that did not converge (docs/controller.md §9) writes its values as STEM.rejected.toml instead and exits with code 4, unless --accept-unconverged."""
     from ..control import load_gains
     from ..files import check_writable
     from ..sim.run import learning_problems, learning_with_gains
