@@ -591,7 +591,7 @@ def learning_problems(cal: Any, result: SimResult, scenario: Scenario) -> list[s
     Besides the projection bounds, the RMS chamber force errors ``f1_err``, ``f2_err`` (N) over the
     reference's final segment (the final 1 Hz segment of the paper's programme; the whole run for a
     reference without segments) are judged against its amplitude (N); samples a runtime log lacks
-    (NaN) are left out.
+    (NaN) are left out, and a run without those signals is judged on its bounds alone.
     """
     from ..control.calibration import calibration_problems
 
@@ -600,6 +600,9 @@ def learning_problems(cal: Any, result: SimResult, scenario: Scenario) -> list[s
     window = np.asarray(result.t) >= start
     errors = []
     for name in ("f1_err", "f2_err"):
+        if name not in result:  # a learning scenario moved to another force mode: no chamber errors to judge
+            errors.append(float("nan"))
+            continue
         e = np.asarray(result[name], dtype=float)[window]
         e = e[np.isfinite(e)]
         errors.append(float(np.sqrt(np.mean(e * e))) if e.size else float("nan"))
