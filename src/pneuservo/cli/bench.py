@@ -62,7 +62,7 @@ def bench(
         # plain progress lines, no spinner: a spinner's refresh thread would make the batch
         # benchmark spawn (not fork) its workers and time their start-up instead
         def say(name: str) -> None:
-            console.print(f"[dim]… {escape(name)}[/]", highlight=False)
+            console.print(f"[dim]… {escape(name)}[/]", highlight=False, soft_wrap=True)
 
         if transfer is not None:
             report = run_transfer_benchmarks(transfer, quick, say, transfer_out, transfer_trials)
