@@ -59,7 +59,7 @@ def test_the_measurements_of_a_chain_result():
     assert math.isclose(ms["transfer_x_sine_5hz_rms_ratio_commissioned"].value, 0.5)
     assert ms["transfer_x_adaptive_rms_ratio_tuned"].met is False  # 1.2 > 1.10
     failed = ms["transfer_x_sine_5hz_rms_ratio_tuned"]
-    assert math.isnan(failed.value) and failed.met is None and "failed" in failed.description
+    assert math.isnan(failed.value) and failed.met is None and "the tuned run failed" in failed.description
     # chatter against the tuning's own limit from the shipped gains' chatter, worst scenario
     tuned_chatter = ms["transfer_x_chatter_ratio_tuned"]
     assert math.isclose(tuned_chatter.value, 0.05 / chatter_limit(0.02, 0.0))

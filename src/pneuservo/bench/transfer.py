@@ -231,7 +231,8 @@ def transfer_measurements(rig: str, result: dict, wall_s: float, known_toml: Pat
             ratio = _number((r or {}).get("rms_mm")) / _number((b or {}).get("rms_mm")) if b and r else math.nan
             out.append(_m(rig, f"{_short(sc)}_rms_ratio", ratio, "×",
                           f"rig_{rig}.py, {sc}: RMS error with the {label} gains / with the shipped ones"
-                          + ("" if b and r else ": a run failed"), suffix=label, target_kind="rms_ratio",
+                          + ("" if b and r else f": the {'shipped' if not b else label} run failed"),
+                          suffix=label, target_kind="rms_ratio",
                           rms_mm=(r or {}).get("rms_mm"), shipped_rms_mm=(b or {}).get("rms_mm")))
             if b and r:  # no limit (the shipped run failed or saturated): no ratio, rather than a met 0
                 limit = chatter_limit(_number(b.get("chatter")), _number(b.get("saturation", 0.0)))
