@@ -1,8 +1,11 @@
 """The documented user chain run through the CLI against an independent plant behind ``--io``.
 
 docs/identify.md and docs/tuning.md: ``excitation`` → ``run`` the two programmes on the rig (rod
-clamped, rod free) → ``identify`` → ``tune --rig`` the fitted rig → ``calibrate --io`` → ``run``
-the position scenarios with and without the tuned gains. The "rig" is a plant of this folder
+clamped, rod free) → ``identify`` → ``tune --rig`` the fitted rig → ``calibrate --io`` →
+commissioning on the rig (``tune --io io.toml --calibration cal.toml --gains tune/gains.toml``, a few
+trials) → ``run`` the position scenarios with the starting, the tuned and the commissioned gains. A
+calibration that does not converge (exit 4) is learned again with the tuned gains, the remedy
+docs/realtime.md gives (``calibrate --io --gains tune/gains.toml``; ``calibrated_with`` says so). The "rig" is a plant of this folder
 (``rig_a.py`` …) behind ``[io] backend = "plant"``; every command goes through
 :func:`cli_runner.run_cli` (``pneuservo.cli.main`` in this process, as a user's shell would call it).
 
@@ -17,7 +20,8 @@ Figures of each run, from its log over the scenario's steady-state window (t ≥
 on the *measured* position: ``rms_mm`` (x_meas − x_d), ``chatter`` (mean |Δu| per sample,
 averaged over the two valves, V), ``saturation`` (share of samples with a valve at 0 or 10 V),
 and the run summary's own RMS and prediction verdict. "default" runs have no ``--gains`` (the
-rig's starting gains: docs/tuning.md, "Rig-aware defaults"); "tuned" runs ``--gains tune/gains.toml``.
+rig's starting gains: docs/tuning.md, "Rig-aware defaults"); "tuned" runs ``--gains tune/gains.toml``
+(the model only), "commissioned" ``--gains commission/gains.toml``.
 """
 
 from __future__ import annotations
@@ -88,7 +92,7 @@ def log_figures(parquet: Path, metrics_start: float) -> dict[str, float]:
 def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, short: bool = True,
               tune_trials: int = 32, scenarios: tuple[str, ...] = SCENARIOS, tune_args: tuple[str, ...] = (),
               identify_args: tuple[str, ...] = (), workers: int | None = None, stop_on_failure: bool = True,
-              rig_tune_trials: int = 0) -> dict:
+              rig_tune_trials: int = 0, commission_trials: int = 8) -> dict:
     """Run the documented chain on the plant ``plant_target`` ("FILE.py:make_plant") with ``options``.
 
     Parameters
@@ -118,27 +122,36 @@ def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, 
         If > 0, also ``tune --io io.toml --calibration cal.toml --trials N`` (tuning on the plant itself,
         what identify's verdict recommends when the fit is not good enough) and run every scenario with
         those gains too (label ``tuned_on_rig``).
+    commission_trials : int
+        If > 0 (default 8), commission the tuned gains on the plant: ``tune --io io.toml --calibration cal.toml
+        --gains tune/gains.toml --trials N`` (its default scenarios, the 1 Hz and 5 Hz sines), and run every
+        scenario with the gains it keeps too (label ``commissioned``; its summary under ``commission``).
 
     Returns
     -------
     dict
         ``steps`` (command, exit code, seconds, output tail), ``failures``, ``identify`` (verdict,
         unexplained error, worst NRMSE, fitted fields), ``tune`` (summary, prediction), ``runs``
-        (per scenario: ``default``, ``tuned`` and ``tuned_on_rig`` figures, see the module docstring).
+        (per scenario: ``default``, ``tuned``, ``commissioned`` and ``tuned_on_rig`` figures, see the module
+        docstring), ``commission`` (the commissioning's ``measured_on_rig`` record).
     """
     from cli_runner import run_cli
 
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
-    out: dict[str, Any] = {"steps": [], "failures": [], "identify": None, "tune": None, "runs": {}}
+    out: dict[str, Any] = {"steps": [], "failures": [], "identify": None, "tune": None, "commission": None,
+                           "runs": {}}
 
-    def cli(*args) -> bool:
+    def cli(*args, tolerated: tuple[int, ...] = ()) -> bool:
+        """Run one step; an exit code in ``tolerated`` returns False without counting as a failure."""
         t0 = time.perf_counter()
         res = run_cli([*map(str, args)], cwd=workdir)
         tail = " | ".join(line.strip() for line in res.output.strip().splitlines()[-6:])
         rec = {"command": ["pneuservo", *map(str, args)], "exit_code": res.exit_code,
                "seconds": round(time.perf_counter() - t0, 2), "tail": tail}
         out["steps"].append(rec)
+        if res.exit_code in tolerated:
+            return False
         if res.exit_code != 0:
             out["failures"].append(rec)
             if stop_on_failure:
@@ -176,8 +189,16 @@ def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, 
         prediction = workdir / "tune" / "prediction.json"
         out["tune"] = {"summary": json.loads(summary.read_text()) if summary.exists() else None,
                        "prediction": json.loads(prediction.read_text()) if prediction.exists() else None}
-        cli("calibrate", "--io", io, "--out", "cal.toml", "--force")
+        if not cli("calibrate", "--io", io, "--out", "cal.toml", "--force", tolerated=(4,)):
+            # docs/realtime.md: a learning that did not converge (exit 4) is learned again with the tuned gains
+            out["calibrated_with"] = "tune/gains.toml"
+            cli("calibrate", "--io", io, "--gains", "tune/gains.toml", "--out", "cal.toml", "--force")
         labels = [("default", ()), ("tuned", ("--gains", "tune/gains.toml"))]
+        if commission_trials > 0 and cli("tune", "--io", io, "--calibration", "cal.toml", "--gains", "tune/gains.toml",
+                                         "--trials", commission_trials, "--rest", 0, "--out", "commission", "--force"):
+            labels.append(("commissioned", ("--gains", "commission/gains.toml")))
+            commission = json.loads((workdir / "commission" / "tune_summary.json").read_text())
+            out["commission"] = commission.get("measured_on_rig")
         if rig_tune_trials > 0 and cli("tune", "--io", io, "--calibration", "cal.toml", "--trials", rig_tune_trials,
                                        "--out", "tune_io", "--force"):
             labels.append(("tuned_on_rig", ("--gains", "tune_io/gains.toml")))
@@ -220,7 +241,8 @@ def known_rig(plant) -> dict:
 
 
 def main(argv=None) -> int:
-    """``python tests/transfer/chain.py A|B|C WORKDIR [--trials N] [--full] [--seed S]``: the chain, figures as JSON."""
+    """``python tests/transfer/chain.py A|B|C WORKDIR [--trials N] [--full] [--seed S] [--commission-trials N]``: the
+    chain, figures as JSON."""
     import argparse
     import importlib
 
@@ -232,20 +254,22 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--rig-trials", type=int, default=0, help="also tune --io on the plant with this budget")
+    parser.add_argument("--commission-trials", type=int, default=8,
+                        help="commission the tuned gains on the plant (tune --io --gains) with this budget (0: skip)")
     args = parser.parse_args(argv)
     module = importlib.import_module(f"transfer.rig_{args.rig.lower()}")
     options = {"seed": args.seed}
     target = f"{Path(module.__file__).resolve()}:make_plant"
     res = run_chain(target, options, known_rig(module.make_plant(**options)), args.workdir, short=not args.full,
                     tune_trials=args.trials, workers=args.workers, stop_on_failure=False,
-                    rig_tune_trials=args.rig_trials)
+                    rig_tune_trials=args.rig_trials, commission_trials=args.commission_trials)
     (args.workdir / "chain.json").write_text(json.dumps(res, indent=1, default=str), encoding="utf-8")
     for s in res["steps"]:
         print(s["exit_code"], f"{s['seconds']:7.2f} s", " ".join(s["command"]))
     if res["identify"]:
         print("identify:", res["identify"]["verdict"], "unexplained", res["identify"]["unexplained"])
     for name, row in res["runs"].items():
-        for label in ("default", "tuned", "tuned_on_rig"):
+        for label in ("default", "tuned", "commissioned", "tuned_on_rig"):
             if label not in row:
                 continue
             r = row[label]

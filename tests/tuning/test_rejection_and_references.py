@@ -12,8 +12,10 @@ from pneuservo.tuning.objective import (
     CHATTER_LIMIT_FLOOR,
     FAIL_COST,
     REFERENCE_SATURATION_MAX,
+    RMS_LIMIT_FACTOR,
     Objective,
     chatter_limit,
+    rms_limit,
 )
 from pneuservo.tuning.space import default_space
 from pneuservo.tuning.tune import build_objective, tuning_scenarios
@@ -136,3 +138,29 @@ def test_amplitude_is_refused_for_a_scenario_run_as_written(short_scenario):
         tuning_scenarios("apc", default_rig(), [short_scenario], amplitude=0.01)
     with pytest.raises(ParameterError, match="--offset: sets the reference"):
         tuning_scenarios("apc", default_rig(), ["position_adaptive"], move=False, offset=0.02)
+
+
+def test_a_trial_worse_than_the_starting_gains_on_one_scenario_is_rejected(short_scenario):
+    """The RMS limit: 1.1 × the starting gains' RMS on the same rig and scenario (none where that run failed)."""
+    assert rms_limit(0.02) == pytest.approx(RMS_LIMIT_FACTOR * 0.02)
+    assert rms_limit(math.nan) == math.inf and rms_limit(1.0) == math.inf  # a failed reference sets no bar
+    rig = default_rig()
+    obj = Objective("apc", (short_scenario, short_scenario), (1.0, 1.0), (rig,), (None,),
+                    rms_limits=((rms_limit(0.01), rms_limit(0.1)),))
+    better_on_mean = [_row(1, 0, 0, rms=0.0111), _row(1, 0, 1, rms=0.02)]  # 11 % worse on the first scenario
+    within = [_row(2, 0, 0, rms=0.0109), _row(2, 0, 1, rms=0.09)]
+    costs = obj.trial_costs(better_on_mean + within)
+    assert costs[1][0] == FAIL_COST and costs[2][0] < 0.1
+    assert "1.1 × the starting gains'" in obj.rejection(better_on_mean[0])
+    with pytest.raises(ParameterError, match="rms_limits"):
+        Objective("apc", (short_scenario,), (1.0,), (rig,), (None,), rms_limits=((0.0,),))
+
+
+def test_build_objective_measures_the_rms_limits_with_the_starting_gains(short_scenario):
+    from pneuservo.sim.batch import run_batch
+    from pneuservo.tuning.objective import tuning_metrics
+
+    obj = build_objective("pid", default_rig(), scenarios=[short_scenario], robust=2, robust_seed=3)
+    rows = run_batch(obj.variants(0, {"apc": {}, "baseline": {}}), metrics=tuning_metrics, workers=1).rows
+    for r in rows:
+        assert obj.rms_limits[r["rig"]][r["scenario"]] == pytest.approx(rms_limit(r["rms_norm"]))

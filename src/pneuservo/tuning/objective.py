@@ -15,9 +15,10 @@ and a run that diverged, stopped, or whose error exceeds the reference's peak-to
 :data:`FAIL_COST` (instability). A rig's cost is the weighted mean over the scenarios; the
 trial's cost is the mean over the rigs or, in robust mode, a high percentile of them.
 
-Rejection: a trial with one failed run, or one run whose chatter exceeds that run's limit
+Rejection: a trial with one failed run, or one run whose chatter or RMS error exceeds that run's limit
 (:attr:`Objective.chatter_limits`, :func:`chatter_limit` of the starting gains' chatter and saturation
-on the same rig and scenario), costs :data:`FAIL_COST` as a whole: gains that fail on any rig of the set are
+on the same rig and scenario; :attr:`Objective.rms_limits`, :func:`rms_limit`: 1.1 × the starting gains'
+RMS error), costs :data:`FAIL_COST` as a whole: gains that fail on any rig of the set are
 not averaged into an acceptable mean.
 """
 
@@ -34,7 +35,7 @@ from ..sim.batch import Variant
 
 __all__ = ["Objective", "tuning_metrics", "run_cost", "run_failed", "chatter_limit", "DEFAULT_SCENARIOS", "FAIL_COST",
            "CHATTER_WEIGHT", "SATURATION_WEIGHT", "AGGREGATES", "CHATTER_LIMIT_FACTOR", "CHATTER_LIMIT_MARGIN",
-           "CHATTER_LIMIT_FLOOR", "REFERENCE_SATURATION_MAX"]
+           "CHATTER_LIMIT_FLOOR", "REFERENCE_SATURATION_MAX", "RMS_LIMIT_FACTOR", "rms_limit"]
 
 #: the default scenario set (catalogue names, moved to the user's rig)
 DEFAULT_SCENARIOS = ("position_adaptive", "position_sine_5hz", "position_loaded", "position_step_load")
@@ -58,6 +59,9 @@ CHATTER_LIMIT_FLOOR = 0.04
 #: its valves could not follow the reference (or the rod sat pinned at a stop), so its chatter is no
 #: measure of a smooth run
 REFERENCE_SATURATION_MAX = 0.2
+#: a run's RMS limit: this factor times the starting gains' RMS error on the same rig and scenario (a trial
+#: that buys one scenario with another, e.g. the 5 Hz sine with the 1 Hz one, is rejected)
+RMS_LIMIT_FACTOR = 1.10
 
 
 def tuning_metrics(result: Any, scenario: Any) -> dict[str, Any]:
@@ -99,6 +103,14 @@ def chatter_limit(reference: float, saturation: float = 0.0) -> float:
     return float(max(CHATTER_LIMIT_FACTOR * reference, reference + CHATTER_LIMIT_MARGIN, CHATTER_LIMIT_FLOOR))
 
 
+def rms_limit(reference: float) -> float:
+    """The ``rms_norm`` a run may reach given the starting gains' ``reference`` (RMS error / peak-to-peak) on the
+    same rig and scenario: :data:`RMS_LIMIT_FACTOR` × reference; no limit (inf) where the reference run failed."""
+    if not math.isfinite(reference) or reference < 0.0 or reference >= 1.0:
+        return math.inf
+    return float(RMS_LIMIT_FACTOR * reference)
+
+
 @dataclass(frozen=True)
 class Objective:
     """The scenarios, weights and rigs a trial is judged on.
@@ -126,6 +138,9 @@ class Objective:
         (:func:`chatter_limit`); None: no chatter rejection (failed runs still reject).
     rig_labels : tuple of str
         A label per rig for the reports (``fitted``, ``plausible 1``, …); default ``rig 0``, ``rig 1``, ….
+    rms_limits : tuple of tuple of float, optional
+        Per rig, per scenario: the ``rms_norm`` above which a run rejects its trial (:func:`rms_limit` of the
+        starting gains'); None: no such rejection.
     """
 
     controller: str
@@ -138,6 +153,7 @@ class Objective:
     names: tuple = field(default=())
     chatter_limits: tuple | None = None
     rig_labels: tuple = field(default=())
+    rms_limits: tuple | None = None
 
     def __post_init__(self) -> None:
         if not self.scenarios:
@@ -158,6 +174,11 @@ class Objective:
             if not shape_ok or any(not (x > 0) for row in self.chatter_limits for x in row):
                 raise ParameterError("tuning objective: chatter_limits needs one positive limit (V per sample) per rig "
                                      "and scenario")
+        if self.rms_limits is not None:
+            shape_ok = len(self.rms_limits) == len(self.rigs) and all(
+                len(row) == len(self.scenarios) for row in self.rms_limits)
+            if not shape_ok or any(not (x > 0) for row in self.rms_limits for x in row):
+                raise ParameterError("tuning objective: rms_limits needs one positive limit per rig and scenario")
         if self.rig_labels and len(self.rig_labels) != len(self.rigs):
             raise ParameterError("tuning objective: one label per rig")
 
@@ -173,6 +194,11 @@ class Objective:
             limit = self.chatter_limits[row["rig"]][row["scenario"]]
             if row["chatter"] > limit:
                 return f"chatter {row['chatter']:.3g} V > limit {limit:.3g} V"
+        if self.rms_limits is not None:
+            limit = self.rms_limits[row["rig"]][row["scenario"]]
+            if row["rms_norm"] > limit:
+                return (f"RMS {100 * row['rms_norm']:.3g} % of p-p > limit {100 * limit:.3g} % ({RMS_LIMIT_FACTOR:g} × "
+                        "the starting gains')")
         return None
 
     @property

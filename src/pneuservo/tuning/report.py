@@ -149,6 +149,8 @@ def summary(result: Any) -> dict[str, Any]:
         "rig_labels": [result.objective.rig_label(r) for r in range(len(result.objective.rigs))],
         "chatter_limits": (None if result.objective.chatter_limits is None else
                            [list(row) for row in result.objective.chatter_limits]),
+        "rms_limits": (None if getattr(result.objective, "rms_limits", None) is None else
+                       [list(row) for row in result.objective.rms_limits]),
         "aggregate": result.objective.aggregate,
         "percentile": result.objective.percentile,
         "best": {"trial": o.best_trial, "cost": o.best_cost},

@@ -269,6 +269,9 @@ limits of an objective without them."""
         limits = getattr(objective, "chatter_limits", None)
         if limits is not None:
             parts["rejection"] = [[float(x) for x in row] for row in limits]
+        rms = getattr(objective, "rms_limits", None)
+        if rms is not None:
+            parts["rejection"] = {"chatter": parts.get("rejection"), "rms": [[float(x) for x in row] for row in rms]}
     scenarios = getattr(objective, "scenarios", None)
     if scenarios is not None:
         # the names and descriptions do not change a run

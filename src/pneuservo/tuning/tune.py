@@ -39,8 +39,8 @@ from .study import StudyConfig, StudyOutcome, run_study
 
 __all__ = ["TuneResult", "tuning_scenarios", "tuning_rigs", "calibrate_rigs", "build_objective", "start_values",
            "shipped_values", "evaluate_sets", "tune", "tune_on_rig", "MAX_ROBUST_RIGS", "DEFAULT_PLAUSIBLE_RIGS",
-           "report_beside", "load_plausible", "measure_chatter_limits", "prediction", "rig_set_note", "plausible_range",
-           "trust_space", "gains_values", "TRUST_FACTOR", "IO_SCENARIOS", "COMMISSION_RMS_FACTOR",
+           "report_beside", "load_plausible", "measure_chatter_limits", "measure_limits", "prediction", "rig_set_note", "plausible_range",
+           "trust_space", "gains_values", "TRUST_FACTOR", "IO_SCENARIOS", "COMMISSION_RMS_FACTOR", "COMMISSION_PATH",
            "commission_objections", "measured_figures"]
 
 #: most rigs one robust study samples (each runs every scenario in every trial)
@@ -54,6 +54,9 @@ TRUST_FACTOR = 1.5
 IO_SCENARIOS = ("position_adaptive", "position_sine_5hz")
 #: commissioning: a candidate whose RMS error exceeds this factor × the shipped gains' on any scenario is not kept
 COMMISSION_RMS_FACTOR = 1.10
+#: commissioning given gains: after them, the study's first trials are the points this share of the way
+#: from the shipped gains to the given ones (geometric), and the boxes reach the shipped values too
+COMMISSION_PATH = (0.5, 0.25, 0.75)
 
 
 @dataclass
@@ -271,21 +274,30 @@ def _rig_labels(n: int, plausible: bool) -> tuple[str, ...]:
     return (first, *(f"{other} {i}" for i in range(1, n)))
 
 
-def measure_chatter_limits(objective: Objective, workers: int | None = None, backend: str = "local",
-                           scheduler: str | None = None) -> tuple[tuple[float, ...], ...]:
-    """Per rig and scenario, the chatter limit of :func:`~pneuservo.tuning.objective.chatter_limit`, from one
-    run of the scenarios as they are (the rig's starting gains: :func:`~pneuservo.sim.rig_defaults.rig_scenario`
-    puts them in; a baseline's shipped gains)."""
+def measure_limits(objective: Objective, workers: int | None = None, backend: str = "local",
+                   scheduler: str | None = None) -> tuple[tuple[tuple[float, ...], ...], tuple[tuple[float, ...], ...]]:
+    """Per rig and scenario, the chatter limit (:func:`~pneuservo.tuning.objective.chatter_limit`) and the RMS limit
+    (:func:`~pneuservo.tuning.objective.rms_limit`), from one run of the scenarios as they are (the rig's starting
+    gains: :func:`~pneuservo.sim.rig_defaults.rig_scenario` puts them in; a baseline's shipped gains)."""
     from ..sim.batch import run_batch
-    from .objective import chatter_limit
+    from .objective import chatter_limit, rms_limit
 
     rows = run_batch(objective.variants(0, {"apc": {}, "baseline": {}}), metrics=tuning_metrics, workers=workers,
                      backend=backend, scheduler=scheduler).rows
-    grid = [[math.inf] * len(objective.scenarios) for _ in objective.rigs]
+    chatter = [[math.inf] * len(objective.scenarios) for _ in objective.rigs]
+    rms = [[math.inf] * len(objective.scenarios) for _ in objective.rigs]
     for r in rows:
-        ref = r.get("chatter", math.nan) if r.get("finite") else math.nan
-        grid[r["rig"]][r["scenario"]] = chatter_limit(ref, float(r.get("saturation", math.nan)))
-    return tuple(tuple(row) for row in grid)
+        ok = bool(r.get("finite"))
+        ref = r.get("chatter", math.nan) if ok else math.nan
+        chatter[r["rig"]][r["scenario"]] = chatter_limit(ref, float(r.get("saturation", math.nan)))
+        rms[r["rig"]][r["scenario"]] = rms_limit(float(r.get("rms_norm", math.nan)) if ok else math.nan)
+    return tuple(tuple(row) for row in chatter), tuple(tuple(row) for row in rms)
+
+
+def measure_chatter_limits(objective: Objective, workers: int | None = None, backend: str = "local",
+                           scheduler: str | None = None) -> tuple[tuple[float, ...], ...]:
+    """Per rig and scenario, the chatter limit of :func:`measure_limits`."""
+    return measure_limits(objective, workers, backend, scheduler)[0]
 
 
 def build_objective(controller: str, rig: RigParams, scenarios: Sequence[Any] = DEFAULT_SCENARIOS,
@@ -310,8 +322,8 @@ def build_objective(controller: str, rig: RigParams, scenarios: Sequence[Any] = 
     objective = Objective(controller, scs, w, rigs, tuple(calibrations), aggregate, float(percentile),
                           names=tuple(sc.name for sc in scs), rig_labels=_rig_labels(len(rigs), plausible is not None))
     if reject:
-        objective = dataclasses.replace(objective, chatter_limits=measure_chatter_limits(objective, workers, backend,
-                                                                                         scheduler))
+        chatter, rms = measure_limits(objective, workers, backend, scheduler)
+        objective = dataclasses.replace(objective, chatter_limits=chatter, rms_limits=rms)
     return objective
 
 
@@ -504,9 +516,10 @@ def gains_values(controller: str, rig: RigParams, gains: Any, space: Sequence[Di
 
 
 def trust_space(controller: str, space: Sequence[Dimension], values: dict[str, float],
-                factor: float = TRUST_FACTOR) -> tuple[Dimension, ...]:
+                factor: float = TRUST_FACTOR, include: dict[str, float] | None = None) -> tuple[Dimension, ...]:
     """Each dimension of ``space`` narrowed to ``values`` ×/÷ ``factor`` (log-uniform), within the field's allowed
-    range: the trust region of a refinement on the real rig."""
+    range: the trust region of a refinement on the real rig; with ``include`` each box also reaches that value
+    (the shipped gains: the region then spans the way from them to ``values``)."""
     from .space import _fields
 
     if not (math.isfinite(factor) and factor > 1.0):
@@ -520,6 +533,8 @@ def trust_space(controller: str, space: Sequence[Dimension], values: dict[str, f
             continue
         meta = fields[d.name][1].metadata
         lo, hi = v / factor, v * factor
+        if include is not None and float(include.get(d.name, v)) > 0.0:
+            lo, hi = min(lo, float(include[d.name])), max(hi, float(include[d.name]))
         lo = max(lo, float(np.nextafter(meta["lo"], math.inf)) if meta["lo_open"] else meta["lo"])
         hi = min(hi, float(np.nextafter(meta["hi"], -math.inf)) if meta["hi_open"] else meta["hi"])
         out.append(Dimension(d.name, d.section, lo, hi, log=True))
@@ -614,6 +629,8 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         raise ParameterError(f"--rest {rest!r} s: must lie in [0, 600]")
     config = StudyConfig(trials=20, population=1) if config is None else dataclasses.replace(config, population=1)
     space = default_space(controller, rig)
+    # the shipped gains' values as run: the rig's starting gains and settings (unclipped: they need not lie in a box)
+    shipped = start_values(controller, rig, space, clip=False)
     reference_scs = tuning_scenarios(controller, rig, scenarios, move, amplitude, offset)
     scs = reference_scs
     given = None
@@ -621,7 +638,7 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         from ..sim.scenario import with_gains
 
         given = gains_values(controller, rig, gains, space)
-        space = trust_space(controller, space, given, trust)
+        space = trust_space(controller, space, given, trust, include=shipped if COMMISSION_PATH else None)
         scs = tuple(with_gains(sc, gains) for sc in scs)
     space = apply_dimensions(space, params)
     names = tuple(sc.name for sc in scs)
@@ -652,14 +669,15 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     # the reference the kept gains must not be worse than: the scenarios as `pneuservo run` runs them
     reference = [experiment(sc) for sc in reference_scs]
     reference_cost = sum(f["cost"] for f in reference) / len(reference)
-    start = given if given is not None else start_values(controller, rig, space)
+    start: Any = given if given is not None else start_values(controller, rig, space)
+    if given is not None and COMMISSION_PATH:  # then points on the way from the shipped gains to the given ones
+        start = [given, *({d.name: shipped[d.name] ** (1.0 - t) * given[d.name] ** t if shipped[d.name] > 0.0
+                           and given[d.name] > 0.0 else given[d.name] for d in space} for t in COMMISSION_PATH)]
     trial_progress = None if progress is None else (lambda d, n, best: progress("trials", d, n, best))
     outcome = run_study(objective, space, config, start=start, progress=trial_progress, evaluate=evaluate,
                         requeue_interrupted=False, context={"io": cfg})  # its safety limits decide which trials trip
     result = TuneResult(controller, outcome, tuple(space), objective, objective.names, config=config,
                         rig_note=f"On the rig of {io_path}, one experiment per trial and scenario.", rig=rig)
-    # the shipped gains' values as run: the rig's starting gains and settings (unclipped: they need not lie in a box)
-    shipped = start_values(controller, rig, space, clip=False)
     kept_label, kept_values, kept_cost, kept_figs = "shipped", dict(shipped), reference_cost, reference
     candidates = []
     for trial in sorted(measured_trials):
@@ -672,7 +690,7 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     if kept_label == "shipped":
         # the file written must be what `pneuservo run` ran: the scenarios without the given file's values
         result.objective = dataclasses.replace(objective, scenarios=reference_scs)
-    result.values = {"shipped": shipped, "start": dict(start), "tuned": kept_values}
+    result.values = {"shipped": shipped, "start": dict(given if given is not None else start), "tuned": kept_values}
     result.measured = {
         "shipped_cost": reference_cost, "best_trial_cost": outcome.best_cost, "kept_cost": kept_cost,
         "written": "shipped" if kept_label == "shipped" else "tuned", "kept": kept_label,
