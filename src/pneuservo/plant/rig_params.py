@@ -22,7 +22,8 @@ from ..constants import P_ATM, RHO_ANR, T_ANR
 from ..layouts import index_constants
 from ..params import ParameterError, from_dict, load_toml, spec, to_dict, validate
 from .chamber import GasParams
-from .cylinder import CylinderParams
+from .cylinder import CylinderParams, chamber_volumes
+from .lines import MAX_LINE_DELAY_PERIODS, LineParams, whole_periods
 from .mechanics import MechanicsParams
 from .sensors import SensorParams
 from .valve import N_VALVE_PARAM, ValveParam, ValveParams
@@ -91,13 +92,19 @@ class SupplyParams:
     -----
     620 kPa absolute (paper §3 "approximately 620 kPa"; docs/plant.md). The supply
     pressure is a per-sample input (``I.P_SUPPLY``); :func:`supply_pressure_series`
-    makes a nominal-plus-ripple series from these parameters.
+    makes a nominal-plus-ripple series from these parameters. With ``droop`` > 0 the loops
+    lower each sample's supply by the regulator's droop (``plant/supply.py``,
+    :func:`~pneuservo.plant.supply.regulated_supply_pressure`); ``droop = 0`` is the ideal source.
     """
 
     pressure: float = spec(620.0e3, "Pa", 0.0, 2.0e6, "supply pressure p_s (absolute)", lo_open=True)
     atmospheric_pressure: float = spec(P_ATM, "Pa", 5.0e4, 1.2e5, "atmospheric / exhaust pressure p_atm")
     ripple_amplitude: float = spec(0.0, "Pa", 0.0, 1.0e6, "amplitude of a sinusoidal supply ripple")
     ripple_frequency: float = spec(0.0, "Hz", 0.0, 1.0e4, "frequency of the supply ripple")
+    droop: float = spec(0.0, "Pa/(kg/s)", 0.0, 1.0e9,
+                        "regulator droop: fall of the supply pressure per kg/s drawn by the valves (0: ideal source)")
+    regulator_time_constant: float = spec(0.02, "s", 0.0, 10.0,
+                                          "time constant of the regulator's first-order lag (0: droop follows the flow at once)")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -128,6 +135,7 @@ class RigParams:
     mechanics: MechanicsParams = dataclasses.field(default_factory=MechanicsParams, metadata={"doc": "mass, friction, stops, loads"})
     supply: SupplyParams = dataclasses.field(default_factory=SupplyParams, metadata={"doc": "supply and atmosphere"})
     sensors: SensorParams = dataclasses.field(default_factory=SensorParams, metadata={"doc": "sensors and converters"})
+    lines: LineParams = dataclasses.field(default_factory=LineParams, metadata={"doc": "lines from the valves to the ports"})
     substeps: int = spec(10, "-", 1, 10000, "RK4 substeps per control sample")
     control_period: float = spec(1.0e-3, "s", 0.0, 1.0, "control sample period (1 kHz, paper §3)", lo_open=True)
 
@@ -141,6 +149,7 @@ class RigParams:
             ("mechanics", MechanicsParams),
             ("supply", SupplyParams),
             ("sensors", SensorParams),
+            ("lines", LineParams),
         ):
             if not isinstance(getattr(self, name), cls):
                 raise ParameterError(f"RigParams.{name}: expected {cls.__name__}, got {getattr(self, name)!r}")
@@ -149,15 +158,69 @@ class RigParams:
                 f"RigParams.mechanics.blocked_position = {self.mechanics.blocked_position!r} m: must lie in "
                 f"[0, stroke = {self.cylinder.stroke!r}] m"
             )
+        periods = whole_periods(self.lines.transport_delay, self.control_period)
+        if periods > MAX_LINE_DELAY_PERIODS:
+            raise ParameterError(
+                f"RigParams.lines.length = {self.lines.length!r} m: its transport delay length / speed_of_sound = "
+                f"{self.lines.transport_delay:.4g} s is {periods} control periods of {self.control_period:g} s; "
+                f"at most {MAX_LINE_DELAY_PERIODS} are modelled"
+            )
+        margin = self.droop_loop_gain()
+        if margin >= 1.0:
+            raise ParameterError(
+                f"RigParams.supply.droop = {self.supply.droop!r} Pa/(kg/s): with regulator_time_constant = "
+                f"{self.supply.regulator_time_constant!r} s the per-sample droop update is unstable (margin "
+                f"{margin:.3g}, must be below 1); lower the droop or raise supply.regulator_time_constant "
+                f"(docs/plant.md, supply droop)"
+            )
 
     @property
     def substep(self) -> float:
         """Plant integration step h = control_period / substeps, s."""
         return self.control_period / self.substeps
 
+    @property
+    def dead_volumes(self) -> tuple[float, float]:
+        """Dead volumes the plant sees (V01, V02), m³: the cylinder's plus one line's volume each
+        (lumped: the pressure in a line is its chamber's; docs/plant.md)."""
+        v_line = self.lines.volume
+        return self.cylinder.dead_volume_base + v_line, self.cylinder.dead_volume_rod + v_line
+
+    @property
+    def line_delay_periods(self) -> int:
+        """The lines' transport delay in whole control periods, round(τ / T) (0 without lines)."""
+        return whole_periods(self.lines.transport_delay, self.control_period)
+
+    @property
+    def droop_decay(self) -> float:
+        """exp(−T / τ_r): the regulator lag's factor per control sample (0 for τ_r = 0), -."""
+        tau = self.supply.regulator_time_constant
+        return math.exp(-self.control_period / tau) if tau > 0.0 else 0.0
+
+    def droop_loop_gain(self) -> float:
+        """Stability margin of the per-sample droop update (stable below 1), -.
+
+        The update Δ ← a·Δ + (1 − a)·droop·w_s(p_s − Δ) is a first-order discrete loop with
+        gain G = droop · ∂w_s/∂p_s, stable while G (1 − a) < 1 + a. The steepest ∂w_s/∂p_s is
+        both valves fully open inside the laminar band, Σ C ρ_ANR sqrt(T_ANR/T_s) φ(pr_lam)/(1 − pr_lam).
+        Returns G (1 − a)/(1 + a) (0 without droop).
+        """
+        if self.supply.droop == 0.0:
+            return 0.0
+        slope = 0.0
+        for valve in (self.valve_base, self.valve_rod):
+            vp = valve.pack()
+            slope += valve.sonic_conductance * RHO_ANR * math.sqrt(T_ANR / self.gas.supply_temperature) \
+                * vp[ValveParam.LAM_SLOPE]
+        decay = self.droop_decay
+        return self.supply.droop * slope * (1.0 - decay) / (1.0 + decay)
+
     def chamber_volumes(self, x: float | np.ndarray) -> tuple[float | np.ndarray, float | np.ndarray]:
-        """Chamber volumes (V1, V2) at rod position ``x`` (m), m³: V1 = V01 + a1 x, V2 = V02 + a2 (L − x)."""
-        return self.cylinder.chamber_volumes(x)
+        """Chamber volumes (V1, V2) at rod position ``x`` (m), m³: V1 = V01 + a1 x, V2 = V02 + a2 (L − x),
+        with the dead volumes of :attr:`dead_volumes` (the lines' volume included)."""
+        c = self.cylinder
+        v01, v02 = self.dead_volumes
+        return chamber_volumes(x, c.area_base, c.area_rod, c.stroke, v01, v02)
 
     def pack(self) -> np.ndarray:
         """Parameters as float64[N_PARAM] for the kernels (layout :class:`P`)."""
@@ -166,8 +229,8 @@ class RigParams:
         out[RigParam.A1] = c.area_base
         out[RigParam.A2] = c.area_rod
         out[RigParam.STROKE] = c.stroke
-        out[RigParam.V01] = c.dead_volume_base
-        out[RigParam.V02] = c.dead_volume_rod
+        # each line's volume joins its chamber's dead volume (lumped line, docs/plant.md)
+        out[RigParam.V01], out[RigParam.V02] = self.dead_volumes
         out[RigParam.N_POLY] = g.polytropic_exponent
         out[RigParam.R_GAS] = g.gas_constant
         out[RigParam.T_SUPPLY] = g.supply_temperature
@@ -218,7 +281,7 @@ class RigParams:
         h = self.substep
         g, mech = self.gas, self.mechanics
         lam_p = 0.0
-        for valve, v0 in ((self.valve_base, self.cylinder.dead_volume_base), (self.valve_rod, self.cylinder.dead_volume_rod)):
+        for valve, v0 in zip((self.valve_base, self.valve_rod), self.dead_volumes):
             vp = valve.pack()
             lam = (
                 g.polytropic_exponent * g.gas_constant * T_ANR * RHO_ANR * valve.sonic_conductance

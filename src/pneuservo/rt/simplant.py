@@ -6,8 +6,8 @@ the runtime reproduces :func:`pneuservo.sim.run.run_scenario` bit for bit:
 1. ``_sample``: the sensors at sample k (anti-alias filter state, noise row k, 12-bit ADC),
    ``meas[T] = k·T``;
 2. (the controller, elsewhere);
-3. ``_command``: 12-bit DAC, the optional one-sample computation delay, the scenario's
-   disturbance inputs and valve wear;
+3. ``_command``: 12-bit DAC, the optional one-sample computation delay, the lines'
+   transport delay, the regulator's droop, the scenario's disturbance inputs and valve wear;
 4. ``rig_advance_sample``: the plant's RK4 substeps with the anti-alias filters.
 
 The tables (noise, disturbances) come from the :class:`~pneuservo.sim.run.RunSetup` that
@@ -25,7 +25,7 @@ import numpy as np
 from ..constants import SAFE_COMMAND
 from ..layouts import N_INPUT, N_MEAS, Meas, RigInput, RigState
 from ..plant import rig_advance_sample
-from ..sim.closed_loop import N_COL, _command, _sample, state_is_finite
+from ..sim.closed_loop import N_COL, RecordColumn, _command, _sample, command_memory, state_is_finite
 from .io import N_TRUTH
 
 __all__ = ["SimPlant", "PlantDiverged"]
@@ -57,10 +57,10 @@ class SimPlant:
         self.k = 0
         self.meas = np.empty(N_MEAS)
         self.truth = np.full(N_TRUTH, np.nan)
-        self.last_inputs = np.full(4, np.nan)  # u1, u2, f_ext, p_supply applied during the last period
+        self.last_inputs = np.full(4, np.nan)  # u1, u2 at the valves, f_ext, p_supply during the last period
         self._inp = np.empty(N_INPUT)
         self._cmd = np.full(2, SAFE_COMMAND)
-        self._u_applied = np.full(2, SAFE_COMMAND)
+        self._u_hist, self._supply_lag = command_memory(a.delay, a.line_delay)
         self._rec = np.empty((self.n, N_COL))
         # one-row tables for samples past the end of the scenario
         self._noise_tail = np.zeros((1, a.noise.shape[1]))
@@ -76,8 +76,9 @@ class SimPlant:
         x, sstate, plant_p = a.x.copy(), a.sstate.copy(), a.plant_p.copy()
         meas, inp = np.empty(N_MEAS), np.empty(N_INPUT)
         _sample(0, a.period, sstate, a.sensor_p, self._noise_tail, meas)
-        _command(0, x, self._cmd.copy(), self._u_applied.copy(), a.delay, plant_p, a.sensor_p, self._dist_tail,
-                 a.drift_idx, a.drift_base, inp, self._rec_tail, meas)
+        _command(0, x, self._cmd.copy(), self._u_hist.copy(), bool(a.delay), int(a.line_delay), self._supply_lag.copy(),
+                 float(a.droop), float(a.droop_decay), plant_p, a.sensor_p, self._dist_tail, a.drift_idx, a.drift_base,
+                 inp, self._rec_tail, meas)
         rig_advance_sample(0.0, x, inp, plant_p, a.sensor_p, a.h, a.n_sub, sstate)
         state_is_finite(x)
 
@@ -106,7 +107,7 @@ class SimPlant:
         """Apply the commands (V) for the current period and advance the plant by one period.
 
         Returns the voltages the valves get (after the 12-bit DAC and the optional
-        computation delay).
+        computation delay; with lines, the chambers see them ``line_delay`` periods later).
 
         Raises
         ------
@@ -120,15 +121,19 @@ class SimPlant:
         cmd[1] = u2
         inp = self._inp
         if k < self.n:
-            _command(k, a.x, cmd, self._u_applied, a.delay, a.plant_p, a.sensor_p, a.dist, a.drift_idx, a.drift_base,
-                     inp, self._rec, self.meas)
+            _command(k, a.x, cmd, self._u_hist, bool(a.delay), int(a.line_delay), self._supply_lag, float(a.droop),
+                     float(a.droop_decay), a.plant_p, a.sensor_p, a.dist, a.drift_idx, a.drift_base, inp, self._rec,
+                     self.meas)
         else:
-            _command(0, a.x, cmd, self._u_applied, a.delay, a.plant_p, a.sensor_p, self._dist_tail, a.drift_idx,
-                     a.drift_base, inp, self._rec_tail, self.meas)
+            _command(0, a.x, cmd, self._u_hist, bool(a.delay), int(a.line_delay), self._supply_lag, float(a.droop),
+                     float(a.droop_decay), a.plant_p, a.sensor_p, self._dist_tail, a.drift_idx, a.drift_base, inp,
+                     self._rec_tail, self.meas)
         rig_advance_sample(k * a.period, a.x, inp, a.plant_p, a.sensor_p, a.h, a.n_sub, a.sstate)
         self.k = k + 1
         last = self.last_inputs
-        last[0], last[1] = inp[RigInput.U1], inp[RigInput.U2]
+        # the valves' commands as the run's record has them (the lines delay them further on the way to the chambers)
+        row = self._rec[k] if k < self.n else self._rec_tail[0]
+        last[0], last[1] = row[RecordColumn.U1], row[RecordColumn.U2]
         last[2], last[3] = inp[RigInput.F_EXT], inp[RigInput.P_SUPPLY]
         self.truth[_F_EXT], self.truth[_P_SUPPLY] = last[2], last[3]
         if not state_is_finite(a.x):

@@ -45,7 +45,7 @@ from ..plant.block import (
 from ..plant.rig_params import N_PARAM
 from ..plant.sensors import SensorParam, SensorState
 from ..plant.valve import INV_SPAN_OFFSET
-from .closed_loop import N_COL, _command, _record_controller, _sample, run_kernel_loop
+from .closed_loop import N_COL, _command, _record_controller, _sample, command_memory, run_kernel_loop
 from .disturbances import DistColumn
 
 __all__ = ["block_key", "run_block", "run_setups", "kernels_compiled"]
@@ -105,7 +105,8 @@ def _lane_filters(W, j, sstate):
 # One block kernel per controller, as in closed_loop (a first batch compiles only the
 # controller it uses; a factory closing over the step function would give the three one
 # shared cache entry, which Numba then overwrites in turn: tried, recompiled every run).
-# Per-lane arrays are stacked along a first axis of length LANES; the reference and
+# Per-lane arrays are stacked along a first axis of length LANES (among them each lane's
+# lines' delay, command history and supply droop: lanes may differ in them); the reference and
 # disturbance tables are shared (``ref[ref_lane[j]]``: runs of one scenario read one table).
 # Only the first ``n_active`` lanes are runs: the others (padding of a short block) keep
 # their initial inputs and are neither sampled, controlled nor recorded. Each lane's record
@@ -116,8 +117,8 @@ def _lane_filters(W, j, sstate):
 
 @kernel
 def _block_apc(n, n_active, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, ref_lane, dist, dist_lane,
-               noise, drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp, x,
-               diverged):
+               noise, drift_idx, drift_base, n_sub, h, delay, line_delay, u_hist, supply_lag, droop, droop_decay,
+               rec_state_idx, rec, meas, out, inp, x, diverged):
     """n samples of up to LANES runs with the paper's controller, all state in place."""
     for k in range(n):
         for j in range(n_active):
@@ -125,8 +126,8 @@ def _block_apc(n, n_active, period, W, plant_p, sensor_p, sstate, cstate, cparam
             _sample(k, period, sstate[j], sensor_p[j], noise[j], meas)
             apc_step(cstate[j], cparams[j], meas, ref[ref_lane[j], k], out)
             _record_controller(k, cstate[j], rec_state_idx, rec[j])
-            _command(k, x, out, u_applied[j], delay, plant_p[j], sensor_p[j], dist[dist_lane[j]], drift_idx[j],
-                     drift_base[j], inp, rec[j], meas)
+            _command(k, x, out, u_hist[j], delay, line_delay[j], supply_lag[j], droop[j], droop_decay[j], plant_p[j],
+                     sensor_p[j], dist[dist_lane[j]], drift_idx[j], drift_base[j], inp, rec[j], meas)
             _lane_to_block(W, j, inp, plant_p[j], drift_idx[j])
         _advance_block(W, n_active, sstate, h, n_sub)
         _check_lanes(W, k, n_active, diverged)
@@ -134,8 +135,8 @@ def _block_apc(n, n_active, period, W, plant_p, sensor_p, sstate, cstate, cparam
 
 @kernel
 def _block_pid(n, n_active, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, ref_lane, dist, dist_lane,
-               noise, drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp, x,
-               diverged):
+               noise, drift_idx, drift_base, n_sub, h, delay, line_delay, u_hist, supply_lag, droop, droop_decay,
+               rec_state_idx, rec, meas, out, inp, x, diverged):
     """As :func:`_block_apc` with the PID baselines."""
     for k in range(n):
         for j in range(n_active):
@@ -143,8 +144,8 @@ def _block_pid(n, n_active, period, W, plant_p, sensor_p, sstate, cstate, cparam
             _sample(k, period, sstate[j], sensor_p[j], noise[j], meas)
             pid_step(cstate[j], cparams[j], meas, ref[ref_lane[j], k], out)
             _record_controller(k, cstate[j], rec_state_idx, rec[j])
-            _command(k, x, out, u_applied[j], delay, plant_p[j], sensor_p[j], dist[dist_lane[j]], drift_idx[j],
-                     drift_base[j], inp, rec[j], meas)
+            _command(k, x, out, u_hist[j], delay, line_delay[j], supply_lag[j], droop[j], droop_decay[j], plant_p[j],
+                     sensor_p[j], dist[dist_lane[j]], drift_idx[j], drift_base[j], inp, rec[j], meas)
             _lane_to_block(W, j, inp, plant_p[j], drift_idx[j])
         _advance_block(W, n_active, sstate, h, n_sub)
         _check_lanes(W, k, n_active, diverged)
@@ -152,8 +153,8 @@ def _block_pid(n, n_active, period, W, plant_p, sensor_p, sstate, cstate, cparam
 
 @kernel
 def _block_smc(n, n_active, period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, ref_lane, dist, dist_lane,
-               noise, drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp, x,
-               diverged):
+               noise, drift_idx, drift_base, n_sub, h, delay, line_delay, u_hist, supply_lag, droop, droop_decay,
+               rec_state_idx, rec, meas, out, inp, x, diverged):
     """As :func:`_block_apc` with the sliding-mode baseline."""
     for k in range(n):
         for j in range(n_active):
@@ -161,8 +162,8 @@ def _block_smc(n, n_active, period, W, plant_p, sensor_p, sstate, cstate, cparam
             _sample(k, period, sstate[j], sensor_p[j], noise[j], meas)
             smc_step(cstate[j], cparams[j], meas, ref[ref_lane[j], k], out)
             _record_controller(k, cstate[j], rec_state_idx, rec[j])
-            _command(k, x, out, u_applied[j], delay, plant_p[j], sensor_p[j], dist[dist_lane[j]], drift_idx[j],
-                     drift_base[j], inp, rec[j], meas)
+            _command(k, x, out, u_hist[j], delay, line_delay[j], supply_lag[j], droop[j], droop_decay[j], plant_p[j],
+                     sensor_p[j], dist[dist_lane[j]], drift_idx[j], drift_base[j], inp, rec[j], meas)
             _lane_to_block(W, j, inp, plant_p[j], drift_idx[j])
         _advance_block(W, n_active, sstate, h, n_sub)
         _check_lanes(W, k, n_active, diverged)
@@ -184,7 +185,8 @@ def block_key(setup: Any) -> tuple | None:
     """What runs must share to run in one block, or None if this run must run alone.
 
     Equal: controller kernel, number of samples, control period, substeps, step size,
-    computation delay, recorded controller columns and the controller's array sizes.
+    computation delay, recorded controller columns and the controller's array sizes (the
+    lines' delay and the supply droop may differ: each lane has its own).
     A rig with a subsonic index other than 0.5 or a Stribeck peak runs alone
     (:func:`~pneuservo.plant.block.block_incompatibility`).
     """
@@ -296,12 +298,19 @@ def run_block(setups: Sequence[Any], workspace: Workspace | None = None) -> list
                                                first[DistColumn.P_SUPPLY])
     idx = c0.record_index
     rec = ws.get("rec", (LANES, n, N_COL + len(idx)))
-    u_applied = ws.get("u_applied", (LANES, 2))
-    u_applied[:] = 5.0
+    line_delay = np.array([int(s.arrays.line_delay) for s in lanes], dtype=np.int64)
+    droop = np.array([float(s.arrays.droop) for s in lanes])
+    droop_decay = np.array([float(s.arrays.droop_decay) for s in lanes])
+    memories = [command_memory(a0.delay, d) for d in line_delay]
+    u_hist = ws.get("u_hist", (LANES, max(m[0].shape[0] for m in memories), 2))
+    u_hist[:] = 5.0
+    supply_lag = ws.get("supply_lag", (LANES, 1))
+    supply_lag[:] = 0.0
     kernel = _BLOCK_KERNELS[int(c0.kind)]
     diverged = np.full(LANES, -1, dtype=np.int64)
     kernel(n, n_active, a0.period, W, plant_p, sensor_p, sstate, cstate, cparams, ref, ref_lane, dist, dist_lane,
-           noise, drift_idx, drift_base, a0.n_sub, a0.h, bool(a0.delay), u_applied, idx, rec,
+           noise, drift_idx, drift_base, a0.n_sub, a0.h, bool(a0.delay), line_delay, u_hist, supply_lag, droop,
+           droop_decay, idx, rec,
            np.empty(N_MEAS), np.empty(2), np.empty(N_INPUT), np.empty(N_STATE), diverged)
     out = []
     for j, s in enumerate(setups):  # padding lanes are dropped

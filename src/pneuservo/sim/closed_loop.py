@@ -4,8 +4,12 @@ One control sample ``k`` (period ``T``, time ``t_k = k T``):
 
 1. sample the sensors (anti-alias filter state → noise → 12-bit ADC) → ``meas``;
 2. the controller computes two valve voltages from ``meas`` and ``ref[k]``;
-3. the 12-bit DAC quantises them; with ``computation_delay`` the plant receives the
-   previous sample's command (one-sample latency, as on a real rig);
+3. the 12-bit DAC quantises them; with ``computation_delay`` the valves receive the
+   previous sample's command (one-sample latency, as on a real rig); with lines
+   (``RigParams.lines``) the chambers receive the valves' command ``line_delay`` whole
+   periods later still (the lines' transport delay, ``plant/lines.py``); with a drooping
+   regulator (``supply.droop``) the supply input is lowered by the flow the valves draw
+   (:func:`~pneuservo.plant.supply.regulated_supply_pressure`);
 4. the plant integrates ``n_sub`` RK4 substeps with the command held (zero-order hold),
    the analog anti-alias filters advancing with it.
 
@@ -36,13 +40,15 @@ from .._numba_cache import is_cached
 from ..control.apc_kernel import apc_step
 from ..control.baselines import pid_step, smc_step
 from ..layouts import N_INPUT, N_MEAS, Meas, RigInput, RigState
+from ..plant.lines import MAX_LINE_DELAY_PERIODS
 from ..plant.rig import rig_advance_sample
 from ..plant.sensors import dac_quantise, sensors_sample
+from ..plant.supply import regulated_supply_pressure
 from ..plant.valve import set_overlap
 from .disturbances import DistColumn
 
 __all__ = ["KernelController", "RecordColumn", "N_COL", "PLANT_COLUMNS", "LoopArrays", "run_kernel_loop",
-           "run_python_controller", "state_is_finite", "kernels_compiled"]
+           "run_python_controller", "state_is_finite", "kernels_compiled", "command_memory"]
 
 
 class KernelController(IntEnum):
@@ -65,10 +71,10 @@ class RecordColumn(IntEnum):
     X_MEAS = 6   #: measured position, m
     P1_MEAS = 7  #: measured base pressure, Pa
     P2_MEAS = 8  #: measured rod pressure, Pa
-    U1 = 9       #: command to valve 1 after the DAC, V
-    U2 = 10      #: command to valve 2 after the DAC, V
+    U1 = 9       #: command valve 1 receives (after the DAC and any computation delay; before the lines' delay), V
+    U2 = 10      #: command valve 2 receives, V
     F_EXT = 11   #: external force on the rod, N
-    P_S = 12     #: supply pressure, Pa
+    P_S = 12     #: supply pressure at the valves (after any regulator droop), Pa
 
 
 N_COL = len(RecordColumn)
@@ -89,22 +95,46 @@ def _sample(k, period, sstate, sensor_p, noise, meas):
 
 
 @kernel
-def _command(k, x, u_cmd, u_applied, delay, plant_p, sensor_p, dist, drift_idx, drift_base, inp, rec, meas):
-    """Step 3: DAC, optional latency, disturbances and valve wear into ``inp`` and
-    ``plant_p``; record sample k (state ``x`` before the period)."""
+def _command(k, x, u_cmd, u_hist, delay, line_delay, supply_lag, droop, droop_decay, plant_p, sensor_p, dist,
+             drift_idx, drift_base, inp, rec, meas):
+    """Step 3: DAC, latency (computation delay ``delay`` of 0 or 1 period, then the lines'
+    ``line_delay`` periods), supply droop, disturbances and valve wear into ``inp`` and
+    ``plant_p``; record sample k (state ``x`` before the period).
+
+    ``u_hist`` (float64[≥ delay + line_delay, 2]) is a shift register of past DAC outputs,
+    V: ``u_hist[i]`` the command of sample k − 1 − i. ``supply_lag`` (float64[1]) the
+    regulator's droop, Pa; ``droop`` Pa/(kg/s) (0: ideal supply), ``droop_decay`` its lag's
+    factor per sample (:func:`~pneuservo.plant.supply.regulated_supply_pressure`).
+    """
     u1 = dac_quantise(u_cmd[0], sensor_p)
     u2 = dac_quantise(u_cmd[1], sensor_p)
-    if delay:
-        # the plant still sees the previous command during this period
-        inp[RigInput.U1] = u_applied[0]
-        inp[RigInput.U2] = u_applied[1]
-    else:
+    c = 1 if delay else 0
+    n = c + line_delay
+    if n == 0:
         inp[RigInput.U1] = u1
         inp[RigInput.U2] = u2
-    u_applied[0] = u1
-    u_applied[1] = u2
+        valve1 = u1
+        valve2 = u2
+    else:
+        # the chambers see the command of sample k − n; the valves (recorded) that of k − c
+        inp[RigInput.U1] = u_hist[n - 1, 0]
+        inp[RigInput.U2] = u_hist[n - 1, 1]
+        if c:
+            valve1 = u_hist[0, 0]
+            valve2 = u_hist[0, 1]
+        else:
+            valve1 = u1
+            valve2 = u2
+        for i in range(n - 1, 0, -1):
+            u_hist[i, 0] = u_hist[i - 1, 0]
+            u_hist[i, 1] = u_hist[i - 1, 1]
+        u_hist[0, 0] = u1
+        u_hist[0, 1] = u2
     inp[RigInput.F_EXT] = dist[k, DistColumn.F_EXT]
     inp[RigInput.P_SUPPLY] = dist[k, DistColumn.P_SUPPLY]
+    if droop != 0.0:
+        inp[RigInput.P_SUPPLY] = regulated_supply_pressure(x, dist[k, DistColumn.P_SUPPLY], supply_lag, droop,
+                                                           droop_decay, plant_p)
     # valve wear: the plant's overlap parameters drift with time
     for v in range(2):
         drift = dist[k, DistColumn.OVERLAP_DRIFT_1 + v]
@@ -121,8 +151,8 @@ def _command(k, x, u_cmd, u_applied, delay, plant_p, sensor_p, dist, drift_idx, 
     rec[k, RecordColumn.X_MEAS] = meas[Meas.X]
     rec[k, RecordColumn.P1_MEAS] = meas[Meas.P1]
     rec[k, RecordColumn.P2_MEAS] = meas[Meas.P2]
-    rec[k, RecordColumn.U1] = inp[RigInput.U1]
-    rec[k, RecordColumn.U2] = inp[RigInput.U2]
+    rec[k, RecordColumn.U1] = valve1
+    rec[k, RecordColumn.U2] = valve2
     rec[k, RecordColumn.F_EXT] = inp[RigInput.F_EXT]
     rec[k, RecordColumn.P_S] = inp[RigInput.P_SUPPLY]
 
@@ -152,13 +182,15 @@ def state_is_finite(x):
 
 @kernel
 def _loop_apc(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise,
-              drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp):
+              drift_idx, drift_base, n_sub, h, delay, line_delay, u_hist, supply_lag, droop, droop_decay,
+              rec_state_idx, rec, meas, out, inp):
     """Samples ``k_start`` … ``k_stop - 1`` with the paper's controller, all state in place."""
     for k in range(k_start, k_stop):
         _sample(k, period, sstate, sensor_p, noise, meas)
         apc_step(cstate, cparams, meas, ref[k], out)
         _record_controller(k, cstate, rec_state_idx, rec)
-        _command(k, x, out, u_applied, delay, plant_p, sensor_p, dist, drift_idx, drift_base, inp, rec, meas)
+        _command(k, x, out, u_hist, delay, line_delay, supply_lag, droop, droop_decay, plant_p, sensor_p, dist,
+                 drift_idx, drift_base, inp, rec, meas)
         rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, sstate)
         if not state_is_finite(x):
             return k + 1
@@ -167,13 +199,15 @@ def _loop_apc(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cpa
 
 @kernel
 def _loop_pid(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise,
-              drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp):
+              drift_idx, drift_base, n_sub, h, delay, line_delay, u_hist, supply_lag, droop, droop_decay,
+              rec_state_idx, rec, meas, out, inp):
     """As :func:`_loop_apc` with the PID baselines (with or without the deadband inverse)."""
     for k in range(k_start, k_stop):
         _sample(k, period, sstate, sensor_p, noise, meas)
         pid_step(cstate, cparams, meas, ref[k], out)
         _record_controller(k, cstate, rec_state_idx, rec)
-        _command(k, x, out, u_applied, delay, plant_p, sensor_p, dist, drift_idx, drift_base, inp, rec, meas)
+        _command(k, x, out, u_hist, delay, line_delay, supply_lag, droop, droop_decay, plant_p, sensor_p, dist,
+                 drift_idx, drift_base, inp, rec, meas)
         rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, sstate)
         if not state_is_finite(x):
             return k + 1
@@ -182,13 +216,15 @@ def _loop_pid(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cpa
 
 @kernel
 def _loop_smc(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cparams, ref, dist, noise,
-              drift_idx, drift_base, n_sub, h, delay, u_applied, rec_state_idx, rec, meas, out, inp):
+              drift_idx, drift_base, n_sub, h, delay, line_delay, u_hist, supply_lag, droop, droop_decay,
+              rec_state_idx, rec, meas, out, inp):
     """As :func:`_loop_apc` with the sliding-mode baseline."""
     for k in range(k_start, k_stop):
         _sample(k, period, sstate, sensor_p, noise, meas)
         smc_step(cstate, cparams, meas, ref[k], out)
         _record_controller(k, cstate, rec_state_idx, rec)
-        _command(k, x, out, u_applied, delay, plant_p, sensor_p, dist, drift_idx, drift_base, inp, rec, meas)
+        _command(k, x, out, u_hist, delay, line_delay, supply_lag, droop, droop_decay, plant_p, sensor_p, dist,
+                 drift_idx, drift_base, inp, rec, meas)
         rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, sstate)
         if not state_is_finite(x):
             return k + 1
@@ -216,10 +252,33 @@ class LoopArrays:
     drift_idx: np.ndarray
     drift_base: np.ndarray
     delay: bool
+    #: the lines' transport delay, whole control periods (``RigParams.line_delay_periods``)
+    line_delay: int = 0
+    #: the supply regulator's droop, Pa/(kg/s) (``supply.droop``; 0: ideal supply)
+    droop: float = 0.0
+    #: the regulator lag's factor per sample (``RigParams.droop_decay``)
+    droop_decay: float = 0.0
 
     @property
     def n_samples(self) -> int:
         return self.ref.shape[0]
+
+
+def command_memory(delay: bool, line_delay: int) -> tuple[np.ndarray, np.ndarray]:
+    """A run's fresh command history (float64[max(1, delay + line_delay), 2], the safe command
+    5 V: the valves centred before the run) and regulator droop (float64[1], 0 Pa) for
+    :func:`_command`.
+
+    Raises
+    ------
+    ValueError
+        ``line_delay`` outside 0 … :data:`~pneuservo.plant.lines.MAX_LINE_DELAY_PERIODS`.
+    """
+    line_delay = int(line_delay)
+    if not 0 <= line_delay <= MAX_LINE_DELAY_PERIODS:
+        raise ValueError(f"line_delay = {line_delay} control periods: allowed range is [0, {MAX_LINE_DELAY_PERIODS}] "
+                         "(RigParams.lines)")
+    return np.full((max(1, int(bool(delay)) + line_delay), 2), 5.0), np.zeros(1)
 
 
 def run_kernel_loop(arrays: LoopArrays, kind: KernelController, cstate: np.ndarray, cparams: np.ndarray,
@@ -239,7 +298,7 @@ def run_kernel_loop(arrays: LoopArrays, kind: KernelController, cstate: np.ndarr
         rec = np.empty(shape)
     elif rec.shape != shape or rec.dtype != np.float64 or not rec.flags.c_contiguous:
         raise ValueError(f"run_kernel_loop: rec must be a C-contiguous float64 array of shape {shape}")
-    u_applied = np.full(2, 5.0)
+    u_hist, supply_lag = command_memory(arrays.delay, arrays.line_delay)
     meas, out, inp = np.empty(N_MEAS), np.empty(2), np.empty(N_INPUT)
     idx = np.ascontiguousarray(rec_state_idx, dtype=np.int64)
     kernel = _LOOP_KERNELS[int(kind)]
@@ -248,7 +307,8 @@ def run_kernel_loop(arrays: LoopArrays, kind: KernelController, cstate: np.ndarr
         k1 = min(n, k0 + step)
         failed = kernel(k0, k1, arrays.period, arrays.x, arrays.plant_p, arrays.sensor_p, arrays.sstate, cstate,
                         cparams, arrays.ref, arrays.dist, arrays.noise, arrays.drift_idx, arrays.drift_base,
-                        arrays.n_sub, arrays.h, arrays.delay, u_applied, idx, rec, meas, out, inp)
+                        arrays.n_sub, arrays.h, bool(arrays.delay), int(arrays.line_delay), u_hist, supply_lag,
+                        float(arrays.droop), float(arrays.droop_decay), idx, rec, meas, out, inp)
         if progress is not None:
             progress(k1 - k0)
         if failed >= 0:
@@ -270,11 +330,12 @@ def run_python_controller(arrays: LoopArrays, controller: Any,
     meas = np.empty(N_MEAS)
     out = np.empty(2)
     inp = np.empty(N_INPUT)
-    u_applied = np.full(2, 5.0)
+    u_hist, supply_lag = command_memory(arrays.delay, arrays.line_delay)
     for k in range(n):
         _sample(k, arrays.period, arrays.sstate, arrays.sensor_p, arrays.noise, meas)
         controller.step_array(meas, arrays.ref[k], out)
-        _command(k, arrays.x, out, u_applied, arrays.delay, arrays.plant_p, arrays.sensor_p, arrays.dist,
+        _command(k, arrays.x, out, u_hist, bool(arrays.delay), int(arrays.line_delay), supply_lag,
+                 float(arrays.droop), float(arrays.droop_decay), arrays.plant_p, arrays.sensor_p, arrays.dist,
                  arrays.drift_idx, arrays.drift_base, inp, rec, meas)
         rig_advance_sample(k * arrays.period, arrays.x, inp, arrays.plant_p, arrays.sensor_p, arrays.h,
                            arrays.n_sub, arrays.sstate)
@@ -409,7 +470,8 @@ def _compile_loop_glue() -> None:
     meas = np.zeros(N_MEAS)
     rec = np.zeros((2, N_COL + 1))
     drift_idx = np.zeros((2, 2), dtype=np.int64)
-    _command(0, x, np.full(2, 5.0), np.full(2, 5.0), False, p, rig.sp, np.zeros((2, N_DIST)), drift_idx,
-             p[drift_idx], inp, rec, meas)
+    u_hist, supply_lag = command_memory(False, 0)
+    _command(0, x, np.full(2, 5.0), u_hist, False, 0, supply_lag, 0.0, 0.0, p, rig.sp, np.zeros((2, N_DIST)),
+             drift_idx, p[drift_idx], inp, rec, meas)
     _record_controller(0, np.zeros(4), np.zeros(1, dtype=np.int64), rec)
     state_is_finite(x)

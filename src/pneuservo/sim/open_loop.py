@@ -17,12 +17,14 @@ import numpy as np
 
 from .. import __version__
 from .._jit import allocating
+from ..constants import SAFE_COMMAND
 from ..layouts import N_INPUT, N_MEAS, N_STATE, Meas, RigInput, RigState
 from ..params import ParameterError, to_dict
 from ..plant.cylinder import atmospheric_force, net_force
 from ..plant.rig import Rig, rig_advance_sample
 from ..plant.rig_params import RigParams, supply_pressure_series
 from ..plant.sensors import SensorState, dac_quantise, draw_sensor_noise, new_sensor_state, sensors_init, sensors_sample
+from ..plant.supply import regulated_supply_pressure
 from .guards import check_finite_run, check_run_memory
 from .result import SimResult
 
@@ -40,13 +42,21 @@ _STATE_SIGNALS = (("x", "m"), ("v", "m/s"), ("p1", "Pa"), ("p2", "Pa"), ("m1", "
 
 
 @allocating
-def _open_loop_kernel(x, inputs, p, sp, h, n_sub, noise, states, meas, sstate):
-    """Run ``inputs.shape[0]`` samples; record state and measurement at every sample and after the last."""
+def _open_loop_kernel(x, inputs, p, sp, h, n_sub, noise, states, meas, sstate, droop, droop_decay, supply_lag):
+    """Run ``inputs.shape[0]`` samples; record state and measurement at every sample and after the last.
+
+    With ``droop`` (Pa/(kg/s)) non-zero each sample's supply input is first lowered by the
+    regulator's droop (:func:`~pneuservo.plant.supply.regulated_supply_pressure`, lag state
+    ``supply_lag``, factor ``droop_decay`` per sample), written back into ``inputs``.
+    """
     n = inputs.shape[0]
     period = h * n_sub
     for k in range(n):
         states[k, :] = x
         sensors_sample(sstate, sp, noise[k], meas[k])
+        if droop != 0.0:
+            inputs[k, RigInput.P_SUPPLY] = regulated_supply_pressure(x, inputs[k, RigInput.P_SUPPLY], supply_lag, droop,
+                                                                     droop_decay, p)
         rig_advance_sample(k * period, x, inputs[k], p, sp, h, n_sub, sstate)
     states[n, :] = x
     sensors_sample(sstate, sp, noise[n], meas[n])
@@ -107,8 +117,9 @@ def simulate_open_loop(
     -------
     SimResult
         Signals ``x, v, p1, p2, m1, m2, z1, zd1, z2, zd2`` (true state), ``x_meas, p1_meas,
-        p2_meas`` (sensor readings), ``u1, u2`` (commands after the DAC), ``f_ext``,
-        ``p_supply``, chamber forces ``f1, f2`` and the net force ``F`` (Eq. 1); the
+        p2_meas`` (sensor readings), ``u1, u2`` (commands at the valves, after the DAC; with
+        lines, ``rig.line_delay_periods`` periods before the chambers see them), ``f_ext``,
+        ``p_supply`` (at the valves: after any regulator droop), chamber forces ``f1, f2`` and the net force ``F`` (Eq. 1); the
         commands of the last row repeat the previous row's. Metadata: the rig, the mode
         ``"open_loop"`` and the ADC saturation counts.
     """
@@ -148,8 +159,18 @@ def simulate_open_loop(
     meas = np.zeros((n + 1, N_MEAS))
     sstate = new_sensor_state()
     sensors_init(x, plant.sp, 0.0, sstate)
-    _open_loop_kernel(x, np.ascontiguousarray(inputs[:n]), plant.p, plant.sp, plant.h, plant.n_sub, noise_arr, states,
-                      meas, sstate)
+    # what the chambers see: the valves' commands the lines' transport delay later (before the
+    # run the valves were centred), the supply after the regulator's droop (written by the kernel)
+    plant_inputs = np.ascontiguousarray(inputs[:n]).copy()
+    d = rig.line_delay_periods
+    if d:
+        for col in (RigInput.U1, RigInput.U2):
+            plant_inputs[d:, col] = inputs[:max(n - d, 0), col]
+            plant_inputs[:d, col] = SAFE_COMMAND
+    _open_loop_kernel(x, plant_inputs, plant.p, plant.sp, plant.h, plant.n_sub, noise_arr, states, meas, sstate,
+                      rig.supply.droop, rig.droop_decay, np.zeros(1))
+    inputs[:n, RigInput.P_SUPPLY] = plant_inputs[:, RigInput.P_SUPPLY]
+    inputs[n, RigInput.P_SUPPLY] = inputs[n - 1, RigInput.P_SUPPLY]
     check_finite_run(states, time, rig)
     signals: dict[str, np.ndarray] = {}
     units: dict[str, str] = {}

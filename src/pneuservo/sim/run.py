@@ -306,7 +306,8 @@ def _build_template(scenario: Scenario, calibration: Any, rig_base: RigParams | 
     plant_p = rig.p.copy()
     drift_base = plant_p[drift_idx]
     arrays = LoopArrays(period, rig.n_sub, rig.h, x, plant_p, sp, sstate, ref, dist, None,  # type: ignore[arg-type]
-                        drift_idx, drift_base, scenario.computation_delay)
+                        drift_idx, drift_base, scenario.computation_delay, line_delay=rig_params.line_delay_periods,
+                        droop=rig_params.supply.droop, droop_decay=rig_params.droop_decay)
     return _RunTemplate(rig_params, t, arrays, ctrl, rig_params.sensors.noise_std())
 
 
