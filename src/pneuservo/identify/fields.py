@@ -27,8 +27,9 @@ import numpy as np
 from ..params import ParameterError
 from ..plant.rig_params import RigParams
 
-__all__ = ["FitField", "DEFAULT_FIELDS", "EXTENDED_FIELDS", "FITTABLE_SECTIONS", "NOT_FITTABLE", "FieldChoice",
-           "fittable_names", "rig_field_names", "rig_file_keys", "fit_fields", "make_fields", "apply_values"]
+__all__ = ["FitField", "DEFAULT_FIELDS", "EXTENDED_FIELDS", "DELAY_FIELD", "FITTABLE_SECTIONS", "NOT_FITTABLE",
+           "FieldChoice", "fittable_names", "rig_field_names", "rig_file_keys", "fit_fields", "make_fields",
+           "apply_values", "with_transport_delay", "LINE_VOLUME_SHARE"]
 
 #: the fields fitted unless told otherwise: each valve's flow capacity, overlaps and
 #: leakage; Coulomb and viscous friction; the dead volumes; the moving mass
@@ -44,12 +45,20 @@ DEFAULT_FIELDS = (
 
 #: what the extended model structure frees besides the requested fields: each valve's flow-law
 #: shape (ISO 6358 critical ratio b and subsonic index m, docs/plant.md), which the basic
-#: structure keeps at its start, and its spool bandwidth (a slower spool stands in for the
-#: delay of the lines between valve and cylinder, which the plant does not model)
+#: structure keeps at its start, and its spool bandwidth (the lag of a slow spool); the
+#: transport delay of the lines (:data:`DELAY_FIELD`) it searches on a grid besides
 EXTENDED_FIELDS = (
     "valve_base.critical_ratio", "valve_base.subsonic_index", "valve_base.natural_frequency",
     "valve_rod.critical_ratio", "valve_rod.subsonic_index", "valve_rod.natural_frequency",
 )
+
+#: the field the extended structure's transport-delay search writes: the lines' length
+#: (delay = length / speed_of_sound, whole control periods; docs/identify.md)
+DELAY_FIELD = "lines.length"
+
+#: at most this share of a chamber's fitted dead volume is given to the line the delay search
+#: writes (the rest stays the cylinder's own; a narrower line than the start's if need be)
+LINE_VOLUME_SHARE = 0.9
 
 #: sections of RigParams whose numeric fields may be fitted
 FITTABLE_SECTIONS = ("cylinder", "valve_base", "valve_rod", "gas", "mechanics", "supply")
@@ -64,6 +73,8 @@ NOT_FITTABLE = {
     "valve_rod.laminar_ratio": "a numerical choice for RK4 stability (docs/plant.md)",
     "supply.ripple_amplitude": "the replay uses the logged or constant supply",
     "supply.ripple_frequency": "the replay uses the logged or constant supply",
+    DELAY_FIELD: "the transport delay is searched on a grid of whole control periods by the extended structure "
+                 "(--structure extended); the lines' volume is part of the dead volumes",
 }
 
 # linear fields: (scale of one φ unit, multi-start half-width in scales); by field, then by unit
@@ -190,6 +201,8 @@ class FieldChoice:
         every field named by ``--fix``.
     extension : tuple of str
         The :data:`EXTENDED_FIELDS` the extended structure may free (not fitted already, not held).
+        (Its transport-delay search runs unless ``held`` has :data:`DELAY_FIELD`: set by the
+        ``--start`` file or ``--fix``.)
     """
 
     fit: tuple[str, ...]
@@ -266,6 +279,8 @@ def fit_fields(start_keys: set[str] | list[str] | tuple[str, ...] = (), fit: lis
             held[name] = "given in --start"
         else:
             extension.append(name)
+    if DELAY_FIELD in start_keys and DELAY_FIELD not in fix:
+        held[DELAY_FIELD] = "given in --start"  # the lines are known: no transport-delay search
     for name in fix:
         held.setdefault(name, "--fix")
     return FieldChoice(names, held, tuple(extension))
@@ -342,3 +357,38 @@ def apply_values(rig: RigParams, fields: list[FitField], values: np.ndarray | li
         mech["static_friction"] = mech["coulomb_friction"]
     changes = {section: dataclasses.replace(getattr(rig, section), **kv) for section, kv in by_section.items()}
     return dataclasses.replace(rig, **changes)
+
+
+def with_transport_delay(rig: RigParams, periods: int) -> RigParams:
+    """``rig`` with lines whose transport delay is ``periods`` whole control periods, each chamber's
+    total dead volume unchanged.
+
+    The lines' length is ``periods · control_period · speed_of_sound`` (the rig's speed of
+    sound and inner diameter, 343 m/s and 4 mm by default); their volume π d² L / 4 is taken
+    from the cylinder's dead volumes, which a fit has found with the lines' volume in them (a
+    lumped line and a dead volume are the same to the plant, docs/plant.md). If that volume
+    would exceed :data:`LINE_VOLUME_SHARE` of either chamber's dead volume, the line is made
+    narrower so that it does not.
+
+    Raises
+    ------
+    ParameterError
+        ``periods`` outside 0 … :data:`~pneuservo.plant.lines.MAX_LINE_DELAY_PERIODS`.
+    """
+    from ..plant.lines import MAX_LINE_DELAY_PERIODS
+
+    if not 0 <= periods <= MAX_LINE_DELAY_PERIODS:
+        raise ParameterError(f"transport delay = {periods} control periods: allowed range is "
+                             f"[0, {MAX_LINE_DELAY_PERIODS}]")
+    total_base, total_rod = rig.dead_volumes
+    lines = rig.lines
+    length = periods * rig.control_period * lines.speed_of_sound
+    diameter = lines.inner_diameter
+    if length > 0.0:
+        room = LINE_VOLUME_SHARE * min(total_base, total_rod)
+        if math.pi / 4.0 * diameter**2 * length > room:
+            diameter = math.sqrt(4.0 * room / (math.pi * length))
+    new_lines = dataclasses.replace(lines, length=length, inner_diameter=diameter)
+    v_line = new_lines.volume
+    cylinder = dataclasses.replace(rig.cylinder, dead_volume_base=total_base - v_line, dead_volume_rod=total_rod - v_line)
+    return dataclasses.replace(rig, lines=new_lines, cylinder=cylinder)

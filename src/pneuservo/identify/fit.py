@@ -39,7 +39,14 @@ floor, ``auto`` fits the *extended* structure, which also frees those fields
 (:data:`~pneuservo.identify.fields.EXTENDED_FIELDS`, less any the user holds), from the basic
 solution with no new first guesses and a budget of ``extended_evaluations``, and keeps it only
 when its held-back cost is lower by :data:`STRUCTURE_MARGIN` or more (more fields always lower
-the fitted cost; the held-back data were never fitted).
+the fitted cost; the held-back data were never fitted). Before that fit the extended structure
+searches the lines' transport delay (:func:`delay_search`): the replay's cost is piecewise
+constant in it (the loops delay by whole control periods), so there is no gradient to follow;
+the basic solution is replayed with each delay of 0, 1, 2 … periods up to
+:data:`DELAY_SEARCH_SPAN` (or until the held-back cost has not fallen for
+:data:`DELAY_SEARCH_PATIENCE` delays) and the delay of lowest held-back cost (fitted cost
+without held-back data) is the extended structure's. The fitted rig gets it as
+``lines.length`` (:func:`~pneuservo.identify.fields.with_transport_delay`).
 
 Held-back data: every log is cut into blocks of ``holdout_block`` seconds and every
 ``round(1/holdout)``-th block is not fitted; the replay runs through it and its error is
@@ -58,12 +65,12 @@ import numpy as np
 
 from ..params import ParameterError, spec, validate
 from ..plant.rig_params import RigParams
-from .fields import FitField, apply_values, make_fields
+from .fields import DELAY_FIELD, FitField, apply_values, make_fields, with_transport_delay
 from .logs import MeasuredLog, describe_commands, valve_exercised
 from .replay import READINGS, LogReplay
 
 __all__ = ["FitSettings", "FitProblem", "Identification", "identify", "holdout_every", "PENALTY", "STRUCTURES",
-           "STRUCTURE_TRIGGER", "STRUCTURE_MARGIN"]
+           "STRUCTURE_TRIGGER", "STRUCTURE_MARGIN", "DELAY_SEARCH_SPAN", "DELAY_SEARCH_PATIENCE", "delay_search"]
 
 #: residual of every sample of a replay that diverged or of a candidate that is not a valid
 #: rig (a normalised residual; a replay that stays finite is below ≈ 1)
@@ -85,6 +92,10 @@ STRUCTURE_TRIGGER = 10.0
 #: fraction: six more fields always lower the fitted cost; on unfitted data a gain smaller than
 #: this is within what the choice of the held-back blocks changes
 STRUCTURE_MARGIN = 0.10
+#: the transport delays the extended structure tries: 0 … this, s (whole control periods)
+DELAY_SEARCH_SPAN = 0.010
+#: ... stopping once the held-back cost has not fallen for this many delays in a row
+DELAY_SEARCH_PATIENCE = 3
 # floors of the normalising range: a log whose pressure hardly changes is not weighted up without bound
 _MIN_RANGE = (1.0e-3, 1.0e4, 1.0e4)
 
@@ -168,9 +179,14 @@ class FitProblem:
         What is fitted.
     settings : FitSettings
         Held-back data (the rest is used by :func:`identify`).
+    delay : int, optional
+        The lines' transport delay every replay applies, whole control periods (default: each
+        candidate rig's own, ``RigParams.line_delay_periods``).
     """
 
-    def __init__(self, logs: list[MeasuredLog], start: RigParams, fields: list[FitField], settings: FitSettings):
+    def __init__(self, logs: list[MeasuredLog], start: RigParams, fields: list[FitField], settings: FitSettings,
+                 delay: int | None = None):
+        self.delay = delay
         self.logs = logs
         self.start = start
         self.fields = fields
@@ -234,7 +250,7 @@ class FitProblem:
         usable = [r if r is not None else self.start for r in rigs]
         out = []
         for rep in self.replays:
-            out.append(rep.run([rep.rig_for(r) for r in usable]))
+            out.append(rep.run([rep.rig_for(r) for r in usable], delay=self.delay))
             self.lane_runs += len(usable)
             self.simulated_seconds += len(usable) * rep.log.duration
         return out, valid
@@ -254,6 +270,22 @@ class FitProblem:
             flat[bad] = PENALTY
             parts.append(flat)
         return np.concatenate(parts, axis=1)
+
+    def fit_and_held_costs(self, phi: np.ndarray) -> tuple[float, float]:
+        """½ Σ r² over the fitted and over the held-back samples at ``phi`` (one replay; NaN: nothing held back)."""
+        readings, valid = self.readings([phi])
+        fit = held = 0.0
+        for i, r in enumerate(readings):
+            flat = self.normalised(i, r).ravel()
+            for idx, which in ((self.fit_index[i], "fit"), (self.held_index[i], "held")):
+                part = flat[idx]
+                if not (valid[0] and np.all(np.isfinite(part))):
+                    part = np.full(part.shape, PENALTY)
+                if which == "fit":
+                    fit += 0.5 * float(part @ part)
+                else:
+                    held += 0.5 * float(part @ part)
+        return fit, held if self.n_held else math.nan
 
     def cost(self, phis: list[np.ndarray]) -> np.ndarray:
         """½ Σ r² of every candidate (the least-squares cost)."""
@@ -322,6 +354,11 @@ class Identification:
         Why this structure was chosen.
     held : dict
         Field → why it was held at its start value (given in --start, --fix, …).
+    delay_periods : int
+        The lines' transport delay of this structure's replays, whole control periods.
+    delay_search : list of dict
+        The transport-delay search (extended structure): per delay tried, ``periods``,
+        ``delay`` (s), fitted and held-back ``cost``, ``held_back_cost``; empty if not searched.
     """
 
     rig: RigParams
@@ -344,6 +381,8 @@ class Identification:
     structures: list[dict] = field(default_factory=list)
     structure_reason: str = ""
     held: dict[str, str] = field(default_factory=dict)
+    delay_periods: int = 0
+    delay_search: list[dict] = field(default_factory=list)
 
     @property
     def values(self) -> dict[str, float]:
@@ -415,7 +454,9 @@ def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple
         lower by :data:`STRUCTURE_MARGIN` or more.
     extension : sequence of str, optional
         Fields the extended structure adds (default: the
-        :data:`~pneuservo.identify.fields.EXTENDED_FIELDS` not in ``fit``).
+        :data:`~pneuservo.identify.fields.EXTENDED_FIELDS` not in ``fit``). The extended
+        structure also searches the lines' transport delay (:func:`delay_search`) unless
+        ``held`` holds :data:`~pneuservo.identify.fields.DELAY_FIELD`.
     held : dict, optional
         Field → why it is held at its start (for the report; :attr:`FieldChoice.held`).
 
@@ -444,7 +485,9 @@ def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple
             raise ParameterError(f"{log.source}: read with a {log.period:g} s period, the rig's is {start.control_period:g} s")
     names = tuple(DEFAULT_FIELDS if fit is None else fit)
     fields = make_fields(names, start)
-    extra = tuple(n for n in (EXTENDED_FIELDS if extension is None else extension) if n not in names)
+    extra = tuple(n for n in (EXTENDED_FIELDS if extension is None else extension)
+                  if n not in names and n != DELAY_FIELD)
+    search_delay = DELAY_FIELD not in (held or {})
     _check_excitation(logs, fields)
     say = progress or (lambda text: None)
     t0 = time.perf_counter()
@@ -456,25 +499,34 @@ def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple
 
     basic = _fit_structure(logs, start, fields, settings, note, None)
     basic.structure = "basic"
+    basic.delay_periods = start.line_delay_periods
     tried = [basic]
     basic_ratio = basic.cost / basic.noise_floor if basic.noise_floor > 0 else math.inf
     chosen, reason = basic, ""
     if structure == "basic":
         reason = "--structure basic"
-    elif not extra:
-        reason = "the extended structure's fields are all fitted already or held fixed"
+    elif not extra and not search_delay:
+        reason = "the extended structure's fields and the transport delay are all fitted already or held fixed"
     elif structure == "auto" and basic_ratio <= STRUCTURE_TRIGGER:
         reason = (f"the basic structure leaves {basic_ratio:.1f}× the noise floor (at most {STRUCTURE_TRIGGER:g}×): "
                   "nothing for the extended one to explain")
     else:
-        note(f"extended structure: also fitting {', '.join(extra)}, from the basic solution")
+        delay, searched = start.line_delay_periods, []
+        if search_delay:
+            delay, searched = delay_search(basic.problem, basic.phi)
+            d_ms = delay * start.control_period * 1e3
+            note(f"extended structure: transport delay {delay} periods ({d_ms:g} ms), the lowest "
+                 f"{'held-back' if basic.problem.n_held else 'fitted'} cost of the basic solution replayed with "
+                 + ", ".join(str(row["periods"]) for row in searched) + " periods")
+        note(f"extended structure: also fitting {', '.join(extra) or 'nothing more'}, from the basic solution")
         fields_ext = make_fields(names + extra, start)
         phi0 = np.zeros(len(fields_ext))
         phi0[: len(fields)] = basic.phi
         ext_settings = dataclasses.replace(settings, starts=0, refine=1, max_evaluations=settings.extended_evaluations,
                                            restarts=min(settings.restarts, 1))
         try:
-            extended = _fit_structure(logs, start, fields_ext, ext_settings, note, phi0, label="extended structure")
+            extended = _fit_structure(logs, start, fields_ext, ext_settings, note, phi0, label="extended structure",
+                                      delay=delay)
         except ParameterError as exc:
             if structure == "extended":
                 raise
@@ -482,6 +534,8 @@ def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple
             reason = f"the extended structure's fit failed ({exc}): the basic one is kept"
         if extended is not None:
             extended.structure = "extended"
+            extended.delay_periods = delay
+            extended.delay_search = searched
             tried.append(extended)
         if extended is None:
             pass
@@ -498,6 +552,10 @@ def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple
                 reason = (f"the extended structure's held-back cost is {abs(100 * gain):.0f} % "
                           f"{'lower' if gain >= 0 else 'higher'} than the basic one's (at least "
                           f"{100 * STRUCTURE_MARGIN:.0f} % lower needed to keep it): the simpler one is kept")
+    if chosen.delay_periods or chosen.delay_search:
+        reason += (f"; transport delay {chosen.delay_periods} control periods "
+                   f"({chosen.delay_periods * start.control_period * 1e3:g} ms, {DELAY_FIELD} = "
+                   f"{chosen.rig.lines.length:.4g} m)")
     note(f"structure: {chosen.structure} ({reason})")
     chosen.structures = [_structure_summary(s, s is chosen, names) for s in tried]
     chosen.structure_reason = reason
@@ -524,15 +582,54 @@ def _structure_summary(ident: Identification, chosen: bool, basic_names: tuple[s
         "cost": ident.cost, "held_back_cost": ident.held_cost,
         "unexplained": ident.cost / floor if floor > 0 else math.nan,
         "nrmse_worst": worst,
+        "transport_delay_periods": ident.delay_periods,
+        "transport_delay": ident.delay_periods * ident.start.control_period,
+        "delay_search": list(ident.delay_search),
     }
 
 
+def delay_search(pb: FitProblem, phi: np.ndarray) -> tuple[int, list[dict]]:
+    """The lines' transport delay, whole control periods, that replays ``pb``'s logs best at ``phi``.
+
+    Tries 0, 1, 2 … periods up to :data:`DELAY_SEARCH_SPAN` (at most
+    :data:`~pneuservo.plant.lines.MAX_LINE_DELAY_PERIODS`), stopping once the criterion has not
+    fallen for :data:`DELAY_SEARCH_PATIENCE` delays in a row; the criterion is the held-back cost
+    (the fitted cost when nothing is held back). Returns the best delay and, per delay tried,
+    ``{"periods", "delay" (s), "cost", "held_back_cost"}``.
+    """
+    from ..plant.lines import MAX_LINE_DELAY_PERIODS, whole_periods
+
+    period = pb.start.control_period
+    top = min(whole_periods(DELAY_SEARCH_SPAN, period), MAX_LINE_DELAY_PERIODS)
+    saved = pb.delay
+    rows: list[dict] = []
+    best, best_value, since = 0, math.inf, 0
+    try:
+        for d in range(top + 1):
+            pb.delay = d
+            fit, held = pb.fit_and_held_costs(phi)
+            rows.append({"periods": d, "delay": d * period, "cost": fit, "held_back_cost": held})
+            value = held if pb.n_held else fit
+            if value < best_value:
+                best, best_value, since = d, value, 0
+            else:
+                since += 1
+                if since >= DELAY_SEARCH_PATIENCE:
+                    break
+    finally:
+        pb.delay = saved
+    return best, rows
+
+
 def _fit_structure(logs: list[MeasuredLog], start: RigParams, fields: list, settings: FitSettings,
-                   note: Callable[[str], None], phi0: np.ndarray | None, label: str = "") -> Identification:
+                   note: Callable[[str], None], phi0: np.ndarray | None, label: str = "",
+                   delay: int | None = None) -> Identification:
     """One model structure fitted: the search of the module docstring (from the start rig, or from ``phi0``
-    with no first-guess draws and no clamped-rod stage), then the Jacobian and readings at the solution."""
+    with no first-guess draws and no clamped-rod stage), then the Jacobian and readings at the solution.
+    ``delay``: the lines' transport delay of the replays, whole control periods (default: the
+    candidates' own); the fitted rig gets it (:func:`~pneuservo.identify.fields.with_transport_delay`)."""
     t0 = time.perf_counter()
-    pb = FitProblem(logs, start, fields, settings)
+    pb = FitProblem(logs, start, fields, settings, delay=delay)
     n = len(fields)
     prefix = f"{label}: " if label else ""
     start_cost = float(pb.cost([np.zeros(n)])[0])
@@ -548,7 +645,7 @@ def _fit_structure(logs: list[MeasuredLog], start: RigParams, fields: list, sett
     if phi0 is None and blocked and len(blocked) < len(logs):
         # the clamped rod first: a smooth problem (no motion, no impacts) that settles the valves
         # and the flow-to-volume ratio; the moving rod then only adds what it alone shows
-        clamped = FitProblem(blocked, start, fields, settings)
+        clamped = FitProblem(blocked, start, fields, settings, delay=delay)
         seen = _sensitive(clamped, phi, active)
         if np.any(seen):
             phi, cost, _ = _search(clamped, phi, seen, seen, settings, note, "clamped-rod logs")
@@ -568,6 +665,8 @@ def _fit_structure(logs: list[MeasuredLog], start: RigParams, fields: list, sett
     if rig is None:  # inside the bounds every field is in its range; a relation between fields was broken
         raise ParameterError("identify: the fit ended on values that make no valid rig (e.g. a rod as wide as the "
                              "bore); leave one of the related fields out of --fit")
+    if delay is not None:
+        rig = with_transport_delay(rig, delay)
     return Identification(
         rig=rig, start=start, fields=fields, phi=phi, active=active, jacobian=jacobian, residuals=residuals,
         readings=[r[0] for r in readings], problem=pb, start_cost=start_cost, cost=cost,

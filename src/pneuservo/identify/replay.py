@@ -14,6 +14,13 @@ What is compared with the log is the anti-alias filter's output at each sample (
 sensor reading before noise and the ADC's 12-bit steps, which would make the fit's
 finite differences jump), clipped to the ADC's range as the ADC saturates.
 
+The rig's lines (``RigParams.lines``, ``plant/lines.py``) enter as in the closed loop: their
+volume through :meth:`~pneuservo.plant.rig_params.RigParams.pack` (in each chamber's dead
+volume), their transport delay as a shift of the logged commands by ``D`` whole control
+periods (:meth:`LogReplay.delayed_inputs`; the first ``D`` samples take the first logged
+command, at which the replay's spools start). A regulator's droop is not replayed: the
+logged supply pressure has it (a start rig with ``supply.droop`` needs ``p_supply`` logged).
+
 Initial state of a replay: the rod at rest at the first measured position (the clamp
 position for a blocked rod), the chamber pressures measured at the first sample, the gas
 at ambient temperature, each spool at rest where its first command puts it. A log that
@@ -252,6 +259,10 @@ class LogReplay:
             raise ParameterError(f"{log.source}: no supply pressure logged (p_supply), but the start rig's supply has a "
                                  f"ripple (supply.ripple_amplitude = {start.supply.ripple_amplitude:g} Pa); log p_supply "
                                  "or set ripple_amplitude = 0 in the --start rig")
+        if log.p_supply is None and start.supply.droop != 0.0:
+            raise ParameterError(f"{log.source}: no supply pressure logged (p_supply), but the start rig's supply droops "
+                                 f"(supply.droop = {start.supply.droop:g} Pa/(kg/s)), which the replay does not simulate; "
+                                 "log p_supply or set droop = 0 in the --start rig")
         self.log = log
         self.n = log.n
         inputs = np.zeros((log.n - 1, N_INPUT))
@@ -260,6 +271,7 @@ class LogReplay:
         inputs[:, RigInput.F_EXT] = log.f_ext[:-1]
         inputs[:, RigInput.P_SUPPLY] = log.p_supply[:-1] if log.p_supply is not None else np.nan
         self.inputs = np.ascontiguousarray(inputs)
+        self._delayed = {0: self.inputs}
         self.supply_logged = log.p_supply is not None
         self.sp = start.pack_sensors()
         self.h = start.substep
@@ -330,6 +342,20 @@ class LogReplay:
         if not rest.full:
             sstate[_PRESSURE_FILTER] = kept
 
+    def delayed_inputs(self, periods: int) -> np.ndarray:
+        """The logged inputs with the valve commands ``periods`` control periods late (the lines'
+        transport delay): sample k takes the command of k − periods, the first ``periods``
+        samples the first logged command. Built once per delay."""
+        out = self._delayed.get(periods)
+        if out is None:
+            out = self.inputs.copy()
+            n = out.shape[0]
+            for col in (RigInput.U1, RigInput.U2):
+                out[min(periods, n):, col] = self.inputs[:max(n - periods, 0), col]
+                out[:periods, col] = self.inputs[0, col]
+            out = self._delayed[periods] = np.ascontiguousarray(out)
+        return out
+
     def supply_of(self, rig: RigParams) -> float:
         """Supply pressure of the replay on ``rig``, Pa: NaN when the log's own is used."""
         return np.nan if self.supply_logged else rig.supply.pressure + 0.0
@@ -340,17 +366,19 @@ class LogReplay:
         rests: list[Rest | None] = [None, *self.rests]
         return [(bounds[i], bounds[i + 1], rests[i]) for i in range(len(bounds) - 1)]
 
-    def run(self, rigs: list[RigParams]) -> np.ndarray:
+    def run(self, rigs: list[RigParams], delay: int | None = None) -> np.ndarray:
         """The filtered readings of every rig, shape (len(rigs), n, 3): x (m), p1, p2 (Pa), clipped to the ADC range.
 
         ``rigs`` are this log's variants (:meth:`rig_for`). A run whose state became
-        non-finite has NaN from there on.
+        non-finite has NaN from there on. ``delay``: the lines' transport delay of every run,
+        whole control periods (default: each rig's own, ``RigParams.line_delay_periods``).
         """
         out = np.empty((len(rigs), self.n, 3))
         packed = [r.pack() for r in rigs]
-        if not self.supply_logged and any(r.supply.ripple_amplitude != 0.0 for r in rigs):
-            # the start rig's ripple is refused in __init__; this is a caller's rig with a ripple of its own
-            raise ValueError("LogReplay.run: a supply ripple needs the logged supply pressure")
+        if not self.supply_logged and any(r.supply.ripple_amplitude != 0.0 or r.supply.droop != 0.0 for r in rigs):
+            # the start rig's ripple and droop are refused in __init__; this is a caller's rig with its own
+            raise ValueError("LogReplay.run: a supply ripple or droop needs the logged supply pressure")
+        delays = [r.line_delay_periods if delay is None else int(delay) for r in rigs]
         together = [i for i, p in enumerate(packed) if block_incompatibility(p) is None]
         if len(together) <= 2:  # a block costs about three single runs: not worth it for one or two
             together = []
@@ -365,9 +393,16 @@ class LogReplay:
             for k0, k1, rest in segments:
                 if rest is not None:
                     self.synchronise(plant, x, sstate, rest)
-                _replay_one(x, self.inputs, supply, packed[i], self.sp, self.h, self.n_sub, sstate, out[i], k0, k1)
-        for first in range(0, len(together), LANES):
-            chunk = together[first:first + LANES]
+                _replay_one(x, self.delayed_inputs(delays[i]), supply, packed[i], self.sp, self.h, self.n_sub, sstate,
+                            out[i], k0, k1)
+        # the lanes of a block share their inputs: one block per delay
+        by_delay: dict[int, list[int]] = {}
+        for i in together:
+            by_delay.setdefault(delays[i], []).append(i)
+        chunks = [(d, members[first:first + LANES]) for d, members in by_delay.items()
+                  for first in range(0, len(members), LANES)]
+        for d, chunk in chunks:
+            inputs = self.delayed_inputs(d)
             lanes = chunk + [chunk[0]] * (LANES - len(chunk))  # spare lanes repeat the first run
             plants = [Rig(rigs[i]) for i in lanes]
             block = np.zeros(BLOCK_SIZE)
@@ -386,7 +421,7 @@ class LogReplay:
                         x = block[rows].copy()
                         self.synchronise(plants[j], x, sstates[j], rest)
                         block[rows] = x
-                _replay_block(block, self.inputs, supply, self.sp, self.h, self.n_sub, sstates, lane_out, k0, k1)
+                _replay_block(block, inputs, supply, self.sp, self.h, self.n_sub, sstates, lane_out, k0, k1)
             out[chunk] = lane_out[: len(chunk)]
         np.clip(out, self.low, self.high, out=out)
         return out
