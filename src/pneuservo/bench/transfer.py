@@ -196,7 +196,8 @@ def transfer_measurements(rig: str, result: dict, wall_s: float, known_toml: Pat
     labels: list[str] = []
     for row in runs.values():
         for k, v in row.items():
-            if (v is None or isinstance(v, dict)) and k != "plant_options" and k not in labels:
+            # a gain set's figures (None: its run failed); other entries (plant_options, …) are not runs
+            if (v is None or (isinstance(v, dict) and "rms_mm" in v)) and k not in labels:
                 labels.append(k)
     base = next((b for b in SHIPPED_LABELS if b in labels), None)
     others = [k for k in labels if k != base]

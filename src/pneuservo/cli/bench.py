@@ -1,4 +1,5 @@
-"""``pneuservo bench``: the speed, start-up and memory benchmarks against their targets."""
+"""``pneuservo bench``: the speed, start-up and memory benchmarks against their targets; ``--transfer DIR``: the
+documented chain on plants that are not pneuservo's (:mod:`pneuservo.bench.transfer`)."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from ._common import user_errors
 def bench(
     out: Annotated[Path, typer.Option("--out", help="JSON file for the measurements.")] = Path("out/bench.json"),
     quick: Annotated[bool, typer.Option("--quick", help="Tiny sizes: a smoke run in seconds (no cold start); not figures to quote.")] = False,
-    force: Annotated[bool, typer.Option("--force", help="Replace an existing JSON file.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing JSON file (and with --transfer-out the plants' folders there).")] = False,
     tuning: Annotated[bool, typer.Option("--tuning", help="Also measure what tuning buys: 400-trial studies on the "
                                          "paper's rig and on sampled rigs, robust mode, other rig sizes "
                                          "(about 10 minutes more).")] = False,
@@ -29,7 +30,8 @@ def bench(
     transfer_trials: Annotated[Optional[int], typer.Option("--transfer-trials", help="With --transfer: tune --trials "
                                                            "(default 400, tune's own; 16 with --quick).")] = None,
 ) -> None:
-    """Measure speed, start-up time and memory against the project's targets (table + JSON)."""
+    """Measure speed, start-up time and memory against the project's targets (table + JSON); with --transfer DIR,
+    only the documented chain on the independent plants of DIR (docs/performance.md)."""
     with user_errors():
         from rich.console import Console
         from rich.markup import escape
