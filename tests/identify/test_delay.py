@@ -84,17 +84,24 @@ def test_a_drooping_start_rig_needs_the_logged_supply(logs):
 
 
 @pytest.mark.slow
-def test_the_extended_structure_finds_the_delay_of_own_rig_logs(logs):
+@pytest.mark.parametrize("holdout", [0.25, 0.0])
+def test_the_extended_structure_finds_the_delay_of_own_rig_logs(logs, holdout):
+    """With held-back data the delay is chosen on it; without, on the fitted cost after a short refit (at the
+    basic solution alone the fitted cost prefers a shorter delay: the basic fields made up for part of it)."""
     settings = FitSettings(starts=4, refine=1, refine_evaluations=4, max_evaluations=10, extended_evaluations=6,
-                           restarts=0)
+                           restarts=0, holdout=holdout)
     ident = identify(logs, default_rig(), settings=settings, structure="extended")
     assert ident.structure == "extended"
     assert ident.delay_periods == 4 and ident.rig.line_delay_periods == 4
     tried = {row["periods"]: row for row in ident.delay_search}
-    assert tried[4]["held_back_cost"] < min(tried[0]["held_back_cost"], tried[2]["held_back_cost"])
+    refitted = sorted(d for d, row in tried.items() if "refitted_cost" in row)
+    assert 4 in refitted and refitted == list(range(refitted[0], refitted[0] + 3))  # the grid's best and neighbours
+    key = "refitted_held_back_cost" if holdout else "refitted_cost"
+    assert all(tried[4][key] < tried[d][key] for d in refitted if d != 4)
     report = fit_report(ident)
     extended = [row for row in report["structure"]["tried"] if row["name"] == "extended"][0]
     assert extended["transport_delay_periods"] == 4 and extended["transport_delay"] == pytest.approx(4e-3)
-    assert "transport delay 4 control periods" in report["structure"]["reason"]
+    assert "transport delay found: 4 control periods" in report["structure"]["reason"]
     # the fitted rig's chambers hold about the true volume: the line's plus the cylinder's own
     assert ident.rig.dead_volumes[0] == pytest.approx(TRUTH.dead_volumes[0], rel=0.3)
+    assert ident.rig.lines.length == pytest.approx(0.004 * 343.0)

@@ -44,9 +44,10 @@ searches the lines' transport delay (:func:`delay_search`): the replay's cost is
 constant in it (the loops delay by whole control periods), so there is no gradient to follow;
 the basic solution is replayed with each delay of 0, 1, 2 … periods up to
 :data:`DELAY_SEARCH_SPAN` (or until the held-back cost has not fallen for
-:data:`DELAY_SEARCH_PATIENCE` delays) and the delay of lowest held-back cost (fitted cost
-without held-back data) is the extended structure's. The fitted rig gets it as
-``lines.length`` (:func:`~pneuservo.identify.fields.with_transport_delay`).
+:data:`DELAY_SEARCH_PATIENCE` delays in a row), the best and its two neighbours are refitted
+briefly, and the delay of lowest held-back cost after it (fitted cost without held-back data)
+is the extended structure's. The fitted rig gets it as ``lines.length``
+(:func:`~pneuservo.identify.fields.with_transport_delay`).
 
 Held-back data: every log is cut into blocks of ``holdout_block`` seconds and every
 ``round(1/holdout)``-th block is not fitted; the replay runs through it and its error is
@@ -513,15 +514,19 @@ def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple
     else:
         delay, searched = start.line_delay_periods, []
         if search_delay:
-            delay, searched = delay_search(basic.problem, basic.phi)
+            delay, searched, phi_delay = delay_search(basic.problem, basic.phi, basic.active, settings)
             d_ms = delay * start.control_period * 1e3
+            refitted = [str(row["periods"]) for row in searched if "refitted_cost" in row]
             note(f"extended structure: transport delay {delay} periods ({d_ms:g} ms), the lowest "
                  f"{'held-back' if basic.problem.n_held else 'fitted'} cost of the basic solution replayed with "
-                 + ", ".join(str(row["periods"]) for row in searched) + " periods")
-        note(f"extended structure: also fitting {', '.join(extra) or 'nothing more'}, from the basic solution")
+                 f"0 … {searched[-1]['periods']} periods and refitted briefly with {', '.join(refitted)}")
+        else:
+            phi_delay = basic.phi
+        note(f"extended structure: also fitting {', '.join(extra) or 'nothing more'}, from the basic solution"
+             + (" refitted with that delay" if search_delay else ""))
         fields_ext = make_fields(names + extra, start)
         phi0 = np.zeros(len(fields_ext))
-        phi0[: len(fields)] = basic.phi
+        phi0[: len(fields)] = phi_delay
         ext_settings = dataclasses.replace(settings, starts=0, refine=1, max_evaluations=settings.extended_evaluations,
                                            restarts=min(settings.restarts, 1))
         try:
@@ -552,10 +557,13 @@ def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple
                 reason = (f"the extended structure's held-back cost is {abs(100 * gain):.0f} % "
                           f"{'lower' if gain >= 0 else 'higher'} than the basic one's (at least "
                           f"{100 * STRUCTURE_MARGIN:.0f} % lower needed to keep it): the simpler one is kept")
-    if chosen.delay_periods or chosen.delay_search:
-        reason += (f"; transport delay {chosen.delay_periods} control periods "
-                   f"({chosen.delay_periods * start.control_period * 1e3:g} ms, {DELAY_FIELD} = "
-                   f"{chosen.rig.lines.length:.4g} m)")
+    searched_in = [s for s in tried if s.delay_search]
+    if searched_in:  # the delay found, whichever structure is kept
+        ext = searched_in[0]
+        reason += (f"; transport delay found: {ext.delay_periods} control periods "
+                   f"({ext.delay_periods * start.control_period * 1e3:g} ms"
+                   + (f", {DELAY_FIELD} = {ext.rig.lines.length:.4g} m in the fitted rig)" if ext is chosen
+                      else ", not in the fitted rig: the basic structure is kept)"))
     note(f"structure: {chosen.structure} ({reason})")
     chosen.structures = [_structure_summary(s, s is chosen, names) for s in tried]
     chosen.structure_reason = reason
@@ -588,14 +596,21 @@ def _structure_summary(ident: Identification, chosen: bool, basic_names: tuple[s
     }
 
 
-def delay_search(pb: FitProblem, phi: np.ndarray) -> tuple[int, list[dict]]:
-    """The lines' transport delay, whole control periods, that replays ``pb``'s logs best at ``phi``.
+def delay_search(pb: FitProblem, phi: np.ndarray, active: np.ndarray | None = None,
+                 settings: FitSettings | None = None) -> tuple[int, list[dict], np.ndarray]:
+    """The lines' transport delay, whole control periods, that replays ``pb``'s logs best from ``phi``.
 
     Tries 0, 1, 2 … periods up to :data:`DELAY_SEARCH_SPAN` (at most
-    :data:`~pneuservo.plant.lines.MAX_LINE_DELAY_PERIODS`), stopping once the criterion has not
-    fallen for :data:`DELAY_SEARCH_PATIENCE` delays in a row; the criterion is the held-back cost
-    (the fitted cost when nothing is held back). Returns the best delay and, per delay tried,
-    ``{"periods", "delay" (s), "cost", "held_back_cost"}``.
+    :data:`~pneuservo.plant.lines.MAX_LINE_DELAY_PERIODS`) at ``phi``, stopping once the
+    criterion has not fallen for :data:`DELAY_SEARCH_PATIENCE` delays in a row; the criterion is
+    the held-back cost (the fitted cost when nothing is held back). With ``settings``, the best
+    delay and its two neighbours are then each given a short local fit of the ``active`` fields
+    (``refine_evaluations``: at ``phi`` the fields have partly made up for a wrong delay, which
+    favours a delay near the one they were fitted with) and the best after it is kept.
+
+    Returns the best delay, per delay tried ``{"periods", "delay" (s), "cost",
+    "held_back_cost"}`` (and ``"refitted_cost"``, ``"refitted_held_back_cost"`` for those
+    refitted), and the search coordinates to go on from (``phi``, or the best refit's).
     """
     from ..plant.lines import MAX_LINE_DELAY_PERIODS, whole_periods
 
@@ -616,9 +631,23 @@ def delay_search(pb: FitProblem, phi: np.ndarray) -> tuple[int, list[dict]]:
                 since += 1
                 if since >= DELAY_SEARCH_PATIENCE:
                     break
+        start = phi
+        if settings is not None:
+            active = np.ones(len(phi), dtype=bool) if active is None else active
+            tried = {row["periods"]: row for row in rows}
+            refits = []
+            for d in (best - 1, best, best + 1):
+                if d not in tried:
+                    continue
+                pb.delay = d
+                phi_d, _, _ = _local_fit(pb, phi, active, settings.refine_evaluations, settings)
+                fit, held = pb.fit_and_held_costs(phi_d)
+                tried[d]["refitted_cost"], tried[d]["refitted_held_back_cost"] = fit, held
+                refits.append((held if pb.n_held else fit, d, phi_d))
+            _, best, start = min(refits, key=lambda r: r[0])
     finally:
         pb.delay = saved
-    return best, rows
+    return best, rows, start
 
 
 def _fit_structure(logs: list[MeasuredLog], start: RigParams, fields: list, settings: FitSettings,
@@ -691,12 +720,9 @@ def _search(pb: FitProblem, phi0: np.ndarray, active: np.ndarray, draw: np.ndarr
     First guesses: ``phi0`` and ``settings.starts`` Sobol points that differ from it in the
     ``draw`` fields only (within their multi-start boxes). Returns ``(phi, cost, result)``.
     """
-    from scipy.optimize import least_squares
     from scipy.stats import qmc
 
     fields = pb.fields
-    lb = np.array([f.bounds[0] for f in fields])
-    ub = np.array([f.bounds[1] for f in fields])
     candidates = [phi0.copy()]
     drawn = np.flatnonzero(draw)
     if settings.starts > 0 and drawn.size:
@@ -711,19 +737,8 @@ def _search(pb: FitProblem, phi0: np.ndarray, active: np.ndarray, draw: np.ndarr
     order = np.argsort(costs)
     note(f"{what}: first guesses: the start (cost {costs[0]:.4g}) and {len(candidates) - 1} Sobol points; "
          f"best cost {costs[order[0]]:.4g}")
-    idx = np.flatnonzero(active)
-
     def local(start: np.ndarray, evaluations: int):
-        def expand(p):
-            q = start.copy()
-            q[idx] = p
-            return q
-
-        res = least_squares(lambda p: pb.residual_vectors([expand(p)])[0], np.clip(start[idx], lb[idx], ub[idx]),
-                            jac=lambda p: pb.jacobian(expand(p), active)[1], bounds=(lb[idx], ub[idx]),
-                            method="trf", x_scale="jac", max_nfev=evaluations, ftol=settings.ftol,
-                            xtol=settings.xtol, gtol=1e-10)
-        return expand(res.x), float(res.cost), res
+        return _local_fit(pb, start, active, evaluations, settings)
 
     # refine the best first guesses briefly (until one comes near the noise floor), then fit from the best
     floor = pb.noise_floor()
@@ -750,3 +765,24 @@ def _search(pb: FitProblem, phi0: np.ndarray, active: np.ndarray, draw: np.ndarr
         phi, cost, res = phi2, cost2, res2
     note(f"{what}: final fit: cost {cost:.4g} after {evaluations} evaluations ({res.message})")
     return phi, cost, res
+
+
+def _local_fit(pb: FitProblem, start: np.ndarray, active: np.ndarray, evaluations: int, settings: FitSettings):
+    """``least_squares`` (trust-region reflective, bounds = the fields' ranges) of the ``active`` fields of
+    ``pb`` from ``start``, at most ``evaluations`` evaluations. Returns ``(phi, cost, result)``."""
+    from scipy.optimize import least_squares
+
+    lb = np.array([f.bounds[0] for f in pb.fields])
+    ub = np.array([f.bounds[1] for f in pb.fields])
+    idx = np.flatnonzero(active)
+
+    def expand(p):
+        q = start.copy()
+        q[idx] = p
+        return q
+
+    res = least_squares(lambda p: pb.residual_vectors([expand(p)])[0], np.clip(start[idx], lb[idx], ub[idx]),
+                        jac=lambda p: pb.jacobian(expand(p), active)[1], bounds=(lb[idx], ub[idx]),
+                        method="trf", x_scale="jac", max_nfev=evaluations, ftol=settings.ftol,
+                        xtol=settings.xtol, gtol=1e-10)
+    return expand(res.x), float(res.cost), res
