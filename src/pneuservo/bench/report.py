@@ -111,7 +111,7 @@ class BenchReport:
         load = self.machine.get("load_before", ["?"])[0], self.machine.get("load_after", ["?"])[0]
         t = Table(title=f"pneuservo bench{' --quick' if self.quick else ''} — {self.machine.get('cpu', '')}, "
                         f"{self.machine.get('cpus')} CPUs, load {load[0]} → {load[1]}")
-        for col, kw in (("benchmark", {"style": "cyan"}), ("measured", {"justify": "right", "style": "bold"}),
+        for col, kw in (("benchmark", {"style": "cyan", "overflow": "fold"}), ("measured", {"justify": "right", "style": "bold"}),
                         ("unit", {}), ("target", {"justify": "right"}), ("margin", {"justify": "right"}),
                         ("what", {"overflow": "fold", "ratio": 1})):
             t.add_column(col, **kw)
