@@ -4,8 +4,9 @@ docs/identify.md and docs/tuning.md: ``excitation`` → ``run`` the two programm
 clamped, rod free) → ``identify`` → ``tune --rig`` the fitted rig → ``calibrate --io`` →
 commissioning on the rig (``tune --io io.toml --calibration cal.toml --gains tune/gains.toml``, a few
 trials) → ``run`` the position scenarios with the starting, the tuned and the commissioned gains. A
-calibration that does not converge (exit 4) is learned again with the tuned gains, the remedy
-docs/realtime.md gives (``calibrate --io --gains tune/gains.toml``; ``calibrated_with`` says so). The "rig" is a plant of this folder
+calibration that does not converge (exit 4) is learned again with the tuned gains and then with their
+g_f halved and quartered, the remedy docs/realtime.md gives (``calibrate --io --gains FILE``;
+``calibrated_with`` names the file that converged). The "rig" is a plant of this folder
 (``rig_a.py`` …) behind ``[io] backend = "plant"``; every command goes through
 :func:`cli_runner.run_cli` (``pneuservo.cli.main`` in this process, as a user's shell would call it).
 
@@ -190,10 +191,26 @@ def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, 
         out["tune"] = {"summary": json.loads(summary.read_text()) if summary.exists() else None,
                        "prediction": json.loads(prediction.read_text()) if prediction.exists() else None}
         if not cli("calibrate", "--io", io, "--out", "cal.toml", "--force", tolerated=(4,)):
-            # docs/realtime.md: a learning that did not converge (exit 4) is learned again with the tuned gains
-            out["calibrated_with"] = "tune/gains.toml"
-            cli("calibrate", "--io", io, "--gains", "tune/gains.toml", "--out", "cal.toml", "--force")
+            # docs/realtime.md: a learning that did not converge (exit 4) is learned again with the tuned gains,
+            # then with their force-loop gain g_f lowered (halved, then quartered), as its message says
+            import tomllib
+
+            tuned = tomllib.loads((workdir / "tune" / "gains.toml").read_text())
+            for factor in (1.0, 0.5, 0.25):
+                name = "tune/gains.toml"
+                if factor != 1.0:
+                    lowered = {**tuned, "gains": {**tuned["gains"], "g_f": factor * tuned["gains"]["g_f"]}}
+                    name = f"cal_gains_gf{factor:g}.toml"
+                    _write_toml(workdir / name, lowered)
+                out["calibrated_with"] = name
+                last = factor == 0.25
+                if cli("calibrate", "--io", io, "--gains", name, "--out", "cal.toml", "--force",
+                       tolerated=() if last else (4,)):
+                    break
         labels = [("default", ()), ("tuned", ("--gains", "tune/gains.toml"))]
+        import shutil
+
+        shutil.rmtree(workdir / "commission", ignore_errors=True)  # a journal left there would resume its study
         if commission_trials > 0 and cli("tune", "--io", io, "--calibration", "cal.toml", "--gains", "tune/gains.toml",
                                          "--trials", commission_trials, "--rest", 0, "--out", "commission", "--force"):
             labels.append(("commissioned", ("--gains", "commission/gains.toml")))

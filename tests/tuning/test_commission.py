@@ -15,7 +15,7 @@ from pneuservo.params import to_dict
 from pneuservo.tuning import tune as tune_module
 from pneuservo.tuning.report import write_outputs
 from pneuservo.tuning.study import StudyConfig
-from pneuservo.tuning.tune import COMMISSION_RMS_FACTOR, commission_objections, tune_on_rig
+from pneuservo.tuning.tune import COMMISSION_RMS_FACTOR, commission_bar, commission_objections, tune_on_rig
 
 K0 = ApcGains().k  # the shipped (and, on the paper's rig, starting) K
 
@@ -44,6 +44,21 @@ def test_more_chatter_or_a_new_failure_does_not_qualify_but_a_failed_or_saturate
     failed = [_run(0.01, chatter=0.02), _run(failed=True)]
     assert commission_objections([_run(0.01, chatter=0.02), _run(failed=True)], failed, NAMES) == []
     assert commission_objections(ref, ref, NAMES) == []  # the shipped gains always qualify
+
+
+def test_given_gains_that_qualify_raise_the_bar_where_they_track_better():
+    """Shipped 1 Hz 1 %, 5 Hz failed; the given gains 0.3 % and 4 %: a trial at 1 % and 2 % (better on the mean)
+    is 3× worse than the given gains at 1 Hz and is not kept; one at 0.32 % and 3 % is."""
+    shipped = [_run(0.01, chatter=0.02), _run(failed=True)]
+    given = [_run(0.003, chatter=0.02), _run(0.04, chatter=0.05)]
+    bar = commission_bar(shipped, given)
+    assert bar[0]["rms_norm"] == 0.003 and bar[1]["rms_norm"] == 0.04
+    assert commission_objections([_run(0.01, chatter=0.02), _run(0.02, chatter=0.05)], shipped, NAMES) == []
+    why = commission_objections([_run(0.01, chatter=0.02), _run(0.02, chatter=0.05)], bar, NAMES)
+    assert len(why) == 1 and "the given gains'" in why[0] and why[0].startswith("position_adaptive: RMS")
+    assert commission_objections([_run(0.0032, chatter=0.02), _run(0.03, chatter=0.04)], bar, NAMES) == []
+    worse = [_run(0.02, chatter=0.02), _run(0.04, chatter=0.05)]  # 2× the shipped at 1 Hz: raises no bar
+    assert commission_bar(shipped, worse) == shipped and commission_bar(shipped, None) == shipped
 
 
 def _fake_rig(monkeypatch, law):

@@ -41,7 +41,7 @@ __all__ = ["TuneResult", "tuning_scenarios", "tuning_rigs", "calibrate_rigs", "b
            "shipped_values", "evaluate_sets", "tune", "tune_on_rig", "MAX_ROBUST_RIGS", "DEFAULT_PLAUSIBLE_RIGS",
            "report_beside", "load_plausible", "measure_chatter_limits", "measure_limits", "prediction", "rig_set_note", "plausible_range",
            "trust_space", "gains_values", "TRUST_FACTOR", "IO_SCENARIOS", "COMMISSION_RMS_FACTOR", "COMMISSION_PATH",
-           "commission_objections", "measured_figures"]
+           "commission_objections", "commission_bar", "measured_figures"]
 
 #: most rigs one robust study samples (each runs every scenario in every trial)
 MAX_ROBUST_RIGS = 256
@@ -576,14 +576,34 @@ def commission_objections(candidate: Sequence[dict], reference: Sequence[dict], 
     for name, c, r in zip(names, candidate, reference):
         if r["failed"]:
             continue  # nothing to be worse than: any run that completes is better, one that fails no worse
+        whose = r.get("whose", "the shipped gains'")
         if c["failed"]:
-            out.append(f"{name}: failed (the shipped gains did not)")
+            out.append(f"{name}: failed ({whose[:-1]} did not)")
             continue
         if c["rms_norm"] > rms_factor * r["rms_norm"]:
-            out.append(f"{name}: RMS {c['rms_error_mm']:.3f} mm > {rms_factor:g} × the shipped gains' "
-                       f"{r['rms_error_mm']:.3f} mm")
+            out.append(f"{name}: RMS {c['rms_error_mm']:.3f} mm > {rms_factor:g} × {whose} {r['rms_error_mm']:.3f} mm")
         if r["saturation"] <= REFERENCE_SATURATION_MAX and c["chatter"] > r["chatter"]:
-            out.append(f"{name}: chatter {c['chatter']:.4f} V > the shipped gains' {r['chatter']:.4f} V")
+            out.append(f"{name}: chatter {c['chatter']:.4f} V > {whose} {r['chatter']:.4f} V")
+    return out
+
+
+def commission_bar(reference: Sequence[dict], given: Sequence[dict] | None) -> list[dict]:
+    """The figures commissioning candidates are judged against (:func:`commission_objections`): the shipped gains'
+    (``reference``) or, where the given gains (``given``, measured in the same study) qualify against those and track
+    better on a scenario, their RMS error there (the chatter bar stays the shipped gains' unless those failed). So
+    the kept gains are no worse than either by more than the tolerance on any scenario: a trial that buys one
+    scenario with another against the given gains is not kept."""
+    if given is None or commission_objections(given, reference, [str(i) for i in range(len(reference))]):
+        return [dict(r) for r in reference]
+    out = []
+    for r, g in zip(reference, given):
+        better = not g["failed"] and (r["failed"] or g["rms_norm"] < r["rms_norm"])
+        if not better:
+            out.append(dict(r))
+        elif r["failed"]:  # nothing of the shipped run to keep: the given gains' figures, chatter included
+            out.append({**g, "whose": "the given gains'"})
+        else:  # the given gains' RMS error; the chatter bar stays the shipped gains'
+            out.append({**r, "rms_norm": g["rms_norm"], "rms_error_mm": g["rms_error_mm"], "whose": "the given gains'"})
     return out
 
 
@@ -679,11 +699,18 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     result = TuneResult(controller, outcome, tuple(space), objective, objective.names, config=config,
                         rig_note=f"On the rig of {io_path}, one experiment per trial and scenario.", rig=rig)
     kept_label, kept_values, kept_cost, kept_figs = "shipped", dict(shipped), reference_cost, reference
+    given_figs = None
+    if given is not None:
+        first = [t for t, (v, _) in measured_trials.items() if all(math.isclose(v[k], float(given[k]), rel_tol=1e-9)
+                                                                     for k in v)]
+        given_figs = measured_trials[min(first)][1] if first else None
+    bar = commission_bar(reference, given_figs)
     candidates = []
     for trial in sorted(measured_trials):
         values, figs = measured_trials[trial]
         cost = sum(f["cost"] for f in figs) / len(figs)
         why = commission_objections(figs, reference, names)
+        why += [w for w in commission_objections(figs, bar, names) if w not in why]
         candidates.append({"trial": trial, "cost": cost, "qualifies": not why, "objections": why})
         if not why and cost < kept_cost:
             kept_label, kept_values, kept_cost, kept_figs = f"trial {trial}", values, cost, figs
