@@ -9,15 +9,16 @@
    (:func:`~pneuservo.sim.rig_defaults.calibration_scenario`; the paper's controller only);
 3. the scenario set moved to the rig (:func:`~pneuservo.sim.rig_defaults.rig_scenario`, with an
    optional reference amplitude and offset: :func:`tuning_scenarios`), the cost of
-   :mod:`~pneuservo.tuning.objective`, and each run's chatter limit, measured with the starting
-   gains on every rig and scenario (:func:`measure_chatter_limits`);
+   :mod:`~pneuservo.tuning.objective`, and each run's chatter and RMS limits, measured with the
+   starting gains on every rig and scenario (:func:`measure_limits`);
 4. the study (:func:`~pneuservo.tuning.study.run_study`), whose first trials are the rig's
    starting gains and the shipped gains;
 5. the shipped, starting and tuned gains run once more on every rig and scenario for the report
    and the prediction (:func:`evaluate_sets`, :func:`prediction`).
 
 A study on a real rig (``--io``) runs each trial as one bounded experiment through the
-real-time runtime (:func:`tune_on_rig`).
+real-time runtime and keeps the best measured gains nowhere worse than the shipped ones there
+(:func:`tune_on_rig`, :func:`commission_objections`).
 """
 
 from __future__ import annotations
@@ -310,8 +311,8 @@ def build_objective(controller: str, rig: RigParams, scenarios: Sequence[Any] = 
     """The objective of a study on ``rig`` (module docstring, steps 1–3).
 
     ``plausible``: a fit's table (the rig set of :func:`tuning_rigs`); ``amplitude``, ``offset``:
-    :func:`tuning_scenarios`; ``reject``: measure the chatter limits with the starting gains
-    (:func:`measure_chatter_limits`; one run per rig and scenario, on ``workers``/``backend``), else
+    :func:`tuning_scenarios`; ``reject``: measure the chatter and RMS limits with the starting gains
+    (:func:`measure_limits`; one run per rig and scenario, on ``workers``/``backend``), else
     only failed runs reject a trial.
     """
     scs = tuning_scenarios(controller, rig, scenarios, move, amplitude, offset)
@@ -468,7 +469,7 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
     ``plausible_source`` is only named in the report); ``robust``: rigs in all, the rig itself
     included (default: :data:`DEFAULT_PLAUSIBLE_RIGS` with ``plausible``, else the rig alone;
     :func:`tuning_rigs`). ``amplitude``, ``offset`` (m): the moved catalogue scenarios' references
-    (:func:`tuning_scenarios`). ``reject``: chatter limits from the starting gains
+    (:func:`tuning_scenarios`). ``reject``: chatter and RMS limits from the starting gains
     (:func:`measure_chatter_limits`). ``progress(stage, done, total, best_cost)`` reports the
     calibrations (``"calibration"``) and the trials (``"trials"``).
     """
