@@ -5,7 +5,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pneuservo.identify.fields import DELAY_FIELD, fit_fields, make_fields, with_transport_delay
+from pneuservo.identify.fields import (
+    DEAD_VOLUME_FIELDS,
+    DEFAULT_FIELDS,
+    DELAY_FIELD,
+    fit_fields,
+    make_fields,
+    with_transport_delay,
+)
 from pneuservo.identify.fit import FitSettings, identify
 from pneuservo.identify.replay import LogReplay
 from pneuservo.identify.report import fit_report
@@ -54,16 +61,19 @@ def test_replay_on_the_true_rig_needs_its_delay(logs):
         assert errors[None] < 2e3  # Pa: noise and the ADC's steps
 
 
-def test_a_transport_delay_written_to_a_rig_keeps_each_chambers_volume():
+def test_a_transport_delay_written_to_a_rig_keeps_or_adds_the_chambers_volume():
     rig = r_(default_rig(), cylinder=r_(default_rig().cylinder, dead_volume_base=22e-6, dead_volume_rod=21e-6))
+    # fitted dead volumes hold the lines' volume: a line of no volume of its own, the same chambers
     lined = with_transport_delay(rig, 4)
     assert lined.line_delay_periods == 4 and lined.lines.length == pytest.approx(4e-3 * 343.0)
-    assert lined.lines.inner_diameter == rig.lines.inner_diameter
-    assert lined.dead_volumes == pytest.approx(rig.dead_volumes, rel=1e-12)
-    # a line that would not fit in the dead volumes is made narrower
-    small = with_transport_delay(default_rig(), 4)
-    assert small.lines.inner_diameter < default_rig().lines.inner_diameter
-    assert small.cylinder.dead_volume_base == pytest.approx(0.1 * 3e-6)
+    assert lined.lines.inner_diameter == 0.0 and np.array_equal(lined.pack(), rig.pack())
+    with_line = r_(rig, lines=LineParams(length=0.5, inner_diameter=3e-3))
+    moved = with_transport_delay(with_line, 4)
+    assert moved.lines.volume == 0.0 and moved.dead_volumes == with_line.dead_volumes
+    # known dead volumes (the cylinder's own): the line brings its own volume
+    added = with_transport_delay(rig, 4, add_volume=True)
+    assert added.cylinder == rig.cylinder and added.lines.inner_diameter == rig.lines.inner_diameter
+    assert added.dead_volumes[0] == pytest.approx(22e-6 + 17.24e-6, rel=1e-3)
     assert with_transport_delay(rig, 0).lines.length == 0.0
     with pytest.raises(ParameterError, match="allowed range is"):
         with_transport_delay(rig, 51)
@@ -95,13 +105,25 @@ def test_the_extended_structure_finds_the_delay_of_own_rig_logs(logs, holdout):
     assert ident.delay_periods == 4 and ident.rig.line_delay_periods == 4
     tried = {row["periods"]: row for row in ident.delay_search}
     refitted = sorted(d for d, row in tried.items() if "refitted_cost" in row)
-    assert 4 in refitted and refitted == list(range(refitted[0], refitted[0] + 3))  # the grid's best and neighbours
+    assert {3, 4, 5} <= set(refitted) and refitted == list(range(refitted[0], refitted[-1] + 1))  # a walk to 4
     key = "refitted_held_back_cost" if holdout else "refitted_cost"
     assert all(tried[4][key] < tried[d][key] for d in refitted if d != 4)
     report = fit_report(ident)
     extended = [row for row in report["structure"]["tried"] if row["name"] == "extended"][0]
     assert extended["transport_delay_periods"] == 4 and extended["transport_delay"] == pytest.approx(4e-3)
     assert "transport delay found: 4 control periods" in report["structure"]["reason"]
-    # the fitted rig's chambers hold about the true volume: the line's plus the cylinder's own
-    assert ident.rig.dead_volumes[0] == pytest.approx(TRUTH.dead_volumes[0], rel=0.3)
-    assert ident.rig.lines.length == pytest.approx(0.004 * 343.0)
+    # the fitted dead volumes hold the line's volume (20.2 cm³ each), the line none of its own
+    assert ident.rig.dead_volumes[0] == pytest.approx(TRUTH.dead_volumes[0], rel=0.05)
+    assert ident.rig.lines.length == pytest.approx(0.004 * 343.0) and ident.rig.lines.volume == 0.0
+
+
+@pytest.mark.slow
+def test_with_known_dead_volumes_the_found_line_brings_its_volume(logs):
+    """The cylinder's dead volumes given (held): the candidates' lines carry the start's 4 mm bore, as the truth's."""
+    fit = [name for name in DEFAULT_FIELDS if name not in DEAD_VOLUME_FIELDS]
+    settings = FitSettings(starts=4, refine=1, refine_evaluations=4, max_evaluations=10, extended_evaluations=6,
+                           restarts=0)
+    ident = identify(logs, default_rig(), fit, settings=settings, structure="extended")
+    assert ident.delay_periods == 4 and ident.rig.lines == TRUTH.lines
+    assert ident.rig.cylinder.dead_volume_base == default_rig().cylinder.dead_volume_base
+    assert ident.cost < 10.0 * ident.noise_floor

@@ -57,7 +57,7 @@ def test_no_lines_packs_exactly_the_paper_rig():
 
 @pytest.mark.parametrize("section, data, field", [
     ("lines", {"length": -1.0}, "rig.lines.length"),
-    ("lines", {"inner_diameter": 0.0}, "rig.lines.inner_diameter"),
+    ("lines", {"inner_diameter": -1e-3}, "rig.lines.inner_diameter"),
     ("lines", {"speed_of_sound": 10.0}, "rig.lines.speed_of_sound"),
     ("supply", {"droop": -1.0}, "rig.supply.droop"),
     ("supply", {"regulator_time_constant": -0.1}, "rig.supply.regulator_time_constant"),

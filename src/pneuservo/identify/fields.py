@@ -29,7 +29,7 @@ from ..plant.rig_params import RigParams
 
 __all__ = ["FitField", "DEFAULT_FIELDS", "EXTENDED_FIELDS", "DELAY_FIELD", "FITTABLE_SECTIONS", "NOT_FITTABLE",
            "FieldChoice", "fittable_names", "rig_field_names", "rig_file_keys", "fit_fields", "make_fields",
-           "apply_values", "with_transport_delay", "LINE_VOLUME_SHARE"]
+           "apply_values", "with_transport_delay", "DEAD_VOLUME_FIELDS"]
 
 #: the fields fitted unless told otherwise: each valve's flow capacity, overlaps and
 #: leakage; Coulomb and viscous friction; the dead volumes; the moving mass
@@ -56,9 +56,9 @@ EXTENDED_FIELDS = (
 #: (delay = length / speed_of_sound, whole control periods; docs/identify.md)
 DELAY_FIELD = "lines.length"
 
-#: at most this share of a chamber's fitted dead volume is given to the line the delay search
-#: writes (the rest stays the cylinder's own; a narrower line than the start's if need be)
-LINE_VOLUME_SHARE = 0.9
+#: the dead volumes: when a fit frees neither, the lines the delay search writes carry their own
+#: volume (:func:`with_transport_delay`)
+DEAD_VOLUME_FIELDS = ("cylinder.dead_volume_base", "cylinder.dead_volume_rod")
 
 #: sections of RigParams whose numeric fields may be fitted
 FITTABLE_SECTIONS = ("cylinder", "valve_base", "valve_rod", "gas", "mechanics", "supply")
@@ -359,16 +359,18 @@ def apply_values(rig: RigParams, fields: list[FitField], values: np.ndarray | li
     return dataclasses.replace(rig, **changes)
 
 
-def with_transport_delay(rig: RigParams, periods: int) -> RigParams:
-    """``rig`` with lines whose transport delay is ``periods`` whole control periods, each chamber's
-    total dead volume unchanged.
+def with_transport_delay(rig: RigParams, periods: int, add_volume: bool = False) -> RigParams:
+    """``rig`` with lines whose transport delay is ``periods`` whole control periods.
 
     The lines' length is ``periods · control_period · speed_of_sound`` (the rig's speed of
-    sound and inner diameter, 343 m/s and 4 mm by default); their volume π d² L / 4 is taken
-    from the cylinder's dead volumes, which a fit has found with the lines' volume in them (a
-    lumped line and a dead volume are the same to the plant, docs/plant.md). If that volume
-    would exceed :data:`LINE_VOLUME_SHARE` of either chamber's dead volume, the line is made
-    narrower so that it does not.
+    sound, 343 m/s by default). Their volume:
+
+    * ``add_volume=False`` (a fit of the dead volumes, which has found the lines' volume in
+      them: a lumped line and a dead volume are the same to the plant, docs/plant.md): none of
+      their own, ``inner_diameter = 0``; any volume ``rig``'s lines had is moved into the dead
+      volumes, so each chamber's volume (:attr:`RigParams.dead_volumes`) is unchanged;
+    * ``add_volume=True`` (the dead volumes are known, the cylinder's own): lines of ``rig``'s
+      inner diameter (4 mm by default), their volume π d² L / 4 added to each chamber.
 
     Raises
     ------
@@ -377,18 +379,13 @@ def with_transport_delay(rig: RigParams, periods: int) -> RigParams:
     """
     from ..plant.lines import MAX_LINE_DELAY_PERIODS
 
-    if not 0 <= periods <= MAX_LINE_DELAY_PERIODS:
+    if isinstance(periods, bool) or not 0 <= periods <= MAX_LINE_DELAY_PERIODS:
         raise ParameterError(f"transport delay = {periods} control periods: allowed range is "
                              f"[0, {MAX_LINE_DELAY_PERIODS}]")
+    length = periods * rig.control_period * rig.lines.speed_of_sound
+    if add_volume:
+        return dataclasses.replace(rig, lines=dataclasses.replace(rig.lines, length=length))
     total_base, total_rod = rig.dead_volumes
-    lines = rig.lines
-    length = periods * rig.control_period * lines.speed_of_sound
-    diameter = lines.inner_diameter
-    if length > 0.0:
-        room = LINE_VOLUME_SHARE * min(total_base, total_rod)
-        if math.pi / 4.0 * diameter**2 * length > room:
-            diameter = math.sqrt(4.0 * room / (math.pi * length))
-    new_lines = dataclasses.replace(lines, length=length, inner_diameter=diameter)
-    v_line = new_lines.volume
-    cylinder = dataclasses.replace(rig.cylinder, dead_volume_base=total_base - v_line, dead_volume_rod=total_rod - v_line)
-    return dataclasses.replace(rig, lines=new_lines, cylinder=cylinder)
+    cylinder = dataclasses.replace(rig.cylinder, dead_volume_base=total_base, dead_volume_rod=total_rod)
+    return dataclasses.replace(rig, cylinder=cylinder,
+                               lines=dataclasses.replace(rig.lines, length=length, inner_diameter=0.0))

@@ -66,7 +66,7 @@ import numpy as np
 
 from ..params import ParameterError, spec, validate
 from ..plant.rig_params import RigParams
-from .fields import DELAY_FIELD, FitField, apply_values, make_fields, with_transport_delay
+from .fields import DEAD_VOLUME_FIELDS, DELAY_FIELD, FitField, apply_values, make_fields, with_transport_delay
 from .logs import MeasuredLog, describe_commands, valve_exercised
 from .replay import READINGS, LogReplay
 
@@ -181,13 +181,16 @@ class FitProblem:
     settings : FitSettings
         Held-back data (the rest is used by :func:`identify`).
     delay : int, optional
-        The lines' transport delay every replay applies, whole control periods (default: each
-        candidate rig's own, ``RigParams.line_delay_periods``).
+        The lines' transport delay of every candidate, whole control periods: each candidate
+        rig gets lines of that delay (:func:`~pneuservo.identify.fields.with_transport_delay`,
+        with a volume of their own only when no dead volume is fitted). Default: the start's lines.
     """
 
     def __init__(self, logs: list[MeasuredLog], start: RigParams, fields: list[FitField], settings: FitSettings,
                  delay: int | None = None):
         self.delay = delay
+        # the dead volumes fitted: they hold the lines' volume, the lines need none of their own
+        self.add_line_volume = not any(f.name in DEAD_VOLUME_FIELDS for f in fields)
         self.logs = logs
         self.start = start
         self.fields = fields
@@ -240,7 +243,10 @@ class FitProblem:
         """The rig at search coordinates ``phi``, or None if the values make no valid rig."""
         values = [f.value(p) for f, p in zip(self.fields, phi)]
         try:
-            return apply_values(self.start, self.fields, values)
+            rig = apply_values(self.start, self.fields, values)
+            if self.delay is not None:
+                rig = with_transport_delay(rig, self.delay, add_volume=self.add_line_volume)
+            return rig
         except ParameterError:
             return None
 
@@ -251,7 +257,7 @@ class FitProblem:
         usable = [r if r is not None else self.start for r in rigs]
         out = []
         for rep in self.replays:
-            out.append(rep.run([rep.rig_for(r) for r in usable], delay=self.delay))
+            out.append(rep.run([rep.rig_for(r) for r in usable]))
             self.lane_runs += len(usable)
             self.simulated_seconds += len(usable) * rep.log.duration
         return out, valid
@@ -606,7 +612,8 @@ def delay_search(pb: FitProblem, phi: np.ndarray, active: np.ndarray | None = No
     the held-back cost (the fitted cost when nothing is held back). With ``settings``, the best
     delay and its two neighbours are then each given a short local fit of the ``active`` fields
     (``refine_evaluations``: at ``phi`` the fields have partly made up for a wrong delay, which
-    favours a delay near the one they were fitted with) and the best after it is kept.
+    favours a delay near the one they were fitted with), and the search walks on to a neighbour
+    while one refits better (each refit from its neighbour's); the best refit is kept.
 
     Returns the best delay, per delay tried ``{"periods", "delay" (s), "cost",
     "held_back_cost"}`` (and ``"refitted_cost"``, ``"refitted_held_back_cost"`` for those
@@ -633,18 +640,37 @@ def delay_search(pb: FitProblem, phi: np.ndarray, active: np.ndarray | None = No
                     break
         start = phi
         if settings is not None:
+            # refit the best and its neighbours; walk on while a neighbour refits better (each refit
+            # starts from the one it came from: the fields move with the delay)
             active = np.ones(len(phi), dtype=bool) if active is None else active
             tried = {row["periods"]: row for row in rows}
-            refits = []
-            for d in (best - 1, best, best + 1):
-                if d not in tried:
-                    continue
+            refits: dict[int, tuple[float, np.ndarray]] = {}
+
+            def refit(d: int, origin: np.ndarray) -> None:
+                if d in refits or not 0 <= d <= top:
+                    return
                 pb.delay = d
-                phi_d, _, _ = _local_fit(pb, phi, active, settings.refine_evaluations, settings)
+                phi_d, _, _ = _local_fit(pb, origin, active, settings.refine_evaluations, settings)
                 fit, held = pb.fit_and_held_costs(phi_d)
-                tried[d]["refitted_cost"], tried[d]["refitted_held_back_cost"] = fit, held
-                refits.append((held if pb.n_held else fit, d, phi_d))
-            _, best, start = min(refits, key=lambda r: r[0])
+                row = tried.get(d)
+                if row is None:
+                    row = tried[d] = {"periods": d, "delay": d * period, "cost": math.nan, "held_back_cost": math.nan}
+                    rows.append(row)
+                row["refitted_cost"], row["refitted_held_back_cost"] = fit, held
+                refits[d] = (held if pb.n_held else fit, phi_d)
+
+            current = best
+            refit(current, phi)
+            while True:
+                for d in (current - 1, current + 1):
+                    refit(d, refits[current][1])
+                nearby = [d for d in (current - 1, current, current + 1) if d in refits]
+                step = min(nearby, key=lambda d: refits[d][0])
+                if step == current:
+                    break
+                current = step
+            best, start = current, refits[current][1]
+            rows.sort(key=lambda row: row["periods"])
     finally:
         pb.delay = saved
     return best, rows, start
@@ -655,8 +681,8 @@ def _fit_structure(logs: list[MeasuredLog], start: RigParams, fields: list, sett
                    delay: int | None = None) -> Identification:
     """One model structure fitted: the search of the module docstring (from the start rig, or from ``phi0``
     with no first-guess draws and no clamped-rod stage), then the Jacobian and readings at the solution.
-    ``delay``: the lines' transport delay of the replays, whole control periods (default: the
-    candidates' own); the fitted rig gets it (:func:`~pneuservo.identify.fields.with_transport_delay`)."""
+    ``delay``: the lines' transport delay of every candidate, whole control periods (default: the
+    start's lines; :class:`FitProblem`); the fitted rig has it."""
     t0 = time.perf_counter()
     pb = FitProblem(logs, start, fields, settings, delay=delay)
     n = len(fields)
@@ -694,8 +720,6 @@ def _fit_structure(logs: list[MeasuredLog], start: RigParams, fields: list, sett
     if rig is None:  # inside the bounds every field is in its range; a relation between fields was broken
         raise ParameterError("identify: the fit ended on values that make no valid rig (e.g. a rod as wide as the "
                              "bore); leave one of the related fields out of --fit")
-    if delay is not None:
-        rig = with_transport_delay(rig, delay)
     return Identification(
         rig=rig, start=start, fields=fields, phi=phi, active=active, jacobian=jacobian, residuals=residuals,
         readings=[r[0] for r in readings], problem=pb, start_cost=start_cost, cost=cost,

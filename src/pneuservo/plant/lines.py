@@ -43,6 +43,8 @@ class LineParams:
     ``length = 0`` (the default) is the paper's rig: valves at the ports, no line. The
     volume :attr:`volume` adds to each chamber's dead volume; the delay
     :attr:`transport_delay` delays the valve commands by whole control periods.
+    ``inner_diameter = 0`` is a line whose volume is already counted in the cylinder's dead
+    volumes (as ``identify`` writes a delay it found in a fit of the dead volumes).
 
     Notes
     -----
@@ -51,8 +53,8 @@ class LineParams:
     """
 
     length: float = spec(0.0, "m", 0.0, 100.0, "length of the line from each valve to its port (0: no lines)")
-    inner_diameter: float = spec(4.0e-3, "m", 0.0, 0.1, "inner diameter of each line (its volume is π d² L / 4)",
-                                 lo_open=True)
+    inner_diameter: float = spec(4.0e-3, "m", 0.0, 0.1,
+                                 "inner diameter of each line (its volume is π d² L / 4; 0: its volume is in the dead volumes)")
     speed_of_sound: float = spec(SPEED_OF_SOUND_AIR, "m/s", 50.0, 1000.0,
                                  "speed of pressure waves in the line (transport delay = length / speed_of_sound)")
 
