@@ -4,9 +4,9 @@ docs/identify.md and docs/tuning.md: ``excitation`` → ``run`` the two programm
 clamped, rod free) → ``identify`` → ``tune --rig`` the fitted rig → ``calibrate --io`` →
 commissioning on the rig (``tune --io io.toml --calibration cal.toml --gains tune/gains.toml``, a few
 trials) → ``run`` the position scenarios with the starting, the tuned and the commissioned gains. A
-calibration that does not converge (exit 4) is learned again with the tuned gains and then with their
-g_f halved and quartered, the remedy docs/realtime.md gives (``calibrate --io --gains FILE``;
-``calibrated_with`` names the file that converged). The "rig" is a plant of this folder
+calibration that does not converge (exit 4) is learned again with the tuned gains, their g_f halved,
+then the shipped gains at g_f 0.08 and 0.05: the remedy docs/realtime.md gives (``calibrate --io
+--gains FILE``; ``calibrated_with`` names the file that converged). The "rig" is a plant of this folder
 (``rig_a.py`` …) behind ``[io] backend = "plant"``; every command goes through
 :func:`cli_runner.run_cli` (``pneuservo.cli.main`` in this process, as a user's shell would call it).
 
@@ -192,18 +192,22 @@ def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, 
                        "prediction": json.loads(prediction.read_text()) if prediction.exists() else None}
         if not cli("calibrate", "--io", io, "--out", "cal.toml", "--force", tolerated=(4,)):
             # docs/realtime.md: a learning that did not converge (exit 4) is learned again with the tuned gains,
-            # then with their force-loop gain g_f lowered (halved, then quartered), as its message says
+            # then with their force-loop gain g_f halved, then with the shipped gains at g_f 0.08 and 0.05 V/(N·m)
+            # (the remedy its message and docs/realtime.md give)
             import tomllib
 
             tuned = tomllib.loads((workdir / "tune" / "gains.toml").read_text())
-            for factor in (1.0, 0.5, 0.25):
-                name = "tune/gains.toml"
-                if factor != 1.0:
-                    lowered = {**tuned, "gains": {**tuned["gains"], "g_f": factor * tuned["gains"]["g_f"]}}
-                    name = f"cal_gains_gf{factor:g}.toml"
-                    _write_toml(workdir / name, lowered)
+            header = {k: tuned[k] for k in ("schema", "schema_version", "controller")}
+            tries = [("tune/gains.toml", None),
+                     ("cal_gains_tuned_gf_half.toml", {**tuned, "gains": {**tuned["gains"],
+                                                                          "g_f": 0.5 * tuned["gains"]["g_f"]}}),
+                     ("cal_gains_gf0.08.toml", {**header, "gains": {"g_f": 0.08}}),
+                     ("cal_gains_gf0.05.toml", {**header, "gains": {"g_f": 0.05}})]
+            for i, (name, table) in enumerate(tries):
+                if table is not None:
+                    _write_toml(workdir / name, table)
                 out["calibrated_with"] = name
-                last = factor == 0.25
+                last = i == len(tries) - 1
                 if cli("calibrate", "--io", io, "--gains", name, "--out", "cal.toml", "--force",
                        tolerated=() if last else (4,)):
                     break

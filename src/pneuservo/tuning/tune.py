@@ -470,7 +470,7 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
     included (default: :data:`DEFAULT_PLAUSIBLE_RIGS` with ``plausible``, else the rig alone;
     :func:`tuning_rigs`). ``amplitude``, ``offset`` (m): the moved catalogue scenarios' references
     (:func:`tuning_scenarios`). ``reject``: chatter and RMS limits from the starting gains
-    (:func:`measure_chatter_limits`). ``progress(stage, done, total, best_cost)`` reports the
+    (:func:`measure_limits`). ``progress(stage, done, total, best_cost)`` reports the
     calibrations (``"calibration"``) and the trials (``"trials"``).
     """
     from ..plant.rig_params import default_rig
