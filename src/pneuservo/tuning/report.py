@@ -184,7 +184,10 @@ def render_summary(result: Any) -> str:
     m = s.get("measured_on_rig")
     if m:
         lines += commission_lines(m) + [""]
-    lines += ["## Gains", "", "| gain | unit | box | shipped | start (rig) | tuned |", "|---|---|---|---|---|---|"]
+    # commissioning on the rig: the shipped gains are the rig's starting ones, the study starts from the given file
+    head = ("| gain | unit | box | shipped (as `run` uses them) | given / first trial | kept |" if m and "kept" in m
+            else "| gain | unit | box | shipped | start (rig) | tuned |")
+    lines += ["## Gains", "", head, "|---|---|---|---|---|---|"]
     v = s["values"]
     for d in s["space"]:
         lines.append(f"| {d['name']} | {d['unit']} | {d['lo']:.3g} – {d['hi']:.3g}{'' if d['log'] else ' (linear)'} | "
