@@ -1,9 +1,10 @@
 """The independent plants behind ``pneuservo run --io`` (backend ``plant``): the chain's front half.
 
-The whole chain (identify and tune included, :func:`transfer.chain.run_chain`) takes minutes and is
-run by hand (``python tests/transfer/chain.py A WORKDIR``); here each plant records the short
-identification programmes through the runtime, and rig A also calibrates and runs a position
-scenario, whose figures read from the log must agree with the runtime's own summary.
+The whole chain, shortened, is tests/transfer/test_whole_chain.py (full length: ``python
+tests/transfer/chain.py A WORKDIR``, or ``pneuservo bench --transfer tests/transfer``); here each
+plant records the short identification programmes through the runtime (what the recordings hold),
+and rig A also calibrates and runs a position scenario, whose figures read from the log must agree
+with the runtime's own summary.
 """
 
 import json
