@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..params import ParameterError
-from ..plant.rig_params import RigParams
+from ..plant.rig_params import RigParams, with_field_values
 
 __all__ = ["FitField", "DEFAULT_FIELDS", "EXTENDED_FIELDS", "DELAY_FIELD", "FITTABLE_SECTIONS", "NOT_FITTABLE",
            "FieldChoice", "fittable_names", "rig_field_names", "rig_file_keys", "fit_fields", "make_fields",
@@ -348,15 +348,7 @@ def apply_values(rig: RigParams, fields: list[FitField], values: np.ndarray | li
     ParameterError
         The values make an invalid rig (e.g. a rod as wide as the bore).
     """
-    by_section: dict[str, dict[str, float]] = {}
-    for f, v in zip(fields, values):
-        by_section.setdefault(f.section, {})[f.key] = float(v)
-    mech = by_section.get("mechanics")
-    if mech is not None and "coulomb_friction" in mech and "static_friction" not in mech \
-            and rig.mechanics.static_friction == rig.mechanics.coulomb_friction:
-        mech["static_friction"] = mech["coulomb_friction"]
-    changes = {section: dataclasses.replace(getattr(rig, section), **kv) for section, kv in by_section.items()}
-    return dataclasses.replace(rig, **changes)
+    return with_field_values(rig, {f.name: float(v) for f, v in zip(fields, values)})
 
 
 def with_transport_delay(rig: RigParams, periods: int, add_volume: bool = False) -> RigParams:

@@ -35,6 +35,7 @@ __all__ = [
     "SupplyParams",
     "RigParams",
     "default_rig",
+    "with_field_values",
     "load_rig",
     "save_rig",
     "supply_pressure_series",
@@ -320,6 +321,32 @@ class RigParams:
 def default_rig() -> RigParams:
     """The paper's hardware (docs/plant.md): Bimba PFC-092-XBL, two Festo MPYE-5-1/8-HF, 620 kPa."""
     return RigParams()
+
+
+def with_field_values(rig: RigParams, values: dict[str, float]) -> RigParams:
+    """``rig`` with each dotted field (``section.field``, as ``pneuservo rig show`` names it) set, validated
+    like any rig.
+
+    Coulomb friction carries the static friction with it when the two are equal in ``rig`` and
+    static friction is not set itself (no Stribeck peak appears: the rig stays one the vectorised
+    block can run, ``plant/block.py``). Used by the fit (``identify/fields.py``) and the plausible
+    rigs of a fit (``sim/rig_sampling.py``).
+
+    Raises
+    ------
+    ParameterError
+        The values make an invalid rig (e.g. a rod as wide as the bore).
+    """
+    by_section: dict[str, dict[str, float]] = {}
+    for name, value in values.items():
+        section, key = name.split(".", 1)
+        by_section.setdefault(section, {})[key] = float(value)
+    mech = by_section.get("mechanics")
+    if mech is not None and "coulomb_friction" in mech and "static_friction" not in mech \
+            and rig.mechanics.static_friction == rig.mechanics.coulomb_friction:
+        mech["static_friction"] = mech["coulomb_friction"]
+    changes = {section: dataclasses.replace(getattr(rig, section), **kv) for section, kv in by_section.items()}
+    return dataclasses.replace(rig, **changes)
 
 
 # --------------------------------------------------------------------------- TOML

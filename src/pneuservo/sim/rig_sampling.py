@@ -344,15 +344,9 @@ def _inside(value: float, f: dict) -> float:
 
 def _with_values(rig: Any, fields: list[dict], values: np.ndarray) -> Any:
     """``rig`` with each field set (per section); Coulomb friction carries an equal static friction with it."""
-    by_section: dict[str, dict[str, float]] = {}
-    for f, v in zip(fields, values):
-        by_section.setdefault(f["section"], {})[f["key"]] = float(v)
-    mech = by_section.get("mechanics")
-    if mech is not None and "coulomb_friction" in mech and "static_friction" not in mech \
-            and rig.mechanics.static_friction == rig.mechanics.coulomb_friction:
-        mech["static_friction"] = mech["coulomb_friction"]
-    changes = {sec: dataclasses.replace(getattr(rig, sec), **kv) for sec, kv in by_section.items()}
-    return dataclasses.replace(rig, **changes)
+    from ..plant.rig_params import with_field_values
+
+    return with_field_values(rig, {f"{f['section']}.{f['key']}": float(v) for f, v in zip(fields, values)})
 
 
 def plausible_rigs(rig: Any, plausible: dict, n: int, seed: int = 0) -> tuple:
