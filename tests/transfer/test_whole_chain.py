@@ -11,7 +11,7 @@ step runs (a run may end in the runtime's safe state, exit 3); identify says how
 is and tune passes a poor verdict on; every tuned run is compared with tune's prediction; and
 the commissioned gains are, on the scenarios commissioning measured, nowhere worse than the
 shipped gains by more than 10 % and chatter no more where the shipped run did not saturate (the
-rule of ``pneuservo.tuning.tune.commission_objections``; the plants are seeded: a run repeats the
+rule of ``pneuservo.tuning.commission.commission_objections``; the plants are seeded: a run repeats the
 commissioning's measurement exactly).
 """
 

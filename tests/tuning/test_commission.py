@@ -12,10 +12,10 @@ import pytest
 from pneuservo.control import ApcGains
 from pneuservo.control.gains_file import GainsFile, load_gains
 from pneuservo.params import to_dict
-from pneuservo.tuning import tune as tune_module
+from pneuservo.tuning import commission as commission_module
+from pneuservo.tuning.commission import COMMISSION_RMS_FACTOR, commission_bar, commission_objections, tune_on_rig
 from pneuservo.tuning.report import write_outputs
 from pneuservo.tuning.study import StudyConfig
-from pneuservo.tuning.tune import COMMISSION_RMS_FACTOR, commission_bar, commission_objections, tune_on_rig
 
 K0 = ApcGains().k  # the shipped (and, on the paper's rig, starting) K
 
@@ -76,7 +76,7 @@ def _fake_rig(monkeypatch, law):
         return {"finite": True, "rms_norm": result["rms"], "rms_error": 0.038 * result["rms"],
                 "chatter": result["chatter"], "saturation": 0.0}
 
-    monkeypatch.setattr(tune_module, "tuning_metrics", metrics)
+    monkeypatch.setattr(commission_module, "tuning_metrics", metrics)
     return run, calls
 
 

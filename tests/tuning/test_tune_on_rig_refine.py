@@ -10,8 +10,9 @@ from pneuservo.control.gains_file import GainsFile, load_gains, save_gains
 from pneuservo.params import ParameterError, to_dict
 from pneuservo.plant.rig_params import default_rig
 from pneuservo.sim.scenario import scenario_to_dict
+from pneuservo.tuning.commission import TRUST_FACTOR, trust_space
 from pneuservo.tuning.space import default_space
-from pneuservo.tuning.tune import TRUST_FACTOR, shipped_values, trust_space
+from pneuservo.tuning.tune import shipped_values
 
 
 @pytest.fixture(scope="module")

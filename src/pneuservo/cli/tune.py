@@ -174,7 +174,7 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
 
     if io is not None:
         from ..control import load_calibration
-        from ..tuning.tune import IO_SCENARIOS, tune_on_rig
+        from ..tuning.commission import IO_SCENARIOS, tune_on_rig
 
         if robust:
             raise ParameterError("--robust samples simulated rigs; with --io each trial runs on the real rig")

@@ -223,7 +223,7 @@ def render_summary(result: Any) -> str:
 
 
 def commission_lines(m: dict[str, Any]) -> list[str]:
-    """The commissioning result on the rig (``result.measured`` of :func:`~pneuservo.tuning.tune.tune_on_rig`) as
+    """The commissioning result on the rig (``result.measured`` of :func:`~pneuservo.tuning.commission.tune_on_rig`) as
     Markdown: which gains were kept and, per scenario, the shipped gains' figures beside the kept ones'."""
     trust = m.get("trust_factor")
     where = f" (boxes ×/÷ {trust:g} about the given gains)" if trust else ""

@@ -1,0 +1,276 @@
+"""``pneuservo tune --io``: tuning on the real rig, and commissioning gains tuned on a model of it.
+
+Each trial is one bounded experiment per scenario through the real-time runtime
+(:func:`tune_on_rig`). With given gains (``--gains``, e.g. tuned on a fitted model) the study
+refines them in a trust region (:func:`trust_space`) and keeps the best measured candidate that
+is nowhere worse than the shipped gains measured in the same study (:func:`commission_objections`,
+:func:`commission_bar`): docs/tuning.md, "From a fitted model to gains on your rig".
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from ..params import ParameterError
+from ..plant.rig_params import RigParams
+from .objective import FAIL_COST, Objective, run_cost, run_failed, tuning_metrics
+from .space import Dimension, apply_dimensions, default_space
+from .study import StudyConfig, run_study
+from .tune import TuneResult, start_values, tuning_scenarios
+
+__all__ = ["tune_on_rig", "trust_space", "gains_values", "measured_figures", "commission_objections",
+           "commission_bar", "TRUST_FACTOR", "IO_SCENARIOS", "COMMISSION_RMS_FACTOR", "COMMISSION_PATH"]
+
+#: a refinement on the real rig searches each value within this factor either side of the given gains
+TRUST_FACTOR = 1.5
+#: the scenarios a study on the rig (``--io``) judges by default: those a rig runs as set up (a load needs the
+#: user's own set-up)
+IO_SCENARIOS = ("position_adaptive", "position_sine_5hz")
+#: commissioning: a candidate whose RMS error exceeds this factor × the shipped gains' on any scenario is not kept
+COMMISSION_RMS_FACTOR = 1.10
+#: commissioning given gains: after them, the study's first trials are the points this share of the way
+#: from the shipped gains to the given ones (geometric), and the boxes reach the shipped values too
+COMMISSION_PATH = (0.5, 0.25, 0.75)
+
+
+def gains_values(controller: str, rig: RigParams, gains: Any, space: Sequence[Dimension]) -> dict[str, float]:
+    """The values of a gains file (:class:`~pneuservo.control.gains_file.GainsFile`) for each dimension of
+    ``space``; a value the file leaves out is the rig's starting one."""
+    if gains.controller != controller:
+        raise ParameterError(f"--gains: the file is for controller {gains.controller!r}, the study tunes {controller!r}")
+    start = start_values(controller, rig, space)
+    out = {}
+    for d in space:
+        table = gains.baseline if controller != "apc" else gains.settings if d.section == "settings" else gains.gains
+        out[d.name] = float(table.get(d.name, start[d.name]))
+    return out
+
+
+def trust_space(controller: str, space: Sequence[Dimension], values: dict[str, float],
+                factor: float = TRUST_FACTOR, include: dict[str, float] | None = None) -> tuple[Dimension, ...]:
+    """Each dimension of ``space`` narrowed to ``values`` ×/÷ ``factor`` (log-uniform), within the field's allowed
+    range: the trust region of a refinement on the real rig; with ``include`` each box also reaches that value
+    (the shipped gains: the region then spans the way from them to ``values``)."""
+    from .space import _fields
+
+    if not (math.isfinite(factor) and factor > 1.0):
+        raise ParameterError(f"trust region factor {factor!r}: must be a number > 1")
+    fields = _fields(controller)
+    out = []
+    for d in space:
+        v = float(values[d.name])
+        if not v > 0.0:  # a value of 0 has no ×/÷ neighbourhood: keep the default box
+            out.append(d)
+            continue
+        meta = fields[d.name][1].metadata
+        lo, hi = v / factor, v * factor
+        if include is not None and float(include.get(d.name, v)) > 0.0:
+            lo, hi = min(lo, float(include[d.name])), max(hi, float(include[d.name]))
+        lo = max(lo, float(np.nextafter(meta["lo"], math.inf)) if meta["lo_open"] else meta["lo"])
+        hi = min(hi, float(np.nextafter(meta["hi"], -math.inf)) if meta["hi_open"] else meta["hi"])
+        out.append(Dimension(d.name, d.section, lo, hi, log=True))
+    return tuple(out)
+
+
+def measured_figures(report: Any, scenario: Any) -> dict[str, Any]:
+    """One experiment's figures for commissioning: ``cost`` (:func:`~pneuservo.tuning.objective.run_cost`, or
+    :data:`~pneuservo.tuning.objective.FAIL_COST`), ``failed``, ``rms_norm``, ``rms_error_mm``, ``chatter`` (V per
+    sample), ``saturation`` (share of samples); a run that tripped, stopped or diverged is ``failed`` with NaN figures."""
+
+    ok = report.outcome.completed and report.outcome.trip is None and report.result is not None
+    if not ok:
+        return {"failed": True, "cost": FAIL_COST, "rms_norm": math.nan, "rms_error_mm": math.nan,
+                "chatter": math.nan, "saturation": math.nan}
+    m = tuning_metrics(report.result, scenario)
+    failed = run_failed(m)
+    return {"failed": failed, "cost": FAIL_COST if failed else run_cost(m), "rms_norm": float(m["rms_norm"]),
+            "rms_error_mm": 1e3 * float(m["rms_error"]), "chatter": float(m["chatter"]),
+            "saturation": float(m["saturation"])}
+
+
+def commission_objections(candidate: Sequence[dict], reference: Sequence[dict], names: Sequence[str],
+                          rms_factor: float = COMMISSION_RMS_FACTOR) -> list[str]:
+    """Why a candidate's measured runs do not qualify against the reference gains' (the shipped ones, as
+    ``pneuservo run`` uses them) on the same rig; an empty list: it qualifies.
+
+    Per scenario (``candidate[i]``, ``reference[i]``: :func:`measured_figures`): the candidate must not fail
+    where the reference did not, its RMS error must be at most ``rms_factor`` × the reference's, and its
+    chatter at most the reference's (no more limit cycling than the shipped gains) unless the reference
+    failed or had a valve saturated in more than :data:`~pneuservo.tuning.objective.REFERENCE_SATURATION_MAX`
+    of its samples (its chatter is then no measure of a smooth run). The reference gains themselves always
+    qualify.
+    """
+    from .objective import REFERENCE_SATURATION_MAX
+
+    out = []
+    for name, c, r in zip(names, candidate, reference):
+        if r["failed"]:
+            continue  # nothing to be worse than: any run that completes is better, one that fails no worse
+        whose = r.get("whose", "the shipped gains'")
+        if c["failed"]:
+            out.append(f"{name}: failed ({whose[:-1]} did not)")
+            continue
+        if c["rms_norm"] > rms_factor * r["rms_norm"]:
+            out.append(f"{name}: RMS {c['rms_error_mm']:.3f} mm > {rms_factor:g} × {whose} {r['rms_error_mm']:.3f} mm")
+        if r["saturation"] <= REFERENCE_SATURATION_MAX and c["chatter"] > r["chatter"]:
+            out.append(f"{name}: chatter {c['chatter']:.4f} V > {whose} {r['chatter']:.4f} V")
+    return out
+
+
+def commission_bar(reference: Sequence[dict], given: Sequence[dict] | None) -> list[dict]:
+    """The figures commissioning candidates are judged against (:func:`commission_objections`): the shipped gains'
+    (``reference``) or, where the given gains (``given``, measured in the same study) qualify against those and track
+    better on a scenario, their RMS error there (the chatter bar stays the shipped gains' unless those failed). So
+    the kept gains are no worse than either by more than the tolerance on any scenario: a trial that buys one
+    scenario with another against the given gains is not kept."""
+    if given is None or commission_objections(given, reference, [str(i) for i in range(len(reference))]):
+        return [dict(r) for r in reference]
+    out = []
+    for r, g in zip(reference, given):
+        better = not g["failed"] and (r["failed"] or g["rms_norm"] < r["rms_norm"])
+        if not better:
+            out.append(dict(r))
+        elif r["failed"]:  # nothing of the shipped run to keep: the given gains' figures, chatter included
+            out.append({**g, "whose": "the given gains'"})
+        else:  # the given gains' RMS error; the chatter bar stays the shipped gains'
+            out.append({**r, "rms_norm": g["rms_norm"], "rms_error_mm": g["rms_error_mm"], "whose": "the given gains'"})
+    return out
+
+
+def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config: StudyConfig | None = None, *,
+                scenarios: Sequence[Any] = IO_SCENARIOS, params: Sequence[Dimension] = (),
+                move: bool = True, rest: float = 2.0, amplitude: float | None = None, offset: float | None = None,
+                gains: Any = None, trust: float = TRUST_FACTOR,
+                progress: Callable[[str, int, int, float], Any] | None = None,
+                run: Callable[..., Any] | None = None) -> TuneResult:
+    """Tune on the rig of an I/O file: each trial one bounded experiment per scenario through the runtime.
+
+    Every experiment runs under the runtime's safety rules ([io.safety]; the valves go to 5 V at
+    the first breach, which costs the trial :data:`~pneuservo.tuning.objective.FAIL_COST`); the
+    study never runs more trials than its budget, and an interrupted trial counts against it
+    (a real rig's experiment is not repeated behind the user's back). ``rest`` s separates
+    experiments (both valves at 5 V). ``amplitude``, ``offset``: :func:`tuning_scenarios`. ``run``
+    replaces :func:`pneuservo.rt.session.run_on_rig` (tests).
+
+    With ``gains`` (a :class:`~pneuservo.control.gains_file.GainsFile`, e.g. tuned on a model of the
+    rig) the study refines them: the scenarios run with the file's gains and settings, every box is
+    ``trust`` ×/÷ about the file's value (:func:`trust_space`; ``params`` still replace boxes) and the
+    first trial is the file's gains.
+
+    The guarantee (commissioning): before the study the **shipped gains** — the scenarios exactly as a
+    plain ``pneuservo run`` runs them on this rig (the rig's starting gains) — are measured once on
+    every scenario (not a trial of the budget). The gains kept (``result.values["tuned"]``, the gains
+    file written) are the lowest mean measured cost among the candidates that qualify against them
+    (:func:`commission_objections`: on no scenario worse by more than 10 % RMS, failing where they did
+    not, or chattering more), the shipped gains included: so the file is never worse on the rig than
+    the shipped gains as measured in the same study. ``result.measured`` records the per-scenario
+    figures of both, which was kept, and why each other candidate did not qualify.
+    """
+    from ..plant.rig_params import default_rig, load_rig
+    from ..rt.config import load_io_config
+    from ..rt.session import run_on_rig
+
+    cfg = load_io_config(io_path)
+    rig = load_rig(cfg.rig) if cfg.rig else default_rig()
+    if controller == "apc" and calibration is None:
+        raise ParameterError("tune --io: the paper's controller needs --calibration FILE (learn it on the rig first: "
+                             "`pneuservo calibrate --io IO.toml`, rod clamped at mid-stroke)")
+    if not (math.isfinite(rest) and 0.0 <= rest <= 600.0):
+        raise ParameterError(f"--rest {rest!r} s: must lie in [0, 600]")
+    config = StudyConfig(trials=20, population=1) if config is None else dataclasses.replace(config, population=1)
+    space = default_space(controller, rig)
+    # the shipped gains' values as run: the rig's starting gains and settings (unclipped: they need not lie in a box)
+    shipped = start_values(controller, rig, space, clip=False)
+    reference_scs = tuning_scenarios(controller, rig, scenarios, move, amplitude, offset)
+    scs = reference_scs
+    given = None
+    if gains is not None:
+        from ..sim.scenario import with_gains
+
+        given = gains_values(controller, rig, gains, space)
+        space = trust_space(controller, space, given, trust, include=shipped if COMMISSION_PATH else None)
+        scs = tuple(with_gains(sc, gains) for sc in scs)
+    space = apply_dimensions(space, params)
+    names = tuple(sc.name for sc in scs)
+    objective = Objective(controller, scs, tuple(1.0 for _ in scs), (rig,), (calibration,), names=names)
+    runner = run_on_rig if run is None else run
+
+    def experiment(sc: Any) -> dict[str, Any]:
+        report = runner(sc, cfg, calibration, None, install_signals=True)
+        if rest > 0:
+            time.sleep(rest)
+        return measured_figures(report, sc)
+
+    measured_trials: dict[int, tuple[dict[str, float], list[dict]]] = {}
+
+    def evaluate(pairs: list[tuple[int, dict]]) -> dict[int, tuple[float, list]]:
+        out = {}
+        for trial, over in pairs:
+            figs = []
+            for sc in scs:
+                changes = ({"apc": _merge(sc.apc, over["apc"])} if controller == "apc"
+                           else {"baseline": _merge(sc.baseline, over["baseline"])})
+                figs.append(experiment(sc.replace(**changes)))
+            costs = [f["cost"] for f in figs]
+            measured_trials[trial] = (_overrides_to_values(space, over), figs)
+            out[trial] = (sum(costs) / len(costs), [costs])
+        return out
+
+    # the reference the kept gains must not be worse than: the scenarios as `pneuservo run` runs them
+    reference = [experiment(sc) for sc in reference_scs]
+    reference_cost = sum(f["cost"] for f in reference) / len(reference)
+    start: Any = given if given is not None else start_values(controller, rig, space)
+    if given is not None and COMMISSION_PATH:  # then points on the way from the shipped gains to the given ones
+        start = [given, *({d.name: shipped[d.name] ** (1.0 - t) * given[d.name] ** t if shipped[d.name] > 0.0
+                           and given[d.name] > 0.0 else given[d.name] for d in space} for t in COMMISSION_PATH)]
+    trial_progress = None if progress is None else (lambda d, n, best: progress("trials", d, n, best))
+    outcome = run_study(objective, space, config, start=start, progress=trial_progress, evaluate=evaluate,
+                        requeue_interrupted=False, context={"io": cfg})  # its safety limits decide which trials trip
+    result = TuneResult(controller, outcome, tuple(space), objective, objective.names, config=config,
+                        rig_note=f"On the rig of {io_path}, one experiment per trial and scenario.", rig=rig)
+    kept_label, kept_values, kept_cost, kept_figs = "shipped", dict(shipped), reference_cost, reference
+    given_figs = None
+    if given is not None:
+        first = [t for t, (v, _) in measured_trials.items() if all(math.isclose(v[k], float(given[k]), rel_tol=1e-9)
+                                                                     for k in v)]
+        given_figs = measured_trials[min(first)][1] if first else None
+    bar = commission_bar(reference, given_figs)
+    candidates = []
+    for trial in sorted(measured_trials):
+        values, figs = measured_trials[trial]
+        cost = sum(f["cost"] for f in figs) / len(figs)
+        why = commission_objections(figs, reference, names)
+        why += [w for w in commission_objections(figs, bar, names) if w not in why]
+        candidates.append({"trial": trial, "cost": cost, "qualifies": not why, "objections": why})
+        if not why and cost < kept_cost:
+            kept_label, kept_values, kept_cost, kept_figs = f"trial {trial}", values, cost, figs
+    if kept_label == "shipped":
+        # the file written must be what `pneuservo run` ran: the scenarios without the given file's values
+        result.objective = dataclasses.replace(objective, scenarios=reference_scs)
+    result.values = {"shipped": shipped, "start": dict(given if given is not None else start), "tuned": kept_values}
+    result.measured = {
+        "shipped_cost": reference_cost, "best_trial_cost": outcome.best_cost, "kept_cost": kept_cost,
+        "written": "shipped" if kept_label == "shipped" else "tuned", "kept": kept_label,
+        "rms_factor": COMMISSION_RMS_FACTOR, "trust_factor": float(trust) if given is not None else None,
+        "per_scenario": [{"scenario": n, "shipped": r, "kept": k} for n, r, k in zip(names, reference, kept_figs)],
+        "candidates": candidates,
+        "qualified": sum(c["qualifies"] for c in candidates),
+    }
+    return result
+
+
+def _overrides_to_values(space: Sequence[Dimension], over: dict[str, dict]) -> dict[str, float]:
+    """The inverse of :func:`~pneuservo.tuning.space.values_to_overrides`."""
+    return {d.name: float(over["baseline"][d.name] if d.section == "baseline" else over["apc"][d.section][d.name])
+            for d in space}
+
+
+def _merge(base: dict, over: dict) -> dict:
+    from ..params import deep_merge
+
+    return deep_merge(base, over)
