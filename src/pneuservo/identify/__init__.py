@@ -10,6 +10,7 @@ is the user's guide.
 * :mod:`~pneuservo.identify.excitation` — the recommended blocked-rod and free-rod programmes;
 * :mod:`~pneuservo.identify.replay` — the logged commands replayed on many candidate rigs at once;
 * :mod:`~pneuservo.identify.fields` — the fitted fields (which ones: :func:`fit_fields`), their search coordinates and bounds;
+* :mod:`~pneuservo.identify.problem` — logs, fields and held-back blocks as one replayed cost (:class:`FitSettings`);
 * :mod:`~pneuservo.identify.fit` — the optimiser and the model structure (:func:`identify`);
 * :mod:`~pneuservo.identify.report` — errors, confidence intervals, undetermined fields, verdict, plausible rigs, overlays, files;
 * :mod:`~pneuservo.identify.bench` — the speed and recovery benchmark.
