@@ -173,3 +173,22 @@ def test_line_volume_slows_the_pressure_rise_exactly_like_a_larger_dead_volume()
     for name in ("x", "p1", "p2", "m1", "x_meas", "p1_meas"):
         assert np.array_equal(a[name], b[name]), name
     assert a["p1"][20] < plain["p1"][20]  # the extra volume slows the rise
+
+
+def test_the_controller_models_the_chambers_with_their_lines():
+    # the controller's chamber volumes (Eq. 24's volume terms) must be the air the plant has: the
+    # lines' volume is lumped with each chamber's dead volume (docs/plant.md)
+    paper = default_rig()
+    assert paper.controller_cylinder is paper.cylinder  # no lines: the cylinder itself
+    rig = dataclasses.replace(paper, lines=LineParams(length=1.5, inner_diameter=0.004))
+    c = rig.controller_cylinder
+    assert (c.dead_volume_base, c.dead_volume_rod) == rig.dead_volumes
+    assert c.dead_volume_base == pytest.approx(paper.cylinder.dead_volume_base + math.pi / 4 * 0.004**2 * 1.5)
+    assert (c.bore, c.rod_diameter, c.stroke) == (paper.cylinder.bore, paper.cylinder.rod_diameter,
+                                                   paper.cylinder.stroke)
+    from pneuservo.sim.run import prepare_run
+    from pneuservo.sim.scenario import builtin_scenario
+
+    sc = builtin_scenario("position_adaptive").replace(duration=0.02, metrics_start=0.01, calibration="none")
+    setup = prepare_run(sc, rig_base=rig)
+    assert setup.controller.obj.cylinder == c

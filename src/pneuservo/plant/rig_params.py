@@ -216,6 +216,16 @@ class RigParams:
         decay = self.droop_decay
         return self.supply.droop * slope * (1.0 - decay) / (1.0 + decay)
 
+    @property
+    def controller_cylinder(self) -> CylinderParams:
+        """The cylinder as a controller models it: each chamber's dead volume with its line's (lumped, as
+        in the plant: :attr:`dead_volumes`); the cylinder itself where the rig has no line volume."""
+        v01, v02 = self.dead_volumes
+        c = self.cylinder
+        if (v01, v02) == (c.dead_volume_base, c.dead_volume_rod):
+            return c
+        return dataclasses.replace(c, dead_volume_base=v01, dead_volume_rod=v02)
+
     def chamber_volumes(self, x: float | np.ndarray) -> tuple[float | np.ndarray, float | np.ndarray]:
         """Chamber volumes (V1, V2) at rod position ``x`` (m), m³: V1 = V01 + a1 x, V2 = V02 + a2 (L − x),
         with the dead volumes of :attr:`dead_volumes` (the lines' volume included)."""

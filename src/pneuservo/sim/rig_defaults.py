@@ -64,7 +64,7 @@ class RigScales:
 def _quantities(rig: RigParams) -> dict[str, float]:
     c, mech, p_s = rig.cylinder, rig.mechanics, rig.supply.pressure
     a1, a2 = c.area_base, c.area_rod
-    v1, v2 = c.chamber_volumes(0.5 * c.stroke)
+    v1, v2 = rig.chamber_volumes(0.5 * c.stroke)  # the lines' volume included, as the plant has it
     overlap = 0.25 * (rig.valve_base.overlap_negative + rig.valve_base.overlap_positive
                       + rig.valve_rod.overlap_negative + rig.valve_rod.overlap_positive)
     conductance = 0.5 * (rig.valve_base.sonic_conductance + rig.valve_rod.sonic_conductance)

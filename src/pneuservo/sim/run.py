@@ -157,7 +157,7 @@ def build_controller(scenario: Scenario, rig: RigParams, calibration: Any = None
         from ..control import MODE_CHAMBER_FORCE, MODE_NET_FORCE, MODE_POSITION, AdaptiveController, ApcState
 
         gains, settings = _apc_parts(scenario, rig)
-        ctrl = AdaptiveController(rig.cylinder, gains, settings)
+        ctrl = AdaptiveController(rig.controller_cylinder, gains, settings)  # its chambers include the lines
         if calibration is not None:
             ctrl.apply_calibration(calibration)
         ctrl.mode = {Mode.POSITION: MODE_POSITION, Mode.FORCE_NET: MODE_NET_FORCE,
@@ -505,7 +505,7 @@ def _checked_rig(scenario: Scenario, rig_base: RigParams | None) -> RigParams:
         from ..control import pack_params
 
         gains, settings = _apc_parts(scenario, rig)
-        pack_params(rig.cylinder, gains, settings)
+        pack_params(rig.controller_cylinder, gains, settings)
     else:
         from ..control.baselines import BASELINE_GAINS
 
