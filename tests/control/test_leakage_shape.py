@@ -25,15 +25,26 @@ def _leaky(f):
                                valve_rod=dataclasses.replace(r.valve_rod, leakage_fraction=f))
 
 
-@pytest.mark.parametrize("model", ["pressure", pytest.param("constant", marks=pytest.mark.xfail(strict=True))])
-def test_leaky_valve_deadband_stays_off_the_bound(model):
-    # 4 % leakage: with a constant b0 the phase-locked force error near the supply pressure
-    # drives d_n, d_p of both valves to the 2 V bound; with b0·ℓ(p) they stay near the truth
+def _learned_on_a_leaky_rig(model):
     sc = builtin_scenario("deadband_learning")
     apc = {"gains": dict(sc.apc.get("gains", {})), "settings": {**sc.apc.get("settings", {}), "leakage_model": model}}
     cal, _ = learn_deadband(rig_base=_leaky(0.04), scenario=dataclasses.replace(sc, apc=apc))
+    return cal
+
+
+def test_leaky_valve_deadband_stays_off_the_bound():
+    # 4 % leakage: with b0·ℓ(p) the learned boundaries stay near the truth
+    cal = _learned_on_a_leaky_rig("pressure")
     rig = default_rig()
     for v, valve in ((cal.valve1, rig.valve_base), (cal.valve2, rig.valve_rod)):
         assert v.d_n < 1.5 and v.d_p < 1.5
         assert abs(0.8 * v.d_n - valve.overlap_negative) < 0.1
         assert abs(0.8 * v.d_p - valve.overlap_positive) < 0.1
+
+
+def test_a_constant_leakage_offset_drives_the_deadband_to_its_bound():
+    # the paper-literal constant b0 (docs/controller.md §11): the phase-locked force error near the
+    # supply pressure drives the boundaries of both valves to the 2 V projection bound
+    cal = _learned_on_a_leaky_rig("constant")
+    for v in (cal.valve1, cal.valve2):
+        assert max(v.d_n, v.d_p) > 1.9, v

@@ -41,13 +41,12 @@ def test_claim_holds_on_the_simulated_rig(programme, claim_id):
     assert c.passed, f"{c.text}: measured {c.measured} = {c.value:.4g}, threshold {c.threshold:.4g}"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "not reproduced on the simulated rig: the chamber force loops track their (different) desired forces "
-    "about equally well with and without model adaptation (sum of RMS errors with / without Θ: 1.07 at 1 Hz); the "
-    "paper's Fig. 10 shows poor force tracking without it. Reported as FAIL in report.md."))
-def test_model_adaptation_improves_force_tracking(programme):
-    claims = {c.id: c for c in programme.claims}
-    assert claims["model_adaptation_helps_forces"].passed
+def test_model_adaptation_does_not_improve_force_tracking_on_the_simulated_rig(programme):
+    # not reproduced: the chamber force loops track their (different) desired forces about equally well
+    # with and without model adaptation (sum of RMS errors with / without Θ: 1.07 at 1 Hz); the paper's
+    # Fig. 10 shows poor force tracking without it. Reported as FAIL in report.md and the README.
+    c = {c.id: c for c in programme.claims}["model_adaptation_helps_forces"]
+    assert not c.passed and 0.9 < c.value < 1.25, (c.value, c.threshold)
 
 
 def test_every_run_stays_finite_and_inside_the_stroke(programme):
