@@ -355,7 +355,7 @@ def test_controller_from_files_refuses_what_does_not_fit(tmp_path):
 
 
 def test_a_prediction_of_one_rig_has_no_range_and_equal_up_to_rounding_is_inside():
-    from pneuservo.rt.session import prediction_comparison
+    from pneuservo.rt.prediction import prediction_comparison
 
     doc = prediction_doc(rms_error_mm={"fitted": 0.33, "low": 0.33, "high": 0.33})
     pred = {"path": "p.json", "controller": "apc", "rigs": 1, "scenarios": doc["scenarios"], "shipped_scenarios": {}}

@@ -184,7 +184,7 @@ def _prediction(path: Optional[Path], gains: Optional[Path], gains_file, sc):
     """The prediction the run is compared with (``--prediction``, else ``prediction.json`` beside ``--gains``), read
     and checked now (a malformed one stops before the run), or None; warns when the scenario's reference differs."""
     from ..params import ParameterError
-    from .session import load_prediction, prediction_reference_warning
+    from .prediction import load_prediction, prediction_reference_warning
 
     if path is not None:
         if gains_file is None:

@@ -1,0 +1,205 @@
+"""The prediction file ``pneuservo tune`` writes beside its gains (``prediction.json``), and a run measured against it.
+
+:func:`load_prediction` reads and checks the file; :func:`prediction_comparison` says whether a
+run's measured RMS error lies inside, above or below the range predicted for its scenario
+(``pneuservo run --io … --gains DIR/gains.toml``: docs/realtime.md, docs/tuning.md).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..params import ParameterError
+
+__all__ = ["load_prediction", "prediction_entry", "prediction_reference_warning", "prediction_comparison",
+           "PREDICTION_SCHEMA"]
+
+
+#: the ``schema`` of the prediction file ``pneuservo tune`` writes beside its gains (``prediction.json``)
+PREDICTION_SCHEMA = "pneuservo.prediction"
+_RANGES = ("rms_error_mm", "chatter_v", "saturation")  # predicted figures: {"fitted", "low", "high"} each
+
+
+def _prediction_range(value: Any, where: str) -> dict[str, float | None]:
+    """``{"fitted", "low", "high"}``: numbers >= 0, or None where the predicting runs failed (JSON null)."""
+    if not isinstance(value, dict):
+        raise ParameterError(f"{where}: expected an object with fitted, low, high")
+    out: dict[str, float | None] = {}
+    for key in ("fitted", "low", "high"):
+        if key not in value:
+            raise ParameterError(f"{where}: missing key {key!r}")
+        v = value[key]
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0):
+            raise ParameterError(f"{where}.{key} = {v!r}: expected a finite number >= 0 (or null: a failed run)")
+        out[key] = None if v is None else float(v)
+    if out["low"] is not None and out["high"] is not None and not out["low"] <= out["high"]:
+        raise ParameterError(f"{where}: low = {out['low']!r} lies above high = {out['high']!r}")
+    return out
+
+
+def _prediction_scenarios(value: Any, where: str) -> dict[str, dict[str, Any]]:
+    if value is None and where == "shipped_scenarios":  # a study without the shipped gains' runs
+        return {}
+    if not isinstance(value, dict):
+        raise ParameterError(f"{where}: expected an object of scenario name -> predicted figures")
+    out = {}
+    for name, entry in value.items():
+        w = f"{where}.{name}"
+        if not isinstance(entry, dict):
+            raise ParameterError(f"{w}: expected an object with rms_error_mm, chatter_v, amplitude_m, offset_m")
+        if "rms_error_mm" not in entry:
+            raise ParameterError(f"{w}: missing key 'rms_error_mm'")
+        e: dict[str, Any] = {k: _prediction_range(entry[k], f"{w}.{k}") for k in _RANGES if k in entry}
+        for key in ("amplitude_m", "offset_m"):  # null: a reference without one
+            v = entry.get(key)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v)):
+                raise ParameterError(f"{w}.{key} = {v!r}: expected a finite number of metres (or null)")
+            e[key] = None if v is None else float(v)
+        out[str(name)] = e
+    return out
+
+
+def load_prediction(path: str | Path, controller: str | None = None) -> dict[str, Any]:
+    """Read and check the prediction file ``pneuservo tune`` writes beside its gains (``prediction.json``).
+
+    Layout (JSON)::
+
+        {"schema": "pneuservo.prediction", "schema_version": 1, "controller": "apc", "rigs": 5,
+         "scenarios": {"position_adaptive": {"rms_error_mm": {"fitted": 0.38, "low": 0.30, "high": 0.55},
+                                             "chatter_v": {...}, "amplitude_m": 0.019, "offset_m": 0.0254}},
+         "shipped_scenarios": {... the same, for the shipped gains ...}}
+
+    ``scenarios`` holds the tuned gains' predicted figures on the fitted rig and their range
+    over the ``rigs`` rigs of the study (``saturation`` as well); a figure is null where its
+    runs failed; ``chatter_v``, ``saturation``, ``amplitude_m``, ``offset_m`` and
+    ``shipped_scenarios`` may be missing or null, other keys are ignored. ``controller`` (the gains file's) must match the
+    prediction's.
+
+    Raises
+    ------
+    ParameterError
+        The file is missing, not JSON or not a prediction (one line naming the file and the key).
+    """
+
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ParameterError(f"--prediction {p}: no such file") from None
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ParameterError(f"prediction {p}: not a readable JSON file ({str(exc).splitlines()[0]})") from None
+    try:
+        if not isinstance(data, dict) or data.get("schema") != PREDICTION_SCHEMA:
+            got = data.get("schema") if isinstance(data, dict) else type(data).__name__
+            raise ParameterError(f"schema = {got!r}: expected {PREDICTION_SCHEMA!r} (the prediction.json of "
+                                 "pneuservo tune)")
+        version = data.get("schema_version")
+        if isinstance(version, bool) or version != 1:
+            raise ParameterError(f"schema_version = {version!r}: this pneuservo reads version 1")
+        ctrl = data.get("controller")
+        if not isinstance(ctrl, str) or not ctrl:
+            raise ParameterError(f"controller = {ctrl!r}: expected the controller's name (apc, pid, ...)")
+        rigs = data.get("rigs", 1)
+        if isinstance(rigs, bool) or not isinstance(rigs, int) or rigs < 1:
+            raise ParameterError(f"rigs = {rigs!r}: expected a whole number >= 1")
+        if "scenarios" not in data:
+            raise ParameterError("missing key 'scenarios'")
+        out = {"path": str(p), "controller": ctrl, "rigs": rigs,
+               "scenarios": _prediction_scenarios(data["scenarios"], "scenarios"),
+               "shipped_scenarios": _prediction_scenarios(data.get("shipped_scenarios", {}), "shipped_scenarios")}
+    except ParameterError as exc:
+        raise ParameterError(f"prediction {p}: {exc}") from None
+    if controller is not None and controller != ctrl:
+        raise ParameterError(f"prediction {p}: controller = {ctrl!r}, but the gains are for {controller!r}; the "
+                             "prediction belongs to other gains")
+    return out
+
+
+def prediction_entry(prediction: dict[str, Any], scenario) -> dict[str, Any] | None:
+    """The predicted figures of ``scenario`` (matched by its name, as ``pneuservo tune`` names its scenarios), or None."""
+    return prediction["scenarios"].get(scenario.name)
+
+
+def _mm(value_m: float) -> str:
+    return f"{value_m * 1e3:.3f} mm"
+
+
+def prediction_reference_warning(prediction: dict[str, Any], scenario) -> str | None:
+    """A one-line warning when ``scenario``'s reference amplitude or offset differ from the prediction's, or None."""
+    entry = prediction_entry(prediction, scenario)
+    if entry is None:
+        return None
+    ref = scenario.reference
+    differs = []
+    for key, attr in (("amplitude_m", "amplitude"), ("offset_m", "offset")):
+        want, have = entry.get(key), getattr(ref, attr, None)
+        if want is not None and have is not None and not abs(have - want) <= 1e-9 + 1e-6 * abs(want):
+            differs.append(f"{attr} {_mm(have)} (predicted for {_mm(want)})")
+    if not differs:
+        return None
+    return (f"warning: scenario {scenario.name!r} runs with reference {', '.join(differs)}: the prediction "
+            f"{prediction['path']} is for another reference, the comparison may not hold")
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.2f}" if v >= 0.1 else f"{v:.3g}"
+
+
+def prediction_comparison(prediction: dict[str, Any], scenario, metrics: dict[str, Any] | None) -> dict[str, Any]:
+    """The measured RMS error of a run of ``scenario`` against the prediction (the summary's ``prediction`` entry).
+
+    Returns a dict with ``file``, ``scenario``, ``found``, and when found ``predicted``
+    (the tuned gains' figures), ``shipped`` (the shipped gains', if predicted),
+    ``measured_rms_error_mm``, ``verdict`` (``inside``, ``above``, ``below``; None without a
+    measurement) and ``line``, the one line the command prints.
+    """
+    name = scenario.name
+    out: dict[str, Any] = {"file": prediction["path"], "scenario": name}
+    entry = prediction_entry(prediction, scenario)
+    if entry is None:
+        names = ", ".join(sorted(prediction["scenarios"])) or "none"
+        out.update(found=False, line=f"prediction {prediction['path']}: no prediction for scenario {name!r} "
+                   f"(it predicts {names}); no comparison")
+        return out
+    r = entry["rms_error_mm"]
+    out.update(found=True, predicted=entry, shipped=prediction["shipped_scenarios"].get(name),
+               rigs=prediction["rigs"], warning=prediction_reference_warning(prediction, scenario))
+    low, high, fitted = r["low"], r["high"], r["fitted"]
+    fit = f"fitted rig {_fmt(fitted)} mm" if fitted is not None else "the fitted rig's run failed"
+    rms = None if not metrics or metrics.get("unit") != "m" else metrics.get("rms_error")
+    if low is None:
+        out.update(measured_rms_error_mm=None if rms is None else float(rms) * 1e3, verdict=None,
+                   line=f"prediction {prediction['path']}: every predicting run of scenario {name!r} failed; no "
+                        "predicted range to compare with")
+        return out
+    # high null: a rig of the set failed (an unbounded error), so the range is open above
+    if high is None:
+        rng = f"{_fmt(low)} mm or more ({fit})"
+    elif high == low:  # a prediction on one rig: no range
+        rng = f"{_fmt(low)} mm (one rig, no range: tune --robust gives one)"
+    else:
+        rng = f"{_fmt(low)}-{_fmt(high)} mm ({fit})"
+    if rms is None or not np.isfinite(rms):
+        out.update(measured_rms_error_mm=None, verdict=None,
+                   line=f"no measured RMS error (the run is too short for its metrics window): no comparison with "
+                        f"the predicted {rng}")
+        return out
+    mm = float(rms) * 1e3
+    out["measured_rms_error_mm"] = mm
+    head = f"measured {_fmt(mm)} mm RMS"
+    slack = 1e-9 * mm  # the same run repeated: equal up to rounding, not outside
+    if high is not None and mm > high + slack:
+        out["verdict"] = "above"
+        out["line"] = (f"{head}: ABOVE the predicted {rng}: the model of the rig misses something; tune on the rig "
+                       "(tune --io, docs/tuning.md)")
+    elif mm < low - slack:
+        out["verdict"] = "below"
+        out["line"] = f"{head}: below the predicted {rng}: the rig tracks better than its model predicts"
+    else:
+        out["verdict"] = "inside"
+        out["line"] = f"{head}: inside the predicted {rng}"
+    return out
