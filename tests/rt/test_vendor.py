@@ -165,6 +165,26 @@ def test_labjack_skipped_intervals_are_misses(monkeypatch):
     assert calls[-3][3:] == (["DAC0", "DAC1"], [2.5, 2.5])
 
 
+def test_a_failed_safe_state_write_is_reported_not_swallowed(monkeypatch, capsys):
+    # safe() never raises (every failure path calls it), so a device that refuses the 5 V write must
+    # be said on stderr: the operator needs to know the valves may not be at 5 V
+    modules, calls = fakes.fake_ljm(fakes.sensor_volts(N))
+    install(monkeypatch, modules)
+    from pneuservo.rt.backends.ljm import LabjackBackend
+
+    backend = LabjackBackend(lj_io())
+    backend.handle = 7  # as after open()
+    backend.ljm = modules["labjack.ljm"]
+
+    def refuse(*args):
+        raise RuntimeError("LJME_DEVICE_NOT_OPEN")
+
+    monkeypatch.setattr(backend.ljm, "eWriteNames", refuse)
+    backend.safe()  # does not raise ...
+    err = capsys.readouterr().err
+    assert "labjack backend: writing 5 V to both valves" in err and "LJME_DEVICE_NOT_OPEN" in err  # ... and says so
+
+
 def test_labjack_dac_range_is_0_to_5V():
     io = IoConfig(backend=BackendName.LABJACK, channels=LJ_CHANNELS)
     with pytest.raises(ParameterError, match="T7 DACs are 0-5 V"):

@@ -29,7 +29,7 @@ from ..params import ParameterError
 
 __all__ = ["Sample", "Capabilities", "BackendError", "SampleMissed", "IOBackend", "StatusFlag", "N_TRUTH",
            "TRUTH_NAMES", "register_backend", "backend_class", "backend_names", "create_backend", "import_vendor",
-           "clip_valve", "RunContext"]
+           "clip_valve", "RunContext", "report_safe_failure"]
 
 #: plant-truth signals a simulated backend can report with each sample, in this order (SimResult names, units)
 TRUTH_NAMES: tuple[tuple[str, str], ...] = (("x", "m"), ("v", "m/s"), ("p1", "Pa"), ("p2", "Pa"), ("z1", "V"),
@@ -142,6 +142,19 @@ class RunContext:
     learning: bool = False
     rig_scenario: Any = None
     rig_file: str = ""
+
+
+def report_safe_failure(backend: str, what: str, exc: BaseException) -> None:
+    """One line on stderr when a step of the safe state or of closing a device failed.
+
+    :meth:`IOBackend.safe` never raises (every failure path calls it), so what failed is said here
+    instead of swallowed: the operator must know the valves may not be at 5 V.
+    """
+    import sys
+
+    text = str(exc).strip().splitlines()
+    detail = f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+    print(f"{backend} backend: {what} failed ({detail})", file=sys.stderr, flush=True)
 
 
 def clip_valve(u: float) -> float:

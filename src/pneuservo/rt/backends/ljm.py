@@ -21,7 +21,16 @@ from typing import Any
 
 from ...constants import SAFE_COMMAND
 from ...params import ParameterError
-from ..io import BackendError, Capabilities, IOBackend, RunContext, Sample, clip_valve, import_vendor
+from ..io import (
+    BackendError,
+    Capabilities,
+    IOBackend,
+    RunContext,
+    Sample,
+    clip_valve,
+    import_vendor,
+    report_safe_failure,
+)
 
 __all__ = ["LabjackBackend", "DAC_RANGE", "TDAC_RANGE"]
 
@@ -161,16 +170,16 @@ class LabjackBackend(IOBackend):
         self._next = [self._device(SAFE_COMMAND, i) for i in range(2)]
         try:
             self.ljm.eWriteNames(self.handle, 2, self.dacs, list(self._next))
-        except Exception:
-            pass
+        except Exception as exc:
+            report_safe_failure(self.name, "writing 5 V to both valves (the valves may not be at 5 V)", exc)
 
     def stop(self) -> None:
         self.safe()
         if self.ljm is not None:
             try:
                 self.ljm.cleanInterval(_INTERVAL)
-            except Exception:
-                pass
+            except Exception as exc:
+                report_safe_failure(self.name, "cleaning the sample interval", exc)
 
     def close(self) -> None:
         if self.handle is None:
@@ -178,8 +187,8 @@ class LabjackBackend(IOBackend):
         self.stop()
         try:
             self.ljm.close(self.handle)
-        except Exception:
-            pass
+        except Exception as exc:
+            report_safe_failure(self.name, "closing the device", exc)
         self.handle = None
 
     def stats(self) -> dict[str, Any]:

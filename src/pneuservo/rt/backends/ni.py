@@ -26,7 +26,17 @@ import numpy as np
 
 from ...constants import SAFE_COMMAND
 from ...params import ParameterError
-from ..io import BackendError, Capabilities, IOBackend, RunContext, Sample, SampleMissed, clip_valve, import_vendor
+from ..io import (
+    BackendError,
+    Capabilities,
+    IOBackend,
+    RunContext,
+    Sample,
+    SampleMissed,
+    clip_valve,
+    import_vendor,
+    report_safe_failure,
+)
 
 __all__ = ["NidaqmxBackend", "LATE_ERRORS"]
 
@@ -181,7 +191,7 @@ class NidaqmxBackend(IOBackend):
                 self._out[:] = safe
                 self._writer.write_one_sample(self._out, timeout=self.ni.read_timeout)
                 return
-        except Exception:
+        except Exception:  # the on-demand write below is the fallback, and reports if it fails too
             pass
         try:  # no clock running (stopped, or it failed): an on-demand write outputs it now
             from nidaqmx.constants import SampleTimingType
@@ -189,8 +199,9 @@ class NidaqmxBackend(IOBackend):
             self._ao.stop()
             self._ao.timing.samp_timing_type = SampleTimingType.ON_DEMAND
             self._ao.write(list(safe), auto_start=True)
-        except Exception:
-            pass  # the device watchdog (if armed) still expires to 5 V
+        except Exception as exc:  # the device watchdog (if armed) still expires to 5 V
+            report_safe_failure(self.name, "the on-demand write of 5 V to both valves (the valves may not be at "
+                                "5 V until the device watchdog expires)", exc)
 
     def stop(self) -> None:
         self.safe()
