@@ -136,6 +136,22 @@ def test_when_every_trial_chatters_more_the_shipped_gains_are_written(monkeypatc
     assert written["k"] == pytest.approx(K0) and written["lam"] == pytest.approx(ApcGains().lam)
 
 
+def test_given_gains_equal_to_the_shipped_ones_qualify_despite_last_bit_differences(monkeypatch, io_file):
+    """A model study that kept the starting gains hands them back with their last bits changed (a box's ends); the
+    rig answers with chatter higher by as little: the trial is the shipped gains and qualifies."""
+
+    def law(name, g):
+        return {"rms": 0.01, "chatter": 0.01 * g["k"] / K0}
+
+    run, _ = _fake_rig(monkeypatch, law)
+    given = GainsFile("apc", gains={**to_dict(ApcGains()), "k": K0 * (1.0 + 1e-12)}, note="tuned on a model")
+    res = _commission(io_file, run, trials=10, gains=given)
+    first = res.measured["candidates"][0]
+    assert first["qualifies"] and first["objections"] == []
+    chattering = [c for c in res.measured["candidates"] if any("chatter" in w for w in c["objections"])]
+    assert chattering  # a trial that really chatters more is still refused
+
+
 def test_a_shipped_run_that_fails_lets_a_candidate_that_completes_be_kept(monkeypatch, io_file):
     """Plain ``tune --io`` (no given gains): the shipped gains fail the 5 Hz sine (a pressure trip); a trial
     that completes it is kept over them."""

@@ -236,16 +236,18 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     kept_label, kept_values, kept_cost, kept_figs = "shipped", dict(shipped), reference_cost, reference
     given_figs = None
     if given is not None:
-        first = [t for t, (v, _) in measured_trials.items() if all(math.isclose(v[k], float(given[k]), rel_tol=1e-9)
-                                                                     for k in v)]
+        first = [t for t, (v, _) in measured_trials.items() if _same_values(v, given)]
         given_figs = measured_trials[min(first)][1] if first else None
     bar = commission_bar(reference, given_figs)
     candidates = []
     for trial in sorted(measured_trials):
         values, figs = measured_trials[trial]
         cost = sum(f["cost"] for f in figs) / len(figs)
-        why = commission_objections(figs, reference, names)
-        why += [w for w in commission_objections(figs, bar, names) if w not in why]
+        if _same_values(values, shipped):  # the shipped gains themselves (last-bit differences of a box's ends)
+            why = []
+        else:
+            why = commission_objections(figs, reference, names)
+            why += [w for w in commission_objections(figs, bar, names) if w not in why]
         candidates.append({"trial": trial, "cost": cost, "qualifies": not why, "objections": why})
         if not why and cost < kept_cost:
             kept_label, kept_values, kept_cost, kept_figs = f"trial {trial}", values, cost, figs
@@ -262,6 +264,11 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         "qualified": sum(c["qualifies"] for c in candidates),
     }
     return result
+
+
+def _same_values(values: dict[str, float], other: dict[str, float], rel_tol: float = 1e-9) -> bool:
+    """Whether every value of ``values`` equals ``other``'s within ``rel_tol`` (relative)."""
+    return all(k in other and math.isclose(v, float(other[k]), rel_tol=rel_tol) for k, v in values.items())
 
 
 def _overrides_to_values(space: Sequence[Dimension], over: dict[str, dict]) -> dict[str, float]:
