@@ -16,7 +16,10 @@ measurement, then (:mod:`pneuservo.rt.protocol` has the packets):
 Either way the server goes to 5 V by itself after ``watchdog_periods`` periods without a
 command (latched for the session, flagged in every later measurement), as a device
 watchdog would. Fault-injection rules (:mod:`pneuservo.rt.faults`) make it drop, delay,
-duplicate or reorder packets, go silent, corrupt sensor values or crash, for the tests.
+duplicate or reorder packets, go silent, corrupt sensor values or crash, for the tests. The
+packet rules (``drop``, ``delay``, ``duplicate``, ``reorder``) count packets from their start
+sample on, the same in both modes: ``drop@100:5`` drops five measurement packets, in lockstep
+sample 100's answer and four of its retransmissions, not every retransmission of sample 100.
 A JSON summary of each session (commands, retransmissions, watchdog, the last applied
 voltages, the time from an injected sensor fault to the client's 5 V command) is returned
 and, with ``log_dir``, written there.
@@ -86,6 +89,17 @@ class _Session:
         self.diverged = False
         self.view_stop = False  # a Stop from pneuservo view: valves latched at 5 V, measurements flagged
         self.feed = None  # PlantFeed: this session's plant side sent to pneuservo view
+        self.packets_hit = [0] * len(faults.rules)  # packets each packet rule has acted on
+
+    def packet_rule(self, kind: str, j: int):
+        """The first rule of packet kind ``kind`` (drop, delay, duplicate, reorder) acting on the packet of sample
+        ``j`` now: started at or before ``j`` and not yet through its ``count`` packets (0: no end)."""
+        for i, rule in enumerate(self.faults.rules):
+            if rule.kind == kind and j >= rule.start and (rule.count == 0 or self.packets_hit[i] < rule.count):
+                self.packets_hit[i] += 1
+                self.faults.applied[kind] = self.faults.applied.get(kind, 0) + 1
+                return rule
+        return None
 
     # ------------------------------------------------------------------ measurement packets
     def measurement(self, flags: int) -> bytes:
@@ -123,13 +137,13 @@ class _Session:
         if f:
             if f.active("crash", j):
                 os._exit(3)  # a crash: no clean-up, no goodbye (what the test of a killed plant needs)
-            if f.active("silent", j) or f.active("drop", j):
+            if f.active("silent", j) or self.packet_rule("drop", j):
                 return
-            rule = f.active("delay", j)
+            rule = self.packet_rule("delay", j)
             if rule:
                 self.delayed.append((time.monotonic_ns() + int(rule.value * 1e9), packet))
                 return
-            if f.active("reorder", j):
+            if self.packet_rule("reorder", j):
                 if free:  # j is held back and goes out after j + 1
                     if not self.held_packet:
                         self.held_packet = packet
@@ -139,7 +153,7 @@ class _Session:
                     if self.previous_packet:
                         self._out(self.previous_packet)
                     return
-            if f.active("duplicate", j):
+            if self.packet_rule("duplicate", j):
                 self._out(packet)
         self._out(packet)
         if self.held_packet:

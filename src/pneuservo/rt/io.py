@@ -118,7 +118,15 @@ class BackendError(RuntimeError):
 
 
 class SampleMissed(Exception):
-    """No sample this period (a timeout or a late read the device reports): counted as a miss."""
+    """No sample this period (a timeout or a late read the device reports): counted as a miss.
+
+    ``anomalies`` counts the packets the read discarded before it gave up (duplicate, out of
+    order, malformed): they are link faults as much as those discarded by a read that succeeds.
+    """
+
+    def __init__(self, message: str = "", anomalies: int = 0):
+        super().__init__(message)
+        self.anomalies = int(anomalies)
 
 
 @dataclass
@@ -144,17 +152,27 @@ class RunContext:
     rig_file: str = ""
 
 
-def report_safe_failure(backend: str, what: str, exc: BaseException) -> None:
-    """One line on stderr when a step of the safe state or of closing a device failed.
+def report_safe_failure(backend: "str | IOBackend", what: str, exc: BaseException) -> str:
+    """One line on stderr when a step of the safe state or of closing a device failed; returns the line.
 
     :meth:`IOBackend.safe` never raises (every failure path calls it), so what failed is said here
-    instead of swallowed: the operator must know the valves may not be at 5 V.
+    instead of swallowed: the operator must know the valves may not be at 5 V. Given the backend
+    itself (not only its name), the line is also kept in its :attr:`IOBackend.safe_failures`: the
+    runtime then ends with a non-zero exit code and ``safe_confirmed = false`` in the log's metadata.
     """
     import sys
 
     text = str(exc).strip().splitlines()
     detail = f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
-    print(f"{backend} backend: {what} failed ({detail})", file=sys.stderr, flush=True)
+    name = backend if isinstance(backend, str) else backend.name
+    line = f"{name} backend: {what} failed ({detail})"
+    if not isinstance(backend, str):
+        failures = backend.__dict__.setdefault("safe_failures", [])
+        if line in failures:  # safe() runs on every way out: one line per distinct failure
+            return line
+        failures.append(line)
+    print(line, file=sys.stderr, flush=True)
+    return line
 
 
 def clip_valve(u: float) -> float:
@@ -183,6 +201,8 @@ class IOBackend(ABC):
         self.config = config
         self.context = context
         self.period = 0.0
+        #: what failed while setting the safe state (:func:`report_safe_failure`); empty: every 5 V write went out
+        self.safe_failures: list[str] = []
 
     @abstractmethod
     def open(self) -> None:
@@ -214,6 +234,12 @@ class IOBackend(ABC):
     def write(self, u1: float, u2: float) -> tuple[float, float]:
         """Send the two valve commands (V, 0-10); returns the voltages the valves get as far as
         the backend knows them (after DAC conversion), or NaN when it learns them later."""
+
+    def write_safe(self) -> tuple[float, float]:
+        """This period's command once the safe state latched: both valves to 5 V, as :meth:`write` does
+        (raises like it). A backend whose link can say so marks the command as the safe state (HIL: the
+        SAFE flag, docs/protocol.md), so that the other side knows of the trip from its first 5 V command."""
+        return self.write(SAFE_COMMAND, SAFE_COMMAND)
 
     @abstractmethod
     def safe(self) -> None:

@@ -15,10 +15,15 @@ Per period (the order of ``sim/closed_loop.py``'s loop, with the rig outside):
    told about it (the voltages a remote plant applied), and this period's row is kept.
 
 After a trip the loop keeps reading, writing 5 V and logging for ``post_fault_time``
-(the log shows the valves at 5 V and what the rig did), then stops. However the loop is
+(the log shows the valves at 5 V and what the rig did), then stops. Every command from the
+trip on goes through the backend's ``write_safe`` (a HIL link flags it SAFE); a read that
+fails at or after the trip (a silent or vanished plant) still writes 5 V and logs that row,
+with the measurements unknown (NaN). However the loop is
 left (the end, a trip, an exception, a second signal), ``finally`` sends 5 V again, an
 ``atexit`` hook does if the interpreter exits on another path, and a second SIGINT/SIGTERM
-makes the signal handler itself send 5 V before stopping at once.
+makes the signal handler itself send 5 V before stopping at once. A step of the safe state
+that failed (the backend's or the loop's) is said on stderr, and the run ends with
+``safe_confirmed = False`` and a non-zero exit code (:attr:`LoopOutcome.exit_code`).
 """
 
 from __future__ import annotations
@@ -35,10 +40,10 @@ from ..constants import SAFE_COMMAND
 from ..layouts import N_MEAS
 from ..params import ParameterError
 from .drain import STOP_WRITE_FAILED
-from .io import N_TRUTH, BackendError, IOBackend, SampleMissed, StatusFlag
+from .io import N_TRUTH, BackendError, IOBackend, SampleMissed, StatusFlag, report_safe_failure
 from .realtime import RealtimeSettings, SettingResult
 from .recorder import N_FIXED, Recorder
-from .safety import ImmediateStop, SafetyMonitor, StopSignals, Trip, TripReason, exit_code_for
+from .safety import EXIT_FAILURE, ImmediateStop, SafetyMonitor, StopSignals, Trip, TripReason, exit_code_for
 from .timing import Clock, MonotonicClock, Pacer
 
 __all__ = ["Runtime", "LoopOutcome"]
@@ -69,18 +74,28 @@ class LoopOutcome:
     backend_stats: dict[str, Any] = field(default_factory=dict)
     safe_calls: int = 0
     completed: bool = False
+    #: what failed while setting the safe state (empty: every 5 V write went out as far as the backend knows)
+    safe_failures: list[str] = field(default_factory=list)
+
+    @property
+    def safe_confirmed(self) -> bool:
+        """True if no step of the safe state failed."""
+        return not self.safe_failures
 
     @property
     def exit_code(self) -> int:
-        return exit_code_for(self.trip.reason if self.trip else TripReason.NONE)
+        code = exit_code_for(self.trip.reason if self.trip else TripReason.NONE)
+        return EXIT_FAILURE if code == 0 and not self.safe_confirmed else code
 
     @property
     def message(self) -> str:
+        unconfirmed = (f"; the 5 V safe state is not confirmed ({self.safe_failures[0]})"
+                       if self.safe_failures else "")
         if self.trip is None:
-            return "completed" if self.completed else "stopped"
+            return ("completed" if self.completed else "stopped") + unconfirmed
         t = self.trip
         tail = " (second signal: stopped at once)" if self.immediate else ""
-        return f"safe state (both valves at 5 V) at sample {t.index} (t = {t.t:.3f} s): {t.message}{tail}"
+        return f"safe state (both valves at 5 V) at sample {t.index} (t = {t.t:.3f} s): {t.message}{tail}{unconfirmed}"
 
 
 class Runtime:
@@ -139,6 +154,7 @@ class Runtime:
         self._truth = np.full(N_TRUTH, np.nan)
         self._pending = False
         self._safe_calls = 0
+        self._safe_failures: list[str] = []
         self._last_index = -1
 
     # ------------------------------------------------------------------ safe state
@@ -147,8 +163,10 @@ class Runtime:
         self._safe_calls += 1
         try:
             self.backend.safe()
-        except Exception:  # pragma: no cover - safe() must not raise; belt and braces on a failure path
-            pass
+        except Exception as exc:  # safe() must not raise; if it does, the 5 V write may not have gone out
+            line = report_safe_failure(self.backend.name, "safe() (both valves to 5 V)", exc)
+            if line not in self._safe_failures:
+                self._safe_failures.append(line)
 
     def _commit(self) -> None:
         if self._pending:
@@ -193,8 +211,8 @@ class Runtime:
             for finish in (self.backend.stop, self.backend.close):
                 try:
                     finish()
-                except Exception:  # closing must not hide the run's outcome; safe() already ran
-                    pass
+                except Exception as exc:  # both send 5 V first: said, and the safe state is not confirmed
+                    self._safe_failures.append(report_safe_failure(self.backend.name, f"{finish.__name__}()", exc))
             try:
                 self._commit()
             finally:
@@ -205,12 +223,13 @@ class Runtime:
         out.misses = mon.total_misses
         out.link_faults = mon.total_link_faults
         out.safe_calls = self._safe_calls
+        out.safe_failures = [*self._safe_failures, *getattr(self.backend, "safe_failures", ())]
         out.backend_stats = self.backend.stats()
         return out
 
     def _loop(self, out: LoopOutcome, guard: StopSignals) -> None:
         backend, pacer, clock, mon = self.backend, self.pacer, self.clock, self.monitor
-        read, write, step = backend.read, backend.write, self.step
+        read, write, write_safe, step = backend.read, backend.write, backend.write_safe, self.step
         now = clock.now_ns
         cstate, ref, T = self.cstate, self.ref, self.period
         n = ref.shape[0]
@@ -247,16 +266,22 @@ class Runtime:
                 out.timeouts += 1
                 timed_out += 1
                 was_safe = mon.safe
+                if exc.anomalies:  # packets the read discarded before it gave up
+                    anomalies += exc.anomalies
+                    if not was_safe:
+                        mon.link_faults(k, exc.anomalies, getattr(backend, "last_anomaly", ""))
                 mon.missed(k, 1, str(exc))
-                if was_safe:
-                    break  # already safe and the rig has stopped answering: nothing more to log
-                if mon.safe:
-                    self._safe_now()
+                if was_safe:  # already safe and the rig has stopped answering: 5 V, its row, nothing more to read
+                    self._log_safe_command(out, k, t0, t_wake, anomalies)
+                    break
+                if mon.safe:  # 5 V now (its row comes with the next sample, or as the last row if none comes)
+                    self._log_safe_command(out, k, t0, t_wake, anomalies, log=False)
+                    safe_left = self.post_fault_periods
                 k += 1
                 continue
             except BackendError as exc:
                 mon.fire(TripReason.BACKEND_ERROR, max(last_index, 0), f"backend error: {exc}")
-                self._safe_now()
+                self._log_safe_command(out, k, t0, t_wake, anomalies)
                 break
             t_read = now()
             idx = s.index
@@ -331,7 +356,7 @@ class Runtime:
                     safe_left = self.post_fault_periods
             t_step = now()
             try:
-                a1, a2 = write(u1, u2)
+                a1, a2 = write_safe() if mon.safe else write(u1, u2)
             except BackendError as exc:
                 mon.fire(TripReason.BACKEND_ERROR, idx, f"backend error on write: {exc}")
                 self._safe_now()
@@ -373,6 +398,47 @@ class Runtime:
                     self._final_read(read, k + 1)
                 break
             k = idx + 1 if device else k + 1
+
+    def _log_safe_command(self, out: LoopOutcome, k: int, t0: int, t_wake: int, anomalies: int,
+                          log: bool = True) -> None:
+        """A read failed at or after the trip: write 5 V (flagged safe) and, with ``log``, log that row with no
+        measurement (the last row of the run: a later sample would not come after it in the log).
+
+        ``k`` is the period's index (greater than every logged sample's), ``t0`` / ``t_wake`` the loop's start
+        and this wake-up (ns), ``anomalies`` the discarded packets so far. A write that fails too falls back on
+        :meth:`_safe_now`; the row says what was commanded, with the applied voltages unknown.
+        """
+        now = self.clock.now_ns
+        t_step = now()
+        try:
+            a1, a2 = self.backend.write_safe()
+        except BackendError:
+            self._safe_now()
+            a1 = a2 = math.nan
+        t_write = now()
+        if not log:
+            return
+        self._commit()  # the previous sample's row: nothing more will complete it
+        mon, row, truth = self.monitor, self._row, self._truth
+        n = self.ref.shape[0]
+        row[:] = math.nan
+        row[_K] = k
+        row[_T_HOST] = (t_step - t0) * 1e-9
+        row[_READ] = (t_step - t_wake) * 1e-9
+        row[_STEP] = 0.0
+        row[_WRITE] = (t_write - t_step) * 1e-9
+        row[_MISSED] = mon.total_misses
+        row[_SAFE] = 1.0
+        row[_TRIP] = int(mon.trip.reason) if mon.trip else 0
+        row[_STATUS] = 0
+        row[_ANOM] = anomalies
+        row[_REF] = self.ref[min(k, n - 1), self.tracked_ref]
+        row[_U1C] = row[_U2C] = SAFE_COMMAND
+        row[_U1], row[_U2] = a1, a2
+        truth[:] = math.nan
+        self._pending = True
+        out.samples += 1
+        self._last_index = k
 
     def _final_read(self, read, k: int) -> None:
         """One more read after the last sample: a remote plant reports what it applied during the last period."""

@@ -15,6 +15,8 @@ programme's table in :mod:`pneuservo.rt.programme` (``pneuservo run PROGRAMME.to
 Files (in the folder the user chose, never over an existing file unless asked):
 ``<stem>.arrows`` (the Arrow IPC stream written while running), ``<stem>.parquet`` (the
 :class:`~pneuservo.sim.result.SimResult`), ``<stem>_lateness.png`` and ``<stem>_summary.json``.
+A run that never got to its first period (no plant server, a session refused, a device that
+did not open) leaves no file: its message and exit code say why.
 
 A run that writes files also sends the live feed ``pneuservo view`` shows (``[io.feed]``,
 :mod:`pneuservo.rt.feed`): the log writer's process sends it; this process only describes
@@ -346,6 +348,7 @@ def play_on_rig(setup, source: StepSource, desc: RunDescription, io: IoConfig, c
                "duration_s": outcome.duration_s, "completed": outcome.completed, "exit_code": outcome.exit_code,
                "message": outcome.message, "trip": outcome.trip.to_dict() if outcome.trip else None,
                "timeouts": outcome.timeouts, "link_faults": outcome.link_faults, "safe_calls": outcome.safe_calls,
+               "safe_confirmed": outcome.safe_confirmed, "safe_failures": list(outcome.safe_failures),
                "timing": timing, "rt_settings": [r.line() for r in outcome.rt_settings], "log": log_info,
                "backend_stats": outcome.backend_stats, **desc.summary}
     if outcome.error:
@@ -353,12 +356,17 @@ def play_on_rig(setup, source: StepSource, desc: RunDescription, io: IoConfig, c
     result = None
     if len(table):
         rt_meta = {**meta, **{k: summary[k] for k in ("trip", "timing", "rt_settings", "log", "backend_stats",
-                                                       "completed", "samples", "periods", "message")}}
+                                                       "completed", "samples", "periods", "message",
+                                                       "safe_confirmed", "safe_failures")}}
         result = make_result(recorder.names, table, rt_meta, backend.caps.truth)
         if summarise is not None:
             summary.update(summarise(result, outcome))
     report = RunReport(result, outcome, [], summary, setup=setup)
-    if paths is not None:
+    if paths is not None and result is None and not outcome.completed:
+        # the rig never ran a period (no plant server, a refused session): a log without a row and a summary
+        # of NaNs would only look like a run; the message and the exit code say what happened
+        paths["stream"].unlink(missing_ok=True)
+    elif paths is not None:
         report.files.append(paths["stream"])
         if result is not None:
             report.files.append(result.save(paths["result"], overwrite=overwrite))

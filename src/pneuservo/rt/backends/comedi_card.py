@@ -20,7 +20,16 @@ from __future__ import annotations
 from typing import Any
 
 from ...constants import SAFE_COMMAND
-from ..io import BackendError, Capabilities, IOBackend, RunContext, Sample, clip_valve, import_vendor
+from ..io import (
+    BackendError,
+    Capabilities,
+    IOBackend,
+    RunContext,
+    Sample,
+    clip_valve,
+    import_vendor,
+    report_safe_failure,
+)
 
 __all__ = ["ComediBackend"]
 
@@ -181,8 +190,8 @@ class ComediBackend(IOBackend):
                 code = int(c.comedi_from_phys(scale.device_volts(SAFE_COMMAND), rng, self.out_max[i]))
                 c.comedi_data_write(self.dev, self.ao, self.out_chan[i], self.cc.ao_range, self.aref, code)
             self._pending_write = False
-        except Exception:
-            pass
+        except Exception as exc:  # a watchdog relay, if wired, still drops the valves to 5 V
+            report_safe_failure(self, "writing 5 V to both valves (the valves may not be at 5 V)", exc)
 
     def close(self) -> None:
         if self.dev is None:
@@ -190,8 +199,8 @@ class ComediBackend(IOBackend):
         self.safe()
         try:
             self.c.comedi_close(self.dev)
-        except Exception:
-            pass
+        except Exception as exc:
+            report_safe_failure(self.name, "closing the device", exc)
         self.dev = None
 
     def stats(self) -> dict[str, Any]:

@@ -171,7 +171,7 @@ class LabjackBackend(IOBackend):
         try:
             self.ljm.eWriteNames(self.handle, 2, self.dacs, list(self._next))
         except Exception as exc:
-            report_safe_failure(self.name, "writing 5 V to both valves (the valves may not be at 5 V)", exc)
+            report_safe_failure(self, "writing 5 V to both valves (the valves may not be at 5 V)", exc)
 
     def stop(self) -> None:
         self.safe()

@@ -200,7 +200,7 @@ class NidaqmxBackend(IOBackend):
             self._ao.timing.samp_timing_type = SampleTimingType.ON_DEMAND
             self._ao.write(list(safe), auto_start=True)
         except Exception as exc:  # the device watchdog (if armed) still expires to 5 V
-            report_safe_failure(self.name, "the on-demand write of 5 V to both valves (the valves may not be at "
+            report_safe_failure(self, "the on-demand write of 5 V to both valves (the valves may not be at "
                                 "5 V until the device watchdog expires)", exc)
 
     def stop(self) -> None:
@@ -209,8 +209,8 @@ class NidaqmxBackend(IOBackend):
             try:
                 if task is not None:
                     task.stop()
-            except Exception:
-                pass
+            except Exception as exc:  # the 5 V below goes out on demand either way
+                report_safe_failure(self.name, "stopping the input task", exc)
         self._running = False
         self.safe()
 
@@ -220,8 +220,8 @@ class NidaqmxBackend(IOBackend):
             if task is not None:
                 try:
                     task.close()
-                except Exception:
-                    pass
+                except Exception as exc:
+                    report_safe_failure(self.name, f"closing the {attr.lstrip('_')} task", exc)
                 setattr(self, attr, None)
 
     def close(self) -> None:
@@ -231,8 +231,8 @@ class NidaqmxBackend(IOBackend):
         if self._wd is not None:
             try:
                 self._wd.stop()
-            except Exception:
-                pass
+            except Exception as exc:
+                report_safe_failure(self.name, "stopping the device watchdog", exc)
         self._close_tasks()
 
     def stats(self) -> dict[str, Any]:

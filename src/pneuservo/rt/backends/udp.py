@@ -1,18 +1,25 @@
-"""``udp``: hardware in the loop, the client side of :mod:`pneuservo.rt.hil` (packets: :mod:`pneuservo.rt.protocol`).
+"""``udp``: hardware in the loop, the client side of the HIL protocol (docs/protocol.md; packets: :mod:`pneuservo.rt.protocol`).
 
 :meth:`UdpBackend.open` sends RESET with the run's scenario (the plant emulates its rig,
-initial state, disturbances and noise seed) and waits for ACK; the server then sends the
-measurement of sample 0.
+initial state, disturbances and noise seed) and waits for the ACK that echoes its nonce; the
+server then sends the measurement of sample 0 unprompted.
 
 * **lockstep**: :meth:`~UdpBackend.read` waits up to ``[io.udp] timeout`` for the answer to
   the last command (the next sample). No answer is a missed period: the command is sent
-  again (the server answers a repeated command with the same measurement), and the loop's
-  miss rules decide when to give up. Packets older than the one expected are discarded and
-  reported as anomalies (duplicate or out of order).
+  again (the server answers a repeated command with the same measurement, flagged
+  retransmitted), and the loop's miss rules decide when to give up. A late answer to a
+  resent command (the retransmitted flag, the sample already in hand) is the answer the
+  client asked for: dropped without counting. Any other packet older than the one expected
+  is discarded and reported as an anomaly (duplicate or out of order), also when the read
+  then times out.
 * **free-running**: the server's clock paces the loop (``caps.paces``): a read waits for the
-  next measurement, takes the newest if several queued, and reports index gaps.
+  next measurement, takes the newest if several queued, and reports index gaps; on a
+  timeout the last command is sent again (the server takes it as a sign of life only).
 
-Every command carries the client clock; its echo in the measurement gives the round trip.
+A server that is gone (the port refuses: ICMP port unreachable) ends the run with one
+message, whichever exchange learns it first; the safe state is then not confirmed. Every
+command from the trip on carries the SAFE flag. Every command carries the client clock; its
+echo in the measurement gives the round trip.
 """
 
 from __future__ import annotations
@@ -29,9 +36,20 @@ import numpy as np
 from ...constants import SAFE_COMMAND
 from ...params import ParameterError
 from .. import protocol as pr
-from ..io import BackendError, Capabilities, IOBackend, RunContext, Sample, SampleMissed
+from ..io import (
+    BackendError,
+    Capabilities,
+    IOBackend,
+    RunContext,
+    Sample,
+    SampleMissed,
+    StatusFlag,
+    report_safe_failure,
+)
 
 __all__ = ["UdpBackend"]
+
+RETRANSMITTED = StatusFlag.RETRANSMITTED
 
 
 class UdpBackend(IOBackend):
@@ -62,9 +80,13 @@ class UdpBackend(IOBackend):
         # round trips of the last 2**16 answered commands (a fixed array: nothing grows during a run)
         self._rtt = np.zeros(1 << 16)
         self._n_rtt = 0
-        self.counts = {"sent": 0, "received": 0, "timeouts": 0, "retransmissions": 0, "duplicates": 0,
-                       "out_of_order": 0, "malformed": 0, "foreign": 0, "extra_acks": 0}
+        self.counts = {"sent": 0, "received": 0, "timeouts": 0, "retransmissions": 0, "late_answers": 0,
+                       "duplicates": 0, "out_of_order": 0, "malformed": 0, "foreign": 0, "extra_acks": 0}
         self.last_anomaly = ""
+        self._resent_seq = -1  # the command resent after a timeout (its answers may still come, flagged)
+        self._resent_unanswered = 0  # resends of it whose answer has not arrived
+        self._discarded = 0  # anomalies of this read so far (kept across a read that times out)
+        self._gone = ""  # why the server is known to be gone (the port refused): every later exchange says it
 
     # ------------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -122,7 +144,7 @@ class UdpBackend(IOBackend):
                 return None
             try:
                 size = self.sock.recv_into(self._rx)
-            except ConnectionRefusedError:
+            except (ConnectionRefusedError, ConnectionResetError):
                 raise BackendError(f"udp: no HIL plant server at {self.server[0]}:{self.server[1]} (connection "
                                    "refused: nothing listens there; start one with `pneuservo hil serve`)") from None
             if pr.packet_type(self._rx_view, size) == pr.ACK:
@@ -145,11 +167,18 @@ class UdpBackend(IOBackend):
         self.sock.setblocking(False)
 
     # ------------------------------------------------------------------ per period
+    def _server_gone(self) -> BackendError:
+        """The server's port refused a datagram (ICMP port unreachable): the one error of a dead server."""
+        self._gone = (f"udp: the HIL plant server at {self.server[0]}:{self.server[1]} is gone (connection refused: "
+                      "its process ended)")
+        return BackendError(self._gone)
+
     def read(self, k: int) -> Sample:
+        if self._gone:
+            raise BackendError(self._gone)
         sock = self.sock
         rx, view = self._rx, self._rx_view
         s = self.sample
-        s.anomalies = 0
         expected = self._last_index + 1
         meas = pr.MEAS_STRUCT
         got = False
@@ -166,12 +195,14 @@ class UdpBackend(IOBackend):
                 if now < end and select.select((sock,), (), (), (end - now) * 1e-9)[0]:
                     continue
                 self.counts["timeouts"] += 1
+                self._retransmit()  # lockstep: the retransmission; free: a sign of life (raises if gone)
+                discarded, self._discarded = self._discarded, 0
                 if self.free:
-                    raise SampleMissed(f"no measurement within {self.timeout * 1e3:g} ms") from None
-                self._retransmit()
-                raise SampleMissed(f"no answer to command {self._last_index} within {self.timeout * 1e3:g} ms") from None
-            except (ConnectionRefusedError, ConnectionResetError) as exc:
-                raise BackendError(f"udp: the HIL plant server at {self.server[0]}:{self.server[1]} is gone ({exc})") from None
+                    raise SampleMissed(f"no measurement within {self.timeout * 1e3:g} ms", discarded) from None
+                raise SampleMissed(f"no answer to command {self._last_index} within {self.timeout * 1e3:g} ms",
+                                   discarded) from None
+            except (ConnectionRefusedError, ConnectionResetError):
+                raise self._server_gone() from None
             except OSError as exc:
                 raise BackendError(f"udp: receive failed ({exc})") from None
             kind = pr.packet_type(view, size)
@@ -184,6 +215,12 @@ class UdpBackend(IOBackend):
             (_, _, _, seq, flags, t_echo, _t_plant, x, p1, p2, t0, t1, t2, t3, t4, t5, _f, _ps,
              a1, a2, a3, a4) = meas.unpack_from(rx)
             if seq < expected:
+                if (flags & RETRANSMITTED and seq == self._last_index and seq == self._resent_seq + 1
+                        and self._resent_unanswered > 0):
+                    # the answer to a command this client resent, after the first answer arrived late: expected
+                    self._resent_unanswered -= 1
+                    self.counts["late_answers"] += 1
+                    continue
                 dup = seq == self._last_index
                 self._anomaly("duplicates" if dup else "out_of_order",
                               f"{'duplicate of' if dup else 'out-of-order'} sample {seq} (expected {expected})")
@@ -191,6 +228,8 @@ class UdpBackend(IOBackend):
             if not self.free and seq != expected:
                 self._anomaly("out_of_order", f"sample {seq} while {expected} was expected")
                 continue
+            if seq == self._resent_seq + 1 and self._resent_unanswered > 0 and flags & RETRANSMITTED:
+                self._resent_unanswered -= 1  # this answer is one of the resends' own
             got = True
             self.counts["received"] += 1
             if t_echo:
@@ -206,6 +245,7 @@ class UdpBackend(IOBackend):
                 break
         self._last_index = s.index
         s.t = s.index * self.period
+        s.anomalies, self._discarded = self._discarded, 0
         return s
 
     @property
@@ -215,29 +255,42 @@ class UdpBackend(IOBackend):
 
     def _anomaly(self, kind: str, text: str) -> None:
         self.counts[kind] += 1
-        self.sample.anomalies += 1
+        self._discarded += 1
         self.last_anomaly = text
 
     def _retransmit(self) -> None:
-        if self._last_cmd:
-            self.counts["retransmissions"] += 1
-            try:
-                self.sock.send(self._last_cmd)
-            except OSError:
-                pass
+        """The last command again (lockstep: the retransmission the server answers, flagged retransmitted)."""
+        if not self._last_cmd:
+            return
+        seq = pr.CMD_STRUCT.unpack_from(self._last_cmd)[3]
+        if seq != self._resent_seq:
+            self._resent_seq, self._resent_unanswered = seq, 0
+        self._resent_unanswered += 1
+        self.counts["retransmissions"] += 1
+        try:
+            self.sock.send(self._last_cmd)
+        except (ConnectionRefusedError, ConnectionResetError):
+            raise self._server_gone() from None
+        except OSError:  # a full buffer or a transient error: the next timeout tries again
+            pass
 
     def write(self, u1: float, u2: float) -> tuple[float, float]:
         return self._send(u1, u2, 0)
 
+    def write_safe(self) -> tuple[float, float]:
+        return self._send(SAFE_COMMAND, SAFE_COMMAND, pr.CMD_SAFE)
+
     def _send(self, u1: float, u2: float, flags: int) -> tuple[float, float]:
+        if self._gone:
+            raise BackendError(self._gone)
         pr.CMD_STRUCT.pack_into(self._tx, 0, pr.MAGIC, pr.VERSION, pr.CMD, max(self._last_index, 0) & 0xFFFFFFFF,
                                 flags, time.monotonic_ns(), u1, u2)
         pkt = bytes(self._tx)
         self._last_cmd = pkt
         try:
             self.sock.send(pkt)
-        except (ConnectionRefusedError, ConnectionResetError) as exc:
-            raise BackendError(f"udp: the HIL plant server is gone ({exc})") from None
+        except (ConnectionRefusedError, ConnectionResetError):
+            raise self._server_gone() from None
         except OSError as exc:
             raise BackendError(f"udp: send failed ({exc})") from None
         self.counts["sent"] += 1
@@ -248,8 +301,8 @@ class UdpBackend(IOBackend):
             return
         try:
             self._send(SAFE_COMMAND, SAFE_COMMAND, pr.CMD_SAFE)
-        except BackendError:
-            pass
+        except BackendError as exc:  # a plant server still running holds 5 V by its own watchdog
+            report_safe_failure(self, "sending the 5 V command (SAFE) to the plant server", exc)
 
     def stop(self) -> None:
         self.safe()
@@ -258,10 +311,11 @@ class UdpBackend(IOBackend):
         if self.sock is None:
             return
         self.safe()
-        try:
-            self.sock.send(pr.pack_control(pr.BYE, int(self.ack.get("session", 0)), {}))
-        except OSError:
-            pass
+        if not self._gone:
+            try:
+                self.sock.send(pr.pack_control(pr.BYE, int(self.ack.get("session", 0)), {}))
+            except OSError:  # the server's session timeout ends it instead
+                pass
         self.sock.close()
         self.sock = None
 
