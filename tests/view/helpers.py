@@ -119,6 +119,34 @@ def start_run(folder: Path, io: Path, out: Path, duration: float, name: str = "r
                  f"metrics_start={duration / 2}", "--no-status", *extra], folder, name)
 
 
+def view_token(url: str) -> str:
+    """The token the view put in its page (what the page sends with Stop, open, upload and on its WebSocket)."""
+    with urllib.request.urlopen(url, timeout=30) as r:
+        html = r.read().decode()
+    return html.split('name="pneuservo-token" content="', 1)[1].split('"', 1)[0]
+
+
+def request(url: str, body: bytes | None = None, headers: dict[str, str] | None = None,
+            method: str | None = None) -> tuple[int, bytes]:
+    """``(status, body)`` of one HTTP request (an error status is returned, not raised)."""
+    import urllib.error
+
+    req = urllib.request.Request(url, data=body, method=method or ("POST" if body is not None else "GET"),
+                                 headers=headers or {})
+    try:
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as exc:
+        return exc.code, exc.read()
+
+
+def post_json(url: str, body, token: str) -> tuple[int, dict]:
+    """A POST of the view's page: JSON body, JSON content type, the token."""
+    code, raw = request(url, json.dumps(body).encode(), {"content-type": "application/json",
+                                                         "x-pneuservo-token": token})
+    return code, json.loads(raw)
+
+
 def get_json(url: str, timeout: float = 10.0) -> dict:
     with urllib.request.urlopen(url, timeout=timeout) as r:
         return json.loads(r.read())

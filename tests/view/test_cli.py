@@ -65,43 +65,41 @@ def test_the_pneuservo_app_gives_the_same_one_line_errors(tmp_path, capsys):
     assert exit_.value.code == 2 and "at most two" in capsys.readouterr().err
 
 
-def _request(url: str, body: bytes | None = None, json_body=None) -> tuple[int, bytes]:
+def _request(url: str, body: bytes | None = None, json_body=None, token: str = "",
+             kind: str = "application/json") -> tuple[int, bytes]:
     import json
-    import urllib.error
-    import urllib.request
+
+    from .helpers import request
 
     data = json.dumps(json_body).encode() if json_body is not None else body
-    req = urllib.request.Request(url, data=data, method="POST" if data is not None else "GET",
-                                 headers={"content-type": "application/json"} if json_body is not None else {})
-    try:
-        with urllib.request.urlopen(req, timeout=30) as r:
-            return r.status, r.read()
-    except urllib.error.HTTPError as exc:
-        return exc.code, exc.read()
+    headers = {"content-type": kind, "x-pneuservo-token": token} if data is not None else {}
+    return request(url, data, headers)
 
 
 def test_the_http_api_refuses_what_it_must_with_a_message(logs, tmp_path):
     import json
 
-    from .helpers import start_view
+    from .helpers import start_view, view_token
 
     proc, url, _ = start_view(tmp_path, logs=logs / "sim")
     try:
         assert _request(url)[0] == 200
+        token = view_token(url)
         assert _request(url + "static/vendor/uPlot.iife.min.js")[0] == 200
         assert _request(url + "static/vendor/uPlot.LICENSE")[1].startswith(b"The MIT License")
-        code, body = _request(url + "api/open", json_body={"path": "../rt/position_short.parquet"})
+        code, body = _request(url + "api/open", json_body={"path": "../rt/position_short.parquet"}, token=token)
         assert code == 400 and "outside the logs folder" in json.loads(body)["error"]
-        code, body = _request(url + "api/open", json_body={"path": "position_short.parquet"})
+        code, body = _request(url + "api/open", json_body={"path": "position_short.parquet"}, token=token)
         meta = json.loads(body)
         assert code == 200 and meta["n"] > 0
         assert len(_request(url + f"api/data/{meta['id']}")[1]) == 8 * meta["n"] * len(meta["keys"])
         assert _request(url + f"api/file/{meta['id']}")[1] == (logs / "sim" / "position_short.parquet").read_bytes()
-        code, body = _request(url + "api/upload?name=x.parquet", body=b"PAR1 not really")
+        code, body = _request(url + "api/upload?name=x.parquet", body=b"PAR1 not really", token=token,
+                              kind="application/octet-stream")
         assert code == 400 and json.loads(body)["error"].startswith("x.parquet: not a pneuservo log")
-        code, body = _request(url + "api/stop", json_body={"session": "0123"})
+        code, body = _request(url + "api/stop", json_body={"session": "0123"}, token=token)
         assert code == 409 and "no run" in json.loads(body)["message"]
-        assert _request(url + "api/stop", body=b"{")[0] == 400
+        assert _request(url + "api/stop", body=b"{", token=token)[0] == 400
         assert _request(url + "api/download/nothing")[0] == 404
         assert json.loads(_request(url + "api/info")[1])["warning"] == ""
         # a log deleted after it was opened: its download is a 404 that says so, not a server error
@@ -109,7 +107,7 @@ def test_the_http_api_refuses_what_it_must_with_a_message(logs, tmp_path):
 
         gone = logs / "sim" / "gone.parquet"
         shutil.copy(logs / "sim" / "position_short.parquet", gone)
-        code, body = _request(url + "api/open", json_body={"path": "gone.parquet"})
+        code, body = _request(url + "api/open", json_body={"path": "gone.parquet"}, token=token)
         gone.unlink()
         code, body = _request(url + f"api/file/{json.loads(body)['id']}")
         assert code == 404 and "no longer on the disk" in json.loads(body)["error"]
@@ -119,7 +117,7 @@ def test_the_http_api_refuses_what_it_must_with_a_message(logs, tmp_path):
         import websockets
 
         async def subscribe_twice():
-            async with websockets.connect(url.replace("http", "ws") + "ws") as ws:
+            async with websockets.connect(url.replace("http", "ws") + f"ws?token={token}") as ws:
                 replies = []
                 for session in (["x"], None):
                     await ws.send(json.dumps({"type": "subscribe", "session": session}))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import socket
 import threading
 
@@ -27,13 +28,48 @@ def test_json_and_rows_datagrams_round_trip_and_bad_ones_are_refused():
     kind, nonce, body = feed.unpack(packet)
     assert (kind, nonce) == (feed.HELLO, 12345)
     assert body == {"title": "t", "x": None, "v": 2.5}  # JSON has no NaN: null
+    key = feed.feed_key()
+
+    def head(kind: int) -> bytes:
+        return feed.HEADER.pack(feed.MAGIC, feed.VERSION, kind, 0, 1)
+
     for bad, why in ((b"xx", "shorter"), (b"NOPE" + packet[4:], "magic"), (packet[:4] + b"\x09" + packet[5:], "version"),
-                     (feed.HEADER.pack(feed.MAGIC, feed.VERSION, feed.ROWS, 0, 1) + feed.ROWS_HEAD.pack(0, 2, 3) + b"\0" * 8,
-                      "2 x 3"),
-                     (feed.HEADER.pack(feed.MAGIC, feed.VERSION, feed.HELLO, 0, 1) + b"{not json", "JSON"),
-                     (feed.HEADER.pack(feed.MAGIC, feed.VERSION, 77, 0, 1), "kind")):
+                     (feed.sign(key, head(feed.ROWS) + feed.ROWS_HEAD.pack(0, 2, 3) + b"\0" * 8), "2 x 3"),
+                     (feed.sign(key, head(feed.HELLO) + b"{not json"), "JSON"),
+                     (feed.sign(key, head(feed.HELLO) + b"[" * 100_000 + b"]" * 100_000), "JSON"),
+                     (feed.sign(key, head(77)), "kind")):
         with pytest.raises(ValueError, match=why):
             feed.unpack(bad)
+
+
+def test_a_datagram_not_signed_with_the_feed_key_is_refused_before_it_is_read():
+    body = {"title": "spoofed", "stream": "/etc/passwd"}
+    unsigned = feed.HEADER.pack(feed.MAGIC, feed.VERSION, feed.HELLO, 0, 1) + json.dumps(body).encode() + bytes(32)
+    other_key = feed.pack_json(feed.HELLO, 1, body, key=b"k" * 32)
+    tampered = bytearray(feed.pack_json(feed.HELLO, 1, body))
+    tampered[20] ^= 1
+    for bad in (unsigned, other_key, bytes(tampered)):
+        with pytest.raises(feed.FeedAuthError):
+            feed.unpack(bad)
+    assert feed.unpack(feed.pack_json(feed.HELLO, 1, body))[2] == body
+
+
+def test_the_feed_key_file_is_made_private_and_a_readable_one_is_refused(tmp_path, monkeypatch):
+    path = tmp_path / "sub" / "feed.key"
+    monkeypatch.setenv(feed.KEY_FILE_ENV, str(path))
+    key = feed.feed_key()
+    assert len(key) == 32 and feed.feed_key() == key
+    assert path.stat().st_mode & 0o777 == 0o600 and path.parent.stat().st_mode & 0o077 == 0
+    other = tmp_path / "open.key"
+    other.write_text("ab" * 32)
+    other.chmod(0o644)
+    with pytest.raises(feed.FeedKeyError, match="other users may read it.*chmod 600"):
+        feed.feed_key(other)
+    short = tmp_path / "short.key"
+    short.write_text("abcd")
+    short.chmod(0o600)
+    with pytest.raises(feed.FeedKeyError, match="not a key"):
+        feed.feed_key(short)
 
 
 def test_the_publisher_sends_every_decimated_row_and_answers_only_its_own_stop():

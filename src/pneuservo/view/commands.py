@@ -1,8 +1,10 @@
-"""``pneuservo view [--port P] [--bind ADDR] [--feed-port P] [--logs DIR] [--avoid-cpus auto|none|N,..] [LOG ...]``, as a Typer command function.
+"""``pneuservo view [--port P] [--bind ADDR] [--allow-host NAME] [--feed-port P] [--logs DIR] [--avoid-cpus auto|none|N,..]
+[--max-log-mb N] [--max-held-mb N] [LOG ...]``, as a Typer command function.
 
 User errors raise :class:`~pneuservo.params.ParameterError` (the app prints one red line and
 exits with 2): a port in use, an address that is not this machine's, a log named on the
-command line that is not a pneuservo log, a logs folder that is not a folder.
+command line that is not a pneuservo log, a logs folder that is not a folder, a feed key file
+other users may read.
 """
 
 from __future__ import annotations
@@ -13,6 +15,10 @@ from typing import Annotated, Optional
 import typer
 
 from . import DEFAULT_FEED_PORT, DEFAULT_PORT
+
+#: defaults of --max-log-mb and --max-held-mb (pneuservo.view.server.MAX_LOG_MB, MAX_HELD_MB; not imported here:
+#: the server imports Starlette)
+MAX_LOG_MB, MAX_HELD_MB = 1024, 2048
 
 __all__ = ["view"]
 
@@ -43,6 +49,13 @@ def view(
     avoid_cpus: Annotated[str, typer.Option("--avoid-cpus", help="CPUs the view keeps off: auto (those a run's loop "
                                             "is pinned to by its io.timing cpu setting, learnt from its feed), none, or CPU "
                                             "numbers such as 1 or 2,3.")] = "auto",
+    allow_host: Annotated[Optional[list[str]], typer.Option("--allow-host", help="Another name the page may be reached "
+                                                            "by (this machine's name on the network; repeatable). The "
+                                                            "bound address and localhost always are.")] = None,
+    max_log_mb: Annotated[int, typer.Option("--max-log-mb", help="The most one replayed log may take once decoded, "
+                                            "MiB (read from its metadata before it is decoded).")] = MAX_LOG_MB,
+    max_held_mb: Annotated[int, typer.Option("--max-held-mb", help="The most all logs held for replay may take "
+                                             "together, MiB (the oldest are let go first).")] = MAX_HELD_MB,
 ) -> None:
     """Watch running loops and replay finished logs in a browser (live charts, status, Stop)."""
     from ..params import ParameterError
@@ -66,15 +79,28 @@ def view(
     if len(preload) > 2:
         raise ParameterError(f"{len(preload)} logs given: a view overlays at most two")
     avoid = parse_avoid(avoid_cpus)
+    for name, value in (("--max-log-mb", max_log_mb), ("--max-held-mb", max_held_mb)):
+        if not 1 <= value <= 1 << 20:
+            raise ParameterError(f"{name} {value}: allowed range is [1, {1 << 20}]")
+    if max_log_mb > max_held_mb:
+        raise ParameterError(f"--max-log-mb {max_log_mb}: larger than --max-held-mb {max_held_mb}")
+    hosts = tuple(allow_host or ())
+    for h in hosts:
+        if not h or len(h) > 253 or any(c in h for c in "/ \t\0@"):
+            raise ParameterError(f"--allow-host {h!r}: expected a host name or address (no port, no scheme)")
     server = ViewServer(ViewOptions(bind=bind, port=port, feed_port=feed_port, logs=root, preload=preload,
-                                    avoid_cpus=avoid), _say)
+                                    avoid_cpus=avoid, allow_hosts=hosts, max_log_bytes=max_log_mb << 20,
+                                    max_held_bytes=max_held_mb << 20), _say)
     def ready(url: str) -> None:
         if not is_loopback(bind):
             _say("warning", f"serving on {bind}, not only on this machine: anyone who can reach it on the network can "
                  "watch the runs and press Stop (the page shows this warning too)")
         if server.hub.error:
             _say("warning", server.hub.error)
+        from ..rt.feed import feed_key_path
+
         feed = f"udp 127.0.0.1:{server.options.feed_port}" if not server.hub.error else "none"
-        _say("info", f"pneuservo view on {url} (live feed: {feed}; logs: {root}); Ctrl-C ends it")
+        _say("info", f"pneuservo view on {url} (live feed: {feed}; logs: {root}; feed key: {feed_key_path()}); "
+             "Ctrl-C ends it")
 
     server.run(ready)

@@ -5,7 +5,10 @@ of the runs) inside the web server's event loop. Each run is a :class:`LiveSessi
 its nonce: its description (HELLO, sent again every second, so a view started mid-run picks
 the run up), the last :data:`HISTORY_S` seconds of its decimated rows, how it ended (END from
 the log writer, OUTCOME from the run's process) or that its feed stopped (:data:`LOST_AFTER`
-seconds without a datagram while it should be running). Pages subscribe to one session
+seconds without a datagram while it should be running). Only datagrams signed with the
+user's feed key (:func:`pneuservo.rt.feed.feed_key`) are read; the others are counted and
+said on the terminal at most every :data:`UNSIGNED_WARN_EVERY` s. The id a page knows a
+session by is random, never the nonce a stop must quote. Pages subscribe to one session
 through :meth:`FeedHub.subscribe`; a page that does not keep up loses rows, never slows
 anything (each page's queue is bounded).
 
@@ -21,6 +24,7 @@ import asyncio
 import collections
 import math
 import os
+import secrets
 import signal
 import socket
 import time
@@ -41,6 +45,14 @@ LOST_AFTER = 3.0
 MAX_SESSIONS = 24
 #: events a page may fall behind by before its rows are dropped
 QUEUE_LIMIT = 2000
+#: seconds between two terminal lines about unsigned datagrams
+UNSIGNED_WARN_EVERY = 30.0
+#: seconds after END that a run on another machine (whose process the view cannot see) may take to send OUTCOME
+OUTCOME_WAIT = 60.0
+#: the state lamp's words (the page shows them large): what the operator can rely on about the valves
+LAMP_TEXT = {"running": "RUNNING", "safe": "SAFE STATE — both valves at 5 V",
+             "gone": "RUN GONE — valve state unknown", "lost": "FEED LOST — valve state unknown",
+             "ending": "ENDING — waiting for the run's outcome", "ended": "ENDED"}
 
 
 def json_series(series: dict[str, np.ndarray]) -> dict[str, list]:
@@ -86,7 +98,7 @@ class LiveSession:
 
     def __init__(self, nonce: int, hello: dict[str, Any], addr):
         self.nonce = nonce
-        self.id = f"{nonce:016x}"
+        self.id = secrets.token_hex(8)  # what pages see: not the nonce a stop request must quote
         self.addr = addr
         self.hello = hello
         self.columns: list[str] = list(hello.get("columns", []))
@@ -94,6 +106,8 @@ class LiveSession:
         self.state = "live"
         self.last_seen = time.monotonic()
         self.first_seen = time.time()
+        self.ended_at: float | None = None
+        self.gone = ""
         self.blocks: collections.deque[np.ndarray] = collections.deque()
         self.rows_received = 0
         self.datagrams = 0
@@ -165,8 +179,56 @@ class LiveSession:
             "message": (self.outcome or {}).get("message", ""), "exit_code": (self.outcome or {}).get("exit_code"),
             "files": (self.outcome or {}).get("files", []), "stop": self.stop,
             "can_stop": self.state == "live" or (self.state == "lost" and self._signal_target() is not None),
+            "started": self.started, "out": self.out_folder, "age": round(time.monotonic() - self.last_seen, 1),
         }
+        out["lamp"] = self.lamp(out["safe"])
+        out["lamp_text"] = LAMP_TEXT[out["lamp"]]
+        if out["lamp"] == "gone" and self.gone:
+            out["notice"] = self.gone
         return out
+
+    @property
+    def started(self) -> float:
+        """When the run started (its HELLO's ``started``, else when the view first heard of it), Unix time."""
+        t = self.hello.get("started")
+        return float(t) if isinstance(t, (int, float)) and math.isfinite(t) else self.first_seen
+
+    @property
+    def out_folder(self) -> str:
+        out = self.hello.get("out")
+        if isinstance(out, str):
+            return out
+        stream = self.hello.get("stream")
+        return os.path.dirname(stream) if isinstance(stream, str) else ""
+
+    def lamp(self, safe: bool) -> str:
+        """The state lamp: ``running``, ``safe`` (latched, both valves at 5 V by the runtime), ``lost`` (feed silent,
+        the run's process still there or not visible), ``gone`` (its process is gone without an outcome),
+        ``ending`` (the log writer ended, the outcome not yet there), ``ended``."""
+        if self.state == "gone":
+            return "gone"
+        if self.state == "lost":
+            return "lost"
+        if safe:
+            return "safe"
+        if self.state == "live":
+            return "running"
+        if self.outcome is None and not self.is_plant:
+            return "ending"
+        return "ended"
+
+    @property
+    def is_plant(self) -> bool:
+        """The HIL plant server's own session: its END is its outcome (it sends no OUTCOME)."""
+        return self.hello.get("source") == "hil serve"
+
+    def on_this_machine(self) -> bool:
+        return self.hello.get("host") in ("", socket.gethostname())
+
+    def process_gone(self) -> bool:
+        """True when the run's process is known to be gone (on this machine, its pid no longer a live process)."""
+        pid = self.hello.get("pid")
+        return isinstance(pid, int) and self.on_this_machine() and not _process_alive(pid)
 
     def _signal_target(self) -> int | None:
         """The run's process, if a SIGINT can be sent to it: on this machine, alive, a pneuservo process."""
@@ -206,7 +268,10 @@ class FeedHub:
         ``say(level, text)``: a line for the terminal (level ``info``, ``warning``, ``error``).
     """
 
-    def __init__(self, say: Callable[[str, str], None] | None = None):
+    def __init__(self, say: Callable[[str, str], None] | None = None, key: bytes | None = None):
+        self.key = key if key is not None else proto.feed_key()
+        self.unsigned = 0
+        self._unsigned_said = -math.inf
         self.sessions: collections.OrderedDict[str, LiveSession] = collections.OrderedDict()
         self.by_nonce: dict[int, LiveSession] = {}
         self.transport: asyncio.DatagramTransport | None = None
@@ -235,9 +300,14 @@ class FeedHub:
 
     def datagram(self, data: bytes, addr) -> None:
         try:
-            kind, nonce, body = proto.unpack(data)
-        except ValueError:
+            kind, nonce, body = proto.unpack(data, self.key)
+        except proto.FeedAuthError:
+            self._unsigned(addr)
+            return
+        except ValueError as exc:
             self.bad_datagrams += 1
+            if str(exc).startswith("feed version"):
+                self._unsigned(addr, str(exc))
             return
         s = self.by_nonce.get(nonce)
         if kind == proto.HELLO:
@@ -269,6 +339,7 @@ class FeedHub:
         elif kind == proto.END:
             if s.end is None:
                 s.end = body
+                s.ended_at = time.monotonic()
                 if s.outcome is None:
                     self._set_state(s, "ended", "")
                 if body.get("ending") not in (None, "completed"):
@@ -284,6 +355,17 @@ class FeedHub:
             ev = self._acks.get(nonce)
             if ev is not None:
                 ev.set()
+
+    def _unsigned(self, addr, why: str = "") -> None:
+        """A datagram this view does not trust: counted, said on the terminal now and then (never on the page)."""
+        self.unsigned += 1
+        now = time.monotonic()
+        if now - self._unsigned_said >= UNSIGNED_WARN_EVERY:
+            self._unsigned_said = now
+            where = f"{addr[0]}:{addr[1]}" if isinstance(addr, tuple) and len(addr) >= 2 else "?"
+            self.say("warning", f"ignored a feed datagram from {where}: {why or 'not signed with this user' + chr(39) + 's feed key'} "
+                     f"({self.unsigned} so far; a run of another user or another key file ({proto.feed_key_path()}), "
+                     "or another program)")
 
     def _new_session(self, nonce: int, hello: dict[str, Any], addr) -> LiveSession:
         s = LiveSession(nonce, hello, addr)
@@ -312,6 +394,12 @@ class FeedHub:
                 if s.state == "live" and now - s.last_seen > LOST_AFTER:
                     self._set_state(s, "lost", self._lost_text(s, now - s.last_seen))
                     self.say("warning", s.notice)
+                elif s.outcome is None and (s.state == "lost" or (s.state == "ended" and not s.is_plant)):
+                    why = self._gone_text(s, now)
+                    if why:
+                        s.gone = why
+                        self._set_state(s, "gone", why)
+                        self.say("warning", why)
 
     def _lost_text(self, s: LiveSession, silent: float) -> str:
         h = s.hello
@@ -326,10 +414,24 @@ class FeedHub:
             return f"{text}; process {pid} still runs (a stalled machine, or the feed blocked)"
         return f"{text} (the run is on another machine: check it there)"
 
+    def _gone_text(self, s: LiveSession, now: float) -> str:
+        """Why a run without an outcome counts as gone ("" while it may still send one)."""
+        title, pid = s.hello.get("title", "?"), s.hello.get("pid")
+        if s.process_gone():
+            return (f"{title}: its process {pid} is gone without telling how it ended (killed?): the valves' state is "
+                    "unknown; check the rig (the log on disk holds what was written)")
+        if not s.on_this_machine() and s.ended_at is not None and now - s.ended_at > OUTCOME_WAIT:
+            return (f"{title}: no outcome {OUTCOME_WAIT:.0f} s after its log ended (a run on another machine): the "
+                    "valves' state is unknown; check the rig")
+        return ""
+
     # ------------------------------------------------------------------ pages
     def session_list(self) -> list[dict[str, Any]]:
+        """The sessions for the page's list, newest first: enough to tell runs apart (start time, folder, pid)."""
         return [{"id": s.id, "title": s.hello.get("title", "?"), "state": s.state, "source": s.hello.get("source"),
-                 "started": s.first_seen} for s in reversed(self.sessions.values())]
+                 "started": s.started, "out": s.out_folder, "pid": s.hello.get("pid"), "host": s.hello.get("host", ""),
+                 "lamp": s.status()["lamp"]}
+                for s in reversed(self.sessions.values())]
 
     def connect(self) -> asyncio.Queue:
         q: asyncio.Queue = asyncio.Queue(QUEUE_LIMIT)
@@ -369,12 +471,12 @@ class FeedHub:
         s = self.sessions.get(session_id)
         if s is None:
             return {"ok": False, "message": f"no run {session_id!r} in this view"}
-        if s.state == "ended":
+        if s.state in ("ended", "gone"):
             return {"ok": False, "message": f"{s.hello.get('title', '?')} has already ended"}
         if self.transport is not None and s.state == "live":
             ev = self._acks.setdefault(s.nonce, asyncio.Event())
             ev.clear()
-            packet = proto.pack_json(proto.STOP, s.nonce, {"by": by, "at": time.time()})
+            packet = proto.pack_json(proto.STOP, s.nonce, {"by": by, "at": time.time()}, self.key)
             for _ in range(5):
                 self.transport.sendto(packet, s.addr)
                 try:

@@ -6,12 +6,18 @@ stream (``<stem>.arrows``, as much of it as is complete: :func:`pneuservo.rt.dra
 Anything else is refused with one line naming the file and what is wrong with it
 (:class:`LogError`). Files a browser uploads are read from memory (an anonymous
 ``memfd``): nothing is written to disk.
+
+Before a file is decoded its size once decoded is read from its own metadata (a Parquet
+file's row count and columns' uncompressed sizes, an Arrow stream's record-batch lengths):
+a file that would decode to more than the view allows (:class:`LogTooLarge`) is refused
+unread, so that a small compressed file cannot fill the rig PC's memory beside a running loop.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,8 +26,8 @@ import numpy as np
 
 from .signals import layout_for, series_from_log_columns, series_from_result
 
-__all__ = ["LogError", "LogData", "LOG_SUFFIXES", "MAX_POINTS", "load_log", "load_log_bytes", "list_logs",
-           "resolve_in"]
+__all__ = ["LogError", "LogTooLarge", "LogData", "LOG_SUFFIXES", "MAX_POINTS", "MAX_PATH_CHARS", "load_log",
+           "load_log_bytes", "list_logs", "resolve_in", "check_relative_path", "decoded_size"]
 
 #: the file kinds a replay reads
 LOG_SUFFIXES = (".parquet", ".arrows")
@@ -31,8 +37,16 @@ MAX_POINTS = 400_000
 MAX_LISTED, MAX_DEPTH, MAX_FOLDERS = 300, 4, 2000
 
 
+#: longest path a page may name, characters (a file name's part: 255 bytes, the system's own limit)
+MAX_PATH_CHARS = 1024
+
+
 class LogError(ValueError):
     """A file that cannot be replayed: the message names it and says why."""
+
+
+class LogTooLarge(LogError):
+    """A file that would decode to more than the view reads (its metadata says so; nothing of it was decoded)."""
 
 
 @dataclass
@@ -45,6 +59,11 @@ class LogData:
     series: dict[str, np.ndarray]
     info: dict[str, Any] = field(default_factory=dict)
     stride: int = 1
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes the series hold in memory."""
+        return int(sum(np.asarray(v).nbytes for v in self.series.values()))
 
     @property
     def keys(self) -> list[str]:
@@ -170,13 +189,122 @@ def _check_samples(data: LogData) -> LogData:
     return _thin(data)
 
 
-def load_log(path: str | os.PathLike, name: str | None = None) -> LogData:
-    """Read a log file (Parquet result or ``.arrows`` stream) for replay.
+def _mb(n: float) -> str:
+    return f"{n / 2**20:,.0f} MB" if n >= 2**20 else f"{n / 2**10:,.0f} kB"
+
+
+def _flat_field(buf: bytes, table: int, slot: int) -> int | None:
+    """Position of field ``slot`` of the FlatBuffers table at ``table`` in ``buf``, None when absent."""
+    vtable = table - struct.unpack_from("<i", buf, table)[0]
+    if 4 + 2 * slot >= struct.unpack_from("<H", buf, vtable)[0]:
+        return None
+    offset = struct.unpack_from("<H", buf, vtable + 4 + 2 * slot)[0]
+    return table + offset if offset else None
+
+
+def _batch_rows(meta: bytes) -> int:
+    """Rows of an Arrow IPC record batch, from its message's FlatBuffers metadata (Message.header: RecordBatch.length).
+
+    The Arrow IPC format (Message.fbs, Schema.fbs): a Message table whose field 2 is the header, a
+    RecordBatch table whose field 0 is its row count; read without decoding (or decompressing) the body.
+    """
+    root = struct.unpack_from("<I", meta, 0)[0]
+    header = _flat_field(meta, root, 2)
+    if header is None:
+        raise ValueError("record batch message without a header")
+    table = header + struct.unpack_from("<I", meta, header)[0]
+    length = _flat_field(meta, table, 0)
+    return struct.unpack_from("<q", meta, length)[0] if length is not None else 0
+
+
+def decoded_size(source, name: str) -> tuple[int, int]:
+    """``(rows, bytes)`` a log will take once decoded, read from its metadata only.
+
+    ``source``: a path or a ``pyarrow`` readable (``pa.BufferReader``). A Parquet file: its row
+    count and the columns' uncompressed sizes; an Arrow stream (``.arrows``): the record batches'
+    lengths times the fixed widths of its columns (a stream with a column of variable width is
+    not a pneuservo log).
 
     Raises
     ------
     LogError
-        Not a file, not of a kind a replay reads, or not a pneuservo log (one line, naming it).
+        The metadata cannot be read (not a Parquet file or Arrow stream).
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    if isinstance(source, (str, os.PathLike)):
+        with open(source, "rb") as fh:
+            head = fh.read(4)
+    else:
+        head = source.read(4)
+        source.seek(0)
+    try:
+        if head == b"PAR1":
+            pf = pq.ParquetFile(source)
+            meta = pf.metadata
+            # the encoded pages' size (dictionary and run-length encoding make a column of zeros tiny) and the
+            # values' own size: rows times the width of each fixed-width column
+            encoded = sum(meta.row_group(i).column(j).total_uncompressed_size
+                          for i in range(meta.num_row_groups) for j in range(meta.num_columns))
+            fixed = 0.0
+            for f in pf.schema_arrow:
+                try:
+                    fixed += f.type.bit_width / 8 + 0.125
+                except ValueError:  # a column of variable width: its encoded size stands for it
+                    pass
+            return int(meta.num_rows), int(max(encoded, meta.num_rows * fixed))
+        reader = pa.ipc.MessageReader.open_stream(source if not isinstance(source, (str, os.PathLike))
+                                                  else pa.OSFile(str(source)))
+        first = reader.read_next_message()
+        if first.type != "schema":
+            raise ValueError("the stream does not start with its schema")
+        schema = pa.ipc.read_schema(first)
+        widths = []
+        for f in schema:
+            try:
+                widths.append(f.type.bit_width / 8 + 0.125)  # the value and its validity bit
+            except ValueError:
+                raise LogError(f"{name}: not a pneuservo log (column {f.name!r} is not numeric)") from None
+        rows = 0
+        while True:
+            try:
+                msg = reader.read_next_message()
+            except StopIteration:
+                break
+            except (OSError, pa.ArrowInvalid):  # a stream cut short (its writer stopped): what came before counts
+                break
+            if msg.type != "record batch":
+                raise LogError(f"{name}: not a pneuservo log (an Arrow stream with {msg.type} messages)")
+            rows += _batch_rows(msg.metadata.to_pybytes())
+        return rows, int(rows * sum(widths))
+    except LogError:
+        raise
+    except (OSError, ValueError, IndexError, struct.error, pa.ArrowException) as exc:
+        raise LogError(f"{name}: not a pneuservo log (its metadata cannot be read: {' '.join(str(exc).split())[:200]})"
+                       ) from None
+
+
+def _check_size(source, name: str, max_bytes: int | None) -> None:
+    """Refuse (:class:`LogTooLarge`) a log that would decode to more than ``max_bytes``; nothing is decoded here."""
+    if max_bytes is None:
+        return
+    rows, size = decoded_size(source, name)
+    if size > max_bytes:
+        raise LogTooLarge(f"{name}: {rows:,} rows, {_mb(size)} once decoded: more than the {_mb(max_bytes)} this view "
+                          "reads per log (pneuservo view --max-log-mb); nothing of it was read")
+
+
+def load_log(path: str | os.PathLike, name: str | None = None, max_bytes: int | None = None) -> LogData:
+    """Read a log file (Parquet result or ``.arrows`` stream) for replay.
+
+    ``max_bytes``: the most it may take once decoded (checked from its metadata first), None: no limit.
+
+    Raises
+    ------
+    LogError
+        Not a file, not of a kind a replay reads, or not a pneuservo log (one line, naming it);
+        :class:`LogTooLarge` when it would decode to more than ``max_bytes``.
     """
     p = Path(path)
     label = name or p.name
@@ -184,8 +312,12 @@ def load_log(path: str | os.PathLike, name: str | None = None) -> LogData:
         raise LogError(f"{label}: no such file")
     head = _magic(p)
     if p.suffix == ".parquet" or head == b"PAR1":
+        if head == b"PAR1":
+            _check_size(p, label, max_bytes)
         return _check_samples(_from_result(str(p), label))
     if p.suffix == ".arrows" or head == b"\xff\xff\xff\xff":
+        if head == b"\xff\xff\xff\xff":
+            _check_size(p, label, max_bytes)
         return _check_samples(_from_stream(str(p), label))
     raise LogError(f"{label}: not a pneuservo log (expected a .parquet result or an .arrows log stream)")
 
@@ -198,10 +330,17 @@ def _magic(p: Path) -> bytes:
         return b""
 
 
-def load_log_bytes(data: bytes, name: str) -> LogData:
-    """Read an uploaded log from memory (an anonymous memfd: nothing is written to any folder)."""
+def load_log_bytes(data: bytes, name: str, max_bytes: int | None = None) -> LogData:
+    """Read an uploaded log from memory (an anonymous memfd: nothing is written to any folder).
+
+    ``max_bytes``: as :func:`load_log` (checked from the file's metadata before anything is decoded).
+    """
     if not data:
         raise LogError(f"{name}: the file is empty")
+    if data[:4] in (b"PAR1", b"\xff\xff\xff\xff"):
+        import pyarrow as pa
+
+        _check_size(pa.BufferReader(data), name, max_bytes)
     fd = os.memfd_create("pneuservo-view-upload", os.MFD_CLOEXEC)
     try:
         os.write(fd, data)
@@ -216,10 +355,28 @@ def load_log_bytes(data: bytes, name: str) -> LogData:
         os.close(fd)
 
 
+def check_relative_path(value: Any) -> str:
+    """``value`` if it can name a file in the logs folder: a string of at most :data:`MAX_PATH_CHARS` characters,
+    without NUL, each part at most 255 bytes; else a :class:`LogError` (the page gets a 400)."""
+    if not isinstance(value, str):
+        raise LogError(f"path: expected a string naming a file in the logs folder, got {type(value).__name__}")
+    if "\0" in value:
+        raise LogError("path: contains a NUL character")
+    if not value or len(value) > MAX_PATH_CHARS:
+        raise LogError(f"path: {len(value)} characters; allowed 1 to {MAX_PATH_CHARS}")
+    if any(len(part.encode("utf-8", "surrogatepass")) > 255 for part in value.split("/")):
+        raise LogError("path: a part longer than 255 bytes (longer than a file name can be)")
+    return value
+
+
 def resolve_in(root: Path, relative: str) -> Path:
     """``root / relative`` if it stays inside ``root`` (symbolic links resolved), else a :class:`LogError`."""
+    relative = check_relative_path(relative)
     base = root.resolve()
-    target = (base / relative).resolve()
+    try:
+        target = (base / relative).resolve()
+    except (OSError, ValueError, RuntimeError) as exc:  # a loop of links, a name the system refuses
+        raise LogError(f"{relative[:200]}: cannot be resolved ({type(exc).__name__})") from None
     if target != base and base not in target.parents:
         raise LogError(f"{relative}: outside the logs folder {base}")
     if target.suffix not in LOG_SUFFIXES:

@@ -11,6 +11,15 @@ feed), ``/api/info``, ``/api/sessions``, ``/api/logs`` (the logs folder), ``/api
 (a log of the folder), ``/api/upload`` (a log from the browser, read in memory),
 ``/api/data/{id}`` (a log's series, float64), ``/api/file/{id}`` (the log file itself),
 ``/api/stop`` (Stop), ``/api/download/{session}`` (a live run's log).
+
+Who may use them (:class:`_Guard`, every request and the WebSocket): the ``Host`` header must
+name this view (its address, ``localhost``, ``127.0.0.1``, ``[::1]`` or ``--allow-host``, with
+its port: a DNS-rebinding page is refused), an ``Origin`` header must be this view's, and a
+browser's ``Sec-Fetch-Site`` must be ``same-origin`` (or ``none``, typed by the user) except
+for the page itself. The state-changing endpoints (Stop, open, upload) and the WebSocket
+also need the view's token, which only the page served by this view holds (in its HTML), in
+the ``X-Pneuservo-Token`` header (the WebSocket: ``?token=``), and a JSON (upload: octet-stream)
+content type: no form and no ``no-cors`` request of another page can send either.
 """
 
 from __future__ import annotations
@@ -20,27 +29,40 @@ import collections
 import contextlib
 import errno
 import hashlib
+import hmac
 import ipaddress
 import json
 import os
+import secrets
 import socket
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 from ..params import ParameterError
-from ..rt.feed import json_safe
+from ..rt.feed import FeedKeyError, feed_key, feed_key_path, json_safe
 from . import DEFAULT_FEED_PORT, DEFAULT_PORT
 from .cpus import CpuKeeper
 from .feed import FeedHub
-from .replay import LogData, LogError, list_logs, load_log, load_log_bytes, resolve_in
+from .replay import LogData, LogError, LogTooLarge, list_logs, load_log, load_log_bytes, resolve_in
 
-__all__ = ["ViewOptions", "ViewServer", "bind_http", "bind_feed", "is_loopback", "STATIC", "DEFAULT_PORT",
-           "DEFAULT_FEED_PORT", "MAX_UPLOAD"]
+__all__ = ["ViewOptions", "ViewServer", "bind_http", "bind_feed", "is_loopback", "allowed_hosts", "STATIC",
+           "DEFAULT_PORT", "DEFAULT_FEED_PORT", "MAX_UPLOAD", "MAX_LOG_MB", "MAX_HELD_MB", "TOKEN_HEADER"]
 
 STATIC = Path(__file__).resolve().parent / "static"
-#: largest log a browser may upload, bytes (it is held in memory)
-MAX_UPLOAD = 512 * 1024 * 1024
+#: largest file a browser may upload, bytes (it is held in memory while it is read)
+MAX_UPLOAD = 256 * 1024 * 1024
+#: defaults of ``--max-log-mb`` (one log, decoded) and ``--max-held-mb`` (all logs held for replay), MiB
+MAX_LOG_MB, MAX_HELD_MB = 1024, 2048
+#: largest JSON body or WebSocket message a page sends, bytes
+MAX_JSON = 64 * 1024
+#: the header the page sends its token in
+TOKEN_HEADER = "x-pneuservo-token"
+#: where the page's HTML takes the token
+TOKEN_PLACEHOLDER = "__PNEUSERVO_TOKEN__"
+#: seconds between two terminal lines about refused requests of one kind
+REFUSED_SAY_EVERY = 10.0
 #: logs kept read in memory
 OPEN_LOGS = 8
 #: the shortest time between two messages to a page, s (rows in between are sent together): a page redraws twice a
@@ -56,6 +78,31 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def allowed_hosts(bind: str, port: int, extra: tuple[str, ...] = ()) -> frozenset[str]:
+    """The ``Host`` header values this view answers (lower case): ``name:port`` for its address, ``localhost``,
+    ``127.0.0.1``, ``[::1]``, and ``extra`` (``--allow-host``); bound to every address (``0.0.0.0``, ``::``), the
+    machine's name and addresses too. Port 80 also without the port (browsers leave it out)."""
+    names = {"localhost", "127.0.0.1", "::1", bind, *extra}
+    if bind in ("0.0.0.0", "::", ""):
+        names.discard(bind)
+        host = socket.gethostname()
+        names.update({host, socket.getfqdn()})
+        try:
+            names.update(info[4][0] for info in socket.getaddrinfo(host, None))
+        except OSError:
+            pass
+    out = set()
+    for n in names:
+        n = n.strip().lower().strip("[]")
+        if not n:
+            continue
+        h = f"[{n}]" if ":" in n else n
+        out.add(f"{h}:{port}")
+        if port == 80:
+            out.add(h)
+    return frozenset(out)
 
 
 def bind_http(host: str, port: int) -> socket.socket:
@@ -118,26 +165,131 @@ class ViewOptions:
     preload: tuple[Path, ...] = ()
     #: ``--avoid-cpus``: "auto" (off the CPUs the runs' loops are pinned to), "none", or those CPUs
     avoid_cpus: str | frozenset[int] = "auto"
+    #: ``--allow-host``: more names the page may be reached by (a host name of this machine on the network)
+    allow_hosts: tuple[str, ...] = ()
+    #: ``--max-log-mb``: the most one log may take decoded, bytes (checked from its metadata before it is read)
+    max_log_bytes: int = MAX_LOG_MB << 20
+    #: ``--max-held-mb``: the most all logs held for replay may take together, bytes (the oldest are let go first)
+    max_held_bytes: int = MAX_HELD_MB << 20
 
 
 def _log_id(key: str) -> str:
     return hashlib.sha1(key.encode()).hexdigest()[:16]
 
 
+def _header(scope, name: bytes) -> str | None:
+    for k, v in scope.get("headers", ()):
+        if k == name:
+            return v.decode("latin-1")
+    return None
+
+
+def _printable(text: str, limit: int = 200) -> str:
+    """``text`` without control characters, at most ``limit`` characters (it goes to a terminal and a datagram)."""
+    return "".join(c if c.isprintable() else "?" for c in text[:limit])
+
+
+class _Guard:
+    """ASGI middleware in front of every route: Host, Origin and Sec-Fetch-Site checks; no traceback ever.
+
+    A refused request is a 403 with one JSON line (a refused WebSocket is closed before it is
+    accepted: the browser sees a failed handshake), said on the terminal at most every
+    :data:`REFUSED_SAY_EVERY` s per kind. An error inside a handler is one line on the terminal
+    and a 500, never a traceback beside a running loop.
+    """
+
+    def __init__(self, app, server: "ViewServer"):
+        self.app = app
+        self.server = server
+        self._said: dict[str, float] = {}
+
+    def refusal(self, scope) -> str:
+        """Why this request is refused ("" when it is not)."""
+        hosts = self.server.allowed_hosts()
+        host = (_header(scope, b"host") or "").strip().lower()
+        if host not in hosts:
+            return f"Host {host!r} is not this view's (DNS rebinding?)"
+        origin = _header(scope, b"origin")
+        if origin is not None and origin.strip().lower().removeprefix("http://") not in hosts:
+            return f"Origin {origin!r} is not this view's page"
+        site = (_header(scope, b"sec-fetch-site") or "").lower()
+        if scope["type"] == "http" and site not in ("", "same-origin", "none"):
+            navigation = (_header(scope, b"sec-fetch-mode") or "") == "navigate" and scope["path"] == "/"
+            if not (navigation and scope.get("method") == "GET"):
+                return f"a request of another site (Sec-Fetch-Site {site})"
+        return ""
+
+    def say_once(self, kind: str, text: str) -> None:
+        now = time.monotonic()
+        if now - self._said.get(kind, -1e9) >= REFUSED_SAY_EVERY:
+            self._said[kind] = now
+            self.server.say("warning", text)
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] not in ("http", "websocket"):
+            return await self.app(scope, receive, send)
+        why = self.refusal(scope)
+        client = scope.get("client") or ("?", 0)
+        if why:
+            self.say_once(why.split(" ")[0], f"refused {scope.get('method', 'WebSocket')} {scope['path'][:100]} from "
+                          f"{client[0]}: {why}")
+            if scope["type"] == "websocket":
+                await send({"type": "websocket.close", "code": 1008})
+                return
+            body = json.dumps({"error": f"refused: {why}"}).encode()
+            await send({"type": "http.response.start", "status": 403,
+                        "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+            await send({"type": "http.response.body", "body": body})
+            return
+        started = False
+
+        async def tracked(message):
+            nonlocal started
+            if message["type"] in ("http.response.start", "websocket.accept", "websocket.close"):
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, receive, tracked)
+        except Exception as exc:  # one line, never a traceback beside a running loop
+            self.server.say("error", f"{scope['path'][:100]}: internal error ({type(exc).__name__}: "
+                            f"{_printable(str(exc))})")
+            if not started and scope["type"] == "http":
+                body = json.dumps({"error": f"internal error ({type(exc).__name__})"}).encode()
+                await send({"type": "http.response.start", "status": 500,
+                            "headers": [(b"content-type", b"application/json")]})
+                await send({"type": "http.response.body", "body": body})
+
+
+class _BadRequest(Exception):
+    def __init__(self, message: str, status: int = 400):
+        super().__init__(message)
+        self.status = status
+
+
 class ViewServer:
-    """The application and its state (the feed hub, the open logs).
+    """The application and its state (the feed hub, the open logs, the page's token).
 
     Parameters
     ----------
     options : ViewOptions
     say : callable
         ``say(level, text)``: a line on the terminal.
+
+    Raises
+    ------
+    ParameterError
+        The feed key file cannot be used (one line naming it).
     """
 
     def __init__(self, options: ViewOptions, say: Callable[[str, str], None]):
         self.options = options
         self.say = say
-        self.hub = FeedHub(say)
+        try:
+            key = feed_key()
+        except FeedKeyError as exc:
+            raise ParameterError(str(exc)) from None
+        self.hub = FeedHub(say, key)
         self.cpus = CpuKeeper(options.avoid_cpus, say)
         self.hub.on_hello = self.cpus.hello
         self.logs: collections.OrderedDict[str, LogData] = collections.OrderedDict()
@@ -145,38 +297,68 @@ class ViewServer:
         self.feed_sock: socket.socket | None = None
         self.warning = ""
         self.port = options.port
+        #: the page's token: state-changing requests and the WebSocket need it; only the served page holds it
+        self.token = secrets.token_urlsafe(32)
+        self._hosts: tuple[int, frozenset[str]] | None = None
         if not is_loopback(options.bind):
             self.warning = (f"This view is served on {options.bind}, not only on this machine: anyone who can reach "
                             "it can watch the runs and press Stop.")
 
+    def allowed_hosts(self) -> frozenset[str]:
+        if self._hosts is None or self._hosts[0] != self.port:
+            self._hosts = (self.port, allowed_hosts(self.options.bind, self.port, self.options.allow_hosts))
+        return self._hosts[1]
+
     # ------------------------------------------------------------------ logs
+    @property
+    def held_bytes(self) -> int:
+        return sum(log.nbytes for log in self.logs.values())
+
     def _keep(self, key: str, data: LogData) -> str:
+        """Hold ``data`` for the page; the oldest logs (never those of the command line) are let go to keep within
+        ``--max-held-mb``, and a log that does not fit even then is a :class:`LogTooLarge`."""
         lid = _log_id(key)
+        self.logs.pop(lid, None)
+        limit = self.options.max_held_bytes
+        for old in [k for k in self.logs if k not in self.preloaded]:
+            if self.held_bytes + data.nbytes <= limit and len(self.logs) < OPEN_LOGS + len(self.preloaded):
+                break
+            del self.logs[old]
+        if self.held_bytes + data.nbytes > limit:
+            raise LogTooLarge(f"{data.name}: {data.nbytes / 2**20:,.0f} MB once read, and the logs named on the "
+                              f"command line hold {self.held_bytes / 2**20:,.0f} MB: more than the "
+                              f"{limit / 2**20:,.0f} MB this view holds (pneuservo view --max-held-mb)")
         self.logs[lid] = data
-        self.logs.move_to_end(lid)
-        while len(self.logs) > OPEN_LOGS + len(self.preloaded):
-            self.logs.popitem(last=False)
         return lid
 
     def preload(self) -> None:
         """Read the logs named on the command line (a bad one is the user's error: ParameterError)."""
         for p in self.options.preload:
             try:
-                data = load_log(p, name=str(p))
+                data = load_log(p, name=str(p), max_bytes=self.options.max_log_bytes)
+                lid = self._keep(f"preload:{Path(p).resolve()}", data)
             except LogError as exc:
                 raise ParameterError(str(exc)) from None
-            lid = self._keep(f"preload:{Path(p).resolve()}", data)
             self.preloaded.append(lid)
 
     def _open(self, relative: str) -> dict[str, Any]:
         root = self.options.logs
         path = resolve_in(root, relative)
-        stat = path.stat() if path.exists() else None
+        try:
+            stat = path.stat() if path.exists() else None
+        except OSError:
+            stat = None
         key = f"file:{path}:{stat.st_mtime_ns if stat else 0}:{stat.st_size if stat else 0}"
         lid = _log_id(key)
         if lid not in self.logs:
-            self._keep(key, load_log(path, name=relative))
+            self._keep(key, load_log(path, name=relative, max_bytes=self.options.max_log_bytes))
+        else:
+            self.logs.move_to_end(lid)
         return {"id": lid, **self.logs[lid].describe()}
+
+    def held(self) -> dict[str, Any]:
+        return {"count": len(self.logs), "bytes": self.held_bytes, "max_bytes": self.options.max_held_bytes,
+                "max_log_bytes": self.options.max_log_bytes, "max_upload": MAX_UPLOAD}
 
     # ------------------------------------------------------------------ the app
     def app(self):
@@ -187,20 +369,58 @@ class ViewServer:
         from starlette.websockets import WebSocketDisconnect
 
         server = self
+        page = (STATIC / "index.html").read_text()
 
         def error(message: str, status: int = 400) -> JSONResponse:
             server.say("error", message)
             return JSONResponse({"error": message}, status_code=status)
 
+        def check_post(request, media: str) -> None:
+            """The page's token in its header and the content type ``media`` (no form, no no-cors request has them)."""
+            given = request.headers.get(TOKEN_HEADER, "")
+            if not hmac.compare_digest(given.encode("utf-8", "replace"), server.token.encode()):
+                raise _BadRequest("refused: this request does not come from this view's page (no or a wrong token)",
+                                  403)
+            kind = request.headers.get("content-type", "").split(";")[0].strip().lower()
+            if kind != media:
+                raise _BadRequest(f"refused: content type {kind or 'none'!r}, expected {media}", 415)
+
+        async def json_body(request, what: str) -> dict[str, Any]:
+            chunks, total = [], 0
+            async for chunk in request.stream():
+                total += len(chunk)
+                if total > MAX_JSON:
+                    raise _BadRequest(f"{what}: a body of more than {MAX_JSON // 1024} kB", 413)
+                chunks.append(chunk)
+            try:
+                body = json.loads(b"".join(chunks))
+            except (ValueError, RecursionError) as exc:
+                raise _BadRequest(f"{what}: the body is not JSON ({type(exc).__name__})") from None
+            if not isinstance(body, dict):
+                raise _BadRequest(f"{what}: expected a JSON object")
+            return body
+
+        def guarded(handler):
+            async def wrapped(request):
+                try:
+                    return await handler(request)
+                except _BadRequest as exc:
+                    return error(str(exc), exc.status)
+            return wrapped
+
         async def index(request):
-            return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
+            return Response(page.replace(TOKEN_PLACEHOLDER, server.token), media_type="text/html", headers={
+                "Cache-Control": "no-store", "X-Frame-Options": "DENY", "Referrer-Policy": "no-referrer",
+                "X-Content-Type-Options": "nosniff",
+                "Content-Security-Policy": f"default-src 'self'; connect-src 'self' ws://{request.headers.get('host', '')}; "
+                                           "img-src 'self' data:; frame-ancestors 'none'; form-action 'none'"})
 
         async def info(request):
             return JSONResponse(json_safe({
                 "bind": server.options.bind, "port": server.port, "feed_port": server.options.feed_port,
                 "feed_error": server.hub.error, "warning": server.warning, "logs_root": str(server.options.logs),
                 "preload": [{"id": lid, **server.logs[lid].describe()} for lid in server.preloaded if lid in server.logs],
-                "version": _version()}))
+                "open_logs": server.held(), "feed_key": str(feed_key_path()), "version": _version()}))
 
         async def sessions(request):
             return JSONResponse(json_safe({"sessions": server.hub.session_list(),
@@ -214,18 +434,21 @@ class ViewServer:
             return JSONResponse({"root": str(server.options.logs), "logs": found})
 
         async def open_log(request):
+            check_post(request, "application/json")
+            body = await json_body(request, "open")
+            if "path" not in body:
+                raise _BadRequest("open: expected a JSON body {\"path\": \"<file in the logs folder>\"}")
             try:
-                body = await request.json()
-                relative = str(body["path"])
-            except (ValueError, KeyError, TypeError):
-                return error("open: expected a JSON body {\"path\": \"<file in the logs folder>\"}")
-            try:
-                return JSONResponse(json_safe(await asyncio.to_thread(server._open, relative)))
+                return JSONResponse(json_safe(await asyncio.to_thread(server._open, body["path"])))
+            except LogTooLarge as exc:
+                return error(str(exc), 413)
             except LogError as exc:
                 return error(str(exc))
 
         async def upload(request):
-            name = Path(request.query_params.get("name", "uploaded log")).name or "uploaded log"
+            check_post(request, "application/octet-stream")
+            name = _printable(Path(request.query_params.get("name", "uploaded log").replace("\0", "")).name, 255)
+            name = name or "uploaded log"
             size = request.headers.get("content-length")
             if size is not None and size.isdigit() and int(size) > MAX_UPLOAD:
                 return error(f"{name}: {int(size) / 2**20:.0f} MB is larger than the {MAX_UPLOAD // 2**20} MB a view "
@@ -238,10 +461,12 @@ class ViewServer:
                 chunks.append(chunk)
             data = b"".join(chunks)
             try:
-                log = await asyncio.to_thread(load_log_bytes, data, name)
+                log = await asyncio.to_thread(load_log_bytes, data, name, server.options.max_log_bytes)
+                lid = server._keep(f"upload:{hashlib.sha1(data).hexdigest()}", log)
+            except LogTooLarge as exc:
+                return error(str(exc), 413)
             except LogError as exc:
                 return error(str(exc))
-            lid = server._keep(f"upload:{hashlib.sha1(data).hexdigest()}", log)
             return JSONResponse(json_safe({"id": lid, **log.describe()}))
 
         async def data(request):
@@ -261,13 +486,15 @@ class ViewServer:
             return FileResponse(log.path, filename=Path(log.path).name)
 
         async def stop(request):
-            try:
-                body = await request.json()
-                sid = str(body["session"])
-            except (ValueError, KeyError, TypeError):
-                return error("stop: expected a JSON body {\"session\": \"<id>\"}")
+            check_post(request, "application/json")
+            body = await json_body(request, "stop")
+            sid = body.get("session")
+            if not isinstance(sid, str) or len(sid) > 64:
+                raise _BadRequest("stop: expected a JSON body {\"session\": \"<id>\"}")
             client = request.client
-            result = await server.hub.stop(sid, f"page at {client.host}" if client else "page")
+            agent = _printable(request.headers.get("user-agent", "no user agent"))
+            by = f"page at {client.host}:{client.port}, {agent}" if client else f"page, {agent}"
+            result = await server.hub.stop(sid, by)
             if not result["ok"]:
                 server.say("error", result["message"])
             return JSONResponse(result, status_code=200 if result["ok"] else 409)
@@ -282,6 +509,11 @@ class ViewServer:
             return FileResponse(path, filename=path.name)
 
         async def ws(websocket):
+            given = websocket.query_params.get("token", "")
+            if not hmac.compare_digest(given.encode("utf-8", "replace"), server.token.encode()):
+                server.say("warning", "refused a WebSocket without this view's token (not this view's page)")
+                await websocket.close(code=1008)
+                return
             await websocket.accept()
             q = server.hub.connect()
             await websocket.send_text(json.dumps(json_safe({"type": "sessions", "sessions": server.hub.session_list()})))
@@ -300,14 +532,27 @@ class ViewServer:
             sender = asyncio.create_task(pump())
             try:
                 while True:
-                    msg = await websocket.receive_json()
-                    if isinstance(msg, dict) and msg.get("type") == "subscribe":
+                    frame = await websocket.receive()
+                    if frame["type"] == "websocket.disconnect":
+                        break
+                    text = frame.get("text")
+                    if text is None:  # a binary frame: the page sends none
+                        await websocket.close(code=1003, reason="text frames only")
+                        break
+                    try:
+                        msg = json.loads(text) if len(text) <= MAX_JSON else None
+                    except (ValueError, RecursionError):
+                        msg = None
+                    if not isinstance(msg, dict):
+                        await websocket.close(code=1007, reason="expected a JSON object")
+                        break
+                    if msg.get("type") == "subscribe":
                         seconds = msg.get("seconds", 30)
                         seconds = float(seconds) if isinstance(seconds, (int, float)) and 0 < seconds <= 600 else 30.0
                         session = msg.get("session")  # a page's own message: anything but an id is no session
                         server.hub.put(q, server.hub.subscribe(q, session if isinstance(session, str) else None,
                                                                seconds))
-            except (WebSocketDisconnect, RuntimeError, ValueError):
+            except (WebSocketDisconnect, RuntimeError):
                 pass
             finally:
                 sender.cancel()
@@ -321,12 +566,13 @@ class ViewServer:
 
         routes = [
             Route("/", index), Route("/api/info", info), Route("/api/sessions", sessions), Route("/api/logs", logs),
-            Route("/api/open", open_log, methods=["POST"]), Route("/api/upload", upload, methods=["POST"]),
-            Route("/api/data/{lid}", data), Route("/api/file/{lid}", file), Route("/api/stop", stop, methods=["POST"]),
+            Route("/api/open", guarded(open_log), methods=["POST"]), Route("/api/upload", guarded(upload), methods=["POST"]),
+            Route("/api/data/{lid}", data), Route("/api/file/{lid}", file),
+            Route("/api/stop", guarded(stop), methods=["POST"]),
             Route("/api/download/{sid}", download), WebSocketRoute("/ws", ws),
             Mount("/static", StaticFiles(directory=str(STATIC)), name="static"),
         ]
-        return Starlette(routes=routes, lifespan=lifespan)
+        return _Guard(Starlette(routes=routes, lifespan=lifespan), server)
 
     # ------------------------------------------------------------------ running
     def run(self, ready: Callable[[str], None] | None = None) -> None:
@@ -345,7 +591,8 @@ class ViewServer:
         if self.feed_sock is not None:
             self.options.feed_port = self.feed_sock.getsockname()[1]
         config = uvicorn.Config(self.app(), log_level="warning", ws="websockets-sansio", lifespan="on",
-                                timeout_graceful_shutdown=2, access_log=False)
+                                timeout_graceful_shutdown=2, access_log=False, ws_max_size=MAX_JSON,
+                                server_header=False)
         userver = uvicorn.Server(config)
         host = self.options.bind if ":" not in self.options.bind else f"[{self.options.bind}]"
         url = f"http://{host}:{self.port}/"

@@ -20,6 +20,9 @@
     cursorT: null,
   };
   window.pneuservoView = V; // for the browser tests and for a curious user's console
+  // the view's token, in this page's HTML only: Stop, open, upload and the WebSocket need it (server.py, _Guard)
+  const TOKEN = document.querySelector('meta[name="pneuservo-token"]').content;
+  const post = (kind, body) => ({ method: "POST", headers: { "content-type": kind, "x-pneuservo-token": TOKEN }, body });
 
   // ------------------------------------------------------------------ small helpers
   function fmt(v) {
@@ -205,7 +208,7 @@
 
   function connect() {
     const proto = location.protocol === "https:" ? "wss" : "ws";
-    const ws = new WebSocket(`${proto}://${location.host}/ws`);
+    const ws = new WebSocket(`${proto}://${location.host}/ws?token=${encodeURIComponent(TOKEN)}`);
     V.ws = ws;
     ws.onopen = () => {
       $("connection").textContent = "connected";
@@ -384,7 +387,7 @@
     $("stop").disabled = true;
     notice("Stop: asking the run for the safe state…", "warning");
     try {
-      const r = await api("/api/stop", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify({ session: id }) });
+      const r = await api("/api/stop", post("application/json", JSON.stringify({ session: id })));
       notice(r.message, "warning");
     } catch (e) {
       notice(`Stop failed: ${e.message}`, "error");
@@ -417,9 +420,9 @@
     const file = $(uploadId).files[0];
     let meta;
     if (file) {
-      meta = await api(`/api/upload?name=${encodeURIComponent(file.name)}`, { method: "POST", body: file });
+      meta = await api(`/api/upload?name=${encodeURIComponent(file.name)}`, post("application/octet-stream", file));
     } else if ($(selectId).value) {
-      meta = await api("/api/open", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify({ path: $(selectId).value }) });
+      meta = await api("/api/open", post("application/json", JSON.stringify({ path: $(selectId).value })));
     } else {
       return null;
     }
