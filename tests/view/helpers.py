@@ -161,3 +161,99 @@ def wait_until(predicate, timeout: float, what: str, interval: float = 0.05):
             return got
         time.sleep(interval)
     raise AssertionError(f"within {timeout:g} s: {what}")
+
+
+class FakeRun:
+    """A run's feed as a test plays it: signed HELLO and ROWS to a view every ``interval`` s, from its own socket.
+
+    Every datagram that comes back is kept raw (:attr:`received`, signed or not); a signed STOP
+    quoting the run's nonce is answered with a signed STOP_ACK, as the log writer does.
+    """
+
+    def __init__(self, feed_port: int, title: str = "fake run", pid: int | None = None, interval: float = 0.2,
+                 safe: float = 0.0, **hello):
+        import socket
+        import threading
+
+        import numpy as np
+
+        from pneuservo.rt import feed
+
+        self.feed, self.np = feed, np
+        self.nonce = feed.new_nonce()
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.target = ("127.0.0.1", feed_port)
+        self.columns = ["k", "ref", "x_meas", "u1_cmd", "u2_cmd", "safe", "trip"]
+        self.hello_body = {"title": title, "source": "run", "mode": "position", "period": 1e-3, "pid": pid or os.getpid(),
+                           "host": socket.gethostname(), "columns": self.columns, "decimation": 10,
+                           "started": time.time(), **hello}
+        self.safe = safe
+        self.interval = interval
+        self.received: list[bytes] = []
+        self.stops: list[dict] = []
+        self.k = 0
+        self.seq = 0
+        self._quiet = threading.Event()
+        self._done = threading.Event()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+        self.thread.start()
+
+    def _send(self, packet: bytes) -> None:
+        self.sock.sendto(packet, self.target)
+
+    def hello(self) -> None:
+        self._send(self.feed.pack_json(self.feed.HELLO, self.nonce, self.hello_body))
+
+    def _loop(self) -> None:
+        next_hello = 0.0
+        while not self._done.is_set():
+            if not self._quiet.is_set():
+                now = time.monotonic()
+                if now >= next_hello:
+                    self.hello()
+                    next_hello = now + 0.5
+                block = self.np.array([[self.k + 10 * j, 0.0, 0.0, 5.0, 5.0, self.safe, 0.0] for j in range(10)])
+                self.k += 100
+                self._send(self.feed.pack_rows(self.seq, block, self.nonce))
+                self.seq += 1
+            end = time.monotonic() + self.interval
+            while time.monotonic() < end:
+                try:
+                    data, peer = self.sock.recvfrom(65536)
+                except OSError:
+                    continue
+                self.received.append(data)
+                try:
+                    kind, nonce, body = self.feed.unpack(data)
+                except ValueError:
+                    continue
+                if kind == self.feed.STOP and nonce == self.nonce:
+                    self.stops.append(body)
+                    self.sock.sendto(self.feed.pack_json(self.feed.STOP_ACK, self.nonce, {"ok": True}), peer)
+
+    def silence(self) -> None:
+        """Stop sending (as a run that was killed, or whose writer was)."""
+        self._quiet.set()
+
+    def end(self, outcome: dict | None = None) -> None:
+        """Send END (and OUTCOME if given), then go quiet."""
+        self._quiet.set()
+        self._send(self.feed.pack_json(self.feed.END, self.nonce, {"rows": self.k, "lost": 0, "ending": "completed",
+                                                                    "last": None}))
+        if outcome is not None:
+            self._send(self.feed.pack_json(self.feed.OUTCOME, self.nonce, outcome))
+
+    def close(self) -> None:
+        self._done.set()
+        self.thread.join(5)
+        self.sock.close()
+
+
+def session_of(url: str, title: str) -> dict | None:
+    """The view's status of the session titled ``title`` (None while it is not listed)."""
+    for st in get_json(url + "api/sessions")["status"]:
+        if st["title"] == title:
+            return st
+    return None
