@@ -166,3 +166,63 @@ def test_a_shipped_run_that_fails_lets_a_candidate_that_completes_be_kept(monkey
     m = res.measured
     assert m["per_scenario"][1]["shipped"]["failed"] and m["shipped_cost"] > 5.0
     assert m["written"] == "tuned" and not m["per_scenario"][1]["kept"]["failed"]
+
+
+def test_a_candidate_the_model_rejects_under_an_unmeasured_load_is_not_kept(monkeypatch, io_file):
+    """Higher K tracks better on both measured sines; on the model, the loaded scenario (not measured) rejects every
+    candidate with K above 1.2 K0: the kept gains are the best measured among the others."""
+
+    def law(name, g):
+        return {"rms": 0.01 * K0 / g["k"], "chatter": 0.01}
+
+    seen = {}
+
+    def fake_model(controller, model, measured, space, candidates, gains, **kw):
+        seen.update(measured=list(measured), labels=sorted(candidates))
+        return ({k: ["fitted / position_loaded: chatter 0.05 V > limit 0.04 V (simulated on the model, not measured)"]
+                 if v["k"] > 1.2 * K0 else [] for k, v in candidates.items()}, ("position_loaded",))
+
+    monkeypatch.setattr(commission_module, "model_objections", fake_model)
+    run, _ = _fake_rig(monkeypatch, law)
+    given = GainsFile("apc", gains={**to_dict(ApcGains()), "k": 1.5 * K0}, note="tuned on a model")
+    model = commission_module.ModelCheck(rig=None, scenarios=(*NAMES, "position_loaded"), source="model_rig.toml")
+    cfg = StudyConfig(name="commission", storage=None, trials=10, population=1, seed=0)
+    res = tune_on_rig(io_file, "fake calibration", "apc", cfg, rest=0.0, gains=given, run=run, model=model)
+    m = res.measured
+    assert seen["measured"] == list(NAMES) and "trial 0" in seen["labels"]
+    assert m["model_check"] == {"rig": "model_rig.toml", "scenarios": ["position_loaded"],
+                                "rejected": sum(1 for c in m["candidates"] if any("model" in w for w in c["objections"]))}
+    assert m["model_check"]["rejected"] >= 1 and not m["candidates"][0]["qualifies"]  # the given K = 1.5 K0
+    assert res.values["tuned"]["k"] <= 1.2 * K0
+    best_allowed = min(c["cost"] for c in m["candidates"] if c["qualifies"])
+    assert m["kept_cost"] == pytest.approx(min(best_allowed, m["shipped_cost"]))
+
+
+def test_model_objections_simulate_the_unmeasured_scenarios_on_the_model_rig():
+    """On the paper's rig as the model: the shipped gains pass the loaded scenario; a force-loop gain of 2
+    (13 × the shipped 0.15) chatters there at 1.5 V per sample and is rejected; the measured sines are not simulated."""
+    from pneuservo.plant import default_rig
+    from pneuservo.tuning.space import default_space
+
+    rig = default_rig()
+    space = tuple(d for d in default_space("apc", rig) if d.name == "g_f")
+    model = commission_module.ModelCheck(rig, (*NAMES, "position_loaded"))
+    why, checked = commission_module.model_objections("apc", model, NAMES, space,
+                                                      {"calm": {"g_f": ApcGains().g_f}, "wild": {"g_f": 2.0}}, None)
+    assert checked == ("position_loaded",)
+    assert why["calm"] == []
+    assert why["wild"] and all(w.startswith("rig / position_loaded:") and w.endswith("(simulated on the model, "
+                                                                                     "not measured)") for w in why["wild"])
+
+
+def test_model_beside_reads_the_rig_and_scenarios_a_simulated_study_wrote(tmp_path):
+    from pneuservo.plant import default_rig, save_rig
+
+    assert commission_module.model_beside(tmp_path / "gains.toml") is None  # a hand-written gains file: no model
+    save_rig(default_rig(), tmp_path / commission_module.MODEL_RIG_FILE)
+    (tmp_path / "tune_summary.json").write_text('{"scenarios": ["position_adaptive", "position_loaded"]}')
+    m = commission_module.model_beside(tmp_path / "gains.toml")
+    assert m.scenarios == ("position_adaptive", "position_loaded") and m.rig == default_rig()
+    (tmp_path / "tune_summary.json").write_text('{"scenarios": 3}')
+    with pytest.raises(commission_module.ParameterError, match="'scenarios' must be a list"):
+        commission_module.model_beside(tmp_path / "gains.toml")

@@ -4,7 +4,9 @@ Each trial is one bounded experiment per scenario through the real-time runtime
 (:func:`tune_on_rig`). With given gains (``--gains``, e.g. tuned on a fitted model) the study
 refines them in a trust region (:func:`trust_space`) and keeps the best measured candidate that
 is nowhere worse than the shipped gains measured in the same study (:func:`commission_objections`,
-:func:`commission_bar`): docs/tuning.md, "From a fitted model to gains on your rig".
+:func:`commission_bar`) and, on the scenarios of the model's study it did not measure (a load needs the user's
+set-up), is not rejected on the model the given gains were tuned on (:func:`model_beside`,
+:func:`model_objections`): docs/tuning.md, "From a fitted model to gains on your rig".
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from .study import StudyConfig, run_study
 from .tune import TuneResult, start_values, tuning_scenarios
 
 __all__ = ["tune_on_rig", "trust_space", "gains_values", "measured_figures", "commission_objections",
-           "commission_bar", "TRUST_FACTOR", "IO_SCENARIOS", "COMMISSION_RMS_FACTOR", "COMMISSION_PATH"]
+           "commission_bar", "model_beside", "model_objections", "ModelCheck", "MODEL_RIG_FILE", "TRUST_FACTOR", "IO_SCENARIOS", "COMMISSION_RMS_FACTOR", "COMMISSION_PATH"]
 
 #: a refinement on the real rig searches each value within this factor either side of the given gains
 TRUST_FACTOR = 1.5
@@ -36,6 +38,64 @@ COMMISSION_RMS_FACTOR = 1.10
 #: commissioning given gains: after them, the study's first trials are the points this share of the way
 #: from the shipped gains to the given ones (geometric), and the boxes reach the shipped values too
 COMMISSION_PATH = (0.5, 0.25, 0.75)
+#: the rig a simulated study tuned on, written beside its gains (tuning/report.py) for commissioning's model check
+MODEL_RIG_FILE = "model_rig.toml"
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelCheck:
+    """The model the given gains were tuned on: its rig and the scenarios of that study (names)."""
+
+    rig: RigParams
+    scenarios: tuple[str, ...]
+    source: str = ""
+
+
+def model_beside(gains_path: Any) -> ModelCheck | None:
+    """The model a gains file of ``pneuservo tune`` was tuned on, from its folder: :data:`MODEL_RIG_FILE` and
+    ``tune_summary.json`` (its scenarios); None when either is missing (a gains file written by hand, or by an older
+    version). A file that is there but unreadable is a :class:`~pneuservo.params.ParameterError`."""
+    import json
+    from pathlib import Path
+
+    from ..plant.rig_params import load_rig
+
+    folder = Path(gains_path).parent
+    rig_file, summary_file = folder / MODEL_RIG_FILE, folder / "tune_summary.json"
+    if not (rig_file.is_file() and summary_file.is_file()):
+        return None
+    try:
+        names = json.loads(summary_file.read_text(encoding="utf-8")).get("scenarios")
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError) as exc:
+        raise ParameterError(f"{summary_file}: not a tune summary ({exc})") from None
+    if not (isinstance(names, list) and names and all(isinstance(n, str) for n in names)):
+        raise ParameterError(f"{summary_file}: 'scenarios' must be a list of scenario names")
+    return ModelCheck(load_rig(rig_file), tuple(names), str(rig_file))
+
+
+def model_objections(controller: str, model: ModelCheck, measured: Sequence[str], space: Sequence[Dimension],
+                     candidates: dict[str, dict[str, float]], gains: Any, *, move: bool = True,
+                     amplitude: float | None = None, offset: float | None = None, workers: int | None = None,
+                     ) -> tuple[dict[str, list[str]], tuple[str, ...]]:
+    """Why each candidate (label → values of ``space``, run with the given ``gains`` file's other values) is
+    rejected on ``model``'s rig in the scenarios of its study that were not ``measured`` on the real rig: by the
+    rules of the simulated study (:meth:`~pneuservo.tuning.objective.Objective.rejection`: a failure, chatter over
+    its limit or RMS over 1.1 × the rig's starting gains', both measured on the model). Returns (label → reasons,
+    each ending "(simulated on the model, not measured)"; the scenarios checked). No scenario left: nothing
+    checked."""
+    from ..sim.scenario import with_gains
+    from .tune import build_objective, evaluate_sets
+
+    unmeasured = tuple(n for n in model.scenarios if n not in set(measured))
+    if not unmeasured or not candidates:
+        return {k: [] for k in candidates}, ()
+    objective = build_objective(controller, model.rig, unmeasured, move=move, amplitude=amplitude, offset=offset,
+                                reject=True, workers=workers)
+    if gains is not None:
+        objective = dataclasses.replace(objective, scenarios=tuple(with_gains(sc, gains) for sc in objective.scenarios))
+    figures = evaluate_sets(objective, space, dict(candidates), workers)
+    return ({k: [f"{why} (simulated on the model, not measured)" for why in v["rejected"]] for k, v in figures.items()},
+            unmeasured)
 
 
 def gains_values(controller: str, rig: RigParams, gains: Any, space: Sequence[Dimension]) -> dict[str, float]:
@@ -145,7 +205,7 @@ def commission_bar(reference: Sequence[dict], given: Sequence[dict] | None) -> l
 def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config: StudyConfig | None = None, *,
                 scenarios: Sequence[Any] = IO_SCENARIOS, params: Sequence[Dimension] = (),
                 move: bool = True, rest: float = 2.0, amplitude: float | None = None, offset: float | None = None,
-                gains: Any = None, trust: float = TRUST_FACTOR,
+                gains: Any = None, trust: float = TRUST_FACTOR, model: ModelCheck | None = None,
                 progress: Callable[[str, int, int, float], Any] | None = None,
                 run: Callable[..., Any] | None = None) -> TuneResult:
     """Tune on the rig of an I/O file: each trial one bounded experiment per scenario through the runtime.
@@ -170,6 +230,11 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     not, or chattering more), the shipped gains included: so the file is never worse on the rig than
     the shipped gains as measured in the same study. ``result.measured`` records the per-scenario
     figures of both, which was kept, and why each other candidate did not qualify.
+
+    ``model`` (:func:`model_beside` of the given gains file): the scenarios of the model's study not
+    measured here (by default the loaded and step-load ones) are simulated on the model's rig for every
+    candidate, which must pass them as the simulated study's trials did (:func:`model_objections`): a
+    refinement that buys the measured sines with a limit cycle under a load nobody measured is not kept.
     """
     from ..plant.rig_params import default_rig, load_rig
     from ..rt.config import load_io_config
@@ -234,10 +299,18 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     result = TuneResult(controller, outcome, tuple(space), objective, objective.names, config=config,
                         rig_note=f"On the rig of {io_path}, one experiment per trial and scenario.", rig=rig)
     kept_label, kept_values, kept_cost, kept_figs = "shipped", dict(shipped), reference_cost, reference
+    on_model: dict[str, list[str]] = {}
+    checked: tuple[str, ...] = ()
+    if model is not None and gains is not None:
+        labels = {f"trial {t}": v for t, (v, _) in measured_trials.items() if not _same_values(v, shipped)}
+        on_model, checked = model_objections(controller, model, [getattr(sc, "name", sc) for sc in scenarios], space,
+                                             labels, gains, move=move, amplitude=amplitude, offset=offset,
+                                             workers=config.workers)
     given_figs = None
     if given is not None:
         first = [t for t, (v, _) in measured_trials.items() if _same_values(v, given)]
-        given_figs = measured_trials[min(first)][1] if first else None
+        # given gains the model rejects under an unmeasured load raise no bar: what they buy is not theirs to keep
+        given_figs = measured_trials[min(first)][1] if first and not on_model.get(f"trial {min(first)}") else None
     bar = commission_bar(reference, given_figs)
     candidates = []
     for trial in sorted(measured_trials):
@@ -248,6 +321,7 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         else:
             why = commission_objections(figs, reference, names)
             why += [w for w in commission_objections(figs, bar, names) if w not in why]
+            why += on_model.get(f"trial {trial}", [])
         candidates.append({"trial": trial, "cost": cost, "qualifies": not why, "objections": why})
         if not why and cost < kept_cost:
             kept_label, kept_values, kept_cost, kept_figs = f"trial {trial}", values, cost, figs
@@ -262,6 +336,8 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         "per_scenario": [{"scenario": n, "shipped": r, "kept": k} for n, r, k in zip(names, reference, kept_figs)],
         "candidates": candidates,
         "qualified": sum(c["qualifies"] for c in candidates),
+        "model_check": None if not checked else {"rig": model.source, "scenarios": list(checked),
+                                                 "rejected": sum(bool(v) for v in on_model.values())},
     }
     return result
 

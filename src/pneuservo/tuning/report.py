@@ -13,7 +13,10 @@
   RMS over the set, and the fitted rig's), the worst rig and any rejected run;
 * ``prediction.json`` — the predicted RMS error, chatter and saturation on the real rig per scenario
   (the fitted rig's figure and the set's range; :func:`~pneuservo.tuning.tune.prediction`), for the
-  tuned gains and the shipped ones, written when the comparison ran.
+  tuned gains and the shipped ones, written when the comparison ran;
+* ``model_rig.toml`` — the rig a simulated study tuned on (not written by a study on the rig):
+  commissioning these gains (``tune --io --gains``) checks its candidates on it in the scenarios it
+  does not measure (:func:`~pneuservo.tuning.commission.model_beside`).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ __all__ = ["OUTPUT_FILES", "tuned_gains_file", "commission_lines", "history_figu
            "write_outputs"]
 
 OUTPUT_FILES = ("gains.toml", "tune_history.png", "tune_importance.png", "tune_summary.md", "tune_summary.json",
-                "prediction.json")
+                "prediction.json", "model_rig.toml")
 
 
 def tuned_gains_file(result: Any) -> GainsFile:
@@ -319,4 +322,10 @@ def write_outputs(result: Any, out: Path, overwrite: bool = False) -> list[Path]
         from .tune import prediction
 
         files.append(write_json(out / "prediction.json", prediction(result), overwrite))
+    if not getattr(result, "measured", None) and result.rig is not None:
+        from ..plant.rig_params import save_rig
+        from .commission import MODEL_RIG_FILE
+
+        # the rig a simulated study tuned on: commissioning these gains checks its candidates on it
+        files.append(save_rig(result.rig, out / MODEL_RIG_FILE, overwrite=overwrite))
     return files
