@@ -1,4 +1,4 @@
-"""``run`` and ``hil serve``: the controller on a rig, or on the simulated rig behind UDP (:mod:`pneuservo.rt`)."""
+"""``run``, ``hil serve`` and ``hil check``: the controller on a rig, or on the simulated rig behind UDP (:mod:`pneuservo.rt`)."""
 
 from __future__ import annotations
 
@@ -25,4 +25,5 @@ def _with_user_errors(fn):
 app.command("run")(_with_user_errors(rt.run))
 hil_app = typer.Typer(help="Hardware in the loop: pneuservo's simulated rig behind UDP.", no_args_is_help=True)
 hil_app.command("serve")(_with_user_errors(rt.hil_serve))
+hil_app.command("check")(_with_user_errors(rt.hil_check))
 app.add_typer(hil_app, name="hil")

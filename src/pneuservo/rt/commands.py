@@ -5,8 +5,10 @@
   (:mod:`pneuservo.rt.programme`; ``--rod-clamped`` confirms the clamp of a blocked-rod one);
 * :func:`calibrate` — ``pneuservo calibrate --io io.toml [--out FILE] [--gains FILE] [--accept-unconverged]``
   (the deadband learning on the rig; one that did not converge exits with 4 and writes ``<stem>.rejected.toml``);
-* :func:`hil_serve` — ``pneuservo hil serve [--rig rig.toml] [--port P] [--mode lockstep|free]``
-  (:data:`hil_app` is a Typer group with it as ``serve``).
+* :func:`hil_serve` — ``pneuservo hil serve [--rig rig.toml] [--port P] [--mode lockstep|free]``;
+* :func:`hil_check` — ``pneuservo hil check HOST:PORT [--rig rig.toml] [--mode M]``: a plant server
+  against the HIL protocol, rule by rule (docs/protocol.md; exit 0 all passed, 1 one failed)
+  (:data:`hil_app` is a Typer group with them as ``serve`` and ``check``).
 
 User errors raise :class:`~pneuservo.params.ParameterError` (the app prints one red line and
 exits with 2). A run that ended in the safe state prints why and exits non-zero:
@@ -25,7 +27,7 @@ import typer
 
 from .safety import EXIT_SAFE_STATE
 
-__all__ = ["run", "calibrate", "hil_serve", "hil_app", "EXIT_SAFE_STATE", "save_learned_calibration",
+__all__ = ["run", "calibrate", "hil_serve", "hil_check", "hil_app", "EXIT_SAFE_STATE", "save_learned_calibration",
            "calibration_targets"]
 
 IoOption = Annotated[Path, typer.Option("--io", help="I/O configuration file (an [io] table: backend, channels, "
@@ -340,7 +342,7 @@ def hil_serve(
     mode: Annotated[str, typer.Option("--mode", help="lockstep (one period per command: deterministic) or "
                                       "free (the plant runs on its own clock).")] = "lockstep",
     watchdog: Annotated[Optional[int], typer.Option("--watchdog", help="Silent periods before the plant goes to "
-                                                    "5 V (default 5 free-running, 200 lockstep).")] = None,
+                                                    "5 V (default 5 free-running, 200 lockstep; 1-100000).")] = None,
     fault: Annotated[Optional[list[str]], typer.Option("--fault", help="Fault rule kind@start[:count[:value]] "
                                                        "for every session (repeatable).")] = None,
     test_hooks: Annotated[bool, typer.Option("--test-hooks", help="Accept fault rules from clients (tests only).")] = False,
@@ -360,6 +362,11 @@ def hil_serve(
 
     if not 0 <= port <= 65535:
         raise ParameterError(f"--port {port}: allowed range is [0, 65535]")
+    if not host.strip():
+        raise ParameterError("--host '': expected an address to listen on (127.0.0.1: this machine only; "
+                             "0.0.0.0: every interface)")
+    if watchdog is not None and not 1 <= watchdog <= MAX_WATCHDOG_PERIODS:
+        raise ParameterError(f"--watchdog {watchdog}: allowed range is [1, {MAX_WATCHDOG_PERIODS}] periods")
     if not 1 <= feed_port <= 65535:
         raise ParameterError(f"--feed-port {feed_port}: allowed range is [1, 65535]")
     rig_base = load_rig(rig) if rig is not None else None
@@ -388,5 +395,54 @@ def hil_serve(
         print(f"session {s['session']}: {s['scenario']}, {s['samples']} samples, ended: {s['end']}", flush=True)
 
 
+#: the largest --watchdog of hil serve, periods (100 s at 1 kHz: beyond it a silent client is never noticed)
+MAX_WATCHDOG_PERIODS = 100_000
+
+
+def hil_check(
+    address: Annotated[str, typer.Argument(help="The plant server to check, HOST:PORT (e.g. 127.0.0.1:47800).")],
+    rig: Annotated[Optional[Path], typer.Option("--rig", help="Rig TOML file whose control_period the server must "
+                                                "report (default: the paper's rig, 1 ms).")] = None,
+    mode: Annotated[Optional[str], typer.Option("--mode", help="Require this mode: lockstep or free (default: the "
+                                                "one the server's ACK names).")] = None,
+    timeout: Annotated[float, typer.Option("--timeout", help="How long to wait for each answer, s (0.01-10).")] = 0.5,
+    connect_timeout: Annotated[float, typer.Option("--connect-timeout", help="How long to wait for the first ACK, "
+                                                   "s (0.1-600; a server may build its plant first).")] = 30.0,
+) -> None:
+    """Check a HIL plant server against the protocol (docs/protocol.md): one line per rule, passed or failed.
+    Exit code 0 if every rule passed, 1 if one failed."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    from ..params import ParameterError
+    from ..plant import default_rig, load_rig
+    from .hil_check import RULES, check_server, parse_address
+
+    if mode is not None and mode not in ("lockstep", "free"):
+        raise ParameterError(f"--mode {mode!r}: allowed values are 'lockstep', 'free'")
+    if not 0.01 <= timeout <= 10.0:
+        raise ParameterError(f"--timeout {timeout:g}: allowed range is [0.01, 10] s")
+    if not 0.1 <= connect_timeout <= 600.0:
+        raise ParameterError(f"--connect-timeout {connect_timeout:g}: allowed range is [0.1, 600] s")
+    host, port = parse_address(address)
+    period = (load_rig(rig) if rig is not None else default_rig()).control_period
+    out = _console()
+    out.print(f"checking the HIL plant server at {escape(address)} against docs/protocol.md (version 1; control "
+              f"period {period * 1e3:g} ms)")
+    results = check_server(host, port, period, mode, timeout, connect_timeout)
+    table = Table("rule", "result", "what was seen", title=None, show_lines=False)
+    for r in results:
+        verdict = "[green]pass[/]" if r.passed else "[bold red]FAIL[/]" if r.passed is False else "[dim]n/a[/]"
+        table.add_row(r.rule, verdict, escape(r.detail))
+    out.print(table)
+    failed = [r.rule for r in results if r.passed is False]
+    passed = sum(1 for r in results if r.passed)
+    if failed:
+        _console(stderr=True).print(f"[bold red]{len(failed)} of {len(RULES)} rules failed:[/] {', '.join(failed)}")
+        raise typer.Exit(1)
+    out.print(f"every rule passed ({passed} passed, {len(results) - passed} not applicable)")
+
+
 hil_app = typer.Typer(help="Hardware in the loop: pneuservo's simulated rig behind UDP.", no_args_is_help=True)
 hil_app.command("serve")(hil_serve)
+hil_app.command("check")(hil_check)

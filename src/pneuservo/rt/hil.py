@@ -325,7 +325,8 @@ class HilServer:
             _, nonce, body = pr.unpack_control(data, size)
             setup, faults, name = self._build(body)
         except (ParameterError, ValueError, KeyError, TypeError) as exc:
-            self.sock.sendto(pr.pack_control(pr.ACK, nonce, {"ok": False, "error": str(exc)}), peer)
+            error = f"the RESET's body has no {exc}" if isinstance(exc, KeyError) else str(exc)
+            self.sock.sendto(pr.pack_control(pr.ACK, nonce, {"ok": False, "error": error}), peer)
             return
         self._session_count += 1
         s = _Session(self, peer, self._session_count, nonce, setup, faults, name)
