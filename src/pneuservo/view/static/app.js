@@ -31,11 +31,20 @@
     if (a !== 0 && (a >= 1e5 || a < 1e-3)) return v.toExponential(3);
     return String(Number(v.toPrecision(5)));
   }
-  function notice(text, level) {
+  // a banner belongs to the run it is about (session id) or to nothing (null): switching runs takes another run's away
+  function notice(text, level, session) {
     const n = $("notice");
     n.className = "banner " + (level || "info");
     $("notice-text").textContent = text;
     n.hidden = !text;
+    V.noticeSession = session || null;
+  }
+  const clock = (t) => (t ? new Date(t * 1000).toLocaleTimeString([], { hour12: false }) : "?");
+  function runLabel(s) { // what tells runs apart: start time, output folder, process
+    const bits = [s.title, `started ${clock(s.started)}`];
+    if (s.out) bits.push(s.out);
+    if (s.pid !== null && s.pid !== undefined) bits.push(`pid ${s.pid}`);
+    return bits.join(" — ");
   }
   async function api(path, options) {
     const r = await fetch(path, options);
@@ -244,21 +253,35 @@
     for (const s of msg.sessions) {
       const o = document.createElement("option");
       o.value = s.id;
-      o.textContent = `${s.title} — ${s.state}`;
+      o.textContent = `${runLabel(s)} — ${s.state}`;
       sel.appendChild(o);
     }
-    // runs first: a HIL run's plant server has a session of its own, the run is what the operator watches
-    const live = msg.sessions.filter((s) => s.state === "live")
-      .sort((a, b) => (a.source === "hil serve") - (b.source === "hil serve"));
     const cur = msg.sessions.find((s) => s.id === current);
-    // follow the newest live run, unless the user chose a session: then only when theirs is over and a new one starts
-    let next = cur ? current : (msg.sessions[0] || {}).id;
-    if (live.length && (!V.live.chosen || !cur || (cur.state !== "live" && msg.new))) next = live[0].id;
+    // the page never leaves the run it shows on its own: a new run is listed, the operator chooses it. Only with no run
+    // shown yet does it pick one: the newest live run (a HIL run's plant server after the runs), else the newest
+    // (a run that had already ended when the page picked it, and that the operator did not choose, gives way to the
+    // next live one: nobody was watching it)
+    let next = current;
+    if (!cur) {
+      const live = msg.sessions.filter((s) => s.state === "live")
+        .sort((a, b) => (a.source === "hil serve") - (b.source === "hil serve"));
+      const pick = live[0] || msg.sessions[0];
+      next = pick ? pick.id : null;
+      V.live.auto = !!pick && (pick.state !== "live" || pick.source === "hil serve"); // a plant server gives way to its run
+    } else if (msg.new && msg.new !== current) {
+      const fresh = msg.sessions.find((s) => s.id === msg.new);
+      if (fresh && fresh.source !== "hil serve") {
+        if (V.live.auto && !V.live.chosen && fresh.state === "live") { next = fresh.id; V.live.auto = false; }
+        else notice(`new run: ${runLabel(fresh)} (choose it under Run to watch it)`, "info", current);
+      }
+    }
     if (next) sel.value = next;
     if (next && next !== current) subscribe(next);
   }
 
   function subscribe(id) {
+    if (V.noticeSession && V.noticeSession !== id) $("notice").hidden = true; // that banner was about another run
+    if (id !== V.live.session) { V.live.status = null; lamp(null); }
     V.live.session = id;
     V.live.data = null;
     if (V.ws && V.ws.readyState === WebSocket.OPEN) V.ws.send(JSON.stringify({ type: "subscribe", session: id, seconds: V.live.windowS }));
@@ -338,10 +361,37 @@
     body.appendChild(tr);
   }
 
+  // the state lamp: what the operator can rely on about the valves, large, with how old the last data is
+  function lamp(s) {
+    const el = $("lamp");
+    if (!s) {
+      el.className = "lamp lamp-none"; el.textContent = "NO RUN";
+      $("lamp-run").textContent = ""; $("lamp-age").textContent = ""; V.live.age = null;
+      return;
+    }
+    el.className = "lamp lamp-" + s.lamp;
+    el.textContent = s.lamp_text;
+    el.dataset.lamp = s.lamp;
+    $("lamp-run").textContent = runLabel(s);
+    V.live.age = { age: s.age || 0, at: performance.now(), lamp: s.lamp };
+    showAge();
+  }
+  function showAge() {
+    const a = V.live.age;
+    if (!a) return;
+    const age = a.age + (performance.now() - a.at) / 1000;
+    const el = $("lamp-age");
+    el.textContent = `last data ${age < 10 ? age.toFixed(1) : age.toFixed(0)} s ago`;
+    el.classList.toggle("stale", a.lamp === "running" && age > 1.5);
+  }
+  setInterval(showAge, 500);
+
   function showStatus(s) {
     if (!s || V.mode !== "live") return;
+    if (s.session !== V.live.session) return;
     const before = V.live.status;
     V.live.status = s;
+    lamp(s);
     // drawn with the charts (twice a second) unless something the operator must see at once changed
     const urgent = (x) => JSON.stringify([x.state, x.safe, x.can_stop, x.message, x.notice, x.stop, x.trip, x.session]);
     if (before && urgent(before) === urgent(s) && !V.live.paused) { V.live.pendingStatus = s; return; }
@@ -351,9 +401,12 @@
   function renderStatus(s) {
     const body = document.querySelector("#status tbody");
     body.innerHTML = "";
-    const state = { live: "running (live feed)", ended: "ended", lost: "feed lost" }[s.state] || s.state;
-    statusRow(body, "feed", state, "state-" + s.state);
+    const state = { live: "running (live feed)", ended: "ended", lost: "feed lost", gone: "run gone" }[s.state] || s.state;
+    statusRow(body, "feed", state, "state-" + (s.state === "gone" ? "lost" : s.state));
     statusRow(body, "run", s.title);
+    statusRow(body, "started", clock(s.started));
+    if (s.out) statusRow(body, "output folder", s.out);
+    statusRow(body, "process", s.pid === null || s.pid === undefined ? "—" : `${s.pid}${s.host ? " on " + s.host : ""}`);
     statusRow(body, "source", [s.source, s.backend].filter(Boolean).join(", "));
     statusRow(body, "mode", [s.mode, s.controller].filter(Boolean).join(", "));
     statusRow(body, "time", s.t === null ? "—" : `${s.t.toFixed(2)} / ${s.duration ? s.duration.toFixed(2) : "?"} s`);
@@ -363,7 +416,8 @@
     statusRow(body, "controller fault", s.controller_fault ? "yes" : "no");
     const safe = document.createElement("span");
     safe.className = s.safe ? "safe-yes" : "safe-no";
-    safe.textContent = s.safe ? "SAFE STATE: both valves at 5 V" : (s.state === "ended" ? "off" : "not tripped");
+    safe.textContent = s.safe ? "SAFE STATE: both valves at 5 V" : (s.lamp === "gone" || s.lamp === "lost" ? "unknown" : (s.state === "ended" ? "off" : "not tripped"));
+    if (!s.safe && (s.lamp === "gone" || s.lamp === "lost")) safe.className = "state-lost";
     statusRow(body, "safe state", safe);
     statusRow(body, "trip", s.trip || "none");
     statusRow(body, "lateness (last row)", s.late_us === null ? "—" : `${s.late_us} µs`);
@@ -371,11 +425,11 @@
     if (s.message) statusRow(body, "outcome", s.message + (s.exit_code !== null && s.exit_code !== undefined ? ` (exit code ${s.exit_code})` : ""));
     if (s.notice) statusRow(body, "notice", s.notice, s.state === "lost" ? "state-lost" : "");
     $("stop").disabled = !s.can_stop;
-    if (s.state === "lost") notice(s.notice, "error");
-    else if (s.state === "ended" && s.stop && s.message) notice(`${s.title} stopped: ${s.message}`, "warning");
+    if (s.state === "lost" || s.state === "gone") notice(s.notice, "error", s.session);
+    else if (s.state === "ended" && s.stop && s.message) notice(`${s.title} stopped: ${s.message}`, "warning", s.session);
   }
 
-  $("session").addEventListener("change", (e) => { V.live.chosen = true; subscribe(e.target.value); });
+  $("session").addEventListener("change", (e) => { V.live.chosen = true; V.live.auto = false; subscribe(e.target.value); });
   $("window").addEventListener("change", (e) => {
     V.live.windowS = Number(e.target.value);
     if (V.live.session) subscribe(V.live.session);
@@ -385,12 +439,12 @@
     const id = V.live.session;
     if (!id) return;
     $("stop").disabled = true;
-    notice("Stop: asking the run for the safe state…", "warning");
+    notice("Stop: asking the run for the safe state…", "warning", id);
     try {
       const r = await api("/api/stop", post("application/json", JSON.stringify({ session: id })));
-      notice(r.message, "warning");
+      notice(r.message, "warning", id);
     } catch (e) {
-      notice(`Stop failed: ${e.message}`, "error");
+      notice(`Stop failed: ${e.message}`, "error", id);
       $("stop").disabled = false;
     }
   });
@@ -532,6 +586,7 @@
     $("tab-replay").classList.toggle("active", mode === "replay");
     $("live-controls").hidden = mode !== "live";
     $("replay-controls").hidden = mode !== "replay";
+    $("lamp-box").hidden = mode !== "live";
     destroyCharts();
     document.querySelector("#status tbody").innerHTML = "";
     document.querySelector("#values tbody").innerHTML = "";
