@@ -157,3 +157,39 @@ def test_a_rebinding_name_gets_nothing_from_the_view(browser, view):
         assert result[0] == 403
     finally:
         page.close()
+
+
+def test_the_page_stays_on_its_run_and_its_lamp_says_run_gone_when_the_run_dies(browser, view):
+    """A run watched live: a newer run is announced, not switched to; killed, the lamp says RUN GONE."""
+    import subprocess
+    import sys
+
+    _, url, feed_port = view
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+    watched = FakeRun(feed_port, title="watched run", pid=sleeper.pid, out="/data/rig/run1")
+    page = browser.new_page()
+    newer = None
+    try:
+        sid = wait_until(lambda: session_of(url, "watched run"), 30, "the run is listed")["session"]
+        page.goto(url)
+        page.wait_for_function(f"() => pneuservoView.live.session === '{sid}'", timeout=WAIT_MS)
+        page.wait_for_selector("#lamp[data-lamp=running]", timeout=WAIT_MS)
+        assert page.inner_text("#lamp") == "RUNNING"
+        assert "/data/rig/run1" in page.inner_text("#lamp-run") and f"pid {sleeper.pid}" in page.inner_text("#lamp-run")
+        assert "last data" in page.inner_text("#lamp-age")
+        newer = FakeRun(feed_port, title="newer run")
+        page.wait_for_selector("#notice-text:has-text('new run: newer run')", timeout=WAIT_MS)
+        assert page.evaluate("() => pneuservoView.live.session") == sid  # still on the watched run
+        watched.end()
+        sleeper.kill()
+        sleeper.wait()
+        page.wait_for_selector("#lamp[data-lamp=gone]", timeout=WAIT_MS)
+        assert page.inner_text("#lamp") == "RUN GONE — valve state unknown"
+        assert f"process {sleeper.pid} is gone" in page.inner_text("#notice-text")
+        assert page.evaluate("() => pneuservoView.live.session") == sid
+    finally:
+        page.close()
+        watched.close()
+        if newer is not None:
+            newer.close()
+        sleeper.kill()
