@@ -184,3 +184,17 @@ def test_the_report_beside_a_rig_and_its_plausible_table(tmp_path):
         load_plausible(p)
     with pytest.raises(ParameterError, match="no such file"):
         load_plausible(tmp_path / "missing.json")
+
+
+def test_draws_come_in_mirrored_pairs_about_the_fit():
+    """Rigs 1 and 2, 3 and 4 lie at centre ± the same step in the fit's coordinates (ln for a log field), so a
+    predicted range reaches both ways from the fitted rig's figure."""
+    rig = _rig()
+    rigs = plausible_rigs(rig, _table(rig), 5, seed=4)
+    ln_c = [math.log(r.valve_base.sonic_conductance) for r in rigs]
+    neg = [r.valve_base.overlap_negative for r in rigs]
+    for a, b in ((1, 2), (3, 4)):
+        assert ln_c[a] - ln_c[0] == pytest.approx(ln_c[0] - ln_c[b], rel=1e-9, abs=1e-12)
+        assert neg[a] - neg[0] == pytest.approx(neg[0] - neg[b], rel=1e-9, abs=1e-12)
+        assert ln_c[a] != ln_c[0]
+    assert ln_c[1] != ln_c[3]  # the pairs' steps are independent

@@ -45,14 +45,14 @@ def robust_default(tmp_path_factory):
 def test_the_report_beside_the_rig_makes_the_study_robust_over_the_plausible_set(robust_default):
     res, out = robust_default
     assert res.exit_code == 0, res.output
-    assert "rig set: 4 rigs: the fitted rig and 3 drawn from the fit's plausible set" in res.stdout
+    assert "rig set: 5 rigs: the fitted rig and 4 drawn from the fit's plausible set" in res.stdout
     s = json.loads((out / "tune_summary.json").read_text())
-    assert s["rigs"] == 4 and s["rig_labels"] == ["fitted", "plausible 1", "plausible 2", "plausible 3"]
-    assert len(s["chatter_limits"]) == 4
+    assert s["rigs"] == 5 and s["rig_labels"] == ["fitted", "plausible 1", "plausible 2", "plausible 3", "plausible 4"]
+    assert len(s["chatter_limits"]) == 5
     per_rig = s["comparison"]["tuned"]["per_scenario"][0]["per_rig"]
     assert [p["label"] for p in per_rig] == s["rig_labels"]
     md = (out / "tune_summary.md").read_text()
-    assert "| position_adaptive | fitted |" in md and "| position_adaptive | plausible 3 |" in md
+    assert "| position_adaptive | fitted |" in md and "| position_adaptive | plausible 4 |" in md
     assert "Predicted range on the real rig" in md and "worst rig" in md
 
 
@@ -61,7 +61,7 @@ def test_prediction_json_matches_the_summary(robust_default):
     s = json.loads((out / "tune_summary.json").read_text())
     p = json.loads((out / "prediction.json").read_text())
     assert p["schema"] == "pneuservo.prediction" and p["schema_version"] == 1 and p["controller"] == "apc"
-    assert p["rigs"] == 4
+    assert p["rigs"] == 5
     for key, label in (("scenarios", "tuned"), ("shipped_scenarios", "shipped")):
         entry = p[key]["position_adaptive"]
         rms = [q["rms_error_mm"] for q in s["comparison"][label]["per_scenario"][0]["per_rig"]]
@@ -142,7 +142,7 @@ def test_simulate_with_a_fit_s_report_prints_the_predicted_range(tmp_path):
     out = tmp_path / "sim"
     res = run_cli(["simulate", "position_adaptive", "--rig", str(rig), "--out", str(out)])
     assert res.exit_code == 0, res.output
-    m = re.search(r"plausible set \(4 rigs, .*\): ([0-9.]+) mm on the fitted rig, ([0-9.]+)–([0-9.]+) mm", res.stdout)
+    m = re.search(r"plausible set \(5 rigs, .*\): ([0-9.]+) mm on the fitted rig, ([0-9.]+)–([0-9.]+) mm", res.stdout)
     assert m, res.stdout
     fitted, low, high = (float(x) for x in m.groups())
     metrics = json.loads((out / "position_adaptive.metrics.json").read_text())

@@ -352,8 +352,9 @@ def _with_values(rig: Any, fields: list[dict], values: np.ndarray) -> Any:
 def plausible_rigs(rig: Any, plausible: dict, n: int, seed: int = 0) -> tuple:
     """``n`` rigs a fit leaves plausible: the fitted ``rig`` first, then ``n − 1`` drawn from the fit.
 
-    Each draw is multivariate normal about the fitted values in the fit's coordinates
-    (``ln(value)`` for a log field, ``value`` for a linear one) with the table's covariance
+    The draws come in mirrored pairs (antithetic: rigs 1 and 2 at centre ± δ₁, 3 and 4 at
+    centre ± δ₂, …), each δ multivariate normal in the fit's coordinates (``ln(value)`` for a
+    log field, ``value`` for a linear one) with the table's covariance
     (:func:`check_plausible`), mapped back to values and each value clipped into its field's
     allowed range (the table's ``lo``..``hi`` within the field's own range; an open end: the nearest
     value inside). Fields not in the table keep the fitted rig's values; static friction follows a
@@ -361,6 +362,10 @@ def plausible_rigs(rig: Any, plausible: dict, n: int, seed: int = 0) -> tuple:
     (a :class:`~pneuservo.params.ParameterError` of the rig's own checks, e.g. dead volumes that
     leave no chamber) is drawn again, up to :data:`MAX_REDRAWS` times per rig. Each rig draws from
     its own stream spawned off ``seed``: same seed, same rigs, and the first rigs do not depend on ``n``.
+    Why mirrored: a few rigs from one side of the fit would make a predicted range that only reaches
+    one way from the fitted rig's figure (measured on the plants of ``tests/transfer``: with three
+    independent draws the fitted rig was the worst of four in three of four scenarios, and the real
+    plant 12–17 % worse still).
 
     Parameters
     ----------
@@ -387,19 +392,23 @@ def plausible_rigs(rig: Any, plausible: dict, n: int, seed: int = 0) -> tuple:
     # a square root of the covariance that tolerates a singular one (a field the data do not move)
     w, v = np.linalg.eigh(0.5 * (cov + cov.T))
     root = v * np.sqrt(np.clip(w, 0.0, None))
+    def rig_at(c: np.ndarray) -> Any:
+        values = [_inside(math.exp(min(ci, 700.0)) if f["log"] else ci, f) for ci, f in zip(c, fields)]
+        return _with_values(rig, fields, np.asarray(values))
+
     out = [rig]
-    for stream in np.random.SeedSequence(int(seed)).spawn(int(n) - 1):
+    for stream in np.random.SeedSequence(int(seed)).spawn(int(n) // 2):
         gen = np.random.default_rng(stream)
         last = ""
         for _ in range(MAX_REDRAWS):
-            c = centre + root @ gen.standard_normal(len(fields))
-            values = [_inside(math.exp(min(ci, 700.0)) if f["log"] else ci, f) for ci, f in zip(c, fields)]
+            step = root @ gen.standard_normal(len(fields))
             try:
-                out.append(_with_values(rig, fields, np.asarray(values)))
+                pair = [rig_at(centre + step), rig_at(centre - step)]  # both valid, so rig i does not depend on n
                 break
             except ParameterError as exc:
                 last = str(exc)
         else:
             raise ParameterError(f"plausible rigs: {MAX_REDRAWS} draws in a row made an invalid rig (last: {last}); "
                                  "the report's covariance is too wide for this rig")
+        out.extend(pair[: int(n) - len(out)])
     return tuple(out)

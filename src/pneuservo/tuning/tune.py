@@ -42,7 +42,7 @@ __all__ = ["TuneResult", "tuning_scenarios", "tuning_rigs", "calibrate_rigs", "b
 #: most rigs one robust study samples (each runs every scenario in every trial)
 MAX_ROBUST_RIGS = 256
 #: rigs of the plausible set when the rig has a fit's report and ``robust`` is not given (the fitted one counts)
-DEFAULT_PLAUSIBLE_RIGS = 4
+DEFAULT_PLAUSIBLE_RIGS = 5
 
 
 @dataclass
@@ -236,7 +236,8 @@ def rig_set_note(rigs: Sequence[RigParams], plausible: bool, source: Any = None)
         return "the rig alone"
     if plausible:
         where = f" ({source})" if source is not None else ""
-        return f"{n} rigs: the fitted rig and {n - 1} drawn from the fit's plausible set{where}"
+        pairs = f", {(n - 1) // 2} mirrored pair{'s' if (n - 1) // 2 != 1 else ''}" if n >= 3 else ""
+        return f"{n} rigs: the fitted rig and {n - 1} drawn from the fit's plausible set{where}{pairs}"
     return f"{n} rigs: the rig and {n - 1} drawn around it (robustness ranges, each overlap about its own value)"
 
 
