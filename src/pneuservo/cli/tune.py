@@ -185,19 +185,25 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
 
         load_io_config(io)  # a bad [io] table fails before anything is written
         cal = load_calibration(calibration) if calibration is not None else None
-        given = None
+        given = model = None
         if gains is not None:
             from ..control.gains_file import load_gains
+            from ..tuning.commission import model_beside
 
             given = load_gains(gains)
             if given.controller != controller.value:
                 raise ParameterError(f"--gains {gains}: the file is for controller {given.controller!r}; give "
                                      f"--controller {given.controller} or a file for {controller.value!r}")
+            model = model_beside(gains)
+            unmeasured = [] if model is None else [n for n in model.scenarios if n not in (names or IO_SCENARIOS)]
+            typer.echo(f"model check: {', '.join(unmeasured)} simulated on {model.source} for every candidate"
+                       if unmeasured else "model check: none (no model_rig.toml and tune_summary.json beside --gains, "
+                       "or no scenario of its study left unmeasured)")
         out.mkdir(parents=True, exist_ok=True)
         with _bar(cfg.trials, controller.value, simulated=False) as report:
             result = tune_on_rig(io, cal, controller.value, cfg, scenarios=names or IO_SCENARIOS,
                                  params=dims, move=not as_written, rest=number("--rest", rest, 0.0, 600.0, "s"),
-                                 amplitude=amplitude, offset=offset, gains=given, progress=report)
+                                 amplitude=amplitude, offset=offset, gains=given, model=model, progress=report)
     else:
         from ..tuning.objective import DEFAULT_SCENARIOS
         from ..tuning.tune import DEFAULT_PLAUSIBLE_RIGS, MAX_ROBUST_RIGS, rig_set_note, tuning_rigs, tuning_scenarios
