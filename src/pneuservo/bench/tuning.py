@@ -1,4 +1,4 @@
-"""Benchmarks of ``pneuservo tune`` (issue 11): throughput, storage overheads, and what tuning buys.
+"""Benchmarks of ``pneuservo tune``: throughput, storage overheads, and what tuning buys (docs/tuning.md).
 
 Throughput (:func:`bench_tuning_throughput`, in every ``pneuservo bench``):
 
@@ -32,7 +32,7 @@ from typing import Any, Callable
 
 from .report import Measurement
 
-#: targets of issue 11: name → (target, ">=" or "<=")
+#: the tuning targets (docs/tuning.md, docs/performance.md): name → (target, ">=" or "<=")
 TUNING_TARGETS = {"tuning_trials_per_minute": (60.0, ">="), "tuning_default_rig_cost_ratio": (1.0, "<="),
                   "tuning_sampled_rigs_won": (8.0, ">="), "tuning_robust_median_ratio": (1.0, "<="),
                   "tuning_robust_p90_ratio": (1.0, "<=")}

@@ -17,7 +17,7 @@ from ..plant.rig_params import RigParams, default_rig
 
 __all__ = ["bench_identify", "benchmark_rig", "WALL_TARGET", "LOG_SECONDS"]
 
-#: target of the full benchmark: identification from 60 s of logs, s (issue: under 2 minutes)
+#: target of the full benchmark: identification from 60 s of logs in under 2 minutes, s (docs/identify.md)
 WALL_TARGET = 120.0
 #: seconds of logs in the full benchmark (quick: one short blocked-rod and one short free-rod log)
 LOG_SECONDS = 60.0

@@ -42,7 +42,7 @@ from .io import Capabilities, IOBackend, Sample
 
 __all__ = ["bench_realtime", "TARGETS", "start_hil_server", "short_learning", "hil_tracking"]
 
-#: issue 10's targets on this machine: name → (target, unit, direction)
+#: the real-time runtime's targets (docs/realtime.md, docs/performance.md): name → (target, unit, direction)
 TARGETS = {
     "rt_loop_overhead": (10.0, "µs", "<="),
     "rt_lateness_p99_sleep_spin_rt": (100.0, "µs", "<="),
