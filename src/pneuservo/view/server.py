@@ -47,7 +47,7 @@ from .cpus import CpuKeeper
 from .feed import FeedHub
 from .replay import LogData, LogError, LogTooLarge, list_logs, load_log, load_log_bytes, resolve_in
 
-__all__ = ["ViewOptions", "ViewServer", "bind_http", "bind_feed", "is_loopback", "allowed_hosts", "STATIC",
+__all__ = ["ViewOptions", "ViewServer", "bind_http", "bind_feed", "is_loopback", "allowed_hosts", "peer_uid", "STATIC",
            "DEFAULT_PORT", "DEFAULT_FEED_PORT", "MAX_UPLOAD", "MAX_LOG_MB", "MAX_HELD_MB", "TOKEN_HEADER"]
 
 STATIC = Path(__file__).resolve().parent / "static"
@@ -189,8 +189,29 @@ def _printable(text: str, limit: int = 200) -> str:
     return "".join(c if c.isprintable() else "?" for c in text[:limit])
 
 
+def peer_uid(client: tuple[str, int], server_port: int) -> int | None:
+    """The user id of the local process at the other end of a loopback TCP connection from ``client`` to this view's
+    ``server_port``, from the kernel's socket table (``/proc/net/tcp``, ``tcp6``); None when not found (not Linux,
+    not loopback)."""
+    want_local, want_remote = f":{client[1]:04X}", f":{server_port:04X}"
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            with open(table) as fh:
+                next(fh, None)
+                for line in fh:
+                    f = line.split()
+                    if len(f) > 7 and f[1].endswith(want_local) and f[2].endswith(want_remote) and f[3] == "01":
+                        return int(f[7])
+        except (OSError, ValueError):
+            continue
+    return None
+
+
 class _Guard:
     """ASGI middleware in front of every route: Host, Origin and Sec-Fetch-Site checks; no traceback ever.
+
+    Served on loopback, a connection from a process of another user of this machine is refused
+    too (the kernel's socket table names the user at the other end: :func:`peer_uid`).
 
     A refused request is a 403 with one JSON line (a refused WebSocket is closed before it is
     accepted: the browser sees a failed handshake), said on the terminal at most every
@@ -205,6 +226,11 @@ class _Guard:
 
     def refusal(self, scope) -> str:
         """Why this request is refused ("" when it is not)."""
+        client, here = scope.get("client"), scope.get("server")
+        if client and here and is_loopback(str(client[0])) and is_loopback(self.server.options.bind):
+            uid = peer_uid((str(client[0]), int(client[1])), int(here[1]))
+            if uid is not None and hasattr(os, "geteuid") and uid != os.geteuid():
+                return f"a process of another user (uid {uid}) of this machine"
         hosts = self.server.allowed_hosts()
         host = (_header(scope, b"host") or "").strip().lower()
         if host not in hosts:

@@ -39,7 +39,11 @@ class Series:
 
 @dataclass(frozen=True)
 class Chart:
-    """One chart: its title, display unit and the factor from the series' SI unit to it."""
+    """One chart: its title, display unit and the factor from the series' SI unit to it.
+
+    ``refs``: reference lines ``(value in SI units, label)`` the chart always shows; ``log``: a
+    logarithmic value axis (a rare long period must not flatten the usual ones).
+    """
 
     id: str
     title: str
@@ -47,6 +51,8 @@ class Chart:
     scale: float
     series: tuple[Series, ...]
     small: bool = False
+    refs: tuple[tuple[float, str], ...] = ()
+    log: bool = False
 
 
 _BLUE, _ORANGE, _GREEN, _RED, _PURPLE, _GREY = "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#555555"
@@ -64,7 +70,8 @@ CHARTS: tuple[Chart, ...] = (
     Chart("net_force", "Net force", "N", 1.0,
           (Series("F", "F", _PURPLE), Series("F_ref", "F_d (reference)", _GREY, (6, 4)))),
     Chart("valves", "Valve commands", "V", 1.0,
-          (Series("u1", "u1 (valve 1)", _BLUE), Series("u2", "u2 (valve 2)", _ORANGE))),
+          (Series("u1", "u1 (valve 1)", _BLUE), Series("u2", "u2 (valve 2)", _ORANGE)),
+          refs=((5.0, "5 V: valve centred (the safe state)"),)),
     Chart("deadband1", "Deadband estimates, valve 1", "V", 1.0,
           (Series("d_n1", "d_n1", _BLUE), Series("d_p1", "d_p1", _ORANGE), Series("b0_1", "b0_1", _GREEN))),
     Chart("deadband2", "Deadband estimates, valve 2", "V", 1.0,
@@ -73,8 +80,8 @@ CHARTS: tuple[Chart, ...] = (
     Chart("theta_c", "Θ: c", "N·s/m", 1.0, (Series("theta_c", "c", _ORANGE),), small=True),
     Chart("theta_k", "Θ: k", "N/m", 1.0, (Series("theta_k", "k", _GREEN),), small=True),
     Chart("theta_eta", "Θ: η", "N", 1.0, (Series("theta_eta", "η", _PURPLE),), small=True),
-    Chart("timing", "Loop timing", "µs", 1e6,
-          (Series("late", "wake-up lateness", _RED), Series("step_time", "step time", _GREEN))),
+    Chart("timing", "Loop timing (log scale)", "µs", 1e6,
+          (Series("late", "wake-up lateness", _RED), Series("step_time", "step time", _GREEN)), log=True),
 )
 
 #: the signals copied as they are when a source has them (controller estimates and loop timing)

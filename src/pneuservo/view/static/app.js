@@ -81,7 +81,51 @@
 
   function chartWidth(el) { return Math.max(200, el.clientWidth - 10); }
 
-  // sets: [{label, dash}] one per overlaid log ("" label for a single source)
+  // log B's colour for each of log A's (distinct hues: an overlay is told apart by colour and by dash)
+  const B_COLORS = { "#1f77b4": "#17becf", "#ff7f0e": "#8c564b", "#2ca02c": "#bcbd22", "#d62728": "#e377c2",
+    "#9467bd": "#7f7f7f", "#555555": "#111111" };
+  const B_DASH = (dash) => (dash && dash.length ? [2, 3] : [8, 4]);
+  const CHART_H = (spec) => (spec.small ? 150 : 195);
+
+  // the legend's swatch draws the line as the chart does: its colour and its dash pattern
+  function styleMarkers(u, looks) {
+    u.root.querySelectorAll(".u-legend .u-series").forEach((row, i) => {
+      const m = row.querySelector(".u-marker");
+      const look = looks[i];
+      if (!m || !look) return;
+      const [on, off] = look.dash && look.dash.length ? look.dash : [0, 0];
+      m.style.border = "none";
+      m.style.width = "24px";
+      m.style.height = "3px";
+      m.style.verticalAlign = "middle";
+      m.style.background = on ? `repeating-linear-gradient(90deg, ${look.color} 0 ${on}px, transparent ${on}px ${on + off}px)` : look.color;
+      m.dataset.dash = (look.dash || []).join(",");
+      m.dataset.color = look.color;
+    });
+  }
+
+  // reference lines (the valves' 5 V) drawn across the plot, labelled
+  function drawRefs(u, spec) {
+    const ctx = u.ctx;
+    for (const [value, label] of spec.refs || []) {
+      const y = u.valToPos(value * spec.scale, "y", true);
+      if (!Number.isFinite(y) || y < u.bbox.top || y > u.bbox.top + u.bbox.height) continue;
+      ctx.save();
+      ctx.strokeStyle = "#777";
+      ctx.lineWidth = devicePixelRatio;
+      ctx.setLineDash([4 * devicePixelRatio, 3 * devicePixelRatio]);
+      ctx.beginPath();
+      ctx.moveTo(u.bbox.left, y);
+      ctx.lineTo(u.bbox.left + u.bbox.width, y);
+      ctx.stroke();
+      ctx.fillStyle = "#555";
+      ctx.font = `${10 * devicePixelRatio}px system-ui, sans-serif`;
+      ctx.fillText(label, u.bbox.left + 6 * devicePixelRatio, y - 3 * devicePixelRatio);
+      ctx.restore();
+    }
+  }
+
+  // sets: [{label}] one per overlaid log ("" label for a single source)
   function buildCharts(layout, sets) {
     destroyCharts();
     V.layout = layout;
@@ -98,30 +142,43 @@
       el.appendChild(h);
       $("charts").appendChild(el);
       const series = [{ label: "t [s]", value: (u, v) => fmt(v) }];
+      const looks = [null];
       sets.forEach((set, j) => {
         for (const s of spec.series) {
-          const dash = j === 0 ? s.dash : (s.dash && s.dash.length ? [2, 3] : [8, 4]);
+          const color = j === 0 ? s.color : (B_COLORS[s.color] || s.color);
+          const dash = j === 0 ? (s.dash && s.dash.length ? s.dash : null) : B_DASH(s.dash);
           series.push({
             label: (set.label ? set.label + ": " : "") + s.label,
-            stroke: s.color, width: j === 0 ? 1.5 : 1.2, dash: dash && dash.length ? dash : undefined,
+            stroke: color, width: j === 0 ? 1.5 : 1.3, dash: dash || undefined,
             spanGaps: true, value: (u, v) => fmt(v),
-            alpha: j === 0 ? 1 : 0.85,
           });
+          looks.push({ color, dash });
         }
       });
+      const refs = (spec.refs || []).map((r) => r[0] * spec.scale);
+      const y = spec.log ? { distr: 3 } : {};
+      if (refs.length) { // the reference lines always in sight
+        y.range = (u, min, max) => {
+          const lo = Math.min(min === null ? refs[0] : min, ...refs), hi = Math.max(max === null ? refs[0] : max, ...refs);
+          return uPlot.rangeNum(lo, hi, 0.1, true);
+        };
+      }
       const opts = {
-        width: chartWidth(el), height: spec.small ? 130 : 170,
-        scales: { x: { time: false } },
+        width: chartWidth(el), height: CHART_H(spec),
+        scales: { x: { time: false }, y },
         series,
-        axes: [{ size: 30 }, { size: 56 }],
+        axes: [{ size: 34, label: "t [s]", labelSize: 16, labelGap: 0 },
+               { size: 58, label: spec.unit + (spec.log ? " (log)" : ""), labelSize: 16, labelGap: 0 }],
         legend: { live: true },
-        cursor: { sync: { key: "pneuservo", setSeries: false }, drag: { x: true, y: false } },
+        cursor: { y: false, sync: { key: "pneuservo", setSeries: false }, drag: { x: true, y: false } },
         hooks: {
           setScale: [(u, key) => { if (key === "x") syncScale(u); }],
           setCursor: [(u) => onCursor(u)],
+          draw: [(u) => drawRefs(u, spec)],
         },
       };
       const u = new uPlot(opts, emptyData(series.length), el);
+      styleMarkers(u, looks);
       const chart = { spec, u, el, sets: sets.length, visible: true, stale: false };
       V.charts.push(chart);
       visibility.observe(el);
@@ -140,11 +197,14 @@
   }
 
   function resizeCharts() {
-    for (const c of V.charts) c.u.setSize({ width: chartWidth(c.el), height: c.spec.small ? 130 : 170 });
+    for (const c of V.charts) c.u.setSize({ width: chartWidth(c.el), height: CHART_H(c.spec) });
   }
   window.addEventListener("resize", resizeCharts);
 
   const scaled = (arr, k) => Array.from(arr, (v) => (v === null || !Number.isFinite(v) ? null : v * k));
+  // what a chart plots of a series: scaled to its unit; on a log axis, a value of zero or less is not drawn
+  const plotted = (spec, arr) => (spec.log ? Array.from(arr, (v) => (v === null || !Number.isFinite(v) || v <= 0 ? null : v * spec.scale))
+    : scaled(arr, spec.scale));
 
   // ------------------------------------------------------------------ values at the cursor
   function onCursor(u) {
@@ -153,6 +213,10 @@
     if (idx === null || idx === undefined) return;
     const t = u.data[0][idx];
     if (t === undefined || t === null) return;
+    if (V.mode === "replay") { // the slider follows the cursor (and a zoom): one time for both
+      $("scrub").value = String(t);
+      $("scrub-time").textContent = `${Number(t).toFixed(3)} s`;
+    }
     showValuesAt(t);
   }
 
@@ -171,8 +235,21 @@
     tr.appendChild(td);
   }
 
+  // a source's sample at t; none before its first sample or after its last (a shorter log B ends where it ends)
+  function sampleAt(src, t) {
+    const ts = src.cols.t;
+    if (!ts || !ts.length) return -1;
+    const step = src.step || 0;
+    if (t < ts[0] - step || t > ts[ts.length - 1] + step) return -1;
+    return bisect(ts, t);
+  }
+
   function setValue(td, src, key, scale, t) {
-    if (src && src.cols[key]) {
+    if (src && src.cols[key] && V.mode === "replay" && sampleAt(src, t) < 0) {
+      td.textContent = "—";
+      td.dataset.raw = "";
+      td.dataset.index = "-1";
+    } else if (src && src.cols[key]) {
       const i = bisect(src.cols.t, t);
       const raw = i >= 0 ? src.cols[key][i] : NaN;
       td.dataset.raw = raw === null ? "NaN" : String(raw);
@@ -342,7 +419,7 @@
       if (!c.visible) { c.stale = true; continue; }
       c.stale = false;
       const cols = [(d.t || []).slice()]; // a copy: uPlot keeps the arrays it is given, d.t keeps growing
-      for (const s of c.spec.series) cols.push(scaled(d[s.key] || [], c.spec.scale));
+      for (const s of c.spec.series) cols.push(plotted(c.spec, d[s.key] || []));
       c.u.setData(cols);
     }
     const t = d.t || [];
@@ -488,7 +565,9 @@
     const all = new Float64Array(buf);
     const cols = {};
     meta.keys.forEach((k, j) => { cols[k] = all.subarray(j * meta.n, (j + 1) * meta.n); });
-    return { meta, cols };
+    // half a sample's period either side of the log counts as in it (the slider's step is A's period)
+    const period = (meta.info && meta.info.period ? meta.info.period : 1e-3) * (meta.stride || 1);
+    return { meta, cols, step: 0.5 * period };
   }
 
   function mergeLayouts(a, b) {
@@ -510,7 +589,7 @@
     $("placeholder") && $("placeholder").remove();
     buildCharts(layout, sets);
     for (const c of V.charts) {
-      const table = (src) => [src.cols.t, ...c.spec.series.map((s) => (src.cols[s.key] ? scaled(src.cols[s.key], c.spec.scale) : new Array(src.cols.t.length).fill(null)))];
+      const table = (src) => [src.cols.t, ...c.spec.series.map((s) => (src.cols[s.key] ? plotted(c.spec, src.cols[s.key]) : new Array(src.cols.t.length).fill(null)))];
       const data = b ? uPlot.join([table(a), table(b)]) : table(a);
       c.u.setData(data);
     }
@@ -522,6 +601,8 @@
     scrub.step = String(a.meta.info.period ? a.meta.info.period * a.meta.stride : "any");
     scrub.value = String(t0);
     scrub.disabled = false;
+    V.replay.range = [t0, t1];
+    $("reset-zoom").disabled = false;
     scrubTo(t0);
     const links = $("downloads");
     links.innerHTML = "";
@@ -554,6 +635,11 @@
 
   function scrubTo(t) {
     $("scrub-time").textContent = `${Number(t).toFixed(3)} s`;
+    const first = V.charts[0] && V.charts[0].u;
+    if (first && first.scales.x.min !== null) { // zoomed in: the window follows the slider, cursor and slider agree
+      const { min, max } = first.scales.x;
+      if (t < min || t > max) first.setScale("x", { min: t - (max - min) / 2, max: t + (max - min) / 2 });
+    }
     for (const c of V.charts) {
       const left = c.u.valToPos(t, "x");
       if (Number.isFinite(left)) {
@@ -566,6 +652,13 @@
   }
 
   $("scrub").addEventListener("input", (e) => scrubTo(Number(e.target.value)));
+  function resetZoom() {
+    const r = V.replay.range;
+    if (!r || !V.charts.length) return;
+    V.charts[0].u.setScale("x", { min: r[0], max: r[1] }); // the others follow (syncScale)
+    scrubTo(Number($("scrub").value));
+  }
+  $("reset-zoom").addEventListener("click", resetZoom);
   $("refresh").addEventListener("click", listLogs);
   $("open").addEventListener("click", async () => {
     notice("", "info");
