@@ -9,12 +9,13 @@ from __future__ import annotations
 import dataclasses
 import os
 import signal
+import subprocess
 import time
 
 import numpy as np
 import pytest
 
-from pneuservo.rt.config import UdpIo
+from pneuservo.rt.config import TimingConfig, TimingStrategy, UdpIo, UdpMode
 from pneuservo.rt.safety import EXIT_FAILURE, EXIT_SAFE_STATE, TripReason
 from pneuservo.rt.session import run_on_rig
 from pneuservo.sim.run import run_scenario
@@ -73,21 +74,40 @@ def test_fault_sends_both_valves_to_5V(lockstep_server, tmp_path, rule, reason, 
     check_log(report, safe_after=trip.index if rows_after else None)
 
 
-def test_server_crash_mid_run(lockstep_server, tmp_path):
-    """The plant server dies (no goodbye) at sample 300: the next exchange finds it gone."""
-    proc, port = start_server("--mode", "lockstep", "--test-hooks")
+def free_io(port, faults=(), **safety):
+    """A udp-backend configuration for a free-running server (its packets pace the loop)."""
+    io = udp_io(port, faults=faults, **safety)
+    return dataclasses.replace(io, udp=dataclasses.replace(io.udp, mode=UdpMode.FREE),
+                               timing=TimingConfig(strategy=TimingStrategy.AUTO))
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "free"])
+def test_server_crash_mid_run_is_one_error(tmp_path, mode):
+    """The plant server dies (no goodbye) at sample 300: whichever exchange finds it gone, the run ends the same
+    way: a backend error saying so, exit code 1, the 5 V command in the last row, the safe state unconfirmed."""
+    proc, port = start_server("--mode", mode, "--test-hooks", *(["--watchdog", "500"] if mode == "free" else []))
     try:
-        report = run_fault(port, tmp_path, f"crash@{FAULT_AT}")
-        proc.wait(10)
+        rule = f"crash@{FAULT_AT}"
+        io = udp_io(port, faults=(rule,)) if mode == "lockstep" else free_io(  # free: this VM may miss periods
+            port, (rule,), max_consecutive_misses=1000, max_miss_fraction=1.0)
+        report = run_on_rig(short_position(), io, out_dir=tmp_path, install_signals=False)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"the run ended before the server crashed: {report.message}")
         assert proc.returncode == 3  # the fault's os._exit: a crash, not a clean end
     finally:
         stop_server(proc)
     trip = report.outcome.trip
-    assert trip.reason in (TripReason.BACKEND_ERROR, TripReason.CONSECUTIVE_MISSES)
+    assert trip is not None and trip.reason is TripReason.BACKEND_ERROR, report.message
+    assert f"the HIL plant server at 127.0.0.1:{port} is gone" in report.message
+    assert report.exit_code == EXIT_FAILURE
     assert FAULT_AT - 1 <= trip.index <= FAULT_AT + 3
-    assert report.exit_code in (EXIT_FAILURE, EXIT_SAFE_STATE)
-    assert report.outcome.safe_calls >= 1  # 5 V was sent (to whatever is left of the plant)
+    assert not report.outcome.safe_confirmed and "not confirmed" in report.message
     check_log(report)
+    last = report.result
+    assert last["u1_cmd"][-1] == last["u2_cmd"][-1] == 5.0 and last["safe"][-1] == 1.0
+    assert np.isnan(last["x_meas"][-1])  # the 5 V command of a period whose read failed
 
 
 def test_server_killed_during_a_real_time_run(tmp_path):
@@ -223,3 +243,136 @@ def test_a_malformed_ack_is_dropped_and_named(reply):
     finally:
         server.close()
         thread.join(5.0)
+
+
+def test_a_silent_server_leaves_the_5V_command_in_the_log(lockstep_server, tmp_path):
+    """The server stops answering: the run trips on missed periods and its last row is the 5 V command it sent."""
+    port, _ = lockstep_server
+    report = run_fault(port, tmp_path, f"silent@{FAULT_AT}:0")
+    trip = report.outcome.trip
+    assert trip.reason is TripReason.CONSECUTIVE_MISSES
+    check_log(report)
+    r = report.result
+    k = np.round(r.t / 1e-3)
+    assert k[-1] >= trip.index and np.isnan(r["x_meas"][-1])
+    assert r["u1_cmd"][-1] == r["u2_cmd"][-1] == 5.0 and r["safe"][-1] == 1.0
+
+
+@pytest.mark.parametrize("delayed", [1, 2])
+def test_a_late_answer_and_its_retransmission_are_not_duplicates(lockstep_server, delayed):
+    """A late answer makes the client resend; the server answers the resend too. The second copy of the sample
+    (the late original, or the flagged answer to the resend when the original came first) is the answer the client
+    asked for: three such within a second used to trip the run as duplicates."""
+    port, _ = lockstep_server
+    rules = tuple(f"delay@{start}:{delayed}:0.06" for start in (100, 150, 200))  # timeout 50 ms: one resend each
+    report = run_on_rig(short_position(3.0), udp_io(port, faults=rules), install_signals=False)
+    stats = report.outcome.backend_stats
+    assert report.exit_code == 0 and report.outcome.completed, report.message
+    assert stats["duplicates"] == 0 and stats["out_of_order"] == 0
+    assert stats["late_answers"] == 3 and stats["retransmissions"] == 3
+    assert report.outcome.link_faults == 0
+
+
+def test_packets_discarded_by_a_read_that_times_out_count(lockstep_server):
+    """Sample 300 comes twice, then the answer to the next command is lost: the read that discards the copy and
+    times out still reports it (twice in the run: two link faults, below the trip's three)."""
+    port, _ = lockstep_server
+    rules = ("duplicate@300:1", "drop@301:1", "duplicate@600:1", "drop@601:1")
+    report = run_on_rig(short_position(), udp_io(port, faults=rules), install_signals=False)
+    assert report.exit_code == 0 and report.outcome.completed, report.message
+    assert report.outcome.backend_stats["duplicates"] == 2
+    assert report.outcome.link_faults == 2 and report.outcome.timeouts == 2
+    assert report.result["anomalies"][-1] == 2
+
+
+def test_three_packets_discarded_by_timed_out_reads_trip(lockstep_server):
+    port, _ = lockstep_server
+    rules = tuple(r for start in (300, 400, 500) for r in (f"duplicate@{start}:1", f"drop@{start + 1}:1"))
+    report = run_on_rig(short_position(), udp_io(port, faults=rules), install_signals=False)
+    assert report.outcome.trip is not None and report.outcome.trip.reason is TripReason.LINK_FAULT
+    assert 500 <= report.outcome.trip.index <= 505 and report.exit_code == EXIT_SAFE_STATE  # (periods, misses too)
+
+
+class _RecordingProxy:
+    """A UDP relay between the client and a plant server that keeps every command the client sends."""
+
+    def __init__(self, server_port: int):
+        import socket
+        import threading
+
+        self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.front.bind(("127.0.0.1", 0))
+        self.port = self.front.getsockname()[1]
+        self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.back.connect(("127.0.0.1", server_port))
+        self.commands: list[tuple] = []
+        self.running = True
+        self.thread = threading.Thread(target=self._relay, daemon=True)
+        self.thread.start()
+
+    def _relay(self) -> None:
+        import select
+
+        from pneuservo.rt import protocol as pr
+
+        client = None
+        while self.running:
+            for sock in select.select([self.front, self.back], [], [], 0.05)[0]:
+                try:
+                    data, addr = sock.recvfrom(pr.MAX_DATAGRAM)
+                except OSError:
+                    continue
+                if sock is self.front:
+                    client = addr
+                    if pr.packet_type(data, len(data)) == pr.CMD:
+                        self.commands.append(pr.CMD_STRUCT.unpack(data)[3:])  # seq, flags, t_send, u1, u2
+                    self.back.send(data)
+                elif client is not None:
+                    self.front.sendto(data, client)
+
+    def close(self) -> None:
+        self.running = False
+        self.thread.join(5.0)
+        self.front.close()
+        self.back.close()
+
+
+def test_every_command_from_the_trip_on_carries_SAFE(lockstep_server):
+    """A NaN at sample 300 trips at once: the command answering sample 300 and every later one (the 50 ms of
+    post-fault commands, then the final ones) carry the SAFE flag with 5 V, so the plant knows from the first."""
+    from pneuservo.rt import protocol as pr
+
+    port, _ = lockstep_server
+    proxy = _RecordingProxy(port)
+    try:
+        report = run_on_rig(short_position(), udp_io(proxy.port, faults=(f"nan@{FAULT_AT}:1",)), install_signals=False)
+    finally:
+        proxy.close()
+    assert report.outcome.trip.reason is TripReason.SENSOR_INVALID and report.outcome.trip.index == FAULT_AT
+    before = [c for c in proxy.commands if c[0] < FAULT_AT]
+    after = [c for c in proxy.commands if c[0] >= FAULT_AT]
+    assert len(after) >= 50  # the post-fault time at 1 ms
+    assert all(flags & pr.CMD_SAFE and u1 == u2 == 5.0 for _, flags, _, u1, u2 in after), after[:3]
+    assert not any(flags & pr.CMD_SAFE for _, flags, *_ in before)
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "free"])
+def test_a_drop_rule_drops_that_many_packets_in_both_modes(tmp_path, mode):
+    """drop@100:5 is five packets whatever the mode: in lockstep sample 100's answer and four retransmissions,
+    then the fifth retransmission gets through and the run goes on (it used to drop every one)."""
+    proc, port = start_server("--mode", mode, "--test-hooks", "--no-feed", *(["--watchdog", "500"] if mode == "free"
+                                                                                else []), log_dir=tmp_path)
+    try:
+        relaxed = {"max_consecutive_misses": 10, "max_miss_fraction": 0.5}
+        io = udp_io(port, faults=("drop@100:5",), **relaxed) if mode == "lockstep" else free_io(
+            port, ("drop@100:5",), **relaxed)
+        report = run_on_rig(short_position(0.5), io, install_signals=False)
+        deadline = time.monotonic() + 10
+        while not list(tmp_path.glob("session-*.json")) and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        stop_server(proc)
+    assert last_session(tmp_path)["faults_applied"]["drop"] == 5
+    if mode == "lockstep":
+        assert report.exit_code == 0 and report.outcome.completed, report.message
+        assert report.outcome.timeouts == 5

@@ -234,3 +234,33 @@ def test_comedi_missing_device(monkeypatch):
     report = run(comedi_io(device="/dev/comedi9"))
     assert report.outcome.trip.reason is TripReason.BACKEND_ERROR
     assert "cannot open /dev/comedi9" in report.message and report.outcome.samples == 0
+
+
+def test_a_failed_safe_state_write_ends_the_run_unconfirmed(monkeypatch, capsys, tmp_path):
+    # the card refuses the plain 5 V writes of safe() (the run's own writes go through instruction lists):
+    # the run completes its samples, yet it must not end as if the valves were confirmed at 5 V
+    modules, calls, card = fakes.fake_comedi(fakes.sensor_volts(N))
+
+    def refuse(*args):
+        raise OSError("comedi_data_write: Input/output error")
+
+    monkeypatch.setattr(modules["comedi.comedi"], "comedi_data_write", refuse)
+    install(monkeypatch, modules)
+    report = run_on_rig(short_position(N * 1e-3), comedi_io(), out_dir=tmp_path, install_signals=False)
+    err = capsys.readouterr().err
+    assert "comedi backend: writing 5 V to both valves (the valves may not be at 5 V) failed" in err
+    assert report.outcome.completed and not report.outcome.safe_confirmed
+    assert report.exit_code == 1 and "the 5 V safe state is not confirmed" in report.message
+    assert report.summary["safe_confirmed"] is False and report.summary["safe_failures"]
+    assert report.result.metadata["rt"]["safe_confirmed"] is False
+    from pneuservo.sim.result import load_result
+
+    saved = load_result(next(p for p in report.files if p.suffix == ".parquet"))
+    assert saved.metadata["rt"]["safe_confirmed"] is False
+
+
+def test_a_run_whose_safe_state_went_out_is_confirmed(monkeypatch):
+    modules, calls, card = fakes.fake_comedi(fakes.sensor_volts(N))
+    install(monkeypatch, modules)
+    report = run(comedi_io())
+    assert report.exit_code == 0 and report.outcome.safe_confirmed and report.summary["safe_confirmed"] is True

@@ -7,11 +7,11 @@ server then sends the measurement of sample 0 unprompted.
 * **lockstep**: :meth:`~UdpBackend.read` waits up to ``[io.udp] timeout`` for the answer to
   the last command (the next sample). No answer is a missed period: the command is sent
   again (the server answers a repeated command with the same measurement, flagged
-  retransmitted), and the loop's miss rules decide when to give up. A late answer to a
-  resent command (the retransmitted flag, the sample already in hand) is the answer the
-  client asked for: dropped without counting. Any other packet older than the one expected
-  is discarded and reported as an anomaly (duplicate or out of order), also when the read
-  then times out.
+  retransmitted), and the loop's miss rules decide when to give up. The second copy of the
+  answer to a resent command (the late original, or the flagged answer to the resend),
+  whenever it arrives, is the answer the client asked for: dropped without counting, one per
+  resend. Any other packet older than the one expected is discarded and reported as an
+  anomaly (duplicate or out of order), also when the read then times out.
 * **free-running**: the server's clock paces the loop (``caps.paces``): a read waits for the
   next measurement, takes the newest if several queued, and reports index gaps; on a
   timeout the last command is sent again (the server takes it as a sign of life only).
@@ -43,13 +43,10 @@ from ..io import (
     RunContext,
     Sample,
     SampleMissed,
-    StatusFlag,
     report_safe_failure,
 )
 
 __all__ = ["UdpBackend"]
-
-RETRANSMITTED = StatusFlag.RETRANSMITTED
 
 
 class UdpBackend(IOBackend):
@@ -215,9 +212,9 @@ class UdpBackend(IOBackend):
             (_, _, _, seq, flags, t_echo, _t_plant, x, p1, p2, t0, t1, t2, t3, t4, t5, _f, _ps,
              a1, a2, a3, a4) = meas.unpack_from(rx)
             if seq < expected:
-                if (flags & RETRANSMITTED and seq == self._last_index and seq == self._resent_seq + 1
-                        and self._resent_unanswered > 0):
-                    # the answer to a command this client resent, after the first answer arrived late: expected
+                if seq == self._resent_seq + 1 and self._resent_unanswered > 0:
+                    # a second copy of the answer to a command this client resent (the late original, or the
+                    # server's flagged answer to the resend): the one the client asked for, one per resend
                     self._resent_unanswered -= 1
                     self.counts["late_answers"] += 1
                     continue
@@ -228,8 +225,6 @@ class UdpBackend(IOBackend):
             if not self.free and seq != expected:
                 self._anomaly("out_of_order", f"sample {seq} while {expected} was expected")
                 continue
-            if seq == self._resent_seq + 1 and self._resent_unanswered > 0 and flags & RETRANSMITTED:
-                self._resent_unanswered -= 1  # this answer is one of the resends' own
             got = True
             self.counts["received"] += 1
             if t_echo:
