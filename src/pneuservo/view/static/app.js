@@ -119,6 +119,8 @@
       ctx.lineTo(u.bbox.left + u.bbox.width, y);
       ctx.stroke();
       ctx.fillStyle = "#555";
+      ctx.textAlign = "left"; // uPlot leaves its axes' alignment on the context
+      ctx.textBaseline = "bottom";
       ctx.font = `${10 * devicePixelRatio}px system-ui, sans-serif`;
       ctx.fillText(label, u.bbox.left + 6 * devicePixelRatio, y - 3 * devicePixelRatio);
       ctx.restore();
