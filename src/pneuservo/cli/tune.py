@@ -96,7 +96,9 @@ def tune(
             raise ParameterError("--plausible draws simulated rigs from a fit; with --io each trial runs on the real rig")
         trials = whole_number("--trials", trials, 1, MAX_TRIALS)
         population = whole_number("--population", population, 1, 1024)
-        seed = whole_number("--seed", seed, 0)
+        from ..tuning.study import MAX_SEED
+
+        seed = whole_number("--seed", seed, 0, MAX_SEED)
         robust_seed = whole_number("--robust-seed", robust_seed, 0)
         percentile = number("--percentile", percentile, 0.0, 100.0, "", lo_open=True)
         if workers is not None:
@@ -120,10 +122,17 @@ def tune(
         for name in OUTPUT_FILES:
             check_writable(out / name, force)
         store = storage if storage is not None else str(out / "study.log")
-        if storage is not None:  # an unreachable database or a bad journal path fails here, before anything is written
-            from ..tuning.study import check_storage
+        from ..tuning.study import check_journal, check_scheduler, check_storage, remove_unused_journal
 
+        # an unreachable database or scheduler, a bad journal path or a file that is not a journal fail
+        # here, before anything is written
+        if storage is not None:
             check_storage(store)
+        else:
+            check_journal(store)
+        if scheduler:
+            check_scheduler(scheduler)
+        new_journal = "://" not in store and not Path(store).exists()
         cfg = StudyConfig(name=study or f"pneuservo-{controller.value}", storage=store, trials=trials,
                           population=population, sampler=sampler.value, seed=seed, workers=workers,
                           backend=backend.value, scheduler=scheduler)
@@ -133,6 +142,8 @@ def tune(
                           plausible=plausible, no_plausible=no_plausible, amplitude=amplitude, offset=offset,
                           gains=gains)
         except ParameterError:
+            if new_journal:
+                remove_unused_journal(store)  # a study refused before its first trial leaves no journal
             if made_out and out.is_dir() and not any(out.iterdir()):
                 out.rmdir()  # a refused study (e.g. another objective's in --storage) leaves nothing behind
             raise

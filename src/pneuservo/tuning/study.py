@@ -33,10 +33,18 @@ from ..params import ParameterError
 from .objective import Objective, tuning_metrics
 from .space import Dimension, values_to_overrides
 
-__all__ = ["StudyConfig", "StudyOutcome", "open_storage", "check_storage", "make_sampler", "run_study", "SAMPLERS",
-           "objective_fingerprint"]
+__all__ = ["StudyConfig", "StudyOutcome", "open_storage", "check_storage", "check_journal", "check_scheduler",
+           "remove_unused_journal", "make_sampler", "run_study", "SAMPLERS", "objective_fingerprint", "MAX_SEED"]
 
 SAMPLERS = ("tpe", "cmaes")
+#: the largest sampler seed (NumPy's legacy generator, which Optuna's samplers seed, takes 32 bits)
+MAX_SEED = 2**32 - 1
+#: the longest line a journal file may hold, bytes (a trial's record is a few kB; a file without
+#: line breaks, a device or an image is refused before it fills the memory)
+MAX_JOURNAL_LINE = 64 * 2**20
+#: a trial asked but never given its owner (its process killed between the two journal records)
+#: is taken as abandoned once it has run this long, s
+OWNERLESS_GRACE = 5.0
 
 
 @dataclass(frozen=True)
@@ -63,8 +71,8 @@ class StudyConfig:
             raise ParameterError(f"--population {self.population!r}: must be a whole number in [1, 1024]")
         if self.sampler not in SAMPLERS:
             raise ParameterError(f"--sampler {self.sampler!r}: allowed values are {', '.join(SAMPLERS)}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ParameterError(f"--seed {self.seed!r}: must be a whole number ≥ 0")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed <= MAX_SEED:
+            raise ParameterError(f"--seed {self.seed!r}: must be a whole number in [0, {MAX_SEED}]")
 
 
 @dataclass
@@ -127,15 +135,106 @@ def open_storage(spec: str | None) -> Any:
         raise ParameterError(f"--storage {spec}: is a folder; give a journal file name (e.g. {spec}/study.log)")
     if not os.path.isdir(folder):
         raise ParameterError(f"--storage {spec}: the folder {folder} does not exist")
+    check_journal(spec)
     try:
-        return JournalStorage(JournalFileBackend(path))
+        return JournalStorage(JournalFileBackend(path, lock_obj=_OwnedLock(path)))
     except OSError as exc:
         raise ParameterError(f"--storage {spec}: cannot write the journal ({exc.strerror})") from None
 
 
+class _OwnedLock:
+    """The journal's lock file (``FILE.lock``, the name Optuna's own locks use, so both exclude each other),
+    holding ``host:pid`` of its holder: a lock left by a process that no longer runs on this host (a
+    ``kill -9`` while it appended) is broken at once instead of after Optuna's 30 s grace period. A lock
+    whose holder is unknown (Optuna's symbolic link, another host's) is broken after that grace period,
+    as Optuna does."""
+
+    GRACE = 30.0
+
+    def __init__(self, path: str) -> None:
+        self._lock_file = path + ".lock"
+
+    def acquire(self) -> bool:
+        import uuid
+
+        from ..files import TEMP_SUFFIX, remove_stale_temporaries
+
+        folder, name = os.path.split(self._lock_file)
+        remove_stale_temporaries(self._lock_file)
+        sleep, seen_mtime, since = 0.001, None, time.monotonic()
+        while True:
+            tmp = os.path.join(folder, f".{name}.{os.getpid()}.{uuid.uuid4().hex[:8]}{TEMP_SUFFIX}")
+            with open(tmp, "w") as fh:
+                fh.write(_owner())
+            try:
+                os.link(tmp, self._lock_file)  # atomic: the lock appears with its owner written
+                return True
+            except FileExistsError:
+                pass
+            finally:
+                os.unlink(tmp)
+            holder = self._holder()
+            if holder is not None and not _alive(holder):
+                self._break(holder)
+                continue
+            try:
+                mtime = os.lstat(self._lock_file).st_mtime
+            except OSError:
+                continue
+            if mtime != seen_mtime:
+                seen_mtime, since = mtime, time.monotonic()
+            elif time.monotonic() - since > self.GRACE:
+                self._break(holder)
+                continue
+            time.sleep(sleep)
+            sleep = min(2 * sleep, 0.5)
+
+    def _holder(self) -> str | None:
+        """``host:pid`` written in the lock, or None (a symbolic link, empty or unreadable)."""
+        if os.path.islink(self._lock_file):
+            return None
+        try:
+            with open(self._lock_file) as fh:
+                text = fh.read(300).strip()
+        except OSError:
+            return None
+        return text if ":" in text else None
+
+    def _break(self, holder: str | None) -> None:
+        """Move the lock of ``holder`` away; put it back if another process took the lock meanwhile."""
+        import uuid
+
+        aside = f"{self._lock_file}.{uuid.uuid4().hex[:8]}.broken"
+        try:
+            os.rename(self._lock_file, aside)
+        except OSError:
+            return
+        now = None
+        if not os.path.islink(aside):
+            try:
+                with open(aside) as fh:
+                    now = fh.read(300).strip() or None
+            except OSError:
+                pass
+        if now != holder:  # not the lock we judged: give it back
+            try:
+                os.link(aside, self._lock_file, follow_symlinks=False)
+            except OSError:
+                pass
+        os.unlink(aside)
+
+    def release(self) -> None:
+        import uuid
+
+        aside = f"{self._lock_file}.{uuid.uuid4().hex[:8]}.release"
+        os.rename(self._lock_file, aside)
+        os.unlink(aside)
+
+
 def check_storage(spec: str) -> None:
     """Fail now, writing nothing, if ``spec`` cannot hold a study: the database is reachable (it is
-    opened), or the journal's folder exists and the path is not a folder."""
+    opened), or the journal's folder exists, the path is not a folder and an existing file is an
+    Optuna journal (:func:`check_journal`, read only)."""
     if "://" in spec:
         open_storage(spec)
         return
@@ -144,6 +243,126 @@ def check_storage(spec: str) -> None:
         raise ParameterError(f"--storage {spec}: is a folder; give a journal file name (e.g. {spec}/study.log)")
     if not os.path.isdir(os.path.dirname(path)):
         raise ParameterError(f"--storage {spec}: the folder {os.path.dirname(path)} does not exist")
+    check_journal(spec)
+
+
+def check_journal(spec: str) -> None:
+    """Fail, reading only, unless the file ``spec`` is absent, empty or an Optuna journal: a regular
+    file (not a FIFO or device), every line a complete JSON record with an ``op_code`` and a
+    ``worker_id``, the first one creating a study. Optuna appends to the file it opens; a file that is
+    anything else (a TOML file, an image, a journal whose last line was cut short) is never touched.
+    """
+    import json
+    import stat
+
+    try:
+        st = os.stat(spec)
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise ParameterError(f"--storage {spec}: cannot read it ({exc.strerror})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ParameterError(f"--storage {spec}: is a folder; give a journal file name (e.g. {spec}/study.log)")
+    if not stat.S_ISREG(st.st_mode):
+        raise ParameterError(f"--storage {spec}: is not a regular file (a device, FIFO or socket); give a journal "
+                             "file name")
+    if not os.access(spec, os.R_OK | os.W_OK):
+        raise ParameterError(f"--storage {spec}: the journal cannot be read and written (permissions)")
+    not_journal = ("is not an Optuna journal ({why}); give the study.log of a pneuservo tune run, or a new file "
+                   "name (nothing was written to it)")
+    try:
+        with open(spec, "rb") as fh:
+            number = 0
+            while True:
+                line = fh.readline(MAX_JOURNAL_LINE + 1)
+                if not line:
+                    return
+                number += 1
+                if len(line) > MAX_JOURNAL_LINE:
+                    raise ParameterError(f"--storage {spec}: " + not_journal.format(
+                        why=f"line {number} is longer than {MAX_JOURNAL_LINE // 2**20} MiB"))
+                if not line.endswith(b"\n"):
+                    raise ParameterError(f"--storage {spec}: line {number}, the last, is cut short (a run killed while "
+                                         "writing it?); remove that line to resume the study, or give a new file "
+                                         "name (nothing was written to it)")
+                try:
+                    record = json.loads(line)
+                except (UnicodeDecodeError, ValueError):
+                    raise ParameterError(f"--storage {spec}: " + not_journal.format(
+                        why=f"line {number} is not a JSON record")) from None
+                op = record.get("op_code") if isinstance(record, dict) else None
+                if isinstance(op, bool) or not isinstance(op, int) or "worker_id" not in record:
+                    raise ParameterError(f"--storage {spec}: " + not_journal.format(
+                        why=f"line {number} has no op_code and worker_id"))
+                if number == 1 and op != 0:
+                    raise ParameterError(f"--storage {spec}: " + not_journal.format(
+                        why="its first record does not create a study"))
+    except OSError as exc:
+        raise ParameterError(f"--storage {spec}: cannot read it ({exc.strerror})") from None
+
+
+def remove_unused_journal(spec: str) -> bool:
+    """Remove the journal file ``spec`` (and a lock left beside it) if it holds no trial: a study refused
+    before its first trial leaves no file behind. True if it was removed."""
+    import json
+
+    try:
+        with open(spec, "rb") as fh:
+            for line in fh:
+                try:
+                    if json.loads(line).get("op_code") == 4:  # JournalOperation.CREATE_TRIAL
+                        return False
+                except (ValueError, AttributeError):
+                    return False
+    except OSError:
+        return False
+    for path in (spec, spec + ".lock"):
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+    return True
+
+
+#: the schemes of a Dask scheduler address (``distributed.comm``)
+_SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
+
+
+def check_scheduler(address: str, timeout: float = 5.0) -> None:
+    """Fail, writing nothing, unless ``address`` is a Dask scheduler address (``tcp://HOST:PORT``, or
+    ``tls``, ``ws``, ``wss``, ``ucx``; a bare ``HOST:PORT`` is ``tcp``), Dask distributed is installed
+    and a Dask peer answers there within ``timeout`` s (its handshake: a port that accepts the
+    connection and says nothing is refused too)."""
+    import asyncio
+    import importlib.util
+    from urllib.parse import urlsplit
+
+    expected = "expected SCHEME://HOST:PORT, e.g. tcp://127.0.0.1:8786, SCHEME one of " + ", ".join(_SCHEDULER_SCHEMES)
+    text = address.strip() if isinstance(address, str) else ""
+    if "://" not in text:
+        text = "tcp://" + text
+    try:
+        parts = urlsplit(text)
+        host, port = parts.hostname, parts.port
+    except ValueError:
+        parts, host, port = None, None, None
+    if (parts is None or parts.scheme not in _SCHEDULER_SCHEMES or not host or port is None or not 1 <= port <= 65535
+            or parts.path not in ("", "/") or parts.query or parts.fragment):
+        raise ParameterError(f"--scheduler {address!r}: not a scheduler address; {expected}, PORT in [1, 65535]")
+    if importlib.util.find_spec("distributed") is None:
+        raise ParameterError("--backend dask needs Dask distributed: pip install 'pneuservo[distributed]'")
+    from distributed.comm import connect
+
+    async def probe() -> None:
+        comm = await asyncio.wait_for(connect(text, timeout=timeout), timeout + 1.0)
+        await comm.close()
+
+    try:
+        asyncio.run(probe())
+    except (OSError, asyncio.TimeoutError, ValueError) as exc:
+        why = "no answer" if isinstance(exc, asyncio.TimeoutError) or not str(exc) else str(exc).splitlines()[0]
+        raise ParameterError(f"--scheduler {address}: cannot reach a Dask scheduler there within {timeout:g} s "
+                             f"({why}); start one (`dask scheduler`) or give its address") from None
 
 
 def _postgres_driver() -> str:
@@ -301,14 +520,37 @@ def _alive(owner: str) -> bool:
     return True
 
 
+def _abandoned(t: Any, owner: str) -> bool:
+    """Whether the running trial ``t`` of ``owner`` ('' when it never got one) was left by a dead process:
+    its owner no longer runs on this host, or it has no owner and has run longer than
+    :data:`OWNERLESS_GRACE` (the owner is written right after the trial is asked; a process killed in
+    between leaves a trial that no one will ever finish, and it would hold one trial of the budget)."""
+    import datetime
+
+    if owner:
+        return not _alive(owner)
+    start = t.datetime_start
+    if start is None:
+        return False
+    return (datetime.datetime.now() - start).total_seconds() > OWNERLESS_GRACE
+
+
+def _ownerless_running(study: Any) -> list:
+    import optuna
+
+    return [t for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))
+            if not t.user_attrs.get(_OWNER)]
+
+
 def _requeue_stale(study: Any, storage: Any) -> int:
-    """Fail (``requeued``) the running trials of dead processes on this host and ask their values again."""
+    """Fail (``requeued``) the running trials of dead processes on this host (:func:`_abandoned`) and ask
+    their values again."""
     import optuna
 
     n = 0
     for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         owner = t.user_attrs.get(_OWNER, "")
-        if owner and not _alive(owner):
+        if _abandoned(t, owner):
             storage.set_trial_user_attr(t._trial_id, "requeued", True)
             storage.set_trial_state_values(t._trial_id, optuna.trial.TrialState.FAIL)
             if t.params:
@@ -384,8 +626,8 @@ def run_study(objective: Objective, space: Sequence[Dimension], config: StudyCon
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     t0 = time.perf_counter()
+    sampler = make_sampler(config.sampler, config.seed, config.population)  # a bad seed fails before the storage opens
     storage = open_storage(config.storage)
-    sampler = make_sampler(config.sampler, config.seed, config.population)
     try:
         study = optuna.create_study(study_name=config.name, storage=storage, sampler=sampler, direction="minimize",
                                     load_if_exists=True)
@@ -421,6 +663,11 @@ def run_study(objective: Objective, space: Sequence[Dimension], config: StudyCon
     while True:
         done, running = _budget_used(study)
         k = min(config.population, config.trials - done - running)
+        if k <= 0 and running and _ownerless_running(study):
+            # a trial without an owner holds budget: once it is older than the grace period it is requeued
+            time.sleep(OWNERLESS_GRACE / 5)
+            _requeue_stale(study, storage)
+            continue
         if k <= 0:
             break
         a = time.perf_counter()
