@@ -113,17 +113,8 @@ def feed_key(path: str | os.PathLike | None = None) -> bytes:
     cached = _KEYS.get(str(p))
     if cached is not None:
         return cached
-    try:
-        p.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
-        fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    except FileExistsError:
-        pass
-    except OSError as exc:
-        raise FeedKeyError(f"feed key file {p}: cannot create it ({exc.strerror}); set {KEY_FILE_ENV} to a file "
-                           "of your own") from None
-    else:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(secrets.token_hex(32) + "\n")
+    if not p.exists():
+        _create_key_file(p)
     try:
         fd = os.open(p, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
         with os.fdopen(fd) as fh:
@@ -147,6 +138,32 @@ def feed_key(path: str | os.PathLike | None = None) -> bytes:
         raise FeedKeyError(f"feed key file {p}: not a key (expected 64 hex digits); delete it and a new one is made")
     _KEYS[str(p)] = key
     return key
+
+
+def _create_key_file(p: Path) -> None:
+    """A new key file, whole or not at all: written under another name, then linked in place (a run and a view
+    started together never read a half-written key; the one that comes second keeps the first one's)."""
+    import tempfile
+
+    try:
+        p.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".feed-key-", dir=p.parent)  # mode 0600
+    except OSError as exc:
+        raise FeedKeyError(f"feed key file {p}: cannot create it ({exc.strerror}); set {KEY_FILE_ENV} to a file "
+                           "of your own") from None
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(secrets.token_hex(32) + "\n")
+        os.link(tmp, p)
+    except FileExistsError:
+        pass
+    except OSError as exc:
+        raise FeedKeyError(f"feed key file {p}: cannot create it ({exc.strerror})") from None
+    finally:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
 
 
 def sign(key: bytes, packet: bytes) -> bytes:
