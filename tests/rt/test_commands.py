@@ -131,3 +131,39 @@ def test_hil_serve_refuses_a_log_folder_it_cannot_write_at_start(tmp_path, capsy
     err = capsys.readouterr().err
     assert "is a file, not a folder" in err and len(err.strip().splitlines()) == 1
     assert blocker.read_text() == "keep"
+
+
+def _dead_port() -> int:
+    import socket
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()  # nobody listens there now
+    return port
+
+
+def test_a_udp_run_without_a_server_writes_nothing_and_says_why_in_one_line(tmp_path, capsys):
+    io = tmp_path / "io.toml"
+    io.write_text(f'[io]\nbackend = "udp"\n[io.udp]\nport = {_dead_port()}\nconnect_timeout = 0.5\n')
+    out = tmp_path / "out"
+    assert main(["run", "position_adaptive", "--io", str(io), "--out", str(out), "--set", "calibration=none",
+                 "--no-status"]) == 1
+    captured = capsys.readouterr()
+    assert not any(out.iterdir())  # no 0-row log, no summary of NaNs
+    assert "nan" not in captured.out
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "did not start" in err[0] and "no HIL plant server at" in err[0]
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--host", ""], "--host '': expected an address to listen on"),
+    (["--host", "  "], "--host '  ': expected an address to listen on"),
+    (["--watchdog", "0"], "--watchdog 0: allowed range is [1, 100000] periods"),
+    (["--watchdog", "100001"], "--watchdog 100001: allowed range is [1, 100000] periods"),
+    (["--port", "70000"], "--port 70000"),
+])
+def test_hil_serve_bad_options_are_one_line_and_exit_2(capsys, args, words):
+    assert main(["hil", "serve", "--port", "0", *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0]

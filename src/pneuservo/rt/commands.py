@@ -52,7 +52,8 @@ def _finish(report, what: str, extra: list[str] = ()) -> None:
     from .status import summary_lines
 
     out = _console()
-    for line in [*summary_lines(report.summary), *extra]:
+    ran = report.outcome.samples or report.outcome.completed  # a run that never started has no figures to show
+    for line in [*(summary_lines(report.summary) if ran else []), *extra]:
         out.print(escape(line))
     for p in report.files:
         out.print(f"wrote {escape(str(p))}")
@@ -363,7 +364,7 @@ def hil_serve(
     if not 0 <= port <= 65535:
         raise ParameterError(f"--port {port}: allowed range is [0, 65535]")
     if not host.strip():
-        raise ParameterError("--host '': expected an address to listen on (127.0.0.1: this machine only; "
+        raise ParameterError(f"--host {host!r}: expected an address to listen on (127.0.0.1: this machine only; "
                              "0.0.0.0: every interface)")
     if watchdog is not None and not 1 <= watchdog <= MAX_WATCHDOG_PERIODS:
         raise ParameterError(f"--watchdog {watchdog}: allowed range is [1, {MAX_WATCHDOG_PERIODS}] periods")

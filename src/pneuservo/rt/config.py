@@ -76,10 +76,20 @@ class NiTerminal(str, Enum):
     PSEUDO_DIFF = "pseudo_diff"
 
 
-def _nonzero_gain(obj) -> None:
+def _nonzero_gain(obj, smallest: float, unit: str, signed: bool = True) -> None:
+    """``obj.gain`` (checked against its spec range) must also be at least ``smallest`` in magnitude
+    (a gain of 1e-300 makes every reading zero and every output infinite) and, unless ``signed``,
+    positive."""
     validate(obj)
+    name = f"{type(obj).__name__}.gain"
     if obj.gain == 0.0:
-        raise ParameterError(f"{type(obj).__name__}.gain = 0: must not be zero (the scaling must be invertible)")
+        raise ParameterError(f"{name} = 0: must not be zero (the scaling must be invertible)")
+    if not signed and obj.gain < 0.0:
+        raise ParameterError(f"{name} = {obj.gain!r} {unit}: must be positive, in [{smallest:g}, 100] {unit} (a "
+                             "higher device voltage must open the valve further; 5 V stays the centre)")
+    if abs(obj.gain) < smallest:
+        raise ParameterError(f"{name} = {obj.gain!r} {unit}: its magnitude must be at least {smallest:g} {unit} "
+                             "(no sensor or amplifier scales this little; a unit mix-up?)")
 
 
 @dataclass(frozen=True)
@@ -90,7 +100,7 @@ class PositionScale:
     offset: float = spec(0.0, "m", -10.0, 10.0, "position at 0 V")
 
     def __post_init__(self) -> None:
-        _nonzero_gain(self)
+        _nonzero_gain(self, 1e-5, "m/V")  # negative: a sensor mounted the other way round
 
 
 @dataclass(frozen=True)
@@ -101,7 +111,7 @@ class PressureScale:
     offset: float = spec(0.0, "Pa", -1e8, 1e8, "absolute pressure at 0 V")
 
     def __post_init__(self) -> None:
-        _nonzero_gain(self)
+        _nonzero_gain(self, 100.0, "Pa/V")
 
 
 @dataclass(frozen=True)
@@ -112,7 +122,7 @@ class ValveScale:
     offset: float = spec(0.0, "V", -100.0, 100.0, "valve volts at 0 V from the device")
 
     def __post_init__(self) -> None:
-        _nonzero_gain(self)
+        _nonzero_gain(self, 0.1, "V/V", signed=False)
 
     def device_volts(self, u: float) -> float:
         """Device output (V) that gives the valve command ``u`` (V)."""
@@ -387,6 +397,13 @@ class IoConfig:
         validate(self)
         if not isinstance(self.rig, str):
             raise ParameterError(f"IoConfig.rig = {self.rig!r}: expected the path of a rig TOML file")
+        if self.simulated and self.scaling != IoScaling():
+            changed = next(f"IoConfig.scaling.{f.name}" for f in dataclasses.fields(IoScaling)
+                           if getattr(self.scaling, f.name) != getattr(IoScaling(), f.name))
+            backend = getattr(self.backend, "value", self.backend)
+            raise ParameterError(f"{changed}: the {backend} backend's plant is simulated (its sensors in SI units, its "
+                                 "valves in volts) and would ignore [io.scaling]; remove the table (it is for the "
+                                 "hardware backends: comedi, nidaqmx, labjack)")
         if self.backend is BackendName.PLANT and not self.plant.target:
             raise ParameterError("io.plant.target: required with backend = 'plant' ('my_plant.py:make_plant', a "
                                  "file relative to the I/O file's folder, or 'package.module:make_plant')")

@@ -193,8 +193,9 @@ def _attach(name: str, size: int):
     shm = shared_memory.SharedMemory(name=name)
     try:
         resource_tracker.unregister(shm._name, "shared_memory")  # type: ignore[attr-defined]
-    except Exception:
-        pass
+    except Exception as exc:  # the tracker may then unlink the segment at exit: said, the log goes on
+        print(f"log writer: cannot detach the shared-memory segment from the resource tracker ({exc})",
+              file=sys.stderr, flush=True)
     return shm.buf, shm.close
 
 

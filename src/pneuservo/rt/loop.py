@@ -95,6 +95,8 @@ class LoopOutcome:
             return ("completed" if self.completed else "stopped") + unconfirmed
         t = self.trip
         tail = " (second signal: stopped at once)" if self.immediate else ""
+        if not self.samples and not self.periods:  # the backend never got to the first period
+            return f"did not start: {t.message}{tail}{unconfirmed}"
         return f"safe state (both valves at 5 V) at sample {t.index} (t = {t.t:.3f} s): {t.message}{tail}{unconfirmed}"
 
 

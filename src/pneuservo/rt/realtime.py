@@ -80,16 +80,19 @@ class RealtimeSettings:
     def restore(self) -> None:
         """Undo every applied setting, last first. Never raises."""
         while self._undo:
-            undo = self._undo.pop()
+            name, undo = self._undo.pop()
             try:
                 undo()
-            except Exception:  # pragma: no cover - restoring must not mask the run's own outcome
-                pass
+            except Exception as exc:  # restoring must not mask the run's own outcome, but is said
+                import sys
+
+                print(f"real-time settings: restoring {name} failed ({type(exc).__name__}: {exc})", file=sys.stderr,
+                      flush=True)
 
     # ------------------------------------------------------------------ the settings
     def _ok(self, name: str, detail: str, undo) -> None:
         self.results.append(SettingResult(name, True, detail))
-        self._undo.append(undo)
+        self._undo.append((name, undo))
 
     def _no(self, name: str, detail: str) -> None:
         self.results.append(SettingResult(name, False, detail))

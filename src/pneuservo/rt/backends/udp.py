@@ -107,7 +107,16 @@ class UdpBackend(IOBackend):
             sock.close()
             raise BackendError(f"udp: cannot open a socket to {host}:{self.server[1]} ({exc})") from None
         self.sock = sock
-        reset = pr.pack_control(pr.RESET, self._nonce, body)
+        try:
+            self._handshake(pr.pack_control(pr.RESET, self._nonce, body), host)
+        except BackendError:  # no session: nothing to send 5 V to, nothing left open
+            sock.close()
+            self.sock = None
+            raise
+
+    def _handshake(self, reset: bytes, host: str) -> None:
+        """RESET (again every second) until the ACK that echoes the nonce; the session's checks."""
+        sock = self.sock
         deadline = time.monotonic() + self.config.udp.connect_timeout
         while True:
             try:
@@ -119,8 +128,6 @@ class UdpBackend(IOBackend):
             if ack is not None:
                 break
             if time.monotonic() >= deadline:
-                sock.close()
-                self.sock = None
                 dropped = f"; {self.last_anomaly}" if self.last_anomaly else ""
                 raise BackendError(f"udp: no HIL plant server answered at {host}:{self.server[1]} within "
                                    f"{self.config.udp.connect_timeout:g} s (start one with `pneuservo hil serve`)"
@@ -292,7 +299,7 @@ class UdpBackend(IOBackend):
         return math.nan, math.nan  # known with the next measurement
 
     def safe(self) -> None:
-        if self.sock is None:
+        if self.sock is None or not self.ack:  # no session open: no plant to command
             return
         try:
             self._send(SAFE_COMMAND, SAFE_COMMAND, pr.CMD_SAFE)
