@@ -98,3 +98,35 @@ def test_missing_vendor_package_says_what_to_install(monkeypatch):
 def test_clip_valve_never_passes_nan():
     assert clip_valve(float("nan")) == 5.0 and clip_valve(-1.0) == 0.0 and clip_valve(11.0) == 10.0
     assert clip_valve(6.5) == 6.5
+
+
+@pytest.mark.parametrize("channel, gain, words", [
+    ("position", 1e-300, "io.scaling.position.gain = 1e-300 m/V: its magnitude must be at least 1e-05 m/V"),
+    ("p1", -1e-300, "io.scaling.p1.gain = -1e-300 Pa/V: its magnitude must be at least 100 Pa/V"),
+    ("valve1", 1e-300, "io.scaling.valve1.gain = 1e-300 V/V: its magnitude must be at least 0.1 V/V"),
+    ("valve2", -1.0, "io.scaling.valve2.gain = -1.0 V/V: must be positive, in [0.1, 100] V/V"),
+    ("valve1", 1e3, "io.scaling.valve1.gain = 1000.0"),
+    ("position", float("nan"), "io.scaling.position.gain"),
+])
+def test_scaling_gains_outside_a_sensible_magnitude_are_refused(tmp_path, channel, gain, words):
+    for backend in ("comedi", "sim"):
+        path = write(tmp_path, f"[io]\nbackend = \"{backend}\"\n[io.scaling.{channel}]\ngain = {gain!r}\n")
+        with pytest.raises(ParameterError) as info:
+            load_io_config(path)
+        assert words in str(info.value) and "\n" not in str(info.value), str(info.value)
+
+
+def test_a_reversed_sensor_is_allowed_on_hardware(tmp_path):
+    cfg = load_io_config(write(tmp_path, '[io]\nbackend = "comedi"\n[io.scaling.position]\ngain = -0.01016\n'
+                                         'offset = 0.0508\n'))
+    assert cfg.scaling.position.gain == -0.01016
+
+
+@pytest.mark.parametrize("backend", ["sim", "udp"])
+def test_a_simulated_backend_refuses_a_scaling_it_would_ignore(tmp_path, backend):
+    path = write(tmp_path, f'[io]\nbackend = "{backend}"\n[io.scaling.p2]\ngain = 100000.0\n')
+    with pytest.raises(ParameterError) as info:
+        load_io_config(path)
+    assert "io.scaling.p2" in str(info.value) and "would ignore [io.scaling]" in str(info.value)
+    # the default scaling written out is no change: accepted
+    load_io_config(write(tmp_path, f'[io]\nbackend = "{backend}"\n[io.scaling.valve1]\ngain = 1.0\n'))
