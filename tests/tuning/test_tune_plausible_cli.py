@@ -56,18 +56,27 @@ def test_the_report_beside_the_rig_makes_the_study_robust_over_the_plausible_set
     assert "Predicted range on the real rig" in md and "worst rig" in md
 
 
-def test_prediction_json_matches_the_summary(robust_default):
+def test_prediction_json_is_the_fresh_prediction_set_and_matches_the_summary(robust_default):
+    """The prediction is over 17 rigs drawn afresh (the fitted rig first; the others not the 5 tuned on); on the
+    fitted rig, the rig both sets share, the same gains give the same figures as the comparison's."""
     _, out = robust_default
     s = json.loads((out / "tune_summary.json").read_text())
     p = json.loads((out / "prediction.json").read_text())
     assert p["schema"] == "pneuservo.prediction" and p["schema_version"] == 1 and p["controller"] == "apc"
-    assert p["rigs"] == 5
+    assert p["rigs"] == 17 and len(p["rig_labels"]) == 17 and p["rig_labels"][0] == "fitted"
+    assert "drawn afresh" in p["rig_set"] and "not the rigs tuned on" in p["rig_set"]
+    assert s["prediction"] == p
+    md = (out / "tune_summary.md").read_text()
+    assert "min – max over 17 rigs: the fitted rig and 16 drawn afresh" in md
     for key, label in (("scenarios", "tuned"), ("shipped_scenarios", "shipped")):
         entry = p[key]["position_adaptive"]
-        rms = [q["rms_error_mm"] for q in s["comparison"][label]["per_scenario"][0]["per_rig"]]
-        chatter = [q["chatter"] for q in s["comparison"][label]["per_scenario"][0]["per_rig"]]
-        assert entry["rms_error_mm"] == {"fitted": rms[0], "low": min(rms), "high": max(rms)}
-        assert entry["chatter_v"] == {"fitted": chatter[0], "low": min(chatter), "high": max(chatter)}
+        fitted = s["comparison"][label]["per_scenario"][0]["per_rig"][0]
+        assert entry["rms_error_mm"]["fitted"] == fitted["rms_error_mm"]
+        assert entry["chatter_v"]["fitted"] == fitted["chatter"]
+        for k in ("rms_error_mm", "chatter_v"):
+            assert entry[k]["low"] <= entry[k]["fitted"] <= entry[k]["high"]
+        tuned_on = [q["rms_error_mm"] for q in s["comparison"][label]["per_scenario"][0]["per_rig"]]
+        assert entry["rms_error_mm"]["high"] not in tuned_on[1:] or entry["rms_error_mm"]["high"] == tuned_on[0]
         assert entry["amplitude_m"] == 0.008 and entry["offset_m"] == pytest.approx(0.015)  # 30 mm stroke: mid
 
 

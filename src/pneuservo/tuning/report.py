@@ -166,7 +166,16 @@ def summary(result: Any) -> dict[str, Any]:
         "values": result.values, "comparison": result.comparison, "importances": o.importances,
         "measured_on_rig": getattr(result, "measured", {}) or None,
         "warnings": list(getattr(result, "warnings", []) or []),
+        "prediction": _prediction_or_none(result),
     }
+
+
+def _prediction_or_none(result: Any) -> dict[str, Any] | None:
+    if not (result.comparison and "tuned" in result.comparison) or getattr(result, "measured", None):
+        return None
+    from .tune import prediction
+
+    return prediction(result)
 
 
 def render_summary(result: Any) -> str:
@@ -215,8 +224,8 @@ def render_summary(result: Any) -> str:
                                                  for k in labels) + " |")
         lines += _rejections(c, labels)
         lines += _per_rig(s, c, labels)
-        if "tuned" in c:
-            lines += _predicted(s, c["tuned"], c.get("shipped"))
+        if s.get("prediction"):
+            lines += _predicted(s["prediction"], s["scenarios"])
     if s["importances"]:
         lines += ["", "## Parameter importance", ""]
         lines += [f"- {k}: {val:.3f}" for k, val in sorted(s["importances"].items(), key=lambda kv: -kv[1])]
@@ -285,23 +294,28 @@ def _per_rig(s: dict, c: dict, labels: list[str]) -> list[str]:
     return lines
 
 
-def _predicted(s: dict, tuned: dict, shipped: dict | None) -> list[str]:
-    first = s["rig_labels"][0] if s["rig_labels"] else "rig 0"
+def _predicted(pred: dict, names: list[str]) -> list[str]:
+    """The prediction (:func:`~pneuservo.tuning.tune.prediction`) as a Markdown table."""
+    first = pred["rig_labels"][0] if pred["rig_labels"] else "rig 0"
     lines = ["", "## Predicted range on the real rig", "",
-             f"RMS error (mm) of the tuned gains: {first} rig and min – max over the {s['rigs']} rigs of the set "
+             f"RMS error (mm) of the tuned gains: {first} rig and min – max over {pred['rig_set']} "
              "(prediction.json; a real rig outside the range is one the set did not cover).", "",
              f"| scenario | tuned, {first} | tuned, range | shipped, {first} | shipped, range |", "|---|---|---|---|---|"]
-    for i, name in enumerate(s["scenarios"]):
+    for name in names:
         cells = []
-        for src in (tuned, shipped):
-            if src is None:
+        for key in ("scenarios", "shipped_scenarios"):
+            entry = (pred.get(key) or {}).get(name)
+            if entry is None:
                 cells += ["–", "–"]
                 continue
-            p = src["per_scenario"][i]
-            lo, hi = p["range"]["rms_error_mm"]
-            cells += [_num(p["per_rig"][0]["rms_error_mm"], ".3f"), f"{_num(lo, '.3f')} – {_num(hi, '.3f')}"]
+            r = entry["rms_error_mm"]
+            cells += [_opt(r["fitted"]), f"{_opt(r['low'])} – {_opt(r['high'])}"]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return lines
+
+
+def _opt(x: Any) -> str:
+    return "failed" if x is None else _num(x, ".3f")
 
 
 def write_outputs(result: Any, out: Path, overwrite: bool = False) -> list[Path]:
@@ -318,10 +332,9 @@ def write_outputs(result: Any, out: Path, overwrite: bool = False) -> list[Path]
         files.append(save_figure(fig, out / "tune_importance.png", overwrite))
     files.append(write_text(out / "tune_summary.md", render_summary(result), overwrite))
     files.append(write_json(out / "tune_summary.json", summary(result), overwrite))
-    if result.comparison and "tuned" in result.comparison:
-        from .tune import prediction
-
-        files.append(write_json(out / "prediction.json", prediction(result), overwrite))
+    pred = _prediction_or_none(result)
+    if pred is not None:
+        files.append(write_json(out / "prediction.json", pred, overwrite))
     if not getattr(result, "measured", None) and result.rig is not None:
         from ..plant.rig_params import save_rig
         from .commission import MODEL_RIG_FILE

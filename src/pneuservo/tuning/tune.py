@@ -14,7 +14,10 @@
 4. the study (:func:`~pneuservo.tuning.study.run_study`), whose first trials are the rig's
    starting gains and the shipped gains;
 5. the shipped, starting and tuned gains run once more on every rig and scenario for the report
-   and the prediction (:func:`evaluate_sets`, :func:`prediction`).
+   (:func:`evaluate_sets`); with a fit, the shipped and tuned gains also run on a prediction set of
+   :data:`PREDICTION_RIGS` rigs drawn afresh from the fit (the fitted rig first), whose range is the
+   prediction (:func:`prediction`): gains chosen on a set look better on it than on rigs they were not
+   chosen on, so the range of the set tuned on is optimistic.
 
 A study on the real rig (``--io``), commissioning included, is :mod:`~pneuservo.tuning.commission`.
 """
@@ -37,12 +40,14 @@ from .study import StudyConfig, StudyOutcome, run_study
 __all__ = ["TuneResult", "tuning_scenarios", "tuning_rigs", "calibrate_rigs", "build_objective", "start_values",
            "shipped_values", "evaluate_sets", "tune", "MAX_ROBUST_RIGS", "DEFAULT_PLAUSIBLE_RIGS",
            "report_beside", "load_plausible", "measure_chatter_limits", "measure_limits", "prediction", "rig_set_note",
-           "plausible_range"]
+           "plausible_range", "PREDICTION_RIGS", "prediction_set"]
 
 #: most rigs one robust study samples (each runs every scenario in every trial)
 MAX_ROBUST_RIGS = 256
 #: rigs of the plausible set when the rig has a fit's report and ``robust`` is not given (the fitted one counts)
 DEFAULT_PLAUSIBLE_RIGS = 5
+#: rigs of the prediction set of a study on a fitted rig: the fitted rig and fresh draws from its plausible set
+PREDICTION_RIGS = 17
 
 
 @dataclass
@@ -63,6 +68,9 @@ class TuneResult:
     rig_set: str = ""
     measured: dict[str, Any] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    #: the prediction set (a fit's study): {"rig_set", "rig_labels", "comparison" (:func:`evaluate_sets` of the
+    #: shipped and tuned gains on it)}; None: the prediction is the comparison's range over the rigs tuned on
+    prediction_set: dict[str, Any] | None = None
 
     @property
     def improved(self) -> bool:
@@ -413,13 +421,15 @@ def prediction(result: "TuneResult") -> dict[str, Any]:
     "scenarios": {name: {"rms_error_mm": {"fitted", "low", "high"}, "chatter_v": {...},
     "saturation": {...}, "amplitude_m", "offset_m"}}, "shipped_scenarios": {... the same for the
     shipped gains}}``: ``fitted`` the figure on rig 0 (the fitted rig, or the rig itself), ``low`` and
-    ``high`` the min and max over the rig set (mm, V per sample, share of samples); a failed run's
-    figure is None (JSON null). Also ``"rig_set"`` (which rigs), ``"scenario_files"`` (None) and
-    ``"rejected"`` per gain set.
+    ``high`` the min and max over the prediction set (``result.prediction_set``: the fitted rig and fresh
+    draws from its fit) or, without one, over the rigs tuned on (mm, V per sample, share of samples); a
+    failed run's figure is None (JSON null). Also ``"rig_set"`` (which rigs), ``"rig_labels"`` and
+    ``"rejected"`` per gain set (on those rigs).
     """
-    c = result.comparison
-    if not c:
+    if not result.comparison:
         raise ParameterError("prediction: the study ran without --compare (the prediction needs the comparison runs)")
+    ps = result.prediction_set
+    c = result.comparison if ps is None else ps["comparison"]
 
     def table(label: str) -> dict[str, Any]:
         out = {}
@@ -435,9 +445,11 @@ def prediction(result: "TuneResult") -> dict[str, Any]:
             out[p["scenario"]] = entry
         return out
 
+    labels = (ps["rig_labels"] if ps is not None else
+              [result.objective.rig_label(r) for r in range(len(result.objective.rigs))])
     return {"schema": "pneuservo.prediction", "schema_version": 1, "controller": result.controller,
-            "rigs": len(result.objective.rigs), "rig_set": result.rig_set or "the rig alone",
-            "rig_labels": [result.objective.rig_label(r) for r in range(len(result.objective.rigs))],
+            "rigs": len(labels), "rig_set": ps["rig_set"] if ps is not None else result.rig_set or "the rig alone",
+            "rig_labels": list(labels),
             "scenarios": table("tuned"), "shipped_scenarios": table("shipped") if "shipped" in c else None,
             "rejected": {k: list(v.get("rejected", [])) for k, v in c.items()}}
 
@@ -447,7 +459,7 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
          robust: int | None = None, robust_seed: int = 0, aggregate: str = "mean", percentile: float = 90.0,
          params: Sequence[Dimension] = (), move: bool = True, compare: bool = True,
          plausible: dict | None = None, plausible_source: Any = None, amplitude: float | None = None,
-         offset: float | None = None, reject: bool = True,
+         offset: float | None = None, reject: bool = True, predict: int | None = None,
          progress: Callable[[str, int, int, float], Any] | None = None) -> TuneResult:
     """Tune ``controller`` on ``rig`` (default: the paper's rig); the module docstring lists the steps.
 
@@ -457,7 +469,10 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
     :func:`tuning_rigs`). ``amplitude``, ``offset`` (m): the moved catalogue scenarios' references
     (:func:`tuning_scenarios`). ``reject``: chatter and RMS limits from the starting gains
     (:func:`measure_limits`). ``progress(stage, done, total, best_cost)`` reports the
-    calibrations (``"calibration"``) and the trials (``"trials"``).
+    calibrations (``"calibration"``) and the trials (``"trials"``). ``predict``: rigs of the prediction
+    set with ``plausible`` (default :data:`PREDICTION_RIGS`, the fitted one included; 0 or 1: the prediction
+    is the range over the rigs tuned on), drawn with seed ``robust_seed + 1`` (none of the rigs tuned on
+    but the fitted one).
     """
     from ..plant.rig_params import default_rig
 
@@ -486,4 +501,31 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
         # the rig's settings (f0, …) stay in all three: they belong to the rig, not to the gains
         sets = {"shipped": result.values["shipped"], "start": start, "tuned": outcome.best_values}
         result.comparison = evaluate_sets(objective, space, sets, config.workers, config.backend, config.scheduler)
+        n = PREDICTION_RIGS if predict is None else int(predict)
+        if plausible is not None and n > 1:
+            result.prediction_set = prediction_set(controller, rig, plausible, space,
+                                                   {"shipped": sets["shipped"], "tuned": sets["tuned"]}, n,
+                                                   robust_seed + 1, scenarios=scenarios, weights=weights, move=move,
+                                                   amplitude=amplitude, offset=offset, config=config,
+                                                   source=plausible_source, progress=cal_progress)
     return result
+
+
+def prediction_set(controller: str, rig: RigParams, plausible: dict, space: Sequence[Dimension],
+                   sets: dict[str, dict[str, float] | None], n: int, seed: int, *,
+                   scenarios: Sequence[Any] = DEFAULT_SCENARIOS, weights: Sequence[float] | None = None,
+                   move: bool = True, amplitude: float | None = None, offset: float | None = None,
+                   config: StudyConfig | None = None, source: Any = None,
+                   progress: Callable[[int, int], Any] | None = None) -> dict[str, Any]:
+    """``sets`` (label → values of ``space``) on ``n`` rigs of the fit's plausible set drawn with ``seed`` (the
+    fitted ``rig`` first; each calibrated on itself), with the chatter and RMS limits of the rig's starting gains
+    on each: ``{"rig_set", "rig_labels", "comparison"}`` (:func:`evaluate_sets`)."""
+    config = StudyConfig() if config is None else config
+    objective = build_objective(controller, rig, scenarios, weights, n, seed, move=move, progress=progress,
+                                plausible=plausible, amplitude=amplitude, offset=offset, reject=True,
+                                workers=config.workers, backend=config.backend, scheduler=config.scheduler)
+    where = f" ({source})" if source is not None else ""
+    note = (f"{n} rigs: the fitted rig and {n - 1} drawn afresh from the fit's plausible set{where} "
+            f"(seed {seed}; not the rigs tuned on)")
+    return {"rig_set": note, "rig_labels": [objective.rig_label(r) for r in range(len(objective.rigs))],
+            "comparison": evaluate_sets(objective, space, sets, config.workers, config.backend, config.scheduler)}
