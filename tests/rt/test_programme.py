@@ -221,6 +221,40 @@ def test_cli_bad_programme_file_is_one_line(tmp_path, edit, words):
     assert "Traceback" not in res.output
 
 
+def test_cli_programme_too_long_for_the_memory_is_refused_before_it_is_built(tmp_path):
+    """100 hold segments of 3600 s each (each in range): 360000 s in all, refused with the length and a
+    memory estimate before a single command array is allocated; nothing written."""
+    long = Programme("long", "test: too long", False, tuple(Segment("hold", 3600.0) for _ in range(100)))
+    prog = write(tmp_path, long)
+    io = io_file(tmp_path, '[io]\nbackend = "sim"\n')
+    res = run_cli(["run", prog, "--io", io, "--out", tmp_path / "out", "--no-status"])
+    assert res.exit_code == 2, res.output
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "360000 s in all" in lines[0] and "GB of memory" in lines[0], lines
+    assert "at most 36000 s" in lines[0] and "Traceback" not in res.output
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(ParameterError, match="at most 36000 s"):
+        simulate_programme(RIG, long)
+
+
+def test_programme_beyond_the_memory_available_is_refused(monkeypatch):
+    from pneuservo.rt.programme import length_problem
+    from pneuservo.sim import guards
+
+    hour = Programme("hour", "", False, (Segment("hold", 3600.0),))
+    assert length_problem(hour, PERIOD) is None or "GB" in length_problem(hour, PERIOD)
+    monkeypatch.setattr(guards, "available_memory", lambda: 100_000_000)  # a machine with 100 MB free
+    problem = length_problem(hour, PERIOD)
+    assert problem is not None and "programme 'hour'" in problem and "GB available" in problem
+
+
+def test_programme_length_is_counted_as_the_commands_are_built():
+    from pneuservo.rt.programme import programme_samples
+
+    for programme in (BLOCKED, FREE, Programme("tiny", "", False, (Segment("hold", 1e-9), Segment("hold", 0.0104)))):
+        assert programme_samples(programme, PERIOD) == len(commands(programme)[0])
+
+
 def test_cli_flags_that_do_not_apply(tmp_path):
     prog = write(tmp_path, FREE)
     io = io_file(tmp_path, '[io]\nbackend = "sim"\n')

@@ -171,8 +171,13 @@ def simulate_programme(rig: RigParams, programme: Programme, seed: int = 0, nois
         The open-loop result (:func:`pneuservo.sim.open_loop.simulate_open_loop`): the log
         that ``identify`` reads, with the rig and the programme's name in its metadata.
     """
+    from ..params import ParameterError
+    from ..rt.programme import length_problem
     from ..sim.open_loop import simulate_open_loop
 
+    too_long = length_problem(programme, rig.control_period)  # before the commands are built
+    if too_long:
+        raise ParameterError(too_long)
     played = programme.played_rig(rig)
     u1, u2 = programme.commands(rig.control_period)
     result = simulate_open_loop(played, u1, u2, len(u1) * rig.control_period, seed=seed, noise=noise)

@@ -57,7 +57,8 @@ from .session import RunDescription, RunReport, StepSource, play_on_rig
 from .timing import Clock
 
 __all__ = ["play_programme", "programme_source", "programme_scenario", "programme_problem", "limit_problem",
-           "clamp_problem", "CLAMP_TOLERANCE", "LIMIT_MARGIN", "MODE"]
+           "clamp_problem", "length_problem", "programme_samples", "CLAMP_TOLERANCE", "LIMIT_MARGIN", "MODE",
+           "MAX_PROGRAMME_DURATION"]
 
 #: how far (m) the rod of a clamped-rod programme may move from its first measured position
 CLAMP_TOLERANCE = 1.0e-3
@@ -66,6 +67,8 @@ LIMIT_MARGIN = 0.1
 #: the ``mode`` of a programme's log (``sim/open_loop.py`` writes the same)
 MODE = "open_loop"
 
+#: the longest programme, s (a scenario's longest duration, sim/scenario.py)
+MAX_PROGRAMME_DURATION = 36000.0
 # the programme's state array: fault flag, first measured position (m), travel from it when the flag was set (m)
 _FAULT, _X0, _TRAVEL = 0, 1, 2
 # the carrier's reference signals, not a programme's (it has no reference)
@@ -203,6 +206,33 @@ def clamp_problem(programme: Programme, io: IoConfig, rod_clamped: bool) -> str 
     return None
 
 
+def programme_samples(programme: Programme, period: float) -> int:
+    """The control samples ``programme`` fills at ``period`` (s), counted without building its commands
+    (each segment at least one sample, as :meth:`~pneuservo.sim.programme.Segment.commands`)."""
+    return int(sum(max(int(round(s.duration / period)), 1) for s in programme.segments))
+
+
+def length_problem(programme: Programme, period: float) -> str | None:
+    """Why ``programme`` is too long to play at ``period`` (s), one line with the memory it would need,
+    or None: its total length must be at most :data:`MAX_PROGRAMME_DURATION` and its tables (commands,
+    log, result) must fit in the memory available (:func:`pneuservo.sim.guards.check_run_memory`).
+    Checked before anything is allocated."""
+    from ..sim.guards import BYTES_PER_SAMPLE, check_run_memory
+
+    total = programme.duration
+    n = programme_samples(programme, period)
+    need = n * BYTES_PER_SAMPLE
+    what = (f"programme {programme.name!r}: {len(programme.segments)} segments, {total:g} s in all "
+            f"({n} control samples at {period:g} s, about {need / 1e9:.3g} GB of memory)")
+    if not total <= MAX_PROGRAMME_DURATION:
+        return f"{what}; a programme may last at most {MAX_PROGRAMME_DURATION:g} s: split it into several files"
+    try:
+        check_run_memory(n, f"programme {programme.name!r} ({total:g} s)")
+    except ParameterError as exc:
+        return str(exc)
+    return None
+
+
 def programme_problem(programme: Programme, io: IoConfig, rig, rod_clamped: bool,
                       check_limits: bool = True) -> str | None:
     """The first reason ``programme`` cannot be played on the backend of ``io`` with the rig ``rig`` (its base rig,
@@ -211,7 +241,10 @@ def programme_problem(programme: Programme, io: IoConfig, rig, rod_clamped: bool
     if not _NAME.fullmatch(programme.name):
         return (f"programme name = {programme.name!r}: must be 1-100 letters, digits, '_', '-' or '.', starting with "
                 "a letter or digit (it names the output files)")
-    n = len(programme.commands(rig.control_period)[0])
+    too_long = length_problem(programme, rig.control_period)
+    if too_long:
+        return too_long
+    n = programme_samples(programme, rig.control_period)
     if n < 2:
         return (f"programme {programme.name!r}: {n} control sample at control_period = {rig.control_period:g} s; "
                 "a programme needs at least 2")
