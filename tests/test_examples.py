@@ -5,7 +5,16 @@ from pathlib import Path
 
 import pytest
 
-EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.py"))
+ROOT = Path(__file__).resolve().parents[1]
+#: examples that serve until stopped, and the tests that run them against a client
+SERVERS = {"hil_plant_server": ROOT / "tests" / "rt" / "test_hil_check.py"}
+EXAMPLES = sorted(p for p in (ROOT / "examples").glob("*.py") if p.stem not in SERVERS)
+
+
+@pytest.mark.parametrize("stem", sorted(SERVERS))
+def test_every_server_example_is_run_by_a_test(stem):
+    assert (ROOT / "examples" / f"{stem}.py").is_file()
+    assert f"{stem}.py" in SERVERS[stem].read_text()
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.stem for p in EXAMPLES])
