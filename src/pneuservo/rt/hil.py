@@ -3,7 +3,7 @@
 A client (the ``udp`` backend) opens a session with a RESET packet naming the scenario the
 plant emulates (its rig changes, initial state, disturbances and noise seed, exactly as
 :func:`pneuservo.sim.run.prepare_run` builds them); the server answers ACK and the first
-measurement, then (:mod:`pneuservo.rt.protocol` has the packets):
+measurement, then (docs/protocol.md specifies the protocol; :mod:`pneuservo.rt.protocol` has the packets):
 
 * **lockstep**: each command advances the plant by exactly one control period and is
   answered by the next measurement. Deterministic: a lockstep run equals the in-process

@@ -1,5 +1,8 @@
 """The HIL packets: fixed-size little-endian structs, one command and one measurement per period.
 
+docs/protocol.md is the specification (version :data:`VERSION`): layouts, flags, the session,
+timing and error rules, worked examples.
+
 Every packet starts with ``magic`` (the bytes ``PNSV``), ``version`` and ``type``. The two
 real-time packets have a fixed size:
 
