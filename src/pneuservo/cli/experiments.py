@@ -29,6 +29,26 @@ def _samples(scenario, rig_base=None) -> int:
     return int(round(scenario.duration / build_rig(scenario, rig_base).control_period))
 
 
+def _check_step_loads(scenario, rig_base=None) -> None:
+    """Refuse, before the run, a step load whose recovery the metrics cannot measure: in a position
+    scenario with a periodic reference it needs two reference periods of data before it and must
+    come before the end (the metric's range, sim/signal_metrics.py ``recovery_time``)."""
+    from ..params import ParameterError
+    from ..sim.run import build_rig
+    from ..sim.scenario import Mode
+
+    freq = getattr(scenario.reference, "frequency", None)
+    if scenario.mode is not Mode.POSITION or not freq:
+        return
+    period = build_rig(scenario, rig_base).control_period
+    lo, hi = 2.0 / freq, scenario.duration - period
+    for i, d in enumerate(scenario.disturbances):
+        if d.kind == "step_load" and not lo <= d.time < hi:
+            raise ParameterError(f"disturbances.{i}.time = {d.time!r} s: allowed range is [{lo:g}, {hi:g}) s for a "
+                                 f"step load of this scenario (its recovery is measured against two reference "
+                                 f"periods of {1.0 / freq:g} s before it, and it must come before the end)")
+
+
 @app.command("scenarios")
 def scenarios() -> None:
     """List the built-in scenarios (the paper's experiment catalogue)."""
@@ -87,6 +107,7 @@ def simulate(
 
             cal = load_calibration(calibration)
         cal = resolve_calibration(sc, cal)
+        _check_step_loads(sc, rig)
         out = check_output_dir(out)
         stem = sc.name
         targets = [out / f"{stem}.parquet", out / f"{stem}.csv", out / f"{stem}.png", out / f"{stem}.metrics.json"]
