@@ -128,6 +128,13 @@ class DeadbandCalibration:
         for key in ("schema", "schema_version"):  # the schema first: a file of another kind gets that message
             if key not in data:
                 raise CalibrationError(f"{source}: missing key {key!r}; not a pneuservo deadband calibration file")
+        for valve in ("valve1", "valve2"):  # a learned value never comes from a default
+            table = data.get(valve)
+            if isinstance(table, dict):
+                missing = [k for k in ("d_n", "d_p", "b0") if k not in table]
+                if missing:
+                    raise CalibrationError(f"{source}: calibration.{valve}.{missing[0]}: missing; every value of "
+                                           "[valve1] and [valve2] is required (d_n, d_p in (0, 5] V, b0 in [-5, 5] V)")
         try:
             return from_dict(cls, data, path="calibration")
         except ParameterError as exc:
