@@ -206,6 +206,23 @@ def test_a_replayed_log_and_an_overlay_show_the_values_of_their_files(stopped_ru
         for key in ("x", "x_d", "p1", "p2", "d_n1", "theta_k"):
             assert float(shown[key][0]) == pytest.approx(a[key][ia], abs=0, rel=0), (key, i)
             assert float(shown[key][1]) == pytest.approx(b[key][ib], abs=0, rel=0), (key, i)
+    # the charts: A's trip marked where the file has it; swatches as drawn (B dashed, in its own colours); the
+    # valves' 5 V line; the loop timing on a log axis; B shows no value past its end
+    trip = page.evaluate("() => pneuservoView.eventSets[0].trip")
+    first = int(np.flatnonzero(a["trip"] > 0)[0])
+    assert trip["t"] == a.t[first] and trip["code"] == TripReason.OPERATOR_STOP
+    swatches = page.evaluate("""() => [...document.querySelectorAll('[data-chart=position] .u-legend .u-series')]
+        .slice(1).map(r => { const m = r.querySelector('.u-marker'); return [r.querySelector('.u-label').innerText.trim(),
+        m.dataset.color, m.dataset.dash]; })""")
+    looks = {label: (color, dash) for label, color, dash in swatches}
+    assert looks["A: x"][1] == "" and looks["A: x_d (reference)"][1] == "6,4" and looks["B: x"][1] == "8,4"
+    assert looks["A: x"][0] != looks["B: x"][0]
+    assert [c["refs"] for c in page.evaluate("() => pneuservoView.layout") if c["id"] == "valves"] == [[[5.0, "5 V: valve centred (the safe state)"]]]
+    assert page.evaluate("() => pneuservoView.charts.find(c => c.spec.id === 'timing').u.scales.y.distr") == 3
+    end_b = float(b.t[-1]) + 0.05
+    if end_b < float(a.t[-1]):
+        page.eval_on_selector("#scrub", "(el, t) => { el.value = String(t); el.dispatchEvent(new Event('input')); }", end_b)
+        assert _values_at(page)["x"][1] == ""  # past B's end: no value of B
     assert errors == []
     page.close()
 

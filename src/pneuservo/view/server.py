@@ -446,7 +446,8 @@ class ViewServer:
                 "bind": server.options.bind, "port": server.port, "feed_port": server.options.feed_port,
                 "feed_error": server.hub.error, "warning": server.warning, "logs_root": str(server.options.logs),
                 "preload": [{"id": lid, **server.logs[lid].describe()} for lid in server.preloaded if lid in server.logs],
-                "open_logs": server.held(), "feed_key": str(feed_key_path()), "version": _version()}))
+                "open_logs": server.held(), "feed_key": str(feed_key_path()), "trip_names": _trip_names(),
+                "version": _version()}))
 
         async def sessions(request):
             return JSONResponse(json_safe({"sessions": server.hub.session_list(),
@@ -683,6 +684,13 @@ def _is_pneuservo_file(p: Path) -> bool:
             return META_KEY in (ipc.open_stream(fh).schema.metadata or {})
     except (OSError, pa.ArrowInvalid, ValueError):
         return False
+
+
+def _trip_names() -> dict[str, str]:
+    """The log's ``trip`` codes and their names (the charts' trip markers)."""
+    from ..rt.safety import TripReason
+
+    return {str(int(r)): r.name.lower() for r in TripReason if r is not TripReason.NONE}
 
 
 def _version() -> str:

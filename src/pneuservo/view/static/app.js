@@ -127,6 +127,79 @@
     }
   }
 
+  // events of a source, from its own columns: the trip (its first sample), each missed period and link anomaly
+  // (where the log's running counts step up)
+  function eventsOf(cols) {
+    const out = { trip: null, missed: [], anomalies: [] };
+    const t = cols && cols.t;
+    if (!t) return out;
+    const trip = cols.trip;
+    if (trip) {
+      for (let i = 0; i < t.length; i++) {
+        const v = trip[i];
+        if (v !== null && Number.isFinite(v) && v > 0) { out.trip = { t: t[i], code: v }; break; }
+      }
+    }
+    for (const key of ["missed", "anomalies"]) {
+      const a = cols[key];
+      if (!a) continue;
+      let prev = null;
+      for (let i = 0; i < t.length; i++) {
+        const v = a[i];
+        if (v === null || !Number.isFinite(v)) continue;
+        if (prev !== null && v > prev) out[key].push(t[i]);
+        prev = v;
+      }
+    }
+    return out;
+  }
+  const tripName = (code) => ((V.info && V.info.trip_names && V.info.trip_names[String(code)]) || `code ${code}`);
+
+  // markers on every chart: the trip as a red line (dashed for log B), missed periods as orange ticks at the
+  // bottom, link anomalies as purple ticks at the top (one per pixel at most)
+  function drawEvents(u) {
+    const sets = V.eventSets || [];
+    const ctx = u.ctx, dpr = devicePixelRatio, top = u.bbox.top, bottom = u.bbox.top + u.bbox.height;
+    const inside = (x) => Number.isFinite(x) && x >= u.bbox.left && x <= u.bbox.left + u.bbox.width;
+    ctx.save();
+    sets.forEach((ev, j) => {
+      for (const [key, color, y0, y1] of [["missed", "#ef6c00", bottom - 7 * dpr, bottom],
+                                          ["anomalies", "#6a1b9a", top, top + 7 * dpr]]) {
+        ctx.strokeStyle = color;
+        ctx.lineWidth = dpr;
+        ctx.setLineDash([]);
+        ctx.beginPath();
+        let last = -Infinity;
+        for (const t of ev[key]) {
+          const x = u.valToPos(t, "x", true);
+          if (!inside(x) || x - last < dpr) continue;
+          last = x;
+          ctx.moveTo(x, y0);
+          ctx.lineTo(x, y1);
+        }
+        ctx.stroke();
+      }
+      if (ev.trip) {
+        const x = u.valToPos(ev.trip.t, "x", true);
+        if (inside(x)) {
+          ctx.strokeStyle = "#c62828";
+          ctx.lineWidth = 2 * dpr;
+          ctx.setLineDash(j === 0 ? [] : [5 * dpr, 3 * dpr]);
+          ctx.beginPath();
+          ctx.moveTo(x, top);
+          ctx.lineTo(x, bottom);
+          ctx.stroke();
+          ctx.fillStyle = "#c62828";
+          ctx.textAlign = "right";
+          ctx.textBaseline = "top";
+          ctx.font = `${10 * dpr}px system-ui, sans-serif`;
+          ctx.fillText(`${sets.length > 1 ? (j === 0 ? "A " : "B ") : ""}trip: ${tripName(ev.trip.code)}`, x - 3 * dpr, top + (2 + 12 * j) * dpr);
+        }
+      }
+    });
+    ctx.restore();
+  }
+
   // sets: [{label}] one per overlaid log ("" label for a single source)
   function buildCharts(layout, sets) {
     destroyCharts();
@@ -176,7 +249,7 @@
         hooks: {
           setScale: [(u, key) => { if (key === "x") syncScale(u); }],
           setCursor: [(u) => onCursor(u)],
-          draw: [(u) => drawRefs(u, spec)],
+          draw: [(u) => { drawRefs(u, spec); drawEvents(u); }],
         },
       };
       const u = new uPlot(opts, emptyData(series.length), el);
@@ -417,6 +490,7 @@
     if (V.mode !== "live" || !V.live.data || !V.live.dirty || V.live.paused) return;
     V.live.dirty = false;
     const d = V.live.data;
+    V.eventSets = [eventsOf(d)];
     for (const c of V.charts) {
       if (!c.visible) { c.stale = true; continue; }
       c.stale = false;
@@ -590,6 +664,7 @@
     const sets = b ? [{ label: "A" }, { label: "B" }] : [{ label: "" }];
     $("placeholder") && $("placeholder").remove();
     buildCharts(layout, sets);
+    V.eventSets = b ? [eventsOf(a.cols), eventsOf(b.cols)] : [eventsOf(a.cols)];
     for (const c of V.charts) {
       const table = (src) => [src.cols.t, ...c.spec.series.map((s) => (src.cols[s.key] ? plotted(c.spec, src.cols[s.key]) : new Array(src.cols.t.length).fill(null)))];
       const data = b ? uPlot.join([table(a), table(b)]) : table(a);
