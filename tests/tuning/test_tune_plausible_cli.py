@@ -183,3 +183,35 @@ def test_a_fit_not_good_enough_to_tune_on_is_one_warning_recorded_in_the_summary
     assert "tune --io" in res.stderr and "--gains" in res.stderr and "docs/tuning.md" in res.stderr
     assert len(s["warnings"]) == 1 and "misses the held-back data by up to 9 %" in s["warnings"][0]
     assert "not good enough to tune on" in (out / "tune_summary.md").read_text()
+
+
+def test_a_fit_not_good_enough_narrows_every_box_about_the_starting_gains(tmp_path):
+    """The report's verdict reaches the study (load_plausible); "not good enough" searches ×/÷ 2 about the rig's
+    starting gains (and up to the shipped ones), "good" the full boxes; the summary says why."""
+    from pneuservo.tuning.commission import trust_space
+    from pneuservo.tuning.space import default_space
+    from pneuservo.tuning.tune import MODEL_TRUST, load_plausible, model_trust, shipped_values, start_values
+
+    rig_path = _fit(tmp_path / "fit")
+    report = json.loads((tmp_path / "fit" / "rig.report.json").read_text())
+    assert model_trust(load_plausible(tmp_path / "fit" / "rig.report.json")) is None  # no verdict: full boxes
+    for level in ("good", "usable", "not good enough"):
+        report["verdict"] = {"tunable": level != "not good enough", "level": level, "reason": "…"}
+        (tmp_path / "fit" / "rig.report.json").write_text(json.dumps(report))
+        table = load_plausible(tmp_path / "fit" / "rig.report.json")
+        assert table["verdict"] == level and model_trust(table) == MODEL_TRUST[level]
+    rig = load_rig(rig_path)
+    full = default_space("apc", rig)
+    start, shipped = start_values("apc", rig, full, clip=False), shipped_values("apc", full)
+    out = tmp_path / "out"
+    res = run_cli(["tune", "--rig", str(rig_path), "--scenario", "position_adaptive", "--amplitude", "0.008",
+                   "--trials", "2", "--population", "2", "--workers", "1", "--robust", "1", "--no-compare",
+                   "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    s = json.loads((out / "tune_summary.json").read_text())
+    boxes = {d["name"]: (d["lo"], d["hi"]) for d in s["space"]}
+    for d in trust_space("apc", full, start, 2.0, include=shipped):
+        assert boxes[d.name] == pytest.approx((d.lo, d.hi))
+        lo = min(start[d.name] / 2.0, shipped[d.name])
+        assert boxes[d.name][0] == pytest.approx(max(lo, next(f.lo for f in full if f.name == d.name)))
+    assert any("×/÷ 2 of the rig's starting gains" in w and "not good enough" in w for w in s["warnings"])

@@ -40,7 +40,7 @@ from .study import StudyConfig, StudyOutcome, run_study
 __all__ = ["TuneResult", "tuning_scenarios", "tuning_rigs", "calibrate_rigs", "build_objective", "start_values",
            "shipped_values", "evaluate_sets", "tune", "MAX_ROBUST_RIGS", "DEFAULT_PLAUSIBLE_RIGS",
            "report_beside", "load_plausible", "measure_chatter_limits", "measure_limits", "prediction", "rig_set_note",
-           "plausible_range", "PREDICTION_RIGS", "prediction_set"]
+           "plausible_range", "PREDICTION_RIGS", "prediction_set", "MODEL_TRUST", "model_trust"]
 
 #: most rigs one robust study samples (each runs every scenario in every trial)
 MAX_ROBUST_RIGS = 256
@@ -48,6 +48,12 @@ MAX_ROBUST_RIGS = 256
 DEFAULT_PLAUSIBLE_RIGS = 5
 #: rigs of the prediction set of a study on a fitted rig: the fitted rig and fresh draws from its plausible set
 PREDICTION_RIGS = 17
+#: how far a study on a fitted rig may move each gain from the rig's starting gains, by the fit's verdict
+#: (docs/identify.md): ×/÷ this factor (log boxes, reaching the shipped gains too); None: the full default box.
+#: A model that misses the rig's data lets a search exploit what it gets wrong, so it is trusted less far:
+#: on plant B of tests/transfer (not good enough, 1700× the noise) the full box gave K 4.7× the start,
+#: 11.1 mm RMS under the vertical load against the start's 1.4 mm
+MODEL_TRUST = {"good": None, "usable": 3.0, "not good enough": 2.0}
 
 
 @dataclass
@@ -184,7 +190,17 @@ def load_plausible(path: Any) -> dict | None:
         return None
     if not isinstance(plausible, dict):
         raise ParameterError(f"--plausible {p}: its 'plausible' entry is not a table")
+    verdict = data.get("verdict")
+    if isinstance(verdict, dict) and isinstance(verdict.get("level"), str):
+        plausible = {**plausible, "verdict": verdict["level"]}  # how far a study may trust the fit (MODEL_TRUST)
     return plausible
+
+
+def model_trust(plausible: dict | None) -> float | None:
+    """The ×/÷ factor about the starting gains a study on a fitted rig searches within (:data:`MODEL_TRUST` of the
+    fit's verdict, which :func:`load_plausible` puts in the table); None: the full box (no fit, or no verdict)."""
+    level = None if plausible is None else plausible.get("verdict")
+    return MODEL_TRUST.get(level) if isinstance(level, str) else None
 
 
 def tuning_rigs(rig: RigParams, robust: int = 0, seed: int = 0, plausible: dict | None = None
@@ -460,6 +476,7 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
          params: Sequence[Dimension] = (), move: bool = True, compare: bool = True,
          plausible: dict | None = None, plausible_source: Any = None, amplitude: float | None = None,
          offset: float | None = None, reject: bool = True, predict: int | None = None,
+         trust: float | None | str = "auto",
          progress: Callable[[str, int, int, float], Any] | None = None) -> TuneResult:
     """Tune ``controller`` on ``rig`` (default: the paper's rig); the module docstring lists the steps.
 
@@ -472,7 +489,9 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
     calibrations (``"calibration"``) and the trials (``"trials"``). ``predict``: rigs of the prediction
     set with ``plausible`` (default :data:`PREDICTION_RIGS`, the fitted one included; 0 or 1: the prediction
     is the range over the rigs tuned on), drawn with seed ``robust_seed + 1`` (none of the rigs tuned on
-    but the fitted one).
+    but the fitted one). ``trust``: each default box narrowed to the rig's starting gains ×/÷ this factor
+    (reaching the shipped gains too; ``params`` still replace boxes); ``"auto"``: :func:`model_trust` of
+    ``plausible``; None: the full boxes.
     """
     from ..plant.rig_params import default_rig
 
@@ -480,7 +499,14 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
     config = StudyConfig() if config is None else config
     if robust is None:
         robust = DEFAULT_PLAUSIBLE_RIGS if plausible is not None else 0
-    space = apply_dimensions(default_space(controller, rig), params)
+    factor = model_trust(plausible) if trust == "auto" else trust
+    base = default_space(controller, rig)
+    if factor is not None:
+        from .commission import trust_space
+
+        base = trust_space(controller, base, start_values(controller, rig, base, clip=False), float(factor),
+                           include=shipped_values(controller, base))
+    space = apply_dimensions(base, params)
     t0 = time.perf_counter()
     cal_progress = None if progress is None else (lambda d, n: progress("calibration", d, n, math.nan))
     objective = build_objective(controller, rig, scenarios, weights, robust, robust_seed, aggregate, percentile,
@@ -497,6 +523,11 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
                         config=config, rig=rig,
                         rig_set=rig_set_note(objective.rigs, plausible is not None, plausible_source))
     result.values = {"shipped": shipped_values(controller, space), "start": start, "tuned": dict(outcome.best_values)}
+    if factor is not None:
+        level = plausible.get("verdict") if plausible is not None and trust == "auto" else None
+        result.warnings.append(f"each gain searched within ×/÷ {float(factor):g} of the rig's starting gains (and up to "
+                               "the shipped ones)" + (f": the fit is {level!r} (docs/tuning.md, \"How far a fit is "
+                                                       "trusted\")" if level else ""))
     if compare:
         # the rig's settings (f0, …) stay in all three: they belong to the rig, not to the gains
         sets = {"shipped": result.values["shipped"], "start": start, "tuned": outcome.best_values}
