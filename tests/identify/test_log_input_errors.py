@@ -161,3 +161,68 @@ def test_a_stuck_pressure_sensor_is_refused(result, tmp_path):
     with pytest.raises(ParameterError, match=r"stuck.csv: p1_meas stays within 0 kPa while the rod moves .* stuck"):
         read(tmp_path / "stuck.csv")
     read(result.to_csv(tmp_path / "fine.csv"))  # the same log as measured is accepted
+
+
+def _replaced(table, name, pa_type, values):
+    import pyarrow as pa
+
+    i = table.column_names.index(name)
+    field = pa.field(name, pa_type, metadata=table.schema.field(name).metadata)
+    return table.set_column(i, field, pa.array(values, type=pa_type)).replace_schema_metadata(table.schema.metadata)
+
+
+@pytest.mark.parametrize("kind", ["text", "true/false values"])
+def test_a_parquet_column_that_is_not_numbers_is_refused(result, tmp_path, kind):
+    """Text that reads as numbers ("5.0") would convert; it is still not a logged signal."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(result.save(tmp_path / "good.parquet"))
+    u1 = table.column("u1").to_pylist()
+    if kind == "text":
+        bad = _replaced(table, "u1", pa.string(), [repr(v) for v in u1])
+    else:
+        bad = _replaced(table, "u1", pa.bool_(), [v > 5.0 for v in u1])
+    pq.write_table(bad, tmp_path / "bad.parquet")
+    r = run_cli(["identify", tmp_path / "bad.parquet", "--out", tmp_path / "o" / "rig.toml"])
+    assert_one_line_exit_2(r, "bad.parquet", "column 'u1'", f"holds {kind}, not numbers")
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_unit_for_a_signal_that_is_not_read_is_refused(result, tmp_path):
+    rows = csv_rows(result, tmp_path)
+    keep = [i for i, h in enumerate(rows[0]) if not h.startswith("f_ext")]
+    write_rows(tmp_path / "log.csv", [[row[i] for i in keep] for row in rows])
+    cmap = tmp_path / "map.toml"
+    cmap.write_text('[units]\nf_ext = "kN"\n')
+    r = run_cli(["identify", tmp_path / "log.csv", "--columns", cmap, "--out", tmp_path / "o" / "rig.toml"])
+    assert_one_line_exit_2(r, "log.csv", "[units] gives f_ext in 'kN'", "no column for f_ext")
+    assert not (tmp_path / "o").exists()
+    read(tmp_path / "log.csv")  # without the map the log reads (f_ext not logged)
+
+
+def test_a_fifo_or_device_given_as_a_log_is_refused_without_opening_it(tmp_path):
+    import os
+
+    fifo = tmp_path / "f.csv"
+    os.mkfifo(fifo)  # opening it for reading would block until a writer came
+    for path in (fifo, "/dev/zero", "/dev/null"):
+        r = run_cli(["identify", path, "--out", tmp_path / "o" / "rig.toml"])
+        assert_one_line_exit_2(r, str(path), "not a regular file")
+    assert not (tmp_path / "o").exists()
+
+
+def test_logs_longer_than_the_fit_takes_are_refused_with_the_limit(tmp_path):
+    from pneuservo.identify.fit import MAX_FIT_SECONDS, identify
+    from pneuservo.identify.logs import MeasuredLog
+
+    n = int(MAX_FIT_SECONDS / RIG.control_period) + 2  # one period over the limit
+    zeros = np.zeros(n)
+    log = MeasuredLog("long", "long.csv", RIG.control_period, np.arange(n) * RIG.control_period, zeros + 5.0,
+                      zeros + 5.0, zeros, None, zeros, zeros + 1e5, zeros + 1e5, False)
+    lines = []
+    with pytest.raises(ParameterError) as info:
+        identify([log], RIG, progress=lines.append)
+    message = str(info.value)
+    assert f"at most {MAX_FIT_SECONDS:g} s of logs" in message and "long 600 s" in message and "\n" not in message
+    assert not lines  # refused before any stage

@@ -72,6 +72,7 @@ from .problem import PENALTY, FitProblem, FitSettings, holdout_every
 from .replay import READINGS
 
 __all__ = ["FitSettings", "FitProblem", "Identification", "identify", "holdout_every", "PENALTY", "STRUCTURES",
+           "MAX_FIT_SECONDS", "check_log_length",
            "STRUCTURE_TRIGGER", "STRUCTURE_MARGIN", "DELAY_SEARCH_SPAN", "DELAY_SEARCH_PATIENCE", "delay_search"]
 
 # a Jacobian column this small (relative to the largest) means the logs do not move the field
@@ -83,6 +84,12 @@ _AT_FLOOR = 2.5
 _RESTART_GAIN = 0.01
 #: model structures (:func:`identify`)
 STRUCTURES = ("auto", "basic", "extended")
+#: the most log, in seconds over all the logs of one fit: the search replays every log a few
+#: thousand times (docs/identify.md, "Speed": 62 s of logs fitted in about 64 s), so ten minutes of
+#: logs take the order of ten minutes to fit; the excitation programmes take 25 s
+MAX_FIT_SECONDS = 600.0
+#: wall seconds of fitting per second of log, roughly (the same measurement), for the estimate printed first
+FIT_SECONDS_PER_LOG_SECOND = 1.0
 #: ``auto`` tries the extended structure when the basic one leaves more than this multiple of the
 #: noise floor: below it the report calls the model matching well enough (report.UNEXPLAINED),
 #: and on pneuservo's own plant the basic fit leaves 1-2×
@@ -211,6 +218,19 @@ def _check_excitation(logs: list[MeasuredLog], fields: list[FitField]) -> None:
                              "replay uses; there is nothing to fit")
 
 
+def check_log_length(logs: list[MeasuredLog]) -> float:
+    """The logs' total length, s; a ParameterError naming each log's length when it is above
+    :data:`MAX_FIT_SECONDS` (checked before any replay)."""
+    total = float(sum(log.duration for log in logs))
+    if total > MAX_FIT_SECONDS:
+        each = ", ".join(f"{log.name} {log.duration:.0f} s" for log in logs[:4]) + (" …" if len(logs) > 4 else "")
+        raise ParameterError(f"logs: {total:.0f} s in all ({each}); identify fits at most {MAX_FIT_SECONDS:g} s of logs "
+                             f"in one call (about {FIT_SECONDS_PER_LOG_SECOND:g} s of fitting per second of log: this "
+                             f"would take about {total * FIT_SECONDS_PER_LOG_SECOND / 60:.0f} min); cut the logs to "
+                             "their excitation (the programmes of `pneuservo excitation` take 25 s)")
+    return total
+
+
 def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple[str, ...] | list[str] | None = None,
              settings: FitSettings | None = None,
              progress: Callable[[str], Any] | None = None, *, structure: str = "auto",
@@ -269,6 +289,7 @@ def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple
     for log in logs:
         if abs(log.period - start.control_period) > 1e-9 * start.control_period:
             raise ParameterError(f"{log.source}: read with a {log.period:g} s period, the rig's is {start.control_period:g} s")
+    total = check_log_length(logs)
     names = tuple(DEFAULT_FIELDS if fit is None else fit)
     fields = make_fields(names, start)
     extra = tuple(n for n in (EXTENDED_FIELDS if extension is None else extension)
@@ -282,6 +303,10 @@ def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple
     def note(text: str) -> None:
         stages.append(text)
         say(text)
+
+    if total * FIT_SECONDS_PER_LOG_SECOND > 60.0:  # a long fit says so before its first silent stage
+        say(f"fitting {total:.0f} s of logs: expect about {total * FIT_SECONDS_PER_LOG_SECOND / 60:.0f} min "
+            "(a line after each stage)")
 
     basic = _fit_structure(logs, start, fields, settings, note, None)
     basic.structure = "basic"

@@ -243,10 +243,19 @@ def read_log(path: str | os.PathLike, period: float, position_range: float, supp
     """
     p = Path(path)
     label = name or p.stem
-    if not p.exists():
-        raise ParameterError(f"{p}: no such log file")
-    if p.is_dir():
+    import stat
+
+    try:
+        mode = os.stat(p).st_mode  # never open a FIFO or a device: reading one blocks or never ends
+    except FileNotFoundError:
+        raise ParameterError(f"{p}: no such log file") from None
+    except OSError as exc:
+        raise ParameterError(f"{p}: cannot read the log ({exc.strerror})") from None
+    if stat.S_ISDIR(mode):
         raise ParameterError(f"{p}: is a folder, not a log file")
+    if not stat.S_ISREG(mode):
+        raise ParameterError(f"{p}: is not a regular file (a FIFO, device or socket); a log must be a .parquet or "
+                             ".csv file on disk")
     suffix = p.suffix.lower()
     if suffix == ".parquet":
         raw, units, own = _read_parquet(p)
@@ -282,9 +291,13 @@ def _read_parquet(p: Path) -> tuple[dict[str, np.ndarray], dict[str, str], bool 
                 raise ParameterError(f"{p}: no column {sig!r} (a log needs {', '.join(REQUIRED_SIGNALS)}); "
                                      f"it has {', '.join(res.names[:12])}{' …' if len(res.names) > 12 else ''}")
             continue
+        values = np.asarray(res[sig])
+        if _kind_name(values) is not None:  # text ("5.0" would convert), booleans, dates: not a signal
+            raise ParameterError(f"{p}: column {sig!r} holds {_kind_name(values)}, not numbers; every signal of a log "
+                                 "is one number per sample")
         try:
-            raw[sig] = np.asarray(res[sig], dtype=np.float64)
-        except (TypeError, ValueError):  # a column of lists or text in a damaged file
+            raw[sig] = values.astype(np.float64)
+        except (TypeError, ValueError):  # a column of lists in a damaged file
             raise ParameterError(f"{p}: column {sig!r} does not hold one number per sample") from None
         if raw[sig].ndim != 1:
             raise ParameterError(f"{p}: column {sig!r} does not hold one number per sample")
@@ -297,6 +310,14 @@ def _read_parquet(p: Path) -> tuple[dict[str, np.ndarray], dict[str, str], bool 
     if isinstance(mech, dict) and isinstance(mech.get("blocked"), bool):
         blocked = mech["blocked"]
     return raw, units, blocked
+
+
+def _kind_name(values: np.ndarray) -> str:
+    """What a column holds that is not numbers (text, bytes, true/false, dates), for messages; None: numbers
+    or objects left to the conversion (lists fail it)."""
+    if values.dtype.kind == "O" and values.size and isinstance(values.flat[0], (str, bytes, bool)):
+        return {str: "text", bytes: "bytes", bool: "true/false values"}[type(values.flat[0])]
+    return {"U": "text", "S": "bytes", "b": "true/false values", "M": "dates", "m": "durations"}.get(values.dtype.kind)
 
 
 def _header_name(text: str) -> tuple[str, str | None]:
@@ -362,6 +383,10 @@ def _read_csv(p: Path, cmap: ColumnMap) -> tuple[dict[str, np.ndarray], dict[str
         unit = cmap.units.get(sig, unit)
         if unit is not None and unit != SIGNAL_UNITS[sig]:
             units[sig] = unit
+    unread = [sig for sig in cmap.units if sig not in raw]
+    if unread:  # a unit for a signal that is not read would be silently ignored
+        raise ParameterError(f"{p}: the column map's [units] gives {unread[0]} in {cmap.units[unread[0]]!r}, but the CSV "
+                             f"has no column for {unread[0]}; name its column in [columns] or drop the unit")
     return raw, units, cmap.blocked
 
 
