@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from pneuservo.rt.__main__ import main
-from pneuservo.rt.hil_check import RULES, check_server
+from pneuservo.rt.hil_check import NOT_REACHED, RULES, check_server
 from pneuservo.rt.safety import EXIT_FAILURE
 from pneuservo.rt.session import run_on_rig
 from pneuservo.sim.scenario import Calibration, builtin_scenario
@@ -54,7 +54,7 @@ def test_the_example_server_passes_the_checker_on_the_command_line(capsys):
         stop_server(proc)
     out = capsys.readouterr().out
     assert code == 0, out
-    assert "every rule passed (15 passed, 0 not applicable)" in out
+    assert "every rule passed (15 passed, 0 not applicable to this mode)" in out
     assert all(rule in out for rule in RULES)
 
 
@@ -94,8 +94,10 @@ def test_no_server_fails_the_handshake():
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
     s.close()
-    results = verdicts(check_server("127.0.0.1", port, 0.001, connect_timeout=0.5))
-    assert results["handshake"] is False and not any(results.values())
+    results = check_server("127.0.0.1", port, 0.001, connect_timeout=0.5)
+    failed = [r for r in results if r.passed is False]
+    assert len(failed) == 1 and "connection refused" in failed[0].detail  # the first exchange finds nobody
+    assert all(r.passed is None and r.detail == NOT_REACHED for r in results if r not in failed)
 
 
 @pytest.mark.parametrize("args, words", [

@@ -359,7 +359,7 @@ def hil_serve(
     from ..params import ParameterError
     from ..plant import load_rig
     from .config import TimingConfig
-    from .hil import HilServer
+    from .hil import MAX_WATCHDOG_PERIODS, HilServer
 
     if not 0 <= port <= 65535:
         raise ParameterError(f"--port {port}: allowed range is [0, 65535]")
@@ -396,10 +396,6 @@ def hil_serve(
         print(f"session {s['session']}: {s['scenario']}, {s['samples']} samples, ended: {s['end']}", flush=True)
 
 
-#: the largest --watchdog of hil serve, periods (100 s at 1 kHz: beyond it a silent client is never noticed)
-MAX_WATCHDOG_PERIODS = 100_000
-
-
 def hil_check(
     address: Annotated[str, typer.Argument(help="The plant server to check, HOST:PORT (e.g. 127.0.0.1:47800).")],
     rig: Annotated[Optional[Path], typer.Option("--rig", help="Rig TOML file whose control_period the server must "
@@ -417,7 +413,7 @@ def hil_check(
 
     from ..params import ParameterError
     from ..plant import default_rig, load_rig
-    from .hil_check import RULES, check_server, parse_address
+    from .hil_check import NOT_REACHED, RULES, check_server, parse_address
 
     if mode is not None and mode not in ("lockstep", "free"):
         raise ParameterError(f"--mode {mode!r}: allowed values are 'lockstep', 'free'")
@@ -433,7 +429,8 @@ def hil_check(
     results = check_server(host, port, period, mode, timeout, connect_timeout)
     table = Table("rule", "result", "what was seen", title=None, show_lines=False)
     for r in results:
-        verdict = "[green]pass[/]" if r.passed else "[bold red]FAIL[/]" if r.passed is False else "[dim]n/a[/]"
+        verdict = ("[green]pass[/]" if r.passed else "[bold red]FAIL[/]" if r.passed is False else
+                   "[dim]–[/]" if r.detail == NOT_REACHED else "[dim]n/a[/]")
         table.add_row(r.rule, verdict, escape(r.detail))
     out.print(table)
     failed = [r.rule for r in results if r.passed is False]
@@ -441,7 +438,7 @@ def hil_check(
     if failed:
         _console(stderr=True).print(f"[bold red]{len(failed)} of {len(RULES)} rules failed:[/] {', '.join(failed)}")
         raise typer.Exit(1)
-    out.print(f"every rule passed ({passed} passed, {len(results) - passed} not applicable)")
+    out.print(f"every rule passed ({passed} passed, {len(results) - passed} not applicable to this mode)")
 
 
 hil_app = typer.Typer(help="Hardware in the loop: pneuservo's simulated rig behind UDP.", no_args_is_help=True)

@@ -52,12 +52,14 @@ from .io import StatusFlag
 from .simplant import PlantDiverged, SimPlant
 from .timing import MonotonicClock, SleepSpinPacer
 
-__all__ = ["HilServer", "DEFAULT_PORT", "DEFAULT_WATCHDOG_PERIODS"]
+__all__ = ["HilServer", "DEFAULT_PORT", "DEFAULT_WATCHDOG_PERIODS", "MAX_WATCHDOG_PERIODS"]
 
 DEFAULT_PORT = 47800
 #: silent periods before the plant goes to 5 V: free-running / lockstep (in lockstep the plant's time stands
 #: still while it waits, so the wall-clock periods counted there tolerate a client pausing for a moment)
 DEFAULT_WATCHDOG_PERIODS = {"free": 5, "lockstep": 200}
+#: the largest watchdog, periods (100 s at 1 kHz: beyond it a silent client is never noticed)
+MAX_WATCHDOG_PERIODS = 100_000
 _PLANT_STOPPED = StatusFlag.PLANT_STOPPED
 class _Session:
     """One client session's plant, faults and counters."""
@@ -258,8 +260,13 @@ class HilServer:
         mode = getattr(mode, "value", mode)
         if mode not in ("lockstep", "free"):
             raise ParameterError(f"hil serve --mode {mode!r}: allowed values are 'lockstep', 'free'")
-        if watchdog_periods is not None and not (isinstance(watchdog_periods, int) and watchdog_periods >= 1):
-            raise ParameterError(f"hil serve --watchdog {watchdog_periods!r}: must be a whole number of periods >= 1")
+        if watchdog_periods is not None and not (isinstance(watchdog_periods, int) and not isinstance(
+                watchdog_periods, bool) and 1 <= watchdog_periods <= MAX_WATCHDOG_PERIODS):
+            raise ParameterError(f"hil serve --watchdog {watchdog_periods!r}: allowed range is [1, "
+                                 f"{MAX_WATCHDOG_PERIODS}] periods")
+        if not isinstance(host, str) or not host.strip():
+            raise ParameterError(f"hil serve --host {host!r}: expected an address to listen on (127.0.0.1: this "
+                                 "machine only; 0.0.0.0: every interface)")
         self.rig_base = rig_base
         self.mode = mode
         self.watchdog_periods = watchdog_periods or DEFAULT_WATCHDOG_PERIODS[mode]

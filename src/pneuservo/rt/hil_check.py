@@ -23,7 +23,7 @@ from ..params import ParameterError
 from . import protocol as pr
 from .io import StatusFlag
 
-__all__ = ["RULES", "RuleResult", "check_server", "parse_address"]
+__all__ = ["RULES", "NOT_REACHED", "RuleResult", "check_server", "parse_address"]
 
 #: rule name → what it checks (docs/protocol.md, "Checking a server")
 RULES: dict[str, str] = {
@@ -43,6 +43,9 @@ RULES: dict[str, str] = {
     "bye": "after BYE a new RESET opens a new session with its measurement 0",
     "refusal": "a RESET without a scenario is refused: ACK ok = false with an error text",
 }
+
+#: the detail of a rule the check did not get to (an earlier one failed so that it could not go on)
+NOT_REACHED = "not reached"
 
 _RETRANSMITTED, _WATCHDOG = StatusFlag.RETRANSMITTED, StatusFlag.PLANT_WATCHDOG
 #: silence the watchdog rule may need at most, s (a server ends a silent session after a few seconds)
@@ -473,10 +476,12 @@ def check_server(host: str, port: int, period: float, mode: str | None = None, t
             checker.bye_and_again()
             checker.refusal()
     except _ServerGone:
-        gone = f"no server at {host}:{port} (connection refused)"
-        for rule in RULES:
-            checker.record(rule, False, gone)
+        if not checker.results:  # nothing listens there: no session to speak of
+            checker.record("handshake", False, f"no server at {host}:{port} (connection refused)")
+        else:  # the rule under way fails with it; the later ones are not reached
+            current = next(rule for rule in RULES if rule not in checker.results)
+            checker.record(current, False, f"the server at {host}:{port} is gone (connection refused)")
     finally:
         link.close()
-    return [checker.results.get(rule, RuleResult(rule, None, "not reached")) for rule in RULES]
+    return [checker.results.get(rule, RuleResult(rule, None, NOT_REACHED)) for rule in RULES]
 
