@@ -121,3 +121,13 @@ def test_metadata_that_is_json_but_not_pneuservo_s_is_one_line(logs, tmp_path, d
     with pytest.raises(LogError) as err:
         load_log(path)
     assert str(err.value).startswith(f"{path.name}: not a pneuservo log") and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("relative", ["rt/position_short.parquet", "rt/position_short.arrows"])
+def test_a_runtime_log_names_the_safety_limits_its_run_had(logs, relative):
+    from pneuservo.rt.config import SafetyConfig
+
+    limits = load_log(logs / relative).info["limits"]
+    safety = SafetyConfig()
+    assert limits == {"x": [safety.x_min, safety.x_max], "p": [safety.p_min, safety.p_max]}
+    assert load_log(logs / "sim" / "position_short.parquet").info["limits"] is None  # a simulation has none

@@ -95,7 +95,8 @@ def _from_result(path: str, name: str) -> LogData:
         info = {"title": meta.get("title", name), "mode": _mode_of(meta), "controller": meta.get("controller", {}),
                 "backend": (rt.get("backend") or {}).get("backend", "simulation") if rt else "simulation",
                 "period": rt.get("period") or _period(result.t), "message": rt.get("message", ""),
-                "samples": len(result.t), "source": "rt log" if rt else "simulated result"}
+                "samples": len(result.t), "source": "rt log" if rt else "simulated result",
+                "limits": _limits(rt.get("io") if rt else None)}
     except (ValueError, OSError, KeyError) as exc:
         raise LogError(f"{name}: not a pneuservo log ({_reason(exc, path)})") from None
     except (AttributeError, TypeError):  # metadata that is JSON but not the tables pneuservo writes
@@ -125,11 +126,22 @@ def _from_stream(path: str, name: str) -> LogData:
         info = {"title": f"{meta.get('scenario', {}).get('name', name)} on {backend.get('backend', '?')}",
                 "mode": mode, "period": period, "truth": bool(backend.get("truth", _has_truth(columns))),
                 "a1": a1, "a2": a2, "f_atm": f_atm, "samples": int(table.shape[0]), "complete": complete,
-                "backend": backend.get("backend", "?"), "source": "rt log stream",
+                "backend": backend.get("backend", "?"), "source": "rt log stream", "limits": _limits(meta.get("io")),
                 "message": "" if complete else "the stream ends early (the writer stopped): every whole batch is shown"}
     except (AttributeError, TypeError, ValueError):  # metadata fields of other types than pneuservo writes
         raise LogError(f"{name}: not a pneuservo log (its metadata is damaged)") from None
     return LogData(name, path, "arrows", series_from_log_columns(columns, info), _plain(info))
+
+
+def _limits(io: Any) -> dict[str, list[float]] | None:
+    """The run's safety limits (``[io.safety]``: position m, absolute pressure Pa) from its metadata, or None."""
+    try:
+        safety = io["safety"]
+        limits = {"x": [float(safety["x_min"]), float(safety["x_max"])],
+                  "p": [float(safety["p_min"]), float(safety["p_max"])]}
+    except (TypeError, KeyError, ValueError):
+        return None
+    return limits if all(math.isfinite(v) for pair in limits.values() for v in pair) else None
 
 
 def _has_truth(columns: dict[str, np.ndarray]) -> bool:

@@ -104,10 +104,22 @@
     });
   }
 
-  // reference lines (the valves' 5 V) drawn across the plot, labelled
+  // the run's safety limits as reference lines where they are in sight (never stretching the axis to them): from a
+  // replayed log's metadata, or a live run's HELLO when it has them
+  // (the position limits are kept in sight: they frame the stroke; the pressure limits would squash the pressures)
+  const LIMIT_LINES = { position: ["x", "position limit (trips)", true], pressure: ["p", "pressure limit (trips)", false] };
+  function limitRefs(spec) {
+    const which = LIMIT_LINES[spec.id];
+    const limits = V.mode === "replay" ? (V.replay.a && V.replay.a.meta.info.limits)
+      : (V.live.hello && V.live.hello.limits);
+    if (!which || !limits || !limits[which[0]]) return [];
+    return limits[which[0]].map((v) => [v, which[1]]);
+  }
+
+  // reference lines (the valves' 5 V, the safety limits) drawn across the plot, labelled
   function drawRefs(u, spec) {
     const ctx = u.ctx;
-    for (const [value, label] of spec.refs || []) {
+    for (const [value, label] of [...(spec.refs || []), ...limitRefs(spec)]) {
       const y = u.valToPos(value * spec.scale, "y", true);
       if (!Number.isFinite(y) || y < u.bbox.top || y > u.bbox.top + u.bbox.height) continue;
       ctx.save();
@@ -230,7 +242,8 @@
           looks.push({ color, dash });
         }
       });
-      const refs = (spec.refs || []).map((r) => r[0] * spec.scale);
+      const kept = LIMIT_LINES[spec.id] && LIMIT_LINES[spec.id][2] ? limitRefs(spec) : [];
+      const refs = [...(spec.refs || []), ...kept].map((r) => r[0] * spec.scale);
       const y = spec.log ? { distr: 3 } : {};
       if (refs.length) { // the reference lines always in sight
         y.range = (u, min, max) => {
