@@ -219,7 +219,7 @@ class UdpBackend(IOBackend):
             (_, _, _, seq, flags, t_echo, _t_plant, x, p1, p2, t0, t1, t2, t3, t4, t5, _f, _ps,
              a1, a2, a3, a4) = meas.unpack_from(rx)
             if seq < expected:
-                if seq == self._resent_seq + 1 and self._resent_unanswered > 0:
+                if not self.free and seq == self._resent_seq + 1 and self._resent_unanswered > 0:
                     # a second copy of the answer to a command this client resent (the late original, or the
                     # server's flagged answer to the resend): the one the client asked for, one per resend
                     self._resent_unanswered -= 1
