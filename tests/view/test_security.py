@@ -321,15 +321,30 @@ def test_the_lamp_says_run_gone_when_a_run_dies_without_an_outcome_and_feed_lost
 
 
 @pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0, reason="needs root to act as another user")
-def test_a_process_of_another_user_of_this_machine_is_refused(view):
-    _, url, _, _ = view
-    script = ("import urllib.request, urllib.error\n"
-              f"try:\n    urllib.request.urlopen({url!r} + 'api/sessions', timeout=30); print('open')\n"
-              "except urllib.error.HTTPError as e:\n    print(e.code)\n")
+def test_a_process_of_another_user_of_this_machine_is_refused(view, root, tmp_path):
     python = shutil.which("python3", path="/usr/bin:/bin")  # the system's: another user may not read this venv
     if python is None:
         pytest.skip("no system python3 for the other user")
-    r = subprocess.run([python, "-I", "-c", script], capture_output=True, text=True, timeout=60,
-                       preexec_fn=lambda: os.setuid(65534), cwd="/", env={"PATH": "/usr/bin:/bin"})
-    assert r.stdout.strip() == "403", r.stderr
+
+    def as_nobody(url: str) -> str:
+        script = ("import urllib.request, urllib.error\n"
+                  f"try:\n    urllib.request.urlopen({url!r} + 'api/sessions', timeout=30); print('open')\n"
+                  "except urllib.error.HTTPError as e:\n    print(e.code)\n")
+        r = subprocess.run([python, "-I", "-c", script], capture_output=True, text=True, timeout=60,
+                           preexec_fn=lambda: os.setuid(65534), cwd="/", env={"PATH": "/usr/bin:/bin"})
+        return r.stdout.strip() or r.stderr
+
+    _, url, _, _ = view
+    assert as_nobody(url) == "403"
     assert request(url + "api/sessions")[0] == 200  # this user's own request
+    other, other_url, _ = start_view(tmp_path, "--allow-other-users", logs=root)
+    try:
+        assert as_nobody(other_url) == "open"
+    finally:
+        other.stop()
+
+
+def test_commands_and_server_agree_on_the_limits():
+    from pneuservo.view import commands, server
+
+    assert (commands.MAX_LOG_MB, commands.MAX_HELD_MB) == (server.MAX_LOG_MB, server.MAX_HELD_MB)

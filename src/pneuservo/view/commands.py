@@ -1,5 +1,5 @@
-"""``pneuservo view [--port P] [--bind ADDR] [--allow-host NAME] [--feed-port P] [--logs DIR] [--avoid-cpus auto|none|N,..]
-[--max-log-mb N] [--max-held-mb N] [LOG ...]``, as a Typer command function.
+"""``pneuservo view [--port P] [--bind ADDR] [--allow-host NAME] [--allow-other-users] [--feed-port P] [--logs DIR]
+[--avoid-cpus auto|none|N,..] [--max-log-mb N] [--max-held-mb N] [LOG ...]``, as a Typer command function.
 
 User errors raise :class:`~pneuservo.params.ParameterError` (the app prints one red line and
 exits with 2): a port in use, an address that is not this machine's, a log named on the
@@ -56,6 +56,9 @@ def view(
                                             "MiB (read from its metadata before it is decoded).")] = MAX_LOG_MB,
     max_held_mb: Annotated[int, typer.Option("--max-held-mb", help="The most all logs held for replay may take "
                                              "together, MiB (the oldest are let go first).")] = MAX_HELD_MB,
+    allow_other_users: Annotated[bool, typer.Option("--allow-other-users", help="Served on this machine only, also "
+                                                    "answer the processes (browsers) of other users of it; by default "
+                                                    "only this user's.")] = False,
 ) -> None:
     """Watch running loops and replay finished logs in a browser (live charts, status, Stop)."""
     from ..params import ParameterError
@@ -90,7 +93,7 @@ def view(
             raise ParameterError(f"--allow-host {h!r}: expected a host name or address (no port, no scheme)")
     server = ViewServer(ViewOptions(bind=bind, port=port, feed_port=feed_port, logs=root, preload=preload,
                                     avoid_cpus=avoid, allow_hosts=hosts, max_log_bytes=max_log_mb << 20,
-                                    max_held_bytes=max_held_mb << 20), _say)
+                                    max_held_bytes=max_held_mb << 20, other_users=allow_other_users), _say)
     def ready(url: str) -> None:
         if not is_loopback(bind):
             _say("warning", f"serving on {bind}, not only on this machine: anyone who can reach it on the network can "

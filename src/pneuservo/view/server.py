@@ -171,6 +171,8 @@ class ViewOptions:
     max_log_bytes: int = MAX_LOG_MB << 20
     #: ``--max-held-mb``: the most all logs held for replay may take together, bytes (the oldest are let go first)
     max_held_bytes: int = MAX_HELD_MB << 20
+    #: ``--allow-other-users``: served on loopback, also answer processes of other users of this machine
+    other_users: bool = False
 
 
 def _log_id(key: str) -> str:
@@ -222,12 +224,12 @@ class _Guard:
     def __init__(self, app, server: "ViewServer"):
         self.app = app
         self.server = server
-        self._said: dict[str, float] = {}
 
     def refusal(self, scope) -> str:
         """Why this request is refused ("" when it is not)."""
         client, here = scope.get("client"), scope.get("server")
-        if client and here and is_loopback(str(client[0])) and is_loopback(self.server.options.bind):
+        if (client and here and not self.server.options.other_users and is_loopback(str(client[0]))
+                and is_loopback(self.server.options.bind)):
             uid = peer_uid((str(client[0]), int(client[1])), int(here[1]))
             if uid is not None and hasattr(os, "geteuid") and uid != os.geteuid():
                 return f"a process of another user (uid {uid}) of this machine"
@@ -246,10 +248,7 @@ class _Guard:
         return ""
 
     def say_once(self, kind: str, text: str) -> None:
-        now = time.monotonic()
-        if now - self._said.get(kind, -1e9) >= REFUSED_SAY_EVERY:
-            self._said[kind] = now
-            self.server.say("warning", text)
+        self.server.say_limited(kind, "warning", text)
 
     async def __call__(self, scope, receive, send):
         if scope["type"] not in ("http", "websocket"):
@@ -326,9 +325,18 @@ class ViewServer:
         #: the page's token: state-changing requests and the WebSocket need it; only the served page holds it
         self.token = secrets.token_urlsafe(32)
         self._hosts: tuple[int, frozenset[str]] | None = None
+        self._said: dict[str, float] = {}
         if not is_loopback(options.bind):
             self.warning = (f"This view is served on {options.bind}, not only on this machine: anyone who can reach "
                             "it can watch the runs and press Stop.")
+
+    def say_limited(self, kind: str, level: str, text: str) -> None:
+        """``say``, at most once every :data:`REFUSED_SAY_EVERY` s per ``kind`` (a flood of refused requests must not
+        flood the terminal)."""
+        now = time.monotonic()
+        if now - self._said.get(kind, -1e9) >= REFUSED_SAY_EVERY:
+            self._said[kind] = now
+            self.say(level, text)
 
     def allowed_hosts(self) -> frozenset[str]:
         if self._hosts is None or self._hosts[0] != self.port:
@@ -398,7 +406,10 @@ class ViewServer:
         page = (STATIC / "index.html").read_text()
 
         def error(message: str, status: int = 400) -> JSONResponse:
-            server.say("error", message)
+            if status in (403, 415):  # refusals: said now and then, not at every request of a flood
+                server.say_limited(f"http {status}", "warning", message)
+            else:
+                server.say("error", message)
             return JSONResponse({"error": message}, status_code=status)
 
         def check_post(request, media: str) -> None:
@@ -538,7 +549,8 @@ class ViewServer:
         async def ws(websocket):
             given = websocket.query_params.get("token", "")
             if not hmac.compare_digest(given.encode("utf-8", "replace"), server.token.encode()):
-                server.say("warning", "refused a WebSocket without this view's token (not this view's page)")
+                server.say_limited("ws token", "warning", "refused a WebSocket without this view's token (not this "
+                                   "view's page)")
                 await websocket.close(code=1008)
                 return
             await websocket.accept()
