@@ -69,7 +69,7 @@ def test_the_example_server_passes_the_checker_on_the_command_line(capsys):
     ("    sock.sendto(last, peer)  # measurement 0, unprompted", "    pass", "measurement-0"),
     # the watchdog never fires
     ("flags |= FLAG_WATCHDOG  # silent", "last_command = time.monotonic()  # silent", "watchdog"),
-])
+], ids=["no-nonce-echo", "no-retransmitted-flag", "no-measurement-0", "no-watchdog"])
 def test_a_server_that_breaks_a_rule_fails_that_rule(tmp_path, capsys, original, broken, rule):
     source = EXAMPLE.read_text()
     assert original in source
