@@ -16,6 +16,8 @@ exclude_docs: |
 theme:
   name: readthedocs
   navigation_depth: 3
+extra_css:
+  - stylesheets/site.css
 
 extra:
   repo_branch: main   # the branch that links to repository files point at (docs/_mkdocs/hooks.py)
