@@ -69,3 +69,136 @@ def test_library_plots_leave_matplotlib_alone():
             "print(matplotlib.get_backend(), 'matplotlib.pyplot' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["svg", "False"]
+
+
+# --------------------------------------------------------------------------- output sets, whole or absent
+
+
+def _listing(folder):
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
+
+
+def test_an_output_set_appears_whole_at_the_end(tmp_path):
+    from pneuservo.files import PARTIAL_PREFIX, output_set
+
+    out = tmp_path / "out"
+    with output_set(out, "demo") as outputs:
+        write_text(outputs.folder / "a.txt", "a")
+        write_text(outputs.folder / "b.txt", "b")
+        assert not (out / "a.txt").exists()  # nothing in place until the set is complete
+        assert outputs.folder.name == f"{PARTIAL_PREFIX}demo-{os.getpid()}"
+    assert _listing(out) == ["a.txt", "b.txt"]
+    assert outputs.final(outputs.folder / "a.txt") == out / "a.txt"
+
+
+def test_an_output_set_that_fails_midway_leaves_nothing(tmp_path):
+    from pneuservo.files import output_set
+
+    out = tmp_path / "out"
+    with pytest.raises(RuntimeError):
+        with output_set(out, "demo") as outputs:
+            write_text(outputs.folder / "rig.toml", "complete")
+            raise RuntimeError("the figure failed")
+    assert not out.exists()  # made by the set, removed with it
+    (tmp_path / "kept").mkdir()
+    write_text(tmp_path / "kept" / "mine.txt", "user's")
+    with pytest.raises(KeyboardInterrupt):
+        with output_set(tmp_path / "kept", "demo") as outputs:
+            write_text(outputs.folder / "rig.toml", "complete")
+            raise KeyboardInterrupt
+    assert _listing(tmp_path / "kept") == ["mine.txt"]
+
+
+def test_an_output_set_never_replaces_a_file_unless_asked(tmp_path):
+    from pneuservo.files import output_set
+
+    write_text(tmp_path / "a.txt", "mine")
+    with pytest.raises(OutputExistsError):
+        with output_set(tmp_path, "demo") as outputs:
+            write_text(outputs.folder / "a.txt", "new")
+    assert (tmp_path / "a.txt").read_text() == "mine"
+    with output_set(tmp_path, "demo", overwrite=True) as outputs:
+        write_text(outputs.folder / "a.txt", "new")
+    assert (tmp_path / "a.txt").read_text() == "new" and _listing(tmp_path) == ["a.txt"]
+
+
+_KILLED_SET = """
+import os, signal, sys
+from pneuservo.files import output_set, write_text, atomic_path
+with output_set(sys.argv[1], "demo") as outputs:
+    write_text(outputs.folder / "rig.toml", "complete")
+    write_text(outputs.folder / "report.md", "complete")
+    with atomic_path(outputs.folder / "fig.png") as tmp:
+        tmp.write_bytes(b"half a png")
+        os.kill(os.getpid(), signal.SIGKILL)  # kill -9 in the middle of the figure
+"""
+
+
+def test_a_set_killed_while_writing_shows_nothing_complete_and_the_next_run_cleans_it(tmp_path):
+    import subprocess
+    import sys
+
+    from pneuservo.files import PARTIAL_PREFIX, output_set
+
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = subprocess.run([sys.executable, "-c", _KILLED_SET, str(out)])
+    assert proc.returncode == -9
+    left = [p.name for p in out.iterdir()]
+    assert len(left) == 1 and left[0].startswith(f"{PARTIAL_PREFIX}demo-")  # only the partial folder, named
+    assert not (out / "rig.toml").exists()  # no file of the set looks complete
+    with output_set(out, "demo") as outputs:
+        write_text(outputs.folder / "rig.toml", "second run")
+    assert _listing(out) == ["rig.toml"]
+
+
+def test_a_set_killed_while_moving_into_place_is_finished_by_the_next_run(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from pneuservo.files import PARTIAL_PREFIX, recover_partial_sets
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    stage = tmp_path / f"{PARTIAL_PREFIX}identify-{int(dead.stdout)}"
+    stage.mkdir()
+    (tmp_path / "rig.toml").write_text("moved")  # moved before the kill
+    (stage / "rig.report.md").write_text("complete")
+    (stage / "rig.log.png").write_text("complete")
+    (stage / ".publishing.json").write_text(json.dumps({"command": "identify", "overwrite": False}))
+    assert recover_partial_sets(tmp_path) == [stage]
+    assert _listing(tmp_path) == ["rig.log.png", "rig.report.md", "rig.toml"]
+
+
+def test_stale_temporaries_beside_the_outputs_are_swept_by_the_next_set(tmp_path):
+    import subprocess
+    import sys
+
+    from pneuservo.files import TEMP_SUFFIX, output_set
+
+    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                              text=True).stdout)
+    stale = tmp_path / f".fig04.png.{dead}.abcd1234{TEMP_SUFFIX}"
+    live = tmp_path / f".fig04.png.{os.getpid()}.abcd1234{TEMP_SUFFIX}"
+    stale.write_bytes(b"x")
+    live.write_bytes(b"x")
+    with output_set(tmp_path, "reproduce") as outputs:
+        write_text(outputs.folder / "report.md", "r")
+    assert not stale.exists() and live.exists()  # a running writer's temporary is never touched
+
+
+def test_simulate_failing_at_its_figure_writes_none_of_its_files(tmp_path, monkeypatch):
+    import errno
+
+    import pneuservo.files
+    from cli_runner import run_cli
+
+    def full_disk(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", "position_adaptive.png")
+
+    monkeypatch.setattr(pneuservo.files, "save_figure", full_disk)
+    out = tmp_path / "out"
+    res = run_cli(["simulate", "position_adaptive", "--set", "duration=0.3", "--set", "metrics_start=0.1",
+                   "--out", out])
+    assert res.exit_code == 1 and "No space left" in res.stderr and "Traceback" not in res.output
+    assert not out.exists()  # not the Parquet, CSV and metrics without the figure

@@ -9,6 +9,12 @@ passes ``overwrite=True``.
 Temporary files are named ``.<target>.<pid>.<random>.pneuservo-tmp``: a process killed
 mid-write (``kill -9``) leaves one behind, and the next write of the same target removes
 every such file whose process no longer runs (:func:`remove_stale_temporaries`).
+
+A command's set of output files is whole or absent (:class:`output_set`): its files are
+written into ``.pneuservo-partial-<command>-<pid>`` inside the output folder and moved into
+place together at the end. A run killed while writing leaves only that folder (its name
+says what it is); the next command writing to the folder removes it, or, if the run was
+killed while moving the finished files, moves the rest (:func:`recover_partial_sets`).
 """
 
 from __future__ import annotations
@@ -19,10 +25,16 @@ from pathlib import Path
 
 __all__ = ["OutputExistsError", "write_bytes", "write_text", "write_json", "save_figure", "check_writable",
            "check_output_dir", "check_folder_writable", "atomic_path", "jsonable", "remove_stale_temporaries",
-           "TEMP_SUFFIX"]
+           "TEMP_SUFFIX", "PARTIAL_PREFIX", "output_set", "recover_partial_sets"]
 
 #: suffix of pneuservo's temporary files
 TEMP_SUFFIX = ".pneuservo-tmp"
+#: prefix of the folder a command writes its output set into before moving it into place
+PARTIAL_PREFIX = ".pneuservo-partial-"
+# written into a partial set's folder once every file is complete, before the first is moved
+_PUBLISHING = ".publishing.json"
+# the partial folders this process is writing (never a stale one, whatever its pid says)
+_ACTIVE_SETS: set[str] = set()
 
 
 class OutputExistsError(FileExistsError):
@@ -254,3 +266,130 @@ def save_figure(fig, path: str | os.PathLike, overwrite: bool = False, dpi: int 
     with atomic_path(path, overwrite) as tmp:
         fig.savefig(tmp, dpi=dpi, format="png")
     return Path(path)
+
+
+def _stale_set_pid(folder: Path) -> int | None:
+    """The pid of a partial set's folder ``.pneuservo-partial-<command>-<pid>``, or None if not one."""
+    name = folder.name
+    if not name.startswith(PARTIAL_PREFIX) or not folder.is_dir():
+        return None
+    pid = name.rsplit("-", 1)[-1]
+    return int(pid) if pid.isdigit() else None
+
+
+def _move_set(stage: Path, out: Path, overwrite: bool) -> list[Path]:
+    """Move every file of ``stage`` (a partial set's folder) to the same place under ``out``."""
+    moved = []
+    for src in sorted(q for q in stage.rglob("*") if q.is_file() and q.name != _PUBLISHING):
+        dst = out / src.relative_to(stage)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        if dst.exists() and os.path.samefile(src, dst):  # linked into place, killed before the unlink
+            src.unlink()
+        else:
+            _publish(str(src), dst, overwrite)
+        moved.append(dst)
+    return moved
+
+
+def _remove_tree(folder: Path) -> None:
+    import shutil
+
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+def recover_partial_sets(out: str | os.PathLike) -> list[Path]:
+    """Deal with what killed pneuservo processes left in the folder ``out``: the partial set
+    folders of processes that no longer run (removed, or, when the process was killed while
+    moving its finished files, the rest moved into place) and their temporary files. Returns the
+    folders dealt with."""
+    import json
+
+    p = Path(out)
+    done: list[Path] = []
+    try:
+        entries = list(p.iterdir())
+    except OSError:
+        return done
+    for entry in entries:
+        pid = _stale_set_pid(entry)
+        if pid is not None and str(entry.resolve()) not in _ACTIVE_SETS and (pid == os.getpid()
+                                                                             or not _pid_alive(pid)):
+            marker = entry / _PUBLISHING
+            if marker.is_file():  # every file was complete: finish the move
+                try:
+                    overwrite = bool(json.loads(marker.read_text()).get("overwrite", False))
+                    _move_set(entry, p, overwrite)
+                except (OSError, ValueError, OutputExistsError):
+                    continue  # a file there now: leave the folder for the user to see
+            _remove_tree(entry)
+            done.append(entry)
+        elif entry.name.startswith(".") and entry.name.endswith(TEMP_SUFFIX):
+            # .<target>.<pid>.<random>.pneuservo-tmp of a writer killed mid-write
+            parts = entry.name[1:-len(TEMP_SUFFIX)].rsplit(".", 2)
+            if len(parts) == 3 and parts[1].isdigit() and not _pid_alive(int(parts[1])):
+                try:
+                    entry.unlink()
+                except OSError:
+                    pass
+    return done
+
+
+class output_set:
+    """The files of one command, whole or absent: written into a partial folder, moved into place at the end.
+
+    ::
+
+        with output_set(out, "simulate", overwrite) as outputs:
+            save_figure(fig, outputs.folder / "run.png", overwrite)
+        # out/run.png now exists; outputs.final(path) maps a written path to its place in out
+
+    On entering, what killed runs left in ``out`` is dealt with (:func:`recover_partial_sets`)
+    and ``out`` is made; the files go into ``out/.pneuservo-partial-<command>-<pid>/``. On a
+    normal exit they are moved into ``out`` (an existing file is replaced only with
+    ``overwrite``); on an exception (or a signal) the partial folder is removed, and ``out``
+    too if this set made it and it is empty. A kill while moving is finished by the next set
+    written to ``out``.
+    """
+
+    def __init__(self, out: str | os.PathLike, command: str, overwrite: bool = False):
+        if not isinstance(overwrite, bool):
+            raise OutputExistsError(f"{out}: overwrite = {overwrite!r}: expected True or False")
+        self.out = check_output_dir(out)
+        self.command = command
+        self.overwrite = overwrite
+        self.folder = self.out / f"{PARTIAL_PREFIX}{command}-{os.getpid()}"
+        self.moved: list[Path] = []
+        self._made_out = False
+
+    def final(self, path: str | os.PathLike) -> Path:
+        """Where ``path``, written into :attr:`folder`, is once the set is in place."""
+        return self.out / Path(path).relative_to(self.folder)
+
+    def __enter__(self) -> "output_set":
+        self._made_out = not self.out.exists()
+        self.out.mkdir(parents=True, exist_ok=True)
+        recover_partial_sets(self.out)
+        _remove_tree(self.folder)
+        self.folder.mkdir()
+        _ACTIVE_SETS.add(str(self.folder.resolve()))
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        import json
+
+        try:
+            if exc_type is None:
+                marker = self.folder / _PUBLISHING
+                with open(marker, "w") as fh:
+                    json.dump({"command": self.command, "overwrite": self.overwrite}, fh)
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                self.moved = _move_set(self.folder, self.out, self.overwrite)
+        finally:
+            _ACTIVE_SETS.discard(str(self.folder.resolve()))
+            _remove_tree(self.folder)
+            if exc_type is not None and self._made_out:
+                try:
+                    self.out.rmdir()  # only if empty
+                except OSError:
+                    pass

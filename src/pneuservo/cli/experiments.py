@@ -29,6 +29,13 @@ def _samples(scenario, rig_base=None) -> int:
     return int(round(scenario.duration / build_rig(scenario, rig_base).control_period))
 
 
+def _final_paths(outputs, staged):
+    """The paths (a list, or a dict's values) ``staged`` in ``outputs``' folder, where they are now."""
+    if isinstance(staged, dict):
+        return {k: outputs.final(v) for k, v in staged.items()}
+    return [outputs.final(p) for p in staged]
+
+
 def _check_step_loads(scenario, rig_base=None) -> None:
     """Refuse, before the run, a step load whose recovery the metrics cannot measure: in a position
     scenario with a periodic reference it needs two reference periods of data before it and must
@@ -81,7 +88,7 @@ def simulate(
 ) -> None:
     """Run one scenario; write NAME.parquet, NAME.csv, a paper-layout PNG and NAME.metrics.json."""
     with user_errors():
-        from ..files import check_output_dir, check_writable, save_figure, write_json
+        from ..files import check_output_dir, check_writable, output_set, save_figure, write_json
         from ..sim.run import needs_own_learning, resolve_calibration, run_scenario
         from ..sim.scenario import (
             apply_overrides,
@@ -126,11 +133,13 @@ def simulate(
         from ..sim.metrics import scenario_metrics
 
         metrics = scenario_metrics(result, sc)
-        result.save(targets[0], overwrite=force)
-        result.to_csv(targets[1], overwrite=force)
-        fig, _ = plot_result(result)
-        save_figure(fig, targets[2], force)
-        write_json(targets[3], metrics, overwrite=force)
+        with output_set(out, "simulate", force) as outputs:  # the four files whole or none
+            staged = [outputs.folder / t.name for t in targets]
+            result.save(staged[0], overwrite=force)
+            result.to_csv(staged[1], overwrite=force)
+            fig, _ = plot_result(result)
+            save_figure(fig, staged[2], force)
+            write_json(staged[3], metrics, overwrite=force)
         _print_metrics(metrics)
         for t in targets:
             typer.echo(f"wrote {t}")
@@ -328,7 +337,11 @@ def robustness(
 
             study = robustness_study(n, seed, workers=workers, backend=backend.value, scheduler=scheduler,
                                      progress=advance, gains=gains_file)
-        paths = study.save(out, overwrite=force)
+        from ..files import output_set
+
+        with output_set(out, "robustness", force) as outputs:
+            staged = study.save(outputs.folder, overwrite=force)
+        paths = _final_paths(outputs, staged)
         from rich.console import Console
         from rich.table import Table
 

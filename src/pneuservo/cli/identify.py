@@ -140,7 +140,11 @@ def identify_command(
             typer.echo("held fixed: " + ", ".join(f"{name} ({why})" for name, why in choice.held.items()))
         ident = identify(measured, rig, choice.fit, FitSettings(holdout=holdout, starts=starts, seed=seed),
                          progress=typer.echo, structure=structure, extension=choice.extension, held=choice.held)
-        paths = write_outputs(ident, out, overwrite=force)
+        from ..files import output_set
+
+        with output_set(out.parent, "identify", force) as outputs:  # the rig file and its reports whole or none
+            staged = write_outputs(ident, outputs.folder / out.name, overwrite=force)
+        paths = {k: outputs.final(v) for k, v in staged.items()}
         for p in paths.values():
             typer.echo(f"wrote {p}")
         _print_summary(fit_report(ident))  # the verdict last, where it is seen

@@ -147,7 +147,11 @@ def tune(
             if made_out and out.is_dir() and not any(out.iterdir()):
                 out.rmdir()  # a refused study (e.g. another objective's in --storage) leaves nothing behind
             raise
-        files = write_outputs(result, out, overwrite=force)
+        from ..files import output_set
+
+        with output_set(out, "tune", force) as outputs:  # gains.toml and its report whole or none (the journal stays)
+            staged = write_outputs(result, outputs.folder, overwrite=force)
+        files = [outputs.final(p) for p in staged]
         _print_table(result)
         for f in files:
             typer.echo(f"wrote {f}")

@@ -240,8 +240,12 @@ def reproduce(out: Path | None = None, only: Iterable[str] | None = None, baseli
         rep.rows.append(row)
         rep.results[(name, label)] = res
     rep.claims = check_claims(rep)
-    if out is not None:
-        rep.files = write_outputs(rep, out, overwrite)
+    if out is not None:  # the figures and the report whole or none
+        from ..files import output_set
+
+        with output_set(out, "reproduce", overwrite) as outputs:
+            staged = write_outputs(rep, outputs.folder, overwrite)
+        rep.files = [outputs.final(p) for p in staged]
     if not keep_results:
         rep.results = {}
     return rep
