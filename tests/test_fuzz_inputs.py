@@ -488,3 +488,155 @@ def test_allowed_rigs_run_to_a_finite_result_or_stop_with_the_time(data):
         return
     for name, values in result.signals.items():
         assert np.all(np.isfinite(values)), f"{name} is not finite for {changes}"
+
+
+# --------------------------------------------------------------------------- the newer commands' files and options
+#
+# tune, identify, run --io (io files, valve programmes), --gains and --calibration files: every case is
+# refused with exit code 2, one line naming the option or field, no traceback, nothing written (no
+# output folder, and an input file such as a --storage journal keeps its bytes).
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory, calibration_doc):
+    """A folder of input files, good and bad, that the cases below name."""
+    import os
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from pneuservo.sim.open_loop import simulate_open_loop
+    from pneuservo.sim.programme import Programme, Segment
+
+    d = tmp_path_factory.mktemp("inputs")
+    (d / "garbage.log").write_bytes(b"{bad}\n")
+    (d / "image.png").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 8)
+    (d / "half.log").write_bytes(b'{"op_code":0,"worker_id":"w","study_name":"s","directions":[1]}\n{"op_co')
+    (d / "settings.toml").write_text("[rig]\nname = 'mine'\n")
+    os.mkfifo(d / "fifo.csv")
+    (d / "bad_rig.toml").write_text("[mechanics]\nmoving_mass = -1.0\n")
+    # a log, and the same log with text in u1
+    n = 1500
+    u1 = np.full(n, 5.0)
+    u1[200:600], u1[900:1300] = 6.0, 4.0
+    log = simulate_open_loop(default_rig(), u1, 10.0 - u1, 1.5, seed=3).save(d / "log.parquet")
+    table = pq.read_table(log)
+    i = table.column_names.index("u1")
+    field = pa.field("u1", pa.string(), metadata=table.schema.field("u1").metadata)
+    text = table.set_column(i, field, pa.array([repr(v) for v in table.column("u1").to_pylist()]))
+    pq.write_table(text.replace_schema_metadata(table.schema.metadata), d / "text.parquet")
+    (d / "log.csv").write_text(",".join(["t [s]", "u1 [V]", "u2 [V]", "x_meas [m]", "p1_meas [Pa]", "p2_meas [Pa]"])
+                               + "\n" + "".join(f"{k / 1000},5,5,0.02,2e5,2e5\n" for k in range(1200)))
+    (d / "units.toml").write_text('[units]\nf_ext = "kN"\n')
+    # I/O files
+    (d / "io_tiny_gain.toml").write_text('[io]\nbackend = "comedi"\n[io.scaling.position]\ngain = 1e-300\n')
+    (d / "io_negative_valve.toml").write_text('[io]\nbackend = "comedi"\n[io.scaling.valve1]\ngain = -1.0\n')
+    (d / "io_sim_scaled.toml").write_text('[io]\nbackend = "sim"\n[io.scaling.p1]\ngain = 2e5\n')
+    (d / "io_unknown.toml").write_text('[io]\nbackend = "sim"\nspeed = 3\n')
+    (d / "io.toml").write_text('[io]\nbackend = "sim"\n[io.feed]\nenabled = false\n')
+    # valve programmes
+    long = Programme("long", "", False, tuple(Segment("hold", 3600.0) for _ in range(100)))
+    (d / "long.toml").write_text(long.to_toml())
+    short = Programme("short", "", False, (Segment("hold", 1.0),)).to_toml()
+    (d / "negative.toml").write_text(short.replace("duration = 1.0", "duration = -1.0"))
+    (d / "unknown_kind.toml").write_text(short.replace('kind = "hold"', 'kind = "jump"'))
+    # gains files
+    (d / "gains_controller.toml").write_text('schema = "pneuservo.gains"\nschema_version = 1\ncontroller = "lqr"\n')
+    (d / "gains_k.toml").write_text('schema = "pneuservo.gains"\nschema_version = 1\ncontroller = "apc"\n'
+                                    "[gains]\nk = -3.0\n")
+    (d / "gains_none.toml").write_text('controller = "apc"\n')
+    # calibration files, each with one learned value missing
+    import copy
+
+    for valve in ("valve1", "valve2"):
+        for key in ("d_n", "d_p", "b0"):
+            doc = copy.deepcopy(calibration_doc)
+            del doc[valve][key]
+            (d / f"cal_{valve}_{key}.toml").write_text(tomli_w.dumps(doc))
+    return d
+
+
+def _tune(*args):
+    return ["tune", "--trials", "2", *args]
+
+
+#: (case id, arguments with {d} for the inputs folder and {out} for the output folder, words in the line)
+CLI_CASES = [
+    ("tune-seed-64-bit", _tune("--seed", str(2**64), "--out", "{out}"), ["--seed", "4294967295"]),
+    ("tune-seed-negative", _tune("--seed", "-1", "--out", "{out}"), ["--seed"]),
+    ("tune-trials-0", ["tune", "--trials", "0", "--out", "{out}"], ["--trials"]),
+    ("tune-population", _tune("--population", "2000", "--out", "{out}"), ["--population"]),
+    ("tune-percentile-nan", _tune("--percentile", "nan", "--out", "{out}"), ["--percentile"]),
+    ("tune-weight-without-scenario", _tune("--weight", "1", "--out", "{out}"), ["--weight"]),
+    ("tune-param-box", _tune("--param", "k=5:1", "--out", "{out}"), ["k"]),
+    ("tune-storage-garbage", _tune("--storage", "{d}/garbage.log", "--out", "{out}"), ["--storage", "not an Optuna journal"]),
+    ("tune-storage-png", _tune("--storage", "{d}/image.png", "--out", "{out}"), ["--storage", "not an Optuna journal"]),
+    ("tune-storage-half-line", _tune("--storage", "{d}/half.log", "--out", "{out}"), ["--storage", "cut short"]),
+    ("tune-storage-toml", _tune("--storage", "{d}/settings.toml", "--out", "{out}"), ["--storage", "not an Optuna"]),
+    ("tune-storage-dev-zero", _tune("--storage", "/dev/zero", "--out", "{out}"), ["--storage", "not a regular file"]),
+    ("tune-storage-fifo", _tune("--storage", "{d}/fifo.csv", "--out", "{out}"), ["--storage", "not a regular file"]),
+    ("tune-scheduler-syntax", _tune("--backend", "dask", "--scheduler", "::::", "--out", "{out}"), ["--scheduler"]),
+    ("tune-scheduler-port", _tune("--backend", "dask", "--scheduler", "tcp://h:0", "--out", "{out}"), ["--scheduler"]),
+    ("tune-bad-rig", _tune("--rig", "{d}/bad_rig.toml", "--out", "{out}"), ["moving_mass"]),
+    ("identify-fifo", ["identify", "{d}/fifo.csv", "--out", "{out}/rig.toml"], ["fifo.csv", "not a regular file"]),
+    ("identify-device", ["identify", "/dev/zero", "--out", "{out}/rig.toml"], ["/dev/zero"]),
+    ("identify-text-column", ["identify", "{d}/text.parquet", "--out", "{out}/rig.toml"], ["'u1'", "text"]),
+    ("identify-unit-not-read", ["identify", "{d}/log.csv", "--columns", "{d}/units.toml", "--out", "{out}/rig.toml"],
+     ["f_ext", "[units]"]),
+    ("identify-out-not-toml", ["identify", "{d}/log.parquet", "--out", "{out}/rig.txt"], ["--out"]),
+    ("identify-holdout", ["identify", "{d}/log.parquet", "--holdout", "0.9", "--out", "{out}/rig.toml"], ["--holdout"]),
+    ("identify-starts", ["identify", "{d}/log.parquet", "--starts", "-1", "--out", "{out}/rig.toml"], ["--starts"]),
+    ("identify-seed", ["identify", "{d}/log.parquet", "--seed", str(2**32), "--out", "{out}/rig.toml"], ["--seed"]),
+    ("identify-structure", ["identify", "{d}/log.parquet", "--structure", "deep", "--out", "{out}/rig.toml"],
+     ["--structure"]),
+    ("identify-columns-device", ["identify", "{d}/log.csv", "--columns", "/dev/zero", "--out", "{out}/rig.toml"],
+     ["/dev/zero"]),
+    ("io-gain-tiny", ["run", "position_adaptive", "--io", "{d}/io_tiny_gain.toml", "--out", "{out}"],
+     ["io.scaling.position.gain", "1e-05"]),
+    ("io-valve-gain-negative", ["run", "position_adaptive", "--io", "{d}/io_negative_valve.toml", "--out", "{out}"],
+     ["io.scaling.valve1.gain", "positive"]),
+    ("io-sim-ignores-scaling", ["run", "position_adaptive", "--io", "{d}/io_sim_scaled.toml", "--out", "{out}"],
+     ["io.scaling.p1", "ignore"]),
+    ("io-unknown-key", ["run", "position_adaptive", "--io", "{d}/io_unknown.toml", "--out", "{out}"], ["speed"]),
+    ("io-device", ["run", "position_adaptive", "--io", "/dev/zero", "--out", "{out}"], ["/dev/zero"]),
+    ("programme-too-long", ["run", "{d}/long.toml", "--io", "{d}/io.toml", "--out", "{out}"],
+     ["360000 s in all", "GB of memory", "at most 36000 s"]),
+    ("programme-negative-segment", ["run", "{d}/negative.toml", "--io", "{d}/io.toml", "--out", "{out}"],
+     ["segments[0]"]),
+    ("programme-unknown-segment", ["run", "{d}/unknown_kind.toml", "--io", "{d}/io.toml", "--out", "{out}"],
+     ["'hold', 'ramp', 'chirp'"]),
+    ("gains-controller", ["simulate", "position_adaptive", "--gains", "{d}/gains_controller.toml", "--out", "{out}"],
+     ["controller"]),
+    ("gains-range", ["simulate", "position_adaptive", "--gains", "{d}/gains_k.toml", "--out", "{out}"], ["k"]),
+    ("gains-no-schema", ["simulate", "position_adaptive", "--gains", "{d}/gains_none.toml", "--out", "{out}"],
+     ["schema"]),
+    ("gains-image", ["simulate", "position_adaptive", "--gains", "{d}/image.png", "--out", "{out}"], ["image.png"]),
+    ("step-load-too-early", ["simulate", "position_step_load", "--set", "disturbances.0.time=1", "--out", "{out}"],
+     ["disturbances.0.time", "[2, 13.999)"]),
+] + [
+    (f"calibration-{valve}-{key}", ["simulate", "position_adaptive", "--calibration", f"{{d}}/cal_{valve}_{key}.toml",
+                                    "--out", "{out}"], [f"{valve}.{key}", "missing"])
+    for valve in ("valve1", "valve2") for key in ("d_n", "d_p", "b0")
+]
+
+
+def _snapshot(folder):
+    return {p.name: (p.read_bytes() if p.is_file() else None) for p in folder.iterdir()}
+
+
+@pytest.mark.parametrize("case, args, words", CLI_CASES, ids=[c[0] for c in CLI_CASES])
+def test_newer_commands_refuse_bad_files_and_options_in_one_line_and_write_nothing(tmp_path, inputs, case, args,
+                                                                                    words):
+    before = {p.name: p.stat().st_mtime_ns for p in inputs.iterdir()}
+    contents = {n: b for n, b in _snapshot(inputs).items() if not n.endswith(".csv") or n == "log.csv"}
+    out = tmp_path / "out"
+    res = run_cli([a.format(d=inputs, out=out) for a in args], cwd=tmp_path)
+    assert res.exit_code == 2, (case, res.output)
+    assert res.stderr.startswith("error:") and res.stderr.count("\n") == 1, (case, res.stderr)
+    assert "Traceback" not in res.output
+    for w in words:
+        assert w in res.stderr, (case, w, res.stderr)
+    assert _no_files(out) and sorted(p.name for p in tmp_path.iterdir()) in ([], ["out"]), case
+    after = {p.name: p.stat().st_mtime_ns for p in inputs.iterdir()}
+    assert after == before, case  # no input touched, nothing added beside them (no journal lock)
+    assert {n: b for n, b in _snapshot(inputs).items() if n in contents} == contents
