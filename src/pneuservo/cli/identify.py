@@ -219,16 +219,21 @@ def excitation_command(
         for pr in programmes:
             for suffix in suffixes:
                 check_writable(folder / f"{pr.name}{suffix}", force)
-        for k, pr in enumerate(programmes):
-            path = pr.save(folder / f"{pr.name}.toml", overwrite=force)
-            typer.echo(f"{pr.name}: {pr.duration:.1f} s, rod {'clamped at mid-stroke' if pr.blocked else 'free'}")
-            typer.echo(f"wrote {path}")
-            if simulate:
-                result = simulate_programme(rig, pr, seed=seed + k)
-                speeds = impact_speeds(result)
-                if speeds.size:
-                    typer.echo(f"  on the simulated rig: {speeds.size} end-stop contacts, fastest at "
-                               f"{float(np.max(speeds)):.2f} m/s")
-                typer.echo(f"wrote {result.save(folder / f'{pr.name}.parquet', overwrite=force)}")
-                fig, _ = result.plot(OPEN_LOOP_GROUPS)
-                typer.echo(f"wrote {save_figure(fig, folder / f'{pr.name}.png', force, dpi=110)}")
+        from ..files import output_set
+
+        written = []
+        with output_set(folder, "excitation", force) as outputs:  # the programmes (and their logs) whole or none
+            for k, pr in enumerate(programmes):
+                written.append(pr.save(outputs.folder / f"{pr.name}.toml", overwrite=force))
+                typer.echo(f"{pr.name}: {pr.duration:.1f} s, rod {'clamped at mid-stroke' if pr.blocked else 'free'}")
+                if simulate:
+                    result = simulate_programme(rig, pr, seed=seed + k)
+                    speeds = impact_speeds(result)
+                    if speeds.size:
+                        typer.echo(f"  on the simulated rig: {speeds.size} end-stop contacts, fastest at "
+                                   f"{float(np.max(speeds)):.2f} m/s")
+                    written.append(result.save(outputs.folder / f"{pr.name}.parquet", overwrite=force))
+                    fig, _ = result.plot(OPEN_LOOP_GROUPS)
+                    written.append(save_figure(fig, outputs.folder / f"{pr.name}.png", force, dpi=110))
+        for path in written:
+            typer.echo(f"wrote {outputs.final(path)}")

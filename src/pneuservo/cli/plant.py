@@ -62,13 +62,20 @@ def openloop(
 ) -> None:
     """Step both valve commands from centre and record position, pressures and spools."""
     with user_errors():
-        from ..sim.open_loop import run_open_loop
+        from ..files import check_output_dir, check_writable, output_set
+        from ..sim.open_loop import OPEN_LOOP_FILES, run_open_loop
 
         u1 = number("--u1", u1, 0.0, 10.0, "V")
         u2 = number("--u2", u2, 0.0, 10.0, "V")
         duration = number("--duration", duration, 0.0, MAX_DURATION, "s", lo_open=True)
         seed = whole_number("--seed", seed, 0)
-        result, paths = run_open_loop(load_rig_option(rig_file), u1, u2, duration, out, overwrite=force, seed=seed)
+        rig = load_rig_option(rig_file)
+        out = check_output_dir(out)
+        for name in OPEN_LOOP_FILES:  # before the run: the set is written into a partial folder
+            check_writable(out / name, force)
+        with output_set(out, "openloop", force) as outputs:  # the three files whole or none
+            result, staged = run_open_loop(rig, u1, u2, duration, outputs.folder, overwrite=force, seed=seed)
+        paths = [outputs.final(p) for p in staged]
         typer.echo(
             f"{len(result.t) - 1} samples; final x = {result['x'][-1] * 1e3:.2f} mm, "
             f"p1 = {result['p1'][-1] / 1e3:.1f} kPa, p2 = {result['p2'][-1] / 1e3:.1f} kPa"
