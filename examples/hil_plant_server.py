@@ -6,7 +6,7 @@ Lockstep mode only. Replace ``Cylinder`` with your own model or a gateway to you
 
     python examples/hil_plant_server.py --port 47800
     pneuservo hil check 127.0.0.1:47800
-    pneuservo run position_adaptive --io examples/io_udp_lockstep.toml --set calibration=none
+    pneuservo run position_adaptive --io examples/io_udp_own_server.toml --set calibration=none
 """
 
 import argparse
