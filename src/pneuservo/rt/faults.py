@@ -1,7 +1,9 @@
 """Fault-injection rules of the HIL plant server: what goes wrong with which measurement packets.
 
 A rule is ``kind@start[:count[:value]]``: from sample ``start`` on, for ``count`` samples
-(0: to the end of the session):
+(0: to the end of the session); the packet rules (``drop``, ``delay``, ``duplicate``,
+``reorder``) count measurement packets instead, the same in both modes (in lockstep a
+retransmission is a packet too: :mod:`pneuservo.rt.hil` applies them):
 
 =============== ===========================================================================
 ``drop``        the measurement packet is not sent
