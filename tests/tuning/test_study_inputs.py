@@ -167,3 +167,52 @@ def test_a_journal_without_trials_is_removed_and_one_with_trials_kept(tmp_path):
     run_study(_Obj(), SPACE, StudyConfig(name="s", storage=used, trials=2, population=2), evaluate=_bowl)
     assert remove_unused_journal(empty) and not os.path.exists(empty)
     assert not remove_unused_journal(used) and os.path.exists(used)
+
+
+_KILLED_STUDY = """
+import math, sys, time
+from pneuservo.tuning.space import Dimension
+from pneuservo.tuning.study import StudyConfig, run_study
+
+SPACE = (Dimension("k", "gains", 0.1, 100.0), Dimension("lam", "gains", 1.0, 1000.0))
+
+class Obj:
+    controller = "apc"
+    simulated_seconds_per_trial = 0.0
+
+def bowl(pairs):
+    time.sleep(0.002)
+    return {t: (math.log(o["apc"]["gains"]["k"] / 3.0) ** 2, []) for t, o in pairs}
+
+print("START", flush=True)
+run_study(Obj(), SPACE, StudyConfig(name="s", storage=sys.argv[1], trials=int(sys.argv[2]), population=4),
+          evaluate=bowl)
+"""
+
+
+@pytest.mark.parametrize("delays", [(0.4, 0.7, 1.1)])
+def test_a_study_killed_at_any_moment_resumes_to_exactly_its_budget(tmp_path, monkeypatch, delays):
+    """SIGKILL wherever it falls (asking, telling, appending to the journal under its lock), three
+    times; the resumed study ends with exactly the budget of finished trials, none left running."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    store, budget = str(tmp_path / "study.log"), 400
+    for delay in delays:
+        proc = subprocess.Popen([sys.executable, "-c", _KILLED_STUDY, store, str(budget)], stdout=subprocess.PIPE,
+                                text=True)
+        assert proc.stdout.readline().strip() == "START"
+        time.sleep(delay)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+        proc.stdout.close()
+    monkeypatch.setattr(study_mod, "OWNERLESS_GRACE", 0.5)
+    out = run_study(_Obj(), SPACE, StudyConfig(name="s", storage=store, trials=budget, population=4),
+                    evaluate=_bowl)
+    trials = optuna.load_study(study_name="s", storage=open_storage(store)).get_trials(deepcopy=False)
+    complete = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert out.trials_done == budget and len(complete) == budget
+    assert not [t for t in trials if t.state == optuna.trial.TrialState.RUNNING]
+    assert not (tmp_path / "study.log.lock").exists()
