@@ -202,3 +202,26 @@ def test_simulate_failing_at_its_figure_writes_none_of_its_files(tmp_path, monke
                    "--out", out])
     assert res.exit_code == 1 and "No space left" in res.stderr and "Traceback" not in res.output
     assert not out.exists()  # not the Parquet, CSV and metrics without the figure
+
+
+def test_reproduce_failing_at_its_second_figure_writes_none_of_its_files(tmp_path, monkeypatch):
+    import errno
+
+    import pneuservo.files
+    from cli_runner import run_cli
+
+    real = pneuservo.files.save_figure
+    calls = []
+
+    def second_fails(fig, path, *args, **kwargs):
+        calls.append(path)
+        if len(calls) == 2:
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real(fig, path, *args, **kwargs)
+
+    monkeypatch.setattr(pneuservo.files, "save_figure", second_fails)
+    out = tmp_path / "out"
+    res = run_cli(["reproduce", "--only", "force_sine_1hz", "--out", out])
+    assert res.exit_code == 1 and "No space left" in res.stderr, res.output
+    assert len(calls) == 2 and calls[0].name == "fig04_deadband_learning.png"  # one figure was complete
+    assert not out.exists()
