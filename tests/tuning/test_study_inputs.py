@@ -216,3 +216,28 @@ def test_a_study_killed_at_any_moment_resumes_to_exactly_its_budget(tmp_path, mo
     assert out.trials_done == budget and len(complete) == budget
     assert not [t for t in trials if t.state == optuna.trial.TrialState.RUNNING]
     assert not (tmp_path / "study.log.lock").exists()
+
+
+def test_a_study_that_fails_while_writing_leaves_its_journal_and_no_gains_file(tmp_path, monkeypatch):
+    import errno
+    from pathlib import Path
+
+    import pneuservo.files
+
+    small = Path(__file__).resolve().parents[2] / "examples" / "rigs" / "bore16_stroke30.toml"
+    args = ["tune", "--rig", small, "--scenario", "position_adaptive", "--trials", "2", "--population", "2",
+            "--workers", "1", "--no-compare", "--out", tmp_path / "out"]
+
+    def full_disk(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device", "tune_history.png")
+
+    monkeypatch.setattr(pneuservo.files, "save_figure", full_disk)  # after gains.toml is written
+    res = run_cli(args)
+    assert res.exit_code == 1 and "No space left" in res.stderr and "Traceback" not in res.output, res.output
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["study.log"]  # the trials kept, no gains.toml
+    monkeypatch.undo()
+    res = run_cli(args)  # resumes the finished study and writes the whole set
+    assert res.exit_code == 0, res.output
+    names = {p.name for p in (tmp_path / "out").iterdir()}
+    assert {"gains.toml", "tune_history.png", "tune_summary.md", "study.log"} <= names
+    assert not [n for n in names if n.startswith(".pneuservo")]
