@@ -226,3 +226,24 @@ def test_model_beside_reads_the_rig_and_scenarios_a_simulated_study_wrote(tmp_pa
     (tmp_path / "tune_summary.json").write_text('{"scenarios": 3}')
     with pytest.raises(commission_module.ParameterError, match="'scenarios' must be a list"):
         commission_module.model_beside(tmp_path / "gains.toml")
+
+
+def test_commissioning_moves_g_v_with_g_fd_at_the_given_ratio(monkeypatch, io_file, tmp_path):
+    """Every trial runs G_v = r · G_fd with the given file's ratio r (not the shipped one), the box list has no G_v,
+    and the file written keeps the tie; a kept shipped set keeps its own G_v."""
+
+    def law(name, g):
+        return {"rms": 0.01 * ApcGains().g_fd / g["g_fd"], "chatter": 0.01}
+
+    run, calls = _fake_rig(monkeypatch, law)
+    given_gains = {**to_dict(ApcGains()), "g_fd": 1.2 * ApcGains().g_fd, "g_v": 3.0 * 1.2 * ApcGains().g_fd}
+    res = _commission(io_file, run, trials=6, gains=GainsFile("apc", gains=given_gains, note="tuned on a model"))
+    assert "g_v" not in {d.name for d in res.space}
+    trials = calls[2:]  # after the shipped gains' two runs
+    assert trials and all(g["g_v"] == pytest.approx(3.0 * g["g_fd"], rel=1e-12) for _, g in trials)
+    assert calls[0][1]["g_v"] == pytest.approx(ApcGains().g_v)  # the shipped run is untouched
+    written = load_gains(write_outputs(res, tmp_path / "out")[0]).gains
+    if res.measured["written"] == "tuned":
+        assert written["g_v"] == pytest.approx(3.0 * written["g_fd"], rel=1e-12)
+    else:
+        assert written["g_v"] == pytest.approx(ApcGains().g_v)

@@ -188,6 +188,7 @@ def test_a_fit_not_good_enough_to_tune_on_is_one_warning_recorded_in_the_summary
 def test_a_fit_not_good_enough_narrows_every_box_about_the_starting_gains(tmp_path):
     """The report's verdict reaches the study (load_plausible); "not good enough" searches ×/÷ 2 about the rig's
     starting gains (and up to the shipped ones), "good" the full boxes; the summary says why."""
+    from pneuservo.control.gains_file import load_gains
     from pneuservo.tuning.commission import trust_space
     from pneuservo.tuning.space import default_space
     from pneuservo.tuning.tune import MODEL_TRUST, load_plausible, model_trust, shipped_values, start_values
@@ -210,8 +211,14 @@ def test_a_fit_not_good_enough_narrows_every_box_about_the_starting_gains(tmp_pa
     assert res.exit_code == 0, res.output
     s = json.loads((out / "tune_summary.json").read_text())
     boxes = {d["name"]: (d["lo"], d["hi"]) for d in s["space"]}
+    assert "g_v" not in boxes  # G_v follows G_fd at the starting ratio
+    gains = load_gains(out / "gains.toml").gains
+    assert gains["g_v"] == pytest.approx(start["g_v"] / start["g_fd"] * gains["g_fd"], rel=1e-12)
     for d in trust_space("apc", full, start, 2.0, include=shipped):
+        if d.name == "g_v":
+            continue
         assert boxes[d.name] == pytest.approx((d.lo, d.hi))
         lo = min(start[d.name] / 2.0, shipped[d.name])
         assert boxes[d.name][0] == pytest.approx(max(lo, next(f.lo for f in full if f.name == d.name)))
-    assert any("×/÷ 2 of the rig's starting gains" in w and "not good enough" in w for w in s["warnings"])
+    assert any("×/÷ 2 of the rig's starting gains" in w and "G_v follows G_fd" in w and "not good enough" in w
+               for w in s["warnings"])

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..params import ParameterError
 from ..plant.rig_params import RigParams
-from .objective import FAIL_COST, Objective, run_cost, run_failed, tuning_metrics
+from .objective import FAIL_COST, Objective, run_cost, run_failed, tied_gains, tuning_metrics
 from .space import Dimension, apply_dimensions, default_space
 from .study import StudyConfig, run_study
 from .tune import TuneResult, start_values, tuning_scenarios
@@ -76,7 +76,7 @@ def model_beside(gains_path: Any) -> ModelCheck | None:
 def model_objections(controller: str, model: ModelCheck, measured: Sequence[str], space: Sequence[Dimension],
                      candidates: dict[str, dict[str, float]], gains: Any, *, move: bool = True,
                      amplitude: float | None = None, offset: float | None = None, workers: int | None = None,
-                     ) -> tuple[dict[str, list[str]], tuple[str, ...]]:
+                     ties: tuple = ()) -> tuple[dict[str, list[str]], tuple[str, ...]]:
     """Why each candidate (label → values of ``space``, run with the given ``gains`` file's other values) is
     rejected on ``model``'s rig in the scenarios of its study that were not ``measured`` on the real rig: by the
     rules of the simulated study (:meth:`~pneuservo.tuning.objective.Objective.rejection`: a failure, chatter over
@@ -90,7 +90,7 @@ def model_objections(controller: str, model: ModelCheck, measured: Sequence[str]
     if not unmeasured or not candidates:
         return {k: [] for k in candidates}, ()
     objective = build_objective(controller, model.rig, unmeasured, move=move, amplitude=amplitude, offset=offset,
-                                reject=True, workers=workers)
+                                reject=True, workers=workers, ties=ties)
     if gains is not None:
         objective = dataclasses.replace(objective, scenarios=tuple(with_gains(sc, gains) for sc in objective.scenarios))
     figures = evaluate_sets(objective, space, dict(candidates), workers)
@@ -260,9 +260,17 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         given = gains_values(controller, rig, gains, space)
         space = trust_space(controller, space, given, trust, include=shipped if COMMISSION_PATH else None)
         scs = tuple(with_gains(sc, gains) for sc in scs)
+    ties: tuple = ()
+    if given is not None and controller == "apc" and given.get("g_fd", 0.0) > 0.0:
+        # G_v follows G_fd at the given gains' ratio (objective.tied_gains): the measured sines cannot tell
+        # whether another ratio holds under a load nobody measured (on plant B of tests/transfer it did not)
+        ties = (("g_v", "g_fd", given["g_v"] / given["g_fd"]),)
+        space = tuple(d for d in space if d.name != "g_v")
     space = apply_dimensions(space, params)
+    if any(d.name == "g_v" for d in space):  # the user's own box for G_v
+        ties = ()
     names = tuple(sc.name for sc in scs)
-    objective = Objective(controller, scs, tuple(1.0 for _ in scs), (rig,), (calibration,), names=names)
+    objective = Objective(controller, scs, tuple(1.0 for _ in scs), (rig,), (calibration,), names=names, ties=ties)
     runner = run_on_rig if run is None else run
 
     def experiment(sc: Any) -> dict[str, Any]:
@@ -278,7 +286,8 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         for trial, over in pairs:
             figs = []
             for sc in scs:
-                changes = ({"apc": _merge(sc.apc, over["apc"])} if controller == "apc"
+                changes = ({"apc": tied_gains(_merge(sc.apc, over["apc"]), ties, over["apc"].get("gains", {}))}
+                           if controller == "apc"
                            else {"baseline": _merge(sc.baseline, over["baseline"])})
                 figs.append(experiment(sc.replace(**changes)))
             costs = [f["cost"] for f in figs]
@@ -289,9 +298,11 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     # the reference the kept gains must not be worse than: the scenarios as `pneuservo run` runs them
     reference = [experiment(sc) for sc in reference_scs]
     reference_cost = sum(f["cost"] for f in reference) / len(reference)
-    start: Any = given if given is not None else start_values(controller, rig, space)
+    searched = {d.name for d in space}
+    start: Any = ({k: v for k, v in given.items() if k in searched} if given is not None
+                  else start_values(controller, rig, space))
     if given is not None and COMMISSION_PATH:  # then points on the way from the shipped gains to the given ones
-        start = [given, *({d.name: shipped[d.name] ** (1.0 - t) * given[d.name] ** t if shipped[d.name] > 0.0
+        start = [start, *({d.name: shipped[d.name] ** (1.0 - t) * given[d.name] ** t if shipped[d.name] > 0.0
                            and given[d.name] > 0.0 else given[d.name] for d in space} for t in COMMISSION_PATH)]
     trial_progress = None if progress is None else (lambda d, n, best: progress("trials", d, n, best))
     outcome = run_study(objective, space, config, start=start, progress=trial_progress, evaluate=evaluate,
@@ -305,7 +316,7 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         labels = {f"trial {t}": v for t, (v, _) in measured_trials.items() if not _same_values(v, shipped)}
         on_model, checked = model_objections(controller, model, [getattr(sc, "name", sc) for sc in scenarios], space,
                                              labels, gains, move=move, amplitude=amplitude, offset=offset,
-                                             workers=config.workers)
+                                             workers=config.workers, ties=ties)
     given_figs = None
     if given is not None:
         first = [t for t, (v, _) in measured_trials.items() if _same_values(v, given)]
@@ -327,7 +338,7 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
             kept_label, kept_values, kept_cost, kept_figs = f"trial {trial}", values, cost, figs
     if kept_label == "shipped":
         # the file written must be what `pneuservo run` ran: the scenarios without the given file's values
-        result.objective = dataclasses.replace(objective, scenarios=reference_scs)
+        result.objective = dataclasses.replace(objective, scenarios=reference_scs, ties=())
     result.values = {"shipped": shipped, "start": dict(given if given is not None else start), "tuned": kept_values}
     result.measured = {
         "shipped_cost": reference_cost, "best_trial_cost": outcome.best_cost, "kept_cost": kept_cost,

@@ -111,6 +111,23 @@ def rms_limit(reference: float) -> float:
     return float(RMS_LIMIT_FACTOR * reference)
 
 
+def tied_gains(apc: dict, ties: Sequence[tuple[str, str, float]], given: dict | None = None) -> dict:
+    """``apc`` (a scenario's ``[apc]`` tables) with each tied gain set to ``ratio × source`` (``ties``:
+    ``(target, source, ratio)``), for the ties whose source ``given`` sets (all, when ``given`` is None).
+
+    Why: Eq. 23 makes the velocity feedforward ``G_v`` and the force-rate feedforward ``G_fd`` two
+    faces of one chamber model; a search on a model it should not trust far (docs/tuning.md, "How far
+    a fit is trusted") moves them together, at the rig's starting ratio, instead of trading one
+    against the other where the model is wrong."""
+    if not ties:
+        return apc
+    gains = dict(apc.get("gains", {}))
+    for target, source, ratio in ties:
+        if source in gains and (given is None or source in given):
+            gains[target] = float(ratio) * float(gains[source])
+    return {**apc, "gains": gains}
+
+
 @dataclass(frozen=True)
 class Objective:
     """The scenarios, weights and rigs a trial is judged on.
@@ -141,6 +158,9 @@ class Objective:
     rms_limits : tuple of tuple of float, optional
         Per rig, per scenario: the ``rms_norm`` above which a run rejects its trial (:func:`rms_limit` of the
         starting gains'); None: no such rejection.
+    ties : tuple of (str, str, float)
+        Gains of the paper's controller that follow another: ``(target, source, ratio)`` sets
+        ``target = ratio × source`` in every run whose trial sets ``source`` (:func:`tied_gains`).
     """
 
     controller: str
@@ -154,6 +174,7 @@ class Objective:
     chatter_limits: tuple | None = None
     rig_labels: tuple = field(default=())
     rms_limits: tuple | None = None
+    ties: tuple = field(default=())
 
     def __post_init__(self) -> None:
         if not self.scenarios:
@@ -181,6 +202,9 @@ class Objective:
                 raise ParameterError("tuning objective: rms_limits needs one positive limit per rig and scenario")
         if self.rig_labels and len(self.rig_labels) != len(self.rigs):
             raise ParameterError("tuning objective: one label per rig")
+        for tie in self.ties:
+            if not (len(tie) == 3 and math.isfinite(tie[2]) and tie[2] > 0):
+                raise ParameterError(f"tuning objective: tie {tie!r}: expected (target, source, ratio > 0)")
 
     def rig_label(self, r: int) -> str:
         """The report's name of rig ``r``."""
@@ -218,7 +242,8 @@ class Objective:
             for s, sc in enumerate(self.scenarios):
                 changes: dict[str, Any] = {}
                 if self.controller == "apc":
-                    changes["apc"] = deep_merge(sc.apc, overrides["apc"])
+                    changes["apc"] = tied_gains(deep_merge(sc.apc, overrides["apc"]), self.ties,
+                                                overrides["apc"].get("gains", {}))
                 else:
                     changes["baseline"] = deep_merge(sc.baseline, overrides["baseline"])
                 out.append(Variant(sc.replace(**changes), rig_base=rig, calibration=cal,

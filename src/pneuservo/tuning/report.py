@@ -54,6 +54,9 @@ def tuned_gains_file(result: Any) -> GainsFile:
         tables = _common_values([deep_merge(base, sc.apc) for sc in scenarios], ("gains", "settings"))
         for d in result.space:
             tables[d.section][d.name] = float(tuned[d.name])
+        from .objective import tied_gains
+
+        tables = tied_gains(tables, getattr(result.objective, "ties", ()), None)
         return GainsFile("apc", gains=tables["gains"], settings=tables["settings"], note=note + _left(tables, base))
     from ..control.baselines import BASELINE_GAINS
 

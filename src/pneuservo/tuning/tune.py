@@ -317,13 +317,14 @@ def build_objective(controller: str, rig: RigParams, scenarios: Sequence[Any] = 
                     calibrations: Sequence[Any] | None = None,
                     progress: Callable[[int, int], Any] | None = None, *, plausible: dict | None = None,
                     amplitude: float | None = None, offset: float | None = None, reject: bool = True,
-                    workers: int | None = None, backend: str = "local", scheduler: str | None = None) -> Objective:
+                    workers: int | None = None, backend: str = "local", scheduler: str | None = None,
+                    ties: tuple = ()) -> Objective:
     """The objective of a study on ``rig`` (module docstring, steps 1–3).
 
     ``plausible``: a fit's table (the rig set of :func:`tuning_rigs`); ``amplitude``, ``offset``:
     :func:`tuning_scenarios`; ``reject``: measure the chatter and RMS limits with the starting gains
     (:func:`measure_limits`; one run per rig and scenario, on ``workers``/``backend``), else
-    only failed runs reject a trial.
+    only failed runs reject a trial; ``ties``: :attr:`~pneuservo.tuning.objective.Objective.ties`.
     """
     scs = tuning_scenarios(controller, rig, scenarios, move, amplitude, offset)
     rigs = tuning_rigs(rig, robust, robust_seed, plausible)
@@ -331,7 +332,8 @@ def build_objective(controller: str, rig: RigParams, scenarios: Sequence[Any] = 
         calibrations = calibrate_rigs(rigs, progress) if controller == "apc" else (None,) * len(rigs)
     w = tuple(1.0 for _ in scs) if weights is None else tuple(float(x) for x in weights)
     objective = Objective(controller, scs, w, rigs, tuple(calibrations), aggregate, float(percentile),
-                          names=tuple(sc.name for sc in scs), rig_labels=_rig_labels(len(rigs), plausible is not None))
+                          names=tuple(sc.name for sc in scs), rig_labels=_rig_labels(len(rigs), plausible is not None),
+                          ties=tuple(ties))
     if reject:
         chatter, rms = measure_limits(objective, workers, backend, scheduler)
         objective = dataclasses.replace(objective, chatter_limits=chatter, rms_limits=rms)
@@ -501,18 +503,24 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
         robust = DEFAULT_PLAUSIBLE_RIGS if plausible is not None else 0
     factor = model_trust(plausible) if trust == "auto" else trust
     base = default_space(controller, rig)
+    ties: tuple = ()
     if factor is not None:
         from .commission import trust_space
 
-        base = trust_space(controller, base, start_values(controller, rig, base, clip=False), float(factor),
-                           include=shipped_values(controller, base))
+        unclipped = start_values(controller, rig, base, clip=False)
+        base = trust_space(controller, base, unclipped, float(factor), include=shipped_values(controller, base))
+        if controller == "apc":  # G_v follows G_fd at the rig's starting ratio (objective.tied_gains)
+            ties = (("g_v", "g_fd", unclipped["g_v"] / unclipped["g_fd"]),)
+            base = tuple(d for d in base if d.name != "g_v")
     space = apply_dimensions(base, params)
+    if any(d.name == "g_v" for d in space):  # the user's own box for G_v: searched on its own
+        ties = ()
     t0 = time.perf_counter()
     cal_progress = None if progress is None else (lambda d, n: progress("calibration", d, n, math.nan))
     objective = build_objective(controller, rig, scenarios, weights, robust, robust_seed, aggregate, percentile,
                                 move, progress=cal_progress, plausible=plausible, amplitude=amplitude, offset=offset,
                                 reject=reject, workers=config.workers, backend=config.backend,
-                                scheduler=config.scheduler)
+                                scheduler=config.scheduler, ties=ties)
     cal_s = time.perf_counter() - t0
     start = start_values(controller, rig, space)
     trial_progress = None if progress is None else (lambda d, n, best: progress("trials", d, n, best))
@@ -525,9 +533,10 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
     result.values = {"shipped": shipped_values(controller, space), "start": start, "tuned": dict(outcome.best_values)}
     if factor is not None:
         level = plausible.get("verdict") if plausible is not None and trust == "auto" else None
+        tied = f"; G_v follows G_fd at their starting ratio {ties[0][2]:.4g}" if ties else ""
         result.warnings.append(f"each gain searched within ×/÷ {float(factor):g} of the rig's starting gains (and up to "
-                               "the shipped ones)" + (f": the fit is {level!r} (docs/tuning.md, \"How far a fit is "
-                                                       "trusted\")" if level else ""))
+                               "the shipped ones)" + tied + (f": the fit is {level!r} (docs/tuning.md, \"How far a fit "
+                                                              "is trusted\")" if level else ""))
     if compare:
         # the rig's settings (f0, …) stay in all three: they belong to the rig, not to the gains
         sets = {"shipped": result.values["shipped"], "start": start, "tuned": outcome.best_values}
@@ -538,7 +547,7 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
                                                    {"shipped": sets["shipped"], "tuned": sets["tuned"]}, n,
                                                    robust_seed + 1, scenarios=scenarios, weights=weights, move=move,
                                                    amplitude=amplitude, offset=offset, config=config,
-                                                   source=plausible_source, progress=cal_progress)
+                                                   source=plausible_source, progress=cal_progress, ties=ties)
     return result
 
 
@@ -547,14 +556,14 @@ def prediction_set(controller: str, rig: RigParams, plausible: dict, space: Sequ
                    scenarios: Sequence[Any] = DEFAULT_SCENARIOS, weights: Sequence[float] | None = None,
                    move: bool = True, amplitude: float | None = None, offset: float | None = None,
                    config: StudyConfig | None = None, source: Any = None,
-                   progress: Callable[[int, int], Any] | None = None) -> dict[str, Any]:
+                   progress: Callable[[int, int], Any] | None = None, ties: tuple = ()) -> dict[str, Any]:
     """``sets`` (label → values of ``space``) on ``n`` rigs of the fit's plausible set drawn with ``seed`` (the
     fitted ``rig`` first; each calibrated on itself), with the chatter and RMS limits of the rig's starting gains
     on each: ``{"rig_set", "rig_labels", "comparison"}`` (:func:`evaluate_sets`)."""
     config = StudyConfig() if config is None else config
     objective = build_objective(controller, rig, scenarios, weights, n, seed, move=move, progress=progress,
                                 plausible=plausible, amplitude=amplitude, offset=offset, reject=True,
-                                workers=config.workers, backend=config.backend, scheduler=config.scheduler)
+                                workers=config.workers, backend=config.backend, scheduler=config.scheduler, ties=ties)
     where = f" ({source})" if source is not None else ""
     note = (f"{n} rigs: the fitted rig and {n - 1} drawn afresh from the fit's plausible set{where} "
             f"(seed {seed}; not the rigs tuned on)")
