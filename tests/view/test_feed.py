@@ -135,7 +135,7 @@ def test_a_stop_from_the_feed_trips_the_loop_with_both_valves_at_5v_and_a_comple
             kind, nonce, body = feed.unpack(data)
             seen["kinds"].append(kind)
             if kind == feed.HELLO and "stop_sent" not in seen:
-                seen["stop_sent"] = True
+                seen["stop_sent"], seen["hello"] = True, body
                 view.sendto(feed.pack_json(feed.STOP, nonce, {"by": "test"}), addr)
             if kind == feed.OUTCOME:
                 seen["outcome"] = body
@@ -162,6 +162,8 @@ def test_a_stop_from_the_feed_trips_the_loop_with_both_valves_at_5v_and_a_comple
     assert np.all(result["safe"][after] == 1.0) and np.all(result["trip"][after] == TripReason.OPERATOR_STOP)
     assert feed.ROWS in seen["kinds"] and feed.END in seen["kinds"]
     assert seen["outcome"]["exit_code"] == 3 and "Stop pressed" in seen["outcome"]["message"]
+    # the run's safety limits reach the view (its charts' reference lines)
+    assert seen["hello"]["limits"] == {"x": [io.safety.x_min, io.safety.x_max], "p": [io.safety.p_min, io.safety.p_max]}
 
 
 def test_a_stop_on_the_hil_plant_servers_feed_holds_its_valves_and_trips_the_client(tmp_path):

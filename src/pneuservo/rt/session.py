@@ -392,7 +392,9 @@ def _feed_settings(io: IoConfig, desc: RunDescription, setup, backend, n: int, p
              "scenario": desc.name, "mode": desc.mode, "controller": desc.controller,
              "backend": backend.name, "truth": bool(backend.caps.truth), "period": period, "samples": n,
              "duration": n * period, "a1": c.area_base, "a2": c.area_rod,
-             "f_atm": setup.rig.supply.atmospheric_pressure * (c.area_base - c.area_rod)}
+             "f_atm": setup.rig.supply.atmospheric_pressure * (c.area_base - c.area_rod),
+             # the [io.safety] limits (m, Pa absolute), the reference lines of the view's charts
+             "limits": {"x": [io.safety.x_min, io.safety.x_max], "p": [io.safety.p_min, io.safety.p_max]}}
     return {"host": io.feed.host, "port": io.feed.port, "nonce": new_nonce(),
             "decimation": decimation_for(io.feed.rate, period), "hello": hello}
 
