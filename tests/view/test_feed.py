@@ -162,6 +162,12 @@ def test_a_stop_from_the_feed_trips_the_loop_with_both_valves_at_5v_and_a_comple
     assert np.all(result["safe"][after] == 1.0) and np.all(result["trip"][after] == TripReason.OPERATOR_STOP)
     assert feed.ROWS in seen["kinds"] and feed.END in seen["kinds"]
     assert seen["outcome"]["exit_code"] == 3 and "Stop pressed" in seen["outcome"]["message"]
+    # who pressed Stop, as the view saw them, is in the trip, the summary's log, the result's metadata and OUTCOME
+    assert "pressed by test, view at 127.0.0.1:" in trip.message
+    assert [r["by"] for r in report.summary["log"]["stop_requests"]] == ["test"]
+    assert result.metadata["rt"]["log"]["stop_requests"][0]["by"] == "test"
+    assert "pressed by test" in result.metadata["rt"]["trip"]["message"]
+    assert [r["by"] for r in seen["outcome"]["stop_requests"]] == ["test"]
     # the run's safety limits reach the view (its charts' reference lines)
     assert seen["hello"]["limits"] == {"x": [io.safety.x_min, io.safety.x_max], "p": [io.safety.p_min, io.safety.p_max]}
 

@@ -45,11 +45,13 @@ META_KEY = b"pneuservo_rt"
 
 def drain_main(shm_name: str, capacity: int, names: list[str], units: dict[str, str], path: str, metadata: str,
                overwrite: bool, parent_pid: int, interval: float, status: dict[str, Any] | None,
-               feed: dict[str, Any] | None = None) -> None:
+               feed: dict[str, Any] | None = None, result_fd: int | None = None) -> None:
     """Entry point of the writer process (arguments as :class:`pneuservo.rt.recorder.StreamRecorder` passes them).
 
     ``feed`` (optional): ``host``, ``port``, ``nonce``, ``decimation`` and ``hello`` of the
-    live feed (:class:`pneuservo.rt.feed.FeedPublisher`).
+    live feed (:class:`pneuservo.rt.feed.FeedPublisher`). ``result_fd`` (optional): a pipe the
+    writer closes with one JSON object, ``{"stop_requests": [...]}`` (who asked for a stop from
+    the view: :attr:`pneuservo.rt.feed.FeedPublisher.stop_requests`), for the run's log.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     stop = {"term": False}
@@ -132,9 +134,23 @@ def drain_main(shm_name: str, capacity: int, names: list[str], units: dict[str, 
             publisher.end({"rows": tail, "lost": int(header[LOST]), "ending": ending,
                            "stop_requests": publisher.stop_requests})
             publisher.close()
+        if result_fd is not None:
+            _send_result(result_fd, {"stop_requests": publisher.stop_requests[:16] if publisher is not None else []})
         header[CLOSED] = 1
         del header, ring
         release()
+
+
+def _send_result(fd: int, info: dict[str, Any]) -> None:
+    """Write ``info`` (JSON, at most 16 kB: within a pipe's buffer, so never blocking) to the parent's pipe."""
+    data = json.dumps(info).encode()
+    if len(data) > 16384:
+        data = json.dumps({"stop_requests": [], "truncated": True}).encode()
+    try:
+        os.write(fd, data)
+        os.close(fd)
+    except OSError as exc:  # the parent is gone: nobody to tell; the stream file holds the rows
+        print(f"pneuservo log writer: could not return its result to the run ({exc})", file=sys.stderr, flush=True)
 
 
 def _feed_publisher(feed: dict[str, Any] | None, names: list[str], path: str):

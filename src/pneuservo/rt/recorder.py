@@ -182,6 +182,7 @@ class StreamRecorder(Recorder):
         self.status = status
         self.feed = feed
         self._proc = None
+        self._result_r: int | None = None  # read end of the writer's result pipe
         self._stop_view = None
         self._shm = None
         self._closed_info: dict[str, Any] | None = None
@@ -213,8 +214,14 @@ class StreamRecorder(Recorder):
                 "feed": self.feed}
         # a fresh interpreter started now, before any real-time setting: it inherits no SCHED_FIFO, no pinning,
         # no locks of this process; in its own session a terminal's Ctrl-C reaches only the loop, which handles it
-        self._proc = subprocess.Popen([sys.executable, "-m", "pneuservo.rt.drain"], stdin=subprocess.PIPE,
-                                      start_new_session=True)
+        # a pipe the writer closes with what only it knows (who asked for a stop from the view): drain._send_result
+        self._result_r, result_w = os.pipe()
+        args["result_fd"] = result_w
+        try:
+            self._proc = subprocess.Popen([sys.executable, "-m", "pneuservo.rt.drain"], stdin=subprocess.PIPE,
+                                          start_new_session=True, pass_fds=(result_w,))
+        finally:
+            os.close(result_w)
         self._proc.stdin.write((json.dumps(args) + "\n").encode())
         self._proc.stdin.close()
         end = time.monotonic() + timeout
@@ -262,11 +269,32 @@ class StreamRecorder(Recorder):
         self._closed_info = {"rows": head, "written_to_stream": written, "lost": int(h[drain.LOST]),
                              "complete": bool(h[drain.CLOSED]) and written == head, "path": str(self.path),
                              "batches": int(h[drain.BATCHES]), "max_block_write_s": int(h[drain.MAX_WRITE_NS]) * 1e-9,
-                             "writer_exit_code": self._proc.returncode}
+                             "writer_exit_code": self._proc.returncode, "stop_requests": self._writer_result()}
         self._release()
         return self._closed_info
 
+    def _writer_result(self) -> list[dict]:
+        """The stop requests the writer (now exited) returned through its pipe; [] when it returned none."""
+        fd, self._result_r = self._result_r, None
+        if fd is None:
+            return []
+        try:
+            chunks = []
+            while chunk := os.read(fd, 65536):  # the writer has exited: EOF ends the loop
+                chunks.append(chunk)
+        finally:
+            os.close(fd)
+        try:
+            got = json.loads(b"".join(chunks) or b"{}")
+        except ValueError:
+            return []
+        requests = got.get("stop_requests") if isinstance(got, dict) else None
+        return [r for r in requests if isinstance(r, dict)] if isinstance(requests, list) else []
+
     def _release(self) -> None:
+        if self._result_r is not None:  # a writer that never ran to its end returns nothing
+            os.close(self._result_r)
+            self._result_r = None
         if self._shm is not None:
             self._header = self._ring = None
             if self._stop_view is not None:  # exported views of the segment must go before it closes

@@ -40,7 +40,7 @@ from .io import RunContext, create_backend
 from .loop import LoopOutcome, Runtime
 from .prediction import prediction_comparison
 from .recorder import MemoryRecorder, StreamRecorder, log_columns
-from .safety import Trip
+from .safety import Trip, TripReason
 from .timing import Clock, MonotonicClock, make_pacer
 
 __all__ = ["RunReport", "StepSource", "RunDescription", "run_on_rig", "play_on_rig", "calibrate_on_rig",
@@ -340,6 +340,11 @@ def play_on_rig(setup, source: StepSource, desc: RunDescription, io: IoConfig, c
         log_info = recorder.close()
     if outcome.trip is not None and explain_trip is not None:
         outcome.trip = explain_trip(outcome.trip)
+    stops = log_info.get("stop_requests") or []
+    if outcome.trip is not None and outcome.trip.reason is TripReason.OPERATOR_STOP and stops:
+        # who pressed Stop, as the view saw them (its page's address and browser), in the log and the summary
+        outcome.trip = dataclasses.replace(outcome.trip, message=f"{outcome.trip.message} (pressed by {stops[0]['by']}, "
+                                                                 f"view at {stops[0]['from']})")
     table = recorder.rows()
     timing = timing_statistics({name: table[:, recorder.names.index(name)] for name in
                                 ("late", "read_time", "step_time", "write_time")}, outcome.periods, outcome.misses)
@@ -379,7 +384,7 @@ def play_on_rig(setup, source: StepSource, desc: RunDescription, io: IoConfig, c
         send_outcome(io.feed.host, io.feed.port, feed["nonce"], {
             "message": report.message, "exit_code": report.exit_code, "completed": outcome.completed,
             "trip": summary["trip"], "samples": outcome.samples, "files": [str(p.resolve()) for p in report.files],
-            "timing": timing, "error": summary.get("error", "")})
+            "timing": timing, "error": summary.get("error", ""), "stop_requests": stops})
     return report
 
 
