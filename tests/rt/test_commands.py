@@ -167,3 +167,20 @@ def test_hil_serve_bad_options_are_one_line_and_exit_2(capsys, args, words):
     assert main(["hil", "serve", "--port", "0", *args]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and words in err[0]
+
+
+def test_a_set_reference_is_run_as_given_on_another_rig(tmp_path):
+    """On the 40 mm / 100 mm example rig a catalogue scenario moves to the stroke (its 1 Hz sine: 19.7 mm
+    amplitude about mid-stroke); `--set reference.amplitude=0.01` is the user's own figure and stays 10 mm."""
+    io = tmp_path / "io.toml"
+    io.write_text(f'[io]\nbackend = "sim"\nrig = "{EXAMPLES / "rigs" / "bore40_stroke100.toml"}"\n'
+                  '[io.sim]\nrealtime = false\n[io.safety]\nx_max = 0.102\n')
+    for label, extra in (("moved", []), ("set", ["--set", "reference.amplitude=0.01"])):
+        out = tmp_path / label
+        assert main(["run", "position_adaptive", "--io", str(io), "--out", str(out), "--set", "calibration=none",
+                     "--no-status", *SHORT, *extra]) == 0
+        x_d = load_result(out / "position_adaptive.parquet")["x_d"]
+        half = 0.5 * (x_d.max() - x_d.min())
+        offset = 0.5 * (x_d.max() + x_d.min())
+        assert offset == pytest.approx(0.05, abs=1e-4)  # mid-stroke of the 100 mm rig either way
+        assert half == pytest.approx(0.01 if label == "set" else 0.019 * 100 / 50.8, rel=1e-3)

@@ -140,12 +140,15 @@ def run(
                              f"{scenario!r} is a scenario")
     sc = resolve_scenario(scenario)
     if overrides:
-        sc = apply_overrides(sc, list(overrides))
+        apply_overrides(sc, list(overrides))  # a bad --set fails here, before anything else is read
     rig = _rig_of(cfg)
     gains_file = load_gains(gains) if gains is not None else None
     # a catalogue scenario moves to the rig the [io] table names (docs/tuning.md, "Rig-aware defaults"), the
-    # gains file on top: the same scenario controller_from_files builds its controller from
+    # gains file on top: the same scenario controller_from_files builds its controller from; the --set values
+    # last, as given (a reference amplitude the user sets is not scaled to the rig's stroke)
     sc = scenario_on_rig(sc, rig, gains_file, move=scenario in builtin_scenario_names())
+    if overrides:
+        sc = apply_overrides(sc, list(overrides))
     pred = _prediction(prediction, gains, gains_file, sc)
     out = check_output_dir(out)
     cal = load_calibration(calibration) if calibration is not None else resolve_calibration(sc)
