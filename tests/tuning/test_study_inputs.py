@@ -123,7 +123,7 @@ def test_a_lock_left_by_a_killed_process_is_broken_at_once(tmp_path, monkeypatch
     def no_waiting(seconds):
         raise AssertionError("waited for a lock whose holder is dead")
 
-    monkeypatch.setattr(study_mod.time, "sleep", no_waiting)
+    monkeypatch.setattr(study_mod._OwnedLock, "_wait", staticmethod(no_waiting))
     lock = study_mod._OwnedLock(store)
     assert lock.acquire()
     assert (tmp_path / "study.log.lock").read_text() == f"{socket.gethostname()}:{os.getpid()}"

@@ -186,8 +186,13 @@ class _OwnedLock:
             elif time.monotonic() - since > self.GRACE:
                 self._break(holder)
                 continue
-            time.sleep(sleep)
+            self._wait(sleep)
             sleep = min(2 * sleep, 0.5)
+
+    @staticmethod
+    def _wait(seconds: float) -> None:
+        """Wait for the holder (a method of its own: the tests check a dead holder's lock is broken without one)."""
+        time.sleep(seconds)
 
     def _holder(self) -> str | None:
         """``host:pid`` written in the lock, or None (a symbolic link, empty or unreadable)."""
