@@ -139,13 +139,13 @@ def run(
         raise ParameterError(f"--rod-clamped applies to valve-command programme files (kind = \"valve_programme\"); "
                              f"{scenario!r} is a scenario")
     sc = resolve_scenario(scenario)
-    if overrides:
-        apply_overrides(sc, list(overrides))  # a bad --set fails here, before anything else is read
+    if overrides:  # before the move too: what the move and the gains file depend on (e.g. controller=pid)
+        sc = apply_overrides(sc, list(overrides))
     rig = _rig_of(cfg)
     gains_file = load_gains(gains) if gains is not None else None
     # a catalogue scenario moves to the rig the [io] table names (docs/tuning.md, "Rig-aware defaults"), the
     # gains file on top: the same scenario controller_from_files builds its controller from; the --set values
-    # last, as given (a reference amplitude the user sets is not scaled to the rig's stroke)
+    # again last, as given (a reference amplitude the user sets is not scaled to the rig's stroke)
     sc = scenario_on_rig(sc, rig, gains_file, move=scenario in builtin_scenario_names())
     if overrides:
         sc = apply_overrides(sc, list(overrides))
