@@ -162,3 +162,20 @@ def test_a_full_disk_is_one_line_not_a_traceback(capsys):
     with pytest.raises(OSError):  # other OS errors are not dressed up as this one
         with user_errors():
             raise OSError(errno.EBADF, "Bad file descriptor")
+
+
+def test_simulate_on_another_rig_runs_a_set_reference_as_given(tmp_path):
+    """`--rig` moves a catalogue scenario to the rig (19.7 mm amplitude on the 100 mm stroke of the 40 mm
+    example); a `--set reference.amplitude` is the user's own figure and stays as given (10 mm)."""
+    from pathlib import Path
+
+    rig = Path(__file__).resolve().parents[1] / "examples" / "rigs" / "bore40_stroke100.toml"
+    for label, extra in (("moved", []), ("set", ["--set", "reference.amplitude=0.01"])):
+        out = tmp_path / label
+        res = run_cli(["simulate", "position_adaptive", "--rig", str(rig), "--set", "duration=1.5",
+                       "--set", "metrics_start=0.5", "--set", "calibration=none", *extra, "--out", str(out)])
+        assert res.exit_code == 0, res.output
+        x_d = load_result(out / "position_adaptive.parquet")["x_d"]
+        assert 0.5 * (x_d.max() + x_d.min()) == pytest.approx(0.05, abs=1e-4)  # the rig's mid-stroke either way
+        assert 0.5 * (x_d.max() - x_d.min()) == pytest.approx(0.01 if label == "set" else 0.019 * 100 / 50.8,
+                                                              rel=1e-3)

@@ -9,6 +9,7 @@ missing confirmation stop it.
 from __future__ import annotations
 
 import json
+import re
 import sys
 import time
 
@@ -209,6 +210,9 @@ def test_cli_plays_a_programme_on_the_sim_backend(tmp_path):
     (lambda t: t.replace('kind = "hold"', 'kind = "jump"', 1), "'hold', 'ramp', 'chirp'"),
     (lambda t: t.replace("blocked = true", "blocked = 3"), "blocked = 3"),
     (lambda t: t.replace('name = "blocked_short"', 'name = "../escape"'), "programme name"),
+    # the file's own total (the first duration line, above [[segments]]) must agree with its segments
+    (lambda t: re.sub(r"(?m)^duration = .*$", "duration = nan", t, count=1), "duration = nan s: must be the sum"),
+    (lambda t: re.sub(r"(?m)^duration = .*$", "duration = 1.0", t, count=1), "duration = 1.0 s: must be the sum"),
 ])
 def test_cli_bad_programme_file_is_one_line(tmp_path, edit, words):
     prog = tmp_path / "bad.toml"

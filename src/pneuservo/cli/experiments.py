@@ -108,6 +108,8 @@ def simulate(
             sc = rig_scenario(sc, rig, move=scenario in builtin_scenario_names())
         if gains_file is not None:
             sc = with_gains(sc, gains_file)
+        if overrides and (rig is not None or gains_file is not None):
+            sc = apply_overrides(sc, overrides)  # as given: not scaled to the rig, not replaced by the gains file
         cal = None
         if calibration is not None:
             from ..control.calibration import load_calibration

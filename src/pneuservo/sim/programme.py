@@ -170,6 +170,12 @@ def load_programme(path: str | os.PathLike) -> Programme:
         name, description, blocked = data.get("name", Path(path).stem), data.get("description", ""), data.get("blocked")
         if not isinstance(blocked, bool):
             raise ParameterError(f"blocked = {blocked!r}: expected true or false")
+        if "duration" in data:  # the file's own total (Programme.to_dict writes it): must agree with the segments
+            d, total = data["duration"], float(sum(seg.duration for seg in segments))
+            if (isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d)
+                    or abs(d - total) > 1e-6 * max(1.0, total)):
+                raise ParameterError(f"duration = {d!r} s: must be the sum of the segments' durations, {total:g} s "
+                                     "(or be left out)")
         return Programme(str(name), str(description), blocked, segments)
     except ParameterError as exc:
         raise ParameterError(f"{path}: {exc}") from None
