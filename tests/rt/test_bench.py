@@ -14,7 +14,7 @@ def test_figures_are_measurements_with_machine_and_load():
     figures = bench_overhead(300, machine) + bench_logger(2000, machine)
     assert [f["name"] for f in figures] == ["rt_loop_overhead", "rt_fault_to_safe_in_process", "rt_logger_rows_per_s"]
     for f in figures:
-        m = Measurement(**f)  # the lead's report takes them as they are
+        m = Measurement(**f)  # the bench report takes them as they are
         assert math.isfinite(m.value) and m.value > 0
         assert {"machine", "load_before", "load_after"} <= set(f["details"])
         assert f["details"]["machine"]["kernel"] and "preempt_rt" in f["details"]["machine"]

@@ -36,7 +36,7 @@ def _rigs():
 def test_the_example_rigs_are_other_sizes():
     sizes = {p.stem: load_rig(p).cylinder for p in RIG_FILES}
     assert len(sizes) >= 2
-    assert any(c.bore >= 0.04 and c.stroke >= 0.1 for c in sizes.values())  # issue 11's larger rig
+    assert any(c.bore >= 0.04 and c.stroke >= 0.1 for c in sizes.values())  # the larger example rigs
     assert any(c.bore < default_rig().cylinder.bore and c.stroke < default_rig().cylinder.stroke for c in sizes.values())
 
 

@@ -35,7 +35,7 @@ from .server import PAGE_INTERVAL
 
 __all__ = ["bench_view", "TARGETS", "CONFIGS", "CHROMIUM_ARGS"]
 
-#: issue 14: the loop's lateness with a browser attached within 10 % of without (ratio of the p99s)
+#: the loop's lateness with a browser attached within 10 % of without (ratio of the p99s; docs/view.md)
 TARGETS = {"view_lateness_p99_ratio": (1.10, "-", "<="), "view_lateness_p99_ratio_rt": (1.10, "-", "<="),
            "view_lateness_p99_ratio_rt_pinned": (1.10, "-", "<=")}
 #: the configurations measured: figure suffix, the loop's real-time settings, the loop pinned to a CPU (the
