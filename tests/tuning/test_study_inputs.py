@@ -13,6 +13,7 @@ import pytest
 
 from cli_runner import run_cli
 from pneuservo.params import ParameterError
+from pneuservo.tuning import storage
 from pneuservo.tuning import study as study_mod
 from pneuservo.tuning.space import Dimension
 from pneuservo.tuning.study import MAX_SEED, StudyConfig, check_journal, open_storage, run_study
@@ -123,8 +124,8 @@ def test_a_lock_left_by_a_killed_process_is_broken_at_once(tmp_path, monkeypatch
     def no_waiting(seconds):
         raise AssertionError("waited for a lock whose holder is dead")
 
-    monkeypatch.setattr(study_mod._OwnedLock, "_wait", staticmethod(no_waiting))
-    lock = study_mod._OwnedLock(store)
+    monkeypatch.setattr(storage._OwnedLock, "_wait", staticmethod(no_waiting))
+    lock = storage._OwnedLock(store)
     assert lock.acquire()
     assert (tmp_path / "study.log.lock").read_text() == f"{socket.gethostname()}:{os.getpid()}"
     lock.release()
@@ -135,7 +136,7 @@ def test_a_lock_left_by_a_killed_process_is_broken_at_once(tmp_path, monkeypatch
 
 
 def test_a_live_holder_keeps_its_lock(tmp_path):
-    lock = study_mod._OwnedLock(str(tmp_path / "j.log"))
+    lock = storage._OwnedLock(str(tmp_path / "j.log"))
     (tmp_path / "j.log.lock").write_text(f"{socket.gethostname()}:{os.getpid()}")
     assert lock._holder() == f"{socket.gethostname()}:{os.getpid()}"
     lock._break(f"{socket.gethostname()}:1")  # judged another holder: the lock is put back
