@@ -12,7 +12,7 @@ feed), ``/api/info``, ``/api/sessions``, ``/api/logs`` (the logs folder), ``/api
 ``/api/data/{id}`` (a log's series, float64), ``/api/file/{id}`` (the log file itself),
 ``/api/stop`` (Stop), ``/api/download/{session}`` (a live run's log).
 
-Who may use them (:class:`_Guard`, every request and the WebSocket): the ``Host`` header must
+Who may use them (:class:`~pneuservo.view.guard.RequestGuard`, every request and the WebSocket): the ``Host`` header must
 name this view (its address, ``localhost``, ``127.0.0.1``, ``[::1]`` or ``--allow-host``, with
 its port: a DNS-rebinding page is refused), an ``Origin`` header must be this view's, and a
 browser's ``Sec-Fetch-Site`` must be ``same-origin`` (or ``none``, typed by the user) except
@@ -30,7 +30,6 @@ import contextlib
 import errno
 import hashlib
 import hmac
-import ipaddress
 import json
 import os
 import secrets
@@ -45,6 +44,7 @@ from ..rt.feed import FeedKeyError, feed_key, feed_key_path, json_safe
 from . import DEFAULT_FEED_PORT, DEFAULT_PORT
 from .cpus import CpuKeeper
 from .feed import FeedHub
+from .guard import RequestGuard, allowed_hosts, is_loopback, peer_uid, printable
 from .replay import LogData, LogError, LogTooLarge, list_logs, load_log, load_log_bytes, resolve_in
 
 __all__ = ["ViewOptions", "ViewServer", "bind_http", "bind_feed", "is_loopback", "allowed_hosts", "peer_uid", "STATIC",
@@ -68,41 +68,6 @@ OPEN_LOGS = 8
 #: the shortest time between two messages to a page, s (rows in between are sent together): a page redraws twice a
 #: second; at five times a second a headless Chromium on the rig PC took twice the CPU (docs/view.md)
 PAGE_INTERVAL = 0.5
-
-
-def is_loopback(host: str) -> bool:
-    """True for 127.0.0.0/8, ::1 and ``localhost``."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
-def allowed_hosts(bind: str, port: int, extra: tuple[str, ...] = ()) -> frozenset[str]:
-    """The ``Host`` header values this view answers (lower case): ``name:port`` for its address, ``localhost``,
-    ``127.0.0.1``, ``[::1]``, and ``extra`` (``--allow-host``); bound to every address (``0.0.0.0``, ``::``), the
-    machine's name and addresses too. Port 80 also without the port (browsers leave it out)."""
-    names = {"localhost", "127.0.0.1", "::1", bind, *extra}
-    if bind in ("0.0.0.0", "::", ""):
-        names.discard(bind)
-        host = socket.gethostname()
-        names.update({host, socket.getfqdn()})
-        try:
-            names.update(info[4][0] for info in socket.getaddrinfo(host, None))
-        except OSError:
-            pass
-    out = set()
-    for n in names:
-        n = n.strip().lower().strip("[]")
-        if not n:
-            continue
-        h = f"[{n}]" if ":" in n else n
-        out.add(f"{h}:{port}")
-        if port == 80:
-            out.add(h)
-    return frozenset(out)
 
 
 def bind_http(host: str, port: int) -> socket.socket:
@@ -177,113 +142,6 @@ class ViewOptions:
 
 def _log_id(key: str) -> str:
     return hashlib.sha1(key.encode()).hexdigest()[:16]
-
-
-def _header(scope, name: bytes) -> str | None:
-    for k, v in scope.get("headers", ()):
-        if k == name:
-            return v.decode("latin-1")
-    return None
-
-
-def _printable(text: str, limit: int = 200) -> str:
-    """``text`` without control characters, at most ``limit`` characters (it goes to a terminal and a datagram)."""
-    return "".join(c if c.isprintable() else "?" for c in text[:limit])
-
-
-def peer_uid(client: tuple[str, int], server_port: int) -> int | None:
-    """The user id of the local process at the other end of a loopback TCP connection from ``client`` to this view's
-    ``server_port``, from the kernel's socket table (``/proc/net/tcp``, ``tcp6``); None when not found (not Linux,
-    not loopback)."""
-    want_local, want_remote = f":{client[1]:04X}", f":{server_port:04X}"
-    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
-        try:
-            with open(table) as fh:
-                next(fh, None)
-                for line in fh:
-                    f = line.split()
-                    if len(f) > 7 and f[1].endswith(want_local) and f[2].endswith(want_remote) and f[3] == "01":
-                        return int(f[7])
-        except (OSError, ValueError):
-            continue
-    return None
-
-
-class _Guard:
-    """ASGI middleware in front of every route: Host, Origin and Sec-Fetch-Site checks; no traceback ever.
-
-    Served on loopback, a connection from a process of another user of this machine is refused
-    too (the kernel's socket table names the user at the other end: :func:`peer_uid`).
-
-    A refused request is a 403 with one JSON line (a refused WebSocket is closed before it is
-    accepted: the browser sees a failed handshake), said on the terminal at most every
-    :data:`REFUSED_SAY_EVERY` s per kind. An error inside a handler is one line on the terminal
-    and a 500, never a traceback beside a running loop.
-    """
-
-    def __init__(self, app, server: "ViewServer"):
-        self.app = app
-        self.server = server
-
-    def refusal(self, scope) -> str:
-        """Why this request is refused ("" when it is not)."""
-        client, here = scope.get("client"), scope.get("server")
-        if (client and here and not self.server.options.other_users and is_loopback(str(client[0]))
-                and is_loopback(self.server.options.bind)):
-            uid = peer_uid((str(client[0]), int(client[1])), int(here[1]))
-            if uid is not None and hasattr(os, "geteuid") and uid != os.geteuid():
-                return f"a process of another user (uid {uid}) of this machine"
-        hosts = self.server.allowed_hosts()
-        host = (_header(scope, b"host") or "").strip().lower()
-        if host not in hosts:
-            return f"Host {host!r} is not this view's (DNS rebinding?)"
-        origin = _header(scope, b"origin")
-        if origin is not None and origin.strip().lower().removeprefix("http://") not in hosts:
-            return f"Origin {origin!r} is not this view's page"
-        site = (_header(scope, b"sec-fetch-site") or "").lower()
-        if scope["type"] == "http" and site not in ("", "same-origin", "none"):
-            navigation = (_header(scope, b"sec-fetch-mode") or "") == "navigate" and scope["path"] == "/"
-            if not (navigation and scope.get("method") == "GET"):
-                return f"a request of another site (Sec-Fetch-Site {site})"
-        return ""
-
-    def say_once(self, kind: str, text: str) -> None:
-        self.server.say_limited(kind, "warning", text)
-
-    async def __call__(self, scope, receive, send):
-        if scope["type"] not in ("http", "websocket"):
-            return await self.app(scope, receive, send)
-        why = self.refusal(scope)
-        client = scope.get("client") or ("?", 0)
-        if why:
-            self.say_once(why.split(" ")[0], f"refused {scope.get('method', 'WebSocket')} {scope['path'][:100]} from "
-                          f"{client[0]}: {why}")
-            if scope["type"] == "websocket":
-                await send({"type": "websocket.close", "code": 1008})
-                return
-            body = json.dumps({"error": f"refused: {why}"}).encode()
-            await send({"type": "http.response.start", "status": 403,
-                        "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
-            await send({"type": "http.response.body", "body": body})
-            return
-        started = False
-
-        async def tracked(message):
-            nonlocal started
-            if message["type"] in ("http.response.start", "websocket.accept", "websocket.close"):
-                started = True
-            await send(message)
-
-        try:
-            await self.app(scope, receive, tracked)
-        except Exception as exc:  # one line, never a traceback beside a running loop
-            self.server.say("error", f"{scope['path'][:100]}: internal error ({type(exc).__name__}: "
-                            f"{_printable(str(exc))})")
-            if not started and scope["type"] == "http":
-                body = json.dumps({"error": f"internal error ({type(exc).__name__})"}).encode()
-                await send({"type": "http.response.start", "status": 500,
-                            "headers": [(b"content-type", b"application/json")]})
-                await send({"type": "http.response.body", "body": body})
 
 
 class _BadRequest(Exception):
@@ -485,7 +343,7 @@ class ViewServer:
 
         async def upload(request):
             check_post(request, "application/octet-stream")
-            name = _printable(Path(request.query_params.get("name", "uploaded log").replace("\0", "")).name, 255)
+            name = printable(Path(request.query_params.get("name", "uploaded log").replace("\0", "")).name, 255)
             name = name or "uploaded log"
             size = request.headers.get("content-length")
             if size is not None and size.isdigit() and int(size) > MAX_UPLOAD:
@@ -530,7 +388,7 @@ class ViewServer:
             if not isinstance(sid, str) or len(sid) > 64:
                 raise _BadRequest("stop: expected a JSON body {\"session\": \"<id>\"}")
             client = request.client
-            agent = _printable(request.headers.get("user-agent", "no user agent"))
+            agent = printable(request.headers.get("user-agent", "no user agent"))
             by = f"page at {client.host}:{client.port}, {agent}" if client else f"page, {agent}"
             result = await server.hub.stop(sid, by)
             if not result["ok"]:
@@ -611,7 +469,7 @@ class ViewServer:
             Route("/api/download/{sid}", download), WebSocketRoute("/ws", ws),
             Mount("/static", StaticFiles(directory=str(STATIC)), name="static"),
         ]
-        return _Guard(Starlette(routes=routes, lifespan=lifespan), server)
+        return RequestGuard(Starlette(routes=routes, lifespan=lifespan), server)
 
     # ------------------------------------------------------------------ running
     def run(self, ready: Callable[[str], None] | None = None) -> None:
