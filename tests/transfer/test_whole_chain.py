@@ -32,7 +32,8 @@ def test_the_whole_chain_on_a_plant_that_is_not_pneuservos(tmp_path, module):
     options = {"seed": 1}
     target = f"{Path(module.__file__).resolve()}:make_plant"
     res = chain.run_chain(target, options, chain.known_rig(module.make_plant(**options)), tmp_path, short=True,
-                          tune_trials=8, commission_trials=3, stop_on_failure=False)
+                          tune_trials=8, commission_trials=3, stop_on_failure=False,
+                          tune_args=("--prediction-rigs", "5"))  # shortened: 5 rigs of prediction, not 17
     assert all(f["command"][1] == "run" and f["exit_code"] == 3 for f in res["failures"]), res["failures"]
     verdict = res["identify"]["verdict"]
     assert verdict["level"] in ("good", "usable", "not good enough")

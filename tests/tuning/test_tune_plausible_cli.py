@@ -222,3 +222,16 @@ def test_a_fit_not_good_enough_narrows_every_box_about_the_starting_gains(tmp_pa
         assert boxes[d.name][0] == pytest.approx(max(lo, next(f.lo for f in full if f.name == d.name)))
     assert any("×/÷ 2 of the rig's starting gains" in w and "G_v follows G_fd" in w and "not good enough" in w
                for w in s["warnings"])
+
+
+def test_prediction_rigs_sets_the_prediction_set_and_is_checked(tmp_path):
+    rig = _fit(tmp_path / "fit")
+    out = tmp_path / "out"
+    res = run_cli(["tune", "--rig", str(rig), "--scenario", "position_adaptive", "--amplitude", "0.008",
+                   "--trials", "2", "--population", "2", "--workers", "1", "--robust", "1",
+                   "--prediction-rigs", "3", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    p = json.loads((out / "prediction.json").read_text())
+    assert p["rigs"] == 3 and p["rig_labels"] == ["fitted", "plausible 1", "plausible 2"]
+    bad = run_cli(["tune", "--rig", str(rig), "--prediction-rigs", "-1", "--out", str(tmp_path / "bad")])
+    assert bad.exit_code == 2 and "--prediction-rigs" in bad.stderr and not (tmp_path / "bad").exists()

@@ -54,8 +54,9 @@ def tune(
     population: Annotated[int, typer.Option("--population", help="Trials asked and evaluated together as one batch.")] = 16,
     sampler: Annotated[Sampler, typer.Option("--sampler", help="Optuna sampler: tpe (multivariate TPE) or cmaes.")] = Sampler.TPE,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the sampler.")] = 0,
-    robust: Annotated[Optional[int], typer.Option("--robust", help="Judge each trial on this many rigs in all, the rig itself first (0 or 1: the rig alone). Default: 4 when a fit's report with a plausible set lies beside the rig (RIG.report.json, or --plausible), else the rig alone.", show_default=False)] = None,
+    robust: Annotated[Optional[int], typer.Option("--robust", help="Judge each trial on this many rigs in all, the rig itself first (0 or 1: the rig alone). Default: 5 when a fit's report with a plausible set lies beside the rig (RIG.report.json, or --plausible), else the rig alone.", show_default=False)] = None,
     robust_seed: Annotated[int, typer.Option("--robust-seed", help="Seed of the rig sampler of --robust.")] = 0,
+    prediction_rigs: Annotated[Optional[int], typer.Option("--prediction-rigs", help="With a fit: rigs of the prediction set (prediction.json), the fitted one and fresh draws from the fit (default 17; 0 or 1: the range over the rigs tuned on).", show_default=False)] = None,
     plausible: Annotated[Optional[Path], typer.Option("--plausible", help="The fit's report (pneuservo identify) whose plausible set the rigs are drawn from (default: RIG.report.json beside --rig, when it exists).")] = None,
     no_plausible: Annotated[bool, typer.Option("--no-plausible", help="Ignore a fit's report beside the rig: the rig alone, or --robust N rigs drawn around it.")] = False,
     amplitude: Annotated[Optional[float], typer.Option("--amplitude", help="Reference amplitude (half the peak-to-peak), m, of the catalogue scenarios moved to the rig (default: the paper's share of the stroke).", show_default=False)] = None,
@@ -100,6 +101,10 @@ def tune(
 
         seed = whole_number("--seed", seed, 0, MAX_SEED)
         robust_seed = whole_number("--robust-seed", robust_seed, 0)
+        if prediction_rigs is not None:
+            from ..tuning.tune import MAX_ROBUST_RIGS
+
+            prediction_rigs = whole_number("--prediction-rigs", prediction_rigs, 0, MAX_ROBUST_RIGS)
         percentile = number("--percentile", percentile, 0.0, 100.0, "", lo_open=True)
         if workers is not None:
             workers = whole_number("--workers", workers, 1, 1024)
@@ -140,7 +145,7 @@ def tune(
             result = _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robust_seed, aggregate,
                           percentile, as_written, compare, calibration, rest, out,
                           plausible=plausible, no_plausible=no_plausible, amplitude=amplitude, offset=offset,
-                          gains=gains)
+                          gains=gains, prediction_rigs=prediction_rigs)
         except ParameterError:
             if new_journal:
                 remove_unused_journal(store)  # a study refused before its first trial leaves no journal
@@ -183,7 +188,7 @@ def _plausible_set(rig_file, plausible, no_plausible):
 
 def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robust_seed, aggregate, percentile,
          as_written, compare, calibration, rest, out, plausible=None, no_plausible=False, amplitude=None, offset=None,
-         gains=None):
+         gains=None, prediction_rigs=None):
     """The study of ``tune`` (simulated, or on the rig of ``--io``): its TuneResult."""
     from ..params import ParameterError
 
@@ -248,7 +253,7 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
                               robust=robust, robust_seed=robust_seed, aggregate=aggregate.value,
                               percentile=percentile, params=dims, move=not as_written, compare=compare,
                               plausible=table, plausible_source=source, amplitude=amplitude, offset=offset,
-                              progress=report)
+                              predict=prediction_rigs, progress=report)
         result.rig_note = f"Rig: {rig_file}." if rig_file is not None else "Rig: the paper's (built-in default)."
         if warning is not None:
             result.warnings.append(warning)
