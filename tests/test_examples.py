@@ -1,11 +1,13 @@
 """Every example runs (and does what it says)."""
 
+import re
 import runpy
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+README = (ROOT / "README.md").read_text(encoding="utf-8")
 #: examples that serve until stopped, and the tests that run them against a client
 SERVERS = {"hil_plant_server": ROOT / "tests" / "rt" / "test_hil_check.py"}
 EXAMPLES = sorted(p for p in (ROOT / "examples").glob("*.py") if p.stem not in SERVERS)
@@ -24,8 +26,10 @@ def test_example_runs(path, capsys):
     out = capsys.readouterr().out
     assert out.strip(), "an example should print what it did"
     if path.stem == "own_loop":
-        # the hand-written loop tracks like the compiled closed loop does (sub-millimetre)
-        assert result < 1e-3
+        # the hand-written loop tracks at the RMS error the README states for it (two decimals, mm)
+        stated = re.search(r"`examples/own_loop\.py`.*?([0-9.]+) mm RMS", README, flags=re.S)
+        assert stated, "README: the own_loop sentence with its RMS error"
+        assert abs(result * 1e3 - float(stated.group(1))) <= 0.0051, (result, stated.group(0))
     if path.stem == "batch_sweep":
         # 4 leakage levels × 2 seeds × 2 controllers; the adaptive controller, calibrated
         # per rig, tracks better than PID at every leakage level (by 25–35 % here)

@@ -1,19 +1,30 @@
 """Every claim of the paper (README, "What pneuservo reproduce measures") as a test on the simulated rig.
 
-One run of the whole programme (:func:`pneuservo.experiments.reproduce.reproduce`) per
-test session; each claim's number and threshold is defined in ``check_claims`` and
-reported in ``report.md``. The thresholds were set from measurement, with margin, and
-are justified there.
+One run of the whole programme (:func:`pneuservo.experiments.reproduce.reproduce`) over the
+default number of noise seeds per test session (``conftest.py``); each claim's number,
+threshold and the source of the threshold are defined in ``reproduce.py`` and reported in
+``report.md``. A claim passes only when it holds on every seed.
 """
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from pneuservo.experiments.reproduce import check_claims, reproduce
+from pneuservo.experiments.reproduce import (
+    CALIBRATION,
+    DEFAULT_SEEDS,
+    MAX_SEEDS,
+    check_claims,
+    check_seeds,
+    reproduce,
+    variant_scenario,
+)
+from pneuservo.params import ParameterError
 from pneuservo.sim.metrics import scenario_metrics
 
+#: the claims that hold on every seed
 CLAIMS = [
     "deadband_error_falls",
     "deadband_returns",
@@ -22,31 +33,104 @@ CLAIMS = [
     "force_degrades_5hz",
     "model_adaptation_helps",
     "loaded_similar",
-    "position_lag_5hz",
     "step_load_recovery",
     "impacts_stable",
+    "apc_vs_pid",
+    "apc_vs_pid_deadband",
+    "apc_vs_smc",
 ]
+#: the claims the simulated rig does not reproduce (each asserted as its negative result below)
+NOT_REPRODUCED = {"model_adaptation_helps_forces", "position_lag_5hz"}
 
 
-@pytest.fixture(scope="module")
-def programme():
-    return reproduce(out=None, baselines=True, keep_results=True)
+def _claims(programme):
+    return {c.id: c for c in programme.claims}
 
 
 @pytest.mark.parametrize("claim_id", CLAIMS)
-def test_claim_holds_on_the_simulated_rig(programme, claim_id):
-    claims = {c.id: c for c in programme.claims}
+def test_claim_holds_on_every_seed(programme, claim_id):
+    claims = _claims(programme)
     assert claim_id in claims, f"claim {claim_id} was not checked"
     c = claims[claim_id]
-    assert c.passed, f"{c.text}: measured {c.measured} = {c.value:.4g}, threshold {c.threshold:.4g}"
+    assert len(c.values) == DEFAULT_SEEDS and all(map(math.isfinite, c.values)), c.values
+    assert c.passed and all(c.holds), f"{c.text}: {c.measured} = {c.values}, threshold {c.threshold:.4g}"
+
+
+def test_the_claim_count(programme):
+    # 14 checks; all but the two not reproduced pass
+    claims = _claims(programme)
+    assert set(claims) == set(CLAIMS) | NOT_REPRODUCED
+    assert {c.id for c in programme.claims if not c.passed} == NOT_REPRODUCED
+    assert sum(c.passed for c in programme.claims) == len(CLAIMS)
+
+
+@pytest.mark.parametrize(("baseline", "band"), [
+    # the paper's controller against the baselines at 1 Hz (RMS ratio APC / baseline, every seed):
+    # ~40 % better than both PIDs, an order of magnitude better than sliding mode (it chatters)
+    ("pid", (0.45, 0.75)),
+    ("pid_deadband", (0.45, 0.75)),
+    ("smc", (0.02, 0.2)),
+])
+def test_the_paper_controller_beats_each_baseline_by_its_margin(programme, baseline, band):
+    c = _claims(programme)[f"apc_vs_{baseline}"]
+    lo, hi = band
+    assert all(lo < v < hi for v in c.values), (baseline, c.values)
+    # the claim is the row ratio of the seeds' own runs
+    for s in programme.seed_runs():
+        ratio = s.row("position_adaptive")["rms_error"] / s.row("position_adaptive", baseline)["rms_error"]
+        assert c.values[s.index] == pytest.approx(ratio, rel=1e-12)
 
 
 def test_model_adaptation_does_not_improve_force_tracking_on_the_simulated_rig(programme):
     # not reproduced: the chamber force loops track their (different) desired forces about equally well
-    # with and without model adaptation (sum of RMS errors with / without Θ: 1.07 at 1 Hz); the paper's
-    # Fig. 10 shows poor force tracking without it. Reported as FAIL in report.md and the README.
-    c = {c.id: c for c in programme.claims}["model_adaptation_helps_forces"]
-    assert not c.passed and 0.9 < c.value < 1.25, (c.value, c.threshold)
+    # with and without model adaptation (sum of RMS errors with / without Θ: 1.07 at 1 Hz) on every
+    # seed; the paper's Fig. 10 shows poor force tracking without it.
+    c = _claims(programme)["model_adaptation_helps_forces"]
+    assert not c.passed and not any(c.holds)
+    assert all(0.9 < v < 1.25 for v in c.values), (c.values, c.threshold)
+
+
+def test_position_lag_at_5hz_is_within_the_noise(programme):
+    # not reproduced: the 5 Hz − 1 Hz phase lag difference changes sign from seed to seed
+    # (a fraction of a degree either way), so the claim holds on some seeds only
+    c = _claims(programme)["position_lag_5hz"]
+    assert not c.passed and 0 < sum(c.holds) < len(c.holds), c.values
+    assert c.minimum < 0 < c.maximum and max(map(abs, c.values)) < 2.0, c.values
+
+
+def test_seeds_differ_and_follow_each_scenario_seed(programme):
+    from pneuservo.sim.scenario import builtin_scenario
+
+    runs = programme.seed_runs()
+    assert [s.index for s in runs] == list(range(DEFAULT_SEEDS))
+    for s in runs:
+        for r in s.rows:
+            assert r["seed"] == builtin_scenario(r["scenario"]).seed + s.index, (s.index, r["scenario"])
+    rms = [s.row("position_adaptive")["rms_error"] for s in runs]
+    assert len(set(rms)) == len(rms), "every seed's noise differs"
+
+
+def test_a_batch_seed_equals_the_same_run_done_alone():
+    # seed index 1 of one experiment, through the batch path, against its calibration and run done one by one
+    from pneuservo.sim.run import learn_deadband, prepare_run, run_setup
+    from pneuservo.sim.scenario import builtin_scenario
+
+    rep = reproduce(only=["force_sine_1hz"], seeds=2)
+    cal_sc = builtin_scenario(CALIBRATION)
+    cal, _ = learn_deadband(scenario=dataclasses.replace(cal_sc, seed=cal_sc.seed + 1))
+    sc = variant_scenario("force_sine_1hz", "apc", seed_index=1)
+    alone = scenario_metrics(run_setup(prepare_run(sc, cal)), sc)
+    batch = rep.extra_seeds[0].row("force_sine_1hz")
+    assert batch["seed"] == sc.seed == builtin_scenario("force_sine_1hz").seed + 1
+    for key in ("rms_error", "phase_lag_deg", "rms_error_rod"):
+        assert batch[key] == pytest.approx(alone[key], rel=1e-12), key
+    assert batch["rms_error"] != rep.row("force_sine_1hz")["rms_error"]  # seed index 0 is another run
+
+
+@pytest.mark.parametrize("bad", [0, MAX_SEEDS + 1, -3, 2.5, True, "10"])
+def test_seed_counts_outside_the_range_are_refused(bad):
+    with pytest.raises(ParameterError, match="--seeds"):
+        check_seeds(bad)
 
 
 def test_every_run_stays_finite_and_inside_the_stroke(programme):
@@ -75,8 +159,12 @@ def test_metrics_respond_to_a_worse_controller(programme):
 
     sc = builtin_scenario("position_adaptive")
     good = scenario_metrics(res, sc)["rms_error"]
-    res.signals["x"] = res["x_d"] + 3 * (res["x"] - res["x_d"])
-    assert scenario_metrics(res, sc)["rms_error"] == pytest.approx(3 * good, rel=1e-9)
+    x = res["x"]
+    res.signals["x"] = res["x_d"] + 3 * (x - res["x_d"])
+    try:
+        assert scenario_metrics(res, sc)["rms_error"] == pytest.approx(3 * good, rel=1e-9)
+    finally:
+        res.signals["x"] = x  # the run is shared with the other tests of the session
 
 
 def test_impact_windows_span_all_impact_blocks(programme):

@@ -255,33 +255,54 @@ def reproduce(
     out: Annotated[Path, typer.Option("--out", help="Output folder for figures, report.md and metrics.json.")] = Path("out/reproduce"),
     only: Annotated[Optional[list[str]], typer.Option("--only", help="Run only these catalogue experiments (repeatable); the calibration always runs.")] = None,
     baselines: Annotated[bool, typer.Option("--baselines/--no-baselines", help="Also run the position experiments with the baseline controllers.")] = True,
+    seeds: Annotated[int, typer.Option("--seeds", help="Noise seeds every claim is judged over (1–100; seed k = each scenario's seed + k, the first the shipped one).")] = 10,
+    readme: Annotated[Optional[Path], typer.Option("--readme", help="Also replace the <!-- reproduce:NAME:begin/end --> blocks of this Markdown file (the README's claims and position tables) with this run's.")] = None,
     gains: GainsOption = None,
     force: ForceOption = False,
 ) -> None:
-    """Reproduce the paper's experiments: calibrate, run, compare with baselines, report."""
+    """Reproduce the paper's experiments: calibrate, run, compare with baselines, report (claims over noise seeds)."""
     with user_errors():
-        from ..experiments.reproduce import CALIBRATION, plan_runs
+        from ..experiments.reproduce import CALIBRATION, check_seeds, plan_runs, readme_block
         from ..experiments.reproduce import reproduce as run_all
         from ..files import check_output_dir
+        from ..params import ParameterError
         from ..sim.scenario import builtin_scenario
 
+        seeds = check_seeds(seeds)
         gains_file = load_gains_option(gains)
         out = check_output_dir(out)
         plan = plan_runs(only, baselines)
-        total = _samples(builtin_scenario(CALIBRATION)) + sum(_samples(builtin_scenario(name)) for name, _ in plan)
+        if readme is not None:
+            if not readme.is_file():
+                raise ParameterError(f"--readme {readme}: no such file")
+            text = readme.read_text(encoding="utf-8")
+            for name in ("claims", "position-rms"):
+                readme_block(text, name)  # refuse before the run, not after
+        total = seeds * (_samples(builtin_scenario(CALIBRATION)) + sum(_samples(builtin_scenario(name)) for name, _ in plan))
         with progress(total, "reproduce") as advance:
-            rep = run_all(out, only=only, baselines=baselines, overwrite=force, progress=advance, gains=gains_file)
+            rep = run_all(out, only=only, baselines=baselines, overwrite=force, progress=advance, gains=gains_file,
+                          seeds=seeds)
         from rich.console import Console
         from rich.table import Table
 
-        table = Table(title=f"claims of the paper, measured ({sum(c.passed for c in rep.claims)}/{len(rep.claims)} pass)")
-        for col in ("claim", "figure", "value", "threshold", "result"):
+        from ..experiments.reproduce import threshold_text
+
+        table = Table(title=f"claims of the paper, measured over {seeds} noise seed{'s' if seeds > 1 else ''} "
+                            f"({sum(c.passed for c in rep.claims)}/{len(rep.claims)} pass)")
+        for col in ("claim", "figure", "median [min – max]", "threshold", "holds on", "result"):
             table.add_column(col, overflow="fold")
         for c in rep.claims:
-            table.add_row(c.text, c.figure, f"{c.value:.3g}", f"{c.threshold:.3g}",
+            value = f"{c.value:.3g} [{c.minimum:.3g} – {c.maximum:.3g}]" if seeds > 1 else f"{c.value:.3g}"
+            table.add_row(c.text, c.figure, value, threshold_text(c), f"{sum(c.holds)}/{len(c.holds)}",
                           "[green]pass[/]" if c.passed else "[bold red]FAIL[/]")
         Console().print(table)
         typer.echo(f"wrote {len(rep.files)} files to {out} (report: {out / 'report.md'})")
+        if readme is not None:
+            from ..experiments.reproduce import render_readme_blocks, update_readme_blocks
+
+            readme.write_text(update_readme_blocks(readme.read_text(encoding="utf-8"), render_readme_blocks(rep)),
+                              encoding="utf-8")
+            typer.echo(f"updated the reproduce blocks of {readme}")
 
 
 class Backend(str, Enum):

@@ -11,6 +11,7 @@ PNG per paper figure, a comparison figure per position experiment, ``report.md``
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -25,7 +26,8 @@ from ..sim.result import SimResult
 from ..sim.run import learn_deadband, prepare_run, run_setup
 from ..sim.scenario import ControllerKind, Mode, Scenario, builtin_scenario, builtin_scenario_names, with_gains
 
-__all__ = ["Claim", "Reproduction", "reproduce", "check_claims", "CONTROLLER_LABELS", "run_variant", "plan_runs"]
+__all__ = ["Claim", "Reproduction", "SeedRuns", "reproduce", "check_claims", "render_readme_blocks",
+           "readme_block", "update_readme_blocks", "DEFAULT_SEEDS", "MAX_SEEDS", "CONTROLLER_LABELS", "run_variant", "plan_runs"]
 
 CALIBRATION = "deadband_learning"
 
@@ -39,9 +41,20 @@ CONTROLLER_LABELS: dict[str, dict[str, Any]] = {
 }
 
 
+#: noise seeds every claim is judged over by default, and the most ``reproduce`` accepts
+DEFAULT_SEEDS = 10
+MAX_SEEDS = 100
+
+
 @dataclass(frozen=True)
 class Claim:
-    """One claim of the paper turned into a measured check."""
+    """One claim of the paper turned into a measured check, judged over noise seeds.
+
+    ``values`` and ``holds`` are per seed (seed index 0 first: the shipped seeds, the runs the
+    figures show); ``value`` is their median. The claim passes when it holds on at least
+    ``required_share`` of the seeds (1: on every seed). ``threshold_source`` says whether the
+    threshold is the paper's or chosen here, and why.
+    """
 
     id: str
     text: str
@@ -50,6 +63,23 @@ class Claim:
     threshold: float
     passed: bool
     figure: str = ""
+    values: tuple[float, ...] = ()
+    holds: tuple[bool, ...] = ()
+    required_share: float = 1.0
+    threshold_source: str = ""
+
+    @property
+    def minimum(self) -> float:
+        return float(np.min(self.values)) if self.values else self.value
+
+    @property
+    def maximum(self) -> float:
+        return float(np.max(self.values)) if self.values else self.value
+
+    @property
+    def share(self) -> float:
+        """Share of the seeds on which the claim holds (0–1)."""
+        return float(np.mean(self.holds)) if self.holds else float(self.passed)
 
 
 @dataclass
@@ -62,6 +92,16 @@ class Reproduction:
     deadband: dict[str, Any] = field(default_factory=dict)
     results: dict[tuple[str, str], SimResult] = field(default_factory=dict)
     files: list[Path] = field(default_factory=list)
+    #: the runs of seed indices 1, 2, … (``rows``/``deadband`` above are seed index 0's)
+    extra_seeds: list[Any] = field(default_factory=list)
+
+    @property
+    def n_seeds(self) -> int:
+        return 1 + len(self.extra_seeds)
+
+    def seed_runs(self) -> list[Any]:
+        """Every seed's runs (:class:`SeedRuns`), seed index 0 first."""
+        return [SeedRuns(0, self.rows, self.deadband), *self.extra_seeds]
 
     def row(self, scenario: str, controller: str = "apc") -> dict[str, Any]:
         for r in self.rows:
@@ -71,8 +111,11 @@ class Reproduction:
 
     def to_json(self) -> dict[str, Any]:
         return {
+            "seeds": self.n_seeds,
             "runs": self.rows,
-            "claims": [dataclasses.asdict(c) for c in self.claims],
+            "claims": [{**dataclasses.asdict(c), "share": c.share, "min": c.minimum, "max": c.maximum}
+                       for c in self.claims],
+            "seed_runs": [{"index": s.index, "runs": s.rows, "deadband": s.deadband} for s in self.extra_seeds],
             "deadband": self.deadband,
             "calibration": None if self.calibration is None else to_dict(self.calibration),
         }
@@ -98,14 +141,22 @@ def plan_runs(only: Iterable[str] | None = None, baselines: bool = True) -> list
     return plan
 
 
+def variant_scenario(name: str, label: str, gains: Any = None, seed_index: int = 0) -> Scenario:
+    """Catalogue experiment ``name`` with controller ``label``, the gains of ``gains`` (a
+    :class:`~pneuservo.control.gains_file.GainsFile`) if they are for its controller, and noise
+    seed = the scenario's seed + ``seed_index``."""
+    sc = builtin_scenario(name)
+    sc = dataclasses.replace(sc, seed=sc.seed + seed_index, **CONTROLLER_LABELS[label])
+    if gains is not None and gains.controller == sc.controller.value:
+        sc = with_gains(sc, gains)
+    return sc
+
+
 def run_variant(name: str, label: str, calibration: Any, progress: Callable[[int], Any] | None = None,
                 gains: Any = None) -> tuple[Scenario, SimResult]:
     """Run catalogue experiment ``name`` with controller ``label`` and the given deadband; a gains file
     (:class:`~pneuservo.control.gains_file.GainsFile`) replaces the gains of its controller's runs."""
-    sc = builtin_scenario(name)
-    sc = dataclasses.replace(sc, **CONTROLLER_LABELS[label])
-    if gains is not None and gains.controller == sc.controller.value:
-        sc = with_gains(sc, gains)
+    sc = variant_scenario(name, label, gains)
     setup = prepare_run(sc, calibration if sc.controller is ControllerKind.APC else None)
     return sc, run_setup(setup, progress)
 
@@ -114,8 +165,8 @@ def _claim(id_: str, text: str, measured: str, value: float, threshold: float, p
     return Claim(id_, text, measured, float(value), float(threshold), bool(passed and math.isfinite(value)), fig)
 
 
-def check_claims(rep: Reproduction) -> list[Claim]:
-    """Each claim of the paper (README, "What pneuservo reproduce measures") as a number with pass/fail (for the runs that were made)."""
+def _claims_of_one_seed(rep: Any) -> list[Claim]:
+    """Each claim as a number with holds / does not hold, on one seed's runs (``rep.row``, ``rep.deadband``)."""
     claims: list[Claim] = []
     db = rep.deadband
     if db:
@@ -197,9 +248,93 @@ def check_claims(rep: Reproduction) -> list[Claim]:
     return claims
 
 
+#: where each claim's threshold comes from, and the share of seeds it must hold on (1: every seed).
+#: The paper states most claims in words; a threshold "chosen" here turns the words into a number.
+THRESHOLDS: dict[str, str] = {
+    "deadband_error_falls": "chosen: the paper says the error 'falls exponentially'; at least halved",
+    "deadband_returns": "chosen: the paper says 'similar values'; 0.05 V is a tenth of the smallest boundary",
+    "deadband_truth": "chosen: simulation only (the paper cannot know its valves' overlaps); 0.1 V",
+    "force_phase_1hz": "chosen: the paper says 'accurate phase'; 10° is 1/36 of a period",
+    "force_degrades_5hz": "paper: it says 'degrades' (any increase)",
+    "model_adaptation_helps": "chosen: the paper says 'clearly'; at least 20 % lower",
+    "model_adaptation_helps_forces": "chosen: the paper says 'poor' without adaptation; at least 20 % lower",
+    "loaded_similar": "chosen: the paper says 'similar'; within 1.5×",
+    "position_lag_5hz": "paper: it says 'increases' (any increase)",
+    "step_load_recovery": "paper: it says 'within 3 periods' (the 1.5× pre-load level is chosen)",
+    "impacts_stable": "chosen: the paper says 'no instability'; the final error below 2× the pre-impact one",
+    "apc_vs_": "project: the paper has no baselines (they are this project's); 'better' is any ratio below 1",
+}
+#: Every claim must hold on every seed: none of the paper's statements is about an average, and a
+#: claim that holds on some seeds only is within noise. (A share below 1 would be stated here.)
+REQUIRED_SHARE: dict[str, float] = {}
+
+
+#: how each claim's value is compared with its threshold
+SENSE: dict[str, str] = {
+    "deadband_error_falls": "<", "deadband_returns": "≤", "deadband_truth": "≤", "force_phase_1hz": "≤",
+    "force_degrades_5hz": ">", "model_adaptation_helps": "<", "model_adaptation_helps_forces": "<",
+    "loaded_similar": "<", "position_lag_5hz": ">", "step_load_recovery": "≤", "impacts_stable": "<",
+    "apc_vs_": "<",
+}
+
+
+def _by_id(table: dict[str, str], claim_id: str, default: str) -> str:
+    for key, text in table.items():
+        if claim_id == key or (key.endswith("_") and claim_id.startswith(key)):
+            return text
+    return default
+
+
+def threshold_text(claim: Claim) -> str:
+    """``"< 0.5"``: the comparison a claim's value must pass."""
+    return f"{_by_id(SENSE, claim.id, '')} {claim.threshold:.3g}".strip()
+
+
+def threshold_source(claim_id: str) -> str:
+    """Where the threshold of ``claim_id`` comes from (:data:`THRESHOLDS`)."""
+    return _by_id(THRESHOLDS, claim_id, "chosen")
+
+
+@dataclass
+class SeedRuns:
+    """The runs of one noise seed: seed index ``index`` (each scenario's seed + index)."""
+
+    index: int
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    deadband: dict[str, Any] = field(default_factory=dict)
+
+    def row(self, scenario: str, controller: str = "apc") -> dict[str, Any]:
+        for r in self.rows:
+            if r["scenario"] == scenario and r["controller"] == controller:
+                # a run that diverged has no metrics: its figures read as NaN, so its claims do not hold
+                return r if r.get("finite", True) else collections.defaultdict(lambda: math.nan, r)
+        raise KeyError(f"no run {scenario!r} with {controller!r} for seed index {self.index}")
+
+
+def check_claims(rep: Reproduction) -> list[Claim]:
+    """Each claim of the paper (README, "What pneuservo reproduce measures") judged over every seed
+    of ``rep`` (for the runs that were made): median value, per-seed values, share that holds."""
+    per_seed = [_claims_of_one_seed(s) for s in rep.seed_runs()]
+    by_id: dict[str, list[Claim]] = {}
+    for claims in per_seed:
+        for c in claims:
+            by_id.setdefault(c.id, []).append(c)
+    out = []
+    for c in per_seed[0]:
+        seeds = by_id[c.id]
+        values = tuple(s.value for s in seeds)
+        holds = tuple(s.passed for s in seeds)
+        share = REQUIRED_SHARE.get(c.id, 1.0)
+        # a claim missing on some seed (a run that did not measure it) does not hold there
+        passed = len(seeds) == len(per_seed) and sum(holds) >= share * len(per_seed) - 1e-9
+        out.append(dataclasses.replace(c, value=float(np.median(values)), passed=bool(passed), values=values,
+                                       holds=holds, required_share=share, threshold_source=threshold_source(c.id)))
+    return out
+
+
 def reproduce(out: Path | None = None, only: Iterable[str] | None = None, baselines: bool = True,
               overwrite: bool = False, progress: Callable[[str, int], Any] | None = None,
-              keep_results: bool = False, gains: Any = None) -> Reproduction:
+              keep_results: bool = False, gains: Any = None, seeds: int = DEFAULT_SEEDS) -> Reproduction:
     """Run the paper's experiments; write figures and the report to ``out`` if given.
 
     Parameters
@@ -218,9 +353,15 @@ def reproduce(out: Path | None = None, only: Iterable[str] | None = None, baseli
     gains : GainsFile, optional
         Gains from ``pneuservo tune`` for the runs of its controller (the calibration keeps
         the shipped gains, as the study's own calibration did).
+    seeds : int
+        Noise seeds every claim is judged over (1–:data:`MAX_SEEDS`): seed index k runs the
+        whole programme (calibration included) with each scenario's seed + k. Index 0 (the
+        shipped seeds) runs first and alone, and is what the figures and run tables show; the
+        others run as vectorised batches (:func:`~pneuservo.sim.batch.run_batch`), metrics only.
     """
     from ..plant.rig_params import default_rig
 
+    check_seeds(seeds)
     plan = plan_runs(only, baselines)
     if out is not None:
         out = Path(out)
@@ -232,13 +373,15 @@ def reproduce(out: Path | None = None, only: Iterable[str] | None = None, baseli
     rep.calibration = cal
     rep.deadband = deadband_learning_metrics(cal_result, cal_sc, default_rig())
     rep.rows.append({"scenario": CALIBRATION, "controller": "apc", "figure": cal_sc.paper_figure,
-                     **scenario_metrics(cal_result, cal_sc)})
+                     "seed": cal_sc.seed, **scenario_metrics(cal_result, cal_sc)})
     rep.results[(CALIBRATION, "apc")] = cal_result
     for name, label in plan:
         sc, res = run_variant(name, label, cal, cb(f"{name} / {label}"), gains)
-        row = {"scenario": name, "controller": label, "figure": sc.paper_figure, **scenario_metrics(res, sc)}
+        row = {"scenario": name, "controller": label, "figure": sc.paper_figure, "seed": sc.seed,
+               **scenario_metrics(res, sc)}
         rep.rows.append(row)
         rep.results[(name, label)] = res
+    rep.extra_seeds = run_extra_seeds(plan, seeds, gains, progress)
     rep.claims = check_claims(rep)
     if out is not None:  # the figures and the report whole or none
         from ..files import output_set
@@ -249,6 +392,72 @@ def reproduce(out: Path | None = None, only: Iterable[str] | None = None, baseli
     if not keep_results:
         rep.results = {}
     return rep
+
+
+def check_seeds(seeds: Any) -> int:
+    """``seeds`` if it is a whole number in [1, :data:`MAX_SEEDS`]; else :class:`ParameterError`."""
+    if isinstance(seeds, bool) or not isinstance(seeds, (int, np.integer)) or not 1 <= seeds <= MAX_SEEDS:
+        raise ParameterError(f"--seeds {seeds!r}: allowed range is 1–{MAX_SEEDS} (whole number of noise seeds)")
+    return int(seeds)
+
+
+def run_extra_seeds(plan: list[tuple[str, str]], seeds: int, gains: Any = None,
+                    progress: Callable[[str, int], Any] | None = None) -> list[SeedRuns]:
+    """The programme of ``plan`` for seed indices 1 … ``seeds`` − 1, metrics only: each index's
+    calibration (vectorised blocks in this process), then every run with that index's deadband
+    (:func:`~pneuservo.sim.batch.run_batch`)."""
+    from ..plant.rig_params import default_rig
+    from ..sim.batch import Variant, run_batch
+    from ..sim.block import run_setups
+    from ..sim.run import learned_calibration, prepare_batch_learning, raise_divergence, result_from_record
+
+    indices = list(range(1, seeds))
+    if not indices:
+        return []
+    cal_sc = builtin_scenario(CALIBRATION)
+    setups = [prepare_batch_learning(None, dataclasses.replace(cal_sc, seed=cal_sc.seed + k)) for k in indices]
+    runs: dict[int, SeedRuns] = {}
+    calibrations: dict[int, Any] = {}
+    rig = default_rig()
+    for k, setup, (rec, failed) in zip(indices, setups, run_setups(setups)):
+        if failed >= 0:
+            raise_divergence(setup, rec, failed)
+        res, sc = result_from_record(setup, rec), setup.scenario
+        runs[k] = SeedRuns(k, [{"scenario": CALIBRATION, "controller": "apc", "figure": sc.paper_figure,
+                                "seed": sc.seed, **scenario_metrics(res, sc)}],
+                           deadband_learning_metrics(res, sc, rig))
+        calibrations[k] = learned_calibration(setup)
+        if progress:
+            progress(f"{CALIBRATION} / apc, seed index {k}", setup.arrays.n_samples)
+    variants = []
+    for k in indices:
+        for name, label in plan:
+            sc = variant_scenario(name, label, gains, k)
+            variants.append(Variant(sc, calibration=calibrations[k] if sc.controller is ControllerKind.APC else None,
+                                    description={"seed_index": k, "scenario": name, "controller": label}))
+    samples = [_samples(v.scenario) for v in variants]
+    done = [0]
+
+    def advance(finished: int, total: int) -> None:  # run_batch counts variants; the bar counts samples
+        n = sum(samples[:finished]) - done[0]
+        done[0] += n
+        if progress:
+            progress(f"{len(indices)} more seeds ({finished}/{total} runs)", n)
+
+    batch = run_batch(variants, workers=1, progress=advance)
+    for v, row in zip(variants, batch.rows):
+        d = v.description
+        runs[d["seed_index"]].rows.append({"scenario": d["scenario"], "controller": d["controller"],
+                                          "figure": v.scenario.paper_figure, "seed": v.scenario.seed,
+                                          **{k: val for k, val in row.items() if k not in ("variant", *d)}})
+    return [runs[k] for k in indices]
+
+
+def _samples(scenario: Scenario) -> int:
+    """Control samples of a run of ``scenario`` on the default rig."""
+    from ..sim.run import build_rig
+
+    return int(round(scenario.duration / build_rig(scenario).control_period))
 
 
 def _figure_names(plan: list[tuple[str, str]]) -> list[str]:
@@ -314,15 +523,119 @@ def _fmt(v: Any, scale: float = 1.0, digits: int = 2) -> str:
     return f"{v * scale:.{digits}f}"
 
 
+def _range(c: Claim) -> str:
+    if len(c.values) > 1:
+        return f"{c.value:.3g} [{c.minimum:.3g} – {c.maximum:.3g}]"
+    return f"{c.value:.3g}"
+
+
+def _cell(text: str) -> str:
+    """``text`` for a Markdown table cell (a bare ``|`` would end the cell)."""
+    return text.replace("|", "\\|")
+
+
+def _share(c: Claim) -> str:
+    return f"{sum(c.holds)}/{len(c.holds)}" if c.holds else ("1/1" if c.passed else "0/1")
+
+
+#: the README's names of the position experiments
+POSITION_LABELS = {
+    "position_adaptive": "1 Hz sine",
+    "position_loaded": "1 Hz sine, 16.9 N weight, vertical",
+    "position_sine_5hz": "5 Hz sine",
+    "position_impacts": "1 Hz sine with impacts",
+    "position_step_load": "1 Hz sine, 25 N step load at 6 s",
+    "position_square_1hz": "1 Hz square",
+    "position_sawtooth_1hz": "1 Hz sawtooth",
+}
+README_BLOCKS = ("claims", "position-rms")
+
+
+def render_readme_blocks(rep: Reproduction) -> dict[str, str]:
+    """The README's generated blocks (name → Markdown, without the markers): ``claims`` (the count
+    and the claims table) and ``position-rms`` (RMS position error per experiment and controller,
+    the median over the seeds)."""
+    n = rep.n_seeds
+    passed = sum(c.passed for c in rep.claims)
+    failed = [c for c in rep.claims if not c.passed]
+    head = f"**{passed} of the {len(rep.claims)} checks pass** over {n} noise seed{'s' if n > 1 else ''}"
+    head += (f"; {len(failed)} claim{'s' if len(failed) > 1 else ''} of the paper "
+             f"{'are' if len(failed) > 1 else 'is'} not reproduced:" if failed else ":")
+    lines = [head, "", "| claim (paper figure) | measured | median [min – max] | threshold | threshold from | "
+             "holds on | result |", "|---|---|---|---|---|---|---|"]
+    notes: list[str] = []
+    for c in rep.claims:
+        origin, _, why = c.threshold_source.partition(": ")
+        if why and f"{origin}: {why}" not in notes:
+            notes.append(f"{origin}: {why}")
+        note = notes.index(f"{origin}: {why}") + 1 if why else None
+        lines.append(f"| {_cell(c.text)} ({c.figure}) | {_cell(c.measured)} | {_range(c)} | {threshold_text(c)} | "
+                     f"{origin}{f' [{note}]' if note else ''} | {_share(c)} | "
+                     f"{'pass' if c.passed else '**not reproduced**'} |")
+    lines += ["", "Thresholds:", ""] + [f"{i}. {n}" for i, n in enumerate(notes, 1)]
+    claims = "\n".join(lines)
+    labels = [label for label in CONTROLLER_LABELS]
+    names = {"apc": "paper's controller", "apc_no_model": "without model adaptation", "pid": "PID",
+             "pid_deadband": "PID + fixed deadband inverse", "smc": "sliding mode"}
+    lines = [f"Median over the {n} noise seed{'s' if n > 1 else ''}; the best of each row in bold.", "",
+             f"| experiment | {' | '.join(names.get(lb, lb) for lb in labels)} |", "|---" * (len(labels) + 1) + "|"]
+    seeds = rep.seed_runs()
+    done = []
+    for r in rep.rows:
+        name = r["scenario"]
+        if r["unit"] != "m" or name in done or not any(x["scenario"] == name and x["controller"] == "pid"
+                                                       for x in rep.rows):
+            continue
+        done.append(name)
+        rms = []
+        for lb in labels:
+            values = [s.row(name, lb)["rms_error"] for s in seeds]
+            rms.append(float(np.median(values)) * 1e3)
+        best = min(range(len(rms)), key=lambda i: rms[i] if math.isfinite(rms[i]) else math.inf)
+        cells = [f"**{v:.2f}**" if i == best else f"{v:.2f}" for i, v in enumerate(rms)]
+        lines.append(f"| {POSITION_LABELS.get(name, name)} ({r['figure']}) | {' | '.join(cells)} |")
+    return {"claims": claims, "position-rms": "\n".join(lines)}
+
+
+def _markers(name: str) -> tuple[str, str]:
+    return f"<!-- reproduce:{name}:begin -->", f"<!-- reproduce:{name}:end -->"
+
+
+def readme_block(text: str, name: str) -> str:
+    """The text between ``<!-- reproduce:NAME:begin -->`` and ``…:end -->`` in ``text`` (stripped)."""
+    begin, end = _markers(name)
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+        raise ParameterError(f"README: needs exactly one {begin} … {end} block")
+    return text.split(begin, 1)[1].split(end, 1)[0].strip("\n")
+
+
+def update_readme_blocks(text: str, blocks: dict[str, str]) -> str:
+    """``text`` with each marked block replaced by ``blocks[name]``."""
+    for name, body in blocks.items():
+        begin, end = _markers(name)
+        readme_block(text, name)  # exactly one, well formed
+        before, rest = text.split(begin, 1)
+        after = rest.split(end, 1)[1]
+        text = f"{before}{begin}\n{body}\n{end}{after}"
+    return text
+
+
 def render_report(rep: Reproduction) -> str:
     """``report.md``: claims with numbers, deadband learning, metrics tables."""
     lines = ["# pneuservo — reproduction of the paper's experiments (simulated rig)", ""]
     passed = sum(c.passed for c in rep.claims)
-    lines += [f"Claims checked: **{passed} of {len(rep.claims)} pass**.", "",
-              "| claim | figure | measured | value | threshold | result |", "|---|---|---|---|---|---|"]
+    lines += [f"Claims checked over {rep.n_seeds} noise seed{'s' if rep.n_seeds > 1 else ''} (seed index k: every "
+              f"scenario's seed + k, the calibration's too): **{passed} of {len(rep.claims)} pass**. A claim passes "
+              "when it holds on every seed (the share it must hold on is in the table).", "",
+              "| claim | figure | measured | median [min–max] | threshold | holds on (needed) | result | threshold from |",
+              "|---|---|---|---|---|---|---|---|"]
     for c in rep.claims:
-        lines.append(f"| {c.text} | {c.figure} | {c.measured} | {c.value:.3g} | {c.threshold:.3g} | "
-                     f"{'pass' if c.passed else '**FAIL**'} |")
+        lines.append(f"| {_cell(c.text)} | {c.figure} | {_cell(c.measured)} | {_range(c)} | {threshold_text(c)} | "
+                     f"{_share(c)} ({c.required_share:.0%}) | {'pass' if c.passed else '**FAIL**'} | "
+                     f"{c.threshold_source} |")
+    if rep.n_seeds > 1:
+        lines += ["", "The tables below are the runs of seed index 0 (the shipped seeds: the figures' runs); "
+                  "`metrics.json` holds every seed's runs."]
     db = rep.deadband
     if db:
         lines += ["", "## Deadband learning (Fig. 4)", "",
