@@ -299,9 +299,11 @@ def reproduce(
         typer.echo(f"wrote {len(rep.files)} files to {out} (report: {out / 'report.md'})")
         if readme is not None:
             from ..experiments.reproduce import render_readme_blocks, update_readme_blocks
+            from ..files import write_text
 
-            readme.write_text(update_readme_blocks(readme.read_text(encoding="utf-8"), render_readme_blocks(rep)),
-                              encoding="utf-8")
+            # only the marked blocks change (the file was checked for them before the run); written whole or not at all
+            write_text(readme, update_readme_blocks(readme.read_text(encoding="utf-8"), render_readme_blocks(rep)),
+                       overwrite=True)
             typer.echo(f"updated the reproduce blocks of {readme}")
 
 
