@@ -198,3 +198,19 @@ def test_net_force_mode_is_measured_on_the_net_force():
     res = run_scenario(sc)
     m = scenario_metrics(res, sc)
     assert m["rms_error"] == pytest.approx(mt.tracking_error(res.t, res["F"], res["FN_ref"], 1.0).rms, rel=1e-12)
+
+
+def test_a_seed_whose_run_diverged_fails_the_claims_it_feeds(programme):
+    # a diverged batch run has no metrics: the claims built on it do not hold on that seed, the others still do
+    from pneuservo.experiments.reproduce import Reproduction, SeedRuns
+
+    seed0 = programme.seed_runs()[0]
+    rows = [r if (r["scenario"], r["controller"]) != ("position_adaptive", "pid") else
+            {"scenario": "position_adaptive", "controller": "pid", "unit": "m", "finite": False, "diverged_at": 3.0}
+            for r in seed0.rows]
+    rep = Reproduction(rows=seed0.rows, deadband=seed0.deadband, extra_seeds=[SeedRuns(1, rows, seed0.deadband)])
+    claims = {c.id: c for c in check_claims(rep)}
+    bad = claims["apc_vs_pid"]
+    assert not bad.passed and bad.holds == (True, False) and math.isnan(bad.values[1])
+    assert math.isfinite(bad.value) and bad.minimum == bad.maximum == bad.values[0]
+    assert claims["apc_vs_smc"].passed and claims["apc_vs_smc"].holds == (True, True)

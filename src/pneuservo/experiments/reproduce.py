@@ -7,6 +7,13 @@ controllers. It measures every run (:func:`~pneuservo.sim.metrics.scenario_metri
 the paper with a number (:func:`check_claims`), and, given an output folder, writes one
 PNG per paper figure, a comparison figure per position experiment, ``report.md`` and
 ``metrics.json``.
+
+Every claim is judged over noise seeds (``seeds``, default :data:`DEFAULT_SEEDS`): seed index
+k runs the whole programme, calibration included, with each scenario's seed + k. Index 0 is
+the shipped seeds (the runs the figures and the run tables show); the others run as
+vectorised batches, metrics only. A claim reports its median, range and the share of seeds
+it holds on, and passes only when it holds on every seed. :func:`render_readme_blocks`
+renders the README's generated tables (the marked ``<!-- reproduce:NAME:begin -->`` blocks).
 """
 
 from __future__ import annotations
@@ -70,11 +77,11 @@ class Claim:
 
     @property
     def minimum(self) -> float:
-        return float(np.min(self.values)) if self.values else self.value
+        return float(np.nanmin(self.values)) if self.values and np.isfinite(self.values).any() else self.value
 
     @property
     def maximum(self) -> float:
-        return float(np.max(self.values)) if self.values else self.value
+        return float(np.nanmax(self.values)) if self.values and np.isfinite(self.values).any() else self.value
 
     @property
     def share(self) -> float:
@@ -314,21 +321,18 @@ class SeedRuns:
 def check_claims(rep: Reproduction) -> list[Claim]:
     """Each claim of the paper (README, "What pneuservo reproduce measures") judged over every seed
     of ``rep`` (for the runs that were made): median value, per-seed values, share that holds."""
-    per_seed = [_claims_of_one_seed(s) for s in rep.seed_runs()]
-    by_id: dict[str, list[Claim]] = {}
-    for claims in per_seed:
-        for c in claims:
-            by_id.setdefault(c.id, []).append(c)
+    per_seed = [{c.id: c for c in _claims_of_one_seed(s)} for s in rep.seed_runs()]
     out = []
-    for c in per_seed[0]:
-        seeds = by_id[c.id]
-        values = tuple(s.value for s in seeds)
-        holds = tuple(s.passed for s in seeds)
+    for c in per_seed[0].values():
+        # a claim a seed's runs could not measure (a run that diverged) has no value there and does not hold
+        values = tuple(claims[c.id].value if c.id in claims else math.nan for claims in per_seed)
+        holds = tuple(c.id in claims and claims[c.id].passed for claims in per_seed)
         share = REQUIRED_SHARE.get(c.id, 1.0)
-        # a claim missing on some seed (a run that did not measure it) does not hold there
-        passed = len(seeds) == len(per_seed) and sum(holds) >= share * len(per_seed) - 1e-9
-        out.append(dataclasses.replace(c, value=float(np.median(values)), passed=bool(passed), values=values,
-                                       holds=holds, required_share=share, threshold_source=threshold_source(c.id)))
+        passed = sum(holds) >= share * len(per_seed) - 1e-9
+        finite = [v for v in values if math.isfinite(v)]
+        out.append(dataclasses.replace(c, value=float(np.median(finite)) if finite else math.nan, passed=bool(passed),
+                                       values=values, holds=holds, required_share=share,
+                                       threshold_source=threshold_source(c.id)))
     return out
 
 
