@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from pneuservo.experiments.reproduce import README_BLOCKS, readme_block, render_readme_blocks, update_readme_blocks
+from pneuservo.experiments.report import README_BLOCKS, readme_block, render_readme_blocks, update_readme_blocks
 from pneuservo.params import ParameterError
 
 README = Path(__file__).resolve().parents[2] / "README.md"

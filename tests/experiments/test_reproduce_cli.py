@@ -5,7 +5,8 @@ import json
 import pytest
 
 from cli_runner import run_cli
-from pneuservo.experiments.reproduce import MAX_SEEDS, readme_block
+from pneuservo.experiments.report import readme_block
+from pneuservo.experiments.reproduce import MAX_SEEDS
 
 BLOCKS = ("intro\n<!-- reproduce:claims:begin -->\nold\n<!-- reproduce:claims:end -->\nmiddle\n"
           "<!-- reproduce:position-rms:begin -->\nold\n<!-- reproduce:position-rms:end -->\nend\n")

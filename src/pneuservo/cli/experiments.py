@@ -262,7 +262,8 @@ def reproduce(
 ) -> None:
     """Reproduce the paper's experiments: calibrate, run, compare with baselines, report (claims over noise seeds)."""
     with user_errors():
-        from ..experiments.reproduce import CALIBRATION, check_seeds, plan_runs, readme_block
+        from ..experiments.report import readme_block
+        from ..experiments.reproduce import CALIBRATION, check_seeds, plan_runs
         from ..experiments.reproduce import reproduce as run_all
         from ..files import check_output_dir
         from ..params import ParameterError
@@ -298,7 +299,7 @@ def reproduce(
         Console().print(table)
         typer.echo(f"wrote {len(rep.files)} files to {out} (report: {out / 'report.md'})")
         if readme is not None:
-            from ..experiments.reproduce import render_readme_blocks, update_readme_blocks
+            from ..experiments.report import render_readme_blocks, update_readme_blocks
             from ..files import write_text
 
             # only the marked blocks change (the file was checked for them before the run); written whole or not at all
