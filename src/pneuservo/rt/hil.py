@@ -90,7 +90,7 @@ class _Session:
         self.scenario_name = scenario_name
         self.diverged = False
         self.view_stop = False  # a Stop from pneuservo view: valves latched at 5 V, measurements flagged
-        self.feed = None  # PlantFeed: this session's plant side sent to pneuservo view
+        self.feed = None  # PlantFeed: the plant side of this RESET's run, sent to pneuservo view
         self.packets_hit = [0] * len(faults.rules)  # packets each packet rule has acted on
 
     def packet_rule(self, kind: str, j: int):
@@ -288,7 +288,7 @@ class HilServer:
         self.host, self.port = self.sock.getsockname()[:2]
         self._rx = bytearray(pr.MAX_DATAGRAM)
         self._rx_view = memoryview(self._rx)
-        self._pending = None  # a RESET that ended the previous session: the next session's start
+        self._pending = None  # a RESET that ended the run before: the start of the next one
 
     def close(self) -> None:
         self.sock.close()

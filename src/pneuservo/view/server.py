@@ -280,15 +280,22 @@ class ViewServer:
             if kind != media:
                 raise _BadRequest(f"refused: content type {kind or 'none'!r}, expected {media}", 415)
 
-        async def json_body(request, what: str) -> dict[str, Any]:
+        async def capped_body(request, limit: int) -> bytes | None:
+            """The request's body, read as it streams in; None as soon as it passes ``limit`` bytes."""
             chunks, total = [], 0
             async for chunk in request.stream():
                 total += len(chunk)
-                if total > MAX_JSON:
-                    raise _BadRequest(f"{what}: a body of more than {MAX_JSON // 1024} kB", 413)
+                if total > limit:
+                    return None
                 chunks.append(chunk)
+            return b"".join(chunks)
+
+        async def json_body(request, what: str) -> dict[str, Any]:
+            raw = await capped_body(request, MAX_JSON)
+            if raw is None:
+                raise _BadRequest(f"{what}: a body of more than {MAX_JSON // 1024} kB", 413)
             try:
-                body = json.loads(b"".join(chunks))
+                body = json.loads(raw)
             except (ValueError, RecursionError) as exc:
                 raise _BadRequest(f"{what}: the body is not JSON ({type(exc).__name__})") from None
             if not isinstance(body, dict):
@@ -349,13 +356,9 @@ class ViewServer:
             if size is not None and size.isdigit() and int(size) > MAX_UPLOAD:
                 return error(f"{name}: {int(size) / 2**20:.0f} MB is larger than the {MAX_UPLOAD // 2**20} MB a view "
                              "reads from a browser; put it in the logs folder instead", 413)
-            chunks, total = [], 0
-            async for chunk in request.stream():
-                total += len(chunk)
-                if total > MAX_UPLOAD:
-                    return error(f"{name}: larger than the {MAX_UPLOAD // 2**20} MB a view reads from a browser", 413)
-                chunks.append(chunk)
-            data = b"".join(chunks)
+            data = await capped_body(request, MAX_UPLOAD)
+            if data is None:
+                return error(f"{name}: larger than the {MAX_UPLOAD // 2**20} MB a view reads from a browser", 413)
             try:
                 log = await asyncio.to_thread(load_log_bytes, data, name, server.options.max_log_bytes)
                 lid = server._keep(f"upload:{hashlib.sha1(data).hexdigest()}", log)
