@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from ..params import ParameterError, load_toml
+from ..units import unit_factor
 
 __all__ = ["MeasuredLog", "ColumnMap", "read_log", "load_column_map", "valve_exercised", "describe_commands",
            "REQUIRED_SIGNALS", "OPTIONAL_SIGNALS", "SIGNAL_UNITS", "MIN_SAMPLES", "MAX_GAP_SAMPLES"]
@@ -52,14 +53,6 @@ MIN_SAMPLES = 1000
 #: longest gap of missing periods that is filled (the command held), samples; a longer one is an error
 MAX_GAP_SAMPLES = 100
 
-# units a CSV may declare, as factors to the SI unit; absolute pressures only
-_CONVERSIONS = {
-    "s": {"s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6},
-    "V": {"V": 1.0, "mV": 1e-3},
-    "m": {"m": 1.0, "cm": 1e-2, "mm": 1e-3, "um": 1e-6, "µm": 1e-6},
-    "Pa": {"Pa": 1.0, "hPa": 1e2, "kPa": 1e3, "MPa": 1e6, "bar": 1e5, "mbar": 1e2, "psi": 6894.757293168},
-    "N": {"N": 1.0, "kN": 1e3},
-}
 # a step this far (fraction of the period) from a whole number of periods is not on the grid
 _GRID_TOLERANCE = 0.01
 # a free rod has moved if x_meas spans more than this (m) ...
@@ -198,16 +191,8 @@ def load_column_map(path: str | os.PathLike) -> ColumnMap:
 
 
 def _factor(signal: str, unit: str, where: str) -> float:
-    """Factor from ``unit`` to the SI unit of ``signal``; an error names what is allowed."""
-    si = SIGNAL_UNITS[signal]
-    text = unit.strip()
-    if signal.startswith("p") and re.search(r"(\bg\b|gauge|\(g\)|barg|psig)", text, flags=re.IGNORECASE):
-        raise ParameterError(f"{where}: {signal} is in {unit!r}, a gauge pressure; identify needs absolute "
-                             "pressures (add the atmospheric pressure)")
-    table = _CONVERSIONS[si]
-    if text not in table:
-        raise ParameterError(f"{where}: {signal} is in {unit!r}; allowed units for it: {', '.join(table)}")
-    return table[text]
+    """Factor from ``unit`` to the SI unit of ``signal`` (:func:`pneuservo.units.unit_factor`)."""
+    return unit_factor(SIGNAL_UNITS[signal], unit, signal, where, needs="identify")
 
 
 # --------------------------------------------------------------------------- reading
