@@ -52,6 +52,7 @@ def _root(
 
 from . import bench as _bench  # noqa: E402,F401 - registers its commands on app
 from . import experiments as _experiments  # noqa: E402,F401
+from . import fmu as _fmu  # noqa: E402,F401
 from . import identify as _identify  # noqa: E402,F401
 from . import plant as _plant  # noqa: E402,F401
 from . import rt as _rt  # noqa: E402,F401

@@ -24,7 +24,7 @@ from ..params import ParameterError, from_dict, load_toml, spec, validate
 
 __all__ = ["BackendName", "TimingStrategy", "UdpMode", "ComediReference", "NiTerminal", "PositionScale",
            "PressureScale", "ValveScale", "IoScaling", "IoChannels", "SafetyConfig", "TimingConfig", "SimIo",
-           "PlantIo", "UdpIo", "FeedIo", "NidaqmxIo", "ComediIo", "LabjackIo", "IoConfig", "load_io_config", "io_config_from_dict",
+           "PlantIo", "FmuIo", "UdpIo", "FeedIo", "NidaqmxIo", "ComediIo", "LabjackIo", "IoConfig", "load_io_config", "io_config_from_dict",
            "plant_target_parts"]
 
 
@@ -33,6 +33,7 @@ class BackendName(str, Enum):
 
     SIM = "sim"          #: pneuservo's own simulated rig, in process
     PLANT = "plant"      #: the user's plant written in Python, in process (:mod:`pneuservo.rt.backends.plant`)
+    FMU = "fmu"          #: the user's plant as an FMI 2.0 co-simulation FMU, in process (:mod:`pneuservo.rt.backends.fmu`)
     UDP = "udp"          #: hardware in the loop: a plant server over UDP (:mod:`pneuservo.rt.hil`)
     NIDAQMX = "nidaqmx"  #: National Instruments DAQ (NI-DAQmx driver + the nidaqmx package)
     COMEDI = "comedi"    #: Linux comedi cards, such as the paper's PCI-DAS1200 (python3-comedilib)
@@ -275,6 +276,22 @@ class PlantIo:
 
 
 @dataclass(frozen=True)
+class FmuIo:
+    """``fmu`` backend: the user's FMU (:mod:`pneuservo.rt.backends.fmu`), free-running."""
+
+    #: the FMU file (FMI 2.0 co-simulation), relative to the I/O file's folder
+    path: str = ""
+    #: the variable map (TOML: [variables], [units], [parameters]), relative to the I/O file's folder; "": the
+    #: FMU's variables carry pneuservo's names (x, p1, p2, u1, u2, optional f_ext and clamp)
+    map: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("path", "map"):
+            if not isinstance(getattr(self, name), str):
+                raise ParameterError(f"io.fmu.{name} = {getattr(self, name)!r}: expected the path of a file")
+
+
+@dataclass(frozen=True)
 class UdpIo:
     """``udp`` backend: the HIL plant server."""
 
@@ -387,6 +404,7 @@ class IoConfig:
     timing: TimingConfig = field(default_factory=TimingConfig)
     sim: SimIo = field(default_factory=SimIo)
     plant: PlantIo = field(default_factory=PlantIo)
+    fmu: FmuIo = field(default_factory=FmuIo)
     udp: UdpIo = field(default_factory=UdpIo)
     nidaqmx: NidaqmxIo = field(default_factory=NidaqmxIo)
     comedi: ComediIo = field(default_factory=ComediIo)
@@ -407,6 +425,9 @@ class IoConfig:
         if self.backend is BackendName.PLANT and not self.plant.target:
             raise ParameterError("io.plant.target: required with backend = 'plant' ('my_plant.py:make_plant', a "
                                  "file relative to the I/O file's folder, or 'package.module:make_plant')")
+        if self.backend is BackendName.FMU and not self.fmu.path:
+            raise ParameterError("io.fmu.path: required with backend = 'fmu' (the FMU file, relative to the I/O "
+                                 "file's folder; docs/fmi.md)")
         checks = {
             BackendName.COMEDI: (_COMEDI_CHANNEL, _COMEDI_CHANNEL, "comedi channels are numbers (0, 1, ...)"),
             BackendName.LABJACK: (_LJM_INPUT, _LJM_OUTPUT, "LabJack channels are AIN0, AIN1, ... in and DAC0, DAC1 or TDACn out"),
@@ -424,9 +445,9 @@ class IoConfig:
 
     @property
     def simulated(self) -> bool:
-        """True for the backends whose plant is a simulation (sim, udp, plant): they can learn a deadband on their
-        own (the plant clamps its own rod when told to)."""
-        return self.backend in (BackendName.SIM, BackendName.UDP, BackendName.PLANT)
+        """True for the backends whose plant is a simulation (sim, udp, plant, fmu): they can learn a deadband on
+        their own (the plant clamps its own rod when told to)."""
+        return self.backend in (BackendName.SIM, BackendName.UDP, BackendName.PLANT, BackendName.FMU)
 
 
 def io_config_from_dict(data: dict, source: str = "io") -> IoConfig:
@@ -440,7 +461,8 @@ def io_config_from_dict(data: dict, source: str = "io") -> IoConfig:
 def load_io_config(path: str | Path) -> IoConfig:
     """Read an I/O configuration file: a TOML file with one ``[io]`` table.
 
-    A relative ``rig`` path, and a relative file in ``[io.plant] target``, are taken relative to the file's folder.
+    A relative ``rig`` path, a relative file in ``[io.plant] target`` and the ``[io.fmu]`` files are taken
+    relative to the file's folder.
 
     Raises
     ------
@@ -463,4 +485,8 @@ def load_io_config(path: str | Path) -> IoConfig:
         where, name, is_file = plant_target_parts(cfg.plant.target)
         if is_file and not Path(where).is_absolute():
             cfg = dataclasses.replace(cfg, plant=dataclasses.replace(cfg.plant, target=f"{p.parent / where}:{name}"))
+    for name in ("path", "map"):  # the fmu backend's files, relative to the I/O file
+        value = getattr(cfg.fmu, name)
+        if value and not Path(value).is_absolute():
+            cfg = dataclasses.replace(cfg, fmu=dataclasses.replace(cfg.fmu, **{name: str(p.parent / value)}))
     return cfg

@@ -266,6 +266,7 @@ class IOBackend(ABC):
 _REGISTRY: dict[str, str] = {
     "sim": "pneuservo.rt.backends.sim:SimBackend",
     "plant": "pneuservo.rt.backends.plant:PlantBackend",
+    "fmu": "pneuservo.rt.backends.fmu:FmuBackend",
     "udp": "pneuservo.rt.backends.udp:UdpBackend",
     "nidaqmx": "pneuservo.rt.backends.ni:NidaqmxBackend",
     "comedi": "pneuservo.rt.backends.comedi_card:ComediBackend",

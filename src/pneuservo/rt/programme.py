@@ -74,7 +74,7 @@ _FAULT, _X0, _TRAVEL = 0, 1, 2
 # the carrier's reference signals, not a programme's (it has no reference)
 _CARRIER_SIGNALS = ("x_d", "v_d", "a_d", "e_x")
 # backends whose plant is built from the carrier scenario (its rig changes clamp the rod), or told to clamp it
-_CLAMPING_BACKENDS = ("sim", "udp", "plant")
+_CLAMPING_BACKENDS = ("sim", "udp", "plant", "fmu")
 # an allowed programme name: it is the stem of the output files (as a scenario's, sim/scenario.py)
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,99}")
 

@@ -80,7 +80,7 @@ def resolve_strategy(io: IoConfig, backend) -> str:
         return strategy.value
     if backend.caps.paces:
         return "device"
-    if backend.caps.simulated and (backend.name == "sim" and not io.sim.realtime or backend.name == "plant"):
+    if backend.caps.simulated and (backend.name == "sim" and not io.sim.realtime or backend.name in ("plant", "fmu")):
         return "free"  # the plant advances one period per write: nothing to wait for
     return "sleep_spin"
 
