@@ -10,7 +10,7 @@ import math
 import textwrap
 
 from cli_runner import run_cli
-from pneuservo.bench.report import TRANSFER_TARGETS
+from pneuservo.bench.report import TARGETS
 from pneuservo.bench.transfer import transfer_measurements
 from pneuservo.tuning.objective import chatter_limit
 
@@ -53,7 +53,7 @@ def test_the_measurements_of_a_chain_result():
     for label, key in (("shipped", "default"), ("tuned", "tuned"), ("commissioned", "commissioned")):
         m = ms[f"transfer_x_1hz_rms_pct_{label}"]
         assert math.isclose(m.value, 100 * res["runs"]["position_adaptive"][key]["rms_mm"] / pp_mm)
-        assert (m.target, m.direction) == TRANSFER_TARGETS["1hz_rms_pct"][::2]
+        assert (m.target, m.direction) == TARGETS["transfer_*_1hz_rms_pct*"][::2]
     # per scenario and gain set, RMS / shipped RMS; a failed run is a NaN row (no margin), not a missing one
     assert math.isclose(ms["transfer_x_adaptive_rms_ratio_tuned"].value, 0.12 / 0.10)
     assert math.isclose(ms["transfer_x_sine_5hz_rms_ratio_commissioned"].value, 0.5)

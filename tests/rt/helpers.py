@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -19,10 +20,30 @@ def short_position(duration: float = 1.0):
                                                          calibration=Calibration.NONE)
 
 
+def short_learning(periods: float, frequencies: tuple[float, ...] | None = None):
+    """The built-in deadband-learning scenario with ``periods`` periods per segment (and other frequencies)."""
+    learn = builtin_scenario("deadband_learning")
+    ref = dataclasses.replace(learn.reference, lengths=(float(periods),),
+                              frequencies=frequencies or learn.reference.frequencies)
+    return learn.replace(reference=ref, duration=ref.segments()[-1].end, metrics_start=0.0)
+
+
+def pneuservo(args: list[str]) -> int:
+    """``pneuservo ARGS`` in this process (:func:`pneuservo.cli.main`); its exit code. What it prints goes to this
+    process's stdout and stderr (pytest's ``capsys`` reads it)."""
+    from pneuservo.cli import main
+
+    try:
+        main([str(a) for a in args])
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    return 0
+
+
 def start_server(*args: str, log_dir: Path | None = None) -> tuple[subprocess.Popen, int]:
-    """``python -m pneuservo.rt hil serve --port 0 ARGS`` in another process; returns it and its port."""
+    """``python -m pneuservo hil serve --port 0 ARGS`` in another process; returns it and its port."""
     extra = ["--log-dir", str(log_dir)] if log_dir is not None else []
-    proc = subprocess.Popen([sys.executable, "-m", "pneuservo.rt", "hil", "serve", "--port", "0", *args, *extra],
+    proc = subprocess.Popen([sys.executable, "-m", "pneuservo", "hil", "serve", "--port", "0", *args, *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
     if "udp://" not in line:

@@ -6,7 +6,8 @@ import dataclasses
 import math
 
 from pneuservo.bench import Measurement
-from pneuservo.rt.bench import TARGETS, _machine, bench_logger, bench_overhead
+from pneuservo.bench.realtime import _machine, bench_logger, bench_overhead
+from pneuservo.bench.report import target_of
 
 
 def test_figures_are_measurements_with_machine_and_load():
@@ -18,8 +19,8 @@ def test_figures_are_measurements_with_machine_and_load():
         assert math.isfinite(m.value) and m.value > 0
         assert {"machine", "load_before", "load_after"} <= set(f["details"])
         assert f["details"]["machine"]["kernel"] and "preempt_rt" in f["details"]["machine"]
-        if m.name in TARGETS:
-            assert (m.target, m.direction) == (TARGETS[m.name][0], TARGETS[m.name][2])
+        target = target_of(m.name)
+        assert (m.target, m.direction) == ((None, "") if target is None else (target[0], target[2]))
     assert {f.name for f in dataclasses.fields(Measurement)} == set(figures[0])
     # the fault benchmark really went through a trip: the period's command was 5 V
     assert figures[1]["details"]["trip"]["reason"] == "sensor_invalid"

@@ -1,4 +1,4 @@
-"""The command-line entry points (through ``python -m pneuservo.rt``'s app, in process): files, messages, exit codes."""
+"""The runtime's commands (``pneuservo run``, ``calibrate --io``, ``hil serve``, in process): files, messages, exit codes."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ from pathlib import Path
 import pytest
 
 from pneuservo.control import load_calibration
-from pneuservo.rt.__main__ import main
 from pneuservo.sim.result import load_result
 from pneuservo.sim.run import learn_deadband, run_scenario
 from pneuservo.sim.scenario import builtin_scenario
 
+from .helpers import pneuservo
 from .test_sim_backend import assert_same_signals
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
@@ -22,7 +22,7 @@ def test_run_writes_the_result_and_refuses_to_overwrite(tmp_path, capsys):
     out = tmp_path / "out"
     args = ["run", "position_adaptive", "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(out),
             "--set", "calibration=none", *SHORT]
-    assert main(args) == 0
+    assert pneuservo(args) == 0
     printed = capsys.readouterr().out
     assert "position_adaptive on sim: 1000 samples" in printed and "RMS error" in printed
     for suffix in (".arrows", ".parquet", "_lateness.png", "_summary.json"):
@@ -31,17 +31,17 @@ def test_run_writes_the_result_and_refuses_to_overwrite(tmp_path, capsys):
 
     summary = json.loads((out / "position_adaptive_summary.json").read_text())
     assert summary["log"]["writer_exit_code"] == 0 and summary["log"]["complete"]  # it drew the live status too
-    assert main(args) == 2  # the files exist: a one-line user error, nothing overwritten
+    assert pneuservo(args) == 2  # the files exist: a one-line user error, nothing overwritten
     err = capsys.readouterr().err
     assert "already exists" in err and "--force" in err and len(err.strip().splitlines()) == 1
-    assert main([*args, "--force"]) == 0
+    assert pneuservo([*args, "--force"]) == 0
 
 
 def test_run_with_learn_calibrates_through_the_runtime_first(tmp_path, capsys):
     """calibration = 'learn' on a simulated backend: the learning run goes through the runtime, then the run;
     both equal run_scenario's own learning and run."""
     out = tmp_path / "out"
-    assert main(["run", "position_adaptive", "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(out),
+    assert pneuservo(["run", "position_adaptive", "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(out),
                  "--no-status", *SHORT]) == 0
     sc = builtin_scenario("position_adaptive").replace(duration=1.0, metrics_start=0.5)
     assert_same_signals(run_scenario(sc), load_result(out / "position_adaptive.parquet"))
@@ -57,7 +57,7 @@ def test_a_file_in_the_way_of_a_later_stage_is_refused_before_anything_runs(tmp_
     out = tmp_path / "out"
     out.mkdir()
     (out / in_the_way).write_text("keep")
-    assert main(["run", *args, "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(out), "--no-status"]) == 2
+    assert pneuservo(["run", *args, "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(out), "--no-status"]) == 2
     err = capsys.readouterr().err
     assert in_the_way in err and "--force" in err and len(err.strip().splitlines()) == 1
     assert sorted(f.name for f in out.iterdir()) == [in_the_way] and (out / in_the_way).read_text() == "keep"
@@ -72,7 +72,7 @@ def test_a_folder_that_cannot_be_written_is_refused_before_anything_runs(tmp_pat
     monkeypatch.setattr(tempfile, "mkstemp", refuse)  # the folder's write probe fails, as in a read-only folder
     out = tmp_path / "out"
     out.mkdir()
-    assert main(["run", "position_adaptive", "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(out),
+    assert pneuservo(["run", "position_adaptive", "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(out),
                  "--set", "calibration=none", "--no-status", *SHORT]) == 2
     err = capsys.readouterr().err
     assert f"--out {out}: cannot write files there (Operation not permitted)" in err
@@ -80,7 +80,7 @@ def test_a_folder_that_cannot_be_written_is_refused_before_anything_runs(tmp_pat
 
 
 def test_learn_on_real_hardware_needs_a_calibration_file(tmp_path, capsys):
-    code = main(["run", "position_adaptive", "--io", str(EXAMPLES / "io_nidaqmx_usb6211.toml"), "--out",
+    code = pneuservo(["run", "position_adaptive", "--io", str(EXAMPLES / "io_nidaqmx_usb6211.toml"), "--out",
                  str(tmp_path)])
     assert code == 2
     err = capsys.readouterr().err
@@ -89,7 +89,7 @@ def test_learn_on_real_hardware_needs_a_calibration_file(tmp_path, capsys):
 
 def test_calibrate_writes_the_learned_deadband(tmp_path, capsys):
     target = tmp_path / "cal" / "deadband.toml"
-    assert main(["calibrate", "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(target), "--no-status"]) == 0
+    assert pneuservo(["calibrate", "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(target), "--no-status"]) == 0
     cal = load_calibration(target)
     expected, _ = learn_deadband()
     assert cal.valve1 == expected.valve1 and cal.valve2 == expected.valve2
@@ -100,7 +100,7 @@ def test_calibrate_writes_the_learned_deadband(tmp_path, capsys):
 def test_a_trip_ends_with_its_exit_code_and_message(tmp_path, capsys):
     io = tmp_path / "io.toml"
     io.write_text('[io]\nbackend = "sim"\n[io.safety]\nx_max = 0.035\n')
-    code = main(["run", "position_adaptive", "--io", str(io), "--out", str(tmp_path / "out"), "--no-status",
+    code = pneuservo(["run", "position_adaptive", "--io", str(io), "--out", str(tmp_path / "out"), "--no-status",
                  "--set", "calibration=none", *SHORT])
     assert code == 3
     err = capsys.readouterr().err
@@ -117,7 +117,7 @@ def test_a_trip_ends_with_its_exit_code_and_message(tmp_path, capsys):
 ])
 def test_user_errors_are_one_red_line(tmp_path, capsys, args, words, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    assert main(args) == 2
+    assert pneuservo(args) == 2
     err = capsys.readouterr().err
     assert words in err and len(err.strip().splitlines()) == 1
     assert not list(Path(tmp_path).glob("out"))  # nothing written
@@ -127,7 +127,7 @@ def test_hil_serve_refuses_a_log_folder_it_cannot_write_at_start(tmp_path, capsy
     # before serving: not silently, when the first session's summary cannot be written
     blocker = tmp_path / "a_file"
     blocker.write_text("keep")
-    assert main(["hil", "serve", "--port", "0", "--log-dir", str(blocker / "sub")]) == 2
+    assert pneuservo(["hil", "serve", "--port", "0", "--log-dir", str(blocker / "sub")]) == 2
     err = capsys.readouterr().err
     assert "is a file, not a folder" in err and len(err.strip().splitlines()) == 1
     assert blocker.read_text() == "keep"
@@ -147,7 +147,7 @@ def test_a_udp_run_without_a_server_writes_nothing_and_says_why_in_one_line(tmp_
     io = tmp_path / "io.toml"
     io.write_text(f'[io]\nbackend = "udp"\n[io.udp]\nport = {_dead_port()}\nconnect_timeout = 0.5\n')
     out = tmp_path / "out"
-    assert main(["run", "position_adaptive", "--io", str(io), "--out", str(out), "--set", "calibration=none",
+    assert pneuservo(["run", "position_adaptive", "--io", str(io), "--out", str(out), "--set", "calibration=none",
                  "--no-status"]) == 1
     captured = capsys.readouterr()
     assert not any(out.iterdir())  # no 0-row log, no summary of NaNs
@@ -164,7 +164,7 @@ def test_a_udp_run_without_a_server_writes_nothing_and_says_why_in_one_line(tmp_
     (["--port", "70000"], "--port 70000"),
 ])
 def test_hil_serve_bad_options_are_one_line_and_exit_2(capsys, args, words):
-    assert main(["hil", "serve", "--port", "0", *args]) == 2
+    assert pneuservo(["hil", "serve", "--port", "0", *args]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and words in err[0]
 
@@ -177,7 +177,7 @@ def test_a_set_reference_is_run_as_given_on_another_rig(tmp_path):
                   '[io.sim]\nrealtime = false\n[io.safety]\nx_max = 0.102\n')
     for label, extra in (("moved", []), ("set", ["--set", "reference.amplitude=0.01"])):
         out = tmp_path / label
-        assert main(["run", "position_adaptive", "--io", str(io), "--out", str(out), "--set", "calibration=none",
+        assert pneuservo(["run", "position_adaptive", "--io", str(io), "--out", str(out), "--set", "calibration=none",
                      "--no-status", *SHORT, *extra]) == 0
         x_d = load_result(out / "position_adaptive.parquet")["x_d"]
         half = 0.5 * (x_d.max() - x_d.min())

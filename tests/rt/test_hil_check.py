@@ -9,13 +9,12 @@ from pathlib import Path
 
 import pytest
 
-from pneuservo.rt.__main__ import main
 from pneuservo.rt.hil_check import NOT_REACHED, RULES, check_server
 from pneuservo.rt.safety import EXIT_FAILURE
 from pneuservo.rt.session import run_on_rig
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 
-from .helpers import start_server, stop_server, udp_io
+from .helpers import pneuservo, start_server, stop_server, udp_io
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "hil_plant_server.py"
 LOCKSTEP_ONLY = {"retransmission", "stale-and-future"}
@@ -49,7 +48,7 @@ def test_hil_serve_passes_every_rule(mode):
 def test_the_example_server_passes_the_checker_on_the_command_line(capsys):
     proc, port = start_example()
     try:
-        code = main(["hil", "check", f"127.0.0.1:{port}", "--mode", "lockstep"])
+        code = pneuservo(["hil", "check", f"127.0.0.1:{port}", "--mode", "lockstep"])
     finally:
         stop_server(proc)
     out = capsys.readouterr().out
@@ -77,7 +76,7 @@ def test_a_server_that_breaks_a_rule_fails_that_rule(tmp_path, capsys, original,
     path.write_text(source.replace(original, broken))
     proc, port = start_example(path)
     try:
-        code = main(["hil", "check", f"127.0.0.1:{port}", "--timeout", "0.2"])
+        code = pneuservo(["hil", "check", f"127.0.0.1:{port}", "--timeout", "0.2"])
     finally:
         stop_server(proc)
     captured = capsys.readouterr()
@@ -109,7 +108,7 @@ def test_no_server_fails_the_handshake():
     (["127.0.0.1:47800", "--mode", "fast"], "--mode 'fast'"),
 ])
 def test_bad_input_is_one_line_and_exit_2(capsys, args, words):
-    assert main(["hil", "check", *args]) == 2
+    assert pneuservo(["hil", "check", *args]) == 2
     err = capsys.readouterr().err
     assert words in err and len(err.strip().splitlines()) == 1
 

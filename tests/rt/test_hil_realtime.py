@@ -9,7 +9,7 @@
   ended on missed periods says how the machine kept time, not how HIL tracks: it is reported
   (a warning naming the misses), and it fails when ``PNEUSERVO_REQUIRE_RT=1`` is set (a machine
   that is expected to keep 1 kHz). Any other ending fails. The timing figures themselves are
-  the benchmark's (``pneuservo.rt.bench``), never asserted.
+  the benchmark's (``pneuservo.bench.realtime``), never asserted.
 """
 
 from __future__ import annotations
@@ -19,12 +19,12 @@ import warnings
 
 import pytest
 
-from pneuservo.rt.bench import hil_tracking, short_learning
+from pneuservo.bench.realtime import hil_tracking
 from pneuservo.rt.safety import TripReason
 from pneuservo.rt.session import calibrate_on_rig, run_on_rig
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 
-from .helpers import start_server, stop_server, udp_io
+from .helpers import short_learning, start_server, stop_server, udp_io
 
 #: a run whose loop missed more than this fraction of its periods, or tripped on missed periods, is the machine's
 MAX_MISSED_FRACTION = 0.05

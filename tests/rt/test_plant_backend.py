@@ -15,7 +15,7 @@ from pneuservo.rt.config import BackendName, IoConfig, PlantIo, load_io_config
 from pneuservo.rt.session import run_on_rig
 
 from . import tiny_plant
-from .helpers import short_position
+from .helpers import short_learning, short_position
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 TINY = Path(tiny_plant.__file__)
@@ -65,7 +65,6 @@ def test_a_run_drives_the_users_plant_with_the_controllers_commands():
 
 
 def test_clamped_is_signalled_for_learning_force_and_blocked_programme_runs():
-    from pneuservo.rt.bench import short_learning
     from pneuservo.rt.programme import play_programme
     from pneuservo.rt.session import calibrate_on_rig
     from pneuservo.sim.programme import Programme, Segment

@@ -35,7 +35,7 @@ def launch(folder: Path, post_fault: float) -> subprocess.Popen:
     folder.mkdir(parents=True)
     io = folder / "io.toml"
     io.write_text(IO.format(post_fault=post_fault))
-    return subprocess.Popen([sys.executable, "-m", "pneuservo.rt", "run", "position_adaptive", "--io", str(io),
+    return subprocess.Popen([sys.executable, "-m", "pneuservo", "run", "position_adaptive", "--io", str(io),
                              "--out", str(folder / "out"), "--no-status", "--set", "duration=30",
                              "--set", "calibration=none"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -125,7 +125,7 @@ def test_sigint_while_waiting_for_a_hil_server_stops_at_once(tmp_path):
         io = tmp_path / "io.toml"
         io.write_text(f'[io]\nbackend = "udp"\n[io.udp]\nhost = "127.0.0.1"\nport = {silent.getsockname()[1]}\n'
                       'mode = "lockstep"\nconnect_timeout = 60\n')
-        proc = subprocess.Popen([sys.executable, "-m", "pneuservo.rt", "run", "position_adaptive", "--io", str(io),
+        proc = subprocess.Popen([sys.executable, "-m", "pneuservo", "run", "position_adaptive", "--io", str(io),
                                  "--out", str(tmp_path / "out"), "--no-status", "--set", "calibration=none"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         silent.settimeout(60)

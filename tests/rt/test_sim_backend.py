@@ -12,7 +12,7 @@ from pneuservo.sim.result import load_result
 from pneuservo.sim.run import run_scenario
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 
-from .helpers import check_log, short_position
+from .helpers import check_log, short_learning, short_position
 
 
 def assert_same_signals(simulated, logged) -> None:
@@ -48,7 +48,6 @@ def test_force_scenario_equals_run_scenario():
 
 def test_learning_through_the_runtime_gives_run_scenarios_calibration():
     """run_scenario with calibration = 'learn' learns on the scenario's rig first; the runtime can do the same."""
-    from pneuservo.rt.bench import short_learning
     from pneuservo.rt.session import calibrate_on_rig
     from pneuservo.sim.run import build_rig, learn_deadband
 

@@ -1,7 +1,7 @@
 """Fixtures of the tuning tests: a real PostgreSQL server in a temporary folder, short scenarios.
 
 The server is Debian's ``postgresql`` package (``.ci/run`` installs it), started by
-:func:`pneuservo.tuning.postgres.temporary_server`; where none can be started the tests that
+:func:`pneuservo.bench.postgres.temporary_server`; where none can be started the tests that
 need one skip, saying why.
 """
 
@@ -12,8 +12,8 @@ import pytest
 
 @pytest.fixture(scope="session")
 def postgres_url():
-    """URL of a PostgreSQL server started for this test session (:mod:`pneuservo.tuning.postgres`)."""
-    from pneuservo.tuning.postgres import ServerUnavailable, temporary_server
+    """URL of a PostgreSQL server started for this test session (:mod:`pneuservo.bench.postgres`)."""
+    from pneuservo.bench.postgres import ServerUnavailable, temporary_server
 
     try:
         server = temporary_server()

@@ -88,8 +88,8 @@ class Proc:
 
 
 def start_view(folder: Path, *args: str, logs: Path | None = None) -> tuple[Proc, str, int]:
-    """``python -m pneuservo.view --port 0 --feed-port 0``; returns it, the page's URL and the feed port."""
-    view = Proc([sys.executable, "-m", "pneuservo.view", "--port", "0", "--feed-port", "0",
+    """``python -m pneuservo view --port 0 --feed-port 0``; returns it, the page's URL and the feed port."""
+    view = Proc([sys.executable, "-m", "pneuservo", "view", "--port", "0", "--feed-port", "0",
                  "--logs", str(logs or folder), *args], folder, "view")
     line = view.wait_for("pneuservo view on ")
     url = line.split("pneuservo view on ", 1)[1].split()[0]
@@ -98,8 +98,8 @@ def start_view(folder: Path, *args: str, logs: Path | None = None) -> tuple[Proc
 
 
 def start_hil_server(folder: Path, feed_port: int, *args: str) -> tuple[Proc, int]:
-    """``python -m pneuservo.rt hil serve --port 0`` with its feed to ``feed_port``; returns it and its UDP port."""
-    server = Proc([sys.executable, "-m", "pneuservo.rt", "hil", "serve", "--port", "0", "--feed-port", str(feed_port),
+    """``python -m pneuservo hil serve --port 0`` with its feed to ``feed_port``; returns it and its UDP port."""
+    server = Proc([sys.executable, "-m", "pneuservo", "hil", "serve", "--port", "0", "--feed-port", str(feed_port),
                    "--log-dir", str(folder / "hil_sessions"), *args], folder, "hil")
     (folder / "hil_sessions").mkdir(exist_ok=True)
     line = server.wait_for("udp://")
@@ -113,8 +113,8 @@ def write_io(folder: Path, name: str, body: str, feed_port: int) -> Path:
 
 
 def start_run(folder: Path, io: Path, out: Path, duration: float, name: str = "run", *extra: str) -> Proc:
-    """``python -m pneuservo.rt run position_adaptive`` (own deadband, as the HIL tests do), ``duration`` s."""
-    return Proc([sys.executable, "-m", "pneuservo.rt", "run", "position_adaptive", "--io", str(io), "--out", str(out),
+    """``python -m pneuservo run position_adaptive`` (own deadband, as the HIL tests do), ``duration`` s."""
+    return Proc([sys.executable, "-m", "pneuservo", "run", "position_adaptive", "--io", str(io), "--out", str(out),
                  "--set", "calibration=none", "--set", f"duration={duration}", "--set",
                  f"metrics_start={duration / 2}", "--no-status", *extra], folder, name)
 

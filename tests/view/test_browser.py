@@ -282,7 +282,7 @@ def test_a_feed_port_in_use_and_a_remote_address_are_shown_on_the_page_and_in_th
     taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     taken.bind(("127.0.0.1", 0))
     port = taken.getsockname()[1]
-    proc = Proc([sys.executable, "-m", "pneuservo.view", "--port", "0", "--feed-port", str(port), "--bind", "0.0.0.0",
+    proc = Proc([sys.executable, "-m", "pneuservo", "view", "--port", "0", "--feed-port", str(port), "--bind", "0.0.0.0",
                  "--logs", str(tmp_path)], tmp_path, "view_taken")
     try:
         out = proc.wait_for("pneuservo view on ")

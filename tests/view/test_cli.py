@@ -13,7 +13,7 @@ from pneuservo.cli import main
 
 
 def _view(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "pneuservo.view", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "pneuservo", "view", *args], capture_output=True, text=True,
                           timeout=timeout, env={"COLUMNS": "400", "PATH": "/usr/bin:/bin"})
 
 

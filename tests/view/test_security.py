@@ -345,6 +345,7 @@ def test_a_process_of_another_user_of_this_machine_is_refused(view, root, tmp_pa
 
 
 def test_commands_and_server_agree_on_the_limits():
-    from pneuservo.view import commands, server
+    from pneuservo.cli import view as command
+    from pneuservo.view import server
 
-    assert (commands.MAX_LOG_MB, commands.MAX_HELD_MB) == (server.MAX_LOG_MB, server.MAX_HELD_MB)
+    assert (command.MAX_LOG_MB, command.MAX_HELD_MB) == (server.MAX_LOG_MB, server.MAX_HELD_MB)

@@ -1,8 +1,8 @@
-"""Benchmarks against the project's targets (``pneuservo bench``, ``bench/bench_all.py``; README "Speed").
+"""Benchmarks against the project's targets (``pneuservo bench``; README "Speed").
 
 Each ``bench_*`` function measures one figure and returns it as a :class:`Measurement`
-(value, unit, target, direction); :func:`run_benchmarks` runs them all and returns a
-:class:`BenchReport` (a Rich table via :meth:`BenchReport.table`, JSON via
+(value, unit, target, direction; every target is in one table, :data:`~pneuservo.bench.report.TARGETS`);
+:func:`run_benchmarks` runs them all and returns a :class:`BenchReport` (a Rich table via :meth:`BenchReport.table`, JSON via
 :meth:`BenchReport.to_json`). Timings are the best of a few repeats (the least disturbed
 by other load), except the figures compared with the C references: those and the C
 programs are timed in turn, in rounds, and each is the median of its rounds (the ratios
@@ -33,11 +33,11 @@ What is measured
 * memory: peak resident memory of a fresh process running a 1000-run batch without
   traces (the parent plus its largest worker), and the traced Python peak;
 * real-time runtime: loop overhead, wake-up lateness per pacing strategy, UDP round trip,
-  fault to 5 V, log writer rate (:mod:`pneuservo.rt.bench`);
+  fault to 5 V, log writer rate (:mod:`pneuservo.bench.realtime`);
 * live view: the loop's lateness with a browser page attached / without (full runs only,
-  :mod:`pneuservo.view.bench`);
+  :mod:`pneuservo.bench.view`);
 * identification: wall time, recovery error and held-back NRMSE of a fit to 60 s of
-  simulated logs (full runs only, :mod:`pneuservo.identify.bench`);
+  simulated logs (full runs only, :mod:`pneuservo.bench.identify`);
 * tuning: trials per minute and the storages' cost per trial; with ``--tuning`` what
   tuning buys on several rigs (:mod:`pneuservo.bench.tuning`);
 * transfer (``--transfer DIR``, alone): the documented chain on plants written independently of
@@ -45,6 +45,9 @@ What is measured
 * C references: the two C programs of ``reference_c/`` (a comparable 10-state pneumatic
   closed loop, single and SIMD batch), built with the system compiler and timed in the same
   run, and the ratios of pneuservo's figures to them (:mod:`~pneuservo.bench.c_reference`).
+
+The real-time, view, identification and tuning groups run alone with :func:`run_group_benchmarks`
+(``pneuservo bench --only NAME``, :data:`GROUPS`).
 
 The compiled driver loops here are compiled on each call (``njit`` without ``cache``),
 so a benchmark can never run against a stale cached caller.
@@ -67,7 +70,7 @@ from .loops import (
 from .report import TARGETS, BenchReport, Measurement, machine_info
 from .startup import bench_help, bench_memory, bench_plant_compile, bench_start, bench_warm_start
 
-__all__ = ["Measurement", "BenchReport", "TARGETS", "run_benchmarks", "bench_plant_substep", "bench_controller",
+__all__ = ["Measurement", "BenchReport", "TARGETS", "GROUPS", "run_benchmarks", "run_group_benchmarks", "bench_plant_substep", "bench_controller",
            "bench_closed_loop", "bench_batch", "bench_start", "bench_warm_start", "bench_help", "bench_memory",
            "bench_plant_compile", "bench_c_references", "bench_robustness", "run_transfer_benchmarks"]
 
@@ -81,6 +84,55 @@ def run_transfer_benchmarks(folder: str | os.PathLike, quick: bool = False,
 
     machine = machine_info()
     out = bench_transfer(folder, quick, progress or (lambda name: None), out_dir, trials)
+    if hasattr(os, "getloadavg"):
+        machine["load_after"] = list(os.getloadavg())
+    machine["notes"] = []
+    return BenchReport(out, machine, quick)
+
+
+#: the groups of figures that run alone (``pneuservo bench --only NAME``); a full run has them all (view and
+#: identification not with ``quick``)
+GROUPS = ("realtime", "view", "identify", "tuning")
+
+
+def _group(name: str, quick: bool, say: Callable[[str], Any], tuning: bool = False) -> list[Measurement]:
+    """The figures of one of :data:`GROUPS` (``tuning``: with what tuning buys)."""
+    if name == "realtime":
+        from .realtime import bench_realtime
+
+        return [Measurement(**d) for d in bench_realtime(quick, say)]
+    if name == "view":
+        from .view import bench_view
+
+        return [Measurement(**d) for d in bench_view(quick, say)]
+    if name == "identify":
+        from .identify import bench_identify
+
+        say("identification from 60 s of simulated logs")
+        return [Measurement(**d) for d in bench_identify(quick)]
+    if name == "tuning":
+        import importlib.util
+        import math
+
+        if importlib.util.find_spec("optuna") is None:  # an optional extra: the figure says why it is missing
+            return [Measurement("tuning_trials_per_minute", math.nan, "trials/min", "not measured: the tuning "
+                                "benchmarks need the tune extra (pip install 'pneuservo[tune]')")]
+        from .tuning import bench_tuning_quality, bench_tuning_throughput
+
+        return bench_tuning_throughput(quick, say) + (bench_tuning_quality(quick, say) if tuning else [])
+    raise ValueError(f"benchmark group {name!r}: one of {', '.join(GROUPS)}")
+
+
+def run_group_benchmarks(groups: tuple[str, ...] | list[str], quick: bool = False,
+                         progress: Callable[[str], Any] | None = None, tuning: bool = False) -> BenchReport:
+    """Only the figures of ``groups`` (names of :data:`GROUPS`, in their order there); ``tuning``: the tuning
+    group with what tuning buys (:func:`pneuservo.bench.tuning.bench_tuning_quality`)."""
+    machine = machine_info()
+    say = progress or (lambda name: None)
+    out: list[Measurement] = []
+    for name in GROUPS:
+        if name in groups:
+            out.extend(_group(name, quick, say, tuning))
     if hasattr(os, "getloadavg"):
         machine["load_after"] = list(os.getloadavg())
     machine["notes"] = []
@@ -137,19 +189,11 @@ def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = 
     out.append(bench_help(1 if quick else 3))
     say("memory of a batch")
     out.append(bench_memory(20 if quick else 1000, 3.0 if quick else 10.0))
-    from ..identify.bench import bench_identify
-    from ..rt.bench import bench_realtime
-    from ..view.bench import bench_view
-    from .tuning import bench_tuning_quality, bench_tuning_throughput
-
-    out.extend(Measurement(**d) for d in bench_realtime(quick, say))
-    if not quick:  # tens of seconds each (alone: python -m pneuservo.view.bench --quick, bench_identify(True))
-        out.extend(Measurement(**d) for d in bench_view(quick, say))
-        say("identification from 60 s of simulated logs")
-        out.extend(Measurement(**d) for d in bench_identify(quick))
-    out.extend(bench_tuning_throughput(quick, say))
-    if tuning:
-        out.extend(bench_tuning_quality(quick, say))
+    out.extend(_group("realtime", quick, say))
+    if not quick:  # tens of seconds each (alone: pneuservo bench --only view|identify [--quick])
+        out.extend(_group("view", quick, say))
+        out.extend(_group("identify", quick, say))
+    out.extend(_group("tuning", quick, say, tuning))
     if quick:  # compiling everything from scratch takes tens of seconds: warm start only
         say("warm start")
         out.append(bench_warm_start(3.0, 1, prefill=False))

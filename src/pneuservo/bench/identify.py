@@ -14,11 +14,10 @@ import time
 from typing import Any
 
 from ..plant.rig_params import RigParams, default_rig
+from .report import target_of
 
-__all__ = ["bench_identify", "benchmark_rig", "WALL_TARGET", "LOG_SECONDS"]
+__all__ = ["bench_identify", "benchmark_rig", "LOG_SECONDS"]
 
-#: target of the full benchmark: identification from 60 s of logs in under 2 minutes, s (docs/identify.md)
-WALL_TARGET = 120.0
 #: seconds of logs in the full benchmark (quick: one short blocked-rod and one short free-rod log)
 LOG_SECONDS = 60.0
 
@@ -50,8 +49,8 @@ def benchmark_rig() -> tuple[RigParams, RigParams, int]:
 
 def _logs(truth: RigParams, start: RigParams, noise_seed: int, quick: bool):
     """Simulated logs of the recommended programmes: one short pair (quick), else long ones until 60 s."""
-    from .excitation import recommended_programmes, simulate_programme
-    from .logs import MeasuredLog
+    from ..identify.excitation import recommended_programmes, simulate_programme
+    from ..identify.logs import MeasuredLog
 
     programmes = recommended_programmes(start, short=quick)
     logs, total, k = [], 0.0, 0
@@ -75,9 +74,9 @@ def bench_identify(quick: bool = False) -> list[dict[str, Any]]:
         (:class:`pneuservo.bench.report.Measurement`): the wall time of the fit, the largest
         error of a fitted field that the report calls determined, the worst held-back NRMSE.
     """
+    from ..identify.fit import identify
+    from ..identify.report import fit_report
     from ..params import describe
-    from .fit import identify
-    from .report import fit_report
 
     truth, start, noise_seed = benchmark_rig()
     logs = _logs(truth, start, noise_seed, quick)
@@ -97,14 +96,19 @@ def bench_identify(quick: bool = False) -> list[dict[str, Any]]:
                "replayed_seconds": report["replayed_seconds"], "stages": report["stages"],
                "load_average_1min": load, "determined": len(determined), "fields": len(report["fields"]),
                "errors_percent": errors}
-    return [
-        {"name": f"identify_wall_{label}", "value": wall, "unit": "s",
-         "description": f"pneuservo identify: default fields from {seconds:.0f} s of simulated logs (blocked and free rod)",
-         "target": None if quick else WALL_TARGET, "direction": "" if quick else "<=", "details": details},
-        {"name": f"identify_recovery_error_{label}", "value": worst_error, "unit": "%",
-         "description": "largest |error| of a fitted field the report calls determined (true rig known)",
-         "target": 10.0, "direction": "<=", "details": {"determined": determined}},
-        {"name": f"identify_heldback_nrmse_{label}", "value": 100.0 * held, "unit": "%",
-         "description": "worst normalised RMS error of a held-back signal on the fitted rig",
-         "target": 2.0, "direction": "<=", "details": {"nrmse": {log["name"]: log["nrmse"] for log in report["logs"]}}},
+    figures = [
+        (f"identify_wall_{label}", wall, "s",
+         f"pneuservo identify: default fields from {seconds:.0f} s of simulated logs (blocked and free rod)", details),
+        (f"identify_recovery_error_{label}", worst_error, "%",
+         "largest |error| of a fitted field the report calls determined (true rig known)", {"determined": determined}),
+        (f"identify_heldback_nrmse_{label}", 100.0 * held, "%",
+         "worst normalised RMS error of a held-back signal on the fitted rig",
+         {"nrmse": {log["name"]: log["nrmse"] for log in report["logs"]}}),
     ]
+    out = []
+    for name, value, unit, description, more in figures:
+        target = target_of(name)
+        out.append({"name": name, "value": value, "unit": unit, "description": description,
+                    "target": None if target is None else target[0], "direction": "" if target is None else target[2],
+                    "details": more})
+    return out

@@ -1,4 +1,5 @@
-"""The real-time section of ``pneuservo bench``: :func:`bench_realtime` returns its figures.
+"""The real-time section of ``pneuservo bench`` (alone: ``pneuservo bench --only realtime``): :func:`bench_realtime`
+returns its figures.
 
 Each figure is a dict with the fields of :class:`pneuservo.bench.Measurement` (``name``,
 ``value``, ``unit``, ``description``, ``target``, ``direction``, ``details``); every one's
@@ -37,25 +38,19 @@ from typing import Any, Callable
 import numpy as np
 
 from ..constants import SAFE_COMMAND
-from .config import BackendName, IoConfig, SafetyConfig, SimIo, TimingConfig, TimingStrategy, UdpIo, UdpMode
-from .io import Capabilities, IOBackend, Sample
+from ..rt.config import BackendName, IoConfig, SafetyConfig, SimIo, TimingConfig, TimingStrategy, UdpIo, UdpMode
+from ..rt.io import Capabilities, IOBackend, Sample
+from .report import target_of
 
-__all__ = ["bench_realtime", "TARGETS", "start_hil_server", "short_learning", "hil_tracking"]
-
-#: the real-time runtime's targets (docs/realtime.md, docs/performance.md): name → (target, unit, direction)
-TARGETS = {
-    "rt_loop_overhead": (10.0, "µs", "<="),
-    "rt_lateness_p99_sleep_spin_rt": (100.0, "µs", "<="),
-    "rt_fault_to_safe_hil": (2.0, "periods", "<="),
-    "rt_fault_to_safe_in_process": (2.0, "periods", "<="),
-}
+__all__ = ["bench_realtime", "bench_lateness", "bench_overhead", "bench_hil", "bench_logger", "bench_hil_tracking",
+           "hil_tracking"]
 
 #: never trip on timing: these runs measure it
 _TOLERANT = SafetyConfig(max_consecutive_misses=1_000_000, max_miss_fraction=1.0, link_fault_limit=1_000_000)
 
 
 def _machine() -> dict[str, Any]:
-    from .realtime import kernel_description
+    from ..rt.realtime import kernel_description
 
     cpu = platform.processor() or platform.machine()
     try:
@@ -70,7 +65,7 @@ def _machine() -> dict[str, Any]:
 
 def _m(name: str, value: float, unit: str, description: str, details: dict[str, Any], machine: dict[str, Any],
        load_before: list[float]) -> dict[str, Any]:
-    target = TARGETS.get(name)
+    target = target_of(name)
     return {"name": name, "value": float(value), "unit": unit, "description": description,
             "target": None if target is None else target[0], "direction": "" if target is None else target[2],
             "details": {**details, "machine": machine, "load_before": load_before,
@@ -117,9 +112,9 @@ def _scenario(duration: float):
 
 def _runtime_run(setup, backend, io: IoConfig, strategy: str):
     """One Runtime run with an in-memory log; returns (outcome, table, column names)."""
-    from .loop import Runtime
-    from .recorder import MemoryRecorder, log_columns
-    from .timing import MonotonicClock, make_pacer
+    from ..rt.loop import Runtime
+    from ..rt.recorder import MemoryRecorder, log_columns
+    from ..rt.timing import MonotonicClock, make_pacer
 
     ctrl = setup.controller
     clock = MonotonicClock()
@@ -140,9 +135,9 @@ def _percentiles_us(v) -> dict[str, float]:
             "p99.9": float(np.percentile(v, 99.9)), "max": float(v.max())}
 
 
-def start_hil_server(*args: str, timeout: float = 60.0) -> tuple[subprocess.Popen, int]:
+def _start_hil_server(*args: str, timeout: float = 60.0) -> tuple[subprocess.Popen, int]:
     """Start ``pneuservo hil serve --port 0 ARGS`` in another process; returns it and its port."""
-    proc = subprocess.Popen([sys.executable, "-m", "pneuservo.rt", "hil", "serve", "--port", "0", *args],
+    proc = subprocess.Popen([sys.executable, "-m", "pneuservo", "hil", "serve", "--port", "0", *args],
                             stdout=subprocess.PIPE, text=True)
     end = time.monotonic() + timeout
     line = proc.stdout.readline()
@@ -163,9 +158,9 @@ def _stop(proc: subprocess.Popen) -> None:
 
 def bench_lateness(duration: float, machine, say) -> list[dict[str, Any]]:
     """Lateness and misses of each strategy × real-time setting (sim backend paced at 1 kHz)."""
+    from ..rt.backends.sim import SimBackend
+    from ..rt.io import RunContext
     from ..sim.run import prepare_run
-    from .backends.sim import SimBackend
-    from .io import RunContext
 
     out = []
     for strategy in ("sleep_spin", "sleep", "spin"):
@@ -225,8 +220,8 @@ def bench_overhead(periods: int, machine) -> list[dict[str, Any]]:
 
 def _ping_pong(backend, periods: int) -> tuple[np.ndarray, int]:
     """One command and its answer per 1 ms deadline; returns the round trips (s) and the unanswered count."""
-    from .io import SampleMissed
-    from .timing import MonotonicClock, SleepSpinPacer
+    from ..rt.io import SampleMissed
+    from ..rt.timing import MonotonicClock, SleepSpinPacer
 
     clock = MonotonicClock()
     backend.open()
@@ -254,15 +249,15 @@ def _ping_pong(backend, periods: int) -> tuple[np.ndarray, int]:
 
 def bench_hil(duration: float, machine, say) -> list[dict[str, Any]]:
     """UDP round trip and loss (lockstep, paced client), free-running misses, fault to 5 V end to end."""
+    from ..rt.backends.udp import UdpBackend
+    from ..rt.io import RunContext
     from ..sim.run import prepare_run
-    from .backends.udp import UdpBackend
-    from .io import RunContext
 
     out = []
     say("HIL round trip (lockstep, paced at 1 kHz)")
     load = list(os.getloadavg())
     periods = int(round(duration * 1000))
-    proc, port = start_hil_server("--mode", "lockstep")
+    proc, port = _start_hil_server("--mode", "lockstep")
     try:
         io = IoConfig(backend=BackendName.UDP, udp=UdpIo(port=port, timeout=0.01))
         backend = UdpBackend(io, RunContext(prepare_run(_scenario(duration))))
@@ -280,7 +275,7 @@ def bench_hil(duration: float, machine, say) -> list[dict[str, Any]]:
     load = list(os.getloadavg())
     with tempfile.TemporaryDirectory() as tmp:
         # a tolerant plant watchdog: a pause of the shared machine must not end the run before the fault
-        proc, port = start_hil_server("--mode", "free", "--test-hooks", "--log-dir", tmp, "--watchdog", "100")
+        proc, port = _start_hil_server("--mode", "free", "--test-hooks", "--log-dir", tmp, "--watchdog", "100")
         try:
             fault_at = int(duration * 1000 * 0.8)
             io = IoConfig(backend=BackendName.UDP, safety=_TOLERANT,
@@ -304,13 +299,13 @@ def bench_hil(duration: float, machine, say) -> list[dict[str, Any]]:
 
 def bench_logger(rows: int, machine) -> list[dict[str, Any]]:
     """Rows and bytes per second the log writer process sustains; its longest block write."""
-    from .recorder import StreamRecorder
+    from ..rt.recorder import StreamRecorder
 
     load = list(os.getloadavg())
     ncols = 60
     columns = [(f"c{j}", "-") for j in range(ncols - 27)]
-    from .io import TRUTH_NAMES
-    from .recorder import FIXED_COLUMNS
+    from ..rt.io import TRUTH_NAMES
+    from ..rt.recorder import FIXED_COLUMNS
 
     columns = [*FIXED_COLUMNS, *((f"true_{n}", u) for n, u in TRUTH_NAMES), *columns]
     idx = np.arange(len(columns) - 27, dtype=np.int64)
@@ -333,7 +328,7 @@ def bench_logger(rows: int, machine) -> list[dict[str, Any]]:
                                                         "lost": info.get("lost"), "rows": rows}, machine, load)]
 
 
-def short_learning(periods: float, frequencies: tuple[float, ...] | None = None):
+def _short_learning(periods: float, frequencies: tuple[float, ...] | None = None):
     """The built-in deadband-learning scenario with ``periods`` periods per segment (and other frequencies)."""
     from ..sim.scenario import builtin_scenario
 
@@ -351,14 +346,14 @@ def hil_tracking(learn, position, safety: SafetyConfig | None = None, timeout: f
     pause of a few milliseconds happens every few seconds, and this measures tracking, not pauses.
     Returns the two RMS position errors (m), their ratio and both runs' reports.
     """
+    from ..rt.session import calibrate_on_rig, run_on_rig
     from ..sim.metrics import scenario_metrics
     from ..sim.run import build_rig, learn_deadband, run_scenario
-    from .session import calibrate_on_rig, run_on_rig
 
     cal_in, _ = learn_deadband(rig_base=build_rig(position), scenario=learn)
     rms_in = scenario_metrics(run_scenario(position, calibration=cal_in), position)["rms_error"]
     safety = safety or SafetyConfig(max_consecutive_misses=50, max_miss_fraction=0.2, link_fault_limit=50)
-    proc, port = start_hil_server("--mode", "free", "--watchdog", str(watchdog_periods))
+    proc, port = _start_hil_server("--mode", "free", "--watchdog", str(watchdog_periods))
     try:
         io = IoConfig(backend=BackendName.UDP, safety=safety, udp=UdpIo(port=port, mode=UdpMode.FREE, timeout=timeout))
         learning = calibrate_on_rig(io, scenario=learn, rig_scenario=position, install_signals=False)
@@ -379,7 +374,7 @@ def bench_hil_tracking(machine, say, calibration_periods: float = 5.0, duration:
     say("HIL tracking: calibration + 1 Hz position run at 1 kHz")
     load = list(os.getloadavg())
     pos = builtin_scenario("position_adaptive").replace(duration=duration, calibration=Calibration.NONE)
-    r = hil_tracking(short_learning(calibration_periods), pos)
+    r = hil_tracking(_short_learning(calibration_periods), pos)
     learning, run = r["learning"], r["run"]
     return [_m("rt_hil_tracking_rms_ratio", r["ratio"], "-", "RMS position error through the free-running HIL "
                "server at 1 kHz / in process (calibration + 1 Hz run; within 10 %: 0.9-1.1)",
@@ -404,13 +399,3 @@ def bench_realtime(quick: bool = False, progress: Callable[[str], Any] | None = 
     if not quick:
         out.extend(bench_hil_tracking(machine, say))
     return out
-
-
-if __name__ == "__main__":  # pragma: no cover - `python -m pneuservo.rt.bench [--quick]`
-    import json
-
-    quick = "--quick" in sys.argv
-    figures = bench_realtime(quick, progress=lambda name: print(f"... {name}", file=sys.stderr, flush=True))
-    for f in figures:
-        print(f"{f['name']:38s} {f['value']:12.4g} {f['unit']:8s} {f['description']}")
-    print(json.dumps(figures, indent=1, default=float))

@@ -10,10 +10,13 @@ import time
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable
 
-__all__ = ["Measurement", "BenchReport", "TARGETS", "TRANSFER_TARGETS", "measurement", "best_time", "machine_info"]
+__all__ = ["Measurement", "BenchReport", "TARGETS", "target_of", "measurement", "best_time", "machine_info"]
 
-#: the targets (README, docs/performance.md): name → (target, unit, ">=" or "<=")
+#: Every benchmark's target, one table (README, docs/performance.md and the guides that quote them): figure name →
+#: (target, unit, ">=" or "<="). A name with ``*`` is a family (``fnmatch``: ``*`` stands for any text, e.g. a
+#: rig's name); :func:`target_of` looks a figure up here.
 TARGETS: dict[str, tuple[float, str, str]] = {
+    # simulation speed, start-up, memory (loops.py, startup.py)
     "closed_loop_rtf_kernel": (600.0, "× real time", ">="),
     "closed_loop_rtf_run_scenario": (600.0, "× real time", ">="),
     "cold_start": (5.0, "s", "<="),
@@ -26,17 +29,44 @@ TARGETS: dict[str, tuple[float, str, str]] = {
     "ratio_closed_loop_kernel_to_c_single": (1.0, "×", ">="),
     "ratio_run_scenario_to_c_single": (0.9, "×", ">="),
     "ratio_batch_2_cores_to_c_simd": (0.6, "×", ">="),
+    # the real-time runtime (realtime.py; docs/realtime.md)
+    "rt_loop_overhead": (10.0, "µs", "<="),
+    "rt_lateness_p99_sleep_spin_rt": (100.0, "µs", "<="),
+    "rt_fault_to_safe_hil": (2.0, "periods", "<="),
+    "rt_fault_to_safe_in_process": (2.0, "periods", "<="),
+    # the loop's lateness with a browser attached within 10 % of without (view.py; docs/view.md)
+    "view_lateness_p99_ratio": (1.10, "-", "<="),
+    "view_lateness_p99_ratio_rt": (1.10, "-", "<="),
+    "view_lateness_p99_ratio_rt_pinned": (1.10, "-", "<="),
+    # identification from 60 s of logs in under 2 minutes, and what it recovers (identify.py; docs/identify.md)
+    "identify_wall_60s": (120.0, "s", "<="),
+    "identify_recovery_error_*": (10.0, "%", "<="),
+    "identify_heldback_nrmse_*": (2.0, "%", "<="),
+    # tuning (tuning.py; docs/tuning.md)
+    "tuning_trials_per_minute": (60.0, "trials/min", ">="),
+    "tuning_default_rig_cost_ratio": (1.0, "×", "<="),
+    "tuning_sampled_rigs_won": (8.0, "rigs", ">="),
+    "tuning_robust_median_ratio": (1.0, "×", "<="),
+    "tuning_robust_p90_ratio": (1.0, "×", "<="),
+    "tuning_sine40_*": (1.0, "% p-p", "<="),
+    # the chain on plants that are not pneuservo's (transfer.py, ``bench --transfer``):
+    # ``transfer_<rig>_<figure>[_<gains>]``; the chatter ratio's target is "< 1" (below the tuning's chatter
+    # limit), written as ≤ 1: a margin has no strict form
+    "transfer_*_1hz_rms_pct*": (0.5, "% p-p", "<="),
+    "transfer_*_rms_ratio*": (1.10, "×", "<="),
+    "transfer_*_chatter_ratio*": (1.0, "×", "<="),
+    "transfer_*_prediction_width_ratio*": (3.0, "×", "<="),
 }
 
-#: targets of the chain on plants that are not pneuservo's (transfer.py, ``bench --transfer``), by figure:
-#: ``transfer_<rig>_<figure>[_<gains>]`` → (target, unit, ">=" or "<="); the chatter ratio's target is
-#: "< 1" (below the tuning's chatter limit), written as ≤ 1: a margin has no strict form
-TRANSFER_TARGETS: dict[str, tuple[float, str, str]] = {
-    "1hz_rms_pct": (0.5, "% p-p", "<="),
-    "rms_ratio": (1.10, "×", "<="),
-    "chatter_ratio": (1.0, "×", "<="),
-    "prediction_width_ratio": (3.0, "×", "<="),
-}
+
+def target_of(name: str) -> tuple[float, str, str] | None:
+    """``(target, unit, direction)`` of the figure ``name`` in :data:`TARGETS` (its own entry, else the first family
+    that matches), or None: a figure without a target."""
+    import fnmatch
+
+    if name in TARGETS:
+        return TARGETS[name]
+    return next((t for pattern, t in TARGETS.items() if "*" in pattern and fnmatch.fnmatchcase(name, pattern)), None)
 
 
 @dataclass
@@ -67,7 +97,8 @@ class Measurement:
 
 
 def measurement(name: str, value: float, unit: str, description: str, **details: Any) -> Measurement:
-    target = TARGETS.get(name)
+    """A :class:`Measurement` with its target from :data:`TARGETS` (none if it has none)."""
+    target = target_of(name)
     if target is None:
         return Measurement(name, float(value), unit, description, details=details)
     return Measurement(name, float(value), unit, description, target[0], target[2], details)

@@ -7,7 +7,7 @@
 set; docs/identify.md, docs/tuning.md) on each plant, at full length (``excitation`` without
 ``--short``, :data:`FULL_TRIALS` trials, ``tune``'s default), and turns its figures into
 :class:`~pneuservo.bench.report.Measurement` rows per plant (targets:
-:data:`~pneuservo.bench.report.TRANSFER_TARGETS`):
+:data:`~pneuservo.bench.report.TARGETS`, the ``transfer_*`` entries):
 
 * ``transfer_<rig>_1hz_rms_pct_<gains>``: RMS error of the 1 Hz sine (``position_adaptive``) on the
   plant's measured position, % of the reference's peak-to-peak, per gain set;
@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterator
 
 from ..params import ParameterError
-from .report import TRANSFER_TARGETS, Measurement
+from .report import Measurement, target_of
 
 __all__ = ["bench_transfer", "transfer_measurements", "check_transfer_dir", "FULL_TRIALS", "QUICK_TRIALS"]
 
@@ -122,16 +122,10 @@ def _step_progress(say: Callable[[str], Any]) -> Iterator[None]:
         cli_runner.run_cli = original
 
 
-def _target(kind: str) -> tuple[float | None, str]:
-    t = TRANSFER_TARGETS.get(kind)
-    return (None, "") if t is None else (t[0], t[2])
-
-
-def _m(rig: str, kind: str, value: float, unit: str, description: str, suffix: str = "", target_kind: str = "",
-       **details: Any) -> Measurement:
-    target, direction = _target(target_kind or kind)
+def _m(rig: str, kind: str, value: float, unit: str, description: str, suffix: str = "", **details: Any) -> Measurement:
     name = f"transfer_{rig}_{kind}" + (f"_{suffix}" if suffix else "")
-    return Measurement(name, float(value), unit, description, target, direction, details)
+    t = target_of(name)
+    return Measurement(name, float(value), unit, description, *((None, "") if t is None else (t[0], t[2])), details)
 
 
 def _short(scenario: str) -> str:
@@ -233,7 +227,7 @@ def transfer_measurements(rig: str, result: dict, wall_s: float, known_toml: Pat
             out.append(_m(rig, f"{_short(sc)}_rms_ratio", ratio, "×",
                           f"rig_{rig}.py, {sc}: RMS error with the {label} gains / with the shipped ones"
                           + ("" if b and r else f": the {'shipped' if not b else label} run failed"),
-                          suffix=label, target_kind="rms_ratio",
+                          suffix=label,
                           rms_mm=(r or {}).get("rms_mm"), shipped_rms_mm=(b or {}).get("rms_mm")))
             if b and r:  # no limit (the shipped run failed or saturated): no ratio, rather than a met 0
                 limit = chatter_limit(_number(b.get("chatter")), _number(b.get("saturation", 0.0)))

@@ -6,7 +6,7 @@ Throughput (:func:`bench_tuning_throughput`, in every ``pneuservo bench``):
   CPUs, in-memory storage, after one warm-up round (target ≥ 60/min);
 * Optuna's and each storage's own cost per trial: the same batched ask/tell loop with a
   stand-in cost that takes no time, in memory, in a journal file and in a PostgreSQL server
-  started for the benchmark (:mod:`pneuservo.tuning.postgres`; skipped with a note where none
+  started for the benchmark (:mod:`pneuservo.bench.postgres`; skipped with a note where none
   can be started).
 
 Quality (:func:`bench_tuning_quality`, ``pneuservo bench --tuning``; minutes):
@@ -30,18 +30,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from .report import Measurement
-
-#: the tuning targets (docs/tuning.md, docs/performance.md): name → (target, ">=" or "<=")
-TUNING_TARGETS = {"tuning_trials_per_minute": (60.0, ">="), "tuning_default_rig_cost_ratio": (1.0, "<="),
-                  "tuning_sampled_rigs_won": (8.0, ">="), "tuning_robust_median_ratio": (1.0, "<="),
-                  "tuning_robust_p90_ratio": (1.0, "<=")}
-
-
-def measurement(name: str, value: float, unit: str, description: str, **details: Any) -> Measurement:
-    """A :class:`Measurement` with its target from :data:`TUNING_TARGETS` (sine40: ≤ 1 % of p-p)."""
-    target = TUNING_TARGETS.get(name, (1.0, "<=") if name.startswith("tuning_sine40_") else (None, ""))
-    return Measurement(name, float(value), unit, description, target[0], target[1], details)
+from .report import Measurement, measurement
 
 __all__ = ["bench_tuning_throughput", "bench_tuning_quality", "sine_40_percent"]
 
@@ -99,7 +88,7 @@ def bench_tuning_throughput(quick: bool = False, say: Callable[[str], Any] = lam
     stores: list[tuple[str, Any]] = [("memory", None)]
     tmp = tempfile.TemporaryDirectory(prefix="pneuservo-bench-")
     stores.append(("journal", str(Path(tmp.name) / "study.log")))
-    from ..tuning.postgres import ServerUnavailable, temporary_server
+    from .postgres import ServerUnavailable, temporary_server
 
     server = None
     try:

@@ -1,4 +1,5 @@
-"""The view's benchmark figure: the loop's lateness with a browser watching the live feed, and without.
+"""The view's benchmark figure: the loop's lateness with a browser watching the live feed, and without (``pneuservo
+bench --only view``; a full ``pneuservo bench`` runs it too).
 
 :func:`bench_view` runs the paper's 1 Hz position scenario on the ``sim`` backend paced at
 1 kHz (``sleep_spin``, no real-time settings: the configuration a browser on the same
@@ -31,13 +32,11 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from .server import PAGE_INTERVAL
+from ..view.server import PAGE_INTERVAL
+from .report import target_of
 
-__all__ = ["bench_view", "TARGETS", "CONFIGS", "CHROMIUM_ARGS"]
+__all__ = ["bench_view", "CONFIGS", "CHROMIUM_ARGS"]
 
-#: the loop's lateness with a browser attached within 10 % of without (ratio of the p99s; docs/view.md)
-TARGETS = {"view_lateness_p99_ratio": (1.10, "-", "<="), "view_lateness_p99_ratio_rt": (1.10, "-", "<="),
-           "view_lateness_p99_ratio_rt_pinned": (1.10, "-", "<=")}
 #: the configurations measured: figure suffix, the loop's real-time settings, the loop pinned to a CPU (the
 #: recommended one, docs/view.md: ``[io.timing] cpu``, the view off it on its own, the browser started off it)
 CONFIGS = (("", False, False), ("_rt", True, False), ("_rt_pinned", True, True))
@@ -79,16 +78,16 @@ def _machine() -> dict[str, Any]:
 
 
 def _figure(name: str, value: float, unit: str, description: str, details: dict[str, Any]) -> dict[str, Any]:
-    target = TARGETS.get(name)
+    target = target_of(name)
     return {"name": name, "value": float(value), "unit": unit, "description": description,
             "target": None if target is None else target[0], "direction": "" if target is None else target[2],
             "details": details}
 
 
 def _start_view(folder: Path):
-    """``python -m pneuservo.view --port 0 --feed-port 0`` in another process; returns it, its URL and feed port."""
+    """``pneuservo view --port 0 --feed-port 0`` in another process; returns it, its URL and feed port."""
     log = open(folder / "view.out", "w")
-    proc = subprocess.Popen([sys.executable, "-m", "pneuservo.view", "--port", "0", "--feed-port", "0", "--logs",
+    proc = subprocess.Popen([sys.executable, "-m", "pneuservo", "view", "--port", "0", "--feed-port", "0", "--logs",
                              str(folder)], stdout=log, stderr=subprocess.STDOUT,
                             env={**os.environ, "PYTHONUNBUFFERED": "1", "COLUMNS": "400"})
     end = time.monotonic() + 60
@@ -122,7 +121,7 @@ def _run(folder: Path, io: Path, duration: float, label: str) -> dict[str, Any]:
     out = folder / label
     load_before = list(os.getloadavg())
     steal = _steal_s()
-    subprocess.run([sys.executable, "-m", "pneuservo.rt", "run", "position_adaptive", "--io", str(io), "--out",
+    subprocess.run([sys.executable, "-m", "pneuservo", "run", "position_adaptive", "--io", str(io), "--out",
                     str(out), "--set", "calibration=none", "--set", f"duration={duration}", "--set",
                     f"metrics_start={duration / 2}", "--no-status"], capture_output=True, timeout=duration * 10 + 120)
     summary = json.loads((out / "position_adaptive_summary.json").read_text())
@@ -288,20 +287,3 @@ def _figures(runs: list[dict[str, Any]], suffix: str, realtime: bool, duration: 
                 f"missed periods per 10,000 with a browser / without ({setting}; +1 each: no division by zero)",
                 {"machine": machine}),
     ]
-
-
-if __name__ == "__main__":  # pragma: no cover - `python -m pneuservo.view.bench [--quick]`
-    import argparse
-
-    parser = argparse.ArgumentParser(prog="python -m pneuservo.view.bench")
-    parser.add_argument("--quick", action="store_true", help="one pair of 2 s runs, no real-time settings")
-    parser.add_argument("--only", default=None, help="configurations, comma-separated: none, rt, rt_pinned")
-    parser.add_argument("--loop-cpu", type=int, default=None, help="the pinned loop's CPU (default: the last one)")
-    args = parser.parse_args()
-    names = {"none": "", "rt": "_rt", "rt_pinned": "_rt_pinned"}
-    only = tuple(names[n.strip()] for n in args.only.split(",")) if args.only else ()
-    figures = bench_view(args.quick, progress=lambda name: print(f"... {name}", file=sys.stderr, flush=True),
-                         only=only, loop_cpu=args.loop_cpu)
-    for f in figures:
-        print(f"{f['name']:32s} {f['value']:12.4g} {f['unit']:4s} {f['description']}")
-    print(json.dumps(figures, indent=1, default=float))

@@ -8,7 +8,8 @@ and the allowed range and exits with code 2 (:func:`main`); a failure exits with
 Commands live in one module per group: :mod:`~pneuservo.cli.plant` (``rig show``,
 ``openloop``), :mod:`~pneuservo.cli.experiments` (``scenarios``, ``simulate``,
 ``calibrate``, ``reproduce``, ``robustness``), :mod:`~pneuservo.cli.bench` (``bench``),
-:mod:`~pneuservo.cli.rt` (``run``, ``hil serve``: the real-time runtime), :mod:`~pneuservo.cli.tune`
+:mod:`~pneuservo.cli.rt` (``run``, ``calibrate --io``: the real-time runtime),
+:mod:`~pneuservo.cli.hil` (``hil serve``, ``hil check``), :mod:`~pneuservo.cli.tune`
 (``tune``: gains for the user's rig), :mod:`~pneuservo.cli.view` (``view``: the live browser view), :mod:`~pneuservo.cli.identify` (``identify``,
 ``excitation``: a rig model fitted to the user's logs).
 """
@@ -52,7 +53,7 @@ def _root(
 
 from . import bench as _bench  # noqa: E402,F401 - registers its commands on app
 from . import experiments as _experiments  # noqa: E402,F401
-from . import fmu as _fmu  # noqa: E402,F401
+from . import hil as _hil  # noqa: E402,F401
 from . import identify as _identify  # noqa: E402,F401
 from . import plant as _plant  # noqa: E402,F401
 from . import rt as _rt  # noqa: E402,F401

@@ -1,9 +1,11 @@
-"""What the commands share: one-line user errors, checked numbers, progress bars, the rig option."""
+"""What the commands share: one-line user errors, checked numbers, progress bars, the rig option, the learned
+calibration's files."""
 
 from __future__ import annotations
 
 import contextlib
 import errno
+import functools
 import math
 from collections.abc import Iterator
 from pathlib import Path
@@ -11,8 +13,9 @@ from typing import Annotated, Any, Optional
 
 import typer
 
-__all__ = ["EXIT_USER_ERROR", "EXIT_FAILURE", "print_error", "user_errors", "number", "whole_number", "progress", "load_rig_option",
-           "RigOption", "ForceOption", "GainsOption", "load_gains_option", "starting_label", "COMPILING"]
+__all__ = ["EXIT_USER_ERROR", "EXIT_FAILURE", "print_error", "console", "user_errors", "with_user_errors", "number",
+           "whole_number", "progress", "load_rig_option", "RigOption", "ForceOption", "GainsOption", "load_gains_option",
+           "starting_label", "COMPILING", "write_learned_calibration"]
 
 #: Exit code of a user error (bad input), as opposed to 1 for a failure.
 EXIT_USER_ERROR = 2
@@ -33,6 +36,13 @@ def print_error(message: str) -> None:
 
     one_line = " ".join(str(message).split())
     Console(stderr=True, highlight=False, soft_wrap=True).print(f"[bold red]error:[/] {escape(one_line)}", markup=True)
+
+
+def console(stderr: bool = False):
+    """A Rich console on stdout (or stderr) that neither highlights nor wraps."""
+    from rich.console import Console
+
+    return Console(stderr=stderr, highlight=False, soft_wrap=True)
 
 
 @contextlib.contextmanager
@@ -60,6 +70,17 @@ def user_errors() -> Iterator[None]:
         # a full or read-only disk: not the user's input, but one line, not a traceback
         print_error(f"{exc.filename}: {exc.strerror}" if exc.filename else str(exc))
         raise typer.Exit(EXIT_FAILURE) from None
+
+
+def with_user_errors(fn):
+    """``fn`` (a command function) with :func:`user_errors` around its body."""
+
+    @functools.wraps(fn)
+    def command(*args, **kwargs):
+        with user_errors():
+            return fn(*args, **kwargs)
+
+    return command
 
 
 def number(option: str, value: float, lo: float, hi: float, unit: str, *, lo_open: bool = False) -> float:
@@ -134,3 +155,21 @@ def load_gains_option(file: Optional[Path]):
     from ..control.gains_file import load_gains
 
     return None if file is None else load_gains(file)
+
+
+def write_learned_calibration(cal, problems: list[str], out: Path, force: bool, accept_unconverged: bool) -> None:
+    """Write a learned calibration (:func:`pneuservo.rt.calibration_files.save_learned_calibration`) and say so; one
+    that did not converge ends the command with a red line and exit code 4 (its values went to STEM.rejected.toml)."""
+    from rich.markup import escape
+
+    from ..rt.calibration_files import CalibrationRejected, save_learned_calibration
+
+    try:
+        saved = save_learned_calibration(cal, problems, out, force, accept_unconverged)
+    except CalibrationRejected as exc:
+        console().print(f"wrote {escape(str(exc.rejected))} (the learned values, not for use)")
+        console(stderr=True).print(f"[bold red]error:[/] {escape(str(exc))}")
+        raise typer.Exit(exc.exit_code) from None
+    console().print(f"wrote {escape(str(saved.path))}")
+    if saved.warning:
+        console(stderr=True).print(f"[bold yellow]warning:[/] {escape(saved.warning)}")

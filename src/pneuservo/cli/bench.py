@@ -1,5 +1,6 @@
-"""``pneuservo bench``: the speed, start-up and memory benchmarks against their targets; ``--transfer DIR``: the
-documented chain on plants that are not pneuservo's (:mod:`pneuservo.bench.transfer`)."""
+"""``pneuservo bench``: the speed, start-up and memory benchmarks against their targets; ``--only NAME``: one group
+alone (real-time runtime, view, identification, tuning); ``--transfer DIR``: the documented chain on plants that are
+not pneuservo's (:mod:`pneuservo.bench.transfer`)."""
 
 from __future__ import annotations
 
@@ -20,6 +21,9 @@ def bench(
     tuning: Annotated[bool, typer.Option("--tuning", help="Also measure what tuning buys: 400-trial studies on the "
                                          "paper's rig and on sampled rigs, robust mode, other rig sizes "
                                          "(about 10 minutes more).")] = False,
+    only: Annotated[Optional[list[str]], typer.Option("--only", help="Only this group of figures (repeatable): "
+                                                      "realtime, view, identify or tuning (with --tuning: what "
+                                                      "tuning buys too).")] = None,
     transfer: Annotated[Optional[Path], typer.Option("--transfer", help="Only the transfer benchmark: the documented "
                                                      "chain on each plant of this folder (chain.py and rig_*.py, e.g. "
                                                      "tests/transfer of a source checkout), full length (--quick: one "
@@ -36,12 +40,19 @@ def bench(
         from rich.console import Console
         from rich.markup import escape
 
-        from ..bench import run_benchmarks, run_transfer_benchmarks
+        from ..bench import GROUPS, run_benchmarks, run_group_benchmarks, run_transfer_benchmarks
         from ..files import check_folder_writable, check_writable
         from ..params import ParameterError
         from ._common import whole_number
 
         check_writable(out, force)
+        for name in only or ():
+            if name not in GROUPS:
+                raise ParameterError(f"--only {name!r}: allowed values are {', '.join(map(repr, GROUPS))}")
+        if only and tuning and "tuning" not in only:
+            raise ParameterError("--tuning: with --only, it needs --only tuning (what tuning buys is a tuning figure)")
+        if only and transfer is not None:
+            raise ParameterError("--only: not with --transfer (which runs the transfer benchmark alone)")
         if transfer is None:
             for name, value in (("--transfer-out", transfer_out), ("--transfer-trials", transfer_trials)):
                 if value is not None:
@@ -68,6 +79,8 @@ def bench(
 
         if transfer is not None:
             report = run_transfer_benchmarks(transfer, quick, say, transfer_out, transfer_trials)
+        elif only:
+            report = run_group_benchmarks(tuple(only), quick=quick, progress=say, tuning=tuning)
         else:
             report = run_benchmarks(quick=quick, tuning=tuning, progress=say)
         console.print(report.table())

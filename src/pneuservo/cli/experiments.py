@@ -19,6 +19,7 @@ from ._common import (
     starting_label,
     user_errors,
     whole_number,
+    write_learned_calibration,
 )
 
 
@@ -201,27 +202,34 @@ def calibrate(
     gains: Annotated[Optional[Path], typer.Option("--gains", help="Gains file from `pneuservo tune` (gains.toml, controller apc): the learning runs with its force-loop gain g_f, G_Ψ … (a rig that needs a lower g_f).")] = None,
     accept_unconverged: Annotated[bool, typer.Option("--accept-unconverged", help="Write the calibration file even if the learning did not converge (a boundary or b0 at its projection bound, a limit-cycling force error), with a warning; for experts.")] = False,
     force: Annotated[bool, typer.Option("--force", help="Replace an existing calibration file.")] = False,
+    status: Annotated[Optional[bool], typer.Option("--status/--no-status", help="With --io: live one-line status while learning (default: on).")] = None,
+    realtime: Annotated[Optional[bool], typer.Option("--rt/--no-rt", help="With --io: apply the real-time settings (SCHED_FIFO, mlockall, CPU pinning, timer slack, frozen GC); default: the file's.")] = None,
 ) -> None:
     """Learn the valves' deadband in force control (paper §4.1) and save it for later runs. A learning that did not converge (a boundary or b0 at its projection bound, a limit-cycling force error; docs/controller.md §9) writes its values as STEM.rejected.toml instead and exits with code 4, unless --accept-unconverged."""
     with user_errors():
-        from ..rt import commands as rt
-
         if io is not None:
             from ..params import ParameterError
 
             if rig_file is not None or plot is not None:
                 raise ParameterError("--io learns on the rig the I/O file names: --rig and --plot are for the simulated rig")
-            rt.calibrate(io=io, out=out, force=force, status=True, realtime=None, gains=gains,
-                         accept_unconverged=accept_unconverged)
+            from .rt import calibrate_on_io
+
+            calibrate_on_io(io, out, force, gains, accept_unconverged, status is not False, realtime)
             return
+        for flag, value in (("--status/--no-status", status), ("--rt/--no-rt", realtime)):
+            if value is not None:
+                from ..params import ParameterError
+
+                raise ParameterError(f"{flag}: only with --io (the runtime on a rig); the simulated learning has neither")
         from ..files import check_writable
+        from ..rt.calibration_files import calibration_targets
         from ..sim.rig_defaults import calibration_scenario
         from ..sim.run import learn_deadband, learning_problems, learning_with_gains
 
         rig = load_rig_option(rig_file)
         # the paper's programme, its forces scaled to the rig (docs/tuning.md), with the gains file's gains
         sc = learning_with_gains(calibration_scenario(rig), load_gains_option(gains))
-        for target in rt.calibration_targets(out, accept_unconverged):
+        for target in calibration_targets(out, accept_unconverged):
             check_writable(target, force)
         if plot is not None:
             check_writable(plot, force)
@@ -247,7 +255,7 @@ def calibrate(
             fig, _ = plot_deadband_learning(result, pt, prms)
             save_figure(fig, plot, force)
             typer.echo(f"wrote {plot}")
-        rt.save_learned_calibration(cal, learning_problems(cal, result, sc), out, force, accept_unconverged)
+        write_learned_calibration(cal, learning_problems(cal, result, sc), out, force, accept_unconverged)
 
 
 @app.command("reproduce")

@@ -1,8 +1,8 @@
 """``pneuservo view [--port P] [--bind ADDR] [--allow-host NAME] [--allow-other-users] [--feed-port P] [--logs DIR]
-[--avoid-cpus auto|none|N,..] [--max-log-mb N] [--max-held-mb N] [LOG ...]``, as a Typer command function.
+[--avoid-cpus auto|none|N,..] [--max-log-mb N] [--max-held-mb N] [LOG ...]``: the browser view of running loops and
+finished logs (:mod:`pneuservo.view`).
 
-User errors raise :class:`~pneuservo.params.ParameterError` (the app prints one red line and
-exits with 2): a port in use, an address that is not this machine's, a log named on the
+User errors raise :class:`~pneuservo.params.ParameterError` (one red line, exit code 2): a port in use, an address that is not this machine's, a log named on the
 command line that is not a pneuservo log, a logs folder that is not a folder, a feed key file
 other users may read.
 """
@@ -14,13 +14,15 @@ from typing import Annotated, Optional
 
 import typer
 
-from . import DEFAULT_FEED_PORT, DEFAULT_PORT
+from ..view import DEFAULT_FEED_PORT, DEFAULT_PORT
+from . import app
+from ._common import with_user_errors
 
 #: defaults of --max-log-mb and --max-held-mb (pneuservo.view.server.MAX_LOG_MB, MAX_HELD_MB; not imported here:
 #: the server imports Starlette)
 MAX_LOG_MB, MAX_HELD_MB = 1024, 2048
 
-__all__ = ["view"]
+__all__ = ["view", "MAX_LOG_MB", "MAX_HELD_MB"]
 
 
 def _say(level: str, text: str) -> None:
@@ -69,8 +71,8 @@ def view(
         import websockets  # noqa: F401
     except ImportError as exc:
         raise ParameterError(f"pneuservo view needs {exc.name}: pip install 'pneuservo[view]'") from None
-    from .cpus import parse_avoid
-    from .server import ViewOptions, ViewServer, is_loopback
+    from ..view.cpus import parse_avoid
+    from ..view.server import ViewOptions, ViewServer, is_loopback
 
     for name, value in (("--port", port), ("--feed-port", feed_port)):
         if not 0 <= value <= 65535:
@@ -107,3 +109,6 @@ def view(
              "Ctrl-C ends it")
 
     server.run(ready)
+
+
+app.command("view")(with_user_errors(view))

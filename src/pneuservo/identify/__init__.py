@@ -13,7 +13,7 @@ is the user's guide.
 * :mod:`~pneuservo.identify.problem` — logs, fields and held-back blocks as one replayed cost (:class:`FitSettings`);
 * :mod:`~pneuservo.identify.fit` — the optimiser and the model structure (:func:`identify`);
 * :mod:`~pneuservo.identify.report` — errors, confidence intervals, undetermined fields, verdict, plausible rigs, overlays, files;
-* :mod:`~pneuservo.identify.bench` — the speed and recovery benchmark.
+* the speed and recovery benchmark is :mod:`pneuservo.bench.identify`.
 
 Quick use::
 

@@ -197,7 +197,7 @@ def rig_step(t, x, inp, p, h, n_sub):
     The stages are held in registers; nothing is allocated. After each substep the
     spools are held inside their travel stops.
     One call per control sample (``n_sub`` substeps) is ~10 % faster than ``n_sub``
-    calls of one substep (bench/bench_plant.py).
+    calls of one substep (pneuservo.bench.bench_plant_substep).
     """
     # the state stays in registers across substeps (a tuple), stored once at the end
     xt = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9])

@@ -1,8 +1,9 @@
 """The real-time runtime: the paper's controller on a rig at 1 kHz, hardware I/O backends, HIL over UDP.
 
 Layers: ``rt`` sits above :mod:`pneuservo.control`, :mod:`pneuservo.plant` and
-:mod:`pneuservo.sim` and below the command line; nothing below imports it. Importing this
-package imports nothing heavy (the log writer's process imports it too).
+:mod:`pneuservo.sim` and below the command line (its commands are in :mod:`pneuservo.cli`); nothing
+below imports it. Importing this package imports nothing heavy (the log writer's process imports
+it too).
 
 * :mod:`~pneuservo.rt.config` — the ``[io]`` table (:func:`load_io_config`);
 * :mod:`~pneuservo.rt.io` — the backend interface and registry; :mod:`~pneuservo.rt.backends` (the
@@ -15,7 +16,7 @@ package imports nothing heavy (the log writer's process imports it too).
 * :mod:`~pneuservo.rt.protocol`, :mod:`~pneuservo.rt.hil`, :mod:`~pneuservo.rt.faults` — HIL;
 * :mod:`~pneuservo.rt.session` — one run (:func:`run_on_rig`, :func:`calibrate_on_rig`);
 * :mod:`~pneuservo.rt.programme` — a valve-command programme played open loop (:func:`play_programme`);
-* :mod:`~pneuservo.rt.commands` — the command-line entry points; :mod:`~pneuservo.rt.bench` — figures;
+* :mod:`~pneuservo.rt.calibration_files` — where a learned calibration is written (or rejected);
 * :func:`controller_from_files` (from :mod:`pneuservo.sim.own_loop`) — a run's controller for one's own loop.
 
 docs/realtime.md is the user's guide.
@@ -25,10 +26,10 @@ from importlib import import_module
 from typing import Any
 
 __all__ = ["load_io_config", "IoConfig", "run_on_rig", "calibrate_on_rig", "play_programme", "Runtime", "HilServer",
-           "bench_realtime", "UserPlant", "controller_from_files"]
+           "UserPlant", "controller_from_files"]
 
 _LAZY = {"load_io_config": "config", "IoConfig": "config", "run_on_rig": "session", "calibrate_on_rig": "session",
-         "play_programme": "programme", "Runtime": "loop", "HilServer": "hil", "bench_realtime": "bench",
+         "play_programme": "programme", "Runtime": "loop", "HilServer": "hil",
          "UserPlant": "backends.plant", "controller_from_files": "..sim.own_loop"}
 
 

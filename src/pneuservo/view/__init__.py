@@ -9,7 +9,7 @@ uvicorn) is imported when it starts.
 * :mod:`~pneuservo.view.feed` — the live feed's receiving side, the sessions, Stop;
 * :mod:`~pneuservo.view.replay` — finished logs (Parquet results, ``.arrows`` streams);
 * :mod:`~pneuservo.view.server` — the web server; ``static/`` the page and its chart library (uPlot, MIT);
-* :mod:`~pneuservo.view.commands` — the command; :mod:`~pneuservo.view.bench` — the loop's lateness with a page attached.
+* the command is :mod:`pneuservo.cli.view`; the loop's lateness with a page attached is :mod:`pneuservo.bench.view`.
 
 docs/view.md is the user's guide.
 """
