@@ -40,6 +40,20 @@ class Aggregate(str, Enum):
 
 #: the largest budget one command accepts
 MAX_TRIALS = 1_000_000
+#: what ``pneuservo tune`` says when Optuna (or, for ``--sampler cmaes``, cmaes) is not installed
+TUNE_EXTRA_MISSING = "pneuservo tune needs the tune extra: pip install 'pneuservo[tune]'"
+
+
+def check_tune_extra(sampler: str = "tpe") -> None:
+    """A ParameterError (one line, exit code 2) unless the packages of the ``tune`` extra that ``sampler`` needs are
+    installed: Optuna, and cmaes for ``cmaes``. Looked up, not imported (Optuna takes a second to import)."""
+    import importlib.util
+
+    from ..params import ParameterError
+
+    for name in ("optuna", "cmaes") if sampler == "cmaes" else ("optuna",):
+        if importlib.util.find_spec(name) is None:
+            raise ParameterError(f"{TUNE_EXTRA_MISSING} (no module {name!r})")
 
 
 @app.command("tune")
@@ -78,6 +92,7 @@ def tune(
 ) -> None:
     """Tune a controller's gains for your rig (Optuna, batched ask/tell); write gains.toml and a report."""
     with user_errors():
+        check_tune_extra(sampler.value)
         from ..files import check_output_dir, check_writable
         from ..params import ParameterError
         from ..tuning.report import OUTPUT_FILES, write_outputs
