@@ -28,8 +28,9 @@ def test_default_rig_is_the_papers_hardware():
     assert rp == RigParams()
     assert rp.supply.pressure == 620e3
     assert rp.substep == pytest.approx(1e-4)
-    assert (rp.valve_base.overlap_negative, rp.valve_base.overlap_positive) == (0.50, 0.36)
-    assert (rp.valve_rod.overlap_negative, rp.valve_rod.overlap_positive) == (0.40, 0.53)
+    # the overlaps that make the calibration learn paper Eq. 32 (docs/plant.md, "Valve overlaps")
+    assert (rp.valve_base.overlap_negative, rp.valve_base.overlap_positive) == (0.436, 0.295)
+    assert (rp.valve_rod.overlap_negative, rp.valve_rod.overlap_positive) == (0.336, 0.452)
     assert rp.cylinder.area_base == pytest.approx(math.pi / 4 * 0.026988**2)
 
 
@@ -38,7 +39,7 @@ def test_pack_layout():
     p = rp.pack()
     assert p.shape == (N_PARAM,) and np.all(np.isfinite(p))
     assert RigParam.VALVE2 == RigParam.VALVE1 + N_VALVE_PARAM
-    assert p[RigParam.VALVE2 + ValveParam.OVL_POS] == 0.53 and p[RigParam.VALVE1 + ValveParam.OVL_POS] == 0.36
+    assert p[RigParam.VALVE2 + ValveParam.OVL_POS] == 0.452 and p[RigParam.VALVE1 + ValveParam.OVL_POS] == 0.295
     assert p[RigParam.A1] == rp.cylinder.area_base and p[RigParam.MASS] == 0.1
 
 

@@ -117,8 +117,11 @@ class SupplyParams:
 
 
 def _rod_valve() -> ValveParams:
-    # Rod-side valve: its own overlaps (≈ paper Eq. 32 learned values for valve 2).
-    return ValveParams(overlap_negative=0.40, overlap_positive=0.53)
+    # Rod-side valve: its own overlaps. Both valves' overlaps are set so that the calibration
+    # (scenario deadband_learning) learns paper Eq. 32's d_n/d_p: the model's linear regions meet
+    # zero flow at 0.8·d (Eq. 13), and the learned 0.8·d sits 12–25 mV inside the overlap, so
+    # overlap = 0.8·d_Eq32 + that offset (docs/plant.md, "Valve overlaps").
+    return ValveParams(overlap_negative=0.336, overlap_positive=0.452)
 
 
 @dataclass(frozen=True)

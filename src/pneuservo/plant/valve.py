@@ -125,8 +125,9 @@ class ValveParams:
     """One proportional spool valve (Festo MPYE-5-1/8-HF-010-B by default).
 
     Defaults are the base-side valve; :func:`pneuservo.plant.rig.default_rig` gives the
-    rod-side valve its own overlaps. The overlaps are close to the learned deadband of
-    paper Eq. 32, so in simulation the learned deadband can be compared with the truth.
+    rod-side valve its own overlaps. The overlaps are chosen so that the paper's calibration
+    programme learns the deadband of paper Eq. 32 (docs/plant.md, "Valve overlaps"), so in
+    simulation the learned deadband can be compared both with the paper and with the truth.
 
     Notes
     -----
@@ -138,8 +139,8 @@ class ValveParams:
 
     natural_frequency: float = spec(2 * math.pi * 100.0, "rad/s", 0.0, 1.0e4, "spool natural frequency ωn (100 Hz bandwidth, paper §3)", lo_open=True)
     damping_ratio: float = spec(0.7, "-", 0.0, 5.0, "spool damping ratio ζ", lo_open=True)
-    overlap_negative: float = spec(0.50, "V", 0.0, 4.5, "overlap on the exhaust side o_n (spool must pass −o_n to open)")
-    overlap_positive: float = spec(0.36, "V", 0.0, 4.5, "overlap on the supply side o_p (spool must pass +o_p to open)")
+    overlap_negative: float = spec(0.436, "V", 0.0, 4.5, "overlap on the exhaust side o_n (spool must pass −o_n to open)")
+    overlap_positive: float = spec(0.295, "V", 0.0, 4.5, "overlap on the supply side o_p (spool must pass +o_p to open)")
     sonic_conductance: float = spec(C_MAX_MPYE_HF, "m³/(s·Pa)", 0.0, 1.0e-5, "ISO 6358 C of a fully open path (700 l/min at 6→5 bar g)", lo_open=True)
     leakage_fraction: float = spec(0.015, "-", 0.0, 0.5, "leakage conductance at centre, fraction of C (each path)")
     critical_ratio: float = spec(0.35, "-", 0.0, 1.0, "ISO 6358 critical pressure ratio b", lo_open=True, hi_open=True)
