@@ -11,7 +11,15 @@ from typing import Any
 import numpy as np
 
 from ..params import ParameterError
-from .reproduce import CALIBRATION, CONTROLLER_LABELS, Claim, Reproduction, threshold_text
+from .reproduce import (
+    CALIBRATION,
+    CONTROLLER_LABELS,
+    PAPER_DEADBAND,
+    Claim,
+    Reproduction,
+    paper_deadband_errors,
+    threshold_text,
+)
 
 __all__ = ["render_report", "render_readme_blocks", "readme_block", "update_readme_blocks", "README_BLOCKS",
            "POSITION_LABELS"]
@@ -122,6 +130,26 @@ def update_readme_blocks(text: str, blocks: dict[str, str]) -> str:
     return text
 
 
+def _paper_deadband_table(rep: Reproduction) -> list[str]:
+    """Rows comparing each learned boundary with paper Eq. 32: seed index 0, and the range over the seeds."""
+    runs = [s.deadband for s in rep.seed_runs() if s.deadband]
+    errors = [paper_deadband_errors(db) for db in runs]
+    n = len(runs)
+    head = "| valve | boundary | Eq. 32 [V] | learned d [V] | off Eq. 32 [%] |"
+    if n > 1:
+        head += f" learned d over {n} seeds: median [min – max] [V] | off Eq. 32 over the seeds [%] |"
+    out = [head, "|---" * (5 + 2 * (n > 1)) + "|"]
+    for key, paper in PAPER_DEADBAND.items():
+        valve = "base" if key.endswith("1") else "rod"
+        d = [db["learned"][key] for db in runs]
+        off = [e[key] for e in errors]
+        row = f"| {valve} | {key[:3]} | {paper:.3f} | {d[0]:.3f} | {off[0]:+.1f} |"
+        if n > 1:
+            row += (f" {np.median(d):.3f} [{min(d):.3f} – {max(d):.3f}] | {min(off):+.1f} … {max(off):+.1f} |")
+        out.append(row)
+    return out
+
+
 def render_report(rep: Reproduction) -> str:
     """``report.md``: claims with numbers, deadband learning, metrics tables."""
     lines = ["# pneuservo — reproduction of the paper's experiments (simulated rig)", ""]
@@ -148,8 +176,10 @@ def render_report(rep: Reproduction) -> str:
             lines.append(f"| {i} | {s['frequency']:g} | {s['d_n1']:.3f} | {s['d_p1']:.3f} | {s['b0_1']:.3f} | "
                          f"{s['d_n2']:.3f} | {s['d_p2']:.3f} | {s['b0_2']:.3f} | {s['rms_f1']:.2f} | {s['rms_f2']:.2f} |")
         frac = db["model_zero_flow_fraction"]
-        lines += ["", "Paper Eq. 32 (hardware): d_n,base = 0.515, d_p,base = 0.354, d_n,rod = 0.389, d_p,rod = 0.549 V.",
-                  "", f"Against the simulated valves' true overlaps (the model's linear region meets zero flow at "
+        lines += ["", "The learned calibration (the end of the run, frozen for the other experiments) against the paper's "
+                  "learned values (Eq. 32, hardware):", ""]
+        lines += _paper_deadband_table(rep)
+        lines += ["", f"Against the simulated valves' true overlaps (the model's linear region meets zero flow at "
                   f"{frac:.2f}·d):", "", "| valve | boundary | {:.2f}·d [V] | true overlap [V] | error [V] |".format(frac),
                   "|---|---|---|---|---|"]
         for v, name in (("valve1", "base"), ("valve2", "rod")):

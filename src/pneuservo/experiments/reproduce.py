@@ -33,9 +33,14 @@ from ..sim.result import SimResult
 from ..sim.run import learn_deadband, prepare_run, run_setup
 from ..sim.scenario import ControllerKind, Mode, Scenario, builtin_scenario, builtin_scenario_names, with_gains
 
-__all__ = ["Claim", "Reproduction", "SeedRuns", "reproduce", "check_claims", "DEFAULT_SEEDS", "MAX_SEEDS", "CONTROLLER_LABELS", "run_variant", "plan_runs"]
+__all__ = ["Claim", "Reproduction", "SeedRuns", "reproduce", "check_claims", "DEFAULT_SEEDS", "MAX_SEEDS", "CONTROLLER_LABELS", "run_variant", "plan_runs",
+           "PAPER_DEADBAND", "learned_boundaries", "paper_deadband_errors"]
 
 CALIBRATION = "deadband_learning"
+
+#: the deadband boundaries the paper learned on its hardware (Eq. 32), V: key → value, keys as in the
+#: learning run's segments (``d_n1``: valve 1 = base side, negative boundary)
+PAPER_DEADBAND: dict[str, float] = {"d_n1": 0.515, "d_p1": 0.354, "d_n2": 0.389, "d_p2": 0.549}
 
 #: the controllers every position experiment is run with: label → scenario changes
 CONTROLLER_LABELS: dict[str, dict[str, Any]] = {
@@ -189,6 +194,10 @@ def _claims_of_one_seed(rep: Any) -> list[Claim]:
         claims.append(_claim("deadband_truth", "Learned deadband close to the simulated valve's true overlap",
                              "max |((n−1)/n)·d − true overlap| over both boundaries of both valves [V]",
                              worst, 0.1, worst <= 0.1, "Fig. 4"))
+        off = max(abs(e) for e in paper_deadband_errors(db).values())
+        claims.append(_claim("deadband_paper", "The calibration learns the paper's deadband boundaries (Eq. 32)",
+                             "max |d − d(Eq. 32)| / d(Eq. 32) over d_n, d_p of both valves, learned calibration [%]",
+                             off, 5.0, off <= 5.0, "Eq. 32"))
 
     def get(s: str, c: str = "apc") -> dict | None:
         try:
@@ -260,6 +269,7 @@ THRESHOLDS: dict[str, str] = {
     "deadband_error_falls": "chosen: the paper says the error 'falls exponentially'; at least halved",
     "deadband_returns": "chosen: the paper says 'similar values'; 0.05 V is a tenth of the smallest boundary",
     "deadband_truth": "chosen: simulation only (the paper cannot know its valves' overlaps); 0.1 V",
+    "deadband_paper": "chosen: Eq. 32 gives the paper's learned values without a tolerance; within 5 % of each",
     "force_phase_1hz": "chosen: the paper says 'accurate phase'; 10° is 1/36 of a period",
     "force_degrades_5hz": "paper: it says 'degrades' (any increase)",
     "model_adaptation_helps": "chosen: the paper says 'clearly'; at least 20 % lower",
@@ -277,7 +287,8 @@ REQUIRED_SHARE: dict[str, float] = {}
 
 #: how each claim's value is compared with its threshold
 SENSE: dict[str, str] = {
-    "deadband_error_falls": "<", "deadband_returns": "≤", "deadband_truth": "≤", "force_phase_1hz": "≤",
+    "deadband_error_falls": "<", "deadband_returns": "≤", "deadband_truth": "≤", "deadband_paper": "≤",
+    "force_phase_1hz": "≤",
     "force_degrades_5hz": ">", "model_adaptation_helps": "<", "model_adaptation_helps_forces": "<",
     "loaded_similar": "<", "position_lag_5hz": ">", "step_load_recovery": "≤", "impacts_stable": "<",
     "apc_vs_": "<",
@@ -289,6 +300,22 @@ def _by_id(table: dict[str, str], claim_id: str, default: str) -> str:
         if claim_id == key or (key.endswith("_") and claim_id.startswith(key)):
             return text
     return default
+
+
+def learned_boundaries(calibration: Any) -> dict[str, float]:
+    """The boundaries of a learned calibration (V), keyed as :data:`PAPER_DEADBAND`."""
+    v1, v2 = calibration.valve1, calibration.valve2
+    return {"d_n1": float(v1.d_n), "d_p1": float(v1.d_p), "d_n2": float(v2.d_n), "d_p2": float(v2.d_p)}
+
+
+def paper_deadband_errors(deadband: dict[str, Any]) -> dict[str, float]:
+    """Each learned boundary's deviation from paper Eq. 32 (:data:`PAPER_DEADBAND`), % of the paper's
+    value. ``deadband`` is a learning run's :func:`~pneuservo.sim.metrics.deadband_learning_metrics`
+    with the calibration it ended with under ``"learned"`` (:func:`learned_boundaries`): the deadband
+    the runs freeze, as the paper freezes the end of its final 1 Hz segment. Within a 1 Hz period the
+    boundaries still move by about 2 %, so the end of the run and the end of the final segment differ."""
+    learned = deadband["learned"]
+    return {k: 100.0 * (learned[k] - d) / d for k, d in PAPER_DEADBAND.items()}
 
 
 def threshold_text(claim: Claim) -> str:
@@ -374,7 +401,7 @@ def reproduce(out: Path | None = None, only: Iterable[str] | None = None, baseli
     cal_sc = builtin_scenario(CALIBRATION)
     cal, cal_result = learn_deadband(progress=cb(f"{CALIBRATION} / apc"))
     rep.calibration = cal
-    rep.deadband = deadband_learning_metrics(cal_result, cal_sc, default_rig())
+    rep.deadband = {**deadband_learning_metrics(cal_result, cal_sc, default_rig()), "learned": learned_boundaries(cal)}
     rep.rows.append({"scenario": CALIBRATION, "controller": "apc", "figure": cal_sc.paper_figure,
                      "seed": cal_sc.seed, **scenario_metrics(cal_result, cal_sc)})
     rep.results[(CALIBRATION, "apc")] = cal_result
@@ -426,10 +453,10 @@ def run_extra_seeds(plan: list[tuple[str, str]], seeds: int, gains: Any = None,
         if failed >= 0:
             raise_divergence(setup, rec, failed)
         res, sc = result_from_record(setup, rec), setup.scenario
+        calibrations[k] = learned_calibration(setup)
         runs[k] = SeedRuns(k, [{"scenario": CALIBRATION, "controller": "apc", "figure": sc.paper_figure,
                                 "seed": sc.seed, **scenario_metrics(res, sc)}],
-                           deadband_learning_metrics(res, sc, rig))
-        calibrations[k] = learned_calibration(setup)
+                           {**deadband_learning_metrics(res, sc, rig), "learned": learned_boundaries(calibrations[k])})
         if progress:
             progress(f"{CALIBRATION} / apc, seed index {k}", setup.arrays.n_samples)
     variants = []
