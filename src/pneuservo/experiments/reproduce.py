@@ -195,7 +195,7 @@ def _claims_of_one_seed(rep: Any) -> list[Claim]:
                              "max |((n−1)/n)·d − true overlap| over both boundaries of both valves [V]",
                              worst, 0.1, worst <= 0.1, "Fig. 4"))
         off = max(abs(e) for e in paper_deadband_errors(db).values())
-        claims.append(_claim("deadband_paper", "The calibration learns the paper's deadband boundaries (Eq. 32)",
+        claims.append(_claim("deadband_paper", "The calibration learns the paper's own deadband boundaries",
                              "max |d − d(Eq. 32)| / d(Eq. 32) over d_n, d_p of both valves, learned calibration [%]",
                              off, 5.0, off <= 5.0, "Eq. 32"))
 
