@@ -40,7 +40,7 @@ floor, ``auto`` fits the *extended* structure, which also frees those fields
 solution with no new first guesses and a budget of ``extended_evaluations``, and keeps it only
 when its held-back cost is lower by :data:`STRUCTURE_MARGIN` or more (more fields always lower
 the fitted cost; the held-back data were never fitted). Before that fit the extended structure
-searches the lines' transport delay (:func:`delay_search`): the replay's cost is piecewise
+searches the lines' transport delay (:func:`~pneuservo.identify.delay.delay_search`): the replay's cost is piecewise
 constant in it (the loops delay by whole control periods), so there is no gradient to follow;
 the basic solution is replayed with each delay of 0, 1, 2 … periods up to
 :data:`DELAY_SEARCH_SPAN` (or until the held-back cost has not fallen for
@@ -66,9 +66,10 @@ import numpy as np
 
 from ..params import ParameterError
 from ..plant.rig_params import RigParams
+from .delay import DELAY_SEARCH_PATIENCE, DELAY_SEARCH_SPAN, delay_search
 from .fields import DELAY_FIELD, FitField, make_fields
 from .logs import MeasuredLog, describe_commands, valve_exercised
-from .problem import PENALTY, FitProblem, FitSettings, holdout_every
+from .problem import PENALTY, FitProblem, FitSettings, holdout_every, local_fit
 from .replay import READINGS
 
 __all__ = ["FitSettings", "FitProblem", "Identification", "identify", "holdout_every", "PENALTY", "STRUCTURES",
@@ -98,10 +99,8 @@ STRUCTURE_TRIGGER = 10.0
 #: fraction: six more fields always lower the fitted cost; on unfitted data a gain smaller than
 #: this is within what the choice of the held-back blocks changes
 STRUCTURE_MARGIN = 0.10
-#: the transport delays the extended structure tries: 0 … this, s (whole control periods)
-DELAY_SEARCH_SPAN = 0.010
-#: ... stopping once the held-back cost has not fallen for this many delays in a row
-DELAY_SEARCH_PATIENCE = 3
+
+
 @dataclass
 class Identification:
     """The outcome of :func:`identify`.
@@ -261,7 +260,7 @@ def identify(logs: list[MeasuredLog], start: RigParams | None = None, fit: tuple
     extension : sequence of str, optional
         Fields the extended structure adds (default: the
         :data:`~pneuservo.identify.fields.EXTENDED_FIELDS` not in ``fit``). The extended
-        structure also searches the lines' transport delay (:func:`delay_search`) unless
+        structure also searches the lines' transport delay (:func:`~pneuservo.identify.delay.delay_search`) unless
         ``held`` holds :data:`~pneuservo.identify.fields.DELAY_FIELD`.
     held : dict, optional
         Field → why it is held at its start (for the report; :attr:`FieldChoice.held`).
@@ -406,80 +405,6 @@ def _structure_summary(ident: Identification, chosen: bool, basic_names: tuple[s
     }
 
 
-def delay_search(pb: FitProblem, phi: np.ndarray, active: np.ndarray | None = None,
-                 settings: FitSettings | None = None) -> tuple[int, list[dict], np.ndarray]:
-    """The lines' transport delay, whole control periods, that replays ``pb``'s logs best from ``phi``.
-
-    Tries 0, 1, 2 … periods up to :data:`DELAY_SEARCH_SPAN` (at most
-    :data:`~pneuservo.plant.lines.MAX_LINE_DELAY_PERIODS`) at ``phi``, stopping once the
-    criterion has not fallen for :data:`DELAY_SEARCH_PATIENCE` delays in a row; the criterion is
-    the held-back cost (the fitted cost when nothing is held back). With ``settings``, the best
-    delay and its two neighbours are then each given a short local fit of the ``active`` fields
-    (``refine_evaluations``: at ``phi`` the fields have partly made up for a wrong delay, which
-    favours a delay near the one they were fitted with), and the search walks on to a neighbour
-    while one refits better (each refit from its neighbour's); the best refit is kept.
-
-    Returns the best delay, per delay tried ``{"periods", "delay" (s), "cost",
-    "held_back_cost"}`` (and ``"refitted_cost"``, ``"refitted_held_back_cost"`` for those
-    refitted), and the search coordinates to go on from (``phi``, or the best refit's).
-    """
-    from ..plant.lines import MAX_LINE_DELAY_PERIODS, whole_periods
-
-    period = pb.start.control_period
-    top = min(whole_periods(DELAY_SEARCH_SPAN, period), MAX_LINE_DELAY_PERIODS)
-    saved = pb.delay
-    rows: list[dict] = []
-    best, best_value, since = 0, math.inf, 0
-    try:
-        for d in range(top + 1):
-            pb.delay = d
-            fit, held = pb.fit_and_held_costs(phi)
-            rows.append({"periods": d, "delay": d * period, "cost": fit, "held_back_cost": held})
-            value = held if pb.n_held else fit
-            if value < best_value:
-                best, best_value, since = d, value, 0
-            else:
-                since += 1
-                if since >= DELAY_SEARCH_PATIENCE:
-                    break
-        start = phi
-        if settings is not None:
-            # refit the best and its neighbours; walk on while a neighbour refits better (each refit
-            # starts from the one it came from: the fields move with the delay)
-            active = np.ones(len(phi), dtype=bool) if active is None else active
-            tried = {row["periods"]: row for row in rows}
-            refits: dict[int, tuple[float, np.ndarray]] = {}
-
-            def refit(d: int, origin: np.ndarray) -> None:
-                if d in refits or not 0 <= d <= top:
-                    return
-                pb.delay = d
-                phi_d, _, _ = _local_fit(pb, origin, active, settings.refine_evaluations, settings)
-                fit, held = pb.fit_and_held_costs(phi_d)
-                row = tried.get(d)
-                if row is None:
-                    row = tried[d] = {"periods": d, "delay": d * period, "cost": math.nan, "held_back_cost": math.nan}
-                    rows.append(row)
-                row["refitted_cost"], row["refitted_held_back_cost"] = fit, held
-                refits[d] = (held if pb.n_held else fit, phi_d)
-
-            current = best
-            refit(current, phi)
-            while True:
-                for d in (current - 1, current + 1):
-                    refit(d, refits[current][1])
-                nearby = [d for d in (current - 1, current, current + 1) if d in refits]
-                step = min(nearby, key=lambda d: refits[d][0])
-                if step == current:
-                    break
-                current = step
-            best, start = current, refits[current][1]
-            rows.sort(key=lambda row: row["periods"])
-    finally:
-        pb.delay = saved
-    return best, rows, start
-
-
 def _fit_structure(logs: list[MeasuredLog], start: RigParams, fields: list, settings: FitSettings,
                    note: Callable[[str], None], phi0: np.ndarray | None, label: str = "",
                    delay: int | None = None) -> Identification:
@@ -566,7 +491,7 @@ def _search(pb: FitProblem, phi0: np.ndarray, active: np.ndarray, draw: np.ndarr
     note(f"{what}: first guesses: the start (cost {costs[0]:.4g}) and {len(candidates) - 1} Sobol points; "
          f"best cost {costs[order[0]]:.4g}")
     def local(start: np.ndarray, evaluations: int):
-        return _local_fit(pb, start, active, evaluations, settings)
+        return local_fit(pb, start, active, evaluations, settings)
 
     # refine the best first guesses briefly (until one comes near the noise floor), then fit from the best
     floor = pb.noise_floor()
@@ -593,24 +518,3 @@ def _search(pb: FitProblem, phi0: np.ndarray, active: np.ndarray, draw: np.ndarr
         phi, cost, res = phi2, cost2, res2
     note(f"{what}: final fit: cost {cost:.4g} after {evaluations} evaluations ({res.message})")
     return phi, cost, res
-
-
-def _local_fit(pb: FitProblem, start: np.ndarray, active: np.ndarray, evaluations: int, settings: FitSettings):
-    """``least_squares`` (trust-region reflective, bounds = the fields' ranges) of the ``active`` fields of
-    ``pb`` from ``start``, at most ``evaluations`` evaluations. Returns ``(phi, cost, result)``."""
-    from scipy.optimize import least_squares
-
-    lb = np.array([f.bounds[0] for f in pb.fields])
-    ub = np.array([f.bounds[1] for f in pb.fields])
-    idx = np.flatnonzero(active)
-
-    def expand(p):
-        q = start.copy()
-        q[idx] = p
-        return q
-
-    res = least_squares(lambda p: pb.residual_vectors([expand(p)])[0], np.clip(start[idx], lb[idx], ub[idx]),
-                        jac=lambda p: pb.jacobian(expand(p), active)[1], bounds=(lb[idx], ub[idx]),
-                        method="trf", x_scale="jac", max_nfev=evaluations, ftol=settings.ftol,
-                        xtol=settings.xtol, gtol=1e-10)
-    return expand(res.x), float(res.cost), res

@@ -18,7 +18,7 @@ from .fields import DEAD_VOLUME_FIELDS, FitField, apply_values, with_transport_d
 from .logs import MeasuredLog
 from .replay import LogReplay
 
-__all__ = ["FitSettings", "FitProblem", "holdout_every", "PENALTY"]
+__all__ = ["FitSettings", "FitProblem", "holdout_every", "local_fit", "PENALTY"]
 
 #: residual of every sample of a replay that diverged or of a candidate that is not a valid
 #: rig (a normalised residual; a replay that stays finite is below ≈ 1)
@@ -242,3 +242,24 @@ class FitProblem:
         r = self.residual_vectors(lanes)
         jac = (r[1:] - r[0]).T / np.asarray(steps)
         return r[0], jac
+
+
+def local_fit(pb: FitProblem, start: np.ndarray, active: np.ndarray, evaluations: int, settings: FitSettings):
+    """``least_squares`` (trust-region reflective, bounds = the fields' ranges) of the ``active`` fields of
+    ``pb`` from ``start``, at most ``evaluations`` evaluations. Returns ``(phi, cost, result)``."""
+    from scipy.optimize import least_squares
+
+    lb = np.array([f.bounds[0] for f in pb.fields])
+    ub = np.array([f.bounds[1] for f in pb.fields])
+    idx = np.flatnonzero(active)
+
+    def expand(p):
+        q = start.copy()
+        q[idx] = p
+        return q
+
+    res = least_squares(lambda p: pb.residual_vectors([expand(p)])[0], np.clip(start[idx], lb[idx], ub[idx]),
+                        jac=lambda p: pb.jacobian(expand(p), active)[1], bounds=(lb[idx], ub[idx]),
+                        method="trf", x_scale="jac", max_nfev=evaluations, ftol=settings.ftol,
+                        xtol=settings.xtol, gtol=1e-10)
+    return expand(res.x), float(res.cost), res
