@@ -58,6 +58,9 @@ def export_rig_command(
     scenario: Annotated[str, typer.Option(
         "--scenario", help="The run whose plant the FMU is: initial state, sensor-noise seed, loads (built-in name or "
                            "scenario TOML file; a catalogue scenario is moved to --rig).")] = "position_adaptive",
+    gains: Annotated[Optional[Path], typer.Option(
+        "--gains", help="Gains file of the controller the loop is closed with: the plant starts at its operating "
+                        "point, as a run does.")] = None,
     force: ForceOption = False,
 ) -> None:
     """pneuservo's simulated rig as an FMU: inputs u1, u2, f_ext; outputs the sensors' x, p1, p2 and the true state;
@@ -65,5 +68,5 @@ def export_rig_command(
     with user_errors():
         from ..fmi.export import export_rig
 
-        path = export_rig(out, rig=rig, scenario=scenario, overwrite=force)
+        path = export_rig(out, rig=rig, scenario=scenario, gains=gains, overwrite=force)
     _done(path, "simulated rig")

@@ -1,7 +1,7 @@
 """Packing a pneuservo slave into an FMU file with pythonfmu, and completing its modelDescription.
 
-pythonfmu (0.7) builds the FMU from a script whose class it instantiates once to write the
-``modelDescription.xml``; the script here is two lines, a subclass of pneuservo's slave
+pythonfmu (0.7) provides the FMU's binary (which runs the slave class in Python) and the slave's
+base class; the FMU's script is two lines, a subclass of pneuservo's slave
 (:class:`~.controller_slave.ControllerSlave`, :class:`~.rig_slave.RigSlave`), and the files the
 slave is built from go into ``resources/`` (:mod:`.bundle`). Two things pythonfmu leaves out
 are added to the description afterwards, so that it passes fmpy's validation and a tool shows
@@ -13,7 +13,6 @@ The file is written whole or not at all (:func:`pneuservo.files.write_bytes`).
 from __future__ import annotations
 
 import io
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -30,7 +29,14 @@ SI_BASE_UNITS: dict[str, dict[str, int]] = {
 }
 
 _SCRIPT = '''"""pneuservo {kind} FMU: the model is pneuservo's own ({module}); pneuservo must be installed."""
+import ctypes
+
 from {module} import {base}
+
+# pythonfmu 0.7's binary runs this script in its module's namespace at every fmi2Instantiate and then
+# releases a reference to that namespace it never took: take one each time the script runs, so that
+# the namespace outlives every instance (the second instance in a process would otherwise find it freed)
+ctypes.pythonapi.Py_IncRef(ctypes.py_object(globals()))
 
 
 class {name}({base}):
@@ -94,6 +100,11 @@ def build_fmu(kind: str, module: str, base: str, model_name: str, resources: lis
               units: dict[str, str], step: float, stop: float | None = None, overwrite: bool = False) -> Path:
     """Build the FMU of the slave class ``module:base`` with ``resources`` and write it to ``out``.
 
+    The archive is laid out as pythonfmu's builder lays it out (its binaries renamed after the
+    model, its Python files and ``slavemodule.txt`` in ``resources/``), but the description comes
+    from an instance of the slave class itself, built on ``resources`` in this process (no import of
+    the script by name, which would leave the script's folder on ``sys.path``).
+
     Parameters
     ----------
     kind : str
@@ -115,24 +126,28 @@ def build_fmu(kind: str, module: str, base: str, model_name: str, resources: lis
     overwrite : bool
         Replace an existing ``out``.
     """
+    import importlib
+
     from ..files import write_bytes
 
-    import_pythonfmu()
-    from pythonfmu import FmuBuilder
-
-    with tempfile.TemporaryDirectory(prefix="pneuservo_fmu_") as tmp:
-        folder = Path(tmp)
-        script = folder / f"{model_name}.py"
-        doc = f"pneuservo's {kind} (docs/fmi.md)"
-        script.write_text(_SCRIPT.format(kind=kind, module=module, base=base, name=model_name, doc=doc),
-                          encoding="utf-8")
-        built = FmuBuilder.build_FMU(script, dest=folder / f"{model_name}.fmu", project_files=[str(p) for p in resources],
-                                     needsExecutionTool="true", canHandleVariableCommunicationStepSize="false")
-        buffer = io.BytesIO()
-        with zipfile.ZipFile(built) as src, zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as dst:
-            for item in src.infolist():
-                data = src.read(item.filename)
-                if item.filename == "modelDescription.xml":
-                    data = _complete_description(data, units, step, stop)
-                dst.writestr(item.filename, data)
+    pythonfmu = import_pythonfmu()
+    package = Path(pythonfmu.__file__).parent
+    folder = Path(resources[0]).parent
+    slave = getattr(importlib.import_module(module), base)(instance_name="dummyInstance", resources=str(folder))
+    slave.modelName = model_name
+    xml = slave.to_xml({"needsExecutionTool": True, "canHandleVariableCommunicationStepSize": False})
+    description = _complete_description(ET.tostring(xml, encoding="UTF-8"), units, step, stop)
+    script = _SCRIPT.format(kind=kind, module=module, base=base, name=model_name, doc=f"pneuservo's {kind} (docs/fmi.md)")
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("modelDescription.xml", description)
+        z.writestr(f"resources/{model_name}.py", script)
+        z.writestr("resources/slavemodule.txt", model_name)
+        for path in resources:
+            z.write(path, f"resources/{Path(path).name}")
+        for path in sorted(package.glob("*.py")):  # the slave's Python side, as pythonfmu's builder embeds it
+            z.write(path, f"resources/pythonfmu/{path.name}")
+        for path in sorted((package / "resources" / "binaries").glob("*/*")):
+            if path.suffix in (".so", ".dll", ".dylib"):
+                z.write(path, f"binaries/{path.parent.name}/{model_name}{path.suffix}")
     return write_bytes(out, buffer.getvalue(), overwrite=overwrite)

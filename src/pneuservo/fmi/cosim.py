@@ -26,7 +26,8 @@ def _step_size(md: Any) -> float | None:
 
 
 def cosimulate(controller: str | os.PathLike, plant: str | os.PathLike, duration: float,
-               period: float | None = None, plant_outputs: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+               period: float | None = None, plant_outputs: tuple[str, ...] = (),
+               controller_outputs: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
     """Close the loop between the ``controller`` FMU and the ``plant`` FMU for ``duration`` s.
 
     Parameters
@@ -41,11 +42,13 @@ def cosimulate(controller: str | os.PathLike, plant: str | os.PathLike, duration
         The communication step, s; default the controller's default-experiment step.
     plant_outputs : tuple of str
         More plant outputs to record (``true.x``, ``valve.u1``, …), under their own names.
+    controller_outputs : tuple of str
+        More controller outputs to record (``valve1.d_n``, ``theta.m``, …), under their own names.
 
     Returns
     -------
     dict of ndarray
-        :data:`COSIM_SIGNALS` and ``plant_outputs``, one row per period (the values at ``t_k``;
+        :data:`COSIM_SIGNALS`, ``plant_outputs`` and ``controller_outputs``, one row per period (the values at ``t_k``;
         the commands those computed from them).
     """
     from ..rt.backends.fmu import FmuSlave, check_fmu
@@ -54,9 +57,10 @@ def cosimulate(controller: str | os.PathLike, plant: str | os.PathLike, duration
     md_p = check_fmu(plant, "plant FMU")
     T = float(period if period is not None else (_step_size(md_c) or _step_size(md_p)))
     n = int(round(duration / T))
-    c = FmuSlave(controller, ["x", "p1", "p2"], ["u1", "u2"], md_c)
+    c = FmuSlave(controller, ["x", "p1", "p2"], ["u1", "u2", *controller_outputs], md_c)
     p = FmuSlave(plant, ["u1", "u2"], ["x", "p1", "p2", *plant_outputs], md_p)
-    rec = np.empty((n, 6 + len(plant_outputs)))
+    n_p = len(plant_outputs)
+    rec = np.empty((n, 6 + n_p + len(controller_outputs)))
     try:
         c.start(0.0, n * T)
         p.start(0.0, n * T)
@@ -71,12 +75,14 @@ def cosimulate(controller: str | os.PathLike, plant: str | os.PathLike, duration
             t = k * T
             row = rec[k]
             row[0], row[1], row[2], row[3], row[4], row[5] = t, m[0], m[1], m[2], u[0], u[1]
-            for j in range(len(plant_outputs)):
+            for j in range(n_p):
                 row[6 + j] = m[3 + j]
+            for j in range(len(controller_outputs)):
+                row[6 + n_p + j] = u[2 + j]
             c.do_step(t, T)
             p.do_step(t, T)
     finally:
         c.close()
         p.close()
-    names = [*COSIM_SIGNALS, *plant_outputs]
+    names = [*COSIM_SIGNALS, *plant_outputs, *controller_outputs]
     return {name: rec[:, j].copy() for j, name in enumerate(names)}

@@ -25,14 +25,16 @@ RIG_MODEL = "PneuservoRig"
 
 
 def _scenario(scenario: Any, rig: Any, gains: Any) -> Any:
-    """``scenario`` (name, file or Scenario) as a run on ``rig`` with ``gains`` has it (``simulate --rig --gains``)."""
+    """``scenario`` (name, file or Scenario) as a run on ``rig`` with ``gains`` has it (``simulate --rig --gains``);
+    a gains file of another controller than the scenario's runs its own controller (as ``controller_from_files``)."""
     from ..sim.own_loop import scenario_on_rig
-    from ..sim.scenario import Scenario, builtin_scenario_names, resolve_scenario
+    from ..sim.scenario import ControllerKind, Scenario, builtin_scenario_names, resolve_scenario
 
-    if isinstance(scenario, Scenario):
-        return scenario_on_rig(scenario, rig, gains, move=False)
-    sc = resolve_scenario(str(scenario))
-    return scenario_on_rig(sc, rig, gains, move=str(scenario) in builtin_scenario_names())
+    sc = scenario if isinstance(scenario, Scenario) else resolve_scenario(str(scenario))
+    if gains is not None and gains.controller != sc.controller.value:  # the gains file says which controller
+        sc = sc.replace(controller=ControllerKind(gains.controller))
+    move = not isinstance(scenario, Scenario) and str(scenario) in builtin_scenario_names()
+    return scenario_on_rig(sc, rig, gains, move=move)
 
 
 def _load(rig: Any, gains: Any, calibration: Any) -> tuple[Any, Any, Any]:
@@ -107,7 +109,7 @@ def export_controller(out: str | os.PathLike, rig: Any = None, gains: Any = None
                          out, CONTROLLER_UNITS, period, sc.duration if reference is not None else None, overwrite)
 
 
-def export_rig(out: str | os.PathLike, rig: Any = None, scenario: Any = "position_adaptive",
+def export_rig(out: str | os.PathLike, rig: Any = None, scenario: Any = "position_adaptive", gains: Any = None,
                overwrite: bool = False) -> Path:
     """Write the rig FMU: pneuservo's simulated ``rig`` as ``scenario``'s run has it.
 
@@ -121,6 +123,9 @@ def export_rig(out: str | os.PathLike, rig: Any = None, scenario: Any = "positio
         The run whose plant the FMU is: its initial state (at rest at the reference's start,
         chambers pressurised as a run starts them), sensor-noise seed, loads and disturbances
         (a catalogue scenario is moved to the rig as ``simulate --rig`` moves it).
+    gains : path or GainsFile, optional
+        The gains file of the controller the loop is closed with: a run starts the plant at that
+        controller's operating point (its minimum chamber force ``f0``), so the FMU does too.
     overwrite : bool
         Replace an existing file.
     """
@@ -133,8 +138,8 @@ def export_rig(out: str | os.PathLike, rig: Any = None, scenario: Any = "positio
 
     import_pythonfmu()
     out = check_writable(out, overwrite)
-    base, _, _ = _load(rig, None, None)
-    sc = _scenario(scenario, base, None).replace(calibration=Calibration.NONE)
+    base, gains_file, _ = _load(rig, gains, None)
+    sc = _scenario(scenario, base, gains_file).replace(calibration=Calibration.NONE)
     check_scenario(sc, base)
     prepare_run(sc, None, base)  # what the FMU builds at instantiation: fails here, before the build
     period = build_rig(sc, base).control_period

@@ -220,7 +220,7 @@ class FmuSlave:
         self.path = str(path)
         self.md = model_description or fmpy.read_model_description(self.path, validate=False)
         self._by_name = {v.name: v for v in self.md.modelVariables}
-        self._dir = fmpy.extract(self.path)
+        self._dir = _extracted(self.path)
         self._slave_class = FMU2Slave
         self._in_vr = (fmi2ValueReference * len(inputs))(*[self.vr(n) for n in inputs])
         self._out_vr = (fmi2ValueReference * len(outputs))(*[self.vr(n) for n in outputs])
@@ -274,20 +274,36 @@ class FmuSlave:
         return self.fmu.getReal([self.vr(n) for n in names])
 
     def stop(self) -> None:
-        """Terminate and free the instance (if any)."""
+        """Terminate and free the instance (if any). The FMU's library stays loaded: a library that embeds
+        Python (pythonfmu's) leaves objects behind that the garbage collector still reaches."""
         fmu, self.fmu = self.fmu, None
         if fmu is not None:
             try:
                 fmu.terminate()
             finally:
-                fmu.freeInstance()
+                fmu.fmi2FreeInstance(fmu.component)
 
     def close(self) -> None:
-        """:meth:`stop`, then remove the extracted files."""
-        try:
-            self.stop()
-        finally:
-            shutil.rmtree(self._dir, ignore_errors=True)
+        """:meth:`stop` (the extracted files stay for the next instance, removed at exit)."""
+        self.stop()
+
+
+# extracted FMUs by (path, size, mtime): one folder (and one loaded library) per FMU file in a process
+_EXTRACTED: dict[tuple[str, int, int], str] = {}
+
+
+def _extracted(path: str) -> str:
+    import atexit
+
+    import fmpy
+
+    st = os.stat(path)
+    key = (os.path.realpath(path), st.st_size, st.st_mtime_ns)
+    if key not in _EXTRACTED:
+        folder = fmpy.extract(path)
+        atexit.register(shutil.rmtree, folder, True)
+        _EXTRACTED[key] = folder
+    return _EXTRACTED[key]
 
 
 def _describe_error(exc: BaseException) -> str:
