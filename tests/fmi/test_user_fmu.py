@@ -1,0 +1,100 @@
+"""A plant FMU not written by pneuservo (tests/fmi/cylinder_plant.py, built with pythonfmu) behind the runtime's fmu
+backend: run --io, tune --io and a clamped-rod programme; and pneuservo's own rig FMU there equals simulate."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fmpy", reason="the FMI tests need fmpy (pip install 'pneuservo[fmi]')")
+pytest.importorskip("pythonfmu", reason="the FMI tests need pythonfmu (pip install 'pneuservo[fmi]')")
+
+from cli_runner import run_cli  # noqa: E402
+from pneuservo.sim.result import load_result  # noqa: E402
+
+from .helpers import CYLINDER_MAP, build_cylinder_fmu, one_line, write_io, write_scenario  # noqa: E402
+
+SHORT = ["--set", "duration=0.6", "--set", "metrics_start=0.3"]
+
+
+@pytest.fixture(scope="module")
+def plant(tmp_path_factory):
+    """The test plant's FMU, an io file mapping its variables (mm, kPa), and a calibration of the paper's rig."""
+    from pneuservo.control import save_calibration
+    from pneuservo.sim.run import learn_deadband
+
+    folder = tmp_path_factory.mktemp("user_fmu")
+    fmu = build_cylinder_fmu(folder / "build")
+    io = write_io(folder, fmu)
+    cal, _ = learn_deadband()
+    return folder, fmu, io, save_calibration(cal, folder / "deadband.toml")
+
+
+def test_run_io_drives_a_plant_fmu_in_its_own_units(plant, tmp_path):
+    folder, fmu, io, cal = plant
+    res = run_cli(["run", "position_adaptive", "--io", io, "--calibration", cal, "--out", tmp_path, "--no-status",
+                   *SHORT])
+    assert res.exit_code == 0, res.output
+    assert "position_adaptive on fmu: 600 samples" in res.stdout and "RMS error" in res.stdout
+    log = load_result(tmp_path / "position_adaptive.parquet")
+    x = np.asarray(log["x_meas"])
+    # the FMU reports millimetres: in metres the rod stays inside the 50.8 mm stroke and tracks the 1 Hz sine
+    assert 0.0 < x.min() and x.max() < 0.0508 and np.ptp(x) > 5e-3
+    p1 = np.asarray(log["p1_meas"])
+    assert 1.0e5 < p1.min() and p1.max() < 6.3e5  # kPa read as Pa absolute
+    summary = json.loads((tmp_path / "position_adaptive_summary.json").read_text())
+    assert summary["backend"] == "fmu" and summary["completed"]
+
+
+def test_tune_io_runs_its_trials_on_the_plant_fmu(plant, tmp_path):
+    from pneuservo.control import load_gains
+    from pneuservo.sim.scenario import builtin_scenario
+
+    folder, fmu, io, cal = plant
+    short = builtin_scenario("position_adaptive").replace(name="short_sine", duration=0.6, metrics_start=0.3)
+    scenario = write_scenario(tmp_path / "short.toml", short)
+    res = run_cli(["tune", "--io", io, "--calibration", cal, "--scenario", scenario, "--trials", "2", "--rest", "0",
+                   "--out", tmp_path / "tune"])
+    assert res.exit_code == 0, res.output
+    load_gains(tmp_path / "tune" / "gains.toml")
+    assert "best cost 10 " not in res.output  # the trials ran on the plant and were judged, not failed
+    summary = json.loads((tmp_path / "tune" / "tune_summary.json").read_text())
+    assert summary
+
+
+def test_a_clamped_programme_clamps_the_fmus_rod_and_calibrate_needs_a_clamp(plant, tmp_path):
+    from pneuservo.sim.programme import Programme, Segment
+
+    folder, fmu, io, cal = plant
+    prog = Programme("clamped_steps", "steps", True, (Segment("hold", 0.2, u1=6.0, u2=4.0),)).save(
+        tmp_path / "clamped_steps.toml")
+    res = run_cli(["run", prog, "--io", io, "--out", tmp_path / "prog", "--no-status"])
+    assert res.exit_code == 0, res.output
+    x = np.asarray(load_result(tmp_path / "prog" / "clamped_steps.parquet")["x_meas"])
+    assert np.ptp(x) < 1e-9  # the FMU's clamp parameter held the rod
+    no_clamp = write_io(folder, fmu, CYLINDER_MAP.replace('clamp = "clamped"\n', ""), name="io_free.toml")
+    res = run_cli(["calibrate", "--io", no_clamp, "--out", tmp_path / "cal.toml"])
+    assert res.exit_code == 2 and "names no clamp variable" in one_line(res.stderr)
+    assert not (tmp_path / "cal.toml").exists()
+
+
+def test_pneuservos_rig_fmu_behind_the_fmu_backend_equals_simulate(tmp_path):
+    """The exported rig FMU as the plant of run --io (the runtime's own controller) gives the simulator's run."""
+    from pneuservo.fmi.export import export_rig
+    from pneuservo.sim.run import run_scenario
+    from pneuservo.sim.scenario import Calibration, builtin_scenario
+
+    sc = builtin_scenario("position_adaptive").replace(duration=0.6, metrics_start=0.3, calibration=Calibration.NONE)
+    scenario = write_scenario(tmp_path / "short.toml", sc)
+    fmu = export_rig(tmp_path / "rig.fmu", scenario=sc)
+    io = write_io(tmp_path, fmu, map_text=None)  # its variables carry pneuservo's names and SI units
+    res = run_cli(["run", scenario, "--io", io, "--out", tmp_path / "run", "--no-status"])
+    assert res.exit_code == 0, res.output
+    got = load_result(tmp_path / "run" / f"{sc.name}.parquet")
+    want = run_scenario(sc)
+    # every measurement to the last bit (the runtime's u1, u2 columns are the commands written: the FMU's DAC is
+    # inside it, the simulator's record has the converted volts)
+    for name in ("x_meas", "p1_meas", "p2_meas"):
+        np.testing.assert_array_equal(np.asarray(got[name]), np.asarray(want[name]), err_msg=name)
