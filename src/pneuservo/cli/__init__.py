@@ -53,6 +53,7 @@ def _root(
 
 from . import bench as _bench  # noqa: E402,F401 - registers its commands on app
 from . import experiments as _experiments  # noqa: E402,F401
+from . import fmu as _fmu  # noqa: E402,F401
 from . import hil as _hil  # noqa: E402,F401
 from . import identify as _identify  # noqa: E402,F401
 from . import plant as _plant  # noqa: E402,F401
