@@ -33,3 +33,66 @@ def test_the_rule_sees_an_import_inside_a_function(tmp_path):
     source = tmp_path / "m.py"
     source.write_text("def f():\n    import typer\n    from click import echo\n")
     assert [m for _, m in _imports(source)] == ["typer", "click"]
+
+
+#: private names still imported across packages, each to be given a public name where it is defined (the
+#: controllers share these kernels with the plant; the FMU export reuses own_loop's file readers)
+KNOWN_PRIVATE_IMPORTS = {
+    ("control/apc_kernel.py", "pneuservo.plant.cylinder", "_chamber_volumes"),
+    ("control/apc_kernel.py", "pneuservo.plant.cylinder", "_net_force"),
+    ("control/baselines/smc.py", "pneuservo.plant.cylinder", "_atmospheric_force"),
+    ("control/baselines/smc.py", "pneuservo.plant.cylinder", "_chamber_volumes"),
+    ("control/baselines/smc.py", "pneuservo.plant.cylinder", "_net_force"),
+    ("control/deadband.py", "pneuservo.plant.flow", "_flow_function"),
+    ("fmi/export.py", "pneuservo.sim.own_loop", "_calibration"),
+    ("fmi/export.py", "pneuservo.sim.own_loop", "_gains"),
+    ("fmi/export.py", "pneuservo.sim.own_loop", "_rig"),
+}
+
+
+def _private_imports(root: Path) -> set[tuple[str, str, str]]:
+    """``(file, module, name)`` of every ``from module import _name`` in the package at ``root`` (pneuservo's
+    layout) whose module is in another package than the file's. A package is the first part below pneuservo
+    (the root modules, such as params and _jit, are one more); a private module (``from .. import _jit``) is
+    not a private name."""
+
+    def package(module: list[str]) -> str:
+        return module[1] if len(module) > 1 and (root / module[1]).is_dir() else ""
+
+    found = set()
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root)
+        here = ["pneuservo", *rel.with_suffix("").parts]
+        home = here[:-1]  # the package a relative import starts from (an __init__'s too)
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            if node.level:
+                target = home[: len(home) - node.level + 1] + (node.module.split(".") if node.module else [])
+            else:
+                target = (node.module or "").split(".")
+            if target[0] != "pneuservo" or package(target) == package(here):
+                continue
+            folder = root.joinpath(*target[1:])
+            for alias in node.names:
+                is_module = (folder / f"{alias.name}.py").exists() or (folder / alias.name).is_dir()
+                if alias.name.startswith("_") and not alias.name.startswith("__") and not is_module:
+                    found.add((rel.as_posix(), ".".join(target), alias.name))
+    return found
+
+
+def test_no_private_name_is_imported_across_packages():
+    """A package uses another's public names only (the runtime's simulated rig takes sim.closed_loop's read_sensors
+    and apply_command); the known exceptions are listed above, and no other may appear."""
+    assert _private_imports(ROOT) - KNOWN_PRIVATE_IMPORTS == set()
+
+
+def test_the_private_import_rule_finds_one(tmp_path):
+    (tmp_path / "sim").mkdir()
+    (tmp_path / "rt").mkdir()
+    (tmp_path / "sim" / "loop.py").write_text("def _step():\n    pass\n")
+    (tmp_path / "rt" / "plant.py").write_text("from ..sim.loop import _step, public\nfrom . import _own\n")
+    (tmp_path / "sim" / "block.py").write_text("from .loop import _step\n")  # the same package: allowed
+    (tmp_path / "params.py").write_text("from .sim.loop import _step\n")  # a root module: another package
+    assert _private_imports(tmp_path) == {("rt/plant.py", "pneuservo.sim.loop", "_step"),
+                                          ("params.py", "pneuservo.sim.loop", "_step")}

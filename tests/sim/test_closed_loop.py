@@ -137,7 +137,7 @@ from pneuservo.plant.rig import rig_advance_sample
 from pneuservo.sim import closed_loop as cl
 from pneuservo.sim.run import run_scenario
 from pneuservo.sim.scenario import Calibration, builtin_scenario
-kernels = (rig_advance_sample, cl._sample, cl._command, cl._record_controller, cl.state_is_finite)
+kernels = (rig_advance_sample, cl.read_sensors, cl.apply_command, cl._record_controller, cl.state_is_finite)
 cl._compile_plant_side(glue=False)  # what the helper compiles ...
 cl._compile_loop_glue()  # ... and what the run compiles itself meanwhile
 before = [set(k.signatures) for k in kernels]

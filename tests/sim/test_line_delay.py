@@ -11,7 +11,7 @@ from pneuservo.plant import Rig, default_rig
 from pneuservo.plant.lines import LineParams
 from pneuservo.plant.sensors import dac_quantise
 from pneuservo.sim.block import run_block
-from pneuservo.sim.closed_loop import N_COL, RecordColumn, _command, command_memory, run_kernel_loop
+from pneuservo.sim.closed_loop import N_COL, RecordColumn, apply_command, command_memory, run_kernel_loop
 from pneuservo.sim.disturbances import N_DIST, DistColumn
 from pneuservo.sim.open_loop import simulate_open_loop
 from pneuservo.sim.run import prepare_run, run_scenario, run_setup
@@ -48,8 +48,8 @@ def test_command_history_delays_the_chambers_by_computation_plus_line_delay(dela
     dac = np.array([dac_quantise(u, rig.sp) for u in commands])
     c = int(delay)
     for k in range(n):
-        _command(k, x, np.array([commands[k], 10.0 - commands[k]]), u_hist, delay, line_delay, lag, 0.0, 0.0, p,
-                 rig.sp, dist, drift_idx, p[drift_idx], inp, rec, meas)
+        apply_command(k, x, np.array([commands[k], 10.0 - commands[k]]), u_hist, delay, line_delay, lag, 0.0, 0.0, p,
+                      rig.sp, dist, drift_idx, p[drift_idx], inp, rec, meas)
         j = k - c - line_delay
         assert inp[RigInput.U1] == (dac[j] if j >= 0 else 5.0)
         assert inp[RigInput.U2] == (dac_quantise(10.0 - commands[j], rig.sp) if j >= 0 else 5.0)

@@ -3,11 +3,12 @@
 It runs the very pieces of ``sim/closed_loop.py``'s loop in the same order, so a run through
 the runtime reproduces :func:`pneuservo.sim.run.run_scenario` bit for bit:
 
-1. ``_sample``: the sensors at sample k (anti-alias filter state, noise row k, 12-bit ADC),
-   ``meas[T] = k·T``;
+1. :func:`~pneuservo.sim.closed_loop.read_sensors`: the sensors at sample k (anti-alias filter
+   state, noise row k, 12-bit ADC), ``meas[T] = k·T``;
 2. (the controller, elsewhere);
-3. ``_command``: 12-bit DAC, the optional one-sample computation delay, the lines'
-   transport delay, the regulator's droop, the scenario's disturbance inputs and valve wear;
+3. :func:`~pneuservo.sim.closed_loop.apply_command`: 12-bit DAC, the optional one-sample
+   computation delay, the lines' transport delay, the regulator's droop, the scenario's
+   disturbance inputs and valve wear;
 4. ``rig_advance_sample``: the plant's RK4 substeps with the anti-alias filters.
 
 The tables (noise, disturbances) come from the :class:`~pneuservo.sim.run.RunSetup` that
@@ -25,7 +26,7 @@ import numpy as np
 from ..constants import SAFE_COMMAND
 from ..layouts import N_INPUT, N_MEAS, Meas, RigInput, RigState
 from ..plant import rig_advance_sample
-from ..sim.closed_loop import N_COL, RecordColumn, _command, _sample, command_memory, state_is_finite
+from ..sim.closed_loop import N_COL, RecordColumn, apply_command, command_memory, read_sensors, state_is_finite
 from .io import N_TRUTH
 
 __all__ = ["SimPlant", "PlantDiverged"]
@@ -75,10 +76,10 @@ class SimPlant:
         a = self.arrays
         x, sstate, plant_p = a.x.copy(), a.sstate.copy(), a.plant_p.copy()
         meas, inp = np.empty(N_MEAS), np.empty(N_INPUT)
-        _sample(0, a.period, sstate, a.sensor_p, self._noise_tail, meas)
-        _command(0, x, self._cmd.copy(), self._u_hist.copy(), bool(a.delay), int(a.line_delay), self._supply_lag.copy(),
-                 float(a.droop), float(a.droop_decay), plant_p, a.sensor_p, self._dist_tail, a.drift_idx, a.drift_base,
-                 inp, self._rec_tail, meas)
+        read_sensors(0, a.period, sstate, a.sensor_p, self._noise_tail, meas)
+        apply_command(0, x, self._cmd.copy(), self._u_hist.copy(), bool(a.delay), int(a.line_delay), self._supply_lag.copy(),
+                      float(a.droop), float(a.droop_decay), plant_p, a.sensor_p, self._dist_tail, a.drift_idx, a.drift_base,
+                      inp, self._rec_tail, meas)
         rig_advance_sample(0.0, x, inp, plant_p, a.sensor_p, a.h, a.n_sub, sstate)
         state_is_finite(x)
 
@@ -93,9 +94,9 @@ class SimPlant:
         a = self.arrays
         k = self.k
         if k < self.n:
-            _sample(k, a.period, a.sstate, a.sensor_p, a.noise, self.meas)
+            read_sensors(k, a.period, a.sstate, a.sensor_p, a.noise, self.meas)
         else:
-            _sample(0, a.period, a.sstate, a.sensor_p, self._noise_tail, self.meas)
+            read_sensors(0, a.period, a.sstate, a.sensor_p, self._noise_tail, self.meas)
             self.meas[Meas.T] = k * a.period
         x, tr = a.x, self.truth
         for j, s in enumerate(_TRUTH_STATE):
@@ -121,13 +122,13 @@ class SimPlant:
         cmd[1] = u2
         inp = self._inp
         if k < self.n:
-            _command(k, a.x, cmd, self._u_hist, bool(a.delay), int(a.line_delay), self._supply_lag, float(a.droop),
-                     float(a.droop_decay), a.plant_p, a.sensor_p, a.dist, a.drift_idx, a.drift_base, inp, self._rec,
-                     self.meas)
+            apply_command(k, a.x, cmd, self._u_hist, bool(a.delay), int(a.line_delay), self._supply_lag, float(a.droop),
+                          float(a.droop_decay), a.plant_p, a.sensor_p, a.dist, a.drift_idx, a.drift_base, inp, self._rec,
+                          self.meas)
         else:
-            _command(0, a.x, cmd, self._u_hist, bool(a.delay), int(a.line_delay), self._supply_lag, float(a.droop),
-                     float(a.droop_decay), a.plant_p, a.sensor_p, self._dist_tail, a.drift_idx, a.drift_base, inp,
-                     self._rec_tail, self.meas)
+            apply_command(0, a.x, cmd, self._u_hist, bool(a.delay), int(a.line_delay), self._supply_lag, float(a.droop),
+                          float(a.droop_decay), a.plant_p, a.sensor_p, self._dist_tail, a.drift_idx, a.drift_base, inp,
+                          self._rec_tail, self.meas)
         rig_advance_sample(k * a.period, a.x, inp, a.plant_p, a.sensor_p, a.h, a.n_sub, a.sstate)
         self.k = k + 1
         last = self.last_inputs

@@ -45,7 +45,7 @@ from ..plant.block import (
 from ..plant.rig_params import N_PARAM
 from ..plant.sensors import SensorParam, SensorState
 from ..plant.valve import INV_SPAN_OFFSET
-from .closed_loop import N_COL, _command, _record_controller, _sample, command_memory, run_kernel_loop
+from .closed_loop import N_COL, _record_controller, apply_command, command_memory, read_sensors, run_kernel_loop
 from .disturbances import DistColumn
 
 __all__ = ["block_key", "run_block", "run_setups", "kernels_compiled"]
@@ -53,7 +53,7 @@ __all__ = ["block_key", "run_block", "run_setups", "kernels_compiled"]
 
 @kernel
 def _lane_to_block(W, j, inp, plant_p, drift_idx):
-    """Write lane j's inputs and the parameters :func:`_command` may change (the valve
+    """Write lane j's inputs and the parameters :func:`.closed_loop.apply_command` may change (the valve
     overlaps under wear, with their derived 1/span) into the block."""
     for i in range(N_INPUT):
         W[(ROW_INPUT + i) * LANES + j] = inp[i]
@@ -123,11 +123,11 @@ def _block_apc(n, n_active, period, W, plant_p, sensor_p, sstate, cstate, cparam
     for k in range(n):
         for j in range(n_active):
             _lane_state(W, j, x)
-            _sample(k, period, sstate[j], sensor_p[j], noise[j], meas)
+            read_sensors(k, period, sstate[j], sensor_p[j], noise[j], meas)
             apc_step(cstate[j], cparams[j], meas, ref[ref_lane[j], k], out)
             _record_controller(k, cstate[j], rec_state_idx, rec[j])
-            _command(k, x, out, u_hist[j], delay, line_delay[j], supply_lag[j], droop[j], droop_decay[j], plant_p[j],
-                     sensor_p[j], dist[dist_lane[j]], drift_idx[j], drift_base[j], inp, rec[j], meas)
+            apply_command(k, x, out, u_hist[j], delay, line_delay[j], supply_lag[j], droop[j], droop_decay[j], plant_p[j],
+                          sensor_p[j], dist[dist_lane[j]], drift_idx[j], drift_base[j], inp, rec[j], meas)
             _lane_to_block(W, j, inp, plant_p[j], drift_idx[j])
         _advance_block(W, n_active, sstate, h, n_sub)
         _check_lanes(W, k, n_active, diverged)
@@ -141,11 +141,11 @@ def _block_pid(n, n_active, period, W, plant_p, sensor_p, sstate, cstate, cparam
     for k in range(n):
         for j in range(n_active):
             _lane_state(W, j, x)
-            _sample(k, period, sstate[j], sensor_p[j], noise[j], meas)
+            read_sensors(k, period, sstate[j], sensor_p[j], noise[j], meas)
             pid_step(cstate[j], cparams[j], meas, ref[ref_lane[j], k], out)
             _record_controller(k, cstate[j], rec_state_idx, rec[j])
-            _command(k, x, out, u_hist[j], delay, line_delay[j], supply_lag[j], droop[j], droop_decay[j], plant_p[j],
-                     sensor_p[j], dist[dist_lane[j]], drift_idx[j], drift_base[j], inp, rec[j], meas)
+            apply_command(k, x, out, u_hist[j], delay, line_delay[j], supply_lag[j], droop[j], droop_decay[j], plant_p[j],
+                          sensor_p[j], dist[dist_lane[j]], drift_idx[j], drift_base[j], inp, rec[j], meas)
             _lane_to_block(W, j, inp, plant_p[j], drift_idx[j])
         _advance_block(W, n_active, sstate, h, n_sub)
         _check_lanes(W, k, n_active, diverged)
@@ -159,11 +159,11 @@ def _block_smc(n, n_active, period, W, plant_p, sensor_p, sstate, cstate, cparam
     for k in range(n):
         for j in range(n_active):
             _lane_state(W, j, x)
-            _sample(k, period, sstate[j], sensor_p[j], noise[j], meas)
+            read_sensors(k, period, sstate[j], sensor_p[j], noise[j], meas)
             smc_step(cstate[j], cparams[j], meas, ref[ref_lane[j], k], out)
             _record_controller(k, cstate[j], rec_state_idx, rec[j])
-            _command(k, x, out, u_hist[j], delay, line_delay[j], supply_lag[j], droop[j], droop_decay[j], plant_p[j],
-                     sensor_p[j], dist[dist_lane[j]], drift_idx[j], drift_base[j], inp, rec[j], meas)
+            apply_command(k, x, out, u_hist[j], delay, line_delay[j], supply_lag[j], droop[j], droop_decay[j], plant_p[j],
+                          sensor_p[j], dist[dist_lane[j]], drift_idx[j], drift_base[j], inp, rec[j], meas)
             _lane_to_block(W, j, inp, plant_p[j], drift_idx[j])
         _advance_block(W, n_active, sstate, h, n_sub)
         _check_lanes(W, k, n_active, diverged)

@@ -48,7 +48,8 @@ from ..plant.valve import set_overlap
 from .disturbances import DistColumn
 
 __all__ = ["KernelController", "RecordColumn", "N_COL", "PLANT_COLUMNS", "LoopArrays", "run_kernel_loop",
-           "run_python_controller", "state_is_finite", "kernels_compiled", "command_memory"]
+           "run_python_controller", "state_is_finite", "kernels_compiled", "command_memory", "read_sensors",
+           "apply_command"]
 
 
 class KernelController(IntEnum):
@@ -88,15 +89,17 @@ PLANT_COLUMNS: tuple[tuple[str, str], ...] = (
 
 
 @kernel
-def _sample(k, period, sstate, sensor_p, noise, meas):
-    """Step 1: the sensors' reading at sample k (after anti-alias filter, noise, ADC)."""
+def read_sensors(k, period, sstate, sensor_p, noise, meas):
+    """Step 1: the sensors' reading at sample k (after anti-alias filter, noise row ``noise[k]``, ADC) into
+    ``meas`` (m, Pa; ``meas[Meas.T]`` = k·period, s). One of the plant steps the runtime's simulated rig
+    (:class:`pneuservo.rt.simplant.SimPlant`) takes too."""
     sensors_sample(sstate, sensor_p, noise[k], meas)
     meas[Meas.T] = k * period
 
 
 @kernel
-def _command(k, x, u_cmd, u_hist, delay, line_delay, supply_lag, droop, droop_decay, plant_p, sensor_p, dist,
-             drift_idx, drift_base, inp, rec, meas):
+def apply_command(k, x, u_cmd, u_hist, delay, line_delay, supply_lag, droop, droop_decay, plant_p, sensor_p, dist,
+                  drift_idx, drift_base, inp, rec, meas):
     """Step 3: DAC, latency (computation delay ``delay`` of 0 or 1 period, then the lines'
     ``line_delay`` periods), supply droop, disturbances and valve wear into ``inp`` and
     ``plant_p``; record sample k (state ``x`` before the period).
@@ -186,11 +189,11 @@ def _loop_apc(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cpa
               rec_state_idx, rec, meas, out, inp):
     """Samples ``k_start`` … ``k_stop - 1`` with the paper's controller, all state in place."""
     for k in range(k_start, k_stop):
-        _sample(k, period, sstate, sensor_p, noise, meas)
+        read_sensors(k, period, sstate, sensor_p, noise, meas)
         apc_step(cstate, cparams, meas, ref[k], out)
         _record_controller(k, cstate, rec_state_idx, rec)
-        _command(k, x, out, u_hist, delay, line_delay, supply_lag, droop, droop_decay, plant_p, sensor_p, dist,
-                 drift_idx, drift_base, inp, rec, meas)
+        apply_command(k, x, out, u_hist, delay, line_delay, supply_lag, droop, droop_decay, plant_p, sensor_p, dist,
+                      drift_idx, drift_base, inp, rec, meas)
         rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, sstate)
         if not state_is_finite(x):
             return k + 1
@@ -203,11 +206,11 @@ def _loop_pid(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cpa
               rec_state_idx, rec, meas, out, inp):
     """As :func:`_loop_apc` with the PID baselines (with or without the deadband inverse)."""
     for k in range(k_start, k_stop):
-        _sample(k, period, sstate, sensor_p, noise, meas)
+        read_sensors(k, period, sstate, sensor_p, noise, meas)
         pid_step(cstate, cparams, meas, ref[k], out)
         _record_controller(k, cstate, rec_state_idx, rec)
-        _command(k, x, out, u_hist, delay, line_delay, supply_lag, droop, droop_decay, plant_p, sensor_p, dist,
-                 drift_idx, drift_base, inp, rec, meas)
+        apply_command(k, x, out, u_hist, delay, line_delay, supply_lag, droop, droop_decay, plant_p, sensor_p, dist,
+                      drift_idx, drift_base, inp, rec, meas)
         rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, sstate)
         if not state_is_finite(x):
             return k + 1
@@ -220,11 +223,11 @@ def _loop_smc(k_start, k_stop, period, x, plant_p, sensor_p, sstate, cstate, cpa
               rec_state_idx, rec, meas, out, inp):
     """As :func:`_loop_apc` with the sliding-mode baseline."""
     for k in range(k_start, k_stop):
-        _sample(k, period, sstate, sensor_p, noise, meas)
+        read_sensors(k, period, sstate, sensor_p, noise, meas)
         smc_step(cstate, cparams, meas, ref[k], out)
         _record_controller(k, cstate, rec_state_idx, rec)
-        _command(k, x, out, u_hist, delay, line_delay, supply_lag, droop, droop_decay, plant_p, sensor_p, dist,
-                 drift_idx, drift_base, inp, rec, meas)
+        apply_command(k, x, out, u_hist, delay, line_delay, supply_lag, droop, droop_decay, plant_p, sensor_p, dist,
+                      drift_idx, drift_base, inp, rec, meas)
         rig_advance_sample(k * period, x, inp, plant_p, sensor_p, h, n_sub, sstate)
         if not state_is_finite(x):
             return k + 1
@@ -267,7 +270,7 @@ class LoopArrays:
 def command_memory(delay: bool, line_delay: int) -> tuple[np.ndarray, np.ndarray]:
     """A run's fresh command history (float64[max(1, delay + line_delay), 2], the safe command
     5 V: the valves centred before the run) and regulator droop (float64[1], 0 Pa) for
-    :func:`_command`.
+    :func:`apply_command`.
 
     Raises
     ------
@@ -332,11 +335,11 @@ def run_python_controller(arrays: LoopArrays, controller: Any,
     inp = np.empty(N_INPUT)
     u_hist, supply_lag = command_memory(arrays.delay, arrays.line_delay)
     for k in range(n):
-        _sample(k, arrays.period, arrays.sstate, arrays.sensor_p, arrays.noise, meas)
+        read_sensors(k, arrays.period, arrays.sstate, arrays.sensor_p, arrays.noise, meas)
         controller.step_array(meas, arrays.ref[k], out)
-        _command(k, arrays.x, out, u_hist, bool(arrays.delay), int(arrays.line_delay), supply_lag,
-                 float(arrays.droop), float(arrays.droop_decay), arrays.plant_p, arrays.sensor_p, arrays.dist,
-                 arrays.drift_idx, arrays.drift_base, inp, rec, meas)
+        apply_command(k, arrays.x, out, u_hist, bool(arrays.delay), int(arrays.line_delay), supply_lag,
+                      float(arrays.droop), float(arrays.droop_decay), arrays.plant_p, arrays.sensor_p, arrays.dist,
+                      arrays.drift_idx, arrays.drift_base, inp, rec, meas)
         rig_advance_sample(k * arrays.period, arrays.x, inp, arrays.plant_p, arrays.sensor_p, arrays.h,
                            arrays.n_sub, arrays.sstate)
         if not state_is_finite(arrays.x):
@@ -454,7 +457,7 @@ def _compile_plant_side(glue: bool = True) -> None:
     sensors_init(x, rig.sp, 0.0, sstate)
     rig_advance_sample(0.0, x, inp, p, rig.sp, rig.h, rig.n_sub, sstate)
     meas = np.empty(N_MEAS)
-    _sample(0, 1e-3, sstate, rig.sp, np.zeros((2, 3)), meas)
+    read_sensors(0, 1e-3, sstate, rig.sp, np.zeros((2, 3)), meas)
     if glue:
         _compile_loop_glue()
 
@@ -471,7 +474,7 @@ def _compile_loop_glue() -> None:
     rec = np.zeros((2, N_COL + 1))
     drift_idx = np.zeros((2, 2), dtype=np.int64)
     u_hist, supply_lag = command_memory(False, 0)
-    _command(0, x, np.full(2, 5.0), u_hist, False, 0, supply_lag, 0.0, 0.0, p, rig.sp, np.zeros((2, N_DIST)),
-             drift_idx, p[drift_idx], inp, rec, meas)
+    apply_command(0, x, np.full(2, 5.0), u_hist, False, 0, supply_lag, 0.0, 0.0, p, rig.sp, np.zeros((2, N_DIST)),
+                  drift_idx, p[drift_idx], inp, rec, meas)
     _record_controller(0, np.zeros(4), np.zeros(1, dtype=np.int64), rec)
     state_is_finite(x)
