@@ -68,6 +68,16 @@ def test_controller_fmu_around_rig_fmu_equals_simulate_bit_for_bit(calibrated):
     assert_same_run(got, want, learned=True)
     # the learned deadband stayed frozen at the calibration's (d_n, d_p), b0 and Θ adapted
     assert got["valve1.d_n"][-1] == got["valve1.d_n"][0] and got["theta.m"][-1] != got["theta.m"][0]
+    # a Jacobi master (every output read before any input is set) applies each command one period late, as the
+    # simulator's computation_delay; not to the bit: the first period's held 5 V goes through the rig FMU's DAC
+    # (5.0012 V) where the simulator's command history starts at exactly 5 V, and the loop carries that on
+    # (measured: the positions stay within 2 ADC steps over 1.5 s; 4 are allowed)
+    late = cosimulate(apc, rig, DURATION, order="jacobi", plant_outputs=("valve.u1",))
+    delayed = run_scenario(sc.replace(computation_delay=True), calibration=cal)
+    assert late["valve.u1"][1] != delayed["u1"][0] == 5.0
+    lsb = 0.0508 / 4096
+    assert np.max(np.abs(late["x_meas"] - np.asarray(delayed["x_meas"]))) <= 4 * lsb
+    assert not np.array_equal(late["x_meas"], got["x_meas"])
     # an existing FMU is kept without --force, in one line
     res = run_cli(["fmu", "export", "rig", "--scenario", scenario, "--out", rig])
     assert res.exit_code == 2 and "already exists" in one_line(res.stderr)

@@ -21,14 +21,15 @@ Variables (SI units):
   ``builtin_reference`` when the FMU was exported with a scenario (true: the scenario's
   reference table, indexed by the sample number ``round(t / T)``; false: the reference inputs).
 
-Timing: the outputs at a communication point ``t_k = k·T`` are the controller's step on the
-inputs at ``t_k`` (direct feedthrough), as in the simulator, where the command computed from
-sample k is applied over ``[t_k, t_k + T]``. A master that sets the inputs, reads ``u1``, ``u2``,
-hands them to the plant and then steps both (Gauss-Seidel) reproduces the simulator exactly; one
-that reads the outputs only after ``doStep`` (Jacobi) applies each command one period late.
-Inputs set again at the same instant after the outputs were read take the step again from the
-state before it, so the order of a master's calls at one instant does not change the result.
-The communication step must be the rig's control period.
+Timing: the step of a communication point ``t_k = k·T`` is taken on the inputs set at ``t_k``,
+once per point. Outputs read after those inputs are set are that step's (direct feedthrough), as
+in the simulator, where the command computed from sample k is applied over ``[t_k, t_k + T]``:
+a master that sets the inputs, reads ``u1``, ``u2``, hands them to the plant and then steps both
+(Gauss-Seidel) reproduces the simulator exactly. Outputs read before the inputs of ``t_k`` are set
+hold the step of ``t_{k-1}`` (5 V before the first): a master that exchanges all values first and
+then steps (Jacobi) applies each command one period late, the simulator's ``computation_delay``.
+Inputs set again at one point after its outputs were read take the step again from the state
+before it. The communication step must be the rig's control period.
 """
 
 from __future__ import annotations
@@ -164,11 +165,13 @@ class ControllerSlave(Fmi2Slave):
     def _reset_timing(self) -> None:
         self._k = 0             # the sample of the current communication point
         self._stepped = -1      # the sample whose step the outputs hold
-        self._dirty = False     # an input changed after that step
+        self._fresh = False     # inputs were set at the current communication point
+        self._dirty = False     # an input changed after the step of this point was taken
         self._before = self.ctrl.state.copy()
 
     def _set_input(self, array: np.ndarray, i: int, value: float) -> None:
         value = float(value)
+        self._fresh = True
         if array[i] != value or value != value:
             array[i] = value
             if self._stepped == self._k:
@@ -190,8 +193,12 @@ class ControllerSlave(Fmi2Slave):
         self._stepped = k
         self._dirty = False
 
+    def _pending(self) -> bool:
+        return self._stepped != self._k or self._dirty
+
     def _output(self, array: np.ndarray, i: int) -> float:
-        if self._stepped != self._k or self._dirty:
+        # outputs read before this point's inputs were set hold the previous point's step (sample and hold)
+        if self._fresh and self._pending():
             self._compute()
         return float(array[i])
 
@@ -205,9 +212,9 @@ class ControllerSlave(Fmi2Slave):
             self.exported_gains = {**self.exported_gains, **changed}
         if self.is_apc and self.adapt_values != self.ctrl.adaptation:
             self.ctrl.set_adaptation(**self.adapt_values)
-        k = self._k
+        k, fresh = self._k, self._fresh  # inputs set in initialisation mode are this point's
         self._reset_timing()
-        self._k = k
+        self._k, self._fresh = k, fresh
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         if abs(step_size - self.period) > _STEP_TOLERANCE * self.period:
@@ -215,7 +222,8 @@ class ControllerSlave(Fmi2Slave):
                      f"{self.period!r} s", Fmi2Status.error)
             return False
         self._k = int(round(current_time / self.period))
-        if self._stepped != self._k or self._dirty:
+        if self._pending():
             self._compute()
         self._k += 1
+        self._fresh = False
         return True

@@ -27,7 +27,7 @@ def _step_size(md: Any) -> float | None:
 
 def cosimulate(controller: str | os.PathLike, plant: str | os.PathLike, duration: float,
                period: float | None = None, plant_outputs: tuple[str, ...] = (),
-               controller_outputs: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+               controller_outputs: tuple[str, ...] = (), order: str = "gauss-seidel") -> dict[str, np.ndarray]:
     """Close the loop between the ``controller`` FMU and the ``plant`` FMU for ``duration`` s.
 
     Parameters
@@ -44,6 +44,10 @@ def cosimulate(controller: str | os.PathLike, plant: str | os.PathLike, duration
         More plant outputs to record (``true.x``, ``valve.u1``, …), under their own names.
     controller_outputs : tuple of str
         More controller outputs to record (``valve1.d_n``, ``theta.m``, …), under their own names.
+    order : str
+        ``"gauss-seidel"`` (the module docstring: the simulator's loop) or ``"jacobi"``: at each point
+        read both FMUs' outputs first, then set both's inputs, then step (each command one period late:
+        the simulator's ``computation_delay = true``).
 
     Returns
     -------
@@ -51,8 +55,12 @@ def cosimulate(controller: str | os.PathLike, plant: str | os.PathLike, duration
         :data:`COSIM_SIGNALS`, ``plant_outputs`` and ``controller_outputs``, one row per period (the values at ``t_k``;
         the commands those computed from them).
     """
+    from ..params import ParameterError
     from ..rt.backends.fmu import FmuSlave, check_fmu
 
+    if order not in ("gauss-seidel", "jacobi"):
+        raise ParameterError(f"order = {order!r}: allowed values are 'gauss-seidel', 'jacobi'")
+    jacobi = order == "jacobi"
     md_c = check_fmu(controller, "controller FMU")
     md_p = check_fmu(plant, "plant FMU")
     T = float(period if period is not None else (_step_size(md_c) or _step_size(md_p)))
@@ -67,9 +75,12 @@ def cosimulate(controller: str | os.PathLike, plant: str | os.PathLike, duration
         ci, pi = c.inputs, p.inputs
         for k in range(n):
             m = p.get_outputs()
+            if jacobi:
+                u = c.get_outputs()
             ci[0], ci[1], ci[2] = m[0], m[1], m[2]
             c.set_inputs()
-            u = c.get_outputs()
+            if not jacobi:
+                u = c.get_outputs()
             pi[0], pi[1] = u[0], u[1]
             p.set_inputs()
             t = k * T
