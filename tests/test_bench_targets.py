@@ -34,7 +34,7 @@ def test_the_table_is_well_formed():
 
 
 @pytest.mark.parametrize("args, words", [
-    (["--only", "nothing"], "--only 'nothing': allowed values are 'realtime', 'view', 'identify', 'tuning'"),
+    (["--only", "nothing"], "--only 'nothing': allowed values are 'realtime', 'view', 'identify', 'tuning', 'fmi'"),
     (["--only", "realtime", "--tuning"], "--tuning: with --only, it needs --only tuning"),
     (["--only", "view", "--transfer", "."], "--only: not with --transfer"),
 ])

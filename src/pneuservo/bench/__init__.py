@@ -40,13 +40,15 @@ What is measured
   simulated logs (full runs only, :mod:`pneuservo.bench.identify`);
 * tuning: trials per minute and the storages' cost per trial; with ``--tuning`` what
   tuning buys on several rigs (:mod:`pneuservo.bench.tuning`);
+* FMU paths: cost per control period of the exported controller and rig FMUs, their
+  co-simulation and the ``fmu`` backend (full runs only, :mod:`pneuservo.bench.fmi`);
 * transfer (``--transfer DIR``, alone): the documented chain on plants written independently of
   pneuservo (``tests/transfer`` of a source checkout), full length (:mod:`pneuservo.bench.transfer`);
 * C references: the two C programs of ``reference_c/`` (a comparable 10-state pneumatic
   closed loop, single and SIMD batch), built with the system compiler and timed in the same
   run, and the ratios of pneuservo's figures to them (:mod:`~pneuservo.bench.c_reference`).
 
-The real-time, view, identification and tuning groups run alone with :func:`run_group_benchmarks`
+The real-time, view, identification, tuning and FMU groups run alone with :func:`run_group_benchmarks`
 (``pneuservo bench --only NAME``, :data:`GROUPS`).
 
 The compiled driver loops here are compiled on each call (``njit`` without ``cache``),
@@ -90,9 +92,9 @@ def run_transfer_benchmarks(folder: str | os.PathLike, quick: bool = False,
     return BenchReport(out, machine, quick)
 
 
-#: the groups of figures that run alone (``pneuservo bench --only NAME``); a full run has them all (view and
-#: identification not with ``quick``)
-GROUPS = ("realtime", "view", "identify", "tuning")
+#: the groups of figures that run alone (``pneuservo bench --only NAME``); a full run has them all (view,
+#: identification and the FMU paths not with ``quick``)
+GROUPS = ("realtime", "view", "identify", "tuning", "fmi")
 
 
 def _group(name: str, quick: bool, say: Callable[[str], Any], tuning: bool = False) -> list[Measurement]:
@@ -120,6 +122,17 @@ def _group(name: str, quick: bool, say: Callable[[str], Any], tuning: bool = Fal
         from .tuning import bench_tuning_quality, bench_tuning_throughput
 
         return bench_tuning_throughput(quick, say) + (bench_tuning_quality(quick, say) if tuning else [])
+    if name == "fmi":
+        import importlib.util
+        import math
+
+        if any(importlib.util.find_spec(m) is None for m in ("pythonfmu", "fmpy")):
+            return [Measurement("fmi_controller_period", math.nan, "µs", "not measured: the FMU benchmarks need the "
+                                "fmi extra (pip install 'pneuservo[fmi]')")]
+        from .fmi import bench_fmi
+
+        say("FMU paths: controller, rig, co-simulation, fmu backend")
+        return [Measurement(**d) for d in bench_fmi(quick, say)]
     raise ValueError(f"benchmark group {name!r}: one of {', '.join(GROUPS)}")
 
 
@@ -193,6 +206,7 @@ def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = 
     if not quick:  # tens of seconds each (alone: pneuservo bench --only view|identify [--quick])
         out.extend(_group("view", quick, say))
         out.extend(_group("identify", quick, say))
+        out.extend(_group("fmi", quick, say))
     out.extend(_group("tuning", quick, say, tuning))
     if quick:  # compiling everything from scratch takes tens of seconds: warm start only
         say("warm start")

@@ -22,8 +22,8 @@ def bench(
                                          "paper's rig and on sampled rigs, robust mode, other rig sizes "
                                          "(about 10 minutes more).")] = False,
     only: Annotated[Optional[list[str]], typer.Option("--only", help="Only this group of figures (repeatable): "
-                                                      "realtime, view, identify or tuning (with --tuning: what "
-                                                      "tuning buys too).")] = None,
+                                                      "realtime, view, identify, tuning (with --tuning: what "
+                                                      "tuning buys too) or fmi.")] = None,
     transfer: Annotated[Optional[Path], typer.Option("--transfer", help="Only the transfer benchmark: the documented "
                                                      "chain on each plant of this folder (chain.py and rig_*.py, e.g. "
                                                      "tests/transfer of a source checkout), full length (--quick: one "
