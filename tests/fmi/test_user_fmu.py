@@ -98,3 +98,29 @@ def test_pneuservos_rig_fmu_behind_the_fmu_backend_equals_simulate(tmp_path):
     # inside it, the simulator's record has the converted volts)
     for name in ("x_meas", "p1_meas", "p2_meas"):
         np.testing.assert_array_equal(np.asarray(got[name]), np.asarray(want[name]), err_msg=name)
+
+
+def test_plant_shorthand_on_simulate_and_tune(plant, tmp_path):
+    """``--plant FMU --plant-map MAP``: simulate and tune run on the FMU as with --io and backend = 'fmu'."""
+    from pneuservo.control import load_gains
+    from pneuservo.sim.scenario import builtin_scenario
+
+    folder, fmu, io, cal = plant
+    plant_map = folder / "io_map.toml"
+    res = run_cli(["simulate", "position_adaptive", "--plant", fmu, "--plant-map", plant_map, "--calibration", cal,
+                   *SHORT, "--out", tmp_path / "sim"])
+    assert res.exit_code == 0, res.output
+    assert "position_adaptive on fmu: 600 samples" in res.stdout
+    assert (tmp_path / "sim" / "position_adaptive.parquet").is_file()
+    assert 'backend = "fmu"' in (tmp_path / "sim" / "plant_io.toml").read_text()
+    short = builtin_scenario("position_adaptive").replace(name="short_sine", duration=0.6, metrics_start=0.3)
+    scenario = write_scenario(tmp_path / "short.toml", short)
+    res = run_cli(["tune", "--plant", fmu, "--plant-map", plant_map, "--calibration", cal, "--scenario", scenario,
+                   "--trials", "2", "--rest", "0", "--out", tmp_path / "tune"])
+    assert res.exit_code == 0, res.output
+    load_gains(tmp_path / "tune" / "gains.toml")
+    for args, words in ((["simulate", "position_adaptive", "--plant-map", plant_map], "--plant-map: give the FMU"),
+                        (["tune", "--plant", fmu, "--io", io, "--calibration", cal], "--plant is a shorthand for --io"),
+                        (["simulate", "position_adaptive", "--plant", folder / "none.fmu"], "no such FMU file")):
+        res = run_cli([*args, "--out", tmp_path / "bad"])
+        assert res.exit_code == 2 and words in one_line(res.stderr)

@@ -21,6 +21,7 @@ from ._common import (
     whole_number,
     write_learned_calibration,
 )
+from .fmu import PlantMapOption, PlantOption, check_plant_options, plant_io
 
 
 def _samples(scenario, rig_base=None) -> int:
@@ -86,9 +87,20 @@ def simulate(
     rig_file: Annotated[Optional[Path], typer.Option("--rig", help="Rig TOML file to run on (partial files override the paper's rig). A catalogue scenario is moved to it: reference and loads as shares of stroke and force, the rig's starting gains and settings (docs/tuning.md).")] = None,
     gains: GainsOption = None,
     force: ForceOption = False,
+    plant: PlantOption = None,
+    plant_map: PlantMapOption = None,
 ) -> None:
-    """Run one scenario; write NAME.parquet, NAME.csv, a paper-layout PNG and NAME.metrics.json."""
+    """Run one scenario; write NAME.parquet, NAME.csv, a paper-layout PNG and NAME.metrics.json (with --plant: on
+    your FMU through the runtime, writing run's files)."""
     with user_errors():
+        check_plant_options(plant, plant_map)
+        if plant is not None:  # the scenario on the user's FMU: `run --io` with the fmu backend
+            from .rt import run
+
+            run(scenario, plant_io(out, plant, plant_map, rig_file, force), calibration=calibration, out=out,
+                force=force, overrides=overrides, status=False, realtime=None, gains=gains, rod_clamped=False,
+                prediction=None)
+            return
         from ..files import check_output_dir, check_writable, output_set, save_figure, write_json
         from ..sim.run import needs_own_learning, resolve_calibration, run_scenario
         from ..sim.scenario import (

@@ -70,3 +70,49 @@ def export_rig_command(
 
         path = export_rig(out, rig=rig, scenario=scenario, gains=gains, overwrite=force)
     _done(path, "simulated rig")
+
+
+# ------------------------------------------------------------------ --plant FMU --plant-map MAP (simulate, tune)
+PlantOption = Annotated[Optional[Path], typer.Option(
+    "--plant", help="Your plant as an FMI 2.0 co-simulation FMU, run through the runtime's fmu backend (a shorthand "
+                    "for --io with backend = 'fmu'; OUT/plant_io.toml records it; docs/fmi.md).")]
+PlantMapOption = Annotated[Optional[Path], typer.Option(
+    "--plant-map", help="With --plant: the TOML map of the FMU's variables to x, p1, p2, u1, u2 (f_ext, clamp) and "
+                        "their units (default: the FMU's variables carry those names, in SI units).")]
+#: the [io] file --plant writes in the output folder
+PLANT_IO_FILE = "plant_io.toml"
+
+
+def plant_io(out: Path, plant: Path, plant_map: Optional[Path], rig: Optional[Path], force: bool) -> Path:
+    """``OUT/plant_io.toml``: the ``[io]`` table of the ``fmu`` backend for ``--plant`` (and ``--plant-map``,
+    ``--rig``), checked like any io file; an existing different file there needs ``--force``."""
+    import tomli_w
+
+    from ..files import check_output_dir, write_text
+    from ..rt.backends.fmu import check_fmu, load_fmu_map
+    from ..rt.config import load_io_config
+
+    check_fmu(plant, "--plant")
+    if plant_map is not None:
+        load_fmu_map(plant_map)
+    table: dict = {"backend": "fmu", "fmu": {"path": str(Path(plant).resolve())}}
+    if plant_map is not None:
+        table["fmu"]["map"] = str(Path(plant_map).resolve())
+    if rig is not None:
+        table["rig"] = str(Path(rig).resolve())
+    text = "# written by --plant: the fmu backend of the runtime (docs/fmi.md)\n" + tomli_w.dumps({"io": table})
+    path = check_output_dir(out) / PLANT_IO_FILE
+    if not (path.is_file() and path.read_text(encoding="utf-8") == text):
+        write_text(path, text, overwrite=force)
+    load_io_config(path)
+    return path
+
+
+def check_plant_options(plant: Optional[Path], plant_map: Optional[Path], io: Optional[Path] = None) -> None:
+    """``--plant-map`` needs ``--plant``; ``--plant`` is a shorthand for ``--io`` (not both)."""
+    from ..params import ParameterError
+
+    if plant_map is not None and plant is None:
+        raise ParameterError("--plant-map: give the FMU it maps with --plant")
+    if plant is not None and io is not None:
+        raise ParameterError("--plant is a shorthand for --io with backend = 'fmu': give one of them")

@@ -10,6 +10,7 @@ import typer
 
 from . import app
 from ._common import ForceOption, RigOption, load_rig_option, number, starting_label, user_errors, whole_number
+from .fmu import PlantMapOption, PlantOption, check_plant_options, plant_io
 
 
 class Controller(str, Enum):
@@ -89,9 +90,14 @@ def tune(
     compare: Annotated[bool, typer.Option("--compare/--no-compare", help="Run the shipped, starting and tuned gains once more on every scenario for the report's table.")] = True,
     out: Annotated[Path, typer.Option("--out", help="Output folder: gains.toml, history and importance PNGs, summary (Markdown, JSON), the study journal.")] = Path("out/tune"),
     force: ForceOption = False,
+    plant: PlantOption = None,
+    plant_map: PlantMapOption = None,
 ) -> None:
     """Tune a controller's gains for your rig (Optuna, batched ask/tell); write gains.toml and a report."""
     with user_errors():
+        check_plant_options(plant, plant_map, io)
+        if plant is not None:  # tune on the user's FMU: --io with the fmu backend (its rig is --rig)
+            io, rig_file = plant_io(out, plant, plant_map, rig_file, force), None
         check_tune_extra(sampler.value)
         from ..files import check_output_dir, check_writable
         from ..params import ParameterError
