@@ -84,6 +84,7 @@ nav:
       - Identification: identify.md
       - Tuning: tuning.md
       - Real-time runtime: realtime.md
+      - FMI (Simulink, Modelica): fmi.md
       - HIL protocol: protocol.md
       - Live view: view.md
       - Performance: performance.md
