@@ -178,3 +178,30 @@ def test_a_baseline_takes_no_calibration(tmp_path, calibrated):
     res = run_cli(["fmu", "export", "controller", "--gains", gains, "--calibration", cal_file, "--out",
                    tmp_path / "smc.fmu"])
     assert res.exit_code == 2 and "uses no deadband calibration" in one_line(res.stderr)
+
+
+def test_a_force_mode_controller_tracks_its_reference_inputs_and_refuses_another_step(tmp_path):
+    """A chamber-force controller FMU takes f1_d, f2_d from its inputs; a doStep of another size than the period
+    is an error status."""
+    from fmpy.fmi1 import FMICallException
+    from fmpy.validation import validate_fmu
+
+    from pneuservo.fmi.export import export_controller
+    from pneuservo.rt.backends.fmu import FmuSlave
+
+    path = export_controller(tmp_path / "force.fmu", mode="force_chamber")
+    assert validate_fmu(str(path)) == []
+    s = FmuSlave(path, ["x", "p1", "p2", "f1_d", "f2_d"], ["u1", "u2"])
+    try:
+        s.start(0.0, None)
+        commands = []
+        for f1 in (120.0, 200.0):  # more base-chamber force asked: valve 1 opens further to fill
+            s.inputs[0], s.inputs[1], s.inputs[2], s.inputs[3], s.inputs[4] = 0.0254, 3.0e5, 3.0e5, f1, 110.0
+            s.set_inputs()
+            commands.append(list(s.get_outputs()))
+            s.do_step(len(commands) * 1e-3 - 1e-3, 1e-3)
+        assert commands[1][0] > commands[0][0]
+        with pytest.raises(FMICallException):
+            s.do_step(2e-3, 2e-3)
+    finally:
+        s.close()

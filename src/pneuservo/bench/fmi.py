@@ -46,8 +46,8 @@ def bench_fmi(quick: bool = False, say: Callable[[str], Any] | None = None) -> l
     from ..sim.scenario import Calibration, builtin_scenario
 
     say = say or (lambda name: None)
-    n = 2000 if quick else 10000
-    repeats = 2 if quick else 3
+    n = 500 if quick else 10000
+    repeats = 1 if quick else 3
     duration = n * 1e-3
     sc = builtin_scenario("position_adaptive").replace(duration=duration, metrics_start=duration / 2,
                                                        calibration=Calibration.NONE)
