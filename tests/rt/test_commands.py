@@ -114,6 +114,8 @@ def test_a_trip_ends_with_its_exit_code_and_message(tmp_path, capsys):
     (["run", "no_such_scenario", "--io", str(EXAMPLES / "io_sim.toml")], "no built-in scenario"),
     (["hil", "serve", "--mode", "sometimes", "--port", "0"], "allowed values are 'lockstep', 'free'"),
     (["hil", "serve", "--fault", "explode@3", "--port", "0"], "fault rule 'explode@3'"),
+    (["calibrate", "--no-status"], "--status/--no-status: only with --io"),  # the runtime's options, not the simulation's
+    (["calibrate", "--rt"], "--rt/--no-rt: only with --io"),
 ])
 def test_user_errors_are_one_red_line(tmp_path, capsys, args, words, monkeypatch):
     monkeypatch.chdir(tmp_path)
