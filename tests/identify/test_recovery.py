@@ -3,20 +3,28 @@
 import numpy as np
 import pytest
 
-from identify.rigs import drawn_rig, programme_logs, relative_errors
-from pneuservo.identify import identify
+from identify.interval_coverage import fit_draw, interval_rows, summary
+from identify.rigs import relative_errors
 from pneuservo.identify.fields import DEFAULT_FIELDS
-from pneuservo.identify.report import fit_report
+from pneuservo.identify.intervals import MEASURED_COVERAGE
 from pneuservo.params import describe
+
+#: the seeded draws fitted here (short programmes); the interval test counts over all of them
+DRAWS = [(21, 0), (22, 1), (23, 2), (24, 0)]
+_fits: dict = {}
+
+
+def fitted(seed: int, index: int):
+    """``(truth, identification, report)`` of a draw, fitted once per test process."""
+    if (seed, index) not in _fits:
+        _fits[seed, index] = fit_draw(seed, index)[:3]
+    return _fits[seed, index]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed,index", [(21, 0), (22, 1), (23, 2)])
+@pytest.mark.parametrize("seed,index", DRAWS[:3])
 def test_seeded_draws_are_fitted_back(seed, index):
-    truth, start, noise_seed = drawn_rig(seed, index)
-    logs = programme_logs(truth, start, noise_seed, short=True)
-    ident = identify(logs, start)
-    report = fit_report(ident)
+    truth, ident, report = fitted(seed, index)
     errors = relative_errors(truth, ident.values)
     rows = {row["field"]: row for row in report["fields"]}
     determined = [f for f, row in rows.items() if row["status"] == "determined"]
@@ -44,3 +52,26 @@ def test_seeded_draws_are_fitted_back(seed, index):
     true = {row[0]: row[1] for row in describe(truth)}
     inside = [f for f, row in rows.items() if row["low"] <= true[f] <= row["high"]]
     assert len(inside) >= 0.6 * len(rows), {f: (rows[f]["low"], true[f], rows[f]["high"]) for f in rows}
+
+
+@pytest.mark.slow
+def test_the_95_percent_intervals_hold_the_truth_about_95_percent_of_the_time():
+    rows = [r for seed, index in DRAWS for r in interval_rows(*fitted(seed, index)[::2])]
+    s = summary(rows)
+    outside = [(r["field"], r["value"], r["true"], r["low"], r["high"]) for r in rows if not r["inside"]]
+    assert s["intervals"] >= 40
+    # too narrow: over 21 such draws (docs/identify.md) the sandwich before the jackknife held the
+    # truth in 80 %, the jackknife in 93 %
+    assert s["inside"] >= 0.88 * s["intervals"], (s, outside)
+    # calibrated: for normal errors and a quantile q ≈ 2.04 the median |error| is 0.674 / 2.04 = 0.33
+    # of the half-width (its spread over 52 intervals: ± 0.05); the sandwich gave 0.57 on these draws,
+    # intervals twice too wide would give 0.17
+    assert 0.2 < s["median_error_over_half_width"] < 0.5, s
+    # these fits bring the fields back within fractions of a percent: a median half-width of 1 %
+    # of the value would be absurd
+    assert s["median_relative_half_width"] < 0.01, s
+    # the coverage the report states (identify/intervals.py) is what these draws show, within their spread
+    stated = MEASURED_COVERAGE[0] / MEASURED_COVERAGE[1]
+    assert abs(s["inside"] / s["intervals"] - stated) < 0.08, (s, MEASURED_COVERAGE)
+    report = fitted(*DRAWS[0])[2]
+    assert report["intervals"]["measured_coverage"] == {"inside": MEASURED_COVERAGE[0], "of": MEASURED_COVERAGE[1]}

@@ -89,12 +89,14 @@ def test_plausible_set_is_strict_json_symmetric_and_positive_semidefinite(own_pl
         assert (entry["lo"], entry["hi"]) == allowed_range(rig, f.name)
         assert entry["log"] == f.log and entry["determined"]  # every field is determined on these logs
         assert entry["lo"] <= entry["value"] <= entry["hi"]
-    # the fit's own sandwich covariance, mapped to ln(value) / value, times inflation²: a log field's
-    # standard deviation is its relative half-width / 1.96 (small), times the inflation
+    # the fit's own jackknife covariance, mapped to ln(value) / value, times inflation²: a log field's
+    # standard deviation is its relative half-width / the intervals' quantile (about 2), times the inflation
     rows = {r["field"]: r for r in report["fields"]}
     j = names.index("valve_base.sonic_conductance")
     rel = rows["valve_base.sonic_conductance"]["relative_half_width"]
-    assert math.sqrt(cov[j, j]) == pytest.approx(plausible["inflation"] * math.asinh(rel) / 1.959963984540054, rel=1e-6)
+    q = report["intervals"]["quantile"]
+    assert 1.959963984540054 < q < 2.2
+    assert math.sqrt(cov[j, j]) == pytest.approx(plausible["inflation"] * math.asinh(rel) / q, rel=1e-6)
 
 
 def test_a_field_without_a_variance_gets_its_box_and_no_correlation():

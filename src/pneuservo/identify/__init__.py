@@ -12,6 +12,8 @@ is the user's guide.
 * :mod:`~pneuservo.identify.fields` — the fitted fields (which ones: :func:`fit_fields`), their search coordinates and bounds;
 * :mod:`~pneuservo.identify.problem` — logs, fields and held-back blocks as one replayed cost (:class:`FitSettings`);
 * :mod:`~pneuservo.identify.fit` — the optimiser and the model structure (:func:`identify`);
+* :mod:`~pneuservo.identify.delay` — the lines' transport delay of the extended structure;
+* :mod:`~pneuservo.identify.intervals` — the fitted fields' confidence intervals (a delete-one-block jackknife);
 * :mod:`~pneuservo.identify.report` — errors, confidence intervals, undetermined fields, verdict, plausible rigs, overlays, files;
 * the speed and recovery benchmark is :mod:`pneuservo.bench.identify`.
 

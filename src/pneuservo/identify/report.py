@@ -2,15 +2,13 @@
 
 * **NRMSE** per log and signal: RMS of (replayed − measured) over the measured signal's
   range (peak to peak), on the fitted samples and on the held-back ones (``identify/fit.py``).
-* **Confidence intervals** from the linearisation at the solution: with the Jacobian J of
-  the normalised residuals r (search coordinates φ), the cluster-robust ("sandwich")
-  covariance cov(φ) = B (Σ_b g_b g_bᵀ) B, B = (JᵀJ)⁻¹, g_b = J_bᵀ r_b over blocks b of
-  :data:`BLOCK_SAMPLES` samples (simulation errors are correlated over time, and a
-  white-noise s² (JᵀJ)⁻¹ made the intervals too narrow: the truth fell in 62 of 78 of them on
-  six seeded draws). 95 % intervals φ ± 1.96 σ(φ),
-  mapped to the field's units (asymmetric for fields searched in log space). These are
-  approximate: the linearisation holds near the solution, and a model error makes the
-  residuals neither white nor AR(1).
+* **Confidence intervals** (``identify/intervals.py``, one place): from the linearisation at
+  the solution, the covariance of the search coordinates φ by a linearised delete-one-block
+  jackknife over blocks of :data:`BLOCK_SAMPLES` fitted samples, 95 % intervals φ ± q σ(φ)
+  (q: Student's t with one degree of freedom less than blocks, about 2.0) mapped to the
+  field's units inside its allowed range (asymmetric for fields searched in log space). Approximate: on seeded draws of pneuservo's own plant they held the truth in
+  :data:`MEASURED_COVERAGE` of the cases (docs/identify.md), and a model error widens the
+  real uncertainty beyond them.
 * **Unexplained error**: the fitted cost over the cost the sensors' noise alone would leave
   (``identify/fit.py``, from the logs' third differences); above :data:`UNEXPLAINED` the
   report says the model does not match (or the search stopped in a local minimum), and that
@@ -43,9 +41,19 @@ from typing import Any
 import numpy as np
 
 from .fit import Identification, holdout_every
+from .intervals import (
+    BLOCK_SAMPLES,
+    INTERVAL_METHOD,
+    MEASURED_COVERAGE,
+    Z95,
+    field_interval,
+    fit_blocks,
+    interval_quantile,
+    phi_covariance,
+)
 from .replay import READINGS
 
-__all__ = ["fit_report", "report_markdown", "overlay_figure", "output_paths", "write_outputs", "parameter_table",
+__all__ = ["fit_report", "report_markdown", "overlay_figure", "output_paths", "write_outputs", "parameter_table", "intervals_note",
            "phi_covariance", "field_interval", "plausible_inflation", "plausible_set", "verdict", "DETERMINED",
            "POORLY_DETERMINED", "CONFOUNDED", "UNEXPLAINED", "MATCHED", "BLOCK_SAMPLES", "Z95", "GOOD_UNEXPLAINED",
            "GOOD_HELD_RATIO", "NOT_GOOD_NRMSE", "NOT_GOOD_UNEXPLAINED", "INFLATION_MAX"]
@@ -78,96 +86,8 @@ NOT_GOOD_UNEXPLAINED = 1000.0
 #: the plausible-rig set is at most this many times wider than the fit's own covariance
 #: (:func:`plausible_inflation`), so that draws stay near physical rigs
 INFLATION_MAX = 10.0
-#: residuals are grouped into blocks of this many samples (0.25 s at 1 kHz) for the covariance
-BLOCK_SAMPLES = 250
-#: two-sided 95 % quantile of the normal distribution
-Z95 = 1.959963984540054
-
 _UNITS = {"x": "m", "p1": "Pa", "p2": "Pa"}
 _LABELS = {"x": "position", "p1": "base-chamber pressure", "p2": "rod-chamber pressure"}
-
-
-def _blocks(ident: Identification) -> np.ndarray:
-    """Block number of every fitted residual: consecutive stretches of :data:`BLOCK_SAMPLES` samples of one log."""
-    pb = ident.problem
-    out, offset = [], 0
-    for log, idx in zip(pb.logs, pb.fit_index):
-        out.append(offset + idx // 3 // BLOCK_SAMPLES)
-        offset += log.n // BLOCK_SAMPLES + 1
-    return np.concatenate(out)
-
-
-def _covariance(ident: Identification, active: np.ndarray) -> np.ndarray:
-    """Covariance of the active fields' search coordinates: the cluster-robust sandwich
-    B (Σ_b g_b g_bᵀ) B, B = (JᵀJ)⁻¹, g_b = J_bᵀ r_b summed over each block b of residuals
-    (errors within a block may be correlated, blocks are taken as independent); a direction
-    the Jacobian does not see has infinite variance."""
-    ja = ident.jacobian[:, active]
-    r = ident.residuals
-    norms = np.linalg.norm(ja, axis=0)
-    scaled = ja / norms
-    _, sv, vt = np.linalg.svd(scaled, full_matrices=False)
-    null = sv < sv[0] * 1e-10  # directions the data do not see at all
-    kept = vt[~null]
-    bread = (kept.T / sv[~null] ** 2) @ kept
-    blocks = _blocks(ident)
-    _, which = np.unique(blocks, return_inverse=True)
-    scores = np.zeros((which.max() + 1 if which.size else 0, ja.shape[1]))
-    np.add.at(scores, which, scaled * r[:, None])
-    g, p = scores.shape[0], ja.shape[1]
-    meat = scores.T @ scores * (g / max(g - p, 1))  # small-sample correction of the cluster estimate
-    cov = bread @ meat @ bread / np.outer(norms, norms)
-    for k in np.flatnonzero(null):
-        for j in np.flatnonzero(np.abs(vt[k]) > 1e-6):
-            cov[j, j] = np.inf
-    return cov
-
-
-def phi_covariance(ident: Identification) -> np.ndarray:
-    """Covariance of every field's search coordinate φ, shape (n, n): the sandwich of :func:`_covariance` for
-    the active fields, NaN in the rows and columns of fields the logs did not move, an infinite variance for
-    a field in a direction the Jacobian does not see."""
-    active = np.flatnonzero(ident.active)
-    cov = np.full((len(ident.fields), len(ident.fields)), np.nan)
-    if active.size:
-        cov[np.ix_(active, active)] = _covariance(ident, active)
-    return cov
-
-
-def field_interval(f, phi: float, sd_phi: float) -> tuple[float, float, str, list[str]]:
-    """Approximate 95 % interval of field ``f`` at coordinate ``phi`` with standard deviation ``sd_phi`` of φ,
-    inside the field's allowed range: ``(low, high, how, truncated ends)``.
-
-    * a field searched in log space: value·e^(±1.96 σφ) (``how = "log"``);
-    * a linear field whose range starts at 0 and whose value is positive (overlaps, leakage,
-      friction): on log(value) by the delta method, σ_log = σ_value / value, so
-      value·e^(±1.96 σ_log) (``"log (delta method)"``);
-    * any other: value ± 1.96 σ_value (``"linear"``).
-
-    An end beyond the allowed range is put at the range's end and named in ``truncated``
-    (``"low"``, ``"high"``).
-    """
-    value = f.value(phi)
-    lo_allowed, hi_allowed = f.allowed
-    with np.errstate(over="ignore"):
-        if f.log:
-            low, high = value * float(np.exp(-Z95 * sd_phi)), value * float(np.exp(Z95 * sd_phi))
-            how = "log"
-        elif lo_allowed == 0.0 and value > 0.0:
-            sd_log = f.scale * sd_phi / value
-            low, high = value * float(np.exp(-Z95 * sd_log)), value * float(np.exp(Z95 * sd_log))
-            how = "log (delta method)"
-        else:
-            low, high = value - Z95 * f.scale * sd_phi, value + Z95 * f.scale * sd_phi
-            how = "linear"
-    truncated = []
-    if low < lo_allowed:
-        low = lo_allowed
-        truncated.append("low")
-    if high > hi_allowed:
-        high = hi_allowed
-        truncated.append("high")
-    return low, high, how, truncated
 
 
 def parameter_table(ident: Identification) -> list[dict[str, Any]]:
@@ -175,6 +95,7 @@ def parameter_table(ident: Identification) -> list[dict[str, Any]]:
     relative half-width, status, confounded partners."""
     active = np.flatnonzero(ident.active)
     cov = phi_covariance(ident)
+    q = interval_quantile(np.unique(fit_blocks(ident)).size)
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     with np.errstate(invalid="ignore"):
         corr = cov / np.outer(sd, sd)
@@ -189,13 +110,13 @@ def parameter_table(ident: Identification) -> list[dict[str, Any]]:
                        else "its direction in the Jacobian is null")
             rows.append(row)
             continue
-        lo, hi, how, truncated = field_interval(f, ident.phi[j], sd[j])
+        lo, hi, how, truncated = field_interval(f, ident.phi[j], sd[j], q)
         # the status compares the untruncated half-width with the value (with the field's scale near 0)
         if f.log:
             with np.errstate(over="ignore"):
-                rel = float(np.sinh(Z95 * sd[j]))
+                rel = float(np.sinh(q * sd[j]))
         else:
-            rel = Z95 * f.scale * sd[j] / max(abs(value), f.scale)
+            rel = q * f.scale * sd[j] / max(abs(value), f.scale)
         status = "determined" if rel <= DETERMINED else "poorly determined" if rel <= POORLY_DETERMINED else "not determined"
         partners = [ident.fields[k].name for k in active if k != j and abs(corr[j, k]) > CONFOUNDED]
         row.update(low=lo, high=hi, interval=how, relative_half_width=rel, status=status)
@@ -215,7 +136,7 @@ def plausible_inflation(unexplained: float, fit_rate: float, held_rate: float) -
 
     * ``sqrt(held_rate / fit_rate)`` when above 1: a fit that does worse on data it never saw
       is less certain than its own residuals say;
-    * times ``(unexplained / MATCHED) ** 0.25`` when above 1: the sandwich covariance already
+    * times ``(unexplained / MATCHED) ** 0.25`` when above 1: the jackknife covariance already
       grows with the residuals' size, but not with the bias of a model that cannot follow the
       rig (fields then take effective values that trade off against the unmodelled physics);
       a fourth root keeps a matching model (≈ 2×) at 1 and gives about 10 at 30 000×;
@@ -233,7 +154,7 @@ def plausible_set(ident: Identification, rows: list[dict[str, Any]], inflation: 
     """The plausible rigs around the fit: a normal distribution over the fitted fields' coordinates c.
 
     c = ln(value) for a field searched in log space, c = value for a linear one. The covariance is the
-    sandwich covariance of φ (:func:`phi_covariance`) mapped to c (dc = dφ in log space, dc = scale·dφ
+    jackknife covariance of φ (:func:`phi_covariance`) mapped to c (dc = dφ in log space, dc = scale·dφ
     linearly) times ``inflation²`` (:func:`plausible_inflation`), each standard deviation at most the
     field's multi-start box sigma (half-width / 2; its correlations kept). A field without a variance
     from the fit (not moved by the logs, or a null direction) gets the box sigma and no correlation,
@@ -266,7 +187,7 @@ def plausible_set(ident: Identification, rows: list[dict[str, Any]], inflation: 
                    for j, f in enumerate(fields)],
         "covariance": cov.tolist(),
         "inflation": inflation,
-        "note": ("normal in c = ln(value) for log fields, c = value for the others; covariance = the fit's sandwich "
+        "note": ("normal in c = ln(value) for log fields, c = value for the others; covariance = the fit's jackknife "
                  f"covariance mapped to c, times inflation² ({inflation:.3g}²: max(1, sqrt(held-back / fitted mean "
                  f"squared residual)) × max(1, (unexplained / {MATCHED:g})^0.25), at most {INFLATION_MAX:g}), each "
                  "standard deviation at most the field's multi-start box half-width / 2; fields with determined = "
@@ -360,6 +281,7 @@ def fit_report(ident: Identification) -> dict[str, Any]:
         values = [v[which] for row in nrmse.values() for v in row.values() if math.isfinite(v[which])]
         worst[which] = max(values) if values else math.nan
     rows = parameter_table(ident)
+    blocks = int(np.unique(fit_blocks(ident)).size)
     floor = ident.noise_floor
     unexplained = ident.cost / floor if floor > 0 else math.nan  # NaN: logs without measurable noise
     fit_rate = 2.0 * ident.cost / max(pb.n_residuals, 1)
@@ -369,6 +291,9 @@ def fit_report(ident: Identification) -> dict[str, Any]:
         "verdict": verdict(unexplained, worst),
         "fields": rows,
         "held_fixed": _held_fixed(ident),
+        "intervals": {"method": INTERVAL_METHOD, "nominal": 0.95, "blocks": blocks,
+                      "quantile": interval_quantile(blocks),
+                      "measured_coverage": {"inside": MEASURED_COVERAGE[0], "of": MEASURED_COVERAGE[1]}},
         "structure": {"chosen": ident.structure, "reason": ident.structure_reason,
                       "tried": list(ident.structures) or [{"name": ident.structure, "chosen": True}]},
         "unexplained": unexplained,
@@ -397,6 +322,17 @@ def _fmt(value: float, unit: str) -> str:
     if not math.isfinite(value):
         return "–"
     return f"{value:.4g}" + ("" if unit in ("-", "") else f" {unit}")
+
+
+def intervals_note(intervals: dict[str, Any]) -> str:
+    """What the report says of its intervals: how they are made and how often they held the truth when tested."""
+    cov = intervals["measured_coverage"]
+    blocks = intervals["blocks"]
+    return (f"Approximate 95 % intervals: {intervals['method']}: ± {intervals['quantile']:.2f} σ (t with {blocks - 1} "
+            f"degrees of freedom, {blocks} blocks). On seeded draws of pneuservo's own plant (a model that matches) "
+            f"they held the true value in {cov['inside']} of {cov['of']} cases "
+            f"({100 * cov['inside'] / max(cov['of'], 1):.0f} %, not quite the nominal 95 %); a model that does not "
+            "match the rig makes them narrower than the real uncertainty.")
 
 
 def report_markdown(report: dict[str, Any], rig_file: str = "") -> str:
@@ -448,8 +384,7 @@ def report_markdown(report: dict[str, Any], rig_file: str = "") -> str:
         lines += [f"The fitted rig leaves {ratio:.1f}× the squared error the sensors' noise explains: the model "
                   "matches these logs to within their noise (a model that matches leaves about 2×).", ""]
     lines += ["## Fitted fields", "",
-              "95 % intervals from the Jacobian at the solution (linearised; errors correlated within 0.25 s blocks "
-              "taken into account), so approximate.", "",
+              intervals_note(report["intervals"]), "",
               "| field | start | fitted | 95 % interval | ± | status |", "|---|---:|---:|---|---:|---|"]
     for row in report["fields"]:
         interval = f"{_fmt(row['low'], '')} … {_fmt(row['high'], row['unit'])}" if math.isfinite(row["low"]) else "–"
