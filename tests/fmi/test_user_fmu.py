@@ -124,3 +124,19 @@ def test_plant_shorthand_on_simulate_and_tune(plant, tmp_path):
                         (["simulate", "position_adaptive", "--plant", folder / "none.fmu"], "no such FMU file")):
         res = run_cli([*args, "--out", tmp_path / "bad"])
         assert res.exit_code == 2 and words in one_line(res.stderr)
+
+
+@pytest.mark.slow
+def test_calibrate_io_on_pneuservos_rig_fmu_clamps_it_with_its_clamp_parameter(tmp_path):
+    """The rig FMU's clamp parameter, set by the fmu backend for the deadband learning: calibrate --io converges."""
+    from pneuservo.control import load_calibration
+    from pneuservo.fmi.export import export_rig
+
+    fmu = export_rig(tmp_path / "rig.fmu")
+    io = write_io(tmp_path, fmu, map_text=None)
+    res = run_cli(["calibrate", "--io", io, "--out", tmp_path / "cal" / "deadband.toml"])
+    assert res.exit_code == 0, res.output  # 4 if the learning had run away
+    load_calibration(tmp_path / "cal" / "deadband.toml")
+    x = np.asarray(load_result(tmp_path / "cal" / "deadband_learning.parquet")["x_meas"])
+    # clamped at mid-stroke: only the sensor's noise and quantisation move the reading (a free rod would travel mm)
+    assert np.max(np.abs(x - 0.0254)) < 1e-4

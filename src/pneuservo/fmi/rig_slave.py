@@ -16,7 +16,9 @@ Variables (SI units):
   ``true.z1``, ``true.z2`` (V, spool positions from centre), ``true.zd1``, ``true.zd2`` (V/s);
   ``valve.u1``, ``valve.u2`` (V, what the valves got over the last step, after the DAC) and
   ``p_supply`` (Pa);
-* parameter ``seed`` (the sensor noise; start: the scenario's).
+* parameters ``seed`` (the sensor noise; start: the scenario's) and ``clamp`` (true: the rod clamped at
+  ``mechanics.blocked_position``, mid-stroke by default, as the deadband learning and the force
+  experiments need; the runtime's ``fmu`` backend sets it for those runs).
 
 The noise and load tables cover the scenario's duration, or the experiment's stop time
 (``setupExperiment``) when that is longer; past their end the plant runs on without sensor noise and with the
@@ -28,7 +30,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from ..layouts import Meas, RigState
@@ -61,6 +63,7 @@ class RigSlave(Fmi2Slave):
         self.bundle = read_bundle(self.resources, "rig")
         self.period = self.bundle.period
         self.seed = int(self.bundle.scenario.seed)
+        self.clamp = False
         self.u = [5.0, 5.0]
         self.f_ext = 0.0
         self.duration = float(self.bundle.scenario.duration)
@@ -74,6 +77,10 @@ class RigSlave(Fmi2Slave):
         from ..sim.run import prepare_run
 
         sc = self.bundle.scenario.replace(seed=self.seed, duration=duration)
+        if self.clamp:
+            rig = dict(sc.rig)
+            rig["mechanics"] = {**rig.get("mechanics", {}), "blocked": True}
+            sc = sc.replace(rig=rig)
         self.plant = SimPlant(prepare_run(sc, None, self.bundle.rig))
         a = self.plant.arrays
         self._dist = a.dist
@@ -98,6 +105,9 @@ class RigSlave(Fmi2Slave):
         self.register_variable(Integer("seed", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
                                        start=self.seed, description="sensor-noise seed",
                                        getter=lambda: self.seed, setter=lambda v: setattr(self, "seed", int(v))))
+        self.register_variable(Boolean("clamp", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+                                       start=False, description="the rod clamped at mechanics.blocked_position",
+                                       getter=lambda: self.clamp, setter=lambda v: setattr(self, "clamp", bool(v))))
         for name, idx in (("x", Meas.X), ("p1", Meas.P1), ("p2", Meas.P2)):
             self.register_variable(Real(name, causality=Fmi2Causality.output, variability=Fmi2Variability.discrete,
                                         initial=Fmi2Initial.calculated,
@@ -122,7 +132,7 @@ class RigSlave(Fmi2Slave):
             self.duration = max(float(self.bundle.scenario.duration), float(stop_time - start_time))
 
     def exit_initialization_mode(self) -> None:
-        if self.seed != self.bundle.scenario.seed or self.duration != self.bundle.scenario.duration:
+        if self.clamp or self.seed != self.bundle.scenario.seed or self.duration != self.bundle.scenario.duration:
             self._start(self.duration)
 
     def do_step(self, current_time: float, step_size: float) -> bool:
