@@ -7,8 +7,9 @@
   get ``u1``, ``u2``, ``doStep``), against ``AdaptiveController.step`` called from Python;
 * ``fmi_rig_period``: one period of the rig FMU (set ``u1``, ``u2``, ``doStep``, get ``x``, ``p1``,
   ``p2``), against the same plant in process (``SimPlant.sample`` + ``apply``, the ``sim`` backend's);
-* ``fmi_cosim_period``: one period of the loop closed between both FMUs (:func:`pneuservo.fmi.cosim.cosimulate`,
-  whole run included), with its real-time factor;
+* ``fmi_cosim_period``: one period of the loop closed between both FMUs (:func:`pneuservo.fmi.cosim.cosimulate`:
+  a run of n periods less one of n / 5, so the instantiation and checks are apart), with its real-time
+  factor and that start-up;
 * ``fmi_backend_period``: one period of the runtime's ``fmu`` backend on the rig FMU (``read`` + ``write``),
   the plant side of ``run --io`` on an FMU (the controller's step comes on top).
 
@@ -123,12 +124,17 @@ def bench_fmi(quick: bool = False, say: Callable[[str], Any] | None = None) -> l
 
         say("FMU paths: both FMUs in one loop, and the fmu backend")
 
-        def cosim() -> float:
+        def cosim(periods: int) -> float:
             t0 = time.perf_counter()
-            cosimulate(apc, rig, duration)
-            return (time.perf_counter() - t0) / n
+            cosimulate(apc, rig, periods * 1e-3)
+            return time.perf_counter() - t0
 
-        t_cosim = _best(cosim, repeats)
+        # the marginal cost of a period: the whole run of n periods less that of n / 5 (instantiation, checks),
+        # after a first run that loads what the first instances of the process load
+        cosim(10)
+        t_long, t_short = _best(lambda: cosim(n), repeats), _best(lambda: cosim(n // 5), repeats)
+        t_cosim = (t_long - t_short) / (n - n // 5)
+        t_cosim_start = max(t_long - n * t_cosim, 0.0)
         cfg = IoConfig(backend=BackendName.FMU, fmu=FmuIo(path=str(rig)))
 
         def backend() -> float:
@@ -154,8 +160,8 @@ def bench_fmi(quick: bool = False, say: Callable[[str], Any] | None = None) -> l
          "one period of the rig FMU from fmpy (set u1, u2; doStep; get x, p1, p2)",
          {"in_process_period_us": 1e6 * t_rig_py, "ratio_to_in_process": t_rig_fmu / t_rig_py}),
         ("fmi_cosim_period", 1e6 * t_cosim, "µs",
-         "one period of the loop closed between the controller and rig FMUs (cosimulate, whole run)",
-         {"real_time_factor": 1e-3 / t_cosim}),
+         "one period of the loop closed between the controller and rig FMUs (cosimulate; start-up apart)",
+         {"real_time_factor": 1e-3 / t_cosim, "start_up_s": t_cosim_start}),
         ("fmi_backend_period", 1e6 * t_backend, "µs",
          "one period of the runtime's fmu backend on the rig FMU (read + write; the controller step on top)",
          {"sim_backend_plant_period_us": 1e6 * t_rig_py}),
