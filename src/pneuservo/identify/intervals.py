@@ -77,7 +77,8 @@ def jackknife_covariance(jacobian: np.ndarray, residuals: np.ndarray, blocks: np
         (G − 1)/G Σ_b (δ_b − δ̄)(δ_b − δ̄)ᵀ with δ_b = (JᵀJ − J_bᵀJ_b)⁺ J_bᵀ r_b, the first-order
         move of the solution when block b is left out, over the G blocks (squared φ units).
         A direction the Jacobian does not see at all has infinite variance in every field it
-        involves; with fewer than two blocks every variance is infinite.
+        involves; with no more blocks than fields seen (G − 1 of them span at most G − 1
+        directions) every variance is infinite.
     """
     p = jacobian.shape[1]
     norms = np.linalg.norm(jacobian, axis=0)
@@ -88,7 +89,7 @@ def jackknife_covariance(jacobian: np.ndarray, residuals: np.ndarray, blocks: np
     z = scaled @ kept.T  # the residuals' Jacobian in the directions the data see
     _, which = np.unique(blocks, return_inverse=True)
     g = int(which.max()) + 1 if which.size else 0
-    if g < 2:
+    if g <= kept.shape[0]:  # too few blocks: the spread of the δ_b would miss some directions entirely
         return np.full((p, p), np.inf)
     gram = z.T @ z
     deltas = np.empty((g, kept.shape[0]))

@@ -95,7 +95,8 @@ def parameter_table(ident: Identification) -> list[dict[str, Any]]:
     relative half-width, status, confounded partners."""
     active = np.flatnonzero(ident.active)
     cov = phi_covariance(ident)
-    q = interval_quantile(np.unique(fit_blocks(ident)).size)
+    blocks = np.unique(fit_blocks(ident)).size
+    q = interval_quantile(blocks)
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     with np.errstate(invalid="ignore"):
         corr = cov / np.outer(sd, sd)
@@ -107,6 +108,8 @@ def parameter_table(ident: Identification) -> list[dict[str, Any]]:
         if not ident.active[j] or not math.isfinite(sd[j]):
             row.update(low=math.nan, high=math.nan, relative_half_width=math.inf, status="not determined",
                        reason="the logs do not move it (held at the start)" if not ident.active[j]
+                       else f"the logs have {blocks} blocks of {BLOCK_SAMPLES} samples, too few for the "
+                       f"covariance of {active.size} fields" if blocks <= active.size
                        else "its direction in the Jacobian is null")
             rows.append(row)
             continue
