@@ -75,15 +75,18 @@ def load_options(scenario: str, known_path: Path) -> dict[str, Any]:
 
 
 def log_figures(parquet: Path, metrics_start: float) -> dict[str, float]:
-    """RMS error (mm, measured position), chatter (V/sample) and saturated share of a run's log after ``metrics_start``."""
+    """RMS error (mm, measured position; also as % of the reference's peak-to-peak ``pp_mm``), chatter (V/sample)
+    and saturated share of a run's log after ``metrics_start``."""
     import pandas as pd
 
     df = pd.read_parquet(parquet, columns=["t", "x_meas", "x_d", "u1", "u2"])
     w = df["t"].to_numpy() >= metrics_start - 1e-9
     e = (df["x_meas"].to_numpy() - df["x_d"].to_numpy())[w]
+    pp = float(np.ptp(df["x_d"].to_numpy()[w]) * 1e3) if np.any(w) else math.nan
     u1, u2 = df["u1"].to_numpy()[w], df["u2"].to_numpy()[w]
     sat = np.mean((u1 <= 0.0) | (u1 >= 10.0) | (u2 <= 0.0) | (u2 >= 10.0)) if len(u1) else math.nan
-    return {"rms_mm": float(np.sqrt(np.mean(e**2)) * 1e3) if len(e) else math.nan,
+    rms = float(np.sqrt(np.mean(e**2)) * 1e3) if len(e) else math.nan
+    return {"rms_mm": rms, "pp_mm": pp, "rms_pct_pp": 100.0 * rms / pp if pp > 0 else math.nan,
             "max_mm": float(np.max(np.abs(e)) * 1e3) if len(e) else math.nan,
             "chatter": float(0.5 * (np.mean(np.abs(np.diff(u1))) + np.mean(np.abs(np.diff(u2))))) if len(u1) > 1
             else math.nan,
@@ -93,7 +96,7 @@ def log_figures(parquet: Path, metrics_start: float) -> dict[str, float]:
 def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, short: bool = True,
               tune_trials: int = 32, scenarios: tuple[str, ...] = SCENARIOS, tune_args: tuple[str, ...] = (),
               identify_args: tuple[str, ...] = (), workers: int | None = None, stop_on_failure: bool = True,
-              rig_tune_trials: int = 0, commission_trials: int = 8) -> dict:
+              rig_tune_trials: int = 0, commission_trials: int = 8, rig_tune_scenarios: tuple[str, ...] = ()) -> dict:
     """Run the documented chain on the plant ``plant_target`` ("FILE.py:make_plant") with ``options``.
 
     Parameters
@@ -123,6 +126,9 @@ def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, 
         If > 0, also ``tune --io io.toml --calibration cal.toml --trials N`` (tuning on the plant itself,
         what identify's verdict recommends when the fit is not good enough) and run every scenario with
         those gains too (label ``tuned_on_rig``).
+    rig_tune_scenarios : tuple of str
+        The scenarios of that study on the plant (``--scenario`` each; default: ``tune --io``'s own, the 1 Hz and
+        5 Hz sines).
     commission_trials : int
         If > 0 (default 8), commission the tuned gains on the plant: ``tune --io io.toml --calibration cal.toml
         --gains tune/gains.toml --trials N`` (its default scenarios, the 1 Hz and 5 Hz sines), and run every
@@ -220,8 +226,9 @@ def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, 
             labels.append(("commissioned", ("--gains", "commission/gains.toml")))
             commission = json.loads((workdir / "commission" / "tune_summary.json").read_text())
             out["commission"] = commission.get("measured_on_rig")
+        rig_scenarios = [a for name in rig_tune_scenarios for a in ("--scenario", name)]
         if rig_tune_trials > 0 and cli("tune", "--io", io, "--calibration", "cal.toml", "--trials", rig_tune_trials,
-                                       "--out", "tune_io", "--force"):
+                                       *rig_scenarios, "--out", "tune_io", "--force"):
             labels.append(("tuned_on_rig", ("--gains", "tune_io/gains.toml")))
         for scenario in scenarios:
             extra = load_options(scenario, known)
@@ -262,8 +269,8 @@ def known_rig(plant) -> dict:
 
 
 def main(argv=None) -> int:
-    """``python tests/transfer/chain.py A|B|C WORKDIR [--trials N] [--full] [--seed S] [--commission-trials N]``: the
-    chain, figures as JSON."""
+    """``python tests/transfer/chain.py A|B|C WORKDIR [--trials N] [--full] [--seed S] [--commission-trials N]
+    [--rig-trials N [--rig-scenario NAME ...]]``: the chain, figures as JSON."""
     import argparse
     import importlib
 
@@ -275,6 +282,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--rig-trials", type=int, default=0, help="also tune --io on the plant with this budget")
+    parser.add_argument("--rig-scenario", action="append", default=[],
+                        help="a scenario of that study on the plant (repeatable; default: tune --io's own)")
     parser.add_argument("--commission-trials", type=int, default=8,
                         help="commission the tuned gains on the plant (tune --io --gains) with this budget (0: skip)")
     args = parser.parse_args(argv)
@@ -283,7 +292,8 @@ def main(argv=None) -> int:
     target = f"{Path(module.__file__).resolve()}:make_plant"
     res = run_chain(target, options, known_rig(module.make_plant(**options)), args.workdir, short=not args.full,
                     tune_trials=args.trials, workers=args.workers, stop_on_failure=False,
-                    rig_tune_trials=args.rig_trials, commission_trials=args.commission_trials)
+                    rig_tune_trials=args.rig_trials, commission_trials=args.commission_trials,
+                    rig_tune_scenarios=tuple(args.rig_scenario))
     (args.workdir / "chain.json").write_text(json.dumps(res, indent=1, default=str), encoding="utf-8")
     for s in res["steps"]:
         print(s["exit_code"], f"{s['seconds']:7.2f} s", " ".join(s["command"]))
@@ -295,7 +305,7 @@ def main(argv=None) -> int:
                 continue
             r = row[label]
             print(f"{name:20s} {label:12s}", "failed" if r is None else
-                  f"rms {r['rms_mm']:.3f} mm  chatter {r['chatter']:.4f} V  saturation {r['saturation']:.3f}  "
+                  f"rms {r['rms_mm']:.3f} mm ({r['rms_pct_pp']:.2f} % p-p)  chatter {r['chatter']:.4f} V  saturation {r['saturation']:.3f}  "
                   f"prediction {r['prediction_verdict']}")
     for f in res["failures"]:
         print("FAILED:", " ".join(f["command"]), "->", f["exit_code"], f["tail"])

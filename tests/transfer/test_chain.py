@@ -10,6 +10,7 @@ with the runtime's own summary.
 import json
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -58,6 +59,22 @@ def test_the_chain_figures_of_a_run_agree_with_the_runtime_summary(tmp_path):
     assert figs["rms_mm"] == pytest.approx(summary["metrics"]["rms_error"] * 1e3, rel=1e-6)
     assert figs["samples"] == 5000 and 0 < figs["chatter"] < 1.0
     assert figs["rms_mm"] < 0.2 * 2e3 * 0.019 / 0.0508 * 0.050  # tracks: well below 20 % of the peak-to-peak
+    assert figs["pp_mm"] == pytest.approx(2e3 * 0.019 / 0.0508 * 0.050, rel=1e-3)  # the paper's share of the stroke
+    assert figs["rms_pct_pp"] == pytest.approx(100.0 * figs["rms_mm"] / figs["pp_mm"])
+
+
+def test_log_figures_read_the_window_after_metrics_start(tmp_path):
+    t = np.arange(0.0, 4.0, 1e-3)
+    x_d = 0.02 + 0.01 * np.sin(2 * np.pi * t)
+    error = np.where(t >= 2.0, 1e-4 * np.sign(np.sin(2 * np.pi * 3 * t)), 5e-3)  # large before the window
+    u = np.where(t >= 2.0, 5.0 + 0.5 * (np.arange(t.size) % 2), 10.0)  # saturated before it, 0.5 V steps in it
+    pd.DataFrame({"t": t, "x_meas": x_d + error, "x_d": x_d, "u1": u, "u2": u}).to_parquet(tmp_path / "run.parquet")
+    figs = chain.log_figures(tmp_path / "run.parquet", 2.0)
+    assert figs["samples"] == 2000
+    assert figs["rms_mm"] == pytest.approx(0.1, rel=1e-2)
+    assert figs["pp_mm"] == pytest.approx(20.0, rel=1e-4)
+    assert figs["rms_pct_pp"] == pytest.approx(0.5, rel=1e-2)
+    assert figs["chatter"] == pytest.approx(0.5) and figs["saturation"] == 0.0
 
 
 def test_load_options_carry_the_scenarios_loads_to_the_plant(tmp_path):
