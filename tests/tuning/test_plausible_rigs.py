@@ -151,12 +151,18 @@ def test_rigs_around_keep_the_rig_first_and_each_overlap_about_its_own_value():
     assert rigs_around(rig, 5, seed=4) == rigs[:5]
     neg = np.array([r.valve_base.overlap_negative for r in rigs[1:]])
     pos = np.array([r.valve_base.overlap_positive for r in rigs[1:]])
-    # the study's spread (−0.195 … +0.255 V about the value) about 0.62 and 0.31 V respectively
+    # the study's spread about the value (its overlap range less the paper's rig's mean overlap:
+    # −0.130 … +0.320 V) about 0.62 and 0.31 V respectively
     spread = RobustnessRanges().overlap
-    centre = 0.5 * (spread[0] + spread[1]) - 0.25 * (0.5 + 0.36 + 0.4 + 0.53)
+    paper = default_rig()
+    mean = 0.25 * (paper.valve_base.overlap_negative + paper.valve_base.overlap_positive
+                   + paper.valve_rod.overlap_negative + paper.valve_rod.overlap_positive)
+    low, high = spread[0] - mean, spread[1] - mean
+    centre = 0.5 * (low + high)
     assert np.mean(neg) == pytest.approx(0.62 + centre, abs=0.02)
     assert np.mean(pos) == pytest.approx(0.31 + centre, abs=0.02)
-    assert neg.min() >= 0.62 - 0.196 and pos.max() <= 0.31 + 0.256
+    assert neg.min() >= 0.62 + low - 1e-12 and pos.max() <= 0.31 + high + 1e-12
+    assert neg.min() < 0.62 + low + 0.02 and pos.max() > 0.31 + high - 0.02  # the draws reach both ends
 
 
 def test_tuning_rigs_picks_the_fit_when_given():

@@ -46,8 +46,9 @@ class RobustnessRanges:
     Attributes
     ----------
     overlap : (float, float)
-        Each of the four spool overlaps, V (default rig 0.36–0.53 V; paper Eq. 32's
-        learned values 0.35–0.55 V; the range adds valve-to-valve spread and wear).
+        Each of the four spool overlaps, V (default rig 0.295–0.452 V, from which the
+        calibration learns paper Eq. 32's 0.35–0.55 V; the range adds valve-to-valve spread
+        and wear).
     leakage : (float, float)
         Leakage conductance at centre of each valve, fraction of full conductance
         (default rig 0.015; "a few %", docs/plant.md; wear raises it).
@@ -91,7 +92,7 @@ class RobustnessRanges:
     def around(cls, rig: Any) -> "RobustnessRanges":
         """The default ranges moved from the paper's rig to ``rig``.
 
-        Overlaps keep their spread about the rig's mean overlap (−0.195/+0.255 V), leakage
+        Overlaps keep their spread about the rig's mean overlap (−0.130/+0.320 V), leakage
         its factors (1/3 to 8/3 of the rig's), supply its shares (87–110 %, within the
         allowed range), payload adds up to 5 moving masses of the paper's rig scaled by the
         rig's mass ratio to the rig's own payload, friction its factors of the rig's own
@@ -208,7 +209,7 @@ def rigs_around(rig: Any, n: int, seed: int = 0) -> tuple:
 
     The draws are :func:`sample_rigs` from :meth:`RobustnessRanges.around` (leakage, supply,
     payload, friction and load), except the four spool overlaps: each is perturbed about the rig's
-    own value by the ranges' spread (−0.195 … +0.255 V on the paper's rig), clipped at 0 V below and
+    own value by the ranges' spread (−0.130 … +0.320 V on the paper's rig), clipped at 0 V below and
     4.5 V above, so a rig whose valves have unequal overlaps keeps them unequal. Same seed, same
     rigs; the first rigs do not depend on ``n``.
 
