@@ -31,9 +31,10 @@ def smooth_case():
     """Spools held part open, subsonic flow (b < pr < pr_lam), rod moving, no contact."""
     rp = default_rig()
     rig = Rig(dataclasses.replace(rp, mechanics=dataclasses.replace(rp.mechanics, payload_mass=0.9)))
-    x0 = rig.initial_state(p1=300e3, p2=250e3, velocity=0.05)  # moving: σ(v/v_reg) is nearly flat
-    x0[RigState.Z1], x0[RigState.Z2] = 1.5, -1.5
-    inp = rig.inputs(6.5, 3.5)
+    x0 = rig.initial_state(p1=300e3, p2=260e3, velocity=0.05)  # moving: σ(v/v_reg) is nearly flat
+    # the rod chamber exhausts slowly enough to stay between 0.35·p_s and p_atm/0.35 (both its paths subsonic)
+    x0[RigState.Z1], x0[RigState.Z2] = 1.5, -1.0
+    inp = rig.inputs(6.5, 4.0)
     t_end = 0.01
     ref = _reference(rig, x0, inp, t_end)
     return rig, x0, inp, t_end, ref
@@ -43,7 +44,9 @@ def test_smooth_case_is_smooth(smooth_case):
     rig, x0, inp, t_end, ref = smooth_case
     # the chosen case stays inside one branch of every law (that is what makes it smooth)
     assert 0.35 < 300e3 / 620e3 and ref[RigState.P1] / 620e3 < 0.99
-    assert 101325 / 250e3 > 0.35 and 101325 / ref[RigState.P2] < 0.99
+    # rod chamber: exhaust path subsonic at the start (highest p2), supply leak subsonic at the end (lowest)
+    assert 101325 / 260e3 > 0.35 and 101325 / ref[RigState.P2] < 0.99 and ref[RigState.P2] / 620e3 > 0.35
+    assert ref[RigState.P2] < 260e3
     assert 0.0 < ref[RigState.X] < rig.params.cylinder.stroke and ref[RigState.V] > 0
 
 
