@@ -32,7 +32,7 @@ def test_example_runs(path, capsys):
         assert abs(result * 1e3 - float(stated.group(1))) <= 0.0051, (result, stated.group(0))
     if path.stem == "batch_sweep":
         # 4 leakage levels × 2 seeds × 2 controllers; the adaptive controller, calibrated
-        # per rig, tracks better than PID at every leakage level (by 25–35 % here)
+        # per rig, tracks better than PID at every leakage level (by 7–18 % here)
         assert len(result) == 16
         for leak in {r["leakage"] for r in result}:
             mean = {c: sum(r["rms_error"] for r in result if r["leakage"] == leak and r["controller"] == c) / 2
