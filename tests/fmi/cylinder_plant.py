@@ -22,6 +22,7 @@ BORE, ROD, STROKE, DEAD = 0.027, 0.008, 0.0508, 3.0e-6
 A1 = math.pi / 4 * BORE ** 2
 A2 = A1 - math.pi / 4 * ROD ** 2
 MASS, VISCOUS, COULOMB = 0.15, 15.0, 1.0
+END_STIFFNESS, END_DAMPING = 1.0e7, 2.0e3   # N/m, N·s/m (RK4 at 0.1 ms stays stable: h·sqrt(k/m) = 0.8)
 FLOW = 2.26e-8          # kg/(s·Pa): mass flow per upstream pressure at full opening, choked
 LEAK = 0.005            # share of FLOW through a centred spool, both ways
 OVERLAP = 0.06          # share of the spool's half travel before a port opens
@@ -99,10 +100,11 @@ class TestCylinder(Fmi2Slave):
             acc = 0.0
         else:
             force = p1 * A1 - p2 * A2 - P_ATM * (A1 - A2) - VISCOUS * v - COULOMB * math.tanh(v / 1e-3) + f
+            # end caps: 1e7 N/m, damped near critically (a few 0.01 mm into the cap at full force)
             if x < 0.0:
-                force += -1e5 * x - 200.0 * v
+                force += -END_STIFFNESS * x - END_DAMPING * v
             elif x > STROKE:
-                force += -1e5 * (x - STROKE) - 200.0 * v
+                force += -END_STIFFNESS * (x - STROKE) - END_DAMPING * v
             acc = force / MASS
         m1 = chamber_flow(z1, p1)
         m2 = chamber_flow(z2, p2)

@@ -127,16 +127,49 @@ def test_plant_shorthand_on_simulate_and_tune(plant, tmp_path):
 
 
 @pytest.mark.slow
-def test_calibrate_io_on_pneuservos_rig_fmu_clamps_it_with_its_clamp_parameter(tmp_path):
-    """The rig FMU's clamp parameter, set by the fmu backend for the deadband learning: calibrate --io converges."""
+def test_calibrate_plant_on_pneuservos_rig_fmu_clamps_it_with_its_clamp_parameter(tmp_path):
+    """The rig FMU's clamp parameter, set by the fmu backend for the deadband learning: ``calibrate --plant`` (the
+    shorthand for --io with backend = 'fmu') converges."""
     from pneuservo.control import load_calibration
     from pneuservo.fmi.export import export_rig
 
     fmu = export_rig(tmp_path / "rig.fmu")
-    io = write_io(tmp_path, fmu, map_text=None)
-    res = run_cli(["calibrate", "--io", io, "--out", tmp_path / "cal" / "deadband.toml"])
+    res = run_cli(["calibrate", "--plant", fmu, "--out", tmp_path / "cal" / "deadband.toml"])
     assert res.exit_code == 0, res.output  # 4 if the learning had run away
+    assert 'backend = "fmu"' in (tmp_path / "cal" / "plant_io.toml").read_text()
     load_calibration(tmp_path / "cal" / "deadband.toml")
     x = np.asarray(load_result(tmp_path / "cal" / "deadband_learning.parquet")["x_meas"])
     # clamped at mid-stroke: only the sensor's noise and quantisation move the reading (a free rod would travel mm)
     assert np.max(np.abs(x - 0.0254)) < 1e-4
+
+
+@pytest.mark.slow
+def test_the_identification_chain_records_its_logs_on_a_plant_fmu(plant, tmp_path):
+    """excitation → run PROGRAMME --plant FMU (both programmes) → identify: the documented chain of docs/identify.md
+    on a plant that is not pneuservo's, with the FMU as the rig; the fit is written and judged."""
+    folder, fmu, io, cal = plant
+    plant_map = folder / "io_map.toml"
+    res = run_cli(["excitation", "--short", "--out", tmp_path / "exc"])
+    assert res.exit_code == 0, res.output
+    programmes = sorted((tmp_path / "exc").glob("*.toml"))
+    assert len(programmes) == 2
+    logs = []
+    for programme in programmes:
+        res = run_cli(["run", programme, "--plant", fmu, "--plant-map", plant_map, "--out", tmp_path / "logs",
+                       "--no-status"])
+        assert res.exit_code == 0, res.output
+        logs.append(tmp_path / "logs" / f"{programme.stem}.parquet")
+        assert logs[-1].is_file()
+    res = run_cli(["identify", *logs, "--out", tmp_path / "fit" / "rig.toml", "--starts", "0"])
+    assert res.exit_code == 0, res.output
+    assert "verdict:" in res.stdout
+    from pneuservo.plant import load_rig
+
+    load_rig(tmp_path / "fit" / "rig.toml")
+    # --rig only with --plant, --io or --plant: one line each
+    for args, words in ((["run", programmes[0], "--io", io, "--rig", folder / "rig.toml"], "--rig goes with --plant"),
+                        (["run", programmes[0]], "--io: give the rig's I/O configuration file"),
+                        (["calibrate", "--plant", fmu, "--io", io], "--plant is a shorthand for --io")):
+        res = run_cli([*args, "--out", tmp_path / "bad"])
+        assert res.exit_code == 2 and words in one_line(res.stderr), res.output
+

@@ -216,9 +216,18 @@ def calibrate(
     force: Annotated[bool, typer.Option("--force", help="Replace an existing calibration file.")] = False,
     status: Annotated[Optional[bool], typer.Option("--status/--no-status", help="With --io: live one-line status while learning (default: on).")] = None,
     realtime: Annotated[Optional[bool], typer.Option("--rt/--no-rt", help="With --io: apply the real-time settings (SCHED_FIFO, mlockall, CPU pinning, timer slack, frozen GC); default: the file's.")] = None,
+    plant: PlantOption = None,
+    plant_map: PlantMapOption = None,
 ) -> None:
     """Learn the valves' deadband in force control (paper §4.1) and save it for later runs. A learning that did not converge (a boundary or b0 at its projection bound, a limit-cycling force error; docs/controller.md §9) writes its values as STEM.rejected.toml instead and exits with code 4, unless --accept-unconverged."""
     with user_errors():
+        check_plant_options(plant, plant_map, io)
+        if plant is not None:  # learn on the user's FMU: --io with the fmu backend (its rig is --rig)
+            if plot is not None:
+                from ..params import ParameterError
+
+                raise ParameterError("--plot is for the simulated rig; --plant learns through the runtime")
+            io, rig_file = plant_io(out.parent, plant, plant_map, rig_file, force), None
         if io is not None:
             from ..params import ParameterError
 

@@ -22,6 +22,7 @@ import typer
 
 from . import app
 from ._common import ForceOption, console, with_user_errors, write_learned_calibration
+from .fmu import PlantMapOption, PlantOption, check_plant_options, plant_io
 
 __all__ = ["run", "calibrate_on_io", "IoOption", "StatusOption", "RtOption"]
 
@@ -73,6 +74,22 @@ def _learning_scenario(rig):
     return calibration_scenario(rig)
 
 
+def io_or_plant(io: Optional[Path], plant: Optional[Path], plant_map: Optional[Path], rig: Optional[Path],
+                out: Path, force: bool) -> Path:
+    """The ``[io]`` file of a runtime command: ``--io``, or the one ``--plant FMU`` writes in the output folder
+    ``out`` (``--rig`` only with ``--plant``: an io file names its own rig)."""
+    from ..params import ParameterError
+
+    check_plant_options(plant, plant_map, io)
+    if plant is not None:
+        return plant_io(out, plant, plant_map, rig, force)
+    if rig is not None:
+        raise ParameterError(f"--rig {rig}: the rig of --io is the io file's own `rig` entry; --rig goes with --plant")
+    if io is None:
+        raise ParameterError("--io: give the rig's I/O configuration file (examples/io_*.toml), or --plant model.fmu")
+    return io
+
+
 def _io(path: Path, realtime: Optional[bool]):
     from ..rt.config import load_io_config
     from ..rt.session import replace_timing
@@ -85,7 +102,8 @@ def run(
     scenario: Annotated[str, typer.Argument(help="Built-in scenario name, a scenario TOML file, or a valve-command "
                                             "programme file (kind = \"valve_programme\", from `pneuservo "
                                             "excitation`).")],
-    io: IoOption,
+    io: Annotated[Optional[Path], typer.Option("--io", help="I/O configuration file (an [io] table: backend, "
+                                               "channels, scaling, limits; see examples/io_*.toml); or --plant.")] = None,
     calibration: Annotated[Optional[Path], typer.Option("--calibration", help="Deadband calibration file (from "
                                                         "`pneuservo calibrate --io`).")] = None,
     out: Annotated[Path, typer.Option("--out", help="Output folder: the log stream, the result (Parquet), the "
@@ -102,9 +120,15 @@ def run(
     prediction: Annotated[Optional[Path], typer.Option("--prediction", help="Prediction file of `pneuservo tune` "
                                                        "(prediction.json; default: the one beside --gains): compare "
                                                        "the measured RMS error with it after the run.")] = None,
+    plant: PlantOption = None,
+    plant_map: PlantMapOption = None,
+    rig_file: Annotated[Optional[Path], typer.Option("--rig", help="With --plant: the rig file of the FMU's rig "
+                                                     "(control period, stroke, supply, limits; default: the "
+                                                     "built-in rig).")] = None,
 ) -> None:
     """Run a scenario on the rig of an I/O configuration at its control rate (position, force or calibration),
     or play a valve-command programme open loop (identification excitation: docs/identify.md)."""
+    io = io_or_plant(io, plant, plant_map, rig_file, out, force)
     from ..control import load_calibration, load_gains
     from ..files import check_output_dir
     from ..params import ParameterError
