@@ -247,3 +247,25 @@ def test_commissioning_moves_g_v_with_g_fd_at_the_given_ratio(monkeypatch, io_fi
         assert written["g_v"] == pytest.approx(3.0 * written["g_fd"], rel=1e-12)
     else:
         assert written["g_v"] == pytest.approx(ApcGains().g_v)
+
+
+@pytest.mark.parametrize("given", [None, "file"], ids=["from the shipped gains", "commissioning"])
+def test_a_setting_added_with_param_is_reported_with_its_shipped_value(monkeypatch, io_file, tmp_path, given):
+    """``--param c_init=0:80:linear`` adds a setting to the boxes: the study's report and gains file are written
+    (the shipped and the given values of every dimension searched are known), and a trial run as the shipped
+    gains is still recognised as them."""
+    from pneuservo.control import ApcSettings
+    from pneuservo.tuning.space import Dimension
+
+    run, calls = _fake_rig(monkeypatch, lambda name, g: {"rms": 0.01 * K0 / g["k"], "chatter": 0.01})
+    gains = None if given is None else GainsFile("apc", gains={**to_dict(ApcGains()), "k": 1.2 * K0}, note="model")
+    cfg = StudyConfig(name="commission", storage=None, trials=3, population=1, seed=0)
+    res = tune_on_rig(io_file, "fake calibration", "apc", cfg, rest=0.0, gains=gains, run=run,
+                      params=(Dimension("c_init", "settings", 0.0, 80.0, log=False),))
+    assert "c_init" in {d.name for d in res.space}
+    assert res.values["shipped"]["c_init"] == ApcSettings().c_init
+    assert res.values["start"]["c_init"] == ApcSettings().c_init
+    summary = write_outputs(res, tmp_path / "out")
+    text = (tmp_path / "out" / "tune_summary.md").read_text()
+    assert any(line.startswith("| c_init |") for line in text.splitlines())
+    assert load_gains(summary[0]).controller == "apc"

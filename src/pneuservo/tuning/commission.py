@@ -267,6 +267,11 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         ties = (("g_v", "g_fd", given["g_v"] / given["g_fd"]),)
         space = tuple(d for d in space if d.name != "g_v")
     space = apply_dimensions(space, params)
+    # a dimension --param adds (a setting such as c_init) has a shipped and a given value too: the report's gains
+    # table and the trial equal to the shipped gains need one for every dimension searched
+    shipped.update({k: v for k, v in start_values(controller, rig, space, clip=False).items() if k not in shipped})
+    if given is not None:
+        given.update({k: v for k, v in gains_values(controller, rig, gains, space).items() if k not in given})
     if any(d.name == "g_v" for d in space):  # the user's own box for G_v
         ties = ()
     names = tuple(sc.name for sc in scs)
