@@ -255,11 +255,15 @@ def test_robust_objective_aggregates_over_sampled_rigs(short_scenario):
     rig = default_rig()
     obj = build_objective("pid", rig, scenarios=[short_scenario], robust=3, aggregate="percentile", percentile=100)
     assert len(obj.rigs) == 3 and obj.calibrations == (None, None, None)
-    rows = [{"trial": 0, "rig": r, "scenario": 0, "finite": True, "rms_norm": 0.01 * (r + 1), "chatter": 0.0,
+    # run costs 1, 2, 3 × a step a quarter of the lowest RMS limit (1.1 × the starting gains' RMS on each
+    # rig): no row rejects the trial, whatever the starting gains track on these rigs
+    step = min(min(limits) for limits in obj.rms_limits) / 4
+    rows = [{"trial": 0, "rig": r, "scenario": 0, "finite": True, "rms_norm": step * (r + 1), "chatter": 0.0,
              "saturation": 0.0} for r in range(3)]
-    assert obj.trial_costs(rows)[0][0] == pytest.approx(0.03)  # p100 = the worst rig
+    assert obj.trial_costs(rows)[0][0] == pytest.approx(3 * step)  # p100 = the worst rig
     mean = build_objective("pid", rig, scenarios=[short_scenario], robust=3)
-    assert mean.trial_costs(rows)[0][0] == pytest.approx(0.02)
+    assert mean.rms_limits == obj.rms_limits
+    assert mean.trial_costs(rows)[0][0] == pytest.approx(2 * step)
 
 
 def test_dask_workers_evaluate_the_batches_with_the_same_result(short_scenario):
