@@ -35,19 +35,6 @@ def test_the_rule_sees_an_import_inside_a_function(tmp_path):
     assert [m for _, m in _imports(source)] == ["typer", "click"]
 
 
-#: private names still imported across packages, each to be given a public name where it is defined (the
-#: controllers share these kernels with the plant; the FMU export reuses own_loop's file readers)
-KNOWN_PRIVATE_IMPORTS = {
-    ("control/apc_kernel.py", "pneuservo.plant.cylinder", "_chamber_volumes"),
-    ("control/apc_kernel.py", "pneuservo.plant.cylinder", "_net_force"),
-    ("control/baselines/smc.py", "pneuservo.plant.cylinder", "_atmospheric_force"),
-    ("control/baselines/smc.py", "pneuservo.plant.cylinder", "_chamber_volumes"),
-    ("control/baselines/smc.py", "pneuservo.plant.cylinder", "_net_force"),
-    ("control/deadband.py", "pneuservo.plant.flow", "_flow_function"),
-    ("fmi/export.py", "pneuservo.sim.own_loop", "_calibration"),
-    ("fmi/export.py", "pneuservo.sim.own_loop", "_gains"),
-    ("fmi/export.py", "pneuservo.sim.own_loop", "_rig"),
-}
 
 
 def _private_imports(root: Path) -> set[tuple[str, str, str]]:
@@ -84,7 +71,7 @@ def _private_imports(root: Path) -> set[tuple[str, str, str]]:
 def test_no_private_name_is_imported_across_packages():
     """A package uses another's public names only (the runtime's simulated rig takes sim.closed_loop's read_sensors
     and apply_command); the known exceptions are listed above, and no other may appear."""
-    assert _private_imports(ROOT) - KNOWN_PRIVATE_IMPORTS == set()
+    assert _private_imports(ROOT) == set()
 
 
 def test_the_private_import_rule_finds_one(tmp_path):

@@ -37,7 +37,7 @@ from .._jit import inline_ir, kernel
 from ..constants import P_ATM, SAFE_COMMAND
 from ..dsp import biquad_step
 from ..layouts import Meas, Ref
-from ..plant.cylinder import _chamber_volumes, _net_force
+from ..plant.cylinder import chamber_volumes_kernel, net_force_kernel
 from . import adaptive_model as _am
 from . import deadband as _db
 from . import force_split as _fs
@@ -142,7 +142,7 @@ def apc_step(state, params, meas, ref, out):
     # chamber volumes from the measured position (clipped to the stroke), volume rates from v
     L = params[ApcParam.L]
     xc = min(max(x, 0.0), L)
-    v1, v2 = _chamber_volumes(xc, a1, a2, L, params[ApcParam.V01], params[ApcParam.V02])
+    v1, v2 = chamber_volumes_kernel(xc, a1, a2, L, params[ApcParam.V01], params[ApcParam.V02])
 
     s = 0.0
     xt = 0.0
@@ -155,7 +155,7 @@ def apc_step(state, params, meas, ref, out):
         f2d = ref[Ref.F2_D]
         df1d = ref[Ref.DF1_D]
         df2d = ref[Ref.DF2_D]
-        fd = _net_force(f1d, f2d, params[ApcParam.F_ATM])  # Eq. 1
+        fd = net_force_kernel(f1d, f2d, params[ApcParam.F_ATM])  # Eq. 1
         dfd = df1d - df2d
     else:
         if mode == MODE_POSITION:
@@ -166,7 +166,7 @@ def apc_step(state, params, meas, ref, out):
             if params[ApcParam.DFD_METHOD] == DFD_MODEL:
                 # Ḟ_d = Θ̂·Ẏ − K ṡ with ẍ from the adapted model and the measured net force
                 # (no double differentiation of x, no filter lag); Θ̂̇ and the jerk of x_d neglected
-                acc = (_net_force(f1, f2, params[ApcParam.F_ATM]) - state[ApcState.TH_C] * v - state[ApcState.TH_K] * x
+                acc = (net_force_kernel(f1, f2, params[ApcParam.F_ATM]) - state[ApcState.TH_C] * v - state[ApcState.TH_K] * x
                        - state[ApcState.TH_ETA]) / state[ApcState.TH_M]
                 dfd = _am._desired_force_rate(acc, v, ref[Ref.A_D], v_d, state[ApcState.TH_M], state[ApcState.TH_C],
                                               state[ApcState.TH_K], params[ApcParam.K], params[ApcParam.LAM])

@@ -40,7 +40,7 @@ from __future__ import annotations
 import numpy as np
 
 from .._jit import inline, inline_ir
-from ..plant.flow import _flow_function, flow_constants
+from ..plant.flow import flow_constants, flow_function_kernel
 
 __all__ = [
     "REGION_A",
@@ -177,13 +177,13 @@ def _update(b0, dn, dp, u, reg, f_err, a_over_v, g_b0, g_dn, g_dp, dt, n, mode, 
 def _path(pu, pd, b, inv_1mb, pr_lam, lam_slope):
     """Signed flow function of one path from ``pu`` to ``pd`` (Pa): pu·φ(pd/pu), reversed if pd > pu.
 
-    φ is the ISO 6358 curve of :func:`pneuservo.plant.flow._flow_function` with subsonic
+    φ is the ISO 6358 curve of :func:`pneuservo.plant.flow.flow_function_kernel` with subsonic
     index ½ and its constants ``inv_1mb``, ``pr_lam``, ``lam_slope``
     (:func:`~pneuservo.plant.flow.flow_constants`: the plain ISO curve).
     """
     if pu >= pd:
-        return pu * _flow_function(pd / pu, b, 0.5, pr_lam, inv_1mb, lam_slope)
-    return -pd * _flow_function(pu / pd, b, 0.5, pr_lam, inv_1mb, lam_slope)
+        return pu * flow_function_kernel(pd / pu, b, 0.5, pr_lam, inv_1mb, lam_slope)
+    return -pd * flow_function_kernel(pu / pd, b, 0.5, pr_lam, inv_1mb, lam_slope)
 
 
 @inline

@@ -38,9 +38,9 @@ def _scenario(scenario: Any, rig: Any, gains: Any) -> Any:
 
 
 def _load(rig: Any, gains: Any, calibration: Any) -> tuple[Any, Any, Any]:
-    from ..sim.own_loop import _calibration, _gains, _rig
+    from ..sim.own_loop import as_calibration, as_gains_file, as_rig
 
-    return _rig(rig), _gains(gains), _calibration(calibration)
+    return as_rig(rig), as_gains_file(gains), as_calibration(calibration)
 
 
 def export_controller(out: str | os.PathLike, rig: Any = None, gains: Any = None, calibration: Any = None,

@@ -14,11 +14,12 @@ from dataclasses import dataclass
 from .._jit import inline_ir, python_function
 from ..params import ParameterError, spec, validate
 
-__all__ = ["CylinderParams", "chamber_volumes", "net_force", "atmospheric_force"]
+__all__ = ["CylinderParams", "chamber_volumes", "net_force", "atmospheric_force", "chamber_volumes_kernel",
+           "net_force_kernel", "atmospheric_force_kernel"]
 
 
 @inline_ir
-def _chamber_volumes(x, a1, a2, stroke, v01, v02):
+def chamber_volumes_kernel(x, a1, a2, stroke, v01, v02):
     """Chamber volumes ``(V1, V2)`` in m³ at rod position ``x`` (m): ``V01 + a1 x``, ``V02 + a2 (L − x)``.
 
     Areas in m², stroke in m, dead volumes in m³ (chamber 1 at x = 0, chamber 2 at x = L).
@@ -27,7 +28,7 @@ def _chamber_volumes(x, a1, a2, stroke, v01, v02):
 
 
 @inline_ir
-def _net_force(f1, f2, f_atm):
+def net_force_kernel(f1, f2, f_atm):
     """Net pneumatic force on the rod along +x, N (paper Eq. 1): ``F = f1 − f2 − f_atm``.
 
     ``f1 = p1 a1`` and ``f2 = p2 a2`` are the absolute chamber forces (N), ``f_atm = p_atm (a1 − a2)``
@@ -37,24 +38,24 @@ def _net_force(f1, f2, f_atm):
 
 
 @inline_ir
-def _atmospheric_force(a1, a2, p_atm):
+def atmospheric_force_kernel(a1, a2, p_atm):
     """``f_atm = p_atm (a1 − a2)``, N (Eq. 1): areas m², atmospheric pressure Pa."""
     return p_atm * (a1 - a2)
 
 
 def chamber_volumes(x, a1: float, a2: float, stroke: float, v01: float, v02: float):
-    """:func:`_chamber_volumes` for a number or a NumPy array of positions (m); returns ``(V1, V2)`` m³."""
-    return python_function(_chamber_volumes)(x, a1, a2, stroke, v01, v02)
+    """:func:`chamber_volumes_kernel` for a number or a NumPy array of positions (m); returns ``(V1, V2)`` m³."""
+    return python_function(chamber_volumes_kernel)(x, a1, a2, stroke, v01, v02)
 
 
 def net_force(f1, f2, f_atm):
-    """Eq. 1 (:func:`_net_force`) for numbers or NumPy arrays of chamber forces, N."""
-    return python_function(_net_force)(f1, f2, f_atm)
+    """Eq. 1 (:func:`net_force_kernel`) for numbers or NumPy arrays of chamber forces, N."""
+    return python_function(net_force_kernel)(f1, f2, f_atm)
 
 
 def atmospheric_force(a1: float, a2: float, p_atm: float) -> float:
-    """``p_atm (a1 − a2)``, N (:func:`_atmospheric_force`)."""
-    return python_function(_atmospheric_force)(a1, a2, p_atm)
+    """``p_atm (a1 − a2)``, N (:func:`atmospheric_force_kernel`)."""
+    return python_function(atmospheric_force_kernel)(a1, a2, p_atm)
 
 
 @dataclass(frozen=True)

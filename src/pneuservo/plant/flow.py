@@ -22,7 +22,7 @@ import math
 from .._jit import fma, inline, inline_ir, python_function
 from ..constants import RHO_ANR, T_ANR
 
-__all__ = ["flow_function", "flow_constants", "mass_flow", "PLAIN_ISO"]
+__all__ = ["flow_function", "flow_constants", "mass_flow", "PLAIN_ISO", "flow_function_kernel"]
 
 #: start of a laminar band so narrow that φ is the plain ISO 6358 curve: a band of 1e-9
 #: keeps r = (pr − b)/(1 − b) below 1 even when pr rounds to 1, so 1 − r² never goes
@@ -53,7 +53,7 @@ def _flow_function_squared(pr, b, m, pr_lam, inv_1mb, lam_slope):
 
 
 @inline_ir
-def _flow_function(pr, b, m, pr_lam, inv_1mb, lam_slope):
+def flow_function_kernel(pr, b, m, pr_lam, inv_1mb, lam_slope):
     """φ(pr) of ISO 6358 (the square root of :func:`_flow_function_squared`); pr ∈ [0, 1], result ∈ [0, 1]."""
     return math.sqrt(_flow_function_squared(pr, b, m, pr_lam, inv_1mb, lam_slope))
 
@@ -89,12 +89,12 @@ def _mass_flow(c, p_a, inv_p_a, s2_a, p_b, inv_p_b, s2_b, b, m, pr_lam, inv_1mb,
 
 
 def _flow_function_py(pr: float, b: float, m: float, pr_lam: float, inv_1mb: float, lam_slope: float) -> float:
-    """:func:`_flow_function` run as Python (no compilation for the callers that pack parameters)."""
+    """:func:`flow_function_kernel` run as Python (no compilation for the callers that pack parameters)."""
     return math.sqrt(python_function(_flow_function_squared)(pr, b, m, pr_lam, inv_1mb, lam_slope))
 
 
 def flow_constants(b: float, m: float, pr_lam: float = PLAIN_ISO) -> tuple[float, float, float, float]:
-    """``(pr_lam, inv_1mb, phi_lam, lam_slope)`` of :func:`_flow_function` for ``b``, ``m`` and a laminar band
+    """``(pr_lam, inv_1mb, phi_lam, lam_slope)`` of :func:`flow_function_kernel` for ``b``, ``m`` and a laminar band
     starting at ``pr_lam`` (:data:`PLAIN_ISO`: the plain ISO curve).
 
     Raises
@@ -112,7 +112,7 @@ def flow_constants(b: float, m: float, pr_lam: float = PLAIN_ISO) -> tuple[float
 
 
 def flow_function(pr: float, b: float, m: float = 0.5, pr_lam: float = PLAIN_ISO) -> float:
-    """ISO 6358 φ(pr) (:func:`_flow_function`), with a laminar band from ``pr_lam`` (1: none).
+    """ISO 6358 φ(pr) (:func:`flow_function_kernel`), with a laminar band from ``pr_lam`` (1: none).
 
     Parameters
     ----------

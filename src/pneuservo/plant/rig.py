@@ -24,7 +24,7 @@ from .._jit import fma, inline, inline_ir, kernel
 from ..layouts import N_INPUT, N_STATE, RigInput, RigState
 from ..params import ParameterError
 from .chamber import _chamber_gas, _chamber_rates
-from .cylinder import _atmospheric_force, _chamber_volumes, _net_force
+from .cylinder import atmospheric_force_kernel, chamber_volumes_kernel, net_force_kernel
 from .mechanics import _end_stop_force, _friction_force
 from .rig_params import RigParam, RigParams
 from .sensors import SensorParam, SensorState, _filters_load, _filters_next, _filters_store
@@ -50,7 +50,7 @@ def _chamber_inflows(pos, p1, p2, m1, m2, z1, z2, inp, p, inv_p_sup, inv_p_atm):
     and enthalpy inflows / c_p e (K·kg/s) of chambers 1 and 2, from the pressures (Pa), air
     masses (kg) and spool positions (V); the prelude of the derivative and of :func:`valve_flows`.
     """
-    vol1, vol2 = _chamber_volumes(pos, p[RigParam.A1], p[RigParam.A2], p[RigParam.STROKE], p[RigParam.V01],
+    vol1, vol2 = chamber_volumes_kernel(pos, p[RigParam.A1], p[RigParam.A2], p[RigParam.STROKE], p[RigParam.V01],
                                   p[RigParam.V02])
     r_gas = p[RigParam.R_GAS]
     t_sup = p[RigParam.T_SUPPLY]
@@ -93,7 +93,7 @@ def _deriv_core(pos, vel, p1, p2, m1, m2, z1, zd1, z2, zd2, inp, p, inv_p_sup, i
 
     if blocked:
         return (0.0, 0.0, dp1, dp2, dm1, dm2, zd1, dzd1, zd2, dzd2)
-    force = _net_force(p1 * a1, p2 * a2, _atmospheric_force(a1, a2, p_atm))  # Eq. 1
+    force = net_force_kernel(p1 * a1, p2 * a2, atmospheric_force_kernel(a1, a2, p_atm))  # Eq. 1
     force -= _friction_force(vel, p[RigParam.F_COULOMB], p[RigParam.F_STATIC], p[RigParam.V_STRIBECK], p[RigParam.B_VISCOUS], p[RigParam.INV_V_REG])
     force += _end_stop_force(pos, vel, p[RigParam.STROKE], p[RigParam.K_STOP], p[RigParam.C_STOP])
     force += inp[RigInput.F_EXT] + p[RigParam.F_LOAD] - p[RigParam.K_SPRING] * (pos - p[RigParam.X_SPRING])

@@ -16,7 +16,7 @@ from __future__ import annotations
 from .._jit import fma, inline, kernel
 from ..layouts import RigState
 from .chamber import _chamber_gas
-from .cylinder import _chamber_volumes
+from .cylinder import chamber_volumes_kernel
 from .flow import _mass_flow
 from .rig_params import RigParam
 from .valve import ValveParam, _opening
@@ -46,7 +46,7 @@ def supply_mass_flow(x, p_supply, p):
     supply-path flows (docs/plant.md, mass flow), signed: a chamber compressed above supply
     pushes air back.
     """
-    vol1, vol2 = _chamber_volumes(x[RigState.X], p[RigParam.A1], p[RigParam.A2], p[RigParam.STROKE], p[RigParam.V01],
+    vol1, vol2 = chamber_volumes_kernel(x[RigState.X], p[RigParam.A1], p[RigParam.A2], p[RigParam.STROKE], p[RigParam.V01],
                                   p[RigParam.V02])
     r_gas = p[RigParam.R_GAS]
     inv_p1, _, _, s2_1 = _chamber_gas(x[RigState.P1], x[RigState.M1], vol1, r_gas)

@@ -21,7 +21,8 @@ from typing import Any
 from ..params import ParameterError
 from ..plant.rig_params import RigParams
 
-__all__ = ["controller_from_files", "scenario_on_rig", "OWN_LOOP_SCENARIO", "MODES"]
+__all__ = ["controller_from_files", "scenario_on_rig", "as_rig", "as_gains_file", "as_calibration", "OWN_LOOP_SCENARIO",
+           "MODES"]
 
 #: the catalogue scenario whose controller settings an own loop gets (adaptation flags, rig-aware tables)
 OWN_LOOP_SCENARIO = "position_adaptive"
@@ -53,7 +54,8 @@ def scenario_on_rig(scenario: Any, rig: RigParams | None = None, gains: Any = No
     return scenario
 
 
-def _rig(rig: Any) -> RigParams | None:
+def as_rig(rig: Any) -> RigParams | None:
+    """A rig argument as :class:`RigParams`: None, a ``RigParams`` or the path of a rig TOML file."""
     from ..plant.rig_params import load_rig
 
     if rig is None or isinstance(rig, RigParams):
@@ -63,7 +65,8 @@ def _rig(rig: Any) -> RigParams | None:
     raise ParameterError(f"rig = {rig!r}: expected RigParams or the path of a rig TOML file")
 
 
-def _gains(gains: Any) -> Any:
+def as_gains_file(gains: Any) -> Any:
+    """A gains argument as a ``GainsFile``: None, a ``GainsFile`` or the path of a gains.toml."""
     from ..control.gains_file import GainsFile, load_gains
 
     if gains is None or isinstance(gains, GainsFile):
@@ -73,7 +76,8 @@ def _gains(gains: Any) -> Any:
     raise ParameterError(f"gains = {gains!r}: expected a GainsFile or the path of a gains.toml (pneuservo tune)")
 
 
-def _calibration(calibration: Any) -> Any:
+def as_calibration(calibration: Any) -> Any:
+    """A calibration argument as a ``DeadbandCalibration``: None, one, or the path of a calibration file."""
     from ..control.calibration import DeadbandCalibration, load_calibration
 
     if calibration is None or isinstance(calibration, DeadbandCalibration):
@@ -121,9 +125,9 @@ def controller_from_files(rig: RigParams | str | os.PathLike | None = None, gain
 
     if mode not in MODES:
         raise ParameterError(f"mode = {mode!r}: allowed values are {', '.join(MODES)}")
-    base = _rig(rig)
-    gains_file = _gains(gains)
-    cal = _calibration(calibration)
+    base = as_rig(rig)
+    gains_file = as_gains_file(gains)
+    cal = as_calibration(calibration)
     controller = ControllerKind(gains_file.controller if gains_file is not None else "apc")
     if controller is not ControllerKind.APC:
         if mode != "position":

@@ -13,7 +13,7 @@ from ...constants import GAMMA_AIR, P_ATM, R_AIR, T_ANR
 from ...dsp import butter2_lowpass
 from ...layouts import Meas, Ref
 from ...params import spec, validate
-from ...plant.cylinder import CylinderParams, _atmospheric_force, _chamber_volumes, _net_force
+from ...plant.cylinder import CylinderParams, atmospheric_force_kernel, chamber_volumes_kernel, net_force_kernel
 from ..controller import _safe_command, _velocity_estimate
 from .common import BaselineController, _check_dt, _finite_meas_ref, _valves
 
@@ -178,7 +178,7 @@ def smc_step(state, params, meas, ref, out):
     a2 = params[SmcParam.A2]
     m = params[SmcParam.MASS]
     c = params[SmcParam.VISC]
-    force = _net_force(p1 * a1, p2 * a2, _atmospheric_force(a1, a2, params[SmcParam.P_ATM]))  # Eq. 1
+    force = net_force_kernel(p1 * a1, p2 * a2, atmospheric_force_kernel(a1, a2, params[SmcParam.P_ATM]))  # Eq. 1
     acc = (force - c * v - params[SmcParam.COUL] * math.tanh(v / params[SmcParam.V_COUL])) / m
 
     e = x - ref[Ref.X_D]
@@ -191,7 +191,7 @@ def smc_step(state, params, meas, ref, out):
 
     L = params[SmcParam.L]
     xc = min(max(x, 0.0), L)
-    v1, v2 = _chamber_volumes(xc, a1, a2, L, params[SmcParam.V01], params[SmcParam.V02])
+    v1, v2 = chamber_volumes_kernel(xc, a1, a2, L, params[SmcParam.V01], params[SmcParam.V02])
     g = params[SmcParam.GAMMA]
     b = g * params[SmcParam.RT] * params[SmcParam.KQ] * (a1 / v1 + a2 / v2)   # N/s per V
     kp = g * (p1 * a1 * a1 / v1 + p2 * a2 * a2 / v2)                # N/m
