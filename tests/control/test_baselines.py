@@ -163,6 +163,6 @@ def test_gains_validation_and_builder():
     with pytest.raises(ParameterError, match="baseline kind = 'lqr'"):
         build_baseline("lqr", RigParams(), {})
     c = build_baseline("pid_deadband", RigParams(), {"kp": 55.0})
-    assert isinstance(c.gains, PIDDeadbandGains) and c.gains.kp == 55.0 and c.gains.deadband_positive == 0.45
+    assert isinstance(c.gains, PIDDeadbandGains) and c.gains.kp == 55.0 and c.gains.deadband_positive == 0.38
     assert build_baseline("smc", RigParams(), {}).record_signals()[0][0] == "v_est"
     assert c.describe()["gains"]["kp"] == 55.0

@@ -67,11 +67,11 @@ def test_the_claim_count(programme):
 
 @pytest.mark.parametrize(("baseline", "band"), [
     # the paper's controller against the baselines at 1 Hz (RMS ratio APC / baseline, every seed):
-    # ~26 % better than PID (measured 0.733–0.738), ~4× better than PID with the fixed 0.45 V inverse,
-    # which over-compensates the default rig's smaller overlaps (0.260–0.264), an order of magnitude
+    # ~26 % better than PID (measured 0.733–0.738), ~30 % better than PID with the fixed nominal 0.38 V
+    # inverse (the rig's mean overlap; its edges differ by up to 0.09 V: 0.698–0.702), an order of magnitude
     # better than sliding mode (it chatters)
     ("pid", (0.565, 0.926)),
-    ("pid_deadband", (0.194, 0.325)),
+    ("pid_deadband", (0.522, 0.875)),
     ("smc", (0.02, 0.2)),
 ])
 def test_the_paper_controller_beats_each_baseline_by_its_margin(programme, baseline, band):

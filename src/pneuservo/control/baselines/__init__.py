@@ -26,8 +26,9 @@ are left as they were.
    ``−u`` for valve 2) gets a fixed jump of the *nominal* overlap in its direction —
    ``+d_p`` for ``w ≥ ε``, ``−d_n`` for ``w ≤ −ε`` — and in the small band ``|w| < ε``
    the jump is faded in linearly (``w + d·w/ε``) so that sensor noise around zero does
-   not chatter the spool between the two overlaps. The nominal 0.45 V each side is a
-   datasheet-style value, deliberately *not* the simulated valve's true overlap.
+   not chatter the spool between the two overlaps. The nominal 0.38 V each side is a
+   datasheet-style value, one number for both valves and sides (the default rig's mean
+   overlap), deliberately *not* each edge's true overlap (0.295–0.452 V).
 3. **Sliding mode** (:func:`~pneuservo.control.baselines.smc.smc_step`, :class:`SMCGains`), in the style of the
    model-based pneumatic SMCs the literature compares against (Bone & Ning 2007,
    IEEE/ASME T-Mech 12(5); Smaoui, Brun & Thomasset 2005): the valve voltage sets the

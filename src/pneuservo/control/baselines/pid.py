@@ -90,15 +90,17 @@ class PIDGains:
 class PIDDeadbandGains(PIDGains):
     """PID with the fixed nominal deadband inverse (the usual industrial fix).
 
-    The 0.45 V per side is a datasheet-style nominal overlap, not the simulated
-    valve's true one; gains tuned in closed loop with that inverse (docs/tuning.md).
+    The 0.38 V per side is a datasheet-style nominal overlap, one number for both valves and
+    sides: the default rig's mean overlap (0.380 V; its four edges are 0.295–0.452 V,
+    docs/plant.md "Valve overlaps"), not each edge's true value; gains tuned in closed loop
+    with a 0.45 V inverse (docs/tuning.md).
     """
 
-    kp: float = spec(139.5, "V/m", 0.0, 1e5, "proportional gain (tuned with the 0.45 V inverse, docs/tuning.md)")
+    kp: float = spec(139.5, "V/m", 0.0, 1e5, "proportional gain (tuned with a 0.45 V inverse, docs/tuning.md)")
     ki: float = spec(1.66e4, "V/(m·s)", 0.0, 1e7, "integral gain (tuned)")
     kd: float = spec(1.4e-4, "V·s/m", 0.0, 1e3, "derivative gain (tuned: the search drove it to its lower bound)")
-    deadband_negative: float = spec(0.45, "V", 0.0, 4.5, "nominal negative overlap: jump for commands below centre")
-    deadband_positive: float = spec(0.45, "V", 0.0, 4.5, "nominal positive overlap: jump for commands above centre")
+    deadband_negative: float = spec(0.38, "V", 0.0, 4.5, "nominal negative overlap: jump for commands below centre")
+    deadband_positive: float = spec(0.38, "V", 0.0, 4.5, "nominal positive overlap: jump for commands above centre")
 
 
 def pack_pid(gains: PIDGains, dt: float = 1e-3) -> np.ndarray:

@@ -105,8 +105,8 @@ class SMCGains:
     flow_gain: float = spec(3.2e-3, "kg/(s·V)", 0.0, 1.0, "nominal valve mass flow per volt beyond the overlap", lo_open=True)
     temperature: float = spec(T_ANR, "K", 0.0, 1000.0, "air temperature of the chamber model", lo_open=True)
     velocity_cutoff: float = spec(100.0, "Hz", 0.0, 499.0, "velocity-estimate Butterworth cut-off; 0 = unfiltered")
-    deadband_negative: float = spec(0.45, "V", 0.0, 4.5, "nominal negative overlap (0 = no inverse)")
-    deadband_positive: float = spec(0.45, "V", 0.0, 4.5, "nominal positive overlap (0 = no inverse)")
+    deadband_negative: float = spec(0.38, "V", 0.0, 4.5, "nominal negative overlap (0 = no inverse)")
+    deadband_positive: float = spec(0.38, "V", 0.0, 4.5, "nominal positive overlap (0 = no inverse)")
     deadband_band: float = spec(0.05, "V", 0.0, 1.0, "smoothing band of the deadband inverse")
 
     def __post_init__(self) -> None:
