@@ -46,6 +46,7 @@ from typing import Any
 
 from ..constants import SAFE_COMMAND
 from ..params import ParameterError
+from ..plant.cylinder import atmospheric_force
 from . import protocol as pr
 from .faults import FaultPlan
 from .io import StatusFlag
@@ -363,7 +364,7 @@ class HilServer:
                  "scenario": s.scenario_name, "mode": setup.scenario.mode.value, "controller": "",
                  "backend": f"hil {self.mode}", "truth": True, "period": s.plant.period, "samples": s.plant.n,
                  "duration": s.plant.n * s.plant.period, "a1": c.area_base, "a2": c.area_rod,
-                 "f_atm": setup.rig.supply.atmospheric_pressure * (c.area_base - c.area_rod)}
+                 "f_atm": atmospheric_force(c.area_base, c.area_rod, setup.rig.supply.atmospheric_pressure)}
         try:
             return PlantFeed(host, port, rate, s.plant.period, hello)
         except OSError:

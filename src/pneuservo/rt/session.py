@@ -35,6 +35,7 @@ import numpy as np
 
 from ..layouts import Ref
 from ..params import ParameterError, to_dict
+from ..plant.cylinder import atmospheric_force
 from .config import IoConfig, TimingStrategy
 from .io import RunContext, create_backend
 from .loop import LoopOutcome, Runtime
@@ -314,7 +315,7 @@ def play_on_rig(setup, source: StepSource, desc: RunDescription, io: IoConfig, c
         if status:
             c = setup.rig.cylinder
             live = {"period": period, "mode": desc.mode, "a1": c.area_base, "a2": c.area_rod,
-                    "f_atm": setup.rig.supply.atmospheric_pressure * (c.area_base - c.area_rod),
+                    "f_atm": atmospheric_force(c.area_base, c.area_rod, setup.rig.supply.atmospheric_pressure),
                     "columns": {name: names.index(name) for name in ("k", "ref", "x_meas", "p1_meas", "p2_meas",
                                                                      "u1_cmd", "u2_cmd", "missed", "safe")},
                     "title": title, "duration": n * period}
@@ -397,7 +398,7 @@ def _feed_settings(io: IoConfig, desc: RunDescription, setup, backend, n: int, p
              "scenario": desc.name, "mode": desc.mode, "controller": desc.controller,
              "backend": backend.name, "truth": bool(backend.caps.truth), "period": period, "samples": n,
              "duration": n * period, "a1": c.area_base, "a2": c.area_rod,
-             "f_atm": setup.rig.supply.atmospheric_pressure * (c.area_base - c.area_rod),
+             "f_atm": atmospheric_force(c.area_base, c.area_rod, setup.rig.supply.atmospheric_pressure),
              # the [io.safety] limits (m, Pa absolute), the reference lines of the view's charts
              "limits": {"x": [io.safety.x_min, io.safety.x_max], "p": [io.safety.p_min, io.safety.p_max]}}
     return {"host": io.feed.host, "port": io.feed.port, "nonce": new_nonce(),

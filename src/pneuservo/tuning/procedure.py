@@ -33,18 +33,13 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from ..params import ParameterError, deep_merge
+from .objective import CHATTER_WEIGHT, FAIL_COST, SATURATION_WEIGHT, run_cost, run_failed, tuning_metrics
 
-__all__ = ["Param", "Stage", "Evaluation", "StageResult", "stage_cost", "run_cost", "tune_stage",
+__all__ = ["Param", "Stage", "Evaluation", "StageResult", "stage_cost", "tune_stage",
            "apc_stages", "baseline_stage", "tune_apc", "apply_values", "BASELINE_PARAMS", "CHATTER_WEIGHT", "SATURATION_WEIGHT",
            "FAIL_COST"]
 
-#: Cost weight of the mean absolute command change per sample (V): 1 V/sample of chatter
-#: costs as much as an RMS error of 5 % of the reference's peak-to-peak.
-CHATTER_WEIGHT = 0.05
-#: Cost weight of the fraction of samples with a saturated valve.
-SATURATION_WEIGHT = 0.2
-#: Cost of a run that diverged (non-finite, or RMS error above the reference's p-p).
-FAIL_COST = 10.0
+# CHATTER_WEIGHT, SATURATION_WEIGHT and FAIL_COST are tuning.objective's: one cost for a run, both searches
 
 
 @dataclass(frozen=True)
@@ -136,21 +131,6 @@ def apply_values(scenario, values: dict, params: Sequence[Param], fixed: dict | 
     return scenario.replace(apc=apc, baseline=base)
 
 
-def run_cost(result, scenario) -> tuple[float, dict]:
-    """Cost of one finished run (module docstring) and its parts."""
-    from ..sim.metrics import scenario_metrics
-
-    m = scenario_metrics(result, scenario)
-    w = result.t >= scenario.metrics_start
-    du = 0.5 * (np.mean(np.abs(np.diff(result["u1"][w]))) + np.mean(np.abs(np.diff(result["u2"][w]))))
-    sat = float(m.get("saturation_fraction", 0.0))
-    rms = float(m["rms_norm"])
-    ok = m["finite"] and math.isfinite(rms) and rms < 1.0 and math.isfinite(du)
-    cost = rms + CHATTER_WEIGHT * du + SATURATION_WEIGHT * sat if ok else FAIL_COST
-    return float(cost), {"scenario": scenario.name, "rms_norm": rms, "rms": float(m["rms_error"]), "chatter": float(du),
-                         "saturation": sat, "ok": bool(ok)}
-
-
 def _deadband_cost(result, scenario, rig) -> tuple[float, dict]:
     """Deadband stage: force RMS of the last segment, plus how far the boundaries moved
     between the end of the first and of the last segment (they should settle), plus chatter."""
@@ -182,7 +162,10 @@ def stage_cost(stage: Stage, values: dict, rig_base=None, calibration=None) -> t
                 c, part = _deadband_cost(res, sc, setup.rig)
             else:
                 res = _run.run_scenario(sc, calibration=calibration, rig_base=rig_base)
-                c, part = run_cost(res, sc)
+                row = tuning_metrics(res, sc)
+                c = run_cost(row)
+                part = {"scenario": sc.name, "rms_norm": row["rms_norm"], "rms": row["rms_error"],
+                        "chatter": row["chatter"], "saturation": row["saturation"], "ok": not run_failed(row)}
         except (FloatingPointError, ZeroDivisionError, ValueError) as exc:  # a diverged run is a bad candidate
             c, part = FAIL_COST, {"scenario": sc.name, "error": str(exc), "ok": False}
         total += c
