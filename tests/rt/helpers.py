@@ -80,12 +80,12 @@ def last_session(log_dir: Path) -> dict:
 
 def check_log(report, safe_after: int | None = None) -> None:
     """The run's files are complete and readable, and every row from ``safe_after`` on commands 5 V."""
-    from pneuservo.rt.drain import read_log_stream
+    from pneuservo.sim.logs import read_stream_table
     from pneuservo.sim.result import load_result
 
     paths = {p.suffix: p for p in report.files}
     result = load_result(paths[".parquet"])
-    names, units, meta, table, complete = read_log_stream(paths[".arrows"])
+    names, units, meta, table, complete = read_stream_table(paths[".arrows"])
     assert complete
     assert len(result.t) == table.shape[0] == report.outcome.samples
     assert units["x_meas"] == "m" and result.units["p1"] == "Pa"

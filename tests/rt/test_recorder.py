@@ -11,9 +11,9 @@ import time
 import numpy as np
 import pytest
 
-from pneuservo.rt.drain import read_log_stream
 from pneuservo.rt.io import TRUTH_NAMES
 from pneuservo.rt.recorder import FIXED_COLUMNS, N_FIXED, MemoryRecorder, StreamRecorder, log_columns
+from pneuservo.sim.logs import read_stream_table
 
 RECORD = (("fault", "-", 3), ("b0_1", "V", 1))
 COLUMNS = log_columns(RECORD)
@@ -36,7 +36,7 @@ def test_stream_holds_every_row_in_order(tmp_path):
         rec.commit(row, truth, cstate)
     info = rec.close()
     assert info["complete"] and info["rows"] == 5000 and info["lost"] == 0
-    names, units, meta, table, complete = read_log_stream(tmp_path / "log.arrows")
+    names, units, meta, table, complete = read_stream_table(tmp_path / "log.arrows")
     assert complete and meta == {"run": "test"}
     assert names == [n for n, _ in COLUMNS] and units["b0_1"] == "V" and units["true_x"] == "m"
     k = np.arange(5000.0)
@@ -92,13 +92,13 @@ def test_stream_is_complete_after_the_loop_process_is_killed(tmp_path):
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline:  # the writer finishes on its own
         try:
-            names, units, meta, table, complete = read_log_stream(path)
+            names, units, meta, table, complete = read_stream_table(path)
             if complete and table.shape[0] >= 2000:
                 break
         except ValueError:
             pass
         time.sleep(0.1)
-    names, units, meta, table, complete = read_log_stream(path)
+    names, units, meta, table, complete = read_stream_table(path)
     assert complete and table.shape[0] >= 2000
     assert np.array_equal(table[:, 0], np.arange(table.shape[0], dtype=float))  # no gap, no duplicate
 
@@ -114,7 +114,7 @@ def test_truncated_stream_gives_its_whole_batches(tmp_path):
     data = (tmp_path / "log.arrows").read_bytes()
     cut = tmp_path / "cut.arrows"
     cut.write_bytes(data[: len(data) * 2 // 3])  # a crash in the middle of a write
-    names, units, meta, table, complete = read_log_stream(cut)
+    names, units, meta, table, complete = read_stream_table(cut)
     assert not complete and 0 < table.shape[0] < 3000
     assert np.array_equal(table[:, 0], np.arange(table.shape[0], dtype=float))
 
@@ -123,7 +123,7 @@ def test_not_a_stream_is_a_clear_error(tmp_path):
     p = tmp_path / "x.arrows"
     p.write_bytes(b"not arrow")
     with pytest.raises(ValueError, match="not a readable runtime log stream"):
-        read_log_stream(p)
+        read_stream_table(p)
 
 
 def test_fixed_columns_have_units():

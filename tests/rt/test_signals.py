@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pneuservo.rt.drain import read_log_stream
+from pneuservo.sim.logs import read_stream_table
 from pneuservo.sim.result import load_result
 
 IO = """
@@ -46,7 +46,7 @@ def running(folder: Path, proc: subprocess.Popen) -> bool:
     if proc.poll() is not None:
         raise AssertionError(f"the run ended before it was signalled: {proc.communicate()}")
     try:
-        return stream.exists() and read_log_stream(stream)[3].shape[0] >= 100
+        return stream.exists() and read_stream_table(stream)[3].shape[0] >= 100
     except ValueError:  # the writer has not finished the schema yet
         return False
 
@@ -84,7 +84,7 @@ def signalled(tmp_path_factory):
 
 def logged(out: Path):
     result = load_result(out / "position_adaptive.parquet")
-    names, units, meta, table, complete = read_log_stream(out / "position_adaptive.arrows")
+    names, units, meta, table, complete = read_stream_table(out / "position_adaptive.arrows")
     assert complete and table.shape[0] == len(result.t)
     trip = result.metadata["rt"]["trip"]
     after = np.round(result.t / 1e-3) >= trip["index"]

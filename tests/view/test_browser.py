@@ -21,8 +21,8 @@ import urllib.request
 import numpy as np
 import pytest
 
-from pneuservo.rt.drain import read_log_stream
 from pneuservo.rt.safety import TripReason
+from pneuservo.sim.logs import read_stream_table
 from pneuservo.sim.result import load_result
 
 from .helpers import (
@@ -141,7 +141,7 @@ def test_stop_puts_both_valves_at_5v_through_the_runtime_and_ends_the_run_with_a
     assert s["safe"] == "SAFE STATE: both valves at 5 V"
     assert s["valves"] == [5.0, 5.0]  # the last rows the page drew
     result = load_result(root / "out" / "position_adaptive.parquet")
-    names, _, _, table, complete = read_log_stream(root / "out" / "position_adaptive.arrows")
+    names, _, _, table, complete = read_stream_table(root / "out" / "position_adaptive.arrows")
     assert complete and table.shape[0] == len(result.t)
     trip = result.metadata["rt"]["trip"]
     assert trip["reason"] == "operator_stop"

@@ -118,8 +118,8 @@ def test_decimation_and_the_default_ports_agree():
 
 def test_a_stop_from_the_feed_trips_the_loop_with_both_valves_at_5v_and_a_complete_log(tmp_path):
     """A fake view answers the run's first HELLO with STOP: the loop latches the safe state through its own path."""
-    from pneuservo.rt.drain import read_log_stream
     from pneuservo.rt.session import run_on_rig
+    from pneuservo.sim.logs import read_stream_table
     from pneuservo.sim.result import load_result
 
     view = _listener()
@@ -154,7 +154,7 @@ def test_a_stop_from_the_feed_trips_the_loop_with_both_valves_at_5v_and_a_comple
     assert report.exit_code == 3 and not report.outcome.completed
     assert report.outcome.samples < sc.duration / 1e-3 / 2  # stopped long before the end
     result = load_result(tmp_path / "position_adaptive.parquet")
-    names, _, _, table, complete = read_log_stream(tmp_path / "position_adaptive.arrows")
+    names, _, _, table, complete = read_stream_table(tmp_path / "position_adaptive.arrows")
     assert complete and table.shape[0] == len(result.t) == report.outcome.samples
     after = np.round(result.t / 1e-3) >= trip.index
     assert after.any()  # the post-fault rows (50 ms, fewer if periods were missed) show the valves at 5 V

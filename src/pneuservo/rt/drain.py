@@ -1,4 +1,4 @@
-"""The log writer's own process: drains the shared-memory ring into an Arrow IPC stream; reads such a stream back.
+"""The log writer's own process: drains the shared-memory ring into an Arrow IPC stream.
 
 A thread formatting text in the loop's process was measured to make every period miss (it
 holds the GIL; docs/realtime.md, "Timing"), so the loop only copies one row per period into
@@ -9,7 +9,7 @@ since the last time, appends them to the stream file as one record batch and flu
 reaches the whole process group: the loop handles it and tells this process when to finish),
 finishes on its own when the loop's process dies, and always closes the stream properly, so
 the file is complete and readable however the run ended. It imports only NumPy and pyarrow
-(and Rich for the status).
+(and Rich for the status); the stream's metadata key and its reader are in :mod:`pneuservo.sim.logs`.
 
 It also sends the live feed (:mod:`pneuservo.rt.feed`): after each drain, the decimated
 rows to ``pneuservo view``; between drains it waits on the feed's socket instead of
@@ -31,16 +31,16 @@ import sys
 import time
 from typing import Any
 
+from ..sim.logs import META_KEY
+
 __all__ = ["HEAD", "TAIL", "DONE", "READY", "LOST", "CLOSED", "STOP", "STOP_VIEW", "STOP_WRITE_FAILED", "HEADER",
-           "HEADER_BYTES", "META_KEY", "drain_main", "read_log_stream", "main"]
+           "HEADER_BYTES", "drain_main", "main"]
 
 HEAD, TAIL, DONE, READY, LOST, CLOSED, MAX_WRITE_NS, BATCHES, STOP = range(9)
 HEADER = 16
 #: values of the STOP word: a view's Stop; the log file could not be written
 STOP_VIEW, STOP_WRITE_FAILED = 1, 2
 HEADER_BYTES = HEADER * 8
-#: schema-metadata key of the stream (units and run metadata as JSON)
-META_KEY = b"pneuservo_rt"
 
 
 def drain_main(shm_name: str, capacity: int, names: list[str], units: dict[str, str], path: str, metadata: str,
@@ -213,52 +213,6 @@ def _attach(name: str, size: int):
         print(f"log writer: cannot detach the shared-memory segment from the resource tracker ({exc})",
               file=sys.stderr, flush=True)
     return shm.buf, shm.close
-
-
-def read_log_stream(path: str | os.PathLike):
-    """Read a runtime log stream, as much of it as is complete.
-
-    Returns
-    -------
-    (names, units, metadata, table, complete)
-        Column names, their units, the run metadata, a float64 array ``[rows, columns]``, and
-        whether the stream ended properly (False after a crash of the writer: the table then
-        holds every whole batch before the damage).
-
-    Raises
-    ------
-    ValueError
-        The file is not a runtime log stream (not even its schema is readable).
-    """
-    import numpy as np
-    import pyarrow as pa
-    import pyarrow.ipc as ipc
-
-    with open(path, "rb") as fh:
-        try:
-            reader = ipc.open_stream(fh)
-        except (pa.ArrowInvalid, OSError) as exc:
-            raise ValueError(f"{path}: not a readable runtime log stream ({exc})") from None
-        schema = reader.schema
-        raw = (schema.metadata or {}).get(META_KEY)
-        if raw is None:
-            raise ValueError(f"{path}: Arrow stream without pneuservo runtime metadata")
-        meta = json.loads(raw)
-        batches, complete = [], True
-        while True:
-            try:
-                batches.append(reader.read_next_batch())
-            except StopIteration:
-                break
-            except (pa.ArrowInvalid, OSError):
-                complete = False
-                break
-    names = list(schema.names)
-    if batches:
-        table = np.column_stack([np.concatenate([b.column(j).to_numpy() for b in batches]) for j in range(len(names))])
-    else:
-        table = np.empty((0, len(names)))
-    return names, meta["units"], meta["metadata"], table, complete
 
 
 def main() -> None:

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from .._jit import kernel
+from ..sim.logs import read_stream_table
 from . import drain
 from .io import TRUTH_NAMES
 
@@ -316,7 +317,7 @@ class StreamRecorder(Recorder):
         table = np.empty((0, self.n_columns))
         if self.path.exists():
             try:
-                names, _, _, table, _ = drain.read_log_stream(self.path)
+                names, _, _, table, _ = read_stream_table(self.path)
             except ValueError:
                 table = np.empty((0, self.n_columns))
         return np.vstack([table, self._leftover]) if len(self._leftover) else table
