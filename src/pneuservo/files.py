@@ -15,6 +15,11 @@ written into ``.pneuservo-partial-<command>-<pid>`` inside the output folder and
 place together at the end. A run killed while writing leaves only that folder (its name
 says what it is); the next command writing to the folder removes it, or, if the run was
 killed while moving the finished files, moves the rest (:func:`recover_partial_sets`).
+
+Generated parts of a hand-written Markdown file (the README's result and speed tables) sit between
+``<!-- TAG:NAME:begin -->`` and ``<!-- TAG:NAME:end -->`` markers: :func:`marked_block` reads one,
+:func:`replace_marked_blocks` replaces them in a text and :func:`write_marked_blocks` in a file (atomically,
+nothing outside the blocks changed).
 """
 
 from __future__ import annotations
@@ -25,7 +30,8 @@ from pathlib import Path
 
 __all__ = ["OutputExistsError", "write_bytes", "write_text", "write_json", "save_figure", "check_writable",
            "check_output_dir", "check_folder_writable", "atomic_path", "jsonable", "remove_stale_temporaries",
-           "TEMP_SUFFIX", "PARTIAL_PREFIX", "output_set", "recover_partial_sets"]
+           "TEMP_SUFFIX", "PARTIAL_PREFIX", "output_set", "recover_partial_sets", "marked_block",
+           "replace_marked_blocks", "check_marked_blocks", "write_marked_blocks"]
 
 #: suffix of pneuservo's temporary files
 TEMP_SUFFIX = ".pneuservo-tmp"
@@ -393,3 +399,57 @@ class output_set:
                     self.out.rmdir()  # only if empty
                 except OSError:
                     pass
+
+
+def _block_markers(tag: str, name: str) -> tuple[str, str]:
+    return f"<!-- {tag}:{name}:begin -->", f"<!-- {tag}:{name}:end -->"
+
+
+def marked_block(text: str, tag: str, name: str, where: str = "README") -> str:
+    """The text between ``<!-- TAG:NAME:begin -->`` and ``<!-- TAG:NAME:end -->`` in ``text`` (without the
+    newlines next to the markers); :class:`~pneuservo.params.ParameterError` naming ``where`` unless the text has
+    exactly one such block, begin before end."""
+    from .params import ParameterError
+
+    begin, end = _block_markers(tag, name)
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+        raise ParameterError(f"{where}: needs exactly one {begin} … {end} block")
+    return text.split(begin, 1)[1].split(end, 1)[0].strip("\n")
+
+
+def replace_marked_blocks(text: str, tag: str, blocks: dict[str, str], where: str = "README") -> str:
+    """``text`` with the body of each block ``<!-- TAG:NAME:begin/end -->`` replaced by ``blocks[NAME]``; the
+    markers and everything outside them unchanged."""
+    for name, body in blocks.items():
+        begin, end = _block_markers(tag, name)
+        marked_block(text, tag, name, where)  # exactly one, well formed
+        before, rest = text.split(begin, 1)
+        after = rest.split(end, 1)[1]
+        text = f"{before}{begin}\n{body}\n{end}{after}"
+    return text
+
+
+def check_marked_blocks(path: str | os.PathLike, tag: str, names, option: str = "--readme") -> str:
+    """The UTF-8 text of ``path`` once it is a file with exactly one ``TAG:NAME`` block for each of ``names``
+    (before a long run that will write them); else :class:`~pneuservo.params.ParameterError`: one line naming
+    ``option`` and the file."""
+    from .params import ParameterError
+
+    p = Path(path)
+    if not p.is_file():
+        raise ParameterError(f"{option} {p}: no such file")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParameterError(f"{option} {p}: cannot read it as UTF-8 text ({exc.__class__.__name__})") from None
+    for name in names:
+        marked_block(text, tag, name, f"{option} {p}")
+    return text
+
+
+def write_marked_blocks(path: str | os.PathLike, tag: str, blocks: dict[str, str], option: str = "--readme") -> Path:
+    """Replace the ``TAG:NAME`` blocks of the file ``path`` with ``blocks`` (NAME → Markdown): the file is
+    rewritten atomically (:func:`write_text`), with nothing outside the blocks changed; a block it lacks is a
+    :class:`~pneuservo.params.ParameterError` and the file is left as it was."""
+    text = check_marked_blocks(path, tag, blocks, option)
+    return write_text(path, replace_marked_blocks(text, tag, blocks, f"{option} {path}"), overwrite=True)

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from ..params import ParameterError
+from ..files import marked_block, replace_marked_blocks
 from .reproduce import (
     CALIBRATION,
     CONTROLLER_LABELS,
@@ -22,7 +22,7 @@ from .reproduce import (
 )
 
 __all__ = ["render_report", "render_readme_blocks", "readme_block", "update_readme_blocks", "README_BLOCKS",
-           "POSITION_LABELS"]
+           "POSITION_LABELS", "README_TAG"]
 
 
 def _fmt(v: Any, scale: float = 1.0, digits: int = 2) -> str:
@@ -59,6 +59,8 @@ POSITION_LABELS = {
     "position_sawtooth_1hz": "1 Hz sawtooth",
 }
 README_BLOCKS = ("claims", "position-rms")
+#: the tag of the README's blocks ``reproduce --readme`` writes (``<!-- reproduce:NAME:begin -->``)
+README_TAG = "reproduce"
 
 
 def render_readme_blocks(rep: Reproduction) -> dict[str, str]:
@@ -107,27 +109,15 @@ def render_readme_blocks(rep: Reproduction) -> dict[str, str]:
     return {"claims": claims, "position-rms": "\n".join(lines)}
 
 
-def _markers(name: str) -> tuple[str, str]:
-    return f"<!-- reproduce:{name}:begin -->", f"<!-- reproduce:{name}:end -->"
-
-
 def readme_block(text: str, name: str) -> str:
-    """The text between ``<!-- reproduce:NAME:begin -->`` and ``…:end -->`` in ``text`` (stripped)."""
-    begin, end = _markers(name)
-    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
-        raise ParameterError(f"README: needs exactly one {begin} … {end} block")
-    return text.split(begin, 1)[1].split(end, 1)[0].strip("\n")
+    """The text between ``<!-- reproduce:NAME:begin -->`` and ``…:end -->`` in ``text``
+    (:func:`pneuservo.files.marked_block`)."""
+    return marked_block(text, README_TAG, name)
 
 
 def update_readme_blocks(text: str, blocks: dict[str, str]) -> str:
-    """``text`` with each marked block replaced by ``blocks[name]``."""
-    for name, body in blocks.items():
-        begin, end = _markers(name)
-        readme_block(text, name)  # exactly one, well formed
-        before, rest = text.split(begin, 1)
-        after = rest.split(end, 1)[1]
-        text = f"{before}{begin}\n{body}\n{end}{after}"
-    return text
+    """``text`` with each marked block replaced by ``blocks[name]`` (:func:`pneuservo.files.replace_marked_blocks`)."""
+    return replace_marked_blocks(text, README_TAG, blocks)
 
 
 def _paper_deadband_table(rep: Reproduction) -> list[str]:
