@@ -1,4 +1,6 @@
-"""Benchmark figures and their report: :class:`Measurement` (value, unit, target, margin), :class:`BenchReport`."""
+"""Benchmark figures and their report: :class:`Measurement` (value, unit, target, margin), :class:`BenchReport`;
+the README's speed table generated from a report (:func:`render_speed_block`, the rows of :data:`SPEED_ROWS`;
+``pneuservo bench --readme FILE`` writes it between ``<!-- bench:speed:begin -->`` and ``…:end -->``)."""
 
 from __future__ import annotations
 
@@ -10,7 +12,9 @@ import time
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable
 
-__all__ = ["Measurement", "BenchReport", "TARGETS", "target_of", "measurement", "best_time", "machine_info"]
+__all__ = ["Measurement", "BenchReport", "TARGETS", "target_of", "measurement", "best_time", "machine_info",
+           "command_line", "SpeedRow", "SPEED_ROWS", "README_TAG", "SPEED_BLOCK", "render_speed_block",
+           "load_bench_json"]
 
 #: Every benchmark's target, one table (README, docs/performance.md and the guides that quote them): figure name →
 #: (target, unit, ">=" or "<="). A name with ``*`` is a family (``fnmatch``: ``*`` stands for any text, e.g. a
@@ -19,6 +23,9 @@ TARGETS: dict[str, tuple[float, str, str]] = {
     # simulation speed, start-up, memory (loops.py, startup.py)
     "closed_loop_rtf_kernel": (600.0, "× real time", ">="),
     "closed_loop_rtf_run_scenario": (600.0, "× real time", ">="),
+    # the design budgets of one plant substep and one controller step called from Python (loops.py)
+    "plant_substep": (250.0, "ns", "<="),
+    "controller_step_python": (5.0, "µs", "<="),
     "cold_start": (5.0, "s", "<="),
     "warm_start": (0.7, "s", "<="),
     "help": (1.0, "s", "<="),
@@ -170,6 +177,180 @@ def machine_info() -> dict[str, Any]:
     except OSError:
         pass
     return {"cpu": cpu, "cpus": os.cpu_count(), "python": platform.python_version(), "numba": numba.__version__,
-            "platform": platform.platform(), "load_before": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
+            "platform": platform.platform(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "command": command_line(),
+            "load_before": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
 
 
+def command_line(argv: list[str] | None = None) -> str:
+    """The command that is running (``sys.argv`` by default), with the program named ``pneuservo`` when it is
+    pneuservo's console script or ``python -m pneuservo``."""
+    import shlex
+    import sys
+
+    argv = list(sys.argv if argv is None else argv)
+    if not argv:
+        return ""
+    program = os.path.basename(argv[0])
+    if program == "pneuservo" or argv[0].endswith(os.path.join("pneuservo", "__main__.py")):
+        program = "pneuservo"
+    return shlex.join([program, *argv[1:]])
+
+
+
+
+#: the tag and name of the README's generated speed table: ``<!-- bench:speed:begin -->`` … ``<!-- bench:speed:end -->``
+README_TAG = "bench"
+SPEED_BLOCK = "speed"
+
+
+@dataclass(frozen=True)
+class SpeedRow:
+    """One row of the README's speed table: ``label`` (what is measured, full-run sizes), ``measured`` (a template
+    whose ``{figure:unit}`` fields are figure names of a full :func:`~pneuservo.bench.run_benchmarks` report, each
+    followed by the unit it is shown with, e.g. ``{cold_start: s}``) and
+    ``judged`` (the figures the target column states, in order; None: a figure without a target, "–")."""
+
+    label: str
+    measured: str
+    judged: tuple[str | None, ...]
+
+
+#: the README's headline figures, in the table's order (docs/performance.md describes every figure)
+SPEED_ROWS: tuple[SpeedRow, ...] = (
+    SpeedRow("batch (`run_batch`, 256 × 10 s runs, set-up and metrics included), 2 workers / C SIMD batch, 2 threads",
+             "{batch_2_cores} / {c_simd_2_threads} sim s per wall s: {ratio_batch_2_cores_to_c_simd:×}",
+             ("ratio_batch_2_cores_to_c_simd",)),
+    SpeedRow("the same, 2 workers / 1 worker", "{batch_scaling_2_vs_1:×}", (None,)),
+    SpeedRow("closed loop, 10 s 1 Hz position scenario, compiled loop / C single run",
+             "{closed_loop_rtf_kernel:×} / {c_single_rtf:×} real time: {ratio_closed_loop_kernel_to_c_single:×}",
+             ("ratio_closed_loop_kernel_to_c_single",)),
+    SpeedRow("whole `run_scenario` / C single run",
+             "{closed_loop_rtf_run_scenario:×} / {c_single_rtf:×}: {ratio_run_scenario_to_c_single:×}",
+             ("ratio_run_scenario_to_c_single",)),
+    SpeedRow("robustness study, 1000 rigs (`pneuservo robustness --n 1000`, 2 workers)", "{robustness_1000_rigs: s}",
+             ("robustness_1000_rigs",)),
+    SpeedRow("cold start (fresh process, empty cache: import + compile + first 10 s run)", "{cold_start: s}",
+             ("cold_start",)),
+    SpeedRow("warm start (fresh process, cached kernels: import + load + 10 s run)", "{warm_start: s}", ("warm_start",)),
+    SpeedRow("plant: one RK4 substep (10 per 1 ms sample)", "{plant_substep: ns}", ("plant_substep",)),
+    SpeedRow("controller step from Python / inside a compiled loop",
+             "{controller_step_python: µs} / {controller_step_compiled: ns}", ("controller_step_python", None)),
+    SpeedRow("`pneuservo --help` (fresh process)", "{help: s}", ("help",)),
+    SpeedRow("1000-run batch, peak memory, no traces (parent + largest worker)", "{memory_1000_runs: MB}",
+             ("memory_1000_runs",)),
+)
+
+
+def _decimals(value: float) -> int:
+    """Decimals shown for a figure: about three significant digits, none from 100 up."""
+    return 0 if abs(value) >= 100 else 1 if abs(value) >= 10 else 2
+
+
+def _meets(value: float, target: float, direction: str) -> bool:
+    return value >= target if direction == ">=" else value <= target
+
+
+def _shown(value: float, target: tuple[float, str, str] | None) -> str:
+    """``value`` as the table shows it; with more decimals when the rounded figure would seem to meet a target the
+    figure misses (or the reverse), so the shown number always agrees with its met / missed mark."""
+    digits = _decimals(value)
+    text = f"{value:.{digits}f}"
+    while target is not None and digits < 6 and _meets(float(text), target[0], target[2]) != _meets(value, target[0], target[2]):
+        digits += 1
+        text = f"{value:.{digits}f}"
+    return text
+
+
+def _target_text(target: tuple[float, str, str] | None) -> str:
+    if target is None:
+        return "–"
+    value, unit, direction = target
+    sign = "≥" if direction == ">=" else "≤"
+    return f"{sign} {value:g}{unit}" if unit == "×" else f"{sign} {value:g} {unit}"
+
+
+def _figure_target(m: Measurement) -> tuple[float, str, str] | None:
+    """The figure's target as its report states it, else the one table's (a report saved before the figure had
+    one); the unit the one table states it in."""
+    table = target_of(m.name)
+    if m.target is not None and m.direction:
+        return (m.target, table[1] if table else m.unit, m.direction)
+    return table
+
+
+def _speed_row(row: SpeedRow, by_name: dict[str, Measurement]) -> str:
+    import string
+
+    fields = [(f, unit or "") for _, f, unit, _ in string.Formatter().parse(row.measured) if f]
+    present = all(f in by_name and math.isfinite(by_name[f].value) for f, _ in fields)
+    targets = [None if f is None else _figure_target(by_name[f]) if f in by_name else target_of(f) for f in row.judged]
+    target_cells = " / ".join(_target_text(t) for t in targets)
+    if not present:
+        return f"| {row.label} | not measured | {target_cells} | – |"
+    judged = {f: t for f, t in zip(row.judged, targets) if f is not None and t is not None}
+    text, missed = "", []
+    for literal, f, unit, _ in string.Formatter().parse(row.measured):
+        text += literal
+        if not f:
+            continue
+        value = by_name[f].value
+        cell = _shown(value, judged.get(f)) + (unit or "")
+        if f in judged and not _meets(value, judged[f][0], judged[f][2]):
+            missed.append(f)
+            cell = f"**{cell}**"
+        text += cell
+    met = "–" if not judged else "**no**" if missed else "yes"
+    return f"| {row.label} | {text} | {target_cells} | {met} |"
+
+
+def _machine_line(machine: dict[str, Any], quick: bool) -> str:
+    def load(key: str) -> str:
+        value = machine.get(key)
+        return f"{value[0]:.2f}" if value else "?"
+
+    line = (f"Measured by `{machine.get('command') or 'pneuservo bench'}` on {machine.get('date') or 'an unrecorded date'}: "
+            f"{machine.get('cpu') or 'an unrecorded CPU'}, {machine.get('cpus', '?')} CPUs, load average (1 min) "
+            f"{load('load_before')} before, {load('load_after')} after; Python {machine.get('python', '?')}, "
+            f"Numba {machine.get('numba', '?')}.")
+    return line + (" A --quick run: tiny sizes, not figures to quote." if quick else "")
+
+
+def render_speed_block(report: BenchReport) -> str:
+    """The README's speed table (the body of its ``bench:speed`` block) from ``report``: a line naming the machine,
+    date and command (the report's ``machine``), then one row per :data:`SPEED_ROWS` entry: the measured figures
+    with units (bold: a missed target), the targets (:data:`TARGETS`) and whether they are met."""
+    by_name = {m.name: m for m in report.measurements}
+    lines = [_machine_line(report.machine, report.quick), "", "| benchmark | measured | target | met |",
+             "|---|---:|---:|:---:|"]
+    lines += [_speed_row(row, by_name) for row in SPEED_ROWS]
+    lines += ["", "Figures in bold miss their target; each ratio's two figures are the medians of rounds timed in turn "
+              "in the same run."]
+    return "\n".join(lines)
+
+
+def load_bench_json(path: str | os.PathLike, option: str = "--from-json") -> BenchReport:
+    """The :class:`BenchReport` a ``pneuservo bench --out`` JSON file holds (:meth:`BenchReport.to_json`);
+    :class:`~pneuservo.params.ParameterError` naming ``option`` and the file when it is not one."""
+    from ..params import ParameterError
+
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = json.load(fh)
+    except FileNotFoundError:
+        raise ParameterError(f"{option} {path}: no such file") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ParameterError(f"{option} {path}: not a JSON file ({exc.__class__.__name__})") from None
+    fields = {"name", "value", "unit", "description", "target", "direction", "details"}
+    try:
+        rows = data["measurements"]
+        measurements = [Measurement(**{k: v for k, v in row.items() if k in fields}) for row in rows]
+        if not all(isinstance(m.name, str) and isinstance(m.value, (int, float)) for m in measurements):
+            raise TypeError
+        machine, quick = dict(data["machine"]), bool(data["quick"])
+    except (KeyError, TypeError, ValueError, AttributeError):
+        raise ParameterError(f"{option} {path}: not a pneuservo bench JSON file (needs 'quick', 'machine' and "
+                             "'measurements' with each figure's name, value, unit and description)") from None
+    for m in measurements:
+        m.value = float(m.value)
+    return BenchReport(measurements, machine, quick)
