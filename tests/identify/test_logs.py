@@ -61,6 +61,40 @@ def test_parquet_and_csv_logs_read_the_same(result, tmp_path):
     assert not any("excluded" in note for note in a.notes)
 
 
+def _stream(res: SimResult, path, drop=()):
+    """``res``'s loop columns as a runtime log stream (the log writer's schema), rows ``drop`` left out."""
+    import json
+
+    import pyarrow as pa
+    import pyarrow.ipc as ipc
+
+    from pneuservo.sim.logs import META_KEY
+
+    keep = np.setdiff1d(np.arange(len(res.t)), np.asarray(drop, dtype=np.int64))
+    names = ["k", "u1", "u2", "x_meas", "p1_meas", "p2_meas"]
+    cols = [keep.astype(np.float64)] + [np.asarray(res[n])[keep] for n in names[1:]]
+    units = {"k": "-", **{n: res.units[n] for n in names[1:]}}
+    meta = {META_KEY: json.dumps({"units": units, "metadata": {"period": RIG.control_period}}).encode()}
+    schema = pa.schema([pa.field(n, pa.float64()) for n in names], metadata=meta)
+    with open(path, "wb") as fh, ipc.new_stream(fh, schema) as writer:
+        half = len(keep) // 2
+        for part in (slice(0, half), slice(half, None)):  # two batches, as the writer drains them
+            writer.write_batch(pa.record_batch([pa.array(c[part]) for c in cols], schema=schema))
+    return path
+
+
+def test_a_runtime_log_stream_reads_as_its_parquet_result(result, tmp_path):
+    a = read(result.save(tmp_path / "run.parquet"))
+    b = read(_stream(result, tmp_path / "run.arrows"))
+    assert b.name == "run" and b.n == a.n and b.p_supply is None and not b.blocked
+    for sig in ("u1", "u2", "x", "p1", "p2"):
+        np.testing.assert_array_equal(getattr(a, sig), getattr(b, sig))
+    # skipped periods (no row for k = 700…704): the held command, no measurement, as for any log
+    c = read(_stream(result, tmp_path / "gaps.arrows", drop=range(700, 705)))
+    assert c.n == a.n and np.isnan(c.x[700:705]).all() and np.array_equal(c.u1[700:705], np.repeat(a.u1[699], 5))
+    assert any("5 missing control periods" in note for note in c.notes)
+
+
 def test_csv_with_a_column_map_converts_the_declared_units(result, tmp_path):
     header = "time_ms,cmd_a,cmd_b,pos [mm],pa [kPa],pb [bar]"
     data = np.column_stack([result.t * 1e3, result["u1"], result["u2"], result["x_meas"] * 1e3,

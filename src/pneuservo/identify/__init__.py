@@ -6,7 +6,7 @@ mass) so that pneuservo's simulated rig, driven by the logged valve commands, re
 the logged position and chamber pressures (simulation-error minimisation). docs/identify.md
 is the user's guide.
 
-* :mod:`~pneuservo.identify.logs` — reading and checking Parquet and CSV logs;
+* :mod:`~pneuservo.identify.logs` — checking logs (Parquet, runtime streams, CSV; read by :func:`pneuservo.sim.logs.open_log`);
 * :mod:`~pneuservo.identify.excitation` — the recommended blocked-rod and free-rod programmes;
 * :mod:`~pneuservo.identify.replay` — the logged commands replayed on many candidate rigs at once;
 * :mod:`~pneuservo.identify.fields` — the fitted fields (which ones: :func:`fit_fields`), their search coordinates and bounds;
@@ -25,10 +25,11 @@ Quick use::
     write_outputs(result, "fit/rig.toml")
 """
 
+from ..sim.logs import ColumnMap, load_column_map
 from .excitation import Programme, blocked_programme, free_programme, load_programme, recommended_programmes
 from .fields import DEFAULT_FIELDS, EXTENDED_FIELDS, FieldChoice, fit_fields, fittable_names
 from .fit import FitSettings, Identification, identify
-from .logs import ColumnMap, MeasuredLog, load_column_map, read_log
+from .logs import MeasuredLog, read_log
 from .report import fit_report, report_markdown, write_outputs
 
 __all__ = ["identify", "Identification", "FitSettings", "read_log", "load_column_map", "ColumnMap", "MeasuredLog",

@@ -1,4 +1,4 @@
-"""Measured logs for identification: read a Parquet result or a CSV with a column map, check it, put it on one time base.
+"""Measured logs for identification: read a log (:func:`pneuservo.sim.logs.open_log`), check it, put it on one time base.
 
 A :class:`MeasuredLog` is what the fit replays: the valve commands ``u1``, ``u2`` (complete,
 one per control sample), the external force and supply pressure where they were logged,
@@ -11,11 +11,14 @@ Sources (:func:`read_log`):
   simulate`` / ``openloop`` in simulation and ``pneuservo run`` on hardware write the same
   schema (``sim/result.py``, ``rt/results.py``): columns ``t, u1, u2, x_meas, p1_meas,
   p2_meas`` and, when known, ``f_ext``, ``p_supply``; SI units in the schema;
+* runtime log streams (``pneuservo run``'s ``<stem>.arrows``, as far as they are complete): the
+  loop's ``u1, u2, x_meas, p1_meas, p2_meas`` at ``t = k · period``;
 * CSV files: by default pneuservo's own ``name [unit]`` header (``SimResult.to_csv``);
   any other CSV through a column map (:class:`ColumnMap`, a TOML file) naming the column of
   each signal, its unit and whether the rod was clamped.
 
-Every problem is a :class:`~pneuservo.params.ParameterError` of one line naming the file, the
+Reading is :mod:`pneuservo.sim.logs`'s (one reader for every kind of log); this module adds the
+checks a fit needs. Every problem is a :class:`~pneuservo.params.ParameterError` of one line naming the file, the
 signal and what is wrong: a missing column, a CSV that is not UTF-8, a column that is
 ambiguous (a header twice, one signal under two headers) or read for two signals, a unit
 that is not the signal's (or values that cannot be in the declared unit: positions beyond
@@ -29,25 +32,17 @@ listed in :attr:`MeasuredLog.notes` for the report.
 from __future__ import annotations
 
 import os
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..params import ParameterError, load_toml
-from ..units import unit_factor
+from ..params import ParameterError
+from ..sim.logs import OPTIONAL_SIGNALS, REQUIRED_SIGNALS, SIGNAL_UNITS, ColumnMap, LogError, load_column_map, open_log
 
 __all__ = ["MeasuredLog", "ColumnMap", "read_log", "load_column_map", "valve_exercised", "describe_commands",
            "REQUIRED_SIGNALS", "OPTIONAL_SIGNALS", "SIGNAL_UNITS", "MIN_SAMPLES", "MAX_GAP_SAMPLES"]
 
-#: signals a log must have, in the unit identify works in
-REQUIRED_SIGNALS = ("t", "u1", "u2", "x_meas", "p1_meas", "p2_meas")
-#: signals used when logged: the external force on the rod and the supply pressure
-OPTIONAL_SIGNALS = ("f_ext", "p_supply")
-#: the SI unit of every signal
-SIGNAL_UNITS = {"t": "s", "u1": "V", "u2": "V", "x_meas": "m", "p1_meas": "Pa", "p2_meas": "Pa", "f_ext": "N",
-                "p_supply": "Pa"}
 #: the shortest log the fit accepts, samples (1 s at 1 kHz)
 MIN_SAMPLES = 1000
 #: longest gap of missing periods that is filled (the command held), samples; a longer one is an error
@@ -130,71 +125,6 @@ class MeasuredLog:
         return float(np.nanmedian(self.x))
 
 
-@dataclass(frozen=True)
-class ColumnMap:
-    """How to read a CSV log: the column of each signal, its unit, whether the rod was clamped.
-
-    Attributes
-    ----------
-    columns : dict
-        pneuservo signal name (:data:`REQUIRED_SIGNALS`, :data:`OPTIONAL_SIGNALS`) → the
-        CSV's header text. Signals not named are looked up by their own name (with or
-        without a ``[unit]`` suffix in the header).
-    units : dict
-        Signal → unit of the CSV's values (``mm``, ``kPa``, ``bar``, ``ms``, …); default the
-        ``[unit]`` of the header, else the SI unit.
-    blocked : bool or None
-        The rod was clamped; None: not said (a CSV log is then taken as a free rod).
-    """
-
-    columns: dict[str, str] = field(default_factory=dict)
-    units: dict[str, str] = field(default_factory=dict)
-    blocked: bool | None = None
-
-    def __post_init__(self) -> None:
-        known = REQUIRED_SIGNALS + OPTIONAL_SIGNALS
-        for table in ("columns", "units"):
-            for key, value in getattr(self, table).items():
-                if key not in known:
-                    raise ParameterError(f"column map [{table}]: unknown signal {key!r}; allowed: {', '.join(known)}")
-                if not isinstance(value, str) or not value:
-                    raise ParameterError(f"column map [{table}].{key} = {value!r}: expected a non-empty string")
-        for key, unit in self.units.items():
-            _factor(key, unit, "column map")
-        named: dict[str, str] = {}
-        for key, header in self.columns.items():
-            if header in named:
-                raise ParameterError(f"column map [columns]: {named[header]} and {key} both name column {header!r}; "
-                                     "each signal needs its own column")
-            named[header] = key
-        if self.blocked is not None and not isinstance(self.blocked, bool):
-            raise ParameterError(f"column map [log].blocked = {self.blocked!r}: expected true or false")
-
-
-def load_column_map(path: str | os.PathLike) -> ColumnMap:
-    """Read a column map TOML file: ``[columns]``, ``[units]`` and ``[log] blocked = true|false``."""
-    data = load_toml(path, "column map")
-    allowed = ("columns", "units", "log")
-    for key, value in data.items():
-        if key not in allowed:
-            raise ParameterError(f"{path}: unknown table [{key}]; allowed: {', '.join(allowed)}")
-        if not isinstance(value, dict):
-            raise ParameterError(f"{path}: {key} must be a table ([{key}])")
-    log = data.get("log", {})
-    extra = sorted(set(log) - {"blocked"})
-    if extra:
-        raise ParameterError(f"{path}: [log] unknown key {extra[0]!r}; allowed: blocked")
-    try:
-        return ColumnMap(dict(data.get("columns", {})), dict(data.get("units", {})), log.get("blocked"))
-    except ParameterError as exc:
-        raise ParameterError(f"{path}: {exc}") from None
-
-
-def _factor(signal: str, unit: str, where: str) -> float:
-    """Factor from ``unit`` to the SI unit of ``signal`` (:func:`pneuservo.units.unit_factor`)."""
-    return unit_factor(SIGNAL_UNITS[signal], unit, signal, where, needs="identify")
-
-
 # --------------------------------------------------------------------------- reading
 
 
@@ -205,7 +135,7 @@ def read_log(path: str | os.PathLike, period: float, position_range: float, supp
     Parameters
     ----------
     path : str or PathLike
-        A ``.parquet`` result (pneuservo's schema) or a ``.csv`` file.
+        A ``.parquet`` result (pneuservo's schema), an ``.arrows`` runtime log stream or a ``.csv`` file.
     period : float
         The rig's control period, s; the log's time steps must be whole multiples of it.
     position_range : float
@@ -213,7 +143,7 @@ def read_log(path: str | os.PathLike, period: float, position_range: float, supp
     supply_pressure : float
         The rig's nominal supply, Pa absolute (pressures far above it are not in Pa).
     columns : ColumnMap, optional
-        How to read a CSV (ignored for Parquet, whose columns and units are pneuservo's).
+        How to read a CSV (ignored for Parquet and streams, whose columns and units are pneuservo's).
     name : str, optional
         Label in reports (default: the file's stem).
     blocked : bool, optional
@@ -242,34 +172,33 @@ def read_log(path: str | os.PathLike, period: float, position_range: float, supp
         raise ParameterError(f"{p}: is not a regular file (a FIFO, device or socket); a log must be a .parquet or "
                              ".csv file on disk")
     suffix = p.suffix.lower()
-    if suffix == ".parquet":
-        raw, units, own = _read_parquet(p)
-        if blocked is not None and own is not None and own != blocked:
-            raise ParameterError(f"{p}: the log's own metadata says the rod was {'clamped' if own else 'free'} "
-                                 f"(mechanics.blocked = {str(own).lower()}), but it is given as "
-                                 f"{'clamped (--blocked)' if blocked else 'free (--free)'}; drop that option")
-    elif suffix == ".csv":
-        raw, units, own = _read_csv(p, columns or ColumnMap())
-    else:
-        raise ParameterError(f"{p}: a log must be a .parquet result or a .csv file, not {p.suffix or 'a file without suffix'!r}")
-    blocked = own if blocked is None else blocked
-    for sig, unit in units.items():
-        raw[sig] = raw[sig] * _factor(sig, unit, str(p))
-    return _checked(p, label, raw, blocked, period, position_range, supply_pressure)
-
-
-def _read_parquet(p: Path) -> tuple[dict[str, np.ndarray], dict[str, str], bool | None]:
-    from ..sim.result import load_result
-
+    if suffix not in (".parquet", ".arrows", ".csv"):
+        raise ParameterError(f"{p}: a log must be a .parquet result or a .csv file (or an .arrows log stream of "
+                             f"pneuservo run), not {p.suffix or 'a file without suffix'!r}")
     try:
-        res = load_result(p)
-    except (ValueError, OSError) as exc:
+        res = open_log(p, columns=columns if suffix == ".csv" else None)
+    except (LogError, OSError) as exc:
         text = str(exc)
         raise ParameterError(text if str(p) in text else f"{p}: {text}") from None
     except Exception as exc:  # noqa: BLE001 - pyarrow raises many types for a damaged file
         raise ParameterError(f"{p}: not a readable pneuservo result ({type(exc).__name__})") from None
+    if suffix == ".csv":
+        raw = {"t": np.asarray(res.t, dtype=np.float64), **{sig: res[sig] for sig in res.names}}
+        own = (columns or ColumnMap()).blocked
+    else:
+        raw, own = _pneuservo_signals(p, res)
+        if blocked is not None and own is not None and own != blocked:
+            raise ParameterError(f"{p}: the log's own metadata says the rod was {'clamped' if own else 'free'} "
+                                 f"(mechanics.blocked = {str(own).lower()}), but it is given as "
+                                 f"{'clamped (--blocked)' if blocked else 'free (--free)'}; drop that option")
+    blocked = own if blocked is None else blocked
+    return _checked(p, label, raw, blocked, period, position_range, supply_pressure)
+
+
+def _pneuservo_signals(p: Path, res) -> tuple[dict[str, np.ndarray], bool | None]:
+    """The measured signals of a Parquet result or a log stream (pneuservo's names, SI), and whether its metadata
+    says the rod was clamped (None: not said)."""
     raw: dict[str, np.ndarray] = {"t": np.asarray(res.t, dtype=np.float64)}
-    units: dict[str, str] = {}
     for sig in REQUIRED_SIGNALS[1:] + OPTIONAL_SIGNALS:
         if sig not in res:
             if sig in REQUIRED_SIGNALS:
@@ -294,7 +223,7 @@ def _read_parquet(p: Path) -> tuple[dict[str, np.ndarray], dict[str, str], bool 
     mech = rig.get("mechanics") if isinstance(rig, dict) else None  # damaged metadata: not known, as for a CSV
     if isinstance(mech, dict) and isinstance(mech.get("blocked"), bool):
         blocked = mech["blocked"]
-    return raw, units, blocked
+    return raw, blocked
 
 
 def _kind_name(values: np.ndarray) -> str:
@@ -303,76 +232,6 @@ def _kind_name(values: np.ndarray) -> str:
     if values.dtype.kind == "O" and values.size and isinstance(values.flat[0], (str, bytes, bool)):
         return {str: "text", bytes: "bytes", bool: "true/false values"}[type(values.flat[0])]
     return {"U": "text", "S": "bytes", "b": "true/false values", "M": "dates", "m": "durations"}.get(values.dtype.kind)
-
-
-def _header_name(text: str) -> tuple[str, str | None]:
-    """``"x_meas [m]"`` → ``("x_meas", "m")``; a header without ``[unit]`` → ``(text, None)``."""
-    m = re.fullmatch(r"\s*(.*?)\s*\[([^\]]*)\]\s*", text)
-    return (m.group(1), m.group(2).strip()) if m else (text.strip(), None)
-
-
-def _read_csv(p: Path, cmap: ColumnMap) -> tuple[dict[str, np.ndarray], dict[str, str], bool | None]:
-    import pyarrow as pa
-    import pyarrow.csv as pacsv
-
-    try:
-        table = pacsv.read_csv(p, convert_options=pacsv.ConvertOptions(strings_can_be_null=True))
-        headers = table.column_names  # pyarrow decodes the header only here, not in read_csv
-    except UnicodeDecodeError as exc:
-        raise ParameterError(f"{p}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} in the header); a CSV log "
-                             "must be UTF-8 (save it as UTF-8)") from None
-    except (pa.ArrowInvalid, OSError) as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        if "invalid UTF8" in first:
-            raise ParameterError(f"{p}: not UTF-8 text ({first}); a CSV log must be UTF-8 (save it as UTF-8)") from None
-        raise ParameterError(f"{p}: not a readable CSV file ({first})") from None
-    by_name: dict[str, list[tuple[str, str | None]]] = {}
-    for h in headers:
-        base, unit = _header_name(h)
-        by_name.setdefault(base, []).append((h, unit))
-    read_by: dict[str, str] = {}  # header → the signal read from it
-    raw: dict[str, np.ndarray] = {}
-    units: dict[str, str] = {}
-    for sig in REQUIRED_SIGNALS + OPTIONAL_SIGNALS:
-        if sig in cmap.columns:
-            header = cmap.columns[sig]
-            if header not in headers:
-                raise ParameterError(f"{p}: the column map names column {header!r} for {sig}, but the CSV has no such "
-                                     f"column; its columns are {', '.join(headers[:12])}")
-            unit = _header_name(header)[1]
-        elif sig in by_name:
-            candidates = dict(by_name[sig])  # header → unit; exact repeats collapse, caught below
-            if len(candidates) > 1:
-                # e.g. "x_meas [m]" and "x_meas [mm]": which one is meant is not ours to guess
-                raise ParameterError(f"{p}: {len(candidates)} columns could be {sig} "
-                                     f"({', '.join(repr(h) for h in candidates)}); keep one or choose it in a column "
-                                     "map, --columns FILE")
-            header, unit = next(iter(candidates.items()))
-        elif sig in REQUIRED_SIGNALS:
-            raise ParameterError(f"{p}: no column for {sig!r} (a log needs {', '.join(REQUIRED_SIGNALS)}; name the "
-                                 f"CSV's columns in a column map, --columns FILE); its columns are {', '.join(headers[:12])}")
-        else:
-            continue
-        copies = headers.count(header)
-        if copies > 1:
-            raise ParameterError(f"{p}: column {header!r} ({sig}) appears {copies} times in the header; every column "
-                                 "read must have a unique header")
-        if header in read_by:
-            raise ParameterError(f"{p}: {read_by[header]} and {sig} would both be read from column {header!r}; each "
-                                 "signal needs its own column (check the column map)")
-        read_by[header] = sig
-        col = table.column(header)
-        if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_null(col.type)):
-            raise ParameterError(f"{p}: column {header!r} ({sig}) holds text, not numbers")
-        raw[sig] = col.to_numpy(zero_copy_only=False).astype(np.float64)
-        unit = cmap.units.get(sig, unit)
-        if unit is not None and unit != SIGNAL_UNITS[sig]:
-            units[sig] = unit
-    unread = [sig for sig in cmap.units if sig not in raw]
-    if unread:  # a unit for a signal that is not read would be silently ignored
-        raise ParameterError(f"{p}: the column map's [units] gives {unread[0]} in {cmap.units[unread[0]]!r}, but the CSV "
-                             f"has no column for {unread[0]}; name its column in [columns] or drop the unit")
-    return raw, units, cmap.blocked
 
 
 # --------------------------------------------------------------------------- checks

@@ -289,24 +289,7 @@ def default_groups(result: SimResult) -> list[list[str]]:
 
 
 def load_result(path: str | Path) -> SimResult:
-    """Read a result written by :meth:`SimResult.save`."""
-    import pyarrow.parquet as pq
+    """Read a result written by :meth:`SimResult.save` (:func:`pneuservo.sim.logs.open_log`, which reads every kind of log)."""
+    from .logs import open_log
 
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such result file")
-    try:
-        table = pq.read_table(path)
-    except Exception as exc:  # pyarrow raises several types for corrupt files
-        raise ValueError(f"{path}: not a readable Parquet result file ({exc})") from None
-    raw = (table.schema.metadata or {}).get(_META_KEY)
-    if raw is None:
-        raise ValueError(f"{path}: Parquet file has no pneuservo metadata (not written by SimResult.save)")
-    meta = json.loads(raw)
-    if meta.get("schema_version") != _SCHEMA_VERSION:
-        raise ValueError(f"{path}: result schema version {meta.get('schema_version')!r}, expected {_SCHEMA_VERSION}")
-    cols = {name: table.column(name).to_numpy() for name in table.column_names}
-    t = cols.pop("t")
-    units = meta["units"]
-    units.pop("t", None)
-    return SimResult(t, cols, units, meta.get("metadata", {}))
+    return open_log(path)
