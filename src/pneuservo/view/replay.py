@@ -1,29 +1,28 @@
 """Finished logs for replay: find them, read them, check they are pneuservo's, turn them into the charts' series.
 
-Two kinds of file are read: a Parquet result (``pneuservo run``'s ``<stem>.parquet``, a
-``pneuservo simulate`` result: :func:`pneuservo.sim.result.load_result`) and a runtime log
-stream (``<stem>.arrows``, as much of it as is complete: :func:`pneuservo.rt.drain.read_log_stream`).
-Anything else is refused with one line naming the file and what is wrong with it
-(:class:`LogError`). Files a browser uploads are read from memory (an anonymous
-``memfd``): nothing is written to disk.
+Two kinds of file are read (:func:`pneuservo.sim.logs.open_log`, the one log reader): a Parquet
+result (``pneuservo run``'s ``<stem>.parquet``, a ``pneuservo simulate`` result) and a runtime log
+stream (``<stem>.arrows``, as much of it as is complete). Anything else is refused with one line
+naming the file and what is wrong with it (:class:`LogError`). Files a browser uploads are read
+from memory (an anonymous ``memfd``): nothing is written to disk.
 
-Before a file is decoded its size once decoded is read from its own metadata (a Parquet
-file's row count and columns' uncompressed sizes, an Arrow stream's record-batch lengths):
-a file that would decode to more than the view allows (:class:`LogTooLarge`) is refused
-unread, so that a small compressed file cannot fill the rig PC's memory beside a running loop.
+Before a file is decoded its size once decoded is read from its own metadata
+(:func:`~pneuservo.sim.logs.decoded_size`): a file that would decode to more than the view allows
+(:class:`LogTooLarge`) is refused unread, so that a small compressed file cannot fill the rig
+PC's memory beside a running loop.
 """
 
 from __future__ import annotations
 
 import math
 import os
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..sim.logs import LogError, LogTooLarge, decoded_size, log_kind, open_log
 from .signals import layout_for, series_from_log_columns, series_from_result
 
 __all__ = ["LogError", "LogTooLarge", "LogData", "LOG_SUFFIXES", "MAX_POINTS", "MAX_PATH_CHARS", "load_log",
@@ -41,12 +40,8 @@ MAX_LISTED, MAX_DEPTH, MAX_FOLDERS = 300, 4, 2000
 MAX_PATH_CHARS = 1024
 
 
-class LogError(ValueError):
-    """A file that cannot be replayed: the message names it and says why."""
-
-
-class LogTooLarge(LogError):
-    """A file that would decode to more than the view reads (its metadata says so; nothing of it was decoded)."""
+#: what an upload's :attr:`LogData.path` says: it has no file (the server never serves a ``/proc`` path)
+UPLOAD_PATH = "/proc/self/memfd:upload"
 
 
 @dataclass
@@ -85,11 +80,21 @@ def _mode_of(meta: dict[str, Any]) -> str:
     return meta.get("mode") or meta.get("scenario", {}).get("mode") or "position"
 
 
-def _from_result(path: str, name: str) -> LogData:
-    from ..sim.result import load_result
-
+def _open(source, name: str, max_bytes: int | None):
+    """:func:`~pneuservo.sim.logs.open_log`, its refusal as one line starting ``<name>: not a pneuservo log``."""
     try:
-        result = load_result(path)
+        return open_log(source, name=name, max_bytes=max_bytes)
+    except LogTooLarge:
+        raise
+    except LogError as exc:
+        if str(exc).startswith(f"{name}: not a pneuservo log"):
+            raise LogError(" ".join(str(exc).split())) from None
+        raise LogError(f"{name}: not a pneuservo log ({_reason(exc, name)})") from None
+
+
+def _from_result(result, path: str, name: str) -> LogData:
+    """A Parquet result's series and what the page says about it."""
+    try:
         meta = result.metadata
         rt = meta.get("rt", {})
         info = {"title": meta.get("title", name), "mode": _mode_of(meta), "controller": meta.get("controller", {}),
@@ -97,27 +102,19 @@ def _from_result(path: str, name: str) -> LogData:
                 "period": rt.get("period") or _period(result.t), "message": rt.get("message", ""),
                 "samples": len(result.t), "source": "rt log" if rt else "simulated result",
                 "limits": _limits(rt.get("io") if rt else None)}
-    except (ValueError, OSError, KeyError) as exc:
-        raise LogError(f"{name}: not a pneuservo log ({_reason(exc, path)})") from None
+    except (ValueError, KeyError) as exc:
+        raise LogError(f"{name}: not a pneuservo log ({_reason(exc, name)})") from None
     except (AttributeError, TypeError):  # metadata that is JSON but not the tables pneuservo writes
         raise LogError(f"{name}: not a pneuservo log (its metadata is damaged)") from None
     return LogData(name, path, "parquet", series_from_result(result), _plain(info))
 
 
-def _from_stream(path: str, name: str) -> LogData:
-    from ..rt.drain import read_log_stream
-
-    try:
-        names, units, meta, table, complete = read_log_stream(path)
-    except (ValueError, OSError, KeyError) as exc:
-        raise LogError(f"{name}: not a pneuservo log ({_reason(exc, path)})") from None
-    except (AttributeError, TypeError):  # metadata that is JSON but not the tables pneuservo writes
-        raise LogError(f"{name}: not a pneuservo log (its metadata is damaged)") from None
-    if not isinstance(meta, dict):
-        raise LogError(f"{name}: not a pneuservo log (its metadata is damaged)")
-    if "k" not in names:
+def _from_stream(result, path: str, name: str) -> LogData:
+    """A runtime log stream's series (its raw columns) and what the page says about it."""
+    meta, complete = result.metadata["rt"], result.metadata["complete"]
+    if "k" not in result:
         raise LogError(f"{name}: a log stream without the sample index column 'k' (not a pneuservo runtime log)")
-    columns = {n: table[:, j] for j, n in enumerate(names)}
+    columns = {n: result[n] for n in result.names}
     try:
         mode = _mode_of(meta)
         a1, a2, f_atm = _areas(meta)
@@ -125,7 +122,7 @@ def _from_stream(path: str, name: str) -> LogData:
         backend = meta.get("backend", {})
         info = {"title": f"{meta.get('scenario', {}).get('name', name)} on {backend.get('backend', '?')}",
                 "mode": mode, "period": period, "truth": bool(backend.get("truth", _has_truth(columns))),
-                "a1": a1, "a2": a2, "f_atm": f_atm, "samples": int(table.shape[0]), "complete": complete,
+                "a1": a1, "a2": a2, "f_atm": f_atm, "samples": len(result.t), "complete": complete,
                 "backend": backend.get("backend", "?"), "source": "rt log stream", "limits": _limits(meta.get("io")),
                 "message": "" if complete else "the stream ends early (the writer stopped): every whole batch is shown"}
     except (AttributeError, TypeError, ValueError):  # metadata fields of other types than pneuservo writes
@@ -153,6 +150,7 @@ def _areas(meta: dict[str, Any]) -> tuple[float, float, float]:
     """Piston areas (m²) and atmospheric force (N) of the run's rig, from the stream's metadata (NaN if unknown)."""
     try:
         from ..plant import load_rig
+        from ..plant.cylinder import atmospheric_force
         from ..sim.run import build_rig
         from ..sim.scenario import scenario_from_dict
 
@@ -160,7 +158,7 @@ def _areas(meta: dict[str, Any]) -> tuple[float, float, float]:
         base = load_rig(io_rig) if io_rig else None
         rig = build_rig(scenario_from_dict(meta["scenario"]), base)
         c = rig.cylinder
-        return c.area_base, c.area_rod, rig.supply.atmospheric_pressure * (c.area_base - c.area_rod)
+        return c.area_base, c.area_rod, atmospheric_force(c.area_base, c.area_rod, rig.supply.atmospheric_pressure)
     except Exception:  # a stream from another machine (its rig file not here): no forces, everything else shown
         return math.nan, math.nan, math.nan
 
@@ -201,112 +199,6 @@ def _check_samples(data: LogData) -> LogData:
     return _thin(data)
 
 
-def _mb(n: float) -> str:
-    return f"{n / 2**20:,.0f} MB" if n >= 2**20 else f"{n / 2**10:,.0f} kB"
-
-
-def _flat_field(buf: bytes, table: int, slot: int) -> int | None:
-    """Position of field ``slot`` of the FlatBuffers table at ``table`` in ``buf``, None when absent."""
-    vtable = table - struct.unpack_from("<i", buf, table)[0]
-    if 4 + 2 * slot >= struct.unpack_from("<H", buf, vtable)[0]:
-        return None
-    offset = struct.unpack_from("<H", buf, vtable + 4 + 2 * slot)[0]
-    return table + offset if offset else None
-
-
-def _batch_rows(meta: bytes) -> int:
-    """Rows of an Arrow IPC record batch, from its message's FlatBuffers metadata (Message.header: RecordBatch.length).
-
-    The Arrow IPC format (Message.fbs, Schema.fbs): a Message table whose field 2 is the header, a
-    RecordBatch table whose field 0 is its row count; read without decoding (or decompressing) the body.
-    """
-    root = struct.unpack_from("<I", meta, 0)[0]
-    header = _flat_field(meta, root, 2)
-    if header is None:
-        raise ValueError("record batch message without a header")
-    table = header + struct.unpack_from("<I", meta, header)[0]
-    length = _flat_field(meta, table, 0)
-    return struct.unpack_from("<q", meta, length)[0] if length is not None else 0
-
-
-def decoded_size(source, name: str) -> tuple[int, int]:
-    """``(rows, bytes)`` a log will take once decoded, read from its metadata only.
-
-    ``source``: a path or a ``pyarrow`` readable (``pa.BufferReader``). A Parquet file: its row
-    count and the columns' uncompressed sizes; an Arrow stream (``.arrows``): the record batches'
-    lengths times the fixed widths of its columns (a stream with a column of variable width is
-    not a pneuservo log).
-
-    Raises
-    ------
-    LogError
-        The metadata cannot be read (not a Parquet file or Arrow stream).
-    """
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    if isinstance(source, (str, os.PathLike)):
-        with open(source, "rb") as fh:
-            head = fh.read(4)
-    else:
-        head = source.read(4)
-        source.seek(0)
-    try:
-        if head == b"PAR1":
-            pf = pq.ParquetFile(source)
-            meta = pf.metadata
-            # the encoded pages' size (dictionary and run-length encoding make a column of zeros tiny) and the
-            # values' own size: rows times the width of each fixed-width column
-            encoded = sum(meta.row_group(i).column(j).total_uncompressed_size
-                          for i in range(meta.num_row_groups) for j in range(meta.num_columns))
-            fixed = 0.0
-            for f in pf.schema_arrow:
-                try:
-                    fixed += f.type.bit_width / 8 + 0.125
-                except ValueError:  # a column of variable width: its encoded size stands for it
-                    pass
-            return int(meta.num_rows), int(max(encoded, meta.num_rows * fixed))
-        reader = pa.ipc.MessageReader.open_stream(source if not isinstance(source, (str, os.PathLike))
-                                                  else pa.OSFile(str(source)))
-        first = reader.read_next_message()
-        if first.type != "schema":
-            raise ValueError("the stream does not start with its schema")
-        schema = pa.ipc.read_schema(first)
-        widths = []
-        for f in schema:
-            try:
-                widths.append(f.type.bit_width / 8 + 0.125)  # the value and its validity bit
-            except ValueError:
-                raise LogError(f"{name}: not a pneuservo log (column {f.name!r} is not numeric)") from None
-        rows = 0
-        while True:
-            try:
-                msg = reader.read_next_message()
-            except StopIteration:
-                break
-            except (OSError, pa.ArrowInvalid):  # a stream cut short (its writer stopped): what came before counts
-                break
-            if msg.type != "record batch":
-                raise LogError(f"{name}: not a pneuservo log (an Arrow stream with {msg.type} messages)")
-            rows += _batch_rows(msg.metadata.to_pybytes())
-        return rows, int(rows * sum(widths))
-    except LogError:
-        raise
-    except (OSError, ValueError, IndexError, struct.error, pa.ArrowException) as exc:
-        raise LogError(f"{name}: not a pneuservo log (its metadata cannot be read: {' '.join(str(exc).split())[:200]})"
-                       ) from None
-
-
-def _check_size(source, name: str, max_bytes: int | None) -> None:
-    """Refuse (:class:`LogTooLarge`) a log that would decode to more than ``max_bytes``; nothing is decoded here."""
-    if max_bytes is None:
-        return
-    rows, size = decoded_size(source, name)
-    if size > max_bytes:
-        raise LogTooLarge(f"{name}: {rows:,} rows, {_mb(size)} once decoded: more than the {_mb(max_bytes)} this view "
-                          "reads per log (pneuservo view --max-log-mb); nothing of it was read")
-
-
 def load_log(path: str | os.PathLike, name: str | None = None, max_bytes: int | None = None) -> LogData:
     """Read a log file (Parquet result or ``.arrows`` stream) for replay.
 
@@ -322,24 +214,15 @@ def load_log(path: str | os.PathLike, name: str | None = None, max_bytes: int | 
     label = name or p.name
     if not p.is_file():
         raise LogError(f"{label}: no such file")
-    head = _magic(p)
-    if p.suffix == ".parquet" or head == b"PAR1":
-        if head == b"PAR1":
-            _check_size(p, label, max_bytes)
-        return _check_samples(_from_result(str(p), label))
-    if p.suffix == ".arrows" or head == b"\xff\xff\xff\xff":
-        if head == b"\xff\xff\xff\xff":
-            _check_size(p, label, max_bytes)
-        return _check_samples(_from_stream(str(p), label))
-    raise LogError(f"{label}: not a pneuservo log (expected a .parquet result or an .arrows log stream)")
+    return _replayed(p, str(p), label, max_bytes)
 
 
-def _magic(p: Path) -> bytes:
-    try:
-        with open(p, "rb") as fh:
-            return fh.read(4)
-    except OSError:
-        return b""
+def _replayed(source, path: str, name: str, max_bytes: int | None) -> LogData:
+    kind = log_kind(source, name if isinstance(source, bytes) else None)
+    if kind not in ("parquet", "arrows"):
+        raise LogError(f"{name}: not a pneuservo log (expected a .parquet result or an .arrows log stream)")
+    result = _open(source, name, max_bytes)
+    return _check_samples((_from_result if kind == "parquet" else _from_stream)(result, path, name))
 
 
 def load_log_bytes(data: bytes, name: str, max_bytes: int | None = None) -> LogData:
@@ -349,22 +232,7 @@ def load_log_bytes(data: bytes, name: str, max_bytes: int | None = None) -> LogD
     """
     if not data:
         raise LogError(f"{name}: the file is empty")
-    if data[:4] in (b"PAR1", b"\xff\xff\xff\xff"):
-        import pyarrow as pa
-
-        _check_size(pa.BufferReader(data), name, max_bytes)
-    fd = os.memfd_create("pneuservo-view-upload", os.MFD_CLOEXEC)
-    try:
-        os.write(fd, data)
-        suffix = Path(name).suffix.lower()
-        path = f"/proc/self/fd/{fd}"
-        if data[:4] == b"PAR1" or suffix == ".parquet":
-            return _check_samples(_from_result(path, name))
-        if data[:4] == b"\xff\xff\xff\xff" or suffix == ".arrows":
-            return _check_samples(_from_stream(path, name))
-        raise LogError(f"{name}: not a pneuservo log (expected a .parquet result or an .arrows log stream)")
-    finally:
-        os.close(fd)
+    return _replayed(bytes(data), UPLOAD_PATH, name, max_bytes)
 
 
 def check_relative_path(value: Any) -> str:

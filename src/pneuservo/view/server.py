@@ -41,6 +41,7 @@ from typing import Any, Callable
 
 from ..params import ParameterError
 from ..rt.feed import FeedKeyError, feed_key, feed_key_path, json_safe
+from ..sim.logs import is_log
 from . import DEFAULT_FEED_PORT, DEFAULT_PORT
 from .cpus import CpuKeeper
 from .feed import FeedHub
@@ -529,34 +530,18 @@ def _coalesce(batch: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def _live_log_file(s) -> Path | None:
-    """The file behind a live run's download link: its Parquet result once written, else its log stream."""
+    """The file behind a live run's download link: its Parquet result once written, else its log stream (only a
+    pneuservo log: a feed datagram names the file)."""
     for f in (s.outcome or {}).get("files", []):
         p = Path(f)
         if p.suffix == ".parquet" and p.is_file():
-            return p if _is_pneuservo_file(p) else None
+            return p if is_log(p) else None
     stream = s.hello.get("stream")
     if isinstance(stream, str) and stream.endswith(".arrows"):
         p = Path(stream)
-        if p.is_file() and _is_pneuservo_file(p):
+        if p.is_file() and is_log(p):
             return p
     return None
-
-
-def _is_pneuservo_file(p: Path) -> bool:
-    """The file is a pneuservo log (a feed datagram names the file: only such files are served)."""
-    try:
-        import pyarrow as pa
-        import pyarrow.ipc as ipc
-        import pyarrow.parquet as pq
-
-        from ..rt.drain import META_KEY
-
-        if p.suffix == ".parquet":
-            return b"pneuservo" in (pq.read_schema(p).metadata or {})
-        with open(p, "rb") as fh:
-            return META_KEY in (ipc.open_stream(fh).schema.metadata or {})
-    except (OSError, pa.ArrowInvalid, ValueError):
-        return False
 
 
 def _trip_names() -> dict[str, str]:
