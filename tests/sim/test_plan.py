@@ -1,0 +1,299 @@
+"""The run plan: frozen, picklable, a plain table and back; instantiated, it runs what today's paths run, bit for bit."""
+
+import dataclasses
+import json
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pneuservo.params import ParameterError
+from pneuservo.sim import (
+    PlanKind,
+    RunPlan,
+    instantiate,
+    prepare,
+    prepare_learning,
+    prepare_open_loop,
+    prepare_programme,
+)
+from pneuservo.sim.run import (
+    build_rig,
+    learn_deadband,
+    learned_calibration,
+    prepare_run,
+    run_scenario,
+    run_setup,
+)
+from pneuservo.sim.run import prepare_learning as old_prepare_learning
+from pneuservo.sim.scenario import apply_overrides, builtin_scenario
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+RIG40 = EXAMPLES / "rigs" / "bore40_stroke100.toml"
+
+
+def _same(a, b):
+    assert a.names == b.names
+    assert np.array_equal(a.t, b.t)
+    for name in a.names:
+        assert np.array_equal(a[name], b[name], equal_nan=True), name
+
+
+def _sc(name="position_adaptive", *overrides):
+    return apply_overrides(builtin_scenario(name), list(overrides))
+
+
+@pytest.fixture(scope="module")
+def calibration_file(tmp_path_factory):
+    """A calibration file of the paper's controller, off its initial guess (so that loading it shows)."""
+    from pneuservo.control.calibration import calibration_from_controller, save_calibration
+    from pneuservo.sim.run import build_controller
+
+    sc = _sc()
+    ctrl = build_controller(sc, build_rig(sc)).obj
+    cal = calibration_from_controller(ctrl, note="test")
+    cal = dataclasses.replace(cal, valve1=dataclasses.replace(cal.valve1, d_n=0.41, d_p=0.33, b0=0.02),
+                              valve2=dataclasses.replace(cal.valve2, d_n=0.37, d_p=0.44, b0=-0.01))
+    path = tmp_path_factory.mktemp("cal") / "deadband.toml"
+    save_calibration(cal, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def plans(calibration_file):
+    return {
+        "learn": prepare("position_adaptive", overrides=["duration=4", "metrics_start=1"]),
+        "file": prepare("position_adaptive", calibration=calibration_file),
+        "pid": prepare(_sc("position_adaptive", "controller=pid", "calibration=none", "duration=4", "metrics_start=1")),
+        "learning": prepare_learning(RIG40),
+        "programme": prepare_programme(_programme(), RIG40, seed=3),
+        "open_loop": prepare_open_loop(None, np.linspace(4.0, 6.0, 500), np.full(500, 5.5), seed=2),
+    }
+
+
+def _programme():
+    from pneuservo.sim.programme import Programme, Segment
+
+    return Programme("short", "a hold, a ramp and a chirp", True,
+                     (Segment("hold", 0.05, 6.0, 4.0), Segment("ramp", 0.1, 6.0, 4.0, 4.0, 6.0),
+                      Segment("chirp", 0.2, 5.0, 5.0, amplitude1=0.8, amplitude2=-0.8, f0=2.0, f1=20.0)))
+
+
+# ------------------------------------------------------------------------------------------- the plan as a value
+def test_a_plan_is_frozen(plans):
+    p = plans["learn"]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.scenario = None
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.controller.calibration = None
+    with pytest.raises(ValueError, match="read-only"):
+        plans["open_loop"].commands[0][0] = 1.0
+
+
+@pytest.mark.parametrize("name", ["learn", "file", "pid", "learning", "programme", "open_loop"])
+def test_pickle_and_the_plain_table_give_the_same_plan(plans, name):
+    p = plans[name]
+    back = pickle.loads(pickle.dumps(p))
+    assert back == p and back is not p
+    table = p.to_dict()
+    assert RunPlan.from_dict(table) == p
+    assert RunPlan.from_dict(json.loads(json.dumps(table))) == p  # plain values only: a file or a request body
+    for arr in back.commands or ():
+        assert not arr.flags.writeable
+
+
+def test_equality_sees_every_field(plans):
+    p = plans["open_loop"]
+    assert p != p.with_seed(3) and p.with_seed(3).seed == 3
+    u1 = p.commands[0].copy()
+    u1[-1] = 5.0
+    assert p != p.replace(commands=(u1, p.commands[1]))
+    q = plans["pid"]
+    assert q.with_seed(7) == prepare(q.scenario.replace(seed=7)) and q.with_seed(7).learning is None
+
+
+def test_replace_rebuilds_what_the_scenario_gives_and_refuses_a_rig_of_its_own(plans):
+    p = plans["pid"]
+    q = p.replace(scenario=p.scenario.replace(baseline={"kp": 150.0}))
+    assert q.controller.gains.kp == 150.0 and q == prepare(p.scenario.replace(baseline={"kp": 150.0}))
+    with pytest.raises(ParameterError, match=r"RunPlan\.rig: not the rig"):
+        p.replace(rig=plans["learning"].rig)
+    with pytest.raises(ParameterError, match=r"RunPlan\.controller: not the controller"):
+        p.replace(controller=plans["file"].controller)
+    with pytest.raises(ParameterError, match=r"RunPlan\.replace: no field 'seed'"):
+        p.replace(seed=3)
+
+
+# ------------------------------------------------------------------------------------ instantiate = today's set-up
+def test_an_instance_is_todays_setup_array_by_array(plans, calibration_file):
+    from pneuservo.control.calibration import load_calibration
+
+    p = plans["file"]
+    new, old = instantiate(p), prepare_run(p.scenario, load_calibration(calibration_file))
+    assert new.scenario == old.scenario and new.rig == old.rig
+    for f in dataclasses.fields(old.arrays):
+        a, b = getattr(new.arrays, f.name), getattr(old.arrays, f.name)
+        if isinstance(b, np.ndarray):
+            assert a is not b and a.dtype == b.dtype and np.array_equal(a, b), f.name
+        else:
+            assert a == b, f.name
+    assert np.array_equal(new.t, old.t)
+    assert np.array_equal(new.controller.state, old.controller.state)
+    assert np.array_equal(new.controller.params, old.controller.params)
+    assert new.controller.record == old.controller.record and new.controller.description == old.controller.description
+    assert instantiate(p).arrays.x is not new.arrays.x  # a fresh instance every time
+
+
+def test_the_paper_controller_with_a_calibration_file_runs_as_run_scenario(plans, calibration_file):
+    from pneuservo.control.calibration import load_calibration
+
+    p = plans["file"]
+    assert p.learning is None and p.controller.calibration == load_calibration(calibration_file)
+    _same(run_setup(instantiate(p)), run_scenario(builtin_scenario("position_adaptive"),
+                                                  calibration=load_calibration(calibration_file)))
+
+
+def test_calibration_learn_is_a_nested_learning_plan_and_runs_as_run_scenario(plans):
+    p = plans["learn"]
+    assert p.learning.kind is PlanKind.LEARNING and p.controller.calibration is None
+    assert p.learning.rig == build_rig(p.learning.scenario, p.learning.rig_base)
+    _same(run_setup(instantiate(p)), run_scenario(p.scenario))
+    setup = instantiate(p.learning)  # the learning run itself: learn_deadband's
+    cal, learned = learn_deadband(build_rig(p.scenario))
+    _same(run_setup(setup), learned)
+    assert _learned(learned_calibration(setup)) == _learned(cal)
+
+
+def test_pid_and_a_force_scenario_run_as_run_scenario(plans):
+    p = plans["pid"]
+    assert p.controller.settings is None and p.controller.calibration is None
+    _same(run_setup(instantiate(p)), run_scenario(p.scenario))
+    force = prepare("force_sine_3hz", overrides=["duration=2", "metrics_start=0.5"])
+    assert force.rig.mechanics.blocked and force.learning is not None
+    _same(run_setup(instantiate(force)), run_scenario(force.scenario))
+
+
+def test_a_moved_scenario_with_gains_and_set_values_runs_as_the_simulate_command(tmp_path):
+    from cli_runner import run_cli
+    from pneuservo.control import GainsFile, save_gains
+    from pneuservo.sim.result import load_result
+
+    gains = tmp_path / "gains.toml"
+    save_gains(GainsFile.from_gains("apc", {"k": 3.0, "lam": 40.0}, {"theta_leakage": 0.2}), gains)
+    sets = ["duration=4", "metrics_start=1", "reference.amplitude=0.02", "apc.gains.k=2.5"]
+    cli = run_cli(["simulate", "position_adaptive", "--rig", RIG40, "--gains", gains, "--out", tmp_path / "out",
+                   *[a for s in sets for a in ("--set", s)]])
+    assert cli.exit_code == 0, cli.output
+    p = prepare("position_adaptive", rig=RIG40, gains=gains, overrides=sets)
+    assert p.scenario.reference.amplitude == 0.02 and p.controller.gains.k == 2.5 and p.controller.gains.lam == 40.0
+    assert p.rig.cylinder.bore == 0.040 and p.learning.rig_base.cylinder.bore == 0.040
+    _same(run_setup(instantiate(p)), load_result(tmp_path / "out" / "position_adaptive.parquet"))
+
+
+def test_which_rig_the_deadband_is_learned_on():
+    """prepare learns as `simulate --rig R` does: on R with its calibration programme. `run --io` (rig R) learns
+    on the scenario's built rig instead (rt/session.run_on_rig: build_rig(scenario, R)), which carries the
+    scenario's sensor noise and rig overrides: the two calibrations differ when those change the rig."""
+    from pneuservo.plant.rig_params import load_rig
+    from pneuservo.sim.rig_defaults import calibration_scenario
+
+    rig = load_rig(RIG40)
+    p = prepare("position_adaptive", rig=rig, overrides=["duration=4", "metrics_start=1",
+                                                          "rig.sensors.noise_pressure=2000.0"])
+    assert p.learning == prepare_learning(rig, calibration_scenario(rig))
+    simulate_cal = learn_deadband(rig, calibration_scenario(rig))[0]
+    assert _learned(learned_calibration(_ran(instantiate(p.learning)))) == _learned(simulate_cal)
+    io_learning = old_prepare_learning(build_rig(p.scenario, rig), calibration_scenario(rig))  # run_on_rig's set-up
+    io_plan = prepare_learning(build_rig(p.scenario, rig), calibration_scenario(rig))
+    assert io_plan.rig.sensors.noise_pressure == 2000.0 and p.learning.rig.sensors.noise_pressure != 2000.0
+    io_cal = learned_calibration(_ran(io_learning))
+    assert _learned(learned_calibration(_ran(instantiate(io_plan)))) == _learned(io_cal)
+    assert _learned(io_cal) != _learned(simulate_cal)
+    # without any rig change of the scenario, both learn on the same rig
+    q = prepare("position_adaptive", rig=rig, overrides=["duration=4", "metrics_start=1"])
+    assert prepare_learning(build_rig(q.scenario, rig), calibration_scenario(rig)) == q.learning
+
+
+def _learned(cal):
+    """What a calibration learned (not when)."""
+    return dataclasses.replace(cal, created="")
+
+
+def _ran(setup):
+    run_setup(setup)
+    return setup
+
+
+# ---------------------------------------------------------------------------------------------------- open loop
+def test_a_programme_and_given_commands_run_as_simulate_open_loop(plans):
+    from pneuservo.identify.excitation import simulate_programme
+    from pneuservo.plant.rig_params import default_rig, load_rig
+    from pneuservo.sim.open_loop import simulate_open_loop
+
+    def run(setup):
+        r = simulate_open_loop(setup.rig, setup.u1, setup.u2, setup.duration, seed=setup.seed, noise=setup.noise)
+        r.metadata.update(setup.metadata)
+        return r
+
+    p = plans["programme"]
+    assert p.rig.mechanics.blocked and p.n_samples == 350
+    old = simulate_programme(load_rig(RIG40), _programme(), seed=3)
+    new = run(instantiate(p))
+    _same(new, old)
+    assert new.metadata == old.metadata
+    q = plans["open_loop"]
+    _same(run(instantiate(q)), simulate_open_loop(default_rig(), np.linspace(4.0, 6.0, 500), 5.5, 0.5, seed=2))
+    held = prepare_open_loop(None, 5.2, 4.8, 1, duration=0.25)
+    _same(run(instantiate(held)), simulate_open_loop(default_rig(), 5.2, 4.8, 0.25, seed=1))
+
+
+# ------------------------------------------------------------------------------------------------------ bad input
+@pytest.mark.parametrize("call, field", [
+    (lambda: prepare(42), "scenario = 42"),
+    (lambda: prepare("position_adaptive", overrides="duration=3"), "overrides = 'duration=3'"),
+    (lambda: prepare("position_adaptive", overrides=["nope=3"]), "unknown key 'nope'"),
+    (lambda: prepare("position_adaptive", rig=3.0), "rig = 3.0"),
+    (lambda: prepare("position_adaptive", gains=1), "gains = 1"),
+    (lambda: prepare("position_adaptive", calibration=1), "calibration = 1"),
+    (lambda: prepare("position_adaptive", move="yes"), "move = 'yes'"),
+    (lambda: prepare("position_adaptive", overrides=["apc.gains.k=-1"]), "apc.gains.k"),
+    (lambda: prepare_learning(None, "deadband_learning"), "scenario = 'deadband_learning'"),
+    (lambda: prepare_programme("p.toml"), "programme = 'p.toml'"),
+    (lambda: prepare_open_loop(None, 11.0, 5.0, duration=1.0), "RunPlan.commands.u1"),
+    (lambda: prepare_open_loop(None, [5.0, 5.0], [5.0], 0), "RunPlan.commands: u1 has 2 samples"),
+    (lambda: prepare_open_loop(None, 5.0, 5.0), "duration = None"),
+    (lambda: prepare_open_loop(None, 5.0, 5.0, -1, duration=1.0), "RunPlan.noise_seed = -1"),
+    (lambda: instantiate("plan"), "plan = 'plan'"),
+    (lambda: RunPlan.from_dict({"kind": "closed"}), "plan.kind = 'closed'"),
+    (lambda: RunPlan.from_dict([]), "plan: expected a table"),
+])
+def test_bad_input_names_the_field(call, field):
+    with pytest.raises(ParameterError) as exc:
+        call()
+    assert field in str(exc.value)
+    assert "\n" not in str(exc.value)
+
+
+def test_a_plan_of_one_kind_has_none_of_the_other_kinds_fields(plans):
+    with pytest.raises(ParameterError, match=r"RunPlan\.commands: a closed_loop plan has none"):
+        plans["pid"].replace(commands=plans["open_loop"].commands)
+    with pytest.raises(ParameterError, match=r"RunPlan\.learning: only the paper's controller"):
+        plans["pid"].replace(learning=plans["learning"])
+    with pytest.raises(ParameterError, match=r"RunPlan\.learning: expected a learning plan"):
+        plans["learn"].replace(learning=plans["pid"])
+    table = plans["pid"].to_dict()
+    table["extra"] = 1
+    with pytest.raises(ParameterError, match="plan: unknown key 'extra'"):
+        RunPlan.from_dict(table)
+
+
+def test_a_plan_keeps_the_runtime_io_and_writes_it_as_a_table():
+    from pneuservo.rt.config import IoConfig, load_io_config
+
+    io = load_io_config(EXAMPLES / "io_sim.toml")
+    p = prepare("position_adaptive", io=io, overrides=["calibration=none"])
+    table = json.loads(json.dumps(p.to_dict()))
+    assert RunPlan.from_dict(table, io_type=IoConfig) == p
+    assert RunPlan.from_dict(table).io == table["io"] != io  # without the type the table stays a table
+    assert pickle.loads(pickle.dumps(p)).io == io
