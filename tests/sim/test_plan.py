@@ -210,6 +210,9 @@ def test_which_rig_the_deadband_is_learned_on():
     io_cal = learned_calibration(_ran(io_learning))
     assert _learned(learned_calibration(_ran(instantiate(io_plan)))) == _learned(io_cal)
     assert _learned(io_cal) != _learned(simulate_cal)
+    # without a rig, the learning runs on the scenario's built rig (run_scenario's and run --io's choice)
+    assert prepare("position_adaptive", overrides=["rig.sensors.noise_pressure=2000.0"]).learning.rig.sensors \
+        .noise_pressure == 2000.0
     # without any rig change of the scenario, both learn on the same rig
     q = prepare("position_adaptive", rig=rig, overrides=["duration=4", "metrics_start=1"])
     assert prepare_learning(build_rig(q.scenario, rig), calibration_scenario(rig)) == q.learning
