@@ -21,10 +21,10 @@ __all__ = ["remove_stale", "cache_folders", "source_hash", "is_cached", "KERNEL_
 #: modules (paths relative to the package) that define no kernel and no constant a kernel
 #: reads: editing them must not recompile everything (tests/test_numba_cache.py checks that
 #: none of them imports numba or pneuservo._jit)
-KERNEL_FREE = ("__init__.py", "_numba_cache.py", "cli/", "bench/", "files.py", "sim/batch.py", "sim/guards.py",
-               "sim/scenario.py", "sim/metrics.py", "sim/signal_metrics.py", "sim/result.py", "sim/logs.py",
-               "sim/plan.py", "experiments/",
-               "tuning/")
+KERNEL_FREE = ("__init__.py", "_numba_cache.py", "cli/", "bench/", "files.py", "sim/batch.py", "sim/caches.py",
+               "sim/guards.py", "sim/scenario.py", "sim/memo.py", "sim/metrics.py", "sim/signal_metrics.py",
+               "sim/result.py", "sim/logs.py", "sim/plan.py",
+               "experiments/", "tuning/")
 #: name of the stamp file written into each cache folder
 STAMP_NAME = "pneuservo-source.sha256"
 

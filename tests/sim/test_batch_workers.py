@@ -179,16 +179,17 @@ def test_a_kept_trace_owns_its_times_and_parameters_of_a_prepared_run_are_its_ow
 
 
 def test_the_template_memo_counts_the_tables_it_keeps_alive(monkeypatch):
-    from pneuservo.sim import run as run_module
+    from pneuservo.sim.caches import CACHES
+    from pneuservo.sim.run import prepare_batch_run
 
-    monkeypatch.setattr(run_module._TEMPLATES, "max_bytes", 200e3)
-    run_module._TEMPLATES.clear()
+    monkeypatch.setattr(CACHES.templates, "max_bytes", 200e3)
+    CACHES.templates.clear()
     try:
         for kpa in range(540, 700, 4):  # 40 rigs that differ only in supply: each its own disturbance table
-            run_module.prepare_batch_run(BASE.replace(rig={"supply": {"pressure": kpa * 1e3}}))
-        held = {id(a): a.nbytes for tpl, _ in run_module._TEMPLATES._items.values()
+            prepare_batch_run(BASE.replace(rig={"supply": {"pressure": kpa * 1e3}}))
+        held = {id(a): a.nbytes for tpl, _ in CACHES.templates._items.values()
                 for a in (tpl.t, tpl.arrays.ref, tpl.arrays.dist)}
-        assert len(run_module._TEMPLATES._items) >= 1
-        assert sum(held.values()) <= run_module._TEMPLATES.max_bytes  # what the kept templates keep alive
+        assert len(CACHES.templates) >= 1
+        assert sum(held.values()) <= CACHES.templates.max_bytes  # what the kept templates keep alive
     finally:
-        run_module._TEMPLATES.clear()
+        CACHES.templates.clear()

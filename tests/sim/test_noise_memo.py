@@ -3,7 +3,7 @@
 import numpy as np
 
 from pneuservo.plant.sensors import draw_sensor_noise
-from pneuservo.sim import noise as noise_module
+from pneuservo.sim.caches import CACHES
 from pneuservo.sim.noise import draw_noise
 from pneuservo.sim.run import prepare_batch_run, prepare_run
 from pneuservo.sim.scenario import Calibration, builtin_scenario
@@ -18,10 +18,10 @@ def _fresh(scenario, setup):
 
 
 def test_a_kept_table_is_the_fresh_draw_and_each_run_owns_its_copy():
-    noise_module._NOISE.clear()
-    noise_module._NOISE_SEEN.clear()
+    CACHES.noise.clear()
+    CACHES.noise_seen.clear()
     setups = [prepare_run(SC) for _ in range(4)]  # the second draw of the key keeps the table
-    key_kept = len(noise_module._NOISE._items)
+    key_kept = len(CACHES.noise)
     assert key_kept == 1
     expected = _fresh(SC, setups[0])
     for s in setups:
@@ -33,8 +33,8 @@ def test_a_kept_table_is_the_fresh_draw_and_each_run_owns_its_copy():
 
 
 def test_another_seed_duration_or_sensor_noise_is_another_table():
-    noise_module._NOISE.clear()
-    noise_module._NOISE_SEEN.clear()
+    CACHES.noise.clear()
+    CACHES.noise_seen.clear()
     for _ in range(2):
         base = prepare_run(SC)
     for other in (SC.replace(seed=SC.seed + 1), SC.replace(duration=0.6),
@@ -47,8 +47,8 @@ def test_another_seed_duration_or_sensor_noise_is_another_table():
 
 
 def test_a_batch_block_gets_the_kept_numbers_in_its_own_memory():
-    noise_module._NOISE.clear()
-    noise_module._NOISE_SEEN.clear()
+    CACHES.noise.clear()
+    CACHES.noise_seen.clear()
     for _ in range(2):
         prepare_run(SC)
     setup = prepare_batch_run(SC)

@@ -54,6 +54,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable
 
 from ..params import ParameterError
+from .caches import CACHES
 from .parallel import BACKENDS, MAX_CHUNK, check_parallel_args, parallel_map, planned_workers, run_tasks, stop_pool
 
 __all__ = ["Variant", "BatchResult", "BatchError", "LazyTraces", "run_batch", "learn_deadbands", "parallel_map",
@@ -225,26 +226,25 @@ def _needs_learning(variant: Variant) -> bool:
     return needs_own_learning(variant.scenario, variant.calibration)
 
 
-_WORKSPACE: list[Any] = []
 #: block memory a caller's process keeps after an in-process batch (a worker keeps all of it)
 _KEEP_IN_CALLER = 64e6
 
 
 def _worker_workspace() -> Any:
-    """This process's block memory (≈ 30 MB for 8 × 10 s runs), kept from chunk to chunk and
+    """This process's block memory (``CACHES.workspace``, ≈ 30 MB for 8 × 10 s runs), kept from chunk to chunk and
     from batch to batch: a pool worker keeps it while it lives (:func:`shutdown_workers`), a
     Dask worker until its next batch; in the caller's process :func:`run_batch` keeps at most
     :data:`_KEEP_IN_CALLER` of it."""
-    if not _WORKSPACE:
+    if CACHES.workspace is None:
         from .block import Workspace
 
-        _WORKSPACE.append(Workspace())
-    return _WORKSPACE[0]
+        CACHES.workspace = Workspace()
+    return CACHES.workspace
 
 
 def _release_workspace(keep: float = 0.0) -> None:
-    if _WORKSPACE and _WORKSPACE[0].nbytes > keep:
-        _WORKSPACE[0].clear()
+    if CACHES.workspace is not None and CACHES.workspace.nbytes > keep:
+        CACHES.workspace.clear()
 
 
 def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Callable,
@@ -421,14 +421,11 @@ def _variant_cost(item: tuple[int, Variant]) -> float:
 
 
 def _learning_duration() -> float:
-    if not _LEARNING_DURATION:
+    if CACHES.learning_duration is None:
         from .scenario import builtin_scenario
 
-        _LEARNING_DURATION.append(builtin_scenario("deadband_learning").duration)
-    return _LEARNING_DURATION[0]
-
-
-_LEARNING_DURATION: list[float] = []
+        CACHES.learning_duration = builtin_scenario("deadband_learning").duration
+    return CACHES.learning_duration
 
 
 def _variant_block_key(item: tuple[int, Variant]) -> tuple:
@@ -547,6 +544,9 @@ def run_batch(
 def shutdown_workers() -> None:
     """Stop the local backend's worker processes (the next parallel batch starts new ones) and
     release this process's block memory. Called at exit (the pool); call it to free the
-    workers' memory sooner, or after changing module state a batch's workers should see."""
+    workers' memory sooner, or after changing module state a batch's workers should see.
+    This is how the workers' caches go: ``CACHES.clear()`` (:mod:`pneuservo.sim.caches`)
+    empties only the calling process's, and a live worker keeps its templates, tables and
+    block memory."""
     stop_pool()
     _release_workspace()

@@ -35,6 +35,14 @@ class BoundedMemo:
             _, (_, dropped) = self._items.popitem(last=False)
             self._bytes -= dropped
 
+    def __len__(self) -> int:
+        return len(self._items)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held, as told by each :meth:`put`."""
+        return int(self._bytes)
+
     def clear(self) -> None:
         self._items.clear()
         self._bytes = 0

@@ -12,18 +12,16 @@ from typing import Any
 import numpy as np
 
 from ..plant.sensors import check_noise_table, draw_sensor_noise
-from .memo import BoundedMemo
+from .caches import CACHES
 
 __all__ = ["draw_noise"]
 
 
-#: sensor noise tables by (seed, samples, standard deviations), kept from the second draw of a
-#: key on: a tuning study re-runs its scenarios' seeds in every trial (drawing 10 s of noise
-#: takes ≈ 0.5 ms, a copy ≈ 0.03 ms), while a batch over fresh seeds never repeats one and so
-#: copies nothing. Never handed out: each run gets its own copy.
-_NOISE = BoundedMemo(32e6)
-#: keys drawn once (a key's second draw stores its table in _NOISE)
-_NOISE_SEEN = BoundedMemo(4096)
+# Sensor noise tables by (seed, samples, standard deviations) are kept in CACHES.noise from the
+# second draw of a key on (CACHES.noise_seen holds the keys drawn once): a tuning study re-runs
+# its scenarios' seeds in every trial (drawing 10 s of noise takes ≈ 0.5 ms, a copy ≈ 0.03 ms),
+# while a batch over fresh seeds never repeats one and so copies nothing. Never handed out:
+# each run gets its own copy.
 
 
 def draw_noise(setup: Any, out: np.ndarray | None = None) -> np.ndarray:
@@ -37,7 +35,7 @@ def draw_noise(setup: Any, out: np.ndarray | None = None) -> np.ndarray:
     """
     sensors, n = setup.rig.sensors, setup.arrays.n_samples
     key = (setup.scenario.seed, n, tuple(sensors.noise_std().tolist()))
-    kept = _NOISE.get(key)
+    kept = CACHES.noise.get(key)
     if kept is not None:
         if out is None:
             noise = kept.copy()
@@ -47,9 +45,9 @@ def draw_noise(setup: Any, out: np.ndarray | None = None) -> np.ndarray:
             noise = out
     else:
         noise = draw_sensor_noise(np.random.default_rng(setup.scenario.seed), sensors, n, out)
-        if _NOISE_SEEN.get(key) is None:
-            _NOISE_SEEN.put(key, True, 1)
+        if CACHES.noise_seen.get(key) is None:
+            CACHES.noise_seen.put(key, True)
         else:
-            _NOISE.put(key, noise.copy(), noise.nbytes)
+            CACHES.noise.put(key, noise.copy(), noise.nbytes)
     setup.arrays.noise = noise
     return noise

@@ -22,6 +22,7 @@ from ..layouts import Ref
 from ..params import to_dict
 from ..plant.cylinder import atmospheric_force, net_force
 from ..plant.rig_params import RigParams
+from .caches import CACHES
 from .closed_loop import N_COL, PLANT_COLUMNS
 from .result import LazySignals, SimResult
 from .scenario import Mode, Scenario
@@ -34,9 +35,8 @@ def _rig_dict(rig: RigParams) -> dict:
     return json.loads(_rig_json(rig))
 
 
-@functools.lru_cache(maxsize=256)
 def _rig_json(rig: RigParams) -> str:
-    return json.dumps(to_dict(rig))
+    return CACHES.record_json.cached(rig, lambda: json.dumps(to_dict(rig)))
 
 
 def result_from_parts(sc: Scenario, rig: RigParams, t: np.ndarray, ref: np.ndarray, record: tuple, description: dict,

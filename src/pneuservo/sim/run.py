@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 import json
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -30,6 +29,7 @@ from ..plant.rig import Rig
 from ..plant.rig_params import RigParam, RigParams, default_rig
 from ..plant.sensors import new_sensor_state, sensors_init
 from ..plant.valve import ValveParam
+from .caches import CACHES
 from .closed_loop import (
     KernelController,
     LoopArrays,
@@ -39,7 +39,6 @@ from .closed_loop import (
 )
 from .disturbances import DistColumn, SensorNoise, build_disturbance_table
 from .guards import check_run_memory
-from .memo import BoundedMemo
 from .noise import draw_noise
 from .record import result_from_parts
 from .references import build_reference_table
@@ -74,9 +73,12 @@ def build_rig(scenario: Scenario, base: RigParams | None = None) -> RigParams:
 
 
 # A batch builds the same rig and controller parts for many seeds: the frozen, immutable
-# results are memoised on hashable keys (the changes as JSON text).
-@functools.lru_cache(maxsize=256)
+# results are memoised on hashable keys (the changes as JSON text): CACHES.rigs, CACHES.apc_parts.
 def _merged_rig(base: RigParams, changes_json: str) -> RigParams:
+    return CACHES.rigs.cached((base, changes_json), lambda: _merge_rig(base, changes_json))
+
+
+def _merge_rig(base: RigParams, changes_json: str) -> RigParams:
     data = to_dict(base)
     for change in json.loads(changes_json):
         data = deep_merge(data, change)
@@ -84,12 +86,12 @@ def _merged_rig(base: RigParams, changes_json: str) -> RigParams:
 
 
 def _apc_parts(scenario: Scenario, rig: RigParams):
-    return _apc_parts_cached(json.dumps(scenario.apc, sort_keys=True, default=repr), rig.control_period,
-                             rig.supply.pressure, scenario.adapt_b0, scenario.adapt_deadband, scenario.adapt_theta)
+    key = (json.dumps(scenario.apc, sort_keys=True, default=repr), rig.control_period, rig.supply.pressure,
+           scenario.adapt_b0, scenario.adapt_deadband, scenario.adapt_theta)
+    return CACHES.apc_parts.cached(key, lambda: _build_apc_parts(*key))
 
 
-@functools.lru_cache(maxsize=256)
-def _apc_parts_cached(apc_json: str, control_period: float, supply_pressure: float, adapt_b0: bool,
+def _build_apc_parts(apc_json: str, control_period: float, supply_pressure: float, adapt_b0: bool,
                       adapt_deadband: bool, adapt_theta: bool):
     from ..control import ApcGains, ApcSettings
 
@@ -240,10 +242,10 @@ class _RunTemplate:
     noise_std: np.ndarray
 
 
-#: memoised run templates (a batch of one scenario over many seeds builds it once); each is
-#: counted with the tables it holds (shared with _TABLES and other templates, so the bound is
-#: conservative), so that the two memos together keep at most 128 MB alive
-_TEMPLATES = BoundedMemo(64e6)
+# Run templates are memoised in CACHES.templates (a batch of one scenario over many seeds
+# builds it once); each is counted with the tables it holds (shared with CACHES.tables and
+# other templates, so the bound is conservative), so that the two memos together keep at most
+# 128 MB alive.
 #: scenario fields that do not change what a run computes (the seed is drawn per run)
 _NOT_IN_TEMPLATE = ("seed", "name", "description", "paper_figure", "metrics_start")
 
@@ -270,11 +272,11 @@ def _template(scenario: Scenario, calibration: Any = None, rig_base: RigParams |
     """The memoised :class:`_RunTemplate` of ``scenario`` (every check of :func:`prepare_run` runs
     the first time; a run's memory is checked every time)."""
     key = _template_key(scenario, calibration, rig_base, scenario_key)
-    tpl = _TEMPLATES.get(key)
+    tpl = CACHES.templates.get(key)
     if tpl is None:
         tpl = _build_template(scenario, calibration, rig_base)
         a = tpl.arrays
-        _TEMPLATES.put(key, tpl, 16384 + a.plant_p.nbytes + tpl.controller.params.nbytes + tpl.t.nbytes
+        CACHES.templates.put(key, tpl, 16384 + a.plant_p.nbytes + tpl.controller.params.nbytes + tpl.t.nbytes
                        + a.ref.nbytes + a.dist.nbytes)
     else:
         period = tpl.arrays.period
@@ -311,36 +313,36 @@ def _build_template(scenario: Scenario, calibration: Any, rig_base: RigParams | 
     return _RunTemplate(rig_params, t, arrays, ctrl, rig_params.sensors.noise_std())
 
 
-#: memoised time, reference and disturbance tables (shared by the templates of runs that differ
-#: in their controller or rig but not in their reference, or not in their disturbances and supply)
-_TABLES = BoundedMemo(64e6)
+# Time, reference and disturbance tables are memoised in CACHES.tables (shared by the templates
+# of runs that differ in their controller or rig but not in their reference, or not in their
+# disturbances and supply).
 
 
 def _tables(scenario: Scenario, rig: RigParams, n: int, period: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The sample times (s), reference table and disturbance table of ``scenario`` on ``rig``
     for ``n`` samples of ``period`` s, each built once (never to be written)."""
     t_key = ("t", n, period)
-    t = _TABLES.get(t_key)
+    t = CACHES.tables.get(t_key)
     if t is None:
         t = np.arange(n) * period
-        _TABLES.put(t_key, t, t.nbytes)
+        CACHES.tables.put(t_key, t, t.nbytes)
     ref_dict = {"kind": scenario.reference.kind, **to_dict(scenario.reference)}
     ref_key = ("ref", t_key, scenario.mode.value, scenario.rod_reference_phase,
                json.dumps(ref_dict, sort_keys=True, default=repr))
-    ref = _TABLES.get(ref_key)
+    ref = CACHES.tables.get(ref_key)
     if ref is None:
         ref = _references(scenario, t)
-        _TABLES.put(ref_key, ref, ref.nbytes)
+        CACHES.tables.put(ref_key, ref, ref.nbytes)
     dists = [{"kind": d.kind, **to_dict(d)} for d in scenario.disturbances]
     dist_key = ("dist", t_key, json.dumps([dists, to_dict(rig.supply)], sort_keys=True, default=repr))
-    dist = _TABLES.get(dist_key)
+    dist = CACHES.tables.get(dist_key)
     if dist is None:
         dist = build_disturbance_table(t, scenario.disturbances, rig.supply.pressure)
         if rig.supply.ripple_amplitude > 0:
             from ..plant.rig_params import supply_pressure_series
 
             dist[:, DistColumn.P_SUPPLY] += supply_pressure_series(rig.supply, t) - rig.supply.pressure
-        _TABLES.put(dist_key, dist, dist.nbytes)
+        CACHES.tables.put(dist_key, dist, dist.nbytes)
     return t, ref, dist
 
 
@@ -486,16 +488,15 @@ def check_scenario(scenario: Scenario, rig_base: RigParams | None = None) -> Rig
     return _check_scenario(scenario, rig_base)
 
 
-#: (scenario key, base rig) → rig of the scenarios checked (a repeated run checks nothing new)
-_CHECKED = BoundedMemo(4e6)
+# CACHES.checked: (scenario key, base rig) → rig of the scenarios checked (a repeated run checks nothing new)
 
 
 def _check_scenario(scenario: Scenario, rig_base: RigParams | None, scenario_key: str | None = None) -> RigParams:
     key = (scenario_key or _scenario_key(scenario), rig_base)
-    rig = _CHECKED.get(key)
+    rig = CACHES.checked.get(key)
     if rig is None:
         rig = _checked_rig(scenario, rig_base)
-        _CHECKED.put(key, rig, 4096)
+        CACHES.checked.put(key, rig, 4096)
     return rig
 
 

@@ -45,6 +45,7 @@ from typing import Any, Iterable, Protocol
 import numpy as np
 
 from ..params import ParameterError
+from .caches import CACHES
 
 __all__ = [
     "TrackingMetrics",
@@ -282,33 +283,6 @@ def _tracking(t: np.ndarray, y: np.ndarray, y_ref: np.ndarray, sel: slice, unit:
                            sel.stop - sel.start, unit)
 
 
-class _ExactMemo:
-    """The last few results of a pure function of arrays, reused only for bit-equal arguments
-    (a batch fits the same reference over the same window in every run)."""
-
-    def __init__(self, size: int = 4) -> None:
-        self.size = size
-        self._items: list[tuple[tuple, Any]] = []
-
-    def get(self, args: tuple, compute: Any) -> Any:
-        for i, (key, value) in enumerate(self._items):
-            if all(_same_argument(a, b) for a, b in zip(key, args)):
-                if i:
-                    self._items.insert(0, self._items.pop(i))
-                return value
-        value = compute(*args)
-        self._items.insert(0, (tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args), value))
-        del self._items[self.size:]
-        return value
-
-
-def _same_argument(a: Any, b: Any) -> bool:
-    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-        return (isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.shape == b.shape
-                and a.dtype == b.dtype and bool(np.array_equal(a, b)))
-    return type(a) is type(b) and a == b
-
-
 def _phasor_basis(tw: np.ndarray, w: float) -> np.ndarray:
     return np.column_stack((np.ones_like(tw), np.sin(w * tw), np.cos(w * tw)))
 
@@ -321,10 +295,6 @@ def _fit_basis(basis: np.ndarray, yw: np.ndarray) -> tuple[float, float]:
 def _reference_fit(tw: np.ndarray, w: float, yw: np.ndarray) -> tuple[np.ndarray, tuple[float, float]]:
     basis = _phasor_basis(tw, w)
     return basis, _fit_basis(basis, yw)
-
-
-#: the basis and the reference's fit of the last windows (each run of a batch fits the same)
-_REFERENCE_FITS = _ExactMemo()
 
 
 def _fit_phasor(tw: np.ndarray, yw: np.ndarray, w: float) -> tuple[float, float]:
@@ -360,7 +330,8 @@ def amplitude_phase(t: Any, y: Any, y_ref: Any, frequency: float, start: float, 
 def _amplitude_phase(t: np.ndarray, y: np.ndarray, y_ref: np.ndarray, frequency: float, start: float, end: float,
                      unit: str) -> FrequencyMetrics:
     """:func:`amplitude_phase` of checked arrays (``frequency`` checked too). The basis and the
-    reference's fit are memoised (:class:`_ExactMemo`): the same numbers, computed once per batch."""
+    reference's fit are memoised (``CACHES.reference_fits``, :class:`~pneuservo.sim.caches.ExactMemo`):
+    the same numbers, computed once per batch."""
     sel = _window_slice(t, start, end)
     t_last = float(t[sel.stop - 1])
     dt_last = float(t[-1] - t[-2])
@@ -373,7 +344,7 @@ def _amplitude_phase(t: np.ndarray, y: np.ndarray, y_ref: np.ndarray, frequency:
     stop = start + n_per / frequency
     use = slice(sel.start, min(sel.stop, int(np.searchsorted(t, stop - 1e-12 * max(1.0, abs(stop)), side="left"))))
     w = 2.0 * math.pi * frequency
-    basis, (r_r, psi_r) = _REFERENCE_FITS.get((t[use], w, np.ascontiguousarray(y_ref[use])), _reference_fit)
+    basis, (r_r, psi_r) = CACHES.reference_fits.get((t[use], w, np.ascontiguousarray(y_ref[use])), _reference_fit)
     r_y, psi_y = _fit_basis(basis, np.ascontiguousarray(y[use]))
     if r_r == 0.0:
         raise ParameterError(f"y_ref: no component at {frequency:g} Hz in the window; amplitude ratio undefined")
