@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import signal
 
 import numpy as np
 import pytest
@@ -10,11 +11,12 @@ import pytest
 from pneuservo.control import ApcState
 from pneuservo.rt.backends.sim import SimBackend
 from pneuservo.rt.config import IoConfig, SafetyConfig, SimIo, TimingConfig, TimingStrategy
-from pneuservo.rt.io import RunContext
+from pneuservo.rt.drain import STOP_WRITE_FAILED
+from pneuservo.rt.io import RunContext, StatusFlag
 from pneuservo.rt.loop import Runtime
 from pneuservo.rt.recorder import MemoryRecorder, log_columns
 from pneuservo.rt.safety import SafetyMonitor, TripReason
-from pneuservo.rt.timing import FakeClock, SleepSpinPacer, make_pacer
+from pneuservo.rt.timing import DeviceSchedule, FakeClock, SleepSpinPacer, make_pacer
 from pneuservo.sim.run import prepare_run
 
 from .helpers import short_position
@@ -127,6 +129,52 @@ def test_safety_monitor_rules():
     mon.reset()
     assert not mon.link_faults(7, 2, "dup") and mon.link_faults(8, 1, "dup")
     assert mon.trip.reason is TripReason.LINK_FAULT
+
+
+@pytest.mark.parametrize(("status", "reason"), [
+    (StatusFlag.PLANT_WATCHDOG, TripReason.PLANT_WATCHDOG),
+    (StatusFlag.PLANT_FAULT, TripReason.BACKEND_ERROR),
+    (StatusFlag.PLANT_STOPPED, TripReason.OPERATOR_STOP),
+    (StatusFlag.PLANT_WATCHDOG | StatusFlag.PLANT_STOPPED, TripReason.PLANT_WATCHDOG),
+])
+def test_a_plant_status_flag_trips_with_its_reason(status, reason):
+    mon = SafetyMonitor(SafetyConfig(), 1e-3)
+    mon.check_sample(5, 0.02, 3e5, 3e5, StatusFlag.OK, 0, None)
+    mon.check_sample(6, 0.02, 3e5, 3e5, StatusFlag.PLANT_END | StatusFlag.RETRANSMITTED, 0, None)
+    assert mon.trip is None
+    mon.check_sample(7, 0.02, 3e5, 3e5, status, 0, None)
+    assert mon.trip.reason is reason and mon.trip.index == 7
+
+
+def test_the_sample_checks_come_in_order_and_count_discarded_packets():
+    class Link:
+        last_anomaly = "duplicate of sample 3"
+
+    mon = SafetyMonitor(SafetyConfig(link_fault_limit=3), 1e-3)
+    mon.check_sample(1, 0.02, 3e5, 3e5, 0, 2, Link())
+    assert mon.trip is None and mon.discarded == 2
+    mon.check_sample(2, 0.2, 3e5, 3e5, StatusFlag.PLANT_WATCHDOG, 1, Link())  # limits first, then link, then status
+    assert mon.trip.reason is TripReason.POSITION_LIMIT and mon.discarded == 3 and mon.total_link_faults == 3
+    mon.read_timed_out(3, 4, "no answer", Link())  # after the trip: counted, not a link fault any more
+    assert mon.discarded == 7 and mon.total_link_faults == 3 and mon.total_misses == 1
+
+
+@pytest.mark.parametrize(("signum", "word", "reason"), [
+    (signal.SIGINT, 0, TripReason.SIGINT), (signal.SIGTERM, 1, TripReason.SIGTERM),
+    (0, 1, TripReason.OPERATOR_STOP), (0, STOP_WRITE_FAILED, TripReason.EXCEPTION),
+])
+def test_stop_requests_trip_with_their_reason(signum, word, reason):
+    mon = SafetyMonitor(SafetyConfig(), 1e-3)
+    mon.check_requests(4, signum, word)
+    assert mon.trip.reason is reason and mon.trip.index == 4
+
+
+def test_device_schedule_lateness_is_against_the_earliest_sample():
+    sched = DeviceSchedule(T_NS)
+    assert sched.lateness(0, 5 * T_NS) == 0.0
+    assert sched.lateness(1, 6 * T_NS + 300_000) == pytest.approx(300e-6)
+    assert sched.lateness(2, 6 * T_NS + 900_000) == 0.0  # earlier than every sample before: the new origin
+    assert sched.lateness(3, 8 * T_NS) == pytest.approx(100e-6)
 
 
 def test_link_faults_outside_the_window_do_not_add_up():

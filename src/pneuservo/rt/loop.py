@@ -39,12 +39,11 @@ import numpy as np
 from ..constants import SAFE_COMMAND
 from ..layouts import N_MEAS
 from ..params import ParameterError
-from .drain import STOP_WRITE_FAILED
-from .io import N_TRUTH, BackendError, IOBackend, SampleMissed, StatusFlag, report_safe_failure
+from .io import N_TRUTH, BackendError, IOBackend, SampleMissed, report_safe_failure
 from .realtime import RealtimeSettings, SettingResult
 from .recorder import N_FIXED, Recorder
 from .safety import EXIT_FAILURE, ImmediateStop, SafetyMonitor, StopSignals, Trip, TripReason, exit_code_for
-from .timing import Clock, MonotonicClock, Pacer
+from .timing import Clock, DeviceSchedule, MonotonicClock, Pacer
 
 __all__ = ["Runtime", "LoopOutcome"]
 
@@ -52,7 +51,6 @@ __all__ = ["Runtime", "LoopOutcome"]
 (_K, _T_HOST, _LATE, _READ, _STEP, _WRITE, _MISSED, _SAFE, _TRIP, _STATUS, _ANOM, _XM, _P1M, _P2M, _REF, _U1C, _U2C,
  _U1, _U2) = range(N_FIXED)
 _F_EXT, _P_SUPPLY = 6, 7  # in the truth block
-_WATCHDOG, _PLANT_FAULT, _PLANT_STOPPED = StatusFlag.PLANT_WATCHDOG, StatusFlag.PLANT_FAULT, StatusFlag.PLANT_STOPPED
 
 
 @dataclass
@@ -158,6 +156,9 @@ class Runtime:
         self._safe_calls = 0
         self._safe_failures: list[str] = []
         self._last_index = -1
+        self._meas = np.zeros(N_MEAS)  # the controller's measurement: t s, x m, p1 Pa, p2 Pa
+        self._cmd = np.full(2, SAFE_COMMAND)  # its commands, V
+        self._schedule = DeviceSchedule(int(round(self.period * 1e9)))
 
     # ------------------------------------------------------------------ safe state
     def _safe_now(self) -> None:
@@ -230,132 +231,71 @@ class Runtime:
         return out
 
     def _loop(self, out: LoopOutcome, guard: StopSignals) -> None:
-        backend, pacer, clock, mon = self.backend, self.pacer, self.clock, self.monitor
-        read, write, write_safe, step = backend.read, backend.write, backend.write_safe, self.step
-        now = clock.now_ns
-        cstate, ref, T = self.cstate, self.ref, self.period
-        n = ref.shape[0]
-        cfg = self.safety_cfg
-        x_lo, x_hi, p_lo, p_hi = cfg.x_min, cfg.x_max, cfg.p_min, cfg.p_max
-        fault_i, code_i, tracked = self.fault_index, self.fault_code_index, self.tracked_ref
-        row, truth = self._row, self._truth
-        meas = np.zeros(N_MEAS)
-        cmd = np.full(2, SAFE_COMMAND)
+        """The periods of the run (the module docstring's steps), until the reference's last sample or the end
+        of ``post_fault_time`` after a trip."""
+        backend, pacer, mon = self.backend, self.pacer, self.monitor
+        read, write, write_safe, now = backend.read, backend.write, backend.write_safe, self.clock.now_ns
+        n = self.ref.shape[0]
         # one int in shared memory: a view's Stop, set by the writer process (a recorder without one: never set)
         stop_word = getattr(self.recorder, "stop_word", None) or memoryview(bytearray(8)).cast("q")
         device = pacer.device
-        free = pacer.strategy == "free"
         reports_previous = backend.caps.applied_later
-        period_ns = int(round(T * 1e9))
-        safe_left = -1
-        anomalies = 0
-        schedule_origin = None  # device-paced: min over samples of (host time − index·T)
+        self._schedule = DeviceSchedule(int(round(self.period * 1e9)))
+        safe_left = -1  # periods still to run at 5 V once the safe state latched (−1: not latched)
         t0 = now()
-        pacer.start(t0 + (0 if device or free else period_ns))
+        pacer.start(t0 + (0 if device or pacer.strategy == "free" else self._schedule.period_ns))
         k = 0
         last_index = -1
         timed_out = 0  # reads that timed out since the last sample: already counted as missed
+        # the steps as locals (an attribute lookup per period each otherwise)
+        sample_lateness, commit_previous, keep_row = self._sample_lateness, self._commit_previous, self._keep_row
+        check_sample, step_controller = mon.check_sample, self._step_controller
         while True:
+            # 1. wait for the deadline
             k = pacer.wait(k)
             t_wake = now()
             out.periods += 1
             if pacer.missed:
-                out.periods += pacer.missed
-                mon.missed(k, pacer.missed, f"woke {pacer.late_ns * 1e-6 + pacer.missed * T * 1e3:.2f} ms after a deadline")
+                self._woke_late(out, k)
+            # 2. read
             try:
                 s = read(k)
             except SampleMissed as exc:
                 out.timeouts += 1
                 timed_out += 1
                 was_safe = mon.safe
-                if exc.anomalies:  # packets the read discarded before it gave up
-                    anomalies += exc.anomalies
-                    if not was_safe:
-                        mon.link_faults(k, exc.anomalies, getattr(backend, "last_anomaly", ""))
-                mon.missed(k, 1, str(exc))
+                mon.read_timed_out(k, exc.anomalies, str(exc), backend)
                 if was_safe:  # already safe and the rig has stopped answering: 5 V, its row, nothing more to read
-                    self._log_safe_command(out, k, t0, t_wake, anomalies)
+                    self._log_safe_command(out, k, t0, t_wake)
                     break
                 if mon.safe:  # 5 V now (its row comes with the next sample, or as the last row if none comes)
-                    self._log_safe_command(out, k, t0, t_wake, anomalies, log=False)
+                    self._log_safe_command(out, k, t0, t_wake, log=False)
                     safe_left = self.post_fault_periods
                 k += 1
                 continue
             except BackendError as exc:
                 mon.fire(TripReason.BACKEND_ERROR, max(last_index, 0), f"backend error: {exc}")
-                self._log_safe_command(out, k, t0, t_wake, anomalies)
+                self._log_safe_command(out, k, t0, t_wake)
                 break
             t_read = now()
             idx = s.index
-            if device:
-                # samples the device clock skipped, less those whose reads timed out (counted then)
-                gap = idx - last_index - 1 - timed_out if last_index >= 0 else 0
-                if gap > 0:
-                    out.periods += gap
-                    mon.missed(idx, gap, f"{gap} samples skipped by the device clock")
-                else:
-                    mon.on_time()
-                origin = t_read - idx * period_ns
-                if schedule_origin is None or origin < schedule_origin:
-                    schedule_origin = origin
-                late = (origin - schedule_origin) * 1e-9
-            else:
-                if not pacer.missed:
-                    mon.on_time()
-                late = math.nan if free else pacer.late_ns * 1e-9
+            late = sample_lateness(out, idx, t_read, last_index, timed_out)
             if self._pending:
-                if reports_previous:  # what the plant applied during the previous period arrives now
-                    a1, a2, f_ext, p_sup = backend.previous_inputs
-                    row[_U1], row[_U2] = a1, a2
-                    truth[_F_EXT], truth[_P_SUPPLY] = f_ext, p_sup
-                self.recorder.commit(row, truth, cstate)
-                self._pending = False
-            x, p1, p2 = s.x, s.p1, s.p2
+                commit_previous(reports_previous)
+            # 3. the safety rules, then the controller
             if not mon.safe:
-                if not (x_lo <= x <= x_hi and p_lo <= p1 <= p_hi and p_lo <= p2 <= p_hi):
-                    mon.measurement(idx, x, p1, p2)
-                if s.anomalies:
-                    anomalies += s.anomalies
-                    mon.link_faults(idx, s.anomalies, getattr(backend, "last_anomaly", ""))
-                status = s.status
-                if not status:
-                    pass
-                elif status & _WATCHDOG:
-                    mon.fire(TripReason.PLANT_WATCHDOG, idx, "the plant's own watchdog fired (it went to 5 V after "
-                             "silent periods)")
-                elif status & _PLANT_FAULT:
-                    mon.fire(TripReason.BACKEND_ERROR, idx, "the plant reports a fault (simulated plant diverged)")
-                elif status & _PLANT_STOPPED:
-                    mon.fire(TripReason.OPERATOR_STOP, idx, "Stop pressed in pneuservo view on the HIL plant server "
-                             "(it holds both valves at 5 V)")
-                if guard.requested:
-                    sig = guard.requested
-                    mon.fire(StopSignals.reason(sig), idx, f"{StopSignals.reason(sig).name} received")
-                elif stop_word[0]:  # one read per period in the common case (nothing set)
-                    if stop_word[0] == STOP_WRITE_FAILED:
-                        mon.fire(TripReason.EXCEPTION, idx, "the log writer could not write the log (its error above)")
-                    else:
-                        mon.fire(TripReason.OPERATOR_STOP, idx, "Stop pressed in pneuservo view")
+                check_sample(idx, s.x, s.p1, s.p2, s.status, s.anomalies, backend)
+                if guard.requested or stop_word[0]:  # one read of each per period in the common case
+                    mon.check_requests(idx, guard.requested, stop_word[0])
             if not mon.safe:
-                meas[0] = idx * T
-                meas[1] = x
-                meas[2] = p1
-                meas[3] = p2
-                r = ref[idx] if idx < n else ref[n - 1]
-                step(meas, r, cmd)
-                if fault_i >= 0:
-                    if cstate[fault_i] != 0.0:
-                        mon.controller_fault(idx, True, cstate[code_i] if code_i >= 0 else math.nan)
-                    elif mon.fault_run:
-                        mon.fault_run = 0
-                u1, u2 = cmd[0], cmd[1]
-                ref_value = r[tracked]
+                u1, u2, ref_value = step_controller(idx, s.x, s.p1, s.p2)
             else:
-                ref_value = ref[min(idx, n - 1), tracked]
+                ref_value = self.ref[min(idx, n - 1), self.tracked_ref]
             if mon.safe:
                 u1 = u2 = SAFE_COMMAND
                 if safe_left < 0:
                     safe_left = self.post_fault_periods
+            # 4. write
             t_step = now()
             try:
                 a1, a2 = write_safe() if mon.safe else write(u1, u2)
@@ -364,29 +304,8 @@ class Runtime:
                 self._safe_now()
                 a1 = a2 = math.nan
                 safe_left = 0
-            t_write = now()
-            row[_K] = idx
-            row[_T_HOST] = (t_read - t0) * 1e-9
-            row[_LATE] = late
-            row[_READ] = (t_read - t_wake) * 1e-9
-            row[_STEP] = (t_step - t_read) * 1e-9
-            row[_WRITE] = (t_write - t_step) * 1e-9
-            row[_MISSED] = mon.total_misses
-            row[_SAFE] = 1.0 if mon.safe else 0.0
-            row[_TRIP] = int(mon.trip.reason) if mon.trip else 0
-            row[_STATUS] = s.status
-            row[_ANOM] = anomalies
-            row[_XM] = x
-            row[_P1M] = p1
-            row[_P2M] = p2
-            row[_REF] = ref_value
-            row[_U1C] = u1
-            row[_U2C] = u2
-            row[_U1] = a1
-            row[_U2] = a2
-            if s.truth is not None:
-                truth[:] = s.truth
-            self._pending = True
+            # 5. log: this period's row, completed and committed with the next sample
+            keep_row(s, t0, t_wake, t_read, t_step, now(), late, ref_value, u1, u2, a1, a2)
             out.samples += 1
             last_index = self._last_index = idx
             timed_out = 0
@@ -401,13 +320,90 @@ class Runtime:
                 break
             k = idx + 1 if device else k + 1
 
-    def _log_safe_command(self, out: LoopOutcome, k: int, t0: int, t_wake: int, anomalies: int,
-                          log: bool = True) -> None:
+    # ------------------------------------------------------------------ the steps of a period
+    def _woke_late(self, out: LoopOutcome, k: int) -> None:
+        """The pacer skipped ``pacer.missed`` deadlines to reach deadline ``k``: missed periods."""
+        pacer = self.pacer
+        out.periods += pacer.missed
+        self.monitor.missed(k, pacer.missed, f"woke {pacer.late_ns * 1e-6 + pacer.missed * self.period * 1e3:.2f} "
+                            "ms after a deadline")
+
+    def _sample_lateness(self, out: LoopOutcome, index: int, t_read: int, last_index: int, timed_out: int) -> float:
+        """Timing of sample ``index``, read at host time ``t_read`` (ns): its lateness, s, and the misses it shows.
+
+        Device-paced: the samples the device clock skipped since ``last_index``, less the ``timed_out`` reads
+        already counted, are missed periods, and the lateness is measured against the device's schedule
+        (:class:`~pneuservo.rt.timing.DeviceSchedule`). Paced here: the pacer's wake lateness (NaN when
+        free-running); a period the pacer did not skip ends a run of misses.
+        """
+        mon, pacer = self.monitor, self.pacer
+        if not pacer.device:
+            if not pacer.missed:
+                mon.on_time()
+            return math.nan if pacer.strategy == "free" else pacer.late_ns * 1e-9
+        gap = index - last_index - 1 - timed_out if last_index >= 0 else 0
+        if gap > 0:
+            out.periods += gap
+            mon.missed(index, gap, f"{gap} samples skipped by the device clock")
+        else:
+            mon.on_time()
+        return self._schedule.lateness(index, t_read)
+
+    def _commit_previous(self, reports_previous: bool) -> None:
+        """The previous period's row to the recorder, with the voltages (V), external force (N) and supply
+        pressure (Pa) a remote plant applied during it, which arrive with this sample (``reports_previous``)."""
+        row, truth = self._row, self._truth
+        if reports_previous:
+            a1, a2, f_ext, p_sup = self.backend.previous_inputs
+            row[_U1], row[_U2] = a1, a2
+            truth[_F_EXT], truth[_P_SUPPLY] = f_ext, p_sup
+        self.recorder.commit(row, truth, self.cstate)
+        self._pending = False
+
+    def _step_controller(self, index: int, x: float, p1: float, p2: float) -> tuple[float, float, float]:
+        """One controller step on sample ``index`` (``t = index · T`` s, position ``x`` m, pressures ``p1``,
+        ``p2`` Pa abs; past the reference's end, its last row) and the check of its fault flag.
+
+        Returns the commands ``(u1, u2)``, V, and the tracked reference of the sample (its unit: m, N).
+        """
+        meas, ref = self._meas, self.ref
+        meas[0] = index * self.period
+        meas[1] = x
+        meas[2] = p1
+        meas[3] = p2
+        n = ref.shape[0]
+        r = ref[index] if index < n else ref[n - 1]
+        cmd = self._cmd
+        self.step(meas, r, cmd)
+        fault_index = self.fault_index
+        if fault_index >= 0 and (self.cstate[fault_index] != 0.0 or self.monitor.fault_run):  # rare: a call only then
+            self.monitor.check_controller_fault(index, self.cstate, fault_index, self.fault_code_index)
+        return cmd[0], cmd[1], r[self.tracked_ref]
+
+    def _keep_row(self, s, t0: int, t_wake: int, t_read: int, t_step: int, t_write: int, late: float,
+                  ref_value: float, u1: float, u2: float, a1: float, a2: float) -> None:
+        """This period's log row, kept until the next sample completes it (:meth:`_commit_previous`).
+
+        ``s`` the sample; host times ``t0`` (the loop's start), ``t_wake``, ``t_read``, ``t_step``, ``t_write``
+        in ns (logged in s from ``t0``, and as the read, step and write durations); ``late`` s; the tracked
+        reference; the commands ``u1``, ``u2`` and the applied voltages ``a1``, ``a2``, V.
+        """
+        mon = self.monitor
+        trip = mon.trip
+        self._row[:] = (s.index, (t_read - t0) * 1e-9, late, (t_read - t_wake) * 1e-9, (t_step - t_read) * 1e-9,
+                        (t_write - t_step) * 1e-9, mon.total_misses, 0.0 if trip is None else 1.0,
+                        0 if trip is None else int(trip.reason), s.status, mon.discarded, s.x, s.p1, s.p2,
+                        ref_value, u1, u2, a1, a2)
+        if s.truth is not None:
+            self._truth[:] = s.truth
+        self._pending = True
+
+    def _log_safe_command(self, out: LoopOutcome, k: int, t0: int, t_wake: int, log: bool = True) -> None:
         """A read failed at or after the trip: write 5 V (flagged safe) and, with ``log``, log that row with no
         measurement (the last row of the run: a later sample would not come after it in the log).
 
         ``k`` is the period's index (greater than every logged sample's), ``t0`` / ``t_wake`` the loop's start
-        and this wake-up (ns), ``anomalies`` the discarded packets so far. A write that fails too falls back on
+        and this wake-up (ns). A write that fails too falls back on
         :meth:`_safe_now`; the row says what was commanded, with the applied voltages unknown.
         """
         now = self.clock.now_ns
@@ -433,7 +429,7 @@ class Runtime:
         row[_SAFE] = 1.0
         row[_TRIP] = int(mon.trip.reason) if mon.trip else 0
         row[_STATUS] = 0
-        row[_ANOM] = anomalies
+        row[_ANOM] = mon.discarded
         row[_REF] = self.ref[min(k, n - 1), self.tracked_ref]
         row[_U1C] = row[_U2C] = SAFE_COMMAND
         row[_U1], row[_U2] = a1, a2

@@ -24,8 +24,15 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any, Callable
 
+from .drain import STOP_WRITE_FAILED
+from .io import StatusFlag
+
 __all__ = ["TripReason", "Trip", "SafetyMonitor", "StopSignals", "ImmediateStop", "exit_code_for",
            "EXIT_OK", "EXIT_FAILURE", "EXIT_SAFE_STATE"]
+
+# plain ints for the per-period checks (an IntEnum attribute costs ~50 ns)
+_WATCHDOG, _PLANT_FAULT, _PLANT_STOPPED = (int(StatusFlag.PLANT_WATCHDOG), int(StatusFlag.PLANT_FAULT),
+                                           int(StatusFlag.PLANT_STOPPED))
 
 #: the run ended as asked
 EXIT_OK = 0
@@ -108,10 +115,13 @@ class SafetyMonitor:
         self._misses = _Window(window)
         self._links = _Window(window)
         self.max_misses_in_window = math.floor(safety.max_miss_fraction * window)
+        self._limits = (safety.x_min, safety.x_max, safety.p_min, safety.p_max)  # m, m, Pa, Pa: one lookup a period
         self.consecutive = 0
         self.total_misses = 0
         self.total_link_faults = 0
         self.fault_run = 0
+        #: packets the backend discarded so far (duplicate, out of order, malformed): the log's ``anomalies``
+        self.discarded = 0
         self.trip: Trip | None = None
 
     @property
@@ -178,6 +188,60 @@ class SafetyMonitor:
             self.fire(TripReason.PRESSURE_LIMIT, k, f"pressure {which} = {bad / 1e3:.1f} kPa outside the limits "
                       f"[{cfg.p_min / 1e3:g}, {cfg.p_max / 1e3:g}] kPa at sample {k}")
         return True
+
+    # ------------------------------------------------------------------ one period's checks
+    def check_sample(self, k: int, x: float, p1: float, p2: float, status: int, discarded: int, link: Any) -> None:
+        """The rules on sample ``k`` as read: position ``x`` (m) and pressures ``p1``, ``p2`` (Pa abs) within the
+        limits, the ``discarded`` packets its read dropped (link faults; ``link.last_anomaly``, if the backend has
+        one, names the last), and the plant's ``status`` word (:class:`~pneuservo.rt.io.StatusFlag`: its
+        watchdog, a diverged simulated plant, a Stop on the HIL plant server). Call it while not :attr:`safe`."""
+        x_min, x_max, p_min, p_max = self._limits
+        if not (x_min <= x <= x_max and p_min <= p1 <= p_max and p_min <= p2 <= p_max):
+            self.measurement(k, x, p1, p2)
+        if discarded:
+            self.discarded += discarded
+            self.link_faults(k, discarded, getattr(link, "last_anomaly", ""))
+        if not status:
+            pass
+        elif status & _WATCHDOG:
+            self.fire(TripReason.PLANT_WATCHDOG, k, "the plant's own watchdog fired (it went to 5 V after silent "
+                      "periods)")
+        elif status & _PLANT_FAULT:
+            self.fire(TripReason.BACKEND_ERROR, k, "the plant reports a fault (simulated plant diverged)")
+        elif status & _PLANT_STOPPED:
+            self.fire(TripReason.OPERATOR_STOP, k, "Stop pressed in pneuservo view on the HIL plant server (it holds "
+                      "both valves at 5 V)")
+
+    def check_requests(self, k: int, signum: int, stop_word: int) -> None:
+        """The requests to stop at sample ``k``: a SIGINT/SIGTERM received (``signum``, 0: none), else the log
+        writer's ``stop_word`` (:data:`~pneuservo.rt.drain.STOP_WRITE_FAILED`: it could not write the log; any
+        other non-zero value: Stop pressed in ``pneuservo view``)."""
+        if signum:
+            reason = StopSignals.reason(signum)
+            self.fire(reason, k, f"{reason.name} received")
+        elif stop_word:
+            if stop_word == STOP_WRITE_FAILED:
+                self.fire(TripReason.EXCEPTION, k, "the log writer could not write the log (its error above)")
+            else:
+                self.fire(TripReason.OPERATOR_STOP, k, "Stop pressed in pneuservo view")
+
+    def read_timed_out(self, k: int, discarded: int, why: str, link: Any) -> None:
+        """No sample within the read's timeout at period ``k`` (``why``: the backend's words): a missed period,
+        and the ``discarded`` packets the read dropped before it gave up (link faults while not yet :attr:`safe`;
+        ``link.last_anomaly`` names the last)."""
+        if discarded:
+            self.discarded += discarded
+            if self.trip is None:
+                self.link_faults(k, discarded, getattr(link, "last_anomaly", ""))
+        self.missed(k, 1, why)
+
+    def check_controller_fault(self, k: int, state: Any, fault_index: int, code_index: int) -> None:
+        """The controller's fault flag ``state[fault_index]`` after its step at sample ``k`` (its fault code at
+        ``code_index``, −1: none): :meth:`controller_fault` when set; a clear flag ends a run of faults."""
+        if state[fault_index] != 0.0:
+            self.controller_fault(k, True, state[code_index] if code_index >= 0 else math.nan)
+        elif self.fault_run:
+            self.fault_run = 0
 
     def controller_fault(self, k: int, faulted: bool, code: float) -> bool:
         """The controller's fault flag for this sample; trips once it has been held long enough."""

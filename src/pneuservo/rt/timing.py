@@ -24,7 +24,7 @@ import errno
 import time
 from typing import Protocol
 
-__all__ = ["Clock", "MonotonicClock", "FakeClock", "Pacer", "SleepSpinPacer", "SleepPacer", "SpinPacer", "FreePacer",
+__all__ = ["Clock", "DeviceSchedule", "MonotonicClock", "FakeClock", "Pacer", "SleepSpinPacer", "SleepPacer", "SpinPacer", "FreePacer",
            "DevicePacer", "make_pacer", "clock_nanosleep_available"]
 
 _CLOCK_MONOTONIC = 1
@@ -238,6 +238,25 @@ class DevicePacer(FreePacer):
 
     device = True
     strategy = "device"
+
+
+class DeviceSchedule:
+    """The lateness of device-paced samples: each sample's host read time against the device's schedule.
+
+    The schedule's origin is the earliest ``t_read − index · T`` seen so far (the sample read with the least
+    delay); a sample's lateness is its own ``t_read − index · T`` less that origin, s.
+    """
+
+    def __init__(self, period_ns: int):
+        self.period_ns = int(period_ns)
+        self.origin_ns: int | None = None
+
+    def lateness(self, index: int, t_read_ns: int) -> float:
+        """Lateness of sample ``index`` read at host time ``t_read_ns`` (ns), s (0 for the earliest so far)."""
+        origin = t_read_ns - index * self.period_ns
+        if self.origin_ns is None or origin < self.origin_ns:
+            self.origin_ns = origin
+        return (origin - self.origin_ns) * 1e-9
 
 
 def make_pacer(strategy: str, period: float, clock: Clock, late_limit: float = 0.5, spin: float = 200e-6) -> Pacer:
