@@ -31,7 +31,7 @@ the session's valves at 5 V, as the watchdog does, and flags every later measure
 ``PLANT_STOPPED``, which makes the client trip too.
 
 (Somewhat over 500 lines: the lockstep and free-running loops share the session's packets,
-faults and watchdog, which read best next to them.)
+faults, watchdog and one dispatch of the datagrams received, which read best next to them.)
 """
 
 from __future__ import annotations
@@ -62,6 +62,8 @@ DEFAULT_WATCHDOG_PERIODS = {"free": 5, "lockstep": 200}
 #: the largest watchdog, periods (100 s at 1 kHz: beyond it a silent client is never noticed)
 MAX_WATCHDOG_PERIODS = 100_000
 _PLANT_STOPPED = StatusFlag.PLANT_STOPPED
+#: :meth:`HilServer._dispatch`'s answer to a datagram that ends the session (BYE, another RESET)
+_SESSION_ENDS = object()
 class _Session:
     """One client session's plant, faults and counters."""
 
@@ -410,13 +412,41 @@ class HilServer:
         s._out(s.ack)
         return True
 
+    # ------------------------------------------------------------------ one datagram, both modes
+    def _dispatch(self, s: _Session, kind: int, size: int, peer):
+        """What the datagram just received into the buffer (``kind``, ``size`` bytes, from ``peer``) means for
+        session ``s`` (docs/protocol.md), the same in lockstep and free-running mode.
+
+        Returns ``(seq, flags, u1, u2)`` (voltages in V) for a command the session hears (counted and its SAFE
+        flag latched by :meth:`_Session.command_seen`); ``None`` for a datagram that changes nothing (from
+        another peer, malformed, or not a command: counted ``ignored``; a RESET repeated before our ACK
+        arrived: answered again; a command while the ``silent`` fault holds: not even heard); or
+        :data:`_SESSION_ENDS` for a BYE or another RESET (kept as the start of the next session).
+        """
+        if peer != s.peer or kind == 0:
+            s.counts["ignored"] += 1
+            return None
+        if kind == pr.RESET and self._same_session(s, size):
+            return None
+        if kind in (pr.BYE, pr.RESET):
+            s.end_reason = "bye" if kind == pr.BYE else "new session"
+            if kind == pr.RESET:
+                self._pending = (kind, size, peer)
+            return _SESSION_ENDS
+        if kind != pr.CMD:
+            s.counts["ignored"] += 1
+            return None
+        _, _, _, seq, flags, t_send, u1, u2 = pr.CMD_STRUCT.unpack_from(self._rx_view)
+        if s.faults and s.faults.active("silent", s.plant.k):
+            return None  # gone silent: commands are not even heard
+        s.command_seen(flags, u1, u2, t_send, seq)
+        return seq, flags, u1, u2
+
     # ------------------------------------------------------------------ lockstep
     def _lockstep(self, s: _Session) -> None:
         period_ns = int(round(s.plant.period * 1e9))
         watchdog_ns = self.watchdog_periods * period_ns
         timeout_ns = int(self.session_timeout * 1e9)
-        cmd = pr.CMD_STRUCT
-        rx = self._rx_view
         s.last_packet = s.measurement(0)
         s.send(s.last_packet, 0, free=False)
         last_cmd = time.monotonic_ns()
@@ -435,26 +465,14 @@ class HilServer:
                     s.end_reason = "client silent"
                     return
                 continue
-            kind, size, peer = got
-            if peer != s.peer or kind == 0:
-                s.counts["ignored"] += 1
-                continue
-            if kind == pr.RESET and self._same_session(s, size):
-                continue
-            if kind in (pr.BYE, pr.RESET):
-                s.end_reason = "bye" if kind == pr.BYE else "new session"
-                if kind == pr.RESET:
-                    self._pending = got
+            command = self._dispatch(s, *got)
+            if command is _SESSION_ENDS:
                 return
-            if kind != pr.CMD:
-                s.counts["ignored"] += 1
+            if command is None:
                 continue
-            _, _, _, seq, flags, t_send, u1, u2 = cmd.unpack_from(rx)
-            j = s.plant.k
-            if s.faults and s.faults.active("silent", j):
-                continue  # gone silent: commands are not even heard
+            seq, flags, u1, u2 = command
             last_cmd = now
-            s.command_seen(flags, u1, u2, t_send, seq)
+            j = s.plant.k
             if seq == j:
                 s.advance(u1, u2)
                 s.previous_packet = s.last_packet
@@ -483,7 +501,6 @@ class HilServer:
         rt = RealtimeSettings()
         if timing is not None and timing.realtime:
             rt.apply(timing)
-        cmd = pr.CMD_STRUCT
         rx = self._rx_view
         sock = self.sock
         latest_seq, u1, u2 = -1, SAFE_COMMAND, SAFE_COMMAND
@@ -505,24 +522,13 @@ class HilServer:
                         break
                     except OSError:
                         break
-                    kind = pr.packet_type(rx, size)
-                    if peer != s.peer or kind == 0:
-                        s.counts["ignored"] += 1
-                        continue
-                    if kind == pr.RESET and self._same_session(s, size):
-                        continue
-                    if kind in (pr.BYE, pr.RESET):
-                        s.end_reason = "bye" if kind == pr.BYE else "new session"
-                        if kind == pr.RESET:
-                            self._pending = (kind, size, peer)
+                    command = self._dispatch(s, pr.packet_type(rx, size), size, peer)
+                    if command is _SESSION_ENDS:
                         return
-                    if kind != pr.CMD:
+                    if command is None:
                         continue
-                    _, _, _, seq, flags, t_send, c1, c2 = cmd.unpack_from(rx)
-                    if s.faults and s.faults.active("silent", s.plant.k):
-                        continue
+                    seq, flags, c1, c2 = command
                     got_cmd = True
-                    s.command_seen(flags, c1, c2, t_send, seq)
                     if seq < s.plant.k - 1:
                         s.counts["late_commands"] += 1
                     if seq > latest_seq:
