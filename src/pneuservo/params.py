@@ -38,6 +38,7 @@ __all__ = [
     "load_toml",
     "deep_merge",
     "rename_error",
+    "check_count",
     "MAX_FILE_BYTES",
     "MAX_NESTING",
 ]
@@ -242,6 +243,15 @@ def _short(value: Any, limit: int = 60) -> str:
     """``repr(value)`` cut to ``limit`` characters (error messages stay one line)."""
     text = repr(value)
     return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def check_count(name: str, value: Any, lo: int, hi: int, unit: str = "") -> int:
+    """``value`` as a count (a whole number, ``True``/``False`` refused) in ``[lo, hi]``; else a
+    :class:`ParameterError` of one line naming ``name`` (an option or field), the value and the range
+    (``unit`` after it, e.g. ``"periods"``)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
+        raise ParameterError(f"{name} {_short(value)}: allowed range is [{lo}, {hi}]{' ' + unit if unit else ''}")
+    return int(value)
 
 
 def from_dict(cls: type[T], data: dict[str, Any], path: str = "", base: T | None = None) -> T:

@@ -45,7 +45,7 @@ from pathlib import Path
 from typing import Any
 
 from ..constants import SAFE_COMMAND
-from ..params import ParameterError
+from ..params import ParameterError, check_count
 from ..plant.cylinder import atmospheric_force
 from . import protocol as pr
 from .faults import FaultPlan
@@ -263,10 +263,8 @@ class HilServer:
         mode = getattr(mode, "value", mode)
         if mode not in ("lockstep", "free"):
             raise ParameterError(f"hil serve --mode {mode!r}: allowed values are 'lockstep', 'free'")
-        if watchdog_periods is not None and not (isinstance(watchdog_periods, int) and not isinstance(
-                watchdog_periods, bool) and 1 <= watchdog_periods <= MAX_WATCHDOG_PERIODS):
-            raise ParameterError(f"hil serve --watchdog {watchdog_periods!r}: allowed range is [1, "
-                                 f"{MAX_WATCHDOG_PERIODS}] periods")
+        if watchdog_periods is not None:
+            watchdog_periods = check_count("hil serve --watchdog", watchdog_periods, 1, MAX_WATCHDOG_PERIODS, "periods")
         if not isinstance(host, str) or not host.strip():
             raise ParameterError(f"hil serve --host {host!r}: expected an address to listen on (127.0.0.1: this "
                                  "machine only; 0.0.0.0: every interface)")
