@@ -163,3 +163,57 @@ def test_kernel_path_equals_object_path():
         ref[Ref.X_D] = L / 2
         apc_step(b.state, b.params, meas, ref, out)
         assert ua == (out[0], out[1])
+
+
+def _drive(ctrl, start, n=50):
+    out = []
+    for k in range(start, start + n):
+        t = k * 1e-3
+        out.append(ctrl.step(t, L / 2 + 0.005 * math.sin(20 * t), 3e5 + 1e4 * math.sin(30 * t), 2.8e5, L / 2 + 0.002))
+    return out
+
+
+def test_state_is_one_block_in_two_views():
+    from pneuservo.control.apc_layout import N_ADAPTED, N_DIAGNOSTIC, N_STATE
+
+    ctrl = AdaptiveController()
+    assert N_ADAPTED == ApcState.V_EST and N_ADAPTED + N_DIAGNOSTIC == N_STATE == ctrl.state.size
+    assert np.shares_memory(ctrl.adapted_state, ctrl.state) and np.shares_memory(ctrl.diagnostic_state, ctrl.state)
+    assert ctrl.adapted_state.size == N_ADAPTED and ctrl.diagnostic_state.size == N_DIAGNOSTIC
+    ctrl.diagnostic_state[ApcState.FAULT_COUNT - N_ADAPTED] = 7.0  # the same memory the kernel writes
+    assert ctrl.diagnostics["fault_count"] == 7
+
+
+def test_snapshot_and_restore_touch_only_the_adapted_state_and_continue_the_same():
+    from pneuservo.control.apc_layout import N_ADAPTED
+
+    ctrl = AdaptiveController(gains=ApcGains(gpsi_b0=0.1, gpsi_dn=0.1, gpsi_dp=0.1))
+    _warm(ctrl, 100)
+    snap = ctrl.snapshot()
+    assert snap.shape == (N_ADAPTED,) and not np.shares_memory(snap, ctrl.state)
+    first = _drive(ctrl, 100)
+    assert not np.array_equal(ctrl.adapted_state, snap)  # it adapted, filtered, moved on
+    diag = ctrl.diagnostic_state.copy()
+    ctrl.restore(snap)
+    np.testing.assert_array_equal(ctrl.adapted_state, snap)
+    np.testing.assert_array_equal(ctrl.diagnostic_state, diag)  # left alone
+    # the same commands from the restored state although the diagnostics differ: nothing a
+    # command depends on lies beyond N_ADAPTED
+    assert _drive(ctrl, 100) == first
+    assert ctrl.diagnostics["steps"] == diag[ApcState.STEPS - N_ADAPTED] + 50  # the counts went on
+    with pytest.raises(ValueError, match="snapshot"):
+        ctrl.restore(ctrl.state.copy())
+
+
+def test_reset_re_initialises_the_adapted_state_only():
+    from pneuservo.control.apc_config import init_state
+    from pneuservo.control.apc_layout import N_ADAPTED
+
+    ctrl = AdaptiveController(gains=ApcGains(gpsi_b0=0.1, gpsi_dn=0.1, gpsi_dp=0.1))
+    _warm(ctrl, 100)
+    diag = ctrl.diagnostic_state.copy()
+    ctrl.reset()
+    np.testing.assert_array_equal(ctrl.adapted_state, init_state(ctrl.settings)[:N_ADAPTED])
+    np.testing.assert_array_equal(ctrl.diagnostic_state, diag)
+    fresh = AdaptiveController(gains=ctrl.gains)
+    assert _drive(ctrl, 0) == _drive(fresh, 0)  # a reset controller commands as a new one

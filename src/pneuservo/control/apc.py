@@ -17,7 +17,7 @@ from ..params import ParameterError, to_dict
 from ..plant.cylinder import CylinderParams
 from .apc_config import ApcGains, ApcSettings, init_state, pack_params
 from .apc_kernel import apc_lyapunov, apc_step
-from .apc_layout import MODE_CHAMBER_FORCE, MODE_NET_FORCE, MODES, ApcState
+from .apc_layout import MODE_CHAMBER_FORCE, MODE_NET_FORCE, MODES, N_ADAPTED, ApcState
 from .controller import CompiledController
 
 __all__ = ["AdaptiveController"]
@@ -53,6 +53,10 @@ class AdaptiveController(CompiledController):
     Each ``step*`` call fills preallocated ``meas``/``ref`` arrays and makes one call of the
     compiled :func:`apc_step`; no allocation besides the returned tuple. ``state`` and
     ``params`` are the arrays the closed-loop kernel passes to :func:`apc_step` directly.
+    ``state`` is one block in two views (:mod:`~pneuservo.control.apc_layout`):
+    :attr:`adapted_state` (what the next sample depends on) and :attr:`diagnostic_state` (the
+    last sample's diagnostics, read through :attr:`diagnostics`); :meth:`snapshot`,
+    :meth:`restore` and :meth:`reset` touch the adapted view only.
     """
 
     def __init__(self, cylinder: CylinderParams | None = None, gains: ApcGains | None = None,
@@ -69,16 +73,44 @@ class AdaptiveController(CompiledController):
         self._kernel = apc_step
         self._setup(0.5 * self.cylinder.stroke)
 
-    # ------------------------------------------------------------------ stepping
+    # ------------------------------------------------------------------ state
+    @property
+    def adapted_state(self) -> np.ndarray:
+        """View of ``state[:N_ADAPTED]``: adapted estimates, run-time flags and filter memories
+        (layout :class:`~pneuservo.control.apc_layout.ApcState`, SI units and volts)."""
+        return self.state[:N_ADAPTED]
+
+    @property
+    def diagnostic_state(self) -> np.ndarray:
+        """View of ``state[N_ADAPTED:]``: the last sample's diagnostics and the counts since
+        construction (as a dictionary: :attr:`diagnostics`)."""
+        return self.state[N_ADAPTED:]
+
+    def snapshot(self) -> np.ndarray:
+        """A copy of :attr:`adapted_state`: all the controller needs to continue from here
+        (:meth:`restore`)."""
+        return self.adapted_state.copy()
+
+    def restore(self, snapshot: np.ndarray) -> None:
+        """Continue from ``snapshot`` (of :meth:`snapshot`): the same commands for the same
+        samples as after the snapshot was taken; the diagnostics are left as they are."""
+        snap = np.asarray(snapshot)
+        if snap.shape != (N_ADAPTED,) or snap.dtype != np.float64:
+            raise ValueError(f"restore: snapshot must be float64 of shape ({N_ADAPTED},), got {snap.dtype} {snap.shape}")
+        self.adapted_state[:] = snap
+
     def reset(self, keep_deadband: bool = False) -> None:
-        """Re-initialise state, filters, flags and diagnostics from the settings.
+        """Re-initialise estimates, filters and flags from the settings (the adapted state; the
+        diagnostics keep describing the last sample, and their counts go on).
 
         ``keep_deadband=True`` keeps the current deadband estimates (e.g. a loaded calibration).
         """
         db = self.state[ApcState.B0_1:ApcState.DP_2 + 1].copy()
-        self.state[:] = init_state(self.settings)
+        self.adapted_state[:] = init_state(self.settings)[:N_ADAPTED]
         if keep_deadband:
             self.state[ApcState.B0_1:ApcState.DP_2 + 1] = db
+
+    # ------------------------------------------------------------------ stepping
 
     def step(self, t: float, x: float, p1: float, p2: float, x_d: float, v_d: float = 0.0,
              a_d: float = 0.0) -> tuple[float, float]:

@@ -1,17 +1,25 @@
 """Array layouts of the paper's controller: state, parameters, Lyapunov truth; mode and fault codes.
 
 ``apc_step(state, params, meas, ref, out)`` (:mod:`pneuservo.control.apc_kernel`) reads and
-writes float64 arrays laid out by :class:`ApcState` (adapted estimates, run-time flags,
-filter memories, diagnostics of the last sample) and :class:`ApcParam` (packed by
+writes float64 arrays laid out by :class:`ApcState` and :class:`ApcParam` (packed by
 :func:`pneuservo.control.apc_config.pack_params`); :func:`~pneuservo.control.apc_kernel.apc_lyapunov`
 takes the true plant values laid out by :class:`LyapunovTruth`.
+
+The state array is one contiguous block in two parts, split at :data:`N_ADAPTED`: the
+controller's state proper, ``state[:N_ADAPTED]`` (adapted estimates, run-time flags, filter
+memories: what the next sample's command depends on), and its diagnostics,
+``state[N_ADAPTED:]`` (signals of the last sample, saturation, cap and fault flags and their
+counts: written by every sample, never read for a later command; the counts only add up, and
+:func:`~pneuservo.control.apc_kernel.apc_lyapunov` reads the last sample's signals). A snapshot, a restore or a reset of the
+controller touches the first part only; the kernels and every record index see the whole
+block, so the split costs no copy.
 """
 
 from enum import IntEnum
 
 __all__ = ["ApcState", "ApcParam", "LyapunovTruth", "N_STATE", "N_PARAM", "N_TRUTH", "MODE_POSITION",
            "MODE_NET_FORCE", "MODE_CHAMBER_FORCE", "MODES", "FAULT_MEAS_NONFINITE", "FAULT_X_RANGE", "FAULT_P_RANGE",
-           "FAULT_REF_NONFINITE", "FAULT_INTERNAL", "DFD_MODEL", "DFD_DIFFERENCE"]
+           "FAULT_REF_NONFINITE", "FAULT_INTERNAL", "DFD_MODEL", "DFD_DIFFERENCE", "N_ADAPTED", "N_DIAGNOSTIC"]
 
 #: Operating modes (state ``ApcState.MODE``).
 MODE_POSITION = 0       #: Ref.X_D, Ref.V_D, Ref.A_D given; compliance via f0
@@ -59,7 +67,7 @@ class ApcState(IntEnum):
     FD_PREV = 18
     DF_Z1 = 19
     DF_Z2 = 20
-    # diagnostics of the last sample
+    # diagnostics of the last sample (from N_ADAPTED on)
     V_EST = 21   #: velocity estimate, m/s
     S = 22       #: sliding surface s, m/s
     XT = 23      #: position error x̃, m
@@ -94,6 +102,10 @@ class ApcState(IntEnum):
 
 
 N_STATE = len(ApcState)
+#: states before the diagnostics: ``state[:N_ADAPTED]`` is what the next sample depends on
+N_ADAPTED = int(ApcState.V_EST)
+#: diagnostics of the last sample, ``state[N_ADAPTED:]``
+N_DIAGNOSTIC = N_STATE - N_ADAPTED
 
 
 class ApcParam(IntEnum):
