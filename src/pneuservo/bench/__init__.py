@@ -3,7 +3,7 @@
 Each ``bench_*`` function measures one figure and returns it as a :class:`Measurement`
 (value, unit, target, direction; every target is in one table, :data:`~pneuservo.bench.report.TARGETS`);
 :func:`run_benchmarks` runs them all and returns a :class:`BenchReport` (a Rich table via :meth:`BenchReport.table`, JSON via
-:meth:`BenchReport.to_json`). Timings are the best of a few repeats (the least disturbed
+:meth:`BenchReport.to_json`; the README's speed table via :func:`~pneuservo.bench.report.render_speed_block`). Timings are the best of a few repeats (the least disturbed
 by other load), except the figures compared with the C references: those and the C
 programs are timed in turn, in rounds, and each is the median of its rounds (the ratios
 then compare like with like). The machine load (``os.getloadavg``) is recorded before and
