@@ -173,7 +173,11 @@ def test_a_file_without_the_block_or_no_file_is_one_line_and_exit_2(tmp_path):
     twice.write_text(twice.read_text(encoding="utf-8") * 2, encoding="utf-8")
     _one_line_exit_2(run_cli(["bench", "--from-json", saved, "--readme", twice]), "needs exactly one")
     _one_line_exit_2(run_cli(["bench", "--from-json", saved, "--readme", tmp_path / "missing.md"]),
-                     "--readme")
+                     "missing.md: no such file")
+    _one_line_exit_2(run_cli(["bench", "--from-json", saved, "--readme", tmp_path]), "a folder, not a Markdown file")
+    binary = tmp_path / "binary.md"
+    binary.write_bytes(b"\xff\xfe<!-- bench:speed:begin -->")
+    _one_line_exit_2(run_cli(["bench", "--from-json", saved, "--readme", binary]), "cannot read it as UTF-8 text")
     # checked before a run: a full run is never started for a file it could not write
     _one_line_exit_2(run_cli(["bench", "--out", tmp_path / "new.json", "--readme", plain]), "bench:speed:begin")
     assert not (tmp_path / "new.json").exists()

@@ -436,6 +436,8 @@ def check_marked_blocks(path: str | os.PathLike, tag: str, names, option: str = 
     from .params import ParameterError
 
     p = Path(path)
+    if p.is_dir():
+        raise ParameterError(f"{option} {p}: a folder, not a Markdown file")
     if not p.is_file():
         raise ParameterError(f"{option} {p}: no such file")
     try:
