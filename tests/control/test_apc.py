@@ -217,3 +217,22 @@ def test_reset_re_initialises_the_adapted_state_only():
     np.testing.assert_array_equal(ctrl.diagnostic_state, diag)
     fresh = AdaptiveController(gains=ctrl.gains)
     assert _drive(ctrl, 0) == _drive(fresh, 0)  # a reset controller commands as a new one
+
+
+@pytest.mark.parametrize("field, index, codes", [
+    ("regressor_at", "DB_REG_AT", {"command": "REG_AT_COMMAND", "feedforward": "REG_AT_FEEDFORWARD"}),
+    ("theta_regressor", "TH_REG", {"actual": "THETA_REG_ACTUAL", "desired": "THETA_REG_DESIRED"}),
+    ("leakage_model", "LEAK_MODEL", {"constant": "LEAK_CONSTANT", "pressure": "LEAK_PRESSURE"}),
+    ("dfd_method", "DFD_METHOD", {"model": "DFD_MODEL", "difference": "DFD_DIFFERENCE"}),
+])
+def test_each_option_is_packed_as_the_named_code_the_kernel_compares_with(field, index, codes):
+    from pneuservo.control import apc_layout
+    from pneuservo.control.apc_config import pack_params
+    from pneuservo.control.apc_layout import ApcParam
+
+    packed = {}
+    for choice, name in codes.items():
+        p = pack_params(CylinderParams(), ApcGains(), ApcSettings(**{field: choice}))
+        assert p[ApcParam[index]] == getattr(apc_layout, name)
+        packed[choice] = p[ApcParam[index]]
+    assert len(set(packed.values())) == len(codes)  # each choice its own code

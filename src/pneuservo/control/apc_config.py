@@ -22,7 +22,21 @@ from ..params import ParameterError, spec, validate
 from ..plant.cylinder import CylinderParams, atmospheric_force
 from ..plant.flow import flow_constants
 from . import deadband as _db
-from .apc_layout import DFD_DIFFERENCE, DFD_MODEL, MODE_POSITION, N_PARAM, N_STATE, ApcParam, ApcState
+from .apc_layout import (
+    DFD_DIFFERENCE,
+    DFD_MODEL,
+    LEAK_CONSTANT,
+    LEAK_PRESSURE,
+    MODE_POSITION,
+    N_PARAM,
+    N_STATE,
+    REG_AT_COMMAND,
+    REG_AT_FEEDFORWARD,
+    THETA_REG_ACTUAL,
+    THETA_REG_DESIRED,
+    ApcParam,
+    ApcState,
+)
 
 __all__ = ["ApcGains", "ApcSettings", "DeadbandRegressor", "RegressorPoint", "ThetaRegressor", "LeakageModel",
            "ForceRateMethod", "pack_params", "init_state"]
@@ -66,9 +80,9 @@ class ForceRateMethod(str, Enum):
 #: kernel codes of the Enum options
 _CODES = {
     DeadbandRegressor.SENSITIVITY: _db.REG_SENSITIVITY, DeadbandRegressor.PAPER: _db.REG_PAPER,
-    RegressorPoint.COMMAND: 0, RegressorPoint.FEEDFORWARD: 1,
-    ThetaRegressor.ACTUAL: 0, ThetaRegressor.DESIRED: 1,
-    LeakageModel.CONSTANT: 0, LeakageModel.PRESSURE: 1,
+    RegressorPoint.COMMAND: REG_AT_COMMAND, RegressorPoint.FEEDFORWARD: REG_AT_FEEDFORWARD,
+    ThetaRegressor.ACTUAL: THETA_REG_ACTUAL, ThetaRegressor.DESIRED: THETA_REG_DESIRED,
+    LeakageModel.CONSTANT: LEAK_CONSTANT, LeakageModel.PRESSURE: LEAK_PRESSURE,
     ForceRateMethod.MODEL: DFD_MODEL, ForceRateMethod.DIFFERENCE: DFD_DIFFERENCE,
 }
 

@@ -48,9 +48,12 @@ from .apc_layout import (
     FAULT_P_RANGE,
     FAULT_REF_NONFINITE,
     FAULT_X_RANGE,
+    LEAK_PRESSURE,
     MODE_CHAMBER_FORCE,
     MODE_NET_FORCE,
     MODE_POSITION,
+    REG_AT_FEEDFORWARD,
+    THETA_REG_DESIRED,
     ApcParam,
     ApcState,
     LyapunovTruth,
@@ -200,7 +203,7 @@ def apc_step(state, params, meas, ref, out):
     # leakage term: b0 (Eq. 9) or b0·ℓ(p) with the pressure shape of a centre leak (§2.5)
     l1 = 1.0
     l2 = 1.0
-    if params[ApcParam.LEAK_MODEL] == 1.0:
+    if params[ApcParam.LEAK_MODEL] == LEAK_PRESSURE:
         l1 = _db._leak_shape(meas[Meas.P1], params[ApcParam.P_SUPPLY], P_ATM, params[ApcParam.LEAK_B],
                              params[ApcParam.LEAK_INV_1MB], params[ApcParam.LEAK_PR_LAM], params[ApcParam.LEAK_LAM_SLOPE])
         l2 = _db._leak_shape(meas[Meas.P2], params[ApcParam.P_SUPPLY], P_ATM, params[ApcParam.LEAK_B],
@@ -234,7 +237,7 @@ def apc_step(state, params, meas, ref, out):
         # depends on the noisy f̃ through the command correlates with f̃ and makes d drift
         # up in proportion to the variance of f̃ (docs/controller.md §5)
         ua1, ra1, ua2, ra2 = u1m, reg1, u2m, reg2
-        if params[ApcParam.DB_REG_AT] == 1.0:
+        if params[ApcParam.DB_REG_AT] == REG_AT_FEEDFORWARD:
             mf1 = _feedforward_flow(v1, a1, a1 * v, f1, df1d, gv, gfd)
             mf2 = _feedforward_flow(v2, a2, -a2 * v, f2, df2d, gv, gfd)
             ua1, ra1 = _db._inverse(mf1, b01, state[ApcState.DN_1], state[ApcState.DP_1], n)
@@ -256,7 +259,7 @@ def apc_step(state, params, meas, ref, out):
         kmax = params[ApcParam.K_MAX]
         # update regressor: Y = [ẇ, ẋ, x] (Eq. 27) or Y_d = [ẍ_d, ẋ_d, x_d] (no −Λ(ẋ − ẋ_d)·s term,
         # whose square drives m̂ up under any velocity error); robust dead zone on s; σ-leakage
-        if params[ApcParam.TH_REG] == 1.0:
+        if params[ApcParam.TH_REG] == THETA_REG_DESIRED:
             y1, y2, y3 = ref[Ref.A_D], v_d, ref[Ref.X_D]
         else:
             y1, y2, y3 = wdot, v, x

@@ -19,7 +19,9 @@ from enum import IntEnum
 
 __all__ = ["ApcState", "ApcParam", "LyapunovTruth", "N_STATE", "N_PARAM", "N_TRUTH", "MODE_POSITION",
            "MODE_NET_FORCE", "MODE_CHAMBER_FORCE", "MODES", "FAULT_MEAS_NONFINITE", "FAULT_X_RANGE", "FAULT_P_RANGE",
-           "FAULT_REF_NONFINITE", "FAULT_INTERNAL", "DFD_MODEL", "DFD_DIFFERENCE", "N_ADAPTED", "N_DIAGNOSTIC"]
+           "FAULT_REF_NONFINITE", "FAULT_INTERNAL", "DFD_MODEL", "DFD_DIFFERENCE", "REG_AT_COMMAND",
+           "REG_AT_FEEDFORWARD", "THETA_REG_ACTUAL", "THETA_REG_DESIRED", "LEAK_CONSTANT", "LEAK_PRESSURE",
+           "N_ADAPTED", "N_DIAGNOSTIC"]
 
 #: Operating modes (state ``ApcState.MODE``).
 MODE_POSITION = 0       #: Ref.X_D, Ref.V_D, Ref.A_D given; compliance via f0
@@ -38,6 +40,18 @@ FAULT_INTERNAL = 16
 #: Ways of obtaining Ḟ_d in position mode (``ApcSettings.dfd_method``).
 DFD_MODEL = 0       #: analytic Θ̂·Ẏ − K ṡ with ẍ from the adapted model and measured forces
 DFD_DIFFERENCE = 1  #: backward difference of F_d through the Butterworth biquad
+
+#: Where the deadband regressor and region are evaluated (``ApcSettings.regressor_at``,
+#: parameter ``ApcParam.DB_REG_AT``); the regressor's own choice is ``deadband.REG_SENSITIVITY``
+#: / ``REG_PAPER``.
+REG_AT_COMMAND = 0      #: at the command (Eq. 29 literally)
+REG_AT_FEEDFORWARD = 1  #: at the feed-forward part of the desired flow
+#: Regressor of the Θ update (``ApcSettings.theta_regressor``, parameter ``ApcParam.TH_REG``).
+THETA_REG_ACTUAL = 0   #: Y = [ẇ, ẋ, x, 1] (Eq. 27)
+THETA_REG_DESIRED = 1  #: Y_d = [ẍ_d, ẋ_d, x_d, 1]
+#: Leakage term of the deadband model (``ApcSettings.leakage_model``, parameter ``ApcParam.LEAK_MODEL``).
+LEAK_CONSTANT = 0  #: b0 (Eq. 9)
+LEAK_PRESSURE = 1  #: b0·ℓ(p), the pressure shape of a centre leak (§2.5)
 
 
 class ApcState(IntEnum):
