@@ -248,8 +248,9 @@ class Runtime:
         last_index = -1
         timed_out = 0  # reads that timed out since the last sample: already counted as missed
         # the steps as locals (an attribute lookup per period each otherwise)
-        sample_lateness, commit_previous, keep_row = self._sample_lateness, self._commit_previous, self._keep_row
-        check_sample, step_controller = mon.check_sample, self._step_controller
+        sample_lateness, commit_previous = self._make_sample_lateness(out), self._make_commit_previous()
+        check_sample, step_controller, keep_row = mon.check_sample, self._make_step_controller(), self._make_keep_row()
+        ref, tracked = self.ref, self.tracked_ref
         while True:
             # 1. wait for the deadline
             k = pacer.wait(k)
@@ -279,37 +280,41 @@ class Runtime:
                 break
             t_read = now()
             idx = s.index
-            late = sample_lateness(out, idx, t_read, last_index, timed_out)
+            late = sample_lateness(idx, t_read, last_index, timed_out)
             if self._pending:
-                commit_previous(reports_previous)
-            # 3. the safety rules, then the controller
-            if not mon.safe:
-                check_sample(idx, s.x, s.p1, s.p2, s.status, s.anomalies, backend)
+                commit_previous()
+            # 3. the safety rules, then the controller (``mon.trip is None``: not safe; cheaper than the property)
+            x, p1, p2 = s.x, s.p1, s.p2
+            if mon.trip is None:
+                check_sample(idx, x, p1, p2, s.status, s.anomalies, backend)
                 if guard.requested or stop_word[0]:  # one read of each per period in the common case
                     mon.check_requests(idx, guard.requested, stop_word[0])
-            if not mon.safe:
-                u1, u2, ref_value = step_controller(idx, s.x, s.p1, s.p2)
+            if mon.trip is None:
+                u1, u2, ref_value = step_controller(idx, x, p1, p2)
             else:
-                ref_value = self.ref[min(idx, n - 1), self.tracked_ref]
-            if mon.safe:
+                ref_value = ref[min(idx, n - 1), tracked]
+            safe = mon.trip is not None  # a controller fault may have tripped
+            if safe:
                 u1 = u2 = SAFE_COMMAND
                 if safe_left < 0:
                     safe_left = self.post_fault_periods
             # 4. write
             t_step = now()
             try:
-                a1, a2 = write_safe() if mon.safe else write(u1, u2)
+                a1, a2 = write_safe() if safe else write(u1, u2)
             except BackendError as exc:
                 mon.fire(TripReason.BACKEND_ERROR, idx, f"backend error on write: {exc}")
                 self._safe_now()
                 a1 = a2 = math.nan
                 safe_left = 0
+                safe = True
             # 5. log: this period's row, completed and committed with the next sample
             keep_row(s, t0, t_wake, t_read, t_step, now(), late, ref_value, u1, u2, a1, a2)
+            self._pending = True
             out.samples += 1
             last_index = self._last_index = idx
             timed_out = 0
-            if mon.safe:
+            if safe:
                 if safe_left <= 0:
                     break
                 safe_left -= 1
@@ -328,75 +333,96 @@ class Runtime:
         self.monitor.missed(k, pacer.missed, f"woke {pacer.late_ns * 1e-6 + pacer.missed * self.period * 1e3:.2f} "
                             "ms after a deadline")
 
-    def _sample_lateness(self, out: LoopOutcome, index: int, t_read: int, last_index: int, timed_out: int) -> float:
-        """Timing of sample ``index``, read at host time ``t_read`` (ns): its lateness, s, and the misses it shows.
+    def _make_sample_lateness(self, out: LoopOutcome):
+        """The period's timing step as a function (the pacer, monitor and schedule bound once, as locals of a
+        closure: the loop calls it every period); misses go to the safety rules and ``out.periods``."""
+        mon, pacer, schedule = self.monitor, self.pacer, self._schedule
+        free = pacer.strategy == "free"
 
-        Device-paced: the samples the device clock skipped since ``last_index``, less the ``timed_out`` reads
-        already counted, are missed periods, and the lateness is measured against the device's schedule
-        (:class:`~pneuservo.rt.timing.DeviceSchedule`). Paced here: the pacer's wake lateness (NaN when
-        free-running); a period the pacer did not skip ends a run of misses.
-        """
-        mon, pacer = self.monitor, self.pacer
-        if not pacer.device:
+        def paced_lateness(index: int, t_read: int, last_index: int, timed_out: int) -> float:
+            """Paced here: the pacer's wake lateness, s (NaN when free-running); a period the pacer did not skip
+            ends a run of misses."""
             if not pacer.missed:
                 mon.on_time()
-            return math.nan if pacer.strategy == "free" else pacer.late_ns * 1e-9
-        gap = index - last_index - 1 - timed_out if last_index >= 0 else 0
-        if gap > 0:
-            out.periods += gap
-            mon.missed(index, gap, f"{gap} samples skipped by the device clock")
-        else:
-            mon.on_time()
-        return self._schedule.lateness(index, t_read)
+            return math.nan if free else pacer.late_ns * 1e-9
 
-    def _commit_previous(self, reports_previous: bool) -> None:
-        """The previous period's row to the recorder, with the voltages (V), external force (N) and supply
-        pressure (Pa) a remote plant applied during it, which arrive with this sample (``reports_previous``)."""
-        row, truth = self._row, self._truth
-        if reports_previous:
-            a1, a2, f_ext, p_sup = self.backend.previous_inputs
-            row[_U1], row[_U2] = a1, a2
-            truth[_F_EXT], truth[_P_SUPPLY] = f_ext, p_sup
-        self.recorder.commit(row, truth, self.cstate)
-        self._pending = False
+        def device_lateness(index: int, t_read: int, last_index: int, timed_out: int) -> float:
+            """Device-paced: sample ``index``, read at host time ``t_read`` (ns), is late by its distance from
+            the device's schedule (:class:`~pneuservo.rt.timing.DeviceSchedule`), s; the samples the device clock
+            skipped since ``last_index``, less the ``timed_out`` reads already counted, are missed periods."""
+            gap = index - last_index - 1 - timed_out if last_index >= 0 else 0
+            if gap > 0:
+                out.periods += gap
+                mon.missed(index, gap, f"{gap} samples skipped by the device clock")
+            else:
+                mon.on_time()
+            return schedule.lateness(index, t_read)
 
-    def _step_controller(self, index: int, x: float, p1: float, p2: float) -> tuple[float, float, float]:
-        """One controller step on sample ``index`` (``t = index · T`` s, position ``x`` m, pressures ``p1``,
-        ``p2`` Pa abs; past the reference's end, its last row) and the check of its fault flag.
+        return device_lateness if pacer.device else paced_lateness
 
-        Returns the commands ``(u1, u2)``, V, and the tracked reference of the sample (its unit: m, N).
-        """
-        meas, ref = self._meas, self.ref
-        meas[0] = index * self.period
-        meas[1] = x
-        meas[2] = p1
-        meas[3] = p2
-        n = ref.shape[0]
-        r = ref[index] if index < n else ref[n - 1]
-        cmd = self._cmd
-        self.step(meas, r, cmd)
-        fault_index = self.fault_index
-        if fault_index >= 0 and (self.cstate[fault_index] != 0.0 or self.monitor.fault_run):  # rare: a call only then
-            self.monitor.check_controller_fault(index, self.cstate, fault_index, self.fault_code_index)
-        return cmd[0], cmd[1], r[self.tracked_ref]
+    def _make_commit_previous(self):
+        """The step that sends the previous period's row to the recorder, as a function (bound once)."""
+        row, truth, cstate, backend, commit = self._row, self._truth, self.cstate, self.backend, self.recorder.commit
+        reports_previous = backend.caps.applied_later
 
-    def _keep_row(self, s, t0: int, t_wake: int, t_read: int, t_step: int, t_write: int, late: float,
-                  ref_value: float, u1: float, u2: float, a1: float, a2: float) -> None:
-        """This period's log row, kept until the next sample completes it (:meth:`_commit_previous`).
+        def commit_previous() -> None:
+            """The previous period's row to the recorder, with the voltages (V), external force (N) and supply
+            pressure (Pa) a remote plant applied during it, which arrive with this sample (``applied_later``)."""
+            if reports_previous:
+                a1, a2, f_ext, p_sup = backend.previous_inputs
+                row[_U1], row[_U2] = a1, a2
+                truth[_F_EXT], truth[_P_SUPPLY] = f_ext, p_sup
+            commit(row, truth, cstate)
+            self._pending = False
 
-        ``s`` the sample; host times ``t0`` (the loop's start), ``t_wake``, ``t_read``, ``t_step``, ``t_write``
-        in ns (logged in s from ``t0``, and as the read, step and write durations); ``late`` s; the tracked
-        reference; the commands ``u1``, ``u2`` and the applied voltages ``a1``, ``a2``, V.
-        """
-        mon = self.monitor
-        trip = mon.trip
-        self._row[:] = (s.index, (t_read - t0) * 1e-9, late, (t_read - t_wake) * 1e-9, (t_step - t_read) * 1e-9,
-                        (t_write - t_step) * 1e-9, mon.total_misses, 0.0 if trip is None else 1.0,
-                        0 if trip is None else int(trip.reason), s.status, mon.discarded, s.x, s.p1, s.p2,
-                        ref_value, u1, u2, a1, a2)
-        if s.truth is not None:
-            self._truth[:] = s.truth
-        self._pending = True
+        return commit_previous
+
+    def _make_step_controller(self):
+        """The period's controller step as a function of the sample (its arrays and settings bound once, as
+        locals of a closure: the loop calls it every period)."""
+        meas, cmd, ref, step, cstate, mon = self._meas, self._cmd, self.ref, self.step, self.cstate, self.monitor
+        n, period, tracked = ref.shape[0], self.period, self.tracked_ref
+        fault_index, code_index = self.fault_index, self.fault_code_index
+
+        def step_controller(index: int, x: float, p1: float, p2: float) -> tuple[float, float, float]:
+            """One controller step on sample ``index`` (``t = index · T`` s, position ``x`` m, pressures ``p1``,
+            ``p2`` Pa abs; past the reference's end, its last row) and the check of its fault flag.
+
+            Returns the commands ``(u1, u2)``, V, and the tracked reference of the sample (its unit: m, N).
+            """
+            meas[0] = index * period
+            meas[1] = x
+            meas[2] = p1
+            meas[3] = p2
+            r = ref[index] if index < n else ref[n - 1]
+            step(meas, r, cmd)
+            if fault_index >= 0 and (cstate[fault_index] != 0.0 or mon.fault_run):  # rare: a call only then
+                mon.check_controller_fault(index, cstate, fault_index, code_index)
+            return cmd[0], cmd[1], r[tracked]
+
+        return step_controller
+
+    def _make_keep_row(self):
+        """The period's log step as a function (its arrays bound once, as locals of a closure)."""
+        row, truth, mon = self._row, self._truth, self.monitor
+
+        def keep_row(s, t0: int, t_wake: int, t_read: int, t_step: int, t_write: int, late: float,
+                     ref_value: float, u1: float, u2: float, a1: float, a2: float) -> None:
+            """This period's log row, kept until the next sample completes it (the commit step).
+
+            ``s`` the sample; host times ``t0`` (the loop's start), ``t_wake``, ``t_read``, ``t_step``,
+            ``t_write`` in ns (logged in s from ``t0``, and as the read, step and write durations); ``late`` s;
+            the tracked reference; the commands ``u1``, ``u2`` and the applied voltages ``a1``, ``a2``, V.
+            """
+            trip = mon.trip
+            row[:] = (s.index, (t_read - t0) * 1e-9, late, (t_read - t_wake) * 1e-9, (t_step - t_read) * 1e-9,
+                      (t_write - t_step) * 1e-9, mon.total_misses, 0.0 if trip is None else 1.0,
+                      0 if trip is None else int(trip.reason), s.status, mon.discarded, s.x, s.p1, s.p2,
+                      ref_value, u1, u2, a1, a2)
+            if s.truth is not None:
+                truth[:] = s.truth
+
+        return keep_row
 
     def _log_safe_command(self, out: LoopOutcome, k: int, t0: int, t_wake: int, log: bool = True) -> None:
         """A read failed at or after the trip: write 5 V (flagged safe) and, with ``log``, log that row with no
