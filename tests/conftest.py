@@ -26,3 +26,19 @@ os.environ.setdefault("PNEUSERVO_FEED_KEY_FILE", os.path.join(_FEED_KEY_DIR, "fe
 settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
+
+# Tests that measure or depend on wall-clock timing (the real-time runtime, HIL over UDP, signals, the live
+# view in a browser) run in a second, serial pass: the README's test command runs everything else on two
+# pytest-xdist workers first (`-m "not serial"`), then these alone (`-m serial`), so no other test's load
+# shifts their timing.
+_SERIAL_FOLDERS = ("rt", "view")
+
+
+def pytest_collection_modifyitems(config, items):
+    import pytest
+
+    root = Path(__file__).resolve().parent
+    for item in items:
+        parts = Path(str(item.fspath)).resolve().relative_to(root).parts
+        if parts and parts[0] in _SERIAL_FOLDERS:
+            item.add_marker(pytest.mark.serial)
