@@ -145,31 +145,33 @@ def test_calibrate_plant_on_pneuservos_rig_fmu_clamps_it_with_its_clamp_paramete
 
 @pytest.mark.slow
 def test_the_identification_chain_records_its_logs_on_a_plant_fmu(plant, tmp_path):
-    """excitation → run PROGRAMME --plant FMU (both programmes) → identify: the documented chain of docs/identify.md
-    on a plant that is not pneuservo's, with the FMU as the rig; the fit is written and judged."""
-    folder, fmu, io, cal = plant
-    plant_map = folder / "io_map.toml"
-    res = run_cli(["excitation", "--short", "--out", tmp_path / "exc"])
-    assert res.exit_code == 0, res.output
-    programmes = sorted((tmp_path / "exc").glob("*.toml"))
-    assert len(programmes) == 2
-    logs = []
-    for programme in programmes:
-        res = run_cli(["run", programme, "--plant", fmu, "--plant-map", plant_map, "--out", tmp_path / "logs",
-                       "--no-status"])
-        assert res.exit_code == 0, res.output
-        logs.append(tmp_path / "logs" / f"{programme.stem}.parquet")
-        assert logs[-1].is_file()
-    res = run_cli(["identify", *logs, "--out", tmp_path / "fit" / "rig.toml", "--starts", "0"])
-    assert res.exit_code == 0, res.output
-    assert "verdict:" in res.stdout
+    """identify --plant FMU: the excitation programmes for the --start rig played on a plant that is not
+    pneuservo's through the runtime, then fitted (docs/identify.md's chain with the FMU as the rig); and
+    ``run PROGRAMME --plant`` plays one programme as identify does."""
     from pneuservo.plant import load_rig
 
+    folder, fmu, io, cal = plant
+    plant_map = folder / "io_map.toml"
+    res = run_cli(["identify", "--plant", fmu, "--plant-map", plant_map, "--short", "--out", tmp_path / "fit" / "rig.toml",
+                   "--starts", "0"])
+    assert res.exit_code == 0, res.output
+    assert "verdict:" in res.stdout
     load_rig(tmp_path / "fit" / "rig.toml")
-    # --rig only with --plant, --io or --plant: one line each
+    programmes = sorted((tmp_path / "fit" / "excitation").glob("*.toml"))
+    assert [p.stem for p in programmes] == ["identify_blocked", "identify_free", "plant_io"]
+    logs = {p.stem: load_result(tmp_path / "fit" / "excitation" / f"{p.stem}.parquet") for p in programmes[:2]}
+    assert np.ptp(np.asarray(logs["identify_blocked"]["x_meas"])) < 1e-9  # the FMU's clamp held the rod
+    assert np.ptp(np.asarray(logs["identify_free"]["x_meas"])) > 0.04     # driven into both end stops
+    res = run_cli(["run", programmes[0], "--plant", fmu, "--plant-map", plant_map, "--out", tmp_path / "one",
+                   "--no-status"])
+    assert res.exit_code == 0, res.output
+    np.testing.assert_array_equal(np.asarray(load_result(tmp_path / "one" / "identify_blocked.parquet")["p1_meas"]),
+                                  np.asarray(logs["identify_blocked"]["p1_meas"]))
     for args, words in ((["run", programmes[0], "--io", io, "--rig", folder / "rig.toml"], "--rig goes with --plant"),
                         (["run", programmes[0]], "--io: give the rig's I/O configuration file"),
-                        (["calibrate", "--plant", fmu, "--io", io], "--plant is a shorthand for --io")):
-        res = run_cli([*args, "--out", tmp_path / "bad"])
+                        (["calibrate", "--plant", fmu, "--io", io], "--plant is a shorthand for --io"),
+                        (["identify", programmes[0], "--plant", fmu], "give LOG files or --plant"),
+                        (["identify", "--short"], "--short: the excitation's length is for --plant"),
+                        (["identify"], "LOG: give the logs to fit")):
+        res = run_cli([*args, "--out", tmp_path / "bad" / "rig.toml"])
         assert res.exit_code == 2 and words in one_line(res.stderr), res.output
-

@@ -10,6 +10,7 @@ import typer
 
 from . import app
 from ._common import ForceOption, RigOption, load_rig_option, number, user_errors, whole_number
+from .fmu import PlantMapOption, PlantOption, check_plant_options, plant_io
 
 # a log's name becomes part of an output file name: keep it to these characters
 _SAFE_NAME = re.compile(r"[^A-Za-z0-9_.-]+")
@@ -69,10 +70,10 @@ def _clamp_flags(paths: list[Path], blocked: list[Path], free: list[Path]) -> di
 
 @app.command("identify")
 def identify_command(
-    logs: Annotated[list[Path], typer.Argument(help="Logs: Parquet results (`pneuservo run`, `simulate`, `openloop`) "
-                                                    "or CSV files.")],
     out: Annotated[Path, typer.Option("--out", help="Fitted rig file to write (TOML); the report and overlay PNGs "
                                                     "go beside it.")],
+    logs: Annotated[Optional[list[Path]], typer.Argument(help="Logs: Parquet results (`pneuservo run`, `simulate`, "
+                                                              "`openloop`) or CSV files (or --plant).")] = None,
     start: Annotated[Optional[Path], typer.Option("--start", help="Starting rig (TOML): what you know of your rig "
                                                   "(geometry, supply, payload, loads, sensors). Default: the paper's rig.")] = None,
     fit: Annotated[Optional[list[str]], typer.Option("--fit", help="Rig field to fit, as `rig show` names it "
@@ -100,11 +101,27 @@ def identify_command(
                                                             "(0–0.5).")] = 0.25,
     starts: Annotated[int, typer.Option("--starts", help="Multi-start first guesses besides the starting rig.")] = 16,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the multi-start draws (≥ 0).")] = 0,
+    plant: PlantOption = None,
+    plant_map: PlantMapOption = None,
+    short: Annotated[bool, typer.Option("--short", help="With --plant: the shorter excitation programmes (fewer "
+                                                        "levels).")] = False,
     force: ForceOption = False,
 ) -> None:
     """Fit rig parameters to measured logs: the simulated rig replays the logged valve commands and must reproduce
-    the logged position and pressures."""
+    the logged position and pressures. With --plant model.fmu the logs are recorded first: the excitation
+    programmes for the --start rig played on the FMU through the runtime (OUT's folder/excitation/)."""
     with user_errors():
+        from ..params import ParameterError
+
+        check_plant_options(plant, plant_map)
+        if plant is not None:
+            if logs:
+                raise ParameterError(f"{logs[0]}: --plant records the logs on the FMU; give LOG files or --plant")
+            logs = _record_on_plant(plant, plant_map, start, out.parent, short, force)
+        elif short:
+            raise ParameterError("--short: the excitation's length is for --plant (the logs given are as recorded)")
+        if not logs:
+            raise ParameterError("LOG: give the logs to fit, or --plant model.fmu to record them on your FMU")
         from ..files import check_output_dir, check_writable
         from ..identify.fields import fit_fields, rig_file_keys
         from ..identify.fit import STRUCTURES, FitSettings, identify
@@ -190,6 +207,26 @@ def _print_summary(report: dict) -> None:
     headline = {"good": "GOOD to tune on", "usable": "USABLE, with care",
                 "not good enough": "NOT GOOD ENOUGH to tune on"}[v["level"]]
     console.print(f"verdict: {headline}: {v['reason']}", markup=False, highlight=False)
+
+
+def _record_on_plant(plant: Path, plant_map: Optional[Path], start: Optional[Path], folder: Path, short: bool,
+                     force: bool) -> list[Path]:
+    """``identify --plant``: the recommended programmes for the ``start`` rig played on the FMU (``run PROGRAMME
+    --plant``), written with their logs to ``folder/excitation/``; returns the logs (Parquet)."""
+    from ..files import check_output_dir
+    from ..identify.excitation import recommended_programmes
+    from ..rt.config import load_io_config
+    from .rt import _play_programme
+
+    rig = load_rig_option(start)
+    where = check_output_dir(folder / "excitation")
+    cfg = load_io_config(plant_io(where, plant, plant_map, start, force))
+    logs = []
+    for pr in recommended_programmes(rig, short=short):
+        path = pr.save(where / f"{pr.name}.toml", overwrite=force)
+        _play_programme(path, cfg, where, force, False, pr.blocked)
+        logs.append(where / f"{pr.name}.parquet")
+    return logs
 
 
 @app.command("excitation")
