@@ -2,7 +2,7 @@
 
 Hypothesis: on CI (``CI`` set, as `.ci/run` runs) the examples are derandomised, so a
 submission's result does not depend on which random examples a run happens to draw;
-locally every run explores new examples.
+locally every run explores new examples. Neither profile has a per-example deadline.
 """
 
 import atexit
@@ -23,9 +23,11 @@ _FEED_KEY_DIR = tempfile.mkdtemp(prefix="pneuservo-test-feed-key-")
 atexit.register(shutil.rmtree, _FEED_KEY_DIR, True)
 os.environ.setdefault("PNEUSERVO_FEED_KEY_FILE", os.path.join(_FEED_KEY_DIR, "feed.key"))
 
+# no per-example deadline anywhere: a property's first example may compile its Numba kernel (hundreds of ms,
+# more when two pytest-xdist workers compile at once), which is no slowness of the code under test
 settings.register_profile("ci", derandomize=True, deadline=None, print_blob=True)
-if os.environ.get("CI"):
-    settings.load_profile("ci")
+settings.register_profile("local", deadline=None)
+settings.load_profile("ci" if os.environ.get("CI") else "local")
 
 # Tests that measure or depend on wall-clock timing (the real-time runtime, HIL over UDP, signals, the live
 # view in a browser) run in a second, serial pass: the README's test command runs everything else on two
