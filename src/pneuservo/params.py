@@ -36,6 +36,7 @@ __all__ = [
     "describe",
     "tagged_from_dict",
     "load_toml",
+    "check_tables",
     "deep_merge",
     "rename_error",
     "check_count",
@@ -351,6 +352,16 @@ def _depth(value: Any, limit: int) -> int:
             return deepest
         stack.extend((x, d + 1) for x in items)
     return deepest
+
+
+def check_tables(data: dict[str, Any], path: str | os.PathLike, allowed: tuple[str, ...]) -> None:
+    """Every top-level key of a TOML file's ``data`` is one of the ``allowed`` tables, and a table;
+    else one :class:`ParameterError` naming the file and the key."""
+    for key, value in data.items():
+        if key not in allowed:
+            raise ParameterError(f"{path}: unknown table [{key}]; allowed: {', '.join(allowed)}")
+        if not isinstance(value, dict):
+            raise ParameterError(f"{path}: {key} must be a table ([{key}])")
 
 
 def load_toml(path: str | os.PathLike, what: str = "file") -> dict[str, Any]:

@@ -112,15 +112,10 @@ class ColumnMap:
 
 def load_column_map(path: str | os.PathLike) -> ColumnMap:
     """Read a column map TOML file: ``[columns]``, ``[units]`` and ``[log] blocked = true|false``."""
-    from ..params import load_toml
+    from ..params import check_tables, load_toml
 
     data = load_toml(path, "column map")
-    allowed = ("columns", "units", "log")
-    for key, value in data.items():
-        if key not in allowed:
-            raise ParameterError(f"{path}: unknown table [{key}]; allowed: {', '.join(allowed)}")
-        if not isinstance(value, dict):
-            raise ParameterError(f"{path}: {key} must be a table ([{key}])")
+    check_tables(data, path, ("columns", "units", "log"))
     log = data.get("log", {})
     extra = sorted(set(log) - {"blocked"})
     if extra:

@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from ...constants import SAFE_COMMAND
-from ...params import ParameterError, load_toml
+from ...params import ParameterError, check_tables, load_toml
 from ...units import unit_factor
 from ..io import BackendError, Capabilities, IOBackend, RunContext, Sample, clip_valve
 
@@ -124,12 +124,7 @@ class FmuMap:
 def load_fmu_map(path: str | os.PathLike) -> FmuMap:
     """Read an FMU variable map (TOML: ``[variables]``, ``[units]``, ``[parameters]``)."""
     data = load_toml(path, "FMU variable map")
-    allowed = ("variables", "units", "parameters")
-    for key, value in data.items():
-        if key not in allowed:
-            raise ParameterError(f"{path}: unknown table [{key}]; allowed: {', '.join(allowed)}")
-        if not isinstance(value, dict):
-            raise ParameterError(f"{path}: {key} must be a table ([{key}])")
+    check_tables(data, path, ("variables", "units", "parameters"))
     return FmuMap(dict(data.get("variables", {})), dict(data.get("units", {})), dict(data.get("parameters", {})),
                   source=str(path))
 
