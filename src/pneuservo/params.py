@@ -40,6 +40,8 @@ __all__ = [
     "deep_merge",
     "rename_error",
     "check_count",
+    "check_number",
+    "check_flag",
     "MAX_FILE_BYTES",
     "MAX_NESTING",
 ]
@@ -208,9 +210,7 @@ def _coerce(cls_name: str, key: str, hint: Any, value: Any, path: str) -> Any:
         inner = args[0] if args else Any
         return tuple(_coerce(cls_name, key, inner, v, f"{path}[{i}]") for i, v in enumerate(value))
     if hint is bool:
-        if not isinstance(value, bool):
-            raise ParameterError(f"{path} = {_short(value)}: expected true or false")
-        return value
+        return check_flag(path, value)
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ParameterError(f"{path} = {_short(value)}: expected a number")
@@ -246,13 +246,52 @@ def _short(value: Any, limit: int = 60) -> str:
     return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
-def check_count(name: str, value: Any, lo: int, hi: int, unit: str = "") -> int:
+def _stated(name: str, value: Any, unit: str = "") -> tuple[str, str]:
+    """``(head, tail)`` of a one-line message ``f"{head}: allowed range is [lo, hi]{tail}"``, worded as the
+    user wrote the value: an option (the last word of ``name`` starts with ``-``) as on a command line,
+    ``--n 0: … [1, 10] periods``; a field as in a file or call, ``dt = 0 s: … (0, 1]`` (as :func:`validate`)."""
+    unit = "" if unit in ("", "-") else f" {unit}"
+    if name.rsplit(" ", 1)[-1].startswith("-"):
+        return f"{name} {_short(value)}", unit
+    return f"{name} = {_short(value)}{unit}", ""
+
+
+def check_count(name: str, value: Any, lo: int, hi: int | float, unit: str = "") -> int:
     """``value`` as a count (a whole number, ``True``/``False`` refused) in ``[lo, hi]``; else a
     :class:`ParameterError` of one line naming ``name`` (an option or field), the value and the range
-    (``unit`` after it, e.g. ``"periods"``)."""
+    (with ``unit``, e.g. ``"periods"``). ``hi`` may be ``math.inf`` (no upper bound)."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or not lo <= value <= hi:
-        raise ParameterError(f"{name} {_short(value)}: allowed range is [{lo}, {hi}]{' ' + unit if unit else ''}")
+        head, tail = _stated(name, value, unit)
+        upper = "inf)" if hi == math.inf else f"{hi}]"
+        raise ParameterError(f"{head}: allowed range is [{lo}, {upper}{tail}")
     return int(value)
+
+
+def check_number(name: str, value: Any, lo: float, hi: float, unit: str = "", *,
+                 lo_open: bool = False, hi_open: bool = False) -> float:
+    """``value`` as a float: a real number (``True``/``False`` refused), finite, in the range ``lo`` … ``hi``
+    (closed unless ``lo_open`` / ``hi_open``, as in :func:`spec`); else a :class:`ParameterError` of one
+    line naming ``name`` (an option or field), the value and the range (with ``unit``, e.g. ``"s"``)."""
+    allowed = _range_text({"lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open})
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        unit = "" if unit in ("", "-") else f" {unit}"
+        raise ParameterError(f"{_stated(name, value)[0]}: expected a number in {allowed}{unit}")
+    head, tail = _stated(name, value, unit)
+    if not math.isfinite(value):
+        raise ParameterError(f"{head}: must be a finite number in {allowed}{tail}")
+    below = value <= lo if lo_open else value < lo
+    above = value >= hi if hi_open else value > hi
+    if below or above:
+        raise ParameterError(f"{head}: allowed range is {allowed}{tail}")
+    return float(value)
+
+
+def check_flag(name: str, value: Any) -> bool:
+    """``value`` as a bool: ``True`` or ``False`` only (not 0/1, not ``"yes"``: a truthy ``"no"`` must not
+    switch anything on); else a :class:`ParameterError` of one line naming ``name`` and the value."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ParameterError(f"{_stated(name, value)[0]}: expected true or false")
+    return bool(value)
 
 
 def from_dict(cls: type[T], data: dict[str, Any], path: str = "", base: T | None = None) -> T:
