@@ -58,7 +58,7 @@ from .caches import CACHES
 from .parallel import BACKENDS, MAX_CHUNK, check_parallel_args, parallel_map, planned_workers, run_tasks, stop_pool
 
 __all__ = ["Variant", "BatchResult", "BatchError", "LazyTraces", "run_batch", "learn_deadbands", "parallel_map",
-           "default_metrics", "shutdown_workers", "BACKENDS"]
+           "learn_plans", "default_metrics", "shutdown_workers", "BACKENDS"]
 
 
 
@@ -169,6 +169,9 @@ class BatchResult:
         Sum of the variants' scenario durations, s (learning runs not counted).
     backend : str
     workers : int
+    finals : list of FinalState, or None
+        A batch of learning plans (:func:`pneuservo.sim.execute.simulate`): what each run ended with
+        (``.calibration``), in plan order.
     """
 
     rows: list[dict[str, Any]]
@@ -177,6 +180,7 @@ class BatchResult:
     simulated_time: float
     backend: str
     workers: int
+    finals: list[Any] | None = None
 
     def to_pandas(self):
         """The rows as a pandas DataFrame (pandas is not a dependency of pneuservo: install it to use this)."""
@@ -329,11 +333,12 @@ def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Ca
 
 
 def _learn_chunk_task(chunk: list[Any], vectorise: bool) -> list[Any]:
-    """Worker task: deadband-learning runs on a chunk of rigs, in vectorised blocks."""
+    """Worker task: deadband-learning runs on a chunk of ``(blocked base rig, learning scenario)``, in vectorised
+    blocks."""
     from .block import run_setups
-    from .run import learned_calibration, prepare_batch_learning, raise_divergence
+    from .run import learned_calibration, prepare_batch_run, raise_divergence
 
-    setups = [prepare_batch_learning(rig) for rig in chunk]
+    setups = [prepare_batch_run(scenario, None, base) for base, scenario in chunk]
     failures: dict[int, tuple[Any, int]] = {}
 
     def check(i: int, rec: Any, failed: int) -> None:
@@ -355,17 +360,32 @@ def learn_deadbands(rigs: Sequence[Any], *, workers: int | None = None, backend:
     Same arguments as :func:`run_batch`; ``progress(done, total)`` counts rigs.
     """
     from ..plant.rig_params import RigParams
+    from .run import _learning_run
 
     rigs = list(rigs)
     for i, rig in enumerate(rigs):
         if not isinstance(rig, RigParams):
             raise ParameterError(f"learn_deadbands: rigs[{i}] is a {type(rig).__name__}; expected RigParams")
+    runs = []
+    for rig in rigs:
+        scenario, _, base = _learning_run(rig, None)
+        runs.append((base, scenario))
+    return learn_plans(runs, workers=workers, backend=backend, client=client, scheduler=scheduler,
+                       progress=progress, vectorise=vectorise)
+
+
+def learn_plans(runs: Sequence[tuple[Any, Any]], *, workers: int | None = None, backend: str = "local",
+                client: Any = None, scheduler: str | None = None,
+                progress: Callable[[int, int], Any] | None = None, vectorise: bool = True) -> list[Any]:
+    """Deadband-learning runs, each ``(blocked base rig, learning scenario)`` (a learning plan's ``rig_base`` and
+    ``scenario``), in vectorised blocks; the calibrations they end with, in order."""
     if not isinstance(vectorise, bool):
         raise ParameterError(f"learn_deadbands: vectorise = {vectorise!r}; expected True or False")
-    if not rigs:
+    runs = list(runs)
+    if not runs:
         return []
     check_parallel_args(workers, backend, client, scheduler, 1)
-    chunks = _block_chunks(rigs, lambda rig: None, planned_workers(workers, backend, len(rigs)))
+    chunks = _block_chunks(runs, lambda run: run[1].duration, planned_workers(workers, backend, len(runs)))
     try:
         parts, _ = run_tasks(_learn_chunk_task, chunks, workers=workers, backend=backend, client=client,
                               scheduler=scheduler, progress=progress, weights=[len(c) for c in chunks],

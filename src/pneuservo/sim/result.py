@@ -145,6 +145,10 @@ class SimResult:
     #: increasing (metrics skip the check while ``t`` is this array)
     valid_times: np.ndarray | None = None
 
+    #: what the run ended with (:class:`pneuservo.sim.execute.FinalState`: the deadband the paper's controller holds,
+    #: its adapted state), for a result of :func:`pneuservo.sim.execute.simulate`; None otherwise
+    final: Any = None
+
     @property
     def metadata(self) -> dict[str, Any]:
         """JSON-serialisable description of the run (scenario, rig, controller settings, seed, version)."""
