@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..params import ParameterError
+from ..params import ParameterError, check_flag
 
 __all__ = ["META_KEY", "LogError", "LogTooLarge", "LogNotFound", "ColumnMap", "open_log", "load_column_map",
            "log_kind", "is_log", "decoded_size", "read_stream_table", "LOG_SIGNALS", "REQUIRED_SIGNALS",
@@ -106,8 +106,8 @@ class ColumnMap:
                 raise ParameterError(f"column map [columns]: {named[header]} and {key} both name column {header!r}; "
                                      "each signal needs its own column")
             named[header] = key
-        if self.blocked is not None and not isinstance(self.blocked, bool):
-            raise ParameterError(f"column map [log].blocked = {self.blocked!r}: expected true or false")
+        if self.blocked is not None:
+            check_flag("column map [log].blocked", self.blocked)
 
 
 def load_column_map(path: str | os.PathLike) -> ColumnMap:

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..params import ParameterError, from_dict, load_toml, spec, to_dict, validate
+from ..params import ParameterError, check_flag, from_dict, load_toml, spec, to_dict, validate
 
 if TYPE_CHECKING:
     from ..plant.rig_params import RigParams
@@ -168,8 +168,7 @@ def load_programme(path: str | os.PathLike) -> Programme:
     try:
         segments = tuple(from_dict(Segment, s, path=f"segments[{i}]") for i, s in enumerate(segs))
         name, description, blocked = data.get("name", Path(path).stem), data.get("description", ""), data.get("blocked")
-        if not isinstance(blocked, bool):
-            raise ParameterError(f"blocked = {blocked!r}: expected true or false")
+        blocked = check_flag("blocked", blocked)
         if "duration" in data:  # the file's own total (Programme.to_dict writes it): must agree with the segments
             d, total = data["duration"], float(sum(seg.duration for seg in segments))
             if (isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d)

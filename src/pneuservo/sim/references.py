@@ -43,7 +43,7 @@ import numpy as np
 
 from .._jit import allocating
 from ..layouts import N_REF, Ref
-from ..params import ParameterError, spec, validate
+from ..params import ParameterError, check_number, spec, validate
 
 __all__ = [
     "Waveform",
@@ -227,10 +227,8 @@ def _samples(cls: str, name: str, values: object) -> np.ndarray:
         return np.array(values, dtype=np.float64).ravel()
     if not isinstance(values, (list, tuple)):
         raise ParameterError(f"{cls}.{name} = {values!r}: expected a list of numbers")
-    for i, v in enumerate(values):
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ParameterError(f"{cls}.{name}[{i}] = {v!r}: expected a number")
-    return np.array(values, dtype=np.float64)
+    return np.array([check_number(f"{cls}.{name}[{i}]", v, -math.inf, math.inf) for i, v in enumerate(values)],
+                    dtype=np.float64)
 
 
 def _check_edge(obj: object, edge: float, freq: float, limit: float, what: str) -> None:
@@ -402,18 +400,16 @@ class SequenceRef:
         lengths = tuple(self.lengths)
         if not freqs:
             raise ParameterError(f"{cls}.frequencies: needs at least one frequency (Hz)")
-        for i, f in enumerate(freqs):
-            if isinstance(f, bool) or not isinstance(f, (int, float)) or not (math.isfinite(f) and 0 < f <= 500):
-                raise ParameterError(f"{cls}.frequencies[{i}] = {f!r} Hz: allowed range is (0, 500]")
+        freqs = tuple(check_number(f"{cls}.frequencies[{i}]", f, 0.0, 500.0, "Hz", lo_open=True)
+                      for i, f in enumerate(freqs))
         if len(lengths) not in (1, len(freqs)):
             raise ParameterError(
                 f"{cls}.lengths: {len(lengths)} values for {len(freqs)} frequencies; give one or {len(freqs)}"
             )
-        for i, n in enumerate(lengths):
-            if isinstance(n, bool) or not isinstance(n, (int, float)) or not (math.isfinite(n) and n > 0):
-                raise ParameterError(f"{cls}.lengths[{i}] = {n!r} {self.unit.value}: must be > 0")
-        object.__setattr__(self, "frequencies", tuple(float(f) for f in freqs))
-        object.__setattr__(self, "lengths", tuple(float(n) for n in lengths))
+        lengths = tuple(check_number(f"{cls}.lengths[{i}]", n, 0.0, math.inf, self.unit.value, lo_open=True)
+                        for i, n in enumerate(lengths))
+        object.__setattr__(self, "frequencies", freqs)
+        object.__setattr__(self, "lengths", lengths)
         if self.waveform is Waveform.SQUARE:
             _check_edge(self, self.edge_time, max(freqs), 0.5, "half the shortest period")
         elif self.waveform is Waveform.SAWTOOTH:

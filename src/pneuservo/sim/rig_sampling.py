@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ..params import ParameterError
+from ..params import ParameterError, check_count, check_number
 
 __all__ = ["RobustnessRanges", "sample_rigs", "rig_from_sample", "SAMPLE_KEYS", "rigs_around", "plausible_rigs",
            "check_plausible", "OVERLAP_KEYS", "MAX_REDRAWS"]
@@ -78,15 +78,11 @@ class RobustnessRanges:
                   "viscous_friction": (0.0, 1.0e5), "load_force": (-1.0e5, 1.0e5)}
         for name, (lo_lim, hi_lim) in limits.items():
             value = getattr(self, name)
-            ok = (isinstance(value, (tuple, list)) and len(value) == 2
-                  and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value))
-            if not ok:
+            if not (isinstance(value, (tuple, list)) and len(value) == 2):
                 raise ParameterError(f"RobustnessRanges.{name} = {value!r}: expected (low, high), two finite numbers")
-            lo, hi = float(value[0]), float(value[1])
+            lo, hi = (check_number(f"RobustnessRanges.{name}[{k}]", v, lo_lim, hi_lim) for k, v in enumerate(value))
             if lo > hi:
                 raise ParameterError(f"RobustnessRanges.{name} = {value!r}: low must not exceed high")
-            if lo < lo_lim or hi > hi_lim:
-                raise ParameterError(f"RobustnessRanges.{name} = {value!r}: must lie within [{lo_lim:g}, {hi_lim:g}]")
 
     @classmethod
     def around(cls, rig: Any) -> "RobustnessRanges":
@@ -145,10 +141,8 @@ def sample_rigs(n: int, seed: int = 0, ranges: RobustnessRanges | None = None) -
     spawned off ``seed``, so the same seed gives the same samples, and the first ``k``
     samples do not depend on ``n``.
     """
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-        raise ParameterError(f"sample_rigs: n = {n!r}: must be an integer >= 1")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ParameterError(f"sample_rigs: seed = {seed!r}: must be an integer >= 0")
+    n = check_count("sample_rigs: n", n, 1, math.inf)
+    seed = check_count("sample_rigs: seed", seed, 0, math.inf)
     ranges = RobustnessRanges() if ranges is None else ranges
     if not isinstance(ranges, RobustnessRanges):
         raise ParameterError(f"sample_rigs: ranges must be RobustnessRanges, got {type(ranges).__name__}")
@@ -222,8 +216,7 @@ def rigs_around(rig: Any, n: int, seed: int = 0) -> tuple:
     seed : int
         Seed of the draws, ≥ 0.
     """
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-        raise ParameterError(f"rigs_around: n = {n!r}: must be an integer >= 1 (the rig itself counts)")
+    n = check_count("rigs_around: n", n, 1, math.inf)  # the rig itself counts
     if n == 1:
         return (rig,)
     mean = _mean_overlap(rig)
@@ -384,10 +377,8 @@ def plausible_rigs(rig: Any, plausible: dict, n: int, seed: int = 0) -> tuple:
     ParameterError
         A malformed table (one line naming it), or a covariance that keeps making invalid rigs.
     """
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-        raise ParameterError(f"plausible_rigs: n = {n!r}: must be an integer >= 1 (the fitted rig counts)")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ParameterError(f"plausible_rigs: seed = {seed!r}: must be an integer >= 0")
+    n = check_count("plausible_rigs: n", n, 1, math.inf)  # the fitted rig counts
+    seed = check_count("plausible_rigs: seed", seed, 0, math.inf)
     fields, cov = check_plausible(plausible, rig)
     centre = np.array([math.log(f["value"]) if f["log"] else f["value"] for f in fields])
     # a square root of the covariance that tolerates a singular one (a field the data do not move)
