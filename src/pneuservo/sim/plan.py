@@ -436,7 +436,7 @@ def _frozen_commands(commands: Any) -> tuple[np.ndarray, np.ndarray]:
 # ---------------------------------------------------------------------------------------------------------- prepare
 def prepare(scenario: Scenario | str | os.PathLike, *, rig: RigParams | str | os.PathLike | None = None,
             calibration: Any = None, gains: Any = None, overrides: Sequence[str] = (), io: Any = None,
-            move: bool | None = None) -> RunPlan:
+            move: bool | None = None, rig_defaults: bool = True, description: dict | None = None) -> RunPlan:
     """The plan of a closed-loop run of ``scenario``: what ``pneuservo simulate SCENARIO --rig R
     --gains G --set k=v --calibration C`` runs.
 
@@ -467,6 +467,12 @@ def prepare(scenario: Scenario | str | os.PathLike, *, rig: RigParams | str | os
     move : bool, optional
         Move the reference and loads to ``rig``; default: for a built-in scenario name or a
         Scenario object, not for a scenario file (written for its rig).
+    rig_defaults : bool
+        False: run the scenario exactly as written on ``rig`` (its overrides applied to it): no
+        move, no starting gains or settings from the rig, and ``calibration = "learn"`` learns with
+        the built-in programme on the scenario's rig.
+    description : dict, optional
+        Free columns that describe the run (a batch row's first columns; default: scenario and seed).
 
     Raises
     ------
@@ -493,26 +499,31 @@ def prepare(scenario: Scenario | str | os.PathLike, *, rig: RigParams | str | os
     base, gains_file, cal = as_rig(rig), as_gains_file(gains), as_calibration(calibration)
     if overrides:
         sc = apply_overrides(sc, overrides)
-    if base is not None:
+    if not isinstance(rig_defaults, bool):
+        raise ParameterError(f"rig_defaults = {rig_defaults!r}: expected True or False")
+    if base is not None and rig_defaults:
         from .rig_defaults import rig_scenario
 
         sc = rig_scenario(sc, base, move=catalogue if move is None else move)
     if gains_file is not None:
         sc = with_gains(sc, gains_file)
-    if overrides and (base is not None or gains_file is not None):
+    if overrides and ((base is not None and rig_defaults) or gains_file is not None):
         sc = apply_overrides(sc, overrides)
     check_scenario(sc, base)
     cal = resolve_calibration(sc, cal)
     learning = None
     if needs_own_learning(sc, cal):
-        if base is not None:
+        if base is not None and rig_defaults:
             from .rig_defaults import calibration_scenario
 
             learning = prepare_learning(base, calibration_scenario(base))
         else:
-            learning = prepare_learning(build_rig(sc, None))
+            learning = prepare_learning(build_rig(sc, base))
     built = build_rig(sc, base)
-    return RunPlan(PlanKind.CLOSED_LOOP, sc, built, base, controller_spec(sc, built, cal), learning=learning, io=io)
+    if description is None:
+        description = {"scenario": sc.name, "seed": sc.seed}
+    return RunPlan(PlanKind.CLOSED_LOOP, sc, built, base, controller_spec(sc, built, cal), learning=learning, io=io,
+                   description=dict(description))
 
 
 def prepare_learning(rig: RigParams | str | os.PathLike | None = None, scenario: Scenario | None = None) -> RunPlan:
