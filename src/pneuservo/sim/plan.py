@@ -224,10 +224,12 @@ class RunPlan:
         return dataclasses.replace(self, **changes)
 
     def with_seed(self, seed: int) -> "RunPlan":
-        """The same run with another noise seed (a learning plan it holds keeps its own)."""
+        """The same run with another noise seed (a learning plan it holds keeps its own; a ``seed`` column
+        of the description follows)."""
+        description = dict(self.description, seed=seed) if "seed" in self.description else self.description
         if self.scenario is not None:
-            return self.replace(scenario=self.scenario.replace(seed=seed))
-        return self.replace(noise_seed=seed)
+            return self.replace(scenario=self.scenario.replace(seed=seed), description=description)
+        return self.replace(noise_seed=seed, description=description)
 
     # -- equality, pickling ---------------------------------------------------------------------
     def __eq__(self, other: object) -> bool:
