@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import os
 from dataclasses import dataclass, field
 from enum import Enum
@@ -28,7 +29,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..params import ParameterError, from_dict, to_dict
+from ..params import ParameterError, check_count, check_flag, check_number, from_dict, to_dict
 from ..plant.rig_params import RigParams
 from .programme import Programme, Segment
 from .scenario import ControllerKind, Mode, Scenario, scenario_from_dict, scenario_to_dict
@@ -352,8 +353,7 @@ def _check_plan(plan: RunPlan) -> None:
     if not isinstance(plan.description, dict):
         raise ParameterError(f"RunPlan.description = {plan.description!r}: expected a table (dict)")
     object.__setattr__(plan, "description", copy.deepcopy(plan.description))  # its own: frozen means frozen
-    if not isinstance(plan.noise, bool):
-        raise ParameterError(f"RunPlan.noise = {plan.noise!r}: expected true or false")
+    check_flag("RunPlan.noise", plan.noise)
     closed = kind in (PlanKind.CLOSED_LOOP, PlanKind.LEARNING)
     needed = {"scenario", "controller"} if closed else {"noise_seed"} | (
         {"programme", "rig_base"} if kind is PlanKind.PROGRAMME else {"commands"})
@@ -369,10 +369,7 @@ def _check_plan(plan: RunPlan) -> None:
     else:
         if plan.learning is not None:
             raise ParameterError(f"RunPlan.learning: a {kind.value} plan has no controller to learn a deadband for")
-        seed = plan.noise_seed
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ParameterError(f"RunPlan.noise_seed = {seed!r}: must be a whole number >= 0")
-        object.__setattr__(plan, "noise_seed", int(seed))
+        object.__setattr__(plan, "noise_seed", check_count("RunPlan.noise_seed", plan.noise_seed, 0, math.inf))
         if kind is PlanKind.PROGRAMME:
             if not isinstance(plan.programme, Programme):
                 raise ParameterError(f"RunPlan.programme = {plan.programme!r}: expected a Programme")
@@ -495,14 +492,13 @@ def prepare(scenario: Scenario | str | os.PathLike, *, rig: RigParams | str | os
                              "TOML file")
     if isinstance(overrides, (str, bytes)) or not all(isinstance(o, str) for o in overrides):
         raise ParameterError(f"overrides = {overrides!r}: expected a list of key=value strings")
-    if move is not None and not isinstance(move, bool):
-        raise ParameterError(f"move = {move!r}: expected True, False or None")
+    if move is not None:
+        check_flag("move", move)
     overrides = list(overrides)
     base, gains_file, cal = as_rig(rig), as_gains_file(gains), as_calibration(calibration)
     if overrides:
         sc = apply_overrides(sc, overrides)
-    if not isinstance(rig_defaults, bool):
-        raise ParameterError(f"rig_defaults = {rig_defaults!r}: expected True or False")
+    check_flag("rig_defaults", rig_defaults)
     if base is not None and rig_defaults:
         from .rig_defaults import rig_scenario
 
@@ -568,8 +564,7 @@ def prepare_open_loop(rig: RigParams | str | os.PathLike | None, u1: float | np.
     base = as_rig(rig) or default_rig()
     scalar = [np.ndim(u) == 0 for u in (u1, u2)]
     if any(scalar):
-        if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not duration > 0:
-            raise ParameterError(f"duration = {duration!r} s: a constant command needs a positive duration")
+        check_number("duration", duration, 0.0, math.inf, "s", lo_open=True, hi_open=True)
         n = max(int(round(duration / base.control_period)), 1)
         u1, u2 = (np.full(n, float(u)) if s else u for u, s in zip((u1, u2), scalar))
     elif duration is not None:
