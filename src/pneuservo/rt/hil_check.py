@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from ..params import ParameterError
+from ..params import ParameterError, check_count, check_number
 from . import protocol as pr
 from .io import StatusFlag
 
@@ -188,12 +188,13 @@ def _ack_problem(body: dict[str, Any]) -> str:
     if body.get("ok") is not True:
         return f"ok = {body.get('ok')!r}" + (f", error: {body.get('error')}" if body.get("error") else "")
     session, mode, period = body.get("session"), body.get("mode"), body.get("period")
-    if isinstance(session, bool) or not isinstance(session, int):
-        return f"session = {session!r} is not a whole number"
-    if not isinstance(mode, str):
-        return f"mode = {mode!r} is not a text"
-    if isinstance(period, bool) or not isinstance(period, (int, float)) or not math.isfinite(period) or period <= 0:
-        return f"period = {period!r} is not a positive number of seconds"
+    try:
+        check_count("session", session, 0, 0xFFFFFFFF)  # BYE sends it back in its u32 header field
+        if not isinstance(mode, str):
+            return f"mode = {mode!r} is not a text"
+        check_number("period", period, 0.0, math.inf, "s", lo_open=True)
+    except ParameterError as exc:
+        return str(exc)
     return ""
 
 

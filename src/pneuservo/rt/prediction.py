@@ -8,12 +8,13 @@ run's measured RMS error lies inside, above or below the range predicted for its
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..params import ParameterError
+from ..params import ParameterError, check_count, check_number
 
 __all__ = ["load_prediction", "prediction_entry", "prediction_reference_warning", "prediction_comparison",
            "PREDICTION_SCHEMA"]
@@ -24,6 +25,17 @@ PREDICTION_SCHEMA = "pneuservo.prediction"
 _RANGES = ("rms_error_mm", "chatter_v", "saturation")  # predicted figures: {"fitted", "low", "high"} each
 
 
+def _number_or_null(name: str, value: Any, lo: float, unit: str, null: str) -> float | None:
+    """``value`` as a float by :func:`~pneuservo.params.check_number` over ``[lo, inf)``, or None for JSON null
+    (the error says what a null means)."""
+    if value is None:
+        return None
+    try:
+        return check_number(name, value, lo, math.inf, unit)
+    except ParameterError as exc:
+        raise ParameterError(f"{exc} (or null: {null})") from None
+
+
 def _prediction_range(value: Any, where: str) -> dict[str, float | None]:
     """``{"fitted", "low", "high"}``: numbers >= 0, or None where the predicting runs failed (JSON null)."""
     if not isinstance(value, dict):
@@ -32,10 +44,7 @@ def _prediction_range(value: Any, where: str) -> dict[str, float | None]:
     for key in ("fitted", "low", "high"):
         if key not in value:
             raise ParameterError(f"{where}: missing key {key!r}")
-        v = value[key]
-        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0):
-            raise ParameterError(f"{where}.{key} = {v!r}: expected a finite number >= 0 (or null: a failed run)")
-        out[key] = None if v is None else float(v)
+        out[key] = _number_or_null(f"{where}.{key}", value[key], 0.0, "", "a failed run")
     if out["low"] is not None and out["high"] is not None and not out["low"] <= out["high"]:
         raise ParameterError(f"{where}: low = {out['low']!r} lies above high = {out['high']!r}")
     return out
@@ -55,10 +64,7 @@ def _prediction_scenarios(value: Any, where: str) -> dict[str, dict[str, Any]]:
             raise ParameterError(f"{w}: missing key 'rms_error_mm'")
         e: dict[str, Any] = {k: _prediction_range(entry[k], f"{w}.{k}") for k in _RANGES if k in entry}
         for key in ("amplitude_m", "offset_m"):  # null: a reference without one
-            v = entry.get(key)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v)):
-                raise ParameterError(f"{w}.{key} = {v!r}: expected a finite number of metres (or null)")
-            e[key] = None if v is None else float(v)
+            e[key] = _number_or_null(f"{w}.{key}", entry.get(key), -math.inf, "m", "a reference without one")
         out[str(name)] = e
     return out
 
@@ -104,8 +110,7 @@ def load_prediction(path: str | Path, controller: str | None = None) -> dict[str
         if not isinstance(ctrl, str) or not ctrl:
             raise ParameterError(f"controller = {ctrl!r}: expected the controller's name (apc, pid, ...)")
         rigs = data.get("rigs", 1)
-        if isinstance(rigs, bool) or not isinstance(rigs, int) or rigs < 1:
-            raise ParameterError(f"rigs = {rigs!r}: expected a whole number >= 1")
+        rigs = check_count("rigs", rigs, 1, math.inf)
         if "scenarios" not in data:
             raise ParameterError("missing key 'scenarios'")
         out = {"path": str(p), "controller": ctrl, "rigs": rigs,

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from ...constants import SAFE_COMMAND
-from ...params import ParameterError
+from ...params import ParameterError, check_number
 from .. import protocol as pr
 from ..io import (
     BackendError,
@@ -353,7 +353,8 @@ def _ack_problem(body: dict[str, Any]) -> str | None:
         return None  # a refusal: only its error text is read
     if not isinstance(body.get("mode"), str):
         return f"mode = {body.get('mode')!r} is not a text"
-    period = body.get("period", 1.0)
-    if isinstance(period, bool) or not isinstance(period, (int, float)) or not math.isfinite(period) or period <= 0:
-        return f"period = {period!r} is not a positive number of seconds"
+    try:
+        check_number("period", body.get("period", 1.0), 0.0, math.inf, "s", lo_open=True)
+    except ParameterError as exc:
+        return str(exc)
     return None
