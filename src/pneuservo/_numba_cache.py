@@ -23,8 +23,8 @@ __all__ = ["remove_stale", "cache_folders", "source_hash", "is_cached", "KERNEL_
 #: none of them imports numba or pneuservo._jit)
 KERNEL_FREE = ("__init__.py", "_numba_cache.py", "cli/", "bench/", "files.py", "sim/batch.py", "sim/caches.py",
                "sim/guards.py", "sim/scenario.py", "sim/memo.py", "sim/metrics.py", "sim/signal_metrics.py",
-               "sim/result.py", "sim/logs.py", "sim/plan.py", "sim/instance.py", "sim/execute.py", "runs.py",
-               "experiments/", "tuning/")
+               "sim/result.py", "sim/logs.py", "sim/plan.py", "sim/instance.py", "sim/execute.py", "sim/learning.py",
+               "runs.py", "experiments/", "tuning/")
 #: name of the stamp file written into each cache folder
 STAMP_NAME = "pneuservo-source.sha256"
 

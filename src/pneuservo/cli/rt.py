@@ -134,9 +134,9 @@ def run(
     from ..params import ParameterError
     from ..rt.calibration_files import calibration_targets
     from ..rt.session import calibrate_on_rig, run_on_rig
+    from ..sim.learning import needs_own_learning, resolve_calibration
     from ..sim.own_loop import scenario_on_rig
     from ..sim.programme import is_programme_file
-    from ..sim.run import needs_own_learning, resolve_calibration
     from ..sim.scenario import apply_overrides, builtin_scenario_names, resolve_scenario
 
     cfg = _io(io, realtime)
@@ -173,7 +173,7 @@ def run(
     _check_outputs(out, force, [f"{sc.name}_learning", sc.name] if learn_first else [sc.name],
                    calibration_targets(out / f"{sc.name}_calibration.toml", False)
                    if sc.name == "deadband_learning" else [])
-    from ..sim.run import learning_problems
+    from ..sim.learning import learning_problems
 
     if sc.name == "deadband_learning":
         _clamp_notice(cfg)
@@ -287,7 +287,7 @@ def calibrate_on_io(io: Path, out: Path, force: bool, gains: Optional[Path], acc
     from ..files import check_writable
     from ..rt.calibration_files import calibration_targets
     from ..rt.session import calibrate_on_rig
-    from ..sim.run import learning_problems, learning_with_gains
+    from ..sim.learning import learning_problems, learning_with_gains
 
     cfg = _io(io, realtime)
     sc = learning_with_gains(_learning_scenario(_rig_of(cfg)), load_gains(gains) if gains is not None else None)

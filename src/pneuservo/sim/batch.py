@@ -225,7 +225,7 @@ def _row(index: int, variant: Variant, measured: dict) -> dict:
 
 
 def _needs_learning(variant: Variant) -> bool:
-    from .run import needs_own_learning
+    from .learning import needs_own_learning
 
     return needs_own_learning(variant.scenario, variant.calibration)
 
@@ -257,13 +257,13 @@ def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Ca
     scenario, noise drawn into the block's memory), run in vectorised blocks
     (:func:`~pneuservo.sim.block.run_setups`) and measured as each block finishes."""
     from .block import run_setups
+    from .learning import resolve_calibration
     from .run import (
         build_rig,
         learned_calibration,
         prepare_batch_learning,
         prepare_batch_run,
         raise_divergence,
-        resolve_calibration,
         result_from_record,
     )
 
@@ -360,7 +360,7 @@ def learn_deadbands(rigs: Sequence[Any], *, workers: int | None = None, backend:
     Same arguments as :func:`run_batch`; ``progress(done, total)`` counts rigs.
     """
     from ..plant.rig_params import RigParams
-    from .run import _learning_run
+    from .learning import _learning_run
 
     rigs = list(rigs)
     for i, rig in enumerate(rigs):

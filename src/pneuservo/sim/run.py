@@ -1,16 +1,17 @@
-"""Run a :class:`~pneuservo.sim.scenario.Scenario`: build rig, references, controller; loop; wrap.
+"""Assemble a :class:`~pneuservo.sim.scenario.Scenario`'s run: build rig, references, controller; loop; wrap.
 
-(About 600 lines: a run's assembly — including the memoised tables and templates a batch
+(About 550 lines: a run's assembly — including the memoised tables and templates a batch
 prepares its runs from — and its loop call; one path from scenario to result, which
-run_scenario, the batch and the real-time runtime share. The record table becomes a
-SimResult in sim/record.py.)
+:func:`pneuservo.sim.execute.simulate`, the batch and the real-time runtime share. The record
+table becomes a SimResult in sim/record.py; the deadband-learning rules are sim/learning.py.)
 
-:func:`run_scenario` is the one entry point the CLI, the experiments and the batch
-runner use. It assembles the rig from the default rig plus the scenario's overrides,
-fills the per-sample reference, disturbance and noise tables (noise from the scenario's
-seed), builds the controller (the paper's, with a deadband calibration if given, or a
-baseline), runs the compiled closed loop (or a Python controller through the same
-per-sample plant kernels) and returns a :class:`~pneuservo.sim.result.SimResult`.
+A plan (:func:`pneuservo.sim.plan.prepare`) is turned into a :class:`RunSetup` here
+(:func:`pneuservo.sim.instance.instantiate`): the rig from the base rig plus the scenario's
+overrides (:func:`build_rig`), the per-sample reference, disturbance and noise tables (noise
+from the scenario's seed), the controller (the paper's, with a deadband calibration if given,
+or a baseline: :func:`build_controller`). :func:`run_setup` runs the compiled closed loop (or a
+Python controller through the same per-sample plant kernels) and returns a
+:class:`~pneuservo.sim.result.SimResult`.
 """
 
 from __future__ import annotations
@@ -39,14 +40,15 @@ from .closed_loop import (
 )
 from .disturbances import DistColumn, SensorNoise, build_disturbance_table
 from .guards import check_run_memory
+from .learning import _learning_run, needs_own_learning, resolve_calibration  # what run_scenario, learn_deadband use
 from .noise import draw_noise
 from .record import result_from_parts
 from .references import build_reference_table
 from .result import SimResult
-from .scenario import Calibration, ControllerKind, Mode, Scenario
+from .scenario import ControllerKind, Mode, Scenario
 
 __all__ = ["run_scenario", "run_setup", "learn_deadband", "prepare_learning", "learned_calibration",
-           "needs_own_learning", "resolve_calibration", "learning_problems", "learning_with_gains", "build_rig", "build_controller", "kernel_kind", "RunSetup",
+           "build_rig", "build_controller", "kernel_kind", "RunSetup",
            "prepare_run",
            "prepare_batch_run", "prepare_batch_learning", "draw_noise", "result_from_record", "raise_divergence", "check_scenario"]
 
@@ -269,7 +271,7 @@ def _template_key(scenario: Scenario, calibration: Any, rig_base: RigParams | No
 
 def _template(scenario: Scenario, calibration: Any = None, rig_base: RigParams | None = None,
               scenario_key: str | None = None) -> _RunTemplate:
-    """The memoised :class:`_RunTemplate` of ``scenario`` (every check of :func:`prepare_run` runs
+    """The memoised :class:`_RunTemplate` of ``scenario`` (every check of a run's assembly runs
     the first time; a run's memory is checked every time)."""
     key = _template_key(scenario, calibration, rig_base, scenario_key)
     tpl = CACHES.templates.get(key)
@@ -403,7 +405,7 @@ def run_setup(setup: RunSetup, progress: Callable[[int], Any] | None = None,
         The plant state became non-finite (the run stops there; the message names the
         time and the likely cause).
     """
-    if setup.arrays.noise is None:  # a batch's setup (prepare_batch_run) run alone
+    if setup.arrays.noise is None:  # a batch's setup (noise drawn later, into a block's memory) run alone
         draw_noise(setup)
     if python_controller is not None:
         rec, failed = run_python_controller(setup.arrays, python_controller, progress=progress)
@@ -466,7 +468,7 @@ def run_scenario(scenario: Scenario, calibration: Any = None, progress: Callable
 
 def _private_setup(scenario: Scenario, calibration: Any, rig_base: RigParams | None,
                    scenario_key: str | None = None) -> RunSetup:
-    """The setup of a run whose setup the caller never sees (run_scenario, learn_deadband): the
+    """The setup of a run whose setup the caller never sees (:func:`pneuservo.sim.execute.simulate`): the
     scenario's tables are shared, not copied; only the time array reaches the result, so it
     is the run's own."""
     setup = _instantiate(_template(scenario, calibration, rig_base, scenario_key), scenario, own_tables=False,
@@ -517,23 +519,6 @@ def _checked_rig(scenario: Scenario, rig_base: RigParams | None) -> RigParams:
     return rig
 
 
-def needs_own_learning(scenario: Scenario, calibration: Any = None) -> bool:
-    """Whether a run of ``scenario`` given ``calibration`` first learns its own deadband
-    (the paper's controller with ``calibration = "learn"`` and none given)."""
-    return (calibration is None and scenario.controller is ControllerKind.APC
-            and scenario.calibration is Calibration.LEARN)
-
-
-def resolve_calibration(scenario: Scenario, calibration: Any = None) -> Any:
-    """The given calibration, else the scenario's calibration file (``calibration =
-    "file"``, paper's controller), else None (see :func:`needs_own_learning`)."""
-    if calibration is None and scenario.controller is ControllerKind.APC and scenario.calibration is Calibration.FILE:
-        from ..control.calibration import load_calibration
-
-        return load_calibration(scenario.calibration_file)
-    return calibration
-
-
 def learn_deadband(rig_base: RigParams | None = None, scenario: Scenario | None = None,
                    progress: Callable[[int], Any] | None = None):
     """Run the deadband-learning calibration (paper §4.1, Fig. 4).
@@ -566,67 +551,8 @@ def prepare_batch_learning(rig_base: RigParams | None = None, scenario: Scenario
     return prepare_batch_run(*_learning_run(rig_base, scenario))
 
 
-def _learning_run(rig_base: RigParams | None, scenario: Scenario | None) -> tuple[Scenario, None, RigParams | None]:
-    """The scenario, calibration and base rig of a deadband-learning run on ``rig_base``."""
-    from ..plant.mechanics import Orientation
-    from .scenario import builtin_scenario
-
-    sc = builtin_scenario("deadband_learning") if scenario is None else scenario
-    base = rig_base
-    if base is not None:
-        base = dataclasses.replace(base, mechanics=dataclasses.replace(
-            base.mechanics, blocked=True, orientation=Orientation.HORIZONTAL, payload_mass=0.0))
-    return sc, None, base
-
-
 def learned_calibration(setup: RunSetup):
-    """The deadband a finished learning run (:func:`prepare_learning`) ends with."""
+    """The deadband a finished learning run (:func:`pneuservo.sim.plan.prepare_learning`) ends with."""
     from ..control.calibration import calibration_from_controller
 
     return calibration_from_controller(setup.controller.obj, note=f"learned by scenario {setup.scenario.name!r}")
-
-
-def learning_problems(cal: Any, result: SimResult, scenario: Scenario) -> list[str]:
-    """What is wrong with the calibration ``cal`` a learning run ``result`` of ``scenario`` ended with
-    (:func:`pneuservo.control.calibration.calibration_problems`; empty if it converged).
-
-    Besides the projection bounds, the RMS chamber force errors ``f1_err``, ``f2_err`` (N) over the
-    reference's final segment (the final 1 Hz segment of the paper's programme; the whole run for a
-    reference without segments) are judged against its amplitude (N); samples a runtime log lacks
-    (NaN) are left out, and a run without those signals is judged on its bounds alone.
-    """
-    from ..control.calibration import calibration_problems
-
-    ref = scenario.reference
-    start = ref.segments()[-1].start if hasattr(ref, "segments") else 0.0
-    window = np.asarray(result.t) >= start
-    errors = []
-    for name in ("f1_err", "f2_err"):
-        if name not in result:  # a learning scenario moved to another force mode: no chamber errors to judge
-            errors.append(float("nan"))
-            continue
-        e = np.asarray(result[name], dtype=float)[window]
-        e = e[np.isfinite(e)]
-        errors.append(float(np.sqrt(np.mean(e * e))) if e.size else float("nan"))
-    amplitude = getattr(ref, "amplitude", None)
-    return calibration_problems(cal, None, (errors[0], errors[1]), None if amplitude is None else float(amplitude))
-
-
-def learning_with_gains(scenario: Scenario, gains: Any) -> Scenario:
-    """The learning ``scenario`` run with the gains file ``gains`` (a
-    :class:`~pneuservo.control.gains_file.GainsFile` of the paper's controller; None: unchanged),
-    merged as ``run --gains`` merges them (:func:`~pneuservo.sim.scenario.with_gains`).
-
-    Raises
-    ------
-    ParameterError
-        The file is for a baseline controller (which has no deadband to learn).
-    """
-    from .scenario import with_gains
-
-    if gains is None:
-        return scenario
-    if gains.controller != ControllerKind.APC.value:
-        raise ParameterError(f"--gains: the file is for controller {gains.controller!r}; the deadband learning runs "
-                             "the paper's controller and needs a gains file of controller = 'apc'")
-    return with_gains(scenario, gains)

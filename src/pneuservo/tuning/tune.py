@@ -235,18 +235,20 @@ def plausible_range(scenario: Any, rig: RigParams, plausible: dict, calibration:
     ``{"labels": [...], "rms_error_mm": [...], "chatter_v": [...], "low", "high", "fitted"}`` (RMS in
     mm over the steady-state window; a failed run's figure is inf).
     """
-    from ..sim.batch import Variant, run_batch
-    from ..sim.run import needs_own_learning
+    from ..runs import run
+    from ..sim.plan import prepare
+    from ..sim.learning import needs_own_learning
     from ..sim.scenario import Mode
 
     if scenario.mode is not Mode.POSITION:
         raise ParameterError(f"plausible range: {scenario.name!r} is a {scenario.mode.value} scenario; the range is of "
                              "position tracking")
     rigs = tuning_rigs(rig, n, seed, plausible)
-    cals = calibrate_rigs(rigs) if needs_own_learning(scenario, calibration) else (calibration,) * len(rigs)
-    variants = [Variant(scenario, rig_base=r, calibration=c, description={"rig": i})
-                for i, (r, c) in enumerate(zip(rigs, cals))]
-    rows = sorted(run_batch(variants, metrics=tuning_metrics, workers=workers).rows, key=lambda r: r["rig"])
+    cals = (calibrate_rigs(rigs, workers=workers) if needs_own_learning(scenario, calibration)
+            else (calibration,) * len(rigs))
+    plans = [prepare(scenario, rig=r, rig_defaults=False, calibration=c, description={"rig": i})
+             for i, (r, c) in enumerate(zip(rigs, cals))]
+    rows = sorted(run(plans, metrics=tuning_metrics, workers=workers).rows, key=lambda r: r["rig"])
     rms = [_finite_or_inf(r, "rms_error", 1e3) for r in rows]
     return {"labels": list(_rig_labels(len(rigs), True)), "rms_error_mm": rms,
             "chatter_v": [float(r.get("chatter", math.nan)) for r in rows],
@@ -265,18 +267,18 @@ def rig_set_note(rigs: Sequence[RigParams], plausible: bool, source: Any = None)
     return f"{n} rigs: the rig and {n - 1} drawn around it (robustness ranges, each overlap about its own value)"
 
 
-def calibrate_rigs(rigs: Sequence[RigParams], progress: Callable[[int, int], Any] | None = None) -> tuple:
-    """Each rig's deadband calibration, learned with the rig-aware programme (paper §4.1)."""
-    from ..sim.rig_defaults import calibration_scenario
-    from ..sim.run import learn_deadband
+def calibrate_rigs(rigs: Sequence[RigParams], progress: Callable[[int, int], Any] | None = None,
+                   workers: int | None = None) -> tuple:
+    """Each rig's deadband calibration, learned with the rig-aware programme (paper §4.1), in rig order.
 
-    cals = []
-    for i, rig in enumerate(rigs):
-        cal, _ = learn_deadband(rig, calibration_scenario(rig))
-        cals.append(cal)
-        if progress is not None:
-            progress(i + 1, len(rigs))
-    return tuple(cals)
+    The learning runs go as one batch of learning plans (vectorised blocks on ``workers`` local
+    processes; default: the CPUs); ``progress(done, total)`` counts rigs."""
+    from ..runs import run
+    from ..sim.plan import prepare_learning
+    from ..sim.rig_defaults import calibration_scenario
+
+    plans = [prepare_learning(rig, calibration_scenario(rig)) for rig in rigs]
+    return tuple(f.calibration for f in run(plans, workers=workers, progress=progress).finals)
 
 
 def _rig_labels(n: int, plausible: bool) -> tuple[str, ...]:
@@ -290,11 +292,11 @@ def measure_limits(objective: Objective, workers: int | None = None, backend: st
     """Per rig and scenario, the chatter limit (:func:`~pneuservo.tuning.objective.chatter_limit`) and the RMS limit
     (:func:`~pneuservo.tuning.objective.rms_limit`), from one run of the scenarios as they are (the rig's starting
     gains: :func:`~pneuservo.sim.rig_defaults.rig_scenario` puts them in; a baseline's shipped gains)."""
-    from ..sim.batch import run_batch
+    from ..runs import run
     from .objective import chatter_limit, rms_limit
 
-    rows = run_batch(objective.variants(0, {"apc": {}, "baseline": {}}), metrics=tuning_metrics, workers=workers,
-                     backend=backend, scheduler=scheduler).rows
+    rows = run(objective.plans(0, {"apc": {}, "baseline": {}}), metrics=tuning_metrics, workers=workers,
+               backend=backend, scheduler=scheduler).rows
     chatter = [[math.inf] * len(objective.scenarios) for _ in objective.rigs]
     rms = [[math.inf] * len(objective.scenarios) for _ in objective.rigs]
     for r in rows:
@@ -329,7 +331,7 @@ def build_objective(controller: str, rig: RigParams, scenarios: Sequence[Any] = 
     scs = tuning_scenarios(controller, rig, scenarios, move, amplitude, offset)
     rigs = tuning_rigs(rig, robust, robust_seed, plausible)
     if calibrations is None:
-        calibrations = calibrate_rigs(rigs, progress) if controller == "apc" else (None,) * len(rigs)
+        calibrations = calibrate_rigs(rigs, progress, workers) if controller == "apc" else (None,) * len(rigs)
     w = tuple(1.0 for _ in scs) if weights is None else tuple(float(x) for x in weights)
     objective = Objective(controller, scs, w, rigs, tuple(calibrations), aggregate, float(percentile),
                           names=tuple(sc.name for sc in scs), rig_labels=_rig_labels(len(rigs), plausible is not None),
@@ -392,14 +394,14 @@ def evaluate_sets(objective: Objective, space: Sequence[Dimension], sets: dict[s
     ``"rig"``, ``"label"`` and ``"rejected"``: the reason or None) and ``"range"``: min and max over
     the rigs of ``rms_error_mm`` and ``chatter``.
     """
-    from ..sim.batch import run_batch
+    from ..runs import run
 
     labels = list(sets)
-    variants = []
+    plans = []
     for i, label in enumerate(labels):
         over = {"apc": {}, "baseline": {}} if sets[label] is None else values_to_overrides(space, sets[label])
-        variants.extend(objective.variants(i, over))
-    batch = run_batch(variants, metrics=tuning_metrics, workers=workers, backend=backend, scheduler=scheduler)
+        plans.extend(objective.plans(i, over))
+    batch = run(plans, metrics=tuning_metrics, workers=workers, backend=backend, scheduler=scheduler)
     costs = objective.trial_costs(batch.rows)
     w = [float(x) for x in objective.weights]
     out: dict[str, dict[str, Any]] = {}
