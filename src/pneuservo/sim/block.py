@@ -245,7 +245,7 @@ def run_block(setups: Sequence[Any], workspace: Workspace | None = None) -> list
     :func:`~pneuservo.sim.closed_loop.run_kernel_loop` does (a lane whose state turns
     non-finite keeps running on NaN; its table is not valid from that sample on), and leaves each setup's plant, sensor and controller state where a single run
     would (so, e.g., a learned deadband can be read from the controller afterwards).
-    A setup whose noise is not drawn yet (:func:`~pneuservo.sim.run.prepare_batch_run`)
+    A setup whose noise is not drawn yet (a batch's: :mod:`pneuservo.sim.batch`)
     gets it drawn into the block's memory. With a ``workspace`` the tables (and such
     noise) are views into its arrays, valid until its next use.
     """

@@ -1,7 +1,7 @@
 """A plan's mutable set-up: :func:`instantiate` (the plan itself is never written).
 
-The :class:`~pneuservo.sim.run.RunSetup` of a closed loop (through the same memoised templates
-as :func:`~pneuservo.sim.run.prepare_run`), or an :class:`OpenLoopSetup` (the inputs of
+The :class:`~pneuservo.sim.run.RunSetup` of a closed loop (built from the memoised run templates of
+sim/run.py, with its own copies of every table), or an :class:`OpenLoopSetup` (the inputs of
 :func:`~pneuservo.sim.open_loop.simulate_open_loop`).
 """
 
@@ -36,10 +36,10 @@ class OpenLoopSetup:
 def instantiate(plan: RunPlan, calibration: Any = None) -> Any:
     """The mutable set-up of ``plan`` (a fresh one on every call; the plan is not written).
 
-    Closed loop and learning: the :class:`~pneuservo.sim.run.RunSetup` of
-    :func:`~pneuservo.sim.run.prepare_run` (its own tables, its noise drawn). A plan with a
-    ``learning`` plan runs that first (:func:`~pneuservo.sim.run.learn_deadband`'s run) and loads
-    the deadband it ends with, unless ``calibration`` gives it. Open-loop kinds: an
+    Closed loop and learning: a :class:`~pneuservo.sim.run.RunSetup` (its own tables, its
+    controller's own parameters, its noise drawn), to be run with :func:`~pneuservo.sim.run.run_setup`.
+    A plan with a ``learning`` plan runs that first (as :func:`~pneuservo.sim.execute.simulate` does)
+    and loads the deadband it ends with, unless ``calibration`` gives it. Open-loop kinds: an
     :class:`OpenLoopSetup`.
     """
     from . import run as _run
@@ -57,11 +57,11 @@ def instantiate(plan: RunPlan, calibration: Any = None) -> Any:
         cal = calibration if calibration is not None else _learned(plan.learning)
     elif calibration is not None:
         raise ParameterError("calibration: the plan has no learning run to take a calibration for")
-    return _run.prepare_run(plan.scenario, cal, plan.rig_base)
+    return _run._instantiate(_run._template(plan.scenario, cal, plan.rig_base), plan.scenario, own_tables=True)
 
 
 def _learned(plan: RunPlan) -> Any:
-    """The deadband the learning ``plan`` ends with (its run as :func:`~pneuservo.sim.run.learn_deadband` makes it)."""
+    """The deadband the learning ``plan`` ends with (its run as :func:`~pneuservo.sim.execute.simulate` makes it)."""
     from . import run as _run
 
     setup = _run._private_setup(plan.scenario, None, plan.rig_base)

@@ -3,7 +3,7 @@
 :func:`parallel_map` is ``[fn(item) for item in items]`` on a backend (``"local"``: this
 process or a pool of worker processes; ``"dask"``: an existing Dask ``distributed``
 cluster), in item order, with progress by weight. The local pool's processes live from
-call to call (a tuning study calls :func:`pneuservo.sim.batch.run_batch` hundreds of
+call to call (a tuning study runs a batch of plans, :func:`pneuservo.sim.execute.simulate`, hundreds of
 times), each keeping its compiled kernels and whatever a task memoised; a new pool is
 started when the worker count or start method changes, when the old one broke, or when a
 function sent along was defined in ``__main__`` after the workers were forked.
@@ -87,7 +87,7 @@ def parallel_map(fn: Callable, items: Sequence[Any], *, workers: int | None = No
                  **kwargs: Any) -> tuple[list, int]:
     """``[fn(item, **kwargs) for item in items]`` on the chosen backend, in item order.
 
-    The machinery behind :func:`run_batch` (same backends and arguments, the same
+    The machinery behind a batch of plans (:func:`pneuservo.sim.execute.simulate`: same backends and arguments, the same
     persistent local worker processes), for other per-item work such as one calibration
     run per sampled rig. ``fn`` must be a module-level function for the process and Dask
     backends. ``weights`` (one per item) are what ``progress(done, total)`` counts (default
