@@ -13,6 +13,9 @@ from ._common import ForceOption, RigOption, load_rig_option, number, user_error
 #: longest open-loop run, s (as a scenario's duration)
 MAX_DURATION = 36000.0
 
+#: the files ``pneuservo openloop`` writes into its folder: the result (Parquet, CSV) and its figure
+OPEN_LOOP_FILES = ("openloop.parquet", "openloop.csv", "openloop.png")
+
 RigFile = Annotated[
     Optional[Path],
     typer.Argument(help="Rig TOML file (partial files override the default rig). Default: the paper's rig."),
@@ -62,8 +65,11 @@ def openloop(
 ) -> None:
     """Step both valve commands from centre and record position, pressures and spools."""
     with user_errors():
-        from ..files import check_output_dir, check_writable, output_set
-        from ..sim.open_loop import OPEN_LOOP_FILES, run_open_loop
+        from .. import runs
+        from ..files import check_output_dir, check_writable, output_set, save_figure
+        from ..sim.guards import check_run_memory
+        from ..sim.open_loop import OPEN_LOOP_BYTES_PER_SAMPLE, OPEN_LOOP_GROUPS
+        from ..sim.plan import prepare_open_loop
 
         u1 = number("--u1", u1, 0.0, 10.0, "V")
         u2 = number("--u2", u2, 0.0, 10.0, "V")
@@ -73,8 +79,16 @@ def openloop(
         out = check_output_dir(out)
         for name in OPEN_LOOP_FILES:  # before the run: the set is written into a partial folder
             check_writable(out / name, force)
+        # before the plan holds one command per sample: a run too long for the memory is refused in one line
+        check_run_memory(max(int(round(duration / rig.control_period)), 1), f"openloop --duration {duration:g} s",
+                         bytes_per_sample=OPEN_LOOP_BYTES_PER_SAMPLE)
+        result = runs.run(prepare_open_loop(rig, u1, u2, seed, duration=duration))
         with output_set(out, "openloop", force) as outputs:  # the three files whole or none
-            result, staged = run_open_loop(rig, u1, u2, duration, outputs.folder, overwrite=force, seed=seed)
+            staged = [outputs.folder / name for name in OPEN_LOOP_FILES]
+            result.save(staged[0], overwrite=force)
+            result.to_csv(staged[1], overwrite=force)
+            fig, _ = result.plot(OPEN_LOOP_GROUPS)
+            save_figure(fig, staged[2], force, dpi=120)
         paths = [outputs.final(p) for p in staged]
         typer.echo(
             f"{len(result.t) - 1} samples; final x = {result['x'][-1] * 1e3:.2f} mm, "

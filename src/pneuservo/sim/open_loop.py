@@ -1,17 +1,18 @@
-"""Open loop: valve commands applied to the rig without feedback (``pneuservo openloop``).
+"""Open loop: valve commands applied to the rig without feedback.
 
 :func:`simulate_open_loop` drives the rig with given valve commands (a constant or one
 value per control sample, through the 12-bit DAC), external force and supply pressure,
 and returns a :class:`~pneuservo.sim.result.SimResult` with the same signal names,
 units and CSV/Parquet form as a closed-loop run (the true state, the sensor readings,
-the commands), so the same tools read both.
+the commands), so the same tools read both. It is what an open-loop plan
+(:func:`~pneuservo.sim.plan.prepare_open_loop`, :func:`~pneuservo.sim.plan.prepare_programme`)
+runs: ``pneuservo openloop`` and ``pneuservo excitation --simulate`` go through
+:func:`pneuservo.run` of such a plan.
 """
 
 from __future__ import annotations
 
 import math
-import os
-from pathlib import Path
 
 import numpy as np
 
@@ -28,13 +29,14 @@ from ..plant.supply import regulated_supply_pressure
 from .guards import check_finite_run, check_run_memory
 from .result import SimResult
 
-__all__ = ["simulate_open_loop", "run_open_loop", "OPEN_LOOP_FILES", "OPEN_LOOP_GROUPS"]
-
-#: files :func:`run_open_loop` writes into its folder
-OPEN_LOOP_FILES = ("openloop.parquet", "openloop.csv", "openloop.png")
+__all__ = ["simulate_open_loop", "OPEN_LOOP_GROUPS", "OPEN_LOOP_BYTES_PER_SAMPLE"]
 
 #: the open-loop figure: position, pressures, spools
 OPEN_LOOP_GROUPS = (("x", "x_meas"), ("p1", "p2", "p_supply"), ("z1", "z2"))
+
+#: bytes an open-loop run holds per control sample (its state, measurement, input and noise
+#: tables and the result's derived signals: about 30 float64 columns)
+OPEN_LOOP_BYTES_PER_SAMPLE = 8 * 30
 
 #: state signals recorded, in :class:`~pneuservo.layouts.RigState` order: (name, unit)
 _STATE_SIGNALS = (("x", "m"), ("v", "m/s"), ("p1", "Pa"), ("p2", "Pa"), ("m1", "kg"), ("m2", "kg"),
@@ -131,7 +133,7 @@ def simulate_open_loop(
         raise ParameterError(f"simulate_open_loop: seed = {seed!r}: must be a whole number >= 0")
     plant = Rig(rig)
     n = max(int(round(duration / rig.control_period)), 1)
-    check_run_memory(n, f"openloop duration = {duration:g} s", bytes_per_sample=8 * 30)
+    check_run_memory(n, f"openloop duration = {duration:g} s", bytes_per_sample=OPEN_LOOP_BYTES_PER_SAMPLE)
     time = np.arange(n + 1) * rig.control_period
     inputs = np.zeros((n + 1, N_INPUT))
     for idx, name, value in ((RigInput.U1, "u1", u1), (RigInput.U2, "u2", u2)):
@@ -196,30 +198,3 @@ def simulate_open_loop(
         "title": f"open loop: u1 = {inputs[0, RigInput.U1]:.3f} V, u2 = {inputs[0, RigInput.U2]:.3f} V",
     }
     return SimResult(time, signals, units, meta)
-
-
-def run_open_loop(
-    rig: RigParams,
-    u1: float,
-    u2: float,
-    duration: float,
-    out_dir: str | os.PathLike,
-    *,
-    overwrite: bool = False,
-    seed: int = 0,
-) -> tuple[SimResult, list[Path]]:
-    """Simulate constant valve commands and write :data:`OPEN_LOOP_FILES` into ``out_dir``
-    (the ``openloop`` command). The outputs are checked before simulating, so an
-    existing file fails fast and nothing is written."""
-    from ..files import check_output_dir, check_writable, save_figure
-
-    out = check_output_dir(out_dir)
-    targets = [out / name for name in OPEN_LOOP_FILES]
-    for target in targets:
-        check_writable(target, overwrite)
-    result = simulate_open_loop(rig, u1, u2, duration, seed=seed)
-    result.save(targets[0], overwrite=overwrite)
-    result.to_csv(targets[1], overwrite=overwrite)
-    fig, _ = result.plot(OPEN_LOOP_GROUPS)
-    save_figure(fig, targets[2], overwrite, dpi=120)
-    return result, targets
