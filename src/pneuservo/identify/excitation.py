@@ -29,8 +29,9 @@ A programme is a list of :class:`Segment` (hold, ramp, chirp) and writes to TOML
 command of every control sample. Those classes are defined in :mod:`pneuservo.sim.programme`
 (the real-time runtime plays programme files too: ``pneuservo run PROGRAMME.toml --io
 io.toml``, ``rt/programme.py``) and re-exported here. :func:`simulate_programme` plays one on
-a simulated rig (:func:`pneuservo.sim.open_loop.simulate_open_loop`), which is also the dry
-run of the identification.
+a simulated rig (:func:`pneuservo.run` of a :func:`~pneuservo.sim.plan.prepare_programme` plan,
+once the programme's length is checked as a run on a rig checks it), which is also the dry run
+of the identification.
 """
 
 from __future__ import annotations
@@ -163,7 +164,14 @@ def recommended_programmes(rig: RigParams | None = None, short: bool = False) ->
 
 
 def simulate_programme(rig: RigParams, programme: Programme, seed: int = 0, noise: bool = True):
-    """Play ``programme`` on the simulated ``rig`` (clamped at mid-stroke if the programme says so).
+    """Play ``programme`` on the simulated ``rig`` (clamped at mid-stroke if the programme says so),
+    refusing first, in one line, a programme longer than a run on a rig may be
+    (:func:`pneuservo.rt.programme.length_problem`: at most
+    :data:`~pneuservo.rt.programme.MAX_PROGRAMME_DURATION` s, and tables that fit in memory), as
+    ``pneuservo run PROGRAMME --io`` refuses it: before one command array is built.
+
+    The run is :func:`pneuservo.run` of :func:`~pneuservo.sim.plan.prepare_programme` (``seed``:
+    the sensor noise, ≥ 0; ``noise``: add it).
 
     Returns
     -------
@@ -173,17 +181,17 @@ def simulate_programme(rig: RigParams, programme: Programme, seed: int = 0, nois
     """
     from ..params import ParameterError
     from ..rt.programme import length_problem
-    from ..sim.open_loop import simulate_open_loop
+    from ..runs import run
+    from ..sim.plan import prepare_programme
 
+    if not isinstance(programme, Programme):
+        raise ParameterError(f"programme = {programme!r}: expected a Programme (sim.programme.load_programme)")
+    if not isinstance(rig, RigParams):
+        raise ParameterError(f"rig = {rig!r}: expected RigParams")
     too_long = length_problem(programme, rig.control_period)  # before the commands are built
     if too_long:
         raise ParameterError(too_long)
-    played = programme.played_rig(rig)
-    u1, u2 = programme.commands(rig.control_period)
-    result = simulate_open_loop(played, u1, u2, len(u1) * rig.control_period, seed=seed, noise=noise)
-    result.metadata["programme"] = programme.name
-    result.metadata["title"] = f"{programme.name} on the simulated rig"
-    return result
+    return run(prepare_programme(programme, rig, seed=seed, noise=noise))
 
 
 def impact_speeds(result) -> np.ndarray:
