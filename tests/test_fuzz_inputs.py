@@ -24,7 +24,9 @@ from cli_runner import run_cli
 from pneuservo.control import ApcGains, ApcSettings, CalibrationError, load_calibration
 from pneuservo.params import ParameterError
 from pneuservo.plant import RigParams, default_rig, load_rig
-from pneuservo.sim.run import check_scenario, run_scenario
+from pneuservo.runs import run
+from pneuservo.sim.plan import prepare
+from pneuservo.sim.run import check_scenario
 from pneuservo.sim.scenario import (
     apply_overrides,
     builtin_scenario,
@@ -481,7 +483,7 @@ def test_allowed_rigs_run_to_a_finite_result_or_stop_with_the_time(data):
                                                                    "metrics_start=0.01"]
     try:
         sc = apply_overrides(builtin_scenario("position_adaptive"), overrides)
-        result = run_scenario(sc)
+        result = run(prepare(sc))
     except ParameterError as exc:
         message = _one_line(exc)
         assert "non-finite" not in message or " at t = " in message

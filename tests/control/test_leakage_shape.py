@@ -6,7 +6,8 @@ import pytest
 
 from pneuservo.control import deadband as db
 from pneuservo.plant import default_rig
-from pneuservo.sim.run import learn_deadband
+from pneuservo.runs import run
+from pneuservo.sim.plan import prepare_learning
 from pneuservo.sim.scenario import builtin_scenario
 
 
@@ -28,8 +29,7 @@ def _leaky(f):
 def _learned_on_a_leaky_rig(model):
     sc = builtin_scenario("deadband_learning")
     apc = {"gains": dict(sc.apc.get("gains", {})), "settings": {**sc.apc.get("settings", {}), "leakage_model": model}}
-    cal, _ = learn_deadband(rig_base=_leaky(0.04), scenario=dataclasses.replace(sc, apc=apc))
-    return cal
+    return run(prepare_learning(_leaky(0.04), dataclasses.replace(sc, apc=apc))).final.calibration
 
 
 def test_leaky_valve_deadband_stays_off_the_bound():

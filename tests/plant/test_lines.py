@@ -186,9 +186,10 @@ def test_the_controller_models_the_chambers_with_their_lines():
     assert c.dead_volume_base == pytest.approx(paper.cylinder.dead_volume_base + math.pi / 4 * 0.004**2 * 1.5)
     assert (c.bore, c.rod_diameter, c.stroke) == (paper.cylinder.bore, paper.cylinder.rod_diameter,
                                                    paper.cylinder.stroke)
-    from pneuservo.sim.run import prepare_run
+    from pneuservo.sim.instance import instantiate
+    from pneuservo.sim.plan import prepare
     from pneuservo.sim.scenario import builtin_scenario
 
     sc = builtin_scenario("position_adaptive").replace(duration=0.02, metrics_start=0.01, calibration="none")
-    setup = prepare_run(sc, rig_base=rig)
+    setup = instantiate(prepare(sc, rig=rig, rig_defaults=False))
     assert setup.controller.obj.cylinder == c
