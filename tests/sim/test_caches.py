@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from pneuservo.sim.batch import Variant, run_batch
+from pneuservo.runs import run
 from pneuservo.sim.caches import CACHES
 from pneuservo.sim.metrics import scenario_metrics
-from pneuservo.sim.run import run_scenario
+from pneuservo.sim.plan import prepare
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 from pneuservo.sim.signal_metrics import amplitude_phase
 
@@ -15,9 +15,9 @@ SC = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE,
 
 def _fill():
     """Runs and metrics that reach every cache; returns the single run's result."""
-    first = run_scenario(SC)
-    run_scenario(SC)  # the seed's second draw keeps its noise table
-    run_batch([Variant(SC.replace(seed=4243))], workers=1)  # a batch's block memory
+    first = run(prepare(SC))
+    run(prepare(SC))  # the seed's second draw keeps its noise table
+    run([prepare(SC.replace(seed=4243))], workers=1)  # a batch's block memory
     amplitude_phase(first.t, first["x"], first["x_d"], 2.0, 0.1)  # the reference's fit
     first.metadata  # noqa: B018 - the rig's metadata, memoised as JSON
     CACHES.learning_duration = 1.0  # reached by a batch that learns first (a long run): set here
@@ -45,8 +45,8 @@ def test_clear_empties_every_cache_and_a_run_after_it_is_the_same_bit_for_bit():
     assert {name: len(memo) for name, memo in CACHES.memos().items()} == dict.fromkeys(filled, 0)
     assert CACHES.workspace is None and CACHES.learning_duration is None and CACHES.nbytes == 0
 
-    after = run_scenario(SC)  # everything built again
+    after = run(prepare(SC))  # everything built again
     _same(before, after)
     assert scenario_metrics(before, SC) == scenario_metrics(after, SC)
-    kept = run_scenario(SC)  # and from the caches again
+    kept = run(prepare(SC))  # and from the caches again
     _same(before, kept)

@@ -119,7 +119,8 @@ def test_disturbance_table_columns():
 def test_user_array_reference_from_toml_runs(tmp_path):
     import numpy as np
 
-    from pneuservo.sim.run import run_scenario
+    from pneuservo.runs import run
+    from pneuservo.sim.plan import prepare
 
     path = tmp_path / "arr.toml"
     path.write_text(
@@ -128,7 +129,7 @@ def test_user_array_reference_from_toml_runs(tmp_path):
         'value = [0.02, 0.025, 0.03, 0.025, 0.02]\n'
     )
     sc = load_scenario(path)
-    res = run_scenario(sc)
+    res = run(prepare(sc))
     assert np.isclose(res["x_d"][0], 0.02) and np.isclose(res["x_d"][500], 0.03)
     assert res.metadata["scenario"]["reference"]["value"][2] == 0.03
 
@@ -140,8 +141,9 @@ def test_bad_list_index_in_override_is_a_clear_error(override):
 
 
 def test_too_short_a_run_is_a_clear_error():
-    from pneuservo.sim.run import prepare_run
+    from pneuservo.sim.instance import instantiate
+    from pneuservo.sim.plan import prepare
 
     sc = dataclasses.replace(builtin_scenario("position_adaptive"), duration=0.0004, metrics_start=0.0)
     with pytest.raises(ParameterError, match="at least two control samples"):
-        prepare_run(sc)
+        instantiate(prepare(sc))
