@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from cli_runner import run_cli
@@ -120,12 +121,12 @@ def test_the_compile_check_tells_one_controller_s_kernels_from_another_s(tmp_pat
 from pneuservo.cli._common import COMPILING, starting_label
 from pneuservo.sim import block, closed_loop
 from pneuservo.sim.closed_loop import KernelController as K
-from pneuservo.sim.run import run_scenario
+from pneuservo import prepare, run
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 before = closed_loop.kernels_compiled([K.PID])
 sc = builtin_scenario("position_adaptive").replace(controller="pid", calibration=Calibration.NONE, duration=0.05,
                                                    metrics_start=0.01)
-run_scenario(sc)
+run(prepare(sc))
 print("RESULT", before, closed_loop.kernels_compiled([K.PID]), closed_loop.kernels_compiled([K.APC]),
       closed_loop.kernels_compiled(), block.kernels_compiled([K.PID]), COMPILING in starting_label("x", ["apc"]),
       COMPILING in starting_label("x", ["pid"]))
@@ -137,12 +138,12 @@ print("RESULT", before, closed_loop.kernels_compiled([K.PID]), closed_loop.kerne
 
 
 def test_the_compile_check_sees_the_kernels_this_process_loaded():
+    from pneuservo import prepare, run
     from pneuservo.sim import closed_loop
-    from pneuservo.sim.run import run_scenario
     from pneuservo.sim.scenario import Calibration, builtin_scenario
 
     sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=0.2, metrics_start=0.1)
-    run_scenario(sc)  # the paper's controller's kernels are now compiled or loaded in this process
+    run(prepare(sc))  # the paper's controller's kernels are now compiled or loaded in this process
     assert closed_loop.kernels_compiled([closed_loop.KernelController.APC])
 
 
@@ -179,3 +180,52 @@ def test_simulate_on_another_rig_runs_a_set_reference_as_given(tmp_path):
         assert 0.5 * (x_d.max() + x_d.min()) == pytest.approx(0.05, abs=1e-4)  # the rig's mid-stroke either way
         assert 0.5 * (x_d.max() - x_d.min()) == pytest.approx(0.01 if label == "set" else 0.019 * 100 / 50.8,
                                                               rel=1e-3)
+
+
+def _same_result(a, b):
+    assert a.signals.keys() == b.signals.keys()
+    assert np.array_equal(a.t, b.t)
+    for name in a.signals:
+        assert np.array_equal(a[name], b[name], equal_nan=True), name
+
+
+@pytest.mark.slow
+def test_simulate_runs_what_prepare_assembles_bit_for_bit(tmp_path):
+    """`simulate NAME --rig R` is `run(prepare(NAME, rig=R))` to the bit, and with `--calibration C` too. With
+    calibration = "learn" and a rig, both learn on R itself with its calibration programme (rig_defaults.
+    calibration_scenario(R)), not on the scenario's rig with the built-in programme (docs/architecture.md)."""
+    from pathlib import Path
+
+    from pneuservo import prepare, prepare_learning, run
+    from pneuservo.control.calibration import save_calibration
+    from pneuservo.plant.rig_params import load_rig
+    from pneuservo.sim.rig_defaults import calibration_scenario
+    from pneuservo.sim.run import build_rig
+
+    rig_file = Path(__file__).resolve().parents[1] / "examples" / "rigs" / "bore40_stroke100.toml"
+    rig = load_rig(rig_file)
+    sets = ["duration=1.5", "metrics_start=0.5"]
+    options = [a for s in sets for a in ("--set", s)]
+    res = run_cli(["simulate", "position_adaptive", "--rig", rig_file, *options, "--out", tmp_path / "learn"])
+    assert res.exit_code == 0, res.output
+    on_cli = load_result(tmp_path / "learn" / "position_adaptive.parquet")
+    plan = prepare("position_adaptive", rig=rig_file, overrides=sets)
+    assert plan.learning is not None
+    learned = run(plan)
+    _same_result(on_cli, learned)
+    # what it learned on: the rig itself with its own programme ...
+    cal = run(prepare_learning(rig, calibration_scenario(rig))).final.calibration
+    _same_result(on_cli, run(prepare("position_adaptive", rig=rig, calibration=cal, overrides=sets)))
+    # ... which is not the built-in programme on the scenario's rig (the comparison can tell them apart)
+    other = run(prepare_learning(build_rig(plan.scenario, rig))).final.calibration
+    assert (other.valve1, other.valve2) != (cal.valve1, cal.valve2)
+    # --calibration C: the given deadband, nothing learned
+    cal_file = save_calibration(other, tmp_path / "deadband.toml")
+    res = run_cli(["simulate", "position_adaptive", "--rig", rig_file, "--calibration", cal_file, *options,
+                   "--out", tmp_path / "given"])
+    assert res.exit_code == 0, res.output
+    given = prepare("position_adaptive", rig=rig, calibration=cal_file, overrides=sets)
+    assert given.learning is None
+    on_cli = load_result(tmp_path / "given" / "position_adaptive.parquet")
+    _same_result(on_cli, run(given))
+    assert not np.array_equal(on_cli["x"], learned["x"])  # another deadband, another run

@@ -101,49 +101,23 @@ def simulate(
                 force=force, overrides=overrides, status=False, realtime=None, gains=gains, rod_clamped=False,
                 prediction=None)
             return
+        from .. import runs
         from ..files import check_output_dir, check_writable, output_set, save_figure, write_json
-        from ..sim.run import needs_own_learning, resolve_calibration, run_scenario
-        from ..sim.scenario import (
-            apply_overrides,
-            builtin_scenario,
-            builtin_scenario_names,
-            resolve_scenario,
-            with_gains,
-        )
+        from ..sim.plan import prepare
 
-        sc = apply_overrides(resolve_scenario(scenario), overrides or [])
-        gains_file = load_gains_option(gains)
-        rig = None
-        if rig_file is not None:
-            from ..sim.rig_defaults import calibration_scenario, rig_scenario
-
-            rig = load_rig_option(rig_file)
-            sc = rig_scenario(sc, rig, move=scenario in builtin_scenario_names())
-        if gains_file is not None:
-            sc = with_gains(sc, gains_file)
-        if overrides and (rig is not None or gains_file is not None):
-            sc = apply_overrides(sc, overrides)  # as given: not scaled to the rig, not replaced by the gains file
-        cal = None
-        if calibration is not None:
-            from ..control.calibration import load_calibration
-
-            cal = load_calibration(calibration)
-        cal = resolve_calibration(sc, cal)
+        # the scenario, --set, the move to --rig, --gains and --calibration: assembled in one place
+        plan = prepare(scenario, rig=rig_file, calibration=calibration, gains=gains, overrides=overrides or [])
+        sc, rig = plan.scenario, plan.rig_base
         _check_step_loads(sc, rig)
         out = check_output_dir(out)
         stem = sc.name
         targets = [out / f"{stem}.parquet", out / f"{stem}.csv", out / f"{stem}.png", out / f"{stem}.metrics.json"]
         for t in targets:
             check_writable(t, force)
-        learn = needs_own_learning(sc, cal)
-        learning = calibration_scenario(rig) if rig is not None else builtin_scenario("deadband_learning")
-        total = _samples(sc, rig) + (_samples(learning, rig) if learn else 0)
-        with progress(total, sc.name, {sc.controller.value, "apc"} if learn else {sc.controller.value}) as advance:
-            if learn and rig is not None:  # the rig-aware calibration programme
-                from ..sim.run import learn_deadband
-
-                cal, _ = learn_deadband(rig, learning, progress=lambda n: advance("deadband learning", n))
-            result = run_scenario(sc, calibration=cal, progress=lambda n: advance(sc.name, n), rig_base=rig)
+        learning = plan.learning.n_samples if plan.learning is not None else 0
+        controllers = {sc.controller.value, "apc"} if learning else {sc.controller.value}
+        with progress(plan.n_samples + learning, sc.name, controllers) as advance:
+            result = runs.run(plan, progress=_plan_progress(plan, advance))
         from ..experiments.figures import plot_result
         from ..sim.metrics import scenario_metrics
 
@@ -159,7 +133,21 @@ def simulate(
         for t in targets:
             typer.echo(f"wrote {t}")
         if rig_file is not None:
-            _print_plausible_range(sc, rig, rig_file, cal if not learn else None)
+            _print_plausible_range(sc, rig, rig_file, plan.controller.calibration)
+
+
+def _plan_progress(plan, advance):
+    """The ``progress(n)`` of a run of ``plan`` for a bar's ``advance(label, n)``: the deadband learning's control
+    samples first (a plan with a learning plan learns before it runs), then the scenario's."""
+    learning = plan.learning.n_samples if plan.learning is not None else 0
+    done = 0
+
+    def step(n: int) -> None:
+        nonlocal done
+        advance("deadband learning" if done < learning else plan.scenario.name, n)
+        done += n
+
+    return step
 
 
 def _print_plausible_range(sc, rig, rig_file, calibration) -> None:
@@ -242,20 +230,24 @@ def calibrate(
                 from ..params import ParameterError
 
                 raise ParameterError(f"{flag}: only with --io (the runtime on a rig); the simulated learning has neither")
+        from .. import runs
         from ..files import check_writable
         from ..rt.calibration_files import calibration_targets
+        from ..sim.learning import learning_problems, learning_with_gains
+        from ..sim.plan import prepare_learning
         from ..sim.rig_defaults import calibration_scenario
-        from ..sim.run import learn_deadband, learning_problems, learning_with_gains
 
         rig = load_rig_option(rig_file)
         # the paper's programme, its forces scaled to the rig (docs/tuning.md), with the gains file's gains
         sc = learning_with_gains(calibration_scenario(rig), load_gains_option(gains))
+        plan = prepare_learning(rig, sc)  # on the rig, its rod blocked horizontally without payload (paper §4.1)
         for target in calibration_targets(out, accept_unconverged):
             check_writable(target, force)
         if plot is not None:
             check_writable(plot, force)
-        with progress(_samples(sc, rig), "deadband learning", {"apc"}) as advance:
-            cal, result = learn_deadband(rig_base=rig, scenario=sc, progress=lambda n: advance("deadband learning", n))
+        with progress(plan.n_samples, "deadband learning", {"apc"}) as advance:
+            result = runs.run(plan, progress=lambda n: advance("deadband learning", n))
+        cal = result.final.calibration
         from rich.console import Console
         from rich.table import Table
 
