@@ -118,7 +118,8 @@ def test_decimation_and_the_default_ports_agree():
 
 def test_a_stop_from_the_feed_trips_the_loop_with_both_valves_at_5v_and_a_complete_log(tmp_path):
     """A fake view answers the run's first HELLO with STOP: the loop latches the safe state through its own path."""
-    from pneuservo.rt.session import run_on_rig
+    from pneuservo import prepare, run
+    from pneuservo.runs import RunOutput
     from pneuservo.sim.logs import read_stream_table
     from pneuservo.sim.result import load_result
 
@@ -146,7 +147,7 @@ def test_a_stop_from_the_feed_trips_the_loop_with_both_valves_at_5v_and_a_comple
     sc = builtin_scenario("position_adaptive").replace(duration=20.0, metrics_start=1.0, calibration=Calibration.NONE)
     io = IoConfig(sim=SimIo(realtime=True), feed=FeedIo(port=port),
                   safety=SafetyConfig(max_consecutive_misses=1_000_000, max_miss_fraction=1.0))
-    report = run_on_rig(sc, io, None, tmp_path, install_signals=False)
+    report = run(prepare(sc, io=io), out=RunOutput(dir=tmp_path, install_signals=False))
     listener.join(20.0)
     view.close()
     trip = report.outcome.trip
@@ -176,8 +177,9 @@ def test_a_stop_on_the_hil_plant_servers_feed_holds_its_valves_and_trips_the_cli
     """The plant server's own feed: a Stop latches its valves at 5 V and flags its measurements; the client trips."""
     import json
 
+    from pneuservo import prepare, run
     from pneuservo.rt.config import BackendName, TimingConfig, TimingStrategy, UdpIo
-    from pneuservo.rt.session import run_on_rig
+    from pneuservo.runs import RunOutput
 
     from .helpers import start_hil_server, wait_until
 
@@ -209,7 +211,7 @@ def test_a_stop_on_the_hil_plant_servers_feed_holds_its_valves_and_trips_the_cli
                                                            calibration=Calibration.NONE)
         io = IoConfig(backend=BackendName.UDP, udp=UdpIo(port=hil_port, timeout=0.05),
                       timing=TimingConfig(strategy=TimingStrategy.FREE), feed=FeedIo(enabled=False))
-        report = run_on_rig(sc, io, None, tmp_path / "out", install_signals=False)
+        report = run(prepare(sc, io=io), out=RunOutput(dir=tmp_path / "out", install_signals=False))
         listener.join(20.0)
     finally:
         view.close()
