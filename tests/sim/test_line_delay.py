@@ -10,11 +10,14 @@ from pneuservo.layouts import N_INPUT, N_MEAS, RigInput
 from pneuservo.plant import Rig, default_rig
 from pneuservo.plant.lines import LineParams
 from pneuservo.plant.sensors import dac_quantise
+from pneuservo.runs import run
 from pneuservo.sim.block import run_block
 from pneuservo.sim.closed_loop import N_COL, RecordColumn, apply_command, command_memory, run_kernel_loop
 from pneuservo.sim.disturbances import N_DIST, DistColumn
+from pneuservo.sim.instance import instantiate
 from pneuservo.sim.open_loop import simulate_open_loop
-from pneuservo.sim.run import prepare_run, run_scenario, run_setup
+from pneuservo.sim.plan import prepare
+from pneuservo.sim.run import run_setup
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 
 r_ = dataclasses.replace
@@ -90,14 +93,14 @@ def test_a_command_step_reaches_the_chamber_exactly_D_periods_later():
 
 def test_lines_of_length_zero_are_the_paper_rig_bit_for_bit():
     sc = BASE.replace(rig={"lines": {"length": 0.0, "inner_diameter": 8e-3}, "supply": {"droop": 0.0}})
-    a, b = run_scenario(BASE), run_scenario(sc)
+    a, b = run(prepare(BASE)), run(prepare(sc))
     for name in a.names:
         assert np.array_equal(a[name], b[name], equal_nan=True), name
 
 
 def test_lines_and_droop_change_the_closed_loop():
-    a = run_scenario(BASE)
-    b = run_scenario(BASE.replace(rig={**LINES, **DROOP}))
+    a = run(prepare(BASE))
+    b = run(prepare(BASE.replace(rig={**LINES, **DROOP})))
     assert not np.array_equal(a["x"], b["x"])
     assert np.all(b["p_supply"] <= a["p_supply"]) and b["p_supply"].min() < a["p_supply"].min() - 1e3
 
@@ -114,8 +117,8 @@ class _PythonApc:
 
 def test_python_controller_loop_equals_the_compiled_loop_with_lines_and_droop():
     sc = BASE.replace(rig={**LINES, **DROOP}, computation_delay=True)
-    compiled = run_setup(prepare_run(sc))
-    setup = prepare_run(sc)
+    compiled = run_setup(instantiate(prepare(sc)))
+    setup = instantiate(prepare(sc))
     python = run_setup(setup, python_controller=_PythonApc(setup.controller.obj))
     for name in ("x", "p1", "p2", "u1", "u2", "p_supply", "x_meas"):
         assert np.array_equal(compiled[name], python[name]), name
@@ -124,27 +127,26 @@ def test_python_controller_loop_equals_the_compiled_loop_with_lines_and_droop():
 def test_block_lanes_equal_single_runs_with_lines_and_droop_each_lane_its_own():
     rigs = [{}, LINES, {"lines": {"length": 0.7}}, {**LINES, **DROOP}, DROOP, {"lines": {"length": 3.0}, **DROOP}]
     scenarios = [BASE.replace(seed=3 + i, rig=rig) for i, rig in enumerate(rigs)]
-    delays = [prepare_run(sc).arrays.line_delay for sc in scenarios]
+    delays = [instantiate(prepare(sc)).arrays.line_delay for sc in scenarios]
     assert sorted(set(delays)) == [0, 2, 4, 9]
-    singles = [_single(prepare_run(sc)) for sc in scenarios]
-    setups = [prepare_run(sc) for sc in scenarios]
+    singles = [_single(instantiate(prepare(sc))) for sc in scenarios]
+    setups = [instantiate(prepare(sc)) for sc in scenarios]
     for (rec, failed), single in zip(run_block(setups), singles):
         assert failed == -1
         assert np.array_equal(rec, single)
     # and the setups are left where the single runs leave them
     for sc, s in zip(scenarios, setups):
-        alone = prepare_run(sc)
+        alone = instantiate(prepare(sc))
         _single(alone)
         assert np.array_equal(s.arrays.x, alone.arrays.x)
 
 
-def test_runtime_sim_backend_equals_run_scenario_with_lines_and_droop():
+def test_runtime_sim_backend_equals_the_simulated_run_with_lines_and_droop():
     from pneuservo.rt.config import IoConfig
-    from pneuservo.rt.session import run_on_rig
 
     sc = BASE.replace(rig={**LINES, **DROOP}, computation_delay=True)
-    simulated = run_scenario(sc)
-    report = run_on_rig(sc, IoConfig())
+    simulated = run(prepare(sc))
+    report = run(prepare(sc, io=IoConfig()))  # the runtime's simulated backend
     assert report.exit_code == 0 and report.outcome.completed
     for name in simulated.names:
         assert np.array_equal(simulated[name], report.result[name], equal_nan=True), name
