@@ -33,8 +33,11 @@ def test_the_site_builds_strictly_with_the_api_reference(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "WARNING" not in proc.stderr, proc.stderr[-3000:]
     # the API pages are generated from the docstrings: a documented public name of each package is there
-    for page, name in (("control", "control.AdaptiveController"), ("control", "control.load_calibration"),
-                       ("sim", "sim.run.run_scenario"), ("sim", "sim.batch.run_batch"), ("rt", "rt.session.run_on_rig"),
+    # (the run API on the reference's first page: "" is api/index.html)
+    for page, name in (("", "runs.run"), ("", "sim.plan.prepare"), ("", "sim.plan.RunPlan"),
+                       ("", "sim.execute.FinalState"), ("", "sim.instance.instantiate"),
+                       ("control", "control.AdaptiveController"), ("control", "control.load_calibration"),
+                       ("sim", "sim.logs.open_log"), ("sim", "sim.batch.BatchResult"), ("rt", "rt.session.RunReport"),
                        ("tuning", "tuning.study.run_study"), ("identify", "identify.read_log")):
         html = (site / "api" / page / "index.html").read_text(encoding="utf-8")
         assert f'id="pneuservo.{name}"' in html, name
@@ -81,6 +84,6 @@ def test_sphinx_roles_read_as_inline_code():
     spec = importlib.util.spec_from_file_location("docs_site_roles", ROOT / "docs" / "_mkdocs" / "sphinx_roles.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    text = "See :func:`~pneuservo.sim.run.run_scenario` and :class:`pneuservo.plant.RigParams`.\nQuick use::"
-    assert module.markdown_docstring(text) == "See `run_scenario` and `pneuservo.plant.RigParams`.\nQuick use:"
+    text = "See :func:`~pneuservo.sim.plan.prepare` and :class:`pneuservo.plant.RigParams`.\nQuick use::"
+    assert module.markdown_docstring(text) == "See `prepare` and `pneuservo.plant.RigParams`.\nQuick use:"
     assert module.markdown_docstring(":py:meth:`shown <pneuservo.x.y>`") == "`shown`"

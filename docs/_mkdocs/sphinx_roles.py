@@ -1,7 +1,7 @@
 """Griffe extension of the documentation site: docstrings written with Sphinx roles, read as Markdown.
 
 The package's docstrings use numpy-style sections and Sphinx cross-reference roles
-(``:func:`~pneuservo.sim.run.run_scenario```, ``:class:`RigParams```) and reStructuredText
+(``:func:`~pneuservo.sim.plan.prepare```, ``:class:`RigParams```) and reStructuredText
 literals (````x````, a paragraph ending in ``::`` before an indented block). mkdocstrings renders
 Markdown, where a role would show as its raw text; this extension rewrites each role as inline
 code with the name the role displays (the last component after ``~``, the whole path otherwise),
