@@ -24,7 +24,8 @@ from pneuservo.plant.sensors import new_sensor_state, sensors_init
 from pneuservo.sim.block import block_key, run_block, run_setups
 from pneuservo.sim.closed_loop import run_kernel_loop
 from pneuservo.sim.disturbances import ValveWear
-from pneuservo.sim.run import prepare_run
+from pneuservo.sim.instance import instantiate
+from pneuservo.sim.plan import prepare
 from pneuservo.sim.scenario import Calibration, ControllerKind, builtin_scenario
 
 BASE = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=0.4, metrics_start=0.1)
@@ -95,14 +96,14 @@ def _mixed_setups():
     """Blocks of the three controller kernels, a partial block, and runs that must run alone."""
     out = []
     for seed in range(LANES + 2):  # one full block plus a padded one
-        out.append(prepare_run(BASE.replace(seed=seed, rig={"supply": {"pressure": 560e3 + 7e3 * seed}})))
+        out.append(instantiate(prepare(BASE.replace(seed=seed, rig={"supply": {"pressure": 560e3 + 7e3 * seed}}))))
     for seed, kind in ((0, ControllerKind.PID), (1, ControllerKind.PID), (0, ControllerKind.SMC),
                        (1, ControllerKind.SMC), (2, ControllerKind.PID_DEADBAND)):
-        out.append(prepare_run(BASE.replace(seed=seed, controller=kind)))
-    out.append(prepare_run(BASE.replace(seed=3, rig={"valve_base": {"subsonic_index": 0.55}})))
-    out.append(prepare_run(BASE.replace(seed=4, rig={"mechanics": {"static_friction": 1.6}})))
-    out.append(prepare_run(BASE.replace(seed=6, rig={"sensors": {"pot_linearity_error": 0.01}})))
-    out.append(prepare_run(BASE.replace(seed=5, duration=0.3)))  # a key of its own
+        out.append(instantiate(prepare(BASE.replace(seed=seed, controller=kind))))
+    out.append(instantiate(prepare(BASE.replace(seed=3, rig={"valve_base": {"subsonic_index": 0.55}}))))
+    out.append(instantiate(prepare(BASE.replace(seed=4, rig={"mechanics": {"static_friction": 1.6}}))))
+    out.append(instantiate(prepare(BASE.replace(seed=6, rig={"sensors": {"pot_linearity_error": 0.01}}))))
+    out.append(instantiate(prepare(BASE.replace(seed=5, duration=0.3))))  # a key of its own
     return out
 
 
@@ -122,16 +123,16 @@ def test_run_setups_equals_single_runs_bit_for_bit():
 
 def test_valve_wear_drift_reaches_the_block():
     sc = BASE.replace(disturbances=(ValveWear(rate=0.5, start=0.1),))
-    blocked = [prepare_run(sc.replace(seed=s)) for s in range(3)]
-    alone = [prepare_run(sc.replace(seed=s)) for s in range(3)]
+    blocked = [instantiate(prepare(sc.replace(seed=s))) for s in range(3)]
+    alone = [instantiate(prepare(sc.replace(seed=s))) for s in range(3)]
     for (rec, failed), b in zip(run_setups(blocked), alone):
         assert failed == -1 and np.array_equal(rec, _single(b), equal_nan=True)
-    assert not np.array_equal(blocked[0].arrays.plant_p, prepare_run(sc).arrays.plant_p)  # it drifted
+    assert not np.array_equal(blocked[0].arrays.plant_p, instantiate(prepare(sc)).arrays.plant_p)  # it drifted
 
 
 def test_run_block_rejects_mixed_or_too_many_setups():
-    a = prepare_run(BASE)
-    b = prepare_run(BASE.replace(controller=ControllerKind.PID))
+    a = instantiate(prepare(BASE))
+    b = instantiate(prepare(BASE.replace(controller=ControllerKind.PID)))
     with pytest.raises(ValueError, match="block_key"):
         run_block([a, b])
     with pytest.raises(ValueError, match="1 to"):
