@@ -6,8 +6,11 @@ import numpy as np
 import pytest
 
 from pneuservo.control import apc_step
+from pneuservo.runs import run
 from pneuservo.sim.disturbances import Impacts, SensorNoise, ValveWear
-from pneuservo.sim.run import prepare_run, run_scenario, run_setup
+from pneuservo.sim.instance import instantiate
+from pneuservo.sim.plan import prepare
+from pneuservo.sim.run import run_setup
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 
 
@@ -28,8 +31,8 @@ class PythonApc:
 
 def test_python_controller_path_matches_compiled_loop():
     sc = _short()
-    compiled = run_setup(prepare_run(sc))
-    setup = prepare_run(sc)
+    compiled = run_setup(instantiate(prepare(sc)))
+    setup = instantiate(prepare(sc))
     python = run_setup(setup, python_controller=PythonApc(setup.controller.obj))
     for name in ("x", "p1", "p2", "u1", "u2", "x_meas"):
         np.testing.assert_array_equal(python[name], compiled[name], err_msg=name)
@@ -37,15 +40,15 @@ def test_python_controller_path_matches_compiled_loop():
 
 def test_same_seed_same_run_other_seed_differs():
     sc = _short(disturbances=(SensorNoise(position_std=2e-5, pressure_std=300.0),))
-    a, b = run_scenario(sc), run_scenario(sc)
+    a, b = run(prepare(sc)), run(prepare(sc))
     np.testing.assert_array_equal(a["u1"], b["u1"])
-    c = run_scenario(dataclasses.replace(sc, seed=sc.seed + 1))
+    c = run(prepare(dataclasses.replace(sc, seed=sc.seed + 1)))
     assert not np.array_equal(a["x_meas"], c["x_meas"])
 
 
 def test_computation_delay_applies_commands_one_sample_late():
     sc = _short(duration=0.3, metrics_start=0.1)
-    setup = prepare_run(dataclasses.replace(sc, computation_delay=True))
+    setup = instantiate(prepare(dataclasses.replace(sc, computation_delay=True)))
     ctrl = setup.controller
     # record what the controller asked for (raw command before saturation/DAC), per sample
     from pneuservo.control import ApcState
@@ -61,16 +64,16 @@ def test_computation_delay_applies_commands_one_sample_late():
 
 def test_impacts_reach_the_rod():
     sc = _short(duration=1.0, disturbances=(Impacts(times=(0.6,), amplitude=-40.0, width=0.02),))
-    res = run_scenario(sc)
+    res = run(prepare(sc))
     hit = (res.t >= 0.6) & (res.t < 0.62)
     assert res["f_ext"][hit].min() < -39.0
-    quiet = run_scenario(dataclasses.replace(sc, disturbances=()))
+    quiet = run(prepare(dataclasses.replace(sc, disturbances=())))
     assert np.abs(res["x"] - quiet["x"])[res.t > 0.6].max() > 1e-4
 
 
 def test_valve_wear_drifts_the_plant_overlap():
     sc = _short(duration=1.0, disturbances=(ValveWear(rate=0.2, start=0.0, valve="base"),))
-    setup = prepare_run(sc)
+    setup = instantiate(prepare(sc))
     before = setup.arrays.plant_p[setup.arrays.drift_idx].copy()
     run_setup(setup)
     after = setup.arrays.plant_p[setup.arrays.drift_idx]
@@ -79,7 +82,7 @@ def test_valve_wear_drifts_the_plant_overlap():
 
 
 def test_result_metadata_describes_the_run():
-    res = run_scenario(_short(duration=0.2, metrics_start=0.1))
+    res = run(prepare(_short(duration=0.2, metrics_start=0.1)))
     meta = res.metadata
     assert meta["scenario"]["name"] == "position_adaptive"
     assert meta["rig"]["cylinder"]["stroke"] == pytest.approx(0.0508)
@@ -106,23 +109,19 @@ def test_the_loop_kernels_differ_only_in_their_controller_call():
 
 
 def test_prepared_runs_share_nothing_a_user_can_write():
-    """prepare_run builds a scenario's tables once (a batch prepares many seeds of it), but every
-    setup it returns owns its arrays: writing one changes no other run."""
-    from pneuservo.sim.run import prepare_batch_run
-
+    """A scenario's tables are built once (a batch prepares many seeds of it), but every set-up
+    instantiate returns owns its arrays: writing one changes no other run."""
     sc = _short(duration=0.3, metrics_start=0.1)
-    a, b = prepare_run(sc), prepare_run(sc.replace(seed=sc.seed + 1))
+    a, b = instantiate(prepare(sc)), instantiate(prepare(sc.replace(seed=sc.seed + 1)))
     for name in ("x", "plant_p", "sstate", "ref", "dist", "noise", "sensor_p", "drift_base"):
         assert not np.shares_memory(getattr(a.arrays, name), getattr(b.arrays, name)), name
     assert not np.shares_memory(a.t, b.t) and not np.shares_memory(a.controller.state, b.controller.state)
     assert a.controller.obj.state is a.controller.state  # the controller object runs on the setup's state
     a.arrays.dist[:, 0] = 40.0  # a user's own disturbance, in one setup only
-    c = prepare_run(sc)
+    c = instantiate(prepare(sc))
     assert np.array_equal(c.arrays.dist, b.arrays.dist) and not np.array_equal(c.arrays.dist, a.arrays.dist)
-    # a batch's setup shares the scenario's tables and draws its noise into the block later: same run
-    shared = prepare_batch_run(sc)
-    assert shared.arrays.noise is None
-    assert np.array_equal(run_setup(shared)["x"], run_setup(prepare_run(sc))["x"])
+    # a run the caller never sees shares the scenario's tables and draws its noise later: the same run
+    assert np.array_equal(run(prepare(sc))["x"], run_setup(instantiate(prepare(sc)))["x"])
 
 
 def test_the_plant_side_helper_compiles_what_the_loops_call():
@@ -135,15 +134,16 @@ def test_the_plant_side_helper_compiles_what_the_loops_call():
     code = """
 from pneuservo.plant.rig import rig_advance_sample
 from pneuservo.sim import closed_loop as cl
-from pneuservo.sim.run import run_scenario
+from pneuservo.runs import run
+from pneuservo.sim.plan import prepare
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 kernels = (rig_advance_sample, cl.read_sensors, cl.apply_command, cl._record_controller, cl.state_is_finite)
 cl._compile_plant_side(glue=False)  # what the helper compiles ...
 cl._compile_loop_glue()  # ... and what the run compiles itself meanwhile
 before = [set(k.signatures) for k in kernels]
 sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=0.2, metrics_start=0.1)
-run_scenario(sc)
-run_scenario(sc.replace(controller="smc"))
+run(prepare(sc))
+run(prepare(sc.replace(controller="smc")))
 added = [k.py_func.__name__ for k, b in zip(kernels, before) if set(k.signatures) != b or not b]
 print("ADDED", added)
 """
@@ -162,12 +162,13 @@ def test_the_compiled_loop_equals_its_source_run_as_python():
 
     code = """
 import sys, numpy as np
-from pneuservo.sim.run import run_scenario
+from pneuservo.runs import run
+from pneuservo.sim.plan import prepare
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=0.04, metrics_start=0.02)
 rows = []
 for controller in ("apc", "pid_deadband", "smc"):
-    r = run_scenario(sc.replace(controller=controller))
+    r = run(prepare(sc.replace(controller=controller)))
     rows += [r[name] for name in ("x", "v", "p1", "p2", "x_meas", "u1", "u2")]
 np.save(sys.argv[1], np.stack(rows))
 """
