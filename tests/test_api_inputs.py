@@ -47,7 +47,7 @@ def test_a_truthy_overwrite_that_is_not_true_replaces_nothing(tmp_path):
                                                                     metrics_start=0.05))
     path = r.save(tmp_path / "r.parquet")
     before = path.read_bytes()
-    with pytest.raises(OutputExistsError, match="overwrite = 'no': expected True or False"):
+    with pytest.raises(OutputExistsError, match="overwrite = 'no': expected true or false"):
         r.save(path, overwrite="no")
     assert path.read_bytes() == before
 

@@ -28,6 +28,8 @@ import os
 import tempfile
 from pathlib import Path
 
+from .params import ParameterError, check_flag
+
 __all__ = ["OutputExistsError", "write_bytes", "write_text", "write_json", "save_figure", "check_writable",
            "check_output_dir", "check_folder_writable", "atomic_path", "jsonable", "remove_stale_temporaries",
            "TEMP_SUFFIX", "PARTIAL_PREFIX", "output_set", "recover_partial_sets", "marked_block",
@@ -47,6 +49,14 @@ class OutputExistsError(FileExistsError):
     """The output file exists and overwriting was not asked for, or a path is not what it must be."""
 
 
+def _check_overwrite(where: str | os.PathLike, overwrite: object) -> None:
+    """``overwrite`` is True or False (a truthy ``"no"`` must not replace a user's file); else OutputExistsError."""
+    try:
+        check_flag("overwrite", overwrite)
+    except ParameterError as exc:
+        raise OutputExistsError(f"{where}: {exc}") from None
+
+
 def check_writable(path: str | os.PathLike, overwrite: bool = False) -> Path:
     """Return ``path`` as a Path after checking it may be written.
 
@@ -57,8 +67,7 @@ def check_writable(path: str | os.PathLike, overwrite: bool = False) -> Path:
         exists and is not a folder.
     """
     p = Path(path)
-    if not isinstance(overwrite, bool):  # a truthy "no" must not replace a user's file
-        raise OutputExistsError(f"{p}: overwrite = {overwrite!r}: expected True or False")
+    _check_overwrite(p, overwrite)
     if p.is_dir():
         raise OutputExistsError(f"{p} is a folder, not a file")
     if p.exists() and not overwrite:
@@ -358,8 +367,7 @@ class output_set:
     """
 
     def __init__(self, out: str | os.PathLike, command: str, overwrite: bool = False):
-        if not isinstance(overwrite, bool):
-            raise OutputExistsError(f"{out}: overwrite = {overwrite!r}: expected True or False")
+        _check_overwrite(out, overwrite)
         self.out = check_output_dir(out)
         self.command = command
         self.overwrite = overwrite

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..params import ParameterError
+from ..params import ParameterError, check_count
 from ..plant.rig_params import RigParams, with_field_values
 
 __all__ = ["FitField", "DEFAULT_FIELDS", "EXTENDED_FIELDS", "DELAY_FIELD", "FITTABLE_SECTIONS", "NOT_FITTABLE",
@@ -367,13 +367,11 @@ def with_transport_delay(rig: RigParams, periods: int, add_volume: bool = False)
     Raises
     ------
     ParameterError
-        ``periods`` outside 0 … :data:`~pneuservo.plant.lines.MAX_LINE_DELAY_PERIODS`.
+        ``periods`` not a whole number in 0 … :data:`~pneuservo.plant.lines.MAX_LINE_DELAY_PERIODS`.
     """
     from ..plant.lines import MAX_LINE_DELAY_PERIODS
 
-    if isinstance(periods, bool) or not 0 <= periods <= MAX_LINE_DELAY_PERIODS:
-        raise ParameterError(f"transport delay = {periods} control periods: allowed range is "
-                             f"[0, {MAX_LINE_DELAY_PERIODS}]")
+    periods = check_count("transport delay", periods, 0, MAX_LINE_DELAY_PERIODS, "control periods")
     length = periods * rig.control_period * rig.lines.speed_of_sound
     if add_volume:
         return dataclasses.replace(rig, lines=dataclasses.replace(rig.lines, length=length))

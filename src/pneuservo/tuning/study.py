@@ -1,8 +1,8 @@
 """Running a tuning study with Optuna: batched ask/tell, storages, resuming, the trial budget.
 
 Each round asks a population of trials (TPE by default, CMA-ES as an option; seeded), runs all
-their runs as one vectorised :func:`~pneuservo.sim.batch.run_batch`, and tells every trial its
-cost before the next round. Studies live in a storage:
+their runs as one vectorised batch (:func:`pneuservo.runs.run` of the trials' plans), and tells
+every trial its cost before the next round. Studies live in a storage:
 
 * a journal file (``--storage study.log``, the default in the output folder): append-only, so a
   study killed at any moment (Ctrl-C, SIGKILL, a crash) resumes with every finished trial;
@@ -27,7 +27,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
-from ..params import ParameterError
+from ..params import ParameterError, check_count
 from .objective import Objective, tuning_metrics
 from .space import Dimension, values_to_overrides
 from .storage import (  # noqa: F401 - part of this module's API: where a study's trials are kept
@@ -54,7 +54,7 @@ OWNERLESS_GRACE = 5.0
 @dataclass(frozen=True)
 class StudyConfig:
     """How a study runs: its name and storage, the budget, the population, the sampler and its seed, and
-    where the batches go (``backend``, ``scheduler``, ``workers`` as :func:`~pneuservo.sim.batch.run_batch`)."""
+    where the batches go (``backend``, ``scheduler``, ``workers`` as :func:`~pneuservo.runs.run`)."""
 
     name: str = "pneuservo"
     storage: str | None = None
@@ -69,14 +69,11 @@ class StudyConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
             raise ParameterError(f"--study {self.name!r}: a study needs a name")
-        if isinstance(self.trials, bool) or not isinstance(self.trials, int) or self.trials < 1:
-            raise ParameterError(f"--trials {self.trials!r}: must be a whole number ≥ 1")
-        if isinstance(self.population, bool) or not isinstance(self.population, int) or not 1 <= self.population <= 1024:
-            raise ParameterError(f"--population {self.population!r}: must be a whole number in [1, 1024]")
+        object.__setattr__(self, "trials", check_count("--trials", self.trials, 1, math.inf))
+        object.__setattr__(self, "population", check_count("--population", self.population, 1, 1024))
         if self.sampler not in SAMPLERS:
             raise ParameterError(f"--sampler {self.sampler!r}: allowed values are {', '.join(SAMPLERS)}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed <= MAX_SEED:
-            raise ParameterError(f"--seed {self.seed!r}: must be a whole number in [0, {MAX_SEED}]")
+        object.__setattr__(self, "seed", check_count("--seed", self.seed, 0, MAX_SEED))
 
 
 @dataclass
@@ -406,11 +403,11 @@ def run_study(objective: Objective, space: Sequence[Dimension], config: StudyCon
 
 
 def _evaluate_batch(objective: Objective, pairs: list[tuple[int, dict]], config: StudyConfig):
-    from ..sim.batch import run_batch
+    from ..runs import run
 
-    variants = [v for trial, over in pairs for v in objective.variants(trial, over)]
-    batch = run_batch(variants, metrics=tuning_metrics, workers=config.workers, backend=config.backend,
-                      scheduler=config.scheduler)
+    plans = [p for trial, over in pairs for p in objective.plans(trial, over)]
+    batch = run(plans, metrics=tuning_metrics, workers=config.workers, backend=config.backend,
+                scheduler=config.scheduler)
     return objective.trial_costs(batch.rows)
 
 

@@ -11,7 +11,7 @@ import numpy as np
 from ..._jit import inline_ir
 from ...constants import SAFE_COMMAND
 from ...layouts import Meas, Ref
-from ...params import to_dict
+from ...params import check_number, to_dict
 from ..controller import CompiledController
 
 __all__ = ["deadband_inverse", "BaselineController"]
@@ -120,6 +120,4 @@ class BaselineController(CompiledController):
 
 
 def _check_dt(cls: str, dt: float) -> float:
-    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not (math.isfinite(dt) and 0.0 < dt <= 1.0):
-        raise ValueError(f"{cls}: dt = {dt!r} s: allowed range is (0, 1]")
-    return float(dt)
+    return check_number(f"{cls}: dt", dt, 0.0, 1.0, "s", lo_open=True)
