@@ -86,17 +86,17 @@ def test_bad_limits_and_labels_are_refused(short_scenario):
 def test_the_limits_are_measured_with_the_starting_gains_on_each_rig(short_scenario):
     """``build_objective`` runs the starting gains once per rig and scenario; a gain set that chatters
     (G_f far beyond the box) is rejected, the starting gains are not."""
-    from pneuservo.sim.batch import run_batch
+    from pneuservo.runs import run
     from pneuservo.tuning.objective import tuning_metrics
 
     obj = build_objective("pid", default_rig(), scenarios=[short_scenario], robust=2, robust_seed=3)
     assert obj.rig_labels == ("rig", "sampled 1")
-    rows = run_batch(obj.variants(0, {"apc": {}, "baseline": {}}), metrics=tuning_metrics, workers=1).rows
+    rows = run(obj.plans(0, {"apc": {}, "baseline": {}}), metrics=tuning_metrics, workers=1).rows
     for r in rows:
         assert obj.chatter_limits[r["rig"]][r["scenario"]] == pytest.approx(chatter_limit(r["chatter"], r["saturation"]))
     assert obj.trial_costs(rows)[0][0] < 1.0
-    wild = run_batch(obj.variants(1, {"apc": {}, "baseline": {"kp": 3000.0, "kd": 1.0}}), metrics=tuning_metrics,
-                     workers=1).rows
+    wild = run(obj.plans(1, {"apc": {}, "baseline": {"kp": 3000.0, "kd": 1.0}}), metrics=tuning_metrics,
+               workers=1).rows
     assert any(obj.rejection(r) for r in wild) and obj.trial_costs(wild)[1][0] == FAIL_COST
 
 
@@ -157,10 +157,10 @@ def test_a_trial_worse_than_the_starting_gains_on_one_scenario_is_rejected(short
 
 
 def test_build_objective_measures_the_rms_limits_with_the_starting_gains(short_scenario):
-    from pneuservo.sim.batch import run_batch
+    from pneuservo.runs import run
     from pneuservo.tuning.objective import tuning_metrics
 
     obj = build_objective("pid", default_rig(), scenarios=[short_scenario], robust=2, robust_seed=3)
-    rows = run_batch(obj.variants(0, {"apc": {}, "baseline": {}}), metrics=tuning_metrics, workers=1).rows
+    rows = run(obj.plans(0, {"apc": {}, "baseline": {}}), metrics=tuning_metrics, workers=1).rows
     for r in rows:
         assert obj.rms_limits[r["rig"]][r["scenario"]] == pytest.approx(rms_limit(r["rms_norm"]))

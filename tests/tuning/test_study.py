@@ -243,11 +243,11 @@ def test_simulated_study_is_deterministic_and_ranks_bad_gains_low(short_scenario
     assert a.best_values == b.best_values and a.history == b.history
     assert a.history[0][1] < 0.05  # the start (the shipped gains) tracks: ~1 % of p-p
     wild = {d.name: d.hi for d in space} | {"g_f": 1e3, "g_s": 1e5}
-    from pneuservo.sim.batch import run_batch
+    from pneuservo.runs import run
     from pneuservo.tuning.objective import tuning_metrics
     from pneuservo.tuning.space import values_to_overrides
 
-    rows = run_batch(obj.variants(0, values_to_overrides(space, wild)), metrics=tuning_metrics, workers=1).rows
+    rows = run(obj.plans(0, values_to_overrides(space, wild)), metrics=tuning_metrics, workers=1).rows
     assert obj.trial_costs(rows)[0][0] > 10 * a.history[0][1]
 
 

@@ -31,7 +31,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..params import ParameterError
-from ..sim.batch import Variant
+from ..sim.plan import RunPlan, prepare
 
 __all__ = ["Objective", "tuning_metrics", "run_cost", "run_failed", "chatter_limit", "DEFAULT_SCENARIOS", "FAIL_COST",
            "CHATTER_WEIGHT", "SATURATION_WEIGHT", "AGGREGATES", "CHATTER_LIMIT_FACTOR", "CHATTER_LIMIT_MARGIN",
@@ -65,7 +65,7 @@ RMS_LIMIT_FACTOR = 1.10
 
 
 def tuning_metrics(result: Any, scenario: Any) -> dict[str, Any]:
-    """The figures of one run a tuning cost needs (a ``metrics`` function of :func:`~pneuservo.sim.batch.run_batch`)."""
+    """The figures of one run a tuning cost needs (a ``metrics`` function of :func:`~pneuservo.runs.run`)."""
     from ..sim.metrics import scenario_metrics
 
     m = scenario_metrics(result, scenario)
@@ -233,8 +233,9 @@ class Objective:
     def simulated_seconds_per_trial(self) -> float:
         return len(self.rigs) * sum(sc.duration for sc in self.scenarios)
 
-    def variants(self, trial: int, overrides: dict[str, dict]) -> list[Variant]:
-        """The runs of one trial: every scenario on every rig, with the trial's gains."""
+    def plans(self, trial: int, overrides: dict[str, dict]) -> list[RunPlan]:
+        """The runs of one trial: every scenario on every rig, with the trial's gains (each scenario
+        runs as it is written on its rig: it was moved to the rig when the objective was built)."""
         from ..params import deep_merge
 
         out = []
@@ -246,7 +247,7 @@ class Objective:
                                                 overrides["apc"].get("gains", {}))
                 else:
                     changes["baseline"] = deep_merge(sc.baseline, overrides["baseline"])
-                out.append(Variant(sc.replace(**changes), rig_base=rig, calibration=cal,
+                out.append(prepare(sc.replace(**changes), rig=rig, rig_defaults=False, calibration=cal,
                                    description={"trial": trial, "rig": r, "scenario": s}))
         return out
 

@@ -7,7 +7,7 @@ that routine, for any rig model a user can simulate (``rig_base``):
 
 * a :class:`Stage` is a set of gains (each a :class:`Param` with a box, searched in log
   space) and the catalogue scenarios on which they are judged;
-* :func:`stage_cost` runs the scenarios through :func:`pneuservo.sim.run.run_scenario`
+* :func:`stage_cost` runs the scenarios through :func:`pneuservo.runs.run`
   and returns the mean of ``rms_norm`` (RMS error over the steady-state window divided by
   the reference's peak-to-peak) plus penalties: valve-command chatter (mean |Δu| per
   sample, V), saturation fraction, and a large constant for a non-finite or diverged run;
@@ -150,18 +150,19 @@ def _deadband_cost(result, scenario, rig) -> tuple[float, dict]:
 
 def stage_cost(stage: Stage, values: dict, rig_base=None, calibration=None) -> tuple[float, list]:
     """Mean cost of ``values`` over the stage's scenarios (one closed-loop run each)."""
-    from ..sim import run as _run
+    from ..runs import run
+    from ..sim.plan import prepare
 
     total, parts = 0.0, []
     for obj in stage.scenarios:
         sc = apply_values(_scenario(obj), values, stage.params, stage.fixed)
         try:
-            if stage.deadband_stage:
-                setup = _run.prepare_run(sc, None, rig_base)
-                res = _run.run_setup(setup)
-                c, part = _deadband_cost(res, sc, setup.rig)
+            if stage.deadband_stage:  # the learning scenario itself, from the initial deadband guess
+                plan = prepare(sc, rig=rig_base, rig_defaults=False)
+                res = run(plan)
+                c, part = _deadband_cost(res, sc, plan.rig)
             else:
-                res = _run.run_scenario(sc, calibration=calibration, rig_base=rig_base)
+                res = run(prepare(sc, rig=rig_base, rig_defaults=False, calibration=calibration))
                 row = tuning_metrics(res, sc)
                 c = run_cost(row)
                 part = {"scenario": sc.name, "rms_norm": row["rms_norm"], "rms": row["rms_error"],
@@ -334,7 +335,8 @@ def tune_apc(budget: int = 40, stages: Sequence[Stage] | None = None, rig_base=N
     Returns one :class:`StageResult` per stage; the union of their ``best`` dicts is the
     tuned :class:`~pneuservo.control.apc.ApcGains` (``section="gains"``) and settings.
     """
-    from ..sim import run as _run
+    from ..runs import run
+    from ..sim.plan import prepare_learning
     from ..sim.scenario import builtin_scenario
 
     stages = list(apc_stages() if stages is None else stages)
@@ -345,7 +347,7 @@ def tune_apc(budget: int = 40, stages: Sequence[Stage] | None = None, rig_base=N
         if any(isinstance(s, str) and builtin_scenario(s).calibration.value == "learn" for s in st.scenarios) \
                 and not st.deadband_stage:
             learn = apply_values(builtin_scenario("deadband_learning"), {}, (), fixed)
-            calibration, _ = _run.learn_deadband(rig_base=rig_base, scenario=learn)
+            calibration = run(prepare_learning(rig_base, learn)).final.calibration
         st = dataclasses.replace(st, fixed=deep_merge(fixed, st.fixed))
         cb = None if progress is None else (lambda ev, name=st.name: progress(name, ev))
         res = tune_stage(st, budget=budget, rig_base=rig_base, calibration=calibration, progress=cb)

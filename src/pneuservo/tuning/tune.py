@@ -236,8 +236,8 @@ def plausible_range(scenario: Any, rig: RigParams, plausible: dict, calibration:
     mm over the steady-state window; a failed run's figure is inf).
     """
     from ..runs import run
-    from ..sim.plan import prepare
     from ..sim.learning import needs_own_learning
+    from ..sim.plan import prepare
     from ..sim.scenario import Mode
 
     if scenario.mode is not Mode.POSITION:
