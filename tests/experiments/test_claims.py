@@ -115,14 +115,15 @@ def test_seeds_differ_and_follow_each_scenario_seed(programme):
 
 def test_a_batch_seed_equals_the_same_run_done_alone():
     # seed index 1 of one experiment, through the batch path, against its calibration and run done one by one
-    from pneuservo.sim.run import learn_deadband, prepare_run, run_setup
+    from pneuservo.runs import run
+    from pneuservo.sim.plan import prepare, prepare_learning
     from pneuservo.sim.scenario import builtin_scenario
 
     rep = reproduce(only=["force_sine_1hz"], seeds=2)
     cal_sc = builtin_scenario(CALIBRATION)
-    cal, _ = learn_deadband(scenario=dataclasses.replace(cal_sc, seed=cal_sc.seed + 1))
+    cal = run(prepare_learning(scenario=dataclasses.replace(cal_sc, seed=cal_sc.seed + 1))).final.calibration
     sc = variant_scenario("force_sine_1hz", "apc", seed_index=1)
-    alone = scenario_metrics(run_setup(prepare_run(sc, cal)), sc)
+    alone = scenario_metrics(run(prepare(sc, calibration=cal)), sc)
     batch = rep.extra_seeds[0].row("force_sine_1hz")
     assert batch["seed"] == sc.seed == builtin_scenario("force_sine_1hz").seed + 1
     for key in ("rms_error", "phase_lag_deg", "rms_error_rod"):
@@ -190,15 +191,16 @@ def test_impact_windows_span_all_impact_blocks(programme):
 def test_net_force_mode_is_measured_on_the_net_force():
     import dataclasses
 
+    from pneuservo.runs import run
     from pneuservo.sim import signal_metrics as mt
+    from pneuservo.sim.plan import prepare
     from pneuservo.sim.references import SineRef
-    from pneuservo.sim.run import run_scenario
     from pneuservo.sim.scenario import Calibration, Mode, builtin_scenario
 
     sc = dataclasses.replace(builtin_scenario("force_sine_1hz"), mode=Mode.FORCE_NET, calibration=Calibration.NONE,
                              reference=SineRef(amplitude=20.0, offset=10.0, frequency=1.0), duration=3.0,
                              metrics_start=1.0)
-    res = run_scenario(sc)
+    res = run(prepare(sc))
     m = scenario_metrics(res, sc)
     assert m["rms_error"] == pytest.approx(mt.tracking_error(res.t, res["F"], res["FN_ref"], 1.0).rms, rel=1e-12)
 

@@ -28,12 +28,13 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from ..params import ParameterError, to_dict
+from ..runs import run
 from ..sim.metrics import deadband_learning_metrics, scenario_metrics
+from ..sim.plan import RunPlan, prepare, prepare_learning
 from ..sim.result import SimResult
-from ..sim.run import learn_deadband, prepare_run, run_setup
 from ..sim.scenario import ControllerKind, Mode, Scenario, builtin_scenario, builtin_scenario_names, with_gains
 
-__all__ = ["Claim", "Reproduction", "SeedRuns", "reproduce", "check_claims", "DEFAULT_SEEDS", "MAX_SEEDS", "CONTROLLER_LABELS", "run_variant", "plan_runs",
+__all__ = ["Claim", "Reproduction", "SeedRuns", "reproduce", "check_claims", "DEFAULT_SEEDS", "MAX_SEEDS", "CONTROLLER_LABELS", "run_variant", "variant_plan", "plan_runs",
            "PAPER_DEADBAND", "learned_boundaries", "paper_deadband_errors"]
 
 CALIBRATION = "deadband_learning"
@@ -163,13 +164,22 @@ def variant_scenario(name: str, label: str, gains: Any = None, seed_index: int =
     return sc
 
 
+def variant_plan(name: str, label: str, calibration: Any, gains: Any = None, seed_index: int = 0,
+                 description: dict | None = None) -> RunPlan:
+    """The plan of catalogue experiment ``name`` with controller ``label`` (:func:`variant_scenario`) on the
+    paper's rig: the paper's controller runs with the given deadband, a baseline without one."""
+    sc = variant_scenario(name, label, gains, seed_index)
+    return prepare(sc, calibration=calibration if sc.controller is ControllerKind.APC else None,
+                   description=description)
+
+
 def run_variant(name: str, label: str, calibration: Any, progress: Callable[[int], Any] | None = None,
                 gains: Any = None) -> tuple[Scenario, SimResult]:
-    """Run catalogue experiment ``name`` with controller ``label`` and the given deadband; a gains file
-    (:class:`~pneuservo.control.gains_file.GainsFile`) replaces the gains of its controller's runs."""
-    sc = variant_scenario(name, label, gains)
-    setup = prepare_run(sc, calibration if sc.controller is ControllerKind.APC else None)
-    return sc, run_setup(setup, progress)
+    """Run catalogue experiment ``name`` with controller ``label`` and the given deadband
+    (:func:`variant_plan`); a gains file (:class:`~pneuservo.control.gains_file.GainsFile`) replaces
+    the gains of its controller's runs. Returns the scenario as run and its result."""
+    plan = variant_plan(name, label, calibration, gains)
+    return plan.scenario, run(plan, progress=progress)
 
 
 def _claim(id_: str, text: str, measured: str, value: float, threshold: float, passed: bool, fig: str) -> Claim:
@@ -387,7 +397,7 @@ def reproduce(out: Path | None = None, only: Iterable[str] | None = None, baseli
         Noise seeds every claim is judged over (1–:data:`MAX_SEEDS`): seed index k runs the
         whole programme (calibration included) with each scenario's seed + k. Index 0 (the
         shipped seeds) runs first and alone, and is what the figures and run tables show; the
-        others run as vectorised batches (:func:`~pneuservo.sim.batch.run_batch`), metrics only.
+        others run as vectorised batches (:func:`~pneuservo.runs.run` of their plans), metrics only.
     """
     from ..plant.rig_params import default_rig
 
@@ -399,7 +409,8 @@ def reproduce(out: Path | None = None, only: Iterable[str] | None = None, baseli
     rep = Reproduction()
     cb = (lambda label: (lambda n: progress(label, n))) if progress else (lambda label: None)
     cal_sc = builtin_scenario(CALIBRATION)
-    cal, cal_result = learn_deadband(progress=cb(f"{CALIBRATION} / apc"))
+    cal_result = run(prepare_learning(), progress=cb(f"{CALIBRATION} / apc"))
+    cal = cal_result.final.calibration
     rep.calibration = cal
     rep.deadband = {**deadband_learning_metrics(cal_result, cal_sc, default_rig()), "learned": learned_boundaries(cal)}
     rep.rows.append({"scenario": CALIBRATION, "controller": "apc", "figure": cal_sc.paper_figure,
@@ -434,60 +445,45 @@ def check_seeds(seeds: Any) -> int:
 def run_extra_seeds(plan: list[tuple[str, str]], seeds: int, gains: Any = None,
                     progress: Callable[[str, int], Any] | None = None) -> list[SeedRuns]:
     """The programme of ``plan`` for seed indices 1 … ``seeds`` − 1, metrics only: each index's
-    calibration (vectorised blocks in this process), then every run with that index's deadband
-    (:func:`~pneuservo.sim.batch.run_batch`)."""
+    calibration run (a learning plan, whose run the claims measure too), then every run with that
+    index's deadband as one batch of plans (:func:`~pneuservo.runs.run`, in this process)."""
     from ..plant.rig_params import default_rig
-    from ..sim.batch import Variant, run_batch
-    from ..sim.block import run_setups
-    from ..sim.run import learned_calibration, prepare_batch_learning, raise_divergence, result_from_record
 
     indices = list(range(1, seeds))
     if not indices:
         return []
     cal_sc = builtin_scenario(CALIBRATION)
-    setups = [prepare_batch_learning(None, dataclasses.replace(cal_sc, seed=cal_sc.seed + k)) for k in indices]
     runs: dict[int, SeedRuns] = {}
     calibrations: dict[int, Any] = {}
     rig = default_rig()
-    for k, setup, (rec, failed) in zip(indices, setups, run_setups(setups)):
-        if failed >= 0:
-            raise_divergence(setup, rec, failed)
-        res, sc = result_from_record(setup, rec), setup.scenario
-        calibrations[k] = learned_calibration(setup)
+    for k in indices:
+        learning = prepare_learning(None, dataclasses.replace(cal_sc, seed=cal_sc.seed + k))
+        res, sc = run(learning), learning.scenario
+        calibrations[k] = res.final.calibration
         runs[k] = SeedRuns(k, [{"scenario": CALIBRATION, "controller": "apc", "figure": sc.paper_figure,
                                 "seed": sc.seed, **scenario_metrics(res, sc)}],
                            {**deadband_learning_metrics(res, sc, rig), "learned": learned_boundaries(calibrations[k])})
         if progress:
-            progress(f"{CALIBRATION} / apc, seed index {k}", setup.arrays.n_samples)
-    variants = []
-    for k in indices:
-        for name, label in plan:
-            sc = variant_scenario(name, label, gains, k)
-            variants.append(Variant(sc, calibration=calibrations[k] if sc.controller is ControllerKind.APC else None,
-                                    description={"seed_index": k, "scenario": name, "controller": label}))
-    samples = [_samples(v.scenario) for v in variants]
+            progress(f"{CALIBRATION} / apc, seed index {k}", learning.n_samples)
+    plans = [variant_plan(name, label, calibrations[k], gains, k,
+                          description={"seed_index": k, "scenario": name, "controller": label})
+             for k in indices for name, label in plan]
+    samples = [p.n_samples for p in plans]
     done = [0]
 
-    def advance(finished: int, total: int) -> None:  # run_batch counts variants; the bar counts samples
+    def advance(finished: int, total: int) -> None:  # the batch counts runs; the bar counts samples
         n = sum(samples[:finished]) - done[0]
         done[0] += n
         if progress:
             progress(f"{len(indices)} more seeds ({finished}/{total} runs)", n)
 
-    batch = run_batch(variants, workers=1, progress=advance)
-    for v, row in zip(variants, batch.rows):
-        d = v.description
+    batch = run(plans, workers=1, progress=advance)
+    for p, row in zip(plans, batch.rows):
+        d = p.description
         runs[d["seed_index"]].rows.append({"scenario": d["scenario"], "controller": d["controller"],
-                                          "figure": v.scenario.paper_figure, "seed": v.scenario.seed,
+                                          "figure": p.scenario.paper_figure, "seed": p.scenario.seed,
                                           **{k: val for k, val in row.items() if k not in ("variant", *d)}})
     return [runs[k] for k in indices]
-
-
-def _samples(scenario: Scenario) -> int:
-    """Control samples of a run of ``scenario`` on the default rig."""
-    from ..sim.run import build_rig
-
-    return int(round(scenario.duration / build_rig(scenario).control_period))
 
 
 def _figure_names(plan: list[tuple[str, str]]) -> list[str]:

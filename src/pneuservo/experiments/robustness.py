@@ -20,7 +20,7 @@ from one another and change with wear and supply. This study makes that concrete
 4. the RMS position errors over the steady-state window are summarised per controller
    (:meth:`RobustnessStudy.summary`, box plots by :meth:`RobustnessStudy.plot`).
 
-Runs go through :func:`pneuservo.sim.batch.run_batch` (local processes or Dask).
+Runs go through :func:`pneuservo.runs.run` as batches of plans (local processes or Dask).
 """
 
 from __future__ import annotations
@@ -207,7 +207,7 @@ def robustness_study(
         Give each sampled rig its own deadband-learning run (the paper's workflow); if
         false the paper's controller starts from its nominal initial deadband.
     workers, backend, client, scheduler :
-        As :func:`pneuservo.sim.batch.run_batch`.
+        As :func:`pneuservo.runs.run`.
     progress : callable, optional
         ``progress(done, total)`` over all runs (calibrations included).
     gains : GainsFile, optional
@@ -216,7 +216,8 @@ def robustness_study(
     """
     import time
 
-    from ..sim.batch import Variant, learn_deadbands, run_batch
+    from ..runs import run
+    from ..sim.plan import prepare, prepare_learning
     from ..sim.scenario import Calibration, Mode, resolve_scenario, with_gains
     from .reproduce import CONTROLLER_LABELS
 
@@ -251,9 +252,10 @@ def robustness_study(
 
     cals: list[Any] = [None] * len(samples)
     if needs_cal:
-        cals = learn_deadbands([rig_from_sample(s) for s in samples],
-                               progress=None if progress is None else (lambda d, _t: progress(d, total)), **common)
-    variants = []
+        learned = run([prepare_learning(rig_from_sample(s)) for s in samples],
+                      progress=None if progress is None else (lambda d, _t: progress(d, total)), **common)
+        cals = [f.calibration for f in learned.finals]
+    plans = []
     for s, cal in zip(samples, cals):
         rig = rig_from_sample(s)
         for label in labels:
@@ -263,9 +265,10 @@ def robustness_study(
             if gains is not None and gains.controller == sc.controller.value:
                 sc = with_gains(sc, gains)
             desc = {"rig": s["rig"], "controller": label}
-            variants.append(Variant(sc, rig_base=rig, calibration=cal if is_apc else None, description=desc))
-    batch = run_batch(variants, metrics=_study_metrics,
-                      progress=None if progress is None else (lambda d, _t: progress(n_cal + d, total)), **common)
+            plans.append(prepare(sc, rig=rig, rig_defaults=False, calibration=cal if is_apc else None,
+                                 description=desc))
+    batch = run(plans, metrics=_study_metrics,
+                progress=None if progress is None else (lambda d, _t: progress(n_cal + d, total)), **common)
     rows = []
     for row in batch.rows:
         s = samples[row["rig"]]
