@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 
 from pneuservo.plant.block import LANES
+from pneuservo.runs import run
 from pneuservo.sim import batch, parallel
-from pneuservo.sim.batch import Variant, parallel_map, run_batch, shutdown_workers
+from pneuservo.sim.batch import parallel_map, shutdown_workers
+from pneuservo.sim.instance import instantiate
+from pneuservo.sim.plan import prepare
 from pneuservo.sim.result import LazySignals, SimResult
-from pneuservo.sim.run import run_scenario
 from pneuservo.sim.scenario import Calibration, ControllerKind, builtin_scenario
 
 BASE = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=0.6, metrics_start=0.2)
@@ -67,13 +69,13 @@ def test_guided_chunks_are_whole_blocks_shrinking_to_one(n_apc, n_pid, workers):
 
 
 def test_kept_traces_are_built_on_demand_and_equal_the_single_run():
-    variants = [Variant(BASE.replace(seed=s, controller=c), description={"seed": s})
-                for s in (1, 2) for c in (ControllerKind.APC, ControllerKind.SMC)]
-    res = run_batch(variants, workers=1, keep_traces=True)
+    plans = [prepare(BASE.replace(seed=s, controller=c), description={"seed": s})
+             for s in (1, 2) for c in (ControllerKind.APC, ControllerKind.SMC)]
+    res = run(plans, workers=1, keep_traces=True)
     assert len(res.traces) == 4 and all(isinstance(x, batch._Trace) for x in res.traces._traces)
     kept = res.traces[2]
     assert res.traces[2] is kept  # built once
-    single = run_scenario(variants[2].scenario)
+    single = run(plans[2])
     assert kept.names == single.names and kept.units == single.units
     for name in single.names:
         assert np.array_equal(kept[name], single[name], equal_nan=True), name
@@ -115,10 +117,10 @@ def test_lazy_signals_compute_once_and_behave_as_a_mapping():
 
 
 def test_batch_rows_do_not_depend_on_the_chunking():
-    variants = [Variant(BASE.replace(seed=s), description={"seed": s}) for s in range(LANES + 3)]
-    a = run_batch(variants, workers=1).rows
-    b = run_batch(variants, workers=2, chunks_per_worker=1).rows
-    c = run_batch(variants, workers=2, chunks_per_worker=16).rows
+    plans = [prepare(BASE.replace(seed=s), description={"seed": s}) for s in range(LANES + 3)]
+    a = run(plans, workers=1).rows  # one chunk, in this process
+    b = run(plans, workers=2).rows  # guided chunks on two workers
+    c = run(plans, workers=3).rows  # smaller chunks on three
     for x, y, z in zip(a, b, c):
         for k in x:
             same = x[k] == y[k] == z[k] or (isinstance(x[k], float) and math.isnan(x[k]) and math.isnan(y[k])
@@ -167,26 +169,23 @@ def test_a_call_with_fewer_tasks_than_workers_keeps_the_pool():
 
 
 def test_a_kept_trace_owns_its_times_and_parameters_of_a_prepared_run_are_its_own():
-    from pneuservo.sim.run import prepare_batch_run, prepare_run
-
-    res = run_batch([Variant(BASE.replace(seed=5))], workers=1, keep_traces=True)
-    t_before = prepare_batch_run(BASE.replace(seed=6)).t.copy()
+    res = run([prepare(BASE.replace(seed=5))], workers=1, keep_traces=True)
+    t_before = instantiate(prepare(BASE.replace(seed=6))).t.copy()
     res.traces[0].t += 5.0  # the user's copy: the memoised times of the scenario are not touched
-    assert np.array_equal(prepare_batch_run(BASE.replace(seed=6)).t, t_before)
-    a, b = prepare_run(BASE.replace(seed=7)), prepare_run(BASE.replace(seed=8))
+    assert np.array_equal(instantiate(prepare(BASE.replace(seed=6))).t, t_before)
+    a, b = instantiate(prepare(BASE.replace(seed=7))), instantiate(prepare(BASE.replace(seed=8)))
     a.controller.params[0] += 1.0
     assert a.controller.obj.params is a.controller.params and b.controller.params[0] != a.controller.params[0]
 
 
 def test_the_template_memo_counts_the_tables_it_keeps_alive(monkeypatch):
     from pneuservo.sim.caches import CACHES
-    from pneuservo.sim.run import prepare_batch_run
 
     monkeypatch.setattr(CACHES.templates, "max_bytes", 200e3)
     CACHES.templates.clear()
     try:
         for kpa in range(540, 700, 4):  # 40 rigs that differ only in supply: each its own disturbance table
-            prepare_batch_run(BASE.replace(rig={"supply": {"pressure": kpa * 1e3}}))
+            instantiate(prepare(BASE.replace(rig={"supply": {"pressure": kpa * 1e3}})))
         held = {id(a): a.nbytes for tpl, _ in CACHES.templates._items.values()
                 for a in (tpl.t, tpl.arrays.ref, tpl.arrays.dist)}
         assert len(CACHES.templates) >= 1
