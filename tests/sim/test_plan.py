@@ -1,4 +1,5 @@
-"""The run plan: frozen, picklable, a plain table and back; instantiated, it runs what today's paths run, bit for bit."""
+"""The run plan: frozen, picklable, a plain table and back; instantiated and run, it gives what simulating it gives, bit for
+bit."""
 
 import dataclasses
 import json
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 
 from pneuservo.params import ParameterError
+from pneuservo.runs import run
 from pneuservo.sim import (
     PlanKind,
     RunPlan,
@@ -18,15 +20,7 @@ from pneuservo.sim import (
     prepare_open_loop,
     prepare_programme,
 )
-from pneuservo.sim.run import (
-    build_rig,
-    learn_deadband,
-    learned_calibration,
-    prepare_run,
-    run_scenario,
-    run_setup,
-)
-from pneuservo.sim.run import prepare_learning as old_prepare_learning
+from pneuservo.sim.run import build_rig, learned_calibration, run_setup
 from pneuservo.sim.scenario import apply_overrides, builtin_scenario
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
@@ -125,12 +119,12 @@ def test_replace_rebuilds_what_the_scenario_gives_and_refuses_a_rig_of_its_own(p
         p.replace(seed=3)
 
 
-# ------------------------------------------------------------------------------------ instantiate = today's set-up
-def test_an_instance_is_todays_setup_array_by_array(plans, calibration_file):
+# ------------------------------------------------------------------------------ instantiate = the simulated run's set-up
+def test_an_instance_is_the_setup_of_the_same_run_array_by_array(plans, calibration_file):
     from pneuservo.control.calibration import load_calibration
 
     p = plans["file"]
-    new, old = instantiate(p), prepare_run(p.scenario, load_calibration(calibration_file))
+    new, old = instantiate(p), instantiate(prepare(p.scenario, calibration=load_calibration(calibration_file)))
     assert new.scenario == old.scenario and new.rig == old.rig
     for f in dataclasses.fields(old.arrays):
         a, b = getattr(new.arrays, f.name), getattr(old.arrays, f.name)
@@ -145,33 +139,33 @@ def test_an_instance_is_todays_setup_array_by_array(plans, calibration_file):
     assert instantiate(p).arrays.x is not new.arrays.x  # a fresh instance every time
 
 
-def test_the_paper_controller_with_a_calibration_file_runs_as_run_scenario(plans, calibration_file):
+def test_the_paper_controller_with_a_calibration_file_runs_as_the_simulated_plan(plans, calibration_file):
     from pneuservo.control.calibration import load_calibration
 
     p = plans["file"]
     assert p.learning is None and p.controller.calibration == load_calibration(calibration_file)
-    _same(run_setup(instantiate(p)), run_scenario(builtin_scenario("position_adaptive"),
-                                                  calibration=load_calibration(calibration_file)))
+    _same(run_setup(instantiate(p)), run(prepare(builtin_scenario("position_adaptive"),
+                                                 calibration=load_calibration(calibration_file))))
 
 
-def test_calibration_learn_is_a_nested_learning_plan_and_runs_as_run_scenario(plans):
+def test_calibration_learn_is_a_nested_learning_plan_and_runs_as_the_simulated_plan(plans):
     p = plans["learn"]
     assert p.learning.kind is PlanKind.LEARNING and p.controller.calibration is None
     assert p.learning.rig == build_rig(p.learning.scenario, p.learning.rig_base)
-    _same(run_setup(instantiate(p)), run_scenario(p.scenario))
-    setup = instantiate(p.learning)  # the learning run itself: learn_deadband's
-    cal, learned = learn_deadband(build_rig(p.scenario))
+    _same(run_setup(instantiate(p)), run(prepare(p.scenario)))
+    setup = instantiate(p.learning)  # the learning run itself, as simulating its plan runs it
+    learned = run(prepare_learning(build_rig(p.scenario)))
     _same(run_setup(setup), learned)
-    assert _learned(learned_calibration(setup)) == _learned(cal)
+    assert _learned(learned_calibration(setup)) == _learned(learned.final.calibration)
 
 
-def test_pid_and_a_force_scenario_run_as_run_scenario(plans):
+def test_pid_and_a_force_scenario_run_as_the_simulated_plan(plans):
     p = plans["pid"]
     assert p.controller.settings is None and p.controller.calibration is None
-    _same(run_setup(instantiate(p)), run_scenario(p.scenario))
+    _same(run_setup(instantiate(p)), run(prepare(p.scenario)))
     force = prepare("force_sine_3hz", overrides=["duration=2", "metrics_start=0.5"])
     assert force.rig.mechanics.blocked and force.learning is not None
-    _same(run_setup(instantiate(force)), run_scenario(force.scenario))
+    _same(run_setup(instantiate(force)), run(prepare(force.scenario)))
 
 
 def test_a_moved_scenario_with_gains_and_set_values_runs_as_the_simulate_command(tmp_path):
@@ -202,15 +196,14 @@ def test_which_rig_the_deadband_is_learned_on():
     p = prepare("position_adaptive", rig=rig, overrides=["duration=4", "metrics_start=1",
                                                           "rig.sensors.noise_pressure=2000.0"])
     assert p.learning == prepare_learning(rig, calibration_scenario(rig))
-    simulate_cal = learn_deadband(rig, calibration_scenario(rig))[0]
+    simulate_cal = run(prepare_learning(rig, calibration_scenario(rig))).final.calibration
     assert _learned(learned_calibration(_ran(instantiate(p.learning)))) == _learned(simulate_cal)
-    io_learning = old_prepare_learning(build_rig(p.scenario, rig), calibration_scenario(rig))  # run_on_rig's set-up
-    io_plan = prepare_learning(build_rig(p.scenario, rig), calibration_scenario(rig))
+    io_plan = prepare_learning(build_rig(p.scenario, rig), calibration_scenario(rig))  # run_on_rig's learning
     assert io_plan.rig.sensors.noise_pressure == 2000.0 and p.learning.rig.sensors.noise_pressure != 2000.0
-    io_cal = learned_calibration(_ran(io_learning))
+    io_cal = run(io_plan).final.calibration
     assert _learned(learned_calibration(_ran(instantiate(io_plan)))) == _learned(io_cal)
     assert _learned(io_cal) != _learned(simulate_cal)
-    # without a rig, the learning runs on the scenario's built rig (run_scenario's and run --io's choice)
+    # without a rig, the learning runs on the scenario's built rig (what run --io chooses too)
     assert prepare("position_adaptive", overrides=["rig.sensors.noise_pressure=2000.0"]).learning.rig.sensors \
         .noise_pressure == 2000.0
     # without any rig change of the scenario, both learn on the same rig
