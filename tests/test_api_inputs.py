@@ -40,11 +40,12 @@ def test_overrides_and_replace_leave_the_callers_tables_alone():
 
 
 def test_a_truthy_overwrite_that_is_not_true_replaces_nothing(tmp_path):
-    from pneuservo.sim.run import run_scenario
+    from pneuservo.runs import run
+    from pneuservo.sim.plan import prepare
     from pneuservo.sim.scenario import Calibration
 
-    r = run_scenario(builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=0.1,
-                                                                    metrics_start=0.05))
+    r = run(prepare(builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=0.1,
+                                                                  metrics_start=0.05)))
     path = r.save(tmp_path / "r.parquet")
     before = path.read_bytes()
     with pytest.raises(OutputExistsError, match="overwrite = 'no': expected true or false"):
@@ -68,7 +69,8 @@ def test_the_rig_refuses_states_and_inputs_its_kernels_cannot_take(call, words):
 def test_flags_take_true_or_false_only():
     from pneuservo.control import AdaptiveController
     from pneuservo.experiments.robustness import robustness_study
-    from pneuservo.sim.batch import Variant, run_batch
+    from pneuservo.runs import run
+    from pneuservo.sim.plan import prepare
 
     ctrl = AdaptiveController(default_rig().cylinder)
     with pytest.raises(ParameterError, match="set_adaptation: b0 = 'no'"):
@@ -78,18 +80,19 @@ def test_flags_take_true_or_false_only():
         ctrl.set_deadband(True, 0.4, 0.4)
     with pytest.raises(ParameterError, match="deadband d_n = '0.4': expected a number"):
         ctrl.set_deadband(1, "0.4", 0.4)
-    sc = builtin_scenario("position_adaptive")
+    plans = [prepare(builtin_scenario("position_adaptive").replace(calibration="none"))]
     with pytest.raises(ParameterError, match="keep_traces = 'no'"):
-        run_batch([Variant(sc)], keep_traces="no")
+        run(plans, keep_traces="no")
     with pytest.raises(ParameterError, match="progress = 5"):
-        run_batch([Variant(sc)], progress=5)
+        run(plans, progress=5)
     with pytest.raises(ParameterError, match="calibrate = 'no'"):
         robustness_study(2, calibrate="no")
 
 
 def test_a_baseline_run_still_checks_the_scenario_s_apc_table():
-    from pneuservo.sim.run import run_scenario
+    from pneuservo.runs import run
+    from pneuservo.sim.plan import prepare
 
     sc = builtin_scenario("position_adaptive").replace(controller="pid", apc={"foo": 3}, duration=0.1, metrics_start=0.05)
     with pytest.raises(ParameterError, match="scenario.apc: unknown key 'foo'"):
-        run_scenario(sc)
+        run(prepare(sc))
