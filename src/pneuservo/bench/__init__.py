@@ -17,11 +17,11 @@ What is measured
   a compiled loop (ns);
 * closed loop: real-time factor of the 10 s, 1 Hz position scenario
   (``position_adaptive`` with a learned deadband passed in; plant 10 kHz, control
-  1 kHz), for the compiled loop alone and for the whole ``run_scenario`` (assembly,
-  loop, result, no metrics);
+  1 kHz), for the compiled loop alone and for the whole ``pneuservo.run(plan)`` (the plan
+  prepared once; set-up, loop, result, no metrics);
 * batch: simulated seconds per wall second, of the compiled loops alone on one core
   (vectorised blocks of 8 runs and one run at a time) and of
-  :func:`pneuservo.sim.batch.run_batch` (set-up and metrics included) with 1 and 2
+  :func:`pneuservo.runs.run` of a list of plans (set-up and metrics included) with 1 and 2
   worker processes (kept alive from batch to batch; the first batch, which starts them,
   apart), vectorised (the default) and not, and the 2-worker / 1-worker ratio;
 * robustness study: wall time of ``pneuservo robustness --n 1000`` (full runs only);
@@ -188,7 +188,7 @@ def run_benchmarks(quick: bool = False, progress: Callable[[str], Any] | None = 
                                      c_reference=lambda: refs.single(duration, 3 if quick else 5)))
         say("batch throughput: compiled loops")
         out.extend(bench_batch(8 if quick else 256, 3.0 if quick else 10.0, cal, pooled=False))
-        say("batch throughput: run_batch, and the C SIMD batch on 2 threads between the 2-worker batches")
+        say("batch throughput: pneuservo.run(plans), and the C SIMD batch on 2 threads between the 2-worker batches")
         out.extend(bench_batch(8 if quick else 256, 3.0 if quick else 10.0, cal, kernels=False, rounds=1 if quick else 3,
                                c_reference=lambda: refs.simd(64 if quick else 1000, 3.0 if quick else 10.0,
                                                              1 if quick else 3)))

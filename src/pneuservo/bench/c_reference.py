@@ -35,9 +35,9 @@ RATIOS = (
     ("ratio_closed_loop_kernel_to_c_single", "closed_loop_rtf_kernel", "c_single_rtf",
      "pneuservo's compiled closed loop / the C single run (real-time factors)"),
     ("ratio_run_scenario_to_c_single", "closed_loop_rtf_run_scenario", "c_single_rtf",
-     "whole run_scenario / the C single run (real-time factors)"),
+     "whole pneuservo.run(plan) / the C single run (real-time factors)"),
     ("ratio_batch_2_cores_to_c_simd", "batch_2_cores", "c_simd_2_threads",
-     "run_batch on 2 workers / the C SIMD batch on 2 threads (sim s per wall s)"),
+     "pneuservo.run(plans) on 2 workers / the C SIMD batch on 2 threads (sim s per wall s)"),
 )
 
 

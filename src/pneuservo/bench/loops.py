@@ -85,16 +85,18 @@ def bench_controller(n_python: int = 50_000, n_compiled: int = 500_000, repeats:
 
 
 def nominal_calibration():
-    from ..sim.run import learn_deadband
+    """The deadband the learning run learns on the nominal rig (paper §4.1)."""
+    from ..runs import run
+    from ..sim.plan import prepare_learning
 
-    cal, _ = learn_deadband()
-    return cal
+    return run(prepare_learning()).final.calibration
 
 
 def bench_closed_loop(duration: float = 10.0, repeats: int = 3, calibration: Any = "learn",
                       c_reference: Callable[[], Measurement | None] | None = None,
                       rounds: int = 1) -> list[Measurement]:
-    """Real-time factor of the 1 Hz position scenario: compiled loop alone, whole run_scenario.
+    """Real-time factor of the 1 Hz position scenario: compiled loop alone, whole ``pneuservo.run(plan)``
+    (the plan prepared once, as a caller who runs it repeatedly does).
 
     ``calibration``: a DeadbandCalibration, ``"learn"`` (learn one on the nominal rig first)
     or None (the controller's initial deadband guess). Each of ``rounds`` rounds times
@@ -103,17 +105,20 @@ def bench_closed_loop(duration: float = 10.0, repeats: int = 3, calibration: Any
     reference's too), so that a ratio of two of them compares like with like under the same
     machine load: this VM's speed moves by ±20 % from one second to the next.
     """
+    from ..runs import run
     from ..sim.closed_loop import run_kernel_loop
-    from ..sim.run import prepare_run, run_scenario
+    from ..sim.instance import instantiate
+    from ..sim.plan import prepare
     from ..sim.scenario import Calibration, builtin_scenario
 
     cal = nominal_calibration() if isinstance(calibration, str) else calibration
     sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=duration,
                                                        metrics_start=min(5.0, duration / 2))
-    run_scenario(sc, calibration=cal)  # compile / load
+    plan = prepare(sc, calibration=cal)
+    run(plan)  # compile / load
 
     def kernel_time() -> float:
-        setup = prepare_run(sc, cal)
+        setup = instantiate(plan)
         c = setup.controller
         t0 = time.perf_counter()
         run_kernel_loop(setup.arrays, c.kind, c.state, c.params, c.record_index)
@@ -121,7 +126,7 @@ def bench_closed_loop(duration: float = 10.0, repeats: int = 3, calibration: Any
 
     def scenario_time() -> float:
         t0 = time.perf_counter()
-        run_scenario(sc, calibration=cal)
+        run(plan)
         return time.perf_counter() - t0
 
     kernel, whole, c_runs = [], [], []
@@ -138,7 +143,7 @@ def bench_closed_loop(duration: float = 10.0, repeats: int = 3, calibration: Any
            f"compiled loop, {duration:g} s 1 Hz position scenario, plant 10 kHz, control 1 kHz "
            f"(median of {len(kernel)} rounds of {repeats})", us_per_sample=duration / rk / n * 1e6, rounds=kernel),
         measurement("closed_loop_rtf_run_scenario", rw, "× real time",
-           f"whole run_scenario (assembly + loop + result; median of {len(whole)} rounds of {repeats})",
+           f"whole pneuservo.run(plan) (set-up + loop + result; median of {len(whole)} rounds of {repeats})",
            us_per_sample=duration / rw / n * 1e6, rounds=whole),
     ]
     if c_runs:
@@ -153,13 +158,15 @@ def bench_closed_loop(duration: float = 10.0, repeats: int = 3, calibration: Any
     return out
 
 
-def _batch_variants(n_runs: int, duration: float, calibration: Any):
-    from ..sim.batch import Variant
+def _batch_plans(n_runs: int, duration: float, calibration: Any):
+    """``n_runs`` plans of the 1 Hz position scenario, ``duration`` s each, noise seeds 0 … n_runs − 1."""
+    from ..sim.plan import prepare
     from ..sim.scenario import Calibration, builtin_scenario
 
     sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=duration,
                                                        metrics_start=min(5.0, duration / 2))
-    return [Variant(sc.replace(seed=i), calibration=calibration, description={"seed": i}) for i in range(n_runs)]
+    plan = prepare(sc, calibration=calibration, description={"seed": 0})
+    return [plan.with_seed(i) for i in range(n_runs)]
 
 
 def bench_batch(n_runs: int = 256, duration: float = 10.0, calibration: Any = "learn",
@@ -167,7 +174,7 @@ def bench_batch(n_runs: int = 256, duration: float = 10.0, calibration: Any = "l
                 c_reference: Callable[[], Measurement | None] | None = None, rounds: int = 3) -> list[Measurement]:
     """Simulated seconds per wall second: the compiled kernels alone on one core (vectorised
     blocks and one run at a time, :func:`pneuservo.sim.block.run_setups`; ``kernels``), then
-    :func:`~pneuservo.sim.batch.run_batch` (set-up and metrics included) per worker count,
+    :func:`pneuservo.runs.run` of a list of plans (set-up and metrics included) per worker count,
     vectorised and not (``pooled``); best of several each (``calibration`` as in
     :func:`bench_closed_loop`).
 
@@ -177,24 +184,25 @@ def bench_batch(n_runs: int = 256, duration: float = 10.0, calibration: Any = "l
     batch are timed in turn, ``rounds`` times, and each figure is the median of its rounds,
     so that their ratio sees the same machine load.
     """
-    from ..sim.batch import run_batch, shutdown_workers
+    from ..runs import run
+    from ..sim.batch import shutdown_workers
     from ..sim.block import Workspace, run_setups
-    from ..sim.run import prepare_run
+    from ..sim.instance import instantiate
 
     cal = nominal_calibration() if isinstance(calibration, str) else calibration
-    variants = _batch_variants(n_runs, duration, cal)
-    run_batch(variants[:8], workers=1)  # compile / load in this process (forked workers inherit)
-    run_batch(variants[:2], workers=1, vectorise=False)
+    plans = _batch_plans(n_runs, duration, cal)
+    run(plans[:8], workers=1)  # compile / load in this process (forked workers inherit)
+    run(plans[:2], workers=1, vectorise=False)
     out = []
     if kernels:
         ws = Workspace()  # as a batch worker does: memory reused from block to block
         for vectorise, name in ((True, "batch_kernel_blocks_1_core"), (False, "batch_kernel_single_1_core")):
-            def run(vectorise=vectorise):
-                setups = [prepare_run(v.scenario, v.calibration) for v in variants]
+            def kernels_time(vectorise=vectorise):
+                setups = [instantiate(p) for p in plans]
                 t0 = time.perf_counter()
                 run_setups(setups, vectorise=vectorise, on_result=lambda i, rec, failed: None, workspace=ws)
                 return time.perf_counter() - t0
-            best = min(run() for _ in range(3))
+            best = min(kernels_time() for _ in range(3))
             out.append(measurement(name, n_runs * duration / best, "sim s / wall s",
                           f"compiled loops only, {n_runs} × {duration:g} s runs, "
                           + ("vectorised blocks of 8" if vectorise else "one run at a time"), wall_s=best, runs=n_runs))
@@ -205,17 +213,17 @@ def bench_batch(n_runs: int = 256, duration: float = 10.0, calibration: Any = "l
     c_figures: list[Measurement] = []
     for w in workers:
         name = f"batch_{w}_core" + ("s" if w > 1 else "")
-        first = run_batch(variants, workers=w)
+        first = run(plans, workers=w)
         results = []
         for _ in range(rounds):
             if c_reference is not None and w == max(workers):
                 c = c_reference()
                 c_figures.extend([c] if c is not None else [])
-            results.append(run_batch(variants, workers=w))
+            results.append(run(plans, workers=w))
         throughput = statistics.median(r.throughput for r in results)
         by_workers[w] = throughput
         out.append(measurement(name, throughput, "sim s / wall s",
-                      f"run_batch, {n_runs} × {duration:g} s runs, {w} worker process{'es' if w > 1 else ''} "
+                      f"pneuservo.run(plans), {n_runs} × {duration:g} s runs, {w} worker process{'es' if w > 1 else ''} "
                       f"(kept from batch to batch), set-up and metrics included; median of {rounds}",
                       wall_s=statistics.median(r.wall_time for r in results), runs=n_runs,
                       all=[r.throughput for r in results]))
@@ -231,9 +239,9 @@ def bench_batch(n_runs: int = 256, duration: float = 10.0, calibration: Any = "l
     if 1 in by_workers and len(by_workers) > 1:
         w = max(by_workers)
         out.append(measurement(f"batch_scaling_{w}_vs_1", by_workers[w] / by_workers[1], "×",
-                      f"run_batch throughput on {w} workers / on 1 (ideal: {w})"))
+                      f"pneuservo.run(plans) throughput on {w} workers / on 1 (ideal: {w})"))
     w = max(workers)
-    res = max((run_batch(variants, workers=w, vectorise=False) for _ in range(2)), key=lambda r: r.throughput)
+    res = max((run(plans, workers=w, vectorise=False) for _ in range(2)), key=lambda r: r.throughput)
     out.append(measurement(f"batch_{w}_cores_unvectorised" if w > 1 else "batch_1_core_unvectorised", res.throughput,
                   "sim s / wall s", f"as above, {w} worker(s), vectorise=False (one run at a time)",
                   wall_s=res.wall_time, runs=n_runs))

@@ -16,12 +16,13 @@ __all__ = ["bench_start", "bench_warm_start", "bench_plant_compile", "bench_help
 _START_SCRIPT = """
 import time
 t0 = time.perf_counter()
-from pneuservo.sim.run import run_scenario
+from pneuservo.runs import run
+from pneuservo.sim.plan import prepare
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration={duration!r},
                                                    metrics_start={start!r})
 t1 = time.perf_counter()
-run_scenario(sc)
+run(prepare(sc))
 t2 = time.perf_counter()
 print("BENCH", t1 - t0, t2 - t1)
 """
@@ -138,14 +139,16 @@ def bench_help(repeats: int = 3) -> Measurement:
 
 _MEMORY_SCRIPT = """
 import resource, tracemalloc
-from pneuservo.sim.batch import Variant, run_batch
+from pneuservo.runs import run
+from pneuservo.sim.plan import prepare
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration={duration!r},
                                                    metrics_start={start!r})
-variants = [Variant(sc.replace(seed=i), description={{"seed": i}}) for i in range({n!r})]
-run_batch(variants[:1], workers=1)
+plan = prepare(sc, description={{"seed": 0}})
+plans = [plan.with_seed(i) for i in range({n!r})]
+run(plans[:1], workers=1)
 tracemalloc.start()
-res = run_batch(variants, workers={workers!r})
+res = run(plans, workers={workers!r})
 cur, peak = tracemalloc.get_traced_memory()
 me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
