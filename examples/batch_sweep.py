@@ -2,16 +2,17 @@
 
 Sweeps the leakage of both valves (1–4 % of full conductance) with two noise seeds
 each. Every rig first learns its own deadband (calibrate, then freeze, as the paper
-does) — ``learn_deadbands`` runs those learning runs in vectorised blocks — then the
-paper's controller and a PID track the 1 Hz sine; ``run_batch`` runs the 16 variants in
-blocks on every CPU and returns one row of metrics per variant.
+does): ``pneuservo.run`` of a list of learning plans runs them in vectorised blocks and
+gives what each ended with (``.finals``). Then the paper's controller and a PID track the
+1 Hz sine: ``pneuservo.run`` of the 16 plans runs them in blocks on every CPU and returns
+one row of metrics per plan (its ``description`` first).
 Run: ``python examples/batch_sweep.py``.
 """
 
 import dataclasses
 
+import pneuservo
 from pneuservo.plant import default_rig
-from pneuservo.sim.batch import Variant, learn_deadbands, run_batch
 from pneuservo.sim.scenario import Calibration, ControllerKind, builtin_scenario
 
 LEAKAGE = (0.01, 0.02, 0.03, 0.04)  # fraction of the full conductance, each path
@@ -29,18 +30,21 @@ def leaky_rig(fraction: float):
 
 def main(duration: float = 3.0, workers: int | None = None) -> list[dict]:
     rigs = [leaky_rig(f) for f in LEAKAGE]
-    calibrations = learn_deadbands(rigs, workers=workers)
+    learned = pneuservo.run([pneuservo.prepare_learning(rig) for rig in rigs], workers=workers)
+    calibrations = [final.calibration for final in learned.finals]
     base = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=duration,
                                                          metrics_start=duration - 1.0)
-    variants = []
+    plans = []
     for fraction, rig, cal in zip(LEAKAGE, rigs, calibrations):
         for seed in SEEDS:
             for kind in (ControllerKind.APC, ControllerKind.PID):
-                variants.append(Variant(base.replace(seed=seed, controller=kind), rig_base=rig,
-                                        calibration=cal if kind is ControllerKind.APC else None,
-                                        description={"leakage": fraction, "seed": seed, "controller": kind.value}))
-    batch = run_batch(variants, workers=workers)
-    print(f"{len(variants)} runs, {batch.simulated_time:.0f} simulated s in {batch.wall_time:.1f} s "
+                # the scenario as written, on this rig (rig_defaults=False: not moved, no rig starting gains)
+                plans.append(pneuservo.prepare(base.replace(seed=seed, controller=kind), rig=rig, rig_defaults=False,
+                                               calibration=cal if kind is ControllerKind.APC else None,
+                                               description={"leakage": fraction, "seed": seed,
+                                                            "controller": kind.value}))
+    batch = pneuservo.run(plans, workers=workers)
+    print(f"{len(plans)} runs, {batch.simulated_time:.0f} simulated s in {batch.wall_time:.1f} s "
           f"({batch.throughput:.0f} per wall s, learning runs not counted)")
     print("leakage  controller  RMS error over the last second (mm, mean of the seeds)")
     for fraction in LEAKAGE:
