@@ -14,10 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
+from pneuservo import prepare_learning, run
 from pneuservo.control import save_calibration
 from pneuservo.layouts import RigState
 from pneuservo.plant import Rig, default_rig
-from pneuservo.rt import IoConfig, calibrate_on_rig, controller_from_files
+from pneuservo.rt import IoConfig, RunOutput, controller_from_files
 
 
 def main(duration: float = 3.0) -> float:
@@ -26,7 +27,7 @@ def main(duration: float = 3.0) -> float:
     with tempfile.TemporaryDirectory() as folder:
         # 1. calibrate (paper §4.1): the deadband learning on the rod clamped at mid-stroke, here on the simulated
         #    rig; on hardware: `pneuservo calibrate --io io.toml --out deadband.toml`
-        report = calibrate_on_rig(IoConfig(), install_signals=False)
+        report = run(prepare_learning().replace(io=IoConfig()), out=RunOutput(install_signals=False))
         calibration = save_calibration(report.calibration, Path(folder) / "deadband.toml")
         # 2. the controller of `pneuservo run --calibration deadband.toml`: deadband applied and frozen, b0 and
         #    Θ adapting; with your rig and tuned gains: controller_from_files("rig.toml", "gains.toml", ...)

@@ -103,13 +103,14 @@ def make_plant(**options):
 def main(duration: float = 3.0) -> float:
     from pathlib import Path
 
-    from pneuservo.rt import load_io_config, run_on_rig
+    from pneuservo import prepare, run
+    from pneuservo.rt import RunOutput, load_io_config
     from pneuservo.sim.scenario import Calibration, builtin_scenario
 
     io = load_io_config(Path(__file__).with_name("io_plant.toml"))
     sc = builtin_scenario("position_adaptive").replace(duration=duration, metrics_start=duration / 2,
                                                        calibration=Calibration.NONE)
-    report = run_on_rig(sc, io, install_signals=False)
+    report = run(prepare(sc, io=io), out=RunOutput(install_signals=False))  # the [io] table names no rig file
     rms = report.summary["metrics"]["rms_error"]
     print(f"{sc.name} for {duration:g} s on the plant of examples/user_plant.py: {report.outcome.samples} samples, "
           f"{report.message}, RMS error {rms * 1e3:.3f} mm (the controller's initial deadband, no calibration)")

@@ -42,8 +42,10 @@ def bench_fmi(quick: bool = False, say: Callable[[str], Any] | None = None) -> l
     from ..rt.config import BackendName, FmuIo, IoConfig
     from ..rt.io import RunContext
     from ..rt.simplant import SimPlant
+    from ..sim.execute import simulate
+    from ..sim.instance import instantiate
     from ..sim.own_loop import controller_from_files
-    from ..sim.run import learn_deadband, prepare_run
+    from ..sim.plan import prepare, prepare_learning
     from ..sim.scenario import Calibration, builtin_scenario
 
     say = say or (lambda name: None)
@@ -53,13 +55,13 @@ def bench_fmi(quick: bool = False, say: Callable[[str], Any] | None = None) -> l
     sc = builtin_scenario("position_adaptive").replace(duration=duration, metrics_start=duration / 2,
                                                        calibration=Calibration.NONE)
     say("FMU paths: exporting the controller and rig FMUs")
-    cal, _ = learn_deadband()
+    cal = simulate(prepare_learning()).final.calibration
     with tempfile.TemporaryDirectory(prefix="pneuservo_bench_fmi_") as tmp:
         folder = Path(tmp)
         apc = export_controller(folder / "apc.fmu", calibration=cal, scenario=sc)
         rig = export_rig(folder / "rig.fmu", scenario=sc)
         # a measurement trace to feed the controller: the simulator's own run
-        setup = prepare_run(sc, cal)
+        setup = instantiate(prepare(sc, calibration=cal))
         meas = np.empty((n, 3))
         plant = SimPlant(setup)
         for k in range(n):
@@ -98,7 +100,7 @@ def bench_fmi(quick: bool = False, say: Callable[[str], Any] | None = None) -> l
         say("FMU paths: rig period in process and as an FMU")
 
         def python_rig() -> float:
-            p = SimPlant(prepare_run(sc, cal))
+            p = SimPlant(instantiate(prepare(sc, calibration=cal)))
             t0 = time.perf_counter()
             for _ in range(n):
                 p.sample()
@@ -138,7 +140,7 @@ def bench_fmi(quick: bool = False, say: Callable[[str], Any] | None = None) -> l
         cfg = IoConfig(backend=BackendName.FMU, fmu=FmuIo(path=str(rig)))
 
         def backend() -> float:
-            b = FmuBackend(cfg, RunContext(prepare_run(sc, cal)))
+            b = FmuBackend(cfg, RunContext(instantiate(prepare(sc, calibration=cal))))
             b.open()
             b.start(1e-3)
             t0 = time.perf_counter()

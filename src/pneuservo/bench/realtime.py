@@ -160,7 +160,8 @@ def bench_lateness(duration: float, machine, say) -> list[dict[str, Any]]:
     """Lateness and misses of each strategy × real-time setting (sim backend paced at 1 kHz)."""
     from ..rt.backends.sim import SimBackend
     from ..rt.io import RunContext
-    from ..sim.run import prepare_run
+    from ..sim.instance import instantiate
+    from ..sim.plan import prepare
 
     out = []
     for strategy in ("sleep_spin", "sleep", "spin"):
@@ -173,7 +174,7 @@ def bench_lateness(duration: float, machine, say) -> list[dict[str, Any]]:
             io = IoConfig(sim=SimIo(realtime=True), safety=_TOLERANT,
                           timing=TimingConfig(strategy=TimingStrategy(strategy), realtime=realtime,
                                               cpu=(os.cpu_count() or 1) - 1 if realtime else -1))
-            setup = prepare_run(_scenario(duration))
+            setup = instantiate(prepare(_scenario(duration)))
             backend = SimBackend(io, RunContext(setup))
             res, table, names = _runtime_run(setup, backend, io, strategy)
             col = {n: j for j, n in enumerate(names)}
@@ -191,11 +192,12 @@ def bench_lateness(duration: float, machine, say) -> list[dict[str, Any]]:
 
 def bench_overhead(periods: int, machine) -> list[dict[str, Any]]:
     """Loop overhead per period excluding I/O; time from a NaN sample to the end of the 5 V write."""
-    from ..sim.run import prepare_run
+    from ..sim.instance import instantiate
+    from ..sim.plan import prepare
 
     load = list(os.getloadavg())
     io = IoConfig(safety=_TOLERANT, timing=TimingConfig(strategy=TimingStrategy.FREE))
-    setup = prepare_run(_scenario(periods * 1e-3))
+    setup = instantiate(prepare(_scenario(periods * 1e-3)))
     res, table, names = _runtime_run(setup, _InstantBackend(io), io, "free")
     col = {n: j for j, n in enumerate(names)}
     io_time = float(np.mean(table[:, col["read_time"]]) + np.mean(table[:, col["write_time"]]))
@@ -206,7 +208,7 @@ def bench_overhead(periods: int, machine) -> list[dict[str, Any]]:
     load = list(os.getloadavg())
     fault_at = max(10, periods // 2)
     io2 = IoConfig(timing=TimingConfig(strategy=TimingStrategy.FREE))
-    setup = prepare_run(_scenario(periods * 1e-3))
+    setup = instantiate(prepare(_scenario(periods * 1e-3)))
     res, table, names = _runtime_run(setup, _InstantBackend(io2, fault_at=fault_at), io2, "free")
     col = {n: j for j, n in enumerate(names)}
     row = int(np.nonzero(table[:, col["k"]] == fault_at)[0][0])
@@ -251,7 +253,8 @@ def bench_hil(duration: float, machine, say) -> list[dict[str, Any]]:
     """UDP round trip and loss (lockstep, paced client), free-running misses, fault to 5 V end to end."""
     from ..rt.backends.udp import UdpBackend
     from ..rt.io import RunContext
-    from ..sim.run import prepare_run
+    from ..sim.instance import instantiate
+    from ..sim.plan import prepare
 
     out = []
     say("HIL round trip (lockstep, paced at 1 kHz)")
@@ -260,7 +263,7 @@ def bench_hil(duration: float, machine, say) -> list[dict[str, Any]]:
     proc, port = _start_hil_server("--mode", "lockstep")
     try:
         io = IoConfig(backend=BackendName.UDP, udp=UdpIo(port=port, timeout=0.01))
-        backend = UdpBackend(io, RunContext(prepare_run(_scenario(duration))))
+        backend = UdpBackend(io, RunContext(instantiate(prepare(_scenario(duration)))))
         rtt, lost = _ping_pong(backend, periods)
     finally:
         _stop(proc)
@@ -280,7 +283,7 @@ def bench_hil(duration: float, machine, say) -> list[dict[str, Any]]:
             fault_at = int(duration * 1000 * 0.8)
             io = IoConfig(backend=BackendName.UDP, safety=_TOLERANT,
                           udp=UdpIo(port=port, mode=UdpMode.FREE, timeout=5e-3, faults=(f"nan@{fault_at}:0",)))
-            setup = prepare_run(_scenario(duration))
+            setup = instantiate(prepare(_scenario(duration)))
             backend = UdpBackend(io, RunContext(setup))
             res, table, names = _runtime_run(setup, backend, io, "device")
         finally:
@@ -346,20 +349,23 @@ def hil_tracking(learn, position, safety: SafetyConfig | None = None, timeout: f
     pause of a few milliseconds happens every few seconds, and this measures tracking, not pauses.
     Returns the two RMS position errors (m), their ratio and both runs' reports.
     """
-    from ..rt.session import calibrate_on_rig, run_on_rig
+    from ..rt.session import RunOutput, learning_first, play, with_calibration
+    from ..sim.execute import simulate
     from ..sim.metrics import scenario_metrics
-    from ..sim.run import build_rig, learn_deadband, run_scenario
+    from ..sim.plan import prepare, prepare_learning
+    from ..sim.run import build_rig
 
-    cal_in, _ = learn_deadband(rig_base=build_rig(position), scenario=learn)
-    rms_in = scenario_metrics(run_scenario(position, calibration=cal_in), position)["rms_error"]
+    cal_in = simulate(prepare_learning(build_rig(position), learn)).final.calibration
+    rms_in = scenario_metrics(simulate(prepare(position, calibration=cal_in)), position)["rms_error"]
     safety = safety or SafetyConfig(max_consecutive_misses=50, max_miss_fraction=0.2, link_fault_limit=50)
     proc, port = _start_hil_server("--mode", "free", "--watchdog", str(watchdog_periods))
     try:
         io = IoConfig(backend=BackendName.UDP, safety=safety, udp=UdpIo(port=port, mode=UdpMode.FREE, timeout=timeout))
-        learning = calibrate_on_rig(io, scenario=learn, rig_scenario=position, install_signals=False)
+        plan = prepare(position, io=io, rig_defaults=False)
+        learning = play(learning_first(plan, learn), RunOutput(install_signals=False))
         run = None
         if learning.calibration is not None:
-            run = run_on_rig(position, io, learning.calibration, install_signals=False)
+            run = play(with_calibration(plan, learning.calibration), RunOutput(install_signals=False))
     finally:
         _stop(proc)
     rms_hil = (run.summary.get("metrics") or {}).get("rms_error", math.nan) if run is not None else math.nan

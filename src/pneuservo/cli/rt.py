@@ -132,12 +132,11 @@ def run(
     from ..control import load_calibration, load_gains
     from ..files import check_output_dir
     from ..params import ParameterError
-    from ..rt.calibration_files import calibration_targets
-    from ..rt.session import calibrate_on_rig, run_on_rig
-    from ..sim.learning import needs_own_learning, resolve_calibration
-    from ..sim.own_loop import scenario_on_rig
+    from ..rt.session import RunOutput, learning_first, play, with_calibration
+    from ..sim.learning import learning_problems
+    from ..sim.plan import prepare
     from ..sim.programme import is_programme_file
-    from ..sim.scenario import apply_overrides, builtin_scenario_names, resolve_scenario
+    from ..sim.scenario import apply_overrides, resolve_scenario
 
     cfg = _io(io, realtime)
     if is_programme_file(scenario):
@@ -151,52 +150,71 @@ def run(
     if rod_clamped:
         raise ParameterError(f"--rod-clamped applies to valve-command programme files (kind = \"valve_programme\"); "
                              f"{scenario!r} is a scenario")
-    sc = resolve_scenario(scenario)
-    if overrides:  # before the move too: what the move and the gains file depend on (e.g. controller=pid)
-        sc = apply_overrides(sc, list(overrides))
+    overrides = list(overrides or ())
     rig = _rig_of(cfg)
     gains_file = load_gains(gains) if gains is not None else None
-    # a catalogue scenario moves to the rig the [io] table names (docs/tuning.md, "Rig-aware defaults"), the
-    # gains file on top: the same scenario controller_from_files builds its controller from; the --set values
-    # again last, as given (a reference amplitude the user sets is not scaled to the rig's stroke)
-    sc = scenario_on_rig(sc, rig, gains_file, move=scenario in builtin_scenario_names())
-    if overrides:
-        sc = apply_overrides(sc, list(overrides))
+    named = resolve_scenario(scenario)
+    if (apply_overrides(named, overrides) if overrides else named).name == "deadband_learning":
+        _run_learning(scenario, overrides, gains_file, prediction, gains, cfg, rig, out, force, status)
+        return
+    # prepare assembles the scenario: a catalogue scenario moves to the rig the [io] table names (docs/tuning.md,
+    # "Rig-aware defaults"), the gains file on top (the same scenario controller_from_files builds its controller
+    # from), the --set values again last, as given (a reference amplitude the user sets is not scaled to the rig)
+    plan = prepare(scenario, rig=rig, gains=gains_file, overrides=overrides,
+                   calibration=load_calibration(calibration) if calibration is not None else None, io=cfg)
+    sc = plan.scenario
     pred = _prediction(prediction, gains, gains_file, sc)
     out = check_output_dir(out)
-    cal = load_calibration(calibration) if calibration is not None else resolve_calibration(sc)
-    learn_first = sc.name != "deadband_learning" and needs_own_learning(sc, cal)
+    learn_first = plan.learning is not None
     if learn_first and not cfg.simulated:
         raise ParameterError(f"scenario {sc.name!r} has calibration = 'learn': on a real rig run `pneuservo "
                              f"calibrate --io {io}` first (rod clamped at mid-stroke) and pass --calibration FILE")
     # every file of every stage now: a rig run must not be lost at its end to a file in the way
-    _check_outputs(out, force, [f"{sc.name}_learning", sc.name] if learn_first else [sc.name],
-                   calibration_targets(out / f"{sc.name}_calibration.toml", False)
-                   if sc.name == "deadband_learning" else [])
-    from ..sim.learning import learning_problems
-
-    if sc.name == "deadband_learning":
-        _clamp_notice(cfg)
-        report = calibrate_on_rig(cfg, out, stem=sc.name, overwrite=force, status=status, scenario=sc)
-        _finish(report, "calibration")
-        write_learned_calibration(report.calibration, learning_problems(report.calibration, report.result, sc),
-                                  out / f"{sc.name}_calibration.toml", force, False)
-        return
+    _check_outputs(out, force, [f"{sc.name}_learning", sc.name] if learn_first else [sc.name], [])
     if learn_first:
         console().print(f"{sc.name}: learning the deadband first ({cfg.backend.value} backend)")
-        learning = _learning_scenario(rig)
-        learn = calibrate_on_rig(cfg, out, stem=f"{sc.name}_learning", overwrite=force, status=status,
-                                 scenario=learning, rig_scenario=sc)
+        learning = learning_first(plan)  # on the scenario's rig, as the simulated run learns
+        learn = play(learning, RunOutput(dir=out, stem=f"{sc.name}_learning", overwrite=force, status=status))
         _finish(learn, "calibration")
-        cal = learn.calibration
-        problems = learning_problems(cal, learn.result, learning)
+        problems = learning_problems(learn.calibration, learn.result, learning.scenario)
         if problems:  # a simulated rig: the run goes on, so that its figures show the effect
             from ..control.calibration import unconverged_message
 
             console(stderr=True).print(f"[bold yellow]warning:[/] {_escape(unconverged_message(problems))}")
-    report = run_on_rig(sc, cfg, cal, out, overwrite=force, status=status, prediction=pred)
+        plan = with_calibration(plan, learn.calibration)
+    report = play(plan, RunOutput(dir=out, overwrite=force, status=status, prediction=pred))
     compared = report.summary.get("prediction")
     _finish(report, "run", [compared["line"]] if compared else [])
+
+
+def _run_learning(scenario: str, overrides: list[str], gains_file, prediction: Optional[Path],
+                  gains: Optional[Path], cfg, rig, out: Path, force: bool, status: bool) -> None:
+    """``pneuservo run deadband_learning --io io.toml``: the learning scenario as named (the --set values, the
+    gains file, the --set values again; not moved to the rig, which ``calibrate --io`` scales the built-in
+    programme to) on the rig of ``cfg``, then its calibration file beside the run's files."""
+    from ..files import check_output_dir
+    from ..rt.calibration_files import calibration_targets
+    from ..rt.session import RunOutput, play
+    from ..sim.learning import learning_problems
+    from ..sim.own_loop import scenario_on_rig
+    from ..sim.plan import prepare_learning
+    from ..sim.scenario import apply_overrides, resolve_scenario
+
+    sc = resolve_scenario(scenario)
+    if overrides:
+        sc = apply_overrides(sc, overrides)
+    sc = scenario_on_rig(sc, rig, gains_file)  # the gains file only: the deadband learning is not moved
+    if overrides:
+        sc = apply_overrides(sc, overrides)
+    _prediction(prediction, gains, gains_file, sc)
+    out = check_output_dir(out)
+    _check_outputs(out, force, [sc.name], calibration_targets(out / f"{sc.name}_calibration.toml", False))
+    plan = prepare_learning(rig, sc).replace(io=cfg)
+    _clamp_notice(cfg)
+    report = play(plan, RunOutput(dir=out, stem=sc.name, overwrite=force, status=status))
+    _finish(report, "calibration")
+    write_learned_calibration(report.calibration, learning_problems(report.calibration, report.result, sc),
+                              out / f"{sc.name}_calibration.toml", force, False)
 
 
 def _prediction(path: Optional[Path], gains: Optional[Path], gains_file, sc):
@@ -249,7 +267,9 @@ def _play_programme(path: Path, cfg, out: Path, force: bool, status: bool, rod_c
     from ..files import check_output_dir
     from ..params import ParameterError
     from ..plant import default_rig
-    from ..rt.programme import clamp_problem, play_programme, programme_problem
+    from ..rt.programme import clamp_problem, programme_problem
+    from ..rt.session import RunOutput, play
+    from ..sim.plan import prepare_programme
     from ..sim.programme import load_programme
 
     programme = load_programme(path)
@@ -274,7 +294,8 @@ def _play_programme(path: Path, cfg, out: Path, force: bool, status: bool, rod_c
              if cfg.simulated else f"the {backend} rig")
     console().print(f"valve programme {programme.name}: {programme.duration:.1f} s open loop on {where}, {rod}; "
                     "Ctrl-C stops with both valves at 5 V")
-    report = play_programme(programme, cfg, out, overwrite=force, status=status, rod_clamped=rod_clamped)
+    plan = prepare_programme(programme, rig).replace(io=cfg)
+    report = play(plan, RunOutput(dir=out, overwrite=force, status=status, rod_clamped=rod_clamped))
     _finish(report, "programme")
 
 
@@ -286,16 +307,18 @@ def calibrate_on_io(io: Path, out: Path, force: bool, gains: Optional[Path], acc
     from ..control import load_gains
     from ..files import check_writable
     from ..rt.calibration_files import calibration_targets
-    from ..rt.session import calibrate_on_rig
+    from ..rt.session import RunOutput, play
     from ..sim.learning import learning_problems, learning_with_gains
+    from ..sim.plan import prepare_learning
 
     cfg = _io(io, realtime)
-    sc = learning_with_gains(_learning_scenario(_rig_of(cfg)), load_gains(gains) if gains is not None else None)
+    rig = _rig_of(cfg)
+    sc = learning_with_gains(_learning_scenario(rig), load_gains(gains) if gains is not None else None)
+    plan = prepare_learning(rig, sc).replace(io=cfg)
     for target in calibration_targets(out, accept_unconverged):
         check_writable(target, force)
     _clamp_notice(cfg)
-    report = calibrate_on_rig(cfg, out.parent, stem=f"{out.stem}_learning", overwrite=force, status=status,
-                              scenario=sc)
+    report = play(plan, RunOutput(dir=out.parent, stem=f"{out.stem}_learning", overwrite=force, status=status))
     _finish(report, "calibration")
     write_learned_calibration(report.calibration, learning_problems(report.calibration, report.result, sc), out,
                               force, accept_unconverged)

@@ -14,8 +14,8 @@ it too).
 * :mod:`~pneuservo.rt.recorder`, :mod:`~pneuservo.rt.drain`, :mod:`~pneuservo.rt.results`,
   :mod:`~pneuservo.rt.status` — logging without stalls, the log as a ``SimResult``, what the user sees;
 * :mod:`~pneuservo.rt.protocol`, :mod:`~pneuservo.rt.hil`, :mod:`~pneuservo.rt.faults` — HIL;
-* :mod:`~pneuservo.rt.session` — one run (:func:`run_on_rig`, :func:`calibrate_on_rig`);
-* :mod:`~pneuservo.rt.programme` — a valve-command programme played open loop (:func:`play_programme`);
+* :mod:`~pneuservo.rt.session` — one run of a plan on a rig (:func:`play`, :class:`RunOutput`): a
+  scenario, the deadband learning, or a valve-command programme played open loop (:mod:`~pneuservo.rt.programme`);
 * :mod:`~pneuservo.rt.calibration_files` — where a learned calibration is written (or rejected);
 * :func:`controller_from_files` (from :mod:`pneuservo.sim.own_loop`) — a run's controller for one's own loop.
 
@@ -25,11 +25,11 @@ docs/realtime.md is the user's guide.
 from importlib import import_module
 from typing import Any
 
-__all__ = ["load_io_config", "IoConfig", "run_on_rig", "calibrate_on_rig", "play_programme", "Runtime", "HilServer",
-           "UserPlant", "controller_from_files"]
+__all__ = ["load_io_config", "IoConfig", "play", "RunOutput", "Runtime", "HilServer", "UserPlant",
+           "controller_from_files"]
 
-_LAZY = {"load_io_config": "config", "IoConfig": "config", "run_on_rig": "session", "calibrate_on_rig": "session",
-         "play_programme": "programme", "Runtime": "loop", "HilServer": "hil",
+_LAZY = {"load_io_config": "config", "IoConfig": "config", "play": "session", "RunOutput": "session",
+         "Runtime": "loop", "HilServer": "hil",
          "UserPlant": "backends.plant", "controller_from_files": "..sim.own_loop"}
 
 

@@ -136,12 +136,12 @@ class RunContext:
     Attributes
     ----------
     setup : RunSetup
-        The run as :func:`pneuservo.sim.run.prepare_run` (or ``prepare_learning``) assembled it.
+        The run's plan instantiated (:func:`pneuservo.sim.instance.instantiate`).
     learning : bool
         The run is the deadband-learning calibration (paper §4.1; the rod is blocked).
     rig_scenario : Scenario or None
-        For a learning run done before another scenario: that scenario, whose rig changes the
-        plant keeps (as :func:`pneuservo.sim.run.run_scenario` learns on the scenario's rig).
+        For a learning run done before another scenario (:func:`pneuservo.rt.session.learning_first`):
+        that scenario, whose rig changes the plant keeps (the simulated run learns on the scenario's rig too).
     rig_file : str
         The rig TOML the run's rig starts from ("" for the paper's rig).
     """

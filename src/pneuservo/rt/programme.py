@@ -1,9 +1,9 @@
 """A valve-command programme on a rig through the runtime: ``pneuservo run PROGRAMME.toml --io io.toml``.
 
 A programme (:class:`~pneuservo.sim.programme.Programme`, the files ``pneuservo excitation``
-writes) fixes both valve commands of every control sample in advance. :func:`play_programme`
-plays it open loop through the same machinery as a closed-loop run
-(:func:`pneuservo.rt.session.play_on_rig`): each period the loop reads the sensors, applies
+writes) fixes both valve commands of every control sample in advance. :func:`pneuservo.rt.session.play`
+of its plan (:func:`~pneuservo.sim.plan.prepare_programme` with ``io``) plays it open loop through
+the same machinery as a closed-loop run: each period the loop reads the sensors, applies
 every safety rule of ``[io.safety]`` (position and pressure limits, NaN, misses, link
 faults, signals, backend errors: both valves to 5 V, latched), writes the programme's
 ``u1``, ``u2`` of that sample (:meth:`Programme.commands`) and logs the row; however the
@@ -33,8 +33,8 @@ The simulated plant: the backends build it from a *carrier* scenario
 is never stepped), so the HIL server (:mod:`pneuservo.rt.hil`) builds the same rig. The
 in-process ``sim`` backend starts it at rest at atmospheric pressure, as
 :func:`~pneuservo.identify.excitation.simulate_programme` does, so the sim backend's log is
-that simulation's, sample for sample; the HIL server starts it where
-:func:`pneuservo.sim.run.prepare_run` puts the carrier's plant (at rest, pressurised).
+that simulation's, sample for sample; the HIL server starts it where the carrier's plan puts its
+plant (:func:`pneuservo.sim.instance.instantiate`: at rest, pressurised).
 """
 
 from __future__ import annotations
@@ -42,7 +42,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -53,10 +52,9 @@ from ..sim.programme import Programme
 from .config import IoConfig
 from .io import RunContext, backend_class
 from .safety import Trip, TripReason
-from .session import RunDescription, RunReport, StepSource, play_on_rig
-from .timing import Clock
+from .session import RunDescription, RunOutput, RunReport, StepSource, _play_source
 
-__all__ = ["play_programme", "programme_source", "programme_scenario", "programme_problem", "limit_problem",
+__all__ = ["programme_source", "programme_scenario", "programme_problem", "limit_problem",
            "clamp_problem", "length_problem", "programme_samples", "CLAMP_TOLERANCE", "LIMIT_MARGIN", "MODE",
            "MAX_PROGRAMME_DURATION"]
 
@@ -252,56 +250,38 @@ def programme_problem(programme: Programme, io: IoConfig, rig, rod_clamped: bool
         limit_problem(programme, io, rig) if check_limits else None)
 
 
-def play_programme(programme: Programme, io: IoConfig, out_dir: str | Path | None = None, overwrite: bool = False,
-                   status: bool = False, rod_clamped: bool = False, check_limits: bool = True, seed: int = 0,
-                   stem: str | None = None, clock: Clock | None = None, install_signals: bool = True,
-                   log_interval: float = 0.1) -> RunReport:
-    """Play ``programme`` open loop on the rig of ``io``; both valves end at 5 V however the run ends.
+def _play_programme(plan, out: RunOutput) -> RunReport:
+    """Play the programme of ``plan`` (:func:`~pneuservo.sim.plan.prepare_programme` on the rig of
+    ``plan.io``) open loop on that rig; both valves end at 5 V however the run ends. What
+    :func:`pneuservo.rt.session.play` does with a programme plan.
 
-    Parameters
-    ----------
-    programme : Programme
-        The valve commands (:func:`pneuservo.sim.programme.load_programme`).
-    io : IoConfig
-        The ``[io]`` table (its ``rig`` file: the control period, the stroke, the supply).
-    out_dir : path, optional
-        Folder for the files (as :func:`pneuservo.rt.session.run_on_rig`; None: in memory).
-    overwrite : bool
-        Replace existing files.
-    status : bool
-        Live status line (needs ``out_dir``).
-    rod_clamped : bool
-        The operator confirmed the rod is clamped (a blocked programme on a real rig needs it;
-        a free programme refuses it).
-    check_limits : bool
-        Refuse safety limits that do not suit the programme (:func:`limit_problem`); False
-        plays it anyway (the limits still trip the safe state).
-    seed : int
-        Sensor-noise seed of the simulated backends.
-    stem : str, optional
-        File name stem (default: the programme's name).
-
-    The other parameters are those of :func:`~pneuservo.rt.session.run_on_rig`.
+    ``out`` (:class:`~pneuservo.rt.session.RunOutput`): besides the files, ``rod_clamped`` (the
+    operator confirmed the rod is clamped: a blocked programme on a real rig needs it, a free one
+    refuses it) and ``check_limits`` (refuse safety limits that do not suit the programme,
+    :func:`limit_problem`; False plays it anyway, the limits still trip the safe state). The plan's
+    noise seed is the simulated backends' sensor-noise seed.
 
     Raises
     ------
     ParameterError
         The programme cannot be played as asked (:func:`clamp_problem`, :func:`limit_problem`,
-        its name, its length); nothing was written and no valve moved.
+        its name, its length, a plan without sensor noise); nothing was written and no valve moved.
     """
-    from ..plant import default_rig, load_rig
-    from ..sim.run import prepare_run
+    from ..sim.instance import instantiate
+    from ..sim.plan import prepare
     from ..sim.scenario import scenario_to_dict
     from .results import result_from_log
 
-    if not isinstance(programme, Programme):
-        raise ParameterError(f"play_programme: expected a Programme, got {type(programme).__name__}")
-    base = load_rig(io.rig) if io.rig else default_rig()
-    problem = programme_problem(programme, io, base, rod_clamped, check_limits)
+    programme, io, base, rod_clamped = plan.programme, plan.io, plan.rig_base, out.rod_clamped
+    if not plan.noise:
+        raise ParameterError("plan.noise = false: a programme on a rig has the sensors' own noise (the simulated "
+                             "backends' from the rig's sensors table); prepare it with noise=True")
+    problem = programme_problem(programme, io, base, rod_clamped, out.check_limits)
     if problem:
         raise ParameterError(problem)
     source = programme_source(programme, base.control_period)
-    setup = prepare_run(programme_scenario(programme, base, source.n, seed), None, base)
+    carrier = programme_scenario(programme, base, source.n, plan.seed)
+    setup = instantiate(prepare(carrier, rig=base, rig_defaults=False))
     if programme.blocked and not setup.rig.mechanics.blocked:  # pragma: no cover - the carrier's rig clamps it
         raise ParameterError(f"the simulated rig cannot clamp the rod for the programme {programme.name!r}")
     backend_name = getattr(io.backend, "value", io.backend)
@@ -339,8 +319,8 @@ def play_programme(programme: Programme, io: IoConfig, out_dir: str | Path | Non
                         "rod; is it clamped?")
         return trip
 
-    return play_on_rig(setup, source, desc, io, RunContext(setup, False, None, io.rig), make_result, out_dir,
-                       overwrite, status, stem, clock, install_signals, log_interval, explain_trip=explain_trip)
+    return _play_source(setup, source, desc, io, RunContext(setup, False, None, io.rig), make_result, out,
+                        explain_trip=explain_trip)
 
 
 def _start_at_rest(setup) -> None:

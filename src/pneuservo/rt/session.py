@@ -1,16 +1,19 @@
-"""One run of a scenario on a rig through the runtime: assemble, run, write the files, report.
+"""A run on a rig through the runtime: :func:`play` a plan, write the files, report.
 
-:func:`run_on_rig` is what ``pneuservo run SCENARIO --io io.toml`` does; :func:`calibrate_on_rig`
-is ``pneuservo calibrate --io io.toml`` (the paper's deadband learning, §4.1, on the rig the
-I/O configuration names). The controller, the reference table and (for the simulated
-backends) the plant come from :func:`pneuservo.sim.run.prepare_run` /
-:func:`~pneuservo.sim.run.prepare_learning`, so a run on the ``sim`` backend is the simulated
-run of :func:`~pneuservo.sim.run.run_scenario`, sample for sample.
+:func:`play` is what ``pneuservo run SCENARIO --io io.toml`` (a closed-loop plan,
+:func:`pneuservo.sim.plan.prepare` with ``io=``), ``pneuservo calibrate --io io.toml`` (the
+paper's deadband learning, §4.1, :func:`~pneuservo.sim.plan.prepare_learning`) and ``pneuservo run
+PROGRAMME.toml --io io.toml`` (:func:`~pneuservo.sim.plan.prepare_programme`, :mod:`pneuservo.rt.programme`)
+do; :func:`pneuservo.runs.run` of a plan with ``io`` calls it. :class:`RunOutput` says where the
+files go. The controller, the reference table and (for the simulated backends) the plant are the
+plan's set-up (:func:`pneuservo.sim.instance.instantiate`), so a run on the ``sim`` backend is the
+simulated run of the same plan, sample for sample. A plan that learns its deadband first runs
+that learning as a run of its own (:func:`learning_first`, then :func:`with_calibration`).
 
-Both go through :func:`play_on_rig`, the part every run shares (files checked first, the
-backend, the pacer, the recorder, the loop, the result, the files, the feed), with a
-:class:`StepSource` saying what computes the commands: the controller here, a valve-command
-programme's table in :mod:`pneuservo.rt.programme` (``pneuservo run PROGRAMME.toml``).
+Every run goes through the same part (files checked first, the backend, the pacer, the
+recorder, the loop, the result, the files, the feed), with a :class:`StepSource` saying what
+computes the commands: the controller here, a valve-command programme's table in
+:mod:`pneuservo.rt.programme`.
 
 Files (in the folder the user chose, never over an existing file unless asked):
 ``<stem>.arrows`` (the Arrow IPC stream written while running), ``<stem>.parquet`` (the
@@ -42,10 +45,10 @@ from .loop import LoopOutcome, Runtime
 from .prediction import prediction_comparison
 from .recorder import MemoryRecorder, StreamRecorder, log_columns
 from .safety import Trip, TripReason
-from .timing import Clock, MonotonicClock, make_pacer
+from .timing import MonotonicClock, make_pacer
 
-__all__ = ["RunReport", "StepSource", "RunDescription", "run_on_rig", "play_on_rig", "calibrate_on_rig",
-           "resolve_strategy", "output_paths", "replace_timing"]
+__all__ = ["play", "RunOutput", "RunReport", "StepSource", "RunDescription", "learning_first", "with_calibration",
+           "RIG_SCENARIO", "resolve_strategy", "output_paths", "replace_timing"]
 
 
 @dataclass
@@ -111,7 +114,7 @@ def _fault_indices(ctrl) -> tuple[int, int]:
 class StepSource:
     """What the loop runs each period, besides reading, checking, writing and logging.
 
-    A closed-loop run's source is its controller (:func:`run_on_rig`); a valve-command
+    A closed-loop run's source is its controller (:func:`play`); a valve-command
     programme's is its table of commands (:mod:`pneuservo.rt.programme`).
 
     Attributes
@@ -177,53 +180,220 @@ class RunDescription:
     summary: dict[str, Any] = field(default_factory=dict)
 
 
-def run_on_rig(scenario, io: IoConfig, calibration=None, out_dir: str | Path | None = None, overwrite: bool = False,
-               status: bool = False, learning: bool = False, rig_scenario=None, stem: str | None = None,
-               clock: Clock | None = None, install_signals: bool = True, log_interval: float = 0.1,
-               prediction: dict[str, Any] | None = None) -> RunReport:
-    """Run ``scenario`` on the rig of ``io``; the valves end at 5 V however the run ends.
+@dataclass(frozen=True)
+class RunOutput:
+    """Where and how a run on a rig writes, and what the operator confirmed (not part of what it computes).
 
-    Parameters
+    Attributes
     ----------
-    scenario : Scenario
-        What to run (position, force or learning scenario).
-    io : IoConfig
-        The ``[io]`` table.
-    calibration : DeadbandCalibration, optional
-        Deadband for the paper's controller.
-    out_dir : path, optional
-        Folder for the files (None: nothing is written; the log stays in memory).
+    dir : path or None
+        Folder for the log, summary and figures (None: nothing is written; the log stays in memory).
     overwrite : bool
         Replace existing files.
     status : bool
-        Draw the live status line (from the log writer's process; needs ``out_dir``).
-    learning : bool
-        ``scenario`` is the deadband-learning calibration (:func:`pneuservo.sim.run.prepare_learning`).
-    rig_scenario : Scenario, optional
-        With ``learning``: the scenario whose rig the calibration learns on.
-    stem : str, optional
-        File name stem (default: the scenario's name).
-    clock : Clock, optional
-        Injected clock (tests).
+        Draw the live status line (from the log writer's process; needs ``dir``).
+    stem : str or None
+        File name stem (default: the scenario's or programme's name).
     install_signals : bool
-        Handle SIGINT/SIGTERM (main thread only).
+        Handle SIGINT/SIGTERM (the main thread only).
     log_interval : float
         How often the log writer drains the ring, s.
-    prediction : dict, optional
-        A prediction of ``pneuservo tune`` (:func:`~pneuservo.rt.prediction.load_prediction`): the summary's
-        ``prediction`` entry compares the measured RMS error with it (:func:`~pneuservo.rt.prediction.prediction_comparison`).
+    prediction : dict or None
+        A prediction of ``pneuservo tune`` (:func:`pneuservo.rt.prediction.load_prediction`) the
+        summary's ``prediction`` entry compares the measured RMS error with
+        (:func:`~pneuservo.rt.prediction.prediction_comparison`; closed-loop plans).
+    rod_clamped : bool
+        A programme for a blocked rod on a real rig: the operator confirmed the rod is clamped (a
+        free-rod programme refuses it; :func:`pneuservo.rt.programme.clamp_problem`).
+    check_limits : bool
+        A programme: refuse safety limits that do not suit it (:func:`pneuservo.rt.programme.limit_problem`);
+        False plays it anyway (the limits still trip the safe state).
+    clock : object or None
+        An injected clock (:class:`~pneuservo.rt.timing.Clock`; tests).
     """
+
+    dir: str | Path | None = None
+    overwrite: bool = False
+    status: bool = False
+    stem: str | None = None
+    install_signals: bool = True
+    log_interval: float = 0.1
+    prediction: dict | None = None
+    rod_clamped: bool = False
+    clock: Any = None
+    check_limits: bool = True
+
+
+#: the key of a learning plan's ``description`` that names the scenario whose rig it learns on (:func:`learning_first`)
+RIG_SCENARIO = "rig_scenario"
+
+
+def play(plan, out: RunOutput | None = None) -> RunReport:
+    """Run ``plan`` on the rig of ``plan.io``; the valves end at 5 V however the run ends.
+
+    The plan (:mod:`pneuservo.sim.plan`) is one of
+
+    * a closed loop (:func:`~pneuservo.sim.plan.prepare`): its controller, with the deadband the
+      plan gives (a plan that learns its own first, ``plan.learning``, is refused: run
+      :func:`learning_first` of it, then :func:`with_calibration` of it with the deadband learned);
+    * the deadband learning (:func:`~pneuservo.sim.plan.prepare_learning`, paper §4.1; on a real rig
+      the rod clamped at mid-stroke first): ``report.calibration`` holds the deadband learned when
+      the run completed without a trip, whether or not it converged (judge it with
+      :func:`pneuservo.sim.run.learning_problems` before saving it, as ``pneuservo calibrate --io`` does);
+    * a valve-command programme (:func:`~pneuservo.sim.plan.prepare_programme`), open loop
+      (:mod:`pneuservo.rt.programme`).
+
+    The plan is prepared with ``rig=`` the rig file of its ``io`` (``io.rig``; the paper's rig
+    without one): a run on a rig runs on the rig its I/O configuration names, so a plan prepared
+    for another rig is refused. On the ``sim`` backend a closed-loop or learning run is the
+    simulated run of the same plan (:func:`pneuservo.runs.run`), sample for sample.
+
+    Parameters
+    ----------
+    plan : RunPlan
+        What runs, with ``io`` (an :class:`~pneuservo.rt.config.IoConfig`) set.
+    out : RunOutput, optional
+        Where the files go and how the run is executed (default: nothing written).
+
+    Returns
+    -------
+    RunReport
+
+    Raises
+    ------
+    ParameterError
+        A plan, an option or a file that does not suit the rig (one line, naming it); nothing
+        was written and no valve moved.
+    """
+    from ..sim.plan import PlanKind, RunPlan
+
+    if not isinstance(plan, RunPlan):
+        raise ParameterError(f"plan = {plan!r}: expected a RunPlan (pneuservo.sim.plan.prepare)")
+    if not isinstance(plan.io, IoConfig):
+        raise ParameterError(f"plan.io = {plan.io!r}: a run on a rig needs the rig's I/O configuration "
+                             "(prepare(..., io=load_io_config('io.toml')))")
+    out = RunOutput() if out is None else out
+    if not isinstance(out, RunOutput):
+        raise ParameterError(f"out = {out!r}: expected a RunOutput")
+    if plan.kind is PlanKind.OPEN_LOOP:
+        raise ParameterError("plan: given valve commands run on a rig as a programme (prepare_programme)")
+    _check_rig(plan)
+    if plan.kind is PlanKind.PROGRAMME:
+        from .programme import _play_programme
+
+        return _play_programme(plan, out)
+    if plan.learning is not None:
+        raise ParameterError(f"scenario {plan.scenario.name!r} has calibration = 'learn': on a rig the deadband is "
+                             "learned by a run of its own first (play(learning_first(plan)), then "
+                             "play(with_calibration(plan, report.calibration)); on a real rig `pneuservo calibrate "
+                             "--io`, rod clamped), or give a calibration")
+    return _play_loop(plan, out)
+
+
+def learning_first(plan, scenario=None):
+    """The learning plan a run of the closed-loop ``plan`` on its rig runs first.
+
+    The learning programme ``scenario`` (default: that of ``plan.learning``, the plan of a scenario
+    with ``calibration = "learn"``) on the scenario's built rig (:func:`pneuservo.sim.run.build_rig`
+    of ``plan.scenario`` on ``plan.rig_base``: its sensor noise, its disturbances' rig changes and
+    its ``rig`` table kept, the rod blocked horizontally without payload; docs/architecture.md,
+    "Which rig the deadband is learned on"), with the same ``io``. Its description's
+    :data:`RIG_SCENARIO` entry is ``plan.scenario`` as a table: a HIL plant server builds that rig
+    from its own base rig (the RESET body's ``rig_scenario``, docs/protocol.md). Run it, then
+    :func:`with_calibration` of ``plan`` with the deadband it learned.
+
+    Raises
+    ------
+    ParameterError
+        ``plan`` is not a closed-loop plan, or has no learning plan and no ``scenario`` is given.
+    """
+    from ..sim.plan import PlanKind, RunPlan, prepare_learning
+    from ..sim.run import build_rig
+    from ..sim.scenario import Scenario, scenario_to_dict
+
+    if not isinstance(plan, RunPlan) or plan.kind is not PlanKind.CLOSED_LOOP:
+        raise ParameterError(f"plan = {plan!r}: expected a closed-loop RunPlan (prepare)")
+    if scenario is None:
+        if plan.learning is None:
+            raise ParameterError(f"plan: scenario {plan.scenario.name!r} learns no deadband first (calibration = "
+                                 "'learn' with none given does); give the learning scenario")
+        scenario = plan.learning.scenario
+    elif not isinstance(scenario, Scenario):
+        raise ParameterError(f"scenario = {scenario!r}: expected a Scenario (the learning programme) or None")
+    learning = prepare_learning(build_rig(plan.scenario, plan.rig_base), scenario)
+    return learning.replace(io=plan.io, description={RIG_SCENARIO: scenario_to_dict(plan.scenario)})
+
+
+def with_calibration(plan, calibration):
+    """The closed-loop ``plan`` with the deadband ``calibration`` (a
+    :class:`~pneuservo.control.calibration.DeadbandCalibration`, e.g. ``report.calibration`` of its
+    :func:`learning_first`) in place of its learning plan."""
+    from ..control.calibration import DeadbandCalibration
+    from ..sim.plan import PlanKind, RunPlan
+
+    if not isinstance(plan, RunPlan) or plan.kind is not PlanKind.CLOSED_LOOP:
+        raise ParameterError(f"plan = {plan!r}: expected a closed-loop RunPlan")
+    if not isinstance(calibration, DeadbandCalibration):
+        raise ParameterError(f"calibration = {calibration!r}: expected a DeadbandCalibration (a learning run that "
+                             "completed without a trip gives one)")
+    if plan.controller.kind.value != "apc":
+        raise ParameterError(f"calibration: the {plan.controller.kind.value} controller uses no deadband calibration")
+    return plan.replace(learning=None, controller=dataclasses.replace(plan.controller, calibration=calibration))
+
+
+def _io_rig(io: IoConfig):
+    """The rig ``io`` names (its ``rig`` file), or None (the paper's rig)."""
     from ..plant import load_rig
-    from ..sim.run import build_rig, learned_calibration, prepare_learning, prepare_run
+
+    return load_rig(io.rig) if io.rig else None
+
+
+def _check_rig(plan) -> None:
+    """``plan`` was prepared for the rig its ``io`` names (a base rig of None is the paper's)."""
+    from ..plant import default_rig
+    from ..sim.plan import PlanKind, prepare_learning
+
+    rig = _io_rig(plan.io)
+    if plan.kind is PlanKind.LEARNING:  # the rig prepare_learning blocks (on a scenario's built rig: learning_first)
+        from ..sim.run import build_rig
+
+        rig_scenario = _rig_scenario(plan)
+        base = build_rig(rig_scenario, rig) if rig_scenario is not None else rig
+        expected = prepare_learning(base, plan.scenario).rig_base
+    else:
+        expected = rig
+    if (plan.rig_base or default_rig()) != (expected or default_rig()):
+        where = f"io.rig = {plan.io.rig!r}" if plan.io.rig else "the paper's rig (io.rig is empty)"
+        raise ParameterError(f"plan.rig_base: not the rig of the plan's io ({where}); a run on a rig runs on the rig "
+                             "its I/O configuration names: prepare the plan with rig=load_rig(io.rig)")
+
+
+def _rig_scenario(plan):
+    """The scenario whose rig a learning plan learns on (its description's :data:`RIG_SCENARIO`), or None."""
+    table = plan.description.get(RIG_SCENARIO)
+    if table is None:
+        return None
+    from ..sim.scenario import scenario_from_dict
+
+    return scenario_from_dict(table, path=f"plan.description.{RIG_SCENARIO}")
+
+
+def _play_loop(plan, out: RunOutput) -> RunReport:
+    """A closed-loop or learning plan through the runtime: its controller is the step source."""
+    from ..sim.instance import instantiate
+    from ..sim.plan import PlanKind
+    from ..sim.run import learned_calibration
     from ..sim.scenario import scenario_to_dict
     from .results import result_from_log
 
-    rig_base = load_rig(io.rig) if io.rig else None
-    if learning:
-        base = build_rig(rig_scenario, rig_base) if rig_scenario is not None else rig_base
-        setup = prepare_learning(base, scenario)
-    else:
-        setup = prepare_run(scenario, calibration, rig_base)
+    io, scenario = plan.io, plan.scenario
+    learning = plan.kind is PlanKind.LEARNING
+    if learning and scenario.mode.value == "position":
+        raise ParameterError(f"scenario {scenario.name!r}: the deadband calibration is a force scenario on a "
+                             "blocked rod")
+    rig_scenario = _rig_scenario(plan) if learning else None
+    prediction = None if learning else out.prediction
+    setup = instantiate(plan)
     ctrl = setup.controller
     fault_index, code_index = _fault_indices(ctrl)
     source = StepSource(ctrl.obj.step_array, ctrl.state, setup.arrays.ref, ctrl.record, fault_index, code_index,
@@ -244,20 +414,18 @@ def run_on_rig(scenario, io: IoConfig, calibration=None, out_dir: str | Path | N
             return {"metrics": m}
         return {"metrics": m, "prediction": prediction_comparison(prediction, scenario, m)}
 
-    report = play_on_rig(setup, source, desc, io, RunContext(setup, learning, rig_scenario, io.rig), make_result,
-                         out_dir, overwrite, status, stem, clock, install_signals, log_interval, summarise=metrics)
+    report = _play_source(setup, source, desc, io, RunContext(setup, learning, rig_scenario, io.rig), make_result,
+                          out, summarise=metrics)
     if learning and report.outcome.completed and report.outcome.trip is None:
         report.calibration = learned_calibration(setup)
     return report
 
 
-def play_on_rig(setup, source: StepSource, desc: RunDescription, io: IoConfig, context: RunContext,
-                make_result: Callable[..., Any], out_dir: str | Path | None = None, overwrite: bool = False,
-                status: bool = False, stem: str | None = None, clock: Clock | None = None,
-                install_signals: bool = True, log_interval: float = 0.1,
-                summarise: Callable[[Any, LoopOutcome], dict[str, Any]] | None = None,
-                explain_trip: Callable[[Trip], Trip] | None = None) -> RunReport:
-    """Run ``source`` through the runtime on the backend of ``io``: the part every run shares.
+def _play_source(setup, source: StepSource, desc: RunDescription, io: IoConfig, context: RunContext,
+                 make_result: Callable[..., Any], out: RunOutput,
+                 summarise: Callable[[Any, LoopOutcome], dict[str, Any]] | None = None,
+                 explain_trip: Callable[[Trip], Trip] | None = None) -> RunReport:
+    """Run ``source`` through the runtime on the backend of ``io``: the part every run of :func:`play` shares.
 
     Checks every output file first (nothing stops a rig run at its end because a file
     exists), builds the backend for ``context``, the pacer and the recorder, runs the
@@ -279,19 +447,21 @@ def play_on_rig(setup, source: StepSource, desc: RunDescription, io: IoConfig, c
     make_result : callable
         ``make_result(names, table, rt_metadata, truth)``: the log as a
         :class:`~pneuservo.sim.result.SimResult`.
+    out : RunOutput
+        Where the files go (:func:`play`).
     summarise : callable, optional
         ``summarise(result, outcome)``: extra summary entries (metrics).
     explain_trip : callable, optional
         ``explain_trip(trip)``: the trip as the run's own words say it (the step source's fault).
-
-    The other parameters are those of :func:`run_on_rig`.
     """
     from ..files import check_output_dir, check_writable, save_figure, write_json
     from .realtime import kernel_description
     from .status import lateness_figure, timing_statistics
 
     period = setup.rig.control_period
-    stem = stem or desc.name
+    stem = out.stem or desc.name
+    overwrite, status, install_signals = out.overwrite, out.status, out.install_signals
+    out_dir, log_interval, clock = out.dir, out.log_interval, out.clock
     paths = None
     if out_dir is not None:
         out_dir = check_output_dir(out_dir)
@@ -412,26 +582,6 @@ def _metrics(result, scenario) -> dict[str, Any] | None:
         return scenario_metrics(result, scenario)
     except (ValueError, KeyError, IndexError):  # a run too short or too gappy for a window
         return None
-
-
-def calibrate_on_rig(io: IoConfig, out_dir: str | Path | None = None, stem: str = "deadband_learning",
-                     overwrite: bool = False, status: bool = False, scenario=None, rig_scenario=None,
-                     clock: Clock | None = None, install_signals: bool = True) -> RunReport:
-    """The paper's deadband learning (§4.1, the built-in ``deadband_learning`` scenario) through the runtime.
-
-    On a real rig the rod must be clamped at mid-stroke first (the calibration is a force
-    experiment on a blocked rod). ``report.calibration`` holds the learned deadband when the
-    run completed without a trip, whether or not it converged: judge it with
-    :func:`pneuservo.sim.run.learning_problems` (``report.result``, ``scenario``) before saving it,
-    as ``pneuservo calibrate --io`` does (docs/realtime.md).
-    """
-    from ..sim.scenario import builtin_scenario
-
-    sc = scenario if scenario is not None else builtin_scenario("deadband_learning")
-    if sc.mode.value == "position":
-        raise ParameterError(f"scenario {sc.name!r}: the deadband calibration is a force scenario on a blocked rod")
-    return run_on_rig(sc, io, None, out_dir, overwrite, status, learning=True, rig_scenario=rig_scenario, stem=stem,
-                      clock=clock, install_signals=install_signals)
 
 
 def replace_timing(io: IoConfig, **changes: Any) -> IoConfig:

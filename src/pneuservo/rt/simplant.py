@@ -1,7 +1,7 @@
 """pneuservo's simulated rig, one control sample at a time: the plant side of the ``sim`` backend and of the HIL server.
 
-It runs the very pieces of ``sim/closed_loop.py``'s loop in the same order, so a run through
-the runtime reproduces :func:`pneuservo.sim.run.run_scenario` bit for bit:
+It runs the very pieces of ``sim/closed_loop.py``'s loop in the same order, so a run of a plan
+through the runtime reproduces the simulated run of that plan (:func:`pneuservo.runs.run`) bit for bit:
 
 1. :func:`~pneuservo.sim.closed_loop.read_sensors`: the sensors at sample k (anti-alias filter
    state, noise row k, 12-bit ADC), ``meas[T] = k·T``;
@@ -12,7 +12,7 @@ the runtime reproduces :func:`pneuservo.sim.run.run_scenario` bit for bit:
 4. ``rig_advance_sample``: the plant's RK4 substeps with the anti-alias filters.
 
 The tables (noise, disturbances) come from the :class:`~pneuservo.sim.run.RunSetup` that
-:func:`~pneuservo.sim.run.prepare_run` builds from the scenario's seed. Past the end of
+:func:`~pneuservo.sim.instance.instantiate` builds from the plan (the scenario's seed). Past the end of
 the tables (a HIL server kept running longer than its scenario) the plant goes on with no
 sensor noise and the last disturbance row, and flags its samples.
 """
@@ -45,8 +45,8 @@ class SimPlant:
     Parameters
     ----------
     setup : RunSetup
-        From :func:`pneuservo.sim.run.prepare_run`; its arrays (state, sensor state, plant
-        parameters) advance in place.
+        A plan's set-up (:func:`pneuservo.sim.instance.instantiate`); its arrays (state, sensor
+        state, plant parameters) advance in place.
     """
 
     def __init__(self, setup):

@@ -215,7 +215,8 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     study never runs more trials than its budget, and an interrupted trial counts against it
     (a real rig's experiment is not repeated behind the user's back). ``rest`` s separates
     experiments (both valves at 5 V). ``amplitude``, ``offset``: :func:`tuning_scenarios`. ``run``
-    replaces :func:`pneuservo.rt.session.run_on_rig` (tests).
+    replaces the runtime's run of one experiment, ``run(scenario, io, calibration, None, install_signals=True)``
+    (tests).
 
     With ``gains`` (a :class:`~pneuservo.control.gains_file.GainsFile`, e.g. tuned on a model of the
     rig) the study refines them: the scenarios run with the file's gains and settings, every box is
@@ -238,7 +239,8 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     """
     from ..plant.rig_params import default_rig, load_rig
     from ..rt.config import load_io_config
-    from ..rt.session import run_on_rig
+    from ..rt.session import RunOutput, play
+    from ..sim.plan import prepare
 
     cfg = load_io_config(io_path)
     rig = load_rig(cfg.rig) if cfg.rig else default_rig()
@@ -276,7 +278,13 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         ties = ()
     names = tuple(sc.name for sc in scs)
     objective = Objective(controller, scs, tuple(1.0 for _ in scs), (rig,), (calibration,), names=names, ties=ties)
-    runner = run_on_rig if run is None else run
+
+    def on_rig(sc: Any, io: Any, cal: Any, out_dir: Any, install_signals: bool = True) -> Any:
+        # the scenario as tuning_scenarios built it, on the rig of the [io] table
+        plan = prepare(sc, rig=io.rig or None, calibration=cal, io=io, rig_defaults=False)
+        return play(plan, RunOutput(dir=out_dir, install_signals=install_signals))
+
+    runner = on_rig if run is None else run
 
     def experiment(sc: Any) -> dict[str, Any]:
         report = runner(sc, cfg, calibration, None, install_signals=True)

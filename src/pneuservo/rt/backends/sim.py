@@ -1,8 +1,8 @@
 """``sim``: pneuservo's own rig in the loop's process, with the sensor chain of ``sim/closed_loop.py``.
 
 Free-running (``[io.sim] realtime = false``, the default): each write advances the plant by
-exactly one period, so a run equals :func:`pneuservo.sim.run.run_scenario` of the same
-scenario bit for bit. Paced (``realtime = true``): the loop waits for real deadlines, and a
+exactly one period, so a run equals the simulated run of the same plan
+(:func:`pneuservo.runs.run`) bit for bit. Paced (``realtime = true``): the loop waits for real deadlines, and a
 deadline the loop missed is a period the plant still lives through, with the command held
 (the plant catches up to the deadline index at the next read), as a real rig would.
 """
