@@ -72,8 +72,10 @@ def export_controller(out: str | os.PathLike, rig: Any = None, gains: Any = None
     """
     from ..control.calibration import DeadbandCalibration
     from ..files import check_writable
+    from ..sim.instance import instantiate
     from ..sim.own_loop import MODES, OWN_LOOP_SCENARIO, scenario_on_rig
-    from ..sim.run import build_controller, build_rig, check_scenario, prepare_run
+    from ..sim.plan import prepare
+    from ..sim.run import build_controller, build_rig, check_scenario
     from ..sim.scenario import Calibration, ControllerKind, Mode, builtin_scenario
     from .build import build_fmu, import_pythonfmu
     from .bundle import write_bundle
@@ -101,7 +103,9 @@ def export_controller(out: str | os.PathLike, rig: Any = None, gains: Any = None
     check_scenario(sc, base)
     assert cal is None or isinstance(cal, DeadbandCalibration)
     build_controller(sc, build_rig(sc, base), cal)  # a calibration that does not fit fails here, before the build
-    reference = prepare_run(sc, cal, base).arrays.ref if scenario is not None else None
+    reference = None
+    if scenario is not None:  # the scenario as assembled above, on the base rig (nothing moved again)
+        reference = instantiate(prepare(sc, calibration=cal, rig=base, rig_defaults=False)).arrays.ref
     period = build_rig(sc, base).control_period
     with tempfile.TemporaryDirectory(prefix="pneuservo_bundle_") as tmp:
         files = write_bundle(Path(tmp), "controller", sc, base, cal, reference)
@@ -130,7 +134,9 @@ def export_rig(out: str | os.PathLike, rig: Any = None, scenario: Any = "positio
         Replace an existing file.
     """
     from ..files import check_writable
-    from ..sim.run import build_rig, check_scenario, prepare_run
+    from ..sim.instance import instantiate
+    from ..sim.plan import prepare
+    from ..sim.run import build_rig, check_scenario
     from ..sim.scenario import Calibration
     from .build import build_fmu, import_pythonfmu
     from .bundle import write_bundle
@@ -141,7 +147,7 @@ def export_rig(out: str | os.PathLike, rig: Any = None, scenario: Any = "positio
     base, gains_file, _ = _load(rig, gains, None)
     sc = _scenario(scenario, base, gains_file).replace(calibration=Calibration.NONE)
     check_scenario(sc, base)
-    prepare_run(sc, None, base)  # what the FMU builds at instantiation: fails here, before the build
+    instantiate(prepare(sc, rig=base, rig_defaults=False))  # what the FMU builds at instantiation: fails here first
     period = build_rig(sc, base).control_period
     with tempfile.TemporaryDirectory(prefix="pneuservo_bundle_") as tmp:
         files = write_bundle(Path(tmp), "rig", sc, base)

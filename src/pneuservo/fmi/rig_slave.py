@@ -1,9 +1,9 @@
 """The rig FMU's model: pneuservo's simulated rig, one control period per communication step.
 
 Inside the FMU the plant is :class:`pneuservo.rt.simplant.SimPlant` (the plant side of the
-runtime's ``sim`` backend) on the run :func:`pneuservo.sim.run.prepare_run` assembles from the
-exported scenario: the same sensor chain (anti-alias filters, noise from the scenario's seed,
-12-bit ADC and DAC), lines, supply, loads and RK4 substeps as ``sim/closed_loop.py``, in the same
+runtime's ``sim`` backend) on the set-up of the exported scenario's plan on the exported rig
+(:func:`pneuservo.sim.instance.instantiate` of :func:`~pneuservo.sim.plan.prepare`, the scenario
+as written): the same sensor chain (anti-alias filters, noise from the scenario's seed, 12-bit ADC and DAC), lines, supply, loads and RK4 substeps as ``sim/closed_loop.py``, in the same
 order, so a loop closed around it reproduces ``pneuservo simulate`` of that scenario.
 
 Variables (SI units):
@@ -74,14 +74,15 @@ class RigSlave(Fmi2Slave):
     def _start(self, duration: float) -> None:
         from ..rt.simplant import SimPlant
         from ..sim.disturbances import DistColumn
-        from ..sim.run import prepare_run
+        from ..sim.instance import instantiate
+        from ..sim.plan import prepare
 
         sc = self.bundle.scenario.replace(seed=self.seed, duration=duration)
         if self.clamp:
             rig = dict(sc.rig)
             rig["mechanics"] = {**rig.get("mechanics", {}), "blocked": True}
             sc = sc.replace(rig=rig)
-        self.plant = SimPlant(prepare_run(sc, None, self.bundle.rig))
+        self.plant = SimPlant(instantiate(prepare(sc, rig=self.bundle.rig, rig_defaults=False)))
         a = self.plant.arrays
         self._dist = a.dist
         self._tail = self.plant._dist_tail

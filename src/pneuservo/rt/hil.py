@@ -1,9 +1,10 @@
 """The hardware-in-the-loop plant server: pneuservo's simulated rig behind UDP (``pneuservo hil serve``).
 
 A client (the ``udp`` backend) opens a session with a RESET packet naming the scenario the
-plant emulates (its rig changes, initial state, disturbances and noise seed, exactly as
-:func:`pneuservo.sim.run.prepare_run` builds them); the server answers ACK and the first
-measurement, then (docs/protocol.md specifies the protocol; :mod:`pneuservo.rt.protocol` has the packets):
+plant emulates (its rig changes, initial state, disturbances and noise seed, exactly as the
+scenario's plan on the server's rig builds them: :func:`pneuservo.sim.instance.instantiate` of
+:func:`~pneuservo.sim.plan.prepare` or :func:`~pneuservo.sim.plan.prepare_learning`); the server
+answers ACK and the first measurement, then (docs/protocol.md specifies the protocol; :mod:`pneuservo.rt.protocol` has the packets):
 
 * **lockstep**: each command advances the plant by exactly one control period and is
   answered by the next measurement. Deterministic: a lockstep run equals the in-process
@@ -297,12 +298,13 @@ class HilServer:
     def warm_up(self) -> None:
         """Build one plant now: its kernels load (or compile, after an edit of pneuservo's sources) before the
         first client waits for its session."""
-        from ..sim.run import prepare_run
+        from ..sim.instance import instantiate
+        from ..sim.plan import prepare
         from ..sim.scenario import Calibration, builtin_scenario
 
         sc = builtin_scenario("position_adaptive").replace(duration=0.01, metrics_start=0.0,
                                                            calibration=Calibration.NONE)
-        SimPlant(prepare_run(sc, None, self.rig_base))
+        SimPlant(instantiate(prepare(sc, rig=self.rig_base, rig_defaults=False)))
 
     # ------------------------------------------------------------------ serving
     def serve(self, max_sessions: int | None = None) -> list[dict[str, Any]]:
@@ -371,14 +373,20 @@ class HilServer:
             return None
 
     def _build(self, body: dict[str, Any]):
-        from ..sim.run import build_rig, prepare_learning, prepare_run
-        from ..sim.scenario import scenario_from_dict
+        from ..sim.instance import instantiate
+        from ..sim.plan import prepare, prepare_learning
+        from ..sim.run import build_rig
+        from ..sim.scenario import Calibration, scenario_from_dict
 
         scenario = scenario_from_dict(body["scenario"])
         base = self.rig_base
-        if body.get("rig_scenario"):
+        if body.get("rig_scenario"):  # a learning run before that scenario: on its rig (rt.session.learning_first)
             base = build_rig(scenario_from_dict(body["rig_scenario"]), base)
-        setup = prepare_learning(base, scenario) if body.get("learning") else prepare_run(scenario, None, base)
+        if body.get("learning"):
+            plan = prepare_learning(base, scenario)
+        else:  # the scenario as written on this rig; the plant needs no deadband (none is learned or loaded here)
+            plan = prepare(scenario.replace(calibration=Calibration.NONE), rig=base, rig_defaults=False)
+        setup = instantiate(plan)
         rules = list(self.faults.texts())
         if body.get("faults"):
             if not self.allow_remote_faults:
