@@ -10,7 +10,8 @@ pytest.importorskip("pythonfmu", reason="the FMI tests need pythonfmu (pip insta
 
 from cli_runner import run_cli  # noqa: E402
 from pneuservo.fmi.cosim import cosimulate  # noqa: E402
-from pneuservo.sim.run import run_scenario  # noqa: E402
+from pneuservo.runs import run  # noqa: E402
+from pneuservo.sim.plan import prepare, prepare_learning  # noqa: E402
 from pneuservo.sim.scenario import Calibration, ControllerKind, builtin_scenario  # noqa: E402
 
 from .helpers import one_line, write_scenario  # noqa: E402
@@ -29,10 +30,8 @@ def short(name: str = "position_adaptive"):
 def calibrated(tmp_path_factory):
     """A learned deadband of the paper's rig, as `pneuservo calibrate` writes it."""
     from pneuservo.control import save_calibration
-    from pneuservo.sim.run import learn_deadband
-
     folder = tmp_path_factory.mktemp("fmi")
-    cal, _ = learn_deadband()
+    cal = run(prepare_learning()).final.calibration
     return folder, save_calibration(cal, folder / "deadband.toml"), cal
 
 
@@ -63,7 +62,7 @@ def test_controller_fmu_around_rig_fmu_equals_simulate_bit_for_bit(calibrated):
     assert validate_fmu(str(apc)) == [] and validate_fmu(str(rig)) == []
     got = cosimulate(apc, rig, DURATION, plant_outputs=("true.x", "true.p1", "true.z1", "true.z2", "valve.u1",
                                                         "valve.u2"), controller_outputs=LEARNED)
-    want = run_scenario(sc, calibration=cal)
+    want = run(prepare(sc, calibration=cal))
     assert len(got["t"]) == len(want.t)
     assert_same_run(got, want, learned=True)
     # the learned deadband stayed frozen at the calibration's (d_n, d_p), b0 and Θ adapted
@@ -73,7 +72,7 @@ def test_controller_fmu_around_rig_fmu_equals_simulate_bit_for_bit(calibrated):
     # (5.0012 V) where the simulator's command history starts at exactly 5 V, and the loop carries that on
     # (measured: the positions stay within 2 ADC steps over 1.5 s; 4 are allowed)
     late = cosimulate(apc, rig, DURATION, order="jacobi", plant_outputs=("valve.u1",))
-    delayed = run_scenario(sc.replace(computation_delay=True), calibration=cal)
+    delayed = run(prepare(sc.replace(computation_delay=True), calibration=cal))
     assert late["valve.u1"][1] != delayed["u1"][0] == 5.0
     lsb = 0.0508 / 4096
     assert np.max(np.abs(late["x_meas"] - np.asarray(delayed["x_meas"]))) <= 4 * lsb
@@ -102,7 +101,7 @@ def test_a_baseline_on_another_rig_through_the_fmus_equals_simulate(tmp_path):
 
     sc = scenario_on_rig(builtin_scenario("position_sine_5hz").replace(calibration=Calibration.NONE,
                                                                       controller=ControllerKind.PID), rig, load_gains(gains))
-    want = run_scenario(sc, rig_base=rig)
+    want = run(prepare(sc, rig=rig, rig_defaults=False))
     got = cosimulate(tmp_path / "pid.fmu", tmp_path / "rig.fmu", sc.duration,
                      plant_outputs=("true.x", "true.p1", "true.z1", "true.z2", "valve.u1", "valve.u2"))
     assert_same_run(got, want, learned=False)

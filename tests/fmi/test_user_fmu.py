@@ -23,12 +23,13 @@ SHORT = ["--set", "duration=0.6", "--set", "metrics_start=0.3"]
 def plant(tmp_path_factory):
     """The test plant's FMU, an io file mapping its variables (mm, kPa), and a calibration of the paper's rig."""
     from pneuservo.control import save_calibration
-    from pneuservo.sim.run import learn_deadband
+    from pneuservo.runs import run
+    from pneuservo.sim.plan import prepare_learning
 
     folder = tmp_path_factory.mktemp("user_fmu")
     fmu = build_cylinder_fmu(folder / "build")
     io = write_io(folder, fmu)
-    cal, _ = learn_deadband()
+    cal = run(prepare_learning()).final.calibration
     return folder, fmu, io, save_calibration(cal, folder / "deadband.toml")
 
 
@@ -83,7 +84,8 @@ def test_a_clamped_programme_clamps_the_fmus_rod_and_calibrate_needs_a_clamp(pla
 def test_pneuservos_rig_fmu_behind_the_fmu_backend_equals_simulate(tmp_path):
     """The exported rig FMU as the plant of run --io (the runtime's own controller) gives the simulator's run."""
     from pneuservo.fmi.export import export_rig
-    from pneuservo.sim.run import run_scenario
+    from pneuservo.runs import run
+    from pneuservo.sim.plan import prepare
     from pneuservo.sim.scenario import Calibration, builtin_scenario
 
     sc = builtin_scenario("position_adaptive").replace(duration=0.6, metrics_start=0.3, calibration=Calibration.NONE)
@@ -93,7 +95,7 @@ def test_pneuservos_rig_fmu_behind_the_fmu_backend_equals_simulate(tmp_path):
     res = run_cli(["run", scenario, "--io", io, "--out", tmp_path / "run", "--no-status"])
     assert res.exit_code == 0, res.output
     got = load_result(tmp_path / "run" / f"{sc.name}.parquet")
-    want = run_scenario(sc)
+    want = run(prepare(sc))
     # every measurement to the last bit (the runtime's u1, u2 columns are the commands written: the FMU's DAC is
     # inside it, the simulator's record has the converted volts)
     for name in ("x_meas", "p1_meas", "p2_meas"):

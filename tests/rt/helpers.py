@@ -28,6 +28,37 @@ def short_learning(periods: float, frequencies: tuple[float, ...] | None = None)
     return learn.replace(reference=ref, duration=ref.segments()[-1].end, metrics_start=0.0)
 
 
+def play_scenario(sc, io: IoConfig, calibration=None, **out):
+    """``sc`` exactly as written (nothing moved) on the rig of ``io`` through the runtime, with ``calibration``;
+    ``out``: the :class:`~pneuservo.rt.session.RunOutput` fields."""
+    from pneuservo.rt.session import RunOutput, play
+    from pneuservo.sim.plan import prepare
+
+    plan = prepare(sc, rig=io.rig or None, calibration=calibration, io=io, rig_defaults=False)
+    return play(plan, RunOutput(**out))
+
+
+def play_learning(io: IoConfig, learn=None, rig_scenario=None, **out):
+    """The deadband-learning ``learn`` (default: the built-in one) through the runtime on the rig of ``io``, or on
+    ``rig_scenario``'s rig built on it (:func:`pneuservo.rt.session.learning_first`)."""
+    from pneuservo.rt.session import RunOutput, learning_first, play
+    from pneuservo.sim.plan import prepare, prepare_learning
+
+    if rig_scenario is not None:
+        plan = learning_first(prepare(rig_scenario, rig=io.rig or None, io=io, rig_defaults=False), learn)
+    else:
+        plan = prepare_learning(io.rig or None, learn).replace(io=io)
+    return play(plan, RunOutput(**out))
+
+
+def play_programme_on(programme, io: IoConfig, seed: int = 0, **out):
+    """The valve-command ``programme`` open loop on the rig of ``io`` through the runtime (sensor-noise ``seed``)."""
+    from pneuservo.rt.session import RunOutput, play
+    from pneuservo.sim.plan import prepare_programme
+
+    return play(prepare_programme(programme, io.rig or None, seed=seed).replace(io=io), RunOutput(**out))
+
+
 def pneuservo(args: list[str]) -> int:
     """``pneuservo ARGS`` in this process (:func:`pneuservo.cli.main`); its exit code. What it prints goes to this
     process's stdout and stderr (pytest's ``capsys`` reads it)."""

@@ -7,8 +7,9 @@ from pathlib import Path
 import pytest
 
 from pneuservo.control import load_calibration
+from pneuservo.runs import run
+from pneuservo.sim.plan import prepare, prepare_learning
 from pneuservo.sim.result import load_result
-from pneuservo.sim.run import learn_deadband, run_scenario
 from pneuservo.sim.scenario import builtin_scenario
 
 from .helpers import pneuservo
@@ -39,12 +40,12 @@ def test_run_writes_the_result_and_refuses_to_overwrite(tmp_path, capsys):
 
 def test_run_with_learn_calibrates_through_the_runtime_first(tmp_path, capsys):
     """calibration = 'learn' on a simulated backend: the learning run goes through the runtime, then the run;
-    both equal run_scenario's own learning and run."""
+    both equal the simulated run's own learning and run."""
     out = tmp_path / "out"
     assert pneuservo(["run", "position_adaptive", "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(out),
                  "--no-status", *SHORT]) == 0
     sc = builtin_scenario("position_adaptive").replace(duration=1.0, metrics_start=0.5)
-    assert_same_signals(run_scenario(sc), load_result(out / "position_adaptive.parquet"))
+    assert_same_signals(run(prepare(sc)), load_result(out / "position_adaptive.parquet"))
     assert (out / "position_adaptive_learning.parquet").exists()
     assert "learning the deadband first" in capsys.readouterr().out
 
@@ -91,7 +92,7 @@ def test_calibrate_writes_the_learned_deadband(tmp_path, capsys):
     target = tmp_path / "cal" / "deadband.toml"
     assert pneuservo(["calibrate", "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(target), "--no-status"]) == 0
     cal = load_calibration(target)
-    expected, _ = learn_deadband()
+    expected = run(prepare_learning()).final.calibration
     assert cal.valve1 == expected.valve1 and cal.valve2 == expected.valve2
     assert (tmp_path / "cal" / "deadband_learning.parquet").exists()
     assert f"wrote {target}" in capsys.readouterr().out

@@ -17,20 +17,20 @@ import pytest
 
 from pneuservo.rt.config import TimingConfig, TimingStrategy, UdpIo, UdpMode
 from pneuservo.rt.safety import EXIT_FAILURE, EXIT_SAFE_STATE, TripReason
-from pneuservo.rt.session import run_on_rig
-from pneuservo.sim.run import run_scenario
+from pneuservo.runs import run
+from pneuservo.sim.plan import prepare
 
-from .helpers import check_log, last_session, short_position, start_server, stop_server, udp_io
+from .helpers import check_log, last_session, play_scenario, short_position, start_server, stop_server, udp_io
 from .test_sim_backend import assert_same_signals
 
 FAULT_AT = 300
 
 
-def test_lockstep_equals_run_scenario(lockstep_server, tmp_path):
+def test_lockstep_equals_the_simulated_run(lockstep_server, tmp_path):
     port, _ = lockstep_server
     sc = short_position()
-    simulated = run_scenario(sc)
-    report = run_on_rig(sc, udp_io(port), out_dir=tmp_path)
+    simulated = run(prepare(sc))
+    report = play_scenario(sc, udp_io(port), dir=tmp_path)
     assert report.exit_code == 0 and report.outcome.completed
     assert_same_signals(simulated, report.result)
     stats = report.outcome.backend_stats
@@ -39,8 +39,8 @@ def test_lockstep_equals_run_scenario(lockstep_server, tmp_path):
 
 
 def run_fault(port, tmp_path, rule: str, **safety):
-    report = run_on_rig(short_position(), udp_io(port, faults=(rule,), **safety), out_dir=tmp_path,
-                        install_signals=False)
+    report = play_scenario(short_position(), udp_io(port, faults=(rule,), **safety), dir=tmp_path,
+                           install_signals=False)
     assert report.outcome.trip is not None, f"{rule}: the run did not go to the safe state"
     return report
 
@@ -90,7 +90,7 @@ def test_server_crash_mid_run_is_one_error(tmp_path, mode):
         rule = f"crash@{FAULT_AT}"
         io = udp_io(port, faults=(rule,)) if mode == "lockstep" else free_io(  # free: this VM may miss periods
             port, (rule,), max_consecutive_misses=1000, max_miss_fraction=1.0)
-        report = run_on_rig(short_position(), io, out_dir=tmp_path, install_signals=False)
+        report = play_scenario(short_position(), io, dir=tmp_path, install_signals=False)
         try:
             proc.wait(10)
         except subprocess.TimeoutExpired:
@@ -127,7 +127,7 @@ def test_server_killed_during_a_real_time_run(tmp_path):
             os.kill(proc.pid, signal.SIGKILL)
 
         threading.Thread(target=kill_later, daemon=True).start()
-        report = run_on_rig(short_position(4.0), io, out_dir=tmp_path, install_signals=False)
+        report = play_scenario(short_position(4.0), io, dir=tmp_path, install_signals=False)
     finally:
         stop_server(proc)
     assert not report.outcome.completed and report.outcome.samples < 4000
@@ -189,7 +189,7 @@ def test_free_running_server_goes_to_5V_when_the_client_falls_silent(tmp_path):
 def test_session_refused_for_remote_faults_without_test_hooks(tmp_path):
     proc, port = start_server("--mode", "lockstep")
     try:
-        report = run_on_rig(short_position(), udp_io(port, faults=("drop@10",)), install_signals=False)
+        report = play_scenario(short_position(), udp_io(port, faults=("drop@10",)), install_signals=False)
     finally:
         stop_server(proc)
     assert report.outcome.trip.reason is TripReason.BACKEND_ERROR
@@ -205,7 +205,7 @@ def test_no_server_is_a_clear_backend_error():
     port = s.getsockname()[1]
     s.close()  # a port nobody listens on
     io = dataclasses.replace(udp_io(port), udp=UdpIo(port=port, connect_timeout=0.3))
-    report = run_on_rig(short_position(), io, install_signals=False)
+    report = play_scenario(short_position(), io, install_signals=False)
     assert report.outcome.trip.reason is TripReason.BACKEND_ERROR
     assert "no HIL plant server at" in report.message and "connection refused" in report.message
     assert np.isnan(report.summary["timing"]["lateness_us"]["p50"])
@@ -237,7 +237,7 @@ def test_a_malformed_ack_is_dropped_and_named(reply):
     try:
         io = udp_io(server.getsockname()[1])
         io = dataclasses.replace(io, udp=dataclasses.replace(io.udp, connect_timeout=1.0))
-        report = run_on_rig(short_position(0.05), io, install_signals=False)
+        report = play_scenario(short_position(0.05), io, install_signals=False)
         assert report.exit_code == EXIT_FAILURE and report.outcome.trip.reason is TripReason.BACKEND_ERROR
         assert "malformed ACK dropped" in report.message and not report.outcome.traceback
     finally:
@@ -265,7 +265,7 @@ def test_a_late_answer_and_its_retransmission_are_not_duplicates(lockstep_server
     asked for: three such within a second used to trip the run as duplicates."""
     port, _ = lockstep_server
     rules = tuple(f"delay@{start}:{delayed}:0.06" for start in (100, 150, 200))  # timeout 50 ms: one resend each
-    report = run_on_rig(short_position(3.0), udp_io(port, faults=rules), install_signals=False)
+    report = play_scenario(short_position(3.0), udp_io(port, faults=rules), install_signals=False)
     stats = report.outcome.backend_stats
     assert report.exit_code == 0 and report.outcome.completed, report.message
     assert stats["duplicates"] == 0 and stats["out_of_order"] == 0
@@ -278,7 +278,7 @@ def test_packets_discarded_by_a_read_that_times_out_count(lockstep_server):
     times out still reports it (twice in the run: two link faults, below the trip's three)."""
     port, _ = lockstep_server
     rules = ("duplicate@300:1", "drop@301:1", "duplicate@600:1", "drop@601:1")
-    report = run_on_rig(short_position(), udp_io(port, faults=rules), install_signals=False)
+    report = play_scenario(short_position(), udp_io(port, faults=rules), install_signals=False)
     assert report.exit_code == 0 and report.outcome.completed, report.message
     assert report.outcome.backend_stats["duplicates"] == 2
     assert report.outcome.link_faults == 2 and report.outcome.timeouts >= 2
@@ -288,7 +288,7 @@ def test_packets_discarded_by_a_read_that_times_out_count(lockstep_server):
 def test_three_packets_discarded_by_timed_out_reads_trip(lockstep_server):
     port, _ = lockstep_server
     rules = tuple(r for start in (300, 400, 500) for r in (f"duplicate@{start}:1", f"drop@{start + 1}:1"))
-    report = run_on_rig(short_position(), udp_io(port, faults=rules), install_signals=False)
+    report = play_scenario(short_position(), udp_io(port, faults=rules), install_signals=False)
     assert report.outcome.trip is not None and report.outcome.trip.reason is TripReason.LINK_FAULT
     assert report.outcome.trip.index >= 500 and report.exit_code == EXIT_SAFE_STATE  # (the period's index)
     assert "duplicate of sample 500" in report.message
@@ -346,7 +346,7 @@ def test_every_command_from_the_trip_on_carries_SAFE(lockstep_server):
     port, _ = lockstep_server
     proxy = _RecordingProxy(port)
     try:
-        report = run_on_rig(short_position(), udp_io(proxy.port, faults=(f"nan@{FAULT_AT}:1",)), install_signals=False)
+        report = play_scenario(short_position(), udp_io(proxy.port, faults=(f"nan@{FAULT_AT}:1",)), install_signals=False)
     finally:
         proxy.close()
     assert report.outcome.trip.reason is TripReason.SENSOR_INVALID and report.outcome.trip.index == FAULT_AT
@@ -367,7 +367,7 @@ def test_a_drop_rule_drops_that_many_packets_in_both_modes(tmp_path, mode):
         relaxed = {"max_consecutive_misses": 10, "max_miss_fraction": 0.5}
         io = udp_io(port, faults=("drop@100:5",), **relaxed) if mode == "lockstep" else free_io(
             port, ("drop@100:5",), **relaxed)
-        report = run_on_rig(short_position(0.5), io, install_signals=False)
+        report = play_scenario(short_position(0.5), io, install_signals=False)
         deadline = time.monotonic() + 10
         while not list(tmp_path.glob("session-*.json")) and time.monotonic() < deadline:
             time.sleep(0.05)

@@ -11,10 +11,9 @@ import pytest
 
 from pneuservo.rt.hil_check import NOT_REACHED, RULES, check_server
 from pneuservo.rt.safety import EXIT_FAILURE
-from pneuservo.rt.session import run_on_rig
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 
-from .helpers import pneuservo, start_server, stop_server, udp_io
+from .helpers import play_scenario, pneuservo, start_server, stop_server, udp_io
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "hil_plant_server.py"
 LOCKSTEP_ONLY = {"retransmission", "stale-and-future"}
@@ -117,7 +116,7 @@ def test_the_example_server_runs_position_adaptive_to_the_end_in_lockstep():
     sc = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE)
     proc, port = start_example()
     try:
-        report = run_on_rig(sc, udp_io(port, timeout=0.5), install_signals=False)
+        report = play_scenario(sc, udp_io(port, timeout=0.5), install_signals=False)
     finally:
         stop_server(proc)
     assert report.exit_code == 0 and report.outcome.completed, report.message
@@ -132,9 +131,9 @@ def test_a_server_with_another_period_is_refused_and_fails_period_match():
         results = verdicts(check_server("127.0.0.1", port, 0.001))
         io = udp_io(port)
         io = dataclasses.replace(io, udp=dataclasses.replace(io.udp, connect_timeout=5.0))
-        report = run_on_rig(builtin_scenario("position_adaptive").replace(duration=0.1, metrics_start=0.0,
-                                                                          calibration=Calibration.NONE),
-                            io, install_signals=False)
+        report = play_scenario(builtin_scenario("position_adaptive").replace(duration=0.1, metrics_start=0.0,
+                                                                             calibration=Calibration.NONE),
+                               io, install_signals=False)
     finally:
         stop_server(proc)
     assert results["period-match"] is False and results["handshake"] is True

@@ -21,7 +21,9 @@ import pytest
 
 from pneuservo.bench.realtime import hil_tracking
 from pneuservo.rt.safety import TripReason
-from pneuservo.rt.session import calibrate_on_rig, run_on_rig
+from pneuservo.rt.session import RunOutput, learning_first, play, with_calibration
+from pneuservo.runs import run
+from pneuservo.sim.plan import prepare, prepare_learning
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 
 from .helpers import short_learning, start_server, stop_server, udp_io
@@ -46,22 +48,23 @@ def _spoiled_by_the_machine(report) -> bool:
 
 def test_lockstep_calibration_and_run_equal_in_process():
     from pneuservo.sim.metrics import scenario_metrics
-    from pneuservo.sim.run import build_rig, learn_deadband, run_scenario
+    from pneuservo.sim.run import build_rig
 
     learn, position = short_learning(2.0, (2.0,)), _position(1.5)
-    cal_in, _ = learn_deadband(rig_base=build_rig(position), scenario=learn)
-    rms_in = scenario_metrics(run_scenario(position, calibration=cal_in), position)["rms_error"]
+    cal_in = run(prepare_learning(build_rig(position), learn)).final.calibration
+    rms_in = scenario_metrics(run(prepare(position, calibration=cal_in)), position)["rms_error"]
     proc, port = start_server("--mode", "lockstep", "--no-feed")
     try:
         io = udp_io(port, timeout=0.5)
-        learning = calibrate_on_rig(io, scenario=learn, rig_scenario=position, install_signals=False)
+        plan = prepare(position, io=io)
+        learning = play(learning_first(plan, learn), RunOutput(install_signals=False))
         assert learning.exit_code == 0 and learning.calibration is not None, learning.message
-        run = run_on_rig(position, io, learning.calibration, install_signals=False)
+        report = play(with_calibration(plan, learning.calibration), RunOutput(install_signals=False))
     finally:
         stop_server(proc)
     assert learning.calibration.valve1 == cal_in.valve1 and learning.calibration.valve2 == cal_in.valve2
-    assert run.exit_code == 0 and run.outcome.completed, run.message
-    assert run.summary["metrics"]["rms_error"] == rms_in
+    assert report.exit_code == 0 and report.outcome.completed, report.message
+    assert report.summary["metrics"]["rms_error"] == rms_in
 
 
 @pytest.mark.slow

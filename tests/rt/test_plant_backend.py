@@ -12,10 +12,9 @@ import pytest
 from cli_runner import run_cli
 from pneuservo.params import ParameterError
 from pneuservo.rt.config import BackendName, IoConfig, PlantIo, load_io_config
-from pneuservo.rt.session import run_on_rig
 
 from . import tiny_plant
-from .helpers import short_learning, short_position
+from .helpers import play_learning, play_programme_on, play_scenario, short_learning, short_position
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 TINY = Path(tiny_plant.__file__)
@@ -46,7 +45,7 @@ def one_line(err: str) -> str:
 def test_a_run_drives_the_users_plant_with_the_controllers_commands():
     tiny_plant.MADE.clear()
     sc = short_position(0.5)
-    report = run_on_rig(sc, plant_cfg(), install_signals=False)
+    report = play_scenario(sc, plant_cfg(), install_signals=False)
     assert report.exit_code == 0 and report.outcome.completed
     plant = tiny_plant.MADE[-1]
     assert plant.resets[-1] is False and plant.closed
@@ -65,28 +64,27 @@ def test_a_run_drives_the_users_plant_with_the_controllers_commands():
 
 
 def test_clamped_is_signalled_for_learning_force_and_blocked_programme_runs():
-    from pneuservo.rt.programme import play_programme
-    from pneuservo.rt.session import calibrate_on_rig
     from pneuservo.sim.programme import Programme, Segment
     from pneuservo.sim.scenario import Calibration, builtin_scenario
 
     tiny_plant.MADE.clear()
-    assert calibrate_on_rig(plant_cfg(), scenario=short_learning(0.5, (0.5,)), install_signals=False).exit_code == 0
+    assert play_learning(plant_cfg(), short_learning(0.5, (0.5,)), install_signals=False).exit_code == 0
     force = builtin_scenario("force_sine_1hz").replace(duration=0.3, metrics_start=0.1, calibration=Calibration.NONE)
-    assert run_on_rig(force, plant_cfg(), install_signals=False).exit_code == 0
+    assert play_scenario(force, plant_cfg(), install_signals=False).exit_code == 0
     blocked = Programme("clamped", "hold at 5 V", True, (Segment("hold", 0.2, u1=5.0, u2=5.0),))
-    assert play_programme(blocked, plant_cfg(), install_signals=False).exit_code == 0
-    assert run_on_rig(short_position(0.2), plant_cfg(), install_signals=False).exit_code == 0
+    assert play_programme_on(blocked, plant_cfg(), install_signals=False).exit_code == 0
+    assert play_scenario(short_position(0.2), plant_cfg(), install_signals=False).exit_code == 0
     assert [p.resets[-1] for p in tiny_plant.MADE] == [True, True, True, False]
 
 
 def test_safe_holds_5V_for_periods_the_plant_still_lives_through():
     from pneuservo.rt.backends.plant import PlantBackend
     from pneuservo.rt.io import RunContext
-    from pneuservo.sim.run import prepare_run
+    from pneuservo.sim.instance import instantiate
+    from pneuservo.sim.plan import prepare
 
     tiny_plant.MADE.clear()
-    backend = PlantBackend(plant_cfg(), RunContext(prepare_run(short_position(0.2))))
+    backend = PlantBackend(plant_cfg(), RunContext(instantiate(prepare(short_position(0.2)))))
     backend.open()
     backend.start(0.001)
     assert backend.read(0).index == 0
@@ -157,7 +155,7 @@ def test_the_plant_table_is_checked_and_a_relative_file_is_the_io_files_neighbou
     (tmp_path / "c" / "tiny.py").write_text(TINY.read_text())
     cfg = load_io_config(write_io(tmp_path / "c", target="tiny.py:make_plant", options="flow = 0.003"))
     assert cfg.plant.target == f"{tmp_path / 'c' / 'tiny.py'}:make_plant" and cfg.plant.options == {"flow": 0.003}
-    assert run_on_rig(short_position(0.2), cfg, install_signals=False).exit_code == 0
+    assert play_scenario(short_position(0.2), cfg, install_signals=False).exit_code == 0
 
 
 # ------------------------------------------------------------------ every runtime command against the plant

@@ -22,13 +22,13 @@ from pneuservo.identify.logs import read_log
 from pneuservo.params import ParameterError
 from pneuservo.plant import default_rig
 from pneuservo.rt.config import BackendName, IoConfig, NidaqmxIo, SafetyConfig, TimingConfig, TimingStrategy
-from pneuservo.rt.programme import CLAMP_TOLERANCE, play_programme
+from pneuservo.rt.programme import CLAMP_TOLERANCE
 from pneuservo.rt.safety import EXIT_SAFE_STATE, TripReason
 from pneuservo.sim.programme import Programme, Segment
 from pneuservo.sim.result import load_result
 
 from . import fakes
-from .helpers import check_log, last_session, udp_io
+from .helpers import check_log, last_session, play_programme_on, udp_io
 from .test_vendor import NI_CHANNELS
 
 RIG = default_rig()
@@ -52,7 +52,7 @@ def commands(programme):
 
 @pytest.mark.parametrize("programme", [BLOCKED, FREE], ids=["blocked", "free"])
 def test_sim_log_is_the_programme_and_its_simulation(programme):
-    report = play_programme(programme, IoConfig(), install_signals=False)
+    report = play_programme_on(programme, IoConfig(), install_signals=False)
     assert report.exit_code == 0 and report.outcome.completed and report.outcome.trip is None
     r = report.result
     u1, u2 = commands(programme)
@@ -74,7 +74,7 @@ def test_sim_log_is_the_programme_and_its_simulation(programme):
 
 
 def test_log_files_read_back_by_identify(tmp_path):
-    report = play_programme(BLOCKED, IoConfig(), out_dir=tmp_path, install_signals=False)
+    report = play_programme_on(BLOCKED, IoConfig(), dir=tmp_path, install_signals=False)
     assert report.exit_code == 0
     check_log(report)
     path = tmp_path / f"{BLOCKED.name}.parquet"
@@ -93,10 +93,10 @@ def test_limit_breach_mid_programme_trips_the_safe_state():
     x_max = 0.035
     io = IoConfig(safety=SafetyConfig(x_max=x_max, post_fault_time=0.02))
     with pytest.raises(ParameterError, match=r"io\.safety\.x_max = 35 mm lies inside the stroke"):
-        play_programme(FREE, io)
+        play_programme_on(FREE, io)
     first = int(np.argmax(simulate_programme(RIG, FREE, seed=0)["x_meas"] > x_max))
     assert first > 0, "the programme never crosses the limit: the test would test nothing"
-    report = play_programme(FREE, io, check_limits=False, install_signals=False)
+    report = play_programme_on(FREE, io, check_limits=False, install_signals=False)
     trip = report.outcome.trip
     assert trip.reason is TripReason.POSITION_LIMIT and trip.index == first
     assert report.exit_code == EXIT_SAFE_STATE and "both valves at 5 V" in report.message
@@ -115,7 +115,7 @@ def test_limit_breach_mid_programme_trips_the_safe_state():
 ])
 def test_limits_that_do_not_suit_a_free_programme_are_refused(safety, words):
     with pytest.raises(ParameterError, match=words):
-        play_programme(FREE, IoConfig(safety=SafetyConfig(**safety)))
+        play_programme_on(FREE, IoConfig(safety=SafetyConfig(**safety)))
 
 
 # --------------------------------------------------------------------------- a real rig (fake NI-DAQmx)
@@ -134,9 +134,9 @@ def test_hardware_writes_the_programme_then_5V(monkeypatch):
     modules, calls = fakes.fake_nidaqmx(fakes.sensor_volts(n + 10))
     install(monkeypatch, modules)
     with pytest.raises(ParameterError, match="--rod-clamped"):
-        play_programme(BLOCKED, ni_io(), install_signals=False)
+        play_programme_on(BLOCKED, ni_io(), install_signals=False)
     assert calls == []  # refused before anything was opened
-    report = play_programme(BLOCKED, ni_io(), rod_clamped=True, install_signals=False)
+    report = play_programme_on(BLOCKED, ni_io(), rod_clamped=True, install_signals=False)
     assert report.exit_code == 0 and report.outcome.completed
     writes = [c[2] for c in calls if c[1] == "write_one_sample"]
     u1, u2 = commands(BLOCKED)
@@ -154,7 +154,7 @@ def test_hardware_rod_that_moves_is_not_clamped(monkeypatch):
     volts[moved:, 0] += 2 * CLAMP_TOLERANCE / (0.0508 / 5.0)
     modules, calls = fakes.fake_nidaqmx(volts)
     install(monkeypatch, modules)
-    report = play_programme(BLOCKED, ni_io(), rod_clamped=True, install_signals=False)
+    report = play_programme_on(BLOCKED, ni_io(), rod_clamped=True, install_signals=False)
     trip = report.outcome.trip
     assert trip.reason is TripReason.CONTROLLER_FAULT and moved <= trip.index <= moved + 3
     assert "the rod moved 2.00 mm" in report.message and "clamped" in report.message
@@ -280,7 +280,7 @@ def session_after(log_dir, before: int) -> dict:
 def test_udp_hil_plays_the_programme_and_trips_on_a_sensor_fault(lockstep_server, tmp_path):
     port, log_dir = lockstep_server
     before = len(list(log_dir.glob("session-*.json")))
-    report = play_programme(FREE, udp_io(port), install_signals=False)
+    report = play_programme_on(FREE, udp_io(port), install_signals=False)
     assert report.exit_code == 0 and report.outcome.completed
     u1, u2 = commands(FREE)
     r = report.result
@@ -293,7 +293,7 @@ def test_udp_hil_plays_the_programme_and_trips_on_a_sensor_fault(lockstep_server
     # a sensor fault mid-programme (p1 reads 2 MPa at sample 500): safe state in that period
     fault_at = 500
     io = udp_io(port, faults=(f"out_of_range@{fault_at}:0",))
-    report = play_programme(BLOCKED, io, install_signals=False)
+    report = play_programme_on(BLOCKED, io, install_signals=False)
     trip = report.outcome.trip
     assert trip.reason is TripReason.PRESSURE_LIMIT and trip.index == fault_at
     assert report.exit_code == EXIT_SAFE_STATE

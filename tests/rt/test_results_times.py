@@ -7,15 +7,16 @@ import pytest
 from pneuservo.params import ParameterError
 from pneuservo.rt.recorder import log_columns
 from pneuservo.rt.results import result_from_log
+from pneuservo.sim.instance import instantiate
 from pneuservo.sim.metrics import scenario_metrics
-from pneuservo.sim.run import prepare_run
+from pneuservo.sim.plan import prepare
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 
 SC = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=1.0, metrics_start=0.2)
 
 
 def _result(k):
-    setup = prepare_run(SC)
+    setup = instantiate(prepare(SC))
     names = [n for n, _ in log_columns(setup.controller.record)]
     table = np.zeros((len(k), len(names)))
     table[:, names.index("k")] = k

@@ -1,4 +1,5 @@
-"""The sim backend through the runtime reproduces run_scenario bit for bit; its log reads like a simulated result."""
+"""The sim backend through the runtime reproduces the simulated run of the same plan bit for bit; its log reads like a
+simulated result."""
 
 from __future__ import annotations
 
@@ -6,13 +7,14 @@ import numpy as np
 import pytest
 
 from pneuservo.rt.config import IoConfig, SafetyConfig
-from pneuservo.rt.session import run_on_rig
+from pneuservo.rt.session import RunOutput, learning_first, play
+from pneuservo.runs import run
 from pneuservo.sim.metrics import scenario_metrics
+from pneuservo.sim.plan import prepare
 from pneuservo.sim.result import load_result
-from pneuservo.sim.run import run_scenario
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 
-from .helpers import check_log, short_learning, short_position
+from .helpers import check_log, play_scenario, short_learning, short_position
 
 
 def assert_same_signals(simulated, logged) -> None:
@@ -23,10 +25,10 @@ def assert_same_signals(simulated, logged) -> None:
         assert simulated.units[name] == logged.units[name], name
 
 
-def test_free_running_sim_equals_run_scenario(tmp_path):
+def test_free_running_sim_equals_the_simulated_run(tmp_path):
     sc = short_position()
-    simulated = run_scenario(sc)
-    report = run_on_rig(sc, IoConfig(), out_dir=tmp_path)
+    simulated = run(prepare(sc))
+    report = play(prepare(sc, io=IoConfig()), RunOutput(dir=tmp_path))
     assert report.exit_code == 0 and report.outcome.completed and report.outcome.trip is None
     assert_same_signals(simulated, report.result)
     # the files say the same: the Parquet result and the metrics computed from it
@@ -38,23 +40,26 @@ def test_free_running_sim_equals_run_scenario(tmp_path):
     check_log(report)
 
 
-def test_force_scenario_equals_run_scenario():
+def test_force_scenario_equals_the_simulated_run():
     sc = builtin_scenario("force_sine_1hz").replace(duration=0.6, metrics_start=0.3, calibration=Calibration.NONE)
-    simulated = run_scenario(sc)
-    report = run_on_rig(sc, IoConfig())
+    simulated = run(prepare(sc))
+    report = play(prepare(sc, io=IoConfig()))
     assert report.exit_code == 0
     assert_same_signals(simulated, report.result)
 
 
-def test_learning_through_the_runtime_gives_run_scenarios_calibration():
-    """run_scenario with calibration = 'learn' learns on the scenario's rig first; the runtime can do the same."""
-    from pneuservo.rt.session import calibrate_on_rig
-    from pneuservo.sim.run import build_rig, learn_deadband
+def test_learning_through_the_runtime_gives_the_simulated_calibration():
+    """A simulated run with calibration = 'learn' learns on the scenario's rig first; the runtime does the same
+    (learning_first), and its RESET names that scenario for a HIL server."""
+    from pneuservo.sim.plan import prepare_learning
+    from pneuservo.sim.run import build_rig
 
     learn = short_learning(2.0, (2.0, 3.0))
     sc = short_position()
-    expected, _ = learn_deadband(rig_base=build_rig(sc), scenario=learn)
-    report = calibrate_on_rig(IoConfig(), scenario=learn, rig_scenario=sc)
+    expected = run(prepare_learning(build_rig(sc), learn)).final.calibration
+    plan = learning_first(prepare(sc, io=IoConfig()), learn)
+    assert plan.description["rig_scenario"]["name"] == sc.name
+    report = play(plan)
     assert report.exit_code == 0
     assert report.calibration.valve1 == expected.valve1 and report.calibration.valve2 == expected.valve2
 
@@ -63,11 +68,11 @@ def test_limit_breach_trips_in_the_same_period(tmp_path):
     """A position limit inside the stroke the reference sweeps: safe state at the first sample beyond it."""
     sc = short_position(1.0)
     x_max = 0.035
-    simulated = run_scenario(sc)
+    simulated = run(prepare(sc))
     first = int(np.argmax(simulated["x_meas"] > x_max))
     assert first > 0, "the scenario never crosses the limit: the test would test nothing"
     io = IoConfig(safety=SafetyConfig(x_max=x_max, post_fault_time=0.02))
-    report = run_on_rig(sc, io, out_dir=tmp_path)
+    report = play(prepare(sc, io=io), RunOutput(dir=tmp_path))
     trip = report.outcome.trip
     assert trip.reason.name == "POSITION_LIMIT" and trip.index == first
     assert report.exit_code == 3
@@ -86,9 +91,9 @@ def test_paced_sim_catches_up_after_a_stall(realtime):
     from pneuservo.rt.backends.sim import SimBackend
     from pneuservo.rt.config import SimIo
     from pneuservo.rt.io import RunContext
-    from pneuservo.sim.run import prepare_run
+    from pneuservo.sim.instance import instantiate
 
-    setup = prepare_run(short_position(0.6))
+    setup = instantiate(prepare(short_position(0.6)))
     backend = SimBackend(IoConfig(sim=SimIo(realtime=realtime)), RunContext(setup))
     backend.open()
     backend.start(setup.rig.control_period)
@@ -114,7 +119,7 @@ def test_a_log_writer_that_cannot_write_stops_the_run_at_5V(monkeypatch):
             self.stop_word[0] = STOP_WRITE_FAILED  # what the writer does on ENOSPC
 
     monkeypatch.setattr(MemoryRecorder, "commit", failing_after_200)
-    report = run_on_rig(short_position(1.0), IoConfig(safety=SafetyConfig(post_fault_time=0.01)), install_signals=False)
+    report = play_scenario(short_position(1.0), IoConfig(safety=SafetyConfig(post_fault_time=0.01)), install_signals=False)
     trip = report.outcome.trip
     assert trip.reason.name == "EXCEPTION" and "could not write the log" in report.message
     assert report.exit_code == 1 and 200 <= trip.index <= 202

@@ -17,7 +17,8 @@ from pneuservo.rt.loop import Runtime
 from pneuservo.rt.recorder import MemoryRecorder, log_columns
 from pneuservo.rt.safety import SafetyMonitor, TripReason
 from pneuservo.rt.timing import DeviceSchedule, FakeClock, SleepSpinPacer, make_pacer
-from pneuservo.sim.run import prepare_run
+from pneuservo.sim.instance import instantiate
+from pneuservo.sim.plan import prepare
 
 from .helpers import short_position
 
@@ -44,7 +45,7 @@ def run_with_stalls(stalls: dict[int, int], duration: float = 0.6, **safety):
     clock = FakeClock()
     io = IoConfig(sim=SimIo(realtime=True), safety=SafetyConfig(**safety),
                   timing=TimingConfig(strategy=TimingStrategy.SLEEP_SPIN))
-    setup = prepare_run(short_position(duration))
+    setup = instantiate(prepare(short_position(duration)))
     backend = StallingSim(io, RunContext(setup), clock, stalls)
     ctrl = setup.controller
     rec = MemoryRecorder(log_columns(ctrl.record), ctrl.record_index, 2000)
@@ -188,7 +189,7 @@ def test_held_controller_fault_trips():
     """A reference the controller rejects (NaN) raises its fault flag: held for 3 samples, the rig goes safe."""
     clock = FakeClock()
     io = IoConfig(timing=TimingConfig(strategy=TimingStrategy.FREE), safety=SafetyConfig(post_fault_time=0.0))
-    setup = prepare_run(short_position(0.6))
+    setup = instantiate(prepare(short_position(0.6)))
     setup.arrays.ref[300:, :] = np.nan
     ctrl = setup.controller
     rec = MemoryRecorder(log_columns(ctrl.record), ctrl.record_index, 2000)

@@ -23,10 +23,9 @@ from pneuservo.rt.config import (
     ValveScale,
 )
 from pneuservo.rt.safety import TripReason
-from pneuservo.rt.session import run_on_rig
 
 from . import fakes
-from .helpers import short_position
+from .helpers import play_scenario, short_position
 
 N = 300  # samples of the short runs (0.3 s)
 
@@ -37,7 +36,7 @@ def install(monkeypatch, modules: dict) -> None:
 
 
 def run(io: IoConfig):
-    return run_on_rig(short_position(N * 1e-3), io, install_signals=False)
+    return play_scenario(short_position(N * 1e-3), io, install_signals=False)
 
 
 def check_hardware_result(report) -> None:
@@ -109,7 +108,7 @@ def test_a_missing_vendor_package_leaves_no_log_behind(monkeypatch, tmp_path):
     # the way of the corrected command
     monkeypatch.setitem(sys.modules, "nidaqmx", None)  # "import nidaqmx" raises ImportError
     with pytest.raises(ParameterError, match="nidaqmx"):
-        run_on_rig(short_position(N * 1e-3), ni_io(), out_dir=tmp_path, install_signals=False)
+        play_scenario(short_position(N * 1e-3), ni_io(), dir=tmp_path, install_signals=False)
     assert not any(tmp_path.iterdir())
 
 
@@ -246,7 +245,7 @@ def test_a_failed_safe_state_write_ends_the_run_unconfirmed(monkeypatch, capsys,
 
     monkeypatch.setattr(modules["comedi.comedi"], "comedi_data_write", refuse)
     install(monkeypatch, modules)
-    report = run_on_rig(short_position(N * 1e-3), comedi_io(), out_dir=tmp_path, install_signals=False)
+    report = play_scenario(short_position(N * 1e-3), comedi_io(), dir=tmp_path, install_signals=False)
     err = capsys.readouterr().err
     assert "comedi backend: writing 5 V to both valves (the valves may not be at 5 V) failed" in err
     assert report.outcome.completed and not report.outcome.safe_confirmed

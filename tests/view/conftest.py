@@ -29,13 +29,14 @@ def feed_key_file(tmp_path_factory):
 def logs(tmp_path_factory, feed_key_file):
     """A folder with a simulated result (``sim/position_short.parquet``) and a runtime log (``rt/…``) of 0.5 s each."""
     from pneuservo.rt.config import IoConfig
-    from pneuservo.rt.session import run_on_rig
-    from pneuservo.sim.run import run_scenario
+    from pneuservo.rt.session import RunOutput, play
+    from pneuservo.runs import run
+    from pneuservo.sim.plan import prepare
 
     root = tmp_path_factory.mktemp("logs")
     sc = builtin_scenario("position_adaptive").replace(name="position_short", duration=0.5, metrics_start=0.25,
                                                        calibration=Calibration.NONE)
     (root / "sim").mkdir()
-    run_scenario(sc).save(root / "sim" / "position_short.parquet")
-    run_on_rig(sc, IoConfig(), None, root / "rt", install_signals=False)
+    run(prepare(sc)).save(root / "sim" / "position_short.parquet")
+    play(prepare(sc, io=IoConfig()), RunOutput(dir=root / "rt", install_signals=False))
     return root
