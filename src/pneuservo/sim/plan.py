@@ -478,8 +478,9 @@ def prepare(scenario: Scenario | str | os.PathLike, *, rig: RigParams | str | os
     ParameterError
         Naming the field and the allowed range.
     """
+    from .learning import needs_own_learning, resolve_calibration
     from .own_loop import as_calibration, as_gains_file, as_rig
-    from .run import build_rig, check_scenario, needs_own_learning, resolve_calibration
+    from .run import build_rig, check_scenario
     from .scenario import apply_overrides, builtin_scenario_names, resolve_scenario, with_gains
 
     if isinstance(scenario, Scenario):
@@ -527,9 +528,10 @@ def prepare(scenario: Scenario | str | os.PathLike, *, rig: RigParams | str | os
 def prepare_learning(rig: RigParams | str | os.PathLike | None = None, scenario: Scenario | None = None) -> RunPlan:
     """The plan of the deadband-learning calibration (paper §4.1, Fig. 4) on ``rig``: the built-in
     ``deadband_learning`` scenario unless another is given, the rig's valves, supply and sensors
-    kept, the rod blocked horizontally without payload (:func:`~pneuservo.sim.run.learn_deadband`)."""
+    kept, the rod blocked horizontally without payload (:func:`~pneuservo.sim.learning.learning_problems` judges what it learns)."""
+    from .learning import _learning_run
     from .own_loop import as_rig
-    from .run import _learning_run, build_rig, check_scenario
+    from .run import build_rig, check_scenario
 
     if scenario is not None and not isinstance(scenario, Scenario):
         raise ParameterError(f"scenario = {scenario!r}: expected a Scenario (the learning programme) or None")
