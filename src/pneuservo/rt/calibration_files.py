@@ -1,7 +1,7 @@
 """The files a learned deadband calibration goes to: the calibration, or its rejected values beside it.
 
 A learning that converged is written where the user asked (``--out``). One that did not
-converge (:func:`pneuservo.sim.run.learning_problems` lists why) is written as
+converge (:func:`pneuservo.sim.learning.learning_problems` lists why) is written as
 ``<stem>.rejected.toml`` beside it, with a note saying why, and
 :class:`CalibrationRejected` is raised (exit code
 :data:`~pneuservo.control.calibration.EXIT_UNCONVERGED`, 4); with ``accept_unconverged``

@@ -239,7 +239,7 @@ def play(plan, out: RunOutput | None = None) -> RunReport:
     * the deadband learning (:func:`~pneuservo.sim.plan.prepare_learning`, paper §4.1; on a real rig
       the rod clamped at mid-stroke first): ``report.calibration`` holds the deadband learned when
       the run completed without a trip, whether or not it converged (judge it with
-      :func:`pneuservo.sim.run.learning_problems` before saving it, as ``pneuservo calibrate --io`` does);
+      :func:`pneuservo.sim.learning.learning_problems` before saving it, as ``pneuservo calibrate --io`` does);
     * a valve-command programme (:func:`~pneuservo.sim.plan.prepare_programme`), open loop
       (:mod:`pneuservo.rt.programme`).
 
