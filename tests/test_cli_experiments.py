@@ -192,8 +192,9 @@ def _same_result(a, b):
 @pytest.mark.slow
 def test_simulate_runs_what_prepare_assembles_bit_for_bit(tmp_path):
     """`simulate NAME --rig R` is `run(prepare(NAME, rig=R))` to the bit, and with `--calibration C` too. With
-    calibration = "learn" and a rig, both learn on R itself with its calibration programme (rig_defaults.
-    calibration_scenario(R)), not on the scenario's rig with the built-in programme (docs/architecture.md)."""
+    calibration = "learn" and a rig, both learn on the scenario's built rig (R with the scenario's rig changes,
+    blocked) with R's calibration programme (rig_defaults.calibration_scenario(R)), as `run --io` learns
+    (docs/architecture.md), not with the built-in programme."""
     from pathlib import Path
 
     from pneuservo import prepare, prepare_learning, run
@@ -213,8 +214,8 @@ def test_simulate_runs_what_prepare_assembles_bit_for_bit(tmp_path):
     assert plan.learning is not None
     learned = run(plan)
     _same_result(on_cli, learned)
-    # what it learned on: the rig itself with its own programme ...
-    cal = run(prepare_learning(rig, calibration_scenario(rig))).final.calibration
+    # what it learned on: the scenario's rig with R's own programme ...
+    cal = run(prepare_learning(build_rig(plan.scenario, rig), calibration_scenario(rig))).final.calibration
     _same_result(on_cli, run(prepare("position_adaptive", rig=rig, calibration=cal, overrides=sets)))
     # ... which is not the built-in programme on the scenario's rig (the comparison can tell them apart)
     other = run(prepare_learning(build_rig(plan.scenario, rig))).final.calibration

@@ -20,7 +20,6 @@ def _fill():
     run([prepare(SC.replace(seed=4243))], workers=1)  # a batch's block memory
     amplitude_phase(first.t, first["x"], first["x_d"], 2.0, 0.1)  # the reference's fit
     first.metadata  # noqa: B018 - the rig's metadata, memoised as JSON
-    CACHES.learning_duration = 1.0  # reached by a batch that learns first (a long run): set here
     return first
 
 
@@ -43,7 +42,7 @@ def test_clear_empties_every_cache_and_a_run_after_it_is_the_same_bit_for_bit():
 
     CACHES.clear()
     assert {name: len(memo) for name, memo in CACHES.memos().items()} == dict.fromkeys(filled, 0)
-    assert CACHES.workspace is None and CACHES.learning_duration is None and CACHES.nbytes == 0
+    assert CACHES.workspace is None and CACHES.nbytes == 0
 
     after = run(prepare(SC))  # everything built again
     _same(before, after)

@@ -186,29 +186,28 @@ def test_a_moved_scenario_with_gains_and_set_values_runs_as_the_simulate_command
 
 
 def test_which_rig_the_deadband_is_learned_on():
-    """prepare learns as `simulate --rig R` does: on R with its calibration programme. `run --io` (rig R) learns
-    on the scenario's built rig instead (rt/session.run_on_rig: build_rig(scenario, R)), which carries the
-    scenario's sensor noise and rig overrides: the two calibrations differ when those change the rig."""
+    """prepare learns where a run on hardware learns (rt.session.learning_first, what `run --io` plays first):
+    on the scenario's built rig (R with the scenario's rig changes: here its sensor noise), blocked, with R's
+    calibration programme. So `simulate --rig R` and `run --io` (rig R) learn the same deadband."""
     from pneuservo.plant.rig_params import load_rig
+    from pneuservo.rt.session import learning_first
     from pneuservo.sim.rig_defaults import calibration_scenario
 
     rig = load_rig(RIG40)
     p = prepare("position_adaptive", rig=rig, overrides=["duration=4", "metrics_start=1",
                                                           "rig.sensors.noise_pressure=2000.0"])
-    assert p.learning == prepare_learning(rig, calibration_scenario(rig))
-    simulate_cal = run(prepare_learning(rig, calibration_scenario(rig))).final.calibration
+    assert p.learning == prepare_learning(build_rig(p.scenario, rig), calibration_scenario(rig))
+    assert p.learning.rig.sensors.noise_pressure == 2000.0
+    on_rig = learning_first(p)
+    assert on_rig.replace(io=None, description={}) == p.learning.replace(description={})
+    simulate_cal = run(p.learning).final.calibration
     assert _learned(learned_calibration(_ran(instantiate(p.learning)))) == _learned(simulate_cal)
-    io_plan = prepare_learning(build_rig(p.scenario, rig), calibration_scenario(rig))  # run_on_rig's learning
-    assert io_plan.rig.sensors.noise_pressure == 2000.0 and p.learning.rig.sensors.noise_pressure != 2000.0
-    io_cal = run(io_plan).final.calibration
-    assert _learned(learned_calibration(_ran(instantiate(io_plan)))) == _learned(io_cal)
-    assert _learned(io_cal) != _learned(simulate_cal)
-    # without a rig, the learning runs on the scenario's built rig (what run --io chooses too)
+    # the comparison can tell rigs apart: R itself (without the scenario's noise) learns another deadband
+    other = run(prepare_learning(rig, calibration_scenario(rig))).final.calibration
+    assert _learned(other) != _learned(simulate_cal)
+    # without a rig, the learning runs on the scenario's built rig with the built-in programme
     assert prepare("position_adaptive", overrides=["rig.sensors.noise_pressure=2000.0"]).learning.rig.sensors \
         .noise_pressure == 2000.0
-    # without any rig change of the scenario, both learn on the same rig
-    q = prepare("position_adaptive", rig=rig, overrides=["duration=4", "metrics_start=1"])
-    assert prepare_learning(build_rig(q.scenario, rig), calibration_scenario(rig)) == q.learning
 
 
 def _learned(cal):

@@ -218,14 +218,15 @@ class SpeedRow:
 
 #: the README's headline figures, in the table's order (docs/performance.md describes every figure)
 SPEED_ROWS: tuple[SpeedRow, ...] = (
-    SpeedRow("batch (`run_batch`, 256 × 10 s runs, set-up and metrics included), 2 workers / C SIMD batch, 2 threads",
+    SpeedRow("batch (`pneuservo.run(plans)`, 256 × 10 s runs, set-up and metrics included), 2 workers / C SIMD batch, "
+             "2 threads",
              "{batch_2_cores} / {c_simd_2_threads} sim s per wall s: {ratio_batch_2_cores_to_c_simd:×}",
              ("ratio_batch_2_cores_to_c_simd",)),
     SpeedRow("the same, 2 workers / 1 worker", "{batch_scaling_2_vs_1:×}", (None,)),
     SpeedRow("closed loop, 10 s 1 Hz position scenario, compiled loop / C single run",
              "{closed_loop_rtf_kernel:×} / {c_single_rtf:×} real time: {ratio_closed_loop_kernel_to_c_single:×}",
              ("ratio_closed_loop_kernel_to_c_single",)),
-    SpeedRow("whole `run_scenario` / C single run",
+    SpeedRow("whole `pneuservo.run(plan)` / C single run",
              "{closed_loop_rtf_run_scenario:×} / {c_single_rtf:×}: {ratio_run_scenario_to_c_single:×}",
              ("ratio_run_scenario_to_c_single",)),
     SpeedRow("robustness study, 1000 rigs (`pneuservo robustness --n 1000`, 2 workers)", "{robustness_1000_rigs: s}",

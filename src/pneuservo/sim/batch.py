@@ -1,34 +1,30 @@
-"""Run many variants of a scenario in parallel and collect one row of metrics per run.
+"""Run many closed-loop plans in parallel and collect one row of metrics per run (the batch behind
+:func:`pneuservo.sim.execute.simulate` of a sequence of plans, and so of :func:`pneuservo.run`).
 
 (The worker processes and the Dask backend the chunk tasks below run on are
 :mod:`pneuservo.sim.parallel`.)
 
-A *variant* is one closed-loop run: a :class:`~pneuservo.sim.scenario.Scenario` (which
-carries its seed, rig overrides, controller and reference), optionally a base rig and a
-deadband calibration, and a flat ``description`` (what makes this variant different:
-``{"seed": 3, "supply_kPa": 580}``) that becomes the first columns of its row.
-
-:func:`run_batch` prepares every variant as :func:`~pneuservo.sim.run.run_scenario`
-does (the tables of one scenario built once and shared, each run's noise drawn straight
-into its block's memory: :func:`~pneuservo.sim.run.prepare_batch_run`), runs variants
-that share controller, duration and step sizes together in vectorised blocks
-(:mod:`pneuservo.sim.block`: 8 runs per block, the plant and the anti-alias filters of
-all 8 in SIMD lanes; each lane computes exactly what the single run computes, so a batch
-row equals the metrics of the same run done alone, bit for bit), the others one by one,
-and returns a :class:`BatchResult`: ``rows`` (one dict per variant, in variant order),
-``to_pandas()``, and with ``keep_traces=True`` the record tables, each run's
-:class:`~pneuservo.sim.result.SimResult` built when first read. Each run is measured as
-its block finishes (from a result whose signals are computed as the metrics read them)
-and its memory is reused for the next block unless ``keep_traces=True``, so memory stays
-bounded by the runs in flight, not by the batch size. :func:`learn_deadbands` runs the
-deadband-learning calibration of many rigs the same way.
+Each plan becomes a *variant* here: its scenario (which carries its seed, rig overrides,
+controller and reference), base rig, deadband calibration (a plan's learning runs first, in
+blocks too: :func:`_learn_runs`) and flat ``description`` (``{"seed": 3, "supply_kPa": 580}``),
+the first columns of its row. The runs are prepared from the memoised templates (the tables
+of one scenario built once and shared, each run's noise drawn straight into its block's
+memory); runs that share controller, duration and step sizes go together in vectorised blocks
+(:mod:`pneuservo.sim.block`: 8 runs per block, the plant and the anti-alias filters of all 8
+in SIMD lanes; each lane computes exactly what the single run computes, so a batch row equals
+the metrics of the same run done alone, bit for bit), the others one by one; the result is a
+:class:`BatchResult`: ``rows`` (one dict per plan, in plan order), ``to_pandas()``, and with
+``keep_traces=True`` the record tables, each run's :class:`~pneuservo.sim.result.SimResult`
+built when first read. Each run is measured as its block finishes (from a result whose signals
+are computed as the metrics read them) and its memory is reused for the next block unless
+``keep_traces=True``, so memory stays bounded by the runs in flight, not by the batch size.
 
 Backends
 --------
 ``"local"`` (default, nothing extra to install)
     ``workers=1`` runs in this process; ``workers > 1`` uses worker processes (one
-    block loop per core) that stay alive from batch to batch — a tuning loop calls
-    :func:`run_batch` hundreds of times — with their compiled kernels, memoised tables
+    block loop per core) that stay alive from batch to batch — a tuning loop runs
+    hundreds of batches — with their compiled kernels, memoised tables
     and block memory; :func:`shutdown_workers` stops them (at exit at the latest). The
     chunks shrink towards one block at the end of a batch (guided scheduling), so no
     worker idles while another finishes a large chunk. On Linux, when this process runs
@@ -51,14 +47,14 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable
+from typing import Any, Callable
 
-from ..params import ParameterError
+from ..params import ParameterError, check_flag
 from .caches import CACHES
 from .parallel import BACKENDS, MAX_CHUNK, check_parallel_args, parallel_map, planned_workers, run_tasks, stop_pool
 
-__all__ = ["Variant", "BatchResult", "BatchError", "LazyTraces", "run_batch", "learn_deadbands", "parallel_map",
-           "learn_plans", "default_metrics", "shutdown_workers", "BACKENDS"]
+__all__ = ["BatchResult", "BatchError", "LazyTraces", "parallel_map", "default_metrics", "shutdown_workers",
+           "check_batch_args", "BACKENDS"]
 
 
 
@@ -67,7 +63,7 @@ class BatchError(RuntimeError):
 
 
 @dataclass(frozen=True)
-class Variant:
+class _Variant:
     """One run of a batch.
 
     Attributes
@@ -76,7 +72,7 @@ class Variant:
         The run (seed, rig overrides, controller, reference, duration).
     rig_base : RigParams, optional
         Rig to start from instead of the default rig (the scenario's overrides apply on
-        top), as in :func:`~pneuservo.sim.run.run_scenario`.
+        top), as a plan's ``rig_base``.
     calibration : DeadbandCalibration, optional
         Deadband for the paper's controller (ignored by the baselines). Without one, a
         scenario with ``calibration = "learn"`` runs its own learning run first.
@@ -94,20 +90,20 @@ class Variant:
         from .scenario import Scenario
 
         if not isinstance(self.scenario, Scenario):
-            raise ParameterError(f"Variant.scenario: expected a Scenario, got {type(self.scenario).__name__}")
+            raise ParameterError(f"RunPlan.scenario: expected a Scenario, got {type(self.scenario).__name__}")
         if self.rig_base is not None:
             from ..plant.rig_params import RigParams
 
             if not isinstance(self.rig_base, RigParams):
-                raise ParameterError(f"Variant.rig_base: expected RigParams or None, got {type(self.rig_base).__name__}")
+                raise ParameterError(f"RunPlan.rig_base: expected RigParams or None, got {type(self.rig_base).__name__}")
         if not isinstance(self.description, dict):
-            raise ParameterError(f"Variant.description: expected a dict, got {type(self.description).__name__}")
+            raise ParameterError(f"RunPlan.description: expected a dict, got {type(self.description).__name__}")
         for key, value in self.description.items():
             if not isinstance(key, str):
-                raise ParameterError(f"Variant.description: keys must be strings, got {key!r}")
+                raise ParameterError(f"RunPlan.description: keys must be strings, got {key!r}")
             if not (value is None or isinstance(value, (bool, int, float, str))):
                 raise ParameterError(
-                    f"Variant.description[{key!r}] = {value!r}: must be a number, string, boolean or None")
+                    f"RunPlan.description[{key!r}] = {value!r}: must be a number, string, boolean or None")
 
 
 class _Trace:
@@ -153,7 +149,7 @@ class LazyTraces(Sequence):
 
 @dataclass
 class BatchResult:
-    """What :func:`run_batch` measured.
+    """What a batch of plans measured (:func:`pneuservo.run` of a sequence).
 
     Attributes
     ----------
@@ -206,7 +202,7 @@ def default_metrics(result: Any, scenario: Any) -> dict[str, Any]:
     return scenario_metrics(result, scenario)
 
 
-def _named(index: int, variant: Variant, exc: Exception) -> Exception:
+def _named(index: int, variant: _Variant, exc: Exception) -> Exception:
     """The exception to raise for a failed variant, naming it."""
     what = variant.description or variant.scenario.name
     if isinstance(exc, ParameterError):  # the variant is badly specified: still the user's error
@@ -214,7 +210,7 @@ def _named(index: int, variant: Variant, exc: Exception) -> Exception:
     return BatchError(f"variant {index} {what!r} failed: {type(exc).__name__}: {exc}")
 
 
-def _row(index: int, variant: Variant, measured: dict) -> dict:
+def _row(index: int, variant: _Variant, measured: dict) -> dict:
     row: dict[str, Any] = {"variant": index}
     row.update(variant.description)
     for key, value in measured.items():
@@ -224,12 +220,6 @@ def _row(index: int, variant: Variant, measured: dict) -> dict:
     return row
 
 
-def _needs_learning(variant: Variant) -> bool:
-    from .learning import needs_own_learning
-
-    return needs_own_learning(variant.scenario, variant.calibration)
-
-
 #: block memory a caller's process keeps after an in-process batch (a worker keeps all of it)
 _KEEP_IN_CALLER = 64e6
 
@@ -237,7 +227,7 @@ _KEEP_IN_CALLER = 64e6
 def _worker_workspace() -> Any:
     """This process's block memory (``CACHES.workspace``, ≈ 30 MB for 8 × 10 s runs), kept from chunk to chunk and
     from batch to batch: a pool worker keeps it while it lives (:func:`shutdown_workers`), a
-    Dask worker until its next batch; in the caller's process :func:`run_batch` keeps at most
+    Dask worker until its next batch; in the caller's process a batch keeps at most
     :data:`_KEEP_IN_CALLER` of it."""
     if CACHES.workspace is None:
         from .block import Workspace
@@ -251,59 +241,26 @@ def _release_workspace(keep: float = 0.0) -> None:
         CACHES.workspace.clear()
 
 
-def _chunk_task(chunk: list[tuple[int, Variant]], keep_traces: bool, metrics: Callable,
+def _chunk_task(chunk: list[tuple[int, _Variant]], keep_traces: bool, metrics: Callable,
                 vectorise: bool) -> list[tuple[dict, Any]]:
     """Worker task: a chunk of variants, prepared (tables shared between runs of one
     scenario, noise drawn into the block's memory), run in vectorised blocks
     (:func:`~pneuservo.sim.block.run_setups`) and measured as each block finishes."""
     from .block import run_setups
     from .learning import resolve_calibration
-    from .run import (
-        build_rig,
-        learned_calibration,
-        prepare_batch_learning,
-        prepare_batch_run,
-        raise_divergence,
-        result_from_record,
-    )
+    from .run import _prepare_batch_run, result_from_record
 
     ws = _worker_workspace()
     calibrations: list[Any] = []
-    learning: list[int] = []
-    for pos, (index, v) in enumerate(chunk):
+    for index, v in chunk:
         try:
             calibrations.append(resolve_calibration(v.scenario, v.calibration))
         except Exception as exc:  # noqa: BLE001 - re-raised with the variant named
             raise _named(index, v, exc) from exc
-        if _needs_learning(v):
-            learning.append(pos)
-    if learning:  # the variants' own deadband-learning runs first, in blocks too
-        setups = []
-        for pos in learning:
-            index, v = chunk[pos]
-            try:
-                setups.append(prepare_batch_learning(build_rig(v.scenario, v.rig_base)))
-            except Exception as exc:  # noqa: BLE001
-                raise _named(index, v, exc) from exc
-        failures: dict[int, tuple[Any, int]] = {}
-
-        def learned(i: int, rec: Any, failed: int) -> None:
-            if failed >= 0:
-                failures[i] = (rec.copy(), failed)
-
-        run_setups(setups, vectorise=vectorise, on_result=learned, workspace=ws)
-        for i, (pos, setup) in enumerate(zip(learning, setups)):
-            if i in failures:
-                index, v = chunk[pos]
-                try:
-                    raise_divergence(setup, *failures[i])
-                except ParameterError as exc:
-                    raise _named(index, v, ParameterError(f"its deadband-learning run: {exc}")) from exc
-            calibrations[pos] = learned_calibration(setup)
     setups = []
     for (index, v), cal in zip(chunk, calibrations):
         try:
-            setups.append(prepare_batch_run(v.scenario, cal, v.rig_base))
+            setups.append(_prepare_batch_run(v.scenario, cal, v.rig_base))
         except Exception as exc:  # noqa: BLE001
             raise _named(index, v, exc) from exc
     out: list[Any] = [None] * len(chunk)
@@ -336,9 +293,9 @@ def _learn_chunk_task(chunk: list[Any], vectorise: bool) -> list[Any]:
     """Worker task: deadband-learning runs on a chunk of ``(blocked base rig, learning scenario)``, in vectorised
     blocks."""
     from .block import run_setups
-    from .run import learned_calibration, prepare_batch_run, raise_divergence
+    from .run import _prepare_batch_run, learned_calibration, raise_divergence
 
-    setups = [prepare_batch_run(scenario, None, base) for base, scenario in chunk]
+    setups = [_prepare_batch_run(scenario, None, base) for base, scenario in chunk]
     failures: dict[int, tuple[Any, int]] = {}
 
     def check(i: int, rec: Any, failed: int) -> None:
@@ -351,40 +308,15 @@ def _learn_chunk_task(chunk: list[Any], vectorise: bool) -> list[Any]:
     return [learned_calibration(s) for s in setups]
 
 
-def learn_deadbands(rigs: Sequence[Any], *, workers: int | None = None, backend: str = "local",
-                    client: Any = None, scheduler: str | None = None,
-                    progress: Callable[[int, int], Any] | None = None, vectorise: bool = True) -> list[Any]:
-    """The deadband-learning calibration (:func:`~pneuservo.sim.run.learn_deadband`) of
-    every rig, in vectorised blocks on the chosen backend; calibrations in rig order.
-
-    Same arguments as :func:`run_batch`; ``progress(done, total)`` counts rigs.
-    """
-    from ..plant.rig_params import RigParams
-    from .learning import _learning_run
-
-    rigs = list(rigs)
-    for i, rig in enumerate(rigs):
-        if not isinstance(rig, RigParams):
-            raise ParameterError(f"learn_deadbands: rigs[{i}] is a {type(rig).__name__}; expected RigParams")
-    runs = []
-    for rig in rigs:
-        scenario, _, base = _learning_run(rig, None)
-        runs.append((base, scenario))
-    return learn_plans(runs, workers=workers, backend=backend, client=client, scheduler=scheduler,
-                       progress=progress, vectorise=vectorise)
-
-
-def learn_plans(runs: Sequence[tuple[Any, Any]], *, workers: int | None = None, backend: str = "local",
+def _learn_runs(runs: Sequence[tuple[Any, Any]], *, workers: int | None = None, backend: str = "local",
                 client: Any = None, scheduler: str | None = None,
                 progress: Callable[[int, int], Any] | None = None, vectorise: bool = True) -> list[Any]:
     """Deadband-learning runs, each ``(blocked base rig, learning scenario)`` (a learning plan's ``rig_base`` and
     ``scenario``), in vectorised blocks; the calibrations they end with, in order."""
-    if not isinstance(vectorise, bool):
-        raise ParameterError(f"learn_deadbands: vectorise = {vectorise!r}; expected True or False")
     runs = list(runs)
     if not runs:
         return []
-    check_parallel_args(workers, backend, client, scheduler, 1)
+    check_batch_args(workers, backend, client, scheduler, False, None, progress, vectorise, 1)
     chunks = _block_chunks(runs, lambda run: run[1].duration, planned_workers(workers, backend, len(runs)))
     try:
         parts, _ = run_tasks(_learn_chunk_task, chunks, workers=workers, backend=backend, client=client,
@@ -434,49 +366,36 @@ def _block_chunks(items: list, key: Callable[[Any], Any], workers: int,
     return chunks
 
 
-def _variant_cost(item: tuple[int, Variant]) -> float:
-    """What a variant costs a worker, in simulated seconds (its own learning run included)."""
-    v = item[1]
-    return v.scenario.duration + (_learning_duration() if _needs_learning(v) else 0.0)
+def _variant_cost(item: tuple[int, _Variant]) -> float:
+    """What a variant costs a worker, in simulated seconds (its deadband is given: learning plans run first)."""
+    return item[1].scenario.duration
 
 
-def _learning_duration() -> float:
-    if CACHES.learning_duration is None:
-        from .scenario import builtin_scenario
-
-        CACHES.learning_duration = builtin_scenario("deadband_learning").duration
-    return CACHES.learning_duration
-
-
-def _variant_block_key(item: tuple[int, Variant]) -> tuple:
+def _variant_block_key(item: tuple[int, _Variant]) -> tuple:
     sc = item[1].scenario
-    return sc.controller.value, sc.duration, _needs_learning(item[1])
+    return sc.controller.value, sc.duration
 
 
-def _check_variants(variants: Iterable[Any]) -> list[Variant]:
-    from .scenario import Scenario
+def check_batch_args(workers: int | None, backend: str, client: Any, scheduler: str | None, keep_traces: Any,
+                     metrics: Any, progress: Any, vectorise: Any, chunks_per_worker: int = 4) -> None:
+    """Check a batch's execution arguments (before anything runs: a batch's learning runs go first).
 
-    if isinstance(variants, (Variant, Scenario)):
-        variants = [variants]
-    try:
-        items = list(variants)
-    except TypeError:
-        raise ParameterError(f"run_batch: variants must be a sequence of Variant or Scenario, got "
-                             f"{type(variants).__name__}") from None
-    if not items:
-        raise ParameterError("run_batch: no variants to run")
-    out = []
-    for i, v in enumerate(items):
-        if isinstance(v, Scenario):
-            v = Variant(v, description={"scenario": v.name, "seed": v.seed})
-        elif not isinstance(v, Variant):
-            raise ParameterError(f"run_batch: variants[{i}] is a {type(v).__name__}; expected a Variant or a Scenario")
-        out.append(v)
-    return out
+    Raises
+    ------
+    ParameterError
+        Naming the argument and what it may be.
+    """
+    check_flag("keep_traces", keep_traces)
+    check_flag("vectorise", vectorise)
+    if metrics is not None and not callable(metrics):
+        raise ParameterError(f"metrics = {metrics!r}: expected a function metrics(result, scenario) -> dict or None")
+    if progress is not None and not callable(progress):
+        raise ParameterError(f"progress = {progress!r}: expected a function progress(done, total) or None")
+    check_parallel_args(workers, backend, client, scheduler, chunks_per_worker)
 
 
-def run_batch(
-    variants: Sequence[Variant] | Iterable[Any],
+def _run_variants(
+    variants: Sequence[_Variant],
     *,
     workers: int | None = None,
     backend: str = "local",
@@ -492,8 +411,9 @@ def run_batch(
 
     Parameters
     ----------
-    variants : sequence of Variant (or Scenario)
-        The runs. A bare Scenario becomes a Variant described by its name and seed.
+    variants : sequence of _Variant
+        The runs (:func:`pneuservo.sim.execute.simulate` makes them from plans and checks the other arguments first:
+        :func:`check_batch_args`).
     workers : int, optional
         Local backend: number of processes (default: the number of CPUs, at most the
         number of variants); 1 runs in this process. Dask: ignored (the cluster decides).
@@ -533,17 +453,10 @@ def run_batch(
     BatchError
         A run failed; the message names the variant.
     """
-    items = _check_variants(variants)
+    items = list(variants)
     t0 = time.perf_counter()
     metrics = default_metrics if metrics is None else metrics
-    if not callable(metrics):
-        raise ParameterError("run_batch: metrics must be callable(result, scenario) -> dict")
-    for name, flag in (("vectorise", vectorise), ("keep_traces", keep_traces)):
-        if not isinstance(flag, bool):
-            raise ParameterError(f"run_batch: {name} = {flag!r}; expected True or False")
-    if progress is not None and not callable(progress):
-        raise ParameterError(f"run_batch: progress = {progress!r}; expected a function progress(done, total) or None")
-    check_parallel_args(workers, backend, client, scheduler, chunks_per_worker)
+    check_batch_args(workers, backend, client, scheduler, keep_traces, metrics, progress, vectorise, chunks_per_worker)
     chunks = _block_chunks(list(enumerate(items)), _variant_block_key, planned_workers(workers, backend, len(items)),
                            _variant_cost, chunks_per_worker)
     try:

@@ -121,8 +121,6 @@ class RunCaches:
     workspace : Workspace or None
         A batch's block memory (≈ 30 MB for 8 × 10 s runs), kept from chunk to chunk; in the
         caller's process a batch keeps at most 64 MB of it afterwards (sim/batch.py).
-    learning_duration : float or None
-        Duration (s) of the built-in deadband-learning scenario (sim/batch.py).
     """
 
     def __init__(self) -> None:
@@ -136,10 +134,9 @@ class RunCaches:
         self.record_json = EntryMemo(256)
         self.reference_fits = ExactMemo(4)
         self.workspace: Any = None
-        self.learning_duration: float | None = None
 
     def memos(self) -> dict[str, Any]:
-        """The memos by attribute name (not the workspace and the learning duration)."""
+        """The memos by attribute name (not the workspace)."""
         return {name: value for name, value in vars(self).items() if hasattr(value, "clear")
                 and name != "workspace"}
 
@@ -150,7 +147,6 @@ class RunCaches:
         for memo in self.memos().values():
             memo.clear()
         self.workspace = None
-        self.learning_duration = None
 
     @property
     def nbytes(self) -> int:

@@ -89,6 +89,9 @@ def simulate(plans: RunPlan | Sequence[RunPlan], *, workers: int | None = None, 
     plans = _checked_plans(plans)
     if controller is not None:
         raise ParameterError("controller: a Python controller runs one plan at a time (give one RunPlan)")
+    from .batch import check_batch_args
+
+    check_batch_args(workers, backend, client, scheduler, keep_traces, metrics, progress, vectorise)
     kinds = {p.kind for p in plans}
     options = dict(workers=workers, backend=backend, client=client, scheduler=scheduler, progress=progress,
                    vectorise=vectorise)
@@ -160,13 +163,13 @@ def _simulate_one(plan: RunPlan, progress: Callable[[int], Any] | None, controll
 
 
 def _learn_many(plans: list[RunPlan], options: dict) -> Any:
-    """The learning plans in vectorised blocks (:func:`pneuservo.sim.batch.learn_deadbands`'s path)."""
+    """The learning plans in vectorised blocks (the batch's learning chunks: sim/batch.py)."""
     import time
 
-    from .batch import BatchResult, learn_plans
+    from .batch import BatchResult, _learn_runs
 
     t0 = time.perf_counter()
-    finals = learn_plans([(p.rig_base, p.scenario) for p in plans], **options)
+    finals = _learn_runs([(p.rig_base, p.scenario) for p in plans], **options)
     rows = [{"variant": i, **p.description} for i, p in enumerate(plans)]
     wall = time.perf_counter() - t0
     return BatchResult(rows, None, wall, float(sum(p.duration for p in plans)), options["backend"],
@@ -175,7 +178,7 @@ def _learn_many(plans: list[RunPlan], options: dict) -> Any:
 
 def _batch(plans: list[RunPlan], options: dict, keep_traces: bool, metrics: Any) -> Any:
     """Closed-loop plans as a batch: their learning plans first (in blocks), then the runs."""
-    from .batch import Variant, run_batch
+    from .batch import _run_variants, _Variant
 
     calibrations: list[Any] = [p.controller.calibration for p in plans]
     learning = [i for i, p in enumerate(plans) if p.learning is not None]
@@ -183,7 +186,7 @@ def _batch(plans: list[RunPlan], options: dict, keep_traces: bool, metrics: Any)
         learned = _learn_many([plans[i].learning for i in learning], dict(options, progress=None))
         for i, final in zip(learning, learned.finals):
             calibrations[i] = final.calibration
-    variants = [Variant(p.scenario, p.rig_base, cal, description=dict(p.description) or
+    variants = [_Variant(p.scenario, p.rig_base, cal, description=dict(p.description) or
                         {"scenario": p.scenario.name, "seed": p.scenario.seed})
                 for p, cal in zip(plans, calibrations)]
-    return run_batch(variants, keep_traces=keep_traces, metrics=metrics, **options)
+    return _run_variants(variants, keep_traces=keep_traces, metrics=metrics, **options)

@@ -445,9 +445,10 @@ def prepare(scenario: Scenario | str | os.PathLike, *, rig: RigParams | str | os
     (:func:`~pneuservo.sim.scenario.with_gains`); the ``--set`` values again, as given (not scaled to
     the rig, not replaced by the gains file); every check that needs no run; the calibration
     (the given one, else the scenario's ``calibration_file``; ``calibration = "learn"`` becomes a
-    nested :func:`prepare_learning` plan: on ``rig`` with its
-    :func:`~pneuservo.sim.rig_defaults.calibration_scenario`, or without a rig the built-in
-    learning on the scenario's own rig, as :func:`~pneuservo.sim.run.run_scenario` learns).
+    nested :func:`prepare_learning` plan on the scenario's own rig — ``rig`` with the scenario's
+    rig changes (:func:`~pneuservo.sim.run.build_rig`: its sensor noise, its ``rig`` table), blocked
+    horizontally without payload, as the rig a run on hardware learns on — with ``rig``'s
+    :func:`~pneuservo.sim.rig_defaults.calibration_scenario`, or without a rig the built-in programme).
 
     Parameters
     ----------
@@ -515,7 +516,7 @@ def prepare(scenario: Scenario | str | os.PathLike, *, rig: RigParams | str | os
         if base is not None and rig_defaults:
             from .rig_defaults import calibration_scenario
 
-            learning = prepare_learning(base, calibration_scenario(base))
+            learning = prepare_learning(build_rig(sc, base), calibration_scenario(base))
         else:
             learning = prepare_learning(build_rig(sc, base))
     built = build_rig(sc, base)

@@ -40,17 +40,14 @@ from .closed_loop import (
 )
 from .disturbances import DistColumn, SensorNoise, build_disturbance_table
 from .guards import check_run_memory
-from .learning import _learning_run, needs_own_learning, resolve_calibration  # what run_scenario, learn_deadband use
 from .noise import draw_noise
 from .record import result_from_parts
 from .references import build_reference_table
 from .result import SimResult
 from .scenario import ControllerKind, Mode, Scenario
 
-__all__ = ["run_scenario", "run_setup", "learn_deadband", "prepare_learning", "learned_calibration",
-           "build_rig", "build_controller", "kernel_kind", "RunSetup",
-           "prepare_run",
-           "prepare_batch_run", "prepare_batch_learning", "draw_noise", "result_from_record", "raise_divergence", "check_scenario"]
+__all__ = ["run_setup", "learned_calibration", "build_rig", "build_controller", "kernel_kind", "RunSetup",
+           "draw_noise", "result_from_record", "raise_divergence", "check_scenario"]
 
 
 def build_rig(scenario: Scenario, base: RigParams | None = None) -> RigParams:
@@ -372,15 +369,10 @@ def _instantiate(tpl: _RunTemplate, scenario: Scenario, own_tables: bool, draw: 
     return setup
 
 
-def prepare_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams | None = None) -> RunSetup:
-    """Assemble rig, tables, initial state and controller for ``scenario``."""
-    return _instantiate(_template(scenario, calibration, rig_base), scenario, own_tables=True)
-
-
-def prepare_batch_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams | None = None) -> RunSetup:
-    """:func:`prepare_run` for a batch: the time, reference and disturbance tables are shared
-    with the other runs of the same scenario (read-only), and the noise is not drawn yet
-    (:func:`draw_noise`, into the block's memory)."""
+def _prepare_batch_run(scenario: Scenario, calibration: Any = None, rig_base: RigParams | None = None) -> RunSetup:
+    """A batch's set-up of ``scenario``: the time, reference and disturbance tables are shared with the
+    other runs of the same scenario (read-only), and the noise is not drawn yet (:func:`draw_noise`,
+    into the block's memory)."""
     return _instantiate(_template(scenario, calibration, rig_base), scenario, own_tables=False, draw=False)
 
 
@@ -435,37 +427,6 @@ def raise_divergence(setup: RunSetup, rec: np.ndarray, failed: int) -> None:
     raise SimulationError(where + divergence_message(setup.rig, failed * setup.arrays.period, last, setup.arrays.x))
 
 
-def run_scenario(scenario: Scenario, calibration: Any = None, progress: Callable[[int], Any] | None = None,
-                 python_controller: Any = None, rig_base: RigParams | None = None) -> SimResult:
-    """Run one scenario and return its result.
-
-    Parameters
-    ----------
-    scenario : Scenario
-        What to run.
-    calibration : DeadbandCalibration, optional
-        Deadband for the paper's controller. If omitted and ``scenario.calibration`` is
-        ``"learn"``, the deadband-learning calibration runs first; ``"file"`` loads
-        ``scenario.calibration_file``.
-    progress : callable, optional
-        Called with the number of control samples completed, after each chunk.
-    python_controller : object, optional
-        A controller written in Python (``step_array(meas, ref, out)``), run instead of
-        the scenario's controller through the same plant kernels (slower).
-    rig_base : RigParams, optional
-        Rig to start from instead of the default rig (the scenario's overrides apply on top).
-    """
-    from .closed_loop import start_plant_compile
-
-    start_plant_compile()  # a first run: the plant side compiles on a second CPU meanwhile
-    key = _scenario_key(scenario)
-    _check_scenario(scenario, rig_base, key)
-    calibration = resolve_calibration(scenario, calibration)
-    if needs_own_learning(scenario, calibration):
-        calibration, _ = learn_deadband(rig_base=build_rig(scenario, rig_base), progress=progress)
-    return run_setup(_private_setup(scenario, calibration, rig_base, key), progress, python_controller)
-
-
 def _private_setup(scenario: Scenario, calibration: Any, rig_base: RigParams | None,
                    scenario_key: str | None = None) -> RunSetup:
     """The setup of a run whose setup the caller never sees (:func:`pneuservo.sim.execute.simulate`): the
@@ -517,38 +478,6 @@ def _checked_rig(scenario: Scenario, rig_base: RigParams | None) -> RigParams:
             _apc_parts(scenario, rig)
     _references(scenario, np.arange(2) * rig.control_period)
     return rig
-
-
-def learn_deadband(rig_base: RigParams | None = None, scenario: Scenario | None = None,
-                   progress: Callable[[int], Any] | None = None):
-    """Run the deadband-learning calibration (paper §4.1, Fig. 4).
-
-    The calibration is the built-in ``deadband_learning`` scenario unless another is
-    given. With ``rig_base`` (the rig to calibrate) its valves, supply and sensors are
-    kept, and the rod is blocked horizontally as in the paper.
-
-    Returns
-    -------
-    (DeadbandCalibration, SimResult)
-        The deadband at the end of the run (the final 1 Hz segment, as the paper
-        chooses) and the learning run itself.
-    """
-    from .closed_loop import start_plant_compile
-
-    start_plant_compile()  # a first run: the plant side compiles on a second CPU meanwhile
-    setup = _private_setup(*_learning_run(rig_base, scenario))
-    result = run_setup(setup, progress)
-    return learned_calibration(setup), result
-
-
-def prepare_learning(rig_base: RigParams | None = None, scenario: Scenario | None = None) -> RunSetup:
-    """The :class:`RunSetup` of :func:`learn_deadband` (run it, then :func:`learned_calibration`)."""
-    return prepare_run(*_learning_run(rig_base, scenario))
-
-
-def prepare_batch_learning(rig_base: RigParams | None = None, scenario: Scenario | None = None) -> RunSetup:
-    """:func:`prepare_learning` for a batch (tables shared, noise drawn later: :func:`prepare_batch_run`)."""
-    return prepare_batch_run(*_learning_run(rig_base, scenario))
 
 
 def learned_calibration(setup: RunSetup):
