@@ -72,7 +72,7 @@ class NaiveAPC:
 
     def __init__(self, c, est, flags):
         self.c = dict(c)
-        self.est = dict(est)  # b0_1, dn_1, dp_1, b0_2, dn_2, dp_2, m, cc, k, eta
+        self.est = dict(est)  # b0_1, dn_1, dp_1, b0_2, dn_2, dp_2, m, cc, k, eta (, fc)
         self.flags = dict(flags)  # b0, db, theta
         self.init = True
         self.x_prev = 0.0
@@ -105,6 +105,7 @@ class NaiveAPC:
         v2 = c["V02"] + a2 * (c["L"] - xc)
         s = 0.0
         wdot = 0.0
+        y5 = 0.0
         if mode == 2:
             f1d, f2d, df1d, df2d = ref["f1"], ref["f2"], ref["df1"], ref["df2"]
             fd = f1d - f2d - c["fatm"]
@@ -114,11 +115,17 @@ class NaiveAPC:
                 vt = v - ref["vd"]
                 s = vt + c["lam"] * xt
                 wdot = ref["ad"] - c["lam"] * vt
-                fd = e["m"] * wdot + e["cc"] * v + e["k"] * x + e["eta"] - c["K"] * s
+                # Coulomb entry Y5 = tanh(v/v_c) of the desired (ẋ_d) or the estimated velocity, weight F_c
+                vc = c.get("vc", 5e-3)
+                y5 = math.tanh((ref["vd"] if c.get("fc_desired", True) else v) / vc)
+                fcoul = e.get("fc", 0.0) * y5
+                fd = e["m"] * wdot + e["cc"] * v + e["k"] * x + e["eta"] + fcoul - c["K"] * s
                 if c["dfd_model"]:
-                    acc = (f1 - f2 - c["fatm"] - e["cc"] * v - e["k"] * x - e["eta"]) / e["m"]
+                    acc = (f1 - f2 - c["fatm"] - e["cc"] * v - e["k"] * x - e["eta"] - fcoul) / e["m"]
                     at = acc - ref["ad"]
                     dfd = -e["m"] * c["lam"] * at + e["cc"] * acc + e["k"] * v - c["K"] * (at + c["lam"] * vt)
+                    # d/dt tanh(v/v_c) = (1 − tanh²)·v̇/v_c, v̇ = ẍ_d or the model's ẍ
+                    dfd += e.get("fc", 0.0) * (1 - y5 * y5) * (ref["ad"] if c.get("fc_desired", True) else acc) / vc
                 else:
                     if self.init:
                         self.dz = [0.0, 0.0]
@@ -192,6 +199,8 @@ class NaiveAPC:
             sig_eta = c.get("th_leak_eta", 0.0)
             e["eta"] = clip(e["eta"] - dt * g[3] * y[3] * sd - dt * sig_eta * (e["eta"] - th0[3]),
                             -c["etamax"], c["etamax"])
+            if "fc" in e:  # the Coulomb row: no leakage, box [0, F_c,max]
+                e["fc"] = clip(e["fc"] - dt * c.get("gfc", 0.0) * y5 * sd, 0.0, c["fcmax"])
         self.init = False
         self.x_prev = x
         self.fd_prev = fd

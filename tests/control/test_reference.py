@@ -34,16 +34,17 @@ def _naive_from(ctrl):
         th_desired=p[ApcParam.TH_REG] == 1, th_dz=p[ApcParam.TH_DEADZONE], th_leak=p[ApcParam.TH_LEAK], th_leak_eta=p[ApcParam.TH_LEAK_ETA],
         th0=[p[ApcParam.TH0_M], p[ApcParam.TH0_C], p[ApcParam.TH0_K], p[ApcParam.TH0_ETA]],
         leak={0.0: "constant", 1.0: "pressure"}[p[ApcParam.LEAK_MODEL]], leak_b=p[ApcParam.LEAK_B], ps=p[ApcParam.P_SUPPLY],
+        gfc=p[ApcParam.GG_FC], vc=p[ApcParam.FC_VC], fcmax=p[ApcParam.FC_MAX], fc_desired=p[ApcParam.FC_REG] == 1,
         patm=101325.0,  # atmospheric pressure, Pa (not read from the package)
     )
-    names = ["b0_1", "dn_1", "dp_1", "b0_2", "dn_2", "dp_2", "m", "cc", "k", "eta"]
+    names = ["b0_1", "dn_1", "dp_1", "b0_2", "dn_2", "dp_2", "m", "cc", "k", "eta", "fc"]
     est = {k: float(s[ApcState.B0_1 + i]) for i, k in enumerate(names)}
     flags = {"b0": s[ApcState.ADAPT_B0], "db": s[ApcState.ADAPT_DB], "theta": s[ApcState.ADAPT_THETA]}
     return NaiveAPC(c, est, flags), names
 
 
 def _est(ctrl):
-    return ctrl.state[ApcState.B0_1:ApcState.TH_ETA + 1]
+    return ctrl.state[ApcState.B0_1:ApcState.TH_FC + 1]
 
 
 @pytest.mark.parametrize("leakage_model", ["constant", "pressure"])
@@ -58,13 +59,29 @@ def _est(ctrl):
 ])
 def test_compiled_step_equals_naive_reference(leakage_model, power, regressor, dfd_method, regressor_at, deadzone,
                                               theta_robust):
-    rng = np.random.default_rng(1234 + power)
     # large adaptation gains so the estimates move visibly within a short run
     gains = ApcGains(gpsi_b0=0.5, gpsi_dn=0.3, gpsi_dp=0.3, ggamma_m=50.0, ggamma_c=500.0, ggamma_k=1e5, ggamma_eta=5e3)
     settings = ApcSettings(spline_power=power, regressor=regressor, dfd_method=dfd_method,
                            regressor_at=regressor_at, deadband_deadzone=deadzone, leakage_model=leakage_model,
                            **theta_robust)
-    ctrl = AdaptiveController(gains=gains, settings=settings)
+    _compare_with_naive(AdaptiveController(gains=gains, settings=settings), seed=1234 + power)
+
+
+@pytest.mark.parametrize("dfd_method", ["model", "difference"])
+@pytest.mark.parametrize("fc_velocity", ["desired", "actual"])
+def test_compiled_coulomb_term_equals_naive_reference(dfd_method, fc_velocity):
+    """The Coulomb entry Y5 = tanh(v/v_c) with an adapting F_c (its projection onto [0, fc_max] reached)."""
+    gains = ApcGains(gpsi_b0=0.5, gpsi_dn=0.3, gpsi_dp=0.3, ggamma_m=50.0, ggamma_c=500.0, ggamma_k=1e5, ggamma_eta=5e3,
+                     ggamma_fc=4e3)
+    settings = ApcSettings(dfd_method=dfd_method, fc_velocity=fc_velocity, fc_init=3.0, fc_max=6.0,
+                           fc_velocity_scale=0.01, theta_deadzone=1e-3)
+    ctrl = _compare_with_naive(AdaptiveController(gains=gains, settings=settings), seed=99)
+    assert ctrl.coulomb_friction != 3.0  # it adapted
+
+
+def _compare_with_naive(ctrl, seed):
+    """Step ``ctrl`` and the naive reference through 1500 samples of all three modes; compare each sample."""
+    rng = np.random.default_rng(seed)
     naive, names = _naive_from(ctrl)
     L = ctrl.cylinder.stroke
     modes = [MODE_POSITION, MODE_NET_FORCE, MODE_CHAMBER_FORCE]
@@ -110,3 +127,4 @@ def test_compiled_step_equals_naive_reference(leakage_model, power, regressor, d
     assert seen_regions == set("ABCD")
     assert n_sat > 0
     assert ctrl.diagnostics["fault_count"] == 3
+    return ctrl

@@ -20,6 +20,12 @@ shipped on: desired regressor and σ-leakage): the update may use the desired re
 
     Θ ← Π( Θ − T · G_Γ · Y_uᵀ · s_Δ − T · σ · (Θ − Θ0) )
 
+Coulomb friction (an extension of Eq. 7, docs/controller.md §10): a fifth regressor entry
+``Y5 = tanh(v/v_c)``, a smooth sign of the velocity ``v`` (the desired ``ẋ_d`` by default, or the
+measured ``ẋ``) over the scale ``v_c`` (m/s), with the adapted weight ``θ5 = F_c`` (N): ``F_d``
+of Eq. 21 gains ``+ F_c·Y5`` and Eq. 27 the row ``F_c ← Π(F_c − T · G_Γ[4,4] · Y5 · s_Δ)``,
+projected onto ``[0, F_c,max]``. With ``G_Γ[4,4] = 0`` and ``F_c = 0`` it adds exactly zero.
+
 Sign check (docs/controller.md §5): with ``Θ̃ = Θ̂ − Θ`` the plant gives
 ``m ṡ = YΘ̃ − K s + F̃``, so ``s·YΘ̃`` in V̇ is cancelled by ``Θ̃ᵀΓΘ̂̇`` exactly when
 ``Θ̂̇ = −Γ⁻¹Yᵀs``: the paper's sign is consistent.
@@ -27,9 +33,11 @@ Sign check (docs/controller.md §5): with ``Θ̃ = Θ̂ − Θ`` the plant gives
 
 from __future__ import annotations
 
+import math
+
 from .._jit import inline_ir
 
-__all__ = ["sliding", "desired_force", "theta_update"]
+__all__ = ["sliding", "desired_force", "theta_update", "coulomb_regressor", "coulomb_update"]
 
 
 @inline_ir
@@ -103,6 +111,26 @@ def _theta_update_robust(m, c, k, eta, y1, y2, y3, s, g_m, g_c, g_k, g_eta, dt,
     return m, c, k, eta
 
 
+@inline_ir
+def _coulomb_regressor(v, v_c):
+    """``Y5 = tanh(v/v_c)``, the smooth sign of the velocity ``v`` (m/s) over ``v_c`` (m/s),
+    the Coulomb-friction entry of the regressor (an extension of Eq. 7), dimensionless."""
+    return math.tanh(v / v_c)
+
+
+@inline_ir
+def _coulomb_regressor_rate(y5, a, v_c):
+    """``Ẏ5 = (1 − Y5²)·a/v_c`` (1/s), with ``a`` the derivative (m/s²) of the regressor's velocity."""
+    return (1.0 - y5 * y5) * a / v_c
+
+
+@inline_ir
+def _coulomb_update(fc, y5, s, g_fc, dt, fc_max):
+    """``F_c ← Π(F_c − T G_Γ[4,4] Y5 s)`` (the Coulomb row of Eq. 27, forward Euler), projected
+    onto ``[0, fc_max]``; N. ``g_fc`` in N/m, ``s`` (possibly dead-zoned) in m/s, ``dt`` in s."""
+    return _clip(fc - dt * g_fc * y5 * s, 0.0, fc_max)
+
+
 # --------------------------------------------------------------------------- Python API
 
 
@@ -133,3 +161,17 @@ def theta_update(theta, wdot, v, x, s, gains, dt, bounds):
     m, c, k, eta = theta
     return _theta_update(float(m), float(c), float(k), float(eta), float(wdot), float(v), float(x), float(s),
                          *map(float, gains), float(dt), *map(float, bounds))
+
+
+def coulomb_regressor(v: float, v_c: float) -> float:
+    """Coulomb-friction regressor entry ``Y5 = tanh(v/v_c)`` (dimensionless); ``v``, ``v_c`` in m/s."""
+    return _coulomb_regressor(float(v), float(v_c))
+
+
+def coulomb_update(fc: float, y5: float, s: float, g_fc: float, dt: float, fc_max: float) -> float:
+    """One projected Euler step of the Coulomb row of Eq. 27: the new ``F_c`` (N) in ``[0, fc_max]``.
+
+    ``y5`` the regressor entry (-), ``s`` the sliding surface (m/s), ``g_fc`` = G_Γ[4,4] (N/m),
+    ``dt`` the control period (s).
+    """
+    return _coulomb_update(float(fc), float(y5), float(s), float(g_fc), float(dt), float(fc_max))

@@ -244,6 +244,12 @@ class AdaptiveController(CompiledController):
         self.state[ApcState.TH_M:ApcState.TH_ETA + 1] = v
 
     @property
+    def coulomb_friction(self) -> float:
+        """The Coulomb-friction weight ``θ5 = F_c`` of ``Y5 = tanh(v/v_c)``, N (docs/controller.md §10;
+        stays at ``fc_init`` while ``ggamma_fc = 0``)."""
+        return float(self.state[ApcState.TH_FC])
+
+    @property
     def diagnostics(self) -> dict:
         """Diagnostics of the last sample: signals, regions, saturation/cap/fault flags and counts."""
         s = self.state

@@ -114,6 +114,7 @@ class ApcGains:
     ggamma_c: float = spec(25.0, "kg/m²", 0.0, 1e9, "G_Γ[1,1], damping rate (Eq. 27)")
     ggamma_k: float = spec(1.0e3, "N/m³", 0.0, 1e12, "G_Γ[2,2], stiffness rate (Eq. 27)")
     ggamma_eta: float = spec(300.0, "N/m", 0.0, 1e9, "G_Γ[3,3], load rate (Eq. 27)")
+    ggamma_fc: float = spec(0.0, "N/m", 0.0, 1e9, "G_Γ[4,4], Coulomb-friction rate (the Coulomb row added to Eq. 27; 0 = F_c stays at fc_init: the paper's controller)")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -178,6 +179,10 @@ class ApcSettings:
     c_init: float = spec(0.0, "N·s/m", -1e6, 1e6, "initial θ2 = c")
     k_init: float = spec(0.0, "N/m", -1e8, 1e8, "initial θ3 = k")
     eta_init: float = spec(0.0, "N", -1e6, 1e6, "initial θ4 = η")
+    fc_init: float = spec(0.0, "N", 0.0, 1e6, "initial θ5 = F_c, the Coulomb-friction weight of Y5 = tanh(v/v_c) (0 with ggamma_fc = 0: the paper's controller)")
+    fc_velocity_scale: float = spec(5e-3, "m/s", 0.0, 10.0, "velocity scale v_c of the Coulomb regressor Y5 = tanh(v/v_c)", lo_open=True)
+    fc_velocity: ThetaRegressor = dataclasses.field(default=ThetaRegressor.DESIRED, metadata={"doc": "velocity of the Coulomb regressor Y5 = tanh(v/v_c) in F_d and in its update: 'desired' ẋ_d (default; no velocity-noise chatter) or 'actual' (the estimated ẋ)"})
+    fc_max: float = spec(200.0, "N", 0.0, 1e6, "projection: 0 ≤ F_c ≤ fc_max", lo_open=True)
     m_min: float = spec(0.01, "kg", 0.0, 1e4, "projection: m ≥ m_min > 0", lo_open=True)
     m_max: float = spec(20.0, "kg", 0.0, 1e4, "projection: m ≤ m_max", lo_open=True)
     c_max: float = spec(1000.0, "N·s/m", 0.0, 1e6, "projection: |c| bound")
@@ -212,7 +217,7 @@ class ApcSettings:
             raise ParameterError(f"{cls}.b0_init = {self.b0_init!r} V: |b0_init| must not exceed b0_max = {self.b0_max!r}")
         if not self.m_min <= self.m_init <= self.m_max:
             raise ParameterError(f"{cls}.m_init = {self.m_init!r} kg: must lie in [m_min, m_max] = [{self.m_min}, {self.m_max}]")
-        for name, bound in (("c_init", "c_max"), ("k_init", "k_max"), ("eta_init", "eta_max")):
+        for name, bound in (("c_init", "c_max"), ("k_init", "k_max"), ("eta_init", "eta_max"), ("fc_init", "fc_max")):
             if abs(getattr(self, name)) > getattr(self, bound):
                 raise ParameterError(f"{cls}.{name} = {getattr(self, name)!r}: |{name}| must not exceed {bound} = {getattr(self, bound)!r}")
         if self.cap_margin >= self.supply_pressure:
@@ -275,6 +280,10 @@ def pack_params(cylinder: CylinderParams, gains: ApcGains, settings: ApcSettings
     p[ApcParam.LEAK_PR_LAM], p[ApcParam.LEAK_INV_1MB], _, p[ApcParam.LEAK_LAM_SLOPE] = flow_constants(
         settings.leakage_critical_ratio, 0.5)
     p[ApcParam.P_SUPPLY] = settings.supply_pressure
+    p[ApcParam.GG_FC] = gains.ggamma_fc
+    p[ApcParam.FC_VC] = settings.fc_velocity_scale
+    p[ApcParam.FC_MAX] = settings.fc_max
+    p[ApcParam.FC_REG] = _CODES[settings.fc_velocity]
     return p
 
 
@@ -284,6 +293,7 @@ def init_state(settings: ApcSettings) -> np.ndarray:
     for b0, dn, dp in ((ApcState.B0_1, ApcState.DN_1, ApcState.DP_1), (ApcState.B0_2, ApcState.DN_2, ApcState.DP_2)):
         s[b0], s[dn], s[dp] = settings.b0_init, settings.d_n_init, settings.d_p_init
     s[ApcState.TH_M], s[ApcState.TH_C], s[ApcState.TH_K], s[ApcState.TH_ETA] = settings.m_init, settings.c_init, settings.k_init, settings.eta_init
+    s[ApcState.TH_FC] = settings.fc_init
     s[ApcState.MODE] = MODE_POSITION
     s[ApcState.ADAPT_B0] = float(settings.adapt_b0)
     s[ApcState.ADAPT_DB] = float(settings.adapt_deadband)

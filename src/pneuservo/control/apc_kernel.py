@@ -151,6 +151,7 @@ def apc_step(state, params, meas, ref, out):
     xt = 0.0
     wdot = 0.0
     v_d = 0.0
+    y5 = 0.0
     dfz1 = state[ApcState.DF_Z1]
     dfz2 = state[ApcState.DF_Z2]
     if mode == MODE_CHAMBER_FORCE:
@@ -164,15 +165,22 @@ def apc_step(state, params, meas, ref, out):
         if mode == MODE_POSITION:
             v_d = ref[Ref.V_D]
             s, xt, w, wdot = _am._sliding(x, v, ref[Ref.X_D], v_d, ref[Ref.A_D], params[ApcParam.LAM])
+            # Coulomb entry Y5 = tanh(v/v_c) of the extended regressor (Eq. 7 + θ5 = F_c): F_c·Y5 is
+            # exactly ±0 with the default F_c = 0, so F_d and Ḟ_d keep the paper's bits
+            fc_desired = params[ApcParam.FC_REG] == THETA_REG_DESIRED
+            y5 = _am._coulomb_regressor(v_d if fc_desired else v, params[ApcParam.FC_VC])
+            fc_y5 = state[ApcState.TH_FC] * y5
             fd = _am._desired_force(wdot, v, x, state[ApcState.TH_M], state[ApcState.TH_C], state[ApcState.TH_K],
-                                    state[ApcState.TH_ETA], params[ApcParam.K], s)
+                                    state[ApcState.TH_ETA], params[ApcParam.K], s) + fc_y5
             if params[ApcParam.DFD_METHOD] == DFD_MODEL:
                 # Ḟ_d = Θ̂·Ẏ − K ṡ with ẍ from the adapted model and the measured net force
                 # (no double differentiation of x, no filter lag); Θ̂̇ and the jerk of x_d neglected
-                acc = (net_force_kernel(f1, f2, params[ApcParam.F_ATM]) - state[ApcState.TH_C] * v - state[ApcState.TH_K] * x
-                       - state[ApcState.TH_ETA]) / state[ApcState.TH_M]
+                acc = ((net_force_kernel(f1, f2, params[ApcParam.F_ATM]) - state[ApcState.TH_C] * v - state[ApcState.TH_K] * x
+                        - state[ApcState.TH_ETA]) - fc_y5) / state[ApcState.TH_M]
                 dfd = _am._desired_force_rate(acc, v, ref[Ref.A_D], v_d, state[ApcState.TH_M], state[ApcState.TH_C],
                                               state[ApcState.TH_K], params[ApcParam.K], params[ApcParam.LAM])
+                dfd = dfd + state[ApcState.TH_FC] * _am._coulomb_regressor_rate(
+                    y5, ref[Ref.A_D] if fc_desired else acc, params[ApcParam.FC_VC])
             else:
                 if init:
                     dfz1 = 0.0
@@ -269,6 +277,9 @@ def apc_step(state, params, meas, ref, out):
             params[ApcParam.GG_M], params[ApcParam.GG_C], params[ApcParam.GG_K], params[ApcParam.GG_ETA], dt,
             params[ApcParam.M_MIN], params[ApcParam.M_MAX], -cmax, cmax, -kmax, kmax, params[ApcParam.ETA_MAX],
             params[ApcParam.TH_LEAK], params[ApcParam.TH_LEAK_ETA], params[ApcParam.TH0_M], params[ApcParam.TH0_C], params[ApcParam.TH0_K], params[ApcParam.TH0_ETA])
+        # the Coulomb row (extension of Eq. 27): the same s_Δ, Y5 as in F_d, no leakage, box [0, F_c,max]
+        state[ApcState.TH_FC] = _am._coulomb_update(state[ApcState.TH_FC], y5, sa, params[ApcParam.GG_FC], dt,
+                                                    params[ApcParam.FC_MAX])
 
     # memories and diagnostics
     state[ApcState.INIT] = 0.0
@@ -319,7 +330,8 @@ def apc_lyapunov(state, params, truth):
     with the weights implied by the gains for an ideal plant (Eq. 23, 27):
     ``Ω = G_fd/G_s``, ``Γ = G_Γ⁻¹``, ``Ψ = (G_s G_Ψ)⁻¹`` entrywise (the flow in
     volt-equivalents absorbs ``K_q``, so ``1/G_s = Ω γ R T K_q``). Entries with a zero
-    gain are omitted (their estimate is frozen). Requires ``G_s > 0``.
+    gain are omitted (their estimate is frozen). Requires ``G_s > 0``. Θ̃ includes the Coulomb
+    weight F̃_c (``truth[LyapunovTruth.FC]``) while its rate ``G_Γ[4,4]`` is positive.
 
     Parameters
     ----------
@@ -344,6 +356,10 @@ def apc_lyapunov(state, params, truth):
         if g > 0.0:
             d = state[ApcState.TH_M + i] - truth[LyapunovTruth.M + i]
             val += 0.5 * d * d / g
+    g = params[ApcParam.GG_FC]
+    if g > 0.0:
+        d = state[ApcState.TH_FC] - truth[LyapunovTruth.FC]
+        val += 0.5 * d * d / g
     for valve in range(2):
         for j in range(3):
             g = params[ApcParam.GPSI_B0 + j]

@@ -49,6 +49,8 @@ REG_AT_FEEDFORWARD = 1  #: at the feed-forward part of the desired flow
 #: Regressor of the Θ update (``ApcSettings.theta_regressor``, parameter ``ApcParam.TH_REG``).
 THETA_REG_ACTUAL = 0   #: Y = [ẇ, ẋ, x, 1] (Eq. 27)
 THETA_REG_DESIRED = 1  #: Y_d = [ẍ_d, ẋ_d, x_d, 1]
+#: The Coulomb regressor's Y5 = tanh(v/v_c) takes the same codes (``ApcSettings.fc_velocity``,
+#: parameter ``ApcParam.FC_REG``): THETA_REG_ACTUAL its v = ẋ, THETA_REG_DESIRED v = ẋ_d.
 #: Leakage term of the deadband model (``ApcSettings.leakage_model``, parameter ``ApcParam.LEAK_MODEL``).
 LEAK_CONSTANT = 0  #: b0 (Eq. 9)
 LEAK_PRESSURE = 1  #: b0·ℓ(p), the pressure shape of a centre leak (§2.5)
@@ -68,51 +70,52 @@ class ApcState(IntEnum):
     TH_C = 7     #: θ2 = c, N·s/m
     TH_K = 8     #: θ3 = k, N/m
     TH_ETA = 9   #: θ4 = η (external load, without f_atm), N
+    TH_FC = 10   #: θ5 = F_c (Coulomb friction, extension of Eq. 7), N
     # run-time flags (0/1 or mode code)
-    MODE = 10
-    ADAPT_B0 = 11
-    ADAPT_DB = 12
-    ADAPT_THETA = 13
+    MODE = 11
+    ADAPT_B0 = 12
+    ADAPT_DB = 13
+    ADAPT_THETA = 14
     # filter memories
-    INIT = 14    #: 1 → next valid sample re-initialises the filters
-    X_PREV = 15
-    VF_Z1 = 16
-    VF_Z2 = 17
-    FD_PREV = 18
-    DF_Z1 = 19
-    DF_Z2 = 20
+    INIT = 15    #: 1 → next valid sample re-initialises the filters
+    X_PREV = 16
+    VF_Z1 = 17
+    VF_Z2 = 18
+    FD_PREV = 19
+    DF_Z1 = 20
+    DF_Z2 = 21
     # diagnostics of the last sample (from N_ADAPTED on)
-    V_EST = 21   #: velocity estimate, m/s
-    S = 22       #: sliding surface s, m/s
-    XT = 23      #: position error x̃, m
-    V_D = 24     #: desired velocity used, m/s
-    FD = 25      #: desired net force F_d, N
-    DFD = 26     #: Ḟ_d, N/s
-    F1_D = 27
-    F2_D = 28
-    DF1_D = 29
-    DF2_D = 30
-    F1_ERR = 31  #: f̃1 = f1 − f1_d, N
-    F2_ERR = 32
-    MD1 = 33     #: desired flow valve 1, V-equivalent
-    MD2 = 34
-    U1_RAW = 35  #: 5 V + model inverse, before saturation, V
-    U2_RAW = 36
-    REGION1 = 37
-    REGION2 = 38
-    SAT1 = 39
-    SAT2 = 40
-    SAT1_COUNT = 41
-    SAT2_COUNT = 42
-    CAP1 = 43
-    CAP2 = 44
-    CAP1_COUNT = 45
-    CAP2_COUNT = 46
-    FAULT = 47
-    FAULT_COUNT = 48
-    FAULT_CODE = 49
-    STEPS = 50
-    T_LAST = 51
+    V_EST = 22   #: velocity estimate, m/s
+    S = 23       #: sliding surface s, m/s
+    XT = 24      #: position error x̃, m
+    V_D = 25     #: desired velocity used, m/s
+    FD = 26      #: desired net force F_d, N
+    DFD = 27     #: Ḟ_d, N/s
+    F1_D = 28
+    F2_D = 29
+    DF1_D = 30
+    DF2_D = 31
+    F1_ERR = 32  #: f̃1 = f1 − f1_d, N
+    F2_ERR = 33
+    MD1 = 34     #: desired flow valve 1, V-equivalent
+    MD2 = 35
+    U1_RAW = 36  #: 5 V + model inverse, before saturation, V
+    U2_RAW = 37
+    REGION1 = 38
+    REGION2 = 39
+    SAT1 = 40
+    SAT2 = 41
+    SAT1_COUNT = 42
+    SAT2_COUNT = 43
+    CAP1 = 44
+    CAP2 = 45
+    CAP1_COUNT = 46
+    CAP2_COUNT = 47
+    FAULT = 48
+    FAULT_COUNT = 49
+    FAULT_CODE = 50
+    STEPS = 51
+    T_LAST = 52
 
 
 N_STATE = len(ApcState)
@@ -191,6 +194,10 @@ class ApcParam(IntEnum):
     LEAK_INV_1MB = 63   #: 1/(1 − b) of the leakage shape, derived, -
     LEAK_PR_LAM = 64    #: start of the (vanishing) laminar band of the leakage shape's φ, derived, -
     LEAK_LAM_SLOPE = 65  #: φ(pr_lam)/(1 − pr_lam) of the leakage shape, derived, -
+    GG_FC = 66       #: G_Γ[4,4], Coulomb friction rate, N/m (0: F_c frozen at its initial value)
+    FC_VC = 67       #: velocity scale v_c of the Coulomb regressor tanh(v/v_c), m/s
+    FC_MAX = 68      #: projection: 0 ≤ F_c ≤ this, N
+    FC_REG = 69      #: velocity of the Coulomb regressor: 0 measured ẋ; 1 desired ẋ_d
 
 
 N_PARAM = len(ApcParam)
@@ -210,6 +217,7 @@ class LyapunovTruth(IntEnum):
     DN_2 = 8
     DP_2 = 9
     V = 10      #: true velocity, m/s (NaN: use the controller's estimate)
+    FC = 11     #: true Coulomb friction θ5, N
 
 
 N_TRUTH = len(LyapunovTruth)

@@ -117,6 +117,7 @@ _APC_RECORD = (
     ("b0_1", "V", "B0_1"), ("d_n1", "V", "DN_1"), ("d_p1", "V", "DP_1"),
     ("b0_2", "V", "B0_2"), ("d_n2", "V", "DN_2"), ("d_p2", "V", "DP_2"),
     ("theta_m", "kg", "TH_M"), ("theta_c", "N·s/m", "TH_C"), ("theta_k", "N/m", "TH_K"), ("theta_eta", "N", "TH_ETA"),
+    ("theta_fc", "N", "TH_FC"),
     ("F_d", "N", "FD"), ("f1_d", "N", "F1_D"), ("f2_d", "N", "F2_D"),
     ("mdot_d1", "V", "MD1"), ("mdot_d2", "V", "MD2"), ("v_est", "m/s", "V_EST"), ("s", "m/s", "S"),
     ("saturated1", "-", "SAT1"), ("saturated2", "-", "SAT2"), ("fault", "-", "FAULT"),
