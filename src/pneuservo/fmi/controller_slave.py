@@ -14,7 +14,7 @@ Variables (SI units):
   ``fn_d`` (N), ``dfn_d`` (N/s) (net force);
 * outputs ``u1``, ``u2`` (V, 0-10, 5 V centres the spools) and, for the paper's controller, the
   learned ``valve1.d_n``, ``valve1.d_p``, ``valve1.b0`` (and ``valve2.*``, V), ``theta.m`` (kg),
-  ``theta.c`` (N·s/m), ``theta.k`` (N/m), ``theta.eta`` (N) and ``fault`` (1: the last sample was
+  ``theta.c`` (N·s/m), ``theta.k`` (N/m), ``theta.eta`` (N), the Coulomb-friction weight ``theta.fc`` (N) and ``fault`` (1: the last sample was
   refused, both valves at 5 V);
 * parameters (set before initialisation): every gain ``gains.<name>`` (start: the exported
   controller's), the paper's controller's ``adapt_theta``, ``adapt_b0``, ``adapt_deadband``, and
@@ -53,7 +53,8 @@ REFERENCE_INPUTS: tuple[tuple[str, str], ...] = (("x_d", "m"), ("v_d", "m/s"), (
 #: the unit of every Real variable that has one (written into the modelDescription)
 CONTROLLER_UNITS = {"x": "m", "p1": "Pa", "p2": "Pa", "u1": "V", "u2": "V", **dict(REFERENCE_INPUTS),
                     **{f"valve{v}.{n}": "V" for v in (1, 2) for n in ("d_n", "d_p", "b0")},
-                    "theta.m": "kg", "theta.c": "N.s/m", "theta.k": "N/m", "theta.eta": "N"}
+                    "theta.m": "kg", "theta.c": "N.s/m", "theta.k": "N/m", "theta.eta": "N",
+                    "theta.fc": "N"}
 # how far (share of the period) a communication step may lie from the control period
 _STEP_TOLERANCE = 1e-9
 
@@ -151,7 +152,7 @@ class ControllerSlave(Fmi2Slave):
                                                 description=f"learned {n} of valve {v} [V]",
                                                 getter=(lambda i=idx: self._output(st(), i))))
             for n, idx in (("m", ApcState.TH_M), ("c", ApcState.TH_M + 1), ("k", ApcState.TH_M + 2),
-                           ("eta", ApcState.TH_ETA)):
+                           ("eta", ApcState.TH_ETA), ("fc", ApcState.TH_FC)):
                 self.register_variable(Real(f"theta.{n}", causality=Fmi2Causality.output,
                                             variability=Fmi2Variability.discrete, initial=Fmi2Initial.calculated,
                                             description=f"adapted model parameter {n} [{CONTROLLER_UNITS['theta.' + n]}]",

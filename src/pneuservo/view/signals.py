@@ -80,12 +80,13 @@ CHARTS: tuple[Chart, ...] = (
     Chart("theta_c", "Θ: c", "N·s/m", 1.0, (Series("theta_c", "c", _ORANGE),), small=True),
     Chart("theta_k", "Θ: k", "N/m", 1.0, (Series("theta_k", "k", _GREEN),), small=True),
     Chart("theta_eta", "Θ: η", "N", 1.0, (Series("theta_eta", "η", _PURPLE),), small=True),
+    Chart("theta_fc", "Θ: F_c (Coulomb)", "N", 1.0, (Series("theta_fc", "F_c", _RED),), small=True),
     Chart("timing", "Loop timing (log scale)", "µs", 1e6,
           (Series("late", "wake-up lateness", _RED), Series("step_time", "step time", _GREEN)), log=True),
 )
 
 #: the signals copied as they are when a source has them (controller estimates and loop timing)
-_PLAIN = ("d_n1", "d_p1", "b0_1", "d_n2", "d_p2", "b0_2", "theta_m", "theta_c", "theta_k", "theta_eta", "f1_d",
+_PLAIN = ("d_n1", "d_p1", "b0_1", "d_n2", "d_p2", "b0_2", "theta_m", "theta_c", "theta_k", "theta_eta", "theta_fc", "f1_d",
           "f2_d", "late", "step_time", "missed", "safe", "trip", "io_status", "anomalies", "fault")
 
 #: StatusFlag bits of a sample (pneuservo.rt.io.StatusFlag) as the status panel names them
