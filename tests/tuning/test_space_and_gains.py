@@ -52,6 +52,15 @@ def test_force_loop_boxes_keep_the_structure_of_eq_23():
     assert box["g_f"].hi / box["g_fd"].hi * 5.0 == pytest.approx(36.0)
 
 
+@pytest.mark.parametrize("rig", RIGS, ids=lambda r: f"bore{r.cylinder.bore * 1e3:.0f}mm")
+def test_coulomb_rate_box_is_linear_from_the_papers_controller(rig):
+    """G_Γ[4,4] (ggamma_fc) searched linearly in [0, 10·G_Γ[3,3]]: its start, 0, is the paper's controller."""
+    box = {d.name: d for d in default_space("apc", rig)}
+    fc, eta = box["ggamma_fc"], box["ggamma_eta"]
+    assert not fc.log and fc.lo == 0.0 and fc.hi == pytest.approx(eta.hi)
+    assert start_values("apc", rig, tuple(box.values()))["ggamma_fc"] == 0.0
+
+
 @pytest.mark.parametrize("text, words", [
     ("nope=1:2", ["'nope'", "not a tunable", "allowed", "k"]),
     ("k=5:1", ["low bound must be below"]),

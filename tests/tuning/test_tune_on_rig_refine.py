@@ -43,7 +43,8 @@ def _refine(setup, gains, out, trials=3):
 
 def test_the_boxes_are_a_trust_region_about_the_given_gains():
     space = default_space("apc", default_rig())
-    given = {d.name: 2.0 * (d.lo * d.hi) ** 0.5 for d in space}
+    # a value inside each box (a linear box may start at 0, which has no ×/÷ neighbourhood)
+    given = {d.name: 2.0 * (d.lo * d.hi) ** 0.5 if d.log else 0.5 * (d.lo + d.hi) for d in space}
     for d in trust_space("apc", space, given):
         assert d.lo == pytest.approx(given[d.name] / TRUST_FACTOR) and d.hi == pytest.approx(given[d.name] * TRUST_FACTOR)
     with pytest.raises(ParameterError, match="must be a number > 1"):

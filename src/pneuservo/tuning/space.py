@@ -9,7 +9,8 @@ starting ``G_fd,0``: ``G_fd = c·G_fd,0``, ``G_v = c·γ·G_fd,0``, ``G_f = g·G
 [10, 36] /s (:data:`G_F_RATE_BOX`: the force loop limit-cycles above ≈ 45 /s on some rigs, so the box
 ends with a margin below it; docs/tuning.md) and a coupling ``1/Ω`` in [10³, 10⁵] N/m times the rig's force/length scale;
 ``K``, ``G_Ψ[b0]`` and the ``G_Γ`` within a factor 10 of the rig's starting gains, ``Λ``
-within a factor 5. (Wider boxes were tried: with factors of 100 on ``G_Γ`` and ``1/Ω`` from
+within a factor 5; the Coulomb-friction rate ``G_Γ[4,4]`` (``ggamma_fc``, off in the shipped
+gains) linear in [0, 10·G_Γ[3,3]], so the paper's controller (0) stays inside. (Wider boxes were tried: with factors of 100 on ``G_Γ`` and ``1/Ω`` from
 10² N/m, 400 TPE trials on the paper's rig found nothing better than the shipped gains;
 docs/tuning.md.) ``G_Ψ[d_n]``, ``G_Ψ[d_p]`` act only while the deadband is learned, so they
 are left out (the calibration is its own step: docs/tuning.md).
@@ -115,6 +116,9 @@ def default_space(controller: str, rig: RigParams) -> tuple[Dimension, ...]:
         Dimension("ggamma_c", "gains", start.ggamma_c / 10, start.ggamma_c * 10),
         Dimension("ggamma_k", "gains", start.ggamma_k / 10, start.ggamma_k * 10),
         Dimension("ggamma_eta", "gains", start.ggamma_eta / 10, start.ggamma_eta * 10),
+        # the Coulomb row of the Θ law: linear from 0 (the paper's controller) to the η box's top, the
+        # same row with Y5 = ±1 in place of 1 (docs/controller.md §10)
+        Dimension("ggamma_fc", "gains", 0.0, max(start.ggamma_eta * 10, start.ggamma_fc), log=False),
     ]
     return tuple(dims)
 
