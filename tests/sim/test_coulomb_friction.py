@@ -11,7 +11,7 @@ chatter 0.017 → 0.003 V per sample.
 import numpy as np
 import pytest
 
-from pneuservo.sim.run import run_scenario
+from pneuservo import prepare, run
 from pneuservo.sim.scenario import apply_overrides, builtin_scenario
 from pneuservo.tuning.objective import tuning_metrics
 
@@ -21,7 +21,7 @@ COULOMB_N = 8.0
 def _run(ggamma_fc):
     sc = apply_overrides(builtin_scenario("position_adaptive"),
                          [f"rig.mechanics.coulomb_friction={COULOMB_N}", f"apc.gains.ggamma_fc={ggamma_fc}"])
-    r = run_scenario(sc)
+    r = run(prepare(sc))
     m = tuning_metrics(r, sc)
     fc = np.asarray(r["theta_fc"])[np.asarray(r.t) >= sc.metrics_start]
     return m, fc
