@@ -16,7 +16,7 @@ BLOCKS = ("intro\n<!-- reproduce:claims:begin -->\nold\n<!-- reproduce:claims:en
 def test_seed_counts_outside_the_range_exit_2_in_one_line(tmp_path, seeds):
     res = run_cli(["reproduce", "--seeds", seeds, "--out", str(tmp_path)])
     assert res.exit_code == 2, res.output
-    assert "--seeds" in res.output and f"1–{MAX_SEEDS}" in res.output and "Traceback" not in res.output
+    assert "--seeds" in res.output and f"[1, {MAX_SEEDS}]" in res.output and "Traceback" not in res.output
     assert not any(tmp_path.iterdir())
 
 

@@ -27,7 +27,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from ..params import ParameterError, to_dict
+from ..params import ParameterError, check_count, to_dict
 from ..runs import run
 from ..sim.metrics import deadband_learning_metrics, scenario_metrics
 from ..sim.plan import RunPlan, prepare, prepare_learning
@@ -437,9 +437,7 @@ def reproduce(out: Path | None = None, only: Iterable[str] | None = None, baseli
 
 def check_seeds(seeds: Any) -> int:
     """``seeds`` if it is a whole number in [1, :data:`MAX_SEEDS`]; else :class:`ParameterError`."""
-    if isinstance(seeds, bool) or not isinstance(seeds, (int, np.integer)) or not 1 <= seeds <= MAX_SEEDS:
-        raise ParameterError(f"--seeds {seeds!r}: allowed range is 1–{MAX_SEEDS} (whole number of noise seeds)")
-    return int(seeds)
+    return check_count("--seeds", seeds, 1, MAX_SEEDS, "noise seeds")
 
 
 def run_extra_seeds(plan: list[tuple[str, str]], seeds: int, gains: Any = None,

@@ -34,7 +34,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from ..params import ParameterError
+from ..params import ParameterError, check_flag, check_number
 from ..sim.rig_sampling import SAMPLE_KEYS, RobustnessRanges, rig_from_sample, sample_rigs
 
 __all__ = ["RobustnessRanges", "RobustnessStudy", "sample_rigs", "rig_from_sample", "robustness_study",
@@ -234,14 +234,11 @@ def robustness_study(
                              "the study compares position controllers")
     base = base.replace(calibration=Calibration.NONE)
     if duration is not None:
-        if (isinstance(duration, bool) or not isinstance(duration, (int, float, np.integer, np.floating))
-                or not (math.isfinite(duration) and duration > 0)):
-            raise ParameterError(f"robustness_study: duration = {duration!r} s: must be a positive number")
+        check_number("robustness_study: duration", duration, 0.0, math.inf, "s", lo_open=True, hi_open=True)
         period = 1.0 / getattr(base.reference, "frequency", 1.0)
         start = min(base.metrics_start, max(0.0, duration - period))  # keep one reference period
         base = base.replace(duration=float(duration), metrics_start=start)
-    if not isinstance(calibrate, bool):  # a truthy "no" would calibrate
-        raise ParameterError(f"robustness_study: calibrate = {calibrate!r}; expected True or False")
+    check_flag("robustness_study: calibrate", calibrate)  # a truthy "no" would calibrate
     samples = sample_rigs(n, seed, ranges)
     ranges = RobustnessRanges() if ranges is None else ranges
     needs_cal = calibrate and any(CONTROLLER_LABELS[c].get("controller") is None for c in labels)

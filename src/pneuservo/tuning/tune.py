@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from ..params import ParameterError
+from ..params import ParameterError, check_count, check_number
 from ..plant.rig_params import RigParams
 from .objective import DEFAULT_SCENARIOS, Objective, run_cost, tuning_metrics
 from .space import CONTROLLERS, Dimension, apply_dimensions, default_space, values_to_overrides
@@ -103,9 +103,8 @@ def _move_reference(sc: Any, rig: RigParams, amplitude: float | None, offset: fl
                              "without an amplitude and offset")
     stroke = rig.cylinder.stroke
     for option, value in (("--amplitude", amplitude), ("--offset", offset)):
-        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
-                                  or not math.isfinite(value)):
-            raise ParameterError(f"{option} {value!r}: expected a finite number in m")
+        if value is not None:
+            check_number(option, value, -math.inf, math.inf, "m", lo_open=True, hi_open=True)
     a = float(ref.amplitude if amplitude is None else amplitude)
     o = float(ref.offset if offset is None else offset)
     if amplitude is not None and not 0.0 < a <= 0.5 * stroke:
@@ -214,9 +213,7 @@ def tuning_rigs(rig: RigParams, robust: int = 0, seed: int = 0, plausible: dict 
     """
     from ..sim.rig_sampling import check_plausible, plausible_rigs, rigs_around
 
-    if isinstance(robust, bool) or not isinstance(robust, int) or not 0 <= robust <= MAX_ROBUST_RIGS:
-        raise ParameterError(f"--robust {robust!r}: must be a whole number in [0, {MAX_ROBUST_RIGS}] (rigs in all, "
-                             "the rig itself included; 0: the rig alone)")
+    check_count("--robust", robust, 0, MAX_ROBUST_RIGS, "rigs in all, the rig itself included (0: the rig alone)")
     if plausible is not None:
         check_plausible(plausible, rig)  # a bad table fails whatever the count
     if robust <= 1:
