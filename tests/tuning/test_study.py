@@ -17,7 +17,7 @@ import pytest
 
 from pneuservo.params import ParameterError
 from pneuservo.plant.rig_params import default_rig
-from pneuservo.tuning.objective import FAIL_COST, Objective, run_cost
+from pneuservo.tuning.objective import FAIL_COST, Objective, row_cost
 from pneuservo.tuning.space import Dimension, default_space
 from pneuservo.tuning.study import StudyConfig, open_storage, run_study
 from pneuservo.tuning.tune import build_objective, start_values
@@ -212,11 +212,11 @@ def test_several_processes_share_one_postgresql_study(postgres_url):
 
 def test_run_cost_rules():
     ok = {"finite": True, "rms_norm": 0.01, "chatter": 0.02, "saturation": 0.1}
-    assert run_cost(ok) == pytest.approx(0.01 + 0.05 * 0.02 + 0.2 * 0.1)
-    assert run_cost({**ok, "finite": False}) == FAIL_COST
-    assert run_cost({**ok, "rms_norm": 1.0}) == FAIL_COST  # error as large as the motion: not tracking
-    assert run_cost({**ok, "rms_norm": math.nan}) == FAIL_COST
-    assert run_cost({}) == FAIL_COST
+    assert row_cost(ok) == pytest.approx(0.01 + 0.05 * 0.02 + 0.2 * 0.1)
+    assert row_cost({**ok, "finite": False}) == FAIL_COST
+    assert row_cost({**ok, "rms_norm": 1.0}) == FAIL_COST  # error as large as the motion: not tracking
+    assert row_cost({**ok, "rms_norm": math.nan}) == FAIL_COST
+    assert row_cost({}) == FAIL_COST
 
 
 def test_objective_checks_its_inputs(short_scenario):

@@ -11,7 +11,7 @@ import time
 
 from .report import Measurement, measurement
 
-__all__ = ["bench_start", "bench_warm_start", "bench_plant_compile", "bench_help", "bench_memory", "run_python"]
+__all__ = ["bench_start", "bench_warm_start", "bench_plant_compile", "bench_help", "bench_memory", "timed_python"]
 
 _START_SCRIPT = """
 import time
@@ -28,7 +28,7 @@ print("BENCH", t1 - t0, t2 - t1)
 """
 
 
-def run_python(code: str, env: dict[str, str] | None = None, timeout: float = 900.0) -> tuple[float, str]:
+def timed_python(code: str, env: dict[str, str] | None = None, timeout: float = 900.0) -> tuple[float, str]:
     full_env = dict(os.environ)
     full_env.update(env or {})
     t0 = time.perf_counter()
@@ -48,11 +48,11 @@ def bench_start(duration: float = 10.0, warm_repeats: int = 3) -> list[Measureme
     code = _START_SCRIPT.format(duration=duration, start=min(5.0, duration / 2))
     with tempfile.TemporaryDirectory(prefix="pneuservo-bench-cache-") as cache:
         env = {"NUMBA_CACHE_DIR": cache}
-        cold, out = run_python(code, env)
+        cold, out = timed_python(code, env)
         imp_c, run_c = out.split("BENCH")[1].split()
         warm = math.inf
         for _ in range(warm_repeats):
-            w, out_w = run_python(code, env)
+            w, out_w = timed_python(code, env)
             if w < warm:
                 warm, (imp_w, run_w) = w, out_w.split("BENCH")[1].split()
     return [
@@ -68,10 +68,10 @@ def bench_warm_start(duration: float = 10.0, repeats: int = 3, prefill: bool = T
     process first so the cache surely holds every kernel the run needs)."""
     code = _START_SCRIPT.format(duration=duration, start=min(5.0, duration / 2))
     if prefill:
-        run_python(code)
+        timed_python(code)
     best, parts = math.inf, ("nan", "nan")
     for _ in range(repeats):
-        w, out = run_python(code)
+        w, out = timed_python(code)
         if w < best:
             best, parts = w, out.split("BENCH")[1].split()
     return measurement("warm_start", best, "s", "fresh process, compiled cache: import + load kernels + run",
@@ -119,7 +119,7 @@ def bench_plant_compile(n_samples: int = 20_000) -> list[Measurement]:
     the same process, so a layout that compiles faster but runs slower shows it.
     """
     with tempfile.TemporaryDirectory(prefix="pneuservo-bench-cache-") as cache:
-        _, out = run_python(_COMPILE_SCRIPT.format(n=n_samples), {"NUMBA_CACHE_DIR": cache})
+        _, out = timed_python(_COMPILE_SCRIPT.format(n=n_samples), {"NUMBA_CACHE_DIR": cache})
     compile_s, per_sample = (float(v) for v in out.split("BENCH")[1].split())
     return [measurement("plant_compile", compile_s, "s", "fresh process, empty cache: compile rig_advance_sample"),
             measurement("plant_sample", per_sample * 1e6, "µs", "rig_advance_sample (10 RK4 substeps + filters) per 1 ms sample")]
@@ -159,7 +159,7 @@ print("BENCH", me, kids, peak / 2**20, len(res.rows), res.wall_time)
 def bench_memory(n_runs: int = 1000, duration: float = 10.0, workers: int = 2) -> Measurement:
     """Peak memory of a fresh process running an ``n_runs`` batch without traces, MB."""
     code = _MEMORY_SCRIPT.format(n=n_runs, duration=duration, start=min(5.0, duration / 2), workers=workers)
-    _, out = run_python(code)
+    _, out = timed_python(code)
     me, kids, traced, rows, wall = (float(v) for v in out.split("BENCH")[1].split())
     return measurement("memory_1000_runs" if n_runs == 1000 else f"memory_{n_runs}_runs", me + kids, "MB",
               f"peak RSS of a {n_runs}-run batch ({duration:g} s runs, {workers} workers, no traces): "

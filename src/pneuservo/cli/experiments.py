@@ -221,9 +221,9 @@ def calibrate(
 
             if rig_file is not None or plot is not None:
                 raise ParameterError("--io learns on the rig the I/O file names: --rig and --plot are for the simulated rig")
-            from .rt import calibrate_on_io
+            from .rt import _calibrate_on_io
 
-            calibrate_on_io(io, out, force, gains, accept_unconverged, status is not False, realtime)
+            _calibrate_on_io(io, out, force, gains, accept_unconverged, status is not False, realtime)
             return
         for flag, value in (("--status/--no-status", status), ("--rt/--no-rt", realtime)):
             if value is not None:

@@ -4,7 +4,7 @@ open loop (:mod:`pneuservo.rt`); ``hil serve`` and ``hil check`` are in :mod:`pn
 * :func:`run` — ``pneuservo run SCENARIO|FILE.toml --io io.toml [--calibration F] [--out DIR] [--force]``;
   a valve-command programme file (``kind = "valve_programme"``) is played open loop
   (:mod:`pneuservo.rt.programme`; ``--rod-clamped`` confirms the clamp of a blocked-rod one);
-* :func:`calibrate_on_io` — ``pneuservo calibrate --io io.toml [--out FILE] [--gains FILE] [--accept-unconverged]``
+* :func:`_calibrate_on_io` — ``pneuservo calibrate --io io.toml [--out FILE] [--gains FILE] [--accept-unconverged]``
   (the deadband learning on the rig; one that did not converge exits with 4 and writes ``<stem>.rejected.toml``).
 
 A run that ended in the safe state prints why and exits non-zero:
@@ -24,7 +24,7 @@ from . import app
 from ._common import ForceOption, console, with_user_errors, write_learned_calibration
 from .fmu import PlantMapOption, PlantOption, check_plant_options, plant_io
 
-__all__ = ["run", "calibrate_on_io", "IoOption", "StatusOption", "RtOption"]
+__all__ = ["run", "_calibrate_on_io", "IoOption", "StatusOption", "RtOption"]
 
 IoOption = Annotated[Path, typer.Option("--io", help="I/O configuration file (an [io] table: backend, channels, "
                                                      "scaling, limits; see examples/io_*.toml).")]
@@ -299,7 +299,7 @@ def _play_programme(path: Path, cfg, out: Path, force: bool, status: bool, rod_c
     _finish(report, "programme")
 
 
-def calibrate_on_io(io: Path, out: Path, force: bool, gains: Optional[Path], accept_unconverged: bool,
+def _calibrate_on_io(io: Path, out: Path, force: bool, gains: Optional[Path], accept_unconverged: bool,
                     status: bool = True, realtime: Optional[bool] = None) -> None:
     """``pneuservo calibrate --io io.toml``: learn the valves' deadband on the rig (paper §4.1; the rod clamped at
     mid-stroke). A learning that did not converge (docs/controller.md §9) writes its values as STEM.rejected.toml

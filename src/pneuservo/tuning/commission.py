@@ -20,7 +20,7 @@ import numpy as np
 
 from ..params import ParameterError
 from ..plant.rig_params import RigParams
-from .objective import FAIL_COST, Objective, run_cost, run_failed, tied_gains, tuning_metrics
+from .objective import FAIL_COST, Objective, row_cost, row_failed, tied_gains, tuning_metrics
 from .space import Dimension, apply_dimensions, default_space
 from .study import StudyConfig, run_study
 from .tune import TuneResult, start_values, tuning_scenarios
@@ -138,7 +138,7 @@ def trust_space(controller: str, space: Sequence[Dimension], values: dict[str, f
 
 
 def measured_figures(report: Any, scenario: Any) -> dict[str, Any]:
-    """One experiment's figures for commissioning: ``cost`` (:func:`~pneuservo.tuning.objective.run_cost`, or
+    """One experiment's figures for commissioning: ``cost`` (:func:`~pneuservo.tuning.objective.row_cost`, or
     :data:`~pneuservo.tuning.objective.FAIL_COST`), ``failed``, ``rms_norm``, ``rms_error_mm``, ``chatter`` (V per
     sample), ``saturation`` (share of samples); a run that tripped, stopped or diverged is ``failed`` with NaN figures."""
 
@@ -147,8 +147,8 @@ def measured_figures(report: Any, scenario: Any) -> dict[str, Any]:
         return {"failed": True, "cost": FAIL_COST, "rms_norm": math.nan, "rms_error_mm": math.nan,
                 "chatter": math.nan, "saturation": math.nan}
     m = tuning_metrics(report.result, scenario)
-    failed = run_failed(m)
-    return {"failed": failed, "cost": FAIL_COST if failed else run_cost(m), "rms_norm": float(m["rms_norm"]),
+    failed = row_failed(m)
+    return {"failed": failed, "cost": FAIL_COST if failed else row_cost(m), "rms_norm": float(m["rms_norm"]),
             "rms_error_mm": 1e3 * float(m["rms_error"]), "chatter": float(m["chatter"]),
             "saturation": float(m["saturation"])}
 

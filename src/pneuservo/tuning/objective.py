@@ -33,7 +33,7 @@ import numpy as np
 from ..params import ParameterError
 from ..sim.plan import RunPlan, prepare
 
-__all__ = ["Objective", "tuning_metrics", "run_cost", "run_failed", "chatter_limit", "DEFAULT_SCENARIOS", "FAIL_COST",
+__all__ = ["Objective", "tuning_metrics", "row_cost", "row_failed", "chatter_limit", "DEFAULT_SCENARIOS", "FAIL_COST",
            "CHATTER_WEIGHT", "SATURATION_WEIGHT", "AGGREGATES", "CHATTER_LIMIT_FACTOR", "CHATTER_LIMIT_MARGIN",
            "CHATTER_LIMIT_FLOOR", "REFERENCE_SATURATION_MAX", "RMS_LIMIT_FACTOR", "rms_limit"]
 
@@ -75,16 +75,16 @@ def tuning_metrics(result: Any, scenario: Any) -> dict[str, Any]:
             "chatter": float(du), "saturation": float(m.get("saturation_fraction", 0.0))}
 
 
-def run_failed(row: dict[str, Any]) -> bool:
+def row_failed(row: dict[str, Any]) -> bool:
     """True when a run diverged, stopped, or its RMS error reached the reference's peak-to-peak."""
     rms = row.get("rms_norm", math.nan)
     ok = bool(row.get("finite", False)) and math.isfinite(rms) and rms < 1.0 and math.isfinite(row.get("chatter", math.nan))
     return not ok
 
 
-def run_cost(row: dict[str, Any]) -> float:
+def row_cost(row: dict[str, Any]) -> float:
     """Cost of one run from its :func:`tuning_metrics` row (module docstring)."""
-    if run_failed(row):
+    if row_failed(row):
         return FAIL_COST
     return float(row["rms_norm"] + CHATTER_WEIGHT * row["chatter"] + SATURATION_WEIGHT * row["saturation"])
 
@@ -212,7 +212,7 @@ class Objective:
 
     def rejection(self, row: dict[str, Any]) -> str | None:
         """Why one run (a batch row with ``rig`` and ``scenario``) rejects its trial, or None."""
-        if run_failed(row):
+        if row_failed(row):
             return "failed"
         if self.chatter_limits is not None:
             limit = self.chatter_limits[row["rig"]][row["scenario"]]
@@ -260,7 +260,7 @@ class Objective:
         rejected: set[int] = set()
         for row in rows:
             grid = by_trial.setdefault(row["trial"], np.full((len(self.rigs), len(self.scenarios)), np.nan))
-            grid[row["rig"], row["scenario"]] = run_cost(row)
+            grid[row["rig"], row["scenario"]] = row_cost(row)
             if self.rejection(row) is not None:
                 rejected.add(row["trial"])
         w = np.asarray(self.weights, dtype=float)

@@ -33,7 +33,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from ..params import ParameterError, deep_merge
-from .objective import CHATTER_WEIGHT, FAIL_COST, SATURATION_WEIGHT, run_cost, run_failed, tuning_metrics
+from .objective import CHATTER_WEIGHT, FAIL_COST, SATURATION_WEIGHT, row_cost, row_failed, tuning_metrics
 
 __all__ = ["Param", "Stage", "Evaluation", "StageResult", "stage_cost", "tune_stage",
            "apc_stages", "baseline_stage", "tune_apc", "apply_values", "BASELINE_PARAMS", "CHATTER_WEIGHT", "SATURATION_WEIGHT",
@@ -164,9 +164,9 @@ def stage_cost(stage: Stage, values: dict, rig_base=None, calibration=None) -> t
             else:
                 res = run(prepare(sc, rig=rig_base, rig_defaults=False, calibration=calibration))
                 row = tuning_metrics(res, sc)
-                c = run_cost(row)
+                c = row_cost(row)
                 part = {"scenario": sc.name, "rms_norm": row["rms_norm"], "rms": row["rms_error"],
-                        "chatter": row["chatter"], "saturation": row["saturation"], "ok": not run_failed(row)}
+                        "chatter": row["chatter"], "saturation": row["saturation"], "ok": not row_failed(row)}
         except (FloatingPointError, ZeroDivisionError, ValueError) as exc:  # a diverged run is a bad candidate
             c, part = FAIL_COST, {"scenario": sc.name, "error": str(exc), "ok": False}
         total += c

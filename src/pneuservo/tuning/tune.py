@@ -33,7 +33,7 @@ from typing import Any, Callable, Sequence
 
 from ..params import ParameterError, check_count, check_number
 from ..plant.rig_params import RigParams
-from .objective import DEFAULT_SCENARIOS, Objective, run_cost, tuning_metrics
+from .objective import DEFAULT_SCENARIOS, Objective, row_cost, tuning_metrics
 from .space import CONTROLLERS, Dimension, apply_dimensions, default_space, values_to_overrides
 from .study import StudyConfig, StudyOutcome, run_study
 
@@ -411,7 +411,7 @@ def evaluate_sets(objective: Objective, space: Sequence[Dimension], sets: dict[s
                 why = objective.rejection(r)
                 if why is not None:
                     rejected.append(f"{objective.rig_label(r['rig'])} / {name}: {why}")
-                per_rig.append({"rig": r["rig"], "label": objective.rig_label(r["rig"]), "cost": run_cost(r),
+                per_rig.append({"rig": r["rig"], "label": objective.rig_label(r["rig"]), "cost": row_cost(r),
                                 "rms_norm": _finite_or_inf(r, "rms_norm"),
                                 "rms_error_mm": _finite_or_inf(r, "rms_error", 1e3),
                                 "chatter": float(r.get("chatter", math.nan)),
