@@ -97,6 +97,31 @@ def test_safe_holds_5V_for_periods_the_plant_still_lives_through():
     assert tiny_plant.MADE[-1].closed
 
 
+def test_a_plant_whose_close_fails_is_reported_and_the_safe_state_not_confirmed(tmp_path):
+    from pneuservo.rt.backends.plant import PlantBackend
+    from pneuservo.rt.io import RunContext
+    from pneuservo.sim.instance import instantiate
+    from pneuservo.sim.plan import prepare
+    from pneuservo.sim.result import load_result
+
+    expected = ("plant backend: closing plant tiny_plant.py:make_plant failed "
+                "(OSError: the model's log file could not be flushed)")
+    backend = PlantBackend(plant_cfg(f"{TINY}:make_plant", fail_close=True),
+                           RunContext(instantiate(prepare(short_position(0.2)))))
+    backend.open()
+    backend.close()
+    backend.close()  # idempotent: the plant is released, and the failure said, once
+    assert backend.safe_failures == [expected]
+    # through the runtime: the line on stderr, a non-zero exit code, safe_confirmed = false in the log
+    io = write_io(tmp_path, f"{TINY}:make_plant", "fail_close = true")
+    res = run_cli(["run", "position_adaptive", "--io", io, "--out", tmp_path / "out", "--no-status",
+                   "--set", "calibration=none", *SHORT])
+    assert res.exit_code == 1, res.output
+    assert expected in res.stderr.splitlines()
+    rt = load_result(tmp_path / "out" / "position_adaptive.parquet").metadata["rt"]
+    assert rt["safe_confirmed"] is False and rt["safe_failures"] == [expected]
+
+
 # ------------------------------------------------------------------ user errors and plant failures
 @pytest.mark.parametrize("target, options, words", [
     ("missing.py:make_plant", "", "no such file"),

@@ -12,11 +12,12 @@ A1, A2, L, V0 = 5.7e-4, 5.2e-4, 0.0508, 3e-6
 
 
 class TinyPlant:
-    def __init__(self, flow=0.002, period=None, fail_at=None, bad_at=None, bad_value=None):
+    def __init__(self, flow=0.002, period=None, fail_at=None, bad_at=None, bad_value=None, fail_close=False):
         self.flow = flow
         if period is not None:
             self.period = period
         self.fail_at, self.bad_at, self.bad_value = fail_at, bad_at, bad_value
+        self.fail_close = fail_close
         self.resets, self.writes = [], []
         self.closed = False
         self.reset(False)
@@ -56,6 +57,8 @@ class TinyPlant:
 
     def close(self):
         self.closed = True
+        if self.fail_close:
+            raise OSError("the model's log file could not be flushed")
 
 
 #: the plants the factory made, newest last (the tests look at what the runtime asked of them)

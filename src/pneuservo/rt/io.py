@@ -20,7 +20,7 @@ import importlib
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -29,7 +29,11 @@ from ..params import ParameterError
 
 __all__ = ["Sample", "Capabilities", "BackendError", "SampleMissed", "IOBackend", "StatusFlag", "N_TRUTH",
            "TRUTH_NAMES", "register_backend", "backend_class", "backend_names", "create_backend", "import_vendor",
-           "clip_valve", "RunContext", "report_safe_failure"]
+           "clip_valve", "RunContext", "report_safe_failure", "describe_error", "reported_step", "SteppedPlantBackend",
+           "PERIOD_TOLERANCE"]
+
+#: how far (s) a simulated plant's period may lie from the loop's control period
+PERIOD_TOLERANCE = 1e-12
 
 #: plant-truth signals a simulated backend can report with each sample, in this order (SimResult names, units)
 TRUTH_NAMES: tuple[tuple[str, str], ...] = (("x", "m"), ("v", "m/s"), ("p1", "Pa"), ("p2", "Pa"), ("z1", "V"),
@@ -78,6 +82,24 @@ class Sample:
         self.status = 0
         self.anomalies = 0
         self.truth = np.full(N_TRUTH, np.nan) if with_truth else None
+
+    def set_measurement(self, index: int, t: float, x: float, p1: float, p2: float, status: int = 0) -> "Sample":
+        """This sample set to a measurement (index, t s, x m, p1 and p2 Pa absolute, :class:`StatusFlag` bits);
+        returns itself."""
+        self.index = index
+        self.t = t
+        self.x = x
+        self.p1 = p1
+        self.p2 = p2
+        self.status = status
+        return self
+
+    def set_sensor_volts(self, index: int, t: float, scaling: Any, v_x: float, v_p1: float, v_p2: float) -> "Sample":
+        """This sample set to the three sensors' voltages (V) converted by ``scaling`` (the ``[io.scaling]``
+        table: ``x = offset + gain · V`` m, ``p = offset + gain · V`` Pa absolute), status OK; returns itself."""
+        return self.set_measurement(index, t, scaling.position.offset + scaling.position.gain * v_x,
+                                    scaling.p1.offset + scaling.p1.gain * v_p1,
+                                    scaling.p2.offset + scaling.p2.gain * v_p2)
 
     def __repr__(self) -> str:
         return (f"Sample(index={self.index}, t={self.t!r}, x={self.x!r}, p1={self.p1!r}, p2={self.p2!r}, "
@@ -162,8 +184,7 @@ def report_safe_failure(backend: "str | IOBackend", what: str, exc: BaseExceptio
     """
     import sys
 
-    text = str(exc).strip().splitlines()
-    detail = f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+    detail = describe_error(exc)
     name = backend if isinstance(backend, str) else backend.name
     line = f"{name} backend: {what} failed ({detail})"
     if not isinstance(backend, str):
@@ -173,6 +194,21 @@ def report_safe_failure(backend: "str | IOBackend", what: str, exc: BaseExceptio
         failures.append(line)
     print(line, file=sys.stderr, flush=True)
     return line
+
+
+def describe_error(exc: BaseException) -> str:
+    """An exception in one line: its type and the first line of its message (``"RuntimeError: boom"``)."""
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def reported_step(backend: "str | IOBackend", what: str, step: Callable[[], object]) -> None:
+    """Call ``step()``, a step of the safe state or of closing a device; a failure is reported by
+    :func:`report_safe_failure` (with ``backend`` and ``what``) instead of raised, and the next step still runs."""
+    try:
+        step()
+    except Exception as exc:
+        report_safe_failure(backend, what, exc)
 
 
 def clip_valve(u: float) -> float:
@@ -260,6 +296,86 @@ class IOBackend(ABC):
     def describe(self) -> dict[str, Any]:
         """The backend's settings for the log's metadata."""
         return {"backend": self.name}
+
+
+class SteppedPlantBackend(IOBackend):
+    """The base of the backends whose plant runs in this process, one control period per write (``plant``, ``fmu``).
+
+    Free-running: the loop does not wait; :meth:`write` clips the commands (0-10 V), holds them and
+    advances the plant one period (:meth:`_advance`); a paced loop that missed deadlines finds the plant
+    advanced through them with the held command at its next :meth:`read`. :meth:`safe` holds 5 V for
+    every further period; :meth:`close` releases the plant once (:meth:`_release`), a failure reported
+    (:func:`report_safe_failure`: the run then ends non-zero, the safe state not confirmed).
+    Subclasses set :attr:`label` (for messages) and implement :meth:`_advance`, :meth:`_measurement`,
+    :meth:`_release`.
+    """
+
+    caps = Capabilities(paces=False, hw_watchdog=False, truth=False, simulated=True)
+
+    def __init__(self, config: Any, context: RunContext | None = None):
+        super().__init__(config, context)
+        if context is None:
+            raise ValueError(f"the {self.name} backend needs the run's RunContext (its rig and whether the rod is "
+                             "clamped)")
+        #: the name of the plant in messages
+        self.label = self.name
+        self.rig_period = float(context.setup.rig.control_period)
+        # a run on a blocked rod: the deadband learning, a force scenario, a clamped-rod programme
+        self.clamped = bool(context.learning or context.setup.rig.mechanics.blocked)
+        self.sample = Sample(with_truth=False)
+        #: the plant's sample index (periods it advanced since open)
+        self.k = 0
+        self._held = (SAFE_COMMAND, SAFE_COMMAND)
+        self._closed = False
+        self.catch_up_periods = 0
+
+    @abstractmethod
+    def _advance(self, u1: float, u2: float) -> None:
+        """Apply ``u1``, ``u2`` (V, clipped) for one control period and advance the plant; ``self.k += 1``
+        (raises :class:`BackendError` naming the plant)."""
+
+    @abstractmethod
+    def _measurement(self) -> tuple[float, float, float]:
+        """The measurement of sample ``self.k``: x m, p1 and p2 Pa absolute, finite (else raises
+        :class:`BackendError` naming the plant)."""
+
+    @abstractmethod
+    def _release(self) -> None:
+        """Release the plant (called once, by :meth:`close`; may raise: the failure is reported)."""
+
+    def start(self, period: float) -> None:
+        if abs(period - self.rig_period) > PERIOD_TOLERANCE:
+            raise BackendError(f"{self.label}: the loop's period {period} s differs from the rig's control_period "
+                               f"{self.rig_period} s")
+        self.period = period
+
+    def read(self, k: int) -> Sample:
+        while self.k < k:  # a paced loop that missed deadlines: the plant lived through them, command held
+            self._advance(*self._held)
+            self.catch_up_periods += 1
+        x, p1, p2 = self._measurement()
+        return self.sample.set_measurement(self.k, self.k * self.rig_period, x, p1, p2)
+
+    def write(self, u1: float, u2: float) -> tuple[float, float]:
+        u1 = clip_valve(u1)
+        u2 = clip_valve(u2)
+        self._held = (u1, u2)
+        self._advance(u1, u2)
+        return u1, u2
+
+    def safe(self) -> None:
+        # the plant gets 5 V for any further period (a write after a trip is 5 V from the loop too)
+        self._held = (SAFE_COMMAND, SAFE_COMMAND)
+
+    def close(self) -> None:
+        self.safe()
+        if self._closed:
+            return
+        self._closed = True
+        reported_step(self, f"closing {self.label}", self._release)
+
+    def stats(self) -> dict[str, Any]:
+        return {"plant_samples": self.k, "catch_up_periods": self.catch_up_periods}
 
 
 #: name → "module:Class" (imported on first use)

@@ -45,7 +45,7 @@ from typing import Any
 from ...constants import SAFE_COMMAND
 from ...params import ParameterError, check_tables, load_toml
 from ...units import unit_factor
-from ..io import BackendError, Capabilities, IOBackend, RunContext, Sample, clip_valve
+from ..io import BackendError, RunContext, SteppedPlantBackend, describe_error
 
 __all__ = ["FmuMap", "load_fmu_map", "check_fmu", "FmuSlave", "FmuBackend", "MAP_SIGNALS", "FMU_OUTPUTS",
            "FMU_INPUTS", "import_fmpy"]
@@ -301,21 +301,13 @@ def _extracted(path: str) -> str:
     return _EXTRACTED[key]
 
 
-def _describe_error(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
-
-
-class FmuBackend(IOBackend):
+class FmuBackend(SteppedPlantBackend):
     """The user's FMU of ``[io.fmu]`` (see the module docstring)."""
 
     name = "fmu"
-    caps = Capabilities(paces=False, hw_watchdog=False, truth=False, simulated=True)
 
     def __init__(self, config: Any, context: RunContext | None = None):
         super().__init__(config, context)
-        if context is None:
-            raise ValueError("the fmu backend needs the run's RunContext (its rig and whether the rod is clamped)")
         cfg = config.fmu
         if not cfg.path:
             raise ParameterError("io.fmu.path: required with backend = 'fmu' (the FMU file, relative to the I/O file)")
@@ -323,8 +315,6 @@ class FmuBackend(IOBackend):
         md = check_fmu(cfg.path)
         where = f"{cfg.path} with {fmu_map.source}"
         self.label = f"FMU {Path(cfg.path).name}"
-        self.rig_period = float(context.setup.rig.control_period)
-        self.clamped = bool(context.learning or context.setup.rig.mechanics.blocked)
         self.map = fmu_map
         factors: dict[str, float] = {}
         for signal, si in {**FMU_OUTPUTS, **FMU_INPUTS}.items():
@@ -376,11 +366,6 @@ class FmuBackend(IOBackend):
         from ...sim.disturbances import DistColumn
 
         self._f_ext = context.setup.arrays.dist[:, DistColumn.F_EXT].copy()
-        self.sample = Sample(with_truth=False)
-        self.k = 0
-        self._held = (SAFE_COMMAND, SAFE_COMMAND)
-        self._closed = False
-        self.catch_up_periods = 0
 
     def open(self) -> None:
         self._held = (SAFE_COMMAND, SAFE_COMMAND)
@@ -389,17 +374,11 @@ class FmuBackend(IOBackend):
             self.slave.start(0.0, None, self.reals, self.booleans)
         except Exception as exc:
             raise ParameterError(f"{self.label}: instantiating and initialising it failed "
-                                 f"({_describe_error(exc)})") from None
+                                 f"({describe_error(exc)})") from None
         x, p1, p2 = self._measure()
         if not (math.isfinite(x) and math.isfinite(p1) and math.isfinite(p2)):
             raise ParameterError(f"{self.label}: its first outputs are not finite (x = {x!r} m, p1 = {p1!r} Pa, "
                                  f"p2 = {p2!r} Pa)")
-
-    def start(self, period: float) -> None:
-        if abs(period - self.rig_period) > 1e-12:
-            raise BackendError(f"{self.label}: the loop's period {period} s differs from the rig's control_period "
-                               f"{self.rig_period} s")
-        self.period = period
 
     def _measure(self) -> tuple[float, float, float]:
         out = self.slave.get_outputs()
@@ -417,50 +396,22 @@ class FmuBackend(IOBackend):
             self.slave.set_inputs()
             self.slave.do_step(self.k * self.rig_period, self.rig_period)
         except Exception as exc:
-            raise BackendError(f"{self.label}: doStep at sample {self.k} failed ({_describe_error(exc)})") from None
+            raise BackendError(f"{self.label}: doStep at sample {self.k} failed ({describe_error(exc)})") from None
         self.k += 1
 
-    def read(self, k: int) -> Sample:
-        while self.k < k:  # a paced loop that missed deadlines: the FMU lived through them, command held
-            self._advance(*self._held)
-            self.catch_up_periods += 1
+    def _measurement(self) -> tuple[float, float, float]:
         try:
             x, p1, p2 = self._measure()
         except Exception as exc:
             raise BackendError(f"{self.label}: reading its outputs at sample {self.k} failed "
-                               f"({_describe_error(exc)})") from None
+                               f"({describe_error(exc)})") from None
         if not (math.isfinite(x) and math.isfinite(p1) and math.isfinite(p2)):
             raise BackendError(f"{self.label}: non-finite outputs at sample {self.k} (x = {x!r} m, p1 = {p1!r} Pa, "
                                f"p2 = {p2!r} Pa)")
-        s = self.sample
-        s.index = self.k
-        s.t = self.k * self.rig_period
-        s.x, s.p1, s.p2 = x, p1, p2
-        s.status = 0
-        return s
+        return x, p1, p2
 
-    def write(self, u1: float, u2: float) -> tuple[float, float]:
-        u1 = clip_valve(u1)
-        u2 = clip_valve(u2)
-        self._held = (u1, u2)
-        self._advance(u1, u2)
-        return u1, u2
-
-    def safe(self) -> None:
-        self._held = (SAFE_COMMAND, SAFE_COMMAND)
-
-    def close(self) -> None:
-        self.safe()
-        if self._closed:
-            return
-        self._closed = True
-        try:
-            self.slave.close()
-        except Exception:  # the run's outcome matters more than a failed clean-up of the FMU
-            pass
-
-    def stats(self) -> dict[str, Any]:
-        return {"plant_samples": self.k, "catch_up_periods": self.catch_up_periods}
+    def _release(self) -> None:
+        self.slave.close()
 
     def describe(self) -> dict[str, Any]:
         return {"backend": self.name, "fmu": self.config.fmu.path, "map": self.config.fmu.map,

@@ -33,12 +33,9 @@ from typing import Any, Protocol, runtime_checkable
 from ...constants import SAFE_COMMAND
 from ...params import ParameterError
 from ..config import plant_target_parts
-from ..io import BackendError, Capabilities, IOBackend, RunContext, Sample, clip_valve
+from ..io import PERIOD_TOLERANCE, BackendError, RunContext, SteppedPlantBackend, describe_error
 
 __all__ = ["UserPlant", "PlantBackend", "load_plant_factory", "PERIOD_TOLERANCE"]
-
-#: how far (s) a plant's own ``period`` may lie from the rig's control_period
-PERIOD_TOLERANCE = 1e-12
 
 
 @runtime_checkable
@@ -65,11 +62,6 @@ class UserPlant(Protocol):
         control period and advance the plant by that period."""
 
 
-def _describe_error(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
-
-
 def _load_file(path: Path, target: str) -> Any:
     if not path.is_file():
         raise ParameterError(f"io.plant.target = {target!r}: no such file {path}")
@@ -85,7 +77,7 @@ def _load_file(path: Path, target: str) -> Any:
         spec.loader.exec_module(module)
     except Exception as exc:
         sys.modules.pop(name, None)
-        raise ParameterError(f"io.plant.target = {target!r}: importing {path} raised {_describe_error(exc)}") from None
+        raise ParameterError(f"io.plant.target = {target!r}: importing {path} raised {describe_error(exc)}") from None
     finally:
         try:
             sys.path.remove(folder)
@@ -110,7 +102,7 @@ def load_plant_factory(target: str) -> Any:
             module = importlib.import_module(where)
         except Exception as exc:
             raise ParameterError(f"io.plant.target = {target!r}: cannot import {where} "
-                                 f"({_describe_error(exc)})") from None
+                                 f"({describe_error(exc)})") from None
     factory = getattr(module, name, None)
     if factory is None:
         raise ParameterError(f"io.plant.target = {target!r}: {where} has no {name!r}")
@@ -119,29 +111,23 @@ def load_plant_factory(target: str) -> Any:
     return factory
 
 
-class PlantBackend(IOBackend):
+class PlantBackend(SteppedPlantBackend):
     """The user's plant of ``[io.plant]`` (see the module docstring)."""
 
     name = "plant"
-    caps = Capabilities(paces=False, hw_watchdog=False, truth=False, simulated=True)
 
     def __init__(self, config: Any, context: RunContext | None = None):
         super().__init__(config, context)
-        if context is None:
-            raise ValueError("the plant backend needs the run's RunContext (its rig and whether the rod is clamped)")
         cfg = config.plant
         self.target = cfg.target
         self.options = dict(cfg.options)
         self.label = f"plant {Path(self.target.rpartition(':')[0]).name}:{self.target.rpartition(':')[2]}"
-        self.rig_period = float(context.setup.rig.control_period)
-        # a run on a blocked rod: the deadband learning, a force scenario, a clamped-rod programme
-        self.clamped = bool(context.learning or context.setup.rig.mechanics.blocked)
         factory = load_plant_factory(self.target)
         try:
             plant = factory(**self.options)
         except Exception as exc:
             raise ParameterError(f"io.plant.target = {self.target!r}: calling it with options {self.options!r} "
-                                 f"raised {_describe_error(exc)}") from None
+                                 f"raised {describe_error(exc)}") from None
         missing = [m for m in ("reset", "read", "write") if not callable(getattr(plant, m, None))]
         if missing:
             raise ParameterError(f"io.plant.target = {self.target!r}: it returned a {type(plant).__name__} without "
@@ -157,12 +143,7 @@ class PlantBackend(IOBackend):
         self.plant = plant
         self._read = plant.read
         self._write = plant.write
-        self.sample = Sample(with_truth=False)
-        self.k = 0
-        self._held = (SAFE_COMMAND, SAFE_COMMAND)
         self._first: tuple[float, float, float] | None = None
-        self._closed = False
-        self.catch_up_periods = 0
 
     def _reading(self, value: Any, when: str) -> tuple[float, float, float]:
         """``value`` as three finite floats, or the reason it is not (raises ValueError)."""
@@ -183,82 +164,42 @@ class PlantBackend(IOBackend):
         try:
             self.plant.reset(self.clamped)
         except Exception as exc:
-            raise BackendError(f"{self.label}: reset(clamped={self.clamped}) raised {_describe_error(exc)}") from None
+            raise BackendError(f"{self.label}: reset(clamped={self.clamped}) raised {describe_error(exc)}") from None
         try:
             value = self._read()
         except Exception as exc:
-            raise BackendError(f"{self.label}: read() raised {_describe_error(exc)} after reset") from None
+            raise BackendError(f"{self.label}: read() raised {describe_error(exc)} after reset") from None
         try:  # before the run: the user's to fix
             self._first = self._reading(value, "after reset")
         except ValueError as exc:
             raise ParameterError(f"{self.label}: {exc}") from None
 
-    def start(self, period: float) -> None:
-        if abs(period - self.rig_period) > PERIOD_TOLERANCE:
-            raise BackendError(f"{self.label}: the loop's period {period} s differs from the rig's control_period "
-                               f"{self.rig_period} s")
-        self.period = period
-
     def _advance(self, u1: float, u2: float) -> None:
         try:
             self._write(u1, u2)
         except Exception as exc:
-            raise BackendError(f"{self.label}: write({u1:.4g}, {u2:.4g}) raised {_describe_error(exc)} at sample "
+            raise BackendError(f"{self.label}: write({u1:.4g}, {u2:.4g}) raised {describe_error(exc)} at sample "
                                f"{self.k}") from None
         self.k += 1
+        self._first = None  # the reading open() checked is sample 0's only
 
-    def read(self, k: int) -> Sample:
-        # a paced loop ([io.timing] strategy other than free) that missed deadlines: the plant lived through them
-        while self.k < k:
-            self._advance(*self._held)
-            self._first = None
-            self.catch_up_periods += 1
+    def _measurement(self) -> tuple[float, float, float]:
         if self._first is not None:  # sample 0: the reading open() checked
-            x, p1, p2 = self._first
-            self._first = None
-        else:
-            try:
-                value = self._read()
-            except Exception as exc:
-                raise BackendError(f"{self.label}: read() raised {_describe_error(exc)} at sample {self.k}") from None
-            try:
-                x, p1, p2 = self._reading(value, f"at sample {self.k}")
-            except ValueError as exc:
-                raise BackendError(f"{self.label}: {exc}") from None
-        s = self.sample
-        s.index = self.k
-        s.t = self.k * self.rig_period
-        s.x = x
-        s.p1 = p1
-        s.p2 = p2
-        s.status = 0
-        return s
+            first, self._first = self._first, None
+            return first
+        try:
+            value = self._read()
+        except Exception as exc:
+            raise BackendError(f"{self.label}: read() raised {describe_error(exc)} at sample {self.k}") from None
+        try:
+            return self._reading(value, f"at sample {self.k}")
+        except ValueError as exc:
+            raise BackendError(f"{self.label}: {exc}") from None
 
-    def write(self, u1: float, u2: float) -> tuple[float, float]:
-        u1 = clip_valve(u1)
-        u2 = clip_valve(u2)
-        self._held = (u1, u2)
-        self._advance(u1, u2)
-        return u1, u2
-
-    def safe(self) -> None:
-        # the plant gets 5 V for any further period (a write after a trip is 5 V from the loop too)
-        self._held = (SAFE_COMMAND, SAFE_COMMAND)
-
-    def close(self) -> None:
-        self.safe()
-        if self._closed:
-            return
-        self._closed = True
+    def _release(self) -> None:
         close = getattr(self.plant, "close", None)
         if callable(close):
-            try:
-                close()
-            except Exception:  # the run's outcome matters more than a failed clean-up of the user's plant
-                pass
-
-    def stats(self) -> dict[str, Any]:
-        return {"plant_samples": self.k, "catch_up_periods": self.catch_up_periods}
+            close()
 
     def describe(self) -> dict[str, Any]:
         return {"backend": self.name, "target": self.target, "options": self.options, "clamped": self.clamped,
