@@ -30,7 +30,7 @@ from ..params import ParameterError
 __all__ = ["Sample", "Capabilities", "BackendError", "SampleMissed", "IOBackend", "StatusFlag", "N_TRUTH",
            "TRUTH_NAMES", "register_backend", "backend_class", "backend_names", "create_backend", "import_vendor",
            "clip_valve", "RunContext", "report_safe_failure", "describe_error", "reported_step", "SteppedPlantBackend",
-           "PERIOD_TOLERANCE"]
+           "DeviceBackend",            "PERIOD_TOLERANCE"]
 
 #: how far (s) a simulated plant's period may lie from the loop's control period
 PERIOD_TOLERANCE = 1e-12
@@ -296,6 +296,37 @@ class IOBackend(ABC):
     def describe(self) -> dict[str, Any]:
         """The backend's settings for the log's metadata."""
         return {"backend": self.name}
+
+
+class DeviceBackend(IOBackend):
+    """The base of the backends on one device handle (``comedi``, ``labjack``): the shared safe state and close.
+
+    :meth:`safe` writes 5 V to both valves (:meth:`_write_5v`) while the device is open; :meth:`close`
+    stops, then closes the device once (:meth:`_close_device`). A failure of either is reported
+    (:func:`report_safe_failure`), never raised: a failed 5 V write leaves the safe state not confirmed.
+    """
+
+    @abstractmethod
+    def _device_open(self) -> bool:
+        """The device is open (a handle to it is held)."""
+
+    @abstractmethod
+    def _write_5v(self) -> None:
+        """Both valves to 5 V on the device now (may raise: the failure is reported)."""
+
+    @abstractmethod
+    def _close_device(self) -> None:
+        """Close the device and forget its handle (may raise: the failure is reported, the handle forgotten)."""
+
+    def safe(self) -> None:
+        if self._device_open():
+            reported_step(self, "writing 5 V to both valves (the valves may not be at 5 V)", self._write_5v)
+
+    def close(self) -> None:
+        if not self._device_open():
+            return
+        self.stop()
+        reported_step(self.name, "closing the device", self._close_device)
 
 
 class SteppedPlantBackend(IOBackend):

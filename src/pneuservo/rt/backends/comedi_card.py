@@ -23,12 +23,11 @@ from ...constants import SAFE_COMMAND
 from ..io import (
     BackendError,
     Capabilities,
-    IOBackend,
+    DeviceBackend,
     RunContext,
     Sample,
     clip_valve,
     import_vendor,
-    report_safe_failure,
 )
 
 __all__ = ["ComediBackend"]
@@ -36,7 +35,7 @@ __all__ = ["ComediBackend"]
 _INSTALL = "install Debian's python3-comedilib (apt install python3-comedilib; a venv needs --system-site-packages)"
 
 
-class ComediBackend(IOBackend):
+class ComediBackend(DeviceBackend):
     """comedi instruction lists per period (see the module docstring)."""
 
     name = "comedi"
@@ -152,14 +151,7 @@ class ComediBackend(IOBackend):
         v0 = c.comedi_to_phys(d[0][0], r[0], m[0])
         v1 = c.comedi_to_phys(d[1][0], r[1], m[1])
         v2 = c.comedi_to_phys(d[2][0], r[2], m[2])
-        s = self.sample
-        s.index = k
-        s.t = k * self.period
-        s.x = sc.position.offset + sc.position.gain * v0
-        s.p1 = sc.p1.offset + sc.p1.gain * v1
-        s.p2 = sc.p2.offset + sc.p2.gain * v2
-        s.status = 0
-        return s
+        return self.sample.set_sensor_volts(k, k * self.period, sc, v0, v1, v2)
 
     def _codes(self, u1: float, u2: float) -> tuple[float, float]:
         c, sc = self.c, self.scale
@@ -180,28 +172,22 @@ class ComediBackend(IOBackend):
             self._do(self._write_list, 2, "write")
         return applied
 
-    def safe(self) -> None:
-        if self.dev is None:
-            return
-        c = self.c
-        try:  # plain comedi_data_write: no instruction list that a failure might have left half-built
-            for i, scale in enumerate((self.scale.valve1, self.scale.valve2)):
-                rng = self.out_range[i]
-                code = int(c.comedi_from_phys(scale.device_volts(SAFE_COMMAND), rng, self.out_max[i]))
-                c.comedi_data_write(self.dev, self.ao, self.out_chan[i], self.cc.ao_range, self.aref, code)
-            self._pending_write = False
-        except Exception as exc:  # a watchdog relay, if wired, still drops the valves to 5 V
-            report_safe_failure(self, "writing 5 V to both valves (the valves may not be at 5 V)", exc)
+    def _device_open(self) -> bool:
+        return self.dev is not None
 
-    def close(self) -> None:
-        if self.dev is None:
-            return
-        self.safe()
-        try:
-            self.c.comedi_close(self.dev)
-        except Exception as exc:
-            report_safe_failure(self.name, "closing the device", exc)
-        self.dev = None
+    def _write_5v(self) -> None:
+        # plain comedi_data_write: no instruction list that a failure might have left half-built (if it fails,
+        # a watchdog relay, if wired, still drops the valves to 5 V)
+        c = self.c
+        for i, scale in enumerate((self.scale.valve1, self.scale.valve2)):
+            rng = self.out_range[i]
+            code = int(c.comedi_from_phys(scale.device_volts(SAFE_COMMAND), rng, self.out_max[i]))
+            c.comedi_data_write(self.dev, self.ao, self.out_chan[i], self.cc.ao_range, self.aref, code)
+        self._pending_write = False
+
+    def _close_device(self) -> None:
+        dev, self.dev = self.dev, None
+        self.c.comedi_close(dev)
 
     def stats(self) -> dict[str, Any]:
         return {"errors": self.errors}

@@ -24,12 +24,12 @@ from ...params import ParameterError
 from ..io import (
     BackendError,
     Capabilities,
-    IOBackend,
+    DeviceBackend,
     RunContext,
     Sample,
     clip_valve,
     import_vendor,
-    report_safe_failure,
+    reported_step,
 )
 
 __all__ = ["LabjackBackend", "DAC_RANGE", "TDAC_RANGE"]
@@ -41,7 +41,7 @@ TDAC_RANGE = (-10.0, 10.0)
 _INTERVAL = 1  # LJM interval handle of the loop
 
 
-class LabjackBackend(IOBackend):
+class LabjackBackend(DeviceBackend):
     """LJM command-response (see the module docstring)."""
 
     name = "labjack"
@@ -145,14 +145,8 @@ class LabjackBackend(IOBackend):
             raise BackendError(f"labjack: transaction failed: {exc}") from None
         self.skipped += skipped
         self._index += 1 + skipped
-        sc, s = self.scale, self.sample
-        s.index = self._index
-        s.t = self._index * self.period
-        s.x = sc.position.offset + sc.position.gain * res[2]
-        s.p1 = sc.p1.offset + sc.p1.gain * res[3]
-        s.p2 = sc.p2.offset + sc.p2.gain * res[4]
-        s.status = 0
-        return s
+        return self.sample.set_sensor_volts(self._index, self._index * self.period, self.scale, res[2], res[3],
+                                            res[4])
 
     @property
     def _writes(self) -> list[int]:
@@ -164,32 +158,21 @@ class LabjackBackend(IOBackend):
         # the voltages the valves get with the next transaction (one period from now)
         return self.scale.valve1.valve_volts(self._next[0]), self.scale.valve2.valve_volts(self._next[1])
 
-    def safe(self) -> None:
-        if self.handle is None:
-            return
+    def _device_open(self) -> bool:
+        return self.handle is not None
+
+    def _write_5v(self) -> None:
         self._next = [self._device(SAFE_COMMAND, i) for i in range(2)]
-        try:
-            self.ljm.eWriteNames(self.handle, 2, self.dacs, list(self._next))
-        except Exception as exc:
-            report_safe_failure(self, "writing 5 V to both valves (the valves may not be at 5 V)", exc)
+        self.ljm.eWriteNames(self.handle, 2, self.dacs, list(self._next))
 
     def stop(self) -> None:
         self.safe()
         if self.ljm is not None:
-            try:
-                self.ljm.cleanInterval(_INTERVAL)
-            except Exception as exc:
-                report_safe_failure(self.name, "cleaning the sample interval", exc)
+            reported_step(self.name, "cleaning the sample interval", lambda: self.ljm.cleanInterval(_INTERVAL))
 
-    def close(self) -> None:
-        if self.handle is None:
-            return
-        self.stop()
-        try:
-            self.ljm.close(self.handle)
-        except Exception as exc:
-            report_safe_failure(self.name, "closing the device", exc)
-        self.handle = None
+    def _close_device(self) -> None:
+        handle, self.handle = self.handle, None
+        self.ljm.close(handle)
 
     def stats(self) -> dict[str, Any]:
         return {"skipped_intervals": self.skipped}

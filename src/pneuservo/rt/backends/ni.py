@@ -36,6 +36,7 @@ from ..io import (
     clip_valve,
     import_vendor,
     report_safe_failure,
+    reported_step,
 )
 
 __all__ = ["NidaqmxBackend", "LATE_ERRORS"]
@@ -154,14 +155,8 @@ class NidaqmxBackend(IOBackend):
                 raise SampleMissed(f"NI-DAQmx reports a late read (error {self._daq_code(exc)})") from None
             raise BackendError(f"nidaqmx: read failed: {exc}") from None
         self._index += 1
-        v, s, sc = self._volts, self.sample, self.scale
-        s.index = self._index
-        s.t = self._index * self.period
-        s.x = sc.position.offset + sc.position.gain * v[0]
-        s.p1 = sc.p1.offset + sc.p1.gain * v[1]
-        s.p2 = sc.p2.offset + sc.p2.gain * v[2]
-        s.status = 0
-        return s
+        v = self._volts
+        return self.sample.set_sensor_volts(self._index, self._index * self.period, self.scale, v[0], v[1], v[2])
 
     def write(self, u1: float, u2: float) -> tuple[float, float]:
         sc = self.scale
@@ -205,12 +200,8 @@ class NidaqmxBackend(IOBackend):
 
     def stop(self) -> None:
         self.safe()
-        for task in (self._ai,):
-            try:
-                if task is not None:
-                    task.stop()
-            except Exception as exc:  # the 5 V below goes out on demand either way
-                report_safe_failure(self.name, "stopping the input task", exc)
+        if self._ai is not None:  # a failure is said; the 5 V below goes out on demand either way
+            reported_step(self.name, "stopping the input task", self._ai.stop)
         self._running = False
         self.safe()
 
@@ -218,10 +209,7 @@ class NidaqmxBackend(IOBackend):
         for attr in ("_ai", "_ao", "_wd"):
             task = getattr(self, attr)
             if task is not None:
-                try:
-                    task.close()
-                except Exception as exc:
-                    report_safe_failure(self.name, f"closing the {attr.lstrip('_')} task", exc)
+                reported_step(self.name, f"closing the {attr.lstrip('_')} task", task.close)
                 setattr(self, attr, None)
 
     def close(self) -> None:
@@ -229,10 +217,7 @@ class NidaqmxBackend(IOBackend):
             return
         self.stop()
         if self._wd is not None:
-            try:
-                self._wd.stop()
-            except Exception as exc:
-                report_safe_failure(self.name, "stopping the device watchdog", exc)
+            reported_step(self.name, "stopping the device watchdog", self._wd.stop)
         self._close_tasks()
 
     def stats(self) -> dict[str, Any]:
