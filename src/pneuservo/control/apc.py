@@ -114,19 +114,8 @@ class AdaptiveController(CompiledController):
 
     def step(self, t: float, x: float, p1: float, p2: float, x_d: float, v_d: float = 0.0,
              a_d: float = 0.0) -> tuple[float, float]:
-        """Position mode: one sample → valve voltages ``(u1, u2)`` in V.
-
-        Parameters
-        ----------
-        t : float
-            Sample time, s.
-        x : float
-            Rod position, m (0 = fully retracted).
-        p1, p2 : float
-            Base- and rod-chamber pressures, Pa absolute.
-        x_d, v_d, a_d : float
-            Desired position m, velocity m/s, acceleration m/s².
-        """
+        """Position mode: :meth:`CompiledController.step <pneuservo.control.controller.CompiledController.step>`
+        (its arguments and units), with the mode set and the kernel called inline (the per-sample hot path)."""
         self._measure(t, x, p1, p2)
         r = self._ref
         r[_I_XD] = x_d

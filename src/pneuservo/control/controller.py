@@ -25,12 +25,13 @@ import numpy as np
 from .._jit import inline_ir
 from ..constants import SAFE_COMMAND
 from ..dsp import biquad_step
-from ..layouts import N_MEAS, N_REF, Meas
+from ..layouts import N_MEAS, N_REF, Meas, Ref
 
 __all__ = ["CompiledController"]
 
 # plain ints for the per-sample Python path (an IntEnum attribute costs ~50 ns)
 _T, _X, _P1, _P2 = int(Meas.T), int(Meas.X), int(Meas.P1), int(Meas.P2)
+_XD, _VD, _AD = int(Ref.X_D), int(Ref.V_D), int(Ref.A_D)
 
 
 @inline_ir
@@ -89,6 +90,28 @@ class CompiledController:
         self._kernel(self.state, self.params, self._meas, self._ref, self._out)
         o = self._out
         return o[0], o[1]
+
+    def step(self, t: float, x: float, p1: float, p2: float, x_d: float, v_d: float = 0.0,
+             a_d: float = 0.0) -> tuple[float, float]:
+        """Position tracking: one sample → valve voltages ``(u1, u2)`` in V.
+
+        Parameters
+        ----------
+        t : float
+            Sample time, s.
+        x : float
+            Rod position, m (0 = fully retracted).
+        p1, p2 : float
+            Base- and rod-chamber pressures, Pa absolute.
+        x_d, v_d, a_d : float
+            Desired position m, velocity m/s, acceleration m/s².
+        """
+        self._measure(t, x, p1, p2)
+        r = self._ref
+        r[_XD] = x_d
+        r[_VD] = v_d
+        r[_AD] = a_d
+        return self._call()
 
     def clone(self, state: np.ndarray) -> "CompiledController":
         """A copy of this controller running on ``state`` (its own array, same layout) with its own

@@ -18,7 +18,6 @@ __all__ = ["deadband_inverse", "BaselineController"]
 
 #: Largest command relative to centre, V (0–10 V valves).
 _U_HALF = 5.0
-_XD, _VD, _AD = int(Ref.X_D), int(Ref.V_D), int(Ref.A_D)
 
 
 @inline_ir
@@ -86,28 +85,6 @@ class BaselineController(CompiledController):
     def reset(self) -> None:
         """Zero the integrators, filters and diagnostics."""
         self.state[:] = self._fresh_state()
-
-    def step(self, t: float, x: float, p1: float, p2: float, x_d: float, v_d: float = 0.0,
-             a_d: float = 0.0) -> tuple[float, float]:
-        """One sample → valve voltages ``(u1, u2)`` in V.
-
-        Parameters
-        ----------
-        t : float
-            Sample time, s.
-        x : float
-            Rod position, m (0 = fully retracted).
-        p1, p2 : float
-            Base- and rod-chamber pressures, Pa absolute.
-        x_d, v_d, a_d : float
-            Desired position m, velocity m/s, acceleration m/s².
-        """
-        self._measure(t, x, p1, p2)
-        r = self._ref
-        r[_XD] = x_d
-        r[_VD] = v_d
-        r[_AD] = a_d
-        return self._call()
 
     def record_signals(self) -> tuple[tuple[str, str, int], ...]:
         """``(name, unit, state index)`` of the internal signals worth recording."""
