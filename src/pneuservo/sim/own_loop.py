@@ -16,7 +16,7 @@ cannot drift apart.
 from __future__ import annotations
 
 import os
-from typing import Any
+from typing import Any, Callable
 
 from ..params import ParameterError
 from ..plant.rig_params import RigParams
@@ -54,38 +54,37 @@ def scenario_on_rig(scenario: Any, rig: RigParams | None = None, gains: Any = No
     return scenario
 
 
+def _object_or_file(value: Any, argument: str, kind: type, load: Callable[[Any], Any], expected: str) -> Any:
+    """``value`` if it is None or a ``kind``, ``load(value)`` if it is a path; else a ParameterError naming
+    ``argument`` and what it expects."""
+    if value is None or isinstance(value, kind):
+        return value
+    if isinstance(value, (str, os.PathLike)):
+        return load(value)
+    raise ParameterError(f"{argument} = {value!r}: expected {expected}")
+
+
 def as_rig(rig: Any) -> RigParams | None:
     """A rig argument as :class:`RigParams`: None, a ``RigParams`` or the path of a rig TOML file."""
     from ..plant.rig_params import load_rig
 
-    if rig is None or isinstance(rig, RigParams):
-        return rig
-    if isinstance(rig, (str, os.PathLike)):
-        return load_rig(rig)
-    raise ParameterError(f"rig = {rig!r}: expected RigParams or the path of a rig TOML file")
+    return _object_or_file(rig, "rig", RigParams, load_rig, "RigParams or the path of a rig TOML file")
 
 
 def as_gains_file(gains: Any) -> Any:
     """A gains argument as a ``GainsFile``: None, a ``GainsFile`` or the path of a gains.toml."""
     from ..control.gains_file import GainsFile, load_gains
 
-    if gains is None or isinstance(gains, GainsFile):
-        return gains
-    if isinstance(gains, (str, os.PathLike)):
-        return load_gains(gains)
-    raise ParameterError(f"gains = {gains!r}: expected a GainsFile or the path of a gains.toml (pneuservo tune)")
+    return _object_or_file(gains, "gains", GainsFile, load_gains,
+                           "a GainsFile or the path of a gains.toml (pneuservo tune)")
 
 
 def as_calibration(calibration: Any) -> Any:
     """A calibration argument as a ``DeadbandCalibration``: None, one, or the path of a calibration file."""
     from ..control.calibration import DeadbandCalibration, load_calibration
 
-    if calibration is None or isinstance(calibration, DeadbandCalibration):
-        return calibration
-    if isinstance(calibration, (str, os.PathLike)):
-        return load_calibration(calibration)
-    raise ParameterError(f"calibration = {calibration!r}: expected a DeadbandCalibration or the path of a "
-                         "calibration file (pneuservo calibrate)")
+    return _object_or_file(calibration, "calibration", DeadbandCalibration, load_calibration,
+                           "a DeadbandCalibration or the path of a calibration file (pneuservo calibrate)")
 
 
 def controller_from_files(rig: RigParams | str | os.PathLike | None = None, gains: Any = None,
