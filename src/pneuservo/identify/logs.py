@@ -38,7 +38,16 @@ from pathlib import Path
 import numpy as np
 
 from ..params import ParameterError
-from ..sim.logs import OPTIONAL_SIGNALS, REQUIRED_SIGNALS, SIGNAL_UNITS, ColumnMap, LogError, load_column_map, open_log
+from ..sim.logs import (
+    OPTIONAL_SIGNALS,
+    REQUIRED_SIGNALS,
+    SIGNAL_UNITS,
+    ColumnMap,
+    LogError,
+    check_regular_file,
+    load_column_map,
+    open_log,
+)
 
 __all__ = ["MeasuredLog", "ColumnMap", "read_log", "load_column_map", "valve_exercised", "describe_commands",
            "REQUIRED_SIGNALS", "OPTIONAL_SIGNALS", "SIGNAL_UNITS", "MIN_SAMPLES", "MAX_GAP_SAMPLES"]
@@ -158,19 +167,8 @@ def read_log(path: str | os.PathLike, period: float, position_range: float, supp
     """
     p = Path(path)
     label = name or p.stem
-    import stat
-
-    try:
-        mode = os.stat(p).st_mode  # never open a FIFO or a device: reading one blocks or never ends
-    except FileNotFoundError:
-        raise ParameterError(f"{p}: no such log file") from None
-    except OSError as exc:
-        raise ParameterError(f"{p}: cannot read the log ({exc.strerror})") from None
-    if stat.S_ISDIR(mode):
-        raise ParameterError(f"{p}: is a folder, not a log file")
-    if not stat.S_ISREG(mode):
-        raise ParameterError(f"{p}: is not a regular file (a FIFO, device or socket); a log must be a .parquet or "
-                             ".csv file on disk")
+    # never open a FIFO or a device: reading one blocks or never ends
+    check_regular_file(p, str(p), missing="no such log file", hint="; a log must be a .parquet or .csv file on disk")
     suffix = p.suffix.lower()
     if suffix not in (".parquet", ".arrows", ".csv"):
         raise ParameterError(f"{p}: a log must be a .parquet result or a .csv file (or an .arrows log stream of "

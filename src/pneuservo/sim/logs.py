@@ -37,7 +37,7 @@ from ..params import ParameterError, check_flag
 
 __all__ = ["META_KEY", "LogError", "LogTooLarge", "LogNotFound", "ColumnMap", "open_log", "load_column_map",
            "log_kind", "is_log", "decoded_size", "read_stream_table", "LOG_SIGNALS", "REQUIRED_SIGNALS",
-           "OPTIONAL_SIGNALS", "SIGNAL_UNITS"]
+           "OPTIONAL_SIGNALS", "SIGNAL_UNITS", "check_regular_file"]
 
 #: schema-metadata key of a runtime log stream (units and run metadata as JSON)
 META_KEY = b"pneuservo_rt"
@@ -475,18 +475,20 @@ def _read_csv(path: str, label: str, cmap: ColumnMap):
     return SimResult(t, raw, {sig: SIGNAL_UNITS[sig] for sig in raw}, {})
 
 
-def _regular_file(p: Path, label: str) -> None:
-    """Refuse a missing file, a folder, a FIFO or a device (reading one blocks or never ends)."""
+def check_regular_file(p: Path, label: str, missing: str = "no such file", hint: str = "") -> None:
+    """Refuse a missing file (:class:`LogNotFound`: ``label: missing``), a folder, a FIFO or a device (reading one
+    blocks or never ends) with a :class:`LogError` naming ``label``; ``hint`` ends the message of a file that is
+    not a regular one."""
     try:
         mode = os.stat(p).st_mode
     except FileNotFoundError:
-        raise LogNotFound(f"{label}: no such file") from None
+        raise LogNotFound(f"{label}: {missing}") from None
     except OSError as exc:
         raise LogError(f"{label}: cannot read the log ({exc.strerror})") from None
     if stat.S_ISDIR(mode):
         raise LogError(f"{label}: is a folder, not a log file")
     if not stat.S_ISREG(mode):
-        raise LogError(f"{label}: is not a regular file (a FIFO, device or socket)")
+        raise LogError(f"{label}: is not a regular file (a FIFO, device or socket){hint}")
 
 
 _KINDS = "a .parquet result, an .arrows log stream or a .csv file"
@@ -540,7 +542,7 @@ def open_log(source: str | os.PathLike | bytes, *, name: str | None = None, colu
             os.close(fd)
     p = Path(source)
     label = name or str(p)
-    _regular_file(p, label)
+    check_regular_file(p, label)
     kind = log_kind(p)
     if kind is None:
         raise LogError(f"{label}: not a pneuservo log (expected {_KINDS})")
