@@ -241,18 +241,16 @@ def tune_stage(stage: Stage, budget: int = 40, start: dict | None = None, factor
             for mult in (f, 1.0 / f):
                 if len(evals) >= budget:
                     break
-                cand = dict(x)
-                cand[p.name] = min(max(x[p.name] * mult, p.lo), p.hi)
-                if cand[p.name] == x[p.name]:
+                cand = _moved(x, p, mult)
+                if cand is None:
                     continue
                 fc = cost(cand)
                 if fc < fx:
                     x, fx, improved = cand, fc, True
                     # keep going in the same direction while it helps
                     while len(evals) < budget:
-                        nxt = dict(x)
-                        nxt[p.name] = min(max(x[p.name] * mult, p.lo), p.hi)
-                        if nxt[p.name] == x[p.name]:
+                        nxt = _moved(x, p, mult)
+                        if nxt is None:
                             break
                         fn = cost(nxt)
                         if fn < fx:
@@ -263,6 +261,14 @@ def tune_stage(stage: Stage, budget: int = 40, start: dict | None = None, factor
         if not improved:
             f = math.sqrt(f)
     return StageResult(stage.name, x, fx, start_vals, start_cost, evals, time.time() - t0)
+
+
+def _moved(x: dict, p: Any, mult: float) -> dict | None:
+    """The values ``x`` with gain ``p`` multiplied by ``mult`` and clipped to its box; None if that leaves it
+    where it is (at a bound of its box)."""
+    moved = dict(x)
+    moved[p.name] = min(max(x[p.name] * mult, p.lo), p.hi)
+    return None if moved[p.name] == x[p.name] else moved
 
 
 # --------------------------------------------------------------------------- stages used for the defaults
