@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -210,6 +211,20 @@ class FieldChoice:
     extension: tuple[str, ...]
 
 
+def _not_held(names: Sequence[str], fix: Sequence[str], start_keys: set[str], held: dict[str, str]) -> list[str]:
+    """Of ``names``, those to fit: neither in ``fix`` nor set by the start file (``start_keys``); each one held
+    goes into ``held`` with the reason (``"--fix"``, ``"given in --start"``)."""
+    free = []
+    for name in names:
+        if name in fix:
+            held[name] = "--fix"
+        elif name in start_keys:
+            held[name] = "given in --start"
+        else:
+            free.append(name)
+    return free
+
+
 def fit_fields(start_keys: set[str] | list[str] | tuple[str, ...] = (), fit: list[str] | tuple[str, ...] | None = None,
                fix: list[str] | tuple[str, ...] | None = None) -> FieldChoice:
     """The fields to fit from what the user said: the keys of the ``--start`` file, ``--fit`` and ``--fix``.
@@ -256,29 +271,12 @@ def fit_fields(start_keys: set[str] | list[str] | tuple[str, ...] = (), fit: lis
             if name not in names:
                 held[name] = "--fix" if name in fix else "not named in --fit"
     else:
-        names = []
-        for name in DEFAULT_FIELDS:
-            if name in fix:
-                held[name] = "--fix"
-            elif name in start_keys:
-                held[name] = "given in --start"
-            else:
-                names.append(name)
-        names = tuple(names)
+        names = tuple(_not_held(DEFAULT_FIELDS, fix, start_keys, held))
         if not names:
             raise ParameterError("nothing left to fit: the --start file and --fix together hold every "
                                  "default field (" + ", ".join(DEFAULT_FIELDS) + "); name the fields to fit with "
                                  "--fit FIELD")
-    extension = []
-    for name in EXTENDED_FIELDS:
-        if name in names:
-            continue
-        if name in fix:
-            held[name] = "--fix"
-        elif name in start_keys:
-            held[name] = "given in --start"
-        else:
-            extension.append(name)
+    extension = _not_held([name for name in EXTENDED_FIELDS if name not in names], fix, start_keys, held)
     if DELAY_FIELD in start_keys and DELAY_FIELD not in fix:
         held[DELAY_FIELD] = "given in --start"  # the lines are known: no transport-delay search
     for name in fix:
