@@ -7,7 +7,7 @@ import pytest
 
 from cli_runner import run_cli
 from pneuservo.control.calibration import load_calibration
-from pneuservo.sim.result import load_result
+from pneuservo.sim.logs import open_log
 
 
 def test_scenarios_lists_the_catalogue():
@@ -23,7 +23,7 @@ def test_simulate_writes_its_files_and_refuses_to_overwrite(tmp_path):
     assert res.exit_code == 0, res.output
     for suffix in ("parquet", "csv", "png", "metrics.json"):
         assert (tmp_path / f"position_adaptive.{suffix}").exists()
-    result = load_result(tmp_path / "position_adaptive.parquet")
+    result = open_log(tmp_path / "position_adaptive.parquet")
     assert result.metadata["scenario"]["duration"] == 1.5
     metrics = json.loads((tmp_path / "position_adaptive.metrics.json").read_text())
     assert metrics["rms_error"] > 0
@@ -176,7 +176,7 @@ def test_simulate_on_another_rig_runs_a_set_reference_as_given(tmp_path):
         res = run_cli(["simulate", "position_adaptive", "--rig", str(rig), "--set", "duration=1.5",
                        "--set", "metrics_start=0.5", "--set", "calibration=none", *extra, "--out", str(out)])
         assert res.exit_code == 0, res.output
-        x_d = load_result(out / "position_adaptive.parquet")["x_d"]
+        x_d = open_log(out / "position_adaptive.parquet")["x_d"]
         assert 0.5 * (x_d.max() + x_d.min()) == pytest.approx(0.05, abs=1e-4)  # the rig's mid-stroke either way
         assert 0.5 * (x_d.max() - x_d.min()) == pytest.approx(0.01 if label == "set" else 0.019 * 100 / 50.8,
                                                               rel=1e-3)
@@ -209,7 +209,7 @@ def test_simulate_runs_what_prepare_assembles_bit_for_bit(tmp_path):
     options = [a for s in sets for a in ("--set", s)]
     res = run_cli(["simulate", "position_adaptive", "--rig", rig_file, *options, "--out", tmp_path / "learn"])
     assert res.exit_code == 0, res.output
-    on_cli = load_result(tmp_path / "learn" / "position_adaptive.parquet")
+    on_cli = open_log(tmp_path / "learn" / "position_adaptive.parquet")
     plan = prepare("position_adaptive", rig=rig_file, overrides=sets)
     assert plan.learning is not None
     learned = run(plan)
@@ -227,6 +227,6 @@ def test_simulate_runs_what_prepare_assembles_bit_for_bit(tmp_path):
     assert res.exit_code == 0, res.output
     given = prepare("position_adaptive", rig=rig, calibration=cal_file, overrides=sets)
     assert given.learning is None
-    on_cli = load_result(tmp_path / "given" / "position_adaptive.parquet")
+    on_cli = open_log(tmp_path / "given" / "position_adaptive.parquet")
     _same_result(on_cli, run(given))
     assert not np.array_equal(on_cli["x"], learned["x"])  # another deadband, another run

@@ -59,9 +59,9 @@ def test_openloop_writes_files_and_never_silently_overwrites(tmp_path):
     data = np.loadtxt(csv, delimiter=",", skiprows=1)
     assert data.shape == (51, len(header))
     assert data[-1, 1] > data[0, 1]  # u1 > 5, u2 < 5: the rod extends
-    from pneuservo.sim.result import load_result
+    from pneuservo.sim.logs import open_log
 
-    res = load_result(out / "openloop.parquet")
+    res = open_log(out / "openloop.parquet")
     np.testing.assert_allclose(res["x"], data[:, 1], rtol=1e-8)  # CSV keeps 9 significant digits
     stamp = csv.read_bytes()
     r = run_cli(args[:-2] + ["--u1", "9", "--out", str(out)])

@@ -111,11 +111,10 @@ def last_session(log_dir: Path) -> dict:
 
 def check_log(report, safe_after: int | None = None) -> None:
     """The run's files are complete and readable, and every row from ``safe_after`` on commands 5 V."""
-    from pneuservo.sim.logs import read_stream_table
-    from pneuservo.sim.result import load_result
+    from pneuservo.sim.logs import open_log, read_stream_table
 
     paths = {p.suffix: p for p in report.files}
-    result = load_result(paths[".parquet"])
+    result = open_log(paths[".parquet"])
     names, units, meta, table, complete = read_stream_table(paths[".arrows"])
     assert complete
     assert len(result.t) == table.shape[0] == report.outcome.samples

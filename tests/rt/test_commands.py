@@ -8,8 +8,8 @@ import pytest
 
 from pneuservo.control import load_calibration
 from pneuservo.runs import run
+from pneuservo.sim.logs import open_log
 from pneuservo.sim.plan import prepare, prepare_learning
-from pneuservo.sim.result import load_result
 from pneuservo.sim.scenario import builtin_scenario
 
 from .helpers import pneuservo
@@ -45,7 +45,7 @@ def test_run_with_learn_calibrates_through_the_runtime_first(tmp_path, capsys):
     assert pneuservo(["run", "position_adaptive", "--io", str(EXAMPLES / "io_sim.toml"), "--out", str(out),
                  "--no-status", *SHORT]) == 0
     sc = builtin_scenario("position_adaptive").replace(duration=1.0, metrics_start=0.5)
-    assert_same_signals(run(prepare(sc)), load_result(out / "position_adaptive.parquet"))
+    assert_same_signals(run(prepare(sc)), open_log(out / "position_adaptive.parquet"))
     assert (out / "position_adaptive_learning.parquet").exists()
     assert "learning the deadband first" in capsys.readouterr().out
 
@@ -106,7 +106,7 @@ def test_a_trip_ends_with_its_exit_code_and_message(tmp_path, capsys):
     assert code == 3
     err = capsys.readouterr().err
     assert "run stopped: safe state (both valves at 5 V)" in err and "outside the limits" in err
-    result = load_result(tmp_path / "out" / "position_adaptive.parquet")
+    result = open_log(tmp_path / "out" / "position_adaptive.parquet")
     assert result["u1_cmd"][-1] == 5.0 and result.metadata["rt"]["trip"]["reason"] == "position_limit"
 
 
@@ -182,7 +182,7 @@ def test_a_set_reference_is_run_as_given_on_another_rig(tmp_path):
         out = tmp_path / label
         assert pneuservo(["run", "position_adaptive", "--io", str(io), "--out", str(out), "--set", "calibration=none",
                      "--no-status", *SHORT, *extra]) == 0
-        x_d = load_result(out / "position_adaptive.parquet")["x_d"]
+        x_d = open_log(out / "position_adaptive.parquet")["x_d"]
         half = 0.5 * (x_d.max() - x_d.min())
         offset = 0.5 * (x_d.max() + x_d.min())
         assert offset == pytest.approx(0.05, abs=1e-4)  # mid-stroke of the 100 mm rig either way

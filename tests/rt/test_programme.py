@@ -24,8 +24,8 @@ from pneuservo.plant import default_rig
 from pneuservo.rt.config import BackendName, IoConfig, NidaqmxIo, SafetyConfig, TimingConfig, TimingStrategy
 from pneuservo.rt.programme import CLAMP_TOLERANCE
 from pneuservo.rt.safety import EXIT_SAFE_STATE, TripReason
+from pneuservo.sim.logs import open_log
 from pneuservo.sim.programme import Programme, Segment
-from pneuservo.sim.result import load_result
 
 from . import fakes
 from .helpers import check_log, last_session, play_programme_on, udp_io
@@ -78,7 +78,7 @@ def test_log_files_read_back_by_identify(tmp_path):
     assert report.exit_code == 0
     check_log(report)
     path = tmp_path / f"{BLOCKED.name}.parquet"
-    loaded = load_result(path)
+    loaded = open_log(path)
     u1, u2 = commands(BLOCKED)
     assert np.array_equal(loaded["u1_cmd"], u1) and np.array_equal(loaded["u2_cmd"], u2)
     log = read_log(path, PERIOD, RIG.cylinder.stroke, RIG.supply.pressure)
@@ -198,7 +198,7 @@ def test_cli_plays_a_programme_on_the_sim_backend(tmp_path):
     res = run_cli(["run", prog, "--io", io, "--out", out, "--no-status"])
     assert res.exit_code == 0, res.output
     assert "rod clamped at mid-stroke" in res.stdout
-    result = load_result(out / f"{BLOCKED.name}.parquet")
+    result = open_log(out / f"{BLOCKED.name}.parquet")
     assert np.array_equal(result["u1_cmd"], commands(BLOCKED)[0])
     # once more: the files exist, the run is refused before it starts
     again = run_cli(["run", prog, "--io", io, "--out", out, "--no-status"])

@@ -16,8 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pneuservo.sim.logs import read_stream_table
-from pneuservo.sim.result import load_result
+from pneuservo.sim.logs import open_log, read_stream_table
 
 IO = """
 [io]
@@ -83,7 +82,7 @@ def signalled(tmp_path_factory):
 
 
 def logged(out: Path):
-    result = load_result(out / "position_adaptive.parquet")
+    result = open_log(out / "position_adaptive.parquet")
     names, units, meta, table, complete = read_stream_table(out / "position_adaptive.arrows")
     assert complete and table.shape[0] == len(result.t)
     trip = result.metadata["rt"]["trip"]

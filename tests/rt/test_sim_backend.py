@@ -9,9 +9,9 @@ import pytest
 from pneuservo.rt.config import IoConfig, SafetyConfig
 from pneuservo.rt.session import RunOutput, learning_first, play
 from pneuservo.runs import run
+from pneuservo.sim.logs import open_log
 from pneuservo.sim.metrics import scenario_metrics
 from pneuservo.sim.plan import prepare
-from pneuservo.sim.result import load_result
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 
 from .helpers import check_log, play_scenario, short_learning, short_position
@@ -32,7 +32,7 @@ def test_free_running_sim_equals_the_simulated_run(tmp_path):
     assert report.exit_code == 0 and report.outcome.completed and report.outcome.trip is None
     assert_same_signals(simulated, report.result)
     # the files say the same: the Parquet result and the metrics computed from it
-    loaded = load_result(tmp_path / f"{sc.name}.parquet")
+    loaded = open_log(tmp_path / f"{sc.name}.parquet")
     assert_same_signals(simulated, loaded)
     assert scenario_metrics(loaded, sc)["rms_error"] == scenario_metrics(simulated, sc)["rms_error"]
     assert loaded.metadata["scenario"] == simulated.metadata["scenario"]

@@ -252,9 +252,9 @@ def test_a_failed_safe_state_write_ends_the_run_unconfirmed(monkeypatch, capsys,
     assert report.exit_code == 1 and "the 5 V safe state is not confirmed" in report.message
     assert report.summary["safe_confirmed"] is False and report.summary["safe_failures"]
     assert report.result.metadata["rt"]["safe_confirmed"] is False
-    from pneuservo.sim.result import load_result
+    from pneuservo.sim.logs import open_log
 
-    saved = load_result(next(p for p in report.files if p.suffix == ".parquet"))
+    saved = open_log(next(p for p in report.files if p.suffix == ".parquet"))
     assert saved.metadata["rt"]["safe_confirmed"] is False
 
 

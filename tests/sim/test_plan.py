@@ -171,7 +171,7 @@ def test_pid_and_a_force_scenario_run_as_the_simulated_plan(plans):
 def test_a_moved_scenario_with_gains_and_set_values_runs_as_the_simulate_command(tmp_path):
     from cli_runner import run_cli
     from pneuservo.control import GainsFile, save_gains
-    from pneuservo.sim.result import load_result
+    from pneuservo.sim.logs import open_log
 
     gains = tmp_path / "gains.toml"
     save_gains(GainsFile.from_gains("apc", {"k": 3.0, "lam": 40.0}, {"theta_leakage": 0.2}), gains)
@@ -182,7 +182,7 @@ def test_a_moved_scenario_with_gains_and_set_values_runs_as_the_simulate_command
     p = prepare("position_adaptive", rig=RIG40, gains=gains, overrides=sets)
     assert p.scenario.reference.amplitude == 0.02 and p.controller.gains.k == 2.5 and p.controller.gains.lam == 40.0
     assert p.rig.cylinder.bore == 0.040 and p.learning.rig_base.cylinder.bore == 0.040
-    _same(run_setup(instantiate(p)), load_result(tmp_path / "out" / "position_adaptive.parquet"))
+    _same(run_setup(instantiate(p)), open_log(tmp_path / "out" / "position_adaptive.parquet"))
 
 
 def test_which_rig_the_deadband_is_learned_on():

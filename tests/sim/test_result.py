@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from pneuservo.files import OutputExistsError
-from pneuservo.sim.result import SimResult, load_result
+from pneuservo.sim.logs import open_log
+from pneuservo.sim.result import SimResult
 
 
 def _result():
@@ -16,7 +17,7 @@ def _result():
 def test_parquet_round_trip(tmp_path):
     res = _result()
     path = res.save(tmp_path / "r.parquet")
-    back = load_result(path)
+    back = open_log(path)
     assert np.array_equal(back.t, res.t)
     assert np.array_equal(back["x"], res["x"])
     assert back.units == res.units
@@ -53,9 +54,9 @@ def test_corrupt_and_foreign_files(tmp_path):
     bad = tmp_path / "bad.parquet"
     bad.write_bytes(b"not parquet")
     with pytest.raises(ValueError, match="not a readable"):
-        load_result(bad)
+        open_log(bad)
     with pytest.raises(FileNotFoundError):
-        load_result(tmp_path / "none.parquet")
+        open_log(tmp_path / "none.parquet")
 
 
 def test_signal_length_and_unit_checked():

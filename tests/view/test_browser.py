@@ -22,8 +22,7 @@ import numpy as np
 import pytest
 
 from pneuservo.rt.safety import TripReason
-from pneuservo.sim.logs import read_stream_table
-from pneuservo.sim.result import load_result
+from pneuservo.sim.logs import open_log, read_stream_table
 
 from .helpers import (
     CHROMIUM_ARGS,
@@ -140,7 +139,7 @@ def test_stop_puts_both_valves_at_5v_through_the_runtime_and_ends_the_run_with_a
     assert s["exit_code"] == 3  # the runtime's safe-state exit, not a crash
     assert s["safe"] == "SAFE STATE: both valves at 5 V"
     assert s["valves"] == [5.0, 5.0]  # the last rows the page drew
-    result = load_result(root / "out" / "position_adaptive.parquet")
+    result = open_log(root / "out" / "position_adaptive.parquet")
     names, _, _, table, complete = read_stream_table(root / "out" / "position_adaptive.arrows")
     assert complete and table.shape[0] == len(result.t)
     trip = result.metadata["rt"]["trip"]
@@ -184,8 +183,8 @@ def test_a_replayed_log_and_an_overlay_show_the_values_of_their_files(stopped_ru
     page.click("#open")
     page.wait_for_function("() => pneuservoView.replay.a && pneuservoView.replay.b && !document.getElementById('scrub').disabled",
                            timeout=WAIT_MS)
-    a = load_result(root / "out" / "position_adaptive.parquet")
-    b = load_result(root / "sim" / "position_short.parquet")
+    a = open_log(root / "out" / "position_adaptive.parquet")
+    b = open_log(root / "sim" / "position_short.parquet")
     # the whole series the charts were built from are the file's, bit for bit
     keys = ["t", "x", "x_d", "p1", "p2", "d_n1", "d_p2", "b0_1", "theta_m", "theta_eta"]
     got_a = page.evaluate("(keys) => keys.map(k => Array.from(pneuservoView.replay.a.cols[k]))", keys)
@@ -270,7 +269,7 @@ def test_a_feed_that_disappears_mid_run_is_reported_and_stop_still_reaches_the_r
         page.click("#stop")
         page.wait_for_selector("#notice-text:has-text('SIGINT')", timeout=WAIT_MS)
         assert run.wait(WAIT_MS / 1000) == 130  # the runtime's SIGINT path: safe state, then exit
-        result = load_result(root / "lost" / "position_adaptive.parquet")
+        result = open_log(root / "lost" / "position_adaptive.parquet")
         assert result.metadata["rt"]["trip"]["reason"] == "sigint"
         assert result["u1_cmd"][-1] == 5.0 and result["u2_cmd"][-1] == 5.0
     finally:

@@ -120,8 +120,7 @@ def test_a_stop_from_the_feed_trips_the_loop_with_both_valves_at_5v_and_a_comple
     """A fake view answers the run's first HELLO with STOP: the loop latches the safe state through its own path."""
     from pneuservo import prepare, run
     from pneuservo.runs import RunOutput
-    from pneuservo.sim.logs import read_stream_table
-    from pneuservo.sim.result import load_result
+    from pneuservo.sim.logs import open_log, read_stream_table
 
     view = _listener()
     port = view.getsockname()[1]
@@ -154,7 +153,7 @@ def test_a_stop_from_the_feed_trips_the_loop_with_both_valves_at_5v_and_a_comple
     assert trip is not None and trip.reason is TripReason.OPERATOR_STOP and "pneuservo view" in trip.message
     assert report.exit_code == 3 and not report.outcome.completed
     assert report.outcome.samples < sc.duration / 1e-3 / 2  # stopped long before the end
-    result = load_result(tmp_path / "position_adaptive.parquet")
+    result = open_log(tmp_path / "position_adaptive.parquet")
     names, _, _, table, complete = read_stream_table(tmp_path / "position_adaptive.arrows")
     assert complete and table.shape[0] == len(result.t) == report.outcome.samples
     after = np.round(result.t / 1e-3) >= trip.index

@@ -9,7 +9,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from pneuservo.sim.result import load_result
+from pneuservo.sim.logs import open_log
 from pneuservo.view.replay import LogError, list_logs, load_log, load_log_bytes, resolve_in
 from pneuservo.view.signals import CHARTS, layout_for
 
@@ -21,7 +21,7 @@ def _same(a, b) -> bool:
 @pytest.mark.parametrize("relative", ["sim/position_short.parquet", "rt/position_short.parquet"])
 def test_a_parquet_log_is_shown_with_the_values_of_its_file(logs, relative):
     path = logs / relative
-    result = load_result(path)
+    result = open_log(path)
     data = load_log(path)
     s = data.series
     assert _same(s["t"], result.t)
@@ -50,7 +50,7 @@ def test_an_upload_is_read_from_memory_like_the_file(logs, tmp_path):
     path = logs / "sim" / "position_short.parquet"
     before = set(tmp_path.iterdir())
     data = load_log_bytes(path.read_bytes(), "mine.parquet")
-    assert _same(data.series["x"], load_result(path)["x"]) and data.name == "mine.parquet"
+    assert _same(data.series["x"], open_log(path)["x"]) and data.name == "mine.parquet"
     assert set(tmp_path.iterdir()) == before
 
 
