@@ -20,7 +20,7 @@ from .. import __version__
 from .._jit import allocating
 from ..constants import SAFE_COMMAND
 from ..layouts import N_INPUT, N_MEAS, N_STATE, Meas, RigInput, RigState
-from ..params import ParameterError, to_dict
+from ..params import ParameterError, check_count, check_number, to_dict
 from ..plant.cylinder import atmospheric_force, net_force
 from ..plant.rig import Rig, rig_advance_sample
 from ..plant.rig_params import RigParams, supply_pressure_series
@@ -127,10 +127,8 @@ def simulate_open_loop(
     """
     if not isinstance(rig, RigParams):
         raise ParameterError(f"simulate_open_loop: rig must be RigParams, got {type(rig).__name__}")
-    if isinstance(duration, bool) or not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
-        raise ParameterError(f"simulate_open_loop: duration = {duration!r} s must be a positive number")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ParameterError(f"simulate_open_loop: seed = {seed!r}: must be a whole number >= 0")
+    check_number("simulate_open_loop: duration", duration, 0.0, math.inf, "s", lo_open=True, hi_open=True)
+    check_count("simulate_open_loop: seed", seed, 0, math.inf)
     plant = Rig(rig)
     n = max(int(round(duration / rig.control_period)), 1)
     check_run_memory(n, f"openloop duration = {duration:g} s", bytes_per_sample=OPEN_LOOP_BYTES_PER_SAMPLE)

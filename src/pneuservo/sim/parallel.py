@@ -17,7 +17,7 @@ import math
 import os
 from typing import Any, Callable, Sequence
 
-from ..params import ParameterError
+from ..params import ParameterError, check_count
 
 __all__ = ["parallel_map", "run_tasks", "check_parallel_args", "planned_workers", "stop_pool", "BACKENDS",
            "MAX_CHUNK"]
@@ -29,7 +29,7 @@ BACKENDS = ("local", "dask")
 def planned_workers(workers: Any, backend: str, n_items: int) -> int:
     """Workers to plan chunks for (before :func:`parallel_map` validates ``workers``; a
     Dask cluster's size is not known yet)."""
-    valid = isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1
+    valid = type(workers) is int and workers >= 1  # an unchecked count: the batch checks it (check_parallel_args)
     return _worker_count(workers if valid else None, n_items) if backend == "local" else 2
 
 
@@ -118,10 +118,9 @@ def _apply_chunk(task: tuple[Callable, list], **kwargs: Any) -> list:
 def check_parallel_args(workers: Any, backend: Any, client: Any, scheduler: Any, chunks_per_worker: Any) -> None:
     if backend not in BACKENDS:
         raise ParameterError(f"backend = {backend!r}; allowed: {', '.join(BACKENDS)}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise ParameterError(f"workers = {workers!r}: must be an integer >= 1")
-    if isinstance(chunks_per_worker, bool) or not isinstance(chunks_per_worker, int) or chunks_per_worker < 1:
-        raise ParameterError(f"chunks_per_worker = {chunks_per_worker!r}: must be an integer >= 1")
+    if workers is not None:
+        check_count("workers", workers, 1, math.inf)
+    check_count("chunks_per_worker", chunks_per_worker, 1, math.inf)
     if backend == "local" and (client is not None or scheduler is not None):
         raise ParameterError("client / scheduler are for backend='dask'")
 
