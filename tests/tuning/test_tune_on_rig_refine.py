@@ -45,8 +45,13 @@ def test_the_boxes_are_a_trust_region_about_the_given_gains():
     space = default_space("apc", default_rig())
     # a value inside each box (a linear box may start at 0, which has no ×/÷ neighbourhood)
     given = {d.name: 2.0 * (d.lo * d.hi) ** 0.5 if d.log else 0.5 * (d.lo + d.hi) for d in space}
-    for d in trust_space("apc", space, given):
-        assert d.lo == pytest.approx(given[d.name] / TRUST_FACTOR) and d.hi == pytest.approx(given[d.name] * TRUST_FACTOR)
+    assert any(not d.log for d in space)  # the Coulomb-friction rate's box is linear from 0
+    for d, box in zip(trust_space("apc", space, given), space):
+        if box.log:
+            assert d.lo == pytest.approx(given[d.name] / TRUST_FACTOR)
+            assert d.hi == pytest.approx(given[d.name] * TRUST_FACTOR)
+        else:  # a linear box has no scale to narrow by: the refinement searches it whole
+            assert (d.lo, d.hi, d.log) == (box.lo, box.hi, False)
     with pytest.raises(ParameterError, match="must be a number > 1"):
         trust_space("apc", space, given, 1.0)
 

@@ -124,7 +124,7 @@ def trust_space(controller: str, space: Sequence[Dimension], values: dict[str, f
     out = []
     for d in space:
         v = float(values[d.name])
-        if not v > 0.0:  # a value of 0 has no ×/÷ neighbourhood: keep the default box
+        if not v > 0.0 or not d.log:  # a value of 0 has no ×/÷ neighbourhood, a linear box none of scale: keep it
             out.append(d)
             continue
         meta = fields[d.name][1].metadata
