@@ -160,7 +160,16 @@ class Pacer:
         self.missed = skip
         return k + skip
 
-    def wait(self, k: int) -> int:  # pragma: no cover - abstract
+    def wait(self, k: int) -> int:
+        """Wait for deadline ``k`` (or the first one not missed beyond ``late_limit``); returns its index."""
+        now = self.clock.now_ns()
+        k = self._skip(k, now)
+        d = self.t0_ns + k * self.period_ns
+        self.late_ns = self._wait_until(d, now) - d
+        return k
+
+    def _wait_until(self, d: int, now: int) -> int:  # pragma: no cover - abstract
+        """Wait from ``now`` to the deadline ``d`` (ns, absolute); returns the clock's time when it is reached."""
         raise NotImplementedError
 
 
@@ -173,19 +182,15 @@ class SleepSpinPacer(Pacer):
         super().__init__(period_ns, clock, late_limit)
         self.spin_ns = int(spin_ns)
 
-    def wait(self, k: int) -> int:
+    def _wait_until(self, d: int, now: int) -> int:
         clock = self.clock
-        now = clock.now_ns()
-        k = self._skip(k, now)
-        d = self.t0_ns + k * self.period_ns
         wake_sleep = d - self.spin_ns
         while now < wake_sleep:  # a signal may end a sleep early: sleep again
             clock.sleep_until_ns(wake_sleep)
             now = clock.now_ns()
         while now < d:
             now = clock.now_ns()
-        self.late_ns = now - d
-        return k
+        return now
 
 
 class SleepPacer(Pacer):
@@ -193,16 +198,12 @@ class SleepPacer(Pacer):
 
     strategy = "sleep"
 
-    def wait(self, k: int) -> int:
+    def _wait_until(self, d: int, now: int) -> int:
         clock = self.clock
-        now = clock.now_ns()
-        k = self._skip(k, now)
-        d = self.t0_ns + k * self.period_ns
-        while now < d:
+        while now < d:  # a signal may end a sleep early: sleep again
             clock.sleep_until_ns(d)
             now = clock.now_ns()
-        self.late_ns = now - d
-        return k
+        return now
 
 
 class SpinPacer(Pacer):
@@ -210,15 +211,11 @@ class SpinPacer(Pacer):
 
     strategy = "spin"
 
-    def wait(self, k: int) -> int:
+    def _wait_until(self, d: int, now: int) -> int:
         clock = self.clock
-        now = clock.now_ns()
-        k = self._skip(k, now)
-        d = self.t0_ns + k * self.period_ns
         while now < d:
             now = clock.now_ns()
-        self.late_ns = now - d
-        return k
+        return now
 
 
 class FreePacer(Pacer):
