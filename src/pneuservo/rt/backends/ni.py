@@ -186,8 +186,8 @@ class NidaqmxBackend(IOBackend):
                 self._out[:] = safe
                 self._writer.write_one_sample(self._out, timeout=self.ni.read_timeout)
                 return
-        except Exception:  # the on-demand write below is the fallback, and reports if it fails too
-            pass
+        except Exception as exc:  # said; the on-demand write below is the fallback, and reports if it fails too
+            report_safe_failure(self.name, "the clocked write of 5 V to both valves (an on-demand write follows)", exc)
         try:  # no clock running (stopped, or it failed): an on-demand write outputs it now
             from nidaqmx.constants import SampleTimingType
 

@@ -44,6 +44,7 @@ from ..io import (
     Sample,
     SampleMissed,
     report_safe_failure,
+    reported_step,
 )
 
 __all__ = ["UdpBackend"]
@@ -313,11 +314,10 @@ class UdpBackend(IOBackend):
         if self.sock is None:
             return
         self.safe()
-        if not self._gone:
-            try:
-                self.sock.send(pr.pack_control(pr.BYE, int(self.ack.get("session", 0)), {}))
-            except OSError:  # the server's session timeout ends it instead
-                pass
+        if not self._gone:  # a failed BYE is said; the server's session timeout ends the session instead
+            session = int(self.ack.get("session", 0))
+            reported_step(self.name, "ending the session (BYE)",
+                          lambda: self.sock.send(pr.pack_control(pr.BYE, session, {})))
         self.sock.close()
         self.sock = None
 
