@@ -273,6 +273,19 @@ def test_a_late_answer_and_its_retransmission_are_not_duplicates(lockstep_server
     assert report.outcome.link_faults == 0
 
 
+def test_a_late_answer_that_comes_after_a_newer_resend_is_still_a_late_answer(lockstep_server):
+    """Sample 100's original answer is 120 ms late: the client resends it at 50 ms, goes on with the resend's
+    answer, and resends sample 102 (60 ms late) before 100's original arrives. That copy is still the second
+    answer to a resent command, not a packet out of order (the client keeps every recent resend, not the last)."""
+    port, _ = lockstep_server
+    rules = ("delay@100:1:0.12", "delay@102:1:0.06")
+    report = play_scenario(short_position(2.0), udp_io(port, faults=rules), install_signals=False)
+    stats = report.outcome.backend_stats
+    assert report.exit_code == 0 and report.outcome.completed, report.message
+    assert stats["retransmissions"] >= 2 and stats["late_answers"] >= 2
+    assert stats["duplicates"] == 0 and stats["out_of_order"] == 0, stats
+
+
 def test_packets_discarded_by_a_read_that_times_out_count(lockstep_server):
     """Sample 300 comes twice, then the answer to the next command is lost: the read that discards the copy and
     times out still reports it (twice in the run: two link faults, below the trip's three)."""

@@ -49,6 +49,9 @@ from ..io import (
 
 __all__ = ["UdpBackend"]
 
+#: resent commands whose late second answers are still recognised as such (not counted out of order)
+RESENT_KEPT = 32
+
 
 class UdpBackend(IOBackend):
     """HIL client (see the module docstring)."""
@@ -81,8 +84,10 @@ class UdpBackend(IOBackend):
         self.counts = {"sent": 0, "received": 0, "timeouts": 0, "retransmissions": 0, "late_answers": 0,
                        "duplicates": 0, "out_of_order": 0, "malformed": 0, "foreign": 0, "extra_acks": 0}
         self.last_anomaly = ""
-        self._resent_seq = -1  # the command resent after a timeout (its answers may still come, flagged)
-        self._resent_unanswered = 0  # resends of it whose answer has not arrived
+        # the commands resent after a timeout → resends of each whose second answer has not arrived (the late
+        # original or the flagged answer to the resend may still come, after newer samples' answers); the last
+        # RESENT_KEPT of them (bounded: nothing grows during a run)
+        self._resent: dict[int, int] = {}
         self._discarded = 0  # anomalies of this read so far (kept across a read that times out)
         self._gone = ""  # why the server is known to be gone (the port refused): every later exchange says it
 
@@ -220,10 +225,10 @@ class UdpBackend(IOBackend):
             (_, _, _, seq, flags, t_echo, _t_plant, x, p1, p2, t0, t1, t2, t3, t4, t5, _f, _ps,
              a1, a2, a3, a4) = meas.unpack_from(rx)
             if seq < expected:
-                if not self.free and seq == self._resent_seq + 1 and self._resent_unanswered > 0:
+                if not self.free and self._resent.get(seq - 1, 0) > 0:
                     # a second copy of the answer to a command this client resent (the late original, or the
                     # server's flagged answer to the resend): the one the client asked for, one per resend
-                    self._resent_unanswered -= 1
+                    self._resent[seq - 1] -= 1
                     self.counts["late_answers"] += 1
                     continue
                 dup = seq == self._last_index
@@ -266,9 +271,9 @@ class UdpBackend(IOBackend):
         if not self._last_cmd:
             return
         seq = pr.CMD_STRUCT.unpack_from(self._last_cmd)[3]
-        if seq != self._resent_seq:
-            self._resent_seq, self._resent_unanswered = seq, 0
-        self._resent_unanswered += 1
+        self._resent[seq] = self._resent.get(seq, 0) + 1
+        if len(self._resent) > RESENT_KEPT:
+            del self._resent[next(iter(self._resent))]  # the oldest resend: its copies are long overdue
         self.counts["retransmissions"] += 1
         try:
             self.sock.send(self._last_cmd)
