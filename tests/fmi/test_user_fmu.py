@@ -12,7 +12,7 @@ pytest.importorskip("fmpy", reason="the FMI tests need fmpy (pip install 'pneuse
 pytest.importorskip("pythonfmu", reason="the FMI tests need pythonfmu (pip install 'pneuservo[fmi]')")
 
 from cli_runner import run_cli  # noqa: E402
-from pneuservo.sim.result import load_result  # noqa: E402
+from pneuservo.sim.logs import open_log  # noqa: E402
 
 from .helpers import CYLINDER_MAP, build_cylinder_fmu, one_line, write_io, write_scenario  # noqa: E402
 
@@ -39,7 +39,7 @@ def test_run_io_drives_a_plant_fmu_in_its_own_units(plant, tmp_path):
                    *SHORT])
     assert res.exit_code == 0, res.output
     assert "position_adaptive on fmu: 600 samples" in res.stdout and "RMS error" in res.stdout
-    log = load_result(tmp_path / "position_adaptive.parquet")
+    log = open_log(tmp_path / "position_adaptive.parquet")
     x = np.asarray(log["x_meas"])
     # the FMU reports millimetres: in metres the rod stays inside the 50.8 mm stroke and tracks the 1 Hz sine
     assert 0.0 < x.min() and x.max() < 0.0508 and np.ptp(x) > 5e-3
@@ -73,7 +73,7 @@ def test_a_clamped_programme_clamps_the_fmus_rod_and_calibrate_needs_a_clamp(pla
         tmp_path / "clamped_steps.toml")
     res = run_cli(["run", prog, "--io", io, "--out", tmp_path / "prog", "--no-status"])
     assert res.exit_code == 0, res.output
-    x = np.asarray(load_result(tmp_path / "prog" / "clamped_steps.parquet")["x_meas"])
+    x = np.asarray(open_log(tmp_path / "prog" / "clamped_steps.parquet")["x_meas"])
     assert np.ptp(x) < 1e-9  # the FMU's clamp parameter held the rod
     no_clamp = write_io(folder, fmu, CYLINDER_MAP.replace('clamp = "clamped"\n', ""), name="io_free.toml")
     res = run_cli(["calibrate", "--io", no_clamp, "--out", tmp_path / "cal.toml"])
@@ -94,7 +94,7 @@ def test_pneuservos_rig_fmu_behind_the_fmu_backend_equals_simulate(tmp_path):
     io = write_io(tmp_path, fmu, map_text=None)  # its variables carry pneuservo's names and SI units
     res = run_cli(["run", scenario, "--io", io, "--out", tmp_path / "run", "--no-status"])
     assert res.exit_code == 0, res.output
-    got = load_result(tmp_path / "run" / f"{sc.name}.parquet")
+    got = open_log(tmp_path / "run" / f"{sc.name}.parquet")
     want = run(prepare(sc))
     # every measurement to the last bit (the runtime's u1, u2 columns are the commands written: the FMU's DAC is
     # inside it, the simulator's record has the converted volts)
@@ -140,7 +140,7 @@ def test_calibrate_plant_on_pneuservos_rig_fmu_clamps_it_with_its_clamp_paramete
     assert res.exit_code == 0, res.output  # 4 if the learning had run away
     assert 'backend = "fmu"' in (tmp_path / "cal" / "plant_io.toml").read_text()
     load_calibration(tmp_path / "cal" / "deadband.toml")
-    x = np.asarray(load_result(tmp_path / "cal" / "deadband_learning.parquet")["x_meas"])
+    x = np.asarray(open_log(tmp_path / "cal" / "deadband_learning.parquet")["x_meas"])
     # clamped at mid-stroke: only the sensor's noise and quantisation move the reading (a free rod would travel mm)
     assert np.max(np.abs(x - 0.0254)) < 1e-4
 
@@ -161,13 +161,13 @@ def test_the_identification_chain_records_its_logs_on_a_plant_fmu(plant, tmp_pat
     load_rig(tmp_path / "fit" / "rig.toml")
     programmes = sorted((tmp_path / "fit" / "excitation").glob("*.toml"))
     assert [p.stem for p in programmes] == ["identify_blocked", "identify_free", "plant_io"]
-    logs = {p.stem: load_result(tmp_path / "fit" / "excitation" / f"{p.stem}.parquet") for p in programmes[:2]}
+    logs = {p.stem: open_log(tmp_path / "fit" / "excitation" / f"{p.stem}.parquet") for p in programmes[:2]}
     assert np.ptp(np.asarray(logs["identify_blocked"]["x_meas"])) < 1e-9  # the FMU's clamp held the rod
     assert np.ptp(np.asarray(logs["identify_free"]["x_meas"])) > 0.04     # driven into both end stops
     res = run_cli(["run", programmes[0], "--plant", fmu, "--plant-map", plant_map, "--out", tmp_path / "one",
                    "--no-status"])
     assert res.exit_code == 0, res.output
-    np.testing.assert_array_equal(np.asarray(load_result(tmp_path / "one" / "identify_blocked.parquet")["p1_meas"]),
+    np.testing.assert_array_equal(np.asarray(open_log(tmp_path / "one" / "identify_blocked.parquet")["p1_meas"]),
                                   np.asarray(logs["identify_blocked"]["p1_meas"]))
     for args, words in ((["run", programmes[0], "--io", io, "--rig", folder / "rig.toml"], "--rig goes with --plant"),
                         (["run", programmes[0]], "--io: give the rig's I/O configuration file"),

@@ -101,8 +101,8 @@ def test_a_plant_whose_close_fails_is_reported_and_the_safe_state_not_confirmed(
     from pneuservo.rt.backends.plant import PlantBackend
     from pneuservo.rt.io import RunContext
     from pneuservo.sim.instance import instantiate
+    from pneuservo.sim.logs import open_log
     from pneuservo.sim.plan import prepare
-    from pneuservo.sim.result import load_result
 
     expected = ("plant backend: closing plant tiny_plant.py:make_plant failed "
                 "(OSError: the model's log file could not be flushed)")
@@ -118,7 +118,7 @@ def test_a_plant_whose_close_fails_is_reported_and_the_safe_state_not_confirmed(
                    "--set", "calibration=none", *SHORT])
     assert res.exit_code == 1, res.output
     assert expected in res.stderr.splitlines()
-    rt = load_result(tmp_path / "out" / "position_adaptive.parquet").metadata["rt"]
+    rt = open_log(tmp_path / "out" / "position_adaptive.parquet").metadata["rt"]
     assert rt["safe_confirmed"] is False and rt["safe_failures"] == [expected]
 
 
@@ -159,9 +159,9 @@ def test_a_plant_failing_during_the_run_trips_the_safe_state_in_one_line(tmp_pat
     # a failed write trips at its sample, a failed read at the last sample read (rt/loop.py)
     assert "run stopped: safe state (both valves at 5 V) at sample " in line
     assert "backend error" in line and "plant tiny_plant.py:make_plant: " in line and words in line
-    from pneuservo.sim.result import load_result
+    from pneuservo.sim.logs import open_log
 
-    result = load_result(tmp_path / "out" / "position_adaptive.parquet")
+    result = open_log(tmp_path / "out" / "position_adaptive.parquet")
     trip = result.metadata["rt"]["trip"]
     assert trip["reason"] == "backend_error" and trip["index"] == (100 if "write" in options or "fail" in options else 99)
     assert f"at sample {trip['index']} " in line
@@ -317,7 +317,7 @@ def test_controller_from_files_is_the_controller_of_a_run(tmp_path, controller):
     --gains --calibration` ran (its logged commands, bit for bit), on a rig other than the paper's."""
     from pneuservo.control import GainsFile, load_calibration, save_calibration, save_gains
     from pneuservo.rt import controller_from_files
-    from pneuservo.sim.result import load_result
+    from pneuservo.sim.logs import open_log
 
     rig = EXAMPLES / "rigs" / "bore40_stroke100.toml"
     io = tmp_path / "io.toml"
@@ -342,7 +342,7 @@ def test_controller_from_files_is_the_controller_of_a_run(tmp_path, controller):
         args += ["--set", "controller=pid"]
     res = run_cli(args)
     assert res.exit_code == 0, res.output
-    logged = load_result(tmp_path / "out" / "position_adaptive.parquet")
+    logged = open_log(tmp_path / "out" / "position_adaptive.parquet")
     ctrl = controller_from_files(rig=rig, gains=tmp_path / "gains.toml", calibration=cal)
     if controller == "apc":
         assert ctrl.adaptation == {"b0": True, "deadband": False, "theta": True}

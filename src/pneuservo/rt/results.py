@@ -4,7 +4,7 @@ The log's rows become the record table of ``sim/closed_loop.py`` (true state col
 measurements, commands, the controller's recorded signals) and
 :func:`pneuservo.sim.run.result_from_record` names them, adds the references and the
 chamber forces and writes the metadata, exactly as for a simulated run; so
-:func:`~pneuservo.sim.result.load_result`, :func:`~pneuservo.sim.metrics.scenario_metrics`
+:func:`~pneuservo.sim.logs.open_log`, :func:`~pneuservo.sim.metrics.scenario_metrics`
 and the plots read a hardware log unchanged. On hardware the "true" position and pressures
 are the measured ones (``metadata["rt"]["truth"]`` says which), the spool positions, the
 velocity and the external force are unknown (NaN). The runtime's own columns are added:

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..files import atomic_path, write_text
 
-__all__ = ["SimResult", "LazySignals", "load_result"]
+__all__ = ["SimResult", "LazySignals"]
 
 _META_KEY = b"pneuservo"
 _SCHEMA_VERSION = 1
@@ -291,9 +291,3 @@ def default_groups(result: SimResult) -> list[list[str]]:
         groups.append(adapt)
     return groups
 
-
-def load_result(path: str | Path) -> SimResult:
-    """Read a result written by :meth:`SimResult.save` (:func:`pneuservo.sim.logs.open_log`, which reads every kind of log)."""
-    from .logs import open_log
-
-    return open_log(path)
