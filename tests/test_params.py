@@ -93,3 +93,13 @@ def test_a_long_value_is_cut_to_one_short_line():
     with pytest.raises(ParameterError) as err:
         check_number("gain", "x" * 500, 0, 1)
     assert len(str(err.value)) < 120 and "\n" not in str(err.value)
+
+
+def test_check_distinct_targets_names_the_two_signals_and_the_target():
+    from pneuservo.params import check_distinct_targets
+
+    check_distinct_targets({"x": "a", "p1": "b"}, "map:", "column ")  # distinct: nothing raised
+    with pytest.raises(ParameterError, match=r"^map: x and p1 both name column 'a'; each signal needs its own column$"):
+        check_distinct_targets({"x": "a", "p1": "a"}, "map:", "column ")
+    with pytest.raises(ParameterError, match=r"both name 'v'; each signal needs its own variable$"):
+        check_distinct_targets({"x": "v", "u1": "v"}, "m.fmu: [variables]", "")

@@ -36,7 +36,7 @@ __all__ = [
     "describe",
     "tagged_from_dict",
     "load_toml",
-    "check_tables",
+    "check_tables", "check_distinct_targets",
     "deep_merge",
     "rename_error",
     "check_count",
@@ -391,6 +391,19 @@ def _depth(value: Any, limit: int) -> int:
             return deepest
         stack.extend((x, d + 1) for x in items)
     return deepest
+
+
+def check_distinct_targets(mapping: dict[str, str], where: str, noun: str) -> None:
+    """Each key of ``mapping`` (signal → column or variable name) names its own target; else a
+    :class:`ParameterError` of one line: ``{where} A and B both name {noun}'x'; each signal needs its own …``
+    (``noun``: ``"column "`` or ``""``, the word after "its own" is ``noun`` or ``"variable"``)."""
+    named: dict[str, str] = {}
+    for key, target in mapping.items():
+        if target in named:
+            own = noun.strip() or "variable"
+            raise ParameterError(f"{where} {named[target]} and {key} both name {noun}{target!r}; each signal needs "
+                                 f"its own {own}")
+        named[target] = key
 
 
 def check_tables(data: dict[str, Any], path: str | os.PathLike, allowed: tuple[str, ...]) -> None:

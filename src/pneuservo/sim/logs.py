@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..params import ParameterError, check_flag
+from ..params import ParameterError, check_distinct_targets, check_flag
 
 __all__ = ["META_KEY", "LogError", "LogTooLarge", "LogNotFound", "ColumnMap", "open_log", "load_column_map",
            "log_kind", "is_log", "decoded_size", "read_stream_table", "LOG_SIGNALS", "REQUIRED_SIGNALS",
@@ -100,12 +100,7 @@ class ColumnMap:
                     raise ParameterError(f"column map [{table}].{key} = {value!r}: expected a non-empty string")
         for key, unit in self.units.items():
             _factor(key, unit, "column map")
-        named: dict[str, str] = {}
-        for key, header in self.columns.items():
-            if header in named:
-                raise ParameterError(f"column map [columns]: {named[header]} and {key} both name column {header!r}; "
-                                     "each signal needs its own column")
-            named[header] = key
+        check_distinct_targets(self.columns, "column map [columns]:", "column ")
         if self.blocked is not None:
             check_flag("column map [log].blocked", self.blocked)
 

@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from ...constants import SAFE_COMMAND
-from ...params import ParameterError, check_tables, load_toml
+from ...params import ParameterError, check_distinct_targets, check_tables, load_toml
 from ...units import unit_factor
 from ..io import BackendError, RunContext, SteppedPlantBackend, describe_error
 
@@ -103,12 +103,7 @@ class FmuMap:
                     raise ParameterError(f"{where}: [{table}].{key} = {value!r}: expected a non-empty string")
         for key, unit in self.units.items():
             unit_factor({**FMU_OUTPUTS, **FMU_INPUTS}[key], unit, key, where, needs="the fmu backend")
-        named: dict[str, str] = {}
-        for key, name in self.variables.items():
-            if name in named:
-                raise ParameterError(f"{where}: [variables] {named[name]} and {key} both name {name!r}; each signal "
-                                     "needs its own variable")
-            named[name] = key
+        check_distinct_targets(self.variables, f"{where}: [variables]", "")
         for key, value in self.parameters.items():
             if isinstance(value, bool):
                 continue
