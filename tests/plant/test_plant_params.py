@@ -17,7 +17,9 @@ from pneuservo.plant import (
     ValveParams,
     default_rig,
     load_rig,
+    load_rigs,
     save_rig,
+    save_rigs,
     supply_pressure_series,
 )
 from pneuservo.plant.valve import N_VALVE_PARAM, ValveParam
@@ -79,6 +81,20 @@ def test_toml_round_trip(tmp_path):
         save_rig(rp, path)
     save_rig(default_rig(), path, overwrite=True)
     assert load_rig(path) == default_rig()
+
+
+def test_several_rigs_round_trip_in_order_and_a_bad_one_is_named_by_its_place(tmp_path):
+    rigs = (default_rig(), dataclasses.replace(default_rig(), valve_rod=ValveParams(overlap_negative=0.3)))
+    path = save_rigs(rigs, tmp_path / "rigs.toml")
+    assert load_rigs(path) == rigs
+    with pytest.raises(OutputExistsError):
+        save_rigs(rigs, path)
+    path.write_text(path.read_text() + "\n[[rig]]\n[rig.cylinder]\nstroke = -0.05\n")
+    with pytest.raises(ParameterError, match=r"rigs\.toml.*rig\[2\]\.cylinder\.stroke"):
+        load_rigs(path)
+    (tmp_path / "flat.toml").write_text("rig = 3\n")
+    with pytest.raises(ParameterError, match=r"flat\.toml: 'rig' must be an array of rig tables"):
+        load_rigs(tmp_path / "flat.toml")
 
 
 def test_partial_toml_takes_defaults(tmp_path):

@@ -190,7 +190,7 @@ def test_a_candidate_the_model_rejects_under_an_unmeasured_load_is_not_kept(monk
     res = tune_on_rig(io_file, "fake calibration", "apc", cfg, rest=0.0, gains=given, run=run, model=model)
     m = res.measured
     assert seen["measured"] == list(NAMES) and "trial 0" in seen["labels"]
-    assert m["model_check"] == {"rig": "model_rig.toml", "scenarios": ["position_loaded"],
+    assert m["model_check"] == {"rig": "model_rig.toml", "rigs": 1, "scenarios": ["position_loaded"],
                                 "rejected": sum(1 for c in m["candidates"] if any("model" in w for w in c["objections"]))}
     assert m["model_check"]["rejected"] >= 1 and not m["candidates"][0]["qualifies"]  # the given K = 1.5 K0
     assert res.values["tuned"]["k"] <= 1.2 * K0
@@ -215,6 +215,41 @@ def test_model_objections_simulate_the_unmeasured_scenarios_on_the_model_rig():
                                                                                      "not measured)") for w in why["wild"])
 
 
+def test_the_first_trials_walk_from_the_shipped_gains_geometrically_in_log_boxes_and_linearly_in_linear_ones(
+        monkeypatch, io_file):
+    """Given K = 2 K0 and a Coulomb rate of 1200 N/m (shipped: 0, a linear box): after the given gains the study runs
+    the points a quarter, half and three quarters of the way, K = K0·2^t and the rate 1200·t (a geometric way from
+    0 would stay at the given rate)."""
+    from pneuservo.tuning.commission import COMMISSION_PATH
+
+    run, calls = _fake_rig(monkeypatch, lambda name, g: {"rms": 0.01, "chatter": 0.01})
+    given = GainsFile("apc", gains={**to_dict(ApcGains()), "k": 2.0 * K0, "ggamma_fc": 1200.0}, note="model")
+    _commission(io_file, run, trials=4, gains=given)
+    trials = [g for name, g in calls[2:] if name == NAMES[0]]  # after the shipped gains' two runs
+    assert trials[0]["k"] == pytest.approx(2.0 * K0) and trials[0]["ggamma_fc"] == pytest.approx(1200.0)
+    for t, g in zip(COMMISSION_PATH, trials[1:]):
+        assert g["k"] == pytest.approx(K0 * 2.0**t, rel=1e-12)
+        assert g["ggamma_fc"] == pytest.approx(1200.0 * t, rel=1e-12)
+
+
+def test_model_objections_judge_on_every_rig_of_the_study_s_set():
+    """A model with a second rig (the paper's rig with a 20 % heavier moving mass): the calm force-loop gain passes on
+    both, the wild one (g_f = 2) is rejected on each, named by its label."""
+    from pneuservo.plant import default_rig
+    from pneuservo.plant.rig_params import with_field_values
+    from pneuservo.tuning.space import default_space
+
+    rig = default_rig()
+    heavier = with_field_values(rig, {"mechanics.moving_mass": 1.2 * rig.mechanics.moving_mass})
+    space = tuple(d for d in default_space("apc", rig) if d.name == "g_f")
+    model = commission_module.ModelCheck(rig, (*NAMES, "position_loaded"), others=(heavier,))
+    assert model.rigs == (rig, heavier)
+    why, checked = commission_module.model_objections("apc", model, NAMES, space,
+                                                      {"calm": {"g_f": ApcGains().g_f}, "wild": {"g_f": 2.0}}, None)
+    assert checked == ("position_loaded",) and why["calm"] == []
+    assert {w.split(" / ")[0] for w in why["wild"]} == {"fitted", "plausible 1"}
+
+
 def test_model_beside_reads_the_rig_and_scenarios_a_simulated_study_wrote(tmp_path):
     from pneuservo.plant import default_rig, save_rig
 
@@ -223,6 +258,7 @@ def test_model_beside_reads_the_rig_and_scenarios_a_simulated_study_wrote(tmp_pa
     (tmp_path / "tune_summary.json").write_text('{"scenarios": ["position_adaptive", "position_loaded"]}')
     m = commission_module.model_beside(tmp_path / "gains.toml")
     assert m.scenarios == ("position_adaptive", "position_loaded") and m.rig == default_rig()
+    assert m.others == () and m.rigs == (default_rig(),)
     (tmp_path / "tune_summary.json").write_text('{"scenarios": 3}')
     with pytest.raises(commission_module.ParameterError, match="'scenarios' must be a list"):
         commission_module.model_beside(tmp_path / "gains.toml")

@@ -56,6 +56,20 @@ def test_the_report_beside_the_rig_makes_the_study_robust_over_the_plausible_set
     assert "Predicted range on the real rig" in md and "worst rig" in md
 
 
+def test_the_study_s_rigs_are_written_beside_its_gains_for_commissioning(robust_default):
+    """model_rig.toml is the fitted rig, model_rig_set.toml the 4 others the study judged on (the same draws), and
+    commissioning's model check reads all 5."""
+    from pneuservo.tuning.commission import model_beside
+    from pneuservo.tuning.tune import load_plausible, tuning_rigs
+
+    _, out = robust_default
+    fitted = load_rig(out / "model_rig.toml")
+    drawn = tuning_rigs(fitted, 5, 0, load_plausible(out.parent / "fit" / "rig.report.json"))
+    model = model_beside(out / "gains.toml")
+    assert model.rig == fitted and model.others == drawn[1:] and len(model.rigs) == 5
+    assert model.scenarios == ("position_adaptive",)
+
+
 def test_prediction_json_is_the_fresh_prediction_set_and_matches_the_summary(robust_default):
     """The prediction is over 17 rigs drawn afresh (the fitted rig first; the others not the 5 tuned on); on the
     fitted rig, the rig both sets share, the same gains give the same figures as the comparison's."""

@@ -1,7 +1,7 @@
 """Physics of the rig: cylinder, valves, chambers, mechanics, sensors, the assembled plant.
 
 Public API: :class:`RigParams` and its parts, :func:`default_rig`, :func:`load_rig` /
-:func:`save_rig`, :class:`Rig`, and the kernels :func:`rig_deriv`, :func:`rig_step`,
+:func:`save_rig` (and :func:`load_rigs` / :func:`save_rigs`), :class:`Rig`, and the kernels :func:`rig_deriv`, :func:`rig_step`,
 :func:`valve_flows`, :func:`rig_advance_sample`, :func:`sensors_init`,
 :func:`sensors_update`, :func:`sensors_sample`, :func:`dac_quantise`. The state and input
 layouts (:class:`~pneuservo.layouts.RigState`, :data:`~pneuservo.layouts.RigInput`) live in
@@ -23,7 +23,9 @@ from .rig_params import (
     SupplyParams,
     default_rig,
     load_rig,
+    load_rigs,
     save_rig,
+    save_rigs,
     supply_pressure_series,
 )
 from .sensors import (
@@ -51,7 +53,9 @@ __all__ = [
     "Rig",
     "default_rig",
     "load_rig",
+    "load_rigs",
     "save_rig",
+    "save_rigs",
     "supply_pressure_series",
     "RigState",
     "RigInput",

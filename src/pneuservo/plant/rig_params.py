@@ -15,6 +15,7 @@ import os
 from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -38,6 +39,8 @@ __all__ = [
     "with_field_values",
     "load_rig",
     "save_rig",
+    "load_rigs",
+    "save_rigs",
     "supply_pressure_series",
     "RK4_REAL_AXIS_LIMIT",
 ]
@@ -390,6 +393,35 @@ def save_rig(rig: RigParams, path: str | os.PathLike, overwrite: bool = False) -
 
     header = "# pneuservo rig parameters (SI units; see `pneuservo rig show` for units and ranges)\n"
     return write_text(path, header + tomli_w.dumps(to_dict(rig)), overwrite=overwrite)
+
+
+def save_rigs(rigs: Sequence[RigParams], path: str | os.PathLike, overwrite: bool = False) -> Path:
+    """Write several rigs as one TOML file of ``[[rig]]`` tables, each as a rig file holds it (atomic; refuses to
+    replace a file unless ``overwrite``)."""
+    import tomli_w
+
+    from ..files import write_text
+
+    header = "# pneuservo rigs, one [[rig]] table each (SI units; see `pneuservo rig show` for units and ranges)\n"
+    return write_text(path, header + tomli_w.dumps({"rig": [to_dict(r) for r in rigs]}), overwrite=overwrite)
+
+
+def load_rigs(path: str | os.PathLike) -> tuple[RigParams, ...]:
+    """The rigs of a :func:`save_rigs` file, in its order; missing keys take the default rig's values.
+
+    Raises
+    ------
+    ParameterError
+        As :func:`load_rig`, the field named ``rig[i].section.field``; or ``rig`` is not an array of tables.
+    """
+    data = load_toml(path, "rig file")
+    tables = data.get("rig", [])
+    if not (isinstance(tables, list) and all(isinstance(t, dict) for t in tables)):
+        raise ParameterError(f"{path}: 'rig' must be an array of rig tables ([[rig]])")
+    try:
+        return tuple(from_dict(RigParams, t, path=f"rig[{i}]") for i, t in enumerate(tables))
+    except ParameterError as exc:
+        raise ParameterError(f"{path}: {exc}") from None
 
 
 def supply_pressure_series(supply: SupplyParams, time: np.ndarray) -> np.ndarray:

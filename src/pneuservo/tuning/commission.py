@@ -26,7 +26,8 @@ from .study import StudyConfig, run_study
 from .tune import TuneResult, start_values, tuning_scenarios
 
 __all__ = ["tune_on_rig", "trust_space", "gains_values", "measured_figures", "commission_objections",
-           "commission_bar", "model_beside", "model_objections", "ModelCheck", "MODEL_RIG_FILE", "TRUST_FACTOR", "IO_SCENARIOS", "COMMISSION_RMS_FACTOR", "COMMISSION_PATH"]
+           "commission_bar", "model_beside", "model_objections", "ModelCheck", "MODEL_RIG_FILE", "MODEL_SET_FILE",
+           "TRUST_FACTOR", "IO_SCENARIOS", "COMMISSION_RMS_FACTOR", "COMMISSION_PATH"]
 
 #: a refinement on the real rig searches each value within this factor either side of the given gains
 TRUST_FACTOR = 1.5
@@ -36,10 +37,14 @@ IO_SCENARIOS = ("position_adaptive", "position_sine_5hz")
 #: commissioning: a candidate whose RMS error exceeds this factor × the shipped gains' on any scenario is not kept
 COMMISSION_RMS_FACTOR = 1.10
 #: commissioning given gains: after them, the study's first trials are the points this share of the way
-#: from the shipped gains to the given ones (geometric), and the boxes reach the shipped values too
+#: from the shipped gains to the given ones (geometric in log boxes, linear in linear ones), and the boxes reach the
+#: shipped values too
 COMMISSION_PATH = (0.5, 0.25, 0.75)
 #: the rig a simulated study tuned on, written beside its gains (tuning/report.py) for commissioning's model check
 MODEL_RIG_FILE = "model_rig.toml"
+#: the other rigs that study judged every trial on (a fit's plausible set: ``[[rig]]`` tables, in the study's order),
+#: written beside its gains too; commissioning's model check judges on all of them
+MODEL_SET_FILE = "model_rig_set.toml"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,16 +54,24 @@ class ModelCheck:
     rig: RigParams
     scenarios: tuple[str, ...]
     source: str = ""
+    #: the study's other rigs (its plausible set after the fitted one); empty: the study judged on ``rig`` alone
+    others: tuple[RigParams, ...] = ()
+
+    @property
+    def rigs(self) -> tuple[RigParams, ...]:
+        """Every rig the study judged on, ``rig`` first."""
+        return (self.rig, *self.others)
 
 
 def model_beside(gains_path: Any) -> ModelCheck | None:
-    """The model a gains file of ``pneuservo tune`` was tuned on, from its folder: :data:`MODEL_RIG_FILE` and
-    ``tune_summary.json`` (its scenarios); None when either is missing (a gains file written by hand, or by an older
+    """The model a gains file of ``pneuservo tune`` was tuned on, from its folder: :data:`MODEL_RIG_FILE`,
+    ``tune_summary.json`` (its scenarios) and :data:`MODEL_SET_FILE` (the other rigs of its set, when it judged on
+    more than one); None when the first two are not both there (a gains file written by hand, or by an older
     version). A file that is there but unreadable is a :class:`~pneuservo.params.ParameterError`."""
     import json
     from pathlib import Path
 
-    from ..plant.rig_params import load_rig
+    from ..plant.rig_params import load_rig, load_rigs
 
     folder = Path(gains_path).parent
     rig_file, summary_file = folder / MODEL_RIG_FILE, folder / "tune_summary.json"
@@ -70,7 +83,8 @@ def model_beside(gains_path: Any) -> ModelCheck | None:
         raise ParameterError(f"{summary_file}: not a tune summary ({exc})") from None
     if not (isinstance(names, list) and names and all(isinstance(n, str) for n in names)):
         raise ParameterError(f"{summary_file}: 'scenarios' must be a list of scenario names")
-    return ModelCheck(load_rig(rig_file), tuple(names), str(rig_file))
+    set_file = folder / MODEL_SET_FILE
+    return ModelCheck(load_rig(rig_file), tuple(names), str(rig_file), load_rigs(set_file) if set_file.is_file() else ())
 
 
 def model_objections(controller: str, model: ModelCheck, measured: Sequence[str], space: Sequence[Dimension],
@@ -78,11 +92,11 @@ def model_objections(controller: str, model: ModelCheck, measured: Sequence[str]
                      amplitude: float | None = None, offset: float | None = None, workers: int | None = None,
                      ties: tuple = ()) -> tuple[dict[str, list[str]], tuple[str, ...]]:
     """Why each candidate (label → values of ``space``, run with the given ``gains`` file's other values) is
-    rejected on ``model``'s rig in the scenarios of its study that were not ``measured`` on the real rig: by the
-    rules of the simulated study (:meth:`~pneuservo.tuning.objective.Objective.rejection`: a failure, chatter over
-    its limit or RMS over 1.1 × the rig's starting gains', both measured on the model). Returns (label → reasons,
-    each ending "(simulated on the model, not measured)"; the scenarios checked). No scenario left: nothing
-    checked."""
+    rejected on ``model``'s rigs (the fitted one and the rest of the study's set) in the scenarios of its study that
+    were not ``measured`` on the real rig: by the rules of the simulated study
+    (:meth:`~pneuservo.tuning.objective.Objective.rejection` on every rig: a failure, chatter over its limit or RMS
+    over 1.1 × the rig's starting gains', both measured on that rig of the model). Returns (label → reasons, each
+    ending "(simulated on the model, not measured)"; the scenarios checked). No scenario left: nothing checked."""
     from ..sim.scenario import with_gains
     from .tune import build_objective, evaluate_sets
 
@@ -90,7 +104,7 @@ def model_objections(controller: str, model: ModelCheck, measured: Sequence[str]
     if not unmeasured or not candidates:
         return {k: [] for k in candidates}, ()
     objective = build_objective(controller, model.rig, unmeasured, move=move, amplitude=amplitude, offset=offset,
-                                reject=True, workers=workers, ties=ties)
+                                reject=True, workers=workers, ties=ties, rigs=model.rigs if model.others else None)
     if gains is not None:
         objective = dataclasses.replace(objective, scenarios=tuple(with_gains(sc, gains) for sc in objective.scenarios))
     figures = evaluate_sets(objective, space, dict(candidates), workers)
@@ -315,8 +329,8 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     start: Any = ({k: v for k, v in given.items() if k in searched} if given is not None
                   else start_values(controller, rig, space))
     if given is not None and COMMISSION_PATH:  # then points on the way from the shipped gains to the given ones
-        start = [start, *({d.name: shipped[d.name] ** (1.0 - t) * given[d.name] ** t if shipped[d.name] > 0.0
-                           and given[d.name] > 0.0 else given[d.name] for d in space} for t in COMMISSION_PATH)]
+        start = [start, *({d.name: _on_the_way(d, shipped[d.name], given[d.name], t) for d in space}
+                          for t in COMMISSION_PATH)]
     trial_progress = None if progress is None else (lambda d, n, best: progress("trials", d, n, best))
     outcome = run_study(objective, space, config, start=start, progress=trial_progress, evaluate=evaluate,
                         requeue_interrupted=False, context={"io": cfg})  # its safety limits decide which trials trip
@@ -360,10 +374,18 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         "per_scenario": [{"scenario": n, "shipped": r, "kept": k} for n, r, k in zip(names, reference, kept_figs)],
         "candidates": candidates,
         "qualified": sum(c["qualifies"] for c in candidates),
-        "model_check": None if not checked else {"rig": model.source, "scenarios": list(checked),
+        "model_check": None if not checked else {"rig": model.source, "rigs": len(model.rigs), "scenarios": list(checked),
                                                  "rejected": sum(bool(v) for v in on_model.values())},
     }
     return result
+
+
+def _on_the_way(dim: Dimension, shipped: float, given: float, t: float) -> float:
+    """The value ``t`` (0…1) of the way from ``shipped`` to ``given``: geometric in a log box, linear in a linear one
+    (a rate the shipped gains leave at 0, such as the Coulomb term's); a log value of 0 has no way: ``given``."""
+    if not dim.log:
+        return (1.0 - t) * shipped + t * given
+    return shipped ** (1.0 - t) * given ** t if shipped > 0.0 and given > 0.0 else given
 
 
 def _same_values(values: dict[str, float], other: dict[str, float], rel_tol: float = 1e-9) -> bool:

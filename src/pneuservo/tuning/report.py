@@ -339,9 +339,12 @@ def write_outputs(result: Any, out: Path, overwrite: bool = False) -> list[Path]
     if pred is not None:
         files.append(write_json(out / "prediction.json", pred, overwrite))
     if not getattr(result, "measured", None) and result.rig is not None:
-        from ..plant.rig_params import save_rig
-        from .commission import MODEL_RIG_FILE
+        from ..plant.rig_params import save_rig, save_rigs
+        from .commission import MODEL_RIG_FILE, MODEL_SET_FILE
 
-        # the rig a simulated study tuned on: commissioning these gains checks its candidates on it
+        # the rigs a simulated study judged on: commissioning these gains checks its candidates on them
         files.append(save_rig(result.rig, out / MODEL_RIG_FILE, overwrite=overwrite))
+        others = tuple(result.objective.rigs[1:])
+        if others:
+            files.append(save_rigs(others, out / MODEL_SET_FILE, overwrite=overwrite))
     return files

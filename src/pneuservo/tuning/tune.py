@@ -317,21 +317,24 @@ def build_objective(controller: str, rig: RigParams, scenarios: Sequence[Any] = 
                     progress: Callable[[int, int], Any] | None = None, *, plausible: dict | None = None,
                     amplitude: float | None = None, offset: float | None = None, reject: bool = True,
                     workers: int | None = None, backend: str = "local", scheduler: str | None = None,
-                    ties: tuple = ()) -> Objective:
+                    ties: tuple = (), rigs: Sequence[RigParams] | None = None) -> Objective:
     """The objective of a study on ``rig`` (module docstring, steps 1–3).
 
-    ``plausible``: a fit's table (the rig set of :func:`tuning_rigs`); ``amplitude``, ``offset``:
+    ``plausible``: a fit's table (the rig set of :func:`tuning_rigs`); ``rigs``: the set itself instead (a fitted
+    rig first and rigs of its plausible set, as a study wrote them: ``robust`` and ``plausible`` are then not
+    used); ``amplitude``, ``offset``:
     :func:`tuning_scenarios`; ``reject``: measure the chatter and RMS limits with the starting gains
     (:func:`measure_limits`; one run per rig and scenario, on ``workers``/``backend``), else
     only failed runs reject a trial; ``ties``: :attr:`~pneuservo.tuning.objective.Objective.ties`.
     """
     scs = tuning_scenarios(controller, rig, scenarios, move, amplitude, offset)
-    rigs = tuning_rigs(rig, robust, robust_seed, plausible)
+    given_set = rigs is not None
+    rigs = tuple(rigs) if given_set else tuning_rigs(rig, robust, robust_seed, plausible)
     if calibrations is None:
         calibrations = calibrate_rigs(rigs, progress, workers) if controller == "apc" else (None,) * len(rigs)
     w = tuple(1.0 for _ in scs) if weights is None else tuple(float(x) for x in weights)
     objective = Objective(controller, scs, w, rigs, tuple(calibrations), aggregate, float(percentile),
-                          names=tuple(sc.name for sc in scs), rig_labels=_rig_labels(len(rigs), plausible is not None),
+                          names=tuple(sc.name for sc in scs), rig_labels=_rig_labels(len(rigs), given_set or plausible is not None),
                           ties=tuple(ties))
     if reject:
         chatter, rms = measure_limits(objective, workers, backend, scheduler)
