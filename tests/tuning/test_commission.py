@@ -113,7 +113,14 @@ def test_the_kept_gains_are_the_best_measured_that_are_nowhere_worse_than_the_sh
     for row in m["per_scenario"]:
         assert row["kept"]["rms_norm"] <= COMMISSION_RMS_FACTOR * row["shipped"]["rms_norm"]
     assert m["kept"] != "trial 0"
+    for c in m["candidates"]:  # each trial's measured figures, as the law gives them
+        k = [g for name, g in calls if name == NAMES[0]][1 + c["trial"]]["k"]
+        assert [f["scenario"] for f in c["figures"]] == list(NAMES)
+        assert c["figures"][0]["rms_error_mm"] == pytest.approx(38.0 * 0.01 * K0 / k)
     written = load_gains(write_outputs(res, tmp_path / "out")[0]).gains
+    md = (tmp_path / "out" / "tune_summary.md").read_text()
+    assert "| trial | position_adaptive | position_sine_5hz | cost | qualifies |" in md
+    assert "| 0 | " in md and "| no: position_sine_5hz: RMS" in md
     assert written["k"] == pytest.approx(res.values["tuned"]["k"])
     if m["written"] == "tuned":
         assert written["k"] <= 1.21 * K0  # sqrt(r) <= 1.1

@@ -360,7 +360,10 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
             why = commission_objections(figs, reference, names)
             why += [w for w in commission_objections(figs, bar, names) if w not in why]
             why += on_model.get(f"trial {trial}", [])
-        candidates.append({"trial": trial, "cost": cost, "qualifies": not why, "objections": why})
+        candidates.append({"trial": trial, "cost": cost, "qualifies": not why, "objections": why,
+                           "figures": [{"scenario": n, **{k: f[k] for k in ("failed", "rms_error_mm", "chatter",
+                                                                            "saturation")}}
+                                       for n, f in zip(names, figs)]})
         if not why and cost < kept_cost:
             kept_label, kept_values, kept_cost, kept_figs = f"trial {trial}", values, cost, figs
     if kept_label == "shipped":

@@ -256,6 +256,17 @@ def commission_lines(m: dict[str, Any]) -> list[str]:
             a, b = r["shipped"], r["kept"]
             lines.append(f"| {r['scenario']} | {_fig(a, 'rms_error_mm', '.3f')} | {_fig(b, 'rms_error_mm', '.3f')} | "
                          f"{_fig(a, 'chatter', '.4f')} | {_fig(b, 'chatter', '.4f')} |")
+    trials = [c for c in m.get("candidates") or [] if c.get("figures")]
+    if trials:
+        names = [f["scenario"] for f in trials[0]["figures"]]
+        lines += ["", "Every trial measured (RMS mm / chatter V per scenario):", "",
+                  "| trial | " + " | ".join(names) + " | cost | qualifies |",
+                  "|---|" + "---|" * len(names) + "---|---|"]
+        for c in trials:
+            figs = " | ".join(f"{_fig(f, 'rms_error_mm', '.3f')} / {_fig(f, 'chatter', '.4f')}" for f in c["figures"])
+            verdict = "yes" if c["qualifies"] else "no: " + "; ".join(c["objections"])
+            kept = " (kept)" if m.get("kept") == f"trial {c['trial']}" else ""
+            lines.append(f"| {c['trial']}{kept} | {figs} | {c['cost']:.5g} | {verdict} |")
     return lines
 
 
