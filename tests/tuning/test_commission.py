@@ -239,6 +239,16 @@ def test_the_first_trials_walk_from_the_shipped_gains_geometrically_in_log_boxes
         assert g["ggamma_fc"] == pytest.approx(1200.0 * t, rel=1e-12)
 
 
+def test_given_gains_equal_to_the_shipped_ones_have_no_way_to_walk_and_no_trial_repeats_them(monkeypatch, io_file):
+    """A model study that kept the starting gains gives them back: the points on the way would be the same gains
+    measured three more times, so the sampler's trials follow the first at once."""
+    run, calls = _fake_rig(monkeypatch, lambda name, g: {"rms": 0.01 * K0 / g["k"], "chatter": 0.01})
+    _commission(io_file, run, trials=4, gains=GainsFile("apc", gains=to_dict(ApcGains()), note="the shipped gains"))
+    trials = [g for name, g in calls[2:] if name == NAMES[0]]
+    assert len(trials) == 4 and trials[0]["k"] == pytest.approx(K0)
+    assert all(not (g["k"] == pytest.approx(K0) and g["ggamma_fc"] == pytest.approx(0.0)) for g in trials[1:])
+
+
 def test_model_objections_judge_on_every_rig_of_the_study_s_set():
     """A model with a second rig (the paper's rig with a 20 % heavier moving mass): the calm force-loop gain passes on
     both, the wild one (g_f = 2) is rejected on each, named by its label."""

@@ -329,8 +329,12 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     start: Any = ({k: v for k, v in given.items() if k in searched} if given is not None
                   else start_values(controller, rig, space))
     if given is not None and COMMISSION_PATH:  # then points on the way from the shipped gains to the given ones
-        start = [start, *({d.name: _on_the_way(d, shipped[d.name], given[d.name], t) for d in space}
-                          for t in COMMISSION_PATH)]
+        points = [start]
+        for t in COMMISSION_PATH:
+            point = {d.name: _on_the_way(d, shipped[d.name], given[d.name], t) for d in space}
+            if not any(_same_values(point, q) for q in points):  # given gains equal to the shipped: no way to walk
+                points.append(point)
+        start = points
     trial_progress = None if progress is None else (lambda d, n, best: progress("trials", d, n, best))
     outcome = run_study(objective, space, config, start=start, progress=trial_progress, evaluate=evaluate,
                         requeue_interrupted=False, context={"io": cfg})  # its safety limits decide which trials trip
