@@ -237,7 +237,8 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
                                      f"--controller {given.controller} or a file for {controller.value!r}")
             model = model_beside(gains)
             unmeasured = [] if model is None else [n for n in model.scenarios if n not in (names or IO_SCENARIOS)]
-            on = model.source + (f" and the {len(model.others)} other rigs of its study's set" if model.others else "")
+            on = "" if model is None else model.source + (f" and the {len(model.others)} other rigs of its study's "
+                                                          "set" if model.others else "")
             typer.echo(f"model check: {', '.join(unmeasured)} simulated on {on} for every candidate"
                        if unmeasured else "model check: none (no model_rig.toml and tune_summary.json beside --gains, "
                        "or no scenario of its study left unmeasured)")
