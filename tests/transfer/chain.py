@@ -3,7 +3,7 @@
 docs/identify.md and docs/tuning.md: ``excitation`` → ``run`` the two programmes on the rig (rod
 clamped, rod free) → ``identify`` → ``tune --rig`` the fitted rig → ``calibrate --io`` →
 commissioning on the rig (``tune --io io.toml --calibration cal.toml --gains tune/gains.toml``, a few
-trials) → ``run`` the position scenarios with the starting, the tuned and the commissioned gains. A
+trials, on every set-up the scenarios need: ``--setup io_position_loaded.toml:position_loaded`` …) → ``run`` the position scenarios with the starting, the tuned and the commissioned gains. A
 calibration that does not converge (exit 4) is learned again with the tuned gains, their g_f halved,
 then the shipped gains at g_f 0.08 and 0.05: the remedy docs/realtime.md gives (``calibrate --io
 --gains FILE``; ``calibrated_with`` names the file that converged). The "rig" is a plant of this folder
@@ -96,7 +96,8 @@ def log_figures(parquet: Path, metrics_start: float) -> dict[str, float]:
 def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, short: bool = True,
               tune_trials: int = 32, scenarios: tuple[str, ...] = SCENARIOS, tune_args: tuple[str, ...] = (),
               identify_args: tuple[str, ...] = (), workers: int | None = None, stop_on_failure: bool = True,
-              rig_tune_trials: int = 0, commission_trials: int = 8, rig_tune_scenarios: tuple[str, ...] = ()) -> dict:
+              rig_tune_trials: int = 0, commission_trials: int = 8, rig_tune_scenarios: tuple[str, ...] = (),
+              commission_setups: bool = True) -> dict:
     """Run the documented chain on the plant ``plant_target`` ("FILE.py:make_plant") with ``options``.
 
     Parameters
@@ -133,6 +134,10 @@ def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, 
         If > 0 (default 8), commission the tuned gains on the plant: ``tune --io io.toml --calibration cal.toml
         --gains tune/gains.toml --trials N`` (its default scenarios, the 1 Hz and 5 Hz sines), and run every
         scenario with the gains it keeps too (label ``commissioned``; its summary under ``commission``).
+    commission_setups : bool
+        Commission on every set-up of ``scenarios`` (default): each load scenario is measured on the plant carrying
+        that load (``--setup io_<scenario>.toml:<scenario>``), as docs/tuning.md tells a user whose rig runs in
+        several set-ups; False: the rig as it stands only (the two sines), the loads left to the model check.
 
     Returns
     -------
@@ -221,8 +226,13 @@ def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, 
         import shutil
 
         shutil.rmtree(workdir / "commission", ignore_errors=True)  # a journal left there would resume its study
+        setups = {scenario: io_file(f"io_{scenario}.toml", extra) for scenario in scenarios
+                  if (extra := load_options(scenario, known))}
+        setup_args = [a for name, path in setups.items() for a in ("--setup", f"{path}:{name}")] \
+            if commission_setups else []
         if commission_trials > 0 and cli("tune", "--io", io, "--calibration", "cal.toml", "--gains", "tune/gains.toml",
-                                         "--trials", commission_trials, "--rest", 0, "--out", "commission", "--force"):
+                                         "--trials", commission_trials, "--rest", 0, *setup_args, "--out", "commission",
+                                         "--force"):
             labels.append(("commissioned", ("--gains", "commission/gains.toml")))
             commission = json.loads((workdir / "commission" / "tune_summary.json").read_text())
             out["commission"] = commission.get("measured_on_rig")
@@ -232,7 +242,7 @@ def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, 
             labels.append(("tuned_on_rig", ("--gains", "tune_io/gains.toml")))
         for scenario in scenarios:
             extra = load_options(scenario, known)
-            io_s = io if not extra else io_file(f"io_{scenario}.toml", extra)
+            io_s = setups.get(scenario, io)
             row: dict[str, Any] = {"plant_options": extra}
             for label, gains in labels:
                 folder = f"runs/{scenario}_{label}"
@@ -286,6 +296,8 @@ def main(argv=None) -> int:
                         help="a scenario of that study on the plant (repeatable; default: tune --io's own)")
     parser.add_argument("--commission-trials", type=int, default=8,
                         help="commission the tuned gains on the plant (tune --io --gains) with this budget (0: skip)")
+    parser.add_argument("--no-commission-setups", action="store_true",
+                        help="commission on the rig as it stands only (the two sines), not on its load set-ups")
     args = parser.parse_args(argv)
     module = importlib.import_module(f"transfer.rig_{args.rig.lower()}")
     options = {"seed": args.seed}
@@ -293,7 +305,7 @@ def main(argv=None) -> int:
     res = run_chain(target, options, known_rig(module.make_plant(**options)), args.workdir, short=not args.full,
                     tune_trials=args.trials, workers=args.workers, stop_on_failure=False,
                     rig_tune_trials=args.rig_trials, commission_trials=args.commission_trials,
-                    rig_tune_scenarios=tuple(args.rig_scenario))
+                    rig_tune_scenarios=tuple(args.rig_scenario), commission_setups=not args.no_commission_setups)
     (args.workdir / "chain.json").write_text(json.dumps(res, indent=1, default=str), encoding="utf-8")
     for s in res["steps"]:
         print(s["exit_code"], f"{s['seconds']:7.2f} s", " ".join(s["command"]))

@@ -9,7 +9,8 @@ trials keep it to tens of seconds per plant; the full-length chain is ``pneuserv
 What must hold on a rig whose physics are not pneuservo's, whatever the model's quality: every
 step runs (a run may end in the runtime's safe state, exit 3); identify says how good its model
 is and tune passes a poor verdict on; every tuned run is compared with tune's prediction; and
-the commissioned gains are, on the scenarios commissioning measured, nowhere worse than the
+the commissioned gains are, on every scenario (commissioning measures each on its set-up: the
+sines on the plant as it stands, the loads on the plant carrying them), nowhere worse than the
 shipped gains by more than 10 % and chatter no more where the shipped run did not saturate (the
 rule of ``pneuservo.tuning.commission.commission_objections``; the plants are seeded: a run repeats the
 commissioning's measurement exactly).
@@ -21,9 +22,6 @@ import pytest
 
 from pneuservo.tuning.objective import REFERENCE_SATURATION_MAX
 from transfer import chain, rig_a, rig_b, rig_c
-
-#: the scenarios ``tune --io`` commissions on by default (the rig as it stands: no load set-up)
-COMMISSIONED = ("position_adaptive", "position_sine_5hz")
 
 
 @pytest.mark.slow
@@ -43,7 +41,8 @@ def test_the_whole_chain_on_a_plant_that_is_not_pneuservos(tmp_path, module):
     for name, row in res["runs"].items():
         if row["tuned"] is not None:
             assert row["tuned"]["prediction_verdict"] in ("inside", "above", "below"), (name, row["tuned"])
-    for name in COMMISSIONED:
+    assert res["commission"] is not None and len(res["commission"]["per_scenario"]) == len(chain.SCENARIOS)
+    for name in chain.SCENARIOS:
         shipped, kept = res["runs"][name]["default"], res["runs"][name]["commissioned"]
         if shipped is None:  # the shipped gains tripped a limit: nothing to be worse than
             continue

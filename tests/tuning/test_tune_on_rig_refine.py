@@ -94,3 +94,37 @@ def test_gains_without_io_and_for_another_controller_are_refused(setup, tmp_path
     assert res.exit_code == 2 and "--gains is for --io" in res.stderr and not (tmp_path / "o").exists()
     res = run_cli(["tune", "--io", str(io), "--controller", "pid", "--gains", str(given), "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and "the file is for controller 'apc'" in res.stderr and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("value,words", [
+    ("io.toml", "expected IO.toml:SCENARIO"),
+    ("io.toml:", "expected IO.toml:SCENARIO"),
+    ("missing.toml:position_loaded", "no such I/O file 'missing.toml'"),
+])
+def test_a_bad_setup_is_one_line_exit_2_nothing_written(setup, tmp_path, value, words, monkeypatch):
+    d, sc, io, cal = setup
+    monkeypatch.chdir(d)
+    res = run_cli(["tune", "--io", str(io), "--calibration", str(cal), "--scenario", str(sc), "--setup", value,
+                   "--trials", "1", "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and words in res.stderr and "Traceback" not in res.output, res.output
+    assert not (tmp_path / "o").exists()
+    res = run_cli(["tune", "--setup", "io.toml:position_loaded", "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "--setup is for --io" in res.stderr and not (tmp_path / "o").exists()
+
+
+def test_a_setup_s_scenarios_are_measured_through_its_own_io_file(setup, tmp_path):
+    """``--setup IO2:SCENARIO``: the shipped gains and every trial run that scenario on the second set-up too, named
+    with its file; the summary's per-scenario rows hold both."""
+    d, sc, io, cal = setup
+    io2 = tmp_path / "io_second.toml"
+    io2.write_text(io.read_text())
+    out = tmp_path / "out"
+    res = run_cli(["tune", "--io", str(io), "--calibration", str(cal), "--scenario", str(sc),
+                   "--setup", f"{io2}:{sc}", "--trials", "2", "--rest", "0", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    m = json.loads((out / "tune_summary.json").read_text())["measured_on_rig"]
+    name = json.loads((out / "tune_summary.json").read_text())["scenarios"][0]
+    assert [r["scenario"] for r in m["per_scenario"]] == [name, f"{name} (io_second.toml)"]
+    assert all(len(c["figures"]) == 2 for c in m["candidates"])
+    # the same simulated rig behind both files: the same figures
+    assert m["per_scenario"][0]["shipped"]["rms_error_mm"] == pytest.approx(m["per_scenario"][1]["shipped"]["rms_error_mm"])

@@ -86,6 +86,7 @@ def tune(
     scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address, e.g. tcp://host:8786.")] = None,
     calibration: Annotated[Optional[Path], typer.Option("--calibration", help="With --io: the rig's deadband calibration (pneuservo calibrate --io).")] = None,
     gains: Annotated[Optional[Path], typer.Option("--gains", help="With --io: commission these gains (gains.toml of a simulated study) on the rig, each box ×/÷ 1.5 about them; the file written is the best measured of the trials not worse than the shipped gains (measured in the same study) by more than 10 % RMS on any scenario nor chattering more, or the shipped gains.")] = None,
+    setup: Annotated[Optional[list[str]], typer.Option("--setup", help="With --io: also measure scenarios on another set-up of the rig, IO.toml:SCENARIO[,SCENARIO] (e.g. the rig carrying its payload: io_loaded.toml:position_loaded; repeatable). Commission on every set-up the gains will run in.")] = None,
     rest: Annotated[float, typer.Option("--rest", help="With --io: seconds between experiments (valves at 5 V).")] = 2.0,
     compare: Annotated[bool, typer.Option("--compare/--no-compare", help="Run the shipped, starting and tuned gains once more on every scenario for the report's table.")] = True,
     out: Annotated[Path, typer.Option("--out", help="Output folder: gains.toml, history and importance PNGs, summary (Markdown, JSON), the study journal.")] = Path("out/tune"),
@@ -109,6 +110,9 @@ def tune(
             raise ParameterError("--io tunes on the rig its file names; --rig is for a simulated rig (give one)")
         if io is None and (calibration is not None):
             raise ParameterError("--calibration is for --io (on a simulated rig each rig's deadband is learned first)")
+        if io is None and setup:
+            raise ParameterError("--setup is for --io (another set-up of the rig, measured through its own I/O file)")
+        setups = tuple(_setup(text) for text in setup or ())
         if io is None and gains is not None:
             raise ParameterError("--gains is for --io (a refinement on the real rig); a simulated study starts from "
                                  "the rig's starting and the shipped gains")
@@ -166,7 +170,7 @@ def tune(
             result = _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robust_seed, aggregate,
                           percentile, as_written, compare, calibration, rest, out,
                           plausible=plausible, no_plausible=no_plausible, amplitude=amplitude, offset=offset,
-                          gains=gains, prediction_rigs=prediction_rigs)
+                          gains=gains, prediction_rigs=prediction_rigs, setups=setups)
         except ParameterError:
             if new_journal:
                 remove_unused_journal(store)  # a study refused before its first trial leaves no journal
@@ -207,9 +211,23 @@ def _plausible_set(rig_file, plausible, no_plausible):
     return table, beside
 
 
+def _setup(text: str) -> tuple[Path, tuple[str, ...]]:
+    """``--setup IO.toml:SCENARIO[,SCENARIO]`` as (the I/O file, the scenarios)."""
+    from ..params import ParameterError
+
+    path, sep, names = text.rpartition(":")
+    scenarios = tuple(n.strip() for n in names.split(",") if n.strip())
+    if not (sep and path and scenarios):
+        raise ParameterError(f"--setup {text!r}: expected IO.toml:SCENARIO[,SCENARIO] (an I/O file, a colon, the "
+                             "scenarios measured on it)")
+    if not Path(path).is_file():
+        raise ParameterError(f"--setup {text!r}: no such I/O file {path!r}")
+    return Path(path), scenarios
+
+
 def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robust_seed, aggregate, percentile,
          as_written, compare, calibration, rest, out, plausible=None, no_plausible=False, amplitude=None, offset=None,
-         gains=None, prediction_rigs=None):
+         gains=None, prediction_rigs=None, setups=()):
     """The study of ``tune`` (simulated, or on the rig of ``--io``): its TuneResult."""
     from ..params import ParameterError
 
@@ -236,7 +254,8 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
                 raise ParameterError(f"--gains {gains}: the file is for controller {given.controller!r}; give "
                                      f"--controller {given.controller} or a file for {controller.value!r}")
             model = model_beside(gains)
-            unmeasured = [] if model is None else [n for n in model.scenarios if n not in (names or IO_SCENARIOS)]
+            measured = [*(names or IO_SCENARIOS), *(n for _, more in setups for n in more)]
+            unmeasured = [] if model is None else [n for n in model.scenarios if n not in measured]
             on = "" if model is None else model.source + (f" and the {len(model.others)} other rigs of its study's "
                                                           "set" if model.others else "")
             typer.echo(f"model check: {', '.join(unmeasured)} simulated on {on} for every candidate"
@@ -246,7 +265,8 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
         with _bar(cfg.trials, controller.value, simulated=False) as report:
             result = tune_on_rig(io, cal, controller.value, cfg, scenarios=names or IO_SCENARIOS,
                                  params=dims, move=not as_written, rest=number("--rest", rest, 0.0, 600.0, "s"),
-                                 amplitude=amplitude, offset=offset, gains=given, model=model, progress=report)
+                                 amplitude=amplitude, offset=offset, gains=given, model=model, setups=setups,
+                                 progress=report)
     else:
         from ..tuning.objective import DEFAULT_SCENARIOS
         from ..tuning.tune import DEFAULT_PLAUSIBLE_RIGS, MAX_ROBUST_RIGS, rig_set_note, tuning_rigs, tuning_scenarios

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -69,7 +70,6 @@ def model_beside(gains_path: Any) -> ModelCheck | None:
     more than one); None when the first two are not both there (a gains file written by hand, or by an older
     version). A file that is there but unreadable is a :class:`~pneuservo.params.ParameterError`."""
     import json
-    from pathlib import Path
 
     from ..plant.rig_params import load_rig, load_rigs
 
@@ -220,6 +220,7 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
                 scenarios: Sequence[Any] = IO_SCENARIOS, params: Sequence[Dimension] = (),
                 move: bool = True, rest: float = 2.0, amplitude: float | None = None, offset: float | None = None,
                 gains: Any = None, trust: float = TRUST_FACTOR, model: ModelCheck | None = None,
+                setups: Sequence[tuple[Any, Sequence[Any]]] = (),
                 progress: Callable[[str, int, int, float], Any] | None = None,
                 run: Callable[..., Any] | None = None) -> TuneResult:
     """Tune on the rig of an I/O file: each trial one bounded experiment per scenario through the runtime.
@@ -250,6 +251,11 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     measured here (by default the loaded and step-load ones) are simulated on the model's rig for every
     candidate, which must pass them as the simulated study's trials did (:func:`model_objections`): a
     refinement that buys the measured sines with a limit cycle under a load nobody measured is not kept.
+
+    ``setups``: more set-ups of the same rig, each ``(io_path, scenarios)`` (e.g. the rig carrying its payload, with
+    ``position_loaded``): their scenarios are measured too, each through its own I/O file, in every trial and for
+    the shipped gains, and count as the others do (named ``"<scenario> (<file name>)"``); the scenarios of the rig
+    set-ups measure are not simulated by the model check.
     """
     from ..plant.rig_params import default_rig, load_rig
     from ..rt.config import load_io_config
@@ -268,6 +274,21 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     # the shipped gains' values as run: the rig's starting gains and settings (unclipped: they need not lie in a box)
     shipped = start_values(controller, rig, space, clip=False)
     reference_scs = tuning_scenarios(controller, rig, scenarios, move, amplitude, offset)
+    # the I/O configuration each scenario runs through, and its name in the report
+    configs = [cfg] * len(reference_scs)
+    labels = [sc.name for sc in reference_scs]
+    measured_names = [getattr(sc, "name", sc) for sc in scenarios]
+    for setup_path, setup_scenarios in setups:
+        if not setup_scenarios:
+            raise ParameterError(f"--setup {setup_path}: name at least one scenario (FILE:SCENARIO)")
+        setup_cfg = load_io_config(setup_path)
+        extra = tuning_scenarios(controller, rig, setup_scenarios, move, amplitude, offset)
+        reference_scs = (*reference_scs, *extra)
+        configs += [setup_cfg] * len(extra)
+        labels += [f"{sc.name} ({Path(setup_path).name})" for sc in extra]
+        measured_names += [getattr(sc, "name", sc) for sc in setup_scenarios]
+    if len(set(labels)) != len(labels):
+        raise ParameterError(f"tune --io: a scenario is measured twice on the same set-up ({', '.join(labels)})")
     scs = reference_scs
     given = None
     if gains is not None:
@@ -290,7 +311,7 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         given.update({k: v for k, v in gains_values(controller, rig, gains, space).items() if k not in given})
     if any(d.name == "g_v" for d in space):  # the user's own box for G_v
         ties = ()
-    names = tuple(sc.name for sc in scs)
+    names = tuple(labels)
     objective = Objective(controller, scs, tuple(1.0 for _ in scs), (rig,), (calibration,), names=names, ties=ties)
 
     def on_rig(sc: Any, io: Any, cal: Any, out_dir: Any, install_signals: bool = True) -> Any:
@@ -300,8 +321,8 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
 
     runner = on_rig if run is None else run
 
-    def experiment(sc: Any) -> dict[str, Any]:
-        report = runner(sc, cfg, calibration, None, install_signals=True)
+    def experiment(i: int, sc: Any) -> dict[str, Any]:
+        report = runner(sc, configs[i], calibration, None, install_signals=True)
         if rest > 0:
             time.sleep(rest)
         return measured_figures(report, sc)
@@ -312,18 +333,18 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         out = {}
         for trial, over in pairs:
             figs = []
-            for sc in scs:
+            for i, sc in enumerate(scs):
                 changes = ({"apc": tied_gains(_merge(sc.apc, over["apc"]), ties, over["apc"].get("gains", {}))}
                            if controller == "apc"
                            else {"baseline": _merge(sc.baseline, over["baseline"])})
-                figs.append(experiment(sc.replace(**changes)))
+                figs.append(experiment(i, sc.replace(**changes)))
             costs = [f["cost"] for f in figs]
             measured_trials[trial] = (_overrides_to_values(space, over), figs)
             out[trial] = (sum(costs) / len(costs), [costs])
         return out
 
     # the reference the kept gains must not be worse than: the scenarios as `pneuservo run` runs them
-    reference = [experiment(sc) for sc in reference_scs]
+    reference = [experiment(i, sc) for i, sc in enumerate(reference_scs)]
     reference_cost = sum(f["cost"] for f in reference) / len(reference)
     searched = {d.name for d in space}
     start: Any = ({k: v for k, v in given.items() if k in searched} if given is not None
@@ -345,7 +366,7 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     checked: tuple[str, ...] = ()
     if model is not None and gains is not None:
         labels = {f"trial {t}": v for t, (v, _) in measured_trials.items() if not _same_values(v, shipped)}
-        on_model, checked = model_objections(controller, model, [getattr(sc, "name", sc) for sc in scenarios], space,
+        on_model, checked = model_objections(controller, model, measured_names, space,
                                              labels, gains, move=move, amplitude=amplitude, offset=offset,
                                              workers=config.workers, ties=ties)
     given_figs = None
