@@ -1,11 +1,12 @@
 """``pneuservo tune --io``: tuning on the real rig, and commissioning gains tuned on a model of it.
 
 Each trial is one bounded experiment per scenario through the real-time runtime
-(:func:`tune_on_rig`). With given gains (``--gains``, e.g. tuned on a fitted model) the study
+(:func:`tune_on_rig`), on the rig as its I/O file sets it up and on any more set-ups of it (``setups``: the rig
+carrying its payload, each through its own I/O file). With given gains (``--gains``, e.g. tuned on a fitted model) the study
 refines them in a trust region (:func:`trust_space`) and keeps the best measured candidate that
 is nowhere worse than the shipped gains measured in the same study (:func:`commission_objections`,
 :func:`commission_bar`) and, on the scenarios of the model's study it did not measure (a load needs the user's
-set-up), is not rejected on the model the given gains were tuned on (:func:`model_beside`,
+set-up), is not rejected on any rig on the model the given gains were tuned on (:func:`model_beside`,
 :func:`model_objections`): docs/tuning.md, "From a fitted model to gains on your rig".
 """
 
