@@ -6,7 +6,7 @@ carrying its payload, each through its own I/O file). With given gains (``--gain
 refines them in a trust region (:func:`trust_space`) and keeps the best measured candidate that
 is nowhere worse than the shipped gains measured in the same study (:func:`commission_objections`,
 :func:`commission_bar`) and, on the scenarios of the model's study it did not measure (a load needs the user's
-set-up), is not rejected on any rig on the model the given gains were tuned on (:func:`model_beside`,
+set-up), is not rejected on any rig of the set the given gains were tuned on (:func:`model_beside`,
 :func:`model_objections`): docs/tuning.md, "From a fitted model to gains on your rig".
 """
 
