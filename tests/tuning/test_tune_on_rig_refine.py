@@ -128,3 +128,21 @@ def test_a_setup_s_scenarios_are_measured_through_its_own_io_file(setup, tmp_pat
     assert all(len(c["figures"]) == 2 for c in m["candidates"])
     # the same simulated rig behind both files: the same figures
     assert m["per_scenario"][0]["shipped"]["rms_error_mm"] == pytest.approx(m["per_scenario"][1]["shipped"]["rms_error_mm"])
+
+
+def test_a_study_resumed_with_another_setup_file_is_refused(setup, tmp_path):
+    """The set-ups' I/O tables are part of the study's fingerprint: the same journal with a set-up whose file now
+    sets other safety limits is another study (one line, exit 2)."""
+    d, sc, io, cal = setup
+    io2 = tmp_path / "io_second.toml"
+    io2.write_text(io.read_text())
+    out = tmp_path / "out"
+    def args(trials):
+        return ["tune", "--io", str(io), "--calibration", str(cal), "--scenario", str(sc), "--setup", f"{io2}:{sc}",
+                "--trials", str(trials), "--rest", "0", "--out", str(out), "--force"]
+
+    assert run_cli(args(1)).exit_code == 0
+    assert run_cli(args(2)).exit_code == 0  # the same set-up: the study resumes
+    io2.write_text(io.read_text() + "[io.safety]\nx_min = 0.001\n")
+    res = run_cli(args(3))
+    assert res.exit_code == 2 and "made for other parameters" in res.stderr, res.output

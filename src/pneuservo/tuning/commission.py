@@ -359,7 +359,8 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         start = points
     trial_progress = None if progress is None else (lambda d, n, best: progress("trials", d, n, best))
     outcome = run_study(objective, space, config, start=start, progress=trial_progress, evaluate=evaluate,
-                        requeue_interrupted=False, context={"io": cfg})  # its safety limits decide which trials trip
+                        requeue_interrupted=False,  # the I/O files' safety limits decide which trials trip
+                        context={"io": cfg, **({"setups": configs} if setups else {})})
     result = TuneResult(controller, outcome, tuple(space), objective, objective.names, config=config,
                         rig_note=f"On the rig of {io_path}, one experiment per trial and scenario.", rig=rig)
     kept_label, kept_values, kept_cost, kept_figs = "shipped", dict(shipped), reference_cost, reference
