@@ -65,6 +65,11 @@ def test_the_measurements_of_a_chain_result():
     assert math.isclose(tuned_chatter.value, 0.05 / chatter_limit(0.02, 0.0))
     both = [0.01 / chatter_limit(0.02, 0.0), 0.1 / chatter_limit(0.1, 0.0)]
     assert math.isclose(ms["transfer_x_chatter_ratio_commissioned"].value, max(both))
+    # chatter against the shipped gains' own, worst scenario: the tuned gains chatter 2.5× at 1 Hz
+    vs = ms["transfer_x_chatter_vs_shipped_tuned"]
+    assert math.isclose(vs.value, 0.05 / 0.02) and vs.met is False and vs.target == 1.0
+    assert math.isclose(ms["transfer_x_chatter_vs_shipped_commissioned"].value, max(0.01 / 0.02, 0.1 / 0.1))
+    assert ms["transfer_x_chatter_vs_shipped_commissioned"].met is True
     # the runtime's verdicts against the prediction; the widest predicted range
     assert (ms["transfer_x_prediction_inside_tuned"].value, ms["transfer_x_prediction_inside_tuned"].target) == (1, 1)
     assert (ms["transfer_x_prediction_inside_commissioned"].value,
@@ -84,6 +89,8 @@ def test_a_saturated_shipped_run_gives_no_chatter_ratio():
     res["runs"] = {"position_adaptive": {"default": _run(0.1, 0.02, saturation=0.9), "tuned": _run(0.1, 0.5)}}
     m = {m.name: m for m in transfer_measurements("x", res, 1.0)}["transfer_x_chatter_ratio_tuned"]
     assert math.isnan(m.value) and m.met is None  # no limit: not a met 0
+    vs = {m.name: m for m in transfer_measurements("x", res, 1.0)}["transfer_x_chatter_vs_shipped_tuned"]
+    assert math.isnan(vs.value) and vs.met is None  # a saturated shipped run sets no chatter bar
 
 
 FAKE_CHAIN = '''

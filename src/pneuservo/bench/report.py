@@ -62,6 +62,7 @@ TARGETS: dict[str, tuple[float, str, str]] = {
     "transfer_*_1hz_rms_pct*": (0.5, "% p-p", "<="),
     "transfer_*_rms_ratio*": (1.10, "×", "<="),
     "transfer_*_chatter_ratio*": (1.0, "×", "<="),
+    "transfer_*_chatter_vs_shipped*": (1.0, "×", "<="),
     "transfer_*_prediction_width_ratio*": (3.0, "×", "<="),
 }
 

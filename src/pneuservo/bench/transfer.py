@@ -18,6 +18,10 @@ set; docs/identify.md, docs/tuning.md) on each plant, at full length (``excitati
   (mean |Δu| per sample) / the chatter limit the tuning rejects trials above, computed from the
   shipped gains' chatter on the same plant and scenario
   (:func:`pneuservo.tuning.objective.chatter_limit`);
+* ``transfer_<rig>_chatter_vs_shipped_<gains>``: the worst over the scenarios of the measured chatter / the
+  shipped gains' on the same plant and scenario, where the shipped run completed without a valve saturated in
+  more than :data:`~pneuservo.tuning.objective.REFERENCE_SATURATION_MAX` of its samples (commissioning's own
+  rule: no more chatter than the shipped gains);
 * ``transfer_<rig>_prediction_inside_<gains>``: scenarios whose measured RMS error fell inside the
   predicted range (the run summary's verdict against ``prediction.json``), of those with a verdict;
 * ``transfer_<rig>_prediction_width_ratio``: the widest predicted range, high / low RMS error over
@@ -161,7 +165,7 @@ def transfer_measurements(rig: str, result: dict, wall_s: float, known_toml: Pat
     ``known_toml``: the chain's ``known.toml`` (the rig the scenarios are moved to; for the 1 Hz
     peak-to-peak when ``prediction.json`` is missing); ``config``: how the chain ran (in the details).
     """
-    from ..tuning.objective import chatter_limit
+    from ..tuning.objective import REFERENCE_SATURATION_MAX, chatter_limit
 
     out: list[Measurement] = []
     config = config or {}
@@ -220,6 +224,7 @@ def transfer_measurements(rig: str, result: dict, wall_s: float, known_toml: Pat
         return out
     for label in others:
         chatter: dict[str, float] = {}
+        against_shipped: dict[str, float] = {}
         verdicts: dict[str, Any] = {}
         for sc, row in runs.items():
             b, r = row.get(base), row.get(label)
@@ -232,6 +237,8 @@ def transfer_measurements(rig: str, result: dict, wall_s: float, known_toml: Pat
             if b and r:  # no limit (the shipped run failed or saturated): no ratio, rather than a met 0
                 limit = chatter_limit(_number(b.get("chatter")), _number(b.get("saturation", 0.0)))
                 chatter[sc] = _number(r.get("chatter")) / limit if math.isfinite(limit) else math.nan
+                smooth = _number(b.get("saturation", 0.0)) <= REFERENCE_SATURATION_MAX and _number(b.get("chatter")) > 0
+                against_shipped[sc] = _number(r.get("chatter")) / _number(b.get("chatter")) if smooth else math.nan
             if r and r.get("prediction_verdict") is not None:
                 verdicts[sc] = r["prediction_verdict"]
         if chatter:
@@ -239,6 +246,12 @@ def transfer_measurements(rig: str, result: dict, wall_s: float, known_toml: Pat
             out.append(_m(rig, "chatter_ratio", chatter[worst], "×",
                           f"rig_{rig}.py, {label} gains: chatter / the tuning's chatter limit from the shipped gains' "
                           f"chatter, worst scenario {worst}", suffix=label, per_scenario=chatter))
+        if against_shipped:
+            worst = max(against_shipped, key=lambda s: against_shipped[s] if not math.isnan(against_shipped[s]) else -1.0)
+            out.append(_m(rig, "chatter_vs_shipped", against_shipped[worst], "×",
+                          f"rig_{rig}.py, {label} gains: chatter / the shipped gains' chatter on the same set-up "
+                          f"(no more limit cycling than they have), worst scenario {worst}", suffix=label,
+                          per_scenario=against_shipped))
         if verdicts:
             inside = sum(v == "inside" for v in verdicts.values())
             out.append(Measurement(f"transfer_{rig}_prediction_inside_{label}", float(inside), "scenarios",
