@@ -108,6 +108,9 @@ def test_a_bad_setup_is_one_line_exit_2_nothing_written(setup, tmp_path, value, 
                    "--trials", "1", "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and words in res.stderr and "Traceback" not in res.output, res.output
     assert not (tmp_path / "o").exists()
+    res = run_cli(["tune", "--io", str(io), "--calibration", str(cal), "--scenario", str(sc), "--setup",
+                   f"{io}:{sc}", "--setup", f"{io}:{sc}", "--trials", "1", "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "measured twice on the same set-up" in res.stderr and not (tmp_path / "o").exists()
     res = run_cli(["tune", "--setup", "io.toml:position_loaded", "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and "--setup is for --io" in res.stderr and not (tmp_path / "o").exists()
 

@@ -255,8 +255,8 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
 
     ``setups``: more set-ups of the same rig, each ``(io_path, scenarios)`` (e.g. the rig carrying its payload, with
     ``position_loaded``): their scenarios are measured too, each through its own I/O file, in every trial and for
-    the shipped gains, and count as the others do (named ``"<scenario> (<file name>)"``); the scenarios of the rig
-    set-ups measure are not simulated by the model check.
+    the shipped gains, and count as the others do (named ``"<scenario> (<file name>)"``); the model check does not
+    simulate what the set-ups measure.
     """
     from ..plant.rig_params import default_rig, load_rig
     from ..rt.config import load_io_config
