@@ -116,6 +116,15 @@ def test_no_plausible_and_robust_0_tune_on_the_rig_alone(tmp_path, short_scenari
         assert res.exit_code == 0, res.output
         assert "rig set: the rig alone" in res.stdout
         assert json.loads((out / "tune_summary.json").read_text())["rigs"] == 1
+    # a study on one rig writes an empty set, so a set of an earlier study in the same folder never stays behind
+    from pneuservo.plant import default_rig, save_rigs
+    from pneuservo.tuning.commission import MODEL_SET_FILE, model_beside
+
+    save_rigs((default_rig(),), out / MODEL_SET_FILE, overwrite=True)  # as an earlier 2-rig study left it
+    res = run_cli(["tune", "--rig", str(rig), "--scenario", str(sc), "--robust", "0", "--trials", "2",
+                   "--population", "2", "--workers", "1", "--no-compare", "--out", str(out), "--force"])
+    assert res.exit_code == 0, res.output
+    assert model_beside(out / "gains.toml").others == ()
 
 
 def test_a_report_without_a_plausible_set_is_said_and_left_out(tmp_path, short_scenario):

@@ -44,8 +44,8 @@ COMMISSION_RMS_FACTOR = 1.10
 COMMISSION_PATH = (0.5, 0.25, 0.75)
 #: the rig a simulated study tuned on, written beside its gains (tuning/report.py) for commissioning's model check
 MODEL_RIG_FILE = "model_rig.toml"
-#: the other rigs that study judged every trial on (a fit's plausible set: ``[[rig]]`` tables, in the study's order),
-#: written beside its gains too; commissioning's model check judges on all of them
+#: the other rigs that study judged every trial on (a fit's plausible set: ``[[rig]]`` tables, in the study's order;
+#: none for a study on one rig), written beside its gains too; commissioning's model check judges on all of them
 MODEL_SET_FILE = "model_rig_set.toml"
 
 

@@ -355,7 +355,6 @@ def write_outputs(result: Any, out: Path, overwrite: bool = False) -> list[Path]
 
         # the rigs a simulated study judged on: commissioning these gains checks its candidates on them
         files.append(save_rig(result.rig, out / MODEL_RIG_FILE, overwrite=overwrite))
-        others = tuple(result.objective.rigs[1:])
-        if others:
-            files.append(save_rigs(others, out / MODEL_SET_FILE, overwrite=overwrite))
+        # written even when empty (a study on one rig), so it never stays behind from an earlier study in OUT
+        files.append(save_rigs(tuple(result.objective.rigs[1:]), out / MODEL_SET_FILE, overwrite=overwrite))
     return files
