@@ -255,7 +255,7 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
                                      f"--controller {given.controller} or a file for {controller.value!r}")
             model = model_beside(gains)
             measured = [*(names or IO_SCENARIOS), *(n for _, more in setups for n in more)]
-            unmeasured = [] if model is None else [n for n in model.scenarios if n not in measured]
+            unmeasured = () if model is None else model.unmeasured(measured)
             on = "" if model is None else model.source + (f" and the {len(model.others)} other rigs of its study's "
                                                           "set" if model.others else "")
             typer.echo(f"model check: {', '.join(unmeasured)} simulated on {on} for every candidate"

@@ -64,6 +64,10 @@ class ModelCheck:
         """Every rig the study judged on, ``rig`` first."""
         return (self.rig, *self.others)
 
+    def unmeasured(self, measured: Sequence[str]) -> tuple[str, ...]:
+        """The scenarios of the study (names, in its order) that are not in ``measured``: what the check simulates."""
+        return tuple(n for n in self.scenarios if n not in set(measured))
+
 
 def model_beside(gains_path: Any) -> ModelCheck | None:
     """The model a gains file of ``pneuservo tune`` was tuned on, from its folder: :data:`MODEL_RIG_FILE`,
@@ -101,7 +105,7 @@ def model_objections(controller: str, model: ModelCheck, measured: Sequence[str]
     from ..sim.scenario import with_gains
     from .tune import build_objective, evaluate_sets
 
-    unmeasured = tuple(n for n in model.scenarios if n not in set(measured))
+    unmeasured = model.unmeasured(measured)
     if not unmeasured or not candidates:
         return {k: [] for k in candidates}, ()
     objective = build_objective(controller, model.rig, unmeasured, move=move, amplitude=amplitude, offset=offset,
