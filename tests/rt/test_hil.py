@@ -81,6 +81,29 @@ def free_io(port, faults=(), **safety):
                                timing=TimingConfig(strategy=TimingStrategy.AUTO))
 
 
+def test_crash_fires_when_a_free_running_server_skips_its_sample(monkeypatch):
+    """A free-running server that missed periods sends sample 302 after 299: a crash@300 still dies there
+    (before, it needed the packet of sample 300 itself, and the run could end with the server alive)."""
+    from pneuservo.rt import hil
+    from pneuservo.rt.faults import FaultPlan
+
+    class Crashed(Exception):
+        pass
+
+    def crash(code):
+        raise Crashed(code)
+
+    monkeypatch.setattr(hil.os, "_exit", crash)
+    session = hil._Session.__new__(hil._Session)  # only what send() reads: its faults and its socket
+    session.faults, session.packets_hit, session.held_packet = FaultPlan.from_texts(["crash@300"]), [0], b""
+    sent = []
+    session._out = sent.append
+    session.send(b"299", 299, free=True)
+    with pytest.raises(Crashed, match="3"):
+        session.send(b"302", 302, free=True)
+    assert sent == [b"299"]
+
+
 @pytest.mark.parametrize("mode", ["lockstep", "free"])
 def test_server_crash_mid_run_is_one_error(tmp_path, mode):
     """The plant server dies (no goodbye) at sample 300: whichever exchange finds it gone, the run ends the same

@@ -14,7 +14,8 @@ retransmission is a packet too: :mod:`pneuservo.rt.hil` applies them):
 ``silent``      the server stops answering at all (drops every packet and ignores commands)
 ``nan``         the measured position is NaN
 ``out_of_range`` the measured p1 is ``value`` Pa (default 2 MPa, above any sensor's range)
-``crash``       the server process dies (``os._exit``) when it reaches the sample
+``crash``       the server process dies (``os._exit``) at the first packet it sends from the
+                sample on (a free-running server that missed periods skips sample numbers)
 =============== ===========================================================================
 
 The server takes rules from its command line (``--fault``) and, when started with test
@@ -98,6 +99,17 @@ class FaultPlan:
             return None
         for r in self.rules:
             if r.kind == kind and r.covers(j):
+                self.applied[kind] = self.applied.get(kind, 0) + 1
+                return r
+        return None
+
+    def reached(self, kind: str, j: int) -> FaultRule | None:
+        """The first rule of ``kind`` whose start sample ``j`` has reached (count ignored), or None: for faults
+        that happen once and for all, which a free-running server skipping sample numbers must not miss."""
+        if kind not in self._kinds:
+            return None
+        for r in self.rules:
+            if r.kind == kind and j >= r.start:
                 self.applied[kind] = self.applied.get(kind, 0) + 1
                 return r
         return None
