@@ -34,6 +34,8 @@ settings.load_profile("ci" if os.environ.get("CI") else "local")
 # pytest-xdist workers first (`-m "not serial"`), then these alone (`-m serial`), so no other test's load
 # shifts their timing.
 _SERIAL_FOLDERS = ("rt", "view")
+#: the module of about a third of the first pass's time (the whole chain on three plants), started first
+_LONGEST_MODULES = ("test_whole_chain.py",)
 
 
 def pytest_collection_modifyitems(config, items):
@@ -44,3 +46,12 @@ def pytest_collection_modifyitems(config, items):
         parts = Path(str(item.fspath)).resolve().relative_to(root).parts
         if parts and parts[0] in _SERIAL_FOLDERS:
             item.add_marker(pytest.mark.serial)
+    # the slow tests first, the longest module of them before the others (stable, so otherwise in their own
+    # order): pytest-xdist hands whole modules out in the order they first appear (pyproject.toml's --dist
+    # loadscope), so no slow module is handed out last while the other worker idles
+    def rank(item) -> int:
+        if item.get_closest_marker("slow") is None:
+            return 2
+        return 0 if Path(str(item.fspath)).name in _LONGEST_MODULES else 1
+
+    items.sort(key=rank)

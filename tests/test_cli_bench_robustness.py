@@ -2,9 +2,12 @@
 
 import json
 
+import pytest
+
 from cli_runner import run_cli
 
 
+@pytest.mark.slow
 def test_bench_quick_writes_json_and_refuses_to_overwrite(tmp_path):
     out = tmp_path / "bench.json"
     res = run_cli(["bench", "--quick", "--out", str(out)])
