@@ -270,6 +270,25 @@ def test_run_compares_the_measured_error_with_the_prediction_beside_the_gains(tm
     assert "warning" not in res.stderr  # the reference is the predicted one
 
 
+@pytest.mark.parametrize("low, high, verdict", [(0.001, 100.0, "inside"), (0.001, 0.002, "above"),
+                                                (60.0, 100.0, "below")])
+def test_a_prediction_of_a_model_not_good_enough_is_said_to_be_no_bound(tmp_path, tuned, low, high, verdict):
+    """prediction.json's model_verdict "not good enough" (the fit's, as tune writes it): whichever way the run falls,
+    the line says the range is no bound; another verdict adds nothing."""
+    res = run_with_prediction(tmp_path, tuned, {**prediction_doc(low=low, high=high), "model_verdict": "not good enough"})
+    assert res.exit_code == 0, res.output
+    p = json.loads((tmp_path / "out" / "position_adaptive_summary.json").read_text())["prediction"]
+    assert p["verdict"] == verdict
+    line = next(ln for ln in res.stdout.splitlines() if ln.startswith("measured "))
+    assert line == p["line"] and "not good enough to tune on" in line
+    if verdict != "above":
+        assert "its range is no bound: commission the gains on the rig (tune --io --gains, docs/tuning.md)" in line
+    res = run_with_prediction(tmp_path, tuned, {**prediction_doc(low=low, high=high), "model_verdict": "usable"},
+                              "--force")
+    assert res.exit_code == 0, res.output
+    assert "not good enough" not in res.stdout
+
+
 def test_a_scenario_not_predicted_or_another_reference_is_said_in_one_line(tmp_path, tuned):
     res = run_with_prediction(tmp_path, tuned, prediction_doc(name="position_sine_5hz"))
     assert res.exit_code == 0, res.output
@@ -293,6 +312,7 @@ def test_a_scenario_not_predicted_or_another_reference_is_said_in_one_line(tmp_p
     (prediction_doc(rms_error_mm={"fitted": 1.0, "low": 2.0, "high": 1.0}), "low = 2.0 lies above high = 1.0"),
     (prediction_doc(rms_error_mm={"fitted": "a", "low": 2.0, "high": 1.0}), "rms_error_mm.fitted = 'a'"),
     (prediction_doc(rms_error_mm=None), "position_adaptive.rms_error_mm: expected an object"),
+    ({**prediction_doc(), "model_verdict": 3}, "model_verdict = 3: expected the fit's verdict"),
 ])
 def test_a_malformed_prediction_is_one_line_before_the_run(tmp_path, tuned, doc, words):
     (tuned / "prediction.json").write_text(doc if isinstance(doc, str) else json.dumps(doc))

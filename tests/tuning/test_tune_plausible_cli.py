@@ -77,6 +77,7 @@ def test_prediction_json_is_the_fresh_prediction_set_and_matches_the_summary(rob
     s = json.loads((out / "tune_summary.json").read_text())
     p = json.loads((out / "prediction.json").read_text())
     assert p["schema"] == "pneuservo.prediction" and p["schema_version"] == 1 and p["controller"] == "apc"
+    assert p["model_verdict"] is None  # the hand-made report has no verdict
     assert p["rigs"] == 17 and len(p["rig_labels"]) == 17 and p["rig_labels"][0] == "fitted"
     assert "drawn afresh" in p["rig_set"] and "not the rigs tuned on" in p["rig_set"]
     assert s["prediction"] == p
@@ -248,7 +249,13 @@ def test_a_fit_not_good_enough_narrows_every_box_about_the_starting_gains(tmp_pa
 
 
 def test_prediction_rigs_sets_the_prediction_set_and_is_checked(tmp_path):
+    """--prediction-rigs sets the set; the fit's verdict goes into prediction.json, for run --io to say whether the
+    range is a bound."""
     rig = _fit(tmp_path / "fit")
+    report_path = tmp_path / "fit" / "rig.report.json"
+    report = json.loads(report_path.read_text())
+    report["verdict"] = {"tunable": False, "level": "not good enough", "reason": "…"}
+    report_path.write_text(json.dumps(report))
     out = tmp_path / "out"
     res = run_cli(["tune", "--rig", str(rig), "--scenario", "position_adaptive", "--amplitude", "0.008",
                    "--trials", "2", "--population", "2", "--workers", "1", "--robust", "1",
@@ -256,5 +263,6 @@ def test_prediction_rigs_sets_the_prediction_set_and_is_checked(tmp_path):
     assert res.exit_code == 0, res.output
     p = json.loads((out / "prediction.json").read_text())
     assert p["rigs"] == 3 and p["rig_labels"] == ["fitted", "plausible 1", "plausible 2"]
+    assert p["model_verdict"] == "not good enough"
     bad = run_cli(["tune", "--rig", str(rig), "--prediction-rigs", "-1", "--out", str(tmp_path / "bad")])
     assert bad.exit_code == 2 and "--prediction-rigs" in bad.stderr and not (tmp_path / "bad").exists()

@@ -81,8 +81,10 @@ def load_prediction(path: str | Path, controller: str | None = None) -> dict[str
 
     ``scenarios`` holds the tuned gains' predicted figures on the fitted rig and their range
     over the ``rigs`` rigs of the study (``saturation`` as well); a figure is null where its
-    runs failed; ``chatter_v``, ``saturation``, ``amplitude_m``, ``offset_m`` and
-    ``shipped_scenarios`` may be missing or null, other keys are ignored. ``controller`` (the gains file's) must match the
+    runs failed; ``model_verdict`` is the verdict of the fit tuned on (``"not good enough"``: the
+    comparison says the range is no bound); ``chatter_v``, ``saturation``, ``amplitude_m``,
+    ``offset_m``, ``model_verdict`` and ``shipped_scenarios`` may be missing or null, other keys are
+    ignored. ``controller`` (the gains file's) must match the
     prediction's.
 
     Raises
@@ -113,7 +115,11 @@ def load_prediction(path: str | Path, controller: str | None = None) -> dict[str
         rigs = check_count("rigs", rigs, 1, math.inf)
         if "scenarios" not in data:
             raise ParameterError("missing key 'scenarios'")
-        out = {"path": str(p), "controller": ctrl, "rigs": rigs,
+        verdict = data.get("model_verdict")
+        if verdict is not None and not isinstance(verdict, str):
+            raise ParameterError(f"model_verdict = {verdict!r}: expected the fit's verdict (a string: good, usable, "
+                                 "not good enough) or null")
+        out = {"path": str(p), "controller": ctrl, "rigs": rigs, "model_verdict": verdict,
                "scenarios": _prediction_scenarios(data["scenarios"], "scenarios"),
                "shipped_scenarios": _prediction_scenarios(data.get("shipped_scenarios", {}), "shipped_scenarios")}
     except ParameterError as exc:
@@ -196,15 +202,20 @@ def prediction_comparison(prediction: dict[str, Any], scenario, metrics: dict[st
     mm = float(rms) * 1e3
     out["measured_rms_error_mm"] = mm
     head = f"measured {_fmt(mm)} mm RMS"
+    # a model identify judged not good enough to tune on predicts no bound, whichever way the run falls
+    poor = prediction.get("model_verdict") == "not good enough"
+    no_bound = ("; the model is one identify judged not good enough to tune on, so its range is no bound: "
+                "commission the gains on the rig (tune --io --gains, docs/tuning.md)") if poor else ""
     slack = 1e-9 * mm  # the same run repeated: equal up to rounding, not outside
     if high is not None and mm > high + slack:
         out["verdict"] = "above"
-        out["line"] = (f"{head}: ABOVE the predicted {rng}: the model of the rig misses something; tune on the rig "
-                       "(tune --io, docs/tuning.md)")
+        out["line"] = (f"{head}: ABOVE the predicted {rng}: the model of the rig misses something"
+                       + (" (identify judged it not good enough to tune on)" if poor else "")
+                       + "; tune on the rig (tune --io, docs/tuning.md)")
     elif mm < low - slack:
         out["verdict"] = "below"
-        out["line"] = f"{head}: below the predicted {rng}: the rig tracks better than its model predicts"
+        out["line"] = f"{head}: below the predicted {rng}: the rig tracks better than its model predicts{no_bound}"
     else:
         out["verdict"] = "inside"
-        out["line"] = f"{head}: inside the predicted {rng}"
+        out["line"] = f"{head}: inside the predicted {rng}{no_bound}"
     return out

@@ -77,6 +77,9 @@ class TuneResult:
     #: the prediction set (a fit's study): {"rig_set", "rig_labels", "comparison" (:func:`evaluate_sets` of the
     #: shipped and tuned gains on it)}; None: the prediction is the comparison's range over the rigs tuned on
     prediction_set: dict[str, Any] | None = None
+    #: the verdict of the fit tuned on (its report's ``verdict.level``: "good", "usable", "not good enough"); None
+    #: without a fit or a verdict
+    model_verdict: str | None = None
 
     @property
     def improved(self) -> bool:
@@ -443,8 +446,8 @@ def prediction(result: "TuneResult") -> dict[str, Any]:
     shipped gains}}``: ``fitted`` the figure on rig 0 (the fitted rig, or the rig itself), ``low`` and
     ``high`` the min and max over the prediction set (``result.prediction_set``: the fitted rig and fresh
     draws from its fit) or, without one, over the rigs tuned on (mm, V per sample, share of samples); a
-    failed run's figure is None (JSON null). Also ``"rig_set"`` (which rigs), ``"rig_labels"`` and
-    ``"rejected"`` per gain set (on those rigs).
+    failed run's figure is None (JSON null). Also ``"rig_set"`` (which rigs), ``"rig_labels"``,
+    ``"rejected"`` per gain set (on those rigs) and ``"model_verdict"`` (the fit's verdict, or None).
     """
     if not result.comparison:
         raise ParameterError("prediction: the study ran without --compare (the prediction needs the comparison runs)")
@@ -469,7 +472,7 @@ def prediction(result: "TuneResult") -> dict[str, Any]:
               [result.objective.rig_label(r) for r in range(len(result.objective.rigs))])
     return {"schema": "pneuservo.prediction", "schema_version": 1, "controller": result.controller,
             "rigs": len(labels), "rig_set": ps["rig_set"] if ps is not None else result.rig_set or "the rig alone",
-            "rig_labels": list(labels),
+            "rig_labels": list(labels), "model_verdict": result.model_verdict,
             "scenarios": table("tuned"), "shipped_scenarios": table("shipped") if "shipped" in c else None,
             "rejected": {k: list(v.get("rejected", [])) for k, v in c.items()}}
 
@@ -531,7 +534,8 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
                         progress=trial_progress)
     result = TuneResult(controller, outcome, tuple(space), objective, objective.names, calibration_seconds=cal_s,
                         config=config, rig=rig,
-                        rig_set=rig_set_note(objective.rigs, plausible is not None, plausible_source))
+                        rig_set=rig_set_note(objective.rigs, plausible is not None, plausible_source),
+                        model_verdict=plausible.get("verdict") if plausible is not None else None)
     result.values = {"shipped": shipped_values(controller, space), "start": start, "tuned": dict(outcome.best_values)}
     if factor is not None:
         level = plausible.get("verdict") if plausible is not None and trust == "auto" else None
