@@ -8,7 +8,8 @@ trials keep it to tens of seconds per plant; the full-length chain is ``pneuserv
 
 What must hold on a rig whose physics are not pneuservo's, whatever the model's quality: every
 step runs (a run may end in the runtime's safe state, exit 3); identify says how good its model
-is and tune passes a poor verdict on; every tuned run is compared with tune's prediction; and
+is and tune passes a poor verdict on; every tuned run is compared with tune's prediction (and says
+when that prediction comes from a model not good enough to tune on); and
 the commissioned gains are, on every scenario (commissioning measures each on its set-up: the
 sines on the plant as it stands, the loads on the plant carrying them), nowhere worse than the
 shipped gains by more than 10 % and chatter no more where the shipped run did not saturate (the
@@ -38,9 +39,12 @@ def test_the_whole_chain_on_a_plant_that_is_not_pneuservos(tmp_path, module):
     warnings = res["tune"]["summary"].get("warnings") or []
     assert (not verdict["tunable"]) == any("not good enough" in w for w in warnings), warnings
     assert set(res["runs"]) == set(chain.SCENARIOS)
+    assert res["tune"]["prediction"]["model_verdict"] == verdict["level"]
     for name, row in res["runs"].items():
         if row["tuned"] is not None:
             assert row["tuned"]["prediction_verdict"] in ("inside", "above", "below"), (name, row["tuned"])
+            # a model not good enough to tune on predicts no bound, and the run's line says so
+            assert ("not good enough to tune on" in row["tuned"]["prediction_line"]) == (not verdict["tunable"])
     assert res["commission"] is not None and len(res["commission"]["per_scenario"]) == len(chain.SCENARIOS)
     for name in chain.SCENARIOS:
         shipped, kept = res["runs"][name]["default"], res["runs"][name]["commissioned"]
