@@ -36,9 +36,10 @@ def test_replay_reads_what_the_open_loop_measures(blocked):
     assert np.all(np.abs(single - meas) <= 0.5 * lsb * (1 + 1e-9))  # the ADC's rounding is all that differs
 
 
-def test_a_rig_that_cannot_join_a_block_runs_alone_with_the_same_numbers():
+@pytest.mark.parametrize("field, value", [("subsonic_index", 0.6), ("opening_shape", 0.8)])
+def test_a_rig_that_cannot_join_a_block_runs_alone_with_the_same_numbers(field, value):
     rig = default_rig()
-    other = dataclasses.replace(rig, valve_base=dataclasses.replace(rig.valve_base, subsonic_index=0.6))
+    other = dataclasses.replace(rig, valve_base=dataclasses.replace(rig.valve_base, **{field: value}))
     u1, u2 = sine_commands(2000)
     res = simulate_open_loop(rig, u1, u2, 2.0, seed=1)
     rep = LogReplay(log_of(res, "s", False), rig)

@@ -130,3 +130,34 @@ def test_spool_step_response_100hz_and_stops(rig):
     np.testing.assert_allclose(zs[free], y[free], rtol=1e-6)
     assert zs[-1] == pytest.approx(5.0, abs=1e-3)  # overshoot clipped by the travel stop
     assert x[RigState.Z2] == pytest.approx(-5.0, abs=1e-3)
+
+
+@settings(max_examples=200)
+@given(st.floats(-1.0, 1.0), st.floats(-5.0, 5.0), st.floats(-5.0, 5.0))
+def test_a_shaped_opening_is_monotone_and_keeps_its_ends(shape, z_a, z_b):
+    """Any opening shape in [−1, 1]: closed inside the overlap, fully open at the travel's end, monotone between."""
+    valve = dataclasses.replace(VALVE, opening_shape=shape)
+    lo, hi = sorted((z_a, z_b))
+    fs_lo, fe_lo = valve.opening(lo)
+    fs_hi, fe_hi = valve.opening(hi)
+    assert fs_lo <= fs_hi + 1e-15 and fe_lo >= fe_hi - 1e-15
+    assert valve.opening(VALVE.overlap_positive) == (0.0, 0.0) and valve.opening(-VALVE.overlap_negative) == (0.0, 0.0)
+    assert valve.opening(5.0)[0] == pytest.approx(1.0, abs=1e-15) and valve.opening(-5.0)[1] == pytest.approx(1.0, abs=1e-15)
+
+
+def test_the_opening_shape_bends_the_linear_opening_as_documented():
+    """s = 1 is the smoothstep 3f² − 2f³ of the linear fraction f (a round port's slow start and end), s = −1 its
+    mirror 2f − (3f² − 2f³); the half-open point stays; s = 0 is the linear opening itself."""
+    linear = VALVE
+    for z in np.linspace(VALVE.overlap_positive, 5.0, 23):
+        f = linear.opening(z)[0]
+        smooth = 3 * f * f - 2 * f ** 3  # reference written out, not the kernel's factored form
+        assert dataclasses.replace(VALVE, opening_shape=1.0).opening(z)[0] == pytest.approx(smooth, abs=1e-15)
+        assert dataclasses.replace(VALVE, opening_shape=-1.0).opening(z)[0] == pytest.approx(2 * f - smooth, abs=1e-15)
+        assert dataclasses.replace(VALVE, opening_shape=0.0).opening(z)[0] == f
+    half = VALVE.overlap_positive + 0.5 * (5.0 - VALVE.overlap_positive)
+    assert dataclasses.replace(VALVE, opening_shape=0.7).opening(half)[0] == pytest.approx(0.5, abs=1e-15)
+    # a quarter open: the round-port shape passes less (the slow start), the other shape more
+    quarter = VALVE.overlap_positive + 0.25 * (5.0 - VALVE.overlap_positive)
+    assert dataclasses.replace(VALVE, opening_shape=1.0).opening(quarter)[0] < 0.25 < dataclasses.replace(
+        VALVE, opening_shape=-1.0).opening(quarter)[0]

@@ -85,6 +85,8 @@ def test_block_incompatibility_names_the_parameter():
     assert block_incompatibility(rig.pack()) is None
     pow_valve = dataclasses.replace(rig, valve_rod=dataclasses.replace(rig.valve_rod, subsonic_index=0.6))
     assert "valve_rod.subsonic_index = 0.6" in block_incompatibility(pow_valve.pack())
+    shaped = dataclasses.replace(rig, valve_base=dataclasses.replace(rig.valve_base, opening_shape=0.5))
+    assert "valve_base.opening_shape = 0.5" in block_incompatibility(shaped.pack())
     stribeck = dataclasses.replace(rig, mechanics=dataclasses.replace(rig.mechanics, static_friction=2.0))
     assert "static_friction" in block_incompatibility(stribeck.pack())
     bow = dataclasses.replace(rig, sensors=dataclasses.replace(rig.sensors, pot_linearity_error=0.01))

@@ -84,6 +84,7 @@ _LINEAR_BY_FIELD = {
     "leakage_fraction": (0.005, 4.0),
     "coulomb_friction": (0.5, 4.0),
     "viscous_friction": (5.0, 4.0),
+    "opening_shape": (0.1, 5.0),
 }
 _LINEAR_BY_UNIT = {"V": 0.1, "N": 1.0, "N·s/m": 5.0, "kg": 0.05, "N/m": 100.0, "m": 0.005, "Pa": 1.0e4, "-": 0.01,
                    "m/s": 0.01, "m/s²": 1.0, "K": 10.0}

@@ -56,7 +56,11 @@ BLOCK_SIZE = N_ROWS * LANES
 # parameters a block holds at fixed values (row in the parameter vector → expression)
 _M1 = RigParam.VALVE1 + ValveParam.M
 _M2 = RigParam.VALVE2 + ValveParam.M
-_FIXED_PARAMS = {_M1: "0.5", _M2: "0.5", RigParam.F_STATIC: f"W[j + {(ROW_PARAM + RigParam.F_COULOMB) * LANES}]"}
+# ... and linear openings (the opening shape's work drops out of the compiled block)
+_S1 = RigParam.VALVE1 + ValveParam.SHAPE
+_S2 = RigParam.VALVE2 + ValveParam.SHAPE
+_FIXED_PARAMS = {_M1: "0.5", _M2: "0.5", _S1: "0.0", _S2: "0.0",
+                 RigParam.F_STATIC: f"W[j + {(ROW_PARAM + RigParam.F_COULOMB) * LANES}]"}
 
 
 def lane_rows(row0: int, n: int, lane: int) -> slice:
@@ -70,6 +74,9 @@ def block_incompatibility(plant_p: np.ndarray, sensor_p: np.ndarray | None = Non
     for name, row in (("valve_base", _M1), ("valve_rod", _M2)):
         if plant_p[row] != 0.5:
             return f"{name}.subsonic_index = {plant_p[row]:g} (blocks need 0.5)"
+    for name, row in (("valve_base", _S1), ("valve_rod", _S2)):
+        if plant_p[row] != 0.0:
+            return f"{name}.opening_shape = {plant_p[row]:g} (blocks need 0: a linear opening)"
     if plant_p[RigParam.F_STATIC] != plant_p[RigParam.F_COULOMB]:
         return "mechanics.static_friction != coulomb_friction (blocks have no Stribeck peak)"
     if sensor_p is not None and sensor_p[SensorParam.LIN_ERR] != 0.0:

@@ -29,7 +29,7 @@ def _supply_path_flow(z, p_ch, inv_p_ch, s2_ch, p_sup, inv_p_sup, s2_sup, p, bas
     supply path of one valve at spool position z (V): the supply term of
     :func:`pneuservo.plant.valve._valve_chamber_inflow`, from the same pieces."""
     fs, _ = _opening(z, p[base + ValveParam.OVL_NEG], p[base + ValveParam.OVL_POS], p[base + ValveParam.INV_SPAN_NEG],
-                     p[base + ValveParam.INV_SPAN_POS])
+                     p[base + ValveParam.INV_SPAN_POS], p[base + ValveParam.SHAPE])
     c_leak = p[base + ValveParam.C_LEAK]
     c_span = p[base + ValveParam.C_MAX] - c_leak
     return _mass_flow(fma(c_span, fs, c_leak), p_sup, inv_p_sup, s2_sup, p_ch, inv_p_ch, s2_ch, p[base + ValveParam.B],

@@ -110,6 +110,7 @@ class ValveParamIndex(IntEnum):
     LAM_SLOPE = 11  #: φ(pr_lam) / (1 − pr_lam), derived slope of the laminar band, -
     INV_SPAN_NEG = 12  #: 1 / (5 − o_n), derived (opening fraction without a division), 1/V
     INV_SPAN_POS = 13  #: 1 / (5 − o_p), derived, 1/V
+    SHAPE = 14      #: opening shape s (0: linear), -
 
 
 #: :class:`ValveParamIndex` as plain ints, for the kernels
@@ -132,9 +133,11 @@ class ValveParams:
     Notes
     -----
     Spool: z̈ = ωn²(u − 5 − z) − 2ζωn ż, |z| ≤ 5 V (travel stops). Opening fraction of
-    the supply path (z − o_p)/(5 − o_p) for z > o_p, of the exhaust path (−z − o_n)/(5 − o_n)
-    for z < −o_n; conductance C = C_leak + (C_max − C_leak)·fraction, so a fully open path
-    has exactly C_max (the datasheet flow) and a closed one C_leak.
+    the supply path f = (z − o_p)/(5 − o_p) for z > o_p, of the exhaust path (−z − o_n)/(5 − o_n)
+    for z < −o_n; with an opening shape s the path opens as f + s·f(1 − f)(2f − 1) (s = 1:
+    3f² − 2f³, slow at both ends as a round port; monotone for |s| ≤ 1); conductance
+    C = C_leak + (C_max − C_leak)·fraction, so a fully open path has exactly C_max (the
+    datasheet flow) and a closed one C_leak.
     """
 
     natural_frequency: float = spec(2 * math.pi * 100.0, "rad/s", 0.0, 1.0e4, "spool natural frequency ωn (100 Hz bandwidth, paper §3)", lo_open=True)
@@ -146,6 +149,7 @@ class ValveParams:
     critical_ratio: float = spec(0.35, "-", 0.0, 1.0, "ISO 6358 critical pressure ratio b", lo_open=True, hi_open=True)
     subsonic_index: float = spec(0.5, "-", 0.1, 1.0, "ISO 6358 subsonic index m")
     laminar_ratio: float = spec(0.99, "-", 0.0, 1.0, "pressure ratio where the linear laminar band starts (RK4 stability, docs/plant.md)", lo_open=True, hi_open=True)
+    opening_shape: float = spec(0.0, "-", -1.0, 1.0, "S-shape of each path's opening: 0 linear in spool travel; 1 slow at both ends (3f² − 2f³, as round ports); −1 fast at both ends")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -175,6 +179,7 @@ class ValveParams:
         out[base + ValveParam.PHI_LAM] = phi_lam
         out[base + ValveParam.INV_1MB] = inv_1mb
         out[base + ValveParam.LAM_SLOPE] = lam_slope
+        out[base + ValveParam.SHAPE] = self.opening_shape
 
     def pack(self) -> np.ndarray:
         """This valve alone as float64[N_VALVE_PARAM] (layout :class:`VP`)."""
@@ -185,7 +190,8 @@ class ValveParams:
     def opening(self, z: float) -> tuple[float, float]:
         """Opening fractions (supply path, exhaust path) at spool position ``z`` (V)."""
         vp = self.pack()
-        return _opening(z, vp[ValveParam.OVL_NEG], vp[ValveParam.OVL_POS], vp[ValveParam.INV_SPAN_NEG], vp[ValveParam.INV_SPAN_POS])
+        return _opening(z, vp[ValveParam.OVL_NEG], vp[ValveParam.OVL_POS], vp[ValveParam.INV_SPAN_NEG], vp[ValveParam.INV_SPAN_POS],
+                        vp[ValveParam.SHAPE])
 
     def mass_flow(self, conductance: float, p_a: float, p_b: float, t_a: float = T_ANR, t_b: float = T_ANR) -> float:
         """Mass flow a → b (kg/s) through one of this valve's paths with conductance ``conductance``
@@ -205,12 +211,14 @@ class ValveParams:
 
 
 @inline_ir
-def _opening(z, o_n, o_p, inv_span_n, inv_span_p):
+def _opening(z, o_n, o_p, inv_span_n, inv_span_p, shape):
     """Opening fractions (supply, exhaust) in [0, 1] at spool position z (V).
 
     ``inv_span_*`` = 1/(5 − o_*) (packed by :func:`set_overlap`): a vectorised batch
     evaluates both branches for every lane, and two divisions per valve per stage were
-    a sixth of its divider time.
+    a sixth of its divider time. ``shape`` s bends each fraction f to f + s·f(1 − f)(2f − 1)
+    (:class:`ValveParams`); s = 0 leaves it exactly linear (and the block kernels, which fix
+    s at 0, without the extra work).
     """
     fs = 0.0
     fe = 0.0
@@ -218,6 +226,9 @@ def _opening(z, o_n, o_p, inv_span_n, inv_span_p):
         fs = min((z - o_p) * inv_span_p, 1.0)
     elif z < -o_n:
         fe = min((-z - o_n) * inv_span_n, 1.0)
+    if shape != 0.0:
+        fs = fma(shape * fs * (1.0 - fs), 2.0 * fs - 1.0, fs)
+        fe = fma(shape * fe * (1.0 - fe), 2.0 * fe - 1.0, fe)
     return fs, fe
 
 
@@ -241,7 +252,7 @@ def _valve_chamber_inflow(z, p_ch, inv_p_ch, t_ch, s2_ch, p_sup, inv_p_sup, t_su
     temperature factors of ISO 6358), ``inv_p_*`` the reciprocal pressures (1/Pa).
     """
     fs, fe = _opening(z, p[base + ValveParam.OVL_NEG], p[base + ValveParam.OVL_POS], p[base + ValveParam.INV_SPAN_NEG],
-                      p[base + ValveParam.INV_SPAN_POS])
+                      p[base + ValveParam.INV_SPAN_POS], p[base + ValveParam.SHAPE])
     c_leak = p[base + ValveParam.C_LEAK]
     c_span = p[base + ValveParam.C_MAX] - c_leak
     b = p[base + ValveParam.B]
