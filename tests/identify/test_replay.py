@@ -73,3 +73,30 @@ def test_rests_put_the_replay_where_the_rod_stands_and_keep_the_gas_temperature(
     use = ~rep.excluded()
     err = (readings - log.measured())[use]
     assert np.sqrt(np.nanmean(err[:, 0] ** 2)) < 0.002 * truth.cylinder.stroke
+
+
+@pytest.mark.slow
+def test_identify_fits_a_valve_opening_shape_back():
+    """Logs of pneuservo's own rig with shaped openings (0.6 base, −0.4 rod, noise on), fitted from linear openings
+    (and conductances 30 % off): the shapes come back within 0.02 (measured: 0.59996, −0.39965), the conductances within
+1 %."""
+    from identify.rigs import programme_logs
+    from pneuservo.identify import identify
+
+    rig = default_rig()
+    truth = dataclasses.replace(rig, valve_base=dataclasses.replace(rig.valve_base, opening_shape=0.6),
+                                valve_rod=dataclasses.replace(rig.valve_rod, opening_shape=-0.4))
+    start = dataclasses.replace(rig, valve_base=dataclasses.replace(rig.valve_base,
+                                                                    sonic_conductance=1.3 * rig.valve_base.sonic_conductance),
+                                valve_rod=dataclasses.replace(rig.valve_rod,
+                                                              sonic_conductance=0.7 * rig.valve_rod.sonic_conductance))
+    logs = programme_logs(truth, start, noise_seed=5, short=True)
+    fields = ("valve_base.sonic_conductance", "valve_rod.sonic_conductance", "valve_base.opening_shape",
+              "valve_rod.opening_shape")
+    ident = identify(logs, start, fit=fields, structure="basic")
+    assert ident.values["valve_base.opening_shape"] == pytest.approx(0.6, abs=0.02)
+    assert ident.values["valve_rod.opening_shape"] == pytest.approx(-0.4, abs=0.02)
+    for side in ("valve_base", "valve_rod"):
+        true_c = getattr(truth, side).sonic_conductance
+        assert ident.values[f"{side}.sonic_conductance"] == pytest.approx(true_c, rel=0.01)
+    assert ident.start_cost > 10 * ident.cost
