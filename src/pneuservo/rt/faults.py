@@ -93,23 +93,16 @@ class FaultPlan:
     def __bool__(self) -> bool:
         return bool(self.rules)
 
-    def active(self, kind: str, j: int) -> FaultRule | None:
-        """The first rule of ``kind`` covering sample ``j`` (counted in :attr:`applied`), or None."""
-        if kind not in self._kinds:
-            return None
-        for r in self.rules:
-            if r.kind == kind and r.covers(j):
-                self.applied[kind] = self.applied.get(kind, 0) + 1
-                return r
-        return None
+    def active(self, kind: str, j: int, *, reached: bool = False) -> FaultRule | None:
+        """The first rule of ``kind`` covering sample ``j`` (counted in :attr:`applied`), or None.
 
-    def reached(self, kind: str, j: int) -> FaultRule | None:
-        """The first rule of ``kind`` whose start sample ``j`` has reached (count ignored), or None: for faults
-        that happen once and for all, which a free-running server skipping sample numbers must not miss."""
+        ``reached``: the first whose start ``j`` has reached, its count ignored: for a fault that
+        happens once and for all, which a free-running server skipping sample numbers must not miss.
+        """
         if kind not in self._kinds:
             return None
         for r in self.rules:
-            if r.kind == kind and j >= r.start:
+            if r.kind == kind and (j >= r.start if reached else r.covers(j)):
                 self.applied[kind] = self.applied.get(kind, 0) + 1
                 return r
         return None

@@ -141,7 +141,7 @@ class _Session:
         """Send the measurement of sample ``j`` through the fault rules."""
         f = self.faults
         if f:
-            if f.reached("crash", j):
+            if f.active("crash", j, reached=True):
                 os._exit(3)  # a crash: no clean-up, no goodbye (what the test of a killed plant needs)
             if f.active("silent", j) or self.packet_rule("drop", j):
                 return
