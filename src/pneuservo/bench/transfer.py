@@ -157,6 +157,11 @@ def _peak_to_peak_m(result: dict, scenario: str, known_toml: Path | None) -> flo
     return math.nan
 
 
+def _worst(values: dict[str, float]) -> str:
+    """The key of the largest value (a ratio), NaN (no ratio) counting as none; the first key if all are NaN."""
+    return max(values, key=lambda k: values[k] if not math.isnan(values[k]) else -1.0)
+
+
 def transfer_measurements(rig: str, result: dict, wall_s: float, known_toml: Path | None = None,
                           config: dict | None = None) -> list[Measurement]:
     """The Measurements of one plant from ``run_chain``'s ``result`` (extra keys and gain labels are tolerated).
@@ -216,7 +221,7 @@ def transfer_measurements(rig: str, result: dict, wall_s: float, known_toml: Pat
         # high null: a rig of the set failed, the range is open above
         widths[sc] = math.inf if high is None and math.isfinite(low) else (_number(high) / low if low > 0 else math.nan)
     if widths:
-        worst = max(widths, key=lambda s: widths[s] if not math.isnan(widths[s]) else -1.0)
+        worst = _worst(widths)
         out.append(_m(rig, "prediction_width_ratio", widths[worst], "×",
                       f"rig_{rig}.py: widest predicted RMS range (high / low over the tuning's rig set), {worst}",
                       per_scenario=widths))
@@ -242,12 +247,12 @@ def transfer_measurements(rig: str, result: dict, wall_s: float, known_toml: Pat
             if r and r.get("prediction_verdict") is not None:
                 verdicts[sc] = r["prediction_verdict"]
         if chatter:
-            worst = max(chatter, key=lambda s: chatter[s] if not math.isnan(chatter[s]) else -1.0)
+            worst = _worst(chatter)
             out.append(_m(rig, "chatter_ratio", chatter[worst], "×",
                           f"rig_{rig}.py, {label} gains: chatter / the tuning's chatter limit from the shipped gains' "
                           f"chatter, worst scenario {worst}", suffix=label, per_scenario=chatter))
         if against_shipped:
-            worst = max(against_shipped, key=lambda s: against_shipped[s] if not math.isnan(against_shipped[s]) else -1.0)
+            worst = _worst(against_shipped)
             out.append(_m(rig, "chatter_vs_shipped", against_shipped[worst], "×",
                           f"rig_{rig}.py, {label} gains: chatter / the shipped gains' chatter on the same set-up "
                           f"(no more limit cycling than they have), worst scenario {worst}", suffix=label,
