@@ -32,7 +32,8 @@ settings.load_profile("ci" if os.environ.get("CI") else "local")
 # Tests that measure or depend on wall-clock timing (the real-time runtime, HIL over UDP, signals, the live
 # view in a browser) run in a second, serial pass: the README's test command runs everything else on two
 # pytest-xdist workers first (`-m "not serial"`), then these alone (`-m serial`), so no other test's load
-# shifts their timing.
+# shifts their timing. A module of those folders that never waits on the clock (lockstep or unpaced runs,
+# file parsing) says so with `pytestmark = pytest.mark.untimed` and runs in the first pass.
 _SERIAL_FOLDERS = ("rt", "view")
 #: the module of about a third of the first pass's time (the whole chain on three plants), started first
 _LONGEST_MODULES = ("test_whole_chain.py",)
@@ -44,7 +45,7 @@ def pytest_collection_modifyitems(config, items):
     root = Path(__file__).resolve().parent
     for item in items:
         parts = Path(str(item.fspath)).resolve().relative_to(root).parts
-        if parts and parts[0] in _SERIAL_FOLDERS:
+        if parts and parts[0] in _SERIAL_FOLDERS and item.get_closest_marker("untimed") is None:
             item.add_marker(pytest.mark.serial)
     # the slow tests first, the longest module of them before the others (stable, so otherwise in their own
     # order): pytest-xdist hands whole modules out in the order they first appear (pyproject.toml's --dist

@@ -17,6 +17,8 @@ from cli_runner import run_cli
 from pneuservo.control import load_calibration
 from pneuservo.control.calibration import EXIT_UNCONVERGED, rejected_path
 
+pytestmark = pytest.mark.untimed  # no wall-clock waits: the first pass (tests/conftest.py)
+
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 
 

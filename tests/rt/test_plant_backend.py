@@ -16,6 +16,8 @@ from pneuservo.rt.config import BackendName, IoConfig, PlantIo, load_io_config
 from . import tiny_plant
 from .helpers import play_learning, play_programme_on, play_scenario, short_learning, short_position
 
+pytestmark = pytest.mark.untimed  # no wall-clock waits: the first pass (tests/conftest.py)
+
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 TINY = Path(tiny_plant.__file__)
 #: the test plant as a module target: the tests see the plants it made (tiny_plant.MADE)

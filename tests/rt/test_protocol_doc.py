@@ -13,6 +13,8 @@ from pneuservo.rt import protocol as pr
 from pneuservo.rt.io import StatusFlag
 from pneuservo.sim.scenario import scenario_from_dict
 
+pytestmark = pytest.mark.untimed  # no wall-clock waits: the first pass (tests/conftest.py)
+
 DOC = Path(__file__).resolve().parents[2] / "docs" / "protocol.md"
 _HEX_LINE = re.compile(r"^[0-9a-f]{2}( {1,2}[0-9a-f]{2})*$")
 MEAS_FLOATS = ("x", "p1", "p2", "true_x", "true_v", "true_p1", "true_p2", "true_z1", "true_z2", "true_f_ext",

@@ -12,6 +12,8 @@ from pneuservo.sim.metrics import scenario_metrics
 from pneuservo.sim.plan import prepare
 from pneuservo.sim.scenario import Calibration, builtin_scenario
 
+pytestmark = pytest.mark.untimed  # no wall-clock waits: the first pass (tests/conftest.py)
+
 SC = builtin_scenario("position_adaptive").replace(calibration=Calibration.NONE, duration=1.0, metrics_start=0.2)
 
 

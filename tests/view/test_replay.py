@@ -13,6 +13,8 @@ from pneuservo.sim.logs import open_log
 from pneuservo.view.replay import LogError, list_logs, load_log, load_log_bytes, resolve_in
 from pneuservo.view.signals import CHARTS, layout_for
 
+pytestmark = pytest.mark.untimed  # no wall-clock waits: the first pass (tests/conftest.py)
+
 
 def _same(a, b) -> bool:
     return np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float), equal_nan=True)
