@@ -241,12 +241,36 @@ def test_the_first_trials_walk_from_the_shipped_gains_geometrically_in_log_boxes
 
 def test_given_gains_equal_to_the_shipped_ones_have_no_way_to_walk_and_no_trial_repeats_them(monkeypatch, io_file):
     """A model study that kept the starting gains gives them back: the points on the way would be the same gains
-    measured three more times, so the sampler's trials follow the first at once."""
+    measured three more times, so after the Coulomb rungs the sampler's trials follow at once."""
+    from pneuservo.tuning.commission import COMMISSION_COULOMB_RUNGS
+
     run, calls = _fake_rig(monkeypatch, lambda name, g: {"rms": 0.01 * K0 / g["k"], "chatter": 0.01})
-    _commission(io_file, run, trials=4, gains=GainsFile("apc", gains=to_dict(ApcGains()), note="the shipped gains"))
+    _commission(io_file, run, trials=5, gains=GainsFile("apc", gains=to_dict(ApcGains()), note="the shipped gains"))
     trials = [g for name, g in calls[2:] if name == NAMES[0]]
-    assert len(trials) == 4 and trials[0]["k"] == pytest.approx(K0)
+    assert len(trials) == 5 and trials[0]["k"] == pytest.approx(K0)
+    rungs = len(COMMISSION_COULOMB_RUNGS)
+    assert all(g["k"] == pytest.approx(K0) and g["ggamma_fc"] > 0.0 for g in trials[1:1 + rungs])
     assert all(not (g["k"] == pytest.approx(K0) and g["ggamma_fc"] == pytest.approx(0.0)) for g in trials[1:])
+    assert all(g["k"] != pytest.approx(K0) for g in trials[1 + rungs:])  # the sampler's, not the shipped K again
+
+
+def test_given_gains_without_the_coulomb_term_are_measured_with_it_at_each_rung_first(monkeypatch, io_file):
+    """Given K = 2 K0 and the Coulomb term off: the trials after the given gains are the same gains with the rate at
+    each rung's share of its box (0–10·G_Γ[η] of the rig's starting gains), then the way from the shipped gains."""
+    from pneuservo.plant import default_rig
+    from pneuservo.sim.rig_defaults import rig_gains
+    from pneuservo.tuning.commission import COMMISSION_COULOMB_RUNGS, COMMISSION_PATH
+
+    run, calls = _fake_rig(monkeypatch, lambda name, g: {"rms": 0.01, "chatter": 0.01})
+    given = GainsFile("apc", gains={**to_dict(ApcGains()), "k": 2.0 * K0, "ggamma_fc": 0.0}, note="model")
+    _commission(io_file, run, trials=1 + len(COMMISSION_COULOMB_RUNGS) + len(COMMISSION_PATH), gains=given)
+    trials = [g for name, g in calls[2:] if name == NAMES[0]]
+    box_top = 10.0 * rig_gains(default_rig()).ggamma_eta  # docs/tuning.md: the rate's box ends at 10·G_Γ[η]
+    rungs = trials[1:1 + len(COMMISSION_COULOMB_RUNGS)]
+    for share, g in zip(COMMISSION_COULOMB_RUNGS, rungs, strict=True):
+        assert g["k"] == pytest.approx(2.0 * K0) and g["ggamma_fc"] == pytest.approx(share * box_top, rel=1e-12)
+    for t, g in zip(COMMISSION_PATH, trials[1 + len(rungs):], strict=True):
+        assert g["k"] == pytest.approx(K0 * 2.0**t, rel=1e-12) and g["ggamma_fc"] == 0.0
 
 
 def test_model_objections_judge_on_every_rig_of_the_study_s_set():
