@@ -225,18 +225,23 @@ def test_model_objections_simulate_the_unmeasured_scenarios_on_the_model_rig():
 def test_the_first_trials_walk_from_the_shipped_gains_geometrically_in_log_boxes_and_linearly_in_linear_ones(
         monkeypatch, io_file):
     """Given K = 2 K0 and a Coulomb rate of 1200 N/m (shipped: 0, a linear box): after the given gains the study runs
-    the points a quarter, half and three quarters of the way, K = K0·2^t and the rate 1200·t (a geometric way from
-    0 would stay at the given rate)."""
+    the points a quarter, half and three quarters of the way, K = K0·2^t and the rate 1200·t (a geometric way from 0
+    would stay at the given rate), then the Coulomb rung above that rate (1500 N/m, half the box of the default rig)."""
+    from pneuservo.plant import default_rig
+    from pneuservo.sim.rig_defaults import rig_gains
     from pneuservo.tuning.commission import COMMISSION_PATH
 
+    box_top = 10.0 * rig_gains(default_rig()).ggamma_eta
+    assert box_top == pytest.approx(3000.0)  # so of the rungs at 1/2 and 1/6 of it, 1500 N/m lies above 1200 N/m
     run, calls = _fake_rig(monkeypatch, lambda name, g: {"rms": 0.01, "chatter": 0.01})
     given = GainsFile("apc", gains={**to_dict(ApcGains()), "k": 2.0 * K0, "ggamma_fc": 1200.0}, note="model")
-    _commission(io_file, run, trials=4, gains=given)
+    _commission(io_file, run, trials=2 + len(COMMISSION_PATH), gains=given)
     trials = [g for name, g in calls[2:] if name == NAMES[0]]  # after the shipped gains' two runs
     assert trials[0]["k"] == pytest.approx(2.0 * K0) and trials[0]["ggamma_fc"] == pytest.approx(1200.0)
-    for t, g in zip(COMMISSION_PATH, trials[1:]):
+    for t, g in zip(COMMISSION_PATH, trials[1:-1], strict=True):
         assert g["k"] == pytest.approx(K0 * 2.0**t, rel=1e-12)
         assert g["ggamma_fc"] == pytest.approx(1200.0 * t, rel=1e-12)
+    assert trials[-1]["k"] == pytest.approx(2.0 * K0) and trials[-1]["ggamma_fc"] == pytest.approx(1500.0)
 
 
 def test_given_gains_equal_to_the_shipped_ones_have_no_way_to_walk_and_no_trial_repeats_them(monkeypatch, io_file):
@@ -254,23 +259,25 @@ def test_given_gains_equal_to_the_shipped_ones_have_no_way_to_walk_and_no_trial_
     assert all(g["k"] != pytest.approx(K0) for g in trials[1 + rungs:])  # the sampler's, not the shipped K again
 
 
-def test_given_gains_without_the_coulomb_term_are_measured_with_it_at_each_rung_first(monkeypatch, io_file):
-    """Given K = 2 K0 and the Coulomb term off: the trials after the given gains are the same gains with the rate at
-    each rung's share of its box (0–10·G_Γ[η] of the rig's starting gains), then the way from the shipped gains."""
+@pytest.mark.parametrize("given_rate", [0.0, 123.0])
+def test_given_gains_are_measured_with_the_coulomb_term_at_each_rung_after_the_way(monkeypatch, io_file, given_rate):
+    """Given K = 2 K0 and the Coulomb term off or weak: the trials after the given gains are the way from the shipped
+    gains, then the same gains with the rate at each rung's share of its box (0–10·G_Γ[η] of the rig's starting
+    gains)."""
     from pneuservo.plant import default_rig
     from pneuservo.sim.rig_defaults import rig_gains
     from pneuservo.tuning.commission import COMMISSION_COULOMB_RUNGS, COMMISSION_PATH
 
     run, calls = _fake_rig(monkeypatch, lambda name, g: {"rms": 0.01, "chatter": 0.01})
-    given = GainsFile("apc", gains={**to_dict(ApcGains()), "k": 2.0 * K0, "ggamma_fc": 0.0}, note="model")
+    given = GainsFile("apc", gains={**to_dict(ApcGains()), "k": 2.0 * K0, "ggamma_fc": given_rate}, note="model")
     _commission(io_file, run, trials=1 + len(COMMISSION_COULOMB_RUNGS) + len(COMMISSION_PATH), gains=given)
     trials = [g for name, g in calls[2:] if name == NAMES[0]]
     box_top = 10.0 * rig_gains(default_rig()).ggamma_eta  # docs/tuning.md: the rate's box ends at 10·G_Γ[η]
-    rungs = trials[1:1 + len(COMMISSION_COULOMB_RUNGS)]
-    for share, g in zip(COMMISSION_COULOMB_RUNGS, rungs, strict=True):
+    way = trials[1:1 + len(COMMISSION_PATH)]
+    for t, g in zip(COMMISSION_PATH, way, strict=True):
+        assert g["k"] == pytest.approx(K0 * 2.0**t, rel=1e-12) and g["ggamma_fc"] == pytest.approx(given_rate * t)
+    for share, g in zip(COMMISSION_COULOMB_RUNGS, trials[1 + len(way):], strict=True):
         assert g["k"] == pytest.approx(2.0 * K0) and g["ggamma_fc"] == pytest.approx(share * box_top, rel=1e-12)
-    for t, g in zip(COMMISSION_PATH, trials[1 + len(rungs):], strict=True):
-        assert g["k"] == pytest.approx(K0 * 2.0**t, rel=1e-12) and g["ggamma_fc"] == 0.0
 
 
 def test_model_objections_judge_on_every_rig_of_the_study_s_set():

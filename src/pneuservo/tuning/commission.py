@@ -43,10 +43,11 @@ COMMISSION_RMS_FACTOR = 1.10
 #: from the shipped gains to the given ones (geometric in log boxes, linear in linear ones), and the boxes reach the
 #: shipped values too
 COMMISSION_PATH = (0.5, 0.25, 0.75)
-#: commissioning given gains that leave the Coulomb-friction term off (``ggamma_fc`` 0, as the shipped gains do): the
-#: trials right after them are the given gains with that rate at these shares of its box (0–10·G_Γ[η]). A model that
-#: lacks the rig's friction sees no use in the term, yet it is the largest single lever measured on rigs with standard
-#: seals (docs/tuning.md, "An adaptive Coulomb term"), and a linear box has no trust region to walk
+#: commissioning given gains: after the way from the shipped gains (:data:`COMMISSION_PATH`, which walks the
+#: Coulomb-friction rate ``ggamma_fc`` from the given value down to the shipped 0), the given gains with that rate at each
+#: of these shares of its box (0–10·G_Γ[η]) that lies above the given rate. The term is the largest single lever
+#: measured on rigs with standard seals, and a model that lacks their friction is a poor guide to its rate
+#: (docs/tuning.md, "An adaptive Coulomb term"); a linear box has no trust region to walk
 COMMISSION_COULOMB_RUNGS = (0.5, 1.0 / 6.0)
 #: the rig a simulated study tuned on, written beside its gains (tuning/report.py) for commissioning's model check
 MODEL_RIG_FILE = "model_rig.toml"
@@ -360,13 +361,14 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     searched = {d.name for d in space}
     start: Any = ({k: v for k, v in given.items() if k in searched} if given is not None
                   else start_values(controller, rig, space))
-    if given is not None and COMMISSION_PATH:  # then the Coulomb rungs, and points on the way from the shipped gains
+    if given is not None and COMMISSION_PATH:  # then points on the way from the shipped gains, and the Coulomb rungs
         rate = next((d for d in space if d.name == "ggamma_fc"), None)
-        rungs = ([{**start, "ggamma_fc": rate.lo + share * (rate.hi - rate.lo)} for share in COMMISSION_COULOMB_RUNGS]
-                 if rate is not None and given.get("ggamma_fc", 0.0) == 0.0 else [])
+        rates = [] if rate is None else [rate.lo + share * (rate.hi - rate.lo) for share in COMMISSION_COULOMB_RUNGS]
+        # the rungs above the given rate: the way below walks the rates under it
+        rungs = [{**start, "ggamma_fc": r} for r in rates if r > given.get("ggamma_fc", 0.0)]
         way = [{d.name: _on_the_way(d, shipped[d.name], given[d.name], t) for d in space} for t in COMMISSION_PATH]
         points = [start]
-        for point in rungs + way:
+        for point in way + rungs:
             if not any(_same_values(point, q) for q in points):  # given gains equal to the shipped: no way to walk
                 points.append(point)
         start = points
