@@ -248,7 +248,9 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     With ``gains`` (a :class:`~pneuservo.control.gains_file.GainsFile`, e.g. tuned on a model of the
     rig) the study refines them: the scenarios run with the file's gains and settings, every box is
     ``trust`` ×/÷ about the file's value (:func:`trust_space`; ``params`` still replace boxes) and the
-    first trial is the file's gains.
+    first trials are the file's gains, the points on the way to them from the shipped gains
+    (:data:`COMMISSION_PATH`) and the file's gains with the Coulomb rate at each rung above theirs
+    (:data:`COMMISSION_COULOMB_RUNGS`).
 
     The guarantee (commissioning): before the study the **shipped gains** — the scenarios exactly as a
     plain ``pneuservo run`` runs them on this rig (the rig's starting gains) — are measured once on
