@@ -589,6 +589,7 @@ CLI_CASES = [
     ("identify-holdout", ["identify", "{d}/log.parquet", "--holdout", "0.9", "--out", "{out}/rig.toml"], ["--holdout"]),
     ("identify-starts", ["identify", "{d}/log.parquet", "--starts", "-1", "--out", "{out}/rig.toml"], ["--starts"]),
     ("identify-seed", ["identify", "{d}/log.parquet", "--seed", str(2**32), "--out", "{out}/rig.toml"], ["--seed"]),
+    ("identify-workers", ["identify", "{d}/log.parquet", "--workers", "0", "--out", "{out}/rig.toml"], ["--workers"]),
     ("identify-structure", ["identify", "{d}/log.parquet", "--structure", "deep", "--out", "{out}/rig.toml"],
      ["--structure"]),
     ("identify-columns-device", ["identify", "{d}/log.csv", "--columns", "/dev/zero", "--out", "{out}/rig.toml"],

@@ -11,7 +11,9 @@
   several places more than that, so those stay :data:`inline` (docs/performance.md,
   "Compile time");
 * :data:`allocating` — a kernel that allocates (scratch arrays, array results): it needs
-  Numba's reference counting;
+  Numba's reference counting; :data:`allocating_nogil` the same, releasing Python's global
+  interpreter lock while it runs, for kernels called from several threads at once (the
+  replays of ``identify``, ``identify/replay.py``);
 * :data:`simd_kernel` / :data:`simd_inline` — as :data:`kernel` / :data:`inline` without
   bounds checks, for the vectorised batch kernel (a bounds check stops LLVM's vectoriser);
   ``simd_inline`` is for generated source, which cannot be cached.
@@ -43,7 +45,7 @@ from numba.extending import intrinsic, overload
 
 from . import _numba_cache
 
-__all__ = ["kernel", "inline", "inline_ir", "allocating", "simd_kernel", "simd_inline", "wide_vectors", "fma",
+__all__ = ["kernel", "inline", "inline_ir", "allocating", "allocating_nogil", "simd_kernel", "simd_inline", "wide_vectors", "fma",
            "check_private_options", "python_function"]
 
 
@@ -130,5 +132,6 @@ kernel = numba.njit(cache=True, error_model="numpy", _nrt=False)
 inline = numba.njit(cache=True, forceinline=True, error_model="numpy", _nrt=False)
 inline_ir = numba.njit(cache=True, inline="always", error_model="numpy", _nrt=False)
 allocating = numba.njit(cache=True, error_model="numpy")
+allocating_nogil = numba.njit(cache=True, error_model="numpy", nogil=True)
 simd_kernel = numba.njit(cache=True, error_model="numpy", _nrt=False, boundscheck=False)
 simd_inline = numba.njit(cache=False, forceinline=True, error_model="numpy", _nrt=False, boundscheck=False)

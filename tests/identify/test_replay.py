@@ -48,6 +48,24 @@ def test_a_rig_that_cannot_join_a_block_runs_alone_with_the_same_numbers(field, 
     assert not np.allclose(mixed[0], mixed[1])
 
 
+def test_the_readings_do_not_depend_on_how_many_threads_replay_them():
+    # blocks of two delays and rigs alone, on one thread and on several: each run is computed as alone
+    rig = default_rig()
+    rigs = [dataclasses.replace(rig, valve_base=dataclasses.replace(rig.valve_base, subsonic_index=0.5 + 0.05 * i))
+            for i in range(4)]
+    rigs += [dataclasses.replace(rig, mechanics=dataclasses.replace(rig.mechanics, coulomb_friction=1.5 + i,
+                                                                    static_friction=1.5 + i)) for i in range(11)]
+    u1, u2 = sine_commands(1500)
+    rep = LogReplay(log_of(simulate_open_loop(rig, u1, u2, 1.5, seed=2), "s", False), rig)
+    delays = [0, 2]
+    one = [rep.run(rigs, delay=d, workers=1) for d in delays]
+    for workers in (2, 5, None):
+        assert all(np.array_equal(a, rep.run(rigs, delay=d, workers=workers), equal_nan=True)
+                   for a, d in zip(one, delays))
+    assert not np.array_equal(one[0], one[1])
+    assert all(not np.array_equal(one[0][0], r) for r in one[0][1:])  # every rig its own run
+
+
 def test_rests_put_the_replay_where_the_rod_stands_and_keep_the_gas_temperature():
     truth, start, seed = drawn_rig(31, 1)
     res = simulate_programme(truth, free_programme(start, short=True), seed=seed)

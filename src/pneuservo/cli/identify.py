@@ -101,6 +101,8 @@ def identify_command(
                                                             "(0–0.5).")] = 0.25,
     starts: Annotated[int, typer.Option("--starts", help="Multi-start first guesses besides the starting rig.")] = 16,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the multi-start draws (≥ 0).")] = 0,
+    workers: Annotated[Optional[int], typer.Option("--workers", help="Threads replaying the fit's candidates at once "
+                                                   "(default: all CPUs; the fit does not depend on it).")] = None,
     plant: PlantOption = None,
     plant_map: PlantMapOption = None,
     short: Annotated[bool, typer.Option("--short", help="With --plant: the shorter excitation programmes (fewer "
@@ -133,6 +135,8 @@ def identify_command(
         holdout = number("--holdout", holdout, 0.0, 0.5, "")
         starts = whole_number("--starts", starts, 0, 4096)
         seed = whole_number("--seed", seed, 0, 2**32 - 1)
+        if workers is not None:
+            workers = whole_number("--workers", workers, 1, 1024)
         if structure not in STRUCTURES:
             raise ParameterError(f"--structure {structure}: allowed: {', '.join(STRUCTURES)}")
         if out.suffix.lower() != ".toml":
@@ -155,7 +159,7 @@ def identify_command(
                        + "".join(f"; {note}" for note in log.notes))
         if choice.held:
             typer.echo("held fixed: " + ", ".join(f"{name} ({why})" for name, why in choice.held.items()))
-        ident = identify(measured, rig, choice.fit, FitSettings(holdout=holdout, starts=starts, seed=seed),
+        ident = identify(measured, rig, choice.fit, FitSettings(holdout=holdout, starts=starts, seed=seed, workers=workers or 0),
                          progress=typer.echo, structure=structure, extension=choice.extension, held=choice.held)
         from ..files import output_set
 

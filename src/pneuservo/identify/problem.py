@@ -53,6 +53,9 @@ class FitSettings:
     restarts : int
         Fresh local fits started from the final one while its cost stays above 2.5 times the
         noise floor and each lowers it by at least 1 %.
+    workers : int
+        Threads replaying the candidates of one evaluation at once (0: one per CPU); the fit
+        does not depend on it.
     seed : int
         Seed of the Sobol scrambling.
     step : float
@@ -72,6 +75,7 @@ class FitSettings:
     max_evaluations: int = spec(60, "-", 1, 10000, "function evaluations of the final local fit")
     extended_evaluations: int = spec(30, "-", 1, 10000, "function evaluations of the extended structure's fit")
     restarts: int = spec(3, "-", 0, 100, "fresh local fits from the final one while it stays above the noise floor")
+    workers: int = spec(0, "-", 0, 1024, "threads replaying candidates at once (0: one per CPU)")
     seed: int = spec(0, "-", 0, 2**32 - 1, "seed of the Sobol scrambling")
     step: float = spec(1e-3, "-", 1e-8, 0.1, "forward-difference step of the Jacobian (search coordinates)")
     ftol: float = spec(1e-6, "-", 1e-15, 0.1, "stop when a step lowers the cost by less than this fraction")
@@ -185,7 +189,7 @@ class FitProblem:
         usable = [r if r is not None else self.start for r in rigs]
         out = []
         for rep in self.replays:
-            out.append(rep.run([rep.rig_for(r) for r in usable]))
+            out.append(rep.run([rep.rig_for(r) for r in usable], workers=self.settings.workers or None))
             self.lane_runs += len(usable)
             self.simulated_seconds += len(usable) * rep.log.duration
         return out, valid

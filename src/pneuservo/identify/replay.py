@@ -41,11 +41,13 @@ keeps an open-loop rod's replay from drifting away from the measured one over a 
 from __future__ import annotations
 
 import dataclasses
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
-from .._jit import allocating
+from .._jit import allocating_nogil
 from ..layouts import N_INPUT, N_STATE, RigInput, RigState
 from ..params import ParameterError
 from ..plant.block import (
@@ -87,7 +89,7 @@ ARRIVAL_SAMPLES = 20
 SETTLE_SAMPLES = 30
 
 
-@allocating
+@allocating_nogil
 def _replay_block(W, inputs, lane_supply, sp, h, n_sub, sstates, out, k0, k1):
     """Run every lane of block ``W`` from sample ``k0`` to ``k1``.
 
@@ -121,7 +123,7 @@ def _replay_block(W, inputs, lane_supply, sp, h, n_sub, sstates, out, k0, k1):
                 sensors_update(xl, sp, h, sstates[j])
 
 
-@allocating
+@allocating_nogil
 def _replay_one(x, inputs, supply, p, sp, h, n_sub, sstate, out, k0, k1):
     """One rig from sample ``k0`` to ``k1`` (:func:`rig_advance_sample`); ``supply`` Pa, or NaN for
     the logged one. Writes the filtered readings of samples k0 … k1 into ``out[k]`` (shape (n + 1, 3))."""
@@ -366,12 +368,14 @@ class LogReplay:
         rests: list[Rest | None] = [None, *self.rests]
         return [(bounds[i], bounds[i + 1], rests[i]) for i in range(len(bounds) - 1)]
 
-    def run(self, rigs: list[RigParams], delay: int | None = None) -> np.ndarray:
+    def run(self, rigs: list[RigParams], delay: int | None = None, workers: int | None = None) -> np.ndarray:
         """The filtered readings of every rig, shape (len(rigs), n, 3): x (m), p1, p2 (Pa), clipped to the ADC range.
 
         ``rigs`` are this log's variants (:meth:`rig_for`). A run whose state became
         non-finite has NaN from there on. ``delay``: the lines' transport delay of every run,
         whole control periods (default: each rig's own, ``RigParams.line_delay_periods``).
+        ``workers``: threads running the independent runs (each block, each rig alone) at once,
+        default one per CPU; the readings do not depend on it (each run is computed as alone).
         """
         out = np.empty((len(rigs), self.n, 3))
         packed = [r.pack() for r in rigs]
@@ -383,45 +387,63 @@ class LogReplay:
         if len(together) <= 2:  # a block costs about three single runs: not worth it for one or two
             together = []
         alone = [i for i in range(len(rigs)) if i not in set(together)]
-        segments = self._segments()
-        for i in alone:
-            plant = Rig(rigs[i])
-            x = self.initial_state(rigs[i])
-            sstate = new_sensor_state()
-            supply = self.supply_of(rigs[i])
-            sensors_init(x, self.sp, 0.0, sstate)
-            for k0, k1, rest in segments:
-                if rest is not None:
-                    self.synchronise(plant, x, sstate, rest)
-                _replay_one(x, self.delayed_inputs(delays[i]), supply, packed[i], self.sp, self.h, self.n_sub, sstate,
-                            out[i], k0, k1)
         # the lanes of a block share their inputs: one block per delay
         by_delay: dict[int, list[int]] = {}
         for i in together:
             by_delay.setdefault(delays[i], []).append(i)
         chunks = [(d, members[first:first + LANES]) for d, members in by_delay.items()
                   for first in range(0, len(members), LANES)]
-        for d, chunk in chunks:
-            inputs = self.delayed_inputs(d)
-            lanes = chunk + [chunk[0]] * (LANES - len(chunk))  # spare lanes repeat the first run
-            plants = [Rig(rigs[i]) for i in lanes]
-            block = np.zeros(BLOCK_SIZE)
-            sstates = np.zeros((LANES, len(new_sensor_state())))
-            supply = np.array([self.supply_of(rigs[i]) for i in lanes])
-            for j, i in enumerate(lanes):
-                x0 = self.initial_state(rigs[i])
-                block[lane_rows(ROW_STATE, N_STATE, j)] = x0
-                block[lane_rows(ROW_PARAM, N_PARAM, j)] = packed[i]
-                sensors_init(x0, self.sp, 0.0, sstates[j])
-            lane_out = np.empty((LANES, self.n, 3))
-            for k0, k1, rest in segments:
-                for j in range(LANES):
-                    if rest is not None:
-                        rows = lane_rows(ROW_STATE, N_STATE, j)
-                        x = block[rows].copy()
-                        self.synchronise(plants[j], x, sstates[j], rest)
-                        block[rows] = x
-                _replay_block(block, inputs, supply, self.sp, self.h, self.n_sub, sstates, lane_out, k0, k1)
-            out[chunk] = lane_out[: len(chunk)]
+        for d in set(delays):
+            self.delayed_inputs(d)  # built here, before the threads share the cache
+        tasks = [(self._run_block, (rigs, packed, d, chunk, out)) for d, chunk in chunks]
+        tasks += [(self._run_alone, (rigs[i], packed[i], delays[i], out[i])) for i in alone]
+        threads = min(len(tasks), workers if workers is not None else (os.cpu_count() or 1))
+        if threads <= 1:
+            for fn, args in tasks:
+                fn(*args)
+        else:
+            # the kernels release the GIL (allocating_nogil); the pool ends with this call, so no
+            # thread outlives it (a later process pool may then fork: sim/parallel.py)
+            with ThreadPoolExecutor(max_workers=threads) as pool:
+                for future in [pool.submit(fn, *args) for fn, args in tasks]:
+                    future.result()
         np.clip(out, self.low, self.high, out=out)
         return out
+
+    def _run_alone(self, rig: RigParams, packed: np.ndarray, delay: int, out: np.ndarray) -> None:
+        """One rig's run through every segment into ``out`` (n, 3)."""
+        plant = Rig(rig)
+        x = self.initial_state(rig)
+        sstate = new_sensor_state()
+        supply = self.supply_of(rig)
+        inputs = self.delayed_inputs(delay)
+        sensors_init(x, self.sp, 0.0, sstate)
+        for k0, k1, rest in self._segments():
+            if rest is not None:
+                self.synchronise(plant, x, sstate, rest)
+            _replay_one(x, inputs, supply, packed, self.sp, self.h, self.n_sub, sstate, out, k0, k1)
+
+    def _run_block(self, rigs: list[RigParams], packed: list[np.ndarray], delay: int, chunk: list[int],
+                   out: np.ndarray) -> None:
+        """The rigs ``chunk`` (indices into ``rigs``, at most LANES, all with ``delay``) as one block, into ``out[chunk]``."""
+        inputs = self.delayed_inputs(delay)
+        lanes = chunk + [chunk[0]] * (LANES - len(chunk))  # spare lanes repeat the first run
+        plants = [Rig(rigs[i]) for i in lanes]
+        block = np.zeros(BLOCK_SIZE)
+        sstates = np.zeros((LANES, len(new_sensor_state())))
+        supply = np.array([self.supply_of(rigs[i]) for i in lanes])
+        for j, i in enumerate(lanes):
+            x0 = self.initial_state(rigs[i])
+            block[lane_rows(ROW_STATE, N_STATE, j)] = x0
+            block[lane_rows(ROW_PARAM, N_PARAM, j)] = packed[i]
+            sensors_init(x0, self.sp, 0.0, sstates[j])
+        lane_out = np.empty((LANES, self.n, 3))
+        for k0, k1, rest in self._segments():
+            for j in range(LANES):
+                if rest is not None:
+                    rows = lane_rows(ROW_STATE, N_STATE, j)
+                    x = block[rows].copy()
+                    self.synchronise(plants[j], x, sstates[j], rest)
+                    block[rows] = x
+            _replay_block(block, inputs, supply, self.sp, self.h, self.n_sub, sstates, lane_out, k0, k1)
+        out[chunk] = lane_out[: len(chunk)]
