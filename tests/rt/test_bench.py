@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import pytest
+
 from pneuservo.bench import Measurement
 from pneuservo.bench.realtime import _machine, bench_logger, bench_overhead
 from pneuservo.bench.report import target_of
@@ -25,3 +27,29 @@ def test_figures_are_measurements_with_machine_and_load():
     # the fault benchmark really went through a trip: the period's command was 5 V
     assert figures[1]["details"]["trip"]["reason"] == "sensor_invalid"
     assert figures[1]["details"]["u_after"] == [5.0, 5.0]
+
+
+class _SlowStart:
+    """A backend whose first measurement comes after ``late`` timed-out reads (a server still starting)."""
+
+    def __init__(self, late: int):
+        self.late, self.reads = late, 0
+
+    def read(self, k):
+        from pneuservo.rt.io import SampleMissed
+
+        self.reads += 1
+        if self.reads <= self.late:
+            raise SampleMissed("no answer to command -1 within 10 ms", 0)
+        return object()
+
+
+def test_the_hil_bench_waits_for_a_slow_servers_first_measurement_and_says_when_none_comes(monkeypatch):
+    from pneuservo.bench import realtime
+    from pneuservo.rt.io import BackendError
+
+    backend = _SlowStart(3)
+    assert realtime._first_sample(backend) == 3 and backend.reads == 4  # the fourth read had it
+    monkeypatch.setattr(realtime, "FIRST_SAMPLE_WAIT", 0.05)
+    with pytest.raises(BackendError, match=r"no first measurement within 0.05 s \(\d+ reads timed out"):
+        realtime._first_sample(_SlowStart(10**9))

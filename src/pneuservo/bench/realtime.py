@@ -220,6 +220,29 @@ def bench_overhead(periods: int, machine) -> list[dict[str, Any]]:
     return out
 
 
+#: how long the first measurement of a HIL session may take to arrive, s (the server's start, not an exchange)
+FIRST_SAMPLE_WAIT = 2.0
+
+
+def _first_sample(backend) -> int:
+    """Read the session's first measurement, each timed-out read retransmitting (as the loop's read does), for
+    at most :data:`FIRST_SAMPLE_WAIT`; returns the reads that timed out first. A loaded machine may take the
+    server longer than one timeout to send it: that is no round trip of the ones measured."""
+    from ..rt.io import BackendError, SampleMissed
+
+    end = time.monotonic() + FIRST_SAMPLE_WAIT
+    missed = 0
+    while True:
+        try:
+            backend.read(0)
+            return missed
+        except SampleMissed as exc:
+            missed += 1
+            if time.monotonic() >= end:
+                raise BackendError(f"the HIL server sent no first measurement within {FIRST_SAMPLE_WAIT:g} s "
+                                   f"({missed} reads timed out: {exc})") from None
+
+
 def _ping_pong(backend, periods: int) -> tuple[np.ndarray, int]:
     """One command and its answer per 1 ms deadline; returns the round trips (s) and the unanswered count."""
     from ..rt.io import SampleMissed
@@ -232,7 +255,7 @@ def _ping_pong(backend, periods: int) -> tuple[np.ndarray, int]:
     rtt = np.full(periods, np.nan)
     lost = 0
     try:
-        backend.read(0)
+        _first_sample(backend)
         pacer.start(clock.now_ns() + 1_000_000)
         k = 0
         for i in range(periods):
