@@ -41,7 +41,6 @@ keeps an open-loop rod's replay from drifting away from the measured one over a 
 from __future__ import annotations
 
 import dataclasses
-import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -64,6 +63,7 @@ from ..plant.rig import Rig, rig_advance_sample
 from ..plant.rig_params import N_PARAM, RigParams
 from ..plant.sensors import SensorState, new_sensor_state, sensors_init, sensors_update
 from ..plant.valve import SPOOL_TRAVEL
+from ..sim.parallel import planned_workers
 from .logs import MeasuredLog
 
 __all__ = ["LogReplay", "Rest", "find_rests", "READINGS", "REST_SAMPLES", "REST_TOLERANCE",
@@ -397,7 +397,7 @@ class LogReplay:
             self.delayed_inputs(d)  # built here, before the threads share the cache
         tasks = [(self._run_block, (rigs, packed, d, chunk, out)) for d, chunk in chunks]
         tasks += [(self._run_alone, (rigs[i], packed[i], delays[i], out[i])) for i in alone]
-        threads = min(len(tasks), workers if workers is not None else (os.cpu_count() or 1))
+        threads = planned_workers(workers, "local", len(tasks))
         if threads <= 1:
             for fn, args in tasks:
                 fn(*args)
