@@ -28,10 +28,13 @@ def test_workers_stay_alive_across_batches_until_shut_down():
     first, used = parallel_map(_pid, range(6), workers=2)
     again, _ = parallel_map(_pid, range(6), workers=2)
     assert used == 2 and os.getpid() not in first
-    assert set(again) <= set(first) and len(set(first)) <= 2  # the same two processes served both
+    # no process beyond the pool's two served either batch (on a loaded machine one of them may have taken
+    # every chunk of the first batch before the other started, so the first batch alone need not show both)
+    served = set(first) | set(again)
+    assert len(served) <= 2
     shutdown_workers()
     fresh, _ = parallel_map(_pid, range(6), workers=2)
-    assert not set(fresh) & set(first)  # new processes after a shutdown
+    assert not set(fresh) & served  # new processes after a shutdown
     shutdown_workers()
 
 
