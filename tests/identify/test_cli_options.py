@@ -84,6 +84,8 @@ def test_bad_field_options_are_one_line_errors(logs, tmp_path):
     _, files = logs
     log = files["identify_blocked"][0]
     for extra, needle in ((["--fix", "valve_base.overlap"], "--fix valve_base.overlap: not a rig field"),
+                          (["--fit", "valve_base.overlap"], "--fit valve_base.overlap: not a numeric rig field"),
+                          (["--fit", "lines.length"], "--fit lines.length: not fitted"),
                           (["--fit", "mechanics.moving_mass", "--fix", "mechanics.moving_mass"], "also named by --fit"),
                           (["--structure", "fancy"], "--structure fancy: allowed: auto, basic, extended"),
                           (["--blocked", tmp_path / "other.parquet"], "not one of the logs given"),
@@ -91,6 +93,7 @@ def test_bad_field_options_are_one_line_errors(logs, tmp_path):
                           (["--free", log], "metadata says the rod was clamped")):
         r = run_cli(["identify", log, "--out", tmp_path / "rig.toml", *extra])
         assert r.exit_code == 2 and needle in r.stderr and r.stderr.count("\n") == 1, (extra, r.output)
+        assert "s, rod " not in r.output, (extra, r.output)  # refused before the logs' lines
     assert not (tmp_path / "rig.toml").exists()
 
 

@@ -72,8 +72,8 @@ def _clamp_flags(paths: list[Path], blocked: list[Path], free: list[Path]) -> di
 def identify_command(
     out: Annotated[Path, typer.Option("--out", help="Fitted rig file to write (TOML); the report and overlay PNGs "
                                                     "go beside it.")],
-    logs: Annotated[Optional[list[Path]], typer.Argument(help="Logs: Parquet results (`pneuservo run`, `simulate`, "
-                                                              "`openloop`) or CSV files (or --plant).")] = None,
+    logs: Annotated[Optional[list[Path]], typer.Argument(help="Logs: Parquet results (`pneuservo run`, `simulate`) "
+                                                              "or CSV files (or --plant).")] = None,
     start: Annotated[Optional[Path], typer.Option("--start", help="Starting rig (TOML): what you know of your rig "
                                                   "(geometry, supply, payload, loads, sensors). Default: the paper's rig.")] = None,
     fit: Annotated[Optional[list[str]], typer.Option("--fit", help="Rig field to fit, as `rig show` names it "
@@ -125,7 +125,7 @@ def identify_command(
         if not logs:
             raise ParameterError("LOG: give the logs to fit, or --plant model.fmu to record them on your FMU")
         from ..files import check_output_dir, check_writable
-        from ..identify.fields import fit_fields, rig_file_keys
+        from ..identify.fields import DEFAULT_FIELDS, fit_fields, make_fields, rig_file_keys
         from ..identify.fit import STRUCTURES, FitSettings, identify
         from ..identify.logs import load_column_map, read_log
         from ..identify.report import fit_report, output_paths, write_outputs
@@ -151,6 +151,7 @@ def identify_command(
         start_keys = rig_file_keys(load_toml(start, "rig file")) if start is not None else set()
         cmap = load_column_map(columns) if columns is not None else None
         choice = fit_fields(start_keys, _names(fit), _names(fix))
+        make_fields(DEFAULT_FIELDS if choice.fit is None else choice.fit, rig)  # a bad --fit name: before the logs
         measured = [read_log(p, rig.control_period, rig.sensors.position_range, rig.supply.pressure, cmap, name,
                              blocked=clamp.get(p.resolve()))
                     for p, name in zip(logs, names)]
