@@ -174,6 +174,17 @@ def test_the_identification_chain_records_its_logs_on_a_plant_fmu(plant, tmp_pat
                         (["calibrate", "--plant", fmu, "--io", io], "--plant is a shorthand for --io"),
                         (["identify", programmes[0], "--plant", fmu], "give LOG files or --plant"),
                         (["identify", "--short"], "--short: the excitation's length is for --plant"),
-                        (["identify"], "LOG: give the logs to fit")):
+                        (["identify"], "LOG: give the logs to fit"),
+                        # refused before the plant is driven: nothing played, no log written
+                        (["identify", "--plant", fmu, "--plant-map", plant_map, "--holdout", "5"], "--holdout"),
+                        (["identify", "--plant", fmu, "--plant-map", plant_map, "--structure", "fancy"], "--structure"),
+                        (["identify", "--plant", fmu, "--plant-map", plant_map, "--fit", "x.y"], "--fit x.y")):
         res = run_cli([*args, "--out", tmp_path / "bad" / "rig.toml"])
         assert res.exit_code == 2 and words in one_line(res.stderr), res.output
+        assert "valve programme" not in res.output and not list(tmp_path.glob("bad/**/*.parquet")), res.output
+    (tmp_path / "taken").mkdir()
+    (tmp_path / "taken" / "rig.toml").write_text("# the user's\n")
+    res = run_cli(["identify", "--plant", fmu, "--plant-map", plant_map, "--out", tmp_path / "taken" / "rig.toml"])
+    assert res.exit_code == 2 and "already exists" in one_line(res.stderr), res.output
+    assert "valve programme" not in res.output and not list(tmp_path.glob("taken/**/*.parquet"))
+    assert (tmp_path / "taken" / "rig.toml").read_text() == "# the user's\n"

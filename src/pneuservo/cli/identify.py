@@ -119,10 +119,9 @@ def identify_command(
         if plant is not None:
             if logs:
                 raise ParameterError(f"{logs[0]}: --plant records the logs on the FMU; give LOG files or --plant")
-            logs = _record_on_plant(plant, plant_map, start, out.parent, short, force)
         elif short:
             raise ParameterError("--short: the excitation's length is for --plant (the logs given are as recorded)")
-        if not logs:
+        elif not logs:
             raise ParameterError("LOG: give the logs to fit, or --plant model.fmu to record them on your FMU")
         from ..files import check_output_dir, check_writable
         from ..identify.fields import DEFAULT_FIELDS, fit_fields, make_fields, rig_file_keys
@@ -132,6 +131,7 @@ def identify_command(
         from ..params import ParameterError, load_toml
         from ..plant.rig_params import load_rig
 
+        # every option checked before anything runs (with --plant: before the plant is driven)
         holdout = number("--holdout", holdout, 0.0, 0.5, "")
         starts = whole_number("--starts", starts, 0, 4096)
         seed = whole_number("--seed", seed, 0, 2**32 - 1)
@@ -141,17 +141,26 @@ def identify_command(
             raise ParameterError(f"--structure {structure}: allowed: {', '.join(STRUCTURES)}")
         if out.suffix.lower() != ".toml":
             raise ParameterError(f"--out {out}: the fitted rig is a TOML file (name it *.toml)")
-        _check_distinct(logs)
         check_output_dir(out.parent)
-        names = _log_names(logs)
-        for p in output_paths(out, names).values():  # fail before the fit, not after it
-            check_writable(p, force)
-        clamp = _clamp_flags(logs, blocked_logs or [], free_logs or [])
         rig = load_rig(start) if start is not None else load_rig_option(None)
         start_keys = rig_file_keys(load_toml(start, "rig file")) if start is not None else set()
         cmap = load_column_map(columns) if columns is not None else None
         choice = fit_fields(start_keys, _names(fit), _names(fix))
         make_fields(DEFAULT_FIELDS if choice.fit is None else choice.fit, rig)  # a bad --fit name: before the logs
+        if plant is not None:
+            from ..identify.excitation import recommended_programmes
+
+            programmes = list(recommended_programmes(rig, short=short))
+            names = [pr.name for pr in programmes]
+        else:
+            _check_distinct(logs)
+            names = _log_names(logs)
+        for p in output_paths(out, names).values():  # fail before the fit, not after it
+            check_writable(p, force)
+        if plant is not None:
+            logs = _record_on_plant(plant, plant_map, start, programmes, out.parent, force)
+            names = _log_names(logs)
+        clamp = _clamp_flags(logs, blocked_logs or [], free_logs or [])
         measured = [read_log(p, rig.control_period, rig.sensors.position_range, rig.supply.pressure, cmap, name,
                              blocked=clamp.get(p.resolve()))
                     for p, name in zip(logs, names)]
@@ -214,21 +223,32 @@ def _print_summary(report: dict) -> None:
     console.print(f"verdict: {headline}: {v['reason']}", markup=False, highlight=False)
 
 
-def _record_on_plant(plant: Path, plant_map: Optional[Path], start: Optional[Path], folder: Path, short: bool,
+def _record_on_plant(plant: Path, plant_map: Optional[Path], start: Optional[Path], programmes: list, folder: Path,
                      force: bool) -> list[Path]:
-    """``identify --plant``: the recommended programmes for the ``start`` rig played on the FMU (``run PROGRAMME
-    --plant``), written with their logs to ``folder/excitation/``; returns the logs (Parquet)."""
-    from ..files import check_output_dir
-    from ..identify.excitation import recommended_programmes
+    """``identify --plant``: the ``programmes`` played on the FMU (``run PROGRAMME --plant``), written with their logs
+    to ``folder/excitation/``; returns the logs (Parquet). Every programme's problems and output files are checked
+    before the first is played."""
+    from ..files import check_output_dir, check_writable
+    from ..params import ParameterError
+    from ..plant import default_rig
     from ..rt.config import load_io_config
-    from .rt import _play_programme
+    from ..rt.programme import programme_problem
+    from .rt import _check_outputs, _play_programme, _rig_of
 
-    rig = load_rig_option(start)
     where = check_output_dir(folder / "excitation")
+    paths = [where / f"{pr.name}.toml" for pr in programmes]
+    for path in paths:
+        check_writable(path, force)
+    _check_outputs(where, force, [pr.name for pr in programmes], [])
     cfg = load_io_config(plant_io(where, plant, plant_map, start, force))
+    rig = _rig_of(cfg) or default_rig()
+    for pr in programmes:
+        problem = programme_problem(pr, cfg, rig, pr.blocked)
+        if problem:
+            raise ParameterError(problem)
     logs = []
-    for pr in recommended_programmes(rig, short=short):
-        path = pr.save(where / f"{pr.name}.toml", overwrite=force)
+    for pr, path in zip(programmes, paths):
+        pr.save(path, overwrite=force)
         _play_programme(path, cfg, where, force, False, pr.blocked)
         logs.append(where / f"{pr.name}.parquet")
     return logs
