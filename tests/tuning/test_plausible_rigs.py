@@ -144,6 +144,28 @@ def test_a_bad_table_is_one_line_naming_what_is_wrong(change, words):
     assert words in str(exc.value) and "\n" not in str(exc.value)
 
 
+def test_variances_near_the_float_maximum_neither_overflow_nor_crash():
+    """A tampered report: every variance 1e308. The checks and the draws work on it without an overflow (numpy
+    would warn, and eigvalsh of an infinite matrix raises LinAlgError); what the draws give is a valid rig or a
+    ParameterError."""
+    import warnings
+
+    rig = _rig()
+    t = _table(rig)
+    n = len(t["covariance"])
+    t["covariance"] = [[1e308 if i == j else 0.0 for j in range(n)] for i in range(n)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fields, cov = check_plausible(t, rig)
+        assert len(fields) == n and np.isfinite(cov).all()
+        try:
+            rigs = plausible_rigs(rig, t, 3, seed=0)
+        except ParameterError as exc:
+            assert "\n" not in str(exc)
+        else:
+            assert rigs[0] is rig and len(rigs) == 3
+
+
 def test_rigs_around_keep_the_rig_first_and_each_overlap_about_its_own_value():
     rig = _rig()
     rigs = rigs_around(rig, 300, seed=4)

@@ -320,7 +320,12 @@ def check_plausible(plausible: Any, rig: Any) -> tuple[list[dict], np.ndarray]:
     scale = max(float(np.max(np.abs(c))), 1e-300)
     if not np.allclose(c, c.T, rtol=1e-6, atol=1e-9 * scale):
         raise ParameterError("plausible.covariance: must be symmetric")
-    if float(np.linalg.eigvalsh(0.5 * (c + c.T)).min()) < -1e-8 * scale:
+    unit = c / scale  # entries in [-1, 1]: near-float-max variances cannot overflow the check
+    try:
+        lowest = float(np.linalg.eigvalsh(0.5 * (unit + unit.T)).min())
+    except np.linalg.LinAlgError as exc:
+        raise ParameterError(f"plausible.covariance: its eigenvalues cannot be computed ({exc})") from None
+    if lowest < -1e-8:
         raise ParameterError("plausible.covariance: must be positive semi-definite (a variance cannot be negative)")
     return out, c
 
@@ -382,7 +387,7 @@ def plausible_rigs(rig: Any, plausible: dict, n: int, seed: int = 0) -> tuple:
     fields, cov = check_plausible(plausible, rig)
     centre = np.array([math.log(f["value"]) if f["log"] else f["value"] for f in fields])
     # a square root of the covariance that tolerates a singular one (a field the data do not move)
-    w, v = np.linalg.eigh(0.5 * (cov + cov.T))
+    w, v = np.linalg.eigh(0.5 * cov + 0.5 * cov.T)  # halves first: variances near the float maximum do not overflow
     root = v * np.sqrt(np.clip(w, 0.0, None))
     def rig_at(c: np.ndarray) -> Any:
         values = [_inside(math.exp(min(ci, 700.0)) if f["log"] else ci, f) for ci, f in zip(c, fields)]
