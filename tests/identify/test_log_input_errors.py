@@ -171,22 +171,53 @@ def _replaced(table, name, pa_type, values):
     return table.set_column(i, field, pa.array(values, type=pa_type)).replace_schema_metadata(table.schema.metadata)
 
 
+@pytest.mark.parametrize("column", ["u1", "t"])
 @pytest.mark.parametrize("kind", ["text", "true/false values"])
-def test_a_parquet_column_that_is_not_numbers_is_refused(result, tmp_path, kind):
-    """Text that reads as numbers ("5.0") would convert; it is still not a logged signal."""
+def test_a_parquet_column_that_is_not_numbers_is_refused(result, tmp_path, kind, column):
+    """Text that reads as numbers ("5.0") would convert; it is still not a logged signal (the time base neither)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     table = pq.read_table(result.save(tmp_path / "good.parquet"))
-    u1 = table.column("u1").to_pylist()
+    values = table.column(column).to_pylist()
     if kind == "text":
-        bad = _replaced(table, "u1", pa.string(), [repr(v) for v in u1])
+        bad = _replaced(table, column, pa.string(), [repr(v) for v in values])
     else:
-        bad = _replaced(table, "u1", pa.bool_(), [v > 5.0 for v in u1])
+        bad = _replaced(table, column, pa.bool_(), [v > 0.5 for v in values])
     pq.write_table(bad, tmp_path / "bad.parquet")
     r = run_cli(["identify", tmp_path / "bad.parquet", "--out", tmp_path / "o" / "rig.toml"])
-    assert_one_line_exit_2(r, "bad.parquet", "column 'u1'", f"holds {kind}, not numbers")
+    assert_one_line_exit_2(r, "bad.parquet", f"column '{column}'", f"holds {kind}, not numbers")
     assert not (tmp_path / "o").exists()
+
+
+def test_a_time_column_with_one_cell_of_text_is_refused(result, tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(result.save(tmp_path / "good.parquet"))
+    values = [str(v) for v in table.column("t").to_pylist()]
+    values[7] = "abc"
+    pq.write_table(_replaced(table, "t", pa.string(), values), tmp_path / "bad.parquet")
+    r = run_cli(["identify", tmp_path / "bad.parquet", "--out", tmp_path / "o" / "rig.toml"])
+    assert_one_line_exit_2(r, "bad.parquet", "column 't'", "not numbers")
+
+
+def test_a_parquet_file_named_csv_is_refused_not_read_past_the_checks(result, tmp_path):
+    """Read as a CSV it would skip the Parquet checks (units, the clamp in its metadata)."""
+    path = result.save(tmp_path / "log.parquet").rename(tmp_path / "log.csv")
+    r = run_cli(["identify", path, "--out", tmp_path / "o" / "rig.toml"])
+    assert_one_line_exit_2(r, "log.csv", "a Parquet file named .csv", "name it .parquet")
+
+
+@pytest.mark.parametrize("force", [1e30, -2e5])
+def test_an_external_force_beyond_any_load_is_refused(result, tmp_path, force):
+    from pneuservo.sim.result import SimResult
+
+    signals = {k: v.copy() for k, v in result.signals.items()}
+    signals["f_ext"] = np.full(len(result.t), force)
+    res = SimResult(result.t.copy(), signals, {**result.units, "f_ext": "N"}, dict(result.metadata))
+    r = run_cli(["identify", res.save(tmp_path / "f.parquet"), "--out", tmp_path / "o" / "rig.toml"])
+    assert_one_line_exit_2(r, "f.parquet", "f_ext ranges", "[-100000, 100000] N")
 
 
 def test_a_unit_for_a_signal_that_is_not_read_is_refused(result, tmp_path):

@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from ..params import ParameterError
+from ..plant.mechanics import MechanicsParams
 from ..sim.logs import (
     OPTIONAL_SIGNALS,
     REQUIRED_SIGNALS,
@@ -173,6 +174,8 @@ def read_log(path: str | os.PathLike, period: float, position_range: float, supp
     if suffix not in (".parquet", ".arrows", ".csv"):
         raise ParameterError(f"{p}: a log must be a .parquet result or a .csv file (or an .arrows log stream of "
                              f"pneuservo run), not {p.suffix or 'a file without suffix'!r}")
+    if suffix == ".csv" and _starts_with(p, b"PAR1"):  # Parquet's magic: read as CSV it would skip the checks
+        raise ParameterError(f"{p}: a Parquet file named .csv; name it .parquet")
     try:
         res = open_log(p, columns=columns if suffix == ".csv" else None)
     except (LogError, OSError) as exc:
@@ -196,14 +199,14 @@ def read_log(path: str | os.PathLike, period: float, position_range: float, supp
 def _pneuservo_signals(p: Path, res) -> tuple[dict[str, np.ndarray], bool | None]:
     """The measured signals of a Parquet result or a log stream (pneuservo's names, SI), and whether its metadata
     says the rod was clamped (None: not said)."""
-    raw: dict[str, np.ndarray] = {"t": np.asarray(res.t, dtype=np.float64)}
-    for sig in REQUIRED_SIGNALS[1:] + OPTIONAL_SIGNALS:
-        if sig not in res:
+    raw: dict[str, np.ndarray] = {}
+    for sig in REQUIRED_SIGNALS + OPTIONAL_SIGNALS:
+        if sig != "t" and sig not in res:
             if sig in REQUIRED_SIGNALS:
                 raise ParameterError(f"{p}: no column {sig!r} (a log needs {', '.join(REQUIRED_SIGNALS)}); "
                                      f"it has {', '.join(res.names[:12])}{' …' if len(res.names) > 12 else ''}")
             continue
-        values = np.asarray(res[sig])
+        values = np.asarray(res.t if sig == "t" else res[sig])
         if _kind_name(values) is not None:  # text ("5.0" would convert), booleans, dates: not a signal
             raise ParameterError(f"{p}: column {sig!r} holds {_kind_name(values)}, not numbers; every signal of a log "
                                  "is one number per sample")
@@ -214,7 +217,7 @@ def _pneuservo_signals(p: Path, res) -> tuple[dict[str, np.ndarray], bool | None
         if raw[sig].ndim != 1:
             raise ParameterError(f"{p}: column {sig!r} does not hold one number per sample")
         unit = res.units.get(sig, "")
-        if unit != SIGNAL_UNITS[sig]:
+        if sig != "t" and unit != SIGNAL_UNITS[sig]:
             raise ParameterError(f"{p}: column {sig!r} is in {unit!r}; pneuservo logs are in SI ({SIGNAL_UNITS[sig]!r})")
     blocked = None
     rig = res.metadata.get("rig") if isinstance(res.metadata, dict) else None
@@ -222,6 +225,12 @@ def _pneuservo_signals(p: Path, res) -> tuple[dict[str, np.ndarray], bool | None
     if isinstance(mech, dict) and isinstance(mech.get("blocked"), bool):
         blocked = mech["blocked"]
     return raw, blocked
+
+
+def _starts_with(p: Path, magic: bytes) -> bool:
+    """Whether the file ``p`` begins with the bytes ``magic``."""
+    with open(p, "rb") as f:
+        return f.read(len(magic)) == magic
 
 
 def _kind_name(values: np.ndarray) -> str:
@@ -323,6 +332,12 @@ def _checked(p: Path, label: str, raw: dict[str, np.ndarray], blocked: bool | No
             raise ParameterError(f"{p}: {sig} is NaN at {_stretches(~np.isfinite(v), raw['t'])}; an input must be "
                                  "complete or left out")
         inputs[sig] = v[held]
+    fe = inputs["f_ext"]
+    if fe is not None:  # the range of a constant load (mechanics.load_force) bounds a logged one too
+        lo, hi = (MechanicsParams.__dataclass_fields__["load_force"].metadata[k] for k in ("lo", "hi"))
+        if fe.min() < lo or fe.max() > hi:
+            raise ParameterError(f"{p}: f_ext ranges {fe.min():.4g}…{fe.max():.4g} N; an external force on the rod "
+                                 f"lies in [{lo:g}, {hi:g}] N (the range of mechanics.load_force; in N?)")
     ps = inputs["p_supply"]
     if ps is not None and (ps.min() < 1.5e5 or ps.max() > 2.0e6):
         raise ParameterError(f"{p}: p_supply ranges {ps.min():.4g}…{ps.max():.4g} Pa; an absolute supply pressure "
