@@ -517,6 +517,7 @@ def inputs(tmp_path_factory, calibration_doc):
     (d / "settings.toml").write_text("[rig]\nname = 'mine'\n")
     os.mkfifo(d / "fifo.csv")
     (d / "bad_rig.toml").write_text("[mechanics]\nmoving_mass = -1.0\n")
+    (d / "rig.toml").write_text("[mechanics]\nmoving_mass = 0.3\n")
     # a log, and the same log with text in u1
     n = 1500
     u1 = np.full(n, 5.0)
@@ -547,6 +548,8 @@ def inputs(tmp_path_factory, calibration_doc):
     (d / "gains_k.toml").write_text('schema = "pneuservo.gains"\nschema_version = 1\ncontroller = "apc"\n'
                                     "[gains]\nk = -3.0\n")
     (d / "gains_none.toml").write_text('controller = "apc"\n')
+    (d / "gains_apc.toml").write_text('schema = "pneuservo.gains"\nschema_version = 1\ncontroller = "apc"\n'
+                                      "[gains]\nk = 3.0\n")
     # calibration files, each with one learned value missing
     import copy
 
@@ -580,6 +583,10 @@ CLI_CASES = [
     ("tune-scheduler-syntax", _tune("--backend", "dask", "--scheduler", "::::", "--out", "{out}"), ["--scheduler"]),
     ("tune-scheduler-port", _tune("--backend", "dask", "--scheduler", "tcp://h:0", "--out", "{out}"), ["--scheduler"]),
     ("tune-bad-rig", _tune("--rig", "{d}/bad_rig.toml", "--out", "{out}"), ["moving_mass"]),
+    ("tune-plausible-fifo", _tune("--rig", "{d}/rig.toml", "--plausible", "{d}/fifo.csv", "--out", "{out}"),
+     ["--plausible", "not a regular file"]),
+    ("run-prediction-fifo", ["run", "position_adaptive", "--io", "{d}/io.toml", "--gains", "{d}/gains_apc.toml",
+                             "--prediction", "{d}/fifo.csv", "--out", "{out}"], ["--prediction", "not a regular file"]),
     ("identify-fifo", ["identify", "{d}/fifo.csv", "--out", "{out}/rig.toml"], ["fifo.csv", "not a regular file"]),
     ("identify-device", ["identify", "/dev/zero", "--out", "{out}/rig.toml"], ["/dev/zero"]),
     ("identify-text-column", ["identify", "{d}/text.parquet", "--out", "{out}/rig.toml"], ["'u1'", "text"]),

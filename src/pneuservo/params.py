@@ -416,6 +416,44 @@ def check_tables(data: dict[str, Any], path: str | os.PathLike, allowed: tuple[s
             raise ParameterError(f"{path}: {key} must be a table ([{key}])")
 
 
+def read_user_text(path: str | os.PathLike, what: str, label: str, kind: str = "UTF-8 text") -> str:
+    """The text of a file a user names (a TOML, a JSON report): a regular file of at most :data:`MAX_FILE_BYTES`
+    bytes of UTF-8. A FIFO or a device is refused before it is opened (reading one blocks or never ends).
+
+    Raises
+    ------
+    ParameterError
+        One line, ``label: ...``: missing (``no such {what}``), a folder, not a regular file, too large, not UTF-8
+        (``kind`` names what it must be).
+    """
+    import stat
+
+    p = Path(path)
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        raise ParameterError(f"{label}: no such {what}") from None
+    except OSError as exc:
+        raise ParameterError(f"{label}: cannot read the {what} ({exc.strerror})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ParameterError(f"{label}: is a folder, not a {what}")
+    if not stat.S_ISREG(st.st_mode):
+        raise ParameterError(f"{label}: not a regular file (a device or pipe cannot be a {what})")
+    if st.st_size > MAX_FILE_BYTES:
+        raise ParameterError(f"{label}: {st.st_size} bytes; a {what} is at most {MAX_FILE_BYTES} bytes")
+    try:
+        with open(p, "rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ParameterError(f"{label}: cannot read the {what} ({exc.strerror})") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ParameterError(f"{label}: larger than {MAX_FILE_BYTES} bytes; a {what} is at most that")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"{label}: not UTF-8 text (at byte offset {exc.start}); a {what} must be {kind}") from None
+
+
 def load_toml(path: str | os.PathLike, what: str = "file") -> dict[str, Any]:
     """Read a TOML file a user names; every failure is a :class:`ParameterError` naming the file.
 
@@ -430,31 +468,7 @@ def load_toml(path: str | os.PathLike, what: str = "file") -> dict[str, Any]:
         What the file is, for the messages ("rig file", "scenario file", ...).
     """
     p = Path(path)
-    try:
-        st = p.stat()
-    except FileNotFoundError:
-        raise ParameterError(f"{p}: no such {what}") from None
-    except OSError as exc:
-        raise ParameterError(f"{p}: cannot read the {what} ({exc.strerror})") from None
-    import stat
-
-    if stat.S_ISDIR(st.st_mode):
-        raise ParameterError(f"{p}: is a folder, not a {what}")
-    if not stat.S_ISREG(st.st_mode):
-        raise ParameterError(f"{p}: not a regular file (a device or pipe cannot be a {what})")
-    if st.st_size > MAX_FILE_BYTES:
-        raise ParameterError(f"{p}: {st.st_size} bytes; a {what} is at most {MAX_FILE_BYTES} bytes")
-    try:
-        with open(p, "rb") as fh:
-            raw = fh.read(MAX_FILE_BYTES + 1)
-    except OSError as exc:
-        raise ParameterError(f"{p}: cannot read the {what} ({exc.strerror})") from None
-    if len(raw) > MAX_FILE_BYTES:
-        raise ParameterError(f"{p}: larger than {MAX_FILE_BYTES} bytes; a {what} is at most that")
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ParameterError(f"{p}: not UTF-8 text (byte {exc.start}); a {what} must be a UTF-8 TOML file") from None
+    text = read_user_text(p, what, f"{p}", "a UTF-8 TOML file")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

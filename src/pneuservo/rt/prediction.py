@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ..params import ParameterError, check_count, check_number
+from ..params import ParameterError, check_count, check_number, read_user_text
 
 __all__ = ["load_prediction", "prediction_entry", "prediction_reference_warning", "prediction_comparison",
            "PREDICTION_SCHEMA"]
@@ -94,11 +94,10 @@ def load_prediction(path: str | Path, controller: str | None = None) -> dict[str
     """
 
     p = Path(path)
+    text = read_user_text(p, "file", f"--prediction {p}", "a JSON file")
     try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ParameterError(f"--prediction {p}: no such file") from None
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        data = json.loads(text)
+    except ValueError as exc:
         raise ParameterError(f"prediction {p}: not a readable JSON file ({str(exc).splitlines()[0]})") from None
     try:
         if not isinstance(data, dict) or data.get("schema") != PREDICTION_SCHEMA:

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from ..params import ParameterError, check_count, check_number
+from ..params import ParameterError, check_count, check_number, read_user_text
 from ..plant.rig_params import RigParams
 from .objective import DEFAULT_SCENARIOS, Objective, row_cost, tuning_metrics
 from .space import CONTROLLERS, Dimension, apply_dimensions, default_space, values_to_overrides
@@ -177,12 +177,9 @@ def load_plausible(path: Any) -> dict | None:
     import json
 
     p = Path(path)
+    text = read_user_text(p, "file", f"--plausible {p}", "a JSON report")
     try:
-        data = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise ParameterError(f"--plausible {p}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ParameterError(f"--plausible {p}: cannot read it ({exc})") from None
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ParameterError(f"--plausible {p}: not a JSON report ({exc.msg}, line {exc.lineno})") from None
     if not isinstance(data, dict):
