@@ -120,6 +120,13 @@ def tune(
             raise ParameterError("--plausible FILE and --no-plausible: give one of them")
         if io is not None and plausible is not None:
             raise ParameterError("--plausible draws simulated rigs from a fit; with --io each trial runs on the real rig")
+        if io is not None:  # options of a simulated study that a study on the one real rig would ignore
+            for name, given in (("--weight", bool(weight)), ("--aggregate", aggregate is not Aggregate.MEAN),
+                                ("--percentile", percentile != 90.0), ("--robust-seed", robust_seed != 0),
+                                ("--prediction-rigs", prediction_rigs is not None)):
+                if given:
+                    raise ParameterError(f"{name}: for a simulated study (its rigs and their costs); with --io each "
+                                         "trial is measured once on the real rig, each scenario weighing the same")
         trials = whole_number("--trials", trials, 1, MAX_TRIALS)
         population = whole_number("--population", population, 1, 1024)
         from ..tuning.study import MAX_SEED
@@ -273,6 +280,10 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
         from ..tuning.tune import tune as run_tune
 
         table, source = _plausible_set(rig_file, plausible, no_plausible)
+        if prediction_rigs is not None and (table is None or not compare):
+            raise ParameterError("--prediction-rigs: the prediction set is drawn from a fit's plausible set (a rig "
+                                 "with its report beside it, or --plausible) and run with the comparison (not "
+                                 "--no-compare); " + ("here there is no fit" if table is None else "--no-compare is given"))
         from ..tuning.tune import report_beside
 
         judged = plausible if plausible is not None else report_beside(rig_file) if rig_file is not None else None
