@@ -292,3 +292,16 @@ def test_a_plan_keeps_the_runtime_io_and_writes_it_as_a_table():
     assert RunPlan.from_dict(table, io_type=IoConfig) == p
     assert RunPlan.from_dict(table).io == table["io"] != io  # without the type the table stays a table
     assert pickle.loads(pickle.dumps(p)).io == io
+
+
+@pytest.mark.parametrize("overrides, words", [
+    (["reference.offset=0.1"], "81 … 119 mm, outside the rig's stroke [0, 50.8] mm"),
+    (["reference.amplitude=0.03"], "-4.6 … 55.4 mm"),
+    # a 0.1 Hz sine about 35 mm: inside for the first 1.5 s, its crest (54 mm) at 2.5 s: every sample is checked
+    (["reference.offset=0.035", "reference.frequency=0.1"], "16 … 54 mm"),
+])
+def test_a_position_reference_that_leaves_the_stroke_is_refused(overrides, words):
+    with pytest.raises(ParameterError, match="reference: the position reference spans") as err:
+        prepare("position_adaptive", overrides=overrides)
+    assert words in str(err.value) and "end stop" in str(err.value) and "\n" not in str(err.value)
+    prepare("position_adaptive", overrides=["reference.offset=0.0315", "reference.amplitude=0.0193"])  # 12.2 … 50.8 mm

@@ -15,6 +15,18 @@ ROOT = Path(__file__).resolve().parents[2]
 SMALL = ROOT / "examples" / "rigs" / "bore16_stroke30.toml"
 
 
+def _scenario_file(path: Path, scenario, rig_path: Path) -> Path:
+    """``scenario`` moved to the rig of ``rig_path`` (its reference inside that rig's stroke), written to ``path``:
+    a scenario file runs as written."""
+    import tomli_w
+
+    from pneuservo.sim.rig_defaults import rig_scenario
+    from pneuservo.sim.scenario import scenario_to_dict
+
+    path.write_text(tomli_w.dumps(scenario_to_dict(rig_scenario(scenario, load_rig(rig_path), move=True))))
+    return path
+
+
 def _fit(folder: Path, with_plausible: bool = True) -> Path:
     """A fitted rig (the 16 mm example) and a hand-made report beside it, as ``pneuservo identify`` writes them."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -103,13 +115,8 @@ def test_the_amplitude_reaches_the_runs(robust_default):
 
 
 def test_no_plausible_and_robust_0_tune_on_the_rig_alone(tmp_path, short_scenario):
-    import tomli_w
-
-    from pneuservo.sim.scenario import scenario_to_dict
-
     rig = _fit(tmp_path / "fit")
-    sc = tmp_path / "short.toml"
-    sc.write_text(tomli_w.dumps(scenario_to_dict(short_scenario)))
+    sc = _scenario_file(tmp_path / "short.toml", short_scenario, rig)
     for extra in (["--no-plausible"], ["--robust", "0"]):
         out = tmp_path / f"out{len(extra)}"
         res = run_cli(["tune", "--rig", str(rig), "--scenario", str(sc), *extra, "--trials", "2", "--population", "2",
@@ -129,13 +136,8 @@ def test_no_plausible_and_robust_0_tune_on_the_rig_alone(tmp_path, short_scenari
 
 
 def test_a_report_without_a_plausible_set_is_said_and_left_out(tmp_path, short_scenario):
-    import tomli_w
-
-    from pneuservo.sim.scenario import scenario_to_dict
-
     rig = _fit(tmp_path / "fit", with_plausible=False)
-    sc = tmp_path / "short.toml"
-    sc.write_text(tomli_w.dumps(scenario_to_dict(short_scenario)))
+    sc = _scenario_file(tmp_path / "short.toml", short_scenario, rig)
     res = run_cli(["tune", "--rig", str(rig), "--scenario", str(sc), "--robust", "2", "--trials", "2",
                    "--population", "2", "--workers", "1", "--no-compare", "--out", str(tmp_path / "out")])
     assert res.exit_code == 0, res.output

@@ -19,6 +19,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -478,7 +479,29 @@ def _checked_rig(scenario: Scenario, rig_base: RigParams | None) -> RigParams:
         if scenario.apc:  # unused by a baseline's run, but a typo or a bad value in it is still the user's to see
             _apc_parts(scenario, rig)
     _references(scenario, np.arange(2) * rig.control_period)
+    if scenario.mode is Mode.POSITION:
+        _check_position_reference(scenario, rig)
     return rig
+
+
+#: samples of a position reference evaluated at once by :func:`_check_position_reference`
+_REFERENCE_CHUNK = 1 << 16
+
+
+def _check_position_reference(scenario: Scenario, rig: RigParams) -> None:
+    """Refuse a position reference that leaves the rig's stroke [0, stroke] (m) anywhere in the run: it would
+    drive the rod into an end stop (on a real rig too). Evaluated at every control sample, in chunks."""
+    period, stroke = rig.control_period, rig.cylinder.stroke
+    n = int(round(scenario.duration / period)) + 1
+    lo, hi = math.inf, -math.inf
+    for k0 in range(0, n, _REFERENCE_CHUNK):
+        x_d = scenario.reference.sample(np.arange(k0, min(k0 + _REFERENCE_CHUNK, n)) * period)[0]
+        lo, hi = min(lo, float(np.min(x_d))), max(hi, float(np.max(x_d)))
+    tol = 1e-9 * stroke
+    if lo < -tol or hi > stroke + tol:
+        raise ParameterError(f"reference: the position reference spans {1e3 * lo:.4g} … {1e3 * hi:.4g} mm, outside "
+                             f"the rig's stroke [0, {1e3 * stroke:g}] mm (it would drive the rod into an end stop); "
+                             "set reference.offset and reference.amplitude so that it stays inside")
 
 
 def learned_calibration(setup: RunSetup):
