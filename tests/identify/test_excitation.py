@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from cli_runner import run_cli
 from identify.rigs import drawn_rig
 from pneuservo.identify.excitation import (
     FREE_LEVEL_LIMIT,
@@ -67,3 +68,14 @@ def test_free_rod_levels_follow_the_rig_and_keep_impacts_moderate():
     assert np.max(impact_speeds(on_truth)) < 1.5
     for res, rig in ((on_start, start), (on_truth, truth)):
         assert res["x"].min() < 0.05 * rig.cylinder.stroke and res["x"].max() > 0.95 * rig.cylinder.stroke
+
+
+@pytest.mark.parametrize("conductance, words", [(1e-12, "designed for at most 50×"), (2e-6, "designed for 0.1–10×")])
+def test_a_rig_the_programmes_cannot_excite_is_refused_not_clamped(tmp_path, conductance, words):
+    """Valves 50 000× smaller than the paper's would leave the free rod short of the stroke (the levels and holds
+    were clamped to their band, silently); valves 40× larger would drive it into the stops far above 0.5 m/s."""
+    (tmp_path / "rig.toml").write_text(f"[valve_base]\nsonic_conductance = {conductance}\n"
+                                       f"[valve_rod]\nsonic_conductance = {conductance}\n")
+    r = run_cli(["excitation", "--rig", tmp_path / "rig.toml", "--out", tmp_path / "exc"])
+    assert r.exit_code == 2 and words in r.stderr and "sonic_conductance" in r.stderr, r.output
+    assert r.stderr.count("\n") == 1 and not (tmp_path / "exc").exists()

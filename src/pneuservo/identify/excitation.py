@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..params import ParameterError
 from ..plant.rig_params import RigParams, default_rig
 from ..sim.programme import PROGRAMME_KIND, Programme, Segment, load_programme
 
@@ -54,6 +55,11 @@ _FREE_LEVELS = (0.6, 0.8, 1.0, 1.3, 0.7, 1.1)
 _FREE_LEVELS_SHORT = (0.7, 1.0, 1.3, 0.8)
 # how long the default rig takes to cross its stroke at these levels, with margin, s
 _TRAVERSE_TIME = 0.4
+# the rigs the programmes are designed for, relative to the default rig: fill time (air volume per flow
+# capacity; a faster rig holds at least half the default's hold times: longer than it needs, never shorter) ...
+_FLOW_TIME_MIN, _FLOW_TIME_MAX = 0.5, 50.0
+# ... and rod speed at the same opening (flow capacity over piston area)
+_SPEED_RANGE = (0.1, 10.0)
 
 
 def _flow_time_scale(rig: RigParams) -> float:
@@ -65,7 +71,12 @@ def _flow_time_scale(rig: RigParams) -> float:
         flow = min(r.valve_base.sonic_conductance, r.valve_rod.sonic_conductance) * r.supply.pressure
         return (c.area_base * c.stroke + c.dead_volume_base) / flow
 
-    return float(np.clip(volume_per_flow(rig) / volume_per_flow(ref), 0.5, 50.0))
+    ratio = volume_per_flow(rig) / volume_per_flow(ref)
+    if ratio > _FLOW_TIME_MAX:
+        raise ParameterError(f"excitation: this rig's valves take {ratio:.3g}× as long as the paper's rig's to fill its "
+                             f"cylinder; the programmes are designed for at most {_FLOW_TIME_MAX:g}× (check "
+                             "valve_base.sonic_conductance, valve_rod.sonic_conductance in m³/(s·Pa), and the cylinder)")
+    return float(max(ratio, _FLOW_TIME_MIN))
 
 
 def _speed_scale(rig: RigParams) -> float:
@@ -75,7 +86,13 @@ def _speed_scale(rig: RigParams) -> float:
     def capacity(r: RigParams) -> float:
         return min(r.valve_base.sonic_conductance, r.valve_rod.sonic_conductance) * r.supply.pressure / r.cylinder.area_base
 
-    return float(np.clip(capacity(rig) / capacity(ref), 0.1, 10.0))
+    ratio = capacity(rig) / capacity(ref)
+    if not _SPEED_RANGE[0] <= ratio <= _SPEED_RANGE[1]:
+        raise ParameterError(f"excitation: this rig's rod moves {ratio:.3g}× as fast as the paper's rig's at the same "
+                             f"valve opening; the programmes are designed for {_SPEED_RANGE[0]:g}–{_SPEED_RANGE[1]:g}× "
+                             "(check valve_base.sonic_conductance, valve_rod.sonic_conductance in m³/(s·Pa), and "
+                             "cylinder.bore)")
+    return float(ratio)
 
 
 def _mean_overlap(rig: RigParams) -> float:
@@ -179,7 +196,6 @@ def simulate_programme(rig: RigParams, programme: Programme, seed: int = 0, nois
         The open-loop result (:func:`pneuservo.sim.open_loop.simulate_open_loop`): the log
         that ``identify`` reads, with the rig and the programme's name in its metadata.
     """
-    from ..params import ParameterError
     from ..rt.programme import length_problem
     from ..runs import run
     from ..sim.plan import prepare_programme
