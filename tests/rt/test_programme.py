@@ -210,6 +210,11 @@ def test_cli_plays_a_programme_on_the_sim_backend(tmp_path):
     (lambda t: t.replace('kind = "hold"', 'kind = "jump"', 1), "'hold', 'ramp', 'chirp'"),
     (lambda t: t.replace("blocked = true", "blocked = 3"), "blocked = 3"),
     (lambda t: t.replace('name = "blocked_short"', 'name = "../escape"'), "programme name"),
+    (lambda t: t.replace('name = "blocked_short"', "name = 42"), "name = 42: expected a string"),
+    (lambda t: t.replace('description = "test: rod clamped"', "description = 5"), "description = 5"),
+    # a key of another kind would be ignored: a hold with a chirp's amplitude plays a constant command
+    (lambda t: t.replace("duration = 0.25\nu1 = 8.0", "duration = 0.25\namplitude1 = 3.0\nu1 = 8.0", 1),
+     "segments[1]: 'amplitude1' is not a key of a 'hold' segment"),
     # the file's own total (the first duration line, above [[segments]]) must agree with its segments
     (lambda t: re.sub(r"(?m)^duration = .*$", "duration = nan", t, count=1), "duration = nan s: must be the sum"),
     (lambda t: re.sub(r"(?m)^duration = .*$", "duration = 1.0", t, count=1), "duration = 1.0 s: must be the sum"),

@@ -166,8 +166,18 @@ def load_programme(path: str | os.PathLike) -> Programme:
     if not isinstance(segs, list) or not segs:
         raise ParameterError(f"{path}: segments must be a non-empty array of tables ([[segments]])")
     try:
+        for i, s in enumerate(segs):
+            kind = s.get("kind", "hold") if isinstance(s, dict) else None
+            if kind in _SEGMENT_KEYS:  # a key of another kind (amplitude1 on a hold) would be ignored: refused
+                foreign = [k for k in s if k not in _SEGMENT_KEYS[kind]]
+                if foreign:
+                    raise ParameterError(f"segments[{i}]: {foreign[0]!r} is not a key of a {kind!r} segment; its keys "
+                                         f"are {', '.join(_SEGMENT_KEYS[kind])}")
         segments = tuple(from_dict(Segment, s, path=f"segments[{i}]") for i, s in enumerate(segs))
         name, description, blocked = data.get("name", Path(path).stem), data.get("description", ""), data.get("blocked")
+        for key, value in (("name", name), ("description", description)):
+            if not isinstance(value, str):
+                raise ParameterError(f"{key} = {value!r}: expected a string")
         blocked = check_flag("blocked", blocked)
         if "duration" in data:  # the file's own total (Programme.to_dict writes it): must agree with the segments
             d, total = data["duration"], float(sum(seg.duration for seg in segments))
