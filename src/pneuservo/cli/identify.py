@@ -42,11 +42,16 @@ def _check_distinct(paths: list[Path]) -> None:
         seen[key] = p
 
 
-def _names(items: list[str] | None) -> list[str] | None:
-    """Field names of a repeatable, comma-separated option."""
+def _names(items: list[str] | None, option: str) -> list[str] | None:
+    """Field names of a repeatable, comma-separated ``option``; one that names none (``--fit ,``) is refused."""
+    from ..params import ParameterError
+
     if not items:
         return None
-    return [f.strip() for item in items for f in item.split(",") if f.strip()]
+    names = [f.strip() for item in items for f in item.split(",") if f.strip()]
+    if not names:
+        raise ParameterError(f"{option} {','.join(items)!r}: names no field (give FIELD or FIELD,FIELD)")
+    return names
 
 
 def _clamp_flags(paths: list[Path], blocked: list[Path], free: list[Path]) -> dict[Path, bool]:
@@ -145,7 +150,7 @@ def identify_command(
         rig = load_rig(start) if start is not None else load_rig_option(None)
         start_keys = rig_file_keys(load_toml(start, "rig file")) if start is not None else set()
         cmap = load_column_map(columns) if columns is not None else None
-        choice = fit_fields(start_keys, _names(fit), _names(fix))
+        choice = fit_fields(start_keys, _names(fit, "--fit"), _names(fix, "--fix"))
         make_fields(DEFAULT_FIELDS if choice.fit is None else choice.fit, rig)  # a bad --fit name: before the logs
         if plant is not None:
             from ..identify.excitation import recommended_programmes

@@ -147,6 +147,10 @@ def tune(
         weights = None if not weight else [number("--weight", w, 0.0, 1e6, "") for w in weight]
         dims = [parse_dimension(p, controller.value) for p in (param or [])]
         names = list(scenario) if scenario else None
+        twice = [n for i, n in enumerate(names or []) if n in (names or [])[:i]]
+        if twice:
+            raise ParameterError(f"--scenario {twice[0]}: given twice (give each scenario once; --weight sets its "
+                                 "weight)")
         if weights is not None and len(weights) != len(names or []):
             raise ParameterError(f"--weight: {len(weights)} weights for {len(names or [])} --scenario options; give one "
                                  "weight per --scenario, in order")

@@ -26,12 +26,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from ..params import ParameterError, check_count, check_number, read_user_text
+from ..params import ParameterError, check_count, read_user_text
 from ..plant.rig_params import RigParams
 from .objective import DEFAULT_SCENARIOS, Objective, row_cost, tuning_metrics
 from .space import CONTROLLERS, Dimension, apply_dimensions, default_space, values_to_overrides
@@ -105,16 +106,21 @@ def _move_reference(sc: Any, rig: RigParams, amplitude: float | None, offset: fl
         raise ParameterError(f"--amplitude/--offset: scenario {sc.name!r} has a {type(ref).__name__} reference "
                              "without an amplitude and offset")
     stroke = rig.cylinder.stroke
-    for option, value in (("--amplitude", amplitude), ("--offset", offset)):
-        if value is not None:
-            check_number(option, value, -math.inf, math.inf, "m", lo_open=True, hi_open=True)
+
+    def number(value: Any) -> bool:
+        return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+    def shown(value: Any) -> str:
+        return f"{value:g}" if number(value) else repr(value)
+
+    # NaN fails these comparisons too: one message with the range for every bad value
+    if amplitude is not None and not (number(amplitude) and 0.0 < amplitude <= 0.5 * stroke):
+        raise ParameterError(f"--amplitude {shown(amplitude)} m: must lie in (0, {0.5 * stroke:g}] m (half the rig's "
+                             f"{stroke:g} m stroke)")
+    if offset is not None and not (number(offset) and 0.0 <= offset <= stroke):
+        raise ParameterError(f"--offset {shown(offset)} m: must lie in [0, {stroke:g}] m (the rig's stroke)")
     a = float(ref.amplitude if amplitude is None else amplitude)
     o = float(ref.offset if offset is None else offset)
-    if amplitude is not None and not 0.0 < a <= 0.5 * stroke:
-        raise ParameterError(f"--amplitude {a:g} m: must lie in (0, {0.5 * stroke:g}] m (half the rig's "
-                             f"{stroke:g} m stroke)")
-    if offset is not None and not 0.0 <= o <= stroke:
-        raise ParameterError(f"--offset {o:g} m: must lie in [0, {stroke:g}] m (the rig's stroke)")
     if o - a < 0.0 or o + a > stroke:
         if amplitude is not None:  # the amplitude is what the user chose to fit about this offset
             raise ParameterError(f"--amplitude {a:g} m: about the offset {o:g} m the reference leaves the rig's stroke "
