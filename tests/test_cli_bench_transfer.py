@@ -157,10 +157,13 @@ def test_bench_transfer_quick_runs_one_plant_and_reports_its_measurements(tmp_pa
 def test_bench_transfer_option_errors_exit_2(tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
+    fake = _fake_dir(tmp_path)
+    (tmp_path / "a_file").write_text("")
     for args, named in ((["--transfer", empty], "--transfer"), (["--transfer", tmp_path / "missing"], "--transfer"),
                         (["--transfer-out", tmp_path / "o"], "--transfer-out"),
                         (["--transfer-trials", "3"], "--transfer-trials"),
-                        (["--transfer", _fake_dir(tmp_path), "--transfer-trials", "0"], "--transfer-trials")):
+                        (["--transfer", fake, "--transfer-trials", "0"], "--transfer-trials"),
+                        (["--transfer", fake, "--transfer-out", tmp_path / "a_file"], f"--transfer-out {tmp_path / 'a_file'}: ")):
         res = run_cli(["bench", "--quick", "--out", tmp_path / "b.json", *map(str, args)])
         assert res.exit_code == 2, (args, res.output)
         assert named in res.output and "Traceback" not in res.output

@@ -80,8 +80,8 @@ def check_writable(path: str | os.PathLike, overwrite: bool = False) -> Path:
     return p
 
 
-def check_output_dir(path: str | os.PathLike) -> Path:
-    """``path`` as a Path after checking it is a folder or does not exist yet (``--out``).
+def check_output_dir(path: str | os.PathLike, option: str = "--out") -> Path:
+    """``path`` as a Path after checking it is a folder or does not exist yet (``option``, for the message).
 
     Raises
     ------
@@ -92,7 +92,7 @@ def check_output_dir(path: str | os.PathLike) -> Path:
     for q in (p, *p.parents):
         if q.exists():
             if not q.is_dir():
-                raise OutputExistsError(f"--out {p}: {q} is a file, not a folder")
+                raise OutputExistsError(f"{option} {p}: {q} is a file, not a folder")
             break
     return p
 
@@ -109,7 +109,7 @@ def check_folder_writable(path: str | os.PathLike, option: str = "--out") -> Pat
         ``path`` or a parent of it is a file, or the folder cannot be written (one line,
         naming ``option`` and the folder).
     """
-    p = check_output_dir(path)
+    p = check_output_dir(path, option)
     target = next((q for q in (p, *p.parents) if q.exists()), Path("."))
     if target == p:
         try:
