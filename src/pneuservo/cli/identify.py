@@ -192,10 +192,13 @@ def _print_summary(report: dict) -> None:
 
     console = Console()
     st = report["structure"]
+    def pct(x: float) -> str:
+        return f"{100 * x:.2f} %" if x == x else "–"  # NaN: nothing held back (--holdout 0)
+
     for row in st["tried"]:
         if "cost" in row:
             console.print(f"structure {row['name']}: {row['unexplained']:.1f}× the noise fitted, worst NRMSE "
-                          f"{100 * row['nrmse_worst']['fit']:.2f} % fitted, {100 * row['nrmse_worst']['held']:.2f} % "
+                          f"{pct(row['nrmse_worst']['fit'])} fitted, {pct(row['nrmse_worst']['held'])} "
                           "held back", markup=False, highlight=False)
     console.print(f"chosen structure: {st['chosen']} ({st['reason']})", markup=False, highlight=False)
     errors = Table(title="normalised RMS error (RMS / measured range)")
@@ -204,7 +207,7 @@ def _print_summary(report: dict) -> None:
     for log in report["logs"]:
         for sig, v in log["nrmse"].items():
             if v["fit"] == v["fit"] or v["held"] == v["held"]:  # not both NaN (a clamped rod's position)
-                errors.add_row(log["name"], sig, *(f"{100 * x:.2f} %" if x == x else "–" for x in (v["fit"], v["held"])))
+                errors.add_row(log["name"], sig, pct(v["fit"]), pct(v["held"]))
     fields = Table(title="fitted fields (95 % intervals, approximate)")
     for col in ("field", "start", "fitted", "±", "status"):
         fields.add_column(col)
