@@ -138,3 +138,20 @@ def test_ranges_around_the_paper_rig_are_the_study_defaults_and_move_with_the_ri
     assert all(x.cylinder == big.cylinder for x in rigs)  # the rig's size is kept; its uncertain parts vary
     overlaps = np.array([[x.valve_base.overlap_negative, x.valve_rod.overlap_positive] for x in rigs])
     assert overlaps.min() >= r.overlap[0] and overlaps.max() <= r.overlap[1]
+
+
+def test_a_rig_lighter_than_the_mass_bound_gets_its_own_bound_and_runs():
+    """m̂₀ follows the moving mass; on a rig whose m̂₀ falls below the shipped m_min (0.01 kg) m_min follows it
+    down (a 2 g rod was refused with 'apc.settings.m_init = 0.002 kg: must lie in [m_min, m_max]')."""
+    from pneuservo.runs import run
+    from pneuservo.sim import prepare
+
+    paper = default_rig()
+    light = dataclasses.replace(paper, mechanics=dataclasses.replace(paper.mechanics, moving_mass=0.002,
+                                                                      payload_mass=0.0))
+    st = rig_settings(light)
+    assert st["m_init"] == pytest.approx(ApcSettings().m_init * rig_scales(light).mass)
+    assert st["m_min"] == st["m_init"] < ApcSettings().m_min
+    assert "m_min" not in rig_settings(paper)  # every rig above the bound keeps the shipped m_min
+    res = run(prepare("position_adaptive", rig=light, overrides=["duration=1.0", "metrics_start=0.5"]))
+    assert np.all(np.isfinite(res["x"]))
