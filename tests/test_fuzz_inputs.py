@@ -592,7 +592,7 @@ CLI_CASES = [
                         "{out}"], ["--weight", "with --io"]),
     ("tune-io-aggregate", ["tune", "--io", "{d}/io.toml", "--aggregate", "percentile", "--out", "{out}"],
      ["--aggregate", "with --io"]),
-    ("tune-io-robust-seed", ["tune", "--io", "{d}/io.toml", "--robust-seed", "3", "--out", "{out}"], ["--robust-seed"]),
+    ("tune-io-robust-seed", ["tune", "--io", "{d}/io.toml", "--robust-seed", "3", "--out", "{out}"], ["--robust-seed", "with --io"]),
     ("tune-io-prediction-rigs", ["tune", "--io", "{d}/io.toml", "--prediction-rigs", "3", "--out", "{out}"],
      ["--prediction-rigs", "with --io"]),
     ("tune-prediction-rigs-no-fit", _tune("--prediction-rigs", "3", "--out", "{out}"), ["--prediction-rigs", "no fit"]),

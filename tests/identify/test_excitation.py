@@ -70,12 +70,16 @@ def test_free_rod_levels_follow_the_rig_and_keep_impacts_moderate():
         assert res["x"].min() < 0.05 * rig.cylinder.stroke and res["x"].max() > 0.95 * rig.cylinder.stroke
 
 
-@pytest.mark.parametrize("conductance, words", [(1e-12, "designed for at most 50×"), (2e-6, "designed for 0.1–10×")])
-def test_a_rig_the_programmes_cannot_excite_is_refused_not_clamped(tmp_path, conductance, words):
-    """Valves 50 000× smaller than the paper's would leave the free rod short of the stroke (the levels and holds
-    were clamped to their band, silently); valves 40× larger would drive it into the stops far above 0.5 m/s."""
+@pytest.mark.parametrize("slower, refused", [(45.0, False), (55.0, True), (5e4, True)])
+def test_a_rig_whose_valves_fill_it_too_slowly_is_refused_not_clamped(tmp_path, slower, refused):
+    """Valves that fill the cylinder more than 50× slower than the paper's would need programmes that long (their
+    holds were clamped to 50×, silently, and the free rod then stopped short of the stroke)."""
+    conductance = default_rig().valve_base.sonic_conductance / slower
     (tmp_path / "rig.toml").write_text(f"[valve_base]\nsonic_conductance = {conductance}\n"
                                        f"[valve_rod]\nsonic_conductance = {conductance}\n")
     r = run_cli(["excitation", "--rig", tmp_path / "rig.toml", "--out", tmp_path / "exc"])
-    assert r.exit_code == 2 and words in r.stderr and "sonic_conductance" in r.stderr, r.output
-    assert r.stderr.count("\n") == 1 and not (tmp_path / "exc").exists()
+    if refused:
+        assert r.exit_code == 2 and "designed for at most 50×" in r.stderr and "sonic_conductance" in r.stderr, r.output
+        assert r.stderr.count("\n") == 1 and not (tmp_path / "exc").exists()
+    else:
+        assert r.exit_code == 0, r.output

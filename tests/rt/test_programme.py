@@ -208,6 +208,7 @@ def test_cli_plays_a_programme_on_the_sim_backend(tmp_path):
 @pytest.mark.parametrize("edit, words", [
     (lambda t: t.replace("duration = 0.25", "duration = -1.0", 1), "segments[1]"),
     (lambda t: t.replace('kind = "hold"', 'kind = "jump"', 1), "'hold', 'ramp', 'chirp'"),
+    (lambda t: t.replace('kind = "hold"', 'kind = ["hold"]', 1), "segments[0].kind"),
     (lambda t: t.replace("blocked = true", "blocked = 3"), "blocked = 3"),
     (lambda t: t.replace('name = "blocked_short"', 'name = "../escape"'), "programme name"),
     (lambda t: t.replace('name = "blocked_short"', "name = 42"), "name = 42: expected a string"),

@@ -299,6 +299,8 @@ def test_a_plan_keeps_the_runtime_io_and_writes_it_as_a_table():
     (["reference.amplitude=0.03"], "-4.6 … 55.4 mm"),
     # a 0.1 Hz sine about 35 mm: inside for the first 1.5 s, its crest (54 mm) at 2.5 s: every sample is checked
     (["reference.offset=0.035", "reference.frequency=0.1"], "16 … 54 mm"),
+    # 80 s, more than one chunk of samples: the 0.01 Hz sine's crest at 25 s … its trough (16 mm) at 75 s
+    (["reference.offset=0.035", "reference.frequency=0.01", "duration=80"], "16 … 54 mm"),
 ])
 def test_a_position_reference_that_leaves_the_stroke_is_refused(overrides, words):
     with pytest.raises(ParameterError, match="reference: the position reference spans") as err:

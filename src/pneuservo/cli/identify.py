@@ -129,7 +129,7 @@ def identify_command(
         elif not logs:
             raise ParameterError("LOG: give the logs to fit, or --plant model.fmu to record them on your FMU")
         from ..files import check_output_dir, check_writable
-        from ..identify.fields import DEFAULT_FIELDS, fit_fields, make_fields, rig_file_keys
+        from ..identify.fields import fit_fields, make_fields, rig_file_keys
         from ..identify.fit import STRUCTURES, FitSettings, identify
         from ..identify.logs import load_column_map, read_log
         from ..identify.report import fit_report, output_paths, write_outputs
@@ -151,7 +151,7 @@ def identify_command(
         start_keys = rig_file_keys(load_toml(start, "rig file")) if start is not None else set()
         cmap = load_column_map(columns) if columns is not None else None
         choice = fit_fields(start_keys, _names(fit, "--fit"), _names(fix, "--fix"))
-        make_fields(DEFAULT_FIELDS if choice.fit is None else choice.fit, rig)  # a bad --fit name: before the logs
+        make_fields(choice.fit, rig)  # a bad --fit name: refused before the logs are read
         if plant is not None:
             from ..identify.excitation import recommended_programmes
 
@@ -236,7 +236,7 @@ def _record_on_plant(plant: Path, plant_map: Optional[Path], start: Optional[Pat
     """``identify --plant``: the ``programmes`` played on the FMU (``run PROGRAMME --plant``), written with their logs
     to ``folder/excitation/``; returns the logs (Parquet). Every programme's problems and output files are checked
     before the first is played."""
-    from ..files import check_output_dir, check_writable
+    from ..files import check_output_dir
     from ..params import ParameterError
     from ..plant import default_rig
     from ..rt.config import load_io_config
@@ -245,9 +245,7 @@ def _record_on_plant(plant: Path, plant_map: Optional[Path], start: Optional[Pat
 
     where = check_output_dir(folder / "excitation")
     paths = [where / f"{pr.name}.toml" for pr in programmes]
-    for path in paths:
-        check_writable(path, force)
-    _check_outputs(where, force, [pr.name for pr in programmes], [])
+    _check_outputs(where, force, [pr.name for pr in programmes], paths)
     cfg = load_io_config(plant_io(where, plant, plant_map, start, force))
     rig = _rig_of(cfg) or default_rig()
     for pr in programmes:

@@ -55,11 +55,10 @@ _FREE_LEVELS = (0.6, 0.8, 1.0, 1.3, 0.7, 1.1)
 _FREE_LEVELS_SHORT = (0.7, 1.0, 1.3, 0.8)
 # how long the default rig takes to cross its stroke at these levels, with margin, s
 _TRAVERSE_TIME = 0.4
-# the rigs the programmes are designed for, relative to the default rig: fill time (air volume per flow
-# capacity; a faster rig holds at least half the default's hold times: longer than it needs, never shorter) ...
+# the rigs the programmes are designed for, relative to the default rig's fill time (air volume per flow
+# capacity): up to 50× (longer holds make a programme too long); a faster rig holds at least half the
+# default's hold times (longer than it needs, never shorter)
 _FLOW_TIME_MIN, _FLOW_TIME_MAX = 0.5, 50.0
-# ... and rod speed at the same opening (flow capacity over piston area)
-_SPEED_RANGE = (0.1, 10.0)
 
 
 def _flow_time_scale(rig: RigParams) -> float:
@@ -86,13 +85,8 @@ def _speed_scale(rig: RigParams) -> float:
     def capacity(r: RigParams) -> float:
         return min(r.valve_base.sonic_conductance, r.valve_rod.sonic_conductance) * r.supply.pressure / r.cylinder.area_base
 
-    ratio = capacity(rig) / capacity(ref)
-    if not _SPEED_RANGE[0] <= ratio <= _SPEED_RANGE[1]:
-        raise ParameterError(f"excitation: this rig's rod moves {ratio:.3g}× as fast as the paper's rig's at the same "
-                             f"valve opening; the programmes are designed for {_SPEED_RANGE[0]:g}–{_SPEED_RANGE[1]:g}× "
-                             "(check valve_base.sonic_conductance, valve_rod.sonic_conductance in m³/(s·Pa), and "
-                             "cylinder.bore)")
-    return float(ratio)
+    # no band: a slow rig's levels stop at FREE_LEVEL_LIMIT, a fast one's at 0.1 V beyond the overlap
+    return float(capacity(rig) / capacity(ref))
 
 
 def _mean_overlap(rig: RigParams) -> float:

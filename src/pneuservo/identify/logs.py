@@ -47,6 +47,7 @@ from ..sim.logs import (
     LogError,
     check_regular_file,
     load_column_map,
+    log_kind,
     open_log,
 )
 
@@ -174,8 +175,10 @@ def read_log(path: str | os.PathLike, period: float, position_range: float, supp
     if suffix not in (".parquet", ".arrows", ".csv"):
         raise ParameterError(f"{p}: a log must be a .parquet result or a .csv file (or an .arrows log stream of "
                              f"pneuservo run), not {p.suffix or 'a file without suffix'!r}")
-    if suffix == ".csv" and _starts_with(p, b"PAR1"):  # Parquet's magic: read as CSV it would skip the checks
-        raise ParameterError(f"{p}: a Parquet file named .csv; name it .parquet")
+    kind = log_kind(p) if suffix == ".csv" else None
+    if kind not in (None, "csv"):  # a Parquet file or a log stream: read as a CSV it would skip their checks
+        raise ParameterError(f"{p}: {'a Parquet file' if kind == 'parquet' else 'an Arrow log stream'} named .csv; "
+                             f"name it .{'parquet' if kind == 'parquet' else 'arrows'}")
     try:
         res = open_log(p, columns=columns if suffix == ".csv" else None)
     except (LogError, OSError) as exc:
@@ -225,12 +228,6 @@ def _pneuservo_signals(p: Path, res) -> tuple[dict[str, np.ndarray], bool | None
     if isinstance(mech, dict) and isinstance(mech.get("blocked"), bool):
         blocked = mech["blocked"]
     return raw, blocked
-
-
-def _starts_with(p: Path, magic: bytes) -> bool:
-    """Whether the file ``p`` begins with the bytes ``magic``."""
-    with open(p, "rb") as f:
-        return f.read(len(magic)) == magic
 
 
 def _kind_name(values: np.ndarray) -> str:

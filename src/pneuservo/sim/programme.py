@@ -168,7 +168,7 @@ def load_programme(path: str | os.PathLike) -> Programme:
     try:
         for i, s in enumerate(segs):
             kind = s.get("kind", "hold") if isinstance(s, dict) else None
-            if kind in _SEGMENT_KEYS:  # a key of another kind (amplitude1 on a hold) would be ignored: refused
+            if isinstance(kind, str) and kind in _SEGMENT_KEYS:  # a key of another kind (amplitude1 on a hold) would be ignored: refused
                 foreign = [k for k in s if k not in _SEGMENT_KEYS[kind]]
                 if foreign:
                     raise ParameterError(f"segments[{i}]: {foreign[0]!r} is not a key of a {kind!r} segment; its keys "

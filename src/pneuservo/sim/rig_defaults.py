@@ -95,13 +95,13 @@ def rig_gains(rig: RigParams, gains: Any = None) -> Any:
 def rig_settings(rig: RigParams) -> dict[str, float]:
     """:class:`~pneuservo.control.ApcSettings` overrides for ``rig``: minimum force, split width and load
     bound with the force scale, the model's initial and largest mass with the moving mass (and its smallest,
-    ``m_min``, down to the initial one on a rig lighter than that bound allows: the projection keeps m̂ ≥ m_min)."""
+    ``m_min``, down to the initial one on a rig so light that m̂₀ falls below the shipped m_min)."""
     from ..control import ApcSettings
 
     st, s = ApcSettings(), rig_scales(rig)
     out = {"f0": st.f0 * s.force, "split_eps": st.split_eps * s.force, "eta_max": st.eta_max * s.force,
            "m_init": st.m_init * s.mass, "m_max": max(st.m_max, 20.0 * st.m_init * s.mass)}
-    if out["m_init"] < st.m_min:
+    if out["m_init"] < st.m_min:  # continuous at the bound: a rig just above it has m_min ≈ m̂₀ too
         out["m_min"] = out["m_init"]
     return out
 

@@ -492,7 +492,9 @@ def _check_position_reference(scenario: Scenario, rig: RigParams) -> None:
     """Refuse a position reference that leaves the rig's stroke [0, stroke] (m) anywhere in the run: it would
     drive the rod into an end stop (on a real rig too). Evaluated at every control sample, in chunks."""
     period, stroke = rig.control_period, rig.cylinder.stroke
-    n = int(round(scenario.duration / period)) + 1
+    n = int(round(scenario.duration / period))  # the run's samples (_build_template)
+    # a run too long for the memory is refused at once, not after seconds of evaluating its reference
+    check_run_memory(n, f"scenario {scenario.name!r} ({scenario.duration:g} s at {period:g} s per sample)")
     lo, hi = math.inf, -math.inf
     for k0 in range(0, n, _REFERENCE_CHUNK):
         x_d = scenario.reference.sample(np.arange(k0, min(k0 + _REFERENCE_CHUNK, n)) * period)[0]

@@ -4,7 +4,7 @@ Each trial is one bounded experiment per scenario through the real-time runtime
 (:func:`tune_on_rig`), on the rig as its I/O file sets it up and on any more set-ups of it (``setups``: the rig
 carrying its payload, each through its own I/O file). With given gains (``--gains``, e.g. tuned on a fitted model) the study
 refines them in a trust region (:func:`trust_space`) and keeps the best measured candidate that
-is nowhere worse than the shipped gains measured in the same study (:func:`commission_objections`,
+is nowhere more than 10 % worse in RMS than the shipped gains measured in the same study (and chatters no more) (:func:`commission_objections`,
 :func:`commission_bar`) and, on the scenarios of the model's study it did not measure (a load needs the user's
 set-up), is not rejected on any rig of the set the given gains were tuned on (:func:`model_beside`,
 :func:`model_objections`): docs/tuning.md, "From a fitted model to gains on your rig".
