@@ -268,3 +268,19 @@ def test_prediction_rigs_sets_the_prediction_set_and_is_checked(tmp_path):
     assert p["model_verdict"] == "not good enough"
     bad = run_cli(["tune", "--rig", str(rig), "--prediction-rigs", "-1", "--out", str(tmp_path / "bad")])
     assert bad.exit_code == 2 and "--prediction-rigs" in bad.stderr and not (tmp_path / "bad").exists()
+
+
+def test_a_scenario_file_whose_reference_leaves_the_rigs_stroke_is_refused_before_any_run(tmp_path, short_scenario):
+    """Written for the paper's 50.8 mm stroke, run as written on the 30 mm rig: refused in one line before the
+    rigs' deadband learning, not after it."""
+    import tomli_w
+
+    from pneuservo.sim.scenario import scenario_to_dict
+
+    rig = _fit(tmp_path / "fit")
+    sc = tmp_path / "paper.toml"
+    sc.write_text(tomli_w.dumps(scenario_to_dict(short_scenario)))
+    res = run_cli(["tune", "--rig", str(rig), "--scenario", str(sc), "--trials", "2", "--workers", "1",
+                   "--out", str(tmp_path / "out")])
+    assert res.exit_code == 2 and "outside the rig's stroke [0, 30] mm" in res.stderr, res.output
+    assert "calibrating" not in res.output and res.stderr.count("\n") == 1

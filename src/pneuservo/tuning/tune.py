@@ -145,6 +145,7 @@ def tuning_scenarios(controller: str, rig: RigParams, names: Sequence[Any] = DEF
     catalogue scenarios only: with a scenario file or ``move=False`` in the set they are refused.
     """
     from ..sim.rig_defaults import rig_scenario
+    from ..sim.run import check_scenario
     from ..sim.scenario import builtin_scenario_names
 
     if controller not in CONTROLLERS:
@@ -162,6 +163,7 @@ def tuning_scenarios(controller: str, rig: RigParams, names: Sequence[Any] = DEF
                 raise ParameterError(f"{option}: sets the reference of catalogue scenarios moved to the rig; "
                                      f"{sc.name!r} runs as written (a scenario file, or --as-written)")
             sc = _move_reference(sc, rig, amplitude, offset)
+        check_scenario(sc, rig)  # e.g. a scenario file's reference outside this rig's stroke: before any run
         out.append(sc)
     return tuple(out)
 
