@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import json
 import math
 from dataclasses import dataclass
@@ -484,8 +485,18 @@ def _checked_rig(scenario: Scenario, rig_base: RigParams | None) -> RigParams:
     return rig
 
 
-#: samples of a position reference evaluated at once by :func:`_check_position_reference`
+#: samples of a position reference evaluated at once by :func:`_reference_span`
 _REFERENCE_CHUNK = 1 << 16
+
+
+@functools.lru_cache(maxsize=256)
+def _reference_span(reference: Any, n: int, period: float) -> tuple[float, float]:
+    """Lowest and highest value of ``reference`` at the ``n`` control samples ``k · period`` (s), in chunks."""
+    lo, hi = math.inf, -math.inf
+    for k0 in range(0, n, _REFERENCE_CHUNK):
+        x_d = reference.sample(np.arange(k0, min(k0 + _REFERENCE_CHUNK, n)) * period)[0]
+        lo, hi = min(lo, float(np.min(x_d))), max(hi, float(np.max(x_d)))
+    return lo, hi
 
 
 def _check_position_reference(scenario: Scenario, rig: RigParams) -> None:
@@ -495,10 +506,10 @@ def _check_position_reference(scenario: Scenario, rig: RigParams) -> None:
     n = int(round(scenario.duration / period))  # the run's samples (_build_template)
     # a run too long for the memory is refused at once, not after seconds of evaluating its reference
     check_run_memory(n, f"scenario {scenario.name!r} ({scenario.duration:g} s at {period:g} s per sample)")
-    lo, hi = math.inf, -math.inf
-    for k0 in range(0, n, _REFERENCE_CHUNK):
-        x_d = scenario.reference.sample(np.arange(k0, min(k0 + _REFERENCE_CHUNK, n)) * period)[0]
-        lo, hi = min(lo, float(np.min(x_d))), max(hi, float(np.max(x_d)))
+    try:  # the trials of a study share their reference: its span once (a table reference is not hashable)
+        lo, hi = _reference_span(scenario.reference, n, period)
+    except TypeError:
+        lo, hi = _reference_span.__wrapped__(scenario.reference, n, period)
     tol = 1e-9 * stroke
     if lo < -tol or hi > stroke + tol:
         raise ParameterError(f"reference: the position reference spans {1e3 * lo:.4g} … {1e3 * hi:.4g} mm, outside "
