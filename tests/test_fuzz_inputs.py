@@ -518,6 +518,7 @@ def inputs(tmp_path_factory, calibration_doc):
     os.mkfifo(d / "fifo.csv")
     (d / "bad_rig.toml").write_text("[mechanics]\nmoving_mass = -1.0\n")
     (d / "rig.toml").write_text("[mechanics]\nmoving_mass = 0.3\n")
+    (d / "deep.json").write_text("[" * 200_000)  # within the size limit; deeper than json's recursion
     # a log, and the same log with text in u1
     n = 1500
     u1 = np.full(n, 5.0)
@@ -596,6 +597,10 @@ CLI_CASES = [
     ("tune-io-prediction-rigs", ["tune", "--io", "{d}/io.toml", "--prediction-rigs", "3", "--out", "{out}"],
      ["--prediction-rigs", "with --io"]),
     ("tune-prediction-rigs-no-fit", _tune("--prediction-rigs", "3", "--out", "{out}"), ["--prediction-rigs", "no fit"]),
+    ("tune-plausible-deep", _tune("--rig", "{d}/rig.toml", "--plausible", "{d}/deep.json", "--out", "{out}"),
+     ["--plausible", "nested too deeply"]),
+    ("run-prediction-deep", ["run", "position_adaptive", "--io", "{d}/io.toml", "--gains", "{d}/gains_apc.toml",
+                             "--prediction", "{d}/deep.json", "--out", "{out}"], ["--prediction", "nested too deeply"]),
     ("tune-plausible-fifo", _tune("--rig", "{d}/rig.toml", "--plausible", "{d}/fifo.csv", "--out", "{out}"),
      ["--plausible", "not a regular file"]),
     ("run-prediction-fifo", ["run", "position_adaptive", "--io", "{d}/io.toml", "--gains", "{d}/gains_apc.toml",

@@ -99,6 +99,8 @@ def load_prediction(path: str | Path, controller: str | None = None) -> dict[str
         data = json.loads(text)
     except ValueError as exc:
         raise ParameterError(f"prediction {p}: not a readable JSON file ({str(exc).splitlines()[0]})") from None
+    except RecursionError:
+        raise ParameterError(f"--prediction {p}: arrays or tables nested too deeply for a prediction file") from None
     try:
         if not isinstance(data, dict) or data.get("schema") != PREDICTION_SCHEMA:
             got = data.get("schema") if isinstance(data, dict) else type(data).__name__

@@ -190,6 +190,8 @@ def load_plausible(path: Any) -> dict | None:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ParameterError(f"--plausible {p}: not a JSON report ({exc.msg}, line {exc.lineno})") from None
+    except RecursionError:
+        raise ParameterError(f"--plausible {p}: arrays or tables nested too deeply for a JSON report") from None
     if not isinstance(data, dict):
         raise ParameterError(f"--plausible {p}: expected a JSON table (a pneuservo identify report)")
     plausible = data.get("plausible")
