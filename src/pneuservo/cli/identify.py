@@ -134,7 +134,6 @@ def identify_command(
         from ..identify.logs import load_column_map, read_log
         from ..identify.report import fit_report, output_paths, write_outputs
         from ..params import ParameterError, load_toml
-        from ..plant.rig_params import load_rig
 
         # every option checked before anything runs (with --plant: before the plant is driven)
         holdout = number("--holdout", holdout, 0.0, 0.5, "")
@@ -147,7 +146,7 @@ def identify_command(
         if out.suffix.lower() != ".toml":
             raise ParameterError(f"--out {out}: the fitted rig is a TOML file (name it *.toml)")
         check_output_dir(out.parent)
-        rig = load_rig(start) if start is not None else load_rig_option(None)
+        rig = load_rig_option(start)
         start_keys = rig_file_keys(load_toml(start, "rig file")) if start is not None else set()
         cmap = load_column_map(columns) if columns is not None else None
         choice = fit_fields(start_keys, _names(fit, "--fit"), _names(fix, "--fix"))
@@ -156,15 +155,14 @@ def identify_command(
             from ..identify.excitation import recommended_programmes
 
             programmes = list(recommended_programmes(rig, short=short))
-            names = [pr.name for pr in programmes]
+            names = _log_names([Path(f"{pr.name}.parquet") for pr in programmes])  # the logs it will record
         else:
             _check_distinct(logs)
             names = _log_names(logs)
         for p in output_paths(out, names).values():  # fail before the fit, not after it
             check_writable(p, force)
         if plant is not None:
-            logs = _record_on_plant(plant, plant_map, start, programmes, out.parent, force)
-            names = _log_names(logs)
+            logs = _record_on_plant(plant, plant_map, start, programmes, out.parent, force)  # named as `names`
         clamp = _clamp_flags(logs, blocked_logs or [], free_logs or [])
         measured = [read_log(p, rig.control_period, rig.sensors.position_range, rig.supply.pressure, cmap, name,
                              blocked=clamp.get(p.resolve()))
