@@ -42,6 +42,7 @@ def model_exchange_only(fmu, out):
     ("not_zip", "not an FMU (an FMU is a zip archive with a modelDescription.xml)"),
     ("zip_without_description", "not an FMU (the zip archive has no modelDescription.xml)"),
     ("missing", "no such FMU file"),
+    ("folder", "a folder, not an FMU file (give the .fmu archive)"),
     ("model_exchange", "a model-exchange-only FMU; pneuservo runs co-simulation FMUs"),
 ])
 def test_a_file_that_is_not_a_co_simulation_fmu_is_one_line(cylinder, tmp_path, case, words):
@@ -53,6 +54,10 @@ def test_a_file_that_is_not_a_co_simulation_fmu_is_one_line(cylinder, tmp_path, 
             z.writestr("readme.txt", "hello")
     elif case == "model_exchange":
         model_exchange_only(cylinder, fmu)
+    elif case == "folder":  # an FMU unzipped into its folder
+        fmu.mkdir()
+        with zipfile.ZipFile(cylinder) as z:
+            z.extractall(fmu)
     res = run_on(write_io(tmp_path, fmu), tmp_path)
     assert res.exit_code == 2 and words in one_line(res.stderr)
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())

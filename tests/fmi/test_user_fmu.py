@@ -126,6 +126,24 @@ def test_plant_shorthand_on_simulate_and_tune(plant, tmp_path):
                         (["simulate", "position_adaptive", "--plant", folder / "none.fmu"], "no such FMU file")):
         res = run_cli([*args, "--out", tmp_path / "bad"])
         assert res.exit_code == 2 and words in one_line(res.stderr)
+    # refused after --plant wrote OUT/plant_io.toml: the record goes again, with the folders made for it, and the
+    # messages name --plant (the option given), not --io
+    missing = tmp_path / "missing.toml"
+    for args, words in ((["tune", "--weight", "1"], "with --plant each trial"),
+                        (["tune", "--scenario", scenario], "tune --plant: the paper's controller needs --calibration"),
+                        (["tune", "--scenario", scenario], f"`pneuservo calibrate --plant {fmu} --plant-map"),
+                        (["run", "position_adaptive", "--gains", missing], "missing.toml"),
+                        (["simulate", "position_adaptive", "--calibration", missing], "missing.toml"),
+                        (["calibrate", "--gains", missing], "missing.toml")):
+        out = tmp_path / "refused" / "deeper"
+        res = run_cli([*args, "--plant", fmu, "--plant-map", plant_map,
+                       "--out", out / "cal.toml" if args[0] == "calibrate" else out])
+        assert res.exit_code == 2 and words in one_line(res.stderr), res.output
+        assert not (tmp_path / "refused").exists(), list((tmp_path / "refused").rglob("*"))
+    (tmp_path / "kept").mkdir()
+    (tmp_path / "kept" / "notes.txt").write_text("the user's\n")
+    res = run_cli(["run", "position_adaptive", "--gains", missing, "--plant", fmu, "--out", tmp_path / "kept"])
+    assert res.exit_code == 2 and sorted(p.name for p in (tmp_path / "kept").iterdir()) == ["notes.txt"]
 
 
 @pytest.mark.slow

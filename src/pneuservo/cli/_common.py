@@ -15,7 +15,8 @@ import typer
 
 __all__ = ["EXIT_USER_ERROR", "EXIT_FAILURE", "print_error", "console", "user_errors", "with_user_errors", "number",
            "whole_number", "progress", "load_rig_option", "RigOption", "ForceOption", "GainsOption", "load_gains_option",
-           "starting_label", "COMPILING", "write_learned_calibration"]
+           "starting_label", "COMPILING", "write_learned_calibration", "record_written",
+           "keep_written_records"]
 
 #: Exit code of a user error (bad input), as opposed to 1 for a failure.
 EXIT_USER_ERROR = 2
@@ -59,9 +60,11 @@ def user_errors() -> Iterator[None]:
     try:
         yield
     except (ParameterError, OutputExistsError) as exc:
+        _discard_records_of_refused_command()
         print_error(str(exc))
         raise typer.Exit(EXIT_USER_ERROR) from None
     except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
+        _discard_records_of_refused_command()
         print_error(f"{exc.filename}: {exc.strerror}" if exc.filename else str(exc))
         raise typer.Exit(EXIT_USER_ERROR) from None
     except OSError as exc:
@@ -70,6 +73,35 @@ def user_errors() -> Iterator[None]:
         # a full or read-only disk: not the user's input, but one line, not a traceback
         print_error(f"{exc.filename}: {exc.strerror}" if exc.filename else str(exc))
         raise typer.Exit(EXIT_FAILURE) from None
+    finally:
+        keep_written_records()
+
+
+#: files a command wrote only to record its own options (``--plant``'s ``OUT/plant_io.toml``), with the
+#: folders made for them, deepest first: removed again if the command is refused (exit 2), so a refused
+#: command leaves nothing behind
+_RECORDS_OF_THIS_COMMAND: list[tuple[Path, list[Path]]] = []
+
+
+def record_written(path: Path, made_folders: list[Path]) -> None:
+    """``path`` (and the ``made_folders`` it needed, deepest first) was written by this command to record its
+    options: :func:`user_errors` removes them if the command is then refused."""
+    _RECORDS_OF_THIS_COMMAND.append((Path(path), list(made_folders)))
+
+
+def keep_written_records() -> None:
+    """The records written so far stay whatever happens next (the plant they name has been driven)."""
+    _RECORDS_OF_THIS_COMMAND.clear()
+
+
+def _discard_records_of_refused_command() -> None:
+    """Remove the records of :func:`record_written` (a folder only if it is empty)."""
+    for path, folders in reversed(_RECORDS_OF_THIS_COMMAND):
+        path.unlink(missing_ok=True)
+        for folder in folders:
+            with contextlib.suppress(OSError):  # not empty: the user's or another output's, kept
+                folder.rmdir()
+    _RECORDS_OF_THIS_COMMAND.clear()
 
 
 def with_user_errors(fn):

@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
-from ._common import ForceOption, GainsOption, RigOption, console, user_errors
+from ._common import ForceOption, GainsOption, RigOption, console, record_written, user_errors
 
 fmu_app = typer.Typer(help="FMI 2.0 co-simulation FMUs: the controller and the rig for Simulink/Modelica (docs/fmi.md).",
                       no_args_is_help=True)
@@ -103,7 +103,11 @@ def plant_io(out: Path, plant: Path, plant_map: Optional[Path], rig: Optional[Pa
     text = "# written by --plant: the fmu backend of the runtime (docs/fmi.md)\n" + tomli_w.dumps({"io": table})
     path = check_output_dir(out) / PLANT_IO_FILE
     if not (path.is_file() and path.read_text(encoding="utf-8") == text):
+        made = [q for q in path.parents if not q.exists()]  # deepest first
+        existed = path.exists()
         write_text(path, text, overwrite=force)
+        if not existed:  # a refusal of the command removes it again (a replaced file is not restored)
+            record_written(path, made)
     load_io_config(path)
     return path
 

@@ -21,7 +21,7 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
-from ._common import ForceOption, console, with_user_errors, write_learned_calibration
+from ._common import ForceOption, console, keep_written_records, with_user_errors, write_learned_calibration
 from .fmu import PlantMapOption, PlantOption, check_plant_options, plant_io
 
 __all__ = ["run", "_calibrate_on_io", "IoOption", "StatusOption", "RtOption"]
@@ -90,6 +90,15 @@ def io_or_plant(io: Optional[Path], plant: Optional[Path], plant_map: Optional[P
     return io
 
 
+def _drive(plan, output):
+    """:func:`pneuservo.rt.session.play`: the plant is driven from here, so the records of ``--plant``
+    (``OUT/plant_io.toml``) stay even if the command is refused later."""
+    from ..rt.session import play
+
+    keep_written_records()
+    return play(plan, output)
+
+
 def _io(path: Path, realtime: Optional[bool]):
     from ..rt.config import load_io_config
     from ..rt.session import replace_timing
@@ -132,7 +141,7 @@ def run(
     from ..control import load_calibration, load_gains
     from ..files import check_output_dir
     from ..params import ParameterError
-    from ..rt.session import RunOutput, learning_first, play, with_calibration
+    from ..rt.session import RunOutput, learning_first, with_calibration
     from ..sim.learning import learning_problems
     from ..sim.plan import prepare
     from ..sim.programme import is_programme_file
@@ -174,7 +183,7 @@ def run(
     if learn_first:
         console().print(f"{sc.name}: learning the deadband first ({cfg.backend.value} backend)")
         learning = learning_first(plan)  # on the scenario's rig, as the simulated run learns
-        learn = play(learning, RunOutput(dir=out, stem=f"{sc.name}_learning", overwrite=force, status=status))
+        learn = _drive(learning, RunOutput(dir=out, stem=f"{sc.name}_learning", overwrite=force, status=status))
         _finish(learn, "calibration")
         problems = learning_problems(learn.calibration, learn.result, learning.scenario)
         if problems:  # a simulated rig: the run goes on, so that its figures show the effect
@@ -182,7 +191,7 @@ def run(
 
             console(stderr=True).print(f"[bold yellow]warning:[/] {_escape(unconverged_message(problems))}")
         plan = with_calibration(plan, learn.calibration)
-    report = play(plan, RunOutput(dir=out, overwrite=force, status=status, prediction=pred))
+    report = _drive(plan, RunOutput(dir=out, overwrite=force, status=status, prediction=pred))
     compared = report.summary.get("prediction")
     _finish(report, "run", [compared["line"]] if compared else [])
 
@@ -194,7 +203,7 @@ def _run_learning(scenario: str, overrides: list[str], gains_file, prediction: O
     programme to) on the rig of ``cfg``, then its calibration file beside the run's files."""
     from ..files import check_output_dir
     from ..rt.calibration_files import calibration_targets
-    from ..rt.session import RunOutput, play
+    from ..rt.session import RunOutput
     from ..sim.learning import learning_problems
     from ..sim.own_loop import scenario_on_rig
     from ..sim.plan import prepare_learning
@@ -211,7 +220,7 @@ def _run_learning(scenario: str, overrides: list[str], gains_file, prediction: O
     _check_outputs(out, force, [sc.name], calibration_targets(out / f"{sc.name}_calibration.toml", False))
     plan = prepare_learning(rig, sc).replace(io=cfg)
     _clamp_notice(cfg)
-    report = play(plan, RunOutput(dir=out, stem=sc.name, overwrite=force, status=status))
+    report = _drive(plan, RunOutput(dir=out, stem=sc.name, overwrite=force, status=status))
     _finish(report, "calibration")
     write_learned_calibration(report.calibration, learning_problems(report.calibration, report.result, sc),
                               out / f"{sc.name}_calibration.toml", force, False)
@@ -268,7 +277,7 @@ def _play_programme(path: Path, cfg, out: Path, force: bool, status: bool, rod_c
     from ..params import ParameterError
     from ..plant import default_rig
     from ..rt.programme import clamp_problem, programme_problem
-    from ..rt.session import RunOutput, play
+    from ..rt.session import RunOutput
     from ..sim.plan import prepare_programme
     from ..sim.programme import load_programme
 
@@ -295,7 +304,7 @@ def _play_programme(path: Path, cfg, out: Path, force: bool, status: bool, rod_c
     console().print(f"valve programme {programme.name}: {programme.duration:.1f} s open loop on {where}, {rod}; "
                     "Ctrl-C stops with both valves at 5 V")
     plan = prepare_programme(programme, rig).replace(io=cfg)
-    report = play(plan, RunOutput(dir=out, overwrite=force, status=status, rod_clamped=rod_clamped))
+    report = _drive(plan, RunOutput(dir=out, overwrite=force, status=status, rod_clamped=rod_clamped))
     _finish(report, "programme")
 
 
@@ -307,7 +316,7 @@ def _calibrate_on_io(io: Path, out: Path, force: bool, gains: Optional[Path], ac
     from ..control import load_gains
     from ..files import check_writable
     from ..rt.calibration_files import calibration_targets
-    from ..rt.session import RunOutput, play
+    from ..rt.session import RunOutput
     from ..sim.learning import learning_problems, learning_with_gains
     from ..sim.plan import prepare_learning
 
@@ -318,7 +327,7 @@ def _calibrate_on_io(io: Path, out: Path, force: bool, gains: Optional[Path], ac
     for target in calibration_targets(out, accept_unconverged):
         check_writable(target, force)
     _clamp_notice(cfg)
-    report = play(plan, RunOutput(dir=out.parent, stem=f"{out.stem}_learning", overwrite=force, status=status))
+    report = _drive(plan, RunOutput(dir=out.parent, stem=f"{out.stem}_learning", overwrite=force, status=status))
     _finish(report, "calibration")
     write_learned_calibration(report.calibration, learning_problems(report.calibration, report.result, sc), out,
                               force, accept_unconverged)

@@ -142,6 +142,8 @@ def check_fmu(path: str | os.PathLike, what: str = "io.fmu.path") -> Any:
     from fmpy.validation import validate_fmu
 
     p = Path(path)
+    if p.is_dir():  # an unzipped FMU's folder, say: fmpy and the backend read the .fmu archive
+        raise ParameterError(f"{what} = {str(p)!r}: a folder, not an FMU file (give the .fmu archive)")
     if not p.is_file():
         raise ParameterError(f"{what} = {str(p)!r}: no such FMU file")
     st = p.stat()
