@@ -100,14 +100,17 @@ def test_gains_without_io_and_for_another_controller_are_refused(setup, tmp_path
     ("io.toml", "expected IO.toml:SCENARIO"),
     ("io.toml:", "expected IO.toml:SCENARIO"),
     ("missing.toml:position_loaded", "no such I/O file 'missing.toml'"),
+    ("io.toml:no_such_scenario", "no built-in scenario 'no_such_scenario'"),
+    ("io.toml:position_loaded --rest -1", "--rest = -1.0 s: must be a finite number in [0, 600]"),
 ])
 def test_a_bad_setup_is_one_line_exit_2_nothing_written(setup, tmp_path, value, words, monkeypatch):
     d, sc, io, cal = setup
     monkeypatch.chdir(d)
-    res = run_cli(["tune", "--io", str(io), "--calibration", str(cal), "--scenario", str(sc), "--setup", value,
-                   "--trials", "1", "--out", str(tmp_path / "o")])
+    res = run_cli(["tune", "--io", str(io), "--calibration", str(cal), "--scenario", str(sc), "--setup",
+                   *value.split(), "--trials", "1", "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and words in res.stderr and "Traceback" not in res.output, res.output
     assert not (tmp_path / "o").exists()
+    assert res.stdout == "", res.stdout  # refused before the study shows its progress
     res = run_cli(["tune", "--io", str(io), "--calibration", str(cal), "--scenario", str(sc), "--setup",
                    f"{io}:{sc}", "--setup", f"{io}:{sc}", "--trials", "1", "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and "measured twice on the same set-up" in res.stderr and not (tmp_path / "o").exists()

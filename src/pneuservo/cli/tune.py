@@ -118,14 +118,16 @@ def tune(
                                  "the rig's starting and the shipped gains")
         if plausible is not None and no_plausible:
             raise ParameterError("--plausible FILE and --no-plausible: give one of them")
+        via = "--plant" if plant is not None else "--io"  # the option the user gave, for the messages
         if io is not None and plausible is not None:
-            raise ParameterError("--plausible draws simulated rigs from a fit; with --io each trial runs on the real rig")
+            raise ParameterError(f"--plausible draws simulated rigs from a fit; with {via} each trial runs on the "
+                                 "real rig")
         if io is not None:  # options of a simulated study that a study on the one real rig would ignore
             for name, given in (("--weight", bool(weight)), ("--aggregate", aggregate is not Aggregate.MEAN),
                                 ("--percentile", percentile != 90.0), ("--robust-seed", robust_seed != 0),
                                 ("--prediction-rigs", prediction_rigs is not None)):
                 if given:
-                    raise ParameterError(f"{name}: for a simulated study (its rigs and their costs); with --io each "
+                    raise ParameterError(f"{name}: for a simulated study (its rigs and their costs); with {via} each "
                                          "trial is measured once on the real rig, each scenario weighing the same")
         trials = whole_number("--trials", trials, 1, MAX_TRIALS)
         population = whole_number("--population", population, 1, 1024)
@@ -181,7 +183,9 @@ def tune(
             result = _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robust_seed, aggregate,
                           percentile, as_written, compare, calibration, rest, out,
                           plausible=plausible, no_plausible=no_plausible, amplitude=amplitude, offset=offset,
-                          gains=gains, prediction_rigs=prediction_rigs, setups=setups)
+                          gains=gains, prediction_rigs=prediction_rigs, setups=setups,
+                          given_as=None if plant is None else
+                          " ".join(f"{o} {v}" for o, v in (("--plant", plant), ("--plant-map", plant_map)) if v))
         except ParameterError:
             if new_journal:
                 remove_unused_journal(store)  # a study refused before its first trial leaves no journal
@@ -238,19 +242,21 @@ def _setup(text: str) -> tuple[Path, tuple[str, ...]]:
 
 def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robust_seed, aggregate, percentile,
          as_written, compare, calibration, rest, out, plausible=None, no_plausible=False, amplitude=None, offset=None,
-         gains=None, prediction_rigs=None, setups=()):
+         gains=None, prediction_rigs=None, setups=(), given_as=None):
     """The study of ``tune`` (simulated, or on the rig of ``--io``): its TuneResult."""
     from ..params import ParameterError
 
     if io is not None:
         from ..control import load_calibration
-        from ..tuning.commission import IO_SCENARIOS, tune_on_rig
+        from ..tuning.commission import IO_SCENARIOS, check_rig_study, tune_on_rig
 
+        via = given_as or f"--io {io}"  # the rig's option as the user gave it (--plant FMU [--plant-map MAP])
         if robust:
-            raise ParameterError("--robust samples simulated rigs; with --io each trial runs on the real rig")
+            raise ParameterError(f"--robust samples simulated rigs; with {via.split()[0]} each trial runs on the real "
+                                 "rig")
         if controller is Controller.APC and calibration is None:
-            raise ParameterError("tune --io: the paper's controller needs --calibration FILE (learn it on the rig "
-                                 f"first: `pneuservo calibrate --io {io}`, rod clamped at mid-stroke)")
+            raise ParameterError(f"tune {via.split()[0]}: the paper's controller needs --calibration FILE (learn it on "
+                                 f"the rig first: `pneuservo calibrate {via}`, rod clamped at mid-stroke)")
         from ..rt.config import load_io_config
 
         load_io_config(io)  # a bad [io] table fails before anything is written
@@ -272,10 +278,14 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
             typer.echo(f"model check: {', '.join(unmeasured)} simulated on {on} for every candidate"
                        if unmeasured else "model check: none (no model_rig.toml and tune_summary.json beside --gains, "
                        "or no scenario of its study left unmeasured)")
+        rest = number("--rest", rest, 0.0, 600.0, "s")
+        # the scenarios of every set-up, checked before the progress shows (nothing has run yet)
+        check_rig_study(io, cal, controller.value, scenarios=names or IO_SCENARIOS, move=not as_written, rest=rest,
+                        amplitude=amplitude, offset=offset, setups=setups)
         out.mkdir(parents=True, exist_ok=True)
         with _bar(cfg.trials, controller.value, simulated=False) as report:
             result = tune_on_rig(io, cal, controller.value, cfg, scenarios=names or IO_SCENARIOS,
-                                 params=dims, move=not as_written, rest=number("--rest", rest, 0.0, 600.0, "s"),
+                                 params=dims, move=not as_written, rest=rest,
                                  amplitude=amplitude, offset=offset, gains=given, model=model, setups=setups,
                                  progress=report)
     else:

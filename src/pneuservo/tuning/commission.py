@@ -27,7 +27,7 @@ from .space import Dimension, apply_dimensions, default_space
 from .study import StudyConfig, run_study
 from .tune import TuneResult, start_values, tuning_scenarios
 
-__all__ = ["tune_on_rig", "trust_space", "gains_values", "measured_figures", "commission_objections",
+__all__ = ["tune_on_rig", "check_rig_study", "trust_space", "gains_values", "measured_figures", "commission_objections",
            "commission_bar", "model_beside", "model_objections", "ModelCheck", "MODEL_RIG_FILE", "MODEL_SET_FILE",
            "TRUST_FACTOR", "IO_SCENARIOS", "COMMISSION_RMS_FACTOR", "COMMISSION_PATH",
            "COMMISSION_COULOMB_RUNGS"]
@@ -228,6 +228,47 @@ def commission_bar(reference: Sequence[dict], given: Sequence[dict] | None) -> l
     return out
 
 
+def check_rig_study(io_path: Any, calibration: Any, controller: str = "apc", *,
+                    scenarios: Sequence[Any] = IO_SCENARIOS, move: bool = True, rest: float = 2.0,
+                    amplitude: float | None = None, offset: float | None = None,
+                    setups: Sequence[tuple[Any, Sequence[Any]]] = ()) -> None:
+    """The checks of :func:`tune_on_rig` on its I/O files, calibration, ``rest`` (s) and scenarios, before anything
+    runs: a ParameterError naming what is wrong (``tune --io`` calls it before it shows its progress)."""
+    _rig_study_scenarios(io_path, calibration, controller, scenarios, move, rest, amplitude, offset, setups)
+
+
+def _rig_study_scenarios(io_path, calibration, controller, scenarios, move, rest, amplitude, offset, setups):
+    """The I/O configuration, its rig, the scenarios as measured (those of every set-up after the rig's own), the
+    I/O configuration of each, their names in the report and the names as given; ParameterError when a check fails."""
+    from ..plant.rig_params import default_rig, load_rig
+    from ..rt.config import load_io_config
+
+    cfg = load_io_config(io_path)
+    rig = load_rig(cfg.rig) if cfg.rig else default_rig()
+    if controller == "apc" and calibration is None:
+        raise ParameterError("tune --io: the paper's controller needs --calibration FILE (learn it on the rig first: "
+                             "`pneuservo calibrate --io IO.toml`, rod clamped at mid-stroke)")
+    if not (math.isfinite(rest) and 0.0 <= rest <= 600.0):
+        raise ParameterError(f"--rest {rest!r} s: must lie in [0, 600]")
+    reference_scs = tuning_scenarios(controller, rig, scenarios, move, amplitude, offset)
+    # the I/O configuration each scenario runs through, and its name in the report
+    configs = [cfg] * len(reference_scs)
+    labels = [sc.name for sc in reference_scs]
+    measured_names = [getattr(sc, "name", sc) for sc in scenarios]
+    for setup_path, setup_scenarios in setups:
+        if not setup_scenarios:
+            raise ParameterError(f"--setup {setup_path}: name at least one scenario (FILE:SCENARIO)")
+        setup_cfg = load_io_config(setup_path)
+        extra = tuning_scenarios(controller, rig, setup_scenarios, move, amplitude, offset)
+        reference_scs = (*reference_scs, *extra)
+        configs += [setup_cfg] * len(extra)
+        labels += [f"{sc.name} ({Path(setup_path).name})" for sc in extra]
+        measured_names += [getattr(sc, "name", sc) for sc in setup_scenarios]
+    if len(set(labels)) != len(labels):
+        raise ParameterError(f"tune --io: a scenario is measured twice on the same set-up ({', '.join(labels)})")
+    return cfg, rig, reference_scs, configs, labels, measured_names
+
+
 def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config: StudyConfig | None = None, *,
                 scenarios: Sequence[Any] = IO_SCENARIOS, params: Sequence[Dimension] = (),
                 move: bool = True, rest: float = 2.0, amplitude: float | None = None, offset: float | None = None,
@@ -271,38 +312,15 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     the shipped gains, and count as the others do (named ``"<scenario> (<file name>)"``); the model check does not
     simulate what the set-ups measure.
     """
-    from ..plant.rig_params import default_rig, load_rig
-    from ..rt.config import load_io_config
     from ..rt.session import RunOutput, play
     from ..sim.plan import prepare
 
-    cfg = load_io_config(io_path)
-    rig = load_rig(cfg.rig) if cfg.rig else default_rig()
-    if controller == "apc" and calibration is None:
-        raise ParameterError("tune --io: the paper's controller needs --calibration FILE (learn it on the rig first: "
-                             "`pneuservo calibrate --io IO.toml`, rod clamped at mid-stroke)")
-    if not (math.isfinite(rest) and 0.0 <= rest <= 600.0):
-        raise ParameterError(f"--rest {rest!r} s: must lie in [0, 600]")
+    cfg, rig, reference_scs, configs, labels, measured_names = _rig_study_scenarios(
+        io_path, calibration, controller, scenarios, move, rest, amplitude, offset, setups)
     config = StudyConfig(trials=20, population=1) if config is None else dataclasses.replace(config, population=1)
     space = default_space(controller, rig)
     # the shipped gains' values as run: the rig's starting gains and settings (unclipped: they need not lie in a box)
     shipped = start_values(controller, rig, space, clip=False)
-    reference_scs = tuning_scenarios(controller, rig, scenarios, move, amplitude, offset)
-    # the I/O configuration each scenario runs through, and its name in the report
-    configs = [cfg] * len(reference_scs)
-    labels = [sc.name for sc in reference_scs]
-    measured_names = [getattr(sc, "name", sc) for sc in scenarios]
-    for setup_path, setup_scenarios in setups:
-        if not setup_scenarios:
-            raise ParameterError(f"--setup {setup_path}: name at least one scenario (FILE:SCENARIO)")
-        setup_cfg = load_io_config(setup_path)
-        extra = tuning_scenarios(controller, rig, setup_scenarios, move, amplitude, offset)
-        reference_scs = (*reference_scs, *extra)
-        configs += [setup_cfg] * len(extra)
-        labels += [f"{sc.name} ({Path(setup_path).name})" for sc in extra]
-        measured_names += [getattr(sc, "name", sc) for sc in setup_scenarios]
-    if len(set(labels)) != len(labels):
-        raise ParameterError(f"tune --io: a scenario is measured twice on the same set-up ({', '.join(labels)})")
     scs = reference_scs
     given = None
     if gains is not None:
