@@ -55,6 +55,10 @@ def test_calibrate_writes_a_loadable_file(tmp_path):
     assert (tmp_path / "fig4.png").exists()
     res = run_cli(["calibrate", "--out", str(out)])
     assert res.exit_code == 2 and "already exists" in res.output
+    for name in ("deadband.txt", "deadband"):  # refused before the learning: nothing written
+        res = run_cli(["calibrate", "--out", str(tmp_path / "other" / name)])
+        assert res.exit_code == 2 and "the calibration is a TOML file (name it *.toml)" in res.stderr, res.output
+    assert not (tmp_path / "other").exists()
     # the calibration file is what `simulate --calibration` loads
     res = run_cli(["simulate", "force_sine_1hz", "--calibration", str(out), "--set", "duration=3.5",
                               "--out", str(tmp_path / "sim")])

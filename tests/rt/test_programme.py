@@ -213,6 +213,9 @@ def test_cli_plays_a_programme_on_the_sim_backend(tmp_path):
     (lambda t: t.replace('name = "blocked_short"', 'name = "../escape"'), "programme name"),
     (lambda t: t.replace('name = "blocked_short"', "name = 42"), "name = 42: expected a string"),
     (lambda t: t.replace('description = "test: rod clamped"', "description = 5"), "description = 5"),
+    # a misspelled kind: the file is read as a scenario, which has no kind
+    (lambda t: t.replace('kind = "valve_programme"', 'kind = "valve_programm"', 1),
+     "kind = 'valve_programm': a valve-command programme file has kind = 'valve_programme'"),
     # a key of another kind would be ignored: a hold with a chirp's amplitude plays a constant command
     (lambda t: t.replace("duration = 0.25\nu1 = 8.0", "duration = 0.25\namplitude1 = 3.0\nu1 = 8.0", 1),
      "segments[1]: 'amplitude1' is not a key of a 'hold' segment"),

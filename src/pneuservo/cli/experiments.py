@@ -209,6 +209,10 @@ def calibrate(
 ) -> None:
     """Learn the valves' deadband in force control (paper §4.1) and save it for later runs. A learning that did not converge (a boundary or b0 at its projection bound, a limit-cycling force error; docs/controller.md §9) writes its values as STEM.rejected.toml instead and exits with code 4, unless --accept-unconverged."""
     with user_errors():
+        if out.suffix.lower() != ".toml":  # the runs' --calibration reads TOML; a STEM.rejected.toml goes beside it
+            from ..params import ParameterError
+
+            raise ParameterError(f"--out {out}: the calibration is a TOML file (name it *.toml)")
         check_plant_options(plant, plant_map, io)
         if plant is not None:  # learn on the user's FMU: --io with the fmu backend (its rig is --rig)
             if plot is not None:

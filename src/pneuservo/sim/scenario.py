@@ -199,6 +199,11 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
 def load_scenario(path: str | Path) -> Scenario:
     """Read a scenario TOML file (:func:`pneuservo.params.load_toml`); errors name the file and the key."""
     data = load_toml(path, "scenario file")
+    if "kind" in data:  # a scenario has no top-level kind: a programme file whose kind is misspelled, say
+        from .programme import PROGRAMME_KIND
+
+        raise ParameterError(f"{path}: kind = {data['kind']!r}: a valve-command programme file has kind = "
+                             f"{PROGRAMME_KIND!r}; a scenario file has no top-level kind")
     try:
         return scenario_from_dict(data, path="scenario")
     except ParameterError as exc:
