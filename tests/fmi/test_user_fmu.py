@@ -173,7 +173,7 @@ def test_the_identification_chain_records_its_logs_on_a_plant_fmu(plant, tmp_pat
     folder, fmu, io, cal = plant
     plant_map = folder / "io_map.toml"
     res = run_cli(["identify", "--plant", fmu, "--plant-map", plant_map, "--short", "--out", tmp_path / "fit" / "rig.toml",
-                   "--starts", "0"])
+                   "--starts", "0", "--structure", "basic"])  # recording is tested here; the structure: tests/identify
     assert res.exit_code == 0, res.output
     assert "verdict:" in res.stdout
     load_rig(tmp_path / "fit" / "rig.toml")
