@@ -46,6 +46,19 @@ def test_user_errors_are_one_line_and_exit_2(args, message, tmp_path):
     assert "Traceback" not in res.output
 
 
+@pytest.mark.parametrize("text, message", [
+    ("", "the scenario file is empty"),
+    ('kind = "valve_programme"\nname = "steps"\nblocked = false\n',
+     "a valve-command programme, not a scenario: play it open loop with `pneuservo run"),
+])
+def test_a_scenario_file_that_is_empty_or_a_programme_is_refused(tmp_path, text, message):
+    path = tmp_path / "file.toml"
+    path.write_text(text)
+    res = run_cli(["simulate", str(path), "--out", str(tmp_path / "out")])
+    assert res.exit_code == 2 and message in res.stderr, res.output
+    assert not (tmp_path / "out").exists()
+
+
 def test_calibrate_writes_a_loadable_file(tmp_path):
     out = tmp_path / "deadband.toml"
     res = run_cli(["calibrate", "--out", str(out), "--plot", str(tmp_path / "fig4.png")])

@@ -1,6 +1,7 @@
 """Reference generators: analytic derivatives, jumps, sequences, arrays, the table."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -153,10 +154,14 @@ def test_sequence_from_toml_dict():
         (lambda: ArrayRef(time=[0, 1, 1, 2], value=[0, 1, 2, 3]), "ArrayRef.time[2]"),
         (lambda: ArrayRef(time=[0, 1, 2, 3], value=[0, 1, 2]), "ArrayRef.value"),
         (lambda: ArrayRef(time=[0, 1, 2], value=[0, 1, 2]), "ArrayRef.time"),
+        # what scipy's splines raised on (a traceback out of simulate): refused with the field
+        (lambda: ArrayRef(time=[0, 0.1, 0.2, 0.3], value=[0, 1, 0, 1], cutoff=1.0), "ArrayRef.time: a smoothing cutoff"),
+        (lambda: ArrayRef(time=[0, 1e300, 2e300, 3e300], value=[0, 1, 0, 1]), "ArrayRef.time[1] = 1e+300 s: must lie"),
+        (lambda: ArrayRef(time=[0, 1e-300, 2e-300, 3e-300], value=[0, 1, 0, 1]), "ArrayRef.time[1] = 1e-300 s: at least"),
     ],
 )
 def test_bad_parameters_name_the_field(make, field):
-    with pytest.raises(ParameterError, match=field.replace("[", r"\[").replace("]", r"\]")):
+    with pytest.raises(ParameterError, match=re.escape(field)):
         make()
 
 

@@ -61,6 +61,10 @@ __all__ = [
 ]
 
 _TWO_PI = 2.0 * math.pi
+#: an array reference's sample times lie within ± this, s (ten times the longest run, 36000 s)
+ARRAY_TIME_MAX = 3.6e5
+#: ... and this far apart at least, s (far below any control period)
+ARRAY_SPACING_MIN = 1e-6
 
 
 class Waveform(str, Enum):
@@ -491,12 +495,28 @@ class ArrayRef:
             raise ParameterError(f"{cls}.time/value: samples must be finite numbers")
         if np.any(np.diff(t) <= 0.0):
             i = int(np.argmax(np.diff(t) <= 0.0))
-            raise ParameterError(f"{cls}.time[{i + 1}] = {t[i + 1]!r} s: times must be strictly increasing")
+            raise ParameterError(f"{cls}.time[{i + 1}] = {float(t[i + 1]):g} s: times must be strictly increasing")
+        if np.any(np.abs(t) > ARRAY_TIME_MAX):
+            i = int(np.argmax(np.abs(t) > ARRAY_TIME_MAX))
+            raise ParameterError(f"{cls}.time[{i}] = {float(t[i]):g} s: must lie in [{-ARRAY_TIME_MAX:g}, "
+                                 f"{ARRAY_TIME_MAX:g}] s")
+        if np.any(np.diff(t) < ARRAY_SPACING_MIN):
+            i = int(np.argmax(np.diff(t) < ARRAY_SPACING_MIN))
+            raise ParameterError(f"{cls}.time[{i + 1}] = {float(t[i + 1]):g} s: at least {ARRAY_SPACING_MIN:g} s "
+                                 f"after time[{i}] = {float(t[i]):g} s (the spline's equations are singular for closer "
+                                 "samples)")
+        if self.cutoff > 0.0 and t.size < 5:  # scipy's smoothing spline needs five
+            raise ParameterError(f"{cls}.time: a smoothing cutoff > 0 needs at least 5 samples, got {t.size} "
+                                 "(or cutoff = 0: interpolate 4)")
         t.setflags(write=False)
         y.setflags(write=False)
         object.__setattr__(self, "time", t)
         object.__setattr__(self, "value", y)
-        object.__setattr__(self, "_spline", self._make_spline())
+        try:
+            spline = self._make_spline()
+        except (ValueError, np.linalg.LinAlgError) as exc:  # what scipy still refuses: one line, naming the array
+            raise ParameterError(f"{cls}.time/value: no spline through these samples ({exc})") from None
+        object.__setattr__(self, "_spline", spline)
 
     def _make_spline(self):  # scipy objects: built once, evaluated in compiled scipy code
         from scipy.interpolate import make_interp_spline, make_smoothing_spline

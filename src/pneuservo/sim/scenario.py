@@ -199,11 +199,17 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
 def load_scenario(path: str | Path) -> Scenario:
     """Read a scenario TOML file (:func:`pneuservo.params.load_toml`); errors name the file and the key."""
     data = load_toml(path, "scenario file")
-    if "kind" in data:  # a scenario has no top-level kind: a programme file whose kind is misspelled, say
+    if "kind" in data:  # a scenario has no top-level kind: a programme file (its kind misspelled, perhaps)
         from .programme import PROGRAMME_KIND
 
+        if data["kind"] == PROGRAMME_KIND:
+            raise ParameterError(f"{path}: a valve-command programme, not a scenario: play it open loop with "
+                                 f"`pneuservo run {path} --io IO.toml` (docs/identify.md)")
         raise ParameterError(f"{path}: kind = {data['kind']!r}: a valve-command programme file has kind = "
                              f"{PROGRAMME_KIND!r}; a scenario file has no top-level kind")
+    if not data:
+        raise ParameterError(f"{path}: the scenario file is empty (give at least its reference or a name; "
+                             "`pneuservo scenarios` lists the built-in ones)")
     try:
         return scenario_from_dict(data, path="scenario")
     except ParameterError as exc:
