@@ -82,6 +82,22 @@ def test_a_device_or_fifo_as_storage_is_refused_without_reading_it(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("name", ["tune_summary.md", "model_rig_set.toml"])
+def test_a_storage_that_is_one_of_the_study_s_own_outputs_is_refused(tmp_path, name):
+    """The summary written over the journal (with --force) lost the study; without it the study ran to its end."""
+    res = run_cli(["tune", "--storage", tmp_path / "o" / name, "--trials", "2", "--out", tmp_path / "o", "--force"])
+    _refused(res, "--storage", "one of the files the study writes in --out")
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_model_rig_set_in_the_output_folder_is_refused_before_the_study(tmp_path):
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "model_rig_set.toml").write_text("# the user's\n")
+    res = run_cli(["tune", "--trials", "2", "--out", tmp_path / "o"])
+    _refused(res, "model_rig_set.toml", "already exists")
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["model_rig_set.toml"]
+
+
 def test_a_journal_of_an_earlier_study_passes_the_check(tmp_path):
     store = str(tmp_path / "study.log")
     run_study(_Obj(), SPACE, StudyConfig(name="s", storage=store, trials=2, population=2), evaluate=_bowl)

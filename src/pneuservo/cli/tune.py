@@ -165,6 +165,9 @@ def tune(
         for name in OUTPUT_FILES:
             check_writable(out / name, force)
         store = storage if storage is not None else str(out / "study.log")
+        if "://" not in store and Path(store).resolve() in {(out / name).resolve() for name in OUTPUT_FILES}:
+            raise ParameterError(f"--storage {store}: that is one of the files the study writes in --out "
+                                 f"({', '.join(OUTPUT_FILES)}); give the journal another name (default OUT/study.log)")
         from ..tuning.study import check_journal, check_scheduler, check_storage, remove_unused_journal
 
         # an unreachable database or scheduler, a bad journal path or a file that is not a journal fail

@@ -26,12 +26,14 @@ from pathlib import Path
 from typing import Any
 
 from ..control.gains_file import GainsFile
+from .commission import MODEL_RIG_FILE, MODEL_SET_FILE
 
 __all__ = ["OUTPUT_FILES", "tuned_gains_file", "commission_lines", "history_figure", "importance_figure", "summary", "render_summary",
            "write_outputs"]
 
+#: every file a study may write in its output folder (checked before it runs; the journal must be none of them)
 OUTPUT_FILES = ("gains.toml", "tune_history.png", "tune_importance.png", "tune_summary.md", "tune_summary.json",
-                "prediction.json", "model_rig.toml")
+                "prediction.json", MODEL_RIG_FILE, MODEL_SET_FILE)
 
 
 def tuned_gains_file(result: Any) -> GainsFile:
@@ -351,7 +353,6 @@ def write_outputs(result: Any, out: Path, overwrite: bool = False) -> list[Path]
         files.append(write_json(out / "prediction.json", pred, overwrite))
     if not getattr(result, "measured", None) and result.rig is not None:
         from ..plant.rig_params import save_rig, save_rigs
-        from .commission import MODEL_RIG_FILE, MODEL_SET_FILE
 
         # the rigs a simulated study judged on: commissioning these gains checks its candidates on them
         files.append(save_rig(result.rig, out / MODEL_RIG_FILE, overwrite=overwrite))
