@@ -71,6 +71,11 @@ def test_calibrate_writes_a_loadable_file(tmp_path):
     for name in ("deadband.txt", "deadband"):  # refused before the learning: nothing written
         res = run_cli(["calibrate", "--out", str(tmp_path / "other" / name)])
         assert res.exit_code == 2 and "the calibration is a TOML file (name it *.toml)" in res.stderr, res.output
+    # the figure written over the calibration file (--plot = --out) or as a PNG named otherwise
+    for plot in (tmp_path / "other" / "cal.toml", tmp_path / "other" / "fig.jpg"):
+        res = run_cli(["calibrate", "--out", str(tmp_path / "other" / "cal.toml"), "--plot", str(plot)])
+        assert res.exit_code == 2 and "the figure is a PNG file (name it *.png)" in res.stderr, res.output
+        assert res.stdout == ""  # before the learning's progress
     assert not (tmp_path / "other").exists()
     # the calibration file is what `simulate --calibration` loads
     res = run_cli(["simulate", "force_sine_1hz", "--calibration", str(out), "--set", "duration=3.5",

@@ -236,6 +236,7 @@ def calibrate(
                 raise ParameterError(f"{flag}: only with --io (the runtime on a rig); the simulated learning has neither")
         from .. import runs
         from ..files import check_writable
+        from ..params import ParameterError
         from ..rt.calibration_files import calibration_targets
         from ..sim.learning import learning_problems, learning_with_gains
         from ..sim.plan import prepare_learning
@@ -248,6 +249,8 @@ def calibrate(
         for target in calibration_targets(out, accept_unconverged):
             check_writable(target, force)
         if plot is not None:
+            if plot.suffix.lower() != ".png":  # and so never the calibration file itself (--out is *.toml)
+                raise ParameterError(f"--plot {plot}: the figure is a PNG file (name it *.png)")
             check_writable(plot, force)
         with progress(plan.n_samples, "deadband learning", {"apc"}) as advance:
             result = runs.run(plan, progress=lambda n: advance("deadband learning", n))
