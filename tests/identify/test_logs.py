@@ -155,6 +155,14 @@ def test_nan_stretches_in_measurements_are_excluded_and_reported(result, tmp_pat
     assert any("p1_meas: 120 NaN samples excluded" in n and "t = 0.400–0.519 s" in n for n in log.notes)
 
 
+@pytest.mark.parametrize("signal, value", [("p2_meas", np.inf), ("x_meas", -np.inf)])
+def test_an_infinite_measurement_is_an_error_not_a_missing_sample(result, tmp_path, signal, value):
+    v = result[signal].copy()
+    v[100:201] = value
+    with pytest.raises(ParameterError, match=rf"{signal} is infinite at t = 0\.100–0\.200 s"):
+        read(with_signals(result, **{signal: v}).save(tmp_path / "inf.parquet"))
+
+
 def test_nan_in_a_command_is_an_error_naming_where(result, tmp_path):
     u1 = result["u1"].copy()
     u1[700:705] = np.nan

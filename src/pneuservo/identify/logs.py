@@ -343,9 +343,12 @@ def _checked(p: Path, label: str, raw: dict[str, np.ndarray], blocked: bool | No
     meas = {}
     p_top = max(supply_pressure, ps.max() if ps is not None else 0.0)
     for sig in ("x_meas", "p1_meas", "p2_meas"):
+        infinite = np.isinf(raw[sig])
+        if np.any(infinite):  # a NaN is a missing sample; an infinity is a reading gone wrong, not to be dropped
+            raise ParameterError(f"{p}: {sig} is infinite at {_stretches(infinite, raw['t'])}; a measurement is a "
+                                 "finite number, or NaN (empty in a CSV) where it is missing")
         v = np.full(n, np.nan)
         v[k] = raw[sig]
-        v[~np.isfinite(v)] = np.nan
         bad_rows = ~np.isfinite(raw[sig])
         nan_fraction = np.count_nonzero(~np.isfinite(v)) / n
         if nan_fraction > _MAX_NAN_FRACTION:
