@@ -1,6 +1,8 @@
 """The library's own inputs (not the CLI's): wrong types, values and shapes are ParameterErrors, and a
 frozen scenario never changes behind its back."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -96,3 +98,17 @@ def test_a_baseline_run_still_checks_the_scenario_s_apc_table():
     sc = builtin_scenario("position_adaptive").replace(controller="pid", apc={"foo": 3}, duration=0.1, metrics_start=0.05)
     with pytest.raises(ParameterError, match="scenario.apc: unknown key 'foo'"):
         run(prepare(sc))
+
+
+@pytest.mark.parametrize("table, words", [
+    ({"bogus": 1}, "pid and pid_deadband: baseline: unknown key 'bogus'"),
+    ({"kp": -1.0}, "baseline.kp = -1.0 V/m: allowed range is [0, 100000]"),
+])
+def test_a_run_of_the_paper_s_controller_still_checks_the_scenario_s_baseline_table(table, words):
+    from pneuservo.runs import run
+    from pneuservo.sim.plan import prepare
+
+    sc = builtin_scenario("position_adaptive").replace(baseline=table, duration=0.1, metrics_start=0.05)
+    with pytest.raises(ParameterError, match=re.escape(words)):
+        run(prepare(sc))
+    run(prepare(sc.replace(baseline={"kp": 100.0})))  # a table of one baseline (pid's) is accepted

@@ -473,6 +473,8 @@ def _checked_rig(scenario: Scenario, rig_base: RigParams | None) -> RigParams:
 
         gains, settings = _apc_parts(scenario, rig)
         pack_params(rig.controller_cylinder, gains, settings)
+        if scenario.baseline:  # unused by the paper's controller, but a typo or a bad value is still the user's to see
+            _check_baseline_table_of_any(scenario.baseline)
     else:
         from ..control.baselines import BASELINE_GAINS
 
@@ -483,6 +485,22 @@ def _checked_rig(scenario: Scenario, rig_base: RigParams | None) -> RigParams:
     if scenario.mode is Mode.POSITION:
         _check_position_reference(scenario, rig)
     return rig
+
+
+def _check_baseline_table_of_any(table: dict) -> None:
+    """A scenario's ``baseline`` table when its controller is not a baseline: valid for at least one baseline's
+    gains (it is theirs when the scenario runs with one), else the ParameterError of each."""
+    from ..control.baselines import BASELINE_GAINS
+
+    errors: dict[str, list[str]] = {}  # message → the baselines refusing with it
+    for kind, gains_class in BASELINE_GAINS.items():
+        try:
+            from_dict(gains_class, dict(table), path="baseline")
+            return
+        except ParameterError as exc:
+            errors.setdefault(str(exc), []).append(kind)
+    said = "; ".join(f"{' and '.join(kinds)}: {message}" for message, kinds in errors.items())
+    raise ParameterError(f"the scenario's baseline table fits no baseline controller ({said})")
 
 
 #: samples of a position reference evaluated at once by :func:`_reference_span`
