@@ -58,6 +58,9 @@ def test_excitation_then_identify_writes_a_rig_and_its_report(tmp_path):
     assert out.read_bytes() == before
     r = run_cli(["excitation", "--out", exc])
     assert r.exit_code == 2 and "already exists" in r.stderr
+    r = run_cli(["excitation", "--out", tmp_path / "no_logs", "--seed", "5"])  # a seed with nothing to simulate
+    assert r.exit_code == 2 and "--seed 5: the sensor-noise seed of the simulated logs; give --simulate" in r.stderr
+    assert not (tmp_path / "no_logs").exists()
     assert run_cli(args + ["--force"]).exit_code == 0
 
 

@@ -80,6 +80,12 @@ def test_fix_holds_a_default_field(logs, tmp_path):
     assert load_rig(out).valve_rod.overlap_negative == load_rig(start).valve_rod.overlap_negative
 
 
+def _column_map(folder):
+    path = folder / "map.toml"
+    path.write_text("[log]\nblocked = true\n")
+    return path
+
+
 def test_bad_field_options_are_one_line_errors(logs, tmp_path):
     _, files = logs
     log = files["identify_blocked"][0]
@@ -90,7 +96,8 @@ def test_bad_field_options_are_one_line_errors(logs, tmp_path):
                           (["--structure", "fancy"], "--structure fancy: allowed: auto, basic, extended"),
                           (["--blocked", tmp_path / "other.parquet"], "not one of the logs given"),
                           (["--blocked", log, "--free", log], "a log is either clamped or free"),
-                          (["--free", log], "metadata says the rod was clamped")):
+                          (["--free", log], "metadata says the rod was clamped"),
+                          (["--columns", _column_map(tmp_path)], "the column map is for CSV logs; no log given is a .csv")):
         r = run_cli(["identify", log, "--out", tmp_path / "rig.toml", *extra])
         assert r.exit_code == 2 and needle in r.stderr and r.stderr.count("\n") == 1, (extra, r.output)
         assert "s, rod " not in r.output, (extra, r.output)  # refused before the logs' lines

@@ -81,6 +81,9 @@ def test_resuming_a_finished_study_with_a_bigger_budget_runs_only_the_rest(tuned
     (["--calibration", "deadband.toml"], ["--calibration is for --io"]),
     (["--backend", "dask"], ["needs --scheduler"]),
     (["--scenario", "position_adaptive", "--weight", "0"], ["--weight 0: every weight is 0"]),
+    # options a simulated study would ignore
+    (["--rest", "5"], ["--rest is for --io"]),
+    (["--percentile", "50"], ["--percentile 50: for --aggregate percentile"]),
 ])
 def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, args, words):
     out = tmp_path / "out"

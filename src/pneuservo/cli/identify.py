@@ -149,6 +149,9 @@ def identify_command(
         rig = load_rig_option(start)
         start_keys = rig_file_keys(load_toml(start, "rig file")) if start is not None else set()
         cmap = load_column_map(columns) if columns is not None else None
+        if cmap is not None and (plant is not None or not any(Path(q).suffix.lower() == ".csv" for q in logs)):
+            raise ParameterError(f"--columns {columns}: the column map is for CSV logs; "
+                                 + ("--plant records Parquet logs" if plant is not None else "no log given is a .csv"))
         choice = fit_fields(start_keys, _names(fit, "--fit"), _names(fix, "--fix"))
         make_fields(choice.fit, rig)  # a bad --fit name: refused before the logs are read
         if plant is not None:
@@ -276,9 +279,12 @@ def excitation_command(
 
         from ..files import check_output_dir, check_writable, save_figure
         from ..identify.excitation import impact_speeds, recommended_programmes, simulate_programme
+        from ..params import ParameterError
         from ..sim.open_loop import OPEN_LOOP_GROUPS
 
         seed = whole_number("--seed", seed, 0)
+        if seed != 0 and not simulate:
+            raise ParameterError(f"--seed {seed}: the sensor-noise seed of the simulated logs; give --simulate too")
         folder = check_output_dir(out)
         rig = load_rig_option(rig_file)
         programmes = recommended_programmes(rig, short=short)

@@ -140,6 +140,12 @@ def tune(
 
             prediction_rigs = whole_number("--prediction-rigs", prediction_rigs, 0, MAX_ROBUST_RIGS)
         percentile = number("--percentile", percentile, 0.0, 100.0, "", lo_open=True)
+        if percentile != 90.0 and aggregate is not Aggregate.PERCENTILE and io is None:
+            raise ParameterError(f"--percentile {percentile:g}: for --aggregate percentile (the rigs' costs are "
+                                 f"combined by {aggregate.value})")
+        if io is None and rest != 2.0:
+            raise ParameterError("--rest is for --io (the pause between experiments on a real rig); a simulated "
+                                 "study has none")
         if workers is not None:
             workers = whole_number("--workers", workers, 1, 1024)
         if backend is Backend.LOCAL and scheduler:
