@@ -81,6 +81,14 @@ def test_calibrate_writes_a_loadable_file(tmp_path):
     res = run_cli(["simulate", "force_sine_1hz", "--calibration", str(out), "--set", "duration=3.5",
                               "--out", str(tmp_path / "sim")])
     assert res.exit_code == 0, res.output
+    # ... on its own rig only: on another cylinder it is refused before the run shows its progress
+    from pathlib import Path
+
+    other = Path(__file__).resolve().parents[1] / "examples" / "rigs" / "bore16_stroke30.toml"
+    res = run_cli(["simulate", "position_adaptive", "--rig", str(other), "--calibration", str(out),
+                   "--out", str(tmp_path / "other_rig")])
+    assert res.exit_code == 2 and "the deadband was learned on another cylinder" in res.stderr, res.output
+    assert res.stdout == "" and not (tmp_path / "other_rig").exists()
 
 
 def test_reproduce_only_one_experiment(tmp_path):

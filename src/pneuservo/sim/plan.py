@@ -520,6 +520,10 @@ def prepare(scenario: Scenario | str | os.PathLike, *, rig: RigParams | str | os
         else:
             learning = prepare_learning(build_rig(sc, base))
     built = build_rig(sc, base)
+    if cal is not None and sc.controller is ControllerKind.APC:
+        from .run import build_controller
+
+        build_controller(sc, built, cal)  # a calibration of another rig or law: refused now, not as the run starts
     if description is None:
         description = {"scenario": sc.name, "seed": sc.seed}
     return RunPlan(PlanKind.CLOSED_LOOP, sc, built, base, controller_spec(sc, built, cal), learning=learning, io=io,
