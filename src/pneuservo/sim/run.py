@@ -484,6 +484,8 @@ def _checked_rig(scenario: Scenario, rig_base: RigParams | None) -> RigParams:
     _references(scenario, np.arange(2) * rig.control_period)
     if scenario.mode is Mode.POSITION:
         _check_position_reference(scenario, rig)
+    else:
+        _check_force_reference(scenario, rig)
     return rig
 
 
@@ -533,6 +535,29 @@ def _check_position_reference(scenario: Scenario, rig: RigParams) -> None:
         raise ParameterError(f"reference: the position reference spans {1e3 * lo:.4g} … {1e3 * hi:.4g} mm, outside "
                              f"the rig's stroke [0, {1e3 * stroke:g}] mm (it would drive the rod into an end stop); "
                              "set reference.offset and reference.amplitude so that it stays inside")
+
+
+def _check_force_reference(scenario: Scenario, rig: RigParams) -> None:
+    """Refuse a force reference no pressures between vacuum and the supply can make anywhere in the run: a chamber
+    force f_i = p_i a_i outside [0, p_s a1] (mode force_chamber), a net force outside [−p_s a2, p_s a1]
+    (force_net), N. Loose bounds on purpose: they refuse the impossible (a negative chamber force), not what a
+    rig's valves make hard."""
+    period, c = rig.control_period, rig.cylinder
+    n = int(round(scenario.duration / period))
+    check_run_memory(n, f"scenario {scenario.name!r} ({scenario.duration:g} s at {period:g} s per sample)")
+    try:
+        lo, hi = _reference_span(scenario.reference, n, period)
+    except TypeError:
+        lo, hi = _reference_span.__wrapped__(scenario.reference, n, period)
+    p_s = rig.supply.pressure
+    if scenario.mode is Mode.FORCE_CHAMBER:
+        low, high, what = 0.0, p_s * c.area_base, "a chamber force p·a lies in [0, p_s·a_base]"
+    else:
+        low, high, what = -p_s * c.area_rod, p_s * c.area_base, "a net force lies in [−p_s·a_rod, p_s·a_base]"
+    if lo < low or hi > high:
+        raise ParameterError(f"reference: the {scenario.mode.value} reference spans {lo:.4g} … {hi:.4g} N; {what} = "
+                             f"[{low:.4g}, {high:.4g}] N on this rig (supply {p_s / 1e3:g} kPa); set "
+                             "reference.offset and reference.amplitude so that it stays inside")
 
 
 def learned_calibration(setup: RunSetup):
