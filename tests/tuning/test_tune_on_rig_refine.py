@@ -100,7 +100,8 @@ def test_gains_without_io_and_for_another_controller_are_refused(setup, tmp_path
     ("io.toml", "expected IO.toml:SCENARIO"),
     ("io.toml:", "expected IO.toml:SCENARIO"),
     ("missing.toml:position_loaded", "no such I/O file 'missing.toml'"),
-    ("io.toml:no_such_scenario", "no built-in scenario 'no_such_scenario'"),
+    ("io.toml:no_such_scenario", "--setup io.toml: no built-in scenario 'no_such_scenario'"),
+    ("io.toml:force_sine_1hz", "--setup io.toml 'force_sine_1hz': a force_chamber scenario"),
     ("io.toml:position_loaded --rest -1", "--rest = -1.0 s: must be a finite number in [0, 600]"),
 ])
 def test_a_bad_setup_is_one_line_exit_2_nothing_written(setup, tmp_path, value, words, monkeypatch):

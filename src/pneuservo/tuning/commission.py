@@ -259,7 +259,7 @@ def _rig_study_scenarios(io_path, calibration, controller, scenarios, move, rest
         if not setup_scenarios:
             raise ParameterError(f"--setup {setup_path}: name at least one scenario (FILE:SCENARIO)")
         setup_cfg = load_io_config(setup_path)
-        extra = tuning_scenarios(controller, rig, setup_scenarios, move, amplitude, offset)
+        extra = tuning_scenarios(controller, rig, setup_scenarios, move, amplitude, offset, option=f"--setup {setup_path}")
         reference_scs = (*reference_scs, *extra)
         configs += [setup_cfg] * len(extra)
         labels += [f"{sc.name} ({Path(setup_path).name})" for sc in extra]

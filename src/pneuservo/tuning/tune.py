@@ -89,12 +89,22 @@ class TuneResult:
         return "tuned" in c and "shipped" in c and c["tuned"]["cost"] < c["shipped"]["cost"]
 
 
-def _scenario_for(controller: str, name_or_scenario: Any) -> Any:
+def _scenario_for(controller: str, name_or_scenario: Any, option: str = "--scenario") -> Any:
+    """The scenario named (or given) for a study of ``controller``; ``option``: the option that named it, for the
+    messages."""
     from ..sim.scenario import Calibration, ControllerKind, Mode, Scenario, resolve_scenario
 
-    sc = name_or_scenario if isinstance(name_or_scenario, Scenario) else resolve_scenario(str(name_or_scenario))
+    if isinstance(name_or_scenario, Scenario):
+        sc = name_or_scenario
+    else:
+        try:
+            sc = resolve_scenario(str(name_or_scenario))
+        except ParameterError as exc:
+            if option == "--scenario":
+                raise
+            raise ParameterError(f"{option}: {exc}") from None
     if sc.mode is not Mode.POSITION:
-        raise ParameterError(f"--scenario {sc.name!r}: a {sc.mode.value} scenario; tuning judges position tracking "
+        raise ParameterError(f"{option} {sc.name!r}: a {sc.mode.value} scenario; tuning judges position tracking "
                              "(the force loop's gains act in every position run)")
     return sc.replace(controller=ControllerKind(controller), calibration=Calibration.NONE)
 
@@ -131,7 +141,8 @@ def _move_reference(sc: Any, rig: RigParams, amplitude: float | None, offset: fl
 
 
 def tuning_scenarios(controller: str, rig: RigParams, names: Sequence[Any] = DEFAULT_SCENARIOS,
-                     move: bool = True, amplitude: float | None = None, offset: float | None = None) -> tuple:
+                     move: bool = True, amplitude: float | None = None, offset: float | None = None,
+                     option: str = "--scenario") -> tuple:
     """The scenario set for ``controller`` on ``rig``.
 
     Catalogue scenarios given by name are moved to the rig (references and loads as shares of
@@ -143,6 +154,7 @@ def tuning_scenarios(controller: str, rig: RigParams, names: Sequence[Any] = DEF
     replace those of the moved catalogue scenarios' position references (default: the paper's
     share of the stroke); the reference must stay within ``[0, stroke]``. They apply to moved
     catalogue scenarios only: with a scenario file or ``move=False`` in the set they are refused.
+    ``option``: the option that named the scenarios (``--setup FILE`` …), for the messages.
     """
     from ..sim.rig_defaults import rig_scenario
     from ..sim.run import check_scenario
@@ -154,7 +166,7 @@ def tuning_scenarios(controller: str, rig: RigParams, names: Sequence[Any] = DEF
         raise ParameterError("--scenario: at least one scenario")
     out = []
     for n in names:
-        sc = _scenario_for(controller, n)
+        sc = _scenario_for(controller, n, option)
         moved = move and isinstance(n, str) and n in builtin_scenario_names()
         sc = rig_scenario(sc, rig, moved)
         if amplitude is not None or offset is not None:
