@@ -29,8 +29,12 @@ def test_simulate_writes_its_files_and_refuses_to_overwrite(tmp_path):
     assert metrics["rms_error"] > 0
     before = (tmp_path / "position_adaptive.csv").read_bytes()
     again = run_cli(args)
-    assert again.exit_code == 2 and "already exists" in again.output
+    assert again.exit_code == 2 and "already exists; give --force to replace it" in again.stderr, again.output
     assert (tmp_path / "position_adaptive.csv").read_bytes() == before
+    from pneuservo.files import OutputExistsError, write_text
+
+    with pytest.raises(OutputExistsError, match="already exists; pass overwrite=True to replace it"):  # the library's
+        write_text(tmp_path / "position_adaptive.csv", "x")
 
 
 @pytest.mark.parametrize("args, message", [

@@ -49,6 +49,11 @@ class OutputExistsError(FileExistsError):
     """The output file exists and overwriting was not asked for, or a path is not what it must be."""
 
 
+#: how the message of an existing output says to replace it: the library's argument; the CLI says ``--force``
+#: instead (cli/_common.py, ``user_errors``)
+REPLACE_HINT = "pass overwrite=True to replace it"
+
+
 def _check_overwrite(where: str | os.PathLike, overwrite: object) -> None:
     """``overwrite`` is True or False (a truthy ``"no"`` must not replace a user's file); else OutputExistsError."""
     try:
@@ -71,7 +76,7 @@ def check_writable(path: str | os.PathLike, overwrite: bool = False) -> Path:
     if p.is_dir():
         raise OutputExistsError(f"{p} is a folder, not a file")
     if p.exists() and not overwrite:
-        raise OutputExistsError(f"{p} already exists; pass overwrite (CLI: --force) to replace it")
+        raise OutputExistsError(f"{p} already exists; {REPLACE_HINT}")
     for parent in p.parents:
         if parent.exists():
             if not parent.is_dir():
@@ -179,10 +184,10 @@ def _publish(tmp: str, p: Path, overwrite: bool) -> None:
     try:
         os.link(tmp, p)
     except FileExistsError:
-        raise OutputExistsError(f"{p} already exists; pass overwrite (CLI: --force) to replace it") from None
+        raise OutputExistsError(f"{p} already exists; {REPLACE_HINT}") from None
     except OSError:
         if p.exists():
-            raise OutputExistsError(f"{p} already exists; pass overwrite (CLI: --force) to replace it") from None
+            raise OutputExistsError(f"{p} already exists; {REPLACE_HINT}") from None
         os.replace(tmp, p)  # filesystem without hard links
     finally:
         if os.path.exists(tmp):

@@ -54,14 +54,14 @@ def user_errors() -> Iterator[None]:
     run whose simulated state became non-finite, :class:`~pneuservo.files.OutputExistsError`,
     a missing or unreadable file) are the user's to fix.
     """
-    from ..files import OutputExistsError
+    from ..files import REPLACE_HINT, OutputExistsError
     from ..params import ParameterError
 
     try:
         yield
     except (ParameterError, OutputExistsError) as exc:
         _discard_records_of_refused_command()
-        print_error(str(exc))
+        print_error(str(exc).replace(REPLACE_HINT, "give --force to replace it"))  # the library's words, the CLI's option
         raise typer.Exit(EXIT_USER_ERROR) from None
     except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
         _discard_records_of_refused_command()

@@ -197,9 +197,9 @@ class StreamRecorder(Recorder):
         from multiprocessing import shared_memory
 
         if self.path.exists() and not self.overwrite:
-            from ..files import OutputExistsError
+            from ..files import REPLACE_HINT, OutputExistsError
 
-            raise OutputExistsError(f"{self.path} already exists; pass overwrite (CLI: --force) to replace it")
+            raise OutputExistsError(f"{self.path} already exists; {REPLACE_HINT}")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         size = drain.HEADER_BYTES + self.capacity * self.n_columns * 8
         self._shm = shared_memory.SharedMemory(create=True, size=size)
