@@ -79,6 +79,12 @@ def test_compiled_coulomb_term_equals_naive_reference(dfd_method, fc_velocity):
     assert ctrl.coulomb_friction != 3.0  # it adapted
 
 
+def _close(got: float, want: float) -> bool:
+    """``got == pytest.approx(want, rel=1e-12, abs=1e-12)``, written out: this test compares 1500 samples of every
+    estimate, and approx's per-call overhead was two thirds of its time."""
+    return bool(got == want or abs(got - want) <= max(1e-12 * abs(want), 1e-12))
+
+
 def _compare_with_naive(ctrl, seed):
     """Step ``ctrl`` and the naive reference through 1500 samples of all three modes; compare each sample."""
     rng = np.random.default_rng(seed)
@@ -110,11 +116,10 @@ def _compare_with_naive(ctrl, seed):
         else:
             u = ctrl.step_force(t, x, p1, p2, ref["f1"], ref["f2"], ref["df1"], ref["df2"])
         un = naive.step(mode, t, x, p1, p2, ref)
-        assert u[0] == pytest.approx(un[0], rel=1e-12, abs=1e-12), k
-        assert u[1] == pytest.approx(un[1], rel=1e-12, abs=1e-12), k
+        assert _close(u[0], un[0]) and _close(u[1], un[1]), (k, u, un)
         est = _est(ctrl)
         for i, name in enumerate(names):
-            assert est[i] == pytest.approx(naive.est[name], rel=1e-12, abs=1e-12), (k, name)
+            assert _close(est[i], naive.est[name]), (k, name, est[i], naive.est[name])
             # Continue both from the compiled estimates: with the paper regressor at n = 3 and these large
             # gains the trajectory is ill-conditioned (q ∝ |y|/d in regions B, C with d near d_min); the
             # 1-ulp differences of u**n (here) vs repeated multiplication (kernel) grew ~1e4× within
