@@ -309,16 +309,16 @@ def test_a_position_reference_that_leaves_the_stroke_is_refused(overrides, words
     prepare("position_adaptive", overrides=["reference.offset=0.0315", "reference.amplitude=0.0193"])  # 12.2 … 50.8 mm
 
 
-@pytest.mark.parametrize("overrides, words", [
-    # a negative chamber force (what ran the learning to 99 % and then failed on its initial pressures)
-    (["reference.offset=-1000"], "spans -1068 … -932.5 N; a chamber force p·a lies in [0, p_s·a_base] = [0, 354.7] N"),
-    (["reference.offset=1e5"], "spans 9.993e+04 … 1.001e+05 N"),
-    (["mode='force_net'", "reference.offset=-500"], "a net force lies in [−p_s·a_rod, p_s·a_base] = [-324, 354.7] N"),
-])
-def test_a_force_reference_no_pressures_can_make_is_refused(overrides, words):
-    # the bounds on the paper's rig: supply 620 kPa, bore 26.988 mm (a_base 5.720 cm²), rod 7.9375 mm (a_rod
-    # 5.226 cm²); the 1 Hz sine swings ±67.5 N about its offset
-    with pytest.raises(ParameterError, match="reference: the force_") as err:
-        prepare("force_sine_1hz", overrides=overrides)
-    assert words in str(err.value) and "\n" not in str(err.value)
-    prepare("force_sine_1hz", overrides=["mode='force_net'", "reference.offset=-200"])  # inside both bounds
+def test_a_negative_chamber_force_reference_is_refused_and_a_saturating_one_runs():
+    # a negative chamber force (what ran the learning to 99 % and then failed on its initial pressures); the 1 Hz
+    # sine swings ±67.5 N about its offset
+    with pytest.raises(ParameterError, match="reference: the force_chamber reference spans") as err:
+        prepare("force_sine_1hz", overrides=["reference.offset=-1000"])
+    assert "-1068 … -932.5 N; a chamber's absolute force p·a is never negative" in str(err.value)
+    assert "\n" not in str(err.value)
+    # above what the supply makes (354.7 N in the bore at 620 kPa), or a net force beyond it: the valves saturate
+    prepare("force_sine_1hz", overrides=["reference.offset=330", "reference.amplitude=10"])
+    prepare("force_sine_1hz", overrides=["mode='force_net'", "reference.offset=-1000"])
+    # the README's example and the robustness study's low supplies: the built-in learning programme (177.5 …
+    # 312.5 N) on a rig whose supply cannot reach its top is not refused
+    prepare("position_adaptive", overrides=["rig.supply.pressure=5.2e5"])

@@ -538,26 +538,22 @@ def _check_position_reference(scenario: Scenario, rig: RigParams) -> None:
 
 
 def _check_force_reference(scenario: Scenario, rig: RigParams) -> None:
-    """Refuse a force reference no pressures between vacuum and the supply can make anywhere in the run: a chamber
-    force f_i = p_i a_i outside [0, p_s a1] (mode force_chamber), a net force outside [−p_s a2, p_s a1]
-    (force_net), N. Loose bounds on purpose: they refuse the impossible (a negative chamber force), not what a
-    rig's valves make hard."""
-    period, c = rig.control_period, rig.cylinder
+    """Refuse a chamber-force reference (mode force_chamber) that is negative anywhere in the run, N: an
+    absolute force p·a needs a negative pressure (the run starts from the pressures its reference asks for,
+    and would fail there). A force above what the supply makes is not refused: the valves saturate, as on a rig."""
+    if scenario.mode is not Mode.FORCE_CHAMBER:
+        return
+    period = rig.control_period
     n = int(round(scenario.duration / period))
     check_run_memory(n, f"scenario {scenario.name!r} ({scenario.duration:g} s at {period:g} s per sample)")
     try:
         lo, hi = _reference_span(scenario.reference, n, period)
     except TypeError:
         lo, hi = _reference_span.__wrapped__(scenario.reference, n, period)
-    p_s = rig.supply.pressure
-    if scenario.mode is Mode.FORCE_CHAMBER:
-        low, high, what = 0.0, p_s * c.area_base, "a chamber force p·a lies in [0, p_s·a_base]"
-    else:
-        low, high, what = -p_s * c.area_rod, p_s * c.area_base, "a net force lies in [−p_s·a_rod, p_s·a_base]"
-    if lo < low or hi > high:
-        raise ParameterError(f"reference: the {scenario.mode.value} reference spans {lo:.4g} … {hi:.4g} N; {what} = "
-                             f"[{low:.4g}, {high:.4g}] N on this rig (supply {p_s / 1e3:g} kPa); set "
-                             "reference.offset and reference.amplitude so that it stays inside")
+    if lo < 0.0:
+        raise ParameterError(f"reference: the force_chamber reference spans {lo:.4g} … {hi:.4g} N; a chamber's "
+                             "absolute force p·a is never negative; set reference.offset and reference.amplitude "
+                             "so that it stays above 0")
 
 
 def learned_calibration(setup: RunSetup):
