@@ -199,6 +199,41 @@ def test_a_full_disk_is_one_line_not_a_traceback(capsys):
             raise OSError(errno.EBADF, "Bad file descriptor")
 
 
+def test_a_record_of_the_options_goes_with_a_refusal_and_stays_once_the_plant_ran(tmp_path, capsys):
+    """``--plant``'s OUT/plant_io.toml: removed (with the folders made for it) when the command is refused, kept
+    once the plant was driven (keep_written_records), whatever comes after; a command that ends well keeps it."""
+    import typer
+
+    from pneuservo.cli._common import keep_written_records, record_written, user_errors
+    from pneuservo.params import ParameterError
+
+    def written(name):
+        folder = tmp_path / name / "deeper"
+        folder.mkdir(parents=True)
+        (folder / "plant_io.toml").write_text("[io]\n")
+        record_written(folder / "plant_io.toml", [folder, folder.parent])
+        return folder / "plant_io.toml"
+
+    with pytest.raises(typer.Exit):
+        with user_errors():
+            written("refused")
+            raise ParameterError("--gains: no such file")
+    assert not (tmp_path / "refused").exists()
+    with pytest.raises(typer.Exit):
+        with user_errors():
+            kept = written("driven")
+            keep_written_records()  # the plant ran
+            raise ParameterError("refused afterwards")
+    assert kept.is_file()
+    with user_errors():
+        done = written("done")
+    with pytest.raises(typer.Exit):  # a later command's refusal in the same process leaves the first one's record
+        with user_errors():
+            raise ParameterError("another command")
+    assert done.is_file()
+    capsys.readouterr()
+
+
 def test_simulate_on_another_rig_runs_a_set_reference_as_given(tmp_path):
     """`--rig` moves a catalogue scenario to the rig (19.7 mm amplitude on the 100 mm stroke of the 40 mm
     example); a `--set reference.amplitude` is the user's own figure and stays as given (10 mm)."""

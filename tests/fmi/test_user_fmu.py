@@ -129,15 +129,24 @@ def test_plant_shorthand_on_simulate_and_tune(plant, tmp_path):
     # refused after --plant wrote OUT/plant_io.toml: the record goes again, with the folders made for it, and the
     # messages name --plant (the option given), not --io
     missing = tmp_path / "missing.toml"
+    from pneuservo.plant import default_rig, save_rig
+
+    rig_file = save_rig(default_rig(), tmp_path / "rig.toml")
+    column_map = tmp_path / "columns.toml"
+    column_map.write_text("[log]\nblocked = true\n")
     for args, words in ((["tune", "--weight", "1"], "with --plant each trial"),
                         (["tune", "--scenario", scenario], "tune --plant: the paper's controller needs --calibration"),
                         (["tune", "--scenario", scenario], f"`pneuservo calibrate --plant {fmu} --plant-map"),
                         (["run", "position_adaptive", "--gains", missing], "missing.toml"),
                         (["simulate", "position_adaptive", "--calibration", missing], "missing.toml"),
-                        (["calibrate", "--gains", missing], "missing.toml")):
+                        (["tune", "--scenario", scenario, "--rig", rig_file], f"--plant-map {plant_map} --rig {rig_file}`"),
+                        (["tune", "--robust", "2"], "--robust samples simulated rigs; with --plant each trial"),
+                        (["tune", "--plausible", missing], "--plausible draws simulated rigs from a fit; with --plant"),
+                        (["calibrate", "--gains", missing], "missing.toml"),
+                        (["identify", "--columns", column_map], "--plant records Parquet logs")):
         out = tmp_path / "refused" / "deeper"
         res = run_cli([*args, "--plant", fmu, "--plant-map", plant_map,
-                       "--out", out / "cal.toml" if args[0] == "calibrate" else out])
+                       "--out", out / "x.toml" if args[0] in ("calibrate", "identify") else out])
         assert res.exit_code == 2 and words in one_line(res.stderr), res.output
         assert not (tmp_path / "refused").exists(), list((tmp_path / "refused").rglob("*"))
     (tmp_path / "kept").mkdir()

@@ -322,3 +322,20 @@ def test_a_negative_chamber_force_reference_is_refused_and_a_saturating_one_runs
     # the README's example and the robustness study's low supplies: the built-in learning programme (177.5 …
     # 312.5 N) on a rig whose supply cannot reach its top is not refused
     prepare("position_adaptive", overrides=["rig.supply.pressure=5.2e5"])
+
+
+def test_a_calibration_that_does_not_fit_the_run_s_controller_is_refused_by_prepare():
+    """Another cylinder, or the other leakage law (b0 means another thing): refused as the plan is made, not as
+    the run starts (after a progress bar, on a real rig after its set-up)."""
+    from pneuservo.control import AdaptiveController, ApcSettings
+
+    other_law = AdaptiveController(settings=ApcSettings(leakage_model="constant"))  # the shipped law: "pressure"
+    other_law.set_deadband(1, 0.6, 0.5, 0.03)
+    with pytest.raises(ParameterError, match="learned with leakage_model = 'constant'"):
+        prepare("position_adaptive", calibration=other_law.calibration())
+    same = AdaptiveController()
+    same.set_deadband(1, 0.6, 0.5, 0.03)
+    plan = prepare("position_adaptive", calibration=same.calibration())
+    assert plan.controller.calibration == same.calibration()
+    with pytest.raises(ParameterError, match="the deadband was learned on another cylinder"):
+        prepare("position_adaptive", calibration=same.calibration(), overrides=["rig.cylinder.bore=0.032"])

@@ -153,3 +153,19 @@ def test_a_study_resumed_with_another_setup_file_is_refused(setup, tmp_path):
     io2.write_text(io.read_text() + "[io.safety]\nx_min = 0.001\n")
     res = run_cli(args(3))
     assert res.exit_code == 2 and "made for other parameters" in res.stderr, res.output
+    # ... before the rig runs anything (the shipped gains' reference experiments would take minutes on a real rig)
+    from pneuservo.control import load_calibration
+    from pneuservo.tuning.commission import tune_on_rig
+    from pneuservo.tuning.study import StudyConfig
+
+    ran = []
+
+    def run(*args, **kwargs):
+        ran.append(args[0].name)
+        raise AssertionError("an experiment ran")
+
+    config = StudyConfig(name="pneuservo-apc", storage=str(out / "study.log"), trials=3)
+    with pytest.raises(ParameterError, match="made for other parameters"):
+        tune_on_rig(io, load_calibration(cal), config=config, scenarios=[str(sc)], rest=0.0,
+                    setups=[(io2, [str(sc)])], run=run)
+    assert ran == []

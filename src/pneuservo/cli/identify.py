@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
-from ._common import ForceOption, RigOption, keep_written_records, load_rig_option, number, user_errors, whole_number
+from ._common import ForceOption, RigOption, load_rig_option, number, user_errors, whole_number
 from .fmu import PlantMapOption, PlantOption, check_plant_options, plant_io
 
 # a log's name becomes part of an output file name: keep it to these characters
@@ -253,8 +253,7 @@ def _record_on_plant(plant: Path, plant_map: Optional[Path], start: Optional[Pat
         problem = programme_problem(pr, cfg, rig, pr.blocked)
         if problem:
             raise ParameterError(problem)
-    keep_written_records()  # the plant is driven from here: plant_io.toml records how the logs were made
-    logs = []
+    logs = []  # once a programme has played (rt._drive), plant_io.toml stays: it records how the logs were made
     for pr, path in zip(programmes, paths):
         pr.save(path, overwrite=force)
         _play_programme(path, cfg, where, force, False, pr.blocked)

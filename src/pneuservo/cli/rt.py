@@ -91,12 +91,14 @@ def io_or_plant(io: Optional[Path], plant: Optional[Path], plant_map: Optional[P
 
 
 def _drive(plan, output):
-    """:func:`pneuservo.rt.session.play`: the plant is driven from here, so the records of ``--plant``
-    (``OUT/plant_io.toml``) stay even if the command is refused later."""
+    """:func:`pneuservo.rt.session.play`; once it has run (the plant was driven) the records of ``--plant``
+    (``OUT/plant_io.toml``) stay even if the command is refused later (a ParameterError out of ``play`` itself
+    means the rig never ran: the record goes with the refusal)."""
     from ..rt.session import play
 
+    report = play(plan, output)
     keep_written_records()
-    return play(plan, output)
+    return report
 
 
 def _io(path: Path, realtime: Optional[bool]):

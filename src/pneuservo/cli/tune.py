@@ -9,7 +9,16 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
-from ._common import ForceOption, RigOption, load_rig_option, number, starting_label, user_errors, whole_number
+from ._common import (
+    ForceOption,
+    RigOption,
+    keep_written_records,
+    load_rig_option,
+    number,
+    starting_label,
+    user_errors,
+    whole_number,
+)
 from .fmu import PlantMapOption, PlantOption, check_plant_options, plant_io
 
 
@@ -97,6 +106,7 @@ def tune(
     """Tune a controller's gains for your rig (Optuna, batched ask/tell); write gains.toml and a report."""
     with user_errors():
         check_plant_options(plant, plant_map, io)
+        plant_rig = rig_file if plant is not None else None  # named in the messages: `calibrate --plant` needs it too
         if plant is not None:  # tune on the user's FMU: --io with the fmu backend (its rig is --rig)
             io, rig_file = plant_io(out, plant, plant_map, rig_file, force), None
         check_tune_extra(sampler.value)
@@ -194,7 +204,8 @@ def tune(
                           plausible=plausible, no_plausible=no_plausible, amplitude=amplitude, offset=offset,
                           gains=gains, prediction_rigs=prediction_rigs, setups=setups,
                           given_as=None if plant is None else
-                          " ".join(f"{o} {v}" for o, v in (("--plant", plant), ("--plant-map", plant_map)) if v))
+                          " ".join(f"{o} {v}" for o, v in (("--plant", plant), ("--plant-map", plant_map),
+                                                             ("--rig", plant_rig)) if v))
         except ParameterError:
             if new_journal:
                 remove_unused_journal(store)  # a study refused before its first trial leaves no journal
@@ -270,6 +281,10 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
 
         load_io_config(io)  # a bad [io] table fails before anything is written
         cal = load_calibration(calibration) if calibration is not None else None
+        rest = number("--rest", rest, 0.0, 600.0, "s")
+        # the scenarios of every set-up, checked before anything is said or run (nothing has run yet)
+        check_rig_study(io, cal, controller.value, scenarios=names or IO_SCENARIOS, move=not as_written, rest=rest,
+                        amplitude=amplitude, offset=offset, setups=setups)
         given = model = None
         if gains is not None:
             from ..control.gains_file import load_gains
@@ -287,11 +302,8 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
             typer.echo(f"model check: {', '.join(unmeasured)} simulated on {on} for every candidate"
                        if unmeasured else "model check: none (no model_rig.toml and tune_summary.json beside --gains, "
                        "or no scenario of its study left unmeasured)")
-        rest = number("--rest", rest, 0.0, 600.0, "s")
-        # the scenarios of every set-up, checked before the progress shows (nothing has run yet)
-        check_rig_study(io, cal, controller.value, scenarios=names or IO_SCENARIOS, move=not as_written, rest=rest,
-                        amplitude=amplitude, offset=offset, setups=setups)
         out.mkdir(parents=True, exist_ok=True)
+        keep_written_records()  # the rig is driven from here: --plant's plant_io.toml stays with the journal
         with _bar(cfg.trials, controller.value, simulated=False) as report:
             result = tune_on_rig(io, cal, controller.value, cfg, scenarios=names or IO_SCENARIOS,
                                  params=dims, move=not as_written, rest=rest,

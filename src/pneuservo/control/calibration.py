@@ -174,8 +174,8 @@ def apply_calibration(ctrl, cal: DeadbandCalibration, check_rig: bool = True) ->
     if check_rig and cal.rig_id != rig_id(ctrl.cylinder):
         raise CalibrationError(
             f"calibration rig_id {cal.rig_id!r} does not match this controller's cylinder {rig_id(ctrl.cylinder)!r}: "
-            "the deadband was learned on another cylinder; learn it on this rig (`pneuservo calibrate --rig` or "
-            "`--io`, docs/controller.md §8)"
+            "the deadband was learned on another cylinder; learn it on this rig (the deadband learning of paper "
+            "§4.1; docs/controller.md §8)"
         )
     # b0 is an offset flow under "constant" and a leak conductance scaling ℓ(p) under "pressure"
     # (docs/controller.md §11): a value learned under one law is wrong under the other. Files written

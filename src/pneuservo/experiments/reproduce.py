@@ -497,14 +497,14 @@ def _figure_names(plan: list[tuple[str, str]]) -> list[str]:
 
 
 def _check_outputs(out: Path, plan, overwrite: bool) -> None:
-    from ..files import OutputExistsError
+    from ..files import REPLACE_HINT, OutputExistsError
 
     if overwrite:
         return
     existing = [n for n in _figure_names(plan) if (out / n).exists()]
     if existing:
         raise OutputExistsError(f"{out / existing[0]} already exists ({len(existing)} of the outputs do); "
-                                f"choose another --out or pass --force to replace them")
+                                f"choose another folder, or {REPLACE_HINT}")
 
 
 def write_outputs(rep: Reproduction, out: Path, overwrite: bool = False) -> list[Path]:

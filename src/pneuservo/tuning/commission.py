@@ -24,7 +24,7 @@ from ..params import ParameterError
 from ..plant.rig_params import RigParams
 from .objective import FAIL_COST, Objective, row_cost, row_failed, tied_gains, tuning_metrics
 from .space import Dimension, apply_dimensions, default_space
-from .study import StudyConfig, run_study
+from .study import StudyConfig, check_resumable, run_study
 from .tune import TuneResult, start_values, tuning_scenarios
 
 __all__ = ["tune_on_rig", "check_rig_study", "trust_space", "gains_values", "measured_figures", "commission_objections",
@@ -265,7 +265,7 @@ def _rig_study_scenarios(io_path, calibration, controller, scenarios, move, rest
         labels += [f"{sc.name} ({Path(setup_path).name})" for sc in extra]
         measured_names += [getattr(sc, "name", sc) for sc in setup_scenarios]
     if len(set(labels)) != len(labels):
-        raise ParameterError(f"tune --io: a scenario is measured twice on the same set-up ({', '.join(labels)})")
+        raise ParameterError(f"a scenario is measured twice on the same set-up ({', '.join(labels)})")
     return cfg, rig, reference_scs, configs, labels, measured_names
 
 
@@ -375,6 +375,9 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
             out[trial] = (sum(costs) / len(costs), [costs])
         return out
 
+    context = {"io": cfg, **({"setups": configs} if setups else {})}
+    # a journal whose study was made for other parameters: refused before the rig runs anything
+    check_resumable(objective, space, config, context)
     # the reference the kept gains must not be worse than: the scenarios as `pneuservo run` runs them
     reference = [experiment(i, sc) for i, sc in enumerate(reference_scs)]
     reference_cost = sum(f["cost"] for f in reference) / len(reference)
@@ -395,7 +398,7 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     trial_progress = None if progress is None else (lambda d, n, best: progress("trials", d, n, best))
     outcome = run_study(objective, space, config, start=start, progress=trial_progress, evaluate=evaluate,
                         requeue_interrupted=False,  # the I/O files' safety limits decide which trials trip
-                        context={"io": cfg, **({"setups": configs} if setups else {})})
+                        context=context)
     result = TuneResult(controller, outcome, tuple(space), objective, objective.names, config=config,
                         rig_note=f"On the rig of {io_path}, one experiment per trial and scenario.", rig=rig)
     kept_label, kept_values, kept_cost, kept_figs = "shipped", dict(shipped), reference_cost, reference

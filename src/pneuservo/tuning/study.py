@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from ..params import ParameterError, check_count
@@ -41,7 +42,8 @@ from .storage import (  # noqa: F401 - part of this module's API: where a study'
 )
 
 __all__ = ["StudyConfig", "StudyOutcome", "open_storage", "check_storage", "check_journal", "check_scheduler",
-           "remove_unused_journal", "make_sampler", "run_study", "SAMPLERS", "objective_fingerprint", "MAX_SEED"]
+           "remove_unused_journal", "make_sampler", "run_study", "check_resumable", "SAMPLERS", "objective_fingerprint",
+           "MAX_SEED"]
 
 SAMPLERS = ("tpe", "cmaes")
 #: the largest sampler seed (NumPy's legacy generator, which Optuna's samplers seed, takes 32 bits)
@@ -284,6 +286,40 @@ def _beyond_budget(study: Any, asked: list, budget: int) -> list:
     return [t for t in asked if t.number not in allowed]
 
 
+def _stored_fingerprint(study: Any, config: StudyConfig, fingerprint: dict) -> dict | None:
+    """The fingerprint stored with ``study`` (None: a new study); a ParameterError when its trials were judged on
+    other parameters than ``fingerprint`` (or by a pneuservo that recorded none)."""
+    stored = study.user_attrs.get(_FINGERPRINT)
+    if stored is None and study.user_attrs.get("definition") is not None:
+        # made before fingerprints: what its trials were judged on is unknown, so its costs may not hold here
+        raise ParameterError(f"--study {config.name!r}: the study in this storage was made by an older pneuservo that "
+                             "did not record its rig, scenarios and weights; give a new --storage or --out, or "
+                             "another --study name")
+    if stored is not None and stored != fingerprint:
+        differ = [_FINGERPRINT_LABELS.get(k, k) for k in sorted(set(stored) | set(fingerprint), key=_label_order)
+                  if stored.get(k) != fingerprint.get(k)]
+        raise ParameterError(f"--study {config.name!r}: the study in this storage was made for other parameters "
+                             f"({'; '.join(differ)} differ) and its trials' costs do not hold for this run; give a "
+                             "new --storage or --out, or another --study name")
+    return stored
+
+
+def check_resumable(objective: Objective, space: Sequence[Dimension], config: StudyConfig,
+                    context: dict[str, Any] | None = None) -> None:
+    """What :func:`run_study` would refuse about a study already in ``config.storage`` (made for other parameters),
+    checked without running anything or creating a study: a study on a real rig checks it before its reference
+    experiments. Nothing to check for a journal file not yet made or a study not yet in the storage."""
+    import optuna
+
+    if config.storage is None or ("://" not in config.storage and not Path(config.storage).exists()):
+        return
+    storage = open_storage(config.storage)
+    if config.name not in optuna.get_all_study_names(storage=storage):
+        return
+    study = optuna.load_study(study_name=config.name, storage=storage)
+    _stored_fingerprint(study, config, objective_fingerprint(objective, space, context))
+
+
 def run_study(objective: Objective, space: Sequence[Dimension], config: StudyConfig,
               start: dict[str, float] | Sequence[dict[str, float]] | None = None,
               progress: Callable[[int, int, float], Any] | None = None,
@@ -325,12 +361,7 @@ def run_study(objective: Objective, space: Sequence[Dimension], config: StudyCon
     except Exception as exc:  # noqa: BLE001 - a storage that cannot hold the study
         raise ParameterError(f"--study {config.name!r}: cannot open it in the storage ({str(exc).splitlines()[0]})") from None
     fingerprint = objective_fingerprint(objective, space, context)
-    stored = study.user_attrs.get(_FINGERPRINT)
-    if stored is None and study.user_attrs.get("definition") is not None:
-        # made before fingerprints: what its trials were judged on is unknown, so its costs may not hold here
-        raise ParameterError(f"--study {config.name!r}: the study in this storage was made by an older pneuservo that "
-                             "did not record its rig, scenarios and weights; give a new --storage or --out, or "
-                             "another --study name")
+    stored = _stored_fingerprint(study, config, fingerprint)
     if stored is None:
         study.set_user_attr(_FINGERPRINT, fingerprint)
         starts = [] if start is None else [start] if isinstance(start, dict) else list(start)
@@ -340,12 +371,6 @@ def run_study(objective: Objective, space: Sequence[Dimension], config: StudyCon
             if clipped not in seen:
                 seen.append(clipped)
                 study.enqueue_trial(clipped)
-    elif stored != fingerprint:
-        differ = [_FINGERPRINT_LABELS.get(k, k) for k in sorted(set(stored) | set(fingerprint), key=_label_order)
-                  if stored.get(k) != fingerprint.get(k)]
-        raise ParameterError(f"--study {config.name!r}: the study in this storage was made for other parameters "
-                             f"({'; '.join(differ)} differ) and its trials' costs do not hold for this run; give a "
-                             "new --storage or --out, or another --study name")
     _requeue_stale(study, storage)
     dists = _distributions(space)
     optuna_s = sim_s = simulated = 0.0
