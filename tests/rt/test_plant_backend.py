@@ -54,7 +54,9 @@ def test_a_run_drives_the_users_plant_with_the_controllers_commands():
     r = report.result
     # every period one write, with the commands the controller computed (clipped to 0-10 V), which the log shows
     writes = np.array(plant.writes)
-    assert len(writes) == report.outcome.samples == 500
+    # ... and one more period at 5 V as the runtime closes: the last commands the plant is left with
+    assert len(writes) == report.outcome.samples + 1 == 501 and tuple(writes[-1]) == (5.0, 5.0)
+    writes = writes[:-1]
     assert np.array_equal(writes[:, 0], np.clip(r["u1_cmd"], 0.0, 10.0))
     assert np.array_equal(writes[:, 1], np.clip(r["u2_cmd"], 0.0, 10.0))
     assert np.array_equal(r["u1"], writes[:, 0])
@@ -157,7 +159,12 @@ def test_a_plant_failing_during_the_run_trips_the_safe_state_in_one_line(tmp_pat
     res = run_cli(["run", "position_adaptive", "--io", io, "--out", tmp_path / "out", "--no-status",
                    "--set", "calibration=none", *SHORT])
     assert res.exit_code == 1, res.output
-    line = one_line(res.stderr)
+    lines = res.stderr.strip().splitlines()
+    if "fail_at" in options:  # its write raises again for the 5 V the runtime then hands it: said, not confirmed
+        assert len(lines) == 2 and "5 V to both valves of plant tiny_plant.py:make_plant failed" in lines[0], lines
+        assert "the model's solver gave up" in lines[0]
+        lines = lines[1:]
+    line = one_line("\n".join(lines))
     # a failed write trips at its sample, a failed read at the last sample read (rt/loop.py)
     assert "run stopped: safe state (both valves at 5 V) at sample " in line
     assert "backend error" in line and "plant tiny_plant.py:make_plant: " in line and words in line
@@ -168,6 +175,21 @@ def test_a_plant_failing_during_the_run_trips_the_safe_state_in_one_line(tmp_pat
     assert trip["reason"] == "backend_error" and trip["index"] == (100 if "write" in options or "fail" in options else 99)
     assert f"at sample {trip['index']} " in line
     assert result.t[-1] <= 0.1 + 1e-12  # the run ended at the failure: nothing was asked of the plant after it
+
+
+@pytest.mark.parametrize("options", [{}, {"bad_at": 100, "bad_value": "x"}, {"exit_at": 100}])
+def test_the_plant_is_left_at_5V_when_the_run_ends_or_fails(options):
+    """The last commands the plant gets are 5 V (a plant may be a gateway to real valves, which keep the last
+    command): after a completed run, a reading that failed, or the plant's own sys.exit() in read()."""
+    tiny_plant.MADE.clear()
+    report = play_scenario(short_position(0.2), plant_cfg(**options), install_signals=False)
+    plant = tiny_plant.MADE[-1]
+    assert plant.writes[-1] == (5.0, 5.0) and plant.writes[-2] != (5.0, 5.0) and plant.closed
+    assert report.outcome.completed == (not options)
+    if options:
+        trip = report.outcome.trip
+        assert trip.reason.name == "BACKEND_ERROR" and ("SystemExit" in trip.message) == ("exit_at" in options)
+        assert report.exit_code != 0
 
 
 def test_the_plant_table_is_checked_and_a_relative_file_is_the_io_files_neighbour(tmp_path):

@@ -12,8 +12,10 @@ A1, A2, L, V0 = 5.7e-4, 5.2e-4, 0.0508, 3e-6
 
 
 class TinyPlant:
-    def __init__(self, flow=0.002, period=None, fail_at=None, bad_at=None, bad_value=None, fail_close=False):
+    def __init__(self, flow=0.002, period=None, fail_at=None, bad_at=None, bad_value=None, fail_close=False,
+                 exit_at=None):
         self.flow = flow
+        self.exit_at = exit_at
         if period is not None:
             self.period = period
         self.fail_at, self.bad_at, self.bad_value = fail_at, bad_at, bad_value
@@ -29,6 +31,8 @@ class TinyPlant:
         self.k = 0
 
     def read(self):
+        if self.exit_at is not None and self.k >= self.exit_at:
+            raise SystemExit(7)  # a plant that ends the program from inside
         if self.bad_at is not None and self.k >= self.bad_at:
             return self.bad_value
         return self.s[0], self.s[2], self.s[3]

@@ -335,8 +335,10 @@ class SteppedPlantBackend(IOBackend):
     Free-running: the loop does not wait; :meth:`write` clips the commands (0-10 V), holds them and
     advances the plant one period (:meth:`_advance`); a paced loop that missed deadlines finds the plant
     advanced through them with the held command at its next :meth:`read`. :meth:`safe` holds 5 V for
-    every further period; :meth:`close` releases the plant once (:meth:`_release`), a failure reported
-    (:func:`report_safe_failure`: the run then ends non-zero, the safe state not confirmed).
+    every further period; :meth:`close` hands the plant one more period at 5 V if its last one had other
+    commands (a plant that is a gateway to real valves keeps the last command it was given), then releases
+    it once (:meth:`_release`); a failure of either is reported (:func:`report_safe_failure`: the run then
+    ends non-zero, the safe state not confirmed).
     Subclasses set :attr:`label` (for messages) and implement :meth:`_advance`, :meth:`_measurement`,
     :meth:`_release`.
     """
@@ -357,6 +359,8 @@ class SteppedPlantBackend(IOBackend):
         #: the plant's sample index (periods it advanced since open)
         self.k = 0
         self._held = (SAFE_COMMAND, SAFE_COMMAND)
+        #: the commands of the plant's last period (V); None: it has had none since it opened
+        self._applied: tuple[float, float] | None = None
         self._closed = False
         self.catch_up_periods = 0
 
@@ -382,6 +386,7 @@ class SteppedPlantBackend(IOBackend):
 
     def read(self, k: int) -> Sample:
         while self.k < k:  # a paced loop that missed deadlines: the plant lived through them, command held
+            self._applied = self._held
             self._advance(*self._held)
             self.catch_up_periods += 1
         x, p1, p2 = self._measurement()
@@ -391,6 +396,7 @@ class SteppedPlantBackend(IOBackend):
         u1 = clip_valve(u1)
         u2 = clip_valve(u2)
         self._held = (u1, u2)
+        self._applied = (u1, u2)  # before the call: a plant that raised may have taken them
         self._advance(u1, u2)
         return u1, u2
 
@@ -403,7 +409,14 @@ class SteppedPlantBackend(IOBackend):
         if self._closed:
             return
         self._closed = True
+        if self._applied is not None and self._applied != (SAFE_COMMAND, SAFE_COMMAND):
+            reported_step(self, f"5 V to both valves of {self.label}", self._end_at_safe_command)
         reported_step(self, f"closing {self.label}", self._release)
+
+    def _end_at_safe_command(self) -> None:
+        """One more period at 5 V: the last commands the plant is given (raises as :meth:`_advance` does)."""
+        self._applied = (SAFE_COMMAND, SAFE_COMMAND)
+        self._advance(SAFE_COMMAND, SAFE_COMMAND)
 
     def stats(self) -> dict[str, Any]:
         return {"plant_samples": self.k, "catch_up_periods": self.catch_up_periods}

@@ -163,11 +163,11 @@ class PlantBackend(SteppedPlantBackend):
         self.k = 0
         try:
             self.plant.reset(self.clamped)
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:  # a plant's sys.exit() too: the safe state, one line
             raise BackendError(f"{self.label}: reset(clamped={self.clamped}) raised {describe_error(exc)}") from None
         try:
             value = self._read()
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:  # a plant's sys.exit() too: the safe state, one line
             raise BackendError(f"{self.label}: read() raised {describe_error(exc)} after reset") from None
         try:  # before the run: the user's to fix
             self._first = self._reading(value, "after reset")
@@ -177,7 +177,7 @@ class PlantBackend(SteppedPlantBackend):
     def _advance(self, u1: float, u2: float) -> None:
         try:
             self._write(u1, u2)
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:  # a plant's sys.exit() too: the safe state, one line
             raise BackendError(f"{self.label}: write({u1:.4g}, {u2:.4g}) raised {describe_error(exc)} at sample "
                                f"{self.k}") from None
         self.k += 1
@@ -189,7 +189,7 @@ class PlantBackend(SteppedPlantBackend):
             return first
         try:
             value = self._read()
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:  # a plant's sys.exit() too: the safe state, one line
             raise BackendError(f"{self.label}: read() raised {describe_error(exc)} at sample {self.k}") from None
         try:
             return self._reading(value, f"at sample {self.k}")
