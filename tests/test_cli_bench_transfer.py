@@ -163,6 +163,7 @@ def test_bench_transfer_option_errors_exit_2(tmp_path):
                         (["--transfer-out", tmp_path / "o"], "--transfer-out"),
                         (["--transfer-trials", "3"], "--transfer-trials"),
                         (["--transfer", fake, "--transfer-trials", "0"], "--transfer-trials"),
+                        (["--transfer", fake, "--transfer-trials", "99999999999"], "--transfer-trials = 99999999999"),
                         (["--transfer", fake, "--transfer-out", tmp_path / "a_file"], f"--transfer-out {tmp_path / 'a_file'}: ")):
         res = run_cli(["bench", "--quick", "--out", tmp_path / "b.json", *map(str, args)])
         assert res.exit_code == 2, (args, res.output)

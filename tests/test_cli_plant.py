@@ -81,3 +81,11 @@ def test_openloop_with_rig_file(tmp_path):
 def test_openloop_rejects_out_of_range_command(tmp_path):
     r = run_cli(["openloop", "--u1", "11", "--out", str(tmp_path)])
     assert r.exit_code == 2
+
+
+@pytest.mark.parametrize("duration", ["1e-9", "0.0005"])
+def test_openloop_refuses_a_duration_under_one_control_period(tmp_path, duration):
+    # it ran one whole 1 ms period (two rows): rounded up without a word
+    r = run_cli(["openloop", "--duration", duration, "--out", str(tmp_path / "ol")])
+    assert r.exit_code == 2 and "at least one control period (0.001 s of the rig)" in r.stderr, r.output
+    assert not (tmp_path / "ol").exists()

@@ -161,10 +161,16 @@ def test_gains_are_parameters_and_changing_one_changes_the_controller(calibrated
     (["controller", "--rig", "missing.toml"], "no such rig file"),
     (["controller", "--scenario", "no_such_scenario"], "no built-in scenario 'no_such_scenario'"),
     (["rig", "--scenario", "no_such_scenario"], "no built-in scenario 'no_such_scenario'"),
+    # --mode beside --scenario was ignored (the FMU ran the scenario's mode), a .zip was written as asked
+    (["controller", "--mode", "force_net", "--scenario", "position_adaptive"], "with a scenario the controller runs"),
+    (["controller", "--out", "c.zip"], "an FMU file is named *.fmu (CLI: --out)"),
+    (["rig", "--out", "r.txt"], "an FMU file is named *.fmu (CLI: --out)"),
 ])
 def test_bad_export_inputs_are_one_line_and_write_nothing(tmp_path, args, words):
     out = tmp_path / "x.fmu"
-    res = run_cli(["fmu", "export", *args, "--out", out], cwd=tmp_path)
+    if "--out" in args:
+        out = tmp_path / args[args.index("--out") + 1]
+    res = run_cli(["fmu", "export", *args, *(["--out", out] if "--out" not in args else [])], cwd=tmp_path)
     assert res.exit_code == 2 and words in one_line(res.stderr)
     assert not out.exists()
 

@@ -130,3 +130,29 @@ def test_a_simulated_backend_refuses_a_scaling_it_would_ignore(tmp_path, backend
     assert "io.scaling.p2" in str(info.value) and "would ignore [io.scaling]" in str(info.value)
     # the default scaling written out is no change: accepted
     load_io_config(write(tmp_path, f'[io]\nbackend = "{backend}"\n[io.scaling.valve1]\ngain = 1.0\n'))
+
+
+def test_the_position_limits_left_out_follow_the_rig_s_stroke(tmp_path):
+    """The defaults are the paper's 50.8 mm stroke ± 2 mm: an io file naming a rig of 100 mm stroke tripped at 52.8 mm."""
+    import dataclasses
+
+    from pneuservo.plant import default_rig, save_rig
+    from pneuservo.rt.config import SafetyConfig
+
+    paper = default_rig()
+    long = dataclasses.replace(paper, cylinder=dataclasses.replace(paper.cylinder, stroke=0.1))
+    save_rig(long, tmp_path / "long.toml")
+    cfg = load_io_config(write(tmp_path, '[io]\nrig = "long.toml"'))
+    assert (cfg.safety.x_min, cfg.safety.x_max) == (-0.002, pytest.approx(0.102))
+    cfg = load_io_config(write(tmp_path, '[io]\nrig = "long.toml"\n[io.safety]\nx_max = 0.09'))
+    assert (cfg.safety.x_min, cfg.safety.x_max) == (-0.002, 0.09)  # what the file gives stays
+    short = dataclasses.replace(paper, cylinder=dataclasses.replace(paper.cylinder, stroke=0.01),
+                                mechanics=dataclasses.replace(paper.mechanics, blocked_position=0.005))
+    save_rig(short, tmp_path / "short.toml")
+    cfg = load_io_config(write(tmp_path, '[io]\nrig = "short.toml"'))
+    assert (cfg.safety.x_min, cfg.safety.x_max) == (pytest.approx(-0.001), pytest.approx(0.011))  # 10 % of 10 mm
+    assert load_io_config(write(tmp_path, "[io]\n")).safety == SafetyConfig()  # the paper's rig: the defaults
+    cfg = load_io_config(write(tmp_path, '[io]\nrig = "long.toml"\n[io.safety]\nx_min = 0.06'))
+    assert (cfg.safety.x_min, cfg.safety.x_max) == (0.06, pytest.approx(0.102))  # beyond the paper's 52.8 mm: fine
+    with pytest.raises(ParameterError, match=r"io\.safety\.x_min = 0\.2 m: must be below x_max = 0\.102"):
+        load_io_config(write(tmp_path, '[io]\nrig = "long.toml"\n[io.safety]\nx_min = 0.2'))

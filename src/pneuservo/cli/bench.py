@@ -97,7 +97,9 @@ def bench(
             if tuning:
                 raise ParameterError("--tuning: not with --transfer (which runs the transfer benchmark alone)")
             if transfer_trials is not None:
-                whole_number("--transfer-trials", transfer_trials, 1)
+                from .tune import MAX_TRIALS
+
+                whole_number("--transfer-trials", transfer_trials, 1, MAX_TRIALS)  # tune --trials' own bound
             if transfer_out is not None:
                 check_folder_writable(transfer_out, "--transfer-out")
                 taken = [transfer_out / r.stem for r in rigs[: 1 if quick else None] if (transfer_out / r.stem).exists()]

@@ -76,6 +76,11 @@ def openloop(
         duration = number("--duration", duration, 0.0, MAX_DURATION, "s", lo_open=True)
         seed = whole_number("--seed", seed, 0)
         rig = load_rig_option(rig_file)
+        if duration < rig.control_period:  # it would run one whole period: not rounded up behind the user's back
+            from ..params import ParameterError
+
+            raise ParameterError(f"--duration {duration:g} s: at least one control period ({rig.control_period:g} s "
+                                 "of the rig)")
         out = check_output_dir(out)
         for name in OPEN_LOOP_FILES:  # before the run: the set is written into a partial folder
             check_writable(out / name, force)

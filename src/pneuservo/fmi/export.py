@@ -43,6 +43,15 @@ def _load(rig: Any, gains: Any, calibration: Any) -> tuple[Any, Any, Any]:
     return as_rig(rig), as_gains_file(gains), as_calibration(calibration)
 
 
+def _fmu_path(out: str | os.PathLike, overwrite: bool) -> Path:
+    """``out`` checked as the FMU file to write: named ``*.fmu`` (importers look for the suffix), writable."""
+    from ..files import check_writable
+
+    if Path(out).suffix.lower() != ".fmu":
+        raise ParameterError(f"out = {str(out)!r}: an FMU file is named *.fmu (CLI: --out)")
+    return check_writable(out, overwrite)
+
+
 def export_controller(out: str | os.PathLike, rig: Any = None, gains: Any = None, calibration: Any = None,
                       scenario: Any = None, mode: str = "position", overwrite: bool = False) -> Path:
     """Write the controller FMU.
@@ -71,7 +80,6 @@ def export_controller(out: str | os.PathLike, rig: Any = None, gains: Any = None
         controller, an existing ``out`` without ``overwrite`` (one line).
     """
     from ..control.calibration import DeadbandCalibration
-    from ..files import check_writable
     from ..sim.instance import instantiate
     from ..sim.own_loop import MODES, OWN_LOOP_SCENARIO, scenario_on_rig
     from ..sim.plan import prepare
@@ -82,8 +90,11 @@ def export_controller(out: str | os.PathLike, rig: Any = None, gains: Any = None
     from .controller_slave import CONTROLLER_UNITS
 
     import_pythonfmu()
-    out = check_writable(out, overwrite)
+    out = _fmu_path(out, overwrite)
     base, gains_file, cal = _load(rig, gains, calibration)
+    if scenario is not None and mode != "position":  # the scenario's own mode is the FMU's
+        raise ParameterError(f"mode = {mode!r}: with a scenario the controller runs the scenario's mode; give one of "
+                             "them (CLI: --mode or --scenario)")
     if scenario is None:
         if mode not in MODES:
             raise ParameterError(f"mode = {mode!r}: allowed values are {', '.join(MODES)}")
@@ -133,7 +144,6 @@ def export_rig(out: str | os.PathLike, rig: Any = None, scenario: Any = "positio
     overwrite : bool
         Replace an existing file.
     """
-    from ..files import check_writable
     from ..sim.instance import instantiate
     from ..sim.plan import prepare
     from ..sim.run import build_rig, check_scenario
@@ -143,7 +153,7 @@ def export_rig(out: str | os.PathLike, rig: Any = None, scenario: Any = "positio
     from .rig_slave import RIG_UNITS
 
     import_pythonfmu()
-    out = check_writable(out, overwrite)
+    out = _fmu_path(out, overwrite)
     base, gains_file, _ = _load(rig, gains, None)
     sc = _scenario(scenario, base, gains_file).replace(calibration=Calibration.NONE)
     check_scenario(sc, base)

@@ -25,7 +25,7 @@ from ..params import ParameterError, from_dict, load_toml, spec, validate
 __all__ = ["BackendName", "TimingStrategy", "UdpMode", "ComediReference", "NiTerminal", "PositionScale",
            "PressureScale", "ValveScale", "IoScaling", "IoChannels", "SafetyConfig", "TimingConfig", "SimIo",
            "PlantIo", "FmuIo", "UdpIo", "FeedIo", "NidaqmxIo", "ComediIo", "LabjackIo", "IoConfig", "load_io_config", "io_config_from_dict",
-           "plant_target_parts"]
+           "plant_target_parts", "position_limits", "POSITION_LIMIT_MARGIN"]
 
 
 class BackendName(str, Enum):
@@ -450,6 +450,27 @@ class IoConfig:
         return self.backend in (BackendName.SIM, BackendName.UDP, BackendName.PLANT, BackendName.FMU)
 
 
+#: the position limits' margin beyond each end of the stroke, m (10 % of a stroke shorter than 20 mm)
+POSITION_LIMIT_MARGIN = 0.002
+
+
+def position_limits(stroke: float) -> dict[str, float]:
+    """``x_min``, ``x_max`` (m) of ``[io.safety]`` for a rig of this stroke (m): :data:`POSITION_LIMIT_MARGIN` beyond
+    each end (the defaults of :class:`SafetyConfig` are the paper's 50.8 mm stroke's)."""
+    margin = min(POSITION_LIMIT_MARGIN, 0.1 * stroke)
+    return {"x_min": -margin, "x_max": stroke + margin}
+
+
+def _stroke_of(rig_path: str, io_path: Path) -> float:
+    """The stroke (m) of the rig file an I/O file names (its errors name the I/O file)."""
+    from ..plant.rig_params import load_rig
+
+    try:
+        return float(load_rig(rig_path).cylinder.stroke)
+    except ParameterError as exc:
+        raise ParameterError(f"{io_path}: io.rig: {exc}") from None
+
+
 def io_config_from_dict(data: dict, source: str = "io") -> IoConfig:
     """An :class:`IoConfig` from the contents of an ``[io]`` table (errors name ``io.<field>``)."""
     try:
@@ -477,7 +498,17 @@ def load_io_config(path: str | Path) -> IoConfig:
         raise ParameterError(f"{p}: unknown table {extra[0]!r}; an I/O configuration file has one [io] table")
     if "io" not in data:
         raise ParameterError(f"{p}: no [io] table (an I/O configuration file starts with [io] and backend = ...)")
-    cfg = io_config_from_dict(data["io"], source=str(p))
+    table = data["io"]
+    rig_entry = table.get("rig") if isinstance(table, dict) else None
+    safety = table.get("safety", {}) if isinstance(table, dict) else {}
+    if isinstance(rig_entry, str) and rig_entry and isinstance(safety, dict):
+        rig_path = Path(rig_entry) if Path(rig_entry).is_absolute() else p.parent / rig_entry
+        unset = [k for k in ("x_min", "x_max") if k not in safety]
+        if unset and rig_path.is_file():  # the position limits left out follow its rig's stroke, not the paper's
+            # (a rig file that is missing is refused where the run loads it)
+            limits = position_limits(_stroke_of(str(rig_path), p))
+            table = {**table, "safety": {**safety, **{k: limits[k] for k in unset}}}
+    cfg = io_config_from_dict(table, source=str(p))
     if cfg.rig:
         rig = Path(cfg.rig)
         cfg = dataclasses.replace(cfg, rig=str(rig if rig.is_absolute() else (p.parent / rig)))
