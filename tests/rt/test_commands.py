@@ -146,6 +146,16 @@ def _dead_port() -> int:
     return port
 
 
+def test_a_udp_run_to_a_host_that_does_not_resolve_leaves_no_folder(tmp_path, capsys):
+    io = tmp_path / "io.toml"
+    io.write_text('[io]\nbackend = "udp"\n[io.udp]\nhost = "no.such.host.invalid"\n')
+    out = tmp_path / "out" / "deeper"
+    assert pneuservo(["run", "position_adaptive", "--io", str(io), "--out", str(out), "--set", "calibration=none",
+                      "--no-status"]) == 2
+    assert "io.udp.host = 'no.such.host.invalid': cannot resolve" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 def test_a_udp_run_without_a_server_writes_nothing_and_says_why_in_one_line(tmp_path, capsys):
     io = tmp_path / "io.toml"
     io.write_text(f'[io]\nbackend = "udp"\n[io.udp]\nport = {_dead_port()}\nconnect_timeout = 0.5\n')
@@ -153,7 +163,7 @@ def test_a_udp_run_without_a_server_writes_nothing_and_says_why_in_one_line(tmp_
     assert pneuservo(["run", "position_adaptive", "--io", str(io), "--out", str(out), "--set", "calibration=none",
                  "--no-status"]) == 1
     captured = capsys.readouterr()
-    assert not any(out.iterdir())  # no 0-row log, no summary of NaNs
+    assert not out.exists()  # no 0-row log, no summary of NaNs, not the folder made for them
     assert "nan" not in captured.out
     err = captured.err.strip().splitlines()
     assert len(err) == 1 and "did not start" in err[0] and "no HIL plant server at" in err[0]

@@ -28,6 +28,7 @@ the run at the start and sends how it ended, after the loop.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 from dataclasses import dataclass, field
@@ -226,6 +227,13 @@ class RunOutput:
 
 #: the key of a learning plan's ``description`` that names the scenario whose rig it learns on (:func:`learning_first`)
 RIG_SCENARIO = "rig_scenario"
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    """Remove ``folders`` (deepest first) that a run made and left empty (a folder with anything in it stays)."""
+    for folder in folders:
+        with contextlib.suppress(OSError):
+            folder.rmdir()
 
 
 def play(plan, out: RunOutput | None = None) -> RunReport:
@@ -479,6 +487,8 @@ def _play_source(setup, source: StepSource, desc: RunDescription, io: IoConfig, 
             "period": period, "strategy": strategy}
     meta.setdefault("learning", False)
     feed = None
+    # the folders this run makes for its log (deepest first): gone again if the rig never ran
+    made = [] if paths is None else [q for q in paths["stream"].parents if not q.exists()]
     if paths is not None:
         names = [c for c, _ in columns]
         live = None
@@ -506,6 +516,7 @@ def _play_source(setup, source: StepSource, desc: RunDescription, io: IoConfig, 
         # refused for it ("already exists")
         if paths is not None and not recorder.close().get("rows"):
             paths["stream"].unlink(missing_ok=True)
+            _remove_empty(made)
         raise
     finally:
         log_info = recorder.close()
@@ -542,6 +553,7 @@ def _play_source(setup, source: StepSource, desc: RunDescription, io: IoConfig, 
         # the rig never ran a period (no plant server, a refused session): a log without a row and a summary
         # of NaNs would only look like a run; the message and the exit code say what happened
         paths["stream"].unlink(missing_ok=True)
+        _remove_empty(made)
     elif paths is not None:
         report.files.append(paths["stream"])
         if result is not None:
