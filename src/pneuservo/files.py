@@ -33,7 +33,8 @@ from .params import ParameterError, check_flag
 __all__ = ["OutputExistsError", "write_bytes", "write_text", "write_json", "save_figure", "check_writable",
            "check_output_dir", "check_folder_writable", "atomic_path", "jsonable", "remove_stale_temporaries",
            "TEMP_SUFFIX", "PARTIAL_PREFIX", "output_set", "recover_partial_sets", "marked_block",
-           "replace_marked_blocks", "check_marked_blocks", "write_marked_blocks"]
+           "replace_marked_blocks", "check_marked_blocks", "write_marked_blocks", "remove_empty_folders",
+           "REPLACE_HINT"]
 
 #: suffix of pneuservo's temporary files
 TEMP_SUFFIX = ".pneuservo-tmp"
@@ -100,6 +101,16 @@ def check_output_dir(path: str | os.PathLike, option: str = "--out") -> Path:
                 raise OutputExistsError(f"{option} {p}: {q} is a file, not a folder")
             break
     return p
+
+
+def remove_empty_folders(folders: list[Path]) -> None:
+    """Remove ``folders`` (deepest first), those a command made for files it then did not write: a folder with
+    anything in it stays (the user's, or another output's)."""
+    for folder in folders:
+        try:
+            folder.rmdir()
+        except OSError:
+            pass
 
 
 def check_folder_writable(path: str | os.PathLike, option: str = "--out") -> Path:

@@ -96,11 +96,11 @@ def keep_written_records() -> None:
 
 def _discard_records_of_refused_command() -> None:
     """Remove the records of :func:`record_written` (a folder only if it is empty)."""
+    from ..files import remove_empty_folders
+
     for path, folders in reversed(_RECORDS_OF_THIS_COMMAND):
         path.unlink(missing_ok=True)
-        for folder in folders:
-            with contextlib.suppress(OSError):  # not empty: the user's or another output's, kept
-                folder.rmdir()
+        remove_empty_folders(folders)
     _RECORDS_OF_THIS_COMMAND.clear()
 
 

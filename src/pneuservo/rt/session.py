@@ -28,7 +28,6 @@ the run at the start and sends how it ended, after the loop.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import os
 from dataclasses import dataclass, field
@@ -227,13 +226,6 @@ class RunOutput:
 
 #: the key of a learning plan's ``description`` that names the scenario whose rig it learns on (:func:`learning_first`)
 RIG_SCENARIO = "rig_scenario"
-
-
-def _remove_empty(folders: list[Path]) -> None:
-    """Remove ``folders`` (deepest first) that a run made and left empty (a folder with anything in it stays)."""
-    for folder in folders:
-        with contextlib.suppress(OSError):
-            folder.rmdir()
 
 
 def play(plan, out: RunOutput | None = None) -> RunReport:
@@ -462,7 +454,7 @@ def _play_source(setup, source: StepSource, desc: RunDescription, io: IoConfig, 
     explain_trip : callable, optional
         ``explain_trip(trip)``: the trip as the run's own words say it (the step source's fault).
     """
-    from ..files import check_output_dir, check_writable, save_figure, write_json
+    from ..files import check_output_dir, check_writable, remove_empty_folders, save_figure, write_json
     from .realtime import kernel_description
     from .status import lateness_figure, timing_statistics
 
@@ -516,7 +508,7 @@ def _play_source(setup, source: StepSource, desc: RunDescription, io: IoConfig, 
         # refused for it ("already exists")
         if paths is not None and not recorder.close().get("rows"):
             paths["stream"].unlink(missing_ok=True)
-            _remove_empty(made)
+            remove_empty_folders(made)
         raise
     finally:
         log_info = recorder.close()
@@ -553,7 +545,7 @@ def _play_source(setup, source: StepSource, desc: RunDescription, io: IoConfig, 
         # the rig never ran a period (no plant server, a refused session): a log without a row and a summary
         # of NaNs would only look like a run; the message and the exit code say what happened
         paths["stream"].unlink(missing_ok=True)
-        _remove_empty(made)
+        remove_empty_folders(made)
     elif paths is not None:
         report.files.append(paths["stream"])
         if result is not None:
