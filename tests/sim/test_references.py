@@ -8,6 +8,7 @@ import pytest
 
 from pneuservo.layouts import N_REF, Ref
 from pneuservo.params import ParameterError, from_dict
+from pneuservo.sim.reference_table import build_reference_table
 from pneuservo.sim.references import (
     ArrayRef,
     ConstantRef,
@@ -15,7 +16,6 @@ from pneuservo.sim.references import (
     SequenceRef,
     SineRef,
     SquareRef,
-    build_reference_table,
 )
 
 

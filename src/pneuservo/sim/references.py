@@ -1,13 +1,15 @@
 """Reference generators for the closed loop: sine, square, sawtooth, sequences, arrays.
 
-(One file of about 600 lines on purpose: every kind shares the waveform kernels, the edge
-smoothing and the table builder below, and a kind is one small dataclass.)
+(One file on purpose: every kind shares the waveform kernels and the edge smoothing, and a
+kind is one small dataclass; the table the kernels read is built from them in
+:mod:`pneuservo.sim.reference_table`.)
 
 Every reference is a frozen, validated dataclass with ``.sample(t) -> (value, d1, d2)``
 (the value and its first and second time derivatives at the times ``t``, s). Units
 follow the use: metres for a position reference, newtons for a force reference.
-:func:`build_reference_table` fills the float64 table of shape ``(N, N_REF)`` laid out
-by :class:`pneuservo.layouts.R` that the closed loop reads one row per control sample.
+:func:`pneuservo.sim.reference_table.build_reference_table` fills from them the float64
+table of shape ``(N, N_REF)`` laid out by :class:`pneuservo.layouts.R` that the closed
+loop reads one row per control sample.
 
 Conventions shared by the periodic waveforms (``A`` amplitude, ``f`` frequency, ``φ``
 phase, cycle count ``u(t) = f t + φ / 2π``):
@@ -42,13 +44,11 @@ from typing import ClassVar, Union
 import numpy as np
 
 from .._jit import allocating
-from ..layouts import N_REF, Ref
 from ..params import ParameterError, check_number, spec, validate
 
 __all__ = [
     "Waveform",
     "SegmentUnit",
-    "RefMode",
     "ConstantRef",
     "SineRef",
     "SquareRef",
@@ -57,7 +57,6 @@ __all__ = [
     "ArrayRef",
     "Reference",
     "Segment",
-    "build_reference_table",
 ]
 
 _TWO_PI = 2.0 * math.pi
@@ -91,14 +90,6 @@ class SegmentUnit(str, Enum):
 
     PERIODS = "periods"  #: number of periods of the segment's frequency
     SECONDS = "seconds"  #: duration, s
-
-
-class RefMode(str, Enum):
-    """Which columns of the reference table a run fills (see :func:`build_reference_table`)."""
-
-    POSITION = "position"            #: X_D, V_D, A_D
-    FORCE_CHAMBER = "force_chamber"  #: F1_D, F2_D, DF1_D, DF2_D
-    FORCE_NET = "force_net"          #: FN_D, DFN_D
 
 
 # --------------------------------------------------------------------------- kernels
@@ -493,18 +484,16 @@ class ArrayRef:
             raise ParameterError(f"{cls}.time: needs at least 4 samples, got {t.size}")
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(y))):
             raise ParameterError(f"{cls}.time/value: samples must be finite numbers")
-        if np.any(np.diff(t) <= 0.0):
-            i = int(np.argmax(np.diff(t) <= 0.0))
-            raise ParameterError(f"{cls}.time[{i + 1}] = {float(t[i + 1]):g} s: times must be strictly increasing")
+        close = np.diff(t) < ARRAY_SPACING_MIN  # closer samples make the spline's equations singular
+        if np.any(close):
+            i = int(np.argmax(close))
+            rule = ("times must be strictly increasing" if t[i + 1] <= t[i] else
+                    f"at least {ARRAY_SPACING_MIN:g} s after time[{i}] = {float(t[i]):g} s")
+            raise ParameterError(f"{cls}.time[{i + 1}] = {float(t[i + 1]):g} s: {rule}")
         if np.any(np.abs(t) > ARRAY_TIME_MAX):
             i = int(np.argmax(np.abs(t) > ARRAY_TIME_MAX))
             raise ParameterError(f"{cls}.time[{i}] = {float(t[i]):g} s: must lie in [{-ARRAY_TIME_MAX:g}, "
                                  f"{ARRAY_TIME_MAX:g}] s")
-        if np.any(np.diff(t) < ARRAY_SPACING_MIN):
-            i = int(np.argmax(np.diff(t) < ARRAY_SPACING_MIN))
-            raise ParameterError(f"{cls}.time[{i + 1}] = {float(t[i + 1]):g} s: at least {ARRAY_SPACING_MIN:g} s "
-                                 f"after time[{i}] = {float(t[i]):g} s (the spline's equations are singular for closer "
-                                 "samples)")
         if self.cutoff > 0.0 and t.size < 5:  # scipy's smoothing spline needs five
             raise ParameterError(f"{cls}.time: a smoothing cutoff > 0 needs at least 5 samples, got {t.size} "
                                  "(or cutoff = 0: interpolate 4)")
@@ -547,66 +536,3 @@ class ArrayRef:
 
 
 Reference = Union[ConstantRef, SineRef, SquareRef, SawtoothRef, SequenceRef, ArrayRef]
-
-
-def build_reference_table(
-    mode: RefMode | str,
-    t: np.ndarray,
-    *,
-    position: Reference | None = None,
-    force1: Reference | None = None,
-    force2: Reference | None = None,
-    net_force: Reference | None = None,
-) -> np.ndarray:
-    """The reference table of a whole run, float64 ``(len(t), N_REF)`` laid out by ``R``.
-
-    Parameters
-    ----------
-    mode : RefMode or str
-        ``"position"`` fills ``X_D, V_D, A_D`` (m, m/s, m/s²) from ``position``;
-        ``"force_chamber"`` fills ``F1_D, F2_D, DF1_D, DF2_D`` (N, N/s) from ``force1``
-        and ``force2`` (absolute chamber forces ``p_i·a_i``);
-        ``"force_net"`` fills ``FN_D, DFN_D`` (N, N/s) from ``net_force``.
-    t : ndarray
-        Sample times, s.
-    position, force1, force2, net_force : Reference
-        The references the mode needs; giving one the mode does not use is an error
-        (it would be silently ignored otherwise).
-
-    Returns
-    -------
-    ndarray
-        Shape ``(len(t), N_REF)``; the columns the mode does not use are 0.
-    """
-    try:
-        mode = RefMode(mode)
-    except ValueError:
-        allowed = ", ".join(repr(m.value) for m in RefMode)
-        raise ParameterError(f"mode = {mode!r}: allowed values are {allowed}") from None
-    needs = {
-        RefMode.POSITION: ("position",),
-        RefMode.FORCE_CHAMBER: ("force1", "force2"),
-        RefMode.FORCE_NET: ("net_force",),
-    }[mode]
-    given = {"position": position, "force1": force1, "force2": force2, "net_force": net_force}
-    for name, ref in given.items():
-        if name in needs and ref is None:
-            raise ParameterError(f"build_reference_table: mode {mode.value!r} needs {name}=")
-        if name not in needs and ref is not None:
-            raise ParameterError(
-                f"build_reference_table: {name}= is not used in mode {mode.value!r} (it uses {', '.join(needs)})"
-            )
-    tt = _as_times(t)
-    table = np.zeros((tt.shape[0], N_REF))
-    if mode is RefMode.POSITION:
-        v, d1, d2 = position.sample(tt)  # type: ignore[union-attr]
-        table[:, Ref.X_D], table[:, Ref.V_D], table[:, Ref.A_D] = v, d1, d2
-    elif mode is RefMode.FORCE_CHAMBER:
-        v, d1, _ = force1.sample(tt)  # type: ignore[union-attr]
-        table[:, Ref.F1_D], table[:, Ref.DF1_D] = v, d1
-        v, d1, _ = force2.sample(tt)  # type: ignore[union-attr]
-        table[:, Ref.F2_D], table[:, Ref.DF2_D] = v, d1
-    else:
-        v, d1, _ = net_force.sample(tt)  # type: ignore[union-attr]
-        table[:, Ref.FN_D], table[:, Ref.DFN_D] = v, d1
-    return table

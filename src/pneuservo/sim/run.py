@@ -44,7 +44,7 @@ from .disturbances import DistColumn, SensorNoise, build_disturbance_table
 from .guards import check_run_memory
 from .noise import draw_noise
 from .record import result_from_parts
-from .references import build_reference_table
+from .reference_table import build_reference_table
 from .result import SimResult
 from .scenario import ControllerKind, Mode, Scenario
 
