@@ -1,6 +1,7 @@
 """CLI end to end: scenarios, simulate, calibrate, reproduce --only; no silent overwrite."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -48,6 +49,18 @@ def test_user_errors_are_one_line_and_exit_2(args, message, tmp_path):
     assert res.exit_code == 2, res.output
     assert message in res.output
     assert "Traceback" not in res.output
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs Linux's /proc")
+@pytest.mark.parametrize("command", [["simulate", "position_adaptive"], ["tune", "--trials", "2"],
+                                     ["openloop"], ["excitation"]])
+def test_an_out_folder_that_cannot_be_made_is_refused_before_anything_runs(command):
+    # /proc passes os.access(W_OK) for root but takes no folder: refused before the simulation, not after it
+    res = run_cli([*command, "--out", "/proc/pneuservo-nope/x"])
+    assert res.exit_code == 2, res.output
+    assert res.stderr.strip() == ("error: --out /proc/pneuservo-nope/x: cannot write files there "
+                                  "(/proc/pneuservo-nope: No such file or directory)"), res.output
+    assert "100%" not in res.output
 
 
 @pytest.mark.parametrize("text, message", [

@@ -34,6 +34,14 @@ def test_rig_show_default_and_file(tmp_path):
     assert r.exit_code == 0 and "550000" in r.output
 
 
+def test_a_rig_file_saved_with_a_byte_order_mark_reads_as_without(tmp_path):
+    # Windows editors may begin UTF-8 files with U+FEFF; tomllib alone reads it as "invalid TOML at line 1"
+    f = tmp_path / "rig.toml"
+    f.write_bytes("\ufeff[supply]\npressure = 550e3\n".encode("utf-8"))
+    r = run_cli(["rig", "show", str(f)], env={"COLUMNS": "160"})
+    assert r.exit_code == 0 and "550000" in r.output, r.output
+
+
 @pytest.mark.parametrize(
     "text,needle",
     [("[valve_base]\ncritical_ratio = 1.5\n", "critical_ratio"), ("not = [toml\n", "invalid TOML")],

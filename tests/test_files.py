@@ -225,3 +225,29 @@ def test_reproduce_failing_at_its_second_figure_writes_none_of_its_files(tmp_pat
     assert res.exit_code == 1 and "No space left" in res.stderr, res.output
     assert len(calls) == 2 and calls[0].name == "fig04_deadband_learning.png"  # one figure was complete
     assert not out.exists()
+
+
+def test_a_folder_still_to_be_made_is_probed_and_left_unmade(tmp_path):
+    from pneuservo.files import check_folder_writable
+
+    target = tmp_path / "a" / "b" / "out"
+    assert check_folder_writable(target) == target
+    assert list(tmp_path.iterdir()) == []  # the folders made for the probe are gone again
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs Linux's /proc, where mkdir fails whatever the permission bits say")
+def test_a_folder_that_cannot_be_made_is_refused_in_one_line_even_where_permission_bits_allow_it():
+    from pneuservo.files import check_folder_writable
+
+    # /proc passes os.access(W_OK) for root, but no folder can be made in it
+    with pytest.raises(OutputExistsError, match=r"^--out /proc/pneuservo-nope/x: cannot write files there "
+                                                r"\(/proc/pneuservo-nope: No such file or directory\)$"):
+        check_folder_writable("/proc/pneuservo-nope/x")
+
+
+def test_the_probe_keeps_what_is_in_a_folder_that_exists(tmp_path):
+    from pneuservo.files import check_folder_writable
+
+    (tmp_path / "keep.txt").write_text("keep")
+    check_folder_writable(tmp_path, "--log-dir")
+    assert [f.name for f in tmp_path.iterdir()] == ["keep.txt"]

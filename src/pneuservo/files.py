@@ -115,9 +115,9 @@ def remove_empty_folders(folders: list[Path]) -> None:
 
 def check_folder_writable(path: str | os.PathLike, option: str = "--out") -> Path:
     """``path`` as a Path after checking that files can be created in it (before a run on a rig,
-    whose results would otherwise be lost at its end): an existing folder gets a probe file,
-    created and removed at once; a folder still to be made needs its nearest existing parent
-    writable (nothing is created outside the folder the user chose).
+    whose results would otherwise be lost at its end): the folder gets a probe file, created and
+    removed at once; a folder still to be made is made for it (with its missing parents, the
+    folders of the path the user chose) and removed again.
 
     Raises
     ------
@@ -126,19 +126,24 @@ def check_folder_writable(path: str | os.PathLike, option: str = "--out") -> Pat
         naming ``option`` and the folder).
     """
     p = check_output_dir(path, option)
-    target = next((q for q in (p, *p.parents) if q.exists()), Path("."))
-    if target == p:
-        try:
-            fd, probe = tempfile.mkstemp(dir=p, prefix=".pneuservo-probe-", suffix=TEMP_SUFFIX)
-            os.close(fd)
-            os.unlink(probe)
-            return p
-        except OSError as exc:
-            why = exc.strerror or type(exc).__name__
-    elif os.access(target, os.W_OK | os.X_OK):
+    # the folders still to be made, nearest the existing parent first: made for the probe and removed after it
+    # (permission bits do not say it: /proc is "writable" for root)
+    missing = [q for q in reversed((p, *p.parents)) if not q.exists()]
+    made: list[Path] = []
+    try:
+        for q in missing:
+            q.mkdir()
+            made.append(q)
+        fd, probe = tempfile.mkstemp(dir=p, prefix=".pneuservo-probe-", suffix=TEMP_SUFFIX)
+        os.close(fd)
+        os.unlink(probe)
         return p
-    else:
-        why = f"{target} is not writable"
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        if exc.filename is not None and Path(exc.filename) != p:
+            why = f"{exc.filename}: {why}"
+    finally:
+        remove_empty_folders(made[::-1])
     raise OutputExistsError(f"{option} {p}: cannot write files there ({why})")
 
 

@@ -418,7 +418,8 @@ def check_tables(data: dict[str, Any], path: str | os.PathLike, allowed: tuple[s
 
 def read_user_text(path: str | os.PathLike, what: str, label: str, kind: str = "UTF-8 text") -> str:
     """The text of a file a user names (a TOML, a JSON report): a regular file of at most :data:`MAX_FILE_BYTES`
-    bytes of UTF-8. A FIFO or a device is refused before it is opened (reading one blocks or never ends).
+    bytes of UTF-8 (a leading byte-order mark, as some Windows editors write, is dropped). A FIFO or a device is
+    refused before it is opened (reading one blocks or never ends).
 
     Raises
     ------
@@ -449,7 +450,7 @@ def read_user_text(path: str | os.PathLike, what: str, label: str, kind: str = "
     if len(raw) > MAX_FILE_BYTES:
         raise ParameterError(f"{label}: larger than {MAX_FILE_BYTES} bytes; a {what} is at most that")
     try:
-        return raw.decode("utf-8")
+        return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise ParameterError(f"{label}: not UTF-8 text (at byte offset {exc.start}); a {what} must be {kind}") from None
 

@@ -102,14 +102,14 @@ def simulate(
                 prediction=None)
             return
         from .. import runs
-        from ..files import check_output_dir, check_writable, output_set, save_figure, write_json
+        from ..files import check_folder_writable, check_writable, output_set, save_figure, write_json
         from ..sim.plan import prepare
 
         # the scenario, --set, the move to --rig, --gains and --calibration: assembled in one place
         plan = prepare(scenario, rig=rig_file, calibration=calibration, gains=gains, overrides=overrides or [])
         sc, rig = plan.scenario, plan.rig_base
         _check_step_loads(sc, rig)
-        out = check_output_dir(out)
+        out = check_folder_writable(out)
         stem = sc.name
         targets = [out / f"{stem}.parquet", out / f"{stem}.csv", out / f"{stem}.png", out / f"{stem}.metrics.json"]
         for t in targets:
@@ -293,13 +293,13 @@ def reproduce(
         from ..experiments.report import readme_block
         from ..experiments.reproduce import CALIBRATION, check_seeds, plan_runs
         from ..experiments.reproduce import reproduce as run_all
-        from ..files import check_output_dir
+        from ..files import check_folder_writable
         from ..params import ParameterError
         from ..sim.scenario import builtin_scenario
 
         seeds = check_seeds(seeds)
         gains_file = load_gains_option(gains)
-        out = check_output_dir(out)
+        out = check_folder_writable(out)
         plan = plan_runs(only, baselines)
         if readme is not None:
             if not readme.is_file():
@@ -361,7 +361,7 @@ def robustness(
     """Monte Carlo study: the paper's controller vs the baselines on sampled rigs (valves, supply, mass, friction, load)."""
     with user_errors():
         from ..experiments.robustness import OUTPUT_FILES, robustness_study
-        from ..files import check_output_dir, check_writable
+        from ..files import check_folder_writable, check_writable
         from ..params import ParameterError
 
         n = whole_number("--n", n, 1, MAX_RIGS)
@@ -373,7 +373,7 @@ def robustness(
         if backend is Backend.DASK and not scheduler:
             raise ParameterError("--backend dask needs --scheduler ADDRESS (a running Dask scheduler)")
         gains_file = load_gains_option(gains)
-        out = check_output_dir(out)
+        out = check_folder_writable(out)
         for name in OUTPUT_FILES:
             check_writable(out / name, force)
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn

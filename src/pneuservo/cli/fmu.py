@@ -88,7 +88,7 @@ def plant_io(out: Path, plant: Path, plant_map: Optional[Path], rig: Optional[Pa
     ``--rig``), checked like any io file; an existing different file there needs ``--force``."""
     import tomli_w
 
-    from ..files import check_output_dir, write_text
+    from ..files import check_folder_writable, write_text
     from ..rt.backends.fmu import check_fmu, load_fmu_map
     from ..rt.config import load_io_config
 
@@ -101,7 +101,7 @@ def plant_io(out: Path, plant: Path, plant_map: Optional[Path], rig: Optional[Pa
     if rig is not None:
         table["rig"] = str(Path(rig).resolve())
     text = "# written by --plant: the fmu backend of the runtime (docs/fmi.md)\n" + tomli_w.dumps({"io": table})
-    path = check_output_dir(out) / PLANT_IO_FILE
+    path = check_folder_writable(out) / PLANT_IO_FILE
     if not (path.is_file() and path.read_text(encoding="utf-8") == text):
         made = [q for q in path.parents if not q.exists()]  # deepest first
         existed = path.exists()

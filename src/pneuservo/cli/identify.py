@@ -128,7 +128,7 @@ def identify_command(
             raise ParameterError("--short: the excitation's length is for --plant (the logs given are as recorded)")
         elif not logs:
             raise ParameterError("LOG: give the logs to fit, or --plant model.fmu to record them on your FMU")
-        from ..files import check_output_dir, check_writable
+        from ..files import check_folder_writable, check_writable
         from ..identify.fields import fit_fields, make_fields, rig_file_keys
         from ..identify.fit import STRUCTURES, FitSettings, identify
         from ..identify.logs import load_column_map, read_log
@@ -145,7 +145,7 @@ def identify_command(
             raise ParameterError(f"--structure {structure}: allowed: {', '.join(STRUCTURES)}")
         if out.suffix.lower() != ".toml":
             raise ParameterError(f"--out {out}: the fitted rig is a TOML file (name it *.toml)")
-        check_output_dir(out.parent)
+        check_folder_writable(out.parent)
         rig = load_rig_option(start)
         start_keys = rig_file_keys(load_toml(start, "rig file")) if start is not None else set()
         cmap = load_column_map(columns) if columns is not None else None
@@ -237,14 +237,14 @@ def _record_on_plant(plant: Path, plant_map: Optional[Path], start: Optional[Pat
     """``identify --plant``: the ``programmes`` played on the FMU (``run PROGRAMME --plant``), written with their logs
     to ``folder/excitation/``; returns the logs (Parquet). Every programme's problems and output files are checked
     before the first is played."""
-    from ..files import check_output_dir
+    from ..files import check_folder_writable
     from ..params import ParameterError
     from ..plant import default_rig
     from ..rt.config import load_io_config
     from ..rt.programme import programme_problem
     from .rt import _check_outputs, _play_programme, _rig_of
 
-    where = check_output_dir(folder / "excitation")
+    where = check_folder_writable(folder / "excitation")
     paths = [where / f"{pr.name}.toml" for pr in programmes]
     _check_outputs(where, force, [pr.name for pr in programmes], paths)
     cfg = load_io_config(plant_io(where, plant, plant_map, start, force))
@@ -276,7 +276,7 @@ def excitation_command(
     with user_errors():
         import numpy as np
 
-        from ..files import check_output_dir, check_writable, save_figure
+        from ..files import check_folder_writable, check_writable, save_figure
         from ..identify.excitation import impact_speeds, recommended_programmes, simulate_programme
         from ..params import ParameterError
         from ..sim.open_loop import OPEN_LOOP_GROUPS
@@ -284,7 +284,7 @@ def excitation_command(
         seed = whole_number("--seed", seed, 0)
         if seed != 0 and not simulate:
             raise ParameterError(f"--seed {seed}: the sensor-noise seed of the simulated logs; give --simulate too")
-        folder = check_output_dir(out)
+        folder = check_folder_writable(out)
         rig = load_rig_option(rig_file)
         programmes = recommended_programmes(rig, short=short)
         suffixes = (".toml", ".parquet", ".png") if simulate else (".toml",)

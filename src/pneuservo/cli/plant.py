@@ -66,7 +66,7 @@ def openloop(
     """Step both valve commands from centre and record position, pressures and spools."""
     with user_errors():
         from .. import runs
-        from ..files import check_output_dir, check_writable, output_set, save_figure
+        from ..files import check_folder_writable, check_writable, output_set, save_figure
         from ..sim.guards import check_run_memory
         from ..sim.open_loop import OPEN_LOOP_BYTES_PER_SAMPLE, OPEN_LOOP_GROUPS
         from ..sim.plan import prepare_open_loop
@@ -81,7 +81,7 @@ def openloop(
 
             raise ParameterError(f"--duration {duration:g} s: at least one control period ({rig.control_period:g} s "
                                  "of the rig)")
-        out = check_output_dir(out)
+        out = check_folder_writable(out)
         for name in OPEN_LOOP_FILES:  # before the run: the set is written into a partial folder
             check_writable(out / name, force)
         # before the plan holds one command per sample: a run too long for the memory is refused in one line

@@ -110,7 +110,7 @@ def tune(
         if plant is not None:  # tune on the user's FMU: --io with the fmu backend (its rig is --rig)
             io, rig_file = plant_io(out, plant, plant_map, rig_file, force), None
         check_tune_extra(sampler.value)
-        from ..files import check_output_dir, check_writable
+        from ..files import check_folder_writable, check_writable
         from ..params import ParameterError
         from ..tuning.report import OUTPUT_FILES, write_outputs
         from ..tuning.space import parse_dimension
@@ -176,7 +176,7 @@ def tune(
             raise ParameterError(f"--weight {' '.join(f'{w:g}' for w in weights)}: every weight is 0; at least one "
                                  "scenario needs a positive weight")
         rig = load_rig_option(rig_file) if io is None else None
-        out = check_output_dir(out)
+        out = check_folder_writable(out)
         made_out = not out.exists()
         for name in OUTPUT_FILES:
             check_writable(out / name, force)
