@@ -95,6 +95,15 @@ def test_a_runtime_log_stream_reads_as_its_parquet_result(result, tmp_path):
     assert any("5 missing control periods" in note for note in c.notes)
 
 
+def test_a_stream_cut_inside_its_first_batch_says_it_is_cut_short(result, tmp_path):
+    whole = _stream(result, tmp_path / "run.arrows").read_bytes()
+    cut = tmp_path / "cut.arrows"
+    cut.write_bytes(whole[: len(whole) // 3])  # inside the first of the two batches: none of them whole
+    with pytest.raises(ParameterError, match=r"cut\.arrows: the log stream is cut short: 0 whole samples before its "
+                                             r"damaged end; a log needs at least 1000 \(1 s\)$"):
+        read(cut)
+
+
 def test_csv_with_a_column_map_converts_the_declared_units(result, tmp_path):
     header = "time_ms,cmd_a,cmd_b,pos [mm],pa [kPa],pb [bar]"
     data = np.column_stack([result.t * 1e3, result["u1"], result["u2"], result["x_meas"] * 1e3,

@@ -196,6 +196,10 @@ def read_log(path: str | os.PathLike, period: float, position_range: float, supp
                                  f"(mechanics.blocked = {str(own).lower()}), but it is given as "
                                  f"{'clamped (--blocked)' if blocked else 'free (--free)'}; drop that option")
     blocked = own if blocked is None else blocked
+    if suffix != ".csv" and res.metadata.get("complete") is False and len(raw["t"]) < MIN_SAMPLES:
+        # a stream cut inside a record batch (a copy stopped early, a full disk) reads only its whole batches
+        raise ParameterError(f"{p}: the log stream is cut short: {len(raw['t'])} whole samples before its damaged end; "
+                             f"a log needs at least {MIN_SAMPLES} ({MIN_SAMPLES * period:g} s)")
     return _checked(p, label, raw, blocked, period, position_range, supply_pressure)
 
 
