@@ -24,6 +24,18 @@ def test_what_is_not_a_real_number_is_refused_naming_the_range(value):
     assert str(err.value) == f"gain = {value!r}: expected a number in [0, 1] N/m"
 
 
+@pytest.mark.parametrize("text, shown", [("2024-01-01", "2024-01-01"), ("2024-01-01T08:30:00", "2024-01-01T08:30:00"),
+                                         ("08:30:00", "08:30:00")])
+def test_a_toml_date_is_shown_as_the_file_wrote_it(tmp_path, text, shown):
+    from pneuservo.plant import load_rig
+
+    f = tmp_path / "rig.toml"
+    f.write_text(f"[supply]\npressure = {text}\n")
+    with pytest.raises(ParameterError) as err:
+        load_rig(f)
+    assert str(err.value).endswith(f"rig.supply.pressure = {shown}: expected a number")
+
+
 @pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf, np.float64("nan")])
 def test_nan_and_infinity_are_refused_even_in_an_unbounded_range(value):
     with pytest.raises(ParameterError) as err:

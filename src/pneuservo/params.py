@@ -241,8 +241,11 @@ def _coerce(cls_name: str, key: str, hint: Any, value: Any, path: str) -> Any:
 
 
 def _short(value: Any, limit: int = 60) -> str:
-    """``repr(value)`` cut to ``limit`` characters (error messages stay one line)."""
-    text = repr(value)
+    """``repr(value)`` cut to ``limit`` characters (error messages stay one line); a TOML date or time as written
+    in the file (``2024-01-01``, not ``datetime.date(2024, 1, 1)``)."""
+    import datetime
+
+    text = value.isoformat() if isinstance(value, (datetime.date, datetime.time)) else repr(value)
     return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
