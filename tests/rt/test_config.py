@@ -156,3 +156,20 @@ def test_the_position_limits_left_out_follow_the_rig_s_stroke(tmp_path):
     assert (cfg.safety.x_min, cfg.safety.x_max) == (0.06, pytest.approx(0.102))  # beyond the paper's 52.8 mm: fine
     with pytest.raises(ParameterError, match=r"io\.safety\.x_min = 0\.2 m: must be below x_max = 0\.102"):
         load_io_config(write(tmp_path, '[io]\nrig = "long.toml"\n[io.safety]\nx_min = 0.2'))
+
+
+@pytest.mark.parametrize("rules, message", [
+    ('["drop@x"]', "io.udp.faults: fault rule 'drop@x': start and count must be whole numbers, value a number"),
+    ('["melt@3"]', "io.udp.faults: fault rule 'melt@3': expected kind@start[:count[:value]] with kind one of drop,"),
+    ('["delay@3:1:0"]', "io.udp.faults: fault rule 'delay@3:1:0': the delay must be in (0, 60] s"),
+])
+def test_a_fault_rule_is_checked_when_the_io_file_loads_not_first_by_the_server(tmp_path, rules, message):
+    with pytest.raises(ParameterError) as err:
+        load_io_config(write(tmp_path, f'[io]\nbackend = "udp"\n[io.udp]\nfaults = {rules}\n'))
+    assert message in str(err.value)
+
+
+def test_well_formed_fault_rules_load():
+    from pneuservo.rt.config import UdpIo
+
+    assert UdpIo(faults=("drop@1:2", "nan@5", "delay@0:3:0.5")).faults == ("drop@1:2", "nan@5", "delay@0:3:0.5")

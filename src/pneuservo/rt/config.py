@@ -21,6 +21,7 @@ from enum import Enum
 from pathlib import Path
 
 from ..params import ParameterError, from_dict, load_toml, spec, validate
+from .faults import parse_fault
 
 __all__ = ["BackendName", "TimingStrategy", "UdpMode", "ComediReference", "NiTerminal", "PositionScale",
            "PressureScale", "ValveScale", "IoScaling", "IoChannels", "SafetyConfig", "TimingConfig", "SimIo",
@@ -308,6 +309,13 @@ class UdpIo:
         validate(self)
         if not self.host or not isinstance(self.host, str):
             raise ParameterError(f"UdpIo.host = {self.host!r}: expected a host name or address")
+        if isinstance(self.faults, (str, bytes)) or not all(isinstance(f, str) for f in self.faults):
+            raise ParameterError(f"UdpIo.faults = {self.faults!r}: expected a list of rules, as [\"drop@100:5\"]")
+        for rule in self.faults:  # checked here, not first by the server at the session's start
+            try:
+                parse_fault(rule)
+            except ParameterError as exc:
+                raise ParameterError(f"UdpIo.faults: {exc}") from None
 
 
 @dataclass(frozen=True)
