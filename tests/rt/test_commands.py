@@ -64,6 +64,22 @@ def test_a_file_in_the_way_of_a_later_stage_is_refused_before_anything_runs(tmp_
     assert sorted(f.name for f in out.iterdir()) == [in_the_way] and (out / in_the_way).read_text() == "keep"
 
 
+def test_the_status_line_ends_in_a_newline_in_a_log_file_or_pipe(tmp_path):
+    # Rich ends a live display's last render with a newline only on a terminal: the summary (stdout) was glued to
+    # the status (stderr) in a pipe that takes both
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "pneuservo", "run", "position_adaptive", "--io",
+                           str(EXAMPLES / "io_sim.toml"), "--out", str(tmp_path / "o"), "--set", "calibration=none",
+                           *SHORT], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout
+    lines = done.stdout.splitlines()
+    status = next(i for i, line in enumerate(lines) if " t =    1.00 / 1.00 s " in line)
+    assert lines[status].rstrip().endswith("running"), lines[status]  # one line, not wrapped at 80 columns
+    assert lines[status + 1].startswith("position_adaptive on sim: 1000 samples in "), lines[status:status + 2]
+
+
 def test_a_folder_that_cannot_be_written_is_refused_before_anything_runs(tmp_path, capsys, monkeypatch):
     import tempfile
 
@@ -154,6 +170,15 @@ def test_a_udp_run_to_a_host_that_does_not_resolve_leaves_no_folder(tmp_path, ca
                       "--no-status"]) == 2
     assert "io.udp.host = 'no.such.host.invalid': cannot resolve" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_udp_run_to_an_ipv6_address_says_the_link_is_ipv4(tmp_path, capsys):
+    io = tmp_path / "io.toml"
+    io.write_text('[io]\nbackend = "udp"\n[io.udp]\nhost = "::1"\n')
+    assert pneuservo(["run", "position_adaptive", "--io", str(io), "--out", str(tmp_path / "out"), "--set",
+                      "calibration=none", "--no-status"]) == 2
+    assert ("io.udp.host = '::1': ::1 is an IPv6 address; the UDP links run over IPv4: give an IPv4 address or a host "
+            "name") in capsys.readouterr().err
 
 
 def test_a_udp_run_without_a_server_writes_nothing_and_says_why_in_one_line(tmp_path, capsys):

@@ -103,6 +103,8 @@ def test_no_server_fails_the_handshake():
     (["127.0.0.1:0"], "[1, 65535]"),
     (["127.0.0.1:port"], "not a whole number"),
     (["no-such-host.invalid:47800"], "cannot resolve"),
+    (["::1:47800"], "::1 is an IPv6 address; the UDP links run over IPv4: give an IPv4 address or a host name"),
+    (["[::1]:47800"], "::1 is an IPv6 address; the UDP links run over IPv4"),
     (["127.0.0.1:47800", "--timeout", "0"], "--timeout 0"),
     (["127.0.0.1:47800", "--mode", "fast"], "--mode 'fast'"),
 ])

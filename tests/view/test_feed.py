@@ -109,6 +109,34 @@ def test_the_publisher_sends_every_decimated_row_and_answers_only_its_own_stop()
         view.close()
 
 
+def test_the_feed_host_is_resolved_once_and_one_that_does_not_resolve_is_said(capsys):
+    pub = feed.FeedPublisher("localhost", 47999, 1, {}, ["k"], decimation=1)
+    try:
+        assert pub.target == ("127.0.0.1", 47999)  # each send goes to the address, not to a name looked up again
+    finally:
+        pub.close()
+    with pytest.raises(OSError):
+        feed.FeedPublisher("no-such-host.invalid", 47999, 1, {}, ["k"], decimation=1)
+    assert capsys.readouterr().err.strip() == ("warning: live feed off: the feed's host: cannot resolve "
+                                               "'no-such-host.invalid' (Name or service not known)")
+
+
+def test_a_run_whose_feed_host_does_not_resolve_says_so_and_runs(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    io = tmp_path / "io.toml"
+    io.write_text((Path(__file__).resolve().parents[2] / "examples" / "io_sim.toml").read_text()
+                  + '\n[io.feed]\nhost = "no-such-host.invalid"\n')
+    done = subprocess.run([sys.executable, "-m", "pneuservo", "run", "position_adaptive", "--io", str(io), "--out",
+                           str(tmp_path / "o"), "--set", "calibration=none", "--set", "duration=1", "--set",
+                           "metrics_start=0.5", "--no-status"], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert "warning: live feed off: the feed's host: cannot resolve 'no-such-host.invalid'" in done.stderr
+    assert (tmp_path / "o" / "position_adaptive.parquet").is_file()
+
+
 def test_decimation_and_the_default_ports_agree():
     assert feed.decimation_for(100.0, 1e-3) == 10
     assert feed.decimation_for(50.0, 1e-3) == 20

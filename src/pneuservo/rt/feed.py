@@ -42,6 +42,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from .protocol import ipv4_address
+
 __all__ = ["MAGIC", "VERSION", "HEADER", "ROWS_HEAD", "HELLO", "ROWS", "END", "OUTCOME", "STOP", "STOP_ACK",
            "MAX_PAYLOAD", "TAG_SIZE", "KEY_FILE_ENV", "FeedKeyError", "FeedAuthError", "feed_key_path", "feed_key",
            "sign", "new_nonce", "loop_cpus", "json_safe", "pack_json", "pack_rows", "unpack", "decimation_for",
@@ -294,7 +296,11 @@ class FeedPublisher:
         except FeedKeyError as exc:
             print(f"warning: live feed off: {exc}", file=sys.stderr, flush=True)
             raise
-        self.target = (host, int(port))
+        try:
+            self.target = (ipv4_address(host), int(port))  # resolved once, not by every send
+        except OSError as exc:
+            print(f"warning: live feed off: the feed's host: {exc}", file=sys.stderr, flush=True)
+            raise
         self.nonce = int(nonce)
         self.columns = list(columns)
         self.decimation = max(1, int(decimation))

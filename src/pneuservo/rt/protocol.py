@@ -29,7 +29,8 @@ import struct
 from typing import Any
 
 __all__ = ["MAGIC", "VERSION", "CMD", "MEAS", "RESET", "ACK", "BYE", "CMD_SAFE", "CMD_STOP", "CMD_STRUCT",
-           "MEAS_STRUCT", "CONTROL_HEADER", "pack_control", "unpack_control", "packet_type", "MAX_DATAGRAM"]
+           "MEAS_STRUCT", "CONTROL_HEADER", "pack_control", "unpack_control", "packet_type", "MAX_DATAGRAM",
+           "ipv4_address"]
 
 MAGIC = int.from_bytes(b"PNSV", "little")
 VERSION = 1
@@ -45,6 +46,30 @@ MEAS_STRUCT = struct.Struct("<IHHIIqq3d8d4d")  # 152 bytes
 CONTROL_HEADER = struct.Struct("<IHHI")
 #: largest datagram either side sends (a RESET with a scenario), bytes
 MAX_DATAGRAM = 65_000
+
+
+def ipv4_address(host: str) -> str:
+    """The IPv4 address of ``host`` (a name or a dotted address), resolved once: the HIL protocol and the live feed
+    run over UDP on IPv4.
+
+    Raises
+    ------
+    OSError
+        ``host`` is an IPv6 address or cannot be resolved; the message says which (no option name: the caller
+        adds it).
+    """
+    import ipaddress
+    import socket
+
+    try:
+        if ipaddress.ip_address(host).version == 6:
+            raise OSError(f"{host} is an IPv6 address; the UDP links run over IPv4: give an IPv4 address or a host name")
+    except ValueError:  # a host name
+        pass
+    try:
+        return socket.gethostbyname(host)
+    except (OSError, UnicodeError) as exc:
+        raise OSError(f"cannot resolve {host!r} ({getattr(exc, 'strerror', None) or exc})") from None
 
 
 def packet_type(data: bytes | memoryview, size: int) -> int:

@@ -33,6 +33,8 @@ class LiveStatus:
         self.spec = spec
         self._text = Text
         self.console = Console(stderr=True, highlight=False)
+        if not self.console.is_terminal:  # a log file or pipe: the last status in one line, not cut at 80 columns
+            self.console = Console(stderr=True, highlight=False, width=200)
         self.live = Live(Text(f"{spec.get('title', '')}: starting"), console=self.console, refresh_per_second=4,
                          transient=False)
         self.live.start()
@@ -64,6 +66,8 @@ class LiveStatus:
 
     def stop(self) -> None:
         self.live.stop()
+        if not self.console.is_terminal:  # Rich ends its last render with a newline only on a terminal
+            self.console.line()
 
 
 def _percentiles(values, unit_scale: float) -> dict[str, float]:

@@ -101,9 +101,9 @@ class UdpBackend(IOBackend):
                 "rig_scenario": scenario_to_dict(ctx.rig_scenario) if ctx.rig_scenario is not None else None,
                 "faults": list(self.config.udp.faults)}
         try:
-            host = socket.gethostbyname(self.server[0])
+            host = pr.ipv4_address(self.server[0])
         except OSError as exc:
-            raise ParameterError(f"io.udp.host = {self.server[0]!r}: cannot resolve ({exc})") from None
+            raise ParameterError(f"io.udp.host = {self.server[0]!r}: {exc}") from None
         self.server = (host, self.server[1])
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
