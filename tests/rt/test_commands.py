@@ -131,6 +131,9 @@ def test_a_trip_ends_with_its_exit_code_and_message(tmp_path, capsys):
     (["run", "no_such_scenario", "--io", str(EXAMPLES / "io_sim.toml")], "no built-in scenario"),
     (["hil", "serve", "--mode", "sometimes", "--port", "0"], "allowed values are 'lockstep', 'free'"),
     (["hil", "serve", "--fault", "explode@3", "--port", "0"], "fault rule 'explode@3'"),
+    (["hil", "serve", "--fault", "drop@3:2:5", "--port", "0"],
+     "fault rule 'drop@3:2:5': drop takes no value (only delay and out_of_range do); expected drop@start[:count]"),
+    (["hil", "serve", "--rt", "--port", "0"], "--rt: applies to --mode free (a lockstep plant advances one period"),
     (["calibrate", "--no-status"], "--status/--no-status: only with --io"),  # the runtime's options, not the simulation's
     (["calibrate", "--rt"], "--rt/--no-rt: only with --io"),
 ])

@@ -55,6 +55,9 @@ def hil_serve(
         raise ParameterError(f"--watchdog {watchdog}: allowed range is [1, {MAX_WATCHDOG_PERIODS}] periods")
     if not 1 <= feed_port <= 65535:
         raise ParameterError(f"--feed-port {feed_port}: allowed range is [1, 65535]")
+    if realtime and mode == "lockstep":
+        raise ParameterError("--rt: applies to --mode free (a lockstep plant advances one period per command, "
+                             "with no clock to pace)")
     rig_base = load_rig(rig) if rig is not None else None
     if log_dir is not None:  # now, not when the first session ends
         from ..files import check_folder_writable

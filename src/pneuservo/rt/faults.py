@@ -63,6 +63,9 @@ def parse_fault(text: str) -> FaultRule:
     parts = rest.split(":")
     if not 1 <= len(parts) <= 3:
         raise ParameterError(f"{where}: expected kind@start[:count[:value]]")
+    if len(parts) == 3 and kind not in _DEFAULT_VALUE:
+        raise ParameterError(f"{where}: {kind} takes no value (only {' and '.join(_DEFAULT_VALUE)} do); "
+                             f"expected {kind}@start[:count]")
     try:
         start = int(parts[0])
         count = int(parts[1]) if len(parts) > 1 and parts[1] != "" else 1
