@@ -2,6 +2,7 @@
 
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,6 +10,8 @@ import pytest
 from cli_runner import run_cli
 from pneuservo.control.calibration import load_calibration
 from pneuservo.sim.logs import open_log
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_scenarios_lists_the_catalogue():
@@ -43,6 +46,9 @@ def test_simulate_writes_its_files_and_refuses_to_overwrite(tmp_path):
     (["simulate", "position_adaptive", "--set", "reference.freq=2"], "reference.freq"),
     (["simulate", "position_adaptive", "--set", "duration=-3"], "duration"),
     (["reproduce", "--only", "fig99"], "fig99"),
+    (["reproduce", "--readme", str(ROOT / "tests")], f"--readme {ROOT / 'tests'}: a folder, not a Markdown file"),
+    (["reproduce", "--readme", str(ROOT / "pyproject.toml")],
+     f"--readme {ROOT / 'pyproject.toml'}: needs exactly one <!-- reproduce:claims:"),
 ])
 def test_user_errors_are_one_line_and_exit_2(args, message, tmp_path):
     res = run_cli([*args, "--out", str(tmp_path)] if args[0] != "simulate" or len(args) > 2 else args)

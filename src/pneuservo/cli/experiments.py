@@ -290,23 +290,18 @@ def reproduce(
 ) -> None:
     """Reproduce the paper's experiments: calibrate, run, compare with baselines, report (claims over noise seeds)."""
     with user_errors():
-        from ..experiments.report import readme_block
+        from ..experiments.report import README_BLOCKS, README_TAG
         from ..experiments.reproduce import CALIBRATION, check_seeds, plan_runs
         from ..experiments.reproduce import reproduce as run_all
-        from ..files import check_folder_writable
-        from ..params import ParameterError
+        from ..files import check_folder_writable, check_marked_blocks
         from ..sim.scenario import builtin_scenario
 
         seeds = check_seeds(seeds)
         gains_file = load_gains_option(gains)
         out = check_folder_writable(out)
         plan = plan_runs(only, baselines)
-        if readme is not None:
-            if not readme.is_file():
-                raise ParameterError(f"--readme {readme}: no such file")
-            text = readme.read_text(encoding="utf-8")
-            for name in ("claims", "position-rms"):
-                readme_block(text, name)  # refuse before the run, not after
+        if readme is not None:  # refuse before the run, not after
+            check_marked_blocks(readme, README_TAG, README_BLOCKS)
         total = seeds * (_samples(builtin_scenario(CALIBRATION)) + sum(_samples(builtin_scenario(name)) for name, _ in plan))
         with progress(total, "reproduce") as advance:
             rep = run_all(out, only=only, baselines=baselines, overwrite=force, progress=advance, gains=gains_file,
