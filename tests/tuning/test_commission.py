@@ -126,6 +126,27 @@ def test_the_kept_gains_are_the_best_measured_that_are_nowhere_worse_than_the_sh
         assert written["k"] <= 1.21 * K0  # sqrt(r) <= 1.1
 
 
+def test_the_sampler_is_told_a_failure_for_a_trial_that_cannot_be_kept_the_summary_its_measured_cost(
+        monkeypatch, io_file):
+    """The law of the test above: the given K = 1.5 K0 has the lowest mean cost but is 22 % worse at 5 Hz. Its
+    Optuna value is FAIL_COST (so the sampler searches where trials qualify); its candidate row keeps the cost
+    measured, and each qualifying trial's value is its measured cost."""
+    from pneuservo.tuning.objective import FAIL_COST
+
+    def law(name, g):
+        r = g["k"] / K0
+        return {"rms": 0.01 / r if name == "position_adaptive" else 0.01 * math.sqrt(r), "chatter": 0.01}
+
+    run, _ = _fake_rig(monkeypatch, law)
+    given = GainsFile("apc", gains={**to_dict(ApcGains()), "k": 1.5 * K0}, note="tuned on a model")
+    res = _commission(io_file, run, gains=given)
+    told = dict(res.outcome.history)
+    for c in res.measured["candidates"]:
+        assert told[c["trial"]] == (pytest.approx(c["cost"]) if c["qualifies"] else FAIL_COST), c
+    assert not res.measured["candidates"][0]["qualifies"] and res.measured["candidates"][0]["cost"] < FAIL_COST
+    assert res.outcome.best_cost == min(c["cost"] for c in res.measured["candidates"] if c["qualifies"])
+
+
 def test_when_every_trial_chatters_more_the_shipped_gains_are_written(monkeypatch, io_file, tmp_path):
     """Every given-gains trial tracks better but chatters more than the shipped gains: the file is the shipped one,
     the rig's starting gains and settings, not the given file's."""

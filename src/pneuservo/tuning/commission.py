@@ -300,7 +300,9 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     (:func:`commission_objections`: on no scenario worse by more than 10 % RMS, failing where they did
     not, or chattering more), the shipped gains included: so the file is never worse on the rig than
     the shipped gains as measured in the same study. ``result.measured`` records the per-scenario
-    figures of both, which was kept, and why each other candidate did not qualify.
+    figures of both, which was kept, and why each other candidate did not qualify. The study's sampler is
+    told :data:`~pneuservo.tuning.objective.FAIL_COST` for a trial that does not qualify against the shipped
+    gains, so its later trials search where candidates can be kept.
 
     ``model`` (:func:`model_beside` of the given gains file): the scenarios of the model's study not
     measured here (by default the loaded and step-load ones) are simulated on the model's rig for every
@@ -372,7 +374,11 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
                 figs.append(experiment(i, sc.replace(**changes)))
             costs = [f["cost"] for f in figs]
             measured_trials[trial] = (_overrides_to_values(space, over), figs)
-            out[trial] = (sum(costs) / len(costs), [costs])
+            # the sampler learns where candidates cannot be kept (worse than the shipped gains on a scenario, or
+            # chattering more): told a failure's cost there, it searches the region that qualifies; the summary
+            # and the choice of the kept gains use the measured cost
+            cost = FAIL_COST if commission_objections(figs, reference, names) else sum(costs) / len(costs)
+            out[trial] = (cost, [costs])
         return out
 
     context = {"io": cfg, **({"setups": configs} if setups else {})}
