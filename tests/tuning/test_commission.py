@@ -92,15 +92,16 @@ def _commission(io_file, run, trials=8, gains=None):
     return tune_on_rig(io_file, "fake calibration", "apc", cfg, rest=0.0, gains=gains, run=run)
 
 
+def _k_helps_1hz_and_hurts_5hz(name, g):
+    r = g["k"] / K0
+    return {"rms": 0.01 / r if name == "position_adaptive" else 0.01 * math.sqrt(r), "chatter": 0.01}
+
+
 def test_the_kept_gains_are_the_best_measured_that_are_nowhere_worse_than_the_shipped(monkeypatch, io_file, tmp_path):
     """Higher K helps the 1 Hz sine and hurts the 5 Hz one: the best mean cost (the given K = 1.5 K0) is 22 %
     worse at 5 Hz, so it must not be kept; what is kept qualifies and has the lowest cost of those that do."""
 
-    def law(name, g):
-        r = g["k"] / K0
-        return {"rms": 0.01 / r if name == "position_adaptive" else 0.01 * math.sqrt(r), "chatter": 0.01}
-
-    run, calls = _fake_rig(monkeypatch, law)
+    run, calls = _fake_rig(monkeypatch, _k_helps_1hz_and_hurts_5hz)
     given = GainsFile("apc", gains={**to_dict(ApcGains()), "k": 1.5 * K0}, note="tuned on a model")
     res = _commission(io_file, run, gains=given)
     m = res.measured
@@ -133,11 +134,7 @@ def test_the_sampler_is_told_a_failure_for_a_trial_that_cannot_be_kept_the_summa
     measured, and each qualifying trial's value is its measured cost."""
     from pneuservo.tuning.objective import FAIL_COST
 
-    def law(name, g):
-        r = g["k"] / K0
-        return {"rms": 0.01 / r if name == "position_adaptive" else 0.01 * math.sqrt(r), "chatter": 0.01}
-
-    run, _ = _fake_rig(monkeypatch, law)
+    run, _ = _fake_rig(monkeypatch, _k_helps_1hz_and_hurts_5hz)
     given = GainsFile("apc", gains={**to_dict(ApcGains()), "k": 1.5 * K0}, note="tuned on a model")
     res = _commission(io_file, run, gains=given)
     told = dict(res.outcome.history)
