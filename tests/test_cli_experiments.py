@@ -59,10 +59,11 @@ def test_user_errors_are_one_line_and_exit_2(args, message, tmp_path):
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs Linux's /proc")
 @pytest.mark.parametrize("command", [["simulate", "position_adaptive"], ["tune", "--trials", "2"],
-                                     ["openloop"], ["excitation"]])
+                                     ["openloop"], ["excitation"], ["calibrate", "--out", "/proc/pneuservo-nope/x/c.toml"],
+                                     ["bench", "--quick", "--out", "/proc/pneuservo-nope/x/bench.json"]])
 def test_an_out_folder_that_cannot_be_made_is_refused_before_anything_runs(command):
     # /proc passes os.access(W_OK) for root but takes no folder: refused before the simulation, not after it
-    res = run_cli([*command, "--out", "/proc/pneuservo-nope/x"])
+    res = run_cli(command if "--out" in command else [*command, "--out", "/proc/pneuservo-nope/x"])
     assert res.exit_code == 2, res.output
     assert res.stderr.strip() == ("error: --out /proc/pneuservo-nope/x: cannot write files there "
                                   "(/proc/pneuservo-nope: No such file or directory)"), res.output

@@ -2,6 +2,7 @@
 
 import os
 import stat
+from pathlib import Path
 
 import pytest
 
@@ -251,3 +252,19 @@ def test_the_probe_keeps_what_is_in_a_folder_that_exists(tmp_path):
     (tmp_path / "keep.txt").write_text("keep")
     check_folder_writable(tmp_path, "--log-dir")
     assert [f.name for f in tmp_path.iterdir()] == ["keep.txt"]
+
+
+def test_a_path_through_a_folder_still_to_be_made_and_back_is_probed(tmp_path, monkeypatch):
+    from pneuservo.files import check_folder_writable
+
+    monkeypatch.chdir(tmp_path)
+    assert check_folder_writable("x/../y") == Path("x/../y")  # x made, x/.. exists then, y made: all removed again
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_symbolic_link_to_nothing_on_the_way_is_named(tmp_path):
+    from pneuservo.files import check_folder_writable
+
+    (tmp_path / "gone").symlink_to(tmp_path / "nowhere")
+    with pytest.raises(OutputExistsError, match=r"cannot write files there \(.*gone: a symbolic link to nothing\)$"):
+        check_folder_writable(tmp_path / "gone" / "out")

@@ -24,6 +24,7 @@ nothing outside the blocks changed).
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 from pathlib import Path
@@ -132,7 +133,14 @@ def check_folder_writable(path: str | os.PathLike, option: str = "--out") -> Pat
     made: list[Path] = []
     try:
         for q in missing:
-            q.mkdir()
+            try:
+                q.mkdir()
+            except FileExistsError:
+                if q.is_dir():  # made meanwhile (another run, or a path through ``..``): not ours to remove
+                    continue
+                if q.is_symlink():
+                    raise OSError(errno.EEXIST, "a symbolic link to nothing", str(q)) from None
+                raise
             made.append(q)
         fd, probe = tempfile.mkstemp(dir=p, prefix=".pneuservo-probe-", suffix=TEMP_SUFFIX)
         os.close(fd)
@@ -140,8 +148,8 @@ def check_folder_writable(path: str | os.PathLike, option: str = "--out") -> Pat
         return p
     except OSError as exc:
         why = exc.strerror or type(exc).__name__
-        if exc.filename is not None and Path(exc.filename) != p:
-            why = f"{exc.filename}: {why}"
+        if exc.filename is not None and Path(exc.filename) in missing and Path(exc.filename) != p:
+            why = f"{exc.filename}: {why}"  # the folder on the way that could not be made (not the probe's name)
     finally:
         remove_empty_folders(made[::-1])
     raise OutputExistsError(f"{option} {p}: cannot write files there ({why})")

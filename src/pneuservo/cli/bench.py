@@ -79,6 +79,7 @@ def bench(
             return
         out = Path("out/bench.json") if out is None else out
         check_writable(out, force)
+        check_folder_writable(out.parent)  # before minutes of benchmarks, not when the report is written
         for name in only or ():
             if name not in GROUPS:
                 raise ParameterError(f"--only {name!r}: allowed values are {', '.join(map(repr, GROUPS))}")

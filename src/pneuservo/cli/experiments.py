@@ -213,6 +213,9 @@ def calibrate(
             from ..params import ParameterError
 
             raise ParameterError(f"--out {out}: the calibration is a TOML file (name it *.toml)")
+        from ..files import check_folder_writable
+
+        check_folder_writable(out.parent)  # before the learning, not when its file is written
         check_plant_options(plant, plant_map, io)
         if plant is not None:  # learn on the user's FMU: --io with the fmu backend (its rig is --rig)
             if plot is not None:
@@ -322,12 +325,11 @@ def reproduce(
         Console().print(table)
         typer.echo(f"wrote {len(rep.files)} files to {out} (report: {out / 'report.md'})")
         if readme is not None:
-            from ..experiments.report import render_readme_blocks, update_readme_blocks
-            from ..files import write_text
+            from ..experiments.report import render_readme_blocks
+            from ..files import write_marked_blocks
 
-            # only the marked blocks change (the file was checked for them before the run); written whole or not at all
-            write_text(readme, update_readme_blocks(readme.read_text(encoding="utf-8"), render_readme_blocks(rep)),
-                       overwrite=True)
+            # only the marked blocks change (checked again: the file may have been edited during the run)
+            write_marked_blocks(readme, README_TAG, render_readme_blocks(rep))
             typer.echo(f"updated the reproduce blocks of {readme}")
 
 
