@@ -129,19 +129,34 @@ def test_the_kept_gains_are_the_best_measured_that_are_nowhere_worse_than_the_sh
 
 def test_the_sampler_is_told_a_failure_for_a_trial_that_cannot_be_kept_the_summary_its_measured_cost(
         monkeypatch, io_file):
-    """The law of the test above: the given K = 1.5 K0 has the lowest mean cost but is 22 % worse at 5 Hz. Its
-    Optuna value is FAIL_COST (so the sampler searches where trials qualify); its candidate row keeps the cost
-    measured, and each qualifying trial's value is its measured cost."""
+    """The law of the test above: the given K = 1.5 K0 has the lowest mean cost but is 22 % worse at 5 Hz. The
+    sampler is told FAIL_COST for it (so it searches where trials qualify) and the measured cost for a trial that
+    qualifies; the outcome (history, best trial) and the candidate rows hold the costs measured."""
     from pneuservo.tuning.objective import FAIL_COST
 
+    told = {}
+    real_run_study = commission_module.run_study
+
+    def run_study(*args, evaluate, **kwargs):
+        def telling(pairs):
+            out = evaluate(pairs)
+            told.update({t: cost for t, (cost, _) in out.items()})
+            return out
+
+        return real_run_study(*args, evaluate=telling, **kwargs)
+
+    monkeypatch.setattr(commission_module, "run_study", run_study)
     run, _ = _fake_rig(monkeypatch, _k_helps_1hz_and_hurts_5hz)
     given = GainsFile("apc", gains={**to_dict(ApcGains()), "k": 1.5 * K0}, note="tuned on a model")
     res = _commission(io_file, run, gains=given)
-    told = dict(res.outcome.history)
-    for c in res.measured["candidates"]:
+    candidates = res.measured["candidates"]
+    assert not candidates[0]["qualifies"] and candidates[0]["cost"] < FAIL_COST
+    for c in candidates:
         assert told[c["trial"]] == (pytest.approx(c["cost"]) if c["qualifies"] else FAIL_COST), c
-    assert not res.measured["candidates"][0]["qualifies"] and res.measured["candidates"][0]["cost"] < FAIL_COST
-    assert res.outcome.best_cost == min(c["cost"] for c in res.measured["candidates"] if c["qualifies"])
+    assert dict(res.outcome.history) == pytest.approx({c["trial"]: c["cost"] for c in candidates})
+    best = min(candidates, key=lambda c: c["cost"])  # the lowest measured cost, kept or not
+    assert (res.outcome.best_trial, res.outcome.best_cost) == (best["trial"], best["cost"])
+    assert res.measured["best_trial_cost"] == best["cost"]
 
 
 def test_when_every_trial_chatters_more_the_shipped_gains_are_written(monkeypatch, io_file, tmp_path):

@@ -302,7 +302,8 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     the shipped gains as measured in the same study. ``result.measured`` records the per-scenario
     figures of both, which was kept, and why each other candidate did not qualify. The study's sampler is
     told :data:`~pneuservo.tuning.objective.FAIL_COST` for a trial that does not qualify against the shipped
-    gains, so its later trials search where candidates can be kept.
+    gains, so its later trials search where candidates can be kept; ``result.outcome`` (its history and best
+    trial) holds the costs measured.
 
     ``model`` (:func:`model_beside` of the given gains file): the scenarios of the model's study not
     measured here (by default the loaded and step-load ones) are simulated on the model's rig for every
@@ -377,8 +378,9 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
             # the sampler learns where candidates cannot be kept (worse than the shipped gains on a scenario, or
             # chattering more): told a failure's cost there, it searches the region that qualifies; the summary
             # and the choice of the kept gains use the measured cost
-            cost = FAIL_COST if commission_objections(figs, reference, names) else sum(costs) / len(costs)
-            out[trial] = (cost, [costs])
+            values = measured_trials[trial][0]
+            refused = not _same_values(values, shipped) and commission_objections(figs, reference, names)
+            out[trial] = (FAIL_COST if refused else sum(costs) / len(costs), [costs])
         return out
 
     context = {"io": cfg, **({"setups": configs} if setups else {})}
@@ -405,6 +407,7 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     outcome = run_study(objective, space, config, start=start, progress=trial_progress, evaluate=evaluate,
                         requeue_interrupted=False,  # the I/O files' safety limits decide which trials trip
                         context=context)
+    outcome = _measured_outcome(outcome, measured_trials)
     result = TuneResult(controller, outcome, tuple(space), objective, objective.names, config=config,
                         rig_note=f"On the rig of {io_path}, one experiment per trial and scenario.", rig=rig)
     kept_label, kept_values, kept_cost, kept_figs = "shipped", dict(shipped), reference_cost, reference
@@ -452,6 +455,22 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
                                                  "rejected": sum(bool(v) for v in on_model.values())},
     }
     return result
+
+
+def _measured_outcome(outcome: Any, measured: dict[int, tuple[dict[str, float], list[dict]]]) -> Any:
+    """``outcome`` with the measured mean cost of each trial this run measured in its history and best, in place of
+    the cost its sampler was told (a failure's, for a trial that does not qualify): what the summary, the history
+    figure and the gains file's note report is what the rig measured."""
+    cost = {t: sum(f["cost"] for f in figs) / len(figs) for t, (_, figs) in measured.items()}
+    history = [(t, cost.get(t, v)) for t, v in outcome.history]
+    if not history:
+        return outcome
+    best_trial, best_cost = min(history, key=lambda tv: (tv[1], tv[0]))
+    if best_trial not in measured:  # a trial of an earlier run of the journal: its figures are not at hand
+        return dataclasses.replace(outcome, history=history)
+    values, figs = measured[best_trial]
+    return dataclasses.replace(outcome, history=history, best_trial=best_trial, best_cost=best_cost,
+                               best_values=dict(values), best_parts=[[f["cost"] for f in figs]])
 
 
 def _on_the_way(dim: Dimension, shipped: float, given: float, t: float) -> float:
