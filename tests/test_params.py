@@ -26,7 +26,7 @@ def test_what_is_not_a_real_number_is_refused_naming_the_range(value):
 
 @pytest.mark.parametrize("text, shown", [("2024-01-01", "2024-01-01"), ("2024-01-01T08:30:00", "2024-01-01T08:30:00"),
                                          ("08:30:00", "08:30:00")])
-def test_a_toml_date_is_shown_as_the_file_wrote_it(tmp_path, text, shown):
+def test_a_toml_date_is_shown_in_iso_8601_not_as_a_python_repr(tmp_path, text, shown):
     from pneuservo.plant import load_rig
 
     f = tmp_path / "rig.toml"
@@ -115,3 +115,14 @@ def test_check_distinct_targets_names_the_two_signals_and_the_target():
         check_distinct_targets({"x": "a", "p1": "a"}, "map:", "column ")
     with pytest.raises(ParameterError, match=r"both name 'v'; each signal needs its own variable$"):
         check_distinct_targets({"x": "v", "u1": "v"}, "m.fmu: [variables]", "")
+
+
+def test_a_byte_order_mark_is_dropped_and_a_bad_byte_after_it_named_at_its_offset_in_the_file(tmp_path):
+    from pneuservo.params import read_user_text
+
+    f = tmp_path / "rig.toml"
+    f.write_bytes(b"\xef\xbb\xbfab\xff")
+    with pytest.raises(ParameterError, match=r"not UTF-8 text \(at byte offset 5\)"):
+        read_user_text(f, "rig file", "rig.toml")
+    f.write_bytes(b"\xef\xbb\xbf[supply]\n")
+    assert read_user_text(f, "rig file", "rig.toml") == "[supply]\n"

@@ -241,8 +241,8 @@ def _coerce(cls_name: str, key: str, hint: Any, value: Any, path: str) -> Any:
 
 
 def _short(value: Any, limit: int = 60) -> str:
-    """``repr(value)`` cut to ``limit`` characters (error messages stay one line); a TOML date or time as written
-    in the file (``2024-01-01``, not ``datetime.date(2024, 1, 1)``)."""
+    """``repr(value)`` cut to ``limit`` characters (error messages stay one line); a TOML date or time in ISO 8601
+    (``2024-01-01``, not ``datetime.date(2024, 1, 1)``)."""
     import datetime
 
     text = value.isoformat() if isinstance(value, (datetime.date, datetime.time)) else repr(value)
@@ -455,7 +455,8 @@ def read_user_text(path: str | os.PathLike, what: str, label: str, kind: str = "
     try:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise ParameterError(f"{label}: not UTF-8 text (at byte offset {exc.start}); a {what} must be {kind}") from None
+        at = exc.start + (3 if raw.startswith(b"\xef\xbb\xbf") else 0)  # the offset in the file, its mark counted
+        raise ParameterError(f"{label}: not UTF-8 text (at byte offset {at}); a {what} must be {kind}") from None
 
 
 def load_toml(path: str | os.PathLike, what: str = "file") -> dict[str, Any]:

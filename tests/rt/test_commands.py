@@ -65,14 +65,16 @@ def test_a_file_in_the_way_of_a_later_stage_is_refused_before_anything_runs(tmp_
 
 
 def test_the_status_line_ends_in_a_newline_in_a_log_file_or_pipe(tmp_path):
-    # Rich ends a live display's last render with a newline only on a terminal: the summary (stdout) was glued to
-    # the status (stderr) in a pipe that takes both
+    # Rich ends a live display's last render with a newline only on a terminal: in a pipe that takes both, the
+    # summary (stdout) must start on a line of its own after the status (stderr)
+    import os
     import subprocess
     import sys
 
     done = subprocess.run([sys.executable, "-m", "pneuservo", "run", "position_adaptive", "--io",
                            str(EXAMPLES / "io_sim.toml"), "--out", str(tmp_path / "o"), "--set", "calibration=none",
-                           *SHORT], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600)
+                           *SHORT], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600,
+                          env={k: v for k, v in os.environ.items() if k != "COLUMNS"})  # a width the user set wins
     assert done.returncode == 0, done.stdout
     lines = done.stdout.splitlines()
     status = next(i for i, line in enumerate(lines) if " t =    1.00 / 1.00 s " in line)

@@ -126,7 +126,7 @@ def test_server_crash_mid_run_is_one_error(tmp_path, mode):
     assert f"the HIL plant server at 127.0.0.1:{port} is gone" in report.message
     assert report.exit_code == EXIT_FAILURE
     # lockstep: the client's sample is the server's; free-running, the server counts from its own clock's start, which
-    # leads the client's first period by the session set-up (297 seen with the machine's two cores busy)
+    # leads the client's first period by the session set-up: a few periods on a busy machine
     assert FAULT_AT - (1 if mode == "lockstep" else 10) <= trip.index <= FAULT_AT + 3
     assert not report.outcome.safe_confirmed and "not confirmed" in report.message
     check_log(report)

@@ -105,6 +105,7 @@ def test_no_server_fails_the_handshake():
     (["no-such-host.invalid:47800"], "cannot resolve"),
     (["::1:47800"], "::1 is an IPv6 address; the UDP links run over IPv4: give an IPv4 address or a host name"),
     (["[::1]:47800"], "::1 is an IPv6 address; the UDP links run over IPv4"),
+    (["[]:47800"], "HOST:PORT = '[]:47800': no host given: give an IPv4 address or a host name"),
     (["127.0.0.1:47800", "--timeout", "0"], "--timeout 0"),
     (["127.0.0.1:47800", "--mode", "fast"], "--mode 'fast'"),
 ])

@@ -117,8 +117,9 @@ def test_the_feed_host_is_resolved_once_and_one_that_does_not_resolve_is_said(ca
         pub.close()
     with pytest.raises(OSError):
         feed.FeedPublisher("no-such-host.invalid", 47999, 1, {}, ["k"], decimation=1)
-    assert capsys.readouterr().err.strip() == ("warning: live feed off: the feed's host: cannot resolve "
-                                               "'no-such-host.invalid' (Name or service not known)")
+    # the resolver's own words after it differ by system (glibc, musl, offline): only the line up to them
+    assert capsys.readouterr().err.startswith("warning: live feed off: io.feed.host = 'no-such-host.invalid': "
+                                              "cannot resolve 'no-such-host.invalid' (")
 
 
 def test_a_run_whose_feed_host_does_not_resolve_says_so_and_runs(tmp_path):
@@ -133,7 +134,7 @@ def test_a_run_whose_feed_host_does_not_resolve_says_so_and_runs(tmp_path):
                            str(tmp_path / "o"), "--set", "calibration=none", "--set", "duration=1", "--set",
                            "metrics_start=0.5", "--no-status"], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
-    assert "warning: live feed off: the feed's host: cannot resolve 'no-such-host.invalid'" in done.stderr
+    assert "warning: live feed off: io.feed.host = 'no-such-host.invalid': cannot resolve" in done.stderr
     assert (tmp_path / "o" / "position_adaptive.parquet").is_file()
 
 

@@ -299,7 +299,7 @@ class FeedPublisher:
         try:
             self.target = (ipv4_address(host), int(port))  # resolved once, not by every send
         except OSError as exc:
-            print(f"warning: live feed off: the feed's host: {exc}", file=sys.stderr, flush=True)
+            print(f"warning: live feed off: io.feed.host = {host!r}: {exc}", file=sys.stderr, flush=True)
             raise
         self.nonce = int(nonce)
         self.columns = list(columns)
@@ -311,7 +311,7 @@ class FeedPublisher:
             self.hello_body["out"] = os.path.dirname(stream)  # the run's output folder, to tell runs apart
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
-        self.sock.bind((_local_bind_address(host), 0))
+        self.sock.bind((_local_bind_address(self.target[0]), 0))
         self.rows_per_datagram = max(1, min(0xFFFF, MAX_PAYLOAD // (8 * len(self.columns))))
         self.seq = 0
         self.sent = 0

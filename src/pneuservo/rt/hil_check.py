@@ -89,8 +89,6 @@ def parse_address(text: str) -> tuple[str, int]:
         raise ParameterError(f"HOST:PORT = {text!r}: the port {port!r} is not a whole number") from None
     if not 1 <= number <= 65535:
         raise ParameterError(f"HOST:PORT = {text!r}: the port must be in [1, 65535]")
-    if host.startswith("[") and host.endswith("]"):  # the bracketed IPv6 form, [::1]:47800
-        host = host[1:-1]
     try:
         return pr.ipv4_address(host), number
     except OSError as exc:

@@ -55,12 +55,16 @@ def ipv4_address(host: str) -> str:
     Raises
     ------
     OSError
-        ``host`` is an IPv6 address or cannot be resolved; the message says which (no option name: the caller
-        adds it).
+        ``host`` is empty, an IPv6 address (also as ``[::1]``) or cannot be resolved; the message says which (no
+        option name: the caller adds it).
     """
     import ipaddress
     import socket
 
+    if host.startswith("[") and host.endswith("]"):  # the bracketed IPv6 form, [::1]
+        host = host[1:-1]
+    if not host.strip():
+        raise OSError("no host given: give an IPv4 address or a host name")
     try:
         if ipaddress.ip_address(host).version == 6:
             raise OSError(f"{host} is an IPv6 address; the UDP links run over IPv4: give an IPv4 address or a host name")

@@ -9,6 +9,7 @@ module level (the writer process imports it).
 from __future__ import annotations
 
 import math
+import os
 from typing import Any
 
 __all__ = ["LiveStatus", "timing_statistics", "lateness_figure", "summary_lines"]
@@ -33,8 +34,8 @@ class LiveStatus:
         self.spec = spec
         self._text = Text
         self.console = Console(stderr=True, highlight=False)
-        if not self.console.is_terminal:  # a log file or pipe: the last status in one line, not cut at 80 columns
-            self.console = Console(stderr=True, highlight=False, width=200)
+        if not self.console.is_terminal and "COLUMNS" not in os.environ:  # a log or pipe: one line, not cut at 80
+            self.console.width = 200
         self.live = Live(Text(f"{spec.get('title', '')}: starting"), console=self.console, refresh_per_second=4,
                          transient=False)
         self.live.start()
