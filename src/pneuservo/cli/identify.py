@@ -237,14 +237,14 @@ def _record_on_plant(plant: Path, plant_map: Optional[Path], start: Optional[Pat
     """``identify --plant``: the ``programmes`` played on the FMU (``run PROGRAMME --plant``), written with their logs
     to ``folder/excitation/``; returns the logs (Parquet). Every programme's problems and output files are checked
     before the first is played."""
-    from ..files import check_folder_writable
+    from ..files import check_output_dir
     from ..params import ParameterError
     from ..plant import default_rig
     from ..rt.config import load_io_config
     from ..rt.programme import programme_problem
     from .rt import _check_outputs, _play_programme, _rig_of
 
-    where = check_folder_writable(folder / "excitation")
+    where = check_output_dir(folder / "excitation")
     paths = [where / f"{pr.name}.toml" for pr in programmes]
     _check_outputs(where, force, [pr.name for pr in programmes], paths)
     cfg = load_io_config(plant_io(where, plant, plant_map, start, force))

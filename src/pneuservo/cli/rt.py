@@ -141,7 +141,7 @@ def run(
     or play a valve-command programme open loop (identification excitation: docs/identify.md)."""
     io = io_or_plant(io, plant, plant_map, rig_file, out, force)
     from ..control import load_calibration, load_gains
-    from ..files import check_folder_writable
+    from ..files import check_output_dir
     from ..params import ParameterError
     from ..rt.session import RunOutput, learning_first, with_calibration
     from ..sim.learning import learning_problems
@@ -175,7 +175,7 @@ def run(
                    calibration=load_calibration(calibration) if calibration is not None else None, io=cfg)
     sc = plan.scenario
     pred = _prediction(prediction, gains, gains_file, sc)
-    out = check_folder_writable(out)
+    out = check_output_dir(out)
     learn_first = plan.learning is not None
     if learn_first and not cfg.simulated:
         raise ParameterError(f"scenario {sc.name!r} has calibration = 'learn': on a real rig run `pneuservo "
@@ -203,7 +203,7 @@ def _run_learning(scenario: str, overrides: list[str], gains_file, prediction: O
     """``pneuservo run deadband_learning --io io.toml``: the learning scenario as named (the --set values, the
     gains file, the --set values again; not moved to the rig, which ``calibrate --io`` scales the built-in
     programme to) on the rig of ``cfg``, then its calibration file beside the run's files."""
-    from ..files import check_folder_writable
+    from ..files import check_output_dir
     from ..rt.calibration_files import calibration_targets
     from ..rt.session import RunOutput
     from ..sim.learning import learning_problems
@@ -218,7 +218,7 @@ def _run_learning(scenario: str, overrides: list[str], gains_file, prediction: O
     if overrides:
         sc = apply_overrides(sc, overrides)
     _prediction(prediction, gains, gains_file, sc)
-    out = check_folder_writable(out)
+    out = check_output_dir(out)
     _check_outputs(out, force, [sc.name], calibration_targets(out / f"{sc.name}_calibration.toml", False))
     plan = prepare_learning(rig, sc).replace(io=cfg)
     _clamp_notice(cfg)
@@ -275,7 +275,7 @@ def _play_programme(path: Path, cfg, out: Path, force: bool, status: bool, rod_c
     """``pneuservo run PROGRAMME.toml --io io.toml``: the programme open loop on the rig (:mod:`pneuservo.rt.programme`)."""
     import sys
 
-    from ..files import check_folder_writable
+    from ..files import check_output_dir
     from ..params import ParameterError
     from ..plant import default_rig
     from ..rt.programme import clamp_problem, programme_problem
@@ -289,7 +289,7 @@ def _play_programme(path: Path, cfg, out: Path, force: bool, status: bool, rod_c
     problem = programme_problem(programme, cfg, rig, rod_clamped or programme.blocked)
     if problem:
         raise ParameterError(problem)
-    out = check_folder_writable(out)
+    out = check_output_dir(out)
     _check_outputs(out, force, [programme.name], [])
     backend = cfg.backend.value
     if programme.blocked and not cfg.simulated and not rod_clamped:  # a real rig: the operator confirms the clamp
