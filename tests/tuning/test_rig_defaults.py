@@ -155,3 +155,17 @@ def test_a_rig_lighter_than_the_mass_bound_gets_its_own_bound_and_runs():
     assert "m_min" not in rig_settings(paper)  # every rig above the bound keeps the shipped m_min
     res = run(prepare("position_adaptive", rig=light, overrides=["duration=1.0", "metrics_start=0.5"]))
     assert np.all(np.isfinite(res["x"]))
+
+
+def test_the_controller_starts_its_mass_estimate_at_the_rig_file_s_moving_mass_plus_payload():
+    """m̂₀ (``m_init``, the value the σ-modification pulls m̂ back to) is the moving mass plus the payload the rig
+    file states; a scenario's weight on a rig file without one is a load the controller learns (paper §4.3), so
+    a set-up that carries a known payload says so in its rig file (docs/tuning.md, "More set-ups")."""
+    rig = dataclasses.replace(default_rig(), cylinder=dataclasses.replace(default_rig().cylinder, bore=0.032))
+    loaded = dataclasses.replace(rig, mechanics=dataclasses.replace(rig.mechanics, moving_mass=0.4, payload_mass=2.2))
+    bare = dataclasses.replace(rig, mechanics=dataclasses.replace(rig.mechanics, moving_mass=0.4, payload_mass=0.0))
+    scenario = builtin_scenario("position_loaded")
+    assert rig_scenario(scenario, loaded).apc["settings"]["m_init"] == pytest.approx(2.6, rel=1e-12)
+    assert rig_scenario(scenario, bare).apc["settings"]["m_init"] == pytest.approx(0.4, rel=1e-12)
+    # the paper's rig keeps the shipped 0.1 kg under the paper's 16.9 N weight (its Fig. 12 experiment)
+    assert rig_scenario(scenario, default_rig()).apc["settings"]["m_init"] == ApcSettings().m_init == 0.1

@@ -167,3 +167,28 @@ def test_the_tuned_gains_file_holds_what_every_run_of_the_study_used():
     for sc in (a, b):  # the file on each scenario: the gains and settings of the study's runs
         run = deep_merge(sc.apc, {"gains": {"k": 7.0}})
         assert with_gains(sc, g).apc == run
+
+
+def test_the_gains_file_leaves_the_rig_scaled_settings_to_the_rig_it_runs_on():
+    """The rig's own minimum force, split width, load bound and mass estimate are not written (a tuned one is):
+    on the rig tuned on the file runs what the study judged, and on that rig carrying a payload its rig file
+    states, the mass estimate starts at moving mass plus payload, not at the tuning rig's moving mass."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from pneuservo.params import deep_merge
+    from pneuservo.sim.rig_defaults import rig_scenario, rig_settings
+    from pneuservo.tuning.report import tuned_gains_file
+
+    rig = load_rig(ROOT / "examples" / "rigs" / "bore40_stroke100.toml")
+    sc = rig_scenario(builtin_scenario("position_loaded"), rig)
+    space = (Dimension("k", "gains", 0.1, 100.0), Dimension("split_eps", "settings", 1.0, 500.0))
+    result = SimpleNamespace(controller="apc", rig=rig, space=space, values={"tuned": {"k": 7.0, "split_eps": 99.0}},
+                             config=None, objective=SimpleNamespace(scenarios=(sc,)), scenario_names=("a",))
+    g = tuned_gains_file(result)
+    assert g.settings == {"split_eps": 99.0} and "left to each scenario" not in g.note
+    assert with_gains(sc, g).apc == deep_merge(sc.apc, {"gains": {"k": 7.0}, "settings": {"split_eps": 99.0}})
+    carrying = dataclasses.replace(rig, mechanics=dataclasses.replace(rig.mechanics, payload_mass=2.0))
+    on_setup = with_gains(rig_scenario(builtin_scenario("position_loaded"), carrying), g)
+    assert on_setup.apc["settings"]["m_init"] == pytest.approx(rig.mechanics.moving_mass + 2.0)
+    assert on_setup.apc["settings"]["m_init"] == pytest.approx(rig_settings(carrying)["m_init"])

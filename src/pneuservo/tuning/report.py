@@ -4,7 +4,9 @@
   the study's runs used (the rig's starting ones, or a scenario file's own ``[apc]`` values where
   they won over those) with the tuned values in them, so that ``--gains gains.toml`` with the same
   rig and scenario runs exactly what the study judged; a value the scenarios of the set used
-  differently is left out (each keeps its own, as in the study);
+  differently is left out (each keeps its own, as in the study), and so are the rig-scaled settings
+  that hold the rig's own values (each run takes them from its rig: a set-up whose rig file states
+  a payload starts the mass estimate there);
 * ``tune_history.png`` — every trial's cost and the best so far;
 * ``tune_importance.png`` — Optuna's parameter importances (fANOVA), when the study has them;
 * ``tune_summary.md`` / ``tune_summary.json`` — shipped, starting and tuned gains; per scenario the
@@ -59,13 +61,23 @@ def tuned_gains_file(result: Any) -> GainsFile:
         from .objective import tied_gains
 
         tables = tied_gains(tables, getattr(result.objective, "ties", ()), None)
-        return GainsFile("apc", gains=tables["gains"], settings=tables["settings"], note=note + _left(tables, base))
+        left = _left(tables, base)
+        settings = _without_rig_values(tables["settings"], base["settings"], {d.name for d in result.space})
+        return GainsFile("apc", gains=tables["gains"], settings=settings, note=note + left)
     from ..control.baselines import BASELINE_GAINS
 
     base = {"baseline": to_dict(BASELINE_GAINS[result.controller]())}
     tables = _common_values([deep_merge(base, {"baseline": sc.baseline}) for sc in scenarios], ("baseline",))
     tables["baseline"].update({d.name: float(tuned[d.name]) for d in result.space})
     return GainsFile(result.controller, baseline=tables["baseline"], note=note + _left(tables, base))
+
+
+def _without_rig_values(settings: dict, rig_values: dict, tuned: set[str]) -> dict:
+    """``settings`` less the rig-scaled ones (:func:`~pneuservo.sim.rig_defaults.rig_settings`: minimum force,
+    split width, load bound, mass estimate's start and bounds) that hold the rig's own value and were not tuned:
+    each run derives them from the rig it runs on, so the file on the rig tuned on runs what the study judged, and
+    on the same rig set up otherwise (a payload its rig file states) starts from that set-up's mass."""
+    return {k: v for k, v in settings.items() if k in tuned or k not in rig_values or v != rig_values[k]}
 
 
 def _common_values(runs: list[dict], sections: tuple[str, ...]) -> dict[str, dict]:
