@@ -137,6 +137,31 @@ def test_a_setup_s_scenarios_are_measured_through_its_own_io_file(setup, tmp_pat
     assert m["per_scenario"][0]["shipped"]["rms_error_mm"] == pytest.approx(m["per_scenario"][1]["shipped"]["rms_error_mm"])
 
 
+def test_a_setup_s_scenarios_run_on_its_own_rig_file_as_run_io_runs_them(setup, tmp_path):
+    """A set-up whose rig file states a payload: commissioning moves its scenario to that rig (the mass estimate
+    starts at moving mass plus payload), so the shipped gains' figure there is what `run --io` of that set-up
+    measures, not the run of the main rig's starting settings on the loaded plant."""
+    import tomli_w
+
+    d, sc, io, cal = setup
+    rig = tmp_path / "loaded_rig.toml"
+    rig.write_text(tomli_w.dumps({"mechanics": {"payload_mass": 0.5}}))
+    io2 = tmp_path / "io_loaded.toml"
+    io2.write_text('[io]\nbackend = "sim"\nrig = "loaded_rig.toml"\n[io.sim]\nrealtime = false\n')
+    out = tmp_path / "out"
+    res = run_cli(["tune", "--io", str(io), "--calibration", str(cal), "--scenario", str(sc),
+                   "--setup", f"{io2}:{sc}", "--trials", "1", "--rest", "0", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    m = json.loads((out / "tune_summary.json").read_text())["measured_on_rig"]
+    measured = m["per_scenario"][1]["shipped"]["rms_error_mm"]
+    run = run_cli(["run", str(sc), "--io", str(io2), "--calibration", str(cal), "--out", str(tmp_path / "run"),
+                   "--no-status"])
+    assert run.exit_code == 0, run.output
+    summary = json.loads(next((tmp_path / "run").glob("*_summary.json")).read_text())
+    assert measured == pytest.approx(summary["metrics"]["rms_error"] * 1e3, rel=1e-9)
+    assert measured != pytest.approx(m["per_scenario"][0]["shipped"]["rms_error_mm"], rel=1e-3)  # the payload shows
+
+
 def test_a_study_resumed_with_another_setup_file_is_refused(setup, tmp_path):
     """The set-ups' I/O tables are part of the study's fingerprint: the same journal with a set-up whose file now
     sets other safety limits is another study (one line, exit 2)."""

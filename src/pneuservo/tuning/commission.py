@@ -259,7 +259,10 @@ def _rig_study_scenarios(io_path, calibration, controller, scenarios, move, rest
         if not setup_scenarios:
             raise ParameterError(f"--setup {setup_path}: name at least one scenario (FILE:SCENARIO)")
         setup_cfg = load_io_config(setup_path)
-        extra = tuning_scenarios(controller, rig, setup_scenarios, move, amplitude, offset, option=f"--setup {setup_path}")
+        # moved to the set-up's own rig file (its payload sets the mass estimate's start), as `run --io` moves them
+        setup_rig = load_rig(setup_cfg.rig) if setup_cfg.rig else rig
+        extra = tuning_scenarios(controller, setup_rig, setup_scenarios, move, amplitude, offset,
+                                 option=f"--setup {setup_path}")
         reference_scs = (*reference_scs, *extra)
         configs += [setup_cfg] * len(extra)
         labels += [f"{sc.name} ({Path(setup_path).name})" for sc in extra]
@@ -311,9 +314,10 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     refinement that buys the measured sines with a limit cycle under a load nobody measured is not kept.
 
     ``setups``: more set-ups of the same rig, each ``(io_path, scenarios)`` (e.g. the rig carrying its payload, with
-    ``position_loaded``): their scenarios are measured too, each through its own I/O file, in every trial and for
-    the shipped gains, and count as the others do (named ``"<scenario> (<file name>)"``); the model check does not
-    simulate what the set-ups measure.
+    ``position_loaded``): their scenarios are measured too, each through its own I/O file and moved to its rig file
+    (as ``run --io`` moves them: a payload it states starts the mass estimate there; the main rig when it names
+    none), in every trial and for the shipped gains, and count as the others do (named ``"<scenario> (<file
+    name>)"``); the model check does not simulate what the set-ups measure.
     """
     from ..rt.session import RunOutput, play
     from ..sim.plan import prepare
