@@ -15,7 +15,9 @@ runs get their load from the plant's options instead: ``position_loaded`` (a wei
 rod pointing down, ``Weight`` in ``sim/disturbances.py``) runs on the plant with ``vertical``,
 ``rod_down`` and ``payload_mass`` = weight / g; ``position_step_load`` (``StepLoad``) with
 ``step_load_time`` and ``step_load_force``; both as ``rig_scenario`` moves them to the rig of the
-I/O file (the weight and the force scale with the rig's force capacity).
+I/O file (the weight and the force scale with the rig's force capacity). The loaded set-up's I/O file
+names ``known_position_loaded.toml``, ``known.toml`` with that payload and mounting, as docs/tuning.md
+tells a user to describe a set-up that carries a payload (the controller's mass estimate starts there).
 
 Figures of each run, from its log over the scenario's steady-state window (t ≥ metrics_start),
 on the *measured* position: ``rms_mm`` (x_meas − x_d), ``chatter`` (mean |Δu| per sample,
@@ -97,7 +99,7 @@ def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, 
               tune_trials: int = 32, scenarios: tuple[str, ...] = SCENARIOS, tune_args: tuple[str, ...] = (),
               identify_args: tuple[str, ...] = (), workers: int | None = None, stop_on_failure: bool = True,
               rig_tune_trials: int = 0, commission_trials: int = 8, rig_tune_scenarios: tuple[str, ...] = (),
-              commission_setups: bool = True) -> dict:
+              commission_setups: bool = True, payload_in_setup_rig: bool = True) -> dict:
     """Run the documented chain on the plant ``plant_target`` ("FILE.py:make_plant") with ``options``.
 
     Parameters
@@ -138,6 +140,10 @@ def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, 
         Commission on every set-up of ``scenarios`` (default): each load scenario is measured on the plant carrying
         that load (``--setup io_<scenario>.toml:<scenario>``), as docs/tuning.md tells a user whose rig runs in
         several set-ups; False: the rig as it stands only (the two sines), the loads left to the model check.
+    payload_in_setup_rig : bool
+        The I/O file of a set-up that carries a payload names a rig file of its own, ``known_<scenario>.toml``:
+        ``known.toml`` with the payload and the orientation the user hangs (default; docs/tuning.md: the
+        controller's starting mass is that rig's moving mass plus payload); False: ``known.toml`` itself.
 
     Returns
     -------
@@ -176,11 +182,20 @@ def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, 
     stroke = float(known_rig["cylinder"]["stroke"])
     safety = {"x_min": -min(0.002, 0.1 * stroke), "x_max": stroke + min(0.002, 0.1 * stroke)}
 
-    def io_file(name: str, extra: dict) -> str:
-        _write_toml(workdir / name, {"io": {"backend": "plant", "rig": "known.toml",
+    def io_file(name: str, extra: dict, rig: str = "known.toml") -> str:
+        _write_toml(workdir / name, {"io": {"backend": "plant", "rig": rig,
                                             "plant": {"target": plant_target, "options": {**options, **extra}},
                                             "safety": safety}})
         return name
+
+    def setup_rig(scenario: str, extra: dict) -> str:
+        """The rig file of the set-up that carries ``extra``'s payload (what the user knows they hang)."""
+        if not (payload_in_setup_rig and "payload_mass" in extra):
+            return "known.toml"
+        orientation = "rod_down" if extra.get("rod_down") else "rod_up"
+        mechanics = {**known_rig["mechanics"], "payload_mass": extra["payload_mass"], "orientation": orientation}
+        _write_toml(workdir / f"known_{scenario}.toml", {**known_rig, "mechanics": mechanics})
+        return f"known_{scenario}.toml"
 
     io = io_file("io.toml", {})
     try:
@@ -226,7 +241,7 @@ def run_chain(plant_target: str, options: dict, known_rig: dict, workdir: Path, 
         import shutil
 
         shutil.rmtree(workdir / "commission", ignore_errors=True)  # a journal left there would resume its study
-        setups = {scenario: io_file(f"io_{scenario}.toml", extra) for scenario in scenarios
+        setups = {scenario: io_file(f"io_{scenario}.toml", extra, setup_rig(scenario, extra)) for scenario in scenarios
                   if (extra := load_options(scenario, known))}
         setup_args = [a for name, path in setups.items() for a in ("--setup", f"{path}:{name}")] \
             if commission_setups else []
