@@ -160,6 +160,9 @@ def test_a_setup_s_scenarios_run_on_its_own_rig_file_as_run_io_runs_them(setup, 
     summary = json.loads(next((tmp_path / "run").glob("*_summary.json")).read_text())
     assert measured == pytest.approx(summary["metrics"]["rms_error"] * 1e3, rel=1e-9)
     assert measured != pytest.approx(m["per_scenario"][0]["shipped"]["rms_error_mm"], rel=1e-3)  # the payload shows
+    # the gains file leaves the mass estimate's start to the rig of each set-up (not a note's "left to each scenario")
+    written = load_gains(out / "gains.toml")
+    assert "m_init" not in written.settings and "m_init" not in written.note, (written.settings, written.note)
 
 
 def test_a_study_resumed_with_another_setup_file_is_refused(setup, tmp_path):

@@ -55,14 +55,23 @@ def tuned_gains_file(result: Any) -> GainsFile:
     if result.controller == "apc":
         # a trial's run: the rig's defaults, under the scenario's own [apc] tables, under the trial's values
         base = {"gains": to_dict(rig_gains(result.rig)), "settings": dict(rig_settings(result.rig))}
-        tables = _common_values([deep_merge(base, sc.apc) for sc in scenarios], ("gains", "settings"))
+        runs = [deep_merge(base, sc.apc) for sc in scenarios]
+        # the rig-scaled settings every run holds at its rig's own value (a set-up's rig has its own: its payload)
+        # are not written: each run takes them from its rig, so the file on the rig tuned on runs what the study
+        # judged, and on a set-up whose rig file states a payload the mass estimate starts there
+        rigs_values = [rig_settings(r) for r in (result.rig, *getattr(result, "setup_rigs", ()))]
+        tuned_names = {d.name for d in result.space}
+        rigs_own = {k for k in base["settings"] if k not in tuned_names
+                    and all(any(run["settings"].get(k) == rv[k] for rv in rigs_values) for run in runs)}
+        tables = _common_values(runs, ("gains", "settings"))
         for d in result.space:
             tables[d.section][d.name] = float(tuned[d.name])
         from .objective import tied_gains
 
         tables = tied_gains(tables, getattr(result.objective, "ties", ()), None)
-        left = _left(tables, base)
-        settings = _without_rig_values(tables["settings"], base["settings"], {d.name for d in result.space})
+        left = _left(tables, {"gains": base["gains"],
+                              "settings": {k: v for k, v in base["settings"].items() if k not in rigs_own}})
+        settings = {k: v for k, v in tables["settings"].items() if k not in rigs_own}
         return GainsFile("apc", gains=tables["gains"], settings=settings, note=note + left)
     from ..control.baselines import BASELINE_GAINS
 
@@ -70,14 +79,6 @@ def tuned_gains_file(result: Any) -> GainsFile:
     tables = _common_values([deep_merge(base, {"baseline": sc.baseline}) for sc in scenarios], ("baseline",))
     tables["baseline"].update({d.name: float(tuned[d.name]) for d in result.space})
     return GainsFile(result.controller, baseline=tables["baseline"], note=note + _left(tables, base))
-
-
-def _without_rig_values(settings: dict, rig_values: dict, tuned: set[str]) -> dict:
-    """``settings`` less the rig-scaled ones (:func:`~pneuservo.sim.rig_defaults.rig_settings`: minimum force,
-    split width, load bound, mass estimate's start and bounds) that hold the rig's own value and were not tuned:
-    each run derives them from the rig it runs on, so the file on the rig tuned on runs what the study judged, and
-    on the same rig set up otherwise (a payload its rig file states) starts from that set-up's mass."""
-    return {k: v for k, v in settings.items() if k in tuned or k not in rig_values or v != rig_values[k]}
 
 
 def _common_values(runs: list[dict], sections: tuple[str, ...]) -> dict[str, dict]:
