@@ -249,6 +249,23 @@ def test_calibrate_run_programme_and_tune_run_against_the_plant(calibrated, tmp_
     assert "best cost 10 " not in res.output  # trials that ran on the plant were judged, not failed
 
 
+def test_a_loaded_run_on_a_rig_file_without_the_payload_says_where_the_mass_estimate_starts(calibrated, tmp_path):
+    """``run position_loaded --io``: the weight the scenario hangs (16.9 N on the paper-sized rig, 1.72 kg) and a rig
+    file stating no payload: one yellow note naming payload_mass and the mass estimate's start; none once the rig
+    file states the payload (docs/tuning.md, "A set-up that carries a payload")."""
+    folder, _, cal = calibrated
+    for payload, noted in ((0.0, True), (16.9 / 9.80665, False)):
+        d = tmp_path / f"p{payload:.2f}"
+        d.mkdir()
+        (d / "rig.toml").write_text(f"[mechanics]\npayload_mass = {payload!r}\n")
+        io = write_io(d, f"{TINY}:make_plant", extra='rig = "rig.toml"\n')
+        res = run_cli(["run", "position_loaded", "--io", io, "--calibration", cal, "--out", d / "run", "--no-status",
+                       *SHORT])
+        assert res.exit_code == 0, res.output
+        said = "payload_mass = 0 kg, so the controller's mass estimate starts at 0.1 kg" in " ".join(res.stderr.split())
+        assert said == noted, res.stderr
+
+
 # ------------------------------------------------------------------ the prediction beside the gains
 def prediction_doc(name: str = "position_adaptive", low: float = 0.01, high: float = 50.0, **entry) -> dict:
     figures = {"rms_error_mm": {"fitted": (low + high) / 2, "low": low, "high": high},

@@ -13,6 +13,7 @@ from pneuservo.plant.rig_params import default_rig, load_rig
 from pneuservo.sim.rig_defaults import (
     RIG_SCALED_SCENARIOS,
     calibration_scenario,
+    payload_note,
     rig_gains,
     rig_scales,
     rig_scenario,
@@ -169,3 +170,18 @@ def test_the_controller_starts_its_mass_estimate_at_the_rig_file_s_moving_mass_p
     assert rig_scenario(scenario, bare).apc["settings"]["m_init"] == pytest.approx(0.4, rel=1e-12)
     # the paper's rig keeps the shipped 0.1 kg under the paper's 16.9 N weight (its Fig. 12 experiment)
     assert rig_scenario(scenario, default_rig()).apc["settings"]["m_init"] == ApcSettings().m_init == 0.1
+
+
+def test_a_weight_the_rig_file_does_not_state_as_its_payload_is_noted():
+    rig = load_rig(ROOT / "examples" / "rigs" / "bore40_stroke100.toml")
+    moved = rig_scenario(builtin_scenario("position_loaded"), rig)
+    weight = next(d for d in moved.disturbances if d.kind == "weight").weight
+    note = payload_note(moved, rig)
+    assert f"payload_mass = {rig.mechanics.payload_mass:.3g} kg" in note and "A set-up that carries a payload" in note
+    assert f"starts at {rig.mechanics.total_mass:.3g} kg" in note
+    carrying = dataclasses.replace(rig, mechanics=dataclasses.replace(rig.mechanics, payload_mass=weight / 9.80665))
+    assert payload_note(rig_scenario(builtin_scenario("position_loaded"), carrying), carrying) is None
+    assert payload_note(rig_scenario(builtin_scenario("position_adaptive"), rig), rig) is None  # no weight hung
+    pid = rig_scenario(builtin_scenario("position_loaded").replace(controller="pid"), rig)
+    assert payload_note(pid, rig) is None  # a baseline has no mass estimate
+

@@ -147,6 +147,7 @@ def run(
     from ..sim.learning import learning_problems
     from ..sim.plan import prepare
     from ..sim.programme import is_programme_file
+    from ..sim.rig_defaults import payload_note
     from ..sim.scenario import apply_overrides, resolve_scenario
 
     cfg = _io(io, realtime)
@@ -176,6 +177,8 @@ def run(
     sc = plan.scenario
     pred = _prediction(prediction, gains, gains_file, sc)
     out = check_output_dir(out)
+    if rig is not None and (note := payload_note(sc, rig)):
+        console(stderr=True).print(f"[yellow]{_escape(note)}[/]")
     learn_first = plan.learning is not None
     if learn_first and not cfg.simulated:
         raise ParameterError(f"scenario {sc.name!r} has calibration = 'learn': on a real rig run `pneuservo "

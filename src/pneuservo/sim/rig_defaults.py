@@ -35,12 +35,12 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from ..constants import GAMMA_AIR
+from ..constants import G_STANDARD, GAMMA_AIR
 from ..plant.rig_params import RigParams, default_rig
 from ..plant.valve import SPOOL_TRAVEL
 
 __all__ = ["RigScales", "rig_scales", "rig_gains", "rig_settings", "calibration_scenario", "position_reference",
-           "rig_scenario", "RIG_SCALED_SCENARIOS"]
+           "rig_scenario", "payload_note", "RIG_SCALED_SCENARIOS"]
 
 #: catalogue scenarios :func:`rig_scenario` knows how to scale (their references and loads)
 RIG_SCALED_SCENARIOS = ("deadband_learning", "position_adaptive", "position_no_adapt", "position_sine_5hz",
@@ -159,3 +159,29 @@ def calibration_scenario(rig: RigParams | None = None) -> Any:
 
     sc = builtin_scenario("deadband_learning")
     return sc if rig is None else rig_scenario(sc, rig)
+
+
+def payload_note(scenario: Any, rig: RigParams) -> str | None:
+    """One line when ``scenario`` (as run: moved to ``rig``) hangs a weight on the rod that ``rig`` does not state
+    as its payload (``mechanics.payload_mass`` off by more than 1 %), else None.
+
+    The controller's mass estimate starts at the rig file's moving mass plus payload (:func:`rig_settings`) and
+    its σ-modification pulls it back there, so on a rig set up with the weight the rig file should state it
+    (docs/tuning.md, "A set-up that carries a payload"); the paper's own loaded experiment leaves it to the
+    adaptation, so this is a note, not an error.
+    """
+    from .disturbances import Weight
+
+    weights = [d for d in scenario.disturbances if isinstance(d, Weight)]
+    if not weights or getattr(scenario.controller, "value", scenario.controller) != "apc":
+        return None
+    hung = weights[-1].weight / G_STANDARD
+    stated = rig.mechanics.payload_mass
+    if abs(stated - hung) <= 0.01 * hung:
+        return None
+    start = (scenario.apc.get("settings") or {}).get("m_init", rig_settings(rig)["m_init"])
+    return (f"note: {scenario.name} hangs a {weights[-1].weight:.3g} N weight on the rod ({hung:.3g} kg); the rig "
+            f"file states payload_mass = {stated:.3g} kg, so the controller's mass estimate starts at {start:.3g} kg. "
+            "A set-up that carries the weight states it in its rig file ([mechanics] payload_mass; docs/tuning.md, "
+            "\"A set-up that carries a payload\")")
+

@@ -231,10 +231,18 @@ def commission_bar(reference: Sequence[dict], given: Sequence[dict] | None) -> l
 def check_rig_study(io_path: Any, calibration: Any, controller: str = "apc", *,
                     scenarios: Sequence[Any] = IO_SCENARIOS, move: bool = True, rest: float = 2.0,
                     amplitude: float | None = None, offset: float | None = None,
-                    setups: Sequence[tuple[Any, Sequence[Any]]] = ()) -> None:
+                    setups: Sequence[tuple[Any, Sequence[Any]]] = ()) -> list[str]:
     """The checks of :func:`tune_on_rig` on its I/O files, calibration, ``rest`` (s) and scenarios, before anything
-    runs: a ParameterError naming what is wrong (``tune --io`` calls it before it shows its progress)."""
-    _rig_study_scenarios(io_path, calibration, controller, scenarios, move, rest, amplitude, offset, setups)
+    runs: a ParameterError naming what is wrong (``tune --io`` calls it before it shows its progress). Returns the
+    notes on what the study will run (:func:`~pneuservo.sim.rig_defaults.payload_note`: a scenario's weight that
+    the rig file of an I/O file naming one does not state as its payload)."""
+    from ..plant.rig_params import load_rig
+    from ..sim.rig_defaults import payload_note
+
+    _, _, _, scs, configs, _, _ = _rig_study_scenarios(io_path, calibration, controller, scenarios, move, rest,
+                                                       amplitude, offset, setups)
+    notes = [payload_note(sc, load_rig(c.rig)) for sc, c in zip(scs, configs) if c.rig]
+    return [n for n in dict.fromkeys(notes) if n]
 
 
 def _rig_study_scenarios(io_path, calibration, controller, scenarios, move, rest, amplitude, offset, setups):
