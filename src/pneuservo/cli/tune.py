@@ -284,11 +284,13 @@ def _run(io, rig, rig_file, controller, cfg, names, weights, dims, robust, robus
         cal = load_calibration(calibration) if calibration is not None else None
         rest = number("--rest", rest, 0.0, 600.0, "s")
         # the scenarios of every set-up, checked before anything is said or run (nothing has run yet)
-        for note in check_rig_study(io, cal, controller.value, scenarios=names or IO_SCENARIOS, move=not as_written,
-                                    rest=rest, amplitude=amplitude, offset=offset, setups=setups):
+        notes = check_rig_study(io, cal, controller.value, scenarios=names or IO_SCENARIOS, move=not as_written,
+                                rest=rest, amplitude=amplitude, offset=offset, setups=setups)
+        if notes:
             from rich.markup import escape
 
-            console(stderr=True).print(f"[yellow]{escape(note)}[/]")
+            for note in notes:
+                console(stderr=True).print(f"[yellow]{escape(note)}[/]")
         given = model = None
         if gains is not None:
             from ..control.gains_file import load_gains

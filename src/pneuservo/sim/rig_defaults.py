@@ -171,9 +171,10 @@ def payload_note(scenario: Any, rig: RigParams) -> str | None:
     adaptation, so this is a note, not an error.
     """
     from .disturbances import Weight
+    from .scenario import ControllerKind
 
     weights = [d for d in scenario.disturbances if isinstance(d, Weight)]
-    if not weights or getattr(scenario.controller, "value", scenario.controller) != "apc":
+    if not weights or scenario.controller is not ControllerKind.APC:
         return None
     hung = weights[-1].weight / G_STANDARD
     stated = rig.mechanics.payload_mass

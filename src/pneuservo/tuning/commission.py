@@ -236,19 +236,18 @@ def check_rig_study(io_path: Any, calibration: Any, controller: str = "apc", *,
     runs: a ParameterError naming what is wrong (``tune --io`` calls it before it shows its progress). Returns the
     notes on what the study will run (:func:`~pneuservo.sim.rig_defaults.payload_note`: a scenario's weight that
     the rig file of an I/O file naming one does not state as its payload)."""
-    from ..plant.rig_params import load_rig
     from ..sim.rig_defaults import payload_note
 
-    _, _, _, scs, configs, _, _ = _rig_study_scenarios(io_path, calibration, controller, scenarios, move, rest,
-                                                       amplitude, offset, setups)
-    notes = [payload_note(sc, load_rig(c.rig)) for sc, c in zip(scs, configs) if c.rig]
+    _, _, scs, rigs, configs, _, _ = _rig_study_scenarios(io_path, calibration, controller, scenarios, move, rest,
+                                                          amplitude, offset, setups)
+    notes = [payload_note(sc, r) for sc, r, c in zip(scs, rigs, configs) if c.rig]
     return [n for n in dict.fromkeys(notes) if n]
 
 
 def _rig_study_scenarios(io_path, calibration, controller, scenarios, move, rest, amplitude, offset, setups):
-    """The I/O configuration, its rig, the set-ups' rigs, the scenarios as measured (those of every set-up after the
-    rig's own), the I/O configuration of each, their names in the report and the names as given; ParameterError
-    when a check fails."""
+    """The I/O configuration, its rig, the scenarios as measured (those of every set-up after the rig's own), the
+    rig each was moved to and the I/O configuration each runs through, their names in the report and the names as
+    given; ParameterError when a check fails."""
     from ..plant.rig_params import default_rig, load_rig
     from ..rt.config import load_io_config
 
@@ -262,25 +261,25 @@ def _rig_study_scenarios(io_path, calibration, controller, scenarios, move, rest
     reference_scs = tuning_scenarios(controller, rig, scenarios, move, amplitude, offset)
     # the I/O configuration each scenario runs through, and its name in the report
     configs = [cfg] * len(reference_scs)
+    rigs = [rig] * len(reference_scs)
     labels = [sc.name for sc in reference_scs]
     measured_names = [getattr(sc, "name", sc) for sc in scenarios]
-    setup_rigs = []
     for setup_path, setup_scenarios in setups:
         if not setup_scenarios:
             raise ParameterError(f"--setup {setup_path}: name at least one scenario (FILE:SCENARIO)")
         setup_cfg = load_io_config(setup_path)
         # moved to the set-up's own rig file (its payload sets the mass estimate's start), as `run --io` moves them
         setup_rig = load_rig(setup_cfg.rig) if setup_cfg.rig else rig
-        setup_rigs.append(setup_rig)
         extra = tuning_scenarios(controller, setup_rig, setup_scenarios, move, amplitude, offset,
                                  option=f"--setup {setup_path}")
         reference_scs = (*reference_scs, *extra)
         configs += [setup_cfg] * len(extra)
+        rigs += [setup_rig] * len(extra)
         labels += [f"{sc.name} ({Path(setup_path).name})" for sc in extra]
         measured_names += [getattr(sc, "name", sc) for sc in setup_scenarios]
     if len(set(labels)) != len(labels):
         raise ParameterError(f"a scenario is measured twice on the same set-up ({', '.join(labels)})")
-    return cfg, rig, tuple(setup_rigs), reference_scs, configs, labels, measured_names
+    return cfg, rig, reference_scs, tuple(rigs), configs, labels, measured_names
 
 
 def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config: StudyConfig | None = None, *,
@@ -333,7 +332,7 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     from ..rt.session import RunOutput, play
     from ..sim.plan import prepare
 
-    cfg, rig, setup_rigs, reference_scs, configs, labels, measured_names = _rig_study_scenarios(
+    cfg, rig, reference_scs, scenario_rigs, configs, labels, measured_names = _rig_study_scenarios(
         io_path, calibration, controller, scenarios, move, rest, amplitude, offset, setups)
     config = StudyConfig(trials=20, population=1) if config is None else dataclasses.replace(config, population=1)
     space = default_space(controller, rig)
@@ -425,7 +424,7 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
     outcome = _measured_outcome(outcome, measured_trials)
     result = TuneResult(controller, outcome, tuple(space), objective, objective.names, config=config,
                         rig_note=f"On the rig of {io_path}, one experiment per trial and scenario.", rig=rig,
-                        setup_rigs=setup_rigs)
+                        scenario_rigs=scenario_rigs)
     kept_label, kept_values, kept_cost, kept_figs = "shipped", dict(shipped), reference_cost, reference
     on_model: dict[str, list[str]] = {}
     checked: tuple[str, ...] = ()

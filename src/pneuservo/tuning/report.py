@@ -59,7 +59,7 @@ def tuned_gains_file(result: Any) -> GainsFile:
         # the rig-scaled settings every run holds at its rig's own value (a set-up's rig has its own: its payload)
         # are not written: each run takes them from its rig, so the file on the rig tuned on runs what the study
         # judged, and on a set-up whose rig file states a payload the mass estimate starts there
-        rigs_values = [rig_settings(r) for r in (result.rig, *getattr(result, "setup_rigs", ()))]
+        rigs_values = [rig_settings(r) for r in (result.rig, *getattr(result, "scenario_rigs", ()))]
         tuned_names = {d.name for d in result.space}
         rigs_own = {k for k in base["settings"] if k not in tuned_names
                     and all(any(run["settings"].get(k) == rv[k] for rv in rigs_values) for run in runs)}

@@ -72,8 +72,8 @@ class TuneResult:
     config: StudyConfig | None = None
     rig_note: str = ""
     rig: RigParams | None = None
-    #: the rigs of the set-ups a study on the rig also measured (``tune --io --setup``, each I/O file's own rig)
-    setup_rigs: tuple[RigParams, ...] = ()
+    #: a study on the rig: the rig each measured scenario was moved to (a ``--setup``'s is its I/O file's own rig)
+    scenario_rigs: tuple[RigParams, ...] = ()
     rig_set: str = ""
     measured: dict[str, Any] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
