@@ -268,3 +268,27 @@ def test_a_symbolic_link_to_nothing_on_the_way_is_named(tmp_path):
     (tmp_path / "gone").symlink_to(tmp_path / "nowhere")
     with pytest.raises(OutputExistsError, match=r"cannot write files there \(.*gone: a symbolic link to nothing\)$"):
         check_folder_writable(tmp_path / "gone" / "out")
+
+
+@pytest.mark.parametrize("args", [
+    ["simulate", "position_adaptive", "--out", ""],
+    ["simulate", "position_adaptive", "--out="],
+    ["tune", "--rig", "", "--trials", "1"],
+    ["calibrate", "--out", ""],
+    ["run", "position_adaptive", "--io", ""],
+    ["identify", "log.parquet", "--start", "k.toml", "--out", ""],
+    ["excitation", "--out", ""],
+    ["reproduce", "--out", ""],
+    ["hil", "check", "--rig", ""],
+], ids=lambda a: " ".join(a[:1] + [x for x in a if x.startswith("--")][:1]))
+def test_an_empty_path_is_refused_in_one_line_and_nothing_is_written_where_the_command_runs(tmp_path, args):
+    """A path option given an empty value (a script's unset variable: ``--out "$OUT"``) would be read as ``.``, the
+    folder the command runs in: refused (exit 2, one line naming the option), before anything runs or is written."""
+    from cli_runner import run_cli
+
+    res = run_cli(args, cwd=tmp_path)
+    option = next(a.split("=")[0] for i, a in enumerate(args) if a.startswith("--") and
+                  (a.endswith("=") or (i + 1 < len(args) and args[i + 1] == "")))
+    lines = res.stderr.strip().splitlines()
+    assert res.exit_code == 2 and len(lines) == 1 and f"{option}: an empty path" in lines[0], res.output
+    assert list(tmp_path.iterdir()) == []

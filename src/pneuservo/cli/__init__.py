@@ -70,6 +70,37 @@ def _click_exception_types() -> tuple[type, type, type]:
     return click_exc, usage, typer.Abort
 
 
+def _takes_a_path(param) -> bool:
+    """Whether a command's option or argument takes a path (``Path``, ``Optional[Path]``, ``list[Path]``)."""
+    import pathlib
+    import typing
+
+    descriptor = getattr(param, "type_descriptor", None)
+    if descriptor is None:  # a Typer without type descriptors: Click's own Path type
+        return type(getattr(param, "type", None)).__name__ == "Path"
+    annotation = descriptor.annotation
+    return annotation is pathlib.Path or pathlib.Path in typing.get_args(annotation)
+
+
+def _empty_path_option(args: list[str]) -> str | None:
+    """The first path option of the command ``args`` call that is given an empty value (``--out ''``,
+    ``--out=``), or None. An empty path would be read as ``.``: a script whose variable is unset would
+    write into the current folder, so it is refused. Only looked for when an argument is empty."""
+    if not any(a == "" or (a.startswith("--") and a.endswith("=")) for a in args):
+        return None
+    node, i = typer.main.get_command(app), 0
+    while i < len(args) and args[i] in getattr(node, "commands", {}):
+        node, i = node.commands[args[i]], i + 1
+    paths = {name for p in getattr(node, "params", ()) if _takes_a_path(p) for name in p.opts}
+    for j in range(i, len(args)):
+        name, eq, value = args[j].partition("=")
+        if eq and name in paths and value == "":
+            return name
+        if not eq and args[j] in paths and j + 1 < len(args) and args[j + 1] == "":
+            return args[j]
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Console-script entry point: run the app; usage errors become one line and exit code 2.
 
@@ -78,6 +109,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     """
     click_exc, usage_error, abort = _click_exception_types()
     args = list(sys.argv[1:] if argv is None else argv)
+    empty = _empty_path_option(args)
+    if empty is not None:
+        print_error(f"{empty}: an empty path (it would be read as the current folder): give a file or folder name")
+        raise SystemExit(EXIT_USER_ERROR)
     try:
         code = app(args=args, prog_name="pneuservo", standalone_mode=False)
     except usage_error as exc:
