@@ -1,5 +1,10 @@
-"""The compiled controller step equals a naive pure-Python reference to 1e-12."""
+"""The compiled controller step equals a naive pure-Python reference to 1e-12.
 
+The options of the step are run in sets that hold every combination of the levels of any three options
+(:func:`covering_rows`), not all 96 sets: each set compares 1500 samples against the slow reference.
+"""
+
+import itertools
 import math
 
 import numpy as np
@@ -47,16 +52,43 @@ def _est(ctrl):
     return ctrl.state[ApcState.B0_1:ApcState.TH_FC + 1]
 
 
-@pytest.mark.parametrize("leakage_model", ["constant", "pressure"])
-@pytest.mark.parametrize("power", [3, 5, 9])
-@pytest.mark.parametrize("regressor", ["sensitivity", "paper"])
-@pytest.mark.parametrize("dfd_method", ["model", "difference"])
-@pytest.mark.parametrize("regressor_at, deadzone", [("command", 1.5), ("feedforward", 0.0)])
-@pytest.mark.parametrize("theta_robust", [
+THETA_ROBUST = (
     dict(theta_regressor="actual", theta_deadzone=0.0, theta_leakage=0.0),  # Eq. 27 as printed
     dict(theta_regressor="desired", theta_deadzone=2e-3, theta_leakage=0.5, theta_leakage_eta=0.3, m_init=0.3, c_init=2.0,
          k_init=-5.0, eta_init=1.0),  # every robust modification on, non-zero a-priori Θ0
-])
+)
+#: the controller's option levels the reference covers (the regressor's point and the dead zone go together)
+OPTION_LEVELS = (("constant", "pressure"), (3, 5, 9), ("sensitivity", "paper"), ("model", "difference"),
+                 (("command", 1.5), ("feedforward", 0.0)), (0, 1))
+
+
+def _triples(row: tuple) -> set:
+    return {((i, row[i]), (j, row[j]), (k, row[k])) for i, j, k in itertools.combinations(range(len(row)), 3)}
+
+
+def covering_rows(levels=OPTION_LEVELS) -> list[tuple]:
+    """Level indices of option sets in which every combination of the levels of any three options occurs (a strength-3
+    covering array, built greedily from the full factorial in its order: 18 sets of the 96)."""
+    full = list(itertools.product(*(range(len(lv)) for lv in levels)))
+    need = set().union(*(_triples(r) for r in full))
+    rows = []
+    while need:
+        best = max(full, key=lambda r: len(_triples(r) & need))
+        rows.append(best)
+        need -= _triples(best)
+    return rows
+
+
+def test_the_option_sets_cover_every_three_way_combination_of_levels():
+    rows = covering_rows()
+    full = itertools.product(*(range(len(lv)) for lv in OPTION_LEVELS))
+    assert set().union(*(_triples(r) for r in rows)) == set().union(*(_triples(r) for r in full))
+    assert len(rows) < 24  # a quarter of the 96 or fewer
+
+
+@pytest.mark.parametrize("leakage_model, power, regressor, dfd_method, regressor_at, deadzone, theta_robust", [
+    (lk, pw, rg, dfd, *at_dz, THETA_ROBUST[th])
+    for lk, pw, rg, dfd, at_dz, th in ([lv[i] for lv, i in zip(OPTION_LEVELS, row)] for row in covering_rows())])
 def test_compiled_step_equals_naive_reference(leakage_model, power, regressor, dfd_method, regressor_at, deadzone,
                                               theta_robust):
     # large adaptation gains so the estimates move visibly within a short run
