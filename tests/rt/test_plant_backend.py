@@ -354,6 +354,7 @@ def test_a_scenario_not_predicted_or_another_reference_is_said_in_one_line(tmp_p
     (prediction_doc(rms_error_mm={"fitted": "a", "low": 2.0, "high": 1.0}), "rms_error_mm.fitted = 'a'"),
     (prediction_doc(rms_error_mm=None), "position_adaptive.rms_error_mm: expected an object"),
     ({**prediction_doc(), "model_verdict": 3}, "model_verdict = 3: expected the fit's verdict"),
+    (prediction_doc(mass_estimate_start_kg=-1.0), "position_adaptive.mass_estimate_start_kg = -1.0"),
 ])
 def test_a_malformed_prediction_is_one_line_before_the_run(tmp_path, tuned, doc, words):
     (tuned / "prediction.json").write_text(doc if isinstance(doc, str) else json.dumps(doc))
@@ -449,6 +450,35 @@ def test_a_prediction_of_one_rig_has_no_range_and_equal_up_to_rounding_is_inside
     assert out["verdict"] == "above"
 
 
+def test_a_prediction_for_another_start_of_the_mass_estimate_says_so_on_the_comparison_line(tmp_path, tuned):
+    """prediction.json's ``mass_estimate_start_kg`` (where the predicting runs started m̂: a model study of a loaded
+    scenario starts it at the fitted rig's bare mass) against where this run starts it (a set-up whose rig file states
+    its payload starts it at mass plus payload): more than 1 % apart is said on the line and kept in the summary."""
+    from pneuservo.rt.prediction import prediction_comparison
+
+    res = run_with_prediction(tmp_path, tuned, prediction_doc(mass_estimate_start_kg=2.5))
+    assert res.exit_code == 0, res.output
+    p = json.loads((tmp_path / "out" / "position_adaptive_summary.json").read_text())["prediction"]
+    assert p["mass_estimate_start_kg"] == {"predicted": 2.5, "run": 0.1}  # the paper's rig: m̂ starts at 0.1 kg
+    line = next(ln for ln in res.stdout.splitlines() if ln.startswith("measured "))
+    assert line == p["line"] and ("predicted with the mass estimate starting at 2.5 kg, this run starts it at 0.1 kg"
+                                  in line), line
+    pred = {"path": "p.json", "controller": "apc", "rigs": 3, "shipped_scenarios": {},
+            "scenarios": prediction_doc(name="position_adaptive", mass_estimate_start_kg=0.4)["scenarios"]}
+    metrics = {"unit": "m", "rms_error": 1e-3}
+    sc = short_position().replace(name="position_adaptive")
+    for m_init, said in ((0.4, False), (0.403, False), (2.61, True)):  # within 1 %: the same start
+        out = prediction_comparison(pred, sc.replace(apc={"settings": {"m_init": m_init}}), metrics)
+        assert ("mass estimate" in out["line"]) == said and ("mass_estimate_start_kg" in out) == said, out
+    old = {**pred, "scenarios": {"position_adaptive": {k: v for k, v in pred["scenarios"]["position_adaptive"].items()
+                                                       if k != "mass_estimate_start_kg"}}}
+    assert "mass estimate" not in prediction_comparison(old, sc, metrics)["line"]  # a file written before: no start
+    from pneuservo.sim.scenario import ControllerKind
+
+    pid = sc.replace(controller=ControllerKind("pid"), apc={})
+    assert "mass estimate" not in prediction_comparison(pred, pid, metrics)["line"]  # a baseline has no mass estimate
+
+
 @pytest.mark.slow
 def test_tune_writes_the_prediction_run_reads(tmp_path):
     """The two sides of prediction.json: a simulated study's file, read by `run --gains` beside it; the run on the
@@ -467,3 +497,6 @@ def test_tune_writes_the_prediction_run_reads(tmp_path):
     summary = json.loads((tmp_path / "out" / "short_sine_summary.json").read_text())
     assert summary["prediction"]["found"] and summary["prediction"]["verdict"] == "inside", summary["prediction"]
     assert summary["prediction"]["line"] in res.stdout
+    written = json.loads((tmp_path / "tune" / "prediction.json").read_text())["scenarios"]["short_sine"]
+    assert written["mass_estimate_start_kg"] == pytest.approx(0.1)  # the paper's rig: m̂ starts at its 0.1 kg ...
+    assert "mass_estimate_start_kg" not in summary["prediction"]  # ... as the run's does

@@ -45,6 +45,10 @@ def test_the_whole_chain_on_a_plant_that_is_not_pneuservos(tmp_path, module):
             assert row["tuned"]["prediction_verdict"] in ("inside", "above", "below"), (name, row["tuned"])
             # a model not good enough to tune on predicts no bound, and the run's line says so
             assert ("not good enough to tune on" in row["tuned"]["prediction_line"]) == (not verdict["tunable"])
+            # the model study's loaded run starts m̂ at the fitted rig's bare mass, the set-up (its rig file stating
+            # the payload) at mass plus payload: the line says the range is for another start
+            said = "predicted with the mass estimate starting at" in row["tuned"]["prediction_line"]
+            assert said == (name == "position_loaded"), (name, row["tuned"]["prediction_line"])
     assert res["commission"] is not None and len(res["commission"]["per_scenario"]) == len(chain.SCENARIOS)
     for name in chain.SCENARIOS:
         shipped, kept = res["runs"][name]["default"], res["runs"][name]["commissioned"]

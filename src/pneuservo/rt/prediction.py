@@ -65,6 +65,8 @@ def _prediction_scenarios(value: Any, where: str) -> dict[str, dict[str, Any]]:
         e: dict[str, Any] = {k: _prediction_range(entry[k], f"{w}.{k}") for k in _RANGES if k in entry}
         for key in ("amplitude_m", "offset_m"):  # null: a reference without one
             e[key] = _number_or_null(f"{w}.{key}", entry.get(key), -math.inf, "m", "a reference without one")
+        e["mass_estimate_start_kg"] = _number_or_null(f"{w}.mass_estimate_start_kg", entry.get("mass_estimate_start_kg"),
+                                                      0.0, "kg", "a controller without a mass estimate")
         out[str(name)] = e
     return out
 
@@ -81,10 +83,11 @@ def load_prediction(path: str | Path, controller: str | None = None) -> dict[str
 
     ``scenarios`` holds the tuned gains' predicted figures on the fitted rig and their range
     over the ``rigs`` rigs of the study (``saturation`` as well); a figure is null where its
-    runs failed; ``model_verdict`` is the verdict of the fit tuned on (``"not good enough"``: the
+    runs failed; ``mass_estimate_start_kg`` is where the predicting runs started the controller's
+    mass estimate; ``model_verdict`` is the verdict of the fit tuned on (``"not good enough"``: the
     comparison says the range is no bound); ``chatter_v``, ``saturation``, ``amplitude_m``,
-    ``offset_m``, ``model_verdict`` and ``shipped_scenarios`` may be missing or null, other keys are
-    ignored. ``controller`` (the gains file's) must match the
+    ``offset_m``, ``mass_estimate_start_kg``, ``model_verdict`` and ``shipped_scenarios`` may be
+    missing or null, other keys are ignored. ``controller`` (the gains file's) must match the
     prediction's.
 
     Raises
@@ -161,6 +164,18 @@ def _fmt(v: float) -> str:
     return f"{v:.2f}" if v >= 0.1 else f"{v:.3g}"
 
 
+def _other_mass_start(entry: dict[str, Any], scenario) -> dict[str, float] | None:
+    """``{"predicted", "run"}`` (kg) when the predicting runs started the controller's mass estimate more than 1 %
+    away from where this run of ``scenario`` starts it (a set-up that states its payload, a model study that did
+    not), else None (also when either is unknown)."""
+    from ..sim.rig_defaults import mass_estimate_start
+
+    predicted, run = entry.get("mass_estimate_start_kg"), mass_estimate_start(scenario)
+    if predicted is None or run is None or abs(run - predicted) <= 0.01 * predicted:
+        return None
+    return {"predicted": float(predicted), "run": float(run)}
+
+
 def prediction_comparison(prediction: dict[str, Any], scenario, metrics: dict[str, Any] | None) -> dict[str, Any]:
     """The measured RMS error of a run of ``scenario`` against the prediction (the summary's ``prediction`` entry).
 
@@ -180,6 +195,9 @@ def prediction_comparison(prediction: dict[str, Any], scenario, metrics: dict[st
     r = entry["rms_error_mm"]
     out.update(found=True, predicted=entry, shipped=prediction["shipped_scenarios"].get(name),
                rigs=prediction["rigs"], warning=prediction_reference_warning(prediction, scenario))
+    start = _other_mass_start(entry, scenario)
+    if start is not None:
+        out["mass_estimate_start_kg"] = start
     low, high, fitted = r["low"], r["high"], r["fitted"]
     fit = f"fitted rig {_fmt(fitted)} mm" if fitted is not None else "the fitted rig's run failed"
     rms = None if not metrics or metrics.get("unit") != "m" else metrics.get("rms_error")
@@ -207,16 +225,21 @@ def prediction_comparison(prediction: dict[str, Any], scenario, metrics: dict[st
     poor = prediction.get("model_verdict") == "not good enough"
     no_bound = ("; the model is one identify judged not good enough to tune on, so its range is no bound: "
                 "commission the gains on the rig (tune --io --gains, docs/tuning.md)") if poor else ""
+    # the predicting runs started the controller's mass estimate elsewhere: the range is for those runs
+    other_start = "" if start is None else (
+        f"; predicted with the mass estimate starting at {start['predicted']:.3g} kg, this run starts it at "
+        f"{start['run']:.3g} kg (docs/tuning.md, \"A set-up that carries a payload\")")
     slack = 1e-9 * mm  # the same run repeated: equal up to rounding, not outside
     if high is not None and mm > high + slack:
         out["verdict"] = "above"
         out["line"] = (f"{head}: ABOVE the predicted {rng}: the model of the rig misses something"
                        + (" (identify judged it not good enough to tune on)" if poor else "")
-                       + "; tune on the rig (tune --io, docs/tuning.md)")
+                       + f"; tune on the rig (tune --io, docs/tuning.md){other_start}")
     elif mm < low - slack:
         out["verdict"] = "below"
-        out["line"] = f"{head}: below the predicted {rng}: the rig tracks better than its model predicts{no_bound}"
+        out["line"] = (f"{head}: below the predicted {rng}: the rig tracks better than its model predicts"
+                       f"{other_start}{no_bound}")
     else:
         out["verdict"] = "inside"
-        out["line"] = f"{head}: inside the predicted {rng}{no_bound}"
+        out["line"] = f"{head}: inside the predicted {rng}{other_start}{no_bound}"
     return out

@@ -40,7 +40,7 @@ from ..plant.rig_params import RigParams, default_rig
 from ..plant.valve import SPOOL_TRAVEL
 
 __all__ = ["RigScales", "rig_scales", "rig_gains", "rig_settings", "calibration_scenario", "position_reference",
-           "rig_scenario", "payload_note", "RIG_SCALED_SCENARIOS"]
+           "rig_scenario", "payload_note", "mass_estimate_start", "RIG_SCALED_SCENARIOS"]
 
 #: catalogue scenarios :func:`rig_scenario` knows how to scale (their references and loads)
 RIG_SCALED_SCENARIOS = ("deadband_learning", "position_adaptive", "position_no_adapt", "position_sine_5hz",
@@ -161,6 +161,19 @@ def calibration_scenario(rig: RigParams | None = None) -> Any:
     return sc if rig is None else rig_scenario(sc, rig)
 
 
+def mass_estimate_start(scenario: Any, rig: RigParams | None = None) -> float | None:
+    """Where the paper's controller starts its mass estimate m̂ in a run of ``scenario``, kg: its ``apc`` settings'
+    ``m_init`` (:func:`rig_scenario` puts the rig's moving mass plus payload there, :func:`rig_settings`), else that
+    of ``rig``, else the shipped one; None for a baseline controller (no mass estimate)."""
+    from ..control import ApcSettings
+    from .scenario import ControllerKind
+
+    if scenario.controller is not ControllerKind.APC:
+        return None
+    default = rig_settings(rig)["m_init"] if rig is not None else ApcSettings().m_init
+    return float((scenario.apc.get("settings") or {}).get("m_init", default))
+
+
 def payload_note(scenario: Any, rig: RigParams) -> str | None:
     """One line when ``scenario`` (as run: moved to ``rig``) hangs a weight on the rod that ``rig`` does not state
     as its payload (``mechanics.payload_mass`` off by more than 1 %), else None.
@@ -171,16 +184,15 @@ def payload_note(scenario: Any, rig: RigParams) -> str | None:
     adaptation, so this is a note, not an error.
     """
     from .disturbances import Weight
-    from .scenario import ControllerKind
 
     weights = [d for d in scenario.disturbances if isinstance(d, Weight)]
-    if not weights or scenario.controller is not ControllerKind.APC:
+    start = mass_estimate_start(scenario, rig)
+    if not weights or start is None:
         return None
     hung = weights[-1].weight / G_STANDARD
     stated = rig.mechanics.payload_mass
     if abs(stated - hung) <= 0.01 * hung:
         return None
-    start = (scenario.apc.get("settings") or {}).get("m_init", rig_settings(rig)["m_init"])
     return (f"note: {scenario.name} hangs a {weights[-1].weight:.3g} N weight on the rod ({hung:.3g} kg); the rig "
             f"file states payload_mass = {stated:.3g} kg, so the controller's mass estimate starts at {start:.3g} kg. "
             "A set-up that carries the weight states it in its rig file ([mechanics] payload_mass; docs/tuning.md, "

@@ -463,13 +463,15 @@ def prediction(result: "TuneResult") -> dict[str, Any]:
 
     ``{"schema": "pneuservo.prediction", "schema_version": 1, "controller", "rigs": <count>,
     "scenarios": {name: {"rms_error_mm": {"fitted", "low", "high"}, "chatter_v": {...},
-    "saturation": {...}, "amplitude_m", "offset_m"}}, "shipped_scenarios": {... the same for the
-    shipped gains}}``: ``fitted`` the figure on rig 0 (the fitted rig, or the rig itself), ``low`` and
+    "saturation": {...}, "amplitude_m", "offset_m", "mass_estimate_start_kg"}}, "shipped_scenarios": {... the same
+    for the shipped gains}}``: ``fitted`` the figure on rig 0 (the fitted rig, or the rig itself), ``low`` and
     ``high`` the min and max over the prediction set (``result.prediction_set``: the fitted rig and fresh
     draws from its fit) or, without one, over the rigs tuned on (mm, V per sample, share of samples); a
     failed run's figure is None (JSON null). Also ``"rig_set"`` (which rigs), ``"rig_labels"``,
     ``"rejected"`` per gain set (on those rigs) and ``"model_verdict"`` (the fit's verdict, or None).
     """
+    from ..sim.rig_defaults import mass_estimate_start
+
     if not result.comparison:
         raise ParameterError("prediction: the study ran without --compare (the prediction needs the comparison runs)")
     ps = result.prediction_set
@@ -486,6 +488,7 @@ def prediction(result: "TuneResult") -> dict[str, Any]:
             ref = sc.reference
             entry["amplitude_m"] = float(getattr(ref, "amplitude", math.nan))
             entry["offset_m"] = float(getattr(ref, "offset", math.nan))
+            entry["mass_estimate_start_kg"] = mass_estimate_start(sc)  # the loaded runs': rig mass, or plus payload
             out[p["scenario"]] = entry
         return out
 
