@@ -292,3 +292,16 @@ def test_an_empty_path_is_refused_in_one_line_and_nothing_is_written_where_the_c
     lines = res.stderr.strip().splitlines()
     assert res.exit_code == 2 and len(lines) == 1 and f"{option}: an empty path" in lines[0], res.output
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("args", [
+    ["simulate", "position_adaptive", "--set", ""],  # an empty value of an option that takes no path
+    ["simulate", "position_adaptive", "--", "--out", ""],  # after --, positional
+    ["rig", "show", "file", ""],  # an argument is not an option of that name
+])
+def test_an_empty_value_that_is_not_a_path_option_s_goes_to_the_command(tmp_path, args):
+    from cli_runner import run_cli
+
+    res = run_cli(args, cwd=tmp_path)
+    assert res.exit_code == 2 and "an empty path" not in res.output, res.output
+    assert list(tmp_path.iterdir()) == []

@@ -355,6 +355,7 @@ def test_a_scenario_not_predicted_or_another_reference_is_said_in_one_line(tmp_p
     (prediction_doc(rms_error_mm=None), "position_adaptive.rms_error_mm: expected an object"),
     ({**prediction_doc(), "model_verdict": 3}, "model_verdict = 3: expected the fit's verdict"),
     (prediction_doc(mass_estimate_start_kg=-1.0), "position_adaptive.mass_estimate_start_kg = -1.0"),
+    (prediction_doc(mass_estimate_start_kg=0.0), "position_adaptive.mass_estimate_start_kg = 0"),
 ])
 def test_a_malformed_prediction_is_one_line_before_the_run(tmp_path, tuned, doc, words):
     (tuned / "prediction.json").write_text(doc if isinstance(doc, str) else json.dumps(doc))
@@ -470,6 +471,9 @@ def test_a_prediction_for_another_start_of_the_mass_estimate_says_so_on_the_comp
     for m_init, said in ((0.4, False), (0.403, False), (2.61, True)):  # within 1 %: the same start
         out = prediction_comparison(pred, sc.replace(apc={"settings": {"m_init": m_init}}), metrics)
         assert ("mass estimate" in out["line"]) == said and ("mass_estimate_start_kg" in out) == said, out
+    above = prediction_comparison(pred, sc.replace(apc={"settings": {"m_init": 2.61}}), {"unit": "m", "rms_error": 1.0})
+    assert above["verdict"] == "above" and "the range is for other runs" in above["line"]
+    assert "the model of the rig misses something" not in above["line"]  # the other start, not the model, may be why
     old = {**pred, "scenarios": {"position_adaptive": {k: v for k, v in pred["scenarios"]["position_adaptive"].items()
                                                        if k != "mass_estimate_start_kg"}}}
     assert "mass estimate" not in prediction_comparison(old, sc, metrics)["line"]  # a file written before: no start
@@ -500,3 +504,19 @@ def test_tune_writes_the_prediction_run_reads(tmp_path):
     written = json.loads((tmp_path / "tune" / "prediction.json").read_text())["scenarios"]["short_sine"]
     assert written["mass_estimate_start_kg"] == pytest.approx(0.1)  # the paper's rig: m̂ starts at its 0.1 kg ...
     assert "mass_estimate_start_kg" not in summary["prediction"]  # ... as the run's does
+    # a study that searches m_init: each gain set's predicting runs start m̂ at that set's value, and the gains file's
+    # run starts it at the tuned one: the same start
+    res = run_cli(["tune", "--scenario", short, "--trials", "2", "--population", "2", "--workers", "1",
+                   "--param", "m_init=0.05:1", "--out", tmp_path / "tune_m"])
+    assert res.exit_code == 0, res.output
+    import tomllib
+
+    tuned_m = tomllib.loads((tmp_path / "tune_m" / "gains.toml").read_text())["settings"]["m_init"]
+    pred = json.loads((tmp_path / "tune_m" / "prediction.json").read_text())
+    assert pred["scenarios"]["short_sine"]["mass_estimate_start_kg"] == pytest.approx(tuned_m, rel=1e-12)
+    assert pred["shipped_scenarios"]["short_sine"]["mass_estimate_start_kg"] == pytest.approx(0.1)
+    res = run_cli(["run", short, "--io", EXAMPLES / "io_sim.toml", "--gains", tmp_path / "tune_m" / "gains.toml",
+                   "--out", tmp_path / "out_m", "--no-status"])
+    assert res.exit_code == 0, res.output
+    assert "mass estimate" not in json.loads((tmp_path / "out_m" / "short_sine_summary.json").read_text())[
+        "prediction"]["line"]

@@ -91,8 +91,11 @@ def _empty_path_option(args: list[str]) -> str | None:
     node, i = typer.main.get_command(app), 0
     while i < len(args) and args[i] in getattr(node, "commands", {}):
         node, i = node.commands[args[i]], i + 1
-    paths = {name for p in getattr(node, "params", ()) if _takes_a_path(p) for name in p.opts}
+    paths = {name for p in getattr(node, "params", ())
+             if getattr(p, "param_type_name", "option") == "option" and _takes_a_path(p) for name in p.opts}
     for j in range(i, len(args)):
+        if args[j] == "--":  # what follows is positional
+            break
         name, eq, value = args[j].partition("=")
         if eq and name in paths and value == "":
             return name

@@ -25,13 +25,13 @@ PREDICTION_SCHEMA = "pneuservo.prediction"
 _RANGES = ("rms_error_mm", "chatter_v", "saturation")  # predicted figures: {"fitted", "low", "high"} each
 
 
-def _number_or_null(name: str, value: Any, lo: float, unit: str, null: str) -> float | None:
-    """``value`` as a float by :func:`~pneuservo.params.check_number` over ``[lo, inf)``, or None for JSON null
-    (the error says what a null means)."""
+def _number_or_null(name: str, value: Any, lo: float, unit: str, null: str, lo_open: bool = False) -> float | None:
+    """``value`` as a float by :func:`~pneuservo.params.check_number` over ``[lo, inf)`` (``(lo, inf)`` with
+    ``lo_open``), or None for JSON null (the error says what a null means)."""
     if value is None:
         return None
     try:
-        return check_number(name, value, lo, math.inf, unit)
+        return check_number(name, value, lo, math.inf, unit, lo_open=lo_open)
     except ParameterError as exc:
         raise ParameterError(f"{exc} (or null: {null})") from None
 
@@ -66,7 +66,7 @@ def _prediction_scenarios(value: Any, where: str) -> dict[str, dict[str, Any]]:
         for key in ("amplitude_m", "offset_m"):  # null: a reference without one
             e[key] = _number_or_null(f"{w}.{key}", entry.get(key), -math.inf, "m", "a reference without one")
         e["mass_estimate_start_kg"] = _number_or_null(f"{w}.mass_estimate_start_kg", entry.get("mass_estimate_start_kg"),
-                                                      0.0, "kg", "a controller without a mass estimate")
+                                                      0.0, "kg", "a controller without a mass estimate", lo_open=True)
         out[str(name)] = e
     return out
 
@@ -225,16 +225,18 @@ def prediction_comparison(prediction: dict[str, Any], scenario, metrics: dict[st
     poor = prediction.get("model_verdict") == "not good enough"
     no_bound = ("; the model is one identify judged not good enough to tune on, so its range is no bound: "
                 "commission the gains on the rig (tune --io --gains, docs/tuning.md)") if poor else ""
-    # the predicting runs started the controller's mass estimate elsewhere: the range is for those runs
+    # the predicting runs started the controller's mass estimate elsewhere: the range is for those runs, so a run
+    # outside it says nothing of the model
     other_start = "" if start is None else (
         f"; predicted with the mass estimate starting at {start['predicted']:.3g} kg, this run starts it at "
-        f"{start['run']:.3g} kg (docs/tuning.md, \"A set-up that carries a payload\")")
+        f"{start['run']:.3g} kg: the range is for other runs (docs/tuning.md, \"A set-up that carries a payload\")")
     slack = 1e-9 * mm  # the same run repeated: equal up to rounding, not outside
     if high is not None and mm > high + slack:
         out["verdict"] = "above"
-        out["line"] = (f"{head}: ABOVE the predicted {rng}: the model of the rig misses something"
+        out["line"] = (f"{head}: ABOVE the predicted {rng}{other_start}{no_bound}" if start is not None else
+                       f"{head}: ABOVE the predicted {rng}: the model of the rig misses something"
                        + (" (identify judged it not good enough to tune on)" if poor else "")
-                       + f"; tune on the rig (tune --io, docs/tuning.md){other_start}")
+                       + "; tune on the rig (tune --io, docs/tuning.md)")
     elif mm < low - slack:
         out["verdict"] = "below"
         out["line"] = (f"{head}: below the predicted {rng}: the rig tracks better than its model predicts"

@@ -477,8 +477,11 @@ def prediction(result: "TuneResult") -> dict[str, Any]:
     ps = result.prediction_set
     c = result.comparison if ps is None else ps["comparison"]
 
+    m_searched = any(d.name == "m_init" and d.section == "settings" for d in result.space)
+
     def table(label: str) -> dict[str, Any]:
         out = {}
+        values = result.values.get(label, {})
         for sc, p in zip(result.objective.scenarios, c[label]["per_scenario"]):
             entry: dict[str, Any] = {}
             for key, src in (("rms_error_mm", "rms_error_mm"), ("chatter_v", "chatter"), ("saturation", "saturation")):
@@ -488,7 +491,12 @@ def prediction(result: "TuneResult") -> dict[str, Any]:
             ref = sc.reference
             entry["amplitude_m"] = float(getattr(ref, "amplitude", math.nan))
             entry["offset_m"] = float(getattr(ref, "offset", math.nan))
-            entry["mass_estimate_start_kg"] = mass_estimate_start(sc)  # the loaded runs': rig mass, or plus payload
+            # where the runs started m̂: the gain set's own m_init where the study searched it (--param m_init=…),
+            # else the scenario's (the rig's moving mass plus payload)
+            start = mass_estimate_start(sc)
+            if start is not None and m_searched and "m_init" in values:
+                start = float(values["m_init"])
+            entry["mass_estimate_start_kg"] = start
             out[p["scenario"]] = entry
         return out
 
