@@ -14,7 +14,7 @@
   saturation, the rig labelled ``fitted`` for a fit's set), the tuned gains' predicted range (min–max
   RMS over the set, and the fitted rig's), the worst rig and any rejected run;
 * ``prediction.json`` — the predicted RMS error, chatter and saturation on the real rig per scenario
-  (the fitted rig's figure and the set's range; :func:`~pneuservo.tuning.tune.prediction`), for the
+  (the fitted rig's figure and the set's range; :func:`prediction`), for the
   tuned gains and the shipped ones, written when the comparison ran;
 * ``model_rig.toml`` — the rig a simulated study tuned on (not written by a study on the rig):
   commissioning these gains (``tune --io --gains``) checks its candidates on it in the scenarios it
@@ -30,7 +30,8 @@ from typing import Any
 from ..control.gains_file import GainsFile
 from .commission import MODEL_RIG_FILE, MODEL_SET_FILE
 
-__all__ = ["OUTPUT_FILES", "tuned_gains_file", "commission_lines", "history_figure", "importance_figure", "summary", "render_summary",
+__all__ = ["OUTPUT_FILES", "tuned_gains_file", "commission_lines", "history_figure", "importance_figure", "summary", "prediction",
+           "render_summary",
            "write_outputs"]
 
 #: every file a study may write in its output folder (checked before it runs; the journal must be none of them)
@@ -191,9 +192,59 @@ def summary(result: Any) -> dict[str, Any]:
 def _prediction_or_none(result: Any) -> dict[str, Any] | None:
     if not (result.comparison and "tuned" in result.comparison) or getattr(result, "measured", None):
         return None
-    from .tune import prediction
-
     return prediction(result)
+
+
+def prediction(result: Any) -> dict[str, Any]:
+    """What the tuned gains (and the shipped ones) are predicted to do on the real rig, from the comparison.
+
+    ``{"schema": "pneuservo.prediction", "schema_version": 1, "controller", "rigs": <count>,
+    "scenarios": {name: {"rms_error_mm": {"fitted", "low", "high"}, "chatter_v": {...},
+    "saturation": {...}, "amplitude_m", "offset_m", "mass_estimate_start_kg"}}, "shipped_scenarios": {... the same
+    for the shipped gains}}``: ``fitted`` the figure on rig 0 (the fitted rig, or the rig itself), ``low`` and
+    ``high`` the min and max over the prediction set (``result.prediction_set``: the fitted rig and fresh
+    draws from its fit) or, without one, over the rigs tuned on (mm, V per sample, share of samples); a
+    failed run's figure is None (JSON null). Also ``"rig_set"`` (which rigs), ``"rig_labels"``,
+    ``"rejected"`` per gain set (on those rigs) and ``"model_verdict"`` (the fit's verdict, or None).
+    """
+    from ..params import ParameterError
+    from ..sim.rig_defaults import mass_estimate_start
+
+    if not result.comparison:
+        raise ParameterError("prediction: the study ran without --compare (the prediction needs the comparison runs)")
+    ps = result.prediction_set
+    c = result.comparison if ps is None else ps["comparison"]
+
+    m_searched = any(d.name == "m_init" and d.section == "settings" for d in result.space)
+
+    def table(label: str) -> dict[str, Any]:
+        out = {}
+        values = result.values.get(label, {})
+        for sc, p in zip(result.objective.scenarios, c[label]["per_scenario"]):
+            entry: dict[str, Any] = {}
+            for key, src in (("rms_error_mm", "rms_error_mm"), ("chatter_v", "chatter"), ("saturation", "saturation")):
+                vals = [q[src] for q in p["per_rig"]]
+                fitted = vals[0]
+                entry[key] = {"fitted": fitted, "low": min(vals), "high": max(vals)}
+            ref = sc.reference
+            entry["amplitude_m"] = float(getattr(ref, "amplitude", math.nan))
+            entry["offset_m"] = float(getattr(ref, "offset", math.nan))
+            # where the runs started m̂: the gain set's own m_init where the study searched it (--param m_init=…),
+            # else the scenario's (the rig's moving mass plus payload)
+            start = mass_estimate_start(sc)
+            if start is not None and m_searched and "m_init" in values:
+                start = float(values["m_init"])
+            entry["mass_estimate_start_kg"] = start
+            out[p["scenario"]] = entry
+        return out
+
+    labels = (ps["rig_labels"] if ps is not None else
+              [result.objective.rig_label(r) for r in range(len(result.objective.rigs))])
+    return {"schema": "pneuservo.prediction", "schema_version": 1, "controller": result.controller,
+            "rigs": len(labels), "rig_set": ps["rig_set"] if ps is not None else result.rig_set or "the rig alone",
+            "rig_labels": list(labels), "model_verdict": result.model_verdict,
+            "scenarios": table("tuned"), "shipped_scenarios": table("shipped") if "shipped" in c else None,
+            "rejected": {k: list(v.get("rejected", [])) for k, v in c.items()}}
 
 
 def render_summary(result: Any) -> str:
@@ -324,7 +375,7 @@ def _per_rig(s: dict, c: dict, labels: list[str]) -> list[str]:
 
 
 def _predicted(pred: dict, names: list[str]) -> list[str]:
-    """The prediction (:func:`~pneuservo.tuning.tune.prediction`) as a Markdown table."""
+    """The prediction (:func:`prediction`) as a Markdown table."""
     first = pred["rig_labels"][0] if pred["rig_labels"] else "rig 0"
     lines = ["", "## Predicted range on the real rig", "",
              f"RMS error (mm) of the tuned gains: {first} rig and min – max over {pred['rig_set']} "

@@ -16,7 +16,7 @@
 5. the shipped, starting and tuned gains run once more on every rig and scenario for the report
    (:func:`evaluate_sets`); with a fit, the shipped and tuned gains also run on a prediction set of
    :data:`PREDICTION_RIGS` rigs drawn afresh from the fit (the fitted rig first), whose range is the
-   prediction (:func:`prediction`): gains chosen on a set look better on it than on rigs they were not
+   prediction (:func:`pneuservo.tuning.report.prediction`): gains chosen on a set look better on it than on rigs they were not
    chosen on, so the range of the set tuned on is optimistic.
 
 A study on the real rig (``--io``), commissioning included, is :mod:`~pneuservo.tuning.commission`.
@@ -40,7 +40,7 @@ from .study import StudyConfig, StudyOutcome, run_study
 
 __all__ = ["TuneResult", "tuning_scenarios", "tuning_rigs", "calibrate_rigs", "build_objective", "start_values",
            "shipped_values", "evaluate_sets", "tune", "MAX_ROBUST_RIGS", "DEFAULT_PLAUSIBLE_RIGS",
-           "report_beside", "load_plausible", "measure_chatter_limits", "measure_limits", "prediction", "rig_set_note",
+           "report_beside", "load_plausible", "measure_chatter_limits", "measure_limits", "rig_set_note",
            "plausible_range", "PREDICTION_RIGS", "prediction_set", "MODEL_TRUST", "model_trust"]
 
 #: most rigs one robust study samples (each runs every scenario in every trial)
@@ -456,57 +456,6 @@ def evaluate_sets(objective: Objective, space: Sequence[Dimension], sets: dict[s
                       "worst_rig": {"rig": worst, "label": objective.rig_label(worst), "cost": rig_cost[worst]},
                       "per_scenario": per}
     return out
-
-
-def prediction(result: "TuneResult") -> dict[str, Any]:
-    """What the tuned gains (and the shipped ones) are predicted to do on the real rig, from the comparison.
-
-    ``{"schema": "pneuservo.prediction", "schema_version": 1, "controller", "rigs": <count>,
-    "scenarios": {name: {"rms_error_mm": {"fitted", "low", "high"}, "chatter_v": {...},
-    "saturation": {...}, "amplitude_m", "offset_m", "mass_estimate_start_kg"}}, "shipped_scenarios": {... the same
-    for the shipped gains}}``: ``fitted`` the figure on rig 0 (the fitted rig, or the rig itself), ``low`` and
-    ``high`` the min and max over the prediction set (``result.prediction_set``: the fitted rig and fresh
-    draws from its fit) or, without one, over the rigs tuned on (mm, V per sample, share of samples); a
-    failed run's figure is None (JSON null). Also ``"rig_set"`` (which rigs), ``"rig_labels"``,
-    ``"rejected"`` per gain set (on those rigs) and ``"model_verdict"`` (the fit's verdict, or None).
-    """
-    from ..sim.rig_defaults import mass_estimate_start
-
-    if not result.comparison:
-        raise ParameterError("prediction: the study ran without --compare (the prediction needs the comparison runs)")
-    ps = result.prediction_set
-    c = result.comparison if ps is None else ps["comparison"]
-
-    m_searched = any(d.name == "m_init" and d.section == "settings" for d in result.space)
-
-    def table(label: str) -> dict[str, Any]:
-        out = {}
-        values = result.values.get(label, {})
-        for sc, p in zip(result.objective.scenarios, c[label]["per_scenario"]):
-            entry: dict[str, Any] = {}
-            for key, src in (("rms_error_mm", "rms_error_mm"), ("chatter_v", "chatter"), ("saturation", "saturation")):
-                vals = [q[src] for q in p["per_rig"]]
-                fitted = vals[0]
-                entry[key] = {"fitted": fitted, "low": min(vals), "high": max(vals)}
-            ref = sc.reference
-            entry["amplitude_m"] = float(getattr(ref, "amplitude", math.nan))
-            entry["offset_m"] = float(getattr(ref, "offset", math.nan))
-            # where the runs started m̂: the gain set's own m_init where the study searched it (--param m_init=…),
-            # else the scenario's (the rig's moving mass plus payload)
-            start = mass_estimate_start(sc)
-            if start is not None and m_searched and "m_init" in values:
-                start = float(values["m_init"])
-            entry["mass_estimate_start_kg"] = start
-            out[p["scenario"]] = entry
-        return out
-
-    labels = (ps["rig_labels"] if ps is not None else
-              [result.objective.rig_label(r) for r in range(len(result.objective.rigs))])
-    return {"schema": "pneuservo.prediction", "schema_version": 1, "controller": result.controller,
-            "rigs": len(labels), "rig_set": ps["rig_set"] if ps is not None else result.rig_set or "the rig alone",
-            "rig_labels": list(labels), "model_verdict": result.model_verdict,
-            "scenarios": table("tuned"), "shipped_scenarios": table("shipped") if "shipped" in c else None,
-            "rejected": {k: list(v.get("rejected", [])) for k, v in c.items()}}
 
 
 def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyConfig | None = None, *,
