@@ -132,6 +132,42 @@ def test_a_simulated_backend_refuses_a_scaling_it_would_ignore(tmp_path, backend
     load_io_config(write(tmp_path, f'[io]\nbackend = "{backend}"\n[io.scaling.valve1]\ngain = 1.0\n'))
 
 
+@pytest.mark.parametrize("backend", ["sim", "udp", "plant"])
+def test_a_simulated_backend_refuses_channels_it_would_ignore(tmp_path, backend):
+    plant = '[io.plant]\ntarget = "my_plant.py:make_plant"\n' if backend == "plant" else ""
+    path = write(tmp_path, f'[io]\nbackend = "{backend}"\n{plant}[io.channels]\nposition = "Dev1/ai0"\n')
+    with pytest.raises(ParameterError) as info:
+        load_io_config(path)
+    assert "io.channels.position" in str(info.value) and "would ignore [io.channels]" in str(info.value)
+    load_io_config(write(tmp_path, f'[io]\nbackend = "{backend}"\n{plant}[io.channels]\nvalve2 = "1"\n'))  # the default
+
+
+# a field of each backend's table set to a value other than its default
+_OTHER_TABLE = {"sim": "realtime = true", "plant": 'target = "my_plant.py:make_plant"', "fmu": 'path = "rig.fmu"',
+                "udp": "port = 47900", "nidaqmx": "watchdog_timeout = 0.05", "comedi": 'device = "/dev/comedi1"',
+                "labjack": 'identifier = "470012345"'}
+
+
+@pytest.mark.parametrize("backend, table", [("sim", "nidaqmx"), ("sim", "udp"), ("udp", "sim"), ("plant", "fmu"),
+                                            ("nidaqmx", "labjack"), ("comedi", "sim"), ("labjack", "comedi"),
+                                            ("fmu", "plant")])
+def test_a_table_of_another_backend_is_refused_in_one_line(tmp_path, backend, table):
+    """A file whose backend does not read one of its backend tables is most likely set to the wrong backend
+    (a run meant for the rig on the simulation, or the other way round)."""
+    own = {"plant": '[io.plant]\ntarget = "my_plant.py:make_plant"\n', "fmu": '[io.fmu]\npath = "rig.fmu"\n',
+           "nidaqmx": '[io.channels]\nposition = "Dev1/ai0"\np1 = "Dev1/ai1"\np2 = "Dev1/ai2"\nvalve1 = "Dev1/ao0"\n'
+                      'valve2 = "Dev1/ao1"\n',
+           "labjack": '[io.channels]\nposition = "AIN0"\np1 = "AIN1"\np2 = "AIN2"\nvalve1 = "DAC0"\nvalve2 = "DAC1"\n'
+           }.get(backend, "")
+    head = f'[io]\nbackend = "{backend}"\n{own}'
+    load_io_config(write(tmp_path, head))  # the file without the other table loads
+    with pytest.raises(ParameterError) as info:
+        load_io_config(write(tmp_path, f"{head}[io.{table}]\n{_OTHER_TABLE[table]}\n"))
+    msg = str(info.value)
+    assert f"io.{table}: the {backend} backend would ignore [io.{table}]" in msg and "\n" not in msg, msg
+    assert f"set backend = '{table}'" in msg
+
+
 def test_the_position_limits_left_out_follow_the_rig_s_stroke(tmp_path):
     """The defaults are the paper's 50.8 mm stroke ± 2 mm: an io file naming a rig of 100 mm stroke tripped at 52.8 mm."""
     import dataclasses

@@ -423,13 +423,18 @@ class IoConfig:
         validate(self)
         if not isinstance(self.rig, str):
             raise ParameterError(f"IoConfig.rig = {self.rig!r}: expected the path of a rig TOML file")
-        if self.simulated and self.scaling != IoScaling():
-            changed = next(f"IoConfig.scaling.{f.name}" for f in dataclasses.fields(IoScaling)
-                           if getattr(self.scaling, f.name) != getattr(IoScaling(), f.name))
-            backend = getattr(self.backend, "value", self.backend)
-            raise ParameterError(f"{changed}: the {backend} backend's plant is simulated (its sensors in SI units, its "
-                                 "valves in volts) and would ignore [io.scaling]; remove the table (it is for the "
-                                 "hardware backends: comedi, nidaqmx, labjack)")
+        backend = getattr(self.backend, "value", self.backend)
+        for table, kind in (("scaling", IoScaling), ("channels", IoChannels)):
+            if self.simulated and getattr(self, table) != kind():
+                changed = next(f"IoConfig.{table}.{f.name}" for f in dataclasses.fields(kind)
+                               if getattr(getattr(self, table), f.name) != getattr(kind(), f.name))
+                raise ParameterError(f"{changed}: the {backend} backend's plant is simulated (its sensors in SI units, "
+                                     f"its valves in volts) and would ignore [io.{table}]; remove the table (it is for "
+                                     "the hardware backends: comedi, nidaqmx, labjack)")
+        for table in _BACKEND_TABLES:  # a table of another backend is left unused: most likely a wrong backend
+            if table != backend and getattr(self, table) != _DEFAULT_TABLES[table]:
+                raise ParameterError(f"IoConfig.{table}: the {backend} backend would ignore [io.{table}] (it configures "
+                                     f"backend = '{table}'); remove the table, or set backend = '{table}'")
         if self.backend is BackendName.PLANT and not self.plant.target:
             raise ParameterError("io.plant.target: required with backend = 'plant' ('my_plant.py:make_plant', a "
                                  "file relative to the I/O file's folder, or 'package.module:make_plant')")
@@ -457,6 +462,10 @@ class IoConfig:
         their own (the plant clamps its own rod when told to)."""
         return self.backend in (BackendName.SIM, BackendName.UDP, BackendName.PLANT, BackendName.FMU)
 
+
+#: the tables of ``[io]`` that configure one backend each, named as the backend
+_BACKEND_TABLES = ("sim", "plant", "fmu", "udp", "nidaqmx", "comedi", "labjack")
+_DEFAULT_TABLES = {f.name: f.default_factory() for f in dataclasses.fields(IoConfig) if f.name in _BACKEND_TABLES}
 
 #: the position limits' margin beyond each end of the stroke, m (10 % of a stroke shorter than 20 mm)
 POSITION_LIMIT_MARGIN = 0.002
