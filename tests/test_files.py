@@ -305,3 +305,44 @@ def test_an_empty_value_that_is_not_a_path_option_s_goes_to_the_command(tmp_path
     res = run_cli(args, cwd=tmp_path)
     assert res.exit_code == 2 and "an empty path" not in res.output, res.output
     assert list(tmp_path.iterdir()) == []
+
+
+_LONG = "n" * 300  # one name longer than Linux's NAME_MAX (255 bytes)
+
+
+@pytest.mark.parametrize("args", [
+    ["simulate", "position_adaptive", "--out", _LONG],
+    ["openloop", "--duration", "0.05", "--out", _LONG],
+    ["calibrate", "--out", f"{_LONG}.toml"],
+    ["fmu", "export", "rig", "--out", f"{_LONG}.fmu"],
+    ["view", f"{_LONG}.parquet"],
+], ids=lambda a: " ".join(a[:1] + [x for x in a if x.startswith("--")][:1]))
+def test_a_name_longer_than_the_file_system_allows_is_refused_in_one_line(tmp_path, args):
+    """The operating system's own refusal (ENAMETOOLONG), raised where a command first looks at the path, is the
+    user's to fix: one line naming the path (its middle elided) and the limit, exit 2, nothing written."""
+    from cli_runner import run_cli
+
+    res = run_cli(args, cwd=tmp_path)
+    lines = res.stderr.strip().splitlines()
+    assert res.exit_code == 2 and len(lines) == 1, res.output
+    assert "File name too long" in lines[0] and "(3" in lines[0] and "at most 255 bytes" in lines[0], lines[0]
+    assert "Traceback" not in res.output and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs Linux's /proc, where no file can be made")
+def test_calibrate_refuses_a_figure_folder_it_cannot_write_before_the_learning(tmp_path):
+    """``--plot`` into a folder that cannot be written was found only when the figure was saved, after the
+    learning, and the calibration file was not written either."""
+    from cli_runner import run_cli
+
+    res = run_cli(["calibrate", "--out", str(tmp_path / "cal.toml"), "--plot", "/proc/pneuservo-nope/learning.png"])
+    assert res.exit_code == 2 and "--plot /proc/pneuservo-nope: cannot write files there" in res.stderr, res.output
+    assert "learned deadband" not in res.output and list(tmp_path.iterdir()) == []  # refused before it ran
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs Linux's /proc, where no file can be made")
+def test_a_write_that_fails_names_the_file_asked_for_not_its_temporary():
+    with pytest.raises(OSError) as info:
+        write_text("/proc/pneuservo-out.txt", "x")
+    assert info.value.filename == "/proc/pneuservo-out.txt" and "pneuservo-tmp" not in str(info.value)
+    assert "cannot write pneuservo-out.txt in /proc" in str(info.value)

@@ -196,7 +196,10 @@ def remove_stale_temporaries(path: str | os.PathLike) -> list[Path]:
 def _temporary(p: Path) -> tuple[int, str]:
     remove_stale_temporaries(p)
     p.parent.mkdir(parents=True, exist_ok=True)
-    return tempfile.mkstemp(prefix=f".{p.name}.{os.getpid()}.", suffix=TEMP_SUFFIX, dir=p.parent)
+    try:
+        return tempfile.mkstemp(prefix=f".{p.name}.{os.getpid()}.", suffix=TEMP_SUFFIX, dir=p.parent)
+    except OSError as exc:  # the error names the file the user asked for, not the temporary one beside it
+        raise type(exc)(exc.errno, f"cannot write {p.name} in {p.parent} ({exc.strerror})", str(p)) from None
 
 
 def _publish(tmp: str, p: Path, overwrite: bool) -> None:

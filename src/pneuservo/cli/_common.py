@@ -46,6 +46,15 @@ def console(stderr: bool = False):
     return Console(stderr=stderr, highlight=False, soft_wrap=True)
 
 
+_NAME_MAX, _PATH_MAX = 255, 4096  # Linux's NAME_MAX and PATH_MAX, bytes
+
+
+def _shortened(path: Any, keep: int = 60) -> str:
+    """``path`` as text, its middle elided when it is longer than ``keep`` characters (a message stays readable)."""
+    text = str(path)
+    return text if len(text) <= keep else f"{text[:keep // 2]}…{text[-keep // 2:]} ({len(text)} characters)"
+
+
 @contextlib.contextmanager
 def user_errors() -> Iterator[None]:
     """Turn the user's mistakes into one red line and exit code 2 (no traceback).
@@ -68,6 +77,11 @@ def user_errors() -> Iterator[None]:
         print_error(f"{exc.filename}: {exc.strerror}" if exc.filename else str(exc))
         raise typer.Exit(EXIT_USER_ERROR) from None
     except OSError as exc:
+        if exc.errno == errno.ENAMETOOLONG:  # a path the user gave: a name longer than the file system allows
+            _discard_records_of_refused_command()
+            print_error(f"{_shortened(exc.filename)}: {exc.strerror} (the file system allows names of at most "
+                        f"{_NAME_MAX} bytes, paths of at most {_PATH_MAX})")
+            raise typer.Exit(EXIT_USER_ERROR) from None
         if exc.errno not in _DISK_ERRORS:
             raise
         # a full or read-only disk: not the user's input, but one line, not a traceback

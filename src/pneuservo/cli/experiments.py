@@ -255,6 +255,7 @@ def calibrate(
             if plot.suffix.lower() != ".png":  # and so never the calibration file itself (--out is *.toml)
                 raise ParameterError(f"--plot {plot}: the figure is a PNG file (name it *.png)")
             check_writable(plot, force)
+            check_folder_writable(plot.parent, "--plot")  # before the learning, not when the figure is saved
         with progress(plan.n_samples, "deadband learning", {"apc"}) as advance:
             result = runs.run(plan, progress=lambda n: advance("deadband learning", n))
         cal = result.final.calibration
