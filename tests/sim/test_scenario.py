@@ -91,6 +91,19 @@ def test_bad_rig_override_is_reported_when_the_rig_is_built():
         build_rig(sc)
 
 
+@pytest.mark.parametrize("rig, dt", [({}, 0.002), ({"control_period": 2e-3}, 1e-3)])
+def test_a_controller_period_other_than_the_rig_s_is_refused(rig, dt):
+    """The controller integrates with ``dt`` once per control period: a ``dt`` from a gains file or ``--set`` that
+    is not the rig's period made every run track worse, silently."""
+    from pneuservo.sim.plan import prepare
+
+    sc = builtin_scenario("position_adaptive").replace(duration=0.2, metrics_start=0.1, rig=rig)
+    with pytest.raises(ParameterError) as info:
+        prepare(sc.replace(apc={"settings": {"dt": dt}}))
+    assert str(info.value).startswith(f"apc.settings.dt = {dt:g} s") and "control_period" in str(info.value)
+    prepare(sc.replace(apc={"settings": {"dt": 0.002 if rig else 0.001}}))  # the rig's own period, written out
+
+
 def test_baselines_only_in_position_mode():
     with pytest.raises(ParameterError, match="position"):
         dataclasses.replace(builtin_scenario("force_sine_1hz"), controller=ControllerKind.PID)

@@ -72,6 +72,7 @@ def test_coulomb_rate_box_is_linear_from_the_papers_controller(rig):
     ("k=-1:2", ["outside the allowed range of k"]),
     ("k=0:2", ["outside the allowed range of k (0, 1e+06]"]),
     ("k=nan:2", ["must be finite numbers"]),
+    ("dt=0.002:0.004", ["'dt'", "not a tunable"]),  # the rig's control period, not a choice
 ])
 def test_bad_dimensions_name_the_field(text, words):
     with pytest.raises(ParameterError) as exc:

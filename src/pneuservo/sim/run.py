@@ -110,6 +110,10 @@ def _build_apc_parts(apc_json: str, control_period: float, supply_pressure: floa
     )
     settings = from_dict(ApcSettings, deep_merge(to_dict(base_settings), apc.get("settings", {})),
                          path="apc.settings")
+    if not math.isclose(settings.dt, control_period, rel_tol=1e-9):
+        raise ParameterError(f"apc.settings.dt = {settings.dt:g} s: the controller runs once per control period and "
+                             f"integrates with it, so dt is the rig's control_period = {control_period:g} s; leave dt "
+                             "out (it is set from the rig)")
     return gains, settings
 
 

@@ -68,6 +68,10 @@ class Dimension:
                                  f"(write {self.name}={self.lo!r}:{self.hi!r}:linear for a linear one)")
 
 
+#: settings of the paper's controller that are the rig's, not a choice: the control period it integrates with
+_SET_FROM_THE_RIG = ("dt",)
+
+
 def _fields(controller: str) -> dict[str, tuple[str, Any]]:
     """Tunable field name → (section, dataclass field) of ``controller``."""
     from ..control import ApcGains, ApcSettings
@@ -76,7 +80,7 @@ def _fields(controller: str) -> dict[str, tuple[str, Any]]:
     if controller == "apc":
         out = {f.name: ("gains", f) for f in dataclasses.fields(ApcGains)}
         out.update({f.name: ("settings", f) for f in dataclasses.fields(ApcSettings)
-                    if "unit" in f.metadata and f.type in ("float", float)})
+                    if "unit" in f.metadata and f.type in ("float", float) and f.name not in _SET_FROM_THE_RIG})
         return out
     return {f.name: ("baseline", f) for f in dataclasses.fields(BASELINE_GAINS[controller])
             if "unit" in f.metadata and f.type in ("float", float)}
