@@ -84,6 +84,14 @@ def test_resuming_a_finished_study_with_a_bigger_budget_runs_only_the_rest(tuned
     # options a simulated study would ignore
     (["--rest", "5"], ["--rest is for --io"]),
     (["--percentile", "50"], ["--percentile 50: for --aggregate percentile"]),
+    # boxes whose corners no run accepts: refused before the first trial (the study aborted at it, and its journal
+    # then refused the corrected command)
+    (["--scenario", "position_adaptive", "--trials", "2", "--param", "m_max=0.02:0.05"],
+     ["--param m_max=0.02:0.05: no run accepts the controller at m_max = 0.02", "m_init = 0.1 kg"]),
+    (["--scenario", "position_adaptive", "--trials", "2", "--param", "f0=300:400:linear"],
+     ["--param f0=300:400: no run accepts the controller at f0 = 400", "chamber force caps"]),
+    (["--scenario", "position_adaptive", "--trials", "2", "--param", "m_init=0.05:0.2", "--param", "m_max=0.1:0.3"],
+     ["--param m_init=0.05:0.2, --param m_max=0.1:0.3", "at m_init = 0.2, m_max = 0.1"]),
 ])
 def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, args, words):
     out = tmp_path / "out"

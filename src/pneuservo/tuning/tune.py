@@ -509,6 +509,7 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
                                 scheduler=config.scheduler, ties=ties)
     cal_s = time.perf_counter() - t0
     start = start_values(controller, rig, space)
+    check_boxes(objective, space, start, params)
     trial_progress = None if progress is None else (lambda d, n, best: progress("trials", d, n, best))
     # the rig's starting gains first, then the shipped ones (a rig close to the paper's may prefer them)
     outcome = run_study(objective, space, config, start=[start, shipped_values(controller, space)],
@@ -536,6 +537,41 @@ def tune(controller: str = "apc", rig: RigParams | None = None, config: StudyCon
                                                    amplitude=amplitude, offset=offset, config=config,
                                                    source=plausible_source, progress=cal_progress, ties=ties)
     return result
+
+
+#: the most boxes of ``--param`` whose every corner :func:`check_boxes` prepares (2ⁿ corners); beyond, each end alone
+MAX_CORNER_BOXES = 4
+
+
+def check_boxes(objective: Objective, space: Sequence[Dimension], start: dict[str, float],
+                boxes: Sequence[Dimension]) -> None:
+    """Refuse ``boxes`` (the user's ``--param``) whose corners make a controller that no run accepts: a box
+    of ``m_max`` below the starting ``m_init``, an ``f0`` box over its cap, two boxes that cross. Every corner
+    of up to :data:`MAX_CORNER_BOXES` boxes (each end of each box beyond that), the other values at the start,
+    is prepared as a trial's runs are (on every rig and scenario of ``objective``), before any trial runs.
+
+    Raises
+    ------
+    ParameterError
+        One line naming the box, the corner and what the run refused there.
+    """
+    import itertools
+
+    boxes = [d for d in boxes if d.name in start]
+    if not boxes:
+        return
+    if len(boxes) <= MAX_CORNER_BOXES:
+        corners = [dict(zip((d.name for d in boxes), ends)) for ends in itertools.product(*((d.lo, d.hi) for d in boxes))]
+    else:
+        corners = [{d.name: end} for d in boxes for end in (d.lo, d.hi)]
+    for corner in corners:
+        try:
+            objective.plans(0, values_to_overrides(space, {**start, **corner}))
+        except ParameterError as exc:
+            named = ", ".join(f"--param {d.name}={d.lo:g}:{d.hi:g}" for d in boxes if d.name in corner)
+            at = ", ".join(f"{k} = {v:g}" for k, v in corner.items())
+            raise ParameterError(f"{named}: no run accepts the controller at {at} (the other values at the rig's "
+                                 f"start): {exc}") from None
 
 
 def prediction_set(controller: str, rig: RigParams, plausible: dict, space: Sequence[Dimension],
