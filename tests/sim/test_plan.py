@@ -339,3 +339,25 @@ def test_a_calibration_that_does_not_fit_the_run_s_controller_is_refused_by_prep
     assert plan.controller.calibration == same.calibration()
     with pytest.raises(ParameterError, match="the deadband was learned on another cylinder"):
         prepare("position_adaptive", calibration=same.calibration(), overrides=["rig.cylinder.bore=0.032"])
+
+
+def test_a_scenario_file_s_calibration_file_is_found_from_its_own_folder(tmp_path, monkeypatch, calibration_file):
+    """As an I/O file's paths: a relative ``calibration_file`` was read from the folder the command ran in."""
+    import shutil
+
+    from pneuservo.control.calibration import load_calibration
+    from pneuservo.params import ParameterError
+    from pneuservo.sim.scenario import load_scenario
+
+    (tmp_path / "cal").mkdir()
+    (tmp_path / "scenarios").mkdir()
+    (tmp_path / "elsewhere").mkdir()
+    shutil.copy(calibration_file, tmp_path / "cal" / "mine.toml")
+    body = 'calibration = "file"\nduration = 0.2\nmetrics_start = 0.1\ncalibration_file = "{}"\n'
+    (tmp_path / "scenarios" / "mine.toml").write_text(body.format("../cal/mine.toml"))
+    (tmp_path / "scenarios" / "gone.toml").write_text(body.format("nothere.toml"))
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    plan = prepare(load_scenario("../scenarios/mine.toml"))
+    assert plan.controller.calibration == load_calibration(calibration_file)
+    with pytest.raises(ParameterError, match=r"^scenario\.calibration_file: .*nothere\.toml: no such calibration file"):
+        prepare(load_scenario("../scenarios/gone.toml"))

@@ -35,8 +35,12 @@ def resolve_calibration(scenario: Scenario, calibration: Any = None) -> Any:
     "file"``, paper's controller), else None (see :func:`needs_own_learning`)."""
     if calibration is None and scenario.controller is ControllerKind.APC and scenario.calibration is Calibration.FILE:
         from ..control.calibration import load_calibration
+        from ..params import ParameterError
 
-        return load_calibration(scenario.calibration_file)
+        try:
+            return load_calibration(scenario.calibration_file)
+        except ParameterError as exc:
+            raise ParameterError(f"scenario.calibration_file: {exc}") from None
     return calibration
 
 

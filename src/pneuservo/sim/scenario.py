@@ -211,9 +211,13 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ParameterError(f"{path}: the scenario file is empty (give at least its reference or a name; "
                              "`pneuservo scenarios` lists the built-in ones)")
     try:
-        return scenario_from_dict(data, path="scenario")
+        scenario = scenario_from_dict(data, path="scenario")
     except ParameterError as exc:
         raise ParameterError(f"{path}: {exc}") from None
+    file = Path(scenario.calibration_file)
+    if scenario.calibration_file and not file.is_absolute():  # as an I/O file's paths: from the file's own folder
+        scenario = scenario.replace(calibration_file=str(Path(path).parent / file))
+    return scenario
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
