@@ -307,6 +307,13 @@ def test_a_position_reference_that_leaves_the_stroke_is_refused(overrides, words
         prepare("position_adaptive", overrides=overrides)
     assert words in str(err.value) and "end stop" in str(err.value) and "\n" not in str(err.value)
     prepare("position_adaptive", overrides=["reference.offset=0.0315", "reference.amplitude=0.0193"])  # 12.2 … 50.8 mm
+    assert "set reference.offset and reference.amplitude" in str(err.value)
+
+
+def test_the_refusal_of_a_constant_reference_names_its_value():
+    """A constant reference has no offset and amplitude to set."""
+    with pytest.raises(ParameterError, match=r"spans 60 … 60 mm.*; set reference\.value so that it stays inside$"):
+        prepare("position_adaptive", overrides=['reference={kind = "constant", value = 0.06}'])
 
 
 def test_a_negative_chamber_force_reference_is_refused_and_a_saturating_one_runs():

@@ -73,6 +73,7 @@ def test_resuming_a_finished_study_with_a_bigger_budget_runs_only_the_rest(tuned
     (["--trials", "0"], ["--trials", "at least 1"]),
     (["--storage", "postgresql://nobody:pw@127.0.0.1:1/db"], ["cannot use the database"]),
     (["--storage", "/nonexistent/folder/study.log"], ["does not exist"]),
+    (["--storage", ""], ["--storage: an empty path"]),
     (["--scenario", "force_sine_1hz"], ["force_chamber scenario", "judges position tracking"]),
     (["--scenario", "position_adaptive", "--weight", "1", "--weight", "2"], ["2 weights for 1"]),
     (["--controller", "lqr"], ["lqr"]),

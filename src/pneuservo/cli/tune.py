@@ -181,6 +181,9 @@ def tune(
         made_out = not out.exists()
         for name in OUTPUT_FILES:
             check_writable(out / name, force)
+        if storage is not None and not storage.strip():
+            raise ParameterError("--storage: an empty path (it would be read as the current folder): give a journal "
+                                 "file name or a database URL")
         store = storage if storage is not None else str(out / "study.log")
         if "://" not in store and Path(store).resolve() in {(out / name).resolve() for name in OUTPUT_FILES}:
             raise ParameterError(f"--storage {store}: that is one of the files the study writes in --out "

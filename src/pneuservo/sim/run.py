@@ -523,6 +523,15 @@ def _reference_span(reference: Any, n: int, period: float) -> tuple[float, float
     return lo, hi
 
 
+def _reference_fields(reference: Any) -> str:
+    """What to set to move ``reference``, for a message: its offset and amplitude, its value or its values."""
+    if hasattr(reference, "amplitude"):
+        return "set reference.offset and reference.amplitude"
+    if hasattr(reference, "time"):  # a table
+        return "set reference.value (the table's values)"
+    return "set reference.value"
+
+
 def _check_position_reference(scenario: Scenario, rig: RigParams) -> None:
     """Refuse a position reference that leaves the rig's stroke [0, stroke] (m) anywhere in the run: it would
     drive the rod into an end stop (on a real rig too). Evaluated at every control sample, in chunks."""
@@ -538,7 +547,7 @@ def _check_position_reference(scenario: Scenario, rig: RigParams) -> None:
     if lo < -tol or hi > stroke + tol:
         raise ParameterError(f"reference: the position reference spans {1e3 * lo:.4g} … {1e3 * hi:.4g} mm, outside "
                              f"the rig's stroke [0, {1e3 * stroke:g}] mm (it would drive the rod into an end stop); "
-                             "set reference.offset and reference.amplitude so that it stays inside")
+                             f"{_reference_fields(scenario.reference)} so that it stays inside")
 
 
 def _check_force_reference(scenario: Scenario, rig: RigParams) -> None:
@@ -556,8 +565,8 @@ def _check_force_reference(scenario: Scenario, rig: RigParams) -> None:
         lo, hi = _reference_span.__wrapped__(scenario.reference, n, period)
     if lo < 0.0:
         raise ParameterError(f"reference: the force_chamber reference spans {lo:.4g} … {hi:.4g} N; a chamber's "
-                             "absolute force p·a is never negative; set reference.offset and reference.amplitude "
-                             "so that it stays above 0")
+                             f"absolute force p·a is never negative; {_reference_fields(scenario.reference)} so that "
+                             "it stays above 0")
 
 
 def learned_calibration(setup: RunSetup):
