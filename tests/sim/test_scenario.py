@@ -65,6 +65,20 @@ def test_bad_override_names_the_key(override, message):
         apply_overrides(builtin_scenario("position_adaptive"), [override])
 
 
+@pytest.mark.parametrize("overrides, table", [
+    (["baseline.lam=5"], "baseline"),  # the scenario's controller is the paper's
+    (["controller='pid'", "apc.gains.k=5"], "apc"),
+    (["apc.gains.k=5", "controller='smc'"], "apc"),  # in either order
+])
+def test_an_override_of_a_table_the_controller_never_reads_is_refused(overrides, table):
+    with pytest.raises(ParameterError, match=rf"the \w+ controller would ignore it \(\[{table}\] is read by"):
+        apply_overrides(builtin_scenario("position_adaptive"), overrides)
+    # each controller's own table is taken
+    assert apply_overrides(builtin_scenario("position_adaptive"), ["controller='smc'", "baseline.lam=5"]).baseline == {
+        "lam": 5}
+    assert apply_overrides(builtin_scenario("position_adaptive"), ["apc.gains.k=5"]).apc["gains"]["k"] == 5
+
+
 def test_overrides_change_the_scenario():
     sc = apply_overrides(builtin_scenario("position_impacts"),
                          ["reference.frequency=2", "seed=9", "disturbances.0.amplitude=-10", "rig.mechanics.moving_mass=0.2"])

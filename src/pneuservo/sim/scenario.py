@@ -272,7 +272,15 @@ def apply_overrides(scenario: Scenario, overrides: list[str]) -> Scenario:
                                      f"(the list has {len(node)} entries)") from None
         else:
             node[last] = value
-    return scenario_from_dict(data)
+    scenario = scenario_from_dict(data)
+    for text in overrides:  # a table the scenario's controller never reads: most likely another controller meant
+        table = parse_override(text)[0][0]
+        apc = scenario.controller is ControllerKind.APC
+        if (table == "apc" and not apc) or (table == "baseline" and apc):
+            reader = "the paper's controller (apc)" if table == "apc" else "the baselines (pid, pid_deadband, smc)"
+            raise ParameterError(f"--set {text!r}: the {scenario.controller.value} controller would ignore it "
+                                 f"([{table}] is read by {reader} only); set controller, or leave it out")
+    return scenario
 
 
 def builtin_scenario_names() -> list[str]:
