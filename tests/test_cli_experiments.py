@@ -319,3 +319,20 @@ def test_simulate_runs_what_prepare_assembles_bit_for_bit(tmp_path):
     on_cli = open_log(tmp_path / "given" / "position_adaptive.parquet")
     _same_result(on_cli, run(given))
     assert not np.array_equal(on_cli["x"], learned["x"])  # another deadband, another run
+
+
+@pytest.mark.parametrize("command", [["simulate", "position_adaptive"],
+                                     ["run", "position_adaptive", "--io", str(ROOT / "examples" / "io_sim.toml")]])
+def test_a_calibration_for_a_controller_that_reads_none_is_refused(tmp_path, command):
+    """The baselines learn no deadband: a --calibration with one of them was ignored without a word."""
+    from pneuservo.control.calibration import calibration_from_controller, save_calibration
+    from pneuservo.sim.run import build_controller, build_rig
+    from pneuservo.sim.scenario import builtin_scenario
+
+    sc = builtin_scenario("position_adaptive")
+    cal = tmp_path / "cal.toml"
+    save_calibration(calibration_from_controller(build_controller(sc, build_rig(sc)).obj, note="test"), cal)
+    out = tmp_path / "out"
+    res = run_cli([*command, "--set", "controller=smc", "--calibration", str(cal), "--out", str(out)])
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1, res.output
+    assert "the smc controller reads no deadband calibration" in res.stderr and not out.exists()

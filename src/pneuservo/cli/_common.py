@@ -46,6 +46,17 @@ def console(stderr: bool = False):
     return Console(stderr=stderr, highlight=False, soft_wrap=True)
 
 
+def check_calibration_read(calibration: Any, scenario: Any) -> None:
+    """Refuse ``--calibration`` for a scenario whose controller reads none: the baselines learn no deadband
+    (``pid_deadband`` inverts the overlaps of its own gains), so the file would be ignored."""
+    from ..params import ParameterError
+    from ..sim.scenario import ControllerKind
+
+    if calibration is not None and scenario.controller is not ControllerKind.APC:
+        raise ParameterError(f"--calibration {calibration}: the {scenario.controller.value} controller reads no "
+                             "deadband calibration (the paper's controller, apc, does); leave --calibration out")
+
+
 _NAME_MAX, _PATH_MAX = 255, 4096  # Linux's NAME_MAX and PATH_MAX, bytes
 
 

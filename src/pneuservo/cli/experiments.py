@@ -13,6 +13,7 @@ from ._common import (
     ForceOption,
     GainsOption,
     RigOption,
+    check_calibration_read,
     load_gains_option,
     load_rig_option,
     progress,
@@ -108,6 +109,7 @@ def simulate(
         # the scenario, --set, the move to --rig, --gains and --calibration: assembled in one place
         plan = prepare(scenario, rig=rig_file, calibration=calibration, gains=gains, overrides=overrides or [])
         sc, rig = plan.scenario, plan.rig_base
+        check_calibration_read(calibration, sc)
         _check_step_loads(sc, rig)
         out = check_folder_writable(out)
         stem = sc.name

@@ -21,7 +21,14 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
-from ._common import ForceOption, console, keep_written_records, with_user_errors, write_learned_calibration
+from ._common import (
+    ForceOption,
+    check_calibration_read,
+    console,
+    keep_written_records,
+    with_user_errors,
+    write_learned_calibration,
+)
 from .fmu import PlantMapOption, PlantOption, check_plant_options, plant_io
 
 __all__ = ["run", "_calibrate_on_io", "IoOption", "StatusOption", "RtOption"]
@@ -175,6 +182,7 @@ def run(
     plan = prepare(scenario, rig=rig, gains=gains_file, overrides=overrides,
                    calibration=load_calibration(calibration) if calibration is not None else None, io=cfg)
     sc = plan.scenario
+    check_calibration_read(calibration, sc)
     pred = _prediction(prediction, gains, gains_file, sc)
     out = check_output_dir(out)
     if rig is not None and (note := payload_note(sc, rig)):
