@@ -33,7 +33,7 @@ def test_a_whole_float_count_becomes_an_int():
 
 def test_overrides_and_replace_leave_the_callers_tables_alone():
     s = builtin_scenario("position_adaptive")
-    t = apply_overrides(s, ["rig.mechanics.payload_mass=0.5", "baseline.kp=1"])
+    t = apply_overrides(s, ["rig.mechanics.payload_mass=0.5", "controller='pid'", "baseline.kp=1"])
     assert s.rig == {} and s.baseline == {} and t.rig == {"mechanics": {"payload_mass": 0.5}}
     mine = {"mechanics": {"payload_mass": 0.2}}
     u = s.replace(rig=mine)
