@@ -166,6 +166,17 @@ def test_on_a_rig_a_safety_trip_fails_the_trial_and_counts(tmp_path, calibration
     assert s["trials_done"] == 2 and s["best"]["cost"] == 10.0  # FAIL_COST: every trial tripped
 
 
+def test_on_a_rig_a_box_no_run_accepts_is_refused_before_the_rig_moves(tmp_path, calibration, short_file):
+    """A box whose corner no run accepts (m_max below the starting m_init) aborted the study at a trial, after the
+    shipped gains had been measured on the rig, and left a journal behind."""
+    out = tmp_path / "out"
+    res = run_cli(["tune", "--io", str(_io_file(tmp_path)), "--calibration", str(calibration), "--scenario",
+                   str(short_file), "--trials", "2", "--rest", "0", "--param", "m_max=0.02:0.05", "--out", str(out)])
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1, res.output
+    assert "--param m_max=0.02:0.05: no run accepts the controller at m_max = 0.02" in res.stderr
+    assert not out.exists()
+
+
 def test_tune_on_a_rig_needs_a_calibration_for_the_paper_s_controller(tmp_path):
     res = run_cli(["tune", "--io", str(_io_file(tmp_path)), "--out", str(tmp_path / "out")])
     assert res.exit_code == 2 and "--calibration FILE" in res.stderr

@@ -25,7 +25,7 @@ from ..plant.rig_params import RigParams
 from .objective import FAIL_COST, Objective, row_cost, row_failed, tied_gains, tuning_metrics
 from .space import Dimension, apply_dimensions, default_space
 from .study import StudyConfig, check_resumable, run_study
-from .tune import TuneResult, start_values, tuning_scenarios
+from .tune import TuneResult, check_boxes, start_values, tuning_scenarios
 
 __all__ = ["tune_on_rig", "check_rig_study", "trust_space", "gains_values", "measured_figures", "commission_objections",
            "commission_bar", "model_beside", "model_objections", "ModelCheck", "MODEL_RIG_FILE", "MODEL_SET_FILE",
@@ -362,6 +362,7 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         ties = ()
     names = tuple(labels)
     objective = Objective(controller, scs, tuple(1.0 for _ in scs), (rig,), (calibration,), names=names, ties=ties)
+    check_boxes(objective, space, given if given is not None else shipped, params)  # before the rig moves
 
     def on_rig(sc: Any, io: Any, cal: Any, out_dir: Any, install_signals: bool = True) -> Any:
         # the scenario as tuning_scenarios built it, on the rig of the [io] table
