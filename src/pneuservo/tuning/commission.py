@@ -362,7 +362,12 @@ def tune_on_rig(io_path: Any, calibration: Any, controller: str = "apc", config:
         ties = ()
     names = tuple(labels)
     objective = Objective(controller, scs, tuple(1.0 for _ in scs), (rig,), (calibration,), names=names, ties=ties)
-    check_boxes(objective, space, given if given is not None else shipped, params)  # before the rig moves
+    # before the rig moves; whether a controller is accepted does not depend on its deadband calibration
+    from ..sim.scenario import Calibration
+
+    unlearned = tuple(sc.replace(calibration=Calibration.NONE) for sc in scs)
+    check_boxes(dataclasses.replace(objective, scenarios=unlearned, calibrations=(None,)), space,
+                given if given is not None else shipped, params)
 
     def on_rig(sc: Any, io: Any, cal: Any, out_dir: Any, install_signals: bool = True) -> Any:
         # the scenario as tuning_scenarios built it, on the rig of the [io] table
